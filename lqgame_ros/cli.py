@@ -1,0 +1,303 @@
+"""``lqgame``: the command line (DESIGN.md section 4).
+
+Analysis commands (``solve``, ``limit``, ``sweep``, ``bound``, ``init``) live
+here; runtime commands (``run``, ``node``, ``evaluate``, ``replay``) are
+registered by :mod:`lqgame_ros.runtime.commands` and plots by
+:mod:`lqgame_ros.plots`. Bad input exits 2, numerical failure 1, each with one
+line on stderr and no traceback.
+"""
+
+import argparse
+import importlib
+import logging
+import math
+import sys
+
+
+from . import __version__
+from .cliutil import (EXIT_BAD_INPUT, EXIT_FAILURE, CliError, emit, fmt_cost, fmt_matrix,
+                      parse_horizon_options, parse_range)
+from .core import (FiniteHorizonStrategy, GameError, SolverError, limit_fne, solve_fne, sweep,
+                   theorem1_bound)
+from .core.game import parse_horizon
+from .gamefile import load_game
+
+EXAMPLES = """examples:
+  lqgame solve config/paper_example.yaml --horizon 20
+  lqgame limit config/paper_example.yaml --json
+  lqgame sweep config/paper_example.yaml --horizons 1:50
+  lqgame bound config/paper_example_zero_reference.yaml --horizon p1=10 --horizon p2=10
+  lqgame run config/paper_example.yaml --stages 60 --horizon p1=3 --horizon p2=8 --record runs/demo
+  lqgame evaluate runs/demo
+"""
+
+# modules that add subcommands: each has add_commands(subparsers)
+EXTENSIONS = ('lqgame_ros.runtime.commands', 'lqgame_ros.plots')
+
+
+def _player_block(game, K, L, P, S, w, cost):
+    out = {}
+    for i, name in enumerate(game.names):
+        sl = game.slices[i]
+        out[name] = {'K': K[sl], 'L': None if L is None else L[sl], 'P': P[i],
+                     'S': None if S is None else S[i], 'w': None if w is None else w[i],
+                     'cost': None if cost is None else cost[i]}
+    return out
+
+
+def _load(args):
+    game = load_game(args.game)
+    if getattr(args, 'x0', None):
+        try:
+            x0 = [float(v) for v in args.x0.split(',')]
+        except ValueError:
+            raise GameError('--x0', f'expected comma-separated numbers, got {args.x0!r}') from None
+        game = game.with_x0(x0)
+    return game
+
+
+def _table(game, K, L, cost, title):
+    lines = [title]
+    for i, name in enumerate(game.names):
+        sl = game.slices[i]
+        lk = '' if L is None else f'  L = {fmt_matrix(L[sl])}'
+        c = '' if cost is None else f'  J = {fmt_cost(cost[i])}'
+        lines.append(f'  {name}: K = {fmt_matrix(K[sl])}{lk}{c}')
+    return '\n'.join(lines)
+
+
+def cmd_solve(args):
+    game = _load(args)
+    T = parse_horizon(args.horizon, '--horizon')
+    if T == math.inf:
+        raise GameError('--horizon', 'solve takes a finite T; use `lqgame limit` for the infinite horizon')
+    fne = solve_fne(game, T)
+    cost = fne.costs() if game.x0 is not None else None
+    payload = {'horizon': T, 'x0': game.x0,
+               'players': _player_block(game, fne.K, fne.L, fne.P, fne.S, fne.w, cost)}
+    emit(args, payload, lambda: _table(game, fne.K, fne.L, cost,
+                                       f'{game.name}: stage-1 FNE of the {T}-stage game'))
+    return 0
+
+
+def _limit_payload(game, lim):
+    cost = None
+    if lim.L is not None and game.x0 is not None:
+        cost = lim.costs()
+    elif game.x0 is not None and lim.ok:
+        from .core import closed_loop_costs
+        cost = closed_loop_costs(game, FiniteHorizonStrategy(game, [math.inf] * game.N, limit=lim))
+    return {
+        'converged': lim.converged, 'iterations': lim.iterations, 'change': lim.change,
+        'invertible': lim.invertible, 'stable': lim.stable, 'failure': lim.failure,
+        'closed_loop_norm': lim.closed_loop_norm, 'spectral_radius': lim.spectral_radius,
+        'nash_residual': lim.nash_residual,
+        'best_response_gap': dict(zip(game.names, lim.best_response_gap)),
+        'players': _player_block(game, lim.K, lim.L, lim.P, lim.S, lim.w, cost),
+    }, cost
+
+
+def cmd_limit(args):
+    game = _load(args)
+    lim = limit_fne(game, rtol=args.rtol, max_iter=args.max_iter)
+    payload, cost = _limit_payload(game, lim)
+
+    def text():
+        lines = [_table(game, lim.K, lim.L, cost, f'{game.name}: limiting FNE'),
+                 f'  (i)   H invertible at every iteration: {"yes" if lim.invertible else "NO"}',
+                 f'  (ii)  converged: {"yes" if lim.converged else "NO"} after {lim.iterations} iterations '
+                 f'(last relative change {lim.change:.2e})',
+                 f'  (iii) ||A + sum B^j K^j*||_2 = {lim.closed_loop_norm:.6f} '
+                 f'({"< 1" if lim.stable else ">= 1: NOT stable"}), spectral radius {lim.spectral_radius:.6f}',
+                 f'  coupled ARE residual {lim.nash_residual:.2e}; best-response gaps '
+                 + ', '.join(f'{n} {g:.1e}' for n, g in zip(game.names, lim.best_response_gap))]
+        if lim.failure:
+            lines.append(f'  failure: {lim.failure}')
+        return '\n'.join(lines)
+    emit(args, payload, text)
+    if not lim.ok:
+        print(f'lqgame limit: Assumption 1 fails: {lim.failure or "the limiting FNE is not stable"}',
+              file=sys.stderr)
+        return EXIT_FAILURE
+    return 0
+
+
+def cmd_sweep(args):
+    game = _load(args)
+    hs = parse_range(args.horizons)
+    sw = sweep(game, hs)
+    players = {}
+    for i, name in enumerate(game.names):
+        sl = game.slices[i]
+        players[name] = {'K': sw.K[:, sl], 'L': sw.L[:, sl], 'cost': sw.cost[:, i]}
+    payload = {'horizons': sw.horizons, 'players': players,
+               'limit': {name: {'cost': sw.limit_cost[i], 'K': sw.limit.K[game.slices[i]]}
+                         for i, name in enumerate(game.names)},
+               'limit_converged': sw.limit.ok}
+
+    def text():
+        head = '     T  ' + '  '.join(f'{"J~(" + n + ")":>14}' for n in game.names)
+        rows = [f'{game.name}: closed-loop cost of the finite-horizon strategy (all T^i = T)', head]
+        for j, T in enumerate(sw.horizons):
+            rows.append(f'{T:6d}  ' + '  '.join(f'{fmt_cost(c):>14}' for c in sw.cost[j]))
+        rows.append('   inf  ' + '  '.join(f'{fmt_cost(c):>14}' for c in sw.limit_cost))
+        return '\n'.join(rows)
+    emit(args, payload, text)
+    return 0
+
+
+def cmd_bound(args):
+    game = _load(args)
+    horizons = dict(enumerate(game.horizons))
+    horizons.update(parse_horizon_options(args.horizon))
+    game = game.with_horizons(horizons)
+    tb = theorem1_bound(game)
+    payload = {'horizons': dict(zip(game.names, tb.horizons)), 'epsilon': tb.epsilon, 'lambda': tb.lam,
+               'b': tb.b, 'd': tb.d, 'eta': tb.eta, 'G_norm': tb.g_norm, 'condition': tb.condition,
+               'zero_reference': tb.zero_reference, 'applicable': tb.applicable,
+               'players': {name: {'theta': tb.theta[i], 'zeta': tb.zeta[i], 'bound': tb.bound[i],
+                                  'gap': tb.gap[i], 'J_tilde': tb.J_tilde[i], 'J': tb.J[i]}
+                           for i, name in enumerate(game.names)}}
+
+    def text():
+        lines = [f'{game.name}: Theorem 1 at horizons '
+                 + ', '.join(f'{n}={"inf" if T == math.inf else T}' for n, T in zip(game.names, tb.horizons)),
+                 f'  epsilon = {tb.epsilon:.3e}, lambda = {tb.lam:.6f}, b = {tb.b:.6f}, d = {tb.d:.6f}',
+                 f'  condition lambda + b*epsilon < 1: {"holds" if tb.condition else "FAILS"}'
+                 f' ({tb.lam + tb.b * tb.epsilon:.6f})']
+        if not tb.zero_reference:
+            lines.append('  references are not zero: Theorem 1 does not cover this game (gap shown for information)')
+        for i, name in enumerate(game.names):
+            th = ', '.join(f'{v:.4g}' for v in tb.theta[i])
+            lines.append(f'  {name}: theta = [{th}]  bound = {fmt_cost(tb.bound[i])}  '
+                         f'gap |J~ - J| = {tb.gap[i]:.3e}')
+        lines.append(f'  applicable: {"yes" if tb.applicable else "no"}')
+        return '\n'.join(lines)
+    emit(args, payload, text)
+    return 0
+
+
+TEMPLATE = """\
+# lqgame game file, version 1 (see README "Game files").
+# x[t+1] = A x[t] + sum_i B^i u^i[t];  y[t] = C x[t] + sum_i D^i u^i[t]
+# J^i = 1/2 sum_t [(y-l^i)' Q^i (y-l^i) + sum_j u^j' R^{{ij}} u^j] (discount^i)^(t-1)
+version: 1
+name: {name}
+A: [[0.9, 0.1], [0.0, 0.8]]     # n x n
+C: [[1.0, 0.0], [0.0, 1.0]]     # p x n
+x0: [1.0, -1.0]                 # initial state (CLI --x0 overrides)
+players:
+  - name: p1                    # letters, digits, _ (becomes a ROS topic name)
+    B: [[1.0], [0.0]]           # n x m_1
+    D: [[0.0], [0.0]]           # p x m_1
+    Q: [[1.0, 0.0], [0.0, 0.0]] # p x p, symmetric positive semidefinite
+    R: {{p1: 1.0, p2: 0.1}}       # R^{{1j}}: m_j x m_j; a bare number is 1x1; missing j means 0
+    discount: 0.95              # in (0, 1]
+    reference: [0.5, 0.0]       # constant l^1, or {{sequence: [[..], [..]]}} held at its last value
+    horizon: 10                 # T^1, or inf for the limiting FNE gain
+  - name: p2
+    B: [[0.0], [1.0]]
+    D: [[0.0], [0.0]]
+    Q: [[0.0, 0.0], [0.0, 1.0]]
+    R: {{p2: 1.0}}
+    discount: 0.9
+    reference: [0.0, -0.5]
+    horizon: 5
+"""
+
+
+def cmd_init(args):
+    from .core.game import _name
+    _name(args.name, 'NAME')
+    path = args.output or f'{args.name}.yaml'
+    import os
+    if os.path.exists(path) and not args.force:
+        raise CliError(f'{path} exists; pass --force to overwrite', EXIT_BAD_INPUT)
+    with open(path, 'w') as fh:
+        fh.write(TEMPLATE.format(name=args.name))
+    load_game(path)  # the template must itself be valid
+    print(path)
+    return 0
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(
+        prog='lqgame', description='Feedback Nash equilibria of N-player LQ games: solve, analyse, run as ROS 2 nodes.',
+        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--version', action='version', version=f'lqgame_ros {__version__}')
+    parser.add_argument('--log-level', default='warning', choices=['debug', 'info', 'warning', 'error'])
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND')
+    sub.required = True
+
+    def command(name, func, help_, example):
+        p = sub.add_parser(name, help=help_, description=help_, epilog=f'example:\n  {example}',
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        p.add_argument('--json', action='store_true', help='machine-readable output on stdout')
+        p.set_defaults(func=func)
+        return p
+
+    def game_arg(p):
+        p.add_argument('game', metavar='GAME', help='game file (YAML)')
+        p.add_argument('--x0', help='initial state, comma separated (overrides the game file)')
+
+    p = command('solve', cmd_solve, 'stage-1 FNE of the T-stage game (K, L, P, S, w, cost)',
+                'lqgame solve config/paper_example.yaml --horizon 20')
+    game_arg(p)
+    p.add_argument('--horizon', '-T', required=True, help='number of stages T')
+
+    p = command('limit', cmd_limit, 'limiting infinite-horizon FNE with the diagnostics of Assumption 1',
+                'lqgame limit config/paper_example.yaml')
+    game_arg(p)
+    p.add_argument('--rtol', type=float, default=1e-12, help='relative convergence tolerance (default 1e-12)')
+    p.add_argument('--max-iter', type=int, default=10000, help='iteration cap (default 10000)')
+
+    p = command('sweep', cmd_sweep, 'closed-loop cost of the finite-horizon strategy for T in a range',
+                'lqgame sweep config/paper_example.yaml --horizons 1:50')
+    game_arg(p)
+    p.add_argument('--horizons', default='1:50', help='FIRST:LAST[:STEP] or a comma list (default 1:50)')
+
+    p = command('bound', cmd_bound, 'Theorem 1: epsilon, theta and the cost-gap bound',
+                'lqgame bound config/paper_example_zero_reference.yaml --horizon p1=10 --horizon p2=10')
+    game_arg(p)
+    p.add_argument('--horizon', action='append', metavar='NAME=T', help='player horizon (repeatable)')
+
+    p = command('init', cmd_init, 'write a commented game-file template', 'lqgame init my_game')
+    p.add_argument('name', metavar='NAME')
+    p.add_argument('--output', '-o', help='path (default NAME.yaml)')
+    p.add_argument('--force', action='store_true')
+
+    for modname in EXTENSIONS:
+        try:
+            mod = importlib.import_module(modname)
+        except ImportError as err:
+            if err.name and modname.startswith(err.name):
+                continue  # extension not installed/written yet
+            raise
+        mod.add_commands(sub, command, game_arg)
+    return parser
+
+
+def main(argv=None):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format='%(levelname)s %(name)s: %(message)s')
+    try:
+        return args.func(args)
+    except GameError as err:
+        print(f'lqgame {args.command}: error: {err}', file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except SolverError as err:
+        print(f'lqgame {args.command}: numerical failure: {err}', file=sys.stderr)
+        return EXIT_FAILURE
+    except CliError as err:
+        print(f'lqgame {args.command}: {err}', file=sys.stderr)
+        return err.code
+    except KeyboardInterrupt:
+        print(f'lqgame {args.command}: interrupted', file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return EXIT_FAILURE
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,92 @@
+"""Small helpers shared by every CLI command: JSON output, error exits, horizon options."""
+
+import json
+import math
+import sys
+
+import numpy as np
+
+from .core.errors import GameError
+
+__all__ = ['jsonable', 'emit', 'CliError', 'parse_horizon_options', 'parse_range', 'fmt_matrix']
+
+EXIT_BAD_INPUT = 2
+EXIT_FAILURE = 1
+
+
+class CliError(Exception):
+    """Raised by a command to exit with ``code`` and a one-line message on stderr."""
+
+    def __init__(self, message, code=EXIT_FAILURE):
+        super().__init__(message)
+        self.code = code
+
+
+def jsonable(obj):
+    """Convert numpy arrays/scalars to lists/floats; non-finite floats become "inf"/"-inf"/"nan"."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        x = float(obj)
+        if math.isfinite(x):
+            return x
+        return 'nan' if math.isnan(x) else ('inf' if x > 0 else '-inf')
+    return obj
+
+
+def emit(args, payload, text):
+    """Print ``payload`` as JSON under ``--json``, else the human ``text`` (str or callable)."""
+    if getattr(args, 'json', False):
+        json.dump(jsonable(payload), sys.stdout, indent=2)
+        sys.stdout.write('\n')
+    else:
+        sys.stdout.write((text() if callable(text) else text).rstrip('\n') + '\n')
+
+
+def parse_horizon_options(values):
+    """``['p1=5', 'p2=inf']`` -> ``{'p1': 5, 'p2': inf}`` (validated later against the game)."""
+    out = {}
+    for item in values or ():
+        name, sep, value = item.partition('=')
+        if not sep or not name:
+            raise GameError('--horizon', f'expected NAME=T (e.g. p1=5 or p2=inf), got {item!r}')
+        out[name] = value
+    return out
+
+
+def parse_range(text, what='--horizons'):
+    """``'1:50'`` -> 1..50 inclusive, ``'1:50:5'`` with a step, or a comma list ``'1,2,10'``."""
+    try:
+        if ':' in text:
+            parts = [int(p) for p in text.split(':')]
+            if len(parts) not in (2, 3):
+                raise ValueError
+            lo, hi = parts[0], parts[1]
+            stepv = parts[2] if len(parts) == 3 else 1
+            if stepv < 1 or hi < lo:
+                raise ValueError
+            values = list(range(lo, hi + 1, stepv))
+        else:
+            values = [int(p) for p in text.split(',')]
+    except ValueError:
+        raise GameError(what, f'expected FIRST:LAST[:STEP] or a comma list of integers, got {text!r}') from None
+    if not values or min(values) < 1:
+        raise GameError(what, f'horizons must be positive integers, got {text!r}')
+    return values
+
+
+def fmt_matrix(a, digits=4):
+    a = np.atleast_2d(np.asarray(a, dtype=float))
+    return '[' + '; '.join(' '.join(f'{v:+.{digits}f}' for v in row) for row in a) + ']'
+
+
+def fmt_cost(x):
+    return f'{x:.6f}' if math.isfinite(x) else ('inf' if x > 0 else str(x))

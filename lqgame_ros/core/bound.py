@@ -1,0 +1,120 @@
+"""Theorem 1 of the paper: the cubic bound on the closed-loop cost gap."""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .limit import limit_fne
+from .strategy import FiniteHorizonStrategy, closed_loop_costs
+
+__all__ = ['TheoremBound', 'theorem1_bound', 'zeta']
+
+
+def zeta(r, delta):
+    """``sum_{t>=2} (t-1) r^(2t-3) delta^(t-1) = r delta / (1 - r^2 delta)^2`` for ``r^2 delta < 1``."""
+    q = r * r * delta
+    if q >= 1.0:
+        return math.inf
+    return r * delta / (1.0 - q) ** 2
+
+
+@dataclass(frozen=True, eq=False)
+class TheoremBound:
+    """Theorem 1 quantities for given player horizons.
+
+    Attributes
+    ----------
+    epsilon : float
+        ``max_i ||K^i_1(T^i) - K^i*||_2``.
+    lam, b, d : float
+        ``||F*||_2``, ``sum_j ||B^j||_2``, ``sum_j ||D^j||_2``.
+    g_norm : float
+        ``||G*||_2 = ||C + sum_j D^j K^j*||_2``.
+    eta : float
+        The constant of ``zeta^i``; the tightest admissible choice ``eta = epsilon``.
+    condition : bool
+        ``lam + b epsilon < 1``.
+    zero_reference : bool
+        The theorem covers zero-reference games only.
+    applicable : bool
+        Assumption 1 holds, the condition holds and the references are zero.
+    theta : ndarray, shape (N, 3)
+        ``theta^{i1}, theta^{i2}, theta^{i3}`` (with ``zeta^i`` at ``eta``).
+    zeta : ndarray, shape (N,)
+    bound : ndarray, shape (N,)
+        ``1/2 |x1|^2 theta^i(epsilon)`` (``inf`` when the condition fails).
+    J_tilde, J, gap : ndarray, shape (N,)
+        Closed-loop cost of the finite-horizon strategy, limiting-FNE cost and
+        ``|J_tilde - J|``.
+    """
+
+    horizons: tuple
+    epsilon: float
+    lam: float
+    b: float
+    d: float
+    g_norm: float
+    eta: float
+    condition: bool
+    zero_reference: bool
+    applicable: bool
+    theta: np.ndarray
+    zeta: np.ndarray
+    bound: np.ndarray
+    J_tilde: np.ndarray
+    J: np.ndarray
+    gap: np.ndarray
+
+
+def theorem1_bound(game, horizons=None, x0=None, limit=None, strategy=None):
+    """Evaluate Theorem 1 for the finite-horizon strategy with ``horizons``.
+
+    Raises
+    ------
+    ConvergenceError
+        If Assumption 1 fails (no limiting FNE to compare with).
+    """
+    if limit is None:
+        limit = limit_fne(game)
+    limit.require()
+    if strategy is None:
+        strategy = FiniteHorizonStrategy(game, horizons, limit=limit)
+    x = game.require_x0(x0)
+    N = game.N
+    Kstar = [limit.K[s] for s in game.slices]
+    eps = max(float(np.linalg.norm(strategy.K[s] - Kstar[i], 2)) for i, s in enumerate(game.slices))
+    lam = float(np.linalg.norm(game.A + game.B @ limit.K, 2))
+    b = sum(float(np.linalg.norm(game.B[:, s], 2)) for s in game.slices)
+    d = sum(float(np.linalg.norm(game.D[:, s], 2)) for s in game.slices)
+    g = float(np.linalg.norm(game.C + game.D @ limit.K, 2))
+    kn = np.array([np.linalg.norm(Ki, 2) for Ki in Kstar])
+    eta = eps
+    condition = lam + b * eps < 1.0
+    theta = np.empty((N, 3))
+    zetas = np.empty(N)
+    bound = np.empty(N)
+    for i in range(N):
+        q = float(np.linalg.norm(game.Q[i], 2))
+        rn = np.array([np.linalg.norm(Rij, 2) for Rij in game.players[i].R])
+        sR, sRK = rn.sum(), (rn * kn).sum()
+        sRb, sRKb = (rn * (kn * b + 1)).sum(), (rn * kn * (kn * b + 1)).sum()
+        z = zeta(lam + b * eta, game.delta[i]) if condition else math.inf
+        zetas[i] = z
+        # theta(eps) = G11 + G21 + (phi1 + phi2) zeta, expanded in powers of eps
+        if math.isfinite(z):
+            theta[i] = (2 * d * q * g + 2 * sRK + z * (q * (b * g + d * lam) * g + 2 * sRKb),
+                        2 * d * d * q + sR + z * (q * (b * d * g + d * (b * g + d * lam)) + sRb),
+                        z * q * b * d * d)
+            bound[i] = 0.5 * float(x @ x) * (theta[i, 0] * eps + theta[i, 1] * eps ** 2 + theta[i, 2] * eps ** 3)
+        else:
+            theta[i] = np.inf
+            bound[i] = np.inf
+    J_tilde = closed_loop_costs(game, strategy, x)
+    J = limit.costs(x) if game.constant_reference else closed_loop_costs(
+        game, FiniteHorizonStrategy(game, [math.inf] * N, limit=limit), x)
+    zero_ref = game.zero_reference
+    return TheoremBound(horizons=strategy.horizons, epsilon=eps, lam=lam, b=b, d=d, g_norm=g, eta=eta,
+                        condition=bool(condition), zero_reference=zero_ref,
+                        applicable=bool(condition and zero_ref and limit.ok), theta=theta, zeta=zetas,
+                        bound=bound, J_tilde=J_tilde, J=J, gap=np.abs(J_tilde - J))

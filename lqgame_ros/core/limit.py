@@ -1,0 +1,230 @@
+"""Limiting infinite-horizon FNE (paper Assumption 1, Lemma 3) with diagnostics."""
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+from .errors import ConvergenceError, SingularCoupledSystemError
+from .riccati import PlayerFNE, _Consts, affine_maps, step, zero_value
+
+__all__ = ['LimitFNE', 'limit_fne', 'best_response_gain']
+
+
+@dataclass(frozen=True, eq=False)
+class LimitFNE:
+    """The limit of the backward recursion started from ``P = 0``, and how it went.
+
+    Attributes
+    ----------
+    converged : bool
+        Assumption 1(ii): the relative change of K and P fell below ``rtol``.
+    invertible : bool
+        Assumption 1(i): ``H(P)`` was invertible at every iteration performed.
+    stable : bool
+        Assumption 1(iii): ``closed_loop_norm = ||A + sum_j B^j K^j*||_2 < 1``.
+    iterations : int
+    change : float
+        Final relative change ``max(|dK|/|K|, |dP|/|P|)`` (Frobenius).
+    failure : str or None
+        Why it stopped without converging.
+    K, P : ndarray, shapes (M, n), (N, n, n)
+    L, S, w : ndarray or None
+        Affine limit for constant references (``None`` for time-varying
+        references, whose limiting offset is stage dependent; ``w`` entries
+        are ``inf`` for an undiscounted player with a non-zero steady cost).
+    spectral_radius : float
+        ``rho(A + sum_j B^j K^j*)``.
+    nash_residual : float
+        Relative residual of the coupled algebraic Riccati equations at (K*, P*).
+    best_response_gap : ndarray, shape (N,)
+        ``||K^i_br - K^i*||_2 / max(1, ||K^i*||_2)`` where ``K^i_br`` is player
+        i's optimal stationary response to the others' ``K^j*`` (a discounted
+        single-player DARE solved by scipy). ``nan`` where the DARE failed.
+    """
+
+    game: object
+    converged: bool
+    invertible: bool
+    iterations: int
+    change: float
+    failure: str
+    K: np.ndarray
+    P: np.ndarray
+    L: np.ndarray
+    S: np.ndarray
+    w: np.ndarray
+    closed_loop_norm: float
+    spectral_radius: float
+    nash_residual: float
+    best_response_gap: np.ndarray
+
+    @property
+    def stable(self):
+        return bool(self.closed_loop_norm < 1.0)
+
+    @property
+    def ok(self):
+        """All of Assumption 1 holds (invertible, converged, stable)."""
+        return self.converged and self.invertible and self.stable
+
+    def require(self):
+        """Return self if Assumption 1 holds, else raise :class:`ConvergenceError` saying which part fails."""
+        if not self.invertible or not self.converged:
+            raise ConvergenceError(f'the backward iteration has no limiting FNE: {self.failure}')
+        if not self.stable:
+            raise ConvergenceError(
+                f'the limiting FNE is not stable in the sense of Assumption 1(iii): '
+                f'||A + sum_j B^j K^j*||_2 = {self.closed_loop_norm:.6g} >= 1 '
+                f'(spectral radius {self.spectral_radius:.6g})')
+        return self
+
+    def player(self, player):
+        g = self.game
+        i = g.index(player)
+        sl = g.slices[i]
+        if self.L is None:
+            return PlayerFNE(self.K[sl], None, self.P[i], None, None)
+        return PlayerFNE(self.K[sl], self.L[sl], self.P[i], self.S[i], float(self.w[i]))
+
+    def costs(self, x=None):
+        """``J^i(x) = 1/2 x'P^i* x + S^i*' x + w^i*`` (constant references only)."""
+        if self.L is None:
+            raise ValueError('time-varying reference: use closed_loop_costs with horizon inf')
+        x = self.game.require_x0(x)
+        return 0.5 * np.einsum('j,ijk,k->i', x, self.P, x) + self.S @ x + self.w
+
+
+def _rel(new, old):
+    return np.linalg.norm(new - old) / max(np.linalg.norm(new), np.finfo(float).tiny)
+
+
+def best_response_gain(game, K, i):
+    """Player ``i``'s optimal stationary gain against the others' stacked gains ``K``.
+
+    Solves the discounted single-player DARE with cross term (scipy) for
+    dynamics ``x+ = (A + sum_{j!=i} B^j K^j) x + B^i u`` and stage cost
+    ``y'Q^i y + sum_{j!=i} (K^j x)'R^{ij}(K^j x) + u'R^{ii}u``.
+
+    Returns
+    -------
+    Kbr : ndarray, shape (m_i, n)
+    X : ndarray, shape (n, n)
+        The DARE solution (equals ``P^i*`` at a Nash equilibrium).
+    """
+    sl = game.slices[i]
+    others = np.ones(game.M, dtype=bool)
+    others[sl] = False
+    Ko = K * others[:, None]
+    Acl = game.A + game.B @ Ko
+    Ccl = game.C + game.D @ Ko
+    Bi, Di, Qi = game.B[:, sl], game.D[:, sl], game.Q[i]
+    dlt = game.delta[i]
+    q = Ccl.T @ Qi @ Ccl + Ko.T @ game.Rblk[i] @ Ko
+    r = Di.T @ Qi @ Di + game.players[i].R[i]
+    s = Ccl.T @ Qi @ Di
+    a, b = np.sqrt(dlt) * Acl, np.sqrt(dlt) * Bi
+    X = solve_discrete_are(a, b, 0.5 * (q + q.T), r, s=s)
+    Kbr = -np.linalg.solve(r + b.T @ X @ b, b.T @ X @ a + s.T)
+    return Kbr, X
+
+
+def limit_fne(game, rtol=1e-12, max_iter=10000):
+    """Iterate the coupled Riccati recursion from ``P = 0`` to its limit (Assumption 1).
+
+    Parameters
+    ----------
+    game : Game
+    rtol : float
+        Convergence when the relative change of K and of P is below ``rtol``.
+    max_iter : int
+        Iteration cap; reaching it is reported (``converged=False``), never a hang.
+
+    Returns
+    -------
+    LimitFNE
+        Diagnostics are always filled in; call ``.require()`` to turn a failed
+        part of Assumption 1 into a :class:`ConvergenceError`.
+    """
+    consts = _Consts(game)
+    P, S0, w0 = zero_value(game)
+    zero_l = np.zeros((game.N, game.p))
+    K = np.zeros((game.M, game.n))
+    converged, invertible, failure, change, it = False, True, None, np.inf, 0
+    for it in range(1, max_iter + 1):
+        try:
+            st = step(consts, P, S0, w0, zero_l, lambda: (f'iteration {it} of the limit recursion', None, it))
+        except SingularCoupledSystemError as err:
+            invertible, failure = False, str(err)
+            it -= 1
+            break
+        if not (np.all(np.isfinite(st.P)) and np.all(np.isfinite(st.K))):
+            failure = f'the iterates became non-finite at iteration {it} (the recursion diverges)'
+            break
+        change = max(_rel(st.K, K), _rel(st.P, P))
+        K, P = st.K, st.P
+        if change <= rtol:
+            converged = True
+            break
+        if np.linalg.norm(P) > 1e150:
+            failure = f'the cost matrices diverge (||P|| > 1e150 at iteration {it})'
+            break
+    else:
+        failure = (f'no convergence within {max_iter} iterations '
+                   f'(last relative change {change:.3g} > rtol {rtol:g})')
+
+    F = game.A + game.B @ K
+    cl_norm = float(np.linalg.norm(F, 2))
+    rho = float(np.max(np.abs(np.linalg.eigvals(F))))
+    residual, L, S, w = np.nan, None, None, None
+    br_gap = np.full(game.N, np.nan)
+    if invertible and np.all(np.isfinite(P)):
+        try:
+            st = step(consts, P, S0, w0, zero_l, lambda: ('the limit (K*, P*)', None, None))
+        except SingularCoupledSystemError as err:
+            invertible, failure = False, str(err)
+        else:
+            residual = max(_rel(st.P, P), _rel(st.K, K))
+            if game.constant_reference:
+                L, S, w = _affine_limit(game, st)
+            for i in range(game.N):
+                try:
+                    Kbr, _ = best_response_gain(game, K, i)
+                except (np.linalg.LinAlgError, ValueError):
+                    continue
+                Ki = K[game.slices[i]]
+                br_gap[i] = np.linalg.norm(Kbr - Ki, 2) / max(1.0, np.linalg.norm(Ki, 2))
+    return LimitFNE(game=game, converged=converged and invertible, invertible=invertible,
+                    iterations=it, change=float(change), failure=failure, K=K, P=P, L=L, S=S, w=w,
+                    closed_loop_norm=cl_norm, spectral_radius=rho, nash_residual=float(residual),
+                    best_response_gap=br_gap)
+
+
+def _affine_limit(game, st):
+    """Stationary affine part for constant references: ``S = Phi S + Psi l``, ``L = a S + c l``."""
+    N, n = game.N, game.n
+    mp = affine_maps(game, st)
+    lvec = game.references(1, 1)[0].reshape(-1)
+    lhs = np.eye(N * n) - mp.Phi
+    try:
+        svec = np.linalg.solve(lhs, mp.Psi @ lvec)
+    except np.linalg.LinAlgError:
+        return None, None, None
+    L = mp.a @ svec + mp.c @ lvec
+    S = svec.reshape(N, n)
+    l = lvec.reshape(N, game.p)
+    Ivec = game.B @ L
+    res = (game.D @ L)[None, :] - l
+    Qres = np.einsum('ipq,iq->ip', game.Q, res)
+    RL = game.Rblk @ L
+    dlt = game.delta
+    stage = (0.5 * np.einsum('ip,ip->i', res, Qres) + 0.5 * RL @ L
+             + dlt * (0.5 * np.einsum('j,ijk,k->i', Ivec, st.P_next, Ivec) + S @ Ivec))
+    w = np.empty(N)
+    for i in range(N):
+        if dlt[i] < 1.0:
+            w[i] = stage[i] / (1.0 - dlt[i])
+        else:
+            scale = max(np.abs(stage).max(), 1.0)
+            w[i] = 0.0 if abs(stage[i]) <= 1e-14 * scale else np.inf
+    return L, S, w

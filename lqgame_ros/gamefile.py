@@ -1,0 +1,137 @@
+"""Game files (YAML, DESIGN.md section 3): safe loading, validation, canonical dump."""
+
+import math
+import os
+
+import numpy as np
+import yaml
+
+from .core.errors import GameError
+from .core.game import make_game
+
+__all__ = ['load_game', 'loads_game', 'dumps_game', 'game_to_dict', 'MAX_GAME_BYTES']
+
+MAX_GAME_BYTES = 4 * 1024 * 1024
+TOP_KEYS = ('version', 'name', 'A', 'C', 'x0', 'players')
+
+
+class _StrictSafeLoader(yaml.SafeLoader):
+    """SafeLoader that also refuses aliases (exponential expansion) and duplicate keys."""
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise GameError('game file', f'line {event.start_mark.line + 1}: YAML aliases (*{event.anchor}) '
+                            'are not allowed in game files')
+        return super().compose_node(parent, index)
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            try:
+                hashable = key in seen
+            except TypeError:
+                raise GameError('game file', f'line {key_node.start_mark.line + 1}: unhashable mapping key') from None
+            if hashable:
+                raise GameError('game file', f'line {key_node.start_mark.line + 1}: duplicate key {key!r}')
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def _parse_yaml(text, where):
+    try:
+        return yaml.load(text, Loader=_StrictSafeLoader)  # noqa: S506 - strict subclass of SafeLoader
+    except GameError:
+        raise
+    except yaml.constructor.ConstructorError as err:
+        mark = err.problem_mark
+        line = f'line {mark.line + 1}: ' if mark else ''
+        raise GameError(where, f'{line}{err.problem} (only plain YAML data is accepted; tags that '
+                        'construct objects are refused)') from None
+    except yaml.YAMLError as err:
+        mark = getattr(err, 'problem_mark', None)
+        line = f'line {mark.line + 1}: ' if mark else ''
+        problem = getattr(err, 'problem', None) or str(err)
+        raise GameError(where, f'{line}not valid YAML ({problem})') from None
+
+
+def loads_game(text, where='game file'):
+    """Parse and validate a game from YAML text.
+
+    Raises
+    ------
+    GameError
+        For YAML that is not a mapping, unknown or missing keys, refused YAML
+        features, and every validation rule of :func:`make_game`.
+    """
+    if isinstance(text, bytes):
+        try:
+            text = text.decode('utf-8')
+        except UnicodeDecodeError:
+            raise GameError(where, 'not UTF-8 text') from None
+    if len(text) > MAX_GAME_BYTES:
+        raise GameError(where, f'too large ({len(text)} bytes; the limit is {MAX_GAME_BYTES})')
+    raw = _parse_yaml(text, where)
+    if not isinstance(raw, dict):
+        kind = 'empty' if raw is None else f'a {type(raw).__name__}'
+        raise GameError(where, f'must be a YAML mapping with keys A, C, players (got {kind})')
+    for key in raw:
+        if key not in TOP_KEYS:
+            raise GameError(str(key), f'unknown key; allowed top-level keys are {", ".join(TOP_KEYS)}')
+    version = raw.get('version', 1)
+    if version != 1 or isinstance(version, bool):
+        raise GameError('version', f'unsupported game file version {version!r} (this reader knows version 1)')
+    for key in ('A', 'C', 'players'):
+        if key not in raw:
+            raise GameError(key, 'missing')
+    name = raw.get('name', 'game')
+    if not isinstance(name, str) or not name:
+        raise GameError('name', 'must be a non-empty string')
+    return make_game(raw['A'], raw['C'], raw['players'], raw.get('x0'), name=name, source=raw)
+
+
+def load_game(path):
+    """Load and validate a game file; errors name the file and the field."""
+    path = os.fspath(path)
+    try:
+        size = os.path.getsize(path)
+        if size > MAX_GAME_BYTES:
+            raise GameError(path, f'too large ({size} bytes; the limit is {MAX_GAME_BYTES})')
+        with open(path, 'rb') as fh:
+            data = fh.read()
+    except OSError as err:
+        raise GameError(path, f'cannot read game file ({err.strerror})') from None
+    return loads_game(data, where=path)
+
+
+def _plain(arr):
+    return np.asarray(arr, dtype=float).tolist()
+
+
+def _horizon(T):
+    return 'inf' if T == math.inf else int(T)
+
+
+def game_to_dict(game):
+    """Canonical mapping of a :class:`Game` (the game file format, version 1)."""
+    players = []
+    for pl in game.players:
+        R = {nj: _plain(Rij) for nj, Rij in zip(game.names, pl.R) if np.any(Rij) or nj == pl.name}
+        ref = pl.reference.values
+        players.append({
+            'name': pl.name, 'B': _plain(pl.B), 'D': _plain(pl.D), 'Q': _plain(pl.Q), 'R': R,
+            'discount': pl.discount,
+            'reference': _plain(ref[0]) if len(ref) == 1 else {'sequence': _plain(ref)},
+            'horizon': _horizon(pl.horizon),
+        })
+    out = {'version': 1, 'name': game.name, 'A': _plain(game.A), 'C': _plain(game.C)}
+    if game.x0 is not None:
+        out['x0'] = _plain(game.x0)
+    out['players'] = players
+    return out
+
+
+def dumps_game(game):
+    """YAML text of :func:`game_to_dict` (round-trips exactly through :func:`loads_game`)."""
+    return yaml.safe_dump(game_to_dict(game), sort_keys=False, default_flow_style=None)
