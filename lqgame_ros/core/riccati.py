@@ -99,12 +99,14 @@ def step(consts, P, S, w, l, where):
     """
     g = consts.game
     M, n = g.M, g.n
-    PBA = P @ consts.BA                                    # (N, n, M+n): P^i [B A]
-    Y = np.einsum('rn,rnk->rk', consts.BdT, PBA[consts.own])  # rows: delta_i B_i' P^i [B A]
+    BtP = np.empty((M, n))                                 # rows of player i: delta_i B_i' P^i
+    for i, s in enumerate(g.slices):
+        np.matmul(consts.BdT[s], P[i], out=BtP[s])
+    Y = BtP @ consts.BA                                    # delta_i B_i' P^i [B A]
     H = consts.Hc + Y[:, :M]
     rhs = np.empty((M, n + 1))
     rhs[:, :n] = consts.gc - Y[:, M:]
-    PS = np.einsum('rn,rn->r', consts.BdT, S[consts.own])      # delta_i B_i' S^i per row
+    PS = np.einsum('rn,rn->r', consts.BdT, S[consts.own])  # delta_i B_i' S^i per row
     rhs[:, n] = np.einsum('rp,rp->r', consts.DQ, l[consts.own]) - PS
     lu, piv, info = lapack.dgetrf(H)
     if info > 0:
@@ -120,10 +122,9 @@ def step(consts, P, S, w, l, where):
     F = g.A + g.B @ K
     G = g.C + g.D @ K
     QG = g.Q @ G                                           # (N, p, n)
-    PF = PBA[:, :, M:] + PBA[:, :, :M] @ K                 # P^i F
     RK = g.Rblk @ K                                        # (N, M, n)
     dlt = g.delta
-    Pn = np.swapaxes(QG, 1, 2) @ G + dlt[:, None, None] * (F.T @ PF) + K.T @ RK
+    Pn = np.swapaxes(QG, 1, 2) @ G + dlt[:, None, None] * (F.T @ (P @ F)) + K.T @ RK
     Pn = 0.5 * (Pn + np.swapaxes(Pn, 1, 2))
 
     Ivec = g.B @ L                                         # (n,)
