@@ -158,11 +158,15 @@ def backward_steps(game, T, t0=1, references=True):
     T = _positive_int(T, 'horizon')
     consts = _Consts(game)
     P, S, w = zero_value(game)
-    zero_l = np.zeros((game.N, game.p))
-    refs = game.references(t0, T) if references else None
+    if not references:
+        fixed = np.zeros((game.N, game.p))
+    elif game.constant_reference:
+        fixed = game.references(1, 1)[0]
+    else:
+        fixed = None  # looked up per stage: no O(T) reference array
     for k in range(1, T + 1):
         t = t0 + T - k
-        l = refs[t - t0] if references else zero_l
+        l = fixed if fixed is not None else game.references(t, 1)[0]
         st = step(consts, P, S, w, l,
                   lambda: (f'stage t={t} of the {T}-stage game (step {k} of the backward recursion)', t, k))
         P, S, w = st.P, st.S, st.w
