@@ -1,0 +1,584 @@
+"""``lqgame plot``: the paper's figures and recorded runs as PNG or SVG.
+
+Every figure is a :class:`matplotlib.figure.Figure` drawn on its own
+``FigureCanvasAgg``: no pyplot, no global backend switch, so importing this
+module changes nothing for other modules and works headless. matplotlib is
+imported on first use, so the rest of the CLI runs without it.
+
+Python use::
+
+    from lqgame_ros.gamefile import load_game
+    from lqgame_ros.plots import plot_gains, save
+    save(plot_gains(load_game('config/paper_example.yaml'), range(1, 21)), 'gains.png')
+
+Lines carry a ``gid`` saying what they are (``'K'``, ``'L'``, ``'limit'``,
+``'cost'``, ``'gap'``, ``'bound'``, ...), for tests and for post-editing.
+"""
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .cliutil import EXIT_FAILURE, CliError, emit, fmt_cost, parse_range
+from .core import (INF, FiniteHorizonStrategy, GameError, closed_loop_costs, limit_fne, sweep,
+                   theorem1_bound)
+from .core.game import parse_horizon
+from .gamefile import load_game, loads_game
+
+__all__ = ['FORMATS', 'Run', 'plot_gains', 'plot_costs', 'plot_horizons', 'plot_run', 'save', 'add_commands']
+
+FORMATS = {'.png': 'png', '.svg': 'svg'}
+PANEL = (5.2, 4.2)  # inches per panel
+LIMIT_STYLE = {'color': 'k', 'linestyle': '--', 'linewidth': 1.0, 'alpha': 0.75, 'gid': 'limit'}
+
+GAME_TOPIC = '/lqgame/game'
+
+
+# --------------------------------------------------------------------------- helpers
+
+def _figure(ncols, nrows=1, height=None):
+    try:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+    except ImportError:
+        raise CliError('plotting needs matplotlib: pip install matplotlib', EXIT_FAILURE) from None
+    fig = Figure(figsize=(PANEL[0] * ncols, (height or PANEL[1]) * nrows), layout='constrained')
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _grid(fig, count):
+    """``count`` panels, at most three per row."""
+    ncols = min(count, 3)
+    nrows = math.ceil(count / ncols)
+    return [fig.add_subplot(nrows, ncols, k + 1) for k in range(count)]
+
+
+def _sup(name):
+    """A player name for mathtext super/subscripts."""
+    return r'\mathrm{' + name.replace('_', r'\_') + '}'
+
+
+def _integer_x(ax):
+    from matplotlib.ticker import MaxNLocator
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+
+
+def _legend_below(ax, ncol=3):
+    """Legend under the axes, so it never hides a line."""
+    ax.legend(fontsize='small', ncol=ncol, loc='upper center', bbox_to_anchor=(0.5, -0.16),
+              frameon=False)
+
+
+def _finite(a):
+    a = np.asarray(a, dtype=float)
+    return np.where(np.isfinite(a), a, np.nan)
+
+
+def _horizon_text(T):
+    return 'inf' if T == INF else str(int(T))
+
+
+def _horizon_list(horizons, what='horizons'):
+    try:
+        hs = sorted({int(T) for T in horizons})
+    except (TypeError, ValueError):
+        raise GameError(what, 'must be positive integers') from None
+    if not hs or hs[0] < 1:
+        raise GameError(what, 'must be positive integers')
+    return hs
+
+
+def _format(path, what='--output'):
+    suffix = Path(path).suffix.lower()
+    if suffix not in FORMATS:
+        raise GameError(what, f'{str(path)!r}: unsupported file type {suffix or "(no suffix)"}; '
+                        'use .png or .svg')
+    return FORMATS[suffix]
+
+
+def save(fig, path, dpi=150):
+    """Write ``fig`` as PNG or SVG, chosen by the suffix of ``path``; returns ``path`` as str.
+
+    Raises
+    ------
+    GameError
+        For a suffix other than ``.png``/``.svg`` (checked before writing).
+    """
+    fmt = _format(path)
+    fig.savefig(path, format=fmt, dpi=dpi)
+    return str(path)
+
+
+def _limit_costs(game, lim, x):
+    if not lim.ok:
+        return np.full(game.N, np.nan)
+    if game.constant_reference:
+        return lim.costs(x)
+    return closed_loop_costs(game, FiniteHorizonStrategy(game, [INF] * game.N, limit=lim), x)
+
+
+# --------------------------------------------------------------------------- Figure 1
+
+def _gains(game, horizons):
+    hs = _horizon_list(horizons)
+    x = game.x0 if game.x0 is not None else np.zeros(game.n)  # the gains do not depend on x1
+    sw = sweep(game, hs, x0=x)
+    lim = sw.limit
+    has_limit = bool(lim.converged and lim.invertible)
+    Lstar = lim.L if has_limit else None
+    if Lstar is None and lim.ok:  # time-varying reference: the limiting FNE's offset at stage 1
+        Lstar = FiniteHorizonStrategy(game, [INF] * game.N, limit=lim).offsets(1)
+    entries = max(m * (game.n + 1) + 1 for m in game.m)  # legend rows below each panel
+    fig = _figure(min(game.N, 3), math.ceil(game.N / 3), height=3.3 + 0.3 * math.ceil(entries / 3))
+    T = sw.horizons
+    summary = {}
+    for i, (ax, name) in enumerate(zip(_grid(fig, game.N), game.names)):
+        sl, m, s = game.slices[i], game.m[i], _sup(name)
+        Ki, Li = sw.K[:, sl, :], sw.L[:, sl]
+        colour = 0
+        for r in range(m):
+            for k in range(game.n):
+                idx = f'{k + 1}' if m == 1 else f'{r + 1},{k + 1}'
+                ax.plot(T, Ki[:, r, k], marker='o', markersize=3.5, linewidth=1.3, color=f'C{colour}',
+                        label=f'$K^{{{s}}}_1(T)[{idx}]$', gid='K')
+                colour += 1
+        for r in range(m):
+            idx = '' if m == 1 else f'[{r + 1}]'
+            ax.plot(T, Li[:, r], marker='s', markersize=3.5, linewidth=1.3, color=f'C{colour}',
+                    label=f'$L^{{{s}}}_1(T){idx}$', gid='L')
+            colour += 1
+        limits = []
+        if has_limit:
+            limits = list(lim.K[sl].ravel())
+            if Lstar is not None:
+                limits += list(Lstar[sl])
+            for j, v in enumerate(limits):
+                label = (f'limiting FNE $K^{{{s}*}}$' + (f', $L^{{{s}*}}$' if Lstar is not None else '')
+                         if j == 0 else '_nolegend_')
+                ax.axhline(v, label=label, **LIMIT_STYLE)
+        ax.set_title(f'player {name}')
+        ax.set_xlabel('game length $T$')
+        ax.set_ylabel(f'$K^{{{s}}}_1(T)[k]$,  $L^{{{s}}}_1(T)$')
+        _integer_x(ax)
+        ax.grid(True, alpha=0.3)
+        _legend_below(ax)
+        summary[name] = {
+            'K': Ki[-1], 'L': Li[-1],
+            'K_limit': lim.K[sl] if has_limit else None,
+            'L_limit': Lstar[sl] if Lstar is not None else None,
+            'K_error': float(np.linalg.norm(Ki[-1] - lim.K[sl], 2)) if has_limit else None,
+        }
+    note = '' if has_limit else f' (no limiting FNE: {lim.failure or "the iteration did not converge"})'
+    fig.suptitle(f'{game.name}: first-stage FNE strategy $K^{{i}}_1(T)$, $L^{{i}}_1(T)$ of the $T$-stage game, '
+                 f'$T$ = {T[0]}..{T[-1]}\ndashed: limiting FNE{note}')
+    return fig, {'horizons': T, 'limit_converged': has_limit, 'players': summary}
+
+
+def plot_gains(game, horizons=range(1, 21)):
+    """The paper's Figure 1: ``K^i_1(T)`` entries and ``L^i_1(T)`` against ``T``, one panel per player.
+
+    The limiting FNE ``K^{i*}``, ``L^{i*}`` are dashed horizontal lines (gid ``'limit'``).
+    """
+    return _gains(game, horizons)[0]
+
+
+# --------------------------------------------------------------------------- Figure 2
+
+def _costs(game, horizons, gap=False, x0=None):
+    hs = _horizon_list(horizons)
+    x = game.require_x0(x0)
+    sw = sweep(game, hs, x0=x)
+    T, N = sw.horizons, game.N
+    fig = _figure(N, 2 if gap else 1)
+    grid = fig.add_gridspec(2 if gap else 1, N)
+    axes = [fig.add_subplot(grid[0, i]) for i in range(N)]
+    summary = {}
+    for i, (ax, name) in enumerate(zip(axes, game.names)):
+        s = _sup(name)
+        ax.plot(T, _finite(sw.cost[:, i]), marker='o', markersize=3, linewidth=1.3, color=f'C{i}',
+                label=rf'$\tilde J^{{{s}}}(T)$, all players at $T$', gid='cost')
+        if np.isfinite(sw.limit_cost[i]):
+            ax.axhline(sw.limit_cost[i], label=f'limiting FNE $J^{{{s}}}$ = {sw.limit_cost[i]:.3f}',
+                       **LIMIT_STYLE)
+        ax.set_title(rf'player {name}: closed-loop cost $\tilde J^{{{s}}}(x_1)(T)$')
+        ax.set_xlabel(r'prediction horizon $T = T^i$ (every player)')
+        ax.set_ylabel(rf'$\tilde J^{{{s}}}(T)$')
+        _integer_x(ax)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize='small')
+        summary[name] = {'cost_first': sw.cost[0, i], 'cost_last': sw.cost[-1, i],
+                         'limit_cost': sw.limit_cost[i],
+                         'gap_last': abs(sw.cost[-1, i] - sw.limit_cost[i])}
+    out = {'horizons': T, 'zero_reference': game.zero_reference, 'limit_converged': sw.limit.ok}
+    if gap:
+        lim = sw.limit.require()
+        bounds = np.full((T.size, N), np.nan)
+        holds = np.zeros(T.size, dtype=bool)
+        for j, Th in enumerate(T):
+            tb = theorem1_bound(game, [int(Th)] * N, x0=x, limit=lim)
+            holds[j] = tb.condition
+            if tb.condition:
+                bounds[j] = tb.bound
+        gaps = np.abs(sw.cost - sw.limit_cost)
+        ax = fig.add_subplot(grid[1, :])
+        ax.set_yscale('log')
+        zero = game.zero_reference
+        for i, name in enumerate(game.names):
+            s = _sup(name)
+            g = np.where(gaps[:, i] > 0, gaps[:, i], np.nan)
+            ax.plot(T, _finite(g), marker='o', markersize=3, linewidth=1.3, color=f'C{i}',
+                    label=rf'$|\tilde J^{{{s}}}(T) - J^{{{s}}}|$', gid='gap')
+            ax.plot(T, _finite(bounds[:, i]), linestyle=':', linewidth=1.8, color=f'C{i}',
+                    label=(rf'Theorem 1 bound $\frac{{1}}{{2}}\|x_1\|^2\theta^{{{s}}}(\epsilon)$'
+                           + ('' if zero else ' (zero-reference theory)')), gid='bound')
+            summary[name]['bound_last'] = bounds[-1, i]
+        title = r'cost gap $|\tilde J^i(T) - J^i|$ and Theorem 1 bound where $\lambda + b\epsilon < 1$'
+        if not zero:
+            title += ('\nreferences are non-zero: Theorem 1 (zero references) does not cover this game; '
+                      'its bound is shown for comparison only')
+        if not holds.any():
+            ax.text(0.5, 0.5, r'$\lambda + b\epsilon < 1$ fails for every $T$ shown: no bound',
+                    transform=ax.transAxes, ha='center', va='center')
+        ax.set_title(title)
+        ax.set_xlabel(r'prediction horizon $T = T^i$ (every player)')
+        ax.set_ylabel('cost gap (log scale)')
+        _integer_x(ax)
+        ax.grid(True, which='both', alpha=0.3)
+        ax.legend(fontsize='small', ncol=N)
+        out['bound_holds_from'] = int(T[np.argmax(holds)]) if holds.any() else None
+    fig.suptitle(rf'{game.name}: closed-loop cost $\tilde J^i(T)$ of the finite-horizon strategy '
+                 f'($T$ = {T[0]}..{T[-1]}); dashed: limiting FNE $J^i$')
+    out['players'] = summary
+    return fig, out
+
+
+def plot_costs(game, horizons=range(2, 51), gap=False, x0=None):
+    """The paper's Figure 2: ``J~^i(T)`` against ``T`` (all players at ``T``), limiting cost dashed.
+
+    With ``gap`` a log-scale panel below shows ``|J~^i(T) - J^i|`` and the
+    Theorem 1 bound ``1/2 |x1|^2 theta^i(eps)`` at the ``T`` where its
+    condition ``lambda + b eps < 1`` holds (the theorem is for zero references).
+    """
+    return _costs(game, horizons, gap, x0)[0]
+
+
+# --------------------------------------------------------------------------- own horizon
+
+def _horizons(game, player, horizons, others=None, x0=None):
+    try:
+        p = game.index(player)
+    except GameError as err:
+        raise GameError('--player', err.reason) from None
+    hs = _horizon_list(horizons, '--range')
+    x = game.require_x0(x0)
+    if others is None:
+        base = list(game.horizons)
+    else:
+        base = [parse_horizon(others, '--others')] * game.N
+    lim = limit_fne(game)
+    if any(T == INF for j, T in enumerate(base) if j != p):
+        lim.require()
+    costs = np.empty((len(hs), game.N))
+    for j, T in enumerate(hs):
+        hz = list(base)
+        hz[p] = T
+        costs[j] = closed_loop_costs(game, FiniteHorizonStrategy(game, hz, limit=lim if lim.ok else None), x)
+    limit_cost = _limit_costs(game, lim, x)
+    pname = game.names[p]
+    fixed = {n: base[j] for j, n in enumerate(game.names) if j != p}
+    fixed_text = ', '.join(f'$T^{{{_sup(n)}}}$ = {_horizon_text(T)}' for n, T in fixed.items())
+    fig = _figure(min(game.N, 3), math.ceil(game.N / 3))
+    best = int(np.nanargmin(_finite(costs[:, p]))) if np.isfinite(costs[:, p]).any() else None
+    same = set(fixed.values())
+    equal_at = same.pop() if len(same) == 1 else INF  # T where every player has the same horizon
+    for j, (ax, name) in enumerate(zip(_grid(fig, game.N), game.names)):
+        s = _sup(name)
+        ax.plot(hs, _finite(costs[:, j]), marker='o', markersize=3, linewidth=1.3, color=f'C{j}',
+                label=rf'$\tilde J^{{{s}}}$', gid='cost')
+        if np.isfinite(limit_cost[j]):
+            ax.axhline(limit_cost[j], label=f'limiting FNE $J^{{{s}}}$ = {limit_cost[j]:.3f}', **LIMIT_STYLE)
+        if hs[0] <= equal_at <= hs[-1]:
+            ax.axvline(equal_at, color='0.5', linestyle=':', linewidth=1.0, gid='equal',
+                       label='all players at the same $T$')
+        if j == p and best is not None:
+            ax.plot([hs[best]], [costs[best, p]], linestyle='none', marker='*', markersize=12, color='k',
+                    label=f'lowest at $T^{{{s}}}$ = {hs[best]}', gid='best')
+        role = 'varies its own horizon' if j == p else f'horizon fixed at {_horizon_text(base[j])}'
+        ax.set_title(f'player {name} ({role})')
+        ax.set_xlabel(f'horizon $T^{{{_sup(pname)}}}$ of player {pname}')
+        ax.set_ylabel(rf'$\tilde J^{{{s}}}$')
+        _integer_x(ax)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize='small')
+    fig.suptitle(f'{game.name}: closed-loop costs when {pname} varies its horizon '
+                 f'({hs[0]}..{hs[-1]}); others: {fixed_text or "none"}')
+    summary = {
+        'player': pname, 'horizons': hs, 'others': {n: _horizon_text(T) for n, T in fixed.items()},
+        'best_horizon': hs[best] if best is not None else None,
+        'best_cost': costs[best, p] if best is not None else None,
+        'players': {n: {'cost': costs[:, j], 'limit_cost': limit_cost[j]} for j, n in enumerate(game.names)},
+    }
+    return fig, summary
+
+
+def plot_horizons(game, player, horizons=range(1, 31), others=None, x0=None):
+    """Every player's closed-loop cost when ``player`` varies its own horizon over ``horizons``.
+
+    The other players keep ``others`` (an int or ``'inf'``; default: their
+    game-file horizons). Limiting-FNE costs dashed; the lowest own cost starred.
+    """
+    return _horizons(game, player, horizons, others, x0)[0]
+
+
+# --------------------------------------------------------------------------- recorded run
+
+class Run:
+    """Stage-indexed arrays of a recording: row ``k`` is stage ``k + 1``.
+
+    ``x`` (Sx, n) states, ``y`` (S, p) outputs, ``u`` (S, M) stacked controls
+    over the S stages played (output and every control present), ``cost``
+    (S, N) cumulative discounted cost (the DESIGN.md ``evaluate`` formula).
+    """
+
+    def __init__(self, game, x, y, u, truncated=False):
+        self.game, self.x, self.y, self.u, self.truncated = game, x, y, u, truncated
+        S = len(y)
+        l = game.references(1, S) if S else np.zeros((0, game.N, game.p))
+        e = y[:, None, :] - l
+        c = 0.5 * (np.einsum('tip,ipq,tiq->ti', e, game.Q, e) + np.einsum('tj,ijk,tk->ti', u, game.Rblk, u))
+        self.reference = l
+        self.cost = np.cumsum(c * game.delta[None, :] ** np.arange(S)[:, None], axis=0)
+
+    @property
+    def stages(self):
+        return len(self.y)
+
+
+def _load_run(path):
+    """Read a recording into a :class:`Run`, with the stage and control rules of ``lqgame evaluate``.
+
+    The tables come from :func:`lqgame_ros.runtime.evaluate.recorded_stages`
+    (the game from the ``lqgame`` metadata, else ``/lqgame/game``). Player j's
+    control at stage t is the value a fault event says the plant applied,
+    else the first recorded control tagged t from j of the right size and
+    finite (stage-0 hellos are skipped). The run is the longest stretch of
+    stages 1..S with an output and every control.
+    """
+    from .bag import BagError
+    from .runtime.evaluate import recorded_stages
+    try:
+        rec = recorded_stages(path)
+    except BagError as err:
+        raise GameError('', str(err)) from None
+    if not rec['game_yaml']:
+        raise GameError(str(path), f'the recording holds no game (lqgame metadata or {GAME_TOPIC})')
+    game = loads_game(rec['game_yaml'], where=f'{path}: recorded game')
+    applied = {(e.get('player'), int(e['stage'])): e['applied'] for e in rec['events']
+               if e.get('event') == 'fault' and 'applied' in e and 'stage' in e}
+    controls = []
+    for i, name in enumerate(game.names):
+        got = {}
+        for t, frame, _names, pos in rec['controls'].get(name, ()):
+            if t >= 1 and t not in got and frame == name and len(pos) == game.m[i] and np.isfinite(pos).all():
+                got[t] = pos
+        got.update({t: u for (n, t), u in applied.items() if n == name})
+        controls.append(got)
+    ys, xs = rec['outputs'], rec['states']
+    rows, t = [], 1
+    while t in ys and len(ys[t]) == game.p and all(t in c for c in controls):
+        rows.append(np.concatenate([np.asarray(ys[t], float)] + [np.asarray(c[t], float) for c in controls]))
+        t += 1
+    if not rows:
+        raise GameError(str(path), 'the recording holds no complete stage (output and every control)')
+    x, t = [], 1
+    while t in xs and len(xs[t]) == game.n:
+        x.append(xs[t])
+        t += 1
+    rows = np.array(rows)
+    return Run(game, np.array(x, dtype=float).reshape(-1, game.n), rows[:, :game.p], rows[:, game.p:],
+               rec['reader'].truncated)
+
+
+def _run(run):
+    if not isinstance(run, Run):
+        run = _load_run(run)
+    game = run.game
+    # top row: states, controls, costs; below: one panel per output (up to three a row);
+    # colours: one per player (controls, references, costs)
+    pc = min(game.p, 3)
+    rows = 1 + math.ceil(game.p / pc)
+    fig = _figure(3, rows)
+    grid = fig.add_gridspec(rows, 6)
+    ax_x, ax_u, ax_c = [fig.add_subplot(grid[0, 2 * k:2 * k + 2]) for k in range(3)]
+    w = 6 // pc
+    ax_y = [fig.add_subplot(grid[1 + k // pc, (k % pc) * w:(k % pc + 1) * w]) for k in range(game.p)]
+    tx, ty = np.arange(1, len(run.x) + 1), np.arange(1, run.stages + 1)
+    for k in range(game.n):
+        ax_x.plot(tx, run.x[:, k], marker='.', linewidth=1.2, label=f'$x_{{{k + 1}}}$', gid='state')
+    styles = ['-', '--', ':', '-.']
+    for i, name in enumerate(game.names):
+        sl, s = game.slices[i], _sup(name)
+        for r in range(game.m[i]):
+            ax_u.plot(ty, run.u[:, sl][:, r], marker='.', linewidth=1.2, color=f'C{i}',
+                      linestyle=styles[r % len(styles)],
+                      label=f'$u^{{{s}}}' + (f'_{{{r + 1}}}$' if game.m[i] > 1 else '$'), gid='control')
+        ax_c.plot(ty, run.cost[:, i], linewidth=1.5, color=f'C{i}', label=f'player {name}', gid='cost')
+    d = 4 if game.N <= 3 else 3  # interleaved dashes: players with equal references stay visible
+    for k, ax in enumerate(ax_y):
+        ax.plot(ty, run.y[:, k], marker='.', linewidth=1.5, color='k', label=f'$y_{{{k + 1}}}$', gid='output')
+        for i, name in enumerate(game.names):
+            dashes = (i * d, (d, d * (game.N - 1))) if game.N > 1 else '--'
+            ax.plot(ty, run.reference[:, i, k], color=f'C{i}', linestyle=dashes, linewidth=1.4,
+                    label=f'$l^{{{_sup(name)}}}_{{{k + 1}}}$ ({name})', gid='reference')
+    panels = [(ax_x, 'state $x_t$', '$x_t$'), (ax_u, 'controls $u^i_t$', '$u^i_t$'),
+              (ax_c, 'cumulative discounted cost up to stage $t$', 'cost')]
+    panels += [(ax, f'output $y_{{{k + 1}}}$ and references $l^i_{{{k + 1}}}$',
+                f'$y_{{{k + 1}}}$, $l^i_{{{k + 1}}}$') for k, ax in enumerate(ax_y)]
+    for ax, title, ylabel in panels:
+        ax.set_title(title)
+        ax.set_xlabel('stage $t$')
+        ax.set_ylabel(ylabel)
+        _integer_x(ax)
+        ax.grid(True, alpha=0.3)
+        if len(ax.get_lines()) <= 16:
+            ax.legend(fontsize='small', ncol=2 if len(ax.get_lines()) > 4 else 1)
+    cut = ' (recording truncated)' if run.truncated else ''
+    fig.suptitle(f'{game.name}: recorded run, {run.stages} stages{cut}')
+    summary = {'stages': run.stages, 'truncated': run.truncated,
+               'players': {n: {'cost': run.cost[-1, i]} for i, n in enumerate(game.names)}}
+    return fig, summary
+
+
+def plot_run(run):
+    """States, outputs with references, controls and cumulative discounted costs of a recording.
+
+    ``run`` is a recording path (directory or ``.mcap``) or a :class:`Run`.
+    """
+    return _run(run)[0]
+
+
+# --------------------------------------------------------------------------- CLI
+
+def _load(args):
+    game = load_game(args.game)
+    if getattr(args, 'x0', None):
+        try:
+            x0 = [float(v) for v in args.x0.split(',')]
+        except ValueError:
+            raise GameError('--x0', f'expected comma-separated numbers, got {args.x0!r}') from None
+        game = game.with_x0(x0)
+    return game
+
+
+def _output(args, stem, kind):
+    path = args.output or f'{stem or "plot"}_{kind}.png'
+    _format(path)
+    parent = Path(path).parent
+    if not parent.is_dir():
+        raise GameError('--output', f'directory {str(parent)!r} does not exist')
+    return path
+
+
+def _write(args, fig, path, summary, lines):
+    try:
+        save(fig, path)
+    except OSError as err:
+        raise GameError('--output', f'cannot write {path!r}: {err.strerror or err}') from None
+    emit(args, {'output': path, **summary}, lambda: '\n'.join([f'wrote {path}'] + lines))
+    return 0
+
+
+def cmd_gains(args):
+    game = _load(args)
+    hs = parse_range(args.horizons)
+    path = _output(args, Path(args.game).stem, 'gains')
+    fig, summary = _gains(game, hs)
+    lines = [f'  {n}: |K_1({hs[-1]}) - K*|_2 = {d["K_error"]:.3e}' for n, d in summary['players'].items()
+             if d['K_error'] is not None]
+    return _write(args, fig, path, summary, lines)
+
+
+def cmd_costs(args):
+    game = _load(args)
+    hs = parse_range(args.horizons)
+    path = _output(args, Path(args.game).stem, 'costs')
+    fig, summary = _costs(game, hs, gap=args.gap)
+    lines = [f'  {n}: J~({hs[-1]}) = {fmt_cost(d["cost_last"])}, J = {fmt_cost(d["limit_cost"])}'
+             + (f', |J~ - J| = {d["gap_last"]:.3e}, bound = {d["bound_last"]:.3e}' if 'bound_last' in d else '')
+             for n, d in summary['players'].items()]
+    return _write(args, fig, path, summary, lines)
+
+
+def cmd_horizons(args):
+    game = _load(args)
+    hs = parse_range(args.range, '--range')
+    others = None if args.others is None else parse_horizon(args.others, '--others')
+    player = args.player or game.names[0]
+    path = _output(args, Path(args.game).stem, f'horizons_{player}')
+    fig, summary = _horizons(game, player, hs, others)
+    lines = []
+    if summary['best_horizon'] is not None:
+        lines.append(f'  {summary["player"]}: lowest own cost {fmt_cost(summary["best_cost"])} '
+                     f'at T = {summary["best_horizon"]} (range {hs[0]}..{hs[-1]})')
+    return _write(args, fig, path, summary, lines)
+
+
+def cmd_run(args):
+    bag = Path(args.bag)
+    path = _output(args, bag.resolve().name if bag.is_dir() else bag.stem, 'run')
+    fig, summary = _run(args.bag)
+    lines = [f'  {n}: cost over {summary["stages"]} stages = {fmt_cost(d["cost"])}'
+             for n, d in summary['players'].items()]
+    return _write(args, fig, path, summary, lines)
+
+
+def _need_kind(args):
+    raise GameError('plot', 'name a figure: gains, costs, horizons or run')
+
+
+def add_commands(sub, command, game_arg):
+    """Register ``lqgame plot {gains,costs,horizons,run}`` (called by :func:`lqgame_ros.cli.build_parser`)."""
+    p = command('plot', _need_kind, 'figures as PNG or SVG: gains, costs, horizons, run',
+                'lqgame plot costs config/paper_example.yaml --horizons 2:50 --gap')
+    kinds = p.add_subparsers(dest='plot_kind', metavar='FIGURE')
+    kinds.required = True
+
+    def kind(name, func, help_, example, default):
+        q = kinds.add_parser(name, help=help_, description=help_, epilog=f'example:\n  {example}',
+                             formatter_class=argparse.RawDescriptionHelpFormatter)
+        # SUPPRESS: `lqgame plot --json gains ...` keeps the parent's --json
+        q.add_argument('--json', action='store_true', default=argparse.SUPPRESS,
+                       help='print {"output": path, ...summary} as JSON')
+        q.add_argument('--output', '-o', metavar='PATH',
+                       help=f'.png or .svg file (default {default})')
+        q.set_defaults(func=func)
+        return q
+
+    q = kind('gains', cmd_gains, "K^i_1(T) and L^i_1(T) against T with the limiting FNE (the paper's Figure 1)",
+             'lqgame plot gains config/paper_example.yaml --horizons 1:20', '<game>_gains.png')
+    game_arg(q)
+    q.add_argument('--horizons', default='1:20', help='FIRST:LAST[:STEP] or a comma list (default 1:20)')
+
+    q = kind('costs', cmd_costs, "closed-loop cost J~^i(T) against T with the limiting cost "
+             "(the paper's Figure 2)", 'lqgame plot costs config/paper_example.yaml --horizons 2:50 --gap',
+             '<game>_costs.png')
+    game_arg(q)
+    q.add_argument('--horizons', default='2:50', help='FIRST:LAST[:STEP] or a comma list (default 2:50)')
+    q.add_argument('--gap', action='store_true',
+                   help='add a log-scale panel of |J~^i - J^i| with the Theorem 1 bound')
+
+    q = kind('horizons', cmd_horizons, "every player's cost when one player varies its own horizon",
+             'lqgame plot horizons config/paper_example.yaml --player p1 --range 1:30 --others 10',
+             '<game>_horizons_<player>.png')
+    game_arg(q)
+    q.add_argument('--player', help='the player whose horizon varies (default: the first)')
+    q.add_argument('--range', default='1:30', help='its horizons, FIRST:LAST[:STEP] or a comma list (default 1:30)')
+    q.add_argument('--others', help="horizon of every other player, an int or 'inf' "
+                   '(default: their game-file horizons)')
+
+    q = kind('run', cmd_run, 'states, outputs vs references, controls and cumulative costs of a recording',
+             'lqgame plot run runs/demo', '<recording>_run.png')
+    q.add_argument('bag', metavar='BAG', help='recording directory or .mcap file')

@@ -1,0 +1,305 @@
+"""Tests of lqgame_ros.plots: figure contents (axes, labels, line data) and the `lqgame plot` CLI."""
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lqgame_ros import plots
+from lqgame_ros.cli import main
+from lqgame_ros.core import FiniteHorizonStrategy, GameError, closed_loop_costs, simulate, sweep
+from lqgame_ros.gamefile import dumps_game, load_game
+
+CONFIG = Path(__file__).resolve().parents[1] / 'config'
+PAPER = CONFIG / 'paper_example.yaml'
+ZERO_REF = CONFIG / 'paper_example_zero_reference.yaml'
+THREE = CONFIG / 'three_players.yaml'
+
+
+@pytest.fixture(scope='module')
+def paper():
+    return load_game(PAPER)
+
+
+def lines(ax, gid):
+    return [ln for ln in ax.get_lines() if ln.get_gid() == gid]
+
+
+def check_png(path):
+    data = Path(path).read_bytes()
+    assert len(data) > 1000
+    assert data[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def check_svg(path):
+    import xml.etree.ElementTree as ET
+    root = ET.parse(path).getroot()
+    assert root.tag == '{http://www.w3.org/2000/svg}svg'
+
+
+# --------------------------------------------------------------------------- figures
+
+def test_gains_figure_matches_sweep_and_limit(paper):
+    fig = plots.plot_gains(paper, range(1, 21))
+    sw = sweep(paper, range(1, 21))
+    assert len(fig.axes) == 2
+    for i, (ax, name) in enumerate(zip(fig.axes, paper.names)):
+        K, L, limit = lines(ax, 'K'), lines(ax, 'L'), lines(ax, 'limit')
+        assert (len(K), len(L), len(limit)) == (3, 1, 4)
+        for k, ln in enumerate(K):
+            np.testing.assert_array_equal(ln.get_xdata(), np.arange(1, 21))
+            np.testing.assert_allclose(ln.get_ydata(), sw.K[:, i, k])
+            assert ln.get_marker() == 'o'
+            assert f'K^{{\\mathrm{{{name}}}}}_1(T)[{k + 1}]' in ln.get_label()
+        np.testing.assert_allclose(L[0].get_ydata(), sw.L[:, i])
+        assert 'L^' in L[0].get_label()
+        want = list(sw.limit.K[i]) + [sw.limit.L[i]]
+        for ln, v in zip(limit, want):
+            assert ln.get_linestyle() == '--'
+            np.testing.assert_allclose(ln.get_ydata(), [v, v])
+        assert ax.get_xlabel() == 'game length $T$'
+        assert 'K^' in ax.get_ylabel() and 'L^' in ax.get_ylabel()
+        assert name in ax.get_title()
+        assert ax.get_legend() is not None
+    # the paper's limiting FNE (Section 4)
+    np.testing.assert_allclose([ln.get_ydata()[0] for ln in lines(fig.axes[0], 'limit')],
+                               [-0.527, 0.217, 0.075, 1.235], atol=6e-4)
+    assert fig.get_suptitle()
+
+
+def test_gains_figure_multi_input_player():
+    game = load_game(THREE)  # p1 has two inputs, p3 a time-varying reference
+    fig = plots.plot_gains(game, range(1, 6))
+    assert len(fig.axes) == 3
+    p1 = fig.axes[0]
+    assert len(lines(p1, 'K')) == 2 * game.n and len(lines(p1, 'L')) == 2
+    assert '[2,4]' in lines(p1, 'K')[-1].get_label()
+
+
+def test_costs_figure_lines_equal_sweep_costs(paper):
+    hs = range(2, 31)
+    sw = sweep(paper, hs)
+    fig = plots.plot_costs(paper, hs)
+    assert len(fig.axes) == 2
+    for i, ax in enumerate(fig.axes):
+        (cost,) = lines(ax, 'cost')
+        np.testing.assert_allclose(cost.get_ydata(), sw.cost[:, i])
+        np.testing.assert_array_equal(cost.get_xdata(), np.arange(2, 31))
+        (limit,) = lines(ax, 'limit')
+        np.testing.assert_allclose(limit.get_ydata(), [sw.limit_cost[i]] * 2)
+        assert r'\tilde J^' in ax.get_ylabel()
+    np.testing.assert_allclose(sw.limit_cost, [38.784, 17.050], atol=5e-3)  # the paper's J^1, J^2
+
+
+def test_costs_gap_panel_zero_reference_bound_holds():
+    game = load_game(ZERO_REF)
+    hs = range(2, 31)
+    fig = plots.plot_costs(game, hs, gap=True)
+    assert len(fig.axes) == 3
+    gap_ax = fig.axes[2]
+    assert gap_ax.get_yscale() == 'log'
+    assert 'Theorem 1' in gap_ax.get_title() and 'non-zero' not in gap_ax.get_title()
+    gaps, bounds = lines(gap_ax, 'gap'), lines(gap_ax, 'bound')
+    assert len(gaps) == len(bounds) == 2
+    sw = sweep(game, hs)
+    for i in range(2):
+        g, b = np.asarray(gaps[i].get_ydata()), np.asarray(bounds[i].get_ydata())
+        np.testing.assert_allclose(g, np.abs(sw.cost[:, i] - sw.limit_cost[i]))
+        ok = np.isfinite(b)
+        assert ok.sum() > 20  # the condition lambda + b eps < 1 holds from small T on
+        assert np.all(g[ok] <= b[ok])  # Theorem 1
+
+
+def test_costs_gap_panel_nonzero_reference_is_labelled(paper):
+    fig = plots.plot_costs(paper, range(2, 12), gap=True)
+    title = fig.axes[2].get_title()
+    assert 'non-zero' in title and 'does not cover' in title
+    assert all('zero-reference' in ln.get_label() for ln in lines(fig.axes[2], 'bound'))
+
+
+def test_horizons_figure(paper):
+    fig = plots.plot_horizons(paper, 'p2', range(1, 9), others=4)
+    assert len(fig.axes) == 2
+    for T in (1, 5, 8):
+        want = closed_loop_costs(paper, FiniteHorizonStrategy(paper, {'p1': 4, 'p2': T}))
+        for j, ax in enumerate(fig.axes):
+            (cost,) = lines(ax, 'cost')
+            np.testing.assert_allclose(cost.get_ydata()[T - 1], want[j])
+    (best,) = lines(fig.axes[1], 'best')
+    ys = lines(fig.axes[1], 'cost')[0].get_ydata()
+    assert best.get_ydata()[0] == pytest.approx(np.min(ys))
+    assert lines(fig.axes[0], 'best') == []
+    assert len(lines(fig.axes[0], 'equal')) == 1  # T = 4 is in the range
+    assert 'varies its own horizon' in fig.axes[1].get_title()
+    assert 'fixed at 4' in fig.axes[0].get_title()
+    with pytest.raises(GameError, match='--player'):
+        plots.plot_horizons(paper, 'nobody', range(1, 3))
+
+
+def test_save_png_svg_and_bad_suffix(paper, tmp_path):
+    fig = plots.plot_gains(paper, range(1, 4))
+    assert plots.save(fig, tmp_path / 'g.png') == str(tmp_path / 'g.png')
+    check_png(tmp_path / 'g.png')
+    plots.save(fig, tmp_path / 'g.SVG')
+    check_svg(tmp_path / 'g.SVG')
+    with pytest.raises(GameError, match='png or .svg'):
+        plots.save(fig, tmp_path / 'g.jpg')
+    assert not (tmp_path / 'g.jpg').exists()
+
+
+def test_no_pyplot_and_no_backend_switch(tmp_path):
+    code = textwrap.dedent(f"""
+        import sys, matplotlib
+        before = dict.__getitem__(matplotlib.rcParams, 'backend')
+        from lqgame_ros.gamefile import load_game
+        from lqgame_ros.plots import plot_gains, save
+        save(plot_gains(load_game({str(PAPER)!r}), range(1, 3)), {str(tmp_path / 'g.png')!r})
+        assert 'matplotlib.pyplot' not in sys.modules
+        assert dict.__getitem__(matplotlib.rcParams, 'backend') == before
+    """)
+    subprocess.run([sys.executable, '-c', code], check=True, timeout=60)
+    check_png(tmp_path / 'g.png')
+
+
+# --------------------------------------------------------------------------- recorded run
+
+STAGES = 12
+
+
+@pytest.fixture(scope='module')
+def bag(tmp_path_factory, paper):
+    """A recording of the paper game (horizons 3 and 8), written without a ROS graph."""
+    pytest.importorskip('rclpy')
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    from lqgame_ros.bag import BagWriter
+
+    strategy = FiniteHorizonStrategy(paper, {'p1': 3, 'p2': 8})
+    tr = simulate(paper, strategy, STAGES)
+
+    def js(t, frame, names, values):
+        msg = JointState()
+        msg.header.stamp.sec = t
+        msg.header.frame_id = frame
+        msg.name = names
+        msg.position = [float(v) for v in values]
+        return serialize_message(msg)
+
+    path = tmp_path_factory.mktemp('rec') / 'demo'
+    clock = iter(range(1_000, 10**12, 1_000))
+    with BagWriter(path) as w:
+        w.add_topic('/lqgame/game', 'std_msgs/msg/String', {'durability': 'transient_local', 'depth': 1})
+        for topic in ('/lqgame/state', '/lqgame/output', '/lqgame/control/p1', '/lqgame/control/p2'):
+            w.add_topic(topic, 'sensor_msgs/msg/JointState')
+        w.write('/lqgame/game', serialize_message(String(data=dumps_game(paper))), next(clock))
+        for name, T in (('p1', 3), ('p2', 8)):  # hello: stage 0, name ['horizon']
+            w.write(f'/lqgame/control/{name}', js(0, name, ['horizon'], [T]), next(clock))
+        for t in range(1, STAGES + 1):
+            w.write('/lqgame/state', js(t, 'plant', ['x1', 'x2', 'x3'], tr.x[t - 1]), next(clock))
+            if t == 3:  # wrong size: the plant rejects it, so the run ignores it
+                w.write('/lqgame/control/p1', js(t, 'p1', ['p1.u1', 'p1.u2'], [9.0, 9.0]), next(clock))
+            for i, name in enumerate(paper.names):
+                w.write(f'/lqgame/control/{name}', js(t, name, [f'{name}.u1'], tr.u[t - 1, i:i + 1]), next(clock))
+            w.write('/lqgame/output', js(t, 'plant', ['y1', 'y2'], tr.y[t - 1]), next(clock))
+        w.write('/lqgame/state', js(STAGES + 1, 'plant', ['x1', 'x2', 'x3'], tr.x[STAGES]), next(clock))
+    return path, tr
+
+
+def test_run_figure(bag):
+    path, tr = bag
+    fig = plots.plot_run(path)
+    assert len(fig.axes) == 5  # states, controls, costs, y_1, y_2
+    ax_x, ax_u, ax_c, ax_y1, ax_y2 = fig.axes
+    states = lines(ax_x, 'state')
+    assert len(states) == 3
+    np.testing.assert_array_equal(states[0].get_xdata(), np.arange(1, STAGES + 2))
+    np.testing.assert_allclose(np.column_stack([ln.get_ydata() for ln in states]), tr.x)
+    for k, ax in enumerate((ax_y1, ax_y2)):
+        (y,) = lines(ax, 'output')
+        np.testing.assert_allclose(y.get_ydata(), tr.y[:, k])
+        refs = lines(ax, 'reference')
+        assert len(refs) == 2
+        np.testing.assert_allclose(refs[0].get_ydata(), 1.0)   # l^p1 = [1, 1]
+        np.testing.assert_allclose(refs[1].get_ydata(), -1.0)  # l^p2 = [-1, -1]
+        assert ax.get_ylabel() == f'$y_{{{k + 1}}}$, $l^i_{{{k + 1}}}$'
+    controls = lines(ax_u, 'control')
+    np.testing.assert_array_equal(controls[0].get_xdata(), np.arange(1, STAGES + 1))  # hello ignored
+    np.testing.assert_allclose(np.column_stack([ln.get_ydata() for ln in controls]), tr.u)
+    costs = lines(ax_c, 'cost')
+    np.testing.assert_allclose([ln.get_ydata()[-1] for ln in costs], tr.cost)
+    assert all(ax.get_xlabel() == 'stage $t$' for ax in fig.axes)
+
+
+def test_run_costs_equal_lqgame_evaluate(bag):
+    evaluate = pytest.importorskip('lqgame_ros.runtime.evaluate')
+    path, tr = bag
+    ev = evaluate.evaluate(path, analytic=False)
+    fig = plots.plot_run(path)
+    assert ev.stages == STAGES
+    np.testing.assert_allclose([ln.get_ydata()[-1] for ln in lines(fig.axes[2], 'cost')],
+                               [ev.costs[n] for n in ('p1', 'p2')], rtol=1e-12)
+
+
+def test_cli_run_json(bag, tmp_path, capsys):
+    path, tr = bag
+    out = tmp_path / 'run.svg'
+    assert main(['plot', 'run', str(path), '-o', str(out), '--json']) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload['output'] == str(out) and payload['stages'] == STAGES
+    np.testing.assert_allclose([payload['players'][n]['cost'] for n in ('p1', 'p2')], tr.cost)
+    check_svg(out)
+
+
+# --------------------------------------------------------------------------- CLI
+
+def test_cli_gains_default_output_and_parent_json(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(['plot', '--json', 'gains', str(PAPER), '--horizons', '1:6']) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload['output'] == 'paper_example_gains.png'
+    check_png(tmp_path / 'paper_example_gains.png')
+    assert payload['horizons'] == [1, 2, 3, 4, 5, 6]
+    assert payload['players']['p1']['K_error'] > 0
+
+
+def test_cli_costs_and_horizons(tmp_path, capsys):
+    out = tmp_path / 'c.png'
+    assert main(['plot', 'costs', str(ZERO_REF), '--horizons', '2:15', '--gap', '-o', str(out), '--json']) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload['output'] == str(out) and payload['zero_reference'] is True
+    assert payload['bound_holds_from'] is not None
+    assert payload['players']['p1']['bound_last'] >= payload['players']['p1']['gap_last']
+    check_png(out)
+    out = tmp_path / 'h.svg'
+    assert main(['plot', 'horizons', str(PAPER), '--player', 'p1', '--range', '1:6', '--others', 'inf',
+                 '-o', str(out)]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith(f'wrote {out}') and 'lowest own cost' in text
+    check_svg(out)
+
+
+@pytest.mark.parametrize('argv, field', [
+    (['gains', str(PAPER), '-o', 'x.jpg'], '--output'),
+    (['gains', str(PAPER), '-o', 'noext'], '--output'),
+    (['costs', str(PAPER), '-o', 'missing_dir/x.png'], '--output'),
+    (['gains', str(PAPER), '--horizons', '5:1'], '--horizons'),
+    (['costs', str(PAPER), '--horizons', '0:3'], '--horizons'),
+    (['horizons', str(PAPER), '--range', 'a:b'], '--range'),
+    (['horizons', str(PAPER), '--player', 'p9'], '--player'),
+    (['horizons', str(PAPER), '--others', '-3'], '--others'),
+    (['run', 'no_such_recording'], 'no_such_recording'),
+])
+def test_cli_errors_exit_2_one_line(argv, field, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(['plot'] + argv) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith('lqgame plot: error:') and field in err[0]
+    assert captured.out == ''
+    assert list(tmp_path.iterdir()) == []
