@@ -44,6 +44,8 @@ def _parse_yaml(text, where):
         return yaml.load(text, Loader=_StrictSafeLoader)  # noqa: S506 - strict subclass of SafeLoader
     except GameError:
         raise
+    except RecursionError:
+        raise GameError(where, 'nested too deeply to be a game file') from None
     except yaml.constructor.ConstructorError as err:
         mark = err.problem_mark
         line = f'line {mark.line + 1}: ' if mark else ''

@@ -111,8 +111,9 @@ def theorem1_bound(game, horizons=None, x0=None, limit=None, strategy=None):
             theta[i] = np.inf
             bound[i] = np.inf
     J_tilde = closed_loop_costs(game, strategy, x)
-    J = limit.costs(x) if game.constant_reference else closed_loop_costs(
-        game, FiniteHorizonStrategy(game, [math.inf] * N, limit=limit), x)
+    # J by the same exact evaluator as J_tilde: 1/2 x'P*x carries the limit iteration's
+    # stopping error (~1e-12 relative), which would swamp the bound at long horizons.
+    J = closed_loop_costs(game, FiniteHorizonStrategy(game, [math.inf] * N, limit=limit), x)
     zero_ref = game.zero_reference
     return TheoremBound(horizons=strategy.horizons, epsilon=eps, lam=lam, b=b, d=d, g_norm=g, eta=eta,
                         condition=bool(condition), zero_reference=zero_ref,

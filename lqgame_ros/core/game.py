@@ -224,10 +224,24 @@ class Game:
 # the checker
 # ----------------------------------------------------------------------------
 
+def _odd_entry(value):
+    """Type name of the first bool/None inside nested lists (numpy would read it as 1.0, 0.0 or NaN)."""
+    if isinstance(value, (list, tuple)):
+        for v in value:
+            odd = _odd_entry(v)
+            if odd:
+                return odd
+        return None
+    if value is None or isinstance(value, (bool, np.bool_)):
+        return type(value).__name__
+    return None
+
+
 def _array(value, where):
     """Clean ``value`` into a finite float ndarray (bare number -> 1x1)."""
-    if isinstance(value, bool) or value is None:
-        raise GameError(where, f'expected numbers, got {type(value).__name__}')
+    odd = _odd_entry(value)
+    if odd:
+        raise GameError(where, f'expected numbers, got {odd}')
     if isinstance(value, (str, bytes, dict)):
         raise GameError(where, f'expected a number or nested list of numbers, got {type(value).__name__}')
     try:
@@ -325,7 +339,7 @@ def _reference(value, where, p):
 def _name(value, where):
     if not isinstance(value, str) or not value:
         raise GameError(where, 'must be a non-empty string')
-    if not all(ch.isalnum() or ch == '_' for ch in value) or not value[0].isalpha():
+    if not value.isascii() or not all(ch.isalnum() or ch == '_' for ch in value) or not value[0].isalpha():
         raise GameError(where, f'{value!r} must start with a letter and use only letters, digits and _ '
                         '(it becomes a ROS topic name)')
     return value

@@ -1,0 +1,269 @@
+"""The analysis CLI (DESIGN.md section 4): JSON keys, values consistent with the core, exit codes."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+import lqgame_ros
+from lqgame_ros import cli
+from lqgame_ros.core import limit_fne, solve_fne, theorem1_bound
+from lqgame_ros.gamefile import load_game
+
+CONFIG = Path(__file__).resolve().parents[1] / 'config'
+PAPER = CONFIG / 'paper_example.yaml'
+ZERO = CONFIG / 'paper_example_zero_reference.yaml'
+THREE = CONFIG / 'three_players.yaml'
+PAPER_J = {'p1': 38.784, 'p2': 17.050}
+PLAYER_KEYS = {'K', 'L', 'P', 'S', 'w', 'cost'}
+
+
+def run(capsys, *argv):
+    code = cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def run_json(capsys, *argv):
+    code, out, err = run(capsys, *argv, '--json')
+    assert code == 0, err
+    assert err == ''
+    return json.loads(out)
+
+
+@pytest.mark.parametrize('path,T', [(PAPER, 20), (PAPER, 1), (THREE, 7)])
+def test_solve_json_matches_core(capsys, path, T):
+    data = run_json(capsys, 'solve', path, '--horizon', T)
+    game = load_game(path)
+    fne = solve_fne(game, T)
+    cost = fne.costs()
+    assert data['horizon'] == T
+    assert set(data['players']) == set(game.names)
+    for i, name in enumerate(game.names):
+        block = data['players'][name]
+        assert PLAYER_KEYS <= set(block)
+        sl = game.slices[i]
+        np.testing.assert_allclose(block['K'], fne.K[sl], rtol=1e-14, atol=0)
+        np.testing.assert_allclose(block['L'], fne.L[sl], rtol=1e-14, atol=0)
+        np.testing.assert_allclose(block['P'], fne.P[i], rtol=1e-14, atol=0)
+        np.testing.assert_allclose(block['S'], fne.S[i], rtol=1e-14, atol=0)
+        assert block['w'] == pytest.approx(fne.w[i], rel=1e-14)
+        assert block['cost'] == pytest.approx(cost[i], rel=1e-14)
+        assert np.asarray(block['K']).shape == (game.m[i], game.n)
+
+
+def test_solve_x0_override(capsys):
+    data = run_json(capsys, 'solve', PAPER, '--horizon', 5, '--x0', '1,0,0')
+    fne = solve_fne(load_game(PAPER), 5)
+    for i, name in enumerate(('p1', 'p2')):
+        expect = 0.5 * fne.P[i][0, 0] + fne.S[i][0] + fne.w[i]
+        assert data['players'][name]['cost'] == pytest.approx(expect, rel=1e-13)
+
+
+def test_limit_json_matches_paper_and_core(capsys):
+    data = run_json(capsys, 'limit', PAPER)
+    for key in ('converged', 'iterations', 'closed_loop_norm', 'spectral_radius', 'nash_residual', 'players'):
+        assert key in data
+    assert data['converged'] is True
+    lim = limit_fne(load_game(PAPER))
+    assert data['iterations'] == lim.iterations
+    assert data['closed_loop_norm'] == pytest.approx(lim.closed_loop_norm, rel=1e-14)
+    assert data['spectral_radius'] <= data['closed_loop_norm'] < 1
+    assert data['nash_residual'] < 1e-10
+    for i, name in enumerate(('p1', 'p2')):
+        block = data['players'][name]
+        assert PLAYER_KEYS <= set(block)
+        assert abs(block['cost'] - PAPER_J[name]) <= 5e-3
+        np.testing.assert_allclose(block['K'], lim.K[i:i + 1], rtol=1e-14)
+
+
+def test_sweep_json_converges_to_limit(capsys):
+    data = run_json(capsys, 'sweep', PAPER, '--horizons', '1:50')
+    assert data['horizons'] == list(range(1, 51))
+    for name in ('p1', 'p2'):
+        block = data['players'][name]
+        assert set(block) >= {'K', 'L', 'cost'}
+        assert len(block['K']) == len(block['L']) == len(block['cost']) == 50
+        J = data['limit'][name]['cost']
+        assert abs(J - PAPER_J[name]) <= 5e-3
+        gaps = np.abs(np.array(block['cost']) - J) / J
+        assert gaps[-1] < 1e-6
+        assert gaps[-1] < 1e-3 * gaps[4]
+    # K of the sweep is the stage-1 gain of each T-stage game
+    game = load_game(PAPER)
+    np.testing.assert_allclose(data['players']['p2']['K'][9], solve_fne(game, 10).K[1:2], rtol=1e-12)
+
+
+def test_sweep_step_and_list(capsys):
+    assert run_json(capsys, 'sweep', PAPER, '--horizons', '2:20:6')['horizons'] == [2, 8, 14, 20]
+    assert run_json(capsys, 'sweep', PAPER, '--horizons', '3,1,7')['horizons'] == [1, 3, 7]
+
+
+def test_bound_json(capsys):
+    data = run_json(capsys, 'bound', ZERO, '--horizon', 'p1=10', '--horizon', 'p2=12')
+    for key in ('epsilon', 'lambda', 'b', 'd', 'applicable', 'players'):
+        assert key in data
+    assert data['applicable'] is True
+    game = load_game(ZERO)
+    tb = theorem1_bound(game, [10, 12])
+    assert data['epsilon'] == pytest.approx(tb.epsilon, rel=1e-14)
+    assert data['lambda'] == pytest.approx(tb.lam, rel=1e-14)
+    assert (data['b'], data['d']) == pytest.approx((tb.b, tb.d), rel=1e-14)
+    assert 0 < data['lambda'] + data['b'] * data['epsilon'] < 1
+    for i, name in enumerate(game.names):
+        block = data['players'][name]
+        assert len(block['theta']) == 3 and all(t >= 0 for t in block['theta'])
+        assert block['bound'] == pytest.approx(tb.bound[i], rel=1e-14)
+        assert block['gap'] == pytest.approx(tb.gap[i], rel=1e-12, abs=1e-15)
+        assert block['gap'] <= block['bound']
+
+
+def test_bound_not_applicable_reports_inf(capsys):
+    """At T = 1 the condition lambda + b eps < 1 fails: the bound is infinite, not a number."""
+    data = run_json(capsys, 'bound', ZERO, '--horizon', 'p1=1', '--horizon', 'p2=1')
+    assert data['applicable'] is False
+    assert data['players']['p1']['bound'] == 'inf'
+    assert data['players']['p1']['theta'] == ['inf'] * 3
+
+
+def test_bound_nonzero_reference_not_applicable(capsys):
+    data = run_json(capsys, 'bound', PAPER)
+    assert data['applicable'] is False and data['zero_reference'] is False
+
+
+@pytest.mark.parametrize('argv', [
+    ['solve', PAPER, '--horizon', '4'],
+    ['limit', PAPER],
+    ['sweep', PAPER, '--horizons', '1:5'],
+    ['bound', ZERO],
+    ['solve', THREE, '-T', '3'],
+])
+def test_human_output_names_players(capsys, argv):
+    code, out, err = run(capsys, *argv)
+    assert code == 0, err
+    assert not out.lstrip().startswith('{')
+    names = load_game(argv[1]).names
+    for name in names:
+        assert name in out
+    assert 'Traceback' not in out + err
+
+
+def test_human_limit_shows_paper_costs(capsys):
+    code, out, _ = run(capsys, 'limit', PAPER)
+    assert code == 0
+    assert '38.78' in out and '17.04' in out
+
+
+def test_init_writes_loadable_game(tmp_path, capsys):
+    target = tmp_path / 'mine.yaml'
+    code, out, err = run(capsys, 'init', 'mine', '--output', target)
+    assert code == 0, err
+    assert out.strip() == str(target)
+    game = load_game(target)
+    assert game.name == 'mine' and game.N >= 1 and game.x0 is not None
+    # the template solves, and its limit exists
+    assert run_json(capsys, 'solve', target, '--horizon', 3)['horizon'] == 3
+    assert run_json(capsys, 'limit', target)['converged'] is True
+    # refuses to overwrite without --force
+    code, _, err = run(capsys, 'init', 'mine', '--output', target)
+    assert code == 2 and len(err.splitlines()) == 1 and '--force' in err
+    assert run(capsys, 'init', 'mine', '--output', target, '--force')[0] == 0
+
+
+def test_init_default_path_and_bad_name(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert run(capsys, 'init', 'demo_1')[0] == 0
+    assert load_game(tmp_path / 'demo_1.yaml').name == 'demo_1'
+    code, _, err = run(capsys, 'init', '9lives')
+    assert code == 2 and err.startswith('lqgame init: error: NAME: ') and len(err.splitlines()) == 1
+    assert not (tmp_path / '9lives.yaml').exists()
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as info:
+        cli.main(['--version'])
+    assert info.value.code == 0
+    assert capsys.readouterr().out.strip() == f'lqgame_ros {lqgame_ros.__version__}'
+
+
+def test_version_console_script():
+    exe = Path(sys.executable).with_name('lqgame')
+    cmd = [str(exe)] if exe.exists() else [sys.executable, '-m', 'lqgame_ros.cli']
+    proc = subprocess.run(cmd + ['--version'], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0
+    assert proc.stdout.strip() == f'lqgame_ros {lqgame_ros.__version__}'
+
+
+def _scalar_game_file(tmp_path, A, B, discount, name='bad'):
+    data = {'name': name, 'A': [[A]], 'C': [[1.0]], 'x0': [1.0], 'players': [
+        {'name': 'p1', 'B': [[B]], 'D': [[0.0]], 'Q': [[1.0]], 'R': {'p1': 1.0}, 'discount': discount}]}
+    path = tmp_path / f'{name}.yaml'
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+@pytest.mark.parametrize('A,B,discount,why', [
+    (2.0, 1e-3, 0.1, 'not stable'),          # converges, loop unstable
+    (2.0, 0.0, 1.0, 'diverge'),              # P grows without bound
+])
+def test_limit_exit_1_when_assumption_1_fails(tmp_path, capsys, A, B, discount, why):
+    path = _scalar_game_file(tmp_path, A, B, discount)
+    code, out, err = run(capsys, 'limit', path, '--json')
+    assert code == 1
+    data = json.loads(out)
+    assert data['converged'] is False or data['closed_loop_norm'] >= 1
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith('lqgame limit: Assumption 1 fails: ')
+    assert why in lines[0]
+    code, out, err = run(capsys, 'limit', path)
+    assert code == 1 and 'NO' in out and len(err.splitlines()) == 1
+
+
+def test_limit_exit_1_on_iteration_cap(capsys):
+    code, out, err = run(capsys, 'limit', PAPER, '--max-iter', '3', '--json')
+    assert code == 1
+    assert json.loads(out)['converged'] is False
+    assert 'no convergence within 3 iterations' in err and len(err.splitlines()) == 1
+
+
+def test_bound_exit_1_without_limit(tmp_path, capsys):
+    path = _scalar_game_file(tmp_path, 2.0, 0.0, 1.0)
+    code, out, err = run(capsys, 'bound', path, '--json')
+    assert code == 1 and out == ''
+    assert err.startswith('lqgame bound: numerical failure: ') and len(err.splitlines()) == 1
+
+
+def test_solve_singular_exit_1(tmp_path, capsys):
+    data = {'A': [[0.5]], 'C': [[1.0], [1.0]], 'players': [
+        {'name': 'a', 'B': [[0.0]], 'D': [[1.0], [0.0]], 'Q': [[1, 3], [3, 9]], 'R': {'a': 2.0}, 'discount': 0.9},
+        {'name': 'b', 'B': [[0.0]], 'D': [[0.0], [1.0]], 'Q': [[9, 3], [3, 1]], 'R': {'b': 2.0}, 'discount': 0.9}]}
+    path = tmp_path / 'singular.yaml'
+    path.write_text(yaml.safe_dump(data))
+    code, out, err = run(capsys, 'solve', path, '--horizon', 5)
+    assert code == 1 and out == ''
+    assert len(err.splitlines()) == 1
+    assert 'numerical failure' in err and 'stage t=5' in err and 'Traceback' not in err
+
+
+def test_solve_without_x0_has_no_cost(tmp_path, capsys):
+    data = yaml.safe_load(PAPER.read_text())
+    del data['x0']
+    path = tmp_path / 'nox0.yaml'
+    path.write_text(yaml.safe_dump(data))
+    out = run_json(capsys, 'solve', path, '--horizon', 3)
+    assert out['players']['p1']['cost'] is None
+    code, _, err = run(capsys, 'sweep', path, '--horizons', '1:3')
+    assert code == 2 and 'x0' in err and len(err.splitlines()) == 1
+
+
+def test_json_has_no_nan_tokens(capsys, tmp_path):
+    """Non-finite numbers are spelled as strings, so strict JSON parsers accept the output."""
+    path = _scalar_game_file(tmp_path, 2.0, 0.0, 1.0)
+    _, out, _ = run(capsys, 'limit', path, '--json')
+    data = json.loads(out, parse_constant=lambda c: pytest.fail(f'non-standard JSON constant {c}'))
+    assert data['converged'] is False
+    assert data['best_response_gap']['p1'] == 'nan'        # the DARE has no stabilising solution
