@@ -81,10 +81,12 @@ def cmd_solve(args):
 
 
 def _limit_payload(game, lim):
-    cost = None
-    if lim.L is not None and game.x0 is not None:
+    cost = None  # only for a limit that exists: a failed iteration's last iterate means nothing
+    if not lim.ok or game.x0 is None:
+        pass
+    elif lim.L is not None:
         cost = lim.costs()
-    elif game.x0 is not None and lim.ok:
+    else:
         from .core import closed_loop_costs
         cost = closed_loop_costs(game, FiniteHorizonStrategy(game, [math.inf] * game.N, limit=lim))
     return {
@@ -156,6 +158,7 @@ def cmd_bound(args):
                'b': tb.b, 'd': tb.d, 'eta': tb.eta, 'G_norm': tb.g_norm, 'condition': tb.condition,
                'zero_reference': tb.zero_reference, 'applicable': tb.applicable,
                'players': {name: {'theta': tb.theta[i], 'zeta': tb.zeta[i], 'bound': tb.bound[i],
+                                  'theta_proof': tb.theta_proof[i], 'bound_proof': tb.bound_proof[i],
                                   'gap': tb.gap[i], 'J_tilde': tb.J_tilde[i], 'J': tb.J[i]}
                            for i, name in enumerate(game.names)}}
 

@@ -2,6 +2,7 @@
 
 import math
 import os
+import re
 
 import numpy as np
 import yaml
@@ -37,6 +38,13 @@ class _StrictSafeLoader(yaml.SafeLoader):
                 raise GameError('game file', f'line {key_node.start_mark.line + 1}: duplicate key {key!r}')
             seen.add(key)
         return super().construct_mapping(node, deep=deep)
+
+
+# YAML 1.1 (PyYAML) reads 1e-3 without a dot as a string; accept it as a float, as YAML 1.2 does.
+_StrictSafeLoader.add_implicit_resolver(
+    'tag:yaml.org,2002:float',
+    re.compile(r'^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$'),
+    list('-+0123456789'))
 
 
 def _parse_yaml(text, where):

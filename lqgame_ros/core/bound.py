@@ -44,6 +44,11 @@ class TheoremBound:
     zeta : ndarray, shape (N,)
     bound : ndarray, shape (N,)
         ``1/2 |x1|^2 theta^i(epsilon)`` (``inf`` when the condition fails).
+    theta_proof, bound_proof : ndarray
+        The same with ``phi_1`` as the paper's proof derives it: the
+        statement of Theorem 1 drops a factor 2 that the proof's bound on
+        ``G^i_{1,t}`` carries, so ``bound_proof >= bound`` is the constant the
+        proof supports (README, "Paper errata").
     J_tilde, J, gap : ndarray, shape (N,)
         Closed-loop cost of the finite-horizon strategy, limiting-FNE cost and
         ``|J_tilde - J|``.
@@ -62,6 +67,8 @@ class TheoremBound:
     theta: np.ndarray
     zeta: np.ndarray
     bound: np.ndarray
+    theta_proof: np.ndarray
+    bound_proof: np.ndarray
     J_tilde: np.ndarray
     J: np.ndarray
     gap: np.ndarray
@@ -91,25 +98,27 @@ def theorem1_bound(game, horizons=None, x0=None, limit=None, strategy=None):
     kn = np.array([np.linalg.norm(Ki, 2) for Ki in Kstar])
     eta = eps
     condition = lam + b * eps < 1.0
-    theta = np.empty((N, 3))
-    zetas = np.empty(N)
-    bound = np.empty(N)
+    theta = np.full((N, 3), np.inf)
+    theta_proof = np.full((N, 3), np.inf)
+    zetas = np.full(N, np.inf)
     for i in range(N):
         q = float(np.linalg.norm(game.Q[i], 2))
         rn = np.array([np.linalg.norm(Rij, 2) for Rij in game.players[i].R])
         sR, sRK = rn.sum(), (rn * kn).sum()
         sRb, sRKb = (rn * (kn * b + 1)).sum(), (rn * kn * (kn * b + 1)).sum()
-        z = zeta(lam + b * eta, game.delta[i]) if condition else math.inf
-        zetas[i] = z
-        # theta(eps) = G11 + G21 + (phi1 + phi2) zeta, expanded in powers of eps
-        if math.isfinite(z):
-            theta[i] = (2 * d * q * g + 2 * sRK + z * (q * (b * g + d * lam) * g + 2 * sRKb),
-                        2 * d * d * q + sR + z * (q * (b * d * g + d * (b * g + d * lam)) + sRb),
-                        z * q * b * d * d)
-            bound[i] = 0.5 * float(x @ x) * (theta[i, 0] * eps + theta[i, 1] * eps ** 2 + theta[i, 2] * eps ** 3)
-        else:
-            theta[i] = np.inf
-            bound[i] = np.inf
+        if not condition:
+            continue
+        z = zetas[i] = zeta(lam + b * eta, game.delta[i])
+        # theta(eps) = G11 + G21 + (f phi1 + phi2) zeta expanded in powers of eps; f = 1 as
+        # stated in Theorem 1, f = 2 as the proof derives phi1 (G_{1,t} carries a factor 2)
+        for out, f in ((theta, 1.0), (theta_proof, 2.0)):
+            out[i] = (2 * d * q * g + 2 * sRK + z * (f * q * (b * g + d * lam) * g + 2 * sRKb),
+                      2 * d * d * q + sR + z * (f * q * (b * d * g + d * (b * g + d * lam)) + sRb),
+                      z * f * q * b * d * d)
+    powers = np.array([eps, eps ** 2, eps ** 3])
+    half_x2 = 0.5 * float(x @ x)
+    bound = half_x2 * (theta @ powers) if condition else np.full(N, np.inf)
+    bound_proof = half_x2 * (theta_proof @ powers) if condition else np.full(N, np.inf)
     J_tilde = closed_loop_costs(game, strategy, x)
     # J by the same exact evaluator as J_tilde: 1/2 x'P*x carries the limit iteration's
     # stopping error (~1e-12 relative), which would swamp the bound at long horizons.
@@ -118,4 +127,4 @@ def theorem1_bound(game, horizons=None, x0=None, limit=None, strategy=None):
     return TheoremBound(horizons=strategy.horizons, epsilon=eps, lam=lam, b=b, d=d, g_norm=g, eta=eta,
                         condition=bool(condition), zero_reference=zero_ref,
                         applicable=bool(condition and zero_ref and limit.ok), theta=theta, zeta=zetas,
-                        bound=bound, J_tilde=J_tilde, J=J, gap=np.abs(J_tilde - J))
+                        bound=bound, theta_proof=theta_proof, bound_proof=bound_proof, J_tilde=J_tilde, J=J, gap=np.abs(J_tilde - J))

@@ -136,7 +136,9 @@ def limit_fne(game, rtol=1e-12, max_iter=10000):
     ----------
     game : Game
     rtol : float
-        Convergence when the relative change of K and of P is below ``rtol``.
+        Convergence when the relative change of K and of P is below ``rtol``;
+        the iteration then goes on while the change still shrinks (polishing
+        to the rounding floor, at most 200 more steps).
     max_iter : int
         Iteration cap; reaching it is reported (``converged=False``), never a hang.
 
@@ -165,6 +167,7 @@ def limit_fne(game, rtol=1e-12, max_iter=10000):
         K, P = st.K, st.P
         if change <= rtol:
             converged = True
+            K, P, change, it = _polish(consts, K, P, change, it, S0, w0, zero_l)
             break
         if np.linalg.norm(P) > 1e150:
             failure = f'the cost matrices diverge (||P|| > 1e150 at iteration {it})'
@@ -198,6 +201,27 @@ def limit_fne(game, rtol=1e-12, max_iter=10000):
                     iterations=it, change=float(change), failure=failure, K=K, P=P, L=L, S=S, w=w,
                     closed_loop_norm=cl_norm, spectral_radius=rho, nash_residual=float(residual),
                     best_response_gap=br_gap)
+
+
+def _polish(consts, K, P, change, it, S0, w0, zero_l, extra=200):
+    """Keep iterating while the change still shrinks (at most ``extra`` more steps).
+
+    Stopping at ``change <= rtol`` leaves an error of about ``change q/(1-q)``
+    for a contraction rate ``q``, which is far above rounding when the
+    iteration is slow; polishing brings K*, P* to the rounding floor.
+    """
+    for _ in range(extra):
+        if change == 0.0:
+            break
+        try:
+            st = step(consts, P, S0, w0, zero_l, lambda: ('polishing the limit', None, it + 1))
+        except SingularCoupledSystemError:
+            break
+        new_change = max(_rel(st.K, K), _rel(st.P, P))
+        if not new_change < change:
+            break
+        K, P, change, it = st.K, st.P, new_change, it + 1
+    return K, P, change, it
 
 
 def _affine_limit(game, st):

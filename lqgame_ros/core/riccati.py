@@ -18,18 +18,21 @@ condition (paper eq. L); the paper's displayed block formula has it flipped
 (the known erratum in DESIGN.md).
 """
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import lapack
+from scipy.linalg import LinAlgWarning, lapack
 
-from .errors import GameError, SingularCoupledSystemError
+from .errors import GameError, SingularCoupledSystemError, SolverError
 
 __all__ = ['Step', 'FNE', 'PlayerFNE', 'solve_fne', 'backward_steps', 'step', 'AffineMaps',
            'affine_maps', 'RCOND_SINGULAR']
 
-# H is declared singular when LAPACK's reciprocal condition estimate is below this.
+# H is declared singular when LAPACK's reciprocal condition estimate is below
+# RCOND_SINGULAR; below RCOND_WARN a LinAlgWarning says accuracy is being lost.
 RCOND_SINGULAR = 1e3 * np.finfo(float).eps
+RCOND_WARN = 1e-8
 
 
 class _Consts:
@@ -108,6 +111,10 @@ def step(consts, P, S, w, l, where):
     rhs[:, :n] = consts.gc - Y[:, M:]
     PS = np.einsum('rn,rn->r', consts.BdT, S[consts.own])  # delta_i B_i' S^i per row
     rhs[:, n] = np.einsum('rp,rp->r', consts.DQ, l[consts.own]) - PS
+    if not np.all(np.isfinite(H)):
+        text, stage, stp = where()
+        raise SolverError(f'non-finite values in H(P_{{t+1}}) at {text}: the cost matrices overflow '
+                          '(the backward recursion diverges)')
     lu, piv, info = lapack.dgetrf(H)
     if info > 0:
         rcond = 0.0
@@ -116,6 +123,10 @@ def step(consts, P, S, w, l, where):
     if info != 0 or rcond < RCOND_SINGULAR:
         text, stage, stp = where()
         raise SingularCoupledSystemError(text, stage, stp, np.inf if rcond == 0 else 1.0 / rcond)
+    if rcond < RCOND_WARN:
+        text, _, _ = where()
+        warnings.warn(f'H(P_{{t+1}}) is ill-conditioned at {text} (condition number {1.0 / rcond:.3g}); '
+                      'the gains lose about log10 of that many digits', LinAlgWarning, stacklevel=3)
     KL, _ = lapack.dgetrs(lu, piv, rhs)
     K, L = KL[:, :n], KL[:, n]
 
