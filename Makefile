@@ -18,8 +18,11 @@ $(STAMP): requirements.txt setup.py
 demo: $(STAMP)
 	$(PY) -m lqgame_ros.demo
 
+# One BLAS thread per process: the ROS tests run several numpy processes on
+# few cores, where threaded OpenBLAS spins (measured: 8 ms instead of 5 us for
+# a 2x2 solve under load).
 test: $(STAMP)
-	$(PY) -m pytest -q -p no:cacheprovider
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m pytest -q -p no:cacheprovider
 
 bench: $(STAMP)
 	$(PY) -m lqgame_ros.bench
