@@ -382,7 +382,8 @@ def assert_same_game(a, b):
         same(pa.reference.values, pb.reference.values)
 
 
-@pytest.mark.parametrize('path', sorted(CONFIG.glob('*.yaml')), ids=lambda p: p.name)
+@pytest.mark.parametrize('path', sorted(p for p in CONFIG.glob('*.yaml') if not p.name.endswith('.params.yaml')),
+                         ids=lambda p: p.name)
 def test_round_trip_config_files(path):
     game = load_game(path)
     text = dumps_game(game)

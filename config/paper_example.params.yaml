@@ -1,0 +1,39 @@
+# ROS 2 parameters for running the paper example node by node (no launcher):
+#
+#   export ROS_DOMAIN_ID=42 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+#   python -m lqgame_ros.runtime.recorder --ros-args --params-file config/paper_example.params.yaml
+#   python -m lqgame_ros.runtime.player --ros-args --params-file config/paper_example.params.yaml -p player:=p1
+#   python -m lqgame_ros.runtime.player --ros-args --params-file config/paper_example.params.yaml -p player:=p2
+#   python -m lqgame_ros.runtime.plant --ros-args --params-file config/paper_example.params.yaml
+#
+# (`lqgame node plant|player|recorder --ros-args ...` is the same.) A player
+# started with `-p player:=NAME` is named lqgame_player_NAME, so it reads its
+# own block below; `-r __node:=...` names it explicitly. Paths are relative to
+# the working directory. `lqgame run` starts all of this (with a free domain id).
+lqgame_plant:
+  ros__parameters:
+    game_file: config/paper_example.yaml
+    stages: 60
+    timeout_s: 10.0
+    on_timeout: abort          # abort | hold | zero
+    rate_hz: 0.0               # 0: lockstep as fast as possible
+    wait_for_recorder: true    # start only once lqgame_recorder is ready
+    startup_timeout_s: 60.0
+    result_file: ""            # a path: JSON summary at the end
+    # x0: [-0.353, -1.926, -2.595]   # override the game file's initial state
+
+lqgame_player_p1:
+  ros__parameters:
+    player: p1
+    horizon: 3                 # T^1; "inf" for the limiting FNE gain
+    game_file: config/paper_example.yaml
+
+lqgame_player_p2:
+  ros__parameters:
+    player: p2
+    horizon: 8
+    game_file: ""              # none: take the game from the latched /lqgame/game
+
+lqgame_recorder:
+  ros__parameters:
+    output: runs/paper_example_nodes   # must not exist yet

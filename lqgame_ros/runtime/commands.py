@@ -1,0 +1,201 @@
+"""``lqgame run | node | evaluate | replay`` (DESIGN.md section 4).
+
+rclpy is imported inside the command functions only, so every other
+``lqgame`` command stays fast and ROS-free.
+"""
+
+import argparse
+import math
+import sys
+
+from ..cliutil import EXIT_BAD_INPUT, CliError, emit, fmt_cost, parse_horizon_options
+from ..core.errors import GameError
+
+__all__ = ['add_commands']
+
+
+def _x0(args):
+    if not getattr(args, 'x0', None):
+        return None
+    try:
+        return [float(v) for v in args.x0.split(',')]
+    except ValueError:
+        raise GameError('--x0', f'expected comma-separated numbers, got {args.x0!r}') from None
+
+
+def _T(T):
+    return 'inf' if T == math.inf else str(T)
+
+
+def _cost_table(names, horizons, columns):
+    """Rows ``player T col1 col2 ...``; ``columns`` is a list of (title, {player: value})."""
+    head = f'  {"player":<10} {"T":>5}' + ''.join(f'  {title:>20}' for title, _ in columns)
+    rows = [head]
+    for name in names:
+        cells = ''
+        for _title, values in columns:
+            v = values.get(name)
+            cells += f'  {"-" if v is None else fmt_cost(v):>20}'
+        rows.append(f'  {name:<10} {_T(horizons[name]):>5}{cells}')
+    return rows
+
+
+def describe_fault(f):
+    if f.get('reason') == 'startup':
+        return 'start-up handshake incomplete: missing ' + ', '.join(f.get('missing') or ['?'])
+    what = {'timeout': 'did not answer', 'late': 'was late for'}.get(f.get('reason'), f.get('reason'))
+    text = f'player {f.get("player")} {what} stage {f.get("stage")} (on_timeout={f.get("policy")}'
+    if 'applied' in f:
+        text += f', applied {f["applied"]}'
+    return text + ')'
+
+
+# --------------------------------------------------------------------------- run
+
+def cmd_run(args):
+    from .launch import run
+    horizons = parse_horizon_options(args.horizon)
+    res = run(args.game, args.stages, horizons=horizons or None, record=args.record, timeout_s=args.timeout,
+              on_timeout=args.on_timeout, rate_hz=args.rate, x0=_x0(args), network=args.network,
+              domain_id=args.domain_id, progress=not args.json, players_game_file=not args.players_from_topic,
+              startup_timeout_s=args.startup_timeout, log_dir=args.log_dir, executor=args.executor,
+              external_players=args.external_player or ())
+
+    def text():
+        lines = [f'{args.game}: {res.stages} of {res.requested_stages} stages, {res.outcome}, '
+                 f'{res.stages_per_second:.0f} stages/s (ROS_DOMAIN_ID {res.domain_id})'
+                 + (f', recorded in {res.record}' if res.record else '')]
+        lines.append('  ' + ', '.join(f'{name} pid {pid} exit {res.exit_codes.get(name)}'
+                                      for name, pid in res.nodes.items()))
+        lines += _cost_table(list(res.horizons), res.horizons, [
+            (f'cost ({res.stages} stages)', res.costs), ('closed loop (inf)', res.analytic_costs),
+            ('limiting FNE', res.limit_costs)])
+        lines.append(f'  cost from the {res.cost_source}' + (
+            '' if res.cost_source != 'recording' else f' (lqgame evaluate {res.record})'))
+        return '\n'.join(lines)
+    emit(args, res.payload(), text)
+    for f in res.faults:
+        print(f'lqgame run: fault: {describe_fault(f)}', file=sys.stderr)
+    for err in res.errors:
+        print(f'lqgame run: error: {err}', file=sys.stderr)
+    if not res.ok and res.logs:
+        print(f'lqgame run: node logs in {res.logs}', file=sys.stderr)
+    return res.returncode
+
+
+# --------------------------------------------------------------------------- node
+
+NODES = {
+    'plant': 'lqgame_ros.runtime.plant',
+    'player': 'lqgame_ros.runtime.player',
+    'recorder': 'lqgame_ros.runtime.recorder',
+}
+
+
+def cmd_node(args):
+    import importlib
+    module = importlib.import_module(NODES[args.node])
+    return module.main([f'lqgame-{args.node}', *args.ros_args])
+
+
+# --------------------------------------------------------------------------- evaluate
+
+def cmd_evaluate(args):
+    from ..bag import BagError
+    from .evaluate import evaluate
+    try:
+        ev = evaluate(args.bag)
+    except BagError as err:
+        raise CliError(str(err), EXIT_BAD_INPUT) from None
+
+    def text():
+        head = (f'{args.bag}: {ev.game.name}, {ev.stages} stages recorded'
+                + (f' of {ev.requested_stages} requested' if ev.requested_stages else '')
+                + (f', {ev.outcome}' if ev.outcome else '') + (f', run {ev.run_id}' if ev.run_id else ''))
+        lines = [head]
+        if ev.truncated:
+            lines.append('  the recording is TRUNCATED (not finalised): evaluated what it holds')
+        lines += _cost_table(ev.game.names, ev.horizons, [
+            (f'cost ({ev.stages} stages)', ev.costs), ('closed loop (inf)', ev.analytic_costs),
+            ('limiting FNE', ev.limit_costs)])
+        lines.append('  faults: ' + ('; '.join(describe_fault(f) for f in ev.faults) if ev.faults else 'none'))
+        rej = {p: c for p, c in ev.rejected.items() if c}
+        lines.append('  rejected controls: ' + (', '.join(f'{p} {c}' for p, c in rej.items()) if rej else 'none'))
+        lines.append(f'  consistency: max |y - (Cx + Du)| = {ev.max_output_residual:.1e}, '
+                     f'max |x+ - (Ax + Bu)| = {ev.max_state_residual:.1e}')
+        lines += [f'  note: {n}' for n in ev.notes]
+        return '\n'.join(lines)
+    emit(args, ev.payload(), text)
+    return 0
+
+
+# --------------------------------------------------------------------------- replay
+
+def cmd_replay(args):
+    import os
+    from ..bag import BagError
+    from .replay import replay
+    if args.rate < 0 or not math.isfinite(args.rate):
+        raise GameError('--rate', f'must be >= 0, got {args.rate}')
+    if args.domain_id is not None:
+        os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
+    if not args.network:
+        os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+    def log(line):
+        print(f'lqgame replay: {line}', file=sys.stderr)
+    try:
+        counts = replay(args.bag, rate=args.rate, topics=args.topics,
+                        wait_for_subscribers=args.wait_for_subscribers, wait_timeout=args.wait_timeout, log=log)
+    except BagError as err:
+        raise CliError(str(err), EXIT_BAD_INPUT) from None
+    emit(args, {'record': args.bag, 'topics': counts, 'messages': sum(counts.values())},
+         lambda: '\n'.join(f'{n:8d}  {t}' for t, n in counts.items()))
+    return 0
+
+
+def add_commands(sub, command, game_arg):
+    p = command('run', cmd_run, 'run the game as ROS 2 processes (plant, players, recorder)',
+                'lqgame run config/paper_example.yaml --stages 60 --horizon p1=3 --horizon p2=8 --record runs/demo')
+    game_arg(p)
+    p.add_argument('--stages', '-S', type=int, required=True, help='number of stages to play')
+    p.add_argument('--horizon', action='append', metavar='NAME=T', help='player horizon T^i, int or inf (repeatable)')
+    p.add_argument('--record', metavar='DIR', help='record to this rosbag2/MCAP directory (must not exist)')
+    p.add_argument('--timeout', type=float, default=10.0, help='seconds to wait for a control (default 10)')
+    p.add_argument('--on-timeout', choices=['abort', 'hold', 'zero'], default='abort',
+                   help='a missing control: abort the run (default), hold the last one, or apply zero')
+    p.add_argument('--rate', type=float, default=0.0,
+                   help='stages per second (default 0: lockstep, as fast as possible)')
+    p.add_argument('--network', action='store_true', help='discover over the subnet (default: this host only)')
+    p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a free one)')
+    p.add_argument('--external-player', action='append', metavar='NAME',
+                   help='do not start this player here: it runs elsewhere, e.g. on another host with '
+                        '--network --domain-id D (repeatable)')
+    p.add_argument('--players-from-topic', action='store_true',
+                   help='start the players without the game file (they take it from /lqgame/game)')
+    p.add_argument('--startup-timeout', type=float, default=60.0, help='handshake deadline in seconds (default 60)')
+    p.add_argument('--log-dir', help='keep the node logs here (default: a temporary directory)')
+    p.add_argument('--executor', choices=['single', 'events'],
+                   help="nodes' rclpy executor: single (default) or events (experimental, faster)")
+
+    p = command('node', cmd_node, 'run one node in the foreground (ROS arguments after the name)',
+                'lqgame node player --ros-args -p player:=p1 -p horizon:=3')
+    p.add_argument('node', choices=sorted(NODES))
+    p.add_argument('ros_args', nargs=argparse.REMAINDER, metavar='--ros-args ...')
+
+    p = command('evaluate', cmd_evaluate, 'costs of a recorded run, from the recording alone',
+                'lqgame evaluate runs/demo')
+    p.add_argument('bag', metavar='BAG', help='recording directory or .mcap file')
+
+    p = command('replay', cmd_replay, 'republish a recording on its topics',
+                'lqgame replay runs/demo --rate 10')
+    p.add_argument('bag', metavar='BAG', help='recording directory or .mcap file')
+    p.add_argument('--rate', type=float, default=1.0,
+                   help='speed factor on the recorded spacing (0: as fast as possible)')
+    p.add_argument('--topics', nargs='+', metavar='TOPIC', help='only these topics')
+    p.add_argument('--wait-for-subscribers', type=int, default=1, metavar='N',
+                   help='wait until every replayed topic has N subscribers (default 1; 0: do not wait)')
+    p.add_argument('--wait-timeout', type=float, default=10.0,
+                   help='stop waiting for subscribers after this many seconds (default 10; 0: forever)')
+    p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: the environment\'s)')
+    p.add_argument('--network', action='store_true', help='discover over the subnet (default: this host only)')

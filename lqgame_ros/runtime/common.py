@@ -1,0 +1,221 @@
+"""rclpy glue shared by the nodes: QoS profiles, parameters, messages, ``run_node``."""
+
+import ctypes
+import faulthandler
+import math
+import os
+import signal
+import sys
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
+from sensor_msgs.msg import JointState
+
+from ..core.errors import GameError
+from ..core.game import parse_horizon
+from . import wire
+
+__all__ = ['qos_profile', 'LATCHED_QOS', 'STATUS_QOS', 'STREAM_QOS', 'LqgameNode', 'run_node',
+           'vector_msg', 'parse_x0_param', 'parse_horizon_param']
+
+_RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE, 'best_effort': ReliabilityPolicy.BEST_EFFORT}
+_DURABILITY = {'volatile': DurabilityPolicy.VOLATILE, 'transient_local': DurabilityPolicy.TRANSIENT_LOCAL}
+_HISTORY = {'keep_last': HistoryPolicy.KEEP_LAST, 'keep_all': HistoryPolicy.KEEP_ALL}
+
+
+def qos_profile(spec):
+    """rclpy QoSProfile of a QoS dict (history, depth, reliability, durability)."""
+    return QoSProfile(history=_HISTORY[spec.get('history', 'keep_last')], depth=int(spec.get('depth', 10)),
+                      reliability=_RELIABILITY[spec.get('reliability', 'reliable')],
+                      durability=_DURABILITY[spec.get('durability', 'volatile')])
+
+
+LATCHED_QOS = qos_profile(wire.QOS['latched'])
+STATUS_QOS = qos_profile(wire.QOS['status'])
+STREAM_QOS = qos_profile(wire.QOS['stream'])
+
+
+def vector_msg(frame_id, names):
+    """A JointState to reuse for one stream: frame and component names set once."""
+    msg = JointState()
+    msg.header.frame_id = frame_id
+    msg.name = list(names)
+    return msg
+
+
+def parse_x0_param(value, where='x0'):
+    """``x0`` parameter: empty (``''`` or ``[]``) -> ``None``; a list of numbers or ``'1,2,3'``."""
+    if value is None or (isinstance(value, str) and not value.strip()):
+        return None
+    if isinstance(value, str):
+        try:
+            return [float(v) for v in value.strip().strip('[]').split(',')]
+        except ValueError:
+            raise GameError(where, f'expected a list of numbers, got {value!r}') from None
+    values = list(value)
+    if not values:
+        return None
+    if any(isinstance(v, (bool, str)) for v in values):
+        raise GameError(where, f'expected a list of numbers, got {values!r}')
+    return [float(v) for v in values]
+
+
+def parse_horizon_param(value, where='horizon'):
+    """``horizon`` parameter: ``''`` -> ``None`` (the game file's), else int or ``'inf'``."""
+    if isinstance(value, str) and not value.strip():
+        return None
+    if isinstance(value, float) and math.isinf(value) and value > 0:
+        return math.inf
+    return parse_horizon(value, where)
+
+
+class LqgameNode(Node):
+    """A node that ends itself: ``finish(code)`` completes ``finished`` and sets ``exit_code``.
+
+    Subclasses may override :meth:`close` (called in ``run_node``'s ``finally``
+    before ``destroy_node``) and :attr:`interrupted_exit_code`.
+    """
+
+    interrupted_exit_code = wire.EXIT_INTERRUPTED
+
+    def __init__(self, name, **kwargs):
+        super().__init__(name, **kwargs)
+        self.finished = Future()
+        self.exit_code = None
+
+    def param(self, name, default, description, dynamic=False):
+        desc = ParameterDescriptor(description=description, dynamic_typing=dynamic)
+        return self.declare_parameter(name, default, desc).value
+
+    def param_float(self, name, default, description):
+        """A double parameter that also accepts an integer (``-p timeout_s:=5``)."""
+        value = self.param(name, float(default), description, dynamic=True)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise GameError(name, f'must be a number, got {value!r}')
+        return float(value)
+
+    def finish(self, code=0):
+        if self.exit_code is None:
+            self.exit_code = code
+        if not self.finished.done():
+            self.finished.set_result(code)
+
+    def close(self):
+        """Release resources (always called once, also after a signal)."""
+
+
+EXECUTOR_ENV = 'LQGAME_EXECUTOR'
+
+
+def make_executor():
+    """The nodes' executor: ``SingleThreadedExecutor`` (default) or, with ``LQGAME_EXECUTOR=events``,
+    rclpy's C++ ``EventsExecutor``.
+
+    The lockstep path is a handful of callbacks per stage, so executor
+    overhead dominates: the EventsExecutor (rclpy 7.1, ``rclpy.experimental``)
+    plays the paper example about 1.7x faster. It is opt-in because it is
+    experimental: its ``spin_until_future_complete`` without a timeout never
+    runs timers, and its teardown can hang (so with it, nodes skip the
+    executor's shutdown and leave with ``os._exit`` once everything is saved).
+    Both executors are driven by ``spin_once``.
+    """
+    kind = os.environ.get(EXECUTOR_ENV, 'single')
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    if kind != 'single':
+        raise GameError(EXECUTOR_ENV, f"must be 'events' or 'single', got {kind!r}")
+    return SingleThreadedExecutor()
+
+
+def run_node(node_class, args=None, name=None):
+    """Run ``node_class()`` until it finishes or a signal arrives; return the exit code.
+
+    The one place with the rclpy life-cycle boilerplate (Jazzy has no
+    ``with rclpy.init()``): init, spin, and in ``finally`` the node's
+    :meth:`~LqgameNode.close`, ``destroy_node`` and ``try_shutdown``.
+    Invalid parameters or game files (``GameError``/``ValueError`` from the
+    constructor) log one line and return 2.
+    """
+    rclpy.init(args=args)
+    node = executor = None
+    code = wire.EXIT_OK
+    try:
+        try:
+            executor = make_executor()
+            node = node_class()
+        except (GameError, ValueError, ParameterException) as err:
+            rclpy.logging.get_logger(name or 'lqgame').error(f'{err}')
+            return wire.EXIT_BAD_INPUT
+        executor.add_node(node)
+        while not node.finished.done():
+            if not rclpy.ok():  # shut down by a signal (rclpy's SIGINT/SIGTERM handler)
+                raise ExternalShutdownException()
+            executor.spin_once(timeout_sec=1.0)
+        code = node.exit_code if node.exit_code is not None else wire.EXIT_OK
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = node.exit_code if node is not None and node.exit_code is not None else (
+            node.interrupted_exit_code if node is not None else wire.EXIT_INTERRUPTED)
+    finally:
+        try:
+            if node is not None:
+                node.close()
+        finally:
+            # Fast DDS 2.14 can deadlock in destroy_participant when peers leave at that moment
+            # (a discovery callback and the teardown take the same locks in opposite orders). The
+            # node's work is done and saved by now, so a C-level watchdog (it needs no GIL) ends
+            # the process rather than let it hang.
+            faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT_S, exit=True)
+            try:
+                events = executor is not None and not isinstance(executor, SingleThreadedExecutor)
+                if node is not None:
+                    if executor is not None and not events:
+                        executor.remove_node(node)
+                    node.destroy_node()
+                if executor is not None and not events:
+                    executor.shutdown()
+                rclpy.try_shutdown()
+            finally:
+                faulthandler.cancel_dump_traceback_later()
+    return code
+
+
+PARENT_ENV = 'LQGAME_PARENT_PID'
+TEARDOWN_TIMEOUT_S = 5.0
+
+
+def _die_with_parent():
+    """Started by the launcher (``LQGAME_PARENT_PID`` set): get SIGTERM when it dies (Linux)."""
+    parent = os.environ.get(PARENT_ENV)
+    if not parent or not sys.platform.startswith('linux'):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != int(parent):  # the launcher died before prctl took effect
+        sys.exit(wire.EXIT_INTERRUPTED)
+
+
+def node_main(node_class, args=None, name=None):
+    """Body of a node's ``main``: run it with ``sys.argv`` by default; returns the exit code."""
+    _die_with_parent()
+    code = run_node(node_class, sys.argv if args is None else args, name)
+    if os.environ.get(EXECUTOR_ENV, 'single') == 'events':
+        # the EventsExecutor's own teardown can hang (rclpy 7.1): skip interpreter finalisation
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
+
+
+def as_vector(position):
+    """A JointState ``position`` (array.array) as a float ndarray (copy)."""
+    return np.array(position, dtype=float)

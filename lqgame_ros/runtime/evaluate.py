@@ -1,0 +1,293 @@
+"""Costs from a recording alone (DESIGN.md section 4, ``lqgame evaluate``). ROS-free.
+
+The game travels inside the recording (MCAP metadata ``lqgame``, else the
+/lqgame/game message). For the recorded stages ``t = 1..S``::
+
+    cost^i = 1/2 sum_t [(y_t - l^i_t)' Q^i (y_t - l^i_t) + sum_j u^j_t' R^{ij} u^j_t] (delta^i)^(t-1)
+
+with each stage's recorded output ``y_t`` and the control ``u^j_t`` the plant
+applied: the first valid recorded control of player j tagged t (frame_id j,
+right size, finite; what the plant accepts), or, for a stage the plant
+filled in after a timeout (on_timeout hold/zero), the value its fault event
+reports. ``S`` is the longest run of consecutive stages from 1 that have an
+output and every player's control.
+"""
+
+import json
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..bag import BagError, open_bag
+from ..core import FiniteHorizonStrategy, closed_loop_costs, limit_fne
+from ..core.errors import GameError, SolverError
+from ..gamefile import loads_game
+from . import wire
+
+__all__ = ['Evaluation', 'evaluate', 'recorded_stages']
+
+
+@dataclass(frozen=True, eq=False)
+class Evaluation:
+    """What :func:`evaluate` found in a recording."""
+
+    path: str
+    game: object
+    stages: int                  # consecutive stages 1..S with output and every control
+    costs: dict                  # player -> realised discounted cost over the S stages
+    analytic_costs: dict         # player -> closed-loop infinite-horizon cost at the recorded horizons
+    limit_costs: dict            # player -> cost of the limiting FNE (None if it does not exist)
+    horizons: dict               # player -> T^i (int or inf)
+    x1: list
+    run_id: str
+    outcome: str                 # from the plant's done event ('' if none was recorded)
+    requested_stages: int
+    truncated: bool
+    faults: list
+    rejected: dict
+    events: dict                 # status event kind -> count
+    duplicates: dict             # topic -> repeated stage tags
+    message_counts: dict
+    max_output_residual: float   # max |y_t - (C x_t + D u_t)| over the stages with a state
+    max_state_residual: float    # max |x_{t+1} - (A x_t + B u_t)|
+    notes: list = field(default_factory=list)
+
+    def payload(self):
+        """The ``lqgame evaluate --json`` object."""
+        return {
+            'record': self.path, 'stages': self.stages, 'requested_stages': self.requested_stages,
+            'outcome': self.outcome, 'run_id': self.run_id, 'truncated': self.truncated,
+            'game': self.game.name,
+            'horizons': {n: wire.horizon_value(T) for n, T in self.horizons.items()},
+            'x1': self.x1,
+            'players': {n: {'cost': self.costs[n], 'analytic_cost': self.analytic_costs.get(n),
+                            'limit_cost': self.limit_costs.get(n),
+                            'horizon': wire.horizon_value(self.horizons[n])}
+                        for n in self.game.names},
+            'faults': self.faults, 'rejected': self.rejected, 'events': self.events,
+            'duplicates': self.duplicates, 'message_counts': self.message_counts,
+            'max_output_residual': self.max_output_residual, 'max_state_residual': self.max_state_residual,
+            'notes': self.notes,
+        }
+
+
+def _decode_vector(msg):
+    """Fast CDR path; the schema-driven decoder of the bag for anything it does not handle."""
+    try:
+        return wire.decode_vector(msg.data)
+    except Exception:  # noqa: BLE001 - ValueError, struct.error, UnicodeDecodeError...
+        m = msg.message
+        return m.header.stamp.sec, m.header.frame_id, list(m.name), tuple(m.position)
+
+
+def _decode_string(msg):
+    try:
+        return wire.decode_string(msg.data)
+    except Exception:  # noqa: BLE001
+        return msg.message.data
+
+
+def recorded_stages(path):
+    """Read a recording into per-topic tables (shared by :func:`evaluate` and the tests).
+
+    Returns a dict with ``reader``, ``game_yaml``, ``states``/``outputs``
+    (stage -> tuple, first occurrence), ``controls`` (player -> list of
+    ``(stage, frame_id, position)`` in recorded order), ``events`` (status
+    events in order) and ``duplicates`` (topic -> stages seen more than once).
+    """
+    reader = open_bag(path)
+    states, outputs, controls, events = {}, {}, {}, []
+    duplicates = {}
+    game_yaml = (reader.metadata.get('lqgame') or {}).get('game') or None
+    for msg in reader.messages():
+        topic = msg.topic
+        if topic in (wire.STATE_TOPIC, wire.OUTPUT_TOPIC):
+            t, _frame, _names, pos = _decode_vector(msg)
+            table = states if topic == wire.STATE_TOPIC else outputs
+            if t in table:
+                duplicates.setdefault(topic, []).append(t)
+            else:
+                table[t] = pos
+        elif topic.startswith(wire.CONTROL_PREFIX):
+            t, frame, names, pos = _decode_vector(msg)
+            controls.setdefault(wire.player_of_topic(topic), []).append((t, frame, names, pos))
+        elif topic == wire.STATUS_TOPIC:
+            try:
+                events.append(wire.parse_event(_decode_string(msg)))
+            except ValueError:
+                pass
+        elif topic == wire.GAME_TOPIC and game_yaml is None:
+            game_yaml = _decode_string(msg)
+    return {'reader': reader, 'game_yaml': game_yaml, 'states': states, 'outputs': outputs,
+            'controls': controls, 'events': events, 'duplicates': duplicates}
+
+
+def _horizon(value):
+    if value in ('inf', 'Infinity') or (isinstance(value, float) and math.isinf(value)):
+        return math.inf
+    return int(value)
+
+
+def evaluate(path, analytic=True):
+    """Evaluate a recording.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Recording directory or bare ``.mcap`` file.
+    analytic : bool
+        Also compute the analytic closed-loop and limiting-FNE costs.
+
+    Returns
+    -------
+    Evaluation
+
+    Raises
+    ------
+    BagError
+        The path is missing, empty, not MCAP, or holds no usable game.
+    """
+    rec = recorded_stages(path)
+    reader = rec['reader']
+    if not rec['game_yaml']:
+        raise BagError(f'{path}: no game in the recording (neither lqgame metadata nor a {wire.GAME_TOPIC} message)')
+    try:
+        game = loads_game(rec['game_yaml'], where=f'{path}: recorded game')
+    except GameError as err:
+        raise BagError(str(err)) from None
+    meta = reader.metadata.get('lqgame') or {}
+    result_meta = reader.metadata.get('lqgame_result') or {}
+    events = rec['events']
+    start = next((e for e in events if e.get('event') == 'start'), None)
+    done = next((e for e in events if e.get('event') == 'done'), None)
+    notes = []
+
+    # horizons: metadata, else the start event, else the hellos, else the game file's
+    hellos = {}
+    for name, msgs in rec['controls'].items():
+        for t, frame, names, pos in msgs:
+            if t == 0 and names[:1] == ['horizon'] and frame == name and pos:
+                hellos[name] = math.inf if math.isinf(pos[0]) else int(pos[0])
+    horizons = dict(zip(game.names, game.horizons))
+    source = None
+    try:
+        if meta.get('horizons'):
+            source = json.loads(meta['horizons'])
+        elif start is not None and start.get('horizons'):
+            source = start['horizons']
+        source = {n: _horizon(v) for n, v in dict(source or {}).items() if n in horizons}
+    except (ValueError, TypeError):
+        notes.append('unreadable horizons in the recording\'s metadata; ignored')
+        source = None
+    if source:
+        horizons.update(source)
+    else:
+        horizons.update({n: T for n, T in hellos.items() if n in horizons})
+        if len(hellos) < game.N:
+            notes.append('horizons not recorded for every player; the game file\'s defaults were used')
+
+    # the controls the plant applied
+    applied = {}
+    faults = [e for e in events if e.get('event') == 'fault']
+    for f in faults:
+        if 'applied' in f and f.get('player') in horizons:
+            applied[(f['player'], int(f['stage']))] = np.asarray(f['applied'], dtype=float)
+    controls = {name: {} for name in game.names}
+    for i, name in enumerate(game.names):
+        for t, frame, _names, pos in rec['controls'].get(name, ()):
+            if t < 1 or frame != name or len(pos) != game.m[i] or t in controls[name]:
+                continue
+            u = np.asarray(pos, dtype=float)
+            if np.isfinite(u).all():
+                controls[name][t] = u
+
+    states, outputs = rec['states'], rec['outputs']
+    cost = np.zeros(game.N)
+    disc = np.ones(game.N)
+    S = 0
+    out_res = state_res = 0.0
+    u = np.empty(game.M)
+    t = 1
+    while t in outputs:
+        ok = True
+        for i, name in enumerate(game.names):
+            ui = applied.get((name, t))
+            if ui is None:
+                ui = controls[name].get(t)
+            if ui is None:
+                ok = False
+                break
+            u[game.slices[i]] = ui
+        if not ok or len(outputs[t]) != game.p:
+            break
+        y = np.asarray(outputs[t], dtype=float)
+        e = y[None, :] - game.references(t, 1)[0]
+        cost += disc * 0.5 * (np.einsum('ip,ipq,iq->i', e, game.Q, e) + np.einsum('j,ijk,k->i', u, game.Rblk, u))
+        disc = disc * game.delta
+        if t in states and len(states[t]) == game.n:
+            x = np.asarray(states[t], dtype=float)
+            out_res = max(out_res, float(np.max(np.abs(y - game.C @ x - game.D @ u), initial=0.0)))
+            if t + 1 in states and len(states[t + 1]) == game.n:
+                xn = np.asarray(states[t + 1], dtype=float)
+                state_res = max(state_res, float(np.max(np.abs(xn - game.A @ x - game.B @ u), initial=0.0)))
+        S = t
+        t += 1
+
+    if 1 in states and len(states[1]) == game.n:
+        x1 = np.asarray(states[1], dtype=float)
+    elif start is not None and start.get('x0') is not None:
+        x1 = np.asarray(start['x0'], dtype=float)
+    else:
+        x1 = game.x0
+    try:
+        requested = int((start or {}).get('stages') or meta.get('stages') or 0)
+    except (ValueError, TypeError):
+        requested = 0
+    outcome = (done or {}).get('outcome') or result_meta.get('outcome') or ''
+    if done is not None and int(done.get('stages', S)) != S:
+        notes.append(f'the plant played {done.get("stages")} stages but {S} are complete in the recording')
+    if reader.truncated:
+        notes.append('the recording is truncated (not finalised); evaluated what it holds')
+
+    analytic_costs, limit_costs = {}, {}
+    if analytic and x1 is not None:
+        try:
+            strat = FiniteHorizonStrategy(game, horizons)
+            analytic_costs = dict(zip(game.names, map(float, closed_loop_costs(game, strat, x1))))
+        except (SolverError, GameError) as err:
+            notes.append(f'analytic closed-loop cost unavailable: {err}')
+        try:
+            lim = limit_fne(game)
+            if lim.ok:
+                strat = FiniteHorizonStrategy(game, [math.inf] * game.N, limit=lim)
+                limit_costs = dict(zip(game.names, map(float, closed_loop_costs(game, strat, x1))))
+        except (SolverError, GameError) as err:
+            notes.append(f'limiting FNE cost unavailable: {err}')
+
+    kinds = {}
+    for e in events:
+        kinds[e.get('event')] = kinds.get(e.get('event'), 0) + 1
+    rejected = {}
+    if done is not None and isinstance(done.get('rejected'), dict):
+        rejected = done['rejected']
+    else:
+        for e in events:
+            if e.get('event') == 'rejected':
+                rejected.setdefault(e.get('player'), {})[e.get('reason')] = e.get('count')
+    dup = {topic: ts for topic, ts in rec['duplicates'].items()}
+    for name, msgs in rec['controls'].items():
+        seen, again = set(), []
+        for t, *_ in msgs:
+            if t >= 1:
+                (again.append(t) if t in seen else seen.add(t))
+        if again:
+            dup[wire.control_topic(name)] = again
+    return Evaluation(
+        path=str(path), game=game, stages=S, costs=dict(zip(game.names, map(float, cost))),
+        analytic_costs=analytic_costs, limit_costs=limit_costs, horizons=horizons,
+        x1=None if x1 is None else np.asarray(x1, dtype=float).tolist(),
+        run_id=str((start or {}).get('run_id') or meta.get('run_id') or ''), outcome=outcome,
+        requested_stages=requested, truncated=reader.truncated, faults=faults, rejected=rejected,
+        events=kinds, duplicates=dup, message_counts=dict(reader.message_counts),
+        max_output_residual=out_res, max_state_residual=state_res, notes=notes)

@@ -1,0 +1,478 @@
+"""The plant node: owns the state, runs the stages in lockstep with the players.
+
+Parameters
+----------
+game_file : str (required)
+stages : int            number of stages S to play (default 60)
+x0 : list of double     initial state override (empty: the game file's)
+timeout_s : double      lockstep: how long to wait for a player's control (default 10)
+on_timeout : str        'abort' (default) | 'hold' (reuse that player's last control) | 'zero'
+rate_hz : double        0: lockstep as fast as possible; > 0: one stage per 1/rate_hz
+                        seconds of wall-clock time; a control not in by the next tick (plus half
+                        a period of grace) is late and handled by on_timeout
+wait_for_recorder : bool  start only once a recorder says it is ready (default false)
+startup_timeout_s : double  give up if the handshake is not complete by then (default 60)
+result_file : str       write a JSON summary there at the end (atomically)
+run_id : str            tag of every status event (default: random)
+progress_period_s : double  > 0: write ``lqgame-progress <t> <S>`` lines on stderr
+drain_timeout_s : double    after 'done', wait this long at most for the recorder to close the bag
+
+Topics: publishes /lqgame/game, /lqgame/state, /lqgame/output, /lqgame/status;
+subscribes /lqgame/control/<player> for every player (DESIGN.md section 5).
+"""
+
+import json
+import math
+import os
+import sys
+import time
+import uuid
+from functools import partial
+
+import numpy as np
+from rclpy.event_handler import PublisherEventCallbacks
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from ..core.errors import GameError
+from ..gamefile import dumps_game, load_game
+from . import wire
+from .common import (LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, node_main, parse_x0_param,
+                     vector_msg)
+
+__all__ = ['PlantNode', 'main', 'new_run_id']
+
+
+def new_run_id():
+    """A fresh run id; starts with a letter so that ``-p run_id:=...`` stays a string."""
+    return 'r' + uuid.uuid4().hex[:11]
+
+
+def write_json_atomic(path, payload):
+    """Write ``payload`` as JSON to ``path`` via a temporary file and ``os.replace``."""
+    tmp = f'{path}.tmp{os.getpid()}'
+    with open(tmp, 'w', encoding='utf-8') as fh:
+        json.dump(payload, fh, indent=2, allow_nan=False)
+        fh.write('\n')
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+class PlantNode(LqgameNode):
+    """Plays ``x[t+1] = A x + B u``, ``y = C x + D u`` with the players' controls."""
+
+    def __init__(self):
+        super().__init__(wire.PLANT_NODE)
+        game_file = self.param('game_file', '', 'game file (YAML, DESIGN.md section 3)')
+        self.stages = self.param('stages', 60, 'number of stages S to play')
+        x0 = self.param('x0', '', 'initial state override (list of doubles; empty: the game file\'s)',
+                        dynamic=True)
+        self.timeout_s = self.param_float('timeout_s', 10.0, 'seconds to wait for a control (lockstep)')
+        self.on_timeout = self.param('on_timeout', 'abort', "late/missing control: 'abort', 'hold' or 'zero'")
+        self.rate_hz = self.param_float('rate_hz', 0.0, '0: lockstep as fast as possible; > 0: paced')
+        self.wait_for_recorder = self.param('wait_for_recorder', False, 'wait for /lqgame/recorder/ready')
+        self.startup_timeout_s = self.param_float('startup_timeout_s', 60.0, 'handshake deadline (s)')
+        self.drain_timeout_s = self.param_float('drain_timeout_s', 10.0,
+                                                "after 'done': wait this long for the recorder to close the bag")
+        self.result_file = self.param('result_file', '', 'write a JSON summary here at the end')
+        run_id = self.param('run_id', '', 'run id carried by every status event', dynamic=True)
+        self.run_id = str(run_id) if run_id not in ('', None) else new_run_id()
+        progress = self.param_float('progress_period_s', 0.0, '> 0: progress lines on stderr')
+        self.report = progress > 0
+
+        if not game_file:
+            raise GameError('game_file', 'parameter is required (path of the game YAML)')
+        if isinstance(self.stages, bool) or not isinstance(self.stages, int) or self.stages < 1:
+            raise GameError('stages', f'must be a positive integer, got {self.stages!r}')
+        if self.on_timeout not in wire.ON_TIMEOUT:
+            raise GameError('on_timeout', f"must be one of {', '.join(wire.ON_TIMEOUT)}, got {self.on_timeout!r}")
+        if not self.timeout_s > 0 or not math.isfinite(self.timeout_s):
+            raise GameError('timeout_s', f'must be a positive number, got {self.timeout_s}')
+        if not self.rate_hz >= 0 or not math.isfinite(self.rate_hz):
+            raise GameError('rate_hz', f'must be >= 0, got {self.rate_hz}')
+        game = load_game(game_file)
+        x0 = parse_x0_param(x0)
+        if x0 is not None:
+            game = game.with_x0(x0)
+        self.game = game
+        self.x = np.array(game.require_x0(), dtype=float)
+        self.x1 = self.x.copy()
+
+        # --- everything the lockstep path needs, computed once -----------------------
+        self.N, self.names, self.slices = game.N, game.names, game.slices
+        self.sizes = game.m
+        self.A, self.B, self.C, self.D = game.A, game.B, game.C, game.D
+        self.Q, self.Rblk, self.delta = game.Q, game.Rblk, game.delta
+        self.settles_at = game.reference_settles_at
+        self._refs = game.references(1, self.settles_at)  # (k, N, p), held at the last row
+        self.u = np.zeros(game.M)
+        self.last_u = [None] * self.N      # last applied control per player (for 'hold')
+        self.last_accepted = [0] * self.N  # last stage whose control each player sent and we applied
+        self.last_state = 0                # last stage whose state was published
+        self.have = [False] * self.N
+        self.missing = self.N
+        self.cost = np.zeros(self.N)
+        self.disc = np.ones(self.N)
+        self.t = 0                          # stage whose controls we wait for (0: not started)
+        self.completed = 0
+        self.running = False
+        self.outcome = None
+        self.faults = []
+        self.rejected = {name: {} for name in self.names}
+        self.rejected_total = 0
+        self._rejected_reported = {}
+        self.hellos = {}
+        self.recorder_ready = not self.wait_for_recorder
+        self.recorder_closed = False
+        self.draining = False
+        self.drain_deadline = self.players_deadline = None
+        self.t_start = self.t_end = None
+        self.deadline = None
+        self.startup_deadline = time.monotonic() + self.startup_timeout_s
+        self.need_control_subs = 1 + (1 if self.wait_for_recorder else 0)
+        self.state_msg = vector_msg('plant', [f'x{k + 1}' for k in range(game.n)])
+        self.output_msg = vector_msg('plant', [f'y{k + 1}' for k in range(game.p)])
+        self.status_msg = String()
+
+        # --- graph --------------------------------------------------------------------------
+        matched = PublisherEventCallbacks(matched=self._on_matched)
+        self.game_pub = self.create_publisher(String, wire.GAME_TOPIC, LATCHED_QOS)
+        self.status_pub = self.create_publisher(String, wire.STATUS_TOPIC, STATUS_QOS, event_callbacks=matched)
+        self.state_pub = self.create_publisher(JointState, wire.STATE_TOPIC, STREAM_QOS, event_callbacks=matched)
+        self.output_pub = self.create_publisher(JointState, wire.OUTPUT_TOPIC, STREAM_QOS,
+                                                event_callbacks=matched)
+        self.control_subs = [
+            self.create_subscription(JointState, wire.control_topic(name), partial(self._on_control, i), STREAM_QOS)
+            for i, name in enumerate(self.names)]
+        if self.wait_for_recorder:
+            self.ready_sub = self.create_subscription(String, wire.RECORDER_READY_TOPIC, self._on_recorder_ready,
+                                                      LATCHED_QOS)
+        self.game_pub.publish(String(data=dumps_game(game)))
+        self._status('waiting', players=list(self.names), stages=self.stages,
+                     control_subscribers=self.need_control_subs, recorder=self.wait_for_recorder)
+        period = min(0.05, self.timeout_s / 5)
+        self.supervisor = self.create_timer(period, self._supervise)
+        self.pacer = self.grace = None
+        self.tick_due = False
+        if self.rate_hz > 0:  # created now (entities are not created in callbacks), started at stage 1
+            self.pacer = self.create_timer(1.0 / self.rate_hz, self._tick)
+            self.pacer.cancel()
+            self.grace = self.create_timer(0.5 / self.rate_hz, self._on_grace)
+            self.grace.cancel()
+        if progress > 0:
+            self.progress_timer = self.create_timer(progress, lambda: self.running and self._progress())
+        self.get_logger().info(
+            f'{game.name}: {self.N} players ({", ".join(self.names)}), {self.stages} stages, '
+            f'{"lockstep" if self.rate_hz == 0 else f"{self.rate_hz:g} Hz"}, on_timeout={self.on_timeout}, '
+            f'run {self.run_id}; waiting for players' + (' and recorder' if self.wait_for_recorder else ''))
+
+    # ------------------------------------------------------------------ status events
+    def _status(self, event, **fields):
+        self.status_msg.data = wire.event_json(event, self.run_id, **fields)
+        self.status_pub.publish(self.status_msg)
+
+    def _progress(self, mark='run'):
+        """``lqgame-progress <completed> <S> start|run|done`` on stderr, for the launcher."""
+        sys.stderr.write(f'{wire.PROGRESS_PREFIX} {self.completed} {self.stages} {mark}\n')
+        sys.stderr.flush()
+
+    # ------------------------------------------------------------------ handshake
+    def _on_matched(self, _info):
+        self._check_ready()
+
+    def _on_recorder_ready(self, msg):
+        try:
+            state = json.loads(msg.data).get('state')
+        except (ValueError, AttributeError):
+            state = None
+        if state == 'closed':
+            self.recorder_closed = True
+            return
+        if not self.recorder_ready:
+            self.recorder_ready = True
+            self.get_logger().info(f'recorder ready: {msg.data}')
+            self._check_ready()
+
+    def _missing_for_start(self):
+        out = [f'hello from {name}' for name in self.names if name not in self.hellos]
+        rec = 1 if self.wait_for_recorder else 0
+        if not self.recorder_ready:
+            out.append('recorder ready')
+        n = self.state_pub.get_subscription_count()
+        if n < self.N + rec:
+            out.append(f'state subscribers ({n} of {self.N + rec})')
+        if rec and self.output_pub.get_subscription_count() < 1:
+            out.append('output subscriber (recorder)')
+        if rec and self.status_pub.get_subscription_count() < 1:
+            out.append('status subscriber (recorder)')
+        return out
+
+    def _check_ready(self):
+        if self.t != 0 or self.outcome is not None or self._missing_for_start():
+            return
+        horizons = {name: self.hellos[name] for name in self.names}
+        self._status('start', stages=self.stages, players=list(self.names), horizons=horizons,
+                     x0=self.x, on_timeout=self.on_timeout, rate_hz=self.rate_hz, timeout_s=self.timeout_s,
+                     game=self.game.name)
+        self.get_logger().info('every player and the recorder are matched: starting' if self.wait_for_recorder
+                               else 'every player is matched: starting')
+        self.running = True
+        if self.report:
+            self._progress('start')
+        self.t_start = time.monotonic()
+        self._begin_stage(1)
+        if self.pacer is not None:
+            self.pacer.reset()
+
+    # ------------------------------------------------------------------ lockstep
+    def _begin_stage(self, t):
+        """Publish x_t and wait for every player's u_t."""
+        self.t = t
+        self.have = [False] * self.N
+        self.missing = self.N
+        msg = self.state_msg
+        msg.header.stamp.sec = t
+        msg.position = self.x.tolist()
+        self.state_pub.publish(msg)
+        self.last_state = t
+        self.deadline = time.monotonic() + self.timeout_s
+
+    def _on_control(self, i, msg):
+        t = msg.header.stamp.sec
+        if t == 0 and msg.name and msg.name[0] == 'horizon':
+            self._on_hello(i, msg)
+            return
+        name = self.names[i]
+        if msg.header.frame_id != name:
+            self._reject(i, 'sender', t, f'frame_id {msg.header.frame_id!r} on the topic of {name}')
+        elif not self.running or t != self.t:
+            self._reject(i, 'stage', t, f'stage {t} while ' + (f'at stage {self.t}' if self.running else 'not running'))
+        elif self.have[i]:
+            self._reject(i, 'duplicate', t, f'second control for stage {t}')
+        elif len(msg.position) != self.sizes[i]:
+            self._reject(i, 'size', t, f'{len(msg.position)} values, expected {self.sizes[i]}')
+        else:
+            u = np.array(msg.position, dtype=float)
+            if not np.isfinite(u).all():
+                self._reject(i, 'non-finite', t, 'non-finite values')
+                return
+            self.u[self.slices[i]] = u
+            self.last_u[i] = u
+            self.last_accepted[i] = t
+            self.have[i] = True
+            self.missing -= 1
+            if self.missing == 0:
+                self._complete_stage()
+                if self.running and (self.rate_hz == 0 or self.tick_due):
+                    if self.tick_due:  # its tick has passed: no need to wait for the next one
+                        self.tick_due = False
+                        self.grace.cancel()
+                    self._begin_stage(self.t + 1)
+
+    def _on_hello(self, i, msg):
+        name = self.names[i]
+        if msg.header.frame_id != name or len(msg.position) < 1:
+            self._reject(i, 'sender', 0, f'bad hello (frame_id {msg.header.frame_id!r})')
+            return
+        T = msg.position[0]
+        T = math.inf if math.isinf(T) else int(T)
+        if name not in self.hellos:
+            self.get_logger().info(f'{name} ready (horizon {wire.horizon_text(T)})')
+        self.hellos[name] = 'inf' if T == math.inf else T
+        self._check_ready()
+
+    def _reject(self, i, reason, t, detail):
+        name = self.names[i]
+        counts = self.rejected[name]
+        counts[reason] = counts.get(reason, 0) + 1
+        self.rejected_total += 1
+        self.get_logger().warn(f'rejected control from {name}: {detail}', throttle_duration_sec=1.0)
+        now = time.monotonic()
+        key = (name, reason)
+        if now - self._rejected_reported.get(key, -math.inf) >= 1.0:  # a status event at most 1/s per kind
+            self._rejected_reported[key] = now
+            self._status('rejected', player=name, reason=reason, stage=t, at_stage=self.t, detail=detail,
+                         count=counts[reason])
+
+    def _complete_stage(self):
+        """All controls of stage t are in (or substituted): publish y_t, step the state."""
+        t, x, u = self.t, self.x, self.u
+        y = self.C @ x + self.D @ u
+        msg = self.output_msg
+        msg.header.stamp.sec = t
+        msg.position = y.tolist()
+        self.output_pub.publish(msg)
+        e = y[None, :] - self._refs[min(t, self.settles_at) - 1]
+        stage_cost = 0.5 * (np.einsum('ip,ipq,iq->i', e, self.Q, e) + np.einsum('j,ijk,k->i', u, self.Rblk, u))
+        self.cost += self.disc * stage_cost
+        self.disc *= self.delta
+        self.x = self.A @ x + self.B @ u
+        self.completed = t
+        self.deadline = None
+        if t >= self.stages:
+            self._finish('completed' if not self.faults else 'completed_with_faults')
+
+    def _handle_missing(self, reason):
+        """Stage t's deadline passed: a fault per missing player, then the on_timeout policy."""
+        t = self.t
+        for i, name in enumerate(self.names):
+            if self.have[i]:
+                continue
+            fault = {'player': name, 'stage': t, 'reason': reason, 'policy': self.on_timeout}
+            if self.on_timeout == 'abort':
+                self.faults.append(fault)
+                self._status('fault', **fault)
+                self.get_logger().error(f'{name} did not answer stage {t} ({reason}): aborting')
+                self._finish('aborted')
+                return
+            if self.on_timeout == 'hold' and self.last_u[i] is not None:
+                u = self.last_u[i]
+            else:
+                u = np.zeros(self.sizes[i])
+            fault['applied'] = u.tolist()
+            self.u[self.slices[i]] = u
+            self.last_u[i] = u
+            self.have[i] = True
+            self.faults.append(fault)
+            self._status('fault', **fault)
+            self.get_logger().warn(f'{name} did not answer stage {t} ({reason}): applied {self.on_timeout} '
+                                   f'{u.tolist()}', throttle_duration_sec=1.0)
+        self.missing = 0
+        self._complete_stage()
+
+    def _supervise(self):
+        if self.draining:
+            self._drain()
+            return
+        now = time.monotonic()
+        if self.t == 0 and self.outcome is None:
+            self._check_ready()
+            if self.t == 0 and now > self.startup_deadline:
+                missing = self._missing_for_start()
+                fault = {'player': None, 'stage': 0, 'reason': 'startup', 'missing': missing}
+                self.faults.append(fault)
+                self._status('fault', **fault)
+                self.get_logger().error(f'handshake not complete after {self.startup_timeout_s:g} s; '
+                                        f'missing: {", ".join(missing)}')
+                self._finish('aborted')
+            return
+        if self.running and self.rate_hz == 0 and self.deadline is not None and now > self.deadline:
+            self._handle_missing('timeout')
+            if self.running:
+                self._begin_stage(self.t + 1)
+
+    def _tick(self):
+        """Paced mode: publish x_{t+1} now if stage t is complete, else give it half a period more.
+
+        The grace absorbs scheduling jitter and the executor running this timer before
+        control messages that arrived just in time.
+        """
+        if not self.running:
+            return
+        if self.completed >= self.t:
+            self._begin_stage(self.t + 1)
+        else:
+            self.tick_due = True
+            self.grace.reset()
+
+    def _on_grace(self):
+        """Paced mode: stage t is still incomplete half a period after its tick: it is late."""
+        self.grace.cancel()
+        if not (self.running and self.tick_due):
+            return
+        self.tick_due = False
+        self._handle_missing('late')
+        if self.running:
+            self._begin_stage(self.t + 1)
+
+    # ------------------------------------------------------------------ the end
+    def _expectations(self):
+        """Last stage each topic carries, for the recorder to know it has everything."""
+        out = {}
+        if self.last_state:
+            out[wire.STATE_TOPIC] = self.last_state
+        if self.completed:
+            out[wire.OUTPUT_TOPIC] = self.completed
+        for name, k in zip(self.names, self.last_accepted):
+            if k:
+                out[wire.control_topic(name)] = k
+        return out
+
+    def summary(self):
+        elapsed = (self.t_end or time.monotonic()) - self.t_start if self.t_start else 0.0
+        return {
+            'run_id': self.run_id, 'game': self.game.name, 'outcome': self.outcome,
+            'stages': self.completed, 'requested_stages': self.stages,
+            'final_state': self.x.tolist(), 'x0': self.x1.tolist(),
+            'players': {name: {'cost': float(self.cost[i]), 'rejected': self.rejected[name],
+                               'horizon': self.hellos.get(name)}
+                        for i, name in enumerate(self.names)},
+            'faults': self.faults, 'rejected': self.rejected_total,
+            'elapsed_s': elapsed,
+            'stages_per_second': self.completed / elapsed if elapsed > 0 and self.completed else 0.0,
+            'on_timeout': self.on_timeout, 'rate_hz': self.rate_hz,
+        }
+
+    def _finish(self, outcome):
+        if self.outcome is not None:
+            return
+        self.outcome = outcome
+        self.running = False
+        self.t_end = time.monotonic()
+        for timer in (self.pacer, self.grace):
+            if timer is not None:
+                timer.cancel()
+        if self.report:
+            self._progress('done')
+        s = self.summary()
+        self._status('done', outcome=outcome, stages=s['stages'], requested_stages=self.stages,
+                     final_state=s['final_state'], costs={n: p['cost'] for n, p in s['players'].items()},
+                     faults=len(self.faults), rejected=self.rejected, stages_per_second=s['stages_per_second'],
+                     expect=self._expectations())
+        log = self.get_logger().info if outcome == 'completed' else self.get_logger().error
+        log(f'{outcome}: {s["stages"]} of {self.stages} stages, {s["stages_per_second"]:.0f} stages/s, '
+            f'{len(self.faults)} faults, {self.rejected_total} rejected controls')
+        self._write_result()
+        self.done_code = {'completed': wire.EXIT_OK, 'completed_with_faults': wire.EXIT_FAULTS}.get(
+            outcome, wire.EXIT_ABORTED)
+        # Leave last. A reliable sample dies with its writer, so stay until the recorder has closed the
+        # bag (it then holds every message) and the players, which leave on 'done', are gone. This
+        # also keeps the participants from tearing down all at once (Fast DDS 2.14 can deadlock in
+        # destroy_participant while peers leave). Waiting spins the executor; wait_for_all_acked
+        # would block discovery. Bounded: a killed player stays matched until its lease expires.
+        self.draining = True
+        self.drain_deadline = time.monotonic() + (self.drain_timeout_s if self.wait_for_recorder else 0.0)
+        self._drain()
+
+    def _drain(self):
+        now = time.monotonic()
+        if self.wait_for_recorder and not self.recorder_closed and now < self.drain_deadline:
+            return
+        if self.players_deadline is None:
+            self.players_deadline = now + 1.0
+        # players (and then the recorder) are gone once nobody reads the state any more
+        if now < self.players_deadline and self.state_pub.get_subscription_count():
+            return
+        self.finish(self.done_code)
+
+    def _write_result(self):
+        if self.result_file:
+            try:
+                write_json_atomic(self.result_file, self.summary())
+            except (OSError, ValueError) as err:
+                self.get_logger().error(f'cannot write result_file {self.result_file}: {err}')
+
+    def close(self):
+        if self.outcome is None:  # interrupted (SIGINT/SIGTERM) before the end
+            self.outcome = 'interrupted'
+            self.t_end = time.monotonic()
+            self._write_result()
+
+
+def main(args=None):
+    return node_main(PlantNode, args, wire.PLANT_NODE)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,201 @@
+"""A player node: the finite-horizon strategy of ONE player.
+
+Parameters
+----------
+player : str (required)   the player's name in the game
+horizon : int or 'inf'    T^i (default: the game file's)
+game_file : str           optional; without it the game comes from the latched /lqgame/game
+exit_on_done : bool       exit when the plant's 'done' status event arrives (default true)
+
+At start-up the player solves its own auxiliary T^i-stage game once (all
+players at horizon T^i, paper section 3) and keeps only its own first-stage
+row: ``u^i_t = K^i_1(T^i) x_t + L^i_1(T^i; t)``. Each stage is then one
+matrix-vector product (plus one over the reference window while a
+time-varying reference has not settled). It never computes another player's
+applied control.
+
+The node name defaults to ``lqgame_player_<player>`` when ``-p player:=NAME``
+is on the command line, so one params file can hold every player.
+"""
+
+import sys
+import time
+from functools import partial
+
+import numpy as np
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from ..core import FiniteHorizonStrategy
+from ..core.errors import GameError, SolverError
+from ..gamefile import load_game, loads_game
+from . import wire
+from .common import (LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, node_main, parse_horizon_param,
+                     vector_msg)
+
+__all__ = ['PlayerNode', 'main', 'default_node_name']
+
+
+class PlayerNode(LqgameNode):
+    """Answers every state ``x_t`` on /lqgame/state with ``u^i_t`` on /lqgame/control/<player>."""
+
+    def __init__(self, node_name='lqgame_player'):
+        super().__init__(node_name)
+        self.player = self.param('player', '', 'this player\'s name in the game')
+        horizon = self.param('horizon', '', "T^i: positive integer or 'inf' (default: the game file's)",
+                             dynamic=True)
+        game_file = self.param('game_file', '', 'game YAML (default: take it from /lqgame/game)')
+        self.exit_on_done = self.param('exit_on_done', True, "exit on the plant's 'done' status event")
+        if not self.player:
+            raise GameError('player', 'parameter is required (the player\'s name in the game)')
+        self.horizon = parse_horizon_param(horizon)
+        self.strategy = None
+        self.last = 0                 # last stage answered
+        self.need_subscribers = None  # from the plant's 'waiting' event
+        self.hello_count = 0          # control subscribers when the last hello went out
+        self.control_msg = None
+
+        self.control_pub = self.create_publisher(
+            JointState, wire.control_topic(self.player), STREAM_QOS,
+            event_callbacks=PublisherEventCallbacks(matched=lambda _info: self._try_hello()))
+        self.state_sub = self.create_subscription(
+            JointState, wire.STATE_TOPIC, self._on_state, STREAM_QOS,
+            event_callbacks=SubscriptionEventCallbacks(matched=lambda _info: self._try_hello()))
+        self.ready_sub = self.create_subscription(String, wire.RECORDER_READY_TOPIC, self._on_recorder,
+                                                  LATCHED_QOS)
+        self.recorder_expected = False
+        self.recorder_closed = False
+        self.done_at = None
+        self.timer = self.create_timer(0.1, self._on_timer)  # backs up the matched events; the exit
+        self.status_sub = self.create_subscription(String, wire.STATUS_TOPIC, self._on_status, STATUS_QOS)
+        if game_file:
+            self._setup(load_game(game_file), game_file)
+        else:
+            self.get_logger().info('no game_file: waiting for the game on ' + wire.GAME_TOPIC)
+            self.game_sub = self.create_subscription(String, wire.GAME_TOPIC, self._on_game, LATCHED_QOS)
+
+    # ------------------------------------------------------------------ start-up
+    def _on_game(self, msg):
+        if self.strategy is not None:
+            return
+        try:
+            self._setup(loads_game(msg.data, where=wire.GAME_TOPIC), wire.GAME_TOPIC)
+        except GameError as err:
+            self.get_logger().error(f'{err}')
+            self.finish(wire.EXIT_BAD_INPUT)
+
+    def _setup(self, game, source):
+        """Solve this player's auxiliary game once; everything per stage is precomputed here."""
+        i = game.index(self.player)
+        T = game.players[i].horizon if self.horizon is None else self.horizon
+        try:
+            strategy = FiniteHorizonStrategy(game, {name: T for name in game.names}).player(i)
+        except SolverError as err:
+            self.get_logger().error(f'cannot solve the {wire.horizon_text(T)}-stage auxiliary game: {err}')
+            self.finish(wire.EXIT_ABORTED)
+            return
+        self.game = game
+        self.n = game.n
+        self.T = T
+        self.K = strategy.K
+        self.offset = strategy.offset
+        self.settles_at = game.reference_settles_at
+        self.L_settled = strategy.offset(self.settles_at)  # constant from the settle stage on
+        self.control_msg = vector_msg(self.player, [f'{self.player}.u{k + 1}' for k in range(strategy.K.shape[0])])
+        self.strategy = strategy
+        self.get_logger().info(f'{self.player}: horizon {wire.horizon_text(T)}, game {game.name} from {source}, '
+                               f'K = {np.array2string(self.K, precision=4)}')
+        self._try_hello()
+
+    def _on_status(self, msg):
+        if '"waiting"' in msg.data or '"done"' in msg.data:  # cheap test before parsing
+            try:
+                event = wire.parse_event(msg.data)
+            except ValueError:
+                return
+            if event.get('event') == 'waiting':
+                self.need_subscribers = int(event.get('control_subscribers', 1))
+                self.recorder_expected = bool(event.get('recorder'))
+                self._try_hello()
+            elif event.get('event') == 'done' and self.exit_on_done and self.done_at is None:
+                self.get_logger().info(f'plant done ({event.get("outcome")})')
+                self.done_at = time.monotonic()
+                self._maybe_exit()
+
+    def _on_recorder(self, msg):
+        if '"closed"' in msg.data:
+            self.recorder_closed = True
+            self._maybe_exit()
+
+    def _maybe_exit(self):
+        """After 'done': leave once the recorder has closed the bag (a reliable sample dies with its
+        writer, so our last controls must be recorded first); at most 10 s later."""
+        if self.done_at is None:
+            return
+        if self.recorder_expected and not self.recorder_closed and time.monotonic() < self.done_at + 10.0:
+            return
+        self.finish(wire.EXIT_OK)
+
+    def _on_timer(self):
+        self._try_hello()
+        self._maybe_exit()
+
+    def _try_hello(self):
+        """Stage-0 hello ``['horizon'], [T^i]`` once the gains exist and the plant (and recorder) match.
+
+        Sent when the control publisher has the subscribers the plant's
+        'waiting' event asks for and the state subscription is matched; sent
+        again only if more subscribers match before the first state.
+        """
+        if self.last > 0:
+            return
+        if self.strategy is None or self.need_subscribers is None or self.state_sub.get_publisher_count() < 1:
+            return
+        count = self.control_pub.get_subscription_count()
+        if count >= self.need_subscribers and count > self.hello_count:
+            self.hello_count = count
+            hello = vector_msg(self.player, ['horizon'])
+            hello.position = [float(self.T)]
+            self.control_pub.publish(hello)
+            self.get_logger().info(f'ready: hello sent ({count} control subscribers, {self.need_subscribers} needed)')
+
+    # ------------------------------------------------------------------ lockstep
+    def _on_state(self, msg):
+        t = msg.header.stamp.sec
+        if self.strategy is None or t <= self.last:
+            return  # not ready, or a duplicate/stale state
+        if len(msg.position) != self.n:
+            self.get_logger().warn(f'ignored state of stage {t}: {len(msg.position)} values, expected {self.n}',
+                                   throttle_duration_sec=1.0)
+            return
+        x = np.array(msg.position, dtype=float)
+        if not np.isfinite(x).all():
+            self.get_logger().warn(f'ignored non-finite state of stage {t}', throttle_duration_sec=1.0)
+            return
+        u = self.K @ x + (self.L_settled if t >= self.settles_at else self.offset(t))
+        self.last = t
+        out = self.control_msg
+        out.header.stamp.sec = t
+        out.position = u.tolist()
+        self.control_pub.publish(out)
+
+
+def default_node_name(args):
+    """``lqgame_player_<NAME>`` if ``-p player:=NAME`` is among the ROS arguments."""
+    args = list(args or ())
+    for k, arg in enumerate(args[:-1]):
+        if arg in ('-p', '--param') and args[k + 1].startswith('player:='):
+            name = args[k + 1].split(':=', 1)[1].strip().strip('"\'')
+            if name and all(ch.isalnum() or ch == '_' for ch in name):
+                return wire.player_node(name)
+    return 'lqgame_player'
+
+
+def main(args=None):
+    argv = sys.argv if args is None else args
+    return node_main(partial(PlayerNode, default_node_name(argv)), argv, 'lqgame_player')
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,252 @@
+"""The recorder node: writes every lqgame topic, as received, to a rosbag2-layout MCAP.
+
+Parameters
+----------
+output : str (required)     recording directory (created; must not exist or be empty)
+chunk_size : int            MCAP chunk size in bytes (default 262144)
+compression : str           'zstd' (default), 'lz4' or 'none'
+flush_period_s : double     write the open chunk at least this often (default 1.0; 0 = only when full)
+done_grace_s : double       after the plant's 'done' event, how long to wait for the last
+                            messages still in flight on other topics (default 5.0)
+
+Subscribes (``raw=True``: the CDR bytes are stored as received, never
+re-encoded) to /lqgame/game, /lqgame/status, /lqgame/state, /lqgame/output and
+/lqgame/control/<player> for every player of the game message, with the
+publishers' QoS. Once each of those subscriptions is matched it publishes
+/lqgame/recorder/ready (latched). MCAP metadata record ``lqgame`` holds the
+game YAML, the players' horizons, the run id and the stage count, so the
+recording alone is enough to evaluate it; ``lqgame_result`` holds the outcome.
+The bag is finalised on the plant's 'done' event (exit 0) and on
+SIGINT/SIGTERM (exit 0).
+"""
+
+import json
+import math
+import struct
+import sys
+import time
+
+from rclpy.event_handler import SubscriptionEventCallbacks
+from std_msgs.msg import String
+from sensor_msgs.msg import JointState
+
+from ..bag import BagError, BagWriter
+from ..core.errors import GameError
+from ..gamefile import loads_game
+from . import wire
+from .common import LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, node_main
+
+__all__ = ['RecorderNode', 'main']
+
+
+class RecorderNode(LqgameNode):
+    """Records the lqgame topics; ends itself on the plant's 'done' event."""
+
+    interrupted_exit_code = wire.EXIT_OK  # the bag is finalised in close() either way
+
+    def __init__(self):
+        super().__init__(wire.RECORDER_NODE)
+        output = self.param('output', '', 'recording directory (must not exist or be empty)')
+        chunk_size = self.param('chunk_size', 256 * 1024, 'MCAP chunk size (bytes)')
+        compression = self.param('compression', 'zstd', "chunk compression: 'zstd', 'lz4' or 'none'")
+        flush_period = self.param_float('flush_period_s', 1.0, 'flush the open chunk this often (s)')
+        self.done_grace_s = self.param_float('done_grace_s', 5.0, "wait this long for in-flight messages after 'done'")
+        if not output:
+            raise GameError('output', 'parameter is required (the recording directory)')
+        try:
+            self.writer = BagWriter(output, chunk_size=chunk_size, compression=compression)
+        except BagError as err:
+            raise GameError('output', str(err)) from None
+        try:
+            self._init_graph(flush_period)
+        except BaseException:
+            self.writer.close()
+            raise
+
+    def _init_graph(self, flush_period):
+        self.output = str(self.writer.path)
+        self.last_ns = 0
+        self.seen = {}            # topic -> highest stage of an acceptable message (JointState topics)
+        self.sizes = {}           # topic -> vector size, once the game is known
+        self.game_yaml = None
+        self.players = None
+        self.start_event = None
+        self.done_event = None
+        self.done_deadline = None
+        self.ready_sent = False
+        self.closed = False
+        self.leave_code = self.leave_deadline = None
+        self.meta_written = False
+        self.subs = {}
+
+        matched = SubscriptionEventCallbacks(matched=lambda _info: self._check_ready())
+        self.ready_pub = self.create_publisher(String, wire.RECORDER_READY_TOPIC, LATCHED_QOS)
+        self._add(wire.GAME_TOPIC, wire.STRING, String, wire.QOS['latched'], LATCHED_QOS, self._on_game, matched)
+        self._add(wire.STATUS_TOPIC, wire.STRING, String, wire.QOS['status'], STATUS_QOS, self._on_status, matched)
+        for topic in (wire.STATE_TOPIC, wire.OUTPUT_TOPIC):
+            self._add(topic, wire.JOINT_STATE, JointState, wire.QOS['stream'], STREAM_QOS,
+                      self._vector_cb(topic, 'plant'), matched)
+        self.matched = matched
+        self.timer = self.create_timer(0.1, self._on_timer)
+        self.flush_period = flush_period
+        self.last_flush = time.monotonic()
+        self.get_logger().info(f'recording to {self.output}; waiting for the game on {wire.GAME_TOPIC}')
+
+    # ------------------------------------------------------------------ topics
+    def _add(self, topic, msgtype, cls, qos_dict, qos, callback, matched):
+        self.writer.add_topic(topic, msgtype, qos=qos_dict)
+        self.subs[topic] = self.create_subscription(cls, topic, callback, qos, raw=True, event_callbacks=matched)
+
+    def _write(self, topic, data):
+        if self.closed:
+            return
+        now = time.time_ns()
+        if now < self.last_ns:  # log times must not decrease (wall clock stepped back)
+            now = self.last_ns
+        self.last_ns = now
+        self.writer.write(topic, data, now)
+
+    def _vector_cb(self, topic, sender):
+        """Write every message; for the 'done' bookkeeping count only what the plant would accept."""
+        seen, sizes = self.seen, self.sizes
+
+        def callback(data):
+            self._write(topic, data)
+            try:
+                t, frame, _names, position = wire.decode_vector(data)
+            except (ValueError, IndexError, struct.error, UnicodeDecodeError):
+                return
+            size = sizes.get(topic)
+            if (frame == sender and (size is None or len(position) == size)
+                    and all(map(math.isfinite, position)) and t > seen.get(topic, -1)):
+                seen[topic] = t
+            if self.done_event is not None:
+                self._check_done()
+        return callback
+
+    def _on_game(self, data):
+        self._write(wire.GAME_TOPIC, data)
+        if self.players is not None:
+            return
+        try:
+            text = wire.decode_string(data)
+            game = loads_game(text, where=wire.GAME_TOPIC)
+        except (GameError, ValueError) as err:
+            self.get_logger().error(f'unusable game message: {err}')
+            return
+        self.game_yaml = text
+        self.players = list(game.names)
+        self.sizes.update({wire.STATE_TOPIC: game.n, wire.OUTPUT_TOPIC: game.p})
+        for name, m in zip(self.players, game.m):
+            topic = wire.control_topic(name)
+            self.sizes[topic] = m
+            self._add(topic, wire.JOINT_STATE, JointState, wire.QOS['stream'], STREAM_QOS,
+                      self._vector_cb(topic, name), self.matched)
+        self.get_logger().info(f'game {game.name}: recording players {", ".join(self.players)}')
+        self._check_ready()
+
+    def _on_status(self, data):
+        self._write(wire.STATUS_TOPIC, data)
+        try:
+            event = wire.parse_event(wire.decode_string(data))
+        except ValueError:
+            return
+        kind = event.get('event')
+        if kind == 'start':
+            self.start_event = event
+            self._write_metadata()
+        elif kind == 'done' and self.done_event is None:
+            self.done_event = event
+            self.done_deadline = time.monotonic() + self.done_grace_s
+            self._check_done()
+
+    # ------------------------------------------------------------------ handshake and the end
+    def _check_ready(self):
+        if self.ready_sent or self.players is None:
+            return
+        if all(sub.get_publisher_count() >= 1 for sub in self.subs.values()):
+            self.ready_sent = True
+            self.ready_pub.publish(String(data=json.dumps({'state': 'ready', 'node': self.get_name(),
+                                                           'output': self.output, 'topics': sorted(self.subs)})))
+            self.get_logger().info('every topic matched: ready')
+
+    def _missing_after_done(self):
+        expect = self.done_event.get('expect') or {}
+        return {topic: k for topic, k in expect.items() if self.seen.get(topic, -1) < k}
+
+    def _check_done(self):
+        if not self._missing_after_done():
+            self._finish_recording(wire.EXIT_OK)
+
+    def _on_timer(self):
+        now = time.monotonic()
+        if self.leave_code is not None:
+            self._maybe_leave(now)
+            return
+        self._check_ready()
+        if self.done_event is not None and now > self.done_deadline:
+            missing = self._missing_after_done()
+            self.get_logger().error('plant done, but these topics never reached their last stage: '
+                                    + ', '.join(f'{t} (stage {k})' for t, k in missing.items()))
+            self._finish_recording(wire.EXIT_FAULTS)
+        elif self.flush_period > 0 and now - self.last_flush >= self.flush_period:
+            self.last_flush = now
+            self.writer.flush()
+
+    def _metadata(self):
+        meta = {'format': '1', 'game': self.game_yaml or ''}
+        if self.players is not None:
+            meta['players'] = json.dumps(self.players)
+        ev = self.start_event
+        if ev is not None:
+            meta.update(run_id=str(ev.get('run_id', '')), stages=str(ev.get('stages', '')),
+                        horizons=json.dumps(ev.get('horizons', {})), x0=json.dumps(ev.get('x0')),
+                        on_timeout=str(ev.get('on_timeout', '')), rate_hz=str(ev.get('rate_hz', '')))
+        return meta
+
+    def _write_metadata(self):
+        if self.game_yaml is not None:
+            self.writer.add_metadata('lqgame', self._metadata())
+            self.meta_written = True
+
+    def _finish_recording(self, code):
+        """Close the bag, say so on the ready topic, then leave once the players are gone."""
+        if self.closed:
+            return
+        ev = self.done_event
+        self.writer.add_metadata('lqgame_result', {
+            'run_id': str(ev.get('run_id', '')), 'outcome': str(ev.get('outcome', '')),
+            'stages': str(ev.get('stages', '')), 'final_state': json.dumps(ev.get('final_state')),
+            'faults': str(ev.get('faults', '')), 'complete': json.dumps(code == wire.EXIT_OK)})
+        self.close()
+        self.get_logger().info(f'plant done ({ev.get("outcome")}, {ev.get("stages")} stages): closed {self.output}')
+        self.ready_pub.publish(String(data=json.dumps({'state': 'closed', 'node': self.get_name(),
+                                                       'output': self.output, 'complete': code == wire.EXIT_OK})))
+        # players leave on 'closed', then we do, then the plant: participants not all torn down at once
+        self.leave_code = code
+        self.leave_deadline = time.monotonic() + 1.0
+        self._maybe_leave(time.monotonic())
+
+    def _maybe_leave(self, now):
+        # the players are gone once we are the last reader of the state
+        if now > self.leave_deadline or self.count_subscribers(wire.STATE_TOPIC) <= 1:
+            self.finish(self.leave_code)
+
+    def close(self):
+        """Finalise the bag (idempotent; also run_node's ``finally`` after a signal)."""
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            if not self.meta_written and self.game_yaml is not None:
+                self.writer.add_metadata('lqgame', self._metadata())
+        finally:
+            self.writer.close()
+
+
+def main(args=None):
+    return node_main(RecorderNode, args, wire.RECORDER_NODE)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,202 @@
+"""The ROS 2 wire contract (DESIGN.md section 5) without ROS: names, QoS, CDR.
+
+This module imports no ROS code, so ``lqgame evaluate`` and the launcher stay
+importable (and fast) without rclpy. QoS settings are plain dicts (the form
+:class:`lqgame_ros.bag.BagWriter` records); :mod:`.common` turns them into
+rclpy profiles.
+
+Extensions of the contract (nothing in section 5 changes):
+
+Start-up handshake
+    1. The plant publishes the game (latched) and a latched ``/lqgame/status``
+       ``waiting`` event: the players, and how many subscribers each control
+       topic needs before its player may say hello (1 + 1 if a recorder is
+       awaited).
+    2. A player with the game and its gains whose state subscription is
+       matched and whose control publisher has that many subscribers sends its
+       hello: a stage-0 control ``name=['horizon'], position=[T^i]`` (``inf``
+       allowed). Only once, unless more subscribers match before stage 1.
+    3. The recorder, once its subscriptions to every topic (controls from the
+       game message) have a publisher, publishes ``/lqgame/recorder/ready``
+       (latched std_msgs/String, JSON ``{"state": "ready", ...}``).
+    4. The plant starts (``start`` event, then x_1) when it has every hello,
+       the recorder's ready (if ``wait_for_recorder``), and its own state
+       publisher has N (+1) subscribers and output/status one each (+1).
+
+Shutdown (a reliable sample dies with its writer, and Fast DDS 2.14 can
+deadlock when participants are torn down while peers leave): the plant's
+``done`` event carries ``expect``, the last stage each topic carries; the
+recorder closes the bag once it has all of it and publishes ``{"state":
+"closed"}``; players leave on ``done`` once the recorder has closed (at
+once without a recorder); the recorder leaves once the players are gone, and
+the plant, which wrote its result already, last.
+"""
+
+import json
+import math
+import struct
+
+__all__ = [
+    'GAME_TOPIC', 'STATE_TOPIC', 'OUTPUT_TOPIC', 'STATUS_TOPIC', 'CONTROL_PREFIX',
+    'RECORDER_READY_TOPIC', 'control_topic', 'player_of_topic',
+    'JOINT_STATE', 'STRING', 'QOS', 'qos_for_topic', 'PLANT_NODE', 'RECORDER_NODE', 'player_node',
+    'decode_vector', 'decode_string', 'stamp_of', 'event_json', 'horizon_value', 'horizon_text',
+    'parse_event', 'ON_TIMEOUT', 'PROGRESS_PREFIX', 'EXIT_OK', 'EXIT_ABORTED', 'EXIT_BAD_INPUT',
+    'EXIT_FAULTS', 'EXIT_INTERRUPTED',
+]
+
+GAME_TOPIC = '/lqgame/game'
+STATE_TOPIC = '/lqgame/state'
+OUTPUT_TOPIC = '/lqgame/output'
+STATUS_TOPIC = '/lqgame/status'
+CONTROL_PREFIX = '/lqgame/control/'
+RECORDER_READY_TOPIC = '/lqgame/recorder/ready'
+
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+STRING = 'std_msgs/msg/String'
+
+PLANT_NODE = 'lqgame_plant'
+RECORDER_NODE = 'lqgame_recorder'
+
+ON_TIMEOUT = ('abort', 'hold', 'zero')
+
+# A line the plant writes on stderr (only when asked to, from a timer) for the launcher.
+PROGRESS_PREFIX = 'lqgame-progress'
+
+# Exit codes of the nodes.
+EXIT_OK = 0             # finished (plant: every stage played, no fault)
+EXIT_ABORTED = 1        # plant: run aborted (fault under on_timeout=abort, startup failure)
+EXIT_BAD_INPUT = 2      # bad parameters or game file
+EXIT_FAULTS = 3         # plant: every stage played, but with faults (on_timeout hold/zero)
+EXIT_INTERRUPTED = 130  # SIGINT/SIGTERM before the end (recorder: 0, it finalised the bag)
+
+# Depth of the streams: the recorder is not in the lockstep loop, so a
+# reliable keep_last history must absorb the most it may fall behind.
+STREAM_DEPTH = 1000
+STATUS_DEPTH = 200
+
+QOS = {
+    'latched': {'history': 'keep_last', 'depth': 1, 'reliability': 'reliable',
+                'durability': 'transient_local'},
+    'status': {'history': 'keep_last', 'depth': STATUS_DEPTH, 'reliability': 'reliable',
+               'durability': 'transient_local'},
+    'stream': {'history': 'keep_last', 'depth': STREAM_DEPTH, 'reliability': 'reliable',
+               'durability': 'volatile'},
+}
+
+
+def control_topic(player):
+    return CONTROL_PREFIX + player
+
+
+def player_of_topic(topic):
+    """``'/lqgame/control/p1'`` -> ``'p1'``; ``None`` for other topics."""
+    return topic[len(CONTROL_PREFIX):] if topic.startswith(CONTROL_PREFIX) else None
+
+
+def player_node(player):
+    return f'lqgame_player_{player}'
+
+
+def qos_for_topic(topic):
+    """The contract's QoS (as a dict) of a topic of the wire contract, else ``None``."""
+    if topic in (GAME_TOPIC, RECORDER_READY_TOPIC):
+        return dict(QOS['latched'])
+    if topic == STATUS_TOPIC:
+        return dict(QOS['status'])
+    if topic in (STATE_TOPIC, OUTPUT_TOPIC) or topic.startswith(CONTROL_PREFIX):
+        return dict(QOS['stream'])
+    return None
+
+
+def horizon_value(T):
+    """JSON/ROS form of a horizon: an int, or the float ``inf``."""
+    return math.inf if T == math.inf else int(T)
+
+
+def horizon_text(T):
+    return 'inf' if T == math.inf else str(int(T))
+
+
+def event_json(event, run_id, **fields):
+    """One status event: compact JSON with ``event`` and ``run_id`` first; inf/nan as strings."""
+    return json.dumps({'event': event, 'run_id': run_id, **_plain(fields)}, separators=(',', ':'),
+                      allow_nan=False)
+
+
+def _plain(obj):
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if hasattr(obj, 'tolist'):
+        return _plain(obj.tolist())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return 'nan' if math.isnan(obj) else ('inf' if obj > 0 else '-inf')
+    return obj
+
+
+# --------------------------------------------------------------------------- CDR
+
+_U32 = {True: struct.Struct('<I'), False: struct.Struct('>I')}
+_I32 = {True: struct.Struct('<i'), False: struct.Struct('>i')}
+
+
+def _endian(data):
+    if len(data) < 4 or data[0] != 0 or data[1] not in (0, 1):
+        raise ValueError('not a plain CDR message (unknown encapsulation)')
+    return data[1] == 1
+
+
+def stamp_of(data):
+    """``header.stamp.sec`` of a serialized message starting with a std_msgs/Header."""
+    return _I32[_endian(data)].unpack_from(data, 4)[0]
+
+
+def decode_string(data):
+    """Decode a CDR ``std_msgs/msg/String``."""
+    le = _endian(data)
+    n = _U32[le].unpack_from(data, 4)[0]
+    return bytes(data[8:8 + n]).rstrip(b'\0').decode('utf-8')
+
+
+def decode_vector(data):
+    """Decode a CDR ``sensor_msgs/msg/JointState`` fast: ``(stage, frame_id, names, position)``.
+
+    ``position`` is a tuple of floats; velocity and effort are not returned.
+    Raises ``ValueError`` (or ``struct.error``) on malformed data.
+    """
+    le = _endian(data)
+    u32 = _U32[le]
+    body = memoryview(data)[4:]
+    sec = _I32[le].unpack_from(body, 0)[0]
+    off = 8
+    n = u32.unpack_from(body, off)[0]
+    frame = bytes(body[off + 4:off + 4 + n]).rstrip(b'\0').decode('utf-8')
+    off += 4 + n
+    off = (off + 3) & ~3
+    count = u32.unpack_from(body, off)[0]
+    off += 4
+    names = []
+    for _ in range(count):
+        off = (off + 3) & ~3
+        n = u32.unpack_from(body, off)[0]
+        names.append(bytes(body[off + 4:off + 4 + n]).rstrip(b'\0').decode('utf-8'))
+        off += 4 + n
+    off = (off + 3) & ~3
+    count = u32.unpack_from(body, off)[0]
+    off += 4
+    if count:
+        off = (off + 7) & ~7
+    if off + 8 * count > len(body):
+        raise ValueError('truncated JointState')
+    position = struct.unpack_from(('<' if le else '>') + f'{count}d', body, off)
+    return sec, frame, names, position
+
+
+def parse_event(text):
+    """A status event (JSON object) from its text; ``ValueError`` if it is not one."""
+    event = json.loads(text)
+    if not isinstance(event, dict) or 'event' not in event:
+        raise ValueError('not a status event')
+    return event

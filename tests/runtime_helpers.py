@@ -1,0 +1,149 @@
+"""Shared helpers of the runtime tests (tests/test_runtime_*.py).
+
+Kept out of conftest.py on purpose (another suite owns that file): import
+what you need with ``from runtime_helpers import ...``.
+"""
+
+import math
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lqgame_ros.core import solve_fne
+from lqgame_ros.gamefile import load_game
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / 'config'
+PAPER = CONFIG / 'paper_example.yaml'
+THREE = CONFIG / 'three_players.yaml'
+PY = sys.executable
+
+pytest.importorskip('rclpy')
+
+
+def assert_gone(pids):
+    """Every pid (each a process-group leader we started) has exited, with no group members left."""
+    left = []
+    for pid in pids:
+        for probe in (os.kill, os.killpg):
+            try:
+                probe(pid, 0)
+            except ProcessLookupError:
+                continue
+            except PermissionError:
+                pass
+            left.append(pid)
+            break
+    assert not left, f'processes still alive: {left}'
+
+
+def read_rosbags(path):
+    """Read a recording with the independent ``rosbags`` library.
+
+    Returns ``(connections, messages)``: ``connections`` maps topic ->
+    (msgtype, offered_qos_profiles); ``messages`` is a list of ``(topic,
+    log_time_ns, decoded_message)`` in file order.
+    """
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    out = []
+    with Reader(path) as reader:
+        conns = {c.topic: (c.msgtype, list(getattr(c.ext, 'offered_qos_profiles', None) or []))
+                 for c in reader.connections}
+        for conn, ts, raw in reader.messages():
+            out.append((conn.topic, ts, store.deserialize_cdr(raw, conn.msgtype)))
+    return conns, out
+
+
+def by_stage(messages, topic):
+    """``{stage: [position arrays]}`` of one JointState topic (a list so repeats show)."""
+    table = {}
+    for t, _ts, msg in messages:
+        if t == topic:
+            table.setdefault(msg.header.stamp.sec, []).append((msg.header.frame_id, np.array(msg.position)))
+    return table
+
+
+class ExpectedControls:
+    """``u^i_t = K^i_1(T^i) x_t + L^i_1(T^i; t)`` straight from the backward recursion.
+
+    Independent of the nodes and of FiniteHorizonStrategy: solves the
+    T^i-stage game started at stage t (references l_t, l_{t+1}, ...) with
+    :func:`solve_fne` and takes player i's first-stage row.
+    """
+
+    def __init__(self, game, horizons):
+        self.game = game
+        self.horizons = dict(horizons)
+        self._cache = {}
+
+    def __call__(self, player, x, t):
+        i = self.game.index(player)
+        T = self.horizons[player]
+        key = (player, min(t, self.game.reference_settles_at))
+        if key not in self._cache:
+            fne = solve_fne(self.game, T, t0=key[1])
+            sl = self.game.slices[i]
+            self._cache[key] = (fne.K[sl], fne.L[sl])
+        K, L = self._cache[key]
+        return K @ np.asarray(x, dtype=float) + L
+
+
+def rel_close(a, b, rtol=1e-9):
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return bool(np.all(np.abs(a - b) <= rtol * np.maximum(1.0, np.abs(b))))
+
+
+def check_recorded_run(bag, game, horizons, stages):
+    """The assertions every recorded run must pass; returns (states, outputs, controls) by stage."""
+    conns, msgs = read_rosbags(bag)
+    names = game.names
+    assert set(conns) >= {'/lqgame/game', '/lqgame/state', '/lqgame/output', '/lqgame/status'} | {
+        f'/lqgame/control/{n}' for n in names}
+    states = by_stage(msgs, '/lqgame/state')
+    outputs = by_stage(msgs, '/lqgame/output')
+    assert sorted(states) == list(range(1, stages + 1)), 'each state stage exactly once'
+    assert sorted(outputs) == list(range(1, stages + 1))
+    assert all(len(v) == 1 for v in states.values()) and all(len(v) == 1 for v in outputs.values())
+    expected = ExpectedControls(game, horizons)
+    controls = {}
+    for name in names:
+        table = by_stage(msgs, f'/lqgame/control/{name}')
+        assert sorted(table) == list(range(0, stages + 1)), f'{name}: hello (stage 0) and stages 1..S once each'
+        assert all(len(v) == 1 for v in table.values()), f'{name}: a repeated stage'
+        T = horizons[name]
+        hello = table[0][0][1]
+        assert hello[0] == (math.inf if T == math.inf else T)
+        for t in range(1, stages + 1):
+            frame, u = table[t][0]
+            assert frame == name
+            x = states[t][0][1]
+            want = expected(name, x, t)
+            assert rel_close(u, want), f'{name} stage {t}: {u} != K x + L = {want}'
+        controls[name] = {t: table[t][0][1] for t in range(1, stages + 1)}
+    return states, outputs, controls
+
+
+def copy_bag(src, dst):
+    shutil.copytree(src, dst)
+    return dst
+
+
+def run_cli(*args, env=None, cwd=None, timeout=120):
+    """``python -m lqgame_ros.cli ARGS`` -> CompletedProcess (text)."""
+    return subprocess.run([PY, '-m', 'lqgame_ros.cli', *map(str, args)], capture_output=True, text=True,
+                          env=env, cwd=cwd, timeout=timeout)
+
+
+def load(path):
+    return load_game(path)
+
+
+__all__ = ['ROOT', 'CONFIG', 'PAPER', 'THREE', 'PY', 'assert_gone', 'read_rosbags', 'by_stage',
+           'ExpectedControls', 'rel_close', 'check_recorded_run', 'copy_bag', 'run_cli', 'load']

@@ -1,0 +1,220 @@
+"""Faults: a player killed mid-run (abort and hold policies), rogue controls, bad node parameters."""
+
+import math
+import os
+import signal
+import subprocess
+
+import numpy as np
+import pytest
+
+from runtime_helpers import PAPER, PY, ExpectedControls, assert_gone, by_stage, load, read_rosbags, rel_close
+
+from lqgame_ros import cli
+from lqgame_ros.core import FiniteHorizonStrategy, simulate
+from lqgame_ros.runtime import launch as launch_mod
+from lqgame_ros.runtime import wire
+from lqgame_ros.runtime.evaluate import evaluate
+from lqgame_ros.runtime.launch import Launch, allocate_domain, child_env
+
+H = {'p1': 3, 'p2': 8}
+
+
+@pytest.fixture(scope='module')
+def killed_run(tmp_path_factory):
+    """Lockstep run; p2 SIGKILLed mid-run; on_timeout=abort with a 1 s timeout."""
+    bag = tmp_path_factory.mktemp('killed') / 'bag'
+    launch = Launch(PAPER, 10 ** 6, horizons=H, record=bag, timeout_s=1.0)
+    with launch:
+        reached = launch.wait_for_stage(20, timeout=60)
+        assert reached >= 20
+        os.kill(launch.nodes['lqgame_player_p2'], signal.SIGKILL)
+        res = launch.wait(timeout=60)
+    assert_gone(res.nodes.values())
+    return res
+
+
+@pytest.mark.timeout(120)
+def test_killed_player_aborts_the_run(killed_run):
+    res = killed_run
+    assert not res.ok and res.outcome == 'aborted' and res.returncode == wire.EXIT_ABORTED
+    assert res.exit_codes['lqgame_player_p2'] == -signal.SIGKILL
+    assert res.exit_codes['lqgame_recorder'] == 0 and res.exit_codes['lqgame_player_p1'] == 0
+    k = res.stages
+    assert 20 <= k < 10 ** 6
+    assert res.faults == [{'player': 'p2', 'stage': k + 1, 'reason': 'timeout', 'policy': 'abort'}]
+
+
+@pytest.mark.timeout(120)
+def test_recording_of_an_aborted_run_holds_every_completed_stage(killed_run):
+    res = killed_run
+    k = res.stages
+    ev = evaluate(res.record)
+    assert ev.stages == k and ev.outcome == 'aborted' and not ev.truncated
+    assert [(f['player'], f['stage']) for f in ev.faults] == [('p2', k + 1)]
+    _conns, msgs = read_rosbags(res.record)
+    states = by_stage(msgs, '/lqgame/state')
+    outputs = by_stage(msgs, '/lqgame/output')
+    assert sorted(states) == list(range(1, k + 2))  # x_{k+1} went out, p2 never answered it
+    assert sorted(outputs) == list(range(1, k + 1))
+    assert all(len(v) == 1 for v in states.values()) and all(len(v) == 1 for v in outputs.values())
+    game = load(PAPER).with_horizons(H)
+    expected = ExpectedControls(game, H)
+    for name, last in (('p1', k + 1), ('p2', k)):
+        table = by_stage(msgs, f'/lqgame/control/{name}')
+        assert sorted(table) == list(range(0, last + 1)), name
+        for t in range(1, last + 1):
+            assert rel_close(table[t][0][1], expected(name, states[t][0][1], t))
+    traj = simulate(game, FiniteHorizonStrategy(game, H), k)
+    for i, name in enumerate(game.names):
+        assert rel_close(ev.costs[name], traj.cost[i])
+
+
+def test_cli_names_the_fault_and_exits_non_zero(killed_run, monkeypatch, capsys):
+    monkeypatch.setattr(launch_mod, 'run', lambda *a, **kw: killed_run)
+    code = cli.main(['run', str(PAPER), '--stages', '5', '--json'])
+    err = capsys.readouterr().err
+    assert code == wire.EXIT_ABORTED
+    assert f'fault: player p2 did not answer stage {killed_run.stages + 1} (on_timeout=abort)' in err
+
+
+@pytest.mark.timeout(120)
+def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
+    """Paced run (20 Hz), p2 killed: every later stage holds p2's last control; the recording says so."""
+    bag = tmp_path / 'bag'
+    stages = 40
+    launch = Launch(PAPER, stages, horizons=H, record=bag, rate_hz=20, on_timeout='hold')
+    with launch:
+        assert launch.wait_for_stage(8, timeout=60) >= 8
+        os.kill(launch.nodes['lqgame_player_p2'], signal.SIGKILL)
+        res = launch.wait(timeout=60)
+    assert_gone(res.nodes.values())
+    assert res.outcome == 'completed_with_faults' and res.returncode == wire.EXIT_FAULTS and not res.ok
+    assert res.stages == stages
+    held = [f for f in res.faults if f['player'] == 'p2']
+    assert held and all(f['reason'] == 'late' and f['policy'] == 'hold' for f in held)
+    stages_held = [f['stage'] for f in held]
+    assert stages_held == list(range(stages_held[0], stages + 1))  # from the kill to the end
+    assert all(f['applied'] == held[0]['applied'] for f in held)
+    ev = evaluate(bag)
+    assert ev.stages == stages  # the fault events fill in the held controls
+    _conns, msgs = read_rosbags(bag)
+    p2 = by_stage(msgs, '/lqgame/control/p2')
+    last_sent = max(t for t in p2 if t < stages_held[0])
+    assert held[0]['applied'] == pytest.approx(list(p2[last_sent][0][1]), rel=0, abs=0)
+    for name in H:
+        assert rel_close(ev.costs[name], res.plant_costs[name])  # evaluate == the plant's own sum
+    assert ev.max_output_residual < 1e-12 and ev.max_state_residual < 1e-12
+
+
+@pytest.mark.timeout(120)
+def test_rogue_controls_are_rejected_never_applied(tmp_path, monkeypatch):
+    """A rogue node answers every output with bad controls on p1's topic: all rejected, costs exact.
+
+    p2 is started by the test only once the rogue is matched to the plant, so
+    the run cannot begin (p2's hello is missing) before the rogue can attack.
+    """
+    import time
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from lqgame_ros.runtime.common import STREAM_QOS
+
+    stages = 600
+    bag = tmp_path / 'bag'
+    launch = Launch(PAPER, stages, horizons=H, record=bag, log_dir=tmp_path / 'logs', external_players=['p2'])
+    ctx = Context()
+    node = remote = None
+    sent = [0]
+    with launch:
+        env = child_env(launch.domain_id, log_dir=tmp_path / 'logs')
+        monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', env['ROS_AUTOMATIC_DISCOVERY_RANGE'])
+        rclpy.init(context=ctx, domain_id=launch.domain_id)
+        try:
+            node = Node('rogue', context=ctx)
+            pub = node.create_publisher(JointState, wire.control_topic('p1'), STREAM_QOS)
+
+            def attack(y):
+                t = y.header.stamp.sec + 1  # the stage the plant waits for next
+                for frame, values in (('mallory', [0.5]), ('p1', [1.0, 2.0]), ('p1', [math.nan]),
+                                      ('p1', [math.inf])):
+                    msg = JointState()
+                    msg.header.stamp.sec = t
+                    msg.header.frame_id = frame
+                    msg.position = values
+                    pub.publish(msg)
+                    sent[0] += 1
+            sub = node.create_subscription(JointState, wire.OUTPUT_TOPIC, attack, STREAM_QOS)
+            executor = SingleThreadedExecutor(context=ctx)
+            executor.add_node(node)
+            plant = launch.procs['lqgame_plant']
+            deadline = time.monotonic() + 60
+            while pub.get_subscription_count() < 2 or sub.get_publisher_count() < 1:  # plant + recorder
+                assert plant.poll() is None and time.monotonic() < deadline, 'rogue never matched the plant'
+                executor.spin_once(timeout_sec=0.05)
+            remote = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'node', 'player', '--ros-args', '-p',
+                                       'player:=p2', '-p', f'horizon:={H["p2"]}', '-p', f'game_file:={PAPER}'],
+                                      env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                      start_new_session=True)
+            while plant.poll() is None:
+                executor.spin_once(timeout_sec=0.05)
+        finally:
+            if node is not None:
+                node.destroy_node()
+            ctx.try_shutdown()
+            if remote is not None:
+                try:
+                    remote.wait(timeout=30)
+                finally:
+                    if remote.poll() is None:
+                        remote.kill()
+                        remote.wait()
+        res = launch.wait(timeout=60)
+    assert_gone(list(res.nodes.values()) + [remote.pid])
+    assert res.ok, (res.errors, res.faults)  # rejected controls are not faults
+    rejected = res.rejected['p1']
+    assert sent[0] > 0 and sum(rejected.values()) > 0, (sent, rejected)
+    assert set(rejected) <= {'sender', 'stage', 'duplicate', 'size', 'non-finite'}
+    assert not res.rejected['p2']
+    game = load(PAPER).with_horizons(H)
+    traj = simulate(game, FiniteHorizonStrategy(game, H), stages)
+    ev = evaluate(bag)
+    assert ev.stages == stages and ev.rejected['p1'] == rejected
+    for i, name in enumerate(game.names):
+        assert rel_close(ev.costs[name], traj.cost[i]) and rel_close(res.plant_costs[name], traj.cost[i])
+    assert ev.events.get('rejected', 0) >= 1
+    np.testing.assert_allclose(res.final_state, traj.x[-1], rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize('node,params,words', [
+    ('plant', [], 'game_file'),
+    ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timeout:=explode'], 'on_timeout'),
+    ('plant', ['-p', f'game_file:={PAPER}', '-p', 'stages:=0'], 'stages'),
+    ('player', ['-p', 'player:=nobody', '-p', f'game_file:={PAPER}'], 'unknown player'),
+    ('player', ['-p', 'player:=p1', '-p', 'horizon:=-3', '-p', f'game_file:={PAPER}'], 'horizon'),
+    ('recorder', [], 'output'),
+])
+def test_bad_node_parameters_exit_2(node, params, words, tmp_path):
+    with allocate_domain() as lease:
+        env = child_env(lease.domain_id, log_dir=tmp_path)
+        proc = subprocess.run([PY, '-m', 'lqgame_ros.cli', 'node', node, '--ros-args', *params],
+                              capture_output=True, text=True, timeout=50, env=env)
+    assert proc.returncode == 2, proc.stderr
+    assert words in proc.stderr and 'Traceback' not in proc.stderr
+
+
+@pytest.mark.timeout(60)
+def test_events_executor_runs_too(tmp_path):
+    """The opt-in EventsExecutor plays the same game to the same numbers."""
+    res = launch_mod.run(PAPER, 30, horizons=H, record=tmp_path / 'bag', executor='events', timeout=50)
+    assert_gone(res.nodes.values())
+    assert res.ok, (res.errors, res.faults)
+    game = load(PAPER).with_horizons(H)
+    traj = simulate(game, FiniteHorizonStrategy(game, H), 30)
+    for i, name in enumerate(game.names):
+        assert rel_close(res.costs[name], traj.cost[i])

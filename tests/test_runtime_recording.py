@@ -1,0 +1,185 @@
+"""The recording: rosbag2 layout readable by ``rosbags``, self-contained, robust to signals."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from runtime_helpers import PAPER, PY, assert_gone, by_stage, read_rosbags, run_cli
+
+from lqgame_ros.bag import BagWriter, open_bag
+from lqgame_ros.runtime import wire
+from lqgame_ros.runtime.evaluate import evaluate
+from lqgame_ros.runtime.launch import Launch, run
+
+H = {'p1': 3, 'p2': 8}
+S = 40
+
+
+@pytest.fixture(scope='module')
+def recorded(tmp_path_factory):
+    bag = tmp_path_factory.mktemp('rec') / 'paper'
+    res = run(PAPER, S, horizons=H, record=bag, timeout=120)
+    assert_gone(res.nodes.values())
+    assert res.ok, (res.errors, res.faults)
+    return res
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize('bare', [False, True], ids=['directory', 'bare-mcap'])
+def test_rosbags_reads_the_recording(recorded, tmp_path, bare):
+    path = Path(recorded.record)
+    if bare:  # the .mcap alone, without metadata.yaml
+        mcap = next(path.glob('*.mcap'))
+        path = tmp_path / 'alone.mcap'
+        shutil.copy(mcap, path)
+    conns, msgs = read_rosbags(path)
+    assert conns['/lqgame/state'][0] == 'sensor_msgs/msg/JointState'
+    assert conns['/lqgame/game'][0] == 'std_msgs/msg/String'
+    assert conns['/lqgame/status'][0] == 'std_msgs/msg/String'
+    for topic, (msgtype, qos) in conns.items():
+        assert qos, f'{topic}: no offered_qos_profiles'
+        want = wire.qos_for_topic(topic)
+        assert qos[0].depth == want['depth']
+        assert qos[0].reliability.name == 'RELIABLE'
+        assert qos[0].durability.name == want['durability'].upper()
+    for topic in ('/lqgame/state', '/lqgame/output', '/lqgame/control/p1', '/lqgame/control/p2'):
+        table = by_stage(msgs, topic)
+        first = 0 if 'control' in topic else 1
+        assert sorted(table) == list(range(first, S + 1)) and all(len(v) == 1 for v in table.values()), topic
+    times = [ts for _t, ts, _m in msgs]
+    assert times == sorted(times)
+
+
+def test_mcap_schemas_and_metadata(recorded):
+    from mcap.reader import make_reader
+    mcap = next(Path(recorded.record).glob('*.mcap'))
+    with open(mcap, 'rb') as fh:
+        reader = make_reader(fh)
+        header = reader.get_header()
+        summary = reader.get_summary()
+        assert header.profile == 'ros2'
+        schemas = {s.name: s for s in summary.schemas.values()}
+        assert set(schemas) == {'sensor_msgs/msg/JointState', 'std_msgs/msg/String'}
+        assert all(s.encoding == 'ros2msg' for s in schemas.values())
+        assert b'MSG: std_msgs/Header' in schemas['sensor_msgs/msg/JointState'].data
+        for ch in summary.channels.values():
+            assert ch.message_encoding == 'cdr' and 'offered_qos_profiles' in ch.metadata
+        meta = {m.name: m for m in reader.iter_metadata()}
+    lq = meta['lqgame'].metadata
+    assert json.loads(lq['horizons']) == H and lq['run_id'] == recorded.run_id and lq['stages'] == str(S)
+    assert 'players:' in lq['game'] and meta['lqgame_result'].metadata['outcome'] == 'completed'
+    info = yaml.safe_load((Path(recorded.record) / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert info['storage_identifier'] == 'mcap'
+    counts = {t['topic_metadata']['name']: t['message_count'] for t in info['topics_with_message_count']}
+    assert counts['/lqgame/state'] == S and counts['/lqgame/control/p1'] == S + 1
+
+
+@pytest.mark.timeout(60)
+def test_evaluate_needs_nothing_but_the_bag(recorded, tmp_path):
+    """Copy the bag elsewhere, evaluate it there (no game file around): same numbers as the run."""
+    elsewhere = tmp_path / 'elsewhere'
+    elsewhere.mkdir()
+    copy = shutil.copytree(recorded.record, elsewhere / 'copy')
+    env = dict(os.environ)
+    proc = run_cli('evaluate', 'copy', '--json', cwd=elsewhere, env=env)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out['stages'] == S and out['truncated'] is False and out['outcome'] == 'completed'
+    assert out['horizons'] == H
+    for name in ('p1', 'p2'):
+        assert out['players'][name]['cost'] == recorded.costs[name]
+    mcap = next(Path(copy).glob('*.mcap'))
+    bare = evaluate(mcap)
+    assert bare.costs == recorded.costs
+
+
+@pytest.mark.timeout(60)
+def test_bad_bags_are_refused_in_one_line(tmp_path):
+    empty = tmp_path / 'empty.mcap'
+    empty.write_bytes(b'')
+    text = tmp_path / 'text.mcap'
+    text.write_text('not a recording\n')
+    emptydir = tmp_path / 'emptydir'
+    emptydir.mkdir()
+    nogame = tmp_path / 'nogame'
+    with BagWriter(nogame) as w:
+        w.add_topic('/lqgame/state', 'sensor_msgs/msg/JointState')
+    for path, words in [(tmp_path / 'missing', 'no such file'), (empty, 'empty'), (text, 'not an MCAP'),
+                        (emptydir, 'no .mcap'), (nogame, 'no game')]:
+        proc = run_cli('evaluate', path)
+        assert proc.returncode == 2, (path, proc.stderr)
+        assert proc.stdout == ''
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and words in lines[0] and 'Traceback' not in proc.stderr, proc.stderr
+
+
+def _ros_pids(log_dir):
+    """Pids of the nodes of a run, from their ROS log file names (python_<pid>_<stamp>.log)."""
+    return sorted({int(p.name.split('_')[1]) for p in Path(log_dir).glob('python_*_*.log')})
+
+
+def _wait_for_messages(bag, timeout=30):
+    """Until the recorder has flushed a chunk with messages (metadata.yaml counts them)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            info = yaml.safe_load((bag / 'metadata.yaml').read_text())
+            if info['rosbag2_bagfile_information']['message_count'] > 10:
+                return True
+        except (OSError, TypeError, KeyError, yaml.YAMLError):
+            pass
+        time.sleep(0.1)
+    return False
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT], ids=['SIGTERM', 'SIGINT'])
+def test_signal_to_the_launcher_stops_everything_and_finalises_the_bag(tmp_path, sig):
+    bag, logs = tmp_path / 'bag', tmp_path / 'logs'
+    proc = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'run', str(PAPER), '--stages', '100000', '--rate', '100',
+                             '--on-timeout', 'hold', '--record', str(bag), '--log-dir', str(logs)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    pids = []
+    try:
+        assert _wait_for_messages(bag), 'the run did not start'
+        pids = _ros_pids(logs)
+        assert len(pids) == 4
+        proc.send_signal(sig)
+        _out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 130, err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert_gone(pids)
+    reader = open_bag(bag)
+    assert not reader.truncated  # the recorder finalised the file on SIGTERM
+    conns, msgs = read_rosbags(bag)
+    states = by_stage(msgs, '/lqgame/state')
+    assert states and all(len(v) == 1 for v in states.values())
+    ev = evaluate(bag)
+    assert ev.stages >= 1 and not ev.truncated
+
+
+@pytest.mark.timeout(90)
+def test_recorder_killed_leaves_a_readable_truncated_bag(tmp_path):
+    bag = tmp_path / 'bag'
+    launch = Launch(PAPER, 100000, horizons=H, record=bag, rate_hz=100, on_timeout='hold')
+    with launch:
+        assert launch.wait_for_stage(150, timeout=60) >= 150  # > 1 s: the recorder has flushed a chunk
+        os.kill(launch.nodes['lqgame_recorder'], signal.SIGKILL)
+        res = launch.wait(timeout=60)
+    assert_gone(res.nodes.values())
+    assert not res.ok and any('lqgame_recorder' in e for e in res.errors)
+    ev = evaluate(bag)
+    assert ev.truncated and ev.stages >= 1
+    assert any('truncated' in n for n in ev.notes)
+    conns, msgs = read_rosbags(bag)  # metadata.yaml counts exactly the flushed messages
+    assert by_stage(msgs, '/lqgame/state')

@@ -1,0 +1,262 @@
+"""End-to-end runs: plant, players and recorder as separate ROS 2 processes.
+
+Every run gets its own ROS_DOMAIN_ID from the launcher's allocator and
+LOCALHOST discovery; the launcher stops every process it started, and each
+test checks that the pids are gone.
+"""
+
+import json
+import math
+import os
+import threading
+
+import numpy as np
+import pytest
+
+from runtime_helpers import PAPER, THREE, assert_gone, check_recorded_run, load, rel_close, run_cli
+
+from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate, stationary_costs
+from lqgame_ros.runtime.evaluate import evaluate
+from lqgame_ros.runtime.launch import DomainLease, allocate_domain, run
+
+PAPER_H = {'p1': 3, 'p2': 8}
+
+
+def _core_costs(game, horizons, stages):
+    strat = FiniteHorizonStrategy(game, horizons)
+    return strat, simulate(game, strat, stages)
+
+
+def _check_costs(game, horizons, stages, res, ev):
+    """Recorded cost == the core's simulate over S stages; the analytic cost == it plus the discounted tail."""
+    strat, traj = _core_costs(game, horizons, stages)
+    for i, name in enumerate(game.names):
+        assert rel_close(ev.costs[name], traj.cost[i]), (name, ev.costs[name], traj.cost[i])
+        assert res.costs[name] == ev.costs[name]  # run reports what evaluate gives
+    np.testing.assert_allclose(res.final_state, traj.x[-1], rtol=1e-9, atol=1e-12)
+    # the analytic closed-loop cost is the realised one plus delta^S times the cost-to-go from x_{S+1}
+    analytic = closed_loop_costs(game, strat)
+    tail = stationary_costs(game, strat.K, strat.offsets(stages + 1), np.asarray(res.final_state), stages + 1)
+    for i, name in enumerate(game.names):
+        discounted_tail = game.delta[i] ** stages * tail[i]
+        assert 0 <= discounted_tail
+        assert abs(analytic[i] - ev.costs[name]) <= discounted_tail * (1 + 1e-9) + 1e-9
+        assert rel_close(ev.costs[name] + discounted_tail, analytic[i], 1e-8)
+        assert rel_close(ev.analytic_costs[name], analytic[i])
+        assert rel_close(res.analytic_costs[name], analytic[i])
+
+
+@pytest.fixture(scope='module')
+def paper_run(tmp_path_factory):
+    """One recorded run of the paper example at T^1 = 3, T^2 = 8 (shared by the module's tests)."""
+    bag = tmp_path_factory.mktemp('paper') / 'bag'
+    res = run(PAPER, 60, horizons=PAPER_H, record=bag, timeout=120)
+    assert_gone(res.nodes.values())
+    return res
+
+
+@pytest.mark.timeout(120)
+def test_paper_example_end_to_end(paper_run):
+    res = paper_run
+    assert res.ok, (res.errors, res.faults, res.exit_codes)
+    assert res.returncode == 0 and res.outcome == 'completed' and res.stages == 60
+    assert set(res.nodes) == {'lqgame_plant', 'lqgame_recorder', 'lqgame_player_p1', 'lqgame_player_p2'}
+    assert len(set(res.nodes.values())) == 4 and os.getpid() not in res.nodes.values()
+    assert all(code == 0 for code in res.exit_codes.values())
+    assert res.cost_source == 'recording' and res.stages_per_second > 0 and 1 <= res.domain_id <= 101
+    game = load(PAPER).with_horizons(PAPER_H)
+    check_recorded_run(res.record, game, PAPER_H, 60)
+    ev = evaluate(res.record)
+    assert ev.stages == 60 and ev.outcome == 'completed' and not ev.truncated and not ev.faults
+    assert ev.horizons == PAPER_H and ev.run_id == res.run_id
+    assert ev.max_output_residual < 1e-12 and ev.max_state_residual < 1e-12
+    _check_costs(game, PAPER_H, 60, res, ev)
+    # the limiting FNE costs of the paper
+    assert abs(res.limit_costs['p1'] - 38.784) < 5e-3 and abs(res.limit_costs['p2'] - 17.050) < 5e-3
+
+
+@pytest.mark.timeout(120)
+def test_three_players_time_varying_reference(tmp_path):
+    """N = 3, a 2-input player and p3's time-varying reference; players take the game from the topic."""
+    game = load(THREE)
+    horizons = dict(zip(game.names, game.horizons))
+    assert not game.constant_reference
+    stages = 25
+    log_dir = tmp_path / 'logs'
+    res = run(THREE, stages, record=tmp_path / 'bag', players_game_file=False, log_dir=log_dir, timeout=120)
+    try:
+        assert res.ok, (res.errors, res.faults, res.exit_codes)
+        check_recorded_run(res.record, game, horizons, stages)
+        ev = evaluate(res.record)
+        assert ev.stages == stages
+        _check_costs(game, horizons, stages, res, ev)
+        # a player without game_file got the game from the latched /lqgame/game topic
+        for name in game.names:
+            text = (log_dir / f'lqgame_player_{name}.log').read_text()
+            assert 'game three_players from /lqgame/game' in text
+    finally:
+        assert_gone(res.nodes.values())
+
+
+@pytest.mark.timeout(120)
+def test_run_without_recording_and_infinite_horizon(tmp_path):
+    """No recorder: the plant's own realised cost; p2 plays the limiting FNE gain (horizon inf)."""
+    horizons = {'p1': 4, 'p2': math.inf}
+    res = run(PAPER, 30, horizons=horizons, timeout=120)
+    try:
+        assert res.ok, (res.errors, res.faults)
+        assert res.record is None and res.cost_source == 'plant'
+        game = load(PAPER).with_horizons(horizons)
+        _strat, traj = _core_costs(game, horizons, 30)
+        for i, name in enumerate(game.names):
+            assert rel_close(res.costs[name], traj.cost[i])
+    finally:
+        assert_gone(res.nodes.values())
+
+
+@pytest.mark.timeout(120)
+def test_cli_run_json_and_evaluate(tmp_path):
+    """``lqgame run --json`` prints the DESIGN.md section 4 keys; ``lqgame evaluate`` agrees."""
+    bag = tmp_path / 'rec'
+    proc = run_cli('run', PAPER, '--stages', 20, '--horizon', 'p1=3', '--horizon', 'p2=inf', '--record', bag,
+                   '--json')
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert {'stages', 'record', 'stages_per_second', 'nodes', 'players', 'faults'} <= set(out)
+    assert out['stages'] == 20 and out['faults'] == [] and out['record'] == str(bag)
+    pids = [v['pid'] for v in out['nodes'].values()]
+    assert len(set(pids)) == 4
+    assert_gone(pids)
+    assert out['players']['p2']['horizon'] == 'inf'
+    ev = run_cli('evaluate', bag, '--json')
+    assert ev.returncode == 0, ev.stderr
+    evo = json.loads(ev.stdout)
+    assert evo['stages'] == 20
+    for name in ('p1', 'p2'):
+        assert evo['players'][name]['cost'] == out['players'][name]['cost']
+    human = run_cli('evaluate', bag)
+    assert human.returncode == 0 and 'p1' in human.stdout and 'limiting FNE' in human.stdout
+
+
+def test_domain_leases_are_exclusive():
+    a = allocate_domain()
+    try:
+        b = allocate_domain()
+        try:
+            assert a.domain_id != b.domain_id
+            assert DomainLease.try_acquire(a.domain_id) is None
+            with pytest.raises(Exception, match='in use'):
+                allocate_domain(b.domain_id)
+        finally:
+            b.release()
+        again = DomainLease.try_acquire(b.domain_id)
+        assert again is not None
+        again.release()
+    finally:
+        a.release()
+
+
+@pytest.mark.timeout(120)
+def test_concurrent_runs_use_different_domains():
+    results = {}
+
+    def one(key):
+        results[key] = run(PAPER, 15, horizons=PAPER_H, timeout=100)
+
+    threads = [threading.Thread(target=one, args=(k,)) for k in range(2)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert len(results) == 2
+    for res in results.values():
+        assert res.ok, (res.errors, res.faults)
+        assert_gone(res.nodes.values())
+    assert results[0].domain_id != results[1].domain_id
+    assert rel_close(results[0].costs['p1'], results[1].costs['p1'], 1e-12)
+
+
+@pytest.mark.timeout(120)
+def test_nodes_by_hand_with_the_params_file(tmp_path):
+    """Each node started like ``ros2 run`` with ``--params-file config/paper_example.params.yaml``."""
+    import subprocess
+
+    from runtime_helpers import PY, ROOT
+    from lqgame_ros.runtime.launch import child_env
+
+    params = ROOT / 'config' / 'paper_example.params.yaml'
+    bag = tmp_path / 'bag'
+    commands = {  # p1 via the console module, the others via `lqgame node`
+        'recorder': ['-m', 'lqgame_ros.cli', 'node', 'recorder', '--ros-args', '--params-file', params,
+                     '-p', f'output:={bag}'],
+        'p1': ['-m', 'lqgame_ros.runtime.player', '--ros-args', '--params-file', params, '-p', 'player:=p1'],
+        'p2': ['-m', 'lqgame_ros.cli', 'node', 'player', '--ros-args', '--params-file', params, '-p', 'player:=p2'],
+        'plant': ['-m', 'lqgame_ros.cli', 'node', 'plant', '--ros-args', '--params-file', params,
+                  '-p', 'stages:=25'],
+    }
+    procs, out = {}, {}
+    with allocate_domain() as lease:
+        env = child_env(lease.domain_id, log_dir=tmp_path / 'logs')
+        try:
+            for name, args in commands.items():
+                procs[name] = subprocess.Popen([PY, *map(str, args)], cwd=ROOT, env=env, text=True,
+                                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                               start_new_session=True)
+            for name in ('plant', 'p1', 'p2', 'recorder'):
+                out[name], _ = procs[name].communicate(timeout=60)
+                assert procs[name].returncode == 0, (name, out[name])
+        finally:
+            for proc in procs.values():
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+    assert_gone([p.pid for p in procs.values()])
+    assert '[lqgame_player_p1]' in out['p1'] and 'from /lqgame/game' in out['p2']  # p2 has no game_file
+    ev = evaluate(bag)
+    assert ev.stages == 25 and ev.horizons == PAPER_H  # the params file's horizons
+    check_recorded_run(bag, load(PAPER).with_horizons(PAPER_H), PAPER_H, 25)
+
+
+def test_cli_and_evaluate_stay_ros_free(tmp_path):
+    """``lqgame solve``/``evaluate`` never import rclpy (the runtime commands import it lazily)."""
+    import subprocess
+
+    from runtime_helpers import PY
+    code = ('import sys; from lqgame_ros import cli; cli.build_parser(); '
+            'from lqgame_ros.runtime import evaluate, launch, commands; '
+            'assert "rclpy" not in sys.modules, sorted(m for m in sys.modules if "rcl" in m)')
+    proc = subprocess.run([PY, '-c', code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+
+
+@pytest.mark.timeout(120)
+def test_external_player_started_elsewhere(tmp_path):
+    """A player the launcher does not start (as on another host): no game file, its own horizon."""
+    import subprocess
+
+    from runtime_helpers import PY
+    from lqgame_ros.runtime.launch import Launch, child_env
+
+    launch = Launch(PAPER, 30, horizons={'p1': 3}, record=tmp_path / 'bag', external_players=['p2'])
+    with launch:
+        assert set(launch.nodes) == {'lqgame_plant', 'lqgame_recorder', 'lqgame_player_p1'}
+        env = child_env(launch.domain_id, log_dir=tmp_path / 'logs')
+        remote = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'node', 'player', '--ros-args', '-p', 'player:=p2',
+                                   '-p', 'horizon:=8'], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                  text=True, start_new_session=True)
+        try:
+            res = launch.wait(timeout=90)
+            out, _ = remote.communicate(timeout=30)
+        finally:
+            if remote.poll() is None:
+                remote.kill()
+                remote.wait()
+    assert_gone(list(res.nodes.values()) + [remote.pid])
+    assert res.ok, (res.errors, res.faults)
+    assert remote.returncode == 0 and 'from /lqgame/game' in out
+    assert res.horizons == PAPER_H  # p2's horizon comes from its hello
+    game = load(PAPER).with_horizons(PAPER_H)
+    check_recorded_run(res.record, game, PAPER_H, 30)
+    _strat, traj = _core_costs(game, PAPER_H, 30)
+    for i, name in enumerate(game.names):
+        assert rel_close(res.costs[name], traj.cost[i])
