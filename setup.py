@@ -19,7 +19,6 @@ setup(
     maintainer_email='maintainers@users.noreply.example',
     description='Feedback Nash equilibria of N-player LQ games, computed and run as ROS 2 nodes.',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'lqgame = lqgame_ros.cli:main',
