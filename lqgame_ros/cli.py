@@ -16,7 +16,7 @@ import sys
 
 from . import __version__
 from .cliutil import (EXIT_BAD_INPUT, EXIT_FAILURE, CliError, emit, fmt_cost, fmt_matrix,
-                      parse_horizon_options, parse_range)
+                      parse_horizon_options, parse_range, progress_bar)
 from .core import (FiniteHorizonStrategy, GameError, SolverError, limit_fne, solve_fne, sweep,
                    theorem1_bound)
 from .core.game import parse_horizon
@@ -127,7 +127,8 @@ def cmd_limit(args):
 def cmd_sweep(args):
     game = _load(args)
     hs = parse_range(args.horizons)
-    sw = sweep(game, hs)
+    with progress_bar(args, max(hs), 'step', f'{game.name} sweep') as bar:
+        sw = sweep(game, hs, progress=bar.update)
     players = {}
     for i, name in enumerate(game.names):
         sl = game.slices[i]

@@ -8,7 +8,7 @@ import numpy as np
 
 from .core.errors import GameError
 
-__all__ = ['jsonable', 'emit', 'CliError', 'parse_horizon_options', 'parse_range', 'fmt_matrix']
+__all__ = ['jsonable', 'emit', 'CliError', 'parse_horizon_options', 'parse_range', 'fmt_matrix', 'progress_bar']
 
 EXIT_BAD_INPUT = 2
 EXIT_FAILURE = 1
@@ -90,3 +90,33 @@ def fmt_matrix(a, digits=4):
 
 def fmt_cost(x):
     return f'{x:.6f}' if math.isfinite(x) else ('inf' if x > 0 else str(x))
+
+
+class progress_bar:
+    """A tqdm bar on stderr for long work, only for a person at a terminal (not under ``--json``).
+
+    Use as a context manager; ``update(done)`` takes the absolute count.
+    Without a terminal (or without tqdm) it does nothing.
+    """
+
+    def __init__(self, args, total, unit, desc):
+        self._bar = None
+        self._done = 0
+        if total >= 200 and not getattr(args, 'json', False) and sys.stdout.isatty() and sys.stderr.isatty():
+            try:
+                from tqdm import tqdm
+            except ImportError:
+                return
+            self._bar = tqdm(total=total, unit=unit, desc=desc, leave=False)
+
+    def update(self, done):
+        if self._bar is not None and done > self._done:
+            self._bar.update(done - self._done)
+            self._done = done
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self._bar is not None:
+            self._bar.close()
