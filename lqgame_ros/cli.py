@@ -16,7 +16,7 @@ import sys
 
 from . import __version__
 from .cliutil import (EXIT_BAD_INPUT, EXIT_FAILURE, CliError, emit, fmt_cost, fmt_matrix,
-                      parse_horizon_options, parse_range, progress_bar)
+                      load_game_args, parse_horizon_options, parse_range, progress_bar)
 from .core import (FiniteHorizonStrategy, GameError, SolverError, limit_fne, solve_fne, sweep,
                    theorem1_bound)
 from .core.game import parse_horizon
@@ -45,17 +45,6 @@ def _player_block(game, K, L, P, S, w, cost):
     return out
 
 
-def _load(args):
-    game = load_game(args.game)
-    if getattr(args, 'x0', None):
-        try:
-            x0 = [float(v) for v in args.x0.split(',')]
-        except ValueError:
-            raise GameError('--x0', f'expected comma-separated numbers, got {args.x0!r}') from None
-        game = game.with_x0(x0)
-    return game
-
-
 def _table(game, K, L, cost, title):
     lines = [title]
     for i, name in enumerate(game.names):
@@ -67,7 +56,7 @@ def _table(game, K, L, cost, title):
 
 
 def cmd_solve(args):
-    game = _load(args)
+    game = load_game_args(args)
     T = parse_horizon(args.horizon, '--horizon')
     if T == math.inf:
         raise GameError('--horizon', 'solve takes a finite T; use `lqgame limit` for the infinite horizon')
@@ -100,7 +89,7 @@ def _limit_payload(game, lim):
 
 
 def cmd_limit(args):
-    game = _load(args)
+    game = load_game_args(args)
     lim = limit_fne(game, rtol=args.rtol, max_iter=args.max_iter)
     payload, cost = _limit_payload(game, lim)
 
@@ -125,7 +114,7 @@ def cmd_limit(args):
 
 
 def cmd_sweep(args):
-    game = _load(args)
+    game = load_game_args(args)
     hs = parse_range(args.horizons)
     with progress_bar(args, max(hs), 'step', f'{game.name} sweep') as bar:
         sw = sweep(game, hs, progress=bar.update)
@@ -150,7 +139,7 @@ def cmd_sweep(args):
 
 
 def cmd_bound(args):
-    game = _load(args)
+    game = load_game_args(args)
     horizons = dict(enumerate(game.horizons))
     horizons.update(parse_horizon_options(args.horizon))
     game = game.with_horizons(horizons)

@@ -8,7 +8,8 @@ import numpy as np
 
 from .core.errors import GameError
 
-__all__ = ['jsonable', 'emit', 'CliError', 'parse_horizon_options', 'parse_range', 'fmt_matrix', 'progress_bar']
+__all__ = ['jsonable', 'emit', 'CliError', 'parse_horizon_options', 'parse_range', 'fmt_matrix', 'progress_bar',
+           'parse_x0_option', 'load_game_args']
 
 EXIT_BAD_INPUT = 2
 EXIT_FAILURE = 1
@@ -60,6 +61,24 @@ def parse_horizon_options(values):
             raise GameError('--horizon', f'expected NAME=T (e.g. p1=5 or p2=inf), got {item!r}')
         out[name] = value
     return out
+
+
+def parse_x0_option(text):
+    """``--x0 '1,2,3'`` -> ``[1.0, 2.0, 3.0]``; ``None`` if not given."""
+    if not text:
+        return None
+    try:
+        return [float(v) for v in text.split(',')]
+    except ValueError:
+        raise GameError('--x0', f'expected comma-separated numbers, got {text!r}') from None
+
+
+def load_game_args(args):
+    """The game of a command's ``GAME`` argument, with ``--x0`` applied when given."""
+    from .gamefile import load_game
+    game = load_game(args.game)
+    x0 = parse_x0_option(getattr(args, 'x0', None))
+    return game if x0 is None else game.with_x0(x0)
 
 
 def parse_range(text, what='--horizons'):

@@ -21,11 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .cliutil import EXIT_FAILURE, CliError, emit, fmt_cost, parse_range
+from .cliutil import EXIT_FAILURE, CliError, emit, fmt_cost, load_game_args, parse_range
 from .core import (INF, FiniteHorizonStrategy, GameError, closed_loop_costs, limit_fne, sweep,
                    theorem1_bound)
 from .core.game import parse_horizon
-from .gamefile import load_game, loads_game
+from .gamefile import loads_game
 
 __all__ = ['FORMATS', 'Run', 'plot_gains', 'plot_costs', 'plot_horizons', 'plot_run', 'save', 'add_commands']
 
@@ -462,17 +462,6 @@ def plot_run(run):
 
 # --------------------------------------------------------------------------- CLI
 
-def _load(args):
-    game = load_game(args.game)
-    if getattr(args, 'x0', None):
-        try:
-            x0 = [float(v) for v in args.x0.split(',')]
-        except ValueError:
-            raise GameError('--x0', f'expected comma-separated numbers, got {args.x0!r}') from None
-        game = game.with_x0(x0)
-    return game
-
-
 def _output(args, stem, kind):
     path = args.output or f'{stem or "plot"}_{kind}.png'
     _format(path)
@@ -492,7 +481,7 @@ def _write(args, fig, path, summary, lines):
 
 
 def cmd_gains(args):
-    game = _load(args)
+    game = load_game_args(args)
     hs = parse_range(args.horizons)
     path = _output(args, Path(args.game).stem, 'gains')
     fig, summary = _gains(game, hs)
@@ -502,7 +491,7 @@ def cmd_gains(args):
 
 
 def cmd_costs(args):
-    game = _load(args)
+    game = load_game_args(args)
     hs = parse_range(args.horizons)
     path = _output(args, Path(args.game).stem, 'costs')
     fig, summary = _costs(game, hs, gap=args.gap)
@@ -513,7 +502,7 @@ def cmd_costs(args):
 
 
 def cmd_horizons(args):
-    game = _load(args)
+    game = load_game_args(args)
     hs = parse_range(args.range, '--range')
     others = None if args.others is None else parse_horizon(args.others, '--others')
     player = args.player or game.names[0]
