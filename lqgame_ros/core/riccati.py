@@ -54,6 +54,13 @@ class _Consts:
         self.BdT = game.delta[own][:, None] * B.T       # row r: delta_owner(r) B[:, r]'
         self.BA = np.hstack([B, game.A])                # (n, M + n)
         self.own = own
+        self._l, self._Dl = None, None
+
+    def reference_term(self, l):
+        """Rows of player i: ``D_i' Q_i l^i_t`` (cached while the same reference array is passed)."""
+        if l is not self._l:
+            self._l, self._Dl = l, np.einsum('rp,rp->r', self.DQ, l[self.own])
+        return self._Dl
 
 
 @dataclass(frozen=True, eq=False)
@@ -110,18 +117,17 @@ def step(consts, P, S, w, l, where):
     rhs = np.empty((M, n + 1))
     rhs[:, :n] = consts.gc - Y[:, M:]
     PS = np.einsum('rn,rn->r', consts.BdT, S[consts.own])  # delta_i B_i' S^i per row
-    rhs[:, n] = np.einsum('rp,rp->r', consts.DQ, l[consts.own]) - PS
-    if not np.all(np.isfinite(H)):
-        text, stage, stp = where()
-        raise SolverError(f'non-finite values in H(P_{{t+1}}) at {text}: the cost matrices overflow '
-                          '(the backward recursion diverges)')
+    rhs[:, n] = consts.reference_term(l) - PS
     lu, piv, info = lapack.dgetrf(H)
     if info > 0:
         rcond = 0.0
     else:
-        rcond, _ = lapack.dgecon(lu, np.linalg.norm(H, 1), norm='1')
-    if info != 0 or rcond < RCOND_SINGULAR:
+        rcond, _ = lapack.dgecon(lu, np.abs(H).sum(axis=0).max(), norm='1')
+    if info != 0 or not rcond >= RCOND_SINGULAR:  # `not >=` also catches NaN from overflowed P
         text, stage, stp = where()
+        if not np.all(np.isfinite(H)):
+            raise SolverError(f'non-finite values in H(P_{{t+1}}) at {text}: the cost matrices overflow '
+                              '(the backward recursion diverges)')
         raise SingularCoupledSystemError(text, stage, stp, np.inf if rcond == 0 else 1.0 / rcond)
     if rcond < RCOND_WARN:
         text, _, _ = where()
