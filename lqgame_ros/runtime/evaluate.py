@@ -95,15 +95,26 @@ def recorded_stages(path):
     (stage -> tuple, first occurrence), ``controls`` (player -> list of
     ``(stage, frame_id, position)`` in recorded order), ``events`` (status
     events in order) and ``duplicates`` (topic -> stages seen more than once).
+    Vectors tagged with, and status events of, a run other than the
+    recording's (its ``lqgame`` metadata ``run_id``) are skipped.
     """
     reader = open_bag(path)
     states, outputs, controls, events = {}, {}, {}, []
     duplicates = {}
-    game_yaml = (reader.metadata.get('lqgame') or {}).get('game') or None
+    meta = reader.metadata.get('lqgame') or {}
+    game_yaml = meta.get('game') or None
+    run = meta.get('run_id') or None
+
+    def foreign(names):
+        tag = wire.run_of(names)
+        return run is not None and tag is not None and tag != run
+
     for msg in reader.messages():
         topic = msg.topic
         if topic in (wire.STATE_TOPIC, wire.OUTPUT_TOPIC):
-            t, _frame, _names, pos = _decode_vector(msg)
+            t, _frame, names, pos = _decode_vector(msg)
+            if foreign(names):
+                continue
             table = states if topic == wire.STATE_TOPIC else outputs
             if t in table:
                 duplicates.setdefault(topic, []).append(t)
@@ -111,12 +122,16 @@ def recorded_stages(path):
                 table[t] = pos
         elif topic.startswith(wire.CONTROL_PREFIX):
             t, frame, names, pos = _decode_vector(msg)
+            if foreign(names):
+                continue
             controls.setdefault(wire.player_of_topic(topic), []).append((t, frame, names, pos))
         elif topic == wire.STATUS_TOPIC:
             try:
-                events.append(wire.parse_event(_decode_string(msg)))
+                event = wire.parse_event(_decode_string(msg))
             except ValueError:
-                pass
+                continue
+            if run is None or event.get('run_id') in (None, run):
+                events.append(event)
         elif topic == wire.GAME_TOPIC and game_yaml is None:
             game_yaml = _decode_string(msg)
     return {'reader': reader, 'game_yaml': game_yaml, 'states': states, 'outputs': outputs,

@@ -328,11 +328,12 @@ class Launch:
                 self.env['LQGAME_EXECUTOR'] = self.executor
             game = self.game
             if self.record:
-                self._spawn(wire.RECORDER_NODE, 'lqgame_ros.runtime.recorder', {'output': self.record})
+                self._spawn(wire.RECORDER_NODE, 'lqgame_ros.runtime.recorder',
+                            {'output': self.record, 'run_id': self.run_id})
             for name, T in zip(game.names, game.horizons):
                 if name in self.external:
                     continue  # started elsewhere (another host: network=True and the same domain_id)
-                params = {'player': name, 'horizon': wire.horizon_text(T)}
+                params = {'player': name, 'horizon': wire.horizon_text(T), 'run_id': self.run_id}
                 if self.players_game_file:
                     params['game_file'] = self.game_file
                 self._spawn(wire.player_node(name), 'lqgame_ros.runtime.player', params)

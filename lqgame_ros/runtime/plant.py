@@ -131,8 +131,9 @@ class PlantNode(LqgameNode):
         self.deadline = None
         self.startup_deadline = time.monotonic() + self.startup_timeout_s
         self.need_control_subs = 1 + (1 if self.wait_for_recorder else 0)
-        self.state_msg = vector_msg('plant', [f'x{k + 1}' for k in range(game.n)])
-        self.output_msg = vector_msg('plant', [f'y{k + 1}' for k in range(game.p)])
+        tag = wire.run_tag(self.run_id)  # every vector carries the run id (wire.py, "Run ids")
+        self.state_msg = vector_msg('plant', [f'x{k + 1}' for k in range(game.n)] + [tag])
+        self.output_msg = vector_msg('plant', [f'y{k + 1}' for k in range(game.p)] + [tag])
         self.status_msg = String()
 
         # --- graph --------------------------------------------------------------------------
@@ -148,9 +149,11 @@ class PlantNode(LqgameNode):
         if self.wait_for_recorder:
             self.ready_sub = self.create_subscription(String, wire.RECORDER_READY_TOPIC, self._on_recorder_ready,
                                                       LATCHED_QOS)
-        self.game_pub.publish(String(data=dumps_game(game)))
+        game_text = dumps_game(game)
+        self.game_pub.publish(String(data=game_text))
         self._status('waiting', players=list(self.names), stages=self.stages,
-                     control_subscribers=self.need_control_subs, recorder=self.wait_for_recorder)
+                     control_subscribers=self.need_control_subs, recorder=self.wait_for_recorder,
+                     game_sha256=wire.game_digest(game_text))
         period = min(0.05, self.timeout_s / 5)
         self.supervisor = self.create_timer(period, self._supervise)
         self.pacer = self.grace = None
@@ -183,9 +186,12 @@ class PlantNode(LqgameNode):
 
     def _on_recorder_ready(self, msg):
         try:
-            state = json.loads(msg.data).get('state')
+            info = json.loads(msg.data)
+            state = info.get('state')
         except (ValueError, AttributeError):
-            state = None
+            info, state = {}, None
+        if info.get('run_id', self.run_id) != self.run_id:
+            return  # the recorder of another run on this domain
         if state == 'closed':
             self.recorder_closed = True
             return
@@ -240,7 +246,12 @@ class PlantNode(LqgameNode):
 
     def _on_control(self, i, msg):
         t = msg.header.stamp.sec
-        if t == 0 and msg.name and msg.name[0] == 'horizon':
+        names = msg.name
+        run = wire.run_of(names)
+        if run is not None and run != self.run_id:
+            self._reject(i, 'run', t, f'run id {run!r}, this run is {self.run_id!r}')
+            return
+        if t == 0 and names and names[0] == 'horizon':
             self._on_hello(i, msg)
             return
         name = self.names[i]

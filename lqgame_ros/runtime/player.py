@@ -5,7 +5,10 @@ Parameters
 player : str (required)   the player's name in the game
 horizon : int or 'inf'    T^i (default: the game file's)
 game_file : str           optional; without it the game comes from the latched /lqgame/game
-exit_on_done : bool       exit when the plant's 'done' status event arrives (default true)
+exit_on_done : bool       exit when the plant's 'done' status event arrives (default true);
+                          false: stay, and re-bind to the next run once this one is done
+run_id : str              bind to this run only (default: the first run whose 'waiting' event
+                          arrives); see wire.py, "Run ids"
 
 At start-up the player solves its own auxiliary T^i-stage game once (all
 players at horizon T^i, paper section 3) and keeps only its own first-stage
@@ -18,6 +21,7 @@ The node name defaults to ``lqgame_player_<player>`` when ``-p player:=NAME``
 is on the command line, so one params file can hold every player.
 """
 
+import json
 import sys
 import time
 from functools import partial
@@ -47,6 +51,8 @@ class PlayerNode(LqgameNode):
                              dynamic=True)
         game_file = self.param('game_file', '', 'game YAML (default: take it from /lqgame/game)')
         self.exit_on_done = self.param('exit_on_done', True, "exit on the plant's 'done' status event")
+        run_id = self.param('run_id', '', 'bind to this run id only (default: the first run seen)', dynamic=True)
+        self.wanted_run = str(run_id) if run_id not in ('', None) else None
         if not self.player:
             raise GameError('player', 'parameter is required (the player\'s name in the game)')
         self.horizon = parse_horizon_param(horizon)
@@ -55,6 +61,12 @@ class PlayerNode(LqgameNode):
         self.need_subscribers = None  # from the plant's 'waiting' event
         self.hello_count = 0          # control subscribers when the last hello went out
         self.control_msg = None
+        self.run_id = None            # the run we are bound to (wire.py, "Run ids")
+        self.run_done = False         # its 'done' event arrived
+        self.game_sha256 = None       # its game's digest, from its 'waiting' event
+        self.games = {}               # /lqgame/game texts by digest, until the bound run's arrives
+        self.ignored_runs = set()
+        self.ignored_states = 0
 
         self.control_pub = self.create_publisher(
             JointState, wire.control_topic(self.player), STREAM_QOS,
@@ -79,8 +91,23 @@ class PlayerNode(LqgameNode):
     def _on_game(self, msg):
         if self.strategy is not None:
             return
+        if len(self.games) < 16:
+            self.games[wire.game_digest(msg.data)] = msg.data
+        self._game_for_run()
+
+    def _game_for_run(self):
+        """Without game_file: set up with the bound run's game (its digest; any game if not announced)."""
+        if self.strategy is not None or self.run_id is None or not self.games:
+            return
+        if self.game_sha256 is None:
+            text = next(iter(self.games.values()))
+        else:
+            text = self.games.get(self.game_sha256)
+            if text is None:
+                return
+        self.games.clear()
         try:
-            self._setup(loads_game(msg.data, where=wire.GAME_TOPIC), wire.GAME_TOPIC)
+            self._setup(loads_game(text, where=wire.GAME_TOPIC), wire.GAME_TOPIC)
         except GameError as err:
             self.get_logger().error(f'{err}')
             self.finish(wire.EXIT_BAD_INPUT)
@@ -102,7 +129,10 @@ class PlayerNode(LqgameNode):
         self.offset = strategy.offset
         self.settles_at = game.reference_settles_at
         self.L_settled = strategy.offset(self.settles_at)  # constant from the settle stage on
-        self.control_msg = vector_msg(self.player, [f'{self.player}.u{k + 1}' for k in range(strategy.K.shape[0])])
+        self.labels = [f'{self.player}.u{k + 1}' for k in range(strategy.K.shape[0])]
+        self.control_msg = vector_msg(self.player, self.labels)
+        if self.run_id is not None:
+            self.control_msg.name = self.labels + [wire.run_tag(self.run_id)]
         self.strategy = strategy
         self.get_logger().info(f'{self.player}: horizon {wire.horizon_text(T)}, game {game.name} from {source}, '
                                f'K = {np.array2string(self.K, precision=4)}')
@@ -114,19 +144,55 @@ class PlayerNode(LqgameNode):
                 event = wire.parse_event(msg.data)
             except ValueError:
                 return
+            run = event.get('run_id')
             if event.get('event') == 'waiting':
-                self.need_subscribers = int(event.get('control_subscribers', 1))
-                self.recorder_expected = bool(event.get('recorder'))
-                self._try_hello()
-            elif event.get('event') == 'done' and self.exit_on_done and self.done_at is None:
-                self.get_logger().info(f'plant done ({event.get("outcome")})')
-                self.done_at = time.monotonic()
-                self._maybe_exit()
+                self._on_waiting(str(run), event)
+            elif event.get('event') == 'done' and not self.run_done and run == (
+                    self.run_id if self.run_id is not None else self.wanted_run or run):
+                self.run_done = True
+                self.get_logger().info(f'plant done ({event.get("outcome")}), run {run}')
+                if self.exit_on_done:
+                    self.done_at = time.monotonic()
+                    self._maybe_exit()
+
+    def _on_waiting(self, run, event):
+        """Bind to a run (or re-bind once ours is done); ignore a second plant's run otherwise."""
+        if self.wanted_run is not None and run != self.wanted_run:
+            self._ignore_run(run, f'not run {self.wanted_run}')
+            return
+        if self.run_id is not None and run != self.run_id:
+            if not self.run_done:
+                self._ignore_run(run, f'bound to run {self.run_id}, still in progress')
+                return
+            self.get_logger().info(f'run {self.run_id} is done: re-binding to run {run}')
+            self.last = 0
+            self.hello_count = 0
+            self.recorder_closed = False
+        if run != self.run_id:
+            self.run_id, self.run_done = run, False
+            self.game_sha256 = event.get('game_sha256')
+            if self.control_msg is not None:
+                self.control_msg.name = self.labels + [wire.run_tag(run)]
+            self.get_logger().info(f'bound to run {run}')
+        self.need_subscribers = int(event.get('control_subscribers', 1))
+        self.recorder_expected = bool(event.get('recorder'))
+        self._game_for_run()
+        self._try_hello()
+
+    def _ignore_run(self, run, why):
+        if run not in self.ignored_runs:
+            self.ignored_runs.add(run)
+            self.get_logger().warn(f'ignoring run {run} ({why})')
 
     def _on_recorder(self, msg):
         if '"closed"' in msg.data:
-            self.recorder_closed = True
-            self._maybe_exit()
+            try:
+                run = json.loads(msg.data).get('run_id', self.run_id)
+            except (ValueError, AttributeError):
+                run = self.run_id
+            if run == self.run_id:
+                self.recorder_closed = True
+                self._maybe_exit()
 
     def _maybe_exit(self):
         """After 'done': leave once the recorder has closed the bag (a reliable sample dies with its
@@ -148,14 +214,14 @@ class PlayerNode(LqgameNode):
         'waiting' event asks for and the state subscription is matched; sent
         again only if more subscribers match before the first state.
         """
-        if self.last > 0:
+        if self.last > 0 or self.run_done:
             return
-        if self.strategy is None or self.need_subscribers is None or self.state_sub.get_publisher_count() < 1:
+        if self.strategy is None or self.run_id is None or self.need_subscribers is None or self.state_sub.get_publisher_count() < 1:
             return
         count = self.control_pub.get_subscription_count()
         if count >= self.need_subscribers and count > self.hello_count:
             self.hello_count = count
-            hello = vector_msg(self.player, ['horizon'])
+            hello = vector_msg(self.player, ['horizon', wire.run_tag(self.run_id)])
             hello.position = [float(self.T)]
             self.control_pub.publish(hello)
             self.get_logger().info(f'ready: hello sent ({count} control subscribers, {self.need_subscribers} needed)')
@@ -163,8 +229,16 @@ class PlayerNode(LqgameNode):
     # ------------------------------------------------------------------ lockstep
     def _on_state(self, msg):
         t = msg.header.stamp.sec
-        if self.strategy is None or t <= self.last:
+        if self.strategy is None or t <= self.last or self.run_id is None:
             return  # not ready, or a duplicate/stale state
+        run = wire.run_of(msg.name)
+        if run is not None and run != self.run_id:
+            self.ignored_states += 1  # another plant on this domain (or an old run)
+            if self.ignored_states == 1:
+                self.get_logger().warn(f'ignoring states of run {run} (bound to run {self.run_id})')
+            return
+        if self.run_done:
+            return
         if len(msg.position) != self.n:
             self.get_logger().warn(f'ignored state of stage {t}: {len(msg.position)} values, expected {self.n}',
                                    throttle_duration_sec=1.0)

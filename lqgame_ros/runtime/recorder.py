@@ -8,6 +8,9 @@ compression : str           'zstd' (default), 'lz4' or 'none'
 flush_period_s : double     write the open chunk at least this often (default 1.0; 0 = only when full)
 done_grace_s : double       after the plant's 'done' event, how long to wait for the last
                             messages still in flight on other topics (default 5.0)
+run_id : str                record this run only (default: the first run whose 'waiting' or
+                            'start' event arrives): vectors tagged with another run id and other
+                            runs' status events are not written (wire.py, "Run ids")
 
 Subscribes (``raw=True``: the CDR bytes are stored as received, never
 re-encoded) to /lqgame/game, /lqgame/status, /lqgame/state, /lqgame/output and
@@ -51,6 +54,9 @@ class RecorderNode(LqgameNode):
         compression = self.param('compression', 'zstd', "chunk compression: 'zstd', 'lz4' or 'none'")
         flush_period = self.param_float('flush_period_s', 1.0, 'flush the open chunk this often (s)')
         self.done_grace_s = self.param_float('done_grace_s', 5.0, "wait this long for in-flight messages after 'done'")
+        run_id = self.param('run_id', '', 'record this run id only (default: the first run seen)', dynamic=True)
+        self.run_id = str(run_id) if run_id not in ('', None) else None
+        self.dropped = 0  # messages of other runs, not written
         if not output:
             raise GameError('output', 'parameter is required (the recording directory)')
         try:
@@ -111,11 +117,16 @@ class RecorderNode(LqgameNode):
         seen, sizes = self.seen, self.sizes
 
         def callback(data):
-            self._write(topic, data)
             try:
-                t, frame, _names, position = wire.decode_vector(data)
+                t, frame, names, position = wire.decode_vector(data)
             except (ValueError, IndexError, struct.error, UnicodeDecodeError):
+                self._write(topic, data)  # recorded as received, but it counts for nothing
                 return
+            run = wire.run_of(names)
+            if run is not None and self.run_id is not None and run != self.run_id:
+                self._drop(topic, run)
+                return
+            self._write(topic, data)
             size = sizes.get(topic)
             if (frame == sender and (size is None or len(position) == size)
                     and all(map(math.isfinite, position)) and t > seen.get(topic, -1)):
@@ -146,12 +157,20 @@ class RecorderNode(LqgameNode):
         self._check_ready()
 
     def _on_status(self, data):
-        self._write(wire.STATUS_TOPIC, data)
         try:
             event = wire.parse_event(wire.decode_string(data))
-        except ValueError:
+        except (ValueError, UnicodeDecodeError, struct.error):
+            self._write(wire.STATUS_TOPIC, data)
             return
         kind = event.get('event')
+        run = event.get('run_id')
+        if self.run_id is None and kind in ('waiting', 'start') and run:
+            self.run_id = str(run)
+            self.get_logger().info(f'recording run {run}')
+        if run is not None and self.run_id is not None and str(run) != self.run_id:
+            self._drop(wire.STATUS_TOPIC, run)
+            return
+        self._write(wire.STATUS_TOPIC, data)
         if kind == 'start':
             self.start_event = event
             self._write_metadata()
@@ -160,6 +179,11 @@ class RecorderNode(LqgameNode):
             self.done_deadline = time.monotonic() + self.done_grace_s
             self._check_done()
 
+    def _drop(self, topic, run):
+        self.dropped += 1
+        if self.dropped == 1:
+            self.get_logger().warn(f'not recording messages of run {run} on {topic} (recording run {self.run_id})')
+
     # ------------------------------------------------------------------ handshake and the end
     def _check_ready(self):
         if self.ready_sent or self.players is None:
@@ -167,7 +191,8 @@ class RecorderNode(LqgameNode):
         if all(sub.get_publisher_count() >= 1 for sub in self.subs.values()):
             self.ready_sent = True
             self.ready_pub.publish(String(data=json.dumps({'state': 'ready', 'node': self.get_name(),
-                                                           'output': self.output, 'topics': sorted(self.subs)})))
+                                                           'output': self.output, 'topics': sorted(self.subs),
+                                                           **self._run_field()})))
             self.get_logger().info('every topic matched: ready')
 
     def _missing_after_done(self):
@@ -221,11 +246,15 @@ class RecorderNode(LqgameNode):
         self.close()
         self.get_logger().info(f'plant done ({ev.get("outcome")}, {ev.get("stages")} stages): closed {self.output}')
         self.ready_pub.publish(String(data=json.dumps({'state': 'closed', 'node': self.get_name(),
-                                                       'output': self.output, 'complete': code == wire.EXIT_OK})))
+                                                       'output': self.output, 'complete': code == wire.EXIT_OK,
+                                                       **self._run_field()})))
         # players leave on 'closed', then we do, then the plant: participants not all torn down at once
         self.leave_code = code
         self.leave_deadline = time.monotonic() + 1.0
         self._maybe_leave(time.monotonic())
+
+    def _run_field(self):
+        return {} if self.run_id is None else {'run_id': self.run_id}
 
     def _maybe_leave(self, now):
         # the players are gone once we are the last reader of the state

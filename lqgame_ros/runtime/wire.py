@@ -30,6 +30,34 @@ recorder closes the bag once it has all of it and publishes ``{"state":
 "closed"}``; players leave on ``done`` once the recorder has closed (at
 once without a recorder); the recorder leaves once the players are gone, and
 the plant, which wrote its result already, last.
+
+Run ids (two plants on one domain, a plant restarted: players never mix runs)
+    Every status event carries the plant's ``run_id`` (section 5 already);
+    the ``waiting`` event also carries ``game_sha256``, the SHA-256 of the
+    /lqgame/game text, which stays the plain game YAML. Every JointState an
+    lqgame node publishes (state, output, hello, control) ends its ``name``
+    list with ONE extra entry ``run_id=<run id>`` after the component labels
+    (so ``len(name) == len(position) + 1``; code that zips names with
+    positions is unaffected). ``header.frame_id`` keeps meaning "sender".
+    A vector without that entry is untagged: accepted as before (hand-written
+    senders, old recordings).
+
+    * Plant: rejects (reason ``run``, never applied) a control or hello tagged
+      with another run id.
+    * Player: binds to the run of its ``run_id`` parameter (the launcher sets
+      it), else to the first ``waiting`` event it sees; it takes the game from
+      /lqgame/game only if its digest is the bound run's ``game_sha256``;
+      ignores states tagged with another run id and a second plant's
+      ``waiting`` while its run is in progress. With ``exit_on_done:=false`` it
+      re-binds once its run is ``done``: a ``waiting`` event of a new run
+      (a restarted plant) resets it, and it says hello to the new run.
+    * Recorder: bound the same way (``run_id`` parameter, else the first
+      ``waiting``/``start`` event); it does not write vectors tagged with, or
+      status events of, another run, and its ready/closed messages carry the
+      ``run_id``. Plant and players ignore a recorder's ready/closed of
+      another run.
+    * ``lqgame evaluate`` skips vectors tagged with a run id that is not the
+      recording's (the start event's).
 """
 
 import json
@@ -42,7 +70,7 @@ __all__ = [
     'JOINT_STATE', 'STRING', 'QOS', 'qos_for_topic', 'PLANT_NODE', 'RECORDER_NODE', 'player_node',
     'decode_vector', 'decode_string', 'stamp_of', 'event_json', 'horizon_value', 'horizon_text',
     'parse_event', 'ON_TIMEOUT', 'PROGRESS_PREFIX', 'EXIT_OK', 'EXIT_ABORTED', 'EXIT_BAD_INPUT',
-    'EXIT_FAULTS', 'EXIT_INTERRUPTED',
+    'EXIT_FAULTS', 'EXIT_INTERRUPTED', 'RUN_TAG', 'run_tag', 'run_of', 'game_digest',
 ]
 
 GAME_TOPIC = '/lqgame/game'
@@ -83,6 +111,29 @@ QOS = {
     'stream': {'history': 'keep_last', 'depth': STREAM_DEPTH, 'reliability': 'reliable',
                'durability': 'volatile'},
 }
+
+
+RUN_TAG = 'run_id='
+
+
+def run_tag(run_id):
+    """The trailing JointState ``name`` entry that tags a vector with its run."""
+    return RUN_TAG + str(run_id)
+
+
+def run_of(names):
+    """The run id a JointState ``name`` list is tagged with (its last entry), or ``None`` if untagged."""
+    if names:
+        last = names[-1]
+        if last.startswith(RUN_TAG):
+            return last[len(RUN_TAG):]
+    return None
+
+
+def game_digest(text):
+    """SHA-256 (hex) of a /lqgame/game text, as the ``waiting`` event's ``game_sha256`` carries it."""
+    import hashlib
+    return hashlib.sha256(text.encode('utf-8')).hexdigest()
 
 
 def control_topic(player):

@@ -1,0 +1,237 @@
+"""A player that hangs and resumes (ISSUE 4, item 2), the zero policy and the abort latency (item 1),
+bad input on the wire and bad bags (item 8)."""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from runtime_helpers import PAPER, PY, ExpectedControls, assert_gone, by_stage, load, read_rosbags, rel_close, run_cli
+
+from lqgame_ros.core import FiniteHorizonStrategy, simulate
+from lqgame_ros.runtime import wire
+from lqgame_ros.runtime.evaluate import evaluate
+from lqgame_ros.runtime.launch import Launch, allocate_domain, child_env
+
+H = {'p1': 3, 'p2': 8}
+
+
+@pytest.mark.timeout(90)
+def test_stopped_player_resumes_no_stage_twice_or_out_of_order(tmp_path):
+    """p2 SIGSTOPped for a few 1 s timeouts (on_timeout=zero), then SIGCONT: it answers every state it
+    missed, all of them late; the plant rejects those ('stage'), applied zero once per missed stage,
+    and the recording replays exactly (each stage once, in order, x_{t+1} = A x_t + B u_t)."""
+    S = 2000  # lockstep: ~500 stages/s while all answer, one per timeout while p2 is stopped
+    bag = tmp_path / 'bag'
+    launch = Launch(PAPER, S, horizons=H, record=bag, timeout_s=1.0, on_timeout='zero')
+    with launch:
+        assert launch.wait_for_stage(100, timeout=60) >= 100
+        pid = launch.nodes['lqgame_player_p2']
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            stopped_at = launch.stage
+            assert launch.wait_for_stage(stopped_at + 3, timeout=30) >= stopped_at + 3
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        res = launch.wait(timeout=60)
+    assert_gone(res.nodes.values())
+    assert res.outcome == 'completed_with_faults' and res.stages == S and res.returncode == wire.EXIT_FAULTS
+    assert all(code == 0 for name, code in res.exit_codes.items() if name != 'lqgame_plant'), res.exit_codes
+    zeroed = [f['stage'] for f in res.faults]
+    assert all(f['player'] == 'p2' and f['policy'] == 'zero' and f['applied'] == [0.0] and f['reason'] == 'timeout'
+               for f in res.faults)
+    assert len(zeroed) >= 2 and zeroed == list(range(zeroed[0], zeroed[-1] + 1)), zeroed  # once each, in order
+    late = res.rejected['p2']
+    assert late.get('stage', 0) >= len(zeroed) - 1 and set(late) == {'stage'}, late  # its late answers
+    assert not res.rejected['p1']
+    ev = evaluate(bag)
+    assert ev.stages == S and not ev.truncated
+    assert ev.max_state_residual < 1e-12 and ev.max_output_residual < 1e-12
+    for name in H:
+        assert rel_close(ev.costs[name], res.plant_costs[name])
+    _conns, msgs = read_rosbags(bag)
+    states = by_stage(msgs, '/lqgame/state')
+    assert sorted(states) == list(range(1, S + 1)) and all(len(v) == 1 for v in states.values())
+    stamps = [m.header.stamp.sec for t, _ts, m in msgs if t == '/lqgame/state']
+    assert stamps == sorted(stamps)  # published in stage order
+    # p2 answered every state once, with K x + L, also the ones it answered too late
+    game = load(PAPER).with_horizons(H)
+    expected = ExpectedControls(game, H)
+    p2 = by_stage(msgs, '/lqgame/control/p2')
+    assert sorted(p2) == list(range(0, S + 1)) and all(len(v) == 1 for v in p2.values())
+    for t in range(1, S + 1):
+        assert rel_close(p2[t][0][1], expected('p2', states[t][0][1], t))
+
+
+@pytest.mark.timeout(90)
+def test_abort_latency_after_a_player_is_killed(tmp_path, record_property, capsys):
+    """on_timeout=abort, timeout_s=1: a SIGKILLed player ends the run; the latency is reported (no bound)."""
+    launch = Launch(PAPER, 10 ** 6, horizons=H, record=tmp_path / 'bag', timeout_s=1.0)
+    with launch:
+        assert launch.wait_for_stage(20, timeout=60) >= 20
+        plant = launch.procs['lqgame_plant']
+        killed = time.monotonic()
+        os.kill(launch.nodes['lqgame_player_p1'], signal.SIGKILL)
+        plant.wait(timeout=30)
+        latency = time.monotonic() - killed
+        res = launch.wait(timeout=60)
+    assert_gone(res.nodes.values())
+    assert res.outcome == 'aborted' and res.returncode == wire.EXIT_ABORTED
+    assert res.faults == [{'player': 'p1', 'stage': res.stages + 1, 'reason': 'timeout', 'policy': 'abort'}]
+    record_property('abort_latency_s', latency)
+    with capsys.disabled():
+        print(f'\n[figure] kill -> plant exit with timeout_s=1.0: {latency:.2f} s (timeout_s + 2 s = 3.0 s)')
+
+
+# --------------------------------------------------------------------------- bad input on the wire
+
+@pytest.mark.timeout(90)
+def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
+    """A rogue answers each output with controls for p1: another run's, a future stage, a past stage,
+    an unknown sender, a wrong size, NaN. All rejected by reason; the run's costs stay exact."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from lqgame_ros.runtime.common import STREAM_QOS
+
+    stages = 300
+    launch = Launch(PAPER, stages, horizons=H, log_dir=tmp_path / 'logs', external_players=['p2'])
+    ctx = Context()
+    node = remote = None
+    with launch:
+        run_tag = wire.run_tag(launch.run_id)
+        env = child_env(launch.domain_id, log_dir=tmp_path / 'logs')
+        monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', env['ROS_AUTOMATIC_DISCOVERY_RANGE'])
+        rclpy.init(context=ctx, domain_id=launch.domain_id)
+        try:
+            node = Node('rogue', context=ctx)
+            pub = node.create_publisher(JointState, wire.control_topic('p1'), STREAM_QOS)
+
+            def attack(y):
+                t = y.header.stamp.sec
+                for stage, frame, values, tag in ((t + 1, 'p1', [0.5], wire.run_tag('rother')),
+                                                  (t + 5, 'p1', [0.5], run_tag), (t, 'p1', [0.5], run_tag),
+                                                  (t + 1, 'mallory', [0.5], run_tag),
+                                                  (t + 1, 'p1', [1.0, 2.0], run_tag),
+                                                  (t + 1, 'p1', [math.nan], run_tag)):
+                    msg = JointState()
+                    msg.header.stamp.sec = stage
+                    msg.header.frame_id = frame
+                    msg.name = [f'p1.u{k + 1}' for k in range(len(values))] + [tag]
+                    msg.position = values
+                    pub.publish(msg)
+            sub = node.create_subscription(JointState, wire.OUTPUT_TOPIC, attack, STREAM_QOS)
+            executor = SingleThreadedExecutor(context=ctx)
+            executor.add_node(node)
+            plant = launch.procs['lqgame_plant']
+            deadline = time.monotonic() + 60
+            while pub.get_subscription_count() < 1 or sub.get_publisher_count() < 1:
+                assert plant.poll() is None and time.monotonic() < deadline, 'rogue never matched the plant'
+                executor.spin_once(timeout_sec=0.05)
+            remote = subprocess.Popen([PY, '-m', 'lqgame_ros.runtime.player', '--ros-args', '-p', 'player:=p2',
+                                       '-p', f'horizon:={H["p2"]}', '-p', f'game_file:={PAPER}'],
+                                      env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                      start_new_session=True)
+            while plant.poll() is None:
+                executor.spin_once(timeout_sec=0.05)
+        finally:
+            if node is not None:
+                node.destroy_node()
+            ctx.try_shutdown()
+            if remote is not None:
+                try:
+                    remote.wait(timeout=30)
+                finally:
+                    if remote.poll() is None:
+                        remote.kill()
+                        remote.wait()
+        res = launch.wait(timeout=60)
+    assert_gone(list(res.nodes.values()) + [remote.pid])
+    assert res.ok, (res.errors, res.faults)
+    rejected = res.rejected['p1']
+    # which of the bad-size/NaN ones count as 'duplicate' depends on whether p1's own control came first
+    assert {'run', 'stage', 'sender'} <= set(rejected) <= {'run', 'stage', 'sender', 'size', 'non-finite',
+                                                           'duplicate'}, rejected
+    assert rejected['run'] == rejected['sender'] == stages - 1 or rejected['run'] >= 1, rejected
+    game = load(PAPER).with_horizons(H)
+    traj = simulate(game, FiniteHorizonStrategy(game, H), stages)
+    for i, name in enumerate(game.names):
+        assert rel_close(res.plant_costs[name], traj.cost[i])
+    np.testing.assert_allclose(res.final_state, traj.x[-1], rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.timeout(60)
+def test_malformed_game_message_is_named(tmp_path, monkeypatch):
+    """A player without game_file, fed a malformed /lqgame/game by a fake plant: exit 2, one error line."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from std_msgs.msg import String
+
+    from lqgame_ros.runtime.common import LATCHED_QOS, STATUS_QOS
+
+    bad = 'name: broken\nplayers: [p1\n'
+    with allocate_domain() as lease:
+        env = child_env(lease.domain_id, log_dir=tmp_path)
+        monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', env['ROS_AUTOMATIC_DISCOVERY_RANGE'])
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=lease.domain_id)
+        node = proc = None
+        try:
+            node = Node('fake_plant', context=ctx)
+            node.create_publisher(String, wire.GAME_TOPIC, LATCHED_QOS).publish(String(data=bad))
+            node.create_publisher(String, wire.STATUS_TOPIC, STATUS_QOS).publish(String(data=wire.event_json(
+                'waiting', 'rfake', players=['p1'], stages=5, control_subscribers=1, recorder=False,
+                game_sha256=wire.game_digest(bad))))
+            executor = SingleThreadedExecutor(context=ctx)
+            executor.add_node(node)
+            proc = subprocess.Popen([PY, '-m', 'lqgame_ros.runtime.player', '--ros-args', '-p', 'player:=p1'],
+                                    env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                    start_new_session=True)
+            deadline = time.monotonic() + 40
+            while proc.poll() is None and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+            out = proc.communicate(timeout=10)[0]
+        finally:
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            if node is not None:
+                node.destroy_node()
+            ctx.try_shutdown()
+    assert_gone([proc.pid])
+    assert proc.returncode == wire.EXIT_BAD_INPUT, out
+    assert '/lqgame/game' in out and 'Traceback' not in out, out
+
+
+@pytest.mark.timeout(60)
+def test_cut_and_damaged_bags(tmp_path):
+    """A recording cut at several points, or with a flipped byte, evaluates what it holds or is named."""
+    from lqgame_ros.runtime.launch import run
+    res = run(PAPER, 40, horizons=H, record=tmp_path / 'bag', timeout=60)
+    assert_gone(res.nodes.values())
+    assert res.ok, res.errors
+    mcap = next((tmp_path / 'bag').glob('*.mcap'))
+    data = mcap.read_bytes()
+    cases = {'half': data[:len(data) // 2], 'no-footer': data[:-30], 'magic-only': data[:8], 'partial-magic': data[:5],
+             'flipped': data[:len(data) // 3] + bytes([data[len(data) // 3] ^ 0xFF]) + data[len(data) // 3 + 1:]}
+    for name, blob in cases.items():
+        path = tmp_path / f'{name}.mcap'
+        path.write_bytes(blob)
+        proc = run_cli('evaluate', path, '--json')
+        assert 'Traceback' not in proc.stderr, (name, proc.stderr)
+        if proc.returncode == 0:
+            out = json.loads(proc.stdout)
+            assert out['truncated'] is True and 0 <= out['stages'] <= 40, name
+        else:  # nothing usable left: one line that says why
+            assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, (name, proc.stderr)
+            assert 'no game' in proc.stderr or 'MCAP' in proc.stderr, (name, proc.stderr)

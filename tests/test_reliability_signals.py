@@ -1,0 +1,156 @@
+"""Ctrl-C / SIGTERM to ``lqgame run`` at any moment (ISSUE 4, item 4); SIGKILLed recorder (item 3).
+
+Orphans are found independently of the launcher's bookkeeping: every node it
+starts has ``LQGAME_PARENT_PID=<launcher pid>`` in its environment, so after
+the launcher has exited no process on the machine may carry that variable.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from runtime_helpers import PAPER, PY, assert_gone, by_stage, read_rosbags, run_cli
+
+from lqgame_ros.bag import open_bag
+from lqgame_ros.runtime.launch import Launch
+
+H = {'p1': 3, 'p2': 8}
+
+
+def children_of_launcher(launcher_pid):
+    """Pids of live processes started by the launcher ``launcher_pid`` (from their environment)."""
+    mark = f'LQGAME_PARENT_PID={launcher_pid}'.encode()
+    out = []
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f'/proc/{entry}/environ', 'rb') as fh:
+                env = fh.read().split(b'\0')
+            with open(f'/proc/{entry}/stat', 'rb') as fh:
+                state = fh.read().rsplit(b')', 1)[1].split()[0]
+        except OSError:
+            continue
+        if mark in env and state != b'Z':
+            out.append(int(entry))
+    return out
+
+
+def wait_until(predicate, timeout, period=0.02):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(period)
+    return predicate()
+
+
+def assert_finalised(bag):
+    """The recording (if the recorder got as far as creating it) is whole and rosbags reads all of it."""
+    if not (bag.exists() and any(bag.glob('*.mcap'))):
+        return None
+    reader = open_bag(bag)
+    assert not reader.truncated, 'the recording was not finalised'
+    info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    _conns, msgs = read_rosbags(bag)
+    assert len(msgs) == sum(reader.message_counts.values()) == info['message_count']
+    states = by_stage(msgs, '/lqgame/state')
+    assert all(len(v) == 1 for v in states.values())
+    return msgs
+
+
+def _moment_handshake(proc, bag, logs):
+    # p2 is external and never started: the run waits in its handshake, everything else is up
+    return bool(len(children_of_launcher(proc.pid)) == 3 and (bag / 'metadata.yaml').exists()
+                and len(list(Path(logs).glob('python_*.log'))) == 3)
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize('moment,sig', [
+    ('at-once', signal.SIGTERM),        # while the launcher spawns / the nodes import
+    ('handshake', signal.SIGINT),       # nodes up, discovery / handshake in progress, no stage yet
+    ('handshake', signal.SIGTERM),
+    ('finishing', signal.SIGTERM),      # the plant is done (result written), nodes are winding down
+])
+def test_signal_to_lqgame_run_at_any_moment(tmp_path, moment, sig):
+    bag, logs = tmp_path / 'bag', tmp_path / 'logs'
+    args = [PY, '-m', 'lqgame_ros.cli', 'run', str(PAPER), '--record', str(bag), '--log-dir', str(logs),
+            '--horizon', 'p1=3', '--horizon', 'p2=8']
+    if moment == 'handshake':
+        args += ['--stages', '50', '--external-player', 'p2']
+    elif moment == 'finishing':
+        args += ['--stages', '300']
+    else:
+        args += ['--stages', '100000']
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        if moment == 'at-once':
+            assert wait_until(lambda: children_of_launcher(proc.pid), 30, 0.005), 'no node started'
+        elif moment == 'handshake':
+            assert wait_until(lambda: _moment_handshake(proc, bag, logs), 30), 'the nodes did not come up'
+        else:
+            assert wait_until(lambda: (logs / 'result.json').exists() or proc.poll() is not None, 60, 0.002)
+        seen = children_of_launcher(proc.pid)
+        proc.send_signal(sig)
+        _out, err = proc.communicate(timeout=40)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    if moment == 'finishing':
+        assert proc.returncode in (0, 130), err  # the run may be over by the time the signal lands
+    else:
+        assert proc.returncode == 130, err
+    assert 'Traceback' not in err, err
+    # no orphans: nothing the launcher started is alive (children of an interrupted spawn leave by
+    # themselves once they see that their launcher is gone)
+    wait_until(lambda: not children_of_launcher(proc.pid), 20, 0.1)
+    assert children_of_launcher(proc.pid) == []
+    assert_gone(seen)
+    msgs = assert_finalised(bag)
+    if moment == 'handshake':
+        assert msgs is not None and not by_stage(msgs, '/lqgame/state')  # no stage was played
+    if moment == 'finishing':
+        assert msgs is not None and by_stage(msgs, '/lqgame/state')
+        result = json.loads((logs / 'result.json').read_text())
+        assert result['outcome'] == 'completed' and result['stages'] == 300
+
+
+@pytest.mark.timeout(90)
+def test_recorder_sigkill_evaluate_names_truncation(tmp_path):
+    """Recorder SIGKILLed mid-run: every flushed chunk reads; ``lqgame evaluate`` says TRUNCATED and costs it."""
+    bag = tmp_path / 'bag'
+    launch = Launch(PAPER, 100000, horizons=H, record=bag, rate_hz=200, on_timeout='hold')
+    with launch:
+        assert launch.wait_for_stage(300, timeout=60) >= 300  # > 1 s: chunks were flushed
+        info_before = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+        os.kill(launch.nodes['lqgame_recorder'], signal.SIGKILL)
+        res = launch.wait(timeout=60)
+    assert_gone(res.nodes.values())
+    assert res.exit_codes['lqgame_recorder'] == -signal.SIGKILL and not res.ok
+    assert any('lqgame_recorder exited with code' in e for e in res.errors), res.errors
+    reader = open_bag(bag)
+    assert reader.truncated
+    info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    held = sum(reader.message_counts.values())
+    # the recording holds at least what metadata.yaml said was flushed before the kill, and
+    # metadata.yaml (rewritten after every chunk) counts exactly what the file holds
+    assert held >= info_before['message_count'] and held == info['message_count']
+    _conns, msgs = read_rosbags(bag)
+    assert len(msgs) == held
+    human = run_cli('evaluate', bag)
+    assert human.returncode == 0, human.stderr
+    assert 'TRUNCATED' in human.stdout and 'evaluated what it holds' in human.stdout
+    js = run_cli('evaluate', bag, '--json')
+    out = json.loads(js.stdout)
+    assert out['truncated'] is True and out['stages'] >= 1  # what the flushed chunks hold
+    states = by_stage(msgs, '/lqgame/state')
+    assert out['stages'] <= max(states)
+    assert all(out['players'][n]['cost'] > 0 for n in H)
