@@ -1,0 +1,111 @@
+"""Replay a recording and listen to it from a small rclpy node.
+
+``lqgame replay BAG`` republishes the recorded messages on their topics with
+their recorded QoS. Any ROS 2 node can subscribe: here a plain rclpy node
+(std_msgs/String and sensor_msgs/JointState, nothing lqgame-specific) prints
+the game it receives on the latched /lqgame/game and the states and outputs
+stage by stage, then checks it got every recorded state, unchanged.
+
+Run it::
+
+    .venv/bin/python examples/replay_listener.py runs/demo [--rate 1]
+
+The replay runs as a child process (``python -m lqgame_ros.cli replay``) on
+the same ROS domain as this node. If ROS_DOMAIN_ID is not set, the script
+leases a free one with ``lqgame_ros.runtime.launch.allocate_domain`` (so it
+never meets another lqgame run) and uses LOCALHOST discovery.
+"""
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('bag', help='recording directory or .mcap')
+    parser.add_argument('--rate', type=float, default=1.0,
+                        help='speed factor on the recorded spacing (0: as fast as possible)')
+    parser.add_argument('--show', type=int, default=3, help='print this many stages (default 3)')
+    args = parser.parse_args(argv)
+
+    from lqgame_ros.runtime.evaluate import recorded_stages
+    from lqgame_ros.runtime.launch import allocate_domain, child_env
+
+    recorded = recorded_stages(args.bag)['states']          # stage -> state vector, from the bag
+    lease = None
+    if 'ROS_DOMAIN_ID' not in os.environ:                   # set before rclpy.init, which reads it
+        lease = allocate_domain()
+        os.environ.update(child_env(lease.domain_id))    # domain, LOCALHOST discovery, RMW
+        os.environ.pop('ROS_LOCALHOST_ONLY', None)         # deprecated; it would override the range
+    env = dict(os.environ)
+    print(f'ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]} ROS_AUTOMATIC_DISCOVERY_RANGE='
+          f'{env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "(default)")}')
+
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    # QoS compatible with the wire contract's: the game is latched (reliable,
+    # transient_local); the streams are reliable. KEEP_ALL on our side: a
+    # keep_last reader whose queue overflows (a fast replay of a long
+    # recording, --rate 0) drops the oldest samples even on a reliable topic.
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    stream = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+
+    states, outputs = {}, {}
+
+    def on_game(msg):
+        first = next((line for line in msg.data.splitlines() if line.startswith('name:')), 'name: ?')
+        print(f'/lqgame/game: {len(msg.data)} bytes of YAML, {first}')
+
+    def on_vector(table, topic):
+        def callback(msg):                 # header.stamp.sec is the stage, position the vector
+            t = msg.header.stamp.sec
+            table[t] = np.array(msg.position)
+            if t <= args.show:
+                print(f'{topic} t={t} from {msg.header.frame_id}: '
+                      + ', '.join(f'{n}={v:+.4f}' for n, v in zip(msg.name, msg.position)))
+        return callback
+
+    rclpy.init()
+    node = rclpy.create_node('replay_listener')
+    replay = None
+    try:
+        node.create_subscription(String, '/lqgame/game', on_game, latched)
+        node.create_subscription(JointState, '/lqgame/state', on_vector(states, '/lqgame/state'), stream)
+        node.create_subscription(JointState, '/lqgame/output', on_vector(outputs, '/lqgame/output'), stream)
+        # the replay waits until each of these topics has a subscriber, then publishes
+        replay = subprocess.Popen([sys.executable, '-m', 'lqgame_ros.cli', 'replay', args.bag,
+                                   '--rate', str(args.rate), '--topics', '/lqgame/game', '/lqgame/state',
+                                   '/lqgame/output'], env=env)
+        give_up = time.monotonic() + 300
+        while replay.poll() is None and time.monotonic() < give_up:  # it exits once all is acknowledged
+            rclpy.spin_once(node, timeout_sec=0.05)
+        code = replay.returncode           # None if it had to be stopped (below)
+        drain = time.monotonic() + 2.0     # take what is still queued on our side
+        while time.monotonic() < drain and len(states) < len(recorded):
+            rclpy.spin_once(node, timeout_sec=0.05)
+    finally:
+        if replay is not None and replay.poll() is None:
+            replay.terminate()
+            replay.wait()
+        node.destroy_node()
+        rclpy.try_shutdown()
+        if lease is not None:
+            lease.release()
+
+    same = all(t in states and np.array_equal(states[t], recorded[t]) for t in recorded)
+    print(f'received {len(states)}/{len(recorded)} states and {len(outputs)} outputs; '
+          f'identical to the recording: {same}; replay exit code {code}')
+    return 0 if same and code == 0 and len(states) == len(recorded) else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,241 @@
+"""Smoke tests of examples/: each script runs as a user runs it and its output is checked.
+
+Every script runs as a subprocess (``sys.executable``, or bash for the shell
+script) in its own session, from a fresh temporary directory (so none of them
+depends on the working directory), with few stages. Scripts that call
+``launch.run`` pick their own ROS domain; scripts that start nodes themselves
+get one leased here (``allocate_domain`` + ``child_env``). After each script
+its process group and every node pid it printed must be gone.
+"""
+
+import os
+import re
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from runtime_helpers import PAPER, PY, ROOT, THREE, assert_gone, load, rel_close
+
+from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate
+from lqgame_ros.runtime.evaluate import evaluate, recorded_stages
+from lqgame_ros.runtime.launch import allocate_domain, child_env, run
+
+EXAMPLES = ROOT / 'examples'
+PAPER_K = {'p1': [-0.527, 0.217, 0.075], 'p2': [-0.160, -0.210, 0.306]}
+PAPER_L = {'p1': 1.235, 'p2': -0.401}
+PAPER_J = {'p1': 38.784, 'p2': 17.050}
+FLOAT = r'[-+]?\d+\.\d+(?:e[-+]\d+)?'
+
+
+def _env(base=None):
+    env = dict(os.environ if base is None else base)
+    env['OPENBLAS_NUM_THREADS'] = '1'
+    return env
+
+
+def _stop_group(proc):
+    """SIGTERM, then SIGKILL, whatever is left in the script's process group."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
+        end = time.monotonic() + 5
+        while time.monotonic() < end:
+            try:
+                os.killpg(proc.pid, 0)
+            except ProcessLookupError:
+                return
+            time.sleep(0.05)
+
+
+def run_example(args, cwd, env=None, timeout=60):
+    """Run one example to completion; returns (returncode, output). Leaves nothing running."""
+    proc = subprocess.Popen([str(a) for a in args], cwd=cwd, env=env or _env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        _stop_group(proc)
+        out, _ = proc.communicate()
+        pytest.fail(f'{args[1]} did not finish within {timeout} s:\n{out}')
+    try:
+        assert_gone([proc.pid])       # nothing left in the script's process group
+    finally:
+        _stop_group(proc)
+    return proc.returncode, out
+
+
+def _pids(out):
+    pids = [int(p) for p in re.findall(r'\bpid (\d+)', out)]
+    assert pids, out
+    return pids
+
+
+def _is_png(path):
+    return path.is_file() and path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+@pytest.fixture(scope='module')
+def three_bag(tmp_path_factory):
+    """A short recording of the three-player game (2-input player, time-varying reference)."""
+    path = tmp_path_factory.mktemp('three') / 'bag'
+    res = run(THREE, 12, record=path, timeout=60)
+    assert_gone(res.nodes.values())
+    assert res.ok, (res.errors, res.faults)
+    return path
+
+
+@pytest.mark.timeout(90)
+def test_paper_example(tmp_path):
+    bag, figs = tmp_path / 'bag', tmp_path / 'figs'
+    code, out = run_example([PY, EXAMPLES / 'paper_example.py', '--stages', 20, '--out', bag, '--plots', figs],
+                            cwd=tmp_path)
+    assert code == 0, out
+    assert_gone(_pids(out))
+    # 1. the limiting FNE printed next to the paper, equal to it to 3 decimals
+    for name in ('p1', 'p2'):
+        K = [float(v) for v in re.search(rf'{name}: K\* = \[([^\]]*)\]', out).group(1).split(',')]
+        assert [round(k, 3) for k in K] == PAPER_K[name], (name, K)
+        L = float(re.search(rf'{name}: L\* = \[({FLOAT})\]', out).group(1))
+        assert round(L, 3) == PAPER_L[name]
+        J = float(re.search(rf'{name}: J  = ({FLOAT})', out).group(1))
+        assert abs(J - PAPER_J[name]) < 5e-3
+    # 2. the sweep converges: the gap to the limit shrinks from T = 10 on and is tiny at T = 50
+    rows = {int(m.group(1)): [float(v) for v in m.group(2).split()]
+            for m in re.finditer(rf'^\s+(\d+)((?:\s+{FLOAT}){{4}})\s*$', out, re.M)}
+    assert {1, 10, 20, 30, 50} <= set(rows)
+    for col in (1, 3):  # |J~ - J| of p1, p2
+        gaps = [rows[T][col] for T in (10, 20, 30, 50)]
+        assert gaps == sorted(gaps, reverse=True) and gaps[-1] < 1e-6, gaps
+    # 3. Theorem 1: printed where it applies, never violated
+    assert 'no bound' in out and 'VIOLATED' not in out
+    assert len(re.findall(r'\bholds$', out, re.M)) == 8
+    # 4. the printed recorded costs are evaluate's, and the core's over the same stages
+    ev = evaluate(bag)
+    assert ev.stages == 20 and ev.outcome == 'completed' and ev.horizons == {'p1': 3, 'p2': 8}
+    game = load(PAPER).with_horizons(ev.horizons)
+    core = simulate(game, FiniteHorizonStrategy(game), 20).cost
+    for i, name in enumerate(('p1', 'p2')):
+        m = re.search(rf'^\s+{name}\s+\d+\s+({FLOAT})\s+({FLOAT})\s+({FLOAT})', out, re.M)
+        recorded, printed_core = float(m.group(1)), float(m.group(2))
+        assert abs(recorded - ev.costs[name]) <= 1e-9 * max(1, abs(ev.costs[name]))
+        assert rel_close(ev.costs[name], core[i]) and abs(printed_core - core[i]) <= 1e-9 * abs(core[i])
+    for fig in ('gains.png', 'costs.png', 'run.png'):
+        assert _is_png(figs / fig), fig
+
+
+@pytest.mark.timeout(90)
+def test_three_players(tmp_path):
+    bag = tmp_path / 'bag'
+    code, out = run_example([PY, EXAMPLES / 'three_players.py', '--stages', 12, '--horizon', 'p3=16',
+                             '--out', bag], cwd=tmp_path)
+    assert code == 0, out
+    assert_gone(_pids(out))
+    game = load(THREE)
+    # part 1: the row "p3 at T = 16, the others at the file's 6 and 10" is the core's closed-loop cost
+    horizons = {'p1': 6, 'p2': 10, 'p3': 16}
+    want = closed_loop_costs(game, FiniteHorizonStrategy(game, horizons))
+    section = out[out.index('p3 changes its horizon'):]
+    row = re.search(r'^\s+16((?:\s+' + FLOAT + r'\*?\s*[-+]\d+\.\d+){3})', section, re.M).group(1)
+    printed = [float(v) for v in re.findall(r'(\d+\.\d+)\*?\s*[-+]', row)]
+    np.testing.assert_allclose(printed, want, atol=1e-6)
+    # part 2: the ROS run at heterogeneous horizons matches the core
+    u_diff = float(re.search(rf'max \|u recorded - u core\| over 12 stages and 3 players: ({FLOAT})', out).group(1))
+    assert u_diff < 1e-9
+    ev = evaluate(bag)
+    assert ev.stages == 12 and ev.horizons == horizons
+    gh = game.with_horizons(horizons)
+    core = simulate(gh, FiniteHorizonStrategy(gh), 12).cost
+    table = out[out.index('2. ROS 2 run'):]
+    for i, name in enumerate(game.names):
+        m = re.search(rf'^\s+{name}\s+{horizons[name]}\s+({FLOAT})\s+({FLOAT})', table, re.M)
+        assert abs(float(m.group(1)) - ev.costs[name]) <= 1e-9 * max(1, ev.costs[name])
+        assert rel_close(ev.costs[name], core[i])
+
+
+@pytest.mark.timeout(90)
+def test_players_by_hand(tmp_path):
+    with allocate_domain() as lease:
+        env = _env(child_env(lease.domain_id))
+        code, out = run_example(['bash', EXAMPLES / 'players_by_hand.sh', 'rec', 15], cwd=tmp_path, env=env)
+    assert code == 0, out
+    started = re.findall(r'started (\w+) pid (\d+) \(domain (\d+)\)', out)
+    assert sorted(name for name, _pid, _dom in started) == ['p1', 'p2', 'plant', 'recorder']
+    assert {dom for _n, _p, dom in started} == {str(lease.domain_id)}  # the script used our domain
+    assert_gone([int(pid) for _n, pid, _d in started])
+    bag = tmp_path / 'rec'   # relative to the caller's directory, although the script cds to the repo
+    ev = evaluate(bag)
+    assert ev.stages == 15 and ev.outcome == 'completed' and not ev.truncated
+    assert ev.horizons == {'p1': 3, 'p2': 8}  # the params file's
+    game = load(PAPER).with_horizons(ev.horizons)
+    core = simulate(game, FiniteHorizonStrategy(game), 15).cost
+    assert rel_close([ev.costs['p1'], ev.costs['p2']], core)
+    assert '15 stages recorded of 15 requested, completed' in out  # its own `lqgame evaluate`
+    assert (tmp_path / 'rec.logs' / 'plant.log').is_file()
+
+
+@pytest.mark.timeout(90)
+def test_players_by_hand_cleans_up_on_sigterm(tmp_path):
+    """SIGTERM to the script (not to its group): the trap stops the four nodes; the bag is complete."""
+    bag, log = tmp_path / 'rec', tmp_path / 'out.txt'
+    with allocate_domain() as lease, open(log, 'w') as fh:
+        proc = subprocess.Popen(['bash', str(EXAMPLES / 'players_by_hand.sh'), str(bag), '1000000'], cwd=tmp_path,
+                                env=_env(child_env(lease.domain_id)), stdout=fh, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+        try:
+            end, stages = time.monotonic() + 40, 0
+            while time.monotonic() < end and stages == 0 and proc.poll() is None:
+                time.sleep(0.5)
+                try:
+                    stages = evaluate(bag, analytic=False).stages  # the bag being written
+                except Exception:  # noqa: BLE001 - not created / nothing flushed yet
+                    pass
+            assert stages > 0, log.read_text()
+            proc.send_signal(signal.SIGTERM)
+            code = proc.wait(timeout=30)
+        finally:
+            out = log.read_text()
+            if proc.poll() is None:
+                _stop_group(proc)
+                proc.wait()
+    assert code == 143, out
+    assert 'stopping' in out
+    assert_gone([proc.pid] + _pids(out))
+    ev = evaluate(bag)
+    assert not ev.truncated and ev.stages >= stages
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize('form', ['directory', 'mcap'])
+def test_read_recording(tmp_path, three_bag, form):
+    pytest.importorskip('rosbags')
+    target = three_bag if form == 'directory' else next(three_bag.glob('*.mcap'))
+    arrays = tmp_path / 'arrays.npz'
+    code, out = run_example([PY, EXAMPLES / 'read_recording.py', target, '--save', arrays], cwd=tmp_path)
+    assert code == 0, out
+    assert 'identical: True' in out  # the game in the MCAP metadata and on /lqgame/game
+    ev = evaluate(three_bag)
+    for name in ev.game.names:
+        mine, theirs = map(float, re.search(rf'^\s+{name}\s+({FLOAT})\s+({FLOAT})', out, re.M).groups())
+        assert abs(mine - theirs) <= 1e-9 * abs(theirs)
+        assert abs(theirs - ev.costs[name]) <= 1e-11 * abs(ev.costs[name])
+    data = np.load(arrays)
+    assert data['Y'].shape == (12, 3) and data['U'].shape == (12, 4) and data['X'].shape[1] == 4
+    np.testing.assert_allclose(data['cost'], [ev.costs[n] for n in ev.game.names], rtol=1e-9)
+    states = recorded_stages(three_bag)['states']
+    np.testing.assert_array_equal(data['X'], [states[t] for t in range(1, len(data['X']) + 1)])
+
+
+@pytest.mark.timeout(90)
+def test_replay_listener(tmp_path, three_bag):
+    with allocate_domain() as lease:
+        code, out = run_example([PY, EXAMPLES / 'replay_listener.py', three_bag],
+                                cwd=tmp_path, env=_env(child_env(lease.domain_id)))
+    assert code == 0, out
+    assert f'ROS_DOMAIN_ID={lease.domain_id} ' in out
+    assert 'name: three_players' in out
+    assert 'received 12/12 states and 12 outputs; identical to the recording: True; replay exit code 0' in out
