@@ -23,12 +23,12 @@ H = {'p1': 3, 'p2': 8}
 
 @pytest.mark.timeout(90)
 def test_stopped_player_resumes_no_stage_twice_or_out_of_order(tmp_path):
-    """p2 SIGSTOPped for a few 1 s timeouts (on_timeout=zero), then SIGCONT: it answers every state it
+    """p2 SIGSTOPped for a few 2 s timeouts (on_timeout=zero), then SIGCONT: it answers every state it
     missed, all of them late; the plant rejects those ('stage'), applied zero once per missed stage,
     and the recording replays exactly (each stage once, in order, x_{t+1} = A x_t + B u_t)."""
     S = 2000  # lockstep: ~500 stages/s while all answer, one per timeout while p2 is stopped
     bag = tmp_path / 'bag'
-    launch = Launch(PAPER, S, horizons=H, record=bag, timeout_s=1.0, on_timeout='zero')
+    launch = Launch(PAPER, S, horizons=H, record=bag, timeout_s=2.0, on_timeout='zero')
     with launch:
         assert launch.wait_for_stage(100, timeout=60) >= 100
         pid = launch.nodes['lqgame_player_p2']

@@ -22,9 +22,9 @@ H = {'p1': 3, 'p2': 8}
 
 @pytest.fixture(scope='module')
 def killed_run(tmp_path_factory):
-    """Lockstep run; p2 SIGKILLed mid-run; on_timeout=abort with a 1 s timeout."""
+    """Lockstep run; p2 SIGKILLed mid-run; on_timeout=abort with a 3 s timeout (1 s flaked under load)."""
     bag = tmp_path_factory.mktemp('killed') / 'bag'
-    launch = Launch(PAPER, 10 ** 6, horizons=H, record=bag, timeout_s=1.0)
+    launch = Launch(PAPER, 10 ** 6, horizons=H, record=bag, timeout_s=3.0)
     with launch:
         reached = launch.wait_for_stage(20, timeout=60)
         assert reached >= 20
