@@ -8,19 +8,10 @@ import argparse
 import math
 import sys
 
-from ..cliutil import EXIT_BAD_INPUT, CliError, emit, fmt_cost, parse_horizon_options
+from ..cliutil import EXIT_BAD_INPUT, CliError, emit, fmt_cost, parse_horizon_options, parse_x0_option
 from ..core.errors import GameError
 
 __all__ = ['add_commands']
-
-
-def _x0(args):
-    if not getattr(args, 'x0', None):
-        return None
-    try:
-        return [float(v) for v in args.x0.split(',')]
-    except ValueError:
-        raise GameError('--x0', f'expected comma-separated numbers, got {args.x0!r}') from None
 
 
 def _T(T):
@@ -56,7 +47,7 @@ def cmd_run(args):
     from .launch import run
     horizons = parse_horizon_options(args.horizon)
     res = run(args.game, args.stages, horizons=horizons or None, record=args.record, timeout_s=args.timeout,
-              on_timeout=args.on_timeout, rate_hz=args.rate, x0=_x0(args), network=args.network,
+              on_timeout=args.on_timeout, rate_hz=args.rate, x0=parse_x0_option(args.x0), network=args.network,
               domain_id=args.domain_id, progress=not args.json, players_game_file=not args.players_from_topic,
               startup_timeout_s=args.startup_timeout, log_dir=args.log_dir, executor=args.executor,
               external_players=args.external_player or ())

@@ -93,7 +93,7 @@ def recorded_stages(path):
 
     Returns a dict with ``reader``, ``game_yaml``, ``states``/``outputs``
     (stage -> tuple, first occurrence), ``controls`` (player -> list of
-    ``(stage, frame_id, position)`` in recorded order), ``events`` (status
+    ``(stage, frame_id, names, position)`` in recorded order), ``events`` (status
     events in order) and ``duplicates`` (topic -> stages seen more than once).
     Vectors tagged with, and status events of, a run other than the
     recording's (its ``lqgame`` metadata ``run_id``) are skipped.
