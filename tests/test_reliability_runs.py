@@ -156,3 +156,38 @@ def test_wire_run_tags():
     assert wire.run_of(['x1', 'x2']) is None and wire.run_of([]) is None
     assert wire.run_of(['horizon', 'run_id=r1']) == 'r1'
     assert wire.game_digest('a') == wire.game_digest('a') != wire.game_digest('b')
+
+
+@pytest.mark.timeout(120)
+def test_two_lqgame_run_processes_at_once_do_not_see_each_other(tmp_path):
+    """Two `lqgame run` commands started together, different horizons: each gets its own domain,
+    and each recording holds only its own run, control for control."""
+    import json
+
+    from runtime_helpers import PY, check_recorded_run
+
+    cases = {'a': {'p1': 3, 'p2': 8}, 'b': {'p1': 12, 'p2': 2}}
+    procs = {}
+    for key, hs in cases.items():
+        args = [PY, '-m', 'lqgame_ros.cli', 'run', str(PAPER), '--stages', '40', '--json',
+                '--record', str(tmp_path / key)]
+        for name, T in hs.items():
+            args += ['--horizon', f'{name}={T}']
+        procs[key] = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                      start_new_session=True)
+    out = {}
+    try:
+        for key, proc in procs.items():
+            stdout, stderr = proc.communicate(timeout=100)
+            assert proc.returncode == 0, stderr
+            out[key] = json.loads(stdout)
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert out['a']['domain_id'] != out['b']['domain_id'] and out['a']['run_id'] != out['b']['run_id']
+    for key, hs in cases.items():
+        assert_gone([int(v['pid']) for v in out[key]['nodes'].values()])
+        game = load(PAPER).with_horizons(hs)
+        check_recorded_run(tmp_path / key, game, hs, 40)  # every control is K x + L of ITS horizons
