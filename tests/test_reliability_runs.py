@@ -162,10 +162,6 @@ def test_wire_run_tags():
 def test_two_lqgame_run_processes_at_once_do_not_see_each_other(tmp_path):
     """Two `lqgame run` commands started together, different horizons: each gets its own domain,
     and each recording holds only its own run, control for control."""
-    import json
-
-    from runtime_helpers import PY, check_recorded_run
-
     cases = {'a': {'p1': 3, 'p2': 8}, 'b': {'p1': 12, 'p2': 2}}
     procs = {}
     for key, hs in cases.items():
