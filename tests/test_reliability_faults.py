@@ -93,7 +93,11 @@ def test_abort_latency_after_a_player_is_killed(tmp_path, record_property, capsy
 @pytest.mark.timeout(90)
 def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
     """A rogue answers each output with controls for p1: another run's, a future stage, a past stage,
-    an unknown sender, a wrong size, NaN. All rejected by reason; the run's costs stay exact."""
+    an unknown sender, a wrong size, NaN. All rejected by reason; the run's costs stay exact.
+
+    The "future" stage lies beyond the run: a correctly tagged control for a stage the plant has
+    not reached yet is rejected on arrival, but a rogue that lags behind could hit that stage
+    exactly and would then be indistinguishable from p1 (there is no authentication)."""
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -118,7 +122,7 @@ def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
             def attack(y):
                 t = y.header.stamp.sec
                 for stage, frame, values, tag in ((t + 1, 'p1', [0.5], wire.run_tag('rother')),
-                                                  (t + 5, 'p1', [0.5], run_tag), (t, 'p1', [0.5], run_tag),
+                                                  (stages + 1 + t, 'p1', [0.5], run_tag), (t, 'p1', [0.5], run_tag),
                                                   (t + 1, 'mallory', [0.5], run_tag),
                                                   (t + 1, 'p1', [1.0, 2.0], run_tag),
                                                   (t + 1, 'p1', [math.nan], run_tag)):
