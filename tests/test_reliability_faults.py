@@ -93,7 +93,8 @@ def test_abort_latency_after_a_player_is_killed(tmp_path, record_property, capsy
 @pytest.mark.timeout(90)
 def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
     """A rogue answers each output with controls for p1: another run's, a future stage, a past stage,
-    an unknown sender, a wrong size, NaN. All rejected by reason; the run's costs stay exact.
+    an unknown sender, a wrong size, NaN, inf. All rejected by reason and counted in the run's
+    result and the recording; the costs stay exact.
 
     The "future" stage lies beyond the run: a correctly tagged control for a stage the plant has
     not reached yet is rejected on arrival, but a rogue that lags behind could hit that stage
@@ -107,7 +108,8 @@ def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
     from lqgame_ros.runtime.common import STREAM_QOS
 
     stages = 300
-    launch = Launch(PAPER, stages, horizons=H, log_dir=tmp_path / 'logs', external_players=['p2'])
+    bag = tmp_path / 'bag'
+    launch = Launch(PAPER, stages, horizons=H, record=bag, log_dir=tmp_path / 'logs', external_players=['p2'])
     ctx = Context()
     node = remote = None
     with launch:
@@ -125,7 +127,8 @@ def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
                                                   (stages + 1 + t, 'p1', [0.5], run_tag), (t, 'p1', [0.5], run_tag),
                                                   (t + 1, 'mallory', [0.5], run_tag),
                                                   (t + 1, 'p1', [1.0, 2.0], run_tag),
-                                                  (t + 1, 'p1', [math.nan], run_tag)):
+                                                  (t + 1, 'p1', [math.nan], run_tag),
+                                                  (t + 1, 'p1', [math.inf], run_tag)):
                     msg = JointState()
                     msg.header.stamp.sec = stage
                     msg.header.frame_id = frame
@@ -137,7 +140,7 @@ def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
             executor.add_node(node)
             plant = launch.procs['lqgame_plant']
             deadline = time.monotonic() + 60
-            while pub.get_subscription_count() < 1 or sub.get_publisher_count() < 1:
+            while pub.get_subscription_count() < 2 or sub.get_publisher_count() < 1:  # plant + recorder
                 assert plant.poll() is None and time.monotonic() < deadline, 'rogue never matched the plant'
                 executor.spin_once(timeout_sec=0.05)
             remote = subprocess.Popen([PY, '-m', 'lqgame_ros.runtime.player', '--ros-args', '-p', 'player:=p2',
@@ -170,6 +173,10 @@ def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
     for i, name in enumerate(game.names):
         assert rel_close(res.plant_costs[name], traj.cost[i])
     np.testing.assert_allclose(res.final_state, traj.x[-1], rtol=1e-9, atol=1e-12)
+    ev = evaluate(bag)  # the recording says the same, and the bad controls never entered it as applied
+    assert ev.stages == stages and ev.rejected['p1'] == rejected and ev.events.get('rejected', 0) >= 1
+    for i, name in enumerate(game.names):
+        assert rel_close(ev.costs[name], traj.cost[i])
 
 
 @pytest.mark.timeout(60)

@@ -1,11 +1,11 @@
-"""Faults: a player killed mid-run (abort and hold policies), rogue controls, bad node parameters."""
+"""Faults: a player killed mid-run (abort and hold policies), bad node parameters, the events executor.
 
-import math
+Rogue and malformed controls: tests/test_reliability_faults.py."""
+
 import os
 import signal
 import subprocess
 
-import numpy as np
 import pytest
 
 from runtime_helpers import PAPER, PY, ExpectedControls, assert_gone, by_stage, load, read_rosbags, rel_close
@@ -105,89 +105,6 @@ def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
     for name in H:
         assert rel_close(ev.costs[name], res.plant_costs[name])  # evaluate == the plant's own sum
     assert ev.max_output_residual < 1e-12 and ev.max_state_residual < 1e-12
-
-
-@pytest.mark.timeout(120)
-def test_rogue_controls_are_rejected_never_applied(tmp_path, monkeypatch):
-    """A rogue node answers every output with bad controls on p1's topic: all rejected, costs exact.
-
-    p2 is started by the test only once the rogue is matched to the plant, so
-    the run cannot begin (p2's hello is missing) before the rogue can attack.
-    """
-    import time
-
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
-    from sensor_msgs.msg import JointState
-
-    from lqgame_ros.runtime.common import STREAM_QOS
-
-    stages = 600
-    bag = tmp_path / 'bag'
-    launch = Launch(PAPER, stages, horizons=H, record=bag, log_dir=tmp_path / 'logs', external_players=['p2'])
-    ctx = Context()
-    node = remote = None
-    sent = [0]
-    with launch:
-        env = child_env(launch.domain_id, log_dir=tmp_path / 'logs')
-        monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', env['ROS_AUTOMATIC_DISCOVERY_RANGE'])
-        rclpy.init(context=ctx, domain_id=launch.domain_id)
-        try:
-            node = Node('rogue', context=ctx)
-            pub = node.create_publisher(JointState, wire.control_topic('p1'), STREAM_QOS)
-
-            def attack(y):
-                t = y.header.stamp.sec + 1  # the stage the plant waits for next
-                for frame, values in (('mallory', [0.5]), ('p1', [1.0, 2.0]), ('p1', [math.nan]),
-                                      ('p1', [math.inf])):
-                    msg = JointState()
-                    msg.header.stamp.sec = t
-                    msg.header.frame_id = frame
-                    msg.position = values
-                    pub.publish(msg)
-                    sent[0] += 1
-            sub = node.create_subscription(JointState, wire.OUTPUT_TOPIC, attack, STREAM_QOS)
-            executor = SingleThreadedExecutor(context=ctx)
-            executor.add_node(node)
-            plant = launch.procs['lqgame_plant']
-            deadline = time.monotonic() + 60
-            while pub.get_subscription_count() < 2 or sub.get_publisher_count() < 1:  # plant + recorder
-                assert plant.poll() is None and time.monotonic() < deadline, 'rogue never matched the plant'
-                executor.spin_once(timeout_sec=0.05)
-            remote = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'node', 'player', '--ros-args', '-p',
-                                       'player:=p2', '-p', f'horizon:={H["p2"]}', '-p', f'game_file:={PAPER}'],
-                                      env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                      start_new_session=True)
-            while plant.poll() is None:
-                executor.spin_once(timeout_sec=0.05)
-        finally:
-            if node is not None:
-                node.destroy_node()
-            ctx.try_shutdown()
-            if remote is not None:
-                try:
-                    remote.wait(timeout=30)
-                finally:
-                    if remote.poll() is None:
-                        remote.kill()
-                        remote.wait()
-        res = launch.wait(timeout=60)
-    assert_gone(list(res.nodes.values()) + [remote.pid])
-    assert res.ok, (res.errors, res.faults)  # rejected controls are not faults
-    rejected = res.rejected['p1']
-    assert sent[0] > 0 and sum(rejected.values()) > 0, (sent, rejected)
-    assert set(rejected) <= {'sender', 'stage', 'duplicate', 'size', 'non-finite'}
-    assert not res.rejected['p2']
-    game = load(PAPER).with_horizons(H)
-    traj = simulate(game, FiniteHorizonStrategy(game, H), stages)
-    ev = evaluate(bag)
-    assert ev.stages == stages and ev.rejected['p1'] == rejected
-    for i, name in enumerate(game.names):
-        assert rel_close(ev.costs[name], traj.cost[i]) and rel_close(res.plant_costs[name], traj.cost[i])
-    assert ev.events.get('rejected', 0) >= 1
-    np.testing.assert_allclose(res.final_state, traj.x[-1], rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.timeout(60)

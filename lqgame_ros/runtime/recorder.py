@@ -23,6 +23,7 @@ The bag is finalised on the plant's 'done' event (exit 0) and on
 SIGINT/SIGTERM (exit 0).
 """
 
+import collections
 import json
 import math
 import struct
@@ -41,6 +42,31 @@ from .common import LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, node_main
 
 __all__ = ['RecorderNode', 'main']
 
+
+
+class _RecentStages:
+    """The stages of the last ``size`` acceptable messages of one topic (bounded memory).
+
+    The 'done' bookkeeping asks whether the very stage the plant names was
+    recorded: a "highest stage seen" would let a spoofed control for a later
+    stage close the bag before the player's real last controls arrive.
+    """
+
+    def __init__(self, size=4096):
+        self._order = collections.deque()
+        self._set = set()
+        self._size = size
+
+    def add(self, t):
+        if t in self._set:
+            return
+        self._order.append(t)
+        self._set.add(t)
+        if len(self._order) > self._size:
+            self._set.discard(self._order.popleft())
+
+    def __contains__(self, t):
+        return t in self._set
 
 class RecorderNode(LqgameNode):
     """Records the lqgame topics; ends itself on the plant's 'done' event."""
@@ -72,7 +98,7 @@ class RecorderNode(LqgameNode):
     def _init_graph(self, flush_period):
         self.output = str(self.writer.path)
         self.last_ns = 0
-        self.seen = {}            # topic -> highest stage of an acceptable message (JointState topics)
+        self.seen = {}            # topic -> _RecentStages of acceptable messages (JointState topics)
         self.sizes = {}           # topic -> vector size, once the game is known
         self.game_yaml = None
         self.players = None
@@ -128,9 +154,11 @@ class RecorderNode(LqgameNode):
                 return
             self._write(topic, data)
             size = sizes.get(topic)
-            if (frame == sender and (size is None or len(position) == size)
-                    and all(map(math.isfinite, position)) and t > seen.get(topic, -1)):
-                seen[topic] = t
+            if frame == sender and (size is None or len(position) == size) and all(map(math.isfinite, position)):
+                stages = seen.get(topic)
+                if stages is None:
+                    stages = seen[topic] = _RecentStages()
+                stages.add(t)
             if self.done_event is not None:
                 self._check_done()
         return callback
@@ -197,7 +225,7 @@ class RecorderNode(LqgameNode):
 
     def _missing_after_done(self):
         expect = self.done_event.get('expect') or {}
-        return {topic: k for topic, k in expect.items() if self.seen.get(topic, -1) < k}
+        return {topic: k for topic, k in expect.items() if k not in self.seen.get(topic, ())}
 
     def _check_done(self):
         if not self._missing_after_done():
