@@ -34,8 +34,11 @@ def test_stopped_player_resumes_no_stage_twice_or_out_of_order(tmp_path):
         pid = launch.nodes['lqgame_player_p2']
         os.kill(pid, signal.SIGSTOP)
         try:
-            stopped_at = launch.stage
-            assert launch.wait_for_stage(stopped_at + 3, timeout=30) >= stopped_at + 3
+            # progress lines lag the plant by up to a period (~100 stages at full speed): take two
+            # fresh reports, after which the plant advances one stage per timeout only
+            k = launch.wait_for_stage(launch.stage + 1, timeout=30)
+            k = launch.wait_for_stage(k + 1, timeout=30)
+            assert launch.wait_for_stage(k + 2, timeout=30) >= k + 2
         finally:
             os.kill(pid, signal.SIGCONT)
         res = launch.wait(timeout=60)
