@@ -26,19 +26,28 @@ PY = sys.executable
 pytest.importorskip('rclpy')
 
 
+def _live_processes():
+    """``{pid: pgid}`` of every process that is not a zombie (an exited child that a container's
+    pid 1 has not reaped yet is gone, though ``kill(pid, 0)`` still succeeds on it)."""
+    out = {}
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f'/proc/{entry}/stat', 'rb') as fh:
+                fields = fh.read().rsplit(b')', 1)[1].split()
+        except OSError:
+            continue
+        if fields[0] != b'Z':
+            out[int(entry)] = int(fields[2])
+    return out
+
+
 def assert_gone(pids):
     """Every pid (each a process-group leader we started) has exited, with no group members left."""
-    left = []
-    for pid in pids:
-        for probe in (os.kill, os.killpg):
-            try:
-                probe(pid, 0)
-            except ProcessLookupError:
-                continue
-            except PermissionError:
-                pass
-            left.append(pid)
-            break
+    live = _live_processes()
+    groups = set(live.values())
+    left = [pid for pid in pids if pid in live or pid in groups]
     assert not left, f'processes still alive: {left}'
 
 
