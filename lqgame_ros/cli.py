@@ -17,7 +17,7 @@ import sys
 from . import __version__
 from .cliutil import (EXIT_BAD_INPUT, EXIT_FAILURE, CliError, emit, fmt_cost, fmt_matrix,
                       load_game_args, parse_horizon_options, parse_range, progress_bar)
-from .core import (FiniteHorizonStrategy, GameError, SolverError, limit_fne, solve_fne, sweep,
+from .core import (GameError, SolverError, limit_fne, solve_fne, sweep,
                    theorem1_bound)
 from .core.game import parse_horizon
 from .gamefile import load_game
@@ -70,14 +70,8 @@ def cmd_solve(args):
 
 
 def _limit_payload(game, lim):
-    cost = None  # only for a limit that exists: a failed iteration's last iterate means nothing
-    if not lim.ok or game.x0 is None:
-        pass
-    elif lim.L is not None:
-        cost = lim.costs()
-    else:
-        from .core import closed_loop_costs
-        cost = closed_loop_costs(game, FiniteHorizonStrategy(game, [math.inf] * game.N, limit=lim))
+    # only for a limit that exists: a failed iteration's last iterate means nothing
+    cost = lim.costs() if lim.ok and game.x0 is not None else None
     return {
         'converged': lim.converged, 'iterations': lim.iterations, 'change': lim.change,
         'invertible': lim.invertible, 'stable': lim.stable, 'failure': lim.failure,

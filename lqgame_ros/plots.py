@@ -115,9 +115,7 @@ def save(fig, path, dpi=150):
 def _limit_costs(game, lim, x):
     if not lim.ok:
         return np.full(game.N, np.nan)
-    if game.constant_reference:
-        return lim.costs(x)
-    return closed_loop_costs(game, FiniteHorizonStrategy(game, [INF] * game.N, limit=lim), x)
+    return lim.costs(x)
 
 
 # --------------------------------------------------------------------------- Figure 1

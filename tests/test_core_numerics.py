@@ -67,3 +67,12 @@ def test_proof_constant_bound_dominates_and_holds():
         assert tb.applicable
         assert np.all(tb.theta_proof >= tb.theta) and np.all(tb.theta_proof[:, 0] > tb.theta[:, 0])
         assert np.all(tb.gap <= tb.bound) and np.all(tb.bound <= tb.bound_proof)
+
+
+def test_limit_costs_with_a_time_varying_reference_equal_a_long_simulation():
+    from lqgame_ros.core import FiniteHorizonStrategy, simulate
+    game = load_game(CONFIG / 'three_players.yaml')
+    lim = limit_fne(game)
+    assert lim.L is None  # stage-dependent offsets: no single affine limit
+    sim = simulate(game, FiniteHorizonStrategy(game, [math.inf] * game.N, limit=lim), 3000).cost
+    np.testing.assert_allclose(lim.costs(), sim, rtol=1e-10)

@@ -1,5 +1,6 @@
 """Limiting infinite-horizon FNE (paper Assumption 1, Lemma 3) with diagnostics."""
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,10 +89,17 @@ class LimitFNE:
         return PlayerFNE(self.K[sl], self.L[sl], self.P[i], self.S[i], float(self.w[i]))
 
     def costs(self, x=None):
-        """``J^i(x) = 1/2 x'P^i* x + S^i*' x + w^i*`` (constant references only)."""
-        if self.L is None:
-            raise ValueError('time-varying reference: use closed_loop_costs with horizon inf')
+        """Infinite-horizon cost ``J^i(x)`` of the limiting FNE for every player, shape (N,).
+
+        ``1/2 x'P^i* x + S^i*' x + w^i*`` for constant references; for a
+        time-varying reference (stage-dependent offsets) the exact closed-loop
+        cost of every player at horizon ``inf``.
+        """
         x = self.game.require_x0(x)
+        if self.L is None:
+            from .strategy import FiniteHorizonStrategy, closed_loop_costs  # strategy imports this module
+            strategy = FiniteHorizonStrategy(self.game, [math.inf] * self.game.N, limit=self)
+            return closed_loop_costs(self.game, strategy, x)
         return 0.5 * np.einsum('j,ijk,k->i', x, self.P, x) + self.S @ x + self.w
 
 

@@ -335,14 +335,7 @@ def sweep(game, horizons, x0=None, limit=None, progress=None):
             L[j] = strat.offsets(1)
             cost[j] = closed_loop_costs(game, strat, x)
         j += 1
-    if limit.ok:
-        if constant:
-            limit_cost = limit.costs(x)
-        else:
-            limit_cost = closed_loop_costs(game, FiniteHorizonStrategy(
-                game, [math.inf] * game.N, limit=limit), x)
-    else:
-        limit_cost = np.full(game.N, np.nan)
+    limit_cost = limit.costs(x) if limit.ok else np.full(game.N, np.nan)
     return Sweep(hs, K, L, cost, limit_cost, limit)
 
 

@@ -275,8 +275,7 @@ def evaluate(path, analytic=True):
         try:
             lim = limit_fne(game)
             if lim.ok:
-                strat = FiniteHorizonStrategy(game, [math.inf] * game.N, limit=lim)
-                limit_costs = dict(zip(game.names, map(float, closed_loop_costs(game, strat, x1))))
+                limit_costs = dict(zip(game.names, map(float, lim.costs(x1))))
         except (SolverError, GameError) as err:
             notes.append(f'limiting FNE cost unavailable: {err}')
 

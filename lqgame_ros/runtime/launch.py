@@ -555,8 +555,7 @@ class Launch:
         try:
             lim = limit_fne(game)
             if lim.ok:
-                strat = FiniteHorizonStrategy(game, [math.inf] * game.N, limit=lim)
-                limit = dict(zip(game.names, map(float, closed_loop_costs(game, strat))))
+                limit = dict(zip(game.names, map(float, lim.costs())))
         except (SolverError, GameError):
             pass
         return analytic, limit
