@@ -236,7 +236,8 @@ class BagWriter:
             raise BagError(f'chunk_size: {chunk_size!r} must be positive')
         self.path = Path(directory)
         if self.path.exists() and (not self.path.is_dir() or any(self.path.iterdir())):
-            raise BagError(f'{self.path}: already exists and is not an empty directory')
+            raise BagError(f'{self.path}: already exists and is not an empty directory; '
+                           'choose a new directory or empty this one')
         self.path.mkdir(parents=True, exist_ok=True)
         self.mcap_path = self.path / f'{self.path.resolve().name}_0.mcap'
         self._stream = _EndMarkedFile(self.mcap_path)
@@ -541,11 +542,12 @@ class BagReader:
             with open(self.path, 'rb') as file:
                 magic = file.read(len(MAGIC))
                 if not magic:
-                    raise BagError(f'{self.path}: the file is empty')
+                    raise BagError(f'{self.path}: the file is empty; the recording never started '
+                                   f'(record again with {RECORD_HINT})')
                 if magic != MAGIC:
                     if MAGIC.startswith(magic):
                         return 0, False
-                    raise BagError(f'{self.path}: not an MCAP file (bad magic bytes)')
+                    raise BagError(f'{self.path}: not an MCAP file (bad magic bytes); {_not_a_recording(self.path)}')
                 end, data_end = len(MAGIC), False
                 while True:
                     head = file.read(_RECORD_HEAD.size)
@@ -613,14 +615,25 @@ class BagReader:
                              record.publish_time, record.data, partial(self._decode, channel))
 
 
+RECORD_HINT = '`lqgame run GAME --stages S --record DIR`'
+
+
+def _not_a_recording(path: Path) -> str:
+    """What a recording is and how to make one (the hint of a path that is not one)."""
+    if path.suffix.lower() in ('.yaml', '.yml'):
+        return f'this looks like a game file, not a recording ({RECORD_HINT} records a run of it)'
+    return f'a recording is a directory with metadata.yaml and one .mcap file, made by {RECORD_HINT}'
+
+
 def _mcap_file(path: Path) -> Path:
     if not path.exists():
-        raise BagError(f'{path}: no such file or directory')
+        raise BagError(f'{path}: no such file or directory; check the path (recordings are made by '
+                       f'{RECORD_HINT})')
     if not path.is_dir():
         return path
     files = sorted(path.glob('*.mcap'))
     if not files:
-        raise BagError(f'{path}: the directory holds no .mcap file')
+        raise BagError(f'{path}: the directory holds no .mcap file; {_not_a_recording(path)}')
     if len(files) > 1:
         raise BagError(f'{path}: several .mcap files ({", ".join(f.name for f in files)}); '
                        'open one of them')

@@ -16,9 +16,10 @@ import sys
 
 from . import __version__
 from .cliutil import (EXIT_BAD_INPUT, EXIT_FAILURE, CliError, emit, fmt_cost, fmt_matrix,
-                      load_game_args, parse_horizon_options, parse_range, progress_bar)
+                      load_game_args, parse_horizon_options, parse_range, progress_bar, solver_hint, with_hint)
 from .core import (GameError, SolverError, limit_fne, solve_fne, sweep,
                    theorem1_bound)
+from .core.errors import did_you_mean
 from .core.game import parse_horizon
 from .gamefile import load_game
 
@@ -82,6 +83,22 @@ def _limit_payload(game, lim):
     }, cost
 
 
+def _limit_failure(lim, args):
+    """One line: which part of Assumption 1 fails and what may help."""
+    if lim.failure:
+        hint = solver_hint(lim.failure)
+        if 'no convergence within' in lim.failure:
+            hint = (f'the iteration may be slow (try a larger --max-iter than {args.max_iter}, or a looser '
+                    '--rtol) or have no limit; smaller discounts often converge faster')
+        return with_hint(lim.failure, hint)
+    fact = (f'the limiting FNE is not stable: ||A + sum_j B^j K^j*||_2 = {lim.closed_loop_norm:.6g} >= 1 '
+            f'(spectral radius {lim.spectral_radius:.6g})')
+    if lim.spectral_radius < 1:
+        return with_hint(fact, 'the loop still converges (spectral radius < 1); only the norm test of '
+                               'Assumption 1(iii) fails, which the paper\'s results need')
+    return with_hint(fact, solver_hint('not stable'))
+
+
 def cmd_limit(args):
     game = load_game_args(args)
     lim = limit_fne(game, rtol=args.rtol, max_iter=args.max_iter)
@@ -101,8 +118,7 @@ def cmd_limit(args):
         return '\n'.join(lines)
     emit(args, payload, text)
     if not lim.ok:
-        print(f'lqgame limit: Assumption 1 fails: {lim.failure or "the limiting FNE is not stable"}',
-              file=sys.stderr)
+        print(f'lqgame limit: Assumption 1 fails: {_limit_failure(lim, args)}', file=sys.stderr)
         return EXIT_FAILURE
     return 0
 
@@ -195,26 +211,75 @@ players:
 
 def cmd_init(args):
     from .core.game import _name
-    _name(args.name, 'NAME')
+    _name(args.name, 'NAME', prefix='game_')
     path = args.output or f'{args.name}.yaml'
     import os
     if os.path.exists(path) and not args.force:
-        raise CliError(f'{path} exists; pass --force to overwrite', EXIT_BAD_INPUT)
-    with open(path, 'w') as fh:
-        fh.write(TEMPLATE.format(name=args.name))
+        raise CliError(f'{path} exists; pass --force to overwrite it, or choose another --output',
+                       EXIT_BAD_INPUT)
+    try:
+        with open(path, 'w') as fh:
+            fh.write(TEMPLATE.format(name=args.name))
+    except OSError as err:
+        raise CliError(f'{path}: cannot write ({err.strerror}); check that its directory exists '
+                       'and is writable', EXIT_BAD_INPUT) from None
     load_game(path)  # the template must itself be valid
     print(path)
     return 0
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit 2) that suggest the fix: a near choice, the help."""
+
+    def parse_known_args(self, args=None, namespace=None):
+        self._seen = list(sys.argv[1:] if args is None else args)
+        return super().parse_known_args(args, namespace)
+
+    def misspelt_option(self):
+        """``did you mean --horizon?`` for the first ``--word`` given that is no option of this parser."""
+        options = [o for a in self._actions for o in a.option_strings]
+        commands = getattr(self, 'commands', None)
+        for word in getattr(self, '_seen', ()):
+            if word == '--' or (commands is not None and word in commands.choices):
+                break  # the command's own options are its parser's business
+            word = word.split('=', 1)[0]
+            if word.startswith('--') and not any(o.startswith(word) for o in options):
+                near = did_you_mean(word, options)
+                if near:
+                    return f'did you mean {near}? ({word} is not an option)'
+        return None
+
+    def error(self, message):
+        if 'expected one argument' in message:
+            message = with_hint(message, 'a value that starts with - needs the form --OPTION=VALUE')
+        elif '; ' not in message:
+            message = with_hint(message, self.misspelt_option() or f'see `{self.prog} --help`')
+        self.exit(EXIT_BAD_INPUT, f'{self.prog}: error: {message}\n')
+
+    def _check_value(self, action, value):
+        if action.choices is not None and value not in action.choices:
+            choices = ', '.join(map(str, action.choices))
+            near = did_you_mean(value, list(action.choices))
+            raise argparse.ArgumentError(action, with_hint(f'invalid choice: {value!r} (choose from {choices})',
+                                                           f'did you mean {near!r}?' if near else None))
+        super()._check_value(action, value)
+
+
+def _unknown_options(parser, args, extras):
+    """``unrecognized arguments: --horizn 3; did you mean --horizon?`` through the command's parser."""
+    sub = parser.commands.choices.get(getattr(args, 'command', None), parser)
+    sub.error(with_hint(f'unrecognized arguments: {" ".join(extras)}', sub.misspelt_option()))
+
+
 def build_parser():
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog='lqgame', description='Feedback Nash equilibria of N-player LQ games: solve, analyse, run as ROS 2 nodes.',
         epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--version', action='version', version=f'lqgame_ros {__version__}')
     parser.add_argument('--log-level', default='warning', choices=['debug', 'info', 'warning', 'error'])
     sub = parser.add_subparsers(dest='command', metavar='COMMAND')
     sub.required = True
+    parser.commands = sub
 
     def command(name, func, help_, example):
         p = sub.add_parser(name, help=help_, description=help_, epilog=f'example:\n  {example}',
@@ -266,7 +331,9 @@ def build_parser():
 
 def main(argv=None):
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extras = parser.parse_known_args(argv)
+    if extras:
+        _unknown_options(parser, args, extras)
     logging.basicConfig(level=args.log_level.upper(), format='%(levelname)s %(name)s: %(message)s')
     try:
         return args.func(args)
@@ -274,7 +341,8 @@ def main(argv=None):
         print(f'lqgame {args.command}: error: {err}', file=sys.stderr)
         return EXIT_BAD_INPUT
     except SolverError as err:
-        print(f'lqgame {args.command}: numerical failure: {err}', file=sys.stderr)
+        print(f'lqgame {args.command}: numerical failure: {with_hint(str(err), solver_hint(str(err)))}',
+              file=sys.stderr)
         return EXIT_FAILURE
     except CliError as err:
         print(f'lqgame {args.command}: {err}', file=sys.stderr)

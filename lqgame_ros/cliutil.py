@@ -9,7 +9,7 @@ import numpy as np
 from .core.errors import GameError
 
 __all__ = ['jsonable', 'emit', 'CliError', 'parse_horizon_options', 'parse_range', 'fmt_matrix', 'progress_bar',
-           'parse_x0_option', 'load_game_args']
+           'parse_x0_option', 'load_game_args', 'solver_hint', 'with_hint']
 
 EXIT_BAD_INPUT = 2
 EXIT_FAILURE = 1
@@ -58,7 +58,8 @@ def parse_horizon_options(values):
     for item in values or ():
         name, sep, value = item.partition('=')
         if not sep or not name:
-            raise GameError('--horizon', f'expected NAME=T (e.g. p1=5 or p2=inf), got {item!r}')
+            raise GameError('--horizon', f'expected NAME=T (e.g. p1=5 or p2=inf), got {item!r}',
+                            'give one --horizon NAME=T per player, e.g. --horizon p1=5 --horizon p2=inf')
         out[name] = value
     return out
 
@@ -70,7 +71,8 @@ def parse_x0_option(text):
     try:
         return [float(v) for v in text.split(',')]
     except ValueError:
-        raise GameError('--x0', f'expected comma-separated numbers, got {text!r}') from None
+        raise GameError('--x0', f'expected comma-separated numbers, got {text!r}',
+                        'e.g. --x0 1,0,0.5 (write --x0=-1,0,0.5 when it starts with -)') from None
 
 
 def load_game_args(args):
@@ -78,11 +80,18 @@ def load_game_args(args):
     from .gamefile import load_game
     game = load_game(args.game)
     x0 = parse_x0_option(getattr(args, 'x0', None))
-    return game if x0 is None else game.with_x0(x0)
+    if x0 is None:
+        return game
+    try:
+        return game.with_x0(x0)
+    except GameError as err:
+        raise GameError('--x0', err.reason) from None
 
 
 def parse_range(text, what='--horizons'):
     """``'1:50'`` -> 1..50 inclusive, ``'1:50:5'`` with a step, or a comma list ``'1,2,10'``."""
+    forms = f'e.g. {what} 1:20, 1:50:5 or 1,2,10'
+    hint = forms
     try:
         if ':' in text:
             parts = [int(p) for p in text.split(':')]
@@ -90,16 +99,46 @@ def parse_range(text, what='--horizons'):
                 raise ValueError
             lo, hi = parts[0], parts[1]
             stepv = parts[2] if len(parts) == 3 else 1
-            if stepv < 1 or hi < lo:
+            if hi < lo:
+                hint = f'LAST must not be below FIRST, e.g. {what} {hi}:{lo}'
+                raise ValueError
+            if stepv < 1:
+                hint = f'STEP must be at least 1, e.g. {what} {lo}:{hi}:1'
                 raise ValueError
             values = list(range(lo, hi + 1, stepv))
         else:
             values = [int(p) for p in text.split(',')]
     except ValueError:
-        raise GameError(what, f'expected FIRST:LAST[:STEP] or a comma list of integers, got {text!r}') from None
+        raise GameError(what, f'expected FIRST:LAST[:STEP] or a comma list of integers, got {text!r}',
+                        hint) from None
     if not values or min(values) < 1:
-        raise GameError(what, f'horizons must be positive integers, got {text!r}')
+        raise GameError(what, f'horizons must be positive integers, got {text!r}',
+                        f'horizons start at 1, {forms}')
     return values
+
+
+def solver_hint(message):
+    """What the user can try after a numerical failure, from the core's message; ``None`` if nothing specific.
+
+    The core's texts (core/limit.py, core/riccati.py) say what failed; this
+    adds what generally helps, without promising that it will.
+    """
+    from .core.errors import SINGULAR_HINT
+    if SINGULAR_HINT in message:
+        return None  # the singular-H message carries its own hint
+    if 'no convergence within' in message:
+        return ('the iteration may be slow (try `lqgame limit GAME --max-iter 100000`) or have no limit; '
+                'smaller discounts often converge faster')
+    if 'diverge' in message or 'overflow' in message:
+        return ("the costs grow without bound, often an unstable mode of A that no player's B can steer; "
+                'check A and B, or lower the discounts (that bounds the costs but may not stabilise the loop)')
+    if 'not stable' in message:
+        return 'discounts closer to 1, or larger Q relative to R, often give a stabilising equilibrium'
+    return None
+
+
+def with_hint(message, hint):
+    return f'{message}; {hint}' if hint else message
 
 
 def fmt_matrix(a, digits=4):

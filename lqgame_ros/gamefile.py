@@ -7,8 +7,8 @@ import re
 import numpy as np
 import yaml
 
-from .core.errors import GameError
-from .core.game import make_game
+from .core.errors import GameError, choice_hint
+from .core.game import KEY_HELP, TEMPLATE_HINT, make_game
 
 __all__ = ['load_game', 'loads_game', 'dumps_game', 'game_to_dict', 'MAX_GAME_BYTES']
 
@@ -23,7 +23,7 @@ class _StrictSafeLoader(yaml.SafeLoader):
         if self.check_event(yaml.AliasEvent):
             event = self.peek_event()
             raise GameError('game file', f'line {event.start_mark.line + 1}: YAML aliases (*{event.anchor}) '
-                            'are not allowed in game files')
+                            'are not allowed in game files', 'write the value out in full')
         return super().compose_node(parent, index)
 
     def construct_mapping(self, node, deep=False):
@@ -33,9 +33,11 @@ class _StrictSafeLoader(yaml.SafeLoader):
             try:
                 hashable = key in seen
             except TypeError:
-                raise GameError('game file', f'line {key_node.start_mark.line + 1}: unhashable mapping key') from None
+                raise GameError('game file', f'line {key_node.start_mark.line + 1}: unhashable mapping key',
+                                'keys are plain names such as A or discount') from None
             if hashable:
-                raise GameError('game file', f'line {key_node.start_mark.line + 1}: duplicate key {key!r}')
+                raise GameError('game file', f'line {key_node.start_mark.line + 1}: duplicate key {key!r}',
+                                'keep only one of them')
             seen.add(key)
         return super().construct_mapping(node, deep=deep)
 
@@ -53,17 +55,18 @@ def _parse_yaml(text, where):
     except GameError:
         raise
     except RecursionError:
-        raise GameError(where, 'nested too deeply to be a game file') from None
+        raise GameError(where, 'nested too deeply to be a game file',
+                        'a matrix is a list of rows, e.g. [[1.0, 0.0], [0.0, 1.0]]') from None
     except yaml.constructor.ConstructorError as err:
         mark = err.problem_mark
         line = f'line {mark.line + 1}: ' if mark else ''
         raise GameError(where, f'{line}{err.problem} (only plain YAML data is accepted; tags that '
-                        'construct objects are refused)') from None
+                        'construct objects are refused)', 'remove the !tag and write plain numbers and lists') from None
     except yaml.YAMLError as err:
         mark = getattr(err, 'problem_mark', None)
         line = f'line {mark.line + 1}: ' if mark else ''
         problem = getattr(err, 'problem', None) or str(err)
-        raise GameError(where, f'{line}not valid YAML ({problem})') from None
+        raise GameError(where, f'{line}not valid YAML ({problem})', _yaml_hint(problem)) from None
 
 
 def loads_game(text, where='game file'):
@@ -79,26 +82,45 @@ def loads_game(text, where='game file'):
         try:
             text = text.decode('utf-8')
         except UnicodeDecodeError:
-            raise GameError(where, 'not UTF-8 text') from None
+            raise GameError(where, 'not UTF-8 text', 'save the file as UTF-8') from None
     if len(text) > MAX_GAME_BYTES:
-        raise GameError(where, f'too large ({len(text)} bytes; the limit is {MAX_GAME_BYTES})')
+        raise GameError(where, f'too large ({len(text)} bytes; the limit is {MAX_GAME_BYTES})',
+                        'is this the game file? games are small YAML files')
     raw = _parse_yaml(text, where)
     if not isinstance(raw, dict):
         kind = 'empty' if raw is None else f'a {type(raw).__name__}'
-        raise GameError(where, f'must be a YAML mapping with keys A, C, players (got {kind})')
+        raise GameError(where, f'must be a YAML mapping with keys A, C, players (got {kind})', TEMPLATE_HINT)
     for key in raw:
         if key not in TOP_KEYS:
-            raise GameError(str(key), f'unknown key; allowed top-level keys are {", ".join(TOP_KEYS)}')
+            raise GameError(str(key), 'unknown key',
+                            choice_hint(key, TOP_KEYS, f'allowed top-level keys are {", ".join(TOP_KEYS)}'))
     version = raw.get('version', 1)
     if version != 1 or isinstance(version, bool):
-        raise GameError('version', f'unsupported game file version {version!r} (this reader knows version 1)')
+        raise GameError('version', f'unsupported game file version {version!r} (this reader knows version 1)',
+                        'write version: 1 (unquoted) or leave it out')
     for key in ('A', 'C', 'players'):
         if key not in raw:
-            raise GameError(key, 'missing')
+            raise GameError(key, 'missing', f'add {key}, {KEY_HELP[key]} ({TEMPLATE_HINT})')
     name = raw.get('name', 'game')
     if not isinstance(name, str) or not name:
-        raise GameError('name', 'must be a non-empty string')
+        raise GameError('name', 'must be a non-empty string' + ('' if isinstance(name, str) else f', got {name!r}'),
+                        "e.g. 'my_game'")
     return make_game(raw['A'], raw['C'], raw['players'], raw.get('x0'), name=name, source=raw)
+
+
+def _yaml_hint(problem):
+    if 'cannot start any token' in problem and "'\\t'" in problem:
+        return 'indent with spaces, not tabs'
+    return 'check the brackets, colons and indentation on that line and the one before'
+
+
+def _missing_file_hint(path):
+    """How to get a game file at ``path``: ``lqgame init NAME`` (with ``--output`` unless it is ./NAME.yaml)."""
+    stem = os.path.splitext(os.path.basename(path))[0]
+    name = stem if re.fullmatch(r'[A-Za-z][A-Za-z0-9_]*', stem) else 'my_game'
+    if os.path.normpath(path) == f'{name}.yaml':
+        return f'check the path, or create a template with `lqgame init {name}`'
+    return f'check the path, or create a template with `lqgame init {name} --output {path}`'
 
 
 def load_game(path):
@@ -107,11 +129,20 @@ def load_game(path):
     try:
         size = os.path.getsize(path)
         if size > MAX_GAME_BYTES:
-            raise GameError(path, f'too large ({size} bytes; the limit is {MAX_GAME_BYTES})')
+            raise GameError(path, f'too large ({size} bytes; the limit is {MAX_GAME_BYTES})',
+                            'is this the game file? games are small YAML files')
         with open(path, 'rb') as fh:
             data = fh.read()
     except OSError as err:
-        raise GameError(path, f'cannot read game file ({err.strerror})') from None
+        if isinstance(err, FileNotFoundError):
+            hint = _missing_file_hint(path)
+        elif isinstance(err, IsADirectoryError):
+            hint = 'give the path of the .yaml file, not of a directory'
+        elif isinstance(err, PermissionError):
+            hint = 'check the file permissions'
+        else:
+            hint = None
+        raise GameError(path, f'cannot read game file ({err.strerror})', hint) from None
     return loads_game(data, where=path)
 
 

@@ -352,3 +352,53 @@ def test_reader_errors(tmp_path):
     (tmp_path / 'nomcap' / 'metadata.yaml').write_text('x: 1\n')
     with pytest.raises(BagError, match='no .mcap file'):
         open_bag(tmp_path / 'nomcap')
+
+
+RECORD = '`lqgame run GAME --stages S --record DIR`'
+WHAT_A_RECORDING_IS = f'a recording is a directory with metadata.yaml and one .mcap file, made by {RECORD}'
+
+
+def test_reader_errors_say_what_a_recording_is(tmp_path):
+    """Each 'not a recording' message ends with what a recording is or how to make one."""
+    game = tmp_path / 'game.yaml'
+    game.write_text('A: [[1]]\n')
+    text = tmp_path / 'notes.txt'
+    text.write_text('not a recording\n')
+    (tmp_path / 'empty.mcap').write_bytes(b'')
+    (tmp_path / 'nomcap').mkdir()
+    cases = [
+        (tmp_path / 'missing', f'no such file or directory; check the path (recordings are made by {RECORD})'),
+        (game, f'not an MCAP file (bad magic bytes); this looks like a game file, not a recording ({RECORD} '
+               'records a run of it)'),
+        (text, f'not an MCAP file (bad magic bytes); {WHAT_A_RECORDING_IS}'),
+        (tmp_path / 'empty.mcap', f'the file is empty; the recording never started (record again with {RECORD})'),
+        (tmp_path / 'nomcap', f'the directory holds no .mcap file; {WHAT_A_RECORDING_IS}'),
+    ]
+    for path, tail in cases:
+        with pytest.raises(BagError) as info:
+            open_bag(path)
+        assert str(info.value) == f'{path}: {tail}'
+
+
+def test_writer_refuses_a_used_directory_with_hint(tmp_path):
+    (tmp_path / 'used').mkdir()
+    (tmp_path / 'used' / 'x').write_text('x')
+    with pytest.raises(BagError, match='already exists and is not an empty directory; choose a new directory'):
+        BagWriter(tmp_path / 'used')
+
+
+def test_evaluate_cli_not_a_recording_one_line(tmp_path, capsys):
+    from lqgame_ros import cli
+    game = tmp_path / 'g.yaml'
+    game.write_text('A: [[1]]\n')
+    nogame = tmp_path / 'nogame'
+    with BagWriter(nogame) as w:
+        w.add_topic('/lqgame/state', 'sensor_msgs/msg/JointState')
+    for path, tail in [(game, 'this looks like a game file, not a recording'),
+                       (tmp_path / 'nope', f'(recordings are made by {RECORD})'),
+                       (nogame, f'; is it an lqgame recording? {RECORD} makes one')]:
+        assert cli.main(['evaluate', str(path)]) == 2
+        out, err = capsys.readouterr()
+        assert out == '' and 'Traceback' not in err
+        assert len(err.splitlines()) == 1 and err.startswith(f'lqgame evaluate: {path}'), err
+        assert tail in err, err

@@ -170,7 +170,8 @@ def test_init_writes_loadable_game(tmp_path, capsys):
     assert run_json(capsys, 'limit', target)['converged'] is True
     # refuses to overwrite without --force
     code, _, err = run(capsys, 'init', 'mine', '--output', target)
-    assert code == 2 and len(err.splitlines()) == 1 and '--force' in err
+    assert code == 2 and len(err.splitlines()) == 1
+    assert err == f'lqgame init: {target} exists; pass --force to overwrite it, or choose another --output\n'
     assert run(capsys, 'init', 'mine', '--output', target, '--force')[0] == 0
 
 
@@ -206,11 +207,17 @@ def _scalar_game_file(tmp_path, A, B, discount, name='bad'):
     return path
 
 
-@pytest.mark.parametrize('A,B,discount,why', [
-    (2.0, 1e-3, 0.1, 'not stable'),          # converges, loop unstable
-    (2.0, 0.0, 1.0, 'diverge'),              # P grows without bound
+NOT_STABLE_HINT = '; discounts closer to 1, or larger Q relative to R, often give a stabilising equilibrium'
+DIVERGE_HINT = ("; the costs grow without bound, often an unstable mode of A that no player's B can steer; "
+                'check A and B, or lower the discounts (that bounds the costs but may not stabilise the loop)')
+
+
+@pytest.mark.parametrize('A,B,discount,why,hint', [
+    (2.0, 1e-3, 0.1, 'not stable: ||A + sum_j B^j K^j*||_2 = 2 >= 1 (spectral radius 2)',
+     NOT_STABLE_HINT),                       # converges, loop unstable
+    (2.0, 0.0, 1.0, 'diverge', DIVERGE_HINT),  # P grows without bound
 ])
-def test_limit_exit_1_when_assumption_1_fails(tmp_path, capsys, A, B, discount, why):
+def test_limit_exit_1_when_assumption_1_fails(tmp_path, capsys, A, B, discount, why, hint):
     path = _scalar_game_file(tmp_path, A, B, discount)
     code, out, err = run(capsys, 'limit', path, '--json')
     assert code == 1
@@ -219,6 +226,10 @@ def test_limit_exit_1_when_assumption_1_fails(tmp_path, capsys, A, B, discount, 
     lines = err.splitlines()
     assert len(lines) == 1 and lines[0].startswith('lqgame limit: Assumption 1 fails: ')
     assert why in lines[0]
+    assert lines[0].endswith(hint), lines[0]
+    # bound needs the limit: the same hint after its numerical failure
+    code, _, err = run(capsys, 'bound', path)
+    assert code == 1 and len(err.splitlines()) == 1 and err.rstrip().endswith(hint), err
     code, out, err = run(capsys, 'limit', path)
     assert code == 1 and 'NO' in out and len(err.splitlines()) == 1
 
@@ -228,6 +239,8 @@ def test_limit_exit_1_on_iteration_cap(capsys):
     assert code == 1
     assert json.loads(out)['converged'] is False
     assert 'no convergence within 3 iterations' in err and len(err.splitlines()) == 1
+    assert err.rstrip().endswith('; the iteration may be slow (try a larger --max-iter than 3, or a looser --rtol) '
+                                 'or have no limit; smaller discounts often converge faster'), err
 
 
 def test_bound_exit_1_without_limit(tmp_path, capsys):
@@ -247,6 +260,12 @@ def test_solve_singular_exit_1(tmp_path, capsys):
     assert code == 1 and out == ''
     assert len(err.splitlines()) == 1
     assert 'numerical failure' in err and 'stage t=5' in err and 'Traceback' not in err
+    assert err.rstrip().endswith('; larger own control costs R^ii often make the gain equations solvable'), err
+    # and it does here: R^ii = 3 instead of 2 makes H(P) = [[4, 3], [3, 4]] invertible
+    data['players'][0]['R'] = {'a': 3.0}
+    data['players'][1]['R'] = {'b': 3.0}
+    path.write_text(yaml.safe_dump(data))
+    assert run(capsys, 'solve', path, '--horizon', 5)[0] == 0
 
 
 def test_solve_without_x0_has_no_cost(tmp_path, capsys):
@@ -267,3 +286,42 @@ def test_json_has_no_nan_tokens(capsys, tmp_path):
     data = json.loads(out, parse_constant=lambda c: pytest.fail(f'non-standard JSON constant {c}'))
     assert data['converged'] is False
     assert data['best_response_gap']['p1'] == 'nan'        # the DARE has no stabilising solution
+
+
+def test_solver_hint_texts():
+    from lqgame_ros.cliutil import solver_hint
+    assert solver_hint('something unknown') is None
+    assert '--max-iter' in solver_hint('no convergence within 10 iterations (last relative change 1 > rtol 1e-12)')
+    assert "B can steer" in solver_hint('the iterates became non-finite at iteration 3 (the recursion diverges)')
+    assert 'discounts closer to 1' in solver_hint('the limiting FNE is not stable in the sense of ...')
+
+
+def test_limit_norm_only_failure_says_the_loop_converges(tmp_path, capsys):
+    """Spectral radius < 1 but ||F||_2 >= 1: the hint says only the norm test of Assumption 1(iii) fails."""
+    from types import SimpleNamespace
+    lim = SimpleNamespace(failure=None, closed_loop_norm=1.2, spectral_radius=0.5)
+    text = cli._limit_failure(lim, SimpleNamespace(max_iter=10))
+    assert text == ('the limiting FNE is not stable: ||A + sum_j B^j K^j*||_2 = 1.2 >= 1 (spectral radius 0.5); '
+                    'the loop still converges (spectral radius < 1); only the norm test of Assumption 1(iii) '
+                    "fails, which the paper's results need")
+
+
+@pytest.mark.parametrize('fault,args,hint', [
+    ({'reason': 'timeout', 'player': 'p2', 'stage': 4, 'policy': 'abort'}, {},
+     'a slow or stopped player: raise --timeout, or use --on-timeout hold|zero to keep playing without it '
+     '(--log-dir DIR keeps the node logs)'),
+    ({'reason': 'late', 'player': 'p2', 'stage': 4, 'policy': 'hold'}, {},
+     'a slow or stopped player: raise --timeout, or use --on-timeout hold|zero to keep playing without it '
+     '(--log-dir DIR keeps the node logs)'),
+    ({'reason': 'startup', 'missing': ['hello from p2']}, {'external_player': ['p2']},
+     'start the external players with the same --domain-id (and --network when they run on another host), '
+     'or raise --startup-timeout; --log-dir DIR keeps the node logs'),
+    ({'reason': 'startup', 'missing': ['recorder ready']}, {'external_player': None},
+     'a node may have failed at start-up or be slow; raise --startup-timeout, or read the logs '
+     '(--log-dir DIR keeps the node logs)'),
+    ({'reason': 'other'}, {}, None),
+])
+def test_run_fault_hints(fault, args, hint):
+    from types import SimpleNamespace
+    from lqgame_ros.runtime.commands import fault_hint
+    assert fault_hint(fault, SimpleNamespace(**args)) == hint

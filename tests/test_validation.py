@@ -63,196 +63,308 @@ def prefix(msg):
     return '^' + re.escape(msg)
 
 
+def fix(fact, hint):
+    """The whole message: the fact, then after '; ' the suggested fix."""
+    return exact(f'{fact}; {hint}')
+
+
+def hinted(regex, hint):
+    """A message matching ``regex`` (anchored at the start) that ends with '; <hint>'."""
+    return regex + '.*; ' + re.escape(hint) + '$'
+
+
 P0, P1 = ('players', 0), ('players', 1)
 
 # (id, mutated game data, expected message regex)
 MUTATIONS = [
     # shapes
-    ('A-not-square', mutated(('A',), [[1, 2, 3], [4, 5, 6]]), exact('A: must be square, got 2x3')),
-    ('A-vector', mutated(('A',), [1.0, 2.0]), exact('A: must be a matrix (nested list of rows), got 1 dimensions')),
-    ('A-empty', mutated(('A',), [[]]), exact('A: must not be empty')),
+    ('A-not-square', mutated(('A',), [[1, 2, 3], [4, 5, 6]]),
+     fix('A: must be square, got 2x3', 'A is n x n, one row and one column per state')),
+    ('A-vector', mutated(('A',), [1.0, 2.0]),
+     fix('A: must be a matrix (nested list of rows), got 1 dimensions',
+         'write it as a list of rows, e.g. [[1, 2]] for one row')),
+    ('A-empty', mutated(('A',), [[]]), fix('A: must not be empty', 'give at least one row of numbers, e.g. [[1.0]]')),
     ('A-ragged', mutated(('A',), [[1, 2], [3]]),
-     exact('A: expected a number or a rectangular nested list of numbers')),
-    ('A-3d', mutated(('A',), [[[1]]]), exact('A: must be a matrix (nested list of rows), got 3 dimensions')),
-    ('C-cols', mutated(('C',), [[1.0, 0.0, 0.0]]), exact('C: must be ?x2, got 1x3')),
-    ('B-rows', mutated(P0 + ('B',), [[1.0]]), exact('players[0].B: must be 2x?, got 1x1')),
-    ('D-rows', mutated(P0 + ('D',), [[0.1]]), exact('players[0].D: must be 2x1, got 1x1')),
-    ('D-cols', mutated(P1 + ('D',), [[0.0], [0.1]]), exact('players[1].D: must be 2x2, got 2x1')),
-    ('Q-shape', mutated(P0 + ('Q',), [[1.0]]), exact('players[0].Q: must be 2x2, got 1x1')),
+     fix('A: expected a number or a rectangular nested list of numbers',
+         'every row needs the same number of entries')),
+    ('A-3d', mutated(('A',), [[[1]]]),
+     fix('A: must be a matrix (nested list of rows), got 3 dimensions',
+         'write it as a list of rows, e.g. [[1.0, 0.0], [0.0, 1.0]]')),
+    ('C-cols', mutated(('C',), [[1.0, 0.0, 0.0]]),
+     fix('C: must be ?x2, got 1x3', 'C needs one column per state (A is 2x2)')),
+    ('B-rows', mutated(P0 + ('B',), [[1.0]]),
+     fix('players[0].B: must be 2x?, got 1x1', 'B needs one row per state (A is 2x2)')),
+    ('D-rows', mutated(P0 + ('D',), [[0.1]]),
+     fix('players[0].D: must be 2x1, got 1x1',
+         'D is p x m with p = 2 (rows of C) and m = 1 (columns of players[0].B)')),
+    ('D-cols', mutated(P1 + ('D',), [[0.0], [0.1]]),
+     fix('players[1].D: must be 2x2, got 2x1',
+         'D is p x m with p = 2 (rows of C) and m = 2 (columns of players[1].B)')),
+    ('Q-shape', mutated(P0 + ('Q',), [[1.0]]),
+     fix('players[0].Q: must be 2x2, got 1x1', 'Q is p x p with p = 2 outputs (rows of C)')),
     # definiteness and symmetry
-    ('Q-not-symmetric', mutated(P0 + ('Q',), [[1.0, 0.5], [0.0, 1.0]]), exact('players[0].Q: must be symmetric')),
+    ('Q-not-symmetric', mutated(P0 + ('Q',), [[1.0, 0.5], [0.0, 1.0]]),
+     fix('players[0].Q: must be symmetric, but entries (0, 1) = 0.5 and (1, 0) = 0 differ (the largest asymmetry)',
+         "use its symmetric part (Q + Q')/2, here 0.25 for both")),
     ('Q-indefinite', mutated(P1 + ('Q',), [[1.0, 0.0], [0.0, -1.0]]),
-     exact('players[1].Q: must be symmetric positive semidefinite')),
+     fix('players[1].Q: must be symmetric positive semidefinite, but its smallest eigenvalue is -1',
+         'an output cost needs every eigenvalue >= 0, e.g. a diagonal with entries >= 0')),
     ('Q-negative', mutated(P0 + ('Q',), [[-1.0, 0.0], [0.0, -1.0]]),
-     exact('players[0].Q: must be symmetric positive semidefinite')),
-    ('Rii-zero', mutated(P0 + ('R', 'p1'), 0.0), exact('players[0].R[p1]: must be symmetric positive definite')),
+     fix('players[0].Q: must be symmetric positive semidefinite, but its smallest eigenvalue is -1',
+         'an output cost needs every eigenvalue >= 0, e.g. a diagonal with entries >= 0')),
+    ('Rii-zero', mutated(P0 + ('R', 'p1'), 0.0),
+     fix('players[0].R[p1]: must be symmetric positive definite, but its smallest eigenvalue is 0',
+         "R^ii, p1's cost on its own control, needs every eigenvalue > 0, e.g. 1.0")),
     ('Rii-singular', mutated(P1 + ('R', 'p2'), [[1.0, 1.0], [1.0, 1.0]]),
-     exact('players[1].R[p2]: must be symmetric positive definite')),
+     fix('players[1].R[p2]: must be symmetric positive definite, but its smallest eigenvalue is 0',
+         "R^ii, p2's cost on its own control, needs every eigenvalue > 0, e.g. [[1, 0], [0, 1]]")),
     ('Rii-indefinite', mutated(P1 + ('R', 'p2'), [[1.0, 0.0], [0.0, -1.0]]),
-     exact('players[1].R[p2]: must be symmetric positive definite')),
-    ('Rii-negative', mutated(P0 + ('R', 'p1'), -1.0), exact('players[0].R[p1]: must be symmetric positive definite')),
+     fix('players[1].R[p2]: must be symmetric positive definite, but its smallest eigenvalue is -1',
+         "R^ii, p2's cost on its own control, needs every eigenvalue > 0, e.g. [[1, 0], [0, 1]]")),
+    ('Rii-negative', mutated(P0 + ('R', 'p1'), -1.0),
+     fix('players[0].R[p1]: must be symmetric positive definite, but its smallest eigenvalue is -1',
+         "R^ii, p1's cost on its own control, needs every eigenvalue > 0, e.g. 1.0")),
     ('Rii-not-symmetric', mutated(P1 + ('R', 'p2'), [[1.0, 0.2], [0.0, 1.0]]),
-     exact('players[1].R[p2]: must be symmetric')),
+     fix('players[1].R[p2]: must be symmetric, but entries (0, 1) = 0.2 and (1, 0) = 0 differ (the largest asymmetry)',
+         "use its symmetric part (R[p2] + R[p2]')/2, here 0.1 for both")),
     ('Rij-negative', mutated(P1 + ('R', 'p1'), -0.1),
-     exact('players[1].R[p1]: must be symmetric positive semidefinite')),
+     fix('players[1].R[p1]: must be symmetric positive semidefinite, but its smallest eigenvalue is -0.1',
+         'R^ij needs every eigenvalue >= 0 (leave R[p1] out for zero)')),
     ('Rij-indefinite', mutated(P0 + ('R', 'p2'), [[0.1, 0.0], [0.0, -0.1]]),
-     exact('players[0].R[p2]: must be symmetric positive semidefinite')),
-    ('Rij-wrong-size', mutated(P0 + ('R', 'p2'), 0.1), exact('players[0].R[p2]: must be 2x2, got 1x1')),
-    ('Rii-wrong-size', mutated(P1 + ('R', 'p2'), 1.0), exact('players[1].R[p2]: must be 2x2, got 1x1')),
+     fix('players[0].R[p2]: must be symmetric positive semidefinite, but its smallest eigenvalue is -0.1',
+         'R^ij needs every eigenvalue >= 0 (leave R[p2] out for zero)')),
+    ('Rij-wrong-size', mutated(P0 + ('R', 'p2'), 0.1),
+     fix('players[0].R[p2]: must be 2x2, got 1x1',
+         'R[p2] is m x m with m = 2, the controls of p2 (columns of players[1].B)')),
+    ('Rii-wrong-size', mutated(P1 + ('R', 'p2'), 1.0),
+     fix('players[1].R[p2]: must be 2x2, got 1x1',
+         'R[p2] is m x m with m = 2, the controls of p2 (columns of players[1].B)')),
     ('R-not-mapping', mutated(P0 + ('R',), [[1.0]]),
-     exact('players[0].R: must be a mapping from player name to matrix, e.g. {p1: [[0.7]]}')),
+     fix('players[0].R: must be a mapping from player name to matrix, e.g. {p1: [[0.7]]}', 'here e.g. {p1: 1.0}')),
     ('R-unknown-player', mutated(P0 + ('R', 'p9'), 1.0),
-     exact('players[0].R[p9]: names no player; players are p1, p2')),
+     fix('players[0].R[p9]: names no player', 'the game has p1, p2')),
     ('R-missing-Rii', mutated(P1 + ('R',), {'p1': 0.1}),
-     exact('players[1].R[p2]: missing: R^{ii} must be given (positive definite)')),
+     fix('players[1].R[p2]: missing: R^{ii} must be given (positive definite)',
+         'add p2: [[1, 0], [0, 1]] (its own control cost) under R')),
     # non-finite entries
-    ('A-nan', mutated(('A',), [[math.nan, 0.1], [0.0, 0.4]]), exact('A: must be finite (no NaN or inf)')),
-    ('B-inf', mutated(P0 + ('B',), [[math.inf], [0.0]]), exact('players[0].B: must be finite (no NaN or inf)')),
-    ('C-minus-inf', mutated(('C',), [[-math.inf, 0.0], [0.0, 1.0]]), exact('C: must be finite (no NaN or inf)')),
+    ('A-nan', mutated(('A',), [[math.nan, 0.1], [0.0, 0.4]]),
+     fix('A: must be finite (no NaN or inf)', 'replace the nan at [0, 0] with a finite number')),
+    ('B-inf', mutated(P0 + ('B',), [[math.inf], [0.0]]),
+     fix('players[0].B: must be finite (no NaN or inf)', 'replace the inf at [0, 0] with a finite number')),
+    ('C-minus-inf', mutated(('C',), [[-math.inf, 0.0], [0.0, 1.0]]),
+     fix('C: must be finite (no NaN or inf)', 'replace the -inf at [0, 0] with a finite number')),
     ('Q-nan', mutated(P1 + ('Q',), [[math.nan, 0.0], [0.0, 1.0]]),
-     exact('players[1].Q: must be finite (no NaN or inf)')),
-    ('R-inf', mutated(P0 + ('R', 'p1'), math.inf), exact('players[0].R[p1]: must be finite (no NaN or inf)')),
-    ('x0-nan', mutated(('x0',), [math.nan, 0.0]), exact('x0: must be finite (no NaN or inf)')),
+     fix('players[1].Q: must be finite (no NaN or inf)', 'replace the nan at [0, 0] with a finite number')),
+    ('R-inf', mutated(P0 + ('R', 'p1'), math.inf),
+     fix('players[0].R[p1]: must be finite (no NaN or inf)', 'replace the inf with a finite number')),
+    ('x0-nan', mutated(('x0',), [math.nan, 0.0]),
+     fix('x0: must be finite (no NaN or inf)', 'replace the nan at [0] with a finite number')),
     ('reference-inf', mutated(P0 + ('reference',), [math.inf, 0.0]),
-     exact('players[0].reference: must be finite (no NaN or inf)')),
+     fix('players[0].reference: must be finite (no NaN or inf)', 'replace the inf at [0] with a finite number')),
     # discount
-    ('discount-zero', mutated(P0 + ('discount',), 0), exact('players[0].discount: must be in (0, 1], got 0')),
-    ('discount-negative', mutated(P0 + ('discount',), -0.5), exact('players[0].discount: must be in (0, 1], got -0.5')),
-    ('discount-above-one', mutated(P1 + ('discount',), 1.5), exact('players[1].discount: must be in (0, 1], got 1.5')),
+    ('discount-zero', mutated(P0 + ('discount',), 0),
+     fix('players[0].discount: must be in (0, 1], got 0', 'e.g. 0.9 (1 means no discounting)')),
+    ('discount-negative', mutated(P0 + ('discount',), -0.5),
+     fix('players[0].discount: must be in (0, 1], got -0.5', 'e.g. 0.9 (1 means no discounting)')),
+    ('discount-above-one', mutated(P1 + ('discount',), 1.5),
+     fix('players[1].discount: must be in (0, 1], got 1.5', 'e.g. 0.9 (1 means no discounting)')),
     ('discount-string', mutated(P0 + ('discount',), 'high'),
-     exact("players[0].discount: must be a number in (0, 1], got 'high'")),
+     fix("players[0].discount: must be a number in (0, 1], got 'high'", 'e.g. 0.9 (1 means no discounting)')),
     ('discount-bool', mutated(P0 + ('discount',), True),
-     exact('players[0].discount: must be a number in (0, 1], got True')),
+     fix('players[0].discount: must be a number in (0, 1], got True', 'e.g. 0.9 (1 means no discounting)')),
     ('discount-null', mutated(P0 + ('discount',), None),
-     exact('players[0].discount: must be a number in (0, 1], got None')),
+     fix('players[0].discount: must be a number in (0, 1], got None', 'e.g. 0.9 (1 means no discounting)')),
     ('discount-nan', mutated(P0 + ('discount',), math.nan),
-     exact('players[0].discount: must be a number in (0, 1], got nan')),
+     fix('players[0].discount: must be a number in (0, 1], got nan', 'e.g. 0.9 (1 means no discounting)')),
     ('discount-list', mutated(P0 + ('discount',), [0.9]),
-     exact('players[0].discount: must be a number in (0, 1], got [0.9]')),
+     fix('players[0].discount: must be a number in (0, 1], got [0.9]', 'e.g. 0.9 (1 means no discounting)')),
     # names
-    ('duplicate-names', mutated(P1 + ('name',), 'p1'), exact("players[1].name: duplicate player name 'p1'")),
-    ('name-digit-first', mutated(P0 + ('name',), '1p'), exact(f"players[0].name: '1p' {NAME_RULE}")),
-    ('name-dash', mutated(P0 + ('name',), 'p-1'), exact(f"players[0].name: 'p-1' {NAME_RULE}")),
-    ('name-space', mutated(P0 + ('name',), 'p 1'), exact(f"players[0].name: 'p 1' {NAME_RULE}")),
-    ('name-slash', mutated(P0 + ('name',), 'a/b'), exact(f"players[0].name: 'a/b' {NAME_RULE}")),
-    ('name-underscore-first', mutated(P0 + ('name',), '_p'), exact(f"players[0].name: '_p' {NAME_RULE}")),
-    ('name-non-ascii-letter', mutated(P0 + ('name',), 'pé'), exact(f"players[0].name: 'pé' {NAME_RULE}")),
-    ('name-non-ascii-digit', mutated(P1 + ('name',), 'p²'), exact(f"players[1].name: 'p²' {NAME_RULE}")),
-    ('name-empty', mutated(P0 + ('name',), ''), exact('players[0].name: must be a non-empty string')),
-    ('name-number', mutated(P0 + ('name',), 7), exact('players[0].name: must be a non-empty string')),
-    ('game-name-number', mutated(('name',), 7), exact('name: must be a non-empty string')),
+    ('duplicate-names', mutated(P1 + ('name',), 'p1'),
+     fix("players[1].name: duplicate player name 'p1'", "give each player its own name (players[0] is 'p1')")),
+    ('name-digit-first', mutated(P0 + ('name',), '1p'), fix(f"players[0].name: '1p' {NAME_RULE}", "e.g. 'p1p'")),
+    ('name-dash', mutated(P0 + ('name',), 'p-1'), fix(f"players[0].name: 'p-1' {NAME_RULE}", "e.g. 'p_1'")),
+    ('name-space', mutated(P0 + ('name',), 'p 1'), fix(f"players[0].name: 'p 1' {NAME_RULE}", "e.g. 'p_1'")),
+    ('name-slash', mutated(P0 + ('name',), 'a/b'), fix(f"players[0].name: 'a/b' {NAME_RULE}", "e.g. 'a_b'")),
+    ('name-underscore-first', mutated(P0 + ('name',), '_p'), fix(f"players[0].name: '_p' {NAME_RULE}", "e.g. 'p_p'")),
+    ('name-non-ascii-letter', mutated(P0 + ('name',), 'pé'), fix(f"players[0].name: 'pé' {NAME_RULE}", "e.g. 'p_'")),
+    ('name-non-ascii-digit', mutated(P1 + ('name',), 'p²'), fix(f"players[1].name: 'p²' {NAME_RULE}", "e.g. 'p_'")),
+    ('name-empty', mutated(P0 + ('name',), ''), fix('players[0].name: must be a non-empty string', "e.g. 'p1'")),
+    ('name-number', mutated(P0 + ('name',), 7),
+     fix('players[0].name: must be a non-empty string, got 7', "e.g. 'p7'")),
+    ('game-name-number', mutated(('name',), 7), fix('name: must be a non-empty string, got 7', "e.g. 'my_game'")),
     # missing and unknown keys
-    ('missing-A', mutated(('A',), delete=True), exact('A: missing')),
-    ('missing-C', mutated(('C',), delete=True), exact('C: missing')),
-    ('missing-players', mutated(('players',), delete=True), exact('players: missing')),
+    ('missing-A', mutated(('A',), delete=True),
+     fix('A: missing', 'add A, the n x n state matrix (`lqgame init NAME` writes a commented template)')),
+    ('missing-C', mutated(('C',), delete=True),
+     fix('C: missing', 'add C, the p x n output matrix (`lqgame init NAME` writes a commented template)')),
+    ('missing-players', mutated(('players',), delete=True),
+     fix('players: missing', 'add players, the list of players (`lqgame init NAME` writes a commented template)')),
 ] + [
-    (f'missing-player-{key}', mutated(P1 + (key,), delete=True), exact(f'players[1].{key}: missing'))
+    (f'missing-player-{key}', mutated(P1 + (key,), delete=True), prefix(f'players[1].{key}: missing; add {key}, '))
     for key in ('name', 'B', 'D', 'Q', 'R', 'discount')
 ] + [
-    ('unknown-top-key', mutated(('gains',), 1), exact(f'gains: unknown key; allowed top-level keys are {TOP_KEYS}')),
+    ('unknown-top-key', mutated(('gains',), 1), fix('gains: unknown key', f'allowed top-level keys are {TOP_KEYS}')),
     ('unknown-player-key', mutated(P0 + ('gain',), 1),
-     exact(f'players[0].gain: unknown key; allowed keys are {PLAYER_KEYS}')),
+     fix('players[0].gain: unknown key', f'allowed keys are {PLAYER_KEYS}')),
     ('misspelt-player-key', mutated(P1 + ('refrence',), [0, 0]),
-     exact(f'players[1].refrence: unknown key; allowed keys are {PLAYER_KEYS}')),
+     fix('players[1].refrence: unknown key', f"did you mean 'reference'? (allowed keys are {PLAYER_KEYS})")),
     # wrong types
-    ('A-string', mutated(('A',), 'identity'), exact('A: expected a number or nested list of numbers, got str')),
-    ('A-bool', mutated(('A',), True), exact('A: expected numbers, got bool')),
-    ('A-dict', mutated(('A',), {'a': 1}), exact('A: expected a number or nested list of numbers, got dict')),
-    ('A-null', mutated(('A',), None), exact('A: expected numbers, got NoneType')),
+    ('A-string', mutated(('A',), 'identity'),
+     fix('A: expected a number or nested list of numbers, got str',
+         'write it as a list like [[1.0, 0.0], [0.0, 1.0]]')),
+    ('A-bool', mutated(('A',), True),
+     fix('A: expected numbers, got bool', 'write numbers (YAML reads true, false, yes, no, on, off as booleans)')),
+    ('A-dict', mutated(('A',), {'a': 1}),
+     fix('A: expected a number or nested list of numbers, got dict',
+         'write it as a list like [[1.0, 0.0], [0.0, 1.0]]')),
+    ('A-null', mutated(('A',), None),
+     fix('A: expected numbers, got NoneType',
+         'fill in the empty entry (YAML reads an empty value, ~ or null as None)')),
     ('A-words', mutated(('A',), [['a', 'b'], ['c', 'd']]),
-     exact('A: expected a number or a rectangular nested list of numbers')),
-    ('B-bool-entries', mutated(P0 + ('B',), [[True], [False]]), exact('players[0].B: expected numbers, got bool')),
+     fix('A: expected a number or a rectangular nested list of numbers', "'a' is not a number")),
+    ('B-bool-entries', mutated(P0 + ('B',), [[True], [False]]),
+     fix('players[0].B: expected numbers, got bool',
+         'write numbers (YAML reads true, false, yes, no, on, off as booleans)')),
     ('Q-null-entry', mutated(P0 + ('Q',), [[1.0, None], [None, 0.0]]),
-     exact('players[0].Q: expected numbers, got NoneType')),
-    ('x0-bool-entry', mutated(('x0',), [True, 0.0]), exact('x0: expected numbers, got bool')),
-    ('players-string', mutated(('players',), 'p1, p2'), exact('players: must be a list of players')),
-    ('players-mapping', mutated(('players',), {'p1': {}}), exact('players: must be a list of players')),
+     fix('players[0].Q: expected numbers, got NoneType',
+         'fill in the empty entry (YAML reads an empty value, ~ or null as None)')),
+    ('x0-bool-entry', mutated(('x0',), [True, 0.0]),
+     fix('x0: expected numbers, got bool', 'write numbers (YAML reads true, false, yes, no, on, off as booleans)')),
+    ('players-string', mutated(('players',), 'p1, p2'),
+     fix('players: must be a list of players', 'start each player with "- name: p1" under players:')),
+    ('players-mapping', mutated(('players',), {'p1': {}}),
+     fix('players: must be a list of players', 'start each player with "- name: p1" under players:')),
     ('player-not-mapping', mutated(P0, [1, 2]),
-     exact('players[0]: must be a mapping with keys name, B, D, Q, R, discount')),
-    ('empty-players', mutated(('players',), []), exact('players: must list at least one player')),
+     fix('players[0]: must be a mapping with keys name, B, D, Q, R, discount',
+         '`lqgame init NAME` writes a commented template')),
+    ('empty-players', mutated(('players',), []),
+     fix('players: must list at least one player', '`lqgame init NAME` writes a commented template')),
     # references
-    ('reference-length', mutated(P0 + ('reference',), [1.0]), exact('players[0].reference: must have length 2, got 1')),
+    ('reference-length', mutated(P0 + ('reference',), [1.0]),
+     fix('players[0].reference: must have length 2, got 1', 'a reference has one entry per output (C has 2 rows)')),
     ('reference-matrix', mutated(P0 + ('reference',), [[1.0, 0.0]]),
-     exact('players[0].reference: must be a vector (flat list) of length 2')),
+     fix('players[0].reference: must be a vector (flat list) of length 2', 'write it as one flat list, e.g. [1, 0]')),
     ('reference-string', mutated(P0 + ('reference',), 'up'),
-     exact('players[0].reference: expected a number or nested list of numbers, got str')),
+     fix('players[0].reference: expected a number or nested list of numbers, got str',
+         'write it as a list like [1.0, 0.0]')),
     ('sequence-width', mutated(P1 + ('reference',), {'sequence': [[0.0, 1.0], [1.0, 2.0, 3.0]]}),
-     exact('players[1].reference.sequence: expected a number or a rectangular nested list of numbers')),
+     fix('players[1].reference.sequence: expected a number or a rectangular nested list of numbers',
+         'every row needs the same number of entries')),
     ('sequence-wrong-width', mutated(P1 + ('reference',), {'sequence': [[0.0, 1.0, 2.0]]}),
-     exact('players[1].reference.sequence: each entry must have length 2 (outputs), got 3')),
+     fix('players[1].reference.sequence: each entry must have length 2 (outputs), got 3',
+         'one number per output (C has 2 rows)')),
     ('sequence-empty', mutated(P1 + ('reference',), {'sequence': []}),
-     exact('players[1].reference.sequence: must be a non-empty list of vectors of length 2')),
+     fix('players[1].reference.sequence: must be a non-empty list of vectors of length 2',
+         'one row of 2 numbers per stage, e.g. [[0, 0], [1, 1]]')),
     ('sequence-flat', mutated(P1 + ('reference',), {'sequence': [0.0, 1.0]}),
-     exact('players[1].reference.sequence: must be a non-empty list of vectors of length 2')),
+     fix('players[1].reference.sequence: must be a non-empty list of vectors of length 2',
+         'one row of 2 numbers per stage, e.g. [[0, 0], [1, 1]]')),
     ('sequence-nan', mutated(P1 + ('reference',), {'sequence': [[0.0, math.nan]]}),
-     exact('players[1].reference.sequence: must be finite (no NaN or inf)')),
+     fix('players[1].reference.sequence: must be finite (no NaN or inf)',
+         'replace the nan at [0, 1] with a finite number')),
     ('reference-bad-mapping', mutated(P1 + ('reference',), {'seq': [[0.0, 1.0]]}),
-     exact('players[1].reference: a mapping reference must be {sequence: [[...], ...]}')),
+     fix('players[1].reference: a mapping reference must be {sequence: [[...], ...]}',
+         'or give a constant vector of length 2 (one entry per output)')),
     # horizon
     ('horizon-zero', mutated(P0 + ('horizon',), 0),
-     exact('players[0].horizon: must be a positive integer or "inf", got 0')),
+     fix('players[0].horizon: must be a positive integer or "inf", got 0',
+         'e.g. 10, or inf for the limiting FNE gain')),
     ('horizon-negative', mutated(P0 + ('horizon',), -3),
-     exact('players[0].horizon: must be a positive integer or "inf", got -3')),
+     fix('players[0].horizon: must be a positive integer or "inf", got -3',
+         'e.g. 10, or inf for the limiting FNE gain')),
     ('horizon-fraction', mutated(P0 + ('horizon',), 2.5),
-     exact('players[0].horizon: must be a positive integer or "inf", got 2.5')),
+     fix('players[0].horizon: must be a positive integer or "inf", got 2.5', 'a horizon counts stages, e.g. 2 or 3')),
     ('horizon-word', mutated(P0 + ('horizon',), 'abc'),
-     exact("players[0].horizon: must be a positive integer or \"inf\", got 'abc'")),
+     fix("players[0].horizon: must be a positive integer or \"inf\", got 'abc'",
+         'e.g. 10, or inf for the limiting FNE gain')),
     ('horizon-bool', mutated(P0 + ('horizon',), True),
-     exact('players[0].horizon: must be a positive integer or "inf", got True')),
+     fix('players[0].horizon: must be a positive integer or "inf", got True',
+         'e.g. 10, or inf for the limiting FNE gain')),
     ('horizon-null', mutated(P1 + ('horizon',), None),
-     exact('players[1].horizon: must be a positive integer or "inf", got None')),
+     fix('players[1].horizon: must be a positive integer or "inf", got None',
+         'e.g. 10, or inf for the limiting FNE gain')),
     ('horizon-minus-inf', mutated(P1 + ('horizon',), '-inf'),
-     exact("players[1].horizon: must be a positive integer or \"inf\", got '-inf'")),
+     fix("players[1].horizon: must be a positive integer or \"inf\", got '-inf'",
+         'e.g. 10, or inf for the limiting FNE gain')),
     ('horizon-nan', mutated(P1 + ('horizon',), math.nan),
-     exact('players[1].horizon: must be a positive integer or "inf", got nan')),
+     fix('players[1].horizon: must be a positive integer or "inf", got nan',
+         'e.g. 10, or inf for the limiting FNE gain')),
     # top level
-    ('x0-length', mutated(('x0',), [1.0]), exact('x0: must have length 2, got 1')),
-    ('x0-matrix', mutated(('x0',), [[1.0, 0.0]]), exact('x0: must be a vector (flat list) of length 2')),
+    ('x0-length', mutated(('x0',), [1.0]),
+     fix('x0: must have length 2, got 1', 'x0 has one entry per state (A is 2x2)')),
+    ('x0-matrix', mutated(('x0',), [[1.0, 0.0]]),
+     fix('x0: must be a vector (flat list) of length 2', 'write it as one flat list, e.g. [1, 0]')),
     ('version-2', mutated(('version',), 2),
-     exact('version: unsupported game file version 2 (this reader knows version 1)')),
+     fix('version: unsupported game file version 2 (this reader knows version 1)',
+         'write version: 1 (unquoted) or leave it out')),
     ('version-string', mutated(('version',), '1'),
-     exact("version: unsupported game file version '1' (this reader knows version 1)")),
+     fix("version: unsupported game file version '1' (this reader knows version 1)",
+         'write version: 1 (unquoted) or leave it out')),
     ('version-bool', mutated(('version',), True),
-     exact('version: unsupported game file version True (this reader knows version 1)')),
+     fix('version: unsupported game file version True (this reader knows version 1)',
+         'write version: 1 (unquoted) or leave it out')),
 ]
 
 BIG = 'A: [[1]]\n' + '#' * MAX_GAME_BYTES + '\n'
 
 # (id, YAML text or bytes, expected message regex)
 TEXTS = [
-    ('scalar', '42\n', exact('game file: must be a YAML mapping with keys A, C, players (got a int)')),
-    ('string', 'just text\n', exact('game file: must be a YAML mapping with keys A, C, players (got a str)')),
+    ('scalar', '42\n',
+     fix('game file: must be a YAML mapping with keys A, C, players (got a int)',
+         '`lqgame init NAME` writes a commented template')),
+    ('string', 'just text\n',
+     fix('game file: must be a YAML mapping with keys A, C, players (got a str)',
+         '`lqgame init NAME` writes a commented template')),
     ('list', '- A: [[1]]\n- C: [[1]]\n',
-     exact('game file: must be a YAML mapping with keys A, C, players (got a list)')),
-    ('empty-file', '', exact('game file: must be a YAML mapping with keys A, C, players (got empty)')),
+     fix('game file: must be a YAML mapping with keys A, C, players (got a list)',
+         '`lqgame init NAME` writes a commented template')),
+    ('empty-file', '',
+     fix('game file: must be a YAML mapping with keys A, C, players (got empty)',
+         '`lqgame init NAME` writes a commented template')),
     ('only-comments', '# nothing here\n',
-     exact('game file: must be a YAML mapping with keys A, C, players (got empty)')),
-    ('syntax-unclosed', 'A: [[1, 2]\nC: [[1]]\n', prefix('game file: line 2: not valid YAML (')),
-    ('syntax-mapping', 'A: b: c\n', exact('game file: line 1: not valid YAML (mapping values are not allowed here)')),
-    ('syntax-tab', 'A:\n\t- 1\n', prefix('game file: line 2: not valid YAML (')),
+     fix('game file: must be a YAML mapping with keys A, C, players (got empty)',
+         '`lqgame init NAME` writes a commented template')),
+    ('syntax-unclosed', 'A: [[1, 2]\nC: [[1]]\n',
+     hinted(prefix('game file: line 2: not valid YAML ('),
+            'check the brackets, colons and indentation on that line and the one before')),
+    ('syntax-mapping', 'A: b: c\n',
+     fix('game file: line 1: not valid YAML (mapping values are not allowed here)',
+         'check the brackets, colons and indentation on that line and the one before')),
+    ('syntax-tab', 'A:\n\t- 1\n',
+     hinted(prefix('game file: line 2: not valid YAML ('), 'indent with spaces, not tabs')),
     ('python-tag', '!!python/object/apply:os.system ["echo hi"]\n',
-     r"^game file: line 1: could not determine a constructor for the tag "
+     hinted(r"^game file: line 1: could not determine a constructor for the tag "
      r"'tag:yaml\.org,2002:python/object/apply:os\.system' \(only plain YAML data is accepted; "
-     r"tags that construct objects are refused\)$"),
+     r"tags that construct objects are refused\)", 'remove the !tag and write plain numbers and lists')),
     ('python-tag-nested', 'A: !!python/name:os.system\nC: [[1]]\nplayers: []\n',
-     r"^game file: line 1: could not determine a constructor for the tag 'tag:yaml\.org,2002:python/name:os\.system'"),
-    ('local-tag', 'A: !matrix [[1]]\n', r"^game file: line 1: could not determine a constructor for the tag '!matrix'"),
+     hinted(r"^game file: line 1: could not determine a constructor for the tag "
+            r"'tag:yaml\.org,2002:python/name:os\.system'",
+            'remove the !tag and write plain numbers and lists')),
+    ('local-tag', 'A: !matrix [[1]]\n',
+     hinted(r"^game file: line 1: could not determine a constructor for the tag '!matrix'",
+            'remove the !tag and write plain numbers and lists')),
     ('alias', 'A: &m [[0.5]]\nC: *m\nplayers: []\n',
-     exact('game file: line 2: YAML aliases (*m) are not allowed in game files')),
+     fix('game file: line 2: YAML aliases (*m) are not allowed in game files', 'write the value out in full')),
     ('billion-laughs', 'a: &a ["x", "x"]\nb: &b [*a, *a]\nc: [*b, *b]\n',
-     exact('game file: line 2: YAML aliases (*a) are not allowed in game files')),
-    ('duplicate-top-key', 'A: [[0.5]]\nC: [[1]]\nA: [[0.4]]\n', exact("game file: line 3: duplicate key 'A'")),
+     fix('game file: line 2: YAML aliases (*a) are not allowed in game files', 'write the value out in full')),
+    ('duplicate-top-key', 'A: [[0.5]]\nC: [[1]]\nA: [[0.4]]\n',
+     fix("game file: line 3: duplicate key 'A'", 'keep only one of them')),
     ('duplicate-player-key', 'A: [[0.5]]\nC: [[1]]\nplayers:\n  - name: a\n    B: 1\n    B: 2\n',
-     exact("game file: line 6: duplicate key 'B'")),
-    ('unhashable-key', '? [1, 2]\n: 3\n', exact('game file: line 1: unhashable mapping key')),
-    ('non-string-key', '1: 2\nA: [[1]]\n', exact(f'1: unknown key; allowed top-level keys are {TOP_KEYS}')),
+     fix("game file: line 6: duplicate key 'B'", 'keep only one of them')),
+    ('unhashable-key', '? [1, 2]\n: 3\n',
+     fix('game file: line 1: unhashable mapping key', 'keys are plain names such as A or discount')),
+    ('non-string-key', '1: 2\nA: [[1]]\n', fix('1: unknown key', f'allowed top-level keys are {TOP_KEYS}')),
     ('binary', 'A: !!binary aGVsbG8=\n' + yaml.safe_dump({k: BASE[k] for k in ('C', 'players')}),
-     exact('A: expected a number or nested list of numbers, got bytes')),
-    ('huge', BIG, exact(f'game file: too large ({len(BIG)} bytes; the limit is {MAX_GAME_BYTES})')),
-    ('non-utf8', b'A: [[0.5]]\nname: "\xff\xfe"\n', exact('game file: not UTF-8 text')),
-    ('latin1', 'name: caf\u00e9\n'.encode('latin-1'), exact('game file: not UTF-8 text')),
+     fix('A: expected a number or nested list of numbers, got bytes',
+         'write it as a list like [[1.0, 0.0], [0.0, 1.0]]')),
+    ('huge', BIG,
+     fix(f'game file: too large ({len(BIG)} bytes; the limit is {MAX_GAME_BYTES})',
+         'is this the game file? games are small YAML files')),
+    ('non-utf8', b'A: [[0.5]]\nname: "\xff\xfe"\n', fix('game file: not UTF-8 text', 'save the file as UTF-8')),
+    ('latin1', 'name: caf\u00e9\n'.encode('latin-1'), fix('game file: not UTF-8 text', 'save the file as UTF-8')),
     ('deep-nesting', 'A: ' + '[' * 5000 + '1' + ']' * 5000 + '\n',
-     exact('game file: nested too deeply to be a game file')),
+     fix('game file: nested too deeply to be a game file',
+         'a matrix is a list of rows, e.g. [[1.0, 0.0], [0.0, 1.0]]')),
 ]
 
 
@@ -288,10 +400,94 @@ def test_loads_game_refuses_text(text, expected):
 def test_error_carries_field_and_reason():
     with pytest.raises(GameError) as info:
         loads_game(dump(mutated(P1 + ('Q',), [[1.0, 0.0], [0.0, -1.0]])))
+    fact = 'must be symmetric positive semidefinite, but its smallest eigenvalue is -1'
+    hint = 'an output cost needs every eigenvalue >= 0, e.g. a diagonal with entries >= 0'
     assert info.value.field == 'players[1].Q'
-    assert info.value.reason == 'must be symmetric positive semidefinite'
-    assert str(info.value) == 'players[1].Q: must be symmetric positive semidefinite'
+    assert info.value.hint == hint
+    assert info.value.reason == f'{fact}; {hint}'
+    assert str(info.value) == f'players[1].Q: {fact}; {hint}'
     assert isinstance(info.value, ValueError)
+
+
+def test_error_without_hint_has_none():
+    err = GameError('x', 'bad')
+    assert (str(err), err.reason, err.hint) == ('x: bad', 'bad', None)
+
+
+ALL_REFUSALS = [(c[0], dump(c[1]), c[2]) for c in MUTATIONS] + list(TEXTS)
+
+
+@pytest.mark.parametrize('text', [c[1] for c in ALL_REFUSALS], ids=[c[0] for c in ALL_REFUSALS])
+def test_every_refusal_suggests_a_fix(text):
+    """Each message is one line: the field and the fact, then '; ' and what to do (GameError.hint)."""
+    with pytest.raises(GameError) as info:
+        loads_game(text)
+    err = info.value
+    assert err.hint, str(err)
+    assert str(err).endswith('; ' + err.hint)
+    assert err.reason.endswith('; ' + err.hint) and str(err) == f'{err.field}: {err.reason}'
+    assert '\n' not in str(err) and len(str(err)) < 400
+
+
+# near misses of names, keys and words: "did you mean"
+DID_YOU_MEAN = [
+    ('player-key-discont', mutated(P0 + ('discont',), 0.9),
+     "players[0].discont: unknown key; did you mean 'discount'?"),
+    ('player-key-case', mutated(P0 + ('q',), 1.0), "players[0].q: unknown key; did you mean 'Q'?"),
+    ('top-key-player', mutated(('player',), []), "player: unknown key; did you mean 'players'?"),
+    ('top-key-x_0', mutated(('x_0',), [1.0, 0.0]), "x_0: unknown key; did you mean 'x0'?"),
+    ('R-player-case', mutated(P0 + ('R', 'P2'), 0.1), "players[0].R[P2]: names no player; did you mean 'p2'?"),
+    ('reference-seqence', mutated(P1 + ('reference',), {'seqence': [[0.0, 1.0]]}),
+     "players[1].reference: a mapping reference must be {sequence: [[...], ...]}; did you mean 'sequence'?"),
+    ('horizon-infinite', mutated(P0 + ('horizon',), 'infinite'),
+     "players[0].horizon: must be a positive integer or \"inf\", got 'infinite'; did you mean 'inf'?"),
+]
+
+
+@pytest.mark.parametrize('data,expected', [c[1:] for c in DID_YOU_MEAN], ids=[c[0] for c in DID_YOU_MEAN])
+def test_near_misses_say_did_you_mean(data, expected):
+    with pytest.raises(GameError, match=prefix(expected)):
+        loads_game(dump(data))
+
+
+@pytest.mark.parametrize('data,hint', [
+    (mutated(P0 + ('discount',), '0.9'), 'write the number without quotes'),
+    (mutated(P0 + ('Q',), [[2.0, 1.0], [0.0, 2.0]]), "use its symmetric part (Q + Q')/2, here 0.5 for both"),
+    (mutated(P1 + ('R', 'p2'), [[1.0, 0.0], [0.0, 1e-20]]),
+     "R^ii, p2's cost on its own control, needs every eigenvalue > 0, e.g. [[1, 0], [0, 1]]"),
+    (mutated(P0 + ('name',), 'p-1'), "e.g. 'p_1'"),
+    (mutated(P0 + ('horizon',), 7.5), 'a horizon counts stages, e.g. 7 or 8'),
+    (mutated(P1 + ('R',), {'p1': 0.1}), 'add p2: [[1, 0], [0, 1]] (its own control cost) under R'),
+    (mutated(P0 + ('B',), [[1.0], [None]]), 'fill in the empty entry'),
+    (mutated(('A',), [[0.5, 'x'], [0.0, 0.4]]), "'x' is not a number"),
+    (mutated(('C',), [[1.0, 0.0], [0.0, 1.0, 2.0]]), 'every row needs the same number of entries'),
+])
+def test_specific_hints(data, hint):
+    with pytest.raises(GameError) as info:
+        loads_game(dump(data))
+    assert info.value.hint.startswith(hint), str(info.value)
+
+
+def test_tiny_eigenvalue_is_named_relative_to_the_largest():
+    with pytest.raises(GameError, match=prefix('players[1].R[p2]: must be symmetric positive definite, but its '
+                                               'smallest eigenvalue 1e-13 is tiny next to the largest 1; ')):
+        loads_game(dump(mutated(P1 + ('R', 'p2'), [[1.0, 0.0], [0.0, 1e-13]])))
+
+
+def test_api_unknown_player_lists_the_players():
+    game = loads_game(dump(BASE))
+    with pytest.raises(GameError, match=exact("player: unknown player 'p3'; the game has p1, p2")):
+        game.index('p3')
+    with pytest.raises(GameError, match=exact("player: unknown player 'P1'; did you mean 'p1'? (the game has p1, p2)")):
+        game.index('P1')
+    with pytest.raises(GameError, match=exact('player: index 2 out of range 0..1; use 0..1 or a name (p1, p2)')):
+        game.index(2)
+    with pytest.raises(GameError, match=exact("horizon[p3]: unknown player 'p3'; the game has p1, p2")):
+        game.with_horizons({'p3': 4})
+    nox0 = loads_game(dump(mutated(('x0',), delete=True)))
+    with pytest.raises(GameError, match=exact('x0: no initial state; add x0 (2 numbers, one per state) to the game '
+                                              'file or give --x0')):
+        nox0.require_x0()
 
 
 def test_object_constructing_tag_is_not_executed(tmp_path):
@@ -310,18 +506,22 @@ def test_object_constructing_tag_is_not_executed(tmp_path):
 
 def test_load_game_names_the_file(tmp_path):
     missing = tmp_path / 'nope.yaml'
-    with pytest.raises(GameError, match='^' + re.escape(str(missing)) + r': cannot read game file \('):
+    with pytest.raises(GameError, match=fix(f'{missing}: cannot read game file (No such file or directory)',
+                                            f'check the path, or create a template with '
+                                            f'`lqgame init nope --output {missing}`')):
         load_game(missing)
-    with pytest.raises(GameError, match='^' + re.escape(str(tmp_path)) + r': cannot read game file \('):
+    with pytest.raises(GameError, match=hinted('^' + re.escape(str(tmp_path)) + r': cannot read game file \(',
+                                               'give the path of the .yaml file, not of a directory')):
         load_game(tmp_path)
     big = tmp_path / 'big.yaml'
     big.write_bytes(b'#' * (MAX_GAME_BYTES + 1))
-    with pytest.raises(GameError, match=exact(f'{big}: too large ({MAX_GAME_BYTES + 1} bytes; '
-                                              f'the limit is {MAX_GAME_BYTES})')):
+    with pytest.raises(GameError, match=fix(f'{big}: too large ({MAX_GAME_BYTES + 1} bytes; '
+                                            f'the limit is {MAX_GAME_BYTES})',
+                                            'is this the game file? games are small YAML files')):
         load_game(big)
     bad = tmp_path / 'bad.yaml'
     bad.write_bytes(b'A: [[1]]\n\xff\n')
-    with pytest.raises(GameError, match=exact(f'{bad}: not UTF-8 text')):
+    with pytest.raises(GameError, match=fix(f'{bad}: not UTF-8 text', 'save the file as UTF-8')):
         load_game(bad)
 
 
@@ -421,7 +621,8 @@ def _write(tmp_path, payload):
     return path
 
 
-CLI_CASES = [(c[0], dump(c[1]), c[2]) for c in MUTATIONS] + [c for c in TEXTS if c[0] != 'huge']
+CLI_CASES = ([(c[0], dump(c[1]), c[2]) for c in MUTATIONS] + [c for c in TEXTS if c[0] != 'huge']
+             + [(c[0], dump(c[1]), prefix(c[2])) for c in DID_YOU_MEAN])
 
 
 @pytest.mark.parametrize('payload,expected', [c[1:] for c in CLI_CASES], ids=[c[0] for c in CLI_CASES])
@@ -440,32 +641,120 @@ def test_cli_solve_refuses_bad_game_in_process(tmp_path, capsys, payload, expect
     assert re.search(expected, reason), (reason, expected)
 
 
+HORIZON_FORMS = 'e.g. 10, or inf for the limiting FNE gain'
+RANGE_FORMS = 'e.g. --horizons 1:20, 1:50:5 or 1,2,10'
+
+
 @pytest.mark.parametrize('argv,expected', [
-    (['solve', '{good}', '--horizon', '0'], exact('--horizon: must be a positive integer or "inf", got 0')),
-    (['solve', '{good}', '--horizon', 'abc'], exact("--horizon: must be a positive integer or \"inf\", got 'abc'")),
+    (['solve', '{good}', '--horizon', '0'],
+     fix('--horizon: must be a positive integer or "inf", got 0', HORIZON_FORMS)),
+    (['solve', '{good}', '--horizon', 'abc'],
+     fix("--horizon: must be a positive integer or \"inf\", got 'abc'", HORIZON_FORMS)),
+    (['solve', '{good}', '--horizon', 'Inf.'], fix("--horizon: must be a positive integer or \"inf\", got 'Inf.'",
+                                                   HORIZON_FORMS)),
+    (['solve', '{good}', '--horizon', 'infinty'],
+     fix("--horizon: must be a positive integer or \"inf\", got 'infinty'", "did you mean 'inf'?")),
     (['solve', '{good}', '--horizon', 'inf'],
      exact('--horizon: solve takes a finite T; use `lqgame limit` for the infinite horizon')),
-    (['solve', '{good}', '--horizon', '3', '--x0', '1'], exact('x0: must have length 3, got 1')),
+    (['solve', '{good}', '--horizon', '3', '--x0', '1'],
+     fix('--x0: must have length 3, got 1', 'x0 has one entry per state (A is 3x3)')),
     (['solve', '{good}', '--horizon', '3', '--x0', '1,a,2'],
-     exact("--x0: expected comma-separated numbers, got '1,a,2'")),
+     fix("--x0: expected comma-separated numbers, got '1,a,2'",
+         'e.g. --x0 1,0,0.5 (write --x0=-1,0,0.5 when it starts with -)')),
     (['sweep', '{good}', '--horizons', '5:1'],
-     exact("--horizons: expected FIRST:LAST[:STEP] or a comma list of integers, got '5:1'")),
-    (['sweep', '{good}', '--horizons', '0,1'], exact("--horizons: horizons must be positive integers, got '0,1'")),
-    (['bound', '{good}', '--horizon', 'p9=3'], prefix("player: unknown player 'p9'; players are p1, p2")),
-    (['bound', '{good}', '--horizon', 'p1'], exact("--horizon: expected NAME=T (e.g. p1=5 or p2=inf), got 'p1'")),
-    (['bound', '{good}', '--horizon', 'p1=0'], exact('horizon[p1]: must be a positive integer or "inf", got 0')),
-    (['limit', '{missing}'], prefix('{missing}: cannot read game file (')),
+     fix("--horizons: expected FIRST:LAST[:STEP] or a comma list of integers, got '5:1'",
+         'LAST must not be below FIRST, e.g. --horizons 1:5')),
+    (['sweep', '{good}', '--horizons', '1:9:0'],
+     fix("--horizons: expected FIRST:LAST[:STEP] or a comma list of integers, got '1:9:0'",
+         'STEP must be at least 1, e.g. --horizons 1:9:1')),
+    (['sweep', '{good}', '--horizons', '1-20'],
+     fix("--horizons: expected FIRST:LAST[:STEP] or a comma list of integers, got '1-20'", RANGE_FORMS)),
+    (['sweep', '{good}', '--horizons', '0,1'],
+     fix("--horizons: horizons must be positive integers, got '0,1'", f'horizons start at 1, {RANGE_FORMS}')),
+    (['bound', '{good}', '--horizon', 'p9=3'], fix("horizon[p9]: unknown player 'p9'", 'the game has p1, p2')),
+    (['bound', '{good}', '--horizon', 'P2=3'],
+     fix("horizon[P2]: unknown player 'P2'", "did you mean 'p2'? (the game has p1, p2)")),
+    (['bound', '{good}', '--horizon', 'p1'],
+     fix("--horizon: expected NAME=T (e.g. p1=5 or p2=inf), got 'p1'",
+         'give one --horizon NAME=T per player, e.g. --horizon p1=5 --horizon p2=inf')),
+    (['bound', '{good}', '--horizon', 'p1=0'], fix('horizon[p1]: must be a positive integer or "inf", got 0',
+                                                   HORIZON_FORMS)),
+    (['limit', '{missing}'], fix('{missing}: cannot read game file (No such file or directory)',
+                                 'check the path, or create a template with `lqgame init missing --output {missing}`')),
+    (['limit', 'missing_game.yaml'], fix('missing_game.yaml: cannot read game file (No such file or directory)',
+                                         'check the path, or create a template with `lqgame init missing_game`')),
+    (['limit', '{tmp}'], hinted(prefix('{tmp}: cannot read game file ('),
+                                'give the path of the .yaml file, not of a directory')),
+    (['init', '9lives'], fix(f"NAME: '9lives' {NAME_RULE}", "e.g. 'game_9lives'")),
 ])
-def test_cli_refuses_bad_arguments(tmp_path, capsys, argv, expected):
+def test_cli_refuses_bad_arguments(tmp_path, capsys, monkeypatch, argv, expected):
+    monkeypatch.chdir(tmp_path)
     missing = str(tmp_path / 'missing.yaml')
-    argv = [a.format(good=CONFIG / 'paper_example_zero_reference.yaml', missing=missing) for a in argv]
+    argv = [a.format(good=CONFIG / 'paper_example_zero_reference.yaml', missing=missing, tmp=tmp_path)
+            for a in argv]
     assert cli.main(argv) == 2
     out, err = capsys.readouterr()
     lines = err.splitlines()
     assert len(lines) == 1 and 'Traceback' not in err, err
     assert lines[0].startswith(f'lqgame {argv[0]}: error: ')
     reason = lines[0].split(': error: ', 1)[1]
-    assert re.search(expected.replace(re.escape('{missing}'), re.escape(missing)), reason), reason
+    for name, value in (('missing', missing), ('tmp', str(tmp_path))):
+        expected = expected.replace(re.escape('{' + name + '}'), re.escape(value))
+    assert re.search(expected, reason), (reason, expected)
+
+
+# argparse errors: one line, exit 2, a near choice or option suggested, else a pointer to --help
+@pytest.mark.parametrize('argv,expected', [
+    (['slove', 'g.yaml'], "lqgame: error: argument COMMAND: invalid choice: 'slove' (choose from "),
+    (['run', '{good}', '-S', '3', '--on-timeout', 'hld'],
+     "lqgame run: error: argument --on-timeout: invalid choice: 'hld' (choose from abort, hold, zero); "
+     "did you mean 'hold'?"),
+    (['node', 'plnt'], "lqgame node: error: argument node: invalid choice: 'plnt' (choose from plant, player, "
+                       "recorder); did you mean 'plant'?"),
+    (['solve', '{good}', '--horizn', '3'],
+     'lqgame solve: error: the following arguments are required: --horizon/-T; did you mean --horizon? '
+     '(--horizn is not an option)'),
+    (['solve', '{good}', '-T', '3', '--jsn'],
+     'lqgame solve: error: unrecognized arguments: --jsn; did you mean --json? (--jsn is not an option)'),
+    (['solve', '{good}', '-T', '3', 'extra'],
+     'lqgame solve: error: unrecognized arguments: extra; see `lqgame solve --help`'),
+    (['solve', '{good}', '-T', '3', '--x0', '-1,0,0'],
+     'lqgame solve: error: argument --x0: expected one argument; a value that starts with - needs the form '
+     '--OPTION=VALUE'),
+    (['solve'], 'lqgame solve: error: the following arguments are required: GAME, --horizon/-T; '
+                'see `lqgame solve --help`'),
+    (['run', '{good}', '--stages', 'ten'],
+     "lqgame run: error: argument --stages/-S: invalid int value: 'ten'; see `lqgame run --help`"),
+])
+def test_cli_argument_errors_one_line_with_hint(capsys, argv, expected):
+    argv = [a.format(good=CONFIG / 'paper_example_zero_reference.yaml') for a in argv]
+    with pytest.raises(SystemExit) as info:
+        cli.main(argv)
+    assert info.value.code == 2
+    out, err = capsys.readouterr()
+    assert out == '' and 'Traceback' not in err
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith(expected), err
+    if argv[0] == 'slove':
+        assert err.rstrip().endswith("; did you mean 'solve'?")
+
+
+def test_cli_argument_error_subprocess_one_line():
+    proc = subprocess.run([sys.executable, '-m', 'lqgame_ros.cli', 'limt', 'x.yaml'],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and proc.stdout == ''
+    assert proc.stderr.splitlines() == [
+        "lqgame: error: argument COMMAND: invalid choice: 'limt' (choose from solve, limit, sweep, bound, init, run, "
+        "node, evaluate, replay, plot); did you mean 'limit'?"] or (
+        len(proc.stderr.splitlines()) == 1 and proc.stderr.rstrip().endswith("did you mean 'limit'?")), proc.stderr
+
+
+def test_init_unwritable_path_one_line(tmp_path, capsys):
+    target = tmp_path / 'no' / 'such' / 'dir' / 'g.yaml'
+    assert cli.main(['init', 'g', '--output', str(target)]) == 2
+    out, err = capsys.readouterr()
+    assert out == '' and err == (f'lqgame init: {target}: cannot write (No such file or directory); check that its '
+                                 'directory exists and is writable\n')
 
 
 SUBPROCESS_CASES = ['Q-indefinite', 'python-tag', 'non-utf8', 'deep-nesting', 'missing-A']

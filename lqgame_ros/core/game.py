@@ -20,7 +20,7 @@ from numbers import Integral, Real
 
 import numpy as np
 
-from .errors import GameError
+from .errors import GameError, choice_hint, did_you_mean
 
 __all__ = ['Game', 'Player', 'Reference', 'make_game', 'parse_horizon', 'INF']
 
@@ -144,13 +144,17 @@ class Game:
         """Index of a player given by index or name."""
         if isinstance(player, Integral):
             if not 0 <= player < self.N:
-                raise GameError('player', f'index {player} out of range 0..{self.N - 1}')
+                raise GameError('player', f'index {player} out of range 0..{self.N - 1}',
+                                f'use 0..{self.N - 1} or a name ({", ".join(self.names)})')
             return int(player)
         try:
             return self.names.index(player)
         except ValueError:
-            raise GameError('player', f'unknown player {player!r}; players are '
-                            + ', '.join(self.names)) from None
+            raise GameError('player', f'unknown player {player!r}', self.players_hint(player)) from None
+
+    def players_hint(self, word):
+        """``did you mean 'p1'? (the game has p1, p2)``, or just the list."""
+        return choice_hint(word, self.names, 'the game has ' + ', '.join(self.names))
 
     # --- stacked data (computed once) -----------------------------------------
     @cached_property
@@ -203,26 +207,62 @@ class Game:
         """Copy with player horizons replaced; ``horizons`` maps name/index -> T."""
         players = list(self.players)
         for key, value in dict(horizons).items():
+            if isinstance(key, str) and key not in self.names:
+                raise GameError(f'horizon[{key}]', f'unknown player {key!r}', self.players_hint(key))
             i = self.index(key)
             players[i] = replace(players[i], horizon=parse_horizon(
                 value, f'horizon[{players[i].name}]'))
         return replace(self, players=tuple(players))
 
     def with_x0(self, x0):
-        return replace(self, x0=_vector(x0, 'x0', self.n))
+        return replace(self, x0=_vector(x0, 'x0', self.n, _x0_sizes(self.n)))
 
     def require_x0(self, x0=None):
         """``x0`` if given, else the game's own; a clear error if neither exists."""
         if x0 is not None:
-            return _vector(x0, 'x0', self.n)
+            return _vector(x0, 'x0', self.n, _x0_sizes(self.n))
         if self.x0 is None:
-            raise GameError('x0', 'no initial state: give x0 in the game file or as an argument')
+            raise GameError('x0', 'no initial state', f'add x0 ({self.n} numbers, one per state) to the game file '
+                            'or give --x0')
         return self.x0
-
 
 # ----------------------------------------------------------------------------
 # the checker
 # ----------------------------------------------------------------------------
+#
+# Messages: "<field>: <fact>; <what to do>" (GameError's hint), one line.
+
+MATRIX_EXAMPLE = '[[1.0, 0.0], [0.0, 1.0]]'
+VECTOR_EXAMPLE = '[1.0, 0.0]'
+TEMPLATE_HINT = '`lqgame init NAME` writes a commented template'
+
+# what a missing key holds, for "missing; add ..."
+KEY_HELP = {
+    'A': 'the n x n state matrix', 'C': 'the p x n output matrix',
+    'players': 'the list of players',
+    'name': 'the player name, e.g. p1', 'B': 'the n x m input matrix of this player',
+    'D': 'the p x m feedthrough matrix (zeros if the control does not reach y)',
+    'Q': 'the p x p output cost (symmetric PSD)',
+    'R': 'the control costs {name: matrix}, at least this player\'s own R^ii',
+    'discount': 'a number in (0, 1], 1 = no discounting',
+}
+
+
+def _fmt(x):
+    return f'{x:.6g}'
+
+
+def _literal(arr):
+    """Short YAML literal of a small array (``[[1, 0], [0, 1]]``)."""
+    arr = np.asarray(arr, dtype=float)
+    if arr.ndim == 0:
+        return _fmt(float(arr))
+    return '[' + ', '.join(_literal(a) for a in arr) + ']'
+
+
+def _identity_literal(m):
+    return '1.0' if m == 1 else _literal(np.eye(m))
+
 
 def _odd_entry(value):
     """Type name of the first bool/None inside nested lists (numpy would read it as 1.0, 0.0 or NaN)."""
@@ -237,69 +277,128 @@ def _odd_entry(value):
     return None
 
 
-def _array(value, where):
+def _first_word(value):
+    """The first string inside nested lists that is not a number, or ``None``."""
+    if isinstance(value, (list, tuple)):
+        for v in value:
+            word = _first_word(v)
+            if word is not None:
+                return word
+        return None
+    if isinstance(value, str):
+        try:
+            float(value)
+        except ValueError:
+            return value
+    return None
+
+
+ODD_HINT = {
+    'bool': 'write numbers (YAML reads true, false, yes, no, on, off as booleans)',
+    'NoneType': 'fill in the empty entry (YAML reads an empty value, ~ or null as None)',
+}
+
+
+def _array(value, where, example=MATRIX_EXAMPLE):
     """Clean ``value`` into a finite float ndarray (bare number -> 1x1)."""
     odd = _odd_entry(value)
     if odd:
-        raise GameError(where, f'expected numbers, got {odd}')
+        raise GameError(where, f'expected numbers, got {odd}', ODD_HINT.get(odd))
     if isinstance(value, (str, bytes, dict)):
-        raise GameError(where, f'expected a number or nested list of numbers, got {type(value).__name__}')
+        raise GameError(where, f'expected a number or nested list of numbers, got {type(value).__name__}',
+                        f'write it as a list like {example}')
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise GameError(where, 'expected a number or a rectangular nested list of numbers') from None
+        word = _first_word(value)
+        if word is not None:
+            raise GameError(where, 'expected a number or a rectangular nested list of numbers',
+                            f'{word!r} is not a number') from None
+        raise GameError(where, 'expected a number or a rectangular nested list of numbers',
+                        'every row needs the same number of entries') from None
     if arr.dtype == object:
-        raise GameError(where, 'expected a rectangular nested list of numbers')
+        raise GameError(where, 'expected a rectangular nested list of numbers',
+                        'every row needs the same number of entries')
     if not np.all(np.isfinite(arr)):
-        raise GameError(where, 'must be finite (no NaN or inf)')
+        bad = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0]) if arr.ndim else ()
+        at = f' at [{", ".join(map(str, bad))}]' if bad else ''
+        raise GameError(where, 'must be finite (no NaN or inf)',
+                        f'replace the {_fmt(float(arr[bad]))}{at} with a finite number')
     return arr
 
 
-def _matrix(value, where, rows=None, cols=None):
+def _matrix(value, where, rows=None, cols=None, sizes=None):
+    """A 2-d matrix; ``sizes`` explains where the expected shape comes from (for the hint)."""
     arr = _array(value, where)
     if arr.ndim == 0:
         arr = arr.reshape(1, 1)
     if arr.ndim != 2:
-        raise GameError(where, f'must be a matrix (nested list of rows), got {arr.ndim} dimensions')
+        if arr.ndim == 1 and 0 < arr.size <= 8:
+            hint = f'write it as a list of rows, e.g. [{_literal(arr)}] for one row'
+        else:
+            hint = f'write it as a list of rows, e.g. {MATRIX_EXAMPLE}'
+        raise GameError(where, f'must be a matrix (nested list of rows), got {arr.ndim} dimensions', hint)
     r, c = arr.shape
     if r == 0 or c == 0:
-        raise GameError(where, 'must not be empty')
+        raise GameError(where, 'must not be empty', 'give at least one row of numbers, e.g. [[1.0]]')
     if (rows is not None and r != rows) or (cols is not None and c != cols):
         want = f'{rows if rows is not None else "?"}x{cols if cols is not None else "?"}'
-        raise GameError(where, f'must be {want}, got {r}x{c}')
+        raise GameError(where, f'must be {want}, got {r}x{c}', sizes)
     return arr
 
 
-def _vector(value, where, size):
-    arr = _array(value, where)
+def _vector(value, where, size, sizes=None):
+    arr = _array(value, where, VECTOR_EXAMPLE)
     if arr.ndim == 0:
         arr = arr.reshape(1)
     if arr.ndim != 1:
-        raise GameError(where, f'must be a vector (flat list) of length {size}')
+        hint = (f'write it as one flat list, e.g. {_literal(arr.ravel())}' if arr.size == size
+                else f'write it as one flat list of {size} numbers')
+        raise GameError(where, f'must be a vector (flat list) of length {size}', hint)
     if arr.shape[0] != size:
-        raise GameError(where, f'must have length {size}, got {arr.shape[0]}')
+        raise GameError(where, f'must have length {size}, got {arr.shape[0]}', sizes)
     return arr
 
 
-def _symmetric(value, where, size, definite):
-    """Square symmetric matrix, ``definite`` in {'psd', 'pd'}; returns its symmetric part."""
-    arr = _matrix(value, where, size, size)
+def _symmetric(value, where, size, definite, sizes=None, hint=None):
+    """Square symmetric matrix, ``definite`` in {'psd', 'pd'}; returns its symmetric part.
+
+    ``hint`` says what the definiteness means for this field.
+    """
+    arr = _matrix(value, where, size, size, sizes)
     scale = np.linalg.norm(arr)
     if np.linalg.norm(arr - arr.T) > SYM_RTOL * scale:
-        raise GameError(where, 'must be symmetric')
+        diff = np.abs(arr - arr.T)
+        i, j = sorted(np.unravel_index(int(np.argmax(diff)), diff.shape))
+        sym = where.rsplit('.', 1)[-1]
+        raise GameError(where, f'must be symmetric, but entries ({i}, {j}) = {_fmt(arr[i, j])} and '
+                        f'({j}, {i}) = {_fmt(arr[j, i])} differ (the largest asymmetry)',
+                        f"use its symmetric part ({sym} + {sym}')/2, here {_fmt((arr[i, j] + arr[j, i]) / 2)} "
+                        'for both')
     arr = 0.5 * (arr + arr.T)
     eig = np.linalg.eigvalsh(arr)
     top = np.max(np.abs(eig))
+    low = 0.0 if abs(eig[0]) <= 4 * np.finfo(float).eps * top else eig[0]  # rounding noise reads as 0
     if definite == 'pd':
         if eig[0] <= PD_RTOL * top:
-            raise GameError(where, 'must be symmetric positive definite')
+            fact = (f'its smallest eigenvalue is {_fmt(low)}' if low <= 0 else
+                    f'its smallest eigenvalue {_fmt(low)} is tiny next to the largest {_fmt(top)}')
+            raise GameError(where, f'must be symmetric positive definite, but {fact}',
+                            hint or 'every eigenvalue must be > 0')
     elif eig[0] < -PSD_RTOL * top:
-        raise GameError(where, 'must be symmetric positive semidefinite')
+        raise GameError(where, f'must be symmetric positive semidefinite, but its smallest eigenvalue is '
+                        f'{_fmt(low)}', hint or 'every eigenvalue must be >= 0')
     return arr
+
+
+HORIZON_FORMS = 'e.g. 10, or inf for the limiting FNE gain'
 
 
 def parse_horizon(value, where='horizon'):
     """A horizon: a positive integer, or ``'inf'``/``math.inf`` for the limiting gain."""
+    def bad(shown, hint=HORIZON_FORMS):
+        return GameError(where, f'must be a positive integer or "inf", got {shown}', hint)
+
     if isinstance(value, str):
         text = value.strip().lower()
         if text in ('inf', 'infinity', '.inf'):
@@ -307,17 +406,19 @@ def parse_horizon(value, where='horizon'):
         try:
             value = int(text)
         except ValueError:
-            raise GameError(where, f'must be a positive integer or "inf", got {value!r}') from None
+            near = did_you_mean(text, ['inf', 'infinity']) if text.isalpha() else None
+            raise bad(repr(value), f"did you mean 'inf'?" if near else HORIZON_FORMS) from None
     if isinstance(value, bool) or not isinstance(value, Real):
-        raise GameError(where, f'must be a positive integer or "inf", got {value!r}')
+        raise bad(repr(value))
     if value == INF:
         return INF
     if isinstance(value, float):
         if not value.is_integer():
-            raise GameError(where, f'must be a positive integer or "inf", got {value!r}')
+            lo = math.floor(value) if math.isfinite(value) else 0
+            raise bad(repr(value), f'a horizon counts stages, e.g. {lo} or {lo + 1}' if lo >= 1 else HORIZON_FORMS)
         value = int(value)
     if value < 1:
-        raise GameError(where, f'must be a positive integer or "inf", got {value}')
+        raise bad(value)
     return int(value)
 
 
@@ -326,22 +427,39 @@ def _reference(value, where, p):
         return Reference(np.zeros((1, p)))
     if isinstance(value, dict):
         if set(value) != {'sequence'}:
-            raise GameError(where, 'a mapping reference must be {sequence: [[...], ...]}')
+            other = next((k for k in value if k != 'sequence'), 'sequence')
+            near = did_you_mean(other, ['sequence'])
+            raise GameError(where, 'a mapping reference must be {sequence: [[...], ...]}',
+                            "did you mean 'sequence'?" if near else
+                            f'or give a constant vector of length {p} (one entry per output)')
         seq = _array(value['sequence'], f'{where}.sequence')
         if seq.ndim != 2 or seq.shape[0] == 0:
-            raise GameError(f'{where}.sequence', f'must be a non-empty list of vectors of length {p}')
+            raise GameError(f'{where}.sequence', f'must be a non-empty list of vectors of length {p}',
+                            f'one row of {p} numbers per stage, e.g. [{_literal(np.zeros(p))}, '
+                            f'{_literal(np.ones(p))}]')
         if seq.shape[1] != p:
-            raise GameError(f'{where}.sequence', f'each entry must have length {p} (outputs), got {seq.shape[1]}')
+            raise GameError(f'{where}.sequence', f'each entry must have length {p} (outputs), got {seq.shape[1]}',
+                            f'one number per output (C has {p} rows)')
         return Reference(seq)
-    return Reference(_vector(value, where, p).reshape(1, p))
+    return Reference(_vector(value, where, p, f'a reference has one entry per output (C has {p} rows)'
+                             ).reshape(1, p))
 
 
-def _name(value, where):
+def _safe_name(value, prefix='p'):
+    """A valid name close to ``value`` (for the hint)."""
+    text = ''.join(ch if ch.isascii() and ch.isalnum() else '_' for ch in str(value))
+    return text if text[:1].isalpha() else prefix + text
+
+
+def _name(value, where, prefix='p'):
     if not isinstance(value, str) or not value:
-        raise GameError(where, 'must be a non-empty string')
+        shown = '' if isinstance(value, str) else f', got {value!r}'
+        example = _safe_name(value, prefix) if isinstance(value, (int, float)) and not isinstance(value, bool) \
+            else f'{prefix}1'
+        raise GameError(where, f'must be a non-empty string{shown}', f'e.g. {example!r}')
     if not value.isascii() or not all(ch.isalnum() or ch == '_' for ch in value) or not value[0].isalpha():
         raise GameError(where, f'{value!r} must start with a letter and use only letters, digits and _ '
-                        '(it becomes a ROS topic name)')
+                        '(it becomes a ROS topic name)', f'e.g. {_safe_name(value, prefix)!r}')
     return value
 
 
@@ -371,75 +489,103 @@ def make_game(A, C, players, x0=None, name='game', source=None):
     Raises
     ------
     GameError
-        On the first invalid field, naming it (e.g. ``players[1].Q: must be
-        symmetric positive semidefinite``).
+        On the first invalid field, naming it and saying what to do (e.g.
+        ``players[1].Q: must be symmetric positive semidefinite, but its
+        smallest eigenvalue is -1; ...``).
     """
     if not isinstance(name, str) or not name:
-        raise GameError('name', 'must be a non-empty string')
+        raise GameError('name', 'must be a non-empty string' + ('' if isinstance(name, str) else f', got {name!r}'),
+                        "e.g. 'my_game'")
     A = _matrix(A, 'A')
     n = A.shape[0]
     if A.shape[1] != n:
-        raise GameError('A', f'must be square, got {A.shape[0]}x{A.shape[1]}')
-    C = _matrix(C, 'C', cols=n)
+        raise GameError('A', f'must be square, got {A.shape[0]}x{A.shape[1]}',
+                        'A is n x n, one row and one column per state')
+    C = _matrix(C, 'C', cols=n, sizes=f'C needs one column per state (A is {n}x{n})')
     p = C.shape[0]
     if not isinstance(players, (list, tuple)):
-        raise GameError('players', 'must be a list of players')
+        raise GameError('players', 'must be a list of players', 'start each player with "- name: p1" under players:')
     if not players:
-        raise GameError('players', 'must list at least one player')
+        raise GameError('players', 'must list at least one player', TEMPLATE_HINT)
     keys = {'name', 'B', 'D', 'Q', 'R', 'discount', 'reference', 'horizon'}
     required = ('name', 'B', 'D', 'Q', 'R', 'discount')
     names = []
     for k, raw in enumerate(players):
         where = f'players[{k}]'
         if not isinstance(raw, dict):
-            raise GameError(where, 'must be a mapping with keys name, B, D, Q, R, discount')
+            raise GameError(where, 'must be a mapping with keys name, B, D, Q, R, discount', TEMPLATE_HINT)
         unknown = sorted(set(raw) - keys, key=str)
         if unknown:
-            raise GameError(f'{where}.{unknown[0]}', f'unknown key; allowed keys are {", ".join(sorted(keys))}')
+            raise GameError(f'{where}.{unknown[0]}', 'unknown key',
+                            choice_hint(unknown[0], sorted(keys), f'allowed keys are {", ".join(sorted(keys))}'))
         for key in required:
             if key not in raw:
-                raise GameError(f'{where}.{key}', 'missing')
+                raise GameError(f'{where}.{key}', 'missing', f'add {key}, {KEY_HELP[key]}')
         nm = _name(raw['name'], f'{where}.name')
         if nm in names:
-            raise GameError(f'{where}.name', f'duplicate player name {nm!r}')
+            raise GameError(f'{where}.name', f'duplicate player name {nm!r}',
+                            f'give each player its own name (players[{names.index(nm)}] is {nm!r})')
         names.append(nm)
 
     built = []
     for k, raw in enumerate(players):
         where = f'players[{k}]'
-        B = _matrix(raw['B'], f'{where}.B', rows=n)
+        B = _matrix(raw['B'], f'{where}.B', rows=n, sizes=f'B needs one row per state (A is {n}x{n})')
         m = B.shape[1]
-        D = _matrix(raw['D'], f'{where}.D', rows=p, cols=m)
-        Q = _symmetric(raw['Q'], f'{where}.Q', p, 'psd')
+        D = _matrix(raw['D'], f'{where}.D', rows=p, cols=m,
+                    sizes=f'D is p x m with p = {p} (rows of C) and m = {m} (columns of {where}.B)')
+        Q = _symmetric(raw['Q'], f'{where}.Q', p, 'psd', sizes=f'Q is p x p with p = {p} outputs (rows of C)',
+                       hint='an output cost needs every eigenvalue >= 0, e.g. a diagonal with entries >= 0')
         built.append(dict(name=names[k], B=B, D=D, Q=Q))
     ms = [b['B'].shape[1] for b in built]
+    listing = 'the game has ' + ', '.join(names)
 
     out = []
     for k, raw in enumerate(players):
         where = f'players[{k}]'
         Rraw = raw['R']
         if not isinstance(Rraw, dict):
-            raise GameError(f'{where}.R', 'must be a mapping from player name to matrix, e.g. {p1: [[0.7]]}')
+            raise GameError(f'{where}.R', 'must be a mapping from player name to matrix, e.g. {p1: [[0.7]]}',
+                            f'here e.g. {{{names[k]}: {_identity_literal(ms[k])}}}')
         for key in Rraw:
             if key not in names:
-                raise GameError(f'{where}.R[{key}]', 'names no player; players are ' + ', '.join(names))
+                raise GameError(f'{where}.R[{key}]', 'names no player', choice_hint(key, names, listing))
         if names[k] not in Rraw:
-            raise GameError(f'{where}.R[{names[k]}]', 'missing: R^{ii} must be given (positive definite)')
+            raise GameError(f'{where}.R[{names[k]}]', 'missing: R^{ii} must be given (positive definite)',
+                            f'add {names[k]}: {_identity_literal(ms[k])} (its own control cost) under R')
         R = []
         for j, nj in enumerate(names):
             if nj in Rraw:
-                R.append(_symmetric(Rraw[nj], f'{where}.R[{nj}]', ms[j], 'pd' if j == k else 'psd'))
+                own = j == k
+                R.append(_symmetric(
+                    Rraw[nj], f'{where}.R[{nj}]', ms[j], 'pd' if own else 'psd',
+                    sizes=f'R[{nj}] is m x m with m = {ms[j]}, the controls of {nj} (columns of players[{j}].B)',
+                    hint=(f"R^ii, {nj}'s cost on its own control, needs every eigenvalue > 0, e.g. "
+                          f'{_identity_literal(ms[j])}' if own else
+                          f'R^ij needs every eigenvalue >= 0 (leave R[{nj}] out for zero)')))
             else:
                 R.append(np.zeros((ms[j], ms[j])))
         disc = raw['discount']
         if isinstance(disc, bool) or not isinstance(disc, Real) or not math.isfinite(disc):
-            raise GameError(f'{where}.discount', f'must be a number in (0, 1], got {disc!r}')
+            numeric = False
+            if isinstance(disc, str):
+                try:
+                    numeric = math.isfinite(float(disc))
+                except ValueError:
+                    pass
+            raise GameError(f'{where}.discount', f'must be a number in (0, 1], got {disc!r}',
+                            'write the number without quotes' if numeric else 'e.g. 0.9 (1 means no discounting)')
         if not 0.0 < disc <= 1.0:
-            raise GameError(f'{where}.discount', f'must be in (0, 1], got {disc}')
+            raise GameError(f'{where}.discount', f'must be in (0, 1], got {disc}',
+                            'e.g. 0.9 (1 means no discounting)')
         ref = _reference(raw.get('reference'), f'{where}.reference', p)
         hor = parse_horizon(raw.get('horizon', 'inf'), f'{where}.horizon')
         out.append(Player(name=names[k], R=tuple(R), discount=float(disc), reference=ref,
                           horizon=hor, **{key: built[k][key] for key in ('B', 'D', 'Q')}))
     if x0 is not None:
-        x0 = _vector(x0, 'x0', n)
+        x0 = _vector(x0, 'x0', n, _x0_sizes(n))
     return Game(name=name, A=A, C=C, players=tuple(out), x0=x0, source=source)
+
+
+def _x0_sizes(n):
+    return f'x0 has one entry per state (A is {n}x{n})'

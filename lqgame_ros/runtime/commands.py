@@ -41,6 +41,22 @@ def describe_fault(f):
     return text + ')'
 
 
+def fault_hint(f, args=None):
+    """What may help after a fault of ``lqgame run`` (``None`` if nothing specific)."""
+    logs = '--log-dir DIR keeps the node logs'
+    if f.get('reason') == 'startup':
+        missing = f.get('missing') or []
+        external = getattr(args, 'external_player', None) or ()
+        if any(f'hello from {name}' in missing for name in external):
+            return ('start the external players with the same --domain-id (and --network when they run on '
+                    f'another host), or raise --startup-timeout; {logs}')
+        return f'a node may have failed at start-up or be slow; raise --startup-timeout, or read the logs ({logs})'
+    if f.get('reason') in ('timeout', 'late'):
+        return ('a slow or stopped player: raise --timeout, or use --on-timeout hold|zero to keep playing '
+                f'without it ({logs})')
+    return None
+
+
 # --------------------------------------------------------------------------- run
 
 def cmd_run(args):
@@ -66,7 +82,8 @@ def cmd_run(args):
         return '\n'.join(lines)
     emit(args, res.payload(), text)
     for f in res.faults:
-        print(f'lqgame run: fault: {describe_fault(f)}', file=sys.stderr)
+        hint = fault_hint(f, args)
+        print(f'lqgame run: fault: {describe_fault(f)}' + (f'; {hint}' if hint else ''), file=sys.stderr)
     for err in res.errors:
         print(f'lqgame run: error: {err}', file=sys.stderr)
     if not res.ok and res.logs:

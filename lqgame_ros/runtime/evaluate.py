@@ -166,7 +166,8 @@ def evaluate(path, analytic=True):
     rec = recorded_stages(path)
     reader = rec['reader']
     if not rec['game_yaml']:
-        raise BagError(f'{path}: no game in the recording (neither lqgame metadata nor a {wire.GAME_TOPIC} message)')
+        raise BagError(f'{path}: no game in the recording (neither lqgame metadata nor a {wire.GAME_TOPIC} message); '
+                       'is it an lqgame recording? `lqgame run GAME --stages S --record DIR` makes one')
     try:
         game = loads_game(rec['game_yaml'], where=f'{path}: recorded game')
     except GameError as err:
