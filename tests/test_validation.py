@@ -654,6 +654,8 @@ RANGE_FORMS = 'e.g. --horizons 1:20, 1:50:5 or 1,2,10'
                                                    HORIZON_FORMS)),
     (['solve', '{good}', '--horizon', 'infinty'],
      fix("--horizon: must be a positive integer or \"inf\", got 'infinty'", "did you mean 'inf'?")),
+    (['solve', '{good}', '--horizon', '3.5'],
+     fix("--horizon: must be a positive integer or \"inf\", got '3.5'", 'a horizon counts stages, e.g. 3 or 4')),
     (['solve', '{good}', '--horizon', 'inf'],
      exact('--horizon: solve takes a finite T; use `lqgame limit` for the infinite horizon')),
     (['solve', '{good}', '--horizon', '3', '--x0', '1'],
@@ -742,11 +744,11 @@ def test_cli_argument_errors_one_line_with_hint(capsys, argv, expected):
 def test_cli_argument_error_subprocess_one_line():
     proc = subprocess.run([sys.executable, '-m', 'lqgame_ros.cli', 'limt', 'x.yaml'],
                           capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and proc.stdout == ''
-    assert proc.stderr.splitlines() == [
-        "lqgame: error: argument COMMAND: invalid choice: 'limt' (choose from solve, limit, sweep, bound, init, run, "
-        "node, evaluate, replay, plot); did you mean 'limit'?"] or (
-        len(proc.stderr.splitlines()) == 1 and proc.stderr.rstrip().endswith("did you mean 'limit'?")), proc.stderr
+    assert proc.returncode == 2 and proc.stdout == '' and 'Traceback' not in proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("lqgame: error: argument COMMAND: invalid choice: 'limt' (choose from solve, limit, ")
+    assert lines[0].endswith("; did you mean 'limit'?")
 
 
 def test_init_unwritable_path_one_line(tmp_path, capsys):

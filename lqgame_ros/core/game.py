@@ -394,6 +394,17 @@ def _symmetric(value, where, size, definite, sizes=None, hint=None):
 HORIZON_FORMS = 'e.g. 10, or inf for the limiting FNE gain'
 
 
+def _fraction_hint(value):
+    """``a horizon counts stages, e.g. 2 or 3`` for 2.5 (or '2.5'), else the accepted forms."""
+    try:
+        x = float(value)
+    except ValueError:
+        return HORIZON_FORMS
+    if not math.isfinite(x) or x < 1 or x.is_integer():
+        return HORIZON_FORMS
+    return f'a horizon counts stages, e.g. {math.floor(x)} or {math.floor(x) + 1}'
+
+
 def parse_horizon(value, where='horizon'):
     """A horizon: a positive integer, or ``'inf'``/``math.inf`` for the limiting gain."""
     def bad(shown, hint=HORIZON_FORMS):
@@ -407,15 +418,14 @@ def parse_horizon(value, where='horizon'):
             value = int(text)
         except ValueError:
             near = did_you_mean(text, ['inf', 'infinity']) if text.isalpha() else None
-            raise bad(repr(value), f"did you mean 'inf'?" if near else HORIZON_FORMS) from None
+            raise bad(repr(value), "did you mean 'inf'?" if near else _fraction_hint(text)) from None
     if isinstance(value, bool) or not isinstance(value, Real):
         raise bad(repr(value))
     if value == INF:
         return INF
     if isinstance(value, float):
         if not value.is_integer():
-            lo = math.floor(value) if math.isfinite(value) else 0
-            raise bad(repr(value), f'a horizon counts stages, e.g. {lo} or {lo + 1}' if lo >= 1 else HORIZON_FORMS)
+            raise bad(repr(value), _fraction_hint(value))
         value = int(value)
     if value < 1:
         raise bad(value)
