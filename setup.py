@@ -14,6 +14,7 @@ setup(
         ('share/' + package_name + '/config', glob('config/*.yaml')),
     ],
     install_requires=['setuptools', 'numpy', 'scipy', 'PyYAML', 'mcap', 'mcap-ros2-support'],
+    extras_require={'fast': ['numba']},  # the compiled recursion for small games (core/_jit.py)
     zip_safe=True,
     maintainer='lqgame_ros maintainers',
     maintainer_email='maintainers@users.noreply.example',

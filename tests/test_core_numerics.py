@@ -28,7 +28,7 @@ def test_slow_limit_is_polished_to_rounding(a):
 
 
 @pytest.mark.filterwarnings('ignore:overflow encountered:RuntimeWarning')
-def test_overflow_is_named_not_called_singular():
+def test_overflow_is_named_not_called_singular(recursion_path):
     game = make_game([[1e200]], [[1.0]], [dict(name='p', B=[[1e-300]], D=[[0.0]], Q=[[1.0]], R={'p': 1.0},
                                                discount=1.0)])
     with pytest.raises(SolverError, match=r'at stage t=\d+ of the 6-stage game.*overflow') as info:
@@ -36,13 +36,14 @@ def test_overflow_is_named_not_called_singular():
     assert 'singular' not in str(info.value)
 
 
-def test_ill_conditioned_coupled_system_warns():
+def test_ill_conditioned_coupled_system_warns(recursion_path):
     c = 3.0 - 1e-9  # det H(0) = 9 - c^2 ~ 6e-9: solvable, but digits are lost
     game = make_game([[0.5]], [[1.0], [1.0]], [
         dict(name='a', B=[[0.0]], D=[[1.0], [0.0]], Q=[[1, c], [c, c * c]], R={'a': 2.0}, discount=0.9),
         dict(name='b', B=[[0.0]], D=[[0.0], [1.0]], Q=[[c * c, c], [c, 1]], R={'b': 2.0}, discount=0.9)])
-    with pytest.warns(LinAlgWarning, match=r'ill-conditioned at stage t=2 of the 2-stage game'):
+    with pytest.warns(LinAlgWarning, match=r'ill-conditioned at stage t=2 of the 2-stage game') as rec:
         solve_fne(game, 2)
+    assert rec[0].filename == __file__   # points at the caller, not into the package
 
 
 def test_exponent_floats_without_a_dot_are_numbers():

@@ -135,12 +135,13 @@ def test_sweep_equals_separate_solves(game, swept):
 
 def test_sweep_runs_one_backward_recursion(game, limit, monkeypatch):
     calls = []
-    real = riccati.step
+    monkeypatch.setenv('LQGAME_ROS_JIT', '0')   # count the numpy steps
+    real = riccati.step_value
 
     def counting(*args, **kwargs):
         calls.append(1)
         return real(*args, **kwargs)
-    monkeypatch.setattr(riccati, 'step', counting)
+    monkeypatch.setattr(riccati, 'step_value', counting)
     sw = sweep(game, range(1, 61), limit=limit)
     assert len(calls) == 60
     assert sw.cost.shape == (60, 2)

@@ -734,7 +734,7 @@ def _coupled_game(b2=1.0, c=3.0, B=0.0):
     ], x0=[1.0])
 
 
-def test_singular_coupled_system_names_the_last_stage():
+def test_singular_coupled_system_names_the_last_stage(recursion_path):
     game = make_game([[0.5]], [[1.0], [1.0]], [
         dict(name='a', B=[[0.0]], D=[[1.0], [0.0]], Q=[[1, 3], [3, 9]], R={'a': 2.0}, discount=0.9),
         dict(name='b', B=[[0.0]], D=[[0.0], [1.0]], Q=[[9, 3], [3, 1]], R={'b': 2.0}, discount=0.9),
@@ -751,7 +751,7 @@ def test_singular_coupled_system_names_the_last_stage():
         lim.require()
 
 
-def test_singular_coupled_system_at_an_inner_stage_is_named():
+def test_singular_coupled_system_at_an_inner_stage_is_named(recursion_path):
     """det H(P_{t+1}) > 0 at the last stage but 0 one step earlier (the root found with the textbook)."""
     def raw_for(s):
         return raw_from_game(_coupled_game(b2=s, c=C_SING, B=1.0))

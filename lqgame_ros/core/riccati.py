@@ -24,9 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import LinAlgWarning, lapack
 
+from . import _jit
 from .errors import GameError, SingularCoupledSystemError, SolverError
 
-__all__ = ['Step', 'FNE', 'PlayerFNE', 'solve_fne', 'backward_steps', 'step', 'AffineMaps',
+__all__ = ['Step', 'FNE', 'PlayerFNE', 'solve_fne', 'backward_steps', 'step', 'step_value', 'AffineMaps',
            'affine_maps', 'RCOND_SINGULAR']
 
 # H is declared singular when LAPACK's reciprocal condition estimate is below
@@ -36,63 +37,140 @@ RCOND_WARN = 1e-8
 
 
 class _Consts:
-    """Stage-independent pieces of H, g and g~ for one game (computed once)."""
+    """Stage-independent pieces of the backward step for one game (computed once).
+
+    The step works on the augmented value ``V^i = [[P^i, S^i], [S^i', 2 w^i]]``
+    of ``z = [x; 1]`` (cost ``1/2 z' V^i z``), so the quadratic, linear and
+    constant parts of the value are one matrix each and the gains ``[K L]``
+    come out of one solve. With ``C~_i = [C, -l^i]`` and ``W_i = D'Q_i D + R^i``::
+
+        V^i_t = C~_i'Q_i C~_i + E_i + E_i' + [K L]' W_i [K L] + delta_i F~' V^i_{t+1} F~
+        E_i = C~_i' Q_i D [K L],   F~ = [[A + B K, B L], [0, 1]]
+
+    which needs no products of size n x n other than the ``F~' V F~`` floor.
+    """
 
     def __init__(self, game):
         self.game = game
+        N, n, M, p = game.N, game.n, game.M, game.p
         sl, own = game.slices, game.owner
-        B, D, Q = game.B, game.D, game.Q
-        DQ = np.zeros((game.M, game.p))               # rows of player i: D_i' Q_i
+        B, D, Q, C = game.B, game.D, game.Q, game.C
+        DQ = np.zeros((M, p))                          # rows of player i: D_i' Q_i
         for i, s in enumerate(sl):
             DQ[s] = D[:, s].T @ Q[i]
         self.DQ = DQ
         Hc = DQ @ D
-        gc = -(DQ @ game.C)
         for i, s in enumerate(sl):
             Hc[s, s] += game.players[i].R[i]
-        self.Hc, self.gc = Hc, gc
-        self.BdT = game.delta[own][:, None] * B.T       # row r: delta_owner(r) B[:, r]'
-        self.BA = np.hstack([B, game.A])                # (n, M + n)
-        self.own = own
-        self._l, self._Dl = None, None
+        self.Hc = Hc
+        self.rhs_c = np.zeros((M, n + 1))              # [-D_i'Q_i C, D_i'Q_i l^i] by rows
+        self.rhs_c[:, :n] = -(DQ @ C)
+        self.BdT = game.delta[:, None, None] * B.T[None]   # (N, M, n): delta_i B'
+        self.B = B
+        self.Aaug = np.zeros((n + 1, n + 1))
+        self.Aaug[:n, :n] = game.A
+        self.Aaug[n, n] = 1.0
+        self.Baug = np.zeros((n + 1, M))
+        self.Baug[:n] = B
+        self.own, self.rows = own, np.arange(M)
+        self.W_half = 0.5 * (np.einsum('pr,ipq->irq', D, Q) @ D + game.Rblk)
+        self.dhalf = 0.5 * game.delta[:, None, None]
+        self._l = None
 
-    def reference_term(self, l):
-        """Rows of player i: ``D_i' Q_i l^i_t`` (cached while the same reference array is passed)."""
+    def with_reference(self, l):
+        """Reference-dependent constants (cached while the same array ``l`` (N, p) is passed)."""
         if l is not self._l:
-            self._l, self._Dl = l, np.einsum('rp,rp->r', self.DQ, l[self.own])
-        return self._Dl
+            g = self.game
+            n = g.n
+            Caug = np.empty((g.N, g.p, n + 1))
+            Caug[:, :, :n] = g.C
+            Caug[:, :, n] = -l
+            CQ = np.swapaxes(Caug, 1, 2) @ g.Q             # (N, n1, p)
+            self.CQC_half = 0.5 * (CQ @ Caug)
+            self.CQD = CQ @ g.D                            # (N, n1, M)
+            self.rhs_c[:, n] = np.einsum('rp,rp->r', self.DQ, l[self.own])
+            self._l = l
+        return self
 
 
 @dataclass(frozen=True, eq=False)
 class Step:
     """Result of one backward step (stage t): gains and the stage-t value.
 
-    ``lu, piv, rcond`` are the LU factors of ``H(P_{t+1})`` and its reciprocal
-    condition estimate; ``F = A + B K``, ``G = C + D K``; ``P_next`` is
-    ``P_{t+1}`` (the step's input), kept for affine re-solves.
+    ``V`` (N, n+1, n+1) is the augmented value (``P``, ``S``, ``w`` are views
+    of it); ``V_next`` its input ``V_{t+1}``. ``lu, piv, rcond`` are the LU
+    factors of ``H(P_{t+1})`` and its reciprocal condition estimate;
+    ``KL`` (M, n+1) is ``[K L]`` and ``Faug`` the augmented closed loop
+    ``[[F, B L], [0, 1]]`` with ``F = A + B K``.
     """
 
-    K: np.ndarray
-    L: np.ndarray
-    P: np.ndarray
-    S: np.ndarray
-    w: np.ndarray
-    F: np.ndarray
-    G: np.ndarray
-    P_next: np.ndarray
+    KL: np.ndarray
+    V: np.ndarray
+    V_next: np.ndarray
+    Faug: np.ndarray
     lu: np.ndarray
     piv: np.ndarray
     rcond: float
+    C: np.ndarray
+    D: np.ndarray
+
+    @property
+    def K(self):
+        return self.KL[:, :-1]
+
+    @property
+    def L(self):
+        return self.KL[:, -1]
+
+    @property
+    def P(self):
+        return self.V[:, :-1, :-1]
+
+    @property
+    def S(self):
+        return self.V[:, :-1, -1]
+
+    @property
+    def w(self):
+        return 0.5 * self.V[:, -1, -1]
+
+    @property
+    def P_next(self):
+        return self.V_next[:, :-1, :-1]
+
+    @property
+    def F(self):
+        return self.Faug[:-1, :-1]
+
+    @property
+    def G(self):
+        return self.C + self.D @ self.K
+
+
+def augmented_value(P, S, w):
+    """``V = [[P, S], [S', 2 w]]`` stacked over players, shape (N, n+1, n+1)."""
+    N, n = S.shape
+    V = np.empty((N, n + 1, n + 1))
+    V[:, :n, :n] = P
+    V[:, :n, n] = S
+    V[:, n, :n] = S
+    V[:, n, n] = 2.0 * np.asarray(w)
+    return V
 
 
 def step(consts, P, S, w, l, where):
+    """One backward step from the value ``(P, S, w)`` at stage t+1 (see :func:`step_value`)."""
+    return step_value(consts, augmented_value(P, S, w), l, where, _stacklevel=4)
+
+
+def step_value(consts, V, l, where, _stacklevel=3):
     """One backward step of the coupled recursion.
 
     Parameters
     ----------
     consts : _Consts
-    P, S, w : ndarray, shapes (N, n, n), (N, n), (N,)
-        Value at stage t+1 (``P_{T+1} = 0`` etc.).
+    V : ndarray, shape (N, n+1, n+1)
+        Augmented value at stage t+1 (zero at ``T+1``), see :class:`_Consts`.
     l : ndarray, shape (N, p)
         References ``l^i_t`` at stage t.
     where : callable
@@ -106,61 +184,89 @@ def step(consts, P, S, w, l, where):
     ------
     SingularCoupledSystemError
         If ``H(P_{t+1})`` is singular to working precision.
+    SolverError
+        If ``H`` holds non-finite values (the recursion overflowed).
     """
-    g = consts.game
-    M, n = g.M, g.n
-    BtP = np.empty((M, n))                                 # rows of player i: delta_i B_i' P^i
-    for i, s in enumerate(g.slices):
-        np.matmul(consts.BdT[s], P[i], out=BtP[s])
-    Y = BtP @ consts.BA                                    # delta_i B_i' P^i [B A]
-    H = consts.Hc + Y[:, :M]
-    rhs = np.empty((M, n + 1))
-    rhs[:, :n] = consts.gc - Y[:, M:]
-    PS = np.einsum('rn,rn->r', consts.BdT, S[consts.own])  # delta_i B_i' S^i per row
-    rhs[:, n] = consts.reference_term(l) - PS
+    c = consts.with_reference(l)
+    n = V.shape[1] - 1
+    # row r of Y: delta_i B_r' V^i[:n, :] for the owner i of control r
+    if n < _SPLIT_N:
+        Y = (c.BdT @ V[:, :n, :])[c.own, c.rows]             # (M, n+1)
+    else:
+        Y = np.empty((c.game.M, n + 1))
+        for i, s in enumerate(c.game.slices):
+            np.matmul(c.BdT[i, s], V[i, :n, :], out=Y[s])
+    H = c.Hc + Y[:, :n] @ c.B
+    rhs = c.rhs_c - Y @ c.Aaug                               # [g  g~]
     lu, piv, info = lapack.dgetrf(H)
     if info > 0:
         rcond = 0.0
     else:
-        rcond, _ = lapack.dgecon(lu, np.abs(H).sum(axis=0).max(), norm='1')
+        rcond, _ = lapack.dgecon(lu, lapack.dlange('1', H), norm='1')
     if info != 0 or not rcond >= RCOND_SINGULAR:  # `not >=` also catches NaN from overflowed P
-        text, stage, stp = where()
-        if not np.all(np.isfinite(H)):
-            raise SolverError(f'non-finite values in H(P_{{t+1}}) at {text}: the cost matrices overflow '
-                              '(the backward recursion diverges)')
-        raise SingularCoupledSystemError(text, stage, stp, np.inf if rcond == 0 else 1.0 / rcond)
+        _raise_singular(bool(np.all(np.isfinite(H))), rcond, where)
     if rcond < RCOND_WARN:
-        text, _, _ = where()
-        warnings.warn(f'H(P_{{t+1}}) is ill-conditioned at {text} (condition number {1.0 / rcond:.3g}); '
-                      'the gains lose about log10 of that many digits', LinAlgWarning, stacklevel=3)
+        _warn_ill_conditioned(rcond, where, stacklevel=_stacklevel)
     KL, _ = lapack.dgetrs(lu, piv, rhs)
-    K, L = KL[:, :n], KL[:, n]
+    Faug = c.Baug @ KL
+    Faug += c.Aaug
+    Tm = c.CQD + KL.T @ c.W_half                               # (N, n+1, M)
+    Vn = _value_update(c, V, Faug, Tm, KL)
+    return Step(KL=KL, V=Vn, V_next=V, Faug=Faug, lu=lu, piv=piv, rcond=rcond, C=c.game.C, D=c.game.D)
 
-    F = g.A + g.B @ K
-    G = g.C + g.D @ K
-    QG = g.Q @ G                                           # (N, p, n)
-    RK = g.Rblk @ K                                        # (N, M, n)
-    dlt = g.delta
-    Pn = np.swapaxes(QG, 1, 2) @ G + dlt[:, None, None] * (F.T @ (P @ F)) + K.T @ RK
-    Pn = 0.5 * (Pn + np.swapaxes(Pn, 1, 2))
 
-    Ivec = g.B @ L                                         # (n,)
-    res = (g.D @ L)[None, :] - l                           # M^i_t = D L - l^i, (N, p)
-    Qres = np.einsum('ipq,iq->ip', g.Q, res)
-    PI = P @ Ivec                                          # (N, n)
-    RL = g.Rblk @ L                                        # (N, M)
-    Sn = Qres @ G + dlt[:, None] * ((PI + S) @ F) + RL @ K
-    wn = (0.5 * np.einsum('ip,ip->i', res, Qres)
-          + dlt * (0.5 * PI @ Ivec + S @ Ivec + w)
-          + 0.5 * RL @ L)
-    return Step(K=K, L=L, P=Pn, S=Sn, w=wn, F=F, G=G, P_next=P, lu=lu, piv=piv, rcond=rcond)
+# From this state size on the value update runs player by player on n x n
+# blocks: each player's matrices then stay in cache, numpy's matmul
+# broadcasting F' over a stack is 1.6x slower than a loop, and BLAS is up to
+# 1.5x slower at size n+1 than at a blocking-friendly n (measured 46 us at 101
+# vs 30 us at 100). Below it, fewer numpy calls matter more.
+_SPLIT_N = 48
+
+
+def _value_update(c, V, Faug, Tm, KL):
+    """``V^i_t = Z_i + Z_i'`` with ``Z_i = delta_i/2 F~'V^i F~ + (E_i + 1/2 [K L]'W_i[K L]) + 1/2 C~_i'Q_i C~_i``."""
+    n = V.shape[1] - 1
+    if n < _SPLIT_N:
+        Z = c.dhalf * (Faug.T @ (V @ Faug))
+        Z += Tm @ KL
+        Z += c.CQC_half
+        return Z + np.swapaxes(Z, 1, 2)
+    F, b = Faug[:n, :n], Faug[:n, n]
+    out = np.empty_like(V)
+    for i in range(V.shape[0]):
+        P, s = V[i, :n, :n], V[i, :n, n]
+        Z = Tm[i] @ KL
+        Z += c.CQC_half[i]
+        Fh = c.dhalf[i, 0, 0] * F
+        Z[:n, :n] += Fh.T @ (P @ F)
+        q = P @ b + s                                          # F~'V F~ = [[F'PF, F'q], [q'F, q'b + s'b + v]]
+        Fq = q @ Fh
+        Z[:n, n] += Fq
+        Z[n, :n] += Fq
+        Z[n, n] += c.dhalf[i, 0, 0] * (q @ b + s @ b + V[i, n, n])
+        np.add(Z, Z.T, out=out[i])
+    return out
+
+
+def _warn_ill_conditioned(rcond, where, stacklevel):
+    text, _, _ = where()
+    warnings.warn(f'H(P_{{t+1}}) is ill-conditioned at {text} (condition number {1.0 / rcond:.3g}); '
+                  'the gains lose about log10 of that many digits', LinAlgWarning, stacklevel=stacklevel)
+
+
+def _raise_singular(finite, rcond, where):
+    text, stage, stp = where()
+    if not finite:
+        raise SolverError(f'non-finite values in H(P_{{t+1}}) at {text}: the cost matrices overflow '
+                          '(the backward recursion diverges)')
+    raise SingularCoupledSystemError(text, stage, stp, np.inf if rcond == 0 else 1.0 / rcond)
 
 
 def zero_value(game):
     return np.zeros((game.N, game.n, game.n)), np.zeros((game.N, game.n)), np.zeros(game.N)
 
 
-def backward_steps(game, T, t0=1, references=True):
+def backward_steps(game, T, t0=1, references=True, *, _warn_depth=0):
     """Iterate the backward recursion of the ``T``-stage game starting at stage ``t0``.
 
     Yields one :class:`Step` per stage, from stage ``t0+T-1`` down to ``t0``;
@@ -174,7 +280,7 @@ def backward_steps(game, T, t0=1, references=True):
     """
     T = _positive_int(T, 'horizon')
     consts = _Consts(game)
-    P, S, w = zero_value(game)
+    V = np.zeros((game.N, game.n + 1, game.n + 1))
     if not references:
         fixed = np.zeros((game.N, game.p))
     elif game.constant_reference:
@@ -184,10 +290,14 @@ def backward_steps(game, T, t0=1, references=True):
     for k in range(1, T + 1):
         t = t0 + T - k
         l = fixed if fixed is not None else game.references(t, 1)[0]
-        st = step(consts, P, S, w, l,
-                  lambda: (f'stage t={t} of the {T}-stage game (step {k} of the backward recursion)', t, k))
-        P, S, w = st.P, st.S, st.w
+        st = step_value(consts, V, l, lambda: _stage_where(T, t0, k), _stacklevel=4 + _warn_depth)
+        V = st.V
         yield st
+
+
+def _stage_where(T, t0, k):
+    t = t0 + T - k
+    return f'stage t={t} of the {T}-stage game (step {k} of the backward recursion)', t, k
 
 
 def _positive_int(T, what):
@@ -274,17 +384,48 @@ def solve_fne(game, T, all_stages=False, t0=1):
     SingularCoupledSystemError
         If ``H(P_{t+1})`` is singular at some stage (named, with its condition number).
     """
+    T = _positive_int(T, 'horizon')
+    if game.constant_reference and _jit.use_for(game, T):
+        return _solve_fne_compiled(game, T, all_stages, t0)
     if all_stages:
         keep = {k: [] for k in 'KLPSw'}
-        for st in backward_steps(game, T, t0):
+        for st in backward_steps(game, T, t0, _warn_depth=1):
             for k in keep:
                 keep[k].append(getattr(st, k))
         arrays = {k: np.stack(v[::-1]) for k, v in keep.items()}
         return FNE(game, int(T), all_stages=True, **arrays)
     st = None
-    for st in backward_steps(game, T, t0):
+    for st in backward_steps(game, T, t0, _warn_depth=1):
         pass
     return FNE(game, int(T), st.K, st.L, st.P, st.S, st.w)
+
+
+def compiled_recursion(game, T, keep, t0=1, stacklevel=3):
+    """Run the T-stage recursion of a constant-reference game on the compiled path.
+
+    ``keep`` as in :func:`lqgame_ros.core._jit.run`; raises and warns like
+    :func:`backward_steps`, naming the stage. Call only when
+    ``_jit.use_for(game, T)`` holds.
+    """
+    consts = _Consts(game).with_reference(game.references(1, 1)[0])
+    res = _jit.run(consts, np.zeros((game.N, game.n + 1, game.n + 1)), T, keep, RCOND_SINGULAR, RCOND_WARN)
+    if res['warn_step']:
+        _warn_ill_conditioned(res['warn_rcond'], lambda: _stage_where(T, t0, res['warn_step']),
+                              stacklevel=stacklevel + 1)
+    if res['code'] != _jit.OK:
+        _raise_singular(res['code'] != _jit.NONFINITE, res['rcond'], lambda: _stage_where(T, t0, res['done'] + 1))
+    return res
+
+
+def _solve_fne_compiled(game, T, all_stages, t0):
+    res = compiled_recursion(game, T, 2 if all_stages else 0, t0, stacklevel=4)
+    n = game.n
+    if all_stages:
+        KL, V = res['KL_all'][::-1], res['V_all'][::-1]   # index t-1 for stage t
+        return FNE(game, T, KL[:, :, :n], KL[:, :, n], V[:, :, :n, :n], V[:, :, :n, n], 0.5 * V[:, :, n, n],
+                   all_stages=True)
+    KL, V = res['KL'], res['V']
+    return FNE(game, T, KL[:, :n], KL[:, n], V[:, :n, :n], V[:, :n, n], 0.5 * V[:, n, n])
 
 
 # ----------------------------------------------------------------------------

@@ -17,7 +17,8 @@ from scipy.linalg import solve_discrete_lyapunov
 
 from .errors import GameError
 from .limit import limit_fne
-from .riccati import _Consts, affine_maps, backward_steps, step
+from . import _jit
+from .riccati import _Consts, affine_maps, backward_steps, compiled_recursion, step
 
 __all__ = ['FiniteHorizonStrategy', 'PlayerStrategy', 'closed_loop_costs', 'stationary_costs',
            'simulate', 'Trajectory', 'Sweep', 'sweep', 'stage_costs']
@@ -225,6 +226,54 @@ def stationary_costs(game, K, L, x, t=1):
     return out
 
 
+# Largest augmented state size n+1 whose Lyapunov equations are solved as one
+# batched Kronecker system ((n+1)^2 unknowns each); larger ones use scipy.
+_KRON_MAX = 8
+
+
+def _stationary_costs_many(game, K, L, x, t=1):
+    """:func:`stationary_costs` for many profiles at once: ``K`` (k, M, n), ``L`` (k, M) -> (k, N).
+
+    For small games every discounted Lyapunov equation ``V = W + delta Phi'V Phi``
+    of every profile and player is one batched linear solve
+    ``(I - delta Phi' (x) Phi') vec V = vec W`` (row-major vec); this is what
+    makes a horizon sweep cost about one recursion. Players that are
+    undiscounted, or profiles not stable enough for the discount, go through
+    :func:`stationary_costs`.
+    """
+    k, n, N = K.shape[0], game.n, game.N
+    n1 = n + 1
+    if k == 0:
+        return np.empty((0, N))
+    if n1 > _KRON_MAX or np.any(game.delta >= 1.0):
+        return np.array([stationary_costs(game, K[j], L[j], x, t) for j in range(k)])
+    F = game.A + game.B @ K                                     # (k, n, n)
+    G = game.C + game.D @ K                                     # (k, p, n)
+    l = game.references(t, 1)[0]                                # (N, p)
+    Phi = np.zeros((k, n1, n1))
+    Phi[:, :n, :n] = F
+    Phi[:, :n, n] = L @ game.B.T
+    Phi[:, n, n] = 1.0
+    U = np.concatenate([K, L[:, :, None]], axis=2)              # (k, M, n1)
+    E = np.empty((k, N, game.p, n1))
+    E[:, :, :, :n] = G[:, None]
+    E[:, :, :, n] = (L @ game.D.T)[:, None, :] - l[None]
+    W = (np.swapaxes(E, 2, 3) @ game.Q[None] @ E
+         + np.swapaxes(U, 1, 2)[:, None] @ game.Rblk[None] @ U[:, None])   # (k, N, n1, n1)
+    PhiT = np.swapaxes(Phi, 1, 2)
+    kron = (PhiT[:, :, None, :, None] * PhiT[:, None, :, None, :]).reshape(k, n1 * n1, n1 * n1)
+    lhs = np.eye(n1 * n1) - game.delta[None, :, None, None] * kron[:, None]      # (k, N, n1^2, n1^2)
+    rho = np.max(np.abs(np.linalg.eigvals(F)), axis=1)         # (k,)
+    stable = np.sqrt(game.delta)[None, :] * rho[:, None] < 1.0  # (k, N)
+    out = np.full((k, N), np.inf)
+    z = np.append(x, 1.0)
+    zz = np.outer(z, z).reshape(-1)
+    if np.any(stable):
+        vecV = np.linalg.solve(lhs[stable], W[stable].reshape(-1, n1 * n1, 1))[..., 0]
+        out[stable] = 0.5 * vecV @ zz
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class Trajectory:
     """A simulated run: ``x`` (S+1, n), ``u`` (S, M), ``y`` (S, p), ``cost`` (N,) over the S stages."""
@@ -311,32 +360,51 @@ def sweep(game, horizons, x0=None, limit=None, progress=None):
     x = game.require_x0(x0)
     if limit is None:
         limit = limit_fne(game)
-    constant = game.constant_reference
+    if game.constant_reference:
+        K, L = _sweep_gains(game, hs, progress)
+        cost = _stationary_costs_many(game, K, L, x)
+        limit_cost = limit.costs(x) if limit.ok else np.full(game.N, np.nan)
+        return Sweep(hs, K, L, cost, limit_cost, limit)
     K = np.empty((hs.size, game.M, game.n))
     L = np.empty((hs.size, game.M))
     cost = np.empty((hs.size, game.N))
     maps = []
     j = 0
     all_rows = slice(0, game.M)
-    for k, st in enumerate(backward_steps(game, int(hs[-1]), references=constant), start=1):
-        if not constant:
-            maps.append(affine_maps(game, st))
+    for k, st in enumerate(backward_steps(game, int(hs[-1]), references=False), start=1):
+        maps.append(affine_maps(game, st))
         if progress is not None:
             progress(k)
         if k != hs[j]:
             continue
         K[j] = st.K
-        if constant:
-            L[j] = st.L
-            cost[j] = stationary_costs(game, st.K, st.L, x)
-        else:
-            W = _own_offset_maps(maps, k, all_rows)
-            strat = _FixedMapStrategy(game, st.K, W)
-            L[j] = strat.offsets(1)
-            cost[j] = closed_loop_costs(game, strat, x)
+        strat = _FixedMapStrategy(game, st.K, _own_offset_maps(maps, k, all_rows))
+        L[j] = strat.offsets(1)
+        cost[j] = closed_loop_costs(game, strat, x)
         j += 1
     limit_cost = limit.costs(x) if limit.ok else np.full(game.N, np.nan)
     return Sweep(hs, K, L, cost, limit_cost, limit)
+
+
+def _sweep_gains(game, hs, progress):
+    """First-stage ``K_1(T)``, ``L_1(T)`` for every T in ``hs`` (sorted), constant references."""
+    Tmax = int(hs[-1])
+    n = game.n
+    if _jit.use_for(game, Tmax):
+        KL = compiled_recursion(game, Tmax, 1, stacklevel=4)['KL_all'][hs - 1]
+        if progress is not None:
+            progress(Tmax)
+        return KL[:, :, :n].copy(), KL[:, :, n].copy()
+    K = np.empty((hs.size, game.M, n))
+    L = np.empty((hs.size, game.M))
+    j = 0
+    for k, st in enumerate(backward_steps(game, Tmax), start=1):
+        if progress is not None:
+            progress(k)
+        if k == hs[j]:
+            K[j], L[j] = st.K, st.L
+            j += 1
+    return K, L
 
 
 class _FixedMapStrategy:

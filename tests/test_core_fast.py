@@ -1,0 +1,138 @@
+"""The fast paths of the recursion agree with the plain ones and fail the same way.
+
+Three implementations of one backward step exist: the numpy step for small
+states (stacked over players), the numpy step for large states (player by
+player, n x n blocks) and the compiled loop (numba) for small games. Each is
+checked against the textbook recursion kept in the benchmark (an independent
+implementation) and against the others, and each names the stage where H is
+singular.
+"""
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.linalg import solve_discrete_lyapunov
+
+from lqgame_ros.bench import random_game, textbook_fne
+from lqgame_ros.core import make_game, riccati, solve_fne, stationary_costs, sweep
+from lqgame_ros.core import _jit, strategy
+from lqgame_ros.gamefile import load_game
+
+CONFIG = Path(__file__).resolve().parents[1] / 'config'
+
+pytest.importorskip('numba')
+
+
+def _games():
+    return [load_game(CONFIG / 'paper_example.yaml'),
+            random_game(4, 3, 2, seed=1),
+            make_game([[0.9, 0.2], [0.0, 1.1]], [[1.0, 0.0]], [
+                dict(name='a', B=[[1.0], [0.5]], D=[[0.3]], Q=[[2.0]], R={'a': 1.0, 'b': 0.5}, discount=1.0,
+                     reference=[0.7]),
+                dict(name='b', B=[[0.0], [1.0]], D=[[0.0]], Q=[[1.0]], R={'b': 2.0}, discount=0.8,
+                     reference=[-1.0])], x0=[1.0, -2.0])]
+
+
+def _rel(a, b):
+    return np.abs(a - b).max() / max(np.abs(b).max(), np.finfo(float).tiny)
+
+
+@pytest.mark.parametrize('game', _games(), ids=lambda g: g.name)
+def test_every_path_matches_the_textbook_recursion(game, recursion_path):
+    K, L = textbook_fne(game, 40)
+    fne = solve_fne(game, 40)
+    assert _rel(fne.K, K) < 1e-12 and _rel(fne.L, L) < 1e-12
+
+
+@pytest.mark.parametrize('game', _games(), ids=lambda g: g.name)
+def test_compiled_and_numpy_paths_agree_at_every_stage(game, monkeypatch):
+    monkeypatch.setenv('LQGAME_ROS_JIT', '0')
+    a = solve_fne(game, 200, all_stages=True)
+    monkeypatch.setenv('LQGAME_ROS_JIT', 'always')
+    b = solve_fne(game, 200, all_stages=True)
+    for name in 'KLPSw':
+        assert getattr(b, name).shape == getattr(a, name).shape
+        assert _rel(getattr(b, name), getattr(a, name)) < 1e-11, name
+    x = game.x0 if game.x0 is not None else np.ones(game.n)
+    np.testing.assert_allclose(b.costs(x), a.costs(x), rtol=1e-11)
+
+
+def test_large_state_path_matches_the_stacked_path(monkeypatch):
+    """The player-by-player update (n >= _SPLIT_N) against the stacked one, on the same game."""
+    game = random_game(7, 3, 2, seed=4)
+    monkeypatch.setenv('LQGAME_ROS_JIT', '0')
+    monkeypatch.setattr(riccati, '_SPLIT_N', 10 ** 9)
+    a = solve_fne(game, 60, all_stages=True)
+    monkeypatch.setattr(riccati, '_SPLIT_N', 0)
+    b = solve_fne(game, 60, all_stages=True)
+    for name in 'KLPSw':
+        assert _rel(getattr(b, name), getattr(a, name)) < 1e-12, name
+    assert np.array_equal(b.P, np.swapaxes(b.P, -1, -2))   # symmetrised
+
+
+def test_value_stays_exactly_symmetric(recursion_path):
+    fne = solve_fne(random_game(5, 2, 1, seed=2), 300)
+    assert np.array_equal(fne.P, np.swapaxes(fne.P, 1, 2))
+
+
+@pytest.mark.parametrize('game', _games(), ids=lambda g: g.name)
+def test_sweep_is_the_same_on_every_path(game, monkeypatch):
+    hs = [1, 2, 3, 10, 57, 200]
+    monkeypatch.setenv('LQGAME_ROS_JIT', '0')
+    a = sweep(game, hs, x0=np.ones(game.n))
+    monkeypatch.setenv('LQGAME_ROS_JIT', 'always')
+    b = sweep(game, hs, x0=np.ones(game.n), limit=a.limit)
+    assert _rel(b.K, a.K) < 1e-11 and _rel(b.L, a.L) < 1e-11
+    np.testing.assert_allclose(b.cost, a.cost, rtol=1e-10)
+    for j, T in enumerate(hs):
+        f = solve_fne(game, T)
+        assert _rel(a.K[j], f.K) < 1e-12
+
+
+def test_batched_costs_match_scipy_lyapunov_per_profile():
+    """The batched Kronecker solve against scipy's Lyapunov solver, stable and unstable profiles."""
+    game = random_game(3, 2, 2, seed=5)
+    rng = np.random.default_rng(0)
+    K = np.concatenate([solve_fne(game, T).K[None] for T in (1, 5, 50)] + [rng.standard_normal((1, game.M, 3)) * 3])
+    L = rng.standard_normal((K.shape[0], game.M))
+    x = rng.standard_normal(3)
+    many = strategy._stationary_costs_many(game, K, L, x)
+    one = np.array([stationary_costs(game, K[j], L[j], x) for j in range(K.shape[0])])
+    finite = np.isfinite(one)
+    assert finite[:3].all() and not finite.all()          # the random profile is unstable
+    np.testing.assert_array_equal(np.isfinite(many), finite)
+    np.testing.assert_allclose(many[finite], one[finite], rtol=1e-10)
+    # and one entry by hand: V = W + delta Phi'V Phi on z = [x; 1]
+    F = game.A + game.B @ K[0]
+    assert math.isfinite(float(solve_discrete_lyapunov(np.sqrt(game.delta[0]) * F.T, np.eye(3))[0, 0]))
+
+
+def test_numba_is_not_imported_for_short_work_or_when_turned_off():
+    code = ('import sys, os\n'
+            'from lqgame_ros.core import solve_fne, sweep\n'
+            'from lqgame_ros.gamefile import load_game\n'
+            f'g = load_game({str(CONFIG / "paper_example.yaml")!r})\n'
+            'solve_fne(g, 50); sweep(g, range(1, 60))\n'
+            'short = "numba" in sys.modules\n'
+            'os.environ["LQGAME_ROS_JIT"] = "0"\n'
+            'solve_fne(g, 5000)\n'
+            'off = "numba" in sys.modules\n'
+            'os.environ["LQGAME_ROS_JIT"] = "1"\n'
+            'solve_fne(g, 5000)\n'
+            'print(short, off, "numba" in sys.modules)\n')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ['False', 'False', 'True']
+
+
+def test_use_for_respects_size_and_length(monkeypatch):
+    monkeypatch.setenv('LQGAME_ROS_JIT', '1')
+    big = random_game(_jit.MAX_SIZE, 2, 1)
+    assert not _jit.use_for(big, 10 ** 6)
+    monkeypatch.setenv('LQGAME_ROS_JIT', '0')
+    assert not _jit.use_for(load_game(CONFIG / 'paper_example.yaml'), 10 ** 6)
+    monkeypatch.setenv('LQGAME_ROS_JIT', 'always')
+    assert _jit.use_for(load_game(CONFIG / 'paper_example.yaml'), 1)
