@@ -325,3 +325,29 @@ def test_run_fault_hints(fault, args, hint):
     from types import SimpleNamespace
     from lqgame_ros.runtime.commands import fault_hint
     assert fault_hint(fault, SimpleNamespace(**args)) == hint
+
+
+@pytest.mark.parametrize('extra,expected', [
+    (['--stages', '0'], '--stages: must be a positive integer, got 0; e.g. --stages 60'),
+    (['--stages', '3', '--record', '{used}'],
+     '--record: {used}: already exists and is not an empty directory; choose a new directory (a run never '
+     'overwrites a recording)'),
+    (['--stages', '3', '--timeout', '-1'],
+     '--timeout: must be a positive number of seconds, got -1.0; seconds to wait for each control, e.g. --timeout 10'),
+    (['--stages', '3', '--rate', '-2'],
+     '--rate: must be >= 0, got -2.0; stages per second (0: lockstep, as fast as possible)'),
+    (['--stages', '3', '--external-player', 'p3'], "--external-player: unknown player 'p3'; the game has p1, p2"),
+    (['--stages', '3', '--horizon', 'P1=3'],
+     "horizon[P1]: unknown player 'P1'; did you mean 'p1'? (the game has p1, p2)"),
+    (['--stages', '3', '--x0', '1,2'], '--x0: must have length 3, got 2; x0 has one entry per state (A is 3x3)'),
+    (['--stages', '3', '--domain-id', '500'],
+     '--domain-id: must be an integer in 0..232, got 500; or leave --domain-id out to get a free one'),
+])
+def test_run_refuses_bad_arguments_by_flag_with_hint(tmp_path, capsys, extra, expected):
+    """Refused before any process starts: the flag the user typed, the fact, what to do."""
+    used = tmp_path / 'used'
+    used.mkdir()
+    (used / 'x').write_text('x')
+    code, out, err = run(capsys, 'run', PAPER, *[a.format(used=used) for a in extra])
+    assert code == 2 and out == '' and 'Traceback' not in err
+    assert err == f'lqgame run: error: {expected.format(used=used)}\n'

@@ -59,14 +59,43 @@ def fault_hint(f, args=None):
 
 # --------------------------------------------------------------------------- run
 
+# the launcher's argument names -> the flag the user typed, and what to do when it is refused
+RUN_FLAGS = {
+    'stages': ('--stages', 'e.g. --stages 60'),
+    'record': ('--record', 'choose a new directory (a run never overwrites a recording)'),
+    'timeout_s': ('--timeout', 'seconds to wait for each control, e.g. --timeout 10'),
+    'startup_timeout_s': ('--startup-timeout', 'seconds for the start-up handshake, e.g. --startup-timeout 60'),
+    'rate_hz': ('--rate', 'stages per second (0: lockstep, as fast as possible)'),
+    'player': ('--external-player', None),
+    'x0': ('--x0', None),
+    'domain_id': ('--domain-id', 'or leave --domain-id out to get a free one'),
+}
+
+
+def _run_error(err):
+    """A launcher ``GameError`` named by the CLI flag, with a hint when it has none."""
+    flag, hint = RUN_FLAGS[err.field]
+    if err.field == 'domain_id':
+        if 'in use by another' in err.reason:
+            hint = 'pick another --domain-id, or leave it out to get a free one'
+        elif 'every' in err.reason:
+            hint = 'wait for other lqgame runs to end, or give a --domain-id outside that range'
+    return GameError(flag, err.reason, None if err.hint else hint)
+
+
 def cmd_run(args):
     from .launch import run
     horizons = parse_horizon_options(args.horizon)
-    res = run(args.game, args.stages, horizons=horizons or None, record=args.record, timeout_s=args.timeout,
-              on_timeout=args.on_timeout, rate_hz=args.rate, x0=parse_x0_option(args.x0), network=args.network,
-              domain_id=args.domain_id, progress=not args.json, players_game_file=not args.players_from_topic,
-              startup_timeout_s=args.startup_timeout, log_dir=args.log_dir, executor=args.executor,
-              external_players=args.external_player or ())
+    try:
+        res = run(args.game, args.stages, horizons=horizons or None, record=args.record, timeout_s=args.timeout,
+                  on_timeout=args.on_timeout, rate_hz=args.rate, x0=parse_x0_option(args.x0),
+                  network=args.network, domain_id=args.domain_id, progress=not args.json,
+                  players_game_file=not args.players_from_topic, startup_timeout_s=args.startup_timeout,
+                  log_dir=args.log_dir, executor=args.executor, external_players=args.external_player or ())
+    except GameError as err:
+        if err.field in RUN_FLAGS:
+            raise _run_error(err) from None
+        raise
 
     def text():
         lines = [f'{args.game}: {res.stages} of {res.requested_stages} stages, {res.outcome}, '
