@@ -7,7 +7,7 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from .errors import ConvergenceError, SingularCoupledSystemError
-from .riccati import PlayerFNE, _Consts, affine_maps, step, zero_value
+from .riccati import PlayerFNE, _Consts, affine_maps, step_value
 
 __all__ = ['LimitFNE', 'limit_fne', 'best_response_gain']
 
@@ -104,7 +104,10 @@ class LimitFNE:
 
 
 def _rel(new, old):
-    return np.linalg.norm(new - old) / max(np.linalg.norm(new), np.finfo(float).tiny)
+    """Relative Frobenius change ``|new - old| / |new|``."""
+    d = (new - old).ravel()
+    v = new.ravel()
+    return math.sqrt(d @ d) / max(math.sqrt(v @ v), np.finfo(float).tiny)
 
 
 def best_response_gain(game, K, i):
@@ -137,7 +140,7 @@ def best_response_gain(game, K, i):
     return Kbr, X
 
 
-def limit_fne(game, rtol=1e-12, max_iter=10000):
+def limit_fne(game, rtol=1e-12, max_iter=10000, diagnostics=True):
     """Iterate the coupled Riccati recursion from ``P = 0`` to its limit (Assumption 1).
 
     Parameters
@@ -149,6 +152,10 @@ def limit_fne(game, rtol=1e-12, max_iter=10000):
         to the rounding floor, at most 200 more steps).
     max_iter : int
         Iteration cap; reaching it is reported (``converged=False``), never a hang.
+    diagnostics : bool
+        Also solve each player's best response by scipy's DARE
+        (``best_response_gap``; about half the time of a small game's
+        limit). ``False`` leaves ``best_response_gap`` NaN.
 
     Returns
     -------
@@ -157,32 +164,34 @@ def limit_fne(game, rtol=1e-12, max_iter=10000):
         part of Assumption 1 into a :class:`ConvergenceError`.
     """
     consts = _Consts(game)
-    P, S0, w0 = zero_value(game)
+    n = game.n
     zero_l = np.zeros((game.N, game.p))
-    K = np.zeros((game.M, game.n))
+    V = np.zeros((game.N, n + 1, n + 1))        # augmented value; S, w stay 0 (zero references)
+    K = np.zeros((game.M, n))
     converged, invertible, failure, change, it = False, True, None, np.inf, 0
     for it in range(1, max_iter + 1):
         try:
-            st = step(consts, P, S0, w0, zero_l, lambda: (f'iteration {it} of the limit recursion', None, it))
+            st = step_value(consts, V, zero_l, lambda: (f'iteration {it} of the limit recursion', None, it))
         except SingularCoupledSystemError as err:
             invertible, failure = False, str(err)
             it -= 1
             break
-        if not (np.all(np.isfinite(st.P)) and np.all(np.isfinite(st.K))):
+        if not (np.isfinite(st.V).all() and np.isfinite(st.KL).all()):
             failure = f'the iterates became non-finite at iteration {it} (the recursion diverges)'
             break
-        change = max(_rel(st.K, K), _rel(st.P, P))
-        K, P = st.K, st.P
+        change = max(_rel(st.K, K), _rel(st.V, V))
+        K, V = st.K, st.V
         if change <= rtol:
             converged = True
-            K, P, change, it = _polish(consts, K, P, change, it, S0, w0, zero_l)
+            K, V, change, it = _polish(consts, K, V, change, it, zero_l)
             break
-        if np.linalg.norm(P) > 1e150:
-            failure = f'the cost matrices diverge (||P|| > 1e150 at iteration {it})'
+        if np.abs(V).max() > 1e150:
+            failure = f'the cost matrices diverge (max |P| > 1e150 at iteration {it})'
             break
     else:
         failure = (f'no convergence within {max_iter} iterations '
                    f'(last relative change {change:.3g} > rtol {rtol:g})')
+    P = np.ascontiguousarray(V[:, :n, :n])
 
     F = game.A + game.B @ K
     cl_norm = float(np.linalg.norm(F, 2))
@@ -191,14 +200,14 @@ def limit_fne(game, rtol=1e-12, max_iter=10000):
     br_gap = np.full(game.N, np.nan)
     if invertible and np.all(np.isfinite(P)):
         try:
-            st = step(consts, P, S0, w0, zero_l, lambda: ('the limit (K*, P*)', None, None))
+            st = step_value(consts, V, zero_l, lambda: ('the limit (K*, P*)', None, None))
         except SingularCoupledSystemError as err:
             invertible, failure = False, str(err)
         else:
             residual = max(_rel(st.P, P), _rel(st.K, K))
             if game.constant_reference:
                 L, S, w = _affine_limit(game, st)
-            for i in range(game.N):
+            for i in range(game.N if diagnostics else 0):
                 try:
                     Kbr, _ = best_response_gain(game, K, i)
                 except (np.linalg.LinAlgError, ValueError):
@@ -211,7 +220,7 @@ def limit_fne(game, rtol=1e-12, max_iter=10000):
                     best_response_gap=br_gap)
 
 
-def _polish(consts, K, P, change, it, S0, w0, zero_l, extra=200):
+def _polish(consts, K, V, change, it, zero_l, extra=200):
     """Keep iterating while the change still shrinks (at most ``extra`` more steps).
 
     Stopping at ``change <= rtol`` leaves an error of about ``change q/(1-q)``
@@ -222,14 +231,14 @@ def _polish(consts, K, P, change, it, S0, w0, zero_l, extra=200):
         if change == 0.0:
             break
         try:
-            st = step(consts, P, S0, w0, zero_l, lambda: ('polishing the limit', None, it + 1))
+            st = step_value(consts, V, zero_l, lambda: ('polishing the limit', None, it + 1))
         except SingularCoupledSystemError:
             break
-        new_change = max(_rel(st.K, K), _rel(st.P, P))
+        new_change = max(_rel(st.K, K), _rel(st.V, V))
         if not new_change < change:
             break
-        K, P, change, it = st.K, st.P, new_change, it + 1
-    return K, P, change, it
+        K, V, change, it = st.K, st.V, new_change, it + 1
+    return K, V, change, it
 
 
 def _affine_limit(game, st):

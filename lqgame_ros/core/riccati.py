@@ -52,7 +52,7 @@ class _Consts:
 
     def __init__(self, game):
         self.game = game
-        N, n, M, p = game.N, game.n, game.M, game.p
+        n, M, p = game.n, game.M, game.p
         sl, own = game.slices, game.owner
         B, D, Q, C = game.B, game.D, game.Q, game.C
         DQ = np.zeros((M, p))                          # rows of player i: D_i' Q_i
