@@ -67,7 +67,7 @@ def use_for(game, stages):
     return available()
 
 
-def run(c, V, stages, keep_all, rcond_singular, rcond_warn):
+def run(c, V, stages, keep_all, rcond_singular, rcond_warn, keep_steps=None):
     """Run ``stages`` backward steps from the augmented value ``V`` with constant references.
 
     Parameters
@@ -79,7 +79,10 @@ def run(c, V, stages, keep_all, rcond_singular, rcond_warn):
     stages : int
     keep_all : int
         0: only the last step; 1: also every step's ``[K L]``; 2: every
-        step's ``[K L]`` and ``V`` (memory O(stages)).
+        step's ``[K L]`` and ``V`` (memory O(stages)); 3: ``[K L]`` at the
+        steps in ``keep_steps`` only (memory O(len(keep_steps))).
+    keep_steps : array_like of int, optional
+        Sorted step numbers (1-based) for ``keep_all=3``.
     rcond_singular, rcond_warn : float
         Thresholds of the numpy path.
 
@@ -95,16 +98,20 @@ def run(c, V, stages, keep_all, rcond_singular, rcond_warn):
     kernel = _compile()
     g = c.game
     n1, M = g.n + 1, g.M
-    KL_all = np.empty((stages if keep_all else 1, M, n1))
+    steps = np.asarray(keep_steps if keep_all == 3 else [0], dtype=np.int64)
+    KL_all = np.empty((steps.size if keep_all == 3 else stages if keep_all else 1, M, n1))
     V_all = np.empty((stages if keep_all == 2 else 1, g.N, n1, n1))
     Vw = np.array(V, dtype=float, order='C')
     stats = np.zeros(4)
     done, code = kernel(c.Aaug, c.Baug, c.BdT, c.own.astype(np.int64), c.Hc, c.rhs_c, c.W_half, c.CQD,
                         c.CQC_half, np.ascontiguousarray(c.dhalf[:, 0, 0]), Vw, int(stages), int(keep_all),
-                        float(rcond_singular), float(rcond_warn), KL_all, V_all, stats)
+                        float(rcond_singular), float(rcond_warn), steps, KL_all, V_all, stats)
     out = dict(done=int(done), code=int(code), rcond=float(stats[0]), warn_step=int(stats[1]),
                warn_rcond=float(stats[2]), V=Vw)
-    if keep_all:
+    if keep_all == 3:
+        out['KL_all'] = KL_all[:np.searchsorted(steps, done, side='right')]
+        out['KL'] = None
+    elif keep_all:
         out['KL_all'] = KL_all[:done]
         out['KL'] = KL_all[done - 1] if done else None
     else:
@@ -123,7 +130,7 @@ def _compile():
 
 
 def _recursion(Aaug, Baug, BdT, own, Hc, rhs_c, W_half, CQD, CQC_half, dhalf, V, stages, keep_all,
-               rcond_singular, rcond_warn, KL_all, V_all, stats):  # pragma: no cover - compiled
+               rcond_singular, rcond_warn, keep_steps, KL_all, V_all, stats):  # pragma: no cover - compiled
     N, n1, _ = V.shape
     n = n1 - 1
     M = Hc.shape[0]
@@ -141,6 +148,7 @@ def _recursion(Aaug, Baug, BdT, own, Hc, rhs_c, W_half, CQD, CQC_half, dhalf, V,
     stats[1] = 0.0
     stats[2] = np.inf
     rcond = np.inf
+    kept = 0                        # next entry of keep_steps (keep_all == 3)
     for k in range(stages):
         # Y[r] = delta_i B_r' V^i[:n, :] for the owner i of control r
         for r in range(M):
@@ -268,10 +276,16 @@ def _recursion(Aaug, Baug, BdT, own, Hc, rhs_c, W_half, CQD, CQC_half, dhalf, V,
             for r in range(n1):
                 for col in range(n1):
                     V[i, r, col] = Vn[i, r, col]
-        slot = k if keep_all > 0 else 0
-        for r in range(M):
-            for col in range(n1):
-                KL_all[slot, r, col] = KL[r, col]
+        slot = k if keep_all == 1 or keep_all == 2 else 0
+        if keep_all == 3:
+            slot = -1
+            if kept < keep_steps.size and keep_steps[kept] == k + 1:
+                slot = kept
+                kept += 1
+        if slot >= 0:
+            for r in range(M):
+                for col in range(n1):
+                    KL_all[slot, r, col] = KL[r, col]
         if keep_all == 2:
             for i in range(N):
                 for r in range(n1):

@@ -400,7 +400,7 @@ def solve_fne(game, T, all_stages=False, t0=1):
     return FNE(game, int(T), st.K, st.L, st.P, st.S, st.w)
 
 
-def compiled_recursion(game, T, keep, t0=1, stacklevel=3):
+def compiled_recursion(game, T, keep, t0=1, stacklevel=3, keep_steps=None):
     """Run the T-stage recursion of a constant-reference game on the compiled path.
 
     ``keep`` as in :func:`lqgame_ros.core._jit.run`; raises and warns like
@@ -408,7 +408,8 @@ def compiled_recursion(game, T, keep, t0=1, stacklevel=3):
     ``_jit.use_for(game, T)`` holds.
     """
     consts = _Consts(game).with_reference(game.references(1, 1)[0])
-    res = _jit.run(consts, np.zeros((game.N, game.n + 1, game.n + 1)), T, keep, RCOND_SINGULAR, RCOND_WARN)
+    res = _jit.run(consts, np.zeros((game.N, game.n + 1, game.n + 1)), T, keep, RCOND_SINGULAR, RCOND_WARN,
+                   keep_steps)
     if res['warn_step']:
         _warn_ill_conditioned(res['warn_rcond'], lambda: _stage_where(T, t0, res['warn_step']),
                               stacklevel=stacklevel + 1)

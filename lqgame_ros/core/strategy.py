@@ -391,10 +391,10 @@ def _sweep_gains(game, hs, progress):
     Tmax = int(hs[-1])
     n = game.n
     if _jit.use_for(game, Tmax):
-        KL = compiled_recursion(game, Tmax, 1, stacklevel=4)['KL_all'][hs - 1]
+        KL = compiled_recursion(game, Tmax, 3, stacklevel=4, keep_steps=hs)['KL_all']
         if progress is not None:
             progress(Tmax)
-        return KL[:, :, :n].copy(), KL[:, :, n].copy()
+        return KL[:, :, :n], KL[:, :, n]
     K = np.empty((hs.size, game.M, n))
     L = np.empty((hs.size, game.M))
     j = 0
