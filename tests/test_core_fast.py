@@ -136,3 +136,15 @@ def test_use_for_respects_size_and_length(monkeypatch):
     assert not _jit.use_for(load_game(CONFIG / 'paper_example.yaml'), 10 ** 6)
     monkeypatch.setenv('LQGAME_ROS_JIT', 'always')
     assert _jit.use_for(load_game(CONFIG / 'paper_example.yaml'), 1)
+
+
+@pytest.mark.parametrize('call, message', [
+    (lambda g: solve_fne(g, 0), r"^horizon: must be a positive integer, got 0; it counts stages, e\.g\. 10$"),
+    (lambda g: solve_fne(g, 2.5), r"^horizon: must be a positive integer, got 2\.5; it counts stages"),
+    (lambda g: strategy.FiniteHorizonStrategy(g, [3]),
+     r"^horizons: need one horizon per player \(2\), got 1; give them in game order \(p1, p2\) or as a name"),
+])
+def test_horizon_errors_say_what_to_give(call, message):
+    from lqgame_ros.core import GameError
+    with pytest.raises(GameError, match=message):
+        call(load_game(CONFIG / 'paper_example.yaml'))

@@ -302,7 +302,7 @@ def _stage_where(T, t0, k):
 
 def _positive_int(T, what):
     if isinstance(T, bool) or not isinstance(T, (int, np.integer)) or T < 1:
-        raise GameError(what, f'must be a positive integer, got {T!r}')
+        raise GameError(what, f'must be a positive integer, got {T!r}', 'it counts stages, e.g. 10')
     return int(T)
 
 

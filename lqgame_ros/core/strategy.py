@@ -116,7 +116,8 @@ class FiniteHorizonStrategy:
         else:
             horizons = list(horizons)
             if len(horizons) != game.N:
-                raise GameError('horizons', f'need one horizon per player ({game.N}), got {len(horizons)}')
+                raise GameError('horizons', f'need one horizon per player ({game.N}), got {len(horizons)}',
+                                f'give them in game order ({", ".join(game.names)}) or as a name -> horizon mapping')
             horizons = game.with_horizons(dict(enumerate(horizons))).horizons
         self.game = game
         self.horizons = tuple(horizons)
