@@ -24,8 +24,17 @@ demo: $(STAMP)
 test: $(STAMP)
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m pytest -q -p no:cacheprovider
 
-bench: $(STAMP)
-	$(PY) -m lqgame_ros.bench
+# Optional bench-only dependencies (QuantEcon for the nnash comparison), never in requirements.txt.
+BENCH_STAMP := $(VENV)/.bench-installed
+
+$(BENCH_STAMP): requirements-bench.txt $(STAMP)
+	$(PY) -m pip install --quiet -r requirements-bench.txt
+	touch $(BENCH_STAMP)
+
+# Every section (core and ROS 2); writes bench/results.md and bench/results.json.
+# `make bench BENCH_ARGS='--quick'` or `BENCH_ARGS='--only lockstep recorder'` for part of it.
+bench: $(STAMP) $(BENCH_STAMP)
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m lqgame_ros.bench $(BENCH_ARGS)
 
 clean:
 	rm -rf $(VENV) build *.egg-info

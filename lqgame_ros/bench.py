@@ -6,7 +6,19 @@ Writes a markdown table and a JSON file (default ``bench/results.md`` and
 1. backward recursion per stage vs a textbook implementation kept here;
 2. scaling in n, N, m_i against the floor of N pairs of n x n products;
 3. a horizon sweep T = 1..2000 vs a single T = 2000 solve;
-4. the infinite-horizon limit vs QuantEcon's ``nnash`` (optional dependency).
+4. the infinite-horizon limit vs QuantEcon's ``nnash`` (optional dependency,
+   ``requirements-bench.txt``; ``make bench`` installs it);
+5. the player's step (state -> control) at T^i = 10, 100, 1000, constant and
+   time-varying references: the core's compute path and the player node's
+   state callback (``latency``);
+6. lockstep throughput over ROS 2 (2 and 4 players, with and without a
+   recording) against the raw rclpy round trip measured in the same run
+   (``lockstep``);
+7. the recorder: messages per second and peak RSS over 100,000 stages'
+   worth of messages (``recorder``).
+
+Sections 5 (node part), 6 and 7 start ROS 2 processes (on a leased domain,
+LOCALHOST discovery): see :mod:`lqgame_ros.runtime.bench_ros`.
 """
 
 import argparse
@@ -184,8 +196,100 @@ def bench_nnash(rows):
                      note=f'max |K - (-F)| = {diff:.1e}; ratio = nnash / ours'))
 
 
+def _ros():
+    from .runtime import bench_ros
+    return bench_ros
+
+
+def bench_latency(rows, horizons=(10, 100, 1000), count=2000, node=True):
+    """Section 5: the player's step through the core's API and through the node's callback."""
+    import tempfile
+    br = _ros()
+    tmp = tempfile.mkdtemp(prefix='lqgame-bench-lat-')
+    try:
+        varying = br.varying_paper_game(os.path.join(tmp, 'varying.yaml'), length=max(horizons) + 2 * count)
+        for label, game_file in (('constant', os.path.join(CONFIG, 'paper_example.yaml')), ('time-varying', varying)):
+            core = br.compute_latency(game_file, horizons, count)
+            try:
+                nodes = br.node_latency(game_file, horizons, count) if node else None
+                why = None
+            except Exception as err:  # noqa: BLE001 - no ROS here: the core figures still stand
+                nodes, why = None, f'{type(err).__name__}: {err}'
+            for k, c in enumerate(core):
+                n = nodes[k]['step_s'] if nodes else np.nan
+                rows.append(dict(section='5 player step (state -> control)',
+                                 case=f'T={c["horizon"]} {label} reference', ours_us=n * 1e6,
+                                 reference_us=c['step_s'] * 1e6, ratio=n / c['step_s'],
+                                 core_step_us=c['step_s'] * 1e6, node_step_us=n * 1e6, setup_ms=c['setup_s'] * 1e3,
+                                 note=f'ours = player node callback (msg -> array, control, msg, publish); '
+                                      f'reference = core control(x, t); one-off solve {c["setup_s"] * 1e3:.1f} ms'
+                                      + (f'; node not measured ({why})' if why else '')))
+    finally:
+        import shutil
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def bench_lockstep(rows, stages=4000, roundtrips=5000, repeat=2, players=(2, 4), executors=None):
+    """Section 6: lockstep stages/s (best of ``repeat``) against the raw rclpy round trip, same run."""
+    import tempfile
+    br = _ros()
+    from .runtime.common import default_executor
+    executors = executors or (default_executor(),) + tuple(e for e in ('single', 'events') if e != default_executor())
+    raw = {}
+    for ex in dict.fromkeys(('single',) + tuple(executors)):
+        raw[ex] = max(br.raw_round_trip(roundtrips, executor=ex)['per_second'] for _ in range(repeat))
+    base = raw['single']  # plain rclpy: its default SingleThreadedExecutor
+    rows.append(dict(section='6 lockstep vs raw round trip', case='raw rclpy round trip (2 processes)',
+                     ours_us=1e6 / base, reference_us=1e6 / base, ratio=1.0, per_second=base,
+                     note=f'{base:.0f} round trips/s, SingleThreadedExecutor (rclpy default), JointState, stream QoS'
+                          + ''.join(f'; with {ex}: {r:.0f}/s' for ex, r in raw.items() if ex != 'single')))
+    tmp = tempfile.mkdtemp(prefix='lqgame-bench-ls-')
+    try:
+        games = {2: os.path.join(CONFIG, 'paper_example.yaml'), 4: br.four_player_game(os.path.join(tmp, 'four.yaml'))}
+        for N in players:
+            for record in (False, True):
+                for ex in executors:
+                    runs = [br.lockstep(games[N], stages, record=record, executor=ex) for _ in range(repeat)]
+                    good = [r['stages_per_second'] for r in runs if r['ok']]
+                    sps = max(good) if good else np.nan
+                    errs = [e for r in runs for e in r['errors']]
+                    rows.append(dict(section='6 lockstep vs raw round trip',
+                                     case=f'N={N} {"recorded" if record else "no recording"} {ex}',
+                                     ours_us=1e6 / sps, reference_us=1e6 / base, ratio=sps / base,
+                                     per_second=sps, raw_per_second=base, executor=ex, players=N, record=record,
+                                     note=f'{sps:.0f} stages/s (best of {repeat}, {stages} stages); '
+                                          f'ratio = stages/s / raw round trips/s (target >= 0.5 for N=2 recorded)'
+                                          + (f'; errors: {errs[:2]}' if errs else '')))
+    finally:
+        import shutil
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def bench_recorder(rows, stages=100000, burst_stages=20000):
+    """Section 7: the recorder flat out (its ceiling), then paced through 100,000 stages (memory)."""
+    br = _ros()
+    flat = br.recorder_throughput(burst_stages)
+    rows.append(dict(section='7 recorder', case=f'flat out, {burst_stages} stages x 4 msgs',
+                     ours_us=1e6 / flat['recorded_per_second'], reference_us=1e6 / flat['offered_per_second'],
+                     ratio=flat['recorded'] / flat['sent'], **{f'r_{k}': v for k, v in flat.items()},
+                     note=f'{flat["recorded_per_second"]:.0f} msgs/s recorded while the publisher offered '
+                          f'{flat["offered_per_second"]:.0f}/s (keep_last 1000 dropped {flat["lost"]} of '
+                          f'{flat["sent"]}); peak RSS {flat["peak_rss_mib"]:.1f} MiB; ratio = recorded / sent'))
+    rate = 0.7 * flat['recorded_per_second']
+    paced = br.recorder_throughput(stages, rate=rate)
+    rows.append(dict(section='7 recorder', case=f'paced, {stages} stages x 4 msgs',
+                     ours_us=1e6 / paced['recorded_per_second'], reference_us=1e6 / paced['offered_per_second'],
+                     ratio=paced['recorded'] / paced['sent'], **{f'r_{k}': v for k, v in paced.items()},
+                     note=f'{paced["recorded_per_second"]:.0f} msgs/s recorded (offered {rate:.0f}/s = 0.7 x the '
+                          f'ceiling), {paced["recorded"]} of {paced["sent"]} recorded; peak RSS '
+                          f'{paced["peak_rss_mib"]:.1f} MiB; bag {paced["bag_bytes"] / 2**20:.1f} MiB'))
+
+
 def _markdown(rows, meta):
-    out = [f'Benchmarks, {meta["date"]}, {meta["cpu"]}, numpy {meta["numpy"]}', '',
+    load = meta.get('load_average')
+    out = [f'Benchmarks, {meta["date"]}, {meta["cpu"]}, numpy {meta["numpy"]}'
+           + (f', load average at the end {load[0]:.1f}' if load else '') + (' (--quick)' if meta.get('quick') else ''),
+           '',
            '| section | case | ours (us) | reference (us) | ratio | note |', '|---|---|---:|---:|---:|---|']
     for r in rows:
         out.append(f'| {r["section"]} | {r["case"]} | {r["ours_us"]:.1f} | {r["reference_us"]:.1f} | '
@@ -204,27 +308,44 @@ def _cpu():
     return platform.processor() or platform.machine()
 
 
+def _loadavg():
+    try:
+        return list(os.getloadavg())
+    except OSError:
+        return None
+
+
+SECTIONS = ('recursion', 'scaling', 'sweep', 'nnash', 'latency', 'lockstep', 'recorder')
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog='python -m lqgame_ros.bench', description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--out', default='bench', help='output directory (default bench/)')
-    parser.add_argument('--quick', action='store_true', help='small scaling grid')
-    parser.add_argument('--only', nargs='*', help='sections: recursion scaling sweep nnash')
+    parser.add_argument('--quick', action='store_true',
+                        help='small sizes: scaling grid, fewer stages and round trips, 10,000-stage recorder run')
+    parser.add_argument('--only', nargs='*', choices=SECTIONS,
+                        help='sections: ' + ' '.join(SECTIONS) + ' (default: all)')
     args = parser.parse_args(argv)
     sections = {'recursion': bench_recursion, 'scaling': bench_scaling, 'sweep': bench_sweep,
-                'nnash': bench_nnash}
+                'nnash': bench_nnash, 'latency': bench_latency, 'lockstep': bench_lockstep,
+                'recorder': bench_recorder}
+    quick = {'scaling': dict(ns=(3, 30, 100), Ns=(2, 8), ms=(1,)),
+             'latency': dict(count=500),
+             'lockstep': dict(stages=1500, roundtrips=2000, repeat=1),
+             'recorder': dict(stages=10000, burst_stages=5000)}
     rows = []
     for name, fn in sections.items():
         if args.only and name not in args.only:
             continue
-        if name == 'scaling' and args.quick:
-            fn(rows, ns=(3, 30, 100), Ns=(2, 8), ms=(1,))
-        else:
-            fn(rows)
-        for r in rows[-1:]:
-            print(f'{r["section"]:<45} {r["case"]:<22} ours {r["ours_us"]:10.1f} us  ratio {r["ratio"]:6.2f}',
+        start = len(rows)
+        fn(rows, **(quick.get(name, {}) if args.quick else {}))
+        for r in rows[start:]:
+            print(f'{r["section"]:<45} {r["case"]:<36} ours {r["ours_us"]:10.1f} us  ratio {r["ratio"]:6.2f}',
                   flush=True)
-    meta = {'date': datetime.date.today().isoformat(), 'cpu': _cpu(), 'numpy': np.__version__}
+    meta = {'date': datetime.date.today().isoformat(), 'cpu': _cpu(), 'numpy': np.__version__,
+            'quick': bool(args.quick), 'load_average': _loadavg(),
+            'note': 'ROS figures: every node its own process on this machine, shared with other work'}
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, 'results.json'), 'w') as fh:
         json.dump({'meta': meta, 'rows': rows}, fh, indent=2, default=float)

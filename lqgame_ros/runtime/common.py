@@ -12,6 +12,7 @@ import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
@@ -85,9 +86,26 @@ class LqgameNode(Node):
     interrupted_exit_code = wire.EXIT_INTERRUPTED
 
     def __init__(self, name, **kwargs):
+        # Lean wait sets (every entity of the node is in the wait set of every spin): no parameter
+        # services (parameters come from the command line and never change; there is no `ros2
+        # param` here) and, in create_publisher/create_subscription, no default QoS event handlers.
+        kwargs.setdefault('start_parameter_services', False)
         super().__init__(name, **kwargs)
         self.finished = Future()
         self.exit_code = None
+
+    # The default event handlers (incompatible QoS / type warnings, two waitables per publisher and
+    # subscription) cost the SingleThreadedExecutor about 7 us per entity on every spin: half its
+    # overhead per callback in the plant. Every lqgame stream uses the contract's QoS and type, and
+    # a peer that does not is caught by the handshake anyway (it never matches, so the plant's
+    # start-up names the missing subscriber). Callbacks the node asks for (``matched``) are kept.
+    def create_publisher(self, *args, event_callbacks=None, **kwargs):
+        return super().create_publisher(*args, event_callbacks=_lean(event_callbacks, PublisherEventCallbacks),
+                                        **kwargs)
+
+    def create_subscription(self, *args, event_callbacks=None, **kwargs):
+        return super().create_subscription(
+            *args, event_callbacks=_lean(event_callbacks, SubscriptionEventCallbacks), **kwargs)
 
     def param(self, name, default, description, dynamic=False):
         desc = ParameterDescriptor(description=description, dynamic_typing=dynamic)
@@ -110,7 +128,23 @@ class LqgameNode(Node):
         """Release resources (always called once, also after a signal)."""
 
 
+def _lean(callbacks, cls):
+    """``callbacks`` (or an empty set of them) without rclpy's default handlers."""
+    if callbacks is None:
+        return cls(use_default_callbacks=False)
+    callbacks.use_default_callbacks = False
+    return callbacks
+
+
 EXECUTOR_ENV = 'LQGAME_EXECUTOR'
+
+
+DEFAULT_EXECUTOR = 'single'
+
+
+def default_executor():
+    """The executor kind the nodes use: ``LQGAME_EXECUTOR`` if set, else :data:`DEFAULT_EXECUTOR`."""
+    return os.environ.get(EXECUTOR_ENV) or DEFAULT_EXECUTOR
 
 
 def make_executor():
@@ -125,7 +159,7 @@ def make_executor():
     executor's shutdown and leave with ``os._exit`` once everything is saved).
     Both executors are driven by ``spin_once``.
     """
-    kind = os.environ.get(EXECUTOR_ENV, 'single')
+    kind = default_executor()
     if kind == 'events':
         from rclpy.experimental import EventsExecutor
         return EventsExecutor()
@@ -208,7 +242,7 @@ def node_main(node_class, args=None, name=None):
     """Body of a node's ``main``: run it with ``sys.argv`` by default; returns the exit code."""
     _die_with_parent()
     code = run_node(node_class, sys.argv if args is None else args, name)
-    if os.environ.get(EXECUTOR_ENV, 'single') == 'events':
+    if default_executor() == 'events':
         # the EventsExecutor's own teardown can hang (rclpy 7.1): skip interpreter finalisation
         sys.stdout.flush()
         sys.stderr.flush()

@@ -19,6 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from ..cliutil import progress_bar
 from .launch import Launch
 
 __all__ = ['soak', 'main']
@@ -41,8 +42,12 @@ def _dir_size(path):
     return sum(f.stat().st_size for f in Path(path).rglob('*') if f.is_file())
 
 
-def soak(game_file, stages, record_dir, sample_s=0.5, executor=None, timeout_s=10.0):
-    """Run ``stages`` recorded stages; return a dict of figures."""
+def soak(game_file, stages, record_dir, sample_s=0.5, executor=None, timeout_s=10.0, progress=None):
+    """Run ``stages`` recorded stages; return a dict of figures.
+
+    ``progress``, if given, is called with the stage the plant last reported
+    (after every RSS sample).
+    """
     launch = Launch(game_file, stages, record=record_dir, timeout_s=timeout_s, executor=executor,
                     startup_timeout_s=60.0)
     peak = {}
@@ -55,23 +60,28 @@ def soak(game_file, stages, record_dir, sample_s=0.5, executor=None, timeout_s=1
                 kib = _vm_hwm_kib(pid)
                 if kib is not None:
                     peak[name] = max(peak.get(name, 0), kib)
+            if progress is not None:
+                progress(launch.stage)
             try:
                 plant.wait(timeout=sample_s)
             except Exception:  # noqa: BLE001 - subprocess.TimeoutExpired: sample again
                 pass
+        if progress is not None:
+            progress(launch.stage)
         res = launch.wait(timeout=120)
     wall = time.monotonic() - t0
     t1 = time.monotonic()
     from .evaluate import evaluate
     ev = evaluate(record_dir, analytic=False)
     eval_s = time.monotonic() - t1
+    from .common import default_executor
     return {
         'game': str(game_file), 'stages': res.stages, 'requested_stages': stages, 'ok': res.ok,
         'outcome': res.outcome, 'errors': res.errors, 'faults': len(res.faults),
         'stages_per_second': res.stages_per_second, 'wall_s': wall,
         'peak_rss_mib': {name: kib / 1024 for name, kib in peak.items()},
         'bag_bytes': _dir_size(record_dir), 'bag_messages': sum(ev.message_counts.values()),
-        'evaluated_stages': ev.stages, 'evaluate_s': eval_s, 'executor': executor or 'single',
+        'evaluated_stages': ev.stages, 'evaluate_s': eval_s, 'executor': executor or default_executor(),
     }
 
 
@@ -81,7 +91,8 @@ def main(argv=None):
     p.add_argument('--stages', type=int, default=100000)
     p.add_argument('--record', help='keep the recording here (default: a temporary directory, removed)')
     p.add_argument('--sample', type=float, default=0.5, help='RSS sampling period (s)')
-    p.add_argument('--executor', choices=['single', 'events'])
+    p.add_argument('--executor', choices=['single', 'events'], help='the nodes\' rclpy executor (default: '
+                   'LQGAME_EXECUTOR or the runtime default)')
     p.add_argument('--json', action='store_true')
     args = p.parse_args(argv)
     tmp = None
@@ -90,7 +101,9 @@ def main(argv=None):
         tmp = tempfile.mkdtemp(prefix='lqgame-soak-')
         record = os.path.join(tmp, 'bag')
     try:
-        out = soak(args.game, args.stages, record, args.sample, args.executor)
+        # a bar for a person at a terminal only (progress_bar steps aside otherwise and under --json)
+        with progress_bar(args, args.stages, 'stage', 'soak') as bar:
+            out = soak(args.game, args.stages, record, args.sample, args.executor, progress=bar.update)
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)

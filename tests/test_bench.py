@@ -1,0 +1,76 @@
+"""Smoke tests of the benchmarks (``python -m lqgame_ros.bench``): every section runs at tiny sizes
+and returns rows of the documented shape. Never a timing assertion: figures are for the report."""
+
+import json
+import math
+
+import pytest
+
+from lqgame_ros import bench
+
+KEYS = {'section', 'case', 'ours_us', 'reference_us', 'ratio', 'note'}
+
+
+def _check(rows, section_prefix, count=None):
+    assert rows, 'no rows'
+    if count is not None:
+        assert len(rows) == count
+    for r in rows:
+        assert KEYS <= set(r), r
+        assert r['section'].startswith(section_prefix)
+        assert isinstance(r['case'], str) and isinstance(r['note'], str)
+        for k in ('ours_us', 'reference_us', 'ratio'):
+            assert isinstance(r[k], float) or isinstance(r[k], int)
+
+
+def test_main_writes_markdown_and_json(tmp_path):
+    assert bench.main(['--only', 'sweep', '--out', str(tmp_path)]) == 0
+    data = json.loads((tmp_path / 'results.json').read_text())
+    assert {'date', 'cpu', 'numpy'} <= set(data['meta'])
+    _check(data['rows'], '3 sweep', 1)
+    md = (tmp_path / 'results.md').read_text()
+    assert md.startswith('Benchmarks, ') and '| section | case |' in md and '3 sweep' in md
+
+
+def test_unknown_section_is_refused(capsys):
+    with pytest.raises(SystemExit) as exc:
+        bench.main(['--only', 'nope'])
+    assert exc.value.code == 2
+
+
+def test_core_sections_run_small():
+    rows = []
+    bench.bench_scaling(rows, ns=(3,), Ns=(2,), ms=(1,))
+    _check(rows, '2 scaling', 1)
+    rows = []
+    bench.bench_nnash(rows)  # a 'skipped' row without quantecon
+    _check(rows, '4 limit', 1)
+    if rows[0]['case'] != 'skipped':
+        assert 'max |K - (-F)|' in rows[0]['note']
+
+
+def test_latency_compute_path_without_ros():
+    rows = []
+    bench.bench_latency(rows, horizons=(2, 5), count=20, node=False)
+    _check(rows, '5 player step', 4)
+    assert all(math.isfinite(r['reference_us']) and r['reference_us'] > 0 for r in rows)
+    assert {r['case'] for r in rows} == {'T=2 constant reference', 'T=5 constant reference',
+                                         'T=2 time-varying reference', 'T=5 time-varying reference'}
+
+
+@pytest.mark.timeout(240)
+def test_ros_sections_run_small():
+    pytest.importorskip('rclpy')
+    rows = []
+    bench.bench_latency(rows, horizons=(3,), count=20)
+    _check(rows, '5 player step', 2)
+    assert all(math.isfinite(r['ours_us']) for r in rows), [r['note'] for r in rows]
+    rows = []
+    bench.bench_lockstep(rows, stages=30, roundtrips=100, repeat=1, players=(2,), executors=('single',))
+    _check(rows, '6 lockstep', 3)  # the raw round trip, then N=2 without and with a recording
+    assert rows[0]['per_second'] > 0
+    assert all(r['per_second'] > 0 for r in rows[1:]), [r['note'] for r in rows]
+    rows = []
+    bench.bench_recorder(rows, stages=200, burst_stages=200)
+    _check(rows, '7 recorder', 2)
+    assert rows[1]['r_sent'] == 800 and rows[1]['r_recorded'] > 0
