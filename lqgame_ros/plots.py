@@ -81,21 +81,47 @@ def _horizon_text(T):
     return 'inf' if T == INF else str(int(T))
 
 
+HORIZONS_HINT = 'e.g. range(1, 21) or [1, 2, 10]'
+
+
 def _horizon_list(horizons, what='horizons'):
+    """Sorted distinct stage counts; the CLI's ranges arrive here already checked by ``parse_range``."""
+    values = horizons
+    if not isinstance(horizons, (str, range)):
+        try:
+            values = list(horizons)
+        except TypeError:  # e.g. a bare number
+            pass
+    shown = values if not isinstance(values, list) or len(values) <= 6 else values[:3] + ['...'] + values[-2:]
+    bad = GameError(what, f'must be positive integers (stage counts), got {shown!r}', HORIZONS_HINT)
     try:
-        hs = sorted({int(T) for T in horizons})
+        hs = sorted({_count(T) for T in values})
     except (TypeError, ValueError):
-        raise GameError(what, 'must be positive integers') from None
-    if not hs or hs[0] < 1:
-        raise GameError(what, 'must be positive integers')
+        raise bad from None
+    if not hs:
+        raise GameError(what, 'is empty', f'give at least one horizon, {HORIZONS_HINT}')
+    if hs[0] < 1:
+        raise bad
     return hs
 
 
-def _format(path, what='--output'):
+def _count(T):
+    """``T`` as an int if it is a whole number (3, 3.0 or '3'), else ``ValueError`` (3.5 is no stage count)."""
+    if isinstance(T, bool):
+        raise ValueError(T)
+    if isinstance(T, str):
+        return int(T)
+    if int(T) != T:
+        raise ValueError(T)
+    return int(T)
+
+
+def _format(path, what='path'):
     suffix = Path(path).suffix.lower()
     if suffix not in FORMATS:
-        raise GameError(what, f'{str(path)!r}: unsupported file type {suffix or "(no suffix)"}; '
-                        'use .png or .svg')
+        example = f'e.g. --output {Path(path).stem or "plot"}.png' if what == '--output' else 'e.g. gains.png'
+        raise GameError(what, f'{str(path)!r}: unsupported file type {suffix or "(no suffix)"}',
+                        f'end the name in .png or .svg, {example}')
     return FORMATS[suffix]
 
 
@@ -270,7 +296,7 @@ def _horizons(game, player, horizons, others=None, x0=None):
         p = game.index(player)
     except GameError as err:
         raise GameError('--player', err.reason) from None
-    hs = _horizon_list(horizons, '--range')
+    hs = _horizon_list(horizons)
     x = game.require_x0(x0)
     if others is None:
         base = list(game.horizons)
@@ -372,7 +398,8 @@ def _load_run(path):
     except BagError as err:
         raise GameError('', str(err)) from None
     if not rec['game_yaml']:
-        raise GameError(str(path), f'the recording holds no game (lqgame metadata or {GAME_TOPIC})')
+        raise GameError(str(path), f'the recording holds no game (lqgame metadata or {GAME_TOPIC})',
+                        'is it an lqgame recording? `lqgame run GAME --stages S --record DIR` makes one')
     game = loads_game(rec['game_yaml'], where=f'{path}: recorded game')
     applied = {(e.get('player'), int(e['stage'])): e['applied'] for e in rec['events']
                if e.get('event') == 'fault' and 'applied' in e and 'stage' in e}
@@ -390,7 +417,8 @@ def _load_run(path):
         rows.append(np.concatenate([np.asarray(ys[t], float)] + [np.asarray(c[t], float) for c in controls]))
         t += 1
     if not rows:
-        raise GameError(str(path), 'the recording holds no complete stage (output and every control)')
+        raise GameError(str(path), 'the recording holds no complete stage (output and every control)',
+                        f'the run may have ended before stage 1; `lqgame evaluate {path}` shows what it holds')
     x, t = [], 1
     while t in xs and len(xs[t]) == game.n:
         x.append(xs[t])
@@ -462,10 +490,11 @@ def plot_run(run):
 
 def _output(args, stem, kind):
     path = args.output or f'{stem or "plot"}_{kind}.png'
-    _format(path)
+    _format(path, '--output')
     parent = Path(path).parent
     if not parent.is_dir():
-        raise GameError('--output', f'directory {str(parent)!r} does not exist')
+        raise GameError('--output', f'directory {str(parent)!r} does not exist',
+                        f'create it first (mkdir -p {parent})')
     return path
 
 
@@ -473,7 +502,8 @@ def _write(args, fig, path, summary, lines):
     try:
         save(fig, path)
     except OSError as err:
-        raise GameError('--output', f'cannot write {path!r}: {err.strerror or err}') from None
+        raise GameError('--output', f'cannot write {path!r}: {err.strerror or err}',
+                        'check that its directory is writable, or choose another --output') from None
     emit(args, {'output': path, **summary}, lambda: '\n'.join([f'wrote {path}'] + lines))
     return 0
 
@@ -523,7 +553,8 @@ def cmd_run(args):
 
 
 def _need_kind(args):
-    raise GameError('plot', 'name a figure: gains, costs, horizons or run')
+    raise GameError('plot', 'name a figure: gains, costs, horizons or run',
+                    'e.g. lqgame plot gains config/paper_example.yaml')
 
 
 def add_commands(sub, command, game_arg):

@@ -303,3 +303,120 @@ def test_cli_errors_exit_2_one_line(argv, field, tmp_path, capsys, monkeypatch):
     assert len(err) == 1 and err[0].startswith('lqgame plot: error:') and field in err[0]
     assert captured.out == ''
     assert list(tmp_path.iterdir()) == []
+
+
+# --------------------------------------------------------------------------- errors suggest the fix
+
+def _writer(path):
+    pytest.importorskip('rclpy')
+    from lqgame_ros.bag import BagWriter
+    return BagWriter(path)
+
+
+@pytest.fixture
+def bag_without_game(tmp_path):
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+    path = tmp_path / 'chatter'
+    with _writer(path) as w:
+        w.add_topic('/chatter', 'std_msgs/msg/String')
+        w.write('/chatter', serialize_message(String(data='hello')), 1000)
+    return path
+
+
+@pytest.fixture
+def bag_without_stages(tmp_path, paper):
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+    path = tmp_path / 'empty_run'
+    with _writer(path) as w:
+        w.add_topic('/lqgame/game', 'std_msgs/msg/String', {'durability': 'transient_local', 'depth': 1})
+        w.write('/lqgame/game', serialize_message(String(data=dumps_game(paper))), 1000)
+    return path
+
+
+def _one_error_line(capsys):
+    captured = capsys.readouterr()
+    err = captured.err.splitlines()
+    assert len(err) == 1 and err[0].startswith('lqgame plot: error: '), captured.err
+    assert 'Traceback' not in captured.err and captured.out == ''
+    return err[0][len('lqgame plot: error: '):]
+
+
+@pytest.mark.parametrize('argv, message', [
+    (['gains', str(PAPER), '--horizons', '0:3'],
+     "--horizons: horizons must be positive integers, got '0:3'; horizons start at 1, "
+     'e.g. --horizons 1:20, 1:50:5 or 1,2,10'),
+    (['costs', str(PAPER), '--horizons', '1,x'],
+     "--horizons: expected FIRST:LAST[:STEP] or a comma list of integers, got '1,x'; "
+     'e.g. --horizons 1:20, 1:50:5 or 1,2,10'),
+    (['gains', str(PAPER), '-o', 'missing_dir/x.png'],
+     "--output: directory 'missing_dir' does not exist; create it first (mkdir -p missing_dir)"),
+    (['gains', str(PAPER), '-o', 'figure.jpg'],
+     "--output: 'figure.jpg': unsupported file type .jpg; end the name in .png or .svg, e.g. --output figure.png"),
+    (['horizons', str(PAPER), '--player', 'P1'],
+     "--player: unknown player 'P1'; did you mean 'p1'? (the game has p1, p2)"),
+])
+def test_cli_errors_suggest_the_fix(argv, message, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(['plot'] + argv) == 2
+    assert _one_error_line(capsys) == message
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_unwritable_output_says_what_to_do(tmp_path, capsys):
+    target = tmp_path / 'taken.png'
+    target.mkdir()  # a directory where the file should go: savefig cannot open it
+    assert main(['plot', 'gains', str(PAPER), '--horizons', '1:3', '-o', str(target)]) == 2
+    line = _one_error_line(capsys)
+    assert line.startswith(f"--output: cannot write '{target}': ")
+    assert line.endswith('; check that its directory is writable, or choose another --output')
+
+
+def test_cli_run_without_game_asks_if_it_is_an_lqgame_recording(bag_without_game, tmp_path, capsys):
+    assert main(['plot', 'run', str(bag_without_game), '-o', str(tmp_path / 'r.png')]) == 2
+    assert _one_error_line(capsys) == (
+        f'{bag_without_game}: the recording holds no game (lqgame metadata or /lqgame/game); '
+        'is it an lqgame recording? `lqgame run GAME --stages S --record DIR` makes one')
+    assert not (tmp_path / 'r.png').exists()
+
+
+def test_cli_run_without_stages_points_to_evaluate(bag_without_stages, tmp_path, capsys):
+    assert main(['plot', 'run', str(bag_without_stages), '-o', str(tmp_path / 'r.png')]) == 2
+    assert _one_error_line(capsys).endswith(
+        f'holds no complete stage (output and every control); the run may have ended before stage 1; '
+        f'`lqgame evaluate {bag_without_stages}` shows what it holds')
+
+
+def test_cli_hint_names_real_run_flags():
+    """The 'holds no game' hint must be a command line that `lqgame run` accepts."""
+    from lqgame_ros.cli import build_parser
+    args = build_parser().parse_args(['run', 'GAME', '--stages', '5', '--record', 'DIR'])
+    assert (args.stages, args.record) == (5, 'DIR')
+
+
+@pytest.mark.parametrize('call, match', [
+    (lambda g: plots.plot_gains(g, [0, 1, 2]), r"^horizons: must be positive integers \(stage counts\), got "
+                                               r"\[0, 1, 2\]; e\.g\. range\(1, 21\) or \[1, 2, 10\]$"),
+    (lambda g: plots.plot_costs(g, range(0, 4)), r'got range\(0, 4\); e\.g\. range\(1, 21\)'),
+    (lambda g: plots.plot_costs(g, []), r'^horizons: is empty; give at least one horizon, e\.g\. range'),
+    (lambda g: plots.plot_horizons(g, 'p1', [1.5, 2]), r'^horizons: .*got \[1\.5, 2\]'),
+    (lambda g: plots.plot_gains(g, '1:20'), r"got '1:20'; e\.g\. range\(1, 21\)"),
+    (lambda g: plots.plot_horizons(g, 'p3', range(1, 3)), r"^--player: unknown player 'p3'; the game has p1, p2$"),
+])
+def test_api_errors_suggest_the_fix(paper, call, match):
+    with pytest.raises(GameError, match=match):
+        call(paper)
+
+
+def test_api_horizons_accept_whole_numbers(paper):
+    fig = plots.plot_gains(paper, [3.0, '2', np.int64(1), 2])
+    (k,) = lines(fig.axes[0], 'K')[:1]
+    np.testing.assert_array_equal(k.get_xdata(), [1, 2, 3])
+
+
+def test_save_bad_suffix_names_the_path_not_a_flag(paper, tmp_path):
+    fig = plots.plot_gains(paper, range(1, 3))
+    with pytest.raises(GameError, match=r"^path: '.*g\.jpg': unsupported file type \.jpg; end the name in \.png "
+                                        r'or \.svg, e\.g\. gains\.png$'):
+        plots.save(fig, tmp_path / 'g.jpg')
