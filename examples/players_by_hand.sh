@@ -7,14 +7,20 @@
 # ---------------------------------------------------------------------------
 # By hand, in four terminals
 # ---------------------------------------------------------------------------
-# In EVERY terminal, from the repository root (the params file's paths, e.g.
+# First lease a ROS domain nobody else uses, in a fifth terminal (or in the
+# background with `&`):
+#
+#   lqgame domain              # prints a free id, e.g. 42, and holds it until Ctrl-C
+#
+# (no lqgame run takes that id while it is held). In EVERY other terminal,
+# from the repository root (the params file's paths, e.g.
 # game_file: config/paper_example.yaml, are relative to the working directory):
 #
 #   cd /path/to/lqgame_ros && source .venv/bin/activate
-#   export ROS_DOMAIN_ID=42 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+#   export ROS_DOMAIN_ID=42 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; unset ROS_LOCALHOST_ONLY
 #
-# (the same domain id everywhere, one nobody else uses; LOCALHOST keeps the
-# run on this machine). Then, one per terminal, in any order:
+# (the same id everywhere; LOCALHOST keeps the run on this machine). Then,
+# one per terminal, in any order:
 #
 #   python -m lqgame_ros.runtime.recorder --ros-args --params-file config/paper_example.params.yaml \
 #       -p output:=runs/by_hand                       # must not exist yet
@@ -36,9 +42,10 @@
 # starts the same four processes in the background in the right environment,
 # waits for the plant to exit, lets the others finish, evaluates OUT_DIR and
 # stops whatever is left on exit, Ctrl-C or SIGTERM. It uses $ROS_DOMAIN_ID if
-# set; otherwise it leases a free id the way `lqgame run` does (a flock on
-# ${TMPDIR:-/tmp}/lqgame_ros-domain-<id>.lock, held while it runs), so it never
-# shares a domain with an lqgame run started meanwhile. Node logs go to
+# set; otherwise it runs itself again under `lqgame domain --`, which leases a
+# free id the way `lqgame run` does and holds it while the script runs (so it
+# never shares a domain with an lqgame run started meanwhile), passes Ctrl-C
+# and SIGTERM on to it and returns its exit code. Node logs go to
 # OUT_DIR.logs/. PYTHON overrides the interpreter (default: .venv/bin/python).
 set -euo pipefail
 
@@ -47,32 +54,29 @@ usage() { echo "usage: $0 OUT_DIR [STAGES]" >&2; exit 2; }
 STAGES=${2:-60}
 [[ $STAGES =~ ^[1-9][0-9]*$ ]] || usage
 
-# Absolute output path first (it may be relative to the caller's directory), then the repo root.
-OUT=$(realpath -m -- "$1")
 REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
-cd "$REPO"
-PARAMS=config/paper_example.params.yaml
 PY=${PYTHON:-$REPO/.venv/bin/python}
 [[ -x $PY ]] || PY=python3
+
+# --- one ROS domain, this host only: lease one unless the caller gave it -----------
+if [[ -z ${ROS_DOMAIN_ID:-} ]]; then
+    # sets ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, unsets ROS_LOCALHOST_ONLY
+    exec "$PY" -m lqgame_ros.cli domain -- bash "$REPO/examples/players_by_hand.sh" "$@"
+fi
+export ROS_DOMAIN_ID ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+unset ROS_LOCALHOST_ONLY                      # deprecated; it would override the range
+
+# Absolute output path first (it may be relative to the caller's directory), then the repo root.
+OUT=$(realpath -m -- "$1")
+cd "$REPO"
+PARAMS=config/paper_example.params.yaml
 if [[ -e $OUT && -n $(ls -A "$OUT" 2>/dev/null) ]]; then
     echo "$0: $OUT exists and is not empty" >&2; exit 2
 fi
 LOGS=$OUT.logs
 mkdir -p "$LOGS"
 
-# --- the ROS environment: one domain, this host only -------------------------------
-if [[ -z ${ROS_DOMAIN_ID:-} ]]; then
-    start=$((RANDOM % 101))
-    for k in $(seq 0 100); do
-        id=$(( (start + k) % 101 + 1 ))
-        exec 9>>"${TMPDIR:-/tmp}/lqgame_ros-domain-$id.lock"
-        if flock -n 9; then ROS_DOMAIN_ID=$id; break; fi
-        exec 9>&-
-    done
-    [[ -n ${ROS_DOMAIN_ID:-} ]] || { echo "$0: no free ROS_DOMAIN_ID" >&2; exit 1; }
-fi
-export ROS_DOMAIN_ID ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-unset ROS_LOCALHOST_ONLY                      # deprecated; it would override the range
+# --- the node processes' environment -----------------------------------------------
 export RMW_IMPLEMENTATION=${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}
 export ROS_LOG_DIR=$LOGS PYTHONUNBUFFERED=1 RCUTILS_COLORIZED_OUTPUT=0
 export OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-1}   # several numpy processes on few cores

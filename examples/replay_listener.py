@@ -11,9 +11,11 @@ Run it::
     .venv/bin/python examples/replay_listener.py runs/demo [--rate 1]
 
 The replay runs as a child process (``python -m lqgame_ros.cli replay``) on
-the same ROS domain as this node. If ROS_DOMAIN_ID is not set, the script
-leases a free one with ``lqgame_ros.runtime.launch.allocate_domain`` (so it
-never meets another lqgame run) and uses LOCALHOST discovery.
+the same ROS domain as this node: ``lqgame_ros.runtime.launch.isolated_domain``
+leases a free ROS_DOMAIN_ID (so it never meets another lqgame run) and sets
+it, with LOCALHOST discovery, in ``os.environ`` while the block runs; the
+child inherits it. Under ``lqgame domain -- python examples/replay_listener.py
+BAG`` it uses the domain that command leased instead.
 """
 
 import argparse
@@ -34,18 +36,20 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     from lqgame_ros.runtime.evaluate import recorded_stages
-    from lqgame_ros.runtime.launch import allocate_domain, child_env
+    from lqgame_ros.runtime.launch import isolated_domain
 
     recorded = recorded_stages(args.bag)['states']          # stage -> state vector, from the bag
-    lease = None
-    if 'ROS_DOMAIN_ID' not in os.environ:                   # set before rclpy.init, which reads it
-        lease = allocate_domain()
-        os.environ.update(child_env(lease.domain_id))    # domain, LOCALHOST discovery, RMW
-        os.environ.pop('ROS_LOCALHOST_ONLY', None)         # deprecated; it would override the range
-    env = dict(os.environ)
-    print(f'ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]} ROS_AUTOMATIC_DISCOVERY_RANGE='
-          f'{env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "(default)")}')
+    with isolated_domain() as domain:                       # before rclpy.init, which reads the environment
+        print(f'ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE={os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]}')
+        states, outputs, code = listen(args, expected=len(recorded))
+    same = all(t in states and np.array_equal(states[t], recorded[t]) for t in recorded)
+    print(f'received {len(states)}/{len(recorded)} states and {len(outputs)} outputs; '
+          f'identical to the recording: {same}; replay exit code {code}')
+    return 0 if same and code == 0 and len(states) == len(recorded) else 1
 
+
+def listen(args, expected):
+    """Subscribe, start the replay, collect until it exits: ``(states, outputs, replay exit code)``."""
     import rclpy
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
@@ -84,13 +88,13 @@ def main(argv=None):
         # the replay waits until each of these topics has a subscriber, then publishes
         replay = subprocess.Popen([sys.executable, '-m', 'lqgame_ros.cli', 'replay', args.bag,
                                    '--rate', str(args.rate), '--topics', '/lqgame/game', '/lqgame/state',
-                                   '/lqgame/output'], env=env)
+                                   '/lqgame/output'])             # inherits the domain
         give_up = time.monotonic() + 300
         while replay.poll() is None and time.monotonic() < give_up:  # it exits once all is acknowledged
             rclpy.spin_once(node, timeout_sec=0.05)
         code = replay.returncode           # None if it had to be stopped (below)
         drain = time.monotonic() + 2.0     # take what is still queued on our side
-        while time.monotonic() < drain and len(states) < len(recorded):
+        while time.monotonic() < drain and len(states) < expected:
             rclpy.spin_once(node, timeout_sec=0.05)
     finally:
         if replay is not None and replay.poll() is None:
@@ -98,13 +102,7 @@ def main(argv=None):
             replay.wait()
         node.destroy_node()
         rclpy.try_shutdown()
-        if lease is not None:
-            lease.release()
-
-    same = all(t in states and np.array_equal(states[t], recorded[t]) for t in recorded)
-    print(f'received {len(states)}/{len(recorded)} states and {len(outputs)} outputs; '
-          f'identical to the recording: {same}; replay exit code {code}')
-    return 0 if same and code == 0 and len(states) == len(recorded) else 1
+    return states, outputs, code
 
 
 if __name__ == '__main__':

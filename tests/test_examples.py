@@ -3,9 +3,11 @@
 Every script runs as a subprocess (``sys.executable``, or bash for the shell
 script) in its own session, from a fresh temporary directory (so none of them
 depends on the working directory), with few stages. Scripts that call
-``launch.run`` pick their own ROS domain; scripts that start nodes themselves
-get one leased here (``allocate_domain`` + ``child_env``). After each script
-its process group and every node pid it printed must be gone.
+``launch.run`` pick their own ROS domain; ``players_by_hand.sh`` leases one
+through ``lqgame domain`` unless it is given ROS_DOMAIN_ID (both ways run);
+``replay_listener.py`` runs inside this process's ``isolated_domain()``.
+After each script its process group and every node pid it printed must be
+gone.
 """
 
 import os
@@ -21,7 +23,7 @@ from runtime_helpers import PAPER, PY, ROOT, THREE, assert_gone, load, rel_close
 
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate
 from lqgame_ros.runtime.evaluate import evaluate, recorded_stages
-from lqgame_ros.runtime.launch import allocate_domain, child_env, run
+from lqgame_ros.runtime.launch import LEASE_ENV, DomainLease, allocate_domain, child_env, isolated_domain, run
 
 EXAMPLES = ROOT / 'examples'
 PAPER_K = {'p1': [-0.527, 0.217, 0.075], 'p2': [-0.160, -0.210, 0.306]}
@@ -34,6 +36,30 @@ def _env(base=None):
     env = dict(os.environ if base is None else base)
     env['OPENBLAS_NUM_THREADS'] = '1'
     return env
+
+
+def _no_domain_env():
+    """The user's environment without any ROS domain: the script must lease one itself."""
+    env = _env()
+    for name in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', LEASE_ENV):
+        env.pop(name, None)
+    env['ROS_LOCALHOST_ONLY'] = '1'  # deprecated: `lqgame domain` must drop it
+    return env
+
+
+def _held(domain_id):
+    lease = DomainLease.try_acquire(domain_id)
+    if lease is None:
+        return True
+    lease.release()
+    return False
+
+
+def _leased_domain(out):
+    """The domain `lqgame domain` leased for the script, from its notice."""
+    m = re.search(r'^lqgame domain: ROS_DOMAIN_ID=(\d+) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST', out, re.M)
+    assert m, out
+    return m.group(1)
 
 
 def _stop_group(proc):
@@ -159,13 +185,15 @@ def test_three_players(tmp_path):
 
 @pytest.mark.timeout(90)
 def test_players_by_hand(tmp_path):
-    with allocate_domain() as lease:
-        env = _env(child_env(lease.domain_id))
-        code, out = run_example(['bash', EXAMPLES / 'players_by_hand.sh', 'rec', 15], cwd=tmp_path, env=env)
+    """No ROS_DOMAIN_ID given: the script runs itself under `lqgame domain`, which leases one."""
+    code, out = run_example(['bash', EXAMPLES / 'players_by_hand.sh', 'rec', 15], cwd=tmp_path,
+                            env=_no_domain_env())
     assert code == 0, out
+    domain = _leased_domain(out)
     started = re.findall(r'started (\w+) pid (\d+) \(domain (\d+)\)', out)
     assert sorted(name for name, _pid, _dom in started) == ['p1', 'p2', 'plant', 'recorder']
-    assert {dom for _n, _p, dom in started} == {str(lease.domain_id)}  # the script used our domain
+    assert {dom for _n, _p, dom in started} == {domain}  # every node on the leased domain
+    assert not _held(int(domain))                          # released when the script ended
     assert_gone([int(pid) for _n, pid, _d in started])
     bag = tmp_path / 'rec'   # relative to the caller's directory, although the script cds to the repo
     ev = evaluate(bag)
@@ -178,23 +206,37 @@ def test_players_by_hand(tmp_path):
     assert (tmp_path / 'rec.logs' / 'plant.log').is_file()
 
 
+def _started_log(log, proc, bag):
+    """Wait until the script's bag has stages (or it died); the stage count."""
+    end, stages = time.monotonic() + 40, 0
+    while time.monotonic() < end and stages == 0 and proc.poll() is None:
+        time.sleep(0.5)
+        try:
+            stages = evaluate(bag, analytic=False).stages  # the bag being written
+        except Exception:  # noqa: BLE001 - not created / nothing flushed yet
+            pass
+    assert stages > 0, log.read_text()
+    return stages
+
+
 @pytest.mark.timeout(90)
-def test_players_by_hand_cleans_up_on_sigterm(tmp_path):
-    """SIGTERM to the script (not to its group): the trap stops the four nodes; the bag is complete."""
+@pytest.mark.parametrize('domain', ['given', 'leased'])
+def test_players_by_hand_cleans_up_on_sigterm(tmp_path, domain):
+    """SIGTERM to the script (not to its group): the trap stops the four nodes; the bag is complete.
+
+    'given': ROS_DOMAIN_ID set, the signal goes to bash itself; 'leased': the script re-ran itself under
+    `lqgame domain`, which gets the signal, passes it on, returns 143 and releases the lease.
+    """
     bag, log = tmp_path / 'rec', tmp_path / 'out.txt'
     with allocate_domain() as lease, open(log, 'w') as fh:
+        env = _env(child_env(lease.domain_id)) if domain == 'given' else _no_domain_env()
         proc = subprocess.Popen(['bash', str(EXAMPLES / 'players_by_hand.sh'), str(bag), '1000000'], cwd=tmp_path,
-                                env=_env(child_env(lease.domain_id)), stdout=fh, stderr=subprocess.STDOUT,
-                                start_new_session=True)
+                                env=env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
         try:
-            end, stages = time.monotonic() + 40, 0
-            while time.monotonic() < end and stages == 0 and proc.poll() is None:
-                time.sleep(0.5)
-                try:
-                    stages = evaluate(bag, analytic=False).stages  # the bag being written
-                except Exception:  # noqa: BLE001 - not created / nothing flushed yet
-                    pass
-            assert stages > 0, log.read_text()
+            stages = _started_log(log, proc, bag)
+            if domain == 'leased':
+                leased = int(_leased_domain(log.read_text()))
+                assert _held(leased) and leased != lease.domain_id
             proc.send_signal(signal.SIGTERM)
             code = proc.wait(timeout=30)
         finally:
@@ -205,6 +247,8 @@ def test_players_by_hand_cleans_up_on_sigterm(tmp_path):
     assert code == 143, out
     assert 'stopping' in out
     assert_gone([proc.pid] + _pids(out))
+    if domain == 'leased':
+        assert not _held(leased)
     ev = evaluate(bag)
     assert not ev.truncated and ev.stages >= stages
 
@@ -231,11 +275,19 @@ def test_read_recording(tmp_path, three_bag, form):
 
 
 @pytest.mark.timeout(90)
-def test_replay_listener(tmp_path, three_bag):
-    with allocate_domain() as lease:
-        code, out = run_example([PY, EXAMPLES / 'replay_listener.py', three_bag],
-                                cwd=tmp_path, env=_env(child_env(lease.domain_id)))
+@pytest.mark.parametrize('domain', ['inherited', 'own'])
+def test_replay_listener(tmp_path, three_bag, domain):
+    """'inherited': inside this process's isolated_domain() the script uses that lease; 'own': a stale
+    ROS_DOMAIN_ID=0 (as from ~/.bashrc) is not trusted, the script leases a free domain."""
+    if domain == 'inherited':
+        with isolated_domain() as ours:
+            code, out = run_example([PY, EXAMPLES / 'replay_listener.py', three_bag], cwd=tmp_path, env=_env())
+        assert f'ROS_DOMAIN_ID={ours} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST' in out
+    else:
+        env = dict(_no_domain_env(), ROS_DOMAIN_ID='0')
+        code, out = run_example([PY, EXAMPLES / 'replay_listener.py', three_bag], cwd=tmp_path, env=env)
+        used = int(re.search(r'^ROS_DOMAIN_ID=(\d+) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST$', out, re.M).group(1))
+        assert used != 0 and not _held(used)
     assert code == 0, out
-    assert f'ROS_DOMAIN_ID={lease.domain_id} ' in out
     assert 'name: three_players' in out
     assert 'received 12/12 states and 12 outputs; identical to the recording: True; replay exit code 0' in out

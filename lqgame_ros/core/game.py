@@ -74,7 +74,10 @@ class Reference:
 
 @dataclass(frozen=True, eq=False)
 class Player:
-    """One player's data; ``R`` holds ``R^{ij}`` for every player ``j`` in game order."""
+    """One player's data; ``R`` holds ``R^{ij}`` for every player ``j`` in game order.
+
+    By name: :meth:`Game.R` (``game.R('p1', 'p2')`` is ``R^{12}``).
+    """
 
     name: str
     B: np.ndarray
@@ -151,6 +154,56 @@ class Game:
             return self.names.index(player)
         except ValueError:
             raise GameError('player', f'unknown player {player!r}', self.players_hint(player)) from None
+
+    def player(self, player):
+        """The :class:`Player` given by name or index.
+
+        Parameters
+        ----------
+        player : str or int
+            A name (``'p1'``) or an index in game order.
+
+        Returns
+        -------
+        Player
+
+        Raises
+        ------
+        GameError
+            For an unknown name (with the near miss, if any) or an index out of range.
+        """
+        return self.players[self.index(player)]
+
+    def R(self, i, j):
+        """``R^{ij}``: player ``i``'s cost weight on player ``j``'s control, shape ``(m_j, m_j)``.
+
+        ``Player.R`` holds the same matrices as a tuple in game order
+        (``game.players[i].R[j]``); this looks them up by name as well. A pair
+        the game file leaves out is the zero matrix.
+
+        Parameters
+        ----------
+        i, j : str or int
+            Players by name or index.
+
+        Returns
+        -------
+        numpy.ndarray
+
+        Raises
+        ------
+        GameError
+            For an unknown player (field ``R[i, j]``).
+
+        Examples
+        --------
+        >>> game.R('p1', 'p2')          # doctest: +SKIP
+        array([[0.1]])
+        """
+        try:
+            return self.players[self.index(i)].R[self.index(j)]
+        except GameError as err:
+            raise GameError(f'R[{i!r}, {j!r}]', err.reason) from None
 
     def players_hint(self, word):
         """``did you mean 'p1'? (the game has p1, p2)``, or just the list."""

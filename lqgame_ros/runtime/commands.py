@@ -1,4 +1,4 @@
-"""``lqgame run | node | evaluate | replay`` (DESIGN.md section 4).
+"""``lqgame run | node | evaluate | replay`` (DESIGN.md section 4) and ``lqgame domain``.
 
 rclpy is imported inside the command functions only, so every other
 ``lqgame`` command stays fast and ROS-free.
@@ -191,6 +191,50 @@ def cmd_replay(args):
     return 0
 
 
+# --------------------------------------------------------------------------- domain
+
+def _domain_error(err):
+    """A lease refusal named by --domain-id, with what to do."""
+    if err.field == 'domain_id':
+        return _run_error(err)
+    return err
+
+
+def cmd_domain(args):
+    """``lqgame domain [-- CMD ...]``: lease a free ROS_DOMAIN_ID for CMD, or hold one until Ctrl-C."""
+    from .launch import hold_domain, run_in_domain
+    command = args.cmd[1:] if args.cmd[:1] == ['--'] else args.cmd
+    if not command:
+        def show(change):
+            domain = change.set['ROS_DOMAIN_ID']
+            emit(args, {'domain_id': int(domain), 'set': change.set, 'unset': list(change.unset)}, domain)
+            sys.stdout.flush()
+            exports = ' '.join(f'{k}={v}' for k, v in change.set.items())
+            print(f'lqgame domain: holding ROS_DOMAIN_ID {domain} until Ctrl-C; in other terminals: '
+                  f'export {exports}; unset {" ".join(change.unset)}', file=sys.stderr, flush=True)
+        try:
+            hold_domain(args.domain_id, args.network, announce=show)
+        except GameError as err:
+            raise _domain_error(err) from None
+        return 0
+
+    def announce(domain):
+        if not args.quiet:
+            print(f'lqgame domain: ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE='
+                  f'{"SUBNET" if args.network else "LOCALHOST"} (leased while {command[0]} runs)',
+                  file=sys.stderr, flush=True)
+    try:
+        return run_in_domain(command, args.domain_id, args.network, announce=announce)
+    except GameError as err:
+        raise _domain_error(err) from None
+    except FileNotFoundError:
+        raise CliError(f'error: {command[0]}: command not found; check its name and PATH (the command goes after '
+                       '--, e.g. lqgame domain -- bash examples/players_by_hand.sh runs/x)', 127) from None
+    except PermissionError:
+        raise CliError(f'error: {command[0]}: permission denied; make it executable (chmod +x) or run it '
+                       'through its interpreter, e.g. lqgame domain -- bash SCRIPT', 126) from None
+
+
 def add_commands(sub, command, game_arg):
     p = command('run', cmd_run, 'run the game as ROS 2 processes (plant, players, recorder)',
                 'lqgame run config/paper_example.yaml --stages 60 --horizon p1=3 --horizon p2=8 --record runs/demo')
@@ -236,3 +280,18 @@ def add_commands(sub, command, game_arg):
                    help='stop waiting for subscribers after this many seconds (default 10; 0: forever)')
     p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: the environment\'s)')
     p.add_argument('--network', action='store_true', help='discover over the subnet (default: this host only)')
+
+    p = command('domain', cmd_domain, 'lease a free ROS_DOMAIN_ID and run a command on it (or hold it)',
+                'lqgame domain -- bash examples/players_by_hand.sh runs/by_hand')
+    p.epilog += ('\n\nWith a command: it runs with ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE set (and\n'
+                 'ROS_LOCALHOST_ONLY unset); the lease is held until it ends; its exit code is passed\n'
+                 'through (128+N if signal N ended it; 127: command not found); SIGTERM, SIGHUP and\n'
+                 'SIGINT reach it. The leased id is printed on stderr.\n'
+                 'Without a command: prints the id on stdout and holds the lease until Ctrl-C\n'
+                 '(for nodes started by hand in other terminals with export ROS_DOMAIN_ID=<id>).')
+    p.add_argument('--domain-id', type=int, help='lease this id (default: a free one in 1..101)')
+    p.add_argument('--network', action='store_true',
+                   help='ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (default LOCALHOST: this host only)')
+    p.add_argument('--quiet', '-q', action='store_true', help='do not print the leased id on stderr')
+    p.add_argument('cmd', nargs=argparse.REMAINDER, metavar='-- CMD ...',
+                   help='the command to run on the leased domain')

@@ -10,10 +10,13 @@ run in progress (its processes, the stage reached) for scripts and tests.
 Isolation: every run holds an ``fcntl`` lock on a per-domain lock file under
 the temp directory for its whole life, so two runs on one machine never share
 a ROS_DOMAIN_ID (starting from a random id), and uses LOCALHOST discovery
-unless ``network=True``. Each node runs in its own process group and session,
-and gets SIGTERM if the launcher dies (Linux ``PR_SET_PDEATHSIG``); the
-launcher stops every group at the end, on Ctrl-C and on SIGTERM (SIGTERM,
-then SIGKILL after a grace period).
+unless ``network=True``. Scripts that start ROS 2 themselves get the same
+isolation from :func:`isolated_domain` (``with isolated_domain() as domain:``
+leases a free id and sets it in ``os.environ`` for the block), shell scripts
+from ``lqgame domain -- CMD`` (:func:`run_in_domain`). Each node runs in
+its own process group and session, and gets SIGTERM if the launcher dies
+(Linux ``PR_SET_PDEATHSIG``); the launcher stops every group at the end, on
+Ctrl-C and on SIGTERM (SIGTERM, then SIGKILL after a grace period).
 
 How the launcher learns the result: it waits on the plant's process; the
 plant writes a JSON summary (``result_file``, atomically) before it exits,
@@ -23,6 +26,7 @@ comes from ``lqgame-progress`` lines the plant writes on stderr from a timer
 evaluated from the bag (:func:`lqgame_ros.runtime.evaluate.evaluate`).
 """
 
+import contextlib
 import errno
 import fcntl
 import json
@@ -45,7 +49,8 @@ from ..core.errors import GameError, SolverError
 from ..gamefile import load_game
 from . import wire
 
-__all__ = ['run', 'Launch', 'RunResult', 'DomainLease', 'allocate_domain', 'child_env', 'MAX_DOMAIN_ID']
+__all__ = ['run', 'Launch', 'RunResult', 'DomainLease', 'allocate_domain', 'isolated_domain', 'ros_env', 'RosEnv',
+           'run_in_domain', 'hold_domain', 'child_env', 'MAX_DOMAIN_ID']
 
 # Linux: domain ids above 101 collide with the ephemeral port range (ROS 2 docs).
 MIN_DOMAIN_ID, MAX_DOMAIN_ID = 1, 101
@@ -100,12 +105,28 @@ class DomainLease:
 
 
 def allocate_domain(domain_id=None):
-    """Lease ``domain_id``, or a free id in 1..101 starting from a random one.
+    """Lease a ROS_DOMAIN_ID among lqgame runs on this machine.
+
+    Parameters
+    ----------
+    domain_id : int, optional
+        Lease exactly this id (0..232); default: a free id in 1..101,
+        trying them in turn from a random one.
+
+    Returns
+    -------
+    DomainLease
+        Held until :meth:`DomainLease.release` (or the end of its ``with``
+        block, or the process).
 
     Raises
     ------
     GameError
         If the requested id is invalid or held by another run, or every id is taken.
+
+    See Also
+    --------
+    isolated_domain : lease a domain and set it in ``os.environ`` for a block.
     """
     if domain_id is not None:
         if isinstance(domain_id, bool) or not isinstance(domain_id, int) or not 0 <= domain_id <= 232:
@@ -123,18 +144,312 @@ def allocate_domain(domain_id=None):
     raise GameError('domain_id', f'every ROS_DOMAIN_ID in {MIN_DOMAIN_ID}..{MAX_DOMAIN_ID} is in use by lqgame runs')
 
 
+# Set (to the domain id) by the holder of a lease for the processes it starts, so that
+# ``isolated_domain()`` in such a process uses that domain instead of leasing another.
+LEASE_ENV = 'LQGAME_LEASED_DOMAIN_ID'
+
+
+@dataclass(frozen=True)
+class RosEnv:
+    """The environment changes that put a process on one ROS domain (see :func:`ros_env`).
+
+    Attributes
+    ----------
+    set : dict
+        Variable name -> value to set.
+    unset : tuple of str
+        Variables to remove.
+    """
+
+    set: dict
+    unset: tuple
+
+    def apply(self, env=None):
+        """A copy of ``env`` (default ``os.environ``) with these changes made.
+
+        Parameters
+        ----------
+        env : mapping, optional
+            The environment to start from.
+
+        Returns
+        -------
+        dict
+        """
+        out = dict(os.environ if env is None else env)
+        for name in self.unset:
+            out.pop(name, None)
+        out.update(self.set)
+        return out
+
+
+def ros_env(domain_id, network=False):
+    """What to set and unset in an environment to use ROS domain ``domain_id``.
+
+    ``ROS_DOMAIN_ID``, and ``ROS_AUTOMATIC_DISCOVERY_RANGE`` = ``LOCALHOST``
+    (this host only) or ``SUBNET`` (``network=True``, players on other
+    hosts); ``ROS_LOCALHOST_ONLY`` is removed (deprecated since Jazzy, it
+    would override the range with a warning). Nothing else is touched. This
+    does not lease the domain: use :func:`isolated_domain`, or
+    :func:`allocate_domain` and keep the lease while the domain is in use.
+
+    Parameters
+    ----------
+    domain_id : int
+        The ROS_DOMAIN_ID, 0..232.
+    network : bool, optional
+        Discover peers over the subnet instead of this host only.
+
+    Returns
+    -------
+    RosEnv
+        ``.set`` (a dict) and ``.unset`` (a tuple of names); ``.apply(env)``
+        returns a changed copy of ``env``.
+
+    Raises
+    ------
+    GameError
+        If ``domain_id`` is not an integer in 0..232.
+
+    Examples
+    --------
+    >>> change = ros_env(42)
+    >>> change.set
+    {'ROS_DOMAIN_ID': '42', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    >>> change.unset
+    ('ROS_LOCALHOST_ONLY',)
+    >>> proc = subprocess.Popen(cmd, env=change.apply())    # doctest: +SKIP
+    """
+    if isinstance(domain_id, bool) or not isinstance(domain_id, int) or not 0 <= domain_id <= 232:
+        raise GameError('domain_id', f'must be an integer in 0..232, got {domain_id!r}')
+    return RosEnv(set={'ROS_DOMAIN_ID': str(domain_id),
+                       'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET' if network else 'LOCALHOST'},
+                  unset=('ROS_LOCALHOST_ONLY',))
+
+
+@contextlib.contextmanager
+def isolated_domain(domain_id=None, network=False):
+    """Lease a ROS domain and set it in ``os.environ`` for the ``with`` block.
+
+    The obvious way for a script to use ROS 2 on its own domain: call
+    ``rclpy.init()`` inside the block (rclpy reads the environment then) and
+    ``rclpy.shutdown()`` before it ends. Subprocesses started inside the block
+    inherit the domain. On exit ``os.environ`` is restored and the lease
+    released. Inside ``lqgame domain -- CMD`` (which holds a lease and says so
+    in ``LQGAME_LEASED_DOMAIN_ID``) it uses that domain and leases nothing, so
+    a script and the processes around it meet. A ``ROS_DOMAIN_ID`` merely set
+    in the environment (e.g. in ``~/.bashrc``) is not trusted to be free.
+
+    Parameters
+    ----------
+    domain_id : int, optional
+        Lease this id (0..232) instead of a free one in 1..101.
+    network : bool, optional
+        Discover over the subnet (``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET``)
+        instead of this host only.
+
+    Yields
+    ------
+    int
+        The ROS_DOMAIN_ID in use.
+
+    Raises
+    ------
+    GameError
+        If ``domain_id`` is invalid or held by another run, or every id is taken.
+
+    Examples
+    --------
+    >>> from lqgame_ros.runtime.launch import isolated_domain
+    >>> with isolated_domain() as domain:                  # doctest: +SKIP
+    ...     rclpy.init()
+    ...     ...                                            # nodes, subprocess.run([...]) on `domain`
+    ...     rclpy.shutdown()
+    """
+    inherited = os.environ.get(LEASE_ENV)
+    if inherited is not None and inherited == os.environ.get('ROS_DOMAIN_ID') and (
+            domain_id is None or str(domain_id) == inherited):
+        yield int(inherited)  # the parent's lease and environment
+        return
+    lease = allocate_domain(domain_id)
+    try:
+        change = ros_env(lease.domain_id, network)
+        change = RosEnv(set={**change.set, LEASE_ENV: str(lease.domain_id)}, unset=change.unset)
+        saved = {name: os.environ.get(name) for name in (*change.set, *change.unset)}
+        for name in change.unset:
+            os.environ.pop(name, None)
+        os.environ.update(change.set)
+        try:
+            yield lease.domain_id
+        finally:
+            for name, value in saved.items():
+                if value is None:
+                    os.environ.pop(name, None)
+                else:
+                    os.environ[name] = value
+    finally:
+        lease.release()
+
+
 def child_env(domain_id, network=False, log_dir=None, base=None):
-    """Environment of a node process: domain, discovery range, logs, unbuffered output."""
-    env = dict(os.environ if base is None else base)
-    env['ROS_DOMAIN_ID'] = str(domain_id)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SUBNET' if network else 'LOCALHOST'
-    env.pop('ROS_LOCALHOST_ONLY', None)  # deprecated; would override the range with a warning
+    """The whole environment of a node process started by the launcher.
+
+    :func:`ros_env` applied to ``base``, plus what a node process needs:
+    ``RMW_IMPLEMENTATION`` (``rmw_fastrtps_cpp`` unless set), unbuffered
+    Python output, uncoloured ROS logs and ``ROS_LOG_DIR``. Scripts should
+    rather use :func:`isolated_domain` (in-process) or :func:`ros_env`.
+
+    Parameters
+    ----------
+    domain_id : int
+        The ROS_DOMAIN_ID (the caller holds its lease).
+    network : bool, optional
+        Discovery over the subnet instead of this host only.
+    log_dir : str or os.PathLike, optional
+        ``ROS_LOG_DIR`` of the node.
+    base : mapping, optional
+        The environment to start from (default ``os.environ``).
+
+    Returns
+    -------
+    dict
+        A new environment; ``base`` is not changed.
+    """
+    env = ros_env(domain_id, network).apply(base)
     env.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
     env['PYTHONUNBUFFERED'] = '1'
     env['RCUTILS_COLORIZED_OUTPUT'] = '0'
     if log_dir is not None:
         env['ROS_LOG_DIR'] = str(log_dir)
     return env
+
+
+# signals `lqgame domain` passes on to its command
+FORWARDED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
+
+
+def _terminal_foreground():
+    """True if this process's group is its terminal's foreground group.
+
+    Then a Ctrl-C (SIGINT) or Ctrl-\\ (SIGQUIT) typed at the terminal reaches
+    every process of the group, the command included, and must not be sent
+    to it a second time.
+    """
+    for fd in (0, 1, 2):
+        try:
+            if os.isatty(fd) and os.tcgetpgrp(fd) == os.getpgrp():
+                return True
+        except OSError:
+            continue
+    return False
+
+
+def run_in_domain(command, domain_id=None, network=False, announce=None):
+    """Run ``command`` on a leased ROS domain and return its exit code (``lqgame domain -- CMD``).
+
+    The command runs in this process group (so it can use the terminal) with
+    :func:`ros_env` applied to this environment and ``LQGAME_LEASED_DOMAIN_ID``
+    set (:func:`isolated_domain` inside it then uses the same domain). The
+    lease is held until the command ends. SIGTERM, SIGHUP, and SIGINT/SIGQUIT
+    not typed at the terminal (which reach the command directly) are passed
+    on to it; this function returns when it has exited.
+
+    Parameters
+    ----------
+    command : sequence of str
+        Program and arguments, e.g. ``['bash', 'examples/players_by_hand.sh', 'runs/x']``.
+    domain_id : int, optional
+        Lease this id instead of a free one.
+    network : bool, optional
+        ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` instead of ``LOCALHOST``.
+    announce : callable, optional
+        Called with the domain id once leased, before the command starts.
+
+    Returns
+    -------
+    int
+        The command's exit code; ``128 + N`` if signal N ended it.
+
+    Raises
+    ------
+    GameError
+        If the domain cannot be leased (``field`` ``'domain_id'``).
+    FileNotFoundError, PermissionError
+        If the command cannot be started.
+    """
+    command = [os.fspath(c) for c in command]
+    if not command:
+        raise GameError('command', 'nothing to run', 'give a command, e.g. bash script.sh')
+    if shutil.which(command[0]) is None:  # refuse before leasing (Popen would say the same, later)
+        if os.sep in command[0] and os.path.exists(command[0]):
+            raise PermissionError(errno.EACCES, 'not executable', command[0])
+        raise FileNotFoundError(errno.ENOENT, 'command not found', command[0])
+    with allocate_domain(domain_id) as lease:
+        env = ros_env(lease.domain_id, network).apply()
+        env[LEASE_ENV] = str(lease.domain_id)
+        if announce is not None:
+            announce(lease.domain_id)
+        proc, pending = None, []
+
+        def forward(signum, frame):
+            if signum in (signal.SIGINT, signal.SIGQUIT) and _terminal_foreground():
+                return  # typed at the terminal: the command has it already
+            if proc is None:
+                pending.append(signum)
+                return
+            try:
+                proc.send_signal(signum)
+            except ProcessLookupError:
+                pass
+        previous = {sig: signal.signal(sig, forward) for sig in FORWARDED_SIGNALS}
+        try:
+            proc = subprocess.Popen(command, env=env)
+            for signum in pending:
+                proc.send_signal(signum)
+            code = proc.wait()
+        finally:
+            if proc is not None and proc.returncode is None:  # an exception while waiting
+                proc.terminate()
+                proc.wait()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+    return 128 - code if code < 0 else code
+
+
+def hold_domain(domain_id=None, network=False, announce=None):
+    """Lease a domain and hold it until SIGINT, SIGTERM or SIGHUP (``lqgame domain`` without a command).
+
+    For processes started by hand in other terminals with ``export
+    ROS_DOMAIN_ID=<id>``: no other lqgame run takes the id meanwhile.
+
+    Parameters
+    ----------
+    domain_id : int, optional
+        Lease this id instead of a free one.
+    network : bool, optional
+        Passed to ``announce``'s :func:`ros_env` (the range the others should use).
+    announce : callable, optional
+        Called with the :class:`RosEnv` of the leased domain once held.
+
+    Returns
+    -------
+    int
+        The signal that ended the hold.
+
+    Raises
+    ------
+    GameError
+        If the domain cannot be leased.
+    """
+    sigs = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs)
+    try:
+        with allocate_domain(domain_id) as lease:
+            if announce is not None:
+                announce(ros_env(lease.domain_id, network))
+            return signal.sigwait(sigs)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 # --------------------------------------------------------------------------- result

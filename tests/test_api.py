@@ -1,0 +1,449 @@
+"""The Python API and shell tools as a script author sees them (issue 6, "Users' view").
+
+* ``ros_env`` / ``isolated_domain`` / ``child_env``: putting a script (and
+  what it starts) on a leased ROS domain without hand-editing ``os.environ``;
+* ``lqgame domain``: the same for shell scripts, with the exit code passed
+  through, signals forwarded and the lease released at the end;
+* ``Game.R(i, j)`` / ``Game.player(name)``: lookups by player name;
+* ``lqgame_ros.core.text``: readable one-line gains.
+"""
+
+import json
+import os
+import pty
+import select
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lqgame_ros.core import GameError, limit_fne, solve_fne
+from lqgame_ros.core.text import format_matrix, format_strategy
+from lqgame_ros.gamefile import load_game
+from lqgame_ros.runtime.launch import (LEASE_ENV, DomainLease, RosEnv, allocate_domain, child_env,
+                                       isolated_domain, ros_env)
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / 'config' / 'paper_example.yaml'
+THREE = ROOT / 'config' / 'three_players.yaml'
+PY = sys.executable
+LQGAME = [PY, '-m', 'lqgame_ros.cli']
+ROS_VARS = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_LOCALHOST_ONLY', LEASE_ENV)
+SHOW_ENV = ('import json, os; print(json.dumps({k: os.environ.get(k) for k in '
+            f'{list(ROS_VARS)!r}}}), flush=True)')
+
+
+def held(domain_id):
+    """True if some process holds the lease on ``domain_id`` (we can't take it)."""
+    lease = DomainLease.try_acquire(domain_id)
+    if lease is None:
+        return True
+    lease.release()
+    return False
+
+
+@pytest.fixture
+def clean_env(monkeypatch):
+    """A user environment with a stale ``ROS_DOMAIN_ID=0`` (as from ~/.bashrc) and ``ROS_LOCALHOST_ONLY``."""
+    for name in ROS_VARS:
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv('ROS_DOMAIN_ID', '0')
+    monkeypatch.setenv('ROS_LOCALHOST_ONLY', '1')
+    return environ()
+
+
+def environ():
+    """``os.environ`` as a dict, without the variable pytest changes between phases."""
+    return {k: v for k, v in os.environ.items() if k != 'PYTEST_CURRENT_TEST'}
+
+
+# --------------------------------------------------------------------------- ros_env, child_env
+
+def test_ros_env_is_only_the_changes():
+    change = ros_env(42)
+    assert isinstance(change, RosEnv)
+    assert change.set == {'ROS_DOMAIN_ID': '42', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    assert change.unset == ('ROS_LOCALHOST_ONLY',)
+    assert ros_env(7, network=True).set['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
+
+
+def test_ros_env_apply_copies_and_leaves_the_base_alone():
+    base = {'PATH': '/bin', 'ROS_DOMAIN_ID': '0', 'ROS_LOCALHOST_ONLY': '1'}
+    env = ros_env(9).apply(base)
+    assert env == {'PATH': '/bin', 'ROS_DOMAIN_ID': '9', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    assert base == {'PATH': '/bin', 'ROS_DOMAIN_ID': '0', 'ROS_LOCALHOST_ONLY': '1'}
+    assert ros_env(9).apply()['PATH'] == os.environ['PATH']  # default: a copy of os.environ
+
+
+@pytest.mark.parametrize('bad', [-1, 233, '5', 5.0, True, None])
+def test_ros_env_refuses_bad_ids(bad):
+    with pytest.raises(GameError, match=r'^domain_id: must be an integer in 0\.\.232'):
+        ros_env(bad)
+
+
+def test_child_env_still_gives_a_whole_node_environment(monkeypatch):
+    monkeypatch.setenv('ROS_LOCALHOST_ONLY', '1')
+    monkeypatch.delenv('RMW_IMPLEMENTATION', raising=False)
+    env = child_env(12, log_dir='/tmp/logs')
+    assert env['ROS_DOMAIN_ID'] == '12' and env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    assert 'ROS_LOCALHOST_ONLY' not in env and os.environ['ROS_LOCALHOST_ONLY'] == '1'
+    assert env['RMW_IMPLEMENTATION'] == 'rmw_fastrtps_cpp' and env['PYTHONUNBUFFERED'] == '1'
+    assert env['ROS_LOG_DIR'] == '/tmp/logs' and env['PATH'] == os.environ['PATH']
+    mine = child_env(3, network=True, base={'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'})
+    assert mine['RMW_IMPLEMENTATION'] == 'rmw_cyclonedds_cpp' and 'PATH' not in mine
+    assert mine['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
+
+
+# --------------------------------------------------------------------------- isolated_domain
+
+def test_isolated_domain_sets_and_restores_os_environ(clean_env):
+    with isolated_domain() as domain:
+        assert isinstance(domain, int) and 1 <= domain <= 101  # never the stale 0
+        assert os.environ['ROS_DOMAIN_ID'] == str(domain)
+        assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+        assert 'ROS_LOCALHOST_ONLY' not in os.environ
+        assert os.environ[LEASE_ENV] == str(domain)
+        assert held(domain)
+        out = subprocess.run([PY, '-c', SHOW_ENV], capture_output=True, text=True, check=True).stdout
+        assert json.loads(out)['ROS_DOMAIN_ID'] == str(domain)  # children inherit it
+    assert environ() == clean_env
+    assert not held(domain)
+
+
+def test_isolated_domain_restores_after_an_exception(clean_env):
+    with pytest.raises(RuntimeError, match='boom'):
+        with isolated_domain() as domain:
+            raise RuntimeError('boom')
+    assert environ() == clean_env
+    assert not held(domain)
+
+
+def test_isolated_domain_nested_uses_the_outer_lease(clean_env):
+    with isolated_domain() as outer:
+        with isolated_domain() as inner:
+            assert inner == outer
+        assert os.environ['ROS_DOMAIN_ID'] == str(outer) and held(outer)  # the inner one restored nothing
+    assert environ() == clean_env
+
+
+def test_isolated_domain_given_id_and_network(clean_env):
+    lease = allocate_domain()
+    wanted = lease.domain_id
+    try:
+        with pytest.raises(GameError, match=f'ROS_DOMAIN_ID {wanted} is in use by another lqgame run'):
+            with isolated_domain(wanted):
+                pass
+    finally:
+        lease.release()
+    with isolated_domain(wanted, network=True) as domain:
+        assert domain == wanted and os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
+    assert environ() == clean_env
+
+
+@pytest.mark.timeout(60)
+def test_rclpy_inside_isolated_domain_is_on_that_domain():
+    pytest.importorskip('rclpy')
+    code = textwrap.dedent("""
+        import rclpy
+        from lqgame_ros.runtime.launch import isolated_domain
+        with isolated_domain() as domain:
+            rclpy.init()
+            print(domain, rclpy.get_default_context().get_domain_id())
+            rclpy.shutdown()
+    """)
+    env = {k: v for k, v in os.environ.items() if k not in ROS_VARS}
+    out = subprocess.run([PY, '-c', code], capture_output=True, text=True, env=env, timeout=50, check=True).stdout
+    leased, used = out.split()
+    assert leased == used
+
+
+# --------------------------------------------------------------------------- lqgame domain
+
+def domain_cmd(*args, env=None, **kw):
+    return subprocess.run([*LQGAME, 'domain', *args], capture_output=True, text=True, timeout=60,
+                          env=env, start_new_session=True, **kw)
+
+
+def test_domain_sets_the_environment_and_passes_the_exit_code(clean_env):
+    res = domain_cmd('--', PY, '-c', SHOW_ENV + '; raise SystemExit(7)')
+    assert res.returncode == 7, res.stderr
+    env = json.loads(res.stdout)
+    domain = int(env['ROS_DOMAIN_ID'])
+    assert 1 <= domain <= 101
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST' and env['ROS_LOCALHOST_ONLY'] is None
+    assert env[LEASE_ENV] == str(domain)
+    assert res.stderr == (f'lqgame domain: ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST '
+                          f'(leased while {PY} runs)\n')
+    assert not held(domain)  # released when the command ended
+
+
+def test_domain_options_and_no_dash_dash(clean_env):
+    free = allocate_domain()
+    wanted = free.domain_id
+    free.release()
+    res = domain_cmd('--network', '-q', '--domain-id', str(wanted), PY, '-c', SHOW_ENV)
+    assert res.returncode == 0 and res.stderr == ''
+    env = json.loads(res.stdout)
+    assert env['ROS_DOMAIN_ID'] == str(wanted) and env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
+    res = domain_cmd('-q', '--', PY, '-c', 'import sys; print(sys.argv[1:])', '--json', '--domain-id', '3')
+    assert res.stdout.strip() == "['--json', '--domain-id', '3']"  # options after the command are its own
+
+
+def test_domain_signal_death_is_128_plus_n():
+    res = domain_cmd('-q', '--', 'bash', '-c', 'kill -KILL $$')
+    assert res.returncode == 128 + signal.SIGKILL
+
+
+def test_isolated_domain_inside_lqgame_domain_uses_its_lease():
+    code = 'from lqgame_ros.runtime.launch import isolated_domain\nwith isolated_domain() as d: print(d)'
+    res = domain_cmd('--', 'bash', '-c', f'echo $ROS_DOMAIN_ID; {PY} -c "{code}"')
+    outer, inner = res.stdout.split()
+    assert outer == inner, res.stderr
+
+
+# The command: counts the SIGINT/SIGTERM it receives (blocked and taken with sigwaitinfo, so a second
+# delivery after the first is seen, not merged into it) and exits 40 + 10 * count + signal number.
+CHILD = textwrap.dedent("""
+    import os, signal, sys
+    sigs = {signal.SIGINT, signal.SIGTERM}
+    signal.pthread_sigmask(signal.SIG_BLOCK, sigs)
+    print('ready', os.environ['ROS_DOMAIN_ID'], flush=True)
+    first = signal.sigtimedwait(sigs, 30)
+    if first is None:
+        sys.exit(1)
+    count = 1
+    while signal.sigtimedwait(sigs, 0.5) is not None:      # a second delivery arrives by then
+        count += 1
+    sys.exit(40 + 10 * count + first.si_signo)
+""")
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
+def test_domain_forwards_signals_and_releases_the_lease(sig):
+    """kill -TERM / -INT to lqgame domain (no terminal): the command gets the signal once, its exit code
+    comes back, the lease is released, nothing is left."""
+    proc = subprocess.Popen([*LQGAME, 'domain', '-q', '--', PY, '-c', CHILD], stdout=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        ready, domain = proc.stdout.readline().split()
+        assert ready == 'ready' and held(int(domain))
+        proc.send_signal(sig)
+        assert proc.wait(timeout=20) == 40 + 10 + sig
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert not held(int(domain))
+    with pytest.raises(ProcessLookupError):
+        os.killpg(proc.pid, 0)  # the command was in its group: gone too
+
+
+@pytest.mark.timeout(60)
+def test_domain_ctrl_c_at_a_terminal_reaches_the_command_once():
+    """Ctrl-C typed at the terminal signals the whole foreground group: lqgame domain must not add a second."""
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: session leader on the new pty, foreground group
+        try:
+            os.execv(PY, [*LQGAME, 'domain', '-q', '--', PY, '-c', CHILD])
+        finally:
+            os._exit(127)
+    out = b''
+    try:
+        end = time.monotonic() + 30
+        while b'ready' not in out and time.monotonic() < end:
+            if select.select([fd], [], [], 0.5)[0]:
+                out += os.read(fd, 1024)
+        assert b'ready' in out, out
+        os.write(fd, b'\x03')  # ^C: the line discipline sends SIGINT to the foreground process group
+        _, status = os.waitpid(pid, 0)
+    finally:
+        try:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+        except (ProcessLookupError, ChildProcessError):
+            pass
+        os.close(fd)
+    assert os.waitstatus_to_exitcode(status) == 40 + 10 + signal.SIGINT, out  # one SIGINT (two may merge, though)
+
+
+def _in_pty(code, timeout=30):
+    """Run python ``code`` as the session leader of a new pty (its foreground group); its output."""
+    pid, fd = pty.fork()
+    if pid == 0:
+        try:
+            os.execv(PY, [PY, '-c', code])
+        finally:
+            os._exit(127)
+    out = b''
+    try:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if select.select([fd], [], [], 0.2)[0]:
+                try:
+                    chunk = os.read(fd, 1024)
+                except OSError:  # EIO: the other side closed
+                    break
+                if not chunk:
+                    break
+                out += chunk
+        _, status = os.waitpid(pid, 0)
+    finally:
+        os.close(fd)
+    assert os.waitstatus_to_exitcode(status) == 0, out
+    return out.decode()
+
+
+@pytest.mark.timeout(60)
+def test_terminal_foreground_tells_who_gets_ctrl_c():
+    """The test behind not forwarding a typed Ctrl-C: true only in the terminal's foreground group."""
+    out = _in_pty(textwrap.dedent("""
+        import os
+        from lqgame_ros.runtime.launch import _terminal_foreground
+        print('foreground', _terminal_foreground(), flush=True)
+        pid = os.fork()
+        if pid == 0:
+            os.setpgid(0, 0)                   # a background job of that terminal
+            print('background', _terminal_foreground(), flush=True)
+            os._exit(0)
+        os.waitpid(pid, 0)
+    """))
+    assert 'foreground True' in out and 'background False' in out, out
+    res = subprocess.run([PY, '-c', 'from lqgame_ros.runtime.launch import _terminal_foreground as f; print(f())'],
+                         capture_output=True, text=True, start_new_session=True, stdin=subprocess.DEVNULL)
+    assert res.stdout.strip() == 'False'       # no terminal at all: every signal is forwarded
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize('json_flag', [False, True])
+def test_domain_without_command_holds_until_sigterm(json_flag):
+    proc = subprocess.Popen([*LQGAME, 'domain'] + (['--json'] if json_flag else []), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        if json_flag:
+            text = ''
+            while not text.rstrip().endswith('}'):
+                text += proc.stdout.readline()
+            payload = json.loads(text)
+            domain = payload['domain_id']
+            assert payload['set'] == ros_env(domain).set and payload['unset'] == ['ROS_LOCALHOST_ONLY']
+        else:
+            domain = int(proc.stdout.readline())
+        notice = proc.stderr.readline()
+        assert notice.startswith(f'lqgame domain: holding ROS_DOMAIN_ID {domain} until Ctrl-C; in other '
+                                 f'terminals: export ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST')
+        time.sleep(0.2)
+        assert held(domain) and proc.poll() is None
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert not held(domain)
+
+
+def test_domain_refusals_are_one_line(tmp_path):
+    lease = allocate_domain()
+    try:
+        res = domain_cmd('--domain-id', str(lease.domain_id), '--', 'true')
+    finally:
+        lease.release()
+    assert res.returncode == 2 and res.stdout == ''
+    assert res.stderr == (f'lqgame domain: error: --domain-id: ROS_DOMAIN_ID {lease.domain_id} is in use by '
+                          'another lqgame run; pick another --domain-id, or leave it out to get a free one\n')
+    res = domain_cmd('--domain-id', '300', '--', 'true')
+    assert res.returncode == 2 and res.stderr.count('\n') == 1 and 'must be an integer in 0..232' in res.stderr
+    res = domain_cmd('--', 'no-such-command-xyz', 'arg')
+    assert res.returncode == 127 and res.stderr == (
+        'lqgame domain: error: no-such-command-xyz: command not found; check its name and PATH (the command '
+        'goes after --, e.g. lqgame domain -- bash examples/players_by_hand.sh runs/x)\n')
+    script = tmp_path / 'script.sh'
+    script.write_text('echo hi\n')  # not executable
+    res = domain_cmd('--', str(script))
+    assert res.returncode == 126 and res.stderr.count('\n') == 1 and 'permission denied; make it executable' \
+        in res.stderr
+    res = domain_cmd('--domian-id', '3')
+    assert res.returncode == 2 and 'did you mean --domain-id?' in res.stderr and 'Traceback' not in res.stderr
+
+
+# --------------------------------------------------------------------------- lookups by name
+
+@pytest.fixture(scope='module')
+def paper():
+    return load_game(PAPER)
+
+
+def test_game_R_by_name_or_index(paper):
+    p1, p2 = paper.players
+    assert paper.R('p1', 'p2') is p1.R[1] and paper.R('p2', 'p1') is p2.R[0]
+    np.testing.assert_array_equal(paper.R('p1', 'p2'), [[0.1]])   # the file's R: {p1: [[0.7]], p2: [[0.1]]}
+    np.testing.assert_array_equal(paper.R(0, 'p1'), [[0.7]])
+    for i in range(paper.N):
+        for j in range(paper.N):
+            np.testing.assert_array_equal(paper.R(i, j), paper.Rblk[i][paper.slices[j], paper.slices[j]])
+
+
+def test_game_R_shapes_and_missing_pairs_are_zero():
+    game = load_game(THREE)  # p1 has two inputs
+    for name in game.names:
+        assert game.R(name, 'p1').shape == (2, 2)
+        assert game.R('p1', name).shape == (game.player(name).m,) * 2
+    raw = {pl['name']: pl['R'] for pl in game.source['players']}
+    missing = [(i, j) for i in game.names for j in game.names if j not in raw[i]]
+    assert len(missing) == 4  # p1: p3; p2: p1; p3: p1, p2
+    for i, j in missing:
+        assert not game.R(i, j).any()  # a pair the file leaves out is zero
+    np.testing.assert_array_equal(game.R('p1', 'p1'), raw['p1']['p1'])
+    np.testing.assert_array_equal(game.R('p2', 'p3'), [[0.1]])
+
+
+def test_game_R_and_player_errors(paper):
+    with pytest.raises(GameError, match=r"^R\['p1', 'P2'\]: unknown player 'P2'; did you mean 'p2'\? "
+                                        r'\(the game has p1, p2\)$'):
+        paper.R('p1', 'P2')
+    with pytest.raises(GameError, match=r'^R\[5, 0\]: index 5 out of range 0\.\.1; use 0\.\.1 or a name'):
+        paper.R(5, 0)
+    assert paper.player('p2') is paper.players[1] and paper.player(0).name == 'p1'
+    with pytest.raises(GameError, match="unknown player 'q1'"):
+        paper.player('q1')
+
+
+# --------------------------------------------------------------------------- printing gains
+
+def test_format_strategy_reads_like_lqgame_limit(paper, capsys):
+    from lqgame_ros.cli import main
+    lim = limit_fne(paper)
+    assert main(['limit', str(PAPER)]) == 0
+    out = capsys.readouterr().out
+    for name in paper.names:
+        line = format_strategy(lim.player(name))
+        assert line.startswith('K = [') and line.count('[') == 2   # one row: no nested brackets
+        assert f'  {name}: {line}  J = ' in out                    # the CLI's own text
+    assert format_strategy(lim.player('p1')) == 'K = [-0.5266 +0.2172 +0.0752]  L = [+1.2355]'  # the paper's
+    assert lim.player('p1').K.shape == (1, 3)  # the gain itself stays m_i x n
+
+
+def test_format_strategy_multi_input_and_no_offset():
+    game = load_game(THREE)
+    pf = limit_fne(game).player('p1')             # two inputs; time-varying reference: L is None
+    assert pf.L is None
+    text = format_strategy(pf, digits=2)
+    assert text.startswith('K = [') and text.count(';') == 1 and 'L =' not in text
+    rows = [[float(v) for v in row.split()] for row in text[5:-1].split(';')]
+    np.testing.assert_allclose(rows, pf.K, atol=5e-3)
+    fne = solve_fne(game, 4).player('p1')
+    assert format_strategy(fne).endswith(f'L = {format_matrix(fne.L)}') and format_strategy(fne).count(';') == 1
+
+
+def test_format_matrix():
+    assert format_matrix(2) == '[+2.0000]'
+    assert format_matrix([1, -0.5], digits=1) == '[+1.0 -0.5]'
+    assert format_matrix([[1, 2], [3, 4]], digits=0) == '[+1 +2; +3 +4]'
+    with pytest.raises(ValueError, match='vector or a matrix'):
+        format_matrix(np.zeros((2, 2, 2)))
