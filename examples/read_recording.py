@@ -112,7 +112,7 @@ def discounted_costs(game, Y, U):
         for i, pl in enumerate(game.players):
             e = y - pl.reference.at(t)                  # l^i_t (a time-varying reference is held at its last value)
             stage = e @ pl.Q @ e
-            for j, sl in enumerate(game.slices):        # pl.R[j] = R^{ij}, zero if the file omits it
+            for j, sl in enumerate(game.slices):        # pl.R[j] = R^{ij} = game.R(i, j), 0 if omitted
                 stage += u[sl] @ pl.R[j] @ u[sl]
             cost[i] += 0.5 * stage * pl.discount ** (t - 1)
     return cost

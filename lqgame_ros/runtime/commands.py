@@ -288,7 +288,8 @@ def add_commands(sub, command, game_arg):
                  'through (128+N if signal N ended it; 127: command not found); SIGTERM, SIGHUP and\n'
                  'SIGINT reach it. The leased id is printed on stderr.\n'
                  'Without a command: prints the id on stdout and holds the lease until Ctrl-C\n'
-                 '(for nodes started by hand in other terminals with export ROS_DOMAIN_ID=<id>).')
+                 '(for nodes started by hand in other terminals with export ROS_DOMAIN_ID=<id>);\n'
+                 '--json prints {"domain_id", "set", "unset"} there. Scripts in Python: launch.isolated_domain().')
     p.add_argument('--domain-id', type=int, help='lease this id (default: a free one in 1..101)')
     p.add_argument('--network', action='store_true',
                    help='ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (default LOCALHOST: this host only)')

@@ -235,10 +235,11 @@ def isolated_domain(domain_id=None, network=False):
     ``rclpy.init()`` inside the block (rclpy reads the environment then) and
     ``rclpy.shutdown()`` before it ends. Subprocesses started inside the block
     inherit the domain. On exit ``os.environ`` is restored and the lease
-    released. Inside ``lqgame domain -- CMD`` (which holds a lease and says so
-    in ``LQGAME_LEASED_DOMAIN_ID``) it uses that domain and leases nothing, so
-    a script and the processes around it meet. A ``ROS_DOMAIN_ID`` merely set
-    in the environment (e.g. in ``~/.bashrc``) is not trusted to be free.
+    released. Inside ``lqgame domain -- CMD`` or another ``isolated_domain``
+    block (which hold a lease and say so in ``LQGAME_LEASED_DOMAIN_ID``) it
+    uses that domain and its discovery range as they are and leases nothing,
+    so a script and the processes around it meet. A ``ROS_DOMAIN_ID`` merely
+    set in the environment (e.g. in ``~/.bashrc``) is not trusted to be free.
 
     Parameters
     ----------
