@@ -353,7 +353,8 @@ def run_in_domain(command, domain_id=None, network=False, announce=None):
     set (:func:`isolated_domain` inside it then uses the same domain). The
     lease is held until the command ends. SIGTERM, SIGHUP, and SIGINT/SIGQUIT
     not typed at the terminal (which reach the command directly) are passed
-    on to it; this function returns when it has exited.
+    on to it; this function returns when it has exited. Call it from the main
+    thread (it installs signal handlers, and restores them at the end).
 
     Parameters
     ----------
