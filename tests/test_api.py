@@ -447,3 +447,10 @@ def test_format_matrix():
     assert format_matrix([[1, 2], [3, 4]], digits=0) == '[+1 +2; +3 +4]'
     with pytest.raises(ValueError, match='vector or a matrix'):
         format_matrix(np.zeros((2, 2, 2)))
+
+
+def test_player_strategy_prints_on_one_line():
+    from lqgame_ros.core import limit_fne
+    from lqgame_ros.gamefile import load_game
+    lim = limit_fne(load_game(PAPER))
+    assert str(lim.player('p1')) == 'K = [-0.5266 +0.2172 +0.0752]  L = [+1.2355]'

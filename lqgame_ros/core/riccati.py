@@ -320,6 +320,11 @@ class PlayerFNE:
         x = np.asarray(x, dtype=float)
         return float(0.5 * x @ self.P @ x + self.S @ x + self.w)
 
+    def __str__(self):
+        """One line, ``K = [-0.5266 +0.2172 +0.0752]  L = [+1.2355]`` (the repr stays the dataclass')."""
+        from .text import format_strategy
+        return format_strategy(self)
+
 
 @dataclass(frozen=True, eq=False)
 class FNE:
