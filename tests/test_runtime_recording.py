@@ -183,3 +183,92 @@ def test_recorder_killed_leaves_a_readable_truncated_bag(tmp_path):
     assert any('truncated' in n for n in ev.notes)
     conns, msgs = read_rosbags(bag)  # metadata.yaml counts exactly the flushed messages
     assert by_stage(msgs, '/lqgame/state')
+
+
+# --------------------------------------------------------------------------- one run per recording
+
+def _spawn(module, name, params, env, log_dir):
+    args = [PY, '-m', module, '--ros-args', '-r', f'__node:={name}']
+    for key, value in params.items():
+        args += ['-p', f'{key}:={value}']
+    with open(log_dir / f'{name}.log', 'ab') as log:
+        return subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+
+
+@pytest.mark.timeout(150)
+def test_recorder_records_only_its_run_although_another_plant_came_first(tmp_path):
+    """Plant B (three players, run rB) is up and its latched game has reached the recorder before
+    plant A (the paper example, run rA, the recorder's run) starts. The recording holds A's game
+    only (also in its metadata, and only A's players' control topics), A's status events only, and
+    plays back exactly; B's game and events are counted as not recorded ('run').
+
+    The recorder used to take the first game it received: B's, whose player p3 never publishes,
+    so it never became ready and run A could not start."""
+    from lqgame_ros.core import FiniteHorizonStrategy, simulate
+    from lqgame_ros.gamefile import load_game
+    from lqgame_ros.runtime.launch import allocate_domain, child_env
+
+    from runtime_helpers import THREE, check_recorded_run
+
+    logs = tmp_path / 'logs'
+    logs.mkdir()
+    bag = tmp_path / 'bag'
+    procs = []
+    with allocate_domain() as lease:
+        env = child_env(lease.domain_id, log_dir=logs)
+        try:
+            plant_b = _spawn('lqgame_ros.runtime.plant', 'plant_b',
+                             {'game_file': THREE, 'stages': 5, 'run_id': 'rB', 'startup_timeout_s': '120.0',
+                              'result_file': tmp_path / 'b.json'}, env, logs)
+            procs.append(plant_b)
+            recorder = _spawn('lqgame_ros.runtime.recorder', 'recorder', {'output': bag, 'run_id': 'rA'}, env, logs)
+            procs.append(recorder)
+            deadline = time.monotonic() + 60
+            while 'a game received' not in (logs / 'recorder.log').read_text():
+                assert recorder.poll() is None and time.monotonic() < deadline, (logs / 'recorder.log').read_text()
+                time.sleep(0.1)
+            plant_a = _spawn('lqgame_ros.runtime.plant', 'plant_a',
+                             {'game_file': PAPER, 'stages': S, 'run_id': 'rA', 'wait_for_recorder': 'true',
+                              'result_file': tmp_path / 'a.json'}, env, logs)
+            procs.append(plant_a)
+            for name, T in H.items():
+                procs.append(_spawn('lqgame_ros.runtime.player', f'a_{name}',
+                                    {'player': name, 'horizon': T, 'run_id': 'rA', 'game_file': PAPER}, env, logs))
+            assert plant_a.wait(timeout=90) == 0, (logs / 'plant_a.log').read_text()[-3000:]
+            for proc, name in zip(procs[1:], ['recorder', 'plant_a', 'a_p1', 'a_p2']):
+                assert proc.wait(timeout=30) == 0, (name, (logs / f'{name}.log').read_text()[-3000:])
+            assert plant_b.poll() is None, 'plant B ended: it took part in run A'
+        finally:
+            for proc in procs:
+                if proc.poll() is None:
+                    os.killpg(proc.pid, signal.SIGTERM)
+            for proc in procs:
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                    proc.wait()
+    assert_gone([p.pid for p in procs])
+
+    game = load_game(PAPER).with_horizons(H)
+    conns, msgs = read_rosbags(bag)  # the independent reader
+    assert not any(topic.endswith('/p3') for topic in conns), sorted(conns)
+    games = [m.data for topic, _ts, m in msgs if topic == wire.GAME_TOPIC]
+    events = [json.loads(m.data) for topic, _ts, m in msgs if topic == wire.STATUS_TOPIC]
+    waiting = [e for e in events if e['event'] == 'waiting']
+    assert {e['run_id'] for e in events} == {'rA'} and len(waiting) == 1, events
+    assert len(games) == 1 and wire.game_digest(games[0]) == waiting[0]['game_sha256']
+    assert load_game(THREE).name not in games[0] and game.name in games[0]
+    check_recorded_run(bag, game, H, S)
+    reader = open_bag(bag)
+    assert reader.metadata['lqgame']['game'] == games[0] and reader.metadata['lqgame']['run_id'] == 'rA'
+    rejected = {topic: json.loads(v) for topic, v in reader.metadata['lqgame_rejected'].items()}
+    assert rejected[wire.GAME_TOPIC] == {'run': 1}, rejected
+    assert rejected[wire.STATUS_TOPIC].get('run', 0) >= 1 and set(rejected) == {wire.GAME_TOPIC, wire.STATUS_TOPIC}
+    assert 'not recording a message on /lqgame/game (run)' in (logs / 'recorder.log').read_text()
+    traj = simulate(game, FiniteHorizonStrategy(game, H), S)
+    ev = evaluate(bag)
+    assert ev.stages == S and ev.run_id == 'rA'
+    for i, name in enumerate(game.names):
+        assert abs(ev.costs[name] - traj.cost[i]) <= 1e-9 * max(1.0, abs(traj.cost[i]))

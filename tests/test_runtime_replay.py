@@ -1,11 +1,15 @@
 """``lqgame replay``: republishes exactly the recorded messages, in order, byte for byte."""
 
+import io
+import json
+import re
 import subprocess
 import time
+import types
 
 import pytest
 
-from runtime_helpers import PAPER, PY, assert_gone
+from runtime_helpers import PAPER, PY, assert_gone, run_cli
 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.runtime import wire
@@ -90,3 +94,131 @@ def test_replay_selected_topics_at_recorded_pace(bag, monkeypatch):
     assert set(got) == set(topics)
     for topic in topics:
         assert got[topic] == expected[topic]
+
+
+# --------------------------------------------------------------------------- flow control
+
+LISTENER = r'''
+import json, sys, time
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from sensor_msgs.msg import JointState
+from lqgame_ros.runtime import wire
+from lqgame_ros.runtime.common import qos_profile
+want = json.loads(sys.argv[1])
+rclpy.init()
+node = rclpy.create_node('count_listener')
+got = dict.fromkeys(want, 0)
+for topic in want:  # the wire contract's QoS: reliable, keep_last 1000
+    node.create_subscription(JointState, topic, lambda _d, t=topic: got.__setitem__(t, got[t] + 1),
+                             qos_profile(wire.qos_for_topic(topic)), raw=True)
+executor = SingleThreadedExecutor()
+executor.add_node(node)
+print('ready', flush=True)
+end = time.monotonic() + 120
+quiet = None
+while got != want and time.monotonic() < end:
+    before = sum(got.values())
+    executor.spin_once(timeout_sec=0.1)
+    if sum(got.values()) != before or not before:
+        quiet = time.monotonic()
+    elif time.monotonic() - quiet > 15:  # nothing for 15 s: what is missing is lost
+        break
+print(json.dumps(got), flush=True)
+'''
+
+
+def _synthetic_bag(path, stages):
+    """A recording of ``stages`` stages on the four streams, written directly (no run needed)."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from lqgame_ros.bag import BagWriter
+
+    streams = {wire.STATE_TOPIC: ('plant', 3), wire.OUTPUT_TOPIC: ('plant', 2),
+               wire.control_topic('p1'): ('p1', 1), wire.control_topic('p2'): ('p2', 1)}
+    with BagWriter(path) as writer:
+        for topic in streams:
+            writer.add_topic(topic, wire.JOINT_STATE, qos=wire.qos_for_topic(topic))
+        ns = 1_000_000_000
+        for t in range(1, stages + 1):
+            for topic, (frame, size) in streams.items():
+                msg = JointState()
+                msg.header.stamp.sec = t
+                msg.header.frame_id = frame
+                msg.name = [f'v{k + 1}' for k in range(size)] + [wire.run_tag('rsynthetic')]
+                msg.position = [float(t + k) for k in range(size)]
+                ns += 1000
+                writer.write(topic, serialize_message(msg), ns)
+    return {topic: stages for topic in streams}
+
+
+@pytest.mark.timeout(240)
+def test_fast_replay_loses_nothing_for_a_contract_qos_subscriber(tmp_path):
+    """``--rate 0`` of 4 x 3000 messages to a subscriber in another process with the contract's
+    stream QoS (reliable, keep_last 1000). Without flow control the burst overran its history (it
+    lost about half of a 4 x 5000 recording, every time); with it every message arrives."""
+    bag = tmp_path / 'bag'
+    want = _synthetic_bag(bag, 3000)
+    with allocate_domain() as lease:
+        env = child_env(lease.domain_id)
+        listener = subprocess.Popen([PY, '-c', LISTENER, json.dumps(want)], env=env, stdout=subprocess.PIPE,
+                                    text=True, start_new_session=True)
+        proc = None
+        try:
+            assert listener.stdout.readline().strip() == 'ready'
+            proc = subprocess.run([PY, '-m', 'lqgame_ros.cli', 'replay', str(bag), '--rate', '0', '--json'],
+                                  env=env, capture_output=True, text=True, timeout=150)
+            got = json.loads(listener.communicate(timeout=150)[0].strip().splitlines()[-1])
+        finally:
+            if listener.poll() is None:
+                listener.kill()
+                listener.wait()
+    assert_gone([listener.pid])
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)['messages'] == sum(want.values())
+    assert got == want, {t: f'{got[t]} of {n}' for t, n in want.items()}
+
+
+def test_replay_window_must_be_non_negative(tmp_path):
+    proc = run_cli('replay', tmp_path / 'nothing', '--window', '-1')
+    assert proc.returncode == 2 and 'Traceback' not in proc.stderr
+    assert re.search(r'--window: must be >= 0, got -1', proc.stderr), proc.stderr
+
+
+# --------------------------------------------------------------------------- progress bar
+
+class _Tty(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_replay_progress_bar_only_at_a_terminal(monkeypatch):
+    """The bar follows the messages published; it steps aside under --json and when piped."""
+    from lqgame_ros import cliutil
+    from lqgame_ros.runtime import commands
+    from lqgame_ros.runtime import replay as replay_module
+
+    def fake_replay(path, progress=None, **kwargs):
+        for k in range(1, 501):
+            progress(k, 500)
+        return {wire.STATE_TOPIC: 500}
+    monkeypatch.setattr(replay_module, 'replay', fake_replay)
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+    def run(json_flag, tty):
+        out, err = (_Tty(), _Tty()) if tty else (io.StringIO(), io.StringIO())
+        monkeypatch.setattr(cliutil.sys, 'stdout', out)
+        monkeypatch.setattr(cliutil.sys, 'stderr', err)
+        monkeypatch.setattr(commands.sys, 'stderr', err)
+        args = types.SimpleNamespace(bag='b', rate=0.0, topics=None, wait_for_subscribers=1, wait_timeout=10.0,
+                                     window=100, domain_id=None, network=False, json=json_flag)
+        assert commands.cmd_replay(args) == 0
+        return out.getvalue(), err.getvalue()
+
+    _out, err = run(json_flag=False, tty=True)
+    assert 'replay' in err and '/500' in err, err
+    out, err = run(json_flag=True, tty=True)
+    assert err == '' and json.loads(out)['messages'] == 500
+    out, err = run(json_flag=False, tty=False)
+    assert err == '' and '/lqgame/state' in out

@@ -5,10 +5,11 @@ rclpy is imported inside the command functions only, so every other
 """
 
 import argparse
+import contextlib
 import math
 import sys
 
-from ..cliutil import EXIT_BAD_INPUT, CliError, emit, fmt_cost, parse_horizon_options, parse_x0_option
+from ..cliutil import EXIT_BAD_INPUT, CliError, emit, fmt_cost, parse_horizon_options, parse_x0_option, progress_bar
 from ..core.errors import GameError
 
 __all__ = ['add_commands']
@@ -174,6 +175,8 @@ def cmd_replay(args):
     from .replay import replay
     if args.rate < 0 or not math.isfinite(args.rate):
         raise GameError('--rate', f'must be >= 0, got {args.rate}')
+    if args.window < 0:
+        raise GameError('--window', f'must be >= 0, got {args.window}')
     if args.domain_id is not None:
         os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
     if not args.network:
@@ -181,11 +184,19 @@ def cmd_replay(args):
 
     def log(line):
         print(f'lqgame replay: {line}', file=sys.stderr)
-    try:
-        counts = replay(args.bag, rate=args.rate, topics=args.topics,
-                        wait_for_subscribers=args.wait_for_subscribers, wait_timeout=args.wait_timeout, log=log)
-    except BagError as err:
-        raise CliError(str(err), EXIT_BAD_INPUT) from None
+    bar = None
+    with contextlib.ExitStack() as stack:
+        def progress(done, total):  # a bar at a terminal (not under --json), from the first message
+            nonlocal bar
+            if bar is None:
+                bar = stack.enter_context(progress_bar(args, total, 'msg', 'replay'))
+            bar.update(done)
+        try:
+            counts = replay(args.bag, rate=args.rate, topics=args.topics,
+                            wait_for_subscribers=args.wait_for_subscribers, wait_timeout=args.wait_timeout,
+                            log=log, window=args.window, progress=progress)
+        except BagError as err:
+            raise CliError(str(err), EXIT_BAD_INPUT) from None
     emit(args, {'record': args.bag, 'topics': counts, 'messages': sum(counts.values())},
          lambda: '\n'.join(f'{n:8d}  {t}' for t, n in counts.items()))
     return 0
@@ -278,6 +289,9 @@ def add_commands(sub, command, game_arg):
                    help='wait until every replayed topic has N subscribers (default 1; 0: do not wait)')
     p.add_argument('--wait-timeout', type=float, default=10.0,
                    help='stop waiting for subscribers after this many seconds (default 10; 0: forever)')
+    p.add_argument('--window', type=int, default=100, metavar='N',
+                   help='flow control: wait for the subscribers to acknowledge every N messages '
+                        '(default 100; 0: only at the end)')
     p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: the environment\'s)')
     p.add_argument('--network', action='store_true', help='discover over the subnet (default: this host only)')
 

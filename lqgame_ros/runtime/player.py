@@ -66,7 +66,11 @@ class PlayerNode(LqgameNode):
         self.game_sha256 = None       # its game's digest, from its 'waiting' event
         self.games = {}               # /lqgame/game texts by digest, until the bound run's arrives
         self.ignored_runs = set()
-        self.ignored_states = 0
+        self.rejected_states = {}     # reason -> states not answered (see _on_state)
+        self.reject_log_at = 0.0      # rate limit of the rejection warnings
+        self.run_stages = None        # S of the bound run (its 'waiting' event)
+        self.run_tags = False         # the bound run's plant tags every vector (its 'waiting' has game_sha256)
+        self.state_names = None       # ['x1', .., 'xn', 'run_id=<run>']: the bound run's state labels
 
         self.control_pub = self.create_publisher(
             JointState, wire.control_topic(self.player), STREAM_QOS,
@@ -150,7 +154,8 @@ class PlayerNode(LqgameNode):
             elif event.get('event') == 'done' and not self.run_done and run == (
                     self.run_id if self.run_id is not None else self.wanted_run or run):
                 self.run_done = True
-                self.get_logger().info(f'plant done ({event.get("outcome")}), run {run}')
+                self.get_logger().info(f'plant done ({event.get("outcome")}), run {run}' + (
+                    f'; rejected states in all: {self._rejected_text()}' if self.rejected_states else ''))
                 if self.exit_on_done:
                     self.done_at = time.monotonic()
                     self._maybe_exit()
@@ -171,6 +176,10 @@ class PlayerNode(LqgameNode):
         if run != self.run_id:
             self.run_id, self.run_done = run, False
             self.game_sha256 = event.get('game_sha256')
+            self.run_tags = self.game_sha256 is not None  # a plant of this version: every vector tagged
+            stages = event.get('stages')
+            self.run_stages = stages if isinstance(stages, int) and not isinstance(stages, bool) else None
+            self.state_names = None
             if self.control_msg is not None:
                 self.control_msg.name = self.labels + [wire.run_tag(run)]
             self.get_logger().info(f'bound to run {run}')
@@ -228,24 +237,35 @@ class PlayerNode(LqgameNode):
 
     # ------------------------------------------------------------------ lockstep
     def _on_state(self, msg):
+        """Answer a state of the bound run; reject (count, name, never answer) anything else.
+
+        Checked in this order, so that the reason does not depend on timing: the run tag (another
+        run's, or none although this run's plant tags every vector), the labels ``x1..xn``, the
+        sender ``plant``, the stage (an integer stamp in 1..S), the size, finiteness, and last
+        whether the stage was answered already (stale or repeated)."""
         t = msg.header.stamp.sec
-        if self.strategy is None or t <= self.last or self.run_id is None:
-            return  # not ready, or a duplicate/stale state
-        run = wire.run_of(msg.name)
-        if run is not None and run != self.run_id:
-            self.ignored_states += 1  # another plant on this domain (or an old run)
-            if self.ignored_states == 1:
-                self.get_logger().warn(f'ignoring states of run {run} (bound to run {self.run_id})')
+        if self.strategy is None or self.run_id is None or self.run_done:
+            return  # not ready (no state of ours is due), or the run is over
+        if self.state_names is None:
+            self.state_names = [f'x{k + 1}' for k in range(self.n)] + [wire.run_tag(self.run_id)]
+        if msg.name != self.state_names and self._bad_state_names(msg.name, t):
             return
-        if self.run_done:
+        if self.run_tags and msg.header.frame_id != 'plant':
+            self._reject_state('sender', t, f'frame_id {msg.header.frame_id[:40]!r}, not the plant')
+            return
+        if msg.header.stamp.nanosec or t < 1 or (self.run_stages is not None and t > self.run_stages):
+            self._reject_state('stage', t, f'stamp {t}.{msg.header.stamp.nanosec:09d} s is not a stage of '
+                                           f'this run (1..{self.run_stages or "S"})')
             return
         if len(msg.position) != self.n:
-            self.get_logger().warn(f'ignored state of stage {t}: {len(msg.position)} values, expected {self.n}',
-                                   throttle_duration_sec=1.0)
+            self._reject_state('size', t, f'{len(msg.position)} values, expected {self.n}')
             return
         x = np.array(msg.position, dtype=float)
         if not np.isfinite(x).all():
-            self.get_logger().warn(f'ignored non-finite state of stage {t}', throttle_duration_sec=1.0)
+            self._reject_state('non-finite', t, 'NaN or inf in the state')
+            return
+        if t <= self.last:
+            self._reject_state('stale', t, f'stage {t} was answered already (last answered: {self.last})')
             return
         u = self.K @ x + (self.L_settled if t >= self.settles_at else self.offset(t))
         self.last = t
@@ -253,6 +273,39 @@ class PlayerNode(LqgameNode):
         out.header.stamp.sec = t
         out.position = u.tolist()
         self.control_pub.publish(out)
+
+    def _bad_state_names(self, names, t):
+        """A state whose ``name`` is not exactly this run's labels: reject it unless it is untagged and
+        this run's plant does not tag (an older plant: accepted as before, whatever its labels)."""
+        run = wire.run_of(names)
+        if run is not None and run != self.run_id:
+            self._reject_state('run', t, f'ignoring states of run {run[:40]} (bound to run {self.run_id})')
+        elif run is None and self.run_tags:
+            self._reject_state('untagged', t, f'the last name entry is not {wire.RUN_TAG}<id>, and the plant of '
+                                              f'run {self.run_id} tags every state')
+        elif run is not None:
+            shown = ', '.join(str(n)[:20] for n in names[:-1][:self.n + 1])
+            self._reject_state('names', t, f'labels [{shown}], expected x1..x{self.n}')
+        else:
+            return False
+        return True
+
+    def _reject_state(self, reason, t, detail):
+        """Count a state that is not answered; warn at once on the first of each reason, else at most
+        once every 5 s (no line per stage)."""
+        n = self.rejected_states[reason] = self.rejected_states.get(reason, 0) + 1
+        now = time.monotonic()
+        if n == 1 or now >= self.reject_log_at:
+            self.reject_log_at = now + 5.0
+            self.get_logger().warn(f'rejected a state of stage {t} ({reason}): {detail}; rejected states so far: '
+                                   + self._rejected_text())
+
+    def _rejected_text(self):
+        return ', '.join(f'{reason} {n}' for reason, n in sorted(self.rejected_states.items())) or 'none'
+
+    def close(self):
+        if self.rejected_states:
+            self.get_logger().warn(f'rejected states in all: {self._rejected_text()}')
 
 
 def default_node_name(args):

@@ -12,6 +12,31 @@ run_id : str                record this run only (default: the first run whose '
                             'start' event arrives): vectors tagged with another run id and other
                             runs' status events are not written (wire.py, "Run ids")
 
+One run per recording. The recorder binds to one run id (the ``run_id``
+parameter, else the first 'waiting'/'start' event) and writes only that run's
+messages:
+
+* /lqgame/game: only the game whose SHA-256 is the bound run's
+  ``game_sha256`` (its 'waiting' event), once; it is also the game of the
+  ``lqgame`` metadata and the one whose players' control topics are
+  recorded. A second plant's game (another digest), and any later game
+  message, are not written. (A plant that announces no digest: the first game
+  received, as before.)
+* /lqgame/status: the bound run's events (and events without a run id).
+* vectors: not those tagged with another run id. /lqgame/state and
+  /lqgame/output have one sender, the run's plant, whose vectors are exactly
+  known once its 'waiting' event announced the game's digest: names
+  ``x1..xn`` / ``y1..yp`` and the run tag, frame_id ``plant``, an integer stamp
+  in 1..S, n / p finite values. Anything else there is not the plant's and is
+  not written. Controls are written as received (a hand-written player may
+  send untagged controls; ``lqgame evaluate`` applies the plant's checks).
+
+What is not written is counted by topic and reason (``run``, ``untagged``,
+``names``, ``sender``, ``stage``, ``size``, ``non-finite``, ``malformed``,
+``repeat``), named in the log (the first of each at once, then at most one
+line every 5 s, and a summary at the end) and stored in the MCAP metadata
+record ``lqgame_rejected`` (topic -> JSON ``{reason: count}``).
+
 Subscribes (``raw=True``: the CDR bytes are stored as received, never
 re-encoded) to /lqgame/game, /lqgame/status, /lqgame/state, /lqgame/output and
 /lqgame/control/<player> for every player of the game message, with the
@@ -82,7 +107,8 @@ class RecorderNode(LqgameNode):
         self.done_grace_s = self.param_float('done_grace_s', 5.0, "wait this long for in-flight messages after 'done'")
         run_id = self.param('run_id', '', 'record this run id only (default: the first run seen)', dynamic=True)
         self.run_id = str(run_id) if run_id not in ('', None) else None
-        self.dropped = 0  # messages of other runs, not written
+        self.rejected = {}          # topic -> {reason: messages not written}
+        self.reject_log_at = 0.0    # rate limit of the 'not recording' warnings
         if not output:
             raise GameError('output', 'parameter is required (the recording directory)')
         try:
@@ -102,6 +128,12 @@ class RecorderNode(LqgameNode):
         self.sizes = {}           # topic -> vector size, once the game is known
         self.game_yaml = None
         self.players = None
+        self.games = {}           # digest -> raw /lqgame/game message, until the bound run's is known
+        self.game_sha256 = None   # the recorded game's digest
+        self.run_sha256 = None    # the bound run's game digest (its 'waiting' event)
+        self.run_waiting = False  # the bound run's 'waiting' event arrived
+        self.run_stages = None    # S of the bound run
+        self.plant_names = {}     # state/output topic -> the plant's exact name list (once known)
         self.start_event = None
         self.done_event = None
         self.done_deadline = None
@@ -139,19 +171,28 @@ class RecorderNode(LqgameNode):
         self.writer.write(topic, data, now)
 
     def _vector_cb(self, topic, sender):
-        """Write every message; for the 'done' bookkeeping count only what the plant would accept."""
+        """Write the run's messages; for the 'done' bookkeeping count only what the plant would accept."""
         seen, sizes = self.seen, self.sizes
+        plant_topic = sender == 'plant'
 
         def callback(data):
             try:
                 t, frame, names, position = wire.decode_vector(data)
             except (ValueError, IndexError, struct.error, UnicodeDecodeError):
+                if plant_topic and topic in self.plant_names:
+                    self._reject(topic, 'malformed', 'not a JointState')
+                    return
                 self._write(topic, data)  # recorded as received, but it counts for nothing
                 return
             run = wire.run_of(names)
             if run is not None and self.run_id is not None and run != self.run_id:
                 self._drop(topic, run)
                 return
+            if plant_topic and topic in self.plant_names:
+                why = self._not_the_plants(topic, data, t, frame, names, position)
+                if why is not None:
+                    self._reject(topic, *why)
+                    return
             self._write(topic, data)
             size = sizes.get(topic)
             if frame == sender and (size is None or len(position) == size) and all(map(math.isfinite, position)):
@@ -163,10 +204,68 @@ class RecorderNode(LqgameNode):
                 self._check_done()
         return callback
 
+    def _not_the_plants(self, topic, data, t, frame, names, position):
+        """``(reason, detail)`` if a state/output vector tagged with this run (or untagged) cannot be
+        the plant's, else ``None``. Repeated stages are written (and reported by ``lqgame evaluate``):
+        which copy is genuine cannot be told."""
+        if names != self.plant_names[topic]:
+            if wire.run_of(names) is None:
+                return 'untagged', f'stage {t}: no run tag (the plant of run {self.run_id} tags every vector)'
+            return 'names', f'stage {t}: labels are not those of the plant'
+        if frame != 'plant':
+            return 'sender', f'stage {t}: frame_id {frame[:40]!r}'
+        nanosec = struct.unpack_from('<I' if data[1] == 1 else '>I', data, 8)[0]
+        if nanosec or t < 1 or (self.run_stages is not None and t > self.run_stages):
+            return 'stage', f'stamp {t}.{nanosec:09d} s is not a stage of the run'
+        if len(position) != self.sizes[topic]:
+            return 'size', f'stage {t}: {len(position)} values, expected {self.sizes[topic]}'
+        if not all(map(math.isfinite, position)):
+            return 'non-finite', f'stage {t}: NaN or inf'
+        return None
+
     def _on_game(self, data):
-        self._write(wire.GAME_TOPIC, data)
         if self.players is not None:
+            self._game_not_recorded(data)
             return
+        try:
+            digest = wire.game_digest(wire.decode_string(data))
+        except (ValueError, UnicodeDecodeError, struct.error):
+            self._reject(wire.GAME_TOPIC, 'malformed', 'not a std_msgs/String')
+            return
+        if digest not in self.games and len(self.games) >= 16:
+            self._reject(wire.GAME_TOPIC, 'run', 'too many games before the run was known')
+            return
+        new = digest not in self.games
+        self.games.setdefault(digest, data)
+        self._game_for_run()
+        if new and self.players is None:
+            self.get_logger().info(f'a game received (sha256 {digest[:12]}); held until the game of run '
+                                   f'{self.run_id or "(not known yet)"} is known')
+
+    def _game_not_recorded(self, data):
+        try:
+            digest = wire.game_digest(wire.decode_string(data))
+        except (ValueError, UnicodeDecodeError, struct.error):
+            digest = None
+        if digest == self.game_sha256:
+            self._reject(wire.GAME_TOPIC, 'repeat', 'the game again (recorded once)')
+        else:
+            self._reject(wire.GAME_TOPIC, 'run', f'a game that is not the one of run {self.run_id}')
+
+    def _game_for_run(self):
+        """Record the bound run's game: the one with its 'waiting' event's digest (if it gives one,
+        else the first received) once both are here; the other games received are not written."""
+        if self.players is not None or self.run_id is None or not self.run_waiting or not self.games:
+            return
+        digest = self.run_sha256 if self.run_sha256 is not None else next(iter(self.games))
+        data = self.games.pop(digest, None)
+        if data is None:
+            return
+        for other in self.games.values():
+            self._game_not_recorded(other)
+        self.games.clear()
+        self.game_sha256 = digest
+        self._write(wire.GAME_TOPIC, data)
         try:
             text = wire.decode_string(data)
             game = loads_game(text, where=wire.GAME_TOPIC)
@@ -174,6 +273,10 @@ class RecorderNode(LqgameNode):
             self.get_logger().error(f'unusable game message: {err}')
             return
         self.game_yaml = text
+        if self.run_sha256 is not None:  # a plant of this version: its vectors are exactly known
+            tag = wire.run_tag(self.run_id)
+            self.plant_names = {wire.STATE_TOPIC: [f'x{k + 1}' for k in range(game.n)] + [tag],
+                                wire.OUTPUT_TOPIC: [f'y{k + 1}' for k in range(game.p)] + [tag]}
         self.players = list(game.names)
         self.sizes.update({wire.STATE_TOPIC: game.n, wire.OUTPUT_TOPIC: game.p})
         for name, m in zip(self.players, game.m):
@@ -199,6 +302,12 @@ class RecorderNode(LqgameNode):
             self._drop(wire.STATUS_TOPIC, run)
             return
         self._write(wire.STATUS_TOPIC, data)
+        if kind in ('waiting', 'start') and run is not None and not self.run_waiting:
+            sha, stages = event.get('game_sha256'), event.get('stages')
+            self.run_sha256 = sha if isinstance(sha, str) else None
+            self.run_stages = stages if isinstance(stages, int) and not isinstance(stages, bool) else None
+            self.run_waiting = True
+            self._game_for_run()
         if kind == 'start':
             self.start_event = event
             self._write_metadata()
@@ -208,9 +317,22 @@ class RecorderNode(LqgameNode):
             self._check_done()
 
     def _drop(self, topic, run):
-        self.dropped += 1
-        if self.dropped == 1:
-            self.get_logger().warn(f'not recording messages of run {run} on {topic} (recording run {self.run_id})')
+        self._reject(topic, 'run', f'messages of run {str(run)[:40]} (recording run {self.run_id})')
+
+    def _reject(self, topic, reason, detail):
+        """Count a message that is not written; name the first of each kind at once, then at most one
+        line every 5 s."""
+        reasons = self.rejected.setdefault(topic, {})
+        n = reasons[reason] = reasons.get(reason, 0) + 1
+        now = time.monotonic()
+        if n == 1 or now >= self.reject_log_at:
+            self.reject_log_at = now + 5.0
+            self.get_logger().warn(f'not recording a message on {topic} ({reason}): {detail}; not recorded so far: '
+                                   + self._rejected_text())
+
+    def _rejected_text(self):
+        return '; '.join(f'{topic} ' + ', '.join(f'{r} {n}' for r, n in sorted(reasons.items()))
+                         for topic, reasons in sorted(self.rejected.items())) or 'none'
 
     # ------------------------------------------------------------------ handshake and the end
     def _check_ready(self):
@@ -297,6 +419,10 @@ class RecorderNode(LqgameNode):
         try:
             if not self.meta_written and self.game_yaml is not None:
                 self.writer.add_metadata('lqgame', self._metadata())
+            if self.rejected:
+                self.writer.add_metadata('lqgame_rejected', {topic: json.dumps(reasons, sort_keys=True)
+                                                             for topic, reasons in self.rejected.items()})
+                self.get_logger().warn(f'not recorded (other runs, not the plant\'s): {self._rejected_text()}')
         finally:
             self.writer.close()
 

@@ -7,6 +7,21 @@ log times divided by ``rate`` (``rate=0``: as fast as possible). Before the
 first message it waits until each replayed topic has ``wait_for_subscribers``
 matched subscriptions (up to ``wait_timeout`` seconds), and before it exits
 until every reliable message is acknowledged, so that nothing is lost.
+
+Flow control (``window``): every ``window`` messages (all topics together)
+the replay waits (``Publisher.wait_for_all_acked``) until the subscribers
+have acknowledged everything published, then goes on. Fast DDS acknowledges
+on the writer's heartbeat, every 3 s by default (a window then took 3.0 s):
+the replay gives its own writers a 10 ms heartbeat (a Fast DDS XML default
+profile, unless the user has one). Measured with a reliable keep_last-1000
+subscriber (the wire contract's stream QoS) in another process, ``--rate 0``:
+without flow control a 1200-stage recording lost messages in 2 of 6 tries (up
+to 132 of 1200 on a topic) and a 5000-stage one lost about half in 4 of 4;
+with it nothing was lost (6 of 6, 4 of 4). An acknowledgement says that the
+subscriber's DDS reader holds the message, not that its callback has run: a
+subscriber that stops taking messages can still overflow its own history.
+A subscriber that stops acknowledging (gone, stopped) costs ``ack_timeout``
+seconds once, with a warning; its topic is then published without waiting.
 """
 
 import importlib
@@ -18,6 +33,53 @@ from ..bag import BagError, open_bag
 from . import wire
 
 __all__ = ['replay', 'recorded_qos']
+
+
+HEARTBEAT_PERIOD_NS = 10_000_000
+
+_PROFILE = f"""<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <data_writer profile_name="lqgame_replay_writer" is_default_profile="true">
+    <times><heartbeatPeriod><sec>0</sec><nanosec>{HEARTBEAT_PERIOD_NS}</nanosec></heartbeatPeriod></times>
+  </data_writer>
+</profiles>
+"""
+_PROFILE_ENV = ('FASTDDS_DEFAULT_PROFILES_FILE', 'FASTRTPS_DEFAULT_PROFILES_FILE')
+
+
+def _heartbeat_profile():
+    """Fast DDS acknowledges on a writer's heartbeat, every 3 s by default: each window would wait
+    that long. Give this process's writers a 10 ms heartbeat (a Fast DDS XML default profile, read
+    when rclpy initialises), unless another RMW or the user's own profile file is in use.
+    Returns a callable that removes the temporary file and the variable, or ``None``."""
+    import os
+    import tempfile
+    if os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') != 'rmw_fastrtps_cpp':
+        return None
+    if any(os.environ.get(name) for name in _PROFILE_ENV):
+        return None
+    fd, name = tempfile.mkstemp(prefix='lqgame-replay-', suffix='.xml')
+    with os.fdopen(fd, 'w') as fh:
+        fh.write(_PROFILE)
+    os.environ[_PROFILE_ENV[1]] = name
+
+    def undo():
+        os.environ.pop(_PROFILE_ENV[1], None)
+        os.unlink(name)
+    return undo
+
+
+def _wait_for_acks(pubs, topics, timeout, unwaited, say):
+    """Wait until the subscribers of ``topics`` acknowledged everything published; a topic whose
+    subscribers do not within ``timeout`` s joins ``unwaited`` (and is named once)."""
+    from rclpy.duration import Duration
+    end = time.monotonic() + timeout
+    for topic in sorted(topics):
+        left = max(0.0, end - time.monotonic())
+        if not pubs[topic].wait_for_all_acked(Duration(seconds=left)):
+            unwaited.add(topic)
+            say(f'warning: {topic}: the subscribers did not acknowledge within {timeout:g} s; no longer '
+                'waiting for them (a slow subscriber may lose messages)')
 
 
 def _msg_class(msgtype):
@@ -51,7 +113,12 @@ def recorded_qos(path):
     return out
 
 
-def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.0, log=None, context_args=None):
+DEFAULT_WINDOW = 100
+DEFAULT_ACK_TIMEOUT = 10.0
+
+
+def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.0, log=None, context_args=None,
+           window=DEFAULT_WINDOW, ack_timeout=DEFAULT_ACK_TIMEOUT, progress=None):
     """Replay ``path``; returns ``{topic: messages published}``.
 
     Parameters
@@ -69,6 +136,16 @@ def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.
         anyway, with a warning naming the topics that are short of subscribers.
     log : callable, optional
         Called with progress/warning lines.
+    window : int
+        Flow control: wait for the subscribers' acknowledgements every this
+        many messages (0: never, only before exiting). Keep it well below the
+        subscribers' history depth (1000 on the contract's streams).
+    ack_timeout : float
+        Longest wait for one window's acknowledgements; after a timeout that
+        topic is no longer waited for (a warning says so).
+    progress : callable, optional
+        Called as ``progress(published, total)`` while replaying (every
+        message at most; not at all if ``None``).
     """
     import rclpy
     from rclpy.duration import Duration
@@ -77,6 +154,8 @@ def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.
 
     if rate < 0:
         raise BagError(f'rate must be >= 0, got {rate}')
+    if isinstance(window, bool) or not isinstance(window, int) or window < 0:
+        raise BagError(f'window must be a non-negative integer, got {window!r}')
     bag = open_bag(path)
     wanted = list(bag.topics) if not topics else [t for t in topics if t in bag.topics]
     if topics:
@@ -86,7 +165,13 @@ def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.
                            f'(it has {", ".join(sorted(bag.topics))})')
     qos = recorded_qos(path)
     say = log or (lambda line: None)
-    rclpy.init(args=context_args)
+    undo_profile = _heartbeat_profile() if window else None
+    try:
+        rclpy.init(args=context_args)
+    except BaseException:
+        if undo_profile is not None:
+            undo_profile()
+        raise
     node = None
     counts = {t: 0 for t in wanted}
     try:
@@ -107,6 +192,11 @@ def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.
                     break
                 rclpy.spin_once(node, timeout_sec=0.05)
         t0_log = t0_wall = None
+        total = sum(bag.message_counts.get(t, 0) for t in wanted)
+        published = 0
+        since_ack = 0      # messages published since the last acknowledged window
+        dirty = set()      # topics published on since then
+        unwaited = set()   # topics whose subscribers stopped acknowledging
         for msg in bag.messages(wanted):
             if rate > 0:
                 if t0_log is None:
@@ -115,13 +205,28 @@ def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.
                 delay = due - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
-            pubs[msg.topic].publish(bytes(msg.data))
-            counts[msg.topic] += 1
-        for pub in pubs.values():
-            pub.wait_for_all_acked(Duration(seconds=5.0))
+            topic = msg.topic
+            pub = pubs[topic]
+            pub.publish(bytes(msg.data))
+            counts[topic] += 1
+            published += 1
+            if window:
+                since_ack += 1
+                dirty.add(topic)
+                if since_ack >= window:
+                    _wait_for_acks(pubs, dirty - unwaited, ack_timeout, unwaited, say)
+                    since_ack = 0
+                    dirty.clear()
+            if progress is not None:
+                progress(published, total)
+        for topic, pub in pubs.items():
+            if not pub.wait_for_all_acked(Duration(seconds=5.0)):
+                say(f'warning: {topic}: not every message was acknowledged before exiting')
         say(f'replayed {sum(counts.values())} messages on {len(counts)} topics')
         return counts
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        if undo_profile is not None:
+            undo_profile()

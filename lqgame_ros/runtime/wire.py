@@ -51,11 +51,21 @@ Run ids (two plants on one domain, a plant restarted: players never mix runs)
       ``waiting`` while its run is in progress. With ``exit_on_done:=false`` it
       re-binds once its run is ``done``: a ``waiting`` event of a new run
       (a restarted plant) resets it, and it says hello to the new run.
+      A run whose ``waiting`` event has ``game_sha256`` (a plant that tags
+      every vector) gets its states checked exactly: ``name`` is
+      ``x1..xn, run_id=<run>`` (else reason ``run``, ``untagged`` or
+      ``names``), frame_id ``plant`` (``sender``), an integer stamp in 1..S
+      (``stage``), n finite values (``size``, ``non-finite``), a stage not
+      answered yet (``stale``). A rejected state is counted by reason and
+      named in the log (rate-limited), never answered.
     * Recorder: bound the same way (``run_id`` parameter, else the first
       ``waiting``/``start`` event); it does not write vectors tagged with, or
-      status events of, another run, and its ready/closed messages carry the
-      ``run_id``. Plant and players ignore a recorder's ready/closed of
-      another run.
+      status events of, another run, nor a /lqgame/game other than the bound
+      run's (its ``game_sha256``), nor state/output vectors the run's plant
+      cannot have sent (the player's checks but ``stale``); it counts them in
+      the MCAP metadata record ``lqgame_rejected``. Its ready/closed messages
+      carry the ``run_id``. Plant and players ignore a recorder's ready/closed
+      of another run.
     * ``lqgame evaluate`` skips vectors tagged with a run id that is not the
       recording's (the start event's).
 """

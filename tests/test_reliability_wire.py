@@ -1,0 +1,220 @@
+"""Malformed states sent to the players (ISSUE 4, bad input on the wire).
+
+A rogue rclpy node follows a lockstep run and answers every output y_t
+(every player has answered x_t) with bad states on /lqgame/state: wrong
+length, NaN, inf, another run's tag, no tag, the tag not last, wrong labels, a
+wrong sender, a stage beyond the run, a negative stage, a non-integer stage
+(t + 1.5 s) and a stale stage (t, answered already). The players must answer none of them (the recorded controls
+are exactly K x_t + L for the genuine states), count and name each reason in
+their log without a line per stage, and the run must complete with the exact
+costs; the recorder keeps every genuine state and writes none of the bad ones
+but the well-formed stale copies, which nothing tells from the plant's (they
+are repeats of a stage, for ``lqgame evaluate`` to report).
+"""
+
+import json
+import math
+import os
+import re
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from runtime_helpers import PAPER, PY, ExpectedControls, assert_gone, load, read_rosbags, rel_close
+
+from lqgame_ros.bag import open_bag
+from lqgame_ros.core import FiniteHorizonStrategy, simulate
+from lqgame_ros.runtime import wire
+from lqgame_ros.runtime.evaluate import evaluate
+from lqgame_ros.runtime.launch import Launch, child_env
+
+H = {'p1': 3, 'p2': 8}
+X = ['x1', 'x2', 'x3']
+V = [0.5, -0.5, 0.25]          # plausible values: only the other fields are wrong
+STALE = [111.0, 222.0, 333.0]  # a well-formed state for a stage already answered
+# The rogue attacks every EVERY-th stage. At every stage (14 bad states per stage, ~150 stages/s)
+# on the 2-core machine the readers fell behind: the recorder's keep_last-1000 history overflowed
+# (genuine states lost) and a player missed a state (the run aborted on its timeout).
+EVERY = 10
+PLAYER_REASONS = {'size', 'non-finite', 'run', 'untagged', 'names', 'sender', 'stage', 'stale'}
+
+
+def bad_states(t, tag):
+    """``(reason, stage, nanosec, frame_id, names, position)`` sent once the players answered x_t."""
+    cases = [('size', t + 1, 0, 'plant', X + [tag], [0.5, -0.5]),
+             ('non-finite', t + 1, 0, 'plant', X + [tag], [math.nan, 0.0, 0.0]),
+             ('non-finite', t + 1, 0, 'plant', X + [tag], [0.0, math.inf, 0.0]),
+             ('run', t + 1, 0, 'plant', X + [wire.run_tag('rother')], V),
+             ('untagged', t + 1, 0, 'plant', X, V),
+             ('untagged', t + 1, 0, 'plant', X + [tag, 'extra'], V),  # the tag is not the last entry
+             ('names', t + 1, 0, 'plant', ['q1', 'q2', 'q3', tag], V),
+             ('names', t + 1, 0, 'plant', ['\u1e8b1' + 'x' * 5000, 'x2', 'x3', tag], V),
+             ('names', t + 1, 0, 'plant', [tag], V),
+             ('sender', t + 1, 0, 'mallory', X + [tag], V),
+             ('stage', 2 ** 31 - 1, 0, 'plant', X + [tag], V),
+             ('stage', -7, 0, 'plant', X + [tag], V),
+             ('stage', t + 1, 500_000_000, 'plant', X + [tag], V)]
+    return cases + [('stale', t, 0, 'plant', X + [tag], STALE)]
+
+
+def _end(proc):
+    """Wait for a node we started; like the launcher, stop it if it hangs in the DDS teardown after
+    its work is done (Fast DDS 2.14, see lqgame_ros.runtime.common.run_node)."""
+    try:
+        proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+def _rejection_summary(text):
+    """``{reason: count}`` from a player's last 'rejected states in all: a 1, b 2' (on 'done', and
+    when it closes)."""
+    lines = re.findall(r'rejected states in all: (.*)', text)
+    assert lines, 'the player did not summarise its rejected states'
+    return {reason: int(n) for reason, n in (item.rsplit(' ', 1) for item in lines[-1].strip().split(', '))}
+
+
+@pytest.mark.timeout(180)
+def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkeypatch):
+    """The rogue follows the run on /lqgame/output: y_t means every player answered x_t, so stage t
+    is stale for them and t + 1 the next one. p2 is started by the test once the rogue's state
+    publisher has matched p1 and the recorder (the plant waits for p2's hello): the rogue is there
+    from the first stage on."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from lqgame_ros.runtime.common import STREAM_QOS
+
+    S = 2000
+    bag, logs = tmp_path / 'bag', tmp_path / 'logs'
+    launch = Launch(PAPER, S, horizons=H, record=bag, log_dir=logs, external_players=['p2'])
+    sent = {}
+    attacked = []
+    ctx = Context()
+    node = remote = None
+    started = time.monotonic()
+    with launch:
+        tag = wire.run_tag(launch.run_id)
+        env = child_env(launch.domain_id, log_dir=logs)
+        monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', env['ROS_AUTOMATIC_DISCOVERY_RANGE'])
+        rclpy.init(context=ctx, domain_id=launch.domain_id)
+        try:
+            node = Node('rogue_plant', context=ctx)
+            pub = node.create_publisher(JointState, wire.STATE_TOPIC, STREAM_QOS)
+
+            def attack(y):
+                t = y.header.stamp.sec
+                if t >= S:  # stage S + 1 lies beyond the run: every case would be a 'stage' one
+                    return
+                if t % EVERY:
+                    return
+                attacked.append(t)
+                for reason, stage, nanosec, frame, names, values in bad_states(t, tag):
+                    bad = JointState()
+                    bad.header.stamp.sec = stage
+                    bad.header.stamp.nanosec = nanosec
+                    bad.header.frame_id = frame
+                    bad.name = names
+                    bad.position = values
+                    pub.publish(bad)
+                    sent[reason] = sent.get(reason, 0) + 1
+            sub = node.create_subscription(JointState, wire.OUTPUT_TOPIC, attack, STREAM_QOS)
+            executor = SingleThreadedExecutor(context=ctx)
+            executor.add_node(node)
+            plant = launch.procs['lqgame_plant']
+            deadline = time.monotonic() + 60
+            while pub.get_subscription_count() < 2 or sub.get_publisher_count() < 1:  # p1 + recorder; plant
+                assert plant.poll() is None and time.monotonic() < deadline, 'the rogue never matched the run'
+                executor.spin_once(timeout_sec=0.05)
+            log = open(logs / f'{wire.player_node("p2")}.log', 'ab')
+            try:
+                remote = subprocess.Popen([PY, '-m', 'lqgame_ros.runtime.player', '--ros-args', '-r',
+                                           f'__node:={wire.player_node("p2")}', '-p', 'player:=p2',
+                                           '-p', f'horizon:={H["p2"]}', '-p', f'game_file:={PAPER}',
+                                           '-p', f'run_id:={launch.run_id}'],
+                                          env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+            finally:
+                log.close()
+            while plant.poll() is None:
+                executor.spin_once(timeout_sec=0.05)
+        finally:
+            if node is not None:
+                node.destroy_node()
+            ctx.try_shutdown()
+            if remote is not None:
+                _end(remote)
+        res = launch.wait(timeout=90)
+    elapsed = time.monotonic() - started
+    assert_gone(list(res.nodes.values()) + [remote.pid])
+    assert remote.returncode in (0, -signal.SIGTERM, wire.EXIT_INTERRUPTED), remote.returncode
+    assert len(attacked) >= 10, f'the rogue followed {len(attacked)} stages only'
+
+    # nothing crashed, the run is exact
+    assert res.ok and res.stages == S, (res.errors, res.faults, res.logs)
+    assert all(code == 0 for code in res.exit_codes.values()), res.exit_codes
+    game = load(PAPER).with_horizons(H)
+    traj = simulate(game, FiniteHorizonStrategy(game, H), S)
+    for i, name in enumerate(game.names):
+        assert rel_close(res.costs[name], traj.cost[i]) and rel_close(res.plant_costs[name], traj.cost[i])
+    np.testing.assert_allclose(res.final_state, traj.x[-1], rtol=1e-9, atol=1e-12)
+
+    # each player rejected every kind of bad state, named it, and logged no line per stage
+    for name in H:
+        text = (logs / f'{wire.player_node(name)}.log').read_text()
+        assert 'Traceback' not in text
+        counts = _rejection_summary(text)
+        assert set(counts) == PLAYER_REASONS, counts
+        for reason in PLAYER_REASONS:
+            assert 1 <= counts[reason] <= sent[reason], (name, reason, counts, sent)
+        for reason, words in (('size', '2 values, expected 3'), ('non-finite', 'NaN or inf'),
+                              ('run', 'ignoring states of run rother'), ('untagged', 'the last name entry is not'),
+                              ('names', 'expected x1..x3'), ('sender', "frame_id 'mallory'"),
+                              ('stage', 'is not a stage of this run'), ('stale', 'was answered already')):
+            assert re.search(rf'rejected a state of stage -?\d+ \({reason}\): [^\n]*{re.escape(words)}', text), \
+                (name, reason)
+        lines = text.count('rejected a state of stage')
+        assert lines <= len(PLAYER_REASONS) + elapsed / 5 + 2, f'{name}: {lines} rejection lines in {elapsed:.0f} s'
+        assert sum(counts.values()) > lines
+
+    # the recording: the plant's states (each stage once, first) and the stale copies only; each
+    # control answers the genuine state of its stage, once
+    conns, msgs = read_rosbags(bag)
+    states = {}
+    for topic, _ts, m in msgs:
+        if topic == wire.STATE_TOPIC:
+            assert m.header.frame_id == 'plant' and list(m.name) == X + [tag] and m.header.stamp.nanosec == 0
+            assert 1 <= m.header.stamp.sec <= S and np.isfinite(m.position).all() and len(m.position) == 3
+            states.setdefault(m.header.stamp.sec, []).append(np.array(m.position))
+    assert sorted(states) == list(range(1, S + 1))
+    # a well-formed stale copy may even be recorded before the plant's state (a sample the transport
+    # repaired later): both are kept, nothing tells them apart but the values
+    genuine = {t: [c for c in v if not np.array_equal(c, STALE)] for t, v in states.items()}
+    assert all(len(v) == 1 for v in genuine.values()), 'a genuine state missing or twice'
+    expected = ExpectedControls(game, H)
+    for name in H:
+        controls = {}
+        for topic, _ts, m in msgs:
+            if topic == wire.control_topic(name):
+                controls.setdefault(m.header.stamp.sec, []).append(np.array(m.position))
+        assert sorted(controls) == list(range(0, S + 1)) and all(len(v) == 1 for v in controls.values()), name
+        for t in range(1, S + 1):
+            assert rel_close(controls[t][0], expected(name, genuine[t][0], t)), (name, t)
+    rejected = open_bag(bag).metadata['lqgame_rejected']
+    on_state = json.loads(rejected[wire.STATE_TOPIC])
+    assert set(on_state) == PLAYER_REASONS - {'stale'}, on_state
+    assert all(1 <= on_state[r] <= sent[r] for r in on_state), (on_state, sent)
+    ev = evaluate(bag)
+    assert ev.stages == S and not ev.truncated
+    for i, name in enumerate(game.names):
+        assert rel_close(ev.costs[name], traj.cost[i])
