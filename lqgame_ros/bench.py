@@ -183,17 +183,27 @@ def bench_nnash(rows):
     g = _nnash_game()
     p1, p2 = g.players
     B1, B2 = p1.B, p2.B
-    # nnash minimises sum beta^t [x'R_i x + u_i'Q_i u_i + u_-i'S_i u_-i + ...], u_i = -F_i x
+    # nnash (quantecon/_lqnash.py) minimises sum_t beta^t [x'R_i x + 2x'W_i u_i + u_i'Q_i u_i
+    # + u_j'S_i u_j + 2u_j'M_i u_i] with x' = A x + B1 u1 + B2 u2 and u_i = -F_i x (it scales A, B by
+    # sqrt(beta)). Ours, with D = 0: 1/2 [x'C'Q^i C x + sum_j u_j'R^{ij} u_j] delta^(t-1), so
+    # R_i = C'Q^i C, Q_i = R^{ii}, S_i = R^{ij} (j != i), W_i = M_i = 0; the factor 1/2 and the
+    # time origin scale every cost alike and leave the equilibrium F_i = -K^i unchanged.
     args = (g.A, B1, B2, g.C.T @ p1.Q @ g.C, g.C.T @ p2.Q @ g.C, p1.R[0], p2.R[1], p1.R[1], p2.R[0],
             np.zeros((g.n, 1)), np.zeros((g.n, 1)), np.zeros((1, 1)), np.zeros((1, 1)))
-    ours = _best(lambda: limit_fne(g, rtol=1e-12), repeat=5)
     ref = _best(lambda: qe.nnash(*args, beta=p1.discount, tol=1e-12, max_iter=100000), repeat=5)
-    F1, F2, _, _ = qe.nnash(*args, beta=p1.discount, tol=1e-12, max_iter=100000)
-    lim = limit_fne(g, rtol=1e-12)
-    diff = max(np.abs(-F1 - lim.K[0:1]).max(), np.abs(-F2 - lim.K[1:2]).max())
-    rows.append(dict(section='4 limit vs QuantEcon nnash', case='N=2 n=4 beta=0.95',
-                     ours_us=ours * 1e6, reference_us=ref * 1e6, ratio=ref / ours,
-                     note=f'max |K - (-F)| = {diff:.1e}; ratio = nnash / ours'))
+    F1, F2, P1, P2 = qe.nnash(*args, beta=p1.discount, tol=1e-12, max_iter=100000)
+    version = getattr(qe, '__version__', '?')
+    for label, kw in (('with diagnostics', {}), ('diagnostics=False', {'diagnostics': False})):
+        try:
+            limit_fne(g, rtol=1e-12, **kw)
+        except TypeError:  # a core without the option
+            continue
+        ours = _best(lambda: limit_fne(g, rtol=1e-12, **kw), repeat=5)
+        lim = limit_fne(g, rtol=1e-12, **kw)
+        diff = max(np.abs(-F1 - lim.K[0:1]).max(), np.abs(-F2 - lim.K[1:2]).max())
+        rows.append(dict(section='4 limit vs QuantEcon nnash', case=f'N=2 n=4 beta=0.95, {label}',
+                         ours_us=ours * 1e6, reference_us=ref * 1e6, ratio=ref / ours, agreement=diff,
+                         note=f'max |K - (-F)| = {diff:.1e}; ratio = nnash / ours; quantecon {version}'))
 
 
 def _ros():
@@ -275,12 +285,12 @@ def bench_recorder(rows, stages=100000, burst_stages=20000):
                      note=f'{flat["recorded_per_second"]:.0f} msgs/s recorded while the publisher offered '
                           f'{flat["offered_per_second"]:.0f}/s (keep_last 1000 dropped {flat["lost"]} of '
                           f'{flat["sent"]}); peak RSS {flat["peak_rss_mib"]:.1f} MiB; ratio = recorded / sent'))
-    rate = 0.7 * flat['recorded_per_second']
+    rate = 0.5 * flat['recorded_per_second']
     paced = br.recorder_throughput(stages, rate=rate)
     rows.append(dict(section='7 recorder', case=f'paced, {stages} stages x 4 msgs',
                      ours_us=1e6 / paced['recorded_per_second'], reference_us=1e6 / paced['offered_per_second'],
                      ratio=paced['recorded'] / paced['sent'], **{f'r_{k}': v for k, v in paced.items()},
-                     note=f'{paced["recorded_per_second"]:.0f} msgs/s recorded (offered {rate:.0f}/s = 0.7 x the '
+                     note=f'{paced["recorded_per_second"]:.0f} msgs/s recorded (offered {rate:.0f}/s = half the '
                           f'ceiling), {paced["recorded"]} of {paced["sent"]} recorded; peak RSS '
                           f'{paced["peak_rss_mib"]:.1f} MiB; bag {paced["bag_bytes"] / 2**20:.1f} MiB'))
 

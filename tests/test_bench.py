@@ -43,10 +43,10 @@ def test_core_sections_run_small():
     bench.bench_scaling(rows, ns=(3,), Ns=(2,), ms=(1,))
     _check(rows, '2 scaling', 1)
     rows = []
-    bench.bench_nnash(rows)  # a 'skipped' row without quantecon
-    _check(rows, '4 limit', 1)
+    bench.bench_nnash(rows)  # one 'skipped' row without quantecon
+    _check(rows, '4 limit')
     if rows[0]['case'] != 'skipped':
-        assert 'max |K - (-F)|' in rows[0]['note']
+        assert all('max |K - (-F)|' in r['note'] for r in rows)
 
 
 def test_latency_compute_path_without_ros():
@@ -66,8 +66,8 @@ def test_ros_sections_run_small():
     _check(rows, '5 player step', 2)
     assert all(math.isfinite(r['ours_us']) for r in rows), [r['note'] for r in rows]
     rows = []
-    bench.bench_lockstep(rows, stages=30, roundtrips=100, repeat=1, players=(2,), executors=('single',))
-    _check(rows, '6 lockstep', 3)  # the raw round trip, then N=2 without and with a recording
+    bench.bench_lockstep(rows, stages=30, roundtrips=100, repeat=1, players=(2, 4), executors=('single',))
+    _check(rows, '6 lockstep', 5)  # the raw round trip, then N=2 and N=4, each without and with a recording
     assert rows[0]['per_second'] > 0
     assert all(r['per_second'] > 0 for r in rows[1:]), [r['note'] for r in rows]
     rows = []

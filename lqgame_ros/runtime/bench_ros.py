@@ -196,11 +196,12 @@ def _role_ping(args):
 
 # --------------------------------------------------------------------------- lockstep
 
-def four_player_game(path):
-    """Write a 4-player game (n=4, one input each, constant references) to ``path``; return it."""
+def four_player_game(path, horizons=(5, 10, 20, 40)):
+    """Write a 4-player game (n=4, one input each, constant references, finite horizons) to ``path``."""
     from ..bench import random_game
     from ..gamefile import dumps_game
     game = random_game(4, 4, 1, seed=5).with_x0([1.0, -0.5, 0.8, 0.2])
+    game = game.with_horizons(dict(zip(game.names, horizons)))
     with open(path, 'w', encoding='utf-8') as fh:
         fh.write(dumps_game(game))
     return path

@@ -139,7 +139,11 @@ def _lean(callbacks, cls):
 EXECUTOR_ENV = 'LQGAME_EXECUTOR'
 
 
-DEFAULT_EXECUTOR = 'single'
+# The EventsExecutor is the default since issue 5: the lockstep is CPU-bound on a small machine
+# (every node its own process) and it halves the CPU per stage; the runtime and reliability suites
+# pass with either (the same results, run several times). ``LQGAME_EXECUTOR=single`` (or ``lqgame
+# run --executor single``) selects rclpy's SingleThreadedExecutor.
+DEFAULT_EXECUTOR = 'events'
 
 
 def default_executor():
@@ -148,16 +152,18 @@ def default_executor():
 
 
 def make_executor():
-    """The nodes' executor: ``SingleThreadedExecutor`` (default) or, with ``LQGAME_EXECUTOR=events``,
-    rclpy's C++ ``EventsExecutor``.
+    """The nodes' executor: rclpy's C++ ``EventsExecutor`` (default) or, with
+    ``LQGAME_EXECUTOR=single``, the ``SingleThreadedExecutor``.
 
     The lockstep path is a handful of callbacks per stage, so executor
     overhead dominates: the EventsExecutor (rclpy 7.1, ``rclpy.experimental``)
-    plays the paper example about 1.7x faster. It is opt-in because it is
-    experimental: its ``spin_until_future_complete`` without a timeout never
-    runs timers, and its teardown can hang (so with it, nodes skip the
-    executor's shutdown and leave with ``os._exit`` once everything is saved).
-    Both executors are driven by ``spin_once``.
+    needs about half the CPU per stage and plays the paper example about 2x
+    faster (``python -m lqgame_ros.bench --only lockstep``). It is
+    experimental, and two of its quirks are worked around here: its
+    ``spin_until_future_complete`` without a timeout never runs timers (both
+    executors are driven by ``spin_once`` with a timeout), and its teardown
+    can hang (so with it, nodes skip the executor's shutdown and leave with
+    ``os._exit`` once everything is saved).
     """
     kind = default_executor()
     if kind == 'events':
