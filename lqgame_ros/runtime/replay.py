@@ -197,6 +197,7 @@ def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.
         since_ack = 0      # messages published since the last acknowledged window
         dirty = set()      # topics published on since then
         unwaited = set()   # topics whose subscribers stopped acknowledging
+        slow_said = False
         for msg in bag.messages(wanted):
             if rate > 0:
                 if t0_log is None:
@@ -214,7 +215,13 @@ def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.
                 since_ack += 1
                 dirty.add(topic)
                 if since_ack >= window:
+                    began = time.monotonic()
                     _wait_for_acks(pubs, dirty - unwaited, ack_timeout, unwaited, say)
+                    if time.monotonic() - began > 1.0 and not slow_said:
+                        slow_said = True  # e.g. a profile of the user's own with the default 3 s heartbeat
+                        say(f'warning: acknowledging {window} messages took {time.monotonic() - began:.1f} s '
+                            '(the writers\' heartbeat period?): the flow control slows the replay; '
+                            '--window 0 turns it off')
                     since_ack = 0
                     dirty.clear()
             if progress is not None:
