@@ -35,10 +35,12 @@ H = {'p1': 3, 'p2': 8}
 X = ['x1', 'x2', 'x3']
 V = [0.5, -0.5, 0.25]          # plausible values: only the other fields are wrong
 STALE = [111.0, 222.0, 333.0]  # a well-formed state for a stage already answered
-# The rogue attacks every EVERY-th stage. At every stage (14 bad states per stage, ~150 stages/s)
-# on the 2-core machine the readers fell behind: the recorder's keep_last-1000 history overflowed
-# (genuine states lost) and a player missed a state (the run aborted on its timeout).
+# The rogue attacks every EVERY-th stage, at most RATE times a second (load control, not a
+# timing assertion). At every stage (14 bad states per stage, ~150 stages/s) on the 2-core machine
+# the readers fell behind: the recorder's keep_last-1000 history overflowed (genuine states lost)
+# and a player missed a state (the run aborted on its timeout).
 EVERY = 10
+RATE = 20.0
 PLAYER_REASONS = {'size', 'non-finite', 'run', 'untagged', 'names', 'sender', 'stage', 'stale'}
 
 
@@ -82,7 +84,7 @@ def _rejection_summary(text):
     return {reason: int(n) for reason, n in (item.rsplit(' ', 1) for item in lines[-1].strip().split(', '))}
 
 
-@pytest.mark.timeout(180)
+@pytest.mark.timeout(300)
 def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkeypatch):
     """The rogue follows the run on /lqgame/output: y_t means every player answered x_t, so stage t
     is stale for them and t + 1 the next one. p2 is started by the test once the rogue's state
@@ -96,11 +98,12 @@ def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkey
 
     from lqgame_ros.runtime.common import STREAM_QOS
 
-    S = 2000
+    S = 8000  # several seconds at lockstep: p2, started last, has time to discover the rogue too
     bag, logs = tmp_path / 'bag', tmp_path / 'logs'
     launch = Launch(PAPER, S, horizons=H, record=bag, log_dir=logs, external_players=['p2'])
     sent = {}
     attacked = []
+    next_attack = [0.0]
     ctx = Context()
     node = remote = None
     started = time.monotonic()
@@ -117,8 +120,9 @@ def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkey
                 t = y.header.stamp.sec
                 if t >= S:  # stage S + 1 lies beyond the run: every case would be a 'stage' one
                     return
-                if t % EVERY:
+                if t % EVERY or time.monotonic() < next_attack[0]:
                     return
+                next_attack[0] = time.monotonic() + 1.0 / RATE
                 attacked.append(t)
                 for reason, stage, nanosec, frame, names, values in bad_states(t, tag):
                     bad = JointState()

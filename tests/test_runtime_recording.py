@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -203,8 +204,8 @@ def test_recorder_records_only_its_run_although_another_plant_came_first(tmp_pat
     only (also in its metadata, and only A's players' control topics), A's status events only, and
     plays back exactly; B's game and events are counted as not recorded ('run').
 
-    The recorder used to take the first game it received: B's, whose player p3 never publishes,
-    so it never became ready and run A could not start."""
+    The recorder used to take the first game it received: B's, whose players never publish, so it
+    never became ready and run A could not start (its handshake timed out after 60 s)."""
     from lqgame_ros.core import FiniteHorizonStrategy, simulate
     from lqgame_ros.gamefile import load_game
     from lqgame_ros.runtime.launch import allocate_domain, child_env
@@ -214,12 +215,17 @@ def test_recorder_records_only_its_run_although_another_plant_came_first(tmp_pat
     logs = tmp_path / 'logs'
     logs.mkdir()
     bag = tmp_path / 'bag'
+    # B's players are b1..b3: a plant subscribes to its players' control topics, and a second plant
+    # subscribed to /lqgame/control/p1 makes p1's hello count it as run A's plant or recorder (the
+    # hello waits for 2 subscribers): the recorder then missed p1's first controls (seen once)
+    game_b = tmp_path / 'b.yaml'
+    game_b.write_text(re.sub(r'\bp([123])\b', r'b\1', THREE.read_text()))
     procs = []
     with allocate_domain() as lease:
         env = child_env(lease.domain_id, log_dir=logs)
         try:
             plant_b = _spawn('lqgame_ros.runtime.plant', 'plant_b',
-                             {'game_file': THREE, 'stages': 5, 'run_id': 'rB', 'startup_timeout_s': '120.0',
+                             {'game_file': game_b, 'stages': 5, 'run_id': 'rB', 'startup_timeout_s': '120.0',
                               'result_file': tmp_path / 'b.json'}, env, logs)
             procs.append(plant_b)
             recorder = _spawn('lqgame_ros.runtime.recorder', 'recorder', {'output': bag, 'run_id': 'rA'}, env, logs)
@@ -253,13 +259,14 @@ def test_recorder_records_only_its_run_although_another_plant_came_first(tmp_pat
 
     game = load_game(PAPER).with_horizons(H)
     conns, msgs = read_rosbags(bag)  # the independent reader
-    assert not any(topic.endswith('/p3') for topic in conns), sorted(conns)
+    assert list(load_game(game_b).names) == ['b1', 'b2', 'b3']
+    assert not any(topic.startswith('/lqgame/control/b') for topic in conns), sorted(conns)
     games = [m.data for topic, _ts, m in msgs if topic == wire.GAME_TOPIC]
     events = [json.loads(m.data) for topic, _ts, m in msgs if topic == wire.STATUS_TOPIC]
     waiting = [e for e in events if e['event'] == 'waiting']
     assert {e['run_id'] for e in events} == {'rA'} and len(waiting) == 1, events
     assert len(games) == 1 and wire.game_digest(games[0]) == waiting[0]['game_sha256']
-    assert load_game(THREE).name not in games[0] and game.name in games[0]
+    assert load_game(game_b).name not in games[0] and game.name in games[0]
     check_recorded_run(bag, game, H, S)
     reader = open_bag(bag)
     assert reader.metadata['lqgame']['game'] == games[0] and reader.metadata['lqgame']['run_id'] == 'rA'
