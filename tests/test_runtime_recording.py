@@ -198,7 +198,8 @@ def _spawn(module, name, params, env, log_dir):
 
 
 @pytest.mark.timeout(150)
-def test_recorder_records_only_its_run_although_another_plant_came_first(tmp_path):
+@pytest.mark.parametrize('b_names', ['p', 'b'], ids=['B-players-p1-p3', 'B-players-b1-b3'])
+def test_recorder_records_only_its_run_although_another_plant_came_first(tmp_path, b_names):
     """Plant B (three players, run rB) is up and its latched game has reached the recorder before
     plant A (the paper example, run rA, the recorder's run) starts. The recording holds A's game
     only (also in its metadata, and only A's players' control topics), A's status events only, and
@@ -215,11 +216,12 @@ def test_recorder_records_only_its_run_although_another_plant_came_first(tmp_pat
     logs = tmp_path / 'logs'
     logs.mkdir()
     bag = tmp_path / 'bag'
-    # B's players are b1..b3: a plant subscribes to its players' control topics, and a second plant
-    # subscribed to /lqgame/control/p1 makes p1's hello count it as run A's plant or recorder (the
-    # hello waits for 2 subscribers): the recorder then missed p1's first controls (seen once)
+    # B's players are p1..p3, or b1..b3. Plant B subscribes to its players' control topics: with
+    # p1..p3 to A's players' too, and A's p1 took it for the recorder (its hello waited for 2
+    # subscribers only): the recorder missed p1's first 9 controls, once in 4 tries. The players
+    # now also wait until their run's recorder is ready and its subscription is known to them.
     game_b = tmp_path / 'b.yaml'
-    game_b.write_text(re.sub(r'\bp([123])\b', r'b\1', THREE.read_text()))
+    game_b.write_text(re.sub(r'\bp([123])\b', b_names + r'\1', THREE.read_text()))
     procs = []
     with allocate_domain() as lease:
         env = child_env(lease.domain_id, log_dir=logs)
@@ -259,8 +261,9 @@ def test_recorder_records_only_its_run_although_another_plant_came_first(tmp_pat
 
     game = load_game(PAPER).with_horizons(H)
     conns, msgs = read_rosbags(bag)  # the independent reader
-    assert list(load_game(game_b).names) == ['b1', 'b2', 'b3']
-    assert not any(topic.startswith('/lqgame/control/b') for topic in conns), sorted(conns)
+    assert list(load_game(game_b).names) == [f'{b_names}{k}' for k in (1, 2, 3)]
+    assert set(conns) == {wire.GAME_TOPIC, wire.STATUS_TOPIC, wire.STATE_TOPIC, wire.OUTPUT_TOPIC,
+                          wire.control_topic('p1'), wire.control_topic('p2')}, sorted(conns)
     games = [m.data for topic, _ts, m in msgs if topic == wire.GAME_TOPIC]
     events = [json.loads(m.data) for topic, _ts, m in msgs if topic == wire.STATUS_TOPIC]
     waiting = [e for e in events if e['event'] == 'waiting']

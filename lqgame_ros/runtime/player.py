@@ -82,6 +82,7 @@ class PlayerNode(LqgameNode):
                                                   LATCHED_QOS)
         self.recorder_expected = False
         self.recorder_closed = False
+        self.recorder_ready = {}      # run id -> its recorder's node name (its 'ready'), for the hello
         self.done_at = None
         self.timer = self.create_timer(0.1, self._on_timer)  # backs up the matched events; the exit
         self.status_sub = self.create_subscription(String, wire.STATUS_TOPIC, self._on_status, STATUS_QOS)
@@ -194,7 +195,16 @@ class PlayerNode(LqgameNode):
             self.get_logger().warn(f'ignoring run {run} ({why})')
 
     def _on_recorder(self, msg):
-        if '"closed"' in msg.data:
+        if '"ready"' in msg.data:
+            try:
+                ready = json.loads(msg.data)
+                run, node = str(ready['run_id']), str(ready.get('node', ''))
+            except (ValueError, AttributeError, KeyError, TypeError):
+                return
+            if len(self.recorder_ready) < 16:
+                self.recorder_ready[run] = node
+            self._try_hello()
+        elif '"closed"' in msg.data:
             try:
                 run = json.loads(msg.data).get('run_id', self.run_id)
             except (ValueError, AttributeError):
@@ -227,6 +237,8 @@ class PlayerNode(LqgameNode):
             return
         if self.strategy is None or self.run_id is None or self.need_subscribers is None or self.state_sub.get_publisher_count() < 1:
             return
+        if self.recorder_expected and not self._recorder_matched():
+            return
         count = self.control_pub.get_subscription_count()
         if count >= self.need_subscribers and count > self.hello_count:
             self.hello_count = count
@@ -234,6 +246,16 @@ class PlayerNode(LqgameNode):
             hello.position = [float(self.T)]
             self.control_pub.publish(hello)
             self.get_logger().info(f'ready: hello sent ({count} control subscribers, {self.need_subscribers} needed)')
+
+    def _recorder_matched(self):
+        """The bound run's recorder is ready and its subscription to our controls is known here: the
+        subscriber count alone would also count a second plant's subscription to this player's
+        topic (seen: the recorder then missed the first 9 controls)."""
+        node = self.recorder_ready.get(self.run_id)
+        if node is None:
+            return False
+        return not node or any(info.node_name == node for info in
+                               self.get_subscriptions_info_by_topic(wire.control_topic(self.player)))
 
     # ------------------------------------------------------------------ lockstep
     def _on_state(self, msg):
