@@ -15,7 +15,11 @@ Start-up handshake
     2. A player with the game and its gains whose state subscription is
        matched and whose control publisher has that many subscribers sends its
        hello: a stage-0 control ``name=['horizon'], position=[T^i]`` (``inf``
-       allowed). Only once, unless more subscribers match before stage 1.
+       allowed). Only once, unless more subscribers match before stage 1. If
+       a recorder is awaited, the player first waits for its run's recorder
+       ready message (step 3) and for that node's subscription to its control
+       topic in its graph: a second plant subscribed to the same control topic
+       would otherwise make up the count.
     3. The recorder, once its subscriptions to every topic (controls from the
        game message) have a publisher, publishes ``/lqgame/recorder/ready``
        (latched std_msgs/String, JSON ``{"state": "ready", ...}``).
