@@ -17,7 +17,7 @@ profile, unless the user has one). Measured with a reliable keep_last-1000
 subscriber (the wire contract's stream QoS) in another process, ``--rate 0``:
 without flow control a 1200-stage recording lost messages in 2 of 6 tries (up
 to 132 of 1200 on a topic) and a 5000-stage one lost about half in 4 of 4;
-with it nothing was lost (6 of 6, 4 of 4). An acknowledgement says that the
+with it nothing was lost (10 of 10, 6 of 6). An acknowledgement says that the
 subscriber's DDS reader holds the message, not that its callback has run: a
 subscriber that stops taking messages can still overflow its own history.
 A subscriber that stops acknowledging (gone, stopped) costs ``ack_timeout``
