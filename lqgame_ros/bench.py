@@ -240,19 +240,24 @@ def bench_latency(rows, horizons=(10, 100, 1000), count=2000, node=True):
 
 
 def bench_lockstep(rows, stages=4000, roundtrips=5000, repeat=2, players=(2, 4), executors=None):
-    """Section 6: lockstep stages/s (best of ``repeat``) against the raw rclpy round trip, same run."""
+    """Section 6: lockstep stages/s (best of ``repeat``) against the raw rclpy round trip, same run.
+
+    The raw round trip (the floor) is measured ``repeat`` times before and
+    ``repeat`` times after the lockstep runs, and its best is the reference:
+    on a shared machine one measurement can land in a busy moment.
+    """
     import tempfile
     br = _ros()
     from .runtime.common import default_executor
     executors = executors or (default_executor(),) + tuple(e for e in ('single', 'events') if e != default_executor())
-    raw = {}
-    for ex in dict.fromkeys(('single',) + tuple(executors)):
-        raw[ex] = max(br.raw_round_trip(roundtrips, executor=ex)['per_second'] for _ in range(repeat))
-    base = raw['single']  # plain rclpy: its default SingleThreadedExecutor
-    rows.append(dict(section='6 lockstep vs raw round trip', case='raw rclpy round trip (2 processes)',
-                     ours_us=1e6 / base, reference_us=1e6 / base, ratio=1.0, per_second=base,
-                     note=f'{base:.0f} round trips/s, SingleThreadedExecutor (rclpy default), JointState, stream QoS'
-                          + ''.join(f'; with {ex}: {r:.0f}/s' for ex, r in raw.items() if ex != 'single')))
+    raw_kinds = tuple(dict.fromkeys(('single',) + tuple(executors)))
+    raw = {ex: [] for ex in raw_kinds}
+
+    def measure_raw():
+        for ex in raw_kinds:
+            raw[ex] += [br.raw_round_trip(roundtrips, executor=ex)['per_second'] for _ in range(repeat)]
+    measure_raw()
+    results = []
     tmp = tempfile.mkdtemp(prefix='lqgame-bench-ls-')
     try:
         games = {2: os.path.join(CONFIG, 'paper_example.yaml'), 4: br.four_player_game(os.path.join(tmp, 'four.yaml'))}
@@ -260,19 +265,31 @@ def bench_lockstep(rows, stages=4000, roundtrips=5000, repeat=2, players=(2, 4),
             for record in (False, True):
                 for ex in executors:
                     runs = [br.lockstep(games[N], stages, record=record, executor=ex) for _ in range(repeat)]
-                    good = [r['stages_per_second'] for r in runs if r['ok']]
-                    sps = max(good) if good else np.nan
-                    errs = [e for r in runs for e in r['errors']]
-                    rows.append(dict(section='6 lockstep vs raw round trip',
-                                     case=f'N={N} {"recorded" if record else "no recording"} {ex}',
-                                     ours_us=1e6 / sps, reference_us=1e6 / base, ratio=sps / base,
-                                     per_second=sps, raw_per_second=base, executor=ex, players=N, record=record,
-                                     note=f'{sps:.0f} stages/s (best of {repeat}, {stages} stages); '
-                                          f'ratio = stages/s / raw round trips/s (target >= 0.5 for N=2 recorded)'
-                                          + (f'; errors: {errs[:2]}' if errs else '')))
+                    results.append((N, record, ex, runs))
     finally:
         import shutil
         shutil.rmtree(tmp, ignore_errors=True)
+    measure_raw()
+    best = {ex: max(v) for ex, v in raw.items()}
+    base = best['single']  # plain rclpy: its default SingleThreadedExecutor
+    rows.append(dict(section='6 lockstep vs raw round trip', case='raw rclpy round trip (2 processes)',
+                     ours_us=1e6 / base, reference_us=1e6 / base, ratio=1.0, per_second=base,
+                     raw_all=raw,
+                     note=f'{base:.0f} round trips/s (best of {len(raw["single"])}, before and after the lockstep '
+                          f'runs; worst {min(raw["single"]):.0f}), SingleThreadedExecutor (rclpy default), JointState, '
+                          'stream QoS' + ''.join(f'; with {ex}: {best[ex]:.0f}/s' for ex in raw if ex != 'single')))
+    for N, record, ex, runs in results:
+        good = [r['stages_per_second'] for r in runs if r['ok']]
+        sps = max(good) if good else np.nan
+        errs = [e for r in runs for e in r['errors']]
+        rows.append(dict(section='6 lockstep vs raw round trip',
+                         case=f'N={N} {"recorded" if record else "no recording"} {ex}',
+                         ours_us=1e6 / sps, reference_us=1e6 / base, ratio=sps / base,
+                         per_second=sps, raw_per_second=base, raw_same_executor=best[ex], executor=ex, players=N,
+                         record=record,
+                         note=f'{sps:.0f} stages/s (best of {repeat}, {stages} stages); ratio = stages/s / raw '
+                              f'round trips/s (target >= 0.5 for N=2 recorded); vs the raw round trip with the '
+                              f'same executor: {sps / best[ex]:.2f}' + (f'; errors: {errs[:2]}' if errs else '')))
 
 
 def bench_recorder(rows, stages=100000, burst_stages=20000):
@@ -349,7 +366,11 @@ def main(argv=None):
         if args.only and name not in args.only:
             continue
         start = len(rows)
-        fn(rows, **(quick.get(name, {}) if args.quick else {}))
+        try:
+            fn(rows, **(quick.get(name, {}) if args.quick else {}))
+        except Exception as err:  # noqa: BLE001 - one failed section must not lose the others' figures
+            rows.append(dict(section=name, case='failed', ours_us=np.nan, reference_us=np.nan, ratio=np.nan,
+                             note=f'{type(err).__name__}: {err}'[:300]))
         for r in rows[start:]:
             print(f'{r["section"]:<45} {r["case"]:<36} ours {r["ours_us"]:10.1f} us  ratio {r["ratio"]:6.2f}',
                   flush=True)

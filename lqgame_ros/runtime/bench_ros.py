@@ -484,11 +484,12 @@ def _role_blast(args):
         costs={}, faults=0, rejected={}, stages_per_second=0.0,
         expect={wire.STATE_TOPIC: stages, wire.OUTPUT_TOPIC: stages,
                 **{wire.control_topic(n): stages for n in game.names}})))
-    end = time.monotonic() + 60  # a reliable sample dies with its writer: stay until the bag is closed
+    print(json.dumps({'sent': sent, 'elapsed_s': elapsed, 'per_second': sent / elapsed}), flush=True)
+    # a reliable sample dies with its writer: stay until the bag is closed (the recorder may leave
+    # before its 'closed' reaches us: it waits for no reader of ours, so this wait is bounded)
+    end = time.monotonic() + 15
     while not closed and time.monotonic() < end:
         executor.spin_once(timeout_sec=0.1)
-    print(json.dumps({'sent': sent, 'elapsed_s': elapsed, 'per_second': sent / elapsed,
-                      'closed': bool(closed)}), flush=True)
     os._exit(0)
 
 
