@@ -222,3 +222,9 @@ def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkey
     assert ev.stages == S and not ev.truncated
     for i, name in enumerate(game.names):
         assert rel_close(ev.costs[name], traj.cost[i])
+    repeated = sorted(t for t, v in states.items() if len(v) > 1)
+    notes = [n for n in ev.notes if n.startswith(wire.STATE_TOPIC)]
+    if repeated:   # the stale copies that reached the bag are named, stage by stage
+        assert len(notes) == 1 and f'for {len(repeated)} stage(s) (t = {repeated[0]}' in notes[0], ev.notes
+    else:
+        assert notes == [], ev.notes

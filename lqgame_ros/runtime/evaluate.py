@@ -298,6 +298,13 @@ def evaluate(path, analytic=True):
                 (again.append(t) if t in seen else seen.add(t))
         if again:
             dup[wire.control_topic(name)] = again
+    for topic in (wire.STATE_TOPIC, wire.OUTPUT_TOPIC):
+        again = sorted(set(dup.get(topic, ())))
+        if again:
+            shown = ', '.join(map(str, again[:5])) + (', ...' if len(again) > 5 else '')
+            notes.append(f'{topic} holds more than one message for {len(again)} stage(s) (t = {shown}); the '
+                         'consistency residuals use the first of each, and the plant sends one: something else '
+                         'published on this run\'s topics (keep runs on their own domain)')
     return Evaluation(
         path=str(path), game=game, stages=S, costs=dict(zip(game.names, map(float, cost))),
         analytic_costs=analytic_costs, limit_costs=limit_costs, horizons=horizons,
