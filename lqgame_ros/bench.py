@@ -292,19 +292,26 @@ def bench_lockstep(rows, stages=4000, roundtrips=5000, repeat=2, players=(2, 4),
                               f'same executor: {sps / best[ex]:.2f}' + (f'; errors: {errs[:2]}' if errs else '')))
 
 
-def bench_recorder(rows, stages=100000, burst_stages=20000):
-    """Section 7: the recorder flat out (its ceiling), then paced through 100,000 stages (memory)."""
+def bench_recorder(rows, stages=100000, burst_stages=20000, executors=None):
+    """Section 7: the recorder flat out (its ceiling) with each executor, then paced through
+    ``stages`` stages with the default one (memory, completeness)."""
     br = _ros()
-    flat = br.recorder_throughput(burst_stages)
-    rows.append(dict(section='7 recorder', case=f'flat out, {burst_stages} stages x 4 msgs',
-                     ours_us=1e6 / flat['recorded_per_second'], reference_us=1e6 / flat['offered_per_second'],
-                     ratio=flat['recorded'] / flat['sent'], **{f'r_{k}': v for k, v in flat.items()},
-                     note=f'{flat["recorded_per_second"]:.0f} msgs/s recorded while the publisher offered '
-                          f'{flat["offered_per_second"]:.0f}/s (keep_last 1000 dropped {flat["lost"]} of '
-                          f'{flat["sent"]}); peak RSS {flat["peak_rss_mib"]:.1f} MiB; ratio = recorded / sent'))
-    rate = 0.5 * flat['recorded_per_second']
-    paced = br.recorder_throughput(stages, rate=rate)
-    rows.append(dict(section='7 recorder', case=f'paced, {stages} stages x 4 msgs',
+    from .runtime.common import default_executor
+    default = default_executor()
+    executors = executors or (default,) + tuple(e for e in ('single', 'events') if e != default)
+    ceiling = None
+    for ex in executors:
+        flat = br.recorder_throughput(burst_stages, executor=ex)
+        ceiling = ceiling or flat['recorded_per_second']
+        rows.append(dict(section='7 recorder', case=f'flat out, {burst_stages} stages x 4 msgs, {ex}',
+                         ours_us=1e6 / flat['recorded_per_second'], reference_us=1e6 / flat['offered_per_second'],
+                         ratio=flat['recorded'] / flat['sent'], **{f'r_{k}': v for k, v in flat.items()},
+                         note=f'{flat["recorded_per_second"]:.0f} msgs/s recorded while the publisher offered '
+                              f'{flat["offered_per_second"]:.0f}/s (keep_last 1000 dropped {flat["lost"]} of '
+                              f'{flat["sent"]}); peak RSS {flat["peak_rss_mib"]:.1f} MiB; ratio = recorded / sent'))
+    rate = 0.5 * ceiling
+    paced = br.recorder_throughput(stages, rate=rate, executor=executors[0])
+    rows.append(dict(section='7 recorder', case=f'paced, {stages} stages x 4 msgs, {executors[0]}',
                      ours_us=1e6 / paced['recorded_per_second'], reference_us=1e6 / paced['offered_per_second'],
                      ratio=paced['recorded'] / paced['sent'], **{f'r_{k}': v for k, v in paced.items()},
                      note=f'{paced["recorded_per_second"]:.0f} msgs/s recorded (offered {rate:.0f}/s = half the '

@@ -71,6 +71,7 @@ def test_ros_sections_run_small():
     assert rows[0]['per_second'] > 0
     assert all(r['per_second'] > 0 for r in rows[1:]), [r['note'] for r in rows]
     rows = []
-    bench.bench_recorder(rows, stages=200, burst_stages=200)
-    _check(rows, '7 recorder', 2)
-    assert rows[1]['r_sent'] == 800 and rows[1]['r_recorded'] > 0
+    bench.bench_recorder(rows, stages=200, burst_stages=200, executors=('events', 'single'))
+    _check(rows, '7 recorder', 3)  # flat out with each executor, then paced with the first
+    assert [r['r_executor'] for r in rows] == ['events', 'single', 'events']
+    assert rows[2]['r_sent'] == 800 and rows[2]['r_recorded'] > 0

@@ -359,7 +359,9 @@ def recorder_throughput(stages=100000, rate=0.0, game_file=None, executor=None, 
     keep_last history (depth 1000) then drops the oldest samples, so
     ``lost`` counts them and ``recorded_per_second`` is the recorder's ceiling.
     """
-    executor = executor or os.environ.get('LQGAME_EXECUTOR', 'single')
+    if executor is None:
+        from .common import default_executor
+        executor = default_executor()
     import shutil
 
     from ..bag import BagReader
