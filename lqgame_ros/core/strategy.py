@@ -41,16 +41,38 @@ class PlayerStrategy:
     W: np.ndarray
     game: object
 
+    def __post_init__(self):
+        object.__setattr__(self, '_map', None if self.W is None else _OffsetMap(self.game, self.W))
+
     def offset(self, t):
         """``L^i_1(T^i)`` of the auxiliary game solved at stage ``t``."""
-        if self.W is None:
-            return self.L
-        k = self.W.shape[1]
-        window = self.game.references(t, k).reshape(-1)
-        return self.W.reshape(self.W.shape[0], -1) @ window
+        return self.L if self._map is None else self._map(t)
 
     def control(self, x, t):
         return self.K @ x + self.offset(t)
+
+
+class _OffsetMap:
+    """``t -> W @ [l_t; ...; l_{t+k-1}]`` for a stacked map ``W`` (m, k, N*p), O(k N p) per stage.
+
+    The references are laid out once, padded with their settled value
+    (memory O((settle + k) N p)), so a window is a view, not a new array; from
+    the stage the references settle on, the offset is one cached vector.
+    """
+
+    def __init__(self, game, W):
+        m, k, _ = W.shape
+        self.settle = game.reference_settles_at
+        self.k = k
+        self.W = W.reshape(m, -1)
+        self.padded = game.references(1, self.settle + k - 1).reshape(self.settle + k - 1, -1)
+        self.settled = self._apply(self.settle)
+
+    def _apply(self, t):
+        return self.W @ self.padded[t - 1:t - 1 + self.k].reshape(-1)
+
+    def __call__(self, t):
+        return self.settled if t >= self.settle else self._apply(t)
 
 
 def _own_offset_maps(maps, T, rows):
@@ -59,7 +81,7 @@ def _own_offset_maps(maps, T, rows):
     ``maps[k-1]`` are the :class:`AffineMaps` of backward step k (k steps to go).
     """
     first = maps[T - 1]
-    W = np.empty((len(range(*rows.indices(first.a.shape[0]))), T, first.c.shape[1]))
+    W = np.empty((first.a[rows].shape[0], T, first.c.shape[1]))
     W[:, 0] = first.c[rows]
     lam = first.a[rows]
     for k in range(2, T + 1):
@@ -414,10 +436,7 @@ class _FixedMapStrategy:
     def __init__(self, game, K, W):
         self.game, self.K, self.W = game, K, W
         self.settles_at = game.reference_settles_at
-
-    def offsets(self, t):
-        window = self.game.references(t, self.W.shape[1]).reshape(-1)
-        return self.W.reshape(self.W.shape[0], -1) @ window
+        self.offsets = _OffsetMap(game, W)
 
     def controls(self, x, t):
         return self.K @ x + self.offsets(t)
