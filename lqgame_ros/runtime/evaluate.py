@@ -6,13 +6,15 @@ The game travels inside the recording (MCAP metadata ``lqgame``, else the
     cost^i = 1/2 sum_t [(y_t - l^i_t)' Q^i (y_t - l^i_t) + sum_j u^j_t' R^{ij} u^j_t] (delta^i)^(t-1)
 
 with each stage's recorded output ``y_t`` and the control ``u^j_t`` the plant
-applied: the first valid recorded control of player j tagged t (frame_id j,
-right size, finite; what the plant accepts), or, for a stage the plant
+applied: the valid recorded control of player j tagged t (frame_id j,
+right size, finite; what the plant accepts; where a stage holds several,
+the one the recorded dynamics confirm), or, for a stage the plant
 filled in after a timeout (on_timeout hold/zero), the value its fault event
 reports. ``S`` is the longest run of consecutive stages from 1 that have an
 output and every player's control.
 """
 
+import itertools
 import json
 import math
 from dataclasses import dataclass, field
@@ -94,13 +96,14 @@ def recorded_stages(path):
     Returns a dict with ``reader``, ``game_yaml``, ``states``/``outputs``
     (stage -> tuple, first occurrence), ``controls`` (player -> list of
     ``(stage, frame_id, names, position)`` in recorded order), ``events`` (status
-    events in order) and ``duplicates`` (topic -> stages seen more than once).
+    events in order), ``duplicates`` (topic -> stages seen more than once) and
+    ``copies`` ((topic, stage) -> every recorded value, for those stages).
     Vectors tagged with, and status events of, a run other than the
     recording's (its ``lqgame`` metadata ``run_id``) are skipped.
     """
     reader = open_bag(path)
     states, outputs, controls, events = {}, {}, {}, []
-    duplicates = {}
+    duplicates, copies = {}, {}
     meta = reader.metadata.get('lqgame') or {}
     game_yaml = meta.get('game') or None
     run = meta.get('run_id') or None
@@ -118,6 +121,7 @@ def recorded_stages(path):
             table = states if topic == wire.STATE_TOPIC else outputs
             if t in table:
                 duplicates.setdefault(topic, []).append(t)
+                copies.setdefault((topic, t), [table[t]]).append(pos)
             else:
                 table[t] = pos
         elif topic.startswith(wire.CONTROL_PREFIX):
@@ -135,7 +139,65 @@ def recorded_stages(path):
         elif topic == wire.GAME_TOPIC and game_yaml is None:
             game_yaml = _decode_string(msg)
     return {'reader': reader, 'game_yaml': game_yaml, 'states': states, 'outputs': outputs,
-            'controls': controls, 'events': events, 'duplicates': duplicates}
+            'controls': controls, 'events': events, 'duplicates': duplicates, 'copies': copies}
+
+
+class _Disambiguation:
+    """Stage ``t`` -> ``(u, y, x, x_next)`` from the recording (``None`` if a part is missing).
+
+    The plant sends one state and one output a stage and applies one control
+    per player, but anyone on the domain can publish well-formed copies (a
+    stale state, a control for a stage already played), and the transport may
+    deliver such a copy first. Where a stage holds several candidates, the
+    combination the recorded dynamics confirm (least ``|y - Cx - Du| +
+    |x+ - Ax - Bu|``, at most 256 combinations tried) is taken; a control the
+    plant reports in a fault event (hold/zero) is authoritative.
+    """
+
+    MAX_COMBINATIONS = 256
+
+    def __init__(self, game, rec, applied, controls):
+        self.game, self.applied, self.controls = game, applied, controls
+        self.states, self.outputs, self.copies = rec['states'], rec['outputs'], rec['copies']
+        self.ambiguous = []
+
+    def _values(self, topic, t, size):
+        table = self.states if topic == wire.STATE_TOPIC else self.outputs
+        if t not in table:
+            return []
+        vals = self.copies.get((topic, t), [table[t]])
+        return [np.asarray(v, dtype=float) for v in vals if len(v) == size]
+
+    def __call__(self, t):
+        g = self.game
+        options = []
+        for i, name in enumerate(g.names):
+            a = self.applied.get((name, t))
+            cands = [a] if a is not None else self.controls[name].get(t, [])
+            if not cands:
+                return None
+            options.append(cands)
+        ys = self._values(wire.OUTPUT_TOPIC, t, g.p)
+        if not ys:
+            return None
+        xs = self._values(wire.STATE_TOPIC, t, g.n) or [None]
+        xns = self._values(wire.STATE_TOPIC, t + 1, g.n) or [None]
+        combos = [list(c) for c in itertools.islice(itertools.product(*options), self.MAX_COMBINATIONS)]
+        if len(combos) == 1 and len(ys) == 1 and len(xs) == 1 and len(xns) == 1:
+            return np.concatenate(combos[0]), ys[0], xs[0], xns[0]
+        self.ambiguous.append(t)
+        best, best_r = None, math.inf
+        for us in combos:
+            u = np.concatenate(us)
+            for y in ys:
+                for x in xs:
+                    for xn in xns:
+                        r = 0.0 if x is None else float(np.abs(y - g.C @ x - g.D @ u).sum())
+                        if x is not None and xn is not None:
+                            r += float(np.abs(xn - g.A @ x - g.B @ u).sum())
+                        if r < best_r:   # strict: ties keep the first recorded
+                            best, best_r = (u, y, x, xn), r
+        return best
 
 
 def _horizon(value):
@@ -209,16 +271,17 @@ def evaluate(path, analytic=True):
     for f in faults:
         if 'applied' in f and f.get('player') in horizons:
             applied[(f['player'], int(f['stage']))] = np.asarray(f['applied'], dtype=float)
-    controls = {name: {} for name in game.names}
+    controls = {name: {} for name in game.names}       # stage -> every valid candidate, in recorded order
     for i, name in enumerate(game.names):
         for t, frame, _names, pos in rec['controls'].get(name, ()):
-            if t < 1 or frame != name or len(pos) != game.m[i] or t in controls[name]:
+            if t < 1 or frame != name or len(pos) != game.m[i]:
                 continue
             u = np.asarray(pos, dtype=float)
             if np.isfinite(u).all():
-                controls[name][t] = u
+                controls[name].setdefault(t, []).append(u)
 
     states, outputs = rec['states'], rec['outputs']
+    picked = _Disambiguation(game, rec, applied, controls)
     cost = np.zeros(game.N)
     disc = np.ones(game.N)
     S = 0
@@ -226,29 +289,24 @@ def evaluate(path, analytic=True):
     u = np.empty(game.M)
     t = 1
     while t in outputs:
-        ok = True
-        for i, name in enumerate(game.names):
-            ui = applied.get((name, t))
-            if ui is None:
-                ui = controls[name].get(t)
-            if ui is None:
-                ok = False
-                break
-            u[game.slices[i]] = ui
-        if not ok or len(outputs[t]) != game.p:
+        stage = picked(t)
+        if stage is None:
             break
-        y = np.asarray(outputs[t], dtype=float)
+        u, y, x, xn = stage
         e = y[None, :] - game.references(t, 1)[0]
         cost += disc * 0.5 * (np.einsum('ip,ipq,iq->i', e, game.Q, e) + np.einsum('j,ijk,k->i', u, game.Rblk, u))
         disc = disc * game.delta
-        if t in states and len(states[t]) == game.n:
-            x = np.asarray(states[t], dtype=float)
+        if x is not None:
             out_res = max(out_res, float(np.max(np.abs(y - game.C @ x - game.D @ u), initial=0.0)))
-            if t + 1 in states and len(states[t + 1]) == game.n:
-                xn = np.asarray(states[t + 1], dtype=float)
+            if xn is not None:
                 state_res = max(state_res, float(np.max(np.abs(xn - game.A @ x - game.B @ u), initial=0.0)))
         S = t
         t += 1
+    if picked.ambiguous:
+        shown = ', '.join(map(str, picked.ambiguous[:5])) + (', ...' if len(picked.ambiguous) > 5 else '')
+        notes.append(f'{len(picked.ambiguous)} stage(s) (t = {shown}) hold more than one well-formed value for a '
+                     'state, output or control: evaluated with the one the recorded dynamics '
+                     '(y = Cx + Du, x+ = Ax + Bu) confirm')
 
     if 1 in states and len(states[1]) == game.n:
         x1 = np.asarray(states[1], dtype=float)
@@ -303,8 +361,8 @@ def evaluate(path, analytic=True):
         if again:
             shown = ', '.join(map(str, again[:5])) + (', ...' if len(again) > 5 else '')
             notes.append(f'{topic} holds more than one message for {len(again)} stage(s) (t = {shown}); the '
-                         'consistency residuals use the first of each, and the plant sends one: something else '
-                         'published on this run\'s topics (keep runs on their own domain)')
+                         'plant sends one: something else published on this run\'s topics (keep runs on their '
+                         'own domain)')
     return Evaluation(
         path=str(path), game=game, stages=S, costs=dict(zip(game.names, map(float, cost))),
         analytic_costs=analytic_costs, limit_costs=limit_costs, horizons=horizons,
