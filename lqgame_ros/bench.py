@@ -114,48 +114,108 @@ def random_game(n, N, m, seed=0):
     return make_game(A, C, players, name=f'random_n{n}_N{N}_m{m}')
 
 
+def _cpu_best(fn, repeat=5, number=1):
+    """Best process CPU time of ``number`` calls (seconds per call).
+
+    The core sections run one BLAS thread in this process, so CPU time is its
+    work; unlike wall time it does not count the time other processes on a
+    shared machine take from it.
+    """
+    best = np.inf
+    for _ in range(repeat):
+        t = time.process_time()
+        for _ in range(number):
+            fn()
+        best = min(best, (time.process_time() - t) / number)
+    return best
+
+
+def _jit_mode(mode):
+    """Set ``LQGAME_ROS_JIT`` (``'0'`` numpy, ``'always'`` compiled); returns the old value."""
+    old = os.environ.get('LQGAME_ROS_JIT')
+    os.environ['LQGAME_ROS_JIT'] = mode
+    return old
+
+
+def _restore_jit(old):
+    if old is None:
+        os.environ.pop('LQGAME_ROS_JIT', None)
+    else:
+        os.environ['LQGAME_ROS_JIT'] = old
+
+
 def bench_recursion(rows):
     game = load_game(os.path.join(CONFIG, 'paper_example.yaml'))
     T = 2000
-    ours = _best(lambda: solve_fne(game, T)) / T
-    text = _best(lambda: textbook_fne(game, T), repeat=3) / T
+    text = _cpu_best(lambda: textbook_fne(game, T), repeat=3) / T
     K1, L1 = textbook_fne(game, 50)
-    f = solve_fne(game, 50)
-    agree = max(np.abs(K1 - f.K).max(), np.abs(L1 - f.L).max())
-    rows.append(dict(section='1 recursion per stage (paper example)', case='N=2 n=3 T=2000',
-                     ours_us=ours * 1e6, reference_us=text * 1e6, ratio=text / ours,
-                     note=f'textbook per-player loops; max |diff| {agree:.1e}'))
+    from .core import _jit
+    paths = [('numpy', '0')] + ([('compiled (numba)', 'always')] if _jit.available() else [])
+    for label, mode in paths:
+        old = _jit_mode(mode)
+        try:
+            f = solve_fne(game, 50)
+            solve_fne(game, T)   # compile / warm up
+            ours = _cpu_best(lambda: solve_fne(game, T)) / T
+        finally:
+            _restore_jit(old)
+        agree = max(np.abs(K1 - f.K).max(), np.abs(L1 - f.L).max())
+        rows.append(dict(section='1 recursion per stage (paper example)', case=f'N=2 n=3 T=2000, {label}',
+                         ours_us=ours * 1e6, reference_us=text * 1e6, ratio=text / ours,
+                         note=f'ratio = textbook / ours; textbook per-player loops; max |diff| {agree:.1e}'))
 
 
 def bench_scaling(rows, ns=(3, 10, 30, 100, 300), Ns=(2, 4, 8), ms=(1, 4)):
-    for n in ns:
-        for N in Ns:
-            for m in ms:
-                game = random_game(n, N, m)
-                T = max(3, min(200, int(3e4 / (n * n))))
-                ours = _best(lambda: solve_fne(game, T), repeat=3) / T
-                rng = np.random.default_rng(1)
-                F = rng.standard_normal((n, n))
-                P = rng.standard_normal((N, n, n))
+    """Per-stage cost without the per-solve set-up: (time(2T) - time(T)) / T, numpy path.
 
-                def floor():
-                    for Pi in P:
-                        F.T @ (Pi @ F)
-                fl = _best(floor, repeat=5, number=max(1, T // 4))
-                rows.append(dict(section='2 scaling', case=f'n={n} N={N} m={m}', ours_us=ours * 1e6,
-                                 reference_us=fl * 1e6, ratio=ours / fl,
-                                 note='reference = N pairs of n x n products (floor)'))
+    The compiled path is left out on purpose (it serves small games only and
+    has its own row in section 1): these rows measure the numpy step against
+    the BLAS floor.
+    """
+    old = _jit_mode('0')
+    try:
+        for n in ns:
+            for N in Ns:
+                for m in ms:
+                    game = random_game(n, N, m)
+                    T = max(10, min(200, int(3e5 / (n * n))))
+                    t1 = _cpu_best(lambda: solve_fne(game, T), repeat=3)
+                    t2 = _cpu_best(lambda: solve_fne(game, 2 * T), repeat=3)
+                    ours = max(t2 - t1, 0.0) / T
+                    rng = np.random.default_rng(1)
+                    F = rng.standard_normal((n, n))
+                    P = rng.standard_normal((N, n, n))
+
+                    def floor():
+                        for Pi in P:
+                            F.T @ (Pi @ F)
+                    fl = _cpu_best(floor, repeat=5, number=max(1, T // 4))
+                    rows.append(dict(section='2 scaling (numpy step)', case=f'n={n} N={N} m={m}',
+                                     ours_us=ours * 1e6, reference_us=fl * 1e6, ratio=ours / fl,
+                                     note=f'ours = (t(2T) - t(T)) / T at T={T}; reference = N pairs of '
+                                          'n x n products (floor); ratio = ours / floor'))
+    finally:
+        _restore_jit(old)
 
 
 def bench_sweep(rows):
     game = load_game(os.path.join(CONFIG, 'paper_example.yaml'))
     T = 2000
     lim = limit_fne(game)
-    one = _best(lambda: solve_fne(game, T), repeat=3)
-    sw = _best(lambda: sweep(game, range(1, T + 1), limit=lim), repeat=3)
-    rows.append(dict(section='3 sweep T=1..2000 (with cost at every T)', case='paper example',
-                     ours_us=sw * 1e6, reference_us=one * 1e6, ratio=sw / one,
-                     note='reference = one T=2000 solve; ratio = sweep / one solve'))
+    from .core import _jit
+    paths = [('numpy', '0')] + ([('compiled (numba)', 'always')] if _jit.available() else [])
+    for label, mode in paths:
+        old = _jit_mode(mode)
+        try:
+            sweep(game, range(1, 11), limit=lim)   # compile / warm up
+            one = _cpu_best(lambda: solve_fne(game, T), repeat=3)
+            sw = _cpu_best(lambda: sweep(game, range(1, T + 1), limit=lim), repeat=3)
+        finally:
+            _restore_jit(old)
+        rows.append(dict(section='3 sweep T=1..2000 (with cost at every T)', case=f'paper example, {label}',
+                         ours_us=sw * 1e6, reference_us=one * 1e6, ratio=sw / one,
+                         note=f'reference = one T=2000 solve; ratio = sweep / one solve; the 2000 closed-loop '
+                              f'costs (batched Lyapunov) take {max(sw - one, 0.0) * 1e3:.1f} ms'))
 
 
 def _nnash_game(seed=3, n=4):

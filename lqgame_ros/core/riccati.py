@@ -233,17 +233,24 @@ def _value_update(c, V, Faug, Tm, KL):
         return Z + np.swapaxes(Z, 1, 2)
     F, b = Faug[:n, :n], Faug[:n, n]
     out = np.empty_like(V)
+    Z = np.empty_like(V[0])                                    # work buffers, reused across players
+    PF = np.empty((n, n))
+    X = np.empty((n, n))
     for i in range(V.shape[0]):
         P, s = V[i, :n, :n], V[i, :n, n]
-        Z = Tm[i] @ KL
+        d = c.dhalf[i, 0, 0]
+        np.matmul(P, F, out=PF)
+        PF *= d
+        np.matmul(F.T, PF, out=X)                              # delta_i/2 F'PF
+        np.matmul(Tm[i], KL, out=Z)
         Z += c.CQC_half[i]
-        Fh = c.dhalf[i, 0, 0] * F
-        Z[:n, :n] += Fh.T @ (P @ F)
+        Z[:n, :n] += X
         q = P @ b + s                                          # F~'V F~ = [[F'PF, F'q], [q'F, q'b + s'b + v]]
-        Fq = q @ Fh
+        Fq = q @ F
+        Fq *= d
         Z[:n, n] += Fq
         Z[n, :n] += Fq
-        Z[n, n] += c.dhalf[i, 0, 0] * (q @ b + s @ b + V[i, n, n])
+        Z[n, n] += d * (q @ b + s @ b + V[i, n, n])
         np.add(Z, Z.T, out=out[i])
     return out
 
