@@ -27,7 +27,8 @@ def test_main_writes_markdown_and_json(tmp_path):
     assert bench.main(['--only', 'sweep', '--out', str(tmp_path)]) == 0
     data = json.loads((tmp_path / 'results.json').read_text())
     assert {'date', 'cpu', 'numpy'} <= set(data['meta'])
-    _check(data['rows'], '3 sweep', 1)
+    from lqgame_ros.core import _jit
+    _check(data['rows'], '3 sweep', 2 if _jit.available() else 1)   # numpy, and compiled with numba
     md = (tmp_path / 'results.md').read_text()
     assert md.startswith('Benchmarks, ') and '| section | case |' in md and '3 sweep' in md
 
