@@ -166,36 +166,40 @@ def bench_recursion(rows):
 
 
 def bench_scaling(rows, ns=(3, 10, 30, 100, 300), Ns=(2, 4, 8), ms=(1, 4)):
-    """Per-stage cost without the per-solve set-up: (time(2T) - time(T)) / T, numpy path.
+    """Per-stage cost without the per-solve set-up, ``(t(2T) - t(T)) / T``, against the BLAS floor.
 
-    The compiled path is left out on purpose (it serves small games only and
-    has its own row in section 1): these rows measure the numpy step against
-    the BLAS floor.
+    One row per case and path: the numpy step, and the compiled loop where
+    numba is installed (explicit loops up to n+1 = 16, BLAS products and
+    fused passes above).
     """
-    old = _jit_mode('0')
-    try:
-        for n in ns:
-            for N in Ns:
-                for m in ms:
-                    game = random_game(n, N, m)
-                    T = max(10, min(200, int(3e5 / (n * n))))
-                    t1 = _cpu_best(lambda: solve_fne(game, T), repeat=3)
-                    t2 = _cpu_best(lambda: solve_fne(game, 2 * T), repeat=3)
-                    ours = max(t2 - t1, 0.0) / T
-                    rng = np.random.default_rng(1)
-                    F = rng.standard_normal((n, n))
-                    P = rng.standard_normal((N, n, n))
+    from .core import _jit
+    paths = [('numpy', '0')] + ([('compiled', 'always')] if _jit.available() else [])
+    for n in ns:
+        for N in Ns:
+            for m in ms:
+                game = random_game(n, N, m)
+                T = max(10, min(200, int(3e5 / (n * n))))
+                rng = np.random.default_rng(1)
+                F = rng.standard_normal((n, n))
+                P = rng.standard_normal((N, n, n))
 
-                    def floor():
-                        for Pi in P:
-                            F.T @ (Pi @ F)
-                    fl = _cpu_best(floor, repeat=5, number=max(1, T // 4))
-                    rows.append(dict(section='2 scaling (numpy step)', case=f'n={n} N={N} m={m}',
+                def floor():
+                    for Pi in P:
+                        F.T @ (Pi @ F)
+                fl = _cpu_best(floor, repeat=5, number=max(1, T // 4))
+                for label, mode in paths:
+                    old = _jit_mode(mode)
+                    try:
+                        solve_fne(game, 2)   # compile / warm up
+                        t1 = _cpu_best(lambda: solve_fne(game, T), repeat=3)
+                        t2 = _cpu_best(lambda: solve_fne(game, 2 * T), repeat=3)
+                    finally:
+                        _restore_jit(old)
+                    ours = max(t2 - t1, 0.0) / T
+                    rows.append(dict(section=f'2 scaling ({label})', case=f'n={n} N={N} m={m}',
                                      ours_us=ours * 1e6, reference_us=fl * 1e6, ratio=ours / fl,
                                      note=f'ours = (t(2T) - t(T)) / T at T={T}; reference = N pairs of '
                                           'n x n products (floor); ratio = ours / floor'))
-    finally:
-        _restore_jit(old)
 
 
 def bench_sweep(rows):

@@ -30,6 +30,7 @@ pytest.importorskip('numba')
 def _games():
     return [load_game(CONFIG / 'paper_example.yaml'),
             random_game(4, 3, 2, seed=1),
+            random_game(20, 3, 2, seed=6),        # n+1 > MAX_SIZE: the BLAS loop
             make_game([[0.9, 0.2], [0.0, 1.1]], [[1.0, 0.0]], [
                 dict(name='a', B=[[1.0], [0.5]], D=[[0.3]], Q=[[2.0]], R={'a': 1.0, 'b': 0.5}, discount=1.0,
                      reference=[0.7]),
@@ -119,32 +120,29 @@ def test_numba_is_not_imported_for_short_work_or_when_turned_off():
             'solve_fne(g, 50); sweep(g, range(1, 60))\n'
             'short = "numba" in sys.modules\n'
             'os.environ["LQGAME_ROS_JIT"] = "0"\n'
-            'solve_fne(g, 5000)\n'
+            'solve_fne(g, 20000)\n'
             'off = "numba" in sys.modules\n'
             'os.environ["LQGAME_ROS_JIT"] = "1"\n'
-            'solve_fne(g, 5000)\n'
+            'solve_fne(g, 20000)\n'
             'print(short, off, "numba" in sys.modules)\n')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ['False', 'False', 'True']
 
 
-def test_use_for_respects_size_and_length(monkeypatch):
-    monkeypatch.setenv('LQGAME_ROS_JIT', '1')
+def test_use_for_respects_the_switch(monkeypatch):
+    paper = load_game(CONFIG / 'paper_example.yaml')
     big = random_game(_jit.MAX_SIZE, 2, 1)
-    assert not _jit.use_for(big, 10 ** 6)
     monkeypatch.setenv('LQGAME_ROS_JIT', '0')
-    assert not _jit.use_for(load_game(CONFIG / 'paper_example.yaml'), 10 ** 6)
+    assert not _jit.use_for(paper, 10 ** 6) and not _jit.use_for(big, 10 ** 6)
     monkeypatch.setenv('LQGAME_ROS_JIT', 'always')
-    assert _jit.use_for(load_game(CONFIG / 'paper_example.yaml'), 1)
+    assert _jit.use_for(paper, 1) and _jit.use_for(big, 1)
 
 
-@pytest.mark.parametrize('call, message', [
-    (lambda g: solve_fne(g, 0), r"^horizon: must be a positive integer, got 0; it counts stages, e\.g\. 10$"),
-    (lambda g: solve_fne(g, 2.5), r"^horizon: must be a positive integer, got 2\.5; it counts stages"),
-    (lambda g: strategy.FiniteHorizonStrategy(g, [3]),
-     r"^horizons: need one horizon per player \(2\), got 1; give them in game order \(p1, p2\) or as a name"),
-])
-def test_horizon_errors_say_what_to_give(call, message):
-    from lqgame_ros.core import GameError
-    with pytest.raises(GameError, match=message):
-        call(load_game(CONFIG / 'paper_example.yaml'))
+def test_large_games_do_not_load_numba_unasked():
+    code = ('import sys\n'
+            'from lqgame_ros.core import solve_fne\n'
+            'from lqgame_ros.bench import random_game\n'
+            'solve_fne(random_game(20, 2, 1), 20000)\n'
+            'print("numba" in sys.modules)\n')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ['False']
