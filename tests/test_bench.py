@@ -42,7 +42,8 @@ def test_unknown_section_is_refused(capsys):
 def test_core_sections_run_small():
     rows = []
     bench.bench_scaling(rows, ns=(3,), Ns=(2,), ms=(1,))
-    _check(rows, '2 scaling', 1)
+    from lqgame_ros.core import _jit
+    _check(rows, '2 scaling', 2 if _jit.available() else 1)   # numpy, and compiled with numba
     rows = []
     bench.bench_nnash(rows)  # one 'skipped' row without quantecon
     _check(rows, '4 limit')
