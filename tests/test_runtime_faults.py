@@ -43,6 +43,10 @@ def test_killed_player_aborts_the_run(killed_run):
     k = res.stages
     assert 20 <= k < 10 ** 6
     assert res.faults == [{'player': 'p2', 'stage': k + 1, 'reason': 'timeout', 'policy': 'abort'}]
+    with open(os.path.join(res.logs, f'{wire.PLANT_NODE}.log'), encoding='utf-8', errors='replace') as fh:
+        plant_log = fh.read().splitlines()
+    abort = f'p2 did not answer stage {k + 1} (timeout): aborting; raise timeout_s or set on_timeout:=hold|zero'
+    assert [line for line in plant_log if 'did not answer' in line][0].endswith(abort), plant_log
 
 
 @pytest.mark.timeout(120)
@@ -108,26 +112,45 @@ def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize('node,params,words', [
-    ('plant', [], 'game_file'),
-    ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timeout:=explode'], 'on_timeout'),
-    ('plant', ['-p', f'game_file:={PAPER}', '-p', 'stages:=0'], 'stages'),
-    ('player', ['-p', 'player:=nobody', '-p', f'game_file:={PAPER}'], 'unknown player'),
-    ('player', ['-p', 'player:=p1', '-p', 'horizon:=-3', '-p', f'game_file:={PAPER}'], 'horizon'),
-    ('recorder', [], 'output'),
+@pytest.mark.parametrize('node,params,message', [
+    ('plant', [], 'game_file: parameter is required (path of the game YAML); '
+                  'e.g. -p game_file:=config/paper_example.yaml'),
+    ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timeout:=explode'],
+     "on_timeout: must be one of abort, hold, zero, got 'explode'; choose from abort, hold, zero"),
+    ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timeout:=hodl'],
+     "on_timeout: must be one of abort, hold, zero, got 'hodl'; did you mean 'hold'? (choose from abort, hold, zero)"),
+    ('plant', ['-p', f'game_file:={PAPER}', '-p', 'stages:=0'],
+     'stages: must be a positive integer, got 0; e.g. -p stages:=60'),
+    ('plant', ['-p', f'game_file:={PAPER}', '-p', 'timeout_s:=0'],
+     'timeout_s: must be a positive number, got 0.0; seconds to wait for each control, e.g. -p timeout_s:=10'),
+    ('plant', ['-p', f'game_file:={PAPER}', '-p', 'rate_hz:=-1'],
+     'rate_hz: must be >= 0, got -1.0; stages per second, e.g. -p rate_hz:=20 (0: lockstep, as fast as possible)'),
+    ('player', [], "player: parameter is required (the player's name in the game); e.g. --ros-args -p player:=p1"),
+    ('player', ['-p', 'player:=nobody', '-p', f'game_file:={PAPER}'],
+     "player: unknown player 'nobody'; the game has p1, p2"),
+    ('player', ['-p', 'player:=P1', '-p', f'game_file:={PAPER}'],
+     "player: unknown player 'P1'; did you mean 'p1'? (the game has p1, p2)"),
+    ('player', ['-p', 'player:=p1', '-p', 'horizon:=-3', '-p', f'game_file:={PAPER}'],
+     'horizon: must be a positive integer or "inf", got -3; e.g. 10, or inf for the limiting FNE gain'),
+    ('player', ['-p', 'player:=p1', '-p', 'plant_wait_warn_s:=-1'],
+     'plant_wait_warn_s: must be a number >= 0, got -1.0; e.g. -p plant_wait_warn_s:=30 (0: never warn)'),
+    ('recorder', [], 'output: parameter is required (the recording directory); e.g. -p output:=runs/demo'),
 ])
-def test_bad_node_parameters_exit_2(node, params, words, tmp_path):
+def test_bad_node_parameters_exit_2(node, params, message, tmp_path):
+    """One error line, ``<field>: <fact>; <what to do>``, and exit code 2 before any work."""
     with allocate_domain() as lease:
         env = child_env(lease.domain_id, log_dir=tmp_path)
         proc = subprocess.run([PY, '-m', 'lqgame_ros.cli', 'node', node, '--ros-args', *params],
                               capture_output=True, text=True, timeout=50, env=env)
     assert proc.returncode == 2, proc.stderr
-    assert words in proc.stderr and 'Traceback' not in proc.stderr
+    assert 'Traceback' not in proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if line.startswith('[ERROR]')]
+    assert len(errors) == 1 and errors[0].endswith(']: ' + message), proc.stderr
 
 
 @pytest.mark.timeout(60)
 def test_events_executor_runs_too(tmp_path):
-    """The opt-in EventsExecutor plays the same game to the same numbers."""
+    """The EventsExecutor (the default), asked for explicitly, plays the same game to the same numbers."""
     res = launch_mod.run(PAPER, 30, horizons=H, record=tmp_path / 'bag', executor='events', timeout=50)
     assert_gone(res.nodes.values())
     assert res.ok, (res.errors, res.faults)

@@ -174,7 +174,8 @@ def cmd_replay(args):
     from ..bag import BagError
     from .replay import replay
     if args.rate < 0 or not math.isfinite(args.rate):
-        raise GameError('--rate', f'must be >= 0, got {args.rate}')
+        raise GameError('--rate', f'must be >= 0, got {args.rate}',
+                        '0 replays as fast as possible, 1 at the recorded speed')
     if args.window < 0:
         raise GameError('--window', f'must be >= 0, got {args.window}')
     if args.domain_id is not None:
@@ -268,7 +269,9 @@ def add_commands(sub, command, game_arg):
     p.add_argument('--startup-timeout', type=float, default=60.0, help='handshake deadline in seconds (default 60)')
     p.add_argument('--log-dir', help='keep the node logs here (default: a temporary directory)')
     p.add_argument('--executor', choices=['single', 'events'],
-                   help="nodes' rclpy executor: single (default) or events (experimental, faster)")
+                   help="nodes' rclpy executor: events (the default: rclpy's experimental EventsExecutor, "
+                        "about half the CPU per stage) or single (the SingleThreadedExecutor); "
+                        "LQGAME_EXECUTOR=single|events changes the default")
 
     p = command('node', cmd_node, 'run one node in the foreground (ROS arguments after the name)',
                 'lqgame node player --ros-args -p player:=p1 -p horizon:=3')

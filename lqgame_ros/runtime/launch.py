@@ -548,8 +548,10 @@ class Launch:
         on another host, with ``network=True`` and the same ``domain_id``);
         the plant waits for their hello like for any other player.
     executor : {'single', 'events'}, optional
-        The nodes' rclpy executor (default: ``LQGAME_EXECUTOR`` or 'single');
-        'events' is rclpy's experimental C++ EventsExecutor, about 1.7x faster.
+        The nodes' rclpy executor (default: ``LQGAME_EXECUTOR`` if set, else
+        'events', see :func:`.common.default_executor`): 'events' is rclpy's
+        experimental C++ EventsExecutor (about half the CPU per stage),
+        'single' the SingleThreadedExecutor.
     """
 
     def __init__(self, game_file, stages, horizons=None, record=None, timeout_s=10.0, on_timeout='abort',

@@ -34,7 +34,7 @@ from rclpy.event_handler import PublisherEventCallbacks
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from ..core.errors import GameError
+from ..core.errors import GameError, choice_hint
 from ..gamefile import dumps_game, load_game
 from . import wire
 from .common import (LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, node_main, parse_x0_param,
@@ -82,15 +82,20 @@ class PlantNode(LqgameNode):
         self.report = progress > 0
 
         if not game_file:
-            raise GameError('game_file', 'parameter is required (path of the game YAML)')
+            raise GameError('game_file', 'parameter is required (path of the game YAML)',
+                            'e.g. -p game_file:=config/paper_example.yaml')
         if isinstance(self.stages, bool) or not isinstance(self.stages, int) or self.stages < 1:
-            raise GameError('stages', f'must be a positive integer, got {self.stages!r}')
+            raise GameError('stages', f'must be a positive integer, got {self.stages!r}', 'e.g. -p stages:=60')
         if self.on_timeout not in wire.ON_TIMEOUT:
-            raise GameError('on_timeout', f"must be one of {', '.join(wire.ON_TIMEOUT)}, got {self.on_timeout!r}")
+            choices = ', '.join(wire.ON_TIMEOUT)
+            raise GameError('on_timeout', f'must be one of {choices}, got {self.on_timeout!r}',
+                            choice_hint(self.on_timeout, wire.ON_TIMEOUT, f'choose from {choices}'))
         if not self.timeout_s > 0 or not math.isfinite(self.timeout_s):
-            raise GameError('timeout_s', f'must be a positive number, got {self.timeout_s}')
+            raise GameError('timeout_s', f'must be a positive number, got {self.timeout_s}',
+                            'seconds to wait for each control, e.g. -p timeout_s:=10')
         if not self.rate_hz >= 0 or not math.isfinite(self.rate_hz):
-            raise GameError('rate_hz', f'must be >= 0, got {self.rate_hz}')
+            raise GameError('rate_hz', f'must be >= 0, got {self.rate_hz}',
+                            'stages per second, e.g. -p rate_hz:=20 (0: lockstep, as fast as possible)')
         game = load_game(game_file)
         x0 = parse_x0_param(x0)
         if x0 is not None:
@@ -334,7 +339,8 @@ class PlantNode(LqgameNode):
             if self.on_timeout == 'abort':
                 self.faults.append(fault)
                 self._status('fault', **fault)
-                self.get_logger().error(f'{name} did not answer stage {t} ({reason}): aborting')
+                self.get_logger().error(f'{name} did not answer stage {t} ({reason}): aborting; '
+                                        'raise timeout_s or set on_timeout:=hold|zero')
                 self._finish('aborted')
                 return
             if self.on_timeout == 'hold' and self.last_u[i] is not None:
@@ -365,7 +371,8 @@ class PlantNode(LqgameNode):
                 self.faults.append(fault)
                 self._status('fault', **fault)
                 self.get_logger().error(f'handshake not complete after {self.startup_timeout_s:g} s; '
-                                        f'missing: {", ".join(missing)}')
+                                        f'missing: {", ".join(missing)}; start the missing nodes with the same '
+                                        'ROS_DOMAIN_ID and discovery range, or raise startup_timeout_s')
                 self._finish('aborted')
             return
         if self.running and self.rate_hz == 0 and self.deadline is not None and now > self.deadline:

@@ -9,6 +9,9 @@ exit_on_done : bool       exit when the plant's 'done' status event arrives (def
                           false: stay, and re-bind to the next run once this one is done
 run_id : str              bind to this run only (default: the first run whose 'waiting' event
                           arrives); see wire.py, "Run ids"
+plant_wait_warn_s : double  warn once if no plant is seen by then (no 'waiting' event, no state
+                          and no publisher on /lqgame/state; default 30, 0: never); the player
+                          keeps waiting either way
 
 At start-up the player solves its own auxiliary T^i-stage game once (all
 players at horizon T^i, paper section 3) and keeps only its own first-stage
@@ -22,6 +25,8 @@ is on the command line, so one params file can hold every player.
 """
 
 import json
+import math
+import os
 import sys
 import time
 from functools import partial
@@ -31,6 +36,7 @@ from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallba
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
+from ..cliutil import solver_hint, with_hint
 from ..core import FiniteHorizonStrategy
 from ..core.errors import GameError, SolverError
 from ..gamefile import load_game, loads_game
@@ -38,7 +44,9 @@ from . import wire
 from .common import (LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, node_main, parse_horizon_param,
                      vector_msg)
 
-__all__ = ['PlayerNode', 'main', 'default_node_name']
+__all__ = ['PlayerNode', 'main', 'default_node_name', 'no_plant_message']
+
+PLANT_WAIT_WARN_S = 30.0
 
 
 class PlayerNode(LqgameNode):
@@ -53,8 +61,14 @@ class PlayerNode(LqgameNode):
         self.exit_on_done = self.param('exit_on_done', True, "exit on the plant's 'done' status event")
         run_id = self.param('run_id', '', 'bind to this run id only (default: the first run seen)', dynamic=True)
         self.wanted_run = str(run_id) if run_id not in ('', None) else None
+        plant_wait = self.param_float('plant_wait_warn_s', PLANT_WAIT_WARN_S,
+                                      'warn once if no plant is seen by then (s; 0: never)')
         if not self.player:
-            raise GameError('player', 'parameter is required (the player\'s name in the game)')
+            raise GameError('player', 'parameter is required (the player\'s name in the game)',
+                            'e.g. --ros-args -p player:=p1')
+        if not plant_wait >= 0 or not math.isfinite(plant_wait):
+            raise GameError('plant_wait_warn_s', f'must be a number >= 0, got {plant_wait}',
+                            f'e.g. -p plant_wait_warn_s:={PLANT_WAIT_WARN_S:g} (0: never warn)')
         self.horizon = parse_horizon_param(horizon)
         self.strategy = None
         self.last = 0                 # last stage answered
@@ -71,6 +85,9 @@ class PlayerNode(LqgameNode):
         self.run_stages = None        # S of the bound run (its 'waiting' event)
         self.run_tags = False         # the bound run's plant tags every vector (its 'waiting' has game_sha256)
         self.state_names = None       # ['x1', .., 'xn', 'run_id=<run>']: the bound run's state labels
+        self.plant_wait_warn_s = plant_wait
+        self.plant_seen = False       # a 'waiting' event, a state or a state publisher was seen
+        self.plant_warn_at = time.monotonic() + plant_wait if plant_wait > 0 else None  # the one warning
 
         self.control_pub = self.create_publisher(
             JointState, wire.control_topic(self.player), STREAM_QOS,
@@ -124,7 +141,8 @@ class PlayerNode(LqgameNode):
         try:
             strategy = FiniteHorizonStrategy(game, {name: T for name in game.names}).player(i)
         except SolverError as err:
-            self.get_logger().error(f'cannot solve the {wire.horizon_text(T)}-stage auxiliary game: {err}')
+            self.get_logger().error(with_hint(f'cannot solve the {wire.horizon_text(T)}-stage auxiliary game: {err}',
+                                              solver_hint(str(err))))
             self.finish(wire.EXIT_ABORTED)
             return
         self.game = game
@@ -163,6 +181,7 @@ class PlayerNode(LqgameNode):
 
     def _on_waiting(self, run, event):
         """Bind to a run (or re-bind once ours is done); ignore a second plant's run otherwise."""
+        self.plant_seen = True
         if self.wanted_run is not None and run != self.wanted_run:
             self._ignore_run(run, f'not run {self.wanted_run}')
             return
@@ -225,6 +244,18 @@ class PlayerNode(LqgameNode):
     def _on_timer(self):
         self._try_hello()
         self._maybe_exit()
+        if self.plant_warn_at is not None:
+            self._check_plant_seen()
+
+    def _check_plant_seen(self):
+        """The one 'no plant' warning: a player started by hand must not wait in silence."""
+        if not self.plant_seen and self.state_sub.get_publisher_count() > 0:
+            self.plant_seen = True
+        if self.plant_seen:
+            self.plant_warn_at = None
+        elif time.monotonic() >= self.plant_warn_at:
+            self.plant_warn_at = None
+            self.get_logger().warn(no_plant_message(self.plant_wait_warn_s))
 
     def _try_hello(self):
         """Stage-0 hello ``['horizon'], [T^i]`` once the gains exist and the plant (and recorder) match.
@@ -267,6 +298,7 @@ class PlayerNode(LqgameNode):
         whether the stage was answered already (stale or repeated)."""
         t = msg.header.stamp.sec
         if self.strategy is None or self.run_id is None or self.run_done:
+            self.plant_seen = True  # (once bound, its 'waiting' event said so already)
             return  # not ready (no state of ours is due), or the run is over
         if self.state_names is None:
             self.state_names = [f'x{k + 1}' for k in range(self.n)] + [wire.run_tag(self.run_id)]
@@ -328,6 +360,16 @@ class PlayerNode(LqgameNode):
     def close(self):
         if self.rejected_states:
             self.get_logger().warn(f'rejected states in all: {self._rejected_text()}')
+
+
+def no_plant_message(waited_s, environ=None):
+    """The player's warning when no plant has shown up, with the discovery settings in use."""
+    env = os.environ if environ is None else environ
+    domain = env.get('ROS_DOMAIN_ID', '').strip() or '0 (unset)'
+    discovery = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip() or 'unset'
+    return (f'no plant seen on {wire.STATE_TOPIC} after {waited_s:g} s (ROS_DOMAIN_ID {domain}, discovery '
+            f'{discovery}); start the plant with the same ROS_DOMAIN_ID, and use '
+            'ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (lqgame run --network) across hosts')
 
 
 def default_node_name(args):

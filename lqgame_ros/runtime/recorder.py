@@ -110,7 +110,7 @@ class RecorderNode(LqgameNode):
         self.rejected = {}          # topic -> {reason: messages not written}
         self.reject_log_at = 0.0    # rate limit of the 'not recording' warnings
         if not output:
-            raise GameError('output', 'parameter is required (the recording directory)')
+            raise GameError('output', 'parameter is required (the recording directory)', 'e.g. -p output:=runs/demo')
         try:
             self.writer = BagWriter(output, chunk_size=chunk_size, compression=compression)
         except BagError as err:
