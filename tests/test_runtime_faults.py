@@ -119,6 +119,9 @@ def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
      "on_timeout: must be one of abort, hold, zero, got 'explode'; choose from abort, hold, zero"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timeout:=hodl'],
      "on_timeout: must be one of abort, hold, zero, got 'hodl'; did you mean 'hold'? (choose from abort, hold, zero)"),
+    ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timeout:=3'],   # rclpy's own type check, reworded
+     "on_timeout: expected a STRING, got 3 (INTEGER); quote a value that would read as a number or a bool, "
+     "e.g. -p on_timeout:=\"'3'\""),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'stages:=0'],
      'stages: must be a positive integer, got 0; e.g. -p stages:=60'),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'timeout_s:=0'],

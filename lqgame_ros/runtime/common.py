@@ -174,6 +174,31 @@ def make_executor():
     return SingleThreadedExecutor()
 
 
+_TYPE_EXAMPLES = {'DOUBLE': 'write it with a decimal point, e.g. -p {name}:=1.0',
+                  'INTEGER': 'e.g. -p {name}:=10',
+                  'BOOL': 'e.g. -p {name}:=true',
+                  'STRING': "quote a value that would read as a number or a bool, e.g. -p {name}:=\"'3'\""}
+
+
+def parameter_error_text(err):
+    """One line for a refused node parameter, in the CLI's ``<field>: <fact>; <what to do>`` style.
+
+    rclpy's own type error (``Trying to set parameter 'x' to '3' of type
+    'INTEGER', expecting type 'STRING'``) becomes ``x: expected a STRING, got
+    3 (INTEGER); quote ...``; other errors are passed through.
+    """
+    from rclpy.exceptions import InvalidParameterTypeException
+    if isinstance(err, InvalidParameterTypeException):
+        import re
+        found = re.match(r"Trying to set parameter '([^']*)' to '(.*)' of type '(\w+)', expecting type "
+                         r"'(?:Type\.)?(\w+)'", str(err.args[0]) if err.args else '')
+        if found:
+            name, value, given, expected = found.groups()
+            hint = _TYPE_EXAMPLES.get(expected, 'see the node\'s parameters in its module docstring')
+            return f'{name}: expected a {expected}, got {value} ({given}); {hint.format(name=name)}'
+    return str(err)
+
+
 def run_node(node_class, args=None, name=None):
     """Run ``node_class()`` until it finishes or a signal arrives; return the exit code.
 
@@ -191,7 +216,7 @@ def run_node(node_class, args=None, name=None):
             executor = make_executor()
             node = node_class()
         except (GameError, ValueError, ParameterException) as err:
-            rclpy.logging.get_logger(name or 'lqgame').error(f'{err}')
+            rclpy.logging.get_logger(name or 'lqgame').error(parameter_error_text(err))
             return wire.EXIT_BAD_INPUT
         executor.add_node(node)
         while not node.finished.done():
