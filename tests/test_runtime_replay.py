@@ -183,7 +183,8 @@ def test_fast_replay_loses_nothing_for_a_contract_qos_subscriber(tmp_path):
 def test_replay_window_must_be_non_negative(tmp_path):
     proc = run_cli('replay', tmp_path / 'nothing', '--window', '-1')
     assert proc.returncode == 2 and 'Traceback' not in proc.stderr
-    assert re.search(r'--window: must be >= 0, got -1', proc.stderr), proc.stderr
+    assert re.search(r'--window: must be >= 0, got -1; it counts messages between waits for acknowledgements, '
+                     r'e\.g\. --window 100 \(0: no flow control\)', proc.stderr), proc.stderr
 
 
 # --------------------------------------------------------------------------- progress bar

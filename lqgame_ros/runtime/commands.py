@@ -177,7 +177,9 @@ def cmd_replay(args):
         raise GameError('--rate', f'must be >= 0, got {args.rate}',
                         '0 replays as fast as possible, 1 at the recorded speed')
     if args.window < 0:
-        raise GameError('--window', f'must be >= 0, got {args.window}')
+        raise GameError('--window', f'must be >= 0, got {args.window}',
+                        'it counts messages between waits for acknowledgements, e.g. --window 100 '
+                        '(0: no flow control)')
     if args.domain_id is not None:
         os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
     if not args.network:
