@@ -36,14 +36,14 @@ from .gamefile import load_game
 CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'config')
 
 
-def _best(fn, repeat=5, number=1):
-    """Best wall time of ``number`` calls, over ``repeat`` tries (seconds per call)."""
+def _best(fn, repeat=5, number=1, clock=time.perf_counter):
+    """Best ``clock`` time (default: wall) of ``number`` calls, over ``repeat`` tries (seconds per call)."""
     best = np.inf
     for _ in range(repeat):
-        t = time.perf_counter()
+        t = clock()
         for _ in range(number):
             fn()
-        best = min(best, (time.perf_counter() - t) / number)
+        best = min(best, (clock() - t) / number)
     return best
 
 
@@ -121,13 +121,7 @@ def _cpu_best(fn, repeat=5, number=1):
     work; unlike wall time it does not count the time other processes on a
     shared machine take from it.
     """
-    best = np.inf
-    for _ in range(repeat):
-        t = time.process_time()
-        for _ in range(number):
-            fn()
-        best = min(best, (time.process_time() - t) / number)
-    return best
+    return _best(fn, repeat, number, clock=time.process_time)
 
 
 def _jit_mode(mode):

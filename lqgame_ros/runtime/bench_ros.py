@@ -33,8 +33,10 @@ import numpy as np
 
 from . import wire
 from .launch import allocate_domain, child_env
+from .soak import _vm_hwm_kib
 
-__all__ = ['raw_round_trip', 'lockstep', 'player_latency', 'recorder_throughput', 'four_player_game']
+__all__ = ['raw_round_trip', 'lockstep', 'compute_latency', 'node_latency', 'recorder_throughput', 'four_player_game',
+           'varying_paper_game']
 
 PING_TOPIC = '/lqgame_bench/ping'
 PONG_TOPIC = '/lqgame_bench/pong'
@@ -335,15 +337,6 @@ def _role_latency(args):
 
 # --------------------------------------------------------------------------- recorder
 
-def _vm_hwm_kib(pid):
-    try:
-        with open(f'/proc/{pid}/status', encoding='ascii') as fh:
-            for line in fh:
-                if line.startswith('VmHWM:'):
-                    return int(line.split()[1])
-    except (OSError, ValueError, IndexError):
-        pass
-    return None
 
 
 def recorder_throughput(stages=100000, rate=0.0, game_file=None, executor=None, timeout=600.0):
