@@ -7,6 +7,7 @@ what you need with ``from runtime_helpers import ...``.
 import math
 import os
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -156,3 +157,16 @@ def load(path):
 
 __all__ = ['ROOT', 'CONFIG', 'PAPER', 'THREE', 'PY', 'assert_gone', 'read_rosbags', 'by_stage',
            'ExpectedControls', 'rel_close', 'check_recorded_run', 'copy_bag', 'run_cli', 'load']
+
+
+def stop_all(procs):
+    """SIGTERM each process group still running, then wait (SIGKILL after 10 s)."""
+    for proc in procs:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+    for proc in procs:
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()

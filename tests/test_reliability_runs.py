@@ -8,12 +8,11 @@ states and plants, and re-binds after its run is done (``exit_on_done:=false``).
 
 import json
 import os
-import signal
 import subprocess
 
 import pytest
 
-from runtime_helpers import PAPER, PY, assert_gone, check_recorded_run, load, rel_close
+from runtime_helpers import PAPER, PY, assert_gone, check_recorded_run, load, rel_close, stop_all
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.runtime import wire
@@ -33,18 +32,6 @@ def spawn(module, name, params, env, log_dir):
                                 start_new_session=True)
     finally:
         log.close()
-
-
-def stop_all(procs):
-    for proc in procs:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGTERM)
-    for proc in procs:
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
 
 
 def expected_costs(horizons, stages, x0=None):

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from runtime_helpers import PAPER, PY, assert_gone, by_stage, read_rosbags, run_cli
+from runtime_helpers import PAPER, PY, assert_gone, by_stage, read_rosbags, run_cli, stop_all
 
 from lqgame_ros.bag import BagWriter, open_bag
 from lqgame_ros.runtime import wire
@@ -248,15 +248,7 @@ def test_recorder_records_only_its_run_although_another_plant_came_first(tmp_pat
                 assert proc.wait(timeout=30) == 0, (name, (logs / f'{name}.log').read_text()[-3000:])
             assert plant_b.poll() is None, 'plant B ended: it took part in run A'
         finally:
-            for proc in procs:
-                if proc.poll() is None:
-                    os.killpg(proc.pid, signal.SIGTERM)
-            for proc in procs:
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    os.killpg(proc.pid, signal.SIGKILL)
-                    proc.wait()
+            stop_all(procs)
     assert_gone([p.pid for p in procs])
 
     game = load_game(PAPER).with_horizons(H)
