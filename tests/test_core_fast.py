@@ -8,15 +8,12 @@ implementation) and against the others, and each names the stage where H is
 singular.
 """
 
-import math
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.linalg import solve_discrete_lyapunov
-
 from lqgame_ros.bench import random_game, textbook_fne
 from lqgame_ros.core import make_game, riccati, solve_fne, stationary_costs, sweep
 from lqgame_ros.core import _jit, strategy
@@ -107,9 +104,16 @@ def test_batched_costs_match_scipy_lyapunov_per_profile():
     assert finite[:3].all() and not finite.all()          # the random profile is unstable
     np.testing.assert_array_equal(np.isfinite(many), finite)
     np.testing.assert_allclose(many[finite], one[finite], rtol=1e-10)
-    # and one entry by hand: V = W + delta Phi'V Phi on z = [x; 1]
-    F = game.A + game.B @ K[0]
-    assert math.isfinite(float(solve_discrete_lyapunov(np.sqrt(game.delta[0]) * F.T, np.eye(3))[0, 0]))
+    # and profile 0 by a forward sum of its discounted stage costs (3000 stages: delta^3000 ~ 1e-67)
+    xt, total, disc = x.copy(), np.zeros(game.N), np.ones(game.N)
+    l = game.references(1, 1)[0]
+    for _ in range(3000):
+        u = K[0] @ xt + L[0]
+        e = (game.C @ xt + game.D @ u)[None, :] - l
+        total += disc * 0.5 * (np.einsum('ip,ipq,iq->i', e, game.Q, e) + np.einsum('j,ijk,k->i', u, game.Rblk, u))
+        disc *= game.delta
+        xt = game.A @ xt + game.B @ u
+    np.testing.assert_allclose(many[0], total, rtol=1e-10)
 
 
 def test_numba_is_not_imported_for_short_work_or_when_turned_off():
@@ -146,3 +150,16 @@ def test_large_games_do_not_load_numba_unasked():
             'print("numba" in sys.modules)\n')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ['False']
+
+
+def test_without_numba_everything_runs_on_numpy():
+    code = ('import os, sys\n'
+            'sys.modules["numba"] = None          # import numba now raises ImportError\n'
+            'os.environ["LQGAME_ROS_JIT"] = "always"\n'
+            'from lqgame_ros.core import _jit, solve_fne, sweep\n'
+            'from lqgame_ros.gamefile import load_game\n'
+            f'g = load_game({str(CONFIG / "paper_example.yaml")!r})\n'
+            'print(_jit.available(), _jit.use_for(g, 10 ** 6))\n'
+            'print(round(float(solve_fne(g, 20000).K[0, 0]), 4), sweep(g, range(1, 30)).cost.shape)\n')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ['False', 'False', '-0.5266', '(29,', '2)']
