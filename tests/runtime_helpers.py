@@ -170,3 +170,13 @@ def stop_all(procs):
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+
+
+def domain_held(domain_id):
+    """True if some process holds the lease on ``domain_id`` (this process cannot take it)."""
+    from lqgame_ros.runtime.launch import DomainLease
+    lease = DomainLease.try_acquire(domain_id)
+    if lease is None:
+        return True
+    lease.release()
+    return False

@@ -22,11 +22,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from runtime_helpers import domain_held
+
 from lqgame_ros.core import GameError, limit_fne, solve_fne
 from lqgame_ros.core.text import format_matrix, format_strategy
 from lqgame_ros.gamefile import load_game
-from lqgame_ros.runtime.launch import (LEASE_ENV, DomainLease, RosEnv, allocate_domain, child_env,
-                                       isolated_domain, ros_env)
+from lqgame_ros.runtime.launch import LEASE_ENV, RosEnv, allocate_domain, child_env, isolated_domain, ros_env
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / 'config' / 'paper_example.yaml'
@@ -36,15 +37,6 @@ LQGAME = [PY, '-m', 'lqgame_ros.cli']
 ROS_VARS = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_LOCALHOST_ONLY', LEASE_ENV)
 SHOW_ENV = ('import json, os; print(json.dumps({k: os.environ.get(k) for k in '
             f'{list(ROS_VARS)!r}}}), flush=True)')
-
-
-def held(domain_id):
-    """True if some process holds the lease on ``domain_id`` (we can't take it)."""
-    lease = DomainLease.try_acquire(domain_id)
-    if lease is None:
-        return True
-    lease.release()
-    return False
 
 
 @pytest.fixture
@@ -108,11 +100,11 @@ def test_isolated_domain_sets_and_restores_os_environ(clean_env):
         assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
         assert 'ROS_LOCALHOST_ONLY' not in os.environ
         assert os.environ[LEASE_ENV] == str(domain)
-        assert held(domain)
+        assert domain_held(domain)
         out = subprocess.run([PY, '-c', SHOW_ENV], capture_output=True, text=True, check=True).stdout
         assert json.loads(out)['ROS_DOMAIN_ID'] == str(domain)  # children inherit it
     assert environ() == clean_env
-    assert not held(domain)
+    assert not domain_held(domain)
 
 
 def test_isolated_domain_restores_after_an_exception(clean_env):
@@ -120,14 +112,14 @@ def test_isolated_domain_restores_after_an_exception(clean_env):
         with isolated_domain() as domain:
             raise RuntimeError('boom')
     assert environ() == clean_env
-    assert not held(domain)
+    assert not domain_held(domain)
 
 
 def test_isolated_domain_nested_uses_the_outer_lease(clean_env):
     with isolated_domain() as outer:
         with isolated_domain() as inner:
             assert inner == outer
-        assert os.environ['ROS_DOMAIN_ID'] == str(outer) and held(outer)  # the inner one restored nothing
+        assert os.environ['ROS_DOMAIN_ID'] == str(outer) and domain_held(outer)  # the inner one restored nothing
     assert environ() == clean_env
 
 
@@ -179,7 +171,7 @@ def test_domain_sets_the_environment_and_passes_the_exit_code(clean_env):
     assert env[LEASE_ENV] == str(domain)
     assert res.stderr == (f'lqgame domain: ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST '
                           f'(leased while {PY} runs)\n')
-    assert not held(domain)  # released when the command ended
+    assert not domain_held(domain)  # released when the command ended
 
 
 def test_domain_options_and_no_dash_dash(clean_env):
@@ -232,14 +224,14 @@ def test_domain_forwards_signals_and_releases_the_lease(sig):
                             text=True, start_new_session=True)
     try:
         ready, domain = proc.stdout.readline().split()
-        assert ready == 'ready' and held(int(domain))
+        assert ready == 'ready' and domain_held(int(domain))
         proc.send_signal(sig)
         assert proc.wait(timeout=20) == 40 + 10 + sig
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    assert not held(int(domain))
+    assert not domain_held(int(domain))
     with pytest.raises(ProcessLookupError):
         os.killpg(proc.pid, 0)  # the command was in its group: gone too
 
@@ -338,14 +330,14 @@ def test_domain_without_command_holds_until_sigterm(json_flag):
         assert notice.startswith(f'lqgame domain: holding ROS_DOMAIN_ID {domain} until Ctrl-C; in other '
                                  f'terminals: export ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST')
         time.sleep(0.2)
-        assert held(domain) and proc.poll() is None
+        assert domain_held(domain) and proc.poll() is None
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=10) == 0
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert not held(domain)
+    assert not domain_held(domain)
 
 
 def test_domain_refusals_are_one_line(tmp_path):

@@ -19,11 +19,11 @@ import time
 import numpy as np
 import pytest
 
-from runtime_helpers import PAPER, PY, ROOT, THREE, assert_gone, load, rel_close
+from runtime_helpers import PAPER, PY, ROOT, THREE, assert_gone, domain_held, load, rel_close
 
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate
 from lqgame_ros.runtime.evaluate import evaluate, recorded_stages
-from lqgame_ros.runtime.launch import LEASE_ENV, DomainLease, allocate_domain, child_env, isolated_domain, run
+from lqgame_ros.runtime.launch import LEASE_ENV, allocate_domain, child_env, isolated_domain, run
 
 EXAMPLES = ROOT / 'examples'
 PAPER_K = {'p1': [-0.527, 0.217, 0.075], 'p2': [-0.160, -0.210, 0.306]}
@@ -45,14 +45,6 @@ def _no_domain_env():
         env.pop(name, None)
     env['ROS_LOCALHOST_ONLY'] = '1'  # deprecated: `lqgame domain` must drop it
     return env
-
-
-def _held(domain_id):
-    lease = DomainLease.try_acquire(domain_id)
-    if lease is None:
-        return True
-    lease.release()
-    return False
 
 
 def _leased_domain(out):
@@ -193,7 +185,7 @@ def test_players_by_hand(tmp_path):
     started = re.findall(r'started (\w+) pid (\d+) \(domain (\d+)\)', out)
     assert sorted(name for name, _pid, _dom in started) == ['p1', 'p2', 'plant', 'recorder']
     assert {dom for _n, _p, dom in started} == {domain}  # every node on the leased domain
-    assert not _held(int(domain))                          # released when the script ended
+    assert not domain_held(int(domain))                          # released when the script ended
     assert_gone([int(pid) for _n, pid, _d in started])
     bag = tmp_path / 'rec'   # relative to the caller's directory, although the script cds to the repo
     ev = evaluate(bag)
@@ -236,7 +228,7 @@ def test_players_by_hand_cleans_up_on_sigterm(tmp_path, domain):
             stages = _started_log(log, proc, bag)
             if domain == 'leased':
                 leased = int(_leased_domain(log.read_text()))
-                assert _held(leased) and leased != lease.domain_id
+                assert domain_held(leased) and leased != lease.domain_id
             proc.send_signal(signal.SIGTERM)
             code = proc.wait(timeout=30)
         finally:
@@ -248,7 +240,7 @@ def test_players_by_hand_cleans_up_on_sigterm(tmp_path, domain):
     assert 'stopping' in out
     assert_gone([proc.pid] + _pids(out))
     if domain == 'leased':
-        assert not _held(leased)
+        assert not domain_held(leased)
     ev = evaluate(bag)
     assert not ev.truncated and ev.stages >= stages
 
@@ -287,7 +279,7 @@ def test_replay_listener(tmp_path, three_bag, domain):
         env = dict(_no_domain_env(), ROS_DOMAIN_ID='0')
         code, out = run_example([PY, EXAMPLES / 'replay_listener.py', three_bag], cwd=tmp_path, env=env)
         used = int(re.search(r'^ROS_DOMAIN_ID=(\d+) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST$', out, re.M).group(1))
-        assert used != 0 and not _held(used)
+        assert used != 0 and not domain_held(used)
     assert code == 0, out
     assert 'name: three_players' in out
     assert 'received 12/12 states and 12 outputs; identical to the recording: True; replay exit code 0' in out

@@ -149,9 +149,7 @@ class PlayerNode(LqgameNode):
         self.n = game.n
         self.T = T
         self.K = strategy.K
-        self.offset = strategy.offset
-        self.settles_at = game.reference_settles_at
-        self.L_settled = strategy.offset(self.settles_at)  # constant from the settle stage on
+        self.offset = strategy.offset  # L, or the offset map (cached once the references settle)
         self.labels = [f'{self.player}.u{k + 1}' for k in range(strategy.K.shape[0])]
         self.control_msg = vector_msg(self.player, self.labels)
         if self.run_id is not None:
@@ -321,7 +319,7 @@ class PlayerNode(LqgameNode):
         if t <= self.last:
             self._reject_state('stale', t, f'stage {t} was answered already (last answered: {self.last})')
             return
-        u = self.K @ x + (self.L_settled if t >= self.settles_at else self.offset(t))
+        u = self.K @ x + self.offset(t)
         self.last = t
         out = self.control_msg
         out.header.stamp.sec = t
