@@ -126,8 +126,12 @@ def check_recorded_run(bag, game, horizons, stages):
     for name in names:
         table = by_stage(msgs, f'/lqgame/control/{name}')
         assert sorted(table) == list(range(0, stages + 1)), f'{name}: hello (stage 0) and stages 1..S once each'
-        assert all(len(v) == 1 for v in table.values()), f'{name}: a repeated stage'
+        assert all(len(v) == 1 for t, v in table.items() if t > 0), f'{name}: a repeated stage'
+        # the contract lets a player say hello again when more subscribers match before stage 1
+        # (a second plant's subscription can make up the count first): copies, all alike
         T = horizons[name]
+        assert all(f == table[0][0][0] and np.array_equal(u, table[0][0][1]) for f, u in table[0]), \
+            f'{name}: hellos differ: {table[0]}'
         hello = table[0][0][1]
         assert hello[0] == (math.inf if T == math.inf else T)
         for t in range(1, stages + 1):
