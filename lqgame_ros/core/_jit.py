@@ -6,8 +6,8 @@ stage for arrays of a few entries) and, for states of about a hundred, in
 element-wise passes numpy cannot fuse. This module runs many stages of the
 same recursion (the same augmented-value formulas, see
 :class:`~lqgame_ros.core.riccati._Consts`) in one compiled loop: every
-product by explicit loops for small games, the n x n products by BLAS and
-one fused pass per player for larger ones.
+product by explicit loops for small games, BLAS products on blocks in place
+and one fused pass per player for larger ones.
 
 Differences from the numpy step, both deliberate:
 
@@ -64,9 +64,10 @@ def use_for(game, stages):
     Once numba is loaded in this process, always. Before that only where
     loading it pays: a small game (n+1 and M at most :data:`MAX_SIZE`, where
     the compiled loop is about 40x faster than numpy) over at least
-    :data:`MIN_STAGES` stages. Larger games gain about 30% (the BLAS products
-    are the same; the element-wise passes are fused), which pays for the load
-    only over long runs, so they load it only when asked.
+    :data:`MIN_STAGES` stages. Larger games gain 1.4-1.7x at n = 100 (the
+    same BLAS products, on blocks in place; the element-wise passes fused),
+    which pays for the load only over long runs, so they load it only when
+    asked.
     ``LQGAME_ROS_JIT=0`` turns the compiled path off, ``LQGAME_ROS_JIT=always``
     uses it for every game (tests and benchmarks use both).
     """
@@ -118,9 +119,10 @@ def run(c, V, stages, keep_all, rcond_singular, rcond_warn, keep_steps=None):
     stats = np.zeros(4)
     loop = kernel.recursion_small if n1 <= MAX_SIZE and M <= MAX_SIZE else kernel.recursion_blas
     starts = np.array([s.start for s in g.slices] + [M], dtype=np.int64)
-    done, code = loop(c.Aaug, c.Baug, c.BdT, starts, c.own.astype(np.int64), c.Hc, c.rhs_c, c.W_half, c.CQD,
-                        c.CQC_half, np.ascontiguousarray(c.dhalf[:, 0, 0]), Vw, int(stages), int(keep_all),
-                        float(rcond_singular), float(rcond_warn), steps, KL_all, V_all, stats)
+    arrays = map(np.ascontiguousarray, (c.Aaug, c.Baug, c.BdT, starts, c.own.astype(np.int64), c.Hc, c.rhs_c,
+                                        c.W_half, c.CQD, c.CQC_half, c.dhalf[:, 0, 0]))
+    done, code = loop(*arrays, Vw, int(stages), int(keep_all),
+                      float(rcond_singular), float(rcond_warn), steps, KL_all, V_all, stats)
     out = dict(done=int(done), code=int(code), rcond=float(stats[0]), warn_step=int(stats[1]),
                warn_rcond=float(stats[2]), V=Vw)
     if keep_all == 3:

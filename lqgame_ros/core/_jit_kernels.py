@@ -2,16 +2,21 @@
 
 Two loops share one LU: ``recursion_small`` forms every product with
 explicit loops (a few entries each: no call overhead at all), and
-``recursion_blas`` hands the n x n products to BLAS and fuses the
-element-wise passes that numpy would make separately (states from
-:data:`lqgame_ros.core._jit.MAX_SIZE` on). Both implement
+``recursion_blas`` calls BLAS ``dgemm`` (numba's binding of scipy's) on
+blocks of the value in place, accumulating with ``beta = 1``, and fuses the
+element-wise passes that numpy would make separately into one symmetrising
+pass (states from :data:`lqgame_ros.core._jit.MAX_SIZE` on). Both implement
 :func:`lqgame_ros.core.riccati.step_value`; see :func:`lqgame_ros.core._jit.run`.
 """
 
 import numba
 import numpy as np
+from numba.np.linalg import _BLAS  # numba's own BLAS binding (scipy's cython_blas), cache-safe
 
 OK, SINGULAR, NONFINITE = 0, 1, 2
+
+_xxgemm = _BLAS().numba_xxgemm(numba.float64)
+_DOUBLE, _TRANS, _NOTRANS = np.int8(ord('d')), np.int8(ord('t')), np.int8(ord('n'))
 
 
 @numba.njit(cache=True, nogil=True)
@@ -187,21 +192,61 @@ def recursion_small(Aaug, Baug, BdT, starts, own, Hc, rhs_c, W_half, CQD, CQC_ha
 
 
 @numba.njit(cache=True, nogil=True)
+def gemm(ta, tb, alpha, A, B, beta, C, sc):  # pragma: no cover - compiled
+    """``C = alpha op(A) op(B) + beta C`` in place, on 2-D row-major views with unit column stride.
+
+    Any row stride (a block of a larger array) is passed to BLAS as the leading
+    dimension, so blocks are neither copied nor allocated; the row-major
+    product is the column-major product of the transposes. ``sc`` is a
+    2-element scratch array for ``alpha``, ``beta``.
+    """
+    m, n = C.shape
+    k = A.shape[0] if ta else A.shape[1]
+    if A.strides[1] != 8 or B.strides[1] != 8 or C.strides[1] != 8:
+        raise ValueError('gemm: every operand needs unit column stride')
+    sc[0] = alpha
+    sc[1] = beta
+    if _xxgemm(_DOUBLE, _TRANS if tb else _NOTRANS, _TRANS if ta else _NOTRANS, n, m, k, sc[0:].ctypes,
+               B.ctypes, B.strides[0] // 8, A.ctypes, A.strides[0] // 8, sc[1:].ctypes, C.ctypes,
+               C.strides[0] // 8) != 0:
+        raise RuntimeError('BLAS dgemm is not available to numba (scipy.linalg.cython_blas)')
+
+
+@numba.njit(cache=True, nogil=True)
 def recursion_blas(Aaug, Baug, BdT, starts, own, Hc, rhs_c, W_half, CQD, CQC_half, dhalf, V, stages, keep_all,
                    rcond_singular, rcond_warn, keep_steps, KL_all, V_all, stats):  # pragma: no cover - compiled
-    """The n x n products by BLAS (``np.dot``), each player's update fused into one pass (larger games)."""
+    """The products by BLAS ``dgemm`` on blocks in place (larger games).
+
+    Per player: ``Z = (E_i + 1/2 [K L]'W_i[K L])``, then ``delta_i/2 F'PF``
+    accumulated into its n x n block by a second product (``beta = 1``) and
+    the ``[x; 1]`` border by matrix-vector loops, then one symmetrising pass
+    ``V^i = Z + Z' + C~_i'Q_i C~_i``. Two value buffers alternate.
+    """
     N, n1, _ = V.shape
     n = n1 - 1
     M = Hc.shape[0]
+    A = Aaug[:n, :n]
+    B = Baug[:n, :]
+    sc = np.empty(2)
     Y = np.empty((M, n1))
+    H = np.empty((M, M))
     X = np.empty((M, M + n1))
     piv = np.empty(M, np.int64)
+    KL = np.empty((M, n1))
     Fc = np.empty((n, n))
-    Pc = np.empty((n, n))
+    PF = np.empty((n, n))
     b = np.empty(n)
     q = np.empty(n)
+    fq = np.empty(n)
+    Tm = np.empty((n1, M))
+    Z = np.empty((n1, n1))
+    Csym = np.empty((N, n1, n1))
+    for i in range(N):
+        for r in range(n1):
+            for c in range(n1):
+                Csym[i, r, c] = CQC_half[i, r, c] + CQC_half[i, c, r]
+    Vc = V.copy()
     Vn = np.empty((N, n1, n1))
-    KL = np.empty((M, n1))
     stats[0] = np.inf
     stats[1] = 0.0
     stats[2] = np.inf
@@ -210,53 +255,62 @@ def recursion_blas(Aaug, Baug, BdT, starts, own, Hc, rhs_c, W_half, CQD, CQC_hal
     for k in range(stages):
         for i in range(N):          # rows of player i: delta_i B_i' V^i[:n, :]
             s0, s1 = starts[i], starts[i + 1]
-            Y[s0:s1, :] = np.dot(np.ascontiguousarray(BdT[i, s0:s1, :]), np.ascontiguousarray(V[i, :n, :]))
-        H = Hc + np.dot(Y, Baug)     # Baug's last row is 0: Y[:, :n] B
-        X[:, M:] = rhs_c - np.dot(Y, Aaug)
-        X[:, :M] = 0.0
+            gemm(False, False, 1.0, BdT[i, s0:s1, :], Vc[i, :n, :], 0.0, Y[s0:s1, :], sc)
+        H[:, :] = Hc
+        gemm(False, False, 1.0, Y[:, :n], B, 1.0, H, sc)           # H = Hc + Y[:, :n] B
+        X[:, M:] = rhs_c
+        gemm(False, False, -1.0, Y[:, :n], A, 1.0, X[:, M:M + n], sc)  # rhs = rhs_c - Y Aaug
         for r in range(M):
+            X[r, M + n] -= Y[r, n]
+            for c in range(M):
+                X[r, c] = 0.0
             X[r, r] = 1.0
         code, rcond = lu_solve(H, X, piv)
         if code != OK or not rcond >= rcond_singular:
             stats[0] = rcond
+            V[:, :, :] = Vc
             return k, NONFINITE if code == NONFINITE else SINGULAR
         if rcond < rcond_warn and stats[1] == 0.0:
             stats[1] = k + 1
             stats[2] = rcond
         KL[:, :] = X[:, M:]
-        Fa = Aaug + np.dot(Baug, KL)
-        Fc[:, :] = Fa[:n, :n]
-        b[:] = Fa[:n, n]
-        FcT = Fc.T
-        KLT = KL.T
+        Fc[:, :] = A
+        gemm(False, False, 1.0, B, KL[:, :n], 1.0, Fc, sc)          # F = A + B K
+        for r in range(n):                                          # b = B L
+            acc = 0.0
+            for c in range(M):
+                acc += B[r, c] * KL[c, n]
+            b[r] = acc
         for i in range(N):
-            Tm = CQD[i] + np.dot(KLT, W_half[i])
-            T = np.dot(Tm, KL)                           # E_i + 1/2 [K L]'W_i[K L]
-            Pc[:, :] = V[i, :n, :n]
-            Xp = np.dot(FcT, np.dot(Pc, Fc))             # F'PF
             d = dhalf[i]
-            for r in range(n):                           # q = P b + s
-                acc = V[i, r, n]
+            Tm[:, :] = CQD[i]
+            gemm(True, False, 1.0, KL, W_half[i], 1.0, Tm, sc)      # CQD_i + [K L]' W_i / 2
+            gemm(False, False, 1.0, Tm, KL, 0.0, Z, sc)             # E_i + 1/2 [K L]'W_i[K L]
+            gemm(False, False, 1.0, Vc[i, :n, :n], Fc, 0.0, PF, sc)
+            gemm(True, False, d, Fc, PF, 1.0, Z[:n, :n], sc)        # + delta_i/2 F'PF
+            corner = Vc[i, n, n]
+            for r in range(n):                                      # q = P b + s
+                acc = Vc[i, r, n]
                 for c in range(n):
-                    acc += Pc[r, c] * b[c]
+                    acc += Vc[i, r, c] * b[c]
                 q[r] = acc
-            corner = V[i, n, n]
+                corner += (acc + Vc[i, r, n]) * b[r]
+            fq[:] = 0.0
+            for c in range(n):                                      # F'q, row by row of F
+                qc = q[c]
+                for r in range(n):
+                    fq[r] += Fc[c, r] * qc
             for r in range(n):
-                corner += (q[r] + V[i, r, n]) * b[r]
-            C = CQC_half[i]
-            for r in range(n):
-                for c in range(r, n):
-                    v = d * (Xp[r, c] + Xp[c, r]) + T[r, c] + T[c, r] + C[r, c] + C[c, r]
+                Z[r, n] += d * fq[r]
+                Z[n, r] += d * fq[r]
+            Z[n, n] += d * corner
+            for r in range(n1):
+                for c in range(r, n1):
+                    v = Z[r, c] + Z[c, r] + Csym[i, r, c]
                     Vn[i, r, c] = v
                     Vn[i, c, r] = v
-                fq = 0.0                                 # (F'q)_r
-                for c in range(n):
-                    fq += Fc[c, r] * q[c]
-                v = 2.0 * d * fq + T[r, n] + T[n, r] + C[r, n] + C[n, r]
-                Vn[i, r, n] = v
-                Vn[i, n, r] = v
-            Vn[i, n, n] = 2.0 * d * corner + 2.0 * T[n, n] + 2.0 * C[n, n]
-        V[:, :, :] = Vn
-        kept = keep(k, keep_all, keep_steps, kept, KL, Vn, KL_all, V_all)
+        Vc, Vn = Vn, Vc
+        kept = keep(k, keep_all, keep_steps, kept, KL, Vc, KL_all, V_all)
     stats[0] = rcond
+    V[:, :, :] = Vc
     return stages, 0
