@@ -8,6 +8,7 @@ implementation) and against the others, and each names the stage where H is
 singular.
 """
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -150,6 +151,19 @@ def test_large_games_do_not_load_numba_unasked():
             'print("numba" in sys.modules)\n')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ['False']
+
+
+def test_large_games_load_numba_for_a_long_recursion():
+    code = ('import sys\n'
+            'from lqgame_ros.core import _jit\n'
+            'from lqgame_ros.bench import random_game\n'
+            'g = random_game(100, 4, 1)\n'
+            'short = _jit.use_for(g, 100)\n'
+            'loaded = "numba" in sys.modules\n'
+            'print(short, loaded, _jit.use_for(g, 10 ** 4))\n')
+    env = {k: v for k, v in os.environ.items() if k != 'LQGAME_ROS_JIT'}
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True, env=env).stdout
+    assert out.split() == ['False', 'False', 'True']
 
 
 def test_without_numba_everything_runs_on_numpy():

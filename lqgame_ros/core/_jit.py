@@ -36,6 +36,11 @@ MIN_STAGES = 10000
 # Up to this augmented state size n+1 and control size M the compiled loop
 # forms every product itself; above it BLAS does the n x n products.
 MAX_SIZE = 16
+# A larger game loads numba once its recursion has at least this much work,
+# counted as N (n+1)^3 per stage: about 1 s of the numpy step here (n = 100,
+# N = 4: 0.5 ms a stage, 2000 stages), where the compiled loop's 1.4-1.7x
+# has paid for the load several times over.
+MIN_WORK = 8e9
 
 OK, SINGULAR, NONFINITE = 0, 1, 2
 
@@ -64,10 +69,9 @@ def use_for(game, stages):
     Once numba is loaded in this process, always. Before that only where
     loading it pays: a small game (n+1 and M at most :data:`MAX_SIZE`, where
     the compiled loop is about 40x faster than numpy) over at least
-    :data:`MIN_STAGES` stages. Larger games gain 1.4-1.7x at n = 100 (the
-    same BLAS products, on blocks in place; the element-wise passes fused),
-    which pays for the load only over long runs, so they load it only when
-    asked.
+    :data:`MIN_STAGES` stages; a larger game (1.4-1.7x faster at n = 100: the
+    same BLAS products, on blocks in place, the element-wise passes fused)
+    from :data:`MIN_WORK`, about a second of numpy work.
     ``LQGAME_ROS_JIT=0`` turns the compiled path off, ``LQGAME_ROS_JIT=always``
     uses it for every game (tests and benchmarks use both).
     """
@@ -75,8 +79,10 @@ def use_for(game, stages):
     if mode == '0':
         return False
     if mode != 'always' and _kernel is None:
-        small = game.n + 1 <= MAX_SIZE and game.M <= MAX_SIZE
-        if not small or stages < MIN_STAGES:
+        if game.n + 1 <= MAX_SIZE and game.M <= MAX_SIZE:
+            if stages < MIN_STAGES:
+                return False
+        elif stages * game.N * (game.n + 1) ** 3 < MIN_WORK:
             return False
     return available()
 
