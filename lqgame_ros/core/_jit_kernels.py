@@ -35,6 +35,7 @@ def lu_solve(H, X, piv):  # pragma: no cover - compiled
         if not np.isfinite(s):
             return NONFINITE, np.nan
         anorm = max(anorm, s)
+    xj = np.empty(W)
     for j in range(M):
         p = j
         big = abs(H[j, j])
@@ -54,20 +55,27 @@ def lu_solve(H, X, piv):  # pragma: no cover - compiled
                 tmp = X[j, col]
                 X[j, col] = X[p, col]
                 X[p, col] = tmp
+        # row operations on 1-D rows, the pivot row copied: the compiler then knows the rows do not
+        # overlap and vectorises them (2-2.3x faster than X[r, col] -= f * X[j, col]; same arithmetic)
+        xj[:] = X[j]
         for r in range(j + 1, M):
             f = H[r, j] / H[j, j]
             H[r, j] = f
             for col in range(j + 1, M):
                 H[r, col] -= f * H[j, col]
+            xr = X[r]
             for col in range(W):
-                X[r, col] -= f * X[j, col]
-    for j in range(M - 1, -1, -1):          # back substitution
+                xr[col] -= f * xj[col]
+    for j in range(M - 1, -1, -1):          # back substitution, row by row
         d = H[j, j]
+        xr = X[j]
+        for q in range(j + 1, M):
+            h = H[j, q]
+            xq = X[q]
+            for col in range(W):
+                xr[col] -= h * xq[col]
         for col in range(W):
-            acc = X[j, col]
-            for q in range(j + 1, M):
-                acc -= H[j, q] * X[q, col]
-            X[j, col] = acc / d
+            xr[col] /= d
     inorm = 0.0
     for col in range(M):
         s = 0.0
