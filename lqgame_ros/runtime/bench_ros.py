@@ -9,7 +9,10 @@ and is waited for (or killed) before a function returns.
   with the contract's stream QoS: a pinger publishes, an echo node sends the
   message back, the pinger publishes the next one when it arrives.
 * :func:`lockstep`: ``lqgame run`` throughput (stages per second, as the plant
-  measures it) for N players, with and without a recording.
+  measures it) for N players, with and without a recording, and the CPU time
+  each node process takes per stage. The run is what ``lqgame run`` starts:
+  the nodes publish and take their vectors as raw CDR (``common.VectorCodec``);
+  the raw round trip has rclpy's defaults (message objects).
 * :func:`player_latency`: the player's step (state received -> control
   published): the core's compute path (``PlayerStrategy.control``) and the
   player node's state callback (message to array, control, message, publish).
@@ -210,17 +213,52 @@ def four_player_game(path, horizons=(5, 10, 20, 40)):
 
 
 def lockstep(game_file, stages=5000, record=False, executor='single', timeout=300.0):
-    """One ``lqgame run`` (plant, players, recorder: one process each); its figures as a dict."""
-    from .launch import run
+    """One ``lqgame run`` (plant, players, recorder: one process each); its figures as a dict.
+
+    ``cpu_us_per_stage``: node name -> CPU time (user + system, all threads)
+    of its process per stage, over the stages from S/5 to 4S/5 (start-up and
+    the end left out); empty if the run ended before.
+    """
+    import shutil
+
+    from .launch import Launch
     tmp = tempfile.mkdtemp(prefix='lqgame-bench-')
+    launch = Launch(game_file, stages, record=os.path.join(tmp, 'bag') if record else None, executor=executor)
     try:
-        res = run(game_file, stages, record=os.path.join(tmp, 'bag') if record else None, executor=executor,
-                  timeout=timeout)
+        launch.start()
+        cpu = _cpu_per_stage(launch, stages // 5, stages * 4 // 5, timeout)
+        res = launch.wait(timeout=timeout)
     finally:
-        import shutil
+        launch.stop()
         shutil.rmtree(tmp, ignore_errors=True)
     return {'stages': res.stages, 'ok': res.ok, 'stages_per_second': res.stages_per_second,
-            'errors': res.errors, 'executor': executor, 'record': record}
+            'errors': res.errors, 'executor': executor, 'record': record, 'cpu_us_per_stage': cpu}
+
+
+_CLOCK_TICKS = os.sysconf('SC_CLK_TCK') if hasattr(os, 'sysconf') else 100
+
+
+def _cpu_seconds(pid):
+    """User + system CPU time of a process (all its threads), or ``None`` if it is gone."""
+    try:
+        with open(f'/proc/{pid}/stat', 'rb') as fh:
+            fields = fh.read().rsplit(b')', 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def _cpu_per_stage(launch, first, last, timeout):
+    """CPU microseconds per stage of each node of a running ``launch`` between two stages it reports."""
+    end = time.monotonic() + timeout
+    at = launch.wait_for_stage(first, timeout=timeout)
+    before = {name: _cpu_seconds(proc.pid) for name, proc in launch.procs.items()}
+    reached = launch.wait_for_stage(last, timeout=max(0.0, end - time.monotonic()))
+    after = {name: _cpu_seconds(proc.pid) for name, proc in launch.procs.items()}
+    if at < first or reached < last or reached <= at:
+        return {}
+    return {name: (after[name] - before[name]) / (reached - at) * 1e6 for name in before
+            if before[name] is not None and after[name] is not None}
 
 
 # --------------------------------------------------------------------------- player step latency
@@ -280,8 +318,8 @@ def node_latency(game_file, horizons=(10, 100, 1000), count=2000, timeout=120.0)
     """The player node's state callback (state message in -> control published), in its own process.
 
     The callback is called directly (no transport, no executor; the control
-    publisher has no subscriber): message to array, checks, control, message,
-    ``publish``. A list of dicts (seconds).
+    publisher has no subscriber): the state's CDR bytes to an array, checks,
+    control, CDR bytes, ``publish``. A list of dicts (seconds).
     """
     with allocate_domain() as lease:
         env = _env(lease, 'single')
@@ -295,9 +333,9 @@ def node_latency(game_file, horizons=(10, 100, 1000), count=2000, timeout=120.0)
 
 def _role_latency(args):
     import rclpy
-    from sensor_msgs.msg import JointState
 
     from ..gamefile import load_game
+    from .common import VectorCodec
     from .player import PlayerNode
     game_file, count = args[0], int(args[1])
     horizons = [int(a) for a in args[2:]]
@@ -309,21 +347,17 @@ def _role_latency(args):
                          '-p', f'horizon:={T}'])
         node = PlayerNode('lqgame_bench_player')
         node.run_id = 'bench'  # bound, as after the plant's 'waiting' event
-        node.control_msg.name = node.labels + [tag]
-        msg = JointState()
-        msg.header.frame_id = 'plant'
-        msg.name = [f'x{k + 1}' for k in range(game.n)] + [tag]
-        x = np.asarray(game.require_x0(), dtype=float).tolist()
-        msg.position = x
+        node._bind_streams()
+        state = VectorCodec('plant', [f'x{k + 1}' for k in range(game.n)] + [tag], game.n)
+        x = np.asarray(game.require_x0(), dtype=float)
         span = max(1, min(count, game.reference_settles_at - 1))
-        state = {'t': 0}
+        calls = {'t': 0}
 
         def call(_k):
             # a fresh stage each call (the node ignores stale ones); stages stay before the settle stage
-            t = state['t'] = state['t'] + 1
+            t = calls['t'] = calls['t'] + 1
             node.last = 0 if (t - 1) % span == 0 else node.last
-            msg.header.stamp.sec = 1 + (t - 1) % span
-            node._on_state(msg)
+            node._on_state(state.encode(1 + (t - 1) % span, x))
 
         step = _per_call(call, count)
         if node.last == 0:

@@ -5,6 +5,7 @@ import faulthandler
 import math
 import os
 import signal
+import struct
 import sys
 
 import numpy as np
@@ -23,7 +24,7 @@ from ..core.game import parse_horizon
 from . import wire
 
 __all__ = ['qos_profile', 'LATCHED_QOS', 'STATUS_QOS', 'STREAM_QOS', 'LqgameNode', 'run_node',
-           'vector_msg', 'parse_x0_param', 'parse_horizon_param']
+           'vector_msg', 'VectorCodec', 'parse_x0_param', 'parse_horizon_param']
 
 _RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE, 'best_effort': ReliabilityPolicy.BEST_EFFORT}
 _DURABILITY = {'volatile': DurabilityPolicy.VOLATILE, 'transient_local': DurabilityPolicy.TRANSIENT_LOCAL}
@@ -48,6 +49,72 @@ def vector_msg(frame_id, names):
     msg.header.frame_id = frame_id
     msg.name = list(names)
     return msg
+
+
+class VectorCodec:
+    """One stream's JointState as CDR bytes: the lockstep path publishes and takes raw messages.
+
+    A stream's ``frame_id``, labels (``name``) and size never change, so its
+    messages are one template in which only the stage (``header.stamp.sec``)
+    and the values differ. :meth:`encode` fills the template (about 0.4 us;
+    rclpy's message conversion and serialization take about 6 us, and 11 us
+    the other way); the bytes are plain little-endian CDR of
+    sensor_msgs/JointState (``velocity`` and ``effort`` empty, zero padding),
+    which ``Publisher.publish`` sends as they are. :meth:`match` is the
+    receiving side's shortcut: the stage and the values of a message that is
+    byte for byte such a message with ``nanosec`` 0, else ``None`` (the caller
+    then deserializes it and applies its full checks).
+    """
+
+    _HEAD = b'\x00\x01\x00\x00'  # CDR, little endian
+    _STAMP = struct.Struct('<iI')
+
+    def __init__(self, frame_id, names, size):
+        body = bytearray(8)  # header.stamp
+
+        def align(n):
+            body.extend(bytes(-len(body) % n))
+
+        def string(text):
+            raw = text.encode('utf-8') + b'\0'
+            align(4)
+            body.extend(struct.pack('<I', len(raw)) + raw)
+
+        string(frame_id)
+        align(4)
+        body.extend(struct.pack('<I', len(names)))
+        for name in names:
+            string(name)
+        align(4)
+        body.extend(struct.pack('<I', size))
+        if size:
+            align(8)
+        at = len(self._HEAD) + len(body)
+        body.extend(bytes(8 * size))
+        body.extend(bytes(8))  # velocity and effort: empty
+        self._buf = bytearray(self._HEAD + body)
+        self._values = np.frombuffer(self._buf, dtype='<f8', count=size, offset=at)
+        self._fixed = bytes(self._buf[12:at])  # frame_id, names, size: what must match
+        self._at, self._size, self._len = at, size, len(self._buf)
+
+    def encode(self, t, values):
+        """The CDR bytes of this stream's message for stage ``t`` with ``values`` (length ``size``)."""
+        self._STAMP.pack_into(self._buf, 4, t, 0)
+        self._values[:] = values
+        return bytes(self._buf)
+
+    def match(self, data):
+        """``(t, values)`` if ``data`` is exactly this stream's message with ``nanosec`` 0, else ``None``.
+
+        ``values`` is a read-only float array over ``data``.
+        """
+        if (len(data) != self._len or data[12:self._at] != self._fixed or data[:4] != self._HEAD
+                or data[-8:] != b'\0\0\0\0\0\0\0\0'):
+            return None
+        t, nanosec = self._STAMP.unpack_from(data, 4)
+        if nanosec:
+            return None
+        return t, np.frombuffer(data, dtype='<f8', count=self._size, offset=self._at)
 
 
 def parse_x0_param(value, where='x0'):

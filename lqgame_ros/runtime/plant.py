@@ -31,14 +31,14 @@ from functools import partial
 
 import numpy as np
 from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from ..core.errors import GameError, choice_hint
 from ..gamefile import dumps_game, load_game
 from . import wire
-from .common import (LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, node_main, parse_x0_param,
-                     vector_msg)
+from .common import LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, VectorCodec, node_main, parse_x0_param
 
 __all__ = ['PlantNode', 'main', 'new_run_id']
 
@@ -136,9 +136,13 @@ class PlantNode(LqgameNode):
         self.deadline = None
         self.startup_deadline = time.monotonic() + self.startup_timeout_s
         self.need_control_subs = 1 + (1 if self.wait_for_recorder else 0)
-        tag = wire.run_tag(self.run_id)  # every vector carries the run id (wire.py, "Run ids")
-        self.state_msg = vector_msg('plant', [f'x{k + 1}' for k in range(game.n)] + [tag])
-        self.output_msg = vector_msg('plant', [f'y{k + 1}' for k in range(game.p)] + [tag])
+        # the lockstep streams as CDR templates; every vector carries the run id (wire.py, "Run ids")
+        tag = wire.run_tag(self.run_id)
+        self.state_codec = VectorCodec('plant', [f'x{k + 1}' for k in range(game.n)] + [tag], game.n)
+        self.output_codec = VectorCodec('plant', [f'y{k + 1}' for k in range(game.p)] + [tag], game.p)
+        # the controls our players send (the fast path of _on_control)
+        self.control_codecs = [VectorCodec(name, [f'{name}.u{k + 1}' for k in range(m)] + [tag], m)
+                               for name, m in zip(self.names, self.sizes)]
         self.status_msg = String()
 
         # --- graph --------------------------------------------------------------------------
@@ -148,8 +152,9 @@ class PlantNode(LqgameNode):
         self.state_pub = self.create_publisher(JointState, wire.STATE_TOPIC, STREAM_QOS, event_callbacks=matched)
         self.output_pub = self.create_publisher(JointState, wire.OUTPUT_TOPIC, STREAM_QOS,
                                                 event_callbacks=matched)
-        self.control_subs = [
-            self.create_subscription(JointState, wire.control_topic(name), partial(self._on_control, i), STREAM_QOS)
+        self.control_subs = [  # raw: the CDR bytes (see _on_control)
+            self.create_subscription(JointState, wire.control_topic(name), partial(self._on_control, i), STREAM_QOS,
+                                     raw=True)
             for i, name in enumerate(self.names)]
         if self.wait_for_recorder:
             self.ready_sub = self.create_subscription(String, wire.RECORDER_READY_TOPIC, self._on_recorder_ready,
@@ -242,14 +247,21 @@ class PlantNode(LqgameNode):
         self.t = t
         self.have = [False] * self.N
         self.missing = self.N
-        msg = self.state_msg
-        msg.header.stamp.sec = t
-        msg.position = self.x.tolist()
-        self.state_pub.publish(msg)
+        self.state_pub.publish(self.state_codec.encode(t, self.x))
         self.last_state = t
         self.deadline = time.monotonic() + self.timeout_s
 
-    def _on_control(self, i, msg):
+    def _on_control(self, i, data):
+        """A control (its CDR bytes): player i's control for the current stage, exactly as our player
+        node sends it (sender, labels and size), with finite values, is applied at once; anything
+        else is deserialized and goes through :meth:`_check_control`."""
+        hit = self.control_codecs[i].match(data)
+        if hit is not None and self.running and hit[0] == self.t and not self.have[i] and np.isfinite(hit[1]).all():
+            self._accept(i, hit[0], hit[1])
+            return
+        self._check_control(i, deserialize_message(data, JointState))
+
+    def _check_control(self, i, msg):
         t = msg.header.stamp.sec
         names = msg.name
         run = wire.run_of(names)
@@ -273,18 +285,22 @@ class PlantNode(LqgameNode):
             if not np.isfinite(u).all():
                 self._reject(i, 'non-finite', t, 'non-finite values')
                 return
-            self.u[self.slices[i]] = u
-            self.last_u[i] = u
-            self.last_accepted[i] = t
-            self.have[i] = True
-            self.missing -= 1
-            if self.missing == 0:
-                self._complete_stage()
-                if self.running and (self.rate_hz == 0 or self.tick_due):
-                    if self.tick_due:  # its tick has passed: no need to wait for the next one
-                        self.tick_due = False
-                        self.grace.cancel()
-                    self._begin_stage(self.t + 1)
+            self._accept(i, t, u)
+
+    def _accept(self, i, t, u):
+        """Apply player i's control ``u`` for stage t; the stage is complete once all are in."""
+        self.u[self.slices[i]] = u
+        self.last_u[i] = u
+        self.last_accepted[i] = t
+        self.have[i] = True
+        self.missing -= 1
+        if self.missing == 0:
+            self._complete_stage()
+            if self.running and (self.rate_hz == 0 or self.tick_due):
+                if self.tick_due:  # its tick has passed: no need to wait for the next one
+                    self.tick_due = False
+                    self.grace.cancel()
+                self._begin_stage(self.t + 1)
 
     def _on_hello(self, i, msg):
         name = self.names[i]
@@ -315,10 +331,7 @@ class PlantNode(LqgameNode):
         """All controls of stage t are in (or substituted): publish y_t, step the state."""
         t, x, u = self.t, self.x, self.u
         y = self.C @ x + self.D @ u
-        msg = self.output_msg
-        msg.header.stamp.sec = t
-        msg.position = y.tolist()
-        self.output_pub.publish(msg)
+        self.output_pub.publish(self.output_codec.encode(t, y))
         e = y[None, :] - self._refs[min(t, self.settles_at) - 1]
         stage_cost = 0.5 * (np.einsum('ip,ipq,iq->i', e, self.Q, e) + np.einsum('j,ijk,k->i', u, self.Rblk, u))
         self.cost += self.disc * stage_cost

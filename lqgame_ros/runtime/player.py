@@ -33,6 +33,7 @@ from functools import partial
 
 import numpy as np
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
@@ -41,8 +42,8 @@ from ..core import FiniteHorizonStrategy
 from ..core.errors import GameError, SolverError
 from ..gamefile import load_game, loads_game
 from . import wire
-from .common import (LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, node_main, parse_horizon_param,
-                     vector_msg)
+from .common import (LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, VectorCodec, node_main,
+                     parse_horizon_param, vector_msg)
 
 __all__ = ['PlayerNode', 'main', 'default_node_name', 'no_plant_message']
 
@@ -74,7 +75,8 @@ class PlayerNode(LqgameNode):
         self.last = 0                 # last stage answered
         self.need_subscribers = None  # from the plant's 'waiting' event
         self.hello_count = 0          # control subscribers when the last hello went out
-        self.control_msg = None
+        self.control_codec = None     # the bound run's control messages (CDR template)
+        self.state_codec = None       # the bound run's states as its plant sends them (the fast path)
         self.run_id = None            # the run we are bound to (wire.py, "Run ids")
         self.run_done = False         # its 'done' event arrived
         self.game_sha256 = None       # its game's digest, from its 'waiting' event
@@ -85,6 +87,7 @@ class PlayerNode(LqgameNode):
         self.run_stages = None        # S of the bound run (its 'waiting' event)
         self.run_tags = False         # the bound run's plant tags every vector (its 'waiting' has game_sha256)
         self.state_names = None       # ['x1', .., 'xn', 'run_id=<run>']: the bound run's state labels
+        self.labels = None            # ['<player>.u1', ..], once the game is known
         self.plant_wait_warn_s = plant_wait
         self.plant_seen = False       # a 'waiting' event, a state or a state publisher was seen
         self.plant_warn_at = time.monotonic() + plant_wait if plant_wait > 0 else None  # the one warning
@@ -92,8 +95,8 @@ class PlayerNode(LqgameNode):
         self.control_pub = self.create_publisher(
             JointState, wire.control_topic(self.player), STREAM_QOS,
             event_callbacks=PublisherEventCallbacks(matched=lambda _info: self._try_hello()))
-        self.state_sub = self.create_subscription(
-            JointState, wire.STATE_TOPIC, self._on_state, STREAM_QOS,
+        self.state_sub = self.create_subscription(  # raw: the CDR bytes (see _on_state)
+            JointState, wire.STATE_TOPIC, self._on_state, STREAM_QOS, raw=True,
             event_callbacks=SubscriptionEventCallbacks(matched=lambda _info: self._try_hello()))
         self.ready_sub = self.create_subscription(String, wire.RECORDER_READY_TOPIC, self._on_recorder,
                                                   LATCHED_QOS)
@@ -151,9 +154,7 @@ class PlayerNode(LqgameNode):
         self.K = strategy.K
         self.offset = strategy.offset  # L, or the offset map (cached once the references settle)
         self.labels = [f'{self.player}.u{k + 1}' for k in range(strategy.K.shape[0])]
-        self.control_msg = vector_msg(self.player, self.labels)
-        if self.run_id is not None:
-            self.control_msg.name = self.labels + [wire.run_tag(self.run_id)]
+        self._bind_streams()
         self.strategy = strategy
         self.get_logger().info(f'{self.player}: horizon {wire.horizon_text(T)}, game {game.name} from {source}, '
                                f'K = {np.array2string(self.K, precision=4)}')
@@ -197,14 +198,21 @@ class PlayerNode(LqgameNode):
             self.run_tags = self.game_sha256 is not None  # a plant of this version: every vector tagged
             stages = event.get('stages')
             self.run_stages = stages if isinstance(stages, int) and not isinstance(stages, bool) else None
-            self.state_names = None
-            if self.control_msg is not None:
-                self.control_msg.name = self.labels + [wire.run_tag(run)]
+            self._bind_streams()
             self.get_logger().info(f'bound to run {run}')
         self.need_subscribers = int(event.get('control_subscribers', 1))
         self.recorder_expected = bool(event.get('recorder'))
         self._game_for_run()
         self._try_hello()
+
+    def _bind_streams(self):
+        """The bound run's state labels and message templates (once the game and the run are known)."""
+        if self.labels is None or self.run_id is None:
+            return
+        tag = wire.run_tag(self.run_id)
+        self.state_names = [f'x{k + 1}' for k in range(self.n)] + [tag]
+        self.state_codec = VectorCodec('plant', self.state_names, self.n)
+        self.control_codec = VectorCodec(self.player, self.labels + [tag], len(self.labels))
 
     def _ignore_run(self, run, why):
         if run not in self.ignored_runs:
@@ -287,7 +295,23 @@ class PlayerNode(LqgameNode):
                                self.get_subscriptions_info_by_topic(wire.control_topic(self.player)))
 
     # ------------------------------------------------------------------ lockstep
-    def _on_state(self, msg):
+    def _on_state(self, data):
+        """A state (its CDR bytes): the plant's next state is answered at once; anything else is
+        deserialized and goes through :meth:`_check_state`.
+
+        The shortcut takes only a message that is byte for byte what the bound run's plant sends
+        (labels, sender and size exact), for a stage in 1..S not answered yet, with finite values:
+        exactly what :meth:`_check_state` would answer."""
+        hit = self.state_codec.match(data) if self.state_codec is not None else None
+        if hit is not None:
+            t, x = hit
+            if (self.last < t and (self.run_stages is None or t <= self.run_stages) and not self.run_done
+                    and np.isfinite(x).all()):
+                self._answer(t, x)
+                return
+        self._check_state(deserialize_message(data, JointState))
+
+    def _check_state(self, msg):
         """Answer a state of the bound run; reject (count, name, never answer) anything else.
 
         Checked in this order, so that the reason does not depend on timing: the run tag (another
@@ -298,8 +322,6 @@ class PlayerNode(LqgameNode):
         if self.strategy is None or self.run_id is None or self.run_done:
             self.plant_seen = True  # (once bound, its 'waiting' event said so already)
             return  # not ready (no state of ours is due), or the run is over
-        if self.state_names is None:
-            self.state_names = [f'x{k + 1}' for k in range(self.n)] + [wire.run_tag(self.run_id)]
         if msg.name != self.state_names and self._bad_state_names(msg.name, t):
             return
         if self.run_tags and msg.header.frame_id != 'plant':
@@ -319,12 +341,12 @@ class PlayerNode(LqgameNode):
         if t <= self.last:
             self._reject_state('stale', t, f'stage {t} was answered already (last answered: {self.last})')
             return
-        u = self.K @ x + self.offset(t)
+        self._answer(t, x)
+
+    def _answer(self, t, x):
+        """Publish ``u^i_t = K x_t + L_t``."""
         self.last = t
-        out = self.control_msg
-        out.header.stamp.sec = t
-        out.position = u.tolist()
-        self.control_pub.publish(out)
+        self.control_pub.publish(self.control_codec.encode(t, self.K @ x + self.offset(t)))
 
     def _bad_state_names(self, names, t):
         """A state whose ``name`` is not exactly this run's labels: reject it unless it is untagged and
