@@ -1,11 +1,11 @@
-"""The lockstep path's raw CDR (issue 5): ``VectorCodec``.
+"""The lockstep path's raw CDR (issue 5): ``VectorCodec`` and the Fast DDS profile of the launcher.
 
 The plant and the players publish their vectors as CDR bytes filled into a
 template and take them raw; a message that is not byte for byte what our
 nodes send falls back to rclpy's deserializer and the full checks. Here: the
 bytes are JointState for rclpy, ``wire.decode_vector`` and the independent
 ``rosbags``; the shortcut takes nothing the full checks would not answer the
-same way (player and plant, in their own processes).
+same way (player and plant, in their own processes); the launcher's profile.
 """
 
 import json
@@ -24,6 +24,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 from lqgame_ros.runtime import wire  # noqa: E402
 from lqgame_ros.runtime.common import VectorCodec, vector_msg  # noqa: E402
+from lqgame_ros.runtime.launch import FASTDDS_PROFILE_ENV, use_fastdds_profile  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PAPER = os.path.join(ROOT, 'config', 'paper_example.yaml')
@@ -223,3 +224,37 @@ def test_plant_shortcut_applies_exactly_what_the_full_checks_apply():
     assert res['outcome'] == 'completed' and [row[1] for row in res['trace']][-1] == 3
     assert res['rejected'] == {'p1': {'duplicate': 1}, 'p2': {'stage': 1, 'non-finite': 1, 'size': 1, 'sender': 1}}
     assert [p[0] + str(p[1]) for p in res['published']] == ['x1', 'y1', 'x2', 'y2', 'x3', 'y3']
+
+
+# --------------------------------------------------------------------------- the launcher's Fast DDS profile
+
+def test_fastdds_profile_is_written_unless_the_user_has_one(tmp_path):
+    env = {'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}
+    path = use_fastdds_profile(env, tmp_path)
+    assert path == str(tmp_path / 'fastdds_profile.xml') and env[FASTDDS_PROFILE_ENV] == path
+    text = open(path, encoding='utf-8').read()
+    assert 'nackSupressionDuration' in text and 'is_default_profile="true"' in text
+    import xml.dom.minidom
+    xml.dom.minidom.parseString(text)  # well-formed
+    for env in ({FASTDDS_PROFILE_ENV: '/mine.xml'}, {'FASTDDS_DEFAULT_PROFILES_FILE': '/mine.xml'},
+                {'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'}):
+        before = dict(env)
+        assert use_fastdds_profile(env, tmp_path / 'none') is None and env == before
+
+
+def test_launched_nodes_get_the_profile_and_fast_dds_takes_it(tmp_path):
+    from lqgame_ros.runtime.launch import Launch
+    logs = tmp_path / 'logs'
+    launch = Launch(PAPER, 100000, rate_hz=50, on_timeout='hold', log_dir=str(logs))
+    try:
+        launch.start()
+        assert launch.wait_for_stage(3, timeout=60) >= 3
+        for name, proc in launch.procs.items():
+            with open(f'/proc/{proc.pid}/environ', 'rb') as fh:
+                env = dict(item.split(b'=', 1) for item in fh.read().split(b'\0') if b'=' in item)
+            assert env[FASTDDS_PROFILE_ENV.encode()] == str(logs / 'fastdds_profile.xml').encode(), name
+    finally:
+        launch.stop()
+    # Fast DDS names a profile it cannot parse on the node's output (its log): [XMLPARSER Error] ...
+    text = ''.join(p.read_text(errors='replace') for p in logs.glob('lqgame_*.log'))
+    assert 'XMLPARSER' not in text, text[-2000:]

@@ -11,8 +11,9 @@ and is waited for (or killed) before a function returns.
 * :func:`lockstep`: ``lqgame run`` throughput (stages per second, as the plant
   measures it) for N players, with and without a recording, and the CPU time
   each node process takes per stage. The run is what ``lqgame run`` starts:
-  the nodes publish and take their vectors as raw CDR (``common.VectorCodec``);
-  the raw round trip has rclpy's defaults (message objects).
+  the nodes publish and take their vectors as raw CDR (``common.VectorCodec``)
+  and get the launcher's Fast DDS profile (``launch.FASTDDS_PROFILE``: a 10 ms
+  NACK suppression); the raw round trip has rclpy's and Fast DDS's defaults.
 * :func:`player_latency`: the player's step (state received -> control
   published): the core's compute path (``PlayerStrategy.control``) and the
   player node's state callback (message to array, control, message, publish).

@@ -325,6 +325,45 @@ def child_env(domain_id, network=False, log_dir=None, base=None):
     return env
 
 
+# Fast DDS settings the launcher gives its nodes (issue 5, lockstep throughput). A reliable writer
+# restarts a "NACK suppression" timer for each sample it sends; with Fast DDS's default duration
+# (0 s) the timer fires at once, so every publication also wakes the participant's event thread
+# (about 25-35 us of CPU a stage in each of the plant and the players). A running timer is not
+# restarted, so with 10 ms it fires at most 100 times a second. The only other effect: a NACK
+# that arrives within 10 ms of the sample it asks for is ignored (the sample is still in flight)
+# and answered at the next heartbeat. QoS (history, depth, reliability, durability) still comes
+# from the nodes; nothing here changes what is delivered. Applied only to rmw_fastrtps_cpp, and
+# not when the user gives a profiles file (FASTRTPS_DEFAULT_PROFILES_FILE).
+FASTDDS_PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'  # Fast DDS 2.x (Jazzy) reads this name
+FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<!-- written by lqgame_ros.runtime.launch for the nodes of one run -->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <data_writer profile_name="lqgame_writer" is_default_profile="true">
+    <times>
+      <nackSupressionDuration><sec>0</sec><nanosec>10000000</nanosec></nackSupressionDuration>
+    </times>
+  </data_writer>
+</profiles>
+"""
+
+
+def use_fastdds_profile(env, directory):
+    """Point ``env`` (a node environment) at the launcher's Fast DDS profile, written to ``directory``.
+
+    Does nothing (returns ``None``) for another RMW or when ``env`` names a
+    profiles file already; else returns the profile's path.
+    """
+    if env.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') != 'rmw_fastrtps_cpp':
+        return None
+    if env.get(FASTDDS_PROFILE_ENV) or env.get('FASTDDS_DEFAULT_PROFILES_FILE'):
+        return None
+    path = os.path.join(directory, 'fastdds_profile.xml')
+    with open(path, 'w', encoding='utf-8') as fh:
+        fh.write(FASTDDS_PROFILE)
+    env[FASTDDS_PROFILE_ENV] = path
+    return path
+
+
 # signals `lqgame domain` passes on to its command
 FORWARDED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
 
@@ -643,6 +682,7 @@ class Launch:
             self.result_file = os.path.join(self.log_dir, 'result.json')
             self.env = child_env(self.domain_id, self.network, self.log_dir)
             self.env['LQGAME_PARENT_PID'] = str(os.getpid())
+            use_fastdds_profile(self.env, self.log_dir)
             if self.executor:
                 self.env['LQGAME_EXECUTOR'] = self.executor
             game = self.game
