@@ -286,10 +286,17 @@ def run_node(node_class, args=None, name=None):
             rclpy.logging.get_logger(name or 'lqgame').error(parameter_error_text(err))
             return wire.EXIT_BAD_INPUT
         executor.add_node(node)
+        # The EventsExecutor runs callbacks in C++ until the node finishes (or a second has passed)
+        # instead of coming back here after each one (a return to Python, rclpy.ok() and a new
+        # spin per message). rclpy's executor loops in Python either way: spin_once as before.
+        events = not isinstance(executor, SingleThreadedExecutor)
         while not node.finished.done():
             if not rclpy.ok():  # shut down by a signal (rclpy's SIGINT/SIGTERM handler)
                 raise ExternalShutdownException()
-            executor.spin_once(timeout_sec=1.0)
+            if events:
+                executor.spin_until_future_complete(node.finished, timeout_sec=1.0)
+            else:
+                executor.spin_once(timeout_sec=1.0)
         code = node.exit_code if node.exit_code is not None else wire.EXIT_OK
     except (KeyboardInterrupt, ExternalShutdownException):
         code = node.exit_code if node is not None and node.exit_code is not None else (
