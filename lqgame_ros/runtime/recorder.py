@@ -3,7 +3,7 @@
 Parameters
 ----------
 output : str (required)     recording directory (created; must not exist or be empty)
-chunk_size : int            MCAP chunk size in bytes (default 262144)
+chunk_size : int            MCAP chunk size in bytes (default 1048576)
 compression : str           'zstd' (default), 'lz4' or 'none'
 flush_period_s : double     write the open chunk at least this often (default 1.0; 0 = only when full)
 done_grace_s : double       after the plant's 'done' event, how long to wait for the last
@@ -101,7 +101,10 @@ class RecorderNode(LqgameNode):
     def __init__(self):
         super().__init__(wire.RECORDER_NODE)
         output = self.param('output', '', 'recording directory (must not exist or be empty)')
-        chunk_size = self.param('chunk_size', 256 * 1024, 'MCAP chunk size (bytes)')
+        # 1 MiB: each chunk written also rewrites metadata.yaml (about 7 ms of YAML), 4-5 times a second
+        # with 256 KiB chunks in a 2,000-stage/s lockstep; the open chunk is flushed every
+        # flush_period_s anyway, so what a SIGKILL can lose does not grow
+        chunk_size = self.param('chunk_size', 1024 * 1024, 'MCAP chunk size (bytes)')
         compression = self.param('compression', 'zstd', "chunk compression: 'zstd', 'lz4' or 'none'")
         flush_period = self.param_float('flush_period_s', 1.0, 'flush the open chunk this often (s)')
         self.done_grace_s = self.param_float('done_grace_s', 5.0, "wait this long for in-flight messages after 'done'")
