@@ -122,8 +122,11 @@ def test_bad_bags_are_refused_in_one_line(tmp_path):
 
 
 def _ros_pids(log_dir):
-    """Pids of the nodes of a run, from their ROS log file names (python_<pid>_<stamp>.log)."""
-    return sorted({int(p.name.split('_')[1]) for p in Path(log_dir).glob('python_*_*.log')})
+    """Pids of the nodes of a run, from their ROS log file names (<executable>_<pid>_<stamp>.log).
+
+    The executable is the interpreter's name: ``python`` or ``python3`` depending on how
+    pytest was started (``python -m pytest`` or the venv's ``pytest`` script)."""
+    return sorted({int(p.name.split('_')[-2]) for p in Path(log_dir).glob('python*_*_*.log')})
 
 
 def _wait_for_messages(bag, timeout=30):
