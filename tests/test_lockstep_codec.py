@@ -240,6 +240,8 @@ def test_fastdds_profile_is_written_unless_the_user_has_one(tmp_path):
                 {'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'}):
         before = dict(env)
         assert use_fastdds_profile(env, tmp_path / 'none') is None and env == before
+    env = {'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}  # across hosts: a suppressed NACK would wait for a heartbeat
+    assert use_fastdds_profile(env, tmp_path / 'none', network=True) is None and FASTDDS_PROFILE_ENV not in env
 
 
 def test_launched_nodes_get_the_profile_and_fast_dds_takes_it(tmp_path):

@@ -332,8 +332,10 @@ def child_env(domain_id, network=False, log_dir=None, base=None):
 # restarted, so with 10 ms it fires at most 100 times a second. The only other effect: a NACK
 # that arrives within 10 ms of the sample it asks for is ignored (the sample is still in flight)
 # and answered at the next heartbeat. QoS (history, depth, reliability, durability) still comes
-# from the nodes; nothing here changes what is delivered. Applied only to rmw_fastrtps_cpp, and
-# not when the user gives a profiles file (FASTRTPS_DEFAULT_PROFILES_FILE).
+# from the nodes; nothing here changes what is delivered. Applied only to rmw_fastrtps_cpp, only
+# to runs on this machine (not --network: on a lossy link a suppressed NACK waits for the next
+# periodic heartbeat, 3 s by default, and the lockstep with it), and not when the user gives a
+# profiles file (FASTRTPS_DEFAULT_PROFILES_FILE).
 FASTDDS_PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'  # Fast DDS 2.x (Jazzy) reads this name
 FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 <!-- written by lqgame_ros.runtime.launch for the nodes of one run -->
@@ -347,13 +349,14 @@ FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 """
 
 
-def use_fastdds_profile(env, directory):
+def use_fastdds_profile(env, directory, network=False):
     """Point ``env`` (a node environment) at the launcher's Fast DDS profile, written to ``directory``.
 
-    Does nothing (returns ``None``) for another RMW or when ``env`` names a
-    profiles file already; else returns the profile's path.
+    Does nothing (returns ``None``) for a run across the network, for another
+    RMW or when ``env`` names a profiles file already; else returns the
+    profile's path.
     """
-    if env.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') != 'rmw_fastrtps_cpp':
+    if network or env.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') != 'rmw_fastrtps_cpp':
         return None
     if env.get(FASTDDS_PROFILE_ENV) or env.get('FASTDDS_DEFAULT_PROFILES_FILE'):
         return None
@@ -682,7 +685,7 @@ class Launch:
             self.result_file = os.path.join(self.log_dir, 'result.json')
             self.env = child_env(self.domain_id, self.network, self.log_dir)
             self.env['LQGAME_PARENT_PID'] = str(os.getpid())
-            use_fastdds_profile(self.env, self.log_dir)
+            use_fastdds_profile(self.env, self.log_dir, self.network)
             if self.executor:
                 self.env['LQGAME_EXECUTOR'] = self.executor
             game = self.game
