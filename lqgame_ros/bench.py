@@ -334,20 +334,27 @@ def bench_lockstep(rows, stages=4000, roundtrips=5000, repeat=2, players=(2, 4),
                      ours_us=1e6 / base, reference_us=1e6 / base, ratio=1.0, per_second=base,
                      raw_all=raw,
                      note=f'{base:.0f} round trips/s (best of {len(raw["single"])}, before and after the lockstep '
-                          f'runs; worst {min(raw["single"]):.0f}), SingleThreadedExecutor (rclpy default), JointState, '
-                          'stream QoS' + ''.join(f'; with {ex}: {best[ex]:.0f}/s' for ex in raw if ex != 'single')))
+                          f'runs; worst {min(raw["single"]):.0f}), SingleThreadedExecutor (rclpy default), JointState '
+                          'message objects, stream QoS, Fast DDS defaults'
+                          + ''.join(f'; with {ex}: {best[ex]:.0f}/s' for ex in raw if ex != 'single')
+                          + '; the lockstep rows are lqgame run: raw CDR on the lockstep path, the launcher\'s '
+                            'Fast DDS profile (NACK suppression 10 ms)'))
     for N, record, ex, runs in results:
         good = [r['stages_per_second'] for r in runs if r['ok']]
         sps = max(good) if good else np.nan
         errs = [e for r in runs for e in r['errors']]
+        fastest = max((r for r in runs if r['ok']), key=lambda r: r['stages_per_second'], default=None)
+        cpu = fastest['cpu_us_per_stage'] if fastest else {}
         rows.append(dict(section='6 lockstep vs raw round trip',
                          case=f'N={N} {"recorded" if record else "no recording"} {ex}',
                          ours_us=1e6 / sps, reference_us=1e6 / base, ratio=sps / base,
                          per_second=sps, raw_per_second=base, raw_same_executor=best[ex], executor=ex, players=N,
-                         record=record,
+                         record=record, cpu_us_per_stage=cpu,
                          note=f'{sps:.0f} stages/s (best of {repeat}, {stages} stages); ratio = stages/s / raw '
                               f'round trips/s (target >= 0.5 for N=2 recorded); vs the raw round trip with the '
-                              f'same executor: {sps / best[ex]:.2f}' + (f'; errors: {errs[:2]}' if errs else '')))
+                              f'same executor: {sps / best[ex]:.2f}; CPU us a stage: '
+                              + (', '.join(f'{name} {us:.0f}' for name, us in sorted(cpu.items())) or 'n/a')
+                              + (f'; errors: {errs[:2]}' if errs else '')))
 
 
 def bench_recorder(rows, stages=100000, burst_stages=20000, executors=None):
