@@ -289,7 +289,7 @@ def bench_latency(rows, horizons=(10, 100, 1000), count=2000, node=True):
                                  case=f'T={c["horizon"]} {label} reference', ours_us=n * 1e6,
                                  reference_us=c['step_s'] * 1e6, ratio=n / c['step_s'],
                                  core_step_us=c['step_s'] * 1e6, node_step_us=n * 1e6, setup_ms=c['setup_s'] * 1e3,
-                                 note=f'ours = player node callback (msg -> array, control, msg, publish); '
+                                 note=f'ours = player node callback (CDR bytes -> array, control, CDR bytes, publish); '
                                       f'reference = core control(x, t); one-off solve {c["setup_s"] * 1e3:.1f} ms'
                                       + (f'; node not measured ({why})' if why else '')))
     finally:
