@@ -138,6 +138,7 @@ def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
                     msg.name = [f'p1.u{k + 1}' for k in range(len(values))] + [tag]
                     msg.position = values
                     pub.publish(msg)
+                pub.publish(b'\x00\x01\x00\x00' + b'\xff' * 16)  # raw bytes that are no JointState
             sub = node.create_subscription(JointState, wire.OUTPUT_TOPIC, attack, STREAM_QOS)
             executor = SingleThreadedExecutor(context=ctx)
             executor.add_node(node)
@@ -168,8 +169,8 @@ def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
     assert res.ok, (res.errors, res.faults)
     rejected = res.rejected['p1']
     # which of the bad-size/NaN ones count as 'duplicate' depends on whether p1's own control came first
-    assert {'run', 'stage', 'sender'} <= set(rejected) <= {'run', 'stage', 'sender', 'size', 'non-finite',
-                                                           'duplicate'}, rejected
+    assert {'run', 'stage', 'sender', 'malformed'} <= set(rejected) <= {
+        'run', 'stage', 'sender', 'size', 'non-finite', 'duplicate', 'malformed'}, rejected
     assert rejected['run'] == rejected['sender'] == stages - 1 or rejected['run'] >= 1, rejected
     game = load(PAPER).with_horizons(H)
     traj = simulate(game, FiniteHorizonStrategy(game, H), stages)
@@ -178,6 +179,10 @@ def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
     np.testing.assert_allclose(res.final_state, traj.x[-1], rtol=1e-9, atol=1e-12)
     ev = evaluate(bag)  # the recording says the same, and the bad controls never entered it as applied
     assert ev.stages == stages and ev.rejected['p1'] == rejected and ev.events.get('rejected', 0) >= 1
+    # the garbage controls were recorded as received (the recorder writes what it cannot decode on a
+    # player's topic); evaluate skips and counts them
+    assert any(n.startswith('/lqgame/control/p1: ') and 'do not decode as a JointState' in n for n in ev.notes), \
+        ev.notes
     for i, name in enumerate(game.names):
         assert rel_close(ev.costs[name], traj.cost[i])
 

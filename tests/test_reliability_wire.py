@@ -41,7 +41,9 @@ STALE = [111.0, 222.0, 333.0]  # a well-formed state for a stage already answere
 # and a player missed a state (the run aborted on its timeout).
 EVERY = 10
 RATE = 20.0
-PLAYER_REASONS = {'size', 'non-finite', 'run', 'untagged', 'names', 'sender', 'stage', 'stale'}
+PLAYER_REASONS = {'size', 'non-finite', 'run', 'untagged', 'names', 'sender', 'stage', 'stale', 'malformed'}
+# published raw: CDR that is no JointState (a truncated header, then garbage)
+GARBAGE = [b'\x00\x01\x00\x00' + b'\xff' * 16, b'\x00\x01\x00\x00\x05\x00\x00\x00\x00\x00\x00\x00']
 
 
 def bad_states(t, tag):
@@ -133,6 +135,9 @@ def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkey
                     bad.position = values
                     pub.publish(bad)
                     sent[reason] = sent.get(reason, 0) + 1
+                for data in GARBAGE:
+                    pub.publish(data)
+                    sent['malformed'] = sent.get('malformed', 0) + 1
             sub = node.create_subscription(JointState, wire.OUTPUT_TOPIC, attack, STREAM_QOS)
             executor = SingleThreadedExecutor(context=ctx)
             executor.add_node(node)
@@ -184,8 +189,9 @@ def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkey
         for reason, words in (('size', '2 values, expected 3'), ('non-finite', 'NaN or inf'),
                               ('run', 'ignoring states of run rother'), ('untagged', 'the last name entry is not'),
                               ('names', 'expected x1..x3'), ('sender', "frame_id 'mallory'"),
-                              ('stage', 'is not a stage of this run'), ('stale', 'was answered already')):
-            assert re.search(rf'rejected a state of stage -?\d+ \({reason}\): [^\n]*{re.escape(words)}', text), \
+                              ('stage', 'is not a stage of this run'), ('stale', 'was answered already'),
+                              ('malformed', 'not a sensor_msgs/JointState')):
+            assert re.search(rf'rejected a state of stage (-?\d+|\?) \({reason}\): [^\n]*{re.escape(words)}', text), \
                 (name, reason)
         lines = text.count('rejected a state of stage')
         assert lines <= len(PLAYER_REASONS) + elapsed / 5 + 2, f'{name}: {lines} rejection lines in {elapsed:.0f} s'

@@ -75,12 +75,17 @@ class Evaluation:
 
 
 def _decode_vector(msg):
-    """Fast CDR path; the schema-driven decoder of the bag for anything it does not handle."""
+    """Fast CDR path; the schema-driven decoder of the bag for anything it does not handle;
+    ``None`` if neither decodes it (bytes someone published raw that are no JointState)."""
     try:
         return wire.decode_vector(msg.data)
     except Exception:  # noqa: BLE001 - ValueError, struct.error, UnicodeDecodeError...
+        pass
+    try:
         m = msg.message
         return m.header.stamp.sec, m.header.frame_id, list(m.name), tuple(m.position)
+    except Exception:  # noqa: BLE001 - whatever the schema decoder raises on garbage
+        return None
 
 
 def _decode_string(msg):
@@ -99,11 +104,12 @@ def recorded_stages(path):
     events in order), ``duplicates`` (topic -> stages seen more than once) and
     ``copies`` ((topic, stage) -> every recorded value, for those stages).
     Vectors tagged with, and status events of, a run other than the
-    recording's (its ``lqgame`` metadata ``run_id``) are skipped.
+    recording's (its ``lqgame`` metadata ``run_id``) are skipped, and so are
+    vector messages that do not decode (``malformed``: topic -> count).
     """
     reader = open_bag(path)
     states, outputs, controls, events = {}, {}, {}, []
-    duplicates, copies = {}, {}
+    duplicates, copies, malformed = {}, {}, {}
     meta = reader.metadata.get('lqgame') or {}
     game_yaml = meta.get('game') or None
     run = meta.get('run_id') or None
@@ -114,8 +120,12 @@ def recorded_stages(path):
 
     for msg in reader.messages():
         topic = msg.topic
-        if topic in (wire.STATE_TOPIC, wire.OUTPUT_TOPIC):
-            t, _frame, names, pos = _decode_vector(msg)
+        vector = topic in (wire.STATE_TOPIC, wire.OUTPUT_TOPIC) or topic.startswith(wire.CONTROL_PREFIX)
+        decoded = _decode_vector(msg) if vector else None
+        if vector and decoded is None:
+            malformed[topic] = malformed.get(topic, 0) + 1
+        elif topic in (wire.STATE_TOPIC, wire.OUTPUT_TOPIC):
+            t, _frame, names, pos = decoded
             if foreign(names):
                 continue
             table = states if topic == wire.STATE_TOPIC else outputs
@@ -125,7 +135,7 @@ def recorded_stages(path):
             else:
                 table[t] = pos
         elif topic.startswith(wire.CONTROL_PREFIX):
-            t, frame, names, pos = _decode_vector(msg)
+            t, frame, names, pos = decoded
             if foreign(names):
                 continue
             controls.setdefault(wire.player_of_topic(topic), []).append((t, frame, names, pos))
@@ -139,7 +149,8 @@ def recorded_stages(path):
         elif topic == wire.GAME_TOPIC and game_yaml is None:
             game_yaml = _decode_string(msg)
     return {'reader': reader, 'game_yaml': game_yaml, 'states': states, 'outputs': outputs,
-            'controls': controls, 'events': events, 'duplicates': duplicates, 'copies': copies}
+            'controls': controls, 'events': events, 'duplicates': duplicates, 'copies': copies,
+            'malformed': malformed}
 
 
 class _Disambiguation:
@@ -363,6 +374,9 @@ def evaluate(path, analytic=True):
             notes.append(f'{topic} holds more than one message for {len(again)} stage(s) (t = {shown}); the '
                          'plant sends one: something else published on this run\'s topics (keep runs on their '
                          'own domain)')
+    for topic, count in sorted(rec['malformed'].items()):
+        notes.append(f'{topic}: {count} message(s) that do not decode as a JointState were skipped (published '
+                     'raw by something else on the domain)')
     return Evaluation(
         path=str(path), game=game, stages=S, costs=dict(zip(game.names, map(float, cost))),
         analytic_costs=analytic_costs, limit_costs=limit_costs, horizons=horizons,

@@ -259,7 +259,12 @@ class PlantNode(LqgameNode):
         if hit is not None and self.running and hit[0] == self.t and not self.have[i] and np.isfinite(hit[1]).all():
             self._accept(i, hit[0], hit[1])
             return
-        self._check_control(i, deserialize_message(data, JointState))
+        try:
+            msg = deserialize_message(data, JointState)
+        except RuntimeError:  # rclpy's RMWError: bytes published raw that are no JointState
+            self._reject(i, 'malformed', self.t, f'{len(data)} bytes that are not a sensor_msgs/JointState')
+            return
+        self._check_control(i, msg)
 
     def _check_control(self, i, msg):
         t = msg.header.stamp.sec

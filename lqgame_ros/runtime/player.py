@@ -309,7 +309,13 @@ class PlayerNode(LqgameNode):
                     and np.isfinite(x).all()):
                 self._answer(t, x)
                 return
-        self._check_state(deserialize_message(data, JointState))
+        try:
+            msg = deserialize_message(data, JointState)
+        except RuntimeError:  # rclpy's RMWError: bytes published raw that are no JointState
+            if self.strategy is not None and self.run_id is not None and not self.run_done:
+                self._reject_state('malformed', '?', f'{len(data)} bytes that are not a sensor_msgs/JointState')
+            return
+        self._check_state(msg)
 
     def _check_state(self, msg):
         """Answer a state of the bound run; reject (count, name, never answer) anything else.

@@ -60,8 +60,10 @@ Run ids (two plants on one domain, a plant restarted: players never mix runs)
       ``x1..xn, run_id=<run>`` (else reason ``run``, ``untagged`` or
       ``names``), frame_id ``plant`` (``sender``), an integer stamp in 1..S
       (``stage``), n finite values (``size``, ``non-finite``), a stage not
-      answered yet (``stale``). A rejected state is counted by reason and
-      named in the log (rate-limited), never answered.
+      answered yet (``stale``); bytes that do not decode as a JointState
+      (published raw) are ``malformed``, for controls at the plant too. A
+      rejected state is counted by reason and named in the log
+      (rate-limited), never answered.
     * Recorder: bound the same way (``run_id`` parameter, else the first
       ``waiting``/``start`` event); it does not write vectors tagged with, or
       status events of, another run, nor a /lqgame/game other than the bound
