@@ -47,7 +47,7 @@ def test_stopped_player_resumes_no_stage_twice_or_out_of_order(tmp_path):
     assert all(code == 0 for name, code in res.exit_codes.items() if name != 'lqgame_plant'), res.exit_codes
     zeroed = [f['stage'] for f in res.faults]
     assert all(f['player'] == 'p2' and f['policy'] == 'zero' and f['applied'] == [0.0] and f['reason'] == 'timeout'
-               for f in res.faults)
+               for f in res.faults), res.faults
     assert len(zeroed) >= 2 and zeroed == list(range(zeroed[0], zeroed[-1] + 1)), zeroed  # once each, in order
     late = res.rejected['p2']
     assert late.get('stage', 0) >= len(zeroed) - 1 and set(late) == {'stage'}, late  # its late answers

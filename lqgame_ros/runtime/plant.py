@@ -11,6 +11,9 @@ rate_hz : double        0: lockstep as fast as possible; > 0: one stage per 1/ra
                         seconds of wall-clock time; a control not in by the next tick (plus half
                         a period of grace) is late and handled by on_timeout
 wait_for_recorder : bool  start only once a recorder says it is ready (default false)
+recorder_window : int   with wait_for_recorder: do not run more than this many stages ahead
+                        of what the recorder has written (default 256; 0: never wait); its
+                        reader would lose samples once 1000 behind (wire.py, "Recorder flow control")
 startup_timeout_s : double  give up if the handshake is not complete by then (default 60)
 result_file : str       write a JSON summary there at the end (atomically)
 run_id : str            tag of every status event (default: random)
@@ -72,6 +75,7 @@ class PlantNode(LqgameNode):
         self.on_timeout = self.param('on_timeout', 'abort', "late/missing control: 'abort', 'hold' or 'zero'")
         self.rate_hz = self.param_float('rate_hz', 0.0, '0: lockstep as fast as possible; > 0: paced')
         self.wait_for_recorder = self.param('wait_for_recorder', False, 'wait for /lqgame/recorder/ready')
+        self.window = self.param('recorder_window', 256, 'stages the plant may run ahead of the recorder (0: any)')
         self.startup_timeout_s = self.param_float('startup_timeout_s', 60.0, 'handshake deadline (s)')
         self.drain_timeout_s = self.param_float('drain_timeout_s', 10.0,
                                                 "after 'done': wait this long for the recorder to close the bag")
@@ -93,6 +97,9 @@ class PlantNode(LqgameNode):
         if not self.timeout_s > 0 or not math.isfinite(self.timeout_s):
             raise GameError('timeout_s', f'must be a positive number, got {self.timeout_s}',
                             'seconds to wait for each control, e.g. -p timeout_s:=10')
+        if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 0:
+            raise GameError('recorder_window', f'must be an integer >= 0, got {self.window!r}',
+                            'stages the plant may run ahead of the recorder, e.g. -p recorder_window:=256')
         if not self.rate_hz >= 0 or not math.isfinite(self.rate_hz):
             raise GameError('rate_hz', f'must be >= 0, got {self.rate_hz}',
                             'stages per second, e.g. -p rate_hz:=20 (0: lockstep, as fast as possible)')
@@ -129,6 +136,10 @@ class PlantNode(LqgameNode):
         self._rejected_reported = {}
         self.hellos = {}
         self.recorder_ready = not self.wait_for_recorder
+        self.flow = self.wait_for_recorder and self.window > 0  # wait for the recorder's progress
+        self.recorded = 0                   # last output stage the recorder says it has written
+        self.held = self.held_since = None  # stage whose x_t waits for the recorder, since when
+        self.holds, self.held_s = 0, 0.0
         self.recorder_closed = False
         self.draining = False
         self.drain_deadline = self.players_deadline = None
@@ -159,6 +170,9 @@ class PlantNode(LqgameNode):
         if self.wait_for_recorder:
             self.ready_sub = self.create_subscription(String, wire.RECORDER_READY_TOPIC, self._on_recorder_ready,
                                                       LATCHED_QOS)
+        if self.flow:
+            self.progress_sub = self.create_subscription(String, wire.RECORDER_PROGRESS_TOPIC,
+                                                         self._on_recorder_progress, STATUS_QOS)
         game_text = dumps_game(game)
         self.game_pub.publish(String(data=game_text))
         self._status('waiting', players=list(self.names), stages=self.stages,
@@ -210,6 +224,23 @@ class PlantNode(LqgameNode):
             self.get_logger().info(f'recorder ready: {msg.data}')
             self._check_ready()
 
+    def _on_recorder_progress(self, msg):
+        try:
+            info = json.loads(msg.data)
+            run, stage = info.get('run_id'), int(info['stage'])
+        except (ValueError, AttributeError, KeyError, TypeError):
+            return
+        if run != self.run_id:
+            return  # the recorder of another run on this domain
+        self.recorded = max(self.recorded, stage)
+        if self.held is not None and self.running and self.held - self.recorded <= self.window // 2:
+            self._release_held()
+
+    def _release_held(self):
+        t, self.held = self.held, None
+        self.held_s += time.monotonic() - self.held_since
+        self._begin_stage(t)
+
     def _missing_for_start(self):
         out = [f'hello from {name}' for name in self.names if name not in self.hellos]
         rec = 1 if self.wait_for_recorder else 0
@@ -243,7 +274,13 @@ class PlantNode(LqgameNode):
 
     # ------------------------------------------------------------------ lockstep
     def _begin_stage(self, t):
-        """Publish x_t and wait for every player's u_t."""
+        """Publish x_t and wait for every player's u_t (unless the recorder is too far behind: then
+        x_t waits for its progress, see :meth:`_on_recorder_progress`)."""
+        if self.flow and t - self.recorded > self.window:
+            if self.held is None:
+                self.held, self.held_since = t, time.monotonic()
+                self.holds += 1
+            return
         self.t = t
         self.have = [False] * self.N
         self.missing = self.N
@@ -393,6 +430,14 @@ class PlantNode(LqgameNode):
                                         'ROS_DOMAIN_ID and discovery range, or raise startup_timeout_s')
                 self._finish('aborted')
             return
+        if self.held is not None and self.running and now - self.held_since > self.timeout_s:
+            lag = self.held - self.recorded
+            self.get_logger().warn(f'the recorder is {lag} stages behind after {self.timeout_s:g} s of waiting at '
+                                   f'stage {self.held}: going on without waiting for it (it may miss stages); '
+                                   'raise timeout_s, or check the recorder\'s CPU')
+            self._status('recorder_behind', stage=self.held, recorded=self.recorded, waited_s=self.timeout_s)
+            self.flow = False
+            self._release_held()
         if self.running and self.rate_hz == 0 and self.deadline is not None and now > self.deadline:
             self._handle_missing('timeout')
             if self.running:
@@ -448,6 +493,7 @@ class PlantNode(LqgameNode):
             'elapsed_s': elapsed,
             'stages_per_second': self.completed / elapsed if elapsed > 0 and self.completed else 0.0,
             'on_timeout': self.on_timeout, 'rate_hz': self.rate_hz,
+            'recorder_waits': {'count': self.holds, 'seconds': self.held_s},
         }
 
     def _finish(self, outcome):

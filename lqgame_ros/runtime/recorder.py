@@ -148,6 +148,8 @@ class RecorderNode(LqgameNode):
 
         matched = SubscriptionEventCallbacks(matched=lambda _info: self._check_ready())
         self.ready_pub = self.create_publisher(String, wire.RECORDER_READY_TOPIC, LATCHED_QOS)
+        self.progress_pub = self.create_publisher(String, wire.RECORDER_PROGRESS_TOPIC, STATUS_QOS)
+        self.progress_msg = String()
         self._add(wire.GAME_TOPIC, wire.STRING, String, wire.QOS['latched'], LATCHED_QOS, self._on_game, matched)
         self._add(wire.STATUS_TOPIC, wire.STRING, String, wire.QOS['status'], STATUS_QOS, self._on_status, matched)
         for topic in (wire.STATE_TOPIC, wire.OUTPUT_TOPIC):
@@ -177,6 +179,7 @@ class RecorderNode(LqgameNode):
         """Write the run's messages; for the 'done' bookkeeping count only what the plant would accept."""
         seen, sizes = self.seen, self.sizes
         plant_topic = sender == 'plant'
+        report, every = topic == wire.OUTPUT_TOPIC, wire.PROGRESS_EVERY
 
         def callback(data):
             try:
@@ -197,6 +200,8 @@ class RecorderNode(LqgameNode):
                     self._reject(topic, *why)
                     return
             self._write(topic, data)
+            if report and t % every == 0:
+                self._report_progress(t)
             size = sizes.get(topic)
             if frame == sender and (size is None or len(position) == size) and all(map(math.isfinite, position)):
                 stages = seen.get(topic)
@@ -206,6 +211,11 @@ class RecorderNode(LqgameNode):
             if self.done_event is not None:
                 self._check_done()
         return callback
+
+    def _report_progress(self, t):
+        """Tell the plant that y_t is written (its flow control: wire.py, "Recorder flow control")."""
+        self.progress_msg.data = json.dumps({'run_id': self.run_id, 'stage': t})
+        self.progress_pub.publish(self.progress_msg)
 
     def _not_the_plants(self, topic, data, t, frame, names, position):
         """``(reason, detail)`` if a state/output vector tagged with this run (or untagged) cannot be

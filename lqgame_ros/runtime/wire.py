@@ -27,6 +27,16 @@ Start-up handshake
        the recorder's ready (if ``wait_for_recorder``), and its own state
        publisher has N (+1) subscribers and output/status one each (+1).
 
+Recorder flow control (the plant does not wait for the recorder in the
+lockstep, and a reader that falls more than its history depth, 1000 samples,
+behind loses samples): the recorder publishes ``/lqgame/recorder/progress``
+(std_msgs/String, status QoS, JSON ``{"run_id": ..., "stage": t}``) after
+writing every :data:`PROGRESS_EVERY`-th output y_t of its run. A plant with
+``wait_for_recorder`` and ``recorder_window`` W > 0 does not publish x_t
+while ``t - stage > W``; it goes on once the recorder is within W/2, or
+after ``timeout_s`` without enough progress (a ``recorder_behind`` status
+event; no more waiting in that run).
+
 Shutdown (a reliable sample dies with its writer, and Fast DDS 2.14 can
 deadlock when participants are torn down while peers leave): the plant's
 ``done`` event carries ``expect``, the last stage each topic carries; the
@@ -82,7 +92,7 @@ import struct
 
 __all__ = [
     'GAME_TOPIC', 'STATE_TOPIC', 'OUTPUT_TOPIC', 'STATUS_TOPIC', 'CONTROL_PREFIX',
-    'RECORDER_READY_TOPIC', 'control_topic', 'player_of_topic',
+    'RECORDER_READY_TOPIC', 'RECORDER_PROGRESS_TOPIC', 'PROGRESS_EVERY', 'control_topic', 'player_of_topic',
     'JOINT_STATE', 'STRING', 'QOS', 'qos_for_topic', 'PLANT_NODE', 'RECORDER_NODE', 'player_node',
     'decode_vector', 'decode_string', 'stamp_of', 'event_json', 'horizon_value', 'horizon_text',
     'parse_event', 'ON_TIMEOUT', 'PROGRESS_PREFIX', 'EXIT_OK', 'EXIT_ABORTED', 'EXIT_BAD_INPUT',
@@ -95,6 +105,8 @@ OUTPUT_TOPIC = '/lqgame/output'
 STATUS_TOPIC = '/lqgame/status'
 CONTROL_PREFIX = '/lqgame/control/'
 RECORDER_READY_TOPIC = '/lqgame/recorder/ready'
+RECORDER_PROGRESS_TOPIC = '/lqgame/recorder/progress'
+PROGRESS_EVERY = 16   # the recorder reports its progress every this many output stages
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 STRING = 'std_msgs/msg/String'
@@ -169,7 +181,7 @@ def qos_for_topic(topic):
     """The contract's QoS (as a dict) of a topic of the wire contract, else ``None``."""
     if topic in (GAME_TOPIC, RECORDER_READY_TOPIC):
         return dict(QOS['latched'])
-    if topic == STATUS_TOPIC:
+    if topic in (STATUS_TOPIC, RECORDER_PROGRESS_TOPIC):
         return dict(QOS['status'])
     if topic in (STATE_TOPIC, OUTPUT_TOPIC) or topic.startswith(CONTROL_PREFIX):
         return dict(QOS['stream'])

@@ -1,0 +1,52 @@
+"""Recorder flow control (wire.py, "Recorder flow control"): the plant never runs more than
+``recorder_window`` stages ahead of what the recorder has written.
+
+Without it the lockstep does not wait for the recorder at all: a recorder that falls more than its
+reader's history depth (1000 samples) behind (a busy machine; here: SIGSTOP) loses stages for good.
+"""
+
+import json
+import os
+import signal
+import time
+
+import pytest
+
+from runtime_helpers import PAPER, assert_gone, check_recorded_run, load, read_rosbags, rel_close
+
+from lqgame_ros.core import FiniteHorizonStrategy, simulate
+from lqgame_ros.runtime import wire
+from lqgame_ros.runtime.launch import Launch
+
+H = {'p1': 3, 'p2': 8}
+
+
+@pytest.mark.timeout(120)
+def test_plant_waits_for_a_stopped_recorder_and_the_recording_loses_nothing(tmp_path):
+    S = 12000
+    bag, logs = tmp_path / 'bag', tmp_path / 'logs'
+    launch = Launch(PAPER, S, horizons=H, record=bag, log_dir=logs)
+    with launch:
+        assert launch.wait_for_stage(300, timeout=60) >= 300
+        pid = launch.nodes['lqgame_recorder']
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            # unpaced, the lockstep runs 1,000-3,000 stages/s here: 2 s is several history depths
+            time.sleep(2.0)
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        res = launch.wait(timeout=90)
+    assert_gone(res.nodes.values())
+    assert res.ok and res.stages == S, (res.errors, res.faults, res.logs)
+    result = json.loads((logs / 'result.json').read_text())
+    waits = result['recorder_waits']
+    assert waits['count'] >= 1 and waits['seconds'] > 0, waits
+    game = load(PAPER).with_horizons(H)
+    traj = simulate(game, FiniteHorizonStrategy(game, H), S)
+    for i, name in enumerate(game.names):
+        assert rel_close(res.costs[name], traj.cost[i])
+    # every stage recorded once, each control K x + L of its state
+    check_recorded_run(res.record, game, H, S)
+    _conns, msgs = read_rosbags(bag)
+    events = [json.loads(m.data) for t, _ts, m in msgs if t == wire.STATUS_TOPIC]
+    assert not [e for e in events if e.get('event') == 'recorder_behind'], 'the plant gave up waiting'
