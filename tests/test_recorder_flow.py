@@ -7,6 +7,7 @@ reader's history depth (1000 samples) behind (a busy machine; here: SIGSTOP) los
 
 import json
 import os
+import re
 import signal
 import time
 
@@ -50,3 +51,33 @@ def test_plant_waits_for_a_stopped_recorder_and_the_recording_loses_nothing(tmp_
     _conns, msgs = read_rosbags(bag)
     events = [json.loads(m.data) for t, _ts, m in msgs if t == wire.STATUS_TOPIC]
     assert not [e for e in events if e.get('event') == 'recorder_behind'], 'the plant gave up waiting'
+
+
+@pytest.mark.timeout(120)
+def test_plant_goes_on_alone_when_the_recorder_makes_no_progress(tmp_path):
+    """A recorder stopped for longer than timeout_s: the plant says so (log, result) once, stops
+    waiting for it and plays every stage."""
+    S = 6000
+    bag, logs = tmp_path / 'bag', tmp_path / 'logs'
+    launch = Launch(PAPER, S, horizons=H, record=bag, log_dir=logs, timeout_s=1.0)
+    with launch:
+        assert launch.wait_for_stage(300, timeout=60) >= 300
+        pid = launch.nodes['lqgame_recorder']
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            time.sleep(3.0)  # three times timeout_s
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        res = launch.wait(timeout=90)
+    assert_gone(res.nodes.values())
+    assert res.stages == S  # the plant played every stage
+    plant_log = (logs / f'{wire.PLANT_NODE}.log').read_text()
+    assert re.search(r'the recorder is \d+ stages behind after 1 s of waiting at stage \d+: going on without '
+                     r'waiting for it', plant_log), plant_log[-2000:]
+    assert plant_log.count('going on without waiting for it') == 1  # and no more waiting in that run
+    result = json.loads((logs / 'result.json').read_text())
+    assert result['recorder_waits']['count'] >= 1
+    # whether the recorder then lost stages depends on how far the plant got meanwhile; if it did,
+    # the run must not pass for complete
+    if res.ok:
+        check_recorded_run(res.record, load(PAPER).with_horizons(H), H, S)

@@ -128,6 +128,9 @@ def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
      'timeout_s: must be a positive number, got 0.0; seconds to wait for each control, e.g. -p timeout_s:=10'),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'rate_hz:=-1'],
      'rate_hz: must be >= 0, got -1.0; stages per second, e.g. -p rate_hz:=20 (0: lockstep, as fast as possible)'),
+    ('plant', ['-p', f'game_file:={PAPER}', '-p', 'recorder_window:=-5'],
+     'recorder_window: must be an integer >= 0, got -5; stages the plant may run ahead of the recorder, '
+     'e.g. -p recorder_window:=256'),
     ('player', [], "player: parameter is required (the player's name in the game); e.g. --ros-args -p player:=p1"),
     ('player', ['-p', 'player:=nobody', '-p', f'game_file:={PAPER}'],
      "player: unknown player 'nobody'; the game has p1, p2"),
