@@ -25,6 +25,7 @@ from .cliutil import EXIT_FAILURE, CliError, emit, fmt_cost, load_game_args, par
 from .core import (INF, FiniteHorizonStrategy, GameError, closed_loop_costs, limit_fne, sweep,
                    theorem1_bound)
 from .core.game import parse_horizon
+from .core.text import horizon_text
 from .gamefile import loads_game
 
 __all__ = ['FORMATS', 'Run', 'plot_gains', 'plot_costs', 'plot_horizons', 'plot_run', 'save', 'add_commands']
@@ -75,10 +76,6 @@ def _legend_below(ax, ncol=3):
 def _finite(a):
     a = np.asarray(a, dtype=float)
     return np.where(np.isfinite(a), a, np.nan)
-
-
-def _horizon_text(T):
-    return 'inf' if T == INF else str(int(T))
 
 
 HORIZONS_HINT = 'e.g. range(1, 21) or [1, 2, 10]'
@@ -313,7 +310,7 @@ def _horizons(game, player, horizons, others=None, x0=None):
     limit_cost = _limit_costs(game, lim, x)
     pname = game.names[p]
     fixed = {n: base[j] for j, n in enumerate(game.names) if j != p}
-    fixed_text = ', '.join(f'$T^{{{_sup(n)}}}$ = {_horizon_text(T)}' for n, T in fixed.items())
+    fixed_text = ', '.join(f'$T^{{{_sup(n)}}}$ = {horizon_text(T)}' for n, T in fixed.items())
     fig = _figure(min(game.N, 3), math.ceil(game.N / 3))
     best = int(np.nanargmin(_finite(costs[:, p]))) if np.isfinite(costs[:, p]).any() else None
     same = set(fixed.values())
@@ -330,7 +327,7 @@ def _horizons(game, player, horizons, others=None, x0=None):
         if j == p and best is not None:
             ax.plot([hs[best]], [costs[best, p]], linestyle='none', marker='*', markersize=12, color='k',
                     label=f'lowest at $T^{{{s}}}$ = {hs[best]}', gid='best')
-        role = 'varies its own horizon' if j == p else f'horizon fixed at {_horizon_text(base[j])}'
+        role = 'varies its own horizon' if j == p else f'horizon fixed at {horizon_text(base[j])}'
         ax.set_title(f'player {name} ({role})')
         ax.set_xlabel(f'horizon $T^{{{_sup(pname)}}}$ of player {pname}')
         ax.set_ylabel(rf'$\tilde J^{{{s}}}$')
@@ -340,7 +337,7 @@ def _horizons(game, player, horizons, others=None, x0=None):
     fig.suptitle(f'{game.name}: closed-loop costs when {pname} varies its horizon '
                  f'({hs[0]}..{hs[-1]}); others: {fixed_text or "none"}')
     summary = {
-        'player': pname, 'horizons': hs, 'others': {n: _horizon_text(T) for n, T in fixed.items()},
+        'player': pname, 'horizons': hs, 'others': {n: horizon_text(T) for n, T in fixed.items()},
         'best_horizon': hs[best] if best is not None else None,
         'best_cost': costs[best, p] if best is not None else None,
         'players': {n: {'cost': costs[:, j], 'limit_cost': limit_cost[j]} for j, n in enumerate(game.names)},

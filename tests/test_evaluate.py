@@ -18,7 +18,7 @@ from test_bag import cdr, joint_state
 from lqgame_ros.bag import BagWriter
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.gamefile import dumps_game, load_game
-from lqgame_ros.runtime import wire
+from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.evaluate import evaluate
 
 PAPER = Path(__file__).resolve().parents[1] / 'config' / 'paper_example.yaml'

@@ -22,7 +22,7 @@ pytest.importorskip('rclpy')
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from lqgame_ros.runtime import wire  # noqa: E402
+from lqgame_ros.protocol import wire  # noqa: E402
 from lqgame_ros.runtime.common import VectorCodec, vector_msg  # noqa: E402
 from lqgame_ros.runtime.launch import FASTDDS_PROFILE_ENV, use_fastdds_profile  # noqa: E402
 
@@ -101,7 +101,7 @@ PLAYER_SCRIPT = textwrap.dedent("""
     import numpy as np, rclpy
     from rclpy.serialization import serialize_message
     from lqgame_ros.gamefile import load_game
-    from lqgame_ros.runtime import wire
+    from lqgame_ros.protocol import wire
     from lqgame_ros.runtime.common import VectorCodec, vector_msg
     from lqgame_ros.runtime.launch import isolated_domain
     from lqgame_ros.runtime.player import PlayerNode
@@ -171,7 +171,7 @@ PLANT_SCRIPT = textwrap.dedent("""
     import json, math, sys, time
     import numpy as np, rclpy
     from rclpy.serialization import serialize_message
-    from lqgame_ros.runtime import wire
+    from lqgame_ros.protocol import wire
     from lqgame_ros.runtime.common import VectorCodec, vector_msg
     from lqgame_ros.runtime.launch import isolated_domain
     from lqgame_ros.runtime.plant import PlantNode

@@ -15,7 +15,7 @@ import yaml
 from runtime_helpers import PAPER, PY, assert_gone
 
 from lqgame_ros import cli
-from lqgame_ros.runtime import wire
+from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.common import DEFAULT_EXECUTOR
 from lqgame_ros.runtime.launch import Launch, allocate_domain, child_env
 from lqgame_ros.runtime.player import no_plant_message

@@ -16,7 +16,7 @@ import pytest
 from runtime_helpers import PAPER, assert_gone, check_recorded_run, load, read_rosbags, rel_close
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
-from lqgame_ros.runtime import wire
+from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.launch import Launch
 
 H = {'p1': 3, 'p2': 8}

@@ -14,7 +14,7 @@ import pytest
 from runtime_helpers import PAPER, PY, ExpectedControls, assert_gone, by_stage, load, read_rosbags, rel_close, run_cli
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
-from lqgame_ros.runtime import wire
+from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.evaluate import evaluate
 from lqgame_ros.runtime.launch import Launch, allocate_domain, child_env
 

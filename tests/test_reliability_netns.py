@@ -20,7 +20,7 @@ import pytest
 
 from runtime_helpers import PAPER, PY, assert_gone
 
-from lqgame_ros.runtime import wire
+from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.evaluate import evaluate
 from lqgame_ros.runtime.launch import allocate_domain, child_env
 

@@ -15,7 +15,7 @@ import pytest
 from runtime_helpers import PAPER, PY, assert_gone, check_recorded_run, load, rel_close, stop_all
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
-from lqgame_ros.runtime import wire
+from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.launch import Launch, allocate_domain, child_env
 
 H_A = {'p1': 3, 'p2': 8}

@@ -27,7 +27,7 @@ from runtime_helpers import PAPER, PY, ExpectedControls, assert_gone, load, read
 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
-from lqgame_ros.runtime import wire
+from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.evaluate import evaluate
 from lqgame_ros.runtime.launch import Launch, child_env
 

@@ -15,7 +15,7 @@ import yaml
 from runtime_helpers import PAPER, PY, assert_gone, by_stage, read_rosbags, run_cli, stop_all
 
 from lqgame_ros.bag import BagWriter, open_bag
-from lqgame_ros.runtime import wire
+from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.evaluate import evaluate
 from lqgame_ros.runtime.launch import Launch, run
 

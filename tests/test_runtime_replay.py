@@ -12,7 +12,7 @@ import pytest
 from runtime_helpers import PAPER, PY, assert_gone, run_cli
 
 from lqgame_ros.bag import open_bag
-from lqgame_ros.runtime import wire
+from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.launch import allocate_domain, child_env, run
 
 
@@ -103,7 +103,7 @@ import json, sys, time
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
-from lqgame_ros.runtime import wire
+from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.common import qos_profile
 want = json.loads(sys.argv[1])
 rclpy.init()

@@ -14,9 +14,21 @@ Rows are separated by ``;``, so a two-input player's ``K`` reads
 ``[k11 k12 k13; k21 k22 k23]``.
 """
 
+import math
+
 import numpy as np
 
-__all__ = ['format_matrix', 'format_strategy']
+__all__ = ['format_matrix', 'format_strategy', 'horizon_text', 'horizon_value']
+
+
+def horizon_text(T):
+    """A horizon as text: ``'inf'`` or the integer (``'20'``)."""
+    return 'inf' if T == math.inf else str(int(T))
+
+
+def horizon_value(T):
+    """A horizon in JSON / ROS form: an int, or the float ``inf``."""
+    return math.inf if T == math.inf else int(T)
 
 
 def format_matrix(a, digits=4):

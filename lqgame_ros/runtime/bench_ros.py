@@ -35,7 +35,7 @@ import time
 
 import numpy as np
 
-from . import wire
+from ..protocol import wire
 from .launch import allocate_domain, child_env
 from .soak import _vm_hwm_kib
 

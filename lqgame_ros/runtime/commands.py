@@ -11,12 +11,9 @@ import sys
 
 from ..cliutil import EXIT_BAD_INPUT, CliError, emit, fmt_cost, parse_horizon_options, parse_x0_option, progress_bar
 from ..core.errors import GameError
+from ..core.text import horizon_text
 
 __all__ = ['add_commands']
-
-
-def _T(T):
-    return 'inf' if T == math.inf else str(T)
 
 
 def _cost_table(names, horizons, columns):
@@ -28,7 +25,7 @@ def _cost_table(names, horizons, columns):
         for _title, values in columns:
             v = values.get(name)
             cells += f'  {"-" if v is None else fmt_cost(v):>20}'
-        rows.append(f'  {name:<10} {_T(horizons[name]):>5}{cells}')
+        rows.append(f'  {name:<10} {horizon_text(horizons[name]):>5}{cells}')
     return rows
 
 

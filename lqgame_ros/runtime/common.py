@@ -21,7 +21,7 @@ from sensor_msgs.msg import JointState
 
 from ..core.errors import GameError
 from ..core.game import parse_horizon
-from . import wire
+from ..protocol import wire
 
 __all__ = ['qos_profile', 'LATCHED_QOS', 'STATUS_QOS', 'STREAM_QOS', 'LqgameNode', 'run_node',
            'vector_msg', 'VectorCodec', 'parse_x0_param', 'parse_horizon_param']

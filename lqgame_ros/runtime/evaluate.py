@@ -25,7 +25,7 @@ from ..bag import BagError, open_bag
 from ..core import FiniteHorizonStrategy, closed_loop_costs, limit_fne
 from ..core.errors import GameError, SolverError
 from ..gamefile import loads_game
-from . import wire
+from ..protocol import wire
 
 __all__ = ['Evaluation', 'evaluate', 'recorded_stages']
 

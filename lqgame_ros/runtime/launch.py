@@ -47,7 +47,7 @@ from pathlib import Path
 from ..core import FiniteHorizonStrategy, closed_loop_costs, limit_fne
 from ..core.errors import GameError, SolverError
 from ..gamefile import load_game
-from . import wire
+from ..protocol import wire
 
 __all__ = ['run', 'Launch', 'RunResult', 'DomainLease', 'allocate_domain', 'isolated_domain', 'ros_env', 'RosEnv',
            'run_in_domain', 'hold_domain', 'child_env', 'MAX_DOMAIN_ID']

@@ -40,7 +40,7 @@ from std_msgs.msg import String
 
 from ..core.errors import GameError, choice_hint
 from ..gamefile import dumps_game, load_game
-from . import wire
+from ..protocol import wire
 from .common import LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, VectorCodec, node_main, parse_x0_param
 
 __all__ = ['PlantNode', 'main', 'new_run_id']

@@ -41,7 +41,7 @@ from ..cliutil import solver_hint, with_hint
 from ..core import FiniteHorizonStrategy
 from ..core.errors import GameError, SolverError
 from ..gamefile import load_game, loads_game
-from . import wire
+from ..protocol import wire
 from .common import (LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, VectorCodec, node_main,
                      parse_horizon_param, vector_msg)
 

@@ -62,7 +62,7 @@ from sensor_msgs.msg import JointState
 from ..bag import BagError, BagWriter
 from ..core.errors import GameError
 from ..gamefile import loads_game
-from . import wire
+from ..protocol import wire
 from .common import LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, node_main
 
 __all__ = ['RecorderNode', 'main']

@@ -30,7 +30,7 @@ import time
 import yaml
 
 from ..bag import BagError, open_bag
-from . import wire
+from ..protocol import wire
 
 __all__ = ['replay', 'recorded_qos']
 

@@ -1,4 +1,4 @@
-"""The ROS 2 wire contract (DESIGN.md section 5) without ROS: names, QoS, CDR.
+"""The ROS 2 wire contract without ROS: names, QoS, CDR.
 
 This module imports no ROS code, so ``lqgame evaluate`` and the launcher stay
 importable (and fast) without rclpy. QoS settings are plain dicts (the form
@@ -89,6 +89,8 @@ Run ids (two plants on one domain, a plant restarted: players never mix runs)
 import json
 import math
 import struct
+
+from ..core.text import horizon_text, horizon_value  # noqa: F401 (part of this module's API)
 
 __all__ = [
     'GAME_TOPIC', 'STATE_TOPIC', 'OUTPUT_TOPIC', 'STATUS_TOPIC', 'CONTROL_PREFIX',
@@ -186,15 +188,6 @@ def qos_for_topic(topic):
     if topic in (STATE_TOPIC, OUTPUT_TOPIC) or topic.startswith(CONTROL_PREFIX):
         return dict(QOS['stream'])
     return None
-
-
-def horizon_value(T):
-    """JSON/ROS form of a horizon: an int, or the float ``inf``."""
-    return math.inf if T == math.inf else int(T)
-
-
-def horizon_text(T):
-    return 'inf' if T == math.inf else str(int(T))
 
 
 def event_json(event, run_id, **fields):
