@@ -9,10 +9,11 @@ MCAP metadata record, and lqgame_ros only to parse the game YAML.
 What it shows:
 
 * the topics: /lqgame/game (std_msgs/String, the game YAML), /lqgame/status
-  (std_msgs/String, JSON events), /lqgame/state, /lqgame/output and
-  /lqgame/control/<player> (sensor_msgs/JointState with header.stamp.sec =
-  stage t, header.frame_id = sender, position = the vector; stage 0 on a
-  control topic is the player's hello, ``name = ['horizon']``);
+  and /lqgame/hello (std_msgs/String, JSON events and the players' horizons),
+  /lqgame/state, /lqgame/output and /lqgame/control/<player>
+  (sensor_msgs/JointState with header.stamp.sec = stage t, header.frame_id =
+  ``<sender>@<run id>``, one label in ``name`` per value in ``position``);
+  docs/protocol.md describes every field;
 * the game travels inside the bag twice: the /lqgame/game message and the
   MCAP metadata record ``lqgame`` (key ``game``; also ``horizons``, ``x0``);
 * states X (S+1 x n), outputs Y (S x p) and stacked controls U (S x M) as
@@ -67,13 +68,14 @@ def mcap_metadata(bag):
     return out
 
 
-def to_arrays(game, messages):
+def to_arrays(game, messages, run):
     """States, outputs and controls by stage, with the rules of ``lqgame evaluate``.
 
     Player j's control at stage t is the first message on /lqgame/control/j
-    tagged t, sent by j (frame_id), of the right size and finite, unless a
-    fault event says the plant applied something else (on_timeout hold/zero).
-    S is the longest run of stages 1..S with an output and every control.
+    tagged t, sent by j for this run (frame_id ``j@<run>``), of the right size
+    and finite, unless a fault event says the plant applied something else
+    (on_timeout hold/zero). S is the longest run of stages 1..S with an
+    output and every control.
     """
     states, outputs, controls = {}, {}, {name: {} for name in game.names}
     applied = {}
@@ -84,7 +86,8 @@ def to_arrays(game, messages):
         elif topic.startswith(CONTROL):
             name, t, u = topic[len(CONTROL):], msg.header.stamp.sec, np.array(msg.position)
             i = game.index(name)
-            if (t >= 1 and msg.header.frame_id == name and u.size == game.m[i] and np.isfinite(u).all()):
+            if (t >= 1 and msg.header.frame_id.split('#')[0] == f'{name}@{run}' and u.size == game.m[i]
+                    and np.isfinite(u).all()):
                 controls[name].setdefault(t, u)
         elif topic == STATUS:
             event = json.loads(msg.data)
@@ -138,7 +141,7 @@ def main(argv=None):
     print(f'game {game.name}: n={game.n}, p={game.p}, players '
           + ', '.join(f'{n} (m={m}, T={horizons.get(n, "?")})' for n, m in zip(game.names, game.m)))
 
-    X, Y, U = to_arrays(game, messages)
+    X, Y, U = to_arrays(game, messages, meta.get('run_id'))
     print(f'arrays: X {X.shape} (x_1..x_{len(X)}), Y {Y.shape}, U {U.shape} (stacked u^1..u^N)')
     # the recorded dynamics are the game's: x_{t+1} = A x_t + B u_t and y_t = C x_t + D u_t
     k = min(len(X) - 1, len(Y))      # transitions with both ends recorded

@@ -35,10 +35,10 @@ def main(argv=None):
     parser.add_argument('--show', type=int, default=3, help='print this many stages (default 3)')
     args = parser.parse_args(argv)
 
-    from lqgame_ros.runtime.evaluate import recorded_stages
+    from lqgame_ros.protocol.recording import read_recording
     from lqgame_ros.runtime.launch import isolated_domain
 
-    recorded = recorded_stages(args.bag)['states']          # stage -> state vector, from the bag
+    recorded = {t: v[0] for t, v in read_recording(args.bag).states.items()}  # stage -> state, from the bag
     with isolated_domain() as domain:                       # before rclpy.init, which reads the environment
         print(f'ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE={os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]}')
         states, outputs, code = listen(args, expected=len(recorded))

@@ -33,7 +33,8 @@ import numpy as np
 
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate
 from lqgame_ros.gamefile import load_game
-from lqgame_ros.runtime.evaluate import evaluate, recorded_stages
+from lqgame_ros.protocol.recording import read_recording
+from lqgame_ros.runtime.evaluate import evaluate
 from lqgame_ros.runtime.launch import run
 
 GAME_FILE = Path(__file__).resolve().parents[1] / 'config' / 'three_players.yaml'
@@ -76,13 +77,12 @@ def ros_run(game, horizons, stages, out):
     gh = game.with_horizons(horizons)
     strat = FiniteHorizonStrategy(gh)
     # every recorded control against the core's control at the recorded state
-    rec = recorded_stages(out)           # per-topic tables: stage -> values
+    rec = read_recording(out)            # the run's checked messages: stage -> recorded values
     worst_u = 0.0
     for ps in strat.players:              # PlayerStrategy: u^i_t = K x_t + offset(t)
-        for t, frame, _names, u in rec['controls'][ps.name]:
-            if t >= 1:                    # stage 0 is the player's hello (its horizon)
-                want = ps.control(np.asarray(rec['states'][t]), t)
-                worst_u = max(worst_u, float(np.max(np.abs(np.asarray(u) - want))))
+        for t, copies in rec.controls[ps.name].items():
+            want = ps.control(rec.states[t][0], t)
+            worst_u = max(worst_u, max(float(np.max(np.abs(u - want))) for u in copies))
     ev = evaluate(out)
     core = simulate(gh, strat, ev.stages).cost
     analytic = closed_loop_costs(gh, strat)

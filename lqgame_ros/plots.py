@@ -22,11 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from .cliutil import EXIT_FAILURE, CliError, emit, fmt_cost, load_game_args, parse_range
-from .core import (INF, FiniteHorizonStrategy, GameError, closed_loop_costs, limit_fne, sweep,
-                   theorem1_bound)
+from .core import (INF, FiniteHorizonStrategy, GameError, closed_loop_costs, limit_fne, output_stage_costs,
+                   sweep, theorem1_bound)
 from .core.game import parse_horizon
 from .core.text import horizon_text
-from .gamefile import loads_game
 
 __all__ = ['FORMATS', 'Run', 'plot_gains', 'plot_costs', 'plot_horizons', 'plot_run', 'save', 'add_commands']
 
@@ -34,7 +33,6 @@ FORMATS = {'.png': 'png', '.svg': 'svg'}
 PANEL = (5.2, 4.2)  # inches per panel
 LIMIT_STYLE = {'color': 'k', 'linestyle': '--', 'linewidth': 1.0, 'alpha': 0.75, 'gid': 'limit'}
 
-GAME_TOPIC = '/lqgame/game'
 
 
 # --------------------------------------------------------------------------- helpers
@@ -361,16 +359,14 @@ class Run:
 
     ``x`` (Sx, n) states, ``y`` (S, p) outputs, ``u`` (S, M) stacked controls
     over the S stages played (output and every control present), ``cost``
-    (S, N) cumulative discounted cost (the DESIGN.md ``evaluate`` formula).
+    (S, N) cumulative discounted cost (the ``lqgame evaluate`` formula).
     """
 
     def __init__(self, game, x, y, u, truncated=False):
         self.game, self.x, self.y, self.u, self.truncated = game, x, y, u, truncated
         S = len(y)
-        l = game.references(1, S) if S else np.zeros((0, game.N, game.p))
-        e = y[:, None, :] - l
-        c = 0.5 * (np.einsum('tip,ipq,tiq->ti', e, game.Q, e) + np.einsum('tj,ijk,tk->ti', u, game.Rblk, u))
-        self.reference = l
+        self.reference = game.references(1, S) if S else np.zeros((0, game.N, game.p))
+        c = output_stage_costs(game, y, u, 1) if S else np.zeros((0, game.N))
         self.cost = np.cumsum(c * game.delta[None, :] ** np.arange(S)[:, None], axis=0)
 
     @property
@@ -379,50 +375,20 @@ class Run:
 
 
 def _load_run(path):
-    """Read a recording into a :class:`Run`, with the stage and control rules of ``lqgame evaluate``.
-
-    The tables come from :func:`lqgame_ros.runtime.evaluate.recorded_stages`
-    (the game from the ``lqgame`` metadata, else ``/lqgame/game``). Player j's
-    control at stage t is the value a fault event says the plant applied,
-    else the first recorded control tagged t from j of the right size and
-    finite (stage-0 hellos are skipped). The run is the longest stretch of
-    stages 1..S with an output and every control.
-    """
+    """Read a recording into a :class:`Run`: the stages ``lqgame evaluate`` takes
+    (:func:`lqgame_ros.protocol.recording.select_stages`)."""
     from .bag import BagError
-    from .runtime.evaluate import recorded_stages
+    from .protocol.recording import read_recording, select_stages
     try:
-        rec = recorded_stages(path)
+        rec = read_recording(path)
     except BagError as err:
         raise GameError('', str(err)) from None
-    if not rec['game_yaml']:
-        raise GameError(str(path), f'the recording holds no game (lqgame metadata or {GAME_TOPIC})',
-                        'is it an lqgame recording? `lqgame run GAME --stages S --record DIR` makes one')
-    game = loads_game(rec['game_yaml'], where=f'{path}: recorded game')
-    applied = {(e.get('player'), int(e['stage'])): e['applied'] for e in rec['events']
-               if e.get('event') == 'fault' and 'applied' in e and 'stage' in e}
-    controls = []
-    for i, name in enumerate(game.names):
-        got = {}
-        for t, frame, _names, pos in rec['controls'].get(name, ()):
-            if t >= 1 and t not in got and frame == name and len(pos) == game.m[i] and np.isfinite(pos).all():
-                got[t] = pos
-        got.update({t: u for (n, t), u in applied.items() if n == name})
-        controls.append(got)
-    ys, xs = rec['outputs'], rec['states']
-    rows, t = [], 1
-    while t in ys and len(ys[t]) == game.p and all(t in c for c in controls):
-        rows.append(np.concatenate([np.asarray(ys[t], float)] + [np.asarray(c[t], float) for c in controls]))
-        t += 1
-    if not rows:
+    st = select_stages(rec)
+    if not st.S:
         raise GameError(str(path), 'the recording holds no complete stage (output and every control)',
                         f'the run may have ended before stage 1; `lqgame evaluate {path}` shows what it holds')
-    x, t = [], 1
-    while t in xs and len(xs[t]) == game.n:
-        x.append(xs[t])
-        t += 1
-    rows = np.array(rows)
-    return Run(game, np.array(x, dtype=float).reshape(-1, game.n), rows[:, :game.p], rows[:, game.p:],
-               rec['reader'].truncated)
+    x = st.x[~np.isnan(st.x).any(axis=1)]
+    return Run(rec.game, x, st.y, st.u, rec.reader.truncated)
 
 
 def _run(run):

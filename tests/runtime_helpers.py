@@ -4,6 +4,7 @@ Kept out of conftest.py on purpose (another suite owns that file): import
 what you need with ``from runtime_helpers import ...``.
 """
 
+import json
 import math
 import os
 import shutil
@@ -111,32 +112,45 @@ def rel_close(a, b, rtol=1e-9):
 
 
 def check_recorded_run(bag, game, horizons, stages):
-    """The assertions every recorded run must pass; returns (states, outputs, controls) by stage."""
+    """The assertions every recorded run must pass; returns (states, outputs, controls) by stage.
+
+    Read with the independent ``rosbags``: every JointState is a valid one (``name`` and ``position``
+    of one length, ``velocity`` and ``effort`` empty), the data topics hold exactly stages 1..S,
+    the hellos (on /lqgame/hello) say each player's horizon, and every control is the player's
+    finite-horizon strategy at the recorded state.
+    """
     conns, msgs = read_rosbags(bag)
     names = game.names
-    assert set(conns) >= {'/lqgame/game', '/lqgame/state', '/lqgame/output', '/lqgame/status'} | {
+    assert set(conns) >= {'/lqgame/game', '/lqgame/state', '/lqgame/output', '/lqgame/status', '/lqgame/hello'} | {
         f'/lqgame/control/{n}' for n in names}
+    for topic, _ts, msg in msgs:
+        if conns[topic][0] == 'sensor_msgs/msg/JointState':
+            assert len(msg.name) == len(msg.position) and len(msg.velocity) == 0 and len(msg.effort) == 0, topic
     states = by_stage(msgs, '/lqgame/state')
     outputs = by_stage(msgs, '/lqgame/output')
     assert sorted(states) == list(range(1, stages + 1)), 'each state stage exactly once'
     assert sorted(outputs) == list(range(1, stages + 1))
     assert all(len(v) == 1 for v in states.values()) and all(len(v) == 1 for v in outputs.values())
+    hellos = {}
+    for topic, _ts, msg in msgs:
+        if topic == '/lqgame/hello':
+            hello = json.loads(msg.data)
+            hellos.setdefault(hello['player'], []).append({k: v for k, v in hello.items()
+                                                           if k not in ('control_subscribers', 'mac')})
     expected = ExpectedControls(game, horizons)
     controls = {}
     for name in names:
         table = by_stage(msgs, f'/lqgame/control/{name}')
-        assert sorted(table) == list(range(0, stages + 1)), f'{name}: hello (stage 0) and stages 1..S once each'
-        assert all(len(v) == 1 for t, v in table.items() if t > 0), f'{name}: a repeated stage'
+        assert sorted(table) == list(range(1, stages + 1)), f'{name}: stages 1..S once each'
+        assert all(len(v) == 1 for v in table.values()), f'{name}: a repeated stage'
         # the contract lets a player say hello again when more subscribers match before stage 1
         # (a second plant's subscription can make up the count first): copies, all alike
         T = horizons[name]
-        assert all(f == table[0][0][0] and np.array_equal(u, table[0][0][1]) for f, u in table[0]), \
-            f'{name}: hellos differ: {table[0]}'
-        hello = table[0][0][1]
-        assert hello[0] == (math.inf if T == math.inf else T)
+        assert hellos.get(name) and all(h == hellos[name][0] for h in hellos[name]), f'{name}: hellos {hellos}'
+        assert hellos[name][0]['horizon'] == ('inf' if T == math.inf else T)
         for t in range(1, stages + 1):
             frame, u = table[t][0]
-            assert frame == name
+            assert frame.split('@')[0] == name
             x = states[t][0][1]
             want = expected(name, x, t)
             assert rel_close(u, want), f'{name} stage {t}: {u} != K x + L = {want}'

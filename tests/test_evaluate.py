@@ -24,6 +24,7 @@ from lqgame_ros.runtime.evaluate import evaluate
 PAPER = Path(__file__).resolve().parents[1] / 'config' / 'paper_example.yaml'
 H = {'p1': 3, 'p2': 8}
 S = 30
+RUN = 'rtest'
 
 
 def _record(path, spoof=()):
@@ -33,7 +34,7 @@ def _record(path, spoof=()):
     with BagWriter(path) as w:
         for topic in (wire.STATE_TOPIC, wire.OUTPUT_TOPIC) + tuple(wire.control_topic(n) for n in game.names):
             w.add_topic(topic, 'sensor_msgs/msg/JointState')
-        w.add_metadata('lqgame', {'game': dumps_game(game), 'horizons': json.dumps(H)})
+        w.add_metadata('lqgame', {'game': dumps_game(game), 'horizons': json.dumps(H), 'run_id': RUN})
         ns = 0
 
         def put(topic, t, frame, names, values):
@@ -44,16 +45,16 @@ def _record(path, spoof=()):
         for t in range(1, S + 1):
             x, u, y = traj.x[t - 1], traj.u[t - 1], traj.y[t - 1]
             if (t, 'state') in spoof:     # a stale copy: the previous stage's state tagged t
-                put(wire.STATE_TOPIC, t, 'plant', ['x1', 'x2', 'x3'], traj.x[t - 2])
-            put(wire.STATE_TOPIC, t, 'plant', ['x1', 'x2', 'x3'], x)
+                put(wire.STATE_TOPIC, t, f'plant@{RUN}', ['x1', 'x2', 'x3'], traj.x[t - 2])
+            put(wire.STATE_TOPIC, t, f'plant@{RUN}', ['x1', 'x2', 'x3'], x)
             for i, name in enumerate(game.names):
                 sl = game.slices[i]
                 if (t, name) in spoof:    # a well-formed control for stage t, recorded first
-                    put(wire.control_topic(name), t, name, [f'{name}.u1'], u[sl] + 0.5)
-                put(wire.control_topic(name), t, name, [f'{name}.u1'], u[sl])
+                    put(wire.control_topic(name), t, f'{name}@{RUN}', [f'{name}.u1'], u[sl] + 0.5)
+                put(wire.control_topic(name), t, f'{name}@{RUN}', [f'{name}.u1'], u[sl])
             if (t, 'output') in spoof:
-                put(wire.OUTPUT_TOPIC, t, 'plant', ['y1', 'y2', 'y3'], y + 1.0)
-            put(wire.OUTPUT_TOPIC, t, 'plant', ['y1', 'y2', 'y3'], y)
+                put(wire.OUTPUT_TOPIC, t, f'plant@{RUN}', ['y1', 'y2'], y + 1.0)
+            put(wire.OUTPUT_TOPIC, t, f'plant@{RUN}', ['y1', 'y2'], y)
     return game, traj
 
 

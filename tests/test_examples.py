@@ -22,7 +22,8 @@ import pytest
 from runtime_helpers import PAPER, PY, ROOT, THREE, assert_gone, domain_held, load, rel_close
 
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate
-from lqgame_ros.runtime.evaluate import evaluate, recorded_stages
+from lqgame_ros.protocol.recording import read_recording
+from lqgame_ros.runtime.evaluate import evaluate
 from lqgame_ros.runtime.launch import LEASE_ENV, allocate_domain, child_env, isolated_domain, run
 
 EXAMPLES = ROOT / 'examples'
@@ -262,8 +263,8 @@ def test_read_recording(tmp_path, three_bag, form):
     data = np.load(arrays)
     assert data['Y'].shape == (12, 3) and data['U'].shape == (12, 4) and data['X'].shape[1] == 4
     np.testing.assert_allclose(data['cost'], [ev.costs[n] for n in ev.game.names], rtol=1e-9)
-    states = recorded_stages(three_bag)['states']
-    np.testing.assert_array_equal(data['X'], [states[t] for t in range(1, len(data['X']) + 1)])
+    states = read_recording(three_bag).states
+    np.testing.assert_array_equal(data['X'], [states[t][0] for t in range(1, len(data['X']) + 1)])
 
 
 @pytest.mark.timeout(90)

@@ -198,16 +198,18 @@ def bag(tmp_path_factory, paper):
         for topic in ('/lqgame/state', '/lqgame/output', '/lqgame/control/p1', '/lqgame/control/p2'):
             w.add_topic(topic, 'sensor_msgs/msg/JointState')
         w.write('/lqgame/game', serialize_message(String(data=dumps_game(paper))), next(clock))
-        for name, T in (('p1', 3), ('p2', 8)):  # hello: stage 0, name ['horizon']
-            w.write(f'/lqgame/control/{name}', js(0, name, ['horizon'], [T]), next(clock))
+        w.add_topic('/lqgame/hello', 'std_msgs/msg/String', {'durability': 'transient_local', 'depth': 64})
+        for name, T in (('p1', 3), ('p2', 8)):
+            hello = json.dumps({'player': name, 'run_id': 'rtest', 'horizon': T})
+            w.write('/lqgame/hello', serialize_message(String(data=hello)), next(clock))
         for t in range(1, STAGES + 1):
-            w.write('/lqgame/state', js(t, 'plant', ['x1', 'x2', 'x3'], tr.x[t - 1]), next(clock))
+            w.write('/lqgame/state', js(t, 'plant@rtest', ['x1', 'x2', 'x3'], tr.x[t - 1]), next(clock))
             if t == 3:  # wrong size: the plant rejects it, so the run ignores it
-                w.write('/lqgame/control/p1', js(t, 'p1', ['p1.u1', 'p1.u2'], [9.0, 9.0]), next(clock))
+                w.write('/lqgame/control/p1', js(t, 'p1@rtest', ['p1.u1', 'p1.u2'], [9.0, 9.0]), next(clock))
             for i, name in enumerate(paper.names):
-                w.write(f'/lqgame/control/{name}', js(t, name, [f'{name}.u1'], tr.u[t - 1, i:i + 1]), next(clock))
-            w.write('/lqgame/output', js(t, 'plant', ['y1', 'y2'], tr.y[t - 1]), next(clock))
-        w.write('/lqgame/state', js(STAGES + 1, 'plant', ['x1', 'x2', 'x3'], tr.x[STAGES]), next(clock))
+                w.write(f'/lqgame/control/{name}', js(t, f'{name}@rtest', [f'{name}.u1'], tr.u[t - 1, i:i + 1]), next(clock))
+            w.write('/lqgame/output', js(t, 'plant@rtest', ['y1', 'y2'], tr.y[t - 1]), next(clock))
+        w.write('/lqgame/state', js(STAGES + 1, 'plant@rtest', ['x1', 'x2', 'x3'], tr.x[STAGES]), next(clock))
     return path, tr
 
 
@@ -376,7 +378,7 @@ def test_cli_unwritable_output_says_what_to_do(tmp_path, capsys):
 def test_cli_run_without_game_asks_if_it_is_an_lqgame_recording(bag_without_game, tmp_path, capsys):
     assert main(['plot', 'run', str(bag_without_game), '-o', str(tmp_path / 'r.png')]) == 2
     assert _one_error_line(capsys) == (
-        f'{bag_without_game}: the recording holds no game (lqgame metadata or /lqgame/game); '
+        f'{bag_without_game}: no game in the recording (neither lqgame metadata nor a /lqgame/game message); '
         'is it an lqgame recording? `lqgame run GAME --stages S --record DIR` makes one')
     assert not (tmp_path / 'r.png').exists()
 

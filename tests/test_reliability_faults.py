@@ -14,7 +14,9 @@ import pytest
 from runtime_helpers import PAPER, PY, ExpectedControls, assert_gone, by_stage, load, read_rosbags, rel_close, run_cli
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
+from lqgame_ros.bag import open_bag
 from lqgame_ros.protocol import wire
+from lqgame_ros.protocol.events import event_text, game_digest
 from lqgame_ros.runtime.evaluate import evaluate
 from lqgame_ros.runtime.launch import Launch, allocate_domain, child_env
 
@@ -66,7 +68,7 @@ def test_stopped_player_resumes_no_stage_twice_or_out_of_order(tmp_path):
     game = load(PAPER).with_horizons(H)
     expected = ExpectedControls(game, H)
     p2 = by_stage(msgs, '/lqgame/control/p2')
-    assert sorted(p2) == list(range(0, S + 1)) and all(len(v) == 1 for v in p2.values())
+    assert sorted(p2) == list(range(1, S + 1)) and all(len(v) == 1 for v in p2.values())
     for t in range(1, S + 1):
         assert rel_close(p2[t][0][1], expected('p2', states[t][0][1], t))
 
@@ -101,7 +103,7 @@ def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
 
     The "future" stage lies beyond the run: a correctly tagged control for a stage the plant has
     not reached yet is rejected on arrival, but a rogue that lags behind could hit that stage
-    exactly and would then be indistinguishable from p1 (there is no authentication)."""
+    exactly and would then be indistinguishable from p1 in a run without --authenticate."""
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -116,7 +118,7 @@ def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
     ctx = Context()
     node = remote = None
     with launch:
-        run_tag = wire.run_tag(launch.run_id)
+        run = launch.run_id
         env = child_env(launch.domain_id, log_dir=tmp_path / 'logs')
         monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', env['ROS_AUTOMATIC_DISCOVERY_RANGE'])
         rclpy.init(context=ctx, domain_id=launch.domain_id)
@@ -126,16 +128,14 @@ def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
 
             def attack(y):
                 t = y.header.stamp.sec
-                for stage, frame, values, tag in ((t + 1, 'p1', [0.5], wire.run_tag('rother')),
-                                                  (stages + 1 + t, 'p1', [0.5], run_tag), (t, 'p1', [0.5], run_tag),
-                                                  (t + 1, 'mallory', [0.5], run_tag),
-                                                  (t + 1, 'p1', [1.0, 2.0], run_tag),
-                                                  (t + 1, 'p1', [math.nan], run_tag),
-                                                  (t + 1, 'p1', [math.inf], run_tag)):
+                for stage, frame, values in ((t + 1, 'p1@rother', [0.5]), (stages + 1 + t, f'p1@{run}', [0.5]),
+                                             (t, f'p1@{run}', [0.5]), (t + 1, f'mallory@{run}', [0.5]),
+                                             (t + 1, f'p1@{run}', [1.0, 2.0]), (t + 1, f'p1@{run}', [math.nan]),
+                                             (t + 1, f'p1@{run}', [math.inf])):
                     msg = JointState()
                     msg.header.stamp.sec = stage
                     msg.header.frame_id = frame
-                    msg.name = [f'p1.u{k + 1}' for k in range(len(values))] + [tag]
+                    msg.name = [f'p1.u{k + 1}' for k in range(len(values))]
                     msg.position = values
                     pub.publish(msg)
                 pub.publish(b'\x00\x01\x00\x00' + b'\xff' * 16)  # raw bytes that are no JointState
@@ -179,10 +179,9 @@ def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
     np.testing.assert_allclose(res.final_state, traj.x[-1], rtol=1e-9, atol=1e-12)
     ev = evaluate(bag)  # the recording says the same, and the bad controls never entered it as applied
     assert ev.stages == stages and ev.rejected['p1'] == rejected and ev.events.get('rejected', 0) >= 1
-    # the garbage controls were recorded as received (the recorder writes what it cannot decode on a
-    # player's topic); evaluate skips and counts them
-    assert any(n.startswith('/lqgame/control/p1: ') and 'do not decode as a JointState' in n for n in ev.notes), \
-        ev.notes
+    # the recorder wrote none of the bad controls: it counted them by reason
+    not_written = json.loads(open_bag(bag).metadata['lqgame_rejected'][wire.control_topic('p1')])
+    assert {'run', 'stage', 'sender', 'size', 'non-finite', 'malformed'} <= set(not_written), not_written
     for i, name in enumerate(game.names):
         assert rel_close(ev.costs[name], traj.cost[i])
 
@@ -208,9 +207,9 @@ def test_malformed_game_message_is_named(tmp_path, monkeypatch):
         try:
             node = Node('fake_plant', context=ctx)
             node.create_publisher(String, wire.GAME_TOPIC, LATCHED_QOS).publish(String(data=bad))
-            node.create_publisher(String, wire.STATUS_TOPIC, STATUS_QOS).publish(String(data=wire.event_json(
-                'waiting', 'rfake', players=['p1'], stages=5, control_subscribers=1, recorder=False,
-                game_sha256=wire.game_digest(bad))))
+            node.create_publisher(String, wire.STATUS_TOPIC, STATUS_QOS).publish(String(data=event_text(
+                'waiting', 'rfake', wire.STATUS_TOPIC, players=['p1'], stages=5, control_subscribers=1,
+                recorder=False, game_sha256=game_digest(bad))))
             executor = SingleThreadedExecutor(context=ctx)
             executor.add_node(node)
             proc = subprocess.Popen([PY, '-m', 'lqgame_ros.runtime.player', '--ros-args', '-p', 'player:=p1'],

@@ -1,9 +1,9 @@
-"""Run ids (ISSUE 4, item 5): two plants on one domain, a restarted plant; players never mix runs.
+"""Run ids: two plants on one domain, a restarted plant; players never mix runs.
 
-The contract extension is in lqgame_ros/runtime/wire.py ("Run ids"): every
-JointState ends its ``name`` with ``run_id=<id>``; the plant rejects controls
-of another run (reason 'run'); a player bound to a run ignores other runs'
-states and plants, and re-binds after its run is done (``exit_on_done:=false``).
+The contract is docs/protocol.md ("Runs"): every vector's ``frame_id`` is
+``<sender>@<run id>``; the plant rejects controls of another run (reason
+'run'); a player bound to a run ignores other runs' states and plants, and
+re-binds after its run is done (``exit_on_done:=false``).
 """
 
 import json
@@ -47,9 +47,10 @@ def test_two_plants_on_one_domain_do_not_mix(tmp_path):
     """Run B (plant + p1, by hand, run id rB) waits on the domain of run A (a Launch, recorded).
 
     B's p2 is started only once A is over, so B is alive, subscribed and in its
-    handshake for the whole of A: A's hellos and controls reach plant B (which
-    rejects them as 'run'), A's states reach B's p1 (which ignores them), B's
-    p1's hello reaches plant A (rejected 'run') and A's recorder (not written).
+    handshake for the whole of A: A's controls reach plant B (which rejects
+    them as 'run'), A's hellos and states reach B's plant and p1 (which ignore
+    them), B's p1's hello reaches plant A (ignored) and A's recorder (not
+    written).
     Both runs then complete with exactly the costs of their own horizons.
     """
     logs = tmp_path / 'logs'
@@ -96,7 +97,7 @@ def test_two_plants_on_one_domain_do_not_mix(tmp_path):
     assert set(rej_b['p1']) | set(rej_b['p2']) == {'run'}, rej_b
     assert set().union(*map(set, res.rejected.values())) <= {'run'}, res.rejected
     # B's p1 saw A's states and ignored them; A's players ignored plant B
-    assert f'ignoring states of run {res.run_id}' in (logs / 'b_p1.log').read_text()
+    assert f"(run): stage 1: run id '{res.run_id}', this run is 'rB'" in (logs / 'b_p1.log').read_text()
     assert 'ignoring run rB' in (logs / 'lqgame_player_p1.log').read_text()
 
 
@@ -136,14 +137,6 @@ def test_players_rebind_to_a_restarted_plant(tmp_path):
     for name in ('p1', 'p2'):
         text = (logs / f'player_{name}.log').read_text()
         assert 'bound to run r1' in text and 're-binding to run r2' in text
-
-
-@pytest.mark.timeout(60)
-def test_wire_run_tags():
-    assert wire.run_of(['x1', 'x2', wire.run_tag('rabc')]) == 'rabc'
-    assert wire.run_of(['x1', 'x2']) is None and wire.run_of([]) is None
-    assert wire.run_of(['horizon', 'run_id=r1']) == 'r1'
-    assert wire.game_digest('a') == wire.game_digest('a') != wire.game_digest('b')
 
 
 @pytest.mark.timeout(120)

@@ -1,10 +1,10 @@
-"""Malformed states sent to the players (ISSUE 4, bad input on the wire).
+"""Malformed states sent to the players (bad input on the wire).
 
 A rogue rclpy node follows a lockstep run and answers every output y_t
 (every player has answered x_t) with bad states on /lqgame/state: wrong
-length, NaN, inf, another run's tag, no tag, the tag not last, wrong labels, a
-wrong sender, a stage beyond the run, a negative stage, a non-integer stage
-(t + 1.5 s) and a stale stage (t, answered already). The players must answer none of them (the recorded controls
+length, NaN, inf, another run's id, no run id, wrong labels, a wrong sender,
+a stage beyond the run, a negative stage, a non-integer stage (t + 0.5 s)
+and a stale stage (t, answered already). The players must answer none of them (the recorded controls
 are exactly K x_t + L for the genuine states), count and name each reason in
 their log without a line per stage, and the run must complete with the exact
 costs; the recorder keeps every genuine state and writes none of the bad ones
@@ -46,22 +46,23 @@ PLAYER_REASONS = {'size', 'non-finite', 'run', 'untagged', 'names', 'sender', 's
 GARBAGE = [b'\x00\x01\x00\x00' + b'\xff' * 16, b'\x00\x01\x00\x00\x05\x00\x00\x00\x00\x00\x00\x00']
 
 
-def bad_states(t, tag):
+def bad_states(t, run):
     """``(reason, stage, nanosec, frame_id, names, position)`` sent once the players answered x_t."""
-    cases = [('size', t + 1, 0, 'plant', X + [tag], [0.5, -0.5]),
-             ('non-finite', t + 1, 0, 'plant', X + [tag], [math.nan, 0.0, 0.0]),
-             ('non-finite', t + 1, 0, 'plant', X + [tag], [0.0, math.inf, 0.0]),
-             ('run', t + 1, 0, 'plant', X + [wire.run_tag('rother')], V),
+    plant = f'plant@{run}'
+    cases = [('size', t + 1, 0, plant, X, [0.5, -0.5]),
+             ('non-finite', t + 1, 0, plant, X, [math.nan, 0.0, 0.0]),
+             ('non-finite', t + 1, 0, plant, X, [0.0, math.inf, 0.0]),
+             ('run', t + 1, 0, 'plant@rother', X, V),
              ('untagged', t + 1, 0, 'plant', X, V),
-             ('untagged', t + 1, 0, 'plant', X + [tag, 'extra'], V),  # the tag is not the last entry
-             ('names', t + 1, 0, 'plant', ['q1', 'q2', 'q3', tag], V),
-             ('names', t + 1, 0, 'plant', ['\u1e8b1' + 'x' * 5000, 'x2', 'x3', tag], V),
-             ('names', t + 1, 0, 'plant', [tag], V),
-             ('sender', t + 1, 0, 'mallory', X + [tag], V),
-             ('stage', 2 ** 31 - 1, 0, 'plant', X + [tag], V),
-             ('stage', -7, 0, 'plant', X + [tag], V),
-             ('stage', t + 1, 500_000_000, 'plant', X + [tag], V)]
-    return cases + [('stale', t, 0, 'plant', X + [tag], STALE)]
+             ('untagged', t + 1, 0, 'plant#' + '0' * 64, X, V),
+             ('names', t + 1, 0, plant, ['q1', 'q2', 'q3'], V),
+             ('names', t + 1, 0, plant, ['\u1e8b1' + 'x' * 5000, 'x2', 'x3'], V),
+             ('names', t + 1, 0, plant, [], V),
+             ('sender', t + 1, 0, f'mallory@{run}', X, V),
+             ('stage', 2 ** 31 - 1, 0, plant, X, V),
+             ('stage', -7, 0, plant, X, V),
+             ('stage', t + 1, 500_000_000, plant, X, V)]
+    return cases + [('stale', t, 0, plant, X, STALE)]
 
 
 def _end(proc):
@@ -110,7 +111,7 @@ def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkey
     node = remote = None
     started = time.monotonic()
     with launch:
-        tag = wire.run_tag(launch.run_id)
+        run = launch.run_id
         env = child_env(launch.domain_id, log_dir=logs)
         monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', env['ROS_AUTOMATIC_DISCOVERY_RANGE'])
         rclpy.init(context=ctx, domain_id=launch.domain_id)
@@ -126,7 +127,7 @@ def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkey
                     return
                 next_attack[0] = time.monotonic() + 1.0 / RATE
                 attacked.append(t)
-                for reason, stage, nanosec, frame, names, values in bad_states(t, tag):
+                for reason, stage, nanosec, frame, names, values in bad_states(t, run):
                     bad = JointState()
                     bad.header.stamp.sec = stage
                     bad.header.stamp.nanosec = nanosec
@@ -187,13 +188,13 @@ def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkey
         for reason in PLAYER_REASONS:
             assert 1 <= counts[reason] <= sent[reason], (name, reason, counts, sent)
         for reason, words in (('size', '2 values, expected 3'), ('non-finite', 'NaN or inf'),
-                              ('run', 'ignoring states of run rother'), ('untagged', 'the last name entry is not'),
-                              ('names', 'expected x1..x3'), ('sender', "frame_id 'mallory'"),
+                              ('run', "run id 'rother'"), ('untagged', 'has no @<run id>'),
+                              ('names', 'expected x1, x2, x3'), ('sender', "sender 'mallory'"),
                               ('stage', 'is not a stage of this run'), ('stale', 'was answered already'),
                               ('malformed', 'not a sensor_msgs/JointState')):
-            assert re.search(rf'rejected a state of stage (-?\d+|\?) \({reason}\): [^\n]*{re.escape(words)}', text), \
+            assert re.search(rf'rejected a state message \({reason}\): [^\n]*{re.escape(words)}', text), \
                 (name, reason)
-        lines = text.count('rejected a state of stage')
+        lines = text.count('rejected a state message')
         assert lines <= len(PLAYER_REASONS) + elapsed / 5 + 2, f'{name}: {lines} rejection lines in {elapsed:.0f} s'
         assert sum(counts.values()) > lines
 
@@ -203,7 +204,7 @@ def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkey
     states = {}
     for topic, _ts, m in msgs:
         if topic == wire.STATE_TOPIC:
-            assert m.header.frame_id == 'plant' and list(m.name) == X + [tag] and m.header.stamp.nanosec == 0
+            assert m.header.frame_id == f'plant@{run}' and list(m.name) == X and m.header.stamp.nanosec == 0
             assert 1 <= m.header.stamp.sec <= S and np.isfinite(m.position).all() and len(m.position) == 3
             states.setdefault(m.header.stamp.sec, []).append(np.array(m.position))
     assert sorted(states) == list(range(1, S + 1))
@@ -217,7 +218,7 @@ def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkey
         for topic, _ts, m in msgs:
             if topic == wire.control_topic(name):
                 controls.setdefault(m.header.stamp.sec, []).append(np.array(m.position))
-        assert sorted(controls) == list(range(0, S + 1)) and all(len(v) == 1 for v in controls.values()), name
+        assert sorted(controls) == list(range(1, S + 1)) and all(len(v) == 1 for v in controls.values()), name
         for t in range(1, S + 1):
             assert rel_close(controls[t][0], expected(name, genuine[t][0], t)), (name, t)
     rejected = open_bag(bag).metadata['lqgame_rejected']

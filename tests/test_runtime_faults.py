@@ -66,7 +66,7 @@ def test_recording_of_an_aborted_run_holds_every_completed_stage(killed_run):
     expected = ExpectedControls(game, H)
     for name, last in (('p1', k + 1), ('p2', k)):
         table = by_stage(msgs, f'/lqgame/control/{name}')
-        assert sorted(table) == list(range(0, last + 1)), name
+        assert sorted(table) == list(range(1, last + 1)), name
         for t in range(1, last + 1):
             assert rel_close(table[t][0][1], expected(name, states[t][0][1], t))
     traj = simulate(game, FiniteHorizonStrategy(game, H), k)
@@ -113,8 +113,8 @@ def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
 
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize('node,params,message', [
-    ('plant', [], 'game_file: parameter is required (path of the game YAML); '
-                  'e.g. -p game_file:=config/paper_example.yaml'),
+    ('plant', [], 'game_file: parameter is required (the game file, or the name of a shipped game); '
+                  'e.g. --ros-args -p game_file:=config/paper_example.yaml'),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timeout:=explode'],
      "on_timeout: must be one of abort, hold, zero, got 'explode'; choose from abort, hold, zero"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timeout:=hodl'],
@@ -125,9 +125,9 @@ def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'stages:=0'],
      'stages: must be a positive integer, got 0; e.g. -p stages:=60'),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'timeout_s:=0'],
-     'timeout_s: must be a positive number, got 0.0; seconds to wait for each control, e.g. -p timeout_s:=10'),
+     'timeout_s: must be a positive number, got 0.0; seconds to wait for each control, e.g. -p timeout_s:=10.0'),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'rate_hz:=-1'],
-     'rate_hz: must be >= 0, got -1.0; stages per second, e.g. -p rate_hz:=20 (0: lockstep, as fast as possible)'),
+     'rate_hz: must be >= 0, got -1.0; stages per second, e.g. -p rate_hz:=20.0 (0: lockstep, as fast as possible)'),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'recorder_window:=-5'],
      'recorder_window: must be an integer >= 0, got -5; stages the plant may run ahead of the recorder, '
      'e.g. -p recorder_window:=256'),
@@ -140,7 +140,24 @@ def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
      'horizon: must be a positive integer or "inf", got -3; e.g. 10, or inf for the limiting FNE gain'),
     ('player', ['-p', 'player:=p1', '-p', 'plant_wait_warn_s:=-1'],
      'plant_wait_warn_s: must be a number >= 0, got -1.0; e.g. -p plant_wait_warn_s:=30 (0: never warn)'),
-    ('recorder', [], 'output: parameter is required (the recording directory); e.g. -p output:=runs/demo'),
+    ('recorder', [], 'output: parameter is required (the recording directory, created: it must not exist or be '
+                     'empty); e.g. --ros-args -p output:=runs/my_run'),
+    ('player', ['-p', 'player:=p1', '-p', 'horizn:=3'],
+     "horizn: lqgame_player_p1 has no such parameter; did you mean 'horizon'? (--help lists them: player, horizon, "
+     "game_file, exit_on_done, run_id, plant_wait_warn_s, key_file)"),
+    ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timout:=hold'],
+     "on_timout: lqgame_plant has no such parameter; did you mean 'on_timeout'? (--help lists them: game_file, "
+     "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, recorder_window, startup_timeout_s, "
+     "drain_timeout_s, result_file, run_id, progress_period_s, key_file)"),
+    ('plant', ['-p', f'game_file:={PAPER}', '-p', 'stage:=10'],
+     "stage: lqgame_plant has no such parameter; did you mean 'stages'? (--help lists them: game_file, "
+     "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, recorder_window, startup_timeout_s, "
+     "drain_timeout_s, result_file, run_id, progress_period_s, key_file)"),
+    ('plant', ['-p', f'game_file:={PAPER}', '-p', 'run_id:=two words'],
+     "run_id: 'two words' is not a run id (1-64 letters, digits, _ or -); e.g. -p run_id:=r"),
+    ('player', ['-p', 'player:=p1', '-p', 'key_file:=/nonexistent/key.hex'],
+     'key_file: /nonexistent/key.hex: no such file; give the key file of the run (lqgame run --authenticate writes '
+     'key.hex in its log directory), or write one with `lqgame key PATH`'),
 ])
 def test_bad_node_parameters_exit_2(node, params, message, tmp_path):
     """One error line, ``<field>: <fact>; <what to do>``, and exit code 2 before any work."""
@@ -151,7 +168,38 @@ def test_bad_node_parameters_exit_2(node, params, message, tmp_path):
     assert proc.returncode == 2, proc.stderr
     assert 'Traceback' not in proc.stderr
     errors = [line for line in proc.stderr.splitlines() if line.startswith('[ERROR]')]
-    assert len(errors) == 1 and errors[0].endswith(']: ' + message), proc.stderr
+    assert len(errors) == 1, proc.stderr
+    if message.endswith('run_id:=r'):  # a random example id follows
+        assert re.search(re.escape(']: ' + message) + r'[0-9a-f]{11}$', errors[0]), errors[0]
+    else:
+        assert errors[0].endswith(']: ' + message), proc.stderr
+
+
+@pytest.mark.parametrize('node', ['plant', 'player', 'recorder'])
+def test_node_help_lists_every_parameter(node):
+    module = importlib.import_module(f'lqgame_ros.runtime.{node}')
+    for argv in ([PY, '-m', f'lqgame_ros.runtime.{node}', '--help'], [PY, '-m', 'lqgame_ros.cli', 'node', node,
+                                                                       '--help']):
+        proc = subprocess.run(argv, capture_output=True, text=True, timeout=50)
+        assert proc.returncode == 0 and proc.stderr == '', proc.stderr
+        lines = proc.stdout.splitlines()
+        assert lines[0].startswith('usage: ') and '--ros-args' in lines[0]
+        for p in module.PARAMETERS:
+            row = next(line for line in lines if line.split()[:1] == [p.name])
+            assert p.type_name in row and p.description in row
+            assert ('required' if p.required else repr(p.default)) in row
+
+
+@pytest.mark.parametrize('args, fixed', [(['-p', 'game_file:=x.yaml'], '-p game_file:=x.yaml'),
+                                         (['game_file:=x.yaml'], '-p game_file:=x.yaml'),
+                                         (['--params-file', 'f.yaml'], '--params-file f.yaml')])
+def test_node_arguments_without_ros_args_are_refused(args, fixed):
+    proc = subprocess.run([PY, '-m', 'lqgame_ros.cli', 'node', 'plant', *args], capture_output=True, text=True,
+                          timeout=50)
+    assert proc.returncode == 2 and 'Traceback' not in proc.stderr
+    line, = proc.stderr.splitlines()
+    assert line.startswith('lqgame-plant: ') and 'did you forget --ros-args?' in line
+    assert line.endswith(f'e.g. lqgame-plant --ros-args {fixed}')
 
 
 @pytest.mark.timeout(60)

@@ -16,6 +16,7 @@ from runtime_helpers import PAPER, PY, assert_gone, by_stage, read_rosbags, run_
 
 from lqgame_ros.bag import BagWriter, open_bag
 from lqgame_ros.protocol import wire
+from lqgame_ros.protocol.events import game_digest
 from lqgame_ros.runtime.evaluate import evaluate
 from lqgame_ros.runtime.launch import Launch, run
 
@@ -52,8 +53,7 @@ def test_rosbags_reads_the_recording(recorded, tmp_path, bare):
         assert qos[0].durability.name == want['durability'].upper()
     for topic in ('/lqgame/state', '/lqgame/output', '/lqgame/control/p1', '/lqgame/control/p2'):
         table = by_stage(msgs, topic)
-        first = 0 if 'control' in topic else 1
-        assert sorted(table) == list(range(first, S + 1)) and all(len(v) == 1 for v in table.values()), topic
+        assert sorted(table) == list(range(1, S + 1)) and all(len(v) == 1 for v in table.values()), topic
     times = [ts for _t, ts, _m in msgs]
     assert times == sorted(times)
 
@@ -79,7 +79,8 @@ def test_mcap_schemas_and_metadata(recorded):
     info = yaml.safe_load((Path(recorded.record) / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert info['storage_identifier'] == 'mcap'
     counts = {t['topic_metadata']['name']: t['message_count'] for t in info['topics_with_message_count']}
-    assert counts['/lqgame/state'] == S and counts['/lqgame/control/p1'] == S + 1
+    assert counts['/lqgame/state'] == S and counts['/lqgame/control/p1'] == S
+    assert counts['/lqgame/hello'] >= 2 and lq['authenticated'] == 'false'
 
 
 @pytest.mark.timeout(60)
@@ -257,13 +258,13 @@ def test_recorder_records_only_its_run_although_another_plant_came_first(tmp_pat
     game = load_game(PAPER).with_horizons(H)
     conns, msgs = read_rosbags(bag)  # the independent reader
     assert list(load_game(game_b).names) == [f'{b_names}{k}' for k in (1, 2, 3)]
-    assert set(conns) == {wire.GAME_TOPIC, wire.STATUS_TOPIC, wire.STATE_TOPIC, wire.OUTPUT_TOPIC,
+    assert set(conns) == {wire.GAME_TOPIC, wire.STATUS_TOPIC, wire.HELLO_TOPIC, wire.STATE_TOPIC, wire.OUTPUT_TOPIC,
                           wire.control_topic('p1'), wire.control_topic('p2')}, sorted(conns)
     games = [m.data for topic, _ts, m in msgs if topic == wire.GAME_TOPIC]
     events = [json.loads(m.data) for topic, _ts, m in msgs if topic == wire.STATUS_TOPIC]
     waiting = [e for e in events if e['event'] == 'waiting']
     assert {e['run_id'] for e in events} == {'rA'} and len(waiting) == 1, events
-    assert len(games) == 1 and wire.game_digest(games[0]) == waiting[0]['game_sha256']
+    assert len(games) == 1 and game_digest(games[0]) == waiting[0]['game_sha256']
     assert load_game(game_b).name not in games[0] and game.name in games[0]
     check_recorded_run(bag, game, H, S)
     reader = open_bag(bag)

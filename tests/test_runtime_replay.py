@@ -135,8 +135,8 @@ def _synthetic_bag(path, stages):
 
     from lqgame_ros.bag import BagWriter
 
-    streams = {wire.STATE_TOPIC: ('plant', 3), wire.OUTPUT_TOPIC: ('plant', 2),
-               wire.control_topic('p1'): ('p1', 1), wire.control_topic('p2'): ('p2', 1)}
+    streams = {wire.STATE_TOPIC: ('plant@rsynthetic', 3), wire.OUTPUT_TOPIC: ('plant@rsynthetic', 2),
+               wire.control_topic('p1'): ('p1@rsynthetic', 1), wire.control_topic('p2'): ('p2@rsynthetic', 1)}
     with BagWriter(path) as writer:
         for topic in streams:
             writer.add_topic(topic, wire.JOINT_STATE, qos=wire.qos_for_topic(topic))
@@ -146,7 +146,7 @@ def _synthetic_bag(path, stages):
                 msg = JointState()
                 msg.header.stamp.sec = t
                 msg.header.frame_id = frame
-                msg.name = [f'v{k + 1}' for k in range(size)] + [wire.run_tag('rsynthetic')]
+                msg.name = [f'v{k + 1}' for k in range(size)]
                 msg.position = [float(t + k) for k in range(size)]
                 ns += 1000
                 writer.write(topic, serialize_message(msg), ns)

@@ -10,7 +10,7 @@ from .game import INF, Game, Player, Reference, make_game, parse_horizon
 from .limit import LimitFNE, best_response_gain, limit_fne
 from .riccati import FNE, PlayerFNE, backward_steps, solve_fne
 from .strategy import (FiniteHorizonStrategy, PlayerStrategy, Sweep, Trajectory, closed_loop_costs,
-                       simulate, stage_costs, stationary_costs, sweep)
+                       simulate, stage_costs, output_stage_costs, stationary_costs, sweep)
 
 __all__ = [
     'INF', 'Game', 'Player', 'Reference', 'make_game', 'parse_horizon',
@@ -18,6 +18,6 @@ __all__ = [
     'FNE', 'PlayerFNE', 'solve_fne', 'backward_steps',
     'LimitFNE', 'limit_fne', 'best_response_gain',
     'FiniteHorizonStrategy', 'PlayerStrategy', 'closed_loop_costs', 'stationary_costs', 'simulate',
-    'stage_costs', 'Trajectory', 'Sweep', 'sweep',
+    'stage_costs', 'output_stage_costs', 'Trajectory', 'Sweep', 'sweep',
     'TheoremBound', 'theorem1_bound',
 ]

@@ -9,7 +9,7 @@ import difflib
 
 import numpy as np
 
-__all__ = ['GameError', 'SolverError', 'SingularCoupledSystemError', 'ConvergenceError', 'did_you_mean',
+__all__ = ['InputError', 'GameError', 'SolverError', 'SingularCoupledSystemError', 'ConvergenceError', 'did_you_mean',
            'choice_hint']
 
 
@@ -29,13 +29,14 @@ def choice_hint(word, choices, listing):
     return f'did you mean {near!r}? ({listing})' if near else listing
 
 
-class GameError(ValueError):
-    """Invalid game description or argument.
+class InputError(ValueError):
+    """Bad input of any kind: one line naming the field, the fact and the fix.
 
     ``field`` is the user-facing name of what was wrong
-    (``players[1].R[p2]``); ``str(err)`` is ``"<field>: <reason>"``. The
-    ``reason`` states the fact and, after ``; ``, the suggested fix, which is
-    also in ``hint`` (``None`` if there is none).
+    (``players[1].R[p2]``, ``--stages``, ``key_file``); ``str(err)`` is
+    ``"<field>: <reason>"``. The ``reason`` states the fact and, after
+    ``; ``, the suggested fix, which is also in ``hint`` (``None`` if there is
+    none).
     """
 
     def __init__(self, field, reason, hint=None):
@@ -43,6 +44,10 @@ class GameError(ValueError):
         self.hint = hint
         self.reason = f'{reason}; {hint}' if hint else reason
         super().__init__(f'{field}: {self.reason}' if field else self.reason)
+
+
+class GameError(InputError):
+    """Invalid game description or argument."""
 
 
 class SolverError(np.linalg.LinAlgError):

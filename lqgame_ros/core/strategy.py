@@ -21,7 +21,7 @@ from . import _jit
 from .riccati import _Consts, affine_maps, backward_steps, compiled_recursion, step
 
 __all__ = ['FiniteHorizonStrategy', 'PlayerStrategy', 'closed_loop_costs', 'stationary_costs',
-           'simulate', 'Trajectory', 'Sweep', 'sweep', 'stage_costs']
+           'simulate', 'Trajectory', 'Sweep', 'sweep', 'stage_costs', 'output_stage_costs']
 
 
 @dataclass(frozen=True, eq=False)
@@ -201,11 +201,38 @@ class FiniteHorizonStrategy:
         return 1 if self._L is not None else self.game.reference_settles_at
 
 
+def output_stage_costs(game, y, u, t=1):
+    """Undiscounted stage costs ``1/2[(y_t-l^i_t)'Q^i(y_t-l^i_t) + sum_j u^j_t'R^{ij}u^j_t]`` of outputs.
+
+    The one stage-cost formula: the plant, ``lqgame evaluate``, the plots
+    and :func:`simulate` all use it.
+
+    Parameters
+    ----------
+    game : Game
+    y : array_like, shape (p,) or (S, p)
+        Outputs of stages ``t, t+1, ...``.
+    u : array_like, shape (M,) or (S, M)
+        Stacked controls of the same stages.
+    t : int, optional
+        The stage of the first row.
+
+    Returns
+    -------
+    ndarray, shape (N,) or (S, N)
+        Row k: every player's cost of stage ``t + k``.
+    """
+    y, u = np.asarray(y, dtype=float), np.asarray(u, dtype=float)
+    if y.ndim == 1:
+        return output_stage_costs(game, y[None, :], u[None, :], t)[0]
+    e = y[:, None, :] - game.references(t, len(y))
+    return 0.5 * (np.einsum('sip,ipq,siq->si', e, game.Q, e) + np.einsum('sj,ijk,sk->si', u, game.Rblk, u))
+
+
 def stage_costs(game, x, u, t):
-    """Undiscounted stage costs of every player: ``1/2[(y-l^i_t)'Q^i(y-l^i_t) + sum_j u^j'R^{ij}u^j]``."""
-    y = game.C @ x + game.D @ u
-    e = y[None, :] - game.references(t, 1)[0]
-    return 0.5 * (np.einsum('ip,ipq,iq->i', e, game.Q, e) + np.einsum('j,ijk,k->i', u, game.Rblk, u))
+    """Undiscounted stage costs of every player at state ``x`` and stacked control ``u`` (see
+    :func:`output_stage_costs`)."""
+    return output_stage_costs(game, game.C @ x + game.D @ u, u, t)
 
 
 def stationary_costs(game, K, L, x, t=1):

@@ -11,7 +11,7 @@ and is waited for (or killed) before a function returns.
 * :func:`lockstep`: ``lqgame run`` throughput (stages per second, as the plant
   measures it) for N players, with and without a recording, and the CPU time
   each node process takes per stage. The run is what ``lqgame run`` starts:
-  the nodes publish and take their vectors as raw CDR (``common.VectorCodec``)
+  the nodes publish and take their vectors as raw CDR (``protocol.codec.VectorCodec``)
   and get the launcher's Fast DDS profile (``launch.FASTDDS_PROFILE``: a 10 ms
   NACK suppression); the raw round trip has rclpy's and Fast DDS's defaults.
 * :func:`player_latency`: the player's step (state received -> control
@@ -137,13 +137,13 @@ def _role_ping(args):
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
-    from .common import STREAM_QOS, make_executor, vector_msg
+    from .common import STREAM_QOS, make_executor
     count, size = int(args[0]), int(args[1])
     warmup = max(100, count // 10)
     rclpy.init()
     node = Node('lqgame_bench_ping')
     pub = node.create_publisher(JointState, PING_TOPIC, STREAM_QOS)
-    msg = vector_msg('ping', [f'x{k + 1}' for k in range(size)] + [wire.run_tag('bench')])
+    msg = _vector_msg('ping@bench', [f'x{k + 1}' for k in range(size)])
     x = np.linspace(0.1, 1.0, size)
     state = {'k': 0, 't0': None, 'lat': []}
     total = warmup + count
@@ -176,7 +176,7 @@ def _role_ping(args):
     _spin_until(executor, lambda: pub.get_subscription_count() >= 1 and sub.get_publisher_count() >= 1, 30)
     # the echo's subscription may match our publisher before its own publisher matches us: probe
     end = time.monotonic() + 30
-    probe = vector_msg('probe', ['probe'])
+    probe = _vector_msg('probe@bench', [])
     got = []
     probe_sub = node.create_subscription(JointState, PONG_TOPIC, lambda m: got.append(1), STREAM_QOS)
     while not got:
@@ -336,20 +336,19 @@ def _role_latency(args):
     import rclpy
 
     from ..gamefile import load_game
-    from .common import VectorCodec
+    from ..protocol.codec import VectorCodec, labels
     from .player import PlayerNode
     game_file, count = args[0], int(args[1])
     horizons = [int(a) for a in args[2:]]
     game = load_game(game_file)
-    tag = wire.run_tag('bench')
     rows = []
     for T in horizons:
         rclpy.init(args=['--ros-args', '-p', f'player:={game.names[0]}', '-p', f'game_file:={game_file}',
                          '-p', f'horizon:={T}'])
         node = PlayerNode('lqgame_bench_player')
-        node.run_id = 'bench'  # bound, as after the plant's 'waiting' event
+        node.binding.offer({'event': 'waiting', 'run_id': 'bench'})  # bound, as after the plant's 'waiting' event
         node._bind_streams()
-        state = VectorCodec('plant', [f'x{k + 1}' for k in range(game.n)] + [tag], game.n)
+        state = VectorCodec(wire.STATE_TOPIC, 'plant', 'bench', labels('state', game.n))
         x = np.asarray(game.require_x0(), dtype=float)
         span = max(1, min(count, game.reference_settles_at - 1))
         calls = {'t': 0}
@@ -457,7 +456,9 @@ def _role_blast(args):
     from std_msgs.msg import String
 
     from ..gamefile import dumps_game, load_game
-    from .common import LATCHED_QOS, STATUS_QOS, STREAM_QOS, make_executor, vector_msg
+    from ..protocol.codec import labels
+    from ..protocol.events import event_text, game_digest
+    from .common import LATCHED_QOS, STATUS_QOS, STREAM_QOS, make_executor
     game_file, stages, rate = args[0], int(args[1]), float(args[2])
     game = load_game(game_file)
     run = 'rbench'
@@ -474,27 +475,26 @@ def _role_blast(args):
     ready = []
     node.create_subscription(String, wire.RECORDER_READY_TOPIC,
                              lambda m: ready.append(1) if '"ready"' in m.data else None, LATCHED_QOS)
-    tag = wire.run_tag(run)
     streams = [(node.create_publisher(JointState, wire.STATE_TOPIC, STREAM_QOS),
-                vector_msg('plant', [f'x{k + 1}' for k in range(game.n)] + [tag]), game.n),
+                _vector_msg(f'plant@{run}', labels('state', game.n)), game.n),
                (node.create_publisher(JointState, wire.OUTPUT_TOPIC, STREAM_QOS),
-                vector_msg('plant', [f'y{k + 1}' for k in range(game.p)] + [tag]), game.p)]
+                _vector_msg(f'plant@{run}', labels('output', game.p)), game.p)]
     for name, m in zip(game.names, game.m):
         streams.append((node.create_publisher(JointState, wire.control_topic(name), STREAM_QOS),
-                        vector_msg(name, [f'{name}.u{k + 1}' for k in range(m)] + [tag]), m))
+                        _vector_msg(f'{name}@{run}', labels('control', m, name)), m))
     game_pub.publish(String(data=text))
-    status_pub.publish(String(data=wire.event_json('waiting', run, players=list(game.names), stages=stages,
-                                                   control_subscribers=2, recorder=True,
-                                                   game_sha256=wire.game_digest(text))))
+    status_pub.publish(String(data=event_text('waiting', run, wire.STATUS_TOPIC, players=list(game.names),
+                                              stages=stages, control_subscribers=2, recorder=True,
+                                              game_sha256=game_digest(text))))
     end = time.monotonic() + 60
     while not ready:
         if time.monotonic() > end:
             raise TimeoutError('the recorder never got ready')
         executor.spin_once(timeout_sec=0.1)
-    status_pub.publish(String(data=wire.event_json('start', run, stages=stages, players=list(game.names),
-                                                   horizons={n: 1 for n in game.names}, x0=game.x0,
-                                                   on_timeout='abort', rate_hz=0.0, timeout_s=10.0,
-                                                   game=game.name)))
+    status_pub.publish(String(data=event_text('start', run, wire.STATUS_TOPIC, stages=stages,
+                                              players=list(game.names), horizons={n: 1 for n in game.names},
+                                              x0=game.x0, on_timeout='abort', rate_hz=0.0, timeout_s=10.0,
+                                              game=game.name)))
     values = [np.linspace(0.1, 1.0, size) for _, _, size in streams]
     sent = 0
     t0 = time.perf_counter()
@@ -509,8 +509,8 @@ def _role_blast(args):
             pub.publish(msg)
             sent += 1
     elapsed = time.perf_counter() - t0
-    status_pub.publish(String(data=wire.event_json(
-        'done', run, outcome='completed', stages=stages, requested_stages=stages, final_state=[0.0] * game.n,
+    status_pub.publish(String(data=event_text(
+        'done', run, wire.STATUS_TOPIC, outcome='completed', stages=stages, requested_stages=stages, final_state=[0.0] * game.n,
         costs={}, faults=0, rejected={}, stages_per_second=0.0,
         expect={wire.STATE_TOPIC: stages, wire.OUTPUT_TOPIC: stages,
                 **{wire.control_topic(n): stages for n in game.names}})))
@@ -521,6 +521,14 @@ def _role_blast(args):
     while not closed and time.monotonic() < end:
         executor.spin_once(timeout_sec=0.1)
     os._exit(0)
+
+
+def _vector_msg(frame, names):
+    from sensor_msgs.msg import JointState
+    msg = JointState()
+    msg.header.frame_id = frame
+    msg.name = list(names)
+    return msg
 
 
 ROLES = {'echo': _role_echo, 'ping': _role_ping, 'latency': _role_latency, 'blast': _role_blast}

@@ -1,14 +1,21 @@
-"""rclpy glue shared by the nodes: QoS profiles, parameters, messages, ``run_node``."""
+"""rclpy glue shared by the nodes: QoS profiles, declared parameters, ``run_node``.
+
+Every node declares its parameters as a table of :class:`Param` (name,
+default, meaning); :meth:`LqgameNode.declare_all` declares them and refuses
+an override the node does not declare (with the closest real name), and
+:func:`node_main` answers ``--help`` from the same table and refuses
+arguments given without ``--ros-args``.
+"""
 
 import ctypes
 import faulthandler
 import math
 import os
 import signal
-import struct
 import sys
+from dataclasses import dataclass
+from types import SimpleNamespace
 
-import numpy as np
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterException
@@ -17,14 +24,55 @@ from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallba
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
-from sensor_msgs.msg import JointState
 
-from ..core.errors import GameError
+from ..core.errors import GameError, InputError, did_you_mean
 from ..core.game import parse_horizon
 from ..protocol import wire
 
-__all__ = ['qos_profile', 'LATCHED_QOS', 'STATUS_QOS', 'STREAM_QOS', 'LqgameNode', 'run_node',
-           'vector_msg', 'VectorCodec', 'parse_x0_param', 'parse_horizon_param']
+__all__ = ['qos_profile', 'LATCHED_QOS', 'STATUS_QOS', 'STREAM_QOS', 'HELLO_QOS', 'LqgameNode', 'run_node',
+           'node_main', 'Param', 'ParameterError', 'parse_x0_param', 'parse_horizon_param', 'help_text']
+
+
+class ParameterError(InputError):
+    """A node parameter that cannot be used (wrong type or value, undeclared, required and missing)."""
+
+
+@dataclass(frozen=True)
+class Param:
+    """One declared node parameter.
+
+    Attributes
+    ----------
+    name : str
+    default : bool, int, float, str or list
+        Its type is the parameter's type; ``kind`` refines it.
+    description : str
+        One line for ``--help``.
+    kind : str, optional
+        ``'double'`` (a float that also takes an integer, ``-p timeout_s:=5``),
+        ``'any'`` (several types: ``horizon`` is 3 or 'inf'), else the default's type.
+    required : bool, optional
+        Refused when empty.
+    example : str, optional
+        A value for the hints (``config/paper_example.yaml``).
+    """
+
+    name: str
+    default: object
+    description: str
+    kind: str = ''
+    required: bool = False
+    example: str = ''
+
+    @property
+    def type_name(self):
+        if self.kind:
+            return self.kind
+        return {bool: 'bool', int: 'int', float: 'double', str: 'string', list: 'list'}.get(type(self.default), 'any')
+
+
+# rclpy declares these itself on every node.
+_BUILTIN_PARAMETERS = ('use_sim_time', 'start_type_description_service')
 
 _RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE, 'best_effort': ReliabilityPolicy.BEST_EFFORT}
 _DURABILITY = {'volatile': DurabilityPolicy.VOLATILE, 'transient_local': DurabilityPolicy.TRANSIENT_LOCAL}
@@ -39,82 +87,9 @@ def qos_profile(spec):
 
 
 LATCHED_QOS = qos_profile(wire.QOS['latched'])
+HELLO_QOS = qos_profile(wire.QOS['hello'])
 STATUS_QOS = qos_profile(wire.QOS['status'])
 STREAM_QOS = qos_profile(wire.QOS['stream'])
-
-
-def vector_msg(frame_id, names):
-    """A JointState to reuse for one stream: frame and component names set once."""
-    msg = JointState()
-    msg.header.frame_id = frame_id
-    msg.name = list(names)
-    return msg
-
-
-class VectorCodec:
-    """One stream's JointState as CDR bytes: the lockstep path publishes and takes raw messages.
-
-    A stream's ``frame_id``, labels (``name``) and size never change, so its
-    messages are one template in which only the stage (``header.stamp.sec``)
-    and the values differ. :meth:`encode` fills the template (about 0.4 us;
-    rclpy's message conversion and serialization take about 6 us, and 11 us
-    the other way); the bytes are plain little-endian CDR of
-    sensor_msgs/JointState (``velocity`` and ``effort`` empty, zero padding),
-    which ``Publisher.publish`` sends as they are. :meth:`match` is the
-    receiving side's shortcut: the stage and the values of a message that is
-    byte for byte such a message with ``nanosec`` 0, else ``None`` (the caller
-    then deserializes it and applies its full checks).
-    """
-
-    _HEAD = b'\x00\x01\x00\x00'  # CDR, little endian
-    _STAMP = struct.Struct('<iI')
-
-    def __init__(self, frame_id, names, size):
-        body = bytearray(8)  # header.stamp
-
-        def align(n):
-            body.extend(bytes(-len(body) % n))
-
-        def string(text):
-            raw = text.encode('utf-8') + b'\0'
-            align(4)
-            body.extend(struct.pack('<I', len(raw)) + raw)
-
-        string(frame_id)
-        align(4)
-        body.extend(struct.pack('<I', len(names)))
-        for name in names:
-            string(name)
-        align(4)
-        body.extend(struct.pack('<I', size))
-        if size:
-            align(8)
-        at = len(self._HEAD) + len(body)
-        body.extend(bytes(8 * size))
-        body.extend(bytes(8))  # velocity and effort: empty
-        self._buf = bytearray(self._HEAD + body)
-        self._values = np.frombuffer(self._buf, dtype='<f8', count=size, offset=at)
-        self._fixed = bytes(self._buf[12:at])  # frame_id, names, size: what must match
-        self._at, self._size, self._len = at, size, len(self._buf)
-
-    def encode(self, t, values):
-        """The CDR bytes of this stream's message for stage ``t`` with ``values`` (length ``size``)."""
-        self._STAMP.pack_into(self._buf, 4, t, 0)
-        self._values[:] = values
-        return bytes(self._buf)
-
-    def match(self, data):
-        """``(t, values)`` if ``data`` is exactly this stream's message with ``nanosec`` 0, else ``None``.
-
-        ``values`` is a read-only float array over ``data``.
-        """
-        if (len(data) != self._len or data[12:self._at] != self._fixed or data[:4] != self._HEAD
-                or data[-8:] != b'\0\0\0\0\0\0\0\0'):
-            return None
-        t, nanosec = self._STAMP.unpack_from(data, 4)
-        if nanosec:
-            return None
-        return t, np.frombuffer(data, dtype='<f8', count=self._size, offset=self._at)
 
 
 def parse_x0_param(value, where='x0'):
@@ -174,16 +149,36 @@ class LqgameNode(Node):
         return super().create_subscription(
             *args, event_callbacks=_lean(event_callbacks, SubscriptionEventCallbacks), **kwargs)
 
-    def param(self, name, default, description, dynamic=False):
-        desc = ParameterDescriptor(description=description, dynamic_typing=dynamic)
-        return self.declare_parameter(name, default, desc).value
+    def declare_all(self, params):
+        """Declare every :class:`Param` of ``params``; return their values as a namespace.
 
-    def param_float(self, name, default, description):
-        """A double parameter that also accepts an integer (``-p timeout_s:=5``)."""
-        value = self.param(name, float(default), description, dynamic=True)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise GameError(name, f'must be a number, got {value!r}')
-        return float(value)
+        Refuses (:class:`ParameterError`) an override of a parameter that is
+        not in ``params`` (a typo: ``horizn:=3``), a required parameter left
+        empty, and a double given as text.
+        """
+        values = {}
+        for p in params:
+            dynamic = p.kind in ('double', 'any')
+            default = float(p.default) if p.kind == 'double' else p.default
+            desc = ParameterDescriptor(description=p.description, dynamic_typing=dynamic)
+            value = self.declare_parameter(p.name, default, desc).value
+            if p.kind == 'double':
+                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    raise ParameterError(p.name, f'must be a number, got {value!r}', f'e.g. -p {p.name}:={default!r}')
+                value = float(value)
+            if p.required and value in ('', None):
+                raise ParameterError(p.name, f'parameter is required ({p.description})',
+                                     f'e.g. --ros-args -p {p.name}:={p.example or "VALUE"}')
+            values[p.name] = value
+        declared = {p.name for p in params}
+        for name in sorted(self._parameter_overrides):
+            if name in declared or name in _BUILTIN_PARAMETERS or name.startswith('qos_overrides.'):
+                continue
+            near = did_you_mean(name, sorted(declared))
+            raise ParameterError(name, f'{self.get_name()} has no such parameter',
+                                 (f'did you mean {near!r}? ' if near else '')
+                                 + f'(--help lists them: {", ".join(p.name for p in params)})')
+        return SimpleNamespace(**values)
 
     def finish(self, code=0):
         if self.exit_code is None:
@@ -272,8 +267,8 @@ def run_node(node_class, args=None, name=None):
     The one place with the rclpy life-cycle boilerplate (Jazzy has no
     ``with rclpy.init()``): init, spin, and in ``finally`` the node's
     :meth:`~LqgameNode.close`, ``destroy_node`` and ``try_shutdown``.
-    Invalid parameters or game files (``GameError``/``ValueError`` from the
-    constructor) log one line and return 2.
+    Invalid parameters or game files (:class:`InputError`, ``ValueError``
+    from the constructor) log one line and return 2.
     """
     rclpy.init(args=args)
     node = executor = None
@@ -282,7 +277,7 @@ def run_node(node_class, args=None, name=None):
         try:
             executor = make_executor()
             node = node_class()
-        except (GameError, ValueError, ParameterException) as err:
+        except (InputError, ValueError, ParameterException) as err:
             rclpy.logging.get_logger(name or 'lqgame').error(parameter_error_text(err))
             return wire.EXIT_BAD_INPUT
         executor.add_node(node)
@@ -343,10 +338,55 @@ def _die_with_parent():
         sys.exit(wire.EXIT_INTERRUPTED)
 
 
-def node_main(node_class, args=None, name=None):
-    """Body of a node's ``main``: run it with ``sys.argv`` by default; returns the exit code."""
+def help_text(prog, params, summary):
+    """``--help`` of a node: usage, then one line per :class:`Param` (name, type, default, meaning)."""
+    width = max(len(p.name) for p in params)
+    lines = [f'usage: {prog} [--help] --ros-args [--params-file FILE] [-p NAME:=VALUE ...]', '', summary, '',
+             'parameters:']
+    for p in params:
+        default = 'required' if p.required else f'default {p.default!r}'
+        lines.append(f'  {p.name:<{width}}  {p.type_name:<6}  {p.description} ({default})')
+    lines += ['', f'example: {prog} --ros-args ' + ' '.join(f'-p {p.name}:={p.example}' for p in params
+                                                         if p.required and p.example)]
+    return '\n'.join(lines).rstrip() + '\n'
+
+
+def check_command_line(argv, prog, params, summary):
+    """``--help`` (print, exit 0) and arguments meant for ROS given without ``--ros-args`` (exit 2).
+
+    Returns an exit code, or ``None`` to go on.
+    """
+    args = list(argv[1:])
+    ours = args[:args.index('--ros-args')] if '--ros-args' in args else args
+    if '-h' in ours or '--help' in ours:
+        sys.stdout.write(help_text(prog, params, summary))
+        return wire.EXIT_OK
+    stray = [a for a in ours if a in ('-p', '--param', '--params-file', '-r', '--remap') or ':=' in a]
+    if stray:
+        fixed = ' '.join(f'-p {a}' if ':=' in a and (k == 0 or ours[k - 1] not in ('-p', '--param', '-r', '--remap'))
+                         else a for k, a in enumerate(ours))
+        sys.stderr.write(f'{prog}: {" ".join(ours)[:80]!r} outside --ros-args; did you forget --ros-args? '
+                         f'e.g. {prog} --ros-args {fixed[:120]}\n')
+        return wire.EXIT_BAD_INPUT
+    if ours:
+        sys.stderr.write(f'{prog}: unexpected argument {ours[0]!r}; node parameters go after --ros-args '
+                         f'(-p NAME:=VALUE); {prog} --help lists them\n')
+        return wire.EXIT_BAD_INPUT
+    return None
+
+
+def node_main(node_class, args=None, name=None, params=(), summary=''):
+    """Body of a node's ``main``: run it with ``sys.argv`` by default; returns the exit code.
+
+    ``params`` (the node's :class:`Param` table) and ``summary`` serve ``--help``.
+    """
+    argv = sys.argv if args is None else args
+    prog = (name or 'lqgame_node').replace('_', '-')  # lqgame-plant, the executable's name
+    early = check_command_line(argv, prog, params, summary)
+    if early is not None:
+        return early
     _die_with_parent()
-    code = run_node(node_class, sys.argv if args is None else args, name)
+    code = run_node(node_class, argv, name)
     if default_executor() == 'events':
         # the EventsExecutor's own teardown can hang (rclpy 7.1): skip interpreter finalisation
         sys.stdout.flush()
@@ -354,7 +394,3 @@ def node_main(node_class, args=None, name=None):
         os._exit(code)
     return code
 
-
-def as_vector(position):
-    """A JointState ``position`` (array.array) as a float ndarray (copy)."""
-    return np.array(position, dtype=float)

@@ -1,27 +1,9 @@
 """The plant node: owns the state, runs the stages in lockstep with the players.
 
-Parameters
-----------
-game_file : str (required)
-stages : int            number of stages S to play (default 60)
-x0 : list of double     initial state override (empty: the game file's)
-timeout_s : double      lockstep: how long to wait for a player's control (default 10)
-on_timeout : str        'abort' (default) | 'hold' (reuse that player's last control) | 'zero'
-rate_hz : double        0: lockstep as fast as possible; > 0: one stage per 1/rate_hz
-                        seconds of wall-clock time; a control not in by the next tick (plus half
-                        a period of grace) is late and handled by on_timeout
-wait_for_recorder : bool  start only once a recorder says it is ready (default false)
-recorder_window : int   with wait_for_recorder: do not run more than this many stages ahead
-                        of what the recorder has written (default 256; 0: never wait); its
-                        reader would lose samples once 1000 behind (wire.py, "Recorder flow control")
-startup_timeout_s : double  give up if the handshake is not complete by then (default 60)
-result_file : str       write a JSON summary there at the end (atomically)
-run_id : str            tag of every status event (default: random)
-progress_period_s : double  > 0: write ``lqgame-progress <t> <S>`` lines on stderr
-drain_timeout_s : double    after 'done', wait this long at most for the recorder to close the bag
-
-Topics: publishes /lqgame/game, /lqgame/state, /lqgame/output, /lqgame/status;
-subscribes /lqgame/control/<player> for every player (DESIGN.md section 5).
+``lqgame-plant --help`` lists its parameters (:data:`PARAMETERS`). It
+publishes /lqgame/game, /lqgame/status, /lqgame/state and /lqgame/output
+and subscribes to /lqgame/hello and /lqgame/control/<player> for every
+player; ``docs/protocol.md`` is the contract it implements.
 """
 
 import json
@@ -38,12 +20,53 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from ..core.errors import GameError, choice_hint
+from ..core import output_stage_costs
+from ..core.errors import choice_hint
 from ..gamefile import dumps_game, load_game
 from ..protocol import wire
-from .common import LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, VectorCodec, node_main, parse_x0_param
+from ..protocol.auth import read_key_file
+from ..protocol.checks import Rejections, Stream, check_vector
+from ..protocol.codec import RUN_ID_RE, VectorCodec, labels
+from ..protocol.events import Refused, event_text, game_digest, read_json
+from .common import (HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param, ParameterError,
+                     node_main, parse_x0_param)
 
-__all__ = ['PlantNode', 'main', 'new_run_id']
+__all__ = ['PlantNode', 'main', 'new_run_id', 'PARAMETERS']
+
+PARAMETERS = (
+    Param('game_file', '', 'the game file, or the name of a shipped game', required=True,
+          example='config/paper_example.yaml'),
+    Param('stages', 60, 'number of stages S to play'),
+    Param('x0', '', "initial state override, e.g. [1.0, 0.0, 2.0] (empty: the game file's)", kind='any'),
+    Param('timeout_s', 10.0, 'lockstep: seconds to wait for each control', kind='double'),
+    Param('on_timeout', 'abort', "a late or missing control: 'abort', 'hold' (its last control) or 'zero'"),
+    Param('rate_hz', 0.0, '0: lockstep as fast as possible; > 0: one stage every 1/rate_hz s', kind='double'),
+    Param('wait_for_recorder', False, 'start only once the recorder of this run is ready'),
+    Param('recorder_window', 256, 'with wait_for_recorder: stages it may run ahead of the recorder (0: any)'),
+    Param('startup_timeout_s', 60.0, 'give up if the handshake is not complete by then (s)', kind='double'),
+    Param('drain_timeout_s', 10.0, "after 'done': wait this long at most for the recorder to close the bag",
+          kind='double'),
+    Param('result_file', '', 'write a JSON summary here at the end (atomically)'),
+    Param('run_id', '', 'the run id every message carries (default: a random one)', kind='any'),
+    Param('progress_period_s', 0.0, '> 0: write lqgame-progress lines on stderr this often (s)', kind='double'),
+    Param('key_file', '', 'authenticate the run with this key file (64 hex digits, mode 0600)'),
+)
+
+
+def run_id_param(value, field='run_id'):
+    """The ``run_id`` parameter: ``None`` if empty, else a valid run id (:class:`ParameterError` if not)."""
+    if value in ('', None):
+        return None
+    text = str(value)
+    if not RUN_ID_RE.fullmatch(text):
+        raise ParameterError(field, f'{text[:40]!r} is not a run id (1-64 letters, digits, _ or -)',
+                             f'e.g. -p {field}:=r{uuid.uuid4().hex[:11]}')
+    return text
+
+
+def key_param(path, field='key_file'):
+    """The ``key_file`` parameter: ``None`` if empty, else the key it holds."""
+    return read_key_file(path, field) if path else None
 
 
 def new_run_id():
@@ -65,44 +88,33 @@ def write_json_atomic(path, payload):
 class PlantNode(LqgameNode):
     """Plays ``x[t+1] = A x + B u``, ``y = C x + D u`` with the players' controls."""
 
-    def __init__(self):
-        super().__init__(wire.PLANT_NODE)
-        game_file = self.param('game_file', '', 'game file (YAML, DESIGN.md section 3)')
-        self.stages = self.param('stages', 60, 'number of stages S to play')
-        x0 = self.param('x0', '', 'initial state override (list of doubles; empty: the game file\'s)',
-                        dynamic=True)
-        self.timeout_s = self.param_float('timeout_s', 10.0, 'seconds to wait for a control (lockstep)')
-        self.on_timeout = self.param('on_timeout', 'abort', "late/missing control: 'abort', 'hold' or 'zero'")
-        self.rate_hz = self.param_float('rate_hz', 0.0, '0: lockstep as fast as possible; > 0: paced')
-        self.wait_for_recorder = self.param('wait_for_recorder', False, 'wait for /lqgame/recorder/ready')
-        self.window = self.param('recorder_window', 256, 'stages the plant may run ahead of the recorder (0: any)')
-        self.startup_timeout_s = self.param_float('startup_timeout_s', 60.0, 'handshake deadline (s)')
-        self.drain_timeout_s = self.param_float('drain_timeout_s', 10.0,
-                                                "after 'done': wait this long for the recorder to close the bag")
-        self.result_file = self.param('result_file', '', 'write a JSON summary here at the end')
-        run_id = self.param('run_id', '', 'run id carried by every status event', dynamic=True)
-        self.run_id = str(run_id) if run_id not in ('', None) else new_run_id()
-        progress = self.param_float('progress_period_s', 0.0, '> 0: progress lines on stderr')
+    def __init__(self, node_name=wire.PLANT_NODE, **kwargs):
+        super().__init__(node_name, **kwargs)
+        p = self.declare_all(PARAMETERS)
+        self.stages, self.timeout_s, self.on_timeout, self.rate_hz = p.stages, p.timeout_s, p.on_timeout, p.rate_hz
+        self.wait_for_recorder, self.window = p.wait_for_recorder, p.recorder_window
+        self.startup_timeout_s, self.drain_timeout_s, self.result_file = (p.startup_timeout_s, p.drain_timeout_s,
+                                                                         p.result_file)
+        self.run_id = run_id_param(p.run_id) or new_run_id()
+        self.key = key_param(p.key_file)
+        progress = p.progress_period_s
         self.report = progress > 0
-
-        if not game_file:
-            raise GameError('game_file', 'parameter is required (path of the game YAML)',
-                            'e.g. -p game_file:=config/paper_example.yaml')
         if isinstance(self.stages, bool) or not isinstance(self.stages, int) or self.stages < 1:
-            raise GameError('stages', f'must be a positive integer, got {self.stages!r}', 'e.g. -p stages:=60')
+            raise ParameterError('stages', f'must be a positive integer, got {self.stages!r}', 'e.g. -p stages:=60')
         if self.on_timeout not in wire.ON_TIMEOUT:
             choices = ', '.join(wire.ON_TIMEOUT)
-            raise GameError('on_timeout', f'must be one of {choices}, got {self.on_timeout!r}',
-                            choice_hint(self.on_timeout, wire.ON_TIMEOUT, f'choose from {choices}'))
+            raise ParameterError('on_timeout', f'must be one of {choices}, got {self.on_timeout!r}',
+                                 choice_hint(self.on_timeout, wire.ON_TIMEOUT, f'choose from {choices}'))
         if not self.timeout_s > 0 or not math.isfinite(self.timeout_s):
-            raise GameError('timeout_s', f'must be a positive number, got {self.timeout_s}',
-                            'seconds to wait for each control, e.g. -p timeout_s:=10')
+            raise ParameterError('timeout_s', f'must be a positive number, got {self.timeout_s}',
+                                 'seconds to wait for each control, e.g. -p timeout_s:=10.0')
         if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 0:
-            raise GameError('recorder_window', f'must be an integer >= 0, got {self.window!r}',
-                            'stages the plant may run ahead of the recorder, e.g. -p recorder_window:=256')
+            raise ParameterError('recorder_window', f'must be an integer >= 0, got {self.window!r}',
+                                 'stages the plant may run ahead of the recorder, e.g. -p recorder_window:=256')
         if not self.rate_hz >= 0 or not math.isfinite(self.rate_hz):
-            raise GameError('rate_hz', f'must be >= 0, got {self.rate_hz}',
-                            'stages per second, e.g. -p rate_hz:=20 (0: lockstep, as fast as possible)')
+            raise ParameterError('rate_hz', f'must be >= 0, got {self.rate_hz}',
+                                 'stages per second, e.g. -p rate_hz:=20.0 (0: lockstep, as fast as possible)')
+        game_file, x0 = p.game_file, p.x0
         game = load_game(game_file)
         x0 = parse_x0_param(x0)
         if x0 is not None:
@@ -115,25 +127,20 @@ class PlantNode(LqgameNode):
         self.N, self.names, self.slices = game.N, game.names, game.slices
         self.sizes = game.m
         self.A, self.B, self.C, self.D = game.A, game.B, game.C, game.D
-        self.Q, self.Rblk, self.delta = game.Q, game.Rblk, game.delta
-        self.settles_at = game.reference_settles_at
-        self._refs = game.references(1, self.settles_at)  # (k, N, p), held at the last row
         self.u = np.zeros(game.M)
+        self.Y = np.empty((min(self.stages, 4096), game.p))  # outputs and controls played (for the costs)
+        self.U = np.empty((min(self.stages, 4096), game.M))
         self.last_u = [None] * self.N      # last applied control per player (for 'hold')
         self.last_accepted = [0] * self.N  # last stage whose control each player sent and we applied
         self.last_state = 0                # last stage whose state was published
         self.have = [False] * self.N
         self.missing = self.N
-        self.cost = np.zeros(self.N)
-        self.disc = np.ones(self.N)
         self.t = 0                          # stage whose controls we wait for (0: not started)
         self.completed = 0
         self.running = False
         self.outcome = None
         self.faults = []
-        self.rejected = {name: {} for name in self.names}
-        self.rejected_total = 0
-        self._rejected_reported = {}
+        self.rejections = Rejections(period_s=1.0, per_kind=True)  # player -> reason -> count; events at most 1/s each
         self.hellos = {}
         self.recorder_ready = not self.wait_for_recorder
         self.flow = self.wait_for_recorder and self.window > 0  # wait for the recorder's progress
@@ -147,13 +154,13 @@ class PlantNode(LqgameNode):
         self.deadline = None
         self.startup_deadline = time.monotonic() + self.startup_timeout_s
         self.need_control_subs = 1 + (1 if self.wait_for_recorder else 0)
-        # the lockstep streams as CDR templates; every vector carries the run id (wire.py, "Run ids")
-        tag = wire.run_tag(self.run_id)
-        self.state_codec = VectorCodec('plant', [f'x{k + 1}' for k in range(game.n)] + [tag], game.n)
-        self.output_codec = VectorCodec('plant', [f'y{k + 1}' for k in range(game.p)] + [tag], game.p)
-        # the controls our players send (the fast path of _on_control)
-        self.control_codecs = [VectorCodec(name, [f'{name}.u{k + 1}' for k in range(m)] + [tag], m)
-                               for name, m in zip(self.names, self.sizes)]
+        # the lockstep streams as CDR templates (protocol.codec); controls: what each player must send
+        run, key = self.run_id, self.key
+        self.state_codec = VectorCodec(wire.STATE_TOPIC, 'plant', run, labels('state', game.n), key)
+        self.output_codec = VectorCodec(wire.OUTPUT_TOPIC, 'plant', run, labels('output', game.p), key)
+        self.control_streams = [Stream(wire.control_topic(name), name, run, tuple(labels('control', m, name)),
+                                       self.stages, key) for name, m in zip(self.names, self.sizes)]
+        self.control_codecs = [VectorCodec(st.topic, st.sender, run, st.labels, key) for st in self.control_streams]
         self.status_msg = String()
 
         # --- graph --------------------------------------------------------------------------
@@ -167,6 +174,7 @@ class PlantNode(LqgameNode):
             self.create_subscription(JointState, wire.control_topic(name), partial(self._on_control, i), STREAM_QOS,
                                      raw=True)
             for i, name in enumerate(self.names)]
+        self.hello_sub = self.create_subscription(String, wire.HELLO_TOPIC, self._on_hello, HELLO_QOS)
         if self.wait_for_recorder:
             self.ready_sub = self.create_subscription(String, wire.RECORDER_READY_TOPIC, self._on_recorder_ready,
                                                       LATCHED_QOS)
@@ -177,7 +185,7 @@ class PlantNode(LqgameNode):
         self.game_pub.publish(String(data=game_text))
         self._status('waiting', players=list(self.names), stages=self.stages,
                      control_subscribers=self.need_control_subs, recorder=self.wait_for_recorder,
-                     game_sha256=wire.game_digest(game_text))
+                     game_sha256=game_digest(game_text), authenticated=self.key is not None)
         period = min(0.05, self.timeout_s / 5)
         self.supervisor = self.create_timer(period, self._supervise)
         self.pacer = self.grace = None
@@ -192,11 +200,12 @@ class PlantNode(LqgameNode):
         self.get_logger().info(
             f'{game.name}: {self.N} players ({", ".join(self.names)}), {self.stages} stages, '
             f'{"lockstep" if self.rate_hz == 0 else f"{self.rate_hz:g} Hz"}, on_timeout={self.on_timeout}, '
-            f'run {self.run_id}; waiting for players' + (' and recorder' if self.wait_for_recorder else ''))
+            f'run {self.run_id}' + (', authenticated' if self.key is not None else '') + '; waiting for players'
+            + (' and recorder' if self.wait_for_recorder else ''))
 
     # ------------------------------------------------------------------ status events
     def _status(self, event, **fields):
-        self.status_msg.data = wire.event_json(event, self.run_id, **fields)
+        self.status_msg.data = event_text(event, self.run_id, wire.STATUS_TOPIC, self.key, **fields)
         self.status_pub.publish(self.status_msg)
 
     def _progress(self, mark='run'):
@@ -210,11 +219,12 @@ class PlantNode(LqgameNode):
 
     def _on_recorder_ready(self, msg):
         try:
-            info = json.loads(msg.data)
-            state = info.get('state')
-        except (ValueError, AttributeError):
-            info, state = {}, None
-        if info.get('run_id', self.run_id) != self.run_id:
+            info = read_json(msg.data, wire.RECORDER_READY_TOPIC, self.key, require=('state', 'run_id'))
+        except Refused as err:
+            self._refused_message(wire.RECORDER_READY_TOPIC, err)
+            return
+        state = info['state']
+        if info['run_id'] != self.run_id:
             return  # the recorder of another run on this domain
         if state == 'closed':
             self.recorder_closed = True
@@ -226,9 +236,12 @@ class PlantNode(LqgameNode):
 
     def _on_recorder_progress(self, msg):
         try:
-            info = json.loads(msg.data)
-            run, stage = info.get('run_id'), int(info['stage'])
-        except (ValueError, AttributeError, KeyError, TypeError):
+            info = read_json(msg.data, wire.RECORDER_PROGRESS_TOPIC, self.key, require=('run_id', 'stage'))
+            run, stage = info['run_id'], int(info['stage'])
+        except Refused as err:
+            self._refused_message(wire.RECORDER_PROGRESS_TOPIC, err)
+            return
+        except (ValueError, TypeError):
             return
         if run != self.run_id:
             return  # the recorder of another run on this domain
@@ -290,7 +303,7 @@ class PlantNode(LqgameNode):
 
     def _on_control(self, i, data):
         """A control (its CDR bytes): player i's control for the current stage, exactly as our player
-        node sends it (sender, labels and size), with finite values, is applied at once; anything
+        node sends it (sender, labels, size and MAC), with finite values, is applied at once; anything
         else is deserialized and goes through :meth:`_check_control`."""
         hit = self.control_codecs[i].match(data)
         if hit is not None and self.running and hit[0] == self.t and not self.have[i] and np.isfinite(hit[1]).all():
@@ -304,30 +317,18 @@ class PlantNode(LqgameNode):
         self._check_control(i, msg)
 
     def _check_control(self, i, msg):
+        """The protocol's vector check, then: the stage due, and only one control per stage."""
         t = msg.header.stamp.sec
-        names = msg.name
-        run = wire.run_of(names)
-        if run is not None and run != self.run_id:
-            self._reject(i, 'run', t, f'run id {run!r}, this run is {self.run_id!r}')
-            return
-        if t == 0 and names and names[0] == 'horizon':
-            self._on_hello(i, msg)
-            return
-        name = self.names[i]
-        if msg.header.frame_id != name:
-            self._reject(i, 'sender', t, f'frame_id {msg.header.frame_id!r} on the topic of {name}')
+        why = check_vector(self.control_streams[i], t, msg.header.stamp.nanosec, msg.header.frame_id, msg.name,
+                           msg.position)
+        if why is not None:
+            self._reject(i, why[0], t, why[1])
         elif not self.running or t != self.t:
             self._reject(i, 'stage', t, f'stage {t} while ' + (f'at stage {self.t}' if self.running else 'not running'))
         elif self.have[i]:
             self._reject(i, 'duplicate', t, f'second control for stage {t}')
-        elif len(msg.position) != self.sizes[i]:
-            self._reject(i, 'size', t, f'{len(msg.position)} values, expected {self.sizes[i]}')
         else:
-            u = np.array(msg.position, dtype=float)
-            if not np.isfinite(u).all():
-                self._reject(i, 'non-finite', t, 'non-finite values')
-                return
-            self._accept(i, t, u)
+            self._accept(i, t, np.array(msg.position, dtype=float))
 
     def _accept(self, i, t, u):
         """Apply player i's control ``u`` for stage t; the stage is complete once all are in."""
@@ -344,40 +345,53 @@ class PlantNode(LqgameNode):
                     self.grace.cancel()
                 self._begin_stage(self.t + 1)
 
-    def _on_hello(self, i, msg):
-        name = self.names[i]
-        if msg.header.frame_id != name or len(msg.position) < 1:
-            self._reject(i, 'sender', 0, f'bad hello (frame_id {msg.header.frame_id!r})')
+    def _on_hello(self, msg):
+        """A player's hello on /lqgame/hello: ``{"player", "run_id", "horizon", ...}`` of this run."""
+        try:
+            hello = read_json(msg.data, wire.HELLO_TOPIC, self.key, require=('player', 'run_id', 'horizon'))
+        except Refused as err:
+            self._refused_message(wire.HELLO_TOPIC, err)
             return
-        T = msg.position[0]
-        T = math.inf if math.isinf(T) else int(T)
+        name, run = hello['player'], hello['run_id']
+        if run != self.run_id:
+            return  # a player of another run on this domain
+        if name not in self.names:
+            self._refused_message(wire.HELLO_TOPIC, Refused('sender', f'hello from {str(name)[:40]!r}, not a player '
+                                                                      f'of this game ({", ".join(self.names)})'))
+            return
+        T = hello['horizon']
+        if T in ('inf', math.inf):
+            T = math.inf
+        elif isinstance(T, bool) or not isinstance(T, int) or T < 1:
+            self._reject(self.names.index(name), 'malformed', 0, f'hello with horizon {str(T)[:20]!r}')
+            return
         if name not in self.hellos:
             self.get_logger().info(f'{name} ready (horizon {wire.horizon_text(T)})')
         self.hellos[name] = 'inf' if T == math.inf else T
         self._check_ready()
 
+    def _refused_message(self, topic, err):
+        """A JSON message refused (malformed, or without this run's MAC): counted under its topic."""
+        n = self.rejections.add(topic, err.reason)
+        if n is not None:
+            self.get_logger().warn(f'refused a message on {topic} ({err.reason}): {err}; {n} so far')
+
     def _reject(self, i, reason, t, detail):
         name = self.names[i]
-        counts = self.rejected[name]
-        counts[reason] = counts.get(reason, 0) + 1
-        self.rejected_total += 1
-        self.get_logger().warn(f'rejected control from {name}: {detail}', throttle_duration_sec=1.0)
-        now = time.monotonic()
-        key = (name, reason)
-        if now - self._rejected_reported.get(key, -math.inf) >= 1.0:  # a status event at most 1/s per kind
-            self._rejected_reported[key] = now
-            self._status('rejected', player=name, reason=reason, stage=t, at_stage=self.t, detail=detail,
-                         count=counts[reason])
+        n = self.rejections.add(name, reason)
+        if n is not None:  # a log line and a status event at most once a second per player and reason
+            self.get_logger().warn(f'rejected control from {name}: {detail}')
+            self._status('rejected', player=name, reason=reason, stage=t, at_stage=self.t, detail=detail, count=n)
 
     def _complete_stage(self):
         """All controls of stage t are in (or substituted): publish y_t, step the state."""
         t, x, u = self.t, self.x, self.u
         y = self.C @ x + self.D @ u
         self.output_pub.publish(self.output_codec.encode(t, y))
-        e = y[None, :] - self._refs[min(t, self.settles_at) - 1]
-        stage_cost = 0.5 * (np.einsum('ip,ipq,iq->i', e, self.Q, e) + np.einsum('j,ijk,k->i', u, self.Rblk, u))
-        self.cost += self.disc * stage_cost
-        self.disc *= self.delta
+        if t > len(self.Y):
+            self.Y = np.concatenate([self.Y, np.empty_like(self.Y)])
+            self.U = np.concatenate([self.U, np.empty_like(self.U)])
+        self.Y[t - 1], self.U[t - 1] = y, u
         self.x = self.A @ x + self.B @ u
         self.completed = t
         self.deadline = None
@@ -480,16 +494,25 @@ class PlantNode(LqgameNode):
                 out[wire.control_topic(name)] = k
         return out
 
+    def costs(self):
+        """Every player's discounted cost over the stages played (the core's stage-cost formula)."""
+        S = self.completed
+        if not S:
+            return np.zeros(self.N)
+        disc = self.game.delta[None, :] ** np.arange(S)[:, None]
+        return (disc * output_stage_costs(self.game, self.Y[:S], self.U[:S], 1)).sum(axis=0)
+
     def summary(self):
+        cost = self.costs()
         elapsed = (self.t_end or time.monotonic()) - self.t_start if self.t_start else 0.0
         return {
             'run_id': self.run_id, 'game': self.game.name, 'outcome': self.outcome,
             'stages': self.completed, 'requested_stages': self.stages,
             'final_state': self.x.tolist(), 'x0': self.x1.tolist(),
-            'players': {name: {'cost': float(self.cost[i]), 'rejected': self.rejected[name],
+            'players': {name: {'cost': float(cost[i]), 'rejected': self.rejections.of(name),
                                'horizon': self.hellos.get(name)}
                         for i, name in enumerate(self.names)},
-            'faults': self.faults, 'rejected': self.rejected_total,
+            'faults': self.faults, 'rejected': self.rejections.total, 'authenticated': self.key is not None,
             'elapsed_s': elapsed,
             'stages_per_second': self.completed / elapsed if elapsed > 0 and self.completed else 0.0,
             'on_timeout': self.on_timeout, 'rate_hz': self.rate_hz,
@@ -510,11 +533,12 @@ class PlantNode(LqgameNode):
         s = self.summary()
         self._status('done', outcome=outcome, stages=s['stages'], requested_stages=self.stages,
                      final_state=s['final_state'], costs={n: p['cost'] for n, p in s['players'].items()},
-                     faults=len(self.faults), rejected=self.rejected, stages_per_second=s['stages_per_second'],
+                     faults=len(self.faults), rejected={n: self.rejections.of(n) for n in self.names},
+                     stages_per_second=s['stages_per_second'],
                      expect=self._expectations())
         log = self.get_logger().info if outcome == 'completed' else self.get_logger().error
         log(f'{outcome}: {s["stages"]} of {self.stages} stages, {s["stages_per_second"]:.0f} stages/s, '
-            f'{len(self.faults)} faults, {self.rejected_total} rejected controls')
+            f'{len(self.faults)} faults, {self.rejections.total} rejected messages')
         self._write_result()
         self.done_code = {'completed': wire.EXIT_OK, 'completed_with_faults': wire.EXIT_FAULTS}.get(
             outcome, wire.EXIT_ABORTED)
@@ -553,7 +577,7 @@ class PlantNode(LqgameNode):
 
 
 def main(args=None):
-    return node_main(PlantNode, args, wire.PLANT_NODE)
+    return node_main(PlantNode, args, wire.PLANT_NODE, PARAMETERS, __doc__.splitlines()[0])
 
 
 if __name__ == '__main__':

@@ -1,51 +1,26 @@
-"""The recorder node: writes every lqgame topic, as received, to a rosbag2-layout MCAP.
+"""The recorder node: writes one run's lqgame topics, as received, to a rosbag2-layout MCAP.
 
-Parameters
-----------
-output : str (required)     recording directory (created; must not exist or be empty)
-chunk_size : int            MCAP chunk size in bytes (default 1048576)
-compression : str           'zstd' (default), 'lz4' or 'none'
-flush_period_s : double     write the open chunk at least this often (default 1.0; 0 = only when full)
-done_grace_s : double       after the plant's 'done' event, how long to wait for the last
-                            messages still in flight on other topics (default 5.0)
-run_id : str                record this run only (default: the first run whose 'waiting' or
-                            'start' event arrives): vectors tagged with another run id and other
-                            runs' status events are not written (wire.py, "Run ids")
+``lqgame-recorder --help`` lists its parameters (:data:`PARAMETERS`).
 
-One run per recording. The recorder binds to one run id (the ``run_id``
-parameter, else the first 'waiting'/'start' event) and writes only that run's
-messages:
+One run per recording. The recorder binds to one run (the ``run_id``
+parameter, else the first ``waiting``/``start`` event) and writes only that
+run's messages, as received (``raw=True``: the CDR bytes are stored, never
+re-encoded): the run's game (the one whose SHA-256 its ``waiting`` event
+announces), its status events, hellos, states, outputs, controls (one topic
+per player of the game) and, in a run with noise, disturbances. A vector
+that fails the protocol's check (:func:`lqgame_ros.protocol.checks.check_vector`,
+with the run's key in an authenticated run) is not written; what is not
+written is counted by topic and reason, named in the log (the first of each
+at once, then at most one line every 5 s, and a summary at the end) and
+stored in the MCAP metadata record ``lqgame_rejected`` (topic -> JSON
+``{reason: count}``).
 
-* /lqgame/game: only the game whose SHA-256 is the bound run's
-  ``game_sha256`` (its 'waiting' event), once; it is also the game of the
-  ``lqgame`` metadata and the one whose players' control topics are
-  recorded. A second plant's game (another digest), and any later game
-  message, are not written. (A plant that announces no digest: the first game
-  received, as before.)
-* /lqgame/status: the bound run's events (and events without a run id).
-* vectors: not those tagged with another run id. /lqgame/state and
-  /lqgame/output have one sender, the run's plant, whose vectors are exactly
-  known once its 'waiting' event announced the game's digest: names
-  ``x1..xn`` / ``y1..yp`` and the run tag, frame_id ``plant``, an integer stamp
-  in 1..S, n / p finite values. Anything else there is not the plant's and is
-  not written. Controls are written as received (a hand-written player may
-  send untagged controls; ``lqgame evaluate`` applies the plant's checks).
-
-What is not written is counted by topic and reason (``run``, ``untagged``,
-``names``, ``sender``, ``stage``, ``size``, ``non-finite``, ``malformed``,
-``repeat``), named in the log (the first of each at once, then at most one
-line every 5 s, and a summary at the end) and stored in the MCAP metadata
-record ``lqgame_rejected`` (topic -> JSON ``{reason: count}``).
-
-Subscribes (``raw=True``: the CDR bytes are stored as received, never
-re-encoded) to /lqgame/game, /lqgame/status, /lqgame/state, /lqgame/output and
-/lqgame/control/<player> for every player of the game message, with the
-publishers' QoS. Once each of those subscriptions is matched it publishes
-/lqgame/recorder/ready (latched). MCAP metadata record ``lqgame`` holds the
-game YAML, the players' horizons, the run id and the stage count, so the
-recording alone is enough to evaluate it; ``lqgame_result`` holds the outcome.
-The bag is finalised on the plant's 'done' event (exit 0) and on
-SIGINT/SIGTERM (exit 0).
+Once every subscription is matched it publishes ``/lqgame/recorder/ready``.
+The MCAP metadata record ``lqgame`` holds the game YAML, the players'
+horizons, the run id and the stage count, so the recording alone is enough
+to evaluate it; ``lqgame_result`` holds the outcome (``interrupted`` when a
+signal ended the recording first). The bag is finalised on the plant's
+``done`` event and on SIGINT/SIGTERM (exit 0 either way).
 """
 
 import collections
@@ -63,9 +38,26 @@ from ..bag import BagError, BagWriter
 from ..core.errors import GameError
 from ..gamefile import loads_game
 from ..protocol import wire
-from .common import LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, node_main
+from ..protocol.checks import Rejections, Stream, check_vector
+from ..protocol.codec import labels
+from ..protocol.events import Refused, RunBinding, game_digest, json_text, read_json
+from .common import HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param, ParameterError, node_main
+from .plant import key_param, run_id_param
 
-__all__ = ['RecorderNode', 'main']
+__all__ = ['RecorderNode', 'main', 'PARAMETERS']
+
+PARAMETERS = (
+    Param('output', '', 'the recording directory, created: it must not exist or be empty', required=True,
+          example='runs/my_run'),
+    Param('chunk_size', 1024 * 1024, 'MCAP chunk size in bytes'),
+    Param('compression', 'zstd', "chunk compression: 'zstd', 'lz4' or 'none'"),
+    Param('flush_period_s', 1.0, 'write the open chunk at least this often (s; 0: only when full)', kind='double'),
+    Param('done_grace_s', 5.0, "after 'done': wait this long for messages still in flight (s)", kind='double'),
+    Param('run_id', '', 'record this run only (default: the first run whose waiting or start event arrives)',
+          kind='any'),
+    Param('key_file', '', "the run's key file (an authenticated run: only signed messages are written)"),
+)
+
 
 
 
@@ -98,28 +90,19 @@ class RecorderNode(LqgameNode):
 
     interrupted_exit_code = wire.EXIT_OK  # the bag is finalised in close() either way
 
-    def __init__(self):
-        super().__init__(wire.RECORDER_NODE)
-        output = self.param('output', '', 'recording directory (must not exist or be empty)')
-        # 1 MiB: each chunk written also rewrites metadata.yaml (about 7 ms of YAML), 4-5 times a second
-        # with 256 KiB chunks in a 2,000-stage/s lockstep; the open chunk is flushed every
-        # flush_period_s anyway, so what a SIGKILL can lose does not grow
-        chunk_size = self.param('chunk_size', 1024 * 1024, 'MCAP chunk size (bytes)')
-        compression = self.param('compression', 'zstd', "chunk compression: 'zstd', 'lz4' or 'none'")
-        flush_period = self.param_float('flush_period_s', 1.0, 'flush the open chunk this often (s)')
-        self.done_grace_s = self.param_float('done_grace_s', 5.0, "wait this long for in-flight messages after 'done'")
-        run_id = self.param('run_id', '', 'record this run id only (default: the first run seen)', dynamic=True)
-        self.run_id = str(run_id) if run_id not in ('', None) else None
-        self.rejected = {}          # topic -> {reason: messages not written}
-        self.reject_log_at = 0.0    # rate limit of the 'not recording' warnings
-        if not output:
-            raise GameError('output', 'parameter is required (the recording directory)', 'e.g. -p output:=runs/demo')
+    def __init__(self, node_name=wire.RECORDER_NODE, **kwargs):
+        super().__init__(node_name, **kwargs)
+        p = self.declare_all(PARAMETERS)
+        self.done_grace_s = p.done_grace_s
+        self.binding = RunBinding(run_id_param(p.run_id))
+        self.key = key_param(p.key_file)
+        self.rejections = Rejections(period_s=5.0)  # topic -> {reason: messages not written}
         try:
-            self.writer = BagWriter(output, chunk_size=chunk_size, compression=compression)
+            self.writer = BagWriter(p.output, chunk_size=p.chunk_size, compression=p.compression)
         except BagError as err:
-            raise GameError('output', str(err)) from None
+            raise ParameterError('output', str(err)) from None
         try:
-            self._init_graph(flush_period)
+            self._init_graph(p.flush_period_s)
         except BaseException:
             self.writer.close()
             raise
@@ -127,16 +110,11 @@ class RecorderNode(LqgameNode):
     def _init_graph(self, flush_period):
         self.output = str(self.writer.path)
         self.last_ns = 0
-        self.seen = {}            # topic -> _RecentStages of acceptable messages (JointState topics)
-        self.sizes = {}           # topic -> vector size, once the game is known
+        self.seen = {}            # topic -> _RecentStages of the run's vectors written
+        self.streams = {}         # vector topic -> protocol.checks.Stream, once the run and its game are known
         self.game_yaml = None
         self.players = None
         self.games = {}           # digest -> raw /lqgame/game message, until the bound run's is known
-        self.game_sha256 = None   # the recorded game's digest
-        self.run_sha256 = None    # the bound run's game digest (its 'waiting' event)
-        self.run_waiting = False  # the bound run's 'waiting' event arrived
-        self.run_stages = None    # S of the bound run
-        self.plant_names = {}     # state/output topic -> the plant's exact name list (once known)
         self.start_event = None
         self.done_event = None
         self.done_deadline = None
@@ -144,27 +122,36 @@ class RecorderNode(LqgameNode):
         self.closed = False
         self.leave_code = self.leave_deadline = None
         self.meta_written = False
+        self.game_sha256 = None   # the recorded game's digest
         self.subs = {}
+        self.optional = set()     # topics whose publishers the ready message does not wait for
 
         matched = SubscriptionEventCallbacks(matched=lambda _info: self._check_ready())
         self.ready_pub = self.create_publisher(String, wire.RECORDER_READY_TOPIC, LATCHED_QOS)
         self.progress_pub = self.create_publisher(String, wire.RECORDER_PROGRESS_TOPIC, STATUS_QOS)
         self.progress_msg = String()
-        self._add(wire.GAME_TOPIC, wire.STRING, String, wire.QOS['latched'], LATCHED_QOS, self._on_game, matched)
-        self._add(wire.STATUS_TOPIC, wire.STRING, String, wire.QOS['status'], STATUS_QOS, self._on_status, matched)
-        for topic in (wire.STATE_TOPIC, wire.OUTPUT_TOPIC):
-            self._add(topic, wire.JOINT_STATE, JointState, wire.QOS['stream'], STREAM_QOS,
-                      self._vector_cb(topic, 'plant'), matched)
         self.matched = matched
+        self._add(wire.GAME_TOPIC, wire.STRING, String, LATCHED_QOS, self._on_game)
+        self._add(wire.STATUS_TOPIC, wire.STRING, String, STATUS_QOS, self._on_status)
+        self._add(wire.HELLO_TOPIC, wire.STRING, String, HELLO_QOS, self._on_hello, need_publisher=False)
+        for topic in (wire.STATE_TOPIC, wire.OUTPUT_TOPIC):
+            self._add(topic, wire.JOINT_STATE, JointState, STREAM_QOS, self._vector_cb(topic))
         self.timer = self.create_timer(0.1, self._on_timer)
         self.flush_period = flush_period
         self.last_flush = time.monotonic()
         self.get_logger().info(f'recording to {self.output}; waiting for the game on {wire.GAME_TOPIC}')
 
+    @property
+    def run_id(self):
+        return self.binding.run_id
+
     # ------------------------------------------------------------------ topics
-    def _add(self, topic, msgtype, cls, qos_dict, qos, callback, matched):
-        self.writer.add_topic(topic, msgtype, qos=qos_dict)
-        self.subs[topic] = self.create_subscription(cls, topic, callback, qos, raw=True, event_callbacks=matched)
+    def _add(self, topic, msgtype, cls, qos, callback, need_publisher=True):
+        self.writer.add_topic(topic, msgtype, qos=wire.qos_for_topic(topic))
+        self.subs[topic] = self.create_subscription(cls, topic, callback, qos, raw=True,
+                                                    event_callbacks=self.matched)
+        if not need_publisher:
+            self.optional.add(topic)
 
     def _write(self, topic, data):
         if self.closed:
@@ -175,73 +162,67 @@ class RecorderNode(LqgameNode):
         self.last_ns = now
         self.writer.write(topic, data, now)
 
-    def _vector_cb(self, topic, sender):
-        """Write the run's messages; for the 'done' bookkeeping count only what the plant would accept."""
-        seen, sizes = self.seen, self.sizes
-        plant_topic = sender == 'plant'
+    def _vector_cb(self, topic):
+        """Write the run's vectors (those that pass the protocol's check once the run is known)."""
+        seen = self.seen
         report, every = topic == wire.OUTPUT_TOPIC, wire.PROGRESS_EVERY
 
         def callback(data):
             try:
-                t, frame, names, position = wire.decode_vector(data)
+                vec = wire.decode_vector(data)
             except (ValueError, IndexError, struct.error, UnicodeDecodeError):
-                if plant_topic and topic in self.plant_names:
-                    self._reject(topic, 'malformed', 'not a JointState')
-                    return
-                self._write(topic, data)  # recorded as received, but it counts for nothing
+                self._reject(topic, 'malformed', 'not a JointState')
                 return
-            run = wire.run_of(names)
-            if run is not None and self.run_id is not None and run != self.run_id:
-                self._drop(topic, run)
+            stream = self.streams.get(topic)
+            if stream is None:  # the run or its game not known yet: kept as received
+                self._write(topic, data)
                 return
-            if plant_topic and topic in self.plant_names:
-                why = self._not_the_plants(topic, data, t, frame, names, position)
-                if why is not None:
-                    self._reject(topic, *why)
-                    return
+            why = check_vector(stream, vec.stage, vec.nanosec, vec.frame, vec.names, vec.position)
+            if why is not None:
+                self._reject(topic, *why)
+                return
             self._write(topic, data)
+            t = vec.stage
             if report and t % every == 0:
                 self._report_progress(t)
-            size = sizes.get(topic)
-            if frame == sender and (size is None or len(position) == size) and all(map(math.isfinite, position)):
-                stages = seen.get(topic)
-                if stages is None:
-                    stages = seen[topic] = _RecentStages()
-                stages.add(t)
+            stages = seen.get(topic)
+            if stages is None:
+                stages = seen[topic] = _RecentStages()
+            stages.add(t)
             if self.done_event is not None:
                 self._check_done()
         return callback
 
     def _report_progress(self, t):
-        """Tell the plant that y_t is written (its flow control: wire.py, "Recorder flow control")."""
-        self.progress_msg.data = json.dumps({'run_id': self.run_id, 'stage': t})
+        """Tell the plant that y_t is written (its flow control: docs/protocol.md, "Flow control")."""
+        self.progress_msg.data = json_text({'run_id': self.run_id, 'stage': t}, wire.RECORDER_PROGRESS_TOPIC,
+                                           self.key)
         self.progress_pub.publish(self.progress_msg)
 
-    def _not_the_plants(self, topic, data, t, frame, names, position):
-        """``(reason, detail)`` if a state/output vector tagged with this run (or untagged) cannot be
-        the plant's, else ``None``. Repeated stages are written (and reported by ``lqgame evaluate``):
-        which copy is genuine cannot be told."""
-        if names != self.plant_names[topic]:
-            if wire.run_of(names) is None:
-                return 'untagged', f'stage {t}: no run tag (the plant of run {self.run_id} tags every vector)'
-            return 'names', f'stage {t}: labels are not those of the plant'
-        if frame != 'plant':
-            return 'sender', f'stage {t}: frame_id {frame[:40]!r}'
-        nanosec = struct.unpack_from('<I' if data[1] == 1 else '>I', data, 8)[0]
-        if nanosec or t < 1 or (self.run_stages is not None and t > self.run_stages):
-            return 'stage', f'stamp {t}.{nanosec:09d} s is not a stage of the run'
-        if len(position) != self.sizes[topic]:
-            return 'size', f'stage {t}: {len(position)} values, expected {self.sizes[topic]}'
-        if not all(map(math.isfinite, position)):
-            return 'non-finite', f'stage {t}: NaN or inf'
-        return None
+    def _json(self, topic, data, require=()):
+        """The JSON object of a raw String message, or ``None`` (counted) if it is refused."""
+        try:
+            return read_json(wire.decode_string(data), topic, self.key, require)
+        except (ValueError, UnicodeDecodeError, struct.error) as err:
+            reason = err.reason if isinstance(err, Refused) else 'malformed'
+            self._reject(topic, reason, str(err) or 'not a std_msgs/String')
+            return None
+
+    def _on_hello(self, data):
+        hello = self._json(wire.HELLO_TOPIC, data, ('player', 'run_id'))
+        if hello is None:
+            return
+        if self.run_id is not None and hello['run_id'] != self.run_id:
+            self._drop(wire.HELLO_TOPIC, hello['run_id'])
+            return
+        self._write(wire.HELLO_TOPIC, data)
 
     def _on_game(self, data):
         if self.players is not None:
             self._game_not_recorded(data)
             return
         try:
-            digest = wire.game_digest(wire.decode_string(data))
+            digest = game_digest(wire.decode_string(data))
         except (ValueError, UnicodeDecodeError, struct.error):
             self._reject(wire.GAME_TOPIC, 'malformed', 'not a std_msgs/String')
             return
@@ -257,7 +238,7 @@ class RecorderNode(LqgameNode):
 
     def _game_not_recorded(self, data):
         try:
-            digest = wire.game_digest(wire.decode_string(data))
+            digest = game_digest(wire.decode_string(data))
         except (ValueError, UnicodeDecodeError, struct.error):
             digest = None
         if digest == self.game_sha256:
@@ -266,11 +247,11 @@ class RecorderNode(LqgameNode):
             self._reject(wire.GAME_TOPIC, 'run', f'a game that is not the one of run {self.run_id}')
 
     def _game_for_run(self):
-        """Record the bound run's game: the one with its 'waiting' event's digest (if it gives one,
-        else the first received) once both are here; the other games received are not written."""
-        if self.players is not None or self.run_id is None or not self.run_waiting or not self.games:
+        """Record the bound run's game (the one with its 'waiting' event's digest) once both are here;
+        the other games received are not written."""
+        if self.players is not None or self.binding.event is None or not self.games:
             return
-        digest = self.run_sha256 if self.run_sha256 is not None else next(iter(self.games))
+        digest = self.binding.game_sha256
         data = self.games.pop(digest, None)
         if data is None:
             return
@@ -286,40 +267,35 @@ class RecorderNode(LqgameNode):
             self.get_logger().error(f'unusable game message: {err}')
             return
         self.game_yaml = text
-        if self.run_sha256 is not None:  # a plant of this version: its vectors are exactly known
-            tag = wire.run_tag(self.run_id)
-            self.plant_names = {wire.STATE_TOPIC: [f'x{k + 1}' for k in range(game.n)] + [tag],
-                                wire.OUTPUT_TOPIC: [f'y{k + 1}' for k in range(game.p)] + [tag]}
+        run, S, key = self.run_id, self.binding.stages, self.key
+        self.streams = {wire.STATE_TOPIC: Stream(wire.STATE_TOPIC, 'plant', run, tuple(labels('state', game.n)), S, key),
+                        wire.OUTPUT_TOPIC: Stream(wire.OUTPUT_TOPIC, 'plant', run, tuple(labels('output', game.p)),
+                                                  S, key)}
         self.players = list(game.names)
-        self.sizes.update({wire.STATE_TOPIC: game.n, wire.OUTPUT_TOPIC: game.p})
         for name, m in zip(self.players, game.m):
             topic = wire.control_topic(name)
-            self.sizes[topic] = m
-            self._add(topic, wire.JOINT_STATE, JointState, wire.QOS['stream'], STREAM_QOS,
-                      self._vector_cb(topic, name), self.matched)
+            self.streams[topic] = Stream(topic, name, run, tuple(labels('control', m, name)), S, key)
+            self._add(topic, wire.JOINT_STATE, JointState, STREAM_QOS, self._vector_cb(topic))
         self.get_logger().info(f'game {game.name}: recording players {", ".join(self.players)}')
         self._check_ready()
 
     def _on_status(self, data):
-        try:
-            event = wire.parse_event(wire.decode_string(data))
-        except (ValueError, UnicodeDecodeError, struct.error):
-            self._write(wire.STATUS_TOPIC, data)
+        event = self._json(wire.STATUS_TOPIC, data, ('event',))
+        if event is None:
             return
-        kind = event.get('event')
-        run = event.get('run_id')
-        if self.run_id is None and kind in ('waiting', 'start') and run:
-            self.run_id = str(run)
-            self.get_logger().info(f'recording run {run}')
-        if run is not None and self.run_id is not None and str(run) != self.run_id:
-            self._drop(wire.STATUS_TOPIC, run)
+        kind = event['event']
+        if kind in ('waiting', 'start'):
+            verdict = self.binding.offer(event)
+            if verdict == 'bound':
+                self.get_logger().info(f'recording run {self.run_id}')
+        if not self.binding.mine(event) and event.get('run_id') is not None:
+            self._drop(wire.STATUS_TOPIC, event.get('run_id'))
             return
         self._write(wire.STATUS_TOPIC, data)
-        if kind in ('waiting', 'start') and run is not None and not self.run_waiting:
-            sha, stages = event.get('game_sha256'), event.get('stages')
-            self.run_sha256 = sha if isinstance(sha, str) else None
-            self.run_stages = stages if isinstance(stages, int) and not isinstance(stages, bool) else None
-            self.run_waiting = True
+        if kind == 'waiting':
+            if event.get('authenticated') and self.key is None:
+                self.get_logger().warn(f'run {self.run_id} is authenticated but this recorder has no key: its '
+                                       'messages are written unchecked (give -p key_file:=PATH to check them)')
             self._game_for_run()
         if kind == 'start':
             self.start_event = event
@@ -335,27 +311,22 @@ class RecorderNode(LqgameNode):
     def _reject(self, topic, reason, detail):
         """Count a message that is not written; name the first of each kind at once, then at most one
         line every 5 s."""
-        reasons = self.rejected.setdefault(topic, {})
-        n = reasons[reason] = reasons.get(reason, 0) + 1
-        now = time.monotonic()
-        if n == 1 or now >= self.reject_log_at:
-            self.reject_log_at = now + 5.0
+        if self.rejections.add(topic, reason) is not None:
             self.get_logger().warn(f'not recording a message on {topic} ({reason}): {detail}; not recorded so far: '
                                    + self._rejected_text())
 
     def _rejected_text(self):
-        return '; '.join(f'{topic} ' + ', '.join(f'{r} {n}' for r, n in sorted(reasons.items()))
-                         for topic, reasons in sorted(self.rejected.items())) or 'none'
+        return '; '.join(f'{topic} ' + self.rejections.text(topic) for topic in sorted(self.rejections.counts)) \
+            or 'none'
 
     # ------------------------------------------------------------------ handshake and the end
     def _check_ready(self):
         if self.ready_sent or self.players is None:
             return
-        if all(sub.get_publisher_count() >= 1 for sub in self.subs.values()):
+        if self.run_id is not None and all(sub.get_publisher_count() >= 1 for topic, sub in self.subs.items()
+                                           if topic not in self.optional):
             self.ready_sent = True
-            self.ready_pub.publish(String(data=json.dumps({'state': 'ready', 'node': self.get_name(),
-                                                           'output': self.output, 'topics': sorted(self.subs),
-                                                           **self._run_field()})))
+            self.ready_pub.publish(String(data=self._recorder_text('ready', topics=sorted(self.subs))))
             self.get_logger().info('every topic matched: ready')
 
     def _missing_after_done(self):
@@ -382,7 +353,8 @@ class RecorderNode(LqgameNode):
             self.writer.flush()
 
     def _metadata(self):
-        meta = {'format': '1', 'game': self.game_yaml or ''}
+        meta = {'format': '2', 'game': self.game_yaml or '', 'authenticated': json.dumps(
+            bool((self.binding.event or {}).get('authenticated')))}
         if self.players is not None:
             meta['players'] = json.dumps(self.players)
         ev = self.start_event
@@ -408,16 +380,16 @@ class RecorderNode(LqgameNode):
             'faults': str(ev.get('faults', '')), 'complete': json.dumps(code == wire.EXIT_OK)})
         self.close()
         self.get_logger().info(f'plant done ({ev.get("outcome")}, {ev.get("stages")} stages): closed {self.output}')
-        self.ready_pub.publish(String(data=json.dumps({'state': 'closed', 'node': self.get_name(),
-                                                       'output': self.output, 'complete': code == wire.EXIT_OK,
-                                                       **self._run_field()})))
+        self.ready_pub.publish(String(data=self._recorder_text('closed', complete=code == wire.EXIT_OK)))
         # players leave on 'closed', then we do, then the plant: participants not all torn down at once
         self.leave_code = code
         self.leave_deadline = time.monotonic() + 1.0
         self._maybe_leave(time.monotonic())
 
-    def _run_field(self):
-        return {} if self.run_id is None else {'run_id': self.run_id}
+    def _recorder_text(self, state, **fields):
+        """A ready/closed message: ``{"state", "run_id", "node", "output", ...}``, signed in an authenticated run."""
+        return json_text({'state': state, 'run_id': self.run_id, 'node': self.get_name(), 'output': self.output,
+                          **fields}, wire.RECORDER_READY_TOPIC, self.key)
 
     def _maybe_leave(self, now):
         # the players are gone once we are the last reader of the state
@@ -432,16 +404,19 @@ class RecorderNode(LqgameNode):
         try:
             if not self.meta_written and self.game_yaml is not None:
                 self.writer.add_metadata('lqgame', self._metadata())
-            if self.rejected:
+            if self.done_event is None and self.run_id is not None:  # a signal ended the recording first
+                self.writer.add_metadata('lqgame_result', {'run_id': self.run_id, 'outcome': 'interrupted',
+                                                           'complete': 'false'})
+            if self.rejections.counts:
                 self.writer.add_metadata('lqgame_rejected', {topic: json.dumps(reasons, sort_keys=True)
-                                                             for topic, reasons in self.rejected.items()})
+                                                             for topic, reasons in self.rejections.counts.items()})
                 self.get_logger().warn(f'not recorded (other runs, not the plant\'s): {self._rejected_text()}')
         finally:
             self.writer.close()
 
 
 def main(args=None):
-    return node_main(RecorderNode, args, wire.RECORDER_NODE)
+    return node_main(RecorderNode, args, wire.RECORDER_NODE, PARAMETERS, __doc__.splitlines()[0])
 
 
 if __name__ == '__main__':
