@@ -1,0 +1,509 @@
+"""How far a horizon profile is from Nash: each player's exact best response and its gain.
+
+Every player j plays its finite-horizon strategy ``u^j_t = K^j x_t + o^j_t``
+(:class:`~lqgame_ros.core.strategy.FiniteHorizonStrategy`, offsets ``o^j_t``
+from the reference windows). Holding the others fixed, player i faces a
+single-player discounted LQ tracking problem on the augmented state
+``z = [x; 1]``::
+
+    z[t+1] = Ab_t z + Bb u,        Ab_t = [[A + B_o K_o, B_o o_t], [0, 1]],  Bb = [B^i; 0]
+    cost   = 1/2 sum_t (delta^i)^(t-1) [z' Qb_t z + 2 z' Sb_t u + u' Rb u]
+    e      = Cb_t z + D^i u,       Cb_t = [C + D_o K_o, D_o o_t - l^i_t]
+    Qb_t   = Cb_t' Q^i Cb_t + sum_{j != i} [K^j, o^j_t]' R^{ij} [K^j, o^j_t]
+    Sb_t   = Cb_t' Q^i D^i,        Rb = D^i' Q^i D^i + R^{ii}
+
+(``_o`` stacks the other players.) From the stage ``t_s`` on which the
+references settle, every matrix is constant and the optimum is the
+stabilising solution of a discounted DARE (scipy, with the cross term
+``s = Sb`` and ``A``, ``B`` scaled by ``sqrt(delta^i)``); the stages before
+``t_s`` are one exact backward Riccati pass from that value. So the best
+response is exact for constant and for time-varying references (a reference
+sequence is held at its last value, so it always settles).
+
+The gain ``J~^i - BR^i`` is computed directly, not as a difference of two
+nearby costs: along the profile's own trajectory, player i's loss against its
+optimum is the discounted sum of ``1/2 (u^i_t - u*_t)' H_t (u^i_t - u*_t)``
+with ``H_t = Rb + delta^i Bb' V_{t+1} Bb`` (the performance-difference identity
+of LQ control). It is therefore ``>= 0`` by construction and accurate to
+relative rounding even when tiny; it is checked against ``J~^i - BR^i``.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
+
+from .errors import GameError, SolverError
+from .limit import limit_fne
+from .strategy import FiniteHorizonStrategy, closed_loop_costs, sweep as horizon_sweep
+
+__all__ = ['BestResponse', 'PlayerGap', 'NashGap', 'GapSweep', 'nash_gap', 'best_response', 'gap_sweep',
+           'Deviation']
+
+# J~ - BR and the advantage sum are two exact routes to the same number; they must agree to this
+# relative accuracy (of the larger cost) or the computation is refused as numerically unreliable.
+CONSISTENCY_RTOL = 1e-7
+# PBH test: an eigenvalue |lambda| >= 1 of the cost-free part is unobservable in the cost when the
+# smallest singular value of [lambda I - a; q^(1/2)] is below this, relative to its norm.
+PBH_RTOL = 1e-10
+
+
+@dataclass(frozen=True, eq=False)
+class BestResponse:
+    """Player i's exact best response ``u^i_t = K_t x_t + L_t`` to the others' fixed strategies.
+
+    Attributes
+    ----------
+    player : str
+    K : ndarray, shape (m_i, n)
+    L : ndarray, shape (m_i,)
+        The stationary response, applied from stage ``from_stage`` on.
+    from_stage : int
+        First stage of the stationary part (1 for constant references: then
+        ``K``, ``L`` are the whole response).
+    K_transient : ndarray, shape (from_stage - 1, m_i, n)
+    L_transient : ndarray, shape (from_stage - 1, m_i)
+        Row ``t-1`` is the response at stage ``t < from_stage``.
+    V : ndarray, shape (n+1, n+1)
+        Optimal cost-to-go at stage 1: ``BR^i = 1/2 [x1; 1]' V [x1; 1]``.
+    """
+
+    player: str
+    K: np.ndarray
+    L: np.ndarray
+    from_stage: int
+    K_transient: np.ndarray
+    L_transient: np.ndarray
+    V: np.ndarray
+
+    def gains(self, t):
+        """``(K_t, L_t)`` at stage ``t >= 1``."""
+        if t < self.from_stage:
+            return self.K_transient[t - 1], self.L_transient[t - 1]
+        return self.K, self.L
+
+    def control(self, x, t):
+        """``u^i_t = K_t x + L_t``."""
+        K, L = self.gains(t)
+        return K @ x + L
+
+    def cost(self, x):
+        """Optimal cost from stage 1 at ``x``: ``1/2 [x; 1]' V [x; 1]``."""
+        z = np.append(np.asarray(x, dtype=float), 1.0)
+        return float(0.5 * z @ self.V @ z)
+
+
+@dataclass(frozen=True, eq=False)
+class PlayerGap:
+    """One player's part of :class:`NashGap`.
+
+    Attributes
+    ----------
+    name : str
+    horizon : int or float
+        Its ``T^i`` (``inf`` for the limiting FNE gain).
+    cost : float
+        ``J~^i``: its closed-loop cost under the profile (infinite horizon, discounted).
+    best_response_cost : float
+        ``BR^i``: the least cost it can reach against the others' strategies.
+    gap : float
+        ``J~^i - BR^i >= 0`` (``inf`` if ``J~^i`` is infinite).
+    best_response : BestResponse
+    """
+
+    name: str
+    horizon: float
+    cost: float
+    best_response_cost: float
+    gap: float
+    best_response: BestResponse
+
+
+@dataclass(frozen=True, eq=False)
+class NashGap:
+    """The epsilon-Nash gap of a horizon profile: the profile is an ``epsilon``-Nash equilibrium.
+
+    Attributes
+    ----------
+    horizons : tuple
+        ``T^i`` per player, game order.
+    x0 : ndarray, shape (n,)
+    players : tuple of PlayerGap
+    epsilon : float
+        ``max_i (J~^i - BR^i)``.
+    """
+
+    horizons: tuple
+    x0: np.ndarray
+    players: tuple
+    epsilon: float
+
+    @property
+    def cost(self):
+        return np.array([p.cost for p in self.players])
+
+    @property
+    def best_response_cost(self):
+        return np.array([p.best_response_cost for p in self.players])
+
+    @property
+    def gap(self):
+        return np.array([p.gap for p in self.players])
+
+    @property
+    def worst(self):
+        """Name of the player with the largest gap."""
+        return self.players[int(np.argmax(self.gap))].name
+
+    def player(self, name):
+        for p in self.players:
+            if p.name == name:
+                return p
+        raise GameError('player', f'unknown player {name!r}',
+                        'the profile has ' + ', '.join(p.name for p in self.players))
+
+
+class _Stationary:
+    """A stationary stacked profile ``u = K x + L`` (a sweep's gains), with the strategy interface."""
+
+    settles_at = 1
+
+    def __init__(self, K, L, horizons):
+        self.K, self._L, self.horizons = K, L, tuple(horizons)
+
+    def offsets(self, t):
+        return self._L
+
+    def controls(self, x, t):
+        return self.K @ x + self._L
+
+
+class Deviation:
+    """The profile ``strategy`` with player ``i`` replaced by its :class:`BestResponse` (same interface).
+
+    ``closed_loop_costs(game, Deviation(...))`` or ``simulate`` evaluate the
+    deviation; from ``response.from_stage`` on it is stationary.
+    """
+
+    def __init__(self, game, strategy, i, response):
+        self.game, self.strategy, self.response = game, strategy, response
+        self.sl = game.slices[i]
+        self.settles_at = max(strategy.settles_at, response.from_stage)
+        K = np.array(strategy.K, dtype=float)
+        K[self.sl] = response.K
+        self.K = K
+
+    def gains(self, t):
+        K = np.array(self.strategy.K, dtype=float)
+        L = np.array(self.strategy.offsets(t), dtype=float)
+        K[self.sl], L[self.sl] = self.response.gains(t)
+        return K, L
+
+    def offsets(self, t):
+        return self.gains(t)[1]
+
+    def controls(self, x, t):
+        K, L = self.gains(t)
+        return K @ x + L
+
+
+def _problem(game, strategy, i, t):
+    """The augmented matrices ``Ab, Bb, Qb, Sb, Rb`` of player i's problem at stage t, and ``Phi``, ``Kz``.
+
+    ``Phi`` is the profile's own augmented closed loop, ``Kz = [K^i, o^i_t]`` its applied gain.
+    """
+    n = game.n
+    sl = game.slices[i]
+    own = np.zeros(game.M, dtype=bool)
+    own[sl] = True
+    K = np.asarray(strategy.K, dtype=float)
+    o = np.asarray(strategy.offsets(t), dtype=float)
+    Ko, oo = K * ~own[:, None], o * ~own                        # the others' rows, player i's zeroed
+    l = game.references(t, 1)[0][i]
+    Ab = np.zeros((n + 1, n + 1))
+    Ab[:n, :n] = game.A + game.B @ Ko
+    Ab[:n, n] = game.B @ oo
+    Ab[n, n] = 1.0
+    Bb = np.zeros((n + 1, int(own.sum())))
+    Bb[:n] = game.B[:, sl]
+    Cb = np.hstack([game.C + game.D @ Ko, (game.D @ oo - l)[:, None]])
+    Uo = np.hstack([Ko, oo[:, None]])
+    Qi, Di = game.Q[i], game.D[:, sl]
+    Qb = Cb.T @ Qi @ Cb + Uo.T @ game.Rblk[i] @ Uo
+    Sb = Cb.T @ Qi @ Di
+    Rb = Di.T @ Qi @ Di + game.players[i].R[i]
+    Kz = np.hstack([K[sl], o[sl][:, None]])
+    Phi = Ab + Bb @ Kz
+    return Ab, Bb, 0.5 * (Qb + Qb.T), Sb, 0.5 * (Rb + Rb.T), Phi, Kz
+
+
+def _who(game, i):
+    return f'best response of player {game.names[i]}'
+
+
+def _tail_value(game, i, Ab, Bb, Qb, Sb, Rb, affine):
+    """Stationary optimum ``(V, Kz, H)`` of the settled problem by scipy's discounted DARE.
+
+    With a zero affine part the x-block alone is solved (the constant state's
+    block of V is zero); otherwise the augmented problem, whose constant mode
+    is stable after the discount scaling only for ``delta < 1``.
+    """
+    n = game.n
+    dlt = game.delta[i]
+    if affine and dlt >= 1.0:
+        raise GameError(f'players[{i}].discount',
+                        f'is 1 and the profile leaves a constant offset from stage {game.reference_settles_at} '
+                        f'on, so {game.names[i]}\'s undiscounted cost is infinite under every strategy and the '
+                        'gap is undefined', 'give it a discount below 1 (or zero references)')
+    k = n + 1 if affine else n
+    a, b = math.sqrt(dlt) * Ab[:k, :k], math.sqrt(dlt) * Bb[:k]
+    q, s, r = Qb[:k, :k], Sb[:k], Rb
+    _check_detectable(game, i, a, b, q, s, r)
+    try:
+        X = solve_discrete_are(a, b, q, r, s=s)
+    except (np.linalg.LinAlgError, ValueError) as err:
+        raise SolverError(f'{_who(game, i)}: scipy\'s discounted DARE has no stabilising solution ({err}); '
+                          'the player cannot stabilise the loop the others leave it (sqrt(delta) (A + B_o K_o)'
+                          ' has a mode its B cannot reach)') from None
+    X = 0.5 * (X + X.T)
+    H = r + b.T @ X @ b
+    Kz = -np.linalg.solve(H, b.T @ X @ a + s.T)
+    if not np.all(np.isfinite(X)) or np.max(np.abs(np.linalg.eigvals(a + b @ Kz))) >= 1.0:
+        raise SolverError(f'{_who(game, i)}: scipy\'s DARE returned no stabilising solution; the game is too '
+                          'ill-conditioned for the gap')
+    V = np.zeros((n + 1, n + 1))
+    V[:k, :k] = X
+    KL = np.zeros((Bb.shape[1], n + 1))
+    KL[:, :k] = Kz
+    return V, KL
+
+
+def _check_detectable(game, i, a, b, q, s, r):
+    """Refuse when a mode with ``|lambda| >= 1`` is invisible in the cost (the DARE's answer is then no optimum)."""
+    RinvS = np.linalg.solve(r, s.T)
+    a_s = a - b @ RinvS
+    q_s = q - s @ RinvS
+    w, V = np.linalg.eigh(0.5 * (q_s + q_s.T))
+    root = (V * np.sqrt(np.clip(w, 0.0, None))) @ V.T
+    for lam in np.linalg.eigvals(a_s):
+        if abs(lam) < 1.0:
+            continue
+        M = np.vstack([lam * np.eye(a_s.shape[0]) - a_s, root])
+        sv = np.linalg.svd(M, compute_uv=False)
+        if sv[-1] <= PBH_RTOL * max(sv[0], 1.0):
+            raise SolverError(f'{_who(game, i)}: a mode of the loop the others leave it (eigenvalue '
+                              f'{complex(lam) / math.sqrt(game.delta[i]):.4g} before discounting) does not reach '
+                              f'{game.names[i]}\'s cost, so the stabilising DARE solution is not its optimum; '
+                              f'give Q^i or R^ij weight on what that mode moves')
+
+
+def best_response(game, strategy, i):
+    """Player ``i``'s exact best response to the others' strategies in ``strategy``.
+
+    Parameters
+    ----------
+    game : Game
+    strategy : FiniteHorizonStrategy
+        (or any profile with ``K``, ``offsets(t)`` and ``settles_at``).
+    i : int or str
+        The deviating player.
+
+    Returns
+    -------
+    BestResponse
+        With the optimal value and the per-stage Hessians kept privately for
+        :func:`nash_gap`.
+
+    Raises
+    ------
+    GameError
+        ``players[i].discount`` is 1 while the settled profile has a constant
+        offset (every strategy then has infinite cost).
+    SolverError
+        The DARE has no stabilising solution, or a mode with ``|lambda| >= 1``
+        does not reach the player's cost (the DARE would not give the optimum).
+    """
+    return _best_response(game, strategy, game.index(i))[0]
+
+
+def _best_response(game, strategy, i):
+    n = game.n
+    ts = int(strategy.settles_at)
+    Ab, Bb, Qb, Sb, Rb, _, _ = _problem(game, strategy, i, ts)
+    affine = bool(np.any(Ab[:n, n]) or np.any(Qb[:n, n]) or Qb[n, n] != 0.0 or np.any(Sb[n]))
+    V, KL = _tail_value(game, i, Ab, Bb, Qb, Sb, Rb, affine)
+    dlt = game.delta[i]
+    H_tail = Rb + dlt * Bb.T @ V @ Bb
+    m = Bb.shape[1]
+    Kt = np.empty((ts - 1, m, n))
+    Lt = np.empty((ts - 1, m))
+    Hs = [None] * (ts - 1)
+    Vt = V
+    for t in range(ts - 1, 0, -1):                       # exact backward pass over the transient stages
+        Ab, Bb, Qb, Sb, Rb, _, _ = _problem(game, strategy, i, t)
+        H = Rb + dlt * Bb.T @ Vt @ Bb
+        G = Sb.T + dlt * Bb.T @ Vt @ Ab
+        try:
+            Kz = -np.linalg.solve(H, G)
+        except np.linalg.LinAlgError:
+            raise SolverError(f'{_who(game, i)}: singular Hessian at stage {t}') from None
+        Vt = Qb + dlt * Ab.T @ Vt @ Ab + G.T @ Kz
+        Vt = 0.5 * (Vt + Vt.T)
+        Kt[t - 1], Lt[t - 1], Hs[t - 1] = Kz[:, :n], Kz[:, n], H
+    br = BestResponse(player=game.names[i], K=KL[:, :n], L=KL[:, n], from_stage=ts, K_transient=Kt,
+                      L_transient=Lt, V=Vt)
+    return br, Hs, H_tail
+
+
+def _advantage(game, strategy, i, br, Hs, H_tail, x):
+    """``J~^i - BR^i`` as the discounted sum of ``1/2 (u - u*)' H (u - u*)`` along the profile's trajectory."""
+    n = game.n
+    dlt = game.delta[i]
+    ts = br.from_stage
+    z = np.append(x, 1.0)
+    head, disc = 0.0, 1.0
+    for t in range(1, ts):
+        _, _, _, _, _, Phi, Kz = _problem(game, strategy, i, t)
+        d = (Kz - np.hstack([br.K_transient[t - 1], br.L_transient[t - 1][:, None]])) @ z
+        head += disc * 0.5 * d @ Hs[t - 1] @ d
+        disc *= dlt
+        z = Phi @ z
+    _, _, _, _, _, Phi, Kz = _problem(game, strategy, i, ts)
+    dK = Kz - np.hstack([br.K, br.L[:, None]])
+    W = dK.T @ H_tail @ dK
+    rho = np.max(np.abs(np.linalg.eigvals(Phi[:n, :n])))
+    affine = bool(np.any(Phi[:n, n]) or np.any(dK[:, n]))
+    if math.sqrt(dlt) * rho >= 1.0 or (dlt >= 1.0 and affine):
+        return math.inf
+    if dlt >= 1.0:
+        G = solve_discrete_lyapunov(Phi[:n, :n].T, W[:n, :n])
+        tail = 0.5 * z[:n] @ G @ z[:n]
+    else:
+        G = solve_discrete_lyapunov(math.sqrt(dlt) * Phi.T, W)
+        tail = 0.5 * z @ G @ z
+    return head + disc * max(float(tail), 0.0)
+
+
+def nash_gap(game, horizons=None, x0=None, limit=None, strategy=None):
+    """The epsilon-Nash gap of the finite-horizon profile with ``horizons``.
+
+    For every player i: its closed-loop cost ``J~^i`` under the profile, the
+    cost ``BR^i`` of its exact best response to the others' finite-horizon
+    strategies held fixed, and the gap ``J~^i - BR^i >= 0``; ``epsilon`` is the
+    largest gap.
+
+    Parameters
+    ----------
+    game : Game
+    horizons : sequence or mapping, optional
+        ``T^i`` per player (as :class:`FiniteHorizonStrategy`); default the game's.
+    x0 : array_like, optional
+        Initial state (default the game's).
+    limit : LimitFNE, optional
+        Reused for infinite horizons.
+    strategy : FiniteHorizonStrategy, optional
+        An already built profile (then ``horizons`` is ignored).
+
+    Returns
+    -------
+    NashGap
+
+    Raises
+    ------
+    GameError
+        A player with discount 1 whose settled profile keeps a constant offset
+        (infinite cost under every strategy).
+    SolverError
+        A best response the DARE cannot deliver (see :func:`best_response`),
+        or two exact routes to the gap that disagree beyond rounding.
+
+    Notes
+    -----
+    Exact for constant and for time-varying references: from the stage the
+    references settle on (``game.reference_settles_at``) the others'
+    strategies are stationary and the best response comes from the DARE; the
+    stages before are an exact backward pass. A deviation is any feedback
+    (or open-loop) control of the deviating player alone; the others keep
+    their strategies as functions of the state.
+    """
+    x = game.require_x0(x0)
+    if strategy is None:
+        strategy = FiniteHorizonStrategy(game, horizons, limit=limit)
+    cost = closed_loop_costs(game, strategy, x)
+    players = []
+    for i in range(game.N):
+        br, Hs, H_tail = _best_response(game, strategy, i)
+        br_cost = br.cost(x)
+        gap = _advantage(game, strategy, i, br, Hs, H_tail, x)
+        if not math.isfinite(cost[i]):
+            gap = math.inf
+        else:
+            diff = cost[i] - br_cost
+            scale = max(abs(cost[i]), abs(br_cost), np.finfo(float).tiny)
+            if not abs(diff - gap) <= CONSISTENCY_RTOL * scale:
+                raise SolverError(f'{_who(game, i)}: J~ - BR = {diff:.6g} but the advantage sum gives '
+                                  f'{gap:.6g}; the problem is too ill-conditioned for an exact gap')
+        players.append(PlayerGap(name=game.names[i], horizon=strategy.horizons[i], cost=float(cost[i]),
+                                 best_response_cost=br_cost, gap=float(gap), best_response=br))
+    eps = max(p.gap for p in players)
+    return NashGap(horizons=tuple(strategy.horizons), x0=x, players=tuple(players), epsilon=float(eps))
+
+
+@dataclass(frozen=True, eq=False)
+class GapSweep:
+    """The gap with every player at the same ``T``, for each ``T`` of a sweep.
+
+    ``cost``, ``best_response_cost``, ``gap`` have shape (k, N); ``epsilon``
+    (k,). A ``T`` whose gap cannot be computed holds NaN there, and
+    ``failures`` maps it to the reason (the message of the error raised).
+    """
+
+    horizons: np.ndarray
+    cost: np.ndarray
+    best_response_cost: np.ndarray
+    gap: np.ndarray
+    epsilon: np.ndarray
+    failures: dict
+
+
+def gap_sweep(game, horizons, x0=None, limit=None, sweep=None):
+    """:func:`nash_gap` with all players at ``T`` for every ``T`` in ``horizons``.
+
+    Parameters
+    ----------
+    game : Game
+    horizons : iterable of int
+    x0 : array_like, optional
+    limit : LimitFNE, optional
+    sweep : Sweep, optional
+        A :func:`~lqgame_ros.core.strategy.sweep` over the same horizons; for
+        constant references its gains are reused (no further recursion).
+
+    Returns
+    -------
+    GapSweep
+    """
+    x = game.require_x0(x0)
+    hs = np.array(sorted({int(T) for T in horizons}))
+    if game.constant_reference:
+        if sweep is None or not np.array_equal(sweep.horizons, hs):
+            sweep = horizon_sweep(game, hs, x0=x, limit=limit)
+        profiles = (_Stationary(sweep.K[j], sweep.L[j], [int(T)] * game.N) for j, T in enumerate(hs))
+    else:
+        if limit is None:
+            limit = limit_fne(game, diagnostics=False)
+        profiles = (FiniteHorizonStrategy(game, [int(T)] * game.N, limit=limit) for T in hs)
+    k, N = hs.size, game.N
+    out = {key: np.full((k, N), np.nan) for key in ('cost', 'best_response_cost', 'gap')}
+    eps = np.full(k, np.nan)
+    failures = {}
+    for j, prof in enumerate(profiles):
+        try:
+            g = nash_gap(game, x0=x, strategy=prof)
+        except (GameError, SolverError) as err:
+            failures[int(hs[j])] = str(err)
+            continue
+        out['cost'][j], out['best_response_cost'][j], out['gap'][j] = g.cost, g.best_response_cost, g.gap
+        eps[j] = g.epsilon
+    return GapSweep(horizons=hs, epsilon=eps, failures=failures, **out)
