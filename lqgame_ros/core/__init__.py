@@ -6,6 +6,7 @@ infinite-horizon feedback Nash equilibrium in discrete-time LQ games".
 
 from .bound import TheoremBound, theorem1_bound
 from .errors import ConvergenceError, GameError, SingularCoupledSystemError, SolverError
+from .gap import BestResponse, GapSweep, NashGap, PlayerGap, best_response, gap_sweep, nash_gap
 from .game import INF, Game, Player, Reference, make_game, parse_horizon
 from .limit import LimitFNE, best_response_gain, limit_fne
 from .riccati import FNE, PlayerFNE, backward_steps, solve_fne
@@ -20,4 +21,5 @@ __all__ = [
     'FiniteHorizonStrategy', 'PlayerStrategy', 'closed_loop_costs', 'stationary_costs', 'simulate',
     'stage_costs', 'Trajectory', 'Sweep', 'sweep',
     'TheoremBound', 'theorem1_bound',
+    'NashGap', 'PlayerGap', 'BestResponse', 'GapSweep', 'nash_gap', 'best_response', 'gap_sweep',
 ]
