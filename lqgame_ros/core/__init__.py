@@ -8,6 +8,8 @@ from .bound import TheoremBound, theorem1_bound
 from .errors import ConvergenceError, GameError, SingularCoupledSystemError, SolverError
 from .gap import BestResponse, GapSweep, NashGap, PlayerGap, best_response, gap_sweep, nash_gap
 from .game import INF, Game, Player, Reference, make_game, parse_horizon
+from .noise import (Disturbance, ExpectedCost, Noise, NoisyRun, expected_costs, parse_noise, parse_seed,
+                    simulate_noisy)
 from .limit import LimitFNE, best_response_gain, limit_fne
 from .riccati import FNE, PlayerFNE, backward_steps, solve_fne
 from .strategy import (FiniteHorizonStrategy, PlayerStrategy, Sweep, Trajectory, closed_loop_costs,
@@ -21,5 +23,7 @@ __all__ = [
     'FiniteHorizonStrategy', 'PlayerStrategy', 'closed_loop_costs', 'stationary_costs', 'simulate',
     'stage_costs', 'Trajectory', 'Sweep', 'sweep',
     'TheoremBound', 'theorem1_bound',
+    'Noise', 'parse_noise', 'parse_seed', 'Disturbance', 'ExpectedCost', 'expected_costs', 'NoisyRun',
+    'simulate_noisy',
     'NashGap', 'PlayerGap', 'BestResponse', 'GapSweep', 'nash_gap', 'best_response', 'gap_sweep',
 ]
