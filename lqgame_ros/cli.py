@@ -17,7 +17,7 @@ import sys
 from . import __version__
 from .cliutil import (EXIT_BAD_INPUT, EXIT_FAILURE, CliError, emit, fmt_cost, fmt_matrix,
                       load_game_args, parse_horizon_options, parse_range, progress_bar, solver_hint, with_hint)
-from .core import (GameError, SolverError, limit_fne, solve_fne, sweep,
+from .core import (GameError, SolverError, gap_sweep, limit_fne, solve_fne, sweep,
                    theorem1_bound)
 from .core.errors import did_you_mean
 from .core.game import parse_horizon
@@ -33,7 +33,7 @@ EXAMPLES = """examples:
 """
 
 # modules that add subcommands: each has add_commands(subparsers)
-EXTENSIONS = ('lqgame_ros.runtime.commands', 'lqgame_ros.plots')
+EXTENSIONS = ('lqgame_ros.runtime.commands', 'lqgame_ros.plots', 'lqgame_ros.gap_command')
 
 
 def _player_block(game, K, L, P, S, w, cost):
@@ -123,26 +123,37 @@ def cmd_limit(args):
     return 0
 
 
+def _or_none(values):
+    """A list with NaN (a gap that could not be computed) as ``None`` (JSON null)."""
+    return [None if v != v else v for v in values.tolist()]
+
+
 def cmd_sweep(args):
     game = load_game_args(args)
     hs = parse_range(args.horizons)
     with progress_bar(args, max(hs), 'step', f'{game.name} sweep') as bar:
         sw = sweep(game, hs, progress=bar.update)
+    gs = gap_sweep(game, hs, limit=sw.limit, sweep=sw)
     players = {}
     for i, name in enumerate(game.names):
         sl = game.slices[i]
-        players[name] = {'K': sw.K[:, sl], 'L': sw.L[:, sl], 'cost': sw.cost[:, i]}
-    payload = {'horizons': sw.horizons, 'players': players,
+        players[name] = {'K': sw.K[:, sl], 'L': sw.L[:, sl], 'cost': sw.cost[:, i],
+                         'best_response_cost': _or_none(gs.best_response_cost[:, i]), 'gap': _or_none(gs.gap[:, i])}
+    payload = {'horizons': sw.horizons, 'players': players, 'epsilon': _or_none(gs.epsilon),
+               'gap_failures': gs.failures,
                'limit': {name: {'cost': sw.limit_cost[i], 'K': sw.limit.K[game.slices[i]]}
                          for i, name in enumerate(game.names)},
                'limit_converged': sw.limit.ok}
 
     def text():
-        head = '     T  ' + '  '.join(f'{"J~(" + n + ")":>14}' for n in game.names)
-        rows = [f'{game.name}: closed-loop cost of the finite-horizon strategy (all T^i = T)', head]
+        head = '     T  ' + '  '.join(f'{"J~(" + n + ")":>14}' for n in game.names) + f'  {"epsilon":>10}'
+        rows = [f'{game.name}: closed-loop cost of the finite-horizon strategy (all T^i = T) and its '
+                'epsilon-Nash gap', head]
         for j, T in enumerate(sw.horizons):
-            rows.append(f'{T:6d}  ' + '  '.join(f'{fmt_cost(c):>14}' for c in sw.cost[j]))
+            rows.append(f'{T:6d}  ' + '  '.join(f'{fmt_cost(c):>14}' for c in sw.cost[j])
+                        + f'  {gs.epsilon[j]:>10.3e}')
         rows.append('   inf  ' + '  '.join(f'{fmt_cost(c):>14}' for c in sw.limit_cost))
+        rows += [f'  no gap at T = {T}: {why}' for T, why in gs.failures.items()]
         return '\n'.join(rows)
     emit(args, payload, text)
     return 0

@@ -22,13 +22,14 @@ from pathlib import Path
 import numpy as np
 
 from .cliutil import EXIT_FAILURE, CliError, emit, fmt_cost, load_game_args, parse_range
-from .core import (INF, FiniteHorizonStrategy, GameError, closed_loop_costs, limit_fne, sweep,
+from .core import (INF, FiniteHorizonStrategy, GameError, closed_loop_costs, gap_sweep, limit_fne, sweep,
                    theorem1_bound)
 from .core.game import parse_horizon
 from .core.text import horizon_text
 from .gamefile import loads_game
 
-__all__ = ['FORMATS', 'Run', 'plot_gains', 'plot_costs', 'plot_horizons', 'plot_run', 'save', 'add_commands']
+__all__ = ['FORMATS', 'Run', 'plot_gains', 'plot_costs', 'plot_gap', 'plot_horizons', 'plot_run', 'save',
+           'add_commands']
 
 FORMATS = {'.png': 'png', '.svg': 'svg'}
 PANEL = (5.2, 4.2)  # inches per panel
@@ -286,6 +287,66 @@ def plot_costs(game, horizons=range(2, 51), gap=False, x0=None):
     return _costs(game, horizons, gap, x0)[0]
 
 
+# --------------------------------------------------------------------------- epsilon-Nash gap
+
+def _gap(game, horizons, x0=None):
+    hs = _horizon_list(horizons)
+    x = game.require_x0(x0)
+    lim = limit_fne(game)
+    gs = gap_sweep(game, hs, x0=x, limit=lim)
+    T, N = gs.horizons, game.N
+    bounds = np.full((T.size, N), np.nan)
+    holds = np.zeros(T.size, dtype=bool)
+    if lim.ok:
+        for j, Th in enumerate(T):
+            tb = theorem1_bound(game, [int(Th)] * N, x0=x, limit=lim)
+            holds[j] = tb.condition
+            if tb.condition:
+                bounds[j] = tb.bound
+    fig = _figure(2, height=4.6)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.set_yscale('log')
+    for i, name in enumerate(game.names):
+        s = _sup(name)
+        g = np.where(gs.gap[:, i] > 0, gs.gap[:, i], np.nan)
+        ax.plot(T, _finite(g), marker='o', markersize=3, linewidth=1.3, color=f'C{i}',
+                label=rf'gap $\tilde J^{{{s}}} - \mathrm{{BR}}^{{{s}}}$', gid='gap')
+        if lim.ok:
+            ax.plot(T, _finite(bounds[:, i]), linestyle=':', linewidth=1.8, color=f'C{i}',
+                    label=rf'Theorem 1 bound on $|\tilde J^{{{s}}} - J^{{{s}}}|$', gid='bound')
+    zero = game.zero_reference
+    title = (r'epsilon-Nash gap $\tilde J^i - \mathrm{BR}^i$ of the profile with every $T^i = T$, '
+             r'and the Theorem 1 bound where $\lambda + b\epsilon < 1$')
+    if not lim.ok:
+        title += '\nno limiting FNE (Assumption 1 fails): no Theorem 1 bound'
+    elif not zero:
+        title += '\nreferences are non-zero: the Theorem 1 bound (zero-reference theory) is shown for comparison only'
+    if gs.failures:
+        title += f'\nno gap at T = {", ".join(map(str, gs.failures))}: {next(iter(gs.failures.values()))}'
+    ax.set_title(title)
+    ax.set_xlabel(r'prediction horizon $T = T^i$ (every player)')
+    ax.set_ylabel('gap (log scale)')
+    _integer_x(ax)
+    ax.grid(True, which='both', alpha=0.3)
+    _legend_below(ax, ncol=N)
+    fig.suptitle(f'{game.name}: how much a player gains by deviating alone ($T$ = {T[0]}..{T[-1]})')
+    summary = {'horizons': T, 'epsilon': gs.epsilon, 'failures': gs.failures,
+               'bound_holds_from': int(T[np.argmax(holds)]) if holds.any() else None,
+               'players': {n: {'gap': gs.gap[:, i], 'bound': bounds[:, i], 'gap_last': gs.gap[-1, i]}
+                           for i, n in enumerate(game.names)}}
+    return fig, summary
+
+
+def plot_gap(game, horizons=range(1, 31), x0=None):
+    """The epsilon-Nash gap ``J~^i - BR^i`` against ``T`` (every player at ``T``), log scale.
+
+    Beside it, dotted, the Theorem 1 bound ``1/2 |x1|^2 theta^i(eps)`` (on
+    ``|J~^i - J^i|``) where its condition holds; lines carry gid ``'gap'`` and
+    ``'bound'``.
+    """
+    return _gap(game, horizons, x0)[0]
+
+
 # --------------------------------------------------------------------------- own horizon
 
 def _horizons(game, player, horizons, others=None, x0=None):
@@ -526,6 +587,15 @@ def cmd_costs(args):
     return _write(args, fig, path, summary, lines)
 
 
+def cmd_gap(args):
+    game = load_game_args(args)
+    hs = parse_range(args.horizons)
+    path = _output(args, Path(args.game).stem, 'gap')
+    fig, summary = _gap(game, hs)
+    lines = [f'  {n}: gap at T = {hs[-1]}: {d["gap_last"]:.3e}' for n, d in summary['players'].items()]
+    return _write(args, fig, path, summary, lines)
+
+
 def cmd_horizons(args):
     game = load_game_args(args)
     hs = parse_range(args.range, '--range')
@@ -550,13 +620,13 @@ def cmd_run(args):
 
 
 def _need_kind(args):
-    raise GameError('plot', 'name a figure: gains, costs, horizons or run',
+    raise GameError('plot', 'name a figure: gains, costs, gap, horizons or run',
                     'e.g. lqgame plot gains config/paper_example.yaml')
 
 
 def add_commands(sub, command, game_arg):
-    """Register ``lqgame plot {gains,costs,horizons,run}`` (called by :func:`lqgame_ros.cli.build_parser`)."""
-    p = command('plot', _need_kind, 'figures as PNG or SVG: gains, costs, horizons, run',
+    """Register ``lqgame plot {gains,costs,gap,horizons,run}`` (called by :func:`lqgame_ros.cli.build_parser`)."""
+    p = command('plot', _need_kind, 'figures as PNG or SVG: gains, costs, gap, horizons, run',
                 'lqgame plot costs config/paper_example.yaml --horizons 2:50 --gap')
     kinds = p.add_subparsers(dest='plot_kind', metavar='FIGURE')
     kinds.required = True
@@ -584,6 +654,11 @@ def add_commands(sub, command, game_arg):
     q.add_argument('--horizons', default='2:50', help='FIRST:LAST[:STEP] or a comma list (default 2:50)')
     q.add_argument('--gap', action='store_true',
                    help='add a log-scale panel of |J~^i - J^i| with the Theorem 1 bound')
+
+    q = kind('gap', cmd_gap, 'epsilon-Nash gap J~^i - BR^i against T (log scale) beside the Theorem 1 bound',
+             'lqgame plot gap config/paper_example.yaml --horizons 1:30', '<game>_gap.png')
+    game_arg(q)
+    q.add_argument('--horizons', default='1:30', help='FIRST:LAST[:STEP] or a comma list (default 1:30)')
 
     q = kind('horizons', cmd_horizons, "every player's cost when one player varies its own horizon",
              'lqgame plot horizons config/paper_example.yaml --player p1 --range 1:30 --others 10',

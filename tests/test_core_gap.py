@@ -294,7 +294,8 @@ def test_gap_sweep_time_varying_matches_nash_gap():
     game = load_game(CONFIG / 'three_players.yaml')
     sw = gap_sweep(game, [1, 4, 9])
     for j, T in enumerate((1, 4, 9)):
-        np.testing.assert_allclose(sw.gap[j], nash_gap(game, [T] * 3).gap, rtol=1e-12)
+        # one shared recursion (references as maps) against a profile built alone: equal to rounding
+        np.testing.assert_allclose(sw.gap[j], nash_gap(game, [T] * 3).gap, rtol=1e-9)
 
 
 def test_random_games_gap_nonnegative_many():

@@ -35,8 +35,9 @@ import numpy as np
 from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
 
 from .errors import GameError, SolverError
-from .limit import limit_fne
-from .strategy import FiniteHorizonStrategy, closed_loop_costs, sweep as horizon_sweep
+from .riccati import affine_maps, backward_steps
+from .strategy import (FiniteHorizonStrategy, _FixedMapStrategy, _own_offset_maps, closed_loop_costs,
+                       sweep as horizon_sweep)
 
 __all__ = ['BestResponse', 'PlayerGap', 'NashGap', 'GapSweep', 'nash_gap', 'best_response', 'gap_sweep',
            'Deviation']
@@ -385,7 +386,7 @@ def _advantage(game, strategy, i, br, Hs, H_tail, x):
     return head + disc * max(float(tail), 0.0)
 
 
-def nash_gap(game, horizons=None, x0=None, limit=None, strategy=None):
+def nash_gap(game, horizons=None, x0=None, limit=None, strategy=None, cost=None):
     """The epsilon-Nash gap of the finite-horizon profile with ``horizons``.
 
     For every player i: its closed-loop cost ``J~^i`` under the profile, the
@@ -404,6 +405,8 @@ def nash_gap(game, horizons=None, x0=None, limit=None, strategy=None):
         Reused for infinite horizons.
     strategy : FiniteHorizonStrategy, optional
         An already built profile (then ``horizons`` is ignored).
+    cost : array_like, shape (N,), optional
+        Its closed-loop costs ``J~^i`` if already known (from a sweep).
 
     Returns
     -------
@@ -430,7 +433,7 @@ def nash_gap(game, horizons=None, x0=None, limit=None, strategy=None):
     x = game.require_x0(x0)
     if strategy is None:
         strategy = FiniteHorizonStrategy(game, horizons, limit=limit)
-    cost = closed_loop_costs(game, strategy, x)
+    cost = closed_loop_costs(game, strategy, x) if cost is None else np.asarray(cost, dtype=float)
     players = []
     for i in range(game.N):
         br, Hs, H_tail = _best_response(game, strategy, i)
@@ -486,24 +489,39 @@ def gap_sweep(game, horizons, x0=None, limit=None, sweep=None):
     """
     x = game.require_x0(x0)
     hs = np.array(sorted({int(T) for T in horizons}))
+    if hs.size == 0 or hs[0] < 1:
+        raise GameError('horizons', 'must be positive integers', 'e.g. range(1, 31)')
     if game.constant_reference:
         if sweep is None or not np.array_equal(sweep.horizons, hs):
             sweep = horizon_sweep(game, hs, x0=x, limit=limit)
         profiles = (_Stationary(sweep.K[j], sweep.L[j], [int(T)] * game.N) for j, T in enumerate(hs))
+        costs = sweep.cost
     else:
-        if limit is None:
-            limit = limit_fne(game, diagnostics=False)
-        profiles = (FiniteHorizonStrategy(game, [int(T)] * game.N, limit=limit) for T in hs)
+        profiles = _time_varying_profiles(game, hs)
+        costs = [None] * hs.size
     k, N = hs.size, game.N
     out = {key: np.full((k, N), np.nan) for key in ('cost', 'best_response_cost', 'gap')}
     eps = np.full(k, np.nan)
     failures = {}
     for j, prof in enumerate(profiles):
         try:
-            g = nash_gap(game, x0=x, strategy=prof)
+            g = nash_gap(game, x0=x, strategy=prof, cost=costs[j])
         except (GameError, SolverError) as err:
             failures[int(hs[j])] = str(err)
             continue
         out['cost'][j], out['best_response_cost'][j], out['gap'][j] = g.cost, g.best_response_cost, g.gap
         eps[j] = g.epsilon
     return GapSweep(horizons=hs, epsilon=eps, failures=failures, **out)
+
+
+def _time_varying_profiles(game, hs):
+    """The profile with every player at ``T``, for each ``T`` in ``hs`` (sorted), from ONE recursion."""
+    maps, j = [], 0
+    rows = slice(0, game.M)
+    for k, st in enumerate(backward_steps(game, int(hs[-1]), references=False), start=1):
+        maps.append(affine_maps(game, st))
+        if k == hs[j]:
+            prof = _FixedMapStrategy(game, st.K, _own_offset_maps(maps, k, rows))
+            prof.horizons = (k,) * game.N
+            yield prof
+            j += 1

@@ -1,0 +1,63 @@
+"""``lqgame gap``: how much each player could gain by deviating from a horizon profile.
+
+Registered by :func:`lqgame_ros.cli.build_parser` through ``EXTENSIONS``; the
+computation is :func:`lqgame_ros.core.gap.nash_gap` (docs/analysis.md).
+"""
+
+from .cliutil import emit, fmt_cost, fmt_matrix, load_game_args, parse_horizon_options
+from .core.gap import nash_gap
+from .core.text import horizon_text, horizon_value
+
+__all__ = ['add_commands', 'cmd_gap', 'gap_payload']
+
+
+def gap_payload(game, res):
+    """The JSON of ``lqgame gap``: ``players.<name>.{cost, best_response_cost, gap, best_response}``, ``epsilon``."""
+    players = {}
+    for pg in res.players:
+        br = pg.best_response
+        players[pg.name] = {
+            'horizon': horizon_value(pg.horizon), 'cost': pg.cost, 'best_response_cost': pg.best_response_cost,
+            'gap': pg.gap,
+            'best_response': {'K': br.K, 'L': br.L, 'from_stage': br.from_stage,
+                              'transient': [{'stage': t + 1, 'K': br.K_transient[t], 'L': br.L_transient[t]}
+                                            for t in range(br.from_stage - 1)]},
+        }
+    return {'horizons': {pg.name: horizon_value(pg.horizon) for pg in res.players}, 'x0': res.x0,
+            'players': players, 'epsilon': res.epsilon, 'worst': res.worst}
+
+
+def _text(game, res):
+    hz = ', '.join(f'{pg.name}={horizon_text(pg.horizon)}' for pg in res.players)
+    width = max(6, max(len(n) for n in game.names))
+    lines = [f'{game.name}: epsilon-Nash gap of the horizon profile {hz}',
+             f'  {"player":<{width}}  {"T":>4}  {"J~ (profile)":>14}  {"best response":>14}  {"gap":>10}']
+    for pg in res.players:
+        lines.append(f'  {pg.name:<{width}}  {horizon_text(pg.horizon):>4}  {fmt_cost(pg.cost):>14}  '
+                     f'{fmt_cost(pg.best_response_cost):>14}  {pg.gap:>10.3e}')
+    lines.append(f'  epsilon = {res.epsilon:.3e} ({res.worst}): no player lowers its cost by more by deviating alone')
+    for pg in res.players:
+        br = pg.best_response
+        when = '' if br.from_stage == 1 else f' from stage {br.from_stage} (time-varying before)'
+        lines.append(f'  best response of {pg.name}{when}: K = {fmt_matrix(br.K)}  L = {fmt_matrix(br.L)}')
+    return '\n'.join(lines)
+
+
+def cmd_gap(args):
+    game = load_game_args(args)
+    horizons = dict(enumerate(game.horizons))
+    horizons.update(parse_horizon_options(args.horizon))
+    game = game.with_horizons(horizons)
+    res = nash_gap(game)
+    emit(args, gap_payload(game, res), lambda: _text(game, res))
+    return 0
+
+
+def add_commands(sub, command, game_arg):
+    """Register ``lqgame gap``."""
+    p = command('gap', cmd_gap, "epsilon-Nash gap: each player's exact best response to the others' "
+                'finite-horizon strategies and what it gains', 'lqgame gap config/paper_example.yaml '
+                '--horizon p1=3 --horizon p2=8')
+    game_arg(p)
+    p.add_argument('--horizon', action='append', metavar='NAME=T',
+                   help="player horizon T^i, int or inf (repeatable; default: the game file's)")
