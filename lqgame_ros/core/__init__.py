@@ -8,9 +8,9 @@ from .bound import TheoremBound, theorem1_bound
 from .errors import ConvergenceError, GameError, SingularCoupledSystemError, SolverError
 from .gap import BestResponse, GapSweep, NashGap, PlayerGap, best_response, gap_sweep, nash_gap
 from .game import INF, Game, Player, Reference, make_game, parse_horizon
+from .limit import LimitFNE, best_response_gain, limit_fne
 from .noise import (Disturbance, ExpectedCost, Noise, NoisyRun, expected_costs, parse_noise, parse_seed,
                     simulate_noisy)
-from .limit import LimitFNE, best_response_gain, limit_fne
 from .riccati import FNE, PlayerFNE, backward_steps, solve_fne
 from .strategy import (FiniteHorizonStrategy, PlayerStrategy, Sweep, Trajectory, closed_loop_costs,
                        simulate, stage_costs, stationary_costs, sweep)
