@@ -173,14 +173,16 @@ CASES = ([('paper', 'paper_example', h) for h in ([3, 8], [1, 1], [20, 2], [math
          + [('zero', 'paper_example_zero_reference', [2, 5])]
          + [('three', 'three_players', [6, 10, 4]), ('three', 'three_players', [1, math.inf, 2])]
          + [('random', s, None) for s in range(6)]
-         + [('random_tv', s, None) for s in range(6, 10)])
+         + [('random_tv', s, None) for s in range(6, 10)]
+         + [('random4', s, None) for s in (50, 51)])
 
 
 def case_game(kind, what, horizons):
     if kind in ('paper', 'zero', 'three'):
         game = load_game(CONFIG / f'{what}.yaml')
     else:
-        game = random_game(what, time_varying=kind == 'random_tv')
+        game = random_game(what, time_varying=kind == 'random_tv' or (kind == 'random4' and what % 2 == 1),
+                           N=4 if kind == 'random4' else None)
         horizons = random_horizons(game, what)
     return game, horizons
 

@@ -313,8 +313,7 @@ def best_response(game, strategy, i):
     Returns
     -------
     BestResponse
-        With the optimal value and the per-stage Hessians kept privately for
-        :func:`nash_gap`.
+        Its gains per stage and the optimal cost-to-go ``V`` at stage 1.
 
     Raises
     ------
