@@ -15,11 +15,11 @@ import sys
 
 
 from . import __version__
-from .cliutil import (EXIT_BAD_INPUT, EXIT_FAILURE, CliError, emit, fmt_cost, fmt_matrix,
-                      load_game_args, parse_horizon_options, parse_range, progress_bar, solver_hint, with_hint)
-from .core import (GameError, SolverError, limit_fne, solve_fne, sweep,
-                   theorem1_bound)
-from .core.errors import did_you_mean
+from .cliutil import (EXIT_BAD_INPUT, EXIT_FAILURE, CliError, emit, fmt_cost, load_game_args,
+                      parse_horizon_options, parse_range, progress_bar)
+from .core import SolverError, limit_fne, solve_fne, sweep, theorem1_bound
+from .core.errors import InputError, UsageError, did_you_mean, solver_hint, with_hint
+from .core.text import format_matrix as fmt_matrix
 from .core.game import parse_horizon
 from .gamefile import load_game
 
@@ -60,7 +60,7 @@ def cmd_solve(args):
     game = load_game_args(args)
     T = parse_horizon(args.horizon, '--horizon')
     if T == math.inf:
-        raise GameError('--horizon', 'solve takes a finite T; use `lqgame limit` for the infinite horizon')
+        raise UsageError('--horizon', 'solve takes a finite T; use `lqgame limit` for the infinite horizon')
     fne = solve_fne(game, T)
     cost = fne.costs() if game.x0 is not None else None
     payload = {'horizon': T, 'x0': game.x0,
@@ -337,8 +337,8 @@ def main(argv=None):
     logging.basicConfig(level=args.log_level.upper(), format='%(levelname)s %(name)s: %(message)s')
     try:
         return args.func(args)
-    except GameError as err:
-        print(f'lqgame {args.command}: error: {err}', file=sys.stderr)
+    except InputError as err:
+        print(f'lqgame {args.command}: error: {err.cli_message()}', file=sys.stderr)
         return EXIT_BAD_INPUT
     except SolverError as err:
         print(f'lqgame {args.command}: numerical failure: {with_hint(str(err), solver_hint(str(err)))}',

@@ -1,18 +1,16 @@
-"""Small helpers shared by every CLI command: JSON output, error exits, horizon options."""
+"""Small helpers shared by every CLI command: JSON output, error exits, option parsing.
+"""
 
 import json
 import math
 import sys
 
-import numpy as np
+from .core.errors import UsageError
+from .jsonutil import jsonable
+from .protocol.wire import EXIT_ABORTED as EXIT_FAILURE, EXIT_BAD_INPUT
 
-from .core.errors import GameError
-
-__all__ = ['jsonable', 'emit', 'CliError', 'parse_horizon_options', 'parse_range', 'fmt_matrix', 'progress_bar',
-           'parse_x0_option', 'load_game_args', 'solver_hint', 'with_hint']
-
-EXIT_BAD_INPUT = 2
-EXIT_FAILURE = 1
+__all__ = ['emit', 'CliError', 'parse_horizon_options', 'parse_range', 'progress_bar', 'parse_x0_option',
+           'load_game_args', 'fmt_cost', 'EXIT_BAD_INPUT', 'EXIT_FAILURE']
 
 
 class CliError(Exception):
@@ -21,26 +19,6 @@ class CliError(Exception):
     def __init__(self, message, code=EXIT_FAILURE):
         super().__init__(message)
         self.code = code
-
-
-def jsonable(obj):
-    """Convert numpy arrays/scalars to lists/floats; non-finite floats become "inf"/"-inf"/"nan"."""
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, (np.bool_, bool)):
-        return bool(obj)
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        x = float(obj)
-        if math.isfinite(x):
-            return x
-        return 'nan' if math.isnan(x) else ('inf' if x > 0 else '-inf')
-    return obj
 
 
 def emit(args, payload, text):
@@ -58,25 +36,25 @@ def parse_horizon_options(values):
     for item in values or ():
         name, sep, value = item.partition('=')
         if not sep or not name:
-            raise GameError('--horizon', f'expected NAME=T (e.g. p1=5 or p2=inf), got {item!r}',
-                            'give one --horizon NAME=T per player, e.g. --horizon p1=5 --horizon p2=inf')
+            raise UsageError('--horizon', f'expected NAME=T (e.g. p1=5 or p2=inf), got {item!r}',
+                             'give one --horizon NAME=T per player, e.g. --horizon p1=5 --horizon p2=inf')
         out[name] = value
     return out
 
 
 def parse_x0_option(text):
     """``--x0 '1,2,3'`` -> ``[1.0, 2.0, 3.0]``; ``None`` if not given."""
-    if not text:
-        return None
+    from .core.errors import InputError
+    from .core.text import parse_vector
     try:
-        return [float(v) for v in text.split(',')]
-    except ValueError:
-        raise GameError('--x0', f'expected comma-separated numbers, got {text!r}',
-                        'e.g. --x0 1,0,0.5 (write --x0=-1,0,0.5 when it starts with -)') from None
+        return parse_vector(text, '--x0')
+    except InputError as err:
+        raise UsageError('--x0', err.fact, 'e.g. --x0 1,0,0.5 (write --x0=-1,0,0.5 when it starts with -)') from None
 
 
 def load_game_args(args):
     """The game of a command's ``GAME`` argument, with ``--x0`` applied when given."""
+    from .core.errors import GameError
     from .gamefile import load_game
     game = load_game(args.game)
     x0 = parse_x0_option(getattr(args, 'x0', None))
@@ -85,7 +63,7 @@ def load_game_args(args):
     try:
         return game.with_x0(x0)
     except GameError as err:
-        raise GameError('--x0', err.reason) from None
+        raise UsageError('--x0', err.reason) from None
 
 
 def parse_range(text, what='--horizons'):
@@ -109,41 +87,12 @@ def parse_range(text, what='--horizons'):
         else:
             values = [int(p) for p in text.split(',')]
     except ValueError:
-        raise GameError(what, f'expected FIRST:LAST[:STEP] or a comma list of integers, got {text!r}',
-                        hint) from None
+        raise UsageError(what, f'expected FIRST:LAST[:STEP] or a comma list of integers, got {text!r}',
+                         hint) from None
     if not values or min(values) < 1:
-        raise GameError(what, f'horizons must be positive integers, got {text!r}',
-                        f'horizons start at 1, {forms}')
+        raise UsageError(what, f'horizons must be positive integers, got {text!r}',
+                         f'horizons start at 1, {forms}')
     return values
-
-
-def solver_hint(message):
-    """What the user can try after a numerical failure, from the core's message; ``None`` if nothing specific.
-
-    The core's texts (core/limit.py, core/riccati.py) say what failed; this
-    adds what generally helps, without promising that it will.
-    """
-    from .core.errors import SINGULAR_HINT
-    if SINGULAR_HINT in message:
-        return None  # the singular-H message carries its own hint
-    if 'no convergence within' in message:
-        return ('the iteration may be slow (try `lqgame limit GAME --max-iter 100000`) or have no limit; '
-                'smaller discounts often converge faster')
-    if 'diverge' in message or 'overflow' in message:
-        return ("the costs grow without bound, often an unstable mode of A that no player's B can steer; "
-                'check A and B, or lower the discounts (that bounds the costs but may not stabilise the loop)')
-    if 'not stable' in message:
-        return 'discounts closer to 1, or larger Q relative to R, often give a stabilising equilibrium'
-    return None
-
-
-def with_hint(message, hint):
-    return f'{message}; {hint}' if hint else message
-
-
-def fmt_matrix(a, digits=4):
-    a = np.atleast_2d(np.asarray(a, dtype=float))
-    return '[' + '; '.join(' '.join(f'{v:+.{digits}f}' for v in row) for row in a) + ']'
 
 
 def fmt_cost(x):

@@ -289,7 +289,7 @@ def test_json_has_no_nan_tokens(capsys, tmp_path):
 
 
 def test_solver_hint_texts():
-    from lqgame_ros.cliutil import solver_hint
+    from lqgame_ros.core.errors import solver_hint
     assert solver_hint('something unknown') is None
     assert '--max-iter' in solver_hint('no convergence within 10 iterations (last relative change 1 > rtol 1e-12)')
     assert "B can steer" in solver_hint('the iterates became non-finite at iteration 3 (the recursion diverges)')

@@ -5,7 +5,8 @@ infinite-horizon feedback Nash equilibrium in discrete-time LQ games".
 """
 
 from .bound import TheoremBound, theorem1_bound
-from .errors import ConvergenceError, GameError, SingularCoupledSystemError, SolverError
+from .errors import (ConvergenceError, GameError, InputError, RunConfigError, SingularCoupledSystemError, SolverError,
+                     UsageError)
 from .game import INF, Game, Player, Reference, make_game, parse_horizon
 from .limit import LimitFNE, best_response_gain, limit_fne
 from .riccati import FNE, PlayerFNE, backward_steps, solve_fne
@@ -14,7 +15,7 @@ from .strategy import (FiniteHorizonStrategy, PlayerStrategy, Sweep, Trajectory,
 
 __all__ = [
     'INF', 'Game', 'Player', 'Reference', 'make_game', 'parse_horizon',
-    'GameError', 'SolverError', 'SingularCoupledSystemError', 'ConvergenceError',
+    'InputError', 'GameError', 'RunConfigError', 'UsageError', 'SolverError', 'SingularCoupledSystemError', 'ConvergenceError',
     'FNE', 'PlayerFNE', 'solve_fne', 'backward_steps',
     'LimitFNE', 'limit_fne', 'best_response_gain',
     'FiniteHorizonStrategy', 'PlayerStrategy', 'closed_loop_costs', 'stationary_costs', 'simulate',

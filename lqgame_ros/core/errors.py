@@ -1,4 +1,4 @@
-"""The two error kinds of the core: bad input and numerical failure.
+"""The two error kinds: bad input (:class:`InputError` and its kinds) and numerical failure.
 
 Every message is one line: the field and the fact first, then, after ``; ``,
 what the user can do about it (``players[0].R[p9]: names no player; did you
@@ -9,8 +9,8 @@ import difflib
 
 import numpy as np
 
-__all__ = ['GameError', 'SolverError', 'SingularCoupledSystemError', 'ConvergenceError', 'did_you_mean',
-           'choice_hint']
+__all__ = ['InputError', 'GameError', 'RunConfigError', 'UsageError', 'SolverError', 'SingularCoupledSystemError',
+           'ConvergenceError', 'did_you_mean', 'choice_hint', 'solver_hint', 'with_hint']
 
 
 def did_you_mean(word, choices):
@@ -29,20 +29,69 @@ def choice_hint(word, choices, listing):
     return f'did you mean {near!r}? ({listing})' if near else listing
 
 
-class GameError(ValueError):
-    """Invalid game description or argument.
+class InputError(ValueError):
+    """Bad input: what the user gave cannot be used as it is.
 
-    ``field`` is the user-facing name of what was wrong
-    (``players[1].R[p2]``); ``str(err)`` is ``"<field>: <reason>"``. The
-    ``reason`` states the fact and, after ``; ``, the suggested fix, which is
-    also in ``hint`` (``None`` if there is none).
+    Every message is one line, ``<field>: <fact>; <fix>``.
+
+    Parameters
+    ----------
+    field : str
+        The user-facing name of what was wrong (``players[1].R[p2]``,
+        ``stages``, ``--horizon``).
+    reason : str
+        The fact.
+    hint : str, optional
+        A fix that works; appended to ``reason`` after ``; ``.
+    flag : str, optional
+        The command-line option that sets ``field``, if any (``--stages``):
+        the command line names the option the user typed.
+
+    Attributes
+    ----------
+    field, hint, flag
+        As given.
+    fact : str
+        ``reason`` as given (without the hint).
+    reason : str
+        The fact and, after ``; ``, the hint.
     """
 
-    def __init__(self, field, reason, hint=None):
+    def __init__(self, field, reason, hint=None, flag=None):
         self.field = field
         self.hint = hint
+        self.flag = flag
+        self.fact = reason
         self.reason = f'{reason}; {hint}' if hint else reason
         super().__init__(f'{field}: {self.reason}' if field else self.reason)
+
+    def cli_message(self):
+        """The message as the command line prints it: named by the option when there is one."""
+        name = self.flag or self.field
+        return f'{name}: {self.reason}' if name else self.reason
+
+
+class GameError(InputError):
+    """Invalid game content (a game file, a :class:`~lqgame_ros.core.game.Game` argument).
+
+    ``str(err)`` is ``"<field>: <reason>"``; see :class:`InputError`.
+    """
+
+
+class RunConfigError(InputError):
+    """An invalid run option: stages, timeouts, domain ids, executors, recording paths...
+
+    Raised by the launcher (:class:`lqgame_ros.launch.RunConfig`, the domain
+    leases) before any process starts; ``flag`` names the ``lqgame run``
+    option of the field.
+    """
+
+
+class UsageError(InputError):
+    """An invalid command-line argument; ``field`` is the option as typed (``--horizon``)."""
+
+    def __init__(self, field, reason, hint=None):
+        super().__init__(field, reason, hint, flag=field)
 
 
 class SolverError(np.linalg.LinAlgError):
@@ -72,3 +121,37 @@ class SingularCoupledSystemError(SolverError):
 
 class ConvergenceError(SolverError):
     """The backward iteration did not converge to a limiting FNE."""
+
+
+def solver_hint(message):
+    """What the user can try after a numerical failure, from the core's message; ``None`` if nothing specific.
+
+    The core's texts (:mod:`.limit`, :mod:`.riccati`) say what failed; this
+    adds what generally helps, without promising that it will.
+
+    Parameters
+    ----------
+    message : str
+        The failure's text (``str(err)`` of a :class:`SolverError`, or
+        ``LimitFNE.failure``).
+
+    Returns
+    -------
+    str or None
+    """
+    if SINGULAR_HINT in message:
+        return None  # the singular-H message carries its own hint
+    if 'no convergence within' in message:
+        return ('the iteration may be slow (try `lqgame limit GAME --max-iter 100000`) or have no limit; '
+                'smaller discounts often converge faster')
+    if 'diverge' in message or 'overflow' in message:
+        return ("the costs grow without bound, often an unstable mode of A that no player's B can steer; "
+                'check A and B, or lower the discounts (that bounds the costs but may not stabilise the loop)')
+    if 'not stable' in message:
+        return 'discounts closer to 1, or larger Q relative to R, often give a stabilising equilibrium'
+    return None
+
+
+def with_hint(message, hint):
+    """``message; hint``, or ``message`` when there is no hint."""
+    return f'{message}; {hint}' if hint else message

@@ -6,8 +6,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
+from .closedloop import StackedProfile, closed_loop_costs
 from .errors import ConvergenceError, SingularCoupledSystemError
-from .riccati import PlayerFNE, _Consts, affine_maps, step_value
+from .riccati import PlayerFNE, _Consts, affine_maps, step, step_value
 
 __all__ = ['LimitFNE', 'limit_fne', 'best_response_gain']
 
@@ -97,9 +98,9 @@ class LimitFNE:
         """
         x = self.game.require_x0(x)
         if self.L is None:
-            from .strategy import FiniteHorizonStrategy, closed_loop_costs  # strategy imports this module
-            strategy = FiniteHorizonStrategy(self.game, [math.inf] * self.game.N, limit=self)
-            return closed_loop_costs(self.game, strategy, x)
+            g = self.game
+            profile = StackedProfile(g, self.K, _limit_offset_map(g, self, slice(0, g.M)))
+            return closed_loop_costs(g, profile, x)
         return 0.5 * np.einsum('j,ijk,k->i', x, self.P, x) + self.S @ x + self.w
 
 
@@ -269,3 +270,22 @@ def _affine_limit(game, st):
             scale = max(np.abs(stage).max(), 1.0)
             w[i] = 0.0 if abs(stage[i]) <= 1e-14 * scale else np.inf
     return L, S, w
+
+
+def _limit_offset_map(game, limit, rows):
+    """Offset map of the limiting FNE for a time-varying reference (window up to the settle stage)."""
+    consts = _Consts(game)
+    z = np.zeros((game.N, game.p))
+    st = step(consts, limit.P, np.zeros((game.N, game.n)), np.zeros(game.N), z,
+              lambda: ('the limit (K*, P*)', None, None))
+    mp = affine_maps(game, st)
+    k = max(game.reference_settles_at, 2)
+    W = np.empty((rows.stop - rows.start, k, mp.c.shape[1]))
+    W[:, 0] = mp.c[rows]
+    lam = mp.a[rows]
+    for j in range(2, k):
+        W[:, j - 1] = lam @ mp.Psi
+        lam = lam @ mp.Phi
+    # every stage from the window's last entry on holds the settled value
+    W[:, k - 1] = lam @ np.linalg.solve(np.eye(mp.Phi.shape[0]) - mp.Phi, mp.Psi)
+    return W

@@ -13,12 +13,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_discrete_lyapunov
 
-from .errors import GameError
-from .limit import limit_fne
 from . import _jit
-from .riccati import _Consts, affine_maps, backward_steps, compiled_recursion, step
+from .closedloop import (StackedProfile, Trajectory, _OffsetMap, _stationary_costs_many, closed_loop_costs,
+                         simulate, stage_costs, stationary_costs)
+from .errors import GameError
+from .limit import _limit_offset_map, limit_fne
+from .riccati import affine_maps, backward_steps, compiled_recursion
 
 __all__ = ['FiniteHorizonStrategy', 'PlayerStrategy', 'closed_loop_costs', 'stationary_costs',
            'simulate', 'Trajectory', 'Sweep', 'sweep', 'stage_costs']
@@ -52,29 +53,6 @@ class PlayerStrategy:
         return self.K @ x + self.offset(t)
 
 
-class _OffsetMap:
-    """``t -> W @ [l_t; ...; l_{t+k-1}]`` for a stacked map ``W`` (m, k, N*p), O(k N p) per stage.
-
-    The references are laid out once, padded with their settled value
-    (memory O((settle + k) N p)), so a window is a view, not a new array; from
-    the stage the references settle on, the offset is one cached vector.
-    """
-
-    def __init__(self, game, W):
-        m, k, _ = W.shape
-        self.settle = game.reference_settles_at
-        self.k = k
-        self.W = W.reshape(m, -1)
-        self.padded = game.references(1, self.settle + k - 1).reshape(self.settle + k - 1, -1)
-        self.settled = self._apply(self.settle)
-
-    def _apply(self, t):
-        return self.W @ self.padded[t - 1:t - 1 + self.k].reshape(-1)
-
-    def __call__(self, t):
-        return self.settled if t >= self.settle else self._apply(t)
-
-
 def _own_offset_maps(maps, T, rows):
     """Rows ``rows`` of the linear map from ``l_1..l_T`` to ``L_1`` of the T-stage game.
 
@@ -88,25 +66,6 @@ def _own_offset_maps(maps, T, rows):
         mp = maps[T - k]
         W[:, k - 1] = lam @ mp.Psi
         lam = lam @ mp.Phi
-    return W
-
-
-def _limit_offset_map(game, limit, rows):
-    """Offset map of the limiting FNE for a time-varying reference (window up to the settle stage)."""
-    consts = _Consts(game)
-    z = np.zeros((game.N, game.p))
-    st = step(consts, limit.P, np.zeros((game.N, game.n)), np.zeros(game.N), z,
-              lambda: ('the limit (K*, P*)', None, None))
-    mp = affine_maps(game, st)
-    k = max(game.reference_settles_at, 2)
-    W = np.empty((rows.stop - rows.start, k, mp.c.shape[1]))
-    W[:, 0] = mp.c[rows]
-    lam = mp.a[rows]
-    for j in range(2, k):
-        W[:, j - 1] = lam @ mp.Psi
-        lam = lam @ mp.Phi
-    # every stage from the window's last entry on holds the settled value
-    W[:, k - 1] = lam @ np.linalg.solve(np.eye(mp.Phi.shape[0]) - mp.Phi, mp.Psi)
     return W
 
 
@@ -201,148 +160,6 @@ class FiniteHorizonStrategy:
         return 1 if self._L is not None else self.game.reference_settles_at
 
 
-def stage_costs(game, x, u, t):
-    """Undiscounted stage costs of every player: ``1/2[(y-l^i_t)'Q^i(y-l^i_t) + sum_j u^j'R^{ij}u^j]``."""
-    y = game.C @ x + game.D @ u
-    e = y[None, :] - game.references(t, 1)[0]
-    return 0.5 * (np.einsum('ip,ipq,iq->i', e, game.Q, e) + np.einsum('j,ijk,k->i', u, game.Rblk, u))
-
-
-def stationary_costs(game, K, L, x, t=1):
-    """Infinite-horizon discounted costs of the stationary profile ``u = K x + L``.
-
-    Evaluated with the reference held at ``l_t`` for every later stage,
-    by a discounted Lyapunov equation on the augmented state ``z = [x; 1]``::
-
-        V^i = W^i + delta^i Phi' V^i Phi,   cost^i = 1/2 z' V^i z
-
-    Returns ``inf`` for a player whose discounted cost diverges (closed loop
-    not stable enough for its discount, or an undiscounted player with a
-    non-zero affine part).
-    """
-    n = game.n
-    F = game.A + game.B @ K
-    G = game.C + game.D @ K
-    l = game.references(t, 1)[0]
-    Phi = np.zeros((n + 1, n + 1))
-    Phi[:n, :n] = F
-    Phi[:n, n] = game.B @ L
-    Phi[n, n] = 1.0
-    U = np.hstack([K, L[:, None]])
-    z = np.append(x, 1.0)
-    rho_F = np.max(np.abs(np.linalg.eigvals(F)))
-    out = np.empty(game.N)
-    for i in range(game.N):
-        dlt = game.delta[i]
-        E = np.hstack([G, (game.D @ L - l[i])[:, None]])
-        Wi = E.T @ game.Q[i] @ E + U.T @ game.Rblk[i] @ U
-        affine = bool(np.any(L) or np.any(l[i]))
-        if math.sqrt(dlt) * rho_F >= 1.0 or (dlt == 1.0 and affine):
-            out[i] = np.inf
-            continue
-        if dlt == 1.0:  # zero affine part: the x-block alone
-            V = solve_discrete_lyapunov(F.T, Wi[:n, :n])
-            out[i] = 0.5 * x @ V @ x
-        else:
-            V = solve_discrete_lyapunov(math.sqrt(dlt) * Phi.T, Wi)
-            out[i] = 0.5 * z @ V @ z
-    return out
-
-
-# Largest augmented state size n+1 whose Lyapunov equations are solved as one
-# batched Kronecker system ((n+1)^2 unknowns each); larger ones use scipy.
-_KRON_MAX = 8
-
-
-def _stationary_costs_many(game, K, L, x, t=1):
-    """:func:`stationary_costs` for many profiles at once: ``K`` (k, M, n), ``L`` (k, M) -> (k, N).
-
-    For small games every discounted Lyapunov equation ``V = W + delta Phi'V Phi``
-    of every profile and player is one batched linear solve
-    ``(I - delta Phi' (x) Phi') vec V = vec W`` (row-major vec); this is what
-    makes a horizon sweep cost about one recursion. Players that are
-    undiscounted, or profiles not stable enough for the discount, go through
-    :func:`stationary_costs`.
-    """
-    k, n, N = K.shape[0], game.n, game.N
-    n1 = n + 1
-    if k == 0:
-        return np.empty((0, N))
-    if n1 > _KRON_MAX or np.any(game.delta >= 1.0):
-        return np.array([stationary_costs(game, K[j], L[j], x, t) for j in range(k)])
-    F = game.A + game.B @ K                                     # (k, n, n)
-    G = game.C + game.D @ K                                     # (k, p, n)
-    l = game.references(t, 1)[0]                                # (N, p)
-    Phi = np.zeros((k, n1, n1))
-    Phi[:, :n, :n] = F
-    Phi[:, :n, n] = L @ game.B.T
-    Phi[:, n, n] = 1.0
-    U = np.concatenate([K, L[:, :, None]], axis=2)              # (k, M, n1)
-    E = np.empty((k, N, game.p, n1))
-    E[:, :, :, :n] = G[:, None]
-    E[:, :, :, n] = (L @ game.D.T)[:, None, :] - l[None]
-    W = (np.swapaxes(E, 2, 3) @ game.Q[None] @ E
-         + np.swapaxes(U, 1, 2)[:, None] @ game.Rblk[None] @ U[:, None])   # (k, N, n1, n1)
-    PhiT = np.swapaxes(Phi, 1, 2)
-    kron = (PhiT[:, :, None, :, None] * PhiT[:, None, :, None, :]).reshape(k, n1 * n1, n1 * n1)
-    lhs = np.eye(n1 * n1) - game.delta[None, :, None, None] * kron[:, None]      # (k, N, n1^2, n1^2)
-    rho = np.max(np.abs(np.linalg.eigvals(F)), axis=1)         # (k,)
-    stable = np.sqrt(game.delta)[None, :] * rho[:, None] < 1.0  # (k, N)
-    out = np.full((k, N), np.inf)
-    z = np.append(x, 1.0)
-    zz = np.outer(z, z).reshape(-1)
-    if np.any(stable):
-        vecV = np.linalg.solve(lhs[stable], W[stable].reshape(-1, n1 * n1, 1))[..., 0]
-        out[stable] = 0.5 * vecV @ zz
-    return out
-
-
-@dataclass(frozen=True, eq=False)
-class Trajectory:
-    """A simulated run: ``x`` (S+1, n), ``u`` (S, M), ``y`` (S, p), ``cost`` (N,) over the S stages."""
-
-    x: np.ndarray
-    u: np.ndarray
-    y: np.ndarray
-    cost: np.ndarray
-
-
-def simulate(game, strategy, stages, x0=None):
-    """Play ``strategy`` for ``stages`` stages; ``cost`` is the discounted cost over those stages."""
-    x = game.require_x0(x0)
-    X = np.empty((stages + 1, game.n))
-    U = np.empty((stages, game.M))
-    Y = np.empty((stages, game.p))
-    cost = np.zeros(game.N)
-    X[0] = x
-    disc = np.ones(game.N)
-    for t in range(1, stages + 1):
-        u = strategy.controls(x, t)
-        U[t - 1] = u
-        Y[t - 1] = game.C @ x + game.D @ u
-        cost += disc * stage_costs(game, x, u, t)
-        disc = disc * game.delta
-        x = game.A @ x + game.B @ u
-        X[t] = x
-    return Trajectory(X, U, Y, cost)
-
-
-def closed_loop_costs(game, strategy, x0=None):
-    """Infinite-horizon discounted cost of every player under ``strategy``.
-
-    Exact: the stages before the references settle are summed explicitly,
-    the rest by the discounted Lyapunov equation (:func:`stationary_costs`).
-    """
-    x = game.require_x0(x0)
-    ts = strategy.settles_at
-    head = np.zeros(game.N)
-    if ts > 1:
-        tr = simulate(game, strategy, ts - 1, x)
-        head, x = tr.cost, tr.x[-1]
-    tail = stationary_costs(game, strategy.K, strategy.offsets(ts), x, ts)
-    return head + game.delta ** (ts - 1) * tail
-
-
 @dataclass(frozen=True, eq=False)
 class Sweep:
     """Horizon sweep with every player at the same ``T``.
@@ -401,7 +218,7 @@ def sweep(game, horizons, x0=None, limit=None, progress=None):
         if k != hs[j]:
             continue
         K[j] = st.K
-        strat = _FixedMapStrategy(game, st.K, _own_offset_maps(maps, k, all_rows))
+        strat = StackedProfile(game, st.K, _own_offset_maps(maps, k, all_rows))
         L[j] = strat.offsets(1)
         cost[j] = closed_loop_costs(game, strat, x)
         j += 1
@@ -428,15 +245,3 @@ def _sweep_gains(game, hs, progress):
             K[j], L[j] = st.K, st.L
             j += 1
     return K, L
-
-
-class _FixedMapStrategy:
-    """Every player at the same horizon: stacked gains and one stacked offset map."""
-
-    def __init__(self, game, K, W):
-        self.game, self.K, self.W = game, K, W
-        self.settles_at = game.reference_settles_at
-        self.offsets = _OffsetMap(game, W)
-
-    def controls(self, x, t):
-        return self.K @ x + self.offsets(t)

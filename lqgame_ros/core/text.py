@@ -18,7 +18,9 @@ import math
 
 import numpy as np
 
-__all__ = ['format_matrix', 'format_strategy', 'horizon_text', 'horizon_value']
+from .errors import InputError
+
+__all__ = ['format_matrix', 'format_strategy', 'horizon_text', 'horizon_value', 'parse_vector']
 
 
 def horizon_text(T):
@@ -70,3 +72,56 @@ def format_strategy(player_fne, digits=4):
     if player_fne.L is not None:
         text += f'  L = {format_matrix(player_fne.L, digits)}'
     return text
+
+
+def parse_vector(value, field='x0', hint='e.g. 1,0,0.5'):
+    """A vector given as text or a sequence: ``'1,2,3'``, ``'[1, 2, 3]'``, ``[1, 2, 3]``.
+
+    The one parser of vectors typed by users: ``lqgame --x0``, the plant's
+    ``x0`` parameter, ``run(x0=...)``.
+
+    Parameters
+    ----------
+    value : str, sequence of numbers or None
+        Comma-separated numbers (brackets optional), or numbers.
+    field : str, optional
+        The name of what is parsed, for the error.
+    hint : str, optional
+        The fix the error suggests.
+
+    Returns
+    -------
+    list of float or None
+        ``None`` for ``None``, ``''`` and ``[]`` (nothing given).
+
+    Raises
+    ------
+    InputError
+        If an entry is not a number (booleans and strings included).
+
+    Examples
+    --------
+    >>> parse_vector('1, -0.5,2')
+    [1.0, -0.5, 2.0]
+    >>> parse_vector('') is None
+    True
+    """
+    if value is None or (isinstance(value, str) and not value.strip()):
+        return None
+    if isinstance(value, str):
+        try:
+            return [float(v) for v in value.strip().strip('[]').split(',')]
+        except ValueError:
+            raise InputError(field, f'expected comma-separated numbers, got {value!r}', hint) from None
+    try:
+        values = list(value)
+    except TypeError:
+        raise InputError(field, f'expected a list of numbers, got {value!r}', hint) from None
+    if not values:
+        return None
+    if any(isinstance(v, (bool, str, bytes)) for v in values):
+        raise InputError(field, f'expected a list of numbers, got {values!r}', hint)
+    try:
+        return [float(v) for v in values]
+    except (TypeError, ValueError):
+        raise InputError(field, f'expected a list of numbers, got {values!r}', hint) from None

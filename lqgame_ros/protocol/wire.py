@@ -87,10 +87,10 @@ Run ids (two plants on one domain, a plant restarted: players never mix runs)
 """
 
 import json
-import math
 import struct
 
 from ..core.text import horizon_text, horizon_value  # noqa: F401 (part of this module's API)
+from ..jsonutil import jsonable as _plain
 
 __all__ = [
     'GAME_TOPIC', 'STATE_TOPIC', 'OUTPUT_TOPIC', 'STATUS_TOPIC', 'CONTROL_PREFIX',
@@ -194,18 +194,6 @@ def event_json(event, run_id, **fields):
     """One status event: compact JSON with ``event`` and ``run_id`` first; inf/nan as strings."""
     return json.dumps({'event': event, 'run_id': run_id, **_plain(fields)}, separators=(',', ':'),
                       allow_nan=False)
-
-
-def _plain(obj):
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if hasattr(obj, 'tolist'):
-        return _plain(obj.tolist())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return 'nan' if math.isnan(obj) else ('inf' if obj > 0 else '-inf')
-    return obj
 
 
 # --------------------------------------------------------------------------- CDR

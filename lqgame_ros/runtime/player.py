@@ -37,9 +37,8 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from ..cliutil import solver_hint, with_hint
 from ..core import FiniteHorizonStrategy
-from ..core.errors import GameError, SolverError
+from ..core.errors import GameError, SolverError, solver_hint, with_hint
 from ..gamefile import load_game, loads_game
 from ..protocol import wire
 from .common import (LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, VectorCodec, node_main,
