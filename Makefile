@@ -34,7 +34,7 @@ $(BENCH_STAMP): requirements-bench.txt $(STAMP)
 # Every section (core and ROS 2); writes bench/results.md and bench/results.json.
 # `make bench BENCH_ARGS='--quick'` or `BENCH_ARGS='--only lockstep recorder'` for part of it.
 bench: $(STAMP) $(BENCH_STAMP)
-	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m lqgame_ros.bench $(BENCH_ARGS)
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m lqgame_ros.benchmarks $(BENCH_ARGS)
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -11,7 +11,7 @@ Run it::
     .venv/bin/python examples/replay_listener.py runs/demo [--rate 1]
 
 The replay runs as a child process (``python -m lqgame_ros.cli replay``) on
-the same ROS domain as this node: ``lqgame_ros.runtime.launch.isolated_domain``
+the same ROS domain as this node: ``lqgame_ros.launch.isolated_domain``
 leases a free ROS_DOMAIN_ID (so it never meets another lqgame run) and sets
 it, with LOCALHOST discovery, in ``os.environ`` while the block runs; the
 child inherits it. Under ``lqgame domain -- python examples/replay_listener.py
@@ -35,8 +35,8 @@ def main(argv=None):
     parser.add_argument('--show', type=int, default=3, help='print this many stages (default 3)')
     args = parser.parse_args(argv)
 
+    from lqgame_ros.launch import isolated_domain
     from lqgame_ros.runtime.evaluate import recorded_stages
-    from lqgame_ros.runtime.launch import isolated_domain
 
     recorded = recorded_stages(args.bag)['states']          # stage -> state vector, from the bag
     with isolated_domain() as domain:                       # before rclpy.init, which reads the environment

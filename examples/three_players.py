@@ -34,7 +34,7 @@ import numpy as np
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate
 from lqgame_ros.gamefile import load_game
 from lqgame_ros.runtime.evaluate import evaluate, recorded_stages
-from lqgame_ros.runtime.launch import run
+from lqgame_ros.launch import run
 
 GAME_FILE = Path(__file__).resolve().parents[1] / 'config' / 'three_players.yaml'
 

@@ -31,15 +31,14 @@ def emit(args, payload, text):
 
 
 def parse_horizon_options(values):
-    """``['p1=5', 'p2=inf']`` -> ``{'p1': 5, 'p2': inf}`` (validated later against the game)."""
-    out = {}
-    for item in values or ():
-        name, sep, value = item.partition('=')
-        if not sep or not name:
-            raise UsageError('--horizon', f'expected NAME=T (e.g. p1=5 or p2=inf), got {item!r}',
-                             'give one --horizon NAME=T per player, e.g. --horizon p1=5 --horizon p2=inf')
-        out[name] = value
-    return out
+    """``['p1=5', 'p2=inf']`` -> ``{'p1': '5', 'p2': 'inf'}`` (validated later against the game)."""
+    from .core.errors import InputError
+    from .core.text import parse_horizon_pairs
+    try:
+        return parse_horizon_pairs(values)
+    except InputError as err:
+        raise UsageError('--horizon', err.fact,
+                         'give one --horizon NAME=T per player, e.g. --horizon p1=5 --horizon p2=inf') from None
 
 
 def parse_x0_option(text):

@@ -11,7 +11,6 @@ import argparse
 import os
 import sys
 import time
-from pathlib import Path
 
 from .cliutil import fmt_cost
 
@@ -19,12 +18,12 @@ PAPER_J = {'p1': 38.784, 'p2': 17.050}  # paper, Section 4 (x1 rounded to 3 deci
 
 
 def _game_file():
-    here = Path(__file__).resolve().parent
-    for cand in (here.parent / 'config' / 'paper_example.yaml',
-                 Path(sys.prefix) / 'share' / 'lqgame_ros' / 'config' / 'paper_example.yaml'):
-        if cand.is_file():
-            return str(cand)
-    raise SystemExit('lqgame demo: config/paper_example.yaml not found')
+    from .resources import config_path
+    path = config_path('paper_example.yaml')
+    if path is None:
+        raise SystemExit('lqgame demo: paper_example.yaml not found in the package\'s config directories; '
+                         'reinstall lqgame_ros')
+    return str(path)
 
 
 def main(argv=None):
@@ -35,9 +34,9 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     from .cliutil import parse_horizon_options
-    from .core.errors import GameError
+    from .core.errors import InputError, SolverError
+    from .launch import RunInterrupted, run
     from .runtime.evaluate import evaluate
-    from .runtime.launch import run
 
     horizons = {'p1': 3, 'p2': 8}
     horizons.update(parse_horizon_options(args.horizon))
@@ -47,9 +46,15 @@ def main(argv=None):
           + ', '.join(f'{n}={T}' for n, T in horizons.items()) + f'; recording to {record}', flush=True)
     try:
         res = run(game, args.stages, horizons=horizons, record=record, progress=True)
-    except GameError as err:
+    except InputError as err:
         print(f'lqgame demo: error: {err}', file=sys.stderr)
         return 2
+    except SolverError as err:
+        print(f'lqgame demo: numerical failure: {err}', file=sys.stderr)
+        return 1
+    except RunInterrupted as stop:
+        print(f'lqgame demo: interrupted: {stop.result.summary()}', file=sys.stderr)
+        return stop.result.returncode
     print(f'{res.stages} stages in separate processes ('
           + ', '.join(f'{n} pid {p}' for n, p in res.nodes.items()) + f'), {res.stages_per_second:.0f} stages/s')
     if not res.ok:

@@ -178,7 +178,7 @@ def stop_all(procs):
 
 def domain_held(domain_id):
     """True if some process holds the lease on ``domain_id`` (this process cannot take it)."""
-    from lqgame_ros.runtime.launch import DomainLease
+    from lqgame_ros.launch import DomainLease
     lease = DomainLease.try_acquire(domain_id)
     if lease is None:
         return True

@@ -24,10 +24,10 @@ import pytest
 
 from runtime_helpers import domain_held
 
-from lqgame_ros.core import GameError, limit_fne, solve_fne
+from lqgame_ros.core import GameError, RunConfigError, limit_fne, solve_fne
 from lqgame_ros.core.text import format_matrix, format_strategy
 from lqgame_ros.gamefile import load_game
-from lqgame_ros.runtime.launch import LEASE_ENV, RosEnv, allocate_domain, child_env, isolated_domain, ros_env
+from lqgame_ros.launch import LEASE_ENV, RosEnv, allocate_domain, child_env, isolated_domain, ros_env
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / 'config' / 'paper_example.yaml'
@@ -74,7 +74,7 @@ def test_ros_env_apply_copies_and_leaves_the_base_alone():
 
 @pytest.mark.parametrize('bad', [-1, 233, '5', 5.0, True, None])
 def test_ros_env_refuses_bad_ids(bad):
-    with pytest.raises(GameError, match=r'^domain_id: must be an integer in 0\.\.232'):
+    with pytest.raises(RunConfigError, match=r'^domain_id: must be an integer in 0\.\.232'):
         ros_env(bad)
 
 
@@ -127,7 +127,7 @@ def test_isolated_domain_given_id_and_network(clean_env):
     lease = allocate_domain()
     wanted = lease.domain_id
     try:
-        with pytest.raises(GameError, match=f'ROS_DOMAIN_ID {wanted} is in use by another lqgame run'):
+        with pytest.raises(RunConfigError, match=f'ROS_DOMAIN_ID {wanted} is in use by another lqgame run'):
             with isolated_domain(wanted):
                 pass
     finally:
@@ -142,7 +142,7 @@ def test_rclpy_inside_isolated_domain_is_on_that_domain():
     pytest.importorskip('rclpy')
     code = textwrap.dedent("""
         import rclpy
-        from lqgame_ros.runtime.launch import isolated_domain
+        from lqgame_ros.launch import isolated_domain
         with isolated_domain() as domain:
             rclpy.init()
             print(domain, rclpy.get_default_context().get_domain_id())
@@ -192,7 +192,7 @@ def test_domain_signal_death_is_128_plus_n():
 
 
 def test_isolated_domain_inside_lqgame_domain_uses_its_lease():
-    code = 'from lqgame_ros.runtime.launch import isolated_domain\nwith isolated_domain() as d: print(d)'
+    code = 'from lqgame_ros.launch import isolated_domain\nwith isolated_domain() as d: print(d)'
     res = domain_cmd('--', 'bash', '-c', f'echo $ROS_DOMAIN_ID; {PY} -c "{code}"')
     outer, inner = res.stdout.split()
     assert outer == inner, res.stderr
@@ -296,7 +296,7 @@ def test_terminal_foreground_tells_who_gets_ctrl_c():
     """The test behind not forwarding a typed Ctrl-C: true only in the terminal's foreground group."""
     out = _in_pty(textwrap.dedent("""
         import os
-        from lqgame_ros.runtime.launch import _terminal_foreground
+        from lqgame_ros.launch.domain import _terminal_foreground
         print('foreground', _terminal_foreground(), flush=True)
         pid = os.fork()
         if pid == 0:
@@ -306,7 +306,7 @@ def test_terminal_foreground_tells_who_gets_ctrl_c():
         os.waitpid(pid, 0)
     """))
     assert 'foreground True' in out and 'background False' in out, out
-    res = subprocess.run([PY, '-c', 'from lqgame_ros.runtime.launch import _terminal_foreground as f; print(f())'],
+    res = subprocess.run([PY, '-c', 'from lqgame_ros.launch.domain import _terminal_foreground as f; print(f())'],
                          capture_output=True, text=True, start_new_session=True, stdin=subprocess.DEVNULL)
     assert res.stdout.strip() == 'False'       # no terminal at all: every signal is forwarded
 
@@ -348,7 +348,7 @@ def test_domain_refusals_are_one_line(tmp_path):
         lease.release()
     assert res.returncode == 2 and res.stdout == ''
     assert res.stderr == (f'lqgame domain: error: --domain-id: ROS_DOMAIN_ID {lease.domain_id} is in use by '
-                          'another lqgame run; pick another --domain-id, or leave it out to get a free one\n')
+                          'another lqgame run; pick another domain id, or leave it out to get a free one\n')
     res = domain_cmd('--domain-id', '300', '--', 'true')
     assert res.returncode == 2 and res.stderr.count('\n') == 1 and 'must be an integer in 0..232' in res.stderr
     res = domain_cmd('--', 'no-such-command-xyz', 'arg')

@@ -1,4 +1,4 @@
-"""Smoke tests of the benchmarks (``python -m lqgame_ros.bench``): every section runs at tiny sizes
+"""Smoke tests of the benchmarks (``python -m lqgame_ros.benchmarks``): every section runs at tiny sizes
 and returns rows of the documented shape. Never a timing assertion: figures are for the report."""
 
 import json
@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from lqgame_ros import bench
+from lqgame_ros import benchmarks as bench
 
 KEYS = {'section', 'case', 'ours_us', 'reference_us', 'ratio', 'note'}
 

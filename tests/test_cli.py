@@ -335,7 +335,7 @@ def test_run_fault_hints(fault, args, hint):
     (['--stages', '3', '--timeout', '-1'],
      '--timeout: must be a positive number of seconds, got -1.0; seconds to wait for each control, e.g. --timeout 10'),
     (['--stages', '3', '--rate', '-2'],
-     '--rate: must be >= 0, got -2.0; stages per second (0: lockstep, as fast as possible)'),
+     '--rate: must be >= 0, got -2.0; stages per second (0: lockstep, as fast as possible), e.g. --rate 20'),
     (['--stages', '3', '--external-player', 'p3'], "--external-player: unknown player 'p3'; the game has p1, p2"),
     (['--stages', '3', '--horizon', 'P1=3'],
      "horizon[P1]: unknown player 'P1'; did you mean 'p1'? (the game has p1, p2)"),

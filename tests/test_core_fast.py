@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from lqgame_ros.bench import random_game, textbook_fne
+from lqgame_ros.benchmarks import random_game, textbook_fne
 from lqgame_ros.core import make_game, riccati, solve_fne, stationary_costs, sweep
 from lqgame_ros.core import _jit, strategy
 from lqgame_ros.gamefile import load_game
@@ -146,7 +146,7 @@ def test_use_for_respects_the_switch(monkeypatch):
 def test_large_games_do_not_load_numba_unasked():
     code = ('import sys\n'
             'from lqgame_ros.core import solve_fne\n'
-            'from lqgame_ros.bench import random_game\n'
+            'from lqgame_ros.benchmarks import random_game\n'
             'solve_fne(random_game(20, 2, 1), 20000)\n'
             'print("numba" in sys.modules)\n')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True).stdout
@@ -156,7 +156,7 @@ def test_large_games_do_not_load_numba_unasked():
 def test_large_games_load_numba_for_a_long_recursion():
     code = ('import sys\n'
             'from lqgame_ros.core import _jit\n'
-            'from lqgame_ros.bench import random_game\n'
+            'from lqgame_ros.benchmarks import random_game\n'
             'g = random_game(100, 4, 1)\n'
             'short = _jit.use_for(g, 100)\n'
             'loaded = "numba" in sys.modules\n'

@@ -23,7 +23,7 @@ from runtime_helpers import PAPER, PY, ROOT, THREE, assert_gone, domain_held, lo
 
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate
 from lqgame_ros.runtime.evaluate import evaluate, recorded_stages
-from lqgame_ros.runtime.launch import LEASE_ENV, allocate_domain, child_env, isolated_domain, run
+from lqgame_ros.launch import LEASE_ENV, allocate_domain, child_env, isolated_domain, run
 
 EXAMPLES = ROOT / 'examples'
 PAPER_K = {'p1': [-0.527, 0.217, 0.075], 'p2': [-0.160, -0.210, 0.306]}

@@ -24,7 +24,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 from lqgame_ros.protocol import wire  # noqa: E402
 from lqgame_ros.runtime.common import VectorCodec, vector_msg  # noqa: E402
-from lqgame_ros.runtime.launch import FASTDDS_PROFILE_ENV, use_fastdds_profile  # noqa: E402
+from lqgame_ros.launch import FASTDDS_PROFILE_ENV, use_fastdds_profile  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PAPER = os.path.join(ROOT, 'config', 'paper_example.yaml')
@@ -103,7 +103,7 @@ PLAYER_SCRIPT = textwrap.dedent("""
     from lqgame_ros.gamefile import load_game
     from lqgame_ros.protocol import wire
     from lqgame_ros.runtime.common import VectorCodec, vector_msg
-    from lqgame_ros.runtime.launch import isolated_domain
+    from lqgame_ros.launch import isolated_domain
     from lqgame_ros.runtime.player import PlayerNode
 
     game_file = sys.argv[1]
@@ -173,7 +173,7 @@ PLANT_SCRIPT = textwrap.dedent("""
     from rclpy.serialization import serialize_message
     from lqgame_ros.protocol import wire
     from lqgame_ros.runtime.common import VectorCodec, vector_msg
-    from lqgame_ros.runtime.launch import isolated_domain
+    from lqgame_ros.launch import isolated_domain
     from lqgame_ros.runtime.plant import PlantNode
 
     game_file = sys.argv[1]
@@ -245,7 +245,7 @@ def test_fastdds_profile_is_written_unless_the_user_has_one(tmp_path):
 
 
 def test_launched_nodes_get_the_profile_and_fast_dds_takes_it(tmp_path):
-    from lqgame_ros.runtime.launch import Launch
+    from lqgame_ros.launch import Launch
     logs = tmp_path / 'logs'
     launch = Launch(PAPER, 100000, rate_hz=50, on_timeout='hold', log_dir=str(logs))
     try:

@@ -16,7 +16,7 @@ from runtime_helpers import PAPER, PY, ExpectedControls, assert_gone, by_stage, 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.evaluate import evaluate
-from lqgame_ros.runtime.launch import Launch, allocate_domain, child_env
+from lqgame_ros.launch import Launch, allocate_domain, child_env
 
 H = {'p1': 3, 'p2': 8}
 
@@ -235,7 +235,7 @@ def test_malformed_game_message_is_named(tmp_path, monkeypatch):
 @pytest.mark.timeout(60)
 def test_cut_and_damaged_bags(tmp_path):
     """A recording cut at several points, or with a flipped byte, evaluates what it holds or is named."""
-    from lqgame_ros.runtime.launch import run
+    from lqgame_ros.launch import run
     res = run(PAPER, 40, horizons=H, record=tmp_path / 'bag', timeout=60)
     assert_gone(res.nodes.values())
     assert res.ok, res.errors

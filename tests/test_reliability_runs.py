@@ -16,7 +16,7 @@ from runtime_helpers import PAPER, PY, assert_gone, check_recorded_run, load, re
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.protocol import wire
-from lqgame_ros.runtime.launch import Launch, allocate_domain, child_env
+from lqgame_ros.launch import Launch, allocate_domain, child_env
 
 H_A = {'p1': 3, 'p2': 8}
 H_B = {'p1': 5, 'p2': 2}  # other horizons: a control mixed into the other run would change its costs

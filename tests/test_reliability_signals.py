@@ -18,7 +18,7 @@ import yaml
 from runtime_helpers import PAPER, PY, assert_gone, by_stage, read_rosbags, run_cli
 
 from lqgame_ros.bag import open_bag
-from lqgame_ros.runtime.launch import Launch
+from lqgame_ros.launch import Launch
 
 H = {'p1': 3, 'p2': 8}
 

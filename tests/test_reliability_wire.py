@@ -29,7 +29,7 @@ from lqgame_ros.bag import open_bag
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.evaluate import evaluate
-from lqgame_ros.runtime.launch import Launch, child_env
+from lqgame_ros.launch import Launch, child_env
 
 H = {'p1': 3, 'p2': 8}
 X = ['x1', 'x2', 'x3']

@@ -12,10 +12,10 @@ from runtime_helpers import PAPER, PY, ExpectedControls, assert_gone, by_stage, 
 
 from lqgame_ros import cli
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
-from lqgame_ros.runtime import launch as launch_mod
+from lqgame_ros import launch as launch_mod
 from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.evaluate import evaluate
-from lqgame_ros.runtime.launch import Launch, allocate_domain, child_env
+from lqgame_ros.launch import Launch, allocate_domain, child_env
 
 H = {'p1': 3, 'p2': 8}
 

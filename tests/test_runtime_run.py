@@ -17,7 +17,7 @@ from runtime_helpers import PAPER, THREE, assert_gone, check_recorded_run, load,
 
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate, stationary_costs
 from lqgame_ros.runtime.evaluate import evaluate
-from lqgame_ros.runtime.launch import DomainLease, allocate_domain, run
+from lqgame_ros.launch import DomainLease, allocate_domain, run
 
 PAPER_H = {'p1': 3, 'p2': 8}
 
@@ -182,7 +182,7 @@ def test_nodes_by_hand_with_the_params_file(tmp_path):
     import subprocess
 
     from runtime_helpers import PY, ROOT
-    from lqgame_ros.runtime.launch import child_env
+    from lqgame_ros.launch import child_env
 
     params = ROOT / 'config' / 'paper_example.params.yaml'
     bag = tmp_path / 'bag'
@@ -223,7 +223,7 @@ def test_cli_and_evaluate_stay_ros_free(tmp_path):
 
     from runtime_helpers import PY
     code = ('import sys; from lqgame_ros import cli; cli.build_parser(); '
-            'from lqgame_ros.runtime import evaluate, launch, commands; '
+            'from lqgame_ros import launch; from lqgame_ros.runtime import evaluate, commands; '
             'assert "rclpy" not in sys.modules, sorted(m for m in sys.modules if "rcl" in m)')
     proc = subprocess.run([PY, '-c', code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
@@ -235,7 +235,7 @@ def test_external_player_started_elsewhere(tmp_path):
     import subprocess
 
     from runtime_helpers import PY
-    from lqgame_ros.runtime.launch import Launch, child_env
+    from lqgame_ros.launch import Launch, child_env
 
     launch = Launch(PAPER, 30, horizons={'p1': 3}, record=tmp_path / 'bag', external_players=['p2'])
     with launch:

@@ -153,5 +153,5 @@ def solver_hint(message):
 
 
 def with_hint(message, hint):
-    """``message; hint``, or ``message`` when there is no hint."""
-    return f'{message}; {hint}' if hint else message
+    """``message; hint``, or ``message`` when there is no hint or the message says it already."""
+    return f'{message}; {hint}' if hint and hint not in message else message

@@ -20,7 +20,8 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ['format_matrix', 'format_strategy', 'horizon_text', 'horizon_value', 'parse_vector']
+__all__ = ['format_matrix', 'format_strategy', 'horizon_text', 'horizon_value', 'parse_vector',
+           'parse_horizon_pairs']
 
 
 def horizon_text(T):
@@ -125,3 +126,31 @@ def parse_vector(value, field='x0', hint='e.g. 1,0,0.5'):
         return [float(v) for v in values]
     except (TypeError, ValueError):
         raise InputError(field, f'expected a list of numbers, got {values!r}', hint) from None
+
+
+def parse_horizon_pairs(items, field='horizon', hint='one NAME=T per player, e.g. p1=5 and p2=inf'):
+    """``['p1=5', 'p2=inf']`` -> ``{'p1': '5', 'p2': 'inf'}`` (the values are checked against the game later).
+
+    Parameters
+    ----------
+    items : iterable of str
+        ``NAME=T`` texts.
+    field, hint : str, optional
+        For the error.
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    InputError
+        If an item is not of the form ``NAME=T``.
+    """
+    out = {}
+    for item in items or ():
+        name, sep, value = str(item).partition('=')
+        if not sep or not name or not value:
+            raise InputError(field, f'expected NAME=T (e.g. p1=5 or p2=inf), got {item!r}', hint)
+        out[name] = value
+    return out

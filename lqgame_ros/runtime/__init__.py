@@ -1,10 +1,11 @@
-"""The game as a distributed ROS 2 system: plant, player and recorder nodes, launcher, tools.
+"""The game as a distributed ROS 2 system: plant, player and recorder nodes, and tools.
 
-Modules: :mod:`.wire` (topic names, QoS, CDR; ROS-free), :mod:`.common`
-(rclpy glue), :mod:`.plant`, :mod:`.player`, :mod:`.recorder` (the nodes),
-:mod:`.launch` (start a whole run from Python), :mod:`.evaluate` (costs from
-a recording; ROS-free), :mod:`.replay` (republish a recording),
-:mod:`.commands` (the ``lqgame run/node/evaluate/replay`` CLI commands).
+Modules: :mod:`.common` (rclpy glue), :mod:`.plant`, :mod:`.player`,
+:mod:`.recorder` (the nodes), :mod:`.evaluate` (costs from a recording;
+ROS-free), :mod:`.replay` (republish a recording), :mod:`.commands` (the
+``lqgame run/node/evaluate/replay/domain`` CLI commands). The wire contract
+is :mod:`lqgame_ros.protocol`; the launcher that starts a whole run is
+:mod:`lqgame_ros.launch`.
 
 Nothing here is imported by :mod:`lqgame_ros.core`; rclpy is imported only by
 the node, replay and common modules.

@@ -1,7 +1,8 @@
-"""``lqgame run | node | evaluate | replay`` (DESIGN.md section 4) and ``lqgame domain``.
+"""``lqgame run | node | evaluate | replay`` and ``lqgame domain``.
 
 rclpy is imported inside the command functions only, so every other
-``lqgame`` command stays fast and ROS-free.
+``lqgame`` command stays fast and ROS-free. The options of ``lqgame run``
+are the fields of :class:`lqgame_ros.launch.RunConfig`.
 """
 
 import argparse
@@ -9,8 +10,8 @@ import contextlib
 import math
 import sys
 
-from ..cliutil import EXIT_BAD_INPUT, CliError, emit, fmt_cost, parse_horizon_options, parse_x0_option, progress_bar
-from ..core.errors import GameError
+from ..cliutil import EXIT_BAD_INPUT, CliError, emit, fmt_cost, progress_bar
+from ..core.errors import UsageError
 from ..core.text import horizon_text
 
 __all__ = ['add_commands']
@@ -57,44 +58,24 @@ def fault_hint(f, args=None):
 
 # --------------------------------------------------------------------------- run
 
-# the launcher's argument names -> the flag the user typed, and what to do when it is refused
-RUN_FLAGS = {
-    'stages': ('--stages', 'e.g. --stages 60'),
-    'record': ('--record', 'choose a new directory (a run never overwrites a recording)'),
-    'timeout_s': ('--timeout', 'seconds to wait for each control, e.g. --timeout 10'),
-    'startup_timeout_s': ('--startup-timeout', 'seconds for the start-up handshake, e.g. --startup-timeout 60'),
-    'rate_hz': ('--rate', 'stages per second (0: lockstep, as fast as possible)'),
-    'player': ('--external-player', None),
-    'x0': ('--x0', None),
-    'domain_id': ('--domain-id', 'or leave --domain-id out to get a free one'),
-}
+def _announce(args):
+    """What ``lqgame run`` says once it has leased its domain: the id, and how to start external players."""
+    def announce(launch):
+        external = launch.config.external_players
+        if not external:
+            return
+        print(f'lqgame run: ROS_DOMAIN_ID {launch.domain_id}; waiting for the external '
+              f'{"player" if len(external) == 1 else "players"} {", ".join(external)} '
+              f'(start-up timeout {launch.config.startup_timeout_s:g} s); start '
+              + ('it' if len(external) == 1 else 'each') + ' with:', file=sys.stderr)
+        for name in external:
+            print(f'  {launch.external_player_command(name)}', file=sys.stderr)
+        sys.stderr.flush()
+    return announce
 
 
-def _run_error(err):
-    """A launcher ``GameError`` named by the CLI flag, with a hint when it has none."""
-    flag, hint = RUN_FLAGS[err.field]
-    if err.field == 'domain_id':
-        if 'in use by another' in err.reason:
-            hint = 'pick another --domain-id, or leave it out to get a free one'
-        elif 'every' in err.reason:
-            hint = 'wait for other lqgame runs to end, or give a --domain-id outside that range'
-    return GameError(flag, err.reason, None if err.hint else hint)
-
-
-def cmd_run(args):
-    from .launch import run
-    horizons = parse_horizon_options(args.horizon)
-    try:
-        res = run(args.game, args.stages, horizons=horizons or None, record=args.record, timeout_s=args.timeout,
-                  on_timeout=args.on_timeout, rate_hz=args.rate, x0=parse_x0_option(args.x0),
-                  network=args.network, domain_id=args.domain_id, progress=not args.json,
-                  players_game_file=not args.players_from_topic, startup_timeout_s=args.startup_timeout,
-                  log_dir=args.log_dir, executor=args.executor, external_players=args.external_player or ())
-    except GameError as err:
-        if err.field in RUN_FLAGS:
-            raise _run_error(err) from None
-        raise
-
+def _report(args, res):
+    """The run's report: the result on stdout, faults, errors and where things are on stderr."""
     def text():
         lines = [f'{args.game}: {res.stages} of {res.requested_stages} stages, {res.outcome}, '
                  f'{res.stages_per_second:.0f} stages/s (ROS_DOMAIN_ID {res.domain_id})'
@@ -107,29 +88,38 @@ def cmd_run(args):
         lines.append(f'  cost from the {res.cost_source}' + (
             '' if res.cost_source != 'recording' else f' (lqgame evaluate {res.record})'))
         return '\n'.join(lines)
-    emit(args, res.payload(), text)
+    if args.json or res.stages or res.ok:
+        emit(args, res.payload(), text)
     for f in res.faults:
         hint = fault_hint(f, args)
         print(f'lqgame run: fault: {describe_fault(f)}' + (f'; {hint}' if hint else ''), file=sys.stderr)
     for err in res.errors:
         print(f'lqgame run: error: {err}', file=sys.stderr)
-    if not res.ok and res.logs:
+    if res.interrupted:
+        print(f'lqgame run: interrupted: {res.summary()}', file=sys.stderr)
+    elif not res.ok and res.logs:
         print(f'lqgame run: node logs in {res.logs}', file=sys.stderr)
+
+
+def cmd_run(args):
+    from ..launch import RunConfig, RunInterrupted, run
+    config = RunConfig.from_args(args, progress=not args.json)  # every check, before anything starts
+    try:
+        res = run(config=config, announce=_announce(args))
+    except RunInterrupted as stop:
+        _report(args, stop.result)
+        return stop.result.returncode
+    _report(args, res)
     return res.returncode
 
 
 # --------------------------------------------------------------------------- node
 
-NODES = {
-    'plant': 'lqgame_ros.runtime.plant',
-    'player': 'lqgame_ros.runtime.player',
-    'recorder': 'lqgame_ros.runtime.recorder',
-}
-
-
 def cmd_node(args):
     import importlib
-    module = importlib.import_module(NODES[args.node])
+
+    from ..launch.supervisor import NODE_MODULES
+    module = importlib.import_module(NODE_MODULES[args.node])
     return module.main([f'lqgame-{args.node}', *args.ros_args])
 
 
@@ -171,10 +161,10 @@ def cmd_replay(args):
     from ..bag import BagError
     from .replay import replay
     if args.rate < 0 or not math.isfinite(args.rate):
-        raise GameError('--rate', f'must be >= 0, got {args.rate}',
+        raise UsageError('--rate', f'must be >= 0, got {args.rate}',
                         '0 replays as fast as possible, 1 at the recorded speed')
     if args.window < 0:
-        raise GameError('--window', f'must be >= 0, got {args.window}',
+        raise UsageError('--window', f'must be >= 0, got {args.window}',
                         'it counts messages between waits for acknowledgements, e.g. --window 100 '
                         '(0: no flow control)')
     if args.domain_id is not None:
@@ -204,29 +194,21 @@ def cmd_replay(args):
 
 # --------------------------------------------------------------------------- domain
 
-def _domain_error(err):
-    """A lease refusal named by --domain-id, with what to do."""
-    if err.field == 'domain_id':
-        return _run_error(err)
-    return err
-
-
 def cmd_domain(args):
     """``lqgame domain [-- CMD ...]``: lease a free ROS_DOMAIN_ID for CMD, or hold one until Ctrl-C."""
-    from .launch import hold_domain, run_in_domain
+    from ..launch import hold_domain, run_in_domain
     command = args.cmd[1:] if args.cmd[:1] == ['--'] else args.cmd
     if not command:
         def show(change):
             domain = change.set['ROS_DOMAIN_ID']
             emit(args, {'domain_id': int(domain), 'set': change.set, 'unset': list(change.unset)}, domain)
             sys.stdout.flush()
+            if args.quiet:
+                return
             exports = ' '.join(f'{k}={v}' for k, v in change.set.items())
             print(f'lqgame domain: holding ROS_DOMAIN_ID {domain} until Ctrl-C; in other terminals: '
                   f'export {exports}; unset {" ".join(change.unset)}', file=sys.stderr, flush=True)
-        try:
-            hold_domain(args.domain_id, args.network, announce=show)
-        except GameError as err:
-            raise _domain_error(err) from None
+        hold_domain(args.domain_id, args.network, announce=show)
         return 0
 
     def announce(domain):
@@ -236,8 +218,6 @@ def cmd_domain(args):
                   file=sys.stderr, flush=True)
     try:
         return run_in_domain(command, args.domain_id, args.network, announce=announce)
-    except GameError as err:
-        raise _domain_error(err) from None
     except FileNotFoundError:
         raise CliError(f'error: {command[0]}: command not found; check its name and PATH (the command goes after '
                        '--, e.g. lqgame domain -- bash examples/players_by_hand.sh runs/x)', 127) from None
@@ -247,34 +227,15 @@ def cmd_domain(args):
 
 
 def add_commands(sub, command, game_arg):
+    from ..launch.config import RunConfig
+    from ..launch.supervisor import NODE_MODULES
     p = command('run', cmd_run, 'run the game as ROS 2 processes (plant, players, recorder)',
                 'lqgame run config/paper_example.yaml --stages 60 --horizon p1=3 --horizon p2=8 --record runs/demo')
-    game_arg(p)
-    p.add_argument('--stages', '-S', type=int, required=True, help='number of stages to play')
-    p.add_argument('--horizon', action='append', metavar='NAME=T', help='player horizon T^i, int or inf (repeatable)')
-    p.add_argument('--record', metavar='DIR', help='record to this rosbag2/MCAP directory (must not exist)')
-    p.add_argument('--timeout', type=float, default=10.0, help='seconds to wait for a control (default 10)')
-    p.add_argument('--on-timeout', choices=['abort', 'hold', 'zero'], default='abort',
-                   help='a missing control: abort the run (default), hold the last one, or apply zero')
-    p.add_argument('--rate', type=float, default=0.0,
-                   help='stages per second (default 0: lockstep, as fast as possible)')
-    p.add_argument('--network', action='store_true', help='discover over the subnet (default: this host only)')
-    p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a free one)')
-    p.add_argument('--external-player', action='append', metavar='NAME',
-                   help='do not start this player here: it runs elsewhere, e.g. on another host with '
-                        '--network --domain-id D (repeatable)')
-    p.add_argument('--players-from-topic', action='store_true',
-                   help='start the players without the game file (they take it from /lqgame/game)')
-    p.add_argument('--startup-timeout', type=float, default=60.0, help='handshake deadline in seconds (default 60)')
-    p.add_argument('--log-dir', help='keep the node logs here (default: a temporary directory)')
-    p.add_argument('--executor', choices=['single', 'events'],
-                   help="nodes' rclpy executor: events (the default: rclpy's experimental EventsExecutor, "
-                        "about half the CPU per stage) or single (the SingleThreadedExecutor); "
-                        "LQGAME_EXECUTOR=single|events changes the default")
+    RunConfig.add_arguments(p)
 
     p = command('node', cmd_node, 'run one node in the foreground (ROS arguments after the name)',
                 'lqgame node player --ros-args -p player:=p1 -p horizon:=3')
-    p.add_argument('node', choices=sorted(NODES))
+    p.add_argument('node', choices=sorted(NODE_MODULES))
     p.add_argument('ros_args', nargs=argparse.REMAINDER, metavar='--ros-args ...')
 
     p = command('evaluate', cmd_evaluate, 'costs of a recorded run, from the recording alone',
@@ -305,7 +266,7 @@ def add_commands(sub, command, game_arg):
                  'SIGINT reach it. The leased id is printed on stderr.\n'
                  'Without a command: prints the id on stdout and holds the lease until Ctrl-C\n'
                  '(for nodes started by hand in other terminals with export ROS_DOMAIN_ID=<id>);\n'
-                 '--json prints {"domain_id", "set", "unset"} there. Scripts in Python: launch.isolated_domain().')
+                 '--json prints {"domain_id", "set", "unset"} there. Scripts in Python: lqgame_ros.launch.isolated_domain().')
     p.add_argument('--domain-id', type=int, help='lease this id (default: a free one in 1..101)')
     p.add_argument('--network', action='store_true',
                    help='ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (default LOCALHOST: this host only)')

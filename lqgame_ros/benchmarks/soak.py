@@ -1,7 +1,7 @@
 """Soak benchmark (not a test): a long recorded run, its throughput and every process's peak memory.
 
-    python -m lqgame_ros.runtime.soak                      # 100000 stages, config/three_players.yaml
-    python -m lqgame_ros.runtime.soak --stages 20000 --game config/paper_example.yaml --json
+    python -m lqgame_ros.benchmarks.soak                      # 100000 stages, config/three_players.yaml
+    python -m lqgame_ros.benchmarks.soak --stages 20000 --game config/paper_example.yaml --json
 
 Reports the plant's stages per second, the wall time of the whole run
 (start-up and shutdown included), the peak RSS of each node process (VmHWM
@@ -20,22 +20,11 @@ import time
 from pathlib import Path
 
 from ..cliutil import progress_bar
-from .launch import Launch
+from ..launch import Launch
+from .games import shipped
+from .proc import vm_hwm_kib
 
 __all__ = ['soak', 'main']
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def _vm_hwm_kib(pid):
-    try:
-        with open(f'/proc/{pid}/status', encoding='ascii') as fh:
-            for line in fh:
-                if line.startswith('VmHWM:'):
-                    return int(line.split()[1])
-    except (OSError, ValueError, IndexError):
-        pass
-    return None
 
 
 def _dir_size(path):
@@ -57,7 +46,7 @@ def soak(game_file, stages, record_dir, sample_s=0.5, executor=None, timeout_s=1
         plant = launch.procs['lqgame_plant']
         while plant.poll() is None:
             for name, pid in pids.items():
-                kib = _vm_hwm_kib(pid)
+                kib = vm_hwm_kib(pid)
                 if kib is not None:
                     peak[name] = max(peak.get(name, 0), kib)
             if progress is not None:
@@ -71,10 +60,10 @@ def soak(game_file, stages, record_dir, sample_s=0.5, executor=None, timeout_s=1
         res = launch.wait(timeout=120)
     wall = time.monotonic() - t0
     t1 = time.monotonic()
-    from .evaluate import evaluate
+    from ..runtime.evaluate import evaluate
     ev = evaluate(record_dir, analytic=False)
     eval_s = time.monotonic() - t1
-    from .common import default_executor
+    from ..runtime.common import default_executor
     return {
         'game': str(game_file), 'stages': res.stages, 'requested_stages': stages, 'ok': res.ok,
         'outcome': res.outcome, 'errors': res.errors, 'faults': len(res.faults),
@@ -86,8 +75,8 @@ def soak(game_file, stages, record_dir, sample_s=0.5, executor=None, timeout_s=1
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog='python -m lqgame_ros.runtime.soak', description=__doc__.split('\n')[0])
-    p.add_argument('--game', default=str(ROOT / 'config' / 'three_players.yaml'))
+    p = argparse.ArgumentParser(prog='python -m lqgame_ros.benchmarks.soak', description=__doc__.split('\n')[0])
+    p.add_argument('--game', help='game file (default: the shipped three_players.yaml)')
     p.add_argument('--stages', type=int, default=100000)
     p.add_argument('--record', help='keep the recording here (default: a temporary directory, removed)')
     p.add_argument('--sample', type=float, default=0.5, help='RSS sampling period (s)')
@@ -103,7 +92,7 @@ def main(argv=None):
     try:
         # a bar for a person at a terminal only (progress_bar steps aside otherwise and under --json)
         with progress_bar(args, args.stages, 'stage', 'soak') as bar:
-            out = soak(args.game, args.stages, record, args.sample, args.executor, progress=bar.update)
+            out = soak(args.game or shipped('three_players.yaml'), args.stages, record, args.sample, args.executor, progress=bar.update)
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)

@@ -1,0 +1,31 @@
+"""Benchmarks (``make bench`` / ``python -m lqgame_ros.benchmarks``): figures, never assertions.
+
+Writes a markdown table and a JSON file (default ``bench/results.md`` and
+``bench/results.json``). Each ratio is measured in the same run. Sections:
+
+1. backward recursion per stage vs a textbook implementation kept here;
+2. scaling in n, N, m_i against the floor of N pairs of n x n products;
+3. a horizon sweep T = 1..2000 vs a single T = 2000 solve;
+4. the infinite-horizon limit vs QuantEcon's ``nnash`` (optional dependency,
+   ``requirements-bench.txt``; ``make bench`` installs it);
+5. the player's step (state -> control) at T^i = 10, 100, 1000, constant and
+   time-varying references: the core's compute path and the player node's
+   state callback (``latency``);
+6. lockstep throughput over ROS 2 (2 and 4 players, with and without a
+   recording) against the raw rclpy round trip measured in the same run
+   (``lockstep``);
+7. the recorder: messages per second and peak RSS over 100,000 stages'
+   worth of messages (``recorder``).
+
+Sections 5 (node part), 6 and 7 start ROS 2 processes (on a leased domain,
+LOCALHOST discovery): see :mod:`lqgame_ros.benchmarks.ros`; the soak (a
+long recorded run) is ``python -m lqgame_ros.benchmarks.soak``.
+"""
+
+from .core import bench_nnash, bench_recursion, bench_scaling, bench_sweep, textbook_fne
+from .games import random_game
+from .report import SECTIONS, main
+from .ros import bench_latency, bench_lockstep, bench_recorder
+
+__all__ = ['main', 'SECTIONS', 'bench_recursion', 'bench_scaling', 'bench_sweep', 'bench_nnash', 'bench_latency',
+           'bench_lockstep', 'bench_recorder', 'textbook_fne', 'random_game']

@@ -1,0 +1,88 @@
+"""The benchmark report: run the sections, print and write ``results.md`` / ``results.json``."""
+
+import argparse
+import datetime
+import json
+import os
+import platform
+
+import numpy as np
+
+from . import core, ros
+
+__all__ = ['main', 'SECTIONS']
+
+def _markdown(rows, meta):
+    load = meta.get('load_average')
+    out = [f'Benchmarks, {meta["date"]}, {meta["cpu"]}, numpy {meta["numpy"]}'
+           + (f', load average at the end {load[0]:.1f}' if load else '') + (' (--quick)' if meta.get('quick') else ''),
+           '',
+           '| section | case | ours (us) | reference (us) | ratio | note |', '|---|---|---:|---:|---:|---|']
+    for r in rows:
+        out.append(f'| {r["section"]} | {r["case"]} | {r["ours_us"]:.1f} | {r["reference_us"]:.1f} | '
+                   f'{r["ratio"]:.2f} | {r["note"]} |')
+    return '\n'.join(out) + '\n'
+
+
+def _cpu():
+    try:
+        with open('/proc/cpuinfo') as fh:
+            for line in fh:
+                if line.startswith('model name'):
+                    return line.split(':', 1)[1].strip() + f' ({os.cpu_count()} cores)'
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _loadavg():
+    try:
+        return list(os.getloadavg())
+    except OSError:
+        return None
+
+
+SECTIONS = ('recursion', 'scaling', 'sweep', 'nnash', 'latency', 'lockstep', 'recorder')
+
+
+def main(argv=None):
+    from . import __doc__ as doc
+    parser = argparse.ArgumentParser(prog='python -m lqgame_ros.benchmarks', description=doc,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--out', default='bench', help='output directory (default bench/)')
+    parser.add_argument('--quick', action='store_true',
+                        help='small sizes: scaling grid, fewer stages and round trips, 10,000-stage recorder run')
+    parser.add_argument('--only', nargs='*', choices=SECTIONS,
+                        help='sections: ' + ' '.join(SECTIONS) + ' (default: all)')
+    args = parser.parse_args(argv)
+    sections = {'recursion': core.bench_recursion, 'scaling': core.bench_scaling, 'sweep': core.bench_sweep,
+                'nnash': core.bench_nnash, 'latency': ros.bench_latency, 'lockstep': ros.bench_lockstep,
+                'recorder': ros.bench_recorder}
+    quick = {'scaling': dict(ns=(3, 30, 100), Ns=(2, 8), ms=(1,)),
+             'latency': dict(count=500),
+             'lockstep': dict(stages=1500, roundtrips=2000, repeat=1),
+             'recorder': dict(stages=10000, burst_stages=5000)}
+    rows = []
+    for name, fn in sections.items():
+        if args.only and name not in args.only:
+            continue
+        start = len(rows)
+        try:
+            fn(rows, **(quick.get(name, {}) if args.quick else {}))
+        except Exception as err:  # noqa: BLE001 - one failed section must not lose the others' figures
+            rows.append(dict(section=name, case='failed', ours_us=np.nan, reference_us=np.nan, ratio=np.nan,
+                             note=f'{type(err).__name__}: {err}'[:300]))
+        for r in rows[start:]:
+            print(f'{r["section"]:<45} {r["case"]:<36} ours {r["ours_us"]:10.1f} us  ratio {r["ratio"]:6.2f}',
+                  flush=True)
+    meta = {'date': datetime.date.today().isoformat(), 'cpu': _cpu(), 'numpy': np.__version__,
+            'quick': bool(args.quick), 'load_average': _loadavg(),
+            'note': 'ROS figures: every node its own process on this machine, shared with other work'}
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, 'results.json'), 'w') as fh:
+        json.dump({'meta': meta, 'rows': rows}, fh, indent=2, default=float)
+    md = _markdown(rows, meta)
+    with open(os.path.join(args.out, 'results.md'), 'w') as fh:
+        fh.write(md)
+    print(md)
+    return 0

@@ -1,0 +1,179 @@
+"""The outcome of a run: :class:`RunResult`, assembled from what the nodes leave behind.
+
+The launcher reads the plant's result file (JSON, written atomically before
+it exits), the exit codes, and with a recording evaluates the bag
+(:func:`lqgame_ros.runtime.evaluate.evaluate`); the exact costs it is
+compared with come from :func:`lqgame_ros.core.analytic.analytic_costs`.
+"""
+
+import json
+import math
+import shutil
+from dataclasses import dataclass, field
+
+from ..core.text import horizon_value
+from ..protocol import wire
+
+__all__ = ['RunResult', 'assemble_result', 'read_summary', 'EXIT_INTERRUPTED']
+
+EXIT_INTERRUPTED = wire.EXIT_INTERRUPTED
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """The outcome of :func:`~lqgame_ros.launch.run`.
+
+    ``costs`` is the discounted cost realised over the ``stages`` stages
+    played (from the recording when there is one, else the plant's own sum);
+    ``analytic_costs`` the closed-loop infinite-horizon cost of the
+    finite-horizon strategy at these horizons; ``limit_costs`` that of the
+    limiting FNE. ``interrupted``: SIGINT/SIGTERM ended the run (then
+    ``outcome`` is ``'interrupted'`` and ``returncode`` 130).
+    """
+
+    stages: int
+    requested_stages: int
+    outcome: str
+    record: str
+    stages_per_second: float
+    nodes: dict
+    costs: dict
+    analytic_costs: dict
+    limit_costs: dict
+    horizons: dict
+    faults: list
+    rejected: dict
+    exit_codes: dict
+    returncode: int
+    ok: bool
+    run_id: str
+    domain_id: int
+    x0: list
+    final_state: list
+    cost_source: str
+    errors: list = field(default_factory=list)
+    logs: str = None
+    evaluation: dict = None
+    plant_costs: dict = None     # the plant's own running sum (equals ``costs`` when all is well)
+    interrupted: bool = False
+
+    def payload(self):
+        """The ``lqgame run --json`` object."""
+        return {
+            'stages': self.stages, 'record': self.record, 'stages_per_second': self.stages_per_second,
+            'nodes': {name: {'pid': pid, 'exit_code': self.exit_codes.get(name)} for name, pid in self.nodes.items()},
+            'players': {name: {'cost': self.costs.get(name), 'analytic_cost': self.analytic_costs.get(name),
+                               'limit_cost': self.limit_costs.get(name),
+                               'horizon': horizon_value(self.horizons[name]),
+                               'rejected': self.rejected.get(name, {})}
+                        for name in self.horizons},
+            'faults': self.faults,
+            'ok': self.ok, 'outcome': self.outcome, 'requested_stages': self.requested_stages,
+            'returncode': self.returncode, 'cost_source': self.cost_source, 'run_id': self.run_id,
+            'domain_id': self.domain_id, 'x0': self.x0, 'final_state': self.final_state,
+            'errors': self.errors, 'logs': self.logs, 'interrupted': self.interrupted,
+        }
+
+    def summary(self):
+        """One line a person reads after the run: stages, outcome, where the recording and the logs are."""
+        text = f'{self.stages} of {self.requested_stages} stages, {self.outcome}'
+        if self.record:
+            text += f'; recording kept in {self.record} (next: lqgame evaluate {self.record})'
+        if self.logs:
+            text += f'; node logs in {self.logs}'
+        return text
+
+
+def read_summary(path):
+    """The plant's result file as a dict, or ``None`` if it wrote none (crashed, killed, not started)."""
+    try:
+        with open(path, encoding='utf-8') as fh:
+            summary = json.load(fh)
+    except (OSError, ValueError, TypeError):
+        return None
+    return summary if isinstance(summary, dict) else None
+
+
+def _evaluate_recording(record, stages, summary, errors):
+    from ..bag import BagError
+    from ..runtime.evaluate import evaluate
+    try:
+        ev = evaluate(record, analytic=False)
+    except BagError as err:
+        errors.append(f'cannot evaluate the recording: {err}')
+        return None
+    if summary and ev.stages != stages:
+        errors.append(f'the recording holds {ev.stages} complete stages, the plant played {stages}')
+    if ev.truncated:
+        errors.append(f'the recording {record} is truncated')
+    return ev
+
+
+def assemble_result(launch, errors, interrupted=False):
+    """The :class:`RunResult` of a finished (or stopped) :class:`~lqgame_ros.launch.Launch`.
+
+    Parameters
+    ----------
+    launch : Launch
+        Its processes have exited.
+    errors : list of str
+        What the launcher saw go wrong (more are added here).
+    interrupted : bool
+        SIGINT/SIGTERM ended the run.
+    """
+    cfg = launch.config
+    game = cfg.game
+    codes = {name: p.returncode for name, p in launch.procs.items()}
+    summary = read_summary(launch.result_file) if launch.result_file else None
+    if summary is None and launch.procs and not launch.failure:
+        errors.append('the plant wrote no result (it crashed or was killed); see its log')
+    summary = summary or {}
+    faults = list(summary.get('faults', []))
+    plant_code = codes.get(wire.PLANT_NODE)
+    stages = int(summary.get('stages', launch.stage))
+    players = summary.get('players', {})
+    costs = {name: p.get('cost') for name, p in players.items()}
+    plant_costs = dict(costs)
+    rejected = {name: p.get('rejected', {}) for name, p in players.items()}
+    source = 'plant' if costs else 'none'
+    evaluation = None
+    if cfg.record and (summary or not launch.failure):
+        ev = _evaluate_recording(cfg.record, stages, summary, errors)
+        if ev is not None:
+            evaluation = ev.payload()
+            costs, source = ev.costs, 'recording'
+    for name, code in codes.items():
+        if name != wire.PLANT_NODE and code not in (0, None) and not (launch.failure and launch.failure[0] == name):
+            errors.append(f'{name} exited with code {code}')
+    horizons = dict(zip(game.names, game.horizons))
+    for name, p in players.items():  # what each player said in its hello
+        if p.get('horizon') is not None and name in horizons:
+            horizons[name] = math.inf if p['horizon'] in ('inf', math.inf) else int(p['horizon'])
+    analytic = launch.analytic(horizons) if summary else None
+    outcome = summary.get('outcome') or ('interrupted' if interrupted else 'failed' if (plant_code or launch.failure)
+                                         else 'unknown')
+    if interrupted:
+        outcome = 'interrupted'
+    elif launch.failure:
+        outcome = 'failed'
+    ok = plant_code == 0 and outcome == 'completed' and not faults and not errors and not interrupted
+    if ok:
+        returncode = 0
+    elif interrupted:
+        returncode = EXIT_INTERRUPTED
+    elif launch.failure:
+        returncode = launch.failure[1]
+    else:
+        returncode = plant_code if plant_code not in (0, None) and plant_code > 0 else 1
+    logs = launch.log_dir
+    if ok and not cfg.log_dir:
+        shutil.rmtree(launch.log_dir, ignore_errors=True)
+        logs = None
+    return RunResult(
+        stages=stages, requested_stages=cfg.stages, outcome=outcome, record=cfg.record,
+        stages_per_second=float(summary.get('stages_per_second', 0.0)), nodes=launch.nodes, costs=costs,
+        analytic_costs=analytic.closed_loop if analytic else {}, limit_costs=analytic.limit if analytic else {},
+        horizons=horizons, faults=faults, rejected=rejected, exit_codes=codes, returncode=returncode, ok=ok,
+        run_id=launch.run_id, domain_id=launch.domain_id, x0=[float(v) for v in game.x0],
+        final_state=summary.get('final_state'), cost_source=source, errors=errors, logs=logs,
+        evaluation=evaluation, plant_costs=plant_costs, interrupted=interrupted)

@@ -1,0 +1,474 @@
+"""The node processes of one run: start them, watch them, stop them (:class:`Launch`, :func:`run`).
+
+Each node runs in its own process group and session, and gets SIGTERM if the
+launcher dies (Linux ``PR_SET_PDEATHSIG``, set by the node); the launcher
+stops every group at the end, on Ctrl-C and on SIGTERM (SIGTERM, then
+SIGKILL after a grace period).
+
+How the launcher learns the result: it waits on the plant's process; the
+plant writes a JSON summary (``result_file``) before it exits, and its exit
+code says completed / completed with faults / aborted. Progress comes from
+``lqgame-progress`` lines the plant writes on stderr from a timer. A node
+that exits before the run has started ends the run at once, with that node's
+own error line (from its log).
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import uuid
+
+from ..core.errors import RunConfigError
+from ..protocol import wire
+from .config import RunConfig
+from .domain import child_env, lease_domain
+from .fastdds import use_fastdds_profile
+from .result import assemble_result
+
+__all__ = ['Launch', 'run', 'RunInterrupted', 'GRACE_S']
+
+GRACE_S = 5.0
+NODE_MODULES = {'plant': 'lqgame_ros.runtime.plant', 'player': 'lqgame_ros.runtime.player',
+                'recorder': 'lqgame_ros.runtime.recorder'}
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM ended :func:`run`; ``result`` is the :class:`~.result.RunResult` of what was played."""
+
+    def __init__(self, result, signal_name='SIGINT'):
+        super().__init__(signal_name)
+        self.result = result
+
+
+class _Terminated(Exception):
+    """SIGTERM arrived while :func:`run` was waiting."""
+
+
+def node_error_line(path):
+    """The last error a node logged (``[ERROR] [..] [node]: <text>`` -> ``<text>``), or ``None``."""
+    try:
+        with open(path, 'rb') as fh:
+            lines = fh.read().decode('utf-8', 'replace').splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines):
+        if '[ERROR]' in line or '[FATAL]' in line:
+            text = line.split(']: ', 1)[-1].strip()
+            return text or None
+    for line in reversed(lines):  # an uncaught exception: its last line
+        if line.strip() and not line.startswith(' '):
+            return line.strip()
+    return None
+
+
+class Launch:
+    """A run in progress. Everything is validated (a :class:`~.config.RunConfig`) before it starts a process.
+
+    Parameters
+    ----------
+    game_file : str or os.PathLike, optional
+        The game (or give ``config``).
+    stages : int, optional
+        Stages to play.
+    config : RunConfig, optional
+        The run's options, instead of ``game_file``, ``stages`` and ``**options``.
+    announce : callable, optional
+        Called with this launch once its domain is leased, before any node
+        starts (``lqgame run`` prints the domain and how to start external players).
+    **options
+        Any other :class:`~.config.RunConfig` field (``horizons``, ``record``, ``timeout_s``...).
+
+    Raises
+    ------
+    RunConfigError, GameError
+        An invalid option or game, before anything starts.
+    """
+
+    def __init__(self, game_file=None, stages=None, *, config=None, announce=None, **options):
+        if config is None:
+            config = RunConfig.build(game_file, stages, **options)
+        elif game_file is not None or stages is not None or options:
+            raise RunConfigError('config', 'given together with other options', 'give either config or the options')
+        self.config = config
+        self.announce = announce
+        self.run_id = 'r' + uuid.uuid4().hex[:11]  # a letter first: `-p run_id:=...` must stay a string
+        self.procs = {}          # node name -> Popen, in start order
+        self.stage = 0           # last stage the plant reported
+        self.started = False     # the plant reported the start of stage 1
+        self.plant_done = False  # the plant reported its end
+        self.failure = None      # (node, exit code for the run, its error line): a node that failed at start-up
+        self.log_dir = None
+        self.result_file = None
+        self.env = None
+        self._strategy = None
+        self._cond = threading.Condition()
+        self._threads = []
+        self._lease = None
+        self._domain_id = None
+        self._log_files = []
+        self._begun = False
+        self._bar = None
+
+    # ------------------------------------------------------------------ a view of the run
+    @property
+    def game(self):
+        return self.config.game
+
+    @property
+    def stages(self):
+        return self.config.stages
+
+    @property
+    def record(self):
+        return self.config.record
+
+    @property
+    def nodes(self):
+        """Node name -> pid of every process started."""
+        return {name: p.pid for name, p in self.procs.items()}
+
+    @property
+    def domain_id(self):
+        return self._domain_id
+
+    def external_player_command(self, player):
+        """The command that starts external player ``player`` on this run's domain (after :meth:`start`)."""
+        from ..core.text import horizon_text
+        cfg = self.config
+        scope = 'SUBNET' if cfg.network else 'LOCALHOST'
+        return (f'ROS_DOMAIN_ID={self.domain_id} ROS_AUTOMATIC_DISCOVERY_RANGE={scope} lqgame node player '
+                f'--ros-args -p player:={player} -p horizon:={horizon_text(cfg.horizon_of(player))} '
+                f'-p run_id:={self.run_id}')
+
+    # ------------------------------------------------------------------ processes
+    def _spawn(self, name, node, params, pipe_stderr=False):
+        log = open(os.path.join(self.log_dir, f'{name}.log'), 'ab')  # O_APPEND: shared with _read_plant
+        self._log_files.append(log)
+        args = [sys.executable, '-m', NODE_MODULES[node], '--ros-args', '-r', f'__node:={name}']
+        for key, value in params.items():
+            args += ['-p', f'{key}:={value}']
+        proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
+                                stderr=subprocess.PIPE if pipe_stderr else subprocess.STDOUT,
+                                env=self.env, start_new_session=True, cwd=os.getcwd())
+        self.procs[name] = proc
+        return proc
+
+    def _check(self):
+        """What the players will solve, solved here first: a failure is reported before any process starts."""
+        from ..core.analytic import check_horizons
+        cfg = self.config
+        game = cfg.game
+        horizons = {n: (cfg.horizon_of(n) if n in cfg.started_players else 1) for n in game.names}
+        strategy = check_horizons(game, horizons)
+        self._strategy = None if cfg.external_players else strategy
+
+    def _lease_domain(self):
+        cfg = self.config
+        try:
+            return lease_domain(cfg.domain_id)
+        except RunConfigError as err:
+            hint = err.hint
+            if 'in use by another' in err.fact:
+                hint = f'pick another {cfg.shown("domain_id")}, or leave it out to get a free one'
+            raise cfg.error('domain_id', err.fact, hint or '') from None
+
+    def start(self):
+        """Check the players' horizons, lease a domain, start the recorder, the players and the plant.
+
+        Raises
+        ------
+        SolverError
+            A player could not solve its game (no limiting FNE for a player
+            at ``inf``, a singular ``H``); no process was started.
+        RunConfigError
+            The domain cannot be leased.
+        """
+        if self._begun:
+            raise RuntimeError('already started')
+        self._begun = True
+        cfg = self.config
+        self._check()
+        try:
+            self._lease = self._lease_domain()
+            self._domain_id = self._lease.domain_id
+            if cfg.log_dir:
+                os.makedirs(cfg.log_dir, exist_ok=True)
+                self.log_dir = cfg.log_dir
+            else:
+                self.log_dir = tempfile.mkdtemp(prefix='lqgame-run-')
+            self.result_file = os.path.join(self.log_dir, 'result.json')
+            self.env = child_env(self.domain_id, cfg.network, self.log_dir)
+            self.env['LQGAME_PARENT_PID'] = str(os.getpid())
+            use_fastdds_profile(self.env, self.log_dir, cfg.network)
+            if cfg.executor:
+                self.env['LQGAME_EXECUTOR'] = cfg.executor
+            if self.announce is not None:
+                self.announce(self)
+            recorder = cfg.recorder_params(self.run_id)
+            if recorder is not None:
+                self._spawn(wire.RECORDER_NODE, 'recorder', recorder)
+            for name in cfg.started_players:
+                self._spawn(wire.player_node(name), 'player', cfg.player_params(name, self.run_id))
+            proc = self._spawn(wire.PLANT_NODE, 'plant', cfg.plant_params(self.result_file, self.run_id),
+                               pipe_stderr=True)
+            if cfg.progress and sys.stdout.isatty() and sys.stderr.isatty():
+                from tqdm import tqdm
+                self._bar = tqdm(total=cfg.stages, unit='stage', desc=cfg.game.name, leave=False)
+            reader = threading.Thread(target=self._read_plant, args=(proc,), daemon=True)
+            reader.start()
+            self._threads.append(reader)
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def _read_plant(self, proc):
+        """Copy the plant's stderr to its log, taking out the progress lines."""
+        log = open(os.path.join(self.log_dir, f'{wire.PLANT_NODE}.log'), 'ab')
+        prefix = wire.PROGRESS_PREFIX.encode()
+        try:
+            for line in proc.stderr:
+                if line.startswith(prefix):
+                    try:
+                        fields = line.split()
+                        stage = int(fields[1])
+                    except (IndexError, ValueError):
+                        continue
+                    with self._cond:
+                        self.stage = stage
+                        self.started = True
+                        self.plant_done |= fields[-1] == b'done'
+                        self._cond.notify_all()
+                    if self._bar is not None:
+                        self._bar.update(stage - self._bar.n)
+                else:
+                    log.write(line)
+                    log.flush()
+        finally:
+            log.close()
+            with self._cond:
+                self._cond.notify_all()
+
+    def wait_for_stage(self, stage, timeout=None):
+        """Block until the plant reports ``stage`` (or it exits / ``timeout``); returns the stage reached."""
+        end = None if timeout is None else time.monotonic() + timeout
+        plant = self.procs[wire.PLANT_NODE]
+        with self._cond:
+            while self.stage < stage and plant.poll() is None:
+                left = None if end is None else end - time.monotonic()
+                if left is not None and left <= 0:
+                    break
+                self._cond.wait(0.5 if left is None else min(left, 0.5))
+            return self.stage
+
+    def _failed_node(self):
+        """A node that failed before the plant finished: ``(name, exit code)``, or ``None``."""
+        for name, proc in self.procs.items():
+            if proc.poll() is None:
+                continue
+            if name == wire.PLANT_NODE:  # bad input, or a crash (no result written)
+                if proc.returncode == wire.EXIT_BAD_INPUT or (
+                        proc.returncode and not os.path.exists(self.result_file)):
+                    return name, proc.returncode
+                continue
+            # a recorder that fails loses the recording; anyone gone during the handshake blocks it.
+            # (Players and recorder exit 0 on the plant's 'done' event, possibly before the plant.)
+            if (name == wire.RECORDER_NODE and proc.returncode != 0) or not (self.started or self.plant_done):
+                return name, proc.returncode
+        return None
+
+    def _note_failure(self, name, code, errors):
+        """Record the node's own error line as the run's first error; the run's exit code follows the node's."""
+        line = node_error_line(os.path.join(self.log_dir, f'{name}.log'))
+        when = '' if self.started else ' at start-up'
+        text = f'{name} failed{when} (exit code {code})' + (f': {line}' if line else '; see its log')
+        run_code = wire.EXIT_BAD_INPUT if code == wire.EXIT_BAD_INPUT else wire.EXIT_ABORTED
+        self.failure = (name, run_code, text)
+        errors.insert(0, text)
+
+    def wait(self, timeout=None):
+        """Wait for the plant to finish, stop every node, evaluate; return the :class:`~.result.RunResult`.
+
+        Parameters
+        ----------
+        timeout : float, optional
+            Bound on the wait (default: the config's ``timeout``, else none).
+        """
+        timeout = self.config.timeout if timeout is None else timeout
+        plant = self.procs[wire.PLANT_NODE]
+        end = None if timeout is None else time.monotonic() + timeout
+        errors = []
+        try:
+            while True:
+                try:
+                    plant.wait(timeout=0.2)
+                except subprocess.TimeoutExpired:
+                    pass
+                failed = self._failed_node()
+                if failed and failed[0] != wire.PLANT_NODE and self.started:
+                    try:  # the plant may be finishing already (nodes exit on its 'done' event)
+                        plant.wait(timeout=2.0)
+                        failed = self._failed_node()
+                    except subprocess.TimeoutExpired:
+                        pass
+                if failed:
+                    self._note_failure(*failed, errors)
+                    break
+                if plant.returncode is not None:
+                    break
+                if end is not None and time.monotonic() > end:
+                    errors.append(f'the run did not finish within {timeout} s')
+                    break
+            self._wind_down(plant.returncode is not None and self.failure is None)
+        finally:
+            self.stop()
+        return assemble_result(self, errors)
+
+    def _wind_down(self, plant_done):
+        """After the plant: the recorder finalises and players exit on 'done'; stop what remains."""
+        if not plant_done:
+            return
+        rec = self.procs.get(wire.RECORDER_NODE)
+        if rec is not None:
+            try:
+                rec.wait(timeout=GRACE_S + 10.0)
+            except subprocess.TimeoutExpired:
+                pass
+        for name, proc in self.procs.items():
+            if name in (wire.PLANT_NODE, wire.RECORDER_NODE):
+                continue
+            try:
+                proc.wait(timeout=GRACE_S)
+            except subprocess.TimeoutExpired:
+                pass
+
+    def stop(self, grace=GRACE_S):
+        """Terminate every node's process group (SIGTERM, then SIGKILL after ``grace``); idempotent."""
+        alive = [p for p in self.procs.values() if p.poll() is None]
+        for proc in alive:
+            _signal_group(proc, signal.SIGTERM)
+        end = time.monotonic() + grace
+        for proc in alive:
+            try:
+                proc.wait(timeout=max(0.0, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                _signal_group(proc, signal.SIGKILL)
+                proc.wait()
+        for thread in self._threads:
+            thread.join(timeout=grace)
+        self._threads = []
+        for proc in self.procs.values():
+            if proc.stderr is not None:
+                proc.stderr.close()
+        for log in self._log_files:
+            log.close()
+        self._log_files = []
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+        if self._lease is not None:
+            self._lease.release()
+            self._lease = None
+
+    def interrupted_result(self):
+        """Stop every node and return the :class:`~.result.RunResult` of an interrupted run."""
+        self.stop()
+        return assemble_result(self, [], interrupted=True)
+
+    def analytic(self, horizons):
+        """Exact costs at ``horizons`` (name -> T^i): :class:`~lqgame_ros.core.analytic.AnalyticCosts`."""
+        from ..core.analytic import analytic_costs
+        game = self.config.game
+        same = self._strategy is not None and dict(zip(game.names, self._strategy.horizons)) == horizons
+        return analytic_costs(game, horizons, strategy=self._strategy if same else None)
+
+    def __enter__(self):
+        if not self._begun:
+            self.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+def _signal_group(proc, sig):
+    """Signal ``proc``'s process group (it is the group leader), if it is still ours."""
+    if proc.poll() is not None:
+        return
+    try:
+        os.killpg(proc.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def run(game_file=None, stages=None, *, config=None, announce=None, **options):
+    """Run the game as ROS 2 processes (recorder, players, plant) and return a :class:`~.result.RunResult`.
+
+    Parameters
+    ----------
+    game_file : str or os.PathLike
+        The game (YAML).
+    stages : int
+        Stages to play.
+    config : RunConfig, optional
+        All the options at once, instead of ``game_file``, ``stages`` and ``**options``.
+    announce : callable, optional
+        See :class:`Launch`.
+    **options
+        Any :class:`~.config.RunConfig` field: ``horizons``, ``record``,
+        ``timeout_s``, ``on_timeout``, ``rate_hz``, ``x0``, ``network``,
+        ``domain_id``, ``external_players``, ``players_game_file``,
+        ``startup_timeout_s``, ``log_dir``, ``executor``, ``progress``,
+        ``timeout`` (bound on the whole run, seconds).
+
+    Returns
+    -------
+    RunResult
+
+    Raises
+    ------
+    RunConfigError, GameError
+        Invalid options, before anything starts.
+    SolverError
+        A player could not solve its game; nothing was started.
+    RunInterrupted
+        SIGINT (Ctrl-C) or SIGTERM (when called from the main thread): every
+        process is stopped first; ``.result`` holds what was played.
+
+    Examples
+    --------
+    >>> from lqgame_ros.launch import run
+    >>> res = run('config/paper_example.yaml', 60, horizons={'p1': 3, 'p2': 8}, record='runs/demo')  # doctest: +SKIP
+    >>> res.ok, res.costs, res.stages_per_second                                                   # doctest: +SKIP
+    """
+    launch = Launch(game_file, stages, config=config, announce=announce, **options)
+    previous = None
+    main_thread = threading.current_thread() is threading.main_thread()
+    if main_thread:
+        terminated = []
+
+        def on_term(signum, frame):
+            if not terminated:  # once: a second SIGTERM must not break off the stop
+                terminated.append(signum)
+                raise _Terminated()
+        previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        try:
+            launch.start()
+            return launch.wait()
+        except _Terminated:
+            raise RunInterrupted(launch.interrupted_result(), 'SIGTERM') from None
+        except RunInterrupted:
+            raise
+        except KeyboardInterrupt:
+            raise RunInterrupted(launch.interrupted_result(), 'SIGINT') from None
+    finally:
+        try:
+            launch.stop()
+        finally:
+            if main_thread:
+                signal.signal(signal.SIGTERM, previous)
