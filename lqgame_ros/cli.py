@@ -18,6 +18,7 @@ from . import __version__
 from .cliutil import (EXIT_BAD_INPUT, EXIT_FAILURE, CliError, emit, fmt_cost, load_game_args,
                       parse_horizon_options, parse_range, progress_bar)
 from .core import SolverError, limit_fne, solve_fne, sweep, theorem1_bound
+from .core.analytic import limit_failure_text
 from .core.errors import InputError, UsageError, did_you_mean, solver_hint, with_hint
 from .core.text import format_matrix as fmt_matrix
 from .core.game import parse_horizon
@@ -85,18 +86,10 @@ def _limit_payload(game, lim):
 
 def _limit_failure(lim, args):
     """One line: which part of Assumption 1 fails and what may help."""
-    if lim.failure:
-        hint = solver_hint(lim.failure)
-        if 'no convergence within' in lim.failure:
-            hint = (f'the iteration may be slow (try a larger --max-iter than {args.max_iter}, or a looser '
-                    '--rtol) or have no limit; smaller discounts often converge faster')
-        return with_hint(lim.failure, hint)
-    fact = (f'the limiting FNE is not stable: ||A + sum_j B^j K^j*||_2 = {lim.closed_loop_norm:.6g} >= 1 '
-            f'(spectral radius {lim.spectral_radius:.6g})')
-    if lim.spectral_radius < 1:
-        return with_hint(fact, 'the loop still converges (spectral radius < 1); only the norm test of '
-                               'Assumption 1(iii) fails, which the paper\'s results need')
-    return with_hint(fact, solver_hint('not stable'))
+    if lim.failure and 'no convergence within' in lim.failure:
+        return with_hint(lim.failure, f'the iteration may be slow (try a larger --max-iter than {args.max_iter}, '
+                                      'or a looser --rtol) or have no limit; smaller discounts often converge faster')
+    return limit_failure_text(lim)
 
 
 def cmd_limit(args):

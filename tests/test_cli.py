@@ -306,25 +306,24 @@ def test_limit_norm_only_failure_says_the_loop_converges(tmp_path, capsys):
                     "fails, which the paper's results need")
 
 
-@pytest.mark.parametrize('fault,args,hint', [
-    ({'reason': 'timeout', 'player': 'p2', 'stage': 4, 'policy': 'abort'}, {},
+@pytest.mark.parametrize('fault,external,hint', [
+    ({'reason': 'timeout', 'player': 'p2', 'stage': 4, 'policy': 'abort'}, (),
      'a slow or stopped player: raise --timeout, or use --on-timeout hold|zero to keep playing without it '
      '(--log-dir DIR keeps the node logs)'),
-    ({'reason': 'late', 'player': 'p2', 'stage': 4, 'policy': 'hold'}, {},
+    ({'reason': 'late', 'player': 'p2', 'stage': 4, 'policy': 'hold'}, (),
      'a slow or stopped player: raise --timeout, or use --on-timeout hold|zero to keep playing without it '
      '(--log-dir DIR keeps the node logs)'),
-    ({'reason': 'startup', 'missing': ['hello from p2']}, {'external_player': ['p2']},
+    ({'reason': 'startup', 'missing': ['hello from p2']}, ('p2',),
      'start the external players with the same --domain-id (and --network when they run on another host), '
      'or raise --startup-timeout; --log-dir DIR keeps the node logs'),
-    ({'reason': 'startup', 'missing': ['recorder ready']}, {'external_player': None},
+    ({'reason': 'startup', 'missing': ['recorder ready']}, (),
      'a node may have failed at start-up or be slow; raise --startup-timeout, or read the logs '
      '(--log-dir DIR keeps the node logs)'),
-    ({'reason': 'other'}, {}, None),
+    ({'reason': 'other'}, (), None),
 ])
-def test_run_fault_hints(fault, args, hint):
-    from types import SimpleNamespace
+def test_run_fault_hints(fault, external, hint):
     from lqgame_ros.runtime.commands import fault_hint
-    assert fault_hint(fault, SimpleNamespace(**args)) == hint
+    assert fault_hint(fault, external) == hint
 
 
 @pytest.mark.parametrize('extra,expected', [
@@ -351,3 +350,120 @@ def test_run_refuses_bad_arguments_by_flag_with_hint(tmp_path, capsys, extra, ex
     code, out, err = run(capsys, 'run', PAPER, *[a.format(used=used) for a in extra])
     assert code == 2 and out == '' and 'Traceback' not in err
     assert err == f'lqgame run: error: {expected.format(used=used)}\n'
+
+
+@pytest.fixture
+def no_process(monkeypatch):
+    """``lqgame run`` must refuse before it starts any process."""
+    import subprocess as sp
+
+    def refuse(*args, **kwargs):
+        raise AssertionError(f'a process was started: {args[0] if args else kwargs}')
+    monkeypatch.setattr(sp, 'Popen', refuse)
+
+
+def test_run_refuses_a_player_at_inf_without_a_limit(tmp_path, capsys, no_process):
+    """An unstable mode no B steers, horizon inf: exit 1 at once with what `lqgame limit` says, no run."""
+    path = _scalar_game_file(tmp_path, 2.0, 0.0, 1.0, name='unstable')
+    code, out, err = run(capsys, 'run', path, '--stages', 5, '--horizon', 'p1=inf')
+    assert code == 1 and out == '' and 'interrupted' not in err and 'Traceback' not in err
+    assert len(err.splitlines()) == 1 and err.rstrip().endswith(DIVERGE_HINT), err
+    prefix = 'lqgame run: numerical failure: player p1 at horizon inf: the game has no limiting FNE: '
+    assert err.startswith(prefix), err
+    _, _, limit_err = run(capsys, 'limit', path)
+    assert err[len(prefix):] == limit_err[len('lqgame limit: Assumption 1 fails: '):]
+    # a finite horizon has no such problem: the same game is accepted up to the first process
+    with pytest.raises(AssertionError, match='a process was started'):
+        run(capsys, 'run', path, '--stages', 5, '--horizon', 'p1=5')
+
+
+def test_run_refuses_a_singular_H_at_a_players_horizon(tmp_path, capsys, no_process):
+    data = {'A': [[0.5]], 'C': [[1.0], [1.0]], 'x0': [1.0], 'players': [
+        {'name': 'a', 'B': [[0.0]], 'D': [[1.0], [0.0]], 'Q': [[1, 3], [3, 9]], 'R': {'a': 2.0}, 'discount': 0.9},
+        {'name': 'b', 'B': [[0.0]], 'D': [[0.0], [1.0]], 'Q': [[9, 3], [3, 1]], 'R': {'b': 2.0}, 'discount': 0.9}]}
+    path = tmp_path / 'singular.yaml'
+    path.write_text(yaml.safe_dump(data))
+    code, out, err = run(capsys, 'run', path, '--stages', 5, '--horizon', 'a=3', '--horizon', 'b=1')
+    assert code == 1 and out == '' and len(err.splitlines()) == 1, err
+    assert err.startswith('lqgame run: numerical failure: a (horizon 3), b (horizon 1): H(P_{t+1}) is singular'), err
+    assert err.rstrip().endswith('; larger own control costs R^ii often make the gain equations solvable'), err
+
+
+@pytest.mark.parametrize('extra,expected', [
+    (['--record', '{file}/bag'], '--record: {file}/bag: {file} is a file, not a directory; choose a path in a directory'),
+    (['--log-dir', '{file}'], '--log-dir: {file}: is a file, not a directory; choose a directory'),
+    (['--horizon', 'p1'], "--horizon: expected NAME=T (e.g. p1=5 or p2=inf), got 'p1'; give one --horizon NAME=T per "
+                          'player, e.g. --horizon p1=5 --horizon p2=inf'),
+    (['--x0', '1,a'], "--x0: expected comma-separated numbers, got '1,a'; e.g. --x0=1,0,0.5"),
+])
+def test_run_refuses_paths_and_values_it_cannot_use(tmp_path, capsys, no_process, extra, expected):
+    file = tmp_path / 'file'
+    file.write_text('x')
+    code, out, err = run(capsys, 'run', PAPER, '--stages', 3, *[a.format(file=file) for a in extra])
+    assert code == 2 and out == '' and len(err.splitlines()) == 1 and 'Traceback' not in err, err
+    assert err == f'lqgame run: error: {expected.format(file=file)}\n'
+
+
+def test_run_config_is_the_one_source_of_run_options():
+    """Every RunConfig option the CLI has is an `lqgame run` option, with the same default; Python-only ones are not."""
+    import argparse
+    import dataclasses
+
+    from lqgame_ros.launch import RunConfig
+    parser = argparse.ArgumentParser()
+    RunConfig.add_arguments(parser)
+    actions = {a.dest: a for a in parser._actions if a.dest != 'help'}
+    fields = {f.name: f for f in dataclasses.fields(RunConfig)}
+    assert set(actions) == {n for n, f in fields.items() if f.metadata['cli']}
+    assert {'progress', 'timeout'} <= set(fields) - set(actions)
+    args = parser.parse_args([str(PAPER), '--stages', '7'])
+    cfg = RunConfig.from_args(args)
+    assert cfg == RunConfig(str(PAPER), 7)   # the CLI's defaults are the API's
+    params = cfg.plant_params(result_file='/r.json', run_id='r1')
+    assert params['timeout_s'] == '10.0' and params['stages'] == '7' and params['wait_for_recorder'] == 'false'
+    assert params['x0'] == '[' + ','.join(repr(float(v)) for v in load_game(PAPER).x0) + ']'
+    assert cfg.player_params('p2', 'r1') == {'player': 'p2', 'horizon': str(load_game(PAPER).horizons[1]),
+                                             'run_id': 'r1', 'game_file': str(PAPER)}
+    assert cfg.recorder_params('r1') is None
+
+
+@pytest.mark.parametrize('options,match', [
+    ({'stages': 0}, r'^stages: must be a positive integer, got 0; e\.g\. stages=60$'),
+    ({'timeout_s': float('inf')}, r'^timeout_s: must be a positive number of seconds, got inf; seconds to wait for '
+                                  r'each control, e\.g\. timeout_s=10$'),
+    ({'executor': 'event'}, r"^executor: must be one of single, events, got 'event'; did you mean 'events'\?"),
+    ({'horizon': {'p1': 3}}, r'^horizon: is no run option; did you mean horizons\?$'),
+    ({'x0': [1, 'a', 2]}, r"^x0: expected a list of numbers, got \[1, 'a', 2\]; e\.g\. x0=1,0,0\.5$"),
+])
+def test_run_options_in_python_are_named_as_python_sees_them(options, match):
+    from lqgame_ros.core.errors import InputError, RunConfigError
+    from lqgame_ros.launch import RunConfig
+    stages = options.pop('stages', 5)
+    with pytest.raises(RunConfigError, match=match) as info:
+        RunConfig.build(PAPER, stages, **options)
+    assert isinstance(info.value, InputError) and isinstance(info.value, ValueError)
+
+
+def test_run_config_hints_are_fixes():
+    """Applying the value a hint suggests gives a config that is accepted."""
+    import re
+
+    from lqgame_ros.core.errors import RunConfigError
+    from lqgame_ros.launch import RunConfig
+    for name, bad in [('stages', -1), ('timeout_s', 0), ('rate_hz', -1.0), ('startup_timeout_s', 'x'),
+                      ('x0', 'a,b'), ('domain_id', 999)]:
+        opts = {'stages': 5, name: bad}
+        with pytest.raises(RunConfigError) as info:
+            RunConfig.build(PAPER, opts.pop('stages'), **opts)
+        suggested = re.search(rf'e\.g\. {name}=(\S+)$', info.value.hint or '')
+        if name == 'domain_id':
+            assert info.value.hint == 'or leave domain_id out to get a free one'
+            continue
+        assert suggested, info.value
+        text = suggested.group(1)
+        value = text if name == 'x0' else (int(text) if name == 'stages' else float(text))
+        if name == 'x0':
+            value = ','.join(['0'] * load_game(PAPER).n)  # the example's form, with this game's length
+            assert re.fullmatch(r'[-\d.,]+', text)
+        opts = {'stages': 5, name: value}
+        RunConfig.build(PAPER, opts.pop('stages'), **opts)

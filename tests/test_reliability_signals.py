@@ -1,4 +1,4 @@
-"""Ctrl-C / SIGTERM to ``lqgame run`` at any moment (ISSUE 4, item 4); SIGKILLed recorder (item 3).
+"""Ctrl-C / SIGTERM to ``lqgame run`` at any moment, and what it says then; a SIGKILLed recorder.
 
 Orphans are found independently of the launcher's bookkeeping: every node it
 starts has ``LQGAME_PARENT_PID=<launcher pid>`` in its environment, so after
@@ -19,6 +19,8 @@ from runtime_helpers import PAPER, PY, assert_gone, by_stage, read_rosbags, run_
 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.launch import Launch
+
+pytestmark = pytest.mark.ros
 
 H = {'p1': 3, 'p2': 8}
 
@@ -109,6 +111,10 @@ def test_signal_to_lqgame_run_at_any_moment(tmp_path, moment, sig):
     else:
         assert proc.returncode == 130, err
     assert 'Traceback' not in err, err
+    if proc.returncode == 130:  # what was played and where the logs are
+        last = err.rstrip().splitlines()[-1]
+        assert last.startswith(f'lqgame run: interrupted: {_played(logs)} of {args[args.index("--stages") + 1]} '
+                               'stages, interrupted') and last.endswith(f'; node logs in {logs}'), err
     # no orphans: nothing the launcher started is alive (children of an interrupted spawn leave by
     # themselves once they see that their launcher is gone)
     wait_until(lambda: not children_of_launcher(proc.pid), 20, 0.1)
@@ -123,6 +129,66 @@ def test_signal_to_lqgame_run_at_any_moment(tmp_path, moment, sig):
         assert result['outcome'] == 'completed' and result['stages'] == 300
 
 
+def _played(logs):
+    """Stages the plant says it played (its result file; 0 if it wrote none)."""
+    try:
+        return json.loads((Path(logs) / 'result.json').read_text())['stages']
+    except (OSError, ValueError):
+        return 0
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_interrupted_run_summarises(tmp_path, sig):
+    """A signal mid-run: the stages played, the recording kept and how to evaluate it; outcome interrupted."""
+    bag, logs = tmp_path / 'bag', tmp_path / 'logs'
+    proc = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'run', str(PAPER), '--stages', '100000', '--rate', '100',
+                             '--record', str(bag), '--log-dir', str(logs), '--json'],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_until(lambda: 'starting' in _read(logs / 'lqgame_plant.log') or proc.poll() is not None, 60)
+        assert proc.poll() is None
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=40)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130 and 'Traceback' not in err, err
+    result = json.loads((logs / 'result.json').read_text())
+    assert result['outcome'] == 'interrupted'
+    payload = json.loads(out)
+    assert payload['outcome'] == 'interrupted' and payload['interrupted'] is True and payload['ok'] is False
+    assert payload['stages'] == result['stages'] and payload['record'] == str(bag) and payload['logs'] == str(logs)
+    assert err.rstrip().splitlines()[-1] == (
+        f'lqgame run: interrupted: {result["stages"]} of 100000 stages, interrupted; recording kept in {bag} '
+        f'(next: lqgame evaluate {bag}); node logs in {logs}'), err
+    ev = run_cli('evaluate', bag, '--json')
+    assert ev.returncode == 0, ev.stderr
+    assert json.loads(ev.stdout)['stages'] <= result['stages']
+
+
+@pytest.mark.xfail(strict=True, reason='the recorder writes its lqgame_result metadata (with the outcome) only on '
+                                       "the plant's done event, not when it is stopped by a signal")
+@pytest.mark.timeout(90)
+def test_interrupted_recording_says_interrupted(tmp_path):
+    bag = tmp_path / 'bag'
+    launch = Launch(PAPER, 100000, horizons=H, record=bag, rate_hz=100)
+    with launch:
+        assert launch.wait_for_stage(5, timeout=60) >= 5
+        res = launch.interrupted_result()
+    assert res.outcome == 'interrupted' and res.returncode == 130
+    ev = run_cli('evaluate', bag, '--json')
+    assert json.loads(ev.stdout)['outcome'] == 'interrupted'
+
+
+def _read(path):
+    try:
+        return Path(path).read_text()
+    except OSError:
+        return ''
+
+
 @pytest.mark.timeout(90)
 def test_recorder_sigkill_evaluate_names_truncation(tmp_path):
     """Recorder SIGKILLed mid-run: every flushed chunk reads; ``lqgame evaluate`` says TRUNCATED and costs it."""
@@ -135,7 +201,7 @@ def test_recorder_sigkill_evaluate_names_truncation(tmp_path):
         res = launch.wait(timeout=60)
     assert_gone(res.nodes.values())
     assert res.exit_codes['lqgame_recorder'] == -signal.SIGKILL and not res.ok
-    assert any('lqgame_recorder exited with code' in e for e in res.errors), res.errors
+    assert res.errors[0] == 'lqgame_recorder was killed by signal 9; see lqgame_recorder.log in the node logs', res.errors
     reader = open_bag(bag)
     assert reader.truncated
     info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']

@@ -16,8 +16,10 @@ import pytest
 from runtime_helpers import PAPER, THREE, assert_gone, check_recorded_run, load, rel_close, run_cli
 
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate, stationary_costs
+from lqgame_ros.launch import LEASE_ENV, DomainLease, RunConfig, allocate_domain, run
 from lqgame_ros.runtime.evaluate import evaluate
-from lqgame_ros.launch import DomainLease, allocate_domain, run
+
+pytestmark = pytest.mark.ros
 
 PAPER_H = {'p1': 3, 'p2': 8}
 
@@ -260,3 +262,95 @@ def test_external_player_started_elsewhere(tmp_path):
     _strat, traj = _core_costs(game, PAPER_H, 30)
     for i, name in enumerate(game.names):
         assert rel_close(res.costs[name], traj.cost[i])
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize('node,param,value,expected', [
+    ('player', 'plant_wait_warn_s', '-1.0',
+     'lqgame_player_p2 exited with code 2 at start-up: plant_wait_warn_s: must be a number >= 0, got -1.0; e.g. '
+     '-p plant_wait_warn_s:='),
+    ('plant', 'recorder_window', '-1',
+     'lqgame_plant exited with code 2 at start-up: recorder_window: must be an integer >= 0, got -1; stages the '
+     'plant may run ahead of the recorder, e.g. -p recorder_window:=256'),
+])
+def test_a_node_failing_at_start_up_ends_the_run_with_its_own_error(tmp_path, monkeypatch, node, param, value,
+                                                                    expected):
+    """A node refuses its parameters: the run ends at once (not at the start-up timeout) with that node's
+    line, hint included, and the node's exit code class (2: bad input); nothing is left running."""
+    build = getattr(RunConfig, f'{node}_params')
+
+    def params(self, *args, **kwargs):
+        out = build(self, *args, **kwargs)
+        if node == 'plant' or args[0] == 'p2':
+            out[param] = value
+        return out
+    monkeypatch.setattr(RunConfig, f'{node}_params', params)
+    res = run(PAPER, 40, horizons=PAPER_H, record=tmp_path / 'bag', startup_timeout_s=300, timeout=80,
+              log_dir=tmp_path / 'logs')
+    assert_gone(res.nodes.values())
+    assert res.returncode == 2 and not res.ok and res.outcome == 'failed' and res.stages == 0
+    assert res.errors[0].startswith(expected), res.errors
+    assert len(res.errors) == 1, res.errors  # the nodes the launcher stopped are not reported as failures
+    assert res.logs == str(tmp_path / 'logs')
+
+
+@pytest.mark.timeout(120)
+def test_external_player_is_told_the_domain_before_the_wait(tmp_path):
+    """With --external-player, the launcher prints its ROS_DOMAIN_ID and the command for the player as soon
+    as it has its lease; that command, run as printed, plays the run to the end."""
+    import shlex
+    import subprocess
+
+    from runtime_helpers import PY
+    bag = tmp_path / 'bag'
+    launcher = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'run', str(PAPER), '--stages', '30', '--horizon',
+                                 'p1=3', '--horizon', 'p2=8', '--external-player', 'p2', '--record', str(bag),
+                                 '--json'], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    remote = None
+    try:
+        head = launcher.stderr.readline()
+        command = launcher.stderr.readline().strip()
+        domain = int(head.split('ROS_DOMAIN_ID ')[1].split(';')[0])
+        assert head.startswith(f'lqgame run: ROS_DOMAIN_ID {domain}; waiting for the external player p2'), head
+        words = shlex.split(command)
+        env = dict(os.environ)
+        while '=' in words[0]:
+            key, _, val = words.pop(0).partition('=')
+            env[key] = val
+        assert env['ROS_DOMAIN_ID'] == str(domain) and words[:3] == ['lqgame', 'node', 'player'], command
+        assert '-p horizon:=8' in command
+        remote = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', *words[1:]], env=env, stdout=subprocess.PIPE,
+                                  stderr=subprocess.STDOUT, text=True, start_new_session=True)
+        out, err = launcher.communicate(timeout=90)
+        remote_out, _ = remote.communicate(timeout=30)
+    finally:
+        for proc in (launcher, remote):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert launcher.returncode == 0, err
+    res = json.loads(out)
+    assert res['domain_id'] == domain and res['stages'] == 30 and res['players']['p2']['horizon'] == 8
+    assert remote.returncode == 0, remote_out
+    assert_gone([v['pid'] for v in res['nodes'].values()] + [remote.pid])
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize('how', ['default', 'leased id'])
+def test_run_inside_lqgame_domain_uses_its_lease(tmp_path, how):
+    """``lqgame domain -- ... lqgame run ...``: the run plays on the leased id (asked for or not)."""
+    import subprocess
+
+    from runtime_helpers import PY
+    run_cmd = f'{PY} -m lqgame_ros.cli run {PAPER} --stages 5 --json'
+    if how == 'leased id':
+        run_cmd += ' --domain-id $ROS_DOMAIN_ID'
+    env = {k: v for k, v in os.environ.items() if k not in ('ROS_DOMAIN_ID', LEASE_ENV)}
+    proc = subprocess.run([PY, '-m', 'lqgame_ros.cli', 'domain', '--', 'bash', '-c', f'echo $ROS_DOMAIN_ID; {run_cmd}'],
+                          capture_output=True, text=True, timeout=100, env=env)
+    assert proc.returncode == 0, proc.stderr
+    leased, _, payload = proc.stdout.partition('\n')
+    res = json.loads(payload)
+    assert res['ok'] and res['domain_id'] == int(leased)
+    assert proc.stderr.startswith(f'lqgame domain: ROS_DOMAIN_ID={leased} '), proc.stderr
+    assert_gone([v['pid'] for v in res['nodes'].values()])

@@ -22,10 +22,10 @@ def limit_failure_text(lim):
     The text of ``lqgame limit`` (and ``lqgame run`` for a player at
     ``inf``); ``None`` if the limit exists.
     """
-    if lim.ok:
-        return None
     if lim.failure:
         return with_hint(lim.failure, solver_hint(lim.failure))
+    if lim.closed_loop_norm < 1:
+        return None
     fact = (f'the limiting FNE is not stable: ||A + sum_j B^j K^j*||_2 = {lim.closed_loop_norm:.6g} >= 1 '
             f'(spectral radius {lim.spectral_radius:.6g})')
     if lim.spectral_radius < 1:

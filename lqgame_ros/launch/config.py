@@ -159,6 +159,17 @@ def _path(cfg, name, value):
     return os.path.abspath(os.fspath(value))
 
 
+def _log_dir(cfg, name, value):
+    path = _path(cfg, name, value)
+    if path is not None:
+        p = Path(path)
+        if p.exists() and not p.is_dir():
+            raise cfg.error(name, f'{value}: is a file, not a directory', 'choose a directory')
+        if not p.exists():
+            _creatable(cfg, name, value, p)
+    return path
+
+
 def _record(cfg, name, value):
     path = _path(cfg, name, value)
     if path is not None:
@@ -166,7 +177,20 @@ def _record(cfg, name, value):
         if p.exists() and (not p.is_dir() or any(p.iterdir())):
             raise cfg.error(name, f'{value}: already exists and is not an empty directory',
                             'choose a new directory (a run never overwrites a recording)')
+        _creatable(cfg, name, value, p)
     return path
+
+
+def _creatable(cfg, name, value, path):
+    """The nearest existing ancestor of ``path`` is a directory we may write in."""
+    parent = path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise cfg.error(name, f'{value}: {parent} is a file, not a directory', 'choose a path in a directory')
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise cfg.error(name, f'{value}: cannot create it ({parent} is not writable)',
+                        'choose a directory you may write in')
 
 
 def _names(cfg, name, value):
@@ -190,8 +214,11 @@ def _horizons(cfg, name, value):
         try:
             return parse_horizon_pairs(value, name)
         except InputError as err:
-            raise cfg.error(name, err.fact, f'one {cfg.how_to_set(name)}NAME=T per player, e.g. '
-                                            f'{cfg.how_to_set(name)}p1=5') from None
+            if cfg.shown(name) == name:
+                hint = "give a mapping instead, e.g. horizons={'p1': 5, 'p2': 'inf'}"
+            else:
+                hint = f'give one {cfg.shown(name)} NAME=T per player, e.g. {cfg.shown(name)} p1=5 {cfg.shown(name)} p2=inf'
+            raise cfg.error(name, err.fact, hint) from None
     if not isinstance(value, dict):
         try:
             value = dict(value)
@@ -300,7 +327,7 @@ class RunConfig:
     startup_timeout_s: float = option(60.0, flag='--startup-timeout', example='60', check=_seconds,
                                       hint='seconds for the start-up handshake',
                                       nodes=('plant',), help='handshake deadline in seconds (default 60)')
-    log_dir: str = option(None, kind='str', check=_path,
+    log_dir: str = option(None, kind='str', check=_log_dir,
                           help='keep the node logs here (default: a temporary directory)')
     executor: str = option(None, choices=EXECUTORS, check=_choice,
                            help="nodes' rclpy executor: events (the default: rclpy's experimental EventsExecutor, "

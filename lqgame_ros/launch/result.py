@@ -8,6 +8,7 @@ compared with come from :func:`lqgame_ros.core.analytic.analytic_costs`.
 
 import json
 import math
+import os
 import shutil
 from dataclasses import dataclass, field
 
@@ -77,8 +78,10 @@ class RunResult:
     def summary(self):
         """One line a person reads after the run: stages, outcome, where the recording and the logs are."""
         text = f'{self.stages} of {self.requested_stages} stages, {self.outcome}'
-        if self.record:
+        if self.record and os.path.isfile(os.path.join(self.record, 'metadata.yaml')):
             text += f'; recording kept in {self.record} (next: lqgame evaluate {self.record})'
+        elif self.record:
+            text += f'; nothing recorded in {self.record}'
         if self.logs:
             text += f'; node logs in {self.logs}'
         return text
@@ -137,14 +140,18 @@ def assemble_result(launch, errors, interrupted=False):
     rejected = {name: p.get('rejected', {}) for name, p in players.items()}
     source = 'plant' if costs else 'none'
     evaluation = None
-    if cfg.record and (summary or not launch.failure):
+    if cfg.record and not launch.failure:
         ev = _evaluate_recording(cfg.record, stages, summary, errors)
         if ev is not None:
             evaluation = ev.payload()
             costs, source = ev.costs, 'recording'
+    stopped = interrupted or launch.failure is not None  # the launcher ended the others: their codes say so
     for name, code in codes.items():
-        if name != wire.PLANT_NODE and code not in (0, None) and not (launch.failure and launch.failure[0] == name):
-            errors.append(f'{name} exited with code {code}')
+        if name == wire.PLANT_NODE or code in (0, None) or (launch.failure and launch.failure[0] == name):
+            continue
+        if stopped and code in (wire.EXIT_INTERRUPTED, -15, -9):
+            continue
+        errors.append(f'{name} exited with code {code}')
     horizons = dict(zip(game.names, game.horizons))
     for name, p in players.items():  # what each player said in its hello
         if p.get('horizon') is not None and name in horizons:

@@ -14,6 +14,7 @@ own error line (from its log).
 """
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -49,18 +50,21 @@ class _Terminated(Exception):
 
 
 def node_error_line(path):
-    """The last error a node logged (``[ERROR] [..] [node]: <text>`` -> ``<text>``), or ``None``."""
+    """The last error a node logged (``[ERROR] [..] [node]: <text>`` -> ``<text>``), or ``None``.
+
+    Without one, the last line of an uncaught exception (``OSError: ...``).
+    """
     try:
         with open(path, 'rb') as fh:
             lines = fh.read().decode('utf-8', 'replace').splitlines()
     except OSError:
         return None
     for line in reversed(lines):
-        if '[ERROR]' in line or '[FATAL]' in line:
+        if line.startswith(('[ERROR]', '[FATAL]')):
             text = line.split(']: ', 1)[-1].strip()
             return text or None
-    for line in reversed(lines):  # an uncaught exception: its last line
-        if line.strip() and not line.startswith(' '):
+    for line in reversed(lines):
+        if re.match(r'^[A-Za-z_][\w.]*(Error|Exception)\b', line):
             return line.strip()
     return None
 
@@ -283,9 +287,10 @@ class Launch:
 
     def _note_failure(self, name, code, errors):
         """Record the node's own error line as the run's first error; the run's exit code follows the node's."""
-        line = node_error_line(os.path.join(self.log_dir, f'{name}.log'))
+        line = node_error_line(os.path.join(self.log_dir, f'{name}.log')) if code > 0 else None
         when = '' if self.started else ' at start-up'
-        text = f'{name} failed{when} (exit code {code})' + (f': {line}' if line else '; see its log')
+        what = f'was killed by signal {-code}' if code < 0 else f'exited with code {code}'
+        text = f'{name} {what}{when}' + (f': {line}' if line else f'; see {name}.log in the node logs')
         run_code = wire.EXIT_BAD_INPUT if code == wire.EXIT_BAD_INPUT else wire.EXIT_ABORTED
         self.failure = (name, run_code, text)
         errors.insert(0, text)

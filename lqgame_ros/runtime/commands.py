@@ -40,12 +40,14 @@ def describe_fault(f):
     return text + ')'
 
 
-def fault_hint(f, args=None):
-    """What may help after a fault of ``lqgame run`` (``None`` if nothing specific)."""
+def fault_hint(f, external=()):
+    """What may help after a fault of ``lqgame run`` (``None`` if nothing specific).
+
+    ``external``: the run's external players.
+    """
     logs = '--log-dir DIR keeps the node logs'
     if f.get('reason') == 'startup':
         missing = f.get('missing') or []
-        external = getattr(args, 'external_player', None) or ()
         if any(f'hello from {name}' in missing for name in external):
             return ('start the external players with the same --domain-id (and --network when they run on '
                     f'another host), or raise --startup-timeout; {logs}')
@@ -74,10 +76,10 @@ def _announce(args):
     return announce
 
 
-def _report(args, res):
+def _report(args, res, external=()):
     """The run's report: the result on stdout, faults, errors and where things are on stderr."""
     def text():
-        lines = [f'{args.game}: {res.stages} of {res.requested_stages} stages, {res.outcome}, '
+        lines = [f'{args.game_file}: {res.stages} of {res.requested_stages} stages, {res.outcome}, '
                  f'{res.stages_per_second:.0f} stages/s (ROS_DOMAIN_ID {res.domain_id})'
                  + (f', recorded in {res.record}' if res.record else '')]
         lines.append('  ' + ', '.join(f'{name} pid {pid} exit {res.exit_codes.get(name)}'
@@ -91,7 +93,7 @@ def _report(args, res):
     if args.json or res.stages or res.ok:
         emit(args, res.payload(), text)
     for f in res.faults:
-        hint = fault_hint(f, args)
+        hint = fault_hint(f, external)
         print(f'lqgame run: fault: {describe_fault(f)}' + (f'; {hint}' if hint else ''), file=sys.stderr)
     for err in res.errors:
         print(f'lqgame run: error: {err}', file=sys.stderr)
@@ -107,9 +109,9 @@ def cmd_run(args):
     try:
         res = run(config=config, announce=_announce(args))
     except RunInterrupted as stop:
-        _report(args, stop.result)
+        _report(args, stop.result, config.external_players)
         return stop.result.returncode
-    _report(args, res)
+    _report(args, res, config.external_players)
     return res.returncode
 
 
