@@ -15,11 +15,12 @@ import sys
 
 
 from . import __version__
-from .cliutil import (EXIT_BAD_INPUT, EXIT_FAILURE, CliError, emit, fmt_cost, fmt_matrix,
-                      load_game_args, parse_horizon_options, parse_range, progress_bar, solver_hint, with_hint)
-from .core import (GameError, SolverError, gap_sweep, limit_fne, solve_fne, sweep,
-                   theorem1_bound)
-from .core.errors import did_you_mean
+from .cliutil import (EXIT_BAD_INPUT, EXIT_FAILURE, CliError, emit, fmt_cost, load_game_args,
+                      parse_horizon_options, parse_range, progress_bar)
+from .core import SolverError, gap_sweep, limit_fne, solve_fne, sweep, theorem1_bound
+from .core.analytic import limit_failure_text
+from .core.errors import InputError, UsageError, did_you_mean, solver_hint, with_hint
+from .core.text import format_matrix as fmt_matrix
 from .core.game import parse_horizon
 from .gamefile import load_game
 
@@ -60,7 +61,7 @@ def cmd_solve(args):
     game = load_game_args(args)
     T = parse_horizon(args.horizon, '--horizon')
     if T == math.inf:
-        raise GameError('--horizon', 'solve takes a finite T; use `lqgame limit` for the infinite horizon')
+        raise UsageError('--horizon', 'solve takes a finite T; use `lqgame limit` for the infinite horizon')
     fne = solve_fne(game, T)
     cost = fne.costs() if game.x0 is not None else None
     payload = {'horizon': T, 'x0': game.x0,
@@ -85,18 +86,10 @@ def _limit_payload(game, lim):
 
 def _limit_failure(lim, args):
     """One line: which part of Assumption 1 fails and what may help."""
-    if lim.failure:
-        hint = solver_hint(lim.failure)
-        if 'no convergence within' in lim.failure:
-            hint = (f'the iteration may be slow (try a larger --max-iter than {args.max_iter}, or a looser '
-                    '--rtol) or have no limit; smaller discounts often converge faster')
-        return with_hint(lim.failure, hint)
-    fact = (f'the limiting FNE is not stable: ||A + sum_j B^j K^j*||_2 = {lim.closed_loop_norm:.6g} >= 1 '
-            f'(spectral radius {lim.spectral_radius:.6g})')
-    if lim.spectral_radius < 1:
-        return with_hint(fact, 'the loop still converges (spectral radius < 1); only the norm test of '
-                               'Assumption 1(iii) fails, which the paper\'s results need')
-    return with_hint(fact, solver_hint('not stable'))
+    if lim.failure and 'no convergence within' in lim.failure:
+        return with_hint(lim.failure, f'the iteration may be slow (try a larger --max-iter than {args.max_iter}, '
+                                      'or a looser --rtol) or have no limit; smaller discounts often converge faster')
+    return limit_failure_text(lim)
 
 
 def cmd_limit(args):
@@ -348,8 +341,8 @@ def main(argv=None):
     logging.basicConfig(level=args.log_level.upper(), format='%(levelname)s %(name)s: %(message)s')
     try:
         return args.func(args)
-    except GameError as err:
-        print(f'lqgame {args.command}: error: {err}', file=sys.stderr)
+    except InputError as err:
+        print(f'lqgame {args.command}: error: {err.cli_message()}', file=sys.stderr)
         return EXIT_BAD_INPUT
     except SolverError as err:
         print(f'lqgame {args.command}: numerical failure: {with_hint(str(err), solver_hint(str(err)))}',

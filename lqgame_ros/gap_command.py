@@ -4,7 +4,8 @@ Registered by :func:`lqgame_ros.cli.build_parser` through ``EXTENSIONS``; the
 computation is :func:`lqgame_ros.core.gap.nash_gap` (docs/analysis.md).
 """
 
-from .cliutil import emit, fmt_cost, fmt_matrix, load_game_args, parse_horizon_options
+from .cliutil import emit, fmt_cost, load_game_args, parse_horizon_options
+from .core.text import format_matrix as fmt_matrix
 from .core.gap import nash_gap
 from .core.text import horizon_text, horizon_value
 

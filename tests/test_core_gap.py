@@ -287,7 +287,8 @@ def test_paper_example_gap_shrinks_with_the_horizon():
     for T in (1, 3, 17):
         res = nash_gap(game, [T, T])
         j = T - 1
-        np.testing.assert_allclose(sw.gap[j], res.gap, rtol=1e-12)
+        # the sweep may run the compiled recursion, nash_gap the numpy one: equal to rounding of the costs
+        np.testing.assert_allclose(sw.gap[j], res.gap, rtol=1e-9, atol=1e-13 * max(res.cost))
         np.testing.assert_allclose(sw.cost[j], res.cost, rtol=1e-12)
         np.testing.assert_allclose(sw.best_response_cost[j], res.best_response_cost, rtol=1e-12)
 

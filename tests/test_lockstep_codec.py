@@ -26,7 +26,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from lqgame_ros.protocol import wire  # noqa: E402
 from lqgame_ros.protocol.auth import vector_mac  # noqa: E402
 from lqgame_ros.protocol.codec import VectorCodec, frame_id, parse_frame  # noqa: E402
-from lqgame_ros.runtime.launch import FASTDDS_PROFILE_ENV, use_fastdds_profile  # noqa: E402
+from lqgame_ros.launch import FASTDDS_PROFILE_ENV, use_fastdds_profile  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PAPER = os.path.join(ROOT, 'config', 'paper_example.yaml')
@@ -133,7 +133,7 @@ PLAYER_SCRIPT = textwrap.dedent("""
     from lqgame_ros.gamefile import load_game
     from lqgame_ros.protocol import wire
     from lqgame_ros.protocol.codec import VectorCodec, labels
-    from lqgame_ros.runtime.launch import isolated_domain
+    from lqgame_ros.launch import isolated_domain
     from lqgame_ros.runtime.player import PlayerNode
 
     game_file, signed = sys.argv[1], sys.argv[2] == 'signed'
@@ -219,7 +219,7 @@ PLANT_SCRIPT = textwrap.dedent("""
     from lqgame_ros.protocol import wire
     from lqgame_ros.protocol.auth import vector_mac, write_key_file
     from lqgame_ros.protocol.codec import VectorCodec, frame_id
-    from lqgame_ros.runtime.launch import isolated_domain
+    from lqgame_ros.launch import isolated_domain
     from lqgame_ros.runtime.plant import PlantNode
 
     game_file, signed = sys.argv[1], sys.argv[2] == 'signed'
@@ -301,7 +301,7 @@ def test_fastdds_profile_is_written_unless_the_user_has_one(tmp_path):
 
 
 def test_launched_nodes_get_the_profile_and_fast_dds_takes_it(tmp_path):
-    from lqgame_ros.runtime.launch import Launch
+    from lqgame_ros.launch import Launch
     logs = tmp_path / 'logs'
     launch = Launch(PAPER, 100000, rate_hz=50, on_timeout='hold', log_dir=str(logs))
     try:

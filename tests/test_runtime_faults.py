@@ -2,7 +2,9 @@
 
 Rogue and malformed controls: tests/test_reliability_faults.py."""
 
+import importlib
 import os
+import re
 import signal
 import subprocess
 
@@ -12,10 +14,10 @@ from runtime_helpers import PAPER, PY, ExpectedControls, assert_gone, by_stage, 
 
 from lqgame_ros import cli
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
-from lqgame_ros.runtime import launch as launch_mod
+from lqgame_ros import launch as launch_mod
 from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.evaluate import evaluate
-from lqgame_ros.runtime.launch import Launch, allocate_domain, child_env
+from lqgame_ros.launch import Launch, allocate_domain, child_env
 
 H = {'p1': 3, 'p2': 8}
 
@@ -131,7 +133,7 @@ def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'recorder_window:=-5'],
      'recorder_window: must be an integer >= 0, got -5; stages the plant may run ahead of the recorder, '
      'e.g. -p recorder_window:=256'),
-    ('player', [], "player: parameter is required (the player's name in the game); e.g. --ros-args -p player:=p1"),
+    ('player', [], "player: parameter is required (this player's name in the game); e.g. --ros-args -p player:=p1"),
     ('player', ['-p', 'player:=nobody', '-p', f'game_file:={PAPER}'],
      "player: unknown player 'nobody'; the game has p1, p2"),
     ('player', ['-p', 'player:=P1', '-p', f'game_file:={PAPER}'],

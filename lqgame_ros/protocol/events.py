@@ -15,12 +15,12 @@ one is done.
 
 import hashlib
 import json
-import math
 
+from ..jsonutil import jsonable
 from .auth import sign_json, split_json_mac, verify_json
 from .codec import RUN_ID_RE
 
-__all__ = ['Refused', 'json_text', 'event_text', 'read_json', 'game_digest', 'RunBinding', 'plain']
+__all__ = ['Refused', 'json_text', 'event_text', 'read_json', 'game_digest', 'RunBinding']
 
 
 class Refused(ValueError):
@@ -31,25 +31,9 @@ class Refused(ValueError):
         super().__init__(detail)
 
 
-def plain(obj):
-    """``obj`` with numpy arrays and scalars as lists and numbers, and non-finite floats as strings.
-
-    JSON has no inf or nan: they travel as ``"inf"``, ``"-inf"`` and ``"nan"``.
-    """
-    if isinstance(obj, dict):
-        return {str(k): plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [plain(v) for v in obj]
-    if hasattr(obj, 'tolist'):
-        return plain(obj.tolist())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return 'nan' if math.isnan(obj) else ('inf' if obj > 0 else '-inf')
-    return obj
-
-
 def json_text(obj, topic, key=None):
     """Compact JSON of ``obj`` (keys in the given order), signed for ``topic`` when ``key`` is given."""
-    text = json.dumps(plain(obj), separators=(',', ':'), allow_nan=False)
+    text = json.dumps(jsonable(obj), separators=(',', ':'), allow_nan=False)
     return sign_json(text, topic, key) if key is not None else text
 
 

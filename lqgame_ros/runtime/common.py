@@ -30,7 +30,7 @@ from ..core.game import parse_horizon
 from ..protocol import wire
 
 __all__ = ['qos_profile', 'LATCHED_QOS', 'STATUS_QOS', 'STREAM_QOS', 'HELLO_QOS', 'LqgameNode', 'run_node',
-           'node_main', 'Param', 'ParameterError', 'parse_x0_param', 'parse_horizon_param', 'help_text']
+           'node_main', 'Param', 'ParameterError', 'parse_horizon_param', 'help_text']
 
 
 class ParameterError(InputError):
@@ -90,23 +90,6 @@ LATCHED_QOS = qos_profile(wire.QOS['latched'])
 HELLO_QOS = qos_profile(wire.QOS['hello'])
 STATUS_QOS = qos_profile(wire.QOS['status'])
 STREAM_QOS = qos_profile(wire.QOS['stream'])
-
-
-def parse_x0_param(value, where='x0'):
-    """``x0`` parameter: empty (``''`` or ``[]``) -> ``None``; a list of numbers or ``'1,2,3'``."""
-    if value is None or (isinstance(value, str) and not value.strip()):
-        return None
-    if isinstance(value, str):
-        try:
-            return [float(v) for v in value.strip().strip('[]').split(',')]
-        except ValueError:
-            raise GameError(where, f'expected a list of numbers, got {value!r}') from None
-    values = list(value)
-    if not values:
-        return None
-    if any(isinstance(v, (bool, str)) for v in values):
-        raise GameError(where, f'expected a list of numbers, got {values!r}')
-    return [float(v) for v in values]
 
 
 def parse_horizon_param(value, where='horizon'):

@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core import FiniteHorizonStrategy, closed_loop_costs, limit_fne, output_stage_costs
+from ..core import FiniteHorizonStrategy, output_stage_costs
+from ..core.analytic import analytic_costs as analytic_costs_of
 from ..core.errors import GameError, SolverError
 from ..protocol import wire
 from ..protocol.recording import metadata_horizons, read_recording, select_stages
@@ -195,14 +196,9 @@ def evaluate(path, analytic=True, key=None):
 
     analytic_costs, limit_costs = {}, {}
     if analytic and x1 is not None:
-        if strat is not None:
-            analytic_costs = dict(zip(game.names, map(float, closed_loop_costs(game, strat, x1))))
-        try:
-            lim = limit_fne(game)
-            if lim.ok:
-                limit_costs = dict(zip(game.names, map(float, lim.costs(x1))))
-        except (SolverError, GameError) as err:
-            notes.append(f'limiting FNE cost unavailable: {err}')
+        costs = analytic_costs_of(game, horizons, x1, strategy=strat)
+        analytic_costs, limit_costs = costs.closed_loop, costs.limit
+        notes += [n for n in costs.notes if not n.startswith('analytic closed-loop')]
 
     kinds = {}
     for e in events:

@@ -22,6 +22,7 @@ from std_msgs.msg import String
 
 from ..core import output_stage_costs
 from ..core.errors import choice_hint
+from ..core.text import parse_vector
 from ..gamefile import dumps_game, load_game
 from ..protocol import wire
 from ..protocol.auth import read_key_file
@@ -29,7 +30,7 @@ from ..protocol.checks import Rejections, Stream, check_vector
 from ..protocol.codec import RUN_ID_RE, VectorCodec, labels
 from ..protocol.events import Refused, event_text, game_digest, read_json
 from .common import (HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param, ParameterError,
-                     node_main, parse_x0_param)
+                     node_main)
 
 __all__ = ['PlantNode', 'main', 'new_run_id', 'PARAMETERS']
 
@@ -116,7 +117,7 @@ class PlantNode(LqgameNode):
                                  'stages per second, e.g. -p rate_hz:=20.0 (0: lockstep, as fast as possible)')
         game_file, x0 = p.game_file, p.x0
         game = load_game(game_file)
-        x0 = parse_x0_param(x0)
+        x0 = parse_vector(x0, 'x0', 'e.g. -p x0:=[1.0,0.0,2.0]')
         if x0 is not None:
             game = game.with_x0(x0)
         self.game = game
