@@ -236,6 +236,43 @@ def _x0(cfg, name, value):
     return None if x0 is None else tuple(x0)
 
 
+def _key_file(cfg, name, value):
+    path = _path(cfg, name, value)
+    if path is not None:
+        from ..protocol.auth import read_key_file
+        try:
+            read_key_file(path, cfg.shown(name))
+        except InputError as err:
+            raise cfg.error(name, err.fact, err.hint or '') from None
+    return path
+
+
+def _noise(cfg, name, value):
+    if value is None or (isinstance(value, str) and not value.strip()):
+        return None
+    from ..core.noise import parse_noise
+    from ..gamefile import load_game
+    try:
+        parse_noise(value, load_game(cfg.game_file).n, where=cfg.shown(name))
+    except InputError as err:
+        raise cfg.error(name, err.fact, err.hint or '') from None
+    if isinstance(value, str):
+        return value.strip()
+    try:
+        import numpy as np
+        return tuple(float(v) for v in np.ravel(np.asarray(value, dtype=float)))
+    except (TypeError, ValueError):
+        raise cfg.error(name, f'must be a number, a list of numbers or a matrix, got {value!r}') from None
+
+
+def _seed(cfg, name, value):
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise cfg.error(name, f'must be an integer >= 0, got {value!r}')
+    return value
+
+
 def _game_file(cfg, name, value):
     if not isinstance(value, (str, os.PathLike)) or not os.fspath(value):
         raise cfg.error(name, f'must be the path of a game file, got {value!r}')
@@ -333,6 +370,18 @@ class RunConfig:
                            help="nodes' rclpy executor: events (the default: rclpy's experimental EventsExecutor, "
                                 "about half the CPU per stage) or single (the SingleThreadedExecutor); "
                                 "LQGAME_EXECUTOR=single|events changes the default")
+    authenticate: bool = option(False, kind='switch', check=_flag,
+                                help='sign every message with a new per-run key (key.hex in the log directory); '
+                                     'see docs/protocol.md, "Authenticated runs"')
+    key_file: str = option(None, metavar='KEY', check=_key_file, nodes=('plant', 'player', 'recorder'),
+                           help='authenticate with this key file (64 hex digits, mode 0600) instead of a new key: '
+                                'remote nodes take the same file')
+    noise: str = option(None, metavar='SIGMA', kind='str', example='0.05', check=_noise, nodes=('plant',),
+                        hint='a standard deviation, one per state, or an n x n covariance, comma separated',
+                        help='process noise w_t ~ N(0, Sigma) added to the state: a standard deviation, one per '
+                             'state, or an n x n covariance (comma separated)')
+    seed: int = option(None, kind='int', example='1', check=_seed, nodes=('plant',),
+                       help='seed of the process noise (default 0): the same seed gives the same run')
     progress: bool = option(False, cli=False, check=_flag, help='a progress bar at a terminal')
     timeout: float = option(None, cli=False, check=_optional_seconds, help='bound on the whole run (seconds)')
     via: InitVar[str] = 'python'
@@ -498,9 +547,16 @@ class RunConfig:
                     out[f.metadata['param'] or f.name] = ros_param_text(value)
         return out
 
+    @property
+    def authenticated(self):
+        """The run signs its messages (``authenticate`` or a ``key_file``)."""
+        return self.authenticate or self.key_file is not None
+
     def plant_params(self, result_file, run_id):
         """The plant's ROS parameters (name -> text for ``-p name:=text``)."""
         out = self._node_params('plant')
+        if isinstance(self.noise, tuple):
+            out['noise'] = ros_param_text(list(self.noise))
         out.update(wait_for_recorder=ros_param_text(self.record is not None), result_file=result_file,
                    run_id=run_id, progress_period_s=ros_param_text(PROGRESS_PERIOD_S),
                    x0=ros_param_text([float(v) for v in self.game.x0]))

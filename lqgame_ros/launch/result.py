@@ -97,11 +97,12 @@ def read_summary(path):
     return summary if isinstance(summary, dict) else None
 
 
-def _evaluate_recording(record, stages, summary, errors):
+def _evaluate_recording(record, stages, summary, errors, key_file=None):
     from ..bag import BagError
+    from ..protocol.auth import read_key_file
     from ..runtime.evaluate import evaluate
     try:
-        ev = evaluate(record, analytic=False)
+        ev = evaluate(record, analytic=False, key=read_key_file(key_file) if key_file else None)
     except BagError as err:
         errors.append(f'cannot evaluate the recording: {err}')
         return None
@@ -141,7 +142,7 @@ def assemble_result(launch, errors, interrupted=False):
     source = 'plant' if costs else 'none'
     evaluation = None
     if cfg.record and not launch.failure:
-        ev = _evaluate_recording(cfg.record, stages, summary, errors)
+        ev = _evaluate_recording(cfg.record, stages, summary, errors, cfg.key_file)
         if ev is not None:
             evaluation = ev.payload()
             costs, source = ev.costs, 'recording'

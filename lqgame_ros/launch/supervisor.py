@@ -205,6 +205,13 @@ class Launch:
             else:
                 self.log_dir = tempfile.mkdtemp(prefix='lqgame-run-')
             self.result_file = os.path.join(self.log_dir, 'result.json')
+            if cfg.authenticate and cfg.key_file is None:  # a new key for this run, never on the wire
+                from ..protocol.auth import write_key_file
+                key_file = os.path.join(self.log_dir, 'key.hex')
+                if os.path.exists(key_file):
+                    os.unlink(key_file)
+                write_key_file(key_file)
+                cfg = self.config = cfg.replace(key_file=key_file)
             self.env = child_env(self.domain_id, cfg.network, self.log_dir)
             self.env['LQGAME_PARENT_PID'] = str(os.getpid())
             use_fastdds_profile(self.env, self.log_dir, cfg.network)

@@ -84,9 +84,13 @@ def _report(args, res, external=()):
                  + (f', recorded in {res.record}' if res.record else '')]
         lines.append('  ' + ', '.join(f'{name} pid {pid} exit {res.exit_codes.get(name)}'
                                       for name, pid in res.nodes.items()))
-        lines += _cost_table(list(res.horizons), res.horizons, [
-            (f'cost ({res.stages} stages)', res.costs), ('closed loop (inf)', res.analytic_costs),
-            ('limiting FNE', res.limit_costs)])
+        columns = [(f'cost ({res.stages} stages)', res.costs)]
+        expected = {n: p.get('expected_cost') for n, p in ((res.evaluation or {}).get('players') or {}).items()
+                    if p.get('expected_cost') is not None}
+        if expected:
+            columns.append((f'expected ({res.stages} stages)', expected))
+        columns += [('closed loop (inf)', res.analytic_costs), ('limiting FNE', res.limit_costs)]
+        lines += _cost_table(list(res.horizons), res.horizons, columns)
         lines.append(f'  cost from the {res.cost_source}' + (
             '' if res.cost_source != 'recording' else f' (lqgame evaluate {res.record})'))
         return '\n'.join(lines)
@@ -129,9 +133,11 @@ def cmd_node(args):
 
 def cmd_evaluate(args):
     from ..bag import BagError
+    from ..protocol.auth import read_key_file
     from .evaluate import evaluate
+    key = read_key_file(args.key_file, '--key-file') if args.key_file else None
     try:
-        ev = evaluate(args.bag)
+        ev = evaluate(args.bag, key=key)
     except BagError as err:
         raise CliError(str(err), EXIT_BAD_INPUT) from None
 
@@ -142,17 +148,52 @@ def cmd_evaluate(args):
         lines = [head]
         if ev.truncated:
             lines.append('  the recording is TRUNCATED (not finalised): evaluated what it holds')
-        lines += _cost_table(ev.game.names, ev.horizons, [
-            (f'cost ({ev.stages} stages)', ev.costs), ('closed loop (inf)', ev.analytic_costs),
-            ('limiting FNE', ev.limit_costs)])
+        columns = [(f'cost ({ev.stages} stages)', ev.costs)]
+        if ev.expected_costs:
+            columns.append((f'expected ({ev.stages} stages)', ev.expected_costs))
+        columns += [('closed loop (inf)', ev.analytic_costs), ('limiting FNE', ev.limit_costs)]
+        lines += _cost_table(ev.game.names, ev.horizons, columns)
+        if ev.expected_costs:
+            lines.append('  with process noise: the cost is one draw; "expected" is its mean over the noise '
+                         '(closed form)')
+        off = [n for n in ev.game.names if ev.deviates(n)]
+        known = {n: d for n, d in ev.strategy_deviation.items() if d is not None}
+        if off:
+            lines.append('  strategy: ' + '; '.join(
+                f'{n} did NOT play its declared T = {horizon_text(ev.horizons[n])} strategy (largest deviation '
+                f'{ev.strategy_deviation[n]:.3g})' for n in off))
+        elif known:
+            lines.append(f'  strategy: every player played its declared strategy (largest deviation '
+                         f'{max(known.values()):.1e})')
+        if ev.verified:
+            lines.append('  authenticated: every message taken has a valid MAC' + (
+                ' (refused: ' + '; '.join(f'{t} ' + ', '.join(f'{r} {n}' for r, n in sorted(by.items()))
+                                          for t, by in sorted(ev.refused.items())) + ')' if ev.refused else ''))
         lines.append('  faults: ' + ('; '.join(describe_fault(f) for f in ev.faults) if ev.faults else 'none'))
         rej = {p: c for p, c in ev.rejected.items() if c}
         lines.append('  rejected controls: ' + (', '.join(f'{p} {c}' for p, c in rej.items()) if rej else 'none'))
         lines.append(f'  consistency: max |y - (Cx + Du)| = {ev.max_output_residual:.1e}, '
-                     f'max |x+ - (Ax + Bu)| = {ev.max_state_residual:.1e}')
+                     f'max |x+ - (Ax + Bu{" + w" if ev.noise else ""})| = {ev.max_state_residual:.1e}')
         lines += [f'  note: {n}' for n in ev.notes]
         return '\n'.join(lines)
     emit(args, ev.payload(), text)
+    return 0
+
+
+# --------------------------------------------------------------------------- key
+
+def cmd_key(args):
+    import os
+    from ..protocol.auth import write_key_file
+    if os.path.exists(args.path):
+        raise CliError(f'{args.path}: already exists; a key file is never overwritten: choose a new path', EXIT_BAD_INPUT)
+    try:
+        write_key_file(args.path)
+    except OSError as err:
+        raise CliError(f'{args.path}: cannot create it ({err.strerror}); choose a path in a directory you may write '
+                       'in', EXIT_BAD_INPUT) from None
+    print(f'wrote a new key to {args.path} (mode 0600): give it to every node of the run '
+          f'(lqgame run --key-file {args.path}, -p key_file:={args.path})')
     return 0
 
 
@@ -243,6 +284,11 @@ def add_commands(sub, command, game_arg):
     p = command('evaluate', cmd_evaluate, 'costs of a recorded run, from the recording alone',
                 'lqgame evaluate runs/demo')
     p.add_argument('bag', metavar='BAG', help='recording directory or .mcap file')
+    p.add_argument('--key-file', metavar='KEY', help="the run's key: check every message's MAC (authenticated runs)")
+
+    p = command('key', cmd_key, 'write a new run key (for --key-file and -p key_file:=PATH on every node)',
+                'lqgame key run.key')
+    p.add_argument('path', metavar='PATH', help='the key file to create (mode 0600; must not exist)')
 
     p = command('replay', cmd_replay, 'republish a recording on its topics',
                 'lqgame replay runs/demo --rate 10')

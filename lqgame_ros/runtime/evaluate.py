@@ -22,6 +22,7 @@ import numpy as np
 
 from ..core import FiniteHorizonStrategy, output_stage_costs
 from ..core.analytic import analytic_costs as analytic_costs_of
+from ..core.noise import expected_costs
 from ..core.errors import GameError, SolverError
 from ..protocol import wire
 from ..protocol.recording import metadata_horizons, read_recording, select_stages
@@ -62,6 +63,7 @@ class Evaluation:
     verified: bool = False       # MACs were checked with the run's key
     refused: dict = field(default_factory=dict)  # topic -> {reason: count} of recorded messages that fail the checks
     noise: bool = False          # the run had process noise (disturbances recorded)
+    expected_costs: dict = field(default_factory=dict)  # player -> E[cost] over the S stages (noisy runs)
     notes: list = field(default_factory=list)
 
     def deviates(self, name):
@@ -86,7 +88,8 @@ class Evaluation:
                             'horizon': wire.horizon_value(self.horizons[n]),
                             'strategy_deviation': self.strategy_deviation.get(n),
                             'plays_strategy': (None if self.strategy_deviation.get(n) is None
-                                               else not self.deviates(n))}
+                                               else not self.deviates(n)),
+                            'expected_cost': self.expected_costs.get(n)}
                         for n in self.game.names},
             'authenticated': self.authenticated, 'verified': self.verified, 'refused': self.refused,
             'noise': self.noise,
@@ -200,6 +203,17 @@ def evaluate(path, analytic=True, key=None):
         analytic_costs, limit_costs = costs.closed_loop, costs.limit
         notes += [n for n in costs.notes if not n.startswith('analytic closed-loop')]
 
+    expected = {}
+    cov = (start or {}).get('noise_covariance')
+    if cov is not None and strat is not None and S and x1 is not None:
+        try:
+            exp = expected_costs(game, strat, S, np.asarray(cov, dtype=float), x1)
+            expected = dict(zip(game.names, map(float, exp.expected)))
+        except (GameError, SolverError, ValueError) as err:
+            notes.append(f'expected cost under the recorded noise unavailable: {err}')
+    elif rec.disturbances and cov is None:
+        notes.append('disturbances recorded but the noise covariance is not (no start event): no expected cost')
+
     kinds = {}
     for e in events:
         kinds[e.get('event')] = kinds.get(e.get('event'), 0) + 1
@@ -233,4 +247,4 @@ def evaluate(path, analytic=True, key=None):
         rejected=rejected, events=kinds, duplicates=dup, message_counts=dict(reader.message_counts),
         max_output_residual=out_res, max_state_residual=state_res, strategy_deviation=deviation,
         strategy_scale=scales, authenticated=rec.authenticated, verified=rec.verified, refused=rec.refused,
-        noise=bool(rec.disturbances), notes=notes)
+        noise=bool(rec.disturbances) or cov is not None, expected_costs=expected, notes=notes)

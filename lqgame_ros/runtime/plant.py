@@ -21,6 +21,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from ..core import output_stage_costs
+from ..core.noise import Disturbance, parse_noise, parse_seed
 from ..core.errors import choice_hint
 from ..core.text import parse_vector
 from ..gamefile import dumps_game, load_game
@@ -51,6 +52,9 @@ PARAMETERS = (
     Param('run_id', '', 'the run id every message carries (default: a random one)', kind='any'),
     Param('progress_period_s', 0.0, '> 0: write lqgame-progress lines on stderr this often (s)', kind='double'),
     Param('key_file', '', 'authenticate the run with this key file (64 hex digits, mode 0600)'),
+    Param('noise', '', 'process noise: a standard deviation, one per state, or an n x n covariance '
+                       '(empty: none)', kind='any'),
+    Param('seed', 0, 'seed of the process noise (equal seeds give equal runs)'),
 )
 
 
@@ -115,12 +119,14 @@ class PlantNode(LqgameNode):
         if not self.rate_hz >= 0 or not math.isfinite(self.rate_hz):
             raise ParameterError('rate_hz', f'must be >= 0, got {self.rate_hz}',
                                  'stages per second, e.g. -p rate_hz:=20.0 (0: lockstep, as fast as possible)')
-        game_file, x0 = p.game_file, p.x0
+        game_file, x0, noise = p.game_file, p.x0, p.noise
         game = load_game(game_file)
         x0 = parse_vector(x0, 'x0', 'e.g. -p x0:=[1.0,0.0,2.0]')
         if x0 is not None:
             game = game.with_x0(x0)
         self.game = game
+        noise = parse_noise(None if noise in ('', None) else noise, game.n)
+        self.noise = None if noise.is_zero else Disturbance(game, noise, parse_seed(p.seed))
         self.x = np.array(game.require_x0(), dtype=float)
         self.x1 = self.x.copy()
 
@@ -159,6 +165,8 @@ class PlantNode(LqgameNode):
         run, key = self.run_id, self.key
         self.state_codec = VectorCodec(wire.STATE_TOPIC, 'plant', run, labels('state', game.n), key)
         self.output_codec = VectorCodec(wire.OUTPUT_TOPIC, 'plant', run, labels('output', game.p), key)
+        self.disturbance_codec = (VectorCodec(wire.DISTURBANCE_TOPIC, 'plant', run, labels('disturbance', game.n), key)
+                                  if self.noise is not None else None)
         self.control_streams = [Stream(wire.control_topic(name), name, run, tuple(labels('control', m, name)),
                                        self.stages, key) for name, m in zip(self.names, self.sizes)]
         self.control_codecs = [VectorCodec(st.topic, st.sender, run, st.labels, key) for st in self.control_streams]
@@ -171,6 +179,8 @@ class PlantNode(LqgameNode):
         self.state_pub = self.create_publisher(JointState, wire.STATE_TOPIC, STREAM_QOS, event_callbacks=matched)
         self.output_pub = self.create_publisher(JointState, wire.OUTPUT_TOPIC, STREAM_QOS,
                                                 event_callbacks=matched)
+        self.disturbance_pub = (self.create_publisher(JointState, wire.DISTURBANCE_TOPIC, STREAM_QOS,
+                                                      event_callbacks=matched) if self.noise is not None else None)
         self.control_subs = [  # raw: the CDR bytes (see _on_control)
             self.create_subscription(JointState, wire.control_topic(name), partial(self._on_control, i), STREAM_QOS,
                                      raw=True)
@@ -186,7 +196,8 @@ class PlantNode(LqgameNode):
         self.game_pub.publish(String(data=game_text))
         self._status('waiting', players=list(self.names), stages=self.stages,
                      control_subscribers=self.need_control_subs, recorder=self.wait_for_recorder,
-                     game_sha256=game_digest(game_text), authenticated=self.key is not None)
+                     game_sha256=game_digest(game_text), authenticated=self.key is not None,
+                     noise=self.noise is not None)
         period = min(0.05, self.timeout_s / 5)
         self.supervisor = self.create_timer(period, self._supervise)
         self.pacer = self.grace = None
@@ -267,7 +278,15 @@ class PlantNode(LqgameNode):
             out.append('output subscriber (recorder)')
         if rec and self.status_pub.get_subscription_count() < 1:
             out.append('status subscriber (recorder)')
+        if rec and self.disturbance_pub is not None and self.disturbance_pub.get_subscription_count() < 1:
+            out.append('disturbance subscriber (recorder)')
         return out
+
+    def _noise_fields(self):
+        """The ``start`` event's description of the process noise (none: no keys)."""
+        if self.noise is None:
+            return {}
+        return {'noise_covariance': self.noise.noise.cov, 'seed': self.noise.seed}
 
     def _check_ready(self):
         if self.t != 0 or self.outcome is not None or self._missing_for_start():
@@ -275,7 +294,7 @@ class PlantNode(LqgameNode):
         horizons = {name: self.hellos[name] for name in self.names}
         self._status('start', stages=self.stages, players=list(self.names), horizons=horizons,
                      x0=self.x, on_timeout=self.on_timeout, rate_hz=self.rate_hz, timeout_s=self.timeout_s,
-                     game=self.game.name)
+                     game=self.game.name, **self._noise_fields())
         self.get_logger().info('every player and the recorder are matched: starting' if self.wait_for_recorder
                                else 'every player is matched: starting')
         self.running = True
@@ -394,6 +413,10 @@ class PlantNode(LqgameNode):
             self.U = np.concatenate([self.U, np.empty_like(self.U)])
         self.Y[t - 1], self.U[t - 1] = y, u
         self.x = self.A @ x + self.B @ u
+        if self.noise is not None:
+            w = self.noise.sample(t)
+            self.disturbance_pub.publish(self.disturbance_codec.encode(t, w))
+            self.x += w
         self.completed = t
         self.deadline = None
         if t >= self.stages:
@@ -493,6 +516,8 @@ class PlantNode(LqgameNode):
         for name, k in zip(self.names, self.last_accepted):
             if k:
                 out[wire.control_topic(name)] = k
+        if self.noise is not None and self.completed:
+            out[wire.DISTURBANCE_TOPIC] = self.completed
         return out
 
     def costs(self):

@@ -272,12 +272,21 @@ class RecorderNode(LqgameNode):
                         wire.OUTPUT_TOPIC: Stream(wire.OUTPUT_TOPIC, 'plant', run, tuple(labels('output', game.p)),
                                                   S, key)}
         self.players = list(game.names)
+        self.n = game.n
+        self._disturbance_stream()
         for name, m in zip(self.players, game.m):
             topic = wire.control_topic(name)
             self.streams[topic] = Stream(topic, name, run, tuple(labels('control', m, name)), S, key)
             self._add(topic, wire.JOINT_STATE, JointState, STREAM_QOS, self._vector_cb(topic))
         self.get_logger().info(f'game {game.name}: recording players {", ".join(self.players)}')
         self._check_ready()
+
+    def _disturbance_stream(self):
+        """The check of /lqgame/disturbance, once the run says it has noise and its game is known."""
+        if self.players is not None and wire.DISTURBANCE_TOPIC in self.subs:
+            self.streams[wire.DISTURBANCE_TOPIC] = Stream(wire.DISTURBANCE_TOPIC, 'plant', self.run_id,
+                                                          tuple(labels('disturbance', self.n)), self.binding.stages,
+                                                          self.key)
 
     def _on_status(self, data):
         event = self._json(wire.STATUS_TOPIC, data, ('event',))
@@ -293,6 +302,10 @@ class RecorderNode(LqgameNode):
             return
         self._write(wire.STATUS_TOPIC, data)
         if kind == 'waiting':
+            if event.get('noise') and wire.DISTURBANCE_TOPIC not in self.subs:
+                self._add(wire.DISTURBANCE_TOPIC, wire.JOINT_STATE, JointState, STREAM_QOS,
+                          self._vector_cb(wire.DISTURBANCE_TOPIC))
+                self._disturbance_stream()
             if event.get('authenticated') and self.key is None:
                 self.get_logger().warn(f'run {self.run_id} is authenticated but this recorder has no key: its '
                                        'messages are written unchecked (give -p key_file:=PATH to check them)')
