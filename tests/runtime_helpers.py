@@ -1,55 +1,22 @@
 """Shared helpers of the runtime tests (tests/test_runtime_*.py).
 
-Kept out of conftest.py on purpose (another suite owns that file): import
-what you need with ``from runtime_helpers import ...``.
+They need rclpy (the module skips without it); the ROS-free constants and
+helpers (paths, closeness, process cleanup) live in conftest.py and are
+re-exported here: import what you need with ``from runtime_helpers import ...``.
 """
 
 import math
-import os
 import shutil
-import signal
 import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import CONFIG, PAPER, PY, ROOT, THREE, assert_gone, rel_close, stop_processes
 from lqgame_ros.core import solve_fne
 from lqgame_ros.gamefile import load_game
 
-ROOT = Path(__file__).resolve().parents[1]
-CONFIG = ROOT / 'config'
-PAPER = CONFIG / 'paper_example.yaml'
-THREE = CONFIG / 'three_players.yaml'
-PY = sys.executable
-
 pytest.importorskip('rclpy')
-
-
-def _live_processes():
-    """``{pid: pgid}`` of every process that is not a zombie (an exited child that a container's
-    pid 1 has not reaped yet is gone, though ``kill(pid, 0)`` still succeeds on it)."""
-    out = {}
-    for entry in os.listdir('/proc'):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f'/proc/{entry}/stat', 'rb') as fh:
-                fields = fh.read().rsplit(b')', 1)[1].split()
-        except OSError:
-            continue
-        if fields[0] != b'Z':
-            out[int(entry)] = int(fields[2])
-    return out
-
-
-def assert_gone(pids):
-    """Every pid (each a process-group leader we started) has exited, with no group members left."""
-    live = _live_processes()
-    groups = set(live.values())
-    left = [pid for pid in pids if pid in live or pid in groups]
-    assert not left, f'processes still alive: {left}'
 
 
 def read_rosbags(path):
@@ -105,11 +72,6 @@ class ExpectedControls:
         return K @ np.asarray(x, dtype=float) + L
 
 
-def rel_close(a, b, rtol=1e-9):
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    return bool(np.all(np.abs(a - b) <= rtol * np.maximum(1.0, np.abs(b))))
-
-
 def check_recorded_run(bag, game, horizons, stages):
     """The assertions every recorded run must pass; returns (states, outputs, controls) by stage."""
     conns, msgs = read_rosbags(bag)
@@ -160,20 +122,8 @@ def load(path):
 
 
 __all__ = ['ROOT', 'CONFIG', 'PAPER', 'THREE', 'PY', 'assert_gone', 'read_rosbags', 'by_stage',
-           'ExpectedControls', 'rel_close', 'check_recorded_run', 'copy_bag', 'run_cli', 'load']
-
-
-def stop_all(procs):
-    """SIGTERM each process group still running, then wait (SIGKILL after 10 s)."""
-    for proc in procs:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGTERM)
-    for proc in procs:
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+           'ExpectedControls', 'rel_close', 'check_recorded_run', 'copy_bag', 'run_cli', 'load', 'stop_processes',
+           'domain_held']
 
 
 def domain_held(domain_id):

@@ -14,14 +14,13 @@ import pty
 import select
 import signal
 import subprocess
-import sys
 import textwrap
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import PAPER, PY, THREE
 from runtime_helpers import domain_held
 
 from lqgame_ros.core import GameError, limit_fne, solve_fne
@@ -29,10 +28,6 @@ from lqgame_ros.core.text import format_matrix, format_strategy
 from lqgame_ros.gamefile import load_game
 from lqgame_ros.runtime.launch import LEASE_ENV, RosEnv, allocate_domain, child_env, isolated_domain, ros_env
 
-ROOT = Path(__file__).resolve().parents[1]
-PAPER = ROOT / 'config' / 'paper_example.yaml'
-THREE = ROOT / 'config' / 'three_players.yaml'
-PY = sys.executable
 LQGAME = [PY, '-m', 'lqgame_ros.cli']
 ROS_VARS = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_LOCALHOST_ONLY', LEASE_ENV)
 SHOW_ENV = ('import json, os; print(json.dumps({k: os.environ.get(k) for k in '
@@ -137,6 +132,7 @@ def test_isolated_domain_given_id_and_network(clean_env):
     assert environ() == clean_env
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(60)
 def test_rclpy_inside_isolated_domain_is_on_that_domain():
     pytest.importorskip('rclpy')

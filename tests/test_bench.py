@@ -60,6 +60,8 @@ def test_latency_compute_path_without_ros():
                                          'T=2 time-varying reference', 'T=5 time-varying reference'}
 
 
+@pytest.mark.ros
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_ros_sections_run_small():
     pytest.importorskip('rclpy')

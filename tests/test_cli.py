@@ -9,15 +9,13 @@ import numpy as np
 import pytest
 import yaml
 
+from conftest import PAPER, THREE, ZERO
+
 import lqgame_ros
 from lqgame_ros import cli
 from lqgame_ros.core import limit_fne, solve_fne, theorem1_bound
 from lqgame_ros.gamefile import load_game
 
-CONFIG = Path(__file__).resolve().parents[1] / 'config'
-PAPER = CONFIG / 'paper_example.yaml'
-ZERO = CONFIG / 'paper_example_zero_reference.yaml'
-THREE = CONFIG / 'three_players.yaml'
 PAPER_J = {'p1': 38.784, 'p2': 17.050}
 PLAYER_KEYS = {'K', 'L', 'P', 'S', 'w', 'cost'}
 

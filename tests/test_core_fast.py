@@ -11,16 +11,17 @@ singular.
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+
+from conftest import CONFIG, assert_rel
+
 from lqgame_ros.bench import random_game, textbook_fne
 from lqgame_ros.core import make_game, riccati, solve_fne, stationary_costs, sweep
 from lqgame_ros.core import _jit, strategy
 from lqgame_ros.gamefile import load_game
 
-CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 pytest.importorskip('numba')
 
@@ -36,15 +37,12 @@ def _games():
                      reference=[-1.0])], x0=[1.0, -2.0])]
 
 
-def _rel(a, b):
-    return np.abs(a - b).max() / max(np.abs(b).max(), np.finfo(float).tiny)
-
-
 @pytest.mark.parametrize('game', _games(), ids=lambda g: g.name)
 def test_every_path_matches_the_textbook_recursion(game, recursion_path):
     K, L = textbook_fne(game, 40)
     fne = solve_fne(game, 40)
-    assert _rel(fne.K, K) < 1e-12 and _rel(fne.L, L) < 1e-12
+    assert_rel(fne.K, K, 1e-12)
+    assert_rel(fne.L, L, 1e-12)
 
 
 @pytest.mark.parametrize('game', _games(), ids=lambda g: g.name)
@@ -55,7 +53,7 @@ def test_compiled_and_numpy_paths_agree_at_every_stage(game, monkeypatch):
     b = solve_fne(game, 200, all_stages=True)
     for name in 'KLPSw':
         assert getattr(b, name).shape == getattr(a, name).shape
-        assert _rel(getattr(b, name), getattr(a, name)) < 1e-11, name
+        assert_rel(getattr(b, name), getattr(a, name), 1e-11, name)
     x = game.x0 if game.x0 is not None else np.ones(game.n)
     np.testing.assert_allclose(b.costs(x), a.costs(x), rtol=1e-11)
 
@@ -69,7 +67,7 @@ def test_large_state_path_matches_the_stacked_path(monkeypatch):
     monkeypatch.setattr(riccati, '_SPLIT_N', 0)
     b = solve_fne(game, 60, all_stages=True)
     for name in 'KLPSw':
-        assert _rel(getattr(b, name), getattr(a, name)) < 1e-12, name
+        assert_rel(getattr(b, name), getattr(a, name), 1e-12, name)
     assert np.array_equal(b.P, np.swapaxes(b.P, -1, -2))   # symmetrised
 
 
@@ -85,11 +83,12 @@ def test_sweep_is_the_same_on_every_path(game, monkeypatch):
     a = sweep(game, hs, x0=np.ones(game.n))
     monkeypatch.setenv('LQGAME_ROS_JIT', 'always')
     b = sweep(game, hs, x0=np.ones(game.n), limit=a.limit)
-    assert _rel(b.K, a.K) < 1e-11 and _rel(b.L, a.L) < 1e-11
+    assert_rel(b.K, a.K, 1e-11)
+    assert_rel(b.L, a.L, 1e-11)
     np.testing.assert_allclose(b.cost, a.cost, rtol=1e-10)
     for j, T in enumerate(hs):
         f = solve_fne(game, T)
-        assert _rel(a.K[j], f.K) < 1e-12
+        assert_rel(a.K[j], f.K, 1e-12)
 
 
 def test_batched_costs_match_scipy_lyapunov_per_profile():

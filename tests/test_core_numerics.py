@@ -2,17 +2,17 @@
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.linalg import LinAlgWarning, solve_discrete_are
 
+from conftest import CONFIG
+
 from lqgame_ros.cli import main as cli_main
 from lqgame_ros.core import SolverError, limit_fne, make_game, solve_fne, theorem1_bound
 from lqgame_ros.gamefile import load_game, loads_game
 
-CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 
 @pytest.mark.parametrize('a', [0.9, 0.97])

@@ -1,16 +1,16 @@
 """The paper's Section 4 example (config/paper_example.yaml) and its printed numbers."""
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
+
+from conftest import CONFIG
 
 import lqgame_ros.core.riccati as riccati
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, limit_fne, solve_fne, sweep
 from lqgame_ros.gamefile import load_game
 
-CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 # Section 4 of finite_horizon_fne.tex, printed to 3 decimals
 PAPER_K = {'p1': [-0.527, 0.217, 0.075], 'p2': [-0.160, -0.210, 0.306]}

@@ -10,34 +10,23 @@ import math
 import subprocess
 import sys
 import tracemalloc
-from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.linalg
 from scipy.optimize import brentq
 
+from conftest import CONFIG, assert_rel
+
 from lqgame_ros.core import (ConvergenceError, FiniteHorizonStrategy, SingularCoupledSystemError,
                              closed_loop_costs, limit_fne, make_game, solve_fne, stationary_costs,
                              theorem1_bound)
 from lqgame_ros.gamefile import load_game
 
-CONFIG = Path(__file__).resolve().parents[1] / 'config'
-
 
 # ---------------------------------------------------------------------------
-# helpers: comparison, raw random games
+# helpers: raw random games (assert_rel: conftest.py)
 # ---------------------------------------------------------------------------
-
-def assert_rel(actual, expected, rtol, what=''):
-    """Norm-wise relative comparison ``|a - e| <= rtol |e|`` (exact when ``e == 0``)."""
-    a = np.asarray(actual, dtype=float)
-    e = np.asarray(expected, dtype=float)
-    assert a.shape == e.shape, f'{what}: shape {a.shape} != {e.shape}'
-    err = np.linalg.norm(a - e)
-    scale = np.linalg.norm(e)
-    assert err <= rtol * scale, f'{what}: relative error {err / max(scale, 1e-300):.3e} > {rtol:g}'
-
 
 def ref_at(ref, t):
     """``l_t`` of a reference sequence held at its last value (stage t >= 1)."""

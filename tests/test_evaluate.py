@@ -8,11 +8,11 @@ stages.
 """
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import PAPER
 from test_bag import cdr, joint_state
 
 from lqgame_ros.bag import BagWriter
@@ -21,7 +21,6 @@ from lqgame_ros.gamefile import dumps_game, load_game
 from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.evaluate import evaluate
 
-PAPER = Path(__file__).resolve().parents[1] / 'config' / 'paper_example.yaml'
 H = {'p1': 3, 'p2': 8}
 S = 30
 

@@ -19,11 +19,13 @@ import time
 import numpy as np
 import pytest
 
-from runtime_helpers import PAPER, PY, ROOT, THREE, assert_gone, domain_held, load, rel_close
+from runtime_helpers import PAPER, PY, ROOT, THREE, assert_gone, domain_held, load, rel_close, stop_processes
 
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate
 from lqgame_ros.runtime.evaluate import evaluate, recorded_stages
 from lqgame_ros.runtime.launch import LEASE_ENV, allocate_domain, child_env, isolated_domain, run
+
+pytestmark = pytest.mark.ros
 
 EXAMPLES = ROOT / 'examples'
 PAPER_K = {'p1': [-0.527, 0.217, 0.075], 'p2': [-0.160, -0.210, 0.306]}
@@ -54,22 +56,6 @@ def _leased_domain(out):
     return m.group(1)
 
 
-def _stop_group(proc):
-    """SIGTERM, then SIGKILL, whatever is left in the script's process group."""
-    for sig in (signal.SIGTERM, signal.SIGKILL):
-        try:
-            os.killpg(proc.pid, sig)
-        except ProcessLookupError:
-            return
-        end = time.monotonic() + 5
-        while time.monotonic() < end:
-            try:
-                os.killpg(proc.pid, 0)
-            except ProcessLookupError:
-                return
-            time.sleep(0.05)
-
-
 def run_example(args, cwd, env=None, timeout=60):
     """Run one example to completion; returns (returncode, output). Leaves nothing running."""
     proc = subprocess.Popen([str(a) for a in args], cwd=cwd, env=env or _env(), stdout=subprocess.PIPE,
@@ -77,13 +63,13 @@ def run_example(args, cwd, env=None, timeout=60):
     try:
         out, _ = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
-        _stop_group(proc)
+        stop_processes([proc], grace=5, orphans=True)
         out, _ = proc.communicate()
         pytest.fail(f'{args[1]} did not finish within {timeout} s:\n{out}')
     try:
         assert_gone([proc.pid])       # nothing left in the script's process group
     finally:
-        _stop_group(proc)
+        stop_processes([proc], grace=5, orphans=True)
     return proc.returncode, out
 
 
@@ -211,6 +197,7 @@ def _started_log(log, proc, bag):
     return stages
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize('domain', ['given', 'leased'])
 def test_players_by_hand_cleans_up_on_sigterm(tmp_path, domain):
@@ -233,9 +220,7 @@ def test_players_by_hand_cleans_up_on_sigterm(tmp_path, domain):
             code = proc.wait(timeout=30)
         finally:
             out = log.read_text()
-            if proc.poll() is None:
-                _stop_group(proc)
-                proc.wait()
+            stop_processes([proc], grace=5)  # only if the script itself still runs: assert_gone below
     assert code == 143, out
     assert 'stopping' in out
     assert_gone([proc.pid] + _pids(out))

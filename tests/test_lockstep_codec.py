@@ -22,12 +22,12 @@ pytest.importorskip('rclpy')
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
+from conftest import PAPER, ROOT  # noqa: E402
+
 from lqgame_ros.protocol import wire  # noqa: E402
 from lqgame_ros.runtime.common import VectorCodec, vector_msg  # noqa: E402
 from lqgame_ros.runtime.launch import FASTDDS_PROFILE_ENV, use_fastdds_profile  # noqa: E402
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-PAPER = os.path.join(ROOT, 'config', 'paper_example.yaml')
 
 STREAMS = [('plant', ['x1', 'x2', 'x3', 'run_id=r0123456789a'], 3),
            ('p1', ['p1.u1', 'run_id=r0123456789a'], 1),
@@ -156,6 +156,7 @@ def _run_script(code, *args):
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.ros
 def test_player_shortcut_answers_exactly_what_the_full_checks_answer():
     out = _run_script(PLAYER_SCRIPT, PAPER)
     assert out['codec'] == out['typed']
@@ -217,6 +218,7 @@ PLANT_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.ros
 def test_plant_shortcut_applies_exactly_what_the_full_checks_apply():
     out = _run_script(PLANT_SCRIPT, PAPER)
     assert out['codec'] == out['typed']
@@ -244,6 +246,7 @@ def test_fastdds_profile_is_written_unless_the_user_has_one(tmp_path):
     assert use_fastdds_profile(env, tmp_path / 'none', network=True) is None and FASTDDS_PROFILE_ENV not in env
 
 
+@pytest.mark.ros
 def test_launched_nodes_get_the_profile_and_fast_dds_takes_it(tmp_path):
     from lqgame_ros.runtime.launch import Launch
     logs = tmp_path / 'logs'

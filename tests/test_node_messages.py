@@ -4,15 +4,13 @@ Bad node parameters (exit 2): tests/test_runtime_faults.py::test_bad_node_parame
 abort line of a killed player: test_runtime_faults.py::test_killed_player_aborts_the_run.
 """
 
-import os
-import signal
 import subprocess
 import time
 
 import pytest
 import yaml
 
-from runtime_helpers import PAPER, PY, assert_gone
+from runtime_helpers import PAPER, PY, assert_gone, stop_processes
 
 from lqgame_ros import cli
 from lqgame_ros.protocol import wire
@@ -45,16 +43,6 @@ def _wait_for(log, text, timeout):
     return False
 
 
-def _kill(procs):
-    for proc in procs:
-        if proc.poll() is None:
-            try:
-                os.killpg(proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-        proc.wait(timeout=30)
-
-
 def test_no_plant_message_names_the_domain_and_the_discovery_range():
     assert no_plant_message(30, {'ROS_DOMAIN_ID': '17', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}) == (
         'no plant seen on /lqgame/state after 30 s (ROS_DOMAIN_ID 17, discovery LOCALHOST)' + NO_PLANT_HINT)
@@ -62,28 +50,38 @@ def test_no_plant_message_names_the_domain_and_the_discovery_range():
         'no plant seen on /lqgame/state after 2.5 s (ROS_DOMAIN_ID 0 (unset), discovery unset)' + NO_PLANT_HINT)
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(90)
 def test_player_without_a_plant_warns_once_and_keeps_waiting(tmp_path):
     """A player started by hand with no plant on its domain says so once (not per timer tick), then
-    keeps waiting; killed afterwards, it is gone."""
-    log = tmp_path / 'player.log'
+    keeps waiting; killed afterwards, it is gone.
+
+    The clock of "three more warning delays" is a second player (p2, no plant either) started after
+    p1's warning with a delay of 3 s: its own warning comes after those three delays of p1.
+    """
+    log, witness_log = tmp_path / 'player.log', tmp_path / 'witness.log'
+    procs = []
     with allocate_domain() as lease:
         env = child_env(lease.domain_id, log_dir=tmp_path)
         player = _node('player', ['-p', 'player:=p1', '-p', f'game_file:={PAPER}', '-p', 'plant_wait_warn_s:=1'],
                        env, log)
+        procs.append(player)
         try:
             assert _wait_for(log, 'no plant seen', 60), _lines(log)
-            time.sleep(3.0)  # three more warning delays: still one warning, still waiting
-            assert player.poll() is None, _lines(log)
+            procs.append(_node('player', ['-p', 'player:=p2', '-p', f'game_file:={PAPER}',
+                                          '-p', 'plant_wait_warn_s:=3'], env, witness_log))
+            assert _wait_for(witness_log, 'no plant seen', 60), _lines(witness_log)  # three delays of p1 later
+            assert player.poll() is None, _lines(log)   # still one warning (below), still waiting
         finally:
-            _kill([player])
-    assert_gone([player.pid])
+            stop_processes(procs)
+    assert_gone([proc.pid for proc in procs])
     warnings = [line for line in _lines(log) if 'no plant seen' in line]
     want = (f'no plant seen on /lqgame/state after 1 s (ROS_DOMAIN_ID {lease.domain_id}, discovery LOCALHOST)'
             + NO_PLANT_HINT)
     assert len(warnings) == 1 and warnings[0].startswith('[WARN]') and warnings[0].endswith(']: ' + want), warnings
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(120)
 def test_a_late_plant_is_played_and_a_seen_plant_gives_no_warning(tmp_path):
     """p1 warns (no plant yet), then the plant comes and the run completes with p1; p2, started after
@@ -103,7 +101,7 @@ def test_a_late_plant_is_played_and_a_seen_plant_gives_no_warning(tmp_path):
                                env, logs['p2']))
             codes = [proc.wait(timeout=90) for proc in procs]
         finally:
-            _kill(procs)
+            stop_processes(procs)
     assert_gone([proc.pid for proc in procs])
     assert codes == [0, 0, 0], {name: _lines(log)[-5:] for name, log in logs.items()}
     assert any('completed: 16 of 16 stages' in line for line in _lines(logs['plant']))
@@ -111,6 +109,7 @@ def test_a_late_plant_is_played_and_a_seen_plant_gives_no_warning(tmp_path):
     assert not [line for line in _lines(logs['p2']) if 'no plant seen' in line]
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(60)
 def test_player_names_the_solver_failure_and_what_may_help(tmp_path):
     """A T^i = inf player on a game without a limiting FNE: the core's reason plus the CLI's solver hint."""
@@ -131,6 +130,7 @@ def test_player_names_the_solver_failure_and_what_may_help(tmp_path):
                               'stabilise the loop)'), errors[0]
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(60)
 def test_plant_names_the_missing_nodes_when_the_handshake_times_out(tmp_path):
     with allocate_domain() as lease:

@@ -9,15 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import PAPER, THREE, ZERO
+
 from lqgame_ros import plots
 from lqgame_ros.cli import main
 from lqgame_ros.core import FiniteHorizonStrategy, GameError, closed_loop_costs, simulate, sweep
 from lqgame_ros.gamefile import dumps_game, load_game
 
-CONFIG = Path(__file__).resolve().parents[1] / 'config'
-PAPER = CONFIG / 'paper_example.yaml'
-ZERO_REF = CONFIG / 'paper_example_zero_reference.yaml'
-THREE = CONFIG / 'three_players.yaml'
 
 
 @pytest.fixture(scope='module')
@@ -96,7 +94,7 @@ def test_costs_figure_lines_equal_sweep_costs(paper):
 
 
 def test_costs_gap_panel_zero_reference_bound_holds():
-    game = load_game(ZERO_REF)
+    game = load_game(ZERO)
     hs = range(2, 31)
     fig = plots.plot_costs(game, hs, gap=True)
     assert len(fig.axes) == 3
@@ -270,7 +268,7 @@ def test_cli_gains_default_output_and_parent_json(tmp_path, capsys, monkeypatch)
 
 def test_cli_costs_and_horizons(tmp_path, capsys):
     out = tmp_path / 'c.png'
-    assert main(['plot', 'costs', str(ZERO_REF), '--horizons', '2:15', '--gap', '-o', str(out), '--json']) == 0
+    assert main(['plot', 'costs', str(ZERO), '--horizons', '2:15', '--gap', '-o', str(out), '--json']) == 0
     payload = json.loads(capsys.readouterr().out)
     assert payload['output'] == str(out) and payload['zero_reference'] is True
     assert payload['bound_holds_from'] is not None

@@ -19,6 +19,8 @@ from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.launch import Launch
 
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
 H = {'p1': 3, 'p2': 8}
 
 
@@ -64,14 +66,18 @@ def test_plant_goes_on_alone_when_the_recorder_makes_no_progress(tmp_path):
         assert launch.wait_for_stage(300, timeout=60) >= 300
         pid = launch.nodes['lqgame_recorder']
         os.kill(pid, signal.SIGSTOP)
+        plant_log = logs / f'{wire.PLANT_NODE}.log'
         try:
-            time.sleep(3.0)  # three times timeout_s
+            deadline = time.monotonic() + 30  # the plant gives up waiting after timeout_s without progress
+            while 'going on without waiting for it' not in plant_log.read_text(errors='replace'):
+                assert time.monotonic() < deadline, 'the plant kept waiting for the stopped recorder'
+                time.sleep(0.05)
         finally:
             os.kill(pid, signal.SIGCONT)
         res = launch.wait(timeout=90)
     assert_gone(res.nodes.values())
     assert res.stages == S  # the plant played every stage
-    plant_log = (logs / f'{wire.PLANT_NODE}.log').read_text()
+    plant_log = plant_log.read_text()
     assert re.search(r'the recorder is \d+ stages behind after 1 s of waiting at stage \d+: going on without '
                      r'waiting for it', plant_log), plant_log[-2000:]
     assert plant_log.count('going on without waiting for it') == 1  # and no more waiting in that run

@@ -18,6 +18,8 @@ from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.evaluate import evaluate
 from lqgame_ros.runtime.launch import Launch, allocate_domain, child_env
 
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
 H = {'p1': 3, 'p2': 8}
 
 

@@ -12,13 +12,12 @@ a ``finally``. Skipped where network namespaces cannot be created.
 import json
 import os
 import shutil
-import signal
 import subprocess
 import uuid
 
 import pytest
 
-from runtime_helpers import PAPER, PY, assert_gone
+from runtime_helpers import PAPER, PY, assert_gone, stop_processes
 
 from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.evaluate import evaluate
@@ -48,7 +47,7 @@ def netns_available():
 
 
 _why = netns_available()
-pytestmark = pytest.mark.skipif(_why is not None, reason=str(_why))
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.skipif(_why is not None, reason=str(_why))]
 
 
 class Namespaces:
@@ -141,15 +140,8 @@ def test_run_across_network_namespaces_and_a_cut_link(tmp_path):
             procs['rec'].wait(timeout=30)
             procs['p1'].wait(timeout=30)
     finally:
+        stop_processes(procs.values())
         for proc in procs.values():
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGTERM)
-        for proc in procs.values():
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
             if proc.stderr is not None:
                 proc.stderr.close()
         nets.close()

@@ -12,11 +12,13 @@ import subprocess
 
 import pytest
 
-from runtime_helpers import PAPER, PY, assert_gone, check_recorded_run, load, rel_close, stop_all
+from runtime_helpers import PAPER, PY, assert_gone, check_recorded_run, load, rel_close, stop_processes
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.launch import Launch, allocate_domain, child_env
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 H_A = {'p1': 3, 'p2': 8}
 H_B = {'p1': 5, 'p2': 2}  # other horizons: a control mixed into the other run would change its costs
@@ -76,7 +78,7 @@ def test_two_plants_on_one_domain_do_not_mix(tmp_path):
             for proc in procs[1:]:
                 proc.wait(timeout=30)
         finally:
-            stop_all(procs)
+            stop_processes(procs)
     assert_gone(list(res.nodes.values()) + [p.pid for p in procs])
     # run A: exact, and its recording holds run A only
     assert res.ok, (res.errors, res.faults, res.logs)
@@ -125,7 +127,7 @@ def test_players_rebind_to_a_restarted_plant(tmp_path):
                 results.append(json.loads((tmp_path / f'r{k}.json').read_text()))
             assert all(p.poll() is None for p in procs[:2]), 'a player left although exit_on_done is false'
         finally:
-            stop_all(procs)
+            stop_processes(procs)
     assert_gone([p.pid for p in procs])
     for k, (out, x0) in enumerate(zip(results, (None, x0_2)), 1):
         assert out['run_id'] == f'r{k}' and out['outcome'] == 'completed' and out['stages'] == S

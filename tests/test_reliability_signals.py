@@ -20,6 +20,8 @@ from runtime_helpers import PAPER, PY, assert_gone, by_stage, read_rosbags, run_
 from lqgame_ros.bag import open_bag
 from lqgame_ros.runtime.launch import Launch
 
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
 H = {'p1': 3, 'p2': 8}
 
 

@@ -14,7 +14,6 @@ are repeats of a stage, for ``lqgame evaluate`` to report).
 
 import json
 import math
-import os
 import re
 import signal
 import subprocess
@@ -23,13 +22,15 @@ import time
 import numpy as np
 import pytest
 
-from runtime_helpers import PAPER, PY, ExpectedControls, assert_gone, load, read_rosbags, rel_close
+from runtime_helpers import PAPER, PY, ExpectedControls, assert_gone, load, read_rosbags, rel_close, stop_processes
 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.evaluate import evaluate
 from lqgame_ros.runtime.launch import Launch, child_env
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 H = {'p1': 3, 'p2': 8}
 X = ['x1', 'x2', 'x3']
@@ -62,20 +63,6 @@ def bad_states(t, tag):
              ('stage', -7, 0, 'plant', X + [tag], V),
              ('stage', t + 1, 500_000_000, 'plant', X + [tag], V)]
     return cases + [('stale', t, 0, 'plant', X + [tag], STALE)]
-
-
-def _end(proc):
-    """Wait for a node we started; like the launcher, stop it if it hangs in the DDS teardown after
-    its work is done (Fast DDS 2.14, see lqgame_ros.runtime.common.run_node)."""
-    try:
-        proc.wait(timeout=30)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
 
 
 def _rejection_summary(text):
@@ -162,7 +149,9 @@ def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkey
                 node.destroy_node()
             ctx.try_shutdown()
             if remote is not None:
-                _end(remote)
+                # like the launcher: stopped if it hangs in the DDS teardown after its work is done
+                # (Fast DDS 2.14, see lqgame_ros.runtime.common.run_node)
+                stop_processes([remote], wait=30)
         res = launch.wait(timeout=90)
     elapsed = time.monotonic() - started
     assert_gone(list(res.nodes.values()) + [remote.pid])

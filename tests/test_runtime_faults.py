@@ -17,6 +17,8 @@ from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.evaluate import evaluate
 from lqgame_ros.runtime.launch import Launch, allocate_domain, child_env
 
+pytestmark = pytest.mark.ros
+
 H = {'p1': 3, 'p2': 8}
 
 

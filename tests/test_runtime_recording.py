@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from runtime_helpers import PAPER, PY, assert_gone, by_stage, read_rosbags, run_cli, stop_all
+from runtime_helpers import PAPER, PY, assert_gone, by_stage, read_rosbags, run_cli, stop_processes
 
 from lqgame_ros.bag import BagWriter, open_bag
 from lqgame_ros.protocol import wire
@@ -32,6 +32,7 @@ def recorded(tmp_path_factory):
     return res
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize('bare', [False, True], ids=['directory', 'bare-mcap'])
 def test_rosbags_reads_the_recording(recorded, tmp_path, bare):
@@ -58,6 +59,7 @@ def test_rosbags_reads_the_recording(recorded, tmp_path, bare):
     assert times == sorted(times)
 
 
+@pytest.mark.ros
 def test_mcap_schemas_and_metadata(recorded):
     from mcap.reader import make_reader
     mcap = next(Path(recorded.record).glob('*.mcap'))
@@ -82,6 +84,7 @@ def test_mcap_schemas_and_metadata(recorded):
     assert counts['/lqgame/state'] == S and counts['/lqgame/control/p1'] == S + 1
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(60)
 def test_evaluate_needs_nothing_but_the_bag(recorded, tmp_path):
     """Copy the bag elsewhere, evaluate it there (no game file around): same numbers as the run."""
@@ -143,6 +146,7 @@ def _wait_for_messages(bag, timeout=30):
     return False
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT], ids=['SIGTERM', 'SIGINT'])
 def test_signal_to_the_launcher_stops_everything_and_finalises_the_bag(tmp_path, sig):
@@ -172,6 +176,7 @@ def test_signal_to_the_launcher_stops_everything_and_finalises_the_bag(tmp_path,
     assert ev.stages >= 1 and not ev.truncated
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(90)
 def test_recorder_killed_leaves_a_readable_truncated_bag(tmp_path):
     bag = tmp_path / 'bag'
@@ -200,6 +205,8 @@ def _spawn(module, name, params, env, log_dir):
                                 start_new_session=True)
 
 
+@pytest.mark.ros
+@pytest.mark.slow
 @pytest.mark.timeout(150)
 @pytest.mark.parametrize('b_names', ['p', 'b'], ids=['B-players-p1-p3', 'B-players-b1-b3'])
 def test_recorder_records_only_its_run_although_another_plant_came_first(tmp_path, b_names):
@@ -251,7 +258,7 @@ def test_recorder_records_only_its_run_although_another_plant_came_first(tmp_pat
                 assert proc.wait(timeout=30) == 0, (name, (logs / f'{name}.log').read_text()[-3000:])
             assert plant_b.poll() is None, 'plant B ended: it took part in run A'
         finally:
-            stop_all(procs)
+            stop_processes(procs)
     assert_gone([p.pid for p in procs])
 
     game = load_game(PAPER).with_horizons(H)

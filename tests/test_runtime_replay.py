@@ -79,6 +79,7 @@ def _receive_replay(bag, monkeypatch, extra=(), topics=None):
             assert_gone([proc.pid])
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(90)
 def test_replay_everything_as_fast_as_possible(bag, monkeypatch):
     expected, got, out = _receive_replay(bag, monkeypatch, extra=['--rate', '0'])
@@ -87,6 +88,7 @@ def test_replay_everything_as_fast_as_possible(bag, monkeypatch):
     assert '"messages"' in out
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(90)
 def test_replay_selected_topics_at_recorded_pace(bag, monkeypatch):
     topics = ['/lqgame/state', '/lqgame/control/p2']
@@ -153,6 +155,8 @@ def _synthetic_bag(path, stages):
     return {topic: stages for topic in streams}
 
 
+@pytest.mark.ros
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_fast_replay_loses_nothing_for_a_contract_qos_subscriber(tmp_path):
     """``--rate 0`` of 4 x 3000 messages to a subscriber in another process with the contract's

@@ -55,6 +55,7 @@ def paper_run(tmp_path_factory):
     return res
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(120)
 def test_paper_example_end_to_end(paper_run):
     res = paper_run
@@ -75,6 +76,7 @@ def test_paper_example_end_to_end(paper_run):
     assert abs(res.limit_costs['p1'] - 38.784) < 5e-3 and abs(res.limit_costs['p2'] - 17.050) < 5e-3
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(120)
 def test_three_players_time_varying_reference(tmp_path):
     """N = 3, a 2-input player and p3's time-varying reference; players take the game from the topic."""
@@ -98,6 +100,7 @@ def test_three_players_time_varying_reference(tmp_path):
         assert_gone(res.nodes.values())
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(120)
 def test_run_without_recording_and_infinite_horizon(tmp_path):
     """No recorder: the plant's own realised cost; p2 plays the limiting FNE gain (horizon inf)."""
@@ -114,6 +117,7 @@ def test_run_without_recording_and_infinite_horizon(tmp_path):
         assert_gone(res.nodes.values())
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(120)
 def test_cli_run_json_and_evaluate(tmp_path):
     """``lqgame run --json`` prints the DESIGN.md section 4 keys; ``lqgame evaluate`` agrees."""
@@ -156,6 +160,7 @@ def test_domain_leases_are_exclusive():
         a.release()
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(120)
 def test_concurrent_runs_use_different_domains():
     results = {}
@@ -176,6 +181,7 @@ def test_concurrent_runs_use_different_domains():
     assert rel_close(results[0].costs['p1'], results[1].costs['p1'], 1e-12)
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(120)
 def test_nodes_by_hand_with_the_params_file(tmp_path):
     """Each node started like ``ros2 run`` with ``--params-file config/paper_example.params.yaml``."""
@@ -229,6 +235,7 @@ def test_cli_and_evaluate_stay_ros_free(tmp_path):
     assert proc.returncode == 0, proc.stderr
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(120)
 def test_external_player_started_elsewhere(tmp_path):
     """A player the launcher does not start (as on another host): no game file, its own horizon."""

@@ -10,17 +10,17 @@ import math
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
+from conftest import CONFIG
+
 from lqgame_ros import cli
 from lqgame_ros.core import GameError, make_game
 from lqgame_ros.gamefile import MAX_GAME_BYTES, dumps_game, load_game, loads_game
 
-CONFIG = Path(__file__).resolve().parents[1] / 'config'
 NAME_RULE = 'must start with a letter and use only letters, digits and _ (it becomes a ROS topic name)'
 PLAYER_KEYS = 'B, D, Q, R, discount, horizon, name, reference'
 TOP_KEYS = 'version, name, A, C, x0, players'
