@@ -13,8 +13,12 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
     ],
-    install_requires=['setuptools', 'numpy', 'scipy', 'PyYAML', 'mcap', 'mcap-ros2-support'],
-    extras_require={'fast': ['numba']},  # the compiled recursion for small games (core/_jit.py)
+    install_requires=['setuptools', 'numpy', 'scipy', 'PyYAML', 'mcap', 'mcap-ros2-support', 'matplotlib', 'tqdm'],
+    extras_require={
+        'fast': ['numba'],  # the compiled recursion for small games (core/_jit.py)
+        # `colcon test` runs pytest (instead of unittest) because this extra names it
+        'test': ['pytest', 'pytest-timeout', 'hypothesis', 'rosbags'],
+    },
     zip_safe=True,
     maintainer='lqgame_ros maintainers',
     maintainer_email='maintainers@users.noreply.example',

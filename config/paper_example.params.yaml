@@ -8,11 +8,14 @@
 #
 # (`lqgame node plant|player|recorder --ros-args ...` is the same.) A player
 # started with `-p player:=NAME` is named lqgame_player_NAME, so it reads its
-# own block below; `-r __node:=...` names it explicitly. Paths are relative to
-# the working directory. `lqgame run` starts all of this (with a free domain id).
+# own block below; `-r __node:=...` names it explicitly. game_file names a game
+# shipped with the package (or a path: relative to the working directory), so
+# this file works from any directory, also as installed in
+# share/lqgame_ros/config; the recording goes to output relative to the
+# working directory. `lqgame run` starts all of this (with a free domain id).
 lqgame_plant:
   ros__parameters:
-    game_file: config/paper_example.yaml
+    game_file: paper_example
     stages: 60
     timeout_s: 10.0
     on_timeout: abort          # abort | hold | zero
@@ -26,7 +29,7 @@ lqgame_player_p1:
   ros__parameters:
     player: p1
     horizon: 3                 # T^1; "inf" for the limiting FNE gain
-    game_file: config/paper_example.yaml
+    game_file: paper_example
 
 lqgame_player_p2:
   ros__parameters:

@@ -20,7 +20,6 @@ import json
 import os
 import re
 import struct
-import sys
 from dataclasses import dataclass, field
 from functools import cached_property, partial
 from pathlib import Path
@@ -33,7 +32,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 from mcap_ros2.decoder import DecoderFactory
 
-from . import __version__
+from . import __version__, resources
 
 __all__ = ['BagError', 'BagMessage', 'BagReader', 'BagWriter', 'message_definition', 'open_bag']
 
@@ -77,9 +76,8 @@ def _interface_file(msgtype: str, suffix: str) -> Optional[Path]:
     if match is None:
         raise BagError(f'{msgtype!r}: not a message type name like "std_msgs/msg/String"')
     package, namespace, name = match.groups()
-    prefixes = [sys.prefix, *filter(None, os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep))]
-    for prefix in prefixes:
-        path = Path(prefix, 'share', package, namespace or 'msg', name + suffix)
+    for share in resources.share_dirs(package):
+        path = share / (namespace or 'msg') / (name + suffix)
         if path.is_file():
             return path
     return None
@@ -110,7 +108,9 @@ def message_definition(msgtype: str) -> str:
     def expand(name: str) -> str:
         path = _interface_file(name, '.msg')
         if path is None:
-            raise BagError(f'{name}: no .msg file under {sys.prefix}/share or AMENT_PREFIX_PATH')
+            searched = ', '.join(str(p / 'share') for p in resources.prefixes())
+            raise BagError(f'{name}: no .msg file under {searched}; install the ROS interface package '
+                           f'{name.split("/", 1)[0]} (or source its setup.bash: AMENT_PREFIX_PATH)')
         text = path.read_text(encoding='utf-8')
         package = name.split('/', 1)[0]
         deps = sorted({t if '/' in t else f'{package}/{t}'

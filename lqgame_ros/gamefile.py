@@ -7,10 +7,11 @@ import re
 import numpy as np
 import yaml
 
-from .core.errors import GameError, choice_hint
+from . import resources
+from .core.errors import GameError, choice_hint, did_you_mean
 from .core.game import KEY_HELP, TEMPLATE_HINT, make_game
 
-__all__ = ['load_game', 'loads_game', 'dumps_game', 'game_to_dict', 'MAX_GAME_BYTES']
+__all__ = ['load_game', 'loads_game', 'dumps_game', 'game_to_dict', 'game_path', 'MAX_GAME_BYTES']
 
 MAX_GAME_BYTES = 4 * 1024 * 1024
 TOP_KEYS = ('version', 'name', 'A', 'C', 'x0', 'players')
@@ -115,7 +116,11 @@ def _yaml_hint(problem):
 
 
 def _missing_file_hint(path):
-    """How to get a game file at ``path``: ``lqgame init NAME`` (with ``--output`` unless it is ./NAME.yaml)."""
+    """How to get a game file at ``path``: a near miss among the shipped games and the files beside
+    it, else ``lqgame init NAME`` (with ``--output`` unless it is ./NAME.yaml)."""
+    near = _near_game(path)
+    if near:
+        return near
     stem = os.path.splitext(os.path.basename(path))[0]
     name = stem if re.fullmatch(r'[A-Za-z][A-Za-z0-9_]*', stem) else 'my_game'
     if os.path.normpath(path) == f'{name}.yaml':
@@ -123,9 +128,62 @@ def _missing_file_hint(path):
     return f'check the path, or create a template with `lqgame init {name} --output {path}`'
 
 
-def load_game(path):
-    """Load and validate a game file; errors name the file and the field."""
+def _bare_name(path):
+    """``path`` without a directory part (``'paper_example'``, ``'paper_example.yaml'``)?"""
+    return os.path.basename(path) == path and path not in ('', '.', '..')
+
+
+def _near_game(path):
+    """``did you mean ...?`` for a missing game file: the shipped games (for a bare name) and the
+    ``.yaml`` files in its directory, or ``None``."""
+    folder, base = os.path.split(path)
+    stem = base[:-5] if base.endswith('.yaml') else base
+    try:
+        beside = sorted(f for f in os.listdir(folder or '.')
+                        if f.endswith('.yaml') and not f.endswith('.params.yaml'))
+    except OSError:
+        beside = []
+    near = did_you_mean(base, beside) or (did_you_mean(base + '.yaml', beside) if stem == base else None)
+    if near:
+        return f'did you mean {os.path.join(folder, near)!r}?'
+    if _bare_name(path):
+        shipped = resources.shipped_games()
+        near = did_you_mean(stem, shipped)
+        if near:
+            return f"did you mean {near!r}? (a shipped game; the shipped games are {', '.join(shipped)})"
+    return None
+
+
+def game_path(path):
+    """The file a game argument names: an existing path, else a shipped game given by name.
+
+    ``paper_example`` (or ``paper_example.yaml``) with no such file in the
+    working directory is the game shipped with the package (the checkout's
+    ``config/``, or ``share/lqgame_ros/config`` of a pip or colcon install).
+    A name with a directory part is always a path.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+
+    Returns
+    -------
+    str
+        The path to open (unchanged if it is not a shipped game's name).
+    """
     path = os.fspath(path)
+    if os.path.exists(path) or not _bare_name(path):
+        return path
+    stem = path[:-5] if path.endswith('.yaml') else path
+    if stem in resources.shipped_games():
+        return str(resources.config_path(stem + '.yaml'))
+    return path
+
+
+def load_game(path):
+    """Load and validate a game file (a path, or the name of a shipped game); errors name the file
+    and the field."""
+    path = game_path(path)
     try:
         size = os.path.getsize(path)
         if size > MAX_GAME_BYTES:

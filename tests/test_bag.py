@@ -6,7 +6,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import pytest
 import yaml
@@ -20,6 +19,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from lqgame_ros.bag import BagError, BagWriter, message_definition, open_bag
+from lqgame_ros.resources import prefixes, share_dirs
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 GAME_QOS = {'reliability': 'reliable', 'durability': 'transient_local', 'depth': 1}
@@ -30,7 +30,14 @@ TOPICS = {
     '/lqgame/control/p1': 'sensor_msgs/msg/JointState',
 }
 STAGES = 40
-SHARE = Path(sys.prefix, 'share')
+
+
+def msg_text(msgtype):
+    """The installed ``.msg`` text of ``pkg/msg/Name`` (a venv, /opt/ros or a sourced workspace)."""
+    package, _msg, name = msgtype.split('/')
+    dirs = share_dirs(package)
+    assert dirs, f'{package}: not installed under any of {prefixes()}'
+    return (dirs[0] / 'msg' / f'{name}.msg').read_text()
 
 
 def cdr(msg):
@@ -134,11 +141,10 @@ def test_schemas_channels_and_header(recorded):
     assert {s.encoding for s in schemas.values()} == {'ros2msg'}
     text = schemas['sensor_msgs/msg/JointState'].data.decode()
     sep = '\n' + '=' * 80 + '\n'
-    assert text == ((SHARE / 'sensor_msgs/msg/JointState.msg').read_text()
-                    + sep + 'MSG: std_msgs/Header\n' + (SHARE / 'std_msgs/msg/Header.msg').read_text()
-                    + sep + 'MSG: builtin_interfaces/Time\n'
-                    + (SHARE / 'builtin_interfaces/msg/Time.msg').read_text())
-    assert schemas['std_msgs/msg/String'].data.decode() == (SHARE / 'std_msgs/msg/String.msg').read_text()
+    assert text == (msg_text('sensor_msgs/msg/JointState')
+                    + sep + 'MSG: std_msgs/Header\n' + msg_text('std_msgs/msg/Header')
+                    + sep + 'MSG: builtin_interfaces/Time\n' + msg_text('builtin_interfaces/msg/Time'))
+    assert schemas['std_msgs/msg/String'].data.decode() == msg_text('std_msgs/msg/String')
     assert message_definition('sensor_msgs/msg/JointState') == text
     channels = {c.topic: c for c in summary.channels.values()}
     assert {c.message_encoding for c in channels.values()} == {'cdr'}
