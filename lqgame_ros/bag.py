@@ -238,20 +238,28 @@ class BagWriter:
         if self.path.exists() and (not self.path.is_dir() or any(self.path.iterdir())):
             raise BagError(f'{self.path}: already exists and is not an empty directory; '
                            'choose a new directory or empty this one')
+        # what this writer creates, and only that, is removed by discard()
+        self._created = [p for p in (self.path, *self.path.parents) if not p.exists()]
         self.path.mkdir(parents=True, exist_ok=True)
         self.mcap_path = self.path / f'{self.path.resolve().name}_0.mcap'
-        self._stream = _EndMarkedFile(self.mcap_path)
-        self._writer = Writer(self._stream, chunk_size=chunk_size,
-                              compression=_COMPRESSION[compression])
-        self._writer.start(profile='ros2',
-                           library=f'lqgame_ros/{__version__} ({LIBRARY_IDENTIFIER})')
         self._topics: Dict[str, _Topic] = {}
         self._schema_ids: Dict[str, int] = {}
         self._durable_topics: List[str] = []
-        self._synced_end = self._stream.tell()
         self._first_ns = self._last_ns = None
+        self._kept = False        # something worth keeping was written: a topic or a metadata record
         self._closed = False
-        self._write_info(self._info(durable_only=True))
+        self._stream = None
+        try:
+            self._stream = _EndMarkedFile(self.mcap_path)
+            self._writer = Writer(self._stream, chunk_size=chunk_size,
+                                  compression=_COMPRESSION[compression])
+            self._writer.start(profile='ros2',
+                               library=f'lqgame_ros/{__version__} ({LIBRARY_IDENTIFIER})')
+            self._synced_end = self._stream.tell()
+            self._write_info(self._info(durable_only=True))
+        except BaseException:
+            self.discard()
+            raise
 
     def __enter__(self) -> 'BagWriter':
         return self
@@ -310,6 +318,7 @@ class BagWriter:
             metadata={'offered_qos_profiles': _dump_yaml([profile]),
                       'topic_type_hash': type_hash})
         self._topics[topic] = _Topic(channel_id, msgtype, profile, type_hash)
+        self._kept = True
         self._sync()
         return channel_id
 
@@ -369,6 +378,7 @@ class BagWriter:
             raise TypeError(f'metadata {name!r}: keys and values must be strings')
         self.flush()
         self._writer.add_metadata(name, dict(data))
+        self._kept = True
         self._synced_end = self._stream.tell()
 
     def flush(self) -> None:
@@ -380,10 +390,15 @@ class BagWriter:
     def close(self) -> None:
         """Finish the MCAP file (index, summary, footer) and write the final ``metadata.yaml``.
 
-        Idempotent, so safe to call from a ``finally`` or a signal handler's
-        shutdown path.
+        A writer closed before any topic or metadata record was added holds
+        nothing: it is discarded instead (see :meth:`discard`), so that the
+        directory can be used again. Idempotent, so safe to call from a
+        ``finally`` or a signal handler's shutdown path.
         """
         if self._closed:
+            return
+        if not self._kept:
+            self.discard()
             return
         self._closed = True
         try:
@@ -395,6 +410,28 @@ class BagWriter:
         finally:
             self._stream.close()
         self._write_info(info)
+
+    def discard(self) -> None:
+        """Close without finishing and remove what this writer created: its MCAP file, its
+        ``metadata.yaml`` and the directories it made (a directory that existed stays).
+
+        For a recording that failed to start: nothing is left that would
+        block writing to the same directory again. Idempotent.
+        """
+        self._closed = True
+        if self._stream is not None:
+            self._stream.close()
+        for path in (self.mcap_path, self.path / 'metadata.yaml', self.path / 'metadata.yaml.tmp'):
+            try:
+                path.unlink()
+            except FileNotFoundError:
+                pass
+        for folder in self._created:
+            try:
+                folder.rmdir()
+            except OSError:  # gone already, or holds something else now
+                break
+        self._created = []
 
     def _sync(self) -> None:
         """After the mcap Writer wrote a chunk, record what is now on disk."""

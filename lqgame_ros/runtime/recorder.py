@@ -121,7 +121,7 @@ class RecorderNode(LqgameNode):
         try:
             self._init_graph(flush_period)
         except BaseException:
-            self.writer.close()
+            self.writer.discard()  # a recorder that did not start leaves nothing that blocks a rerun
             raise
 
     def _init_graph(self, flush_period):
