@@ -1,4 +1,4 @@
-"""Game files (YAML, DESIGN.md section 3): safe loading, validation, canonical dump."""
+"""Game files (YAML): safe loading, validation, canonical dump; shipped games by name."""
 
 import math
 import os
