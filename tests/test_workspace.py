@@ -180,6 +180,8 @@ def test_installed_nodes_with_the_installed_params_file_from_any_directory(works
     text = {k: (tmp_path / f'node{k}.log').read_text(errors='replace')[-2000:] for k in range(len(nodes))}
     assert codes == [0, 0, 0, 0], text
     assert_gone([proc.pid for proc in procs])
+    shown = run(doc_has('lqgame evaluate runs/paper_example_nodes').split(), tmp_path, shell).stdout
+    assert '60 stages recorded of 60 requested, completed' in shown, shown
     ev = evaluate(tmp_path / 'runs' / 'paper_example_nodes')     # output: relative to the working directory
     assert ev.stages == 60 and ev.outcome == 'completed' and not ev.truncated
     assert ev.horizons == {'p1': 3, 'p2': 8}
