@@ -123,6 +123,17 @@ def test_message_definitions_are_found_where_the_interface_package_is_installed(
     assert resources.prefixes('sensor_msgs')[0] == module.parents[3]
 
 
+def test_message_definitions_need_neither_ament_prefix_path_nor_sys_prefix(monkeypatch, tmp_path):
+    """A recorder whose Python's sys.prefix holds no ROS share (a venv over /opt/ros), nothing sourced."""
+    from lqgame_ros.bag import message_definition
+    want = message_definition('sensor_msgs/msg/JointState')
+    monkeypatch.delenv('AMENT_PREFIX_PATH', raising=False)
+    monkeypatch.setattr(resources.sys, 'prefix', str(tmp_path))
+    dirs = resources.share_dirs('sensor_msgs')
+    assert dirs and not any(tmp_path in d.parents for d in dirs)
+    assert message_definition('sensor_msgs/msg/JointState') == want
+
+
 def test_prefixes_order_and_no_repeats(monkeypatch, tmp_path):
     a, b = tmp_path / 'a', tmp_path / 'b'
     monkeypatch.setenv('AMENT_PREFIX_PATH', f'{a}:{b}:{a}')
