@@ -28,7 +28,7 @@ DOC = ROOT / 'docs' / 'workspace.md'
 COLCON = Path(sys.executable).with_name('colcon')
 EXECUTABLES = ('lqgame', 'lqgame-plant', 'lqgame-player', 'lqgame-recorder')
 # inside `colcon test`: ROS-free test files that exercise what an install changes (game and message
-# definition lookup, the CLI, recordings); the whole ROS-free suite (851 tests, about 70 s on 2 cores)
+# definition lookup, the CLI, recordings); the whole ROS-free suite (about 850 tests, 68 s on 2 cores)
 # would not fit the suite's time budget, and the ROS tests run in the suite itself
 COLCON_TEST_FILES = ('tests/test_validation.py', 'tests/test_installed_paths.py', 'tests/test_bag.py',
                      'tests/test_bag_cleanup.py', 'tests/test_cli.py')
