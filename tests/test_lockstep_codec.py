@@ -23,13 +23,13 @@ pytest.importorskip('rclpy')
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
+from conftest import PAPER, ROOT  # noqa: E402
+
 from lqgame_ros.protocol import wire  # noqa: E402
 from lqgame_ros.protocol.auth import vector_mac  # noqa: E402
 from lqgame_ros.protocol.codec import VectorCodec, frame_id, parse_frame  # noqa: E402
 from lqgame_ros.launch import FASTDDS_PROFILE_ENV, use_fastdds_profile  # noqa: E402
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-PAPER = os.path.join(ROOT, 'config', 'paper_example.yaml')
 
 KEY = bytes(range(32))
 STREAMS = [('/lqgame/state', 'plant', 'r0123456789a', ['x1', 'x2', 'x3']),
@@ -199,6 +199,7 @@ def _run_script(code, *args):
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize('signed', ['unsigned', 'signed'])
 def test_player_shortcut_answers_exactly_what_the_full_checks_answer(signed):
     out = _run_script(PLAYER_SCRIPT, PAPER, signed)
@@ -271,6 +272,7 @@ PLANT_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize('signed', ['unsigned', 'signed'])
 def test_plant_shortcut_applies_exactly_what_the_full_checks_apply(signed):
     out = _run_script(PLANT_SCRIPT, PAPER, signed)
@@ -300,6 +302,7 @@ def test_fastdds_profile_is_written_unless_the_user_has_one(tmp_path):
     assert use_fastdds_profile(env, tmp_path / 'none', network=True) is None and FASTDDS_PROFILE_ENV not in env
 
 
+@pytest.mark.ros
 def test_launched_nodes_get_the_profile_and_fast_dds_takes_it(tmp_path):
     from lqgame_ros.launch import Launch
     logs = tmp_path / 'logs'

@@ -20,6 +20,8 @@ from lqgame_ros.protocol.events import event_text, game_digest
 from lqgame_ros.runtime.evaluate import evaluate
 from lqgame_ros.launch import Launch, allocate_domain, child_env
 
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
 H = {'p1': 3, 'p2': 8}
 
 

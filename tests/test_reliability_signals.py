@@ -22,6 +22,8 @@ from lqgame_ros.launch import Launch
 
 pytestmark = pytest.mark.ros
 
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
 H = {'p1': 3, 'p2': 8}
 
 

@@ -19,6 +19,8 @@ from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.evaluate import evaluate
 from lqgame_ros.launch import Launch, allocate_domain, child_env
 
+pytestmark = pytest.mark.ros
+
 H = {'p1': 3, 'p2': 8}
 
 
@@ -116,7 +118,7 @@ def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize('node,params,message', [
     ('plant', [], 'game_file: parameter is required (the game file, or the name of a shipped game); '
-                  'e.g. --ros-args -p game_file:=config/paper_example.yaml'),
+                  'e.g. --ros-args -p game_file:=paper_example'),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timeout:=explode'],
      "on_timeout: must be one of abort, hold, zero, got 'explode'; choose from abort, hold, zero"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timeout:=hodl'],

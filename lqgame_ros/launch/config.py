@@ -276,7 +276,8 @@ def _seed(cfg, name, value):
 def _game_file(cfg, name, value):
     if not isinstance(value, (str, os.PathLike)) or not os.fspath(value):
         raise cfg.error(name, f'must be the path of a game file, got {value!r}')
-    return os.path.abspath(os.fspath(value))
+    from ..gamefile import game_path
+    return os.path.abspath(game_path(value))
 
 
 # --------------------------------------------------------------------------- the options

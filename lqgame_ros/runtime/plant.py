@@ -26,6 +26,7 @@ from ..core.errors import choice_hint
 from ..core.text import parse_vector
 from ..gamefile import dumps_game, load_game
 from ..protocol import wire
+from ..resources import resolve_param_path
 from ..protocol.auth import read_key_file
 from ..protocol.checks import Rejections, Stream, check_vector
 from ..protocol.codec import RUN_ID_RE, VectorCodec, labels
@@ -37,7 +38,7 @@ __all__ = ['PlantNode', 'main', 'new_run_id', 'PARAMETERS']
 
 PARAMETERS = (
     Param('game_file', '', 'the game file, or the name of a shipped game', required=True,
-          example='config/paper_example.yaml'),
+          example='paper_example'),
     Param('stages', 60, 'number of stages S to play'),
     Param('x0', '', "initial state override, e.g. [1.0, 0.0, 2.0] (empty: the game file's)", kind='any'),
     Param('timeout_s', 10.0, 'lockstep: seconds to wait for each control', kind='double'),
@@ -119,7 +120,7 @@ class PlantNode(LqgameNode):
         if not self.rate_hz >= 0 or not math.isfinite(self.rate_hz):
             raise ParameterError('rate_hz', f'must be >= 0, got {self.rate_hz}',
                                  'stages per second, e.g. -p rate_hz:=20.0 (0: lockstep, as fast as possible)')
-        game_file, x0, noise = p.game_file, p.x0, p.noise
+        game_file, x0, noise = resolve_param_path(p.game_file), p.x0, p.noise
         game = load_game(game_file)
         x0 = parse_vector(x0, 'x0', 'e.g. -p x0:=[1.0,0.0,2.0]')
         if x0 is not None:

@@ -31,6 +31,7 @@ from ..core import FiniteHorizonStrategy
 from ..core.errors import GameError, SolverError, solver_hint, with_hint
 from ..gamefile import load_game, loads_game
 from ..protocol import wire
+from ..resources import resolve_param_path
 from ..protocol.checks import Rejections, Stream, check_vector
 from ..protocol.codec import VectorCodec, labels
 from ..protocol.events import Refused, RunBinding, game_digest, json_text, read_json
@@ -99,7 +100,8 @@ class PlayerNode(LqgameNode):
         self.timer = self.create_timer(0.1, self._on_timer)  # backs up the matched events; the exit
         self.status_sub = self.create_subscription(String, wire.STATUS_TOPIC, self._on_status, STATUS_QOS)
         if p.game_file:
-            self._setup(load_game(p.game_file), p.game_file)
+            game_file = resolve_param_path(p.game_file)
+            self._setup(load_game(game_file), game_file)
         else:
             self.get_logger().info('no game_file: waiting for the game on ' + wire.GAME_TOPIC)
             self.game_sub = self.create_subscription(String, wire.GAME_TOPIC, self._on_game, LATCHED_QOS)

@@ -104,7 +104,7 @@ class RecorderNode(LqgameNode):
         try:
             self._init_graph(p.flush_period_s)
         except BaseException:
-            self.writer.close()
+            self.writer.discard()  # a recorder that did not start leaves nothing that blocks a rerun
             raise
 
     def _init_graph(self, flush_period):
