@@ -148,3 +148,29 @@ def domain_held(domain_id):
         return True
     lease.release()
     return False
+
+
+PROTOCOL_DOC = ROOT / 'docs' / 'protocol.md'
+# JSON values that are tables keyed by data (player names, topics), not keys of the protocol
+_TABLES = {'horizons', 'costs', 'rejected', 'expect'}
+
+
+def undocumented_keys(bag):
+    """Every JSON key, event kind and MCAP metadata key of a recording that docs/protocol.md does not
+    name (as `key` or **kind**); an empty set when the document covers the recording."""
+    from lqgame_ros.bag import open_bag
+    from lqgame_ros.protocol import wire
+    doc = PROTOCOL_DOC.read_text(encoding='utf-8')
+    seen = set()
+    _conns, msgs = read_rosbags(bag)
+    for topic, _ts, m in msgs:
+        if topic in (wire.STATUS_TOPIC, wire.HELLO_TOPIC, wire.RECORDER_READY_TOPIC, wire.RECORDER_PROGRESS_TOPIC):
+            obj = json.loads(m.data)
+            seen |= {f'`{k}`' for k in obj}
+            if 'event' in obj:
+                seen.add(f'**`{obj["event"]}`**')
+    meta = open_bag(bag).metadata
+    for record in ('lqgame', 'lqgame_result'):
+        seen |= {f'`{k}`' for k in meta.get(record, {})}
+    seen |= {f'`{record}`' for record in meta}
+    return {k for k in seen if k not in doc and k.strip('`*') not in _TABLES | {''}}

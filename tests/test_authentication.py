@@ -16,7 +16,7 @@ import time
 import numpy as np
 import pytest
 
-from runtime_helpers import PAPER, assert_gone, load, read_rosbags, rel_close
+from runtime_helpers import PAPER, assert_gone, load, read_rosbags, rel_close, undocumented_keys
 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
@@ -64,6 +64,7 @@ def test_authenticated_run_gives_the_costs_of_an_unauthenticated_one(tmp_path):
             if topic != wire.GAME_TOPIC:
                 assert json.loads(m.data)['mac'], topic
     assert evaluate(tmp_path / 'signed', key=bytes(32)).stages == 0  # another key confirms nothing
+    assert undocumented_keys(tmp_path / 'signed') == set() and undocumented_keys(tmp_path / 'plain') == set()
 
 
 @pytest.mark.timeout(150)
@@ -160,6 +161,7 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
     assert json.loads(not_written[wire.STATUS_TOPIC]).get('auth', 0) == 2
     ev = evaluate(bag, key=read_key_file(key_file))
     assert ev.stages == stages and ev.refused == {}
+    assert undocumented_keys(bag) == set()  # rejected events included
     for i, name in enumerate(H):
         assert rel_close(ev.costs[name], traj.cost[i])
 
@@ -186,6 +188,7 @@ def test_noisy_runs_are_self_checking_and_seeded(tmp_path):
         assert sorted(w) == list(range(1, 41)) and all(m.name == ['w1', 'w2', 'w3']
                                                         for t, _ts, m in msgs if t == wire.DISTURBANCE_TOPIC)
         states[key] = x
+        assert undocumented_keys(tmp_path / key) == set()
         noise_free = _exact(40)
         assert not np.allclose(x[40], noise_free.x[39])  # the noise moved the state
     assert all(np.array_equal(states['a'][t], states['b'][t]) for t in states['a'])  # equal seeds, equal runs

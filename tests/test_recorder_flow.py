@@ -13,7 +13,7 @@ import time
 
 import pytest
 
-from runtime_helpers import PAPER, assert_gone, check_recorded_run, load, read_rosbags, rel_close
+from runtime_helpers import PAPER, assert_gone, check_recorded_run, load, read_rosbags, rel_close, undocumented_keys
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.protocol import wire
@@ -83,6 +83,7 @@ def test_plant_goes_on_alone_when_the_recorder_makes_no_progress(tmp_path):
     assert plant_log.count('going on without waiting for it') == 1  # and no more waiting in that run
     result = json.loads((logs / 'result.json').read_text())
     assert result['recorder_waits']['count'] >= 1
+    assert undocumented_keys(bag) == set()  # the recorder_behind event and the progress messages included
     # whether the recorder then lost stages depends on how far the plant got meanwhile; if it did,
     # the run must not pass for complete
     if res.ok:

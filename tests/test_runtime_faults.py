@@ -10,7 +10,8 @@ import subprocess
 
 import pytest
 
-from runtime_helpers import PAPER, PY, ExpectedControls, assert_gone, by_stage, load, read_rosbags, rel_close
+from runtime_helpers import (PAPER, PY, ExpectedControls, assert_gone, by_stage, load, read_rosbags, rel_close,
+                             undocumented_keys)
 
 from lqgame_ros import cli
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
@@ -59,6 +60,7 @@ def test_recording_of_an_aborted_run_holds_every_completed_stage(killed_run):
     k = res.stages
     ev = evaluate(res.record)
     assert ev.stages == k and ev.outcome == 'aborted' and not ev.truncated
+    assert undocumented_keys(res.record) == set()
     assert [(f['player'], f['stage']) for f in ev.faults] == [('p2', k + 1)]
     _conns, msgs = read_rosbags(res.record)
     states = by_stage(msgs, '/lqgame/state')
@@ -113,6 +115,7 @@ def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
     for name in H:
         assert rel_close(ev.costs[name], res.plant_costs[name])  # evaluate == the plant's own sum
     assert ev.max_output_residual < 1e-12 and ev.max_state_residual < 1e-12
+    assert undocumented_keys(bag) == set()  # fault events with 'applied' included
 
 
 @pytest.mark.timeout(60)
