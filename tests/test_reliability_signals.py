@@ -170,8 +170,6 @@ def test_interrupted_run_summarises(tmp_path, sig):
     assert json.loads(ev.stdout)['stages'] <= result['stages']
 
 
-@pytest.mark.xfail(strict=True, reason='the recorder writes its lqgame_result metadata (with the outcome) only on '
-                                       "the plant's done event, not when it is stopped by a signal")
 @pytest.mark.timeout(90)
 def test_interrupted_recording_says_interrupted(tmp_path):
     bag = tmp_path / 'bag'

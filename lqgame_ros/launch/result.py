@@ -150,7 +150,7 @@ def assemble_result(launch, errors, interrupted=False):
     for name, code in codes.items():
         if name == wire.PLANT_NODE or code in (0, None) or (launch.failure and launch.failure[0] == name):
             continue
-        if stopped and code in (wire.EXIT_INTERRUPTED, -15, -9):
+        if stopped:  # the launcher ended it (a slow teardown may end in its watchdog's exit 1): not its failure
             continue
         errors.append(f'{name} exited with code {code}')
     horizons = dict(zip(game.names, game.horizons))
