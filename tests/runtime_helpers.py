@@ -117,6 +117,9 @@ def check_recorded_run(bag, game, horizons, stages):
             want = expected(name, x, t)
             assert rel_close(u, want), f'{name} stage {t}: {u} != K x + L = {want}'
         controls[name] = {t: table[t][0][1] for t in range(1, stages + 1)}
+    from lqgame_ros.runtime.evaluate import evaluate
+    ev = evaluate(bag, analytic=False)  # the project's players play the strategy they declared, to rounding
+    assert all(ev.strategy_deviation[n] is not None and not ev.deviates(n) for n in names), ev.strategy_deviation
     return states, outputs, controls
 
 

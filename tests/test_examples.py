@@ -14,6 +14,7 @@ import os
 import re
 import signal
 import subprocess
+import sys
 import time
 
 import numpy as np
@@ -38,6 +39,7 @@ FLOAT = r'[-+]?\d+\.\d+(?:e[-+]\d+)?'
 def _env(base=None):
     env = dict(os.environ if base is None else base)
     env['OPENBLAS_NUM_THREADS'] = '1'
+    env.setdefault('PYTHON', sys.executable)  # the scripts' interpreter: the one running the tests
     return env
 
 

@@ -183,11 +183,11 @@ def test_run_binding():
 
 # --------------------------------------------------------------------------- recordings
 
-def _write_run(path, game, stages, key=None, extra=()):
-    """A recording of the finite-horizon strategy at the game's horizons, as the nodes write it, plus
-    ``extra`` (topic, bytes) messages after each stage's own."""
+def _write_run(path, game, stages, key=None, extra=(), strategy=None):
+    """A recording of ``strategy`` (default: the finite-horizon strategy at the game's horizons), as the
+    nodes write it, plus ``extra`` (topic, bytes) messages after each stage's own."""
     run = 'rtest'
-    strat = FiniteHorizonStrategy(game)
+    strat = FiniteHorizonStrategy(game) if strategy is None else strategy
     tr = simulate(game, strat, stages)
     hz = dict(zip(game.names, game.horizons))
     text = dumps_game(game)
@@ -273,3 +273,31 @@ def test_evaluate_with_the_key_skips_unsigned_copies(tmp_path):
     assert not unchecked.verified and any('MACs were not checked' in n for n in unchecked.notes)
     wrong = evaluate(tmp_path / 'bag', key=bytes(32))
     assert wrong.stages == 0 and wire.STATE_TOPIC in wrong.refused
+
+
+def test_evaluate_flags_a_player_that_does_not_play_its_declared_strategy(tmp_path, capsys):
+    """p2's recorded controls are its strategy's plus 0.01 from stage 4 on (the recording's dynamics
+    stay consistent: the states follow the deviating controls): evaluate says p2 deviated by 0.01
+    and p1 did not; the text output says it plainly."""
+    from lqgame_ros import cli
+    from lqgame_ros.runtime.evaluate import evaluate
+    game = load_game(PAPER)
+    strat = FiniteHorizonStrategy(game)
+
+    class Deviating:
+        def controls(self, x, t):
+            u = strat.controls(x, t).copy()
+            if t >= 4:
+                u[game.slices[1]] += 0.01
+            return u
+
+    _write_run(tmp_path / 'bag', game, 10, strategy=Deviating())
+    ev = evaluate(tmp_path / 'bag')
+    assert ev.stages == 10 and ev.max_state_residual < 1e-12
+    assert ev.strategy_deviation['p2'] == pytest.approx(0.01, rel=1e-9) and ev.deviates('p2')
+    assert ev.strategy_deviation['p1'] < 1e-13 and not ev.deviates('p1')
+    payload = ev.payload()['players']
+    assert payload['p2']['plays_strategy'] is False and payload['p1']['plays_strategy'] is True
+    assert cli.main(['evaluate', str(tmp_path / 'bag')]) == 0
+    out = capsys.readouterr().out
+    assert 'p2 did NOT play its declared T = ' in out and 'p1 did NOT' not in out

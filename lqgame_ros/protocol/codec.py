@@ -101,6 +101,7 @@ class VectorCodec:
 
     _HEAD = b'\x00\x01\x00\x00'  # CDR, little endian
     _STAMP = struct.Struct('<iI')
+    _STAGE = struct.Struct('<q')
 
     def __init__(self, topic, sender, run_id, names, key=None):
         size = len(names)
@@ -132,7 +133,10 @@ class VectorCodec:
         self._values = np.frombuffer(self._buf, dtype='<f8', count=size, offset=at)
         self._key = key
         self._mac_at = frame_end - MAC_HEX if key is not None else frame_end
-        self._mac_input = (vector_mac_input(topic, run_id, sender, 0, b'')[:-8] if key is not None else None)
+        # the HMAC state after the fixed part of the MAC input (domain, topic, run id, sender): each message
+        # only adds its stage and values to a copy of it
+        self._hmac = (hmac.new(key, vector_mac_input(topic, run_id, sender, 0, b'')[:-8], hashlib.sha256)
+                      if key is not None else None)
         self._fixed = bytes(self._buf[12:self._mac_at])       # frame_id up to the MAC
         self._fixed2 = bytes(self._buf[frame_end:at])         # labels, size
         self._at, self._end, self._size, self._len = at, at + 8 * size, size, len(self._buf)
@@ -142,8 +146,10 @@ class VectorCodec:
         return self._size
 
     def _mac(self, data, t):
-        msg = self._mac_input + struct.pack('<q', t) + bytes(data[self._at:self._end])
-        return hmac.new(self._key, msg, hashlib.sha256).hexdigest().encode('ascii')
+        h = self._hmac.copy()
+        h.update(self._STAGE.pack(t))
+        h.update(memoryview(data)[self._at:self._end])
+        return h.hexdigest().encode('ascii')
 
     def encode(self, t, values):
         """The CDR bytes of this stream's message for stage ``t`` with ``values`` (length ``size``)."""
