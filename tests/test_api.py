@@ -1,4 +1,4 @@
-"""The Python API and shell tools as a script author sees them (issue 6, "Users' view").
+"""The Python API and shell tools as a script author sees them.
 
 * ``ros_env`` / ``isolated_domain`` / ``child_env``: putting a script (and
   what it starts) on a leased ROS domain without hand-editing ``os.environ``;
@@ -6,6 +6,8 @@
   through, signals forwarded and the lease released at the end;
 * ``Game.R(i, j)`` / ``Game.player(name)``: lookups by player name;
 * ``lqgame_ros.core.text``: readable one-line gains.
+
+Tests that start ``lqgame domain`` or rclpy processes are marked ``ros``.
 """
 
 import json
@@ -137,6 +139,7 @@ def test_isolated_domain_given_id_and_network(clean_env):
     assert environ() == clean_env
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(60)
 def test_rclpy_inside_isolated_domain_is_on_that_domain():
     pytest.importorskip('rclpy')
@@ -161,6 +164,7 @@ def domain_cmd(*args, env=None, **kw):
                           env=env, start_new_session=True, **kw)
 
 
+@pytest.mark.ros
 def test_domain_sets_the_environment_and_passes_the_exit_code(clean_env):
     res = domain_cmd('--', PY, '-c', SHOW_ENV + '; raise SystemExit(7)')
     assert res.returncode == 7, res.stderr
@@ -174,6 +178,7 @@ def test_domain_sets_the_environment_and_passes_the_exit_code(clean_env):
     assert not domain_held(domain)  # released when the command ended
 
 
+@pytest.mark.ros
 def test_domain_options_and_no_dash_dash(clean_env):
     free = allocate_domain()
     wanted = free.domain_id
@@ -186,11 +191,13 @@ def test_domain_options_and_no_dash_dash(clean_env):
     assert res.stdout.strip() == "['--json', '--domain-id', '3']"  # options after the command are its own
 
 
+@pytest.mark.ros
 def test_domain_signal_death_is_128_plus_n():
     res = domain_cmd('-q', '--', 'bash', '-c', 'kill -KILL $$')
     assert res.returncode == 128 + signal.SIGKILL
 
 
+@pytest.mark.ros
 def test_isolated_domain_inside_lqgame_domain_uses_its_lease():
     code = 'from lqgame_ros.launch import isolated_domain\nwith isolated_domain() as d: print(d)'
     res = domain_cmd('--', 'bash', '-c', f'echo $ROS_DOMAIN_ID; {PY} -c "{code}"')
@@ -215,6 +222,7 @@ CHILD = textwrap.dedent("""
 """)
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
 def test_domain_forwards_signals_and_releases_the_lease(sig):
@@ -236,6 +244,7 @@ def test_domain_forwards_signals_and_releases_the_lease(sig):
         os.killpg(proc.pid, 0)  # the command was in its group: gone too
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(60)
 def test_domain_ctrl_c_at_a_terminal_reaches_the_command_once():
     """Ctrl-C typed at the terminal signals the whole foreground group: lqgame domain must not add a second."""
@@ -291,6 +300,7 @@ def _in_pty(code, timeout=30):
     return out.decode()
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(60)
 def test_terminal_foreground_tells_who_gets_ctrl_c():
     """The test behind not forwarding a typed Ctrl-C: true only in the terminal's foreground group."""
@@ -311,6 +321,7 @@ def test_terminal_foreground_tells_who_gets_ctrl_c():
     assert res.stdout.strip() == 'False'       # no terminal at all: every signal is forwarded
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize('json_flag', [False, True])
 def test_domain_without_command_holds_until_sigterm(json_flag):
@@ -340,6 +351,31 @@ def test_domain_without_command_holds_until_sigterm(json_flag):
     assert not domain_held(domain)
 
 
+@pytest.mark.ros
+@pytest.mark.timeout(60)
+def test_domain_hold_quiet_json_prints_only_the_json():
+    """``lqgame domain --json -q``: the JSON on stdout and nothing else, on either stream."""
+    proc = subprocess.Popen([*LQGAME, 'domain', '--json', '-q'], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        text = ''
+        while not text.rstrip().endswith('}'):
+            line = proc.stdout.readline()
+            assert line, 'lqgame domain ended before printing its JSON'
+            text += line
+        domain = json.loads(text)['domain_id']
+        assert domain_held(domain) and proc.poll() is None
+        proc.send_signal(signal.SIGTERM)
+        rest, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0 and rest == '' and err == ''
+    assert not domain_held(domain)
+
+
+@pytest.mark.ros
 def test_domain_refusals_are_one_line(tmp_path):
     lease = allocate_domain()
     try:

@@ -60,6 +60,8 @@ def test_latency_compute_path_without_ros():
                                          'T=2 time-varying reference', 'T=5 time-varying reference'}
 
 
+@pytest.mark.ros
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_ros_sections_run_small():
     pytest.importorskip('rclpy')
@@ -77,3 +79,22 @@ def test_ros_sections_run_small():
     _check(rows, '7 recorder', 3)  # flat out with each executor, then paced with the first
     assert [r['r_executor'] for r in rows] == ['events', 'single', 'events']
     assert rows[2]['r_sent'] == 800 and rows[2]['r_recorded'] > 0
+
+
+def test_benchmarks_find_the_shipped_games_as_installed_packages_do(monkeypatch, tmp_path):
+    """Shipped configs come from lqgame_ros.resources, not from paths relative to the checkout."""
+    from lqgame_ros import resources
+    from lqgame_ros.benchmarks import games
+    assert games.shipped('paper_example.yaml') == str(resources.config_path('paper_example.yaml'))
+    monkeypatch.setattr(games, 'config_path', lambda name: None)
+    with pytest.raises(FileNotFoundError, match='paper_example.yaml: not found'):
+        games.shipped('paper_example.yaml')
+
+
+def test_python_m_benchmarks_runs(tmp_path):
+    import subprocess
+    import sys
+    res = subprocess.run([sys.executable, '-m', 'lqgame_ros.benchmarks', '--only', 'sweep', '--out', str(tmp_path)],
+                         capture_output=True, text=True, timeout=200)
+    assert res.returncode == 0, res.stderr
+    assert '3 sweep' in (tmp_path / 'results.md').read_text()

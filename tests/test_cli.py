@@ -390,7 +390,8 @@ def test_run_refuses_a_singular_H_at_a_players_horizon(tmp_path, capsys, no_proc
 
 
 @pytest.mark.parametrize('extra,expected', [
-    (['--record', '{file}/bag'], '--record: {file}/bag: {file} is a file, not a directory; choose a path in a directory'),
+    (['--record', '{file}/bag'],
+     '--record: {file}/bag: {file} is a file, not a directory; choose a path in a directory'),
     (['--log-dir', '{file}'], '--log-dir: {file}: is a file, not a directory; choose a directory'),
     (['--horizon', 'p1'], "--horizon: expected NAME=T (e.g. p1=5 or p2=inf), got 'p1'; give one --horizon NAME=T per "
                           'player, e.g. --horizon p1=5 --horizon p2=inf'),

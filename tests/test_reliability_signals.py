@@ -201,7 +201,8 @@ def test_recorder_sigkill_evaluate_names_truncation(tmp_path):
         res = launch.wait(timeout=60)
     assert_gone(res.nodes.values())
     assert res.exit_codes['lqgame_recorder'] == -signal.SIGKILL and not res.ok
-    assert res.errors[0] == 'lqgame_recorder was killed by signal 9; see lqgame_recorder.log in the node logs', res.errors
+    assert res.errors[0] == 'lqgame_recorder was killed by signal 9; see lqgame_recorder.log in the node logs', \
+        res.errors
     reader = open_bag(bag)
     assert reader.truncated
     info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']

@@ -92,7 +92,8 @@ def main(argv=None):
     try:
         # a bar for a person at a terminal only (progress_bar steps aside otherwise and under --json)
         with progress_bar(args, args.stages, 'stage', 'soak') as bar:
-            out = soak(args.game or shipped('three_players.yaml'), args.stages, record, args.sample, args.executor, progress=bar.update)
+            out = soak(args.game or shipped('three_players.yaml'), args.stages, record, args.sample, args.executor,
+                       progress=bar.update)
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)

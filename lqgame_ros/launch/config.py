@@ -217,7 +217,8 @@ def _horizons(cfg, name, value):
             if cfg.shown(name) == name:
                 hint = "give a mapping instead, e.g. horizons={'p1': 5, 'p2': 'inf'}"
             else:
-                hint = f'give one {cfg.shown(name)} NAME=T per player, e.g. {cfg.shown(name)} p1=5 {cfg.shown(name)} p2=inf'
+                flag = cfg.shown(name)
+                hint = f'give one {flag} NAME=T per player, e.g. {flag} p1=5 {flag} p2=inf'
             raise cfg.error(name, err.fact, hint) from None
     if not isinstance(value, dict):
         try:

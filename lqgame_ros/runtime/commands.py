@@ -268,7 +268,8 @@ def add_commands(sub, command, game_arg):
                  'SIGINT reach it. The leased id is printed on stderr.\n'
                  'Without a command: prints the id on stdout and holds the lease until Ctrl-C\n'
                  '(for nodes started by hand in other terminals with export ROS_DOMAIN_ID=<id>);\n'
-                 '--json prints {"domain_id", "set", "unset"} there. Scripts in Python: lqgame_ros.launch.isolated_domain().')
+                 '--json prints {"domain_id", "set", "unset"} there. Scripts in Python:\n'
+                 'lqgame_ros.launch.isolated_domain().')
     p.add_argument('--domain-id', type=int, help='lease this id (default: a free one in 1..101)')
     p.add_argument('--network', action='store_true',
                    help='ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (default LOCALHOST: this host only)')
