@@ -17,7 +17,7 @@ from runtime_helpers import PAPER, PY, assert_gone
 from lqgame_ros import cli
 from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.common import DEFAULT_EXECUTOR
-from lqgame_ros.launch import Launch, allocate_domain, child_env
+from lqgame_ros.launch import Launch, RunConfig, allocate_domain, child_env
 from lqgame_ros.runtime.player import no_plant_message
 
 NO_PLANT_HINT = ('; start the plant with the same ROS_DOMAIN_ID, and use ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET '
@@ -159,5 +159,5 @@ def test_executor_texts_name_the_events_executor_as_the_default(capsys):
     text = ' '.join(capsys.readouterr().out.split())
     assert "--executor {single,events} nodes' rclpy executor: events (the default:" in text
     assert 'single (default)' not in text
-    doc = ' '.join(Launch.__doc__.split())
+    doc = ' '.join(RunConfig.__doc__.split())
     assert "(default: ``LQGAME_EXECUTOR`` if set, else 'events'" in doc and "or 'single')" not in doc

@@ -278,7 +278,9 @@ class RunConfig:
         Keep the node logs here (default: a temporary directory, removed after
         a successful run, kept and reported otherwise).
     executor : {'single', 'events'}, optional
-        The nodes' rclpy executor (default: ``LQGAME_EXECUTOR``, else events).
+        The nodes' rclpy executor (default: ``LQGAME_EXECUTOR`` if set, else 'events', see
+        :func:`lqgame_ros.runtime.common.default_executor`): 'events' is rclpy's experimental C++
+        EventsExecutor (about half the CPU per stage), 'single' the SingleThreadedExecutor.
     progress : bool
         A progress bar when stdout and stderr are terminals.
     timeout : float, optional
