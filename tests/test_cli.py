@@ -468,3 +468,27 @@ def test_run_config_hints_are_fixes():
             assert re.fullmatch(r'[-\d.,]+', text)
         opts = {'stages': 5, name: value}
         RunConfig.build(PAPER, opts.pop('stages'), **opts)
+
+
+def test_a_new_run_option_is_one_declaration():
+    """One field with its metadata gives the CLI option, the check, the Python keyword and the node parameter."""
+    import argparse
+    import dataclasses
+
+    from lqgame_ros.core.errors import RunConfigError
+    from lqgame_ros.launch.config import RunConfig, _positive_int, option
+
+    @dataclasses.dataclass(frozen=True)
+    class WithSeed(RunConfig):
+        seed: int = option(None, kind='int', example='7', check=lambda cfg, name, v: v if v is None else
+                           _positive_int(cfg, name, v), nodes=('plant',), help='noise seed')
+
+    parser = argparse.ArgumentParser()
+    WithSeed.add_arguments(parser)
+    cfg = WithSeed.from_args(parser.parse_args([str(PAPER), '--stages', '3', '--seed', '5']))
+    assert cfg.plant_params('/r.json', 'r1')['seed'] == '5'
+    assert 'seed' not in WithSeed.build(PAPER, 3).plant_params('/r.json', 'r1')
+    with pytest.raises(RunConfigError, match=r'^--seed: must be a positive integer, got 0; e\.g\. --seed 7$'):
+        WithSeed.from_args(parser.parse_args([str(PAPER), '--stages', '3', '--seed', '0']))
+    with pytest.raises(RunConfigError, match=r'^seed: must be a positive integer, got 0; e\.g\. seed=7$'):
+        WithSeed.build(PAPER, 3, seed=0)

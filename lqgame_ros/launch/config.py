@@ -19,6 +19,7 @@ built from the command line.
 """
 
 import dataclasses
+import functools
 import math
 import os
 from dataclasses import InitVar, dataclass, field
@@ -374,11 +375,12 @@ class RunConfig:
     @classmethod
     def meta(cls, name):
         """The :func:`option` metadata of field ``name``."""
-        return _FIELDS[name].metadata
+        return _fields(cls)[name].metadata
 
     @classmethod
     def default(cls, name):
-        return _FIELDS[name].default
+        """The default of field ``name``."""
+        return _fields(cls)[name].default
 
     @classmethod
     def flag(cls, name):
@@ -542,7 +544,9 @@ class RunConfig:
         return type(self)(**values, via=self._via)
 
 
-_FIELDS = {f.name: f for f in dataclasses.fields(RunConfig)}
+@functools.lru_cache(maxsize=None)
+def _fields(cls):
+    return {f.name: f for f in dataclasses.fields(cls)}
 
 
 def _player_listing(name, names):
