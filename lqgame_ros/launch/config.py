@@ -19,6 +19,7 @@ built from the command line.
 """
 
 import dataclasses
+import functools
 import math
 import os
 from dataclasses import InitVar, dataclass, field
@@ -217,7 +218,8 @@ def _horizons(cfg, name, value):
             if cfg.shown(name) == name:
                 hint = "give a mapping instead, e.g. horizons={'p1': 5, 'p2': 'inf'}"
             else:
-                hint = f'give one {cfg.shown(name)} NAME=T per player, e.g. {cfg.shown(name)} p1=5 {cfg.shown(name)} p2=inf'
+                flag = cfg.shown(name)
+                hint = f'give one {flag} NAME=T per player, e.g. {flag} p1=5 {flag} p2=inf'
             raise cfg.error(name, err.fact, hint) from None
     if not isinstance(value, dict):
         try:
@@ -315,7 +317,9 @@ class RunConfig:
         Keep the node logs here (default: a temporary directory, removed after
         a successful run, kept and reported otherwise).
     executor : {'single', 'events'}, optional
-        The nodes' rclpy executor (default: ``LQGAME_EXECUTOR``, else events).
+        The nodes' rclpy executor (default: ``LQGAME_EXECUTOR`` if set, else 'events', see
+        :func:`lqgame_ros.runtime.common.default_executor`): 'events' is rclpy's experimental C++
+        EventsExecutor (about half the CPU per stage), 'single' the SingleThreadedExecutor.
     progress : bool
         A progress bar when stdout and stderr are terminals.
     timeout : float, optional
@@ -421,11 +425,12 @@ class RunConfig:
     @classmethod
     def meta(cls, name):
         """The :func:`option` metadata of field ``name``."""
-        return _FIELDS[name].metadata
+        return _fields(cls)[name].metadata
 
     @classmethod
     def default(cls, name):
-        return _FIELDS[name].default
+        """The default of field ``name``."""
+        return _fields(cls)[name].default
 
     @classmethod
     def flag(cls, name):
@@ -596,7 +601,9 @@ class RunConfig:
         return type(self)(**values, via=self._via)
 
 
-_FIELDS = {f.name: f for f in dataclasses.fields(RunConfig)}
+@functools.lru_cache(maxsize=None)
+def _fields(cls):
+    return {f.name: f for f in dataclasses.fields(cls)}
 
 
 def _player_listing(name, names):
