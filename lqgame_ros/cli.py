@@ -13,15 +13,13 @@ import logging
 import math
 import sys
 
-
+# Only light modules here: building the parser, --help, --version, `init` and
+# argument errors import neither numpy, scipy nor rclpy. Each command imports
+# its implementation inside its function (tests/test_startup.py).
 from . import __version__
 from .cliutil import (EXIT_BAD_INPUT, EXIT_FAILURE, CliError, emit, fmt_cost, fmt_matrix,
                       load_game_args, parse_horizon_options, parse_range, progress_bar, solver_hint, with_hint)
-from .core import (GameError, SolverError, limit_fne, solve_fne, sweep,
-                   theorem1_bound)
-from .core.errors import did_you_mean
-from .core.game import parse_horizon
-from .gamefile import load_game
+from .core.errors import GameError, did_you_mean
 
 EXAMPLES = """examples:
   lqgame solve config/paper_example.yaml --horizon 20
@@ -32,8 +30,8 @@ EXAMPLES = """examples:
   lqgame evaluate runs/demo
 """
 
-# modules that add subcommands: each has add_commands(subparsers)
-EXTENSIONS = ('lqgame_ros.runtime.commands', 'lqgame_ros.plots')
+# light modules that add subcommands: each has add_commands(subparsers, command, game_arg)
+EXTENSIONS = ('lqgame_ros.runtime.commands', 'lqgame_ros.plot_commands')
 
 
 def _player_block(game, K, L, P, S, w, cost):
@@ -57,6 +55,8 @@ def _table(game, K, L, cost, title):
 
 
 def cmd_solve(args):
+    from .core import solve_fne
+    from .core.game import parse_horizon
     game = load_game_args(args)
     T = parse_horizon(args.horizon, '--horizon')
     if T == math.inf:
@@ -100,6 +100,7 @@ def _limit_failure(lim, args):
 
 
 def cmd_limit(args):
+    from .core import limit_fne
     game = load_game_args(args)
     lim = limit_fne(game, rtol=args.rtol, max_iter=args.max_iter)
     payload, cost = _limit_payload(game, lim)
@@ -124,6 +125,7 @@ def cmd_limit(args):
 
 
 def cmd_sweep(args):
+    from .core import sweep
     game = load_game_args(args)
     hs = parse_range(args.horizons)
     with progress_bar(args, max(hs), 'step', f'{game.name} sweep') as bar:
@@ -149,6 +151,7 @@ def cmd_sweep(args):
 
 
 def cmd_bound(args):
+    from .core import theorem1_bound
     game = load_game_args(args)
     horizons = dict(enumerate(game.horizons))
     horizons.update(parse_horizon_options(args.horizon))
@@ -209,22 +212,48 @@ players:
 """
 
 
-def cmd_init(args):
-    from .core.game import _name
-    _name(args.name, 'NAME', prefix='game_')
-    path = args.output or f'{args.name}.yaml'
+GAME_SUFFIXES = ('.yaml', '.yml')
+
+
+def init_target(name, output=None):
+    """``(game name, path)`` of ``lqgame init NAME [--output PATH]``.
+
+    NAME is a game name (``my_game`` writes ``my_game.yaml``) or a file name
+    (``my_game.yaml`` or ``games/my_game.yml``: that file, with the game named
+    after its stem).
+
+    Raises
+    ------
+    GameError
+        For a name that is no valid game name; the hint is in the form the user
+        gave (``e.g. 'my_game.yaml'`` for ``my-game.yaml``).
+    """
     import os
+    from .core.names import check_name, safe_name
+    stem, suffix = os.path.splitext(os.path.basename(name))
+    if suffix.lower() not in GAME_SUFFIXES:
+        return check_name(name, 'NAME', prefix='game_'), output or f'{name}.yaml'
+    try:
+        check_name(stem, 'NAME', prefix='game_')
+    except GameError as err:
+        fixed = os.path.join(os.path.dirname(name), safe_name(stem, 'game_') + suffix)
+        raise GameError('NAME', err.reason[:-len(err.hint) - 2], f'e.g. {fixed!r}') from None
+    return stem, output or name
+
+
+def cmd_init(args):
+    import os
+    name, path = init_target(args.name, args.output)
     if os.path.exists(path) and not args.force:
         raise CliError(f'{path} exists; pass --force to overwrite it, or choose another --output',
                        EXIT_BAD_INPUT)
     try:
         with open(path, 'w') as fh:
-            fh.write(TEMPLATE.format(name=args.name))
+            fh.write(TEMPLATE.format(name=name))
     except OSError as err:
         raise CliError(f'{path}: cannot write ({err.strerror}); check that its directory exists '
                        'and is writable', EXIT_BAD_INPUT) from None
-    load_game(path)  # the template must itself be valid
-    print(path)
+    print(path)  # the template is a valid game for every valid name (tests/test_cli.py)
     return 0
 
 
@@ -314,7 +343,7 @@ def build_parser():
     p.add_argument('--horizon', action='append', metavar='NAME=T', help='player horizon (repeatable)')
 
     p = command('init', cmd_init, 'write a commented game-file template', 'lqgame init my_game')
-    p.add_argument('name', metavar='NAME')
+    p.add_argument('name', metavar='NAME', help='game name (writes NAME.yaml), or the file name, e.g. my_game.yaml')
     p.add_argument('--output', '-o', help='path (default NAME.yaml)')
     p.add_argument('--force', action='store_true')
 
@@ -340,10 +369,6 @@ def main(argv=None):
     except GameError as err:
         print(f'lqgame {args.command}: error: {err}', file=sys.stderr)
         return EXIT_BAD_INPUT
-    except SolverError as err:
-        print(f'lqgame {args.command}: numerical failure: {with_hint(str(err), solver_hint(str(err)))}',
-              file=sys.stderr)
-        return EXIT_FAILURE
     except CliError as err:
         print(f'lqgame {args.command}: {err}', file=sys.stderr)
         return err.code
@@ -351,6 +376,13 @@ def main(argv=None):
         print(f'lqgame {args.command}: interrupted', file=sys.stderr)
         return 130
     except BrokenPipeError:
+        return EXIT_FAILURE
+    except Exception as err:
+        from .core.errors import SolverError  # numpy is loaded once a solver has failed
+        if not isinstance(err, SolverError):
+            raise
+        print(f'lqgame {args.command}: numerical failure: {with_hint(str(err), solver_hint(str(err)))}',
+              file=sys.stderr)
         return EXIT_FAILURE
 
 

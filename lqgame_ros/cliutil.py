@@ -4,8 +4,6 @@ import json
 import math
 import sys
 
-import numpy as np
-
 from .core.errors import GameError
 
 __all__ = ['jsonable', 'emit', 'CliError', 'parse_horizon_options', 'parse_range', 'fmt_matrix', 'progress_bar',
@@ -29,13 +27,19 @@ def jsonable(obj):
         return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, (np.bool_, bool)):
-        return bool(obj)
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
+    np = sys.modules.get('numpy')  # no numpy objects can exist before numpy is imported
+    if np is not None:
+        if isinstance(obj, np.ndarray):
+            return jsonable(obj.tolist())
+        if isinstance(obj, np.bool_):
+            return bool(obj)
+        if isinstance(obj, np.integer):
+            return int(obj)
+        if isinstance(obj, np.floating):
+            obj = float(obj)
+    if isinstance(obj, bool):
+        return obj
+    if isinstance(obj, float):
         x = float(obj)
         if math.isfinite(x):
             return x
@@ -142,6 +146,7 @@ def with_hint(message, hint):
 
 
 def fmt_matrix(a, digits=4):
+    import numpy as np
     a = np.atleast_2d(np.asarray(a, dtype=float))
     return '[' + '; '.join(' '.join(f'{v:+.{digits}f}' for v in row) for row in a) + ']'
 

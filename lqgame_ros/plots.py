@@ -15,7 +15,6 @@ Lines carry a ``gid`` saying what they are (``'K'``, ``'L'``, ``'limit'``,
 ``'cost'``, ``'gap'``, ``'bound'``, ...), for tests and for post-editing.
 """
 
-import argparse
 import math
 from pathlib import Path
 
@@ -28,7 +27,7 @@ from .core.game import parse_horizon
 from .core.text import horizon_text
 from .gamefile import loads_game
 
-__all__ = ['FORMATS', 'Run', 'plot_gains', 'plot_costs', 'plot_horizons', 'plot_run', 'save', 'add_commands']
+__all__ = ['FORMATS', 'Run', 'plot_gains', 'plot_costs', 'plot_horizons', 'plot_run', 'save']
 
 FORMATS = {'.png': 'png', '.svg': 'svg'}
 PANEL = (5.2, 4.2)  # inches per panel
@@ -547,53 +546,3 @@ def cmd_run(args):
     lines = [f'  {n}: cost over {summary["stages"]} stages = {fmt_cost(d["cost"])}'
              for n, d in summary['players'].items()]
     return _write(args, fig, path, summary, lines)
-
-
-def _need_kind(args):
-    raise GameError('plot', 'name a figure: gains, costs, horizons or run',
-                    'e.g. lqgame plot gains config/paper_example.yaml')
-
-
-def add_commands(sub, command, game_arg):
-    """Register ``lqgame plot {gains,costs,horizons,run}`` (called by :func:`lqgame_ros.cli.build_parser`)."""
-    p = command('plot', _need_kind, 'figures as PNG or SVG: gains, costs, horizons, run',
-                'lqgame plot costs config/paper_example.yaml --horizons 2:50 --gap')
-    kinds = p.add_subparsers(dest='plot_kind', metavar='FIGURE')
-    kinds.required = True
-
-    def kind(name, func, help_, example, default):
-        q = kinds.add_parser(name, help=help_, description=help_, epilog=f'example:\n  {example}',
-                             formatter_class=argparse.RawDescriptionHelpFormatter)
-        # SUPPRESS: `lqgame plot --json gains ...` keeps the parent's --json
-        q.add_argument('--json', action='store_true', default=argparse.SUPPRESS,
-                       help='print {"output": path, ...summary} as JSON')
-        q.add_argument('--output', '-o', metavar='PATH',
-                       help=f'.png or .svg file (default {default})')
-        q.set_defaults(func=func)
-        return q
-
-    q = kind('gains', cmd_gains, "K^i_1(T) and L^i_1(T) against T with the limiting FNE (the paper's Figure 1)",
-             'lqgame plot gains config/paper_example.yaml --horizons 1:20', '<game>_gains.png')
-    game_arg(q)
-    q.add_argument('--horizons', default='1:20', help='FIRST:LAST[:STEP] or a comma list (default 1:20)')
-
-    q = kind('costs', cmd_costs, "closed-loop cost J~^i(T) against T with the limiting cost "
-             "(the paper's Figure 2)", 'lqgame plot costs config/paper_example.yaml --horizons 2:50 --gap',
-             '<game>_costs.png')
-    game_arg(q)
-    q.add_argument('--horizons', default='2:50', help='FIRST:LAST[:STEP] or a comma list (default 2:50)')
-    q.add_argument('--gap', action='store_true',
-                   help='add a log-scale panel of |J~^i - J^i| with the Theorem 1 bound')
-
-    q = kind('horizons', cmd_horizons, "every player's cost when one player varies its own horizon",
-             'lqgame plot horizons config/paper_example.yaml --player p1 --range 1:30 --others 10',
-             '<game>_horizons_<player>.png')
-    game_arg(q)
-    q.add_argument('--player', help='the player whose horizon varies (default: the first)')
-    q.add_argument('--range', default='1:30', help='its horizons, FIRST:LAST[:STEP] or a comma list (default 1:30)')
-    q.add_argument('--others', help="horizon of every other player, an int or 'inf' "
-                   '(default: their game-file horizons)')
-
-    q = kind('run', cmd_run, 'states, outputs vs references, controls and cumulative costs of a recording',
-             'lqgame plot run runs/demo', '<recording>_run.png')
-    q.add_argument('bag', metavar='BAG', help='recording directory or .mcap file')

@@ -2,15 +2,25 @@
 
 Paper: Huang, Yang, Mu, Mei, "On finite-horizon approximation of an
 infinite-horizon feedback Nash equilibrium in discrete-time LQ games".
+
+Every name below loads its module on first use (``from lqgame_ros.core
+import make_game`` imports numpy, ``solve_fne`` scipy as well), so importing
+the package alone costs nothing and the command line starts fast.
 """
 
-from .bound import TheoremBound, theorem1_bound
-from .errors import ConvergenceError, GameError, SingularCoupledSystemError, SolverError
-from .game import INF, Game, Player, Reference, make_game, parse_horizon
-from .limit import LimitFNE, best_response_gain, limit_fne
-from .riccati import FNE, PlayerFNE, backward_steps, solve_fne
-from .strategy import (FiniteHorizonStrategy, PlayerStrategy, Sweep, Trajectory, closed_loop_costs,
-                       simulate, stage_costs, stationary_costs, sweep)
+import importlib
+
+# module -> the names it exports here
+_EXPORTS = {
+    'bound': ('TheoremBound', 'theorem1_bound'),
+    'errors': ('ConvergenceError', 'GameError', 'SingularCoupledSystemError', 'SolverError'),
+    'game': ('INF', 'Game', 'Player', 'Reference', 'make_game', 'parse_horizon'),
+    'limit': ('LimitFNE', 'best_response_gain', 'limit_fne'),
+    'riccati': ('FNE', 'PlayerFNE', 'backward_steps', 'solve_fne'),
+    'strategy': ('FiniteHorizonStrategy', 'PlayerStrategy', 'Sweep', 'Trajectory', 'closed_loop_costs',
+                 'simulate', 'stage_costs', 'stationary_costs', 'sweep'),
+}
+_MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
 
 __all__ = [
     'INF', 'Game', 'Player', 'Reference', 'make_game', 'parse_horizon',
@@ -21,3 +31,16 @@ __all__ = [
     'stage_costs', 'Trajectory', 'Sweep', 'sweep',
     'TheoremBound', 'theorem1_bound',
 ]
+
+
+def __getattr__(name):
+    module = _MODULE_OF.get(name)
+    if module is None:  # submodules (``from lqgame_ros.core import riccati``) are found by the import system
+        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+    value = getattr(importlib.import_module(f'.{module}', __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

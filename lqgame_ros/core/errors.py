@@ -7,8 +7,6 @@ mean 'p1'? (the game has p1, p2)``).
 
 import difflib
 
-import numpy as np
-
 __all__ = ['GameError', 'SolverError', 'SingularCoupledSystemError', 'ConvergenceError', 'did_you_mean',
            'choice_hint']
 
@@ -45,30 +43,16 @@ class GameError(ValueError):
         super().__init__(f'{field}: {self.reason}' if field else self.reason)
 
 
-class SolverError(np.linalg.LinAlgError):
-    """A numerical failure of the coupled Riccati recursion, naming where."""
-
-
 SINGULAR_HINT = 'larger own control costs R^ii often make the gain equations solvable'
 
-
-class SingularCoupledSystemError(SolverError):
-    """The coupled system ``H(P_{t+1}) [K_t L_t] = [g g~]`` is singular.
-
-    Attributes ``stage`` (stage t of the T-stage game, or ``None``),
-    ``step`` (backward step, 1 = last stage), ``cond`` (condition number
-    estimate, ``inf`` if exactly singular).
-    """
-
-    def __init__(self, where, stage, step, cond):
-        self.stage = stage
-        self.step = step
-        self.cond = cond
-        super().__init__(
-            f'H(P_{{t+1}}) is singular at {where} (condition number {cond:.3g}); '
-            'the coupled gain equations have no unique solution there, so the '
-            f'game has no unique feedback Nash equilibrium (paper Lemma 2); {SINGULAR_HINT}')
+# The numerical errors subclass numpy's LinAlgError and live in solver_errors;
+# they load (with numpy) on first use, so bad-input paths stay numpy-free.
+_SOLVER_ERRORS = ('SolverError', 'SingularCoupledSystemError', 'ConvergenceError')
 
 
-class ConvergenceError(SolverError):
-    """The backward iteration did not converge to a limiting FNE."""
+def __getattr__(name):
+    if name in _SOLVER_ERRORS:
+        from . import solver_errors
+        return getattr(solver_errors, name)
+    raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+

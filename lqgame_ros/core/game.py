@@ -21,6 +21,7 @@ from numbers import Integral, Real
 import numpy as np
 
 from .errors import GameError, choice_hint, did_you_mean
+from .names import check_name as _name
 
 __all__ = ['Game', 'Player', 'Reference', 'make_game', 'parse_horizon', 'INF']
 
@@ -506,24 +507,6 @@ def _reference(value, where, p):
         return Reference(seq)
     return Reference(_vector(value, where, p, f'a reference has one entry per output (C has {p} rows)'
                              ).reshape(1, p))
-
-
-def _safe_name(value, prefix='p'):
-    """A valid name close to ``value`` (for the hint)."""
-    text = ''.join(ch if ch.isascii() and ch.isalnum() else '_' for ch in str(value))
-    return text if text[:1].isalpha() else prefix + text
-
-
-def _name(value, where, prefix='p'):
-    if not isinstance(value, str) or not value:
-        shown = '' if isinstance(value, str) else f', got {value!r}'
-        example = _safe_name(value, prefix) if isinstance(value, (int, float)) and not isinstance(value, bool) \
-            else f'{prefix}1'
-        raise GameError(where, f'must be a non-empty string{shown}', f'e.g. {example!r}')
-    if not value.isascii() or not all(ch.isalnum() or ch == '_' for ch in value) or not value[0].isalpha():
-        raise GameError(where, f'{value!r} must start with a letter and use only letters, digits and _ '
-                        '(it becomes a ROS topic name)', f'e.g. {_safe_name(value, prefix)!r}')
-    return value
 
 
 def make_game(A, C, players, x0=None, name='game', source=None):

@@ -16,8 +16,6 @@ Rows are separated by ``;``, so a two-input player's ``K`` reads
 
 import math
 
-import numpy as np
-
 __all__ = ['format_matrix', 'format_strategy', 'horizon_text', 'horizon_value']
 
 
@@ -45,6 +43,7 @@ def format_matrix(a, digits=4):
     -------
     str
     """
+    import numpy as np  # here: horizon_text is on the light CLI path
     a = np.atleast_2d(np.asarray(a, dtype=float))
     if a.ndim > 2:
         raise ValueError(f'format_matrix takes a vector or a matrix, got shape {a.shape}')
