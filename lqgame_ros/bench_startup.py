@@ -1,0 +1,201 @@
+"""Start-up benchmarks (``python -m lqgame_ros.bench_startup``): figures, never assertions.
+
+Two rows, each against its floor measured in the same run:
+
+* ``lqgame --help`` against a bare interpreter start (``python -c pass``),
+  median of alternating starts (goal: within 3x);
+* the wall time of a recorded 60-stage ``lqgame run config/paper_example.yaml``
+  (start to exit, recording closed) against N + 2 bare rclpy processes (as
+  many as the run starts: N players, the plant and the recorder) started in
+  parallel, each creating a node and waiting until it has heard from every
+  other one (goal: within 1.5x).
+
+The ROS processes run on a leased domain with LOCALHOST discovery and are
+waited for (or killed) before a function returns. A floor process is
+``python -m lqgame_ros.bench_startup --floor-node K TOTAL``.
+"""
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+__all__ = ['startup_rows', 'help_start', 'run_start']
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / 'config' / 'paper_example.yaml'
+FLOOR_TOPIC = '/lqgame_bench/startup'
+SECTION = 'start-up'
+
+
+def lqgame_command():
+    """How a user starts ``lqgame``: the console script next to this interpreter, else ``python -m``."""
+    exe = Path(sys.executable).with_name('lqgame')
+    return [str(exe)] if exe.exists() else [sys.executable, '-m', 'lqgame_ros.cli']
+
+
+def _wall(cmd, env=None, timeout=120.0):
+    """Wall seconds from start to exit of ``cmd`` (output discarded); raises on a non-zero exit."""
+    start = time.perf_counter()
+    proc = subprocess.run(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                          env=env, timeout=timeout)
+    wall = time.perf_counter() - start
+    if proc.returncode != 0:
+        raise RuntimeError(f'{" ".join(map(str, cmd))} exited {proc.returncode}: {proc.stderr.decode()[-500:]}')
+    return wall
+
+
+def help_start(repeat=15):
+    """Median wall seconds of ``lqgame --help`` and of ``python -c pass``, started alternately."""
+    bare, helps = [], []
+    for _ in range(repeat):
+        bare.append(_wall([sys.executable, '-c', 'pass']))
+        helps.append(_wall(lqgame_command() + ['--help']))
+    return {'help_s': statistics.median(helps), 'bare_s': statistics.median(bare),
+            'help_all': helps, 'bare_all': bare}
+
+
+def _lease():
+    """A context manager leasing a ROS domain for this process and its children (LOCALHOST discovery)."""
+    try:
+        from .launch import isolated_domain
+    except ImportError:  # until launch moves out of runtime/ (lead: drop this fallback then)
+        from .runtime.launch import isolated_domain
+    return isolated_domain(network=False)
+
+
+def _floor_once(total, timeout):
+    """Wall seconds for ``total`` floor processes started together to create nodes and hear each other."""
+    env = dict(os.environ)
+    env.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')  # what the launcher gives its nodes
+    start = time.perf_counter()
+    procs = [subprocess.Popen([sys.executable, '-m', 'lqgame_ros.bench_startup', '--floor-node', str(k), str(total)],
+                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env,
+                              start_new_session=True) for k in range(total)]
+    errors = []
+    for p in procs:
+        try:
+            _, err = p.communicate(timeout=max(0.1, start + timeout - time.perf_counter()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            _, err = p.communicate()
+        if p.returncode != 0:
+            errors.append(f'floor node exited {p.returncode}: {err.decode(errors="replace")[-300:]}')
+    wall = time.perf_counter() - start
+    if errors:
+        raise RuntimeError('; '.join(errors))
+    return wall
+
+
+def _run_once(game, stages, record, timeout):
+    return _wall(lqgame_command() + ['run', str(game), '--stages', str(stages), '--record', str(record)],
+                 timeout=timeout)
+
+
+def run_start(game=PAPER, stages=60, repeat=3, timeout=120.0):
+    """Median wall seconds of a recorded ``lqgame run`` and of its N + 2 process floor, run alternately."""
+    from .gamefile import load_game
+    total = load_game(game).N + 2
+    runs, floors = [], []
+    with tempfile.TemporaryDirectory(prefix='lqgame-bench-startup-') as tmp, _lease() as domain:
+        for k in range(repeat):
+            floors.append(_floor_once(total, timeout))
+            runs.append(_run_once(game, stages, Path(tmp) / f'run{k}', timeout))
+    return {'run_s': statistics.median(runs), 'floor_s': statistics.median(floors), 'processes': total,
+            'stages': stages, 'run_all': runs, 'floor_all': floors, 'domain_id': domain}
+
+
+def startup_rows(repeat_help=15, repeat_run=3):
+    """The start-up rows for the benchmark table (``section, case, ours_us, reference_us, ratio, note``)."""
+    h = help_start(repeat_help)
+    rows = [dict(section=SECTION, case='lqgame --help vs python -c pass',
+                 ours_us=h['help_s'] * 1e6, reference_us=h['bare_s'] * 1e6, ratio=h['help_s'] / h['bare_s'],
+                 **{f'r_{k}': v for k, v in h.items()},
+                 note=f'median of {repeat_help} alternating starts: {h["help_s"] * 1e3:.0f} ms vs '
+                      f'{h["bare_s"] * 1e3:.0f} ms (goal: within 3x)')]
+    r = run_start(repeat=repeat_run)
+    rows.append(dict(section=SECTION, case=f'lqgame run paper_example --stages {r["stages"]} --record',
+                     ours_us=r['run_s'] * 1e6, reference_us=r['floor_s'] * 1e6, ratio=r['run_s'] / r['floor_s'],
+                     **{f'r_{k}': v for k, v in r.items()},
+                     note=f'median of {repeat_run}, start to exit: {r["run_s"]:.2f} s vs {r["floor_s"]:.2f} s for '
+                          f'{r["processes"]} bare rclpy processes started in parallel, each creating a node and '
+                          'hearing from every other one (goal: within 1.5x)'))
+    return rows
+
+
+# --------------------------------------------------------------------------- a floor process
+
+def floor_node(k, total, timeout=60.0):
+    """One floor process: a node that publishes who it has heard from until everyone has heard everyone.
+
+    Process ``k`` of ``total`` publishes ``{"id": k, "complete": bool}`` on
+    :data:`FLOOR_TOPIC` every 10 ms and when it hears someone new; it is
+    complete once it has heard all others, and exits once every other one has
+    said it is complete (after its own messages are acknowledged).
+    """
+    import rclpy
+    from rclpy.duration import Duration
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    rclpy.init()
+    node = rclpy.create_node(f'lqgame_bench_startup_{k}')
+    qos = QoSProfile(depth=total * 4, reliability=ReliabilityPolicy.RELIABLE)
+    pub = node.create_publisher(String, FLOOR_TOPIC, qos)
+    heard, complete = set(), set()
+
+    def say():
+        pub.publish(String(data=json.dumps({'id': k, 'complete': len(heard) == total - 1})))
+
+    def hear(msg):
+        data = json.loads(msg.data)
+        if data['id'] == k:
+            return
+        new = data['id'] not in heard
+        heard.add(data['id'])
+        if data['complete']:
+            complete.add(data['id'])
+        if new:
+            say()
+
+    node.create_subscription(String, FLOOR_TOPIC, hear, qos)
+    node.create_timer(0.01, say)
+    end = time.monotonic() + timeout
+    while len(complete) < total - 1 and time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.01)
+    say()
+    pub.wait_for_all_acked(Duration(seconds=1.0))
+    ok = len(complete) == total - 1
+    node.destroy_node()
+    rclpy.shutdown()
+    return 0 if ok else 1
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog='python -m lqgame_ros.bench_startup', description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--repeat-help', type=int, default=15, help='starts of each command (default 15)')
+    parser.add_argument('--repeat-run', type=int, default=3, help='runs and floors (default 3)')
+    parser.add_argument('--json', action='store_true', help='print the rows as JSON')
+    parser.add_argument('--floor-node', nargs=2, type=int, metavar=('K', 'TOTAL'), help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.floor_node:
+        return floor_node(*args.floor_node)
+    rows = startup_rows(args.repeat_help, args.repeat_run)
+    if args.json:
+        json.dump(rows, sys.stdout, indent=2)
+        sys.stdout.write('\n')
+    else:
+        for r in rows:
+            print(f'{r["section"]:<10} {r["case"]:<48} ours {r["ours_us"] / 1e3:8.1f} ms  '
+                  f'floor {r["reference_us"] / 1e3:8.1f} ms  ratio {r["ratio"]:5.2f}  ({r["note"]})')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
