@@ -381,22 +381,87 @@ def _array(value, where, example=MATRIX_EXAMPLE):
     return arr
 
 
-def _matrix(value, where, rows=None, cols=None, sizes=None):
-    """A 2-d matrix; ``sizes`` explains where the expected shape comes from (for the hint)."""
+def _example(rows, cols, square):
+    """A valid matrix of the wanted shape, as text: ones on the diagonal (``MATRIX_EXAMPLE`` if unknown)."""
+    if rows is None and cols is None:
+        return MATRIX_EXAMPLE
+    r = rows if rows is not None else (cols if square else 1)
+    c = cols if cols is not None else (rows if square else 1)
+    return _literal(np.eye(r, c))
+
+
+def _fits(shape, rows, cols):
+    return (rows is None or shape[0] == rows) and (cols is None or shape[1] == cols)
+
+
+def _shape_fix(arr, rows, cols, square):
+    """``(text, what)``: ``arr``'s entries in the wanted shape (``'[[0.2], [0.9], [-0.3]]'``, ``'one column'``).
+
+    A flat list becomes a column (rows known), a row (columns known), the
+    matrix filled row by row (both known, or square from n*n entries), or
+    the diagonal of a square matrix (n entries); a matrix of the transposed
+    shape is transposed. ``(None, None)`` when no shape fits, or for arrays
+    too large for a one-line hint.
+    """
+    none = (None, None)
+    if arr.size > 16:
+        return none
+    if arr.ndim == 2:
+        if not square and _fits(arr.shape[::-1], rows, cols):
+            return _literal(arr.T), 'its transpose'
+        return none
+    if arr.ndim != 1:
+        return none
+    k = arr.size
+    if square:
+        side = rows if rows is not None else math.isqrt(k)
+        if side > 1 and k == side * side:
+            return _literal(arr.reshape(side, side)), f'{side} rows of {side}'
+        if rows is None or k == rows:
+            return _literal(np.diag(arr)), 'a 1x1 matrix' if k == 1 else 'the diagonal matrix of these entries'
+        return none
+    if rows is not None:
+        shape = (rows, k // rows) if k % rows == 0 else None
+    elif cols is not None:
+        shape = (k // cols, cols) if k % cols == 0 else None
+    else:
+        shape = (1, k)
+    if shape is None or not _fits(shape, rows, cols) or 0 in shape:
+        return none
+    what = 'one column' if shape[1] == 1 and k > 1 else 'one row' if shape[0] == 1 else \
+        f'{shape[0]} rows of {shape[1]}'
+    return _literal(arr.reshape(shape)), what
+
+
+def _matrix(value, where, rows=None, cols=None, sizes=None, square=False):
+    """A 2-d matrix; ``sizes`` explains where the expected shape comes from (for the hint).
+
+    ``square``: the matrix must be square (``rows``/``cols`` may still be
+    unknown, as for A). A wrong shape's hint gives the entries in a shape
+    that fits, when there is one (:func:`_shape_fix`).
+    """
     arr = _array(value, where)
     if arr.ndim == 0:
         arr = arr.reshape(1, 1)
     if arr.ndim != 2:
-        if arr.ndim == 1 and 0 < arr.size <= 8:
-            hint = f'write it as a list of rows, e.g. [{_literal(arr)}] for one row'
+        fixed, what = _shape_fix(arr, rows, cols, square)
+        if fixed is None and arr.ndim > 2 and arr.squeeze().ndim <= 2:
+            fixed, what = _literal(np.atleast_2d(arr.squeeze())), 'without the extra brackets'
+            if not _fits(np.atleast_2d(arr.squeeze()).shape, rows, cols):
+                fixed = None
+        if fixed is not None:
+            hint = f'write it as a list of rows, e.g. {fixed} ({what})'
         else:
-            hint = f'write it as a list of rows, e.g. {MATRIX_EXAMPLE}'
+            hint = f'write it as a list of rows, e.g. {_example(rows, cols, square)}' + (f' ({sizes})' if sizes else '')
         raise GameError(where, f'must be a matrix (nested list of rows), got {arr.ndim} dimensions', hint)
     r, c = arr.shape
     if r == 0 or c == 0:
         raise GameError(where, 'must not be empty', 'give at least one row of numbers, e.g. [[1.0]]')
     if (rows is not None and r != rows) or (cols is not None and c != cols):
         want = f'{rows if rows is not None else "?"}x{cols if cols is not None else "?"}'
+        fixed, what = _shape_fix(arr, rows, cols, square)
+        if fixed is not None:
+            sizes = f'{sizes}; {what} {fixed} fits' if sizes else f'{what} {fixed} fits'
         raise GameError(where, f'must be {want}, got {r}x{c}', sizes)
     return arr
 
@@ -419,7 +484,7 @@ def _symmetric(value, where, size, definite, sizes=None, hint=None):
 
     ``hint`` says what the definiteness means for this field.
     """
-    arr = _matrix(value, where, size, size, sizes)
+    arr = _matrix(value, where, size, size, sizes, square=True)
     scale = np.linalg.norm(arr)
     if np.linalg.norm(arr - arr.T) > SYM_RTOL * scale:
         diff = np.abs(arr - arr.T)
@@ -542,7 +607,7 @@ def make_game(A, C, players, x0=None, name='game', source=None):
     if not isinstance(name, str) or not name:
         raise GameError('name', 'must be a non-empty string' + ('' if isinstance(name, str) else f', got {name!r}'),
                         "e.g. 'my_game'")
-    A = _matrix(A, 'A')
+    A = _matrix(A, 'A', square=True)
     n = A.shape[0]
     if A.shape[1] != n:
         raise GameError('A', f'must be square, got {A.shape[0]}x{A.shape[1]}',
