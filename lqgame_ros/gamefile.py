@@ -7,7 +7,7 @@ import re
 import numpy as np
 import yaml
 
-from .core.errors import GameError, choice_hint
+from .core.errors import GameError, choice_hint, did_you_mean
 from .core.game import KEY_HELP, TEMPLATE_HINT, make_game
 
 __all__ = ['load_game', 'loads_game', 'dumps_game', 'game_to_dict', 'MAX_GAME_BYTES']
@@ -114,12 +114,64 @@ def _yaml_hint(problem):
     return 'check the brackets, colons and indentation on that line and the one before'
 
 
+GAME_SUFFIXES = ('.yaml', '.yml')
+
+
+def _near_path(path):
+    """An existing path one near miss per component away from ``path`` (``config/paper_exmaple.yaml`` ->
+    ``config/paper_example.yaml``), or ``None``.
+
+    Each component that does not exist is matched against the entries of its
+    (existing) parent directory; the last one only against game files
+    (``.yaml``/``.yml``) and directories.
+    """
+    head, parts = path, []
+    while True:
+        head, tail = os.path.split(head)
+        if tail:
+            parts.append(tail)
+        if not head or head == os.sep or not tail:
+            break
+    parts.reverse()
+    if os.path.isabs(path):
+        current, shown = os.sep, os.sep
+    else:
+        current, shown = '.', ''
+    changed = False
+    for k, part in enumerate(parts):
+        candidate = os.path.join(current, part)
+        if not os.path.exists(candidate):
+            try:
+                entries = sorted(os.listdir(current))
+            except OSError:
+                return None
+            last = k == len(parts) - 1
+            if last:
+                entries = [e for e in entries if e.lower().endswith(GAME_SUFFIXES)
+                           or os.path.isdir(os.path.join(current, e))]
+            near = did_you_mean(part, entries)
+            if near is None:
+                return None
+            part, changed = near, True
+            candidate = os.path.join(current, part)
+        current, shown = candidate, os.path.join(shown, part) if shown else part
+    return shown if changed and os.path.isfile(current) else None
+
+
 def _missing_file_hint(path):
-    """How to get a game file at ``path``: ``lqgame init NAME`` (with ``--output`` unless it is ./NAME.yaml)."""
-    stem = os.path.splitext(os.path.basename(path))[0]
+    """What to do about a game file ``path`` that does not exist.
+
+    ``did you mean config/paper_example.yaml?`` for a near miss of an existing
+    game file, else how to create one: ``lqgame init PATH`` (for a ``.yaml``
+    path with a valid game name) or ``lqgame init my_game --output PATH``.
+    """
+    near = _near_path(path)
+    if near is not None:
+        return f'did you mean {near}?'
+    stem, suffix = os.path.splitext(os.path.basename(path))
+    if suffix.lower() in GAME_SUFFIXES and re.fullmatch(r'[A-Za-z][A-Za-z0-9_]*', stem):
+        return f'check the path, or create a template with `lqgame init {path}`'
     name = stem if re.fullmatch(r'[A-Za-z][A-Za-z0-9_]*', stem) else 'my_game'
-    if os.path.normpath(path) == f'{name}.yaml':
-        return f'check the path, or create a template with `lqgame init {name}`'
     return f'check the path, or create a template with `lqgame init {name} --output {path}`'
 
 

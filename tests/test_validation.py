@@ -514,7 +514,7 @@ def test_load_game_names_the_file(tmp_path):
     missing = tmp_path / 'nope.yaml'
     with pytest.raises(GameError, match=fix(f'{missing}: cannot read game file (No such file or directory)',
                                             f'check the path, or create a template with '
-                                            f'`lqgame init nope --output {missing}`')):
+                                            f'`lqgame init {missing}`')):
         load_game(missing)
     with pytest.raises(GameError, match=hinted('^' + re.escape(str(tmp_path)) + r': cannot read game file \(',
                                                'give the path of the .yaml file, not of a directory')):
@@ -688,9 +688,9 @@ RANGE_FORMS = 'e.g. --horizons 1:20, 1:50:5 or 1,2,10'
     (['bound', '{good}', '--horizon', 'p1=0'], fix('horizon[p1]: must be a positive integer or "inf", got 0',
                                                    HORIZON_FORMS)),
     (['limit', '{missing}'], fix('{missing}: cannot read game file (No such file or directory)',
-                                 'check the path, or create a template with `lqgame init missing --output {missing}`')),
+                                 'check the path, or create a template with `lqgame init {missing}`')),
     (['limit', 'missing_game.yaml'], fix('missing_game.yaml: cannot read game file (No such file or directory)',
-                                         'check the path, or create a template with `lqgame init missing_game`')),
+                                         'check the path, or create a template with `lqgame init missing_game.yaml`')),
     (['limit', '{tmp}'], hinted(prefix('{tmp}: cannot read game file ('),
                                 'give the path of the .yaml file, not of a directory')),
     (['init', '9lives'], fix(f"NAME: '9lives' {NAME_RULE}", "e.g. 'game_9lives'")),
