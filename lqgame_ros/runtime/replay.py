@@ -115,6 +115,16 @@ def recorded_qos(path):
 
 DEFAULT_WINDOW = 100
 DEFAULT_ACK_TIMEOUT = 10.0
+# subscribers on this host are usually matched well within this; after it the replay says it waits
+WAIT_NOTICE_S = 0.5
+
+
+def _waiting_notice(short, count, timeout):
+    """``waiting for 1 subscriber on /a, /b (up to 10 s, then replaying anyway); ...`` with how to skip it."""
+    who = f'{count} subscriber{"" if count == 1 else "s"}'
+    until = f'up to {timeout:g} s, then replaying anyway' if timeout > 0 else 'with no time limit'
+    return (f'waiting for {who} on {", ".join(short)} ({until}); start the subscribers now, or '
+            '--wait-for-subscribers 0 replays without waiting (--wait-timeout S waits at most S seconds)')
 
 
 def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.0, log=None, context_args=None,
@@ -131,6 +141,8 @@ def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.
         Only these topics (default: all recorded ones).
     wait_for_subscribers : int
         Subscriptions each topic must have matched before the first message.
+        A wait longer than :data:`WAIT_NOTICE_S` is announced through ``log``
+        (which topics, how long at most, how to skip it).
     wait_timeout : float
         Give up waiting after this many seconds (0: wait forever) and replay
         anyway, with a warning naming the topics that are short of subscribers.
@@ -181,12 +193,18 @@ def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.
             spec = qos.get(topic) or wire.qos_for_topic(topic) or {}
             pubs[topic] = node.create_publisher(_msg_class(bag.topics[topic]), topic, qos_profile(spec))
         if wait_for_subscribers > 0:
-            end = None if wait_timeout <= 0 else time.monotonic() + wait_timeout
+            began = time.monotonic()
+            end = None if wait_timeout <= 0 else began + wait_timeout
+            said = False
             while True:
                 short = [t for t, p in pubs.items() if p.get_subscription_count() < wait_for_subscribers]
                 if not short:
                     break
-                if end is not None and time.monotonic() > end:
+                now = time.monotonic()
+                if not said and now - began >= WAIT_NOTICE_S:
+                    said = True
+                    say(_waiting_notice(short, wait_for_subscribers, wait_timeout))
+                if end is not None and now > end:
                     say(f'warning: fewer than {wait_for_subscribers} subscribers on {", ".join(short)} '
                         f'after {wait_timeout:g} s; replaying anyway')
                     break
