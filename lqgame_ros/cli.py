@@ -152,6 +152,7 @@ def cmd_sweep(args):
 
 def cmd_bound(args):
     from .core import theorem1_bound
+    from .core.bound import with_caveat
     game = load_game_args(args)
     horizons = dict(enumerate(game.horizons))
     horizons.update(parse_horizon_options(args.horizon))
@@ -159,7 +160,7 @@ def cmd_bound(args):
     tb = theorem1_bound(game)
     payload = {'horizons': dict(zip(game.names, tb.horizons)), 'epsilon': tb.epsilon, 'lambda': tb.lam,
                'b': tb.b, 'd': tb.d, 'eta': tb.eta, 'G_norm': tb.g_norm, 'condition': tb.condition,
-               'zero_reference': tb.zero_reference, 'applicable': tb.applicable,
+               'zero_reference': tb.zero_reference, 'applicable': tb.applicable, 'caveat': tb.caveat,
                'players': {name: {'theta': tb.theta[i], 'zeta': tb.zeta[i], 'bound': tb.bound[i],
                                   'theta_proof': tb.theta_proof[i], 'bound_proof': tb.bound_proof[i],
                                   'gap': tb.gap[i], 'J_tilde': tb.J_tilde[i], 'J': tb.J[i]}
@@ -175,9 +176,9 @@ def cmd_bound(args):
             lines.append('  references are not zero: Theorem 1 does not cover this game (gap shown for information)')
         for i, name in enumerate(game.names):
             th = ', '.join(f'{v:.4g}' for v in tb.theta[i])
-            lines.append(f'  {name}: theta = [{th}]  bound = {fmt_cost(tb.bound[i])}  '
+            lines.append(f'  {name}: theta = [{th}]  bound = {with_caveat(fmt_cost(tb.bound[i]), tb.caveat)}  '
                          f'gap |J~ - J| = {tb.gap[i]:.3e}')
-        lines.append(f'  applicable: {"yes" if tb.applicable else "no"}')
+        lines.append(f'  applicable: {"yes" if tb.applicable else "no: " + tb.caveat}')
         return '\n'.join(lines)
     emit(args, payload, text)
     return 0

@@ -23,6 +23,7 @@ import numpy as np
 from .cliutil import EXIT_FAILURE, CliError, emit, fmt_cost, load_game_args, parse_range
 from .core import (INF, FiniteHorizonStrategy, GameError, closed_loop_costs, limit_fne, sweep,
                    theorem1_bound)
+from .core.bound import with_caveat
 from .core.game import parse_horizon
 from .core.text import horizon_text
 from .gamefile import loads_game
@@ -242,6 +243,7 @@ def _costs(game, horizons, gap=False, x0=None):
             holds[j] = tb.condition
             if tb.condition:
                 bounds[j] = tb.bound
+        out['bound_caveat_last'] = tb.caveat  # at the last T shown (None: the bound applies there)
         gaps = np.abs(sw.cost - sw.limit_cost)
         ax = fig.add_subplot(grid[1, :])
         ax.set_yscale('log')
@@ -253,7 +255,7 @@ def _costs(game, horizons, gap=False, x0=None):
                     label=rf'$|\tilde J^{{{s}}}(T) - J^{{{s}}}|$', gid='gap')
             ax.plot(T, _finite(bounds[:, i]), linestyle=':', linewidth=1.8, color=f'C{i}',
                     label=(rf'Theorem 1 bound $\frac{{1}}{{2}}\|x_1\|^2\theta^{{{s}}}(\epsilon)$'
-                           + ('' if zero else ' (zero-reference theory)')), gid='bound')
+                           + ('' if zero else ' (zero-reference theory: does not apply here)')), gid='bound')
             summary[name]['bound_last'] = bounds[-1, i]
         title = r'cost gap $|\tilde J^i(T) - J^i|$ and Theorem 1 bound where $\lambda + b\epsilon < 1$'
         if not zero:
@@ -519,8 +521,14 @@ def cmd_costs(args):
     hs = parse_range(args.horizons)
     path = _output(args, Path(args.game).stem, 'costs')
     fig, summary = _costs(game, hs, gap=args.gap)
+    caveat = summary.get('bound_caveat_last')
+
+    def bound(d):
+        b = d['bound_last']
+        value = with_caveat(f'{b:.3e}' if math.isfinite(b) else 'none', caveat)
+        return f', |J~ - J| = {d["gap_last"]:.3e}, bound = {value}'
     lines = [f'  {n}: J~({hs[-1]}) = {fmt_cost(d["cost_last"])}, J = {fmt_cost(d["limit_cost"])}'
-             + (f', |J~ - J| = {d["gap_last"]:.3e}, bound = {d["bound_last"]:.3e}' if 'bound_last' in d else '')
+             + (bound(d) if 'bound_last' in d else '')
              for n, d in summary['players'].items()]
     return _write(args, fig, path, summary, lines)
 

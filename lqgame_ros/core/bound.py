@@ -8,7 +8,7 @@ import numpy as np
 from .limit import limit_fne
 from .strategy import FiniteHorizonStrategy, closed_loop_costs
 
-__all__ = ['TheoremBound', 'theorem1_bound', 'zeta']
+__all__ = ['TheoremBound', 'theorem1_bound', 'zeta', 'with_caveat']
 
 
 def zeta(r, delta):
@@ -72,6 +72,24 @@ class TheoremBound:
     J_tilde: np.ndarray
     J: np.ndarray
     gap: np.ndarray
+
+    @property
+    def caveat(self):
+        """Why the bound does not apply to this game and these horizons, or ``None`` when it does.
+
+        Every output that prints the bound prints this next to it
+        (:func:`with_caveat`): a number that does not apply can lie below the gap.
+        """
+        if not self.condition:
+            return 'lambda + b*epsilon < 1 fails at these horizons'
+        if not self.zero_reference:
+            return 'Theorem 1 covers zero references only'
+        return None
+
+
+def with_caveat(text, caveat):
+    """``'1.2e-05'`` as is when the bound applies, else ``'1.2e-05 (does not apply: <caveat>)'``."""
+    return text if caveat is None else f'{text} (does not apply: {caveat})'
 
 
 def theorem1_bound(game, horizons=None, x0=None, limit=None, strategy=None):
