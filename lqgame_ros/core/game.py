@@ -21,7 +21,7 @@ from numbers import Integral, Real
 import numpy as np
 
 from .errors import GameError, choice_hint, did_you_mean
-from .names import check_name as _name
+from .names import check_name as _name, free_name
 
 __all__ = ['Game', 'Player', 'Reference', 'make_game', 'parse_horizon', 'INF']
 
@@ -319,14 +319,15 @@ def _identity_literal(m):
 
 
 def _odd_entry(value):
-    """Type name of the first bool/None inside nested lists (numpy would read it as 1.0, 0.0 or NaN)."""
+    """Type name of the first bool/None/mapping inside nested lists (numpy would read a bool or None as
+    1.0, 0.0 or NaN)."""
     if isinstance(value, (list, tuple)):
         for v in value:
             odd = _odd_entry(v)
             if odd:
                 return odd
         return None
-    if value is None or isinstance(value, (bool, np.bool_)):
+    if value is None or isinstance(value, (bool, np.bool_, dict)):
         return type(value).__name__
     return None
 
@@ -350,12 +351,13 @@ def _first_word(value):
 ODD_HINT = {
     'bool': 'write numbers (YAML reads true, false, yes, no, on, off as booleans)',
     'NoneType': 'fill in the empty entry (YAML reads an empty value, ~ or null as None)',
+    'dict': 'write plain numbers (YAML reads "key: value" or {...} inside a list as a mapping)',
 }
 
 
 def _array(value, where, example=MATRIX_EXAMPLE):
     """Clean ``value`` into a finite float ndarray (bare number -> 1x1)."""
-    odd = _odd_entry(value)
+    odd = None if isinstance(value, dict) else _odd_entry(value)  # a mapping as a whole: below
     if odd:
         raise GameError(where, f'expected numbers, got {odd}', ODD_HINT.get(odd))
     if isinstance(value, (str, bytes, dict)):
@@ -370,9 +372,6 @@ def _array(value, where, example=MATRIX_EXAMPLE):
                             f'{word!r} is not a number') from None
         raise GameError(where, 'expected a number or a rectangular nested list of numbers',
                         'every row needs the same number of entries') from None
-    if arr.dtype == object:
-        raise GameError(where, 'expected a rectangular nested list of numbers',
-                        'every row needs the same number of entries')
     if not np.all(np.isfinite(arr)):
         bad = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0]) if arr.ndim else ()
         at = f' at [{", ".join(map(str, bad))}]' if bad else ''
@@ -440,15 +439,19 @@ def _matrix(value, where, rows=None, cols=None, sizes=None, square=False):
     unknown, as for A). A wrong shape's hint gives the entries in a shape
     that fits, when there is one (:func:`_shape_fix`).
     """
-    arr = _array(value, where)
+    arr = _array(value, where, _example(rows, cols, square))
     if arr.ndim == 0:
         arr = arr.reshape(1, 1)
     if arr.ndim != 2:
         fixed, what = _shape_fix(arr, rows, cols, square)
-        if fixed is None and arr.ndim > 2 and arr.squeeze().ndim <= 2:
-            fixed, what = _literal(np.atleast_2d(arr.squeeze())), 'without the extra brackets'
-            if not _fits(np.atleast_2d(arr.squeeze()).shape, rows, cols):
-                fixed = None
+        squeezed = arr.squeeze()
+        if fixed is None and arr.ndim > 2 and squeezed.ndim <= 2:
+            if squeezed.ndim == 1:
+                fixed, what = _shape_fix(squeezed, rows, cols, square)
+            elif _fits(np.atleast_2d(squeezed).shape, rows, cols):
+                fixed = _literal(np.atleast_2d(squeezed))
+            if fixed is not None:
+                what = f'{what}, without the extra brackets' if squeezed.ndim == 1 else 'without the extra brackets'
         if fixed is not None:
             hint = f'write it as a list of rows, e.g. {fixed} ({what})'
         else:
@@ -574,6 +577,35 @@ def _reference(value, where, p):
                              ).reshape(1, p))
 
 
+def _unused_name(players, taken):
+    """A valid name that an R mapping uses and no other player has (the fix for a bad or repeated
+    player name that lets the game load), or ``None``."""
+    for raw in players:
+        R = raw.get('R') if isinstance(raw, dict) else None
+        for key in R if isinstance(R, dict) else ():
+            if isinstance(key, str) and key not in taken:
+                try:
+                    return _name(key, 'R')
+                except GameError:
+                    pass
+    return None
+
+
+def _player_name(players, k, where):
+    """Player ``k``'s checked name; the hint's example is one the R mappings use when there is one."""
+    raw = players[k]['name']
+    others = [r.get('name') for j, r in enumerate(players) if j != k and isinstance(r, dict)]
+    try:
+        return _name(raw, where, taken=others, example=_unused_name(players, others))
+    except GameError as err:
+        in_R = any(isinstance(r, dict) and isinstance(r.get('R'), dict) and raw in r['R']
+                   for r in players if isinstance(raw, str))
+        if not in_R:
+            raise
+        raise GameError(err.field, err.reason[:-len(err.hint) - 2],
+                        f'{err.hint} (here and as the key in the R mappings)') from None
+
+
 def make_game(A, C, players, x0=None, name='game', source=None):
     """Validate raw game data and build a :class:`Game`.
 
@@ -632,10 +664,12 @@ def make_game(A, C, players, x0=None, name='game', source=None):
         for key in required:
             if key not in raw:
                 raise GameError(f'{where}.{key}', 'missing', f'add {key}, {KEY_HELP[key]}')
-        nm = _name(raw['name'], f'{where}.name')
+        nm = _player_name(players, k, f'{where}.name')
         if nm in names:
+            others = [r.get('name') for j, r in enumerate(players) if j != k and isinstance(r, dict)]
+            free = _unused_name(players, others) or free_name('p1', others)
             raise GameError(f'{where}.name', f'duplicate player name {nm!r}',
-                            f'give each player its own name (players[{names.index(nm)}] is {nm!r})')
+                            f'give each player its own name, e.g. {free!r} (players[{names.index(nm)}] is {nm!r})')
         names.append(nm)
 
     built = []
