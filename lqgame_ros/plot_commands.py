@@ -43,7 +43,8 @@ def add_commands(sub, command, game_arg):
         q.set_defaults(func=func)
         return q
 
-    q = kind('gains', _plots('cmd_gains'), "K^i_1(T) and L^i_1(T) against T with the limiting FNE (the paper's Figure 1)",
+    q = kind('gains', _plots('cmd_gains'),
+             "K^i_1(T) and L^i_1(T) against T with the limiting FNE (the paper's Figure 1)",
              'lqgame plot gains config/paper_example.yaml --horizons 1:20', '<game>_gains.png')
     game_arg(q)
     q.add_argument('--horizons', default='1:20', help='FIRST:LAST[:STEP] or a comma list (default 1:20)')

@@ -598,8 +598,8 @@ def _player_name(players, k, where):
     try:
         return _name(raw, where, taken=others, example=_unused_name(players, others))
     except GameError as err:
-        in_R = any(isinstance(r, dict) and isinstance(r.get('R'), dict) and raw in r['R']
-                   for r in players if isinstance(raw, str))
+        in_R = isinstance(raw, str) and any(isinstance(r, dict) and isinstance(r.get('R'), dict) and raw in r['R']
+                                            for r in players)
         if not in_R:
             raise
         raise GameError(err.field, err.reason[:-len(err.hint) - 2],
