@@ -13,16 +13,13 @@ import logging
 import math
 import sys
 
-
+# Only light modules here: building the parser, --help, --version, `init` and
+# argument errors import neither numpy, scipy nor rclpy. Each command imports
+# its implementation inside its function (tests/test_startup.py).
 from . import __version__
 from .cliutil import (EXIT_BAD_INPUT, EXIT_FAILURE, CliError, emit, fmt_cost, load_game_args,
                       parse_horizon_options, parse_range, progress_bar)
-from .core import SolverError, gap_sweep, limit_fne, solve_fne, sweep, theorem1_bound
-from .core.analytic import limit_failure_text
-from .core.errors import InputError, UsageError, did_you_mean, solver_hint, with_hint
-from .core.text import format_matrix as fmt_matrix
-from .core.game import parse_horizon
-from .gamefile import load_game
+from .core.errors import GameError, InputError, UsageError, did_you_mean, solver_hint, with_hint
 
 EXAMPLES = """examples:
   lqgame solve config/paper_example.yaml --horizon 20
@@ -33,8 +30,8 @@ EXAMPLES = """examples:
   lqgame evaluate runs/demo
 """
 
-# modules that add subcommands: each has add_commands(subparsers)
-EXTENSIONS = ('lqgame_ros.runtime.commands', 'lqgame_ros.plots', 'lqgame_ros.gap_command')
+# light modules that add subcommands: each has add_commands(subparsers, command, game_arg)
+EXTENSIONS = ('lqgame_ros.runtime.commands', 'lqgame_ros.plot_commands', 'lqgame_ros.gap_command')
 
 
 def _player_block(game, K, L, P, S, w, cost):
@@ -48,6 +45,7 @@ def _player_block(game, K, L, P, S, w, cost):
 
 
 def _table(game, K, L, cost, title):
+    from .core.text import format_matrix as fmt_matrix
     lines = [title]
     for i, name in enumerate(game.names):
         sl = game.slices[i]
@@ -58,6 +56,8 @@ def _table(game, K, L, cost, title):
 
 
 def cmd_solve(args):
+    from .core import solve_fne
+    from .core.game import parse_horizon
     game = load_game_args(args)
     T = parse_horizon(args.horizon, '--horizon')
     if T == math.inf:
@@ -89,10 +89,12 @@ def _limit_failure(lim, args):
     if lim.failure and 'no convergence within' in lim.failure:
         return with_hint(lim.failure, f'the iteration may be slow (try a larger --max-iter than {args.max_iter}, '
                                       'or a looser --rtol) or have no limit; smaller discounts often converge faster')
+    from .core.analytic import limit_failure_text
     return limit_failure_text(lim)
 
 
 def cmd_limit(args):
+    from .core import limit_fne
     game = load_game_args(args)
     lim = limit_fne(game, rtol=args.rtol, max_iter=args.max_iter)
     payload, cost = _limit_payload(game, lim)
@@ -122,6 +124,7 @@ def _or_none(values):
 
 
 def cmd_sweep(args):
+    from .core import gap_sweep, sweep
     game = load_game_args(args)
     hs = parse_range(args.horizons)
     with progress_bar(args, max(hs), 'step', f'{game.name} sweep') as bar:
@@ -153,6 +156,8 @@ def cmd_sweep(args):
 
 
 def cmd_bound(args):
+    from .core import theorem1_bound
+    from .core.bound import with_caveat
     game = load_game_args(args)
     horizons = dict(enumerate(game.horizons))
     horizons.update(parse_horizon_options(args.horizon))
@@ -160,7 +165,7 @@ def cmd_bound(args):
     tb = theorem1_bound(game)
     payload = {'horizons': dict(zip(game.names, tb.horizons)), 'epsilon': tb.epsilon, 'lambda': tb.lam,
                'b': tb.b, 'd': tb.d, 'eta': tb.eta, 'G_norm': tb.g_norm, 'condition': tb.condition,
-               'zero_reference': tb.zero_reference, 'applicable': tb.applicable,
+               'zero_reference': tb.zero_reference, 'applicable': tb.applicable, 'caveat': tb.caveat,
                'players': {name: {'theta': tb.theta[i], 'zeta': tb.zeta[i], 'bound': tb.bound[i],
                                   'theta_proof': tb.theta_proof[i], 'bound_proof': tb.bound_proof[i],
                                   'gap': tb.gap[i], 'J_tilde': tb.J_tilde[i], 'J': tb.J[i]}
@@ -176,9 +181,9 @@ def cmd_bound(args):
             lines.append('  references are not zero: Theorem 1 does not cover this game (gap shown for information)')
         for i, name in enumerate(game.names):
             th = ', '.join(f'{v:.4g}' for v in tb.theta[i])
-            lines.append(f'  {name}: theta = [{th}]  bound = {fmt_cost(tb.bound[i])}  '
+            lines.append(f'  {name}: theta = [{th}]  bound = {with_caveat(fmt_cost(tb.bound[i]), tb.caveat)}  '
                          f'gap |J~ - J| = {tb.gap[i]:.3e}')
-        lines.append(f'  applicable: {"yes" if tb.applicable else "no"}')
+        lines.append(f'  applicable: {"yes" if tb.applicable else "no: " + tb.caveat}')
         return '\n'.join(lines)
     emit(args, payload, text)
     return 0
@@ -213,22 +218,48 @@ players:
 """
 
 
-def cmd_init(args):
-    from .core.game import _name
-    _name(args.name, 'NAME', prefix='game_')
-    path = args.output or f'{args.name}.yaml'
+GAME_SUFFIXES = ('.yaml', '.yml')
+
+
+def init_target(name, output=None):
+    """``(game name, path)`` of ``lqgame init NAME [--output PATH]``.
+
+    NAME is a game name (``my_game`` writes ``my_game.yaml``) or a file name
+    (``my_game.yaml`` or ``games/my_game.yml``: that file, with the game named
+    after its stem).
+
+    Raises
+    ------
+    GameError
+        For a name that is no valid game name; the hint is in the form the user
+        gave (``e.g. 'my_game.yaml'`` for ``my-game.yaml``).
+    """
     import os
+    from .core.names import check_name, safe_name
+    stem, suffix = os.path.splitext(os.path.basename(name))
+    if suffix.lower() not in GAME_SUFFIXES:
+        return check_name(name, 'NAME', prefix='game_'), output or f'{name}.yaml'
+    try:
+        check_name(stem, 'NAME', prefix='game_')
+    except GameError as err:
+        fixed = os.path.join(os.path.dirname(name), safe_name(stem, 'game_') + suffix)
+        raise GameError('NAME', err.reason[:-len(err.hint) - 2], f'e.g. {fixed!r}') from None
+    return stem, output or name
+
+
+def cmd_init(args):
+    import os
+    name, path = init_target(args.name, args.output)
     if os.path.exists(path) and not args.force:
         raise CliError(f'{path} exists; pass --force to overwrite it, or choose another --output',
                        EXIT_BAD_INPUT)
     try:
         with open(path, 'w') as fh:
-            fh.write(TEMPLATE.format(name=args.name))
+            fh.write(TEMPLATE.format(name=name))
     except OSError as err:
         raise CliError(f'{path}: cannot write ({err.strerror}); check that its directory exists '
                        'and is writable', EXIT_BAD_INPUT) from None
-    load_game(path)  # the template must itself be valid
-    print(path)
+    print(path)  # the template is a valid game for every valid name (tests/test_cli.py)
     return 0
 
 
@@ -318,7 +349,7 @@ def build_parser():
     p.add_argument('--horizon', action='append', metavar='NAME=T', help='player horizon (repeatable)')
 
     p = command('init', cmd_init, 'write a commented game-file template', 'lqgame init my_game')
-    p.add_argument('name', metavar='NAME')
+    p.add_argument('name', metavar='NAME', help='game name (writes NAME.yaml), or the file name, e.g. my_game.yaml')
     p.add_argument('--output', '-o', help='path (default NAME.yaml)')
     p.add_argument('--force', action='store_true')
 
@@ -344,10 +375,6 @@ def main(argv=None):
     except InputError as err:
         print(f'lqgame {args.command}: error: {err.cli_message()}', file=sys.stderr)
         return EXIT_BAD_INPUT
-    except SolverError as err:
-        print(f'lqgame {args.command}: numerical failure: {with_hint(str(err), solver_hint(str(err)))}',
-              file=sys.stderr)
-        return EXIT_FAILURE
     except CliError as err:
         print(f'lqgame {args.command}: {err}', file=sys.stderr)
         return err.code
@@ -355,6 +382,13 @@ def main(argv=None):
         print(f'lqgame {args.command}: interrupted', file=sys.stderr)
         return 130
     except BrokenPipeError:
+        return EXIT_FAILURE
+    except Exception as err:
+        from .core.errors import SolverError  # numpy is loaded once a solver has failed
+        if not isinstance(err, SolverError):
+            raise
+        print(f'lqgame {args.command}: numerical failure: {with_hint(str(err), solver_hint(str(err)))}',
+              file=sys.stderr)
         return EXIT_FAILURE
 
 

@@ -115,43 +115,76 @@ def _yaml_hint(problem):
     return 'check the brackets, colons and indentation on that line and the one before'
 
 
+GAME_SUFFIXES = ('.yaml', '.yml')
+
+
+def _near_path(path):
+    """An existing path one near miss per component away from ``path`` (``config/paper_exmaple.yaml`` ->
+    ``config/paper_example.yaml``), or ``None``.
+
+    Each component that does not exist is matched against the entries of its
+    (existing) parent directory; the last one only against game files
+    (``.yaml``/``.yml``) and directories.
+    """
+    head, parts = path, []
+    while True:
+        head, tail = os.path.split(head)
+        if tail:
+            parts.append(tail)
+        if not head or head == os.sep or not tail:
+            break
+    parts.reverse()
+    if os.path.isabs(path):
+        current, shown = os.sep, os.sep
+    else:
+        current, shown = '.', ''
+    changed = False
+    for k, part in enumerate(parts):
+        candidate = os.path.join(current, part)
+        if not os.path.exists(candidate):
+            try:
+                entries = sorted(os.listdir(current))
+            except OSError:
+                return None
+            last = k == len(parts) - 1
+            if last:
+                entries = [e for e in entries if e.lower().endswith(GAME_SUFFIXES)
+                           or os.path.isdir(os.path.join(current, e))]
+            near = did_you_mean(part, entries)
+            if near is None:
+                return None
+            part, changed = near, True
+            candidate = os.path.join(current, part)
+        current, shown = candidate, os.path.join(shown, part) if shown else part
+    return shown if changed and os.path.isfile(current) else None
+
+
 def _missing_file_hint(path):
-    """How to get a game file at ``path``: a near miss among the shipped games and the files beside
-    it, else ``lqgame init NAME`` (with ``--output`` unless it is ./NAME.yaml)."""
-    near = _near_game(path)
-    if near:
-        return near
-    stem = os.path.splitext(os.path.basename(path))[0]
+    """What to do about a game file ``path`` that does not exist.
+
+    ``did you mean config/paper_example.yaml?`` for a near miss of an existing
+    game file (one near miss per path component), or of a shipped game for a
+    bare name; else how to create one: ``lqgame init PATH`` (for a ``.yaml``
+    path with a valid game name) or ``lqgame init my_game --output PATH``.
+    """
+    near = _near_path(path)
+    if near is not None:
+        return f'did you mean {near}?'
+    if _bare_name(path):
+        shipped = resources.shipped_games()
+        near = did_you_mean(path[:-5] if path.endswith('.yaml') else path, shipped)
+        if near:
+            return f"did you mean {near}? (a shipped game; the shipped games are {', '.join(shipped)})"
+    stem, suffix = os.path.splitext(os.path.basename(path))
+    if suffix.lower() in GAME_SUFFIXES and re.fullmatch(r'[A-Za-z][A-Za-z0-9_]*', stem):
+        return f'check the path, or create a template with `lqgame init {path}`'
     name = stem if re.fullmatch(r'[A-Za-z][A-Za-z0-9_]*', stem) else 'my_game'
-    if os.path.normpath(path) == f'{name}.yaml':
-        return f'check the path, or create a template with `lqgame init {name}`'
     return f'check the path, or create a template with `lqgame init {name} --output {path}`'
 
 
 def _bare_name(path):
     """``path`` without a directory part (``'paper_example'``, ``'paper_example.yaml'``)?"""
     return os.path.basename(path) == path and path not in ('', '.', '..')
-
-
-def _near_game(path):
-    """``did you mean ...?`` for a missing game file: the shipped games (for a bare name) and the
-    ``.yaml`` files in its directory, or ``None``."""
-    folder, base = os.path.split(path)
-    stem = base[:-5] if base.endswith('.yaml') else base
-    try:
-        beside = sorted(f for f in os.listdir(folder or '.')
-                        if f.endswith('.yaml') and not f.endswith('.params.yaml'))
-    except OSError:
-        beside = []
-    near = did_you_mean(base, beside) or (did_you_mean(base + '.yaml', beside) if stem == base else None)
-    if near:
-        return f'did you mean {os.path.join(folder, near)!r}?'
-    if _bare_name(path):
-        shipped = resources.shipped_games()
-        near = did_you_mean(stem, shipped)
-        if near:
-            return f"did you mean {near!r}? (a shipped game; the shipped games are {', '.join(shipped)})"
-    return None
 
 
 def game_path(path):

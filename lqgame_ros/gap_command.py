@@ -5,9 +5,7 @@ computation is :func:`lqgame_ros.core.gap.nash_gap` (docs/analysis.md).
 """
 
 from .cliutil import emit, fmt_cost, load_game_args, parse_horizon_options
-from .core.text import format_matrix as fmt_matrix
-from .core.gap import nash_gap
-from .core.text import horizon_text, horizon_value
+from .core.text import format_matrix as fmt_matrix, horizon_text, horizon_value
 
 __all__ = ['add_commands', 'cmd_gap', 'gap_payload']
 
@@ -45,6 +43,7 @@ def _text(game, res):
 
 
 def cmd_gap(args):
+    from .core.gap import nash_gap  # numpy and scipy load when the command runs, not to build the parser
     game = load_game_args(args)
     horizons = dict(enumerate(game.horizons))
     horizons.update(parse_horizon_options(args.horizon))

@@ -15,7 +15,6 @@ Lines carry a ``gid`` saying what they are (``'K'``, ``'L'``, ``'limit'``,
 ``'cost'``, ``'gap'``, ``'bound'``, ...), for tests and for post-editing.
 """
 
-import argparse
 import math
 from pathlib import Path
 
@@ -24,11 +23,11 @@ import numpy as np
 from .cliutil import EXIT_FAILURE, CliError, emit, fmt_cost, load_game_args, parse_range
 from .core import (INF, FiniteHorizonStrategy, GameError, closed_loop_costs, gap_sweep, limit_fne,
                    output_stage_costs, sweep, theorem1_bound)
+from .core.bound import with_caveat
 from .core.game import parse_horizon
 from .core.text import horizon_text
 
-__all__ = ['FORMATS', 'Run', 'plot_gains', 'plot_costs', 'plot_gap', 'plot_horizons', 'plot_run', 'save',
-           'add_commands']
+__all__ = ['FORMATS', 'Run', 'plot_gains', 'plot_costs', 'plot_gap', 'plot_horizons', 'plot_run', 'save']
 
 FORMATS = {'.png': 'png', '.svg': 'svg'}
 PANEL = (5.2, 4.2)  # inches per panel
@@ -242,6 +241,7 @@ def _costs(game, horizons, gap=False, x0=None):
             holds[j] = tb.condition
             if tb.condition:
                 bounds[j] = tb.bound
+        out['bound_caveat_last'] = tb.caveat  # at the last T shown (None: the bound applies there)
         gaps = np.abs(sw.cost - sw.limit_cost)
         ax = fig.add_subplot(grid[1, :])
         ax.set_yscale('log')
@@ -253,7 +253,7 @@ def _costs(game, horizons, gap=False, x0=None):
                     label=rf'$|\tilde J^{{{s}}}(T) - J^{{{s}}}|$', gid='gap')
             ax.plot(T, _finite(bounds[:, i]), linestyle=':', linewidth=1.8, color=f'C{i}',
                     label=(rf'Theorem 1 bound $\frac{{1}}{{2}}\|x_1\|^2\theta^{{{s}}}(\epsilon)$'
-                           + ('' if zero else ' (zero-reference theory)')), gid='bound')
+                           + ('' if zero else ' (zero-reference theory: does not apply here)')), gid='bound')
             summary[name]['bound_last'] = bounds[-1, i]
         title = r'cost gap $|\tilde J^i(T) - J^i|$ and Theorem 1 bound where $\lambda + b\epsilon < 1$'
         if not zero:
@@ -547,8 +547,14 @@ def cmd_costs(args):
     hs = parse_range(args.horizons)
     path = _output(args, Path(args.game).stem, 'costs')
     fig, summary = _costs(game, hs, gap=args.gap)
+    caveat = summary.get('bound_caveat_last')
+
+    def bound(d):
+        b = d['bound_last']
+        value = with_caveat(f'{b:.3e}' if math.isfinite(b) else 'none', caveat)
+        return f', |J~ - J| = {d["gap_last"]:.3e}, bound = {value}'
     lines = [f'  {n}: J~({hs[-1]}) = {fmt_cost(d["cost_last"])}, J = {fmt_cost(d["limit_cost"])}'
-             + (f', |J~ - J| = {d["gap_last"]:.3e}, bound = {d["bound_last"]:.3e}' if 'bound_last' in d else '')
+             + (bound(d) if 'bound_last' in d else '')
              for n, d in summary['players'].items()]
     return _write(args, fig, path, summary, lines)
 
@@ -583,58 +589,3 @@ def cmd_run(args):
     lines = [f'  {n}: cost over {summary["stages"]} stages = {fmt_cost(d["cost"])}'
              for n, d in summary['players'].items()]
     return _write(args, fig, path, summary, lines)
-
-
-def _need_kind(args):
-    raise GameError('plot', 'name a figure: gains, costs, gap, horizons or run',
-                    'e.g. lqgame plot gains config/paper_example.yaml')
-
-
-def add_commands(sub, command, game_arg):
-    """Register ``lqgame plot {gains,costs,gap,horizons,run}`` (called by :func:`lqgame_ros.cli.build_parser`)."""
-    p = command('plot', _need_kind, 'figures as PNG or SVG: gains, costs, gap, horizons, run',
-                'lqgame plot costs config/paper_example.yaml --horizons 2:50 --gap')
-    kinds = p.add_subparsers(dest='plot_kind', metavar='FIGURE')
-    kinds.required = True
-
-    def kind(name, func, help_, example, default):
-        q = kinds.add_parser(name, help=help_, description=help_, epilog=f'example:\n  {example}',
-                             formatter_class=argparse.RawDescriptionHelpFormatter)
-        # SUPPRESS: `lqgame plot --json gains ...` keeps the parent's --json
-        q.add_argument('--json', action='store_true', default=argparse.SUPPRESS,
-                       help='print {"output": path, ...summary} as JSON')
-        q.add_argument('--output', '-o', metavar='PATH',
-                       help=f'.png or .svg file (default {default})')
-        q.set_defaults(func=func)
-        return q
-
-    q = kind('gains', cmd_gains, "K^i_1(T) and L^i_1(T) against T with the limiting FNE (the paper's Figure 1)",
-             'lqgame plot gains config/paper_example.yaml --horizons 1:20', '<game>_gains.png')
-    game_arg(q)
-    q.add_argument('--horizons', default='1:20', help='FIRST:LAST[:STEP] or a comma list (default 1:20)')
-
-    q = kind('costs', cmd_costs, "closed-loop cost J~^i(T) against T with the limiting cost "
-             "(the paper's Figure 2)", 'lqgame plot costs config/paper_example.yaml --horizons 2:50 --gap',
-             '<game>_costs.png')
-    game_arg(q)
-    q.add_argument('--horizons', default='2:50', help='FIRST:LAST[:STEP] or a comma list (default 2:50)')
-    q.add_argument('--gap', action='store_true',
-                   help='add a log-scale panel of |J~^i - J^i| with the Theorem 1 bound')
-
-    q = kind('gap', cmd_gap, 'epsilon-Nash gap J~^i - BR^i against T (log scale) beside the Theorem 1 bound',
-             'lqgame plot gap config/paper_example.yaml --horizons 1:30', '<game>_gap.png')
-    game_arg(q)
-    q.add_argument('--horizons', default='1:30', help='FIRST:LAST[:STEP] or a comma list (default 1:30)')
-
-    q = kind('horizons', cmd_horizons, "every player's cost when one player varies its own horizon",
-             'lqgame plot horizons config/paper_example.yaml --player p1 --range 1:30 --others 10',
-             '<game>_horizons_<player>.png')
-    game_arg(q)
-    q.add_argument('--player', help='the player whose horizon varies (default: the first)')
-    q.add_argument('--range', default='1:30', help='its horizons, FIRST:LAST[:STEP] or a comma list (default 1:30)')
-    q.add_argument('--others', help="horizon of every other player, an int or 'inf' "
-                   '(default: their game-file horizons)')
-
-    q = kind('run', cmd_run, 'states, outputs vs references, controls and cumulative costs of a recording',
-             'lqgame plot run runs/demo', '<recording>_run.png')
-    q.add_argument('bag', metavar='BAG', help='recording directory or .mcap file')

@@ -52,7 +52,7 @@ def test_a_mistyped_name_gets_did_you_mean_the_shipped_game(tmp_path, monkeypatc
     with pytest.raises(GameError) as err:
         load_game('paper_exmaple')
     assert str(err.value) == (
-        "paper_exmaple: cannot read game file (No such file or directory); did you mean 'paper_example'? "
+        "paper_exmaple: cannot read game file (No such file or directory); did you mean paper_example? "
         f"(a shipped game; the shipped games are {', '.join(SHIPPED)})")
 
 
@@ -62,7 +62,7 @@ def test_a_mistyped_path_gets_did_you_mean_a_file_beside_it(tmp_path):
     with pytest.raises(GameError) as err:
         load_game(tmp_path / 'my_gmae.yaml')
     assert str(err.value) == (f"{tmp_path / 'my_gmae.yaml'}: cannot read game file (No such file or directory); "
-                              f"did you mean {str(tmp_path / 'my_game.yaml')!r}?")
+                              f"did you mean {tmp_path / 'my_game.yaml'}?")
 
 
 def test_cli_names_a_shipped_game_outside_the_checkout(tmp_path):
@@ -75,7 +75,7 @@ def test_cli_names_a_shipped_game_outside_the_checkout(tmp_path):
     typo = subprocess.run([PY, '-m', 'lqgame_ros.cli', 'limit', 'three_player'], cwd=tmp_path,
                           capture_output=True, text=True, timeout=60)
     assert typo.returncode == 2 and typo.stdout == '' and typo.stderr.count('\n') == 1, typo.stderr
-    assert "did you mean 'three_players'?" in typo.stderr and 'Traceback' not in typo.stderr
+    assert 'did you mean three_players?' in typo.stderr and 'Traceback' not in typo.stderr
 
 
 # --------------------------------------------------------------------------- params files

@@ -124,7 +124,8 @@ def test_signal_to_lqgame_run_at_any_moment(tmp_path, moment, sig):
     assert_gone(seen)
     msgs = assert_finalised(bag)
     if moment == 'handshake':
-        assert msgs is not None and not by_stage(msgs, '/lqgame/state')  # no stage was played
+        # no stage was played; a recorder signalled while still starting leaves nothing (no empty recording)
+        assert (msgs is None and not bag.exists()) or not by_stage(msgs, '/lqgame/state')
     if moment == 'finishing':
         assert msgs is not None and by_stage(msgs, '/lqgame/state')
         result = json.loads((logs / 'result.json').read_text())

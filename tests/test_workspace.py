@@ -150,7 +150,7 @@ def test_installed_cli_names_a_shipped_game_from_any_directory(workspace, tmp_pa
 def test_installed_nodes_with_the_installed_params_file_from_any_directory(workspace, tmp_path):
     """The four node commands of the docs, in a directory outside the workspace: a complete recording."""
     from lqgame_ros.runtime.evaluate import evaluate
-    from lqgame_ros.runtime.launch import allocate_domain
+    from lqgame_ros.launch import allocate_domain
 
     block = next(b for b in doc_blocks() if any('lqgame-plant' in line for line in b))
     setup = [line for line in block if line.startswith(('export ', 'PARAMS='))]

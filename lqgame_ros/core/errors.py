@@ -7,7 +7,7 @@ mean 'p1'? (the game has p1, p2)``).
 
 import difflib
 
-import numpy as np
+from .hints import SINGULAR_HINT
 
 __all__ = ['InputError', 'GameError', 'RunConfigError', 'UsageError', 'SolverError', 'SingularCoupledSystemError',
            'ConvergenceError', 'did_you_mean', 'choice_hint', 'solver_hint', 'with_hint']
@@ -94,37 +94,10 @@ class UsageError(InputError):
         super().__init__(field, reason, hint, flag=field)
 
 
-class GameError(InputError):
-    """Invalid game description or argument."""
 
-
-class SolverError(np.linalg.LinAlgError):
-    """A numerical failure of the coupled Riccati recursion, naming where."""
-
-
-SINGULAR_HINT = 'larger own control costs R^ii often make the gain equations solvable'
-
-
-class SingularCoupledSystemError(SolverError):
-    """The coupled system ``H(P_{t+1}) [K_t L_t] = [g g~]`` is singular.
-
-    Attributes ``stage`` (stage t of the T-stage game, or ``None``),
-    ``step`` (backward step, 1 = last stage), ``cond`` (condition number
-    estimate, ``inf`` if exactly singular).
-    """
-
-    def __init__(self, where, stage, step, cond):
-        self.stage = stage
-        self.step = step
-        self.cond = cond
-        super().__init__(
-            f'H(P_{{t+1}}) is singular at {where} (condition number {cond:.3g}); '
-            'the coupled gain equations have no unique solution there, so the '
-            f'game has no unique feedback Nash equilibrium (paper Lemma 2); {SINGULAR_HINT}')
-
-
-class ConvergenceError(SolverError):
-    """The backward iteration did not converge to a limiting FNE."""
+# The numerical errors subclass numpy's LinAlgError and live in solver_errors;
+# they load (with numpy) on first use, so bad-input paths stay numpy-free.
+_SOLVER_ERRORS = ('SolverError', 'SingularCoupledSystemError', 'ConvergenceError')
 
 
 def solver_hint(message):
@@ -159,3 +132,11 @@ def solver_hint(message):
 def with_hint(message, hint):
     """``message; hint``, or ``message`` when there is no hint or the message says it already."""
     return f'{message}; {hint}' if hint and hint not in message else message
+
+
+def __getattr__(name):
+    if name in _SOLVER_ERRORS:
+        from . import solver_errors
+        return getattr(solver_errors, name)
+    raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+

@@ -21,6 +21,7 @@ from numbers import Integral, Real
 import numpy as np
 
 from .errors import GameError, choice_hint, did_you_mean
+from .names import check_name as _name, free_name
 
 __all__ = ['Game', 'Player', 'Reference', 'make_game', 'parse_horizon', 'INF']
 
@@ -318,14 +319,15 @@ def _identity_literal(m):
 
 
 def _odd_entry(value):
-    """Type name of the first bool/None inside nested lists (numpy would read it as 1.0, 0.0 or NaN)."""
+    """Type name of the first bool/None/mapping inside nested lists (numpy would read a bool or None as
+    1.0, 0.0 or NaN)."""
     if isinstance(value, (list, tuple)):
         for v in value:
             odd = _odd_entry(v)
             if odd:
                 return odd
         return None
-    if value is None or isinstance(value, (bool, np.bool_)):
+    if value is None or isinstance(value, (bool, np.bool_, dict)):
         return type(value).__name__
     return None
 
@@ -349,12 +351,13 @@ def _first_word(value):
 ODD_HINT = {
     'bool': 'write numbers (YAML reads true, false, yes, no, on, off as booleans)',
     'NoneType': 'fill in the empty entry (YAML reads an empty value, ~ or null as None)',
+    'dict': 'write plain numbers (YAML reads "key: value" or {...} inside a list as a mapping)',
 }
 
 
 def _array(value, where, example=MATRIX_EXAMPLE):
     """Clean ``value`` into a finite float ndarray (bare number -> 1x1)."""
-    odd = _odd_entry(value)
+    odd = None if isinstance(value, dict) else _odd_entry(value)  # a mapping as a whole: below
     if odd:
         raise GameError(where, f'expected numbers, got {odd}', ODD_HINT.get(odd))
     if isinstance(value, (str, bytes, dict)):
@@ -369,9 +372,6 @@ def _array(value, where, example=MATRIX_EXAMPLE):
                             f'{word!r} is not a number') from None
         raise GameError(where, 'expected a number or a rectangular nested list of numbers',
                         'every row needs the same number of entries') from None
-    if arr.dtype == object:
-        raise GameError(where, 'expected a rectangular nested list of numbers',
-                        'every row needs the same number of entries')
     if not np.all(np.isfinite(arr)):
         bad = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0]) if arr.ndim else ()
         at = f' at [{", ".join(map(str, bad))}]' if bad else ''
@@ -380,22 +380,91 @@ def _array(value, where, example=MATRIX_EXAMPLE):
     return arr
 
 
-def _matrix(value, where, rows=None, cols=None, sizes=None):
-    """A 2-d matrix; ``sizes`` explains where the expected shape comes from (for the hint)."""
-    arr = _array(value, where)
+def _example(rows, cols, square):
+    """A valid matrix of the wanted shape, as text: ones on the diagonal (``MATRIX_EXAMPLE`` if unknown)."""
+    if rows is None and cols is None:
+        return MATRIX_EXAMPLE
+    r = rows if rows is not None else (cols if square else 1)
+    c = cols if cols is not None else (rows if square else 1)
+    return _literal(np.eye(r, c))
+
+
+def _fits(shape, rows, cols):
+    return (rows is None or shape[0] == rows) and (cols is None or shape[1] == cols)
+
+
+def _shape_fix(arr, rows, cols, square):
+    """``(text, what)``: ``arr``'s entries in the wanted shape (``'[[0.2], [0.9], [-0.3]]'``, ``'one column'``).
+
+    A flat list becomes a column (rows known), a row (columns known), the
+    matrix filled row by row (both known, or square from n*n entries), or
+    the diagonal of a square matrix (n entries); a matrix of the transposed
+    shape is transposed. ``(None, None)`` when no shape fits, or for arrays
+    too large for a one-line hint.
+    """
+    none = (None, None)
+    if arr.size > 16:
+        return none
+    if arr.ndim == 2:
+        if not square and _fits(arr.shape[::-1], rows, cols):
+            return _literal(arr.T), 'its transpose'
+        return none
+    if arr.ndim != 1:
+        return none
+    k = arr.size
+    if square:
+        side = rows if rows is not None else math.isqrt(k)
+        if side > 1 and k == side * side:
+            return _literal(arr.reshape(side, side)), f'{side} rows of {side}'
+        if rows is None or k == rows:
+            return _literal(np.diag(arr)), 'a 1x1 matrix' if k == 1 else 'the diagonal matrix of these entries'
+        return none
+    if rows is not None:
+        shape = (rows, k // rows) if k % rows == 0 else None
+    elif cols is not None:
+        shape = (k // cols, cols) if k % cols == 0 else None
+    else:
+        shape = (1, k)
+    if shape is None or not _fits(shape, rows, cols) or 0 in shape:
+        return none
+    what = 'one column' if shape[1] == 1 and k > 1 else 'one row' if shape[0] == 1 else \
+        f'{shape[0]} rows of {shape[1]}'
+    return _literal(arr.reshape(shape)), what
+
+
+def _matrix(value, where, rows=None, cols=None, sizes=None, square=False):
+    """A 2-d matrix; ``sizes`` explains where the expected shape comes from (for the hint).
+
+    ``square``: the matrix must be square (``rows``/``cols`` may still be
+    unknown, as for A). A wrong shape's hint gives the entries in a shape
+    that fits, when there is one (:func:`_shape_fix`).
+    """
+    arr = _array(value, where, _example(rows, cols, square))
     if arr.ndim == 0:
         arr = arr.reshape(1, 1)
     if arr.ndim != 2:
-        if arr.ndim == 1 and 0 < arr.size <= 8:
-            hint = f'write it as a list of rows, e.g. [{_literal(arr)}] for one row'
+        fixed, what = _shape_fix(arr, rows, cols, square)
+        squeezed = arr.squeeze()
+        if fixed is None and arr.ndim > 2 and squeezed.ndim <= 2:
+            if squeezed.ndim == 1:
+                fixed, what = _shape_fix(squeezed, rows, cols, square)
+            elif _fits(np.atleast_2d(squeezed).shape, rows, cols):
+                fixed = _literal(np.atleast_2d(squeezed))
+            if fixed is not None:
+                what = f'{what}, without the extra brackets' if squeezed.ndim == 1 else 'without the extra brackets'
+        if fixed is not None:
+            hint = f'write it as a list of rows, e.g. {fixed} ({what})'
         else:
-            hint = f'write it as a list of rows, e.g. {MATRIX_EXAMPLE}'
+            hint = f'write it as a list of rows, e.g. {_example(rows, cols, square)}' + (f' ({sizes})' if sizes else '')
         raise GameError(where, f'must be a matrix (nested list of rows), got {arr.ndim} dimensions', hint)
     r, c = arr.shape
     if r == 0 or c == 0:
         raise GameError(where, 'must not be empty', 'give at least one row of numbers, e.g. [[1.0]]')
     if (rows is not None and r != rows) or (cols is not None and c != cols):
         want = f'{rows if rows is not None else "?"}x{cols if cols is not None else "?"}'
+        fixed, what = _shape_fix(arr, rows, cols, square)
+        if fixed is not None:
+            sizes = f'{sizes}; {what} {fixed} fits' if sizes else f'{what} {fixed} fits'
         raise GameError(where, f'must be {want}, got {r}x{c}', sizes)
     return arr
 
@@ -418,7 +487,7 @@ def _symmetric(value, where, size, definite, sizes=None, hint=None):
 
     ``hint`` says what the definiteness means for this field.
     """
-    arr = _matrix(value, where, size, size, sizes)
+    arr = _matrix(value, where, size, size, sizes, square=True)
     scale = np.linalg.norm(arr)
     if np.linalg.norm(arr - arr.T) > SYM_RTOL * scale:
         diff = np.abs(arr - arr.T)
@@ -508,22 +577,33 @@ def _reference(value, where, p):
                              ).reshape(1, p))
 
 
-def _safe_name(value, prefix='p'):
-    """A valid name close to ``value`` (for the hint)."""
-    text = ''.join(ch if ch.isascii() and ch.isalnum() else '_' for ch in str(value))
-    return text if text[:1].isalpha() else prefix + text
+def _unused_name(players, taken):
+    """A valid name that an R mapping uses and no other player has (the fix for a bad or repeated
+    player name that lets the game load), or ``None``."""
+    for raw in players:
+        R = raw.get('R') if isinstance(raw, dict) else None
+        for key in R if isinstance(R, dict) else ():
+            if isinstance(key, str) and key not in taken:
+                try:
+                    return _name(key, 'R')
+                except GameError:
+                    pass
+    return None
 
 
-def _name(value, where, prefix='p'):
-    if not isinstance(value, str) or not value:
-        shown = '' if isinstance(value, str) else f', got {value!r}'
-        example = _safe_name(value, prefix) if isinstance(value, (int, float)) and not isinstance(value, bool) \
-            else f'{prefix}1'
-        raise GameError(where, f'must be a non-empty string{shown}', f'e.g. {example!r}')
-    if not value.isascii() or not all(ch.isalnum() or ch == '_' for ch in value) or not value[0].isalpha():
-        raise GameError(where, f'{value!r} must start with a letter and use only letters, digits and _ '
-                        '(it becomes a ROS topic name)', f'e.g. {_safe_name(value, prefix)!r}')
-    return value
+def _player_name(players, k, where):
+    """Player ``k``'s checked name; the hint's example is one the R mappings use when there is one."""
+    raw = players[k]['name']
+    others = [r.get('name') for j, r in enumerate(players) if j != k and isinstance(r, dict)]
+    try:
+        return _name(raw, where, taken=others, example=_unused_name(players, others))
+    except GameError as err:
+        in_R = isinstance(raw, str) and any(isinstance(r, dict) and isinstance(r.get('R'), dict) and raw in r['R']
+                                            for r in players)
+        if not in_R:
+            raise
+        raise GameError(err.field, err.reason[:-len(err.hint) - 2],
+                        f'{err.hint} (here and as the key in the R mappings)') from None
 
 
 def make_game(A, C, players, x0=None, name='game', source=None):
@@ -559,7 +639,7 @@ def make_game(A, C, players, x0=None, name='game', source=None):
     if not isinstance(name, str) or not name:
         raise GameError('name', 'must be a non-empty string' + ('' if isinstance(name, str) else f', got {name!r}'),
                         "e.g. 'my_game'")
-    A = _matrix(A, 'A')
+    A = _matrix(A, 'A', square=True)
     n = A.shape[0]
     if A.shape[1] != n:
         raise GameError('A', f'must be square, got {A.shape[0]}x{A.shape[1]}',
@@ -584,10 +664,12 @@ def make_game(A, C, players, x0=None, name='game', source=None):
         for key in required:
             if key not in raw:
                 raise GameError(f'{where}.{key}', 'missing', f'add {key}, {KEY_HELP[key]}')
-        nm = _name(raw['name'], f'{where}.name')
+        nm = _player_name(players, k, f'{where}.name')
         if nm in names:
+            others = [r.get('name') for j, r in enumerate(players) if j != k and isinstance(r, dict)]
+            free = _unused_name(players, others) or free_name('p1', others)
             raise GameError(f'{where}.name', f'duplicate player name {nm!r}',
-                            f'give each player its own name (players[{names.index(nm)}] is {nm!r})')
+                            f'give each player its own name, e.g. {free!r} (players[{names.index(nm)}] is {nm!r})')
         names.append(nm)
 
     built = []

@@ -203,7 +203,7 @@ def make_executor():
     The lockstep path is a handful of callbacks per stage, so executor
     overhead dominates: the EventsExecutor (rclpy 7.1, ``rclpy.experimental``)
     needs about half the CPU per stage and plays the paper example about 2x
-    faster (``python -m lqgame_ros.bench --only lockstep``). It is
+    faster (``python -m lqgame_ros.benchmarks --only lockstep``). It is
     experimental, and two of its quirks are worked around here: its
     ``spin_until_future_complete`` without a timeout never runs timers (both
     executors are driven by ``spin_once`` with a timeout), and its teardown
