@@ -11,12 +11,14 @@
 import json
 import os
 import re
+import shlex
+import subprocess
 import time
 
 import numpy as np
 import pytest
 
-from runtime_helpers import PAPER, assert_gone, load, read_rosbags, rel_close, undocumented_keys
+from runtime_helpers import PAPER, PY, assert_gone, load, read_rosbags, rel_close, stop_processes, undocumented_keys
 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
@@ -83,11 +85,12 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
     write_key_file(key_file)
     other = bytes(range(32))   # a forger's key
     bag, logs = tmp_path / 'bag', tmp_path / 'logs'
+    # p2 is started once the rogue has matched the run, so the rogue is there from the first stage on
     launch = Launch(PAPER, stages, horizons=H, record=bag, log_dir=logs, key_file=key_file, rate_hz=100,
-                    on_timeout='abort')
+                    on_timeout='abort', external_players=['p2'])
     sent = {'control': 0, 'state': 0, 'json': 0}
     ctx = Context()
-    node = None
+    node = remote = None
     with launch:
         run_id = launch.run_id
         env = child_env(launch.domain_id, log_dir=logs)
@@ -132,18 +135,27 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
             executor.add_node(node)
             plant = launch.procs[wire.PLANT_NODE]
             deadline = time.monotonic() + 60
-            while control.get_subscription_count() < 2 or state.get_subscription_count() < 3 \
-                    or sub.get_publisher_count() < 1:
+            while control.get_subscription_count() < 2 or state.get_subscription_count() < 2 \
+                    or sub.get_publisher_count() < 1:  # plant and recorder; p1 and recorder; the plant
                 assert plant.poll() is None and time.monotonic() < deadline, 'the rogue never matched the run'
                 executor.spin_once(timeout_sec=0.05)
+            command = shlex.split(launch.external_player_command('p2'))
+            assert f'key_file:={key_file}' in command  # the printed command carries the run's key file
+            args = [PY, '-m', 'lqgame_ros.cli'] + command[command.index('lqgame') + 1:]
+            with open(logs / f'{wire.player_node("p2")}.log', 'ab') as log:
+                remote = subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                                          start_new_session=True)
             while plant.poll() is None:
                 executor.spin_once(timeout_sec=0.05)
         finally:
             if node is not None:
                 node.destroy_node()
             ctx.try_shutdown()
+            if remote is not None:
+                stop_processes([remote], wait=30)  # it leaves by itself on done; stopped if it does not
         res = launch.wait(timeout=60)
-    assert_gone(res.nodes.values())
+    assert_gone(list(res.nodes.values()) + [remote.pid])
+    assert remote.returncode == 0, remote.returncode
     assert sent['control'] >= 30 and sent['state'] >= 20 and sent['json'] == 3, sent
     assert res.ok and res.stages == stages, (res.errors, res.faults, res.logs)
     traj = _exact(stages)

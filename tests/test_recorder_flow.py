@@ -32,10 +32,20 @@ def test_plant_waits_for_a_stopped_recorder_and_the_recording_loses_nothing(tmp_
     with launch:
         assert launch.wait_for_stage(300, timeout=60) >= 300
         pid = launch.nodes['lqgame_recorder']
+        stopped_at = launch.stage
         os.kill(pid, signal.SIGSTOP)
         try:
-            # unpaced, the lockstep runs 1,000-3,000 stages/s here: 2 s is several history depths
-            time.sleep(2.0)
+            # the plant runs ahead of the stopped recorder by its window (256 stages), then holds: wait
+            # until its stage has not moved for a second past that point (well within timeout_s = 10 s)
+            deadline = time.monotonic() + 60
+            last, since = launch.stage, time.monotonic()
+            while True:
+                stage = launch.wait_for_stage(last + 1, timeout=0.2)
+                if stage != last:
+                    last, since = stage, time.monotonic()
+                elif stage >= stopped_at + 256 and time.monotonic() - since > 1.0:
+                    break
+                assert time.monotonic() < deadline and stage < S, 'the plant never held for the recorder'
         finally:
             os.kill(pid, signal.SIGCONT)
         res = launch.wait(timeout=90)

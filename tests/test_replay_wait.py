@@ -28,7 +28,8 @@ def _bag(path, stages=3):
         for t in range(1, stages + 1):
             msg = JointState()
             msg.header.stamp.sec = t
-            msg.name = ['v1', wire.run_tag('rwait')]
+            msg.header.frame_id = 'plant@rwait'
+            msg.name = ['x1']
             msg.position = [float(t)]
             writer.write(wire.STATE_TOPIC, serialize_message(msg), 1_000_000_000 + 1000 * t)
     return path

@@ -65,14 +65,17 @@ def test_recording_of_an_aborted_run_holds_every_completed_stage(killed_run):
     _conns, msgs = read_rosbags(res.record)
     states = by_stage(msgs, '/lqgame/state')
     outputs = by_stage(msgs, '/lqgame/output')
-    assert sorted(states) == list(range(1, k + 2))  # x_{k+1} went out, p2 never answered it
+    assert sorted(states) == list(range(1, k + 2))  # x_{k+1} went out; the plant got no answer of p2 to it
     assert sorted(outputs) == list(range(1, k + 1))
     assert all(len(v) == 1 for v in states.values()) and all(len(v) == 1 for v in outputs.values())
     game = load(PAPER).with_horizons(H)
     expected = ExpectedControls(game, H)
     for name, last in (('p1', k + 1), ('p2', k)):
         table = by_stage(msgs, f'/lqgame/control/{name}')
-        assert sorted(table) == list(range(1, last + 1)), name
+        # a control the killed p2 sent as it died may reach the recorder and not the plant (a reliable
+        # sample whose writer is gone is not repaired for every reader): recorded, never applied
+        allowed = [list(range(1, last + 1))] + ([list(range(1, last + 2))] if name == 'p2' else [])
+        assert sorted(table) in allowed, name
         for t in range(1, last + 1):
             assert rel_close(table[t][0][1], expected(name, states[t][0][1], t))
     traj = simulate(game, FiniteHorizonStrategy(game, H), k)

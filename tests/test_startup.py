@@ -87,7 +87,11 @@ def test_a_command_that_solves_still_loads_its_modules(tmp_path):
     ('from lqgame_ros.core.errors import GameError, did_you_mean', HEAVY),
     ('from lqgame_ros.gamefile import load_game; load_game(%r)' % str(ROOT / 'config' / 'paper_example.yaml'),
      ('scipy', 'matplotlib', 'rclpy')),
-    ('import lqgame_ros.runtime.commands, lqgame_ros.plot_commands', HEAVY),
+    ('import lqgame_ros.runtime.commands, lqgame_ros.plot_commands, lqgame_ros.gap_command', HEAVY),
+    ('import lqgame_ros.launch', HEAVY),
+    # the plant and the recorder solve nothing: no scipy before they are ready (the players need it)
+    ('import lqgame_ros.runtime.plant, lqgame_ros.runtime.recorder', ('scipy', 'matplotlib')),
+    ('import lqgame_ros.protocol.recording, lqgame_ros.protocol.events', ('scipy', 'matplotlib', 'rclpy')),
 ])
 def test_imports_load_only_what_they_use(code, absent):
     check = f'import sys; {code}; print(sorted(m for m in sys.modules if m.split(".")[0] in {absent!r}))'

@@ -12,7 +12,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_discrete_lyapunov
 
 __all__ = ['output_stage_costs', 'stage_costs', 'stationary_costs', 'simulate', 'closed_loop_costs', 'Trajectory', 'StackedProfile']
 
@@ -72,6 +71,7 @@ def stationary_costs(game, K, L, x, t=1):
     Phi[:n, n] = game.B @ L
     Phi[n, n] = 1.0
     U = np.hstack([K, L[:, None]])
+    from scipy.linalg import solve_discrete_lyapunov  # here: a plant computing stage costs needs no scipy
     z = np.append(x, 1.0)
     rho_F = np.max(np.abs(np.linalg.eigvals(F)))
     out = np.empty(game.N)

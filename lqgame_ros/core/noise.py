@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import GameError
 from .game import _array, _symmetric
-from .strategy import simulate
+from .closedloop import simulate
 
 __all__ = ['Noise', 'parse_noise', 'parse_seed', 'Disturbance', 'ExpectedCost', 'expected_costs',
            'NoisyRun', 'simulate_noisy', 'BLOCK']

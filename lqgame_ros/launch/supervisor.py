@@ -144,9 +144,10 @@ class Launch:
         from ..core.text import horizon_text
         cfg = self.config
         scope = 'SUBNET' if cfg.network else 'LOCALHOST'
+        key = f' -p key_file:={cfg.key_file}' if cfg.key_file else ''  # a copy of it, on another host
         return (f'ROS_DOMAIN_ID={self.domain_id} ROS_AUTOMATIC_DISCOVERY_RANGE={scope} lqgame node player '
                 f'--ros-args -p player:={player} -p horizon:={horizon_text(cfg.horizon_of(player))} '
-                f'-p run_id:={self.run_id}')
+                f'-p run_id:={self.run_id}{key}')
 
     # ------------------------------------------------------------------ processes
     def _spawn(self, name, node, params, pipe_stderr=False):
