@@ -1,4 +1,4 @@
-"""``lqgame``: the command line (DESIGN.md section 4).
+"""``lqgame``: the command line (reference: docs/cli.md).
 
 Analysis commands (``solve``, ``limit``, ``sweep``, ``bound``, ``init``) live
 here; runtime commands (``run``, ``node``, ``evaluate``, ``replay``) are

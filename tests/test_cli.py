@@ -1,4 +1,4 @@
-"""The analysis CLI (DESIGN.md section 4): JSON keys, values consistent with the core, exit codes."""
+"""The analysis CLI (docs/cli.md): JSON keys, values consistent with the core, exit codes."""
 
 import json
 import subprocess

@@ -1,5 +1,5 @@
-"""A player that hangs and resumes (ISSUE 4, item 2), the zero policy and the abort latency (item 1),
-bad input on the wire and bad bags (item 8)."""
+"""A player that hangs and resumes, the zero policy and the abort latency, bad input on the wire and
+bad bags."""
 
 import json
 import math

@@ -1,4 +1,4 @@
-"""Across hosts (ISSUE 4, item 7): plant, players and recorder each in its own network namespace.
+"""Across hosts: plant, players and recorder each in its own network namespace.
 
 The test creates one namespace per node plus one holding a bridge; each node
 namespace has only ``lo`` and a veth to that bridge, with an address in

@@ -122,7 +122,7 @@ def test_run_without_recording_and_infinite_horizon(tmp_path):
 @pytest.mark.ros
 @pytest.mark.timeout(120)
 def test_cli_run_json_and_evaluate(tmp_path):
-    """``lqgame run --json`` prints the DESIGN.md section 4 keys; ``lqgame evaluate`` agrees."""
+    """``lqgame run --json`` prints the keys of docs/cli.md; ``lqgame evaluate`` agrees."""
     bag = tmp_path / 'rec'
     proc = run_cli('run', PAPER, '--stages', 20, '--horizon', 'p1=3', '--horizon', 'p2=inf', '--record', bag,
                    '--json')

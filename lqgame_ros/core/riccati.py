@@ -15,7 +15,7 @@ The gains solve the coupled linear system (paper eq. K-Merge / L-Merge)::
 
 The sign of the reference term in ``g~`` follows from the stationarity
 condition (paper eq. L); the paper's displayed block formula has it flipped
-(the known erratum in DESIGN.md).
+(an erratum of the paper: docs/numerics.md).
 """
 
 import warnings

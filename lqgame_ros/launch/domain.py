@@ -372,7 +372,7 @@ def child_env(domain_id, network=False, log_dir=None, base=None):
     return env
 
 
-# Fast DDS settings the launcher gives its nodes (issue 5, lockstep throughput). A reliable writer
+# Fast DDS settings the launcher gives its nodes (lockstep throughput). A reliable writer
 # restarts a "NACK suppression" timer for each sample it sends; with Fast DDS's default duration
 # (0 s) the timer fires at once, so every publication also wakes the participant's event thread
 # (about 25-35 us of CPU a stage in each of the plant and the players). A running timer is not

@@ -184,9 +184,8 @@ def _lean(callbacks, cls):
 EXECUTOR_ENV = 'LQGAME_EXECUTOR'
 
 
-# The EventsExecutor is the default since issue 5: the lockstep is CPU-bound on a small machine
-# (every node its own process) and it halves the CPU per stage; the runtime and reliability suites
-# pass with either (the same results, run several times). ``LQGAME_EXECUTOR=single`` (or ``lqgame
+# The EventsExecutor is the default: the lockstep is CPU-bound on a small machine (every node its
+# own process) and it halves the CPU per stage; the runtime and reliability suites pass with either. ``LQGAME_EXECUTOR=single`` (or ``lqgame
 # run --executor single``) selects rclpy's SingleThreadedExecutor.
 DEFAULT_EXECUTOR = 'events'
 
