@@ -260,11 +260,14 @@ def _noise(cfg, name, value):
         raise cfg.error(name, err.fact, err.hint or '') from None
     if isinstance(value, str):
         return value.strip()
+    import numpy as np
     try:
-        import numpy as np
-        return tuple(float(v) for v in np.ravel(np.asarray(value, dtype=float)))
+        values = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         raise cfg.error(name, f'must be a number, a list of numbers or a matrix, got {value!r}') from None
+    if values.ndim == 0:
+        return float(values)  # a standard deviation
+    return tuple(float(v) for v in values.ravel())  # per-state deviations, or a covariance row by row
 
 
 def _seed(cfg, name, value):
