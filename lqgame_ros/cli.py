@@ -34,7 +34,7 @@ EXAMPLES = """examples:
 """
 
 # modules that add subcommands: each has add_commands(subparsers)
-EXTENSIONS = ('lqgame_ros.runtime.commands', 'lqgame_ros.plots', 'lqgame_ros.gap_command')
+EXTENSIONS = ('lqgame_ros.runtime.commands', 'lqgame_ros.plots', 'lqgame_ros.gap_command', 'lqgame_ros.experiment_command')
 
 
 def _player_block(game, K, L, P, S, w, cost):

@@ -8,7 +8,7 @@ import platform
 
 import numpy as np
 
-from . import core, ros
+from . import core, experiments, ros
 
 __all__ = ['main', 'SECTIONS']
 
@@ -42,7 +42,7 @@ def _loadavg():
         return None
 
 
-SECTIONS = ('recursion', 'scaling', 'sweep', 'nnash', 'latency', 'lockstep', 'recorder')
+SECTIONS = ('recursion', 'scaling', 'sweep', 'nnash', 'latency', 'lockstep', 'recorder', 'experiments')
 
 
 def main(argv=None):
@@ -57,11 +57,12 @@ def main(argv=None):
     args = parser.parse_args(argv)
     sections = {'recursion': core.bench_recursion, 'scaling': core.bench_scaling, 'sweep': core.bench_sweep,
                 'nnash': core.bench_nnash, 'latency': ros.bench_latency, 'lockstep': ros.bench_lockstep,
-                'recorder': ros.bench_recorder}
+                'recorder': ros.bench_recorder, 'experiments': experiments.bench_experiments}
     quick = {'scaling': dict(ns=(3, 30, 100), Ns=(2, 8), ms=(1,)),
              'latency': dict(count=500),
              'lockstep': dict(stages=1500, roundtrips=2000, repeat=1),
-             'recorder': dict(stages=10000, burst_stages=5000)}
+             'recorder': dict(stages=10000, burst_stages=5000),
+             'experiments': dict(runs=4, jobs=(2,))}
     rows = []
     for name, fn in sections.items():
         if args.only and name not in args.only:

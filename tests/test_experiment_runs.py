@@ -1,0 +1,96 @@
+"""``lqgame experiment`` through the ROS runtime: a 2 x 2 horizon grid of the paper example, its rerun,
+a seeded noisy cell, and a player killed mid-run under on_timeout=hold."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+import yaml
+
+from runtime_helpers import PAPER, rel_close
+
+from lqgame_ros import cli
+from lqgame_ros.core import FiniteHorizonStrategy, nash_gap, simulate
+from lqgame_ros.gamefile import load_game
+from lqgame_ros.runtime.evaluate import evaluate
+
+pytestmark = pytest.mark.ros
+
+STAGES = 60
+GRID = {'p1': [3, 8], 'p2': [2, 8]}
+
+
+def _write(path, **data):
+    path.write_text(yaml.safe_dump({'game': str(PAPER), 'stages': STAGES, **data}))
+    return path
+
+
+def _cli(capsys, *argv):
+    code = cli.main(['experiment', *map(str, argv), '--json'])
+    out = capsys.readouterr()
+    return code, json.loads(out.out), out.err
+
+
+@pytest.fixture(scope='module')
+def grid(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp('grid')
+    spec = _write(tmp / 'grid.yaml', horizons=GRID, output='out')
+    from lqgame_ros.experiment import load_spec, run_experiment
+    res = run_experiment(load_spec(spec), jobs=2)
+    return spec, res
+
+
+@pytest.mark.timeout(300)
+def test_every_cell_records_the_finite_horizon_costs(grid):
+    _spec, res = grid
+    game = load_game(PAPER)
+    assert res.ran == 4 and res.skipped == 0 and res.runs_per_minute > 0
+    assert [r['horizons'] for r in res.rows] == [{'p1': a, 'p2': b} for a in GRID['p1'] for b in GRID['p2']]
+    for row in res.rows:
+        assert row['ok'] and row['outcome'] == 'completed' and row['stages'] == STAGES, row
+        h = row['horizons']
+        g = game.with_horizons(h)
+        truth = simulate(g, FiniteHorizonStrategy(g, h), STAGES).cost
+        for i, name in enumerate(game.names):
+            assert rel_close(row['costs'][name], truth[i], 1e-9), (h, name, row['costs'][name], truth[i])
+        gap = nash_gap(g)
+        assert row['epsilon'] == pytest.approx(gap.epsilon, rel=1e-12)
+        assert evaluate(row['record']).stages == STAGES
+    out = res.output
+    with open(os.path.join(out, 'results.json')) as fh:
+        data = json.load(fh)
+    assert [r['costs'] for r in data['runs']] == [r['costs'] for r in res.rows]
+    assert open(os.path.join(out, 'results.csv')).read().count('\n') == 5
+    assert open(res.heatmap, 'rb').read(8) == b'\x89PNG\r\n\x1a\n'
+
+
+@pytest.mark.timeout(120)
+def test_a_rerun_skips_every_finished_cell(grid, capsys):
+    spec, res = grid
+    code, payload, _err = _cli(capsys, spec)
+    assert code == 0
+    assert payload['ran'] == 0 and payload['skipped'] == 4 and payload['runs_per_minute'] is None
+    assert [r['costs'] for r in payload['runs']] == [r['costs'] for r in res.rows]
+    assert {'horizons', 'costs', 'analytic_costs', 'gap', 'ok'} <= set(payload['runs'][0])
+
+
+@pytest.mark.timeout(300)
+def test_a_seeded_noisy_cell_reproduces_and_a_killed_player_is_held(tmp_path, capsys):
+    faults = [None, {'player': 'p2', 'stage': 50, 'action': 'kill'}]
+    spec = _write(tmp_path / 'noisy.yaml', horizons={'p1': [3], 'p2': [8]}, seeds=[7], noise=[0.05],
+                  on_timeout=['hold'], faults=faults, timeout_s=0.5, output='a')
+    code, first, err = _cli(capsys, spec)
+    noisy, killed = first['runs']
+    assert noisy['ok'] and noisy['fault'] is None and noisy['seed'] == 7
+    assert noisy['expected_costs'] and all(np.isfinite(v) for v in noisy['expected_costs'].values())
+    assert killed['fault'] == faults[1] and killed['fault_injected_at'] >= 50
+    assert killed['outcome'] == 'completed_with_faults' and not killed['ok'] and killed['stages'] == STAGES
+    assert killed['faults'] and all(f['player'] == 'p2' and f['policy'] == 'hold' for f in killed['faults'])
+    assert code == 0, err  # a fault cell that completed with its faults is what was asked for
+    again = _write(tmp_path / 'again.yaml', horizons={'p1': [3], 'p2': [8]}, seeds=[7], noise=[0.05],
+                   on_timeout=['hold'], timeout_s=0.5, output='b')
+    code, second, err = _cli(capsys, again)
+    assert code == 0, err
+    assert second['runs'][0]['costs'] == noisy['costs']  # the same seed: the same run, exactly
+    assert second['runs'][0]['costs'] != first['runs'][1]['costs']

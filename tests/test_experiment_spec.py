@@ -1,0 +1,129 @@
+"""Experiment specs (ROS-free): one validator, one line per error (``<key>: <fact>; <fix>``, exit 2),
+the grid of cells, the results files and the heatmap from rows."""
+
+import csv
+import json
+import math
+
+import pytest
+import yaml
+
+from lqgame_ros import cli
+from lqgame_ros.experiment import (Fault, SpecError, _write_results, cells, load_spec, parse_spec, write_heatmap)
+
+from pathlib import Path
+
+PAPER = Path(__file__).resolve().parents[1] / 'config' / 'paper_example.yaml'
+BASE = {'game': str(PAPER), 'stages': 60, 'horizons': {'p1': [3, 8], 'p2': [3, 8]}, 'output': 'out'}
+
+
+def spec_of(tmp_path, **changes):
+    data = {**BASE, **changes}
+    data = {k: v for k, v in data.items() if v is not None}
+    path = tmp_path / 'spec.yaml'
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+@pytest.mark.parametrize('changes, message', [
+    ({'stagse': 60}, "stagse: is no spec key; did you mean 'stages'?"),
+    ({'horizons': None}, 'horizons: is required; give player -> list of horizons'),
+    ({'stages': 0}, 'stages: must be a positive integer, got 0; e.g. stages: 60'),
+    ({'horizons': {'p3': [1]}}, 'horizons.p3: names no player; the game has p1, p2'),
+    ({'horizons': {'P1': [1]}}, "horizons.P1: names no player; did you mean 'p1'? (the game has p1, p2)"),
+    ({'horizons': {'p1': [3, 3]}}, 'horizons.p1: repeats a horizon (3, 3); give each horizon once'),
+    ({'horizons': {'p1': [0]}}, 'horizons.p1[0]: must be a positive integer or "inf", got 0'),
+    ({'horizons': {'p1': []}}, 'horizons.p1: is an empty list; give at least one value'),
+    ({'seeds': [1, -2]}, 'seeds[1]: must be an integer >= 0, got -2; e.g. seeds: [1, 2, 3]'),
+    ({'noise': [-0.1]}, 'noise[0]: a standard deviation must be >= 0, got -0.1'),
+    ({'noise': [[0.1, 0.2]]}, 'noise[0]:'),
+    ({'on_timeout': ['hodl']}, "on_timeout[0]: must be one of abort, hold, zero, got 'hodl'; did you mean 'hold'?"),
+    ({'faults': [{'player': 'p2', 'stage': 100}]}, 'faults[0].stage: must be an integer in 1..60 (the stages), got 100'),
+    ({'faults': [{'player': 'p9', 'stage': 5}]}, "faults[0].player: must name a player, got 'p9'; the game has p1, p2"),
+    ({'faults': [{'player': 'p2', 'stage': 5, 'acton': 'kill'}]}, "faults[0].acton: is no fault key; did you mean 'action'?"),
+    ({'faults': [{'player': 'p2', 'stage': 5, 'action': 'stop'}]}, 'faults[0].action: must be kill or pause'),
+    ({'faults': [{'player': 'p2', 'stage': 5, 'seconds': 2}]}, 'faults[0].seconds: is only for action: pause'),
+    ({'timeout_s': -1}, 'timeout_s: must be a positive number of seconds, got -1; seconds to wait for each control, '
+                        'e.g. timeout_s: 10'),
+    ({'executor': 'multi'}, 'executor: must be one of single, events'),
+    ({'jobs': 0}, 'jobs: must be a positive integer, got 0'),
+    ({'run_timeout_s': 'soon'}, "run_timeout_s: must be a positive number of seconds, got 'soon'"),
+    ({'game': 'paper_exampel'}, "game: paper_exampel: no such file"),
+])
+def test_bad_specs_exit_2_with_one_line(tmp_path, capsys, changes, message):
+    path = spec_of(tmp_path, **changes)
+    with pytest.raises(SpecError) as info:
+        load_spec(path)
+    assert str(info.value).startswith(message), str(info.value)
+    assert cli.main(['experiment', str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith('lqgame experiment: error: ' + message) and err.count('\n') == 1, err
+    assert 'Traceback' not in err
+
+
+def test_compose_needs_the_launcher_option(tmp_path):
+    from dataclasses import fields
+    from lqgame_ros.launch import RunConfig
+    if 'compose' in {f.name for f in fields(RunConfig)}:
+        spec = load_spec(spec_of(tmp_path, compose=True))
+        assert spec.run_options['compose'] is True
+    else:
+        with pytest.raises(SpecError, match='^compose: this launcher has no such run option'):
+            load_spec(spec_of(tmp_path, compose=True))
+
+
+def test_not_a_mapping_and_bad_yaml(tmp_path):
+    path = tmp_path / 'spec.yaml'
+    path.write_text('- 1\n- 2\n')
+    with pytest.raises(SpecError, match='^spec: must be a mapping'):
+        load_spec(path)
+    path.write_text('game: [1\n')
+    with pytest.raises(SpecError, match='not valid YAML at line'):
+        load_spec(path)
+    with pytest.raises(SpecError, match='no such file'):
+        load_spec(tmp_path / 'missing.yaml')
+
+
+def test_the_grid_is_every_combination_in_a_fixed_order(tmp_path):
+    spec = load_spec(spec_of(tmp_path, seeds=[1, 2], noise=[0.05], on_timeout=['hold'],
+                             faults=[None, {'player': 'p2', 'stage': 10, 'action': 'pause', 'seconds': 0.5}],
+                             horizons={'p1': [3, 'inf']}))
+    grid = cells(spec)
+    assert len(grid) == 2 * 1 * 2 * 2  # p1 (3, inf) x p2 (the game file's 20) x seeds x faults
+    assert [c.horizon_map for c in grid[::4]] == [{'p1': 3, 'p2': 20}, {'p1': math.inf, 'p2': 20}]
+    assert grid[1].fault == Fault('p2', 10, 'pause', 0.5)
+    assert len({c.key() for c in grid}) == len(grid) and len({c.slug() for c in grid}) == len(grid)
+    assert grid[1].slug() == 'p1-3_p2-20_seed1_noise0.05_hold_pause0.5s-p2-at-10'
+    assert spec.output == str(tmp_path / 'out')  # relative to the spec
+
+
+def _fake_rows(spec):
+    rows = []
+    for k, c in enumerate(cells(spec)):
+        rows.append({'cell': c.slug(), **json.loads(c.key()), 'outcome': 'completed', 'ok': True, 'stages': 60,
+                     'faults': [], 'costs': {'p1': 30.0 + k, 'p2': 10.0 + 2 * k},
+                     'analytic_costs': {'p1': 31.0, 'p2': 11.0}, 'gap': {'p1': 0.1, 'p2': 0.01},
+                     'epsilon': 0.1 * (k + 1), 'expected_costs': {}, 'wall_s': 1.0, 'record': None})
+    return rows
+
+
+def test_results_files_and_heatmap_from_rows(tmp_path):
+    spec = load_spec(spec_of(tmp_path))
+    (tmp_path / 'out').mkdir()
+    rows = _fake_rows(spec)
+    _write_results(spec, rows, {'runs_per_minute': 12.0})
+    data = json.loads((tmp_path / 'out' / 'results.json').read_text())
+    assert [r['costs'] for r in data['runs']] == [r['costs'] for r in rows]
+    with open(tmp_path / 'out' / 'results.csv', newline='') as fh:
+        table = list(csv.DictReader(fh))
+    assert [float(r['cost_p2']) for r in table] == [10.0, 12.0, 14.0, 16.0]
+    assert [(r['T_p1'], r['T_p2']) for r in table] == [('3', '3'), ('3', '8'), ('8', '3'), ('8', '8')]
+    png = write_heatmap(spec, rows)
+    assert Path(png).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    one = load_spec(spec_of(tmp_path, horizons={'p1': [3], 'p2': [8]}))
+    assert write_heatmap(one, _fake_rows(one)) is None  # one profile: nothing to map
+
+
+def test_help_lists_the_command():
+    parser = cli.build_parser()
+    assert 'experiment' in parser.commands.choices
