@@ -26,18 +26,18 @@ import json
 import math
 import os
 import platform
+import queue as _queue_mod
 import shutil
 import signal
 import threading
 import time
-from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 
 from .core.errors import GameError, InputError, did_you_mean
 from .core.text import horizon_text, horizon_value
 from .jsonutil import jsonable
 
-__all__ = ['Spec', 'Cell', 'Fault', 'SpecError', 'ExperimentResult', 'load_spec', 'parse_spec', 'cells',
+__all__ = ['Spec', 'Cell', 'Fault', 'SpecError', 'ExperimentResult', 'PlayerPool', 'load_spec', 'parse_spec', 'cells',
            'run_cell', 'run_experiment', 'write_heatmap', 'SPEC_KEYS', 'FAULT_KEYS', 'DEFAULT_JOBS']
 
 DEFAULT_JOBS = 2
@@ -64,6 +64,8 @@ SPEC_KEYS = {
     'authenticate': (False, 'sign every run\'s messages with a new key (true/false)'),
     'compose': (False, 'all nodes of a run in one process (true/false), when the launcher offers it'),
     'jobs': (False, f'runs at once, each on its own domain (default {DEFAULT_JOBS}; --jobs overrides)'),
+    'reuse_players': (False, 'keep the players up between the runs of a worker (re-binding to the next run) '
+                             'while their horizon stays the same (default false)'),
 }
 FAULT_KEYS = ('player', 'stage', 'action', 'seconds')
 # spec keys passed to the launcher as they are (spec key -> RunConfig field)
@@ -158,6 +160,7 @@ class Spec:
     run_options: dict = field(default_factory=dict)   # RunConfig fields
     run_timeout_s: float = RUN_TIMEOUT_S
     jobs: int = DEFAULT_JOBS
+    reuse_players: bool = False
     source: str = None
 
     @property
@@ -171,7 +174,8 @@ class Spec:
                          'output': self.output, 'seeds': list(self.seeds), 'noise': list(self.noise),
                          'on_timeout': list(self.on_timeout),
                          'faults': [None if f is None else f.as_dict() for f in self.faults],
-                         **self.run_options, 'run_timeout_s': self.run_timeout_s, 'jobs': self.jobs})
+                         **self.run_options, 'run_timeout_s': self.run_timeout_s, 'jobs': self.jobs,
+                         'reuse_players': self.reuse_players})
 
 
 def load_spec(path):
@@ -289,9 +293,12 @@ def parse_spec(data, base='.', source=None):
                         'e.g. run_timeout_s: 300')
     jobs = data.get('jobs', DEFAULT_JOBS)
     _check_jobs('jobs', jobs)
+    reuse = data.get('reuse_players', False)
+    if not isinstance(reuse, bool):
+        raise SpecError('reuse_players', f'must be true or false, got {reuse!r}', 'e.g. reuse_players: false')
     spec = Spec(game=game_path, stages=stages, horizons=horizons, output=output, seeds=tuple(seeds),
                 noise=tuple(noise), on_timeout=tuple(policies), faults=tuple(faults), run_options=run_options,
-                run_timeout_s=float(run_timeout), jobs=jobs, source=source)
+                run_timeout_s=float(run_timeout), jobs=jobs, reuse_players=reuse, source=source)
     _check_run_options(spec)
     return spec
 
@@ -448,8 +455,8 @@ def _run_options(spec, cell, record):
     opts = dict(spec.run_options)
     opts.update(horizons={n: horizon_text(T) for n, T in cell.horizons}, record=record,
                 on_timeout=cell.on_timeout, timeout=spec.run_timeout_s)
-    if cell.noise is not None:
-        opts['noise'] = cell.noise
+    if cell.noise is not None:  # as the command line gives it: comma-separated numbers (row-major)
+        opts['noise'] = ','.join(repr(v) for v in _flat(cell.noise))
     if cell.seed is not None:
         opts['seed'] = cell.seed
     return opts
@@ -482,8 +489,10 @@ class _Active:
             launch.stop()
 
 
-def _inject(launch, fault, stop_event):
-    """Wait for the fault's stage, then signal the player; returns the stage reached at injection (or None)."""
+def _inject(launch, fault, stop_event, pool=None):
+    """Wait for the fault's stage, then signal the player; returns the stage reached at injection (or None).
+
+    ``pool``: player name -> Popen of players started outside the launcher."""
     from .protocol import wire
     deadline = time.monotonic() + launch.config.startup_timeout_s + launch.config.timeout_s * fault.stage + 60.0
     reached = 0
@@ -491,12 +500,12 @@ def _inject(launch, fault, stop_event):
         reached = launch.wait_for_stage(fault.stage, timeout=1.0)
         if launch.procs[wire.PLANT_NODE].poll() is not None:
             break
-    if reached < fault.stage:
+    if reached < fault.stage or launch.plant_done:
+        return None  # the plant ended first (or the run is over: progress comes every 0.2 s)
+    proc = (pool or {}).get(fault.player) or launch.procs.get(wire.player_node(fault.player))
+    if proc is None or proc.poll() is not None:
         return None
-    pid = launch.nodes.get(wire.player_node(fault.player))
-    proc = launch.procs.get(wire.player_node(fault.player))
-    if pid is None or proc is None or proc.poll() is not None:
-        return None
+    pid = proc.pid
     os.kill(pid, FAULT_ACTIONS[fault.action])
     if fault.action == 'pause':
         stop_event.wait(fault.seconds)
@@ -505,7 +514,7 @@ def _inject(launch, fault, stop_event):
     return reached
 
 
-def run_cell(spec, cell, record, active=None):
+def run_cell(spec, cell, record, active=None, players=None, domain_id=None):
     """Run one cell through the launcher (recorded to ``record``) and return its row.
 
     Parameters
@@ -516,6 +525,12 @@ def run_cell(spec, cell, record, active=None):
         The recording directory (must not exist).
     active : object, optional
         Internal: the registry of launches an interrupt stops.
+    players : mapping, optional
+        Player name -> ``Popen`` of players started outside the launcher on
+        ``domain_id`` (a worker's pool, see :class:`PlayerPool`); the
+        launcher then starts none.
+    domain_id : int, optional
+        The run's domain (default: a free one).
 
     Returns
     -------
@@ -527,7 +542,10 @@ def run_cell(spec, cell, record, active=None):
     from .launch import Launch, RunConfig
 
     t0 = time.monotonic()
-    cfg = RunConfig.build(spec.game, spec.stages, **_run_options(spec, cell, record))
+    opts = _run_options(spec, cell, record)
+    if players:
+        opts.update(external_players=tuple(players), domain_id=domain_id)
+    cfg = RunConfig.build(spec.game, spec.stages, **opts)
     launch = Launch(config=cfg)
     row = {'cell': cell.slug(), **cell.describe()}
     injected, errors = None, []
@@ -537,9 +555,10 @@ def run_cell(spec, cell, record, active=None):
     try:
         launch.start()
         if cell.fault is not None:
-            injected = _inject(launch, cell.fault, stop_event)
+            injected = _inject(launch, cell.fault, stop_event, players)
             if injected is None:
-                errors.append(f'fault not injected: the run did not reach stage {cell.fault.stage}')
+                errors.append(f'fault not injected: the run was not at stage {cell.fault.stage} while it ran (the '
+                              'launcher reports the stage every 0.2 s; pace the run with rate_hz, e.g. rate_hz: 20)')
         res = launch.wait()
     except SolverError as err:
         res = None
@@ -575,6 +594,163 @@ def run_cell(spec, cell, record, active=None):
     return jsonable(row)
 
 
+class PlayerPool:
+    """One worker's domain and the players kept up on it between runs (``exit_on_done:=false``).
+
+    A player stays up while the next run wants it at the same horizon (a
+    player's horizon is fixed when it starts); it re-binds to the next run
+    when the plant announces it. The worker holds the domain's lease
+    between its runs and hands it to the launcher for each run.
+
+    Parameters
+    ----------
+    spec : Spec
+    log_dir : str
+        The players' logs go here.
+    """
+
+    def __init__(self, spec, log_dir):
+        from .launch import allocate_domain
+        self.spec = spec
+        self.log_dir = log_dir
+        os.makedirs(log_dir, exist_ok=True)
+        self.lease = allocate_domain()
+        self.players = {}     # name -> (T, Popen)
+        self.reused = 0
+        self.started = 0
+        self.kept = []
+        self._logs = []
+
+    @property
+    def domain_id(self):
+        return self.lease.domain_id
+
+    def horizons(self):
+        """Player name -> horizon of the players up now."""
+        return {n: T for n, (T, p) in self.players.items() if p.poll() is None}
+
+    def _env(self):
+        from .launch import child_env, use_fastdds_profile
+        env = child_env(self.domain_id, False, self.log_dir)
+        env['LQGAME_PARENT_PID'] = str(os.getpid())
+        use_fastdds_profile(env, self.log_dir, False)
+        if self.spec.run_options.get('executor'):
+            env['LQGAME_EXECUTOR'] = self.spec.run_options['executor']
+        return env
+
+    def _spawn(self, name, T):
+        import subprocess
+        import sys
+        from .protocol import wire
+        log = open(os.path.join(self.log_dir, f'{wire.player_node(name)}.log'), 'ab')
+        self._logs.append(log)
+        args = [sys.executable, '-m', 'lqgame_ros.runtime.player', '--ros-args', '-r',
+                f'__node:={wire.player_node(name)}', '-p', f'player:={name}', '-p', f'horizon:={horizon_text(T)}',
+                '-p', f'game_file:={self.spec.game}', '-p', 'exit_on_done:=false']
+        proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                                env=self._env(), start_new_session=True)
+        self.players[name] = (T, proc)
+        self.started += 1
+        return proc
+
+    def ready(self, cell):
+        """The players of ``cell``, each up at its horizon (started or kept): name -> Popen."""
+        out, self.kept = {}, []
+        for name, T in cell.horizons:
+            have = self.players.get(name)
+            if have is not None and have[0] == T and have[1].poll() is None:
+                out[name] = have[1]
+                self.kept.append(name)
+                self.reused += 1
+                continue
+            if have is not None:
+                _stop([have[1]])
+            out[name] = self._spawn(name, T)
+        return out
+
+    def retire(self, names):
+        """Stop these players (after a fault or a failed run: the next run starts them afresh)."""
+        procs = [self.players.pop(n)[1] for n in names if n in self.players]
+        _stop(procs)
+
+    def run(self, cell, record, active):
+        """Run ``cell`` with this pool's players on its domain; the row (see :func:`run_cell`)."""
+        from .launch import allocate_domain
+        players = self.ready(cell)
+        kept = list(self.kept)
+        domain = self.domain_id
+        self.lease.release()  # the launcher leases it for the run, and this pool takes it back after
+        try:
+            row = run_cell(self.spec, cell, record, active, players=players, domain_id=domain)
+        finally:
+            self.lease = _retake(domain)
+            if self.lease is None:  # another run took the domain in between: move on
+                self.retire(list(self.players))
+                self.lease = allocate_domain()
+        if cell.fault is not None:
+            self.retire([cell.fault.player])
+        if not row.get('ok') and cell.fault is None:
+            self.retire(list(self.players))
+        row['players_kept'] = kept
+        return row
+
+    def close(self):
+        self.retire(list(self.players))
+        for log in self._logs:
+            log.close()
+        self._logs = []
+        if self.lease is not None:
+            self.lease.release()
+            self.lease = None
+
+
+def _retake(domain_id):
+    from .launch.domain import DomainLease
+    return DomainLease.try_acquire(domain_id)
+
+
+def _stop(procs, grace=5.0):
+    """SIGTERM each process group, then SIGKILL what is left after ``grace``; wait for all."""
+    import subprocess
+    for p in procs:
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, signal.SIGTERM)
+            except (ProcessLookupError, PermissionError):
+                pass
+    end = time.monotonic() + grace
+    for p in procs:
+        try:
+            p.wait(timeout=max(0.0, end - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+            p.wait()
+
+
+class _Queue:
+    """The cells left to run; a worker takes the one that keeps most of its players (then grid order)."""
+
+    def __init__(self, todo):
+        self._lock = threading.Lock()
+        self.todo = list(todo)
+        self.closed = False
+
+    def take(self, horizons):
+        with self._lock:
+            if self.closed or not self.todo:
+                return None
+            best = max(range(len(self.todo)),
+                       key=lambda k: (sum(horizons.get(n) == T for n, T in self.todo[k].horizons), -k))
+            return self.todo.pop(best)
+
+    def close(self):
+        with self._lock:
+            self.closed = True
+
+
 # --------------------------------------------------------------------------- the grid
 
 @dataclass(frozen=True)
@@ -600,7 +776,7 @@ class ExperimentResult:
         """The ``lqgame experiment --json`` object."""
         keep = ('cell', 'horizons', 'seed', 'noise', 'on_timeout', 'fault', 'outcome', 'ok', 'stages', 'costs',
                 'analytic_costs', 'gap', 'epsilon', 'expected_costs', 'faults', 'fault_injected_at', 'wall_s',
-                'record', 'errors')
+                'record', 'players_kept', 'errors')
         return jsonable({'runs': [{k: r.get(k) for k in keep} for r in self.rows], 'ran': self.ran,
                          'skipped': self.skipped, 'jobs': self.jobs, 'seconds': self.seconds,
                          'runs_per_minute': self.runs_per_minute, 'output': self.output,
@@ -705,36 +881,71 @@ def run_experiment(spec, jobs=None, progress=None, rerun=False):
         return [rows[c] for c in grid if c in rows]
 
     active = _Active()
+    queue = _Queue(todo)
+    finished = _queue_mod.Queue()
+    reuse = spec.reuse_players and not spec.run_options.get('compose') and not spec.run_options.get('authenticate')
+    log_root = os.path.join(spec.output, 'logs')
 
-    def one(cell):
-        record = os.path.join(spec.output, 'runs', cell.slug())
-        if os.path.isdir(record):  # an unfinished earlier attempt at this cell
-            shutil.rmtree(record)
-        return run_cell(spec, cell, record, active)
+    def worker(k):
+        pool = None
+        try:
+            if reuse:
+                pool = PlayerPool(spec, os.path.join(log_root, f'worker{k}'))
+            while True:
+                cell = queue.take(pool.horizons() if pool is not None else {})
+                if cell is None:
+                    return
+                record = os.path.join(spec.output, 'runs', cell.slug())
+                if os.path.isdir(record):  # an unfinished earlier attempt at this cell
+                    shutil.rmtree(record)
+                if pool is not None:
+                    row = pool.run(cell, record, active)
+                else:
+                    row = run_cell(spec, cell, record, active)
+                finished.put((cell, row, None))
+        except BaseException as err:  # noqa: BLE001 - handed to the main thread
+            queue.close()
+            finished.put((None, None, err))
+        finally:
+            if pool is not None:
+                pool.close()
+            finished.put((None, None, 'exit'))
 
     t0 = time.monotonic()
     ran = 0
-    pool = ThreadPoolExecutor(max_workers=jobs, thread_name_prefix='lqgame-experiment')
+    threads = [threading.Thread(target=worker, args=(k,), name=f'lqgame-experiment-{k}', daemon=True)
+               for k in range(min(jobs, max(1, len(todo))))]
+    for th in threads:
+        th.start()
+    alive = len(threads)
+    failure = None
     try:
-        pending = {pool.submit(one, c): c for c in todo}
-        while pending:
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                cell = pending.pop(fut)
-                rows[cell] = fut.result()
-                ran += 1
-                elapsed = time.monotonic() - t0
-                info.update(ran=ran, seconds=elapsed, runs_per_minute=60.0 * ran / elapsed if elapsed > 0 else None)
-                _write_results(spec, ordered(), info)
-                if progress is not None:
-                    progress(len(rows), total)
+        while alive:
+            cell, row, err = finished.get()
+            if err == 'exit':
+                alive -= 1
+                continue
+            if err is not None:
+                failure = failure or err
+                continue
+            rows[cell] = row
+            ran += 1
+            elapsed = time.monotonic() - t0
+            info.update(ran=ran, seconds=elapsed, runs_per_minute=60.0 * ran / elapsed if elapsed > 0 else None)
+            _write_results(spec, ordered(), info)
+            if progress is not None:
+                progress(len(rows), total)
     except BaseException:
-        for fut in pending:
-            fut.cancel()
+        queue.close()
         active.stop_all()
+        for th in threads:
+            th.join(timeout=30)
+        _write_results(spec, ordered(), info)
         raise
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    for th in threads:
+        th.join()
+    if failure is not None:
+        raise failure
     seconds = time.monotonic() - t0
     rpm = 60.0 * ran / seconds if ran and seconds > 0 else None
     info.update(ran=ran, skipped=skipped, seconds=seconds if ran else 0.0, runs_per_minute=rpm)
@@ -811,22 +1022,24 @@ def write_heatmap(spec, rows, path=None):
               (costs[1], f'{names[1]}: recorded J^{names[1]} over {spec.stages} stages'),
               (eps, 'epsilon-Nash gap (max_i J~^i - BR^i)')]
     fig, axes = plt.subplots(1, 3, figsize=(4.2 * 3, 3.6), constrained_layout=True)
+    from matplotlib.colors import LogNorm
     for ax, (values, title) in zip(axes, panels):
-        log = title.startswith('epsilon') and np.nanmin(values) > 0
-        shown = np.log10(values) if log else values
-        im = ax.imshow(shown, origin='lower', aspect='auto', cmap='viridis')
+        finite = values[np.isfinite(values)]
+        log = finite.size > 0 and finite.min() > 0 and finite.max() > 10 * finite.min()
+        im = ax.imshow(values, origin='lower', aspect='auto', cmap='viridis',
+                       norm=LogNorm(finite.min(), finite.max()) if log else None)
         ax.set_xticks(range(len(T2)), [horizon_text(T) for T in T2])
         ax.set_yticks(range(len(T1)), [horizon_text(T) for T in T1])
         ax.set_xlabel(f'T^{names[1]} (horizon of {names[1]})')
         ax.set_ylabel(f'T^{names[0]} (horizon of {names[0]})')
-        ax.set_title(title + (' (log10)' if log else ''), fontsize=9)
+        ax.set_title(title + (' (log scale)' if log else ''), fontsize=9)
         fig.colorbar(im, ax=ax, shrink=0.85)
         if len(T1) * len(T2) <= 64:
             for a in range(len(T1)):
                 for b in range(len(T2)):
                     v = values[a, b]
                     if np.isfinite(v):
-                        ax.text(b, a, f'{v:.3g}', ha='center', va='center', fontsize=7, color='white')
+                        ax.text(b, a, f'{v:.3g}', ha='center', va='center', fontsize=6, color='white')
     fig.suptitle(f'{game.name}: {len(rows)} recorded runs through the ROS runtime', fontsize=10)
     path = path or os.path.join(spec.output, HEATMAP_PNG)
     fig.savefig(path, dpi=110)

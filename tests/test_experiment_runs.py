@@ -11,7 +11,7 @@ import yaml
 from runtime_helpers import PAPER, rel_close
 
 from lqgame_ros import cli
-from lqgame_ros.core import FiniteHorizonStrategy, nash_gap, simulate
+from lqgame_ros.core import Disturbance, FiniteHorizonStrategy, nash_gap, simulate, simulate_noisy
 from lqgame_ros.gamefile import load_game
 from lqgame_ros.runtime.evaluate import evaluate
 
@@ -77,20 +77,30 @@ def test_a_rerun_skips_every_finished_cell(grid, capsys):
 
 @pytest.mark.timeout(300)
 def test_a_seeded_noisy_cell_reproduces_and_a_killed_player_is_held(tmp_path, capsys):
-    faults = [None, {'player': 'p2', 'stage': 50, 'action': 'kill'}]
+    faults = [None, {'player': 'p2', 'stage': 20, 'action': 'kill'}]
     spec = _write(tmp_path / 'noisy.yaml', horizons={'p1': [3], 'p2': [8]}, seeds=[7], noise=[0.05],
-                  on_timeout=['hold'], faults=faults, timeout_s=0.5, output='a')
+                  on_timeout=['hold'], faults=faults, rate_hz=30, output='a')   # paced: the kill lands mid-run
     code, first, err = _cli(capsys, spec)
     noisy, killed = first['runs']
-    assert noisy['ok'] and noisy['fault'] is None and noisy['seed'] == 7
+    assert noisy['ok'] and noisy['fault'] is None and noisy['seed'] == 7, (noisy, err)
     assert noisy['expected_costs'] and all(np.isfinite(v) for v in noisy['expected_costs'].values())
-    assert killed['fault'] == faults[1] and killed['fault_injected_at'] >= 50
+    assert killed['fault'] == faults[1] and 20 <= killed['fault_injected_at'] < STAGES, killed
     assert killed['outcome'] == 'completed_with_faults' and not killed['ok'] and killed['stages'] == STAGES
-    assert killed['faults'] and all(f['player'] == 'p2' and f['policy'] == 'hold' for f in killed['faults'])
+    held = [f['stage'] for f in killed['faults']]
+    assert held == list(range(held[0], STAGES + 1)) and held[0] > 20, killed['faults']  # from the kill on
+    assert all(f['player'] == 'p2' and f['policy'] == 'hold' for f in killed['faults'])
     assert code == 0, err  # a fault cell that completed with its faults is what was asked for
-    again = _write(tmp_path / 'again.yaml', horizons={'p1': [3], 'p2': [8]}, seeds=[7], noise=[0.05],
-                   on_timeout=['hold'], timeout_s=0.5, output='b')
-    code, second, err = _cli(capsys, again)
+    again = _write(tmp_path / 'again.yaml', horizons={'p1': [3], 'p2': [8]}, seeds=[7, 8], noise=[0.05],
+                   on_timeout=['hold'], output='b', reuse_players=True)
+    code, second, err = _cli(capsys, again, '--jobs', '1')
     assert code == 0, err
-    assert second['runs'][0]['costs'] == noisy['costs']  # the same seed: the same run, exactly
-    assert second['runs'][0]['costs'] != first['runs'][1]['costs']
+    seven, eight = second['runs']
+    assert seven['costs'] == noisy['costs']  # the same seed: the same run, exactly
+    assert eight['players_kept'] == ['p1', 'p2']  # one worker: its players re-bound to the second run
+    game = load_game(PAPER).with_horizons({'p1': 3, 'p2': 8})
+    strategy = FiniteHorizonStrategy(game, {'p1': 3, 'p2': 8})
+    for row in (seven, eight):
+        truth = simulate_noisy(game, strategy, Disturbance(game, 0.05, seed=row['seed']).samples(STAGES)).cost
+        for i, name in enumerate(game.names):
+            assert rel_close(row['costs'][name], truth[i], 1e-9), (row['seed'], name)
+    assert seven['costs'] != eight['costs']

@@ -8,6 +8,7 @@ Figures, never assertions; the machine is shared, so the load average is
 reported beside each figure.
 """
 
+import itertools
 import os
 import shutil
 import tempfile
@@ -21,58 +22,65 @@ __all__ = ['experiment_throughput', 'bench_experiments', 'GOAL_PER_MINUTE']
 GOAL_PER_MINUTE = 60.0
 
 
-def experiment_throughput(runs=8, jobs=2, stages=60, game_file=None, compose=None):
+def experiment_throughput(runs=8, jobs=2, stages=60, game_file=None, reuse_players=True, compose=None):
     """Recorded runs per minute of an experiment grid; a dict of figures.
 
     Parameters
     ----------
     runs : int
-        Cells in the grid (p1's horizon 1..runs against p2 at 8).
+        Cells in the grid: (T^1, T^2) in {3, 8} x {3, 8}, noise 0.05, ``runs / 4`` seeds.
     jobs : int
         Runs at once.
     stages : int
     game_file : str, optional
         Default: the shipped paper example.
+    reuse_players : bool
+        Keep the players up between the runs of a worker (see
+        :class:`lqgame_ros.experiment.PlayerPool`).
     compose : bool, optional
         Passed to the runs when the launcher has the option (all nodes of a run in one process).
 
     Returns
     -------
     dict
-        ``runs_per_minute``, ``seconds``, ``ok`` (runs that completed cleanly),
+        ``runs_per_minute`` (runs that completed cleanly, per minute), ``seconds``, ``ok`` (their number),
         ``wall_s`` (per run, mean), ``jobs``, ``runs``.
     """
     from ..experiment import parse_spec, run_experiment
     tmp = tempfile.mkdtemp(prefix='lqgame-bench-exp-')
     try:
         data = {'game': game_file or shipped('paper_example.yaml'), 'stages': stages,
-                'horizons': {'p1': list(range(1, runs + 1)), 'p2': [8]}, 'output': os.path.join(tmp, 'out')}
+                'horizons': {'p1': [3, 8], 'p2': [3, 8]}, 'noise': [0.05], 'seeds': list(range(max(1, runs // 4))),
+                'output': os.path.join(tmp, 'out'), 'reuse_players': reuse_players}
         if compose is not None:
             data['compose'] = compose
         spec = parse_spec(data, base=tmp)
         res = run_experiment(spec, jobs=jobs)
         walls = [r['wall_s'] for r in res.rows]
-        return {'runs_per_minute': res.runs_per_minute, 'seconds': res.seconds, 'runs': res.ran,
-                'ok': sum(bool(r['ok']) for r in res.rows), 'wall_s': float(np.mean(walls)), 'jobs': jobs,
+        ok = sum(bool(r['ok']) for r in res.rows)
+        return {'runs_per_minute': 60.0 * ok / res.seconds if res.seconds > 0 else None, 'seconds': res.seconds, 'runs': res.ran,
+                'ok': ok, 'wall_s': float(np.mean(walls)), 'jobs': jobs,
                 'errors': [e for r in res.rows for e in (r.get('errors') or [])][:3]}
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def bench_experiments(rows, runs=8, jobs=(1, 2), stages=60):
-    """Section 8: recorded ``stages``-stage N = 2 runs per minute, at each of ``jobs`` runs at once.
+def bench_experiments(rows, runs=8, jobs=(1, 2, 3), stages=60, reuse=(False, True)):
+    """Section 8: recorded ``stages``-stage N = 2 runs per minute, at each of ``jobs`` runs at once,
+    with fresh players for every run and with players kept up between runs (``reuse``).
 
     ``ours_us`` is the wall time per finished run (60e6 / runs per minute),
     ``reference_us`` that of the goal (60 a minute: 1 s), ``ratio`` their
     quotient (below 1: the goal is met).
     """
-    for j in jobs:
-        fig = experiment_throughput(runs=runs, jobs=j, stages=stages)
+    for keep, j in itertools.product(reuse, jobs):
+        fig = experiment_throughput(runs=runs, jobs=j, stages=stages, reuse_players=keep)
         rpm = fig['runs_per_minute'] or np.nan
         load = os.getloadavg()[0] if hasattr(os, 'getloadavg') else np.nan
-        rows.append(dict(section='8 experiment throughput', case=f'N=2 {stages} stages recorded, jobs={j}',
+        rows.append(dict(section='8 experiment throughput', case=f'N=2 {stages} stages recorded, jobs={j}, '
+                                                             + ('players kept' if keep else 'fresh players'),
                          ours_us=60e6 / rpm, reference_us=60e6 / GOAL_PER_MINUTE, ratio=GOAL_PER_MINUTE / rpm,
-                         runs_per_minute=rpm, jobs=j, runs=fig['runs'], ok_runs=fig['ok'],
-                         note=f'{rpm:.1f} recorded runs/min (goal {GOAL_PER_MINUTE:.0f}; {fig["ok"]} of {fig["runs"]} '
+                         runs_per_minute=rpm, jobs=j, reuse_players=keep, runs=fig['runs'], ok_runs=fig['ok'],
+                         note=f'{rpm:.1f} clean recorded runs/min (goal {GOAL_PER_MINUTE:.0f}; {fig["ok"]} of {fig["runs"]} '
                               f'ok, {fig["wall_s"]:.2f} s wall per run, {j} at once on separate domains; load '
                               f'average {load:.1f})' + (f'; errors: {fig["errors"]}' if fig['errors'] else '')))

@@ -62,7 +62,7 @@ def main(argv=None):
              'latency': dict(count=500),
              'lockstep': dict(stages=1500, roundtrips=2000, repeat=1),
              'recorder': dict(stages=10000, burst_stages=5000),
-             'experiments': dict(runs=4, jobs=(2,))}
+             'experiments': dict(runs=4, jobs=(2,), reuse=(True,))}
     rows = []
     for name, fn in sections.items():
         if args.only and name not in args.only:
