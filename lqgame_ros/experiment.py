@@ -809,8 +809,14 @@ def _finished_rows(output):
 
 
 def _machine():
-    from .benchmarks.report import _cpu
-    return f'{_cpu()}, {platform.system()} {platform.release()}'
+    """``<cpu model> (<n> cores), <os> <release>`` for the results' provenance."""
+    model = platform.processor() or platform.machine()
+    try:
+        with open('/proc/cpuinfo', encoding='utf-8') as fh:
+            model = next((line.split(':', 1)[1].strip() for line in fh if line.startswith('model name')), model)
+    except OSError:
+        pass
+    return f'{model} ({os.cpu_count()} cores), {platform.system()} {platform.release()}'
 
 
 def _write_results(spec, rows, result_info):
