@@ -4,6 +4,7 @@ Registered by :func:`lqgame_ros.cli.build_parser` through ``EXTENSIONS``; the
 engine is :mod:`lqgame_ros.experiment` (docs/experiments.md).
 """
 
+import dataclasses
 import os
 import sys
 
@@ -61,7 +62,7 @@ def cmd_experiment(args):
     from .experiment import SpecError, _check_jobs, load_spec, run_experiment
     spec = load_spec(args.spec)
     if args.output:
-        spec = spec.__class__(**{**spec.__dict__, 'output': os.path.abspath(args.output)})
+        spec = dataclasses.replace(spec, output=os.path.abspath(args.output))
     if args.jobs is not None:
         _check_jobs('--jobs', args.jobs)
     if os.path.exists(spec.output) and not os.path.isdir(spec.output):

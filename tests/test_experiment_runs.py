@@ -104,3 +104,19 @@ def test_a_seeded_noisy_cell_reproduces_and_a_killed_player_is_held(tmp_path, ca
         for i, name in enumerate(game.names):
             assert rel_close(row['costs'][name], truth[i], 1e-9), (row['seed'], name)
     assert seven['costs'] != eight['costs']
+
+
+@pytest.mark.timeout(300)
+def test_a_paused_player_comes_back(tmp_path, capsys):
+    """SIGSTOP for 0.7 s at stage 10 of a 30 Hz run, on_timeout=zero: late stages, then p2 answers again."""
+    fault = {'player': 'p2', 'stage': 10, 'action': 'pause', 'seconds': 0.7}
+    spec = _write(tmp_path / 'pause.yaml', horizons={'p1': [3], 'p2': [8]}, on_timeout=['zero'], faults=[fault],
+                  rate_hz=30, output='out')
+    code, payload, err = _cli(capsys, spec)
+    row, = payload['runs']
+    assert code == 0, err
+    assert row['fault'] == fault and row['fault_injected_at'] >= 10
+    assert row['outcome'] == 'completed_with_faults' and row['stages'] == STAGES
+    late = [f['stage'] for f in row['faults']]
+    assert late and all(f['player'] == 'p2' and f['policy'] == 'zero' for f in row['faults'])
+    assert late[0] > 10 and late[-1] < STAGES, late  # p2 answered again before the end

@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from lqgame_ros import cli
-from lqgame_ros.experiment import (Fault, SpecError, _write_results, cells, load_spec, parse_spec, write_heatmap)
+from lqgame_ros.experiment import Fault, SpecError, _write_results, cells, load_spec, write_heatmap
 
 from pathlib import Path
 
@@ -127,3 +127,31 @@ def test_results_files_and_heatmap_from_rows(tmp_path):
 def test_help_lists_the_command():
     parser = cli.build_parser()
     assert 'experiment' in parser.commands.choices
+
+
+def test_a_worker_takes_the_cell_that_keeps_its_players(tmp_path):
+    from lqgame_ros.experiment import _Queue
+    spec = load_spec(spec_of(tmp_path))
+    queue = _Queue(cells(spec))
+    assert queue.take({}).horizon_map == {'p1': 3, 'p2': 3}  # nothing up: grid order
+    assert queue.take({'p1': 8, 'p2': 8}).horizon_map == {'p1': 8, 'p2': 8}
+    assert queue.take({'p1': 8, 'p2': 3}).horizon_map == {'p1': 8, 'p2': 3}  # keeps both, though later
+    assert queue.take({'p1': 9, 'p2': 9}).horizon_map == {'p1': 3, 'p2': 8}
+    queue.close()
+    assert queue.take({}) is None
+
+
+def test_only_rows_whose_recording_evaluates_are_finished(tmp_path):
+    from lqgame_ros.experiment import _finished_rows
+    spec = load_spec(spec_of(tmp_path))
+    out = tmp_path / 'out'
+    out.mkdir()
+    rows = _fake_rows(spec)
+    rows[0]['record'] = str(out / 'runs' / 'missing')
+    (out / 'runs').mkdir()
+    (out / 'runs' / 'empty').mkdir()
+    rows[1]['record'] = str(out / 'runs' / 'empty')
+    _write_results(spec, rows, {})
+    assert _finished_rows(str(out)) == {}
+    (out / 'results.json').write_text('{not json')
+    assert _finished_rows(str(out)) == {}
