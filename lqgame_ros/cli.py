@@ -31,7 +31,8 @@ EXAMPLES = """examples:
 """
 
 # light modules that add subcommands: each has add_commands(subparsers, command, game_arg)
-EXTENSIONS = ('lqgame_ros.runtime.commands', 'lqgame_ros.plot_commands', 'lqgame_ros.gap_command')
+EXTENSIONS = ('lqgame_ros.runtime.commands', 'lqgame_ros.plot_commands', 'lqgame_ros.gap_command',
+              'lqgame_ros.experiment_command')
 
 
 def _player_block(game, K, L, P, S, w, cost):

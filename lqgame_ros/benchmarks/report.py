@@ -4,11 +4,11 @@ import argparse
 import datetime
 import json
 import os
-import platform
 
 import numpy as np
 
-from . import core, protocol, ros, startup
+from ..machine import cpu, load_average
+from . import core, experiments, protocol, ros, startup
 
 __all__ = ['main', 'SECTIONS']
 
@@ -24,25 +24,8 @@ def _markdown(rows, meta):
     return '\n'.join(out) + '\n'
 
 
-def _cpu():
-    try:
-        with open('/proc/cpuinfo') as fh:
-            for line in fh:
-                if line.startswith('model name'):
-                    return line.split(':', 1)[1].strip() + f' ({os.cpu_count()} cores)'
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def _loadavg():
-    try:
-        return list(os.getloadavg())
-    except OSError:
-        return None
-
-
-SECTIONS = ('recursion', 'scaling', 'sweep', 'nnash', 'protocol', 'latency', 'lockstep', 'recorder', 'startup')
+SECTIONS = ('recursion', 'scaling', 'sweep', 'nnash', 'protocol', 'latency', 'lockstep', 'recorder', 'startup',
+            'experiments')
 
 
 def main(argv=None):
@@ -58,13 +41,15 @@ def main(argv=None):
     sections = {'recursion': core.bench_recursion, 'scaling': core.bench_scaling, 'sweep': core.bench_sweep,
                 'nnash': core.bench_nnash, 'protocol': protocol.bench_protocol, 'latency': ros.bench_latency,
                 'lockstep': ros.bench_lockstep, 'recorder': ros.bench_recorder,
-                'startup': lambda rows, **kw: rows.extend(startup.startup_rows(**kw))}
+                'startup': lambda rows, **kw: rows.extend(startup.startup_rows(**kw)),
+                'experiments': experiments.bench_experiments}
     quick = {'scaling': dict(ns=(3, 30, 100), Ns=(2, 8), ms=(1,)),
              'latency': dict(count=500),
              'lockstep': dict(stages=1500, roundtrips=2000, repeat=1),
              'recorder': dict(stages=10000, burst_stages=5000),
              'protocol': dict(number=2000),
-             'startup': dict(repeat_help=5, repeat_run=1)}
+             'startup': dict(repeat_help=5, repeat_run=1),
+             'experiments': dict(runs=4, jobs=(2,), reuse=(True,))}
     rows = []
     for name, fn in sections.items():
         if args.only and name not in args.only:
@@ -78,8 +63,8 @@ def main(argv=None):
         for r in rows[start:]:
             print(f'{r["section"]:<45} {r["case"]:<36} ours {r["ours_us"]:10.1f} us  ratio {r["ratio"]:6.2f}',
                   flush=True)
-    meta = {'date': datetime.date.today().isoformat(), 'cpu': _cpu(), 'numpy': np.__version__,
-            'quick': bool(args.quick), 'load_average': _loadavg(),
+    meta = {'date': datetime.date.today().isoformat(), 'cpu': cpu(), 'numpy': np.__version__,
+            'quick': bool(args.quick), 'load_average': load_average(),
             'note': 'ROS figures: every node its own process on this machine, shared with other work'}
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, 'results.json'), 'w') as fh:
