@@ -315,6 +315,9 @@ class RunConfig:
         a successful run, kept and reported otherwise).
     executor : {'single', 'events'}, optional
         The nodes' rclpy executor (default: ``LQGAME_EXECUTOR``, else events).
+    compose : bool
+        Run every node the launcher starts in one process
+        (:mod:`lqgame_ros.runtime.container`) instead of one process each.
     progress : bool
         A progress bar when stdout and stderr are terminals.
     timeout : float, optional
@@ -382,6 +385,10 @@ class RunConfig:
                              'state, or an n x n covariance (comma separated)')
     seed: int = option(None, kind='int', example='1', check=_seed, nodes=('plant',),
                        help='seed of the process noise (default 0): the same seed gives the same run')
+    compose: bool = option(False, kind='switch', check=_flag,
+                           help='run the plant, the players and the recorder as nodes of one process (a '
+                                'container, like ROS 2 composition): same topics, protocol and results, less '
+                                'CPU a stage; no process isolation between the nodes')
     progress: bool = option(False, cli=False, check=_flag, help='a progress bar at a terminal')
     timeout: float = option(None, cli=False, check=_optional_seconds, help='bound on the whole run (seconds)')
     via: InitVar[str] = 'python'

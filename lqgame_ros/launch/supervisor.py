@@ -11,8 +11,14 @@ code says completed / completed with faults / aborted. Progress comes from
 ``lqgame-progress`` lines the plant writes on stderr from a timer. A node
 that exits before the run has started ends the run at once, with that node's
 own error line (from its log).
+
+A composed run (``compose``) starts one process instead, the container
+(:mod:`lqgame_ros.runtime.container`), with every node the launcher would
+start; it stands in for the plant's process (the plant's exit code, result
+file and progress lines are its own), and its log is ``lqgame_container.log``.
 """
 
+import json
 import os
 import re
 import signal
@@ -35,6 +41,8 @@ __all__ = ['Launch', 'run', 'RunInterrupted', 'GRACE_S']
 GRACE_S = 5.0
 NODE_MODULES = {'plant': 'lqgame_ros.runtime.plant', 'player': 'lqgame_ros.runtime.player',
                 'recorder': 'lqgame_ros.runtime.recorder'}
+CONTAINER_MODULE = 'lqgame_ros.runtime.container'
+CONTAINER_NAME = 'lqgame_container'
 
 
 class RunInterrupted(KeyboardInterrupt):
@@ -54,19 +62,26 @@ def node_error_line(path):
 
     Without one, the last line of an uncaught exception (``OSError: ...``).
     """
+    return node_error(path)[1]
+
+
+def node_error(path):
+    """``(logger, text)`` of the last error in a log (see :func:`node_error_line`); ``logger`` is the
+    node that logged it (``None`` for an exception's line or none at all)."""
     try:
         with open(path, 'rb') as fh:
             lines = fh.read().decode('utf-8', 'replace').splitlines()
     except OSError:
-        return None
+        return None, None
     for line in reversed(lines):
         if line.startswith(('[ERROR]', '[FATAL]')):
-            text = line.split(']: ', 1)[-1].strip()
-            return text or None
+            head, _, text = line.partition(']: ')
+            found = re.search(r'\[([^\[\]]*)$', head)
+            return (found.group(1) if found else None), (text.strip() or None)
     for line in reversed(lines):
         if re.match(r'^[A-Za-z_][\w.]*(Error|Exception)\b', line):
-            return line.strip()
-    return None
+            return None, line.strip()
+    return None, None
 
 
 class Launch:
@@ -149,12 +164,21 @@ class Launch:
                 f'-p run_id:={self.run_id}')
 
     # ------------------------------------------------------------------ processes
+    def _log_path(self, name):
+        """The log of process ``name`` (in a composed run, the plant's process is the container)."""
+        if name == wire.PLANT_NODE and self.config.compose:
+            name = CONTAINER_NAME
+        return os.path.join(self.log_dir, f'{name}.log')
+
     def _spawn(self, name, node, params, pipe_stderr=False):
-        log = open(os.path.join(self.log_dir, f'{name}.log'), 'ab')  # O_APPEND: shared with _read_plant
+        log = open(self._log_path(name), 'ab')  # O_APPEND: shared with _read_plant
         self._log_files.append(log)
-        args = [sys.executable, '-m', NODE_MODULES[node], '--ros-args', '-r', f'__node:={name}']
-        for key, value in params.items():
-            args += ['-p', f'{key}:={value}']
+        if node == 'container':
+            args = [sys.executable, '-m', CONTAINER_MODULE, params]
+        else:
+            args = [sys.executable, '-m', NODE_MODULES[node], '--ros-args', '-r', f'__node:={name}']
+            for key, value in params.items():
+                args += ['-p', f'{key}:={value}']
         proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
                                 stderr=subprocess.PIPE if pipe_stderr else subprocess.STDOUT,
                                 env=self.env, start_new_session=True, cwd=os.getcwd())
@@ -219,13 +243,19 @@ class Launch:
                 self.env['LQGAME_EXECUTOR'] = cfg.executor
             if self.announce is not None:
                 self.announce(self)
+            nodes = []  # (kind, node name, parameters), in start order: the recorder, the players, the plant
             recorder = cfg.recorder_params(self.run_id)
             if recorder is not None:
-                self._spawn(wire.RECORDER_NODE, 'recorder', recorder)
+                nodes.append(('recorder', wire.RECORDER_NODE, recorder))
             for name in cfg.started_players:
-                self._spawn(wire.player_node(name), 'player', cfg.player_params(name, self.run_id))
-            proc = self._spawn(wire.PLANT_NODE, 'plant', cfg.plant_params(self.result_file, self.run_id),
-                               pipe_stderr=True)
+                nodes.append(('player', wire.player_node(name), cfg.player_params(name, self.run_id)))
+            nodes.append(('plant', wire.PLANT_NODE, cfg.plant_params(self.result_file, self.run_id)))
+            if cfg.compose:
+                proc = self._spawn(wire.PLANT_NODE, 'container', self._container_spec(nodes), pipe_stderr=True)
+            else:
+                for kind, name, params in nodes[:-1]:
+                    self._spawn(name, kind, params)
+                proc = self._spawn(wire.PLANT_NODE, 'plant', nodes[-1][2], pipe_stderr=True)
             if cfg.progress and sys.stdout.isatty() and sys.stderr.isatty():
                 from tqdm import tqdm
                 self._bar = tqdm(total=cfg.stages, unit='stage', desc=cfg.game.name, leave=False)
@@ -237,9 +267,18 @@ class Launch:
             raise
         return self
 
+    def _container_spec(self, nodes):
+        """Write the container's spec (every node and its parameters) in the log directory; its path."""
+        path = os.path.join(self.log_dir, f'{CONTAINER_NAME}.json')
+        spec = {'nodes': [{'node': kind, 'name': name, 'parameters': params} for kind, name, params in nodes]}
+        with open(path, 'w', encoding='utf-8') as fh:
+            json.dump(spec, fh, indent=2)
+            fh.write('\n')
+        return path
+
     def _read_plant(self, proc):
         """Copy the plant's stderr to its log, taking out the progress lines."""
-        log = open(os.path.join(self.log_dir, f'{wire.PLANT_NODE}.log'), 'ab')
+        log = open(self._log_path(wire.PLANT_NODE), 'ab')
         prefix = wire.PROGRESS_PREFIX.encode()
         try:
             for line in proc.stderr:
@@ -294,10 +333,14 @@ class Launch:
 
     def _note_failure(self, name, code, errors):
         """Record the node's own error line as the run's first error; the run's exit code follows the node's."""
-        line = node_error_line(os.path.join(self.log_dir, f'{name}.log')) if code > 0 else None
+        logger, line = node_error(self._log_path(name)) if code > 0 else (None, None)
         when = '' if self.started else ' at start-up'
         what = f'was killed by signal {-code}' if code < 0 else f'exited with code {code}'
-        text = f'{name} {what}{when}' + (f': {line}' if line else f'; see {name}.log in the node logs')
+        shown = name
+        if self.config.compose and name == wire.PLANT_NODE:
+            shown = CONTAINER_NAME + (f' ({logger})' if logger and logger != CONTAINER_NAME else '')
+            name = CONTAINER_NAME
+        text = f'{shown} {what}{when}' + (f': {line}' if line else f'; see {name}.log in the node logs')
         run_code = wire.EXIT_BAD_INPUT if code == wire.EXIT_BAD_INPUT else wire.EXIT_ABORTED
         self.failure = (name, run_code, text)
         errors.insert(0, text)
@@ -434,7 +477,7 @@ def run(game_file=None, stages=None, *, config=None, announce=None, **options):
         Any :class:`~.config.RunConfig` field: ``horizons``, ``record``,
         ``timeout_s``, ``on_timeout``, ``rate_hz``, ``x0``, ``network``,
         ``domain_id``, ``external_players``, ``players_game_file``,
-        ``startup_timeout_s``, ``log_dir``, ``executor``, ``progress``,
+        ``startup_timeout_s``, ``log_dir``, ``executor``, ``compose``, ``progress``,
         ``timeout`` (bound on the whole run, seconds).
 
     Returns

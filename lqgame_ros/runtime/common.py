@@ -30,7 +30,7 @@ from ..core.game import parse_horizon
 from ..protocol import wire
 
 __all__ = ['qos_profile', 'LATCHED_QOS', 'STATUS_QOS', 'STREAM_QOS', 'HELLO_QOS', 'LqgameNode', 'run_node',
-           'node_main', 'Param', 'ParameterError', 'parse_horizon_param', 'help_text']
+           'run_nodes', 'node_main', 'Param', 'ParameterError', 'parse_horizon_param', 'help_text']
 
 
 class ParameterError(InputError):
@@ -247,51 +247,104 @@ def parameter_error_text(err):
 def run_node(node_class, args=None, name=None):
     """Run ``node_class()`` until it finishes or a signal arrives; return the exit code.
 
+    One node in its own process: :func:`run_nodes` with one factory.
+    """
+    return run_nodes([node_class], args, name)
+
+
+def run_nodes(factories, args=None, name=None, main=-1):
+    """Run the nodes ``factories`` build, in one executor, until every one has finished; return an exit code.
+
     The one place with the rclpy life-cycle boilerplate (Jazzy has no
-    ``with rclpy.init()``): init, spin, and in ``finally`` the node's
-    :meth:`~LqgameNode.close`, ``destroy_node`` and ``try_shutdown``.
-    Invalid parameters or game files (:class:`InputError`, ``ValueError``
-    from the constructor) log one line and return 2.
+    ``with rclpy.init()``): init, build the nodes in order, spin them, and
+    for each node once it has finished (or in ``finally`` after a signal)
+    its :meth:`~LqgameNode.close` and ``destroy_node``, then ``try_shutdown``.
+    A node leaves the executor as soon as it finishes, as its process would
+    exit: the nodes still running see it go (the plant waits for the players
+    and the recorder to leave before it does).
+
+    Parameters
+    ----------
+    factories : sequence of callable
+        Each returns one :class:`LqgameNode` (a node class, or a
+        ``functools.partial`` of one with its name and parameters).
+    args : list of str, optional
+        The process's command line for ``rclpy.init``.
+    name : str, optional
+        The logger of an error before any node exists.
+    main : int, optional
+        The node whose exit code is the result (default: the last built).
+
+    Returns
+    -------
+    int
+        The ``main`` node's exit code; 2 (bad input) if a node's parameters
+        or game file are refused (:class:`InputError`, ``ValueError`` from a
+        constructor: one line in that node's log).
     """
     rclpy.init(args=args)
-    node = executor = None
+    nodes, executor = [], None
     code = wire.EXIT_OK
+    wake = [Future()]
+    retired = []
+
+    def woken(_future):
+        if not wake[0].done():
+            wake[0].set_result(None)
     try:
-        try:
-            executor = make_executor()
-            node = node_class()
-        except (InputError, ValueError, ParameterException) as err:
-            rclpy.logging.get_logger(name or 'lqgame').error(parameter_error_text(err))
-            return wire.EXIT_BAD_INPUT
-        executor.add_node(node)
-        # The EventsExecutor runs callbacks in C++ until the node finishes (or a second has passed)
-        # instead of coming back here after each one (a return to Python, rclpy.ok() and a new
-        # spin per message). rclpy's executor loops in Python either way: spin_once as before.
+        executor = make_executor()
         events = not isinstance(executor, SingleThreadedExecutor)
-        while not node.finished.done():
+        for factory in factories:
+            try:
+                node = factory()
+            except (InputError, ValueError, ParameterException) as err:
+                rclpy.logging.get_logger(_factory_name(factory, name)).error(parameter_error_text(err))
+                return wire.EXIT_BAD_INPUT
+            nodes.append(node)
+            node.finished.add_done_callback(woken)
+            executor.add_node(node)
+        main_node = nodes[main]
+        running = list(nodes)
+        while running:
             if not rclpy.ok():  # shut down by a signal (rclpy's SIGINT/SIGTERM handler)
                 raise ExternalShutdownException()
+            # The EventsExecutor runs callbacks in C++ until a node finishes (or a second has passed)
+            # instead of coming back here after each one (a return to Python, rclpy.ok() and a new
+            # spin per message). rclpy's executor loops in Python either way: spin_once as before.
             if events:
-                executor.spin_until_future_complete(node.finished, timeout_sec=1.0)
+                executor.spin_until_future_complete(wake[0], timeout_sec=1.0)
             else:
                 executor.spin_once(timeout_sec=1.0)
-        code = node.exit_code if node.exit_code is not None else wire.EXIT_OK
+            if wake[0].done():
+                wake[0] = Future()
+            for node in [n for n in running if n.finished.done()]:
+                running.remove(node)
+                if node is not main_node:
+                    retired.append(node)
+                    _retire(node, executor)
+        code = main_node.exit_code if main_node.exit_code is not None else wire.EXIT_OK
     except (KeyboardInterrupt, ExternalShutdownException):
-        code = node.exit_code if node is not None and node.exit_code is not None else (
-            node.interrupted_exit_code if node is not None else wire.EXIT_INTERRUPTED)
+        main_node = nodes[main] if len(nodes) == len(factories) else None
+        if main_node is None:
+            code = wire.EXIT_INTERRUPTED
+        elif main_node.exit_code is not None:
+            code = main_node.exit_code
+        else:
+            code = main_node.interrupted_exit_code
     finally:
+        events = executor is not None and not isinstance(executor, SingleThreadedExecutor)
+        left = [n for n in nodes if n not in retired]
         try:
-            if node is not None:
+            for node in left:
                 node.close()
         finally:
             # Fast DDS 2.14 can deadlock in destroy_participant when peers leave at that moment
             # (a discovery callback and the teardown take the same locks in opposite orders). The
-            # node's work is done and saved by now, so a C-level watchdog (it needs no GIL) ends
+            # nodes' work is done and saved by now, so a C-level watchdog (it needs no GIL) ends
             # the process rather than let it hang.
             faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT_S, exit=True)
             try:
-                events = executor is not None and not isinstance(executor, SingleThreadedExecutor)
-                if node is not None:
+                for node in left:
                     if executor is not None and not events:
                         executor.remove_node(node)
                     node.destroy_node()
@@ -301,6 +354,22 @@ def run_node(node_class, args=None, name=None):
             finally:
                 faulthandler.cancel_dump_traceback_later()
     return code
+
+
+def _retire(node, executor):
+    """A node that finished before the others: close it and take it out of the process (as if it exited)."""
+    try:
+        node.close()
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+
+
+def _factory_name(factory, default):
+    """The node name a factory builds (its ``node_name`` keyword or first argument), for an error line."""
+    kw = getattr(factory, 'keywords', None) or {}
+    fargs = getattr(factory, 'args', None) or ()
+    return kw.get('node_name') or (fargs[0] if fargs and isinstance(fargs[0], str) else None) or default or 'lqgame'
 
 
 PARENT_ENV = 'LQGAME_PARENT_PID'
@@ -369,9 +438,13 @@ def node_main(node_class, args=None, name=None, params=(), summary=''):
     if early is not None:
         return early
     _die_with_parent()
-    code = run_node(node_class, argv, name)
+    return leave(run_node(node_class, argv, name))
+
+
+def leave(code):
+    """The end of a node process: ``code``, or with the EventsExecutor ``os._exit(code)`` at once
+    (its own teardown can hang in rclpy 7.1: interpreter finalisation is skipped)."""
     if default_executor() == 'events':
-        # the EventsExecutor's own teardown can hang (rclpy 7.1): skip interpreter finalisation
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)
