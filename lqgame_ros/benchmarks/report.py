@@ -42,7 +42,7 @@ def _loadavg():
         return None
 
 
-SECTIONS = ('recursion', 'scaling', 'sweep', 'nnash', 'latency', 'lockstep', 'recorder')
+SECTIONS = ('recursion', 'scaling', 'sweep', 'nnash', 'latency', 'lockstep', 'recorder', 'players')
 
 
 def main(argv=None):
@@ -57,11 +57,12 @@ def main(argv=None):
     args = parser.parse_args(argv)
     sections = {'recursion': core.bench_recursion, 'scaling': core.bench_scaling, 'sweep': core.bench_sweep,
                 'nnash': core.bench_nnash, 'latency': ros.bench_latency, 'lockstep': ros.bench_lockstep,
-                'recorder': ros.bench_recorder}
+                'recorder': ros.bench_recorder, 'players': ros.bench_players}
     quick = {'scaling': dict(ns=(3, 30, 100), Ns=(2, 8), ms=(1,)),
              'latency': dict(count=500),
              'lockstep': dict(stages=1500, roundtrips=2000, repeat=1),
-             'recorder': dict(stages=10000, burst_stages=5000)}
+             'recorder': dict(stages=10000, burst_stages=5000),
+             'players': dict(players=(2, 4, 8), stages=600, roundtrips=2000, composed=(2, 4), authenticated=(2,))}
     rows = []
     for name, fn in sections.items():
         if args.only and name not in args.only:
@@ -77,7 +78,8 @@ def main(argv=None):
                   flush=True)
     meta = {'date': datetime.date.today().isoformat(), 'cpu': _cpu(), 'numpy': np.__version__,
             'quick': bool(args.quick), 'load_average': _loadavg(),
-            'note': 'ROS figures: every node its own process on this machine, shared with other work'}
+            'note': 'ROS figures: every node its own process (section 8: also composed, one container) on this '
+                    'machine, shared with other work'}
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, 'results.json'), 'w') as fh:
         json.dump({'meta': meta, 'rows': rows}, fh, indent=2, default=float)

@@ -17,6 +17,10 @@ and is waited for (or killed) before a function returns.
 * :func:`player_latency`: the player's step (state received -> control
   published): the core's compute path (``PlayerStrategy.control``) and the
   player node's state callback (message to array, control, message, publish).
+* :func:`bench_players`: the lockstep at N = 2, 4, 8, 16 players (:func:`scaling_game`), recorded and
+  not, one process per node and composed (``lqgame run --compose``: one container), authenticated
+  beside unauthenticated: stages per second, CPU per stage of each node kind, peak RSS, the ratio to
+  the raw round trip of the same run, and how a stage's cost grows with N.
 * :func:`recorder_throughput`: a publisher process sends JointState on the
   contract's vector topics as fast as reliable QoS lets it, with the recorder
   running; messages recorded per second and the recorder's peak RSS.
@@ -41,7 +45,7 @@ from .games import four_player_game, shipped, varying_paper_game
 from .proc import cpu_seconds, vm_hwm_kib
 
 __all__ = ['raw_round_trip', 'lockstep', 'compute_latency', 'node_latency', 'recorder_throughput', 'bench_latency',
-           'bench_lockstep', 'bench_recorder']
+           'bench_lockstep', 'bench_recorder', 'bench_players', 'scaling_game', 'node_kind', 'per_kind']
 
 PING_TOPIC = '/lqgame_bench/ping'
 PONG_TOPIC = '/lqgame_bench/pong'
@@ -113,40 +117,81 @@ def _spin_until(executor, cond, timeout):
 
 # --------------------------------------------------------------------------- lockstep
 
-def lockstep(game_file, stages=5000, record=False, executor='single', timeout=300.0):
-    """One ``lqgame run`` (plant, players, recorder: one process each); its figures as a dict.
+def lockstep(game_file, stages=5000, record=False, executor='single', timeout=300.0, compose=False,
+             authenticate=False):
+    """One ``lqgame run`` (plant, players, recorder: one process each, or one container with
+    ``compose``); its figures as a dict.
 
-    ``cpu_us_per_stage``: node name -> CPU time (user + system, all threads)
+    ``cpu_us_per_stage``: process name -> CPU time (user + system, all threads)
     of its process per stage, over the stages from S/5 to 4S/5 (start-up and
-    the end left out); empty if the run ended before.
+    the end left out); empty if the run ended before. ``peak_rss_mib``:
+    process name -> peak resident memory (VmHWM) at stage 4S/5. In a composed
+    run the one process is the container (named ``lqgame_plant``, the plant's
+    stand-in).
     """
     import shutil
 
     from ..launch import Launch
     tmp = tempfile.mkdtemp(prefix='lqgame-bench-')
-    launch = Launch(game_file, stages, record=os.path.join(tmp, 'bag') if record else None, executor=executor)
+    launch = Launch(game_file, stages, record=os.path.join(tmp, 'bag') if record else None, executor=executor,
+                    compose=compose, authenticate=authenticate, log_dir=os.path.join(tmp, 'logs'))
     try:
         launch.start()
-        cpu = _cpu_per_stage(launch, stages // 5, stages * 4 // 5, timeout)
+        cpu, rss = _cpu_per_stage(launch, stages // 5, stages * 4 // 5, timeout)
         res = launch.wait(timeout=timeout)
     finally:
         launch.stop()
         shutil.rmtree(tmp, ignore_errors=True)
     return {'stages': res.stages, 'ok': res.ok, 'stages_per_second': res.stages_per_second,
-            'errors': res.errors, 'executor': executor, 'record': record, 'cpu_us_per_stage': cpu}
+            'errors': res.errors, 'executor': executor, 'record': record, 'compose': compose,
+            'authenticate': authenticate, 'cpu_us_per_stage': cpu, 'peak_rss_mib': rss}
 
 
 def _cpu_per_stage(launch, first, last, timeout):
-    """CPU microseconds per stage of each node of a running ``launch`` between two stages it reports."""
+    """CPU microseconds per stage of each process of a running ``launch`` between two stages it
+    reports, and each one's peak RSS (MiB) at the second."""
     end = time.monotonic() + timeout
     at = launch.wait_for_stage(first, timeout=timeout)
     before = {name: cpu_seconds(proc.pid) for name, proc in launch.procs.items()}
     reached = launch.wait_for_stage(last, timeout=max(0.0, end - time.monotonic()))
     after = {name: cpu_seconds(proc.pid) for name, proc in launch.procs.items()}
+    rss = {name: vm_hwm_kib(proc.pid) for name, proc in launch.procs.items()}
+    rss = {name: kib / 1024 for name, kib in rss.items() if kib}
     if at < first or reached < last or reached <= at:
-        return {}
+        return {}, rss
     return {name: (after[name] - before[name]) / (reached - at) * 1e6 for name in before
-            if before[name] is not None and after[name] is not None}
+            if before[name] is not None and after[name] is not None}, rss
+
+
+def node_kind(name, compose=False):
+    """``'plant'``, ``'player'``, ``'recorder'`` (or ``'container'``: a composed run's one process) of a process name."""
+    if compose:
+        return 'container'
+    if name == wire.PLANT_NODE:
+        return 'plant'
+    if name == wire.RECORDER_NODE:
+        return 'recorder'
+    return 'player'
+
+
+def per_kind(figures, compose=False):
+    """Process name -> figure, as node kind -> figure (players: the mean of the player processes)."""
+    kinds = {}
+    for name, value in figures.items():
+        kinds.setdefault(node_kind(name, compose), []).append(value)
+    return {kind: float(np.mean(v)) for kind, v in kinds.items()}
+
+
+def scaling_game(path, N, horizon=10, seed=None):
+    """Write a generated N-player game to ``path``: n = N + 1 states, one input each, A stable
+    (spectral radius 0.9), finite horizons ``horizon``, x0 = 1."""
+    from ..gamefile import dumps_game
+    from .games import random_game
+    game = random_game(N + 1, N, 1, seed=N if seed is None else seed).with_x0(np.ones(N + 1))
+    game = game.with_horizons({name: horizon for name in game.names})
+    with open(path, 'w', encoding='utf-8') as fh:
+        fh.write(dumps_game(game))
+    return path
 
 
 # --------------------------------------------------------------------------- player step latency
@@ -395,3 +440,104 @@ def bench_recorder(rows, stages=100000, burst_stages=20000, executors=None):
                      note=f'{paced["recorded_per_second"]:.0f} msgs/s recorded (offered {rate:.0f}/s = half the '
                           f'ceiling), {paced["recorded"]} of {paced["sent"]} recorded; peak RSS '
                           f'{paced["peak_rss_mib"]:.1f} MiB; bag {paced["bag_bytes"] / 2**20:.1f} MiB'))
+
+
+def _best_raw(roundtrips, repeat):
+    return [raw_round_trip(roundtrips, executor='single')['per_second'] for _ in range(repeat)]
+
+
+def _fit(Ns, values):
+    """``(a, b)`` of the least-squares line ``a + b N`` (NaN without two finite points)."""
+    pts = [(N, v) for N, v in zip(Ns, values) if np.isfinite(v)]
+    if len(pts) < 2:
+        return np.nan, np.nan
+    b, a = np.polyfit([p[0] for p in pts], [p[1] for p in pts], 1)
+    return float(a), float(b)
+
+
+def bench_players(rows, players=(2, 4, 8, 16), stages=2000, roundtrips=5000, repeat=1, composed=(2, 4, 8, 16),
+                  authenticated=(2, 4), executor=None, timeout=300.0):
+    """Section 8: lockstep at N = 2..16 players (a generated game, :func:`scaling_game`), recorded and
+    not, one process per node and composed (one container), authenticated beside unauthenticated.
+
+    Each row: stages per second (best of ``repeat``), CPU per stage of each node kind (/proc, stages
+    S/5 to 4S/5), peak RSS per process, the ratio to the raw rclpy round trip measured in the same
+    run (best of ``repeat`` before and after); then, per series, how a stage's wall time and CPU grow
+    with N (a least-squares line a + b N).
+    """
+    import shutil
+    from ..runtime.common import default_executor
+    executor = executor or default_executor()
+    raw = _best_raw(roundtrips, repeat)
+    cases = []
+    for N in players:
+        for record in (False, True):
+            cases.append((N, record, False, False))
+            if N in composed:
+                cases.append((N, record, True, False))
+        if N in authenticated:
+            cases += [(N, True, False, True), (N, True, True, True)]
+    results = []
+    tmp = tempfile.mkdtemp(prefix='lqgame-bench-np-')
+    try:
+        games = {N: scaling_game(os.path.join(tmp, f'players{N}.yaml'), N) for N in players}
+        for N, record, compose, auth in cases:
+            runs = [lockstep(games[N], stages, record=record, executor=executor, compose=compose, authenticate=auth,
+                             timeout=timeout) for _ in range(repeat)]
+            results.append(((N, record, compose, auth), runs))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    raw += _best_raw(roundtrips, repeat)
+    base = max(raw)
+    section = '8 lockstep in N players'
+    rows.append(dict(section=section, case='raw rclpy round trip (2 processes)', ours_us=1e6 / base,
+                     reference_us=1e6 / base, ratio=1.0, per_second=base, raw_all=raw,
+                     note=f'{base:.0f} round trips/s (best of {len(raw)}, before and after; worst {min(raw):.0f}), '
+                          'SingleThreadedExecutor, JointState objects, stream QoS, Fast DDS defaults; the rows '
+                          f'below: lqgame run, {executor} executor, a generated game (n = N + 1, one input each, '
+                          f'T = 10), {stages} stages'))
+    table = {}
+    for (N, record, compose, auth), runs in results:
+        good = [r for r in runs if r['ok']]
+        best = max(good, key=lambda r: r['stages_per_second'], default=None)
+        sps = best['stages_per_second'] if best else np.nan
+        cpu = best['cpu_us_per_stage'] if best else {}
+        kinds = per_kind(cpu, compose)
+        rss = best['peak_rss_mib'] if best else {}
+        total = float(sum(cpu.values())) if cpu else np.nan
+        table[(N, record, compose, auth)] = (sps, total)
+        errs = [e for r in runs for e in r['errors']]
+        mode = 'composed' if compose else 'separate'
+        case = f'N={N} {"recorded" if record else "no recording"} {mode}' + (' authenticated' if auth else '')
+        extra = ''
+        if compose and (N, record, False, auth) in table:
+            extra = f'; {sps / table[(N, record, False, auth)][0]:.2f}x the separate processes'
+        if auth and (N, record, compose, False) in table:
+            extra += f'; {sps / table[(N, record, compose, False)][0]:.2f}x the unauthenticated run'
+        rows.append(dict(section=section, case=case, ours_us=1e6 / sps, reference_us=1e6 / base, ratio=sps / base,
+                         per_second=sps, players=N, record=record, compose=compose, authenticate=auth,
+                         executor=executor, cpu_us_per_stage=cpu, cpu_us_per_stage_by_kind=kinds,
+                         cpu_us_per_stage_total=total, peak_rss_mib=rss,
+                         note=f'{sps:.0f} stages/s; CPU us a stage: '
+                              + (', '.join(f'{k} {v:.0f}' for k, v in sorted(kinds.items())) or 'n/a')
+                              + (f', all {total:.0f}' if np.isfinite(total) else '')
+                              + (f' ({len(cpu) - 2} players)' if not compose and len(cpu) > 2 else '')
+                              + '; peak RSS MiB: ' + (', '.join(f'{k} {v:.0f}' for k, v in
+                                                                sorted(per_kind(rss, compose).items())) or 'n/a')
+                              + (' each' if not compose else '') + extra
+                              + (f'; errors: {errs[:2]}' if errs else '')))
+    for record in (False, True):
+        for compose in (False, True):
+            Ns = [N for N in players if (N, record, compose, False) in table]
+            if len(Ns) < 2:
+                continue
+            wall = [1e6 / table[(N, record, compose, False)][0] for N in Ns]
+            cpu = [table[(N, record, compose, False)][1] for N in Ns]
+            (wa, wb), (ca, cb) = _fit(Ns, wall), _fit(Ns, cpu)
+            rows.append(dict(section=section, case=f'growth {"recorded" if record else "no recording"} '
+                                                  f'{"composed" if compose else "separate"}',
+                             ours_us=wb, reference_us=1e6 / base, ratio=wb * 1e-6 * base,
+                             wall_fit=(wa, wb), cpu_fit=(ca, cb), players=Ns,
+                             note=f'a stage takes {wa:.0f} + {wb:.0f} N us of wall time and {ca:.0f} + {cb:.0f} N '
+                                  f'us of CPU (least squares over N = {", ".join(map(str, Ns))}); ours = us per '
+                                  'added player; ratio = that over one raw round trip'))
