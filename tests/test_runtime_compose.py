@@ -35,7 +35,7 @@ def _simulated(game_file, horizons, stages):
 
 def _check_evaluation(ev, stages, names):
     assert ev.stages == stages and ev.outcome == 'completed' and not ev.truncated
-    assert ev.rejected == {} and ev.refused == {} and ev.faults == []
+    assert not any(ev.rejected.values()) and ev.refused == {} and ev.faults == [], (ev.rejected, ev.refused)
     for name in names:
         assert ev.strategy_deviation[name] is not None and not ev.deviates(name), (name, ev.strategy_deviation)
 

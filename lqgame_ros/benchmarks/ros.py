@@ -456,14 +456,15 @@ def _fit(Ns, values):
 
 
 def bench_players(rows, players=(2, 4, 8, 16), stages=2000, roundtrips=5000, repeat=1, composed=(2, 4, 8, 16),
-                  authenticated=(2, 4), executor=None, timeout=300.0):
+                  authenticated=(2, 4), executor=None, timeout=300.0, composed_factor=10):
     """Section 8: lockstep at N = 2..16 players (a generated game, :func:`scaling_game`), recorded and
     not, one process per node and composed (one container), authenticated beside unauthenticated.
 
     Each row: stages per second (best of ``repeat``), CPU per stage of each node kind (/proc, stages
     S/5 to 4S/5), peak RSS per process, the ratio to the raw rclpy round trip measured in the same
     run (best of ``repeat`` before and after); then, per series, how a stage's wall time and CPU grow
-    with N (a least-squares line a + b N).
+    with N (a least-squares line a + b N). Composed runs play ``composed_factor`` times the stages
+    (they are that much faster: the CPU window needs several of the plant's progress reports).
     """
     import shutil
     from ..runtime.common import default_executor
@@ -482,7 +483,8 @@ def bench_players(rows, players=(2, 4, 8, 16), stages=2000, roundtrips=5000, rep
     try:
         games = {N: scaling_game(os.path.join(tmp, f'players{N}.yaml'), N) for N in players}
         for N, record, compose, auth in cases:
-            runs = [lockstep(games[N], stages, record=record, executor=executor, compose=compose, authenticate=auth,
+            S = stages * composed_factor if compose else stages
+            runs = [lockstep(games[N], S, record=record, executor=executor, compose=compose, authenticate=auth,
                              timeout=timeout) for _ in range(repeat)]
             results.append(((N, record, compose, auth), runs))
     finally:
@@ -495,7 +497,7 @@ def bench_players(rows, players=(2, 4, 8, 16), stages=2000, roundtrips=5000, rep
                      note=f'{base:.0f} round trips/s (best of {len(raw)}, before and after; worst {min(raw):.0f}), '
                           'SingleThreadedExecutor, JointState objects, stream QoS, Fast DDS defaults; the rows '
                           f'below: lqgame run, {executor} executor, a generated game (n = N + 1, one input each, '
-                          f'T = 10), {stages} stages'))
+                          f'T = 10), {stages} stages ({stages * composed_factor} composed)'))
     table = {}
     for (N, record, compose, auth), runs in results:
         good = [r for r in runs if r['ok']]
@@ -521,7 +523,7 @@ def bench_players(rows, players=(2, 4, 8, 16), stages=2000, roundtrips=5000, rep
                          note=f'{sps:.0f} stages/s; CPU us a stage: '
                               + (', '.join(f'{k} {v:.0f}' for k, v in sorted(kinds.items())) or 'n/a')
                               + (f', all {total:.0f}' if np.isfinite(total) else '')
-                              + (f' ({len(cpu) - 2} players)' if not compose and len(cpu) > 2 else '')
+                              + (f' ({N} player processes)' if not compose and cpu else '')
                               + '; peak RSS MiB: ' + (', '.join(f'{k} {v:.0f}' for k, v in
                                                                 sorted(per_kind(rss, compose).items())) or 'n/a')
                               + (' each' if not compose else '') + extra
