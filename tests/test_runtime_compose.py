@@ -100,7 +100,7 @@ def test_composed_run_from_the_command_line(tmp_path):
     assert payload['ok'] and payload['stages'] == 40 and list(payload['nodes']) == ['lqgame_plant']
     assert_gone([n['pid'] for n in payload['nodes'].values()])
     truth = _simulated(PAPER, H, 40)
-    assert rel_close([payload['costs'][n] for n in ('p1', 'p2')], truth.cost)
+    assert rel_close([payload['players'][n]['cost'] for n in ('p1', 'p2')], truth.cost)
 
 
 @pytest.mark.timeout(120)
