@@ -336,11 +336,11 @@ class Launch:
         logger, line = node_error(self._log_path(name)) if code > 0 else (None, None)
         when = '' if self.started else ' at start-up'
         what = f'was killed by signal {-code}' if code < 0 else f'exited with code {code}'
-        shown = name
-        if self.config.compose and name == wire.PLANT_NODE:
+        shown = logname = name
+        if self.config.compose and name == wire.PLANT_NODE:  # the container: name the node that failed in it
+            logname = CONTAINER_NAME
             shown = CONTAINER_NAME + (f' ({logger})' if logger and logger != CONTAINER_NAME else '')
-            name = CONTAINER_NAME
-        text = f'{shown} {what}{when}' + (f': {line}' if line else f'; see {name}.log in the node logs')
+        text = f'{shown} {what}{when}' + (f': {line}' if line else f'; see {logname}.log in the node logs')
         run_code = wire.EXIT_BAD_INPUT if code == wire.EXIT_BAD_INPUT else wire.EXIT_ABORTED
         self.failure = (name, run_code, text)
         errors.insert(0, text)
