@@ -62,7 +62,7 @@ SPEC_KEYS = {
     'x0': (False, 'initial state (default: the game file\'s)'),
     'executor': (False, 'the nodes\' rclpy executor: events or single'),
     'authenticate': (False, 'sign every run\'s messages with a new key (true/false)'),
-    'compose': (False, 'all nodes of a run in one process (true/false), when the launcher offers it'),
+    'compose': (False, 'all nodes of a run in one process (true/false): faster, no process isolation'),
     'jobs': (False, f'runs at once, each on its own domain (default {DEFAULT_JOBS}; --jobs overrides)'),
     'reuse_players': (False, 'keep the players up between the runs of a worker (re-binding to the next run) '
                              'while their horizon stays the same (default false)'),

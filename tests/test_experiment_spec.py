@@ -61,15 +61,11 @@ def test_bad_specs_exit_2_with_one_line(tmp_path, capsys, changes, message):
     assert 'Traceback' not in err
 
 
-def test_compose_needs_the_launcher_option(tmp_path):
-    from dataclasses import fields
-    from lqgame_ros.launch import RunConfig
-    if 'compose' in {f.name for f in fields(RunConfig)}:
-        spec = load_spec(spec_of(tmp_path, compose=True))
-        assert spec.run_options['compose'] is True
-    else:
-        with pytest.raises(SpecError, match='^compose: this launcher has no such run option'):
-            load_spec(spec_of(tmp_path, compose=True))
+def test_compose_passes_through_to_the_launcher(tmp_path):
+    spec = load_spec(spec_of(tmp_path, compose=True))
+    assert spec.run_options['compose'] is True
+    with pytest.raises(SpecError, match='^compose: '):
+        load_spec(spec_of(tmp_path, compose='yes'))
 
 
 def test_not_a_mapping_and_bad_yaml(tmp_path):

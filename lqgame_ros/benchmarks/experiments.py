@@ -65,9 +65,10 @@ def experiment_throughput(runs=8, jobs=2, stages=60, game_file=None, reuse_playe
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def bench_experiments(rows, runs=8, jobs=(1, 2, 3), stages=60, reuse=(False, True)):
-    """Section 8: recorded ``stages``-stage N = 2 runs per minute, at each of ``jobs`` runs at once,
-    with fresh players for every run and with players kept up between runs (``reuse``).
+def bench_experiments(rows, runs=8, jobs=(1, 2, 3), stages=60, reuse=(False, True), composed=(2,)):
+    """Recorded ``stages``-stage N = 2 runs per minute, at each of ``jobs`` runs at once, with fresh
+    players for every run and with players kept up between runs (``reuse``), and with every run
+    composed (all its nodes in one process) at each of ``composed`` runs at once.
 
     ``ours_us`` is the wall time per finished run (60e6 / runs per minute),
     ``reference_us`` that of the goal (60 a minute: 1 s), ``ratio`` their
@@ -84,3 +85,12 @@ def bench_experiments(rows, runs=8, jobs=(1, 2, 3), stages=60, reuse=(False, Tru
                          note=f'{rpm:.1f} clean recorded runs/min (goal {GOAL_PER_MINUTE:.0f}; {fig["ok"]} of {fig["runs"]} '
                               f'ok, {fig["wall_s"]:.2f} s wall per run, {j} at once on separate domains; load '
                               f'average {load:.1f})' + (f'; errors: {fig["errors"]}' if fig['errors'] else '')))
+    for j in composed:
+        fig = experiment_throughput(runs=runs, jobs=j, stages=stages, reuse_players=False, compose=True)
+        rpm = fig['runs_per_minute'] or np.nan
+        rows.append(dict(section='8 experiment throughput', case=f'N=2 {stages} stages recorded, jobs={j}, composed',
+                         ours_us=60e6 / rpm, reference_us=60e6 / GOAL_PER_MINUTE, ratio=GOAL_PER_MINUTE / rpm,
+                         runs_per_minute=rpm, jobs=j, reuse_players=False, runs=fig['runs'], ok_runs=fig['ok'],
+                         note=f'{rpm:.1f} clean recorded runs/min with every run in one process (goal '
+                              f'{GOAL_PER_MINUTE:.0f}; {fig["ok"]} of {fig["runs"]} ok, {fig["wall_s"]:.2f} s wall per run)'
+                              + (f'; errors: {fig["errors"]}' if fig['errors'] else '')))
