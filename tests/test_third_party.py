@@ -1,0 +1,204 @@
+"""An independent plant and player (examples/third_party, plain Cyclone DDS, written from
+docs/protocol.md alone) interoperate with the project's nodes.
+
+Each run is on its own leased domain with LOCALHOST discovery. The recording is judged by
+``lqgame evaluate --json`` against an independent truth: :func:`lqgame_ros.core.simulate` of
+the finite-horizon strategy profile, and the strategy deviation of every player.
+"""
+
+import json
+import os
+import secrets
+import signal
+import subprocess
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip('cyclonedds')
+
+from lqgame_ros.core import FiniteHorizonStrategy, simulate  # noqa: E402
+from lqgame_ros.gamefile import load_game  # noqa: E402
+
+try:
+    from lqgame_ros.launch import isolated_domain
+except ImportError:  # the launcher's home in older trees
+    from lqgame_ros.runtime.launch import isolated_domain
+
+pytestmark = pytest.mark.ros
+
+ROOT = Path(__file__).resolve().parent.parent
+GAME = ROOT / 'config' / 'paper_example.yaml'
+THIRD = ROOT / 'examples' / 'third_party'
+STAGES = 60
+HORIZONS = {'p1': 3, 'p2': 8}
+RUN_S = 120  # a run that has not ended by then has hung
+
+
+def _env():
+    env = dict(os.environ)
+    env['PYTHONPATH'] = os.pathsep.join(p for p in (str(ROOT), env.get('PYTHONPATH')) if p)
+    env['PYTHONUNBUFFERED'] = '1'
+    env.setdefault('OPENBLAS_NUM_THREADS', '1')
+    env['RCUTILS_COLORIZED_OUTPUT'] = '0'
+    return env
+
+
+@contextmanager
+def processes(tmp_path):
+    """Start processes (``start(name, argv)``) with logs in ``tmp_path``; none survives the block."""
+    procs = {}
+    env = _env()
+
+    def start(name, argv):
+        log = open(tmp_path / f'{name}.log', 'wb')
+        procs[name] = (subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT,
+                                        start_new_session=True), log)
+        return procs[name][0]
+
+    try:
+        yield start
+    finally:
+        for proc, _ in procs.values():
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGINT)
+        for proc, log in procs.values():
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+            log.close()
+
+
+def _logs(tmp_path):
+    return '\n'.join(f'--- {p.name}\n{p.read_text(errors="replace")[-3000:]}' for p in sorted(tmp_path.glob('*.log')))
+
+
+def _wait_all(procs, tmp_path):
+    codes = {}
+    for name, proc in procs.items():
+        try:
+            codes[name] = proc.wait(timeout=RUN_S)
+        except subprocess.TimeoutExpired:
+            codes[name] = None
+    assert codes == {name: 0 for name in procs}, _logs(tmp_path)
+
+
+def project_plant(key=None, run_id='tp'):
+    argv = [sys.executable, '-m', 'lqgame_ros.runtime.plant', '--ros-args', '-p', f'game_file:={GAME}',
+            '-p', f'stages:={STAGES}', '-p', 'wait_for_recorder:=true', '-p', f'run_id:={run_id}']
+    return argv + (['-p', f'key_file:={key}'] if key else [])
+
+
+def project_player(name, key=None):
+    argv = [sys.executable, '-m', 'lqgame_ros.runtime.player', '--ros-args', '-p', f'player:={name}',
+            '-p', f'horizon:={HORIZONS[name]}']
+    return argv + (['-p', f'key_file:={key}'] if key else [])
+
+
+def project_recorder(bag, key=None):
+    argv = [sys.executable, '-m', 'lqgame_ros.runtime.recorder', '--ros-args', '-p', f'output:={bag}']
+    return argv + (['-p', f'key_file:={key}'] if key else [])
+
+
+def our_player(name, key=None):
+    argv = [sys.executable, str(THIRD / 'player.py'), '--player', name, '--horizon', str(HORIZONS[name]),
+            '--timeout', str(RUN_S - 20)]
+    return argv + (['--key-file', str(key)] if key else [])
+
+
+def our_plant(result, key=None, run_id='tq'):
+    argv = [sys.executable, str(THIRD / 'plant.py'), '--game-file', str(GAME), '--stages', str(STAGES),
+            '--recorder', '--run-id', run_id, '--result-file', str(result)]
+    return argv + (['--key-file', str(key)] if key else [])
+
+
+def _key_file(tmp_path):
+    path = tmp_path / 'key.hex'
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, 'w') as fh:
+        fh.write(secrets.token_hex(32) + '\n')
+    return path
+
+
+def _truth():
+    game = load_game(GAME)
+    return simulate(game, FiniteHorizonStrategy(game, HORIZONS), STAGES)
+
+
+def _check_recording(bag, authenticated):
+    out = subprocess.run([sys.executable, '-m', 'lqgame_ros.cli', 'evaluate', '--json', str(bag)],
+                         capture_output=True, text=True, env=_env(), cwd=ROOT, timeout=120)
+    assert out.returncode == 0, out.stderr
+    ev = json.loads(out.stdout)
+    truth = _truth()
+    assert ev['outcome'] == 'completed' and ev['stages'] == STAGES
+    assert ev['authenticated'] is authenticated
+    assert ev['horizons'] == HORIZONS
+    assert ev['faults'] == [] and ev['duplicates'] == {}
+    assert ev['rejected'] == {'p1': {}, 'p2': {}}
+    for topic in ('/lqgame/state', '/lqgame/output', '/lqgame/control/p1', '/lqgame/control/p2'):
+        assert ev['message_counts'][topic] == STAGES, topic
+    scale = max(1.0, float(np.abs(truth.u).max()))
+    for i, name in enumerate(('p1', 'p2')):
+        player = ev['players'][name]
+        assert player['cost'] == pytest.approx(truth.cost[i], rel=1e-9, abs=0), name
+        assert player['strategy_deviation'] <= 1e-12 * scale, name
+        assert player['plays_strategy'] is True
+    return ev
+
+
+@pytest.mark.parametrize('authenticated', [False, True], ids=['open', 'authenticated'])
+def test_our_player_with_project_plant_recorder_and_player(tmp_path, authenticated):
+    key = _key_file(tmp_path) if authenticated else None
+    bag = tmp_path / 'bag'
+    with isolated_domain(), processes(tmp_path) as start:
+        procs = {
+            'plant': start('plant', project_plant(key)),
+            'recorder': start('recorder', project_recorder(bag, key)),
+            'p1': start('p1', project_player('p1', key)),
+            'p2': start('p2', our_player('p2', key)),
+        }
+        _wait_all(procs, tmp_path)
+    _check_recording(bag, authenticated)
+    assert 'done: completed, answered 60 stages, refused {}' in (tmp_path / 'p2.log').read_text()
+
+
+@pytest.mark.parametrize('authenticated', [False, True], ids=['open', 'authenticated'])
+def test_our_plant_with_project_players_and_recorder(tmp_path, authenticated):
+    key = _key_file(tmp_path) if authenticated else None
+    bag, result = tmp_path / 'bag', tmp_path / 'result.json'
+    with isolated_domain(), processes(tmp_path) as start:
+        procs = {
+            'plant': start('plant', our_plant(result, key)),
+            'recorder': start('recorder', project_recorder(bag, key)),
+            'p1': start('p1', project_player('p1', key)),
+            'p2': start('p2', project_player('p2', key)),
+        }
+        _wait_all(procs, tmp_path)
+    ev = _check_recording(bag, authenticated)
+    done = json.loads(result.read_text())
+    truth = _truth()
+    assert done['outcome'] == 'completed' and done['rejected'] == {'p1': {}, 'p2': {}}
+    np.testing.assert_allclose([done['costs']['p1'], done['costs']['p2']], truth.cost, rtol=1e-9, atol=0)
+    np.testing.assert_allclose(done['final_state'], truth.x[-1], rtol=1e-9, atol=1e-12)
+    assert [ev['players'][p]['cost'] for p in ('p1', 'p2')] == [done['costs']['p1'], done['costs']['p2']]
+
+
+def test_our_plant_and_player_with_project_recorder(tmp_path):
+    """Both independent nodes, the project's p1 and recorder: one authenticated run."""
+    key = _key_file(tmp_path)
+    bag, result = tmp_path / 'bag', tmp_path / 'result.json'
+    with isolated_domain(), processes(tmp_path) as start:
+        procs = {
+            'plant': start('plant', our_plant(result, key)),
+            'recorder': start('recorder', project_recorder(bag, key)),
+            'p1': start('p1', project_player('p1', key)),
+            'p2': start('p2', our_player('p2', key)),
+        }
+        _wait_all(procs, tmp_path)
+    _check_recording(bag, True)
