@@ -184,6 +184,8 @@ def test_our_plant_with_project_players_and_recorder(tmp_path, authenticated):
     done = json.loads(result.read_text())
     truth = _truth()
     assert done['outcome'] == 'completed' and done['rejected'] == {'p1': {}, 'p2': {}}
+    closed = done['recorder_closed']  # the project's recorder agrees with our `expect`
+    assert closed['state'] == 'closed' and closed['complete'] is True and closed['run_id'] == 'tq'
     np.testing.assert_allclose([done['costs']['p1'], done['costs']['p2']], truth.cost, rtol=1e-9, atol=0)
     np.testing.assert_allclose(done['final_state'], truth.x[-1], rtol=1e-9, atol=1e-12)
     assert [ev['players'][p]['cost'] for p in ('p1', 'p2')] == [done['costs']['p1'], done['costs']['p2']]
