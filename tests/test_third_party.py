@@ -6,11 +6,13 @@ Each run is on its own leased domain with LOCALHOST discovery. The recording is 
 the finite-horizon strategy profile, and the strategy deviation of every player.
 """
 
+import importlib.util
 import json
 import os
 import secrets
 import signal
 import subprocess
+import time
 import sys
 from contextlib import contextmanager
 from pathlib import Path
@@ -117,6 +119,14 @@ def our_plant(result, key=None, run_id='tq'):
     return argv + (['--key-file', str(key)] if key else [])
 
 
+def _third_party_wire():
+    """examples/third_party/wire.py, loaded under its own name."""
+    spec = importlib.util.spec_from_file_location('third_party_wire', THIRD / 'wire.py')
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def _key_file(tmp_path):
     path = tmp_path / 'key.hex'
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
@@ -204,3 +214,64 @@ def test_our_plant_and_player_with_project_recorder(tmp_path):
         }
         _wait_all(procs, tmp_path)
     _check_recording(bag, True)
+
+
+
+def _run_with_forged_hellos(tmp_path):
+    """An authenticated run of the project's plant and p1 in which, before our p2 starts, a
+    process on the domain without the key sends a wrongly signed and an unsigned hello for p2
+    (horizon 1). Returns every status event of the run, verified with the key."""
+    wire = _third_party_wire()
+    key = _key_file(tmp_path)
+    secret, wrong = wire.read_key(key), bytes(32)
+    events = []
+    with isolated_domain(), processes(tmp_path) as start:
+        plant = start('plant', [sys.executable, '-m', 'lqgame_ros.runtime.plant', '--ros-args',
+                                '-p', f'game_file:={GAME}', '-p', f'stages:={STAGES}', '-p', 'run_id:=tf',
+                                '-p', f'key_file:={key}'])
+        p1 = start('p1', project_player('p1', key))
+        node = wire.Node()
+        status = node.reader('/lqgame/status')
+        hello = node.writer('/lqgame/hello')
+        deadline = wire.Deadline(RUN_S)
+
+        def wait_for(pred, within=None):
+            until = wire.Deadline(within) if within else deadline
+            while not until.passed():
+                for s in wire.take(status):
+                    obj, reason = wire.parse_json(secret, '/lqgame/status', s.data)
+                    assert reason is None, s.data
+                    events.append(obj)
+                if any(pred(e) for e in events):
+                    return True
+                time.sleep(0.05)
+            return False
+
+        assert wait_for(lambda e: e['event'] == 'waiting'), _logs(tmp_path)
+        forged = wire.to_json({'player': 'p2', 'run_id': 'tf', 'horizon': 1, 'control_subscribers': 1})
+        hello.write(wire.String_(data=wire.sign_json(wrong, '/lqgame/hello', forged)))
+        hello.write(wire.String_(data=forged))
+        # the plant reads hellos as they come: give it the time a refusal takes to be reported
+        wait_for(lambda e: e['event'] == 'rejected', within=3)
+        p2 = start('p2', our_player('p2', key))
+        _wait_all({'plant': plant, 'p1': p1, 'p2': p2}, tmp_path)
+        assert wait_for(lambda e: e['event'] == 'done'), _logs(tmp_path)
+    return events
+
+
+def test_forged_hellos_never_used(tmp_path):
+    events = _run_with_forged_hellos(tmp_path)
+    start_event = next(e for e in events if e['event'] == 'start')
+    done = next(e for e in events if e['event'] == 'done')
+    assert start_event['horizons'] == HORIZONS
+    assert done['outcome'] == 'completed'
+    np.testing.assert_allclose([done['costs']['p1'], done['costs']['p2']], _truth().cost, rtol=1e-9, atol=0)
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason='the plant logs a refused hello but publishes no `rejected` event '
+                                       '(docs/protocol.md, Status events: "a control (or hello) the plant '
+                                       'did not apply")')
+def test_forged_hellos_reported_as_rejected(tmp_path):
+    events = _run_with_forged_hellos(tmp_path)
+    rejected = [e for e in events if e['event'] == 'rejected']
+    assert any(e['player'] == 'p2' and e['reason'] == 'auth' and e['count'] >= 1 for e in rejected), events
