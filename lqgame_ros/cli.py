@@ -260,7 +260,7 @@ def cmd_init(args):
     except OSError as err:
         raise CliError(f'{path}: cannot write ({err.strerror}); check that its directory exists '
                        'and is writable', EXIT_BAD_INPUT) from None
-    print(path)  # the template is a valid game for every valid name (tests/test_cli.py)
+    emit(args, {'path': path, 'name': name}, path)  # the template is a valid game for every valid name (tests/test_cli.py)
     return 0
 
 

@@ -48,7 +48,7 @@ class TheoremBound:
         The same with ``phi_1`` as the paper's proof derives it: the
         statement of Theorem 1 drops a factor 2 that the proof's bound on
         ``G^i_{1,t}`` carries, so ``bound_proof >= bound`` is the constant the
-        proof supports (README, "Paper errata").
+        proof supports (docs/numerics.md, "Paper errata").
     J_tilde, J, gap : ndarray, shape (N,)
         Closed-loop cost of the finite-horizon strategy, limiting-FNE cost and
         ``|J_tilde - J|``.

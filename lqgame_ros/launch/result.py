@@ -60,13 +60,15 @@ class RunResult:
 
     def payload(self):
         """The ``lqgame run --json`` object."""
+        evaluated = (self.evaluation or {}).get('players') or {}
         return {
             'stages': self.stages, 'record': self.record, 'stages_per_second': self.stages_per_second,
             'nodes': {name: {'pid': pid, 'exit_code': self.exit_codes.get(name)} for name, pid in self.nodes.items()},
             'players': {name: {'cost': self.costs.get(name), 'analytic_cost': self.analytic_costs.get(name),
                                'limit_cost': self.limit_costs.get(name),
                                'horizon': horizon_value(self.horizons[name]),
-                               'rejected': self.rejected.get(name, {})}
+                               'rejected': self.rejected.get(name, {}),
+                               'expected_cost': (evaluated.get(name) or {}).get('expected_cost')}
                         for name in self.horizons},
             'faults': self.faults,
             'ok': self.ok, 'outcome': self.outcome, 'requested_stages': self.requested_stages,

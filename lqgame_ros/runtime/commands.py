@@ -85,8 +85,8 @@ def _report(args, res, external=()):
         lines.append('  ' + ', '.join(f'{name} pid {pid} exit {res.exit_codes.get(name)}'
                                       for name, pid in res.nodes.items()))
         columns = [(f'cost ({res.stages} stages)', res.costs)]
-        expected = {n: p.get('expected_cost') for n, p in ((res.evaluation or {}).get('players') or {}).items()
-                    if p.get('expected_cost') is not None}
+        expected = {n: p['expected_cost'] for n, p in res.payload()['players'].items()
+                    if p['expected_cost'] is not None}
         if expected:
             columns.append((f'expected ({res.stages} stages)', expected))
         columns += [('closed loop (inf)', res.analytic_costs), ('limiting FNE', res.limit_costs)]
@@ -192,8 +192,9 @@ def cmd_key(args):
     except OSError as err:
         raise CliError(f'{args.path}: cannot create it ({err.strerror}); choose a path in a directory you may write '
                        'in', EXIT_BAD_INPUT) from None
-    print(f'wrote a new key to {args.path} (mode 0600): give it to every node of the run '
-          f'(lqgame run --key-file {args.path}, -p key_file:={args.path})')
+    emit(args, {'key_file': args.path, 'mode': '0600'},
+         f'wrote a new key to {args.path} (mode 0600): give it to every node of the run '
+         f'(lqgame run --key-file {args.path}, -p key_file:={args.path})')
     return 0
 
 

@@ -75,6 +75,15 @@ def key_param(path, field='key_file'):
     return read_key_file(path, field) if path else None
 
 
+def _claimed_player(text, run_id):
+    """The ``player`` a hello of run ``run_id`` names, read without trusting it (for the report of a refusal)."""
+    try:
+        obj = json.loads(text)
+    except ValueError:
+        return None
+    return obj.get('player') if isinstance(obj, dict) and obj.get('run_id') == run_id else None
+
+
 def new_run_id():
     """A fresh run id; starts with a letter so that ``-p run_id:=...`` stays a string."""
     return 'r' + uuid.uuid4().hex[:11]
@@ -371,7 +380,11 @@ class PlantNode(LqgameNode):
         try:
             hello = read_json(msg.data, wire.HELLO_TOPIC, self.key, require=('player', 'run_id', 'horizon'))
         except Refused as err:
-            self._refused_message(wire.HELLO_TOPIC, err)
+            claimed = _claimed_player(msg.data, self.run_id)
+            if claimed in self.names:  # a hello said to be from one of our players: a 'rejected' event, like a control
+                self._reject(self.names.index(claimed), err.reason, 0, f'hello refused ({err})')
+            else:
+                self._refused_message(wire.HELLO_TOPIC, err)
             return
         name, run = hello['player'], hello['run_id']
         if run != self.run_id:
