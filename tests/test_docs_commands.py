@@ -230,3 +230,14 @@ def test_every_cli_option_is_in_the_reference():
         elif not re.search(rf'(`|, ){re.escape(option)}[ ,`]', section):
             missing.append(f'{command} {option}')
     assert not missing, f'docs/cli.md lacks: {missing}'
+
+
+def test_readme_python_blocks_run(tmp_path, monkeypatch):
+    """The README's ```python blocks run as printed (in a temporary directory with the shipped configs)."""
+    code = [text for _n, lang, text in blocks('README.md') if lang == 'python']
+    assert code, 'README.md shows no Python'
+    (tmp_path / 'config').symlink_to(ROOT / 'config')
+    monkeypatch.chdir(tmp_path)
+    for text in code:
+        exec(compile(text, 'README.md', 'exec'), {})
+    assert (tmp_path / 'two_tanks.yaml').is_file()
