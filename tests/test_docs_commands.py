@@ -25,6 +25,7 @@ docs/workspace.md's blocks are run by tests/test_workspace.py, in a colcon works
 """
 
 import argparse
+import json
 import os
 import re
 import shutil
@@ -51,6 +52,11 @@ LEAVES = {
     'README.md': ['runs/demo-*/metadata.yaml', 'figure1.png', 'figure2.png', 'figure2_gap.png', 'my_game.yaml',
                   'runs/my_game/metadata.yaml', 'sweep.json', 'gap.png', 'horizons.png', 'runs/paper/metadata.yaml',
                   'runs/noisy/metadata.yaml', 'logs/noisy/key.hex', 'runs/nodes/metadata.yaml', 'run.png'],
+}
+# after a document's commands, in its working directory: JSON whose keys docs/cli.md must name
+JSON_AFTER = {
+    'README.md': {'evaluate': 'lqgame evaluate runs/noisy --key-file logs/noisy/key.hex --json',
+                  'run': 'lqgame run config/paper_example.yaml --stages 5 --noise 0.1 --record runs/json --json'},
 }
 
 
@@ -169,9 +175,14 @@ def test_every_printed_command_runs(doc, tmp_path, record_property):
         env.pop('ROS_LOCALHOST_ONLY', None)
         for line, script in todo:
             run_script(script, work, env, f'{doc}:{line}')
+        printed = {command: run_script(line, work, env, f'{doc}, after: {line}')
+                   for command, line in JSON_AFTER.get(doc, {}).items()}
     seconds = time.monotonic() - started
     for pattern in LEAVES.get(doc, []):
         assert list(work.glob(pattern)), f'{doc}: its commands wrote no {pattern}'
+    for command, out in printed.items():
+        missing = undocumented(actual_keys(json.loads(out), {'p1', 'p2'}), documented_keys(command))
+        assert not missing, f'docs/cli.md, lqgame {command}: undocumented JSON keys {missing}'
     record_property('seconds', round(seconds, 1))
     print(f'{doc}: {len(todo)} blocks or commands in {seconds:.1f} s')
 
@@ -241,3 +252,66 @@ def test_readme_python_blocks_run(tmp_path, monkeypatch):
     for text in code:
         exec(compile(text, 'README.md', 'exec'), {})
     assert (tmp_path / 'two_tanks.yaml').is_file()
+
+
+# JSON objects whose keys are data (reasons, topics, event kinds, stages), documented as one entry
+FREE_FORM = ('rejected', 'refused', 'events', 'message_counts', 'duplicates', 'gap_failures', 'notes')
+
+
+def documented_keys(command):
+    """The key paths of the JSON tables in docs/cli.md's section of ``lqgame COMMAND``.
+
+    In a row's first cell, ```a.b.c```, ```.d``` names ``a.b.c`` and its sibling ``a.b.d``.
+    """
+    text = (ROOT / 'docs' / 'cli.md').read_text(encoding='utf-8')
+    start = text.index(f'### `lqgame {command}`')
+    end = text.find('\n### ', start + 1)
+    keys = set()
+    for row in re.findall(r'^\| (.+?) \| .* \|$', text[start:end if end > 0 else None], re.M):
+        last = None
+        for item in re.findall(r'`([^`]+)`', row):
+            if item.startswith('.') and last:
+                item = last.rsplit('.', 1)[0] + item
+            if re.fullmatch(r'[\w<>]+(\.[\w<>]+)*', item):
+                keys.add(item)
+                last = item
+    return keys
+
+
+def actual_keys(obj, names, prefix=''):
+    """Key paths of a JSON object, with player and node names as ``<name>`` and ``<node>``."""
+    out = set()
+    if isinstance(obj, dict):
+        for key, value in obj.items():
+            key = '<name>' if key in names else '<node>' if key.startswith('lqgame_') else key
+            path = f'{prefix}.{key}' if prefix else key
+            out.add(path)
+            if key not in FREE_FORM:
+                out |= actual_keys(value, names, path)
+    return out
+
+
+def undocumented(actual, documented):
+    parents = {d.rsplit('.', k)[0] for d in documented for k in range(1, d.count('.') + 1)}
+    return sorted(k for k in actual if k not in documented and k not in parents)
+
+
+JSON_COMMANDS = {
+    'solve': ['config/paper_example.yaml', '--horizon', '20'],
+    'limit': ['config/paper_example.yaml'],
+    'sweep': ['config/paper_example.yaml', '--horizons', '1:5'],
+    'gap': ['config/three_players.yaml'],
+    'bound': ['config/paper_example_zero_reference.yaml', '--horizon', 'p1=10', '--horizon', 'p2=10'],
+}
+
+
+@pytest.mark.parametrize('command', sorted(JSON_COMMANDS))
+def test_every_json_key_is_in_the_reference(command):
+    """Each key ``lqgame COMMAND --json`` prints is in docs/cli.md's table for that command."""
+    out = subprocess.run([sys.executable, '-m', 'lqgame_ros.cli', command, *JSON_COMMANDS[command], '--json'],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120,
+                         env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert out.returncode == 0, out.stderr
+    names = {'p1', 'p2', 'p3'}
+    missing = undocumented(actual_keys(json.loads(out.stdout), names), documented_keys(command))
+    assert not missing, f'docs/cli.md, lqgame {command}: undocumented JSON keys {missing}'
