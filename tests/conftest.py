@@ -170,3 +170,14 @@ def recursion_path(request, monkeypatch):
         monkeypatch.setattr(_jit, 'MAX_SIZE', 0)
     monkeypatch.setenv('LQGAME_ROS_JIT', '0' if request.param == 'numpy' else 'always')
     return request.param
+
+
+def takes_ctrl_c():
+    """``preexec_fn`` of a child that a test interrupts with SIGINT: SIGINT back to its default disposition.
+
+    A test runner started in the background (``cmd &`` in a non-interactive shell, some CI runners)
+    ignores SIGINT, every child inherits that, and Python then installs no KeyboardInterrupt
+    handler; a terminal's Ctrl-C reaches a program whose SIGINT is at its default.
+    """
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

@@ -35,15 +35,16 @@ def test_plant_waits_for_a_stopped_recorder_and_the_recording_loses_nothing(tmp_
         stopped_at = launch.stage
         os.kill(pid, signal.SIGSTOP)
         try:
-            # the plant runs ahead of the stopped recorder by its window (256 stages), then holds: wait
-            # until its stage has not moved for a second past that point (well within timeout_s = 10 s)
+            # the plant runs ahead of the stopped recorder by its window (256 stages past the last progress
+            # the recorder reported), then holds: wait until its stage (reported every 0.2 s) has not moved
+            # for 2 s (well within timeout_s = 10 s, after which it would go on alone)
             deadline = time.monotonic() + 60
             last, since = launch.stage, time.monotonic()
             while True:
                 stage = launch.wait_for_stage(last + 1, timeout=0.2)
                 if stage != last:
                     last, since = stage, time.monotonic()
-                elif stage >= stopped_at + 256 and time.monotonic() - since > 1.0:
+                elif stage > stopped_at and time.monotonic() - since > 2.0:
                     break
                 assert time.monotonic() < deadline and stage < S, 'the plant never held for the recorder'
         finally:

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from conftest import takes_ctrl_c
 from runtime_helpers import PAPER, PY, assert_gone, by_stage, read_rosbags, run_cli
 
 from lqgame_ros.bag import open_bag
@@ -93,7 +94,7 @@ def test_signal_to_lqgame_run_at_any_moment(tmp_path, moment, sig):
         args += ['--stages', '300']
     else:
         args += ['--stages', '100000']
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=takes_ctrl_c)
     try:
         if moment == 'at-once':
             assert wait_until(lambda: children_of_launcher(proc.pid), 30, 0.005), 'no node started'
@@ -147,7 +148,7 @@ def test_interrupted_run_summarises(tmp_path, sig):
     bag, logs = tmp_path / 'bag', tmp_path / 'logs'
     proc = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'run', str(PAPER), '--stages', '100000', '--rate', '100',
                              '--record', str(bag), '--log-dir', str(logs), '--json'],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=takes_ctrl_c)
     try:
         assert wait_until(lambda: 'starting' in _read(logs / 'lqgame_plant.log') or proc.poll() is not None, 60)
         assert proc.poll() is None

@@ -5,6 +5,7 @@ import subprocess
 
 import pytest
 
+from conftest import takes_ctrl_c
 from runtime_helpers import PY, assert_gone
 
 from lqgame_ros.protocol import wire
@@ -38,7 +39,7 @@ def _bag(path, stages=3):
 def _replay(bag, env, *extra):
     return subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'replay', str(bag), *extra], env=env,
                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=takes_ctrl_c)
 
 
 def test_the_notice_comes_while_it_waits(tmp_path):

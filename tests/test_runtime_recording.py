@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from conftest import takes_ctrl_c
 from runtime_helpers import PAPER, PY, assert_gone, by_stage, read_rosbags, run_cli, stop_processes
 
 from lqgame_ros.bag import BagWriter, open_bag
@@ -154,7 +155,7 @@ def test_signal_to_the_launcher_stops_everything_and_finalises_the_bag(tmp_path,
     bag, logs = tmp_path / 'bag', tmp_path / 'logs'
     proc = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'run', str(PAPER), '--stages', '100000', '--rate', '100',
                              '--on-timeout', 'hold', '--record', str(bag), '--log-dir', str(logs)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=takes_ctrl_c)
     pids = []
     try:
         assert _wait_for_messages(bag), 'the run did not start'

@@ -188,3 +188,19 @@ def test_installed_nodes_with_the_installed_params_file_from_any_directory(works
     game = load_game(PAPER).with_horizons(ev.horizons)
     core = simulate(game, FiniteHorizonStrategy(game), 60).cost
     assert rel_close([ev.costs['p1'], ev.costs['p2']], core)
+
+
+@pytest.mark.timeout(180)
+def test_installed_demo_runs_outside_the_source_tree(workspace, tmp_path):
+    """``python -m lqgame_ros.demo`` from the install, in a directory that is not the checkout: it finds the
+    installed paper example, runs it through the ROS nodes, records and evaluates it."""
+    from lqgame_ros.launch import allocate_domain
+    ws, env = workspace
+    path_line = doc_has('export PATH=$PWD/install/lqgame_ros/lib/lqgame_ros:$PATH')
+    with allocate_domain() as lease:
+        shell = sourced_env(ws, env, path_line, f'export ROS_DOMAIN_ID={lease.domain_id}')
+        shell['ROS_LOG_DIR'] = str(tmp_path / 'ros_logs')
+        out = run(['python', '-m', 'lqgame_ros.demo', '--stages', '20', '--record', str(tmp_path / 'demo')], tmp_path,
+                  shell)
+    assert (tmp_path / 'demo' / 'metadata.yaml').is_file(), out.stdout
+    assert 'p1' in out.stdout and 'p2' in out.stdout
