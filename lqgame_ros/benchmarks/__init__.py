@@ -15,17 +15,27 @@ Writes a markdown table and a JSON file (default ``bench/results.md`` and
    recording) against the raw rclpy round trip measured in the same run
    (``lockstep``);
 7. the recorder: messages per second and peak RSS over 100,000 stages'
-   worth of messages (``recorder``).
+   worth of messages (``recorder``);
+8. lockstep at N = 2, 4, 8, 16 players (a generated game), recorded and not,
+   separate processes and composed (one container), authenticated beside
+   unauthenticated: stages per second, CPU per stage of each node kind, peak
+   RSS, the ratio to the raw round trip, growth with N (``players``);
+9. what the protocol costs per message: CDR encode, the receiver's match and
+   the full check, signed against unsigned (``protocol``);
+10. start-up: ``lqgame --help`` against a bare interpreter, and a recorded
+    60-stage run against N + 2 bare rclpy processes (``startup``);
+11. experiment throughput: recorded 60-stage runs per minute, fresh and kept
+    players, separate and composed (``experiments``).
 
-Sections 5 (node part), 6 and 7 start ROS 2 processes (on a leased domain,
-LOCALHOST discovery): see :mod:`lqgame_ros.benchmarks.ros`; the soak (a
-long recorded run) is ``python -m lqgame_ros.benchmarks.soak``.
+Sections 5 (node part), 6, 7, 8, 10 and 11 start ROS 2 processes (on leased
+domains, LOCALHOST discovery): see :mod:`lqgame_ros.benchmarks.ros`; the soak
+(a long recorded run) is ``python -m lqgame_ros.benchmarks.soak``.
 """
 
 from .core import bench_nnash, bench_recursion, bench_scaling, bench_sweep, textbook_fne
 from .games import random_game
 from .report import SECTIONS, main
-from .ros import bench_latency, bench_lockstep, bench_recorder
+from .ros import bench_latency, bench_lockstep, bench_players, bench_recorder
 
 __all__ = ['main', 'SECTIONS', 'bench_recursion', 'bench_scaling', 'bench_sweep', 'bench_nnash', 'bench_latency',
-           'bench_lockstep', 'bench_recorder', 'textbook_fne', 'random_game']
+           'bench_lockstep', 'bench_recorder', 'bench_players', 'textbook_fne', 'random_game']
