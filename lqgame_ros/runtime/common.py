@@ -310,10 +310,16 @@ def run_nodes(factories, args=None, name=None, main=-1):
             # The EventsExecutor runs callbacks in C++ until a node finishes (or a second has passed)
             # instead of coming back here after each one (a return to Python, rclpy.ok() and a new
             # spin per message). rclpy's executor loops in Python either way: spin_once as before.
-            if events:
-                executor.spin_until_future_complete(wake[0], timeout_sec=1.0)
-            else:
-                executor.spin_once(timeout_sec=1.0)
+            try:
+                if events:
+                    executor.spin_until_future_complete(wake[0], timeout_sec=1.0)
+                else:
+                    executor.spin_once(timeout_sec=1.0)
+            except _InvalidHandle:
+                # the EventsExecutor may still hold an event (a matched-endpoint callback) of a node
+                # retired since: stale, and its node is gone; the others go on
+                if not retired:
+                    raise
             if wake[0].done():
                 wake[0] = Future()
             for node in [n for n in running if n.finished.done()]:
@@ -353,6 +359,14 @@ def run_nodes(factories, args=None, name=None, main=-1):
             finally:
                 faulthandler.cancel_dump_traceback_later()
     return code
+
+
+def _invalid_handle():
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+    return rclpy_implementation.InvalidHandle
+
+
+_InvalidHandle = _invalid_handle()
 
 
 def _retire(node, executor):
