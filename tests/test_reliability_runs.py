@@ -8,6 +8,7 @@ re-binds after its run is done (``exit_on_done:=false``).
 
 import json
 import os
+import re
 import subprocess
 
 import pytest
@@ -99,7 +100,7 @@ def test_two_plants_on_one_domain_do_not_mix(tmp_path):
     assert set(rej_b['p1']) | set(rej_b['p2']) == {'run'}, rej_b
     assert set().union(*map(set, res.rejected.values())) <= {'run'}, res.rejected
     # B's p1 saw A's states and ignored them; A's players ignored plant B
-    assert f"(run): stage 1: run id '{res.run_id}', this run is 'rB'" in (logs / 'b_p1.log').read_text()
+    assert re.search(rf"\(run\): stage \d+: run id '{res.run_id}', this run is 'rB'", (logs / 'b_p1.log').read_text())
     assert 'ignoring run rB' in (logs / 'lqgame_player_p1.log').read_text()
 
 

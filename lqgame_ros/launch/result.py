@@ -53,6 +53,7 @@ class RunResult:
     final_state: list
     cost_source: str
     errors: list = field(default_factory=list)
+    notes: list = field(default_factory=list)   # what went wrong that does not change the run's results
     logs: str = None
     evaluation: dict = None
     plant_costs: dict = None     # the plant's own running sum (equals ``costs`` when all is well)
@@ -74,7 +75,7 @@ class RunResult:
             'ok': self.ok, 'outcome': self.outcome, 'requested_stages': self.requested_stages,
             'returncode': self.returncode, 'cost_source': self.cost_source, 'run_id': self.run_id,
             'domain_id': self.domain_id, 'x0': self.x0, 'final_state': self.final_state,
-            'errors': self.errors, 'logs': self.logs, 'interrupted': self.interrupted,
+            'errors': self.errors, 'notes': self.notes, 'logs': self.logs, 'interrupted': self.interrupted,
         }
 
     def summary(self):
@@ -148,11 +149,17 @@ def assemble_result(launch, errors, interrupted=False):
         if ev is not None:
             evaluation = ev.payload()
             costs, source = ev.costs, 'recording'
+    notes = []
     stopped = interrupted or launch.failure is not None  # the launcher ended the others: their codes say so
     for name, code in codes.items():
         if name == wire.PLANT_NODE or code in (0, None) or (launch.failure and launch.failure[0] == name):
             continue
         if stopped:  # the launcher ended it (a slow teardown may end in its watchdog's exit 1): not its failure
+            continue
+        if name in launch.stopped and plant_code in (wire.EXIT_OK, wire.EXIT_FAULTS) and summary:
+            # the plant has played and reported the run: a node that did not leave by itself afterwards (its
+            # teardown hung) was stopped by the launcher; the run's results do not depend on it
+            notes.append(f'{name} did not exit by itself after the run: stopped by the launcher (code {code})')
             continue
         errors.append(f'{name} exited with code {code}')
     horizons = dict(zip(game.names, game.horizons))
@@ -185,5 +192,5 @@ def assemble_result(launch, errors, interrupted=False):
         analytic_costs=analytic.closed_loop if analytic else {}, limit_costs=analytic.limit if analytic else {},
         horizons=horizons, faults=faults, rejected=rejected, exit_codes=codes, returncode=returncode, ok=ok,
         run_id=launch.run_id, domain_id=launch.domain_id, x0=[float(v) for v in game.x0],
-        final_state=summary.get('final_state'), cost_source=source, errors=errors, logs=logs,
+        final_state=summary.get('final_state'), cost_source=source, errors=errors, notes=notes, logs=logs,
         evaluation=evaluation, plant_costs=plant_costs, interrupted=interrupted)

@@ -116,6 +116,7 @@ class Launch:
         self.announce = announce
         self.run_id = 'r' + uuid.uuid4().hex[:11]  # a letter first: `-p run_id:=...` must stay a string
         self.procs = {}          # node name -> Popen, in start order
+        self.stopped = set()     # nodes the launcher had to signal (they had not exited by themselves)
         self.stage = 0           # last stage the plant reported
         self.started = False     # the plant reported the start of stage 1
         self.plant_done = False  # the plant reported its end
@@ -405,6 +406,7 @@ class Launch:
     def stop(self, grace=GRACE_S):
         """Terminate every node's process group (SIGTERM, then SIGKILL after ``grace``); idempotent."""
         alive = [p for p in self.procs.values() if p.poll() is None]
+        self.stopped |= {name for name, p in self.procs.items() if p in alive}
         for proc in alive:
             _signal_group(proc, signal.SIGTERM)
         end = time.monotonic() + grace

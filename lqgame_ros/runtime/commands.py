@@ -101,6 +101,8 @@ def _report(args, res, external=()):
         print(f'lqgame run: fault: {describe_fault(f)}' + (f'; {hint}' if hint else ''), file=sys.stderr)
     for err in res.errors:
         print(f'lqgame run: error: {err}', file=sys.stderr)
+    for note in res.notes:
+        print(f'lqgame run: note: {note}', file=sys.stderr)
     if res.interrupted:
         print(f'lqgame run: interrupted: {res.summary()}', file=sys.stderr)
     elif not res.ok and res.logs:
