@@ -258,9 +258,12 @@ def run_nodes(factories, args=None, name=None, main=-1):
     ``with rclpy.init()``): init, build the nodes in order, spin them, and
     for each node once it has finished (or in ``finally`` after a signal)
     its :meth:`~LqgameNode.close` and ``destroy_node``, then ``try_shutdown``.
-    A node leaves the executor as soon as it finishes, as its process would
-    exit: the nodes still running see it go (the plant waits for the players
-    and the recorder to leave before it does).
+    With the SingleThreadedExecutor a node leaves the executor as soon as it
+    finishes, as its process would exit: the nodes still running see it go
+    (the plant waits for the players and the recorder to leave before it
+    does). The EventsExecutor keeps every node until the last one finishes
+    (destroying a node while it spins is not safe), so those waits end on
+    their one-second bounds instead.
 
     Parameters
     ----------
@@ -316,17 +319,20 @@ def run_nodes(factories, args=None, name=None, main=-1):
                 else:
                     executor.spin_once(timeout_sec=1.0)
             except _InvalidHandle:
-                # the EventsExecutor may still hold an event (a matched-endpoint callback) of a node
-                # retired since: stale, and its node is gone; the others go on
+                # an event of a node retired since (SingleThreadedExecutor only): stale, the others go on
                 if not retired:
                     raise
             if wake[0].done():
                 wake[0] = Future()
             for node in [n for n in running if n.finished.done()]:
                 running.remove(node)
-                if node is not main_node:
+                if node is not main_node and not events:
                     retired.append(node)
                     _retire(node, executor)
+                # With the EventsExecutor a finished node stays in the executor until the end: destroying it
+                # while the executor runs can crash the process (it may still hold events for the node's
+                # entities). It has done its work, and the nodes still running wait at most a second for
+                # it to leave (the plant's and the recorder's drains).
         code = main_node.exit_code if main_node.exit_code is not None else wire.EXIT_OK
     except (KeyboardInterrupt, ExternalShutdownException):
         main_node = nodes[main] if len(nodes) == len(factories) else None
