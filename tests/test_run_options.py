@@ -48,3 +48,20 @@ def test_key_file_options(tmp_path):
     os.chmod(key, 0o644)
     with pytest.raises(RunConfigError, match=f'chmod 600 {key}'):
         RunConfig(PAPER, 10, key_file=key)
+
+
+def test_lqgame_key_writes_a_private_key_once(tmp_path, capsys):
+    import json
+
+    from lqgame_ros import cli
+    from lqgame_ros.protocol.auth import read_key_file
+    path = tmp_path / 'run.key'
+    assert cli.main(['key', str(path), '--json']) == 0
+    assert json.loads(capsys.readouterr().out) == {'key_file': str(path), 'mode': '0600'}
+    assert oct(os.stat(path).st_mode & 0o777) == '0o600' and len(read_key_file(path)) == 32
+    before = path.read_text()
+    assert cli.main(['key', str(path)]) == 2  # never overwrites a key
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'already exists' in err[0] and path.read_text() == before
+    assert cli.main(['key', str(tmp_path / 'no' / 'dir' / 'k')]) == 2
+    assert 'cannot create it' in capsys.readouterr().err

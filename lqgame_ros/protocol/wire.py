@@ -13,9 +13,9 @@ from ..core.text import horizon_text, horizon_value  # noqa: F401 (part of this 
 
 __all__ = [
     'GAME_TOPIC', 'STATE_TOPIC', 'OUTPUT_TOPIC', 'STATUS_TOPIC', 'CONTROL_PREFIX',
-    'RECORDER_READY_TOPIC', 'RECORDER_PROGRESS_TOPIC', 'PROGRESS_EVERY', 'control_topic', 'player_of_topic',
+    'RECORDER_READY_TOPIC', 'RECORDER_PROGRESS_TOPIC', 'PROGRESS_EVERY', 'control_topic',
     'JOINT_STATE', 'STRING', 'QOS', 'qos_for_topic', 'PLANT_NODE', 'RECORDER_NODE', 'player_node',
-    'decode_vector', 'decode_string', 'stamp_of', 'horizon_value', 'horizon_text', 'Vector',
+    'decode_vector', 'decode_string', 'horizon_value', 'horizon_text', 'Vector',
     'ON_TIMEOUT', 'PROGRESS_PREFIX', 'EXIT_OK', 'EXIT_ABORTED', 'EXIT_BAD_INPUT', 'EXIT_FAULTS',
     'EXIT_INTERRUPTED', 'HELLO_TOPIC', 'DISTURBANCE_TOPIC', 'is_vector_topic',
 ]
@@ -72,11 +72,6 @@ def control_topic(player):
     return CONTROL_PREFIX + player
 
 
-def player_of_topic(topic):
-    """``'/lqgame/control/p1'`` -> ``'p1'``; ``None`` for other topics."""
-    return topic[len(CONTROL_PREFIX):] if topic.startswith(CONTROL_PREFIX) else None
-
-
 def player_node(player):
     return f'lqgame_player_{player}'
 
@@ -109,11 +104,6 @@ def _endian(data):
     if len(data) < 4 or data[0] != 0 or data[1] not in (0, 1):
         raise ValueError('not a plain CDR message (unknown encapsulation)')
     return data[1] == 1
-
-
-def stamp_of(data):
-    """``header.stamp.sec`` of a serialized message starting with a std_msgs/Header."""
-    return _I32[_endian(data)].unpack_from(data, 4)[0]
 
 
 def decode_string(data):
