@@ -80,7 +80,7 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
 
     from lqgame_ros.runtime.common import HELLO_QOS, STATUS_QOS, STREAM_QOS
 
-    stages = 200
+    stages = 500  # 5 s at 100 Hz: longer than a participant announcement period (3 s)
     key_file = tmp_path / 'run.key'
     write_key_file(key_file)
     other = bytes(range(32))   # a forger's key
@@ -88,7 +88,7 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
     # p2 is started once the rogue has matched the run, so the rogue is there from the first stage on
     launch = Launch(PAPER, stages, horizons=H, record=bag, log_dir=logs, key_file=key_file, rate_hz=100,
                     on_timeout='abort', external_players=['p2'])
-    sent = {'control': 0, 'state': 0, 'json': 0}
+    sent = {'control': 0, 'state': 0, 'state_to_p2': 0, 'json': 0}
     ctx = Context()
     node = remote = None
     with launch:
@@ -110,10 +110,17 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
                 msg.name, msg.position = labels, values
                 return msg
 
+            before = []
+
+            def p2_matched():
+                return bool(before) and state.get_subscription_count() > before[0] \
+                    and status.get_subscription_count() > before[1]
+
             def attack(y):
                 t = y.header.stamp.sec
-                if t >= stages or t % 5:
+                if t >= stages:
                     return
+                reaches_p2 = p2_matched()
                 u = [7.5]
                 for mac in (None, 'ab' * 32, vector_mac(other, wire.control_topic('p1'), run_id, 'p1', t + 1, u)):
                     control.publish(vec(t + 1, 'p1', ['p1.u1'], u, mac))
@@ -122,7 +129,9 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
                 for mac in (None, vector_mac(other, wire.STATE_TOPIC, run_id, 'plant', t + 1, x)):
                     state.publish(vec(t + 1, 'plant', ['x1', 'x2', 'x3'], x, mac))
                     sent['state'] += 1
-                if t == 50:  # a forged end of the run, and a forged hello: unsigned and signed with another key
+                    sent['state_to_p2'] += reaches_p2
+                if reaches_p2 and not sent['json']:
+                    # a forged end of the run, and a forged hello: unsigned and signed with another key
                     status.publish(String(data=event_text('done', run_id, wire.STATUS_TOPIC, outcome='completed')))
                     status.publish(String(data=event_text('done', run_id, wire.STATUS_TOPIC, other,
                                                           outcome='completed')))
@@ -139,6 +148,9 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
                     or sub.get_publisher_count() < 1:  # plant and recorder; p1 and recorder; the plant
                 assert plant.poll() is None and time.monotonic() < deadline, 'the rogue never matched the run'
                 executor.spin_once(timeout_sec=0.05)
+            # p2's state and status subscriptions: one more than before it started (discovery is pairwise, so
+            # p2 can start its run with the plant before it has matched the rogue: counted, not assumed)
+            before.extend([state.get_subscription_count(), status.get_subscription_count()])
             command = shlex.split(launch.external_player_command('p2'))
             assert f'key_file:={key_file}' in command  # the printed command carries the run's key file
             args = [PY, '-m', 'lqgame_ros.cli'] + command[command.index('lqgame') + 1:]
@@ -156,7 +168,8 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
         res = launch.wait(timeout=60)
     assert_gone(list(res.nodes.values()) + [remote.pid])
     assert remote.returncode == 0, remote.returncode
-    assert sent['control'] >= 30 and sent['state'] >= 20 and sent['json'] == 3, sent
+    assert sent['control'] >= 300 and sent['state_to_p2'] >= 20 and sent['json'] == 3, \
+        f'the rogue reached p2 too late in the run to test it: {sent}'
     assert res.ok and res.stages == stages, (res.errors, res.faults, res.logs)
     traj = _exact(stages)
     for i, name in enumerate(H):

@@ -49,13 +49,18 @@ def test_stopped_player_resumes_no_stage_twice_or_out_of_order(tmp_path):
     assert_gone(res.nodes.values())
     assert res.outcome == 'completed_with_faults' and res.stages == S and res.returncode == wire.EXIT_FAULTS
     assert all(code == 0 for name, code in res.exit_codes.items() if name != 'lqgame_plant'), res.exit_codes
-    zeroed = [f['stage'] for f in res.faults]
-    assert all(f['player'] == 'p2' and f['policy'] == 'zero' and f['applied'] == [0.0] and f['reason'] == 'timeout'
-               for f in res.faults), res.faults
-    assert len(zeroed) >= 2 and zeroed == list(range(zeroed[0], zeroed[-1] + 1)), zeroed  # once each, in order
+    assert all(f['policy'] == 'zero' and f['applied'] == [0.0] and f['reason'] == 'timeout' for f in res.faults)
+    zeroed = {name: [f['stage'] for f in res.faults if f['player'] == name] for name in H}
+    assert set(f['player'] for f in res.faults) <= set(H), res.faults
+    z = zeroed['p2']
+    assert len(z) >= 2 and z == list(range(z[0], z[-1] + 1)), z  # once each, in order
     late = res.rejected['p2']
-    assert late.get('stage', 0) >= len(zeroed) - 1 and set(late) == {'stage'}, late  # its late answers
-    assert not res.rejected['p1']
+    assert late.get('stage', 0) >= len(z) - 1 and set(late) == {'stage'}, late  # its late answers
+    # p1 may miss a stage of the stop too: a process stopped inside Fast DDS's shared-memory transport
+    # can hold the lock of the plant's port (docs/reliability.md); then p1 is late on a stage p2 missed,
+    # gets zero once, and its late answer is refused like p2's
+    assert set(zeroed['p1']) <= set(z) and zeroed['p1'] == sorted(set(zeroed['p1'])), zeroed
+    assert set(res.rejected['p1']) <= {'stage'} and res.rejected['p1'].get('stage', 0) <= len(zeroed['p1']), res.rejected
     ev = evaluate(bag)
     assert ev.stages == S and not ev.truncated
     assert ev.max_state_residual < 1e-12 and ev.max_output_residual < 1e-12
