@@ -9,6 +9,7 @@ import json
 import math
 import shutil
 import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -177,3 +178,78 @@ def undocumented_keys(bag):
         seen |= {f'`{k}`' for k in meta.get(record, {})}
     seen |= {f'`{record}`' for record in meta}
     return {k for k in seen if k not in doc and k.strip('`*') not in _TABLES | {''}}
+
+
+class TestNode:
+    """An rclpy node in the test process (a rogue, a fake plant, a listener) on a run's domain.
+
+    Its own context and single-threaded executor, spun only by the test;
+    on exit the node is destroyed, the context shut down and every process
+    started with :meth:`popen` stopped (after ``wait`` seconds to end by
+    itself) and reaped.
+
+    Parameters
+    ----------
+    name : str
+        The node name.
+    domain_id : int
+        The run's ``ROS_DOMAIN_ID`` (leased by the caller).
+    monkeypatch : pytest.MonkeyPatch
+        Sets this process's discovery range to the run's (rclpy reads it from the environment).
+    wait : float, optional
+        Seconds the started processes get to end by themselves on exit.
+    """
+
+    __test__ = False  # a helper, not a test class
+
+    def __init__(self, name, domain_id, monkeypatch, wait=30.0):
+        from lqgame_ros.launch import child_env
+        self.name, self.domain_id, self.wait = name, domain_id, wait
+        self.env = child_env(domain_id)
+        for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE'):
+            monkeypatch.setenv(key, self.env[key])
+        self.procs = []
+        self.node = self.ctx = self.executor = None
+
+    def __enter__(self):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=self.domain_id)
+        try:
+            self.node = Node(self.name, context=self.ctx)
+            self.executor = SingleThreadedExecutor(context=self.ctx)
+            self.executor.add_node(self.node)
+        except BaseException:
+            self.ctx.try_shutdown()
+            raise
+        return self
+
+    def __exit__(self, *exc):
+        try:
+            if self.node is not None:
+                self.node.destroy_node()
+            self.ctx.try_shutdown()
+        finally:
+            stop_processes(self.procs, wait=self.wait)
+
+    def popen(self, args, **kwargs):
+        """Start ``args`` in a session of its own; stopped on exit if still running."""
+        proc = subprocess.Popen(args, start_new_session=True, stdin=subprocess.DEVNULL, **kwargs)
+        self.procs.append(proc)
+        return proc
+
+    def spin_until(self, done, timeout, what, alive=None):
+        """Spin until ``done()`` is true; fail with ``what`` after ``timeout`` s or when ``alive`` has ended."""
+        deadline = time.monotonic() + timeout
+        while not done():
+            assert (alive is None or alive.poll() is None) and time.monotonic() < deadline, what
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def spin_while_running(self, proc, timeout=None):
+        """Spin while ``proc`` runs (at most ``timeout`` s)."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while proc.poll() is None and (deadline is None or time.monotonic() < deadline):
+            self.executor.spin_once(timeout_sec=0.05)

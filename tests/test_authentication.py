@@ -13,12 +13,11 @@ import os
 import re
 import shlex
 import subprocess
-import time
 
 import numpy as np
 import pytest
 
-from runtime_helpers import PAPER, PY, assert_gone, load, read_rosbags, rel_close, stop_processes, undocumented_keys
+from runtime_helpers import PAPER, PY, TestNode, assert_gone, load, read_rosbags, rel_close, undocumented_keys
 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
@@ -71,37 +70,32 @@ def test_authenticated_run_gives_the_costs_of_an_unauthenticated_one(tmp_path):
 
 @pytest.mark.timeout(150)
 def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path, monkeypatch):
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
     from lqgame_ros.runtime.common import HELLO_QOS, STATUS_QOS, STREAM_QOS
 
-    stages = 500  # 5 s at 100 Hz: longer than a participant announcement period (3 s)
+    stages = 250  # 5 s at 50 Hz: longer than a participant announcement period (3 s)
     key_file = tmp_path / 'run.key'
     write_key_file(key_file)
     other = bytes(range(32))   # a forger's key
     bag, logs = tmp_path / 'bag', tmp_path / 'logs'
     # p2 is started once the rogue has matched the run, so the rogue is there from the first stage on
-    launch = Launch(PAPER, stages, horizons=H, record=bag, log_dir=logs, key_file=key_file, rate_hz=100,
+    launch = Launch(PAPER, stages, horizons=H, record=bag, log_dir=logs, key_file=key_file, rate_hz=50,
                     on_timeout='abort', external_players=['p2'])
     sent = {'control': 0, 'state': 0, 'state_to_p2': 0, 'json': 0}
-    ctx = Context()
-    node = remote = None
     with launch:
-        run_id = launch.run_id
-        env = child_env(launch.domain_id, log_dir=logs)
-        monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', env['ROS_AUTOMATIC_DISCOVERY_RANGE'])
-        rclpy.init(context=ctx, domain_id=launch.domain_id)
-        try:
-            node = Node('rogue', context=ctx)
-            control = node.create_publisher(JointState, wire.control_topic('p1'), STREAM_QOS)
-            state = node.create_publisher(JointState, wire.STATE_TOPIC, STREAM_QOS)
-            status = node.create_publisher(String, wire.STATUS_TOPIC, STATUS_QOS)
-            hello = node.create_publisher(String, wire.HELLO_TOPIC, HELLO_QOS)
+        with TestNode('rogue', launch.domain_id, monkeypatch) as rogue:
+            run_id = launch.run_id
+            control = rogue.node.create_publisher(JointState, wire.control_topic('p1'), STREAM_QOS)
+            state = rogue.node.create_publisher(JointState, wire.STATE_TOPIC, STREAM_QOS)
+            status = rogue.node.create_publisher(String, wire.STATUS_TOPIC, STATUS_QOS)
+            hello = rogue.node.create_publisher(String, wire.HELLO_TOPIC, HELLO_QOS)
+            before = []
+
+            def p2_matched():
+                return bool(before) and state.get_subscription_count() > before[0] \
+                    and status.get_subscription_count() > before[1]
 
             def vec(t, sender, labels, values, mac):
                 msg = JointState()
@@ -109,12 +103,6 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
                 msg.header.frame_id = frame_id(sender, run_id, mac)
                 msg.name, msg.position = labels, values
                 return msg
-
-            before = []
-
-            def p2_matched():
-                return bool(before) and state.get_subscription_count() > before[0] \
-                    and status.get_subscription_count() > before[1]
 
             def attack(y):
                 t = y.header.stamp.sec
@@ -139,15 +127,11 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
                                                         wire.HELLO_TOPIC, other)))
                     sent['json'] += 3
 
-            sub = node.create_subscription(JointState, wire.OUTPUT_TOPIC, attack, STREAM_QOS)
-            executor = SingleThreadedExecutor(context=ctx)
-            executor.add_node(node)
+            sub = rogue.node.create_subscription(JointState, wire.OUTPUT_TOPIC, attack, STREAM_QOS)
             plant = launch.procs[wire.PLANT_NODE]
-            deadline = time.monotonic() + 60
-            while control.get_subscription_count() < 2 or state.get_subscription_count() < 2 \
-                    or sub.get_publisher_count() < 1:  # plant and recorder; p1 and recorder; the plant
-                assert plant.poll() is None and time.monotonic() < deadline, 'the rogue never matched the run'
-                executor.spin_once(timeout_sec=0.05)
+            rogue.spin_until(lambda: control.get_subscription_count() >= 2 and state.get_subscription_count() >= 2
+                             and sub.get_publisher_count() >= 1,  # plant and recorder; p1 and recorder; the plant
+                             60, 'the rogue never matched the run', alive=plant)
             # p2's state and status subscriptions: one more than before it started (discovery is pairwise, so
             # p2 can start its run with the plant before it has matched the rogue: counted, not assumed)
             before.extend([state.get_subscription_count(), status.get_subscription_count()])
@@ -155,16 +139,9 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
             assert f'key_file:={key_file}' in command  # the printed command carries the run's key file
             args = [PY, '-m', 'lqgame_ros.cli'] + command[command.index('lqgame') + 1:]
             with open(logs / f'{wire.player_node("p2")}.log', 'ab') as log:
-                remote = subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                          start_new_session=True)
-            while plant.poll() is None:
-                executor.spin_once(timeout_sec=0.05)
-        finally:
-            if node is not None:
-                node.destroy_node()
-            ctx.try_shutdown()
-            if remote is not None:
-                stop_processes([remote], wait=30)  # it leaves by itself on done; stopped if it does not
+                remote = rogue.popen(args, env=child_env(launch.domain_id, log_dir=logs), stdout=log,
+                                     stderr=subprocess.STDOUT)  # it leaves by itself on done; stopped if it does not
+            rogue.spin_while_running(plant)
         res = launch.wait(timeout=60)
     assert_gone(list(res.nodes.values()) + [remote.pid])
     assert remote.returncode == 0, remote.returncode

@@ -117,6 +117,8 @@ def test_a_paused_player_comes_back(tmp_path, capsys):
     assert code == 0, err
     assert row['fault'] == fault and row['fault_injected_at'] >= 10
     assert row['outcome'] == 'completed_with_faults' and row['stages'] == STAGES
-    late = [f['stage'] for f in row['faults']]
-    assert late and all(f['player'] == 'p2' and f['policy'] == 'zero' for f in row['faults'])
+    late = [f['stage'] for f in row['faults'] if f['player'] == 'p2']
+    assert late and all(f['policy'] == 'zero' for f in row['faults'])
+    # p1 at most on a stage p2 missed too (a stopped process can hold Fast DDS's shared memory: docs/reliability.md)
+    assert {f['stage'] for f in row['faults'] if f['player'] != 'p2'} <= set(late), row['faults']
     assert late[0] > 10 and late[-1] < STAGES, late  # p2 answered again before the end

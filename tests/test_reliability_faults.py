@@ -1,6 +1,7 @@
 """A player that hangs and resumes, the zero policy and the abort latency, bad input on the wire and
 bad bags."""
 
+import io
 import json
 import math
 import os
@@ -11,7 +12,8 @@ import time
 import numpy as np
 import pytest
 
-from runtime_helpers import PAPER, PY, ExpectedControls, assert_gone, by_stage, load, read_rosbags, rel_close, run_cli
+from runtime_helpers import (PAPER, PY, ExpectedControls, TestNode, assert_gone, by_stage, load, read_rosbags, rel_close,
+                             run_cli)
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.bag import open_bag
@@ -60,7 +62,8 @@ def test_stopped_player_resumes_no_stage_twice_or_out_of_order(tmp_path):
     # can hold the lock of the plant's port (docs/reliability.md); then p1 is late on a stage p2 missed,
     # gets zero once, and its late answer is refused like p2's
     assert set(zeroed['p1']) <= set(z) and zeroed['p1'] == sorted(set(zeroed['p1'])), zeroed
-    assert set(res.rejected['p1']) <= {'stage'} and res.rejected['p1'].get('stage', 0) <= len(zeroed['p1']), res.rejected
+    p1_late = res.rejected['p1']
+    assert set(p1_late) <= {'stage'} and p1_late.get('stage', 0) <= len(zeroed['p1']), p1_late
     ev = evaluate(bag)
     assert ev.stages == S and not ev.truncated
     assert ev.max_state_residual < 1e-12 and ev.max_output_residual < 1e-12
@@ -111,10 +114,6 @@ def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
     The "future" stage lies beyond the run: a correctly tagged control for a stage the plant has
     not reached yet is rejected on arrival, but a rogue that lags behind could hit that stage
     exactly and would then be indistinguishable from p1 in a run without --authenticate."""
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
     from lqgame_ros.runtime.common import STREAM_QOS
@@ -122,16 +121,10 @@ def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
     stages = 300
     bag = tmp_path / 'bag'
     launch = Launch(PAPER, stages, horizons=H, record=bag, log_dir=tmp_path / 'logs', external_players=['p2'])
-    ctx = Context()
-    node = remote = None
     with launch:
         run = launch.run_id
-        env = child_env(launch.domain_id, log_dir=tmp_path / 'logs')
-        monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', env['ROS_AUTOMATIC_DISCOVERY_RANGE'])
-        rclpy.init(context=ctx, domain_id=launch.domain_id)
-        try:
-            node = Node('rogue', context=ctx)
-            pub = node.create_publisher(JointState, wire.control_topic('p1'), STREAM_QOS)
+        with TestNode('rogue', launch.domain_id, monkeypatch) as rogue:
+            pub = rogue.node.create_publisher(JointState, wire.control_topic('p1'), STREAM_QOS)
 
             def attack(y):
                 t = y.header.stamp.sec
@@ -146,31 +139,15 @@ def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
                     msg.position = values
                     pub.publish(msg)
                 pub.publish(b'\x00\x01\x00\x00' + b'\xff' * 16)  # raw bytes that are no JointState
-            sub = node.create_subscription(JointState, wire.OUTPUT_TOPIC, attack, STREAM_QOS)
-            executor = SingleThreadedExecutor(context=ctx)
-            executor.add_node(node)
+            sub = rogue.node.create_subscription(JointState, wire.OUTPUT_TOPIC, attack, STREAM_QOS)
             plant = launch.procs['lqgame_plant']
-            deadline = time.monotonic() + 60
-            while pub.get_subscription_count() < 2 or sub.get_publisher_count() < 1:  # plant + recorder
-                assert plant.poll() is None and time.monotonic() < deadline, 'rogue never matched the plant'
-                executor.spin_once(timeout_sec=0.05)
-            remote = subprocess.Popen([PY, '-m', 'lqgame_ros.runtime.player', '--ros-args', '-p', 'player:=p2',
-                                       '-p', f'horizon:={H["p2"]}', '-p', f'game_file:={PAPER}'],
-                                      env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                      start_new_session=True)
-            while plant.poll() is None:
-                executor.spin_once(timeout_sec=0.05)
-        finally:
-            if node is not None:
-                node.destroy_node()
-            ctx.try_shutdown()
-            if remote is not None:
-                try:
-                    remote.wait(timeout=30)
-                finally:
-                    if remote.poll() is None:
-                        remote.kill()
-                        remote.wait()
+            rogue.spin_until(lambda: pub.get_subscription_count() >= 2 and sub.get_publisher_count() >= 1,
+                             60, 'rogue never matched the plant', alive=plant)  # plant + recorder; plant
+            remote = rogue.popen([PY, '-m', 'lqgame_ros.runtime.player', '--ros-args', '-p', 'player:=p2',
+                                  '-p', f'horizon:={H["p2"]}', '-p', f'game_file:={PAPER}'],
+                                 env=child_env(launch.domain_id), stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.DEVNULL)
+            rogue.spin_while_running(plant)
         res = launch.wait(timeout=60)
     assert_gone(list(res.nodes.values()) + [remote.pid])
     assert res.ok, (res.errors, res.faults)
@@ -196,65 +173,65 @@ def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
 @pytest.mark.timeout(60)
 def test_malformed_game_message_is_named(tmp_path, monkeypatch):
     """A player without game_file, fed a malformed /lqgame/game by a fake plant: exit 2, one error line."""
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
     from std_msgs.msg import String
 
     from lqgame_ros.runtime.common import LATCHED_QOS, STATUS_QOS
 
     bad = 'name: broken\nplayers: [p1\n'
-    with allocate_domain() as lease:
-        env = child_env(lease.domain_id, log_dir=tmp_path)
-        monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', env['ROS_AUTOMATIC_DISCOVERY_RANGE'])
-        ctx = Context()
-        rclpy.init(context=ctx, domain_id=lease.domain_id)
-        node = proc = None
-        try:
-            node = Node('fake_plant', context=ctx)
-            node.create_publisher(String, wire.GAME_TOPIC, LATCHED_QOS).publish(String(data=bad))
-            node.create_publisher(String, wire.STATUS_TOPIC, STATUS_QOS).publish(String(data=event_text(
-                'waiting', 'rfake', wire.STATUS_TOPIC, players=['p1'], stages=5, control_subscribers=1,
-                recorder=False, game_sha256=game_digest(bad))))
-            executor = SingleThreadedExecutor(context=ctx)
-            executor.add_node(node)
-            proc = subprocess.Popen([PY, '-m', 'lqgame_ros.runtime.player', '--ros-args', '-p', 'player:=p1'],
-                                    env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                    start_new_session=True)
-            deadline = time.monotonic() + 40
-            while proc.poll() is None and time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.05)
-            out = proc.communicate(timeout=10)[0]
-        finally:
-            if proc is not None and proc.poll() is None:
-                proc.kill()
-                proc.wait()
-            if node is not None:
-                node.destroy_node()
-            ctx.try_shutdown()
+    with allocate_domain() as lease, TestNode('fake_plant', lease.domain_id, monkeypatch, wait=0) as fake:
+        fake.node.create_publisher(String, wire.GAME_TOPIC, LATCHED_QOS).publish(String(data=bad))
+        fake.node.create_publisher(String, wire.STATUS_TOPIC, STATUS_QOS).publish(String(data=event_text(
+            'waiting', 'rfake', wire.STATUS_TOPIC, players=['p1'], stages=5, control_subscribers=1,
+            recorder=False, game_sha256=game_digest(bad))))
+        proc = fake.popen([PY, '-m', 'lqgame_ros.runtime.player', '--ros-args', '-p', 'player:=p1'],
+                          env=child_env(lease.domain_id, log_dir=tmp_path), stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT, text=True)
+        fake.spin_while_running(proc, timeout=40)
+        out = proc.communicate(timeout=10)[0]
     assert_gone([proc.pid])
     assert proc.returncode == wire.EXIT_BAD_INPUT, out
     assert '/lqgame/game' in out and 'Traceback' not in out, out
 
 
+def _record_spans(data):
+    """``[(record type, (start, end))]`` of an MCAP file's records, read by the mcap library."""
+    from mcap.stream_reader import StreamReader
+    f = io.BytesIO(data)
+    start, out = 8, []  # after the magic
+    for record in StreamReader(f, emit_chunks=True).records:
+        out.append((type(record).__name__, (start, f.tell())))
+        start = f.tell()
+    return out
+
+
 @pytest.mark.timeout(60)
 def test_cut_and_damaged_bags(tmp_path):
-    """A recording cut at several points, or with a flipped byte, evaluates what it holds or is named."""
+    """A recording cut at several points, or with a flipped byte in a chunk, evaluates what it holds or is
+    named; a flipped byte in a message index (which evaluate does not read) changes nothing."""
     from lqgame_ros.launch import run
     res = run(PAPER, 40, horizons=H, record=tmp_path / 'bag', timeout=60)
     assert_gone(res.nodes.values())
     assert res.ok, res.errors
     mcap = next((tmp_path / 'bag').glob('*.mcap'))
     data = mcap.read_bytes()
+    spans = _record_spans(data)
+    chunk = [span for kind, span in spans if kind == 'Chunk'][-1]
+    index = next(span for kind, span in spans if kind == 'MessageIndex')
+
+    def flipped(at):
+        return data[:at] + bytes([data[at] ^ 0xFF]) + data[at + 1:]
+
     cases = {'half': data[:len(data) // 2], 'no-footer': data[:-30], 'magic-only': data[:8], 'partial-magic': data[:5],
-             'flipped': data[:len(data) // 3] + bytes([data[len(data) // 3] ^ 0xFF]) + data[len(data) // 3 + 1:]}
+             'flipped-chunk': flipped(sum(chunk) // 2), 'flipped-index': flipped(index[1] - 1)}
+    whole = dict(json.loads(run_cli('evaluate', mcap, '--json').stdout), record=None)
     for name, blob in cases.items():
         path = tmp_path / f'{name}.mcap'
         path.write_bytes(blob)
         proc = run_cli('evaluate', path, '--json')
         assert 'Traceback' not in proc.stderr, (name, proc.stderr)
-        if proc.returncode == 0:
+        if name == 'flipped-index':
+            assert proc.returncode == 0 and dict(json.loads(proc.stdout), record=None) == whole, proc.stderr
+        elif proc.returncode == 0:
             out = json.loads(proc.stdout)
             assert out['truncated'] is True and 0 <= out['stages'] <= 40, name
         else:  # nothing usable left: one line that says why

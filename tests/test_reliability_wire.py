@@ -22,7 +22,7 @@ import time
 import numpy as np
 import pytest
 
-from runtime_helpers import PAPER, PY, ExpectedControls, assert_gone, load, read_rosbags, rel_close, stop_processes
+from runtime_helpers import PAPER, PY, ExpectedControls, TestNode, assert_gone, load, read_rosbags, rel_close
 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
@@ -80,10 +80,6 @@ def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkey
     is stale for them and t + 1 the next one. p2 is started by the test once the rogue's state
     publisher has matched p1 and the recorder (the plant waits for p2's hello): the rogue is there
     from the first stage on."""
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
     from lqgame_ros.runtime.common import STREAM_QOS
@@ -92,19 +88,13 @@ def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkey
     bag, logs = tmp_path / 'bag', tmp_path / 'logs'
     launch = Launch(PAPER, S, horizons=H, record=bag, log_dir=logs, external_players=['p2'])
     sent = {}
-    attacked = []
+    attacked, reached_p2, before = [], [], []
     next_attack = [0.0]
-    ctx = Context()
-    node = remote = None
     started = time.monotonic()
     with launch:
         run = launch.run_id
-        env = child_env(launch.domain_id, log_dir=logs)
-        monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', env['ROS_AUTOMATIC_DISCOVERY_RANGE'])
-        rclpy.init(context=ctx, domain_id=launch.domain_id)
-        try:
-            node = Node('rogue_plant', context=ctx)
-            pub = node.create_publisher(JointState, wire.STATE_TOPIC, STREAM_QOS)
+        with TestNode('rogue_plant', launch.domain_id, monkeypatch) as rogue:
+            pub = rogue.node.create_publisher(JointState, wire.STATE_TOPIC, STREAM_QOS)
 
             def attack(y):
                 t = y.header.stamp.sec
@@ -114,6 +104,8 @@ def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkey
                     return
                 next_attack[0] = time.monotonic() + 1.0 / RATE
                 attacked.append(t)
+                if before and pub.get_subscription_count() > before[0]:
+                    reached_p2.append(t)
                 for reason, stage, nanosec, frame, names, values in bad_states(t, run):
                     bad = JointState()
                     bad.header.stamp.sec = stage
@@ -126,38 +118,26 @@ def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkey
                 for data in GARBAGE:
                     pub.publish(data)
                     sent['malformed'] = sent.get('malformed', 0) + 1
-            sub = node.create_subscription(JointState, wire.OUTPUT_TOPIC, attack, STREAM_QOS)
-            executor = SingleThreadedExecutor(context=ctx)
-            executor.add_node(node)
+            sub = rogue.node.create_subscription(JointState, wire.OUTPUT_TOPIC, attack, STREAM_QOS)
             plant = launch.procs['lqgame_plant']
-            deadline = time.monotonic() + 60
-            while pub.get_subscription_count() < 2 or sub.get_publisher_count() < 1:  # p1 + recorder; plant
-                assert plant.poll() is None and time.monotonic() < deadline, 'the rogue never matched the run'
-                executor.spin_once(timeout_sec=0.05)
-            log = open(logs / f'{wire.player_node("p2")}.log', 'ab')
-            try:
-                remote = subprocess.Popen([PY, '-m', 'lqgame_ros.runtime.player', '--ros-args', '-r',
-                                           f'__node:={wire.player_node("p2")}', '-p', 'player:=p2',
-                                           '-p', f'horizon:={H["p2"]}', '-p', f'game_file:={PAPER}',
-                                           '-p', f'run_id:={launch.run_id}'],
-                                          env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-            finally:
-                log.close()
-            while plant.poll() is None:
-                executor.spin_once(timeout_sec=0.05)
-        finally:
-            if node is not None:
-                node.destroy_node()
-            ctx.try_shutdown()
-            if remote is not None:
-                # like the launcher: stopped if it hangs in the DDS teardown after its work is done
-                # (Fast DDS 2.14, see lqgame_ros.runtime.common.run_node)
-                stop_processes([remote], wait=30)
+            rogue.spin_until(lambda: pub.get_subscription_count() >= 2 and sub.get_publisher_count() >= 1,
+                             60, 'the rogue never matched the run', alive=plant)  # p1 + recorder; plant
+            # discovery is pairwise: p2 can start its run with the plant before it has matched the rogue
+            before.append(pub.get_subscription_count())
+            with open(logs / f'{wire.player_node("p2")}.log', 'ab') as log:
+                remote = rogue.popen([PY, '-m', 'lqgame_ros.runtime.player', '--ros-args', '-r',
+                                      f'__node:={wire.player_node("p2")}', '-p', 'player:=p2',
+                                      '-p', f'horizon:={H["p2"]}', '-p', f'game_file:={PAPER}',
+                                      '-p', f'run_id:={launch.run_id}'],
+                                     env=child_env(launch.domain_id, log_dir=logs), stdout=log,
+                                     stderr=subprocess.STDOUT)  # stopped if it hangs in the DDS teardown
+            rogue.spin_while_running(plant)
         res = launch.wait(timeout=90)
     elapsed = time.monotonic() - started
     assert_gone(list(res.nodes.values()) + [remote.pid])
     assert remote.returncode in (0, -signal.SIGTERM, wire.EXIT_INTERRUPTED), remote.returncode
     assert len(attacked) >= 10, f'the rogue followed {len(attacked)} stages only'
+    assert len(reached_p2) >= 3, f'the rogue reached p2 at {len(reached_p2)} of its {len(attacked)} attacks only'
 
     # nothing crashed, the run is exact
     assert res.ok and res.stages == S, (res.errors, res.faults, res.logs)

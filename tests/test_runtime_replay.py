@@ -9,7 +9,7 @@ import types
 
 import pytest
 
-from runtime_helpers import PAPER, PY, assert_gone, run_cli
+from runtime_helpers import PAPER, PY, TestNode, assert_gone, run_cli
 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.protocol import wire
@@ -27,10 +27,6 @@ def bag(tmp_path_factory):
 
 def _receive_replay(bag, monkeypatch, extra=(), topics=None):
     """Subscribe (raw) in this process on a fresh domain, run ``lqgame replay``; return what arrived."""
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
@@ -41,42 +37,22 @@ def _receive_replay(bag, monkeypatch, extra=(), topics=None):
     expected = {t: [] for t in topics}
     for msg in recorded.messages(topics):
         expected[msg.topic].append(bytes(msg.data))
-    lease = allocate_domain()
-    env = child_env(lease.domain_id)
-    for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE'):
-        monkeypatch.setenv(key, env[key])
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=lease.domain_id)
-    node = proc = None
     got = {t: [] for t in topics}
-    try:
-        node = Node('replay_listener', context=ctx)
+    with allocate_domain() as lease, TestNode('replay_listener', lease.domain_id, monkeypatch, wait=0) as listener:
         for topic in topics:
             cls = JointState if recorded.topics[topic] == wire.JOINT_STATE else String
-            node.create_subscription(cls, topic, lambda data, topic=topic: got[topic].append(bytes(data)),
-                                     qos_profile(wire.qos_for_topic(topic)), raw=True)
-        executor = SingleThreadedExecutor(context=ctx)
-        executor.add_node(node)
-        proc = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'replay', str(bag), '--json', *extra]
-                                + (['--topics', *topics] if topics != list(recorded.topics) else []),
-                                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            listener.node.create_subscription(cls, topic, lambda data, topic=topic: got[topic].append(bytes(data)),
+                                              qos_profile(wire.qos_for_topic(topic)), raw=True)
+        proc = listener.popen([PY, '-m', 'lqgame_ros.cli', 'replay', str(bag), '--json', *extra]
+                              + (['--topics', *topics] if topics != list(recorded.topics) else []),
+                              env=listener.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         want = sum(map(len, expected.values()))
-        end = time.monotonic() + 60
-        while time.monotonic() < end and (proc.poll() is None or sum(map(len, got.values())) < want):
-            executor.spin_once(timeout_sec=0.05)
+        listener.spin_until(lambda: proc.poll() is not None and sum(map(len, got.values())) >= want, 60,
+                            'the replay did not end, or not everything arrived')
         out, err = proc.communicate(timeout=30)
         assert proc.returncode == 0, err
-        return expected, got, out
-    finally:
-        if proc is not None and proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        if node is not None:
-            node.destroy_node()
-        ctx.try_shutdown()
-        lease.release()
-        if proc is not None:
-            assert_gone([proc.pid])
+    assert_gone([proc.pid])
+    return expected, got, out
 
 
 @pytest.mark.ros
