@@ -19,7 +19,7 @@ from lqgame_ros.gamefile import dumps_game, load_game
 from lqgame_ros.protocol import wire
 from lqgame_ros.protocol.auth import (KeyFileError, read_key_file, sign_json, split_json_mac, vector_mac,
                                       verify_json, write_key_file)
-from lqgame_ros.protocol.checks import REASONS, Rejections, Stream, check_vector
+from lqgame_ros.protocol.checks import REASONS, Rejections, Stream, StreamBytes, check_vector
 from lqgame_ros.protocol.codec import VectorCodec, frame_id, labels, parse_frame
 from lqgame_ros.protocol.events import Refused, RunBinding, event_text, game_digest, json_text, read_json
 
@@ -127,6 +127,36 @@ def test_codec_messages_pass_the_check_signed_and_unsigned():
         v = wire.decode_vector(data)
         assert check_vector(stream, v.stage, v.nanosec, v.frame, v.names, v.position) is None
         assert parse_frame(v.frame).run_id == 'r1'
+
+
+@pytest.mark.parametrize('key', [None, KEY])
+@pytest.mark.parametrize('encoder', [('plant', 'r1', ('x1', 'x2'), 'same'), ('plant', 'r2', ('x1', 'x2'), 'same'),
+                                     ('mallory', 'r1', ('x1', 'x2'), 'same'), ('plant', 'r1', ('a', 'b'), 'same'),
+                                     ('plant', 'r1', ('x1',), 'same'), ('plant', 'r1', ('x1', 'x2'), 'none'),
+                                     ('plant', 'r1', ('x1', 'x2'), 'other')])
+def test_stream_bytes_accept_exactly_what_the_check_passes(key, encoder):
+    """The recorder's, plant's and players' shortcut: a hit is a message check_vector passes, with its
+    stage and values; and every good message in the encoding of the run's sender is a hit (a MAC in an
+    unauthenticated run, which the check ignores, is not that encoding: it takes the full check)."""
+    sender, run, names, which = encoder
+    stream = Stream(wire.STATE_TOPIC, 'plant', 'r1', ('x1', 'x2'), 10, key)
+    fast = StreamBytes(stream)
+    signing = {'same': key, 'none': None, 'other': bytes(32)}[which]
+    codec = VectorCodec(wire.STATE_TOPIC, sender, run, names, signing)
+    for t in (-1, 0, 1, 7, 10, 11):
+        for values in ([1.0, 2.0][:len(names)], [math.nan, 2.0][:len(names)], [1.0, math.inf][:len(names)]):
+            data = codec.encode(t, values)
+            v = wire.decode_vector(data)
+            passes = check_vector(stream, v.stage, v.nanosec, v.frame, v.names, v.position) is None
+            hit = fast.accept(data)
+            assert passes or hit is None, (t, values)
+            own = which == 'same' or key is None and which == 'none'  # the encoding of the run's own sender
+            assert hit is not None or not passes or not own, (t, values)
+            if hit is not None:
+                assert hit[0] == t and hit[1].tolist() == values
+    late = bytearray(VectorCodec(wire.STATE_TOPIC, 'plant', 'r1', ('x1', 'x2'), key).encode(3, [1.0, 2.0]))
+    late[8:12] = (5).to_bytes(4, 'little')  # header.stamp.nanosec
+    assert fast.accept(bytes(late)) is None and check_vector(stream, **_case(nanosec=5, frame='plant@r1'))
 
 
 @pytest.mark.parametrize('per_kind', [True, False])

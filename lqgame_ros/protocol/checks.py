@@ -15,9 +15,9 @@ from dataclasses import dataclass
 from typing import Optional, Tuple
 
 from .auth import vector_mac
-from .codec import parse_frame
+from .codec import VectorCodec, parse_frame
 
-__all__ = ['Stream', 'check_vector', 'REASONS', 'Rejections']
+__all__ = ['Stream', 'check_vector', 'StreamBytes', 'REASONS', 'Rejections']
 
 # Every reason a vector can be refused for, in the order they are checked (docs/protocol.md).
 REASONS = ('malformed', 'untagged', 'run', 'sender', 'auth', 'stage', 'size', 'names', 'non-finite')
@@ -105,6 +105,43 @@ def check_vector(stream, stage, nanosec, frame, names, position) -> Optional[Tup
     if not all(map(math.isfinite, position)):
         return 'non-finite', 'NaN or inf in the values'
     return None
+
+
+class StreamBytes:
+    """A stream's messages accepted from their CDR bytes, when they are exactly its sender's encoding.
+
+    :meth:`accept` returns ``(t, values)`` of a message that is byte for byte what
+    :class:`~lqgame_ros.protocol.codec.VectorCodec` encodes for the stream
+    (frame id, labels, a valid MAC in an authenticated run, zero padding),
+    stamped with a stage 1..S and carrying finite values: a message that
+    :func:`check_vector` passes. Anything else gives ``None``; the caller then
+    decodes it and calls :func:`check_vector`, which names the reason (a
+    third party's encoder may pad differently and still be right).
+
+    Parameters
+    ----------
+    stream : Stream
+    """
+
+    __slots__ = ('stream', 'codec')
+
+    def __init__(self, stream):
+        self.stream = stream
+        self.codec = VectorCodec(stream.topic, stream.sender, stream.run_id, stream.labels, stream.key)
+
+    def accept(self, data):
+        """``(t, values)`` if ``data`` is a good message of the stream in the sender's encoding, else ``None``.
+
+        ``values`` is a read-only float array over ``data``.
+        """
+        hit = self.codec.match(data)
+        if hit is None:
+            return None
+        t, values = hit
+        S = self.stream.stages
+        if t < 1 or (S is not None and t > S) or not all(map(math.isfinite, values.tolist())):
+            return None
+        return hit
 
 
 class Rejections:

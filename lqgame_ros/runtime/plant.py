@@ -28,7 +28,7 @@ from ..gamefile import dumps_game, load_game
 from ..protocol import wire
 from ..resources import resolve_param_path
 from ..protocol.auth import read_key_file
-from ..protocol.checks import Rejections, Stream, check_vector
+from ..protocol.checks import Rejections, Stream, StreamBytes, check_vector
 from ..protocol.codec import RUN_ID_RE, VectorCodec, labels
 from ..protocol.events import Refused, event_text, game_digest, read_json
 from .common import (HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param, ParameterError,
@@ -179,7 +179,7 @@ class PlantNode(LqgameNode):
                                   if self.noise is not None else None)
         self.control_streams = [Stream(wire.control_topic(name), name, run, tuple(labels('control', m, name)),
                                        self.stages, key) for name, m in zip(self.names, self.sizes)]
-        self.control_codecs = [VectorCodec(st.topic, st.sender, run, st.labels, key) for st in self.control_streams]
+        self.control_bytes = [StreamBytes(st) for st in self.control_streams]  # the fast path
         self.status_msg = String()
 
         # --- graph --------------------------------------------------------------------------
@@ -335,8 +335,8 @@ class PlantNode(LqgameNode):
         """A control (its CDR bytes): player i's control for the current stage, exactly as our player
         node sends it (sender, labels, size and MAC), with finite values, is applied at once; anything
         else is deserialized and goes through :meth:`_check_control`."""
-        hit = self.control_codecs[i].match(data)
-        if hit is not None and self.running and hit[0] == self.t and not self.have[i] and np.isfinite(hit[1]).all():
+        hit = self.control_bytes[i].accept(data)
+        if hit is not None and self.running and hit[0] == self.t and not self.have[i]:
             self._accept(i, hit[0], hit[1])
             return
         try:

@@ -32,7 +32,7 @@ from ..core.errors import GameError, SolverError, solver_hint, with_hint
 from ..gamefile import load_game, loads_game
 from ..protocol import wire
 from ..resources import resolve_param_path
-from ..protocol.checks import Rejections, Stream, check_vector
+from ..protocol.checks import Rejections, Stream, StreamBytes, check_vector
 from ..protocol.codec import VectorCodec, labels
 from ..protocol.events import Refused, RunBinding, game_digest, json_text, read_json
 from .common import (HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param, ParameterError,
@@ -74,7 +74,7 @@ class PlayerNode(LqgameNode):
         self.need_subscribers = None  # from the plant's 'waiting' event
         self.hello_count = 0          # control subscribers when the last hello went out
         self.control_codec = None     # the bound run's control messages (CDR template)
-        self.state_codec = None       # the bound run's states as its plant sends them (the fast path)
+        self.state_bytes = None       # the bound run's states as its plant sends them (the fast path)
         self.state_stream = None      # what the bound run's states must be (protocol.checks)
         self.games = {}               # /lqgame/game texts by digest, until the bound run's arrives
         self.ignored_runs = set()
@@ -206,7 +206,7 @@ class PlayerNode(LqgameNode):
         run, key = self.run_id, self.key
         self.state_stream = Stream(wire.STATE_TOPIC, 'plant', run, tuple(labels('state', self.n)),
                                    self.binding.stages, key)
-        self.state_codec = VectorCodec(wire.STATE_TOPIC, 'plant', run, self.state_stream.labels, key)
+        self.state_bytes = StreamBytes(self.state_stream)
         self.control_codec = VectorCodec(wire.control_topic(self.player), self.player, run, self.labels, key)
 
     def _ignore_run(self, run, why):
@@ -294,13 +294,10 @@ class PlayerNode(LqgameNode):
         The shortcut takes only a message that is byte for byte what the bound run's plant sends
         (sender, run, labels, size and MAC exact), for a stage in 1..S not answered yet, with finite
         values: exactly what :meth:`_check_state` would answer."""
-        hit = self.state_codec.match(data) if self.state_codec is not None else None
-        if hit is not None:
-            t, x = hit
-            S = self.state_stream.stages
-            if self.last < t and (S is None or t <= S) and not self.binding.done and np.isfinite(x).all():
-                self._answer(t, x)
-                return
+        hit = self.state_bytes.accept(data) if self.state_bytes is not None else None
+        if hit is not None and self.last < hit[0] and not self.binding.done:
+            self._answer(*hit)
+            return
         try:
             msg = deserialize_message(data, JointState)
         except RuntimeError:  # rclpy's RMWError: bytes published raw that are no JointState

@@ -38,7 +38,7 @@ from ..bag import BagError, BagWriter
 from ..core.errors import GameError
 from ..gamefile import loads_game
 from ..protocol import wire
-from ..protocol.checks import Rejections, Stream, check_vector
+from ..protocol.checks import Rejections, Stream, StreamBytes, check_vector
 from ..protocol.codec import labels
 from ..protocol.events import Refused, RunBinding, game_digest, json_text, read_json
 from .common import HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param, ParameterError, node_main
@@ -112,6 +112,7 @@ class RecorderNode(LqgameNode):
         self.last_ns = 0
         self.seen = {}            # topic -> _RecentStages of the run's vectors written
         self.streams = {}         # vector topic -> protocol.checks.Stream, once the run and its game are known
+        self.matchers = {}        # vector topic -> protocol.checks.StreamBytes of its stream
         self.game_yaml = None
         self.players = None
         self.games = {}           # digest -> raw /lqgame/game message, until the bound run's is known
@@ -164,25 +165,30 @@ class RecorderNode(LqgameNode):
 
     def _vector_cb(self, topic):
         """Write the run's vectors (those that pass the protocol's check once the run is known)."""
-        seen = self.seen
+        seen, matchers = self.seen, self.matchers
         report, every = topic == wire.OUTPUT_TOPIC, wire.PROGRESS_EVERY
 
         def callback(data):
-            try:
-                vec = wire.decode_vector(data)
-            except (ValueError, IndexError, struct.error, UnicodeDecodeError):
-                self._reject(topic, 'malformed', 'not a JointState')
-                return
-            stream = self.streams.get(topic)
-            if stream is None:  # the run or its game not known yet: kept as received
-                self._write(topic, data)
-                return
-            why = check_vector(stream, vec.stage, vec.nanosec, vec.frame, vec.names, vec.position)
-            if why is not None:
-                self._reject(topic, *why)
-                return
+            matcher = matchers.get(topic)
+            hit = matcher.accept(data) if matcher is not None else None
+            if hit is not None:
+                t = hit[0]
+            else:  # not the sender's own encoding of a good message: decoded and checked in full
+                try:
+                    vec = wire.decode_vector(data)
+                except (ValueError, IndexError, struct.error, UnicodeDecodeError):
+                    self._reject(topic, 'malformed', 'not a JointState')
+                    return
+                stream = self.streams.get(topic)
+                if stream is None:  # the run or its game not known yet: kept as received
+                    self._write(topic, data)
+                    return
+                why = check_vector(stream, vec.stage, vec.nanosec, vec.frame, vec.names, vec.position)
+                if why is not None:
+                    self._reject(topic, *why)
+                    return
+                t = vec.stage
             self._write(topic, data)
-            t = vec.stage
             if report and t % every == 0:
                 self._report_progress(t)
             stages = seen.get(topic)
@@ -268,15 +274,14 @@ class RecorderNode(LqgameNode):
             return
         self.game_yaml = text
         run, S, key = self.run_id, self.binding.stages, self.key
-        self.streams = {wire.STATE_TOPIC: Stream(wire.STATE_TOPIC, 'plant', run, tuple(labels('state', game.n)), S, key),
-                        wire.OUTPUT_TOPIC: Stream(wire.OUTPUT_TOPIC, 'plant', run, tuple(labels('output', game.p)),
-                                                  S, key)}
+        self._set_stream(Stream(wire.STATE_TOPIC, 'plant', run, tuple(labels('state', game.n)), S, key))
+        self._set_stream(Stream(wire.OUTPUT_TOPIC, 'plant', run, tuple(labels('output', game.p)), S, key))
         self.players = list(game.names)
         self.n = game.n
         self._disturbance_stream()
         for name, m in zip(self.players, game.m):
             topic = wire.control_topic(name)
-            self.streams[topic] = Stream(topic, name, run, tuple(labels('control', m, name)), S, key)
+            self._set_stream(Stream(topic, name, run, tuple(labels('control', m, name)), S, key))
             self._add(topic, wire.JOINT_STATE, JointState, STREAM_QOS, self._vector_cb(topic))
         self.get_logger().info(f'game {game.name}: recording players {", ".join(self.players)}')
         self._check_ready()
@@ -284,9 +289,12 @@ class RecorderNode(LqgameNode):
     def _disturbance_stream(self):
         """The check of /lqgame/disturbance, once the run says it has noise and its game is known."""
         if self.players is not None and wire.DISTURBANCE_TOPIC in self.subs:
-            self.streams[wire.DISTURBANCE_TOPIC] = Stream(wire.DISTURBANCE_TOPIC, 'plant', self.run_id,
-                                                          tuple(labels('disturbance', self.n)), self.binding.stages,
-                                                          self.key)
+            self._set_stream(Stream(wire.DISTURBANCE_TOPIC, 'plant', self.run_id, tuple(labels('disturbance', self.n)),
+                                    self.binding.stages, self.key))
+
+    def _set_stream(self, stream):
+        self.streams[stream.topic] = stream
+        self.matchers[stream.topic] = StreamBytes(stream)
 
     def _on_status(self, data):
         event = self._json(wire.STATUS_TOPIC, data, ('event',))
