@@ -12,7 +12,7 @@ import os
 import sys
 import time
 
-from .cliutil import fmt_cost
+from .cli.util import fmt_cost
 
 PAPER_J = {'p1': 38.784, 'p2': 17.050}  # paper, Section 4 (x1 rounded to 3 decimals)
 
@@ -33,7 +33,7 @@ def main(argv=None):
     parser.add_argument('--record', help='recording directory (default runs/demo-<timestamp>)')
     args = parser.parse_args(argv)
 
-    from .cliutil import parse_horizon_options
+    from .cli.util import parse_horizon_options
     from .core.errors import InputError, SolverError
     from .launch import RunInterrupted, run
     from .runtime.evaluate import evaluate

@@ -1,4 +1,4 @@
-"""``lqgame plot``: the paper's figures and recorded runs as PNG or SVG.
+"""The paper's figures and recorded runs as matplotlib figures, saved as PNG or SVG (``lqgame plot``).
 
 Every figure is a :class:`matplotlib.figure.Figure` drawn on its own
 ``FigureCanvasAgg``: no pyplot, no global backend switch, so importing this
@@ -20,14 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .cliutil import EXIT_FAILURE, CliError, emit, fmt_cost, load_game_args, parse_range
 from .core import (INF, FiniteHorizonStrategy, GameError, closed_loop_costs, gap_sweep, limit_fne,
                    output_stage_costs, sweep, theorem1_bound)
-from .core.bound import with_caveat
 from .core.game import parse_horizon
 from .core.text import horizon_text
 
-__all__ = ['FORMATS', 'Run', 'plot_gains', 'plot_costs', 'plot_gap', 'plot_horizons', 'plot_run', 'save']
+__all__ = ['FORMATS', 'Run', 'plot_gains', 'plot_costs', 'plot_gap', 'plot_horizons', 'plot_run', 'save',
+           'gains_figure', 'costs_figure', 'gap_figure', 'horizons_figure', 'run_figure']
 
 FORMATS = {'.png': 'png', '.svg': 'svg'}
 PANEL = (5.2, 4.2)  # inches per panel
@@ -42,7 +41,7 @@ def _figure(ncols, nrows=1, height=None):
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
     except ImportError:
-        raise CliError('plotting needs matplotlib: pip install matplotlib', EXIT_FAILURE) from None
+        raise ImportError('plotting needs matplotlib: pip install matplotlib') from None
     fig = Figure(figsize=(PANEL[0] * ncols, (height or PANEL[1]) * nrows), layout='constrained')
     FigureCanvasAgg(fig)
     return fig
@@ -141,7 +140,8 @@ def _limit_costs(game, lim, x):
 
 # --------------------------------------------------------------------------- Figure 1
 
-def _gains(game, horizons):
+def gains_figure(game, horizons):
+    """:func:`plot_gains`'s figure and its summary (the JSON of ``lqgame plot gains``)."""
     hs = _horizon_list(horizons)
     x = game.x0 if game.x0 is not None else np.zeros(game.n)  # the gains do not depend on x1
     sw = sweep(game, hs, x0=x)
@@ -201,12 +201,13 @@ def plot_gains(game, horizons=range(1, 21)):
 
     The limiting FNE ``K^{i*}``, ``L^{i*}`` are dashed horizontal lines (gid ``'limit'``).
     """
-    return _gains(game, horizons)[0]
+    return gains_figure(game, horizons)[0]
 
 
 # --------------------------------------------------------------------------- Figure 2
 
-def _costs(game, horizons, gap=False, x0=None):
+def costs_figure(game, horizons, gap=False, x0=None):
+    """:func:`plot_costs`'s figure and its summary (the JSON of ``lqgame plot costs``)."""
     hs = _horizon_list(horizons)
     x = game.require_x0(x0)
     sw = sweep(game, hs, x0=x)
@@ -282,12 +283,13 @@ def plot_costs(game, horizons=range(2, 51), gap=False, x0=None):
     Theorem 1 bound ``1/2 |x1|^2 theta^i(eps)`` at the ``T`` where its
     condition ``lambda + b eps < 1`` holds (the theorem is for zero references).
     """
-    return _costs(game, horizons, gap, x0)[0]
+    return costs_figure(game, horizons, gap, x0)[0]
 
 
 # --------------------------------------------------------------------------- epsilon-Nash gap
 
-def _gap(game, horizons, x0=None):
+def gap_figure(game, horizons, x0=None):
+    """:func:`plot_gap`'s figure and its summary (the JSON of ``lqgame plot gap``)."""
     hs = _horizon_list(horizons)
     x = game.require_x0(x0)
     lim = limit_fne(game)
@@ -342,12 +344,13 @@ def plot_gap(game, horizons=range(1, 31), x0=None):
     ``|J~^i - J^i|``) where its condition holds; lines carry gid ``'gap'`` and
     ``'bound'``.
     """
-    return _gap(game, horizons, x0)[0]
+    return gap_figure(game, horizons, x0)[0]
 
 
 # --------------------------------------------------------------------------- own horizon
 
-def _horizons(game, player, horizons, others=None, x0=None):
+def horizons_figure(game, player, horizons, others=None, x0=None):
+    """:func:`plot_horizons`'s figure and its summary (the JSON of ``lqgame plot horizons``)."""
     try:
         p = game.index(player)
     except GameError as err:
@@ -410,7 +413,7 @@ def plot_horizons(game, player, horizons=range(1, 31), others=None, x0=None):
     The other players keep ``others`` (an int or ``'inf'``; default: their
     game-file horizons). Limiting-FNE costs dashed; the lowest own cost starred.
     """
-    return _horizons(game, player, horizons, others, x0)[0]
+    return horizons_figure(game, player, horizons, others, x0)[0]
 
 
 # --------------------------------------------------------------------------- recorded run
@@ -452,7 +455,8 @@ def _load_run(path):
     return Run(rec.game, x, st.y, st.u, rec.reader.truncated)
 
 
-def _run(run):
+def run_figure(run):
+    """:func:`plot_run`'s figure and its summary (the JSON of ``lqgame plot run``)."""
     if not isinstance(run, Run):
         run = _load_run(run)
     game = run.game
@@ -507,85 +511,4 @@ def plot_run(run):
 
     ``run`` is a recording path (directory or ``.mcap``) or a :class:`Run`.
     """
-    return _run(run)[0]
-
-
-# --------------------------------------------------------------------------- CLI
-
-def _output(args, stem, kind):
-    path = args.output or f'{stem or "plot"}_{kind}.png'
-    _format(path, '--output')
-    parent = Path(path).parent
-    if not parent.is_dir():
-        raise GameError('--output', f'directory {str(parent)!r} does not exist',
-                        f'create it first (mkdir -p {parent})')
-    return path
-
-
-def _write(args, fig, path, summary, lines):
-    try:
-        save(fig, path)
-    except OSError as err:
-        raise GameError('--output', f'cannot write {path!r}: {err.strerror or err}',
-                        'check that its directory is writable, or choose another --output') from None
-    emit(args, {'output': path, **summary}, lambda: '\n'.join([f'wrote {path}'] + lines))
-    return 0
-
-
-def cmd_gains(args):
-    game = load_game_args(args)
-    hs = parse_range(args.horizons)
-    path = _output(args, Path(args.game).stem, 'gains')
-    fig, summary = _gains(game, hs)
-    lines = [f'  {n}: |K_1({hs[-1]}) - K*|_2 = {d["K_error"]:.3e}' for n, d in summary['players'].items()
-             if d['K_error'] is not None]
-    return _write(args, fig, path, summary, lines)
-
-
-def cmd_costs(args):
-    game = load_game_args(args)
-    hs = parse_range(args.horizons)
-    path = _output(args, Path(args.game).stem, 'costs')
-    fig, summary = _costs(game, hs, gap=args.gap)
-    caveat = summary.get('bound_caveat_last')
-
-    def bound(d):
-        b = d['bound_last']
-        value = with_caveat(f'{b:.3e}' if math.isfinite(b) else 'none', caveat)
-        return f', |J~ - J| = {d["gap_last"]:.3e}, bound = {value}'
-    lines = [f'  {n}: J~({hs[-1]}) = {fmt_cost(d["cost_last"])}, J = {fmt_cost(d["limit_cost"])}'
-             + (bound(d) if 'bound_last' in d else '')
-             for n, d in summary['players'].items()]
-    return _write(args, fig, path, summary, lines)
-
-
-def cmd_gap(args):
-    game = load_game_args(args)
-    hs = parse_range(args.horizons)
-    path = _output(args, Path(args.game).stem, 'gap')
-    fig, summary = _gap(game, hs)
-    lines = [f'  {n}: gap at T = {hs[-1]}: {d["gap_last"]:.3e}' for n, d in summary['players'].items()]
-    return _write(args, fig, path, summary, lines)
-
-
-def cmd_horizons(args):
-    game = load_game_args(args)
-    hs = parse_range(args.range, '--range')
-    others = None if args.others is None else parse_horizon(args.others, '--others')
-    player = args.player or game.names[0]
-    path = _output(args, Path(args.game).stem, f'horizons_{player}')
-    fig, summary = _horizons(game, player, hs, others)
-    lines = []
-    if summary['best_horizon'] is not None:
-        lines.append(f'  {summary["player"]}: lowest own cost {fmt_cost(summary["best_cost"])} '
-                     f'at T = {summary["best_horizon"]} (range {hs[0]}..{hs[-1]})')
-    return _write(args, fig, path, summary, lines)
-
-
-def cmd_run(args):
-    bag = Path(args.bag)
-    path = _output(args, bag.resolve().name if bag.is_dir() else bag.stem, 'run')
-    fig, summary = _run(args.bag)
-    lines = [f'  {n}: cost over {summary["stages"]} stages = {fmt_cost(d["cost"])}'
-             for n, d in summary['players'].items()]
-    return _write(args, fig, path, summary, lines)
+    return run_figure(run)[0]

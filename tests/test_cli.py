@@ -320,7 +320,7 @@ def test_limit_norm_only_failure_says_the_loop_converges(tmp_path, capsys):
     ({'reason': 'other'}, (), None),
 ])
 def test_run_fault_hints(fault, external, hint):
-    from lqgame_ros.runtime.commands import fault_hint
+    from lqgame_ros.cli.run import fault_hint
     assert fault_hint(fault, external) == hint
 
 

@@ -3,7 +3,7 @@
 import io
 import types
 
-from lqgame_ros import cliutil
+from lqgame_ros.cli import util as cliutil
 
 
 class _Tty(io.StringIO):

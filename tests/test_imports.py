@@ -13,7 +13,8 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / 'lqgame_ros'
 # layers below the command line, and the command-line modules they must not import
-BELOW_CLI = ('core', 'protocol', 'runtime', 'launch', 'gamefile', 'bag', 'resources', 'jsonutil')
+BELOW_CLI = ('core', 'protocol', 'runtime', 'launch', 'gamefile', 'bag', 'resources', 'jsonutil', 'plots',
+             'experiment')
 
 
 def _module_name(path):
@@ -56,8 +57,7 @@ def graph():
 
 
 def _is_cli(module):
-    last = module.rsplit('.', 1)[-1]
-    return module in ('lqgame_ros.cli', 'lqgame_ros.cliutil') or last.endswith('commands')
+    return module == 'lqgame_ros.cli' or module.startswith('lqgame_ros.cli.')
 
 
 def _cycle(graph):
@@ -104,6 +104,13 @@ def test_nothing_below_the_cli_imports_it(graph, layer):
     assert mods, f'no module in {prefix}'
     bad = {m: sorted(d for d in graph[m] if _is_cli(d)) for m in mods}
     assert not {m: d for m, d in bad.items() if d}
+
+
+def test_the_command_line_is_one_package(graph):
+    """Every command module is in lqgame_ros.cli; nothing else registers commands."""
+    sources = {m: (PACKAGE.parent / (m.replace('.', '/') + '.py')) for m in graph}
+    registering = {m for m, p in sources.items() if p.exists() and 'def add_commands(' in p.read_text()}
+    assert registering and all(_is_cli(m) for m in registering), registering
 
 
 def test_benchmarks_live_outside_the_runtime(graph):

@@ -176,8 +176,8 @@ class _Tty(io.StringIO):
 
 def test_replay_progress_bar_only_at_a_terminal(monkeypatch):
     """The bar follows the messages published; it steps aside under --json and when piped."""
-    from lqgame_ros import cliutil
-    from lqgame_ros.runtime import commands
+    from lqgame_ros.cli import util as cliutil
+    from lqgame_ros.cli import run as commands
     from lqgame_ros.runtime import replay as replay_module
 
     def fake_replay(path, progress=None, **kwargs):

@@ -87,7 +87,7 @@ def test_a_command_that_solves_still_loads_its_modules(tmp_path):
     ('from lqgame_ros.core.errors import GameError, did_you_mean', HEAVY),
     ('from lqgame_ros.gamefile import load_game; load_game(%r)' % str(ROOT / 'config' / 'paper_example.yaml'),
      ('scipy', 'matplotlib', 'rclpy')),
-    ('import lqgame_ros.runtime.commands, lqgame_ros.plot_commands, lqgame_ros.gap_command', HEAVY),
+    ('import lqgame_ros.cli.run, lqgame_ros.cli.plot, lqgame_ros.cli.gap, lqgame_ros.cli.experiment', HEAVY),
     ('import lqgame_ros.launch', HEAVY),
     # the plant and the recorder solve nothing: no scipy before they are ready (the players need it)
     ('import lqgame_ros.runtime.plant, lqgame_ros.runtime.recorder', ('scipy', 'matplotlib')),

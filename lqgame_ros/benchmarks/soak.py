@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ..cliutil import progress_bar
+from ..cli.util import progress_bar
 from ..launch import Launch
 from .games import shipped
 from .proc import vm_hwm_kib

@@ -4,8 +4,8 @@ Registered by :func:`lqgame_ros.cli.build_parser` through ``EXTENSIONS``; the
 computation is :func:`lqgame_ros.core.gap.nash_gap` (docs/analysis.md).
 """
 
-from .cliutil import emit, fmt_cost, load_game_args, parse_horizon_options
-from .core.text import format_matrix as fmt_matrix, horizon_text, horizon_value
+from .util import emit, fmt_cost, load_game_with_horizons
+from ..core.text import format_matrix as fmt_matrix, horizon_text, horizon_value
 
 __all__ = ['add_commands', 'cmd_gap', 'gap_payload']
 
@@ -43,11 +43,8 @@ def _text(game, res):
 
 
 def cmd_gap(args):
-    from .core.gap import nash_gap  # numpy and scipy load when the command runs, not to build the parser
-    game = load_game_args(args)
-    horizons = dict(enumerate(game.horizons))
-    horizons.update(parse_horizon_options(args.horizon))
-    game = game.with_horizons(horizons)
+    from ..core.gap import nash_gap  # numpy and scipy load when the command runs, not to build the parser
+    game = load_game_with_horizons(args)
     res = nash_gap(game)
     emit(args, gap_payload(game, res), lambda: _text(game, res))
     return 0

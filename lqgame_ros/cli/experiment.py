@@ -8,7 +8,7 @@ import dataclasses
 import os
 import sys
 
-from .cliutil import EXIT_FAILURE, emit, fmt_cost
+from .util import EXIT_FAILURE, emit, fmt_cost
 
 __all__ = ['add_commands', 'cmd_experiment']
 
@@ -59,7 +59,7 @@ def _text(spec, res):
 
 
 def cmd_experiment(args):
-    from .experiment import SpecError, _check_jobs, load_spec, run_experiment
+    from ..experiment import SpecError, _check_jobs, load_spec, run_experiment
     spec = load_spec(args.spec)
     if args.output:
         spec = dataclasses.replace(spec, output=os.path.abspath(args.output))

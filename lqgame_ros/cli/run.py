@@ -1,4 +1,4 @@
-"""``lqgame run | node | evaluate | replay`` and ``lqgame domain``.
+"""``lqgame run | node | evaluate | replay | domain | key``: the commands over the ROS runtime.
 
 rclpy is imported inside the command functions only, so every other
 ``lqgame`` command stays fast and ROS-free. The options of ``lqgame run``
@@ -10,7 +10,7 @@ import contextlib
 import math
 import sys
 
-from ..cliutil import EXIT_BAD_INPUT, CliError, emit, fmt_cost, progress_bar
+from .util import EXIT_BAD_INPUT, CliError, emit, fmt_cost, progress_bar
 from ..core.errors import UsageError
 from ..core.text import horizon_text
 
@@ -136,7 +136,7 @@ def cmd_node(args):
 def cmd_evaluate(args):
     from ..bag import BagError
     from ..protocol.auth import read_key_file
-    from .evaluate import evaluate
+    from ..runtime.evaluate import evaluate
     key = read_key_file(args.key_file, '--key-file') if args.key_file else None
     try:
         ev = evaluate(args.bag, key=key)
@@ -205,7 +205,7 @@ def cmd_key(args):
 def cmd_replay(args):
     import os
     from ..bag import BagError
-    from .replay import replay
+    from ..runtime.replay import replay
     if args.rate < 0 or not math.isfinite(args.rate):
         raise UsageError('--rate', f'must be >= 0, got {args.rate}',
                         '0 replays as fast as possible, 1 at the recorded speed')

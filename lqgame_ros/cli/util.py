@@ -5,12 +5,12 @@ import json
 import math
 import sys
 
-from .core.errors import UsageError
-from .jsonutil import jsonable
-from .protocol.wire import EXIT_ABORTED as EXIT_FAILURE, EXIT_BAD_INPUT
+from ..core.errors import UsageError
+from ..jsonutil import jsonable
+from ..protocol.wire import EXIT_ABORTED as EXIT_FAILURE, EXIT_BAD_INPUT
 
 __all__ = ['emit', 'CliError', 'parse_horizon_options', 'parse_range', 'progress_bar', 'parse_x0_option',
-           'load_game_args', 'fmt_cost', 'EXIT_BAD_INPUT', 'EXIT_FAILURE']
+           'load_game_args', 'load_game_with_horizons', 'fmt_cost', 'EXIT_BAD_INPUT', 'EXIT_FAILURE']
 
 
 class CliError(Exception):
@@ -32,8 +32,8 @@ def emit(args, payload, text):
 
 def parse_horizon_options(values):
     """``['p1=5', 'p2=inf']`` -> ``{'p1': '5', 'p2': 'inf'}`` (validated later against the game)."""
-    from .core.errors import InputError
-    from .core.text import parse_horizon_pairs
+    from ..core.errors import InputError
+    from ..core.text import parse_horizon_pairs
     try:
         return parse_horizon_pairs(values)
     except InputError as err:
@@ -43,8 +43,8 @@ def parse_horizon_options(values):
 
 def parse_x0_option(text):
     """``--x0 '1,2,3'`` -> ``[1.0, 2.0, 3.0]``; ``None`` if not given."""
-    from .core.errors import InputError
-    from .core.text import parse_vector
+    from ..core.errors import InputError
+    from ..core.text import parse_vector
     try:
         return parse_vector(text, '--x0')
     except InputError as err:
@@ -53,8 +53,8 @@ def parse_x0_option(text):
 
 def load_game_args(args):
     """The game of a command's ``GAME`` argument, with ``--x0`` applied when given."""
-    from .core.errors import GameError
-    from .gamefile import load_game
+    from ..core.errors import GameError
+    from ..gamefile import load_game
     game = load_game(args.game)
     x0 = parse_x0_option(getattr(args, 'x0', None))
     if x0 is None:
@@ -63,6 +63,14 @@ def load_game_args(args):
         return game.with_x0(x0)
     except GameError as err:
         raise UsageError('--x0', err.reason) from None
+
+
+def load_game_with_horizons(args):
+    """:func:`load_game_args`, with the ``--horizon`` options over the game file's horizons."""
+    game = load_game_args(args)
+    horizons = dict(enumerate(game.horizons))
+    horizons.update(parse_horizon_options(args.horizon))
+    return game.with_horizons(horizons)
 
 
 def parse_range(text, what='--horizons'):

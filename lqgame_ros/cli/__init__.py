@@ -1,10 +1,12 @@
 """``lqgame``: the command line (reference: docs/cli.md).
 
 Analysis commands (``solve``, ``limit``, ``sweep``, ``bound``, ``init``) live
-here; runtime commands (``run``, ``node``, ``evaluate``, ``replay``) are
-registered by :mod:`lqgame_ros.runtime.commands` and plots by
-:mod:`lqgame_ros.plots`. Bad input exits 2, numerical failure 1, each with one
-line on stderr and no traceback.
+here; the others are registered by the package's modules:
+:mod:`~lqgame_ros.cli.run` (``run``, ``node``, ``evaluate``, ``replay``,
+``domain``, ``key``), :mod:`~lqgame_ros.cli.plot`, :mod:`~lqgame_ros.cli.gap`
+and :mod:`~lqgame_ros.cli.experiment`; :mod:`~lqgame_ros.cli.util` holds what
+they share. Nothing below the command line imports it. Bad input exits 2,
+numerical failure 1, each with one line on stderr and no traceback.
 """
 
 import argparse
@@ -16,10 +18,10 @@ import sys
 # Only light modules here: building the parser, --help, --version, `init` and
 # argument errors import neither numpy, scipy nor rclpy. Each command imports
 # its implementation inside its function (tests/test_startup.py).
-from . import __version__
-from .cliutil import (EXIT_BAD_INPUT, EXIT_FAILURE, CliError, emit, fmt_cost, load_game_args,
-                      parse_horizon_options, parse_range, progress_bar)
-from .core.errors import GameError, InputError, UsageError, did_you_mean, solver_hint, with_hint
+from .. import __version__
+from .util import (EXIT_BAD_INPUT, EXIT_FAILURE, CliError, emit, fmt_cost, load_game_args,
+                   load_game_with_horizons, parse_range, progress_bar)
+from ..core.errors import GameError, InputError, UsageError, did_you_mean, solver_hint, with_hint
 
 EXAMPLES = """examples:
   lqgame solve config/paper_example.yaml --horizon 20
@@ -31,8 +33,7 @@ EXAMPLES = """examples:
 """
 
 # light modules that add subcommands: each has add_commands(subparsers, command, game_arg)
-EXTENSIONS = ('lqgame_ros.runtime.commands', 'lqgame_ros.plot_commands', 'lqgame_ros.gap_command',
-              'lqgame_ros.experiment_command')
+EXTENSIONS = ('lqgame_ros.cli.run', 'lqgame_ros.cli.plot', 'lqgame_ros.cli.gap', 'lqgame_ros.cli.experiment')
 
 
 def _player_block(game, K, L, P, S, w, cost):
@@ -46,7 +47,7 @@ def _player_block(game, K, L, P, S, w, cost):
 
 
 def _table(game, K, L, cost, title):
-    from .core.text import format_matrix as fmt_matrix
+    from ..core.text import format_matrix as fmt_matrix
     lines = [title]
     for i, name in enumerate(game.names):
         sl = game.slices[i]
@@ -57,8 +58,8 @@ def _table(game, K, L, cost, title):
 
 
 def cmd_solve(args):
-    from .core import solve_fne
-    from .core.game import parse_horizon
+    from ..core import solve_fne
+    from ..core.game import parse_horizon
     game = load_game_args(args)
     T = parse_horizon(args.horizon, '--horizon')
     if T == math.inf:
@@ -90,12 +91,12 @@ def _limit_failure(lim, args):
     if lim.failure and 'no convergence within' in lim.failure:
         return with_hint(lim.failure, f'the iteration may be slow (try a larger --max-iter than {args.max_iter}, '
                                       'or a looser --rtol) or have no limit; smaller discounts often converge faster')
-    from .core.analytic import limit_failure_text
+    from ..core.analytic import limit_failure_text
     return limit_failure_text(lim)
 
 
 def cmd_limit(args):
-    from .core import limit_fne
+    from ..core import limit_fne
     game = load_game_args(args)
     lim = limit_fne(game, rtol=args.rtol, max_iter=args.max_iter)
     payload, cost = _limit_payload(game, lim)
@@ -125,7 +126,7 @@ def _or_none(values):
 
 
 def cmd_sweep(args):
-    from .core import gap_sweep, sweep
+    from ..core import gap_sweep, sweep
     game = load_game_args(args)
     hs = parse_range(args.horizons)
     with progress_bar(args, max(hs), 'step', f'{game.name} sweep') as bar:
@@ -157,12 +158,9 @@ def cmd_sweep(args):
 
 
 def cmd_bound(args):
-    from .core import theorem1_bound
-    from .core.bound import with_caveat
-    game = load_game_args(args)
-    horizons = dict(enumerate(game.horizons))
-    horizons.update(parse_horizon_options(args.horizon))
-    game = game.with_horizons(horizons)
+    from ..core import theorem1_bound
+    from ..core.bound import with_caveat
+    game = load_game_with_horizons(args)
     tb = theorem1_bound(game)
     payload = {'horizons': dict(zip(game.names, tb.horizons)), 'epsilon': tb.epsilon, 'lambda': tb.lam,
                'b': tb.b, 'd': tb.d, 'eta': tb.eta, 'G_norm': tb.g_norm, 'condition': tb.condition,
@@ -236,7 +234,7 @@ def init_target(name, output=None):
         gave (``e.g. 'my_game.yaml'`` for ``my-game.yaml``).
     """
     import os
-    from .core.names import check_name, safe_name
+    from ..core.names import check_name, safe_name
     stem, suffix = os.path.splitext(os.path.basename(name))
     if suffix.lower() not in GAME_SUFFIXES:
         return check_name(name, 'NAME', prefix='game_'), output or f'{name}.yaml'
@@ -385,13 +383,10 @@ def main(argv=None):
     except BrokenPipeError:
         return EXIT_FAILURE
     except Exception as err:
-        from .core.errors import SolverError  # numpy is loaded once a solver has failed
+        from ..core.errors import SolverError  # numpy is loaded once a solver has failed
         if not isinstance(err, SolverError):
             raise
         print(f'lqgame {args.command}: numerical failure: {with_hint(str(err), solver_hint(str(err)))}',
               file=sys.stderr)
         return EXIT_FAILURE
 
-
-if __name__ == '__main__':
-    sys.exit(main())

@@ -1,0 +1,162 @@
+"""``lqgame plot {gains,costs,gap,horizons,run}``: the commands over the figures of :mod:`lqgame_ros.plots`.
+
+Registering the commands imports neither numpy nor matplotlib; the figure
+code loads when a plot command runs.
+"""
+
+import argparse
+import math
+from pathlib import Path
+
+from ..core.errors import GameError
+from .util import EXIT_FAILURE, CliError, emit, fmt_cost, load_game_args, parse_range
+
+__all__ = ['add_commands']
+
+
+def _figure(name, *args, **kwargs):
+    """``lqgame_ros.plots.<name>(*args)``: a figure and its summary, the module imported when a command runs."""
+    from .. import plots
+    try:
+        return getattr(plots, name)(*args, **kwargs)
+    except ImportError as err:  # no matplotlib
+        raise CliError(str(err), EXIT_FAILURE) from None
+
+
+def _output(args, stem, kind):
+    from ..plots import _format
+    path = args.output or f'{stem or "plot"}_{kind}.png'
+    _format(path, '--output')
+    parent = Path(path).parent
+    if not parent.is_dir():
+        raise GameError('--output', f'directory {str(parent)!r} does not exist',
+                        f'create it first (mkdir -p {parent})')
+    return path
+
+
+def _write(args, fig, path, summary, lines):
+    from ..plots import save
+    try:
+        save(fig, path)
+    except OSError as err:
+        raise GameError('--output', f'cannot write {path!r}: {err.strerror or err}',
+                        'check that its directory is writable, or choose another --output') from None
+    emit(args, {'output': path, **summary}, lambda: '\n'.join([f'wrote {path}'] + lines))
+    return 0
+
+
+def cmd_gains(args):
+    game = load_game_args(args)
+    hs = parse_range(args.horizons)
+    path = _output(args, Path(args.game).stem, 'gains')
+    fig, summary = _figure('gains_figure', game, hs)
+    lines = [f'  {n}: |K_1({hs[-1]}) - K*|_2 = {d["K_error"]:.3e}' for n, d in summary['players'].items()
+             if d['K_error'] is not None]
+    return _write(args, fig, path, summary, lines)
+
+
+def cmd_costs(args):
+    from ..core.bound import with_caveat
+    game = load_game_args(args)
+    hs = parse_range(args.horizons)
+    path = _output(args, Path(args.game).stem, 'costs')
+    fig, summary = _figure('costs_figure', game, hs, gap=args.gap)
+    caveat = summary.get('bound_caveat_last')
+
+    def bound(d):
+        b = d['bound_last']
+        value = with_caveat(f'{b:.3e}' if math.isfinite(b) else 'none', caveat)
+        return f', |J~ - J| = {d["gap_last"]:.3e}, bound = {value}'
+    lines = [f'  {n}: J~({hs[-1]}) = {fmt_cost(d["cost_last"])}, J = {fmt_cost(d["limit_cost"])}'
+             + (bound(d) if 'bound_last' in d else '')
+             for n, d in summary['players'].items()]
+    return _write(args, fig, path, summary, lines)
+
+
+def cmd_gap(args):
+    game = load_game_args(args)
+    hs = parse_range(args.horizons)
+    path = _output(args, Path(args.game).stem, 'gap')
+    fig, summary = _figure('gap_figure', game, hs)
+    lines = [f'  {n}: gap at T = {hs[-1]}: {d["gap_last"]:.3e}' for n, d in summary['players'].items()]
+    return _write(args, fig, path, summary, lines)
+
+
+def cmd_horizons(args):
+    from ..core.game import parse_horizon
+    game = load_game_args(args)
+    hs = parse_range(args.range, '--range')
+    others = None if args.others is None else parse_horizon(args.others, '--others')
+    player = args.player or game.names[0]
+    path = _output(args, Path(args.game).stem, f'horizons_{player}')
+    fig, summary = _figure('horizons_figure', game, player, hs, others)
+    lines = []
+    if summary['best_horizon'] is not None:
+        lines.append(f'  {summary["player"]}: lowest own cost {fmt_cost(summary["best_cost"])} '
+                     f'at T = {summary["best_horizon"]} (range {hs[0]}..{hs[-1]})')
+    return _write(args, fig, path, summary, lines)
+
+
+def cmd_run(args):
+    bag = Path(args.bag)
+    path = _output(args, bag.resolve().name if bag.is_dir() else bag.stem, 'run')
+    fig, summary = _figure('run_figure', args.bag)
+    lines = [f'  {n}: cost over {summary["stages"]} stages = {fmt_cost(d["cost"])}'
+             for n, d in summary['players'].items()]
+    return _write(args, fig, path, summary, lines)
+
+
+def _need_kind(args):
+    raise GameError('plot', 'name a figure: gains, costs, gap, horizons or run',
+                    'e.g. lqgame plot gains config/paper_example.yaml')
+
+
+def add_commands(sub, command, game_arg):
+    """Register ``lqgame plot {gains,costs,gap,horizons,run}`` (called by :func:`lqgame_ros.cli.build_parser`)."""
+    p = command('plot', _need_kind, 'figures as PNG or SVG: gains, costs, gap, horizons, run',
+                'lqgame plot costs config/paper_example.yaml --horizons 2:50 --gap')
+    kinds = p.add_subparsers(dest='plot_kind', metavar='FIGURE')
+    kinds.required = True
+
+    def kind(name, func, help_, example, default):
+        q = kinds.add_parser(name, help=help_, description=help_, epilog=f'example:\n  {example}',
+                             formatter_class=argparse.RawDescriptionHelpFormatter)
+        # SUPPRESS: `lqgame plot --json gains ...` keeps the parent's --json
+        q.add_argument('--json', action='store_true', default=argparse.SUPPRESS,
+                       help='print {"output": path, ...summary} as JSON')
+        q.add_argument('--output', '-o', metavar='PATH',
+                       help=f'.png or .svg file (default {default})')
+        q.set_defaults(func=func)
+        return q
+
+    q = kind('gains', cmd_gains,
+             "K^i_1(T) and L^i_1(T) against T with the limiting FNE (the paper's Figure 1)",
+             'lqgame plot gains config/paper_example.yaml --horizons 1:20', '<game>_gains.png')
+    game_arg(q)
+    q.add_argument('--horizons', default='1:20', help='FIRST:LAST[:STEP] or a comma list (default 1:20)')
+
+    q = kind('costs', cmd_costs, "closed-loop cost J~^i(T) against T with the limiting cost "
+             "(the paper's Figure 2)", 'lqgame plot costs config/paper_example.yaml --horizons 2:50 --gap',
+             '<game>_costs.png')
+    game_arg(q)
+    q.add_argument('--horizons', default='2:50', help='FIRST:LAST[:STEP] or a comma list (default 2:50)')
+    q.add_argument('--gap', action='store_true',
+                   help='add a log-scale panel of |J~^i - J^i| with the Theorem 1 bound')
+
+    q = kind('gap', cmd_gap, 'epsilon-Nash gap J~^i - BR^i against T (log scale) beside the Theorem 1 bound',
+             'lqgame plot gap config/paper_example.yaml --horizons 1:30', '<game>_gap.png')
+    game_arg(q)
+    q.add_argument('--horizons', default='1:30', help='FIRST:LAST[:STEP] or a comma list (default 1:30)')
+
+    q = kind('horizons', cmd_horizons, "every player's cost when one player varies its own horizon",
+             'lqgame plot horizons config/paper_example.yaml --player p1 --range 1:30 --others 10',
+             '<game>_horizons_<player>.png')
+    game_arg(q)
+    q.add_argument('--player', help='the player whose horizon varies (default: the first)')
+    q.add_argument('--range', default='1:30', help='its horizons, FIRST:LAST[:STEP] or a comma list (default 1:30)')
+    q.add_argument('--others', help="horizon of every other player, an int or 'inf' "
+                   '(default: their game-file horizons)')
+
+    q = kind('run', cmd_run, 'states, outputs vs references, controls and cumulative costs of a recording',
+             'lqgame plot run runs/demo', '<recording>_run.png')
+    q.add_argument('bag', metavar='BAG', help='recording directory or .mcap file')
