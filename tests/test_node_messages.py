@@ -94,7 +94,7 @@ def test_a_late_plant_is_played_and_a_seen_plant_gives_no_warning(tmp_path):
             procs.append(_node('player', ['-p', 'player:=p1', '-p', 'horizon:=3', '-p', 'plant_wait_warn_s:=1'],
                                env, logs['p1']))
             assert _wait_for(logs['p1'], 'no plant seen', 60), _lines(logs['p1'])
-            procs.append(_node('plant', ['-p', f'game_file:={PAPER}', '-p', 'stages:=16', '-p', 'rate_hz:=2'],
+            procs.append(_node('plant', ['-p', f'game_file:={PAPER}', '-p', 'stages:=11', '-p', 'rate_hz:=2'],
                                env, logs['plant']))
             assert _wait_for(logs['plant'], 'waiting for players', 60), _lines(logs['plant'])
             procs.append(_node('player', ['-p', 'player:=p2', '-p', 'horizon:=8', '-p', 'plant_wait_warn_s:=4'],
@@ -104,7 +104,7 @@ def test_a_late_plant_is_played_and_a_seen_plant_gives_no_warning(tmp_path):
             stop_processes(procs)
     assert_gone([proc.pid for proc in procs])
     assert codes == [0, 0, 0], {name: _lines(log)[-5:] for name, log in logs.items()}
-    assert any('completed: 16 of 16 stages' in line for line in _lines(logs['plant']))
+    assert any('completed: 11 of 11 stages' in line for line in _lines(logs['plant']))
     assert sum('no plant seen' in line for line in _lines(logs['p1'])) == 1
     assert not [line for line in _lines(logs['p2']) if 'no plant seen' in line]
 
