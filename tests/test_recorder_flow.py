@@ -26,7 +26,7 @@ H = {'p1': 3, 'p2': 8}
 
 @pytest.mark.timeout(120)
 def test_plant_waits_for_a_stopped_recorder_and_the_recording_loses_nothing(tmp_path):
-    S = 4000  # the plant holds some 600 stages in: far from the end
+    S = 12000
     bag, logs = tmp_path / 'bag', tmp_path / 'logs'
     launch = Launch(PAPER, S, horizons=H, record=bag, log_dir=logs)
     with launch:

@@ -12,6 +12,7 @@
 """
 
 import json
+import time
 import subprocess
 
 import pytest
@@ -160,3 +161,45 @@ def test_a_bad_container_spec_is_one_line_and_exit_2(tmp_path, content, expected
     assert out.returncode == 2 and out.stdout == ''
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(expected) and 'Traceback' not in out.stderr, out.stderr
+
+
+@pytest.mark.timeout(60)
+def test_nodes_of_one_container_do_not_wait_for_each_other(monkeypatch):
+    """At the end of a run a node waits for the readers of the state to leave; the nodes of its own
+    container (``colocated``) are not counted, a node of another process is."""
+    from rclpy.context import Context
+    from sensor_msgs.msg import JointState
+    import rclpy
+
+    from lqgame_ros.launch import allocate_domain, child_env
+    from lqgame_ros.protocol import wire
+    from lqgame_ros.runtime.common import STREAM_QOS, LqgameNode
+
+    with allocate_domain() as lease:
+        scope = child_env(lease.domain_id)['ROS_AUTOMATIC_DISCOVERY_RANGE']
+        monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', scope)
+        ours, other = Context(), Context()
+        rclpy.init(context=ours, domain_id=lease.domain_id)
+        rclpy.init(context=other, domain_id=lease.domain_id)
+        try:
+            names = ['lqgame_plant', 'lqgame_player_p1', 'lqgame_recorder']
+            plant, p1, recorder = (LqgameNode(n, context=ours, colocated=names) for n in names)
+            alone = LqgameNode('lqgame_player_p2', context=other)  # in another "process"
+            for node in (p1, recorder, alone):
+                node.create_subscription(JointState, wire.STATE_TOPIC, lambda msg: None, STREAM_QOS)
+            deadline = time.monotonic() + 30
+            while min(n.count_subscribers(wire.STATE_TOPIC) for n in (plant, recorder, alone)) < 3:
+                assert time.monotonic() < deadline, 'the graph never showed the three subscriptions'
+                time.sleep(0.05)
+            assert plant.readers_elsewhere(wire.STATE_TOPIC) == 1  # p2 only
+            assert recorder.readers_elsewhere(wire.STATE_TOPIC) == 1
+            assert alone.readers_elsewhere(wire.STATE_TOPIC) == 2  # p1 and the recorder: not its container
+            alone.destroy_node()
+            deadline = time.monotonic() + 30
+            while plant.readers_elsewhere(wire.STATE_TOPIC):
+                assert time.monotonic() < deadline, 'p2 left, the plant still counts it'
+                time.sleep(0.05)
+            assert recorder.readers_elsewhere(wire.STATE_TOPIC) == 0
+        finally:
+            ours.try_shutdown()
+            other.try_shutdown()

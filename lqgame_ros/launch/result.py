@@ -161,6 +161,10 @@ def assemble_result(launch, errors, interrupted=False):
             # teardown hung) was stopped by the launcher; the run's results do not depend on it
             notes.append(f'{name} did not exit by itself after the run: stopped by the launcher (code {code})')
             continue
+        if name == wire.RECORDER_NODE and code == wire.EXIT_FAULTS:
+            errors.append(f'{name}: the recording lacks the last stage of a stream (a message sent before '
+                          f'the end never reached it; its log names the topics)')
+            continue
         errors.append(f'{name} exited with code {code}')
     horizons = dict(zip(game.names, game.horizons))
     for name, p in players.items():  # what each player said in its hello

@@ -328,8 +328,13 @@ class Launch:
                     return name, proc.returncode
                 continue
             # a recorder that fails loses the recording; anyone gone during the handshake blocks it.
-            # (Players and recorder exit 0 on the plant's 'done' event, possibly before the plant.)
-            if (name == wire.RECORDER_NODE and proc.returncode != 0) or not (self.started or self.plant_done):
+            # (Players and recorder exit 0 on the plant's 'done' event, possibly before the plant; a
+            # recorder that closed the recording after 'done' with a stream short of its last stage, as
+            # when a killed player's last control never reached it, exits 3: the result says so.)
+            if name == wire.RECORDER_NODE and proc.returncode != 0:
+                if not (self.plant_done and proc.returncode == wire.EXIT_FAULTS):
+                    return name, proc.returncode
+            elif not (self.started or self.plant_done):
                 return name, proc.returncode
         return None
 

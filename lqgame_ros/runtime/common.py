@@ -110,7 +110,7 @@ class LqgameNode(Node):
 
     interrupted_exit_code = wire.EXIT_INTERRUPTED
 
-    def __init__(self, name, **kwargs):
+    def __init__(self, name, *, colocated=(), **kwargs):
         # Lean wait sets (every entity of the node is in the wait set of every spin): no parameter
         # services (parameters come from the command line and never change; there is no `ros2
         # param` here) and, in create_publisher/create_subscription, no default QoS event handlers.
@@ -118,6 +118,18 @@ class LqgameNode(Node):
         super().__init__(name, **kwargs)
         self.finished = Future()
         self.exit_code = None
+        self.colocated = frozenset(colocated)  # the names of the nodes sharing this process (a container)
+
+    def readers_elsewhere(self, topic):
+        """Subscribers of ``topic`` other than this node and the nodes of its own process.
+
+        At the end of a run a node waits for the others to leave before it does, so that
+        participants are not all torn down at once; nodes in one container share a participant
+        and stay in its executor until the last one is done, so they are not waited for.
+        """
+        me = self.get_name()
+        return sum(1 for info in self.get_subscriptions_info_by_topic(topic)
+                   if info.node_name != me and info.node_name not in self.colocated)
 
     # The default event handlers (incompatible QoS / type warnings, two waitables per publisher and
     # subscription) cost the SingleThreadedExecutor about 7 us per entity on every spin: half its

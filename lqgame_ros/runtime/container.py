@@ -91,8 +91,9 @@ def _node_class(kind):
 
 def factories(spec):
     """One factory per node of ``spec`` (see :func:`read_spec`), in order, and the plant's index."""
+    names = [name for _, name, _ in spec]
     out = [partial(_node_class(kind), node_name=name, parameter_overrides=parameters(params),
-                   use_global_arguments=False)
+                   use_global_arguments=False, colocated=names)
            for kind, name, params in spec]
     return out, [kind for kind, _, _ in spec].index('plant')
 

@@ -598,7 +598,7 @@ class PlantNode(LqgameNode):
         if self.players_deadline is None:
             self.players_deadline = now + 1.0
         # players (and then the recorder) are gone once nobody reads the state any more
-        if now < self.players_deadline and self.state_pub.get_subscription_count():
+        if now < self.players_deadline and self.readers_elsewhere(wire.STATE_TOPIC):
             return
         self.finish(self.done_code)
 

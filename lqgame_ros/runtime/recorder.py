@@ -414,7 +414,7 @@ class RecorderNode(LqgameNode):
 
     def _maybe_leave(self, now):
         # the players are gone once we are the last reader of the state
-        if now > self.leave_deadline or self.count_subscribers(wire.STATE_TOPIC) <= 1:
+        if now > self.leave_deadline or not self.readers_elsewhere(wire.STATE_TOPIC):
             self.finish(self.leave_code)
 
     def close(self):
