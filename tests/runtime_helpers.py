@@ -180,6 +180,20 @@ def undocumented_keys(bag):
     return {k for k in seen if k not in doc and k.strip('`*') not in _TABLES | {''}}
 
 
+def override_node_parameter(monkeypatch, node, param, value):
+    """Give the launcher's ``node`` (``'plant'``, ``'recorder'`` or ``'player'``: then p2's) one more
+    parameter ``param:=value``, through :class:`~lqgame_ros.launch.RunConfig`'s parameter builders."""
+    from lqgame_ros.launch import RunConfig
+    build = getattr(RunConfig, f'{node}_params')
+
+    def params(self, *args, **kwargs):
+        out = build(self, *args, **kwargs)
+        if node != 'player' or args[0] == 'p2':
+            out[param] = value
+        return out
+    monkeypatch.setattr(RunConfig, f'{node}_params', params)
+
+
 class TestNode:
     """An rclpy node in the test process (a rogue, a fake plant, a listener) on a run's domain.
 

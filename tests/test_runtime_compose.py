@@ -17,10 +17,11 @@ import subprocess
 
 import pytest
 
-from runtime_helpers import PAPER, PY, THREE, assert_gone, check_recorded_run, load, rel_close, run_cli
+from runtime_helpers import (PAPER, PY, THREE, assert_gone, check_recorded_run, load, override_node_parameter,
+                             rel_close, run_cli)
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
-from lqgame_ros.launch import Launch, RunConfig, run
+from lqgame_ros.launch import Launch, run
 from lqgame_ros.protocol.auth import read_key_file
 from lqgame_ros.runtime.evaluate import evaluate
 
@@ -130,14 +131,7 @@ def test_interrupted_composed_run_stops_the_container_and_keeps_the_recording(tm
 ])
 def test_a_node_refusing_its_parameters_ends_the_composed_run(tmp_path, monkeypatch, node, param, value, expected):
     """The strict parameter check of each node sees only its own parameters in the container."""
-    build = getattr(RunConfig, f'{node}_params')
-
-    def params(self, *args, **kwargs):
-        out = build(self, *args, **kwargs)
-        if node == 'plant' or args[0] == 'p2':
-            out[param] = value
-        return out
-    monkeypatch.setattr(RunConfig, f'{node}_params', params)
+    override_node_parameter(monkeypatch, node, param, value)
     res = run(PAPER, 40, horizons=H, record=tmp_path / 'bag', compose=True, startup_timeout_s=300, timeout=80,
               log_dir=tmp_path / 'logs')
     assert_gone(res.nodes.values())

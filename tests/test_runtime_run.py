@@ -13,10 +13,11 @@ import threading
 import numpy as np
 import pytest
 
-from runtime_helpers import PAPER, THREE, assert_gone, check_recorded_run, load, rel_close, run_cli
+from runtime_helpers import (PAPER, THREE, assert_gone, check_recorded_run, load, override_node_parameter, rel_close,
+                             run_cli)
 
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate, stationary_costs
-from lqgame_ros.launch import LEASE_ENV, DomainLease, RunConfig, allocate_domain, run
+from lqgame_ros.launch import LEASE_ENV, DomainLease, allocate_domain, run
 from lqgame_ros.runtime.evaluate import evaluate
 
 pytestmark = pytest.mark.ros
@@ -284,14 +285,7 @@ def test_a_node_failing_at_start_up_ends_the_run_with_its_own_error(tmp_path, mo
                                                                     expected):
     """A node refuses its parameters: the run ends at once (not at the start-up timeout) with that node's
     line, hint included, and the node's exit code class (2: bad input); nothing is left running."""
-    build = getattr(RunConfig, f'{node}_params')
-
-    def params(self, *args, **kwargs):
-        out = build(self, *args, **kwargs)
-        if node == 'plant' or args[0] == 'p2':
-            out[param] = value
-        return out
-    monkeypatch.setattr(RunConfig, f'{node}_params', params)
+    override_node_parameter(monkeypatch, node, param, value)
     res = run(PAPER, 40, horizons=PAPER_H, record=tmp_path / 'bag', startup_timeout_s=300, timeout=80,
               log_dir=tmp_path / 'logs')
     assert_gone(res.nodes.values())
