@@ -41,7 +41,7 @@ def _figure(ncols, nrows=1, height=None):
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
     except ImportError:
-        raise ImportError('plotting needs matplotlib: pip install matplotlib') from None
+        raise ImportError('plotting needs matplotlib: pip install matplotlib', name='matplotlib') from None
     fig = Figure(figsize=(PANEL[0] * ncols, (height or PANEL[1]) * nrows), layout='constrained')
     FigureCanvasAgg(fig)
     return fig

@@ -163,6 +163,20 @@ def test_no_pyplot_and_no_backend_switch(tmp_path):
     check_png(tmp_path / 'g.png')
 
 
+def test_plot_without_matplotlib_is_one_line_and_exit_1(tmp_path):
+    """A machine without matplotlib: ``lqgame plot`` names the missing package, no traceback, exit 1."""
+    code = textwrap.dedent(f"""
+        import sys
+        sys.modules['matplotlib'] = None  # import matplotlib... raises ImportError
+        from lqgame_ros.cli import main
+        sys.exit(main(['plot', 'gains', {str(PAPER)!r}, '--horizons', '1:3', '-o', {str(tmp_path / 'g.png')!r}]))
+    """)
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1, proc.stderr
+    assert proc.stderr.splitlines() == ['lqgame plot: plotting needs matplotlib: pip install matplotlib'], proc.stderr
+    assert not (tmp_path / 'g.png').exists()
+
+
 # --------------------------------------------------------------------------- recorded run
 
 STAGES = 12

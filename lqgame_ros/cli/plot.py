@@ -19,7 +19,9 @@ def _figure(name, *args, **kwargs):
     from .. import plots
     try:
         return getattr(plots, name)(*args, **kwargs)
-    except ImportError as err:  # no matplotlib
+    except ImportError as err:
+        if err.name != 'matplotlib':
+            raise
         raise CliError(str(err), EXIT_FAILURE) from None
 
 

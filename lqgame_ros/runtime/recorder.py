@@ -111,8 +111,7 @@ class RecorderNode(LqgameNode):
         self.output = str(self.writer.path)
         self.last_ns = 0
         self.seen = {}            # topic -> _RecentStages of the run's vectors written
-        self.streams = {}         # vector topic -> protocol.checks.Stream, once the run and its game are known
-        self.matchers = {}        # vector topic -> protocol.checks.StreamBytes of its stream
+        self.streams = {}         # vector topic -> protocol.checks.StreamBytes, once the run and its game are known
         self.game_yaml = None
         self.players = None
         self.games = {}           # digest -> raw /lqgame/game message, until the bound run's is known
@@ -165,12 +164,12 @@ class RecorderNode(LqgameNode):
 
     def _vector_cb(self, topic):
         """Write the run's vectors (those that pass the protocol's check once the run is known)."""
-        seen, matchers = self.seen, self.matchers
+        seen, streams = self.seen, self.streams
         report, every = topic == wire.OUTPUT_TOPIC, wire.PROGRESS_EVERY
 
         def callback(data):
-            matcher = matchers.get(topic)
-            hit = matcher.accept(data) if matcher is not None else None
+            stream = streams.get(topic)
+            hit = stream.accept(data) if stream is not None else None
             if hit is not None:
                 t = hit[0]
             else:  # not the sender's own encoding of a good message: decoded and checked in full
@@ -179,11 +178,10 @@ class RecorderNode(LqgameNode):
                 except (ValueError, IndexError, struct.error, UnicodeDecodeError):
                     self._reject(topic, 'malformed', 'not a JointState')
                     return
-                stream = self.streams.get(topic)
                 if stream is None:  # the run or its game not known yet: kept as received
                     self._write(topic, data)
                     return
-                why = check_vector(stream, vec.stage, vec.nanosec, vec.frame, vec.names, vec.position)
+                why = check_vector(stream.stream, vec.stage, vec.nanosec, vec.frame, vec.names, vec.position)
                 if why is not None:
                     self._reject(topic, *why)
                     return
@@ -293,8 +291,7 @@ class RecorderNode(LqgameNode):
                                     self.binding.stages, self.key))
 
     def _set_stream(self, stream):
-        self.streams[stream.topic] = stream
-        self.matchers[stream.topic] = StreamBytes(stream)
+        self.streams[stream.topic] = StreamBytes(stream)
 
     def _on_status(self, data):
         event = self._json(wire.STATUS_TOPIC, data, ('event',))
