@@ -11,7 +11,7 @@ What it shows, in order:
    the bound 1/2 |x1|^2 theta(epsilon);
 4. the same game played by real ROS 2 processes (plant, one process per
    player, an MCAP recorder) with heterogeneous horizons T^1 = 3, T^2 = 8,
-   via ``lqgame_ros.launch.run``; the recording is then evaluated
+   via ``lqgame_ros.launcher.run``; the recording is then evaluated
    from the bag alone and compared with the numerical core.
 
 Run it (from anywhere; the config files are found next to this script)::
@@ -34,8 +34,8 @@ import numpy as np
 from lqgame_ros.core import (FiniteHorizonStrategy, closed_loop_costs, limit_fne, simulate, sweep,
                              theorem1_bound)
 from lqgame_ros.gamefile import load_game
-from lqgame_ros.launch import run
-from lqgame_ros.runtime.evaluate import evaluate
+from lqgame_ros.launcher import run
+from lqgame_ros.protocol.evaluate import evaluate
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 GAME_FILE = CONFIG / 'paper_example.yaml'

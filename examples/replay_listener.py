@@ -11,7 +11,7 @@ Run it::
     .venv/bin/python examples/replay_listener.py runs/demo [--rate 1]
 
 The replay runs as a child process (``python -m lqgame_ros.cli replay``) on
-the same ROS domain as this node: ``lqgame_ros.launch.isolated_domain``
+the same ROS domain as this node: ``lqgame_ros.launcher.isolated_domain``
 leases a free ROS_DOMAIN_ID (so it never meets another lqgame run) and sets
 it, with LOCALHOST discovery, in ``os.environ`` while the block runs; the
 child inherits it. Under ``lqgame domain -- python examples/replay_listener.py
@@ -36,7 +36,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     from lqgame_ros.protocol.recording import read_recording
-    from lqgame_ros.launch import isolated_domain
+    from lqgame_ros.launcher import isolated_domain
 
     recorded = {t: v[0] for t, v in read_recording(args.bag).states.items()}  # stage -> state, from the bag
     with isolated_domain() as domain:                       # before rclpy.init, which reads the environment

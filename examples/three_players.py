@@ -34,8 +34,8 @@ import numpy as np
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate
 from lqgame_ros.gamefile import load_game
 from lqgame_ros.protocol.recording import read_recording
-from lqgame_ros.runtime.evaluate import evaluate
-from lqgame_ros.launch import run
+from lqgame_ros.protocol.evaluate import evaluate
+from lqgame_ros.launcher import run
 
 GAME_FILE = Path(__file__).resolve().parents[1] / 'config' / 'three_players.yaml'
 

@@ -35,8 +35,8 @@ def main(argv=None):
 
     from .cli.util import parse_horizon_options
     from .core.errors import InputError, SolverError
-    from .launch import RunInterrupted, run
-    from .runtime.evaluate import evaluate
+    from .launcher import RunInterrupted, run
+    from .protocol.evaluate import evaluate
 
     horizons = {'p1': 3, 'p2': 8}
     horizons.update(parse_horizon_options(args.horizon))

@@ -4,7 +4,7 @@ A spec (YAML, :func:`load_spec`) names a game, a number of stages, a list of
 horizons per player and an output directory, and optionally seeds, noise
 levels, ``on_timeout`` policies and faults (a player paused or killed at a
 stage). Every combination is one *cell*; each cell is one recorded run
-through :class:`lqgame_ros.launch.Launch`, on its own leased domain, ``jobs``
+through :class:`lqgame_ros.launcher.Launch`, on its own leased domain, ``jobs``
 cells at a time. The results (:func:`run_experiment`) go to
 ``<output>/results.json`` and ``<output>/results.csv``, one row per cell,
 and for a two-player grid a heatmap ``<output>/heatmap.png``. A rerun skips
@@ -413,7 +413,7 @@ def _fault(key, value, game, stages):
 
 
 def _require_option(name):
-    from .launch import RunConfig
+    from .launcher import RunConfig
     if name not in {f.name for f in dataclasses.fields(RunConfig)}:
         raise SpecError(name, 'this launcher has no such run option', f'leave {name} out of the spec')
 
@@ -421,7 +421,7 @@ def _require_option(name):
 def _check_run_options(spec):
     """Every cell's run options, built once as the launcher will build them (an error names the spec key)."""
     from .core.errors import RunConfigError
-    from .launch import RunConfig
+    from .launcher import RunConfig
     spec_key = {v: k for k, v in RUN_OPTIONS.items()}
     for cell in cells(spec)[:1] + [c for c in cells(spec) if c.noise is not None][:1]:
         try:
@@ -539,7 +539,7 @@ def run_cell(spec, cell, record, active=None, players=None, domain_id=None):
     """
     from .core import nash_gap
     from .core.errors import SolverError
-    from .launch import Launch, RunConfig
+    from .launcher import Launch, RunConfig
 
     t0 = time.monotonic()
     opts = _run_options(spec, cell, record)
@@ -610,7 +610,7 @@ class PlayerPool:
     """
 
     def __init__(self, spec, log_dir):
-        from .launch import allocate_domain
+        from .launcher import allocate_domain
         self.spec = spec
         self.log_dir = log_dir
         os.makedirs(log_dir, exist_ok=True)
@@ -630,7 +630,7 @@ class PlayerPool:
         return {n: T for n, (T, p) in self.players.items() if p.poll() is None}
 
     def _env(self):
-        from .launch import child_env, use_fastdds_profile
+        from .launcher import child_env, use_fastdds_profile
         env = child_env(self.domain_id, False, self.log_dir)
         env['LQGAME_PARENT_PID'] = str(os.getpid())
         use_fastdds_profile(env, self.log_dir, False)
@@ -675,7 +675,7 @@ class PlayerPool:
 
     def run(self, cell, record, active):
         """Run ``cell`` with this pool's players on its domain; the row (see :func:`run_cell`)."""
-        from .launch import allocate_domain
+        from .launcher import allocate_domain
         players = self.ready(cell)
         kept = list(self.kept)
         domain = self.domain_id
@@ -705,7 +705,7 @@ class PlayerPool:
 
 
 def _retake(domain_id):
-    from .launch.domain import DomainLease
+    from .launcher.domain import DomainLease
     return DomainLease.try_acquire(domain_id)
 
 
@@ -786,7 +786,7 @@ class ExperimentResult:
 def _finished_rows(output):
     """Rows of an earlier ``results.json`` whose recording evaluates: cell key -> row."""
     from .bag import BagError
-    from .runtime.evaluate import evaluate
+    from .protocol.evaluate import evaluate
     path = os.path.join(output, RESULTS_JSON)
     try:
         with open(path, encoding='utf-8') as fh:

@@ -118,7 +118,7 @@ def check_recorded_run(bag, game, horizons, stages):
             want = expected(name, x, t)
             assert rel_close(u, want), f'{name} stage {t}: {u} != K x + L = {want}'
         controls[name] = {t: table[t][0][1] for t in range(1, stages + 1)}
-    from lqgame_ros.runtime.evaluate import evaluate
+    from lqgame_ros.protocol.evaluate import evaluate
     ev = evaluate(bag, analytic=False)  # the project's players play the strategy they declared, to rounding
     assert all(ev.strategy_deviation[n] is not None and not ev.deviates(n) for n in names), ev.strategy_deviation
     return states, outputs, controls
@@ -146,7 +146,7 @@ __all__ = ['ROOT', 'CONFIG', 'PAPER', 'THREE', 'PY', 'assert_gone', 'read_rosbag
 
 def domain_held(domain_id):
     """True if some process holds the lease on ``domain_id`` (this process cannot take it)."""
-    from lqgame_ros.launch import DomainLease
+    from lqgame_ros.launcher import DomainLease
     lease = DomainLease.try_acquire(domain_id)
     if lease is None:
         return True
@@ -182,8 +182,8 @@ def undocumented_keys(bag):
 
 def override_node_parameter(monkeypatch, node, param, value):
     """Give the launcher's ``node`` (``'plant'``, ``'recorder'`` or ``'player'``: then p2's) one more
-    parameter ``param:=value``, through :class:`~lqgame_ros.launch.RunConfig`'s parameter builders."""
-    from lqgame_ros.launch import RunConfig
+    parameter ``param:=value``, through :class:`~lqgame_ros.launcher.RunConfig`'s parameter builders."""
+    from lqgame_ros.launcher import RunConfig
     build = getattr(RunConfig, f'{node}_params')
 
     def params(self, *args, **kwargs):
@@ -217,7 +217,7 @@ class TestNode:
     __test__ = False  # a helper, not a test class
 
     def __init__(self, name, domain_id, monkeypatch, wait=30.0):
-        from lqgame_ros.launch import child_env
+        from lqgame_ros.launcher import child_env
         self.name, self.domain_id, self.wait = name, domain_id, wait
         self.env = child_env(domain_id)
         for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE'):

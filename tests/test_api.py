@@ -28,7 +28,7 @@ from runtime_helpers import domain_held
 from lqgame_ros.core import GameError, RunConfigError, limit_fne, solve_fne
 from lqgame_ros.core.text import format_matrix, format_strategy
 from lqgame_ros.gamefile import load_game
-from lqgame_ros.launch import LEASE_ENV, RosEnv, allocate_domain, child_env, isolated_domain, ros_env
+from lqgame_ros.launcher import LEASE_ENV, RosEnv, allocate_domain, child_env, isolated_domain, ros_env
 
 LQGAME = [PY, '-m', 'lqgame_ros.cli']
 ROS_VARS = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_LOCALHOST_ONLY', LEASE_ENV)
@@ -140,7 +140,7 @@ def test_rclpy_inside_isolated_domain_is_on_that_domain():
     pytest.importorskip('rclpy')
     code = textwrap.dedent("""
         import rclpy
-        from lqgame_ros.launch import isolated_domain
+        from lqgame_ros.launcher import isolated_domain
         with isolated_domain() as domain:
             rclpy.init()
             print(domain, rclpy.get_default_context().get_domain_id())
@@ -194,7 +194,7 @@ def test_domain_signal_death_is_128_plus_n():
 
 @pytest.mark.ros
 def test_isolated_domain_inside_lqgame_domain_uses_its_lease():
-    code = 'from lqgame_ros.launch import isolated_domain\nwith isolated_domain() as d: print(d)'
+    code = 'from lqgame_ros.launcher import isolated_domain\nwith isolated_domain() as d: print(d)'
     res = domain_cmd('--', 'bash', '-c', f'echo $ROS_DOMAIN_ID; {PY} -c "{code}"')
     outer, inner = res.stdout.split()
     assert outer == inner, res.stderr
@@ -301,7 +301,7 @@ def test_terminal_foreground_tells_who_gets_ctrl_c():
     """The test behind not forwarding a typed Ctrl-C: true only in the terminal's foreground group."""
     out = _in_pty(textwrap.dedent("""
         import os
-        from lqgame_ros.launch.domain import _terminal_foreground
+        from lqgame_ros.launcher.domain import _terminal_foreground
         print('foreground', _terminal_foreground(), flush=True)
         pid = os.fork()
         if pid == 0:
@@ -311,7 +311,7 @@ def test_terminal_foreground_tells_who_gets_ctrl_c():
         os.waitpid(pid, 0)
     """))
     assert 'foreground True' in out and 'background False' in out, out
-    res = subprocess.run([PY, '-c', 'from lqgame_ros.launch.domain import _terminal_foreground as f; print(f())'],
+    res = subprocess.run([PY, '-c', 'from lqgame_ros.launcher.domain import _terminal_foreground as f; print(f())'],
                          capture_output=True, text=True, start_new_session=True, stdin=subprocess.DEVNULL)
     assert res.stdout.strip() == 'False'       # no terminal at all: every signal is forwarded
 

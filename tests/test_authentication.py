@@ -21,12 +21,12 @@ from runtime_helpers import PAPER, PY, TestNode, assert_gone, load, read_rosbags
 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
-from lqgame_ros.launch import Launch, child_env, run
+from lqgame_ros.launcher import Launch, child_env, run
 from lqgame_ros.protocol import wire
 from lqgame_ros.protocol.auth import read_key_file, vector_mac, write_key_file
 from lqgame_ros.protocol.codec import frame_id
 from lqgame_ros.protocol.events import event_text, json_text
-from lqgame_ros.runtime.evaluate import evaluate
+from lqgame_ros.protocol.evaluate import evaluate
 
 pytestmark = pytest.mark.ros
 

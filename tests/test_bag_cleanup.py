@@ -76,7 +76,7 @@ FAILING_RECORDER = textwrap.dedent('''
 @pytest.mark.ros
 @pytest.mark.timeout(60)
 def test_a_recorder_that_fails_at_start_leaves_nothing_that_blocks_a_rerun(tmp_path):
-    from lqgame_ros.launch import allocate_domain, child_env
+    from lqgame_ros.launcher import allocate_domain, child_env
     out = tmp_path / 'runs' / 'rec'
     with allocate_domain() as lease:
         env = child_env(lease.domain_id, log_dir=tmp_path / 'logs')

@@ -408,7 +408,7 @@ def test_run_config_is_the_one_source_of_run_options():
     import argparse
     import dataclasses
 
-    from lqgame_ros.launch import RunConfig
+    from lqgame_ros.launcher import RunConfig
     parser = argparse.ArgumentParser()
     RunConfig.add_arguments(parser)
     actions = {a.dest: a for a in parser._actions if a.dest != 'help'}
@@ -436,7 +436,7 @@ def test_run_config_is_the_one_source_of_run_options():
 ])
 def test_run_options_in_python_are_named_as_python_sees_them(options, match):
     from lqgame_ros.core.errors import InputError, RunConfigError
-    from lqgame_ros.launch import RunConfig
+    from lqgame_ros.launcher import RunConfig
     stages = options.pop('stages', 5)
     with pytest.raises(RunConfigError, match=match) as info:
         RunConfig.build(PAPER, stages, **options)
@@ -448,7 +448,7 @@ def test_run_config_hints_are_fixes():
     import re
 
     from lqgame_ros.core.errors import RunConfigError
-    from lqgame_ros.launch import RunConfig
+    from lqgame_ros.launcher import RunConfig
     for name, bad in [('stages', -1), ('timeout_s', 0), ('rate_hz', -1.0), ('startup_timeout_s', 'x'),
                       ('x0', 'a,b'), ('domain_id', 999)]:
         opts = {'stages': 5, name: bad}
@@ -474,7 +474,7 @@ def test_a_new_run_option_is_one_declaration():
     import dataclasses
 
     from lqgame_ros.core.errors import RunConfigError
-    from lqgame_ros.launch.config import RunConfig, _positive_int, option
+    from lqgame_ros.launcher.config import RunConfig, _positive_int, option
 
     @dataclasses.dataclass(frozen=True)
     class WithSeed(RunConfig):

@@ -11,7 +11,7 @@ Blocks of one document run in order in one working directory of their own (a tem
 holding links to the checkout's ``config/`` and ``examples/``), so a command that uses what an
 earlier one wrote (``lqgame plot run runs/paper`` after ``lqgame run ... --record runs/paper``)
 finds it, and nothing is written into the checkout. The whole document runs on one ROS domain
-leased by :func:`lqgame_ros.launch.isolated_domain` (LOCALHOST discovery). In the shell:
+leased by :func:`lqgame_ros.launcher.isolated_domain` (LOCALHOST discovery). In the shell:
 
 * ``lqgame`` is ``<this interpreter> -m lqgame_ros.cli``, ``python``/``python3`` this interpreter,
   with this checkout first on ``PYTHONPATH``;
@@ -160,7 +160,7 @@ def run_script(script, work, env, where):
                                  for d in DOCS if d not in ELSEWHERE])
 @pytest.mark.timeout(900)
 def test_every_printed_command_runs(doc, tmp_path, record_property):
-    from lqgame_ros.launch import isolated_domain
+    from lqgame_ros.launcher import isolated_domain
 
     todo = scripts(doc)
     if not todo:

@@ -19,7 +19,7 @@ from lqgame_ros.bag import BagWriter
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.gamefile import dumps_game, load_game
 from lqgame_ros.protocol import wire
-from lqgame_ros.runtime.evaluate import evaluate
+from lqgame_ros.protocol.evaluate import evaluate
 
 H = {'p1': 3, 'p2': 8}
 S = 30

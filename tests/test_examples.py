@@ -24,8 +24,8 @@ from runtime_helpers import PAPER, PY, ROOT, THREE, assert_gone, domain_held, lo
 
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate
 from lqgame_ros.protocol.recording import read_recording
-from lqgame_ros.runtime.evaluate import evaluate
-from lqgame_ros.launch import LEASE_ENV, allocate_domain, child_env, isolated_domain, run
+from lqgame_ros.protocol.evaluate import evaluate
+from lqgame_ros.launcher import LEASE_ENV, allocate_domain, child_env, isolated_domain, run
 
 pytestmark = pytest.mark.ros
 

@@ -13,7 +13,7 @@ from runtime_helpers import PAPER, rel_close
 from lqgame_ros import cli
 from lqgame_ros.core import Disturbance, FiniteHorizonStrategy, nash_gap, simulate, simulate_noisy
 from lqgame_ros.gamefile import load_game
-from lqgame_ros.runtime.evaluate import evaluate
+from lqgame_ros.protocol.evaluate import evaluate
 
 pytestmark = pytest.mark.ros
 

@@ -13,7 +13,7 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / 'lqgame_ros'
 # layers below the command line, and the command-line modules they must not import
-BELOW_CLI = ('core', 'protocol', 'runtime', 'launch', 'gamefile', 'bag', 'resources', 'jsonutil', 'plots',
+BELOW_CLI = ('core', 'protocol', 'runtime', 'launcher', 'gamefile', 'bag', 'resources', 'jsonutil', 'plots',
              'experiment')
 
 
@@ -52,7 +52,7 @@ def _imports(name, path, known):
 @pytest.fixture(scope='module')
 def graph():
     mods = _modules()
-    assert 'lqgame_ros.core.strategy' in mods and 'lqgame_ros.launch.config' in mods
+    assert 'lqgame_ros.core.strategy' in mods and 'lqgame_ros.launcher.config' in mods
     return {name: _imports(name, path, mods) for name, path in mods.items()}
 
 

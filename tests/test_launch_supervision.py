@@ -4,7 +4,7 @@ import pytest
 
 from conftest import PAPER
 
-from lqgame_ros.launch import Launch
+from lqgame_ros.launcher import Launch
 from lqgame_ros.protocol import wire
 
 

@@ -28,7 +28,7 @@ from conftest import PAPER, ROOT  # noqa: E402
 from lqgame_ros.protocol import wire  # noqa: E402
 from lqgame_ros.protocol.auth import vector_mac  # noqa: E402
 from lqgame_ros.protocol.codec import VectorCodec, frame_id, parse_frame  # noqa: E402
-from lqgame_ros.launch import FASTDDS_PROFILE_ENV, use_fastdds_profile  # noqa: E402
+from lqgame_ros.launcher import FASTDDS_PROFILE_ENV, use_fastdds_profile  # noqa: E402
 
 
 KEY = bytes(range(32))
@@ -133,7 +133,7 @@ PLAYER_SCRIPT = textwrap.dedent("""
     from lqgame_ros.gamefile import load_game
     from lqgame_ros.protocol import wire
     from lqgame_ros.protocol.codec import VectorCodec, labels
-    from lqgame_ros.launch import isolated_domain
+    from lqgame_ros.launcher import isolated_domain
     from lqgame_ros.runtime.player import PlayerNode
 
     game_file, signed = sys.argv[1], sys.argv[2] == 'signed'
@@ -220,7 +220,7 @@ PLANT_SCRIPT = textwrap.dedent("""
     from lqgame_ros.protocol import wire
     from lqgame_ros.protocol.auth import vector_mac, write_key_file
     from lqgame_ros.protocol.codec import VectorCodec, frame_id
-    from lqgame_ros.launch import isolated_domain
+    from lqgame_ros.launcher import isolated_domain
     from lqgame_ros.runtime.plant import PlantNode
 
     game_file, signed = sys.argv[1], sys.argv[2] == 'signed'
@@ -304,7 +304,7 @@ def test_fastdds_profile_is_written_unless_the_user_has_one(tmp_path):
 
 @pytest.mark.ros
 def test_launched_nodes_get_the_profile_and_fast_dds_takes_it(tmp_path):
-    from lqgame_ros.launch import Launch
+    from lqgame_ros.launcher import Launch
     logs = tmp_path / 'logs'
     launch = Launch(PAPER, 100000, rate_hz=50, on_timeout='hold', log_dir=str(logs))
     try:

@@ -15,7 +15,7 @@ from runtime_helpers import PAPER, PY, assert_gone, stop_processes
 from lqgame_ros import cli
 from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.common import DEFAULT_EXECUTOR
-from lqgame_ros.launch import Launch, RunConfig, allocate_domain, child_env
+from lqgame_ros.launcher import Launch, RunConfig, allocate_domain, child_env
 from lqgame_ros.runtime.player import no_plant_message
 
 NO_PLANT_HINT = ('; start the plant with the same ROS_DOMAIN_ID, and use ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET '

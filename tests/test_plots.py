@@ -251,7 +251,7 @@ def test_run_figure(bag):
 
 
 def test_run_costs_equal_lqgame_evaluate(bag):
-    evaluate = pytest.importorskip('lqgame_ros.runtime.evaluate')
+    evaluate = pytest.importorskip('lqgame_ros.protocol.evaluate')
     path, tr = bag
     ev = evaluate.evaluate(path, analytic=False)
     fig = plots.plot_run(path)

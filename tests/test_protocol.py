@@ -264,7 +264,7 @@ def test_evaluate_and_plot_run_pick_the_same_stages_from_duplicated_copies(tmp_p
     """Well-formed copies of the run's messages (a spoofer on the domain) come first at stages 2 and 4;
     the dynamics tell which copy the plant's run used: evaluate and plot run agree, and on the truth."""
     from lqgame_ros.plots import _load_run
-    from lqgame_ros.runtime.evaluate import evaluate
+    from lqgame_ros.protocol.evaluate import evaluate
     game = load_game(PAPER)
     run = 'rtest'
     spoof = {wire.STATE_TOPIC: VectorCodec(wire.STATE_TOPIC, 'plant', run, labels('state', game.n)),
@@ -290,7 +290,7 @@ def test_evaluate_and_plot_run_pick_the_same_stages_from_duplicated_copies(tmp_p
 
 
 def test_evaluate_with_the_key_skips_unsigned_copies(tmp_path):
-    from lqgame_ros.runtime.evaluate import evaluate
+    from lqgame_ros.protocol.evaluate import evaluate
     game = load_game(PAPER)
     forged = VectorCodec(wire.control_topic('p1'), 'p1', 'rtest', labels('control', 1, 'p1'))  # no key
 
@@ -310,7 +310,7 @@ def test_evaluate_flags_a_player_that_does_not_play_its_declared_strategy(tmp_pa
     stay consistent: the states follow the deviating controls): evaluate says p2 deviated by 0.01
     and p1 did not; the text output says it plainly."""
     from lqgame_ros import cli
-    from lqgame_ros.runtime.evaluate import evaluate
+    from lqgame_ros.protocol.evaluate import evaluate
     game = load_game(PAPER)
     strat = FiniteHorizonStrategy(game)
 

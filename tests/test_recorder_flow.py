@@ -17,7 +17,7 @@ from runtime_helpers import PAPER, assert_gone, check_recorded_run, load, read_r
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.protocol import wire
-from lqgame_ros.launch import Launch
+from lqgame_ros.launcher import Launch
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

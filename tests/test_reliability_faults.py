@@ -19,8 +19,8 @@ from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.bag import open_bag
 from lqgame_ros.protocol import wire
 from lqgame_ros.protocol.events import event_text, game_digest
-from lqgame_ros.runtime.evaluate import evaluate
-from lqgame_ros.launch import Launch, allocate_domain, child_env
+from lqgame_ros.protocol.evaluate import evaluate
+from lqgame_ros.launcher import Launch, allocate_domain, child_env
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -208,7 +208,7 @@ def _record_spans(data):
 def test_cut_and_damaged_bags(tmp_path):
     """A recording cut at several points, or with a flipped byte in a chunk, evaluates what it holds or is
     named; a flipped byte in a message index (which evaluate does not read) changes nothing."""
-    from lqgame_ros.launch import run
+    from lqgame_ros.launcher import run
     res = run(PAPER, 40, horizons=H, record=tmp_path / 'bag', timeout=60)
     assert_gone(res.nodes.values())
     assert res.ok, res.errors

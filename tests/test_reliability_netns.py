@@ -20,8 +20,8 @@ import pytest
 from runtime_helpers import PAPER, PY, assert_gone, stop_processes
 
 from lqgame_ros.protocol import wire
-from lqgame_ros.runtime.evaluate import evaluate
-from lqgame_ros.launch import allocate_domain, child_env
+from lqgame_ros.protocol.evaluate import evaluate
+from lqgame_ros.launcher import allocate_domain, child_env
 
 H = {'p1': 3, 'p2': 8}
 NODES = ('plant', 'p1', 'p2', 'rec')

@@ -17,7 +17,7 @@ from runtime_helpers import PAPER, PY, assert_gone, check_recorded_run, load, re
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.protocol import wire
-from lqgame_ros.launch import Launch, allocate_domain, child_env
+from lqgame_ros.launcher import Launch, allocate_domain, child_env
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

@@ -19,7 +19,7 @@ from conftest import takes_ctrl_c
 from runtime_helpers import PAPER, PY, assert_gone, by_stage, read_rosbags, run_cli
 
 from lqgame_ros.bag import open_bag
-from lqgame_ros.launch import Launch
+from lqgame_ros.launcher import Launch
 
 pytestmark = pytest.mark.ros
 

@@ -27,8 +27,8 @@ from runtime_helpers import PAPER, PY, ExpectedControls, TestNode, assert_gone, 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.protocol import wire
-from lqgame_ros.runtime.evaluate import evaluate
-from lqgame_ros.launch import Launch, child_env
+from lqgame_ros.protocol.evaluate import evaluate
+from lqgame_ros.launcher import Launch, child_env
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

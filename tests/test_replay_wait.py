@@ -9,7 +9,7 @@ from conftest import takes_ctrl_c
 from runtime_helpers import PY, assert_gone
 
 from lqgame_ros.protocol import wire
-from lqgame_ros.launch import allocate_domain, child_env
+from lqgame_ros.launcher import allocate_domain, child_env
 
 pytestmark = pytest.mark.ros
 

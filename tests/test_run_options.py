@@ -8,7 +8,7 @@ from conftest import PAPER
 
 from lqgame_ros.core.errors import RunConfigError
 from lqgame_ros.core.noise import parse_noise
-from lqgame_ros.launch import RunConfig
+from lqgame_ros.launcher import RunConfig
 from lqgame_ros.protocol.auth import write_key_file
 
 

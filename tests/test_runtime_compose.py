@@ -21,9 +21,9 @@ from runtime_helpers import (PAPER, PY, THREE, assert_gone, check_recorded_run, 
                              rel_close, run_cli)
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
-from lqgame_ros.launch import Launch, run
+from lqgame_ros.launcher import Launch, run
 from lqgame_ros.protocol.auth import read_key_file
-from lqgame_ros.runtime.evaluate import evaluate
+from lqgame_ros.protocol.evaluate import evaluate
 
 pytestmark = pytest.mark.ros
 
@@ -165,7 +165,7 @@ def test_nodes_of_one_container_do_not_wait_for_each_other(monkeypatch):
     from sensor_msgs.msg import JointState
     import rclpy
 
-    from lqgame_ros.launch import allocate_domain, child_env
+    from lqgame_ros.launcher import allocate_domain, child_env
     from lqgame_ros.protocol import wire
     from lqgame_ros.runtime.common import STREAM_QOS, LqgameNode
 

@@ -17,8 +17,8 @@ from lqgame_ros import cli
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros import launch as launch_mod
 from lqgame_ros.protocol import wire
-from lqgame_ros.runtime.evaluate import evaluate
-from lqgame_ros.launch import Launch, allocate_domain, child_env
+from lqgame_ros.protocol.evaluate import evaluate
+from lqgame_ros.launcher import Launch, allocate_domain, child_env
 
 pytestmark = pytest.mark.ros
 

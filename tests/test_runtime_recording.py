@@ -18,8 +18,8 @@ from runtime_helpers import PAPER, PY, assert_gone, by_stage, read_rosbags, run_
 from lqgame_ros.bag import BagWriter, open_bag
 from lqgame_ros.protocol import wire
 from lqgame_ros.protocol.events import game_digest
-from lqgame_ros.runtime.evaluate import evaluate
-from lqgame_ros.launch import Launch, run
+from lqgame_ros.protocol.evaluate import evaluate
+from lqgame_ros.launcher import Launch, run
 
 H = {'p1': 3, 'p2': 8}
 S = 40
@@ -221,7 +221,7 @@ def test_recorder_records_only_its_run_although_another_plant_came_first(tmp_pat
     never became ready and run A could not start (its handshake timed out after 60 s)."""
     from lqgame_ros.core import FiniteHorizonStrategy, simulate
     from lqgame_ros.gamefile import load_game
-    from lqgame_ros.launch import allocate_domain, child_env
+    from lqgame_ros.launcher import allocate_domain, child_env
 
     from runtime_helpers import THREE, check_recorded_run
 

@@ -13,7 +13,7 @@ from runtime_helpers import PAPER, PY, TestNode, assert_gone, run_cli
 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.protocol import wire
-from lqgame_ros.launch import allocate_domain, child_env, run
+from lqgame_ros.launcher import allocate_domain, child_env, run
 
 
 @pytest.fixture(scope='module')

@@ -17,8 +17,8 @@ from runtime_helpers import (PAPER, THREE, assert_gone, check_recorded_run, load
                              run_cli)
 
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate, stationary_costs
-from lqgame_ros.launch import LEASE_ENV, DomainLease, allocate_domain, run
-from lqgame_ros.runtime.evaluate import evaluate
+from lqgame_ros.launcher import LEASE_ENV, DomainLease, allocate_domain, run
+from lqgame_ros.protocol.evaluate import evaluate
 
 pytestmark = pytest.mark.ros
 
@@ -191,7 +191,7 @@ def test_nodes_by_hand_with_the_params_file(tmp_path):
     import subprocess
 
     from runtime_helpers import PY, ROOT
-    from lqgame_ros.launch import child_env
+    from lqgame_ros.launcher import child_env
 
     params = ROOT / 'config' / 'paper_example.params.yaml'
     bag = tmp_path / 'bag'
@@ -245,7 +245,7 @@ def test_external_player_started_elsewhere(tmp_path):
     import subprocess
 
     from runtime_helpers import PY
-    from lqgame_ros.launch import Launch, child_env
+    from lqgame_ros.launcher import Launch, child_env
 
     launch = Launch(PAPER, 30, horizons={'p1': 3}, record=tmp_path / 'bag', external_players=['p2'])
     with launch:

@@ -88,7 +88,7 @@ def test_a_command_that_solves_still_loads_its_modules(tmp_path):
     ('from lqgame_ros.gamefile import load_game; load_game(%r)' % str(ROOT / 'config' / 'paper_example.yaml'),
      ('scipy', 'matplotlib', 'rclpy')),
     ('import lqgame_ros.cli.run, lqgame_ros.cli.plot, lqgame_ros.cli.gap, lqgame_ros.cli.experiment', HEAVY),
-    ('import lqgame_ros.launch', HEAVY),
+    ('import lqgame_ros.launcher', HEAVY),
     # the plant and the recorder solve nothing: no scipy before they are ready (the players need it)
     ('import lqgame_ros.runtime.plant, lqgame_ros.runtime.recorder', ('scipy', 'matplotlib')),
     ('import lqgame_ros.protocol.recording, lqgame_ros.protocol.events', ('scipy', 'matplotlib', 'rclpy')),

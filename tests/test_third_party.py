@@ -26,7 +26,7 @@ from lqgame_ros.core import FiniteHorizonStrategy, simulate  # noqa: E402
 from lqgame_ros.gamefile import load_game  # noqa: E402
 
 try:
-    from lqgame_ros.launch import isolated_domain
+    from lqgame_ros.launcher import isolated_domain
 except ImportError:  # the launcher's home in older trees
     from lqgame_ros.runtime.launch import isolated_domain
 

@@ -149,8 +149,8 @@ def test_installed_cli_names_a_shipped_game_from_any_directory(workspace, tmp_pa
 @pytest.mark.timeout(180)
 def test_installed_nodes_with_the_installed_params_file_from_any_directory(workspace, tmp_path):
     """The four node commands of the docs, in a directory outside the workspace: a complete recording."""
-    from lqgame_ros.runtime.evaluate import evaluate
-    from lqgame_ros.launch import allocate_domain
+    from lqgame_ros.protocol.evaluate import evaluate
+    from lqgame_ros.launcher import allocate_domain
 
     block = next(b for b in doc_blocks() if any('lqgame-plant' in line for line in b))
     setup = [line for line in block if line.startswith(('export ', 'PARAMS='))]
@@ -194,7 +194,7 @@ def test_installed_nodes_with_the_installed_params_file_from_any_directory(works
 def test_installed_demo_runs_outside_the_source_tree(workspace, tmp_path):
     """``python -m lqgame_ros.demo`` from the install, in a directory that is not the checkout: it finds the
     installed paper example, runs it through the ROS nodes, records and evaluates it."""
-    from lqgame_ros.launch import allocate_domain
+    from lqgame_ros.launcher import allocate_domain
     ws, env = workspace
     path_line = doc_has('export PATH=$PWD/install/lqgame_ros/lib/lqgame_ros:$PATH')
     with allocate_domain() as lease:

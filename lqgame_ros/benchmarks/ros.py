@@ -1,7 +1,7 @@
 """ROS 2 benchmarks (``python -m lqgame_ros.benchmarks --only latency lockstep recorder``).
 
 Figures, never assertions. Every ROS process runs on a leased domain with
-LOCALHOST discovery (:func:`lqgame_ros.launch.allocate_domain`, :func:`lqgame_ros.launch.child_env`)
+LOCALHOST discovery (:func:`lqgame_ros.launcher.allocate_domain`, :func:`lqgame_ros.launcher.child_env`)
 and is waited for (or killed) before a function returns.
 
 * :func:`raw_round_trip`: the floor of a lockstep stage. Two processes, plain
@@ -12,7 +12,7 @@ and is waited for (or killed) before a function returns.
   measures it) for N players, with and without a recording, and the CPU time
   each node process takes per stage. The run is what ``lqgame run`` starts:
   the nodes publish and take their vectors as raw CDR (``protocol.codec.VectorCodec``)
-  and get the launcher's Fast DDS profile (``lqgame_ros.launch.FASTDDS_PROFILE``: a 10 ms
+  and get the launcher's Fast DDS profile (``lqgame_ros.launcher.FASTDDS_PROFILE``: a 10 ms
   NACK suppression); the raw round trip has rclpy's and Fast DDS's defaults.
 * :func:`player_latency`: the player's step (state received -> control
   published): the core's compute path (``PlayerStrategy.control``) and the
@@ -39,7 +39,7 @@ import time
 
 import numpy as np
 
-from ..launch import allocate_domain, child_env
+from ..launcher import allocate_domain, child_env
 from ..protocol import wire
 from .games import four_player_game, shipped, varying_paper_game
 from .proc import cpu_seconds, vm_hwm_kib
@@ -131,7 +131,7 @@ def lockstep(game_file, stages=5000, record=False, executor='single', timeout=30
     """
     import shutil
 
-    from ..launch import Launch
+    from ..launcher import Launch
     tmp = tempfile.mkdtemp(prefix='lqgame-bench-')
     launch = Launch(game_file, stages, record=os.path.join(tmp, 'bag') if record else None, executor=executor,
                     compose=compose, authenticate=authenticate, log_dir=os.path.join(tmp, 'logs'))

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 from ..cli.util import progress_bar
-from ..launch import Launch
+from ..launcher import Launch
 from .games import shipped
 from .proc import vm_hwm_kib
 
@@ -60,7 +60,7 @@ def soak(game_file, stages, record_dir, sample_s=0.5, executor=None, timeout_s=1
         res = launch.wait(timeout=120)
     wall = time.monotonic() - t0
     t1 = time.monotonic()
-    from ..runtime.evaluate import evaluate
+    from ..protocol.evaluate import evaluate
     ev = evaluate(record_dir, analytic=False)
     eval_s = time.monotonic() - t1
     from ..runtime.common import default_executor

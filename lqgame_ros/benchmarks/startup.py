@@ -60,7 +60,7 @@ def help_start(repeat=15):
 
 def _lease():
     """A context manager leasing a ROS domain for this process and its children (LOCALHOST discovery)."""
-    from ..launch import isolated_domain
+    from ..launcher import isolated_domain
     return isolated_domain(network=False)
 
 

@@ -2,7 +2,7 @@
 
 rclpy is imported inside the command functions only, so every other
 ``lqgame`` command stays fast and ROS-free. The options of ``lqgame run``
-are the fields of :class:`lqgame_ros.launch.RunConfig`.
+are the fields of :class:`lqgame_ros.launcher.RunConfig`.
 """
 
 import argparse
@@ -110,7 +110,7 @@ def _report(args, res, external=()):
 
 
 def cmd_run(args):
-    from ..launch import RunConfig, RunInterrupted, run
+    from ..launcher import RunConfig, RunInterrupted, run
     config = RunConfig.from_args(args, progress=not args.json)  # every check, before anything starts
     try:
         res = run(config=config, announce=_announce(args))
@@ -126,7 +126,7 @@ def cmd_run(args):
 def cmd_node(args):
     import importlib
 
-    from ..launch.supervisor import NODE_MODULES
+    from ..launcher.supervisor import NODE_MODULES
     module = importlib.import_module(NODE_MODULES[args.node])
     return module.main([f'lqgame-{args.node}', *args.ros_args])
 
@@ -136,7 +136,7 @@ def cmd_node(args):
 def cmd_evaluate(args):
     from ..bag import BagError
     from ..protocol.auth import read_key_file
-    from ..runtime.evaluate import evaluate
+    from ..protocol.evaluate import evaluate
     key = read_key_file(args.key_file, '--key-file') if args.key_file else None
     try:
         ev = evaluate(args.bag, key=key)
@@ -242,7 +242,7 @@ def cmd_replay(args):
 
 def cmd_domain(args):
     """``lqgame domain [-- CMD ...]``: lease a free ROS_DOMAIN_ID for CMD, or hold one until Ctrl-C."""
-    from ..launch import hold_domain, run_in_domain
+    from ..launcher import hold_domain, run_in_domain
     command = args.cmd[1:] if args.cmd[:1] == ['--'] else args.cmd
     if not command:
         def show(change):
@@ -273,8 +273,8 @@ def cmd_domain(args):
 
 
 def add_commands(sub, command, game_arg):
-    from ..launch.config import RunConfig
-    from ..launch.supervisor import NODE_MODULES
+    from ..launcher.config import RunConfig
+    from ..launcher.supervisor import NODE_MODULES
     p = command('run', cmd_run, 'run the game as ROS 2 processes (plant, players, recorder)',
                 'lqgame run config/paper_example.yaml --stages 60 --horizon p1=3 --horizon p2=8 --record runs/demo')
     RunConfig.add_arguments(p)
@@ -318,7 +318,7 @@ def add_commands(sub, command, game_arg):
                  'Without a command: prints the id on stdout and holds the lease until Ctrl-C\n'
                  '(for nodes started by hand in other terminals with export ROS_DOMAIN_ID=<id>);\n'
                  '--json prints {"domain_id", "set", "unset"} there. Scripts in Python:\n'
-                 'lqgame_ros.launch.isolated_domain().')
+                 'lqgame_ros.launcher.isolated_domain().')
     p.add_argument('--domain-id', type=int, help='lease this id (default: a free one in 1..101)')
     p.add_argument('--network', action='store_true',
                    help='ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (default LOCALHOST: this host only)')

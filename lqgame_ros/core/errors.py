@@ -81,7 +81,7 @@ class GameError(InputError):
 class RunConfigError(InputError):
     """An invalid run option: stages, timeouts, domain ids, executors, recording paths...
 
-    Raised by the launcher (:class:`lqgame_ros.launch.RunConfig`, the domain
+    Raised by the launcher (:class:`lqgame_ros.launcher.RunConfig`, the domain
     leases) before any process starts; ``flag`` names the ``lqgame run``
     option of the field.
     """

@@ -504,7 +504,7 @@ def run(game_file=None, stages=None, *, config=None, announce=None, **options):
 
     Examples
     --------
-    >>> from lqgame_ros.launch import run
+    >>> from lqgame_ros.launcher import run
     >>> res = run('config/paper_example.yaml', 60, horizons={'p1': 3, 'p2': 8}, record='runs/demo')  # doctest: +SKIP
     >>> res.ok, res.costs, res.stages_per_second                                                   # doctest: +SKIP
     """

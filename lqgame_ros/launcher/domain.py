@@ -309,7 +309,7 @@ def isolated_domain(domain_id=None, network=False):
 
     Examples
     --------
-    >>> from lqgame_ros.launch import isolated_domain
+    >>> from lqgame_ros.launcher import isolated_domain
     >>> with isolated_domain() as domain:                  # doctest: +SKIP
     ...     rclpy.init()
     ...     ...                                            # nodes, subprocess.run([...]) on `domain`

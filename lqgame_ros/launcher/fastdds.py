@@ -22,7 +22,7 @@ __all__ = ['FASTDDS_PROFILE_ENV', 'FASTDDS_PROFILE', 'use_fastdds_profile']
 
 FASTDDS_PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'  # Fast DDS 2.x (Jazzy) reads this name
 FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
-<!-- written by lqgame_ros.launch for the nodes of one run -->
+<!-- written by lqgame_ros.launcher for the nodes of one run -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <data_writer profile_name="lqgame_writer" is_default_profile="true">
     <times>

@@ -2,7 +2,7 @@
 
 The launcher reads the plant's result file (JSON, written atomically before
 it exits), the exit codes, and with a recording evaluates the bag
-(:func:`lqgame_ros.runtime.evaluate.evaluate`); the exact costs it is
+(:func:`lqgame_ros.protocol.evaluate.evaluate`); the exact costs it is
 compared with come from :func:`lqgame_ros.core.analytic.analytic_costs`.
 """
 
@@ -22,7 +22,7 @@ EXIT_INTERRUPTED = wire.EXIT_INTERRUPTED
 
 @dataclass(frozen=True)
 class RunResult:
-    """The outcome of :func:`~lqgame_ros.launch.run`.
+    """The outcome of :func:`~lqgame_ros.launcher.run`.
 
     ``costs`` is the discounted cost realised over the ``stages`` stages
     played (from the recording when there is one, else the plant's own sum);
@@ -103,7 +103,7 @@ def read_summary(path):
 def _evaluate_recording(record, stages, summary, errors, key_file=None):
     from ..bag import BagError
     from ..protocol.auth import read_key_file
-    from ..runtime.evaluate import evaluate
+    from ..protocol.evaluate import evaluate
     try:
         ev = evaluate(record, analytic=False, key=read_key_file(key_file) if key_file else None)
     except BagError as err:
@@ -117,7 +117,7 @@ def _evaluate_recording(record, stages, summary, errors, key_file=None):
 
 
 def assemble_result(launch, errors, interrupted=False):
-    """The :class:`RunResult` of a finished (or stopped) :class:`~lqgame_ros.launch.Launch`.
+    """The :class:`RunResult` of a finished (or stopped) :class:`~lqgame_ros.launcher.Launch`.
 
     Parameters
     ----------

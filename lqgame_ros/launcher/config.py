@@ -8,7 +8,7 @@ the Python API (``run(game, stages, **options)``, ``Launch(...)``) and the
 node parameters (:meth:`RunConfig.plant_params` and friends) all come from
 these declarations, so adding an option is one new field.
 
-    >>> from lqgame_ros.launch import RunConfig
+    >>> from lqgame_ros.launcher import RunConfig
     >>> cfg = RunConfig('config/paper_example.yaml', 60, horizons={'p2': 8})   # doctest: +SKIP
     >>> cfg.plant_params(result_file='/tmp/r.json', run_id='r1')['timeout_s']  # doctest: +SKIP
     '10.0'
