@@ -1,10 +1,15 @@
-# ROS 2 parameters for running the paper example node by node (no launcher):
+# ROS 2 parameters for running the paper example node by node (no launcher),
+# on a domain of their own (`lqgame domain --` leases a free ROS_DOMAIN_ID):
 #
-#   export ROS_DOMAIN_ID=42 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-#   python -m lqgame_ros.runtime.recorder --ros-args --params-file config/paper_example.params.yaml
-#   python -m lqgame_ros.runtime.player --ros-args --params-file config/paper_example.params.yaml -p player:=p1
-#   python -m lqgame_ros.runtime.player --ros-args --params-file config/paper_example.params.yaml -p player:=p2
-#   python -m lqgame_ros.runtime.plant --ros-args --params-file config/paper_example.params.yaml
+#   lqgame domain -- bash -c 'P=config/paper_example.params.yaml
+#     lqgame node recorder --ros-args --params-file $P &
+#     lqgame node player --ros-args --params-file $P -p player:=p1 &
+#     lqgame node player --ros-args --params-file $P -p player:=p2 &
+#     lqgame node plant --ros-args --params-file $P; wait'
+#
+# In separate terminals: `lqgame domain` prints a free id and holds it until
+# Ctrl-C; `export ROS_DOMAIN_ID=<that id> ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`
+# in each, then one node each.
 #
 # (`lqgame node plant|player|recorder --ros-args ...` is the same.) A player
 # started with `-p player:=NAME` is named lqgame_player_NAME, so it reads its

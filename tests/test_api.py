@@ -477,3 +477,65 @@ def test_player_strategy_prints_on_one_line():
     from lqgame_ros.gamefile import load_game
     lim = limit_fne(load_game(PAPER))
     assert str(lim.player('p1')) == 'K = [-0.5266 +0.2172 +0.0752]  L = [+1.2355]'
+
+
+# ------------------------------------------------------------------ domains in use by others
+
+def _free_domain():
+    """A domain no lqgame lease and no socket of this host uses, held by the caller's lease."""
+    from lqgame_ros.launcher.domain import domain_port_in_use
+    for d in range(60, 100):
+        if not domain_held(d) and domain_port_in_use(d) is None:
+            return allocate_domain(d)
+    pytest.skip('no free domain in 60..99')
+
+
+def test_allocator_refuses_a_domain_whose_rtps_port_is_bound(monkeypatch):
+    """A hand-started session on domain d binds 7400 + 250 d: never leased, asked for or not."""
+    import socket
+
+    from lqgame_ros.launcher import domain as domain_mod
+    lease = _free_domain()
+    d = lease.domain_id
+    lease.release()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind(('0.0.0.0', 7400 + 250 * d))
+        with pytest.raises(RunConfigError) as err:
+            allocate_domain(d)
+        assert str(err.value) == (
+            f'domain_id: ROS_DOMAIN_ID {d} is in use by ROS participants on this host that lqgame '
+            f'did not start (UDP port {7400 + 250 * d} of its RTPS ports is bound); pick another '
+            'domain id, or leave it out to get a free one')
+        assert not domain_held(d)  # the lock taken to look was given back
+        monkeypatch.setattr(domain_mod, 'MIN_DOMAIN_ID', d)
+        monkeypatch.setattr(domain_mod, 'MAX_DOMAIN_ID', d)
+        with pytest.raises(RunConfigError, match='or other ROS participants on this host'):
+            allocate_domain()
+    finally:
+        sock.close()
+    allocate_domain(d).release()  # free again once the socket is closed
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(120)
+def test_allocator_refuses_the_domain_of_a_hand_started_node():
+    """A real rclpy participant on domain d (not leased): its ports are bound, d is refused."""
+    from lqgame_ros.launcher.domain import domain_port_in_use
+    lease = _free_domain()
+    d = lease.domain_id
+    lease.release()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(d), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env.pop(LEASE_ENV, None)
+    code = ('import rclpy, sys; rclpy.init(); node = rclpy.create_node("by_hand"); '
+            'print("up", flush=True); sys.stdin.read()')
+    proc = subprocess.Popen([PY, '-c', code], env=env, stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == 'up'
+        assert domain_port_in_use(d) is not None
+        with pytest.raises(RunConfigError, match='in use by ROS participants on this host'):
+            allocate_domain(d)
+    finally:
+        proc.stdin.close()
+        proc.wait(timeout=60)

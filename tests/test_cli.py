@@ -29,8 +29,10 @@ def run(capsys, *argv):
 def run_json(capsys, *argv):
     code, out, err = run(capsys, *argv, '--json')
     assert code == 0, err
-    assert err == ''
-    return json.loads(out)
+    data = json.loads(out)
+    warned = data.get('warnings') if isinstance(data, dict) else None  # T = 1 is unstable: said
+    assert err == (f'lqgame {argv[0]}: warning: ' + '; '.join(warned) + '\n' if warned else '')
+    return data
 
 
 @pytest.mark.parametrize('path,T', [(PAPER, 20), (PAPER, 1), (THREE, 7)])
@@ -309,8 +311,11 @@ def test_limit_norm_only_failure_says_the_loop_converges(tmp_path, capsys):
      'a slow or stopped player: raise --timeout, or use --on-timeout hold|zero to keep playing without it '
      '(--log-dir DIR keeps the node logs)'),
     ({'reason': 'late', 'player': 'p2', 'stage': 4, 'policy': 'hold'}, (),
-     'a slow or stopped player: raise --timeout, or use --on-timeout hold|zero to keep playing without it '
-     '(--log-dir DIR keeps the node logs)'),
+     'why p2 was late: its log (--log-dir DIR keeps the node logs)'),
+    ({'reason': 'timeout', 'player': 'p2', 'stage': 4, 'policy': 'zero'}, (),
+     'why p2 stopped: its log (--log-dir DIR keeps the node logs)'),
+    ({'reason': 'timeout', 'player': 'p2', 'stage': 4, 'policy': 'hold'}, ('p2',),
+     'p2 runs elsewhere: its own terminal or log says why p2 stopped'),
     ({'reason': 'startup', 'missing': ['hello from p2']}, ('p2',),
      'start the external players with the same --domain-id (and --network when they run on another host), '
      'or raise --startup-timeout; --log-dir DIR keeps the node logs'),

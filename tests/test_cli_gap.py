@@ -28,8 +28,10 @@ def run(capsys, *argv):
 def run_json(capsys, *argv):
     code, out, err = run(capsys, *argv, '--json')
     assert code == 0, err
-    assert err == ''
-    return json.loads(out)
+    data = json.loads(out)
+    warned = data.get('warnings') if isinstance(data, dict) else None  # T = 1 is unstable: said
+    assert err == (f'lqgame {argv[0]}: warning: ' + '; '.join(warned) + '\n' if warned else '')
+    return data
 
 
 def write_game(tmp_path, path, edit):
@@ -116,8 +118,10 @@ def test_gap_numerical_failure_exits_1(capsys, tmp_path):
                              horizon=3)]
     code, out, err = run(capsys, 'gap', write_game(tmp_path, PAPER, unseen))
     assert code == 1 and out == ''
-    assert len(err.strip().splitlines()) == 1
-    assert err.startswith('lqgame gap: numerical failure: best response of player p1:')
+    warning, failure = err.strip().splitlines()  # the unseen mode 1.2 is also an unstable loop
+    assert warning.startswith('lqgame gap: warning: the closed loop of the profile p1=3, p2=3 is '
+                              'unstable: spectral radius 1.2 >= 1')
+    assert failure.startswith('lqgame gap: numerical failure: best response of player p1:')
 
 
 def test_sweep_json_has_the_gap_per_T(capsys):

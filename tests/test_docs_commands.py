@@ -208,7 +208,7 @@ def test_workspace_commands_are_the_ones_test_workspace_runs():
     source = ELSEWHERE['docs/workspace.md'].read_text()
     named = set(re.findall(r"doc_has\('([^']*)'\)", source))
     for line in command_lines('docs/workspace.md'):
-        node_block = line.startswith(('lqgame-', 'export ROS_DOMAIN_ID=', 'PARAMS='))
+        node_block = line.startswith(('lqgame-', 'export PARAMS=', 'lqgame domain -- bash -c'))
         assert line in named or node_block, f'docs/workspace.md: {line!r} is not run by test_workspace.py'
 
 

@@ -65,3 +65,45 @@ def test_lqgame_key_writes_a_private_key_once(tmp_path, capsys):
     assert len(err) == 1 and 'already exists' in err[0] and path.read_text() == before
     assert cli.main(['key', str(tmp_path / 'no' / 'dir' / 'k')]) == 2
     assert 'cannot create it' in capsys.readouterr().err
+
+
+def test_a_game_object_is_a_run_option():
+    """``run(game, ...)`` takes a Game: the config's game is it, with the run's horizons."""
+    from lqgame_ros.gamefile import load_game
+    game = load_game(PAPER)
+    cfg = RunConfig(game, 10, horizons={'p2': 8}, noise=0.1)
+    assert cfg.game.horizons == (game.horizons[0], 8) and cfg.base_game is game
+
+
+@pytest.mark.parametrize('options', [
+    dict(game_file=['x'] * 500), dict(game_file=PAPER, stages='9' * 500),
+    dict(game_file=PAPER, on_timeout='h' * 500), dict(game_file=PAPER, x0=['a' * 500]),
+    dict(game_file=PAPER, horizons=['p' * 500]), dict(game_file=PAPER, domain_id=10 ** 500),
+    dict(game_file=PAPER, external_players=['q' * 500]), dict(game_file=PAPER, seed=[1] * 500),
+])
+def test_errors_never_print_a_whole_object(options):
+    options.setdefault('stages', 10)
+    with pytest.raises(RunConfigError) as err:
+        RunConfig(**options)
+    assert len(str(err.value)) < 300, str(err.value)
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(240)
+def test_run_takes_a_game_object(tmp_path):
+    """The README's ``run(game, ...)``: the nodes play the in-memory game, edited after loading."""
+    import dataclasses
+
+    import numpy as np
+
+    from lqgame_ros.core import FiniteHorizonStrategy, simulate
+    from lqgame_ros.gamefile import load_game
+    from lqgame_ros.launcher import run
+    base = load_game(PAPER)
+    game = dataclasses.replace(base, A=base.A * 0.9, name='edited')   # not the file's game
+    res = run(game, 12, horizons={'p1': 3, 'p2': 'inf'}, record=str(tmp_path / 'rec'), timeout=200)
+    assert res.ok, (res.errors, res.faults)
+    played = game.with_horizons({'p1': 3, 'p2': 'inf'})
+    traj = simulate(played, FiniteHorizonStrategy(played), 12)
+    for i, name in enumerate(game.names):
+        assert np.isclose(res.costs[name], traj.cost[i], rtol=1e-9, atol=0)

@@ -84,11 +84,12 @@ def test_recording_of_an_aborted_run_holds_every_completed_stage(killed_run):
 
 
 def test_cli_names_the_fault_and_exits_non_zero(killed_run, monkeypatch, capsys):
-    monkeypatch.setattr(launch_mod, 'run', lambda *a, **kw: killed_run)
+    monkeypatch.setattr('lqgame_ros.launcher.run', lambda *a, **kw: killed_run)
     code = cli.main(['run', str(PAPER), '--stages', '5', '--json'])
     err = capsys.readouterr().err
     assert code == wire.EXIT_ABORTED
-    assert f'fault: player p2 did not answer stage {killed_run.stages + 1} (on_timeout=abort)' in err
+    assert (f'fault: p2 missed stage {killed_run.stages + 1} (its process exited with -9); the '
+            'run was aborted (on_timeout=abort); a slow or stopped player: raise --timeout') in err
 
 
 @pytest.mark.timeout(120)
@@ -119,6 +120,48 @@ def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
         assert rel_close(ev.costs[name], res.plant_costs[name])  # evaluate == the plant's own sum
     assert ev.max_output_residual < 1e-12 and ev.max_state_residual < 1e-12
     assert undocumented_keys(bag) == set()  # fault events with 'applied' included
+
+
+@pytest.mark.timeout(600)
+def test_a_long_held_run_says_its_faults_in_a_few_lines(tmp_path, monkeypatch, capsys,
+                                                        record_property):
+    """10,000 paced stages, p2 killed at stage 10 under hold: few fault lines, every fault kept."""
+    bag, logs = tmp_path / 'bag', tmp_path / 'logs'
+    stages = 10000
+    launch = Launch(PAPER, stages, horizons=H, record=bag, rate_hz=500, on_timeout='hold',
+                    log_dir=str(logs))
+    with launch:
+        assert launch.wait_for_stage(10, timeout=120) >= 10
+        os.kill(launch.nodes['lqgame_player_p2'], signal.SIGKILL)
+        res = launch.wait(timeout=540)
+    assert_gone(res.nodes.values())
+    assert res.outcome == 'completed_with_faults' and res.stages == stages
+    held = [f for f in res.faults if f['player'] == 'p2']
+    assert len(held) > 9000 and len(res.payload()['faults']) == len(res.faults)  # all in --json
+    monkeypatch.setattr('lqgame_ros.launcher.run', lambda *a, **kw: res)
+    code = cli.main(['run', str(PAPER), '--stages', str(stages), '--json'])
+    err = capsys.readouterr().err
+    assert code == wire.EXIT_FAULTS
+    lines = [line for line in err.splitlines() if 'fault:' in line]
+    assert 1 <= len(lines) <= 5, err
+    p2_line = next(line for line in lines if line.startswith('lqgame run: fault: p2 missed '))
+    assert f'{len(held)} stages' in p2_line and 'its process exited with -9' in p2_line, p2_line
+    assert held[-1]['stage'] == stages and f'-{stages}' in p2_line  # to the last stage
+    assert f'its log {logs}/lqgame_player_p2.log' in p2_line
+    assert '--on-timeout hold|zero' not in err  # the policy in force is not offered as the fix
+    ev = evaluate(bag)
+    recorded = [{k: v for k, v in f.items() if k not in ('event', 'run_id')} for f in ev.faults]
+    # the recording's fault events are the plant's, in order; a loaded recorder may miss a few of
+    # 10,000 status events (keep_last status QoS: the nodes' side, reported), never invent one
+    it = iter(res.faults)
+    assert all(any(f == g for g in it) for f in recorded) and len(recorded) > 0.9 * len(res.faults)
+    record_property('fault_events_not_recorded', len(res.faults) - len(recorded))
+    code = cli.main(['evaluate', str(bag)])
+    out = capsys.readouterr().out
+    ranges = [line.strip() for line in out.splitlines()
+              if line.startswith('    p') or ' faults: p' in line]
+    assert code == 0 and 1 <= len(ranges) <= 5, out
+    assert any(f'{len(held)} stages' in line for line in ranges if 'p2 ' in line), out
 
 
 @pytest.mark.timeout(60)

@@ -148,38 +148,30 @@ def test_installed_cli_names_a_shipped_game_from_any_directory(workspace, tmp_pa
 
 @pytest.mark.timeout(180)
 def test_installed_nodes_with_the_installed_params_file_from_any_directory(workspace, tmp_path):
-    """The four node commands of the docs, in a directory outside the workspace: a complete recording."""
+    """The node block of the docs (inside ``lqgame domain --``), run as printed in a directory
+    outside the workspace: a complete recording."""
     from lqgame_ros.protocol.evaluate import evaluate
-    from lqgame_ros.launcher import allocate_domain
 
     block = next(b for b in doc_blocks() if any('lqgame-plant' in line for line in b))
-    setup = [line for line in block if line.startswith(('export ', 'PARAMS='))]
-    nodes = [line for line in block if line.startswith('lqgame-')]
-    assert len(setup) == 2 and [line.split()[0] for line in nodes] == [
-        'lqgame-recorder', 'lqgame-player', 'lqgame-player', 'lqgame-plant']
+    setup = [line for line in block if line.startswith('export PARAMS=')]
+    assert len(setup) == 1 and block[1].startswith('lqgame domain -- bash -c')
+    assert [line.split()[0] for line in block[1:]] == ['lqgame', 'lqgame-player', 'lqgame-player',
+                                                     'lqgame-plant']
     path_line = doc_has('export PATH=$PWD/install/lqgame_ros/lib/lqgame_ros:$PATH')
     ws, env = workspace
-    procs, logs = [], []
-    with allocate_domain() as lease:
-        shell = sourced_env(ws, env, path_line, *setup, 'export PARAMS',  # for `bash -c` below
-                            f'export ROS_DOMAIN_ID={lease.domain_id}')  # a leased domain instead of 42
-        assert shell['ROS_DOMAIN_ID'] == str(lease.domain_id) and Path(shell['PARAMS']).is_file()
-        assert shell['PARAMS'].startswith(str(ws / 'install'))
-        shell['ROS_LOG_DIR'] = str(tmp_path / 'ros_logs')
+    shell = sourced_env(ws, env, path_line, *setup)
+    assert Path(shell['PARAMS']).is_file() and shell['PARAMS'].startswith(str(ws / 'install'))
+    shell['ROS_LOG_DIR'] = str(tmp_path / 'ros_logs')
+    log = tmp_path / 'nodes.log'
+    with open(log, 'wb') as fh:
+        proc = subprocess.Popen(['bash', '-c', 'set -e\n' + '\n'.join(block[1:])], cwd=tmp_path,
+                                env=shell, stdout=fh, stderr=subprocess.STDOUT,
+                                start_new_session=True)
         try:
-            for k, line in enumerate(nodes):
-                log = open(tmp_path / f'node{k}.log', 'wb')
-                logs.append(log)
-                procs.append(subprocess.Popen(['bash', '-c', f'exec {line}'], cwd=tmp_path, env=shell, stdout=log,
-                                              stderr=subprocess.STDOUT, start_new_session=True))
-            codes = [proc.wait(timeout=120) for proc in procs]
+            code = proc.wait(timeout=150)
         finally:
-            stop_processes(procs)
-            for log in logs:
-                log.close()
-    text = {k: (tmp_path / f'node{k}.log').read_text(errors='replace')[-2000:] for k in range(len(nodes))}
-    assert codes == [0, 0, 0, 0], text
-    assert_gone([proc.pid for proc in procs])
+            stop_processes([proc])
+    assert code == 0, log.read_text(errors='replace')[-3000:]
     shown = run(doc_has('lqgame evaluate runs/paper_example_nodes').split(), tmp_path, shell).stdout
     assert '60 stages recorded of 60 requested, completed' in shown, shown
     ev = evaluate(tmp_path / 'runs' / 'paper_example_nodes')     # output: relative to the working directory

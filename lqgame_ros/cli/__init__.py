@@ -20,7 +20,7 @@ import sys
 # its implementation inside its function (tests/test_startup.py).
 from .. import __version__
 from .util import (EXIT_BAD_INPUT, EXIT_FAILURE, CliError, emit, fmt_cost, load_game_args,
-                   load_game_with_horizons, parse_range, progress_bar)
+                   load_game_with_horizons, parse_range, progress_bar, warn)
 from ..core.errors import GameError, InputError, UsageError, did_you_mean, solver_hint, with_hint
 
 EXAMPLES = """examples:
@@ -57,6 +57,31 @@ def _table(game, K, L, cost, title):
     return '\n'.join(lines)
 
 
+def _solve_warnings(game, K, T):
+    """The ill-posed game warnings of ``solve``: the stage-1 closed loop, the limit."""
+    from ..core import limit_fne
+    from ..core.analytic import closed_loop_warning, limit_warning
+    found = [closed_loop_warning(game, K, f'every player at T = {T}'),
+             limit_warning(limit_fne(game))]
+    return [w for w in found if w]
+
+
+def _sweep_warnings(game, sw):
+    """The ill-posed game warnings of ``sweep``: the unstable horizons, the limit."""
+    from ..core.analytic import closed_loop_radius, limit_warning
+    radii = {int(T): closed_loop_radius(game, sw.K[j]) for j, T in enumerate(sw.horizons)}
+    unstable = [T for T, rho in radii.items() if rho >= 1]
+    found = []
+    if unstable:
+        shown = ', '.join(map(str, unstable[:5])) + (', ...' if len(unstable) > 5 else '')
+        worst = max(radii[T] for T in unstable)
+        found.append(f'the closed loop is unstable at T = {shown} ({len(unstable)} of '
+                     f'{len(radii)} horizons; at worst spectral radius {worst:.6g} >= 1): the '
+                     'state grows without bound')
+    found.append(limit_warning(sw.limit))
+    return [w for w in found if w]
+
+
 def cmd_solve(args):
     from ..core import solve_fne
     from ..core.game import parse_horizon
@@ -66,8 +91,11 @@ def cmd_solve(args):
         raise UsageError('--horizon', 'solve takes a finite T; use `lqgame limit` for the infinite horizon')
     fne = solve_fne(game, T)
     cost = fne.costs() if game.x0 is not None else None
+    warnings = _solve_warnings(game, fne.K, T)
     payload = {'horizon': T, 'x0': game.x0,
-               'players': _player_block(game, fne.K, fne.L, fne.P, fne.S, fne.w, cost)}
+               'players': _player_block(game, fne.K, fne.L, fne.P, fne.S, fne.w, cost),
+               'warnings': warnings}
+    warn('solve', warnings)
     emit(args, payload, lambda: _table(game, fne.K, fne.L, cost,
                                        f'{game.name}: stage-1 FNE of the {T}-stage game'))
     return 0
@@ -141,7 +169,8 @@ def cmd_sweep(args):
                'gap_failures': gs.failures,
                'limit': {name: {'cost': sw.limit_cost[i], 'K': sw.limit.K[game.slices[i]]}
                          for i, name in enumerate(game.names)},
-               'limit_converged': sw.limit.ok}
+               'limit_converged': sw.limit.ok, 'warnings': _sweep_warnings(game, sw)}
+    warn('sweep', payload['warnings'])
 
     def text():
         head = '     T  ' + '  '.join(f'{"J~(" + n + ")":>14}' for n in game.names) + f'  {"epsilon":>10}'

@@ -4,7 +4,7 @@ Registered by :func:`lqgame_ros.cli.build_parser` through ``EXTENSIONS``; the
 computation is :func:`lqgame_ros.core.gap.nash_gap` (docs/analysis.md).
 """
 
-from .util import emit, fmt_cost, load_game_with_horizons
+from .util import emit, fmt_cost, load_game_with_horizons, warn
 from ..core.text import format_matrix as fmt_matrix, horizon_text, horizon_value
 
 __all__ = ['add_commands', 'cmd_gap', 'gap_payload']
@@ -44,9 +44,12 @@ def _text(game, res):
 
 def cmd_gap(args):
     from ..core.gap import nash_gap  # numpy and scipy load when the command runs, not to build the parser
+    from ..core.analytic import profile_warnings
     game = load_game_with_horizons(args)
+    warnings = profile_warnings(game)
+    warn('gap', warnings)
     res = nash_gap(game)
-    emit(args, gap_payload(game, res), lambda: _text(game, res))
+    emit(args, dict(gap_payload(game, res), warnings=warnings), lambda: _text(game, res))
     return 0
 
 

@@ -10,7 +10,7 @@ import contextlib
 import math
 import sys
 
-from .util import EXIT_BAD_INPUT, CliError, emit, fmt_cost, progress_bar
+from .util import EXIT_BAD_INPUT, CliError, emit, fmt_cost, progress_bar, warn
 from ..core.errors import UsageError
 from ..core.text import horizon_text
 
@@ -30,32 +30,83 @@ def _cost_table(names, horizons, columns):
     return rows
 
 
-def describe_fault(f):
-    if f.get('reason') == 'startup':
-        return 'start-up handshake incomplete: missing ' + ', '.join(f.get('missing') or ['?'])
-    what = {'timeout': 'did not answer', 'late': 'was late for'}.get(f.get('reason'), f.get('reason'))
-    text = f'player {f.get("player")} {what} stage {f.get("stage")} (on_timeout={f.get("policy")}'
-    if 'applied' in f:
-        text += f', applied {f["applied"]}'
-    return text + ')'
-
-
-def fault_hint(f, external=()):
-    """What may help after a fault of ``lqgame run`` (``None`` if nothing specific).
-
-    ``external``: the run's external players.
+def fault_hint(r, external=(), log=None, exit_code=None):
     """
+    Say what may help after a fault range of ``lqgame run`` (``None`` if nothing specific).
+
+    Parameters
+    ----------
+    r : FaultRange or dict
+        A range of :func:`lqgame_ros.protocol.faults.group_faults` (or one fault).
+    external : tuple of str
+        The run's external players.
+    log : str, optional
+        The player's log file, when it is kept: under hold or zero the hint
+        says where to read why the player stopped.
+    exit_code : int, optional
+        The player's exit code (not 0: it stopped, rather than was late).
+
+    Returns
+    -------
+    str or None
+        The hint.
+
+    """
+    get = r.get if isinstance(r, dict) else lambda key, default=None: getattr(r, key, default)
     logs = '--log-dir DIR keeps the node logs'
-    if f.get('reason') == 'startup':
-        missing = f.get('missing') or []
+    if get('reason') == 'startup':
+        missing = get('missing') or []
         if any(f'hello from {name}' in missing for name in external):
-            return ('start the external players with the same --domain-id (and --network when they run on '
-                    f'another host), or raise --startup-timeout; {logs}')
-        return f'a node may have failed at start-up or be slow; raise --startup-timeout, or read the logs ({logs})'
-    if f.get('reason') in ('timeout', 'late'):
-        return ('a slow or stopped player: raise --timeout, or use --on-timeout hold|zero to keep playing '
-                f'without it ({logs})')
-    return None
+            return ('start the external players with the same --domain-id (and --network when '
+                    f'they run on another host), or raise --startup-timeout; {logs}')
+        return ('a node may have failed at start-up or be slow; raise --startup-timeout, or read '
+                f'the logs ({logs})')
+    if get('reason') not in ('timeout', 'late'):
+        return None
+    if get('policy') in ('hold', 'zero'):
+        player = get('player')
+        late = get('reason') == 'late' and exit_code in (None, 0)
+        why = f'why {player} ' + ('was late' if late else 'stopped')
+        if player in external:
+            return f'{player} runs elsewhere: its own terminal or log says {why}'
+        return f'{why}: its log {log}' if log else f'{why}: its log ({logs})'
+    return ('a slow or stopped player: raise --timeout, or use --on-timeout hold|zero to keep '
+            f'playing without it ({logs})')
+
+
+def fault_lines(faults, exit_codes=None, external=(), logs=None):
+    """
+    Say a run's faults, one line per range of consecutive stages of one player.
+
+    Parameters
+    ----------
+    faults : list of dict
+        The run's fault events.
+    exit_codes : dict, optional
+        Node name -> exit code (said for a player whose process failed).
+    external : tuple of str
+        The run's external players.
+    logs : str, optional
+        The node log directory, when it is kept.
+
+    Returns
+    -------
+    list of str
+        One line per range, with its hint.
+
+    """
+    import os
+
+    from ..protocol import wire
+    from ..protocol.faults import describe_range, summarise_faults
+    lines = []
+    for r in summarise_faults(faults):
+        node = wire.player_node(r.player) if isinstance(r.player, str) else None
+        code = (exit_codes or {}).get(node) if node else None
+        log = os.path.join(logs, f'{node}.log') if logs and node else None
+        hint = fault_hint(r, external, log if log and os.path.exists(log) else None, code)
+        lines.append(describe_range(r, code) + (f'; {hint}' if hint else ''))
+    return lines
 
 
 # --------------------------------------------------------------------------- run
@@ -96,9 +147,9 @@ def _report(args, res, external=()):
         return '\n'.join(lines)
     if args.json or res.stages or res.ok:
         emit(args, res.payload(), text)
-    for f in res.faults:
-        hint = fault_hint(f, external)
-        print(f'lqgame run: fault: {describe_fault(f)}' + (f'; {hint}' if hint else ''), file=sys.stderr)
+    warn('run', res.warnings)
+    for line in fault_lines(res.faults, res.exit_codes, external, res.logs):
+        print(f'lqgame run: fault: {line}', file=sys.stderr)
     for err in res.errors:
         print(f'lqgame run: error: {err}', file=sys.stderr)
     for note in res.notes:
@@ -132,6 +183,17 @@ def cmd_node(args):
 
 
 # --------------------------------------------------------------------------- evaluate
+
+def _fault_summary(faults):
+    """The ``faults:`` lines of ``lqgame evaluate``: ``none``, or one range per line."""
+    from ..protocol.faults import describe_range, summarise_faults
+    ranges = summarise_faults(faults)
+    if not ranges:
+        return ['  faults: none']
+    if len(ranges) == 1:
+        return [f'  faults: {describe_range(ranges[0])}']
+    return [f'  faults ({len(faults)}):'] + [f'    {describe_range(r)}' for r in ranges]
+
 
 def cmd_evaluate(args):
     from ..bag import BagError
@@ -171,7 +233,7 @@ def cmd_evaluate(args):
             lines.append('  authenticated: every message taken has a valid MAC' + (
                 ' (refused: ' + '; '.join(f'{t} ' + ', '.join(f'{r} {n}' for r, n in sorted(by.items()))
                                           for t, by in sorted(ev.refused.items())) + ')' if ev.refused else ''))
-        lines.append('  faults: ' + ('; '.join(describe_fault(f) for f in ev.faults) if ev.faults else 'none'))
+        lines += _fault_summary(ev.faults)
         rej = {p: c for p, c in ev.rejected.items() if c}
         lines.append('  rejected controls: ' + (', '.join(f'{p} {c}' for p, c in rej.items()) if rej else 'none'))
         lines.append(f'  consistency: max |y - (Cx + Du)| = {ev.max_output_residual:.1e}, '

@@ -10,7 +10,8 @@ from ..jsonutil import jsonable
 from ..protocol.wire import EXIT_ABORTED as EXIT_FAILURE, EXIT_BAD_INPUT
 
 __all__ = ['emit', 'CliError', 'parse_horizon_options', 'parse_range', 'progress_bar', 'parse_x0_option',
-           'load_game_args', 'load_game_with_horizons', 'fmt_cost', 'EXIT_BAD_INPUT', 'EXIT_FAILURE']
+           'load_game_args', 'load_game_with_horizons', 'fmt_cost', 'warn', 'EXIT_BAD_INPUT',
+           'EXIT_FAILURE']
 
 
 class CliError(Exception):
@@ -103,7 +104,40 @@ def parse_range(text, what='--horizons'):
 
 
 def fmt_cost(x):
-    return f'{x:.6f}' if math.isfinite(x) else ('inf' if x > 0 else str(x))
+    """
+    Format a cost: six decimals, ``%g`` style from 1e7 on (never 18 digits of a diverging cost).
+
+    Parameters
+    ----------
+    x : float
+        The cost.
+
+    Returns
+    -------
+    str
+        ``38.781476``, ``2.886326e+17``, ``inf``.
+
+    """
+    if not math.isfinite(x):
+        return 'inf' if x > 0 else str(x)
+    return f'{x:.7g}' if abs(x) >= 1e7 else f'{x:.6f}'
+
+
+def warn(command, warnings):
+    """
+    Print a command's warnings (an ill-posed game) as one line on stderr.
+
+    Parameters
+    ----------
+    command : str
+        The subcommand (``run``).
+    warnings : list of str
+        What :func:`lqgame_ros.core.analytic.profile_warnings` found; nothing
+        is printed when it is empty.
+
+    """
+    if warnings:
+        print(f'lqgame {command}: warning: ' + '; '.join(warnings), file=sys.stderr, flush=True)
 
 
 class progress_bar:

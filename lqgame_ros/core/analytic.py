@@ -13,7 +13,8 @@ from .errors import ConvergenceError, GameError, SolverError, solver_hint, with_
 from .limit import limit_fne
 from .strategy import FiniteHorizonStrategy, closed_loop_costs
 
-__all__ = ['AnalyticCosts', 'analytic_costs', 'limit_failure_text', 'check_horizons']
+__all__ = ['AnalyticCosts', 'analytic_costs', 'limit_failure_text', 'check_horizons',
+           'profile_warnings', 'closed_loop_warning', 'closed_loop_radius', 'limit_warning']
 
 
 def limit_failure_text(lim):
@@ -32,6 +33,130 @@ def limit_failure_text(lim):
         return with_hint(fact, 'the loop still converges (spectral radius < 1); only the norm test of '
                                'Assumption 1(iii) fails, which the paper\'s results need')
     return with_hint(fact, solver_hint('not stable'))
+
+
+def closed_loop_radius(game, K):
+    """
+    Return the spectral radius of ``A + sum_j B^j K^j``.
+
+    Parameters
+    ----------
+    game : Game
+        The game.
+    K : array_like, shape (M, n)
+        The stacked gains of every player.
+
+    Returns
+    -------
+    float
+        ``inf`` for non-finite gains.
+
+    """
+    import numpy as np
+    F = game.A + game.B @ np.asarray(K, dtype=float)
+    if not np.all(np.isfinite(F)):
+        return math.inf
+    return float(np.max(np.abs(np.linalg.eigvals(F))))
+
+
+def closed_loop_warning(game, K, what):
+    """
+    Say whether the closed loop ``A + sum_j B^j K^j`` of some gains is unstable.
+
+    Parameters
+    ----------
+    game : Game
+        The game.
+    K : array_like, shape (M, n)
+        The stacked gains of every player.
+    what : str
+        What the gains are, for the text (``the profile p1=3, p2=8``).
+
+    Returns
+    -------
+    str or None
+        ``None`` if the spectral radius is below 1, else one sentence with it.
+
+    """
+    rho = closed_loop_radius(game, K)
+    if rho < 1:
+        return None
+    return (f'the closed loop of {what} is unstable: spectral radius {rho:.6g} >= 1 (the state '
+            'grows without bound)')
+
+
+def limit_warning(lim):
+    """
+    Say which item of Assumption 1 fails for a limit (``None`` if all hold).
+
+    Parameters
+    ----------
+    lim : LimitFNE
+        The result of :func:`~lqgame_ros.core.limit.limit_fne`.
+
+    Returns
+    -------
+    str or None
+        One sentence naming the item: (i) ``H`` singular, (ii) no
+        convergence, (iii) an unstable limit.
+
+    """
+    if lim.ok:
+        return None
+    if not lim.invertible:
+        return f'Assumption 1(i) fails, the limiting FNE does not exist: {lim.failure}'
+    if not lim.converged:
+        return f'Assumption 1(ii) fails, the limiting FNE does not exist: {lim.failure}'
+    return (f'Assumption 1(iii) fails: ||A + sum_j B^j K^j*||_2 = {lim.closed_loop_norm:.6g} >= 1 '
+            f'(spectral radius {lim.spectral_radius:.6g})')
+
+
+def profile_warnings(game, horizons=None, strategy=None, limit=None):
+    """
+    Return the warnings of an ill-posed horizon profile (the one check of every command).
+
+    ``lqgame run``, ``solve``, ``sweep``, ``gap`` and ``experiment`` print
+    them and list them under ``warnings`` in ``--json``: the closed loop of
+    the profile is unstable, or the limiting FNE does not exist.
+
+    Parameters
+    ----------
+    game : Game
+        The game.
+    horizons : mapping, optional
+        Player name -> T^i (default: the game's).
+    strategy : FiniteHorizonStrategy, optional
+        The profile's strategy, if already computed.
+    limit : LimitFNE, optional
+        The game's limit, if already computed.
+
+    Returns
+    -------
+    list of str
+        Empty for a well-posed profile; a strategy that cannot be computed
+        is not a warning (the caller reports that error).
+
+    """
+    from .text import horizon_text
+    out = []
+    if limit is None:
+        known = strategy.limit if strategy is not None else None
+        limit = known if known is not None else limit_fne(game)
+    try:
+        if strategy is None:
+            strategy = FiniteHorizonStrategy(game, horizons, limit=limit if limit.ok else None)
+    except (SolverError, GameError):
+        strategy = None
+    if strategy is not None:
+        what = 'the profile ' + ', '.join(f'{n}={horizon_text(T)}'
+                                          for n, T in zip(game.names, strategy.horizons))
+        text = closed_loop_warning(game, strategy.K, what)
+        if text:
+            out.append(text)
+    text = limit_warning(limit)
+    if text:
+        out.append(text)
+    return out
 
 
 def check_horizons(game, horizons=None):
@@ -89,11 +214,14 @@ class AnalyticCosts:
         Of the limiting FNE (empty if it does not exist).
     notes : list of str
         Why a figure is missing.
+    warnings : list of str
+        The profile is ill-posed (:func:`profile_warnings`).
     """
 
     closed_loop: dict
     limit: dict
     notes: list
+    warnings: list = ()
 
 
 def analytic_costs(game, horizons=None, x=None, strategy=None, limit=None):
@@ -118,6 +246,7 @@ def analytic_costs(game, horizons=None, x=None, strategy=None, limit=None):
     """
     notes = []
     closed, lim_costs = {}, {}
+    lim = None
     try:
         if strategy is None:
             strategy = FiniteHorizonStrategy(game, horizons)
@@ -133,4 +262,5 @@ def analytic_costs(game, horizons=None, x=None, strategy=None, limit=None):
             notes.append(f'limiting FNE cost unavailable: {limit_failure_text(lim)}')
     except (SolverError, GameError) as err:
         notes.append(f'limiting FNE cost unavailable: {err}')
-    return AnalyticCosts(closed, lim_costs, notes)
+    warnings = [] if lim is None else profile_warnings(game, horizons, strategy, lim)
+    return AnalyticCosts(closed, lim_costs, notes, warnings)

@@ -19,7 +19,35 @@ import math
 from .errors import InputError
 
 __all__ = ['format_matrix', 'format_strategy', 'horizon_text', 'horizon_value', 'parse_vector',
-           'parse_horizon_pairs']
+           'parse_horizon_pairs', 'short_repr']
+
+REPR_LIMIT = 80
+
+
+def short_repr(value, limit=REPR_LIMIT):
+    """
+    Return ``repr(value)`` cut to ``limit`` characters, for error messages.
+
+    Parameters
+    ----------
+    value : object
+        What the user gave.
+    limit : int, optional
+        The longest text returned.
+
+    Returns
+    -------
+    str
+        The repr, or its first characters and ``...``.
+
+    Examples
+    --------
+    >>> short_repr('x' * 200, 10)
+    "'xxxxxx..."
+
+    """
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + '...'
 
 
 def horizon_text(T):
@@ -112,19 +140,22 @@ def parse_vector(value, field='x0', hint='e.g. 1,0,0.5'):
         try:
             return [float(v) for v in value.strip().strip('[]').split(',')]
         except ValueError:
-            raise InputError(field, f'expected comma-separated numbers, got {value!r}', hint) from None
+            raise InputError(field, f'expected comma-separated numbers, got {short_repr(value)}',
+                             hint) from None
     try:
         values = list(value)
     except TypeError:
-        raise InputError(field, f'expected a list of numbers, got {value!r}', hint) from None
+        raise InputError(field, f'expected a list of numbers, got {short_repr(value)}',
+                         hint) from None
     if not values:
         return None
     if any(isinstance(v, (bool, str, bytes)) for v in values):
-        raise InputError(field, f'expected a list of numbers, got {values!r}', hint)
+        raise InputError(field, f'expected a list of numbers, got {short_repr(values)}', hint)
     try:
         return [float(v) for v in values]
     except (TypeError, ValueError):
-        raise InputError(field, f'expected a list of numbers, got {values!r}', hint) from None
+        raise InputError(field, f'expected a list of numbers, got {short_repr(values)}',
+                         hint) from None
 
 
 def parse_horizon_pairs(items, field='horizon', hint='one NAME=T per player, e.g. p1=5 and p2=inf'):
@@ -150,6 +181,7 @@ def parse_horizon_pairs(items, field='horizon', hint='one NAME=T per player, e.g
     for item in items or ():
         name, sep, value = str(item).partition('=')
         if not sep or not name or not value:
-            raise InputError(field, f'expected NAME=T (e.g. p1=5 or p2=inf), got {item!r}', hint)
+            raise InputError(field, 'expected NAME=T (e.g. p1=5 or p2=inf), got '
+                             f'{short_repr(item)}', hint)
         out[name] = value
     return out

@@ -25,7 +25,8 @@ import os
 from dataclasses import InitVar, dataclass, field
 from pathlib import Path
 
-from ..core.errors import GameError, InputError, RunConfigError, did_you_mean
+from ..core.errors import GameError, InputError, RunConfigError, choice_hint, did_you_mean
+from ..core.text import short_repr
 from ..protocol.wire import ON_TIMEOUT
 
 __all__ = ['RunConfig', 'option', 'ros_param_text', 'EXECUTORS', 'PROGRESS_PERIOD_S']
@@ -97,20 +98,20 @@ def ros_param_text(value):
 
 def _number(cfg, name, value, what):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise cfg.error(name, f'must be {what}, got {value!r}')
+        raise cfg.error(name, f'must be {what}, got {short_repr(value)}')
     return float(value)
 
 
 def _positive_int(cfg, name, value):
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise cfg.error(name, f'must be a positive integer, got {value!r}')
+        raise cfg.error(name, f'must be a positive integer, got {short_repr(value)}')
     return value
 
 
 def _seconds(cfg, name, value):
     v = _number(cfg, name, value, 'a positive number of seconds')
     if not 0 < v < math.inf:
-        raise cfg.error(name, f'must be a positive number of seconds, got {value!r}')
+        raise cfg.error(name, f'must be a positive number of seconds, got {short_repr(value)}')
     return v
 
 
@@ -121,7 +122,7 @@ def _optional_seconds(cfg, name, value):
 def _rate(cfg, name, value):
     v = _number(cfg, name, value, 'a number >= 0')
     if not 0 <= v < math.inf:
-        raise cfg.error(name, f'must be >= 0, got {value!r}')
+        raise cfg.error(name, f'must be >= 0, got {short_repr(value)}')
     return v
 
 
@@ -130,16 +131,14 @@ def _choice(cfg, name, value):
     if value is None and cfg.default(name) is None:
         return None
     if value not in choices:
-        near = did_you_mean(value, choices)
-        listing = f"choose from {', '.join(choices)}"
-        raise cfg.error(name, f'must be one of {", ".join(choices)}, got {value!r}',
-                        f'did you mean {near!r}? ({listing})' if near else listing)
+        raise cfg.error(name, f'must be one of {", ".join(choices)}, got {short_repr(value)}',
+                        choice_hint(value, choices, f"choose from {', '.join(choices)}"))
     return value
 
 
 def _flag(cfg, name, value):
     if not isinstance(value, bool):
-        raise cfg.error(name, f'must be True or False, got {value!r}')
+        raise cfg.error(name, f'must be True or False, got {short_repr(value)}')
     return value
 
 
@@ -147,7 +146,7 @@ def _domain_id(cfg, name, value):
     if value is None:
         return None
     if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 232:
-        raise cfg.error(name, f'must be an integer in 0..232, got {value!r}',
+        raise cfg.error(name, f'must be an integer in 0..232, got {short_repr(value)}',
                         f'or leave {cfg.shown(name)} out to get a free one')
     return value
 
@@ -156,7 +155,7 @@ def _path(cfg, name, value):
     if value is None:
         return None
     if not isinstance(value, (str, os.PathLike)) or not os.fspath(value):
-        raise cfg.error(name, f'must be a path, got {value!r}')
+        raise cfg.error(name, f'must be a path, got {short_repr(value)}')
     return os.path.abspath(os.fspath(value))
 
 
@@ -200,10 +199,10 @@ def _names(cfg, name, value):
     try:
         names = tuple(value or ())
     except TypeError:
-        raise cfg.error(name, f'must be a list of player names, got {value!r}') from None
+        raise cfg.error(name, f'must be a list of player names, got {short_repr(value)}') from None
     for item in names:
         if not isinstance(item, str):
-            raise cfg.error(name, f'must be a list of player names, got {value!r}')
+            raise cfg.error(name, f'must be a list of player names, got {short_repr(value)}')
     return tuple(dict.fromkeys(names))
 
 
@@ -225,7 +224,8 @@ def _horizons(cfg, name, value):
         try:
             value = dict(value)
         except (TypeError, ValueError):
-            raise cfg.error(name, f'must map player names to horizons, got {value!r}') from None
+            raise cfg.error(name, 'must map player names to horizons, got '
+                            f'{short_repr(value)}') from None
     return dict(value)
 
 
@@ -253,9 +253,8 @@ def _noise(cfg, name, value):
     if value is None or (isinstance(value, str) and not value.strip()):
         return None
     from ..core.noise import parse_noise
-    from ..gamefile import load_game
     try:
-        parse_noise(value, load_game(cfg.game_file).n, where=cfg.shown(name))
+        parse_noise(value, cfg.base_game.n, where=cfg.shown(name))
     except InputError as err:
         raise cfg.error(name, err.fact, err.hint or '') from None
     if isinstance(value, str):
@@ -264,7 +263,8 @@ def _noise(cfg, name, value):
     try:
         values = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise cfg.error(name, f'must be a number, a list of numbers or a matrix, got {value!r}') from None
+        raise cfg.error(name, 'must be a number, a list of numbers or a matrix, got '
+                        f'{short_repr(value)}') from None
     if values.ndim == 0:
         return float(values)  # a standard deviation
     return tuple(float(v) for v in values.ravel())  # per-state deviations, or a covariance row by row
@@ -274,13 +274,17 @@ def _seed(cfg, name, value):
     if value is None:
         return None
     if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise cfg.error(name, f'must be an integer >= 0, got {value!r}')
+        raise cfg.error(name, f'must be an integer >= 0, got {short_repr(value)}')
     return value
 
 
 def _game_file(cfg, name, value):
+    from ..core.game import Game
+    if isinstance(value, Game):
+        return value  # in memory: the launcher writes its text for the nodes (Launch.start)
     if not isinstance(value, (str, os.PathLike)) or not os.fspath(value):
-        raise cfg.error(name, f'must be the path of a game file, got {value!r}')
+        raise cfg.error(name, 'must be a Game or the path of a game file, got '
+                        f'{short_repr(value)}')
     from ..gamefile import game_path
     return os.path.abspath(game_path(value))
 
@@ -293,8 +297,9 @@ class RunConfig:
 
     Parameters
     ----------
-    game_file : str or os.PathLike
-        The game (YAML).
+    game_file : str, os.PathLike or Game
+        The game: a YAML file, or a :class:`~lqgame_ros.core.game.Game` (the
+        launcher writes its text in the log directory for the nodes).
     stages : int
         Stages to play.
     horizons : mapping, optional
@@ -410,9 +415,17 @@ class RunConfig:
                 object.__setattr__(self, f.name, check(self, f.name, getattr(self, f.name)))
         object.__setattr__(self, 'game', self._game())
 
-    def _game(self):
+    @property
+    def base_game(self):
+        """The game as given (a ``Game``, or the game file read), before horizons and x0."""
+        from ..core.game import Game
+        if isinstance(self.game_file, Game):
+            return self.game_file
         from ..gamefile import load_game
-        game = load_game(self.game_file)
+        return load_game(self.game_file)
+
+    def _game(self):
+        game = self.base_game
         if self.horizons:
             game = game.with_horizons(self.horizons)
         if self.x0 is not None:
@@ -427,7 +440,7 @@ class RunConfig:
                 from None
         for name in self.external_players:
             if name not in game.names:
-                raise self.error('external_players', f'unknown player {name!r}',
+                raise self.error('external_players', f'unknown player {short_repr(name)}',
                                  _player_listing(name, game.names))
         return game
 
@@ -617,6 +630,4 @@ def _fields(cls):
 
 
 def _player_listing(name, names):
-    listing = f'the game has {", ".join(names)}'
-    near = did_you_mean(name, names)
-    return f'did you mean {near!r}? ({listing})' if near else listing
+    return choice_hint(name, names, f'the game has {", ".join(names)}')

@@ -23,12 +23,15 @@ import tempfile
 from dataclasses import dataclass
 
 from ..core.errors import RunConfigError
+from ..core.text import short_repr
 
 __all__ = ['DomainLease', 'allocate_domain', 'lease_domain', 'inherited_domain', 'isolated_domain', 'ros_env',
-           'RosEnv', 'run_in_domain', 'hold_domain', 'child_env', 'LEASE_ENV', 'MIN_DOMAIN_ID', 'MAX_DOMAIN_ID']
+           'RosEnv', 'run_in_domain', 'hold_domain', 'child_env', 'LEASE_ENV', 'MIN_DOMAIN_ID',
+           'MAX_DOMAIN_ID', 'domain_ports', 'domain_port_in_use']
 
 # Linux: domain ids above 101 collide with the ephemeral port range (ROS 2 docs).
 MIN_DOMAIN_ID, MAX_DOMAIN_ID = 1, 101
+RTPS_PORT_BASE, RTPS_DOMAIN_GAIN = 7400, 250   # DDSI-RTPS well-known ports: PB + DG * domain
 
 
 class DomainLease:
@@ -106,15 +109,88 @@ def allocate_domain(domain_id=None):
         if lease is None:
             raise _error(f'ROS_DOMAIN_ID {domain_id} is in use by another lqgame run',
                          'pick another domain id, or leave it out to get a free one')
+        port = domain_port_in_use(domain_id)
+        if port is not None:
+            lease.release()
+            raise _error(f'ROS_DOMAIN_ID {domain_id} is in use by ROS participants on this host '
+                         f'that lqgame did not start (UDP port {port} of its RTPS ports is bound)',
+                         'pick another domain id, or leave it out to get a free one')
         return lease
     ids = list(range(MIN_DOMAIN_ID, MAX_DOMAIN_ID + 1))
     k = random.randrange(len(ids))
     for d in ids[k:] + ids[:k]:
         lease = DomainLease.try_acquire(d)
-        if lease is not None:
+        if lease is None:
+            continue
+        if domain_port_in_use(d) is None:
             return lease
-    raise _error(f'every ROS_DOMAIN_ID in {MIN_DOMAIN_ID}..{MAX_DOMAIN_ID} is in use by lqgame runs',
-                 'wait for other lqgame runs to end, or give a domain id outside that range')
+        lease.release()  # participants lqgame did not lease (nodes started by hand): not for a run
+    raise _error(f'every ROS_DOMAIN_ID in {MIN_DOMAIN_ID}..{MAX_DOMAIN_ID} is in use by lqgame '
+                 'runs or other ROS participants on this host',
+                 'wait for other runs to end, or give a domain id outside that range')
+
+
+def domain_ports(domain_id):
+    """
+    Return the UDP ports of a domain's RTPS participants (the well-known ports of DDSI-RTPS).
+
+    Port ``7400 + 250 d`` is the domain's discovery (multicast) port; its
+    participants' unicast ports follow it (``+10 + 2 i``, ``+11 + 2 i`` for
+    participant ``i``), all below the next domain's.
+
+    Parameters
+    ----------
+    domain_id : int
+        The domain.
+
+    Returns
+    -------
+    range
+        The ports ``7400 + 250 d`` up to the next domain's first.
+
+    """
+    first = RTPS_PORT_BASE + RTPS_DOMAIN_GAIN * domain_id
+    return range(first, first + RTPS_DOMAIN_GAIN)
+
+
+def domain_port_in_use(domain_id, tables=('/proc/net/udp', '/proc/net/udp6')):
+    """
+    Return a bound UDP port of ``domain_id``'s RTPS ports on this host, or ``None``.
+
+    A participant of the domain (a node started by hand, another program's)
+    binds its discovery or unicast ports; lqgame's own leases are the lock
+    files, these are everyone's. Read from the kernel's socket tables
+    (``/proc/net/udp``); where they cannot be read, ``None``.
+
+    Parameters
+    ----------
+    domain_id : int
+        The domain.
+    tables : tuple of str, optional
+        The socket tables to read.
+
+    Returns
+    -------
+    int or None
+        The first bound port found.
+
+    """
+    ports = domain_ports(domain_id)
+    for table in tables:
+        try:
+            with open(table, encoding='ascii', errors='replace') as fh:
+                rows = fh.read().splitlines()[1:]
+        except OSError:
+            continue
+        for row in rows:
+            fields = row.split()
+            try:
+                port = int(fields[1].rsplit(':', 1)[1], 16)
+            except (IndexError, ValueError):
+                continue
+            if port in ports:
+                return port
+    return None
 
 
 def _error(fact, hint=None):
@@ -123,7 +199,8 @@ def _error(fact, hint=None):
 
 def _check_id(domain_id):
     if isinstance(domain_id, bool) or not isinstance(domain_id, int) or not 0 <= domain_id <= 232:
-        raise _error(f'must be an integer in 0..232, got {domain_id!r}', 'or leave it out to get a free one')
+        raise _error(f'must be an integer in 0..232, got {short_repr(domain_id)}',
+                     'or leave it out to get a free one')
 
 
 # Set (to the domain id) by the holder of a lease for the processes it starts, so that

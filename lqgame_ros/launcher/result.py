@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 from ..core.text import horizon_value
 from ..protocol import wire
+from ..protocol.faults import group_faults
 
 __all__ = ['RunResult', 'assemble_result', 'read_summary', 'EXIT_INTERRUPTED']
 
@@ -58,6 +59,7 @@ class RunResult:
     evaluation: dict = None
     plant_costs: dict = None     # the plant's own running sum (equals ``costs`` when all is well)
     interrupted: bool = False
+    warnings: list = field(default_factory=list)  # ill-posed (core.analytic.profile_warnings)
 
     def payload(self):
         """The ``lqgame run --json`` object."""
@@ -72,10 +74,12 @@ class RunResult:
                                'expected_cost': (evaluated.get(name) or {}).get('expected_cost')}
                         for name in self.horizons},
             'faults': self.faults,
+            'fault_ranges': [r.payload() for r in group_faults(self.faults)],
             'ok': self.ok, 'outcome': self.outcome, 'requested_stages': self.requested_stages,
             'returncode': self.returncode, 'cost_source': self.cost_source, 'run_id': self.run_id,
             'domain_id': self.domain_id, 'x0': self.x0, 'final_state': self.final_state,
             'errors': self.errors, 'notes': self.notes, 'logs': self.logs, 'interrupted': self.interrupted,
+            'warnings': self.warnings,
         }
 
     def summary(self):
@@ -197,4 +201,5 @@ def assemble_result(launch, errors, interrupted=False):
         horizons=horizons, faults=faults, rejected=rejected, exit_codes=codes, returncode=returncode, ok=ok,
         run_id=launch.run_id, domain_id=launch.domain_id, x0=[float(v) for v in game.x0],
         final_state=summary.get('final_state'), cost_source=source, errors=errors, notes=notes, logs=logs,
-        evaluation=evaluation, plant_costs=plant_costs, interrupted=interrupted)
+        evaluation=evaluation, plant_costs=plant_costs, interrupted=interrupted,
+        warnings=list(analytic.warnings) if analytic else [])

@@ -231,6 +231,12 @@ class Launch:
             else:
                 self.log_dir = tempfile.mkdtemp(prefix='lqgame-run-')
             self.result_file = os.path.join(self.log_dir, 'result.json')
+            if not isinstance(cfg.game_file, str):  # a Game object: the nodes read its text
+                from ..gamefile import dumps_game
+                game_file = os.path.join(self.log_dir, 'game.yaml')
+                with open(game_file, 'w', encoding='utf-8') as fh:
+                    fh.write(dumps_game(cfg.base_game))
+                cfg = self.config = cfg.replace(game_file=game_file)
             if cfg.authenticate and cfg.key_file is None:  # a new key for this run, never on the wire
                 from ..protocol.auth import write_key_file
                 key_file = os.path.join(self.log_dir, 'key.hex')
@@ -473,8 +479,8 @@ def run(game_file=None, stages=None, *, config=None, announce=None, **options):
 
     Parameters
     ----------
-    game_file : str or os.PathLike
-        The game (YAML).
+    game_file : str, os.PathLike or Game
+        The game (a YAML file, or a ``Game`` object).
     stages : int
         Stages to play.
     config : RunConfig, optional

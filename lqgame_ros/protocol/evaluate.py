@@ -25,6 +25,7 @@ from ..core.analytic import analytic_costs as analytic_costs_of
 from ..core.noise import expected_costs
 from ..core.errors import GameError, SolverError
 from ..protocol import wire
+from ..protocol.faults import group_faults
 from ..protocol.recording import metadata_horizons, read_recording, select_stages
 
 __all__ = ['Evaluation', 'evaluate', 'DEVIATION_RTOL']
@@ -75,6 +76,11 @@ class Evaluation:
         d = self.strategy_deviation.get(name)
         return d is not None and d > DEVIATION_RTOL * (1.0 + self.strategy_scale.get(name, 0.0))
 
+    @property
+    def fault_ranges(self):
+        """The faults as ranges of consecutive stages per player (:func:`.faults.group_faults`)."""
+        return group_faults(self.faults)
+
     def payload(self):
         """The ``lqgame evaluate --json`` object."""
         return {
@@ -93,7 +99,8 @@ class Evaluation:
                         for n in self.game.names},
             'authenticated': self.authenticated, 'verified': self.verified, 'refused': self.refused,
             'noise': self.noise,
-            'faults': self.faults, 'rejected': self.rejected, 'events': self.events,
+            'faults': self.faults, 'fault_ranges': [r.payload() for r in self.fault_ranges],
+            'rejected': self.rejected, 'events': self.events,
             'duplicates': self.duplicates, 'message_counts': self.message_counts,
             'max_output_residual': self.max_output_residual, 'max_state_residual': self.max_state_residual,
             'notes': self.notes,

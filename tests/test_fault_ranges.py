@@ -1,0 +1,80 @@
+"""Faults said as ranges: consecutive stages of one player are one line (ROS-free)."""
+
+from lqgame_ros.cli.run import fault_lines
+from lqgame_ros.protocol.faults import describe_range, group_faults, summarise_faults
+
+
+def _faults(player, stages, reason='timeout', policy='hold', applied=(-1.08,)):
+    return [
+        {
+            'player': player,
+            'stage': t,
+            'reason': reason,
+            'policy': policy,
+            'applied': list(applied),
+        }
+        for t in stages
+    ]
+
+
+def test_consecutive_stages_of_one_player_are_one_range():
+    faults = _faults('p2', range(24, 101))
+    (r,) = group_faults(faults)
+    assert (r.player, r.first, r.last, r.count) == ('p2', 24, 100, 77)
+    assert describe_range(r, -9) == (
+        'p2 missed stages 24-100 (77 stages; its process exited with -9); ' 'hold applied [-1.08]'
+    )
+
+
+def test_interleaved_players_and_gaps_make_separate_ranges():
+    faults = sorted(_faults('p1', [5, 6, 9]) + _faults('p2', [5, 6, 7]), key=lambda f: f['stage'])
+    got = [(r.player, r.first, r.last, r.count) for r in group_faults(faults)]
+    assert got == [('p1', 5, 6, 2), ('p2', 5, 7, 3), ('p1', 9, 9, 1)]
+    assert sum(r.count for r in group_faults(faults)) == len(faults)
+
+
+def test_a_change_of_policy_or_reason_starts_a_range():
+    faults = (
+        _faults('p2', [1, 2])
+        + _faults('p2', [3], reason='late')
+        + _faults('p2', [4], policy='zero')
+    )
+    assert [(r.first, r.last) for r in group_faults(faults)] == [(1, 2), (3, 3), (4, 4)]
+
+
+def test_scattered_ranges_of_one_player_are_one_line():
+    stages = [3, 7, 9, 21] + list(range(24, 10001))
+    faults = _faults('p2', stages, reason='late')
+    (r,) = summarise_faults(faults)
+    assert (r.count, r.runs, r.first, r.last, r.longest) == (len(stages), 5, 3, 10000, (24, 10000))
+    assert describe_range(r) == (
+        'p2 was late for 9981 stages in 5 runs from stage 3 to 10000 (the longest '
+        '24-10000, 9977 stages); hold applied [-1.08]'
+    )
+    assert len(summarise_faults(_faults('p2', [1, 5]))) == 2
+
+
+def test_startup_and_abort_faults():
+    (r,) = group_faults(
+        [{'player': None, 'stage': 0, 'reason': 'startup', 'missing': ['recorder ready']}]
+    )
+    assert describe_range(r) == 'start-up handshake incomplete: missing recorder ready'
+    (r,) = group_faults([{'player': 'p2', 'stage': 4, 'reason': 'timeout', 'policy': 'abort'}])
+    assert describe_range(r) == 'p2 missed stage 4; the run was aborted (on_timeout=abort)'
+
+
+def test_run_lines_fit_the_policy_in_force(tmp_path):
+    log = tmp_path / 'lqgame_player_p2.log'
+    log.write_text('')
+    held = fault_lines(
+        _faults('p2', range(10, 10001)), {'lqgame_player_p2': -9}, (), str(tmp_path)
+    )
+    assert held == [
+        f'p2 missed stages 10-10000 (9991 stages; its process exited with -9); hold applied '
+        f'[-1.08]; why p2 stopped: its log {log}'
+    ]
+    (aborted,) = fault_lines(_faults('p2', [4], policy='abort'))
+    assert aborted.endswith(
+        'raise --timeout, or use --on-timeout hold|zero to keep playing without it '
+        '(--log-dir DIR keeps the node logs)'
+    )
