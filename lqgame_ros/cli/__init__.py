@@ -392,7 +392,24 @@ def build_parser():
     return parser
 
 
+def _take_ctrl_c():
+    """
+    Take SIGINT back when the shell made this process ignore it.
+
+    A non-interactive shell starts ``cmd &`` with SIGINT ignored, so Ctrl-C
+    on a script that backgrounds ``lqgame run`` stopped only the rest, and
+    the run reported the players it lost as faults. With the default handler
+    back, the run ends as interrupted (exit 130, its recording finalised).
+    """
+    import signal
+    import threading
+    if threading.current_thread() is threading.main_thread() and \
+            signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def main(argv=None):
+    _take_ctrl_c()
     parser = build_parser()
     args, extras = parser.parse_known_args(argv)
     if extras:

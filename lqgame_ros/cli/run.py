@@ -148,8 +148,17 @@ def _report(args, res, external=()):
     if args.json or res.stages or res.ok:
         emit(args, res.payload(), text)
     warn('run', res.warnings)
-    for line in fault_lines(res.faults, res.exit_codes, external, res.logs):
+    before, after = res.faults, []
+    if res.interrupted and res.interrupted_at is not None:  # the same Ctrl-C may stop a player
+        before = [f for f in res.faults if (f.get('stage') or 0) <= res.interrupted_at]
+        after = [f for f in res.faults if (f.get('stage') or 0) > res.interrupted_at]
+    for line in fault_lines(before, res.exit_codes, external, res.logs):
         print(f'lqgame run: fault: {line}', file=sys.stderr)
+    if after:
+        from ..protocol.faults import describe_range, summarise_faults
+        print(f'lqgame run: note: after the interruption (stage {res.interrupted_at}), as its nodes '
+              'stopped: ' + '; '.join(describe_range(r) for r in summarise_faults(after)),
+              file=sys.stderr)
     for err in res.errors:
         print(f'lqgame run: error: {err}', file=sys.stderr)
     for note in res.notes:

@@ -60,6 +60,7 @@ class RunResult:
     plant_costs: dict = None     # the plant's own running sum (equals ``costs`` when all is well)
     interrupted: bool = False
     warnings: list = field(default_factory=list)  # ill-posed (core.analytic.profile_warnings)
+    interrupted_at: int = None   # the last stage the launcher had seen when a signal ended the run
 
     def payload(self):
         """The ``lqgame run --json`` object."""
@@ -79,7 +80,7 @@ class RunResult:
             'returncode': self.returncode, 'cost_source': self.cost_source, 'run_id': self.run_id,
             'domain_id': self.domain_id, 'x0': self.x0, 'final_state': self.final_state,
             'errors': self.errors, 'notes': self.notes, 'logs': self.logs, 'interrupted': self.interrupted,
-            'warnings': self.warnings,
+            'warnings': self.warnings, 'interrupted_at': self.interrupted_at,
         }
 
     def summary(self):
@@ -202,4 +203,5 @@ def assemble_result(launch, errors, interrupted=False):
         run_id=launch.run_id, domain_id=launch.domain_id, x0=[float(v) for v in game.x0],
         final_state=summary.get('final_state'), cost_source=source, errors=errors, notes=notes, logs=logs,
         evaluation=evaluation, plant_costs=plant_costs, interrupted=interrupted,
-        warnings=list(analytic.warnings) if analytic else [])
+        warnings=list(analytic.warnings) if analytic else [],
+        interrupted_at=launch.interrupted_at if interrupted else None)

@@ -121,6 +121,7 @@ class Launch:
         self.started = False     # the plant reported the start of stage 1
         self.plant_done = False  # the plant reported its end
         self.failure = None      # (node, exit code for the run, its error line): a node that failed at start-up
+        self.interrupted_at = None  # the last stage reported when a signal ended the run
         self.log_dir = None
         self.result_file = None
         self.env = None
@@ -445,6 +446,7 @@ class Launch:
 
     def interrupted_result(self):
         """Stop every node and return the :class:`~.result.RunResult` of an interrupted run."""
+        self.interrupted_at = self.stage  # faults after it may be the signal's (a player it stopped)
         self.stop()
         return assemble_result(self, [], interrupted=True)
 
