@@ -4,7 +4,7 @@ Registered by :func:`lqgame_ros.cli.build_parser` through ``EXTENSIONS``; the
 computation is :func:`lqgame_ros.core.gap.nash_gap` (docs/analysis.md).
 """
 
-from .util import emit, fmt_cost, load_game_with_horizons
+from .util import emit, fmt_cost, load_beliefs, load_game_with_horizons, parse_belief_options
 from ..core.text import format_matrix as fmt_matrix, horizon_text, horizon_value
 
 __all__ = ['add_commands', 'cmd_gap', 'gap_payload']
@@ -45,8 +45,45 @@ def _text(game, res):
 def cmd_gap(args):
     from ..core.gap import nash_gap  # numpy and scipy load when the command runs, not to build the parser
     game = load_game_with_horizons(args)
+    beliefs = load_beliefs(game, args.belief)
+    if beliefs:
+        return _cmd_gap_beliefs(args, game, beliefs)
     res = nash_gap(game)
     emit(args, gap_payload(game, res), lambda: _text(game, res))
+    return 0
+
+
+def _cmd_gap_beliefs(args, game, beliefs):
+    """
+    Print the mixed profile's costs, matched costs, their difference and the gaps.
+
+    ``lqgame gap --belief``.
+
+    """
+    from ..core.belief import mismatch
+    mm = mismatch(game, beliefs)
+    payload = gap_payload(game, mm.nash_gap)
+    payload['beliefs'] = parse_belief_options(args.belief)
+    for i, name in enumerate(game.names):
+        payload['players'][name].update(matched_cost=mm.matched_cost[i],
+                                        mismatch_cost=mm.mismatch_cost[i],
+                                        belief=name in mm.believers)
+
+    def text():
+        width = max(6, max(len(n) for n in game.names))
+        hz = ', '.join(f'{n}={horizon_text(T)}' for n, T in zip(game.names, mm.horizons))
+        lines = [f'{game.name}: horizons {hz}, planned with private models ('
+                 + ', '.join(f'{n} believes {payload["beliefs"][n]}' for n in mm.believers) + ')',
+                 f'  {"player":<{width}}  {"cost":>14}  {"matched cost":>14}  {"mismatch":>12}'
+                 f'  {"gap":>10}']
+        for i, name in enumerate(game.names):
+            lines.append(f'  {name:<{width}}  {fmt_cost(mm.cost[i]):>14}  '
+                         f'{fmt_cost(mm.matched_cost[i]):>14}  '
+                         f'{mm.mismatch_cost[i]:>+12.6f}  {mm.gap[i]:>10.3e}')
+        lines.append('  cost: the profile played on the true game; matched: every player on the '
+                     'true model; gap: best-response gain against the profile played')
+        return '\n'.join(lines)
+    emit(args, payload, text)
     return 0
 
 
@@ -58,3 +95,6 @@ def add_commands(sub, command, game_arg):
     game_arg(p)
     p.add_argument('--horizon', action='append', metavar='NAME=T',
                    help="player horizon T^i, int or inf (repeatable; default: the game file's)")
+    p.add_argument('--belief', action='append', metavar='NAME=FILE',
+                   help='player NAME plans with the game FILE as its model (repeatable); '
+                        'the costs are those on GAME, beside the matched costs')

@@ -11,6 +11,7 @@ from ..protocol.wire import EXIT_ABORTED as EXIT_FAILURE, EXIT_BAD_INPUT
 
 __all__ = ['emit', 'CliError', 'parse_horizon_options', 'parse_range', 'progress_bar', 'parse_x0_option',
            'load_game_args', 'load_game_with_horizons', 'fmt_cost', 'EXIT_BAD_INPUT', 'EXIT_FAILURE']
+__all__ += ['parse_belief_options', 'load_beliefs']
 
 
 class CliError(Exception):
@@ -71,6 +72,66 @@ def load_game_with_horizons(args):
     horizons = dict(enumerate(game.horizons))
     horizons.update(parse_horizon_options(args.horizon))
     return game.with_horizons(horizons)
+
+
+def parse_belief_options(values):
+    """
+    Return ``{name: FILE}`` of the ``--belief NAME=FILE`` options.
+
+    The names are checked against the game by :func:`load_beliefs`.
+
+    Parameters
+    ----------
+    values : list of str or None
+
+    Returns
+    -------
+    dict
+
+    """
+    out = {}
+    for item in values or ():
+        name, sep, path = item.partition('=')
+        if not sep or not name or not path:
+            raise UsageError('--belief', f'expected NAME=FILE, got {item!r}',
+                             'e.g. --belief p2=my_model.yaml (the game file p2 plans with)')
+        if name in out:
+            raise UsageError('--belief', f'player {name!r} given twice',
+                             'give one --belief per player')
+        out[name] = path
+    return out
+
+
+def load_beliefs(game, values):
+    """
+    Load the ``--belief NAME=FILE`` models and check each against ``game``.
+
+    Parameters
+    ----------
+    game : Game
+        The true game.
+    values : list of str or None
+        The ``--belief`` options.
+
+    Returns
+    -------
+    dict
+        Player name -> its model (a ``Game``).
+
+    """
+    from ..core.belief import check_belief
+    from ..core.errors import GameError
+    from ..gamefile import load_game
+    beliefs = {}
+    for name, path in parse_belief_options(values).items():
+        if name not in game.names:
+            raise UsageError('--belief', f'unknown player {name!r}', game.players_hint(name))
+        try:
+            beliefs[name] = load_game(path)
+        except GameError as err:
+            raise UsageError('--belief', f'{name}={path}: {err}') from None
+        check_belief(game, beliefs[name], name)
+    return beliefs
 
 
 def parse_range(text, what='--horizons'):
