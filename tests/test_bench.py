@@ -98,3 +98,13 @@ def test_python_m_benchmarks_runs(tmp_path):
                          capture_output=True, text=True, timeout=200)
     assert res.returncode == 0, res.stderr
     assert '3 sweep' in (tmp_path / 'results.md').read_text()
+
+
+def test_analysis_rows_run_small():
+    rows = []
+    from lqgame_ros.benchmarks import analysis
+    analysis.bench_horizons(rows, cases=(('paper_example.yaml', 3, 2.0),), repeat=1)
+    _check(rows, '12 horizon-selection game', 1)
+    rows = []
+    analysis.bench_gap_sweep(rows, T=5, repeat=1)
+    _check(rows, '13 gap sweep', 1)

@@ -25,7 +25,12 @@ Writes a markdown table and a JSON file (default ``bench/results.md`` and
 10. start-up: ``lqgame --help`` against a bare interpreter, and a recorded
     60-stage run against N + 2 bare rclpy processes (``startup``);
 11. experiment throughput: recorded 60-stage runs per minute, fresh and kept
-    players, separate and composed (``experiments``).
+    players, separate and composed (``experiments``);
+12. the horizon-selection game, whole ``lqgame horizons`` commands: the paper
+    example's 30 x 30 grid (goal 2 s) and the three-player game's 20^3 (goal
+    20 s) (``horizons``);
+13. the gap sweep ``lqgame sweep --horizons 1:2000`` against one 2000-stage
+    ``lqgame solve``, whole commands (goal 3x) (``gapsweep``).
 
 Sections 5 (node part), 6, 7, 8, 10 and 11 start ROS 2 processes (on leased
 domains, LOCALHOST discovery): see :mod:`lqgame_ros.benchmarks.ros`; the soak

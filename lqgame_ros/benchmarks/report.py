@@ -8,7 +8,7 @@ import os
 import numpy as np
 
 from ..machine import cpu, load_average
-from . import core, experiments, protocol, ros, startup
+from . import analysis, core, experiments, protocol, ros, startup
 
 __all__ = ['main', 'SECTIONS']
 
@@ -25,7 +25,7 @@ def _markdown(rows, meta):
 
 
 SECTIONS = ('recursion', 'scaling', 'sweep', 'nnash', 'protocol', 'latency', 'lockstep', 'recorder', 'players',
-            'startup', 'experiments')
+            'startup', 'experiments', 'horizons', 'gapsweep')
 
 
 def main(argv=None):
@@ -42,7 +42,8 @@ def main(argv=None):
                 'nnash': core.bench_nnash, 'protocol': protocol.bench_protocol, 'latency': ros.bench_latency,
                 'lockstep': ros.bench_lockstep, 'recorder': ros.bench_recorder, 'players': ros.bench_players,
                 'startup': lambda rows, **kw: rows.extend(startup.startup_rows(**kw)),
-                'experiments': experiments.bench_experiments}
+                'experiments': experiments.bench_experiments,
+                'horizons': analysis.bench_horizons, 'gapsweep': analysis.bench_gap_sweep}
     quick = {'scaling': dict(ns=(3, 30, 100), Ns=(2, 8), ms=(1,)),
              'latency': dict(count=500),
              'lockstep': dict(stages=1500, roundtrips=2000, repeat=1),
@@ -50,7 +51,8 @@ def main(argv=None):
              'players': dict(players=(2, 4, 8), stages=600, roundtrips=2000, composed=(2, 4), authenticated=(2,)),
              'protocol': dict(number=2000),
              'startup': dict(repeat_help=5, repeat_run=1),
-             'experiments': dict(runs=4, jobs=(2,), reuse=(True,), composed=(2,))}
+             'experiments': dict(runs=4, jobs=(2,), reuse=(True,), composed=(2,)),
+             'horizons': dict(repeat=1), 'gapsweep': dict(repeat=1)}
     rows = []
     for name, fn in sections.items():
         if args.only and name not in args.only:

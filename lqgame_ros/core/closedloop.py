@@ -100,6 +100,8 @@ _KRON_MAX = 8
 def _stationary_costs_many(game, K, L, x, t=1):
     """:func:`stationary_costs` for many profiles at once: ``K`` (k, M, n), ``L`` (k, M) -> (k, N).
 
+    ``x`` is one state (n,) or one per profile (k, n).
+
     For small games every discounted Lyapunov equation ``V = W + delta Phi'V Phi``
     of every profile and player is one batched linear solve
     ``(I - delta Phi' (x) Phi') vec V = vec W`` (row-major vec); this is what
@@ -111,8 +113,9 @@ def _stationary_costs_many(game, K, L, x, t=1):
     n1 = n + 1
     if k == 0:
         return np.empty((0, N))
+    xs = np.broadcast_to(np.asarray(x, dtype=float), (k, n))    # one x, or one per profile
     if n1 > _KRON_MAX or np.any(game.delta >= 1.0):
-        return np.array([stationary_costs(game, K[j], L[j], x, t) for j in range(k)])
+        return np.array([stationary_costs(game, K[j], L[j], xs[j], t) for j in range(k)])
     F = game.A + game.B @ K                                     # (k, n, n)
     G = game.C + game.D @ K                                     # (k, p, n)
     l = game.references(t, 1)[0]                                # (N, p)
@@ -132,11 +135,11 @@ def _stationary_costs_many(game, K, L, x, t=1):
     rho = np.max(np.abs(np.linalg.eigvals(F)), axis=1)         # (k,)
     stable = np.sqrt(game.delta)[None, :] * rho[:, None] < 1.0  # (k, N)
     out = np.full((k, N), np.inf)
-    z = np.append(x, 1.0)
-    zz = np.outer(z, z).reshape(-1)
+    z = np.concatenate([xs, np.ones((k, 1))], axis=1)
+    zz = np.broadcast_to((z[:, :, None] * z[:, None, :]).reshape(k, 1, -1), (k, N, n1 * n1))
     if np.any(stable):
         vecV = np.linalg.solve(lhs[stable], W[stable].reshape(-1, n1 * n1, 1))[..., 0]
-        out[stable] = 0.5 * vecV @ zz
+        out[stable] = 0.5 * np.einsum('sj,sj->s', vecV, zz[stable])
     return out
 
 
