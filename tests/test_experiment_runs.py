@@ -62,7 +62,9 @@ def test_every_cell_records_the_finite_horizon_costs(grid):
         data = json.load(fh)
     assert [r['costs'] for r in data['runs']] == [r['costs'] for r in res.rows]
     assert open(os.path.join(out, 'results.csv')).read().count('\n') == 5
-    assert open(res.heatmap, 'rb').read(8) == b'\x89PNG\r\n\x1a\n'
+    from lqgame_ros.experiment import load_spec, write_heatmap
+    heatmap = write_heatmap(load_spec(_spec), res.rows)   # the command line writes it
+    assert open(heatmap, 'rb').read(8) == b'\x89PNG\r\n\x1a\n'
 
 
 @pytest.mark.timeout(120)
@@ -122,3 +124,24 @@ def test_a_paused_player_comes_back(tmp_path, capsys):
     # p1 at most on a stage p2 missed too (a stopped process can hold Fast DDS's shared memory: docs/reliability.md)
     assert {f['stage'] for f in row['faults'] if f['player'] != 'p2'} <= set(late), row['faults']
     assert late[0] > 10 and late[-1] < STAGES, late  # p2 answered again before the end
+
+
+@pytest.mark.timeout(300)
+def test_kept_players_serve_authenticated_runs(tmp_path, capsys):
+    """reuse_players with authenticate: one pool key signs every run; the players re-bind."""
+    spec = _write(tmp_path / 'auth.yaml', horizons={'p1': [3], 'p2': [8]}, seeds=[7, 8],
+                  noise=[0.05], output='out', reuse_players=True, authenticate=True)
+    code, payload, err = _cli(capsys, spec, '--jobs', '1')
+    assert code == 0, err
+    first, second = payload['runs']
+    assert first['ok'] and second['ok'], (first['errors'], second['errors'])
+    assert first['players_kept'] == [] and second['players_kept'] == ['p1', 'p2']
+    game = load_game(PAPER).with_horizons({'p1': 3, 'p2': 8})
+    strategy = FiniteHorizonStrategy(game, {'p1': 3, 'p2': 8})
+    for row in (first, second):
+        truth = simulate_noisy(game, strategy,
+                               Disturbance(game, 0.05, seed=row['seed']).samples(STAGES)).cost
+        for i, name in enumerate(game.names):
+            assert rel_close(row['costs'][name], truth[i], 1e-9), (row['seed'], name)
+        info = evaluate(row['record'])
+        assert info.stages == STAGES and info.authenticated, row['record']

@@ -9,7 +9,8 @@ import pytest
 import yaml
 
 from lqgame_ros import cli
-from lqgame_ros.experiment import Fault, SpecError, _write_results, cells, load_spec, write_heatmap
+from lqgame_ros.experiment import (CellQueue, Fault, SpecError, cells, finished_rows, load_spec,
+                                   write_heatmap, write_results)
 
 from pathlib import Path
 
@@ -107,7 +108,7 @@ def test_results_files_and_heatmap_from_rows(tmp_path):
     spec = load_spec(spec_of(tmp_path))
     (tmp_path / 'out').mkdir()
     rows = _fake_rows(spec)
-    _write_results(spec, rows, {'runs_per_minute': 12.0})
+    write_results(spec, rows, {'runs_per_minute': 12.0})
     data = json.loads((tmp_path / 'out' / 'results.json').read_text())
     assert [r['costs'] for r in data['runs']] == [r['costs'] for r in rows]
     with open(tmp_path / 'out' / 'results.csv', newline='') as fh:
@@ -126,9 +127,8 @@ def test_help_lists_the_command():
 
 
 def test_a_worker_takes_the_cell_that_keeps_its_players(tmp_path):
-    from lqgame_ros.experiment import _Queue
     spec = load_spec(spec_of(tmp_path))
-    queue = _Queue(cells(spec))
+    queue = CellQueue(cells(spec))
     assert queue.take({}).horizon_map == {'p1': 3, 'p2': 3}  # nothing up: grid order
     assert queue.take({'p1': 8, 'p2': 8}).horizon_map == {'p1': 8, 'p2': 8}
     assert queue.take({'p1': 8, 'p2': 3}).horizon_map == {'p1': 8, 'p2': 3}  # keeps both, though later
@@ -138,7 +138,6 @@ def test_a_worker_takes_the_cell_that_keeps_its_players(tmp_path):
 
 
 def test_only_rows_whose_recording_evaluates_are_finished(tmp_path):
-    from lqgame_ros.experiment import _finished_rows
     spec = load_spec(spec_of(tmp_path))
     out = tmp_path / 'out'
     out.mkdir()
@@ -147,7 +146,7 @@ def test_only_rows_whose_recording_evaluates_are_finished(tmp_path):
     (out / 'runs').mkdir()
     (out / 'runs' / 'empty').mkdir()
     rows[1]['record'] = str(out / 'runs' / 'empty')
-    _write_results(spec, rows, {})
-    assert _finished_rows(str(out)) == {}
+    write_results(spec, rows, {})
+    assert finished_rows(str(out)) == {}
     (out / 'results.json').write_text('{not json')
-    assert _finished_rows(str(out)) == {}
+    assert finished_rows(str(out)) == {}

@@ -36,7 +36,7 @@ def experiment_throughput(runs=8, jobs=2, stages=60, game_file=None, reuse_playe
         Default: the shipped paper example.
     reuse_players : bool
         Keep the players up between the runs of a worker (see
-        :class:`lqgame_ros.experiment.PlayerPool`).
+        :class:`lqgame_ros.launcher.pool.PlayerPool`).
     compose : bool, optional
         Passed to the runs when the launcher has the option (all nodes of a run in one process).
 

@@ -36,13 +36,40 @@ from .domain import child_env, lease_domain
 from .fastdds import use_fastdds_profile
 from .result import assemble_result
 
-__all__ = ['Launch', 'run', 'RunInterrupted', 'GRACE_S']
+__all__ = ['Launch', 'run', 'RunInterrupted', 'GRACE_S', 'node_command']
 
 GRACE_S = 5.0
 NODE_MODULES = {'plant': 'lqgame_ros.runtime.plant', 'player': 'lqgame_ros.runtime.player',
                 'recorder': 'lqgame_ros.runtime.recorder'}
 CONTAINER_MODULE = 'lqgame_ros.runtime.container'
 CONTAINER_NAME = 'lqgame_container'
+
+
+def node_command(node, name, params):
+    """
+    Return the command line of one node process.
+
+    Parameters
+    ----------
+    node : str
+        ``'plant'``, ``'player'``, ``'recorder'`` or ``'container'``.
+    name : str
+        The node's name (``__node:=``).
+    params : mapping or str
+        Parameter name -> text (``-p name:=text``); for the container, its spec file.
+
+    Returns
+    -------
+    list of str
+        The arguments for ``subprocess.Popen``.
+
+    """
+    if node == 'container':
+        return [sys.executable, '-m', CONTAINER_MODULE, params]
+    args = [sys.executable, '-m', NODE_MODULES[node], '--ros-args', '-r', f'__node:={name}']
+    for key, value in params.items():
+        args += ['-p', f'{key}:={value}']
+    return args
 
 
 class RunInterrupted(KeyboardInterrupt):
@@ -175,12 +202,7 @@ class Launch:
     def _spawn(self, name, node, params, pipe_stderr=False):
         log = open(self._log_path(name), 'ab')  # O_APPEND: shared with _read_plant
         self._log_files.append(log)
-        if node == 'container':
-            args = [sys.executable, '-m', CONTAINER_MODULE, params]
-        else:
-            args = [sys.executable, '-m', NODE_MODULES[node], '--ros-args', '-r', f'__node:={name}']
-            for key, value in params.items():
-                args += ['-p', f'{key}:={value}']
+        args = node_command(node, name, params)
         proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
                                 stderr=subprocess.PIPE if pipe_stderr else subprocess.STDOUT,
                                 env=self.env, start_new_session=True, cwd=os.getcwd())
