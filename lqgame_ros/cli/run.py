@@ -138,8 +138,11 @@ def cmd_evaluate(args):
     from ..protocol.auth import read_key_file
     from ..protocol.evaluate import evaluate
     key = read_key_file(args.key_file, '--key-file') if args.key_file else None
+    if args.max_horizon < 1:
+        raise UsageError('--max-horizon', f'must be at least 1, got {args.max_horizon}',
+                         'e.g. 200')
     try:
-        ev = evaluate(args.bag, key=key)
+        ev = evaluate(args.bag, key=key, infer=args.infer_horizons, max_horizon=args.max_horizon)
     except BagError as err:
         raise CliError(str(err), EXIT_BAD_INPUT) from None
 
@@ -176,10 +179,25 @@ def cmd_evaluate(args):
         lines.append('  rejected controls: ' + (', '.join(f'{p} {c}' for p, c in rej.items()) if rej else 'none'))
         lines.append(f'  consistency: max |y - (Cx + Du)| = {ev.max_output_residual:.1e}, '
                      f'max |x+ - (Ax + Bu{" + w" if ev.noise else ""})| = {ev.max_state_residual:.1e}')
+        lines += _inference_lines(ev)
         lines += [f'  note: {n}' for n in ev.notes]
         return '\n'.join(lines)
     emit(args, ev.payload(), text)
     return 0
+
+
+def _inference_lines(ev):
+    """``--infer-horizons``: per player the inferred horizon, its deviation, the next best."""
+    lines = []
+    for name, fit in ev.inference.items():
+        said = ev.horizons[name]
+        verdict = ('as announced' if fit.inferred == said
+                   else f'announced {horizon_text(said)}')
+        nxt = ('' if fit.next_horizon is None else
+               f'; next best T = {horizon_text(fit.next_horizon)} ({fit.next_deviation:.3g})')
+        lines.append(f'  inferred horizon: {name} plays T = {horizon_text(fit.inferred)} '
+                     f'(deviation {fit.inferred_deviation:.3g}, {verdict}){nxt}')
+    return lines
 
 
 # --------------------------------------------------------------------------- key
@@ -288,6 +306,10 @@ def add_commands(sub, command, game_arg):
                 'lqgame evaluate runs/demo')
     p.add_argument('bag', metavar='BAG', help='recording directory or .mcap file')
     p.add_argument('--key-file', metavar='KEY', help="the run's key: check every message's MAC (authenticated runs)")
+    p.add_argument('--infer-horizons', action='store_true',
+                   help='fit each player\'s horizon (1..--max-horizon, inf) to its controls')
+    p.add_argument('--max-horizon', type=int, default=200,
+                   help='largest horizon --infer-horizons tries (default 200)')
 
     p = command('key', cmd_key, 'write a new run key (for --key-file and -p key_file:=PATH on every node)',
                 'lqgame key run.key')

@@ -27,7 +27,7 @@ from ..core.errors import GameError, SolverError
 from ..protocol import wire
 from ..protocol.recording import metadata_horizons, read_recording, select_stages
 
-__all__ = ['Evaluation', 'evaluate', 'DEVIATION_RTOL']
+__all__ = ['Evaluation', 'evaluate', 'infer_horizons', 'DEVIATION_RTOL']
 
 # A player whose recorded controls differ from its declared strategy by more than this (relative to
 # the size of its controls) did not play it.
@@ -65,6 +65,7 @@ class Evaluation:
     noise: bool = False          # the run had process noise (disturbances recorded)
     expected_costs: dict = field(default_factory=dict)  # player -> E[cost] over the S stages (noisy runs)
     notes: list = field(default_factory=list)
+    inference: dict = field(default_factory=dict)  # player -> core.inference.HorizonFit
 
     def deviates(self, name):
         """True if player ``name``'s recorded controls are not those of the strategy it declared.
@@ -89,7 +90,8 @@ class Evaluation:
                             'strategy_deviation': self.strategy_deviation.get(n),
                             'plays_strategy': (None if self.strategy_deviation.get(n) is None
                                                else not self.deviates(n)),
-                            'expected_cost': self.expected_costs.get(n)}
+                            'expected_cost': self.expected_costs.get(n),
+                            **_inference_block(self.inference.get(n), self.horizons[n])}
                         for n in self.game.names},
             'authenticated': self.authenticated, 'verified': self.verified, 'refused': self.refused,
             'noise': self.noise,
@@ -100,7 +102,55 @@ class Evaluation:
         }
 
 
-def evaluate(path, analytic=True, key=None):
+def _inference_block(fit, announced):
+    """The ``--infer-horizons`` keys of one player's JSON block (none without inference)."""
+    if fit is None:
+        return {}
+    nxt = fit.next_horizon
+    return {'inferred_horizon': wire.horizon_value(fit.inferred),
+            'inferred_deviation': fit.inferred_deviation,
+            'next_horizon': None if nxt is None else wire.horizon_value(nxt),
+            'next_deviation': fit.next_deviation,
+            'announced_horizon': wire.horizon_value(announced)}
+
+
+def infer_horizons(game, st, max_horizon=200, models=None):
+    """
+    Fit every player's horizon to its recorded controls.
+
+    See :func:`~lqgame_ros.core.inference.fit_horizons`.
+
+    Parameters
+    ----------
+    game : Game
+    st : Stages
+        From :func:`~lqgame_ros.protocol.recording.select_stages`.
+    max_horizon : int
+    models : mapping, optional
+        Player name -> the model it declared (default: the game).
+
+    Returns
+    -------
+    dict
+        Player name -> :class:`~lqgame_ros.core.inference.HorizonFit`
+        (players without a usable stage are left out).
+
+    """
+    from ..core.inference import fit_horizons
+    S = st.S
+    has_x = ~np.isnan(st.x[:S]).any(axis=1)
+    ts = np.flatnonzero(has_x) + 1
+    out = {}
+    if not len(ts):
+        return out
+    for i, name in enumerate(game.names):
+        model = (models or {}).get(name, game)
+        out[name] = fit_horizons(model, i, ts, st.x[ts - 1], st.u[ts - 1][:, game.slices[i]],
+                                 max_horizon=max_horizon)
+    return out
+
+
+def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
     """Evaluate a recording.
 
     Parameters
@@ -112,6 +162,10 @@ def evaluate(path, analytic=True, key=None):
     key : bytes, optional
         The run's key (:func:`lqgame_ros.protocol.auth.read_key_file`): only
         messages with a valid MAC are evaluated.
+    infer : bool
+        Also fit each player's horizon to its recorded controls
+        (:func:`infer_horizons`, candidates ``1..max_horizon`` and ``inf``).
+    max_horizon : int
 
     Returns
     -------
@@ -214,6 +268,13 @@ def evaluate(path, analytic=True, key=None):
     elif rec.disturbances and cov is None:
         notes.append('disturbances recorded but the noise covariance is not (no start event): no expected cost')
 
+    inference = {}
+    if infer:
+        inference = infer_horizons(game, st, max_horizon)
+        if not inference:
+            notes.append('no stage with a recorded state: no horizon can be inferred')
+        notes += [f'{n}: {fit.note}' for n, fit in inference.items() if fit.note]
+
     kinds = {}
     for e in events:
         kinds[e.get('event')] = kinds.get(e.get('event'), 0) + 1
@@ -247,4 +308,5 @@ def evaluate(path, analytic=True, key=None):
         rejected=rejected, events=kinds, duplicates=dup, message_counts=dict(reader.message_counts),
         max_output_residual=out_res, max_state_residual=state_res, strategy_deviation=deviation,
         strategy_scale=scales, authenticated=rec.authenticated, verified=rec.verified, refused=rec.refused,
-        noise=bool(rec.disturbances) or cov is not None, expected_costs=expected, notes=notes)
+        noise=bool(rec.disturbances) or cov is not None, expected_costs=expected, notes=notes,
+        inference=inference)
