@@ -33,7 +33,8 @@ EXAMPLES = """examples:
 """
 
 # light modules that add subcommands: each has add_commands(subparsers, command, game_arg)
-EXTENSIONS = ('lqgame_ros.cli.run', 'lqgame_ros.cli.plot', 'lqgame_ros.cli.gap', 'lqgame_ros.cli.experiment')
+EXTENSIONS = ('lqgame_ros.cli.run', 'lqgame_ros.cli.plot', 'lqgame_ros.cli.gap', 'lqgame_ros.cli.experiment',
+              'lqgame_ros.cli.watch')
 
 
 def _player_block(game, K, L, P, S, w, cost):

@@ -213,6 +213,8 @@ def cmd_replay(args):
         raise UsageError('--window', f'must be >= 0, got {args.window}',
                         'it counts messages between waits for acknowledgements, e.g. --window 100 '
                         '(0: no flow control)')
+    if args.foxglove is not None:
+        return _replay_foxglove(args)
     if args.domain_id is not None:
         os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
     if not args.network:
@@ -233,6 +235,34 @@ def cmd_replay(args):
                             log=log, window=args.window, progress=progress)
         except BagError as err:
             raise CliError(str(err), EXIT_BAD_INPUT) from None
+    emit(args, {'record': args.bag, 'topics': counts, 'messages': sum(counts.values())},
+         lambda: '\n'.join(f'{n:8d}  {t}' for t, n in counts.items()))
+    return 0
+
+
+def _replay_foxglove(args):
+    """Serve the recording to Foxglove: ``lqgame replay DIR --foxglove [HOST:]PORT``."""
+    from ..bag import BagError
+    from ..live.address import exposure_warning, is_loopback, parse_address, require_sdk
+    from ..live.recording import serve_recording
+    from ..protocol.auth import read_key_file
+    if args.topics:
+        raise UsageError('--topics', 'is not taken with --foxglove (every topic is served)',
+                         'leave --topics out; a client subscribes to the topics it shows')
+    host, port = parse_address(args.foxglove)
+    require_sdk()
+    key = read_key_file(args.key_file, '--key-file') if args.key_file else None
+    if not is_loopback(host):
+        print(f'lqgame replay: {exposure_warning(host, port)}', file=sys.stderr, flush=True)
+
+    def log(line):
+        print(f'lqgame replay: {line}', file=sys.stderr, flush=True)
+    try:
+        counts = serve_recording(args.bag, host, port, rate=args.rate, key=key,
+                                 wait_for_client=args.wait_for_subscribers > 0,
+                                 wait_timeout=args.wait_timeout, log=log)
+    except BagError as err:
+        raise CliError(str(err), EXIT_BAD_INPUT) from None
     emit(args, {'record': args.bag, 'topics': counts, 'messages': sum(counts.values())},
          lambda: '\n'.join(f'{n:8d}  {t}' for t, n in counts.items()))
     return 0
@@ -308,6 +338,11 @@ def add_commands(sub, command, game_arg):
                         '(default 100; 0: only at the end)')
     p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: the environment\'s)')
     p.add_argument('--network', action='store_true', help='discover over the subnet (default: this host only)')
+    p.add_argument('--foxglove', metavar='[HOST:]PORT',
+                   help='serve the recording to the Foxglove app on this address, not on ROS '
+                        '(e.g. 8765; docs/live.md); --wait-for-subscribers 1 waits for a client')
+    p.add_argument('--key-file', metavar='KEY',
+                   help="with --foxglove: the run's key; serve only messages whose MAC checks")
 
     p = command('domain', cmd_domain, 'lease a free ROS_DOMAIN_ID and run a command on it (or hold it)',
                 'lqgame domain -- bash examples/players_by_hand.sh runs/by_hand')

@@ -278,6 +278,19 @@ def _seed(cfg, name, value):
     return value
 
 
+def _foxglove(cfg, name, value):
+    if value is None:
+        return None
+    from ..live.address import check_address, parse_address, require_sdk
+    try:
+        host, port = parse_address(value, cfg.shown(name))
+        require_sdk(cfg.shown(name))
+        check_address(host, port, cfg.shown(name))
+    except InputError as err:
+        raise cfg.error(name, err.fact, err.hint or '') from None
+    return f'[{host}]:{port}' if ':' in host else f'{host}:{port}'
+
+
 def _game_file(cfg, name, value):
     if not isinstance(value, (str, os.PathLike)) or not os.fspath(value):
         raise cfg.error(name, f'must be the path of a game file, got {value!r}')
@@ -397,6 +410,9 @@ class RunConfig:
                            help='run the plant, the players and the recorder as nodes of one process (a '
                                 'container, like ROS 2 composition): same topics, protocol and results, less '
                                 'CPU a stage; no process isolation between the nodes')
+    foxglove: str = option(None, metavar='[HOST:]PORT', kind='str', check=_foxglove,
+                           help='serve the run live to the Foxglove app on this address (8765: '
+                                '127.0.0.1:8765); see docs/live.md')
     progress: bool = option(False, cli=False, check=_flag, help='a progress bar at a terminal')
     timeout: float = option(None, cli=False, check=_optional_seconds, help='bound on the whole run (seconds)')
     via: InitVar[str] = 'python'
@@ -576,6 +592,9 @@ class RunConfig:
         out.update(wait_for_recorder=ros_param_text(self.record is not None), result_file=result_file,
                    run_id=run_id, progress_period_s=ros_param_text(PROGRESS_PERIOD_S),
                    x0=ros_param_text([float(v) for v in self.game.x0]))
+        if self.foxglove is not None:
+            from ..live.watcher import WATCH_NODE
+            out['wait_for_readers'] = WATCH_NODE
         return out
 
     def player_params(self, player, run_id):

@@ -42,6 +42,7 @@ GRACE_S = 5.0
 NODE_MODULES = {'plant': 'lqgame_ros.runtime.plant', 'player': 'lqgame_ros.runtime.player',
                 'recorder': 'lqgame_ros.runtime.recorder'}
 CONTAINER_MODULE = 'lqgame_ros.runtime.container'
+WATCH_MODULE = 'lqgame_ros.live.watcher'   # the Foxglove watcher of --foxglove (docs/live.md)
 CONTAINER_NAME = 'lqgame_container'
 
 
@@ -178,7 +179,8 @@ class Launch:
         if node == 'container':
             args = [sys.executable, '-m', CONTAINER_MODULE, params]
         else:
-            args = [sys.executable, '-m', NODE_MODULES[node], '--ros-args', '-r', f'__node:={name}']
+            module = WATCH_MODULE if node == 'watch' else NODE_MODULES[node]
+            args = [sys.executable, '-m', module, '--ros-args', '-r', f'__node:={name}']
             for key, value in params.items():
                 args += ['-p', f'{key}:={value}']
         proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
@@ -245,6 +247,8 @@ class Launch:
                 self.env['LQGAME_EXECUTOR'] = cfg.executor
             if self.announce is not None:
                 self.announce(self)
+            if cfg.foxglove is not None:
+                self._start_watcher(cfg)
             nodes = []  # (kind, node name, parameters), in start order: the recorder, the players, the plant
             recorder = cfg.recorder_params(self.run_id)
             if recorder is not None:
@@ -268,6 +272,22 @@ class Launch:
             self.stop()
             raise
         return self
+
+    def _start_watcher(self, cfg):
+        """Start the watcher of ``--foxglove`` in its own process (the plant waits for it)."""
+        from ..live.address import exposure_warning, is_loopback, parse_address
+        from ..live.watcher import WATCH_NODE
+        host, port = parse_address(cfg.foxglove)
+        if not is_loopback(host):
+            print(f'lqgame run: {exposure_warning(host, port)}', file=sys.stderr, flush=True)
+        shown = f'[{host}]' if ':' in host else host
+        print(f'lqgame run: serving the run on ws://{shown}:{port} (Foxglove); it starts once a '
+              'client subscribes to /lqgame/state, or after 10 s', file=sys.stderr, flush=True)
+        params = {'host': host, 'port': str(port), 'run_id': self.run_id,
+                  'players': ','.join(cfg.game.names)}
+        if cfg.key_file:
+            params['key_file'] = cfg.key_file
+        self._spawn(WATCH_NODE, 'watch', params)
 
     def _container_spec(self, nodes):
         """Write the container's spec (every node and its parameters) in the log directory; its path."""

@@ -45,6 +45,8 @@ PARAMETERS = (
     Param('on_timeout', 'abort', "a late or missing control: 'abort', 'hold' (its last control) or 'zero'"),
     Param('rate_hz', 0.0, '0: lockstep as fast as possible; > 0: one stage every 1/rate_hz s', kind='double'),
     Param('wait_for_recorder', False, 'start only once the recorder of this run is ready'),
+    Param('wait_for_readers', '', 'start only once these nodes (comma separated) subscribe to the '
+          'state, e.g. a watcher (lqgame_watch)'),
     Param('recorder_window', 256, 'with wait_for_recorder: stages it may run ahead of the recorder (0: any)'),
     Param('startup_timeout_s', 60.0, 'give up if the handshake is not complete by then (s)', kind='double'),
     Param('drain_timeout_s', 10.0, "after 'done': wait this long at most for the recorder to close the bag",
@@ -108,6 +110,7 @@ class PlantNode(LqgameNode):
         p = self.declare_all(PARAMETERS)
         self.stages, self.timeout_s, self.on_timeout, self.rate_hz = p.stages, p.timeout_s, p.on_timeout, p.rate_hz
         self.wait_for_recorder, self.window = p.wait_for_recorder, p.recorder_window
+        self.readers = tuple(n.strip() for n in p.wait_for_readers.split(',') if n.strip())
         self.startup_timeout_s, self.drain_timeout_s, self.result_file = (p.startup_timeout_s, p.drain_timeout_s,
                                                                          p.result_file)
         self.run_id = run_id_param(p.run_id) or new_run_id()
@@ -282,8 +285,11 @@ class PlantNode(LqgameNode):
         if not self.recorder_ready:
             out.append('recorder ready')
         n = self.state_pub.get_subscription_count()
-        if n < self.N + rec:
-            out.append(f'state subscribers ({n} of {self.N + rec})')
+        if n < self.N + rec + len(self.readers):
+            out.append(f'state subscribers ({n} of {self.N + rec + len(self.readers)})')
+        if self.readers:
+            there = {i.node_name for i in self.get_subscriptions_info_by_topic(wire.STATE_TOPIC)}
+            out += [f'state subscriber {name}' for name in self.readers if name not in there]
         if rec and self.output_pub.get_subscription_count() < 1:
             out.append('output subscriber (recorder)')
         if rec and self.status_pub.get_subscription_count() < 1:

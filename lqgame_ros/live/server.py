@@ -1,0 +1,144 @@
+"""
+The Foxglove WebSocket server of a watcher: its channels and what is logged on them.
+
+A thin shell over the Foxglove SDK for Python (``foxglove-sdk``): one
+``foxglove.Context`` per server, so that only its channels are served. The
+SDK queues each client's messages (``message_backlog_size`` of them) and drops
+that client's oldest when its queue is full: :meth:`LiveServer.log` never
+waits for a client, so a slow or vanished client loses its own messages,
+never the run's.
+
+The server listens only from :meth:`LiveServer.start`: a client that connects
+then is advertised every channel created so far in one message. (With
+foxglove-sdk 0.30.3, a channel created while a client is connected can be
+lost to that client: its subscription may arrive before the server knows the
+channel, and is refused. So the watcher creates a run's channels first.)
+"""
+
+import json
+import time
+
+from ..bag import message_definition
+from ..protocol import wire
+from .address import require_sdk
+from .channels import COST_SCHEMA, COST_TOPIC, EVENTS_SCHEMA, EVENTS_TOPIC
+
+__all__ = ['LiveServer', 'BACKLOG']
+
+BACKLOG = 4096  # messages queued per client before its oldest are dropped
+
+
+class LiveServer:
+    """
+    A Foxglove WebSocket server of lqgame channels.
+
+    Parameters
+    ----------
+    host, port : str, int
+        Where to listen (checked by :func:`lqgame_ros.live.address.check_address` first).
+    name : str, optional
+        The server's name, shown by the app.
+
+    Raises
+    ------
+    InputError
+        The SDK is missing.
+
+    """
+
+    def __init__(self, host, port, name='lqgame'):
+        foxglove = require_sdk()
+        self._fox = foxglove
+        self.host, self.port, self.name = host, port, name
+        self.context = foxglove.Context()
+        self.channels = {}
+        self.server = None
+        self.stopped = False
+        self.json_channel(COST_TOPIC, COST_SCHEMA)
+        self.json_channel(EVENTS_TOPIC, EVENTS_SCHEMA)
+
+    def start(self):
+        """
+        Listen for clients (once; again after :meth:`stop` does nothing).
+
+        Raises
+        ------
+        RuntimeError
+            The SDK could not bind (the port was taken since it was checked).
+
+        """
+        if (
+            self.server is None and not self.stopped
+        ):  # the stream channels of a run first: see above
+            self.server = self._fox.start_server(
+                name=self.name,
+                host=self.host,
+                port=self.port,
+                context=self.context,
+                message_backlog_size=BACKLOG,
+            )
+            self.port = self.server.port
+
+    @property
+    def listening(self):
+        """Return True while clients can connect."""
+        return self.server is not None
+
+    def ros_channel(self, topic, msgtype):
+        """Return the channel of a ROS topic (``ros2msg`` schema, ``cdr``), created once."""
+        ch = self.channels.get(topic)
+        if ch is None:
+            schema = self._fox.Schema(
+                name=msgtype, encoding='ros2msg', data=message_definition(msgtype).encode('utf-8')
+            )
+            ch = self.channels[topic] = self._fox.Channel(
+                topic, schema=schema, message_encoding='cdr', context=self.context
+            )
+        return ch
+
+    def json_channel(self, topic, schema):
+        """Return a JSON channel with a JSON schema, created once."""
+        ch = self.channels.get(topic)
+        if ch is None:
+            fs = self._fox.Schema(
+                name=schema['title'],
+                encoding='jsonschema',
+                data=json.dumps(schema).encode('utf-8'),
+            )
+            ch = self.channels[topic] = self._fox.Channel(
+                topic, schema=fs, message_encoding='json', context=self.context
+            )
+        return ch
+
+    def log(self, topic, data, log_time_ns=None):
+        """Log raw bytes (CDR) on a channel already created; never waits for a client."""
+        self.channels[topic].base.log(
+            bytes(data), time.time_ns() if log_time_ns is None else log_time_ns
+        )
+
+    def log_json(self, topic, obj, log_time_ns=None):
+        """Log a JSON object on a JSON channel."""
+        data = json.dumps(obj, separators=(',', ':'), allow_nan=False).encode('utf-8')
+        self.channels[topic].base.log(data, time.time_ns() if log_time_ns is None else log_time_ns)
+
+    def ros_types(self, topics):
+        """Create the channels of ``{topic: msgtype}``."""
+        for topic, msgtype in topics.items():
+            self.ros_channel(topic, msgtype)
+
+    def has_clients(self, topic):
+        """Return True if a client subscribes to ``topic``."""
+        ch = self.channels.get(topic)
+        return ch is not None and ch.has_sinks()
+
+    def stop(self):
+        """Stop serving (idempotent)."""
+        self.stopped = True
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
+
+
+def vector_type(topic):
+    """Return the message type of an lqgame topic (JointState or String)."""
+    return wire.JOINT_STATE if wire.is_vector_topic(topic) else wire.STRING

@@ -1,0 +1,250 @@
+"""
+Serve one run's lqgame topics to Foxglove clients while it plays: the watcher node.
+
+It subscribes like any observer (raw: the CDR bytes as they arrived are
+forwarded, never re-encoded) and hands every message to a
+:class:`~lqgame_ros.live.view.RunView`, which binds to one run (the
+``run_id`` parameter, else the first ``waiting``/``start`` event; with
+``follow``, the next run once it is done), checks it (``key_file``: only
+messages whose MAC checks are served) and serves it with the derived
+channels.
+
+Start-up: the server listens once every channel of the run exists (at once
+when the ``players`` parameter names them, else once the run's game is
+known: with foxglove-sdk 0.30.3 a channel created while a client is
+connected can be lost to it). The state and output subscriptions are created
+only once every control subscription has matched its publisher and a client
+subscribes to the state (or ``client_wait_s`` has passed), so a plant that
+waits for this node's state subscription (its ``wait_for_readers``
+parameter) starts after the watcher can see every stream, and a client
+connected by then sees stage 1.
+"""
+
+import sys
+import time
+from functools import partial
+
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from rclpy.event_handler import SubscriptionEventCallbacks
+
+from ..protocol import wire
+from ..runtime.common import (
+    HELLO_QOS,
+    LATCHED_QOS,
+    STATUS_QOS,
+    STREAM_QOS,
+    LqgameNode,
+    Param,
+    ParameterError,
+    node_main,
+)
+from ..runtime.plant import key_param, run_id_param
+from .address import DEFAULT_HOST, DEFAULT_PORT, check_address
+from .server import LiveServer
+from .view import RunView
+
+__all__ = ['WatchNode', 'main', 'PARAMETERS', 'WATCH_NODE']
+
+WATCH_NODE = 'lqgame_watch'
+UNMATCHED_WAIT_S = 2.0  # a run already playing whose control never matches: read the state anyway
+
+PARAMETERS = (
+    Param('host', DEFAULT_HOST, 'the address the Foxglove server listens on'),
+    Param('port', DEFAULT_PORT, 'its port'),
+    Param(
+        'run_id',
+        '',
+        'watch this run only (default: the first run that announces itself)',
+        kind='any',
+    ),
+    Param(
+        'key_file',
+        '',
+        "the run's key file (an authenticated run: only signed messages are served)",
+    ),
+    Param('follow', False, 'after the run is done, serve the next run on the domain too'),
+    Param(
+        'done_grace_s',
+        2.0,
+        "after 'done': wait this long at most for messages still in flight (s)",
+        kind='double',
+    ),
+    Param('players', '', "the run's players, comma separated (known: the server listens at once)"),
+    Param(
+        'client_wait_s',
+        10.0,
+        'wait this long at most for a client before the run may start (s; 0: none)',
+        kind='double',
+    ),
+    Param(
+        'linger_s',
+        0.5,
+        'after the run: serve this long before closing, for clients to take the last '
+        'messages (s)',
+        kind='double',
+    ),
+)
+
+
+class WatchNode(LqgameNode):
+    """Forwards one run's topics to a Foxglove WebSocket server, with its derived channels."""
+
+    interrupted_exit_code = wire.EXIT_OK
+
+    def __init__(self, node_name=WATCH_NODE, **kwargs):
+        super().__init__(node_name, **kwargs)
+        p = self.declare_all(PARAMETERS)
+        if isinstance(p.port, bool) or not isinstance(p.port, int):
+            raise ParameterError(
+                'port', f'must be an integer, got {p.port!r}', 'e.g. -p port:=8765'
+            )
+        check_address(p.host, p.port, field='port')  # in use, not this host's: exit 2 at once
+        self.follow, self.done_grace_s, self.linger_s = p.follow, p.done_grace_s, p.linger_s
+        self.server = LiveServer(p.host, p.port)
+        self.view = RunView(
+            self.server,
+            key_param(p.key_file),
+            run_id_param(p.run_id),
+            p.follow,
+            warn=self.get_logger().warn,
+        )
+        self.address = f'ws://{p.host}:{p.port}'
+        self.matched = SubscriptionEventCallbacks(matched=lambda _info: self._check_streams())
+        self.subs = {}
+        self.game = None
+        self.since = None
+        self.done_deadline = self.close_at = None
+        self._sub(wire.GAME_TOPIC, String, LATCHED_QOS)
+        self._sub(wire.STATUS_TOPIC, String, STATUS_QOS)
+        self._sub(wire.HELLO_TOPIC, String, HELLO_QOS)
+        self._sub(wire.RECORDER_READY_TOPIC, String, LATCHED_QOS)
+        self._sub(wire.RECORDER_PROGRESS_TOPIC, String, STATUS_QOS)
+        self.timer = self.create_timer(0.1, self._on_timer)
+        self.client_wait_s, self.client_since, self.client_said = p.client_wait_s, None, False
+        players = [n.strip() for n in p.players.split(',') if n.strip()]
+        if players:
+            for topic in (
+                wire.STATE_TOPIC,
+                wire.OUTPUT_TOPIC,
+                wire.DISTURBANCE_TOPIC,
+                *map(wire.control_topic, players),
+            ):
+                self.server.ros_channel(topic, wire.JOINT_STATE)
+            self._listen()
+        else:
+            self.get_logger().info(
+                f'waiting for a run; then serving Foxglove clients on {self.address}'
+            )
+
+    def _listen(self):
+        """Start the server (once); False if it cannot bind (the node then ends with exit 2)."""
+        if self.server.listening:
+            return True
+        try:
+            self.server.start()
+        except RuntimeError as err:
+            self.get_logger().error(f'cannot serve on {self.address} ({err}); choose another port')
+            self.finish(wire.EXIT_BAD_INPUT)
+            return False
+        self.client_since = time.monotonic()
+        self.get_logger().info(f'serving Foxglove clients on {self.address}')
+        return True
+
+    def _sub(self, topic, cls, qos):
+        if topic not in self.subs:
+            self.subs[topic] = self.create_subscription(
+                cls, topic, partial(self._take, topic), qos, raw=True, event_callbacks=self.matched
+            )
+
+    def _take(self, topic, data):
+        self.view.take(topic, data)
+        game = self.view.game
+        if game is not None and game is not self.game:
+            self._new_game()
+
+    def _new_game(self):
+        """Listen, and subscribe to the players' controls, once the run's game is known."""
+        view = self.view
+        self.game, self.since = view.game, time.monotonic()
+        if not self._listen():
+            return
+        self.get_logger().info(
+            f'run {view.run_id}: game {self.game.name}, players {", ".join(view.players)}'
+        )
+        for name in view.players:
+            self._sub(wire.control_topic(name), JointState, STREAM_QOS)
+        self._check_streams()
+
+    def _check_streams(self):
+        """Subscribe to the plant's streams once every control subscription has matched."""
+        view = self.view
+        if view.game is None or not self.server.listening:
+            return
+        if wire.DISTURBANCE_TOPIC in view.streams:
+            self._sub(wire.DISTURBANCE_TOPIC, JointState, STREAM_QOS)
+        if wire.STATE_TOPIC in self.subs:
+            return
+        late = time.monotonic() - self.since > UNMATCHED_WAIT_S and view.tracker is not None
+        controls = [self.subs[wire.control_topic(n)] for n in view.players]
+        if (
+            not (late or all(sub.get_publisher_count() >= 1 for sub in controls))
+            or not self._client_here()
+        ):
+            return
+        self._sub(wire.OUTPUT_TOPIC, JointState, STREAM_QOS)
+        self._sub(wire.STATE_TOPIC, JointState, STREAM_QOS)
+
+    def _client_here(self):
+        """Return True once a client subscribes to the state, or ``client_wait_s`` has passed."""
+        waited = time.monotonic() - self.client_since
+        if self.server.has_clients(wire.STATE_TOPIC) or waited >= self.client_wait_s:
+            return True
+        if not self.client_said:
+            self.client_said = True
+            self.get_logger().info(
+                f'waiting up to {self.client_wait_s:g} s for a Foxglove client on '
+                f'{self.address} (then the run goes on without one)'
+            )
+        return False
+
+    def _on_timer(self):
+        now = time.monotonic()
+        if self.close_at is not None:
+            if now >= self.close_at:
+                self.finish(wire.EXIT_OK)
+            return
+        self._check_streams()
+        view = self.view
+        if view.done is None:
+            return
+        if self.done_deadline is None:
+            self.done_deadline = now + self.done_grace_s
+        if view.everything_seen() or now > self.done_deadline:
+            outcome = view.done.get('outcome')
+            skipped = view.tracker.skipped if view.tracker is not None else []
+            if skipped:
+                self.get_logger().warn(f'no cost served for stages {skipped[:10]} (incomplete)')
+            self.done_deadline = None
+            if self.follow:
+                self.get_logger().info(
+                    f'run {view.run_id} done ({outcome}); waiting for the next run'
+                )
+                view.next_run()
+                return
+            self.get_logger().info(f'run {view.run_id} done ({outcome})')
+            self.close_at = now + self.linger_s
+
+    def close(self):
+        """Stop the server (its clients see the connection close)."""
+        if self.view.rejections.total:
+            self.get_logger().warn(f'not served: {self.view.rejections.text()}')
+        self.server.stop()
+
+
+def main(args=None):
+    return node_main(WatchNode, args, WATCH_NODE, PARAMETERS, __doc__.splitlines()[1])
+
+
+if __name__ == '__main__':
+    sys.exit(main())
