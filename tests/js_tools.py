@@ -20,10 +20,12 @@ NPM_TIMEOUT_S = 600
 
 
 def node_tools():
-    """The ``tests/js`` directory with its packages installed; skip the test without node and npm."""
+    """Return ``tests/js`` with its packages installed; skip the test without node and npm."""
     node, npm = shutil.which('node'), shutil.which('npm')
     if node is None or npm is None:
-        pytest.skip('node and npm are needed for Foxglove\'s JavaScript client (apt install nodejs npm)')
+        pytest.skip(
+            'node and npm are needed for Foxglove\'s JavaScript client (apt install nodejs npm)'
+        )
     modules = JS / 'node_modules'
     with open(JS / 'package-lock.json', 'rb') as lock_file:
         fcntl.flock(lock_file, fcntl.LOCK_EX)
@@ -32,9 +34,15 @@ def node_tools():
             wanted = json.loads((JS / 'package-lock.json').read_text())['packages']
             have = json.loads(installed.read_text())['packages'] if installed.is_file() else None
             if have is None or {k: v.get('version') for k, v in have.items()} != {
-                    k: v.get('version') for k, v in wanted.items() if k}:
-                subprocess.run([npm, 'ci', '--no-audit', '--no-fund', '--loglevel=error'], cwd=JS,
-                               check=True, timeout=NPM_TIMEOUT_S, capture_output=True)
+                k: v.get('version') for k, v in wanted.items() if k
+            }:
+                subprocess.run(
+                    [npm, 'ci', '--no-audit', '--no-fund', '--loglevel=error'],
+                    cwd=JS,
+                    check=True,
+                    timeout=NPM_TIMEOUT_S,
+                    capture_output=True,
+                )
         finally:
             fcntl.flock(lock_file, fcntl.LOCK_UN)
     return JS

@@ -1,0 +1,403 @@
+"""The live view without ROS: addresses, the derived channels, the served messages, bad input.
+
+The ROS runs (a Foxglove client against ``lqgame run --foxglove``, ``lqgame watch``, ``lqgame
+replay --foxglove``) are in tests/test_live_ros.py.
+"""
+
+import json
+import os
+import socket
+import struct
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import PAPER, ROOT, rel_close
+
+from lqgame_ros.core import FiniteHorizonStrategy, simulate
+from lqgame_ros.core.errors import InputError
+from lqgame_ros.gamefile import dumps_game, load_game
+from lqgame_ros.live import address
+from lqgame_ros.live.channels import COST_TOPIC, EVENTS_TOPIC, CostTracker, StageClock
+from lqgame_ros.live.view import RunView
+from lqgame_ros.protocol import wire
+from lqgame_ros.protocol.auth import new_key
+from lqgame_ros.protocol.codec import VectorCodec, labels
+from lqgame_ros.protocol.events import event_text, game_digest
+
+LAYOUT = ROOT / 'config' / 'lqgame_live.foxglove.json'
+HORIZONS = {'p1': 3, 'p2': 8}
+
+
+def cli(*args, env=None):
+    return subprocess.run(
+        [sys.executable, '-m', 'lqgame_ros.cli', *map(str, args)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+        cwd=ROOT,
+    )
+
+
+@pytest.fixture
+def busy_port():
+    """A port this host listens on (in use)."""
+    sock = socket.socket()
+    sock.bind(('127.0.0.1', 0))
+    sock.listen()
+    yield sock.getsockname()[1]
+    sock.close()
+
+
+# ------------------------------------------------------------------------------- addresses
+
+
+@pytest.mark.parametrize(
+    'text,expected',
+    [
+        ('8765', ('127.0.0.1', 8765)),
+        ('0.0.0.0:9000', ('0.0.0.0', 9000)),
+        ('[::1]:8765', ('::1', 8765)),
+        ('localhost:1', ('localhost', 1)),
+    ],
+)
+def test_addresses_are_read_with_the_loopback_as_default_host(text, expected):
+    assert address.parse_address(text) == expected
+
+
+@pytest.mark.parametrize(
+    'text,fact',
+    [
+        ('8765x', 'not a number'),
+        ('70000', '1..65535'),
+        ('0', '1..65535'),
+        (':80', 'empty host'),
+        ('::1:80', 'brackets'),
+        ('[::1]80', '[HOST:]PORT'),
+    ],
+)
+def test_bad_addresses_are_refused_naming_the_option(text, fact):
+    with pytest.raises(InputError) as err:
+        address.parse_address(text)
+    assert fact in str(err.value) and str(err.value).startswith('--foxglove: ')
+    assert 'e.g. --foxglove 127.0.0.1:8765' in str(err.value)
+
+
+def test_a_port_in_use_and_an_address_of_another_host_are_refused(busy_port):
+    with pytest.raises(InputError, match=f'port {busy_port} on 127.0.0.1 is in use'):
+        address.check_address('127.0.0.1', busy_port)
+    with pytest.raises(InputError, match='192.0.2.1 is not an address of this host'):
+        address.check_address('192.0.2.1', 8765)  # TEST-NET-1: never this host's
+    address.check_address('127.0.0.1', _free_port())  # a free one is taken
+
+
+def test_only_the_loopback_serves_without_a_warning():
+    assert address.is_loopback('127.0.0.1') and address.is_loopback('::1')
+    assert address.is_loopback('localhost') and not address.is_loopback('0.0.0.0')
+    text = address.exposure_warning('0.0.0.0', 8765)
+    assert 'no authentication' in text and 'ssh -L 8765:127.0.0.1:8765' in text
+
+
+def _free_port():
+    sock = socket.socket()
+    sock.bind(('127.0.0.1', 0))
+    port = sock.getsockname()[1]
+    sock.close()
+    return port
+
+
+# ------------------------------------------------------------------------------- bad input, CLI
+
+
+def _one_line_exit_2(res, *words):
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr
+    assert 'Traceback' not in res.stderr
+    for word in words:
+        assert word in lines[0]
+    return lines[0]
+
+
+def test_run_with_a_port_in_use_exits_2_before_anything_starts(busy_port):
+    line = _one_line_exit_2(
+        cli('run', PAPER, '--stages', 5, '--foxglove', f'127.0.0.1:{busy_port}'),
+        '--foxglove',
+        'in use',
+        'choose another port',
+    )
+    assert line.startswith('lqgame run: error: --foxglove:')
+
+
+def test_run_with_an_address_of_another_host_exits_2():
+    _one_line_exit_2(
+        cli('run', PAPER, '--stages', 5, '--foxglove', '192.0.2.1:8765'),
+        '--foxglove',
+        'not an address of this host',
+    )
+
+
+def test_watch_with_a_port_in_use_or_a_bad_address_exits_2(busy_port):
+    _one_line_exit_2(cli('watch', '--foxglove', busy_port), '--foxglove', 'in use')
+    _one_line_exit_2(cli('watch', '--foxglove', 'no-such-host.invalid:8765'), 'not a host name')
+
+
+@pytest.fixture
+def no_sdk(tmp_path):
+    """An environment whose ``import foxglove`` fails, as where the SDK is not installed."""
+    fake = tmp_path / 'hide' / 'foxglove'
+    fake.mkdir(parents=True)
+    (fake / '__init__.py').write_text("raise ImportError(\"No module named 'foxglove'\")\n")
+    env = dict(os.environ)
+    env['PYTHONPATH'] = os.pathsep.join([str(fake.parent), str(ROOT), env.get('PYTHONPATH', '')])
+    return env
+
+
+@pytest.mark.parametrize('argv', [('run', PAPER, '--stages', 5, '--foxglove', '8765'), ('watch',)])
+def test_without_the_sdk_each_command_says_how_to_install_it(no_sdk, argv):
+    _one_line_exit_2(cli(*argv, env=no_sdk), 'Foxglove SDK', 'pip install foxglove-sdk==0.30.3')
+
+
+def test_the_sdk_version_is_the_pinned_one():
+    pins = (ROOT / 'requirements.txt').read_text().splitlines()
+    assert f'foxglove-sdk=={address.SDK_VERSION}' in pins
+
+
+# ------------------------------------------------------------------------------- derived channels
+
+
+@pytest.fixture(scope='module')
+def game():
+    return load_game(PAPER).with_horizons(HORIZONS)
+
+
+def test_the_cost_channel_sums_like_a_simulation(game):
+    """Fed a simulated run, the running costs are the simulation's (its own sum) at every stage."""
+    S = 60
+    tr = simulate(game, FiniteHorizonStrategy(game, HORIZONS), S)
+    tracker = CostTracker(game, 'r1', game.x0, HORIZONS)
+    out = []
+    for t in range(1, S + 1):
+        tracker.output(t, tr.y[t - 1])  # the output first: the stage waits for controls
+        assert tracker.ready() == []
+        tracker.control('p2', t, tr.u[t - 1][1:])
+        tracker.control('p1', t, tr.u[t - 1][:1])
+        out += tracker.ready()
+    assert [m['stage'] for m in out] == list(range(1, S + 1))
+    last = out[-1]['players']
+    assert rel_close([last['p1']['cost'], last['p2']['cost']], tr.cost, 1e-12)
+    # noise-free and played as announced: the reference is the run itself
+    for m in out:
+        for p in m['players'].values():
+            assert p['reference_cost'] == pytest.approx(p['cost'], rel=1e-12)
+    assert rel_close(tr.cost, [38.994292, 18.439274], 1e-6)  # README's 60-stage costs
+
+
+def test_the_reference_opens_a_gap_when_a_player_deviates(game):
+    S = 20
+    tr = simulate(game, FiniteHorizonStrategy(game, HORIZONS), S)
+    tracker = CostTracker(game, 'r1', game.x0, HORIZONS)
+    tracker.output(1, tr.y[0] + 0.5)  # a plant hit by a disturbance at stage 1
+    tracker.control('p1', 1, tr.u[0][:1])
+    tracker.applied('p2', 1, [0.0])  # a fault: the plant applied zero for p2
+    tracker.control('p2', 1, [9.0])  # p2's late control is not the one applied
+    (m,) = tracker.ready()
+    y, u = tr.y[0] + 0.5, np.array([tr.u[0][0], 0.0])
+    e = y - game.references(1, 1)[0]
+    want = 0.5 * (
+        np.einsum('ip,ipq,iq->i', e, game.Q, e) + np.einsum('j,ijk,k->i', u, game.Rblk, u)
+    )
+    assert rel_close(
+        [m['players']['p1']['stage_cost'], m['players']['p2']['stage_cost']], want, 1e-12
+    )
+    assert m['players']['p1']['reference_stage_cost'] != pytest.approx(
+        m['players']['p1']['stage_cost']
+    )
+
+
+def test_an_incomplete_stage_is_given_up_after_the_window(game):
+    tracker = CostTracker(game, 'r1', game.x0, HORIZONS, window=4)
+    for t in range(2, 8):  # stage 1 never completes (p2's control lost)
+        tracker.output(t, np.zeros(game.p))
+        tracker.control('p1', t, [0.0])
+        tracker.control('p2', t, [0.0])
+    tracker.output(1, np.zeros(game.p))
+    tracker.control('p1', 1, [0.0])
+    stages = [m['stage'] for m in tracker.ready()]
+    assert tracker.skipped == [1] and stages == list(range(2, 8))
+
+
+def test_stage_times_follow_the_rate_and_lockstep_the_receive_time():
+    clock = StageClock()
+    clock.start(20.0)
+    t0 = 1_000_000_000_000
+    assert clock.time(1, t0) == t0
+    assert clock.time(5, t0 + 123) == t0 + 4 * 50_000_000  # (5 - 1) / 20 s after stage 1
+    clock.start(0.0)
+    assert clock.time(7, 42) == 42
+
+
+# ------------------------------------------------------------------------------- the view
+
+
+class FakeServer:
+    """What a RunView logs: (topic, payload, log time)."""
+
+    def __init__(self):
+        self.logged, self.channels = [], {}
+
+    def ros_channel(self, topic, msgtype):
+        self.channels[topic] = msgtype
+
+    def log(self, topic, data, log_time_ns=None):
+        assert topic in self.channels
+        self.logged.append((topic, bytes(data), log_time_ns))
+
+    def log_json(self, topic, obj, log_time_ns=None):
+        self.logged.append((topic, json.loads(json.dumps(obj)), log_time_ns))
+
+    def of(self, topic):
+        return [payload for t, payload, _ in self.logged if t == topic]
+
+
+def string_cdr(text):
+    raw = text.encode('utf-8') + b'\0'
+    return b'\x00\x01\x00\x00' + struct.pack('<I', len(raw)) + raw
+
+
+def _run_messages(game, run, key, S=5):
+    """The messages of an S-stage run of ``game`` (the plant's and the players' encodings)."""
+    text = dumps_game(game)
+
+    def status(kind, **fields):
+        return string_cdr(event_text(kind, run, wire.STATUS_TOPIC, key, **fields))
+
+    msgs = [
+        (
+            wire.STATUS_TOPIC,
+            status('waiting', players=list(game.names), stages=S, game_sha256=game_digest(text)),
+        ),
+        (wire.GAME_TOPIC, string_cdr(text)),
+        (
+            wire.STATUS_TOPIC,
+            status('start', stages=S, horizons=HORIZONS, x0=list(game.x0), rate_hz=0.0),
+        ),
+    ]
+    tr = simulate(game, FiniteHorizonStrategy(game, HORIZONS), S)
+    st = VectorCodec(wire.STATE_TOPIC, 'plant', run, labels('state', game.n), key)
+    out = VectorCodec(wire.OUTPUT_TOPIC, 'plant', run, labels('output', game.p), key)
+    ctl = [
+        (
+            wire.control_topic(n),
+            VectorCodec(wire.control_topic(n), n, run, labels('control', 1, n), key),
+        )
+        for n in game.names
+    ]
+    for t in range(1, S + 1):
+        msgs.append((wire.STATE_TOPIC, bytes(st.encode(t, tr.x[t - 1]))))
+        msgs += [
+            (topic, bytes(c.encode(t, tr.u[t - 1][i:i + 1]))) for i, (topic, c) in enumerate(ctl)
+        ]
+        msgs.append((wire.OUTPUT_TOPIC, bytes(out.encode(t, tr.y[t - 1]))))
+    msgs.append(
+        (
+            wire.STATUS_TOPIC,
+            status(
+                'done',
+                outcome='completed',
+                stages=S,
+                expect={wire.STATE_TOPIC: S, wire.OUTPUT_TOPIC: S},
+            ),
+        )
+    )
+    return msgs, tr
+
+
+def test_the_view_serves_the_bytes_as_they_came_and_one_cost_per_stage(game):
+    server = FakeServer()
+    view = RunView(server)
+    msgs, tr = _run_messages(game, 'r1', None)
+    for topic, data in msgs:
+        view.take(topic, data, 0)
+    for topic in (wire.STATE_TOPIC, wire.OUTPUT_TOPIC, '/lqgame/control/p1', '/lqgame/control/p2'):
+        assert server.of(topic) == [d for t, d in msgs if t == topic]  # unchanged, in order, once
+    costs = server.of(COST_TOPIC)
+    assert [c['stage'] for c in costs] == [1, 2, 3, 4, 5]
+    assert rel_close([costs[-1]['players'][n]['cost'] for n in game.names], tr.cost, 1e-12)
+    events = [e['event'] for e in server.of(EVENTS_TOPIC)]
+    assert events == ['waiting', 'start', 'done'] and view.everything_seen()
+
+
+def test_an_authenticated_view_serves_only_what_the_key_signs(game):
+    key, other = new_key(), new_key()
+    server = FakeServer()
+    view = RunView(server, key=key)
+    good, _ = _run_messages(game, 'r1', key)
+    forged, _ = _run_messages(game, 'r1', other)  # the same run, signed with another key
+    for (topic, data), (_, bad) in zip(good, forged):
+        view.take(topic, bad, 0)
+        view.take(topic, data, 0)
+    served = {d for _, d, _ in server.logged if isinstance(d, bytes)}
+    # (the game itself is not signed: the signed 'waiting' event names its digest)
+    assert served and not served & {d for t, d in forged if t != wire.GAME_TOPIC}
+    assert server.of(wire.STATE_TOPIC) == [d for t, d in good if t == wire.STATE_TOPIC]
+    assert view.rejections.of(wire.STATE_TOPIC) == {'auth': 5}
+    assert view.rejections.of(wire.STATUS_TOPIC) == {'auth': 3}
+    refused = [e for e in server.of(EVENTS_TOPIC) if e['event'] == 'refused']
+    assert refused and 'auth' in refused[0]['message']
+
+
+def test_another_runs_messages_are_not_served(game):
+    server = FakeServer()
+    view = RunView(server, run_id='r1')
+    mine, _ = _run_messages(game, 'r1', None)
+    theirs, _ = _run_messages(game, 'r2', None)
+    for topic, data in theirs + mine:
+        view.take(topic, data, 0)
+    assert server.of(wire.STATE_TOPIC) == [d for t, d in mine if t == wire.STATE_TOPIC]
+    assert view.run_id == 'r1' and view.rejections.of(wire.STATUS_TOPIC) == {'run': 3}
+
+
+# ------------------------------------------------------------------------------- the layout
+
+
+def test_the_layout_is_shipped_and_printed(capsys):
+    from lqgame_ros.cli import main
+
+    assert main(['watch', '--print-layout']) == 0
+    assert capsys.readouterr().out.strip() == str(LAYOUT)
+    setup = (ROOT / 'setup.py').read_text()
+    assert "glob('config/*.json')" in setup  # installed to share/lqgame_ros/config
+
+
+def layout_references(layout):
+    """``{(panel, topic or message path)}`` of every panel of the layout that names a topic."""
+    refs = set()
+    for panel, cfg in layout['configById'].items():
+        for p in cfg.get('paths', ()):
+            refs.add((panel, p['value']))
+        for key in ('topicPath', 'topicToRender'):
+            if cfg.get(key):
+                refs.add((panel, cfg[key]))
+    return refs
+
+
+def test_the_layout_names_plots_of_state_controls_costs_an_events_log_and_raw_messages():
+    layout = json.loads(LAYOUT.read_text())
+    kinds = {panel.split('!')[0] for panel in layout['configById']}
+    assert kinds == {'Plot', 'RosOut', 'RawMessages'}
+    paths = {path for _, path in layout_references(layout)}
+    assert {
+        '/lqgame/state.position[0]',
+        '/lqgame/control/p1.position[0]',
+        '/lqgame/live/cost.players.p2.reference_cost',
+        EVENTS_TOPIC,
+    } <= paths
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node['first']) + leaves(node['second'])
+
+    assert sorted(leaves(layout['layout'])) == sorted(layout['configById'])
