@@ -138,7 +138,9 @@ def cmd_sweep(args):
     for i, name in enumerate(game.names):
         sl = game.slices[i]
         players[name] = {'K': sw.K[:, sl], 'L': sw.L[:, sl], 'cost': sw.cost[:, i],
-                         'best_response_cost': _or_none(gs.best_response_cost[:, i]), 'gap': _or_none(gs.gap[:, i])}
+                         'best_response_cost': _or_none(gs.best_response_cost[:, i]),
+                         'gap': _or_none(gs.gap[:, i]),
+                         'dare_residual': _or_none(gs.residual[:, i])}
     payload = {'horizons': sw.horizons, 'players': players, 'epsilon': _or_none(gs.epsilon),
                'gap_failures': gs.failures,
                'limit': {name: {'cost': sw.limit_cost[i], 'K': sw.limit.K[game.slices[i]]}

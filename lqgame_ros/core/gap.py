@@ -68,6 +68,8 @@ class BestResponse:
         Row ``t-1`` is the response at stage ``t < from_stage``.
     V : ndarray, shape (n+1, n+1)
         Optimal cost-to-go at stage 1: ``BR^i = 1/2 [x1; 1]' V [x1; 1]``.
+    residual : float
+        Relative residual of the stationary part's DARE (its solution checked).
     """
 
     player: str
@@ -77,6 +79,7 @@ class BestResponse:
     K_transient: np.ndarray
     L_transient: np.ndarray
     V: np.ndarray
+    residual: float = math.nan
 
     def gains(self, t):
         """``(K_t, L_t)`` at stage ``t >= 1``."""
@@ -277,7 +280,8 @@ def _tail_value(game, i, Ab, Bb, Qb, Sb, Rb, affine):
     V[:k, :k] = X
     KL = np.zeros((Bb.shape[1], n + 1))
     KL[:, :k] = Kz
-    return V, KL
+    res = float(_dare_residual(a[None], b, q[None], s[None], r, X[None])[0])
+    return V, KL, res
 
 
 def _check_detectable(game, i, a, b, q, s, r):
@@ -332,7 +336,7 @@ def _best_response(game, strategy, i):
     ts = int(strategy.settles_at)
     Ab, Bb, Qb, Sb, Rb, _, _ = _problem(game, strategy, i, ts)
     affine = bool(np.any(Ab[:n, n]) or np.any(Qb[:n, n]) or Qb[n, n] != 0.0 or np.any(Sb[n]))
-    V, KL = _tail_value(game, i, Ab, Bb, Qb, Sb, Rb, affine)
+    V, KL, res = _tail_value(game, i, Ab, Bb, Qb, Sb, Rb, affine)
     dlt = game.delta[i]
     H_tail = Rb + dlt * Bb.T @ V @ Bb
     m = Bb.shape[1]
@@ -352,7 +356,7 @@ def _best_response(game, strategy, i):
         Vt = 0.5 * (Vt + Vt.T)
         Kt[t - 1], Lt[t - 1], Hs[t - 1] = Kz[:, :n], Kz[:, n], H
     br = BestResponse(player=game.names[i], K=KL[:, :n], L=KL[:, n], from_stage=ts, K_transient=Kt,
-                      L_transient=Lt, V=Vt)
+                      L_transient=Lt, V=Vt, residual=res)
     return br, Hs, H_tail
 
 
@@ -467,9 +471,38 @@ class GapSweep:
     gap: np.ndarray
     epsilon: np.ndarray
     failures: dict
+    residual: np.ndarray = None
 
 
-def gap_sweep(game, horizons, x0=None, limit=None, sweep=None):
+def _gap_sweep_batched(game, hs, sweep, x):
+    """:func:`gap_sweep` for constant references: every T and player at once, else scipy."""
+    k, N = hs.size, game.N
+    keys = ('cost', 'best_response_cost', 'gap', 'residual')
+    out = {key: np.full((k, N), np.nan) for key in keys}
+    ok = np.ones(k, dtype=bool)
+    for i in range(N):
+        br, gp, res, good = _player_gap_many(game, sweep.K, sweep.L, sweep.cost[:, i], x, i)
+        out['best_response_cost'][:, i], out['gap'][:, i], out['residual'][:, i] = br, gp, res
+        ok &= good
+    out['cost'][:] = sweep.cost
+    failures = {}
+    for j in np.flatnonzero(~ok):          # the profiles the batch cannot vouch for: scipy's DARE
+        T = int(hs[j])
+        prof = _Stationary(sweep.K[j], sweep.L[j], [T] * N)
+        try:
+            g = nash_gap(game, x0=x, strategy=prof, cost=sweep.cost[j])
+        except (GameError, SolverError) as err:
+            failures[T] = str(err)
+            for key in out:
+                out[key][j] = np.nan
+            continue
+        out['best_response_cost'][j], out['gap'][j] = g.best_response_cost, g.gap
+        out['residual'][j] = [p.best_response.residual for p in g.players]
+    eps = out['gap'].max(axis=1)
+    return GapSweep(horizons=hs, epsilon=eps, failures=failures, **out)
+
+
+def gap_sweep(game, horizons, x0=None, limit=None, sweep=None, batched=True):
     """:func:`nash_gap` with all players at ``T`` for every ``T`` in ``horizons``.
 
     Parameters
@@ -481,10 +514,18 @@ def gap_sweep(game, horizons, x0=None, limit=None, sweep=None):
     sweep : Sweep, optional
         A :func:`~lqgame_ros.core.strategy.sweep` over the same horizons; for
         constant references its gains are reused (no further recursion).
+    batched : bool
+        For constant references, solve every T's best-response DARE at once
+        (doubling, batched with numpy's stacked solves) and keep a T only when
+        its relative DARE residual is below ``DARE_RESIDUAL_RTOL``, its closed
+        loop is stable, no unstable mode escapes the cost and the two routes to
+        the gap agree; every other T goes through :func:`nash_gap` (scipy's
+        DARE). ``False``: :func:`nash_gap` for every T.
 
     Returns
     -------
     GapSweep
+        With ``residual`` (k, N): the relative residual of each best-response DARE.
     """
     x = game.require_x0(x0)
     hs = np.array(sorted({int(T) for T in horizons}))
@@ -493,13 +534,16 @@ def gap_sweep(game, horizons, x0=None, limit=None, sweep=None):
     if game.constant_reference:
         if sweep is None or not np.array_equal(sweep.horizons, hs):
             sweep = horizon_sweep(game, hs, x0=x, limit=limit)
+        if batched:
+            return _gap_sweep_batched(game, hs, sweep, x)
         profiles = (_Stationary(sweep.K[j], sweep.L[j], [int(T)] * game.N) for j, T in enumerate(hs))
         costs = sweep.cost
     else:
         profiles = _time_varying_profiles(game, hs)
         costs = [None] * hs.size
     k, N = hs.size, game.N
-    out = {key: np.full((k, N), np.nan) for key in ('cost', 'best_response_cost', 'gap')}
+    keys = ('cost', 'best_response_cost', 'gap', 'residual')
+    out = {key: np.full((k, N), np.nan) for key in keys}
     eps = np.full(k, np.nan)
     failures = {}
     for j, prof in enumerate(profiles):
@@ -509,6 +553,7 @@ def gap_sweep(game, horizons, x0=None, limit=None, sweep=None):
             failures[int(hs[j])] = str(err)
             continue
         out['cost'][j], out['best_response_cost'][j], out['gap'][j] = g.cost, g.best_response_cost, g.gap
+        out['residual'][j] = [p.best_response.residual for p in g.players]
         eps[j] = g.epsilon
     return GapSweep(horizons=hs, epsilon=eps, failures=failures, **out)
 
@@ -524,3 +569,200 @@ def _time_varying_profiles(game, hs):
             prof.horizons = (k,) * game.N
             yield prof
             j += 1
+
+
+# ---------------------------------------------------------------------------
+# the gap of many stationary profiles at once (a sweep with constant references)
+# ---------------------------------------------------------------------------
+
+# SDA iterations: stop when the relative change of every iterate is below this
+_SDA_RTOL = 1e-15
+_SDA_MAX_ITER = 80
+# a batched DARE solution is accepted when its relative residual is below this; else scipy's
+DARE_RESIDUAL_RTOL = 1e-10
+
+
+def _batched_problem(game, K, L, i):
+    """Player i's augmented problem for every stationary profile: ``Ab, Bb, Qb, Sb, Rb, Kz``.
+
+    ``K`` (k, M, n), ``L`` (k, M); shapes (k, n1, n1), (n1, m), (k, n1, n1),
+    (k, n1, m), (m, m), (k, m, n1) (the batched :func:`_problem` at stage 1).
+    """
+    n, k = game.n, K.shape[0]
+    sl = game.slices[i]
+    own = np.zeros(game.M, dtype=bool)
+    own[sl] = True
+    Ko, oo = K * ~own[None, :, None], L * ~own[None, :]
+    lref = game.references(1, 1)[0][i]
+    Ab = np.zeros((k, n + 1, n + 1))
+    Ab[:, :n, :n] = game.A + game.B @ Ko
+    Ab[:, :n, n] = oo @ game.B.T
+    Ab[:, n, n] = 1.0
+    Bb = np.zeros((n + 1, sl.stop - sl.start))
+    Bb[:n] = game.B[:, sl]
+    Cb = np.concatenate([game.C + game.D @ Ko, (oo @ game.D.T - lref)[:, :, None]], axis=2)
+    Uo = np.concatenate([Ko, oo[:, :, None]], axis=2)
+    Qi, Di = game.Q[i], game.D[:, sl]
+    Qb = np.swapaxes(Cb, 1, 2) @ Qi @ Cb + np.swapaxes(Uo, 1, 2) @ game.Rblk[i] @ Uo
+    Sb = np.swapaxes(Cb, 1, 2) @ (Qi @ Di)
+    Rb = Di.T @ Qi @ Di + game.players[i].R[i]
+    Kz = np.concatenate([K[:, sl], L[:, sl, None]], axis=2)
+    return Ab, Bb, 0.5 * (Qb + np.swapaxes(Qb, 1, 2)), Sb, 0.5 * (Rb + Rb.T), Kz
+
+
+def _sda(a, g, h):
+    """Stabilising solutions of ``X = a'Xa - a'Xg(I + gX)^{-1}... + h`` by doubling, batched.
+
+    The structure-preserving doubling algorithm on ``(a, g, h)`` (``g = b r^-1 b'``,
+    ``h = q - s r^-1 s'``, ``a`` the cross-term-free closed loop); returns
+    ``X`` (k, d, d) and a flag per problem that the iteration settled.
+    """
+    d = a.shape[-1]
+    eye = np.eye(d)
+    done = np.zeros(a.shape[0], dtype=bool)
+    for _ in range(_SDA_MAX_ITER):
+        W = eye + g @ h
+        Wa = np.linalg.solve(W, a)                       # (I + G H)^{-1} A
+        Wg = np.linalg.solve(W, g)                       # (I + G H)^{-1} G
+        aT = np.swapaxes(a, 1, 2)
+        h_new = h + aT @ h @ Wa
+        g = g + a @ Wg @ aT
+        a = a @ Wa
+        h_new = 0.5 * (h_new + np.swapaxes(h_new, 1, 2))
+        g = 0.5 * (g + np.swapaxes(g, 1, 2))
+        change = np.abs(h_new - h).max(axis=(1, 2))
+        scale = np.maximum(np.abs(h_new).max(axis=(1, 2)), np.finfo(float).tiny)
+        h = h_new
+        done = change <= _SDA_RTOL * scale
+        if done.all():
+            break
+    return h, done & np.all(np.isfinite(h), axis=(1, 2))
+
+
+def _dare_residual(a, b, q, s, r, X):
+    """Relative residual ``|a'Xa - (a'Xb + s)(r + b'Xb)^-1 (b'Xa + s') + q - X| / |X|``."""
+    aT = np.swapaxes(a, 1, 2)
+    bT = b.T
+    G = aT @ X @ b + s
+    H = r + bT @ X @ b
+    rhs = aT @ X @ a - G @ np.linalg.solve(H, np.swapaxes(G, 1, 2)) + q
+    num = np.sqrt(np.sum((rhs - X) ** 2, axis=(1, 2)))
+    den = np.maximum(np.sqrt(np.sum(X ** 2, axis=(1, 2))), np.finfo(float).tiny)
+    return num / den
+
+
+def _smith(F, W):
+    """Solutions of ``G = W + F' G F`` by squared Smith doubling, batched (spectral radius < 1)."""
+    G = W.copy()
+    FT = np.swapaxes(F, 1, 2)
+    for _ in range(64):
+        step = FT @ G @ F
+        G_new = G + step
+        small = np.abs(step).max(axis=(1, 2)) <= 1e-17 * np.maximum(
+            np.abs(G_new).max(axis=(1, 2)), np.finfo(float).tiny)
+        G = G_new
+        F = F @ F
+        FT = np.swapaxes(F, 1, 2)
+        if small.all():
+            break
+    return G
+
+
+def _detectable_batched(a_s, q_s):
+    """Return per problem False when a mode with |lambda| >= 1 is invisible in the cost (PBH)."""
+    k, d = a_s.shape[0], a_s.shape[1]
+    ok = np.ones(k, dtype=bool)
+    lam = np.linalg.eigvals(a_s)                        # (k, d)
+    bad = np.abs(lam) >= 1.0
+    if not bad.any():
+        return ok
+    w, V = np.linalg.eigh(q_s)
+    root = (V * np.sqrt(np.clip(w, 0.0, None))[:, None, :]) @ np.swapaxes(V, 1, 2)
+    pk, pe = np.nonzero(bad)
+    Mx = np.concatenate([lam[pk, pe][:, None, None] * np.eye(d) - a_s[pk],
+                         root[pk].astype(complex)], axis=1)
+    sv = np.linalg.svd(Mx, compute_uv=False)
+    fails = sv[:, -1] <= PBH_RTOL * np.maximum(sv[:, 0], 1.0)
+    ok[pk[fails]] = False
+    return ok
+
+
+def batched_dare(game, K, L, i, problem=None):
+    """
+    Solve player i's discounted best-response DARE for many stationary profiles at once.
+
+    Parameters
+    ----------
+    game : Game
+        With constant references.
+    K : ndarray, shape (k, M, n)
+    L : ndarray, shape (k, M)
+        The profiles (a sweep's first-stage gains).
+    i : int
+    problem : tuple, optional
+        ``_batched_problem(game, K, L, i)`` if already built.
+
+    Returns
+    -------
+    a, b, q, s, r, X, ok
+        The scaled problem ``X = a'Xa - (a'Xb + s)(r + b'Xb)^{-1}(b'Xa + s') + q``
+        of each profile, its solution by batched doubling and a flag per
+        profile: the iteration settled and no mode with ``|lambda| >= 1``
+        escapes the cost (the solution is then the optimum).
+
+    """
+    n = game.n
+    dlt = game.delta[i]
+    Ab, Bb, Qb, Sb, Rb = (problem or _batched_problem(game, K, L, i))[:5]
+    d = n + 1 if dlt < 1.0 else n
+    sq = math.sqrt(dlt)
+    a, b = sq * Ab[:, :d, :d], sq * Bb[:d]
+    q, s, r = Qb[:, :d, :d], Sb[:, :d], Rb
+    RinvS = np.linalg.solve(r, np.swapaxes(s, 1, 2))           # (k, m, d)
+    a_s, q_s = a - b @ RinvS, q - s @ RinvS
+    q_s = 0.5 * (q_s + np.swapaxes(q_s, 1, 2))
+    g = b @ np.linalg.solve(r, b.T)
+    ok = _detectable_batched(a_s, q_s)
+    X, settled = _sda(a_s, np.broadcast_to(g, a_s.shape).copy(), q_s)
+    return a, b, q, s, r, X, ok & settled
+
+
+def _player_gap_many(game, K, L, cost, x, i):
+    """Player i's ``BR`` and gap for every stationary profile; NaN where the batch cannot vouch.
+
+    Returns ``br`` (k,), ``gap`` (k,), ``residual`` (k,) and ``ok`` (k,): the
+    profiles not ``ok`` go through :func:`nash_gap` (scipy's DARE) instead.
+    """
+    n, k = game.n, K.shape[0]
+    dlt = game.delta[i]
+    sq = math.sqrt(dlt)
+    Ab, Bb, Qb, Sb, Rb, Kz = _batched_problem(game, K, L, i)
+    a, b, q, s, r, X, ok = batched_dare(game, K, L, i, (Ab, Bb, Qb, Sb, Rb))
+    d = a.shape[-1]
+    H = r + b.T @ X @ b
+    Kopt = -np.linalg.solve(H, b.T @ X @ a + np.swapaxes(s, 1, 2))   # (k, m, d)
+    rho = np.abs(np.linalg.eigvals(a + b @ Kopt)).max(axis=1)
+    residual = _dare_residual(a, b, q, s, r, X)
+    ok &= (rho < 1.0) & (residual <= DARE_RESIDUAL_RTOL)
+    if dlt >= 1.0:      # an affine part makes every undiscounted cost infinite: nash_gap says so
+        ok &= ~(np.any(Ab[:, :n, n] != 0, axis=1) | np.any(Qb[:, :n, n] != 0, axis=1)
+                | (Qb[:, n, n] != 0) | np.any(Sb[:, n] != 0, axis=1))
+    z = np.append(x, 1.0)[:d]
+    br = 0.5 * np.einsum('i,kij,j->k', z, X, z)
+    dK = Kz[:, :, :d] - Kopt
+    W = np.swapaxes(dK, 1, 2) @ H @ dK
+    Phi = Ab[:, :d, :d] + Bb[:d] @ Kz[:, :, :d]
+    prho = np.abs(np.linalg.eigvals(Phi[:, :n, :n])).max(axis=1)
+    stable = sq * prho < 1.0
+    gap = np.full(k, math.inf)
+    if stable.any():
+        G = _smith(sq * Phi[stable], W[stable])
+        gap[stable] = np.maximum(0.5 * np.einsum('i,kij,j->k', z, G, z), 0.0)
+    with np.errstate(invalid='ignore'):
+        finite = np.isfinite(cost)
+        diff = cost - br
+        scale = np.maximum(np.maximum(np.abs(cost), np.abs(br)), np.finfo(float).tiny)
+        agree = np.abs(diff - gap) <= CONSISTENCY_RTOL * scale
+    ok &= np.where(finite, agree, ~stable)
+    gap = np.where(finite, gap, math.inf)
+    return br, gap, residual, ok
