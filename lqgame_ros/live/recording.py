@@ -26,7 +26,7 @@ LINGER_S = 0.5  # after the last message: serve this long, for the clients to ta
 def _wait_for_client(server, wait_timeout, say):
     began = time.monotonic()
     said = False
-    while not server.has_clients(wire.STATE_TOPIC):
+    while not server.client_settled(wire.STATE_TOPIC):
         waited = time.monotonic() - began
         if wait_timeout > 0 and waited > wait_timeout:
             say(f'warning: no Foxglove client after {wait_timeout:g} s; serving anyway')

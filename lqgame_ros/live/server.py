@@ -26,6 +26,17 @@ from .channels import COST_SCHEMA, COST_TOPIC, EVENTS_SCHEMA, EVENTS_TOPIC
 __all__ = ['LiveServer', 'BACKLOG']
 
 BACKLOG = 4096  # messages queued per client before its oldest are dropped
+SETTLE_S = 0.25  # a client subscribes to its topics in one burst: this long without a new one
+
+
+class _Subscriptions:
+    """The SDK's server listener: when the last subscription arrived (monotonic seconds)."""
+
+    def __init__(self):
+        self.last = None
+
+    def on_subscribe(self, client, channel):
+        self.last = time.monotonic()
 
 
 class LiveServer:
@@ -54,6 +65,7 @@ class LiveServer:
         self.channels = {}
         self.server = None
         self.stopped = False
+        self.subscriptions = _Subscriptions()
         self.json_channel(COST_TOPIC, COST_SCHEMA)
         self.json_channel(EVENTS_TOPIC, EVENTS_SCHEMA)
 
@@ -130,6 +142,18 @@ class LiveServer:
         """Return True if a client subscribes to ``topic``."""
         ch = self.channels.get(topic)
         return ch is not None and ch.has_sinks()
+
+    def client_settled(self, topic):
+        """
+        Return True once a client subscribes to ``topic`` and then to nothing more for a moment.
+
+        A client sends its subscriptions together once it is advertised the channels; after
+        :data:`SETTLE_S` without a new one, the rest of them are in.
+
+        """
+        last = self.subscriptions.last
+        return (self.has_clients(topic) and last is not None
+                and time.monotonic() - last >= SETTLE_S)
 
     def stop(self):
         """Stop serving (idempotent)."""

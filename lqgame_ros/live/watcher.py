@@ -198,7 +198,7 @@ class WatchNode(LqgameNode):
     def _client_here(self):
         """Return True once a client subscribes to the state, or ``client_wait_s`` has passed."""
         waited = time.monotonic() - self.client_since
-        if self.server.has_clients(wire.STATE_TOPIC) or waited >= self.client_wait_s:
+        if self.server.client_settled(wire.STATE_TOPIC) or waited >= self.client_wait_s:
             return True
         if not self.client_said:
             self.client_said = True
