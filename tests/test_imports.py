@@ -13,7 +13,7 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / 'lqgame_ros'
 # layers below the command line, and the command-line modules they must not import
-BELOW_CLI = ('core', 'protocol', 'runtime', 'launcher', 'gamefile', 'bag', 'resources', 'jsonutil', 'plots',
+BELOW_CLI = ('core', 'protocol', 'runtime', 'live', 'launcher', 'gamefile', 'bag', 'resources', 'jsonutil', 'plots',
              'experiment')
 
 

@@ -30,7 +30,9 @@ Writes a markdown table and a JSON file (default ``bench/results.md`` and
     example's 30 x 30 grid (goal 2 s) and the three-player game's 20^3 (goal
     20 s) (``horizons``);
 13. the gap sweep ``lqgame sweep --horizons 1:2000`` against one 2000-stage
-    ``lqgame solve``, whole commands (goal 3x) (``gapsweep``).
+    ``lqgame solve``, whole commands (goal 3x) (``gapsweep``);
+14. the live view: lockstep with ``--foxglove`` and a connected Foxglove client
+    against the same run without (floor 0.9) (``live``).
 
 Sections 5 (node part), 6, 7, 8, 10 and 11 start ROS 2 processes (on leased
 domains, LOCALHOST discovery): see :mod:`lqgame_ros.benchmarks.ros`; the soak

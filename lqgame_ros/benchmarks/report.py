@@ -8,7 +8,7 @@ import os
 import numpy as np
 
 from ..machine import cpu, load_average
-from . import analysis, core, experiments, protocol, ros, startup
+from . import analysis, core, experiments, live, protocol, ros, startup
 
 __all__ = ['main', 'SECTIONS']
 
@@ -25,7 +25,7 @@ def _markdown(rows, meta):
 
 
 SECTIONS = ('recursion', 'scaling', 'sweep', 'nnash', 'protocol', 'latency', 'lockstep', 'recorder', 'players',
-            'startup', 'experiments', 'horizons', 'gapsweep')
+            'startup', 'experiments', 'horizons', 'gapsweep', 'live')
 
 
 def main(argv=None):
@@ -43,7 +43,8 @@ def main(argv=None):
                 'lockstep': ros.bench_lockstep, 'recorder': ros.bench_recorder, 'players': ros.bench_players,
                 'startup': lambda rows, **kw: rows.extend(startup.startup_rows(**kw)),
                 'experiments': experiments.bench_experiments,
-                'horizons': analysis.bench_horizons, 'gapsweep': analysis.bench_gap_sweep}
+                'horizons': analysis.bench_horizons, 'gapsweep': analysis.bench_gap_sweep,
+                'live': live.bench_live}
     quick = {'scaling': dict(ns=(3, 30, 100), Ns=(2, 8), ms=(1,)),
              'latency': dict(count=500),
              'lockstep': dict(stages=1500, roundtrips=2000, repeat=1),
@@ -52,7 +53,8 @@ def main(argv=None):
              'protocol': dict(number=2000),
              'startup': dict(repeat_help=5, repeat_run=1),
              'experiments': dict(runs=4, jobs=(2,), reuse=(True,), composed=(2,)),
-             'horizons': dict(repeat=1), 'gapsweep': dict(repeat=1)}
+             'horizons': dict(repeat=1), 'gapsweep': dict(repeat=1),
+             'live': dict(stages=1000, repeat=1)}
     rows = []
     for name, fn in sections.items():
         if args.only and name not in args.only:

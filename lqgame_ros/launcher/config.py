@@ -593,7 +593,7 @@ class RunConfig:
                    run_id=run_id, progress_period_s=ros_param_text(PROGRESS_PERIOD_S),
                    x0=ros_param_text([float(v) for v in self.game.x0]))
         if self.foxglove is not None:
-            from ..live.watcher import WATCH_NODE
+            from ..live import WATCH_NODE
             out['wait_for_readers'] = WATCH_NODE
         return out
 

@@ -299,7 +299,7 @@ class Launch:
     def _start_watcher(self, cfg):
         """Start the watcher of ``--foxglove`` in its own process (the plant waits for it)."""
         from ..live.address import exposure_warning, is_loopback, parse_address
-        from ..live.watcher import WATCH_NODE
+        from ..live import WATCH_NODE
         host, port = parse_address(cfg.foxglove)
         if not is_loopback(host):
             print(f'lqgame run: {exposure_warning(host, port)}', file=sys.stderr, flush=True)

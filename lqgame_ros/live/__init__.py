@@ -8,3 +8,7 @@ the Foxglove SDK's server, :mod:`.watcher` the rclpy node that forwards a
 run's messages, :mod:`.recording` serves a recording. docs/live.md is the
 user's reference.
 """
+
+__all__ = ['WATCH_NODE']
+
+WATCH_NODE = 'lqgame_watch'   # the watcher's node name (a plant's wait_for_readers names it)

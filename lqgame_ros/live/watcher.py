@@ -40,13 +40,13 @@ from ..runtime.common import (
     node_main,
 )
 from ..runtime.plant import key_param, run_id_param
+from . import WATCH_NODE
 from .address import DEFAULT_HOST, DEFAULT_PORT, check_address
 from .server import LiveServer
 from .view import RunView
 
 __all__ = ['WatchNode', 'main', 'PARAMETERS', 'WATCH_NODE']
 
-WATCH_NODE = 'lqgame_watch'
 UNMATCHED_WAIT_S = 2.0  # a run already playing whose control never matches: read the state anyway
 
 PARAMETERS = (

@@ -1,0 +1,126 @@
+"""
+Section 14: the live view does not slow the run (``python -m lqgame_ros.benchmarks --only live``).
+
+The same lockstep run (the paper example, every node its own process) is played alternately
+without ``--foxglove`` and with it and a Foxglove client connected and reading every channel
+(the Node client of ``tests/js``, Foxglove's ``@foxglove/ws-protocol``; a checkout with node
+and npm is needed). The figure is the ratio of the best stages per second of each; the floor
+is 0.9 (docs/live.md).
+"""
+
+import os
+import shutil
+import socket
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ['bench_live', 'FLOOR']
+
+FLOOR = 0.9
+_JS = Path(__file__).resolve().parents[2] / 'tests' / 'js'
+
+
+def _client(port, out):
+    """Start the Node client of ws://127.0.0.1:PORT (installing tests/js once), or return None."""
+    node, npm = shutil.which('node'), shutil.which('npm')
+    if node is None or npm is None or not (_JS / 'client.js').is_file():
+        return None
+    if not (_JS / 'node_modules').is_dir():
+        subprocess.run(
+            [npm, 'ci', '--no-audit', '--no-fund', '--loglevel=error'],
+            cwd=_JS,
+            check=True,
+            capture_output=True,
+            timeout=600,
+        )
+    return subprocess.Popen(
+        [node, str(_JS / 'client.js'), f'ws://127.0.0.1:{port}', '--retry-s', '120'],
+        stdout=open(out, 'w'),
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
+
+
+def _free_port():
+    sock = socket.socket()
+    sock.bind(('127.0.0.1', 0))
+    port = sock.getsockname()[1]
+    sock.close()
+    return port
+
+
+def _one(game_file, stages, live, tmp):
+    """Return ``(stages per second, messages the client received)`` of one lockstep run."""
+    from ..launcher import run
+
+    client = None
+    options = {}
+    if live:
+        port = _free_port()
+        out = os.path.join(tmp, f'client-{port}.jsonl')
+        client = _client(port, out)
+        if client is None:
+            return None, 0
+        options['foxglove'] = f'127.0.0.1:{port}'
+    try:
+        res = run(game_file, stages, **options)
+        received = 0
+        if client is not None:
+            client.wait(timeout=120)
+            with open(out) as fh:
+                received = sum(1 for line in fh if line.startswith('{"kind":"message"'))
+    finally:
+        if client is not None and client.poll() is None:
+            client.kill()
+            client.wait()
+    return (res.stages_per_second if res.ok else np.nan), received
+
+
+def bench_live(rows, stages=3000, repeat=3):
+    """Append the row: lockstep with ``--foxglove`` and a reading client against without, same run."""
+    from ..resources import config_path
+
+    game = str(config_path('paper_example.yaml'))
+    tmp = tempfile.mkdtemp(prefix='lqgame-bench-live-')
+    without, with_client, received = [], [], []
+    try:
+        for _ in range(repeat):  # alternated: a busy moment of the machine hits both alike
+            without.append(_one(game, stages, False, tmp)[0])
+            sps, n = _one(game, stages, True, tmp)
+            if sps is None:
+                rows.append(
+                    dict(
+                        section='14 live view',
+                        case='lockstep with a client',
+                        ours_us=np.nan,
+                        reference_us=np.nan,
+                        ratio=np.nan,
+                        note='not measured: needs node, npm and tests/js (a checkout)',
+                    )
+                )
+                return
+            with_client.append(sps)
+            received.append(n)
+            time.sleep(0.1)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    a, b = np.nanmax(with_client), np.nanmax(without)
+    rows.append(
+        dict(
+            section='14 live view',
+            case='N=2 lockstep, --foxglove + client vs none',
+            ours_us=1e6 / a,
+            reference_us=1e6 / b,
+            ratio=a / b,
+            per_second=a,
+            reference_per_second=b,
+            note=f'{a:.0f} stages/s with --foxglove and a client reading every channel vs '
+            f'{b:.0f} without (best of {repeat} each, alternated, {stages} stages, '
+            f'no recording); floor {FLOOR}; the client received {min(received)} '
+            'messages or more',
+        )
+    )
