@@ -81,7 +81,7 @@ def _one(game_file, stages, live, tmp):
 
 
 def bench_live(rows, stages=3000, repeat=3):
-    """Append the row: lockstep with ``--foxglove`` and a reading client against without, same run."""
+    """Append the row: lockstep with ``--foxglove`` and a reading client, against without."""
     from ..resources import config_path
 
     game = str(config_path('paper_example.yaml'))
