@@ -40,13 +40,13 @@ from ..runtime.common import (
     node_main,
 )
 from ..runtime.plant import key_param, run_id_param
+from . import WATCH_NODE
 from .address import DEFAULT_HOST, DEFAULT_PORT, check_address
 from .server import LiveServer
 from .view import RunView
 
 __all__ = ['WatchNode', 'main', 'PARAMETERS', 'WATCH_NODE']
 
-WATCH_NODE = 'lqgame_watch'
 UNMATCHED_WAIT_S = 2.0  # a run already playing whose control never matches: read the state anyway
 
 PARAMETERS = (
@@ -198,7 +198,7 @@ class WatchNode(LqgameNode):
     def _client_here(self):
         """Return True once a client subscribes to the state, or ``client_wait_s`` has passed."""
         waited = time.monotonic() - self.client_since
-        if self.server.has_clients(wire.STATE_TOPIC) or waited >= self.client_wait_s:
+        if self.server.client_settled(wire.STATE_TOPIC) or waited >= self.client_wait_s:
             return True
         if not self.client_said:
             self.client_said = True
