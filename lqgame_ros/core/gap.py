@@ -741,7 +741,11 @@ def _player_gap_many(game, K, L, cost, x, i):
     d = a.shape[-1]
     H = r + b.T @ X @ b
     Kopt = -np.linalg.solve(H, b.T @ X @ a + np.swapaxes(s, 1, 2))   # (k, m, d)
-    rho = np.abs(np.linalg.eigvals(a + b @ Kopt)).max(axis=1)
+    F = a + b @ Kopt
+    finite = np.all(np.isfinite(F), axis=(1, 2))   # a diverging X (A = 3I, B = 0): nash_gap says why
+    rho = np.full(k, math.inf)
+    if finite.any():
+        rho[finite] = np.abs(np.linalg.eigvals(F[finite])).max(axis=1)
     residual = _dare_residual(a, b, q, s, r, X)
     ok &= (rho < 1.0) & (residual <= DARE_RESIDUAL_RTOL)
     if dlt >= 1.0:      # an affine part makes every undiscounted cost infinite: nash_gap says so
