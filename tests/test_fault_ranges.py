@@ -78,3 +78,23 @@ def test_run_lines_fit_the_policy_in_force(tmp_path):
         'raise --timeout, or use --on-timeout hold|zero to keep playing without it '
         '(--log-dir DIR keeps the node logs)'
     )
+
+
+def test_external_players_horizon_is_said_beside_the_one_asked_for():
+    """One line per external player: the announced horizon, and the requested one."""
+    from types import SimpleNamespace
+
+    from conftest import PAPER
+
+    from lqgame_ros.cli.run import external_horizon_lines
+    from lqgame_ros.launcher import RunConfig
+    played = SimpleNamespace(horizons={'p1': 3, 'p2': 7}, stages=60)
+    asked = RunConfig(PAPER, 60, horizons={'p2': 8}, external_players=['p2'])
+    assert external_horizon_lines(played, asked) == [
+        'p2 (external) announced horizon 7, not the 8 asked for (--horizon p2=8)']
+    free = RunConfig(PAPER, 60, external_players=['p2'])
+    assert external_horizon_lines(played, free) == [
+        'p2 (external) announced horizon 7; none was asked for (--horizon p2=T asks for one)']
+    same = SimpleNamespace(horizons={'p1': 3, 'p2': 8}, stages=60)
+    assert external_horizon_lines(same, asked) == ['p2 (external) announced horizon 8, as asked']
+    assert external_horizon_lines(played, RunConfig(PAPER, 60)) == []

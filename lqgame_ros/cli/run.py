@@ -127,7 +127,42 @@ def _announce(args):
     return announce
 
 
-def _report(args, res, external=()):
+def external_horizon_lines(res, config):
+    """
+    Say which horizon each external player announced, and which was asked for.
+
+    Parameters
+    ----------
+    res : RunResult
+        Its ``horizons`` are the ones the players announced in their hellos.
+    config : RunConfig
+        Its ``horizons`` are the ones asked for (``--horizon``).
+
+    Returns
+    -------
+    list of str
+        One line per external player that said hello.
+
+    """
+    lines = []
+    asked = {name: config.horizon_of(name) for name in (config.horizons or {})}
+    for name in config.external_players:
+        if name not in res.horizons or not res.stages:
+            continue
+        got = horizon_text(res.horizons[name])
+        if name not in asked:
+            lines.append(f'{name} (external) announced horizon {got}; none was asked for '
+                         f'(--horizon {name}=T asks for one)')
+        elif res.horizons[name] != asked[name]:
+            want = horizon_text(asked[name])
+            lines.append(f'{name} (external) announced horizon {got}, not the {want} asked for '
+                         f'(--horizon {name}={want})')
+        else:
+            lines.append(f'{name} (external) announced horizon {got}, as asked')
+    return lines
+
+
+def _report(args, res, external=(), config=None):
     """The run's report: the result on stdout, faults, errors and where things are on stderr."""
     def text():
         lines = [f'{args.game_file}: {res.stages} of {res.requested_stages} stages, {res.outcome}, '
@@ -148,6 +183,8 @@ def _report(args, res, external=()):
     if args.json or res.stages or res.ok:
         emit(args, res.payload(), text)
     warn('run', res.warnings)
+    for line in external_horizon_lines(res, config) if config is not None else ():
+        print(f'lqgame run: note: {line}', file=sys.stderr)
     before, after = res.faults, []
     if res.interrupted and res.interrupted_at is not None:  # the same Ctrl-C may stop a player
         before = [f for f in res.faults if (f.get('stage') or 0) <= res.interrupted_at]
@@ -175,9 +212,9 @@ def cmd_run(args):
     try:
         res = run(config=config, announce=_announce(args))
     except RunInterrupted as stop:
-        _report(args, stop.result, config.external_players)
+        _report(args, stop.result, config.external_players, config)
         return stop.result.returncode
-    _report(args, res, config.external_players)
+    _report(args, res, config.external_players, config)
     return res.returncode
 
 
