@@ -71,9 +71,19 @@ def assert_finalised(bag):
     return msgs
 
 
+def _leads_session(pid):
+    try:
+        with open(f'/proc/{pid}/stat', 'rb') as fh:
+            return int(fh.read().rsplit(b')', 1)[1].split()[3]) == pid
+    except (OSError, IndexError, ValueError):
+        return False
+
+
 def _moment_handshake(proc, bag, logs):
-    # p2 is external and never started: the run waits in its handshake, everything else is up
-    return bool(len(children_of_launcher(proc.pid)) == 3 and (bag / 'metadata.yaml').exists()
+    # p2 is external and never started: the run waits in its handshake, everything else is up (each
+    # node leads its own session; the launcher's fork server, if any, does not)
+    nodes = [pid for pid in children_of_launcher(proc.pid) if _leads_session(pid)]
+    return bool(len(nodes) == 3 and (bag / 'metadata.yaml').exists()
                 and len(list(Path(logs).glob('python_*.log'))) == 3)
 
 

@@ -31,6 +31,7 @@ from ..protocol.wire import ON_TIMEOUT
 __all__ = ['RunConfig', 'option', 'ros_param_text', 'EXECUTORS', 'PROGRESS_PERIOD_S']
 
 EXECUTORS = ('single', 'events')
+SPAWNS = ('fork', 'plain')
 PROGRESS_PERIOD_S = 0.2   # the plant's progress lines on stderr, for the launcher
 
 
@@ -397,6 +398,9 @@ class RunConfig:
                            help='run the plant, the players and the recorder as nodes of one process (a '
                                 'container, like ROS 2 composition): same topics, protocol and results, less '
                                 'CPU a stage; no process isolation between the nodes')
+    spawn: str = option('fork', choices=SPAWNS, check=_choice,
+                        help='how node processes start: fork (a fork server that has imported the nodes '
+                             'once; plain where fork is not available) or plain (a new interpreter each)')
     progress: bool = option(False, cli=False, check=_flag, help='a progress bar at a terminal')
     timeout: float = option(None, cli=False, check=_optional_seconds, help='bound on the whole run (seconds)')
     via: InitVar[str] = 'python'

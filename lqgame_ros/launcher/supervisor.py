@@ -43,6 +43,7 @@ NODE_MODULES = {'plant': 'lqgame_ros.runtime.plant', 'player': 'lqgame_ros.runti
                 'recorder': 'lqgame_ros.runtime.recorder'}
 CONTAINER_MODULE = 'lqgame_ros.runtime.container'
 CONTAINER_NAME = 'lqgame_container'
+WARM_MODULES = (*NODE_MODULES.values(), CONTAINER_MODULE)  # what the fork server imports
 
 
 class RunInterrupted(KeyboardInterrupt):
@@ -175,16 +176,38 @@ class Launch:
     def _spawn(self, name, node, params, pipe_stderr=False):
         log = open(self._log_path(name), 'ab')  # O_APPEND: shared with _read_plant
         self._log_files.append(log)
+        module = CONTAINER_MODULE if node == 'container' else NODE_MODULES[node]
         if node == 'container':
-            args = [sys.executable, '-m', CONTAINER_MODULE, params]
+            args = [sys.executable, '-m', module, params]
         else:
-            args = [sys.executable, '-m', NODE_MODULES[node], '--ros-args', '-r', f'__node:={name}']
+            args = [sys.executable, '-m', module, '--ros-args', '-r', f'__node:={name}']
             for key, value in params.items():
                 args += ['-p', f'{key}:={value}']
-        proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
-                                stderr=subprocess.PIPE if pipe_stderr else subprocess.STDOUT,
-                                env=self.env, start_new_session=True, cwd=os.getcwd())
+        proc = self._spawn_warm(module, args, log, pipe_stderr) if self.config.spawn == 'fork' else None
+        if proc is None:
+            proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
+                                    stderr=subprocess.PIPE if pipe_stderr else subprocess.STDOUT,
+                                    env=self.env, start_new_session=True, cwd=os.getcwd())
         self.procs[name] = proc
+        return proc
+
+    def _spawn_warm(self, module, args, log, pipe_stderr):
+        """The node as a fork of the warm server (:mod:`.warm`), or ``None``: then a plain spawn."""
+        from . import warm
+        read = write = None
+        if pipe_stderr:
+            read, write = os.pipe()
+        try:
+            proc = warm.spawn(module, args[2:], self.env, os.getcwd(), log.fileno(), write,
+                              modules=WARM_MODULES)
+        finally:
+            if write is not None:
+                os.close(write)
+        if proc is None:
+            if read is not None:
+                os.close(read)
+        elif read is not None:
+            proc.stderr = os.fdopen(read, 'rb')
         return proc
 
     def _check(self):
@@ -241,6 +264,9 @@ class Launch:
             self.env = child_env(self.domain_id, cfg.network, self.log_dir)
             self.env['LQGAME_PARENT_PID'] = str(os.getpid())
             use_fastdds_profile(self.env, self.log_dir, cfg.network)
+            if cfg.spawn == 'fork':  # the fork server's imports overlap the announcement
+                from .warm import prestart
+                prestart(WARM_MODULES)
             if cfg.executor:
                 self.env['LQGAME_EXECUTOR'] = cfg.executor
             if self.announce is not None:
