@@ -36,7 +36,7 @@ from .domain import child_env, lease_domain
 from .fastdds import use_fastdds_profile
 from .result import assemble_result
 
-__all__ = ['Launch', 'run', 'RunInterrupted', 'GRACE_S']
+__all__ = ['Launch', 'run', 'RunInterrupted', 'GRACE_S', 'node_command']
 
 GRACE_S = 5.0
 NODE_MODULES = {'plant': 'lqgame_ros.runtime.plant', 'player': 'lqgame_ros.runtime.player',
@@ -44,6 +44,33 @@ NODE_MODULES = {'plant': 'lqgame_ros.runtime.plant', 'player': 'lqgame_ros.runti
 CONTAINER_MODULE = 'lqgame_ros.runtime.container'
 CONTAINER_NAME = 'lqgame_container'
 WARM_MODULES = (*NODE_MODULES.values(), CONTAINER_MODULE)  # what the fork server imports
+
+
+def node_command(node, name, params):
+    """
+    Return the command line of one node process.
+
+    Parameters
+    ----------
+    node : str
+        ``'plant'``, ``'player'``, ``'recorder'`` or ``'container'``.
+    name : str
+        The node's name (``__node:=``).
+    params : mapping or str
+        Parameter name -> text (``-p name:=text``); for the container, its spec file.
+
+    Returns
+    -------
+    list of str
+        The arguments for ``subprocess.Popen``.
+
+    """
+    if node == 'container':
+        return [sys.executable, '-m', CONTAINER_MODULE, params]
+    args = [sys.executable, '-m', NODE_MODULES[node], '--ros-args', '-r', f'__node:={name}']
+    for key, value in params.items():
+        args += ['-p', f'{key}:={value}']
+    return args
 
 
 class RunInterrupted(KeyboardInterrupt):
@@ -176,14 +203,8 @@ class Launch:
     def _spawn(self, name, node, params, pipe_stderr=False):
         log = open(self._log_path(name), 'ab')  # O_APPEND: shared with _read_plant
         self._log_files.append(log)
-        module = CONTAINER_MODULE if node == 'container' else NODE_MODULES[node]
-        if node == 'container':
-            args = [sys.executable, '-m', module, params]
-        else:
-            args = [sys.executable, '-m', module, '--ros-args', '-r', f'__node:={name}']
-            for key, value in params.items():
-                args += ['-p', f'{key}:={value}']
-        proc = self._spawn_warm(module, args, log, pipe_stderr) if self.config.spawn == 'fork' else None
+        args = node_command(node, name, params)
+        proc = self._spawn_warm(args, log, pipe_stderr) if self.config.spawn == 'fork' else None
         if proc is None:
             proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
                                     stderr=subprocess.PIPE if pipe_stderr else subprocess.STDOUT,
@@ -191,14 +212,15 @@ class Launch:
         self.procs[name] = proc
         return proc
 
-    def _spawn_warm(self, module, args, log, pipe_stderr):
-        """The node as a fork of the warm server (:mod:`.warm`), or ``None``: then a plain spawn."""
+    def _spawn_warm(self, args, log, pipe_stderr):
+        """The node of ``args`` (a :func:`node_command`) as a fork of the warm server (:mod:`.warm`),
+        or ``None``: then a plain spawn."""
         from . import warm
         read = write = None
         if pipe_stderr:
             read, write = os.pipe()
         try:
-            proc = warm.spawn(module, args[2:], self.env, os.getcwd(), log.fileno(), write,
+            proc = warm.spawn(args[2], args[2:], self.env, os.getcwd(), log.fileno(), write,
                               modules=WARM_MODULES)
         finally:
             if write is not None:
