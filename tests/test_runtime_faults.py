@@ -15,7 +15,7 @@ from runtime_helpers import (PAPER, PY, ExpectedControls, assert_gone, by_stage,
 
 from lqgame_ros import cli
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
-from lqgame_ros import launch as launch_mod
+from lqgame_ros import launcher as launch_mod
 from lqgame_ros.protocol import wire
 from lqgame_ros.protocol.evaluate import evaluate
 from lqgame_ros.launcher import Launch, allocate_domain, child_env

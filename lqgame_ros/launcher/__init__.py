@@ -11,7 +11,9 @@ Every option is a field of :class:`RunConfig`, validated before anything starts.
 Modules, one job each: :mod:`.config` (the options), :mod:`.domain` (ROS
 domain leases and environments, ``lqgame domain``), :mod:`.fastdds` (the
 nodes' Fast DDS profile), :mod:`.supervisor` (the node processes),
-:mod:`.result` (what a run returns). Nothing here imports rclpy.
+:mod:`.result` (what a run returns), :mod:`.warm` (the fork server that
+starts node processes warm). Nothing here imports rclpy (the fork server's
+process imports the node modules by name).
 """
 
 from .config import RunConfig

@@ -399,8 +399,9 @@ class RunConfig:
                                 'container, like ROS 2 composition): same topics, protocol and results, less '
                                 'CPU a stage; no process isolation between the nodes')
     spawn: str = option('fork', choices=SPAWNS, check=_choice,
-                        help='how node processes start: fork (a fork server that has imported the nodes '
-                             'once; plain where fork is not available) or plain (a new interpreter each)')
+                        help='how node processes start: fork (a fork server that has imported '
+                             'the nodes once; plain where fork is not available) or plain (a new '
+                             'interpreter each)')
     progress: bool = option(False, cli=False, check=_flag, help='a progress bar at a terminal')
     timeout: float = option(None, cli=False, check=_optional_seconds, help='bound on the whole run (seconds)')
     via: InitVar[str] = 'python'

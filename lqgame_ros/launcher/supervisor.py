@@ -213,8 +213,12 @@ class Launch:
         return proc
 
     def _spawn_warm(self, args, log, pipe_stderr):
-        """The node of ``args`` (a :func:`node_command`) as a fork of the warm server (:mod:`.warm`),
-        or ``None``: then a plain spawn."""
+        """
+        Start the node of ``args`` (a :func:`node_command`) as a fork of the warm server.
+
+        Returns ``None`` where :mod:`.warm` cannot fork it: then a plain spawn.
+
+        """
         from . import warm
         read = write = None
         if pipe_stderr:

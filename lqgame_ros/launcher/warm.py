@@ -136,7 +136,7 @@ class _Server:
         self.reader.start()
 
     def _recv(self, timeout=None):
-        """The next message (``None``: end of the socket, or nothing within ``timeout``)."""
+        """Return the next message (``None``: end of the socket, or nothing within ``timeout``)."""
         try:
             if timeout is not None:
                 ready, _, _ = select.select([self.sock], [], [], timeout)
@@ -170,7 +170,7 @@ class _Server:
                 self.cond.notify_all()
 
     def spawn(self, module, argv, env, cwd, stdout, stderr):
-        """Fork ``module``'s ``main(argv)``; a :class:`ForkedProcess` (``stderr``: fd, or ``None``)."""
+        """Fork ``module``'s ``main(argv)``; return its :class:`ForkedProcess`."""
         with self.cond:
             rid = self.next_id = self.next_id + 1
         req = {'id': rid, 'module': module, 'argv': argv, 'env': env, 'cwd': cwd}
@@ -207,7 +207,8 @@ _broken = None  # why the server cannot be used in this process (then every spaw
 
 def available():
     """Whether warm spawns can work on this platform (Linux with ``os.pidfd_open``)."""
-    return sys.platform.startswith('linux') and hasattr(os, 'pidfd_open') and hasattr(socket, 'send_fds')
+    return (sys.platform.startswith('linux') and hasattr(os, 'pidfd_open')
+            and hasattr(socket, 'send_fds'))
 
 
 def _get_server(modules):
@@ -234,7 +235,8 @@ def _get_server(modules):
 def prestart(modules):
     """Start the server in the background (its imports overlap the caller's work); idempotent."""
     if available() and _server is None and _broken is None:
-        threading.Thread(target=_get_server, args=(modules,), name='lqgame-warm-start', daemon=True).start()
+        threading.Thread(target=_get_server, args=(modules,), name='lqgame-warm-start',
+                         daemon=True).start()
 
 
 def spawn(module, argv, env, cwd, stdout, stderr=None, modules=()):
@@ -327,11 +329,12 @@ def _preload(modules):
         pass
 
 
-def _child(req, fds, owned, server_pid):
+def _child(req, fds, owned, server_pid, started):
     """Become the node of ``req`` (in the forked process); never returns."""
     code = 1
     try:
         os.setsid()
+        os.close(started)  # the server reports the pid once it leads its own process group
         for fd in owned:
             os.close(fd)
         devnull = os.open(os.devnull, os.O_RDONLY)
@@ -348,7 +351,7 @@ def _child(req, fds, owned, server_pid):
         os.environ[PARENT_ENV] = str(server_pid)
         os.chdir(req['cwd'])
         sys.argv = list(req['argv'])
-        module = sys.modules[req['module']]
+        module = importlib.import_module(req['module'])  # preloaded: already there
         sys.argv[0] = getattr(module, '__file__', None) or sys.argv[0]
         code = module.main(sys.argv)
     except SystemExit as exc:
@@ -411,9 +414,14 @@ def serve(fd, modules):
             try:
                 sys.stdout.flush()
                 sys.stderr.flush()
+                wait_r, wait_w = os.pipe()
                 pid = os.fork()
                 if pid == 0:
-                    _child(req, fds, [sock.fileno(), sel.fileno(), *pidfds], me)
+                    os.close(wait_r)
+                    _child(req, fds, [sock.fileno(), sel.fileno(), *pidfds], me, wait_w)
+                os.close(wait_w)
+                os.read(wait_r, 1)  # EOF: the child called setsid (or died)
+                os.close(wait_r)
                 pidfd = os.pidfd_open(pid)
             except OSError as err:
                 _send(sock, {'id': req['id'], 'error': f'{type(err).__name__}: {err}'})
