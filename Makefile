@@ -20,13 +20,18 @@ demo: $(STAMP)
 
 # One BLAS thread per process: the ROS tests run several numpy processes on
 # few cores, where threaded OpenBLAS spins (measured: 8 ms instead of 5 us for
-# a 2x2 solve under load).
-test: $(STAMP)
-	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m pytest -q -p no:cacheprovider
+# a 2x2 solve under load). numba's compiled kernels are cached in one directory
+# shared by every test process (the first compile takes tens of seconds of CPU; a CI
+# job can keep the directory between jobs). Both print their 10 slowest tests.
+NUMBA_CACHE_DIR ?= $(CURDIR)/.cache/numba
+TEST_ENV := OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 NUMBA_CACHE_DIR=$(NUMBA_CACHE_DIR)
 
-# The ROS-free tests alone (no node, no rclpy.init): under a minute.
+test: $(STAMP)
+	$(TEST_ENV) $(PY) -m pytest -q -p no:cacheprovider --durations=10
+
+# The ROS-free tests alone (no node, no rclpy.init).
 test-fast: $(STAMP)
-	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m pytest -q -p no:cacheprovider -m "not ros"
+	$(TEST_ENV) $(PY) -m pytest -q -p no:cacheprovider --durations=10 -m "not ros"
 
 # Optional bench-only dependencies (QuantEcon for the nnash comparison), never in requirements.txt.
 BENCH_STAMP := $(VENV)/.bench-installed

@@ -52,7 +52,7 @@ def main(argv=None):
              'players': dict(players=(2, 4, 8), stages=600, roundtrips=2000, composed=(2, 4), authenticated=(2,)),
              'protocol': dict(number=2000),
              'startup': dict(repeat_help=5, repeat_run=1),
-             'experiments': dict(runs=4, jobs=(2,), reuse=(True,), composed=(2,)),
+             'experiments': dict(runs=4, jobs=(2,), reuse=(False, True), composed=(2,)),
              'horizons': dict(repeat=1), 'gapsweep': dict(repeat=1),
              'live': dict(stages=1000, repeat=1)}
     rows = []

@@ -8,7 +8,10 @@ Two rows, each against its floor measured in the same run:
   (start to exit, recording closed) against N + 2 bare rclpy processes (as
   many as the run starts: N players, the plant and the recorder) started in
   parallel, each creating a node and waiting until it has heard from every
-  other one (goal: within 1.5x).
+  other one: with the nodes forked from the launcher's warm server
+  (``--spawn fork``, the default; goal: at most 0.5x) and as plain
+  interpreters (``--spawn plain``), alternating with the floor; each with
+  the CPU time of the whole run (every process of it).
 
 The ROS processes run on a leased domain with LOCALHOST discovery and are
 waited for (or killed) before a function returns. A floor process is
@@ -18,6 +21,7 @@ waited for (or killed) before a function returns. A floor process is
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -35,6 +39,11 @@ def lqgame_command():
     """How a user starts ``lqgame``: the console script next to this interpreter, else ``python -m``."""
     exe = Path(sys.executable).with_name('lqgame')
     return [str(exe)] if exe.exists() else [sys.executable, '-m', 'lqgame_ros.cli']
+
+
+def _children_cpu():
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def _wall(cmd, env=None, timeout=120.0):
@@ -87,24 +96,37 @@ def _floor_once(total, timeout):
     return wall
 
 
-def _run_once(game, stages, record, timeout):
-    return _wall(lqgame_command() + ['run', str(game), '--stages', str(stages), '--record', str(record)],
-                 timeout=timeout)
+def _run_once(game, stages, record, timeout, spawn='fork'):
+    """Wall and CPU seconds (every process of the run: they are all waited for) of one run."""
+    cpu = _children_cpu()
+    cmd = lqgame_command() + ['run', str(game), '--stages', str(stages), '--record', str(record),
+                              '--spawn', spawn]
+    wall = _wall(cmd, timeout=timeout)
+    return wall, _children_cpu() - cpu
 
 
-def run_start(game=None, stages=60, repeat=3, timeout=120.0):
-    """Median wall seconds of a recorded ``lqgame run`` and of its N + 2 process floor, run alternately."""
+def run_start(game=None, stages=60, repeat=3, timeout=120.0, spawns=('fork', 'plain')):
+    """Median wall seconds of a recorded ``lqgame run`` with each of ``spawns`` and of its N + 2
+    process floor, run alternately; the runs' median CPU seconds."""
     from ..gamefile import load_game
     from ..resources import config_path
     game = config_path('paper_example.yaml') if game is None else game
     total = load_game(game).N + 2
-    runs, floors = [], []
+    runs, cpus, floors = {s: [] for s in spawns}, {s: [] for s in spawns}, []
     with tempfile.TemporaryDirectory(prefix='lqgame-bench-startup-') as tmp, _lease() as domain:
         for k in range(repeat):
             floors.append(_floor_once(total, timeout))
-            runs.append(_run_once(game, stages, Path(tmp) / f'run{k}', timeout))
-    return {'run_s': statistics.median(runs), 'floor_s': statistics.median(floors), 'processes': total,
-            'stages': stages, 'run_all': runs, 'floor_all': floors, 'domain_id': domain}
+            for spawn in spawns:
+                wall, cpu = _run_once(game, stages, Path(tmp) / f'run{k}-{spawn}', timeout, spawn)
+                runs[spawn].append(wall)
+                cpus[spawn].append(cpu)
+    out = {'floor_s': statistics.median(floors), 'processes': total, 'stages': stages,
+           'floor_all': floors, 'domain_id': domain, 'spawns': list(spawns)}
+    for spawn in spawns:
+        out[spawn] = {'run_s': statistics.median(runs[spawn]),
+                      'cpu_s': statistics.median(cpus[spawn]),
+                      'run_all': runs[spawn], 'cpu_all': cpus[spawn]}
+    return out
 
 
 def startup_rows(repeat_help=15, repeat_run=3):
@@ -116,12 +138,21 @@ def startup_rows(repeat_help=15, repeat_run=3):
                  note=f'median of {repeat_help} alternating starts: {h["help_s"] * 1e3:.0f} ms vs '
                       f'{h["bare_s"] * 1e3:.0f} ms (goal: within 3x)')]
     r = run_start(repeat=repeat_run)
-    rows.append(dict(section=SECTION, case=f'lqgame run paper_example --stages {r["stages"]} --record',
-                     ours_us=r['run_s'] * 1e6, reference_us=r['floor_s'] * 1e6, ratio=r['run_s'] / r['floor_s'],
-                     **{f'r_{k}': v for k, v in r.items()},
-                     note=f'median of {repeat_run}, start to exit: {r["run_s"]:.2f} s vs {r["floor_s"]:.2f} s for '
-                          f'{r["processes"]} bare rclpy processes started in parallel, each creating a node and '
-                          'hearing from every other one (goal: within 1.5x)'))
+    load = os.getloadavg()[0] if hasattr(os, 'getloadavg') else float('nan')
+    for spawn in r['spawns']:
+        s = r[spawn]
+        goal = 'goal: at most 0.5x' if spawn == 'fork' else 'the plain spawn, for comparison'
+        case = f'lqgame run paper_example --stages {r["stages"]} --record --spawn {spawn}'
+        rows.append(dict(section=SECTION, case=case,
+                         ours_us=s['run_s'] * 1e6, reference_us=r['floor_s'] * 1e6,
+                         ratio=s['run_s'] / r['floor_s'], spawn=spawn, cpu_s=s['cpu_s'],
+                         **{f'r_{k}': v for k, v in s.items()}, r_floor_all=r['floor_all'],
+                         r_processes=r['processes'],
+                         note=f'median of {repeat_run}, start to exit: {s["run_s"]:.2f} s vs '
+                              f'{r["floor_s"]:.2f} s for {r["processes"]} bare rclpy processes '
+                              'started in parallel, each creating a node and hearing from every '
+                              f'other one ({goal}); CPU of the whole run {s["cpu_s"]:.2f} s; load '
+                              f'average {load:.1f}'))
     return rows
 
 

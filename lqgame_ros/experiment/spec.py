@@ -29,7 +29,7 @@ DEFAULT_JOBS = 2
 RUN_TIMEOUT_S = 300.0
 # spec keys that are run options, passed to every run as they are (RunConfig fields)
 RUN_OPTIONS = ('timeout_s', 'rate_hz', 'startup_timeout_s', 'x0', 'executor', 'authenticate',
-               'compose')
+               'compose', 'spawn')
 
 
 def _run_option_help(name):
