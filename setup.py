@@ -13,7 +13,8 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
     ],
-    install_requires=['setuptools', 'numpy', 'scipy', 'PyYAML', 'mcap', 'mcap-ros2-support', 'matplotlib', 'tqdm'],
+    install_requires=['setuptools', 'numpy', 'scipy', 'PyYAML', 'mcap', 'mcap-ros2-support',
+                      'matplotlib', 'tqdm'],
     extras_require={
         'fast': ['numba'],  # the compiled recursion for small games (core/_jit.py)
         # `colcon test` runs pytest (instead of unittest) because this extra names it

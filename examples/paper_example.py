@@ -1,4 +1,5 @@
-"""The paper's Section 4 example, end to end, through the Python API.
+"""
+The paper's Section 4 example, end to end, through the Python API.
 
 What it shows, in order:
 
@@ -58,7 +59,8 @@ def limiting_fne(game):
     lim = limit_fne(game).require()       # raises ConvergenceError if Assumption 1 fails
     J = lim.costs()                       # J^i(x1) = 1/2 x1'P*x1 + S*'x1 + w* at the game's x0
     print(f'1. limiting FNE of {game.name} (converged after {lim.iterations} iterations, '
-          f'||A + sum B K*||_2 = {lim.closed_loop_norm:.6f}, spectral radius {lim.spectral_radius:.6f})')
+          f'||A + sum B K*||_2 = {lim.closed_loop_norm:.6f}, spectral radius '
+          f'{lim.spectral_radius:.6f})')
     for i, name in enumerate(game.names):
         pl = lim.player(name)             # PlayerFNE: K (m_i, n), L (m_i,), P, S, w
         ref = PAPER[name]
@@ -76,7 +78,8 @@ def horizon_sweep(game, lim):
           '(infinite-horizon game, exact)')
     print('     T' + ''.join(f'  {"J~(" + n + ")":>11}  {"|J~ - J|":>9}' for n in game.names))
     for T, cost in zip(sw.horizons, sw.cost):
-        print(f'  {T:4d}' + ''.join(f'  {c:11.6f}  {abs(c - J):9.2e}' for c, J in zip(cost, sw.limit_cost)))
+        print(f'  {T:4d}'
+              + ''.join(f'  {c:11.6f}  {abs(c - J):9.2e}' for c, J in zip(cost, sw.limit_cost)))
     print('   inf' + ''.join(f'  {J:11.6f}  {0:9.2e}' for J in sw.limit_cost))
 
 
@@ -93,7 +96,8 @@ def theorem1():
             continue
         for i, name in enumerate(zgame.names):
             holds = 'holds' if tb.gap[i] <= tb.bound[i] else 'VIOLATED'
-            print(f'  T={T:2d} {name}: epsilon = {tb.epsilon:.3e}  gap |J~ - J| = {tb.gap[i]:.3e}  '
+            print(f'  T={T:2d} {name}: epsilon = {tb.epsilon:.3e}  gap |J~ - J| = {tb.gap[i]:.3e} '
+                  ' '
                   f'bound = {tb.bound[i]:.3e}  {holds}')
     return zgame
 
@@ -108,7 +112,8 @@ def ros_run(game, stages, out):
     print(f'  domain {res.domain_id}, {res.stages_per_second:.0f} stages/s, nodes: '
           + ', '.join(f'{n} pid {p}' for n, p in res.nodes.items()))
     if not res.ok:
-        print(f'  run failed: outcome {res.outcome}, faults {res.faults}, errors {res.errors}, logs {res.logs}',
+        print(f'  run failed: outcome {res.outcome}, faults {res.faults}, errors {res.errors}, '
+              f'logs {res.logs}',
               file=sys.stderr)
         return 1
 
@@ -127,7 +132,8 @@ def ros_run(game, stages, out):
         worst = max(worst, rel)
         print(f'  {name:6} {ev.horizons[name]:>3}  {rec:12.9f}  {core:14.9f}  {rel:9.1e}  '
               f'{core_inf[i]:17.6f}  {ev.limit_costs[name]:10.6f}')
-    print('  recorded: discounted cost over the stages played; closed loop: the same strategy over the '
+    print('  recorded: discounted cost over the stages played; closed loop: the same strategy '
+          'over the '
           'infinite horizon')
     if worst > 1e-9 or res.costs != ev.costs:
         print(f'  MISMATCH between the recording and the core (rel. {worst:.1e})', file=sys.stderr)
@@ -146,9 +152,12 @@ def plots(game, zgame, record, out_dir):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--out', type=Path, help='recording directory (default: a new temp dir, kept)')
-    parser.add_argument('--stages', type=int, default=60, help='stages of the ROS run (default 60)')
-    parser.add_argument('--plots', type=Path, metavar='DIR', help='write gains/costs/run figures here')
+    parser.add_argument('--out', type=Path,
+                        help='recording directory (default: a new temp dir, kept)')
+    parser.add_argument('--stages', type=int, default=60,
+                        help='stages of the ROS run (default 60)')
+    parser.add_argument('--plots', type=Path, metavar='DIR',
+                        help='write gains/costs/run figures here')
     args = parser.parse_args(argv)
 
     game = load_game(GAME_FILE)

@@ -1,4 +1,5 @@
-"""Read an lqgame recording with the independent ``rosbags`` library and recompute its costs.
+"""
+Read an lqgame recording with the independent ``rosbags`` library and recompute its costs.
 
 A recording (``lqgame run --record DIR``, ``launch.run(..., record=DIR)``, the
 recorder node) is a plain rosbag2 directory: ``metadata.yaml`` plus one
@@ -18,7 +19,8 @@ What it shows:
   MCAP metadata record ``lqgame`` (key ``game``; also ``horizons``, ``x0``);
 * states X (S+1 x n), outputs Y (S x p) and stacked controls U (S x M) as
   numpy arrays, and the discounted costs recomputed from them:
-  ``J^i = 1/2 sum_t [(y_t - l^i_t)' Q^i (y_t - l^i_t) + sum_j u^j_t' R^{ij} u^j_t] (delta^i)^(t-1)``;
+  ``J^i = 1/2 sum_t [(y_t - l^i_t)' Q^i (y_t - l^i_t) + sum_j u^j_t' R^{ij} u^j_t]
+  (delta^i)^(t-1)``;
 * the same numbers from ``lqgame evaluate --json`` (they must agree to 1e-9).
 
 Run it::
@@ -44,7 +46,8 @@ from rosbags.typesys import Stores, get_typestore
 
 from lqgame_ros.gamefile import loads_game
 
-STATE, OUTPUT, GAME, STATUS, CONTROL = ('/lqgame/state', '/lqgame/output', '/lqgame/game', '/lqgame/status',
+STATE, OUTPUT, GAME, STATUS, CONTROL = ('/lqgame/state', '/lqgame/output', '/lqgame/game',
+                                        '/lqgame/status',
                                         '/lqgame/control/')
 
 
@@ -55,11 +58,12 @@ def read_messages(bag):
         print(f'{bag}: {reader.message_count} messages, topics:')
         for c in reader.connections:
             print(f'  {c.topic:28} {c.msgtype:26} {c.msgcount:6d}')
-        return [(c.topic, ts, store.deserialize_cdr(raw, c.msgtype)) for c, ts, raw in reader.messages()]
+        return [(c.topic, ts, store.deserialize_cdr(raw, c.msgtype)) for c, ts,
+                raw in reader.messages()]
 
 
 def mcap_metadata(bag):
-    """The MCAP metadata records (name -> dict), read with the mcap library."""
+    """Return the MCAP metadata records (name -> dict), read with the mcap library."""
     out = {}
     for path in sorted(Path(bag).glob('*.mcap')):
         with open(path, 'rb') as fh:
@@ -69,7 +73,8 @@ def mcap_metadata(bag):
 
 
 def to_arrays(game, messages, run):
-    """States, outputs and controls by stage, with the rules of ``lqgame evaluate``.
+    """
+    States, outputs and controls by stage, with the rules of ``lqgame evaluate``.
 
     Player j's control at stage t is the first message on /lqgame/control/j
     tagged t, sent by j for this run (frame_id ``j@<run>``), of the right size
@@ -86,13 +91,15 @@ def to_arrays(game, messages, run):
         elif topic.startswith(CONTROL):
             name, t, u = topic[len(CONTROL):], msg.header.stamp.sec, np.array(msg.position)
             i = game.index(name)
-            if (t >= 1 and msg.header.frame_id.split('#')[0] == f'{name}@{run}' and u.size == game.m[i]
+            if (t >= 1 and msg.header.frame_id.split('#')[0] == f'{name}@{run}' and u.size
+                == game.m[i]
                     and np.isfinite(u).all()):
                 controls[name].setdefault(t, u)
         elif topic == STATUS:
             event = json.loads(msg.data)
             if event.get('event') == 'fault' and 'applied' in event:
-                applied[event['player'], int(event['stage'])] = np.array(event['applied'], dtype=float)
+                applied[event['player'], int(event['stage'])] = np.array(event['applied'],
+                                                                         dtype=float)
     for (name, t), u in applied.items():
         controls[name][t] = u
     S = 0
@@ -108,14 +115,16 @@ def to_arrays(game, messages, run):
 
 
 def discounted_costs(game, Y, U):
-    """The cost formula written out, one player and one stage at a time."""
+    """Return the cost formula written out, one player and one stage at a time."""
     cost = np.zeros(game.N)
     for t in range(1, len(Y) + 1):
         y, u = Y[t - 1], U[t - 1]
         for i, pl in enumerate(game.players):
-            e = y - pl.reference.at(t)                  # l^i_t (a time-varying reference is held at its last value)
+            # l^i_t (a time-varying reference is held at its last value)
+            e = y - pl.reference.at(t)
             stage = e @ pl.Q @ e
-            for j, sl in enumerate(game.slices):        # pl.R[j] = R^{ij} = game.R(i, j), 0 if omitted
+            # pl.R[j] = R^{ij} = game.R(i, j), 0 if omitted
+            for j, sl in enumerate(game.slices):
                 stage += u[sl] @ pl.R[j] @ u[sl]
             cost[i] += 0.5 * stage * pl.discount ** (t - 1)
     return cost
@@ -139,7 +148,8 @@ def main(argv=None):
     game = loads_game(game_yaml, where=f'{bag}: recorded game')
     horizons = json.loads(meta['horizons']) if meta.get('horizons') else {}
     print(f'game {game.name}: n={game.n}, p={game.p}, players '
-          + ', '.join(f'{n} (m={m}, T={horizons.get(n, "?")})' for n, m in zip(game.names, game.m)))
+          + ', '.join(f'{n} (m={m}, T={horizons.get(n, "?")})' for n,
+                      m in zip(game.names, game.m)))
 
     X, Y, U = to_arrays(game, messages, meta.get('run_id'))
     print(f'arrays: X {X.shape} (x_1..x_{len(X)}), Y {Y.shape}, U {U.shape} (stacked u^1..u^N)')

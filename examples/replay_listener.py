@@ -1,4 +1,5 @@
-"""Replay a recording and listen to it from a small rclpy node.
+"""
+Replay a recording and listen to it from a small rclpy node.
 
 ``lqgame replay BAG`` republishes the recorded messages on their topics with
 their recorded QoS. Any ROS 2 node can subscribe: here a plain rclpy node
@@ -38,9 +39,13 @@ def main(argv=None):
     from lqgame_ros.protocol.recording import read_recording
     from lqgame_ros.launcher import isolated_domain
 
-    recorded = {t: v[0] for t, v in read_recording(args.bag).states.items()}  # stage -> state, from the bag
-    with isolated_domain() as domain:                       # before rclpy.init, which reads the environment
-        print(f'ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE={os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]}')
+    # stage -> state, from the bag
+    recorded = {t: v[0] for t, v in read_recording(args.bag).states.items()}
+    # before rclpy.init, which reads the environment
+    with isolated_domain() as domain:
+        print(
+            f'ROS_DOMAIN_ID={domain} '
+            f'ROS_AUTOMATIC_DISCOVERY_RANGE={os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]}')
         states, outputs, code = listen(args, expected=len(recorded))
     same = all(t in states and np.array_equal(states[t], recorded[t]) for t in recorded)
     print(f'received {len(states)}/{len(recorded)} states and {len(outputs)} outputs; '
@@ -66,7 +71,8 @@ def listen(args, expected):
     states, outputs = {}, {}
 
     def on_game(msg):
-        first = next((line for line in msg.data.splitlines() if line.startswith('name:')), 'name: ?')
+        first = next((line for line in msg.data.splitlines() if line.startswith('name:')),
+                     'name: ?')
         print(f'/lqgame/game: {len(msg.data)} bytes of YAML, {first}')
 
     def on_vector(table, topic):
@@ -83,14 +89,18 @@ def listen(args, expected):
     replay = None
     try:
         node.create_subscription(String, '/lqgame/game', on_game, latched)
-        node.create_subscription(JointState, '/lqgame/state', on_vector(states, '/lqgame/state'), stream)
-        node.create_subscription(JointState, '/lqgame/output', on_vector(outputs, '/lqgame/output'), stream)
+        node.create_subscription(JointState, '/lqgame/state', on_vector(states, '/lqgame/state'),
+                                 stream)
+        node.create_subscription(JointState, '/lqgame/output',
+                                 on_vector(outputs, '/lqgame/output'), stream)
         # the replay waits until each of these topics has a subscriber, then publishes
         replay = subprocess.Popen([sys.executable, '-m', 'lqgame_ros.cli', 'replay', args.bag,
-                                   '--rate', str(args.rate), '--topics', '/lqgame/game', '/lqgame/state',
+                                   '--rate', str(args.rate), '--topics', '/lqgame/game',
+                                   '/lqgame/state',
                                    '/lqgame/output'])             # inherits the domain
         give_up = time.monotonic() + 300
-        while replay.poll() is None and time.monotonic() < give_up:  # it exits once all is acknowledged
+        # it exits once all is acknowledged
+        while replay.poll() is None and time.monotonic() < give_up:
             rclpy.spin_once(node, timeout_sec=0.05)
         code = replay.returncode           # None if it had to be stopped (below)
         drain = time.monotonic() + 2.0     # take what is still queued on our side

@@ -1,4 +1,5 @@
-"""Three players with their own horizons: who gains when one player looks further ahead?
+"""
+Three players with their own horizons: who gains when one player looks further ahead?
 
 ``config/three_players.yaml`` has N = 3 players, p1 with two inputs, three
 discounts, and a time-varying reference for p3 (a ramp held at its last value
@@ -51,27 +52,34 @@ def one_player_looks_further(game):
           + '; closed-loop costs J~ (exact, infinite horizon)')
     ref = closed_loop_costs(game, FiniteHorizonStrategy(game, base))
     for looker in game.names:
-        print(f'\n  {looker} changes its horizon, the others keep theirs  (* = {looker}\'s own cost)')
-        print('   T^' + f'{looker:<4}' + ''.join(f'  {"J~(" + n + ")":>10} {"change":>9}' for n in game.names))
+        print(
+            f'\n  {looker} changes its horizon, the others keep theirs  (* = {looker}\'s own cost)')
+        print('   T^' + f'{looker:<4}'
+              + ''.join(f'  {"J~(" + n + ")":>10} {"change":>9}' for n in game.names))
         for T in (1, 2, 4, 8, 16, math.inf):
             horizons = dict(base, **{looker: T})
-            # one backward recursion of length max T^i serves all players; 'inf' = limiting FNE gain
+            # one backward recursion of length max T^i serves all players; 'inf' = limiting FNE
+            # gain
             cost = closed_loop_costs(game, FiniteHorizonStrategy(game, horizons))
             cells = ''.join(f'  {c:10.6f}{"*" if n == looker else " "}{c - r:+9.5f}'
                             for n, c, r in zip(game.names, cost, ref))
             print(f'  {horizon_text(T):>6}{cells}')
-    print('\n  change: relative to the default horizons. Each player solves only its own auxiliary game, so a\n'
-          '  longer horizon is a better model of the others, not a guaranteed lower cost for itself.')
+    print('\n  change: relative to the default horizons. Each player solves only its own '
+          'auxiliary game, so a\n'
+          '  longer horizon is a better model of the others, not a guaranteed lower cost for '
+          'itself.')
 
 
 def ros_run(game, horizons, stages, out):
     """Part 2: the distributed run, compared with the core."""
     print(f'\n2. ROS 2 run: {stages} stages, horizons '
-          + ', '.join(f'{n}={horizon_text(T)}' for n, T in horizons.items()) + f', recording to {out}')
+          + ', '.join(f'{n}={horizon_text(T)}' for n, T in horizons.items())
+          + f', recording to {out}')
     res = run(GAME_FILE, stages, horizons=horizons, record=out, timeout=120)
     print('  nodes: ' + ', '.join(f'{n} pid {p}' for n, p in res.nodes.items()))
     if not res.ok:
-        print(f'  run failed: {res.outcome} {res.faults} {res.errors} (logs {res.logs})', file=sys.stderr)
+        print(f'  run failed: {res.outcome} {res.faults} {res.errors} (logs {res.logs})',
+              file=sys.stderr)
         return 1
 
     gh = game.with_horizons(horizons)
@@ -86,12 +94,16 @@ def ros_run(game, horizons, stages, out):
     ev = evaluate(out)
     core = simulate(gh, strat, ev.stages).cost
     analytic = closed_loop_costs(gh, strat)
-    print(f'  max |u recorded - u core| over {ev.stages} stages and {game.N} players: {worst_u:.1e}')
-    print(f'  {"player":6} {"T":>4}  {"recorded":>12}  {"core, S stages":>14}  {"closed loop (inf)":>17}')
+    print(
+        f'  max |u recorded - u core| over {ev.stages} stages and {game.N} players: {worst_u:.1e}')
+    print(
+        f'  {"player":6} {"T":>4}  {"recorded":>12}  {"core, S stages":>14}  '
+        f'{"closed loop (inf)":>17}')
     worst_c = 0.0
     for i, name in enumerate(game.names):
         worst_c = max(worst_c, abs(ev.costs[name] - core[i]) / max(1.0, abs(core[i])))
-        print(f'  {name:6} {horizon_text(ev.horizons[name]):>4}  {ev.costs[name]:12.9f}  {core[i]:14.9f}  '
+        print(f'  {name:6} {horizon_text(ev.horizons[name]):>4}  {ev.costs[name]:12.9f}  '
+              f'{core[i]:14.9f}  '
               f'{analytic[i]:17.6f}')
     print(f'  recorded vs core: max relative difference {worst_c:.1e}')
     return 0 if worst_u < 1e-9 and worst_c < 1e-9 else 1
@@ -102,13 +114,15 @@ def main(argv=None):
     parser.add_argument('--horizon', action='append', default=[], metavar='NAME=T',
                         help='override a player horizon for the ROS run (int or inf; repeatable)')
     parser.add_argument('--stages', type=int, default=30)
-    parser.add_argument('--out', type=Path, help='recording directory (default: a new temp dir, kept)')
+    parser.add_argument('--out', type=Path,
+                        help='recording directory (default: a new temp dir, kept)')
     args = parser.parse_args(argv)
 
     game = load_game(GAME_FILE)
     one_player_looks_further(game)
     overrides = dict(item.split('=', 1) for item in args.horizon)
-    horizons = dict(zip(game.names, game.with_horizons(overrides).horizons))  # validates names and values
+    # validates names and values
+    horizons = dict(zip(game.names, game.with_horizons(overrides).horizons))
     out = args.out or Path(tempfile.mkdtemp(prefix='lqgame-three-'))
     code = ros_run(game, horizons, args.stages, out)
     print(f'\nrecording kept in {out}')

@@ -1,4 +1,5 @@
-"""Rosbag2-layout MCAP recordings, written and read without ROS.
+"""
+Rosbag2-layout MCAP recordings, written and read without ROS.
 
 A recording is a directory holding ``<name>_0.mcap`` (profile ``ros2``,
 ``ros2msg`` schemas, CDR messages, ``offered_qos_profiles`` channel metadata)
@@ -84,7 +85,8 @@ def _interface_file(msgtype: str, suffix: str) -> Optional[Path]:
 
 
 def message_definition(msgtype: str) -> str:
-    """Return the full ``ros2msg`` definition of a message type, as rosbag2 stores it.
+    """
+    Return the full ``ros2msg`` definition of a message type, as rosbag2 stores it.
 
     Parameters
     ----------
@@ -102,6 +104,7 @@ def message_definition(msgtype: str) -> str:
     BagError
         If a ``.msg`` file is not installed under ``sys.prefix/share`` (or an
         ``AMENT_PREFIX_PATH`` entry).
+
     """
     seen = set()
 
@@ -109,7 +112,8 @@ def message_definition(msgtype: str) -> str:
         path = _interface_file(name, '.msg')
         if path is None:
             searched = ', '.join(str(p / 'share') for p in resources.prefixes())
-            raise BagError(f'{name}: no .msg file under {searched}; install the ROS interface package '
+            raise BagError(f'{name}: no .msg file under {searched}; install the ROS interface '
+                           'package '
                            f'{name.split("/", 1)[0]} (or source its setup.bash: AMENT_PREFIX_PATH)')
         text = path.read_text(encoding='utf-8')
         package = name.split('/', 1)[0]
@@ -159,7 +163,8 @@ def _qos_profile(qos: Optional[Mapping[str, Any]]) -> Dict[str, Any]:
 # --------------------------------------------------------------------------- writer
 
 class _EndMarkedFile:
-    """Output stream for the mcap Writer that keeps the file a valid MCAP between writes.
+    """
+    Output stream for the mcap Writer that keeps the file a valid MCAP between writes.
 
     The Writer writes whole records only (the header, each finished chunk and
     its message index, metadata records). Each write goes to the OS at once,
@@ -204,7 +209,8 @@ class _Topic:
 
 
 class BagWriter:
-    """Write a rosbag2-layout MCAP recording of already serialized (CDR) messages.
+    """
+    Write a rosbag2-layout MCAP recording of already serialized (CDR) messages.
 
     Parameters
     ----------
@@ -227,6 +233,7 @@ class BagWriter:
     Use as a context manager, or call :meth:`close` in a ``finally``. Log
     times must not decrease: readers sort on them, and a killed recording
     (which has no index) is only readable by ``rosbags`` in log-time order.
+
     """
 
     def __init__(self, directory, *, chunk_size: int = 256 * 1024, compression: str = 'zstd'):
@@ -246,7 +253,8 @@ class BagWriter:
         self._schema_ids: Dict[str, int] = {}
         self._durable_topics: List[str] = []
         self._first_ns = self._last_ns = None
-        self._kept = False        # something worth keeping was written: a topic or a metadata record
+        # something worth keeping was written: a topic or a metadata record
+        self._kept = False
         self._closed = False
         self._stream = None
         try:
@@ -273,7 +281,8 @@ class BagWriter:
 
     def add_topic(self, topic: str, msgtype: str,
                   qos: Optional[Mapping[str, Any]] = None) -> int:
-        """Register a topic, its message type's schema and its offered QoS.
+        """
+        Register a topic, its message type's schema and its offered QoS.
 
         Parameters
         ----------
@@ -298,6 +307,7 @@ class BagWriter:
         BagError
             If the topic exists with another type, the type's definition is
             not installed, or ``qos`` is invalid.
+
         """
         self._check_open()
         if topic in self._topics:
@@ -305,7 +315,8 @@ class BagWriter:
                 raise BagError(f'{topic}: already added with type {self._topics[topic].msgtype}')
             return self._topics[topic].channel_id
         if not _MSG_TYPE_NAME.fullmatch(msgtype):
-            raise BagError(f'{topic}: {msgtype!r} is not a message type like "std_msgs/msg/String"')
+            raise BagError(
+                f'{topic}: {msgtype!r} is not a message type like "std_msgs/msg/String"')
         profile = _qos_profile(qos)
         if msgtype not in self._schema_ids:
             definition = message_definition(msgtype)
@@ -324,7 +335,8 @@ class BagWriter:
 
     def write(self, topic: str, data: bytes, log_time_ns: int,
               publish_time_ns: Optional[int] = None) -> None:
-        """Append one serialized message.
+        """
+        Append one serialized message.
 
         Parameters
         ----------
@@ -341,6 +353,7 @@ class BagWriter:
         ------
         BagError
             If the topic is unknown, the log time decreases, or the writer is closed.
+
         """
         self._check_open()
         entry = self._topics.get(topic)
@@ -359,7 +372,8 @@ class BagWriter:
         self._sync()
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
-        """Write an MCAP metadata record (e.g. the game YAML, the players' horizons).
+        """
+        Write an MCAP metadata record (e.g. the game YAML, the players' horizons).
 
         Parameters
         ----------
@@ -372,6 +386,7 @@ class BagWriter:
         ------
         TypeError
             If a key or value is not a string.
+
         """
         self._check_open()
         if not all(isinstance(k, str) and isinstance(v, str) for k, v in data.items()):
@@ -388,7 +403,8 @@ class BagWriter:
         self._sync()
 
     def close(self) -> None:
-        """Finish the MCAP file (index, summary, footer) and write the final ``metadata.yaml``.
+        """
+        Finish the MCAP file (index, summary, footer) and write the final ``metadata.yaml``.
 
         A writer closed before any topic or metadata record was added holds
         nothing: it is discarded instead (see :meth:`discard`), so that the
@@ -412,7 +428,8 @@ class BagWriter:
         self._write_info(info)
 
     def discard(self) -> None:
-        """Close without finishing and remove what this writer created: its MCAP file, its
+        """
+        Close without finishing and remove what this writer created: its MCAP file, its
         ``metadata.yaml`` and the directories it made (a directory that existed stays).
 
         For a recording that failed to start: nothing is left that would
@@ -500,7 +517,7 @@ class BagMessage:
 
     @cached_property
     def message(self) -> Any:
-        """The decoded message (attribute access, e.g. ``message.header.stamp.sec``)."""
+        """Return the decoded message (attribute access, e.g. ``message.header.stamp.sec``)."""
         return self._decode(self.data)
 
 
@@ -522,7 +539,8 @@ class _Prefix(io.RawIOBase):
 
 
 class BagReader:
-    """Read an MCAP recording sequentially, tolerating a cut or unfinished file.
+    """
+    Read an MCAP recording sequentially, tolerating a cut or unfinished file.
 
     Parameters
     ----------
@@ -549,6 +567,7 @@ class BagReader:
     BagError
         If the path does not exist, a directory holds no (or several)
         ``.mcap`` files, or the file is empty, unreadable or not MCAP.
+
     """
 
     def __init__(self, path):
@@ -584,7 +603,9 @@ class BagReader:
                 if magic != MAGIC:
                     if MAGIC.startswith(magic):
                         return 0, False
-                    raise BagError(f'{self.path}: not an MCAP file (bad magic bytes); {_not_a_recording(self.path)}')
+                    raise BagError(
+                        f'{self.path}: not an MCAP file (bad magic bytes); '
+                        f'{_not_a_recording(self.path)}')
                 end, data_end = len(MAGIC), False
                 while True:
                     head = file.read(_RECORD_HEAD.size)
@@ -630,7 +651,8 @@ class BagReader:
         return decode(data)
 
     def messages(self, topics: Optional[Iterable[str]] = None) -> Iterator[BagMessage]:
-        """Yield the messages in file order, which for BagWriter files is log-time order.
+        """
+        Yield the messages in file order, which for BagWriter files is log-time order.
 
         Parameters
         ----------
@@ -640,6 +662,7 @@ class BagReader:
         Yields
         ------
         BagMessage
+
         """
         wanted = None if topics is None else set(topics)
         for record in self._records():
@@ -664,7 +687,8 @@ def _not_a_recording(path: Path) -> str:
 
 def _mcap_file(path: Path) -> Path:
     if not path.exists():
-        raise BagError(f'{path}: no such file or directory; check the path (recordings are made by '
+        raise BagError(f'{path}: no such file or directory; check the path (recordings are made '
+                       'by '
                        f'{RECORD_HINT})')
     if not path.is_dir():
         return path
@@ -678,7 +702,8 @@ def _mcap_file(path: Path) -> Path:
 
 
 def open_bag(path) -> BagReader:
-    """Open a recording for reading.
+    """
+    Open a recording for reading.
 
     Parameters
     ----------
@@ -693,5 +718,6 @@ def open_bag(path) -> BagReader:
     ------
     BagError
         See :class:`BagReader`.
+
     """
     return BagReader(path)

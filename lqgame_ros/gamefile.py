@@ -23,7 +23,8 @@ class _StrictSafeLoader(yaml.SafeLoader):
     def compose_node(self, parent, index):
         if self.check_event(yaml.AliasEvent):
             event = self.peek_event()
-            raise GameError('game file', f'line {event.start_mark.line + 1}: YAML aliases (*{event.anchor}) '
+            raise GameError('game file',
+                            f'line {event.start_mark.line + 1}: YAML aliases (*{event.anchor}) '
                             'are not allowed in game files', 'write the value out in full')
         return super().compose_node(parent, index)
 
@@ -34,10 +35,12 @@ class _StrictSafeLoader(yaml.SafeLoader):
             try:
                 hashable = key in seen
             except TypeError:
-                raise GameError('game file', f'line {key_node.start_mark.line + 1}: unhashable mapping key',
+                raise GameError('game file',
+                                f'line {key_node.start_mark.line + 1}: unhashable mapping key',
                                 'keys are plain names such as A or discount') from None
             if hashable:
-                raise GameError('game file', f'line {key_node.start_mark.line + 1}: duplicate key {key!r}',
+                raise GameError('game file',
+                                f'line {key_node.start_mark.line + 1}: duplicate key {key!r}',
                                 'keep only one of them')
             seen.add(key)
         return super().construct_mapping(node, deep=deep)
@@ -52,7 +55,8 @@ _StrictSafeLoader.add_implicit_resolver(
 
 def _parse_yaml(text, where):
     try:
-        return yaml.load(text, Loader=_StrictSafeLoader)  # noqa: S506 - strict subclass of SafeLoader
+        return yaml.load(text,
+                         Loader=_StrictSafeLoader)  # noqa: S506 - strict subclass of SafeLoader
     except GameError:
         raise
     except RecursionError:
@@ -62,7 +66,8 @@ def _parse_yaml(text, where):
         mark = err.problem_mark
         line = f'line {mark.line + 1}: ' if mark else ''
         raise GameError(where, f'{line}{err.problem} (only plain YAML data is accepted; tags that '
-                        'construct objects are refused)', 'remove the !tag and write plain numbers and lists') from None
+                        'construct objects are refused)',
+                        'remove the !tag and write plain numbers and lists') from None
     except yaml.YAMLError as err:
         mark = getattr(err, 'problem_mark', None)
         line = f'line {mark.line + 1}: ' if mark else ''
@@ -71,13 +76,15 @@ def _parse_yaml(text, where):
 
 
 def loads_game(text, where='game file'):
-    """Parse and validate a game from YAML text.
+    """
+    Parse and validate a game from YAML text.
 
     Raises
     ------
     GameError
         For YAML that is not a mapping, unknown or missing keys, refused YAML
         features, and every validation rule of :func:`make_game`.
+
     """
     if isinstance(text, bytes):
         try:
@@ -90,21 +97,25 @@ def loads_game(text, where='game file'):
     raw = _parse_yaml(text, where)
     if not isinstance(raw, dict):
         kind = 'empty' if raw is None else f'a {type(raw).__name__}'
-        raise GameError(where, f'must be a YAML mapping with keys A, C, players (got {kind})', TEMPLATE_HINT)
+        raise GameError(where, f'must be a YAML mapping with keys A, C, players (got {kind})',
+                        TEMPLATE_HINT)
     for key in raw:
         if key not in TOP_KEYS:
             raise GameError(str(key), 'unknown key',
-                            choice_hint(key, TOP_KEYS, f'allowed top-level keys are {", ".join(TOP_KEYS)}'))
+                            choice_hint(key, TOP_KEYS,
+                                        f'allowed top-level keys are {", ".join(TOP_KEYS)}'))
     version = raw.get('version', 1)
     if version != 1 or isinstance(version, bool):
-        raise GameError('version', f'unsupported game file version {version!r} (this reader knows version 1)',
+        raise GameError('version',
+                        f'unsupported game file version {version!r} (this reader knows version 1)',
                         'write version: 1 (unquoted) or leave it out')
     for key in ('A', 'C', 'players'):
         if key not in raw:
             raise GameError(key, 'missing', f'add {key}, {KEY_HELP[key]} ({TEMPLATE_HINT})')
     name = raw.get('name', 'game')
     if not isinstance(name, str) or not name:
-        raise GameError('name', 'must be a non-empty string' + ('' if isinstance(name, str) else f', got {name!r}'),
+        raise GameError('name', 'must be a non-empty string'
+                        + ('' if isinstance(name, str) else f', got {name!r}'),
                         "e.g. 'my_game'")
     return make_game(raw['A'], raw['C'], raw['players'], raw.get('x0'), name=name, source=raw)
 
@@ -119,7 +130,8 @@ GAME_SUFFIXES = ('.yaml', '.yml')
 
 
 def _near_path(path):
-    """An existing path one near miss per component away from ``path`` (``config/paper_exmaple.yaml`` ->
+    """
+    Return an existing path one near miss per component away from ``path`` (``config/paper_exmaple.yaml`` ->
     ``config/paper_example.yaml``), or ``None``.
 
     Each component that does not exist is matched against the entries of its
@@ -160,7 +172,8 @@ def _near_path(path):
 
 
 def _missing_file_hint(path):
-    """What to do about a game file ``path`` that does not exist.
+    """
+    What to do about a game file ``path`` that does not exist.
 
     ``did you mean config/paper_example.yaml?`` for a near miss of an existing
     game file (one near miss per path component), or of a shipped game for a
@@ -188,7 +201,8 @@ def _bare_name(path):
 
 
 def game_path(path):
-    """The file a game argument names: an existing path, else a shipped game given by name.
+    """
+    Return the file a game argument names: an existing path, else a shipped game given by name.
 
     ``paper_example`` (or ``paper_example.yaml``) with no such file in the
     working directory is the game shipped with the package (the checkout's
@@ -203,6 +217,7 @@ def game_path(path):
     -------
     str
         The path to open (unchanged if it is not a shipped game's name).
+
     """
     path = os.fspath(path)
     if os.path.exists(path) or not _bare_name(path):
@@ -214,8 +229,10 @@ def game_path(path):
 
 
 def load_game(path):
-    """Load and validate a game file (a path, or the name of a shipped game); errors name the file
-    and the field."""
+    """
+    Load and validate a game file (a path, or the name of a shipped game); errors name the file
+    and the field.
+    """
     path = game_path(path)
     try:
         size = os.path.getsize(path)

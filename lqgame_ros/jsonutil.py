@@ -1,4 +1,5 @@
-"""JSON-ready values: the one conversion every JSON writer of the package uses.
+"""
+JSON-ready values: the one conversion every JSON writer of the package uses.
 
 Standard library only (no numpy import: arrays and numpy scalars are
 recognised by their ``tolist``), so the CLI and the protocol layer can use it
@@ -11,7 +12,8 @@ __all__ = ['jsonable']
 
 
 def jsonable(obj):
-    """``obj`` with arrays and numpy scalars as lists / Python numbers, and non-finite floats as text.
+    """
+    ``obj`` with arrays and numpy scalars as lists / Python numbers, and non-finite floats as text.
 
     Parameters
     ----------
@@ -30,6 +32,7 @@ def jsonable(obj):
     --------
     >>> jsonable({'cost': float('inf'), 'x': (1, 2.5)})
     {'cost': 'inf', 'x': [1, 2.5]}
+
     """
     if isinstance(obj, dict):
         return {str(k): jsonable(v) for k, v in obj.items()}

@@ -11,7 +11,8 @@ def cpu():
     model = platform.processor() or platform.machine()
     try:
         with open('/proc/cpuinfo', encoding='utf-8') as fh:
-            model = next((line.split(':', 1)[1].strip() for line in fh if line.startswith('model name')), model)
+            model = next((line.split(':', 1)[1].strip() for line in fh
+                          if line.startswith('model name')), model)
     except OSError:
         pass
     return f'{model} ({os.cpu_count()} cores)'
@@ -23,7 +24,7 @@ def machine():
 
 
 def load_average():
-    """The 1, 5 and 15-minute load averages, or ``None`` where the OS does not say."""
+    """Return the 1, 5 and 15-minute load averages, or ``None`` where the OS does not say."""
     try:
         return list(os.getloadavg())
     except (OSError, AttributeError):

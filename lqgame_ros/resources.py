@@ -1,4 +1,5 @@
-"""Where installed files are: the shipped games and ROS message definitions.
+"""
+Where installed files are: the shipped games and ROS message definitions.
 
 A checkout, a pip install and a colcon install keep the same files in
 different places. Every lookup goes through :func:`share_dirs`, in this
@@ -40,7 +41,7 @@ def _install_prefix(module_dir):
 
 
 def _module_prefix(package):
-    """The install prefix of the importable Python package ``package`` (found, not imported)."""
+    """Return the install prefix of the importable Python package ``package`` (found, not imported)."""
     if package == PACKAGE:
         return _install_prefix(_HERE)
     try:
@@ -53,7 +54,8 @@ def _module_prefix(package):
 
 
 def prefixes(package=None):
-    """Install prefixes to search, without repeats.
+    """
+    Install prefixes to search, without repeats.
 
     Parameters
     ----------
@@ -64,6 +66,7 @@ def prefixes(package=None):
     -------
     list of pathlib.Path
         That prefix, then each ``AMENT_PREFIX_PATH`` entry, then ``sys.prefix``.
+
     """
     out = []
     own = _module_prefix(package) if package else None
@@ -74,7 +77,8 @@ def prefixes(package=None):
 
 
 def share_dirs(package=PACKAGE):
-    """Existing ``<prefix>/share/<package>`` directories, in search order.
+    """
+    Existing ``<prefix>/share/<package>`` directories, in search order.
 
     Parameters
     ----------
@@ -84,16 +88,19 @@ def share_dirs(package=PACKAGE):
     Returns
     -------
     list of pathlib.Path
+
     """
     return [d for d in (p / 'share' / package for p in prefixes(package)) if d.is_dir()]
 
 
 def config_dirs():
-    """Directories holding the shipped games, checkout first.
+    """
+    Directories holding the shipped games, checkout first.
 
     Returns
     -------
     list of pathlib.Path
+
     """
     dirs = []
     if (_CHECKOUT / 'config').is_dir() and (_CHECKOUT / 'package.xml').is_file():
@@ -103,7 +110,8 @@ def config_dirs():
 
 
 def config_path(name):
-    """The path of a shipped file (``'paper_example.yaml'``), or ``None`` if none is installed.
+    """
+    Return the path of a shipped file (``'paper_example.yaml'``), or ``None`` if none is installed.
 
     Parameters
     ----------
@@ -113,6 +121,7 @@ def config_path(name):
     Returns
     -------
     pathlib.Path or None
+
     """
     for d in config_dirs():
         path = d / name
@@ -122,11 +131,13 @@ def config_path(name):
 
 
 def shipped_games():
-    """Names (without ``.yaml``) of the games shipped with the package, sorted.
+    """
+    Names (without ``.yaml``) of the games shipped with the package, sorted.
 
     Returns
     -------
     list of str
+
     """
     names = set()
     for d in config_dirs():
@@ -135,7 +146,8 @@ def shipped_games():
 
 
 def params_files(argv=None):
-    """The ``--params-file`` arguments among the ROS arguments of ``argv`` (default ``sys.argv``).
+    """
+    Return the ``--params-file`` arguments among the ROS arguments of ``argv`` (default ``sys.argv``).
 
     Parameters
     ----------
@@ -145,6 +157,7 @@ def params_files(argv=None):
     -------
     list of pathlib.Path
         In command-line order (a later file overrides an earlier one).
+
     """
     argv = sys.argv if argv is None else argv
     out = []
@@ -157,7 +170,8 @@ def params_files(argv=None):
 
 
 def resolve_param_path(value, argv=None):
-    """The file a path parameter names: relative to the working directory, else to a params file.
+    """
+    Return the file a path parameter names: relative to the working directory, else to a params file.
 
     A node reads ``game_file`` without knowing whether it came from ``-p``
     (relative to the working directory) or from a parameters file (written
@@ -176,6 +190,7 @@ def resolve_param_path(value, argv=None):
     Returns
     -------
     str
+
     """
     text = os.fspath(value)
     if not text or os.path.isabs(text) or os.path.exists(text):

@@ -1,4 +1,5 @@
-"""The fast paths of the recursion agree with the plain ones and fail the same way.
+"""
+The fast paths of the recursion agree with the plain ones and fail the same way.
 
 Three implementations of one backward step exist: the numpy step for small
 states (stacked over players), the numpy step for large states (player by
@@ -31,7 +32,8 @@ def _games():
             random_game(4, 3, 2, seed=1),
             random_game(20, 3, 2, seed=6),        # n+1 > MAX_SIZE: the BLAS loop
             make_game([[0.9, 0.2], [0.0, 1.1]], [[1.0, 0.0]], [
-                dict(name='a', B=[[1.0], [0.5]], D=[[0.3]], Q=[[2.0]], R={'a': 1.0, 'b': 0.5}, discount=1.0,
+                dict(name='a', B=[[1.0], [0.5]], D=[[0.3]], Q=[[2.0]], R={'a': 1.0, 'b': 0.5},
+                     discount=1.0,
                      reference=[0.7]),
                 dict(name='b', B=[[0.0], [1.0]], D=[[0.0]], Q=[[1.0]], R={'b': 2.0}, discount=0.8,
                      reference=[-1.0])], x0=[1.0, -2.0])]
@@ -95,7 +97,8 @@ def test_batched_costs_match_scipy_lyapunov_per_profile():
     """The batched Kronecker solve against scipy's Lyapunov solver, stable and unstable profiles."""
     game = random_game(3, 2, 2, seed=5)
     rng = np.random.default_rng(0)
-    K = np.concatenate([solve_fne(game, T).K[None] for T in (1, 5, 50)] + [rng.standard_normal((1, game.M, 3)) * 3])
+    K = np.concatenate([solve_fne(game, T).K[None] for T in (1, 5, 50)]
+                       + [rng.standard_normal((1, game.M, 3)) * 3])
     L = rng.standard_normal((K.shape[0], game.M))
     x = rng.standard_normal(3)
     many = strategy._stationary_costs_many(game, K, L, x)
@@ -104,13 +107,15 @@ def test_batched_costs_match_scipy_lyapunov_per_profile():
     assert finite[:3].all() and not finite.all()          # the random profile is unstable
     np.testing.assert_array_equal(np.isfinite(many), finite)
     np.testing.assert_allclose(many[finite], one[finite], rtol=1e-10)
-    # and profile 0 by a forward sum of its discounted stage costs (3000 stages: delta^3000 ~ 1e-67)
+    # and profile 0 by a forward sum of its discounted stage costs (3000 stages: delta^3000 ~
+    # 1e-67)
     xt, total, disc = x.copy(), np.zeros(game.N), np.ones(game.N)
     l = game.references(1, 1)[0]
     for _ in range(3000):
         u = K[0] @ xt + L[0]
         e = (game.C @ xt + game.D @ u)[None, :] - l
-        total += disc * 0.5 * (np.einsum('ip,ipq,iq->i', e, game.Q, e) + np.einsum('j,ijk,k->i', u, game.Rblk, u))
+        total += disc * 0.5 * (np.einsum('ip,ipq,iq->i', e, game.Q, e)
+                               + np.einsum('j,ijk,k->i', u, game.Rblk, u))
         disc *= game.delta
         xt = game.A @ xt + game.B @ u
     np.testing.assert_allclose(many[0], total, rtol=1e-10)
@@ -129,7 +134,8 @@ def test_numba_is_not_imported_for_short_work_or_when_turned_off():
             'os.environ["LQGAME_ROS_JIT"] = "1"\n'
             'solve_fne(g, 20000)\n'
             'print(short, off, "numba" in sys.modules)\n')
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True).stdout
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         check=True).stdout
     assert out.split() == ['False', 'False', 'True']
 
 
@@ -148,7 +154,8 @@ def test_large_games_do_not_load_numba_unasked():
             'from lqgame_ros.benchmarks import random_game\n'
             'solve_fne(random_game(20, 2, 1), 20000)\n'
             'print("numba" in sys.modules)\n')
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True).stdout
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         check=True).stdout
     assert out.split() == ['False']
 
 
@@ -161,7 +168,8 @@ def test_large_games_load_numba_for_a_long_recursion():
             'loaded = "numba" in sys.modules\n'
             'print(short, loaded, _jit.use_for(g, 10 ** 4))\n')
     env = {k: v for k, v in os.environ.items() if k != 'LQGAME_ROS_JIT'}
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True, env=env).stdout
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True,
+                         env=env).stdout
     assert out.split() == ['False', 'False', 'True']
 
 
@@ -173,6 +181,8 @@ def test_without_numba_everything_runs_on_numpy():
             'from lqgame_ros.gamefile import load_game\n'
             f'g = load_game({str(CONFIG / "paper_example.yaml")!r})\n'
             'print(_jit.available(), _jit.use_for(g, 10 ** 6))\n'
-            'print(round(float(solve_fne(g, 20000).K[0, 0]), 4), sweep(g, range(1, 30)).cost.shape)\n')
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True).stdout
+            'print(round(float(solve_fne(g, 20000).K[0, 0]), 4), sweep(g, range(1, '
+            '30)).cost.shape)\n')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         check=True).stdout
     assert out.split() == ['False', 'False', '-0.5266', '(29,', '2)']

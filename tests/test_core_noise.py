@@ -19,12 +19,17 @@ def two_input_game():
     rng = np.random.default_rng(5)
     A = rng.normal(size=(3, 3))
     A *= 0.9 / np.linalg.norm(A, 2)
-    players = [dict(name='p1', B=rng.normal(size=(3, 2)).tolist(), D=(0.3 * rng.normal(size=(2, 2))).tolist(),
-                    Q=[[2.0, 0.3], [0.3, 1.0]], R={'p1': [[1.0, 0.2], [0.2, 0.7]], 'p2': 0.3}, discount=0.93,
+    players = [dict(name='p1', B=rng.normal(size=(3, 2)).tolist(),
+                    D=(0.3 * rng.normal(size=(2, 2))).tolist(),
+                    Q=[[2.0, 0.3], [0.3, 1.0]], R={'p1': [[1.0, 0.2], [0.2, 0.7]], 'p2': 0.3},
+                    discount=0.93,
                     reference={'sequence': [[0.0, 0.0], [0.5, 0.2], [1.0, -0.4]]}),
-               dict(name='p2', B=rng.normal(size=(3, 1)).tolist(), D=[[0.1], [0.0]], Q=[[1.0, 0.0], [0.0, 0.0]],
-                    R={'p2': 0.8, 'p1': [[0.1, 0.0], [0.0, 0.2]]}, discount=0.8, reference=[0.3, 0.0])]
-    return make_game(A.tolist(), rng.normal(size=(2, 3)).tolist(), players, x0=[1.0, -0.5, 0.3], name='two_input')
+               dict(name='p2', B=rng.normal(size=(3, 1)).tolist(), D=[[0.1], [0.0]],
+                    Q=[[1.0, 0.0], [0.0, 0.0]],
+                    R={'p2': 0.8, 'p1': [[0.1, 0.0], [0.0, 0.2]]}, discount=0.8,
+                    reference=[0.3, 0.0])]
+    return make_game(A.tolist(), rng.normal(size=(2, 3)).tolist(), players, x0=[1.0, -0.5, 0.3],
+                     name='two_input')
 
 
 # ---------------------------------------------------------------------------
@@ -38,7 +43,8 @@ def two_input_game():
     (None, np.zeros((3, 3))),
     ([0.1, 0.0, 0.3], np.diag([0.01, 0.0, 0.09])),
     ('0.1,0,0.3', np.diag([0.01, 0.0, 0.09])),
-    ([[0.02, 0.01, 0], [0.01, 0.03, 0], [0, 0, 0.01]], [[0.02, 0.01, 0], [0.01, 0.03, 0], [0, 0, 0.01]]),
+    ([[0.02, 0.01, 0], [0.01, 0.03, 0], [0, 0, 0.01]],
+     [[0.02, 0.01, 0], [0.01, 0.03, 0], [0, 0, 0.01]]),
     ([0.02, 0.01, 0, 0.01, 0.03, 0, 0, 0, 0.01], [[0.02, 0.01, 0], [0.01, 0.03, 0], [0, 0, 0.01]]),
     ([[1, 1, 0], [1, 1, 0], [0, 0, 0]], [[1, 1, 0], [1, 1, 0], [0, 0, 0]]),   # singular is fine
 ])
@@ -52,9 +58,11 @@ def test_parse_noise_forms(spec, cov):
 @pytest.mark.parametrize('spec,pattern', [
     (-0.1, r'^noise: a standard deviation must be >= 0, got -0\.1; '),
     ([0.1, -0.2, 0.0], r'^noise: a standard deviation must be >= 0, got -0\.2 at \[1\]; '),
-    ([0.1, 0.2], r'^noise: 2 numbers fit none of its forms for n = 3 states; give a standard deviation'),
+    ([0.1, 0.2],
+     r'^noise: 2 numbers fit none of its forms for n = 3 states; give a standard deviation'),
     ([[1, 2, 0], [0, 1, 0], [0, 0, 1]], r'^noise: must be symmetric'),
-    ([[1, 0, 0], [0, -1, 0], [0, 0, 1]], r'^noise: must be symmetric positive semidefinite.*; a covariance needs'),
+    ([[1, 0, 0], [0, -1, 0], [0, 0, 1]],
+     r'^noise: must be symmetric positive semidefinite.*; a covariance needs'),
     ([[1, 0], [0, 1]], r'^noise: must be 3x3, got 2x2; a covariance is n x n with n = 3 states'),
     ('abc', r"^noise: expected comma-separated numbers, got 'abc'; give "),
     (float('nan'), r'^noise: must be finite'),
@@ -105,7 +113,8 @@ def test_disturbance_is_a_function_of_seed_and_stage():
 
 def test_disturbance_has_the_covariance():
     game = load_game(CONFIG / 'three_players.yaml')
-    cov = np.array([[0.04, 0.01, 0, 0], [0.01, 0.02, 0, 0], [0, 0, 0.09, -0.02], [0, 0, -0.02, 0.01]])
+    cov = np.array([[0.04, 0.01, 0, 0], [0.01, 0.02, 0, 0], [0, 0, 0.09, -0.02],
+                    [0, 0, -0.02, 0.01]])
     w = Disturbance(game, cov, seed=3).samples(40000)
     assert np.abs(w.mean(axis=0)).max() < 4 * math.sqrt(cov.diagonal().max() / 40000)
     est = np.cov(w.T)
@@ -148,7 +157,8 @@ def test_expected_cost_without_noise_is_the_deterministic_cost():
     ec = expected_costs(game, strategy, 25, 0.0)
     np.testing.assert_array_equal(ec.noise, 0.0)
     np.testing.assert_allclose(ec.expected, simulate(game, strategy, 25).cost, rtol=1e-14)
-    one = expected_costs(game, strategy, 1, 0.5)   # w_1 reaches x_2 only: nothing to pay over one stage
+    # w_1 reaches x_2 only: nothing to pay over one stage
+    one = expected_costs(game, strategy, 1, 0.5)
     np.testing.assert_array_equal(one.noise, 0.0)
 
 
@@ -179,7 +189,8 @@ def test_monte_carlo_mean_matches_the_closed_form(name, horizons, noise, stages)
     cost = simulate_noisy(game, strategy, w).cost                  # (runs, N)
     mean = cost.mean(axis=0)
     se = cost.std(axis=0, ddof=1) / math.sqrt(runs)
-    assert np.max(ec.noise / se) > 6                              # the noise term is resolved at this size
+    # the noise term is resolved at this size
+    assert np.max(ec.noise / se) > 6
     assert np.all(np.abs(mean - ec.expected) <= 3 * se), (mean, ec.expected, se)
 
 

@@ -105,7 +105,8 @@ def test_finite_horizon_cost_converges_to_limit(swept, limit):
     at = {T: gap[T - 1] for T in (5, 20, 50, 60)}
     assert np.all(at[50] < 1e-6)
     assert np.all(at[50] < 1e-3 * at[5])
-    # monotone envelope: the worst gap from T on shrinks at least geometrically over every 10 horizons
+    # monotone envelope: the worst gap from T on shrinks at least geometrically over every 10
+    # horizons
     envelope = np.maximum.accumulate(gap[::-1], axis=0)[::-1]
     for T in range(5, 51):
         assert np.all(envelope[T + 9] < 0.8 * envelope[T - 1]), T

@@ -1,4 +1,5 @@
-"""The numerical core against truths computed independently inside this file.
+"""
+The numerical core against truths computed independently inside this file.
 
 Every reference here is written from the paper's equations (Lemma 1 eqs.
 (K)-(w), the Riccati difference equation of single-player LQ control, the
@@ -54,9 +55,11 @@ class Raw:
     def game(self, horizons=None):
         players = []
         for i, pl in enumerate(self.players):
-            R = {self.names[j]: Rij.tolist() for j, Rij in enumerate(pl['R']) if j == i or np.any(Rij)}
+            R = {self.names[j]: Rij.tolist() for j, Rij in enumerate(pl['R']) if j == i
+                 or np.any(Rij)}
             ref = pl['ref']
-            d = dict(name=pl['name'], B=pl['B'].tolist(), D=pl['D'].tolist(), Q=pl['Q'].tolist(), R=R,
+            d = dict(name=pl['name'], B=pl['B'].tolist(), D=pl['D'].tolist(), Q=pl['Q'].tolist(),
+                     R=R,
                      discount=pl['delta'],
                      reference=ref[0].tolist() if len(ref) == 1 else {'sequence': ref.tolist()})
             if horizons is not None:
@@ -76,8 +79,9 @@ def spd(rng, k, floor):
     return 0.5 * (M + M.T)
 
 
-def random_raw(rng, N, n, p, ms=None, refs='zero', rho=0.8, bscale=0.6, delta=(0.5, 0.99), seq_len=5):
-    """A random game: A with spectral radius ``rho``, PD Q and R^ii, PSD (sometimes zero) R^ij."""
+def random_raw(rng, N, n, p, ms=None, refs='zero', rho=0.8, bscale=0.6, delta=(0.5, 0.99),
+               seq_len=5):
+    """Return a random game: A with spectral radius ``rho``, PD Q and R^ii, PSD (sometimes zero) R^ij."""
     ms = list(ms) if ms is not None else [int(rng.integers(1, 3)) for _ in range(N)]
     A = rng.standard_normal((n, n))
     A *= rho / max(abs(np.linalg.eigvals(A)))
@@ -120,7 +124,8 @@ def random_ok_game(rng, N, n, p, refs='zero', **kw):
 # ---------------------------------------------------------------------------
 
 def textbook_fne(raw, T, t0=1):
-    """Paper Lemma 1 by backward induction, block by block, one solve per stage.
+    """
+    Paper Lemma 1 by backward induction, block by block, one solve per stage.
 
     Returns ``{t: dict(K, L, P, S, w)}`` for ``t = t0 .. t0+T-1`` with the
     references ``l_t`` of the reference clock. ``g~`` takes its sign from the
@@ -159,18 +164,23 @@ def textbook_fne(raw, T, t0=1):
         for i, pi in enumerate(pls):
             Qi, di, Ri = pi['Q'], pi['delta'], pi['R']
             Mi = DL - l[i]
-            newP.append(G.T @ Qi @ G + di * F.T @ P[i] @ F + sum(K[j].T @ Ri[j] @ K[j] for j in range(N)))
+            newP.append(G.T @ Qi @ G + di * F.T @ P[i] @ F
+                        + sum(K[j].T @ Ri[j] @ K[j] for j in range(N)))
             newS.append(G.T @ Qi @ Mi + di * F.T @ P[i] @ I + di * F.T @ S[i]
                         + sum(K[j].T @ Ri[j] @ L[j] for j in range(N)))
             neww.append(0.5 * Mi @ Qi @ Mi + 0.5 * di * I @ P[i] @ I + di * I @ S[i] + di * w[i]
                         + 0.5 * sum(L[j] @ Ri[j] @ L[j] for j in range(N)))
         P, S, w = newP, newS, neww
-        out[t] = dict(K=np.vstack(K), L=np.concatenate(L), P=np.stack(P), S=np.stack(S), w=np.array(w))
+        out[t] = dict(K=np.vstack(K), L=np.concatenate(L), P=np.stack(P), S=np.stack(S),
+                      w=np.array(w))
     return out
 
 
 def lqr_riccati_difference(raw, T):
-    """Single-player discounted LQ tracking, T stages, on the augmented state z = [x; 1] (paper App. A).
+    """
+    Single-player discounted LQ tracking, T stages, on the augmented state z = [x; 1] (paper App.
+
+    A).
 
     Returns ``{t: (K, L, P, S, w)}`` from the textbook recursion
     ``X = q + d A'XA - (d A'XB + s)(r + d B'XB)^-1 (d B'XA + s')``.
@@ -200,7 +210,8 @@ def lqr_riccati_difference(raw, T):
 def stage_cost(raw, i, x, u, t):
     pl = raw.players[i]
     e = raw.C @ x + raw.D @ u - ref_at(pl['ref'], t)
-    return 0.5 * (e @ pl['Q'] @ e + sum(u[raw.rows[j]] @ pl['R'][j] @ u[raw.rows[j]] for j in range(raw.N)))
+    return 0.5 * (e @ pl['Q'] @ e
+                  + sum(u[raw.rows[j]] @ pl['R'][j] @ u[raw.rows[j]] for j in range(raw.N)))
 
 
 def simulated_costs(raw, control, x0, stages):
@@ -225,7 +236,8 @@ def raw_from_game(game):
 
 
 def receding_horizon_control(raw, horizons, settle, limit_T=400):
-    """Controls of the finite-horizon strategy from textbook solves at every stage up to ``settle``.
+    """
+    Control of the finite-horizon strategy from textbook solves at every stage up to ``settle``.
 
     Player i at stage t solves its own T^i-stage game with references
     l_t.. (``inf`` is approximated by ``limit_T`` stages) and applies its own
@@ -307,7 +319,8 @@ def test_backward_recursion_matches_textbook_every_stage(seed):
     rng = np.random.default_rng(300 + seed)
     N = 2 + seed % 3
     n, p = int(rng.integers(1, 4)), int(rng.integers(1, 4))
-    raw = random_raw(rng, N, n, p, refs='seq', rho=1.05, bscale=0.8, seq_len=int(rng.integers(2, 8)))
+    raw = random_raw(rng, N, n, p, refs='seq', rho=1.05, bscale=0.8,
+                     seq_len=int(rng.integers(2, 8)))
     T = 10
     truth = textbook_fne(raw, T)
     fne = solve_fne(raw.game(), T, all_stages=True)
@@ -321,7 +334,8 @@ def test_backward_recursion_matches_textbook_every_stage(seed):
         assert_rel(getattr(first, key), truth[1][key], 1e-9, f'{key}_1 (stage-1 solve)')
     # and J^i(x1) = 1/2 x'P x + S'x + w
     x = raw.x0
-    J = [0.5 * x @ truth[1]['P'][i] @ x + truth[1]['S'][i] @ x + truth[1]['w'][i] for i in range(N)]
+    J = [0.5 * x @ truth[1]['P'][i] @ x + truth[1]['S'][i] @ x + truth[1]['w'][i]
+         for i in range(N)]
     assert_rel(first.costs(x), J, 1e-9, 'J(x1)')
 
 
@@ -348,7 +362,8 @@ def best_response_by_value_iteration(raw, Kstar, i, max_iter=20000):
     Acl = raw.A + sum(pls[j]['B'] @ Kstar[raw.rows[j]] for j in others)
     Ccl = raw.C + sum(pls[j]['D'] @ Kstar[raw.rows[j]] for j in others)
     Bi, Di, Qi, d = pi['B'], pi['D'], pi['Q'], pi['delta']
-    q = Ccl.T @ Qi @ Ccl + sum(Kstar[raw.rows[j]].T @ pi['R'][j] @ Kstar[raw.rows[j]] for j in others)
+    q = Ccl.T @ Qi @ Ccl + sum(Kstar[raw.rows[j]].T @ pi['R'][j] @ Kstar[raw.rows[j]]
+                               for j in others)
     s = Ccl.T @ Qi @ Di
     r = Di.T @ Qi @ Di + pi['R'][i]
     X = np.zeros((raw.n, raw.n))
@@ -423,7 +438,8 @@ def test_finite_horizon_fne_is_stagewise_optimal(seed):
                 assert cost_to_go(raw, fne, i, t, x, v) >= c0 - 1e-12 * (1 + abs(c0))
             # exactly quadratic with zero slope; the curvature is the player's own block of H
             P_next = fne.P[t, i] if t < T else np.zeros((raw.n, raw.n))
-            Hii = pi['R'][i] + pi['D'].T @ pi['Q'] @ pi['D'] + pi['delta'] * pi['B'].T @ P_next @ pi['B']
+            Hii = pi['R'][i] + pi['D'].T @ pi['Q'] @ pi['D'] + pi['delta'] * pi[
+                'B'].T @ P_next @ pi['B']
             e = rng.standard_normal(raw.m[i])
             e /= np.linalg.norm(e)
             for h in (0.3, 1.0):
@@ -481,12 +497,14 @@ def test_closed_loop_cost_three_players_with_limit_player_equals_simulation():
 @pytest.mark.parametrize('seed', range(3))
 def test_closed_loop_cost_random_three_players_heterogeneous_horizons(seed):
     rng = np.random.default_rng(600 + seed)
-    raw, game, _ = random_ok_game(rng, 3, 3, 2, refs='const' if seed else 'seq', rho=0.7, bscale=0.5)
+    raw, game, _ = random_ok_game(rng, 3, 3, 2, refs='const' if seed else 'seq', rho=0.7,
+                                  bscale=0.5)
     horizons = (2, 5, 9)
     settle = max(len(pl['ref']) for pl in raw.players)
     control, _ = receding_horizon_control(raw, horizons, settle=settle)
     truth = simulated_costs(raw, control, raw.x0, STAGES)
-    assert_rel(closed_loop_costs(game, FiniteHorizonStrategy(game, list(horizons))), truth, 1e-9, 'N=3')
+    assert_rel(closed_loop_costs(game, FiniteHorizonStrategy(game, list(horizons))), truth, 1e-9,
+               'N=3')
 
 
 def test_stationary_costs_equal_simulation_for_given_gains():
@@ -705,7 +723,8 @@ def test_strategy_offsets_random_sequence_and_limit_player():
         for i, T in enumerate(horizons):
             aux = textbook_fne(raw, 300 if T == math.inf else T, t0=t)[t]
             rtol = 1e-8 if T == math.inf else 1e-10
-            assert_rel(strat.players[i].offset(t), aux['L'][raw.rows[i]], rtol, f'player {i} at t={t}')
+            assert_rel(strat.players[i].offset(t), aux['L'][raw.rows[i]], rtol,
+                       f'player {i} at t={t}')
 
 
 # ---------------------------------------------------------------------------
@@ -718,15 +737,19 @@ C_SING = 2.9
 def _coupled_game(b2=1.0, c=3.0, B=0.0):
     """N=2, n=1, p=2: det H(0) = 9 - c^2 (c = 3: singular at the last stage)."""
     return make_game([[0.5]], [[1.0], [1.0]], [
-        dict(name='a', B=[[B]], D=[[1.0], [0.0]], Q=[[1, c], [c, c * c]], R={'a': 2.0}, discount=1.0),
-        dict(name='b', B=[[B * b2]], D=[[0.0], [1.0]], Q=[[c * c, c], [c, 1]], R={'b': 2.0}, discount=0.01),
+        dict(name='a', B=[[B]], D=[[1.0], [0.0]], Q=[[1, c], [c, c * c]], R={'a': 2.0},
+             discount=1.0),
+        dict(name='b', B=[[B * b2]], D=[[0.0], [1.0]], Q=[[c * c, c], [c, 1]], R={'b': 2.0},
+             discount=0.01),
     ], x0=[1.0])
 
 
 def test_singular_coupled_system_names_the_last_stage(recursion_path):
     game = make_game([[0.5]], [[1.0], [1.0]], [
-        dict(name='a', B=[[0.0]], D=[[1.0], [0.0]], Q=[[1, 3], [3, 9]], R={'a': 2.0}, discount=0.9),
-        dict(name='b', B=[[0.0]], D=[[0.0], [1.0]], Q=[[9, 3], [3, 1]], R={'b': 2.0}, discount=0.9),
+        dict(name='a', B=[[0.0]], D=[[1.0], [0.0]], Q=[[1, 3], [3, 9]], R={'a': 2.0},
+             discount=0.9),
+        dict(name='b', B=[[0.0]], D=[[0.0], [1.0]], Q=[[9, 3], [3, 1]], R={'b': 2.0},
+             discount=0.9),
     ])
     with pytest.raises(SingularCoupledSystemError, match=r'stage t=5 of the 5-stage game') as info:
         solve_fne(game, 5)
@@ -748,7 +771,8 @@ def test_singular_coupled_system_at_an_inner_stage_is_named(recursion_path):
     def det_step2(s):
         raw = raw_for(s)
         P = textbook_fne(raw, 1)[1]['P']            # P_T, the input of step 2
-        H = np.array([[pi['D'][:, 0] @ pi['Q'] @ pj['D'][:, 0] + (pi['R'][i][0, 0] if i == j else 0.0)
+        H = np.array([[pi['D'][:, 0] @ pi['Q'] @ pj['D'][:, 0]
+                       + (pi['R'][i][0, 0] if i == j else 0.0)
                        + pi['delta'] * pi['B'][0, 0] * P[i, 0, 0] * pj['B'][0, 0]
                        for j, pj in enumerate(raw.players)] for i, pi in enumerate(raw.players)])
         return np.linalg.det(H)
@@ -773,7 +797,8 @@ def test_limit_reports_iteration_cap():
     lim = limit_fne(game, max_iter=3)
     assert not lim.converged and not lim.ok and lim.iterations == 3
     assert 'no convergence within 3 iterations' in lim.failure
-    with pytest.raises(ConvergenceError, match='no limiting FNE: no convergence within 3 iterations'):
+    with pytest.raises(ConvergenceError,
+                       match='no limiting FNE: no convergence within 3 iterations'):
         lim.require()
 
 

@@ -1,4 +1,5 @@
-"""Every hint is a fix: applying a printed suggestion never produces another error for the same field.
+"""
+Every hint is a fix: applying a printed suggestion never produces another error for the same field.
 
 Each case breaks one field of a valid game; the validator's hint is taken
 literally (the replacement value is parsed out of the hint text by
@@ -35,15 +36,18 @@ BASE = {
     'A': [[0.5, 0.1], [0.0, 0.4]], 'C': [[1.0, 0.0], [0.0, 1.0]], 'x0': [1.0, -1.0],
     'players': [
         {'name': 'p1', 'B': [[1.0], [0.0]], 'D': [[0.1], [0.0]], 'Q': [[1.0, 0.0], [0.0, 0.0]],
-         'R': {'p1': 1.0, 'p2': [[0.1, 0.0], [0.0, 0.1]]}, 'discount': 0.9, 'reference': [0.5, 0.0], 'horizon': 5},
+         'R': {'p1': 1.0, 'p2': [[0.1, 0.0], [0.0, 0.1]]}, 'discount': 0.9,
+         'reference': [0.5, 0.0], 'horizon': 5},
         {'name': 'p2', 'B': [[0.0, 0.2], [1.0, 0.0]], 'D': [[0.0, 0.0], [0.0, 0.1]],
-         'Q': [[0.0, 0.0], [0.0, 1.0]], 'R': {'p2': [[1.0, 0.0], [0.0, 1.0]]}, 'discount': 0.8, 'horizon': 'inf'},
+         'Q': [[0.0, 0.0], [0.0, 1.0]], 'R': {'p2': [[1.0, 0.0], [0.0, 1.0]]}, 'discount': 0.8,
+         'horizon': 'inf'},
     ],
 }
 # three states, one output, two single-input players
 THREE = {
     'version': 1, 'name': 'three',
-    'A': [[0.9, 0.1, 0.0], [0.0, 0.8, 0.1], [0.0, 0.0, 0.7]], 'C': [[1.0, 0.0, 0.0]], 'x0': [1.0, 0.0, -1.0],
+    'A': [[0.9, 0.1, 0.0], [0.0, 0.8, 0.1], [0.0, 0.0, 0.7]], 'C': [[1.0, 0.0, 0.0]],
+    'x0': [1.0, 0.0, -1.0],
     'players': [
         {'name': 'p1', 'B': [[0.2], [0.9], [-0.3]], 'D': [[0.0]], 'Q': [[1.0]], 'R': {'p1': 1.0},
          'discount': 0.9, 'horizon': 4},
@@ -78,7 +82,7 @@ def put(data, path, value):
 
 
 def literal_after(text, start):
-    """The YAML literal that starts at ``text[start]`` (a bracketed list/mapping, quoted word or number)."""
+    """Return the YAML literal that starts at ``text[start]`` (a bracketed list/mapping, quoted word or number)."""
     if text[start] in '[{':
         depth = 0
         for k in range(start, len(text)):
@@ -97,9 +101,11 @@ def literal_after(text, start):
 LITERAL_START = r"(?=[\[{'\d-]|inf\b)"
 
 
-# --------------------------------------------------------------------------- fixers: hint text -> fixed data
+# --------------------------------------------------------------------------- fixers: hint text ->
+# fixed data
 #
-# Each takes (data, path of the failing field, regex match on the hint, the error) and changes data.
+# Each takes (data, path of the failing field, regex match on the hint, the error) and changes
+# data.
 
 def _set_example(data, path, m, err):
     value = literal_after(err.hint, m.end())
@@ -172,7 +178,8 @@ FIXERS = [
     (re.compile(r'leave R\[(\w+)\] out for zero'), _leave_out),
     (re.compile(r'write the number without quotes'), _unquote),
     (re.compile(r'write version: 1'), _version),
-    (re.compile(r'(?:its transpose|one column|one row|\d+ rows of \d+) ' + LITERAL_START), _set_example),
+    (re.compile(r'(?:its transpose|one column|one row|\d+ rows of \d+) ' + LITERAL_START),
+     _set_example),
     (re.compile(r'(?:e\.g\.|like) ' + LITERAL_START), _set_example),
 ]
 
@@ -213,15 +220,16 @@ P0, P1 = ['players', 0], ['players', 1]
 NO_FIX = False  # the hint names no replacement value (nothing to apply literally)
 LOADS = True     # with the hint applied the game loads
 
-# (id, bad data, field named, outcome: LOADS, NO_FIX, or the other field that fails next: the fix of
-# this field is right, and the next error is about data that the hint cannot know)
+# (id, bad data, field named, outcome: LOADS, NO_FIX, or the other field that fails next: the fix
+# of this field is right, and the next error is about data that the hint cannot know)
 DATA_CASES = [
     # shapes: a flat list, the transposed matrix, extra brackets, a wrong size
     ('B-flat-3-states', broken(THREE, P0 + ['B'], [0.2, 0.9, -0.3]), 'players[0].B', LOADS),
     ('B-row-for-column', broken(THREE, P0 + ['B'], [[0.2, 0.9, -0.3]]), 'players[0].B', LOADS),
     ('B-flat-2-inputs', broken(BASE, P1 + ['B'], [0.0, 0.2, 1.0, 0.0]), 'players[1].B', LOADS),
     ('B-3d', broken(BASE, P0 + ['B'], [[[1.0], [0.0]]]), 'players[0].B', LOADS),
-    ('B-3d-no-squeeze', broken(BASE, P0 + ['B'], [[[1, 2], [3, 4]], [[5, 6], [7, 8]]]), 'players[0].B', LOADS),
+    ('B-3d-no-squeeze', broken(BASE, P0 + ['B'], [[[1, 2], [3, 4]], [[5, 6], [7, 8]]]),
+     'players[0].B', LOADS),
     ('B-rows', broken(BASE, P0 + ['B'], [[1.0]]), 'players[0].B', NO_FIX),
     ('C-flat', broken(THREE, ['C'], [1.0, 0.0, 0.0]), 'C', LOADS),
     ('C-column-for-row', broken(THREE, ['C'], [[1.0], [0.0], [0.0]]), 'C', LOADS),
@@ -240,10 +248,12 @@ DATA_CASES = [
     ('Rij-wrong-size', broken(BASE, P0 + ['R', 'p2'], 0.1), 'players[0].R[p2]', NO_FIX),
     # values
     ('Q-not-symmetric', broken(BASE, P0 + ['Q'], [[1.0, 0.5], [0.0, 1.0]]), 'players[0].Q', LOADS),
-    ('R-not-symmetric', broken(BASE, P1 + ['R', 'p2'], [[1.0, 0.2], [0.0, 1.0]]), 'players[1].R[p2]', LOADS),
+    ('R-not-symmetric', broken(BASE, P1 + ['R', 'p2'], [[1.0, 0.2], [0.0, 1.0]]),
+     'players[1].R[p2]', LOADS),
     ('Q-indefinite', broken(BASE, P1 + ['Q'], [[1.0, 0.0], [0.0, -1.0]]), 'players[1].Q', NO_FIX),
     ('Rii-zero', broken(BASE, P0 + ['R', 'p1'], 0.0), 'players[0].R[p1]', LOADS),
-    ('Rii-singular', broken(BASE, P1 + ['R', 'p2'], [[1.0, 1.0], [1.0, 1.0]]), 'players[1].R[p2]', LOADS),
+    ('Rii-singular', broken(BASE, P1 + ['R', 'p2'], [[1.0, 1.0], [1.0, 1.0]]), 'players[1].R[p2]',
+     LOADS),
     ('Rij-negative', broken(BASE, P1 + ['R', 'p1'], -0.1), 'players[1].R[p1]', LOADS),
     ('R-not-mapping', broken(BASE, P1 + ['R'], [[1.0, 0.0], [0.0, 1.0]]), 'players[1].R', LOADS),
     ('R-missing-Rii', broken(BASE, P1 + ['R'], {'p1': 0.1}), 'players[1].R[p2]', LOADS),
@@ -270,7 +280,8 @@ DATA_CASES = [
     ('duplicate-names', broken(BASE, P1 + ['name'], 'p1'), 'players[1].name', LOADS),
     ('game-name-number', broken(BASE, ['name'], 7), 'name', LOADS),
     # keys
-    ('player-key-misspelt', broken(BASE, P0, rename=('reference', 'refrence')), 'players[0].refrence', LOADS),
+    ('player-key-misspelt', broken(BASE, P0, rename=('reference', 'refrence')),
+     'players[0].refrence', LOADS),
     ('player-key-case', broken(BASE, P0, rename=('Q', 'q')), 'players[0].q', LOADS),
     ('top-key-misspelt', broken(BASE, [], rename=('players', 'player')), 'player', LOADS),
     ('top-key-unknown', broken(BASE, ['gains'], 1), 'gains', NO_FIX),
@@ -280,13 +291,17 @@ DATA_CASES = [
     ('players-empty', broken(BASE, ['players'], []), 'players', NO_FIX),
     ('player-not-mapping', broken(BASE, P0, [1, 2]), 'players[0]', NO_FIX),
     # references
-    ('reference-matrix', broken(BASE, P0 + ['reference'], [[0.5, 0.0]]), 'players[0].reference', LOADS),
-    ('reference-length', broken(BASE, P0 + ['reference'], [1.0]), 'players[0].reference', NO_FIX),
-    ('sequence-misspelt', broken(BASE, P1 + ['reference'], {'seqence': [[0.0, 1.0]]}), 'players[1].reference',
+    ('reference-matrix', broken(BASE, P0 + ['reference'], [[0.5, 0.0]]), 'players[0].reference',
      LOADS),
-    ('sequence-other-key', broken(BASE, P1 + ['reference'], {'values': [[0.0, 1.0]]}), 'players[1].reference',
+    ('reference-length', broken(BASE, P0 + ['reference'], [1.0]), 'players[0].reference', NO_FIX),
+    ('sequence-misspelt', broken(BASE, P1 + ['reference'], {'seqence': [[0.0, 1.0]]}),
+     'players[1].reference',
+     LOADS),
+    ('sequence-other-key', broken(BASE, P1 + ['reference'], {'values': [[0.0, 1.0]]}),
+     'players[1].reference',
      NO_FIX),
-    ('sequence-flat', broken(BASE, P1 + ['reference'], {'sequence': [0.0, 1.0]}), 'players[1].reference.sequence',
+    ('sequence-flat', broken(BASE, P1 + ['reference'], {'sequence': [0.0, 1.0]}),
+     'players[1].reference.sequence',
      LOADS),
     ('sequence-width', broken(BASE, P1 + ['reference'], {'sequence': [[0.0, 1.0, 2.0]]}),
      'players[1].reference.sequence', NO_FIX),
@@ -310,7 +325,8 @@ def _error(load):
     return info.value
 
 
-@pytest.mark.parametrize('data,field,outcome', [c[1:] for c in DATA_CASES], ids=[c[0] for c in DATA_CASES])
+@pytest.mark.parametrize('data,field,outcome', [c[1:] for c in DATA_CASES],
+                         ids=[c[0] for c in DATA_CASES])
 def test_applying_the_hint_fixes_the_field(data, field, outcome):
     err = _error(lambda: loads_game(dump(data)))
     assert err.field == field, str(err)
@@ -329,14 +345,16 @@ def test_applying_the_hint_fixes_the_field(data, field, outcome):
         assert again.field == outcome != field, f'{err}\n  applied: {again}'
 
 
-@pytest.mark.parametrize('data,field', [c[1:3] for c in DATA_CASES], ids=[c[0] for c in DATA_CASES])
+@pytest.mark.parametrize('data,field', [c[1:3] for c in DATA_CASES],
+                         ids=[c[0] for c in DATA_CASES])
 def test_the_python_api_gives_the_same_hints(data, field):
     """make_game shares the checker: same field, same hint (the file-only keys aside)."""
     from lqgame_ros.core import make_game
     if field in ('version', 'gains') or not all(key in data for key in ('A', 'C', 'players')):
         pytest.skip('a key of the file, not of make_game')
     want = _error(lambda: loads_game(dump(data)))
-    got = _error(lambda: make_game(data['A'], data['C'], data['players'], data.get('x0'), name=data['name']))
+    got = _error(lambda: make_game(data['A'], data['C'], data['players'], data.get('x0'),
+                                   name=data['name']))
     assert str(got) == str(want)
 
 
@@ -348,14 +366,16 @@ TEXT_CASES = [
      lambda text, err: '\n'.join(line for k, line in enumerate(text.splitlines(), 1)
                                  if k != int(re.search(r'line (\d+)', err.reason).group(1))
                                  or not line.startswith('A:')) + '\n'),
-    ('tab-indent', dump(BASE).replace('  - ', '\t- ', 1), lambda text, err: text.replace('\t', '  ')),
+    ('tab-indent', dump(BASE).replace('  - ', '\t- ', 1), lambda text,
+     err: text.replace('\t', '  ')),
     ('not-utf8', dump(BASE).replace("name: base", "name: caf\u00e9").encode('latin-1'),
      lambda data, err: data.decode('latin-1').encode('utf-8')),
     ('alias', 'A: &m [[0.5]]\nC: *m\nplayers: []\n', None),
     ('tag', 'A: !!python/name:os.system\nC: [[1]]\n', None),
     ('not-a-mapping', '- 1\n', None),
     ('syntax', 'A: [[1, 2]\nC: [[1]]\n', None),
-    ('deep', dump({k: v for k, v in BASE.items() if k != 'A'}) + 'A: ' + '[' * 5000 + '0.5' + ']' * 5000 + '\n',
+    ('deep', dump({k: v for k, v in BASE.items() if k != 'A'}) + 'A: ' + '[' * 5000 + '0.5' + ']'
+     * 5000 + '\n',
      lambda text, err: re.sub(r'(?m)^A: .*$', 'A: ' + err.hint.split('e.g. ', 1)[1], text)),
     ('unhashable-key', '? [1, 2]\n: 3\n', None),
     ('too-large', 'A: [[1]]\n' + '#' * MAX_GAME_BYTES + '\n', None),
@@ -378,7 +398,8 @@ def test_applying_a_text_hint_fixes_the_file(text, fix):
 
 def test_a_mistyped_file_name_gets_did_you_mean(tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)
-    for typed in ('config/paper_exmaple.yaml', 'confg/paper_example.yaml', 'config/paper_example.yml',
+    for typed in ('config/paper_exmaple.yaml', 'confg/paper_example.yaml',
+                  'config/paper_example.yml',
                   str(CONFIG / 'paper_exampel.yaml')):
         err = _error(lambda: load_game(typed))
         m = re.search(r'did you mean (\S+)\?$', err.hint)
@@ -424,7 +445,8 @@ def test_init_takes_a_file_name(tmp_path, monkeypatch, capsys, argv, path, name)
     assert load_game(path).name == name
 
 
-# --------------------------------------------------------------------------- bounds that do not apply
+# --------------------------------------------------------------------------- bounds that do not
+# apply
 
 def _bound_lines(text):
     return [line for line in text.splitlines() if 'bound = ' in line]
@@ -438,7 +460,8 @@ def _bound_lines(text):
 def test_every_printed_bound_says_whether_it_applies(capsys, tmp_path, game, horizon, caveat):
     path = str(CONFIG / game)
     outputs = []
-    assert cli.main(['bound', path, '--horizon', f'p1={horizon}', '--horizon', f'p2={horizon}']) == 0
+    assert cli.main(['bound', path, '--horizon', f'p1={horizon}', '--horizon',
+                     f'p2={horizon}']) == 0
     outputs.append(capsys.readouterr().out)
     assert cli.main(['plot', 'costs', path, '--horizons', f'{horizon}:{horizon}', '--gap',
                      '--output', str(tmp_path / 'c.png')]) == 0
@@ -451,7 +474,8 @@ def test_every_printed_bound_says_whether_it_applies(capsys, tmp_path, game, hor
                 assert 'does not apply' not in line, line
             else:
                 assert f'(does not apply: {caveat})' in line, line
-    assert cli.main(['bound', path, '--json', '--horizon', f'p1={horizon}', '--horizon', f'p2={horizon}']) == 0
+    assert cli.main(['bound', path, '--json', '--horizon', f'p1={horizon}', '--horizon',
+                     f'p2={horizon}']) == 0
     import json
     payload = json.loads(capsys.readouterr().out)
     assert payload['caveat'] == caveat and payload['applicable'] == (caveat is None)
@@ -462,7 +486,8 @@ def test_with_caveat():
     assert with_caveat('1.0', 'why') == '1.0 (does not apply: why)'
 
 
-# --------------------------------------------------------------------------- every raise has a case
+# --------------------------------------------------------------------------- every raise has a
+# case
 
 # lookups on a built game (not the checker of game data): their hints list the valid choices
 NOT_CHECKER = {'index', 'R', 'with_horizons', 'require_x0'}

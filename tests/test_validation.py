@@ -1,4 +1,5 @@
-"""Every validation rule of make_game / loads_game, with the exact message naming the field.
+"""
+Every validation rule of make_game / loads_game, with the exact message naming the field.
 
 Each bad input is a mutation of one valid game (or raw YAML text). The same
 cases go through the CLI, which must exit 2 with one line on stderr and no
@@ -33,7 +34,8 @@ BASE = {
     'x0': [1.0, -1.0],
     'players': [
         {'name': 'p1', 'B': [[1.0], [0.0]], 'D': [[0.1], [0.0]], 'Q': [[1.0, 0.0], [0.0, 0.0]],
-         'R': {'p1': 1.0, 'p2': [[0.1, 0.0], [0.0, 0.1]]}, 'discount': 0.9, 'reference': [0.5, 0.0],
+         'R': {'p1': 1.0, 'p2': [[0.1, 0.0], [0.0, 0.1]]}, 'discount': 0.9,
+         'reference': [0.5, 0.0],
          'horizon': 5},
         {'name': 'p2', 'B': [[0.0, 0.2], [1.0, 0.0]], 'D': [[0.0, 0.0], [0.0, 0.1]],
          'Q': [[0.0, 0.0], [0.0, 1.0]], 'R': {'p2': [[1.0, 0.0], [0.0, 1.0]]}, 'discount': 0.8,
@@ -64,12 +66,12 @@ def prefix(msg):
 
 
 def fix(fact, hint):
-    """The whole message: the fact, then after '; ' the suggested fix."""
+    """Return the whole message: the fact, then after '; ' the suggested fix."""
     return exact(f'{fact}; {hint}')
 
 
 def hinted(regex, hint):
-    """A message matching ``regex`` (anchored at the start) that ends with '; <hint>'."""
+    """Return a message matching ``regex`` (anchored at the start) that ends with '; <hint>'."""
     return regex + '.*; ' + re.escape(hint) + '$'
 
 
@@ -83,7 +85,8 @@ MUTATIONS = [
     ('A-vector', mutated(('A',), [1.0, 2.0]),
      fix('A: must be a matrix (nested list of rows), got 1 dimensions',
          'write it as a list of rows, e.g. [[1, 0], [0, 2]] (the diagonal matrix of these entries)')),
-    ('A-empty', mutated(('A',), [[]]), fix('A: must not be empty', 'give at least one row of numbers, e.g. [[1.0]]')),
+    ('A-empty', mutated(('A',), [[]]),
+     fix('A: must not be empty', 'give at least one row of numbers, e.g. [[1.0]]')),
     ('A-ragged', mutated(('A',), [[1, 2], [3]]),
      fix('A: expected a number or a rectangular nested list of numbers',
          'every row needs the same number of entries')),
@@ -110,7 +113,8 @@ MUTATIONS = [
      fix('players[0].Q: must be 2x2, got 1x1', 'Q is p x p with p = 2 outputs (rows of C)')),
     # definiteness and symmetry
     ('Q-not-symmetric', mutated(P0 + ('Q',), [[1.0, 0.5], [0.0, 1.0]]),
-     fix('players[0].Q: must be symmetric, but entries (0, 1) = 0.5 and (1, 0) = 0 differ (the largest asymmetry)',
+     fix('players[0].Q: must be symmetric, but entries (0, 1) = 0.5 and (1, 0) = 0 differ (the '
+         'largest asymmetry)',
          "use its symmetric part (Q + Q')/2, here 0.25 for both")),
     ('Q-indefinite', mutated(P1 + ('Q',), [[1.0, 0.0], [0.0, -1.0]]),
      fix('players[1].Q: must be symmetric positive semidefinite, but its smallest eigenvalue is -1',
@@ -131,13 +135,16 @@ MUTATIONS = [
      fix('players[0].R[p1]: must be symmetric positive definite, but its smallest eigenvalue is -1',
          "R^ii, p1's cost on its own control, needs every eigenvalue > 0, e.g. 1.0")),
     ('Rii-not-symmetric', mutated(P1 + ('R', 'p2'), [[1.0, 0.2], [0.0, 1.0]]),
-     fix('players[1].R[p2]: must be symmetric, but entries (0, 1) = 0.2 and (1, 0) = 0 differ (the largest asymmetry)',
+     fix('players[1].R[p2]: must be symmetric, but entries (0, 1) = 0.2 and (1, 0) = 0 differ '
+         '(the largest asymmetry)',
          "use its symmetric part (R[p2] + R[p2]')/2, here 0.1 for both")),
     ('Rij-negative', mutated(P1 + ('R', 'p1'), -0.1),
-     fix('players[1].R[p1]: must be symmetric positive semidefinite, but its smallest eigenvalue is -0.1',
+     fix('players[1].R[p1]: must be symmetric positive semidefinite, but its smallest eigenvalue '
+         'is -0.1',
          'R^ij needs every eigenvalue >= 0 (leave R[p1] out for zero)')),
     ('Rij-indefinite', mutated(P0 + ('R', 'p2'), [[0.1, 0.0], [0.0, -0.1]]),
-     fix('players[0].R[p2]: must be symmetric positive semidefinite, but its smallest eigenvalue is -0.1',
+     fix('players[0].R[p2]: must be symmetric positive semidefinite, but its smallest eigenvalue '
+         'is -0.1',
          'R^ij needs every eigenvalue >= 0 (leave R[p2] out for zero)')),
     ('Rij-wrong-size', mutated(P0 + ('R', 'p2'), 0.1),
      fix('players[0].R[p2]: must be 2x2, got 1x1',
@@ -146,7 +153,8 @@ MUTATIONS = [
      fix('players[1].R[p2]: must be 2x2, got 1x1',
          'R[p2] is m x m with m = 2, the controls of p2 (columns of players[1].B)')),
     ('R-not-mapping', mutated(P0 + ('R',), [[1.0]]),
-     fix('players[0].R: must be a mapping from player name to matrix, e.g. {p1: [[0.7]]}', 'here e.g. {p1: 1.0}')),
+     fix('players[0].R: must be a mapping from player name to matrix, e.g. {p1: [[0.7]]}',
+         'here e.g. {p1: 1.0}')),
     ('R-unknown-player', mutated(P0 + ('R', 'p9'), 1.0),
      fix('players[0].R[p9]: names no player', 'the game has p1, p2')),
     ('R-missing-Rii', mutated(P1 + ('R',), {'p1': 0.1}),
@@ -156,17 +164,21 @@ MUTATIONS = [
     ('A-nan', mutated(('A',), [[math.nan, 0.1], [0.0, 0.4]]),
      fix('A: must be finite (no NaN or inf)', 'replace the nan at [0, 0] with a finite number')),
     ('B-inf', mutated(P0 + ('B',), [[math.inf], [0.0]]),
-     fix('players[0].B: must be finite (no NaN or inf)', 'replace the inf at [0, 0] with a finite number')),
+     fix('players[0].B: must be finite (no NaN or inf)',
+         'replace the inf at [0, 0] with a finite number')),
     ('C-minus-inf', mutated(('C',), [[-math.inf, 0.0], [0.0, 1.0]]),
      fix('C: must be finite (no NaN or inf)', 'replace the -inf at [0, 0] with a finite number')),
     ('Q-nan', mutated(P1 + ('Q',), [[math.nan, 0.0], [0.0, 1.0]]),
-     fix('players[1].Q: must be finite (no NaN or inf)', 'replace the nan at [0, 0] with a finite number')),
+     fix('players[1].Q: must be finite (no NaN or inf)',
+         'replace the nan at [0, 0] with a finite number')),
     ('R-inf', mutated(P0 + ('R', 'p1'), math.inf),
-     fix('players[0].R[p1]: must be finite (no NaN or inf)', 'replace the inf with a finite number')),
+     fix('players[0].R[p1]: must be finite (no NaN or inf)',
+         'replace the inf with a finite number')),
     ('x0-nan', mutated(('x0',), [math.nan, 0.0]),
      fix('x0: must be finite (no NaN or inf)', 'replace the nan at [0] with a finite number')),
     ('reference-inf', mutated(P0 + ('reference',), [math.inf, 0.0]),
-     fix('players[0].reference: must be finite (no NaN or inf)', 'replace the inf at [0] with a finite number')),
+     fix('players[0].reference: must be finite (no NaN or inf)',
+         'replace the inf at [0] with a finite number')),
     # discount
     ('discount-zero', mutated(P0 + ('discount',), 0),
      fix('players[0].discount: must be in (0, 1], got 0', 'e.g. 0.9 (1 means no discounting)')),
@@ -175,51 +187,73 @@ MUTATIONS = [
     ('discount-above-one', mutated(P1 + ('discount',), 1.5),
      fix('players[1].discount: must be in (0, 1], got 1.5', 'e.g. 0.9 (1 means no discounting)')),
     ('discount-string', mutated(P0 + ('discount',), 'high'),
-     fix("players[0].discount: must be a number in (0, 1], got 'high'", 'e.g. 0.9 (1 means no discounting)')),
+     fix("players[0].discount: must be a number in (0, 1], got 'high'",
+         'e.g. 0.9 (1 means no discounting)')),
     ('discount-bool', mutated(P0 + ('discount',), True),
-     fix('players[0].discount: must be a number in (0, 1], got True', 'e.g. 0.9 (1 means no discounting)')),
+     fix('players[0].discount: must be a number in (0, 1], got True',
+         'e.g. 0.9 (1 means no discounting)')),
     ('discount-null', mutated(P0 + ('discount',), None),
-     fix('players[0].discount: must be a number in (0, 1], got None', 'e.g. 0.9 (1 means no discounting)')),
+     fix('players[0].discount: must be a number in (0, 1], got None',
+         'e.g. 0.9 (1 means no discounting)')),
     ('discount-nan', mutated(P0 + ('discount',), math.nan),
-     fix('players[0].discount: must be a number in (0, 1], got nan', 'e.g. 0.9 (1 means no discounting)')),
+     fix('players[0].discount: must be a number in (0, 1], got nan',
+         'e.g. 0.9 (1 means no discounting)')),
     ('discount-list', mutated(P0 + ('discount',), [0.9]),
-     fix('players[0].discount: must be a number in (0, 1], got [0.9]', 'e.g. 0.9 (1 means no discounting)')),
+     fix('players[0].discount: must be a number in (0, 1], got [0.9]',
+         'e.g. 0.9 (1 means no discounting)')),
     # names
     ('duplicate-names', mutated(P1 + ('name',), 'p1'),
-     fix("players[1].name: duplicate player name 'p1'", "give each player its own name, e.g. 'p2' (players[0] is 'p1')")),
-    ('name-digit-first', mutated(P0 + ('name',), '1p'), fix(f"players[0].name: '1p' {NAME_RULE}", "e.g. 'p1'")),
-    ('name-dash', mutated(P0 + ('name',), 'p-1'), fix(f"players[0].name: 'p-1' {NAME_RULE}", "e.g. 'p1'")),
-    ('name-space', mutated(P0 + ('name',), 'p 1'), fix(f"players[0].name: 'p 1' {NAME_RULE}", "e.g. 'p1'")),
-    ('name-slash', mutated(P0 + ('name',), 'a/b'), fix(f"players[0].name: 'a/b' {NAME_RULE}", "e.g. 'p1'")),
-    ('name-underscore-first', mutated(P0 + ('name',), '_p'), fix(f"players[0].name: '_p' {NAME_RULE}", "e.g. 'p1'")),
-    ('name-non-ascii-letter', mutated(P0 + ('name',), 'pé'), fix(f"players[0].name: 'pé' {NAME_RULE}", "e.g. 'p1'")),
-    ('name-non-ascii-digit', mutated(P1 + ('name',), 'p²'), fix(f"players[1].name: 'p²' {NAME_RULE}", "e.g. 'p2'")),
-    ('name-empty', mutated(P0 + ('name',), ''), fix('players[0].name: must be a non-empty string', "e.g. 'p1'")),
+     fix("players[1].name: duplicate player name 'p1'",
+         "give each player its own name, e.g. 'p2' (players[0] is 'p1')")),
+    ('name-digit-first', mutated(P0 + ('name',), '1p'),
+     fix(f"players[0].name: '1p' {NAME_RULE}", "e.g. 'p1'")),
+    ('name-dash', mutated(P0 + ('name',), 'p-1'),
+     fix(f"players[0].name: 'p-1' {NAME_RULE}", "e.g. 'p1'")),
+    ('name-space', mutated(P0 + ('name',), 'p 1'),
+     fix(f"players[0].name: 'p 1' {NAME_RULE}", "e.g. 'p1'")),
+    ('name-slash', mutated(P0 + ('name',), 'a/b'),
+     fix(f"players[0].name: 'a/b' {NAME_RULE}", "e.g. 'p1'")),
+    ('name-underscore-first', mutated(P0 + ('name',), '_p'),
+     fix(f"players[0].name: '_p' {NAME_RULE}", "e.g. 'p1'")),
+    ('name-non-ascii-letter', mutated(P0 + ('name',), 'pé'),
+     fix(f"players[0].name: 'pé' {NAME_RULE}", "e.g. 'p1'")),
+    ('name-non-ascii-digit', mutated(P1 + ('name',), 'p²'),
+     fix(f"players[1].name: 'p²' {NAME_RULE}", "e.g. 'p2'")),
+    ('name-empty', mutated(P0 + ('name',), ''),
+     fix('players[0].name: must be a non-empty string', "e.g. 'p1'")),
     ('name-number', mutated(P0 + ('name',), 7),
      fix('players[0].name: must be a non-empty string, got 7', "e.g. 'p1'")),
-    ('game-name-number', mutated(('name',), 7), fix('name: must be a non-empty string, got 7', "e.g. 'my_game'")),
+    ('game-name-number', mutated(('name',), 7),
+     fix('name: must be a non-empty string, got 7', "e.g. 'my_game'")),
     # missing and unknown keys
     ('missing-A', mutated(('A',), delete=True),
-     fix('A: missing', 'add A, the n x n state matrix (`lqgame init NAME` writes a commented template)')),
+     fix('A: missing',
+         'add A, the n x n state matrix (`lqgame init NAME` writes a commented template)')),
     ('missing-C', mutated(('C',), delete=True),
-     fix('C: missing', 'add C, the p x n output matrix (`lqgame init NAME` writes a commented template)')),
+     fix('C: missing',
+         'add C, the p x n output matrix (`lqgame init NAME` writes a commented template)')),
     ('missing-players', mutated(('players',), delete=True),
-     fix('players: missing', 'add players, the list of players (`lqgame init NAME` writes a commented template)')),
+     fix('players: missing',
+         'add players, the list of players (`lqgame init NAME` writes a commented template)')),
 ] + [
-    (f'missing-player-{key}', mutated(P1 + (key,), delete=True), prefix(f'players[1].{key}: missing; add {key}, '))
+    (f'missing-player-{key}', mutated(P1 + (key,), delete=True),
+     prefix(f'players[1].{key}: missing; add {key}, '))
     for key in ('name', 'B', 'D', 'Q', 'R', 'discount')
 ] + [
-    ('unknown-top-key', mutated(('gains',), 1), fix('gains: unknown key', f'allowed top-level keys are {TOP_KEYS}')),
+    ('unknown-top-key', mutated(('gains',), 1),
+     fix('gains: unknown key', f'allowed top-level keys are {TOP_KEYS}')),
     ('unknown-player-key', mutated(P0 + ('gain',), 1),
      fix('players[0].gain: unknown key', f'allowed keys are {PLAYER_KEYS}')),
     ('misspelt-player-key', mutated(P1 + ('refrence',), [0, 0]),
-     fix('players[1].refrence: unknown key', f"did you mean 'reference'? (allowed keys are {PLAYER_KEYS})")),
+     fix('players[1].refrence: unknown key',
+         f"did you mean 'reference'? (allowed keys are {PLAYER_KEYS})")),
     # wrong types
     ('A-string', mutated(('A',), 'identity'),
      fix('A: expected a number or nested list of numbers, got str',
          'write it as a list like [[1.0, 0.0], [0.0, 1.0]]')),
     ('A-bool', mutated(('A',), True),
-     fix('A: expected numbers, got bool', 'write numbers (YAML reads true, false, yes, no, on, off as booleans)')),
+     fix('A: expected numbers, got bool',
+         'write numbers (YAML reads true, false, yes, no, on, off as booleans)')),
     ('A-dict', mutated(('A',), {'a': 1}),
      fix('A: expected a number or nested list of numbers, got dict',
          'write it as a list like [[1.0, 0.0], [0.0, 1.0]]')),
@@ -235,21 +269,27 @@ MUTATIONS = [
      fix('players[0].Q: expected numbers, got NoneType',
          'fill in the empty entry (YAML reads an empty value, ~ or null as None)')),
     ('x0-bool-entry', mutated(('x0',), [True, 0.0]),
-     fix('x0: expected numbers, got bool', 'write numbers (YAML reads true, false, yes, no, on, off as booleans)')),
+     fix('x0: expected numbers, got bool',
+         'write numbers (YAML reads true, false, yes, no, on, off as booleans)')),
     ('players-string', mutated(('players',), 'p1, p2'),
-     fix('players: must be a list of players', 'start each player with "- name: p1" under players:')),
+     fix('players: must be a list of players',
+         'start each player with "- name: p1" under players:')),
     ('players-mapping', mutated(('players',), {'p1': {}}),
-     fix('players: must be a list of players', 'start each player with "- name: p1" under players:')),
+     fix('players: must be a list of players',
+         'start each player with "- name: p1" under players:')),
     ('player-not-mapping', mutated(P0, [1, 2]),
      fix('players[0]: must be a mapping with keys name, B, D, Q, R, discount',
          '`lqgame init NAME` writes a commented template')),
     ('empty-players', mutated(('players',), []),
-     fix('players: must list at least one player', '`lqgame init NAME` writes a commented template')),
+     fix('players: must list at least one player',
+         '`lqgame init NAME` writes a commented template')),
     # references
     ('reference-length', mutated(P0 + ('reference',), [1.0]),
-     fix('players[0].reference: must have length 2, got 1', 'a reference has one entry per output (C has 2 rows)')),
+     fix('players[0].reference: must have length 2, got 1',
+         'a reference has one entry per output (C has 2 rows)')),
     ('reference-matrix', mutated(P0 + ('reference',), [[1.0, 0.0]]),
-     fix('players[0].reference: must be a vector (flat list) of length 2', 'write it as one flat list, e.g. [1, 0]')),
+     fix('players[0].reference: must be a vector (flat list) of length 2',
+         'write it as one flat list, e.g. [1, 0]')),
     ('reference-string', mutated(P0 + ('reference',), 'up'),
      fix('players[0].reference: expected a number or nested list of numbers, got str',
          'write it as a list like [1.0, 0.0]')),
@@ -279,7 +319,8 @@ MUTATIONS = [
      fix('players[0].horizon: must be a positive integer or "inf", got -3',
          'e.g. 10, or inf for the limiting FNE gain')),
     ('horizon-fraction', mutated(P0 + ('horizon',), 2.5),
-     fix('players[0].horizon: must be a positive integer or "inf", got 2.5', 'a horizon counts stages, e.g. 2 or 3')),
+     fix('players[0].horizon: must be a positive integer or "inf", got 2.5',
+         'a horizon counts stages, e.g. 2 or 3')),
     ('horizon-word', mutated(P0 + ('horizon',), 'abc'),
      fix("players[0].horizon: must be a positive integer or \"inf\", got 'abc'",
          'e.g. 10, or inf for the limiting FNE gain')),
@@ -299,7 +340,8 @@ MUTATIONS = [
     ('x0-length', mutated(('x0',), [1.0]),
      fix('x0: must have length 2, got 1', 'x0 has one entry per state (A is 2x2)')),
     ('x0-matrix', mutated(('x0',), [[1.0, 0.0]]),
-     fix('x0: must be a vector (flat list) of length 2', 'write it as one flat list, e.g. [1, 0]')),
+     fix('x0: must be a vector (flat list) of length 2',
+         'write it as one flat list, e.g. [1, 0]')),
     ('version-2', mutated(('version',), 2),
      fix('version: unsupported game file version 2 (this reader knows version 1)',
          'write version: 1 (unquoted) or leave it out')),
@@ -341,7 +383,8 @@ TEXTS = [
     ('python-tag', '!!python/object/apply:os.system ["echo hi"]\n',
      hinted(r"^game file: line 1: could not determine a constructor for the tag "
      r"'tag:yaml\.org,2002:python/object/apply:os\.system' \(only plain YAML data is accepted; "
-     r"tags that construct objects are refused\)", 'remove the !tag and write plain numbers and lists')),
+     r"tags that construct objects are refused\)",
+            'remove the !tag and write plain numbers and lists')),
     ('python-tag-nested', 'A: !!python/name:os.system\nC: [[1]]\nplayers: []\n',
      hinted(r"^game file: line 1: could not determine a constructor for the tag "
             r"'tag:yaml\.org,2002:python/name:os\.system'",
@@ -350,24 +393,30 @@ TEXTS = [
      hinted(r"^game file: line 1: could not determine a constructor for the tag '!matrix'",
             'remove the !tag and write plain numbers and lists')),
     ('alias', 'A: &m [[0.5]]\nC: *m\nplayers: []\n',
-     fix('game file: line 2: YAML aliases (*m) are not allowed in game files', 'write the value out in full')),
+     fix('game file: line 2: YAML aliases (*m) are not allowed in game files',
+         'write the value out in full')),
     ('billion-laughs', 'a: &a ["x", "x"]\nb: &b [*a, *a]\nc: [*b, *b]\n',
-     fix('game file: line 2: YAML aliases (*a) are not allowed in game files', 'write the value out in full')),
+     fix('game file: line 2: YAML aliases (*a) are not allowed in game files',
+         'write the value out in full')),
     ('duplicate-top-key', 'A: [[0.5]]\nC: [[1]]\nA: [[0.4]]\n',
      fix("game file: line 3: duplicate key 'A'", 'keep only one of them')),
     ('duplicate-player-key', 'A: [[0.5]]\nC: [[1]]\nplayers:\n  - name: a\n    B: 1\n    B: 2\n',
      fix("game file: line 6: duplicate key 'B'", 'keep only one of them')),
     ('unhashable-key', '? [1, 2]\n: 3\n',
-     fix('game file: line 1: unhashable mapping key', 'keys are plain names such as A or discount')),
-    ('non-string-key', '1: 2\nA: [[1]]\n', fix('1: unknown key', f'allowed top-level keys are {TOP_KEYS}')),
+     fix('game file: line 1: unhashable mapping key',
+         'keys are plain names such as A or discount')),
+    ('non-string-key', '1: 2\nA: [[1]]\n',
+     fix('1: unknown key', f'allowed top-level keys are {TOP_KEYS}')),
     ('binary', 'A: !!binary aGVsbG8=\n' + yaml.safe_dump({k: BASE[k] for k in ('C', 'players')}),
      fix('A: expected a number or nested list of numbers, got bytes',
          'write it as a list like [[1.0, 0.0], [0.0, 1.0]]')),
     ('huge', BIG,
      fix(f'game file: too large ({len(BIG)} bytes; the limit is {MAX_GAME_BYTES})',
          'is this the game file? games are small YAML files')),
-    ('non-utf8', b'A: [[0.5]]\nname: "\xff\xfe"\n', fix('game file: not UTF-8 text', 'save the file as UTF-8')),
-    ('latin1', 'name: caf\u00e9\n'.encode('latin-1'), fix('game file: not UTF-8 text', 'save the file as UTF-8')),
+    ('non-utf8', b'A: [[0.5]]\nname: "\xff\xfe"\n',
+     fix('game file: not UTF-8 text', 'save the file as UTF-8')),
+    ('latin1', 'name: caf\u00e9\n'.encode('latin-1'),
+     fix('game file: not UTF-8 text', 'save the file as UTF-8')),
     ('deep-nesting', 'A: ' + '[' * 5000 + '1' + ']' * 5000 + '\n',
      fix('game file: nested too deeply to be a game file',
          'a matrix is a list of rows, e.g. [[1.0, 0.0], [0.0, 1.0]]')),
@@ -378,19 +427,22 @@ def dump(data):
     return yaml.safe_dump(data, sort_keys=False)
 
 
-@pytest.mark.parametrize('data,expected', [c[1:] for c in MUTATIONS], ids=[c[0] for c in MUTATIONS])
+@pytest.mark.parametrize('data,expected', [c[1:] for c in MUTATIONS],
+                         ids=[c[0] for c in MUTATIONS])
 def test_loads_game_refuses_mutation(data, expected):
     with pytest.raises(GameError, match=expected):
         loads_game(dump(data))
 
 
 # cases that only a file can express (the Python API has no version or top-level mapping)
-FILE_ONLY = {'missing-A', 'missing-C', 'missing-players', 'unknown-top-key', 'version-2', 'version-string',
+FILE_ONLY = {'missing-A', 'missing-C', 'missing-players', 'unknown-top-key', 'version-2',
+             'version-string',
              'version-bool'}
 API_CASES = [c for c in MUTATIONS if c[0] not in FILE_ONLY]
 
 
-@pytest.mark.parametrize('data,expected', [c[1:] for c in API_CASES], ids=[c[0] for c in API_CASES])
+@pytest.mark.parametrize('data,expected', [c[1:] for c in API_CASES],
+                         ids=[c[0] for c in API_CASES])
 def test_make_game_refuses_mutation(data, expected):
     """The same rules hold for the Python API, without a file."""
     with pytest.raises(GameError, match=expected):
@@ -442,15 +494,19 @@ DID_YOU_MEAN = [
     ('player-key-case', mutated(P0 + ('q',), 1.0), "players[0].q: unknown key; did you mean 'Q'?"),
     ('top-key-player', mutated(('player',), []), "player: unknown key; did you mean 'players'?"),
     ('top-key-x_0', mutated(('x_0',), [1.0, 0.0]), "x_0: unknown key; did you mean 'x0'?"),
-    ('R-player-case', mutated(P0 + ('R', 'P2'), 0.1), "players[0].R[P2]: names no player; did you mean 'p2'?"),
+    ('R-player-case', mutated(P0 + ('R', 'P2'), 0.1),
+     "players[0].R[P2]: names no player; did you mean 'p2'?"),
     ('reference-seqence', mutated(P1 + ('reference',), {'seqence': [[0.0, 1.0]]}),
-     "players[1].reference: a mapping reference must be {sequence: [[...], ...]}; did you mean 'sequence'?"),
+     "players[1].reference: a mapping reference must be {sequence: [[...], ...]}; did you mean "
+     "'sequence'?"),
     ('horizon-infinite', mutated(P0 + ('horizon',), 'infinite'),
-     "players[0].horizon: must be a positive integer or \"inf\", got 'infinite'; did you mean 'inf'?"),
+     "players[0].horizon: must be a positive integer or \"inf\", got 'infinite'; did you mean "
+     "'inf'?"),
 ]
 
 
-@pytest.mark.parametrize('data,expected', [c[1:] for c in DID_YOU_MEAN], ids=[c[0] for c in DID_YOU_MEAN])
+@pytest.mark.parametrize('data,expected', [c[1:] for c in DID_YOU_MEAN],
+                         ids=[c[0] for c in DID_YOU_MEAN])
 def test_near_misses_say_did_you_mean(data, expected):
     with pytest.raises(GameError, match=prefix(expected)):
         loads_game(dump(data))
@@ -458,7 +514,8 @@ def test_near_misses_say_did_you_mean(data, expected):
 
 @pytest.mark.parametrize('data,hint', [
     (mutated(P0 + ('discount',), '0.9'), 'write the number without quotes'),
-    (mutated(P0 + ('Q',), [[2.0, 1.0], [0.0, 2.0]]), "use its symmetric part (Q + Q')/2, here 0.5 for both"),
+    (mutated(P0 + ('Q',), [[2.0, 1.0], [0.0, 2.0]]),
+     "use its symmetric part (Q + Q')/2, here 0.5 for both"),
     (mutated(P1 + ('R', 'p2'), [[1.0, 0.0], [0.0, 1e-20]]),
      "R^ii, p2's cost on its own control, needs every eigenvalue > 0, e.g. [[1, 0], [0, 1]]"),
     (mutated(P0 + ('name',), 'p-1'), "e.g. 'p1'"),
@@ -475,8 +532,10 @@ def test_specific_hints(data, hint):
 
 
 def test_tiny_eigenvalue_is_named_relative_to_the_largest():
-    with pytest.raises(GameError, match=prefix('players[1].R[p2]: must be symmetric positive definite, but its '
-                                               'smallest eigenvalue 1e-13 is tiny next to the largest 1; ')):
+    with pytest.raises(GameError, match=prefix('players[1].R[p2]: must be symmetric positive '
+                                               'definite, but its '
+                                               'smallest eigenvalue 1e-13 is tiny next to the '
+                                               'largest 1; ')):
         loads_game(dump(mutated(P1 + ('R', 'p2'), [[1.0, 0.0], [0.0, 1e-13]])))
 
 
@@ -484,14 +543,18 @@ def test_api_unknown_player_lists_the_players():
     game = loads_game(dump(BASE))
     with pytest.raises(GameError, match=exact("player: unknown player 'p3'; the game has p1, p2")):
         game.index('p3')
-    with pytest.raises(GameError, match=exact("player: unknown player 'P1'; did you mean 'p1'? (the game has p1, p2)")):
+    with pytest.raises(GameError, match=exact(
+            "player: unknown player 'P1'; did you mean 'p1'? (the game has p1, p2)")):
         game.index('P1')
-    with pytest.raises(GameError, match=exact('player: index 2 out of range 0..1; use 0..1 or a name (p1, p2)')):
+    with pytest.raises(GameError, match=exact(
+            'player: index 2 out of range 0..1; use 0..1 or a name (p1, p2)')):
         game.index(2)
-    with pytest.raises(GameError, match=exact("horizon[p3]: unknown player 'p3'; the game has p1, p2")):
+    with pytest.raises(GameError,
+                       match=exact("horizon[p3]: unknown player 'p3'; the game has p1, p2")):
         game.with_horizons({'p3': 4})
     nox0 = loads_game(dump(mutated(('x0',), delete=True)))
-    with pytest.raises(GameError, match=exact('x0: no initial state; add x0 (2 numbers, one per state) to the game '
+    with pytest.raises(GameError, match=exact('x0: no initial state; add x0 (2 numbers, one per '
+                                              'state) to the game '
                                               'file or give --x0')):
         nox0.require_x0()
 
@@ -505,19 +568,23 @@ def test_object_constructing_tag_is_not_executed(tmp_path):
             loads_game(text)
         path = tmp_path / 'evil.yaml'
         path.write_text(text)
-        with pytest.raises(GameError, match='^' + re.escape(str(path)) + ': line 1: could not determine'):
+        with pytest.raises(GameError, match='^' + re.escape(str(path))
+                           + ': line 1: could not determine'):
             load_game(path)
     assert not marker.exists()
 
 
 def test_load_game_names_the_file(tmp_path):
     missing = tmp_path / 'nope.yaml'
-    with pytest.raises(GameError, match=fix(f'{missing}: cannot read game file (No such file or directory)',
+    with pytest.raises(GameError, match=fix(f'{missing}: cannot read game file (No such file or '
+                                            'directory)',
                                             f'check the path, or create a template with '
                                             f'`lqgame init {missing}`')):
         load_game(missing)
-    with pytest.raises(GameError, match=hinted('^' + re.escape(str(tmp_path)) + r': cannot read game file \(',
-                                               'give the path of the .yaml file, not of a directory')):
+    with pytest.raises(GameError, match=hinted('^' + re.escape(str(tmp_path))
+                                               + r': cannot read game file \(',
+                                               'give the path of the .yaml file, not of a '
+                                               'directory')):
         load_game(tmp_path)
     big = tmp_path / 'big.yaml'
     big.write_bytes(b'#' * (MAX_GAME_BYTES + 1))
@@ -535,7 +602,8 @@ def test_load_game_names_the_file(tmp_path):
     (P0 + ('horizon',), 'inf', lambda g: g.players[0].horizon == math.inf),
     (P0 + ('horizon',), 'INF', lambda g: g.players[0].horizon == math.inf),
     (P0 + ('horizon',), math.inf, lambda g: g.players[0].horizon == math.inf),
-    (P0 + ('horizon',), 7.0, lambda g: g.players[0].horizon == 7 and isinstance(g.players[0].horizon, int)),
+    (P0 + ('horizon',), 7.0, lambda g: g.players[0].horizon == 7
+     and isinstance(g.players[0].horizon, int)),
     (P0 + ('horizon',), ' 8 ', lambda g: g.players[0].horizon == 8),
     (P0 + ('discount',), 1, lambda g: g.players[0].discount == 1.0),
     (P0 + ('R', 'p1'), [[2.0]], lambda g: g.players[0].R[0].shape == (1, 1)),
@@ -588,7 +656,8 @@ def assert_same_game(a, b):
         same(pa.reference.values, pb.reference.values)
 
 
-@pytest.mark.parametrize('path', sorted(p for p in CONFIG.glob('*.yaml') if not p.name.endswith('.params.yaml')),
+@pytest.mark.parametrize('path', sorted(p for p in CONFIG.glob('*.yaml')
+                                        if not p.name.endswith('.params.yaml')),
                          ids=lambda p: p.name)
 def test_round_trip_config_files(path):
     game = load_game(path)
@@ -631,7 +700,8 @@ CLI_CASES = ([(c[0], dump(c[1]), c[2]) for c in MUTATIONS] + [c for c in TEXTS i
              + [(c[0], dump(c[1]), prefix(c[2])) for c in DID_YOU_MEAN])
 
 
-@pytest.mark.parametrize('payload,expected', [c[1:] for c in CLI_CASES], ids=[c[0] for c in CLI_CASES])
+@pytest.mark.parametrize('payload,expected', [c[1:] for c in CLI_CASES],
+                         ids=[c[0] for c in CLI_CASES])
 def test_cli_solve_refuses_bad_game_in_process(tmp_path, capsys, payload, expected):
     path = _write(tmp_path, payload)
     assert cli.main(['solve', str(path), '--horizon', '3']) == 2
@@ -656,12 +726,15 @@ RANGE_FORMS = 'e.g. --horizons 1:20, 1:50:5 or 1,2,10'
      fix('--horizon: must be a positive integer or "inf", got 0', HORIZON_FORMS)),
     (['solve', '{good}', '--horizon', 'abc'],
      fix("--horizon: must be a positive integer or \"inf\", got 'abc'", HORIZON_FORMS)),
-    (['solve', '{good}', '--horizon', 'Inf.'], fix("--horizon: must be a positive integer or \"inf\", got 'Inf.'",
+    (['solve', '{good}', '--horizon', 'Inf.'], fix("--horizon: must be a positive integer or "
+                                                   "\"inf\", got 'Inf.'",
                                                    HORIZON_FORMS)),
     (['solve', '{good}', '--horizon', 'infinty'],
-     fix("--horizon: must be a positive integer or \"inf\", got 'infinty'", "did you mean 'inf'?")),
+     fix("--horizon: must be a positive integer or \"inf\", got 'infinty'",
+         "did you mean 'inf'?")),
     (['solve', '{good}', '--horizon', '3.5'],
-     fix("--horizon: must be a positive integer or \"inf\", got '3.5'", 'a horizon counts stages, e.g. 3 or 4')),
+     fix("--horizon: must be a positive integer or \"inf\", got '3.5'",
+         'a horizon counts stages, e.g. 3 or 4')),
     (['solve', '{good}', '--horizon', 'inf'],
      exact('--horizon: solve takes a finite T; use `lqgame limit` for the infinite horizon')),
     (['solve', '{good}', '--horizon', '3', '--x0', '1'],
@@ -676,21 +749,28 @@ RANGE_FORMS = 'e.g. --horizons 1:20, 1:50:5 or 1,2,10'
      fix("--horizons: expected FIRST:LAST[:STEP] or a comma list of integers, got '1:9:0'",
          'STEP must be at least 1, e.g. --horizons 1:9:1')),
     (['sweep', '{good}', '--horizons', '1-20'],
-     fix("--horizons: expected FIRST:LAST[:STEP] or a comma list of integers, got '1-20'", RANGE_FORMS)),
+     fix("--horizons: expected FIRST:LAST[:STEP] or a comma list of integers, got '1-20'",
+         RANGE_FORMS)),
     (['sweep', '{good}', '--horizons', '0,1'],
-     fix("--horizons: horizons must be positive integers, got '0,1'", f'horizons start at 1, {RANGE_FORMS}')),
-    (['bound', '{good}', '--horizon', 'p9=3'], fix("horizon[p9]: unknown player 'p9'", 'the game has p1, p2')),
+     fix("--horizons: horizons must be positive integers, got '0,1'",
+         f'horizons start at 1, {RANGE_FORMS}')),
+    (['bound', '{good}', '--horizon', 'p9=3'],
+     fix("horizon[p9]: unknown player 'p9'", 'the game has p1, p2')),
     (['bound', '{good}', '--horizon', 'P2=3'],
      fix("horizon[P2]: unknown player 'P2'", "did you mean 'p2'? (the game has p1, p2)")),
     (['bound', '{good}', '--horizon', 'p1'],
      fix("--horizon: expected NAME=T (e.g. p1=5 or p2=inf), got 'p1'",
          'give one --horizon NAME=T per player, e.g. --horizon p1=5 --horizon p2=inf')),
-    (['bound', '{good}', '--horizon', 'p1=0'], fix('horizon[p1]: must be a positive integer or "inf", got 0',
+    (['bound', '{good}', '--horizon', 'p1=0'], fix('horizon[p1]: must be a positive integer or '
+                                                   '"inf", got 0',
                                                    HORIZON_FORMS)),
     (['limit', '{missing}'], fix('{missing}: cannot read game file (No such file or directory)',
-                                 'check the path, or create a template with `lqgame init {missing}`')),
-    (['limit', 'missing_game.yaml'], fix('missing_game.yaml: cannot read game file (No such file or directory)',
-                                         'check the path, or create a template with `lqgame init missing_game.yaml`')),
+                                 'check the path, or create a template with `lqgame init '
+                                 '{missing}`')),
+    (['limit', 'missing_game.yaml'], fix('missing_game.yaml: cannot read game file (No such file '
+                                         'or directory)',
+                                         'check the path, or create a template with `lqgame init '
+                                         'missing_game.yaml`')),
     (['limit', '{tmp}'], hinted(prefix('{tmp}: cannot read game file ('),
                                 'give the path of the .yaml file, not of a directory')),
     (['init', '9lives'], fix(f"NAME: '9lives' {NAME_RULE}", "e.g. 'game_9lives'")),
@@ -698,7 +778,8 @@ RANGE_FORMS = 'e.g. --horizons 1:20, 1:50:5 or 1,2,10'
 def test_cli_refuses_bad_arguments(tmp_path, capsys, monkeypatch, argv, expected):
     monkeypatch.chdir(tmp_path)
     missing = str(tmp_path / 'missing.yaml')
-    argv = [a.format(good=CONFIG / 'paper_example_zero_reference.yaml', missing=missing, tmp=tmp_path)
+    argv = [a.format(good=CONFIG / 'paper_example_zero_reference.yaml', missing=missing,
+                     tmp=tmp_path)
             for a in argv]
     assert cli.main(argv) == 2
     out, err = capsys.readouterr()
@@ -713,21 +794,27 @@ def test_cli_refuses_bad_arguments(tmp_path, capsys, monkeypatch, argv, expected
 
 # argparse errors: one line, exit 2, a near choice or option suggested, else a pointer to --help
 @pytest.mark.parametrize('argv,expected', [
-    (['slove', 'g.yaml'], "lqgame: error: argument COMMAND: invalid choice: 'slove' (choose from "),
+    (['slove', 'g.yaml'],
+     "lqgame: error: argument COMMAND: invalid choice: 'slove' (choose from "),
     (['run', '{good}', '-S', '3', '--on-timeout', 'hld'],
-     "lqgame run: error: argument --on-timeout: invalid choice: 'hld' (choose from abort, hold, zero); "
+     "lqgame run: error: argument --on-timeout: invalid choice: 'hld' (choose from abort, hold, "
+     "zero); "
      "did you mean 'hold'?"),
-    (['node', 'plnt'], "lqgame node: error: argument node: invalid choice: 'plnt' (choose from plant, player, "
-                       "recorder); did you mean 'plant'?"),
+    (['node', 'plnt'],
+     "lqgame node: error: argument node: invalid choice: 'plnt' (choose from plant, player, "
+     "recorder); did you mean 'plant'?"),
     (['solve', '{good}', '--horizn', '3'],
-     'lqgame solve: error: the following arguments are required: --horizon/-T; did you mean --horizon? '
+     'lqgame solve: error: the following arguments are required: --horizon/-T; did you mean '
+     '--horizon? '
      '(--horizn is not an option)'),
     (['solve', '{good}', '-T', '3', '--jsn'],
-     'lqgame solve: error: unrecognized arguments: --jsn; did you mean --json? (--jsn is not an option)'),
+     'lqgame solve: error: unrecognized arguments: --jsn; did you mean --json? (--jsn is not an '
+     'option)'),
     (['solve', '{good}', '-T', '3', 'extra'],
      'lqgame solve: error: unrecognized arguments: extra; see `lqgame solve --help`'),
     (['solve', '{good}', '-T', '3', '--x0', '-1,0,0'],
-     'lqgame solve: error: argument --x0: expected one argument; a value that starts with - needs the form '
+     'lqgame solve: error: argument --x0: expected one argument; a value that starts with - needs '
+     'the form '
      '--OPTION=VALUE'),
     (['solve'], 'lqgame solve: error: the following arguments are required: GAME, --horizon/-T; '
                 'see `lqgame solve --help`'),
@@ -753,7 +840,8 @@ def test_cli_argument_error_subprocess_one_line():
     assert proc.returncode == 2 and proc.stdout == '' and 'Traceback' not in proc.stderr
     lines = proc.stderr.splitlines()
     assert len(lines) == 1, proc.stderr
-    assert lines[0].startswith("lqgame: error: argument COMMAND: invalid choice: 'limt' (choose from solve, limit, ")
+    assert lines[0].startswith(
+        "lqgame: error: argument COMMAND: invalid choice: 'limt' (choose from solve, limit, ")
     assert lines[0].endswith("; did you mean 'limit'?")
 
 
@@ -761,7 +849,8 @@ def test_init_unwritable_path_one_line(tmp_path, capsys):
     target = tmp_path / 'no' / 'such' / 'dir' / 'g.yaml'
     assert cli.main(['init', 'g', '--output', str(target)]) == 2
     out, err = capsys.readouterr()
-    assert out == '' and err == (f'lqgame init: {target}: cannot write (No such file or directory); check that its '
+    assert out == '' and err == (f'lqgame init: {target}: cannot write (No such file or '
+                                 'directory); check that its '
                                  'directory exists and is writable\n')
 
 
@@ -775,7 +864,8 @@ def test_cli_subprocess_exit_2_one_line_no_traceback(tmp_path, case):
     marker = tmp_path / 'pwned'
     if case == 'python-tag':
         path.write_text(f'!!python/object/apply:os.system ["touch {marker}"]\n')
-    proc = subprocess.run([sys.executable, '-m', 'lqgame_ros.cli', 'solve', str(path), '--horizon', '3'],
+    proc = subprocess.run([sys.executable, '-m', 'lqgame_ros.cli', 'solve', str(path), '--horizon',
+                           '3'],
                           capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert proc.returncode == 2
     assert proc.stdout == ''

@@ -1,4 +1,5 @@
-"""ROS-free numerical core of lqgame_ros (imports numpy and scipy only).
+"""
+ROS-free numerical core of lqgame_ros (imports numpy and scipy only).
 
 Paper: Huang, Yang, Mu, Mei, "On finite-horizon approximation of an
 infinite-horizon feedback Nash equilibrium in discrete-time LQ games".
@@ -19,11 +20,14 @@ _EXPORTS = {
     'limit': ('LimitFNE', 'best_response_gain', 'limit_fne'),
     'riccati': ('FNE', 'PlayerFNE', 'backward_steps', 'solve_fne'),
     'strategy': ('FiniteHorizonStrategy', 'PlayerStrategy', 'Sweep', 'sweep'),
-    'closedloop': ('Trajectory', 'closed_loop_costs', 'simulate', 'stage_costs', 'output_stage_costs',
+    'closedloop': ('Trajectory', 'closed_loop_costs', 'simulate', 'stage_costs',
+                   'output_stage_costs',
                    'stationary_costs'),
-    'noise': ('Noise', 'parse_noise', 'parse_seed', 'Disturbance', 'ExpectedCost', 'expected_costs', 'NoisyRun',
+    'noise': ('Noise', 'parse_noise', 'parse_seed', 'Disturbance', 'ExpectedCost',
+              'expected_costs', 'NoisyRun',
               'simulate_noisy'),
-    'gap': ('NashGap', 'PlayerGap', 'BestResponse', 'GapSweep', 'nash_gap', 'best_response', 'gap_sweep'),
+    'gap': ('NashGap', 'PlayerGap', 'BestResponse', 'GapSweep', 'nash_gap', 'best_response',
+            'gap_sweep'),
 }
 _MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
 
@@ -32,7 +36,8 @@ __all__ = [name for names in _EXPORTS.values() for name in names]
 
 def __getattr__(name):
     module = _MODULE_OF.get(name)
-    if module is None:  # submodules (``from lqgame_ros.core import riccati``) are found by the import system
+    # submodules (``from lqgame_ros.core import riccati``) are found by the import system
+    if module is None:
         raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
     value = getattr(importlib.import_module(f'.{module}', __name__), name)
     globals()[name] = value

@@ -1,4 +1,5 @@
-"""Compiled backward recursion (optional: needs numba).
+"""
+Compiled backward recursion (optional: needs numba).
 
 The numpy step (:func:`lqgame_ros.core.riccati.step_value`) spends most of
 its time in Python overhead for small state sizes (about 25 numpy calls per
@@ -64,7 +65,8 @@ def available():
 
 
 def use_for(game, stages):
-    """Whether the compiled path should run ``stages`` stages of ``game``.
+    """
+    Whether the compiled path should run ``stages`` stages of ``game``.
 
     Once numba is loaded in this process, always. Before that only where
     loading it pays: a small game (n+1 and M at most :data:`MAX_SIZE`, where
@@ -88,7 +90,8 @@ def use_for(game, stages):
 
 
 def run(c, V, stages, keep_all, rcond_singular, rcond_warn, keep_steps=None):
-    """Run ``stages`` backward steps from the augmented value ``V`` with constant references.
+    """
+    Run ``stages`` backward steps from the augmented value ``V`` with constant references.
 
     Parameters
     ----------
@@ -114,6 +117,7 @@ def run(c, V, stages, keep_all, rcond_singular, rcond_warn, keep_steps=None):
         steps done; ``code`` OK / SINGULAR / NONFINITE for step ``done + 1``
         with ``rcond`` there; ``warn_step`` (0 if none) and ``warn_rcond``
         for the first step with ``rcond < rcond_warn``.
+
     """
     kernel = _compile()
     g = c.game
@@ -125,7 +129,8 @@ def run(c, V, stages, keep_all, rcond_singular, rcond_warn, keep_steps=None):
     stats = np.zeros(4)
     loop = kernel.recursion_small if n1 <= MAX_SIZE and M <= MAX_SIZE else kernel.recursion_blas
     starts = np.array([s.start for s in g.slices] + [M], dtype=np.int64)
-    arrays = map(np.ascontiguousarray, (c.Aaug, c.Baug, c.BdT, starts, c.own.astype(np.int64), c.Hc, c.rhs_c,
+    arrays = map(np.ascontiguousarray, (c.Aaug, c.Baug, c.BdT, starts, c.own.astype(np.int64),
+                                        c.Hc, c.rhs_c,
                                         c.W_half, c.CQD, c.CQC_half, c.dhalf[:, 0, 0]))
     done, code = loop(*arrays, Vw, int(stages), int(keep_all),
                       float(rcond_singular), float(rcond_warn), steps, KL_all, V_all, stats)

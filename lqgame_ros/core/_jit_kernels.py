@@ -1,4 +1,5 @@
-"""numba kernels of the compiled recursion (imported by :mod:`lqgame_ros.core._jit` on first use only).
+"""
+numba kernels of the compiled recursion (imported by :mod:`lqgame_ros.core._jit` on first use only).
 
 Two loops share one LU: ``recursion_small`` forms every product with
 explicit loops (a few entries each: no call overhead at all), and
@@ -21,7 +22,8 @@ _DOUBLE, _TRANS, _NOTRANS = np.int8(ord('d')), np.int8(ord('t')), np.int8(ord('n
 
 @numba.njit(cache=True, nogil=True)
 def lu_solve(H, X, piv):  # pragma: no cover - compiled
-    """Solve ``H [A | R] = [I | rhs]`` in place on ``X`` = [I rhs] -> [H^-1 | K L].
+    """
+    Solve ``H [A | R] = [I | rhs]`` in place on ``X`` = [I rhs] -> [H^-1 | K L].
 
     Returns ``(code, rcond)`` with the exact 1-norm ``rcond``; ``H`` is overwritten by its LU.
     """
@@ -56,7 +58,8 @@ def lu_solve(H, X, piv):  # pragma: no cover - compiled
                 X[j, col] = X[p, col]
                 X[p, col] = tmp
         # row operations on 1-D rows, the pivot row copied: the compiler then knows the rows do not
-        # overlap and vectorises them (2-2.3x faster than X[r, col] -= f * X[j, col]; same arithmetic)
+        # overlap and vectorises them (2-2.3x faster than X[r, col] -= f * X[j, col]; same
+        # arithmetic)
         xj[:] = X[j]
         for r in range(j + 1, M):
             f = H[r, j] / H[j, j]
@@ -103,8 +106,10 @@ def keep(k, keep_all, keep_steps, kept, KL, Vn, KL_all, V_all):  # pragma: no co
 
 
 @numba.njit(cache=True, nogil=True)
-def recursion_small(Aaug, Baug, BdT, starts, own, Hc, rhs_c, W_half, CQD, CQC_half, dhalf, V, stages, keep_all,
-                    rcond_singular, rcond_warn, keep_steps, KL_all, V_all, stats):  # pragma: no cover - compiled
+def recursion_small(Aaug, Baug, BdT, starts, own, Hc, rhs_c, W_half, CQD, CQC_half, dhalf, V,
+                    stages, keep_all,
+                    # pragma: no cover - compiled
+                    rcond_singular, rcond_warn, keep_steps, KL_all, V_all, stats):
     """Every product by explicit loops (small games)."""
     N, n1, _ = V.shape
     n = n1 - 1
@@ -201,7 +206,8 @@ def recursion_small(Aaug, Baug, BdT, starts, own, Hc, rhs_c, W_half, CQD, CQC_ha
 
 @numba.njit(cache=True, nogil=True)
 def gemm(ta, tb, alpha, A, B, beta, C, sc):  # pragma: no cover - compiled
-    """``C = alpha op(A) op(B) + beta C`` in place, on 2-D row-major views with unit column stride.
+    """
+    ``C = alpha op(A) op(B) + beta C`` in place, on 2-D row-major views with unit column stride.
 
     Any row stride (a block of a larger array) is passed to BLAS as the leading
     dimension, so blocks are neither copied nor allocated; the row-major
@@ -214,16 +220,20 @@ def gemm(ta, tb, alpha, A, B, beta, C, sc):  # pragma: no cover - compiled
         raise ValueError('gemm: every operand needs unit column stride')
     sc[0] = alpha
     sc[1] = beta
-    if _xxgemm(_DOUBLE, _TRANS if tb else _NOTRANS, _TRANS if ta else _NOTRANS, n, m, k, sc[0:].ctypes,
+    if _xxgemm(_DOUBLE, _TRANS if tb else _NOTRANS, _TRANS if ta else _NOTRANS, n, m, k,
+               sc[0:].ctypes,
                B.ctypes, B.strides[0] // 8, A.ctypes, A.strides[0] // 8, sc[1:].ctypes, C.ctypes,
                C.strides[0] // 8) != 0:
         raise RuntimeError('BLAS dgemm is not available to numba (scipy.linalg.cython_blas)')
 
 
 @numba.njit(cache=True, nogil=True)
-def recursion_blas(Aaug, Baug, BdT, starts, own, Hc, rhs_c, W_half, CQD, CQC_half, dhalf, V, stages, keep_all,
-                   rcond_singular, rcond_warn, keep_steps, KL_all, V_all, stats):  # pragma: no cover - compiled
-    """The products by BLAS ``dgemm`` on blocks in place (larger games).
+def recursion_blas(Aaug, Baug, BdT, starts, own, Hc, rhs_c, W_half, CQD, CQC_half, dhalf, V,
+                   stages, keep_all,
+                   # pragma: no cover - compiled
+                   rcond_singular, rcond_warn, keep_steps, KL_all, V_all, stats):
+    """
+    Return the products by BLAS ``dgemm`` on blocks in place (larger games).
 
     Per player: ``Z = (E_i + 1/2 [K L]'W_i[K L])``, then ``delta_i/2 F'PF``
     accumulated into its n x n block by a second product (``beta = 1``) and

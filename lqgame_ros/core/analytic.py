@@ -1,4 +1,5 @@
-"""The exact costs a run is compared with: the strategy's closed loop, the limiting FNE.
+"""
+The exact costs a run is compared with: the strategy's closed loop, the limiting FNE.
 
 One implementation for every report of a run (``lqgame run``, ``lqgame
 evaluate``, the demo), and the checks a launcher makes before it starts a
@@ -17,7 +18,8 @@ __all__ = ['AnalyticCosts', 'analytic_costs', 'limit_failure_text', 'check_horiz
 
 
 def limit_failure_text(lim):
-    """Which part of Assumption 1 fails for ``lim`` (a :class:`~.limit.LimitFNE`), with what may help.
+    """
+    Which part of Assumption 1 fails for ``lim`` (a :class:`~.limit.LimitFNE`), with what may help.
 
     The text of ``lqgame limit`` (and ``lqgame run`` for a player at
     ``inf``); ``None`` if the limit exists.
@@ -26,16 +28,19 @@ def limit_failure_text(lim):
         return with_hint(lim.failure, solver_hint(lim.failure))
     if lim.closed_loop_norm < 1:
         return None
-    fact = (f'the limiting FNE is not stable: ||A + sum_j B^j K^j*||_2 = {lim.closed_loop_norm:.6g} >= 1 '
+    fact = ('the limiting FNE is not stable: ||A + sum_j B^j K^j*||_2 = '
+            f'{lim.closed_loop_norm:.6g} >= 1 '
             f'(spectral radius {lim.spectral_radius:.6g})')
     if lim.spectral_radius < 1:
-        return with_hint(fact, 'the loop still converges (spectral radius < 1); only the norm test of '
-                               'Assumption 1(iii) fails, which the paper\'s results need')
+        return with_hint(fact,
+                         'the loop still converges (spectral radius < 1); only the norm test of '
+                         'Assumption 1(iii) fails, which the paper\'s results need')
     return with_hint(fact, solver_hint('not stable'))
 
 
 def check_horizons(game, horizons=None):
-    """The strategy players at these horizons will compute, or the reason they cannot.
+    """
+    Return the strategy players at these horizons will compute, or the reason they cannot.
 
     Parameters
     ----------
@@ -55,6 +60,7 @@ def check_horizons(game, horizons=None):
         of ``lqgame limit``, naming the players).
     SolverError
         ``H`` is singular at a step some player's horizon reaches (naming them).
+
     """
     game = game if horizons is None else game.with_horizons(
         horizons if isinstance(horizons, dict) else dict(enumerate(horizons)))
@@ -64,7 +70,8 @@ def check_horizons(game, horizons=None):
         limit = limit_fne(game)
         if not limit.ok:
             who = ', '.join(at_inf)
-            raise ConvergenceError(f'{"player" if len(at_inf) == 1 else "players"} {who} at horizon inf: the game '
+            raise ConvergenceError(f'{"player" if len(at_inf) == 1 else "players"} {who} at '
+                                   'horizon inf: the game '
                                    f'has no limiting FNE: {limit_failure_text(limit)}')
     try:
         return FiniteHorizonStrategy(game, game.horizons, limit=limit)
@@ -73,13 +80,15 @@ def check_horizons(game, horizons=None):
         who = [f'{n} (horizon {T})' for n, T in zip(game.names, game.horizons)
                if T != math.inf and (step is None or T >= step)]
         new = SolverError(f'{", ".join(who) or "a player"}: {err}')
-        new.step, new.stage, new.cond = step, getattr(err, 'stage', None), getattr(err, 'cond', None)
+        new.step, new.stage, new.cond = step, getattr(err, 'stage', None), getattr(err, 'cond',
+                                                                                   None)
         raise new from None
 
 
 @dataclass(frozen=True)
 class AnalyticCosts:
-    """Exact infinite-horizon costs from ``x``, by player name.
+    """
+    Exact infinite-horizon costs from ``x``, by player name.
 
     Attributes
     ----------
@@ -89,6 +98,7 @@ class AnalyticCosts:
         Of the limiting FNE (empty if it does not exist).
     notes : list of str
         Why a figure is missing.
+
     """
 
     closed_loop: dict
@@ -97,7 +107,8 @@ class AnalyticCosts:
 
 
 def analytic_costs(game, horizons=None, x=None, strategy=None, limit=None):
-    """The closed-loop cost of the strategy at ``horizons`` and the limiting FNE's cost, from ``x``.
+    """
+    Return the closed-loop cost of the strategy at ``horizons`` and the limiting FNE's cost, from ``x``.
 
     Parameters
     ----------
@@ -115,6 +126,7 @@ def analytic_costs(game, horizons=None, x=None, strategy=None, limit=None):
     -------
     AnalyticCosts
         A figure that cannot be computed is left out and its reason noted.
+
     """
     notes = []
     closed, lim_costs = {}, {}
@@ -125,7 +137,8 @@ def analytic_costs(game, horizons=None, x=None, strategy=None, limit=None):
     except (SolverError, GameError) as err:
         notes.append(f'analytic closed-loop cost unavailable: {err}')
     try:
-        lim = limit if limit is not None else (strategy.limit if strategy is not None and strategy.limit
+        lim = limit if limit is not None else (strategy.limit if strategy is not None
+                                               and strategy.limit
                                               is not None else limit_fne(game))
         if lim.ok:
             lim_costs = dict(zip(game.names, map(float, lim.costs(x))))

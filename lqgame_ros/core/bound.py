@@ -21,7 +21,8 @@ def zeta(r, delta):
 
 @dataclass(frozen=True, eq=False)
 class TheoremBound:
-    """Theorem 1 quantities for given player horizons.
+    """
+    Theorem 1 quantities for given player horizons.
 
     Attributes
     ----------
@@ -52,6 +53,7 @@ class TheoremBound:
     J_tilde, J, gap : ndarray, shape (N,)
         Closed-loop cost of the finite-horizon strategy, limiting-FNE cost and
         ``|J_tilde - J|``.
+
     """
 
     horizons: tuple
@@ -75,7 +77,8 @@ class TheoremBound:
 
     @property
     def caveat(self):
-        """Why the bound does not apply to this game and these horizons, or ``None`` when it does.
+        """
+        Why the bound does not apply to this game and these horizons, or ``None`` when it does.
 
         Every output that prints the bound prints this next to it
         (:func:`with_caveat`): a number that does not apply can lie below the gap.
@@ -93,12 +96,14 @@ def with_caveat(text, caveat):
 
 
 def theorem1_bound(game, horizons=None, x0=None, limit=None, strategy=None):
-    """Evaluate Theorem 1 for the finite-horizon strategy with ``horizons``.
+    """
+    Evaluate Theorem 1 for the finite-horizon strategy with ``horizons``.
 
     Raises
     ------
     ConvergenceError
         If Assumption 1 fails (no limiting FNE to compare with).
+
     """
     if limit is None:
         limit = limit_fne(game)
@@ -108,7 +113,8 @@ def theorem1_bound(game, horizons=None, x0=None, limit=None, strategy=None):
     x = game.require_x0(x0)
     N = game.N
     Kstar = [limit.K[s] for s in game.slices]
-    eps = max(float(np.linalg.norm(strategy.K[s] - Kstar[i], 2)) for i, s in enumerate(game.slices))
+    eps = max(float(np.linalg.norm(strategy.K[s] - Kstar[i], 2)) for i,
+              s in enumerate(game.slices))
     lam = float(np.linalg.norm(game.A + game.B @ limit.K, 2))
     b = sum(float(np.linalg.norm(game.B[:, s], 2)) for s in game.slices)
     d = sum(float(np.linalg.norm(game.D[:, s], 2)) for s in game.slices)
@@ -142,7 +148,10 @@ def theorem1_bound(game, horizons=None, x0=None, limit=None, strategy=None):
     # stopping error (~1e-12 relative), which would swamp the bound at long horizons.
     J = closed_loop_costs(game, FiniteHorizonStrategy(game, [math.inf] * N, limit=limit), x)
     zero_ref = game.zero_reference
-    return TheoremBound(horizons=strategy.horizons, epsilon=eps, lam=lam, b=b, d=d, g_norm=g, eta=eta,
+    return TheoremBound(horizons=strategy.horizons, epsilon=eps, lam=lam, b=b, d=d, g_norm=g,
+                        eta=eta,
                         condition=bool(condition), zero_reference=zero_ref,
-                        applicable=bool(condition and zero_ref and limit.ok), theta=theta, zeta=zetas,
-                        bound=bound, theta_proof=theta_proof, bound_proof=bound_proof, J_tilde=J_tilde, J=J, gap=np.abs(J_tilde - J))
+                        applicable=bool(condition and zero_ref and limit.ok), theta=theta,
+                        zeta=zetas,
+                        bound=bound, theta_proof=theta_proof, bound_proof=bound_proof,
+                        J_tilde=J_tilde, J=J, gap=np.abs(J_tilde - J))

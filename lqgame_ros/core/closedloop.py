@@ -1,4 +1,5 @@
-"""Closed-loop evaluation of a strategy profile: simulation, stage costs, exact infinite-horizon costs.
+"""
+Closed-loop evaluation of a strategy profile: simulation, stage costs, exact infinite-horizon costs.
 
 A profile is anything with stacked gains ``K`` (M, n), offsets ``offsets(t)``
 (M,), ``controls(x, t)`` and ``settles_at`` (the stage from which the offsets
@@ -13,11 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ['output_stage_costs', 'stage_costs', 'stationary_costs', 'simulate', 'closed_loop_costs', 'Trajectory', 'StackedProfile']
+__all__ = ['output_stage_costs', 'stage_costs', 'stationary_costs', 'simulate',
+           'closed_loop_costs', 'Trajectory', 'StackedProfile']
 
 
 def output_stage_costs(game, y, u, t=1):
-    """Undiscounted stage costs ``1/2[(y_t-l^i_t)'Q^i(y_t-l^i_t) + sum_j u^j_t'R^{ij}u^j_t]`` of outputs.
+    """
+    Undiscounted stage costs ``1/2[(y_t-l^i_t)'Q^i(y_t-l^i_t) + sum_j u^j_t'R^{ij}u^j_t]`` of outputs.
 
     The one stage-cost formula: the plant, ``lqgame evaluate``, the plots
     and :func:`simulate` all use it.
@@ -36,22 +39,27 @@ def output_stage_costs(game, y, u, t=1):
     -------
     ndarray, shape (N,) or (S, N)
         Row k: every player's cost of stage ``t + k``.
+
     """
     y, u = np.asarray(y, dtype=float), np.asarray(u, dtype=float)
     if y.ndim == 1:
         return output_stage_costs(game, y[None, :], u[None, :], t)[0]
     e = y[:, None, :] - game.references(t, len(y))
-    return 0.5 * (np.einsum('sip,ipq,siq->si', e, game.Q, e) + np.einsum('sj,ijk,sk->si', u, game.Rblk, u))
+    return 0.5 * (np.einsum('sip,ipq,siq->si', e, game.Q, e)
+                  + np.einsum('sj,ijk,sk->si', u, game.Rblk, u))
 
 
 def stage_costs(game, x, u, t):
-    """Undiscounted stage costs of every player at state ``x`` and stacked control ``u`` (see
-    :func:`output_stage_costs`)."""
+    """
+    Undiscounted stage costs of every player at state ``x`` and stacked control ``u`` (see
+    :func:`output_stage_costs`).
+    """
     return output_stage_costs(game, game.C @ x + game.D @ u, u, t)
 
 
 def stationary_costs(game, K, L, x, t=1):
-    """Infinite-horizon discounted costs of the stationary profile ``u = K x + L``.
+    """
+    Infinite-horizon discounted costs of the stationary profile ``u = K x + L``.
 
     Evaluated with the reference held at ``l_t`` for every later stage,
     by a discounted Lyapunov equation on the augmented state ``z = [x; 1]``::
@@ -71,7 +79,8 @@ def stationary_costs(game, K, L, x, t=1):
     Phi[:n, n] = game.B @ L
     Phi[n, n] = 1.0
     U = np.hstack([K, L[:, None]])
-    from scipy.linalg import solve_discrete_lyapunov  # here: a plant computing stage costs needs no scipy
+    # here: a plant computing stage costs needs no scipy
+    from scipy.linalg import solve_discrete_lyapunov
     z = np.append(x, 1.0)
     rho_F = np.max(np.abs(np.linalg.eigvals(F)))
     out = np.empty(game.N)
@@ -98,7 +107,8 @@ _KRON_MAX = 8
 
 
 def _stationary_costs_many(game, K, L, x, t=1):
-    """:func:`stationary_costs` for many profiles at once: ``K`` (k, M, n), ``L`` (k, M) -> (k, N).
+    """
+    :func:`stationary_costs` for many profiles at once: ``K`` (k, M, n), ``L`` (k, M) -> (k, N).
 
     For small games every discounted Lyapunov equation ``V = W + delta Phi'V Phi``
     of every profile and player is one batched linear solve
@@ -128,7 +138,8 @@ def _stationary_costs_many(game, K, L, x, t=1):
          + np.swapaxes(U, 1, 2)[:, None] @ game.Rblk[None] @ U[:, None])   # (k, N, n1, n1)
     PhiT = np.swapaxes(Phi, 1, 2)
     kron = (PhiT[:, :, None, :, None] * PhiT[:, None, :, None, :]).reshape(k, n1 * n1, n1 * n1)
-    lhs = np.eye(n1 * n1) - game.delta[None, :, None, None] * kron[:, None]      # (k, N, n1^2, n1^2)
+    # (k, N, n1^2, n1^2)
+    lhs = np.eye(n1 * n1) - game.delta[None, :, None, None] * kron[:, None]
     rho = np.max(np.abs(np.linalg.eigvals(F)), axis=1)         # (k,)
     stable = np.sqrt(game.delta)[None, :] * rho[:, None] < 1.0  # (k, N)
     out = np.full((k, N), np.inf)
@@ -171,7 +182,8 @@ def simulate(game, strategy, stages, x0=None):
 
 
 def closed_loop_costs(game, strategy, x0=None):
-    """Infinite-horizon discounted cost of every player under ``strategy``.
+    """
+    Infinite-horizon discounted cost of every player under ``strategy``.
 
     Exact: the stages before the references settle are summed explicitly,
     the rest by the discounted Lyapunov equation (:func:`stationary_costs`).
@@ -187,7 +199,8 @@ def closed_loop_costs(game, strategy, x0=None):
 
 
 class _OffsetMap:
-    """``t -> W @ [l_t; ...; l_{t+k-1}]`` for a stacked map ``W`` (m, k, N*p), O(k N p) per stage.
+    """
+    ``t -> W @ [l_t; ...; l_{t+k-1}]`` for a stacked map ``W`` (m, k, N*p), O(k N p) per stage.
 
     The references are laid out once, padded with their settled value
     (memory O((settle + k) N p)), so a window is a view, not a new array; from
@@ -210,7 +223,8 @@ class _OffsetMap:
 
 
 class StackedProfile:
-    """A profile ``u_t = K x_t + W [l_t; ...]``: stacked gains and one stacked offset map.
+    """
+    A profile ``u_t = K x_t + W [l_t; ...]``: stacked gains and one stacked offset map.
 
     What :func:`closed_loop_costs` needs of a strategy (``K``, ``offsets(t)``,
     ``controls(x, t)``, ``settles_at``), for every player at one horizon (a

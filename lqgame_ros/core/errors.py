@@ -1,4 +1,5 @@
-"""The two error kinds: bad input (:class:`InputError` and its kinds) and numerical failure.
+"""
+The two error kinds: bad input (:class:`InputError` and its kinds) and numerical failure.
 
 Every message is one line: the field and the fact first, then, after ``; ``,
 what the user can do about it (``players[0].R[p9]: names no player; did you
@@ -9,12 +10,13 @@ import difflib
 
 from .hints import SINGULAR_HINT
 
-__all__ = ['InputError', 'GameError', 'RunConfigError', 'UsageError', 'SolverError', 'SingularCoupledSystemError',
+__all__ = ['InputError', 'GameError', 'RunConfigError', 'UsageError', 'SolverError',
+           'SingularCoupledSystemError',
            'ConvergenceError', 'did_you_mean', 'choice_hint', 'solver_hint', 'with_hint']
 
 
 def did_you_mean(word, choices):
-    """The closest of ``choices`` to ``word`` (a near miss by :mod:`difflib`), or ``None``."""
+    """Return the closest of ``choices`` to ``word`` (a near miss by :mod:`difflib`), or ``None``."""
     word = str(word)
     options = [str(c) for c in choices]
     close = difflib.get_close_matches(word, options, n=1, cutoff=0.6)
@@ -30,7 +32,8 @@ def choice_hint(word, choices, listing):
 
 
 class InputError(ValueError):
-    """Bad input: what the user gave cannot be used as it is.
+    """
+    Bad input: what the user gave cannot be used as it is.
 
     Every message is one line, ``<field>: <fact>; <fix>``.
 
@@ -55,6 +58,7 @@ class InputError(ValueError):
         ``reason`` as given (without the hint).
     reason : str
         The fact and, after ``; ``, the hint.
+
     """
 
     def __init__(self, field, reason, hint=None, flag=None):
@@ -66,20 +70,22 @@ class InputError(ValueError):
         super().__init__(f'{field}: {self.reason}' if field else self.reason)
 
     def cli_message(self):
-        """The message as the command line prints it: named by the option when there is one."""
+        """Return the message as the command line prints it: named by the option when there is one."""
         name = self.flag or self.field
         return f'{name}: {self.reason}' if name else self.reason
 
 
 class GameError(InputError):
-    """Invalid game content (a game file, a :class:`~lqgame_ros.core.game.Game` argument).
+    """
+    Invalid game content (a game file, a :class:`~lqgame_ros.core.game.Game` argument).
 
     ``str(err)`` is ``"<field>: <reason>"``; see :class:`InputError`.
     """
 
 
 class RunConfigError(InputError):
-    """An invalid run option: stages, timeouts, domain ids, executors, recording paths...
+    """
+    An invalid run option: stages, timeouts, domain ids, executors, recording paths...
 
     Raised by the launcher (:class:`lqgame_ros.launcher.RunConfig`, the domain
     leases) before any process starts; ``flag`` names the ``lqgame run``
@@ -101,7 +107,8 @@ _SOLVER_ERRORS = ('SolverError', 'SingularCoupledSystemError', 'ConvergenceError
 
 
 def solver_hint(message):
-    """What the user can try after a numerical failure, from the core's message; ``None`` if nothing specific.
+    """
+    What the user can try after a numerical failure, from the core's message; ``None`` if nothing specific.
 
     The core's texts (:mod:`.limit`, :mod:`.riccati`) say what failed; this
     adds what generally helps, without promising that it will.
@@ -115,15 +122,19 @@ def solver_hint(message):
     Returns
     -------
     str or None
+
     """
     if SINGULAR_HINT in message:
         return None  # the singular-H message carries its own hint
     if 'no convergence within' in message:
-        return ('the iteration may be slow (try `lqgame limit GAME --max-iter 100000`) or have no limit; '
+        return ('the iteration may be slow (try `lqgame limit GAME --max-iter 100000`) or have no '
+                'limit; '
                 'smaller discounts often converge faster')
     if 'diverge' in message or 'overflow' in message:
-        return ("the costs grow without bound, often an unstable mode of A that no player's B can steer; "
-                'check A and B, or lower the discounts (that bounds the costs but may not stabilise the loop)')
+        return ("the costs grow without bound, often an unstable mode of A that no player's B can "
+                "steer; "
+                'check A and B, or lower the discounts (that bounds the costs but may not '
+                'stabilise the loop)')
     if 'not stable' in message:
         return 'discounts closer to 1, or larger Q relative to R, often give a stabilising equilibrium'
     return None

@@ -1,4 +1,5 @@
-"""Game model and the single input checker.
+"""
+Game model and the single input checker.
 
 A :class:`Game` is an immutable, validated description of the N-player LQ
 game of the paper (eq. 1-2)::
@@ -37,7 +38,8 @@ PD_RTOL = 1e-12
 
 @dataclass(frozen=True, eq=False)
 class Reference:
-    """Reference output trajectory ``l^i_1, l^i_2, ...`` of one player.
+    """
+    Reference output trajectory ``l^i_1, l^i_2, ...`` of one player.
 
     ``values`` has shape ``(k, p)``: row ``t-1`` is ``l_t``; stages after ``k``
     hold the last row. ``k == 1`` is a constant reference.
@@ -75,7 +77,8 @@ class Reference:
 
 @dataclass(frozen=True, eq=False)
 class Player:
-    """One player's data; ``R`` holds ``R^{ij}`` for every player ``j`` in game order.
+    """
+    One player's data; ``R`` holds ``R^{ij}`` for every player ``j`` in game order.
 
     By name: :meth:`Game.R` (``game.R('p1', 'p2')`` is ``R^{12}``).
     """
@@ -154,10 +157,12 @@ class Game:
         try:
             return self.names.index(player)
         except ValueError:
-            raise GameError('player', f'unknown player {player!r}', self.players_hint(player)) from None
+            raise GameError('player', f'unknown player {player!r}',
+                            self.players_hint(player)) from None
 
     def player(self, player):
-        """The :class:`Player` given by name or index.
+        """
+        Return the :class:`Player` given by name or index.
 
         Parameters
         ----------
@@ -172,11 +177,13 @@ class Game:
         ------
         GameError
             For an unknown name (with the near miss, if any) or an index out of range.
+
         """
         return self.players[self.index(player)]
 
     def R(self, i, j):
-        """``R^{ij}``: player ``i``'s cost weight on player ``j``'s control, shape ``(m_j, m_j)``.
+        """
+        ``R^{ij}``: player ``i``'s cost weight on player ``j``'s control, shape ``(m_j, m_j)``.
 
         ``Player.R`` holds the same matrices as a tuple in game order
         (``game.players[i].R[j]``); this looks them up by name as well. A pair
@@ -200,6 +207,7 @@ class Game:
         --------
         >>> game.R('p1', 'p2')          # doctest: +SKIP
         array([[0.1]])
+
         """
         try:
             return self.players[self.index(i)].R[self.index(j)]
@@ -262,7 +270,8 @@ class Game:
         players = list(self.players)
         for key, value in dict(horizons).items():
             if isinstance(key, str) and key not in self.names:
-                raise GameError(f'horizon[{key}]', f'unknown player {key!r}', self.players_hint(key))
+                raise GameError(f'horizon[{key}]', f'unknown player {key!r}',
+                                self.players_hint(key))
             i = self.index(key)
             players[i] = replace(players[i], horizon=parse_horizon(
                 value, f'horizon[{players[i].name}]'))
@@ -276,7 +285,8 @@ class Game:
         if x0 is not None:
             return _vector(x0, 'x0', self.n, _x0_sizes(self.n))
         if self.x0 is None:
-            raise GameError('x0', 'no initial state', f'add x0 ({self.n} numbers, one per state) to the game file '
+            raise GameError('x0', 'no initial state',
+                            f'add x0 ({self.n} numbers, one per state) to the game file '
                             'or give --x0')
         return self.x0
 
@@ -319,8 +329,10 @@ def _identity_literal(m):
 
 
 def _odd_entry(value):
-    """Type name of the first bool/None/mapping inside nested lists (numpy would read a bool or None as
-    1.0, 0.0 or NaN)."""
+    """
+    Type name of the first bool/None/mapping inside nested lists (numpy would read a bool or None as
+    1.0, 0.0 or NaN).
+    """
     if isinstance(value, (list, tuple)):
         for v in value:
             odd = _odd_entry(v)
@@ -333,7 +345,7 @@ def _odd_entry(value):
 
 
 def _first_word(value):
-    """The first string inside nested lists that is not a number, or ``None``."""
+    """Return the first string inside nested lists that is not a number, or ``None``."""
     if isinstance(value, (list, tuple)):
         for v in value:
             word = _first_word(v)
@@ -361,7 +373,8 @@ def _array(value, where, example=MATRIX_EXAMPLE):
     if odd:
         raise GameError(where, f'expected numbers, got {odd}', ODD_HINT.get(odd))
     if isinstance(value, (str, bytes, dict)):
-        raise GameError(where, f'expected a number or nested list of numbers, got {type(value).__name__}',
+        raise GameError(where,
+                        f'expected a number or nested list of numbers, got {type(value).__name__}',
                         f'write it as a list like {example}')
     try:
         arr = np.array(value, dtype=float)
@@ -381,7 +394,7 @@ def _array(value, where, example=MATRIX_EXAMPLE):
 
 
 def _example(rows, cols, square):
-    """A valid matrix of the wanted shape, as text: ones on the diagonal (``MATRIX_EXAMPLE`` if unknown)."""
+    """Return a valid matrix of the wanted shape, as text: ones on the diagonal (``MATRIX_EXAMPLE`` if unknown)."""
     if rows is None and cols is None:
         return MATRIX_EXAMPLE
     r = rows if rows is not None else (cols if square else 1)
@@ -394,7 +407,8 @@ def _fits(shape, rows, cols):
 
 
 def _shape_fix(arr, rows, cols, square):
-    """``(text, what)``: ``arr``'s entries in the wanted shape (``'[[0.2], [0.9], [-0.3]]'``, ``'one column'``).
+    """
+    ``(text, what)``: ``arr``'s entries in the wanted shape (``'[[0.2], [0.9], [-0.3]]'``, ``'one column'``).
 
     A flat list becomes a column (rows known), a row (columns known), the
     matrix filled row by row (both known, or square from n*n entries), or
@@ -417,7 +431,8 @@ def _shape_fix(arr, rows, cols, square):
         if side > 1 and k == side * side:
             return _literal(arr.reshape(side, side)), f'{side} rows of {side}'
         if rows is None or k == rows:
-            return _literal(np.diag(arr)), 'a 1x1 matrix' if k == 1 else 'the diagonal matrix of these entries'
+            return _literal(
+                np.diag(arr)), 'a 1x1 matrix' if k == 1 else 'the diagonal matrix of these entries'
         return none
     if rows is not None:
         shape = (rows, k // rows) if k % rows == 0 else None
@@ -433,7 +448,8 @@ def _shape_fix(arr, rows, cols, square):
 
 
 def _matrix(value, where, rows=None, cols=None, sizes=None, square=False):
-    """A 2-d matrix; ``sizes`` explains where the expected shape comes from (for the hint).
+    """
+    Return a 2-d matrix; ``sizes`` explains where the expected shape comes from (for the hint).
 
     ``square``: the matrix must be square (``rows``/``cols`` may still be
     unknown, as for A). A wrong shape's hint gives the entries in a shape
@@ -455,11 +471,14 @@ def _matrix(value, where, rows=None, cols=None, sizes=None, square=False):
         if fixed is not None:
             hint = f'write it as a list of rows, e.g. {fixed} ({what})'
         else:
-            hint = f'write it as a list of rows, e.g. {_example(rows, cols, square)}' + (f' ({sizes})' if sizes else '')
-        raise GameError(where, f'must be a matrix (nested list of rows), got {arr.ndim} dimensions', hint)
+            hint = f'write it as a list of rows, e.g. {_example(rows, cols, square)}' + (
+                f' ({sizes})' if sizes else '')
+        raise GameError(where,
+                        f'must be a matrix (nested list of rows), got {arr.ndim} dimensions', hint)
     r, c = arr.shape
     if r == 0 or c == 0:
-        raise GameError(where, 'must not be empty', 'give at least one row of numbers, e.g. [[1.0]]')
+        raise GameError(where, 'must not be empty',
+                        'give at least one row of numbers, e.g. [[1.0]]')
     if (rows is not None and r != rows) or (cols is not None and c != cols):
         want = f'{rows if rows is not None else "?"}x{cols if cols is not None else "?"}'
         fixed, what = _shape_fix(arr, rows, cols, square)
@@ -483,7 +502,8 @@ def _vector(value, where, size, sizes=None):
 
 
 def _symmetric(value, where, size, definite, sizes=None, hint=None):
-    """Square symmetric matrix, ``definite`` in {'psd', 'pd'}; returns its symmetric part.
+    """
+    Square symmetric matrix, ``definite`` in {'psd', 'pd'}; returns its symmetric part.
 
     ``hint`` says what the definiteness means for this field.
     """
@@ -493,14 +513,17 @@ def _symmetric(value, where, size, definite, sizes=None, hint=None):
         diff = np.abs(arr - arr.T)
         i, j = sorted(np.unravel_index(int(np.argmax(diff)), diff.shape))
         sym = where.rsplit('.', 1)[-1]
-        raise GameError(where, f'must be symmetric, but entries ({i}, {j}) = {_fmt(arr[i, j])} and '
+        raise GameError(where,
+                        f'must be symmetric, but entries ({i}, {j}) = {_fmt(arr[i, j])} and '
                         f'({j}, {i}) = {_fmt(arr[j, i])} differ (the largest asymmetry)',
-                        f"use its symmetric part ({sym} + {sym}')/2, here {_fmt((arr[i, j] + arr[j, i]) / 2)} "
+                        f"use its symmetric part ({sym} + {sym}')/2, here "
+                        f"{_fmt((arr[i, j] + arr[j, i]) / 2)} "
                         'for both')
     arr = 0.5 * (arr + arr.T)
     eig = np.linalg.eigvalsh(arr)
     top = np.max(np.abs(eig))
-    low = 0.0 if abs(eig[0]) <= 4 * np.finfo(float).eps * top else eig[0]  # rounding noise reads as 0
+    # rounding noise reads as 0
+    low = 0.0 if abs(eig[0]) <= 4 * np.finfo(float).eps * top else eig[0]
     if definite == 'pd':
         if eig[0] <= PD_RTOL * top:
             fact = (f'its smallest eigenvalue is {_fmt(low)}' if low <= 0 else
@@ -508,7 +531,8 @@ def _symmetric(value, where, size, definite, sizes=None, hint=None):
             raise GameError(where, f'must be symmetric positive definite, but {fact}',
                             hint or 'every eigenvalue must be > 0')
     elif eig[0] < -PSD_RTOL * top:
-        raise GameError(where, f'must be symmetric positive semidefinite, but its smallest eigenvalue is '
+        raise GameError(where,
+                        f'must be symmetric positive semidefinite, but its smallest eigenvalue is '
                         f'{_fmt(low)}', hint or 'every eigenvalue must be >= 0')
     return arr
 
@@ -528,7 +552,7 @@ def _fraction_hint(value):
 
 
 def parse_horizon(value, where='horizon'):
-    """A horizon: a positive integer, or ``'inf'``/``math.inf`` for the limiting gain."""
+    """Return a horizon: a positive integer, or ``'inf'``/``math.inf`` for the limiting gain."""
     def bad(shown, hint=HORIZON_FORMS):
         return GameError(where, f'must be a positive integer or "inf", got {shown}', hint)
 
@@ -540,7 +564,8 @@ def parse_horizon(value, where='horizon'):
             value = int(text)
         except ValueError:
             near = did_you_mean(text, ['inf', 'infinity']) if text.isalpha() else None
-            raise bad(repr(value), "did you mean 'inf'?" if near else _fraction_hint(text)) from None
+            raise bad(repr(value), "did you mean 'inf'?" if near
+                      else _fraction_hint(text)) from None
     if isinstance(value, bool) or not isinstance(value, Real):
         raise bad(repr(value))
     if value == INF:
@@ -566,20 +591,25 @@ def _reference(value, where, p):
                             f'or give a constant vector of length {p} (one entry per output)')
         seq = _array(value['sequence'], f'{where}.sequence')
         if seq.ndim != 2 or seq.shape[0] == 0:
-            raise GameError(f'{where}.sequence', f'must be a non-empty list of vectors of length {p}',
+            raise GameError(f'{where}.sequence',
+                            f'must be a non-empty list of vectors of length {p}',
                             f'one row of {p} numbers per stage, e.g. [{_literal(np.zeros(p))}, '
                             f'{_literal(np.ones(p))}]')
         if seq.shape[1] != p:
-            raise GameError(f'{where}.sequence', f'each entry must have length {p} (outputs), got {seq.shape[1]}',
+            raise GameError(f'{where}.sequence',
+                            f'each entry must have length {p} (outputs), got {seq.shape[1]}',
                             f'one number per output (C has {p} rows)')
         return Reference(seq)
-    return Reference(_vector(value, where, p, f'a reference has one entry per output (C has {p} rows)'
+    return Reference(_vector(value, where, p,
+                             f'a reference has one entry per output (C has {p} rows)'
                              ).reshape(1, p))
 
 
 def _unused_name(players, taken):
-    """A valid name that an R mapping uses and no other player has (the fix for a bad or repeated
-    player name that lets the game load), or ``None``."""
+    """
+    Return a valid name that an R mapping uses and no other player has (the fix for a bad or repeated
+    player name that lets the game load), or ``None``.
+    """
     for raw in players:
         R = raw.get('R') if isinstance(raw, dict) else None
         for key in R if isinstance(R, dict) else ():
@@ -598,7 +628,8 @@ def _player_name(players, k, where):
     try:
         return _name(raw, where, taken=others, example=_unused_name(players, others))
     except GameError as err:
-        in_R = isinstance(raw, str) and any(isinstance(r, dict) and isinstance(r.get('R'), dict) and raw in r['R']
+        in_R = isinstance(raw, str) and any(isinstance(r, dict) and isinstance(r.get('R'), dict)
+                                            and raw in r['R']
                                             for r in players)
         if not in_R:
             raise
@@ -607,7 +638,8 @@ def _player_name(players, k, where):
 
 
 def make_game(A, C, players, x0=None, name='game', source=None):
-    """Validate raw game data and build a :class:`Game`.
+    """
+    Validate raw game data and build a :class:`Game`.
 
     Parameters
     ----------
@@ -635,9 +667,11 @@ def make_game(A, C, players, x0=None, name='game', source=None):
         On the first invalid field, naming it and saying what to do (e.g.
         ``players[1].Q: must be symmetric positive semidefinite, but its
         smallest eigenvalue is -1; ...``).
+
     """
     if not isinstance(name, str) or not name:
-        raise GameError('name', 'must be a non-empty string' + ('' if isinstance(name, str) else f', got {name!r}'),
+        raise GameError('name', 'must be a non-empty string'
+                        + ('' if isinstance(name, str) else f', got {name!r}'),
                         "e.g. 'my_game'")
     A = _matrix(A, 'A', square=True)
     n = A.shape[0]
@@ -647,7 +681,8 @@ def make_game(A, C, players, x0=None, name='game', source=None):
     C = _matrix(C, 'C', cols=n, sizes=f'C needs one column per state (A is {n}x{n})')
     p = C.shape[0]
     if not isinstance(players, (list, tuple)):
-        raise GameError('players', 'must be a list of players', 'start each player with "- name: p1" under players:')
+        raise GameError('players', 'must be a list of players',
+                        'start each player with "- name: p1" under players:')
     if not players:
         raise GameError('players', 'must list at least one player', TEMPLATE_HINT)
     keys = {'name', 'B', 'D', 'Q', 'R', 'discount', 'reference', 'horizon'}
@@ -656,31 +691,38 @@ def make_game(A, C, players, x0=None, name='game', source=None):
     for k, raw in enumerate(players):
         where = f'players[{k}]'
         if not isinstance(raw, dict):
-            raise GameError(where, 'must be a mapping with keys name, B, D, Q, R, discount', TEMPLATE_HINT)
+            raise GameError(where, 'must be a mapping with keys name, B, D, Q, R, discount',
+                            TEMPLATE_HINT)
         unknown = sorted(set(raw) - keys, key=str)
         if unknown:
             raise GameError(f'{where}.{unknown[0]}', 'unknown key',
-                            choice_hint(unknown[0], sorted(keys), f'allowed keys are {", ".join(sorted(keys))}'))
+                            choice_hint(unknown[0], sorted(keys),
+                                        f'allowed keys are {", ".join(sorted(keys))}'))
         for key in required:
             if key not in raw:
                 raise GameError(f'{where}.{key}', 'missing', f'add {key}, {KEY_HELP[key]}')
         nm = _player_name(players, k, f'{where}.name')
         if nm in names:
-            others = [r.get('name') for j, r in enumerate(players) if j != k and isinstance(r, dict)]
+            others = [r.get('name') for j, r in enumerate(players) if j != k
+                      and isinstance(r, dict)]
             free = _unused_name(players, others) or free_name('p1', others)
             raise GameError(f'{where}.name', f'duplicate player name {nm!r}',
-                            f'give each player its own name, e.g. {free!r} (players[{names.index(nm)}] is {nm!r})')
+                            f'give each player its own name, e.g. {free!r} '
+                            f'(players[{names.index(nm)}] is {nm!r})')
         names.append(nm)
 
     built = []
     for k, raw in enumerate(players):
         where = f'players[{k}]'
-        B = _matrix(raw['B'], f'{where}.B', rows=n, sizes=f'B needs one row per state (A is {n}x{n})')
+        B = _matrix(raw['B'], f'{where}.B', rows=n,
+                    sizes=f'B needs one row per state (A is {n}x{n})')
         m = B.shape[1]
         D = _matrix(raw['D'], f'{where}.D', rows=p, cols=m,
                     sizes=f'D is p x m with p = {p} (rows of C) and m = {m} (columns of {where}.B)')
-        Q = _symmetric(raw['Q'], f'{where}.Q', p, 'psd', sizes=f'Q is p x p with p = {p} outputs (rows of C)',
-                       hint='an output cost needs every eigenvalue >= 0, e.g. a diagonal with entries >= 0')
+        Q = _symmetric(raw['Q'], f'{where}.Q', p, 'psd',
+                       sizes=f'Q is p x p with p = {p} outputs (rows of C)',
+                       hint='an output cost needs every eigenvalue >= 0, e.g. a diagonal with '
+                            'entries >= 0')
         built.append(dict(name=names[k], B=B, D=D, Q=Q))
     ms = [b['B'].shape[1] for b in built]
     listing = 'the game has ' + ', '.join(names)
@@ -690,22 +732,28 @@ def make_game(A, C, players, x0=None, name='game', source=None):
         where = f'players[{k}]'
         Rraw = raw['R']
         if not isinstance(Rraw, dict):
-            raise GameError(f'{where}.R', 'must be a mapping from player name to matrix, e.g. {p1: [[0.7]]}',
+            raise GameError(f'{where}.R',
+                            'must be a mapping from player name to matrix, e.g. {p1: [[0.7]]}',
                             f'here e.g. {{{names[k]}: {_identity_literal(ms[k])}}}')
         for key in Rraw:
             if key not in names:
-                raise GameError(f'{where}.R[{key}]', 'names no player', choice_hint(key, names, listing))
+                raise GameError(f'{where}.R[{key}]', 'names no player',
+                                choice_hint(key, names, listing))
         if names[k] not in Rraw:
-            raise GameError(f'{where}.R[{names[k]}]', 'missing: R^{ii} must be given (positive definite)',
-                            f'add {names[k]}: {_identity_literal(ms[k])} (its own control cost) under R')
+            raise GameError(f'{where}.R[{names[k]}]',
+                            'missing: R^{ii} must be given (positive definite)',
+                            f'add {names[k]}: {_identity_literal(ms[k])} (its own control cost) '
+                            'under R')
         R = []
         for j, nj in enumerate(names):
             if nj in Rraw:
                 own = j == k
                 R.append(_symmetric(
                     Rraw[nj], f'{where}.R[{nj}]', ms[j], 'pd' if own else 'psd',
-                    sizes=f'R[{nj}] is m x m with m = {ms[j]}, the controls of {nj} (columns of players[{j}].B)',
-                    hint=(f"R^ii, {nj}'s cost on its own control, needs every eigenvalue > 0, e.g. "
+                    sizes=f'R[{nj}] is m x m with m = {ms[j]}, the controls of {nj} (columns of '
+                          f'players[{j}].B)',
+                    hint=(f"R^ii, {nj}'s cost on its own control, needs every eigenvalue > 0, "
+                          "e.g. "
                           f'{_identity_literal(ms[j])}' if own else
                           f'R^ij needs every eigenvalue >= 0 (leave R[{nj}] out for zero)')))
             else:
@@ -719,7 +767,8 @@ def make_game(A, C, players, x0=None, name='game', source=None):
                 except ValueError:
                     pass
             raise GameError(f'{where}.discount', f'must be a number in (0, 1], got {disc!r}',
-                            'write the number without quotes' if numeric else 'e.g. 0.9 (1 means no discounting)')
+                            'write the number without quotes' if numeric
+                            else 'e.g. 0.9 (1 means no discounting)')
         if not 0.0 < disc <= 1.0:
             raise GameError(f'{where}.discount', f'must be in (0, 1], got {disc}',
                             'e.g. 0.9 (1 means no discounting)')

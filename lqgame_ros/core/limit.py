@@ -15,7 +15,8 @@ __all__ = ['LimitFNE', 'limit_fne', 'best_response_gain']
 
 @dataclass(frozen=True, eq=False)
 class LimitFNE:
-    """The limit of the backward recursion started from ``P = 0``, and how it went.
+    """
+    The limit of the backward recursion started from ``P = 0``, and how it went.
 
     Attributes
     ----------
@@ -43,6 +44,7 @@ class LimitFNE:
         ``||K^i_br - K^i*||_2 / max(1, ||K^i*||_2)`` where ``K^i_br`` is player
         i's optimal stationary response to the others' ``K^j*`` (a discounted
         single-player DARE solved by scipy). ``nan`` where the DARE failed.
+
     """
 
     game: object
@@ -90,7 +92,8 @@ class LimitFNE:
         return PlayerFNE(self.K[sl], self.L[sl], self.P[i], self.S[i], float(self.w[i]))
 
     def costs(self, x=None):
-        """Infinite-horizon cost ``J^i(x)`` of the limiting FNE for every player, shape (N,).
+        """
+        Infinite-horizon cost ``J^i(x)`` of the limiting FNE for every player, shape (N,).
 
         ``1/2 x'P^i* x + S^i*' x + w^i*`` for constant references; for a
         time-varying reference (stage-dependent offsets) the exact closed-loop
@@ -112,7 +115,8 @@ def _rel(new, old):
 
 
 def best_response_gain(game, K, i):
-    """Player ``i``'s optimal stationary gain against the others' stacked gains ``K``.
+    """
+    Player ``i``'s optimal stationary gain against the others' stacked gains ``K``.
 
     Solves the discounted single-player DARE with cross term (scipy) for
     dynamics ``x+ = (A + sum_{j!=i} B^j K^j) x + B^i u`` and stage cost
@@ -123,6 +127,7 @@ def best_response_gain(game, K, i):
     Kbr : ndarray, shape (m_i, n)
     X : ndarray, shape (n, n)
         The DARE solution (equals ``P^i*`` at a Nash equilibrium).
+
     """
     sl = game.slices[i]
     others = np.ones(game.M, dtype=bool)
@@ -142,7 +147,8 @@ def best_response_gain(game, K, i):
 
 
 def limit_fne(game, rtol=1e-12, max_iter=10000, diagnostics=True):
-    """Iterate the coupled Riccati recursion from ``P = 0`` to its limit (Assumption 1).
+    """
+    Iterate the coupled Riccati recursion from ``P = 0`` to its limit (Assumption 1).
 
     Parameters
     ----------
@@ -163,6 +169,7 @@ def limit_fne(game, rtol=1e-12, max_iter=10000, diagnostics=True):
     LimitFNE
         Diagnostics are always filled in; call ``.require()`` to turn a failed
         part of Assumption 1 into a :class:`ConvergenceError`.
+
     """
     consts = _Consts(game)
     n = game.n
@@ -172,7 +179,8 @@ def limit_fne(game, rtol=1e-12, max_iter=10000, diagnostics=True):
     converged, invertible, failure, change, it = False, True, None, np.inf, 0
     for it in range(1, max_iter + 1):
         try:
-            st = step_value(consts, V, zero_l, lambda: (f'iteration {it} of the limit recursion', None, it))
+            st = step_value(consts, V, zero_l,
+                            lambda: (f'iteration {it} of the limit recursion', None, it))
         except SingularCoupledSystemError as err:
             invertible, failure = False, str(err)
             it -= 1
@@ -222,7 +230,8 @@ def limit_fne(game, rtol=1e-12, max_iter=10000, diagnostics=True):
 
 
 def _polish(consts, K, V, change, it, zero_l, extra=200):
-    """Keep iterating while the change still shrinks (at most ``extra`` more steps).
+    """
+    Keep iterating while the change still shrinks (at most ``extra`` more steps).
 
     Stopping at ``change <= rtol`` leaves an error of about ``change q/(1-q)``
     for a contraction rate ``q``, which is far above rounding when the

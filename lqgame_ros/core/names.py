@@ -6,7 +6,7 @@ __all__ = ['check_name', 'safe_name', 'free_name']
 
 
 def safe_name(value, prefix='p', taken=()):
-    """A valid name close to ``value`` and not in ``taken`` (for the hint)."""
+    """Return a valid name close to ``value`` and not in ``taken`` (for the hint)."""
     text = ''.join(ch if ch.isascii() and ch.isalnum() else '_' for ch in str(value))
     return free_name(text if text[:1].isalpha() else prefix + text, taken)
 
@@ -22,7 +22,8 @@ def free_name(name, taken=()):
 
 
 def check_name(value, where, prefix='p', taken=(), example=None):
-    """``value`` if it is a valid player or game name, else a :class:`GameError` with a valid example.
+    """
+    ``value`` if it is a valid player or game name, else a :class:`GameError` with a valid example.
 
     A name starts with an ASCII letter and has only letters, digits and ``_``
     (it becomes part of ROS topic names). The example in the hint avoids
@@ -33,10 +34,14 @@ def check_name(value, where, prefix='p', taken=(), example=None):
     if not isinstance(value, str) or not value:
         shown = '' if isinstance(value, str) else f', got {value!r}'
         if example is None:
-            example = (safe_name(value, prefix, taken) if isinstance(value, (int, float)) and  # 7 -> 'p7'
+            # 7 -> 'p7'
+            example = (safe_name(value, prefix, taken) if isinstance(value, (int, float)) and
                        not isinstance(value, bool) else free_name(f'{prefix}1', taken))
         raise GameError(where, f'must be a non-empty string{shown}', f'e.g. {example!r}')
-    if not value.isascii() or not all(ch.isalnum() or ch == '_' for ch in value) or not value[0].isalpha():
-        raise GameError(where, f'{value!r} must start with a letter and use only letters, digits and _ '
-                        '(it becomes a ROS topic name)', f'e.g. {example or safe_name(value, prefix, taken)!r}')
+    if not value.isascii() or not all(ch.isalnum() or ch == '_'
+                                      for ch in value) or not value[0].isalpha():
+        raise GameError(where,
+                        f'{value!r} must start with a letter and use only letters, digits and _ '
+                        '(it becomes a ROS topic name)',
+                        f'e.g. {example or safe_name(value, prefix, taken)!r}')
     return value

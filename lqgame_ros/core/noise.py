@@ -1,4 +1,5 @@
-"""Process noise: ``x[t+1] = A x[t] + sum_i B^i u^i[t] + w[t]``, ``w[t] ~ N(0, Sigma)`` i.i.d.
+"""
+Process noise: ``x[t+1] = A x[t] + sum_i B^i u^i[t] + w[t]``, ``w[t] ~ N(0, Sigma)`` i.i.d.
 
 * :func:`parse_noise` reads the noise spec (a standard deviation, one per
   state, or a covariance) into a :class:`Noise`; :func:`parse_seed` a seed.
@@ -29,13 +30,15 @@ __all__ = ['Noise', 'parse_noise', 'parse_seed', 'Disturbance', 'ExpectedCost', 
 # PCG64 stream seeded by SeedSequence(seed, spawn_key=(b,)).
 BLOCK = 256
 
-FORMS = ('a standard deviation (e.g. 0.1), one per state (a list of n numbers), or an n x n covariance '
+FORMS = ('a standard deviation (e.g. 0.1), one per state (a list of n numbers), or an n x n '
+         'covariance '
          '(nested, or flat row-major with n*n numbers)')
 
 
 @dataclass(frozen=True, eq=False)
 class Noise:
-    """The law ``N(0, cov)`` of the process noise.
+    """
+    The law ``N(0, cov)`` of the process noise.
 
     Attributes
     ----------
@@ -44,6 +47,7 @@ class Noise:
     factor : ndarray, shape (n, n)
         ``cov = factor @ factor.T`` (from the eigendecomposition, so a
         singular covariance is fine); ``w = factor @ z`` with ``z ~ N(0, I)``.
+
     """
 
     cov: np.ndarray
@@ -64,7 +68,8 @@ def _from_cov(cov):
 
 
 def parse_noise(value, n, where='noise'):
-    """Read a noise spec into a :class:`Noise` for a game with ``n`` states.
+    """
+    Read a noise spec into a :class:`Noise` for a game with ``n`` states.
 
     Parameters
     ----------
@@ -90,6 +95,7 @@ def parse_noise(value, n, where='noise'):
     GameError
         Naming ``where``: not numbers, negative standard deviations, a
         length that fits no form, an asymmetric or indefinite covariance.
+
     """
     if value is None:
         return _from_cov(np.zeros((n, n)))
@@ -98,7 +104,8 @@ def parse_noise(value, n, where='noise'):
         try:
             value = [float(v) for v in text.split(',')] if text else None
         except ValueError:
-            raise GameError(where, f'expected comma-separated numbers, got {text!r}', f'give {FORMS}') from None
+            raise GameError(where, f'expected comma-separated numbers, got {text!r}',
+                            f'give {FORMS}') from None
         if value is None:
             raise GameError(where, 'is empty', f'give {FORMS}')
         if len(value) == 1:
@@ -120,11 +127,12 @@ def parse_noise(value, n, where='noise'):
         cov = _symmetric(arr, where, n, 'psd', sizes=f'a covariance is n x n with n = {n} states',
                          hint='a covariance needs every eigenvalue >= 0')
         return _from_cov(cov)
-    raise GameError(where, f'{arr.size} numbers fit none of its forms for n = {n} states', f'give {FORMS}')
+    raise GameError(where, f'{arr.size} numbers fit none of its forms for n = {n} states',
+                    f'give {FORMS}')
 
 
 def parse_seed(value, where='seed'):
-    """A seed: an integer ``>= 0`` (or its decimal string)."""
+    """Return a seed: an integer ``>= 0`` (or its decimal string)."""
     hint = 'e.g. 0 or 42 (an integer >= 0; equal seeds give equal runs)'
     if isinstance(value, str):
         try:
@@ -143,7 +151,8 @@ def parse_seed(value, where='seed'):
 
 
 class Disturbance:
-    """The seeded disturbance sequence ``w_1, w_2, ...`` of one run.
+    """
+    The seeded disturbance sequence ``w_1, w_2, ...`` of one run.
 
     Parameters
     ----------
@@ -166,6 +175,7 @@ class Disturbance:
     --------
     >>> d = Disturbance(game, 0.1, seed=7)        # doctest: +SKIP
     >>> x_next = game.A @ x + game.B @ u + d.sample(t)   # doctest: +SKIP
+
     """
 
     def __init__(self, game, noise, seed=0):
@@ -206,7 +216,8 @@ class Disturbance:
 
 @dataclass(frozen=True, eq=False)
 class ExpectedCost:
-    """Expected discounted cost over stages ``1..S`` under process noise, per player.
+    """
+    Expected discounted cost over stages ``1..S`` under process noise, per player.
 
     Attributes
     ----------
@@ -218,6 +229,7 @@ class ExpectedCost:
         The noise term ``1/2 sum_{k=1}^{S-1} delta_i^k tr(Pi^i_{S-k} Sigma)``.
     expected : ndarray, shape (N,)
         ``deterministic + noise``.
+
     """
 
     stages: int
@@ -235,7 +247,8 @@ def _closed_loop_weights(game, K):
 
 
 def expected_costs(game, strategy, stages, noise, x0=None):
-    """Closed-form expected discounted cost of every player over stages ``1..S`` with process noise.
+    """
+    Closed-form expected discounted cost of every player over stages ``1..S`` with process noise.
 
     With ``u_t = K x_t + o_t`` (the profile's stacked gain ``K`` is constant,
     only the offsets ``o_t`` follow the references), the state is the
@@ -262,6 +275,7 @@ def expected_costs(game, strategy, stages, noise, x0=None):
     Returns
     -------
     ExpectedCost
+
     """
     S = _stages(stages)
     noise = noise if isinstance(noise, Noise) else parse_noise(noise, game.n)
@@ -290,7 +304,8 @@ def _stages(S):
 
 @dataclass(frozen=True, eq=False)
 class NoisyRun:
-    """Runs with process noise; a leading run axis when a batch was simulated.
+    """
+    Runs with process noise; a leading run axis when a batch was simulated.
 
     ``x`` (..., S+1, n), ``u`` (..., S, M), ``y`` (..., S, p), ``w`` (..., S, n)
     with ``x[t] = A x[t-1] + B u[t-1] + w[t-1]`` (row ``t-1`` is stage ``t``);
@@ -305,7 +320,8 @@ class NoisyRun:
 
 
 def simulate_noisy(game, strategy, disturbances, x0=None):
-    """Play ``strategy`` with the process noise ``disturbances``; one run or a batch.
+    """
+    Play ``strategy`` with the process noise ``disturbances``; one run or a batch.
 
     Parameters
     ----------
@@ -320,13 +336,15 @@ def simulate_noisy(game, strategy, disturbances, x0=None):
     Returns
     -------
     NoisyRun
+
     """
     w = np.asarray(disturbances, dtype=float)
     single = w.ndim == 2
     if single:
         w = w[None]
     if w.ndim != 3 or w.shape[2] != game.n:
-        raise GameError('disturbances', f'must have shape (S, {game.n}) or (R, S, {game.n}), got {w.shape}',
+        raise GameError('disturbances',
+                        f'must have shape (S, {game.n}) or (R, S, {game.n}), got {w.shape}',
                         'one row of n numbers per stage')
     R, S, n = w.shape
     x = np.broadcast_to(game.require_x0(x0), (R, n)).copy()
@@ -341,7 +359,8 @@ def simulate_noisy(game, strategy, disturbances, x0=None):
         u = x @ K.T + strategy.offsets(t)
         y = x @ game.C.T + u @ game.D.T
         e = y[:, None, :] - game.references(t, 1)[0][None]                    # (R, N, p)
-        c = 0.5 * (np.einsum('rip,ipq,riq->ri', e, game.Q, e) + np.einsum('rj,ijk,rk->ri', u, game.Rblk, u))
+        c = 0.5 * (np.einsum('rip,ipq,riq->ri', e, game.Q, e)
+                   + np.einsum('rj,ijk,rk->ri', u, game.Rblk, u))
         cost += disc * c
         disc = disc * game.delta
         U[:, t - 1], Y[:, t - 1] = u, y

@@ -1,4 +1,5 @@
-"""Backward coupled Riccati recursion for the T-stage FNE (paper Lemma 1/2, Algorithm 1).
+"""
+Backward coupled Riccati recursion for the T-stage FNE (paper Lemma 1/2, Algorithm 1).
 
 One backward step maps the stage-(t+1) value ``(P, S, w)`` of every player to
 the stage-t gains and value. Everything is stacked over players:
@@ -27,7 +28,8 @@ from scipy.linalg import LinAlgWarning, lapack
 from . import _jit
 from .errors import GameError, SingularCoupledSystemError, SolverError
 
-__all__ = ['Step', 'FNE', 'PlayerFNE', 'solve_fne', 'backward_steps', 'step', 'step_value', 'AffineMaps',
+__all__ = ['Step', 'FNE', 'PlayerFNE', 'solve_fne', 'backward_steps', 'step', 'step_value',
+           'AffineMaps',
            'affine_maps', 'RCOND_SINGULAR']
 
 # H is declared singular when LAPACK's reciprocal condition estimate is below
@@ -37,7 +39,8 @@ RCOND_WARN = 1e-8
 
 
 class _Consts:
-    """Stage-independent pieces of the backward step for one game (computed once).
+    """
+    Stage-independent pieces of the backward step for one game (computed once).
 
     The step works on the augmented value ``V^i = [[P^i, S^i], [S^i', 2 w^i]]``
     of ``z = [x; 1]`` (cost ``1/2 z' V^i z``), so the quadratic, linear and
@@ -95,7 +98,8 @@ class _Consts:
 
 @dataclass(frozen=True, eq=False)
 class Step:
-    """Result of one backward step (stage t): gains and the stage-t value.
+    """
+    Result of one backward step (stage t): gains and the stage-t value.
 
     ``V`` (N, n+1, n+1) is the augmented value (``P``, ``S``, ``w`` are views
     of it); ``V_next`` its input ``V_{t+1}``. ``lu, piv, rcond`` are the LU
@@ -164,7 +168,8 @@ def step(consts, P, S, w, l, where):
 
 
 def step_value(consts, V, l, where, _stacklevel=3):
-    """One backward step of the coupled recursion.
+    """
+    One backward step of the coupled recursion.
 
     Parameters
     ----------
@@ -186,6 +191,7 @@ def step_value(consts, V, l, where, _stacklevel=3):
         If ``H(P_{t+1})`` is singular to working precision.
     SolverError
         If ``H`` holds non-finite values (the recursion overflowed).
+
     """
     c = consts.with_reference(l)
     n = V.shape[1] - 1
@@ -212,7 +218,8 @@ def step_value(consts, V, l, where, _stacklevel=3):
     Faug += c.Aaug
     Tm = c.CQD + KL.T @ c.W_half                               # (N, n+1, M)
     Vn = _value_update(c, V, Faug, Tm, KL)
-    return Step(KL=KL, V=Vn, V_next=V, Faug=Faug, lu=lu, piv=piv, rcond=rcond, C=c.game.C, D=c.game.D)
+    return Step(KL=KL, V=Vn, V_next=V, Faug=Faug, lu=lu, piv=piv, rcond=rcond, C=c.game.C,
+                D=c.game.D)
 
 
 # From this state size on the value update runs player by player on n x n
@@ -233,7 +240,8 @@ def _value_update(c, V, Faug, Tm, KL):
         return Z + np.swapaxes(Z, 1, 2)
     F, b = Faug[:n, :n], Faug[:n, n]
     out = np.empty_like(V)
-    Z = np.empty_like(V[0])                                    # work buffers, reused across players
+    # work buffers, reused across players
+    Z = np.empty_like(V[0])
     PF = np.empty((n, n))
     X = np.empty((n, n))
     for i in range(V.shape[0]):
@@ -245,7 +253,8 @@ def _value_update(c, V, Faug, Tm, KL):
         np.matmul(Tm[i], KL, out=Z)
         Z += c.CQC_half[i]
         Z[:n, :n] += X
-        q = P @ b + s                                          # F~'V F~ = [[F'PF, F'q], [q'F, q'b + s'b + v]]
+        # F~'V F~ = [[F'PF, F'q], [q'F, q'b + s'b + v]]
+        q = P @ b + s
         Fq = q @ F
         Fq *= d
         Z[:n, n] += Fq
@@ -257,14 +266,17 @@ def _value_update(c, V, Faug, Tm, KL):
 
 def _warn_ill_conditioned(rcond, where, stacklevel):
     text, _, _ = where()
-    warnings.warn(f'H(P_{{t+1}}) is ill-conditioned at {text} (condition number {1.0 / rcond:.3g}); '
-                  'the gains lose about log10 of that many digits', LinAlgWarning, stacklevel=stacklevel)
+    warnings.warn(f'H(P_{{t+1}}) is ill-conditioned at {text} (condition number '
+                  f'{1.0 / rcond:.3g}); '
+                  'the gains lose about log10 of that many digits', LinAlgWarning,
+                  stacklevel=stacklevel)
 
 
 def _raise_singular(finite, rcond, where):
     text, stage, stp = where()
     if not finite:
-        raise SolverError(f'non-finite values in H(P_{{t+1}}) at {text}: the cost matrices overflow '
+        raise SolverError(f'non-finite values in H(P_{{t+1}}) at {text}: the cost matrices '
+                          'overflow '
                           '(the backward recursion diverges)')
     raise SingularCoupledSystemError(text, stage, stp, np.inf if rcond == 0 else 1.0 / rcond)
 
@@ -274,7 +286,8 @@ def zero_value(game):
 
 
 def backward_steps(game, T, t0=1, references=True, *, _warn_depth=0):
-    """Iterate the backward recursion of the ``T``-stage game starting at stage ``t0``.
+    """
+    Iterate the backward recursion of the ``T``-stage game starting at stage ``t0``.
 
     Yields one :class:`Step` per stage, from stage ``t0+T-1`` down to ``t0``;
     the k-th yielded step is stage ``t0+T-k`` (k steps to go). Only the current
@@ -309,7 +322,8 @@ def _stage_where(T, t0, k):
 
 def _positive_int(T, what):
     if isinstance(T, bool) or not isinstance(T, (int, np.integer)) or T < 1:
-        raise GameError(what, f'must be a positive integer, got {T!r}', 'it counts stages, e.g. 10')
+        raise GameError(what, f'must be a positive integer, got {T!r}',
+                        'it counts stages, e.g. 10')
     return int(T)
 
 
@@ -335,7 +349,8 @@ class PlayerFNE:
 
 @dataclass(frozen=True, eq=False)
 class FNE:
-    """Feedback Nash equilibrium of a T-stage game.
+    """
+    Feedback Nash equilibrium of a T-stage game.
 
     With ``all_stages=False`` (default) the arrays are stage 1: ``K`` (M, n),
     ``L`` (M,), ``P`` (N, n, n), ``S`` (N, n), ``w`` (N,). With
@@ -360,7 +375,8 @@ class FNE:
             if not 1 <= stage <= self.horizon:
                 raise GameError('stage', f'must be in 1..{self.horizon}, got {stage}')
             k = stage - 1
-            return PlayerFNE(self.K[k, sl], self.L[k, sl], self.P[k, i], self.S[k, i], float(self.w[k, i]))
+            return PlayerFNE(self.K[k, sl], self.L[k, sl], self.P[k, i], self.S[k, i],
+                             float(self.w[k, i]))
         if stage != 1:
             raise GameError('stage', 'only stage 1 was kept; solve with all_stages=True')
         return PlayerFNE(self.K[sl], self.L[sl], self.P[i], self.S[i], float(self.w[i]))
@@ -368,12 +384,14 @@ class FNE:
     def costs(self, x=None):
         """``J^i(x_1) = 1/2 x'P^i_1 x + S^i_1' x + w^i_1`` for every player, shape (N,)."""
         x = self.game.require_x0(x)
-        P, S, w = (self.P[0], self.S[0], self.w[0]) if self.all_stages else (self.P, self.S, self.w)
+        P, S, w = (self.P[0], self.S[0], self.w[0]) if self.all_stages else (self.P, self.S,
+                                                                             self.w)
         return 0.5 * np.einsum('j,ijk,k->i', x, P, x) + S @ x + w
 
 
 def solve_fne(game, T, all_stages=False, t0=1):
-    """The unique FNE of the ``T``-stage game (paper Algorithm 1).
+    """
+    Return the unique FNE of the ``T``-stage game (paper Algorithm 1).
 
     Parameters
     ----------
@@ -395,6 +413,7 @@ def solve_fne(game, T, all_stages=False, t0=1):
     ------
     SingularCoupledSystemError
         If ``H(P_{t+1})`` is singular at some stage (named, with its condition number).
+
     """
     T = _positive_int(T, 'horizon')
     if game.constant_reference and _jit.use_for(game, T):
@@ -413,20 +432,23 @@ def solve_fne(game, T, all_stages=False, t0=1):
 
 
 def compiled_recursion(game, T, keep, t0=1, stacklevel=3, keep_steps=None):
-    """Run the T-stage recursion of a constant-reference game on the compiled path.
+    """
+    Run the T-stage recursion of a constant-reference game on the compiled path.
 
     ``keep`` as in :func:`lqgame_ros.core._jit.run`; raises and warns like
     :func:`backward_steps`, naming the stage. Call only when
     ``_jit.use_for(game, T)`` holds.
     """
     consts = _Consts(game).with_reference(game.references(1, 1)[0])
-    res = _jit.run(consts, np.zeros((game.N, game.n + 1, game.n + 1)), T, keep, RCOND_SINGULAR, RCOND_WARN,
+    res = _jit.run(consts, np.zeros((game.N, game.n + 1, game.n + 1)), T, keep, RCOND_SINGULAR,
+                   RCOND_WARN,
                    keep_steps)
     if res['warn_step']:
         _warn_ill_conditioned(res['warn_rcond'], lambda: _stage_where(T, t0, res['warn_step']),
                               stacklevel=stacklevel + 1)
     if res['code'] != _jit.OK:
-        _raise_singular(res['code'] != _jit.NONFINITE, res['rcond'], lambda: _stage_where(T, t0, res['done'] + 1))
+        _raise_singular(res['code'] != _jit.NONFINITE, res['rcond'],
+                        lambda: _stage_where(T, t0, res['done'] + 1))
     return res
 
 
@@ -435,7 +457,8 @@ def _solve_fne_compiled(game, T, all_stages, t0):
     n = game.n
     if all_stages:
         KL, V = res['KL_all'][::-1], res['V_all'][::-1]   # index t-1 for stage t
-        return FNE(game, T, KL[:, :, :n], KL[:, :, n], V[:, :, :n, :n], V[:, :, :n, n], 0.5 * V[:, :, n, n],
+        return FNE(game, T, KL[:, :, :n], KL[:, :, n], V[:, :, :n, :n], V[:, :, :n, n], 0.5
+                   * V[:, :, n, n],
                    all_stages=True)
     KL, V = res['KL'], res['V']
     return FNE(game, T, KL[:, :n], KL[:, n], V[:, :n, :n], V[:, :n, n], 0.5 * V[:, n, n])
@@ -447,7 +470,8 @@ def _solve_fne_compiled(game, T, all_stages, t0):
 
 @dataclass(frozen=True, eq=False)
 class AffineMaps:
-    """The affine recursion of one step as linear maps, given the step's gains.
+    """
+    The affine recursion of one step as linear maps, given the step's gains.
 
     With ``s = S_{t+1}`` stacked (N*n,) and ``l = l_t`` stacked (N*p,)::
 

@@ -1,4 +1,5 @@
-"""Numerical failures of the core (subclasses of numpy's ``LinAlgError``).
+"""
+Numerical failures of the core (subclasses of numpy's ``LinAlgError``).
 
 Import them from :mod:`lqgame_ros.core.errors`, which loads this module on
 first use.
@@ -16,7 +17,8 @@ class SolverError(np.linalg.LinAlgError):
 
 
 class SingularCoupledSystemError(SolverError):
-    """The coupled system ``H(P_{t+1}) [K_t L_t] = [g g~]`` is singular.
+    """
+    The coupled system ``H(P_{t+1}) [K_t L_t] = [g g~]`` is singular.
 
     Attributes ``stage`` (stage t of the T-stage game, or ``None``),
     ``step`` (backward step, 1 = last stage), ``cond`` (condition number

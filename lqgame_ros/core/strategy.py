@@ -1,4 +1,5 @@
-"""The finite-horizon strategy, closed-loop costs and horizon sweeps.
+"""
+The finite-horizon strategy, closed-loop costs and horizon sweeps.
 
 Player i privately picks a horizon ``T^i``; at every stage t it solves its
 auxiliary ``T^i``-stage game from the current state (references
@@ -15,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _jit
-from .closedloop import (StackedProfile, Trajectory, _OffsetMap, _stationary_costs_many, closed_loop_costs,
+from .closedloop import (StackedProfile, Trajectory, _OffsetMap, _stationary_costs_many,
+                         closed_loop_costs,
                          output_stage_costs, simulate, stage_costs, stationary_costs)
 from .errors import GameError
 from .limit import _limit_offset_map, limit_fne
@@ -27,7 +29,8 @@ __all__ = ['FiniteHorizonStrategy', 'PlayerStrategy', 'closed_loop_costs', 'stat
 
 @dataclass(frozen=True, eq=False)
 class PlayerStrategy:
-    """What one player applies: ``u^i_t = K x_t + offset(t)``.
+    """
+    What one player applies: ``u^i_t = K x_t + offset(t)``.
 
     ``W`` (m_i, k, N*p) maps the reference window ``l_t..l_{t+k-1}`` (stacked
     over players, held at the last value) to the offset; ``L`` is the constant
@@ -54,7 +57,8 @@ class PlayerStrategy:
 
 
 def _own_offset_maps(maps, T, rows):
-    """Rows ``rows`` of the linear map from ``l_1..l_T`` to ``L_1`` of the T-stage game.
+    """
+    Rows ``rows`` of the linear map from ``l_1..l_T`` to ``L_1`` of the T-stage game.
 
     ``maps[k-1]`` are the :class:`AffineMaps` of backward step k (k steps to go).
     """
@@ -70,7 +74,8 @@ def _own_offset_maps(maps, T, rows):
 
 
 class FiniteHorizonStrategy:
-    """The profile of finite-horizon strategies for given player horizons.
+    """
+    The profile of finite-horizon strategies for given player horizons.
 
     Parameters
     ----------
@@ -87,6 +92,7 @@ class FiniteHorizonStrategy:
     (player i reads step ``T^i``). Memory is O(1) in the horizons for constant
     references; a time-varying reference keeps the per-step affine maps
     (O(max T^i)).
+
     """
 
     def __init__(self, game, horizons=None, limit=None):
@@ -97,8 +103,10 @@ class FiniteHorizonStrategy:
         else:
             horizons = list(horizons)
             if len(horizons) != game.N:
-                raise GameError('horizons', f'need one horizon per player ({game.N}), got {len(horizons)}',
-                                f'give them in game order ({", ".join(game.names)}) or as a name -> horizon mapping')
+                raise GameError('horizons',
+                                f'need one horizon per player ({game.N}), got {len(horizons)}',
+                                f'give them in game order ({", ".join(game.names)}) or as a name '
+                                '-> horizon mapping')
             horizons = game.with_horizons(dict(enumerate(horizons))).horizons
         self.game = game
         self.horizons = tuple(horizons)
@@ -130,7 +138,8 @@ class FiniteHorizonStrategy:
                 K[sl] = limit.K[sl]
                 if constant:
                     if limit.L is None:
-                        raise GameError('horizon', 'the limiting affine part does not exist for this game')
+                        raise GameError('horizon',
+                                        'the limiting affine part does not exist for this game')
                     L[sl] = limit.L[sl]
                 else:
                     W[i] = _limit_offset_map(game, limit, sl)
@@ -162,7 +171,8 @@ class FiniteHorizonStrategy:
 
 @dataclass(frozen=True, eq=False)
 class Sweep:
-    """Horizon sweep with every player at the same ``T``.
+    """
+    Horizon sweep with every player at the same ``T``.
 
     ``K`` (k, M, n) and ``L`` (k, M) are the first-stage gains ``K_1(T)``,
     ``L_1(T)`` (``L`` at stage 1 for time-varying references); ``cost`` (k, N)
@@ -179,7 +189,8 @@ class Sweep:
 
 
 def sweep(game, horizons, x0=None, limit=None, progress=None):
-    """Sweep ``T`` over ``horizons`` with ONE backward recursion (paper, proof of Lemma 3).
+    """
+    Sweep ``T`` over ``horizons`` with ONE backward recursion (paper, proof of Lemma 3).
 
     Parameters
     ----------
@@ -193,6 +204,7 @@ def sweep(game, horizons, x0=None, limit=None, progress=None):
     Returns
     -------
     Sweep
+
     """
     hs = np.array(sorted({int(T) for T in horizons}))
     if hs.size == 0 or hs[0] < 1:

@@ -1,4 +1,5 @@
-"""Readable one-line text of gains and strategies, for scripts and notebooks.
+"""
+Readable one-line text of gains and strategies, for scripts and notebooks.
 
 A gain ``K^i`` is an ``m_i x n`` matrix (``u^i = K^i x + L^i``) and stays one:
 ``print(pl.K)`` shows ``[[-0.5266  0.2172  0.0752]]`` for a single-input
@@ -23,17 +24,18 @@ __all__ = ['format_matrix', 'format_strategy', 'horizon_text', 'horizon_value', 
 
 
 def horizon_text(T):
-    """A horizon as text: ``'inf'`` or the integer (``'20'``)."""
+    """Return a horizon as text: ``'inf'`` or the integer (``'20'``)."""
     return 'inf' if T == math.inf else str(int(T))
 
 
 def horizon_value(T):
-    """A horizon in JSON / ROS form: an int, or the float ``inf``."""
+    """Return a horizon in JSON / ROS form: an int, or the float ``inf``."""
     return math.inf if T == math.inf else int(T)
 
 
 def format_matrix(a, digits=4):
-    """A vector or matrix on one line: ``[+1.0000 -0.5000; +0.2500 +0.0000]``.
+    """
+    Return a vector or matrix on one line: ``[+1.0000 -0.5000; +0.2500 +0.0000]``.
 
     Parameters
     ----------
@@ -45,6 +47,7 @@ def format_matrix(a, digits=4):
     Returns
     -------
     str
+
     """
     import numpy as np  # here: horizon_text is on the light CLI path
     a = np.atleast_2d(np.asarray(a, dtype=float))
@@ -54,7 +57,8 @@ def format_matrix(a, digits=4):
 
 
 def format_strategy(player_fne, digits=4):
-    """One player's FNE strategy ``u^i = K x + L`` on one line: ``K = [...]  L = [...]``.
+    """
+    One player's FNE strategy ``u^i = K x + L`` on one line: ``K = [...]  L = [...]``.
 
     Parameters
     ----------
@@ -67,6 +71,7 @@ def format_strategy(player_fne, digits=4):
     Returns
     -------
     str
+
     """
     text = f'K = {format_matrix(player_fne.K, digits)}'
     if player_fne.L is not None:
@@ -75,7 +80,8 @@ def format_strategy(player_fne, digits=4):
 
 
 def parse_vector(value, field='x0', hint='e.g. 1,0,0.5'):
-    """A vector given as text or a sequence: ``'1,2,3'``, ``'[1, 2, 3]'``, ``[1, 2, 3]``.
+    """
+    Return a vector given as text or a sequence: ``'1,2,3'``, ``'[1, 2, 3]'``, ``[1, 2, 3]``.
 
     The one parser of vectors typed by users: ``lqgame --x0``, the plant's
     ``x0`` parameter, ``run(x0=...)``.
@@ -105,6 +111,7 @@ def parse_vector(value, field='x0', hint='e.g. 1,0,0.5'):
     [1.0, -0.5, 2.0]
     >>> parse_vector('') is None
     True
+
     """
     if value is None or (isinstance(value, str) and not value.strip()):
         return None
@@ -112,7 +119,8 @@ def parse_vector(value, field='x0', hint='e.g. 1,0,0.5'):
         try:
             return [float(v) for v in value.strip().strip('[]').split(',')]
         except ValueError:
-            raise InputError(field, f'expected comma-separated numbers, got {value!r}', hint) from None
+            raise InputError(field, f'expected comma-separated numbers, got {value!r}',
+                             hint) from None
     try:
         values = list(value)
     except TypeError:
@@ -127,8 +135,10 @@ def parse_vector(value, field='x0', hint='e.g. 1,0,0.5'):
         raise InputError(field, f'expected a list of numbers, got {values!r}', hint) from None
 
 
-def parse_horizon_pairs(items, field='horizon', hint='one NAME=T per player, e.g. p1=5 and p2=inf'):
-    """``['p1=5', 'p2=inf']`` -> ``{'p1': '5', 'p2': 'inf'}`` (the values are checked against the game later).
+def parse_horizon_pairs(items, field='horizon',
+                        hint='one NAME=T per player, e.g. p1=5 and p2=inf'):
+    """
+    ``['p1=5', 'p2=inf']`` -> ``{'p1': '5', 'p2': 'inf'}`` (the values are checked against the game later).
 
     Parameters
     ----------
@@ -145,6 +155,7 @@ def parse_horizon_pairs(items, field='horizon', hint='one NAME=T per player, e.g
     ------
     InputError
         If an item is not of the form ``NAME=T``.
+
     """
     out = {}
     for item in items or ():
