@@ -54,7 +54,7 @@ def main(argv=None):
 
 
 def listen(args, expected):
-    """Subscribe, start the replay, collect until it exits: ``(states, outputs, replay exit code)``."""
+    """Subscribe, start the replay and collect until it exits: ``(states, outputs, exit code)``."""
     import rclpy
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState

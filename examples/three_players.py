@@ -1,5 +1,5 @@
 """
-Three players with their own horizons: who gains when one player looks further ahead?
+Three players with their own horizons: who gains when one player looks further ahead.
 
 ``config/three_players.yaml`` has N = 3 players, p1 with two inputs, three
 discounts, and a time-varying reference for p3 (a ramp held at its last value
@@ -53,7 +53,8 @@ def one_player_looks_further(game):
     ref = closed_loop_costs(game, FiniteHorizonStrategy(game, base))
     for looker in game.names:
         print(
-            f'\n  {looker} changes its horizon, the others keep theirs  (* = {looker}\'s own cost)')
+            f'\n  {looker} changes its horizon, the others keep theirs  '
+            f'(* = {looker}\'s own cost)')
         print('   T^' + f'{looker:<4}'
               + ''.join(f'  {"J~(" + n + ")":>10} {"change":>9}' for n in game.names))
         for T in (1, 2, 4, 8, 16, math.inf):

@@ -114,7 +114,8 @@ def message_definition(msgtype: str) -> str:
             searched = ', '.join(str(p / 'share') for p in resources.prefixes())
             raise BagError(f'{name}: no .msg file under {searched}; install the ROS interface '
                            'package '
-                           f'{name.split("/", 1)[0]} (or source its setup.bash: AMENT_PREFIX_PATH)')
+                           f'{name.split("/", 1)[0]} '
+                           '(or source its setup.bash: AMENT_PREFIX_PATH)')
         text = path.read_text(encoding='utf-8')
         package = name.split('/', 1)[0]
         deps = sorted({t if '/' in t else f'{package}/{t}'
@@ -429,8 +430,10 @@ class BagWriter:
 
     def discard(self) -> None:
         """
-        Close without finishing and remove what this writer created: its MCAP file, its
-        ``metadata.yaml`` and the directories it made (a directory that existed stays).
+        Close without finishing and remove what this writer created.
+
+        That is its MCAP file, its ``metadata.yaml`` and the directories it
+        made (a directory that existed stays).
 
         For a recording that failed to start: nothing is left that would
         block writing to the same directory again. Idempotent.
@@ -517,7 +520,7 @@ class BagMessage:
 
     @cached_property
     def message(self) -> Any:
-        """Return the decoded message (attribute access, e.g. ``message.header.stamp.sec``)."""
+        """Decode the data: attribute access, e.g. ``message.header.stamp.sec``."""
         return self._decode(self.data)
 
 
@@ -679,10 +682,11 @@ RECORD_HINT = '`lqgame run GAME --stages S --record DIR`'
 
 
 def _not_a_recording(path: Path) -> str:
-    """What a recording is and how to make one (the hint of a path that is not one)."""
+    """Say what a recording is and how to make one (the hint of a path that is not one)."""
     if path.suffix.lower() in ('.yaml', '.yml'):
         return f'this looks like a game file, not a recording ({RECORD_HINT} records a run of it)'
-    return f'a recording is a directory with metadata.yaml and one .mcap file, made by {RECORD_HINT}'
+    return ('a recording is a directory with metadata.yaml and one .mcap file, '
+            f'made by {RECORD_HINT}')
 
 
 def _mcap_file(path: Path) -> Path:

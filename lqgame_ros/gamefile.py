@@ -131,8 +131,9 @@ GAME_SUFFIXES = ('.yaml', '.yml')
 
 def _near_path(path):
     """
-    Return an existing path one near miss per component away from ``path`` (``config/paper_exmaple.yaml`` ->
-    ``config/paper_example.yaml``), or ``None``.
+    Return an existing path one near miss per component away from ``path``, or ``None``.
+
+    ``config/paper_exmaple.yaml`` -> ``config/paper_example.yaml``.
 
     Each component that does not exist is matched against the entries of its
     (existing) parent directory; the last one only against game files
@@ -173,7 +174,7 @@ def _near_path(path):
 
 def _missing_file_hint(path):
     """
-    What to do about a game file ``path`` that does not exist.
+    Say what to do about a game file ``path`` that does not exist.
 
     ``did you mean config/paper_example.yaml?`` for a near miss of an existing
     game file (one near miss per path component), or of a shipped game for a
@@ -187,7 +188,8 @@ def _missing_file_hint(path):
         shipped = resources.shipped_games()
         near = did_you_mean(path[:-5] if path.endswith('.yaml') else path, shipped)
         if near:
-            return f"did you mean {near}? (a shipped game; the shipped games are {', '.join(shipped)})"
+            return (f"did you mean {near}? (a shipped game; the shipped games are "
+                    f"{', '.join(shipped)})")
     stem, suffix = os.path.splitext(os.path.basename(path))
     if suffix.lower() in GAME_SUFFIXES and re.fullmatch(r'[A-Za-z][A-Za-z0-9_]*', stem):
         return f'check the path, or create a template with `lqgame init {path}`'
@@ -196,7 +198,7 @@ def _missing_file_hint(path):
 
 
 def _bare_name(path):
-    """``path`` without a directory part (``'paper_example'``, ``'paper_example.yaml'``)?"""
+    """Tell whether ``path`` has no directory part (``'paper_example'``, ``'x.yaml'``)."""
     return os.path.basename(path) == path and path not in ('', '.', '..')
 
 
@@ -212,6 +214,7 @@ def game_path(path):
     Parameters
     ----------
     path : str or os.PathLike
+        A path, or the name of a shipped game.
 
     Returns
     -------
@@ -230,8 +233,9 @@ def game_path(path):
 
 def load_game(path):
     """
-    Load and validate a game file (a path, or the name of a shipped game); errors name the file
-    and the field.
+    Load and validate a game file (a path, or the name of a shipped game).
+
+    Errors name the file and the field.
     """
     path = game_path(path)
     try:

@@ -1,4 +1,4 @@
-"""What machine a figure was measured on (standard library only): for benchmark and experiment results."""
+"""The machine a figure was measured on, for benchmark and experiment results (stdlib only)."""
 
 import os
 import platform

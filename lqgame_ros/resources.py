@@ -41,7 +41,7 @@ def _install_prefix(module_dir):
 
 
 def _module_prefix(package):
-    """Return the install prefix of the importable Python package ``package`` (found, not imported)."""
+    """Return the install prefix of the importable package ``package`` (found, not imported)."""
     if package == PACKAGE:
         return _install_prefix(_HERE)
     try:
@@ -147,11 +147,12 @@ def shipped_games():
 
 def params_files(argv=None):
     """
-    Return the ``--params-file`` arguments among the ROS arguments of ``argv`` (default ``sys.argv``).
+    Return the ``--params-file`` arguments among the ROS arguments of ``argv``.
 
     Parameters
     ----------
     argv : list of str, optional
+        A command line (default ``sys.argv``).
 
     Returns
     -------
@@ -171,7 +172,7 @@ def params_files(argv=None):
 
 def resolve_param_path(value, argv=None):
     """
-    Return the file a path parameter names: relative to the working directory, else to a params file.
+    Return the file a path parameter names: relative to the working directory or a params file.
 
     A node reads ``game_file`` without knowing whether it came from ``-p``
     (relative to the working directory) or from a parameters file (written

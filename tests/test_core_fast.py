@@ -94,7 +94,7 @@ def test_sweep_is_the_same_on_every_path(game, monkeypatch):
 
 
 def test_batched_costs_match_scipy_lyapunov_per_profile():
-    """The batched Kronecker solve against scipy's Lyapunov solver, stable and unstable profiles."""
+    """The batched Kronecker solve against scipy's Lyapunov solver, stable and unstable loops."""
     game = random_game(3, 2, 2, seed=5)
     rng = np.random.default_rng(0)
     K = np.concatenate([solve_fne(game, T).K[None] for T in (1, 5, 50)]
@@ -110,10 +110,10 @@ def test_batched_costs_match_scipy_lyapunov_per_profile():
     # and profile 0 by a forward sum of its discounted stage costs (3000 stages: delta^3000 ~
     # 1e-67)
     xt, total, disc = x.copy(), np.zeros(game.N), np.ones(game.N)
-    l = game.references(1, 1)[0]
+    ref = game.references(1, 1)[0]
     for _ in range(3000):
         u = K[0] @ xt + L[0]
-        e = (game.C @ xt + game.D @ u)[None, :] - l
+        e = (game.C @ xt + game.D @ u)[None, :] - ref
         total += disc * 0.5 * (np.einsum('ip,ipq,iq->i', e, game.Q, e)
                                + np.einsum('j,ijk,k->i', u, game.Rblk, u))
         disc *= game.delta

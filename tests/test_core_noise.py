@@ -1,4 +1,4 @@
-"""Process noise: the spec, the seeded disturbance, the closed-form expected cost against Monte Carlo."""
+"""Process noise: the spec, the seeded disturbance, the expected cost against Monte Carlo."""
 
 import math
 from pathlib import Path

@@ -1,4 +1,4 @@
-"""Numerical hygiene of the core: polished limits, overflow, ill-conditioning, YAML floats, proof constant."""
+"""Numerical hygiene: polished limits, overflow, ill-conditioning, YAML floats, proof constant."""
 
 import json
 import math
@@ -14,10 +14,9 @@ from lqgame_ros.core import SolverError, limit_fne, make_game, solve_fne, theore
 from lqgame_ros.gamefile import load_game, loads_game
 
 
-
 @pytest.mark.parametrize('a', [0.9, 0.97])
 def test_slow_limit_is_polished_to_rounding(a):
-    """A slowly contracting single-player limit still matches the DARE to ~1e-13, not to rtol/(1-q)."""
+    """A slowly contracting single-player limit matches the DARE to ~1e-13, not to rtol/(1-q)."""
     game = make_game([[a, 0.1], [0.0, a]], np.eye(2), [
         dict(name='p', B=[[0.05], [0.1]], D=[[0.0], [0.0]], Q=np.eye(2), R={'p': 1.0},
              discount=0.99)])

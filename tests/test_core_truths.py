@@ -81,7 +81,7 @@ def spd(rng, k, floor):
 
 def random_raw(rng, N, n, p, ms=None, refs='zero', rho=0.8, bscale=0.6, delta=(0.5, 0.99),
                seq_len=5):
-    """Return a random game: A with spectral radius ``rho``, PD Q and R^ii, PSD (sometimes zero) R^ij."""
+    """Draw a random game: A with spectral radius ``rho``, PD Q and R^ii, PSD (maybe zero) R^ij."""
     ms = list(ms) if ms is not None else [int(rng.integers(1, 3)) for _ in range(N)]
     A = rng.standard_normal((n, n))
     A *= rho / max(abs(np.linalg.eigvals(A)))
@@ -109,7 +109,7 @@ def random_raw(rng, N, n, p, ms=None, refs='zero', rho=0.8, bscale=0.6, delta=(0
 
 
 def random_ok_game(rng, N, n, p, refs='zero', **kw):
-    """Draw until the limit satisfies Assumption 1 (the draw is seeded, so this is deterministic)."""
+    """Draw until the limit satisfies Assumption 1 (the draw is seeded: this is deterministic)."""
     for _ in range(50):
         raw = random_raw(rng, N, n, p, refs=refs, **kw)
         game = raw.game()
@@ -138,7 +138,7 @@ def textbook_fne(raw, T, t0=1):
     w = [0.0 for _ in pls]
     out = {}
     for t in range(t0 + T - 1, t0 - 1, -1):
-        l = [ref_at(pl['ref'], t) for pl in pls]
+        ref = [ref_at(pl['ref'], t) for pl in pls]
         H_rows, g_rows, gt_rows = [], [], []
         for i, pi in enumerate(pls):
             Bi, Di, Qi, di = pi['B'], pi['D'], pi['Q'], pi['delta']
@@ -150,7 +150,7 @@ def textbook_fne(raw, T, t0=1):
                 blocks.append(Hij)
             H_rows.append(np.hstack(blocks))
             g_rows.append(-(di * Bi.T @ P[i] @ A + Di.T @ Qi @ C))
-            gt_rows.append(Di.T @ Qi @ l[i] - di * Bi.T @ S[i])
+            gt_rows.append(Di.T @ Qi @ ref[i] - di * Bi.T @ S[i])
         H = np.vstack(H_rows)
         rhs = np.hstack([np.vstack(g_rows), np.concatenate(gt_rows)[:, None]])
         sol = np.linalg.solve(H, rhs)
@@ -158,17 +158,17 @@ def textbook_fne(raw, T, t0=1):
         L = [sol[raw.rows[j], n] for j in range(N)]
         F = A + sum(pls[j]['B'] @ K[j] for j in range(N))
         G = C + sum(pls[j]['D'] @ K[j] for j in range(N))
-        I = sum(pls[j]['B'] @ L[j] for j in range(N))
+        BL = sum(pls[j]['B'] @ L[j] for j in range(N))
         DL = sum(pls[j]['D'] @ L[j] for j in range(N))
         newP, newS, neww = [], [], []
         for i, pi in enumerate(pls):
             Qi, di, Ri = pi['Q'], pi['delta'], pi['R']
-            Mi = DL - l[i]
+            Mi = DL - ref[i]
             newP.append(G.T @ Qi @ G + di * F.T @ P[i] @ F
                         + sum(K[j].T @ Ri[j] @ K[j] for j in range(N)))
-            newS.append(G.T @ Qi @ Mi + di * F.T @ P[i] @ I + di * F.T @ S[i]
+            newS.append(G.T @ Qi @ Mi + di * F.T @ P[i] @ BL + di * F.T @ S[i]
                         + sum(K[j].T @ Ri[j] @ L[j] for j in range(N)))
-            neww.append(0.5 * Mi @ Qi @ Mi + 0.5 * di * I @ P[i] @ I + di * I @ S[i] + di * w[i]
+            neww.append(0.5 * Mi @ Qi @ Mi + 0.5 * di * BL @ P[i] @ BL + di * BL @ S[i] + di * w[i]
                         + 0.5 * sum(L[j] @ Ri[j] @ L[j] for j in range(N)))
         P, S, w = newP, newS, neww
         out[t] = dict(K=np.vstack(K), L=np.concatenate(L), P=np.stack(P), S=np.stack(S),
@@ -197,8 +197,8 @@ def lqr_riccati_difference(raw, T):
     X = np.zeros((n + 1, n + 1))
     out = {}
     for t in range(T, 0, -1):
-        l = ref_at(pl['ref'], t)
-        E = np.hstack([C, -l[:, None]])            # y - l = E z + D u
+        ref = ref_at(pl['ref'], t)
+        E = np.hstack([C, -ref[:, None]])            # y - l = E z + D u
         q, s, r = E.T @ Q @ E, E.T @ Q @ D, D.T @ Q @ D + R
         Kb = -np.linalg.solve(r + d * Bb.T @ X @ Bb, d * Bb.T @ X @ Ab + s.T)
         X = q + d * Ab.T @ X @ Ab + (d * Ab.T @ X @ Bb + s) @ Kb
@@ -407,7 +407,7 @@ def test_paper_limit_passes_best_response_certificate():
 # ---------------------------------------------------------------------------
 
 def cost_to_go(raw, fne, i, t, x, v):
-    """Player i's discounted cost from stage t when it adds ``v`` to its FNE control at stage t only."""
+    """Return player i's cost from stage t when it adds ``v`` to its FNE control at t only."""
     d = raw.players[i]['delta']
     cost, disc = 0.0, 1.0
     x = np.array(x, dtype=float)
@@ -555,7 +555,7 @@ def test_limit_value_equals_lyapunov_and_simulated_cost(name, game):
 # ---------------------------------------------------------------------------
 
 def zeta_series(r, delta):
-    """``sum_{t>=2} (t-1) r^(2t-3) delta^(t-1)`` summed term by term until the tail is negligible."""
+    """Sum ``sum_{t>=2} (t-1) r^(2t-3) delta^(t-1)`` term by term until the tail is negligible."""
     total, t = 0.0, 2
     while True:
         term = (t - 1) * r ** (2 * t - 3) * delta ** (t - 1)
@@ -566,7 +566,7 @@ def zeta_series(r, delta):
 
 
 def theta_from_paper(game, lim, eps, i):
-    """theta^i(eps) = G11 + G21 + (phi1 + phi2) zeta^i with the constants of Theorem 1 (eta = eps)."""
+    """Return theta^i(eps) = G11 + G21 + (phi1 + phi2) zeta^i (Theorem 1, eta = eps)."""
     nrm = lambda M: np.linalg.norm(M, 2)  # noqa: E731
     Ks = [lim.K[s] for s in game.slices]
     Bs = [pl.B for pl in game.players]
@@ -764,7 +764,7 @@ def test_singular_coupled_system_names_the_last_stage(recursion_path):
 
 
 def test_singular_coupled_system_at_an_inner_stage_is_named(recursion_path):
-    """det H(P_{t+1}) > 0 at the last stage but 0 one step earlier (the root found with the textbook)."""
+    """H(P_{t+1}) is regular at the last stage, singular one step earlier (a textbook root)."""
     def raw_for(s):
         return raw_from_game(_coupled_game(b2=s, c=C_SING, B=1.0))
 
@@ -804,7 +804,7 @@ def test_limit_reports_iteration_cap():
 
 @pytest.mark.parametrize('N', [1, 2])
 def test_limit_reports_unstable_limit(N):
-    """A = 2 and players that barely act and barely care: the recursion converges, the loop is unstable."""
+    """A = 2, players that barely act or care: the recursion converges, the loop is unstable."""
     lim = limit_fne(_scalar_game(2.0, 1e-3, 0.1, N=N))
     assert lim.converged and lim.invertible and not lim.stable and not lim.ok
     assert lim.closed_loop_norm > 1.9
@@ -813,7 +813,7 @@ def test_limit_reports_unstable_limit(N):
 
 
 def test_limit_reports_divergence():
-    """Nobody can act on an unstable mode that the undiscounted player pays for: P grows without bound."""
+    """No one acts on an unstable mode the undiscounted player pays for: P grows without bound."""
     lim = limit_fne(_scalar_game(2.0, 0.0, 1.0))
     assert not lim.converged and not lim.ok
     assert 'diverge' in lim.failure

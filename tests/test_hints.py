@@ -82,7 +82,7 @@ def put(data, path, value):
 
 
 def literal_after(text, start):
-    """Return the YAML literal that starts at ``text[start]`` (a bracketed list/mapping, quoted word or number)."""
+    """Return the YAML literal at ``text[start]``: a bracketed list/mapping, word or number."""
     if text[start] in '[{':
         depth = 0
         for k in range(start, len(text)):
@@ -114,7 +114,7 @@ def _set_example(data, path, m, err):
 
 
 def _did_you_mean(data, path, m, err):
-    """``did you mean 'x'?``: a misspelt key (the field's last part) is renamed, a misspelt value replaced."""
+    """``did you mean 'x'?``: a misspelt key (the field's last part) is renamed, a value set."""
     near = m.group(1)
     if 'unknown key' in err.reason or 'names no player' in err.reason:
         node = get(data, path[:-1])
@@ -207,7 +207,7 @@ def broken(base, path, value=None, delete=False, rename=None):
 
 
 def renamed(base, names):
-    """``base`` with its players renamed to ``names`` (in their R mappings too)."""
+    """Return ``base`` with its players renamed to ``names`` (in their R mappings too)."""
     data = copy.deepcopy(base)
     old = [pl['name'] for pl in data['players']]
     for pl, name in zip(data['players'], names):
@@ -409,7 +409,7 @@ def test_a_mistyped_file_name_gets_did_you_mean(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize('typed', ['my_game.yaml', 'games/mine.yml', 'notes', 'my-game.yaml'])
 def test_a_missing_file_hint_creates_the_file(tmp_path, monkeypatch, capsys, typed):
-    """``create a template with `lqgame init ...``` run as printed makes the file that was asked for."""
+    """``create a template with `lqgame init ...``` run as printed makes the file asked for."""
     monkeypatch.chdir(tmp_path)
     if os.path.dirname(typed):
         os.makedirs(os.path.dirname(typed))

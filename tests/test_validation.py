@@ -22,7 +22,8 @@ from lqgame_ros import cli
 from lqgame_ros.core import GameError, make_game
 from lqgame_ros.gamefile import MAX_GAME_BYTES, dumps_game, load_game, loads_game
 
-NAME_RULE = 'must start with a letter and use only letters, digits and _ (it becomes a ROS topic name)'
+NAME_RULE = ('must start with a letter and use only letters, digits and _ '
+             '(it becomes a ROS topic name)')
 PLAYER_KEYS = 'B, D, Q, R, discount, horizon, name, reference'
 TOP_KEYS = 'version, name, A, C, x0, players'
 
@@ -84,7 +85,8 @@ MUTATIONS = [
      fix('A: must be square, got 2x3', 'A is n x n, one row and one column per state')),
     ('A-vector', mutated(('A',), [1.0, 2.0]),
      fix('A: must be a matrix (nested list of rows), got 1 dimensions',
-         'write it as a list of rows, e.g. [[1, 0], [0, 2]] (the diagonal matrix of these entries)')),
+         'write it as a list of rows, e.g. [[1, 0], [0, 2]] '
+         '(the diagonal matrix of these entries)')),
     ('A-empty', mutated(('A',), [[]]),
      fix('A: must not be empty', 'give at least one row of numbers, e.g. [[1.0]]')),
     ('A-ragged', mutated(('A',), [[1, 2], [3]]),
@@ -117,10 +119,12 @@ MUTATIONS = [
          'largest asymmetry)',
          "use its symmetric part (Q + Q')/2, here 0.25 for both")),
     ('Q-indefinite', mutated(P1 + ('Q',), [[1.0, 0.0], [0.0, -1.0]]),
-     fix('players[1].Q: must be symmetric positive semidefinite, but its smallest eigenvalue is -1',
+     fix('players[1].Q: must be symmetric positive semidefinite, but its smallest eigenvalue is '
+         '-1',
          'an output cost needs every eigenvalue >= 0, e.g. a diagonal with entries >= 0')),
     ('Q-negative', mutated(P0 + ('Q',), [[-1.0, 0.0], [0.0, -1.0]]),
-     fix('players[0].Q: must be symmetric positive semidefinite, but its smallest eigenvalue is -1',
+     fix('players[0].Q: must be symmetric positive semidefinite, but its smallest eigenvalue is '
+         '-1',
          'an output cost needs every eigenvalue >= 0, e.g. a diagonal with entries >= 0')),
     ('Rii-zero', mutated(P0 + ('R', 'p1'), 0.0),
      fix('players[0].R[p1]: must be symmetric positive definite, but its smallest eigenvalue is 0',
@@ -129,10 +133,12 @@ MUTATIONS = [
      fix('players[1].R[p2]: must be symmetric positive definite, but its smallest eigenvalue is 0',
          "R^ii, p2's cost on its own control, needs every eigenvalue > 0, e.g. [[1, 0], [0, 1]]")),
     ('Rii-indefinite', mutated(P1 + ('R', 'p2'), [[1.0, 0.0], [0.0, -1.0]]),
-     fix('players[1].R[p2]: must be symmetric positive definite, but its smallest eigenvalue is -1',
+     fix('players[1].R[p2]: must be symmetric positive definite, but its smallest eigenvalue is '
+         '-1',
          "R^ii, p2's cost on its own control, needs every eigenvalue > 0, e.g. [[1, 0], [0, 1]]")),
     ('Rii-negative', mutated(P0 + ('R', 'p1'), -1.0),
-     fix('players[0].R[p1]: must be symmetric positive definite, but its smallest eigenvalue is -1',
+     fix('players[0].R[p1]: must be symmetric positive definite, but its smallest eigenvalue is '
+         '-1',
          "R^ii, p1's cost on its own control, needs every eigenvalue > 0, e.g. 1.0")),
     ('Rii-not-symmetric', mutated(P1 + ('R', 'p2'), [[1.0, 0.2], [0.0, 1.0]]),
      fix('players[1].R[p2]: must be symmetric, but entries (0, 1) = 0.2 and (1, 0) = 0 differ '
@@ -294,7 +300,8 @@ MUTATIONS = [
      fix('players[0].reference: expected a number or nested list of numbers, got str',
          'write it as a list like [1.0, 0.0]')),
     ('sequence-width', mutated(P1 + ('reference',), {'sequence': [[0.0, 1.0], [1.0, 2.0, 3.0]]}),
-     fix('players[1].reference.sequence: expected a number or a rectangular nested list of numbers',
+     fix('players[1].reference.sequence: expected a number or a rectangular nested list of '
+         'numbers',
          'every row needs the same number of entries')),
     ('sequence-wrong-width', mutated(P1 + ('reference',), {'sequence': [[0.0, 1.0, 2.0]]}),
      fix('players[1].reference.sequence: each entry must have length 2 (outputs), got 3',
@@ -382,8 +389,8 @@ TEXTS = [
      hinted(prefix('game file: line 2: not valid YAML ('), 'indent with spaces, not tabs')),
     ('python-tag', '!!python/object/apply:os.system ["echo hi"]\n',
      hinted(r"^game file: line 1: could not determine a constructor for the tag "
-     r"'tag:yaml\.org,2002:python/object/apply:os\.system' \(only plain YAML data is accepted; "
-     r"tags that construct objects are refused\)",
+            r"'tag:yaml\.org,2002:python/object/apply:os\.system' \(only plain YAML data is "
+            r"accepted; tags that construct objects are refused\)",
             'remove the !tag and write plain numbers and lists')),
     ('python-tag-nested', 'A: !!python/name:os.system\nC: [[1]]\nplayers: []\n',
      hinted(r"^game file: line 1: could not determine a constructor for the tag "
@@ -477,7 +484,7 @@ ALL_REFUSALS = [(c[0], dump(c[1]), c[2]) for c in MUTATIONS] + list(TEXTS)
 
 @pytest.mark.parametrize('text', [c[1] for c in ALL_REFUSALS], ids=[c[0] for c in ALL_REFUSALS])
 def test_every_refusal_suggests_a_fix(text):
-    """Each message is one line: the field and the fact, then '; ' and what to do (GameError.hint)."""
+    """Each message is one line: the field and the fact, then '; ' and what to do (the hint)."""
     with pytest.raises(GameError) as info:
         loads_game(text)
     err = info.value
@@ -619,7 +626,7 @@ def test_valid_variants_are_accepted(path, value, check):
 
 
 def test_yaml_exponent_without_dot_is_a_number():
-    """PyYAML reads ``1e-1`` as a string; inside a matrix it must still be the number."""
+    """Read ``1e-1`` as the number inside a matrix (PyYAML reads it as a string)."""
     text = dump(BASE).replace('- - 0.5\n', '- - 5e-1\n', 1)
     assert '5e-1' in text
     assert loads_game(text).A[0, 0] == 0.5

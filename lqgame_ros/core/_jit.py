@@ -100,6 +100,7 @@ def run(c, V, stages, keep_all, rcond_singular, rcond_warn, keep_steps=None):
     V : ndarray, shape (N, n+1, n+1)
         Value at the last stage + 1; not modified.
     stages : int
+        How many backward steps to run.
     keep_all : int
         0: only the last step; 1: also every step's ``[K L]``; 2: every
         step's ``[K L]`` and ``V`` (memory O(stages)); 3: ``[K L]`` at the

@@ -1,5 +1,5 @@
 """
-numba kernels of the compiled recursion (imported by :mod:`lqgame_ros.core._jit` on first use only).
+Numba kernels of the compiled recursion (imported by :mod:`lqgame_ros.core._jit` when first used).
 
 Two loops share one LU: ``recursion_small`` forms every product with
 explicit loops (a few entries each: no call overhead at all), and

@@ -45,6 +45,7 @@ def check_horizons(game, horizons=None):
     Parameters
     ----------
     game : Game
+        The validated game.
     horizons : mapping or sequence, optional
         ``T^i`` per player (default: the game's).
 
@@ -108,11 +109,14 @@ class AnalyticCosts:
 
 def analytic_costs(game, horizons=None, x=None, strategy=None, limit=None):
     """
-    Return the closed-loop cost of the strategy at ``horizons`` and the limiting FNE's cost, from ``x``.
+    Return the closed-loop costs of the strategy at ``horizons`` and of the limiting FNE.
+
+    Both are infinite-horizon costs from ``x``.
 
     Parameters
     ----------
     game : Game
+        The validated game.
     horizons : mapping, optional
         Player name -> T^i (default: the game's).
     x : array_like, optional
@@ -137,9 +141,9 @@ def analytic_costs(game, horizons=None, x=None, strategy=None, limit=None):
     except (SolverError, GameError) as err:
         notes.append(f'analytic closed-loop cost unavailable: {err}')
     try:
-        lim = limit if limit is not None else (strategy.limit if strategy is not None
-                                               and strategy.limit
-                                              is not None else limit_fne(game))
+        lim = limit if limit is not None else (
+            strategy.limit if strategy is not None and strategy.limit is not None
+            else limit_fne(game))
         if lim.ok:
             lim_costs = dict(zip(game.names, map(float, lim.costs(x))))
         else:

@@ -12,7 +12,7 @@ __all__ = ['TheoremBound', 'theorem1_bound', 'zeta', 'with_caveat']
 
 
 def zeta(r, delta):
-    """``sum_{t>=2} (t-1) r^(2t-3) delta^(t-1) = r delta / (1 - r^2 delta)^2`` for ``r^2 delta < 1``."""
+    """Return ``sum_{t>=2} (t-1) r^(2t-3) delta^(t-1) = r delta / (1 - r^2 delta)^2``."""
     q = r * r * delta
     if q >= 1.0:
         return math.inf
@@ -91,7 +91,7 @@ class TheoremBound:
 
 
 def with_caveat(text, caveat):
-    """``'1.2e-05'`` as is when the bound applies, else ``'1.2e-05 (does not apply: <caveat>)'``."""
+    """Return ``'1.2e-05'`` if the bound applies, else ``'1.2e-05 (does not apply: <caveat>)'``."""
     return text if caveat is None else f'{text} (does not apply: {caveat})'
 
 

@@ -1,5 +1,5 @@
 """
-Closed-loop evaluation of a strategy profile: simulation, stage costs, exact infinite-horizon costs.
+Closed-loop evaluation of a strategy profile: simulation, stage costs, infinite-horizon costs.
 
 A profile is anything with stacked gains ``K`` (M, n), offsets ``offsets(t)``
 (M,), ``controls(x, t)`` and ``settles_at`` (the stage from which the offsets
@@ -20,7 +20,10 @@ __all__ = ['output_stage_costs', 'stage_costs', 'stationary_costs', 'simulate',
 
 def output_stage_costs(game, y, u, t=1):
     """
-    Undiscounted stage costs ``1/2[(y_t-l^i_t)'Q^i(y_t-l^i_t) + sum_j u^j_t'R^{ij}u^j_t]`` of outputs.
+    Return the undiscounted stage costs of outputs ``y`` and controls ``u``.
+
+    Player i's cost of a stage is
+    ``1/2[(y_t-l^i_t)'Q^i(y_t-l^i_t) + sum_j u^j_t'R^{ij}u^j_t]``.
 
     The one stage-cost formula: the plant, ``lqgame evaluate``, the plots
     and :func:`simulate` all use it.
@@ -28,6 +31,7 @@ def output_stage_costs(game, y, u, t=1):
     Parameters
     ----------
     game : Game
+        The validated game.
     y : array_like, shape (p,) or (S, p)
         Outputs of stages ``t, t+1, ...``.
     u : array_like, shape (M,) or (S, M)
@@ -51,8 +55,9 @@ def output_stage_costs(game, y, u, t=1):
 
 def stage_costs(game, x, u, t):
     """
-    Undiscounted stage costs of every player at state ``x`` and stacked control ``u`` (see
-    :func:`output_stage_costs`).
+    Return the undiscounted stage costs at state ``x`` and stacked control ``u``.
+
+    Every player's, by :func:`output_stage_costs`.
     """
     return output_stage_costs(game, game.C @ x + game.D @ u, u, t)
 
@@ -73,7 +78,7 @@ def stationary_costs(game, K, L, x, t=1):
     n = game.n
     F = game.A + game.B @ K
     G = game.C + game.D @ K
-    l = game.references(t, 1)[0]
+    ref = game.references(t, 1)[0]
     Phi = np.zeros((n + 1, n + 1))
     Phi[:n, :n] = F
     Phi[:n, n] = game.B @ L
@@ -86,9 +91,9 @@ def stationary_costs(game, K, L, x, t=1):
     out = np.empty(game.N)
     for i in range(game.N):
         dlt = game.delta[i]
-        E = np.hstack([G, (game.D @ L - l[i])[:, None]])
+        E = np.hstack([G, (game.D @ L - ref[i])[:, None]])
         Wi = E.T @ game.Q[i] @ E + U.T @ game.Rblk[i] @ U
-        affine = bool(np.any(L) or np.any(l[i]))
+        affine = bool(np.any(L) or np.any(ref[i]))
         if math.sqrt(dlt) * rho_F >= 1.0 or (dlt == 1.0 and affine):
             out[i] = np.inf
             continue
@@ -125,7 +130,7 @@ def _stationary_costs_many(game, K, L, x, t=1):
         return np.array([stationary_costs(game, K[j], L[j], x, t) for j in range(k)])
     F = game.A + game.B @ K                                     # (k, n, n)
     G = game.C + game.D @ K                                     # (k, p, n)
-    l = game.references(t, 1)[0]                                # (N, p)
+    ref = game.references(t, 1)[0]                                # (N, p)
     Phi = np.zeros((k, n1, n1))
     Phi[:, :n, :n] = F
     Phi[:, :n, n] = L @ game.B.T
@@ -133,7 +138,7 @@ def _stationary_costs_many(game, K, L, x, t=1):
     U = np.concatenate([K, L[:, :, None]], axis=2)              # (k, M, n1)
     E = np.empty((k, N, game.p, n1))
     E[:, :, :, :n] = G[:, None]
-    E[:, :, :, n] = (L @ game.D.T)[:, None, :] - l[None]
+    E[:, :, :, n] = (L @ game.D.T)[:, None, :] - ref[None]
     W = (np.swapaxes(E, 2, 3) @ game.Q[None] @ E
          + np.swapaxes(U, 1, 2)[:, None] @ game.Rblk[None] @ U[:, None])   # (k, N, n1, n1)
     PhiT = np.swapaxes(Phi, 1, 2)
@@ -153,7 +158,7 @@ def _stationary_costs_many(game, K, L, x, t=1):
 
 @dataclass(frozen=True, eq=False)
 class Trajectory:
-    """A simulated run: ``x`` (S+1, n), ``u`` (S, M), ``y`` (S, p), ``cost`` (N,) over the S stages."""
+    """A simulated run: ``x`` (S+1, n), ``u`` (S, M), ``y`` (S, p), ``cost`` (N,) of S stages."""
 
     x: np.ndarray
     u: np.ndarray
@@ -162,7 +167,7 @@ class Trajectory:
 
 
 def simulate(game, strategy, stages, x0=None):
-    """Play ``strategy`` for ``stages`` stages; ``cost`` is the discounted cost over those stages."""
+    """Play ``strategy`` for ``stages`` stages; ``cost`` is the discounted cost of those stages."""
     x = game.require_x0(x0)
     X = np.empty((stages + 1, game.n))
     U = np.empty((stages, game.M))

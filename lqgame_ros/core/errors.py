@@ -10,13 +10,14 @@ import difflib
 
 from .hints import SINGULAR_HINT
 
-__all__ = ['InputError', 'GameError', 'RunConfigError', 'UsageError', 'SolverError',
-           'SingularCoupledSystemError',
-           'ConvergenceError', 'did_you_mean', 'choice_hint', 'solver_hint', 'with_hint']
+# the solver errors are loaded on first use by __getattr__ (below)
+__all__ = ['InputError', 'GameError', 'RunConfigError', 'UsageError',  # noqa: F822
+           'SolverError', 'SingularCoupledSystemError', 'ConvergenceError',
+           'did_you_mean', 'choice_hint', 'solver_hint', 'with_hint']
 
 
 def did_you_mean(word, choices):
-    """Return the closest of ``choices`` to ``word`` (a near miss by :mod:`difflib`), or ``None``."""
+    """Return the closest of ``choices`` to ``word`` (a :mod:`difflib` near miss), or ``None``."""
     word = str(word)
     options = [str(c) for c in choices]
     close = difflib.get_close_matches(word, options, n=1, cutoff=0.6)
@@ -70,7 +71,7 @@ class InputError(ValueError):
         super().__init__(f'{field}: {self.reason}' if field else self.reason)
 
     def cli_message(self):
-        """Return the message as the command line prints it: named by the option when there is one."""
+        """Return the message as the command line prints it: named by its option if it has one."""
         name = self.flag or self.field
         return f'{name}: {self.reason}' if name else self.reason
 
@@ -100,7 +101,6 @@ class UsageError(InputError):
         super().__init__(field, reason, hint, flag=field)
 
 
-
 # The numerical errors subclass numpy's LinAlgError and live in solver_errors;
 # they load (with numpy) on first use, so bad-input paths stay numpy-free.
 _SOLVER_ERRORS = ('SolverError', 'SingularCoupledSystemError', 'ConvergenceError')
@@ -108,7 +108,9 @@ _SOLVER_ERRORS = ('SolverError', 'SingularCoupledSystemError', 'ConvergenceError
 
 def solver_hint(message):
     """
-    What the user can try after a numerical failure, from the core's message; ``None`` if nothing specific.
+    Say what the user can try after a numerical failure (``None`` if nothing specific).
+
+    The failure is given by the core's message.
 
     The core's texts (:mod:`.limit`, :mod:`.riccati`) say what failed; this
     adds what generally helps, without promising that it will.
@@ -136,7 +138,8 @@ def solver_hint(message):
                 'check A and B, or lower the discounts (that bounds the costs but may not '
                 'stabilise the loop)')
     if 'not stable' in message:
-        return 'discounts closer to 1, or larger Q relative to R, often give a stabilising equilibrium'
+        return ('discounts closer to 1, or larger Q relative to R, often give a stabilising '
+                'equilibrium')
     return None
 
 
@@ -150,4 +153,3 @@ def __getattr__(name):
         from . import solver_errors
         return getattr(solver_errors, name)
     raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
-

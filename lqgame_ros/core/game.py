@@ -49,7 +49,7 @@ class Reference:
 
     @property
     def is_constant(self):
-        """True if every stage has the same reference."""
+        """Tell whether every stage has the same reference."""
         return bool(np.all(self.values == self.values[0]))
 
     @property
@@ -290,6 +290,7 @@ class Game:
                             'or give --x0')
         return self.x0
 
+
 # ----------------------------------------------------------------------------
 # the checker
 # ----------------------------------------------------------------------------
@@ -330,8 +331,9 @@ def _identity_literal(m):
 
 def _odd_entry(value):
     """
-    Type name of the first bool/None/mapping inside nested lists (numpy would read a bool or None as
-    1.0, 0.0 or NaN).
+    Return the type name of the first bool, None or mapping inside nested lists.
+
+    numpy would read a bool or None as 1.0, 0.0 or NaN.
     """
     if isinstance(value, (list, tuple)):
         for v in value:
@@ -394,7 +396,11 @@ def _array(value, where, example=MATRIX_EXAMPLE):
 
 
 def _example(rows, cols, square):
-    """Return a valid matrix of the wanted shape, as text: ones on the diagonal (``MATRIX_EXAMPLE`` if unknown)."""
+    """
+    Return a valid matrix of the wanted shape, as text: ones on the diagonal.
+
+    ``MATRIX_EXAMPLE`` if the shape is unknown.
+    """
     if rows is None and cols is None:
         return MATRIX_EXAMPLE
     r = rows if rows is not None else (cols if square else 1)
@@ -408,7 +414,9 @@ def _fits(shape, rows, cols):
 
 def _shape_fix(arr, rows, cols, square):
     """
-    ``(text, what)``: ``arr``'s entries in the wanted shape (``'[[0.2], [0.9], [-0.3]]'``, ``'one column'``).
+    Return ``(text, what)``: ``arr``'s entries in the wanted shape and what that shape is.
+
+    For example ``('[[0.2], [0.9], [-0.3]]', 'one column')``.
 
     A flat list becomes a column (rows known), a row (columns known), the
     matrix filled row by row (both known, or square from n*n entries), or
@@ -467,7 +475,8 @@ def _matrix(value, where, rows=None, cols=None, sizes=None, square=False):
             elif _fits(np.atleast_2d(squeezed).shape, rows, cols):
                 fixed = _literal(np.atleast_2d(squeezed))
             if fixed is not None:
-                what = f'{what}, without the extra brackets' if squeezed.ndim == 1 else 'without the extra brackets'
+                what = (f'{what}, without the extra brackets' if squeezed.ndim == 1
+                        else 'without the extra brackets')
         if fixed is not None:
             hint = f'write it as a list of rows, e.g. {fixed} ({what})'
         else:
@@ -541,7 +550,7 @@ HORIZON_FORMS = 'e.g. 10, or inf for the limiting FNE gain'
 
 
 def _fraction_hint(value):
-    """``a horizon counts stages, e.g. 2 or 3`` for 2.5 (or '2.5'), else the accepted forms."""
+    """Return ``a horizon counts stages, e.g. 2 or 3`` for 2.5 (or '2.5'), else the forms."""
     try:
         x = float(value)
     except ValueError:
@@ -607,8 +616,9 @@ def _reference(value, where, p):
 
 def _unused_name(players, taken):
     """
-    Return a valid name that an R mapping uses and no other player has (the fix for a bad or repeated
-    player name that lets the game load), or ``None``.
+    Return a valid name that an R mapping uses and no other player has, or ``None``.
+
+    It is the fix for a bad or repeated player name that lets the game load.
     """
     for raw in players:
         R = raw.get('R') if isinstance(raw, dict) else None
@@ -622,7 +632,7 @@ def _unused_name(players, taken):
 
 
 def _player_name(players, k, where):
-    """Player ``k``'s checked name; the hint's example is one the R mappings use when there is one."""
+    """Return player ``k``'s checked name; the hint's example is one the R mappings use if any."""
     raw = players[k]['name']
     others = [r.get('name') for j, r in enumerate(players) if j != k and isinstance(r, dict)]
     try:
@@ -644,7 +654,9 @@ def make_game(A, C, players, x0=None, name='game', source=None):
     Parameters
     ----------
     A : array_like, shape (n, n)
+        The state transition matrix.
     C : array_like, shape (p, n)
+        The output matrix.
     players : sequence of mapping
         Each with keys ``name``, ``B`` (n x m_i), ``D`` (p x m_i), ``Q``
         (p x p, symmetric PSD), ``R`` (mapping player name -> R^{ij},
@@ -653,7 +665,9 @@ def make_game(A, C, players, x0=None, name='game', source=None):
         ``{'sequence': [...]}``) and optional ``horizon`` (positive int or
         ``'inf'``, default ``'inf'``).
     x0 : array_like, shape (n,), optional
+        The initial state (``None``: given later, e.g. by ``--x0``).
     name : str
+        The game's name (a non-empty string).
     source : dict, optional
         The raw mapping the game came from (kept for re-serialisation).
 
@@ -718,7 +732,8 @@ def make_game(A, C, players, x0=None, name='game', source=None):
                     sizes=f'B needs one row per state (A is {n}x{n})')
         m = B.shape[1]
         D = _matrix(raw['D'], f'{where}.D', rows=p, cols=m,
-                    sizes=f'D is p x m with p = {p} (rows of C) and m = {m} (columns of {where}.B)')
+                    sizes=f'D is p x m with p = {p} (rows of C) and m = {m} '
+                          f'(columns of {where}.B)')
         Q = _symmetric(raw['Q'], f'{where}.Q', p, 'psd',
                        sizes=f'Q is p x p with p = {p} outputs (rows of C)',
                        hint='an output cost needs every eigenvalue >= 0, e.g. a diagonal with '

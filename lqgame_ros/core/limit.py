@@ -73,7 +73,7 @@ class LimitFNE:
         return self.converged and self.invertible and self.stable
 
     def require(self):
-        """Return self if Assumption 1 holds, else raise :class:`ConvergenceError` saying which part fails."""
+        """Return self if Assumption 1 holds, else raise a :class:`ConvergenceError` saying why."""
         if not self.invertible or not self.converged:
             raise ConvergenceError(f'the backward iteration has no limiting FNE: {self.failure}')
         if not self.stable:
@@ -153,6 +153,7 @@ def limit_fne(game, rtol=1e-12, max_iter=10000, diagnostics=True):
     Parameters
     ----------
     game : Game
+        The validated game.
     rtol : float
         Convergence when the relative change of K and of P is below ``rtol``;
         the iteration then goes on while the change still shrinks (polishing
@@ -263,9 +264,9 @@ def _affine_limit(game, st):
         return None, None, None
     L = mp.a @ svec + mp.c @ lvec
     S = svec.reshape(N, n)
-    l = lvec.reshape(N, game.p)
+    ref = lvec.reshape(N, game.p)
     Ivec = game.B @ L
-    res = (game.D @ L)[None, :] - l
+    res = (game.D @ L)[None, :] - ref
     Qres = np.einsum('ipq,iq->ip', game.Q, res)
     RL = game.Rblk @ L
     dlt = game.delta
@@ -282,7 +283,7 @@ def _affine_limit(game, st):
 
 
 def _limit_offset_map(game, limit, rows):
-    """Offset map of the limiting FNE for a time-varying reference (window up to the settle stage)."""
+    """Return the limiting FNE's offset map for a time-varying reference (up to its settling)."""
     consts = _Consts(game)
     z = np.zeros((game.N, game.p))
     st = step(consts, limit.P, np.zeros((game.N, game.n)), np.zeros(game.N), z,

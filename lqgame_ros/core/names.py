@@ -12,7 +12,7 @@ def safe_name(value, prefix='p', taken=()):
 
 
 def free_name(name, taken=()):
-    """``name``, or ``name`` with the first number appended that makes it differ from every one in ``taken``."""
+    """Return ``name``, or ``name`` with the first number appended that is not in ``taken``."""
     if name not in taken:
         return name
     k = 2

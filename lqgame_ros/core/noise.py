@@ -239,7 +239,7 @@ class ExpectedCost:
 
 
 def _closed_loop_weights(game, K):
-    """``F = A + B K`` and each player's quadratic stage weight ``W^i = G'Q^iG + K'R^iK`` (G = C + D K)."""
+    """Return ``F = A + B K`` and the stage weights ``W^i = G'Q^iG + K'R^iK`` (G = C + D K)."""
     F = game.A + game.B @ K
     G = game.C + game.D @ K
     W = np.swapaxes(G, 0, 1)[None] @ game.Q @ G[None] + K.T[None] @ game.Rblk @ K[None]
@@ -266,11 +266,15 @@ def expected_costs(game, strategy, stages, noise, x0=None):
     Parameters
     ----------
     game : Game
+        The validated game.
     strategy : FiniteHorizonStrategy
+        The profile played (its ``K`` is constant).
     stages : int
         ``S >= 1``.
     noise : Noise or noise spec
+        The process noise (:func:`parse_noise` reads a spec).
     x0 : array_like, optional
+        The initial state (default: the game's x0).
 
     Returns
     -------
@@ -326,12 +330,14 @@ def simulate_noisy(game, strategy, disturbances, x0=None):
     Parameters
     ----------
     game : Game
+        The validated game.
     strategy : FiniteHorizonStrategy
         (any profile with ``K`` and ``offsets(t)``).
     disturbances : array_like, shape (S, n) or (R, S, n)
         ``w_1..w_S`` (e.g. ``Disturbance(game, noise, seed).samples(S)``),
         or R runs of them stacked.
     x0 : array_like, optional
+        The initial state (default: the game's x0).
 
     Returns
     -------

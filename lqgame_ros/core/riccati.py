@@ -80,19 +80,19 @@ class _Consts:
         self.dhalf = 0.5 * game.delta[:, None, None]
         self._l = None
 
-    def with_reference(self, l):
+    def with_reference(self, ref):
         """Reference-dependent constants (cached while the same array ``l`` (N, p) is passed)."""
-        if l is not self._l:
+        if ref is not self._l:
             g = self.game
             n = g.n
             Caug = np.empty((g.N, g.p, n + 1))
             Caug[:, :, :n] = g.C
-            Caug[:, :, n] = -l
+            Caug[:, :, n] = -ref
             CQ = np.swapaxes(Caug, 1, 2) @ g.Q             # (N, n1, p)
             self.CQC_half = 0.5 * (CQ @ Caug)
             self.CQD = CQ @ g.D                            # (N, n1, M)
-            self.rhs_c[:, n] = np.einsum('rp,rp->r', self.DQ, l[self.own])
-            self._l = l
+            self.rhs_c[:, n] = np.einsum('rp,rp->r', self.DQ, ref[self.own])
+            self._l = ref
         return self
 
 
@@ -162,21 +162,22 @@ def augmented_value(P, S, w):
     return V
 
 
-def step(consts, P, S, w, l, where):
+def step(consts, P, S, w, ref, where):
     """One backward step from the value ``(P, S, w)`` at stage t+1 (see :func:`step_value`)."""
-    return step_value(consts, augmented_value(P, S, w), l, where, _stacklevel=4)
+    return step_value(consts, augmented_value(P, S, w), ref, where, _stacklevel=4)
 
 
-def step_value(consts, V, l, where, _stacklevel=3):
+def step_value(consts, V, ref, where, _stacklevel=3):
     """
     One backward step of the coupled recursion.
 
     Parameters
     ----------
     consts : _Consts
+        The game's stage-independent pieces (:class:`_Consts`).
     V : ndarray, shape (N, n+1, n+1)
         Augmented value at stage t+1 (zero at ``T+1``), see :class:`_Consts`.
-    l : ndarray, shape (N, p)
+    ref : ndarray, shape (N, p)
         References ``l^i_t`` at stage t.
     where : callable
         ``where()`` -> (text, stage, step) used to name the stage on failure.
@@ -193,7 +194,7 @@ def step_value(consts, V, l, where, _stacklevel=3):
         If ``H`` holds non-finite values (the recursion overflowed).
 
     """
-    c = consts.with_reference(l)
+    c = consts.with_reference(ref)
     n = V.shape[1] - 1
     # row r of Y: delta_i B_r' V^i[:n, :] for the owner i of control r
     if n < _SPLIT_N:
@@ -231,7 +232,11 @@ _SPLIT_N = 48
 
 
 def _value_update(c, V, Faug, Tm, KL):
-    """``V^i_t = Z_i + Z_i'`` with ``Z_i = delta_i/2 F~'V^i F~ + (E_i + 1/2 [K L]'W_i[K L]) + 1/2 C~_i'Q_i C~_i``."""
+    """
+    Return ``V^i_t = Z_i + Z_i'``.
+
+    ``Z_i = delta_i/2 F~'V^i F~ + (E_i + 1/2 [K L]'W_i[K L]) + 1/2 C~_i'Q_i C~_i``.
+    """
     n = V.shape[1] - 1
     if n < _SPLIT_N:
         Z = c.dhalf * (Faug.T @ (V @ Faug))
@@ -309,8 +314,9 @@ def backward_steps(game, T, t0=1, references=True, *, _warn_depth=0):
         fixed = None  # looked up per stage: no O(T) reference array
     for k in range(1, T + 1):
         t = t0 + T - k
-        l = fixed if fixed is not None else game.references(t, 1)[0]
-        st = step_value(consts, V, l, lambda: _stage_where(T, t0, k), _stacklevel=4 + _warn_depth)
+        ref = fixed if fixed is not None else game.references(t, 1)[0]
+        st = step_value(consts, V, ref, lambda: _stage_where(T, t0, k),
+                        _stacklevel=4 + _warn_depth)
         V = st.V
         yield st
 
@@ -342,7 +348,7 @@ class PlayerFNE:
         return float(0.5 * x @ self.P @ x + self.S @ x + self.w)
 
     def __str__(self):
-        """One line, ``K = [-0.5266 +0.2172 +0.0752]  L = [+1.2355]`` (the repr stays the dataclass')."""
+        """Return one line, ``K = [-0.5266 +0.2172 +0.0752]  L = [+1.2355]`` (not the repr)."""
         from .text import format_strategy
         return format_strategy(self)
 
@@ -396,6 +402,7 @@ def solve_fne(game, T, all_stages=False, t0=1):
     Parameters
     ----------
     game : Game
+        The validated game.
     T : int
         Number of stages.
     all_stages : bool

@@ -195,9 +195,13 @@ def sweep(game, horizons, x0=None, limit=None, progress=None):
     Parameters
     ----------
     game : Game
+        The validated game.
     horizons : iterable of int
+        The horizons ``T`` to evaluate (every player at the same T).
     x0 : array_like, optional
+        The initial state of the costs (default: the game's x0).
     limit : LimitFNE, optional
+        An already computed limit, reused for its costs.
     progress : callable, optional
         Called with the number of backward steps done, for progress display.
 

@@ -138,7 +138,9 @@ def parse_vector(value, field='x0', hint='e.g. 1,0,0.5'):
 def parse_horizon_pairs(items, field='horizon',
                         hint='one NAME=T per player, e.g. p1=5 and p2=inf'):
     """
-    ``['p1=5', 'p2=inf']`` -> ``{'p1': '5', 'p2': 'inf'}`` (the values are checked against the game later).
+    Return ``{'p1': '5', 'p2': 'inf'}`` for ``['p1=5', 'p2=inf']``.
+
+    The values are checked against the game later.
 
     Parameters
     ----------
