@@ -63,7 +63,7 @@ def test_encoded_bytes_are_the_joint_state_for_rclpy_wire_and_rosbags(topic, sen
         assert parse_frame(msg.header.frame_id) == (sender, run, mac)
         assert list(msg.name) == names and list(msg.position) == values.tolist()
         assert len(msg.velocity) == 0 and len(msg.effort) == 0 and len(msg.name) == len(msg.position)
-        assert wire.decode_vector(data) == (t, 0, frame, names, tuple(values.tolist()))
+        assert wire.decode_vector(data) == (t, 0, frame, names, tuple(values.tolist()), (0, 0))
     from rosbags.typesys import Stores, get_typestore
     decoded = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr(data, 'sensor_msgs/msg/JointState')
     assert decoded.header.frame_id == frame and list(decoded.name) == names
@@ -120,7 +120,7 @@ def test_encode_reuses_no_returned_bytes():
     codec = VectorCodec('/lqgame/state', 'plant', 'r1', ['x1', 'x2'])
     first = codec.encode(1, [1.0, 2.0])
     codec.encode(2, [3.0, 4.0])
-    assert wire.decode_vector(first) == (1, 0, 'plant@r1', ['x1', 'x2'], (1.0, 2.0))
+    assert wire.decode_vector(first) == (1, 0, 'plant@r1', ['x1', 'x2'], (1.0, 2.0), (0, 0))
 
 
 # --------------------------------------------------------------------------- the shortcut vs the full checks
@@ -250,22 +250,22 @@ PLANT_SCRIPT = textwrap.dedent("""
                 args += ['-p', f'key_file:={kf}']
             rclpy.init(args=args)
             node = PlantNode()
-            codecs = [VectorCodec(wire.control_topic(n), n, 'rtest', [f'{n}.u1'], key) for n in node.names]
+            names, ls = node.game.names, node.lockstep
+            codecs = [VectorCodec(wire.control_topic(n), n, 'rtest', [f'{n}.u1'], key) for n in names]
             published = []
-            node.state_pub.publish = lambda data: published.append(['x'] + list(wire.decode_vector(data)))
-            node.output_pub.publish = lambda data: published.append(['y'] + list(wire.decode_vector(data)))
-            node.status_pub.publish = lambda msg: None
-            node.running, node.t_start = True, time.monotonic()
-            node.hellos = {n: 20 for n in node.names}
-            node._begin_stage(1)
+            node.out.state_pub.publish = lambda data: published.append(['x'] + list(wire.decode_vector(data)))
+            node.out.output_pub.publish = lambda data: published.append(['y'] + list(wire.decode_vector(data)))
+            node.out.status_pub.publish = lambda msg: None
+            node.hellos = {n: 20 for n in names}
+            ls.start()
             trace = []
             for i, t, u, extra in cases:
                 own = kind == 'codec' and not extra and len(u) == 1
-                data = codecs[i].encode(t, u) if own else typed(node.names[i], t, u, **extra)
+                data = codecs[i].encode(t, u) if own else typed(names[i], t, u, **extra)
                 node._on_control(i, data)
-                trace.append([node.t, node.completed, node.rejections.total])
+                trace.append([ls.t, ls.completed, node.rejections.total])
             out[kind] = {'trace': trace, 'published': published, 'rejected': node.rejections.counts,
-                         'cost': node.costs().tolist(), 'x': node.x.tolist(), 'outcome': node.outcome}
+                         'cost': ls.costs().tolist(), 'x': ls.x.tolist(), 'outcome': ls.outcome}
             node.destroy_node()
             rclpy.shutdown()
     print(json.dumps(out))

@@ -50,8 +50,9 @@ def test_killed_player_aborts_the_run(killed_run):
     assert res.faults == [{'player': 'p2', 'stage': k + 1, 'reason': 'timeout', 'policy': 'abort'}]
     with open(os.path.join(res.logs, f'{wire.PLANT_NODE}.log'), encoding='utf-8', errors='replace') as fh:
         plant_log = fh.read().splitlines()
-    abort = f'p2 did not answer stage {k + 1} (timeout): aborting; raise timeout_s or set on_timeout:=hold|zero'
-    assert [line for line in plant_log if 'did not answer' in line][0].endswith(abort), plant_log
+    abort = (f'p2 missed stage {k + 1} (timeout); aborted; raise timeout_s, or set on_timeout:=hold|zero '
+             'to play on without it')
+    assert [line for line in plant_log if 'missed stage' in line][0].endswith(abort), plant_log
 
 
 @pytest.mark.timeout(120)
@@ -154,15 +155,15 @@ def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
                      'empty); e.g. --ros-args -p output:=runs/my_run'),
     ('player', ['-p', 'player:=p1', '-p', 'horizn:=3'],
      "horizn: lqgame_player_p1 has no such parameter; did you mean 'horizon'? (--help lists them: player, horizon, "
-     "game_file, exit_on_done, run_id, plant_wait_warn_s, key_file)"),
+     "game_file, exit_on_done, run_id, plant_wait_warn_s, key_file, plant_lost_s)"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timout:=hold'],
      "on_timout: lqgame_plant has no such parameter; did you mean 'on_timeout'? (--help lists them: game_file, "
      "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, recorder_window, startup_timeout_s, "
-     "drain_timeout_s, result_file, run_id, progress_period_s, key_file, noise, seed)"),
+     "drain_timeout_s, result_file, run_id, progress_period_s, key_file, noise, seed, horizons)"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'stage:=10'],
      "stage: lqgame_plant has no such parameter; did you mean 'stages'? (--help lists them: game_file, "
      "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, recorder_window, startup_timeout_s, "
-     "drain_timeout_s, result_file, run_id, progress_period_s, key_file, noise, seed)"),
+     "drain_timeout_s, result_file, run_id, progress_period_s, key_file, noise, seed, horizons)"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'run_id:=two words'],
      "run_id: 'two words' is not a run id (1-64 letters, digits, _ or -); e.g. -p run_id:=r"),
     ('player', ['-p', 'player:=p1', '-p', 'key_file:=/nonexistent/key.hex'],

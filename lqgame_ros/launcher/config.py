@@ -576,6 +576,11 @@ class RunConfig:
         out.update(wait_for_recorder=ros_param_text(self.record is not None), result_file=result_file,
                    run_id=run_id, progress_period_s=ros_param_text(PROGRESS_PERIOD_S),
                    x0=ros_param_text([float(v) for v in self.game.x0]))
+        from ..core.text import horizon_text
+        asked = [f'{n}={horizon_text(self.horizon_of(n))}' for n in self.external_players
+                 if n in (self.horizons or {})]
+        if asked:  # what an external player must announce (the plant refuses another horizon)
+            out['horizons'] = ','.join(asked)
         return out
 
     def player_params(self, player, run_id):

@@ -27,10 +27,10 @@ import sys
 import tempfile
 import threading
 import time
-import uuid
 
 from ..core.errors import RunConfigError
 from ..protocol import wire
+from ..protocol.codec import new_run_id
 from .config import RunConfig
 from .domain import child_env, lease_domain
 from .fastdds import use_fastdds_profile
@@ -114,7 +114,7 @@ class Launch:
             raise RunConfigError('config', 'given together with other options', 'give either config or the options')
         self.config = config
         self.announce = announce
-        self.run_id = 'r' + uuid.uuid4().hex[:11]  # a letter first: `-p run_id:=...` must stay a string
+        self.run_id = new_run_id()
         self.procs = {}          # node name -> Popen, in start order
         self.stopped = set()     # nodes the launcher had to signal (they had not exited by themselves)
         self.stage = 0           # last stage the plant reported

@@ -53,7 +53,8 @@ class Stream:
         return len(self.labels)
 
 
-def check_vector(stream, stage, nanosec, frame, names, position) -> Optional[Tuple[str, str]]:
+def check_vector(stream, stage, nanosec, frame, names, position,
+                 extra=(0, 0)) -> Optional[Tuple[str, str]]:
     """``None`` if a decoded vector is a well-formed message of ``stream``, else ``(reason, detail)``.
 
     Checked in the order of :data:`REASONS` (after ``malformed``, which is the
@@ -73,6 +74,8 @@ def check_vector(stream, stage, nanosec, frame, names, position) -> Optional[Tup
         ``header.frame_id``.
     names : sequence of str
     position : sequence of float
+    extra : tuple of int, optional
+        The lengths of ``velocity`` and ``effort``: both must be 0 (``size``).
 
     Returns
     -------
@@ -99,6 +102,9 @@ def check_vector(stream, stage, nanosec, frame, names, position) -> Optional[Tup
         return 'stage', f'stamp {stage}.{nanosec:09d} s is not a stage of this run (1..{stream.stages or "S"})'
     if len(position) != stream.size:
         return 'size', f'{len(position)} values, expected {stream.size}'
+    if any(extra):
+        return 'size', (f'{extra[0]} velocity and {extra[1]} effort values, expected none '
+                        '(velocity and effort are empty)')
     if list(names) != list(stream.labels):
         shown = ', '.join(str(n)[:20] for n in list(names)[:stream.size + 1])
         return 'names', f'labels [{shown}], expected {", ".join(stream.labels[:3])}{", ..." if stream.size > 3 else ""}'

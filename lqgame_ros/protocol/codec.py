@@ -26,9 +26,20 @@ import numpy as np
 
 from .auth import MAC_HEX, vector_mac_input
 
-__all__ = ['Frame', 'frame_id', 'parse_frame', 'labels', 'RUN_ID_RE', 'VectorCodec']
+__all__ = ['Frame', 'frame_id', 'parse_frame', 'labels', 'RUN_ID_RE', 'VectorCodec', 'new_run_id']
 
 RUN_ID_RE = re.compile(r'[A-Za-z0-9_-]{1,64}')
+
+
+def new_run_id():
+    """
+    Return a fresh run id: ``r`` and 11 hex digits.
+
+    It starts with a letter so that ``-p run_id:=...`` stays a string.
+
+    """
+    import uuid
+    return 'r' + uuid.uuid4().hex[:11]
 
 
 class Frame(NamedTuple):

@@ -206,7 +206,8 @@ def read_recording(path, key=None):
         if vec is None:
             malformed[topic] = malformed.get(topic, 0) + 1
             continue
-        why = check_vector(stream, vec.stage, vec.nanosec, vec.frame, vec.names, vec.position)
+        why = check_vector(stream, vec.stage, vec.nanosec, vec.frame, vec.names, vec.position,
+                           vec.extra)
         if why is not None:
             if why[0] != 'run':  # another run's messages are not this recording's business
                 refuse(topic, why[0])

@@ -17,7 +17,8 @@ __all__ = [
     'JOINT_STATE', 'STRING', 'QOS', 'qos_for_topic', 'PLANT_NODE', 'RECORDER_NODE', 'player_node',
     'decode_vector', 'decode_string', 'horizon_value', 'horizon_text', 'Vector',
     'ON_TIMEOUT', 'PROGRESS_PREFIX', 'EXIT_OK', 'EXIT_ABORTED', 'EXIT_BAD_INPUT', 'EXIT_FAULTS',
-    'EXIT_INTERRUPTED', 'HELLO_TOPIC', 'DISTURBANCE_TOPIC', 'is_vector_topic',
+    'EXIT_INTERRUPTED', 'HELLO_TOPIC', 'DISTURBANCE_TOPIC', 'is_vector_topic', 'FAILED_TOPIC',
+    'EXIT_LOST',
 ]
 
 GAME_TOPIC = '/lqgame/game'
@@ -29,6 +30,7 @@ RECORDER_READY_TOPIC = '/lqgame/recorder/ready'
 RECORDER_PROGRESS_TOPIC = '/lqgame/recorder/progress'
 HELLO_TOPIC = '/lqgame/hello'
 DISTURBANCE_TOPIC = '/lqgame/disturbance'
+FAILED_TOPIC = '/lqgame/failed'
 PROGRESS_EVERY = 16   # the recorder reports its progress every this many output stages
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
@@ -47,6 +49,7 @@ EXIT_OK = 0             # finished (plant: every stage played, no fault)
 EXIT_ABORTED = 1        # plant: run aborted (fault under on_timeout=abort, startup failure)
 EXIT_BAD_INPUT = 2      # bad parameters or game file
 EXIT_FAULTS = 3         # plant: every stage played, but with faults (on_timeout hold/zero)
+EXIT_LOST = 4           # player: heard nothing of its run's plant for plant_lost_s after the start
 EXIT_INTERRUPTED = 130  # SIGINT/SIGTERM before the end (recorder: 0, it finalised the bag)
 
 # Depth of the streams: the recorder is not in the lockstep loop, so a
@@ -85,7 +88,7 @@ def qos_for_topic(topic):
     """The contract's QoS (as a dict) of a topic of the wire contract, else ``None``."""
     if topic in (GAME_TOPIC, RECORDER_READY_TOPIC):
         return dict(QOS['latched'])
-    if topic == HELLO_TOPIC:
+    if topic in (HELLO_TOPIC, FAILED_TOPIC):
         return dict(QOS['hello'])
     if topic in (STATUS_TOPIC, RECORDER_PROGRESS_TOPIC):
         return dict(QOS['status'])
@@ -114,19 +117,23 @@ def decode_string(data):
 
 
 class Vector(NamedTuple):
-    """A decoded JointState: ``header.stamp`` (stage, nanosec), ``header.frame_id``, ``name``, ``position``."""
+    """A decoded JointState: ``header.stamp`` (stage, nanosec), ``header.frame_id``, ``name``, ``position``.
+
+    ``extra`` is the lengths of ``velocity`` and ``effort``.
+    """
 
     stage: int
     nanosec: int
     frame: str
     names: list
     position: tuple
+    extra: tuple = (0, 0)
 
 
 def decode_vector(data):
     """Decode a CDR ``sensor_msgs/msg/JointState`` fast into a :class:`Vector`.
 
-    ``position`` is a tuple of floats; velocity and effort are not returned.
+    ``position`` is a tuple of floats; of velocity and effort only their lengths are returned.
     Raises ``ValueError`` (or ``struct.error``, ``UnicodeDecodeError``) on
     malformed data.
     """
@@ -156,4 +163,18 @@ def decode_vector(data):
     if off + 8 * count > len(body):
         raise ValueError('truncated JointState')
     position = struct.unpack_from(('<' if le else '>') + f'{count}d', body, off)
-    return Vector(sec, nanosec, frame, names, position)
+    off += 8 * count
+    extra = []
+    for _ in range(2):  # velocity, effort: only their lengths
+        off = (off + 3) & ~3
+        if off + 4 > len(body):
+            raise ValueError('truncated JointState')
+        k = u32.unpack_from(body, off)[0]
+        off += 4
+        if k:
+            off = (off + 7) & ~7
+        if off + 8 * k > len(body):
+            raise ValueError('truncated JointState')
+        off += 8 * k
+        extra.append(k)
+    return Vector(sec, nanosec, frame, names, position, tuple(extra))

@@ -13,6 +13,7 @@ import math
 import os
 import signal
 import sys
+import time
 from dataclasses import dataclass
 from types import SimpleNamespace
 
@@ -30,11 +31,42 @@ from ..core.game import parse_horizon
 from ..protocol import wire
 
 __all__ = ['qos_profile', 'LATCHED_QOS', 'STATUS_QOS', 'STREAM_QOS', 'HELLO_QOS', 'LqgameNode', 'run_node',
-           'run_nodes', 'node_main', 'Param', 'ParameterError', 'parse_horizon_param', 'help_text']
+           'run_nodes', 'node_main', 'Param', 'ParameterError', 'parse_horizon_param', 'help_text',
+           'run_id_param', 'key_param']
+
+
+FAILED_WAIT_S = 10.0  # a node that cannot start waits this long at most for a plant to take its report
+FAILED_ALONE_S = 5.0  # ... and this long if it sees no other node on its domain
 
 
 class ParameterError(InputError):
     """A node parameter that cannot be used (wrong type or value, undeclared, required and missing)."""
+
+
+def run_id_param(value, field='run_id'):
+    """
+    Return the ``run_id`` parameter: ``None`` if empty, else a valid run id.
+
+    Raises
+    ------
+    ParameterError
+        Not 1-64 letters, digits, ``_`` or ``-``.
+
+    """
+    from ..protocol.codec import RUN_ID_RE, new_run_id
+    if value in ('', None):
+        return None
+    text = str(value)
+    if not RUN_ID_RE.fullmatch(text):
+        raise ParameterError(field, f'{text[:40]!r} is not a run id (1-64 letters, digits, _ or -)',
+                             f'e.g. -p {field}:={new_run_id()}')
+    return text
+
+
+def key_param(path, field='key_file'):
+    """Return the key of the ``key_file`` parameter (``None`` if empty)."""
+    from ..protocol.auth import read_key_file
+    return read_key_file(path, field) if path else None
 
 
 @dataclass(frozen=True)
@@ -174,6 +206,73 @@ class LqgameNode(Node):
                                  (f'did you mean {near!r}? ' if near else '')
                                  + f'(--help lists them: {", ".join(p.name for p in params)})')
         return SimpleNamespace(**values)
+
+    def start_or_report(self, role, init):
+        """
+        Run ``init()``; if it refuses its input, say so on /lqgame/failed, then raise.
+
+        A node process that cannot start tells its run's plant why before it
+        exits (``docs/protocol.md``, "Failures"); nodes of a container do not
+        (the container exits with the line at once).
+
+        """
+        try:
+            init()
+        except (InputError, ValueError, ParameterException) as err:
+            if not self.colocated:
+                reason = 'game' if isinstance(err, GameError) else 'parameter'
+                self.report_failure(role, reason, parameter_error_text(err))
+            raise
+
+    def report_failure(self, role, reason, detail, wait_s=FAILED_WAIT_S):
+        """
+        Publish a ``failed`` message and wait (at most ``wait_s``) until a plant has it.
+
+        Parameters
+        ----------
+        role : str
+            ``'plant'``, ``'player'`` or ``'recorder'``.
+        reason : str
+            One of :data:`lqgame_ros.protocol.handshake.FAILED_REASONS`.
+        detail : str
+            The node's one line.
+        wait_s : float, optional
+
+        """
+        from rclpy.duration import Duration
+        from std_msgs.msg import String
+        from ..protocol.codec import RUN_ID_RE
+        from ..protocol.events import json_text
+        run_id = getattr(self, 'run_id', None) or self._override('run_id')
+        msg = {'node': self.get_name(), 'role': role}
+        player = self._override('player') if role == 'player' else None
+        if player:
+            msg['player'] = player
+        if run_id and RUN_ID_RE.fullmatch(run_id):
+            msg['run_id'] = run_id
+        msg.update(reason=reason, detail=str(detail)[:500])
+        key = getattr(self, 'key', None)
+        pub = self.create_publisher(String, wire.FAILED_TOPIC, HELLO_QOS)
+        pub.publish(String(data=json_text(msg, wire.FAILED_TOPIC, key)))
+        start = time.monotonic()
+        while time.monotonic() < start + wait_s and pub.get_subscription_count() < 1:
+            # no executor spins here: DDS matches in its own threads. Alone on the domain after
+            # FAILED_ALONE_S, nobody will take the report: leave.
+            if time.monotonic() > start + FAILED_ALONE_S and not self._others_on_domain():
+                break
+            time.sleep(0.05)
+        if pub.get_subscription_count():
+            pub.wait_for_all_acked(Duration(seconds=min(FAILED_ALONE_S, wait_s)))
+
+    def _others_on_domain(self):
+        me = self.get_name()
+        return any(name != me and name not in self.colocated for name in self.get_node_names())
+
+    def _override(self, name):
+        """Return the text of a parameter given on the command line (``None`` if not given)."""
+        param = self._parameter_overrides.get(name)
+        value = getattr(param, 'value', None)
+        return str(value) if value not in (None, '') else None
 
     def finish(self, code=0):
         if self.exit_code is None:

@@ -35,13 +35,14 @@ from ..resources import resolve_param_path
 from ..protocol.checks import Rejections, Stream, StreamBytes, check_vector
 from ..protocol.codec import VectorCodec, labels
 from ..protocol.events import Refused, RunBinding, game_digest, json_text, read_json
+from ..protocol.models import difference_text, game_difference
 from .common import (HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param, ParameterError,
-                     node_main, parse_horizon_param)
-from .plant import key_param, run_id_param
+                     key_param, node_main, parse_horizon_param, run_id_param)
 
 __all__ = ['PlayerNode', 'main', 'default_node_name', 'no_plant_message', 'PARAMETERS']
 
 PLANT_WAIT_WARN_S = 30.0
+PLANT_LOST_S = 10.0
 
 PARAMETERS = (
     Param('player', '', "this player's name in the game", required=True, example='p1'),
@@ -52,6 +53,9 @@ PARAMETERS = (
     Param('plant_wait_warn_s', PLANT_WAIT_WARN_S, 'warn once if no plant is seen by then (s; 0: never)',
           kind='double'),
     Param('key_file', '', "the run's key file (an authenticated run)"),
+    Param('plant_lost_s', 0.0, "leave (exit 4) when the run's plant is silent this long after the "
+                               f"start (s; 0: {PLANT_LOST_S:g} s, or twice the run's timeout_s or two "
+                               'stage periods if longer)', kind='double'),
 )
 
 
@@ -60,6 +64,14 @@ class PlayerNode(LqgameNode):
 
     def __init__(self, node_name='lqgame_player', **kwargs):
         super().__init__(node_name, **kwargs)
+        self.start_or_report('player', self._init_parameters)
+        self._init_graph()
+        if self.own_game is not None:
+            self._setup(self.own_game, self.game_source)
+        else:
+            self.get_logger().info('no game_file: waiting for the game on ' + wire.GAME_TOPIC)
+
+    def _init_parameters(self):
         p = self.declare_all(PARAMETERS)
         self.player, self.exit_on_done = p.player, p.exit_on_done
         plant_wait = p.plant_wait_warn_s
@@ -69,6 +81,19 @@ class PlayerNode(LqgameNode):
         self.horizon = parse_horizon_param(p.horizon)
         self.key = key_param(p.key_file)
         self.binding = RunBinding(run_id_param(p.run_id), rebind=not self.exit_on_done)
+        self.own_game = self.game_source = None  # the model this player plays (its game file's)
+        if p.game_file:
+            self.game_source = resolve_param_path(p.game_file)
+            self.own_game = load_game(self.game_source)
+            self.own_game.index(self.player)
+        self.plant_wait_warn_s = plant_wait
+        self.plant_lost_s = p.plant_lost_s
+        if not self.plant_lost_s >= 0 or not math.isfinite(self.plant_lost_s):
+            raise ParameterError('plant_lost_s', f'must be a number >= 0, got {self.plant_lost_s}',
+                                 f'e.g. -p plant_lost_s:={PLANT_LOST_S:g} (0: from the run)')
+        self.plant_warn_at = time.monotonic() + plant_wait if plant_wait > 0 else None  # the one warning
+
+    def _init_graph(self):
         self.strategy = None
         self.last = 0                 # last stage answered
         self.need_subscribers = None  # from the plant's 'waiting' event
@@ -77,13 +102,12 @@ class PlayerNode(LqgameNode):
         self.state_bytes = None       # the bound run's states as its plant sends them (the fast path)
         self.state_stream = None      # what the bound run's states must be (protocol.checks)
         self.games = {}               # /lqgame/game texts by digest, until the bound run's arrives
+        self.game_ok = None           # the run whose game was found equal to this player's model
         self.ignored_runs = set()
         self.rejections = Rejections(period_s=5.0)  # states (and messages) not taken, by reason
         self.labels = None            # ['<player>.u1', ..], once the game is known
-        self.plant_wait_warn_s = plant_wait
         self.plant_seen = False       # a 'waiting' event, a state or a state publisher was seen
-        self.plant_warn_at = time.monotonic() + plant_wait if plant_wait > 0 else None  # the one warning
-
+        self.heard = self.lost_after = None  # after the start: when the plant was last heard, limit
         self.control_pub = self.create_publisher(
             JointState, wire.control_topic(self.player), STREAM_QOS,
             event_callbacks=PublisherEventCallbacks(matched=lambda _info: self._try_hello()))
@@ -99,34 +123,56 @@ class PlayerNode(LqgameNode):
         self.done_at = None
         self.timer = self.create_timer(0.1, self._on_timer)  # backs up the matched events; the exit
         self.status_sub = self.create_subscription(String, wire.STATUS_TOPIC, self._on_status, STATUS_QOS)
-        if p.game_file:
-            game_file = resolve_param_path(p.game_file)
-            self._setup(load_game(game_file), game_file)
-        else:
-            self.get_logger().info('no game_file: waiting for the game on ' + wire.GAME_TOPIC)
-            self.game_sub = self.create_subscription(String, wire.GAME_TOPIC, self._on_game, LATCHED_QOS)
+        self.game_sub = self.create_subscription(String, wire.GAME_TOPIC, self._on_game, LATCHED_QOS)
 
     # ------------------------------------------------------------------ start-up
     def _on_game(self, msg):
-        if self.strategy is not None:
-            return
+        if self.game_ok is not None and self.game_ok == self.run_id:
+            return  # the bound run's game is known and equal to ours
         if len(self.games) < 16:
             self.games[game_digest(msg.data)] = msg.data
         self._game_for_run()
 
     def _game_for_run(self):
-        """Without game_file: set up with the bound run's game (its digest; any game if not announced)."""
-        if self.strategy is not None or self.binding.event is None or not self.games:
+        """
+        Check the bound run's game (the one with its digest) against this player's model.
+
+        Without a game file the first run's game becomes the model; a game
+        file (or a later run's game) must equal it by content, else the player
+        says so on /lqgame/failed and leaves (exit 2): a model mismatch is
+        never played in silence.
+
+        """
+        if self.binding.event is None or not self.games or self.game_ok == self.run_id:
             return
         text = self.games.get(self.binding.game_sha256)
         if text is None:
             return
         self.games.clear()
         try:
-            self._setup(loads_game(text, where=wire.GAME_TOPIC), wire.GAME_TOPIC)
+            served = loads_game(text, where=wire.GAME_TOPIC)
         except GameError as err:
             self.get_logger().error(f'{err}')
             self.finish(wire.EXIT_BAD_INPUT)
+            return
+        if self.own_game is None:
+            self.own_game = served
+            self._setup(served, wire.GAME_TOPIC)
+        else:
+            found = game_difference(self.own_game, served)
+            if found is not None:
+                self._fail('mismatch', f'game mismatch with run {self.run_id}: '
+                           + difference_text(found) + '; give this player the run\'s game file, '
+                           'or no game_file (it then takes the run\'s game)', wire.EXIT_BAD_INPUT)
+                return
+        self.game_ok = self.run_id
+        self._try_hello()
+
+    def _fail(self, reason, line, code):
+        """Leave because this player cannot play its run: one line, a 'failed' message, ``code``."""
+        self.get_logger().error(line)
+        self.report_failure('player', reason, line)
+        self.finish(code)
 
     def _setup(self, game, source):
         """Solve this player's auxiliary game once; everything per stage is precomputed here."""
@@ -135,9 +181,8 @@ class PlayerNode(LqgameNode):
         try:
             strategy = FiniteHorizonStrategy(game, {name: T for name in game.names}).player(i)
         except SolverError as err:
-            self.get_logger().error(with_hint(f'cannot solve the {wire.horizon_text(T)}-stage auxiliary game: {err}',
-                                              solver_hint(str(err))))
-            self.finish(wire.EXIT_ABORTED)
+            self._fail('unsolvable', with_hint(f'cannot solve the {wire.horizon_text(T)}-stage auxiliary game: '
+                                               f'{err}', solver_hint(str(err))), wire.EXIT_ABORTED)
             return
         self.game = game
         self.n = game.n
@@ -156,8 +201,9 @@ class PlayerNode(LqgameNode):
         return self.binding.run_id
 
     def _on_status(self, msg):
-        if '"waiting"' not in msg.data and '"done"' not in msg.data:  # cheap test before parsing
-            return
+        data = msg.data
+        if '"waiting"' not in data and '"done"' not in data and '"start"' not in data:
+            return  # a cheap test before parsing
         try:
             event = read_json(msg.data, wire.STATUS_TOPIC, self.key, require=('event', 'run_id'))
         except Refused as err:
@@ -165,13 +211,26 @@ class PlayerNode(LqgameNode):
             return
         if event['event'] == 'waiting':
             self._on_waiting(event)
+        elif event['event'] == 'start' and self.binding.mine(event):
+            self._on_start(event)
         elif event['event'] == 'done' and self.binding.mine(event) and not self.binding.done:
             self.binding.done = True
+            self.heard = None
             self.get_logger().info(f'plant done ({event.get("outcome")}), run {self.run_id}' + (
                 f'; rejected states in all: {self.rejections.text()}' if self.rejections.total else ''))
             if self.exit_on_done:
                 self.done_at = time.monotonic()
                 self._maybe_exit()
+
+    def _on_start(self, event):
+        """The run started: from now on a plant silent for ``lost_after`` s is lost."""
+        limit = self.plant_lost_s
+        if not limit:
+            timeout, rate = event.get('timeout_s'), event.get('rate_hz')
+            limit = max(PLANT_LOST_S, 2 * timeout if isinstance(timeout, (int, float)) else 0,
+                        2 / rate if isinstance(rate, (int, float)) and rate > 0 else 0)
+        self.lost_after = limit
+        self.heard = time.monotonic()
 
     def _on_waiting(self, event):
         """Bind to a run (or re-bind once ours is done); ignore a second plant's run otherwise."""
@@ -241,8 +300,21 @@ class PlayerNode(LqgameNode):
     def _on_timer(self):
         self._try_hello()
         self._maybe_exit()
+        if self.heard is not None and not self.binding.done and self.finished.done() is False:
+            self._check_plant_heard()
         if self.plant_warn_at is not None:
             self._check_plant_seen()
+
+    def _check_plant_heard(self):
+        """Leave (exit 4) once the run's plant has been silent for ``lost_after`` s."""
+        silent = time.monotonic() - self.heard
+        if silent >= self.lost_after:
+            self.heard = None
+            self.get_logger().error(
+                f'lost the plant of run {self.run_id}: nothing heard for {silent:.1f} s (limit '
+                f'{self.lost_after:g} s) after stage {self.last}; leaving with exit {wire.EXIT_LOST} (the '
+                'plant ended or the link to it is cut: docs/reliability.md, "Across hosts")')
+            self.finish(wire.EXIT_LOST)
 
     def _check_plant_seen(self):
         """The one 'no plant' warning: a player started by hand must not wait in silence."""
@@ -264,9 +336,11 @@ class PlayerNode(LqgameNode):
         if self.last > 0 or self.binding.done:
             return
         if (self.strategy is None or self.run_id is None or self.need_subscribers is None
-                or self.state_sub.get_publisher_count() < 1):
+                or self.game_ok != self.run_id or self.state_sub.get_publisher_count() < 1):
             return
         if self.recorder_expected and not self._recorder_matched():
+            return
+        if not self._plant_matched():
             return
         count = self.control_pub.get_subscription_count()
         if count >= self.need_subscribers and count > self.hello_count:
@@ -275,6 +349,13 @@ class PlayerNode(LqgameNode):
                      'control_subscribers': count}
             self.hello_pub.publish(String(data=json_text(hello, wire.HELLO_TOPIC, self.key)))
             self.get_logger().info(f'ready: hello sent ({count} control subscribers, {self.need_subscribers} needed)')
+
+    def _plant_matched(self):
+        """The bound run's plant (the node its 'waiting' event names) subscribes our controls."""
+        node = (self.binding.event or {}).get('node')
+        return not isinstance(node, str) or any(
+            info.node_name == node
+            for info in self.get_subscriptions_info_by_topic(wire.control_topic(self.player)))
 
     def _recorder_matched(self):
         """The bound run's recorder is ready and its subscription to our controls is known here: the
@@ -314,7 +395,7 @@ class PlayerNode(LqgameNode):
             return  # not ready (no state of ours is due), or the run is over
         t = msg.header.stamp.sec
         why = check_vector(self.state_stream, t, msg.header.stamp.nanosec, msg.header.frame_id, msg.name,
-                           msg.position)
+                           msg.position, (len(msg.velocity), len(msg.effort)))
         if why is not None:
             self._refused('state', why[0], f'stage {t}: {why[1]}')
         elif t <= self.last:
@@ -325,6 +406,7 @@ class PlayerNode(LqgameNode):
     def _answer(self, t, x):
         """Publish ``u^i_t = K x_t + L_t``."""
         self.last = t
+        self.heard = time.monotonic() if self.heard is not None else None
         self.control_pub.publish(self.control_codec.encode(t, self.K @ x + self.offset(t)))
 
     def _refused(self, what, reason, detail):

@@ -41,8 +41,8 @@ from ..protocol import wire
 from ..protocol.checks import Rejections, Stream, StreamBytes, check_vector
 from ..protocol.codec import labels
 from ..protocol.events import Refused, RunBinding, game_digest, json_text, read_json
-from .common import HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param, ParameterError, node_main
-from .plant import key_param, run_id_param
+from .common import (HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param,
+                     ParameterError, key_param, node_main, run_id_param)
 
 __all__ = ['RecorderNode', 'main', 'PARAMETERS']
 
@@ -92,6 +92,9 @@ class RecorderNode(LqgameNode):
 
     def __init__(self, node_name=wire.RECORDER_NODE, **kwargs):
         super().__init__(node_name, **kwargs)
+        self.start_or_report('recorder', self._init_parameters)
+
+    def _init_parameters(self):
         p = self.declare_all(PARAMETERS)
         self.done_grace_s = p.done_grace_s
         self.binding = RunBinding(run_id_param(p.run_id))
@@ -181,7 +184,8 @@ class RecorderNode(LqgameNode):
                 if stream is None:  # the run or its game not known yet: kept as received
                     self._write(topic, data)
                     return
-                why = check_vector(stream.stream, vec.stage, vec.nanosec, vec.frame, vec.names, vec.position)
+                why = check_vector(stream.stream, vec.stage, vec.nanosec, vec.frame, vec.names,
+                                   vec.position, vec.extra)
                 if why is not None:
                     self._reject(topic, *why)
                     return
@@ -425,9 +429,9 @@ class RecorderNode(LqgameNode):
             if self.done_event is None and self.run_id is not None:  # a signal ended the recording first
                 self.writer.add_metadata('lqgame_result', {'run_id': self.run_id, 'outcome': 'interrupted',
                                                            'complete': 'false'})
+            self.writer.add_metadata('lqgame_rejected', {topic: json.dumps(reasons, sort_keys=True)
+                                                         for topic, reasons in self.rejections.counts.items()})
             if self.rejections.counts:
-                self.writer.add_metadata('lqgame_rejected', {topic: json.dumps(reasons, sort_keys=True)
-                                                             for topic, reasons in self.rejections.counts.items()})
                 self.get_logger().warn(f'not recorded (other runs, not the plant\'s): {self._rejected_text()}')
         finally:
             self.writer.close()

@@ -1,0 +1,167 @@
+"""
+Faults summarised: consecutive faults of one player as one range and one line.
+
+A run's ``fault`` events (``docs/protocol.md``) are one per player and stage.
+:func:`fault_ranges` groups them into runs of consecutive stages of one
+player (same reason and policy); :func:`fault_range_text` is the one line
+of a range, with a hint that fits the policy in force. The plant's log, the
+launcher and ``lqgame evaluate`` print these lines; every fault stays in the
+events, the JSON and the recording.
+"""
+
+from dataclasses import dataclass
+from typing import Optional, Tuple
+
+__all__ = ['FaultRange', 'fault_ranges', 'fault_range_text', 'fault_lines', 'policy_hint']
+
+
+@dataclass
+class FaultRange:
+    """
+    Consecutive stages ``first..last`` in which one player's control was missing.
+
+    Attributes
+    ----------
+    player : str
+    first, last : int
+        The first and last stage of the range (``last >= first``).
+    reason : str
+        ``timeout`` (lockstep) or ``late`` (paced).
+    policy : str
+        The ``on_timeout`` policy applied: ``abort``, ``hold`` or ``zero``.
+    applied : tuple of float or None
+        The control applied at the first stage of the range (``None`` under abort).
+
+    """
+
+    player: str
+    first: int
+    last: int
+    reason: str
+    policy: str
+    applied: Optional[Tuple[float, ...]] = None
+
+    @property
+    def count(self):
+        """Return the number of stages of the range."""
+        return self.last - self.first + 1
+
+
+def fault_ranges(faults):
+    """
+    Group fault events into ranges of consecutive stages per player.
+
+    Parameters
+    ----------
+    faults : iterable of dict
+        Fault events (``player``, ``stage``, ``reason``, ``policy``,
+        ``applied``) in the order they happened; start-up faults (no
+        player) are skipped.
+
+    Returns
+    -------
+    list of FaultRange
+        In the order of their first stage (then of the players).
+
+    """
+    open_ranges, out = {}, []
+    for fault in faults:
+        name = fault.get('player')
+        if name is None or not isinstance(fault.get('stage'), int):
+            continue
+        t, reason, policy = fault['stage'], fault.get('reason', ''), fault.get('policy', '')
+        cur = open_ranges.get(name)
+        if cur is not None and cur.last + 1 == t and cur.reason == reason and cur.policy == policy:
+            cur.last = t
+            continue
+        applied = fault.get('applied')
+        cur = FaultRange(
+            name, t, t, reason, policy, tuple(applied) if applied is not None else None
+        )
+        open_ranges[name] = cur
+        out.append(cur)
+    out.sort(key=lambda r: (r.first, r.player))
+    return out
+
+
+def policy_hint(policy, player):
+    """
+    Return what to do about a missing player under ``policy``.
+
+    Parameters
+    ----------
+    policy : str
+    player : str
+
+    Returns
+    -------
+    str
+
+    """
+    if policy == 'abort':
+        return 'raise timeout_s, or set on_timeout:=hold|zero to play on without it'
+    return f"{player}'s own log says why it stopped answering"
+
+
+def _vector_text(values):
+    return '[' + ', '.join(f'{v:.3g}' for v in values) + ']'
+
+
+def fault_range_text(rng, cause=None, hint=True):
+    """
+    Return the one line of a fault range.
+
+    ``p2 missed stages 24-100 (77 stages); hold applied [-1.08]``, with the
+    player's known cause (``its process exited with -9``) inside the
+    parentheses and the policy's hint after a semicolon.
+
+    Parameters
+    ----------
+    rng : FaultRange
+    cause : str, optional
+        Why the player stopped, where the caller knows it.
+    hint : bool, optional
+        Append :func:`policy_hint`.
+
+    Returns
+    -------
+    str
+
+    """
+    if rng.count == 1:
+        what = f'{rng.player} missed stage {rng.first} ({rng.reason}'
+    else:
+        what = (
+            f'{rng.player} missed stages {rng.first}-{rng.last} ({rng.count} stages, '
+            f'{rng.reason}'
+        )
+    what += f'; {cause})' if cause else ')'
+    if rng.policy == 'abort':
+        what += '; aborted'
+    else:
+        what += f'; {rng.policy} applied'
+        if rng.applied is not None:
+            what += ' ' + _vector_text(rng.applied)
+    if hint:
+        what += '; ' + policy_hint(rng.policy, rng.player)
+    return what
+
+
+def fault_lines(faults, causes=None, hint=True):
+    """
+    Return one line per fault range of ``faults`` (see :func:`fault_range_text`).
+
+    Parameters
+    ----------
+    faults : iterable of dict
+    causes : mapping, optional
+        Player -> why it stopped (for example its exit status).
+    hint : bool, optional
+
+    Returns
+    -------
+    list of str
+
+    """
+    causes = causes or {}
+    return [fault_range_text(r, causes.get(r.player), hint) for r in fault_ranges(faults)]
