@@ -62,7 +62,12 @@ def _session(tmp_path, plant_params, players, recorder=None, timeout=90):
                 env,
                 tmp_path / 'plant.log',
             )
-            codes = {k: p.wait(timeout=timeout) for k, p in procs.items()}
+            codes = {k: procs[k].wait(timeout=timeout) for k in ('recorder', 'plant') if k in procs}
+            for name in players:  # a player that never saw the plant (it ended first) waits on
+                try:
+                    codes[name] = procs[name].wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    codes[name] = None
         finally:
             stop_processes(list(procs.values()), wait=5)
     summary = json.loads(result.read_text()) if result.exists() else None
@@ -111,7 +116,7 @@ def test_an_equal_game_written_differently_plays(tmp_path):
         ['-p', f'game_file:={PAPER}', '-p', 'stages:=3'],
         {'p1': ['-p', f'game_file:={mine}'], 'p2': []},
     )
-    assert codes == {'p1': 0, 'p2': 0, 'plant': 0}, codes
+    assert codes == {'plant': 0, 'p1': 0, 'p2': 0}, codes
     assert summary['outcome'] == 'completed' and summary['stages'] == 3
 
 

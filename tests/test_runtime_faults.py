@@ -155,7 +155,7 @@ def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
                      'empty); e.g. --ros-args -p output:=runs/my_run'),
     ('player', ['-p', 'player:=p1', '-p', 'horizn:=3'],
      "horizn: lqgame_player_p1 has no such parameter; did you mean 'horizon'? (--help lists them: player, horizon, "
-     "game_file, exit_on_done, run_id, plant_wait_warn_s, key_file, plant_lost_s)"),
+     "game_file, exit_on_done, run_id, plant_wait_warn_s, key_file, belief_file, plant_lost_s)"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timout:=hold'],
      "on_timout: lqgame_plant has no such parameter; did you mean 'on_timeout'? (--help lists them: game_file, "
      "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, recorder_window, startup_timeout_s, "

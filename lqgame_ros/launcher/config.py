@@ -229,6 +229,32 @@ def _horizons(cfg, name, value):
     return dict(value)
 
 
+def _beliefs(cfg, name, value):
+    """``{player: belief file}`` from ``['p2=FILE']`` or a mapping; players of the game, files that exist."""
+    if not value:
+        return {}
+    if isinstance(value, (list, tuple)):
+        pairs = {}
+        for item in value:
+            player, sep, path = str(item).partition('=')
+            if not sep or not player or not path:
+                raise cfg.error(name, f'expected NAME=FILE, got {str(item)[:60]!r}',
+                                f'e.g. {cfg.shown(name)} p2=belief.yaml')
+            pairs[player] = path
+        value = pairs
+    if not isinstance(value, dict):
+        raise cfg.error(name, f'must map player names to belief files, got {str(value)[:60]}')
+    from ..gamefile import load_game
+    names = load_game(cfg.game_file).names
+    for player, path in value.items():
+        if player not in names:
+            raise cfg.error(name, f'unknown player {player!r}', _player_listing(player, names))
+        if not os.path.isfile(str(path)):
+            raise cfg.error(name, f'{player}: no such file {str(path)[:80]}',
+                            'give the path of a game file: the player\'s own model')
+    return {str(k): os.path.abspath(str(v)) for k, v in value.items()}
+
+
 def _x0(cfg, name, value):
     from ..core.text import parse_vector
     try:
@@ -351,6 +377,9 @@ class RunConfig:
                          nodes=('plant',))
     horizons: dict = option(None, flag='--horizon', kind='list', metavar='NAME=T', example='p1=5',
                             help='player horizon T^i, int or inf (repeatable)', check=_horizons)
+    beliefs: dict = option(None, flag='--belief', kind='list', metavar='NAME=FILE', example='p2=belief.yaml',
+                           help="a player's own model of the game, planned with while the plant plays GAME "
+                                '(repeatable)', check=_beliefs)
     record: str = option(None, metavar='DIR', help='record to this rosbag2/MCAP directory (must not exist)',
                          example='runs/new', check=_record)
     timeout_s: float = option(10.0, flag='--timeout', example='10', hint='seconds to wait for each control',
@@ -590,6 +619,8 @@ class RunConfig:
         out.update(player=player, horizon=horizon_text(self.horizon_of(player)), run_id=run_id)
         if self.players_game_file:
             out['game_file'] = self.game_file
+        if self.beliefs and player in self.beliefs:
+            out['belief_file'] = self.beliefs[player]
         return out
 
     def recorder_params(self, run_id):

@@ -29,7 +29,7 @@ from .checks import Stream, check_vector
 from .codec import labels, parse_frame
 from .events import Refused, read_json
 
-__all__ = ['Recording', 'read_recording', 'Stages', 'select_stages', 'MAX_COMBINATIONS']
+__all__ = ['Recording', 'read_recording', 'Stages', 'select_stages', 'MAX_COMBINATIONS', 'recorded_beliefs']
 
 MAX_COMBINATIONS = 256
 
@@ -331,3 +331,23 @@ def metadata_horizons(rec):
     if source:
         return {n: _horizon(v) for n, v in dict(source).items() if n in rec.game.names}
     return dict(rec.hellos)
+
+
+def recorded_beliefs(rec):
+    """
+    Return player -> the text of the belief (its private model) it declared, from a recording.
+
+    The ``lqgame_beliefs`` metadata record (empty for a run in which every
+    player planned with the run's game).
+
+    Parameters
+    ----------
+    rec : Recording
+        From :func:`read_recording`.
+
+    Returns
+    -------
+    dict
+
+    """
+    return dict(rec.reader.metadata.get('lqgame_beliefs') or {})

@@ -308,6 +308,7 @@ class PlantNode(LqgameNode):
         )
         self.rejections = Rejections(period_s=1.0, per_kind=True)  # player -> reason -> count
         self.hellos = {}
+        self.beliefs = {}  # player -> the digest of the belief its hello declares
         self.recorder_ready = not self.wait_for_recorder
         self.recorder_closed = False
         self.failure = None  # the 'failed' message that ended the handshake
@@ -460,6 +461,8 @@ class PlantNode(LqgameNode):
                 )
             T = verdict.horizon
             self.hellos[verdict.player] = 'inf' if T == math.inf else T
+            if isinstance(hello.get('belief_sha256'), str):  # a declared private model
+                self.beliefs[verdict.player] = hello['belief_sha256'][:64]
             self._check_ready()
 
     def _on_failed(self, msg):
@@ -537,6 +540,7 @@ class PlantNode(LqgameNode):
             rate_hz=ls.rate_hz,
             timeout_s=ls.timeout_s,
             game=self.game.name,
+            beliefs=self.beliefs,
             **noise,
         )
         self.get_logger().info(

@@ -29,13 +29,13 @@ from std_msgs.msg import String
 
 from ..core import FiniteHorizonStrategy
 from ..core.errors import GameError, SolverError, solver_hint, with_hint
-from ..gamefile import load_game, loads_game
+from ..gamefile import dumps_game, load_game, loads_game
 from ..protocol import wire
 from ..resources import resolve_param_path
 from ..protocol.checks import Rejections, Stream, StreamBytes, check_vector
 from ..protocol.codec import VectorCodec, labels
 from ..protocol.events import Refused, RunBinding, game_digest, json_text, read_json
-from ..protocol.models import difference_text, game_difference
+from ..protocol.models import belief_shape_error, difference_text, game_difference, model_digest
 from .common import (HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param, ParameterError,
                      key_param, node_main, parse_horizon_param, run_id_param)
 
@@ -53,6 +53,8 @@ PARAMETERS = (
     Param('plant_wait_warn_s', PLANT_WAIT_WARN_S, 'warn once if no plant is seen by then (s; 0: never)',
           kind='double'),
     Param('key_file', '', "the run's key file (an authenticated run)"),
+    Param('belief_file', '', "this player's own model of the game (same players and sizes): it "
+                             'plans with it while the plant plays the run\'s game (empty: none)'),
     Param('plant_lost_s', 0.0, "leave (exit 4) when the run's plant is silent this long after the "
                                f"start (s; 0: {PLANT_LOST_S:g} s, or twice the run's timeout_s or two "
                                'stage periods if longer)', kind='double'),
@@ -66,7 +68,9 @@ class PlayerNode(LqgameNode):
         super().__init__(node_name, **kwargs)
         self.start_or_report('player', self._init_parameters)
         self._init_graph()
-        if self.own_game is not None:
+        if self.belief is not None:
+            self._setup(self.belief, f'belief {self.belief_source}')
+        elif self.own_game is not None:
             self._setup(self.own_game, self.game_source)
         else:
             self.get_logger().info('no game_file: waiting for the game on ' + wire.GAME_TOPIC)
@@ -86,6 +90,11 @@ class PlayerNode(LqgameNode):
             self.game_source = resolve_param_path(p.game_file)
             self.own_game = load_game(self.game_source)
             self.own_game.index(self.player)
+        self.belief = self.belief_source = None  # a declared private model (belief_file)
+        if p.belief_file:
+            self.belief_source = resolve_param_path(p.belief_file)
+            self.belief = load_game(self.belief_source)
+            self.belief.index(self.player)
         self.plant_wait_warn_s = plant_wait
         self.plant_lost_s = p.plant_lost_s
         if not self.plant_lost_s >= 0 or not math.isfinite(self.plant_lost_s):
@@ -155,9 +164,17 @@ class PlayerNode(LqgameNode):
             self.get_logger().error(f'{err}')
             self.finish(wire.EXIT_BAD_INPUT)
             return
+        if self.belief is not None:
+            found = belief_shape_error(self.belief, served)
+            if found is not None:
+                self._fail('belief', f'belief_file: {found[0]} is {found[1]} in the belief, {found[2]} in '
+                           f'the game of run {self.run_id}; a belief has the game\'s players and sizes',
+                           wire.EXIT_BAD_INPUT)
+                return
         if self.own_game is None:
             self.own_game = served
-            self._setup(served, wire.GAME_TOPIC)
+            if self.belief is None:
+                self._setup(served, wire.GAME_TOPIC)
         else:
             found = game_difference(self.own_game, served)
             if found is not None:
@@ -347,6 +364,8 @@ class PlayerNode(LqgameNode):
             self.hello_count = count
             hello = {'player': self.player, 'run_id': self.run_id, 'horizon': wire.horizon_value(self.T),
                      'control_subscribers': count}
+            if self.belief is not None:  # a declared model mismatch: its digest and its text
+                hello.update(belief_sha256=model_digest(self.belief), belief=dumps_game(self.belief))
             self.hello_pub.publish(String(data=json_text(hello, wire.HELLO_TOPIC, self.key)))
             self.get_logger().info(f'ready: hello sent ({count} control subscribers, {self.need_subscribers} needed)')
 

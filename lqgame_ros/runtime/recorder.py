@@ -127,6 +127,7 @@ class RecorderNode(LqgameNode):
         self.meta_written = False
         self.game_sha256 = None   # the recorded game's digest
         self.subs = {}
+        self.beliefs = {}         # player -> the text of the belief its hello declares
         self.optional = set()     # topics whose publishers the ready message does not wait for
 
         matched = SubscriptionEventCallbacks(matched=lambda _info: self._check_ready())
@@ -224,6 +225,8 @@ class RecorderNode(LqgameNode):
             self._drop(wire.HELLO_TOPIC, hello['run_id'])
             return
         self._write(wire.HELLO_TOPIC, data)
+        if isinstance(hello.get('belief'), str) and len(self.beliefs) < 64:
+            self.beliefs[str(hello['player'])[:64]] = hello['belief']
 
     def _on_game(self, data):
         if self.players is not None:
@@ -429,6 +432,7 @@ class RecorderNode(LqgameNode):
             if self.done_event is None and self.run_id is not None:  # a signal ended the recording first
                 self.writer.add_metadata('lqgame_result', {'run_id': self.run_id, 'outcome': 'interrupted',
                                                            'complete': 'false'})
+            self.writer.add_metadata('lqgame_beliefs', dict(self.beliefs))
             self.writer.add_metadata('lqgame_rejected', {topic: json.dumps(reasons, sort_keys=True)
                                                          for topic, reasons in self.rejections.counts.items()})
             if self.rejections.counts:
