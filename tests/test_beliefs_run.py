@@ -1,4 +1,4 @@
-"""Beliefs at run time: a player plans with its own model (``belief_file``) while the plant plays the game."""
+"""Beliefs at run time: a player plans with its own model (belief_file); the plant plays the game."""
 
 import numpy as np
 import pytest
@@ -27,8 +27,15 @@ def _belief(tmp_path):
 def test_a_player_plans_with_its_belief_and_the_recording_keeps_it(tmp_path):
     belief_file = _belief(tmp_path)
     bag = tmp_path / 'bag'
-    res = run(PAPER, 5, record=bag, horizons={'p1': 3, 'p2': 8}, beliefs={'p2': belief_file},
-              log_dir=tmp_path / 'logs', timeout=180)
+    res = run(
+        PAPER,
+        5,
+        record=bag,
+        horizons={'p1': 3, 'p2': 8},
+        beliefs={'p2': belief_file},
+        log_dir=tmp_path / 'logs',
+        timeout=180,
+    )
     assert res.ok, res
     game, belief = load_game(PAPER), load_game(belief_file)
     _conns, messages = read_rosbags(str(bag))
@@ -41,6 +48,8 @@ def test_a_player_plans_with_its_belief_and_the_recording_keeps_it(tmp_path):
         assert np.allclose(controls['p2'][t][0][1], believed('p2', x, t), rtol=1e-9, atol=1e-12)
         assert np.allclose(controls['p1'][t][0][1], true_model('p1', x, t), rtol=1e-9, atol=1e-12)
     wrong = ExpectedControls(game, {'p1': 8, 'p2': 8})('p2', states[1][0][1], 1)
-    assert not np.allclose(controls['p2'][1][0][1], wrong, rtol=1e-6)  # the belief made a difference
+    assert not np.allclose(
+        controls['p2'][1][0][1], wrong, rtol=1e-6
+    )  # the belief made a difference
     kept = recorded_beliefs(read_recording(str(bag)))
     assert set(kept) == {'p2'} and game_difference(loads_game(kept['p2']), belief) is None

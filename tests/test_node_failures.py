@@ -62,7 +62,9 @@ def _session(tmp_path, plant_params, players, recorder=None, timeout=90):
                 env,
                 tmp_path / 'plant.log',
             )
-            codes = {k: procs[k].wait(timeout=timeout) for k in ('recorder', 'plant') if k in procs}
+            codes = {
+                k: procs[k].wait(timeout=timeout) for k in ('recorder', 'plant') if k in procs
+            }
             for name in players:  # a player that never saw the plant (it ended first) waits on
                 try:
                     codes[name] = procs[name].wait(timeout=30)

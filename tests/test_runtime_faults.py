@@ -158,11 +158,13 @@ def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
      "game_file, exit_on_done, run_id, plant_wait_warn_s, key_file, belief_file, plant_lost_s)"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timout:=hold'],
      "on_timout: lqgame_plant has no such parameter; did you mean 'on_timeout'? (--help lists them: game_file, "
-     "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, recorder_window, startup_timeout_s, "
+     "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, wait_for_readers, recorder_window, "
+     "startup_timeout_s, "
      "drain_timeout_s, result_file, run_id, progress_period_s, key_file, noise, seed, horizons)"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'stage:=10'],
      "stage: lqgame_plant has no such parameter; did you mean 'stages'? (--help lists them: game_file, "
-     "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, recorder_window, startup_timeout_s, "
+     "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, wait_for_readers, recorder_window, "
+     "startup_timeout_s, "
      "drain_timeout_s, result_file, run_id, progress_period_s, key_file, noise, seed, horizons)"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'run_id:=two words'],
      "run_id: 'two words' is not a run id (1-64 letters, digits, _ or -); e.g. -p run_id:=r"),

@@ -36,13 +36,43 @@ from .domain import child_env, lease_domain
 from .fastdds import use_fastdds_profile
 from .result import assemble_result
 
-__all__ = ['Launch', 'run', 'RunInterrupted', 'GRACE_S']
+__all__ = ['Launch', 'run', 'RunInterrupted', 'GRACE_S', 'node_command']
 
 GRACE_S = 5.0
 NODE_MODULES = {'plant': 'lqgame_ros.runtime.plant', 'player': 'lqgame_ros.runtime.player',
                 'recorder': 'lqgame_ros.runtime.recorder'}
 CONTAINER_MODULE = 'lqgame_ros.runtime.container'
+WATCH_MODULE = 'lqgame_ros.live.watcher'   # the Foxglove watcher of --foxglove (docs/live.md)
 CONTAINER_NAME = 'lqgame_container'
+
+
+def node_command(node, name, params):
+    """
+    Return the command line of one node process.
+
+    Parameters
+    ----------
+    node : str
+        ``'plant'``, ``'player'``, ``'recorder'``, ``'watch'`` (the Foxglove watcher) or
+        ``'container'``.
+    name : str
+        The node's name (``__node:=``).
+    params : mapping or str
+        Parameter name -> text (``-p name:=text``); for the container, its spec file.
+
+    Returns
+    -------
+    list of str
+        The arguments for ``subprocess.Popen``.
+
+    """
+    if node == 'container':
+        return [sys.executable, '-m', CONTAINER_MODULE, params]
+    module = WATCH_MODULE if node == 'watch' else NODE_MODULES[node]
+    args = [sys.executable, '-m', module, '--ros-args', '-r', f'__node:={name}']
+    for key, value in params.items():
+        args += ['-p', f'{key}:={value}']
+    return args
 
 
 class RunInterrupted(KeyboardInterrupt):
@@ -175,12 +205,7 @@ class Launch:
     def _spawn(self, name, node, params, pipe_stderr=False):
         log = open(self._log_path(name), 'ab')  # O_APPEND: shared with _read_plant
         self._log_files.append(log)
-        if node == 'container':
-            args = [sys.executable, '-m', CONTAINER_MODULE, params]
-        else:
-            args = [sys.executable, '-m', NODE_MODULES[node], '--ros-args', '-r', f'__node:={name}']
-            for key, value in params.items():
-                args += ['-p', f'{key}:={value}']
+        args = node_command(node, name, params)
         proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
                                 stderr=subprocess.PIPE if pipe_stderr else subprocess.STDOUT,
                                 env=self.env, start_new_session=True, cwd=os.getcwd())
@@ -245,6 +270,8 @@ class Launch:
                 self.env['LQGAME_EXECUTOR'] = cfg.executor
             if self.announce is not None:
                 self.announce(self)
+            if cfg.foxglove is not None:
+                self._start_watcher(cfg)
             nodes = []  # (kind, node name, parameters), in start order: the recorder, the players, the plant
             recorder = cfg.recorder_params(self.run_id)
             if recorder is not None:
@@ -268,6 +295,22 @@ class Launch:
             self.stop()
             raise
         return self
+
+    def _start_watcher(self, cfg):
+        """Start the watcher of ``--foxglove`` in its own process (the plant waits for it)."""
+        from ..live.address import exposure_warning, is_loopback, parse_address
+        from ..live import WATCH_NODE
+        host, port = parse_address(cfg.foxglove)
+        if not is_loopback(host):
+            print(f'lqgame run: {exposure_warning(host, port)}', file=sys.stderr, flush=True)
+        shown = f'[{host}]' if ':' in host else host
+        print(f'lqgame run: serving the run on ws://{shown}:{port} (Foxglove); it starts once a '
+              'client subscribes to /lqgame/state, or after 10 s', file=sys.stderr, flush=True)
+        params = {'host': host, 'port': str(port), 'run_id': self.run_id,
+                  'players': ','.join(cfg.game.names)}
+        if cfg.key_file:
+            params['key_file'] = cfg.key_file
+        self._spawn(WATCH_NODE, 'watch', params)
 
     def _container_spec(self, nodes):
         """Write the container's spec (every node and its parameters) in the log directory; its path."""

@@ -176,9 +176,8 @@ def failure_line(msg):
     return f'{node} ({str(who)[:40]}) cannot start: {detail}'
 
 
-def startup_missing(
-    names, hellos, *, recorder_ready, wait_for_recorder, players_up=(), counts=None
-):
+def startup_missing(names, hellos, *, recorder_ready, wait_for_recorder, players_up=(),
+                    counts=None, readers=(), readers_there=()):
     """
     Return what the handshake still lacks, the root cause first.
 
@@ -195,6 +194,9 @@ def startup_missing(
     counts : mapping, optional
         ``state``, ``output``, ``status``, ``disturbance`` -> subscriber
         count (``disturbance``: ``None`` without noise).
+    readers, readers_there : iterable of str, optional
+        Nodes that must subscribe the state before the start (a watcher),
+        and the nodes that do.
 
     Returns
     -------
@@ -218,9 +220,10 @@ def startup_missing(
             )
         )
     out += [f'hello from {name}' for name in absent if recorder_ready or name not in up]
-    n = counts.get('state', 0)
-    if n < len(names) + rec:
-        out.append(f'state subscribers ({n} of {len(names) + rec})')
+    n, need = counts.get('state', 0), len(names) + rec + len(readers)
+    if n < need:
+        out.append(f'state subscribers ({n} of {need})')
+    out += [f'state subscriber {name}' for name in readers if name not in readers_there]
     if rec and counts.get('output', 0) < 1:
         out.append('output subscriber (recorder)')
     if rec and counts.get('status', 0) < 1:

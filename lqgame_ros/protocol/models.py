@@ -1,13 +1,12 @@
 """
-Comparing game models by content: a player's game file against its run's, a belief's shape.
+Comparing game models by content: a player's game file against its run's; their digest.
 
 :func:`game_difference` finds the first field in which two parsed games
 differ as models (matrices, references by what they play, discounts,
 horizons), ignoring how they are written (comments, key order, number
 formats, a reference sequence's repeated last value), the name and ``x0``
-(the plant's own). :func:`belief_shape_error` refuses a belief that is
-not a model of the same game (other players, names or dimensions);
-:func:`model_digest` is the content digest a hello carries.
+(the plant's own). :func:`model_digest` is the content digest a hello carries
+(a belief's shape is checked by :func:`lqgame_ros.core.belief.check_belief`).
 """
 
 import hashlib
@@ -17,7 +16,7 @@ import numpy as np
 
 from ..core.text import horizon_text
 
-__all__ = ['game_difference', 'difference_text', 'belief_shape_error', 'model_digest']
+__all__ = ['game_difference', 'difference_text', 'model_digest']
 
 
 def _value_text(v):
@@ -96,30 +95,6 @@ def difference_text(found, mine='this player\'s game file', theirs='the run\'s g
     """Return ``<field>: <mine> has X, <theirs> has Y``."""
     field, a, b = found
     return f'{field}: {mine} has {a}, {theirs} has {b}'
-
-
-def belief_shape_error(belief, game):
-    """
-    Return why ``belief`` cannot be a model of ``game`` (``None`` if it can).
-
-    Same players and names, same state, output and input sizes; the
-    matrices, references, discounts and horizons may differ.
-
-    Returns
-    -------
-    tuple of (str, str, str) or None
-        ``(field, belief's, game's)``.
-
-    """
-    if tuple(belief.names) != tuple(game.names):
-        return 'players', ', '.join(belief.names), ', '.join(game.names)
-    for field, a, b in (('A', belief.A, game.A), ('C', belief.C, game.C)):
-        if a.shape != b.shape:
-            return field, f'shape {a.shape}', f'shape {b.shape}'
-    for i, (pb, pg) in enumerate(zip(belief.players, game.players)):
-        if pb.B.shape != pg.B.shape:
-            return f'players[{i}].B', f'shape {pb.B.shape}', f'shape {pg.B.shape}'
-    return None
 
 
 def model_digest(game):

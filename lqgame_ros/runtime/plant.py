@@ -83,6 +83,12 @@ PARAMETERS = (
     ),
     Param('wait_for_recorder', False, 'start only once the recorder of this run is ready'),
     Param(
+        'wait_for_readers',
+        '',
+        'start only once these nodes (comma separated) subscribe to the '
+        'state, e.g. a watcher (lqgame_watch)',
+    ),
+    Param(
         'recorder_window',
         256,
         'with wait_for_recorder: stages it may run ahead of the '
@@ -292,6 +298,7 @@ class PlantNode(LqgameNode):
         self.game, noise, self.requested = read_parameters(p)
         self.result_file, self.report = p.result_file, p.progress_period_s
         self.wait_for_recorder = p.wait_for_recorder
+        self.readers = tuple(n.strip() for n in p.wait_for_readers.split(',') if n.strip())
         self.startup_timeout_s, self.drain_timeout_s = p.startup_timeout_s, p.drain_timeout_s
         self.startup_deadline = time.monotonic() + p.startup_timeout_s
         self.out = _Wire(self, self.game, noise)
@@ -519,6 +526,12 @@ class PlantNode(LqgameNode):
             wait_for_recorder=self.wait_for_recorder,
             players_up=players_up,
             counts=self.out.counts(),
+            readers=self.readers,
+            readers_there=(
+                {i.node_name for i in self.get_subscriptions_info_by_topic(wire.STATE_TOPIC)}
+                if self.readers
+                else ()
+            ),
         )
 
     def _check_ready(self):

@@ -28,6 +28,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from ..core import FiniteHorizonStrategy
+from ..core.belief import check_belief
 from ..core.errors import GameError, SolverError, solver_hint, with_hint
 from ..gamefile import dumps_game, load_game, loads_game
 from ..protocol import wire
@@ -35,7 +36,7 @@ from ..resources import resolve_param_path
 from ..protocol.checks import Rejections, Stream, StreamBytes, check_vector
 from ..protocol.codec import VectorCodec, labels
 from ..protocol.events import Refused, RunBinding, game_digest, json_text, read_json
-from ..protocol.models import belief_shape_error, difference_text, game_difference, model_digest
+from ..protocol.models import difference_text, game_difference, model_digest
 from .common import (HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param, ParameterError,
                      key_param, node_main, parse_horizon_param, run_id_param)
 
@@ -165,11 +166,10 @@ class PlayerNode(LqgameNode):
             self.finish(wire.EXIT_BAD_INPUT)
             return
         if self.belief is not None:
-            found = belief_shape_error(self.belief, served)
-            if found is not None:
-                self._fail('belief', f'belief_file: {found[0]} is {found[1]} in the belief, {found[2]} in '
-                           f'the game of run {self.run_id}; a belief has the game\'s players and sizes',
-                           wire.EXIT_BAD_INPUT)
+            try:
+                check_belief(served, self.belief, self.player)
+            except GameError as err:
+                self._fail('belief', f'belief_file: {err} (run {self.run_id})', wire.EXIT_BAD_INPUT)
                 return
         if self.own_game is None:
             self.own_game = served
