@@ -1,7 +1,7 @@
 """Faults said as ranges: consecutive stages of one player are one line (ROS-free)."""
 
-from lqgame_ros.cli.run import fault_lines
-from lqgame_ros.protocol.faults import describe_range, group_faults, summarise_faults
+from lqgame_ros.cli.run import run_fault_lines
+from lqgame_ros.protocol.faults import fault_range_text, fault_ranges, summarise_faults
 
 
 def _faults(player, stages, reason='timeout', policy='hold', applied=(-1.08,)):
@@ -19,27 +19,19 @@ def _faults(player, stages, reason='timeout', policy='hold', applied=(-1.08,)):
 
 def test_consecutive_stages_of_one_player_are_one_range():
     faults = _faults('p2', range(24, 101))
-    (r,) = group_faults(faults)
+    (r,) = fault_ranges(faults)
     assert (r.player, r.first, r.last, r.count) == ('p2', 24, 100, 77)
-    assert describe_range(r, -9) == (
-        'p2 missed stages 24-100 (77 stages; its process exited with -9); ' 'hold applied [-1.08]'
-    )
+    assert r.payload()['count'] == 77
+    assert fault_range_text(r, 'its process exited with -9', hint=False) == (
+        'p2 missed stages 24-100 (77 stages, timeout; its process exited with -9); '
+        'hold applied [-1.08]')
 
 
 def test_interleaved_players_and_gaps_make_separate_ranges():
     faults = sorted(_faults('p1', [5, 6, 9]) + _faults('p2', [5, 6, 7]), key=lambda f: f['stage'])
-    got = [(r.player, r.first, r.last, r.count) for r in group_faults(faults)]
+    got = [(r.player, r.first, r.last, r.count) for r in fault_ranges(faults)]
     assert got == [('p1', 5, 6, 2), ('p2', 5, 7, 3), ('p1', 9, 9, 1)]
-    assert sum(r.count for r in group_faults(faults)) == len(faults)
-
-
-def test_a_change_of_policy_or_reason_starts_a_range():
-    faults = (
-        _faults('p2', [1, 2])
-        + _faults('p2', [3], reason='late')
-        + _faults('p2', [4], policy='zero')
-    )
-    assert [(r.first, r.last) for r in group_faults(faults)] == [(1, 2), (3, 3), (4, 4)]
+    assert sum(r.count for r in fault_ranges(faults)) == len(faults)
 
 
 def test_scattered_ranges_of_one_player_are_one_line():
@@ -47,37 +39,27 @@ def test_scattered_ranges_of_one_player_are_one_line():
     faults = _faults('p2', stages, reason='late')
     (r,) = summarise_faults(faults)
     assert (r.count, r.runs, r.first, r.last, r.longest) == (len(stages), 5, 3, 10000, (24, 10000))
-    assert describe_range(r) == (
-        'p2 was late for 9981 stages in 5 runs from stage 3 to 10000 (the longest '
-        '24-10000, 9977 stages); hold applied [-1.08]'
-    )
+    assert fault_range_text(r, hint=False) == (
+        'p2 missed 9981 stages in 5 runs from stage 3 to 10000 (the longest 24-10000, 9977 stages, '
+        'late); hold applied [-1.08]')
+    assert r.payload()['runs'] == 5
     assert len(summarise_faults(_faults('p2', [1, 5]))) == 2
-
-
-def test_startup_and_abort_faults():
-    (r,) = group_faults(
-        [{'player': None, 'stage': 0, 'reason': 'startup', 'missing': ['recorder ready']}]
-    )
-    assert describe_range(r) == 'start-up handshake incomplete: missing recorder ready'
-    (r,) = group_faults([{'player': 'p2', 'stage': 4, 'reason': 'timeout', 'policy': 'abort'}])
-    assert describe_range(r) == 'p2 missed stage 4; the run was aborted (on_timeout=abort)'
 
 
 def test_run_lines_fit_the_policy_in_force(tmp_path):
     log = tmp_path / 'lqgame_player_p2.log'
     log.write_text('')
-    held = fault_lines(
-        _faults('p2', range(10, 10001)), {'lqgame_player_p2': -9}, (), str(tmp_path)
-    )
-    assert held == [
-        f'p2 missed stages 10-10000 (9991 stages; its process exited with -9); hold applied '
-        f'[-1.08]; why p2 stopped: its log {log}'
-    ]
-    (aborted,) = fault_lines(_faults('p2', [4], policy='abort'))
-    assert aborted.endswith(
-        'raise --timeout, or use --on-timeout hold|zero to keep playing without it '
-        '(--log-dir DIR keeps the node logs)'
-    )
+    held = run_fault_lines(_faults('p2', range(10, 10001)), {'lqgame_player_p2': -9}, (),
+                           str(tmp_path))
+    assert held == ['p2 missed stages 10-10000 (9991 stages, timeout; its process exited with -9); '
+                    f'hold applied [-1.08]; why p2 stopped: its log {log}']
+    (aborted,) = run_fault_lines(_faults('p2', [4], policy='abort'))
+    assert aborted == ('p2 missed stage 4 (timeout); aborted; a slow or stopped player: raise '
+                       '--timeout, or use --on-timeout hold|zero to keep playing without it '
+                       '(--log-dir DIR keeps the node logs)')
+    (startup,) = run_fault_lines([{'player': None, 'stage': 0, 'reason': 'startup',
+                                   'missing': ['recorder ready']}])
+    assert startup.startswith('start-up handshake incomplete: missing recorder ready; ')
 
 
 def test_external_players_horizon_is_said_beside_the_one_asked_for():

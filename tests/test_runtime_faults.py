@@ -15,7 +15,7 @@ from runtime_helpers import (PAPER, PY, ExpectedControls, assert_gone, by_stage,
 
 from lqgame_ros import cli
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
-from lqgame_ros import launch as launch_mod
+from lqgame_ros import launcher as launch_mod
 from lqgame_ros.protocol import wire
 from lqgame_ros.protocol.evaluate import evaluate
 from lqgame_ros.launcher import Launch, allocate_domain, child_env
@@ -50,8 +50,9 @@ def test_killed_player_aborts_the_run(killed_run):
     assert res.faults == [{'player': 'p2', 'stage': k + 1, 'reason': 'timeout', 'policy': 'abort'}]
     with open(os.path.join(res.logs, f'{wire.PLANT_NODE}.log'), encoding='utf-8', errors='replace') as fh:
         plant_log = fh.read().splitlines()
-    abort = f'p2 did not answer stage {k + 1} (timeout): aborting; raise timeout_s or set on_timeout:=hold|zero'
-    assert [line for line in plant_log if 'did not answer' in line][0].endswith(abort), plant_log
+    abort = (f'p2 missed stage {k + 1} (timeout); aborted; raise timeout_s, or set on_timeout:=hold|zero '
+             'to play on without it')
+    assert [line for line in plant_log if 'missed stage' in line][0].endswith(abort), plant_log
 
 
 @pytest.mark.timeout(120)
@@ -88,8 +89,8 @@ def test_cli_names_the_fault_and_exits_non_zero(killed_run, monkeypatch, capsys)
     code = cli.main(['run', str(PAPER), '--stages', '5', '--json'])
     err = capsys.readouterr().err
     assert code == wire.EXIT_ABORTED
-    assert (f'fault: p2 missed stage {killed_run.stages + 1} (its process exited with -9); the '
-            'run was aborted (on_timeout=abort); a slow or stopped player: raise --timeout') in err
+    assert (f'fault: p2 missed stage {killed_run.stages + 1} (timeout; its process exited with -9); '
+            'aborted; a slow or stopped player: raise --timeout') in err
 
 
 @pytest.mark.timeout(120)
@@ -198,15 +199,17 @@ def test_a_long_held_run_says_its_faults_in_a_few_lines(tmp_path, monkeypatch, c
                      'empty); e.g. --ros-args -p output:=runs/my_run'),
     ('player', ['-p', 'player:=p1', '-p', 'horizn:=3'],
      "horizn: lqgame_player_p1 has no such parameter; did you mean 'horizon'? (--help lists them: player, horizon, "
-     "game_file, exit_on_done, run_id, plant_wait_warn_s, key_file)"),
+     "game_file, exit_on_done, run_id, plant_wait_warn_s, key_file, belief_file, plant_lost_s)"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timout:=hold'],
      "on_timout: lqgame_plant has no such parameter; did you mean 'on_timeout'? (--help lists them: game_file, "
-     "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, recorder_window, startup_timeout_s, "
-     "drain_timeout_s, result_file, run_id, progress_period_s, key_file, noise, seed)"),
+     "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, wait_for_readers, recorder_window, "
+     "startup_timeout_s, "
+     "drain_timeout_s, result_file, run_id, progress_period_s, key_file, noise, seed, horizons)"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'stage:=10'],
      "stage: lqgame_plant has no such parameter; did you mean 'stages'? (--help lists them: game_file, "
-     "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, recorder_window, startup_timeout_s, "
-     "drain_timeout_s, result_file, run_id, progress_period_s, key_file, noise, seed)"),
+     "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, wait_for_readers, recorder_window, "
+     "startup_timeout_s, "
+     "drain_timeout_s, result_file, run_id, progress_period_s, key_file, noise, seed, horizons)"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'run_id:=two words'],
      "run_id: 'two words' is not a run id (1-64 letters, digits, _ or -); e.g. -p run_id:=r"),
     ('player', ['-p', 'player:=p1', '-p', 'key_file:=/nonexistent/key.hex'],

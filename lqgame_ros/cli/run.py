@@ -37,7 +37,7 @@ def fault_hint(r, external=(), log=None, exit_code=None):
     Parameters
     ----------
     r : FaultRange or dict
-        A range of :func:`lqgame_ros.protocol.faults.group_faults` (or one fault).
+        A range of :func:`lqgame_ros.protocol.faults.summarise_faults` (or one fault).
     external : tuple of str
         The run's external players.
     log : str, optional
@@ -74,7 +74,18 @@ def fault_hint(r, external=(), log=None, exit_code=None):
             f'playing without it ({logs})')
 
 
-def fault_lines(faults, exit_codes=None, external=(), logs=None):
+def _startup_text(fault):
+    return 'start-up handshake incomplete: missing ' + ', '.join(fault.get('missing') or ['?'])
+
+
+def _range_text(r, exit_code=None):
+    """One range's line (:func:`~lqgame_ros.protocol.faults.fault_range_text`), with its exit code."""
+    from ..protocol.faults import fault_range_text
+    cause = f'its process exited with {exit_code}' if exit_code not in (None, 0) else None
+    return fault_range_text(r, cause, hint=False)
+
+
+def run_fault_lines(faults, exit_codes=None, external=(), logs=None):
     """
     Say a run's faults, one line per range of consecutive stages of one player.
 
@@ -98,14 +109,18 @@ def fault_lines(faults, exit_codes=None, external=(), logs=None):
     import os
 
     from ..protocol import wire
-    from ..protocol.faults import describe_range, summarise_faults
+    from ..protocol.faults import summarise_faults
     lines = []
+    for f in faults:
+        if f.get('reason') == 'startup':
+            hint = fault_hint(f, external)
+            lines.append(_startup_text(f) + (f'; {hint}' if hint else ''))
     for r in summarise_faults(faults):
-        node = wire.player_node(r.player) if isinstance(r.player, str) else None
-        code = (exit_codes or {}).get(node) if node else None
-        log = os.path.join(logs, f'{node}.log') if logs and node else None
+        node = wire.player_node(r.player)
+        code = (exit_codes or {}).get(node)
+        log = os.path.join(logs, f'{node}.log') if logs else None
         hint = fault_hint(r, external, log if log and os.path.exists(log) else None, code)
-        lines.append(describe_range(r, code) + (f'; {hint}' if hint else ''))
+        lines.append(_range_text(r, code) + (f'; {hint}' if hint else ''))
     return lines
 
 
@@ -189,12 +204,12 @@ def _report(args, res, external=(), config=None):
     if res.interrupted and res.interrupted_at is not None:  # the same Ctrl-C may stop a player
         before = [f for f in res.faults if (f.get('stage') or 0) <= res.interrupted_at]
         after = [f for f in res.faults if (f.get('stage') or 0) > res.interrupted_at]
-    for line in fault_lines(before, res.exit_codes, external, res.logs):
+    for line in run_fault_lines(before, res.exit_codes, external, res.logs):
         print(f'lqgame run: fault: {line}', file=sys.stderr)
     if after:
-        from ..protocol.faults import describe_range, summarise_faults
+        from ..protocol.faults import summarise_faults
         print(f'lqgame run: note: after the interruption (stage {res.interrupted_at}), as its nodes '
-              'stopped: ' + '; '.join(describe_range(r) for r in summarise_faults(after)),
+              'stopped: ' + '; '.join(_range_text(r) for r in summarise_faults(after)),
               file=sys.stderr)
     for err in res.errors:
         print(f'lqgame run: error: {err}', file=sys.stderr)
@@ -232,13 +247,14 @@ def cmd_node(args):
 
 def _fault_summary(faults):
     """The ``faults:`` lines of ``lqgame evaluate``: ``none``, or one range per line."""
-    from ..protocol.faults import describe_range, summarise_faults
-    ranges = summarise_faults(faults)
-    if not ranges:
+    from ..protocol.faults import summarise_faults
+    texts = [_startup_text(f) for f in faults if f.get('reason') == 'startup']
+    texts += [_range_text(r) for r in summarise_faults(faults)]
+    if not texts:
         return ['  faults: none']
-    if len(ranges) == 1:
-        return [f'  faults: {describe_range(ranges[0])}']
-    return [f'  faults ({len(faults)}):'] + [f'    {describe_range(r)}' for r in ranges]
+    if len(texts) == 1:
+        return [f'  faults: {texts[0]}']
+    return [f'  faults ({len(faults)}):'] + [f'    {t}' for t in texts]
 
 
 def cmd_evaluate(args):

@@ -32,6 +32,7 @@ from ..protocol.wire import ON_TIMEOUT
 __all__ = ['RunConfig', 'option', 'ros_param_text', 'EXECUTORS', 'PROGRESS_PERIOD_S']
 
 EXECUTORS = ('single', 'events')
+SPAWNS = ('fork', 'plain')
 PROGRESS_PERIOD_S = 0.2   # the plant's progress lines on stderr, for the launcher
 
 
@@ -229,6 +230,32 @@ def _horizons(cfg, name, value):
     return dict(value)
 
 
+def _beliefs(cfg, name, value):
+    """``{player: belief file}`` from ``['p2=FILE']`` or a mapping; players of the game, files that exist."""
+    if not value:
+        return {}
+    if isinstance(value, (list, tuple)):
+        pairs = {}
+        for item in value:
+            player, sep, path = str(item).partition('=')
+            if not sep or not player or not path:
+                raise cfg.error(name, f'expected NAME=FILE, got {str(item)[:60]!r}',
+                                f'e.g. {cfg.shown(name)} p2=belief.yaml')
+            pairs[player] = path
+        value = pairs
+    if not isinstance(value, dict):
+        raise cfg.error(name, f'must map player names to belief files, got {str(value)[:60]}')
+    from ..gamefile import load_game
+    names = load_game(cfg.game_file).names
+    for player, path in value.items():
+        if player not in names:
+            raise cfg.error(name, f'unknown player {player!r}', _player_listing(player, names))
+        if not os.path.isfile(str(path)):
+            raise cfg.error(name, f'{player}: no such file {str(path)[:80]}',
+                            'give the path of a game file: the player\'s own model')
+    return {str(k): os.path.abspath(str(v)) for k, v in value.items()}
+
+
 def _x0(cfg, name, value):
     from ..core.text import parse_vector
     try:
@@ -369,6 +396,9 @@ class RunConfig:
                          nodes=('plant',))
     horizons: dict = option(None, flag='--horizon', kind='list', metavar='NAME=T', example='p1=5',
                             help='player horizon T^i, int or inf (repeatable)', check=_horizons)
+    beliefs: dict = option(None, flag='--belief', kind='list', metavar='NAME=FILE', example='p2=belief.yaml',
+                           help="a player's own model of the game, planned with while the plant plays GAME "
+                                '(repeatable)', check=_beliefs)
     record: str = option(None, metavar='DIR', help='record to this rosbag2/MCAP directory (must not exist)',
                          example='runs/new', check=_record)
     timeout_s: float = option(10.0, flag='--timeout', example='10', hint='seconds to wait for each control',
@@ -415,6 +445,10 @@ class RunConfig:
                            help='run the plant, the players and the recorder as nodes of one process (a '
                                 'container, like ROS 2 composition): same topics, protocol and results, less '
                                 'CPU a stage; no process isolation between the nodes')
+    spawn: str = option('fork', choices=SPAWNS, check=_choice,
+                        help='how node processes start: fork (a fork server that has imported '
+                             'the nodes once; plain where fork is not available) or plain (a new '
+                             'interpreter each)')
     foxglove: str = option(None, metavar='[HOST:]PORT', kind='str', check=_foxglove,
                            help='serve the run live to the Foxglove app on this address (8765: '
                                 '127.0.0.1:8765); see docs/live.md')
@@ -605,6 +639,11 @@ class RunConfig:
         out.update(wait_for_recorder=ros_param_text(self.record is not None), result_file=result_file,
                    run_id=run_id, progress_period_s=ros_param_text(PROGRESS_PERIOD_S),
                    x0=ros_param_text([float(v) for v in self.game.x0]))
+        from ..core.text import horizon_text
+        asked = [f'{n}={horizon_text(self.horizon_of(n))}' for n in self.external_players
+                 if n in (self.horizons or {})]
+        if asked:  # what an external player must announce (the plant refuses another horizon)
+            out['horizons'] = ','.join(asked)
         if self.foxglove is not None:
             from ..live import WATCH_NODE
             out['wait_for_readers'] = WATCH_NODE
@@ -617,6 +656,8 @@ class RunConfig:
         out.update(player=player, horizon=horizon_text(self.horizon_of(player)), run_id=run_id)
         if self.players_game_file:
             out['game_file'] = self.game_file
+        if self.beliefs and player in self.beliefs:
+            out['belief_file'] = self.beliefs[player]
         return out
 
     def recorder_params(self, run_id):

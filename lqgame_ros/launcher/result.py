@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 from ..core.text import horizon_value
 from ..protocol import wire
-from ..protocol.faults import group_faults
+from ..protocol.faults import fault_ranges
 
 __all__ = ['RunResult', 'assemble_result', 'read_summary', 'EXIT_INTERRUPTED']
 
@@ -75,7 +75,7 @@ class RunResult:
                                'expected_cost': (evaluated.get(name) or {}).get('expected_cost')}
                         for name in self.horizons},
             'faults': self.faults,
-            'fault_ranges': [r.payload() for r in group_faults(self.faults)],
+            'fault_ranges': [r.payload() for r in fault_ranges(self.faults)],
             'ok': self.ok, 'outcome': self.outcome, 'requested_stages': self.requested_stages,
             'returncode': self.returncode, 'cost_source': self.cost_source, 'run_id': self.run_id,
             'domain_id': self.domain_id, 'x0': self.x0, 'final_state': self.final_state,

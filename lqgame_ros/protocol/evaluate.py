@@ -25,7 +25,7 @@ from ..core.analytic import analytic_costs as analytic_costs_of
 from ..core.noise import expected_costs
 from ..core.errors import GameError, SolverError
 from ..protocol import wire
-from ..protocol.faults import group_faults
+from ..protocol.faults import fault_ranges
 from ..protocol.recording import metadata_horizons, read_recording, select_stages
 
 __all__ = ['Evaluation', 'evaluate', 'infer_horizons', 'DEVIATION_RTOL']
@@ -79,8 +79,8 @@ class Evaluation:
 
     @property
     def fault_ranges(self):
-        """The faults as ranges of consecutive stages per player (:func:`.faults.group_faults`)."""
-        return group_faults(self.faults)
+        """The faults as ranges of consecutive stages per player (:func:`.faults.fault_ranges`)."""
+        return fault_ranges(self.faults)
 
     def payload(self):
         """The ``lqgame evaluate --json`` object."""

@@ -1,70 +1,66 @@
 """
-Group a run's faults into ranges: one per player and run of consecutive stages.
+Faults summarised: consecutive faults of one player as one range and one line.
 
-A player that stops answering under ``on_timeout: hold`` (or ``zero``) is a
-fault at every stage it misses: the plant reports each of them (the result
-file, the recording's ``fault`` events). A person reads them as ranges::
-
-    >>> from lqgame_ros.protocol.faults import group_faults, describe_range
-    >>> faults = [{'player': 'p2', 'stage': t, 'reason': 'timeout', 'policy': 'hold',
-    ...            'applied': [-1.08]} for t in range(24, 101)]
-    >>> [describe_range(r) for r in group_faults(faults)]
-    ['p2 missed stages 24-100 (77 stages); hold applied [-1.08]']
-
-ROS-free; ``lqgame run``, ``lqgame evaluate`` and the experiment tables use it.
+A run's ``fault`` events (``docs/protocol.md``) are one per player and stage.
+:func:`fault_ranges` groups them into runs of consecutive stages of one
+player (same reason and policy); :func:`fault_range_text` is the one line
+of a range, with a hint that fits the policy in force. The plant's log, the
+launcher and ``lqgame evaluate`` print these lines; every fault stays in the
+events, the JSON and the recording. :func:`summarise_faults` also merges a
+player's ranges scattered over a run (late now and then on a loaded
+machine) into one, so a report stays a few lines whatever the run.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Optional, Tuple
 
-__all__ = ['FaultRange', 'group_faults', 'summarise_faults', 'describe_range', 'RANGES_PER_PLAYER']
+__all__ = ['FaultRange', 'fault_ranges', 'fault_range_text', 'fault_lines', 'policy_hint',
+           'summarise_faults', 'RANGES_PER_PLAYER']
 
-RANGES_PER_PLAYER = (
-    2  # more ranges of one player and reason are said as one line (summarise_faults)
-)
-
-_VERBS = {'timeout': 'missed', 'late': 'was late for'}
+RANGES_PER_PLAYER = 2  # more ranges of one player, reason and policy: one line (summarise_faults)
 
 
-@dataclass(frozen=True)
+@dataclass
 class FaultRange:
     """
-    Faults of one player at consecutive stages, with one reason and policy.
+    Consecutive stages ``first..last`` in which one player's control was missing.
 
     Attributes
     ----------
-    player : str or None
-        The player (``None`` for a start-up fault).
-    reason : str
-        The faults' reason (``timeout``, ``late``, ``startup``...).
-    policy : str or None
-        The ``on_timeout`` policy in force.
+    player : str
     first, last : int
-        The first and the last stage of the range.
-    count : int
-        The number of faults in it (``last - first + 1`` for stage faults).
-    applied : list or None
-        The control the policy applied at the range's last stage.
-    missing : tuple of str
-        What a start-up fault was waiting for.
+        The first and last stage of the range (``last >= first``).
+    reason : str
+        ``timeout`` (lockstep) or ``late`` (paced).
+    policy : str
+        The ``on_timeout`` policy applied: ``abort``, ``hold`` or ``zero``.
+    applied : tuple of float or None
+        The control applied at the first stage of the range (``None`` under abort).
     runs : int
         How many ranges of consecutive stages this one stands for (more than
         1: :func:`summarise_faults` merged scattered ranges; ``first`` and
         ``last`` then span them).
+    missed : int or None
+        With ``runs`` > 1: the stages missed in all of them.
     longest : tuple of int
-        The first and last stage of the longest of them.
+        With ``runs`` > 1: the first and last stage of the longest of them.
 
     """
 
-    player: object
-    reason: str
-    policy: object
+    player: str
     first: int
     last: int
-    count: int
-    applied: object = None
-    missing: tuple = field(default_factory=tuple)
+    reason: str
+    policy: str
+    applied: Optional[Tuple[float, ...]] = None
     runs: int = 1
-    longest: tuple = ()
+    missed: Optional[int] = None
+    longest: Tuple[int, ...] = ()
+
+    @property
+    def count(self):
+        """Return the number of stages missed in the range."""
+        return self.missed if self.missed is not None else self.last - self.first + 1
 
     def payload(self):
         """
@@ -73,179 +69,171 @@ class FaultRange:
         Returns
         -------
         dict
-            ``player``, ``reason``, ``policy``, ``first``, ``last``,
-            ``count``, ``applied`` and, for a start-up fault, ``missing``.
+            ``player``, ``reason``, ``policy``, ``first``, ``last``, ``count``,
+            ``applied``; ``runs`` and ``longest`` for merged ranges.
 
         """
-        out = {
-            'player': self.player,
-            'reason': self.reason,
-            'policy': self.policy,
-            'first': self.first,
-            'last': self.last,
-            'count': self.count,
-            'applied': self.applied,
-        }
-        if self.missing:
-            out['missing'] = list(self.missing)
+        out = {'player': self.player, 'reason': self.reason, 'policy': self.policy,
+               'first': self.first, 'last': self.last, 'count': self.count,
+               'applied': None if self.applied is None else list(self.applied)}
         if self.runs > 1:
             out.update(runs=self.runs, longest=list(self.longest))
         return out
 
 
-def _stage(fault):
-    stage = fault.get('stage')
-    return stage if isinstance(stage, int) and not isinstance(stage, bool) else None
-
-
-def group_faults(faults):
+def fault_ranges(faults):
     """
     Group fault events into ranges of consecutive stages per player.
 
     Parameters
     ----------
     faults : iterable of dict
-        Fault events as the plant reports them (``player``, ``stage``,
-        ``reason``, ``policy``, optionally ``applied`` and ``missing``).
+        Fault events (``player``, ``stage``, ``reason``, ``policy``,
+        ``applied``) in the order they happened; start-up faults (no
+        player) are skipped.
 
     Returns
     -------
     list of FaultRange
-        Ordered by first stage (then player); faults without a stage, and
-        start-up faults, are ranges of their own.
+        In the order of their first stage (then of the players).
 
     """
-    ranges = []
-    open_ = {}  # (player, reason, policy) -> index in ranges of the range a next stage extends
+    open_ranges, out = {}, []
     for fault in faults:
-        if not isinstance(fault, dict):
+        name = fault.get('player')
+        if name is None or not isinstance(fault.get('stage'), int):
             continue
-        stage = _stage(fault)
-        key = (str(fault.get('player')), str(fault.get('reason')), str(fault.get('policy')))
-        missing = tuple(str(m) for m in fault.get('missing') or ())
-        at = open_.get(key)
-        if stage is not None and at is not None and ranges[at].last + 1 == stage and not missing:
-            r = ranges[at]
-            ranges[at] = FaultRange(
-                r.player,
-                r.reason,
-                r.policy,
-                r.first,
-                stage,
-                r.count + 1,
-                fault.get('applied', r.applied),
-            )
+        t, reason, policy = fault['stage'], fault.get('reason', ''), fault.get('policy', '')
+        cur = open_ranges.get(name)
+        if cur is not None and cur.last + 1 == t and cur.reason == reason and cur.policy == policy:
+            cur.last = t
             continue
-        ranges.append(
-            FaultRange(
-                fault.get('player'),
-                fault.get('reason'),
-                fault.get('policy'),
-                stage if stage is not None else 0,
-                stage if stage is not None else 0,
-                1,
-                fault.get('applied'),
-                missing,
-            )
+        applied = fault.get('applied')
+        cur = FaultRange(
+            name, t, t, reason, policy, tuple(applied) if applied is not None else None
         )
-        if stage is not None and not missing:
-            open_[key] = len(ranges) - 1
-        else:
-            open_.pop(key, None)
-    order = sorted(range(len(ranges)), key=lambda i: (ranges[i].first, str(ranges[i].player), i))
-    return [ranges[i] for i in order]
+        open_ranges[name] = cur
+        out.append(cur)
+    out.sort(key=lambda r: (r.first, r.player))
+    return out
 
 
 def summarise_faults(faults, per_player=RANGES_PER_PLAYER):
     """
-    Group faults into ranges, and the ranges of a player scattered over a run into one.
-
-    A player late at scattered stages (a loaded machine) would still be one
-    line per range; past ``per_player`` ranges of one player, reason and
-    policy, they are one :class:`FaultRange` with ``runs`` > 1.
+    Return :func:`fault_ranges`, with a player's scattered ranges merged past ``per_player``.
 
     Parameters
     ----------
     faults : iterable of dict
-        Fault events (see :func:`group_faults`).
+        Fault events (see :func:`fault_ranges`).
     per_player : int, optional
         The most ranges of one player, reason and policy said one by one.
 
     Returns
     -------
     list of FaultRange
-        Ordered by first stage.
+        Ordered by first stage; a merged range has ``runs`` > 1.
 
     """
-    ranges = group_faults(faults)
     by_key = {}
-    for r in ranges:
-        if r.reason != 'startup':
-            by_key.setdefault((str(r.player), str(r.reason), str(r.policy)), []).append(r)
-    out = [r for r in ranges if r.reason == 'startup']
+    for r in fault_ranges(faults):
+        by_key.setdefault((r.player, r.reason, r.policy), []).append(r)
+    out = []
     for group in by_key.values():
         if len(group) <= per_player:
             out += group
             continue
         longest = max(group, key=lambda r: (r.count, -r.first))
-        out.append(
-            FaultRange(
-                group[0].player,
-                group[0].reason,
-                group[0].policy,
-                group[0].first,
-                max(r.last for r in group),
-                sum(r.count for r in group),
-                group[-1].applied,
-                runs=len(group),
-                longest=(longest.first, longest.last),
-            )
-        )
-    return sorted(out, key=lambda r: (r.first, str(r.player)))
+        out.append(FaultRange(group[0].player, group[0].first, max(r.last for r in group),
+                              group[0].reason, group[0].policy, group[-1].applied, runs=len(group),
+                              missed=sum(r.count for r in group),
+                              longest=(longest.first, longest.last)))
+    out.sort(key=lambda r: (r.first, r.player))
+    return out
 
 
-def _applied_text(applied):
-    try:
-        return '[' + ', '.join(f'{float(v):.3g}' for v in applied) + ']'
-    except (TypeError, ValueError):
-        return str(applied)[:60]
-
-
-def describe_range(r, exit_code=None):
+def policy_hint(policy, player):
     """
-    Say a fault range in one line.
+    Return what to do about a missing player under ``policy``.
 
     Parameters
     ----------
-    r : FaultRange
-        The range.
-    exit_code : int, optional
-        The exit code of the player's process, when it is known and not 0
-        (said as ``its process exited with -9``).
+    policy : str
+    player : str
 
     Returns
     -------
     str
-        For example ``p2 missed stages 24-100 (77 stages; its process
-        exited with -9); hold applied [-1.08]``.
 
     """
-    if r.reason == 'startup':
-        return 'start-up handshake incomplete: missing ' + (', '.join(r.missing) or '?')
-    verb = 'missed' if exit_code not in (None, 0) else _VERBS.get(r.reason, f'{r.reason} at')
-    if r.runs > 1:
-        a, b = r.longest
-        stages = f'{r.count} stages in {r.runs} runs from stage {r.first} to {r.last}'
-        notes = [f'the longest {a}-{b}, {b - a + 1} stages' if b > a else 'one stage each']
-    elif r.count == 1:
-        stages, notes = f'stage {r.first}', []
+    if policy == 'abort':
+        return 'raise timeout_s, or set on_timeout:=hold|zero to play on without it'
+    return f"{player}'s own log says why it stopped answering"
+
+
+def _vector_text(values):
+    return '[' + ', '.join(f'{v:.3g}' for v in values) + ']'
+
+
+def fault_range_text(rng, cause=None, hint=True):
+    """
+    Return the one line of a fault range.
+
+    ``p2 missed stages 24-100 (77 stages); hold applied [-1.08]``, with the
+    player's known cause (``its process exited with -9``) inside the
+    parentheses and the policy's hint after a semicolon.
+
+    Parameters
+    ----------
+    rng : FaultRange
+    cause : str, optional
+        Why the player stopped, where the caller knows it.
+    hint : bool, optional
+        Append :func:`policy_hint`.
+
+    Returns
+    -------
+    str
+
+    """
+    if rng.runs > 1:
+        a, b = rng.longest
+        what = (f'{rng.player} missed {rng.count} stages in {rng.runs} runs from stage {rng.first} '
+                f'to {rng.last} (the longest {a}-{b}, {b - a + 1} stages, {rng.reason}')
+    elif rng.count == 1:
+        what = f'{rng.player} missed stage {rng.first} ({rng.reason}'
     else:
-        stages, notes = f'stages {r.first}-{r.last}', [f'{r.count} stages']
-    if exit_code not in (None, 0):
-        notes.append(f'its process exited with {exit_code}')
-    text = f'{r.player} {verb} {stages}' + (f' ({"; ".join(notes)})' if notes else '')
-    if r.policy == 'abort':
-        return text + '; the run was aborted (on_timeout=abort)'
-    if r.applied is not None:
-        return text + f'; {r.policy} applied {_applied_text(r.applied)}'
-    return text + (f' (on_timeout={r.policy})' if r.policy else '')
+        what = (
+            f'{rng.player} missed stages {rng.first}-{rng.last} ({rng.count} stages, '
+            f'{rng.reason}'
+        )
+    what += f'; {cause})' if cause else ')'
+    if rng.policy == 'abort':
+        what += '; aborted'
+    else:
+        what += f'; {rng.policy} applied'
+        if rng.applied is not None:
+            what += ' ' + _vector_text(rng.applied)
+    if hint:
+        what += '; ' + policy_hint(rng.policy, rng.player)
+    return what
+
+
+def fault_lines(faults, causes=None, hint=True):
+    """
+    Return one line per fault range of ``faults`` (see :func:`fault_range_text`).
+
+    Parameters
+    ----------
+    faults : iterable of dict
+    causes : mapping, optional
+        Player -> why it stopped (for example its exit status).
+    hint : bool, optional
+
+    Returns
+    -------
+    list of str
+
+    """
+    causes = causes or {}
+    return [fault_range_text(r, causes.get(r.player), hint) for r in fault_ranges(faults)]
