@@ -80,3 +80,16 @@ def test_external_players_horizon_is_said_beside_the_one_asked_for():
     same = SimpleNamespace(horizons={'p1': 3, 'p2': 8}, stages=60)
     assert external_horizon_lines(same, asked) == ['p2 (external) announced horizon 8, as asked']
     assert external_horizon_lines(played, RunConfig(PAPER, 60)) == []
+
+
+def test_a_node_that_cannot_start_is_named_in_one_line():
+    """The plant's start-up fault naming a node (its failed message): that node's line, no range."""
+    fault = {'player': None, 'stage': 0, 'reason': 'startup', 'node': 'lqgame_recorder',
+             'cause': 'output', 'detail': 'output: runs/x already exists', 'missing': []}
+    (line,) = run_fault_lines([fault])
+    assert line.startswith('lqgame_recorder cannot start (output): output: runs/x already exists; ')
+    horizon = dict(fault, player='p2', node='lqgame_player_p2', cause='horizon',
+                   detail='hello with horizon 7, the run asked for 8')
+    assert fault_ranges([horizon]) == []
+    (line,) = run_fault_lines([horizon])
+    assert line.startswith('lqgame_player_p2 cannot start (horizon): hello with horizon 7')

@@ -54,6 +54,8 @@ def fault_hint(r, external=(), log=None, exit_code=None):
     """
     get = r.get if isinstance(r, dict) else lambda key, default=None: getattr(r, key, default)
     logs = '--log-dir DIR keeps the node logs'
+    if get('reason') == 'startup' and get('node'):
+        return f'its log, or the terminal where it runs, has the rest ({logs})'
     if get('reason') == 'startup':
         missing = get('missing') or []
         if any(f'hello from {name}' in missing for name in external):
@@ -75,6 +77,10 @@ def fault_hint(r, external=(), log=None, exit_code=None):
 
 
 def _startup_text(fault):
+    """A start-up fault's line: the node that cannot start and why, else what is missing."""
+    if fault.get('node'):
+        return (f'{str(fault["node"])[:60]} cannot start ({str(fault.get("cause"))[:40]}): '
+                f'{str(fault.get("detail"))[:300]}')
     return 'start-up handshake incomplete: missing ' + ', '.join(fault.get('missing') or ['?'])
 
 

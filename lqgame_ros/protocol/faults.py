@@ -101,8 +101,9 @@ def fault_ranges(faults):
     open_ranges, out = {}, []
     for fault in faults:
         name = fault.get('player')
-        if name is None or not isinstance(fault.get('stage'), int):
-            continue
+        if name is None or not isinstance(fault.get('stage'), int) or \
+                fault.get('reason') == 'startup':
+            continue  # a start-up fault (the handshake's, or a node that cannot start): no stage
         t, reason, policy = fault['stage'], fault.get('reason', ''), fault.get('policy', '')
         cur = open_ranges.get(name)
         if cur is not None and cur.last + 1 == t and cur.reason == reason and cur.policy == policy:
