@@ -356,7 +356,7 @@ def build_parser():
         return p
 
     def game_arg(p):
-        p.add_argument('game', metavar='GAME', help='game file (YAML)')
+        p.add_argument('game', metavar='GAME', help="game file (YAML), or a shipped game's name")
         p.add_argument('--x0', help='initial state, comma separated (overrides the game file)')
 
     p = command('solve', cmd_solve, 'stage-1 FNE of the T-stage game (K, L, P, S, w, cost)',

@@ -459,8 +459,10 @@ def add_commands(sub, command, game_arg):
 
     p = command('node', cmd_node, 'run one node in the foreground (ROS arguments after the name)',
                 'lqgame node player --ros-args -p player:=p1 -p horizon:=3')
-    p.add_argument('node', choices=sorted(NODE_MODULES))
-    p.add_argument('ros_args', nargs=argparse.REMAINDER, metavar='--ros-args ...')
+    p.add_argument('node', choices=sorted(NODE_MODULES), metavar='NODE',
+                   help='plant, player or recorder')
+    p.add_argument('ros_args', nargs=argparse.REMAINDER, metavar='--ros-args ...',
+                   help="the node's ROS arguments")
 
     p = command('evaluate', cmd_evaluate, 'costs of a recorded run, from the recording alone',
                 'lqgame evaluate runs/demo')

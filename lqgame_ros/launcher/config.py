@@ -390,7 +390,8 @@ class RunConfig:
         The game file is invalid.
     """
 
-    game_file: str = option(help='game file (YAML)', kind='positional', metavar='GAME', check=_game_file,
+    game_file: str = option(help="game file (YAML), or a shipped game's name", kind='positional',
+                            metavar='GAME', check=_game_file,
                             nodes=('plant',))
     stages: int = option(help='number of stages to play', short='-S', kind='int', example='60', check=_positive_int,
                          nodes=('plant',))
@@ -442,16 +443,19 @@ class RunConfig:
     seed: int = option(None, kind='int', example='1', check=_seed, nodes=('plant',),
                        help='seed of the process noise (default 0): the same seed gives the same run')
     compose: bool = option(False, kind='switch', check=_flag,
-                           help='run the plant, the players and the recorder as nodes of one process (a '
-                                'container, like ROS 2 composition): same topics, protocol and results, less '
-                                'CPU a stage; no process isolation between the nodes')
+                           help='run the plant, the players and the recorder as nodes of one '
+                                'process (a container, like ROS 2 composition): the same topics, '
+                                'recordings and costs, several times the stages per second, no '
+                                'process isolation')
     spawn: str = option('fork', choices=SPAWNS, check=_choice,
-                        help='how node processes start: fork (a fork server that has imported '
-                             'the nodes once; plain where fork is not available) or plain (a new '
-                             'interpreter each)')
+                        help='how node processes start: fork (the default: one fork server '
+                             'imports the nodes once and forks each, before any ROS set-up; still '
+                             'one process and one DDS participant per node) or plain (a new '
+                             'interpreter each; the fallback where fork is not available)')
     foxglove: str = option(None, metavar='[HOST:]PORT', kind='str', check=_foxglove,
-                           help='serve the run live to the Foxglove app on this address (8765: '
-                                '127.0.0.1:8765); see docs/live.md')
+                           help='serve the run live to the Foxglove app on this address '
+                                '(8765: 127.0.0.1:8765): a watcher process, lqgame_watch, which '
+                                'the plant waits for; see docs/live.md')
     progress: bool = option(False, cli=False, check=_flag, help='a progress bar at a terminal')
     timeout: float = option(None, cli=False, check=_optional_seconds, help='bound on the whole run (seconds)')
     via: InitVar[str] = 'python'
