@@ -51,5 +51,7 @@ def test_a_player_plans_with_its_belief_and_the_recording_keeps_it(tmp_path):
     assert not np.allclose(
         controls['p2'][1][0][1], wrong, rtol=1e-6
     )  # the belief made a difference
-    kept = recorded_beliefs(read_recording(str(bag)))
+    rec = read_recording(str(bag))
+    assert rec.reader.metadata['lqgame_rejected'] == {}  # written although nothing was refused
+    kept = recorded_beliefs(rec)
     assert set(kept) == {'p2'} and game_difference(loads_game(kept['p2']), belief) is None

@@ -325,3 +325,33 @@ def test_fault_ranges_group_consecutive_stages_per_player():
         'p1 missed stage 3 (late); aborted; raise timeout_s, or set '
         'on_timeout:=hold|zero to play on without it'
     ]
+
+
+# --------------------------------------------------------------------------- velocity and effort
+
+def _with_velocity(data, values):
+    """The CDR of a codec's JointState (empty velocity and effort) with ``velocity`` values."""
+    import struct
+    head, body = bytes(data[:4]), bytes(data[4:])
+    off = len(body) - 8  # the velocity and effort counts, both 0
+    out = bytearray(body[:off]) + struct.pack('<I', len(values))
+    if values:
+        out += b'\0' * ((-len(out)) % 8) + struct.pack(f'<{len(values)}d', *values)
+    out += b'\0' * ((-len(out)) % 4) + struct.pack('<I', 0)
+    return head + bytes(out)
+
+
+def test_a_vector_with_velocity_or_effort_values_is_refused_as_size():
+    from lqgame_ros.protocol.checks import Stream, check_vector
+    from lqgame_ros.protocol.codec import VectorCodec
+    stream = Stream(wire.STATE_TOPIC, 'plant', 'r1', ('x1', 'x2'), 10)
+    data = VectorCodec(stream.topic, 'plant', 'r1', stream.labels).encode(3, [1.0, 2.0])
+    assert wire.decode_vector(data).extra == (0, 0)
+    assert wire.decode_vector(_with_velocity(data, [])).extra == (0, 0)
+    v = wire.decode_vector(_with_velocity(data, [0.5, 0.25]))
+    assert v.extra == (2, 0) and v.position == (1.0, 2.0) and v.stage == 3
+    why = check_vector(stream, v.stage, v.nanosec, v.frame, v.names, v.position, v.extra)
+    assert why == ('size', '2 velocity and 0 effort values, expected none (velocity and effort '
+                           'are empty)')
+    with pytest.raises(ValueError):
+        wire.decode_vector(data[:-4])  # no effort count: truncated

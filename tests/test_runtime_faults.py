@@ -142,6 +142,9 @@ def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'recorder_window:=-5'],
      'recorder_window: must be an integer >= 0, got -5; stages the plant may run ahead of the recorder, '
      'e.g. -p recorder_window:=256'),
+    ('plant', ['-p', f'game_file:={PAPER}', '-p', 'recorder_window:=4'],
+     'recorder_window: must be 0 or at least 32, got 4 (the recorder reports its progress every 16 '
+     'outputs); e.g. -p recorder_window:=32'),
     ('player', [], "player: parameter is required (this player's name in the game); e.g. --ros-args -p player:=p1"),
     ('player', ['-p', 'player:=nobody', '-p', f'game_file:={PAPER}'],
      "player: unknown player 'nobody'; the game has p1, p2"),
