@@ -226,3 +226,25 @@ def test_a_player_cut_off_from_its_plant_leaves_on_its_own(tmp_path):
     errors = _errors(tmp_path / 'p1.log')
     assert len(errors) == 1 and 'lost the plant of run ' in errors[0], errors
     assert 'limit 2 s' in errors[0] and f'leaving with exit {wire.EXIT_LOST}' in errors[0]
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(180)
+def test_a_belief_of_another_shape_is_refused_and_named(tmp_path):
+    def three_players(data):
+        import copy
+        data['players'].append(dict(copy.deepcopy(data['players'][1]), name='p3'))
+        for pl in data['players']:
+            pl['R'] = {name: [[0.5]] for name in ('p1', 'p2', 'p3')}
+
+    belief = _paper(tmp_path, 'belief.yaml', three_players)
+    codes, summary = _session(
+        tmp_path,
+        ['-p', f'game_file:={PAPER}', '-p', 'stages:=3', '-p', 'startup_timeout_s:=300'],
+        {'p1': [], 'p2': ['-p', f'belief_file:={belief}']},
+    )
+    assert codes['p2'] == wire.EXIT_BAD_INPUT and codes['plant'] == wire.EXIT_ABORTED, codes
+    errors = _errors(tmp_path / 'p2.log')
+    assert len(errors) == 1 and ']: belief_file: belief[p2].players: ' in errors[0], errors
+    failure = summary['startup_failure']
+    assert failure['player'] == 'p2' and failure['reason'] == 'belief'

@@ -94,7 +94,10 @@ class PlayerNode(LqgameNode):
         self.belief = self.belief_source = None  # a declared private model (belief_file)
         if p.belief_file:
             self.belief_source = resolve_param_path(p.belief_file)
-            self.belief = load_game(self.belief_source)
+            try:
+                self.belief = load_game(self.belief_source)
+            except GameError as err:
+                raise ParameterError('belief_file', str(err)) from None
             self.belief.index(self.player)
         self.plant_wait_warn_s = plant_wait
         self.plant_lost_s = p.plant_lost_s
