@@ -151,7 +151,8 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
     traj = _exact(stages)
     for i, name in enumerate(H):
         assert rel_close(res.plant_costs[name], traj.cost[i]) and rel_close(res.costs[name], traj.cost[i])
-    assert res.rejected['p1'].get('auth', 0) >= 1 and set(res.rejected['p1']) <= {'auth', 'stage'}, res.rejected
+    assert res.rejected['p1'].get('auth', 0) >= 1 and set(res.rejected['p1']) <= {'auth', 'stage', 'stale', 'early'}, \
+        res.rejected
     for name in H:  # the players refused the unsigned and forged states, and did not leave on the forged 'done'
         text = (logs / f'{wire.player_node(name)}.log').read_text()
         assert re.search(r'rejected a state message \(auth\)', text), name

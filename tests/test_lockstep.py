@@ -93,12 +93,16 @@ def test_lockstep_plays_the_closed_loop_of_the_players_controls():
 
 def test_offer_refuses_another_stage_and_a_second_control():
     ls, _, _ = make()
-    assert ls.offer(0, 1, np.zeros(1))[0] == 'stage'  # not running
+    assert ls.offer(0, 1, np.zeros(1))[0] == 'early'  # not started
     ls.start()
-    assert ls.offer(0, 2, np.zeros(1))[0] == 'stage'
+    assert ls.offer(0, 2, np.zeros(1))[0] == 'early'
     assert ls.offer(0, 1, np.zeros(1)) is None
     assert ls.offer(0, 1, np.zeros(1))[0] == 'duplicate'
     assert not ls.due(0, 1) and ls.due(1, 1)
+    answer(ls, (1,))
+    assert ls.offer(0, 1, np.zeros(1))[0] == 'stale'  # stage 1 is played
+    ls.finish('aborted')
+    assert ls.offer(0, 2, np.zeros(1))[0] == 'stale'  # the run is over
 
 
 def test_abort_policy_ends_the_run_at_the_first_missing_control():

@@ -280,7 +280,7 @@ def test_plant_shortcut_applies_exactly_what_the_full_checks_apply(signed):
     res = out['codec']
     assert res['outcome'] == 'completed' and [row[1] for row in res['trace']][-1] == 3
     assert res['rejected'] == {'p1': {'duplicate': 1, 'names': 1},
-                               'p2': {'stage': 1, 'non-finite': 1, 'size': 1, 'sender': 1}}
+                               'p2': {'early': 1, 'non-finite': 1, 'size': 1, 'sender': 1}}
     assert [p[0] + str(p[1]) for p in res['published']] == ['x1', 'y1', 'x2', 'y2', 'x3', 'y3']
 
 

@@ -30,7 +30,7 @@ H = {'p1': 3, 'p2': 8}
 @pytest.mark.timeout(90)
 def test_stopped_player_resumes_no_stage_twice_or_out_of_order(tmp_path):
     """p2 SIGSTOPped for a few 2 s timeouts (on_timeout=zero), then SIGCONT: it answers every state it
-    missed, all of them late; the plant rejects those ('stage'), applied zero once per missed stage,
+    missed, all of them late; the plant rejects those ('stale'), applied zero once per missed stage,
     and the recording replays exactly (each stage once, in order, x_{t+1} = A x_t + B u_t)."""
     S = 2000  # lockstep: ~500 stages/s while all answer, one per timeout while p2 is stopped
     bag = tmp_path / 'bag'
@@ -57,13 +57,13 @@ def test_stopped_player_resumes_no_stage_twice_or_out_of_order(tmp_path):
     z = zeroed['p2']
     assert len(z) >= 2 and z == list(range(z[0], z[-1] + 1)), z  # once each, in order
     late = res.rejected['p2']
-    assert late.get('stage', 0) >= len(z) - 1 and set(late) == {'stage'}, late  # its late answers
+    assert late.get('stale', 0) >= len(z) - 1 and set(late) == {'stale'}, late  # its late answers
     # p1 may miss a stage of the stop too: a process stopped inside Fast DDS's shared-memory transport
     # can hold the lock of the plant's port (docs/reliability.md); then p1 is late on a stage p2 missed,
     # gets zero once, and its late answer is refused like p2's
     assert set(zeroed['p1']) <= set(z) and zeroed['p1'] == sorted(set(zeroed['p1'])), zeroed
     p1_late = res.rejected['p1']
-    assert set(p1_late) <= {'stage'} and p1_late.get('stage', 0) <= len(zeroed['p1']), p1_late
+    assert set(p1_late) <= {'stale'} and p1_late.get('stale', 0) <= len(zeroed['p1']), p1_late
     ev = evaluate(bag)
     assert ev.stages == S and not ev.truncated
     assert ev.max_state_residual < 1e-12 and ev.max_output_residual < 1e-12
@@ -154,7 +154,7 @@ def test_bad_controls_are_named_never_applied(tmp_path, monkeypatch):
     rejected = res.rejected['p1']
     # which of the bad-size/NaN ones count as 'duplicate' depends on whether p1's own control came first
     assert {'run', 'stage', 'sender', 'malformed'} <= set(rejected) <= {
-        'run', 'stage', 'sender', 'size', 'non-finite', 'duplicate', 'malformed'}, rejected
+        'run', 'stage', 'stale', 'early', 'sender', 'size', 'non-finite', 'duplicate', 'malformed'}, rejected
     assert rejected['run'] == rejected['sender'] == stages - 1 or rejected['run'] >= 1, rejected
     game = load(PAPER).with_horizons(H)
     traj = simulate(game, FiniteHorizonStrategy(game, H), stages)

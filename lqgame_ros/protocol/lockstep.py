@@ -165,14 +165,20 @@ class Lockstep:
         Returns
         -------
         tuple of (str, str) or None
-            ``None`` if it was applied, else ``(reason, detail)``: ``stage``
-            (not the stage the plant is at, or not running) or ``duplicate``.
+            ``None`` if it was applied, else ``(reason, detail)``: ``early``
+            (a stage the plant has not reached, or before the start),
+            ``stale`` (a stage already played, or after the end) or
+            ``duplicate`` (a second control of the current stage). ``stage``
+            is only the vector check's (a stamp outside 1..S), so the plant
+            and the recorder count it alike.
 
         """
-        if not self.running or t != self.t:
-            return 'stage', f'stage {t} while ' + (
-                f'at stage {self.t}' if self.running else 'not running'
-            )
+        if self.outcome is not None or (self.running and t < self.t):
+            return 'stale', f'stage {t}, a stage already played (' + (
+                f'at stage {self.t})' if self.running else 'the run is over)')
+        if not self.running or t > self.t:
+            return 'early', f'stage {t}, a stage not reached yet (' + (
+                f'at stage {self.t})' if self.running else 'not started)')
         if self.have[i]:
             return 'duplicate', f'second control for stage {t}'
         self.accept(i, t, u)
