@@ -30,7 +30,6 @@ import time
 
 from ..core.errors import RunConfigError
 from ..protocol import wire
-from ..protocol.codec import new_run_id
 from .config import RunConfig
 from .domain import child_env, lease_domain
 from .fastdds import use_fastdds_profile
@@ -145,6 +144,7 @@ class Launch:
             raise RunConfigError('config', 'given together with other options', 'give either config or the options')
         self.config = config
         self.announce = announce
+        from ..protocol.codec import new_run_id  # numpy: not at import (lqgame --help)
         self.run_id = new_run_id()
         self.procs = {}          # node name -> Popen, in start order
         self.stopped = set()     # nodes the launcher had to signal (they had not exited by themselves)
