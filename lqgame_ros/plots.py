@@ -27,7 +27,7 @@ from .core.text import horizon_text
 
 __all__ = ['FORMATS', 'Run', 'plot_gains', 'plot_costs', 'plot_gap', 'plot_horizons', 'plot_run', 'save',
            'gains_figure', 'costs_figure', 'gap_figure', 'horizons_figure', 'run_figure',
-           'heatmap_figure']
+           'heatmap_figure', 'horizon_game_figure', 'mismatch_figure']
 
 FORMATS = {'.png': 'png', '.svg': 'svg'}
 PANEL = (5.2, 4.2)  # inches per panel
@@ -415,6 +415,133 @@ def plot_horizons(game, player, horizons=range(1, 31), others=None, x0=None):
     game-file horizons). Limiting-FNE costs dashed; the lowest own cost starred.
     """
     return horizons_figure(game, player, horizons, others, x0)[0]
+
+
+def horizon_game_figure(game, horizons, with_inf=False, compute_cost=None, x0=None):
+    """
+    Draw each player's cost over (T^1, T^2) with the best-response curves and the equilibria.
+
+    The figure of ``lqgame plot horizons --game``: one panel per player (its
+    payoff of the horizon-selection game, log colour scale), p1's best
+    response to each ``T^2`` and p2's to each ``T^1`` drawn on both, every pure
+    Nash equilibrium starred and the social optimum circled.
+
+    Parameters
+    ----------
+    game : Game
+        A two-player game.
+    horizons : iterable of int
+    with_inf, compute_cost, x0
+        As :func:`~lqgame_ros.core.horizon_game.horizon_game`.
+
+    Returns
+    -------
+    (Figure, dict)
+        The figure and its summary (equilibria, social optimum).
+
+    """
+    from matplotlib.colors import LogNorm
+    from .core.horizon_game import horizon_game
+    if game.N != 2:
+        raise GameError('--game', f'draws two-player games; {game.name} has {game.N} players',
+                        f'use `lqgame horizons {game.name} --json` for {game.N} players')
+    hg = horizon_game(game, _horizon_list(horizons, '--range'), with_inf=with_inf,
+                      compute_cost=compute_cost, x0=x0)
+    acts = hg.actions
+    pos = np.arange(len(acts))
+    labels = [horizon_text(a) for a in acts]
+    fig = _figure(2)
+    br1 = [int(hg.best_response[0][k]) for k in pos]       # p1's best response to T^2 = acts[k]
+    br2 = [int(hg.best_response[1][k]) for k in pos]       # p2's best response to T^1 = acts[k]
+    for i, ax in enumerate(_grid(fig, 2)):
+        pay = _finite(hg.payoff[..., i])
+        pos_vals = pay[np.isfinite(pay) & (pay > 0)]
+        norm = LogNorm(pos_vals.min(), pos_vals.max()) if pos_vals.size else None
+        im = ax.imshow(pay.T, origin='lower', aspect='auto', cmap='viridis', norm=norm,
+                       gid='payoff')
+        fig.colorbar(im, ax=ax, label=rf'$\tilde J^{{{_sup(game.names[i])}}}$')
+        ax.plot(br1, pos, color='C3', marker='>', markersize=3, linewidth=1.2, gid='br1',
+                label=f'{game.names[0]} best response')
+        ax.plot(pos, br2, color='C1', marker='^', markersize=3, linewidth=1.2, gid='br2',
+                label=f'{game.names[1]} best response')
+        if hg.equilibria:
+            e = np.array(hg.equilibria)
+            ax.plot(e[:, 0], e[:, 1], linestyle='none', marker='*', markersize=11, color='r',
+                    markeredgecolor='k', gid='equilibria', label='pure Nash equilibria')
+        so = hg.social_optimum
+        ax.plot([so[0]], [so[1]], linestyle='none', marker='o', markersize=10, fillstyle='none',
+                color='C6', markeredgewidth=1.8, gid='social', label='social optimum')
+        step = max(1, len(acts) // 10)
+        ax.set_xticks(pos[::step], labels[::step])
+        ax.set_yticks(pos[::step], labels[::step])
+        ax.set_xlabel(f'$T^{{{_sup(game.names[0])}}}$')
+        ax.set_ylabel(f'$T^{{{_sup(game.names[1])}}}$')
+        ax.set_title(f'payoff of {game.names[i]}')
+        _legend_below(ax, ncol=2)
+    fig.suptitle(f'{game.name}: the horizon-selection game')
+    summary = {'actions': [horizon_text(a) for a in acts],
+               'equilibria': [[horizon_text(acts[k]) for k in e] for e in hg.equilibria],
+               'social_optimum': [horizon_text(acts[k]) for k in hg.social_optimum]}
+    return fig, summary
+
+
+def mismatch_figure(game, player, what, factors, horizons=None, x0=None):
+    """
+    Draw every player's cost as one player's belief of one parameter moves through a range.
+
+    The figure of ``lqgame plot mismatch``: for each factor, ``player`` plans
+    with the game whose ``what`` (``A``, ``B.<player>``, ``Q.<player>``) is
+    scaled by it; each player's exact cost on the true game against the
+    factor, its matched cost (every player on the true model) as a line.
+
+    Parameters
+    ----------
+    game : Game
+    player : str
+        Whose belief moves.
+    what : str
+        The parameter scaled (:func:`~lqgame_ros.core.belief.scaled_model`).
+    factors : sequence of float
+    horizons : mapping or sequence, optional
+        Default the game file's.
+    x0 : array_like, optional
+
+    Returns
+    -------
+    (Figure, dict)
+
+    """
+    from .core.belief import mismatch, scaled_model
+    try:
+        name = game.names[game.index(player)]
+    except GameError as err:
+        raise GameError('--player', err.reason) from None
+    factors = np.asarray(list(factors), dtype=float)
+    costs = np.empty((factors.size, game.N))
+    matched = None
+    for k, f in enumerate(factors):
+        mm = mismatch(game, {name: scaled_model(game, what, float(f))}, horizons, x0=x0, gap=False)
+        costs[k] = mm.cost
+        matched = mm.matched_cost
+    fig = _figure(min(game.N, 3), math.ceil(game.N / 3))
+    for j, (ax, n) in enumerate(zip(_grid(fig, game.N), game.names)):
+        s = _sup(n)
+        ax.plot(factors, _finite(costs[:, j]), marker='o', markersize=3, linewidth=1.3,
+                color=f'C{j}', gid='cost', label=rf'$\tilde J^{{{s}}}$, {name} believes the scale')
+        ax.axhline(matched[j], color='k', linestyle='--', linewidth=1.0, gid='matched',
+                   label=f'matched cost {matched[j]:.4f}')
+        ax.axvline(1.0, color='0.5', linestyle=':', linewidth=1.0, gid='true')
+        ax.set_xlabel(f"scale of {what} in {name}'s model")
+        ax.set_ylabel(rf'$\tilde J^{{{s}}}$')
+        ax.set_title(f'player {n}')
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize='small')
+    hz = ', '.join(f'{n}={horizon_text(T)}' for n, T in zip(game.names, mm.horizons))
+    fig.suptitle(f'{game.name}: the price of {name}\'s error in {what} (horizons {hz})')
+    summary = {'player': name, 'parameter': what, 'factors': factors,
+               'players': {n: {'cost': costs[:, j], 'matched_cost': matched[j]}
+                           for j, n in enumerate(game.names)}}
+    return fig, summary
 
 
 # --------------------------------------------------------------------------- recorded run

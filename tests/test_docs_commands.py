@@ -301,6 +301,7 @@ JSON_COMMANDS = {
     'limit': ['config/paper_example.yaml'],
     'sweep': ['config/paper_example.yaml', '--horizons', '1:5'],
     'gap': ['config/three_players.yaml'],
+    'horizons': ['config/paper_example.yaml', '--range', '1:3', '--with-inf'],
     'bound': ['config/paper_example_zero_reference.yaml', '--horizon', 'p1=10', '--horizon', 'p2=10'],
 }
 

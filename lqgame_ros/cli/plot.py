@@ -88,6 +88,8 @@ def cmd_horizons(args):
     from ..core.game import parse_horizon
     game = load_game_args(args)
     hs = parse_range(args.range, '--range')
+    if args.selection_game:
+        return _horizon_game_plot(args, game, hs)
     others = None if args.others is None else parse_horizon(args.others, '--others')
     player = args.player or game.names[0]
     path = _output(args, Path(args.game).stem, f'horizons_{player}')
@@ -96,6 +98,62 @@ def cmd_horizons(args):
     if summary['best_horizon'] is not None:
         lines.append(f'  {summary["player"]}: lowest own cost {fmt_cost(summary["best_cost"])} '
                      f'at T = {summary["best_horizon"]} (range {hs[0]}..{hs[-1]})')
+    return _write(args, fig, path, summary, lines)
+
+
+def _horizon_game_plot(args, game, hs):
+    """``lqgame plot horizons --game``: the horizon-selection game's payoffs and equilibria."""
+    path = _output(args, Path(args.game).stem, 'horizon_game')
+    fig, summary = _figure('horizon_game_figure', game, hs, with_inf=args.with_inf)
+    eq = ', '.join('(' + ', '.join(e) + ')' for e in summary['equilibria']) or 'none'
+    lines = [f'  pure Nash equilibria: {eq}',
+             '  social optimum: (' + ', '.join(summary['social_optimum']) + ')']
+    return _write(args, fig, path, summary, lines)
+
+
+def parse_scale(text):
+    """
+    Return ``(what, factors)`` of ``--scale WHAT=FIRST:LAST:COUNT``.
+
+    Parameters
+    ----------
+    text : str
+
+    Returns
+    -------
+    (str, list of float)
+
+    """
+    hint = "e.g. --scale A=0.8:1.2:21, --scale B.p1=0.5:1.5:11 or --scale Q.p1=0.5:2:16"
+    what, sep, rng = text.partition('=')
+    parts = rng.split(':')
+    try:
+        if not sep or not what or len(parts) != 3:
+            raise ValueError
+        lo, hi, count = float(parts[0]), float(parts[1]), int(parts[2])
+    except ValueError:
+        raise GameError('--scale', f'expected WHAT=FIRST:LAST:COUNT, got {text!r}', hint) from None
+    if not (0 < lo <= hi and math.isfinite(hi)) or count < 1 or (count == 1 and lo != hi):
+        raise GameError('--scale', f'need 0 < FIRST <= LAST and COUNT >= 1 (COUNT 1 only for '
+                        f'FIRST = LAST), got {text!r}', hint)
+    import numpy as np
+    return what, np.linspace(lo, hi, count).tolist()
+
+
+def cmd_mismatch(args):
+    from .util import load_game_with_horizons
+    game = load_game_with_horizons(args)
+    what, factors = parse_scale(args.scale)
+    from ..core.belief import scaled_model
+    try:
+        scaled_model(game, what, 1.0)
+    except GameError as err:
+        raise GameError('--scale', err.reason) from None
+    player = args.player or game.names[-1]
+    path = _output(args, Path(args.game).stem, f'mismatch_{player}')
+    fig, summary = _figure('mismatch_figure', game, player, what, factors)
+    lines = [f'  {n}: cost {fmt_cost(min(d["cost"]))}..{fmt_cost(max(d["cost"]))} over the range, '
+             f'matched {fmt_cost(d["matched_cost"])}' for n, d in summary['players'].items()]
     return _write(args, fig, path, summary, lines)
 
 
@@ -109,13 +167,14 @@ def cmd_run(args):
 
 
 def _need_kind(args):
-    raise GameError('plot', 'name a figure: gains, costs, gap, horizons or run',
+    raise GameError('plot', 'name a figure: gains, costs, gap, horizons, mismatch or run',
                     'e.g. lqgame plot gains config/paper_example.yaml')
 
 
 def add_commands(sub, command, game_arg):
     """Register ``lqgame plot {gains,costs,gap,horizons,run}`` (called by :func:`lqgame_ros.cli.build_parser`)."""
-    p = command('plot', _need_kind, 'figures as PNG or SVG: gains, costs, gap, horizons, run',
+    p = command('plot', _need_kind,
+                'figures as PNG or SVG: gains, costs, gap, horizons, mismatch, run',
                 'lqgame plot costs config/paper_example.yaml --horizons 2:50 --gap')
     kinds = p.add_subparsers(dest='plot_kind', metavar='FIGURE')
     kinds.required = True
@@ -158,6 +217,23 @@ def add_commands(sub, command, game_arg):
     q.add_argument('--range', default='1:30', help='its horizons, FIRST:LAST[:STEP] or a comma list (default 1:30)')
     q.add_argument('--others', help="horizon of every other player, an int or 'inf' "
                    '(default: their game-file horizons)')
+    q.add_argument('--game', dest='selection_game', action='store_true',
+                   help='the horizon-selection game instead: each player\'s cost over (T^1, T^2) '
+                        'with the best-response curves and the equilibria (two players)')
+    q.add_argument('--with-inf', action='store_true',
+                   help='with --game: also inf as an action')
+
+    q = kind('mismatch', cmd_mismatch, "every player's cost as one player's model of one "
+             'parameter moves through a range (matched cost as a line)',
+             'lqgame plot mismatch config/paper_example.yaml --player p2 --scale A=0.8:1.2:21',
+             '<game>_mismatch_<player>.png')
+    game_arg(q)
+    q.add_argument('--player', help='whose model is wrong (default: the last player)')
+    q.add_argument('--scale', required=True, metavar='WHAT=FIRST:LAST:COUNT',
+                   help="the parameter of that player's model scaled: A, B.<player> or "
+                        'Q.<player>, over COUNT factors from FIRST to LAST')
+    q.add_argument('--horizon', action='append', metavar='NAME=T',
+                   help="player horizon T^i (repeatable; default: the game file's)")
 
     q = kind('run', cmd_run, 'states, outputs vs references, controls and cumulative costs of a recording',
              'lqgame plot run runs/demo', '<recording>_run.png')

@@ -24,7 +24,7 @@ import numpy as np
 from .closedloop import closed_loop_costs, simulate
 from .errors import GameError
 
-__all__ = ['MixedProfile', 'Mismatch', 'check_belief', 'mismatch', 'models_of']
+__all__ = ['MixedProfile', 'Mismatch', 'check_belief', 'mismatch', 'models_of', 'scaled_model']
 
 
 def check_belief(game, belief, player):
@@ -263,3 +263,44 @@ def mismatch(game, beliefs, horizons=None, x0=None, stages=None, gap=True):
         profile=mixed,
         believers=believers,
     )
+
+
+SCALABLE = ('A', 'B', 'Q')
+
+
+def scaled_model(game, what, factor):
+    """
+    Return ``game`` with one parameter scaled: a model a player may believe.
+
+    Parameters
+    ----------
+    game : Game
+    what : str
+        ``'A'``, ``'B.<player>'`` (that player's ``B^j``) or ``'Q.<player>'``.
+    factor : float
+
+    Returns
+    -------
+    Game
+
+    Raises
+    ------
+    GameError
+        Field ``scale`` for another parameter or an unknown player.
+
+    """
+    from dataclasses import replace
+    kind, _, name = what.partition('.')
+    if kind not in SCALABLE or (kind == 'A') != (name == ''):
+        raise GameError('scale', f'cannot scale {what!r}',
+                        "scale 'A', 'B.<player>' or 'Q.<player>', e.g. A or B.p1")
+    if kind == 'A':
+        return replace(game, A=factor * game.A)
+    try:
+        i = game.index(name)
+    except GameError:
+        raise GameError('scale', f'unknown player {name!r} in {what!r}',
+                        game.players_hint(name)) from None
+    players = list(game.players)
+    players[i] = replace(players[i], **{kind: factor * getattr(players[i], kind)})
+    return replace(game, players=tuple(players))
