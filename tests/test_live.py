@@ -401,3 +401,31 @@ def test_the_layout_names_plots_of_state_controls_costs_an_events_log_and_raw_me
         return [node] if isinstance(node, str) else leaves(node['first']) + leaves(node['second'])
 
     assert sorted(leaves(layout['layout'])) == sorted(layout['configById'])
+
+
+def test_a_following_view_serves_the_next_run_after_the_first(game):
+    server = FakeServer()
+    view = RunView(server, follow=True)
+    first, _ = _run_messages(game, 'r1', None)
+    second, tr = _run_messages(game, 'r2', None)
+    for topic, data in first:
+        view.take(topic, data, 0)
+    assert view.everything_seen()
+    view.next_run()
+    for topic, data in second:
+        view.take(topic, data, 0)
+    states = [d for t, d in first + second if t == wire.STATE_TOPIC]
+    assert server.of(wire.STATE_TOPIC) == states and view.run_id == 'r2'
+    costs = server.of(COST_TOPIC)
+    assert [c['run_id'] for c in costs] == ['r1'] * 5 + ['r2'] * 5
+    assert rel_close([costs[-1]['players'][n]['cost'] for n in game.names], tr.cost, 1e-12)
+
+
+def test_a_view_that_does_not_follow_keeps_to_its_run(game):
+    server = FakeServer()
+    view = RunView(server)
+    first, _ = _run_messages(game, 'r1', None)
+    second, _ = _run_messages(game, 'r2', None)
+    for topic, data in first + second:
+        view.take(topic, data, 0)
+    assert server.of(wire.STATE_TOPIC) == [d for t, d in first if t == wire.STATE_TOPIC]

@@ -376,6 +376,54 @@ def test_watch_serves_nodes_started_by_hand(tmp_path):
     assert ev['horizons'] == {'p1': 3, 'p2': 8}
 
 
+def test_an_authenticated_run_serves_signed_messages_only(tmp_path):
+    """``lqgame run --authenticate --foxglove``: the watcher takes the run's key; every stage is
+    served and every vector served carries the run's MAC (refusals: tests/test_live.py)."""
+    from lqgame_ros.protocol.auth import read_key_file, vector_mac
+    from lqgame_ros.protocol.codec import parse_frame
+
+    port, stages = free_port(), 30
+    client = Client(port, tmp_path / 'client.jsonl')
+    try:
+        run = subprocess.run(
+            lqgame(
+                'run',
+                PAPER,
+                '--stages',
+                stages,
+                '--authenticate',
+                '--foxglove',
+                port,
+                '--log-dir',
+                tmp_path / 'logs',
+                '--json',
+            ),
+            capture_output=True,
+            text=True,
+            timeout=WAIT_S,
+        )
+        assert run.returncode == 0, run.stderr
+        lines = client.finish()
+    finally:
+        stop_processes([client.proc])
+    key = read_key_file(tmp_path / 'logs' / 'key.hex')
+    run_id = json.loads(run.stdout)['run_id']
+    for topic in (wire.STATE_TOPIC, '/lqgame/control/p1', '/lqgame/control/p2'):
+        got = messages(lines, topic)
+        assert [x['message']['header']['stamp']['sec'] for x in got] == list(range(1, stages + 1))
+        for x in got:
+            sender, run, mac = parse_frame(x['message']['header']['frame_id'])
+            assert run == run_id
+            assert mac == vector_mac(
+                key,
+                topic,
+                run_id,
+                sender,
+                x['message']['header']['stamp']['sec'],
+                x['message']['position'],
+            )
+
+
 # ----------------------------------------------------------------------- a client that never reads
 
 

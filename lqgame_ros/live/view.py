@@ -263,6 +263,7 @@ class RunView:
             self._serve_costs(now)
         elif kind == 'done' and self.done is None:
             self.done = event
+            self.binding.done = True  # with follow, the next run may announce itself at once
 
     def _start(self, event):
         self.clock.start(event.get('rate_hz') or 0.0)
