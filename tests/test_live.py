@@ -196,6 +196,18 @@ def test_the_cost_channel_sums_like_a_simulation(game):
     assert rel_close(tr.cost, [38.994292, 18.439274], 1e-6)  # README's 60-stage costs
 
 
+def test_stage_costs_are_output_stage_costs_also_with_a_time_varying_reference():
+    from conftest import THREE
+    from lqgame_ros.core import output_stage_costs
+    from lqgame_ros.live.channels import _StageCosts
+    g = load_game(THREE)
+    rng = np.random.default_rng(3)
+    costs = _StageCosts(g, chunk=7)   # a small chunk: the refetch is crossed many times
+    for t in range(1, 60):
+        y, u = rng.normal(size=g.p), rng.normal(size=g.M)
+        assert rel_close(costs(t, y, u), output_stage_costs(g, y, u, t), 1e-13)
+
+
 def test_the_reference_opens_a_gap_when_a_player_deviates(game):
     S = 20
     tr = simulate(game, FiniteHorizonStrategy(game, HORIZONS), S)

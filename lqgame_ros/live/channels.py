@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from ..core import FiniteHorizonStrategy, output_stage_costs
+from ..core import FiniteHorizonStrategy
 from ..core.errors import GameError, SolverError
 from ..protocol import wire
 
@@ -198,6 +198,27 @@ class StageClock:
         return self.t0 + int((stage - 1) * 1e9 / self.rate)
 
 
+class _StageCosts:
+    """
+    Every player's undiscounted cost of one stage: :func:`~lqgame_ros.core.output_stage_costs`.
+
+    The same formula for one stage at a time, with the references fetched a chunk of stages at
+    once (a watcher computes two stage costs per stage; fetching the reference window each time
+    was most of its CPU). tests/test_live.py holds it equal to ``output_stage_costs``.
+    """
+
+    def __init__(self, game, chunk=256):
+        self.game, self.chunk = game, chunk
+        self.first, self.refs = None, None
+
+    def __call__(self, t, y, u):
+        if self.first is None or not self.first <= t < self.first + len(self.refs):
+            self.first, self.refs = t, self.game.references(t, self.chunk)
+        g = self.game
+        e = y[None, :] - self.refs[t - self.first]
+        return 0.5 * (np.einsum('ip,ipq,iq->i', e, g.Q, e) + np.einsum('j,ijk,k->i', u, g.Rblk, u))
+
+
 class CostTracker:
     """
     Each stage's costs, from the run's outputs and controls, beside the noise-free closed loop.
@@ -233,6 +254,7 @@ class CostTracker:
         self.skipped = []
         self._y, self._u, self._applied = {}, {}, {}
         self.strategy = None
+        self.stage_costs = _StageCosts(game)
         self.ref_x = np.asarray(x1, dtype=float)
         try:
             self.strategy = FiniteHorizonStrategy(
@@ -290,7 +312,7 @@ class CostTracker:
             return None
         g, x = self.game, self.ref_x
         u = self.strategy.controls(x, t)
-        c = output_stage_costs(g, g.C @ x + g.D @ u, u, t)
+        c = self.stage_costs(t, g.C @ x + g.D @ u, u)
         self.ref_x = g.A @ x + g.B @ u
         return c
 
@@ -298,7 +320,7 @@ class CostTracker:
         g = self.game
         parts = self._u[t]
         u = np.concatenate([parts[name].ravel() for name in self.names])
-        c = output_stage_costs(g, self._y[t], u, t)
+        c = self.stage_costs(t, self._y[t], u)
         disc = g.delta ** (t - 1)
         self.cost = self.cost + disc * c
         rc = self._reference_step(t)

@@ -20,6 +20,7 @@ parameter) starts after the watcher can see every stream, and a client
 connected by then sees stage 1.
 """
 
+import os
 import sys
 import time
 from functools import partial
@@ -100,6 +101,11 @@ class WatchNode(LqgameNode):
                 'port', f'must be an integer, got {p.port!r}', 'e.g. -p port:=8765'
             )
         check_address(p.host, p.port, field='port')  # in use, not this host's: exit 2 at once
+        if p.nice:
+            try:
+                os.nice(p.nice)   # an observer: when the CPU is short, the run's nodes go first
+            except OSError:
+                self.get_logger().warn(f'could not lower the watcher\'s priority (nice {p.nice})')
         self.follow, self.done_grace_s, self.linger_s = p.follow, p.done_grace_s, p.linger_s
         self.server = LiveServer(p.host, p.port)
         self.view = RunView(

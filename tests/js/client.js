@@ -8,6 +8,8 @@
 //   {"kind":"message","topic":..,"log_time":"<ns>","data":"<base64>","message":<decoded>}
 //   {"kind":"stalled"}  (--stall: subscribed, then never reads again)
 //   {"kind":"closed"}   when the server goes away (then exits 0).
+// --count: decode every message as above but print none; at the end
+//   {"kind":"counts","counts":{topic: n}} before "closed".
 "use strict";
 const WebSocket = require("ws");
 const { FoxgloveClient } = require("@foxglove/ws-protocol");
@@ -21,6 +23,8 @@ const opt = (name, fallback) => {
 };
 const wanted = opt("--topics", "") ? opt("--topics", "").split(",") : null;
 const stall = args.includes("--stall");
+const countOnly = args.includes("--count");
+const counts = {};
 const retryUntil = Date.now() + 1000 * Number(opt("--retry-s", "30"));
 const SUBPROTOCOL = "foxglove.sdk.v1";
 
@@ -46,6 +50,9 @@ function connect() {
   });
   ws.on("close", () => {
     if (opened) {
+      if (countOnly) {
+        say({ kind: "counts", counts });
+      }
       say({ kind: "closed" });
       process.exit(0);
     }
@@ -84,6 +91,11 @@ function connect() {
       return;
     }
     const bytes = new Uint8Array(data.buffer, data.byteOffset, data.byteLength);
+    if (countOnly) {
+      sub.read(bytes);
+      counts[sub.topic] = (counts[sub.topic] || 0) + 1;
+      return;
+    }
     say({
       kind: "message", topic: sub.topic, log_time: timestamp.toString(),
       data: Buffer.from(bytes).toString("base64"), message: plain(sub.read(bytes)),
