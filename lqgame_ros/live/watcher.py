@@ -53,38 +53,20 @@ UNMATCHED_WAIT_S = 2.0  # a run already playing whose control never matches: rea
 PARAMETERS = (
     Param('host', DEFAULT_HOST, 'the address the Foxglove server listens on'),
     Param('port', DEFAULT_PORT, 'its port'),
-    Param(
-        'run_id',
-        '',
-        'watch this run only (default: the first run that announces itself)',
-        kind='any',
-    ),
-    Param(
-        'key_file',
-        '',
-        "the run's key file (an authenticated run: only signed messages are served)",
-    ),
+    Param('run_id', '', 'watch this run only (default: the first run that announces itself)',
+          kind='any'),
+    Param('key_file', '', "the run's key file (an authenticated run: only signed messages are "
+          'served)'),
     Param('follow', False, 'after the run is done, serve the next run on the domain too'),
-    Param(
-        'done_grace_s',
-        2.0,
-        "after 'done': wait this long at most for messages still in flight (s)",
-        kind='double',
-    ),
+    Param('done_grace_s', 2.0, "after 'done': wait this long at most for messages still in flight "
+          '(s)', kind='double'),
     Param('players', '', "the run's players, comma separated (known: the server listens at once)"),
-    Param(
-        'client_wait_s',
-        10.0,
-        'wait this long at most for a client before the run may start (s; 0: none)',
-        kind='double',
-    ),
-    Param(
-        'linger_s',
-        0.5,
-        'after the run: serve this long before closing, for clients to take the last '
-        'messages (s)',
-        kind='double',
-    ),
+    Param('client_wait_s', 10.0, 'wait this long at most for a client before the run may start '
+          '(s; 0: none)', kind='double'),
+    Param('nice', 10, "raise the process's nice value by this much: the run gets the CPU first "
+          '(0: not)'),
+    Param('linger_s', 0.5, 'after the run: serve this long before closing, for the clients to '
+          'take the last messages (s)', kind='double'),
 )
 
 
