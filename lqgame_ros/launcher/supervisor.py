@@ -27,10 +27,10 @@ import sys
 import tempfile
 import threading
 import time
-import uuid
 
 from ..core.errors import RunConfigError
 from ..protocol import wire
+from ..protocol.codec import new_run_id
 from .config import RunConfig
 from .domain import child_env, lease_domain
 from .fastdds import use_fastdds_profile
@@ -44,6 +44,7 @@ NODE_MODULES = {'plant': 'lqgame_ros.runtime.plant', 'player': 'lqgame_ros.runti
 CONTAINER_MODULE = 'lqgame_ros.runtime.container'
 WATCH_MODULE = 'lqgame_ros.live.watcher'   # the Foxglove watcher of --foxglove (docs/live.md)
 CONTAINER_NAME = 'lqgame_container'
+WARM_MODULES = (*NODE_MODULES.values(), CONTAINER_MODULE)  # what the fork server imports
 
 
 def node_command(node, name, params):
@@ -144,7 +145,7 @@ class Launch:
             raise RunConfigError('config', 'given together with other options', 'give either config or the options')
         self.config = config
         self.announce = announce
-        self.run_id = 'r' + uuid.uuid4().hex[:11]  # a letter first: `-p run_id:=...` must stay a string
+        self.run_id = new_run_id()
         self.procs = {}          # node name -> Popen, in start order
         self.stopped = set()     # nodes the launcher had to signal (they had not exited by themselves)
         self.stage = 0           # last stage the plant reported
@@ -206,10 +207,36 @@ class Launch:
         log = open(self._log_path(name), 'ab')  # O_APPEND: shared with _read_plant
         self._log_files.append(log)
         args = node_command(node, name, params)
-        proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
-                                stderr=subprocess.PIPE if pipe_stderr else subprocess.STDOUT,
-                                env=self.env, start_new_session=True, cwd=os.getcwd())
+        proc = self._spawn_warm(args, log, pipe_stderr) if self.config.spawn == 'fork' else None
+        if proc is None:
+            proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
+                                    stderr=subprocess.PIPE if pipe_stderr else subprocess.STDOUT,
+                                    env=self.env, start_new_session=True, cwd=os.getcwd())
         self.procs[name] = proc
+        return proc
+
+    def _spawn_warm(self, args, log, pipe_stderr):
+        """
+        Start the node of ``args`` (a :func:`node_command`) as a fork of the warm server.
+
+        Returns ``None`` where :mod:`.warm` cannot fork it: then a plain spawn.
+
+        """
+        from . import warm
+        read = write = None
+        if pipe_stderr:
+            read, write = os.pipe()
+        try:
+            proc = warm.spawn(args[2], args[2:], self.env, os.getcwd(), log.fileno(), write,
+                              modules=WARM_MODULES)
+        finally:
+            if write is not None:
+                os.close(write)
+        if proc is None:
+            if read is not None:
+                os.close(read)
+        elif read is not None:
+            proc.stderr = os.fdopen(read, 'rb')
         return proc
 
     def _check(self):
@@ -266,6 +293,9 @@ class Launch:
             self.env = child_env(self.domain_id, cfg.network, self.log_dir)
             self.env['LQGAME_PARENT_PID'] = str(os.getpid())
             use_fastdds_profile(self.env, self.log_dir, cfg.network)
+            if cfg.spawn == 'fork':  # the fork server's imports overlap the announcement
+                from .warm import prestart
+                prestart(WARM_MODULES)
             if cfg.executor:
                 self.env['LQGAME_EXECUTOR'] = cfg.executor
             if self.announce is not None:

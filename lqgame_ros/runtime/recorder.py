@@ -41,8 +41,8 @@ from ..protocol import wire
 from ..protocol.checks import Rejections, Stream, StreamBytes, check_vector
 from ..protocol.codec import labels
 from ..protocol.events import Refused, RunBinding, game_digest, json_text, read_json
-from .common import HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param, ParameterError, node_main
-from .plant import key_param, run_id_param
+from .common import (HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param,
+                     ParameterError, key_param, node_main, run_id_param)
 
 __all__ = ['RecorderNode', 'main', 'PARAMETERS']
 
@@ -92,6 +92,9 @@ class RecorderNode(LqgameNode):
 
     def __init__(self, node_name=wire.RECORDER_NODE, **kwargs):
         super().__init__(node_name, **kwargs)
+        self.start_or_report('recorder', self._init_parameters)
+
+    def _init_parameters(self):
         p = self.declare_all(PARAMETERS)
         self.done_grace_s = p.done_grace_s
         self.binding = RunBinding(run_id_param(p.run_id))
@@ -124,6 +127,7 @@ class RecorderNode(LqgameNode):
         self.meta_written = False
         self.game_sha256 = None   # the recorded game's digest
         self.subs = {}
+        self.beliefs = {}         # player -> the text of the belief its hello declares
         self.optional = set()     # topics whose publishers the ready message does not wait for
 
         matched = SubscriptionEventCallbacks(matched=lambda _info: self._check_ready())
@@ -181,7 +185,8 @@ class RecorderNode(LqgameNode):
                 if stream is None:  # the run or its game not known yet: kept as received
                     self._write(topic, data)
                     return
-                why = check_vector(stream.stream, vec.stage, vec.nanosec, vec.frame, vec.names, vec.position)
+                why = check_vector(stream.stream, vec.stage, vec.nanosec, vec.frame, vec.names,
+                                   vec.position, vec.extra)
                 if why is not None:
                     self._reject(topic, *why)
                     return
@@ -220,6 +225,8 @@ class RecorderNode(LqgameNode):
             self._drop(wire.HELLO_TOPIC, hello['run_id'])
             return
         self._write(wire.HELLO_TOPIC, data)
+        if isinstance(hello.get('belief'), str) and len(self.beliefs) < 64:
+            self.beliefs[str(hello['player'])[:64]] = hello['belief']
 
     def _on_game(self, data):
         if self.players is not None:
@@ -425,9 +432,10 @@ class RecorderNode(LqgameNode):
             if self.done_event is None and self.run_id is not None:  # a signal ended the recording first
                 self.writer.add_metadata('lqgame_result', {'run_id': self.run_id, 'outcome': 'interrupted',
                                                            'complete': 'false'})
+            self.writer.add_metadata('lqgame_beliefs', dict(self.beliefs))
+            self.writer.add_metadata('lqgame_rejected', {topic: json.dumps(reasons, sort_keys=True)
+                                                         for topic, reasons in self.rejections.counts.items()})
             if self.rejections.counts:
-                self.writer.add_metadata('lqgame_rejected', {topic: json.dumps(reasons, sort_keys=True)
-                                                             for topic, reasons in self.rejections.counts.items()})
                 self.get_logger().warn(f'not recorded (other runs, not the plant\'s): {self._rejected_text()}')
         finally:
             self.writer.close()
