@@ -93,12 +93,16 @@ def test_lockstep_plays_the_closed_loop_of_the_players_controls():
 
 def test_offer_refuses_another_stage_and_a_second_control():
     ls, _, _ = make()
-    assert ls.offer(0, 1, np.zeros(1))[0] == 'stage'  # not running
+    assert ls.offer(0, 1, np.zeros(1))[0] == 'early'  # not started
     ls.start()
-    assert ls.offer(0, 2, np.zeros(1))[0] == 'stage'
+    assert ls.offer(0, 2, np.zeros(1))[0] == 'early'
     assert ls.offer(0, 1, np.zeros(1)) is None
     assert ls.offer(0, 1, np.zeros(1))[0] == 'duplicate'
     assert not ls.due(0, 1) and ls.due(1, 1)
+    answer(ls, (1,))
+    assert ls.offer(0, 1, np.zeros(1))[0] == 'stale'  # stage 1 is played
+    ls.finish('aborted')
+    assert ls.offer(0, 2, np.zeros(1))[0] == 'stale'  # the run is over
 
 
 def test_abort_policy_ends_the_run_at_the_first_missing_control():
@@ -325,3 +329,33 @@ def test_fault_ranges_group_consecutive_stages_per_player():
         'p1 missed stage 3 (late); aborted; raise timeout_s, or set '
         'on_timeout:=hold|zero to play on without it'
     ]
+
+
+# --------------------------------------------------------------------------- velocity and effort
+
+def _with_velocity(data, values):
+    """The CDR of a codec's JointState (empty velocity and effort) with ``velocity`` values."""
+    import struct
+    head, body = bytes(data[:4]), bytes(data[4:])
+    off = len(body) - 8  # the velocity and effort counts, both 0
+    out = bytearray(body[:off]) + struct.pack('<I', len(values))
+    if values:
+        out += b'\0' * ((-len(out)) % 8) + struct.pack(f'<{len(values)}d', *values)
+    out += b'\0' * ((-len(out)) % 4) + struct.pack('<I', 0)
+    return head + bytes(out)
+
+
+def test_a_vector_with_velocity_or_effort_values_is_refused_as_size():
+    from lqgame_ros.protocol.checks import Stream, check_vector
+    from lqgame_ros.protocol.codec import VectorCodec
+    stream = Stream(wire.STATE_TOPIC, 'plant', 'r1', ('x1', 'x2'), 10)
+    data = VectorCodec(stream.topic, 'plant', 'r1', stream.labels).encode(3, [1.0, 2.0])
+    assert wire.decode_vector(data).extra == (0, 0)
+    assert wire.decode_vector(_with_velocity(data, [])).extra == (0, 0)
+    v = wire.decode_vector(_with_velocity(data, [0.5, 0.25]))
+    assert v.extra == (2, 0) and v.position == (1.0, 2.0) and v.stage == 3
+    why = check_vector(stream, v.stage, v.nanosec, v.frame, v.names, v.position, v.extra)
+    assert why == ('size', '2 velocity and 0 effort values, expected none (velocity and effort '
+                           'are empty)')
+    with pytest.raises(ValueError):
+        wire.decode_vector(data[:-4])  # no effort count: truncated

@@ -100,5 +100,6 @@ def add_commands(sub, command, game_arg):
     p.add_argument('--horizon', action='append', metavar='NAME=T',
                    help="player horizon T^i, int or inf (repeatable; default: the game file's)")
     p.add_argument('--belief', action='append', metavar='NAME=FILE',
-                   help='player NAME plans with the game FILE as its model (repeatable); '
-                        'the costs are those on GAME, beside the matched costs')
+                   help='player NAME plans with the game FILE as its model (repeatable; same '
+                        'players and dimensions, else exit 2 naming the field); the costs are '
+                        'those on GAME, beside the matched costs')

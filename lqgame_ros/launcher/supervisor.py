@@ -144,7 +144,7 @@ class Launch:
             raise RunConfigError('config', 'given together with other options', 'give either config or the options')
         self.config = config
         self.announce = announce
-        from ..protocol.codec import new_run_id  # numpy: not for lqgame --help
+        from ..protocol.codec import new_run_id  # numpy: not at import (lqgame --help)
         self.run_id = new_run_id()
         self.procs = {}          # node name -> Popen, in start order
         self.stopped = set()     # nodes the launcher had to signal (they had not exited by themselves)
