@@ -248,3 +248,63 @@ def test_a_belief_of_another_shape_is_refused_and_named(tmp_path):
     assert len(errors) == 1 and ']: belief_file: belief[p2].players: ' in errors[0], errors
     failure = summary['startup_failure']
     assert failure['player'] == 'p2' and failure['reason'] == 'belief'
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(180)
+def test_a_strangers_subscription_does_not_make_up_a_players_control_subscribers(
+    tmp_path, monkeypatch
+):
+    """A player says hello only once the plant named in ``waiting`` subscribes its controls."""
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    from runtime_helpers import TestNode
+    from lqgame_ros.gamefile import dumps_game, load_game
+    from lqgame_ros.protocol.events import event_text, game_digest
+    from lqgame_ros.runtime.common import HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS
+
+    text = dumps_game(load_game(PAPER))
+    hellos = []
+    with allocate_domain() as lease:
+        with TestNode('rogue', lease.domain_id, monkeypatch) as fake:
+            node = fake.node
+            game_pub = node.create_publisher(String, wire.GAME_TOPIC, LATCHED_QOS)
+            status_pub = node.create_publisher(String, wire.STATUS_TOPIC, STATUS_QOS)
+            state_pub = node.create_publisher(JointState, wire.STATE_TOPIC, STREAM_QOS)
+            node.create_subscription(String, wire.HELLO_TOPIC, hellos.append, HELLO_QOS)
+            rogue_sub = node.create_subscription(
+                JointState, wire.control_topic('p1'), lambda _m: None, STREAM_QOS
+            )
+            game_pub.publish(String(data=text))
+            waiting = event_text(
+                'waiting', 'rtest', wire.STATUS_TOPIC, players=['p1', 'p2'], stages=3,
+                control_subscribers=1, recorder=False, game_sha256=game_digest(text),
+                authenticated=False, noise=False, node=wire.PLANT_NODE,
+            )
+            status_pub.publish(String(data=waiting))
+            env = child_env(lease.domain_id, log_dir=tmp_path)
+            player = fake.popen(
+                [PY, '-m', 'lqgame_ros.cli', 'node', 'player', '--ros-args', '-p', 'player:=p1',
+                 '-p', 'run_id:=rtest'], env=env, stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+            fake.spin_until(
+                lambda: rogue_sub.get_publisher_count() >= 1
+                and state_pub.get_subscription_count() >= 1,
+                60, 'the player never matched', alive=player,
+            )
+            deadline = time.monotonic() + 2.0  # the player has everything but the plant's subscription
+            while time.monotonic() < deadline:
+                fake.executor.spin_once(timeout_sec=0.05)
+            assert not hellos, [h.data for h in hellos]
+            plant = Node(wire.PLANT_NODE, context=fake.ctx)  # the plant the waiting event names
+            plant.create_subscription(
+                JointState, wire.control_topic('p1'), lambda _m: None, STREAM_QOS
+            )
+            fake.executor.add_node(plant)
+            fake.spin_until(lambda: hellos, 60, 'no hello after the plant subscribed', alive=player)
+            assert json.loads(hellos[0].data)['player'] == 'p1'
+            fake.executor.remove_node(plant)
+            plant.destroy_node()
