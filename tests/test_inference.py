@@ -20,7 +20,8 @@ from test_bag import cdr, joint_state
 
 from lqgame_ros.bag import BagWriter
 from lqgame_ros.cli import main
-from lqgame_ros.core import FiniteHorizonStrategy
+from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate
+from lqgame_ros.core.belief import MixedProfile, models_of
 from lqgame_ros.gamefile import dumps_game, load_game
 from lqgame_ros.protocol import wire
 from lqgame_ros.protocol.evaluate import evaluate
@@ -29,10 +30,17 @@ THREE = PAPER.parent / 'three_players.yaml'
 RUN = 'rinfer'
 
 
-def record(path, game_path, played, announced, stages=40, noise=0.0, seed=0):
-    """Write a run of ``played`` (announcing ``announced``); return the game."""
+def record(path, game_path, played, announced, stages=40, noise=0.0, seed=0, beliefs=None):
+    """Write a run of ``played`` (announcing ``announced``); return the game.
+
+    ``beliefs`` (player -> Game): those players plan with their model, which
+    the recording keeps as the recorder does (metadata ``lqgame_beliefs``).
+    """
     game = load_game(game_path)
-    strat = FiniteHorizonStrategy(game, played)
+    if beliefs:
+        strat = MixedProfile(game, models_of(game, beliefs), played)
+    else:
+        strat = FiniteHorizonStrategy(game, played)
     rng = np.random.default_rng(seed)
     xs = [game.require_x0()]
     with BagWriter(path) as w:
@@ -43,6 +51,8 @@ def record(path, game_path, played, announced, stages=40, noise=0.0, seed=0):
         hz = {n: wire.horizon_value(T) for n, T in zip(game.names, announced)}
         w.add_metadata('lqgame', {'game': dumps_game(game.with_horizons(hz)),
                                   'horizons': json.dumps(hz), 'run_id': RUN})
+        if beliefs:
+            w.add_metadata('lqgame_beliefs', {n: dumps_game(m) for n, m in beliefs.items()})
         ns = 0
 
         def put(topic, t, frame, names, values):
@@ -114,3 +124,34 @@ def test_cli_infer_horizons_json_and_text(tmp_path, capsys):
     code = main(['evaluate', str(tmp_path / 'bag'), '--infer-horizons', '--max-horizon', '0'])
     out, err = capsys.readouterr()
     assert code == 2 and '--max-horizon' in err and err.count('\n') == 1
+
+
+@pytest.mark.parametrize('played', [(3, 8), (5, math.inf)])
+def test_a_recorded_belief_is_evaluated_and_inferred_on_its_model(tmp_path, played):
+    from dataclasses import replace
+    game = load_game(PAPER)
+    belief = replace(game, A=1.1 * game.A)
+    record(tmp_path / 'bag', PAPER, played, played, stages=40, beliefs={'p2': belief})
+    ev = evaluate(tmp_path / 'bag', infer=True, max_horizon=40)
+    mixed = MixedProfile(game, (game, belief), played)
+    assert ev.beliefs == ['p2']
+    assert np.allclose([ev.costs[n] for n in game.names], simulate(game, mixed, 40).cost,
+                       rtol=1e-12)
+    exact = closed_loop_costs(game, mixed)
+    assert np.allclose([ev.analytic_costs[n] for n in game.names], exact, rtol=1e-12)
+    assert np.allclose(exact, simulate(game, mixed, 1500).cost, rtol=1e-10)
+    matched = closed_loop_costs(game, FiniteHorizonStrategy(game, played))
+    block = ev.payload()['players']
+    for i, n in enumerate(game.names):
+        assert block[n]['matched_cost'] == pytest.approx(matched[i], rel=1e-12)
+        assert block[n]['mismatch_cost'] == pytest.approx(exact[i] - matched[i], rel=1e-9)
+        assert not ev.deviates(n)                     # measured against the declared belief
+        assert ev.inference[n].inferred == played[i]
+    assert block['p2']['belief'] and not block['p1']['belief']
+
+
+def test_a_belief_equal_to_the_game_costs_nothing_in_evaluate(tmp_path):
+    game = load_game(PAPER)
+    record(tmp_path / 'bag', PAPER, (3, 8), (3, 8), beliefs={'p2': load_game(PAPER)})
+    ev = evaluate(tmp_path / 'bag')
+    assert all(ev.payload()['players'][n]['mismatch_cost'] == 0.0 for n in game.names)

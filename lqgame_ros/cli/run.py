@@ -156,8 +156,15 @@ def cmd_evaluate(args):
         columns = [(f'cost ({ev.stages} stages)', ev.costs)]
         if ev.expected_costs:
             columns.append((f'expected ({ev.stages} stages)', ev.expected_costs))
-        columns += [('closed loop (inf)', ev.analytic_costs), ('limiting FNE', ev.limit_costs)]
+        columns += [('closed loop (inf)', ev.analytic_costs)]
+        if ev.beliefs:
+            columns += [('matched (inf)', ev.matched_costs)]
+        columns += [('limiting FNE', ev.limit_costs)]
         lines += _cost_table(ev.game.names, ev.horizons, columns)
+        if ev.beliefs:
+            lines.append('  planned with declared private models: ' + ', '.join(ev.beliefs)
+                         + '; "closed loop" is the profile played, "matched" every player on the '
+                         'game (lqgame gap --belief prices it)')
         if ev.expected_costs:
             lines.append('  with process noise: the cost is one draw; "expected" is its mean over the noise '
                          '(closed form)')

@@ -126,6 +126,7 @@ class MixedProfile:
             if id(model) not in profiles:
                 profiles[id(model)] = FiniteHorizonStrategy(model, horizons)
         self.models = tuple(models)
+        self.limit = None        # the limits of the models are theirs, not the game's
         self.strategies = tuple(profiles[id(m)] for m in models)
         self.horizons = self.strategies[0].horizons
         K = np.empty((game.M, game.n))

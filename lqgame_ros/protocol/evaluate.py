@@ -66,6 +66,8 @@ class Evaluation:
     expected_costs: dict = field(default_factory=dict)  # player -> E[cost] over the S stages (noisy runs)
     notes: list = field(default_factory=list)
     inference: dict = field(default_factory=dict)  # player -> core.inference.HorizonFit
+    beliefs: list = field(default_factory=list)    # players that planned with a declared model
+    matched_costs: dict = field(default_factory=dict)  # with beliefs: every player on the game
 
     def deviates(self, name):
         """True if player ``name``'s recorded controls are not those of the strategy it declared.
@@ -75,6 +77,14 @@ class Evaluation:
         """
         d = self.strategy_deviation.get(name)
         return d is not None and d > DEVIATION_RTOL * (1.0 + self.strategy_scale.get(name, 0.0))
+
+    def _belief_block(self, name):
+        """The belief keys of one player's JSON block (none for a run without beliefs)."""
+        if not self.beliefs:
+            return {}
+        played, matched = self.analytic_costs.get(name), self.matched_costs.get(name)
+        diff = None if played is None or matched is None else played - matched
+        return {'belief': name in self.beliefs, 'matched_cost': matched, 'mismatch_cost': diff}
 
     def payload(self):
         """The ``lqgame evaluate --json`` object."""
@@ -91,6 +101,7 @@ class Evaluation:
                             'plays_strategy': (None if self.strategy_deviation.get(n) is None
                                                else not self.deviates(n)),
                             'expected_cost': self.expected_costs.get(n),
+                            **self._belief_block(n),
                             **_inference_block(self.inference.get(n), self.horizons[n])}
                         for n in self.game.names},
             'authenticated': self.authenticated, 'verified': self.verified, 'refused': self.refused,
@@ -100,6 +111,34 @@ class Evaluation:
             'max_output_residual': self.max_output_residual, 'max_state_residual': self.max_state_residual,
             'notes': self.notes,
         }
+
+
+def _declared_models(game, rec, notes):
+    """Return player -> the model it declared (the recording's belief texts), checked."""
+    from ..core.belief import check_belief
+    from ..gamefile import loads_game
+    from ..protocol.recording import recorded_beliefs
+    models = {}
+    for name, text in recorded_beliefs(rec).items():
+        if name not in game.names:
+            notes.append(f'a belief recorded for {name!r}, who is no player of the game; ignored')
+            continue
+        try:
+            model = loads_game(text, where=f'belief of {name}')
+            check_belief(game, model, name)
+        except GameError as err:
+            notes.append(f'the belief recorded for {name} is unusable ({err}); ignored')
+            continue
+        models[name] = model
+    return models
+
+
+def _played_profile(game, horizons, models):
+    """The profile the players declared: their finite-horizon strategies, each on its model."""
+    if not models:
+        return FiniteHorizonStrategy(game, horizons)
+    from ..core.belief import MixedProfile, models_of
+    return MixedProfile(game, models_of(game, models), horizons)
 
 
 def _inference_block(fit, announced):
@@ -233,9 +272,10 @@ def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
     if rec.authenticated and not rec.verified:
         notes.append('the run was authenticated; the MACs were not checked (give --key-file KEY to check them)')
 
+    models = _declared_models(game, rec, notes)
     strat = None
     try:
-        strat = FiniteHorizonStrategy(game, horizons)
+        strat = _played_profile(game, horizons, models)
     except (SolverError, GameError) as err:
         notes.append(f'strategy of the recorded horizons unavailable: {err}')
     deviation, scales = {}, {}
@@ -251,11 +291,14 @@ def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
         deviation[name] = float(np.abs(got - want).max(initial=0.0))
         scales[name] = float(np.abs(want).max(initial=0.0))
 
-    analytic_costs, limit_costs = {}, {}
+    analytic_costs, limit_costs, matched = {}, {}, {}
     if analytic and x1 is not None:
         costs = analytic_costs_of(game, horizons, x1, strategy=strat)
         analytic_costs, limit_costs = costs.closed_loop, costs.limit
         notes += [n for n in costs.notes if not n.startswith('analytic closed-loop')]
+        if models:
+            matched = analytic_costs_of(game, horizons, x1, limit=getattr(strat, 'limit', None))
+            matched = matched.closed_loop
 
     expected = {}
     cov = (start or {}).get('noise_covariance')
@@ -270,7 +313,7 @@ def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
 
     inference = {}
     if infer:
-        inference = infer_horizons(game, st, max_horizon)
+        inference = infer_horizons(game, st, max_horizon, models)
         if not inference:
             notes.append('no stage with a recorded state: no horizon can be inferred')
         notes += [f'{n}: {fit.note}' for n, fit in inference.items() if fit.note]
@@ -309,4 +352,4 @@ def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
         max_output_residual=out_res, max_state_residual=state_res, strategy_deviation=deviation,
         strategy_scale=scales, authenticated=rec.authenticated, verified=rec.verified, refused=rec.refused,
         noise=bool(rec.disturbances) or cov is not None, expected_costs=expected, notes=notes,
-        inference=inference)
+        inference=inference, beliefs=sorted(models), matched_costs=matched)
