@@ -295,7 +295,8 @@ def test_a_strangers_subscription_does_not_make_up_a_players_control_subscribers
                 and state_pub.get_subscription_count() >= 1,
                 60, 'the player never matched', alive=player,
             )
-            deadline = time.monotonic() + 2.0  # the player has everything but the plant's subscription
+            # the player has everything but the plant's subscription: no hello for 2 s
+            deadline = time.monotonic() + 2.0
             while time.monotonic() < deadline:
                 fake.executor.spin_once(timeout_sec=0.05)
             assert not hellos, [h.data for h in hellos]
@@ -304,7 +305,7 @@ def test_a_strangers_subscription_does_not_make_up_a_players_control_subscribers
                 JointState, wire.control_topic('p1'), lambda _m: None, STREAM_QOS
             )
             fake.executor.add_node(plant)
-            fake.spin_until(lambda: hellos, 60, 'no hello after the plant subscribed', alive=player)
+            fake.spin_until(lambda: hellos, 60, 'no hello once the plant subscribed', alive=player)
             assert json.loads(hellos[0].data)['player'] == 'p1'
             fake.executor.remove_node(plant)
             plant.destroy_node()
