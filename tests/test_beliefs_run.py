@@ -1,4 +1,4 @@
-"""Beliefs at run time: a player plans with its own model (belief_file); the plant plays the game."""
+"""Beliefs at run time: a player plans with its own model, the plant plays the game."""
 
 import numpy as np
 import pytest
