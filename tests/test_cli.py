@@ -479,12 +479,13 @@ def test_a_new_run_option_is_one_declaration():
     import dataclasses
 
     from lqgame_ros.core.errors import RunConfigError
-    from lqgame_ros.launcher.config import RunConfig, _positive_int, option
+    from lqgame_ros.launcher.checks import check_positive_int
+    from lqgame_ros.launcher.config import RunConfig, option
 
     @dataclasses.dataclass(frozen=True)
     class WithSeed(RunConfig):
         seed: int = option(None, kind='int', example='7', check=lambda cfg, name, v: v if v is None else
-                           _positive_int(cfg, name, v), nodes=('plant',), help='noise seed')
+                           check_positive_int(cfg, name, v), nodes=('plant',), help='noise seed')
 
     parser = argparse.ArgumentParser()
     WithSeed.add_arguments(parser)

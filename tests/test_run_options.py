@@ -107,3 +107,37 @@ def test_run_takes_a_game_object(tmp_path):
     traj = simulate(played, FiniteHorizonStrategy(played), 12)
     for i, name in enumerate(game.names):
         assert np.isclose(res.costs[name], traj.cost[i], rtol=1e-9, atol=0)
+
+
+def test_every_option_reaches_the_cli_the_nodes_and_the_spec_from_its_declaration():
+    """Each RunConfig field: its lqgame run option, the node parameters it feeds (the nodes'
+    tables name it with the same default), and, declared spec=True, an experiment spec key."""
+    import argparse
+    import dataclasses
+
+    from lqgame_ros.cli import build_parser
+    from lqgame_ros.experiment.spec import RUN_OPTIONS, SPEC_KEYS
+    from lqgame_ros.runtime import player, plant, recorder
+    tables = {'plant': plant.PARAMETERS, 'player': player.PARAMETERS,
+              'recorder': recorder.PARAMETERS}
+    run_parser = next(a for a in build_parser()._actions
+                      if isinstance(a, argparse._SubParsersAction)).choices['run']
+    dests = {a.dest: a for a in run_parser._actions}
+    fields = [f for f in dataclasses.fields(RunConfig) if f.name != 'via']
+    for f in fields:
+        meta = f.metadata
+        if meta['cli']:   # the CLI option, with the declared help
+            assert f.name in dests and dests[f.name].help == meta['help'], f.name
+            flag = RunConfig.flag(f.name)
+            assert flag is None or flag in dests[f.name].option_strings, f.name
+        else:
+            assert f.name not in dests, f.name
+        for node in meta['nodes']:   # the node parameter, with the same default
+            param = meta['param'] or f.name
+            declared = {p.name: p for p in tables[node]}
+            assert param in declared, (f.name, node)
+            if f.default not in (None, dataclasses.MISSING) and not isinstance(f.default, bool):
+                assert declared[param].default == f.default, (f.name, node, declared[param].default)
+        if meta.get('spec'):   # the experiment spec key, with the declared help
+            assert f.name in RUN_OPTIONS and SPEC_KEYS[f.name] == (False, meta['help']), f.name
+    assert set(RUN_OPTIONS) == {f.name for f in fields if f.metadata.get('spec')}

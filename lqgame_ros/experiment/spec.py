@@ -27,9 +27,8 @@ __all__ = ['Spec', 'Cell', 'SpecError', 'SPEC_KEYS', 'RUN_OPTIONS', 'DEFAULT_JOB
 
 DEFAULT_JOBS = 2
 RUN_TIMEOUT_S = 300.0
-# spec keys that are run options, passed to every run as they are (RunConfig fields)
-RUN_OPTIONS = ('timeout_s', 'rate_hz', 'startup_timeout_s', 'x0', 'executor', 'authenticate',
-               'compose', 'spawn')
+# spec keys that are run options, passed to every run as they are (declared spec=True in RunConfig)
+RUN_OPTIONS = RunConfig.spec_options()
 
 
 def _run_option_help(name):

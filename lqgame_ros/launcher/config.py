@@ -20,316 +20,20 @@ built from the command line.
 
 import dataclasses
 import functools
-import math
-import os
-from dataclasses import InitVar, dataclass, field
-from pathlib import Path
+from dataclasses import InitVar, dataclass
 
-from ..core.errors import GameError, InputError, RunConfigError, choice_hint, did_you_mean
+from ..core.errors import GameError, RunConfigError, did_you_mean
 from ..core.text import short_repr
+from . import checks
+from .options import option, ros_param_text
 from ..protocol.wire import ON_TIMEOUT
 
 __all__ = ['RunConfig', 'option', 'ros_param_text', 'EXECUTORS', 'PROGRESS_PERIOD_S']
 
 EXECUTORS = ('single', 'events')
 SPAWNS = ('fork', 'plain')
-PROGRESS_PERIOD_S = 0.2   # the plant's progress lines on stderr, for the launcher
+PROGRESS_PERIOD_S = 0.2  # the plant's progress lines on stderr, for the launcher
 
-
-def option(default=dataclasses.MISSING, *, help, flag=None, short=None, metavar=None, example=None, hint=None,
-           kind=None, choices=None, check=None, nodes=(), param=None, cli=True):
-    """A :class:`RunConfig` field with everything the CLI, the validator and the nodes need.
-
-    Parameters
-    ----------
-    default : object
-        The default (none: a required option).
-    help : str
-        One line for ``lqgame run --help`` and the docs.
-    flag, short : str, optional
-        The ``lqgame run`` option (default ``--<name>`` with dashes) and a short form.
-    metavar, example : str, optional
-        The value's name in the help; a value that works, for hints (``60``).
-    hint : str, optional
-        What the value means, said before the example in a hint
-        (``seconds to wait for each control``).
-    kind : {'int', 'float', 'str', 'switch', 'invert', 'list', 'positional'}, optional
-        How the command line takes it (default from the default's type):
-        ``switch`` a store-true flag, ``invert`` a store-true flag that sets
-        the field to False, ``list`` a repeatable option.
-    choices : tuple, optional
-        The allowed values (checked, offered on the command line).
-    check : callable, optional
-        ``check(cfg, value)``: the value to keep; raises ``cfg.error(...)`` if bad.
-    nodes : tuple of str, optional
-        The nodes that get the option as a ROS parameter: ``'plant'``,
-        ``'player'``, ``'recorder'``.
-    param : str, optional
-        The parameter's name (default: the field's name).
-    cli : bool, optional
-        False: a Python-only option (no ``lqgame run`` option).
-    """
-    meta = dict(help=help, flag=flag, short=short, metavar=metavar, example=example, hint=hint, kind=kind,
-                choices=choices,
-                check=check, nodes=tuple(nodes), param=param, cli=cli)
-    return field(default=default, metadata=meta)
-
-
-def ros_param_text(value):
-    """A value as ``-p name:=<text>`` needs it (ROS reads the text as YAML).
-
-    ``True`` -> ``'true'``, floats always with a point or exponent (``10.0``:
-    a double parameter, never an integer), lists as ``[a,b]``; strings as
-    they are.
-    """
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isinf(value):
-            return '.inf' if value > 0 else '-.inf'
-        return repr(value)
-    if isinstance(value, (list, tuple)):
-        return '[' + ','.join(ros_param_text(v) for v in value) + ']'
-    return str(value)
-
-
-# --------------------------------------------------------------------------- checks
-
-def _number(cfg, name, value, what):
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise cfg.error(name, f'must be {what}, got {short_repr(value)}')
-    return float(value)
-
-
-def _positive_int(cfg, name, value):
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise cfg.error(name, f'must be a positive integer, got {short_repr(value)}')
-    return value
-
-
-def _seconds(cfg, name, value):
-    v = _number(cfg, name, value, 'a positive number of seconds')
-    if not 0 < v < math.inf:
-        raise cfg.error(name, f'must be a positive number of seconds, got {short_repr(value)}')
-    return v
-
-
-def _optional_seconds(cfg, name, value):
-    return None if value is None else _seconds(cfg, name, value)
-
-
-def _rate(cfg, name, value):
-    v = _number(cfg, name, value, 'a number >= 0')
-    if not 0 <= v < math.inf:
-        raise cfg.error(name, f'must be >= 0, got {short_repr(value)}')
-    return v
-
-
-def _choice(cfg, name, value):
-    choices = cfg.meta(name)['choices']
-    if value is None and cfg.default(name) is None:
-        return None
-    if value not in choices:
-        raise cfg.error(name, f'must be one of {", ".join(choices)}, got {short_repr(value)}',
-                        choice_hint(value, choices, f"choose from {', '.join(choices)}"))
-    return value
-
-
-def _flag(cfg, name, value):
-    if not isinstance(value, bool):
-        raise cfg.error(name, f'must be True or False, got {short_repr(value)}')
-    return value
-
-
-def _domain_id(cfg, name, value):
-    if value is None:
-        return None
-    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 232:
-        raise cfg.error(name, f'must be an integer in 0..232, got {short_repr(value)}',
-                        f'or leave {cfg.shown(name)} out to get a free one')
-    return value
-
-
-def _path(cfg, name, value):
-    if value is None:
-        return None
-    if not isinstance(value, (str, os.PathLike)) or not os.fspath(value):
-        raise cfg.error(name, f'must be a path, got {short_repr(value)}')
-    return os.path.abspath(os.fspath(value))
-
-
-def _log_dir(cfg, name, value):
-    path = _path(cfg, name, value)
-    if path is not None:
-        p = Path(path)
-        if p.exists() and not p.is_dir():
-            raise cfg.error(name, f'{value}: is a file, not a directory', 'choose a directory')
-        if not p.exists():
-            _creatable(cfg, name, value, p)
-    return path
-
-
-def _record(cfg, name, value):
-    path = _path(cfg, name, value)
-    if path is not None:
-        p = Path(path)
-        if p.exists() and (not p.is_dir() or any(p.iterdir())):
-            raise cfg.error(name, f'{value}: already exists and is not an empty directory',
-                            'choose a new directory (a run never overwrites a recording)')
-        _creatable(cfg, name, value, p)
-    return path
-
-
-def _creatable(cfg, name, value, path):
-    """The nearest existing ancestor of ``path`` is a directory we may write in."""
-    parent = path.parent
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        raise cfg.error(name, f'{value}: {parent} is a file, not a directory', 'choose a path in a directory')
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise cfg.error(name, f'{value}: cannot create it ({parent} is not writable)',
-                        'choose a directory you may write in')
-
-
-def _names(cfg, name, value):
-    if isinstance(value, str):
-        value = [value]
-    try:
-        names = tuple(value or ())
-    except TypeError:
-        raise cfg.error(name, f'must be a list of player names, got {short_repr(value)}') from None
-    for item in names:
-        if not isinstance(item, str):
-            raise cfg.error(name, f'must be a list of player names, got {short_repr(value)}')
-    return tuple(dict.fromkeys(names))
-
-
-def _horizons(cfg, name, value):
-    if value is None:
-        return {}
-    if isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):  # ['p1=5', 'p2=inf']
-        from ..core.text import parse_horizon_pairs
-        try:
-            return parse_horizon_pairs(value, name)
-        except InputError as err:
-            if cfg.shown(name) == name:
-                hint = "give a mapping instead, e.g. horizons={'p1': 5, 'p2': 'inf'}"
-            else:
-                flag = cfg.shown(name)
-                hint = f'give one {flag} NAME=T per player, e.g. {flag} p1=5 {flag} p2=inf'
-            raise cfg.error(name, err.fact, hint) from None
-    if not isinstance(value, dict):
-        try:
-            value = dict(value)
-        except (TypeError, ValueError):
-            raise cfg.error(name, 'must map player names to horizons, got '
-                            f'{short_repr(value)}') from None
-    return dict(value)
-
-
-def _beliefs(cfg, name, value):
-    """``{player: belief file}`` from ``['p2=FILE']`` or a mapping; players of the game, files that exist."""
-    if not value:
-        return {}
-    if isinstance(value, (list, tuple)):
-        pairs = {}
-        for item in value:
-            player, sep, path = str(item).partition('=')
-            if not sep or not player or not path:
-                raise cfg.error(name, f'expected NAME=FILE, got {str(item)[:60]!r}',
-                                f'e.g. {cfg.shown(name)} p2=belief.yaml')
-            pairs[player] = path
-        value = pairs
-    if not isinstance(value, dict):
-        raise cfg.error(name, f'must map player names to belief files, got {str(value)[:60]}')
-    from ..gamefile import load_game
-    names = load_game(cfg.game_file).names
-    for player, path in value.items():
-        if player not in names:
-            raise cfg.error(name, f'unknown player {player!r}', _player_listing(player, names))
-        if not os.path.isfile(str(path)):
-            raise cfg.error(name, f'{player}: no such file {str(path)[:80]}',
-                            'give the path of a game file: the player\'s own model')
-    return {str(k): os.path.abspath(str(v)) for k, v in value.items()}
-
-
-def _x0(cfg, name, value):
-    from ..core.text import parse_vector
-    try:
-        x0 = parse_vector(value, name)
-    except InputError as err:
-        raise cfg.error(name, err.fact) from None
-    return None if x0 is None else tuple(x0)
-
-
-def _key_file(cfg, name, value):
-    path = _path(cfg, name, value)
-    if path is not None:
-        from ..protocol.auth import read_key_file
-        try:
-            read_key_file(path, cfg.shown(name))
-        except InputError as err:
-            raise cfg.error(name, err.fact, err.hint or '') from None
-    return path
-
-
-def _noise(cfg, name, value):
-    if value is None or (isinstance(value, str) and not value.strip()):
-        return None
-    from ..core.noise import parse_noise
-    try:
-        parse_noise(value, cfg.base_game.n, where=cfg.shown(name))
-    except InputError as err:
-        raise cfg.error(name, err.fact, err.hint or '') from None
-    if isinstance(value, str):
-        return value.strip()
-    import numpy as np
-    try:
-        values = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise cfg.error(name, 'must be a number, a list of numbers or a matrix, got '
-                        f'{short_repr(value)}') from None
-    if values.ndim == 0:
-        return float(values)  # a standard deviation
-    return tuple(float(v) for v in values.ravel())  # per-state deviations, or a covariance row by row
-
-
-def _seed(cfg, name, value):
-    if value is None:
-        return None
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise cfg.error(name, f'must be an integer >= 0, got {short_repr(value)}')
-    return value
-
-
-def _foxglove(cfg, name, value):
-    if value is None:
-        return None
-    from ..live.address import check_address, parse_address, require_sdk
-    try:
-        host, port = parse_address(value, cfg.shown(name))
-        require_sdk(cfg.shown(name))
-        check_address(host, port, cfg.shown(name))
-    except InputError as err:
-        raise cfg.error(name, err.fact, err.hint or '') from None
-    return f'[{host}]:{port}' if ':' in host else f'{host}:{port}'
-
-
-def _game_file(cfg, name, value):
-    from ..core.game import Game
-    if isinstance(value, Game):
-        return value  # in memory: the launcher writes its text for the nodes (Launch.start)
-    if not isinstance(value, (str, os.PathLike)) or not os.fspath(value):
-        raise cfg.error(name, 'must be a Game or the path of a game file, got '
-                        f'{short_repr(value)}')
-    from ..gamefile import game_path
-    return os.path.abspath(game_path(value))
-
-
-# --------------------------------------------------------------------------- the options
 
 @dataclass(frozen=True)
 class RunConfig:
@@ -390,74 +94,209 @@ class RunConfig:
         The game file is invalid.
     """
 
-    game_file: str = option(help="game file (YAML), or a shipped game's name", kind='positional',
-                            metavar='GAME', check=_game_file,
-                            nodes=('plant',))
-    stages: int = option(help='number of stages to play', short='-S', kind='int', example='60', check=_positive_int,
-                         nodes=('plant',))
-    horizons: dict = option(None, flag='--horizon', kind='list', metavar='NAME=T', example='p1=5',
-                            help='player horizon T^i, int or inf (repeatable)', check=_horizons)
-    beliefs: dict = option(None, flag='--belief', kind='list', metavar='NAME=FILE', example='p2=belief.yaml',
-                           help="a player's own model of the game, planned with while the plant plays GAME "
-                                '(repeatable)', check=_beliefs)
-    record: str = option(None, metavar='DIR', help='record to this rosbag2/MCAP directory (must not exist)',
-                         example='runs/new', check=_record)
-    timeout_s: float = option(10.0, flag='--timeout', example='10', hint='seconds to wait for each control',
-                              check=_seconds, nodes=('plant',),
-                              help='seconds to wait for a control (default 10)')
-    on_timeout: str = option('abort', choices=ON_TIMEOUT, check=_choice, nodes=('plant',),
-                             help='a missing control: abort the run (default), hold the last one, or apply zero')
-    rate_hz: float = option(0.0, flag='--rate', example='20', check=_rate, nodes=('plant',),
-                            hint='stages per second (0: lockstep, as fast as possible)',
-                            help='stages per second (default 0: lockstep, as fast as possible)')
-    x0: tuple = option(None, help='initial state, comma separated (overrides the game file)', kind='str',
-                       example='1,0,0.5', check=_x0)
-    network: bool = option(False, kind='switch', check=_flag,
-                           help='discover over the subnet (default: this host only)')
-    domain_id: int = option(None, kind='int', example='42', check=_domain_id,
-                            help='ROS_DOMAIN_ID (default: the lease of an enclosing `lqgame domain`, else a free one)')
-    external_players: tuple = option((), flag='--external-player', kind='list', metavar='NAME', check=_names,
-                                     help='do not start this player here: it runs elsewhere, e.g. on another host '
-                                          'with --network --domain-id D (repeatable)')
-    players_game_file: bool = option(True, flag='--players-from-topic', kind='invert', check=_flag,
-                                     help='start the players without the game file (they take it from /lqgame/game)')
-    startup_timeout_s: float = option(60.0, flag='--startup-timeout', example='60', check=_seconds,
-                                      hint='seconds for the start-up handshake',
-                                      nodes=('plant',), help='handshake deadline in seconds (default 60)')
-    log_dir: str = option(None, kind='str', check=_log_dir,
-                          help='keep the node logs here (default: a temporary directory)')
-    executor: str = option(None, choices=EXECUTORS, check=_choice,
-                           help="nodes' rclpy executor: events (the default: rclpy's experimental EventsExecutor, "
-                                "about half the CPU per stage) or single (the SingleThreadedExecutor); "
-                                "LQGAME_EXECUTOR=single|events changes the default")
-    authenticate: bool = option(False, kind='switch', check=_flag,
-                                help='sign every message with a new per-run key (key.hex in the log directory); '
-                                     'see docs/protocol.md, "Authenticated runs"')
-    key_file: str = option(None, metavar='KEY', check=_key_file, nodes=('plant', 'player', 'recorder'),
-                           help='authenticate with this key file (64 hex digits, mode 0600) instead of a new key: '
-                                'remote nodes take the same file')
-    noise: str = option(None, metavar='SIGMA', kind='str', example='0.05', check=_noise, nodes=('plant',),
-                        hint='a standard deviation, one per state, or an n x n covariance, comma separated',
-                        help='process noise w_t ~ N(0, Sigma) added to the state: a standard deviation, one per '
-                             'state, or an n x n covariance (comma separated)')
-    seed: int = option(None, kind='int', example='1', check=_seed, nodes=('plant',),
-                       help='seed of the process noise (default 0): the same seed gives the same run')
-    compose: bool = option(False, kind='switch', check=_flag,
-                           help='run the plant, the players and the recorder as nodes of one '
-                                'process (a container, like ROS 2 composition): the same topics, '
-                                'recordings and costs, several times the stages per second, no '
-                                'process isolation')
-    spawn: str = option('fork', choices=SPAWNS, check=_choice,
-                        help='how node processes start: fork (the default: one fork server '
-                             'imports the nodes once and forks each, before any ROS set-up; still '
-                             'one process and one DDS participant per node) or plain (a new '
-                             'interpreter each; the fallback where fork is not available)')
-    foxglove: str = option(None, metavar='[HOST:]PORT', kind='str', check=_foxglove,
-                           help='serve the run live to the Foxglove app on this address '
-                                '(8765: 127.0.0.1:8765): a watcher process, lqgame_watch, which '
-                                'the plant waits for; see docs/live.md')
-    progress: bool = option(False, cli=False, check=_flag, help='a progress bar at a terminal')
-    timeout: float = option(None, cli=False, check=_optional_seconds, help='bound on the whole run (seconds)')
+    game_file: str = option(
+        help="game file (YAML), or a shipped game's name",
+        kind='positional',
+        metavar='GAME',
+        check=checks.check_game_file,
+        nodes=('plant',),
+    )
+    stages: int = option(
+        help='number of stages to play',
+        short='-S',
+        kind='int',
+        example='60',
+        check=checks.check_positive_int,
+        nodes=('plant',),
+    )
+    horizons: dict = option(
+        None,
+        flag='--horizon',
+        kind='list',
+        metavar='NAME=T',
+        example='p1=5',
+        help='player horizon T^i, int or inf (repeatable)',
+        check=checks.check_horizons,
+    )
+    beliefs: dict = option(
+        None,
+        flag='--belief',
+        kind='list',
+        metavar='NAME=FILE',
+        example='p2=belief.yaml',
+        help="a player's own model of the game, planned with while the plant plays GAME "
+        '(repeatable)',
+        check=checks.check_beliefs,
+    )
+    record: str = option(
+        None,
+        metavar='DIR',
+        help='record to this rosbag2/MCAP directory (must not exist)',
+        example='runs/new',
+        check=checks.check_record,
+    )
+    timeout_s: float = option(
+        10.0,
+        spec=True,
+        flag='--timeout',
+        example='10',
+        hint='seconds to wait for each control',
+        check=checks.check_seconds,
+        nodes=('plant',),
+        help='seconds to wait for a control (default 10)',
+    )
+    on_timeout: str = option(
+        'abort',
+        choices=ON_TIMEOUT,
+        check=checks.check_choice,
+        nodes=('plant',),
+        help='a missing control: abort the run (default), hold the last one, or apply zero',
+    )
+    rate_hz: float = option(
+        0.0,
+        spec=True,
+        flag='--rate',
+        example='20',
+        check=checks.check_rate,
+        nodes=('plant',),
+        hint='stages per second (0: lockstep, as fast as possible)',
+        help='stages per second (default 0: lockstep, as fast as possible)',
+    )
+    x0: tuple = option(
+        None,
+        spec=True,
+        help='initial state, comma separated (overrides the game file)',
+        kind='str',
+        example='1,0,0.5',
+        check=checks.check_x0,
+    )
+    network: bool = option(
+        False,
+        kind='switch',
+        check=checks.check_flag,
+        help='discover over the subnet (default: this host only)',
+    )
+    domain_id: int = option(
+        None,
+        kind='int',
+        example='42',
+        check=checks.check_domain_id,
+        help='ROS_DOMAIN_ID (default: the lease of an enclosing `lqgame domain`, else a free one)',
+    )
+    external_players: tuple = option(
+        (),
+        flag='--external-player',
+        kind='list',
+        metavar='NAME',
+        check=checks.check_names,
+        help='do not start this player here: it runs elsewhere, e.g. on another host '
+        'with --network --domain-id D (repeatable)',
+    )
+    players_game_file: bool = option(
+        True,
+        flag='--players-from-topic',
+        kind='invert',
+        check=checks.check_flag,
+        help='start the players without the game file (they take it from /lqgame/game)',
+    )
+    startup_timeout_s: float = option(
+        60.0,
+        spec=True,
+        flag='--startup-timeout',
+        example='60',
+        check=checks.check_seconds,
+        hint='seconds for the start-up handshake',
+        nodes=('plant',),
+        help='handshake deadline in seconds (default 60)',
+    )
+    log_dir: str = option(
+        None,
+        kind='str',
+        check=checks.check_log_dir,
+        help='keep the node logs here (default: a temporary directory)',
+    )
+    executor: str = option(
+        None,
+        spec=True,
+        choices=EXECUTORS,
+        check=checks.check_choice,
+        help="nodes' rclpy executor: events (the default: rclpy's experimental EventsExecutor, "
+        "about half the CPU per stage) or single (the SingleThreadedExecutor); "
+        "LQGAME_EXECUTOR=single|events changes the default",
+    )
+    authenticate: bool = option(
+        False,
+        spec=True,
+        kind='switch',
+        check=checks.check_flag,
+        help='sign every message with a new per-run key (key.hex in the log directory); '
+        'see docs/protocol.md, "Authenticated runs"',
+    )
+    key_file: str = option(
+        None,
+        metavar='KEY',
+        check=checks.check_key_file,
+        nodes=('plant', 'player', 'recorder'),
+        help='authenticate with this key file (64 hex digits, mode 0600) instead of a new key: '
+        'remote nodes take the same file',
+    )
+    noise: str = option(
+        None,
+        metavar='SIGMA',
+        kind='str',
+        example='0.05',
+        check=checks.check_noise,
+        nodes=('plant',),
+        hint='a standard deviation, one per state, or an n x n covariance, comma separated',
+        help='process noise w_t ~ N(0, Sigma) added to the state: a standard deviation, one per '
+        'state, or an n x n covariance (comma separated)',
+    )
+    seed: int = option(
+        None,
+        kind='int',
+        example='1',
+        check=checks.check_seed,
+        nodes=('plant',),
+        help='seed of the process noise (default 0): the same seed gives the same run',
+    )
+    compose: bool = option(
+        False,
+        spec=True,
+        kind='switch',
+        check=checks.check_flag,
+        help='run the plant, the players and the recorder as nodes of one '
+        'process (a container, like ROS 2 composition): the same topics, '
+        'recordings and costs, several times the stages per second, no '
+        'process isolation',
+    )
+    spawn: str = option(
+        'fork',
+        spec=True,
+        choices=SPAWNS,
+        check=checks.check_choice,
+        help='how node processes start: fork (the default: one fork server '
+        'imports the nodes once and forks each, before any ROS set-up; still '
+        'one process and one DDS participant per node) or plain (a new '
+        'interpreter each; the fallback where fork is not available)',
+    )
+    foxglove: str = option(
+        None,
+        metavar='[HOST:]PORT',
+        kind='str',
+        check=checks.check_foxglove,
+        help='serve the run live to the Foxglove app on this address '
+        '(8765: 127.0.0.1:8765): a watcher process, lqgame_watch, which '
+        'the plant waits for; see docs/live.md',
+    )
+    progress: bool = option(
+        False, cli=False, check=checks.check_flag, help='a progress bar at a terminal'
+    )
+    timeout: float = option(
+        None,
+        cli=False,
+        check=checks.check_optional_seconds,
+        help='bound on the whole run (seconds)',
+    )
     via: InitVar[str] = 'python'
 
     # ------------------------------------------------------------------ validation
@@ -473,9 +312,11 @@ class RunConfig:
     def base_game(self):
         """The game as given (a ``Game``, or the game file read), before horizons and x0."""
         from ..core.game import Game
+
         if isinstance(self.game_file, Game):
             return self.game_file
         from ..gamefile import load_game
+
         return load_game(self.game_file)
 
     def _game(self):
@@ -490,12 +331,16 @@ class RunConfig:
         try:
             game.require_x0()
         except GameError as err:
-            raise self.error('x0', err.fact, f'give one ({self.how_to_set("x0")}...), or an x0 in the game file') \
-                from None
+            raise self.error(
+                'x0', err.fact, f'give one ({self.how_to_set("x0")}...), or an x0 in the game file'
+            ) from None
         for name in self.external_players:
             if name not in game.names:
-                raise self.error('external_players', f'unknown player {short_repr(name)}',
-                                 _player_listing(name, game.names))
+                raise self.error(
+                    'external_players',
+                    f'unknown player {short_repr(name)}',
+                    checks.player_listing(name, game.names),
+                )
         return game
 
     # ------------------------------------------------------------------ names and errors
@@ -505,20 +350,33 @@ class RunConfig:
         return _fields(cls)[name].metadata
 
     @classmethod
+    def spec_options(cls):
+        """
+        Return the options that are also experiment spec keys, in declaration order.
+
+        Returns
+        -------
+        tuple of str
+            The fields declared with ``option(..., spec=True)``.
+
+        """
+        return tuple(f.name for f in dataclasses.fields(cls) if f.metadata.get('spec'))
+
+    @classmethod
     def default(cls, name):
         """The default of field ``name``."""
         return _fields(cls)[name].default
 
     @classmethod
     def flag(cls, name):
-        """The ``lqgame run`` option of field ``name`` (``'--timeout'``), ``None`` for Python-only ones."""
+        """Return the ``lqgame run`` option of field ``name`` (``None``: Python-only)."""
         meta = cls.meta(name)
         if not meta['cli'] or meta['kind'] == 'positional':
             return None
         return meta['flag'] or '--' + name.replace('_', '-')
 
     def how_to_set(self, name):
-        """How the user sets field ``name`` where this config came from: ``--timeout `` or ``timeout_s=``."""
+        """Return how the user sets field ``name``: ``--timeout `` or ``timeout_s=``."""
         if self._via == 'cli' and self.flag(name):
             return self.flag(name) + ('=' if name == 'x0' else ' ')
         return f'{name}='
@@ -529,7 +387,7 @@ class RunConfig:
         return flag if self._via == 'cli' and flag else name
 
     def error(self, name, fact, hint=None):
-        """A :class:`RunConfigError` for field ``name``: named as the user set it, with a hint that works.
+        """Return a :class:`RunConfigError` for field ``name``, named as the user set it.
 
         Without ``hint``, the option's own (its meaning and an example value);
         ``''`` for none.
@@ -546,7 +404,7 @@ class RunConfig:
     # ------------------------------------------------------------------ building
     @classmethod
     def build(cls, game_file, stages, **options):
-        """A config from keyword options; an unknown name is refused (with the nearest option's name).
+        """Return a config from keyword options; an unknown name is refused (did you mean).
 
         Parameters
         ----------
@@ -563,8 +421,11 @@ class RunConfig:
         for name in options:
             if name not in known or name in ('game_file', 'stages'):
                 near = did_you_mean(name, known)
-                raise RunConfigError(name, 'is no run option',
-                                     f'did you mean {near}?' if near else f'the options are {", ".join(known[2:])}')
+                raise RunConfigError(
+                    name,
+                    'is no run option',
+                    f'did you mean {near}?' if near else f'the options are {", ".join(known[2:])}',
+                )
         return cls(game_file, stages, **options)
 
     @classmethod
@@ -640,22 +501,32 @@ class RunConfig:
         out = self._node_params('plant')
         if isinstance(self.noise, tuple):
             out['noise'] = ros_param_text(list(self.noise))
-        out.update(wait_for_recorder=ros_param_text(self.record is not None), result_file=result_file,
-                   run_id=run_id, progress_period_s=ros_param_text(PROGRESS_PERIOD_S),
-                   x0=ros_param_text([float(v) for v in self.game.x0]))
+        out.update(
+            wait_for_recorder=ros_param_text(self.record is not None),
+            result_file=result_file,
+            run_id=run_id,
+            progress_period_s=ros_param_text(PROGRESS_PERIOD_S),
+            x0=ros_param_text([float(v) for v in self.game.x0]),
+        )
         from ..core.text import horizon_text
-        asked = [f'{n}={horizon_text(self.horizon_of(n))}' for n in self.external_players
-                 if n in (self.horizons or {})]
+
+        asked = [
+            f'{n}={horizon_text(self.horizon_of(n))}'
+            for n in self.external_players
+            if n in (self.horizons or {})
+        ]
         if asked:  # what an external player must announce (the plant refuses another horizon)
             out['horizons'] = ','.join(asked)
         if self.foxglove is not None:
             from ..live import WATCH_NODE
+
             out['wait_for_readers'] = WATCH_NODE
         return out
 
     def player_params(self, player, run_id):
         """The ROS parameters of player ``player`` (started by the launcher)."""
         from ..core.text import horizon_text
+
         out = self._node_params('player')
         out.update(player=player, horizon=horizon_text(self.horizon_of(player)), run_id=run_id)
         if self.players_game_file:
@@ -678,7 +549,7 @@ class RunConfig:
 
     @property
     def started_players(self):
-        """The players the launcher starts (the game's, without the external ones), in game order."""
+        """Return the players the launcher starts (not the external ones), in game order."""
         return tuple(n for n in self.game.names if n not in self.external_players)
 
     def replace(self, **changes):
@@ -691,7 +562,3 @@ class RunConfig:
 @functools.lru_cache(maxsize=None)
 def _fields(cls):
     return {f.name: f for f in dataclasses.fields(cls)}
-
-
-def _player_listing(name, names):
-    return choice_hint(name, names, f'the game has {", ".join(names)}')
