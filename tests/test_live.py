@@ -196,16 +196,27 @@ def test_the_cost_channel_sums_like_a_simulation(game):
     assert rel_close(tr.cost, [38.994292, 18.439274], 1e-6)  # README's 60-stage costs
 
 
-def test_stage_costs_are_output_stage_costs_also_with_a_time_varying_reference():
+def test_batched_costs_are_the_stage_by_stage_ones_with_a_time_varying_reference():
+    """Stages costed together (one call) or one at a time, across the reference's chunks."""
     from conftest import THREE
     from lqgame_ros.core import output_stage_costs
-    from lqgame_ros.live.channels import _StageCosts
     g = load_game(THREE)
-    rng = np.random.default_rng(3)
-    costs = _StageCosts(g, chunk=7)   # a small chunk: the refetch is crossed many times
-    for t in range(1, 60):
-        y, u = rng.normal(size=g.p), rng.normal(size=g.M)
-        assert rel_close(costs(t, y, u), output_stage_costs(g, y, u, t), 1e-13)
+    tr = simulate(g, FiniteHorizonStrategy(g), 150)
+    one, many = CostTracker(g, 'r', g.x0), CostTracker(g, 'r', g.x0)
+    by_one = []
+    for t in range(1, 151):
+        for tracker in (one, many):
+            tracker.output(t, tr.y[t - 1] + 0.01)
+            for i, name in enumerate(g.names):
+                tracker.control(name, t, tr.u[t - 1][g.slices[i]])
+        by_one += one.ready()
+    by_many = many.ready()
+    assert by_one == by_many and len(by_many) == 150
+    want = output_stage_costs(g, tr.y + 0.01, tr.u, 1)
+    got = np.array([[m['players'][n]['stage_cost'] for n in g.names] for m in by_many])
+    ref = np.array([[m['players'][n]['reference_stage_cost'] for n in g.names] for m in by_many])
+    assert rel_close(got, want, 1e-12)
+    assert rel_close(ref, output_stage_costs(g, tr.y, tr.u, 1), 1e-12)  # the closed loop itself
 
 
 def test_the_reference_opens_a_gap_when_a_player_deviates(game):
@@ -334,6 +345,7 @@ def test_the_view_serves_the_bytes_as_they_came_and_one_cost_per_stage(game):
     msgs, tr = _run_messages(game, 'r1', None)
     for topic, data in msgs:
         view.take(topic, data, 0)
+    view.flush()
     for topic in (wire.STATE_TOPIC, wire.OUTPUT_TOPIC, '/lqgame/control/p1', '/lqgame/control/p2'):
         assert server.of(topic) == [d for t, d in msgs if t == topic]  # unchanged, in order, once
     costs = server.of(COST_TOPIC)
@@ -423,9 +435,11 @@ def test_a_following_view_serves_the_next_run_after_the_first(game):
     for topic, data in first:
         view.take(topic, data, 0)
     assert view.everything_seen()
+    view.flush()
     view.next_run()
     for topic, data in second:
         view.take(topic, data, 0)
+    view.flush()
     states = [d for t, d in first + second if t == wire.STATE_TOPIC]
     assert server.of(wire.STATE_TOPIC) == states and view.run_id == 'r2'
     costs = server.of(COST_TOPIC)

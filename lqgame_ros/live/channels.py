@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from ..core import FiniteHorizonStrategy
+from ..core import FiniteHorizonStrategy, output_stage_costs
 from ..core.errors import GameError, SolverError
 from ..protocol import wire
 
@@ -97,6 +97,7 @@ EVENTS_SCHEMA = {
 }
 
 INFO, WARNING, ERROR = 2, 3, 4
+REFERENCE_CHUNK = 64   # stages of the noise-free closed loop played ahead at a time
 
 
 def event_line(event):
@@ -198,27 +199,6 @@ class StageClock:
         return self.t0 + int((stage - 1) * 1e9 / self.rate)
 
 
-class _StageCosts:
-    """
-    Every player's undiscounted cost of one stage: :func:`~lqgame_ros.core.output_stage_costs`.
-
-    The same formula for one stage at a time, with the references fetched a chunk of stages at
-    once (a watcher computes two stage costs per stage; fetching the reference window each time
-    was most of its CPU). tests/test_live.py holds it equal to ``output_stage_costs``.
-    """
-
-    def __init__(self, game, chunk=256):
-        self.game, self.chunk = game, chunk
-        self.first, self.refs = None, None
-
-    def __call__(self, t, y, u):
-        if self.first is None or not self.first <= t < self.first + len(self.refs):
-            self.first, self.refs = t, self.game.references(t, self.chunk)
-        g = self.game
-        e = y[None, :] - self.refs[t - self.first]
-        return 0.5 * (np.einsum('ip,ipq,iq->i', e, g.Q, e) + np.einsum('j,ijk,k->i', u, g.Rblk, u))
-
-
 class CostTracker:
     """
     Each stage's costs, from the run's outputs and controls, beside the noise-free closed loop.
@@ -254,8 +234,8 @@ class CostTracker:
         self.skipped = []
         self._y, self._u, self._applied = {}, {}, {}
         self.strategy = None
-        self.stage_costs = _StageCosts(game)
         self.ref_x = np.asarray(x1, dtype=float)
+        self.ref_first, self.ref_costs = 1, np.zeros((0, game.N))
         try:
             self.strategy = FiniteHorizonStrategy(
                 game, horizons or dict(zip(game.names, game.horizons))
@@ -283,21 +263,26 @@ class CostTracker:
         return t in self._y and len(self._u.get(t, ())) == len(self.names)
 
     def ready(self):
-        """Return the cost messages of the stages complete since the last call, in order."""
+        """Return the cost messages of the stages complete since the last call, in order.
+
+        The stages complete since the last call are costed together (one
+        :func:`~lqgame_ros.core.output_stage_costs` call for them, one for their
+        reference): call it on a timer rather than after every message.
+        """
         out = []
         while True:
-            if not self._complete(self.next):
-                if self._y and max(self._y) - self.next < self.window:
-                    return out
-                if not self._y:
-                    return out
-                self.skipped.append(self.next)  # an incomplete stage, too far behind: given up
-                self._drop(self.next)
-                self._reference_step(self.next)
-                self.next += 1
+            run, t = [], self.next
+            while self._complete(t):
+                run.append(t)
+                t += 1
+            if run:
+                out += self._stages(run)
                 continue
-            out.append(self._stage(self.next))
+            if not self._y or max(self._y) - self.next < self.window:
+                return out
+            self.skipped.append(self.next)  # an incomplete stage, too far behind: given up
             self._drop(self.next)
+            self._reference(self.next)
             self.next += 1
 
     def _drop(self, t):
@@ -306,35 +291,47 @@ class CostTracker:
         for name in self.names:
             self._applied.pop((name, t), None)
 
-    def _reference_step(self, t):
-        """Advance the noise-free closed loop by stage ``t``; return its stage costs (or None)."""
+    def _reference(self, t):
+        """Return the noise-free closed loop's stage costs at ``t`` (None without a strategy).
+
+        Played a chunk of stages ahead at a time; ``t`` only grows.
+        """
         if self.strategy is None:
             return None
-        g, x = self.game, self.ref_x
-        u = self.strategy.controls(x, t)
-        c = self.stage_costs(t, g.C @ x + g.D @ u, u)
-        self.ref_x = g.A @ x + g.B @ u
-        return c
+        while t >= self.ref_first + len(self.ref_costs):
+            g, x = self.game, self.ref_x
+            t0 = self.ref_first + len(self.ref_costs)
+            X, U = np.empty((REFERENCE_CHUNK, g.n)), np.empty((REFERENCE_CHUNK, g.M))
+            for k in range(REFERENCE_CHUNK):
+                u = self.strategy.controls(x, t0 + k)
+                X[k], U[k] = x, u
+                x = g.A @ x + g.B @ u
+            self.ref_x, self.ref_first = x, t0
+            self.ref_costs = output_stage_costs(g, X @ g.C.T + U @ g.D.T, U, t0)
+        return self.ref_costs[t - self.ref_first]
 
-    def _stage(self, t):
-        g = self.game
-        parts = self._u[t]
-        u = np.concatenate([parts[name].ravel() for name in self.names])
-        c = self.stage_costs(t, self._y[t], u)
-        disc = g.delta ** (t - 1)
-        self.cost = self.cost + disc * c
-        rc = self._reference_step(t)
-        if rc is not None:
-            self.ref_cost = self.ref_cost + disc * rc
-        players = {}
-        for i, name in enumerate(self.names):
-            players[name] = {
-                'stage_cost': _num(c[i]),
-                'cost': _num(self.cost[i]),
-                'reference_stage_cost': None if rc is None else _num(rc[i]),
-                'reference_cost': None if rc is None else _num(self.ref_cost[i]),
-            }
-        return {'run_id': self.run_id, 'stage': t, 'players': players}
+    def _stages(self, ts):
+        g, t0 = self.game, ts[0]
+        Y = np.array([self._y[t] for t in ts])
+        U = np.array([np.concatenate([self._u[t][name].ravel() for name in self.names])
+                      for t in ts])
+        c = output_stage_costs(g, Y, U, t0)
+        disc = g.delta[None, :] ** np.arange(t0 - 1, t0 - 1 + len(ts))[:, None]
+        out = []
+        for k, t in enumerate(ts):
+            self.cost = self.cost + disc[k] * c[k]
+            rc = self._reference(t)
+            if rc is not None:
+                self.ref_cost = self.ref_cost + disc[k] * rc
+            players = {}
+            for i, name in enumerate(self.names):
+                players[name] = {'stage_cost': _num(c[k, i]), 'cost': _num(self.cost[i]),
+                                 'reference_stage_cost': None if rc is None else _num(rc[i]),
+                                 'reference_cost': None if rc is None else _num(self.ref_cost[i])}
+            out.append({'run_id': self.run_id, 'stage': t, 'players': players})
+            self._drop(t)
+        self.next = ts[-1] + 1
+        return out
 
 
 def _num(v):

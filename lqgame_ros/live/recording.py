@@ -108,6 +108,7 @@ def serve_recording(
                 if delay > 0:
                     time.sleep(delay)
             view.take(msg.topic, bytes(msg.data), msg.log_time_ns)
+            view.flush()
         time.sleep(LINGER_S)
         say(
             f'served {sum(counts.values())} recorded messages on {len(counts)} topics'

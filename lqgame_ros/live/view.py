@@ -84,6 +84,7 @@ class RunView:
         self.tracker = None
         self.done = None
         self.seen = {}
+        self.times = {}          # stage -> its output's time, until its cost is served
 
     @property
     def run_id(self):
@@ -260,7 +261,6 @@ class RunView:
                 self.tracker.applied(str(event['player']), int(event['stage']), event['applied'])
             except (KeyError, TypeError, ValueError):
                 return
-            self._serve_costs(now)
         elif kind == 'done' and self.done is None:
             self.done = event
             self.binding.done = True  # with follow, the next run may announce itself at once
@@ -302,7 +302,8 @@ class RunView:
                 self._reject(topic, *why, now)
                 return
             t, values = vec.stage, vec.position
-        self.server.log(topic, data, self._time(t, now))
+        when = self._time(t, now)
+        self.server.log(topic, data, when)
         if t > self.seen.get(topic, 0):
             self.seen[topic] = t
         tracker = self.tracker
@@ -310,12 +311,21 @@ class RunView:
             return
         if topic == wire.OUTPUT_TOPIC:
             tracker.output(t, values)
+            self.times[t] = when
         elif topic.startswith(wire.CONTROL_PREFIX):
             tracker.control(topic[len(wire.CONTROL_PREFIX):], t, values)
-        else:
-            return
-        self._serve_costs(now)
 
-    def _serve_costs(self, now):
+    def flush(self):
+        """Serve the cost messages of the stages complete since the last call (on a timer).
+
+        A stage's cost message has the time of its output message.
+        """
+        if self.tracker is None:
+            return
         for msg in self.tracker.ready():
-            self.server.log_json(COST_TOPIC, msg, self._time(msg['stage'], now))
+            t = msg['stage']
+            when = self.times.pop(t, None)
+            self.server.log_json(COST_TOPIC, msg, time.time_ns() if when is None else when)
+        if len(self.times) > 4 * self.tracker.window:   # stages given up: their times too
+            for t in [t for t in self.times if t < self.tracker.next]:
+                del self.times[t]

@@ -108,7 +108,7 @@ class WatchNode(LqgameNode):
         self._sub(wire.HELLO_TOPIC, String, HELLO_QOS)
         self._sub(wire.RECORDER_READY_TOPIC, String, LATCHED_QOS)
         self._sub(wire.RECORDER_PROGRESS_TOPIC, String, STATUS_QOS)
-        self.timer = self.create_timer(0.1, self._on_timer)
+        self.timer = self.create_timer(0.05, self._on_timer)
         self.client_wait_s, self.client_since, self.client_said = p.client_wait_s, None, False
         players = [n.strip() for n in p.players.split(',') if n.strip()]
         if players:
@@ -197,6 +197,7 @@ class WatchNode(LqgameNode):
         return False
 
     def _on_timer(self):
+        self.view.flush()
         now = time.monotonic()
         if self.close_at is not None:
             if now >= self.close_at:
