@@ -17,7 +17,9 @@ def parse_price_options(values, game):
     Parameters
     ----------
     values : list of str or None
+        The ``--compute-cost`` options.
     game : Game
+        The game (its player names).
 
     Returns
     -------

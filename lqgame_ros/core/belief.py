@@ -76,6 +76,7 @@ def models_of(game, beliefs):
     Parameters
     ----------
     game : Game
+        The true game.
     beliefs : mapping or None
         Player name (or index) -> its model (a :class:`Game`); checked by
         :func:`check_belief`.
@@ -150,7 +151,7 @@ class MixedProfile:
         return self.K @ x + self.offsets(t)
 
     def player(self, player):
-        """The :class:`~lqgame_ros.core.strategy.PlayerStrategy` one player applies."""
+        """Return the :class:`~lqgame_ros.core.strategy.PlayerStrategy` one player applies."""
         return self.players[self.game.index(player)]
 
 
@@ -276,9 +277,11 @@ def scaled_model(game, what, factor):
     Parameters
     ----------
     game : Game
+        The true game.
     what : str
         ``'A'``, ``'B.<player>'`` (that player's ``B^j``) or ``'Q.<player>'``.
     factor : float
+        The scale.
 
     Returns
     -------

@@ -85,6 +85,7 @@ def profile_costs(game, K, Off, x):
     Parameters
     ----------
     game : Game
+        The game played.
     K : ndarray, shape (k, M, n)
         Stacked gains of each profile.
     Off : ndarray, shape (k, ts, M)
@@ -232,6 +233,7 @@ def horizon_game(
     Parameters
     ----------
     game : Game
+        The game.
     horizons : iterable of int
         The finite horizons every player may pick.
     with_inf : bool
@@ -242,6 +244,7 @@ def horizon_game(
         Start of the best-response dynamics (horizons in the range); default
         the game file's horizons, each moved to the nearest action.
     x0 : array_like, optional
+        Initial state (default the game's).
     rtol : float
         A deviation counts when it lowers the payoff by more than this, relative.
 

@@ -93,6 +93,7 @@ def fit_horizons(model, player, ts, x, u, max_horizon=200, with_inf=True):
     model : Game
         The model the player plans with (the game, or its declared belief).
     player : str or int
+        The player, by name or index.
     ts : array_like of int, shape (k,)
         Stages of the samples.
     x : array_like, shape (k, n)
