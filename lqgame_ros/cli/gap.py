@@ -4,7 +4,8 @@ Registered by :func:`lqgame_ros.cli.build_parser` through ``EXTENSIONS``; the
 computation is :func:`lqgame_ros.core.gap.nash_gap` (docs/analysis.md).
 """
 
-from .util import emit, fmt_cost, load_beliefs, load_game_with_horizons, parse_belief_options
+from .util import (emit, fmt_cost, load_beliefs, load_game_with_horizons, parse_belief_options,
+                   warn)
 from ..core.text import format_matrix as fmt_matrix, horizon_text, horizon_value
 
 __all__ = ['add_commands', 'cmd_gap', 'gap_payload']
@@ -44,12 +45,15 @@ def _text(game, res):
 
 def cmd_gap(args):
     from ..core.gap import nash_gap  # numpy and scipy load when the command runs, not to build the parser
+    from ..core.analytic import profile_warnings
     game = load_game_with_horizons(args)
+    warnings = profile_warnings(game)
+    warn('gap', warnings)
     beliefs = load_beliefs(game, args.belief)
     if beliefs:
         return _cmd_gap_beliefs(args, game, beliefs)
     res = nash_gap(game)
-    emit(args, gap_payload(game, res), lambda: _text(game, res))
+    emit(args, dict(gap_payload(game, res), warnings=warnings), lambda: _text(game, res))
     return 0
 
 
@@ -96,5 +100,6 @@ def add_commands(sub, command, game_arg):
     p.add_argument('--horizon', action='append', metavar='NAME=T',
                    help="player horizon T^i, int or inf (repeatable; default: the game file's)")
     p.add_argument('--belief', action='append', metavar='NAME=FILE',
-                   help='player NAME plans with the game FILE as its model (repeatable); '
-                        'the costs are those on GAME, beside the matched costs')
+                   help='player NAME plans with the game FILE as its model (repeatable; same '
+                        'players and dimensions, else exit 2 naming the field); the costs are '
+                        'those on GAME, beside the matched costs')

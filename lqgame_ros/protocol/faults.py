@@ -6,13 +6,18 @@ A run's ``fault`` events (``docs/protocol.md``) are one per player and stage.
 player (same reason and policy); :func:`fault_range_text` is the one line
 of a range, with a hint that fits the policy in force. The plant's log, the
 launcher and ``lqgame evaluate`` print these lines; every fault stays in the
-events, the JSON and the recording.
+events, the JSON and the recording. :func:`summarise_faults` also merges a
+player's ranges scattered over a run (late now and then on a loaded
+machine) into one, so a report stays a few lines whatever the run.
 """
 
 from dataclasses import dataclass
 from typing import Optional, Tuple
 
-__all__ = ['FaultRange', 'fault_ranges', 'fault_range_text', 'fault_lines', 'policy_hint']
+__all__ = ['FaultRange', 'fault_ranges', 'fault_range_text', 'fault_lines', 'policy_hint',
+           'summarise_faults', 'RANGES_PER_PLAYER']
+
+RANGES_PER_PLAYER = 2  # more ranges of one player, reason and policy: one line (summarise_faults)
 
 
 @dataclass
@@ -31,6 +36,14 @@ class FaultRange:
         The ``on_timeout`` policy applied: ``abort``, ``hold`` or ``zero``.
     applied : tuple of float or None
         The control applied at the first stage of the range (``None`` under abort).
+    runs : int
+        How many ranges of consecutive stages this one stands for (more than
+        1: :func:`summarise_faults` merged scattered ranges; ``first`` and
+        ``last`` then span them).
+    missed : int or None
+        With ``runs`` > 1: the stages missed in all of them.
+    longest : tuple of int
+        With ``runs`` > 1: the first and last stage of the longest of them.
 
     """
 
@@ -40,11 +53,32 @@ class FaultRange:
     reason: str
     policy: str
     applied: Optional[Tuple[float, ...]] = None
+    runs: int = 1
+    missed: Optional[int] = None
+    longest: Tuple[int, ...] = ()
 
     @property
     def count(self):
-        """Return the number of stages of the range."""
-        return self.last - self.first + 1
+        """Return the number of stages missed in the range."""
+        return self.missed if self.missed is not None else self.last - self.first + 1
+
+    def payload(self):
+        """
+        Return the range as a JSON object.
+
+        Returns
+        -------
+        dict
+            ``player``, ``reason``, ``policy``, ``first``, ``last``, ``count``,
+            ``applied``; ``runs`` and ``longest`` for merged ranges.
+
+        """
+        out = {'player': self.player, 'reason': self.reason, 'policy': self.policy,
+               'first': self.first, 'last': self.last, 'count': self.count,
+               'applied': None if self.applied is None else list(self.applied)}
+        if self.runs > 1:
+            out.update(runs=self.runs, longest=list(self.longest))
+        return out
 
 
 def fault_ranges(faults):
@@ -67,8 +101,9 @@ def fault_ranges(faults):
     open_ranges, out = {}, []
     for fault in faults:
         name = fault.get('player')
-        if name is None or not isinstance(fault.get('stage'), int):
-            continue
+        if name is None or not isinstance(fault.get('stage'), int) or \
+                fault.get('reason') == 'startup':
+            continue  # a start-up fault (the handshake's, or a node that cannot start): no stage
         t, reason, policy = fault['stage'], fault.get('reason', ''), fault.get('policy', '')
         cur = open_ranges.get(name)
         if cur is not None and cur.last + 1 == t and cur.reason == reason and cur.policy == policy:
@@ -80,6 +115,40 @@ def fault_ranges(faults):
         )
         open_ranges[name] = cur
         out.append(cur)
+    out.sort(key=lambda r: (r.first, r.player))
+    return out
+
+
+def summarise_faults(faults, per_player=RANGES_PER_PLAYER):
+    """
+    Return :func:`fault_ranges`, with a player's scattered ranges merged past ``per_player``.
+
+    Parameters
+    ----------
+    faults : iterable of dict
+        Fault events (see :func:`fault_ranges`).
+    per_player : int, optional
+        The most ranges of one player, reason and policy said one by one.
+
+    Returns
+    -------
+    list of FaultRange
+        Ordered by first stage; a merged range has ``runs`` > 1.
+
+    """
+    by_key = {}
+    for r in fault_ranges(faults):
+        by_key.setdefault((r.player, r.reason, r.policy), []).append(r)
+    out = []
+    for group in by_key.values():
+        if len(group) <= per_player:
+            out += group
+            continue
+        longest = max(group, key=lambda r: (r.count, -r.first))
+        out.append(FaultRange(group[0].player, group[0].first, max(r.last for r in group),
+                              group[0].reason, group[0].policy, group[-1].applied, runs=len(group),
+                              missed=sum(r.count for r in group),
+                              longest=(longest.first, longest.last)))
     out.sort(key=lambda r: (r.first, r.player))
     return out
 
@@ -128,7 +197,11 @@ def fault_range_text(rng, cause=None, hint=True):
     str
 
     """
-    if rng.count == 1:
+    if rng.runs > 1:
+        a, b = rng.longest
+        what = (f'{rng.player} missed {rng.count} stages in {rng.runs} runs from stage {rng.first} '
+                f'to {rng.last} (the longest {a}-{b}, {b - a + 1} stages, {rng.reason}')
+    elif rng.count == 1:
         what = f'{rng.player} missed stage {rng.first} ({rng.reason}'
     else:
         what = (
