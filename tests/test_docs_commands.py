@@ -208,7 +208,7 @@ def test_workspace_commands_are_the_ones_test_workspace_runs():
     source = ELSEWHERE['docs/workspace.md'].read_text()
     named = set(re.findall(r"doc_has\('([^']*)'\)", source))
     for line in command_lines('docs/workspace.md'):
-        node_block = line.startswith(('lqgame-', 'export ROS_DOMAIN_ID=', 'PARAMS='))
+        node_block = line.startswith(('lqgame-', 'export PARAMS=', 'lqgame domain -- bash -c'))
         assert line in named or node_block, f'docs/workspace.md: {line!r} is not run by test_workspace.py'
 
 
@@ -301,6 +301,7 @@ JSON_COMMANDS = {
     'limit': ['config/paper_example.yaml'],
     'sweep': ['config/paper_example.yaml', '--horizons', '1:5'],
     'gap': ['config/three_players.yaml'],
+    'horizons': ['config/paper_example.yaml', '--range', '1:3', '--with-inf'],
     'bound': ['config/paper_example_zero_reference.yaml', '--horizon', 'p1=10', '--horizon', 'p2=10'],
 }
 

@@ -24,7 +24,7 @@ import numpy as np
 from .closedloop import closed_loop_costs, simulate
 from .errors import GameError
 
-__all__ = ['MixedProfile', 'Mismatch', 'check_belief', 'mismatch', 'models_of']
+__all__ = ['MixedProfile', 'Mismatch', 'check_belief', 'mismatch', 'models_of', 'scaled_model']
 
 
 def check_belief(game, belief, player):
@@ -76,6 +76,7 @@ def models_of(game, beliefs):
     Parameters
     ----------
     game : Game
+        The true game.
     beliefs : mapping or None
         Player name (or index) -> its model (a :class:`Game`); checked by
         :func:`check_belief`.
@@ -126,6 +127,7 @@ class MixedProfile:
             if id(model) not in profiles:
                 profiles[id(model)] = FiniteHorizonStrategy(model, horizons)
         self.models = tuple(models)
+        self.limit = None        # the limits of the models are theirs, not the game's
         self.strategies = tuple(profiles[id(m)] for m in models)
         self.horizons = self.strategies[0].horizons
         K = np.empty((game.M, game.n))
@@ -149,7 +151,7 @@ class MixedProfile:
         return self.K @ x + self.offsets(t)
 
     def player(self, player):
-        """The :class:`~lqgame_ros.core.strategy.PlayerStrategy` one player applies."""
+        """Return the :class:`~lqgame_ros.core.strategy.PlayerStrategy` one player applies."""
         return self.players[self.game.index(player)]
 
 
@@ -263,3 +265,46 @@ def mismatch(game, beliefs, horizons=None, x0=None, stages=None, gap=True):
         profile=mixed,
         believers=believers,
     )
+
+
+SCALABLE = ('A', 'B', 'Q')
+
+
+def scaled_model(game, what, factor):
+    """
+    Return ``game`` with one parameter scaled: a model a player may believe.
+
+    Parameters
+    ----------
+    game : Game
+        The true game.
+    what : str
+        ``'A'``, ``'B.<player>'`` (that player's ``B^j``) or ``'Q.<player>'``.
+    factor : float
+        The scale.
+
+    Returns
+    -------
+    Game
+
+    Raises
+    ------
+    GameError
+        Field ``scale`` for another parameter or an unknown player.
+
+    """
+    from dataclasses import replace
+    kind, _, name = what.partition('.')
+    if kind not in SCALABLE or (kind == 'A') != (name == ''):
+        raise GameError('scale', f'cannot scale {what!r}',
+                        "scale 'A', 'B.<player>' or 'Q.<player>', e.g. A or B.p1")
+    if kind == 'A':
+        return replace(game, A=factor * game.A)
+    try:
+        i = game.index(name)
+    except GameError:
+        raise GameError('scale', f'unknown player {name!r} in {what!r}',
+                        game.players_hint(name)) from None
+    players = list(game.players)
+    players[i] = replace(players[i], **{kind: factor * getattr(players[i], kind)})
+    return replace(game, players=tuple(players))
