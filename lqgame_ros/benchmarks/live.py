@@ -120,4 +120,5 @@ def bench_live(rows, stages=3000, repeat=3, nices=(0, 10)):
             note=f'{a:.0f} stages/s with --foxglove and a client decoding every channel at nice '
                  f'{nice} vs {b:.0f} without (best of {repeat} each, alternated, {stages} stages, no '
                  f'recording, the watcher at nice 10); floor {FLOOR}; the client decoded '
-                 f'{min(received[nice])} to {max(received[nice])} messages of about {8 * stages}'))
+                 f'{min(received[nice])} to {max(received[nice])} of the {5 * stages} stage messages '
+                 '(state, output, 2 controls, cost) and the JSON ones'))
