@@ -15,7 +15,6 @@ import shutil
 import socket
 import subprocess
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +39,8 @@ def _client(port, out, nice):
             timeout=600,
         )
     return subprocess.Popen(
-        ['nice', '-n', str(nice), node, str(_JS / 'client.js'), f'ws://127.0.0.1:{port}', '--retry-s',
+        ['nice', '-n', str(nice), node, str(_JS / 'client.js'), f'ws://127.0.0.1:{port}',
+         '--retry-s',
          '120', '--count'],
         stdout=open(out, 'w'),
         stderr=subprocess.STDOUT,
@@ -105,7 +105,8 @@ def bench_live(rows, stages=3000, repeat=3, nices=(0, 10)):
                 if sps is None:
                     rows.append(dict(section='14 live view', case='lockstep with a client',
                                      ours_us=np.nan, reference_us=np.nan, ratio=np.nan,
-                                     note='not measured: needs node, npm and tests/js (a checkout)'))
+                                     note='not measured: needs node, npm and tests/js '
+                                          '(a checkout)'))
                     return
                 served[nice].append(sps)
                 received[nice].append(n)
@@ -115,10 +116,14 @@ def bench_live(rows, stages=3000, repeat=3, nices=(0, 10)):
     for nice in nices:
         a = np.nanmax(served[nice])
         rows.append(dict(
-            section='14 live view', case=f'N=2 lockstep, --foxglove + client (nice {nice}) vs none',
-            ours_us=1e6 / a, reference_us=1e6 / b, ratio=a / b, per_second=a, reference_per_second=b,
+            section='14 live view',
+            case=f'N=2 lockstep, --foxglove + client (nice {nice}) vs none',
+            ours_us=1e6 / a, reference_us=1e6 / b, ratio=a / b, per_second=a,
+            reference_per_second=b,
             note=f'{a:.0f} stages/s with --foxglove and a client decoding every channel at nice '
-                 f'{nice} vs {b:.0f} without (best of {repeat} each, alternated, {stages} stages, no '
+                 f'{nice} vs {b:.0f} without (best of {repeat} each, alternated, {stages} stages, '
+                 'no '
                  f'recording, the watcher at nice 10); floor {FLOOR}; the client decoded '
-                 f'{min(received[nice])} to {max(received[nice])} of the {5 * stages} stage messages '
+                 f'{min(received[nice])} to {max(received[nice])} of the {5 * stages} stage '
+                 'messages '
                  '(state, output, 2 controls, cost) and the JSON ones'))
