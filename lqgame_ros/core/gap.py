@@ -481,7 +481,13 @@ def _gap_sweep_batched(game, hs, sweep, x):
     out = {key: np.full((k, N), np.nan) for key in keys}
     ok = np.ones(k, dtype=bool)
     for i in range(N):
-        br, gp, res, good = _player_gap_many(game, sweep.K, sweep.L, sweep.cost[:, i], x, i)
+        try:
+            with np.errstate(all='ignore'):      # what overflows is refused by the checks
+                br, gp, res, good = _player_gap_many(game, sweep.K, sweep.L, sweep.cost[:, i],
+                                                     x, i)
+        except np.linalg.LinAlgError:           # a singular batch: every T goes through nash_gap
+            br = gp = res = np.full(k, np.nan)
+            good = np.zeros(k, dtype=bool)
         out['best_response_cost'][:, i], out['gap'][:, i], out['residual'][:, i] = br, gp, res
         ok &= good
     out['cost'][:] = sweep.cost
