@@ -30,105 +30,46 @@ from ..protocol import wire
 from ..protocol.checks import Rejections, Stream, StreamBytes, check_vector
 from ..protocol.codec import VectorCodec, labels, new_run_id
 from ..protocol.events import Refused, event_text, game_digest, read_json
-from ..protocol.handshake import (
-    failure_line,
-    read_failed,
-    read_hello,
-    requested_horizons,
-    startup_missing,
-)
+from ..protocol.handshake import (failure_line, read_failed, read_hello, requested_horizons,
+                                  startup_missing)
 from ..protocol.lockstep import MIN_WINDOW, Drain, Lockstep, Sink
 from ..resources import resolve_param_path
-from .common import (
-    HELLO_QOS,
-    LATCHED_QOS,
-    STATUS_QOS,
-    STREAM_QOS,
-    LqgameNode,
-    Param,
-    ParameterError,
-    key_param,
-    node_main,
-    run_id_param,
-)
+from .common import (HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param,
+                     ParameterError, key_param, node_main, run_id_param)
 
 __all__ = ['PlantNode', 'main', 'PARAMETERS']
 
 PARAMETERS = (
-    Param(
-        'game_file',
-        '',
-        'the game file, or the name of a shipped game',
-        required=True,
-        example='paper_example',
-    ),
+    Param('game_file', '', 'the game file, or the name of a shipped game', required=True,
+          example='paper_example'),
     Param('stages', 60, 'number of stages S to play'),
-    Param(
-        'x0',
-        '',
-        "initial state override, e.g. [1.0, 0.0, 2.0] (empty: the game file's)",
-        kind='any',
-    ),
+    Param('x0', '', "initial state override, e.g. [1.0, 0.0, 2.0] (empty: the game file's)",
+          kind='any'),
     Param('timeout_s', 10.0, 'lockstep: seconds to wait for each control', kind='double'),
-    Param(
-        'on_timeout',
-        'abort',
-        "a late or missing control: 'abort', 'hold' (its last control) or 'zero'",
-    ),
-    Param(
-        'rate_hz',
-        0.0,
-        '0: lockstep as fast as possible; > 0: one stage every 1/rate_hz s',
-        kind='double',
-    ),
+    Param('on_timeout', 'abort',
+          "a late or missing control: 'abort', 'hold' (its last control) or 'zero'"),
+    Param('rate_hz', 0.0, '0: lockstep as fast as possible; > 0: one stage every 1/rate_hz s',
+          kind='double'),
     Param('wait_for_recorder', False, 'start only once the recorder of this run is ready'),
-    Param(
-        'wait_for_readers',
-        '',
-        'start only once these nodes (comma separated) subscribe to the '
-        'state, e.g. a watcher (lqgame_watch)',
-    ),
-    Param(
-        'recorder_window',
-        256,
-        'with wait_for_recorder: stages it may run ahead of the '
-        f'recorder (0: any; else at least {MIN_WINDOW})',
-    ),
-    Param(
-        'startup_timeout_s',
-        60.0,
-        'give up if the handshake is not complete by then (s)',
-        kind='double',
-    ),
-    Param(
-        'drain_timeout_s',
-        10.0,
-        "after 'done': wait this long at most for the recorder to close the bag",
-        kind='double',
-    ),
+    Param('wait_for_readers', '', 'start only once these nodes (comma separated) subscribe to the '
+          'state, e.g. a watcher (lqgame_watch)'),
+    Param('recorder_window', 256, 'with wait_for_recorder: stages it may run ahead of the '
+          f'recorder (0: any; else at least {MIN_WINDOW})'),
+    Param('startup_timeout_s', 60.0, 'give up if the handshake is not complete by then (s)',
+          kind='double'),
+    Param('drain_timeout_s', 10.0,
+          "after 'done': wait this long at most for the recorder to close the bag", kind='double'),
     Param('result_file', '', 'write a JSON summary here at the end (atomically)'),
     Param('run_id', '', 'the run id every message carries (default: a random one)', kind='any'),
-    Param(
-        'progress_period_s',
-        0.0,
-        '> 0: write lqgame-progress lines on stderr this often (s)',
-        kind='double',
-    ),
+    Param('progress_period_s', 0.0, '> 0: write lqgame-progress lines on stderr this often (s)',
+          kind='double'),
     Param('key_file', '', 'authenticate the run with this key file (64 hex digits, mode 0600)'),
-    Param(
-        'noise',
-        '',
-        'process noise: a standard deviation, one per state, or an n x n '
-        'covariance (empty: none)',
-        kind='any',
-    ),
+    Param('noise', '', 'process noise: a standard deviation, one per state, or an n x n '
+          'covariance (empty: none)', kind='any'),
     Param('seed', 0, 'seed of the process noise (equal seeds give equal runs)'),
-    Param(
-        'horizons',
-        '',
-        'horizons the players must announce, e.g. [p2=8] (refused otherwise; ' 'empty: any)',
-        kind='any',
-    ),
+    Param('horizons', '',
+          'horizons the players must announce, e.g. [p2=8] (refused otherwise; ' 'empty: any)',
+          kind='any'),
 )
 
 
@@ -171,37 +112,21 @@ def read_parameters(p):
     _integer(p.stages, 'stages', 'e.g. -p stages:=60')
     if p.on_timeout not in wire.ON_TIMEOUT:
         choices = ', '.join(wire.ON_TIMEOUT)
-        raise ParameterError(
-            'on_timeout',
-            f'must be one of {choices}, got {p.on_timeout!r}',
-            choice_hint(p.on_timeout, wire.ON_TIMEOUT, f'choose from {choices}'),
-        )
+        raise ParameterError('on_timeout', f'must be one of {choices}, got {p.on_timeout!r}',
+                             choice_hint(p.on_timeout, wire.ON_TIMEOUT, f'choose from {choices}'))
     if not p.timeout_s > 0 or not math.isfinite(p.timeout_s):
-        raise ParameterError(
-            'timeout_s',
-            f'must be a positive number, got {p.timeout_s}',
-            'seconds to wait for each control, e.g. -p timeout_s:=10.0',
-        )
-    window = _integer(
-        p.recorder_window,
-        'recorder_window',
-        'stages the plant may run ahead of the recorder, e.g. ' '-p recorder_window:=256',
-        minimum=0,
-    )
+        raise ParameterError('timeout_s', f'must be a positive number, got {p.timeout_s}',
+                             'seconds to wait for each control, e.g. -p timeout_s:=10.0')
+    window = _integer(p.recorder_window, 'recorder_window', 'stages the plant may run ahead '
+                      'of the recorder, e.g. -p recorder_window:=256', minimum=0)
     if 0 < window < MIN_WINDOW:
-        raise ParameterError(
-            'recorder_window',
-            f'must be 0 or at least {MIN_WINDOW}, got {window} '
-            f'(the recorder reports its progress every {wire.PROGRESS_EVERY} '
-            'outputs)',
-            f'e.g. -p recorder_window:={MIN_WINDOW}',
-        )
+        raise ParameterError('recorder_window',
+                             f'must be 0 or at least {MIN_WINDOW}, got {window} '
+                             f'(the recorder reports its progress every {wire.PROGRESS_EVERY} '
+                             'outputs)', f'e.g. -p recorder_window:={MIN_WINDOW}')
     if not p.rate_hz >= 0 or not math.isfinite(p.rate_hz):
-        raise ParameterError(
-            'rate_hz',
-            f'must be >= 0, got {p.rate_hz}',
-            'stages per second, ' 'e.g. -p rate_hz:=20.0 (0: lockstep, as fast as possible)',
-        )
+        raise ParameterError('rate_hz', f'must be >= 0, got {p.rate_hz}', 'stages per second, '
+                             'e.g. -p rate_hz:=20.0 (0: lockstep, as fast as possible)')
     game = load_game(resolve_param_path(p.game_file))
     x0 = parse_vector(p.x0, 'x0', 'e.g. -p x0:=[1.0,0.0,2.0]')
     if x0 is not None:
@@ -219,33 +144,22 @@ class _Wire(Sink):
         run, key = node.run_id, node.key
         matched = PublisherEventCallbacks(matched=node.on_matched)
         self.node = node
-        self.status_pub = node.create_publisher(
-            String, wire.STATUS_TOPIC, STATUS_QOS, event_callbacks=matched
-        )
-        self.state_pub = node.create_publisher(
-            JointState, wire.STATE_TOPIC, STREAM_QOS, event_callbacks=matched
-        )
-        self.output_pub = node.create_publisher(
-            JointState, wire.OUTPUT_TOPIC, STREAM_QOS, event_callbacks=matched
-        )
-        self.disturbance_pub = (
-            node.create_publisher(
-                JointState, wire.DISTURBANCE_TOPIC, STREAM_QOS, event_callbacks=matched
-            )
-            if noise is not None
-            else None
-        )
-        self.state_codec = VectorCodec(
-            wire.STATE_TOPIC, 'plant', run, labels('state', game.n), key
-        )
-        self.output_codec = VectorCodec(
-            wire.OUTPUT_TOPIC, 'plant', run, labels('output', game.p), key
-        )
-        self.disturbance_codec = (
-            VectorCodec(wire.DISTURBANCE_TOPIC, 'plant', run, labels('disturbance', game.n), key)
-            if noise is not None
-            else None
-        )
+        self.status_pub = node.create_publisher(String, wire.STATUS_TOPIC, STATUS_QOS,
+                                                event_callbacks=matched)
+        self.state_pub = node.create_publisher(JointState, wire.STATE_TOPIC, STREAM_QOS,
+                                               event_callbacks=matched)
+        self.output_pub = node.create_publisher(JointState, wire.OUTPUT_TOPIC, STREAM_QOS,
+                                                event_callbacks=matched)
+        self.disturbance_pub = self.disturbance_codec = None
+        if noise is not None:
+            self.disturbance_pub = node.create_publisher(JointState, wire.DISTURBANCE_TOPIC,
+                                                         STREAM_QOS, event_callbacks=matched)
+            self.disturbance_codec = VectorCodec(wire.DISTURBANCE_TOPIC, 'plant', run,
+                                                 labels('disturbance', game.n), key)
+        self.state_codec = VectorCodec(wire.STATE_TOPIC, 'plant', run, labels('state', game.n),
+                                       key)
+        self.output_codec = VectorCodec(wire.OUTPUT_TOPIC, 'plant', run, labels('output', game.p),
+                                        key)
         self.status_msg = String()
         self.run_id, self.key = run, key
         self.logger = node.get_logger()
@@ -264,9 +178,7 @@ class _Wire(Sink):
         self.status_pub.publish(self.status_msg)
 
     def log(self, level, text):
-        {'info': self.logger.info, 'warn': self.logger.warn, 'error': self.logger.error}[level](
-            text
-        )
+        getattr(self.logger, level)(text)
 
     def ended(self, outcome):
         self.node.on_ended(outcome)
@@ -274,12 +186,10 @@ class _Wire(Sink):
     def counts(self):
         """Return the subscriber counts the handshake needs."""
         dist = self.disturbance_pub
-        return {
-            'state': self.state_pub.get_subscription_count(),
-            'output': self.output_pub.get_subscription_count(),
-            'status': self.status_pub.get_subscription_count(),
-            'disturbance': dist.get_subscription_count() if dist is not None else None,
-        }
+        return {'state': self.state_pub.get_subscription_count(),
+                'output': self.output_pub.get_subscription_count(),
+                'status': self.status_pub.get_subscription_count(),
+                'disturbance': dist.get_subscription_count() if dist is not None else None}
 
 
 class PlantNode(LqgameNode):
@@ -303,16 +213,9 @@ class PlantNode(LqgameNode):
         self.startup_deadline = time.monotonic() + p.startup_timeout_s
         self.out = _Wire(self, self.game, noise)
         window = p.recorder_window if self.wait_for_recorder else 0
-        self.lockstep = Lockstep(
-            self.game,
-            p.stages,
-            self.out,
-            timeout_s=p.timeout_s,
-            on_timeout=p.on_timeout,
-            rate_hz=p.rate_hz,
-            window=window,
-            noise=noise,
-        )
+        self.lockstep = Lockstep(self.game, p.stages, self.out, timeout_s=p.timeout_s,
+                                 on_timeout=p.on_timeout, rate_hz=p.rate_hz, window=window,
+                                 noise=noise)
         self.rejections = Rejections(period_s=1.0, per_kind=True)  # player -> reason -> count
         self.hellos = {}
         self.beliefs = {}  # player -> the digest of the belief its hello declares
@@ -332,29 +235,21 @@ class PlantNode(LqgameNode):
             StreamBytes(st) for st in streams
         ]  # the fast path; .stream: the check
         self.control_subs = [  # raw: the CDR bytes (see _on_control)
-            self.create_subscription(
-                JointState,
-                wire.control_topic(name),
-                partial(self._on_control, i),
-                STREAM_QOS,
-                raw=True,
-            )
+            self.create_subscription(JointState, wire.control_topic(name),
+                                     partial(self._on_control, i), STREAM_QOS, raw=True)
             for i, name in enumerate(game.names)
         ]
         self.create_subscription(String, wire.HELLO_TOPIC, self._on_hello, HELLO_QOS)
         self.create_subscription(String, wire.FAILED_TOPIC, self._on_failed, HELLO_QOS)
         if self.wait_for_recorder:
-            self.create_subscription(
-                String, wire.RECORDER_READY_TOPIC, self._on_recorder_ready, LATCHED_QOS
-            )
+            self.create_subscription(String, wire.RECORDER_READY_TOPIC, self._on_recorder_ready,
+                                     LATCHED_QOS)
         if self.lockstep.flow:
-            self.create_subscription(
-                String, wire.RECORDER_PROGRESS_TOPIC, self._on_recorder_progress, STATUS_QOS
-            )
+            self.create_subscription(String, wire.RECORDER_PROGRESS_TOPIC,
+                                     self._on_recorder_progress, STATUS_QOS)
         self.game_text = dumps_game(game)
-        self.create_publisher(String, wire.GAME_TOPIC, LATCHED_QOS).publish(
-            String(data=self.game_text)
-        )
+        game_pub = self.create_publisher(String, wire.GAME_TOPIC, LATCHED_QOS)
+        game_pub.publish(String(data=self.game_text))
         ls = self.lockstep
         self.create_timer(min(0.05, ls.timeout_s / 5), self._supervise)
         self.pacer = self.grace = None
@@ -368,17 +263,11 @@ class PlantNode(LqgameNode):
 
     def _announce(self):
         ls, game = self.lockstep, self.game
-        self.out.event(
-            'waiting',
-            players=list(game.names),
-            stages=ls.stages,
-            control_subscribers=1 + (1 if self.wait_for_recorder else 0),
-            recorder=self.wait_for_recorder,
-            game_sha256=game_digest(self.game_text),
-            authenticated=self.key is not None,
-            noise=ls.noise is not None,
-            node=self.get_name(),
-        )
+        self.out.event('waiting', players=list(game.names), stages=ls.stages,
+                       control_subscribers=1 + (1 if self.wait_for_recorder else 0),
+                       recorder=self.wait_for_recorder, game_sha256=game_digest(self.game_text),
+                       authenticated=self.key is not None, noise=ls.noise is not None,
+                       node=self.get_name())
         pace = 'lockstep' if ls.rate_hz == 0 else f'{ls.rate_hz:g} Hz'
         self.get_logger().info(
             f'{game.name}: {game.N} players ({", ".join(game.names)}), {ls.stages} stages, '
@@ -390,9 +279,8 @@ class PlantNode(LqgameNode):
 
     def _progress(self, mark='run'):
         """Write ``lqgame-progress <completed> <S> start|run|done`` on stderr, for the launcher."""
-        sys.stderr.write(
-            f'{wire.PROGRESS_PREFIX} {self.lockstep.completed} ' f'{self.lockstep.stages} {mark}\n'
-        )
+        ls = self.lockstep
+        sys.stderr.write(f'{wire.PROGRESS_PREFIX} {ls.completed} {ls.stages} {mark}\n')
         sys.stderr.flush()
 
     # ------------------------------------------------------------------ handshake
@@ -402,9 +290,8 @@ class PlantNode(LqgameNode):
 
     def _on_recorder_ready(self, msg):
         try:
-            info = read_json(
-                msg.data, wire.RECORDER_READY_TOPIC, self.key, require=('state', 'run_id')
-            )
+            info = read_json(msg.data, wire.RECORDER_READY_TOPIC, self.key,
+                             require=('state', 'run_id'))
         except Refused as err:
             self._refused_message(wire.RECORDER_READY_TOPIC, err)
             return
@@ -419,9 +306,8 @@ class PlantNode(LqgameNode):
 
     def _on_recorder_progress(self, msg):
         try:
-            info = read_json(
-                msg.data, wire.RECORDER_PROGRESS_TOPIC, self.key, require=('run_id', 'stage')
-            )
+            info = read_json(msg.data, wire.RECORDER_PROGRESS_TOPIC, self.key,
+                             require=('run_id', 'stage'))
             run, stage = info['run_id'], int(info['stage'])
         except Refused as err:
             self._refused_message(wire.RECORDER_PROGRESS_TOPIC, err)
@@ -435,9 +321,8 @@ class PlantNode(LqgameNode):
         """Take a player's hello on /lqgame/hello: ``{"player", "run_id", "horizon", ...}``."""
         names = self.game.names
         try:
-            hello = read_json(
-                msg.data, wire.HELLO_TOPIC, self.key, require=('player', 'run_id', 'horizon')
-            )
+            hello = read_json(msg.data, wire.HELLO_TOPIC, self.key,
+                              require=('player', 'run_id', 'horizon'))
         except Refused as err:
             claimed = _claimed_player(msg.data, self.run_id)
             if claimed in names:  # said to be from one of our players: a 'rejected' event
@@ -451,21 +336,13 @@ class PlantNode(LqgameNode):
         elif verdict.kind == 'refused':
             self._reject(names.index(verdict.player), verdict.reason, 0, verdict.detail)
             if verdict.reason == 'horizon':
-                self._startup_failed(
-                    {
-                        'node': wire.player_node(verdict.player),
-                        'role': 'player',
-                        'player': verdict.player,
-                        'run_id': self.run_id,
-                        'reason': 'horizon',
-                        'detail': verdict.detail,
-                    }
-                )
+                self._startup_failed({'node': wire.player_node(verdict.player), 'role': 'player',
+                                      'player': verdict.player, 'run_id': self.run_id,
+                                      'reason': 'horizon', 'detail': verdict.detail})
         elif verdict.kind == 'ok':
             if verdict.player not in self.hellos:
-                self.get_logger().info(
-                    f'{verdict.player} ready (horizon ' f'{wire.horizon_text(verdict.horizon)})'
-                )
+                T = wire.horizon_text(verdict.horizon)
+                self.get_logger().info(f'{verdict.player} ready (horizon {T})')
             T = verdict.horizon
             self.hellos[verdict.player] = 'inf' if T == math.inf else T
             if isinstance(hello.get('belief_sha256'), str):  # a declared private model
@@ -475,16 +352,13 @@ class PlantNode(LqgameNode):
     def _on_failed(self, msg):
         """Take a node's ``failed`` message: a node of this run cannot start."""
         try:
-            info = read_json(
-                msg.data, wire.FAILED_TOPIC, self.key, require=('node', 'role', 'reason', 'detail')
-            )
+            info = read_json(msg.data, wire.FAILED_TOPIC, self.key,
+                             require=('node', 'role', 'reason', 'detail'))
         except Refused as err:
             self._refused_message(wire.FAILED_TOPIC, err)
             if err.reason == 'auth':
-                self.get_logger().warn(
-                    'an unsigned failure report (not acted on in an '
-                    f'authenticated run): {msg.data[:300]}'
-                )
+                self.get_logger().warn('an unsigned failure report (not acted on in an '
+                                       f'authenticated run): {msg.data[:300]}')
             return
         info = read_failed(info, self.run_id, self.game.names, self.wait_for_recorder)
         if info is not None:
@@ -500,25 +374,16 @@ class PlantNode(LqgameNode):
             k: info.get(k) for k in ('node', 'role', 'player', 'run_id', 'reason', 'detail')
         }
         self.failure['line'] = failure_line(info)
-        fault = {
-            'player': info.get('player'),
-            'stage': 0,
-            'reason': 'startup',
-            'node': info.get('node'),
-            'cause': info.get('reason'),
-            'detail': info.get('detail'),
-            'missing': self._missing(),
-        }
+        fault = {'player': info.get('player'), 'stage': 0, 'reason': 'startup',
+                 'node': info.get('node'), 'cause': info.get('reason'),
+                 'detail': info.get('detail'), 'missing': self._missing()}
         ls.faults.append(fault)
         self.out.event('fault', **fault)
         ls.finish('aborted')
 
     def _missing(self):
-        players_up = [
-            name
-            for name, sub in zip(self.game.names, self.control_subs)
-            if sub.get_publisher_count() > 0
-        ]
+        players_up = [name for name, sub in zip(self.game.names, self.control_subs)
+                      if sub.get_publisher_count() > 0]
         return startup_missing(
             self.game.names,
             self.hellos,
@@ -527,40 +392,21 @@ class PlantNode(LqgameNode):
             players_up=players_up,
             counts=self.out.counts(),
             readers=self.readers,
-            readers_there=(
-                {i.node_name for i in self.get_subscriptions_info_by_topic(wire.STATE_TOPIC)}
-                if self.readers
-                else ()
-            ),
-        )
+            readers_there={i.node_name for i in self.get_subscriptions_info_by_topic(
+                wire.STATE_TOPIC)} if self.readers else ())
 
     def _check_ready(self):
         ls = self.lockstep
         if ls.t != 0 or ls.outcome is not None or self._missing():
             return
-        noise = (
-            {}
-            if ls.noise is None
-            else {'noise_covariance': ls.noise.noise.cov, 'seed': ls.noise.seed}
-        )
-        self.out.event(
-            'start',
-            stages=ls.stages,
-            players=list(self.game.names),
-            horizons={name: self.hellos[name] for name in self.game.names},
-            x0=ls.x,
-            on_timeout=ls.on_timeout,
-            rate_hz=ls.rate_hz,
-            timeout_s=ls.timeout_s,
-            game=self.game.name,
-            beliefs=self.beliefs,
-            **noise,
-        )
-        self.get_logger().info(
-            'every player and the recorder are matched: starting'
-            if self.wait_for_recorder
-            else 'every player is matched: starting'
-        )
+        noise = ({} if ls.noise is None
+                 else {'noise_covariance': ls.noise.noise.cov, 'seed': ls.noise.seed})
+        self.out.event('start', stages=ls.stages, players=list(self.game.names),
+                       horizons={name: self.hellos[name] for name in self.game.names}, x0=ls.x,
+                       on_timeout=ls.on_timeout, rate_hz=ls.rate_hz, timeout_s=ls.timeout_s,
+                       game=self.game.name, beliefs=self.beliefs, **noise)
+        self.get_logger().info('every player and the recorder are matched: starting'
+                               if self.wait_for_recorder else 'every player is matched: starting')
         if self.report > 0:
             self._progress('start')
         ls.start()
@@ -586,27 +432,17 @@ class PlantNode(LqgameNode):
         try:
             msg = deserialize_message(data, JointState)
         except RuntimeError:  # rclpy's RMWError: bytes published raw that are no JointState
-            self._reject(
-                i,
-                'malformed',
-                self.lockstep.t,
-                f'{len(data)} bytes that are not a sensor_msgs/JointState',
-            )
+            self._reject(i, 'malformed', self.lockstep.t,
+                         f'{len(data)} bytes that are not a sensor_msgs/JointState')
             return
         self._check_control(i, msg)
 
     def _check_control(self, i, msg):
         """Check with the protocol's vector check, then the stage due, once per stage."""
         t = msg.header.stamp.sec
-        why = check_vector(
-            self.control_bytes[i].stream,
-            t,
-            msg.header.stamp.nanosec,
-            msg.header.frame_id,
-            msg.name,
-            msg.position,
-            extra=(len(msg.velocity), len(msg.effort)),
-        )
+        why = check_vector(self.control_bytes[i].stream, t, msg.header.stamp.nanosec,
+                           msg.header.frame_id, msg.name, msg.position,
+                           extra=(len(msg.velocity), len(msg.effort)))
         if why is None:
             why = self.lockstep.offer(i, t, np.array(msg.position, dtype=float))
             self._after_accept()
@@ -622,32 +458,23 @@ class PlantNode(LqgameNode):
         """Count a JSON message refused (malformed, or without this run's MAC) under its topic."""
         n = self.rejections.add(topic, err.reason)
         if n is not None:
-            self.get_logger().warn(
-                f'refused a message on {topic} ({err.reason}): {err}; ' f'{n} so far'
-            )
+            self.get_logger().warn(f'refused a message on {topic} ({err.reason}): {err}; '
+                                   f'{n} so far')
 
     def _reject(self, i, reason, t, detail):
         name = self.game.names[i]
         n = self.rejections.add(name, reason)
         if n is not None:  # a log line and a status event at most once a second per player, reason
             self.get_logger().warn(f'rejected control from {name}: {detail}')
-            self.out.event(
-                'rejected',
-                player=name,
-                reason=reason,
-                stage=t,
-                at_stage=self.lockstep.t,
-                detail=detail,
-                count=n,
-            )
+            self.out.event('rejected', player=name, reason=reason, stage=t,
+                           at_stage=self.lockstep.t, detail=detail, count=n)
 
     # ------------------------------------------------------------------ timers
     def _supervise(self):
         ls = self.lockstep
         if self.drain is not None:
-            if self.drain.done(
-                self.recorder_closed, lambda: self.readers_elsewhere(wire.STATE_TOPIC)
-            ):
+            if self.drain.done(self.recorder_closed,
+                               lambda: self.readers_elsewhere(wire.STATE_TOPIC)):
                 self.finish(self.done_code)
             return
         if ls.t == 0 and ls.outcome is None:
@@ -688,31 +515,16 @@ class PlantNode(LqgameNode):
         """Return the run's JSON summary (the ``result_file``)."""
         ls = self.lockstep
         cost = ls.costs()
-        out = {
-            'run_id': self.run_id,
-            'game': self.game.name,
-            'outcome': ls.outcome,
-            'stages': ls.completed,
-            'requested_stages': ls.stages,
-            'final_state': ls.x.tolist(),
-            'x0': ls.x1.tolist(),
-            'players': {
-                name: {
-                    'cost': float(cost[i]),
-                    'rejected': self.rejections.of(name),
-                    'horizon': self.hellos.get(name),
-                }
-                for i, name in enumerate(self.game.names)
-            },
-            'faults': ls.faults,
-            'rejected': self.rejections.total,
-            'authenticated': self.key is not None,
-            'elapsed_s': ls.elapsed_s,
-            'stages_per_second': ls.stages_per_second,
-            'on_timeout': ls.on_timeout,
-            'rate_hz': ls.rate_hz,
-            'recorder_waits': {'count': ls.holds, 'seconds': ls.held_s},
-        }
+        out = {'run_id': self.run_id, 'game': self.game.name, 'outcome': ls.outcome,
+               'stages': ls.completed, 'requested_stages': ls.stages, 'final_state': ls.x.tolist(),
+               'x0': ls.x1.tolist(),
+               'players': {name: {'cost': float(cost[i]), 'rejected': self.rejections.of(name),
+                                  'horizon': self.hellos.get(name)}
+                           for i, name in enumerate(self.game.names)},
+               'faults': ls.faults, 'rejected': self.rejections.total,
+               'authenticated': self.key is not None, 'elapsed_s': ls.elapsed_s,
+               'stages_per_second': ls.stages_per_second, 'on_timeout': ls.on_timeout,
+               'rate_hz': ls.rate_hz, 'recorder_waits': {'count': ls.holds, 'seconds': ls.held_s}}
         if self.failure is not None:
             out['startup_failure'] = self.failure
         return out
@@ -725,23 +537,15 @@ class PlantNode(LqgameNode):
         if self.report > 0:
             self._progress('done')
         s, ls = self.summary(), self.lockstep
-        self.out.event(
-            'done',
-            outcome=outcome,
-            stages=s['stages'],
-            requested_stages=ls.stages,
-            final_state=s['final_state'],
-            costs={n: p['cost'] for n, p in s['players'].items()},
-            faults=len(ls.faults),
-            rejected={n: self.rejections.of(n) for n in self.game.names},
-            stages_per_second=s['stages_per_second'],
-            expect=ls.expectations(),
-        )
+        self.out.event('done', outcome=outcome, stages=s['stages'], requested_stages=ls.stages,
+                       final_state=s['final_state'],
+                       costs={n: p['cost'] for n, p in s['players'].items()},
+                       faults=len(ls.faults),
+                       rejected={n: self.rejections.of(n) for n in self.game.names},
+                       stages_per_second=s['stages_per_second'], expect=ls.expectations())
         log = self.get_logger().info if outcome == 'completed' else self.get_logger().error
-        log(
-            f'{outcome}: {s["stages"]} of {ls.stages} stages, {s["stages_per_second"]:.0f} '
-            f'stages/s, {len(ls.faults)} faults, {self.rejections.total} rejected messages'
-        )
+        log(f'{outcome}: {s["stages"]} of {ls.stages} stages, {s["stages_per_second"]:.0f} '
+            f'stages/s, {len(ls.faults)} faults, {self.rejections.total} rejected messages')
         self._write_result()
         self.done_code = {
             'completed': wire.EXIT_OK,
@@ -754,10 +558,8 @@ class PlantNode(LqgameNode):
         # executor; wait_for_all_acked would block discovery. Bounded: a killed player stays
         # matched until its lease expires.
         # (no recorder to wait for when it is the node that could not start)
-        self.drain = Drain(
-            self.wait_for_recorder and (self.failure or {}).get('role') != 'recorder',
-            self.drain_timeout_s,
-        )
+        recorder = self.wait_for_recorder and (self.failure or {}).get('role') != 'recorder'
+        self.drain = Drain(recorder, self.drain_timeout_s)
         if self.drain.done(self.recorder_closed, lambda: self.readers_elsewhere(wire.STATE_TOPIC)):
             self.finish(self.done_code)
 
