@@ -10,7 +10,7 @@ import contextlib
 import math
 import sys
 
-from .util import EXIT_BAD_INPUT, CliError, emit, fmt_cost, progress_bar
+from .util import EXIT_BAD_INPUT, CliError, emit, fmt_cost, progress_bar, warn
 from ..core.errors import UsageError
 from ..core.text import horizon_text
 
@@ -30,32 +30,104 @@ def _cost_table(names, horizons, columns):
     return rows
 
 
-def describe_fault(f):
-    if f.get('reason') == 'startup':
-        return 'start-up handshake incomplete: missing ' + ', '.join(f.get('missing') or ['?'])
-    what = {'timeout': 'did not answer', 'late': 'was late for'}.get(f.get('reason'), f.get('reason'))
-    text = f'player {f.get("player")} {what} stage {f.get("stage")} (on_timeout={f.get("policy")}'
-    if 'applied' in f:
-        text += f', applied {f["applied"]}'
-    return text + ')'
-
-
-def fault_hint(f, external=()):
-    """What may help after a fault of ``lqgame run`` (``None`` if nothing specific).
-
-    ``external``: the run's external players.
+def fault_hint(r, external=(), log=None, exit_code=None):
     """
+    Say what may help after a fault range of ``lqgame run`` (``None`` if nothing specific).
+
+    Parameters
+    ----------
+    r : FaultRange or dict
+        A range of :func:`lqgame_ros.protocol.faults.summarise_faults` (or one fault).
+    external : tuple of str
+        The run's external players.
+    log : str, optional
+        The player's log file, when it is kept: under hold or zero the hint
+        says where to read why the player stopped.
+    exit_code : int, optional
+        The player's exit code (not 0: it stopped, rather than was late).
+
+    Returns
+    -------
+    str or None
+        The hint.
+
+    """
+    get = r.get if isinstance(r, dict) else lambda key, default=None: getattr(r, key, default)
     logs = '--log-dir DIR keeps the node logs'
-    if f.get('reason') == 'startup':
-        missing = f.get('missing') or []
+    if get('reason') == 'startup' and get('node'):
+        return f'its log, or the terminal where it runs, has the rest ({logs})'
+    if get('reason') == 'startup':
+        missing = get('missing') or []
         if any(f'hello from {name}' in missing for name in external):
-            return ('start the external players with the same --domain-id (and --network when they run on '
-                    f'another host), or raise --startup-timeout; {logs}')
-        return f'a node may have failed at start-up or be slow; raise --startup-timeout, or read the logs ({logs})'
-    if f.get('reason') in ('timeout', 'late'):
-        return ('a slow or stopped player: raise --timeout, or use --on-timeout hold|zero to keep playing '
-                f'without it ({logs})')
-    return None
+            return ('start the external players with the same --domain-id (and --network when '
+                    f'they run on another host), or raise --startup-timeout; {logs}')
+        return ('a node may have failed at start-up or be slow; raise --startup-timeout, or read '
+                f'the logs ({logs})')
+    if get('reason') not in ('timeout', 'late'):
+        return None
+    if get('policy') in ('hold', 'zero'):
+        player = get('player')
+        late = get('reason') == 'late' and exit_code in (None, 0)
+        why = f'why {player} ' + ('was late' if late else 'stopped')
+        if player in external:
+            return f'{player} runs elsewhere: its own terminal or log says {why}'
+        return f'{why}: its log {log}' if log else f'{why}: its log ({logs})'
+    return ('a slow or stopped player: raise --timeout, or use --on-timeout hold|zero to keep '
+            f'playing without it ({logs})')
+
+
+def _startup_text(fault):
+    """A start-up fault's line: the node that cannot start and why, else what is missing."""
+    if fault.get('node'):
+        return (f'{str(fault["node"])[:60]} cannot start ({str(fault.get("cause"))[:40]}): '
+                f'{str(fault.get("detail"))[:300]}')
+    return 'start-up handshake incomplete: missing ' + ', '.join(fault.get('missing') or ['?'])
+
+
+def _range_text(r, exit_code=None):
+    """One range's line (:func:`~lqgame_ros.protocol.faults.fault_range_text`), with its exit code."""
+    from ..protocol.faults import fault_range_text
+    cause = f'its process exited with {exit_code}' if exit_code not in (None, 0) else None
+    return fault_range_text(r, cause, hint=False)
+
+
+def run_fault_lines(faults, exit_codes=None, external=(), logs=None):
+    """
+    Say a run's faults, one line per range of consecutive stages of one player.
+
+    Parameters
+    ----------
+    faults : list of dict
+        The run's fault events.
+    exit_codes : dict, optional
+        Node name -> exit code (said for a player whose process failed).
+    external : tuple of str
+        The run's external players.
+    logs : str, optional
+        The node log directory, when it is kept.
+
+    Returns
+    -------
+    list of str
+        One line per range, with its hint.
+
+    """
+    import os
+
+    from ..protocol import wire
+    from ..protocol.faults import summarise_faults
+    lines = []
+    for f in faults:
+        if f.get('reason') == 'startup':
+            hint = fault_hint(f, external)
+            lines.append(_startup_text(f) + (f'; {hint}' if hint else ''))
+    for r in summarise_faults(faults):
+        node = wire.player_node(r.player)
+        code = (exit_codes or {}).get(node)
+        log = os.path.join(logs, f'{node}.log') if logs else None
+        hint = fault_hint(r, external, log if log and os.path.exists(log) else None, code)
+        lines.append(_range_text(r, code) + (f'; {hint}' if hint else ''))
+    return lines
 
 
 # --------------------------------------------------------------------------- run
@@ -76,7 +148,42 @@ def _announce(args):
     return announce
 
 
-def _report(args, res, external=()):
+def external_horizon_lines(res, config):
+    """
+    Say which horizon each external player announced, and which was asked for.
+
+    Parameters
+    ----------
+    res : RunResult
+        Its ``horizons`` are the ones the players announced in their hellos.
+    config : RunConfig
+        Its ``horizons`` are the ones asked for (``--horizon``).
+
+    Returns
+    -------
+    list of str
+        One line per external player that said hello.
+
+    """
+    lines = []
+    asked = {name: config.horizon_of(name) for name in (config.horizons or {})}
+    for name in config.external_players:
+        if name not in res.horizons or not res.stages:
+            continue
+        got = horizon_text(res.horizons[name])
+        if name not in asked:
+            lines.append(f'{name} (external) announced horizon {got}; none was asked for '
+                         f'(--horizon {name}=T asks for one)')
+        elif res.horizons[name] != asked[name]:
+            want = horizon_text(asked[name])
+            lines.append(f'{name} (external) announced horizon {got}, not the {want} asked for '
+                         f'(--horizon {name}={want})')
+        else:
+            lines.append(f'{name} (external) announced horizon {got}, as asked')
+    return lines
+
+
+def _report(args, res, external=(), config=None):
     """The run's report: the result on stdout, faults, errors and where things are on stderr."""
     def text():
         lines = [f'{args.game_file}: {res.stages} of {res.requested_stages} stages, {res.outcome}, '
@@ -96,9 +203,20 @@ def _report(args, res, external=()):
         return '\n'.join(lines)
     if args.json or res.stages or res.ok:
         emit(args, res.payload(), text)
-    for f in res.faults:
-        hint = fault_hint(f, external)
-        print(f'lqgame run: fault: {describe_fault(f)}' + (f'; {hint}' if hint else ''), file=sys.stderr)
+    warn('run', res.warnings)
+    for line in external_horizon_lines(res, config) if config is not None else ():
+        print(f'lqgame run: note: {line}', file=sys.stderr)
+    before, after = res.faults, []
+    if res.interrupted and res.interrupted_at is not None:  # the same Ctrl-C may stop a player
+        before = [f for f in res.faults if (f.get('stage') or 0) <= res.interrupted_at]
+        after = [f for f in res.faults if (f.get('stage') or 0) > res.interrupted_at]
+    for line in run_fault_lines(before, res.exit_codes, external, res.logs):
+        print(f'lqgame run: fault: {line}', file=sys.stderr)
+    if after:
+        from ..protocol.faults import summarise_faults
+        print(f'lqgame run: note: after the interruption (stage {res.interrupted_at}), as its nodes '
+              'stopped: ' + '; '.join(_range_text(r) for r in summarise_faults(after)),
+              file=sys.stderr)
     for err in res.errors:
         print(f'lqgame run: error: {err}', file=sys.stderr)
     for note in res.notes:
@@ -115,9 +233,9 @@ def cmd_run(args):
     try:
         res = run(config=config, announce=_announce(args))
     except RunInterrupted as stop:
-        _report(args, stop.result, config.external_players)
+        _report(args, stop.result, config.external_players, config)
         return stop.result.returncode
-    _report(args, res, config.external_players)
+    _report(args, res, config.external_players, config)
     return res.returncode
 
 
@@ -132,6 +250,18 @@ def cmd_node(args):
 
 
 # --------------------------------------------------------------------------- evaluate
+
+def _fault_summary(faults):
+    """The ``faults:`` lines of ``lqgame evaluate``: ``none``, or one range per line."""
+    from ..protocol.faults import summarise_faults
+    texts = [_startup_text(f) for f in faults if f.get('reason') == 'startup']
+    texts += [_range_text(r) for r in summarise_faults(faults)]
+    if not texts:
+        return ['  faults: none']
+    if len(texts) == 1:
+        return [f'  faults: {texts[0]}']
+    return [f'  faults ({len(faults)}):'] + [f'    {t}' for t in texts]
+
 
 def cmd_evaluate(args):
     from ..bag import BagError
@@ -181,7 +311,7 @@ def cmd_evaluate(args):
             lines.append('  authenticated: every message taken has a valid MAC' + (
                 ' (refused: ' + '; '.join(f'{t} ' + ', '.join(f'{r} {n}' for r, n in sorted(by.items()))
                                           for t, by in sorted(ev.refused.items())) + ')' if ev.refused else ''))
-        lines.append('  faults: ' + ('; '.join(describe_fault(f) for f in ev.faults) if ev.faults else 'none'))
+        lines += _fault_summary(ev.faults)
         rej = {p: c for p, c in ev.rejected.items() if c}
         lines.append('  rejected controls: ' + (', '.join(f'{p} {c}' for p, c in rej.items()) if rej else 'none'))
         lines.append(f'  consistency: max |y - (Cx + Du)| = {ev.max_output_residual:.1e}, '
@@ -336,8 +466,10 @@ def add_commands(sub, command, game_arg):
 
     p = command('node', cmd_node, 'run one node in the foreground (ROS arguments after the name)',
                 'lqgame node player --ros-args -p player:=p1 -p horizon:=3')
-    p.add_argument('node', choices=sorted(NODE_MODULES))
-    p.add_argument('ros_args', nargs=argparse.REMAINDER, metavar='--ros-args ...')
+    p.add_argument('node', choices=sorted(NODE_MODULES), metavar='NODE',
+                   help='plant, player or recorder')
+    p.add_argument('ros_args', nargs=argparse.REMAINDER, metavar='--ros-args ...',
+                   help="the node's ROS arguments")
 
     p = command('evaluate', cmd_evaluate, 'costs of a recorded run, from the recording alone',
                 'lqgame evaluate runs/demo')

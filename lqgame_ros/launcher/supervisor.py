@@ -152,6 +152,7 @@ class Launch:
         self.started = False     # the plant reported the start of stage 1
         self.plant_done = False  # the plant reported its end
         self.failure = None      # (node, exit code for the run, its error line): a node that failed at start-up
+        self.interrupted_at = None  # the last stage reported when a signal ended the run
         self.log_dir = None
         self.result_file = None
         self.env = None
@@ -283,6 +284,12 @@ class Launch:
             else:
                 self.log_dir = tempfile.mkdtemp(prefix='lqgame-run-')
             self.result_file = os.path.join(self.log_dir, 'result.json')
+            if not isinstance(cfg.game_file, str):  # a Game object: the nodes read its text
+                from ..gamefile import dumps_game
+                game_file = os.path.join(self.log_dir, 'game.yaml')
+                with open(game_file, 'w', encoding='utf-8') as fh:
+                    fh.write(dumps_game(cfg.base_game))
+                cfg = self.config = cfg.replace(game_file=game_file)
             if cfg.authenticate and cfg.key_file is None:  # a new key for this run, never on the wire
                 from ..protocol.auth import write_key_file
                 key_file = os.path.join(self.log_dir, 'key.hex')
@@ -512,6 +519,7 @@ class Launch:
 
     def interrupted_result(self):
         """Stop every node and return the :class:`~.result.RunResult` of an interrupted run."""
+        self.interrupted_at = self.stage  # faults after it may be the signal's (a player it stopped)
         self.stop()
         return assemble_result(self, [], interrupted=True)
 
@@ -546,8 +554,8 @@ def run(game_file=None, stages=None, *, config=None, announce=None, **options):
 
     Parameters
     ----------
-    game_file : str or os.PathLike
-        The game (YAML).
+    game_file : str, os.PathLike or Game
+        The game (a YAML file, or a ``Game`` object).
     stages : int
         Stages to play.
     config : RunConfig, optional
