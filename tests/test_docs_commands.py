@@ -118,6 +118,7 @@ def shell_env(work):
     _write(bindir / 'lqgame', f'#!/bin/sh\nexec "{py}" -m lqgame_ros.cli "$@"\n')
     for name in ('python', 'python3'):
         _write(bindir / name, f'#!/bin/sh\nexec "{py}" "$@"\n')
+    _write(bindir / 'dask', f'#!/bin/sh\nexec "{py}" -m dask "$@"\n')   # docs/experiments.md
     real_path = os.environ.get('PATH', '/usr/bin:/bin')
     make = shutil.which('make', path=real_path)
     assert make, 'no make on PATH'

@@ -1,12 +1,14 @@
 """The experiment heatmap (ROS-free): per-cell means over seeds, readable text, honest labels."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from lqgame_ros.experiment import cells, parse_spec
 from lqgame_ros.experiment.results import heatmap_grid
 
-from runtime_helpers import PAPER
+PAPER = Path(__file__).resolve().parents[1] / 'config' / 'paper_example.yaml'
 
 pytest.importorskip('matplotlib')
 

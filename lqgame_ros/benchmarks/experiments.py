@@ -17,7 +17,8 @@ import numpy as np
 
 from .games import shipped
 
-__all__ = ['experiment_throughput', 'bench_experiments', 'GOAL_PER_MINUTE']
+__all__ = ['experiment_throughput', 'bench_experiments', 'cluster_throughput', 'bench_cluster',
+           'DaskProcesses', 'GOAL_PER_MINUTE']
 
 GOAL_PER_MINUTE = 60.0
 
@@ -65,7 +66,8 @@ def experiment_throughput(runs=8, jobs=2, stages=60, game_file=None, reuse_playe
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def bench_experiments(rows, runs=8, jobs=(1, 2, 3), stages=60, reuse=(False, True), composed=(2,)):
+def bench_experiments(rows, runs=8, jobs=(1, 2, 3), stages=60, reuse=(False, True), composed=(2,),
+                      cluster_runs=4):
     """Recorded ``stages``-stage N = 2 runs per minute, at each of ``jobs`` runs at once, with fresh
     players for every run and with players kept up between runs (``reuse``), and with every run
     composed (all its nodes in one process) at each of ``composed`` runs at once.
@@ -94,3 +96,129 @@ def bench_experiments(rows, runs=8, jobs=(1, 2, 3), stages=60, reuse=(False, Tru
                          note=f'{rpm:.1f} clean recorded runs/min with every run in one process (goal '
                               f'{GOAL_PER_MINUTE:.0f}; {fig["ok"]} of {fig["runs"]} ok, {fig["wall_s"]:.2f} s wall per run)'
                               + (f'; errors: {fig["errors"]}' if fig['errors'] else '')))
+
+        bench_cluster(rows, runs=cluster_runs, stages=stages)
+
+
+class DaskProcesses:
+    """
+    A ``dask scheduler`` and ``workers`` ``dask worker`` processes on 127.0.0.1 (for the bench).
+
+    Each worker runs one cell at a time (``--nthreads 1``, ``--resources cpu=R``).
+
+    """
+
+    def __init__(self, workers, cpu):
+        import socket
+        import subprocess
+        import sys
+        with socket.socket() as s:
+            s.bind(('127.0.0.1', 0))
+            port = s.getsockname()[1]
+        self.address = f'tcp://127.0.0.1:{port}'
+
+        def spawn(*args):
+            return subprocess.Popen([sys.executable, '-m', 'dask', *map(str, args)],
+                                    stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                    stderr=subprocess.DEVNULL, start_new_session=True)
+        self.procs = [spawn('scheduler', '--host', '127.0.0.1', '--port', port, '--no-dashboard')]
+        self.procs += [spawn('worker', self.address, '--host', '127.0.0.1', '--nthreads', 1,
+                             '--resources', f'cpu={cpu}', '--no-dashboard')
+                       for _ in range(workers)]
+        from distributed import Client
+        with Client(self.address, timeout=60, set_as_default=False) as client:
+            client.wait_for_workers(workers, timeout=120)
+
+    def close(self):
+        """Stop every process (SIGTERM, then SIGKILL), and wait."""
+        import signal
+        import subprocess
+        for p in self.procs:
+            try:
+                os.killpg(p.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+        for p in self.procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+
+def _cpu_seconds():
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def cluster_throughput(runs=4, stages=60, workers=None, compose=False):
+    """
+    Return runs per minute of one grid with the local runner (``workers=None``) or a Dask cluster.
+
+    Parameters
+    ----------
+    runs : int
+        Cells: (T^1, T^2) in {3, 8} x {3, 8}, noise 0.05, ``runs / 4`` seeds.
+    stages : int
+        Stages per run.
+    workers : int, optional
+        Dask workers on 127.0.0.1, one cell at a time each (default: the
+        local runner, 2 at once).
+    compose : bool
+        Every run in one process.
+
+    Returns
+    -------
+    dict
+        ``runs_per_minute``, ``ok``, ``runs``, ``cpu_s`` (CPU seconds a run,
+        the local runner only: this process and its node processes).
+
+    """
+    from ..experiment import parse_spec, run_experiment
+    tmp = tempfile.mkdtemp(prefix='lqgame-bench-dask-')
+    cluster = None
+    try:
+        data = {'game': shipped('paper_example.yaml'), 'stages': stages, 'compose': compose,
+                'horizons': {'p1': [3, 8], 'p2': [3, 8]}, 'noise': [0.05],
+                'seeds': list(range(max(1, runs // 4))), 'output': os.path.join(tmp, 'out')}
+        spec = parse_spec(data, base=tmp)
+        if workers:
+            cluster = DaskProcesses(workers, 1 if compose else len(spec.players) + 2)
+        cpu0 = _cpu_seconds()
+        res = run_experiment(spec, jobs=2, scheduler=cluster.address if cluster else None)
+        cpu = (_cpu_seconds() - cpu0) / max(1, res.ran) if not workers else None
+        ok = sum(bool(r['ok']) for r in res.rows)
+        return {'runs_per_minute': 60.0 * ok / res.seconds if res.seconds > 0 else None,
+                'ok': ok, 'runs': res.ran, 'cpu_s': cpu}
+    finally:
+        if cluster is not None:
+            cluster.close()
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def bench_cluster(rows, runs=4, stages=60):
+    """
+    Add rows: runs a minute, local / scheduler + 1 worker / + 2 workers, separate and composed.
+
+    ``ours_us`` is the wall time per finished run, ``reference_us`` that of
+    the local runner of the same kind (ratio above 1: slower than local).
+    One run of each; the machine is shared, the load average is reported.
+    """
+    for compose in (False, True):
+        kind = 'composed' if compose else 'separate'
+        base = None
+        for workers in (None, 1, 2):
+            fig = cluster_throughput(runs=runs, stages=stages, workers=workers, compose=compose)
+            rpm = fig['runs_per_minute'] or np.nan
+            base = rpm if workers is None else base
+            load = os.getloadavg()[0] if hasattr(os, 'getloadavg') else np.nan
+            where = 'local runner, 2 at once' if workers is None else \
+                f'Dask scheduler + {workers} worker{"s" if workers > 1 else ""} (one cell each)'
+            cpu = f', {fig["cpu_s"]:.2f} CPU s a run' if fig['cpu_s'] is not None else ''
+            rows.append(dict(section='8 experiment throughput',
+                             case=f'N=2 {stages} stages, {kind}, {where}',
+                             ours_us=60e6 / rpm, reference_us=60e6 / base, ratio=base / rpm,
+                             runs_per_minute=rpm, workers=workers, compose=compose,
+                             runs=fig['runs'], ok_runs=fig['ok'], cpu_s_per_run=fig['cpu_s'],
+                             note=f'{rpm:.1f} clean recorded runs/min ({fig["ok"]} of '
+                                  f'{fig["runs"]} ok{cpu}; load average {load:.1f})'))

@@ -50,7 +50,7 @@ def main(argv=None):
              'players': dict(players=(2, 4, 8), stages=600, roundtrips=2000, composed=(2, 4), authenticated=(2,)),
              'protocol': dict(number=2000),
              'startup': dict(repeat_help=5, repeat_run=1),
-             'experiments': dict(runs=4, jobs=(2,), reuse=(True,), composed=(2,))}
+             'experiments': dict(runs=4, jobs=(2,), reuse=(True,), composed=(2,), cluster_runs=4)}
     rows = []
     for name, fn in sections.items():
         if args.only and name not in args.only:

@@ -102,7 +102,9 @@ def _heatmap(spec, res):
 
 
 def cmd_experiment(args):
-    from ..experiment import SpecError, check_jobs, load_spec, run_experiment
+    from ..experiment import (ExperimentInterrupted, SpecError, check_jobs, load_spec,
+                              run_experiment)
+    from ..experiment.cluster import SchedulerLost
     spec = load_spec(args.spec)
     if args.output:
         spec = dataclasses.replace(spec, output=os.path.abspath(args.output))
@@ -113,7 +115,17 @@ def cmd_experiment(args):
                         'choose a directory')
     bar = _Bar(args, os.path.basename(args.spec))
     try:
-        res = run_experiment(spec, jobs=args.jobs, progress=bar, rerun=args.rerun)
+        res = run_experiment(spec, jobs=args.jobs, progress=bar, rerun=args.rerun,
+                             scheduler=args.scheduler)
+    except ExperimentInterrupted as err:
+        bar.close()
+        print(f'lqgame experiment: interrupted: {err}', file=sys.stderr)
+        return 130
+    except SchedulerLost as err:
+        bar.close()
+        print(f'lqgame experiment: {err}: {err.finished} of {err.total} cells finished, results '
+              f'in {spec.output}; the same command resumes', file=sys.stderr)
+        return EXIT_FAILURE
     finally:
         bar.close()
     res = _heatmap(spec, res)
@@ -141,3 +153,7 @@ def add_commands(sub, command, game_arg):
     p.add_argument('--output', '-o', metavar='DIR',
                    help="results directory (default: the spec's output)")
     p.add_argument('--rerun', action='store_true', help='run every cell again, finished or not')
+    p.add_argument('--scheduler', metavar='ADDRESS',
+                   help="run the cells on a Dask cluster: its scheduler's address "
+                        "(tls://HOST:PORT, tcp://HOST:PORT), or local:J for J in-process workers "
+                        "(default: the spec's scheduler, else the local runner)")

@@ -26,11 +26,11 @@ Users' documentation: ``docs/experiments.md``.
 from ..launcher.pool import PlayerPool
 from .faults import FAULT_KEYS, Fault
 from .results import cell_statistics, finished_rows, write_heatmap, write_results
-from .runner import CellQueue, ExperimentResult, run_cell, run_experiment
+from .runner import CellQueue, ExperimentInterrupted, ExperimentResult, run_cell, run_experiment
 from .spec import (DEFAULT_JOBS, SPEC_KEYS, Cell, Spec, SpecError, cells, check_jobs, load_spec,
                    parse_spec)
 
-__all__ = ['Spec', 'Cell', 'Fault', 'SpecError', 'ExperimentResult', 'PlayerPool', 'load_spec',
-           'parse_spec', 'cells', 'run_cell', 'run_experiment', 'write_heatmap', 'write_results',
-           'finished_rows', 'cell_statistics', 'CellQueue', 'check_jobs', 'SPEC_KEYS',
-           'FAULT_KEYS', 'DEFAULT_JOBS']
+__all__ = ['Spec', 'Cell', 'Fault', 'SpecError', 'ExperimentResult', 'ExperimentInterrupted',
+           'PlayerPool', 'load_spec', 'parse_spec', 'cells', 'run_cell', 'run_experiment',
+           'write_heatmap', 'write_results', 'finished_rows', 'cell_statistics', 'CellQueue',
+           'check_jobs', 'SPEC_KEYS', 'FAULT_KEYS', 'DEFAULT_JOBS']

@@ -21,7 +21,16 @@ from .faults import inject
 from .results import finished_rows, write_results
 from .spec import cells, check_jobs, run_options
 
-__all__ = ['ExperimentResult', 'run_cell', 'run_experiment', 'CellQueue', 'ActiveRuns']
+__all__ = ['ExperimentResult', 'ExperimentInterrupted', 'run_cell', 'run_experiment', 'CellQueue',
+           'ActiveRuns']
+
+
+class ExperimentInterrupted(KeyboardInterrupt):
+    """Ctrl-C ended :func:`run_experiment`: ``finished`` of ``total`` cells are in ``output``."""
+
+    def __init__(self, finished, total, output):
+        super().__init__(f'{finished} of {total} cells finished; results in {output}')
+        self.finished, self.total, self.output = finished, total, output
 
 
 class ActiveRuns:
@@ -330,7 +339,7 @@ def _run_local(study, jobs):
         raise failure
 
 
-def run_experiment(spec, jobs=None, progress=None, rerun=False):
+def run_experiment(spec, jobs=None, progress=None, rerun=False, scheduler=None, security=None):
     """
     Run every cell of ``spec`` not finished before, and write the results.
 
@@ -345,6 +354,12 @@ def run_experiment(spec, jobs=None, progress=None, rerun=False):
         ``progress(done, total, runs_per_minute)`` after each cell (the CLI's bar).
     rerun : bool
         Run every cell again (the earlier recordings are replaced).
+    scheduler : str, optional
+        A Dask scheduler's address (or ``local:J``): run the cells on its
+        workers (:mod:`.cluster`); default the spec's ``scheduler``, else
+        the local runner.
+    security : distributed.security.Security, optional
+        TLS for a ``tls://`` scheduler (default: Dask's configuration).
 
     Returns
     -------
@@ -361,8 +376,20 @@ def run_experiment(spec, jobs=None, progress=None, rerun=False):
     from ..machine import machine
     jobs = spec.jobs if jobs is None else jobs
     check_jobs('jobs', jobs)
+    scheduler = scheduler or spec.scheduler
     info = {'date': datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds'),
             'machine': machine(), 'jobs': jobs}
     study = _Study(spec, rerun, progress, info)
-    _run_local(study, jobs)
-    return study.result(jobs)
+    try:
+        if scheduler is None:
+            _run_local(study, jobs)
+            return study.result(jobs)
+        from .cluster import SchedulerLost, run_on_cluster
+        try:
+            workers = run_on_cluster(study, scheduler, security)
+        except SchedulerLost as err:
+            err.finished, err.total = len(study.rows), len(study.grid)
+            raise
+        return study.result(jobs, workers=workers, scheduler=scheduler)
+    except KeyboardInterrupt:
+        raise ExperimentInterrupted(len(study.rows), len(study.grid), spec.output) from None

@@ -29,7 +29,7 @@ DEFAULT_JOBS = 2
 RUN_TIMEOUT_S = 300.0
 # spec keys that are run options, passed to every run as they are (RunConfig fields)
 RUN_OPTIONS = ('timeout_s', 'rate_hz', 'startup_timeout_s', 'x0', 'executor', 'authenticate',
-               'compose')
+               'key_file', 'compose')
 
 
 def _run_option_help(name):
@@ -56,6 +56,8 @@ SPEC_KEYS = {
                     'overrides)'),
     'reuse_players': (False, 'keep the players up between the runs of a worker (re-binding to '
                              'the next run) while their horizon stays the same (default false)'),
+    'scheduler': (False, 'a Dask scheduler address (tls://HOST:PORT, tcp://HOST:PORT) or local:J: '
+                         'run the cells on its workers (--scheduler overrides)'),
 }
 
 
@@ -125,6 +127,7 @@ class Spec:
     run_timeout_s: float = RUN_TIMEOUT_S
     jobs: int = DEFAULT_JOBS
     reuse_players: bool = False
+    scheduler: str = None
     source: str = None
 
     @property
@@ -141,7 +144,7 @@ class Spec:
             'on_timeout': list(self.on_timeout),
             'faults': [None if f is None else f.as_dict() for f in self.faults],
             **self.run_options, 'run_timeout_s': self.run_timeout_s, 'jobs': self.jobs,
-            'reuse_players': self.reuse_players})
+            'reuse_players': self.reuse_players, 'scheduler': self.scheduler})
 
 
 def load_spec(path):
@@ -261,11 +264,18 @@ def parse_spec(data, base='.', source=None):
     if not isinstance(reuse, bool):
         raise SpecError('reuse_players', f'must be true or false, got {reuse!r}',
                         'e.g. reuse_players: false')
+    scheduler = data.get('scheduler')
+    if scheduler is not None and (not isinstance(scheduler, str) or not scheduler.strip()):
+        raise SpecError('scheduler', f'must be a scheduler address, got {scheduler!r}',
+                        'e.g. scheduler: tls://10.0.0.5:8786 (or leave it out: the local runner)')
+    options = {k: data[k] for k in RUN_OPTIONS if data.get(k) is not None}
+    if isinstance(options.get('key_file'), (str, os.PathLike)):
+        options['key_file'] = os.path.join(base, os.fspath(options['key_file']))
     spec = Spec(game=game_path, stages=stages, horizons=_horizons(data['horizons'], game),
                 output=output, seeds=tuple(seeds), noise=tuple(noise),
                 on_timeout=tuple(_policies(data)), faults=tuple(faults),
-                run_options={k: data[k] for k in RUN_OPTIONS if data.get(k) is not None},
-                run_timeout_s=float(run_timeout), jobs=jobs, reuse_players=reuse, source=source)
+                run_options=options, run_timeout_s=float(run_timeout), jobs=jobs,
+                reuse_players=reuse, scheduler=scheduler, source=source)
     _check_run_options(spec)
     return spec
 
