@@ -147,7 +147,7 @@ def test_a_killed_worker_loses_no_cell(cluster, tmp_path):
 def test_scheduler_lost_mid_study_then_resumed(tmp_path):
     c = Cluster(workers=1)
     try:
-        spec = _spec(tmp_path, 'lost', rate_hz=20)   # 12 cells of 1 s
+        spec = _spec(tmp_path, 'lost', seeds=[1])   # 4 cells, one at a time
         proc = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'experiment', str(spec),
                                  '--scheduler', c.address], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, start_new_session=True)
@@ -161,14 +161,14 @@ def test_scheduler_lost_mid_study_then_resumed(tmp_path):
         lines = err.strip().splitlines()
         assert len(lines) == 1 and c.address in lines[0] and 'resumes' in lines[0], err
         done = json.loads(results.read_text())['runs']
-        assert 1 <= len(done) < 12
+        assert 1 <= len(done) < 4
         c.start_scheduler()
         c.start_worker()
         _workers(c.address, 1)
         code, payload, err = _run_cli(spec, '--scheduler', c.address)
         assert code == 0, err
-        assert payload['skipped'] == len(done) and payload['ran'] == 12 - len(done)
-        assert len({r['cell'] for r in payload['runs']}) == 12
+        assert payload['skipped'] == len(done) and payload['ran'] == 4 - len(done)
+        assert len({r['cell'] for r in payload['runs']}) == 4
     finally:
         c.close()
 

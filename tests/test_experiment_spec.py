@@ -150,3 +150,15 @@ def test_only_rows_whose_recording_evaluates_are_finished(tmp_path):
     assert finished_rows(str(out)) == {}
     (out / 'results.json').write_text('{not json')
     assert finished_rows(str(out)) == {}
+
+
+def test_runs_at_once_never_share_an_inherited_domain(monkeypatch):
+    """Inside `lqgame domain --` every run leases its own domain (the parent's is one)."""
+    from lqgame_ros.experiment.cell import own_domains
+    from lqgame_ros.launcher import LEASE_ENV, inherited_domain
+    monkeypatch.setenv('ROS_DOMAIN_ID', '42')
+    monkeypatch.setenv(LEASE_ENV, '42')
+    assert inherited_domain() == 42
+    with own_domains():
+        assert inherited_domain() is None
+    assert inherited_domain() == 42

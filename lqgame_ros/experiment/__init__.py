@@ -13,8 +13,8 @@ with statistics over the seeds of each cell. A rerun skips every cell
 whose row is in ``results.json`` and whose recording evaluates.
 
 Modules, one job each: :mod:`.spec` (keys, validation, the grid),
-:mod:`.faults` (injecting a fault), :mod:`.runner` (one cell, the queue,
-the local workers), :mod:`.results` (the files, the statistics),
+:mod:`.faults` (injecting a fault), :mod:`.cell` (one run and its row),
+:mod:`.runner` (the queue, the local workers), :mod:`.results` (the files, the statistics),
 :mod:`.cluster` (Dask). ROS-free: the runs go through the launcher.
 Users' documentation: ``docs/experiments.md``.
 
@@ -26,7 +26,8 @@ Users' documentation: ``docs/experiments.md``.
 from ..launcher.pool import PlayerPool
 from .faults import FAULT_KEYS, Fault
 from .results import cell_statistics, finished_rows, write_heatmap, write_results
-from .runner import CellQueue, ExperimentInterrupted, ExperimentResult, run_cell, run_experiment
+from .cell import run_cell
+from .runner import CellQueue, ExperimentInterrupted, ExperimentResult, run_experiment
 from .spec import (DEFAULT_JOBS, SPEC_KEYS, Cell, Spec, SpecError, cells, check_jobs, load_spec,
                    parse_spec)
 

@@ -31,7 +31,7 @@ import tempfile
 import time
 import uuid
 
-from .runner import run_cell
+from .cell import run_cell
 from .spec import SpecError
 
 __all__ = ['run_on_cluster', 'remote_cell', 'cell_resources', 'connect', 'SchedulerLost',
@@ -179,11 +179,13 @@ def remote_cell(task):
     Returns
     -------
     dict
-        ``row`` (as :func:`~.runner.run_cell` gives it), ``archive`` (the
+        ``row`` (as :func:`~.cell.run_cell` gives it), ``archive`` (the
         recording as an uncompressed tar, or None), ``sha256`` (of the
         archive) and ``worker`` (this host).
 
     """
+    from ..launcher import LEASE_ENV
+    os.environ.pop(LEASE_ENV, None)   # a domain leased for each run, never the worker's parent's
     root = tempfile.gettempdir()
     _clean_stale(root)
     work = tempfile.mkdtemp(prefix=f'{_TMP_PREFIX}{os.getpid()}-', dir=root)
@@ -238,6 +240,16 @@ def _receive(study, cell, out):
     return row
 
 
+def _failed_row(cell, exc):
+    """Return the row of a cell whose task failed on the cluster (a rerun runs it again)."""
+    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return {'cell': cell.slug(), **cell.describe(), 'outcome': 'failed', 'ok': False,
+            'stages': 0, 'faults': [], 'costs': {}, 'analytic_costs': {}, 'expected_costs': {},
+            'gap': {}, 'epsilon': None, 'fault_injected_at': None, 'wall_s': None,
+            'record': None, 'logs': None,
+            'errors': [f'the task failed on the cluster: {type(exc).__name__}: {text[:200]}']}
+
+
 def _collect(client, study, futures, address):
     """Take the results as they come; raise :class:`SchedulerLost` once the scheduler is gone."""
     pending = list(futures)
@@ -247,13 +259,19 @@ def _collect(client, study, futures, address):
         if not done:
             time.sleep(POLL_S)
         for fut in done:
+            if fut.status == 'cancelled':   # by the client, on losing the scheduler
+                raise SchedulerLost(f'lost the scheduler at {address}')
             pending.remove(fut)
-            study.add(futures[fut], _receive(study, futures[fut], fut.result(timeout=60)))
+            cell = futures[fut]
+            if fut.status == 'error':   # the task raised, or killed a worker each time it ran
+                study.add(cell, _failed_row(cell, fut.exception()))
+            else:
+                study.add(cell, _receive(study, cell, fut.result(timeout=60)))
         if client.status == 'running':
             gone_since = None
             continue
         gone_since = gone_since or time.monotonic()
-        if time.monotonic() - gone_since > LOST_AFTER_S:
+        if time.monotonic() - gone_since >= LOST_AFTER_S:
             raise SchedulerLost(f'lost the scheduler at {address}')
 
 

@@ -1,9 +1,10 @@
 """
-Running an experiment: one cell (:func:`run_cell`), the queue of cells and the workers.
+Running an experiment: the queue of cells, the local workers, the results as they come.
 
-Each cell is one recorded run through :class:`lqgame_ros.launcher.Launch`,
-on its own leased domain, ``jobs`` cells at a time (threads; the work is in
-the node processes). After every cell the results are written
+Each cell is one recorded run (:func:`.cell.run_cell`) on its own leased
+domain, ``jobs`` cells at a time (threads; the work is in the node
+processes), or a task of a Dask cluster (:mod:`.cluster`). After every
+cell the results are written
 (:mod:`.results`); a rerun skips every cell whose row is in
 ``results.json`` and whose recording evaluates.
 """
@@ -15,14 +16,12 @@ import threading
 import time
 from dataclasses import dataclass
 
-from ..core.errors import InputError
 from ..jsonutil import jsonable
-from .faults import inject
+from .cell import ActiveRuns, own_domains, run_cell
 from .results import finished_rows, write_results
-from .spec import cells, check_jobs, run_options
+from .spec import cells, check_jobs
 
-__all__ = ['ExperimentResult', 'ExperimentInterrupted', 'run_cell', 'run_experiment', 'CellQueue',
-           'ActiveRuns']
+__all__ = ['ExperimentResult', 'ExperimentInterrupted', 'run_experiment', 'CellQueue']
 
 
 class ExperimentInterrupted(KeyboardInterrupt):
@@ -31,139 +30,6 @@ class ExperimentInterrupted(KeyboardInterrupt):
     def __init__(self, finished, total, output):
         super().__init__(f'{finished} of {total} cells finished; results in {output}')
         self.finished, self.total, self.output = finished, total, output
-
-
-class ActiveRuns:
-    """The launches in progress (so that an interrupt stops every one)."""
-
-    def __init__(self):
-        self._lock = threading.Lock()
-        self.launches = set()
-        self.stopping = False
-
-    def add(self, launch):
-        """Register a launch; False once stopping (the run must not start)."""
-        with self._lock:
-            if self.stopping:
-                return False
-            self.launches.add(launch)
-            return True
-
-    def discard(self, launch):
-        """Forget a launch that has ended."""
-        with self._lock:
-            self.launches.discard(launch)
-
-    def stop_all(self):
-        """Stop every launch in progress, and every one to come."""
-        with self._lock:
-            self.stopping = True
-            launches = list(self.launches)
-        for launch in launches:
-            launch.stop()
-
-
-def _launch(cfg, cell, active, players):
-    """Run a config (injecting the cell's fault); ``(result or None, stage injected, errors)``."""
-    from ..core.errors import SolverError
-    from ..launcher import Launch
-    launch = Launch(config=cfg)
-    injected, errors = None, []
-    stop_event = threading.Event()
-    if active is not None and not active.add(launch):
-        raise KeyboardInterrupt
-    try:
-        launch.start()
-        if cell.fault is not None:
-            injected = inject(launch, cell.fault, stop_event, players)
-            if injected is None:
-                errors.append(f'fault not injected: the run was not at stage {cell.fault.stage} '
-                              'while it ran (the launcher reports the stage every 0.2 s; pace '
-                              'the run with rate_hz, e.g. rate_hz: 20)')
-        res = launch.wait()
-    except SolverError as err:
-        res = None
-        errors.append(f'{err}')
-    finally:
-        stop_event.set()
-        launch.stop()
-        if active is not None:
-            active.discard(launch)
-    return launch, res, injected, errors
-
-
-def _result_fields(launch, res, errors):
-    if res is None:
-        return dict(outcome='failed', ok=False, stages=0, faults=[], costs={}, analytic_costs={},
-                    expected_costs={}, returncode=1, run_id=launch.run_id,
-                    domain_id=launch.domain_id, errors=errors)
-    ev = res.evaluation or {}
-    expected = {n: p.get('expected_cost') for n, p in (ev.get('players') or {}).items()
-                if p.get('expected_cost') is not None}
-    return dict(outcome=res.outcome, ok=res.ok, stages=res.stages, faults=res.faults,
-                costs=res.costs, analytic_costs=res.analytic_costs, expected_costs=expected,
-                returncode=res.returncode, run_id=res.run_id, domain_id=res.domain_id,
-                errors=errors + list(res.errors))
-
-
-def _gap(game, errors):
-    from ..core import nash_gap
-    from ..core.errors import SolverError
-    try:
-        ng = nash_gap(game)
-    except (SolverError, InputError) as err:
-        errors.append(f'no gap: {err}')
-        return {}, None
-    return {pg.name: pg.gap for pg in ng.players}, ng.epsilon
-
-
-def run_cell(spec, cell, record, active=None, pool=None):
-    """
-    Run one cell through the launcher (recorded to ``record``) and return its row.
-
-    Parameters
-    ----------
-    spec : Spec
-        The experiment.
-    cell : Cell
-        The cell.
-    record : str
-        The recording directory (must not exist).
-    active : ActiveRuns, optional
-        The registry of launches an interrupt stops.
-    pool : lqgame_ros.launcher.pool.PlayerPool, optional
-        A worker's players kept up between runs (see ``reuse_players``).
-
-    Returns
-    -------
-    dict
-        The row (see docs/experiments.md, "Outputs").
-
-    """
-    from ..launcher import RunConfig
-    t0 = time.monotonic()
-    cfg = RunConfig.build(spec.game, spec.stages, **run_options(spec, cell, record))
-    players = None
-    if pool is not None:
-        cfg, players = pool.bind(cfg)
-        kept = list(pool.kept)
-        with pool.lent():
-            launch, res, injected, errors = _launch(cfg, cell, active, players)
-        if cell.fault is not None:
-            pool.retire([cell.fault.player])
-        elif res is None or not res.ok:
-            pool.retire(list(pool.players))
-    else:
-        launch, res, injected, errors = _launch(cfg, cell, active, None)
-    wall = time.monotonic() - t0
-    row = {'cell': cell.slug(), **cell.describe(), **_result_fields(launch, res, errors)}
-    gap, epsilon = _gap(cfg.game, row['errors'])
-    row.update(gap=gap, epsilon=epsilon, fault_injected_at=injected, wall_s=wall,
-               record=record if os.path.isdir(record) else None,
-               logs=None if res is None else res.logs)
-    if pool is not None:
-        row['players_kept'] = kept
-    return jsonable(row)
 
 
 class CellQueue:
@@ -382,7 +248,11 @@ def run_experiment(spec, jobs=None, progress=None, rerun=False, scheduler=None, 
     study = _Study(spec, rerun, progress, info)
     try:
         if scheduler is None:
-            _run_local(study, jobs)
+            if jobs > 1:
+                with own_domains():
+                    _run_local(study, jobs)
+            else:
+                _run_local(study, jobs)
             return study.result(jobs)
         from .cluster import SchedulerLost, run_on_cluster
         try:
