@@ -138,8 +138,11 @@ def cmd_evaluate(args):
     from ..protocol.auth import read_key_file
     from ..protocol.evaluate import evaluate
     key = read_key_file(args.key_file, '--key-file') if args.key_file else None
+    if args.max_horizon < 1:
+        raise UsageError('--max-horizon', f'must be at least 1, got {args.max_horizon}',
+                         'e.g. 200')
     try:
-        ev = evaluate(args.bag, key=key)
+        ev = evaluate(args.bag, key=key, infer=args.infer_horizons, max_horizon=args.max_horizon)
     except BagError as err:
         raise CliError(str(err), EXIT_BAD_INPUT) from None
 
@@ -176,10 +179,25 @@ def cmd_evaluate(args):
         lines.append('  rejected controls: ' + (', '.join(f'{p} {c}' for p, c in rej.items()) if rej else 'none'))
         lines.append(f'  consistency: max |y - (Cx + Du)| = {ev.max_output_residual:.1e}, '
                      f'max |x+ - (Ax + Bu{" + w" if ev.noise else ""})| = {ev.max_state_residual:.1e}')
+        lines += _inference_lines(ev)
         lines += [f'  note: {n}' for n in ev.notes]
         return '\n'.join(lines)
     emit(args, ev.payload(), text)
     return 0
+
+
+def _inference_lines(ev):
+    """``--infer-horizons``: per player the inferred horizon, its deviation, the next best."""
+    lines = []
+    for name, fit in ev.inference.items():
+        said = ev.horizons[name]
+        verdict = ('as announced' if fit.inferred == said
+                   else f'announced {horizon_text(said)}')
+        nxt = ('' if fit.next_horizon is None else
+               f'; next best T = {horizon_text(fit.next_horizon)} ({fit.next_deviation:.3g})')
+        lines.append(f'  inferred horizon: {name} plays T = {horizon_text(fit.inferred)} '
+                     f'(deviation {fit.inferred_deviation:.3g}, {verdict}){nxt}')
+    return lines
 
 
 # --------------------------------------------------------------------------- key
@@ -213,6 +231,8 @@ def cmd_replay(args):
         raise UsageError('--window', f'must be >= 0, got {args.window}',
                         'it counts messages between waits for acknowledgements, e.g. --window 100 '
                         '(0: no flow control)')
+    if args.foxglove is not None:
+        return _replay_foxglove(args)
     if args.domain_id is not None:
         os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
     if not args.network:
@@ -233,6 +253,34 @@ def cmd_replay(args):
                             log=log, window=args.window, progress=progress)
         except BagError as err:
             raise CliError(str(err), EXIT_BAD_INPUT) from None
+    emit(args, {'record': args.bag, 'topics': counts, 'messages': sum(counts.values())},
+         lambda: '\n'.join(f'{n:8d}  {t}' for t, n in counts.items()))
+    return 0
+
+
+def _replay_foxglove(args):
+    """Serve the recording to Foxglove: ``lqgame replay DIR --foxglove [HOST:]PORT``."""
+    from ..bag import BagError
+    from ..live.address import exposure_warning, is_loopback, parse_address, require_sdk
+    from ..live.recording import serve_recording
+    from ..protocol.auth import read_key_file
+    if args.topics:
+        raise UsageError('--topics', 'is not taken with --foxglove (every topic is served)',
+                         'leave --topics out; a client subscribes to the topics it shows')
+    host, port = parse_address(args.foxglove)
+    require_sdk()
+    key = read_key_file(args.key_file, '--key-file') if args.key_file else None
+    if not is_loopback(host):
+        print(f'lqgame replay: {exposure_warning(host, port)}', file=sys.stderr, flush=True)
+
+    def log(line):
+        print(f'lqgame replay: {line}', file=sys.stderr, flush=True)
+    try:
+        counts = serve_recording(args.bag, host, port, rate=args.rate, key=key,
+                                 wait_for_client=args.wait_for_subscribers > 0,
+                                 wait_timeout=args.wait_timeout, log=log)
+    except BagError as err:
+        raise CliError(str(err), EXIT_BAD_INPUT) from None
     emit(args, {'record': args.bag, 'topics': counts, 'messages': sum(counts.values())},
          lambda: '\n'.join(f'{n:8d}  {t}' for t, n in counts.items()))
     return 0
@@ -288,6 +336,10 @@ def add_commands(sub, command, game_arg):
                 'lqgame evaluate runs/demo')
     p.add_argument('bag', metavar='BAG', help='recording directory or .mcap file')
     p.add_argument('--key-file', metavar='KEY', help="the run's key: check every message's MAC (authenticated runs)")
+    p.add_argument('--infer-horizons', action='store_true',
+                   help='fit each player\'s horizon (1..--max-horizon, inf) to its controls')
+    p.add_argument('--max-horizon', type=int, default=200,
+                   help='largest horizon --infer-horizons tries (default 200)')
 
     p = command('key', cmd_key, 'write a new run key (for --key-file and -p key_file:=PATH on every node)',
                 'lqgame key run.key')
@@ -308,6 +360,11 @@ def add_commands(sub, command, game_arg):
                         '(default 100; 0: only at the end)')
     p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: the environment\'s)')
     p.add_argument('--network', action='store_true', help='discover over the subnet (default: this host only)')
+    p.add_argument('--foxglove', metavar='[HOST:]PORT',
+                   help='serve the recording to the Foxglove app on this address, not on ROS '
+                        '(e.g. 8765; docs/live.md); --wait-for-subscribers 1 waits for a client')
+    p.add_argument('--key-file', metavar='KEY',
+                   help="with --foxglove: the run's key; serve only messages whose MAC checks")
 
     p = command('domain', cmd_domain, 'lease a free ROS_DOMAIN_ID and run a command on it (or hold it)',
                 'lqgame domain -- bash examples/players_by_hand.sh runs/by_hand')

@@ -1,4 +1,5 @@
-"""Backward coupled Riccati recursion for the T-stage FNE (paper Lemma 1/2, Algorithm 1).
+"""
+Backward coupled Riccati recursion for the T-stage FNE (paper Lemma 1/2, Algorithm 1).
 
 One backward step maps the stage-(t+1) value ``(P, S, w)`` of every player to
 the stage-t gains and value. Everything is stacked over players:
@@ -27,7 +28,8 @@ from scipy.linalg import LinAlgWarning, lapack
 from . import _jit
 from .errors import GameError, SingularCoupledSystemError, SolverError
 
-__all__ = ['Step', 'FNE', 'PlayerFNE', 'solve_fne', 'backward_steps', 'step', 'step_value', 'AffineMaps',
+__all__ = ['Step', 'FNE', 'PlayerFNE', 'solve_fne', 'backward_steps', 'step', 'step_value',
+           'AffineMaps',
            'affine_maps', 'RCOND_SINGULAR']
 
 # H is declared singular when LAPACK's reciprocal condition estimate is below
@@ -37,7 +39,8 @@ RCOND_WARN = 1e-8
 
 
 class _Consts:
-    """Stage-independent pieces of the backward step for one game (computed once).
+    """
+    Stage-independent pieces of the backward step for one game (computed once).
 
     The step works on the augmented value ``V^i = [[P^i, S^i], [S^i', 2 w^i]]``
     of ``z = [x; 1]`` (cost ``1/2 z' V^i z``), so the quadratic, linear and
@@ -77,25 +80,26 @@ class _Consts:
         self.dhalf = 0.5 * game.delta[:, None, None]
         self._l = None
 
-    def with_reference(self, l):
+    def with_reference(self, ref):
         """Reference-dependent constants (cached while the same array ``l`` (N, p) is passed)."""
-        if l is not self._l:
+        if ref is not self._l:
             g = self.game
             n = g.n
             Caug = np.empty((g.N, g.p, n + 1))
             Caug[:, :, :n] = g.C
-            Caug[:, :, n] = -l
+            Caug[:, :, n] = -ref
             CQ = np.swapaxes(Caug, 1, 2) @ g.Q             # (N, n1, p)
             self.CQC_half = 0.5 * (CQ @ Caug)
             self.CQD = CQ @ g.D                            # (N, n1, M)
-            self.rhs_c[:, n] = np.einsum('rp,rp->r', self.DQ, l[self.own])
-            self._l = l
+            self.rhs_c[:, n] = np.einsum('rp,rp->r', self.DQ, ref[self.own])
+            self._l = ref
         return self
 
 
 @dataclass(frozen=True, eq=False)
 class Step:
-    """Result of one backward step (stage t): gains and the stage-t value.
+    """
+    Result of one backward step (stage t): gains and the stage-t value.
 
     ``V`` (N, n+1, n+1) is the augmented value (``P``, ``S``, ``w`` are views
     of it); ``V_next`` its input ``V_{t+1}``. ``lu, piv, rcond`` are the LU
@@ -158,20 +162,22 @@ def augmented_value(P, S, w):
     return V
 
 
-def step(consts, P, S, w, l, where):
+def step(consts, P, S, w, ref, where):
     """One backward step from the value ``(P, S, w)`` at stage t+1 (see :func:`step_value`)."""
-    return step_value(consts, augmented_value(P, S, w), l, where, _stacklevel=4)
+    return step_value(consts, augmented_value(P, S, w), ref, where, _stacklevel=4)
 
 
-def step_value(consts, V, l, where, _stacklevel=3):
-    """One backward step of the coupled recursion.
+def step_value(consts, V, ref, where, _stacklevel=3):
+    """
+    One backward step of the coupled recursion.
 
     Parameters
     ----------
     consts : _Consts
+        The game's stage-independent pieces (:class:`_Consts`).
     V : ndarray, shape (N, n+1, n+1)
         Augmented value at stage t+1 (zero at ``T+1``), see :class:`_Consts`.
-    l : ndarray, shape (N, p)
+    ref : ndarray, shape (N, p)
         References ``l^i_t`` at stage t.
     where : callable
         ``where()`` -> (text, stage, step) used to name the stage on failure.
@@ -186,8 +192,9 @@ def step_value(consts, V, l, where, _stacklevel=3):
         If ``H(P_{t+1})`` is singular to working precision.
     SolverError
         If ``H`` holds non-finite values (the recursion overflowed).
+
     """
-    c = consts.with_reference(l)
+    c = consts.with_reference(ref)
     n = V.shape[1] - 1
     # row r of Y: delta_i B_r' V^i[:n, :] for the owner i of control r
     if n < _SPLIT_N:
@@ -212,7 +219,8 @@ def step_value(consts, V, l, where, _stacklevel=3):
     Faug += c.Aaug
     Tm = c.CQD + KL.T @ c.W_half                               # (N, n+1, M)
     Vn = _value_update(c, V, Faug, Tm, KL)
-    return Step(KL=KL, V=Vn, V_next=V, Faug=Faug, lu=lu, piv=piv, rcond=rcond, C=c.game.C, D=c.game.D)
+    return Step(KL=KL, V=Vn, V_next=V, Faug=Faug, lu=lu, piv=piv, rcond=rcond, C=c.game.C,
+                D=c.game.D)
 
 
 # From this state size on the value update runs player by player on n x n
@@ -224,7 +232,11 @@ _SPLIT_N = 48
 
 
 def _value_update(c, V, Faug, Tm, KL):
-    """``V^i_t = Z_i + Z_i'`` with ``Z_i = delta_i/2 F~'V^i F~ + (E_i + 1/2 [K L]'W_i[K L]) + 1/2 C~_i'Q_i C~_i``."""
+    """
+    Return ``V^i_t = Z_i + Z_i'``.
+
+    ``Z_i = delta_i/2 F~'V^i F~ + (E_i + 1/2 [K L]'W_i[K L]) + 1/2 C~_i'Q_i C~_i``.
+    """
     n = V.shape[1] - 1
     if n < _SPLIT_N:
         Z = c.dhalf * (Faug.T @ (V @ Faug))
@@ -233,7 +245,8 @@ def _value_update(c, V, Faug, Tm, KL):
         return Z + np.swapaxes(Z, 1, 2)
     F, b = Faug[:n, :n], Faug[:n, n]
     out = np.empty_like(V)
-    Z = np.empty_like(V[0])                                    # work buffers, reused across players
+    # work buffers, reused across players
+    Z = np.empty_like(V[0])
     PF = np.empty((n, n))
     X = np.empty((n, n))
     for i in range(V.shape[0]):
@@ -245,7 +258,8 @@ def _value_update(c, V, Faug, Tm, KL):
         np.matmul(Tm[i], KL, out=Z)
         Z += c.CQC_half[i]
         Z[:n, :n] += X
-        q = P @ b + s                                          # F~'V F~ = [[F'PF, F'q], [q'F, q'b + s'b + v]]
+        # F~'V F~ = [[F'PF, F'q], [q'F, q'b + s'b + v]]
+        q = P @ b + s
         Fq = q @ F
         Fq *= d
         Z[:n, n] += Fq
@@ -257,14 +271,17 @@ def _value_update(c, V, Faug, Tm, KL):
 
 def _warn_ill_conditioned(rcond, where, stacklevel):
     text, _, _ = where()
-    warnings.warn(f'H(P_{{t+1}}) is ill-conditioned at {text} (condition number {1.0 / rcond:.3g}); '
-                  'the gains lose about log10 of that many digits', LinAlgWarning, stacklevel=stacklevel)
+    warnings.warn(f'H(P_{{t+1}}) is ill-conditioned at {text} (condition number '
+                  f'{1.0 / rcond:.3g}); '
+                  'the gains lose about log10 of that many digits', LinAlgWarning,
+                  stacklevel=stacklevel)
 
 
 def _raise_singular(finite, rcond, where):
     text, stage, stp = where()
     if not finite:
-        raise SolverError(f'non-finite values in H(P_{{t+1}}) at {text}: the cost matrices overflow '
+        raise SolverError(f'non-finite values in H(P_{{t+1}}) at {text}: the cost matrices '
+                          'overflow '
                           '(the backward recursion diverges)')
     raise SingularCoupledSystemError(text, stage, stp, np.inf if rcond == 0 else 1.0 / rcond)
 
@@ -274,7 +291,8 @@ def zero_value(game):
 
 
 def backward_steps(game, T, t0=1, references=True, *, _warn_depth=0):
-    """Iterate the backward recursion of the ``T``-stage game starting at stage ``t0``.
+    """
+    Iterate the backward recursion of the ``T``-stage game starting at stage ``t0``.
 
     Yields one :class:`Step` per stage, from stage ``t0+T-1`` down to ``t0``;
     the k-th yielded step is stage ``t0+T-k`` (k steps to go). Only the current
@@ -296,8 +314,9 @@ def backward_steps(game, T, t0=1, references=True, *, _warn_depth=0):
         fixed = None  # looked up per stage: no O(T) reference array
     for k in range(1, T + 1):
         t = t0 + T - k
-        l = fixed if fixed is not None else game.references(t, 1)[0]
-        st = step_value(consts, V, l, lambda: _stage_where(T, t0, k), _stacklevel=4 + _warn_depth)
+        ref = fixed if fixed is not None else game.references(t, 1)[0]
+        st = step_value(consts, V, ref, lambda: _stage_where(T, t0, k),
+                        _stacklevel=4 + _warn_depth)
         V = st.V
         yield st
 
@@ -309,7 +328,8 @@ def _stage_where(T, t0, k):
 
 def _positive_int(T, what):
     if isinstance(T, bool) or not isinstance(T, (int, np.integer)) or T < 1:
-        raise GameError(what, f'must be a positive integer, got {T!r}', 'it counts stages, e.g. 10')
+        raise GameError(what, f'must be a positive integer, got {T!r}',
+                        'it counts stages, e.g. 10')
     return int(T)
 
 
@@ -328,14 +348,15 @@ class PlayerFNE:
         return float(0.5 * x @ self.P @ x + self.S @ x + self.w)
 
     def __str__(self):
-        """One line, ``K = [-0.5266 +0.2172 +0.0752]  L = [+1.2355]`` (the repr stays the dataclass')."""
+        """Return one line, ``K = [-0.5266 +0.2172 +0.0752]  L = [+1.2355]`` (not the repr)."""
         from .text import format_strategy
         return format_strategy(self)
 
 
 @dataclass(frozen=True, eq=False)
 class FNE:
-    """Feedback Nash equilibrium of a T-stage game.
+    """
+    Feedback Nash equilibrium of a T-stage game.
 
     With ``all_stages=False`` (default) the arrays are stage 1: ``K`` (M, n),
     ``L`` (M,), ``P`` (N, n, n), ``S`` (N, n), ``w`` (N,). With
@@ -360,7 +381,8 @@ class FNE:
             if not 1 <= stage <= self.horizon:
                 raise GameError('stage', f'must be in 1..{self.horizon}, got {stage}')
             k = stage - 1
-            return PlayerFNE(self.K[k, sl], self.L[k, sl], self.P[k, i], self.S[k, i], float(self.w[k, i]))
+            return PlayerFNE(self.K[k, sl], self.L[k, sl], self.P[k, i], self.S[k, i],
+                             float(self.w[k, i]))
         if stage != 1:
             raise GameError('stage', 'only stage 1 was kept; solve with all_stages=True')
         return PlayerFNE(self.K[sl], self.L[sl], self.P[i], self.S[i], float(self.w[i]))
@@ -368,16 +390,19 @@ class FNE:
     def costs(self, x=None):
         """``J^i(x_1) = 1/2 x'P^i_1 x + S^i_1' x + w^i_1`` for every player, shape (N,)."""
         x = self.game.require_x0(x)
-        P, S, w = (self.P[0], self.S[0], self.w[0]) if self.all_stages else (self.P, self.S, self.w)
+        P, S, w = (self.P[0], self.S[0], self.w[0]) if self.all_stages else (self.P, self.S,
+                                                                             self.w)
         return 0.5 * np.einsum('j,ijk,k->i', x, P, x) + S @ x + w
 
 
 def solve_fne(game, T, all_stages=False, t0=1):
-    """The unique FNE of the ``T``-stage game (paper Algorithm 1).
+    """
+    Return the unique FNE of the ``T``-stage game (paper Algorithm 1).
 
     Parameters
     ----------
     game : Game
+        The validated game.
     T : int
         Number of stages.
     all_stages : bool
@@ -395,6 +420,7 @@ def solve_fne(game, T, all_stages=False, t0=1):
     ------
     SingularCoupledSystemError
         If ``H(P_{t+1})`` is singular at some stage (named, with its condition number).
+
     """
     T = _positive_int(T, 'horizon')
     if game.constant_reference and _jit.use_for(game, T):
@@ -413,20 +439,23 @@ def solve_fne(game, T, all_stages=False, t0=1):
 
 
 def compiled_recursion(game, T, keep, t0=1, stacklevel=3, keep_steps=None):
-    """Run the T-stage recursion of a constant-reference game on the compiled path.
+    """
+    Run the T-stage recursion of a constant-reference game on the compiled path.
 
     ``keep`` as in :func:`lqgame_ros.core._jit.run`; raises and warns like
     :func:`backward_steps`, naming the stage. Call only when
     ``_jit.use_for(game, T)`` holds.
     """
     consts = _Consts(game).with_reference(game.references(1, 1)[0])
-    res = _jit.run(consts, np.zeros((game.N, game.n + 1, game.n + 1)), T, keep, RCOND_SINGULAR, RCOND_WARN,
+    res = _jit.run(consts, np.zeros((game.N, game.n + 1, game.n + 1)), T, keep, RCOND_SINGULAR,
+                   RCOND_WARN,
                    keep_steps)
     if res['warn_step']:
         _warn_ill_conditioned(res['warn_rcond'], lambda: _stage_where(T, t0, res['warn_step']),
                               stacklevel=stacklevel + 1)
     if res['code'] != _jit.OK:
-        _raise_singular(res['code'] != _jit.NONFINITE, res['rcond'], lambda: _stage_where(T, t0, res['done'] + 1))
+        _raise_singular(res['code'] != _jit.NONFINITE, res['rcond'],
+                        lambda: _stage_where(T, t0, res['done'] + 1))
     return res
 
 
@@ -435,7 +464,8 @@ def _solve_fne_compiled(game, T, all_stages, t0):
     n = game.n
     if all_stages:
         KL, V = res['KL_all'][::-1], res['V_all'][::-1]   # index t-1 for stage t
-        return FNE(game, T, KL[:, :, :n], KL[:, :, n], V[:, :, :n, :n], V[:, :, :n, n], 0.5 * V[:, :, n, n],
+        return FNE(game, T, KL[:, :, :n], KL[:, :, n], V[:, :, :n, :n], V[:, :, :n, n], 0.5
+                   * V[:, :, n, n],
                    all_stages=True)
     KL, V = res['KL'], res['V']
     return FNE(game, T, KL[:, :n], KL[:, n], V[:, :n, :n], V[:, :n, n], 0.5 * V[:, n, n])
@@ -447,7 +477,8 @@ def _solve_fne_compiled(game, T, all_stages, t0):
 
 @dataclass(frozen=True, eq=False)
 class AffineMaps:
-    """The affine recursion of one step as linear maps, given the step's gains.
+    """
+    The affine recursion of one step as linear maps, given the step's gains.
 
     With ``s = S_{t+1}`` stacked (N*n,) and ``l = l_t`` stacked (N*p,)::
 

@@ -27,10 +27,10 @@ import sys
 import tempfile
 import threading
 import time
-import uuid
 
 from ..core.errors import RunConfigError
 from ..protocol import wire
+from ..protocol.codec import new_run_id
 from .config import RunConfig
 from .domain import child_env, lease_domain
 from .fastdds import use_fastdds_profile
@@ -42,7 +42,9 @@ GRACE_S = 5.0
 NODE_MODULES = {'plant': 'lqgame_ros.runtime.plant', 'player': 'lqgame_ros.runtime.player',
                 'recorder': 'lqgame_ros.runtime.recorder'}
 CONTAINER_MODULE = 'lqgame_ros.runtime.container'
+WATCH_MODULE = 'lqgame_ros.live.watcher'   # the Foxglove watcher of --foxglove (docs/live.md)
 CONTAINER_NAME = 'lqgame_container'
+WARM_MODULES = (*NODE_MODULES.values(), CONTAINER_MODULE)  # what the fork server imports
 
 
 def node_command(node, name, params):
@@ -52,7 +54,8 @@ def node_command(node, name, params):
     Parameters
     ----------
     node : str
-        ``'plant'``, ``'player'``, ``'recorder'`` or ``'container'``.
+        ``'plant'``, ``'player'``, ``'recorder'``, ``'watch'`` (the Foxglove watcher) or
+        ``'container'``.
     name : str
         The node's name (``__node:=``).
     params : mapping or str
@@ -66,7 +69,8 @@ def node_command(node, name, params):
     """
     if node == 'container':
         return [sys.executable, '-m', CONTAINER_MODULE, params]
-    args = [sys.executable, '-m', NODE_MODULES[node], '--ros-args', '-r', f'__node:={name}']
+    module = WATCH_MODULE if node == 'watch' else NODE_MODULES[node]
+    args = [sys.executable, '-m', module, '--ros-args', '-r', f'__node:={name}']
     for key, value in params.items():
         args += ['-p', f'{key}:={value}']
     return args
@@ -141,7 +145,7 @@ class Launch:
             raise RunConfigError('config', 'given together with other options', 'give either config or the options')
         self.config = config
         self.announce = announce
-        self.run_id = 'r' + uuid.uuid4().hex[:11]  # a letter first: `-p run_id:=...` must stay a string
+        self.run_id = new_run_id()
         self.procs = {}          # node name -> Popen, in start order
         self.stopped = set()     # nodes the launcher had to signal (they had not exited by themselves)
         self.stage = 0           # last stage the plant reported
@@ -203,10 +207,36 @@ class Launch:
         log = open(self._log_path(name), 'ab')  # O_APPEND: shared with _read_plant
         self._log_files.append(log)
         args = node_command(node, name, params)
-        proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
-                                stderr=subprocess.PIPE if pipe_stderr else subprocess.STDOUT,
-                                env=self.env, start_new_session=True, cwd=os.getcwd())
+        proc = self._spawn_warm(args, log, pipe_stderr) if self.config.spawn == 'fork' else None
+        if proc is None:
+            proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
+                                    stderr=subprocess.PIPE if pipe_stderr else subprocess.STDOUT,
+                                    env=self.env, start_new_session=True, cwd=os.getcwd())
         self.procs[name] = proc
+        return proc
+
+    def _spawn_warm(self, args, log, pipe_stderr):
+        """
+        Start the node of ``args`` (a :func:`node_command`) as a fork of the warm server.
+
+        Returns ``None`` where :mod:`.warm` cannot fork it: then a plain spawn.
+
+        """
+        from . import warm
+        read = write = None
+        if pipe_stderr:
+            read, write = os.pipe()
+        try:
+            proc = warm.spawn(args[2], args[2:], self.env, os.getcwd(), log.fileno(), write,
+                              modules=WARM_MODULES)
+        finally:
+            if write is not None:
+                os.close(write)
+        if proc is None:
+            if read is not None:
+                os.close(read)
+        elif read is not None:
+            proc.stderr = os.fdopen(read, 'rb')
         return proc
 
     def _check(self):
@@ -263,10 +293,15 @@ class Launch:
             self.env = child_env(self.domain_id, cfg.network, self.log_dir)
             self.env['LQGAME_PARENT_PID'] = str(os.getpid())
             use_fastdds_profile(self.env, self.log_dir, cfg.network)
+            if cfg.spawn == 'fork':  # the fork server's imports overlap the announcement
+                from .warm import prestart
+                prestart(WARM_MODULES)
             if cfg.executor:
                 self.env['LQGAME_EXECUTOR'] = cfg.executor
             if self.announce is not None:
                 self.announce(self)
+            if cfg.foxglove is not None:
+                self._start_watcher(cfg)
             nodes = []  # (kind, node name, parameters), in start order: the recorder, the players, the plant
             recorder = cfg.recorder_params(self.run_id)
             if recorder is not None:
@@ -290,6 +325,22 @@ class Launch:
             self.stop()
             raise
         return self
+
+    def _start_watcher(self, cfg):
+        """Start the watcher of ``--foxglove`` in its own process (the plant waits for it)."""
+        from ..live.address import exposure_warning, is_loopback, parse_address
+        from ..live import WATCH_NODE
+        host, port = parse_address(cfg.foxglove)
+        if not is_loopback(host):
+            print(f'lqgame run: {exposure_warning(host, port)}', file=sys.stderr, flush=True)
+        shown = f'[{host}]' if ':' in host else host
+        print(f'lqgame run: serving the run on ws://{shown}:{port} (Foxglove); it starts once a '
+              'client subscribes to /lqgame/state, or after 10 s', file=sys.stderr, flush=True)
+        params = {'host': host, 'port': str(port), 'run_id': self.run_id,
+                  'players': ','.join(cfg.game.names)}
+        if cfg.key_file:
+            params['key_file'] = cfg.key_file
+        self._spawn(WATCH_NODE, 'watch', params)
 
     def _container_spec(self, nodes):
         """Write the container's spec (every node and its parameters) in the log directory; its path."""
