@@ -137,10 +137,15 @@ class PlayerNode(LqgameNode):
 
     # ------------------------------------------------------------------ start-up
     def _on_game(self, msg):
+        # kept even while the bound run's game is known: a re-binding player (exit_on_done
+        # false) needs the next run's game, which its plant publishes once (latched) before
+        # the last run's 'done' may have arrived
+        self.games.pop(game_digest(msg.data), None)
+        self.games[game_digest(msg.data)] = msg.data   # the newest last; at most 16 kept
+        while len(self.games) > 16:
+            self.games.pop(next(iter(self.games)))
         if self.game_ok is not None and self.game_ok == self.run_id:
             return  # the bound run's game is known and equal to ours
-        if len(self.games) < 16:
-            self.games[game_digest(msg.data)] = msg.data
         self._game_for_run()
 
     def _game_for_run(self):
