@@ -196,6 +196,18 @@ def test_the_cost_channel_sums_like_a_simulation(game):
     assert rel_close(tr.cost, [38.994292, 18.439274], 1e-6)  # README's 60-stage costs
 
 
+def test_stage_costs_are_output_stage_costs_also_with_a_time_varying_reference():
+    from conftest import THREE
+    from lqgame_ros.core import output_stage_costs
+    from lqgame_ros.live.channels import _StageCosts
+    g = load_game(THREE)
+    rng = np.random.default_rng(3)
+    costs = _StageCosts(g, chunk=7)   # a small chunk: the refetch is crossed many times
+    for t in range(1, 60):
+        y, u = rng.normal(size=g.p), rng.normal(size=g.M)
+        assert rel_close(costs(t, y, u), output_stage_costs(g, y, u, t), 1e-13)
+
+
 def test_the_reference_opens_a_gap_when_a_player_deviates(game):
     S = 20
     tr = simulate(game, FiniteHorizonStrategy(game, HORIZONS), S)
@@ -401,3 +413,31 @@ def test_the_layout_names_plots_of_state_controls_costs_an_events_log_and_raw_me
         return [node] if isinstance(node, str) else leaves(node['first']) + leaves(node['second'])
 
     assert sorted(leaves(layout['layout'])) == sorted(layout['configById'])
+
+
+def test_a_following_view_serves_the_next_run_after_the_first(game):
+    server = FakeServer()
+    view = RunView(server, follow=True)
+    first, _ = _run_messages(game, 'r1', None)
+    second, tr = _run_messages(game, 'r2', None)
+    for topic, data in first:
+        view.take(topic, data, 0)
+    assert view.everything_seen()
+    view.next_run()
+    for topic, data in second:
+        view.take(topic, data, 0)
+    states = [d for t, d in first + second if t == wire.STATE_TOPIC]
+    assert server.of(wire.STATE_TOPIC) == states and view.run_id == 'r2'
+    costs = server.of(COST_TOPIC)
+    assert [c['run_id'] for c in costs] == ['r1'] * 5 + ['r2'] * 5
+    assert rel_close([costs[-1]['players'][n]['cost'] for n in game.names], tr.cost, 1e-12)
+
+
+def test_a_view_that_does_not_follow_keeps_to_its_run(game):
+    server = FakeServer()
+    view = RunView(server)
+    first, _ = _run_messages(game, 'r1', None)
+    second, _ = _run_messages(game, 'r2', None)
+    for topic, data in first + second:
+        view.take(topic, data, 0)
+    assert server.of(wire.STATE_TOPIC) == [d for t, d in first if t == wire.STATE_TOPIC]
