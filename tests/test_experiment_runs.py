@@ -91,6 +91,8 @@ def test_a_seeded_noisy_cell_reproduces_and_a_killed_player_is_held(tmp_path, ca
     held = [f['stage'] for f in killed['faults']]
     assert held == list(range(held[0], STAGES + 1)) and held[0] > 20, killed['faults']  # from the kill on
     assert all(f['player'] == 'p2' and f['policy'] == 'hold' for f in killed['faults'])
+    p2_lines = [line for line in killed['fault_ranges'] if line.startswith('p2 ')]
+    assert p2_lines == [p2_lines[0]] and f'stages {held[0]}-{STAGES}' in p2_lines[0], p2_lines
     assert code == 0, err  # a fault cell that completed with its faults is what was asked for
     again = _write(tmp_path / 'again.yaml', horizons={'p1': [3], 'p2': [8]}, seeds=[7, 8], noise=[0.05],
                    on_timeout=['hold'], output='b', reuse_players=True)

@@ -162,3 +162,41 @@ def test_runs_at_once_never_share_an_inherited_domain(monkeypatch):
     with own_domains():
         assert inherited_domain() is None
     assert inherited_domain() == 42
+
+
+def test_a_pool_lends_its_held_domain_to_its_runs():
+    """A worker's kept players stay on its leased domain; its runs take that domain as held."""
+    from lqgame_ros.core.errors import RunConfigError
+    from lqgame_ros.launcher import allocate_domain
+    from lqgame_ros.launcher.domain import lease_domain, lend_domain
+    lease = allocate_domain()
+    try:
+        with pytest.raises(RunConfigError, match='in use by another lqgame run'):
+            lease_domain(lease.domain_id)
+        with lend_domain(lease) as domain:
+            run_lease = lease_domain(domain)
+            assert run_lease.domain_id == lease.domain_id
+            run_lease.release()   # the run's end: the pool keeps the lease
+        with pytest.raises(RunConfigError):
+            lease_domain(lease.domain_id)
+    finally:
+        lease.release()
+
+
+def test_faults_are_ranges_in_the_tables(tmp_path):
+    """A player dead from stage 21 of 60 is one range in the row and the CSV, not 40 faults."""
+    from lqgame_ros.experiment.cell import fault_texts
+    faults = [{'player': 'p2', 'stage': t, 'reason': 'timeout', 'policy': 'hold'}
+              for t in range(21, 61)] + [{'player': 'p1', 'stage': 5, 'reason': 'timeout',
+                                         'policy': 'hold'}]
+    lines = fault_texts(faults)
+    assert len(lines) == 2 and any(line.startswith('p2 missed stages 21-60 (40 stages')
+                                   for line in lines), lines
+    spec = load_spec(spec_of(tmp_path))
+    (tmp_path / 'out').mkdir()
+    rows = _fake_rows(spec)
+    rows[0].update(faults=faults, fault_ranges=lines)
+    write_results(spec, rows, {})
+    with open(tmp_path / 'out' / 'results.csv', newline='') as fh:
+        first = next(csv.DictReader(fh))
+    assert first['faults'] == '41' and first['fault_ranges'] == '; '.join(lines)

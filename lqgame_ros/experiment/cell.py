@@ -17,7 +17,7 @@ from ..jsonutil import jsonable
 from .faults import inject
 from .spec import run_options
 
-__all__ = ['run_cell', 'ActiveRuns', 'own_domains']
+__all__ = ['run_cell', 'ActiveRuns', 'own_domains', 'fault_texts']
 
 
 @contextlib.contextmanager
@@ -122,6 +122,12 @@ def _gap(game, errors):
     return {pg.name: pg.gap for pg in ng.players}, ng.epsilon
 
 
+def fault_texts(faults):
+    """Return a run's faults as lines, consecutive stages of one player as one range."""
+    from ..protocol.faults import fault_range_text, summarise_faults
+    return [fault_range_text(r, hint=False) for r in summarise_faults(faults or [])]
+
+
 def run_cell(spec, cell, record, active=None, pool=None):
     """
     Run one cell through the launcher (recorded to ``record``) and return its row.
@@ -164,6 +170,7 @@ def run_cell(spec, cell, record, active=None, pool=None):
     row = {'cell': cell.slug(), **cell.describe(), **_result_fields(launch, res, errors)}
     gap, epsilon = _gap(cfg.game, row['errors'])
     row.update(gap=gap, epsilon=epsilon, fault_injected_at=injected, wall_s=wall,
+               fault_ranges=fault_texts(row['faults']),
                record=record if os.path.isdir(record) else None,
                logs=None if res is None else res.logs)
     if pool is not None:

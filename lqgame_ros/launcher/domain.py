@@ -20,12 +20,13 @@ import shutil
 import signal
 import subprocess
 import tempfile
+import threading
 from dataclasses import dataclass
 
 from ..core.errors import RunConfigError
 from ..core.text import short_repr
 
-__all__ = ['DomainLease', 'allocate_domain', 'lease_domain', 'inherited_domain', 'isolated_domain', 'ros_env',
+__all__ = ['DomainLease', 'allocate_domain', 'lease_domain', 'lend_domain', 'inherited_domain', 'isolated_domain', 'ros_env',
            'RosEnv', 'run_in_domain', 'hold_domain', 'child_env', 'LEASE_ENV', 'MIN_DOMAIN_ID',
            'MAX_DOMAIN_ID', 'domain_ports', 'domain_port_in_use']
 
@@ -269,10 +270,47 @@ def lease_domain(domain_id=None):
     RunConfigError
         As :func:`allocate_domain`.
     """
+    with _LENT_LOCK:
+        lent = domain_id is not None and domain_id in _LENT
+    if lent:
+        return _InheritedLease(domain_id)
     inherited = inherited_domain(domain_id)
     if inherited is not None:
         return _InheritedLease(inherited)
     return allocate_domain(domain_id)
+
+
+_LENT = set()   # domains this process holds and lends to its own runs (lend_domain)
+_LENT_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def lend_domain(lease):
+    """
+    Let this process's runs use a domain it holds, with its own participants on it.
+
+    Inside the block, :func:`lease_domain` of ``lease.domain_id`` (a run's
+    ``domain_id``) takes it as held, like an inherited one: a worker's kept
+    players (:class:`~.pool.PlayerPool`) are on it and its lease stays taken.
+
+    Parameters
+    ----------
+    lease : DomainLease
+        Held by this process.
+
+    Yields
+    ------
+    int
+        The domain id.
+
+    """
+    with _LENT_LOCK:
+        _LENT.add(lease.domain_id)
+    try:
+        yield lease.domain_id
+    finally:
+        with _LENT_LOCK:
+            _LENT.discard(lease.domain_id)
 
 
 @dataclass(frozen=True)

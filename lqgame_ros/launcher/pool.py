@@ -17,14 +17,13 @@ processes).
     ...     Launch(config=cfg).start().wait()
 """
 
-import contextlib
 import os
 import signal
 import subprocess
 import time
 
 from ..protocol import wire
-from .domain import DomainLease, allocate_domain, child_env
+from .domain import allocate_domain, child_env, lend_domain
 from .fastdds import use_fastdds_profile
 from .supervisor import node_command
 
@@ -125,18 +124,9 @@ class PlayerPool:
             out[name] = self._spawn(config, name)
         return config.replace(external_players=tuple(out), domain_id=self.domain_id), out
 
-    @contextlib.contextmanager
     def lent(self):
-        """Hand the domain's lease to a run (the launcher leases it) and take it back after."""
-        domain = self.domain_id
-        self.lease.release()
-        try:
-            yield domain
-        finally:
-            self.lease = DomainLease.try_acquire(domain)
-            if self.lease is None:  # another run took the domain in between: move on
-                self.retire(list(self.players))
-                self.lease = allocate_domain()
+        """Lend the pool's domain to a run (its lease stays held): a context manager."""
+        return lend_domain(self.lease)
 
     def retire(self, names):
         """Stop these players (after a fault or a failed run: the next run starts them afresh)."""
