@@ -234,6 +234,7 @@ class RunConfig:
     )
     key_file: str = option(
         None,
+        spec=True,
         metavar='KEY',
         check=checks.check_key_file,
         nodes=('plant', 'player', 'recorder'),
