@@ -29,7 +29,7 @@ __all__ = ['FORMATS', 'Run', 'plot_gains', 'plot_costs', 'plot_gap', 'plot_horiz
            'gains_figure', 'costs_figure', 'gap_figure', 'horizons_figure', 'run_figure',
            'heatmap_figure', 'horizon_game_figure', 'mismatch_figure']
 
-FORMATS = {'.png': 'png', '.svg': 'svg'}
+FORMATS = {'.png': 'png', '.svg': 'svg', '.pdf': 'pdf'}
 PANEL = (5.2, 4.2)  # inches per panel
 LIMIT_STYLE = {'color': 'k', 'linestyle': '--', 'linewidth': 1.0, 'alpha': 0.75, 'gid': 'limit'}
 
@@ -116,17 +116,17 @@ def _format(path, what='path'):
     if suffix not in FORMATS:
         example = f'e.g. --output {Path(path).stem or "plot"}.png' if what == '--output' else 'e.g. gains.png'
         raise GameError(what, f'{str(path)!r}: unsupported file type {suffix or "(no suffix)"}',
-                        f'end the name in .png or .svg, {example}')
+                        f'end the name in .png, .svg or .pdf, {example}')
     return FORMATS[suffix]
 
 
 def save(fig, path, dpi=150):
-    """Write ``fig`` as PNG or SVG, chosen by the suffix of ``path``; returns ``path`` as str.
+    """Write ``fig`` as PNG, SVG or PDF, chosen by the suffix of ``path``; returns ``path`` as str.
 
     Raises
     ------
     GameError
-        For a suffix other than ``.png``/``.svg`` (checked before writing).
+        For a suffix other than ``.png``/``.svg``/``.pdf`` (checked before writing).
     """
     fmt = _format(path)
     fig.savefig(path, format=fmt, dpi=dpi)
@@ -554,8 +554,9 @@ class Run:
     (S, N) cumulative discounted cost (the ``lqgame evaluate`` formula).
     """
 
-    def __init__(self, game, x, y, u, truncated=False):
+    def __init__(self, game, x, y, u, truncated=False, info=None):
         self.game, self.x, self.y, self.u, self.truncated = game, x, y, u, truncated
+        self.info = info or {}   # what the recording says of its run (see _run_info)
         S = len(y)
         self.reference = game.references(1, S) if S else np.zeros((0, game.N, game.p))
         c = output_stage_costs(game, y, u, 1) if S else np.zeros((0, game.N))
@@ -580,7 +581,65 @@ def _load_run(path):
         raise GameError(str(path), 'the recording holds no complete stage (output and every control)',
                         f'the run may have ended before stage 1; `lqgame evaluate {path}` shows what it holds')
     x = st.x[~np.isnan(st.x).any(axis=1)]
-    return Run(rec.game, x, st.y, st.u, rec.reader.truncated)
+    return Run(rec.game, x, st.y, st.u, rec.reader.truncated, _run_info(rec))
+
+
+def _run_info(rec):
+    """What a recording says of its run: outcome, stages asked for, horizons, noise, faults."""
+    from .protocol.recording import metadata_horizons
+    events = [e for e in rec.events if isinstance(e, dict)]
+    start = next((e for e in events if e.get('event') == 'start'), {})
+    done = next((e for e in events if e.get('event') == 'done'), {})
+    try:
+        horizons = metadata_horizons(rec) or {}
+    except Exception:   # an old or damaged recording: the figure goes without them
+        horizons = {}
+    return {'outcome': done.get('outcome') or '', 'requested': start.get('stages'),
+            'horizons': horizons, 'noise_covariance': start.get('noise_covariance'),
+            'seed': start.get('seed'), 'authenticated': bool(rec.authenticated),
+            'faults': [e for e in events if e.get('event') == 'fault']}
+
+
+def _run_title(run):
+    """The title and subtitle of a run figure: its outcome, horizons, noise and seed."""
+    from .core.text import horizon_text
+    info, S = run.info, run.stages
+    asked = info.get('requested') or S
+    outcome = {'completed': 'completed', 'completed_with_faults': 'completed with faults',
+               'aborted': f'aborted at stage {S + 1} of {asked}'}.get(info.get('outcome'))
+    if outcome is None:
+        outcome = f'interrupted at {S} of {asked}' if S < asked else 'completed'
+    head = f'{run.game.name}: recorded run, {S} of {asked} stages, {outcome}'
+    if run.truncated:
+        head += ' (recording truncated)'
+    parts = [', '.join(f'$T^{{{_sup(n)}}}$ = {horizon_text(T)}'
+                       for n, T in (info.get('horizons') or {}).items())]
+    cov = info.get('noise_covariance')
+    if cov is not None:
+        sigma = np.sqrt(np.diag(np.asarray(cov, dtype=float)))
+        shown = f'{sigma[0]:.3g}' if np.allclose(sigma, sigma[0]) else _fmt_list(sigma)
+        parts.append(f'noise $\\sigma$ = {shown}, seed {info.get("seed")}')
+    else:
+        parts.append('no noise')
+    if info.get('authenticated'):
+        parts.append('authenticated')
+    return head + '\n' + '; '.join(p for p in parts if p)
+
+
+def _fmt_list(values):
+    return '[' + ', '.join(f'{v:.3g}' for v in values) + ']'
+
+
+def _shade_faults(axes, faults):
+    """Shade every range of faulted stages on every panel; the policy in the legend."""
+    from .protocol.faults import fault_ranges
+    labelled = set()
+    for r in fault_ranges(faults):
+        label = f'{r.player} missed ({r.policy})'
+        for ax in axes:
+            ax.axvspan(r.first - 0.5, r.last + 0.5, color='0.85', alpha=0.6, zorder=0,
+                       label=None if (ax, label) in labelled else label, gid='fault')
+            labelled.add((ax, label))
 
 
 def run_figure(run):
@@ -615,6 +674,7 @@ def run_figure(run):
             dashes = (i * d, (d, d * (game.N - 1))) if game.N > 1 else '--'
             ax.plot(ty, run.reference[:, i, k], color=f'C{i}', linestyle=dashes, linewidth=1.4,
                     label=f'$l^{{{_sup(name)}}}_{{{k + 1}}}$ ({name})', gid='reference')
+    _shade_faults([ax_x, ax_u, ax_c, *ax_y], run.info.get('faults') or [])
     panels = [(ax_x, 'state $x_t$', '$x_t$'), (ax_u, 'controls $u^i_t$', '$u^i_t$'),
               (ax_c, 'cumulative discounted cost up to stage $t$', 'cost')]
     panels += [(ax, f'output $y_{{{k + 1}}}$ and references $l^i_{{{k + 1}}}$',
@@ -627,9 +687,9 @@ def run_figure(run):
         ax.grid(True, alpha=0.3)
         if len(ax.get_lines()) <= 16:
             ax.legend(fontsize='small', ncol=2 if len(ax.get_lines()) > 4 else 1)
-    cut = ' (recording truncated)' if run.truncated else ''
-    fig.suptitle(f'{game.name}: recorded run, {run.stages} stages{cut}')
-    summary = {'stages': run.stages, 'truncated': run.truncated,
+    title = _run_title(run)
+    fig.suptitle(title)
+    summary = {'stages': run.stages, 'truncated': run.truncated, 'title': title,
                'players': {n: {'cost': run.cost[-1, i]} for i, n in enumerate(game.names)}}
     return fig, summary
 

@@ -144,7 +144,7 @@ def test_save_png_svg_and_bad_suffix(paper, tmp_path):
     check_png(tmp_path / 'g.png')
     plots.save(fig, tmp_path / 'g.SVG')
     check_svg(tmp_path / 'g.SVG')
-    with pytest.raises(GameError, match='png or .svg'):
+    with pytest.raises(GameError, match='png, .svg or .pdf'):
         plots.save(fig, tmp_path / 'g.jpg')
     assert not (tmp_path / 'g.jpg').exists()
 
@@ -367,7 +367,7 @@ def _one_error_line(capsys):
     (['gains', str(PAPER), '-o', 'missing_dir/x.png'],
      "--output: directory 'missing_dir' does not exist; create it first (mkdir -p missing_dir)"),
     (['gains', str(PAPER), '-o', 'figure.jpg'],
-     "--output: 'figure.jpg': unsupported file type .jpg; end the name in .png or .svg, e.g. --output figure.png"),
+     "--output: 'figure.jpg': unsupported file type .jpg; end the name in .png, .svg or .pdf, e.g. --output figure.png"),
     (['horizons', str(PAPER), '--player', 'P1'],
      "--player: unknown player 'P1'; did you mean 'p1'? (the game has p1, p2)"),
 ])
@@ -431,6 +431,45 @@ def test_api_horizons_accept_whole_numbers(paper):
 
 def test_save_bad_suffix_names_the_path_not_a_flag(paper, tmp_path):
     fig = plots.plot_gains(paper, range(1, 3))
-    with pytest.raises(GameError, match=r"^path: '.*g\.jpg': unsupported file type \.jpg; end the name in \.png "
-                                        r'or \.svg, e\.g\. gains\.png$'):
+    with pytest.raises(GameError, match=r"^path: '.*g\.jpg': unsupported file type \.jpg; end the name in "
+                                        r'\.png, \.svg or \.pdf, e\.g\. gains\.png$'):
         plots.save(fig, tmp_path / 'g.jpg')
+
+
+def _simulated_run(info, stages=20):
+    from lqgame_ros.core import FiniteHorizonStrategy, simulate
+    game = load_game(PAPER).with_horizons({'p1': 3, 'p2': 8})
+    traj = simulate(game, FiniteHorizonStrategy(game), stages)
+    y = traj.x[:stages] @ game.C.T + traj.u @ game.D.T
+    return plots.Run(game, traj.x, y, traj.u, info=info)
+
+
+def test_run_figure_says_the_outcome_horizons_noise_and_faults():
+    faults = [{'player': 'p2', 'stage': t, 'reason': 'late', 'policy': 'hold', 'applied': [0.1]}
+              for t in range(5, 21)]
+    info = {'outcome': 'completed_with_faults', 'requested': 20, 'horizons': {'p1': 3, 'p2': 8},
+            'noise_covariance': (0.01 * np.eye(3)).tolist(), 'seed': 3, 'authenticated': True,
+            'faults': faults}
+    fig, summary = plots.run_figure(_simulated_run(info))
+    head, sub = summary['title'].split('\n')
+    assert head == 'paper_example: recorded run, 20 of 20 stages, completed with faults'
+    assert sub == ('$T^{\\mathrm{p1}}$ = 3, $T^{\\mathrm{p2}}$ = 8; noise $\\sigma$ = 0.1, seed 3; '
+                   'authenticated')
+    spans = [p for ax in fig.axes for p in ax.patches if p.get_gid() == 'fault']
+    assert len(spans) == len(fig.axes)   # the one range, on every panel
+    x0 = spans[0].get_x() if hasattr(spans[0], 'get_x') else spans[0].get_xy()[0][0]
+    width = spans[0].get_width() if hasattr(spans[0], 'get_width') else None
+    assert x0 == 4.5 and width in (16.0, None)
+    labels = fig.axes[2].get_legend_handles_labels()[1]
+    assert 'p2 missed (hold)' in labels
+    interrupted = dict(info, outcome='', faults=[], noise_covariance=None, authenticated=False,
+                       requested=200)
+    _fig, summary = plots.run_figure(_simulated_run(interrupted, 43))
+    assert summary['title'] == ('paper_example: recorded run, 43 of 200 stages, interrupted at 43 '
+                                'of 200\n$T^{\\mathrm{p1}}$ = 3, $T^{\\mathrm{p2}}$ = 8; no noise')
+
+
+def test_figures_save_as_pdf(tmp_path):
+    fig, _ = plots.run_figure(_simulated_run({'requested': 20}))
+    path = plots.save(fig, tmp_path / 'run.pdf')
+    assert open(path, 'rb').read(5) == b'%PDF-'

@@ -174,7 +174,7 @@ def _need_kind(args):
 def add_commands(sub, command, game_arg):
     """Register ``lqgame plot {gains,costs,gap,horizons,run}`` (called by :func:`lqgame_ros.cli.build_parser`)."""
     p = command('plot', _need_kind,
-                'figures as PNG or SVG: gains, costs, gap, horizons, mismatch, run',
+                'figures as PNG, SVG or PDF: gains, costs, gap, horizons, mismatch, run',
                 'lqgame plot costs config/paper_example.yaml --horizons 2:50 --gap')
     kinds = p.add_subparsers(dest='plot_kind', metavar='FIGURE')
     kinds.required = True
@@ -186,7 +186,7 @@ def add_commands(sub, command, game_arg):
         q.add_argument('--json', action='store_true', default=argparse.SUPPRESS,
                        help='print {"output": path, ...summary} as JSON')
         q.add_argument('--output', '-o', metavar='PATH',
-                       help=f'.png or .svg file (default {default})')
+                       help=f'.png, .svg or .pdf file (default {default})')
         q.set_defaults(func=func)
         return q
 
