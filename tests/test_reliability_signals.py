@@ -79,10 +79,15 @@ def _leads_session(pid):
         return False
 
 
+def _nodes_of_launcher(launcher_pid):
+    """Pids of the launcher's node processes: each leads its own session (its fork server, if
+    any, does not)."""
+    return [pid for pid in children_of_launcher(launcher_pid) if _leads_session(pid)]
+
+
 def _moment_handshake(proc, bag, logs):
-    # p2 is external and never started: the run waits in its handshake, everything else is up (each
-    # node leads its own session; the launcher's fork server, if any, does not)
-    nodes = [pid for pid in children_of_launcher(proc.pid) if _leads_session(pid)]
+    # p2 is external and never started: the run waits in its handshake, everything else is up
+    nodes = _nodes_of_launcher(proc.pid)
     return bool(len(nodes) == 3 and (bag / 'metadata.yaml').exists()
                 and len(list(Path(logs).glob('python_*.log'))) == 3)
 
@@ -107,7 +112,7 @@ def test_signal_to_lqgame_run_at_any_moment(tmp_path, moment, sig):
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=takes_ctrl_c)
     try:
         if moment == 'at-once':
-            assert wait_until(lambda: children_of_launcher(proc.pid), 30, 0.005), 'no node started'
+            assert wait_until(lambda: _nodes_of_launcher(proc.pid), 30, 0.005), 'no node started'
         elif moment == 'handshake':
             assert wait_until(lambda: _moment_handshake(proc, bag, logs), 30), 'the nodes did not come up'
         else:

@@ -274,6 +274,9 @@ class Launch:
             raise RuntimeError('already started')
         self._begun = True
         cfg = self.config
+        if cfg.spawn == 'fork':  # the fork server's imports overlap the check and the set-up
+            from .warm import prestart
+            prestart(WARM_MODULES)
         self._check()
         try:
             self._lease = self._lease_domain()
@@ -300,9 +303,6 @@ class Launch:
             self.env = child_env(self.domain_id, cfg.network, self.log_dir)
             self.env['LQGAME_PARENT_PID'] = str(os.getpid())
             use_fastdds_profile(self.env, self.log_dir, cfg.network)
-            if cfg.spawn == 'fork':  # the fork server's imports overlap the announcement
-                from .warm import prestart
-                prestart(WARM_MODULES)
             if cfg.executor:
                 self.env['LQGAME_EXECUTOR'] = cfg.executor
             if self.announce is not None:
