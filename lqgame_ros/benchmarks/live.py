@@ -57,9 +57,11 @@ def _free_port():
 
 
 def _one(game_file, stages, nice, tmp):
-    """Return ``(stages per second, messages the client decoded)`` of one lockstep run.
+    """
+    Return ``(stages per second, messages the client decoded)`` of one lockstep run.
 
     ``nice``: ``None`` for a run without ``--foxglove``, else the client's nice value.
+
     """
     import json
 

@@ -103,8 +103,11 @@ def check_address(host, port, field='--foxglove'):
     Parameters
     ----------
     host : str
+        The address (or host name) to serve on.
     port : int
+        The port.
     field : str, optional
+        The option's name, for the error.
 
     Raises
     ------

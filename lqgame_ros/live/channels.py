@@ -263,11 +263,13 @@ class CostTracker:
         return t in self._y and len(self._u.get(t, ())) == len(self.names)
 
     def ready(self):
-        """Return the cost messages of the stages complete since the last call, in order.
+        """
+        Return the cost messages of the stages complete since the last call, in order.
 
         The stages complete since the last call are costed together (one
         :func:`~lqgame_ros.core.output_stage_costs` call for them, one for their
         reference): call it on a timer rather than after every message.
+
         """
         out = []
         while True:
@@ -292,9 +294,11 @@ class CostTracker:
             self._applied.pop((name, t), None)
 
     def _reference(self, t):
-        """Return the noise-free closed loop's stage costs at ``t`` (None without a strategy).
+        """
+        Return the noise-free closed loop's stage costs at ``t`` (None without a strategy).
 
         Played a chunk of stages ahead at a time; ``t`` only grows.
+
         """
         if self.strategy is None:
             return None

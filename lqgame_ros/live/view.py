@@ -116,7 +116,9 @@ class RunView:
         Parameters
         ----------
         topic : str
+            The topic it came on.
         data : bytes
+            Its CDR bytes.
         now_ns : int, optional
             Its receive time (default: now).
 
@@ -316,9 +318,11 @@ class RunView:
             tracker.control(topic[len(wire.CONTROL_PREFIX):], t, values)
 
     def flush(self):
-        """Serve the cost messages of the stages complete since the last call (on a timer).
+        """
+        Serve the cost messages of the stages complete since the last call (on a timer).
 
         A stage's cost message has the time of its output message.
+
         """
         if self.tracker is None:
             return
