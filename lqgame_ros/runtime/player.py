@@ -140,10 +140,12 @@ class PlayerNode(LqgameNode):
 
     # ------------------------------------------------------------------ start-up
     def _on_game(self, msg):
-        if self.game_ok is not None and self.game_ok == self.run_id:
-            return  # the bound run's game is known and equal to ours
-        if len(self.games) < 16:
-            self.games[game_digest(msg.data)] = msg.data
+        """Keep a /lqgame/game text by its digest (the last 16), for the run that announces it."""
+        digest = game_digest(msg.data)
+        if digest not in self.games:
+            if len(self.games) >= 16:
+                self.games.pop(next(iter(self.games)))
+            self.games[digest] = msg.data
         self._game_for_run()
 
     def _game_for_run(self):
@@ -161,7 +163,6 @@ class PlayerNode(LqgameNode):
         text = self.games.get(self.binding.game_sha256)
         if text is None:
             return
-        self.games.clear()
         try:
             served = loads_game(text, where=wire.GAME_TOPIC)
         except GameError as err:
