@@ -164,7 +164,7 @@ def _cpu_seconds():
     return t.user + t.system + t.children_user + t.children_system
 
 
-def cluster_throughput(runs=4, stages=60, workers=None, compose=False):
+def cluster_throughput(runs=4, stages=60, workers=None, compose=False, spawn=None):
     """
     Return runs per minute of one grid with the local runner (``workers=None``) or a Dask cluster.
 
@@ -179,12 +179,15 @@ def cluster_throughput(runs=4, stages=60, workers=None, compose=False):
         local runner, 2 at once).
     compose : bool
         Every run in one process.
+    spawn : str, optional
+        The runs' ``spawn`` option (default the launcher's).
 
     Returns
     -------
     dict
-        ``runs_per_minute``, ``ok``, ``runs``, ``cpu_s`` (CPU seconds a run,
-        the local runner only: this process and its node processes).
+        ``runs_per_minute``, ``ok``, ``runs``, ``cpu_s`` (CPU seconds a run:
+        this process and its node processes; only for the local runner with
+        ``spawn: plain``, where every node is a child this process reaps).
 
     """
     from ..experiment import parse_spec, run_experiment
@@ -194,12 +197,15 @@ def cluster_throughput(runs=4, stages=60, workers=None, compose=False):
         data = {'game': shipped('paper_example.yaml'), 'stages': stages, 'compose': compose,
                 'horizons': {'p1': [3, 8], 'p2': [3, 8]}, 'noise': [0.05],
                 'seeds': list(range(max(1, runs // 4))), 'output': os.path.join(tmp, 'out')}
+        if spawn is not None:
+            data['spawn'] = spawn
         spec = parse_spec(data, base=tmp)
         if workers:
             cluster = DaskProcesses(workers, 1 if compose else len(spec.players) + 2)
         cpu0 = _cpu_seconds()
         res = run_experiment(spec, jobs=2, scheduler=cluster.address if cluster else None)
-        cpu = (_cpu_seconds() - cpu0) / max(1, res.ran) if not workers else None
+        cpu = (_cpu_seconds() - cpu0) / max(1, res.ran) if spawn == 'plain' and not workers \
+            else None
         ok = sum(bool(r['ok']) for r in res.rows)
         return {'runs_per_minute': 60.0 * ok / res.seconds if res.seconds > 0 else None,
                 'ok': ok, 'runs': res.ran, 'cpu_s': cpu}
@@ -220,13 +226,15 @@ def bench_cluster(rows, runs=4, stages=60):
     for compose in (False, True):
         kind = 'composed' if compose else 'separate'
         base = None
-        for workers in (None, 1, 2):
-            fig = cluster_throughput(runs=runs, stages=stages, workers=workers, compose=compose)
+        for workers, spawn in ((None, None), (None, 'plain'), (1, None), (2, None)):
+            fig = cluster_throughput(runs=runs, stages=stages, workers=workers, compose=compose,
+                                     spawn=spawn)
             rpm = fig['runs_per_minute'] or np.nan
-            base = rpm if workers is None else base
+            base = rpm if workers is None and spawn is None else base
             load = os.getloadavg()[0] if hasattr(os, 'getloadavg') else np.nan
             where = 'local runner, 2 at once' if workers is None else \
                 f'Dask scheduler + {workers} worker{"s" if workers > 1 else ""} (one cell each)'
+            where += ', nodes plain interpreters (CPU a run)' if spawn == 'plain' else ''
             cpu = f', {fig["cpu_s"]:.2f} CPU s a run' if fig['cpu_s'] is not None else ''
             rows.append(dict(section='8 experiment throughput',
                              case=f'N=2 {stages} stages, {kind}, {where}',
