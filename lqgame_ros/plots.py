@@ -111,7 +111,7 @@ def _count(T):
     return int(T)
 
 
-def _format(path, what='path'):
+def figure_format(path, what='path'):
     suffix = Path(path).suffix.lower()
     if suffix not in FORMATS:
         example = f'e.g. --output {Path(path).stem or "plot"}.png' if what == '--output' else 'e.g. gains.png'
@@ -128,7 +128,7 @@ def save(fig, path, dpi=150):
     GameError
         For a suffix other than ``.png``/``.svg`` (checked before writing).
     """
-    fmt = _format(path)
+    fmt = figure_format(path)
     fig.savefig(path, format=fmt, dpi=dpi)
     return str(path)
 

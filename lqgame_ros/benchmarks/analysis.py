@@ -7,7 +7,7 @@ measured in the same run; never an assertion.
 
 import time
 
-from .startup import _wall, lqgame_command
+from .startup import wall_time, lqgame_command
 from .games import shipped
 
 __all__ = ['bench_horizons', 'bench_gap_sweep']
@@ -17,7 +17,7 @@ GAP_SWEEP_SECTION = '13 gap sweep T=1..2000 (whole command)'
 
 
 def _best_wall(cmd, repeat):
-    return min(_wall(cmd, timeout=600.0) for _ in range(repeat))
+    return min(wall_time(cmd, timeout=600.0) for _ in range(repeat))
 
 
 def _core_seconds(game, hs, repeat):

@@ -15,7 +15,7 @@ from .games import random_game, shipped
 __all__ = ['textbook_fne', 'bench_recursion', 'bench_scaling', 'bench_sweep', 'bench_nnash', 'random_game']
 
 
-def _best(fn, repeat=5, number=1, clock=time.perf_counter):
+def best_time(fn, repeat=5, number=1, clock=time.perf_counter):
     """Best ``clock`` time (default: wall) of ``number`` calls, over ``repeat`` tries (seconds per call)."""
     best = np.inf
     for _ in range(repeat):
@@ -85,7 +85,7 @@ def _cpu_best(fn, repeat=5, number=1):
     work; unlike wall time it does not count the time other processes on a
     shared machine take from it.
     """
-    return _best(fn, repeat, number, clock=time.process_time)
+    return best_time(fn, repeat, number, clock=time.process_time)
 
 
 def _jit_mode(mode):
@@ -212,7 +212,7 @@ def bench_nnash(rows):
     # time origin scale every cost alike and leave the equilibrium F_i = -K^i unchanged.
     args = (g.A, B1, B2, g.C.T @ p1.Q @ g.C, g.C.T @ p2.Q @ g.C, p1.R[0], p2.R[1], p1.R[1], p2.R[0],
             np.zeros((g.n, 1)), np.zeros((g.n, 1)), np.zeros((1, 1)), np.zeros((1, 1)))
-    ref = _best(lambda: qe.nnash(*args, beta=p1.discount, tol=1e-12, max_iter=100000), repeat=5)
+    ref = best_time(lambda: qe.nnash(*args, beta=p1.discount, tol=1e-12, max_iter=100000), repeat=5)
     F1, F2, P1, P2 = qe.nnash(*args, beta=p1.discount, tol=1e-12, max_iter=100000)
     version = getattr(qe, '__version__', '?')
     for label, kw in (('with diagnostics', {}), ('diagnostics=False', {'diagnostics': False})):
@@ -220,7 +220,7 @@ def bench_nnash(rows):
             limit_fne(g, rtol=1e-12, **kw)
         except TypeError:  # a core without the option
             continue
-        ours = _best(lambda: limit_fne(g, rtol=1e-12, **kw), repeat=5)
+        ours = best_time(lambda: limit_fne(g, rtol=1e-12, **kw), repeat=5)
         lim = limit_fne(g, rtol=1e-12, **kw)
         diff = max(np.abs(-F1 - lim.K[0:1]).max(), np.abs(-F2 - lim.K[1:2]).max())
         rows.append(dict(section='4 limit vs QuantEcon nnash', case=f'N=2 n=4 beta=0.95, {label}',

@@ -18,15 +18,15 @@ import numpy as np
 from ..protocol import wire
 from ..protocol.checks import Stream, check_vector
 from ..protocol.codec import VectorCodec, labels
-from .core import _best
+from .core import best_time
 
 __all__ = ['bench_protocol']
 
 KEY = bytes(range(32))
 
 
-def _per_call(fn, number):
-    return _best(fn, repeat=5, number=number)
+def per_call(fn, number):
+    return best_time(fn, repeat=5, number=number)
 
 
 def bench_protocol(rows, sizes=(3, 100), number=20000):
@@ -42,9 +42,9 @@ def bench_protocol(rows, sizes=(3, 100), number=20000):
             vec = wire.decode_vector(data)
             assert codec.match(data) is not None and check_vector(stream, *vec) is None
             timings[signed] = {
-                'encode': _per_call(lambda: codec.encode(7, x), number),
-                'match': _per_call(lambda: codec.match(data), number),
-                'check': _per_call(lambda: check_vector(stream, *vec), max(1000, number // 10)),
+                'encode': per_call(lambda: codec.encode(7, x), number),
+                'match': per_call(lambda: codec.match(data), number),
+                'check': per_call(lambda: check_vector(stream, *vec), max(1000, number // 10)),
             }
         for op in ('encode', 'match', 'check'):
             plain, signed = timings['unsigned'][op] * 1e6, timings['signed'][op] * 1e6

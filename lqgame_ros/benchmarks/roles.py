@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from ..protocol import wire
-from .ros import PING_TOPIC, PONG_TOPIC, _per_call, _spin_until
+from .ros import PING_TOPIC, PONG_TOPIC, per_call, spin_until
 
 
 def _role_echo(_args):
@@ -77,7 +77,7 @@ def _role_ping(args):
     sub = node.create_subscription(JointState, PONG_TOPIC, on_pong, STREAM_QOS)
     executor = make_executor()
     executor.add_node(node)
-    _spin_until(executor, lambda: pub.get_subscription_count() >= 1 and sub.get_publisher_count() >= 1, 30)
+    spin_until(executor, lambda: pub.get_subscription_count() >= 1 and sub.get_publisher_count() >= 1, 30)
     # the echo's subscription may match our publisher before its own publisher matches us: probe
     end = time.monotonic() + 30
     probe = _vector_msg('probe@bench', [])
@@ -131,7 +131,7 @@ def _role_latency(args):
             node.last = 0 if (t - 1) % span == 0 else node.last
             node._on_state(state.encode(1 + (t - 1) % span, x))
 
-        step = _per_call(call, count)
+        step = per_call(call, count)
         if node.last == 0:
             raise RuntimeError('the player node answered no state')
         rows.append({'horizon': T, 'constant_reference': game.constant_reference, 'step_s': step})

@@ -107,7 +107,7 @@ def raw_round_trip(count=5000, executor='single', size=3, timeout=120.0):
     return res
 
 
-def _spin_until(executor, cond, timeout):
+def spin_until(executor, cond, timeout):
     end = time.monotonic() + timeout
     while not cond():
         if time.monotonic() > end:
@@ -196,7 +196,7 @@ def scaling_game(path, N, horizon=10, seed=None):
 
 # --------------------------------------------------------------------------- player step latency
 
-def _per_call(fn, count, repeat=5):
+def per_call(fn, count, repeat=5):
     """Median over ``repeat`` tries of the mean time of one call (seconds)."""
     import time as _t
     tries = []
@@ -227,7 +227,7 @@ def compute_latency(game_file, horizons=(10, 100, 1000), count=2000):
         t0 = _t.perf_counter()
         ps = FiniteHorizonStrategy(game, {name: T for name in game.names}).player(0)
         setup = _t.perf_counter() - t0
-        step = _per_call(lambda k: ps.control(x, 1 + k % span), count)
+        step = per_call(lambda k: ps.control(x, 1 + k % span), count)
         out.append({'horizon': T, 'constant_reference': game.constant_reference, 'setup_s': setup, 'step_s': step})
     return out
 

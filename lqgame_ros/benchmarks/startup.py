@@ -37,7 +37,7 @@ def lqgame_command():
     return [str(exe)] if exe.exists() else [sys.executable, '-m', 'lqgame_ros.cli']
 
 
-def _wall(cmd, env=None, timeout=120.0):
+def wall_time(cmd, env=None, timeout=120.0):
     """Wall seconds from start to exit of ``cmd`` (output discarded); raises on a non-zero exit."""
     start = time.perf_counter()
     proc = subprocess.run(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
@@ -52,8 +52,8 @@ def help_start(repeat=15):
     """Median wall seconds of ``lqgame --help`` and of ``python -c pass``, started alternately."""
     bare, helps = [], []
     for _ in range(repeat):
-        bare.append(_wall([sys.executable, '-c', 'pass']))
-        helps.append(_wall(lqgame_command() + ['--help']))
+        bare.append(wall_time([sys.executable, '-c', 'pass']))
+        helps.append(wall_time(lqgame_command() + ['--help']))
     return {'help_s': statistics.median(helps), 'bare_s': statistics.median(bare),
             'help_all': helps, 'bare_all': bare}
 
@@ -88,7 +88,7 @@ def _floor_once(total, timeout):
 
 
 def _run_once(game, stages, record, timeout):
-    return _wall(lqgame_command() + ['run', str(game), '--stages', str(stages), '--record', str(record)],
+    return wall_time(lqgame_command() + ['run', str(game), '--stages', str(stages), '--record', str(record)],
                  timeout=timeout)
 
 

@@ -21,7 +21,8 @@ import sys
 from .. import __version__
 from .util import (EXIT_BAD_INPUT, EXIT_FAILURE, CliError, emit, fmt_cost, load_game_args,
                    load_game_with_horizons, parse_range, progress_bar)
-from ..core.errors import GameError, InputError, UsageError, did_you_mean, solver_hint, with_hint
+from ..core.errors import GameError, InputError, did_you_mean, solver_hint, with_hint
+from .errors import UsageError
 
 EXAMPLES = """examples:
   lqgame solve config/paper_example.yaml --horizon 20

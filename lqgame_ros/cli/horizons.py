@@ -24,7 +24,7 @@ def parse_price_options(values, game):
     dict
 
     """
-    from ..core.errors import UsageError
+    from .errors import UsageError
 
     out = {}
     for item in values or ():

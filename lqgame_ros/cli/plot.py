@@ -26,9 +26,9 @@ def _figure(name, *args, **kwargs):
 
 
 def _output(args, stem, kind):
-    from ..plots import _format
+    from ..plots import figure_format
     path = args.output or f'{stem or "plot"}_{kind}.png'
-    _format(path, '--output')
+    figure_format(path, '--output')
     parent = Path(path).parent
     if not parent.is_dir():
         raise GameError('--output', f'directory {str(parent)!r} does not exist',

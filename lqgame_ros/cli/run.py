@@ -11,7 +11,7 @@ import math
 import sys
 
 from .util import EXIT_BAD_INPUT, CliError, emit, fmt_cost, progress_bar
-from ..core.errors import UsageError
+from .errors import UsageError
 from ..core.text import horizon_text
 
 __all__ = ['add_commands']

@@ -5,7 +5,7 @@ import json
 import math
 import sys
 
-from ..core.errors import UsageError
+from .errors import UsageError
 from ..jsonutil import jsonable
 from ..protocol.wire import EXIT_ABORTED as EXIT_FAILURE, EXIT_BAD_INPUT
 

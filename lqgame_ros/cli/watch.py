@@ -8,7 +8,7 @@ prints the path of the shipped Foxglove layout. docs/live.md is the guide.
 
 import sys
 
-from ..core.errors import UsageError
+from .errors import UsageError
 
 __all__ = ['add_commands', 'LAYOUT']
 

@@ -14,7 +14,7 @@ import importlib
 # module -> the names it exports here
 _EXPORTS = {
     'bound': ('TheoremBound', 'theorem1_bound'),
-    'errors': ('InputError', 'GameError', 'RunConfigError', 'UsageError', 'SolverError',
+    'errors': ('InputError', 'GameError', 'SolverError',
                'SingularCoupledSystemError', 'ConvergenceError'),
     'game': ('INF', 'Game', 'Player', 'Reference', 'make_game', 'parse_horizon'),
     'limit': ('LimitFNE', 'best_response_gain', 'limit_fne'),

@@ -6,7 +6,7 @@ its time in Python overhead for small state sizes (about 25 numpy calls per
 stage for arrays of a few entries) and, for states of about a hundred, in
 element-wise passes numpy cannot fuse. This module runs many stages of the
 same recursion (the same augmented-value formulas, see
-:class:`~lqgame_ros.core.riccati._Consts`) in one compiled loop: every
+:class:`~lqgame_ros.core.riccati.Consts`) in one compiled loop: every
 product by explicit loops for small games, BLAS products on blocks in place
 and one fused pass per player for larger ones.
 
@@ -95,7 +95,7 @@ def run(c, V, stages, keep_all, rcond_singular, rcond_warn, keep_steps=None):
 
     Parameters
     ----------
-    c : riccati._Consts
+    c : riccati.Consts
         With the reference already applied (``c.with_reference(l)``).
     V : ndarray, shape (N, n+1, n+1)
         Value at the last stage + 1; not modified.

@@ -111,7 +111,7 @@ def stationary_costs(game, K, L, x, t=1):
 _KRON_MAX = 8
 
 
-def _stationary_costs_many(game, K, L, x, t=1):
+def stationary_costs_many(game, K, L, x, t=1):
     """
     :func:`stationary_costs` for many profiles at once: ``K`` (k, M, n), ``L`` (k, M) -> (k, N).
 
@@ -206,7 +206,7 @@ def closed_loop_costs(game, strategy, x0=None):
     return head + game.delta ** (ts - 1) * tail
 
 
-class _OffsetMap:
+class OffsetMap:
     """
     ``t -> W @ [l_t; ...; l_{t+k-1}]`` for a stacked map ``W`` (m, k, N*p), O(k N p) per stage.
 
@@ -242,7 +242,7 @@ class StackedProfile:
     def __init__(self, game, K, W):
         self.game, self.K, self.W = game, K, W
         self.settles_at = game.reference_settles_at
-        self.offsets = _OffsetMap(game, W)
+        self.offsets = OffsetMap(game, W)
 
     def controls(self, x, t):
         return self.K @ x + self.offsets(t)

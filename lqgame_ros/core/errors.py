@@ -11,8 +11,8 @@ import difflib
 from .hints import SINGULAR_HINT
 
 # the solver errors are loaded on first use by __getattr__ (below)
-__all__ = ['InputError', 'GameError', 'RunConfigError', 'UsageError',  # noqa: F822
-           'SolverError', 'SingularCoupledSystemError', 'ConvergenceError',
+__all__ = ['InputError', 'GameError', 'SolverError',  # noqa: F822
+           'SingularCoupledSystemError', 'ConvergenceError',
            'did_you_mean', 'choice_hint', 'solver_hint', 'with_hint']
 
 
@@ -82,23 +82,6 @@ class GameError(InputError):
 
     ``str(err)`` is ``"<field>: <reason>"``; see :class:`InputError`.
     """
-
-
-class RunConfigError(InputError):
-    """
-    An invalid run option: stages, timeouts, domain ids, executors, recording paths...
-
-    Raised by the launcher (:class:`lqgame_ros.launcher.RunConfig`, the domain
-    leases) before any process starts; ``flag`` names the ``lqgame run``
-    option of the field.
-    """
-
-
-class UsageError(InputError):
-    """An invalid command-line argument; ``field`` is the option as typed (``--horizon``)."""
-
-    def __init__(self, field, reason, hint=None):
-        super().__init__(field, reason, hint, flag=field)
 
 
 # The numerical errors subclass numpy's LinAlgError and live in solver_errors;

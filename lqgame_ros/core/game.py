@@ -369,7 +369,7 @@ ODD_HINT = {
 }
 
 
-def _array(value, where, example=MATRIX_EXAMPLE):
+def parse_array(value, where, example=MATRIX_EXAMPLE):
     """Clean ``value`` into a finite float ndarray (bare number -> 1x1)."""
     odd = None if isinstance(value, dict) else _odd_entry(value)  # a mapping as a whole: below
     if odd:
@@ -463,7 +463,7 @@ def _matrix(value, where, rows=None, cols=None, sizes=None, square=False):
     unknown, as for A). A wrong shape's hint gives the entries in a shape
     that fits, when there is one (:func:`_shape_fix`).
     """
-    arr = _array(value, where, _example(rows, cols, square))
+    arr = parse_array(value, where, _example(rows, cols, square))
     if arr.ndim == 0:
         arr = arr.reshape(1, 1)
     if arr.ndim != 2:
@@ -498,7 +498,7 @@ def _matrix(value, where, rows=None, cols=None, sizes=None, square=False):
 
 
 def _vector(value, where, size, sizes=None):
-    arr = _array(value, where, VECTOR_EXAMPLE)
+    arr = parse_array(value, where, VECTOR_EXAMPLE)
     if arr.ndim == 0:
         arr = arr.reshape(1)
     if arr.ndim != 1:
@@ -510,7 +510,7 @@ def _vector(value, where, size, sizes=None):
     return arr
 
 
-def _symmetric(value, where, size, definite, sizes=None, hint=None):
+def parse_symmetric(value, where, size, definite, sizes=None, hint=None):
     """
     Square symmetric matrix, ``definite`` in {'psd', 'pd'}; returns its symmetric part.
 
@@ -598,7 +598,7 @@ def _reference(value, where, p):
             raise GameError(where, 'a mapping reference must be {sequence: [[...], ...]}',
                             "did you mean 'sequence'?" if near else
                             f'or give a constant vector of length {p} (one entry per output)')
-        seq = _array(value['sequence'], f'{where}.sequence')
+        seq = parse_array(value['sequence'], f'{where}.sequence')
         if seq.ndim != 2 or seq.shape[0] == 0:
             raise GameError(f'{where}.sequence',
                             f'must be a non-empty list of vectors of length {p}',
@@ -734,7 +734,7 @@ def make_game(A, C, players, x0=None, name='game', source=None):
         D = _matrix(raw['D'], f'{where}.D', rows=p, cols=m,
                     sizes=f'D is p x m with p = {p} (rows of C) and m = {m} '
                           f'(columns of {where}.B)')
-        Q = _symmetric(raw['Q'], f'{where}.Q', p, 'psd',
+        Q = parse_symmetric(raw['Q'], f'{where}.Q', p, 'psd',
                        sizes=f'Q is p x p with p = {p} outputs (rows of C)',
                        hint='an output cost needs every eigenvalue >= 0, e.g. a diagonal with '
                             'entries >= 0')
@@ -763,7 +763,7 @@ def make_game(A, C, players, x0=None, name='game', source=None):
         for j, nj in enumerate(names):
             if nj in Rraw:
                 own = j == k
-                R.append(_symmetric(
+                R.append(parse_symmetric(
                     Rraw[nj], f'{where}.R[{nj}]', ms[j], 'pd' if own else 'psd',
                     sizes=f'R[{nj}] is m x m with m = {ms[j]}, the controls of {nj} (columns of '
                           f'players[{j}].B)',

@@ -37,7 +37,7 @@ from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
 from .errors import GameError, SolverError
 from .riccati import affine_maps, backward_steps
 from .closedloop import StackedProfile
-from .strategy import FiniteHorizonStrategy, _own_offset_maps, closed_loop_costs, sweep as horizon_sweep
+from .strategy import FiniteHorizonStrategy, own_offset_maps, closed_loop_costs, sweep as horizon_sweep
 
 __all__ = ['BestResponse', 'PlayerGap', 'NashGap', 'GapSweep', 'nash_gap', 'best_response', 'gap_sweep',
            'Deviation']
@@ -565,7 +565,7 @@ def _time_varying_profiles(game, hs):
     for k, st in enumerate(backward_steps(game, int(hs[-1]), references=False), start=1):
         maps.append(affine_maps(game, st))
         if k == hs[j]:
-            prof = StackedProfile(game, st.K, _own_offset_maps(maps, k, rows))
+            prof = StackedProfile(game, st.K, own_offset_maps(maps, k, rows))
             prof.horizons = (k,) * game.N
             yield prof
             j += 1

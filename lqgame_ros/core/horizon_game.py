@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .closedloop import _stationary_costs_many
+from .closedloop import stationary_costs_many
 from .errors import GameError
 
 __all__ = ['HorizonGame', 'horizon_game', 'profile_costs', 'RTOL']
@@ -44,10 +44,10 @@ def _first_stage_gains(game, actions):
     ``ts`` is the stage the references settle on: from it on the offsets of
     every profile are constant.
     """
-    from .limit import _limit_offset_map, limit_fne
+    from .limit import limit_offset_map, limit_fne
     from .riccati import affine_maps, backward_steps
-    from .strategy import _own_offset_maps, _sweep_gains
-    from .closedloop import _OffsetMap
+    from .strategy import own_offset_maps, sweep_gains
+    from .closedloop import OffsetMap
 
     ts = game.reference_settles_at
     finite = np.array([T for T in actions if T != math.inf], dtype=int)
@@ -56,14 +56,14 @@ def _first_stage_gains(game, actions):
     Off = np.empty((a, ts, M))
     rows = slice(0, M)
     if finite.size and game.constant_reference:
-        Kf, Lf = _sweep_gains(game, finite, None)
+        Kf, Lf = sweep_gains(game, finite, None)
         K[: finite.size], Off[: finite.size] = Kf, Lf[:, None, :]
     elif finite.size:
         maps, j = [], 0
         for k, st in enumerate(backward_steps(game, int(finite[-1]), references=False), start=1):
             maps.append(affine_maps(game, st))
             if k == finite[j]:
-                om = _OffsetMap(game, _own_offset_maps(maps, k, rows))
+                om = OffsetMap(game, own_offset_maps(maps, k, rows))
                 K[j] = st.K
                 Off[j] = [om(t) for t in range(1, ts + 1)]
                 j += 1
@@ -73,7 +73,7 @@ def _first_stage_gains(game, actions):
         if game.constant_reference:
             Off[-1] = lim.L
         else:
-            om = _OffsetMap(game, _limit_offset_map(game, lim, rows))
+            om = OffsetMap(game, limit_offset_map(game, lim, rows))
             Off[-1] = [om(t) for t in range(1, ts + 1)]
     return K, Off
 
@@ -119,7 +119,7 @@ def profile_costs(game, K, Off, x):
     out = np.empty((k, game.N))
     for lo in range(0, k, _CHUNK):
         hi = min(k, lo + _CHUNK)
-        out[lo:hi] = _stationary_costs_many(game, K[lo:hi], Off[lo:hi, ts - 1], xs[lo:hi], ts)
+        out[lo:hi] = stationary_costs_many(game, K[lo:hi], Off[lo:hi, ts - 1], xs[lo:hi], ts)
     return head + disc * out
 
 

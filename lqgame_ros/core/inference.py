@@ -58,19 +58,19 @@ class HorizonFit:
 
 def _finite_predictions(model, i, ts, x, max_horizon):
     """Return ``pred`` (max_horizon, k, m_i): player i's controls at every T = 1..max."""
-    from .closedloop import _OffsetMap
+    from .closedloop import OffsetMap
     from .riccati import affine_maps, backward_steps
-    from .strategy import _own_offset_maps, _sweep_gains
+    from .strategy import own_offset_maps, sweep_gains
     sl = model.slices[i]
     hs = np.arange(1, max_horizon + 1)
     if model.constant_reference:
-        K, L = _sweep_gains(model, hs, None)
+        K, L = sweep_gains(model, hs, None)
         return np.einsum('Tmn,kn->Tkm', K[:, sl], x) + L[:, None, sl]
     pred = np.empty((max_horizon, len(ts), sl.stop - sl.start))
     maps = []
     for k, st in enumerate(backward_steps(model, max_horizon, references=False), start=1):
         maps.append(affine_maps(model, st))
-        om = _OffsetMap(model, _own_offset_maps(maps, k, sl))
+        om = OffsetMap(model, own_offset_maps(maps, k, sl))
         offsets = np.array([om(int(t)) for t in ts])
         pred[k - 1] = x @ st.K[sl].T + offsets
     return pred

@@ -8,7 +8,7 @@ from scipy.linalg import solve_discrete_are
 
 from .closedloop import StackedProfile, closed_loop_costs
 from .errors import ConvergenceError, SingularCoupledSystemError
-from .riccati import PlayerFNE, _Consts, affine_maps, step, step_value
+from .riccati import PlayerFNE, Consts, affine_maps, step, step_value
 
 __all__ = ['LimitFNE', 'limit_fne', 'best_response_gain']
 
@@ -102,7 +102,7 @@ class LimitFNE:
         x = self.game.require_x0(x)
         if self.L is None:
             g = self.game
-            profile = StackedProfile(g, self.K, _limit_offset_map(g, self, slice(0, g.M)))
+            profile = StackedProfile(g, self.K, limit_offset_map(g, self, slice(0, g.M)))
             return closed_loop_costs(g, profile, x)
         return 0.5 * np.einsum('j,ijk,k->i', x, self.P, x) + self.S @ x + self.w
 
@@ -172,7 +172,7 @@ def limit_fne(game, rtol=1e-12, max_iter=10000, diagnostics=True):
         part of Assumption 1 into a :class:`ConvergenceError`.
 
     """
-    consts = _Consts(game)
+    consts = Consts(game)
     n = game.n
     zero_l = np.zeros((game.N, game.p))
     V = np.zeros((game.N, n + 1, n + 1))        # augmented value; S, w stay 0 (zero references)
@@ -282,9 +282,9 @@ def _affine_limit(game, st):
     return L, S, w
 
 
-def _limit_offset_map(game, limit, rows):
+def limit_offset_map(game, limit, rows):
     """Return the limiting FNE's offset map for a time-varying reference (up to its settling)."""
-    consts = _Consts(game)
+    consts = Consts(game)
     z = np.zeros((game.N, game.p))
     st = step(consts, limit.P, np.zeros((game.N, game.n)), np.zeros(game.N), z,
               lambda: ('the limit (K*, P*)', None, None))

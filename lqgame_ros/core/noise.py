@@ -20,7 +20,7 @@ from numbers import Integral, Real
 import numpy as np
 
 from .errors import GameError
-from .game import _array, _symmetric
+from .game import parse_array, parse_symmetric
 from .closedloop import simulate
 
 __all__ = ['Noise', 'parse_noise', 'parse_seed', 'Disturbance', 'ExpectedCost', 'expected_costs',
@@ -112,7 +112,7 @@ def parse_noise(value, n, where='noise'):
             value = value[0]
     if isinstance(value, dict) or isinstance(value, bool):
         raise GameError(where, f'expected numbers, got {type(value).__name__}', f'give {FORMS}')
-    arr = _array(value, where)
+    arr = parse_array(value, where)
     if arr.ndim == 0 or (arr.ndim == 1 and arr.size == n):
         std = np.broadcast_to(arr, (n,)) if arr.ndim else np.full(n, float(arr))
         if np.any(std < 0):
@@ -124,7 +124,7 @@ def parse_noise(value, n, where='noise'):
     if arr.ndim == 1 and arr.size == n * n:
         arr = arr.reshape(n, n)
     if arr.ndim == 2:
-        cov = _symmetric(arr, where, n, 'psd', sizes=f'a covariance is n x n with n = {n} states',
+        cov = parse_symmetric(arr, where, n, 'psd', sizes=f'a covariance is n x n with n = {n} states',
                          hint='a covariance needs every eigenvalue >= 0')
         return _from_cov(cov)
     raise GameError(where, f'{arr.size} numbers fit none of its forms for n = {n} states',

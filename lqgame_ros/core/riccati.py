@@ -38,7 +38,7 @@ RCOND_SINGULAR = 1e3 * np.finfo(float).eps
 RCOND_WARN = 1e-8
 
 
-class _Consts:
+class Consts:
     """
     Stage-independent pieces of the backward step for one game (computed once).
 
@@ -173,10 +173,10 @@ def step_value(consts, V, ref, where, _stacklevel=3):
 
     Parameters
     ----------
-    consts : _Consts
-        The game's stage-independent pieces (:class:`_Consts`).
+    consts : Consts
+        The game's stage-independent pieces (:class:`Consts`).
     V : ndarray, shape (N, n+1, n+1)
-        Augmented value at stage t+1 (zero at ``T+1``), see :class:`_Consts`.
+        Augmented value at stage t+1 (zero at ``T+1``), see :class:`Consts`.
     ref : ndarray, shape (N, p)
         References ``l^i_t`` at stage t.
     where : callable
@@ -304,7 +304,7 @@ def backward_steps(game, T, t0=1, references=True, *, _warn_depth=0):
     horizon sweep uses.
     """
     T = _positive_int(T, 'horizon')
-    consts = _Consts(game)
+    consts = Consts(game)
     V = np.zeros((game.N, game.n + 1, game.n + 1))
     if not references:
         fixed = np.zeros((game.N, game.p))
@@ -446,7 +446,7 @@ def compiled_recursion(game, T, keep, t0=1, stacklevel=3, keep_steps=None):
     :func:`backward_steps`, naming the stage. Call only when
     ``_jit.use_for(game, T)`` holds.
     """
-    consts = _Consts(game).with_reference(game.references(1, 1)[0])
+    consts = Consts(game).with_reference(game.references(1, 1)[0])
     res = _jit.run(consts, np.zeros((game.N, game.n + 1, game.n + 1)), T, keep, RCOND_SINGULAR,
                    RCOND_WARN,
                    keep_steps)

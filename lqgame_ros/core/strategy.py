@@ -16,11 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _jit
-from .closedloop import (StackedProfile, Trajectory, _OffsetMap, _stationary_costs_many,
+from .closedloop import (StackedProfile, Trajectory, OffsetMap, stationary_costs_many,
                          closed_loop_costs,
                          output_stage_costs, simulate, stage_costs, stationary_costs)
 from .errors import GameError
-from .limit import _limit_offset_map, limit_fne
+from .limit import limit_offset_map, limit_fne
 from .riccati import affine_maps, backward_steps, compiled_recursion
 
 __all__ = ['FiniteHorizonStrategy', 'PlayerStrategy', 'closed_loop_costs', 'stationary_costs',
@@ -46,7 +46,7 @@ class PlayerStrategy:
     game: object
 
     def __post_init__(self):
-        object.__setattr__(self, '_map', None if self.W is None else _OffsetMap(self.game, self.W))
+        object.__setattr__(self, '_map', None if self.W is None else OffsetMap(self.game, self.W))
 
     def offset(self, t):
         """``L^i_1(T^i)`` of the auxiliary game solved at stage ``t``."""
@@ -56,7 +56,7 @@ class PlayerStrategy:
         return self.K @ x + self.offset(t)
 
 
-def _own_offset_maps(maps, T, rows):
+def own_offset_maps(maps, T, rows):
     """
     Rows ``rows`` of the linear map from ``l_1..l_T`` to ``L_1`` of the T-stage game.
 
@@ -131,7 +131,7 @@ class FiniteHorizonStrategy:
                             sl = game.slices[i]
                             K[sl], L[sl] = st.K[sl], st.L[sl]
                             if not constant:
-                                W[i] = _own_offset_maps(maps, k, sl)
+                                W[i] = own_offset_maps(maps, k, sl)
         for i, T in enumerate(horizons):
             if T == math.inf:
                 sl = game.slices[i]
@@ -142,7 +142,7 @@ class FiniteHorizonStrategy:
                                         'the limiting affine part does not exist for this game')
                     L[sl] = limit.L[sl]
                 else:
-                    W[i] = _limit_offset_map(game, limit, sl)
+                    W[i] = limit_offset_map(game, limit, sl)
         self.K = K
         self._L = L if constant else None
         self.players = tuple(
@@ -217,8 +217,8 @@ def sweep(game, horizons, x0=None, limit=None, progress=None):
     if limit is None:
         limit = limit_fne(game)
     if game.constant_reference:
-        K, L = _sweep_gains(game, hs, progress)
-        cost = _stationary_costs_many(game, K, L, x)
+        K, L = sweep_gains(game, hs, progress)
+        cost = stationary_costs_many(game, K, L, x)
         limit_cost = limit.costs(x) if limit.ok else np.full(game.N, np.nan)
         return Sweep(hs, K, L, cost, limit_cost, limit)
     K = np.empty((hs.size, game.M, game.n))
@@ -234,7 +234,7 @@ def sweep(game, horizons, x0=None, limit=None, progress=None):
         if k != hs[j]:
             continue
         K[j] = st.K
-        strat = StackedProfile(game, st.K, _own_offset_maps(maps, k, all_rows))
+        strat = StackedProfile(game, st.K, own_offset_maps(maps, k, all_rows))
         L[j] = strat.offsets(1)
         cost[j] = closed_loop_costs(game, strat, x)
         j += 1
@@ -242,7 +242,7 @@ def sweep(game, horizons, x0=None, limit=None, progress=None):
     return Sweep(hs, K, L, cost, limit_cost, limit)
 
 
-def _sweep_gains(game, hs, progress):
+def sweep_gains(game, hs, progress):
     """First-stage ``K_1(T)``, ``L_1(T)`` for every T in ``hs`` (sorted), constant references."""
     Tmax = int(hs[-1])
     n = game.n

@@ -16,7 +16,8 @@ import math
 import os
 from dataclasses import dataclass, field
 
-from ..core.errors import GameError, InputError, RunConfigError, choice_hint
+from ..core.errors import GameError, InputError, choice_hint
+from ..launcher.errors import RunConfigError
 from ..core.text import horizon_text, horizon_value
 from ..jsonutil import jsonable
 from ..launcher.config import RunConfig

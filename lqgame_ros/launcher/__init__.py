@@ -17,13 +17,14 @@ process imports the node modules by name).
 """
 
 from .config import RunConfig
+from .errors import RunConfigError
 from .domain import (LEASE_ENV, MAX_DOMAIN_ID, DomainLease, RosEnv, allocate_domain, child_env, hold_domain,
                      inherited_domain, isolated_domain, lease_domain, ros_env, run_in_domain)
 from .fastdds import FASTDDS_PROFILE, FASTDDS_PROFILE_ENV, use_fastdds_profile
 from .result import RunResult
 from .supervisor import Launch, RunInterrupted, run
 
-__all__ = ['run', 'Launch', 'RunConfig', 'RunResult', 'RunInterrupted', 'DomainLease', 'allocate_domain',
+__all__ = ['run', 'Launch', 'RunConfig', 'RunConfigError', 'RunResult', 'RunInterrupted', 'DomainLease', 'allocate_domain',
            'lease_domain', 'inherited_domain', 'isolated_domain', 'ros_env', 'RosEnv', 'run_in_domain',
            'hold_domain', 'child_env', 'LEASE_ENV', 'MAX_DOMAIN_ID', 'FASTDDS_PROFILE', 'FASTDDS_PROFILE_ENV',
            'use_fastdds_profile']

@@ -13,7 +13,7 @@ these declarations, so adding an option is one new field.
     >>> cfg.plant_params(result_file='/tmp/r.json', run_id='r1')['timeout_s']  # doctest: +SKIP
     '10.0'
 
-Errors are :class:`~lqgame_ros.core.errors.RunConfigError` (``<field>:
+Errors are :class:`~lqgame_ros.launcher.errors.RunConfigError` (``<field>:
 <fact>; <fix>``), named by the ``lqgame run`` option when the config was
 built from the command line.
 """
@@ -25,7 +25,8 @@ import os
 from dataclasses import InitVar, dataclass, field
 from pathlib import Path
 
-from ..core.errors import GameError, InputError, RunConfigError, did_you_mean
+from ..core.errors import GameError, InputError, did_you_mean
+from .errors import RunConfigError
 from ..protocol.wire import ON_TIMEOUT
 
 __all__ = ['RunConfig', 'option', 'ros_param_text', 'EXECUTORS', 'PROGRESS_PERIOD_S']

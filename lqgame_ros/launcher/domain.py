@@ -22,7 +22,7 @@ import subprocess
 import tempfile
 from dataclasses import dataclass
 
-from ..core.errors import RunConfigError
+from .errors import RunConfigError
 
 __all__ = ['DomainLease', 'allocate_domain', 'lease_domain', 'inherited_domain', 'isolated_domain', 'ros_env',
            'RosEnv', 'run_in_domain', 'hold_domain', 'child_env', 'LEASE_ENV', 'MIN_DOMAIN_ID', 'MAX_DOMAIN_ID']

@@ -28,7 +28,7 @@ import tempfile
 import threading
 import time
 
-from ..core.errors import RunConfigError
+from .errors import RunConfigError
 from ..protocol import wire
 from ..protocol.codec import new_run_id
 from .config import RunConfig

@@ -506,7 +506,7 @@ PARENT_ENV = 'LQGAME_PARENT_PID'
 TEARDOWN_TIMEOUT_S = 5.0
 
 
-def _die_with_parent():
+def die_with_parent():
     """Started by the launcher (``LQGAME_PARENT_PID`` set): get SIGTERM when it dies (Linux)."""
     parent = os.environ.get(PARENT_ENV)
     if not parent or not sys.platform.startswith('linux'):
@@ -567,7 +567,7 @@ def node_main(node_class, args=None, name=None, params=(), summary=''):
     early = check_command_line(argv, prog, params, summary)
     if early is not None:
         return early
-    _die_with_parent()
+    die_with_parent()
     return leave(run_node(node_class, argv, name))
 
 

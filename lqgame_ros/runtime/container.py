@@ -100,7 +100,7 @@ def factories(spec):
 
 def main(args=None):
     """Run the container of a spec file; returns the plant's exit code (2: bad spec or parameters)."""
-    from .common import _die_with_parent, leave, run_nodes
+    from .common import die_with_parent, leave, run_nodes
     argv = list(sys.argv if args is None else args)
     ours = argv[1:argv.index('--ros-args')] if '--ros-args' in argv else argv[1:]
     if '-h' in ours or '--help' in ours:
@@ -115,7 +115,7 @@ def main(args=None):
     except InputError as err:
         sys.stderr.write(f'{err}\n')
         return wire.EXIT_BAD_INPUT
-    _die_with_parent()
+    die_with_parent()
     return leave(run_nodes(built, argv, CONTAINER_NODE, main=plant))
 
 
