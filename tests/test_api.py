@@ -22,10 +22,10 @@ import time
 import numpy as np
 import pytest
 
-from conftest import PAPER, PY, THREE
-from runtime_helpers import domain_held
+from runtime_helpers import domain_held, PAPER, PY, THREE
 
-from lqgame_ros.core import GameError, RunConfigError, limit_fne, solve_fne
+from lqgame_ros.core import GameError, limit_fne, solve_fne
+from lqgame_ros.launcher import RunConfigError
 from lqgame_ros.core.text import format_matrix, format_strategy
 from lqgame_ros.gamefile import load_game
 from lqgame_ros.launcher import LEASE_ENV, RosEnv, allocate_domain, child_env, isolated_domain, ros_env

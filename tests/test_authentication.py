@@ -17,7 +17,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from runtime_helpers import PAPER, PY, TestNode, assert_gone, load, read_rosbags, rel_close, undocumented_keys
+from runtime_helpers import (
+    assert_gone, load, PAPER, PY, read_rosbags, rel_close, TestNode, undocumented_keys)
 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.core import FiniteHorizonStrategy, simulate

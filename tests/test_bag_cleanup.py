@@ -6,7 +6,7 @@ import textwrap
 
 import pytest
 
-from conftest import PY, ROOT
+from runtime_helpers import PY, ROOT
 
 from lqgame_ros.bag import BagError, BagWriter, open_bag
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import yaml
 
-from runtime_helpers import PAPER, ExpectedControls, by_stage, read_rosbags
+from runtime_helpers import by_stage, ExpectedControls, PAPER, read_rosbags
 
 from lqgame_ros.gamefile import load_game, loads_game
 from lqgame_ros.launcher import run

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import PAPER, THREE, ZERO
+from runtime_helpers import PAPER, THREE, ZERO
 
 import lqgame_ros
 from lqgame_ros import cli
@@ -435,7 +435,8 @@ def test_run_config_is_the_one_source_of_run_options():
     ({'x0': [1, 'a', 2]}, r"^x0: expected a list of numbers, got \[1, 'a', 2\]; e\.g\. x0=1,0,0\.5$"),
 ])
 def test_run_options_in_python_are_named_as_python_sees_them(options, match):
-    from lqgame_ros.core.errors import InputError, RunConfigError
+    from lqgame_ros.core.errors import InputError
+    from lqgame_ros.launcher.errors import RunConfigError
     from lqgame_ros.launcher import RunConfig
     stages = options.pop('stages', 5)
     with pytest.raises(RunConfigError, match=match) as info:
@@ -447,7 +448,7 @@ def test_run_config_hints_are_fixes():
     """Applying the value a hint suggests gives a config that is accepted."""
     import re
 
-    from lqgame_ros.core.errors import RunConfigError
+    from lqgame_ros.launcher.errors import RunConfigError
     from lqgame_ros.launcher import RunConfig
     for name, bad in [('stages', -1), ('timeout_s', 0), ('rate_hz', -1.0), ('startup_timeout_s', 'x'),
                       ('x0', 'a,b'), ('domain_id', 999)]:
@@ -473,7 +474,7 @@ def test_a_new_run_option_is_one_declaration():
     import argparse
     import dataclasses
 
-    from lqgame_ros.core.errors import RunConfigError
+    from lqgame_ros.launcher.errors import RunConfigError
     from lqgame_ros.launcher.config import RunConfig, _positive_int, option
 
     @dataclasses.dataclass(frozen=True)

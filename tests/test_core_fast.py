@@ -16,7 +16,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import CONFIG, assert_rel
+from runtime_helpers import assert_rel, CONFIG
 
 from lqgame_ros.benchmarks import random_game, textbook_fne
 from lqgame_ros.core import make_game, riccati, solve_fne, stationary_costs, sweep
@@ -101,7 +101,7 @@ def test_batched_costs_match_scipy_lyapunov_per_profile():
                        + [rng.standard_normal((1, game.M, 3)) * 3])
     L = rng.standard_normal((K.shape[0], game.M))
     x = rng.standard_normal(3)
-    many = strategy._stationary_costs_many(game, K, L, x)
+    many = strategy.stationary_costs_many(game, K, L, x)
     one = np.array([stationary_costs(game, K[j], L[j], x) for j in range(K.shape[0])])
     finite = np.isfinite(one)
     assert finite[:3].all() and not finite.all()          # the random profile is unstable

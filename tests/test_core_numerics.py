@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.linalg import LinAlgWarning, solve_discrete_are
 
-from conftest import CONFIG
+from runtime_helpers import CONFIG
 
 from lqgame_ros.cli import main as cli_main
 from lqgame_ros.core import SolverError, limit_fne, make_game, solve_fne, theorem1_bound

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import CONFIG
+from runtime_helpers import CONFIG
 
 import lqgame_ros.core.riccati as riccati
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, limit_fne, solve_fne, sweep

@@ -17,7 +17,7 @@ import pytest
 import scipy.linalg
 from scipy.optimize import brentq
 
-from conftest import CONFIG, assert_rel
+from runtime_helpers import assert_rel, CONFIG
 
 from lqgame_ros.core import (ConvergenceError, FiniteHorizonStrategy, SingularCoupledSystemError,
                              closed_loop_costs, limit_fne, make_game, solve_fne, stationary_costs,
@@ -26,7 +26,7 @@ from lqgame_ros.gamefile import load_game
 
 
 # ---------------------------------------------------------------------------
-# helpers: raw random games (assert_rel: conftest.py)
+# helpers: raw random games (assert_rel: runtime_helpers.py)
 # ---------------------------------------------------------------------------
 
 def ref_at(ref, t):

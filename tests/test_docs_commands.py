@@ -32,11 +32,10 @@ import shutil
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
-from conftest import ROOT, assert_gone, stop_processes
+from runtime_helpers import assert_gone, ROOT, stop_processes
 
 pytestmark = pytest.mark.ros
 

@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import PAPER
+from runtime_helpers import PAPER
 from test_bag import cdr, joint_state
 
 from lqgame_ros.bag import BagWriter

@@ -15,12 +15,12 @@ import re
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
 
-from runtime_helpers import PAPER, PY, ROOT, THREE, assert_gone, domain_held, load, rel_close, stop_processes
+from runtime_helpers import (
+    assert_gone, domain_held, load, PAPER, PY, rel_close, ROOT, stop_processes, THREE, wait_until)
 
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate
 from lqgame_ros.protocol.recording import read_recording
@@ -189,15 +189,15 @@ def test_players_by_hand(tmp_path):
 
 def _started_log(log, proc, bag):
     """Wait until the script's bag has stages (or it died); the stage count."""
-    end, stages = time.monotonic() + 40, 0
-    while time.monotonic() < end and stages == 0 and proc.poll() is None:
-        time.sleep(0.5)
+    def stages():
         try:
-            stages = evaluate(bag, analytic=False).stages  # the bag being written
+            return evaluate(bag, analytic=False).stages  # the bag being written
         except Exception:  # noqa: BLE001 - not created / nothing flushed yet
-            pass
-    assert stages > 0, log.read_text()
-    return stages
+            return 0
+    wait_until(lambda: stages() or proc.poll() is not None, 40, 0.5)
+    found = stages()
+    assert found > 0, log.read_text()
+    return found
 
 
 @pytest.mark.slow

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_are
 
-from conftest import PAPER
+from runtime_helpers import PAPER
 from test_core_gap import random_game
 
 from lqgame_ros.core import gap_sweep, sweep

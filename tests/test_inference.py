@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from conftest import PAPER
+from runtime_helpers import PAPER
 from test_bag import cdr, joint_state
 
 from lqgame_ros.bag import BagWriter

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from conftest import CONFIG, PAPER, PY, ROOT, THREE
+from runtime_helpers import CONFIG, PAPER, PY, ROOT, THREE
 
 from lqgame_ros import resources
 from lqgame_ros.core import GameError

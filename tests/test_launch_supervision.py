@@ -2,7 +2,7 @@
 
 import pytest
 
-from conftest import PAPER
+from runtime_helpers import PAPER
 
 from lqgame_ros.launcher import Launch
 from lqgame_ros.protocol import wire

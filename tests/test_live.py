@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import PAPER, ROOT, rel_close
+from runtime_helpers import PAPER, rel_close, ROOT
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.core.errors import InputError

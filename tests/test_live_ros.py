@@ -17,9 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import PAPER, PY, ROOT, rel_close, stop_processes
+from runtime_helpers import PAPER, PY, read_rosbags, rel_close, ROOT, stop_processes
 from js_tools import node_command
-from runtime_helpers import read_rosbags
 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.protocol import wire

@@ -23,7 +23,7 @@ pytest.importorskip('rclpy')
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from conftest import PAPER, ROOT  # noqa: E402
+from runtime_helpers import PAPER, ROOT  # noqa: E402
 
 from lqgame_ros.protocol import wire  # noqa: E402
 from lqgame_ros.protocol.auth import vector_mac  # noqa: E402

@@ -5,17 +5,16 @@ abort line of a killed player: test_runtime_faults.py::test_killed_player_aborts
 """
 
 import subprocess
-import time
 
 import pytest
 import yaml
 
-from runtime_helpers import PAPER, PY, assert_gone, stop_processes
+from runtime_helpers import assert_gone, PAPER, PY, stop_processes, wait_until
 
 from lqgame_ros import cli
 from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.common import DEFAULT_EXECUTOR
-from lqgame_ros.launcher import Launch, RunConfig, allocate_domain, child_env
+from lqgame_ros.launcher import RunConfig, allocate_domain, child_env
 from lqgame_ros.runtime.player import no_plant_message
 
 NO_PLANT_HINT = ('; start the plant with the same ROS_DOMAIN_ID, and use ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET '
@@ -35,12 +34,7 @@ def _lines(log):
 
 
 def _wait_for(log, text, timeout):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if any(text in line for line in _lines(log)):
-            return True
-        time.sleep(0.1)
-    return False
+    return wait_until(lambda: any(text in line for line in _lines(log)), timeout, 0.1)
 
 
 def test_no_plant_message_names_the_domain_and_the_discovery_range():

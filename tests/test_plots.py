@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import PAPER, THREE, ZERO
+from runtime_helpers import PAPER, THREE, ZERO
 
 from lqgame_ros import plots
 from lqgame_ros.cli import main

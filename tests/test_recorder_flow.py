@@ -13,7 +13,8 @@ import time
 
 import pytest
 
-from runtime_helpers import PAPER, assert_gone, check_recorded_run, load, read_rosbags, rel_close, undocumented_keys
+from runtime_helpers import (
+    assert_gone, check_recorded_run, load, PAPER, read_rosbags, rel_close, undocumented_keys)
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.protocol import wire

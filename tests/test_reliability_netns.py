@@ -17,7 +17,7 @@ import uuid
 
 import pytest
 
-from runtime_helpers import PAPER, PY, assert_gone, stop_processes
+from runtime_helpers import assert_gone, PAPER, PY, stop_processes
 
 from lqgame_ros.protocol import wire
 from lqgame_ros.protocol.evaluate import evaluate

@@ -13,10 +13,10 @@ import subprocess
 
 import pytest
 
-from runtime_helpers import PAPER, PY, assert_gone, check_recorded_run, load, rel_close, stop_processes
+from runtime_helpers import (
+    assert_gone, check_recorded_run, load, PAPER, PY, rel_close, stop_processes)
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
-from lqgame_ros.protocol import wire
 from lqgame_ros.launcher import Launch, allocate_domain, child_env
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]

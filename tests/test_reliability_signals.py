@@ -9,14 +9,13 @@ import json
 import os
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
 import yaml
 
-from conftest import takes_ctrl_c
-from runtime_helpers import PAPER, PY, assert_gone, by_stage, read_rosbags, run_cli
+from runtime_helpers import (
+    assert_gone, by_stage, PAPER, PY, read_rosbags, run_cli, takes_ctrl_c, wait_until)
 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.launcher import Launch
@@ -45,16 +44,6 @@ def children_of_launcher(launcher_pid):
         if mark in env and state != b'Z':
             out.append(int(entry))
     return out
-
-
-def wait_until(predicate, timeout, period=0.02):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(period)
-    return predicate()
 
 
 def assert_finalised(bag):
@@ -160,7 +149,7 @@ def test_interrupted_run_summarises(tmp_path, sig):
                              '--record', str(bag), '--log-dir', str(logs), '--json'],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=takes_ctrl_c)
     try:
-        assert wait_until(lambda: 'starting' in _read(logs / 'lqgame_plant.log') or proc.poll() is not None, 60)
+        assert wait_until(lambda: 'starting' in _read(logs / 'lqgame_plant.log') or proc.poll() is not None, 60, 0.02)
         assert proc.poll() is None
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=40)

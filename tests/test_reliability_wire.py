@@ -22,7 +22,8 @@ import time
 import numpy as np
 import pytest
 
-from runtime_helpers import PAPER, PY, ExpectedControls, TestNode, assert_gone, load, read_rosbags, rel_close
+from runtime_helpers import (
+    assert_gone, ExpectedControls, load, PAPER, PY, read_rosbags, rel_close, TestNode)
 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.core import FiniteHorizonStrategy, simulate

@@ -5,8 +5,7 @@ import subprocess
 
 import pytest
 
-from conftest import takes_ctrl_c
-from runtime_helpers import PY, assert_gone
+from runtime_helpers import assert_gone, PY, takes_ctrl_c
 
 from lqgame_ros.protocol import wire
 from lqgame_ros.launcher import allocate_domain, child_env

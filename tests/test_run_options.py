@@ -4,9 +4,9 @@ import os
 
 import pytest
 
-from conftest import PAPER
+from runtime_helpers import PAPER
 
-from lqgame_ros.core.errors import RunConfigError
+from lqgame_ros.launcher.errors import RunConfigError
 from lqgame_ros.core.noise import parse_noise
 from lqgame_ros.launcher import RunConfig
 from lqgame_ros.protocol.auth import write_key_file

@@ -12,8 +12,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from conftest import takes_ctrl_c
-from runtime_helpers import PAPER, PY, assert_gone, by_stage, read_rosbags, run_cli, stop_processes
+from runtime_helpers import (
+    assert_gone, by_stage, PAPER, PY, read_rosbags, run_cli, stop_processes, takes_ctrl_c,
+    wait_until)
 
 from lqgame_ros.bag import BagWriter, open_bag
 from lqgame_ros.protocol import wire
@@ -134,18 +135,13 @@ def _ros_pids(log_dir):
     return sorted({int(p.name.split('_')[-2]) for p in Path(log_dir).glob('python*_*_*.log')})
 
 
-def _wait_for_messages(bag, timeout=30):
-    """Until the recorder has flushed a chunk with messages (metadata.yaml counts them)."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        try:
-            info = yaml.safe_load((bag / 'metadata.yaml').read_text())
-            if info['rosbag2_bagfile_information']['message_count'] > 10:
-                return True
-        except (OSError, TypeError, KeyError, yaml.YAMLError):
-            pass
-        time.sleep(0.1)
-    return False
+def _flushed_messages(bag):
+    """Tell whether the recorder has flushed a chunk with messages (metadata.yaml counts them)."""
+    try:
+        info = yaml.safe_load((bag / 'metadata.yaml').read_text())
+        return info['rosbag2_bagfile_information']['message_count'] > 10
+    except (OSError, TypeError, KeyError, yaml.YAMLError):
+        return False
 
 
 @pytest.mark.ros
@@ -158,7 +154,7 @@ def test_signal_to_the_launcher_stops_everything_and_finalises_the_bag(tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=takes_ctrl_c)
     pids = []
     try:
-        assert _wait_for_messages(bag), 'the run did not start'
+        assert wait_until(lambda: _flushed_messages(bag), 30, 0.1), 'the run did not start'
         pids = _ros_pids(logs)
         assert len(pids) == 4
         proc.send_signal(sig)

@@ -4,12 +4,11 @@ import io
 import json
 import re
 import subprocess
-import time
 import types
 
 import pytest
 
-from runtime_helpers import PAPER, PY, TestNode, assert_gone, run_cli
+from runtime_helpers import assert_gone, PAPER, PY, run_cli, TestNode
 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.protocol import wire

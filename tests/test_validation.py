@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import CONFIG
+from runtime_helpers import CONFIG
 
 from lqgame_ros import cli
 from lqgame_ros.core import GameError, make_game

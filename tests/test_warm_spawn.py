@@ -19,7 +19,7 @@ import time
 
 import pytest
 
-from conftest import PAPER, PY, ROOT, assert_gone, stop_processes
+from runtime_helpers import assert_gone, PAPER, PY, ROOT, stop_processes
 
 from lqgame_ros.launcher import warm
 from lqgame_ros.launcher.supervisor import WARM_MODULES

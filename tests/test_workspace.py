@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import PAPER, ROOT, assert_gone, rel_close, stop_processes
+from runtime_helpers import assert_gone, PAPER, rel_close, ROOT, stop_processes
 
 from lqgame_ros.core import FiniteHorizonStrategy, limit_fne, simulate
 from lqgame_ros.gamefile import load_game
