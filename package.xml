@@ -25,9 +25,10 @@
   <exec_depend>mcap-ros2-support</exec_depend>
   <!-- optional, the compiled recursion for small games (lqgame_ros/core/_jit.py): python3-numba -->
 
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>
-  <test_depend>python3-hypothesis</test_depend>
   <!-- the independent reader of recordings in the tests (pip: rosbags) -->
   <test_depend>python3-rosbags-pip</test_depend>
 
