@@ -19,8 +19,8 @@ demo: $(STAMP)
 	$(PY) -m lqgame_ros.demo
 
 # One BLAS thread per process: the ROS tests run several numpy processes on
-# few cores, where threaded OpenBLAS spins (measured: 8 ms instead of 5 us for
-# a 2x2 solve under load). numba's compiled kernels are cached in one directory
+# few cores, where threaded OpenBLAS spins under load (milliseconds instead of
+# microseconds for a 2x2 solve). numba's compiled kernels are cached in one directory
 # shared by every test process (the first compile takes tens of seconds of CPU; a CI
 # job can keep the directory between jobs). Both print their 10 slowest tests.
 NUMBA_CACHE_DIR ?= $(CURDIR)/.cache/numba
