@@ -18,7 +18,11 @@ from runtime_helpers import stop_processes
 
 @pytest.fixture
 def processes():
-    """A list to append the ``Popen`` objects a test starts; all stopped and reaped afterwards."""
+    """
+    Return a list to append the ``Popen`` objects a test starts.
+
+    All stopped and reaped afterwards.
+    """
     procs = []
     yield procs
     stop_processes(procs)
@@ -28,7 +32,8 @@ def processes():
 
 @pytest.fixture(params=['numpy', 'compiled', 'compiled-blas'])
 def recursion_path(request, monkeypatch):
-    """Run a core test on the numpy recursion and on both compiled loops (numba; skipped without it).
+    """
+    Run a core test on the numpy recursion and on both compiled loops (numba; skipped without it).
 
     ``compiled-blas`` sends even a small game through the loop for larger
     games (BLAS products, fused passes).

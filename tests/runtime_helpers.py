@@ -31,8 +31,12 @@ PY = sys.executable
 
 # --------------------------------------------------------------------------- closeness
 
+
 def rel_close(actual, expected, rtol=1e-9, floor=1.0):
-    """True if ``|a_k - e_k| <= rtol * max(floor, |e_k|)`` for every element (shapes must agree).
+    """
+    Return True if ``|a_k - e_k| <= rtol * max(floor, |e_k|)`` for every element.
+
+    The shapes must agree.
 
     The default ``floor=1`` makes values below 1 compare absolutely;
     :func:`assert_rel` takes the floor from the size of the whole array.
@@ -44,8 +48,12 @@ def rel_close(actual, expected, rtol=1e-9, floor=1.0):
 
 
 def assert_rel(actual, expected, rtol, what=''):
-    """Assert ``max |a - e| <= rtol * max |e|`` (relative to the largest expected entry; exact when
-    ``e == 0``), with the shapes and the relative error in the message."""
+    """
+    Assert ``max |a - e| <= rtol * max |e|``.
+
+    The tolerance is relative to the largest expected entry (exact when
+    ``e == 0``); the message has the shapes and the relative error.
+    """
     a, e = np.asarray(actual, dtype=float), np.asarray(expected, dtype=float)
     assert a.shape == e.shape, f'{what}: shape {a.shape} != {e.shape}'
     scale = float(np.abs(e).max()) if e.size else 0.0
@@ -57,8 +65,12 @@ def assert_rel(actual, expected, rtol, what=''):
 # --------------------------------------------------------------------------- processes
 
 def live_processes():
-    """``{pid: pgid}`` of every process that is not a zombie (an exited child that a container's
-    pid 1 has not reaped yet is gone, though ``kill(pid, 0)`` still succeeds on it)."""
+    """
+    ``{pid: pgid}`` of every process that is not a zombie.
+
+    An exited child that a container's pid 1 has not reaped yet is gone, though ``kill(pid, 0)``
+    still succeeds on it.
+    """
     out = {}
     for entry in os.listdir('/proc'):
         if not entry.isdigit():
@@ -74,7 +86,11 @@ def live_processes():
 
 
 def assert_gone(pids):
-    """Every pid (each a process-group leader we started) has exited, with no group members left."""
+    """
+    Assert that every pid (each a process-group leader we started) has exited.
+
+    No member of their groups may be left.
+    """
     live = live_processes()
     groups = set(live.values())
     left = [pid for pid in pids if pid in live or pid in groups]
@@ -86,8 +102,12 @@ def _group_alive(pgid):
 
 
 def _signal_group(proc, sig):
-    """Send ``sig`` to the process group led by ``proc`` (started with ``start_new_session=True``),
-    or to ``proc`` alone when it leads no group."""
+    """
+    Send ``sig`` to the process group led by ``proc``.
+
+    ``proc`` was started with ``start_new_session=True``; a ``proc`` that
+    leads no group gets the signal alone.
+    """
     try:
         if os.getpgid(proc.pid) == proc.pid:
             os.killpg(proc.pid, sig)
@@ -102,7 +122,8 @@ def _signal_group(proc, sig):
 
 
 def stop_processes(procs, wait=0.0, grace=10.0, orphans=False):
-    """Stop what a test started and reap it: the one cleanup helper of the suite.
+    """
+    Stop what a test started and reap it: the one cleanup helper of the suite.
 
     Each process still running gets SIGTERM for its whole process group, then
     SIGKILL after ``grace`` seconds.
@@ -120,6 +141,7 @@ def stop_processes(procs, wait=0.0, grace=10.0, orphans=False):
         Also stop what is left in the group of a process that has already
         exited. Off by default, so that a cleanup before :func:`assert_gone`
         does not hide what a process left behind.
+
     """
     procs = list(procs)
     end = time.monotonic() + wait
@@ -145,7 +167,6 @@ def stop_processes(procs, wait=0.0, grace=10.0, orphans=False):
         running = [p for p in running if p.poll() is None or _group_alive(p.pid)]
 
 
-
 def wait_until(predicate, timeout, period=0.05):
     """
     Poll ``predicate()`` until it returns something true, for at most ``timeout`` seconds.
@@ -154,7 +175,6 @@ def wait_until(predicate, timeout, period=0.05):
     :meth:`TestNode.spin_until` instead). Returns the first true value, else
     the last value after the deadline (false), so ``assert wait_until(...)``
     fails on a condition that never came.
-
     """
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -164,8 +184,12 @@ def wait_until(predicate, timeout, period=0.05):
         time.sleep(period)
     return predicate()
 
+
 def takes_ctrl_c():
-    """``preexec_fn`` of a child that a test interrupts with SIGINT: SIGINT back to its default disposition.
+    """
+    ``preexec_fn`` of a child that a test interrupts with SIGINT.
+
+    SIGINT back to its default disposition.
 
     A test runner started in the background (``cmd &`` in a non-interactive shell, some CI runners)
     ignores SIGINT, every child inherits that, and Python then installs no KeyboardInterrupt
@@ -175,9 +199,9 @@ def takes_ctrl_c():
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-
 def read_rosbags(path):
-    """Read a recording with the independent ``rosbags`` library.
+    """
+    Read a recording with the independent ``rosbags`` library.
 
     Returns ``(connections, messages)``: ``connections`` maps topic ->
     (msgtype, offered_qos_profiles); ``messages`` is a list of ``(topic,
@@ -200,12 +224,14 @@ def by_stage(messages, topic):
     table = {}
     for t, _ts, msg in messages:
         if t == topic:
-            table.setdefault(msg.header.stamp.sec, []).append((msg.header.frame_id, np.array(msg.position)))
+            table.setdefault(msg.header.stamp.sec,
+                             []).append((msg.header.frame_id, np.array(msg.position)))
     return table
 
 
 class ExpectedControls:
-    """``u^i_t = K^i_1(T^i) x_t + L^i_1(T^i; t)`` straight from the backward recursion.
+    """
+    ``u^i_t = K^i_1(T^i) x_t + L^i_1(T^i; t)`` straight from the backward recursion.
 
     Independent of the nodes and of FiniteHorizonStrategy: solves the
     T^i-stage game started at stage t (references l_t, l_{t+1}, ...) with
@@ -230,20 +256,24 @@ class ExpectedControls:
 
 
 def check_recorded_run(bag, game, horizons, stages):
-    """The assertions every recorded run must pass; returns (states, outputs, controls) by stage.
+    """
+    Return the assertions every recorded run must pass.
 
-    Read with the independent ``rosbags``: every JointState is a valid one (``name`` and ``position``
-    of one length, ``velocity`` and ``effort`` empty), the data topics hold exactly stages 1..S,
-    the hellos (on /lqgame/hello) say each player's horizon, and every control is the player's
-    finite-horizon strategy at the recorded state.
+    Returns (states, outputs, controls) by stage.
+
+    Read with the independent ``rosbags``: every JointState is a valid one (``name`` and
+    ``position`` of one length, ``velocity`` and ``effort`` empty), the data topics hold exactly
+    stages 1..S, the hellos (on /lqgame/hello) say each player's horizon, and every control is the
+    player's finite-horizon strategy at the recorded state.
     """
     conns, msgs = read_rosbags(bag)
     names = game.names
-    assert set(conns) >= {'/lqgame/game', '/lqgame/state', '/lqgame/output', '/lqgame/status', '/lqgame/hello'} | {
-        f'/lqgame/control/{n}' for n in names}
+    assert set(conns) >= {'/lqgame/game', '/lqgame/state', '/lqgame/output', '/lqgame/status',
+                          '/lqgame/hello'} | {f'/lqgame/control/{n}' for n in names}
     for topic, _ts, msg in msgs:
         if conns[topic][0] == 'sensor_msgs/msg/JointState':
-            assert len(msg.name) == len(msg.position) and len(msg.velocity) == 0 and len(msg.effort) == 0, topic
+            assert len(msg.name) == len(msg.position) and len(msg.velocity) == 0 and len(
+                msg.effort) == 0, topic
     states = by_stage(msgs, '/lqgame/state')
     outputs = by_stage(msgs, '/lqgame/output')
     assert sorted(states) == list(range(1, stages + 1)), 'each state stage exactly once'
@@ -254,7 +284,8 @@ def check_recorded_run(bag, game, horizons, stages):
         if topic == '/lqgame/hello':
             hello = json.loads(msg.data)
             hellos.setdefault(hello['player'], []).append({k: v for k, v in hello.items()
-                                                           if k not in ('control_subscribers', 'mac')})
+                                                           if k not in ('control_subscribers',
+                                                                        'mac')})
     expected = ExpectedControls(game, horizons)
     controls = {}
     for name in names:
@@ -264,7 +295,8 @@ def check_recorded_run(bag, game, horizons, stages):
         # the contract lets a player say hello again when more subscribers match before stage 1
         # (a second plant's subscription can make up the count first): copies, all alike
         T = horizons[name]
-        assert hellos.get(name) and all(h == hellos[name][0] for h in hellos[name]), f'{name}: hellos {hellos}'
+        assert hellos.get(name) and all(h == hellos[name][0]
+                                        for h in hellos[name]), f'{name}: hellos {hellos}'
         assert hellos[name][0]['horizon'] == ('inf' if T == math.inf else T)
         for t in range(1, stages + 1):
             frame, u = table[t][0]
@@ -274,8 +306,10 @@ def check_recorded_run(bag, game, horizons, stages):
             assert rel_close(u, want), f'{name} stage {t}: {u} != K x + L = {want}'
         controls[name] = {t: table[t][0][1] for t in range(1, stages + 1)}
     from lqgame_ros.protocol.evaluate import evaluate
-    ev = evaluate(bag, analytic=False)  # the project's players play the strategy they declared, to rounding
-    assert all(ev.strategy_deviation[n] is not None and not ev.deviates(n) for n in names), ev.strategy_deviation
+    # the project's players play the strategy they declared, to rounding
+    ev = evaluate(bag, analytic=False)
+    assert all(ev.strategy_deviation[n] is not None and not ev.deviates(n)
+               for n in names), ev.strategy_deviation
     return states, outputs, controls
 
 
@@ -286,7 +320,8 @@ def copy_bag(src, dst):
 
 def run_cli(*args, env=None, cwd=None, timeout=120):
     """``python -m lqgame_ros.cli ARGS`` -> CompletedProcess (text)."""
-    return subprocess.run([PY, '-m', 'lqgame_ros.cli', *map(str, args)], capture_output=True, text=True,
+    return subprocess.run([PY, '-m', 'lqgame_ros.cli', *map(str, args)], capture_output=True,
+                          text=True,
                           env=env, cwd=cwd, timeout=timeout)
 
 
@@ -296,12 +331,17 @@ def load(path):
 
 __all__ = ['ROOT', 'CONFIG', 'PAPER', 'ZERO', 'THREE', 'PY', 'assert_rel', 'live_processes',
            'takes_ctrl_c', 'wait_until', 'assert_gone', 'read_rosbags', 'by_stage',
-           'ExpectedControls', 'rel_close', 'check_recorded_run', 'copy_bag', 'run_cli', 'load', 'stop_processes',
+           'ExpectedControls', 'rel_close', 'check_recorded_run', 'copy_bag', 'run_cli', 'load',
+           'stop_processes',
            'domain_held']
 
 
 def domain_held(domain_id):
-    """True if some process holds the lease on ``domain_id`` (this process cannot take it)."""
+    """
+    Return True if some process holds the lease on ``domain_id``.
+
+    This process cannot take it.
+    """
     from lqgame_ros.launcher import DomainLease
     lease = DomainLease.try_acquire(domain_id)
     if lease is None:
@@ -316,15 +356,20 @@ _TABLES = {'horizons', 'costs', 'rejected', 'expect'}
 
 
 def undocumented_keys(bag):
-    """Every JSON key, event kind and MCAP metadata key of a recording that docs/protocol.md does not
-    name (as `key` or **kind**); an empty set when the document covers the recording."""
+    """
+    Return the JSON keys, event kinds and MCAP metadata keys of a recording protocol.md lacks.
+
+    docs/protocol.md names them as `key` or **kind**; an empty set when the
+    document covers the recording.
+    """
     from lqgame_ros.bag import open_bag
     from lqgame_ros.protocol import wire
     doc = PROTOCOL_DOC.read_text(encoding='utf-8')
     seen = set()
     _conns, msgs = read_rosbags(bag)
     for topic, _ts, m in msgs:
-        if topic in (wire.STATUS_TOPIC, wire.HELLO_TOPIC, wire.RECORDER_READY_TOPIC, wire.RECORDER_PROGRESS_TOPIC):
+        if topic in (wire.STATUS_TOPIC, wire.HELLO_TOPIC, wire.RECORDER_READY_TOPIC,
+                     wire.RECORDER_PROGRESS_TOPIC):
             obj = json.loads(m.data)
             seen |= {f'`{k}`' for k in obj}
             if 'event' in obj:
@@ -337,8 +382,13 @@ def undocumented_keys(bag):
 
 
 def override_node_parameter(monkeypatch, node, param, value):
-    """Give the launcher's ``node`` (``'plant'``, ``'recorder'`` or ``'player'``: then p2's) one more
-    parameter ``param:=value``, through :class:`~lqgame_ros.launcher.RunConfig`'s parameter builders."""
+    """
+    Give the launcher's ``node`` one more parameter ``param:=value``.
+
+    ``node`` is ``'plant'``, ``'recorder'`` or ``'player'`` (then p2's); the
+    parameter goes through :class:`~lqgame_ros.launcher.RunConfig`'s
+    parameter builders.
+    """
     from lqgame_ros.launcher import RunConfig
     build = getattr(RunConfig, f'{node}_params')
 
@@ -351,7 +401,8 @@ def override_node_parameter(monkeypatch, node, param, value):
 
 
 class TestNode:
-    """An rclpy node in the test process (a rogue, a fake plant, a listener) on a run's domain.
+    """
+    An rclpy node in the test process (a rogue, a fake plant, a listener) on a run's domain.
 
     Its own context and single-threaded executor, spun only by the test;
     on exit the node is destroyed, the context shut down and every process
@@ -368,6 +419,7 @@ class TestNode:
         Sets this process's discovery range to the run's (rclpy reads it from the environment).
     wait : float, optional
         Seconds the started processes get to end by themselves on exit.
+
     """
 
     __test__ = False  # a helper, not a test class
@@ -413,7 +465,11 @@ class TestNode:
         return proc
 
     def spin_until(self, done, timeout, what, alive=None):
-        """Spin until ``done()`` is true; fail with ``what`` after ``timeout`` s or when ``alive`` has ended."""
+        """
+        Spin until ``done()`` is true.
+
+        Fail with ``what`` after ``timeout`` s or when ``alive`` has ended.
+        """
         deadline = time.monotonic() + timeout
         while not done():
             assert (alive is None or alive.poll() is None) and time.monotonic() < deadline, what

@@ -33,7 +33,11 @@ STAGES = 40
 
 
 def msg_text(msgtype):
-    """The installed ``.msg`` text of ``pkg/msg/Name`` (a venv, /opt/ros or a sourced workspace)."""
+    """
+    Return the installed ``.msg`` text of ``pkg/msg/Name``.
+
+    a venv, /opt/ros or a sourced workspace.
+    """
     package, _msg, name = msgtype.split('/')
     dirs = share_dirs(package)
     assert dirs, f'{package}: not installed under any of {prefixes()}'
@@ -41,7 +45,8 @@ def msg_text(msgtype):
 
 
 def cdr(msg):
-    """CDR bytes of msg as a raw subscription delivers them.
+    """
+    CDR bytes of msg as a raw subscription delivers them.
 
     rclpy's serialize_message (rmw_fastrtps) returns the estimated buffer size,
     which for JointState is 8 bytes longer than the CDR data; rosbags refuses
@@ -49,7 +54,8 @@ def cdr(msg):
     alignment padding bytes are not initialised, so serialize each message once.
     """
     raw = serialize_message(msg)
-    msgdef = TYPESTORE.get_msgdef(type(msg).__module__.split('.')[0] + '/msg/' + type(msg).__name__)
+    msgdef = TYPESTORE.get_msgdef(type(msg).__module__.split('.')[0] + '/msg/'
+                                  + type(msg).__name__)
     _, size = msgdef.deserialize_cdr_le(raw[4:], 0, msgdef.cls, TYPESTORE)
     return raw[:4 + size]
 
@@ -88,7 +94,7 @@ def write_bag(directory, messages, **options):
 
 @pytest.fixture(scope='module')
 def recorded(tmp_path_factory):
-    """A finished recording with several chunks, and what went into it."""
+    """Return a finished recording with several chunks, and what went into it."""
     messages = expected_messages()
     writer = write_bag(tmp_path_factory.mktemp('rec') / 'run', messages, chunk_size=1024)
     return writer, messages
@@ -119,7 +125,8 @@ def test_round_trip_with_our_reader(recorded):
         assert read.data == data
         assert same_values(read.message, msg)
     state = next(m.message for m in got if m.topic == '/lqgame/state')
-    assert (state.header.stamp.sec, state.name, list(state.position)) == (1, ['x1', 'x2'], [0.1, -2.0])
+    assert (state.header.stamp.sec, state.name, list(state.position)) == (1, ['x1', 'x2'],
+                                                                          [0.1, -2.0])
 
 
 def test_topic_filter_and_bare_mcap_path(recorded):
@@ -143,7 +150,8 @@ def test_schemas_channels_and_header(recorded):
     sep = '\n' + '=' * 80 + '\n'
     assert text == (msg_text('sensor_msgs/msg/JointState')
                     + sep + 'MSG: std_msgs/Header\n' + msg_text('std_msgs/msg/Header')
-                    + sep + 'MSG: builtin_interfaces/Time\n' + msg_text('builtin_interfaces/msg/Time'))
+                    + sep + 'MSG: builtin_interfaces/Time\n'
+                    + msg_text('builtin_interfaces/msg/Time'))
     assert schemas['std_msgs/msg/String'].data.decode() == msg_text('std_msgs/msg/String')
     assert message_definition('sensor_msgs/msg/JointState') == text
     channels = {c.topic: c for c in summary.channels.values()}
@@ -157,13 +165,16 @@ def test_schemas_channels_and_header(recorded):
 
 def test_metadata_yaml(recorded):
     writer, _ = recorded
-    info = yaml.safe_load((writer.path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
-    assert (info['version'], info['storage_identifier'], info['ros_distro']) == (9, 'mcap', 'jazzy')
+    info = yaml.safe_load((writer.path
+                           / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert (info['version'], info['storage_identifier'], info['ros_distro']) == (9, 'mcap',
+                                                                                 'jazzy')
     assert info['relative_file_paths'] == ['run_0.mcap']
     assert info['message_count'] == 2 + 2 * STAGES
     assert info['starting_time']['nanoseconds_since_epoch'] == 1_000
     assert info['duration']['nanoseconds'] == STAGES * 1_000_000_000 + 10 - 1_000
-    counts = {t['topic_metadata']['name']: t['message_count'] for t in info['topics_with_message_count']}
+    counts = {t['topic_metadata']['name']: t['message_count']
+              for t in info['topics_with_message_count']}
     assert counts == open_bag(writer.path).message_counts
 
 
@@ -184,9 +195,11 @@ def test_rosbags_reader(recorded, which):
         assert game_qos.durability == QosDurability.TRANSIENT_LOCAL
         state_qos, = connections['/lqgame/state'].ext.offered_qos_profiles
         assert state_qos.durability == QosDurability.VOLATILE
-        got = [(c.topic, t, TYPESTORE.deserialize_cdr(raw, c.msgtype)) for c, t, raw in reader.messages()]
+        got = [(c.topic, t, TYPESTORE.deserialize_cdr(raw, c.msgtype)) for c, t,
+               raw in reader.messages()]
     assert [(topic, t) for topic, t, _ in got] == [(topic, t) for topic, t, _, _, _ in messages]
-    assert all(same_values(decoded, msg) for (_, _, decoded), (_, _, _, msg, _) in zip(got, messages))
+    assert all(same_values(decoded, msg) for (_, _, decoded),
+               (_, _, _, msg, _) in zip(got, messages))
 
 
 def test_rosbags_anyreader_uses_the_embedded_definitions(recorded):
@@ -203,7 +216,8 @@ def test_metadata_records_round_trip(recorded):
     expected = {'game': 'name: test\n', 'horizons': '{"p1": 20}'}
     bag = open_bag(writer.path)
     assert bag.metadata['lqgame'] == expected
-    assert yaml.safe_load(bag.metadata['rosbag2']['serialized_metadata'])['message_count'] == 2 + 2 * STAGES
+    assert yaml.safe_load(bag.metadata['rosbag2']['serialized_metadata'])[
+        'message_count'] == 2 + 2 * STAGES
     with open(writer.mcap_path, 'rb') as file:
         records = {m.name: m.metadata for m in make_reader(file).iter_metadata()}
     assert records['lqgame'] == expected
@@ -230,7 +244,8 @@ def test_damaged_tail_reads_a_prefix(recorded, tmp_path):
     writer, messages = recorded
     data = bytearray(writer.mcap_path.read_bytes())
     start = len(data) // 2
-    data[start:] = bytes(len(data) - start)  # what a crash can leave: zeros after the last good block
+    # what a crash can leave: zeros after the last good block
+    data[start:] = bytes(len(data) - start)
     path = tmp_path / 'zeroed.mcap'
     path.write_bytes(bytes(data))
     bag = open_bag(path)
@@ -251,7 +266,8 @@ KILLED_WRITER = textwrap.dedent('''
     writer.add_topic('/lqgame/status', 'std_msgs/msg/String', {'depth': 5})
     writer.add_metadata('lqgame', {'game': 'name: killed'})
     for i in range(flushed + 3):
-        writer.write('/lqgame/status', serialize_message(String(data=f'event {i}')), (i + 1) * 1000)
+        writer.write('/lqgame/status', serialize_message(String(data=f'event {i}')),
+                     (i + 1) * 1000)
         if i + 1 == flushed:
             writer.flush()
     os.kill(os.getpid(), signal.SIGKILL)
@@ -276,7 +292,8 @@ def test_sigkilled_recording(tmp_path, flushed):
     for path in (directory, bag.path):
         with Reader(path) as reader:
             assert reader.message_count == flushed
-            decoded = [TYPESTORE.deserialize_cdr(raw, c.msgtype).data for c, _, raw in reader.messages()]
+            decoded = [TYPESTORE.deserialize_cdr(raw, c.msgtype).data for c, _,
+                       raw in reader.messages()]
         assert decoded == got
 
 
@@ -361,7 +378,8 @@ def test_reader_errors(tmp_path):
 
 
 RECORD = '`lqgame run GAME --stages S --record DIR`'
-WHAT_A_RECORDING_IS = f'a recording is a directory with metadata.yaml and one .mcap file, made by {RECORD}'
+WHAT_A_RECORDING_IS = ('a recording is a directory with metadata.yaml and one .mcap file, '
+                       f'made by {RECORD}')
 
 
 def test_reader_errors_say_what_a_recording_is(tmp_path):
@@ -373,11 +391,15 @@ def test_reader_errors_say_what_a_recording_is(tmp_path):
     (tmp_path / 'empty.mcap').write_bytes(b'')
     (tmp_path / 'nomcap').mkdir()
     cases = [
-        (tmp_path / 'missing', f'no such file or directory; check the path (recordings are made by {RECORD})'),
-        (game, f'not an MCAP file (bad magic bytes); this looks like a game file, not a recording ({RECORD} '
-               'records a run of it)'),
+        (tmp_path / 'missing',
+         f'no such file or directory; check the path (recordings are made by {RECORD})'),
+        (game,
+         'not an MCAP file (bad magic bytes); this looks like a game file, not a recording '
+         f'({RECORD} '
+         'records a run of it)'),
         (text, f'not an MCAP file (bad magic bytes); {WHAT_A_RECORDING_IS}'),
-        (tmp_path / 'empty.mcap', f'the file is empty; the recording never started (record again with {RECORD})'),
+        (tmp_path / 'empty.mcap',
+         f'the file is empty; the recording never started (record again with {RECORD})'),
         (tmp_path / 'nomcap', f'the directory holds no .mcap file; {WHAT_A_RECORDING_IS}'),
     ]
     for path, tail in cases:
@@ -389,7 +411,9 @@ def test_reader_errors_say_what_a_recording_is(tmp_path):
 def test_writer_refuses_a_used_directory_with_hint(tmp_path):
     (tmp_path / 'used').mkdir()
     (tmp_path / 'used' / 'x').write_text('x')
-    with pytest.raises(BagError, match='already exists and is not an empty directory; choose a new directory'):
+    with pytest.raises(BagError,
+                       match='already exists and is not an empty directory; '
+                             'choose a new directory'):
         BagWriter(tmp_path / 'used')
 
 

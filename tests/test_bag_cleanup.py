@@ -61,13 +61,14 @@ def test_a_used_directory_is_still_refused(tmp_path):
     assert open_bag(tmp_path / 'rec').topics == {'/lqgame/status': 'std_msgs/msg/String'}
 
 
-# The recorder node as `lqgame-recorder` starts it, with sensor_msgs' definitions made unfindable: its
-# start-up fails after the writer has created the recording and added the std_msgs topics.
+# The recorder node as `lqgame-recorder` starts it, with sensor_msgs' definitions made unfindable:
+# its start-up fails after the writer has created the recording and added the std_msgs topics.
 FAILING_RECORDER = textwrap.dedent('''
     import sys
     from lqgame_ros import resources
     found = resources.share_dirs
-    resources.share_dirs = lambda package='lqgame_ros': [] if package == 'sensor_msgs' else found(package)
+    resources.share_dirs = lambda package='lqgame_ros': (
+        [] if package == 'sensor_msgs' else found(package))
     from lqgame_ros.runtime.recorder import main
     sys.exit(main(['lqgame-recorder', '--ros-args', '-p', 'output:=' + sys.argv[1]]))
 ''')
@@ -81,10 +82,12 @@ def test_a_recorder_that_fails_at_start_leaves_nothing_that_blocks_a_rerun(tmp_p
     with allocate_domain() as lease:
         env = child_env(lease.domain_id, log_dir=tmp_path / 'logs')
         env['PYTHONPATH'] = os.pathsep.join([str(ROOT), env.get('PYTHONPATH', '')])
-        proc = subprocess.run([PY, '-c', FAILING_RECORDER, str(out)], capture_output=True, text=True, env=env,
+        proc = subprocess.run([PY, '-c', FAILING_RECORDER, str(out)], capture_output=True,
+                              text=True, env=env,
                               timeout=50, start_new_session=True)
     assert proc.returncode == 2, proc.stderr
-    assert 'sensor_msgs/msg/JointState: no .msg file' in proc.stderr and 'Traceback' not in proc.stderr, proc.stderr
+    assert 'sensor_msgs/msg/JointState: no .msg file' in proc.stderr, proc.stderr
+    assert 'Traceback' not in proc.stderr, proc.stderr
     assert not (tmp_path / 'runs').exists()
     with BagWriter(out) as writer:                   # what a rerun does first: not blocked
         writer.add_topic('/lqgame/status', 'std_msgs/msg/String')

@@ -1,5 +1,9 @@
-"""Smoke tests of the benchmarks (``python -m lqgame_ros.benchmarks``): every section runs at tiny sizes
-and returns rows of the documented shape. Never a timing assertion: figures are for the report."""
+"""
+Smoke tests of the benchmarks (``python -m lqgame_ros.benchmarks``).
+
+Every section runs at tiny sizes and returns rows of the documented shape. Never a timing
+assertion: figures are for the report.
+"""
 
 import json
 import math
@@ -28,7 +32,8 @@ def test_main_writes_markdown_and_json(tmp_path):
     data = json.loads((tmp_path / 'results.json').read_text())
     assert {'date', 'cpu', 'numpy'} <= set(data['meta'])
     from lqgame_ros.core import _jit
-    _check(data['rows'], '3 sweep', 2 if _jit.available() else 1)   # numpy, and compiled with numba
+    # numpy, and compiled with numba
+    _check(data['rows'], '3 sweep', 2 if _jit.available() else 1)
     md = (tmp_path / 'results.md').read_text()
     assert md.startswith('Benchmarks, ') and '| section | case |' in md and '3 sweep' in md
 
@@ -57,7 +62,8 @@ def test_latency_compute_path_without_ros():
     _check(rows, '5 player step', 4)
     assert all(math.isfinite(r['reference_us']) and r['reference_us'] > 0 for r in rows)
     assert {r['case'] for r in rows} == {'T=2 constant reference', 'T=5 constant reference',
-                                         'T=2 time-varying reference', 'T=5 time-varying reference'}
+                                         'T=2 time-varying reference',
+                                         'T=5 time-varying reference'}
 
 
 @pytest.mark.ros
@@ -70,8 +76,10 @@ def test_ros_sections_run_small():
     _check(rows, '5 player step', 2)
     assert all(math.isfinite(r['ours_us']) for r in rows), [r['note'] for r in rows]
     rows = []
-    bench.bench_lockstep(rows, stages=30, roundtrips=100, repeat=1, players=(2, 4), executors=('single',))
-    _check(rows, '6 lockstep', 5)  # the raw round trip, then N=2 and N=4, each without and with a recording
+    bench.bench_lockstep(rows, stages=30, roundtrips=100, repeat=1, players=(2, 4),
+                         executors=('single',))
+    # the raw round trip, then N=2 and N=4, each without and with a recording
+    _check(rows, '6 lockstep', 5)
     assert rows[0]['per_second'] > 0
     assert all(r['per_second'] > 0 for r in rows[1:]), [r['note'] for r in rows]
     rows = []
@@ -94,7 +102,8 @@ def test_benchmarks_find_the_shipped_games_as_installed_packages_do(monkeypatch,
 def test_python_m_benchmarks_runs(tmp_path):
     import subprocess
     import sys
-    res = subprocess.run([sys.executable, '-m', 'lqgame_ros.benchmarks', '--only', 'sweep', '--out', str(tmp_path)],
+    res = subprocess.run([sys.executable, '-m', 'lqgame_ros.benchmarks', '--only', 'sweep',
+                          '--out', str(tmp_path)],
                          capture_output=True, text=True, timeout=200)
     assert res.returncode == 0, res.stderr
     assert '3 sweep' in (tmp_path / 'results.md').read_text()

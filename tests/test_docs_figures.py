@@ -18,7 +18,8 @@ DOCS = sorted((ROOT / 'docs').glob('*.md'))
 DATED = re.compile(r'\b20\d\d-\d\d\b|development machine|development container')
 
 
-@pytest.mark.parametrize('page', [p for p in DOCS if p.name != 'benchmarks.md'] + [ROOT / 'Makefile'],
+@pytest.mark.parametrize('page', [p for p in DOCS if p.name != 'benchmarks.md']
+                         + [ROOT / 'Makefile'],
                          ids=lambda p: p.name)
 def test_no_dated_measurement_outside_the_benchmarks_page(page):
     found = [line.strip() for line in page.read_text(encoding='utf-8').splitlines()

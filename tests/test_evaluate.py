@@ -1,4 +1,5 @@
-"""``evaluate`` on recordings written here (no ROS run): exact costs, also with spoofed copies.
+"""
+``evaluate`` on recordings written here (no ROS run): exact costs, also with spoofed copies.
 
 The recordings are the paper example simulated by the core and written with
 the ROS-free BagWriter, so every expected number is known; copies that a
@@ -27,13 +28,20 @@ RUN = 'rtest'
 
 
 def _record(path, spoof=()):
-    """Write the simulated run; ``spoof`` holds (stage, kind) copies written before the genuine message."""
+    """
+    Write the simulated run, with the spoofed copies of ``spoof``.
+
+    ``spoof`` holds (stage, kind) pairs; their copies are written before
+    the genuine message.
+    """
     game = load_game(PAPER).with_horizons(H)
     traj = simulate(game, FiniteHorizonStrategy(game, H), S)
     with BagWriter(path) as w:
-        for topic in (wire.STATE_TOPIC, wire.OUTPUT_TOPIC) + tuple(wire.control_topic(n) for n in game.names):
+        for topic in (wire.STATE_TOPIC, wire.OUTPUT_TOPIC) + tuple(wire.control_topic(n)
+                                                                   for n in game.names):
             w.add_topic(topic, 'sensor_msgs/msg/JointState')
-        w.add_metadata('lqgame', {'game': dumps_game(game), 'horizons': json.dumps(H), 'run_id': RUN})
+        w.add_metadata('lqgame',
+                       {'game': dumps_game(game), 'horizons': json.dumps(H), 'run_id': RUN})
         ns = 0
 
         def put(topic, t, frame, names, values):
@@ -89,7 +97,8 @@ def test_first_copy_would_have_been_wrong(tmp_path):
     u = traj.u.copy()
     u[4, game.slices[0]] += 0.5            # p1's spoofed value at stage 5
     e = traj.y[4][None, :] - game.references(5, 1)[0]
-    genuine = 0.5 * (np.einsum('ip,ipq,iq->i', e, game.Q, e) + np.einsum('j,ijk,k->i', traj.u[4], game.Rblk,
-                                                                          traj.u[4]))
-    spoofed = 0.5 * (np.einsum('ip,ipq,iq->i', e, game.Q, e) + np.einsum('j,ijk,k->i', u[4], game.Rblk, u[4]))
+    genuine = 0.5 * (np.einsum('ip,ipq,iq->i', e, game.Q, e)
+                     + np.einsum('j,ijk,k->i', traj.u[4], game.Rblk, traj.u[4]))
+    spoofed = 0.5 * (np.einsum('ip,ipq,iq->i', e, game.Q, e)
+                     + np.einsum('j,ijk,k->i', u[4], game.Rblk, u[4]))
     assert np.all(np.abs(spoofed - genuine) > 1e-6 * np.abs(traj.cost))

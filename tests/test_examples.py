@@ -1,4 +1,5 @@
-"""Smoke tests of examples/: each script runs as a user runs it and its output is checked.
+"""
+Smoke tests of examples/: each script runs as a user runs it and its output is checked.
 
 Every script runs as a subprocess (``sys.executable``, or bash for the shell
 script) in its own session, from a fresh temporary directory (so none of them
@@ -44,7 +45,7 @@ def _env(base=None):
 
 
 def _no_domain_env():
-    """The user's environment without any ROS domain: the script must lease one itself."""
+    """Return the user's environment without any ROS domain: the script must lease one itself."""
     env = _env()
     for name in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', LEASE_ENV):
         env.pop(name, None)
@@ -53,15 +54,17 @@ def _no_domain_env():
 
 
 def _leased_domain(out):
-    """The domain `lqgame domain` leased for the script, from its notice."""
-    m = re.search(r'^lqgame domain: ROS_DOMAIN_ID=(\d+) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST', out, re.M)
+    """Return the domain `lqgame domain` leased for the script, from its notice."""
+    m = re.search(r'^lqgame domain: ROS_DOMAIN_ID=(\d+) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST',
+                  out, re.M)
     assert m, out
     return m.group(1)
 
 
 def run_example(args, cwd, env=None, timeout=60):
     """Run one example to completion; returns (returncode, output). Leaves nothing running."""
-    proc = subprocess.Popen([str(a) for a in args], cwd=cwd, env=env or _env(), stdout=subprocess.PIPE,
+    proc = subprocess.Popen([str(a) for a in args], cwd=cwd, env=env or _env(),
+                            stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
     try:
         out, _ = proc.communicate(timeout=timeout)
@@ -88,7 +91,11 @@ def _is_png(path):
 
 @pytest.fixture(scope='module')
 def three_bag(tmp_path_factory):
-    """A short recording of the three-player game (2-input player, time-varying reference)."""
+    """
+    Return a short recording of the three-player game.
+
+    2-input player, time-varying reference.
+    """
     path = tmp_path_factory.mktemp('three') / 'bag'
     res = run(THREE, 12, record=path, timeout=60)
     assert_gone(res.nodes.values())
@@ -99,7 +106,8 @@ def three_bag(tmp_path_factory):
 @pytest.mark.timeout(90)
 def test_paper_example(tmp_path):
     bag, figs = tmp_path / 'bag', tmp_path / 'figs'
-    code, out = run_example([PY, EXAMPLES / 'paper_example.py', '--stages', 20, '--out', bag, '--plots', figs],
+    code, out = run_example([PY, EXAMPLES / 'paper_example.py', '--stages', 20, '--out', bag,
+                             '--plots', figs],
                             cwd=tmp_path)
     assert code == 0, out
     assert_gone(_pids(out))
@@ -130,7 +138,8 @@ def test_paper_example(tmp_path):
         m = re.search(rf'^\s+{name}\s+\d+\s+({FLOAT})\s+({FLOAT})\s+({FLOAT})', out, re.M)
         recorded, printed_core = float(m.group(1)), float(m.group(2))
         assert abs(recorded - ev.costs[name]) <= 1e-9 * max(1, abs(ev.costs[name]))
-        assert rel_close(ev.costs[name], core[i]) and abs(printed_core - core[i]) <= 1e-9 * abs(core[i])
+        assert rel_close(ev.costs[name], core[i]) and abs(printed_core
+                                                          - core[i]) <= 1e-9 * abs(core[i])
     for fig in ('gains.png', 'costs.png', 'run.png'):
         assert _is_png(figs / fig), fig
 
@@ -138,12 +147,14 @@ def test_paper_example(tmp_path):
 @pytest.mark.timeout(90)
 def test_three_players(tmp_path):
     bag = tmp_path / 'bag'
-    code, out = run_example([PY, EXAMPLES / 'three_players.py', '--stages', 12, '--horizon', 'p3=16',
+    code, out = run_example([PY, EXAMPLES / 'three_players.py', '--stages', 12, '--horizon',
+                             'p3=16',
                              '--out', bag], cwd=tmp_path)
     assert code == 0, out
     assert_gone(_pids(out))
     game = load(THREE)
-    # part 1: the row "p3 at T = 16, the others at the file's 6 and 10" is the core's closed-loop cost
+    # part 1: the row "p3 at T = 16, the others at the file's 6 and 10" is the core's closed-loop
+    # cost
     horizons = {'p1': 6, 'p2': 10, 'p3': 16}
     want = closed_loop_costs(game, FiniteHorizonStrategy(game, horizons))
     section = out[out.index('p3 changes its horizon'):]
@@ -151,7 +162,8 @@ def test_three_players(tmp_path):
     printed = [float(v) for v in re.findall(r'(\d+\.\d+)\*?\s*[-+]', row)]
     np.testing.assert_allclose(printed, want, atol=1e-6)
     # part 2: the ROS run at heterogeneous horizons matches the core
-    u_diff = float(re.search(rf'max \|u recorded - u core\| over 12 stages and 3 players: ({FLOAT})', out).group(1))
+    u_diff = float(re.search(
+        rf'max \|u recorded - u core\| over 12 stages and 3 players: ({FLOAT})', out).group(1))
     assert u_diff < 1e-9
     ev = evaluate(bag)
     assert ev.stages == 12 and ev.horizons == horizons
@@ -176,7 +188,8 @@ def test_players_by_hand(tmp_path):
     assert {dom for _n, _p, dom in started} == {domain}  # every node on the leased domain
     assert not domain_held(int(domain))                          # released when the script ended
     assert_gone([int(pid) for _n, pid, _d in started])
-    bag = tmp_path / 'rec'   # relative to the caller's directory, although the script cds to the repo
+    # relative to the caller's directory, although the script cds to the repo
+    bag = tmp_path / 'rec'
     ev = evaluate(bag)
     assert ev.stages == 15 and ev.outcome == 'completed' and not ev.truncated
     assert ev.horizons == {'p1': 3, 'p2': 8}  # the params file's
@@ -204,16 +217,19 @@ def _started_log(log, proc, bag):
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize('domain', ['given', 'leased'])
 def test_players_by_hand_cleans_up_on_sigterm(tmp_path, domain):
-    """SIGTERM to the script (not to its group): the trap stops the four nodes; the bag is complete.
+    """
+    SIGTERM to the script (not to its group): the trap stops the four nodes; the bag is complete.
 
-    'given': ROS_DOMAIN_ID set, the signal goes to bash itself; 'leased': the script re-ran itself under
-    `lqgame domain`, which gets the signal, passes it on, returns 143 and releases the lease.
+    'given': ROS_DOMAIN_ID set, the signal goes to bash itself; 'leased': the script re-ran itself
+    under `lqgame domain`, which gets the signal, passes it on, returns 143 and releases the lease.
     """
     bag, log = tmp_path / 'rec', tmp_path / 'out.txt'
     with allocate_domain() as lease, open(log, 'w') as fh:
         env = _env(child_env(lease.domain_id)) if domain == 'given' else _no_domain_env()
-        proc = subprocess.Popen(['bash', str(EXAMPLES / 'players_by_hand.sh'), str(bag), '1000000'], cwd=tmp_path,
-                                env=env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(['bash', str(EXAMPLES / 'players_by_hand.sh'), str(bag),
+                                 '1000000'], cwd=tmp_path,
+                                env=env, stdout=fh, stderr=subprocess.STDOUT,
+                                start_new_session=True)
         try:
             stages = _started_log(log, proc, bag)
             if domain == 'leased':
@@ -223,7 +239,8 @@ def test_players_by_hand_cleans_up_on_sigterm(tmp_path, domain):
             code = proc.wait(timeout=30)
         finally:
             out = log.read_text()
-            stop_processes([proc], grace=5)  # only if the script itself still runs: assert_gone below
+            # only if the script itself still runs: assert_gone below
+            stop_processes([proc], grace=5)
     assert code == 143, out
     assert 'stopping' in out
     assert_gone([proc.pid] + _pids(out))
@@ -239,12 +256,14 @@ def test_read_recording(tmp_path, three_bag, form):
     pytest.importorskip('rosbags')
     target = three_bag if form == 'directory' else next(three_bag.glob('*.mcap'))
     arrays = tmp_path / 'arrays.npz'
-    code, out = run_example([PY, EXAMPLES / 'read_recording.py', target, '--save', arrays], cwd=tmp_path)
+    code, out = run_example([PY, EXAMPLES / 'read_recording.py', target, '--save', arrays],
+                            cwd=tmp_path)
     assert code == 0, out
     assert 'identical: True' in out  # the game in the MCAP metadata and on /lqgame/game
     ev = evaluate(three_bag)
     for name in ev.game.names:
-        mine, theirs = map(float, re.search(rf'^\s+{name}\s+({FLOAT})\s+({FLOAT})', out, re.M).groups())
+        mine, theirs = map(float,
+                           re.search(rf'^\s+{name}\s+({FLOAT})\s+({FLOAT})', out, re.M).groups())
         assert abs(mine - theirs) <= 1e-9 * abs(theirs)
         assert abs(theirs - ev.costs[name]) <= 1e-11 * abs(ev.costs[name])
     data = np.load(arrays)
@@ -257,17 +276,25 @@ def test_read_recording(tmp_path, three_bag, form):
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize('domain', ['inherited', 'own'])
 def test_replay_listener(tmp_path, three_bag, domain):
-    """'inherited': inside this process's isolated_domain() the script uses that lease; 'own': a stale
-    ROS_DOMAIN_ID=0 (as from ~/.bashrc) is not trusted, the script leases a free domain."""
+    """
+    'inherited': inside this process's isolated_domain() the script uses that lease.
+
+    'own': a stale ROS_DOMAIN_ID=0 (as from ~/.bashrc) is not trusted, the script leases a free
+    domain.
+    """
     if domain == 'inherited':
         with isolated_domain() as ours:
-            code, out = run_example([PY, EXAMPLES / 'replay_listener.py', three_bag], cwd=tmp_path, env=_env())
+            code, out = run_example([PY, EXAMPLES / 'replay_listener.py', three_bag], cwd=tmp_path,
+                                    env=_env())
         assert f'ROS_DOMAIN_ID={ours} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST' in out
     else:
         env = dict(_no_domain_env(), ROS_DOMAIN_ID='0')
-        code, out = run_example([PY, EXAMPLES / 'replay_listener.py', three_bag], cwd=tmp_path, env=env)
-        used = int(re.search(r'^ROS_DOMAIN_ID=(\d+) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST$', out, re.M).group(1))
+        code, out = run_example([PY, EXAMPLES / 'replay_listener.py', three_bag], cwd=tmp_path,
+                                env=env)
+        used = int(re.search(r'^ROS_DOMAIN_ID=(\d+) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST$', out,
+                             re.M).group(1))
         assert used != 0 and not domain_held(used)
     assert code == 0, out
     assert 'name: three_players' in out
-    assert 'received 12/12 states and 12 outputs; identical to the recording: True; replay exit code 0' in out
+    assert ('received 12/12 states and 12 outputs; identical to the recording: True; '
+            'replay exit code 0') in out

@@ -29,7 +29,6 @@ def parse_layers(text):
 
     An entry is a backticked name of the table's second column: ``core/`` (a
     package) or ``gamefile`` (a module of ``lqgame_ros``).
-
     """
     rows = re.findall(r'^\| *([^|`]+?) *\| *([^|]*`[^|]*) *\|.*\|.*\| *$', text, re.M)
     layers = [(name, re.findall(r'`([A-Za-z_][\w/]*)`', cell)) for name, cell in rows]
@@ -101,7 +100,6 @@ def private_imports(name, source, known, is_package=False):
     Return ``(line, 'module.name')`` for each private name ``name`` imports from another module.
 
     A private module (``from . import _jit``) is not a private name.
-
     """
     out = []
     for node in ast.walk(ast.parse(source)):
@@ -146,7 +144,6 @@ def _cycle(graph):
 
     A package's ``__init__`` importing its own submodules is its job, so the
     edge from a module up to its own package does not count.
-
     """
     def edges(m):
         return {d for d in graph[m] if not m.startswith(d + '.')}

@@ -1,4 +1,8 @@
-"""Shipped files found from any directory: games by name, paths in params files, message definitions."""
+"""
+Shipped files found from any directory.
+
+Games by name, paths in params files, message definitions.
+"""
 
 import subprocess
 from pathlib import Path
@@ -36,11 +40,14 @@ def test_a_file_in_the_working_directory_comes_before_a_shipped_game(tmp_path, m
     (tmp_path / 'paper_example.yaml').write_bytes(THREE.read_bytes())
     assert game_path('paper_example.yaml') == 'paper_example.yaml'
     assert load_game('paper_example.yaml').names == load_game(THREE).names == ('p1', 'p2', 'p3')
-    assert load_game('paper_example').names == ('p1', 'p2')   # no file 'paper_example' here: the shipped one
+    # no file 'paper_example' here: the shipped one
+    assert load_game('paper_example').names == ('p1', 'p2')
 
 
-@pytest.mark.parametrize('given', ['./paper_example', 'sub/paper_example.yaml', 'paper_example.params'])
-def test_a_path_with_a_directory_or_another_name_is_never_a_shipped_game(tmp_path, monkeypatch, given):
+@pytest.mark.parametrize('given',
+                         ['./paper_example', 'sub/paper_example.yaml', 'paper_example.params'])
+def test_a_path_with_a_directory_or_another_name_is_never_a_shipped_game(tmp_path, monkeypatch,
+                                                                         given):
     monkeypatch.chdir(tmp_path)
     assert game_path(given) == given
     with pytest.raises(GameError, match=f'^{given}: cannot read game file'):
@@ -52,7 +59,8 @@ def test_a_mistyped_name_gets_did_you_mean_the_shipped_game(tmp_path, monkeypatc
     with pytest.raises(GameError) as err:
         load_game('paper_exmaple')
     assert str(err.value) == (
-        "paper_exmaple: cannot read game file (No such file or directory); did you mean paper_example? "
+        "paper_exmaple: cannot read game file (No such file or directory); did you mean "
+        "paper_example? "
         f"(a shipped game; the shipped games are {', '.join(SHIPPED)})")
 
 
@@ -61,14 +69,17 @@ def test_a_mistyped_path_gets_did_you_mean_a_file_beside_it(tmp_path):
     (tmp_path / 'my_game.params.yaml').write_text('{}')
     with pytest.raises(GameError) as err:
         load_game(tmp_path / 'my_gmae.yaml')
-    assert str(err.value) == (f"{tmp_path / 'my_gmae.yaml'}: cannot read game file (No such file or directory); "
+    assert str(err.value) == (f"{tmp_path / 'my_gmae.yaml'}: cannot read game file (No such file "
+                              "or directory); "
                               f"did you mean {tmp_path / 'my_game.yaml'}?")
 
 
 def test_cli_names_a_shipped_game_outside_the_checkout(tmp_path):
-    by_name = subprocess.run([PY, '-m', 'lqgame_ros.cli', 'limit', 'paper_example', '--json'], cwd=tmp_path,
+    by_name = subprocess.run([PY, '-m', 'lqgame_ros.cli', 'limit', 'paper_example', '--json'],
+                             cwd=tmp_path,
                              capture_output=True, text=True, timeout=60)
-    by_path = subprocess.run([PY, '-m', 'lqgame_ros.cli', 'limit', str(PAPER), '--json'], cwd=tmp_path,
+    by_path = subprocess.run([PY, '-m', 'lqgame_ros.cli', 'limit', str(PAPER), '--json'],
+                             cwd=tmp_path,
                              capture_output=True, text=True, timeout=60)
     assert by_name.returncode == 0, by_name.stderr
     assert by_name.stdout == by_path.stdout and '"p1"' in by_name.stdout
@@ -81,7 +92,8 @@ def test_cli_names_a_shipped_game_outside_the_checkout(tmp_path):
 # --------------------------------------------------------------------------- params files
 
 @pytest.mark.parametrize('params', sorted(CONFIG.glob('*.params.yaml')), ids=lambda p: p.name)
-def test_every_game_file_of_a_shipped_params_file_loads_from_any_directory(tmp_path, monkeypatch, params):
+def test_every_game_file_of_a_shipped_params_file_loads_from_any_directory(tmp_path, monkeypatch,
+                                                                           params):
     monkeypatch.chdir(tmp_path)
     data = yaml.safe_load(params.read_text())
     files = [block['ros__parameters']['game_file'] for block in data.values()
@@ -107,7 +119,8 @@ def test_resolve_param_path_working_directory_then_params_file(tmp_path, monkeyp
         str(there / 'only_there.yaml')
     (here / 'games' / 'g.yaml').write_text('x')         # the working directory comes first
     assert resources.resolve_param_path('games/g.yaml', argv) == 'games/g.yaml'
-    assert resources.resolve_param_path('missing.yaml', argv) == 'missing.yaml'   # unchanged: the error names it
+    # unchanged: the error names it
+    assert resources.resolve_param_path('missing.yaml', argv) == 'missing.yaml'
     assert resources.resolve_param_path('', argv) == ''
     assert resources.resolve_param_path(str(there / 'x.yaml'), argv) == str(there / 'x.yaml')
     assert resources.resolve_param_path('games/g.yaml', ['node']) == 'games/g.yaml'
@@ -119,12 +132,17 @@ def test_message_definitions_are_found_where_the_interface_package_is_installed(
     dirs = resources.share_dirs('sensor_msgs')
     assert dirs and (dirs[0] / 'msg' / 'JointState.msg').is_file()
     import sensor_msgs
-    module = Path(sensor_msgs.__file__).resolve().parent  # <prefix>/lib/pythonX.Y/site-packages/sensor_msgs
+    # <prefix>/lib/pythonX.Y/site-packages/sensor_msgs
+    module = Path(sensor_msgs.__file__).resolve().parent
     assert resources.prefixes('sensor_msgs')[0] == module.parents[3]
 
 
 def test_message_definitions_need_neither_ament_prefix_path_nor_sys_prefix(monkeypatch, tmp_path):
-    """A recorder whose Python's sys.prefix holds no ROS share (a venv over /opt/ros), nothing sourced."""
+    """
+    A recorder whose Python's sys.prefix holds no ROS share.
+
+    a venv over /opt/ros; nothing sourced.
+    """
     from lqgame_ros.bag import message_definition
     want = message_definition('sensor_msgs/msg/JointState')
     monkeypatch.delenv('AMENT_PREFIX_PATH', raising=False)
@@ -144,6 +162,7 @@ def test_prefixes_order_and_no_repeats(monkeypatch, tmp_path):
 
 
 def test_install_prefix_of_a_module_directory(tmp_path):
-    site = tmp_path / 'install' / 'lqgame_ros' / 'lib' / 'python3.11' / 'site-packages' / 'lqgame_ros'
+    site = (tmp_path / 'install' / 'lqgame_ros' / 'lib' / 'python3.11' / 'site-packages'
+            / 'lqgame_ros')
     assert resources._install_prefix(site) == tmp_path / 'install' / 'lqgame_ros'
     assert resources._install_prefix(ROOT / 'lqgame_ros') is None   # a checkout

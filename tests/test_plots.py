@@ -1,4 +1,8 @@
-"""Tests of lqgame_ros.plots: figure contents (axes, labels, line data) and the `lqgame plot` CLI."""
+"""
+Tests of lqgame_ros.plots and the `lqgame plot` CLI.
+
+The figures' contents: axes, labels, line data.
+"""
 
 import json
 import subprocess
@@ -15,7 +19,6 @@ from lqgame_ros import plots
 from lqgame_ros.cli import main
 from lqgame_ros.core import FiniteHorizonStrategy, GameError, closed_loop_costs, simulate, sweep
 from lqgame_ros.gamefile import dumps_game, load_game
-
 
 
 @pytest.fixture(scope='module')
@@ -164,16 +167,22 @@ def test_no_pyplot_and_no_backend_switch(tmp_path):
 
 
 def test_plot_without_matplotlib_is_one_line_and_exit_1(tmp_path):
-    """A machine without matplotlib: ``lqgame plot`` names the missing package, no traceback, exit 1."""
+    """
+    A machine without matplotlib.
+
+    ``lqgame plot`` names the missing package, no traceback, exit 1.
+    """
     code = textwrap.dedent(f"""
         import sys
         sys.modules['matplotlib'] = None  # import matplotlib... raises ImportError
         from lqgame_ros.cli import main
-        sys.exit(main(['plot', 'gains', {str(PAPER)!r}, '--horizons', '1:3', '-o', {str(tmp_path / 'g.png')!r}]))
+        sys.exit(main(['plot', 'gains', {str(PAPER)!r}, '--horizons', '1:3',
+                       '-o', {str(tmp_path / 'g.png')!r}]))
     """)
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1, proc.stderr
-    assert proc.stderr.splitlines() == ['lqgame plot: plotting needs matplotlib: pip install matplotlib'], proc.stderr
+    assert proc.stderr.splitlines() == [
+        'lqgame plot: plotting needs matplotlib: pip install matplotlib'], proc.stderr
     assert not (tmp_path / 'g.png').exists()
 
 
@@ -184,7 +193,7 @@ STAGES = 12
 
 @pytest.fixture(scope='module')
 def bag(tmp_path_factory, paper):
-    """A recording of the paper game (horizons 3 and 8), written without a ROS graph."""
+    """Return a recording of the paper game (horizons 3 and 8), written without a ROS graph."""
     pytest.importorskip('rclpy')
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
@@ -206,22 +215,29 @@ def bag(tmp_path_factory, paper):
     path = tmp_path_factory.mktemp('rec') / 'demo'
     clock = iter(range(1_000, 10**12, 1_000))
     with BagWriter(path) as w:
-        w.add_topic('/lqgame/game', 'std_msgs/msg/String', {'durability': 'transient_local', 'depth': 1})
-        for topic in ('/lqgame/state', '/lqgame/output', '/lqgame/control/p1', '/lqgame/control/p2'):
+        w.add_topic('/lqgame/game', 'std_msgs/msg/String',
+                    {'durability': 'transient_local', 'depth': 1})
+        for topic in ('/lqgame/state', '/lqgame/output', '/lqgame/control/p1',
+                      '/lqgame/control/p2'):
             w.add_topic(topic, 'sensor_msgs/msg/JointState')
         w.write('/lqgame/game', serialize_message(String(data=dumps_game(paper))), next(clock))
-        w.add_topic('/lqgame/hello', 'std_msgs/msg/String', {'durability': 'transient_local', 'depth': 64})
+        w.add_topic('/lqgame/hello', 'std_msgs/msg/String',
+                    {'durability': 'transient_local', 'depth': 64})
         for name, T in (('p1', 3), ('p2', 8)):
             hello = json.dumps({'player': name, 'run_id': 'rtest', 'horizon': T})
             w.write('/lqgame/hello', serialize_message(String(data=hello)), next(clock))
         for t in range(1, STAGES + 1):
-            w.write('/lqgame/state', js(t, 'plant@rtest', ['x1', 'x2', 'x3'], tr.x[t - 1]), next(clock))
+            w.write('/lqgame/state', js(t, 'plant@rtest', ['x1', 'x2', 'x3'], tr.x[t - 1]),
+                    next(clock))
             if t == 3:  # wrong size: the plant rejects it, so the run ignores it
-                w.write('/lqgame/control/p1', js(t, 'p1@rtest', ['p1.u1', 'p1.u2'], [9.0, 9.0]), next(clock))
+                w.write('/lqgame/control/p1', js(t, 'p1@rtest', ['p1.u1', 'p1.u2'], [9.0, 9.0]),
+                        next(clock))
             for i, name in enumerate(paper.names):
-                w.write(f'/lqgame/control/{name}', js(t, f'{name}@rtest', [f'{name}.u1'], tr.u[t - 1, i:i + 1]), next(clock))
+                w.write(f'/lqgame/control/{name}',
+                        js(t, f'{name}@rtest', [f'{name}.u1'], tr.u[t - 1, i:i + 1]), next(clock))
             w.write('/lqgame/output', js(t, 'plant@rtest', ['y1', 'y2'], tr.y[t - 1]), next(clock))
-        w.write('/lqgame/state', js(STAGES + 1, 'plant@rtest', ['x1', 'x2', 'x3'], tr.x[STAGES]), next(clock))
+        w.write('/lqgame/state', js(STAGES + 1, 'plant@rtest', ['x1', 'x2', 'x3'], tr.x[STAGES]),
+                next(clock))
     return path, tr
 
 
@@ -243,7 +259,8 @@ def test_run_figure(bag):
         np.testing.assert_allclose(refs[1].get_ydata(), -1.0)  # l^p2 = [-1, -1]
         assert ax.get_ylabel() == f'$y_{{{k + 1}}}$, $l^i_{{{k + 1}}}$'
     controls = lines(ax_u, 'control')
-    np.testing.assert_array_equal(controls[0].get_xdata(), np.arange(1, STAGES + 1))  # hello ignored
+    # hello ignored
+    np.testing.assert_array_equal(controls[0].get_xdata(), np.arange(1, STAGES + 1))
     np.testing.assert_allclose(np.column_stack([ln.get_ydata() for ln in controls]), tr.u)
     costs = lines(ax_c, 'cost')
     np.testing.assert_allclose([ln.get_ydata()[-1] for ln in costs], tr.cost)
@@ -284,14 +301,16 @@ def test_cli_gains_default_output_and_parent_json(tmp_path, capsys, monkeypatch)
 
 def test_cli_costs_and_horizons(tmp_path, capsys):
     out = tmp_path / 'c.png'
-    assert main(['plot', 'costs', str(ZERO), '--horizons', '2:15', '--gap', '-o', str(out), '--json']) == 0
+    assert main(['plot', 'costs', str(ZERO), '--horizons', '2:15', '--gap', '-o', str(out),
+                 '--json']) == 0
     payload = json.loads(capsys.readouterr().out)
     assert payload['output'] == str(out) and payload['zero_reference'] is True
     assert payload['bound_holds_from'] is not None
     assert payload['players']['p1']['bound_last'] >= payload['players']['p1']['gap_last']
     check_png(out)
     out = tmp_path / 'h.svg'
-    assert main(['plot', 'horizons', str(PAPER), '--player', 'p1', '--range', '1:6', '--others', 'inf',
+    assert main(['plot', 'horizons', str(PAPER), '--player', 'p1', '--range', '1:6', '--others',
+                 'inf',
                  '-o', str(out)]) == 0
     text = capsys.readouterr().out
     assert text.startswith(f'wrote {out}') and 'lowest own cost' in text
@@ -319,7 +338,8 @@ def test_cli_errors_exit_2_one_line(argv, field, tmp_path, capsys, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
-# --------------------------------------------------------------------------- errors suggest the fix
+# --------------------------------------------------------------------------- errors suggest the
+# fix
 
 def _writer(path):
     pytest.importorskip('rclpy')
@@ -344,7 +364,8 @@ def bag_without_stages(tmp_path, paper):
     from std_msgs.msg import String
     path = tmp_path / 'empty_run'
     with _writer(path) as w:
-        w.add_topic('/lqgame/game', 'std_msgs/msg/String', {'durability': 'transient_local', 'depth': 1})
+        w.add_topic('/lqgame/game', 'std_msgs/msg/String',
+                    {'durability': 'transient_local', 'depth': 1})
         w.write('/lqgame/game', serialize_message(String(data=dumps_game(paper))), 1000)
     return path
 
@@ -367,7 +388,8 @@ def _one_error_line(capsys):
     (['gains', str(PAPER), '-o', 'missing_dir/x.png'],
      "--output: directory 'missing_dir' does not exist; create it first (mkdir -p missing_dir)"),
     (['gains', str(PAPER), '-o', 'figure.jpg'],
-     "--output: 'figure.jpg': unsupported file type .jpg; end the name in .png or .svg, e.g. --output figure.png"),
+     "--output: 'figure.jpg': unsupported file type .jpg; end the name in .png or .svg, e.g. "
+     "--output figure.png"),
     (['horizons', str(PAPER), '--player', 'P1'],
      "--player: unknown player 'P1'; did you mean 'p1'? (the game has p1, p2)"),
 ])
@@ -387,10 +409,12 @@ def test_cli_unwritable_output_says_what_to_do(tmp_path, capsys):
     assert line.endswith('; check that its directory is writable, or choose another --output')
 
 
-def test_cli_run_without_game_asks_if_it_is_an_lqgame_recording(bag_without_game, tmp_path, capsys):
+def test_cli_run_without_game_asks_if_it_is_an_lqgame_recording(bag_without_game, tmp_path,
+                                                                capsys):
     assert main(['plot', 'run', str(bag_without_game), '-o', str(tmp_path / 'r.png')]) == 2
     assert _one_error_line(capsys) == (
-        f'{bag_without_game}: no game in the recording (neither lqgame metadata nor a /lqgame/game message); '
+        f'{bag_without_game}: no game in the recording (neither lqgame metadata nor a '
+        '/lqgame/game message); '
         'is it an lqgame recording? `lqgame run GAME --stages S --record DIR` makes one')
     assert not (tmp_path / 'r.png').exists()
 
@@ -398,7 +422,8 @@ def test_cli_run_without_game_asks_if_it_is_an_lqgame_recording(bag_without_game
 def test_cli_run_without_stages_points_to_evaluate(bag_without_stages, tmp_path, capsys):
     assert main(['plot', 'run', str(bag_without_stages), '-o', str(tmp_path / 'r.png')]) == 2
     assert _one_error_line(capsys).endswith(
-        f'holds no complete stage (output and every control); the run may have ended before stage 1; '
+        'holds no complete stage (output and every control); the run may have ended before stage '
+        '1; '
         f'`lqgame evaluate {bag_without_stages}` shows what it holds')
 
 
@@ -410,13 +435,16 @@ def test_cli_hint_names_real_run_flags():
 
 
 @pytest.mark.parametrize('call, match', [
-    (lambda g: plots.plot_gains(g, [0, 1, 2]), r"^horizons: must be positive integers \(stage counts\), got "
-                                               r"\[0, 1, 2\]; e\.g\. range\(1, 21\) or \[1, 2, 10\]$"),
+    (lambda g: plots.plot_gains(g, [0, 1, 2]),
+     r"^horizons: must be positive integers \(stage counts\), got "
+     r"\[0, 1, 2\]; e\.g\. range\(1, 21\) or \[1, 2, 10\]$"),
     (lambda g: plots.plot_costs(g, range(0, 4)), r'got range\(0, 4\); e\.g\. range\(1, 21\)'),
-    (lambda g: plots.plot_costs(g, []), r'^horizons: is empty; give at least one horizon, e\.g\. range'),
+    (lambda g: plots.plot_costs(g, []),
+     r'^horizons: is empty; give at least one horizon, e\.g\. range'),
     (lambda g: plots.plot_horizons(g, 'p1', [1.5, 2]), r'^horizons: .*got \[1\.5, 2\]'),
     (lambda g: plots.plot_gains(g, '1:20'), r"got '1:20'; e\.g\. range\(1, 21\)"),
-    (lambda g: plots.plot_horizons(g, 'p3', range(1, 3)), r"^--player: unknown player 'p3'; the game has p1, p2$"),
+    (lambda g: plots.plot_horizons(g, 'p3', range(1, 3)),
+     r"^--player: unknown player 'p3'; the game has p1, p2$"),
 ])
 def test_api_errors_suggest_the_fix(paper, call, match):
     with pytest.raises(GameError, match=match):
@@ -431,6 +459,8 @@ def test_api_horizons_accept_whole_numbers(paper):
 
 def test_save_bad_suffix_names_the_path_not_a_flag(paper, tmp_path):
     fig = plots.plot_gains(paper, range(1, 3))
-    with pytest.raises(GameError, match=r"^path: '.*g\.jpg': unsupported file type \.jpg; end the name in \.png "
-                                        r'or \.svg, e\.g\. gains\.png$'):
+    with pytest.raises(GameError,
+                       match=r"^path: '.*g\.jpg': unsupported file type \.jpg; end the name in "
+                             r"\.png "
+                             r'or \.svg, e\.g\. gains\.png$'):
         plots.save(fig, tmp_path / 'g.jpg')

@@ -98,7 +98,8 @@ def test_signal_to_lqgame_run_at_any_moment(tmp_path, moment, sig):
         if moment == 'at-once':
             assert wait_until(lambda: children_of_launcher(proc.pid), 30, 0.005), 'no node started'
         elif moment == 'handshake':
-            assert wait_until(lambda: _moment_handshake(proc, bag, logs), 30), 'the nodes did not come up'
+            assert wait_until(lambda: _moment_handshake(proc, bag, logs), 30, 0.02), \
+                'the nodes did not come up'
         else:
             assert wait_until(lambda: (logs / 'result.json').exists() or proc.poll() is not None, 60, 0.002)
         seen = children_of_launcher(proc.pid)

@@ -1,4 +1,5 @@
-"""The command line starts without the heavy modules.
+"""
+The command line starts without the heavy modules.
 
 ``lqgame --help``, ``--version``, ``init`` and argument errors must not import
 numpy, scipy, matplotlib or rclpy; each case runs in a fresh interpreter and
@@ -26,20 +27,23 @@ try:
 except SystemExit as exc:
     code = exc.code
 with open(sys.argv[2], 'w') as fh:
-    json.dump({'code': code, 'modules': sorted(m for m in sys.modules if m.split('.')[0] in %r)}, fh)
+    json.dump({'code': code,
+               'modules': sorted(m for m in sys.modules if m.split('.')[0] in %r)}, fh)
 ''' % (HEAVY,)
 
 
 def _env():
     env = dict(os.environ)
-    env['PYTHONPATH'] = os.pathsep.join([str(ROOT)] + [p for p in env.get('PYTHONPATH', '').split(os.pathsep) if p])
+    env['PYTHONPATH'] = os.pathsep.join(
+        [str(ROOT)] + [p for p in env.get('PYTHONPATH', '').split(os.pathsep) if p])
     return env
 
 
 def probe(tmp_path, argv):
-    """``(exit code, heavy modules loaded, stdout, stderr)`` of ``lqgame ARGV`` in a fresh interpreter."""
+    """Run ``lqgame ARGV`` in a fresh interpreter: ``(exit code, heavy modules, out, err)``."""
     report = tmp_path / 'report.json'
-    proc = subprocess.run([sys.executable, '-c', PROBE, json.dumps(argv), str(report)], capture_output=True,
+    proc = subprocess.run([sys.executable, '-c', PROBE, json.dumps(argv), str(report)],
+                          capture_output=True,
                           text=True, timeout=120, cwd=tmp_path, env=_env())
     assert report.exists(), proc.stderr
     data = json.loads(report.read_text())
@@ -74,7 +78,8 @@ def test_light_commands_import_no_heavy_module(tmp_path, argv, code):
 
 def test_a_command_that_solves_still_loads_its_modules(tmp_path):
     """The probe sees imports: ``lqgame limit`` does load scipy (and stays ROS-free)."""
-    got, modules, out, err = probe(tmp_path, ['limit', str(ROOT / 'config' / 'paper_example.yaml'), '--json'])
+    got, modules, out, err = probe(tmp_path, ['limit', str(ROOT / 'config' / 'paper_example.yaml'),
+                                              '--json'])
     assert got == 0, err
     assert 'numpy' in modules and 'scipy' in modules and 'rclpy' not in modules
     assert json.loads(out)['converged'] is True
@@ -85,23 +90,30 @@ def test_a_command_that_solves_still_loads_its_modules(tmp_path):
     ('import lqgame_ros.core', HEAVY),
     ('from lqgame_ros.core import GameError, parse_horizon', ('scipy', 'matplotlib', 'rclpy')),
     ('from lqgame_ros.core.errors import GameError, did_you_mean', HEAVY),
-    ('from lqgame_ros.gamefile import load_game; load_game(%r)' % str(ROOT / 'config' / 'paper_example.yaml'),
+    ('from lqgame_ros.gamefile import load_game; load_game(%r)'
+     % str(ROOT / 'config' / 'paper_example.yaml'),
      ('scipy', 'matplotlib', 'rclpy')),
-    ('import lqgame_ros.cli.run, lqgame_ros.cli.plot, lqgame_ros.cli.gap, lqgame_ros.cli.experiment', HEAVY),
+    (
+        'import lqgame_ros.cli.run, lqgame_ros.cli.plot, lqgame_ros.cli.gap, '
+        'lqgame_ros.cli.experiment', HEAVY),
     ('import lqgame_ros.launcher', HEAVY),
-    # the plant and the recorder solve nothing: no scipy before they are ready (the players need it)
+    # the plant and the recorder solve nothing: no scipy before they are ready (the players need
+    # it)
     ('import lqgame_ros.runtime.plant, lqgame_ros.runtime.recorder', ('scipy', 'matplotlib')),
-    ('import lqgame_ros.protocol.recording, lqgame_ros.protocol.events', ('scipy', 'matplotlib', 'rclpy')),
+    ('import lqgame_ros.protocol.recording, lqgame_ros.protocol.events',
+     ('scipy', 'matplotlib', 'rclpy')),
 ])
 def test_imports_load_only_what_they_use(code, absent):
-    check = f'import sys; {code}; print(sorted(m for m in sys.modules if m.split(".")[0] in {absent!r}))'
-    proc = subprocess.run([sys.executable, '-c', check], capture_output=True, text=True, timeout=120, env=_env())
+    check = (f'import sys; {code}; '
+             f'print(sorted(m for m in sys.modules if m.split(".")[0] in {absent!r}))')
+    proc = subprocess.run([sys.executable, '-c', check], capture_output=True, text=True,
+                          timeout=120, env=_env())
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == '[]', f'{code}: {proc.stdout.strip()}'
 
 
 def test_lazy_core_names_are_the_real_ones():
-    """``lqgame_ros.core``'s lazy exports resolve to the defining modules' objects, and every one exists."""
+    """``lqgame_ros.core``'s lazy exports exist and are the defining modules' objects."""
     import lqgame_ros.core as core
     from lqgame_ros.core import errors, riccati, solver_errors
     assert core.solve_fne is riccati.solve_fne

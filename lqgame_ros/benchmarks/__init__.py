@@ -1,4 +1,5 @@
-"""Benchmarks (``make bench`` / ``python -m lqgame_ros.benchmarks``): figures, never assertions.
+"""
+Benchmarks (``make bench`` / ``python -m lqgame_ros.benchmarks``): figures, never assertions.
 
 Writes a markdown table and a JSON file (default ``bench/results.md`` and
 ``bench/results.json``). Each ratio is measured in the same run. Sections:
@@ -44,5 +45,6 @@ from .games import random_game
 from .report import SECTIONS, main
 from .ros import bench_latency, bench_lockstep, bench_players, bench_recorder
 
-__all__ = ['main', 'SECTIONS', 'bench_recursion', 'bench_scaling', 'bench_sweep', 'bench_nnash', 'bench_latency',
+__all__ = ['main', 'SECTIONS', 'bench_recursion', 'bench_scaling', 'bench_sweep', 'bench_nnash',
+           'bench_latency',
            'bench_lockstep', 'bench_recorder', 'bench_players', 'textbook_fne', 'random_game']

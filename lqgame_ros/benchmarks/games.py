@@ -1,4 +1,8 @@
-"""Games the benchmarks play: the shipped ones (found as an installed package finds them) and generated ones."""
+"""
+Games the benchmarks play: the shipped ones and generated ones.
+
+The shipped games are found as an installed package finds them.
+"""
 
 import numpy as np
 
@@ -9,21 +13,24 @@ __all__ = ['shipped', 'random_game', 'four_player_game', 'varying_paper_game']
 
 
 def shipped(name):
-    """The path (str) of a game shipped with the package (``'paper_example.yaml'``).
+    """
+    Return the path (str) of a game shipped with the package (``'paper_example.yaml'``).
 
     Raises
     ------
     FileNotFoundError
         If no checkout or install holds it.
+
     """
     path = config_path(name)
     if path is None:
-        raise FileNotFoundError(f'{name}: not found in the package\'s config directories; reinstall lqgame_ros')
+        raise FileNotFoundError(
+            f'{name}: not found in the package\'s config directories; reinstall lqgame_ros')
     return str(path)
 
 
 def random_game(n, N, m, seed=0):
-    """A random stable-ish game with p = max(1, n // 2) outputs (used for scaling runs)."""
+    """Return a random stable-ish game with p = max(1, n // 2) outputs (used for scaling runs)."""
     rng = np.random.default_rng(seed)
     A = rng.standard_normal((n, n))
     A *= 0.9 / max(abs(np.linalg.eigvals(A)))
@@ -38,7 +45,7 @@ def random_game(n, N, m, seed=0):
 
 
 def four_player_game(path, horizons=(5, 10, 20, 40)):
-    """Write a 4-player game (n=4, one input each, constant references, finite horizons) to ``path``."""
+    """Write a 4-player game to ``path`` (n=4, one input each, constant references, finite T)."""
     from ..gamefile import dumps_game
     game = random_game(4, 4, 1, seed=5).with_x0([1.0, -0.5, 0.8, 0.2])
     game = game.with_horizons(dict(zip(game.names, horizons)))
@@ -48,7 +55,7 @@ def four_player_game(path, horizons=(5, 10, 20, 40)):
 
 
 def varying_paper_game(path, length=2000):
-    """The paper example with time-varying references of ``length`` stages for both players."""
+    """Return the paper example with time-varying references of ``length`` stages (each player)."""
     import yaml
     with open(shipped('paper_example.yaml'), encoding='utf-8') as fh:
         data = yaml.safe_load(fh)

@@ -1,4 +1,7 @@
-"""What the protocol layer costs per message: the CDR templates, unsigned and signed, and the full check.
+"""
+What the protocol layer costs per message.
+
+The CDR templates, unsigned and signed, and the full check.
 
 Each row is the best of several timings of one operation on one message, in microseconds:
 
@@ -48,7 +51,8 @@ def bench_protocol(rows, sizes=(3, 100), number=20000):
             }
         for op in ('encode', 'match', 'check'):
             plain, signed = timings['unsigned'][op] * 1e6, timings['signed'][op] * 1e6
-            rows.append(dict(section='protocol: per message', case=f'{op}, n = {n}, signed vs unsigned',
+            rows.append(dict(section='protocol: per message',
+                             case=f'{op}, n = {n}, signed vs unsigned',
                              ours_us=signed, reference_us=plain, ratio=signed / plain,
                              note=f'HMAC-SHA256 adds {signed - plain:.2f} us to one {op}'))
     return rows

@@ -1,4 +1,5 @@
-"""The processes of the ROS 2 benchmarks: ``python -m lqgame_ros.benchmarks.roles <role> ARGS...``.
+"""
+The processes of the ROS 2 benchmarks: ``python -m lqgame_ros.benchmarks.roles <role> ARGS...``.
 
 Roles ``echo``, ``ping`` (the raw round trip), ``latency`` (the player
 node's state callback) and ``blast`` (a publisher for the recorder); each
@@ -33,7 +34,8 @@ def _role_echo(_args):
             executor.spin_once(timeout_sec=0.5)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
-    os._exit(0)  # a terminated echo has nothing to save (and the EventsExecutor's teardown can hang)
+    # a terminated echo has nothing to save (and the EventsExecutor's teardown can hang)
+    os._exit(0)
 
 
 def _role_ping(args):
@@ -77,12 +79,14 @@ def _role_ping(args):
     sub = node.create_subscription(JointState, PONG_TOPIC, on_pong, STREAM_QOS)
     executor = make_executor()
     executor.add_node(node)
-    spin_until(executor, lambda: pub.get_subscription_count() >= 1 and sub.get_publisher_count() >= 1, 30)
+    spin_until(executor, lambda: pub.get_subscription_count() >= 1
+               and sub.get_publisher_count() >= 1, 30)
     # the echo's subscription may match our publisher before its own publisher matches us: probe
     end = time.monotonic() + 30
     probe = _vector_msg('probe@bench', [])
     got = []
-    probe_sub = node.create_subscription(JointState, PONG_TOPIC, lambda m: got.append(1), STREAM_QOS)
+    probe_sub = node.create_subscription(JointState, PONG_TOPIC, lambda m: got.append(1),
+                                         STREAM_QOS)
     while not got:
         if time.monotonic() > end:
             raise TimeoutError('echo never answered')
@@ -99,7 +103,8 @@ def _role_ping(args):
     elapsed = state['t1'] - state['t0']
     lat = np.array(state['lat'])
     print(json.dumps({'round_trips': count, 'elapsed_s': elapsed, 'per_second': count / elapsed,
-                      'median_us': float(np.median(lat) * 1e6), 'p99_us': float(np.percentile(lat, 99) * 1e6)}),
+                      'median_us': float(np.median(lat) * 1e6),
+                      'p99_us': float(np.percentile(lat, 99) * 1e6)}),
           flush=True)
     os._exit(0)
 
@@ -115,10 +120,12 @@ def _role_latency(args):
     game = load_game(game_file)
     rows = []
     for T in horizons:
-        rclpy.init(args=['--ros-args', '-p', f'player:={game.names[0]}', '-p', f'game_file:={game_file}',
+        rclpy.init(args=['--ros-args', '-p', f'player:={game.names[0]}', '-p',
+                         f'game_file:={game_file}',
                          '-p', f'horizon:={T}'])
         node = PlayerNode('lqgame_bench_player')
-        node.binding.offer({'event': 'waiting', 'run_id': 'bench'})  # bound, as after the plant's 'waiting' event
+        # bound, as after the plant's 'waiting' event
+        node.binding.offer({'event': 'waiting', 'run_id': 'bench'})
         node._bind_streams()
         state = VectorCodec(wire.STATE_TOPIC, 'plant', 'bench', labels('state', game.n))
         x = np.asarray(game.require_x0(), dtype=float)
@@ -126,7 +133,8 @@ def _role_latency(args):
         calls = {'t': 0}
 
         def call(_k):
-            # a fresh stage each call (the node ignores stale ones); stages stay before the settle stage
+            # a fresh stage each call (the node ignores stale ones); stages stay before the settle
+            # stage
             t = calls['t'] = calls['t'] + 1
             node.last = 0 if (t - 1) % span == 0 else node.last
             node._on_state(state.encode(1 + (t - 1) % span, x))
@@ -163,10 +171,12 @@ def _role_blast(args):
     status_pub = node.create_publisher(String, wire.STATUS_TOPIC, STATUS_QOS)
     closed = []
     node.create_subscription(String, wire.RECORDER_READY_TOPIC,
-                             lambda m: closed.append(m.data) if '"closed"' in m.data else None, LATCHED_QOS)
+                             lambda m: closed.append(m.data) if '"closed"' in m.data else None,
+                             LATCHED_QOS)
     ready = []
     node.create_subscription(String, wire.RECORDER_READY_TOPIC,
-                             lambda m: ready.append(1) if '"ready"' in m.data else None, LATCHED_QOS)
+                             lambda m: ready.append(1) if '"ready"' in m.data else None,
+                             LATCHED_QOS)
     streams = [(node.create_publisher(JointState, wire.STATE_TOPIC, STREAM_QOS),
                 _vector_msg(f'plant@{run}', labels('state', game.n)), game.n),
                (node.create_publisher(JointState, wire.OUTPUT_TOPIC, STREAM_QOS),
@@ -175,7 +185,8 @@ def _role_blast(args):
         streams.append((node.create_publisher(JointState, wire.control_topic(name), STREAM_QOS),
                         _vector_msg(f'{name}@{run}', labels('control', m, name)), m))
     game_pub.publish(String(data=text))
-    status_pub.publish(String(data=event_text('waiting', run, wire.STATUS_TOPIC, players=list(game.names),
+    status_pub.publish(String(data=event_text('waiting', run, wire.STATUS_TOPIC,
+                                              players=list(game.names),
                                               stages=stages, control_subscribers=2, recorder=True,
                                               game_sha256=game_digest(text))))
     end = time.monotonic() + 60
@@ -184,8 +195,10 @@ def _role_blast(args):
             raise TimeoutError('the recorder never got ready')
         executor.spin_once(timeout_sec=0.1)
     status_pub.publish(String(data=event_text('start', run, wire.STATUS_TOPIC, stages=stages,
-                                              players=list(game.names), horizons={n: 1 for n in game.names},
-                                              x0=game.x0, on_timeout='abort', rate_hz=0.0, timeout_s=10.0,
+                                              players=list(game.names),
+                                              horizons={n: 1 for n in game.names},
+                                              x0=game.x0, on_timeout='abort', rate_hz=0.0,
+                                              timeout_s=10.0,
                                               game=game.name)))
     values = [np.linspace(0.1, 1.0, size) for _, _, size in streams]
     sent = 0
@@ -202,11 +215,13 @@ def _role_blast(args):
             sent += 1
     elapsed = time.perf_counter() - t0
     status_pub.publish(String(data=event_text(
-        'done', run, wire.STATUS_TOPIC, outcome='completed', stages=stages, requested_stages=stages, final_state=[0.0] * game.n,
+        'done', run, wire.STATUS_TOPIC, outcome='completed', stages=stages,
+        requested_stages=stages, final_state=[0.0] * game.n,
         costs={}, faults=0, rejected={}, stages_per_second=0.0,
         expect={wire.STATE_TOPIC: stages, wire.OUTPUT_TOPIC: stages,
                 **{wire.control_topic(n): stages for n in game.names}})))
-    print(json.dumps({'sent': sent, 'elapsed_s': elapsed, 'per_second': sent / elapsed}), flush=True)
+    print(json.dumps({'sent': sent, 'elapsed_s': elapsed, 'per_second': sent / elapsed}),
+          flush=True)
     # a reliable sample dies with its writer: stay until the bag is closed (the recorder may leave
     # before its 'closed' reaches us: it waits for no reader of ours, so this wait is bounded)
     end = time.monotonic() + 15
@@ -215,13 +230,13 @@ def _role_blast(args):
     os._exit(0)
 
 
-
 def _vector_msg(frame, names):
     from sensor_msgs.msg import JointState
     msg = JointState()
     msg.header.frame_id = frame
     msg.name = list(names)
     return msg
+
 
 ROLES = {'echo': _role_echo, 'ping': _role_ping, 'latency': _role_latency, 'blast': _role_blast}
 

@@ -1,7 +1,9 @@
-"""Soak benchmark (not a test): a long recorded run, its throughput and every process's peak memory.
+"""
+Soak benchmark (not a test): a long recorded run, its throughput and every process's peak memory.
 
-    python -m lqgame_ros.benchmarks.soak                      # 100000 stages, config/three_players.yaml
-    python -m lqgame_ros.benchmarks.soak --stages 20000 --game config/paper_example.yaml --json
+    python -m lqgame_ros.benchmarks.soak                      # 100000 stages,
+    config/three_players.yaml python -m lqgame_ros.benchmarks.soak --stages 20000 --game
+    config/paper_example.yaml --json
 
 Reports the plant's stages per second, the wall time of the whole run
 (start-up and shutdown included), the peak RSS of each node process (VmHWM
@@ -31,8 +33,10 @@ def _dir_size(path):
     return sum(f.stat().st_size for f in Path(path).rglob('*') if f.is_file())
 
 
-def soak(game_file, stages, record_dir, sample_s=0.5, executor=None, timeout_s=10.0, progress=None):
-    """Run ``stages`` recorded stages; return a dict of figures.
+def soak(game_file, stages, record_dir, sample_s=0.5, executor=None, timeout_s=10.0,
+         progress=None):
+    """
+    Run ``stages`` recorded stages; return a dict of figures.
 
     ``progress``, if given, is called with the stage the plant last reported
     (after every RSS sample).
@@ -70,17 +74,21 @@ def soak(game_file, stages, record_dir, sample_s=0.5, executor=None, timeout_s=1
         'stages_per_second': res.stages_per_second, 'wall_s': wall,
         'peak_rss_mib': {name: kib / 1024 for name, kib in peak.items()},
         'bag_bytes': _dir_size(record_dir), 'bag_messages': sum(ev.message_counts.values()),
-        'evaluated_stages': ev.stages, 'evaluate_s': eval_s, 'executor': executor or default_executor(),
+        'evaluated_stages': ev.stages, 'evaluate_s': eval_s, 'executor': executor
+        or default_executor(),
     }
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog='python -m lqgame_ros.benchmarks.soak', description=__doc__.split('\n')[0])
+    p = argparse.ArgumentParser(prog='python -m lqgame_ros.benchmarks.soak',
+                                description=__doc__.strip().split('\n')[0])
     p.add_argument('--game', help='game file (default: the shipped three_players.yaml)')
     p.add_argument('--stages', type=int, default=100000)
-    p.add_argument('--record', help='keep the recording here (default: a temporary directory, removed)')
+    p.add_argument('--record',
+                   help='keep the recording here (default: a temporary directory, removed)')
     p.add_argument('--sample', type=float, default=0.5, help='RSS sampling period (s)')
-    p.add_argument('--executor', choices=['single', 'events'], help='the nodes\' rclpy executor (default: '
+    p.add_argument('--executor', choices=['single', 'events'],
+                   help='the nodes\' rclpy executor (default: '
                    'LQGAME_EXECUTOR or the runtime default)')
     p.add_argument('--json', action='store_true')
     args = p.parse_args(argv)
@@ -90,9 +98,11 @@ def main(argv=None):
         tmp = tempfile.mkdtemp(prefix='lqgame-soak-')
         record = os.path.join(tmp, 'bag')
     try:
-        # a bar for a person at a terminal only (progress_bar steps aside otherwise and under --json)
+        # a bar for a person at a terminal only (progress_bar steps aside otherwise and under
+        # --json)
         with progress_bar(args, args.stages, 'stage', 'soak') as bar:
-            out = soak(args.game or shipped('three_players.yaml'), args.stages, record, args.sample, args.executor,
+            out = soak(args.game or shipped('three_players.yaml'), args.stages, record,
+                       args.sample, args.executor,
                        progress=bar.update)
     finally:
         if tmp is not None:
@@ -100,12 +110,16 @@ def main(argv=None):
     if args.json:
         print(json.dumps(out, indent=2))
     else:
-        print(f"{out['game']}: {out['stages']} of {out['requested_stages']} stages, {out['outcome']}, "
+        print(f"{out['game']}: {out['stages']} of {out['requested_stages']} stages, "
+              f"{out['outcome']}, "
               f"ok={out['ok']} ({out['executor']} executor)")
-        print(f"  plant: {out['stages_per_second']:.0f} stages/s; whole run {out['wall_s']:.1f} s wall")
+        print(
+            f"  plant: {out['stages_per_second']:.0f} stages/s; whole run {out['wall_s']:.1f} s "
+            "wall")
         for name, mib in out['peak_rss_mib'].items():
             print(f'  peak RSS {name:<20} {mib:8.1f} MiB')
-        print(f"  recording: {out['bag_bytes'] / 2**20:.1f} MiB on disk, {out['bag_messages']} messages, "
+        print(f"  recording: {out['bag_bytes'] / 2**20:.1f} MiB on disk, {out['bag_messages']} "
+              "messages, "
               f"{out['bag_bytes'] / max(out['stages'], 1):.0f} bytes/stage")
         print(f"  lqgame evaluate: {out['evaluated_stages']} stages in {out['evaluate_s']:.1f} s")
         for err in out['errors']:

@@ -1,4 +1,7 @@
-"""Start-up benchmarks (``python -m lqgame_ros.benchmarks --only startup``): figures, never assertions.
+"""
+Start-up benchmarks (``python -m lqgame_ros.benchmarks --only startup``).
+
+Figures, never assertions.
 
 Two rows, each against its floor measured in the same run:
 
@@ -36,7 +39,11 @@ SECTION = 'start-up'
 
 
 def lqgame_command():
-    """How a user starts ``lqgame``: the console script next to this interpreter, else ``python -m``."""
+    """
+    How a user starts ``lqgame``.
+
+    The console script next to this interpreter, else ``python -m``.
+    """
     exe = Path(sys.executable).with_name('lqgame')
     return [str(exe)] if exe.exists() else [sys.executable, '-m', 'lqgame_ros.cli']
 
@@ -49,11 +56,13 @@ def _children_cpu():
 def wall_time(cmd, env=None, timeout=120.0):
     """Wall seconds from start to exit of ``cmd`` (output discarded); raises on a non-zero exit."""
     start = time.perf_counter()
-    proc = subprocess.run(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    proc = subprocess.run(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                          stderr=subprocess.PIPE,
                           env=env, timeout=timeout)
     wall = time.perf_counter() - start
     if proc.returncode != 0:
-        raise RuntimeError(f'{" ".join(map(str, cmd))} exited {proc.returncode}: {proc.stderr.decode()[-500:]}')
+        raise RuntimeError(
+            f'{" ".join(map(str, cmd))} exited {proc.returncode}: {proc.stderr.decode()[-500:]}')
     return wall
 
 
@@ -68,18 +77,24 @@ def help_start(repeat=15):
 
 
 def _lease():
-    """A context manager leasing a ROS domain for this process and its children (LOCALHOST discovery)."""
+    """
+    Return a context manager leasing a ROS domain for this process and its children.
+
+    LOCALHOST discovery.
+    """
     from ..launcher import isolated_domain
     return isolated_domain(network=False)
 
 
 def _floor_once(total, timeout):
-    """Wall seconds for ``total`` floor processes started together to create nodes and hear each other."""
+    """Time ``total`` floor processes started together to create nodes and hear each other (s)."""
     env = dict(os.environ)
     env.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')  # what the launcher gives its nodes
     start = time.perf_counter()
-    procs = [subprocess.Popen([sys.executable, '-m', 'lqgame_ros.benchmarks.startup', '--floor-node', str(k), str(total)],
-                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env,
+    procs = [subprocess.Popen([sys.executable, '-m', 'lqgame_ros.benchmarks.startup',
+                               '--floor-node', str(k), str(total)],
+                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, env=env,
                               start_new_session=True) for k in range(total)]
     errors = []
     for p in procs:
@@ -89,7 +104,8 @@ def _floor_once(total, timeout):
             p.kill()
             _, err = p.communicate()
         if p.returncode != 0:
-            errors.append(f'floor node exited {p.returncode}: {err.decode(errors="replace")[-300:]}')
+            errors.append(
+                f'floor node exited {p.returncode}: {err.decode(errors="replace")[-300:]}')
     wall = time.perf_counter() - start
     if errors:
         raise RuntimeError('; '.join(errors))
@@ -106,8 +122,12 @@ def _run_once(game, stages, record, timeout, spawn='fork'):
 
 
 def run_start(game=None, stages=60, repeat=3, timeout=120.0, spawns=('fork', 'plain')):
-    """Median wall seconds of a recorded ``lqgame run`` with each of ``spawns`` and of its N + 2
-    process floor, run alternately; the runs' median CPU seconds."""
+    """
+    Return median wall seconds of a recorded ``lqgame run`` and of its N + 2 process floor.
+
+    One run with each of ``spawns`` and the floor, alternately; also the
+    runs' median CPU seconds.
+    """
     from ..gamefile import load_game
     from ..resources import config_path
     game = config_path('paper_example.yaml') if game is None else game
@@ -130,10 +150,15 @@ def run_start(game=None, stages=60, repeat=3, timeout=120.0, spawns=('fork', 'pl
 
 
 def startup_rows(repeat_help=15, repeat_run=3):
-    """The start-up rows for the benchmark table (``section, case, ours_us, reference_us, ratio, note``)."""
+    """
+    Return the start-up rows for the benchmark table.
+
+    ``section, case, ours_us, reference_us, ratio, note``.
+    """
     h = help_start(repeat_help)
     rows = [dict(section=SECTION, case='lqgame --help vs python -c pass',
-                 ours_us=h['help_s'] * 1e6, reference_us=h['bare_s'] * 1e6, ratio=h['help_s'] / h['bare_s'],
+                 ours_us=h['help_s'] * 1e6, reference_us=h['bare_s'] * 1e6, ratio=h['help_s']
+                 / h['bare_s'],
                  **{f'r_{k}': v for k, v in h.items()},
                  note=f'median of {repeat_help} alternating starts: {h["help_s"] * 1e3:.0f} ms vs '
                       f'{h["bare_s"] * 1e3:.0f} ms (goal: within 3x)')]
@@ -159,7 +184,8 @@ def startup_rows(repeat_help=15, repeat_run=3):
 # --------------------------------------------------------------------------- a floor process
 
 def floor_node(k, total, timeout=60.0):
-    """One floor process: a node that publishes who it has heard from until everyone has heard everyone.
+    """
+    Run one floor process: a node that publishes who it has heard from until all have heard all.
 
     Process ``k`` of ``total`` publishes ``{"id": k, "complete": bool}`` on
     :data:`FLOOR_TOPIC` every 10 ms and when it hears someone new; it is
@@ -205,12 +231,15 @@ def floor_node(k, total, timeout=60.0):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog='python -m lqgame_ros.benchmarks.startup', description=__doc__,
+    parser = argparse.ArgumentParser(prog='python -m lqgame_ros.benchmarks.startup',
+                                     description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument('--repeat-help', type=int, default=15, help='starts of each command (default 15)')
+    parser.add_argument('--repeat-help', type=int, default=15,
+                        help='starts of each command (default 15)')
     parser.add_argument('--repeat-run', type=int, default=3, help='runs and floors (default 3)')
     parser.add_argument('--json', action='store_true', help='print the rows as JSON')
-    parser.add_argument('--floor-node', nargs=2, type=int, metavar=('K', 'TOTAL'), help=argparse.SUPPRESS)
+    parser.add_argument('--floor-node', nargs=2, type=int, metavar=('K', 'TOTAL'),
+                        help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.floor_node:
         return floor_node(*args.floor_node)
@@ -221,7 +250,8 @@ def main(argv=None):
     else:
         for r in rows:
             print(f'{r["section"]:<10} {r["case"]:<48} ours {r["ours_us"] / 1e3:8.1f} ms  '
-                  f'floor {r["reference_us"] / 1e3:8.1f} ms  ratio {r["ratio"]:5.2f}  ({r["note"]})')
+                  f'floor {r["reference_us"] / 1e3:8.1f} ms  ratio {r["ratio"]:5.2f}  '
+                  f'({r["note"]})')
     return 0
 
 
