@@ -117,6 +117,7 @@ def shell_env(work):
     _write(bindir / 'lqgame', f'#!/bin/sh\nexec "{py}" -m lqgame_ros.cli "$@"\n')
     for name in ('python', 'python3'):
         _write(bindir / name, f'#!/bin/sh\nexec "{py}" "$@"\n')
+    _write(bindir / 'dask', f'#!/bin/sh\nexec "{py}" -m dask "$@"\n')   # docs/experiments.md
     real_path = os.environ.get('PATH', '/usr/bin:/bin')
     make = shutil.which('make', path=real_path)
     assert make, 'no make on PATH'
@@ -207,7 +208,7 @@ def test_workspace_commands_are_the_ones_test_workspace_runs():
     source = ELSEWHERE['docs/workspace.md'].read_text()
     named = set(re.findall(r"doc_has\('([^']*)'\)", source))
     for line in command_lines('docs/workspace.md'):
-        node_block = line.startswith(('lqgame-', 'export ROS_DOMAIN_ID=', 'PARAMS='))
+        node_block = line.startswith(('lqgame-', 'export PARAMS=', 'lqgame domain -- bash -c'))
         assert line in named or node_block, f'docs/workspace.md: {line!r} is not run by test_workspace.py'
 
 

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import PAPER, THREE
+from runtime_helpers import PAPER, THREE
 
 from lqgame_ros import plots
 from lqgame_ros.cli import main

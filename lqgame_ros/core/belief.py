@@ -76,6 +76,7 @@ def models_of(game, beliefs):
     Parameters
     ----------
     game : Game
+        The true game.
     beliefs : mapping or None
         Player name (or index) -> its model (a :class:`Game`); checked by
         :func:`check_belief`.
@@ -126,6 +127,7 @@ class MixedProfile:
             if id(model) not in profiles:
                 profiles[id(model)] = FiniteHorizonStrategy(model, horizons)
         self.models = tuple(models)
+        self.limit = None        # the limits of the models are theirs, not the game's
         self.strategies = tuple(profiles[id(m)] for m in models)
         self.horizons = self.strategies[0].horizons
         K = np.empty((game.M, game.n))
@@ -149,7 +151,7 @@ class MixedProfile:
         return self.K @ x + self.offsets(t)
 
     def player(self, player):
-        """The :class:`~lqgame_ros.core.strategy.PlayerStrategy` one player applies."""
+        """Return the :class:`~lqgame_ros.core.strategy.PlayerStrategy` one player applies."""
         return self.players[self.game.index(player)]
 
 
@@ -275,9 +277,11 @@ def scaled_model(game, what, factor):
     Parameters
     ----------
     game : Game
+        The true game.
     what : str
         ``'A'``, ``'B.<player>'`` (that player's ``B^j``) or ``'Q.<player>'``.
     factor : float
+        The scale.
 
     Returns
     -------

@@ -481,7 +481,13 @@ def _gap_sweep_batched(game, hs, sweep, x):
     out = {key: np.full((k, N), np.nan) for key in keys}
     ok = np.ones(k, dtype=bool)
     for i in range(N):
-        br, gp, res, good = _player_gap_many(game, sweep.K, sweep.L, sweep.cost[:, i], x, i)
+        try:
+            with np.errstate(all='ignore'):      # what overflows is refused by the checks
+                br, gp, res, good = _player_gap_many(game, sweep.K, sweep.L, sweep.cost[:, i],
+                                                     x, i)
+        except np.linalg.LinAlgError:           # a singular batch: every T goes through nash_gap
+            br = gp = res = np.full(k, np.nan)
+            good = np.zeros(k, dtype=bool)
         out['best_response_cost'][:, i], out['gap'][:, i], out['residual'][:, i] = br, gp, res
         ok &= good
     out['cost'][:] = sweep.cost
@@ -741,7 +747,11 @@ def _player_gap_many(game, K, L, cost, x, i):
     d = a.shape[-1]
     H = r + b.T @ X @ b
     Kopt = -np.linalg.solve(H, b.T @ X @ a + np.swapaxes(s, 1, 2))   # (k, m, d)
-    rho = np.abs(np.linalg.eigvals(a + b @ Kopt)).max(axis=1)
+    F = a + b @ Kopt
+    finite = np.all(np.isfinite(F), axis=(1, 2))   # a diverging X (A = 3I, B = 0): nash_gap says why
+    rho = np.full(k, math.inf)
+    if finite.any():
+        rho[finite] = np.abs(np.linalg.eigvals(F[finite])).max(axis=1)
     residual = _dare_residual(a, b, q, s, r, X)
     ok &= (rho < 1.0) & (residual <= DARE_RESIDUAL_RTOL)
     if dlt >= 1.0:      # an affine part makes every undiscounted cost infinite: nash_gap says so
