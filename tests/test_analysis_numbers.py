@@ -8,7 +8,7 @@ fails until the documents say the new one.
 
 import json
 
-from conftest import ROOT
+from runtime_helpers import ROOT
 
 from lqgame_ros.cli import main
 

@@ -1,6 +1,6 @@
 """``lqgame COMMAND --help`` and docs/cli.md are one text: each option table is the parser's."""
 
-from conftest import ROOT
+from runtime_helpers import ROOT
 
 from lqgame_ros.cli import build_parser
 from lqgame_ros.cli.reference import commands, help_rows, rewrite

@@ -166,7 +166,7 @@ def test_runs_at_once_never_share_an_inherited_domain(monkeypatch):
 
 def test_a_pool_lends_its_held_domain_to_its_runs():
     """A worker's kept players stay on its leased domain; its runs take that domain as held."""
-    from lqgame_ros.core.errors import RunConfigError
+    from lqgame_ros.launcher.errors import RunConfigError
     from lqgame_ros.launcher import allocate_domain
     from lqgame_ros.launcher.domain import lease_domain, lend_domain
     lease = allocate_domain()

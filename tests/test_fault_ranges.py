@@ -66,7 +66,7 @@ def test_external_players_horizon_is_said_beside_the_one_asked_for():
     """One line per external player: the announced horizon, and the requested one."""
     from types import SimpleNamespace
 
-    from conftest import PAPER
+    from runtime_helpers import PAPER
 
     from lqgame_ros.cli.run import external_horizon_lines
     from lqgame_ros.launcher import RunConfig

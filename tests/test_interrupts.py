@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from conftest import ROOT, assert_gone
+from runtime_helpers import ROOT, assert_gone
 
 from lqgame_ros.protocol.evaluate import evaluate
 

@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import PAPER, ROOT, rel_close
+from runtime_helpers import PAPER, rel_close, ROOT
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.core.errors import InputError
@@ -198,7 +198,7 @@ def test_the_cost_channel_sums_like_a_simulation(game):
 
 def test_batched_costs_are_the_stage_by_stage_ones_with_a_time_varying_reference():
     """Stages costed together (one call) or one at a time, across the reference's chunks."""
-    from conftest import THREE
+    from runtime_helpers import THREE
     from lqgame_ros.core import output_stage_costs
     g = load_game(THREE)
     tr = simulate(g, FiniteHorizonStrategy(g), 150)

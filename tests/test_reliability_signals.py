@@ -9,14 +9,13 @@ import json
 import os
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
 import yaml
 
-from conftest import takes_ctrl_c
-from runtime_helpers import PAPER, PY, assert_gone, by_stage, read_rosbags, run_cli
+from runtime_helpers import (
+    assert_gone, by_stage, PAPER, PY, read_rosbags, run_cli, takes_ctrl_c, wait_until)
 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.launcher import Launch
@@ -47,16 +46,6 @@ def children_of_launcher(launcher_pid):
     return out
 
 
-def wait_until(predicate, timeout, period=0.02):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(period)
-    return predicate()
-
-
 def assert_finalised(bag):
     """The recording (if the recorder got as far as creating it) is whole and rosbags reads all of it."""
     if not (bag.exists() and any(bag.glob('*.mcap'))):
@@ -79,10 +68,15 @@ def _leads_session(pid):
         return False
 
 
+def _nodes_of_launcher(launcher_pid):
+    """Pids of the launcher's node processes: each leads its own session (its fork server, if
+    any, does not)."""
+    return [pid for pid in children_of_launcher(launcher_pid) if _leads_session(pid)]
+
+
 def _moment_handshake(proc, bag, logs):
-    # p2 is external and never started: the run waits in its handshake, everything else is up (each
-    # node leads its own session; the launcher's fork server, if any, does not)
-    nodes = [pid for pid in children_of_launcher(proc.pid) if _leads_session(pid)]
+    # p2 is external and never started: the run waits in its handshake, everything else is up
+    nodes = _nodes_of_launcher(proc.pid)
     return bool(len(nodes) == 3 and (bag / 'metadata.yaml').exists()
                 and len(list(Path(logs).glob('python_*.log'))) == 3)
 
@@ -107,9 +101,10 @@ def test_signal_to_lqgame_run_at_any_moment(tmp_path, moment, sig):
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=takes_ctrl_c)
     try:
         if moment == 'at-once':
-            assert wait_until(lambda: children_of_launcher(proc.pid), 30, 0.005), 'no node started'
+            assert wait_until(lambda: _nodes_of_launcher(proc.pid), 30, 0.005), 'no node started'
         elif moment == 'handshake':
-            assert wait_until(lambda: _moment_handshake(proc, bag, logs), 30), 'the nodes did not come up'
+            assert wait_until(lambda: _moment_handshake(proc, bag, logs), 30, 0.02), \
+                'the nodes did not come up'
         else:
             assert wait_until(lambda: (logs / 'result.json').exists() or proc.poll() is not None, 60, 0.002)
         seen = children_of_launcher(proc.pid)
@@ -160,7 +155,7 @@ def test_interrupted_run_summarises(tmp_path, sig):
                              '--record', str(bag), '--log-dir', str(logs), '--json'],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=takes_ctrl_c)
     try:
-        assert wait_until(lambda: 'starting' in _read(logs / 'lqgame_plant.log') or proc.poll() is not None, 60)
+        assert wait_until(lambda: 'starting' in _read(logs / 'lqgame_plant.log') or proc.poll() is not None, 60, 0.02)
         assert proc.poll() is None
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=40)

@@ -26,7 +26,7 @@ def parse_price_options(values, game):
     dict
 
     """
-    from ..core.errors import UsageError
+    from .errors import UsageError
 
     out = {}
     for item in values or ():

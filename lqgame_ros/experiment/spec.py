@@ -16,7 +16,8 @@ import math
 import os
 from dataclasses import dataclass, field
 
-from ..core.errors import GameError, InputError, RunConfigError, choice_hint
+from ..core.errors import GameError, InputError, choice_hint
+from ..launcher.errors import RunConfigError
 from ..core.text import horizon_text, horizon_value
 from ..jsonutil import jsonable
 from ..launcher.config import RunConfig
@@ -27,9 +28,8 @@ __all__ = ['Spec', 'Cell', 'SpecError', 'SPEC_KEYS', 'RUN_OPTIONS', 'DEFAULT_JOB
 
 DEFAULT_JOBS = 2
 RUN_TIMEOUT_S = 300.0
-# spec keys that are run options, passed to every run as they are (RunConfig fields)
-RUN_OPTIONS = ('timeout_s', 'rate_hz', 'startup_timeout_s', 'x0', 'executor', 'authenticate',
-               'key_file', 'compose', 'spawn')
+# spec keys that are run options, passed to every run as they are (declared spec=True in RunConfig)
+RUN_OPTIONS = RunConfig.spec_options()
 
 
 def _run_option_help(name):
