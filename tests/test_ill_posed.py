@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import PAPER
+from runtime_helpers import PAPER
 
 from lqgame_ros import cli
 from lqgame_ros.core.analytic import profile_warnings

@@ -2,7 +2,7 @@
 The checks of the run options (each option's ``check`` in :class:`~.config.RunConfig`).
 
 ``check(cfg, name, value)`` returns the value to keep, or raises
-``cfg.error(name, ...)`` (a :class:`~lqgame_ros.core.errors.RunConfigError`
+``cfg.error(name, ...)`` (a :class:`~lqgame_ros.launcher.errors.RunConfigError`
 naming the option as the user set it).
 """
 

@@ -13,7 +13,7 @@ these declarations, so adding an option is one new field.
     >>> cfg.plant_params(result_file='/tmp/r.json', run_id='r1')['timeout_s']  # doctest: +SKIP
     '10.0'
 
-Errors are :class:`~lqgame_ros.core.errors.RunConfigError` (``<field>:
+Errors are :class:`~lqgame_ros.launcher.errors.RunConfigError` (``<field>:
 <fact>; <fix>``), named by the ``lqgame run`` option when the config was
 built from the command line.
 """
@@ -22,9 +22,10 @@ import dataclasses
 import functools
 from dataclasses import InitVar, dataclass
 
-from ..core.errors import GameError, RunConfigError, did_you_mean
+from ..core.errors import GameError, did_you_mean
 from ..core.text import short_repr
 from . import checks
+from .errors import RunConfigError
 from .options import option, ros_param_text
 from ..protocol.wire import ON_TIMEOUT
 

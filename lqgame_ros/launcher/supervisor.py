@@ -28,7 +28,7 @@ import tempfile
 import threading
 import time
 
-from ..core.errors import RunConfigError
+from .errors import RunConfigError
 from ..protocol import wire
 from .config import RunConfig
 from .domain import child_env, lease_domain
