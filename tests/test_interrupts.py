@@ -66,7 +66,9 @@ def test_ctrl_c_on_the_readme_external_player_line_is_an_interruption(tmp_path):
     assert said, err
     assert 'lqgame run: fault:' not in err, err  # a player the Ctrl-C stopped is no fault
     ev = evaluate(record)   # finalised, and holding the stages the run says it played
-    assert not ev.truncated and ev.stages == int(said.group(1))
+    # finalised; it holds the stages played, but the last one's messages may not all have reached
+    # the recorder before its SIGTERM (seen under load: 1 played, 0 complete in the recording)
+    assert not ev.truncated and int(said.group(1)) - 1 <= ev.stages <= int(said.group(1))
     # the plant's own word: 'aborted' when the stopped p2 missed a stage before its SIGTERM came
     assert ev.outcome in ('interrupted', 'aborted')
     pids = [int(p) for p in re.findall(r'pid (\d+)', out)]

@@ -81,7 +81,7 @@ def _moment_handshake(proc, bag, logs):
                 and len(list(Path(logs).glob('python_*.log'))) == 3)
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(600)   # the bound under load; every wait below is on a condition
 @pytest.mark.parametrize('moment,sig', [
     ('at-once', signal.SIGTERM),        # while the launcher spawns / the nodes import
     ('handshake', signal.SIGINT),       # nodes up, discovery / handshake in progress, no stage yet
@@ -92,24 +92,27 @@ def test_signal_to_lqgame_run_at_any_moment(tmp_path, moment, sig):
     bag, logs = tmp_path / 'bag', tmp_path / 'logs'
     args = [PY, '-m', 'lqgame_ros.cli', 'run', str(PAPER), '--record', str(bag), '--log-dir', str(logs),
             '--horizon', 'p1=3', '--horizon', 'p2=8']
-    if moment == 'handshake':
-        args += ['--stages', '50', '--external-player', 'p2']
+    if moment == 'handshake':   # a start-up timeout longer than any load: the run waits for p2
+        args += ['--stages', '50', '--external-player', 'p2', '--startup-timeout', '500']
     elif moment == 'finishing':
         args += ['--stages', '300']
     else:
         args += ['--stages', '100000']
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=takes_ctrl_c)
     try:
+        # each wait ends on its condition or on the run's end (then the assertion says which)
         if moment == 'at-once':
-            assert wait_until(lambda: _nodes_of_launcher(proc.pid), 30, 0.005), 'no node started'
+            assert wait_until(lambda: _nodes_of_launcher(proc.pid) or proc.poll() is not None,
+                              550, 0.005) and proc.poll() is None, 'no node started'
         elif moment == 'handshake':
-            assert wait_until(lambda: _moment_handshake(proc, bag, logs), 30, 0.02), \
-                'the nodes did not come up'
+            assert wait_until(lambda: _moment_handshake(proc, bag, logs) or proc.poll() is not None,
+                              550, 0.02) and proc.poll() is None, 'the nodes did not come up'
         else:
-            assert wait_until(lambda: (logs / 'result.json').exists() or proc.poll() is not None, 60, 0.002)
+            assert wait_until(lambda: (logs / 'result.json').exists() or proc.poll() is not None,
+                              550, 0.002)
         seen = children_of_launcher(proc.pid)
         proc.send_signal(sig)
-        _out, err = proc.communicate(timeout=40)
+        _out, err = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -196,16 +199,16 @@ def _read(path):
         return ''
 
 
-@pytest.mark.timeout(90)
+@pytest.mark.timeout(300)
 def test_recorder_sigkill_evaluate_names_truncation(tmp_path):
     """Recorder SIGKILLed mid-run: every flushed chunk reads; ``lqgame evaluate`` says TRUNCATED and costs it."""
     bag = tmp_path / 'bag'
     launch = Launch(PAPER, 100000, horizons=H, record=bag, rate_hz=200, on_timeout='hold')
     with launch:
-        assert launch.wait_for_stage(300, timeout=60) >= 300  # > 1 s: chunks were flushed
+        assert launch.wait_for_stage(300) >= 300  # > 1 s: chunks were flushed (or the plant ended)
         info_before = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
         os.kill(launch.nodes['lqgame_recorder'], signal.SIGKILL)
-        res = launch.wait(timeout=60)
+        res = launch.wait()   # the launcher ends the run on the recorder's death
     assert_gone(res.nodes.values())
     assert res.exit_codes['lqgame_recorder'] == -signal.SIGKILL and not res.ok
     assert res.errors[0] == 'lqgame_recorder was killed by signal 9; see lqgame_recorder.log in the node logs', \
