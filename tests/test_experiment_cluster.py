@@ -200,3 +200,26 @@ def test_a_bad_address_is_one_line_and_exit_2(tmp_path, capsys, address, message
     err = capsys.readouterr().err
     assert code == 2 and err.startswith(f'lqgame experiment: error: {message}'), err
     assert err.count('\n') == 1 and 'Traceback' not in err
+
+
+@pytest.mark.timeout(300)
+def test_ctrl_c_cancels_and_says_what_finished(tmp_path):
+    """SIGINT mid-study on local:1: one line (cells finished, where), exit 130, rows kept."""
+    spec = _spec(tmp_path, 'int', seeds=[1, 2])   # 8 cells, one at a time
+    proc = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'experiment', str(spec),
+                             '--scheduler', 'local:1'], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        results = tmp_path / 'int' / 'results.json'
+        while proc.poll() is None and not (results.exists()
+                                           and json.loads(results.read_text())['runs']):
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        _out, err = proc.communicate(timeout=120)
+    finally:
+        stop_processes([proc])
+    done = json.loads(results.read_text())['runs']
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines() == [
+        f'lqgame experiment: interrupted: {len(done)} of 8 cells finished; '
+        f'results in {tmp_path / "int"}'], err

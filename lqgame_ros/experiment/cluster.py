@@ -76,11 +76,18 @@ def _quiet():
     before = [log.disabled for log in loggers]
     for log in loggers:
         log.disabled = True
+    drop = logging.Filter()
+    drop.filter = lambda record: not record.name.startswith('distributed')
+    handlers = logging.getLogger().handlers + logging.getLogger('distributed').handlers
+    for handler in handlers:   # loggers Dask creates later propagate to these
+        handler.addFilter(drop)
     try:
         yield
     finally:
         for log, was in zip(loggers, before):
             log.disabled = was
+        for handler in handlers:
+            handler.removeFilter(drop)
 
 
 @contextlib.contextmanager
