@@ -4,13 +4,13 @@ import io
 import json
 import re
 import subprocess
-import types
 
 import pytest
 
 from runtime_helpers import assert_gone, PAPER, PY, run_cli, TestNode
 
 from lqgame_ros.bag import open_bag
+from lqgame_ros.cli import build_parser
 from lqgame_ros.protocol import wire
 from lqgame_ros.launcher import allocate_domain, child_env, run
 
@@ -191,8 +191,9 @@ def test_replay_progress_bar_only_at_a_terminal(monkeypatch):
         monkeypatch.setattr(cliutil.sys, 'stdout', out)
         monkeypatch.setattr(cliutil.sys, 'stderr', err)
         monkeypatch.setattr(commands.sys, 'stderr', err)
-        args = types.SimpleNamespace(bag='b', rate=0.0, topics=None, wait_for_subscribers=1, wait_timeout=10.0,
-                                     window=100, domain_id=None, network=False, json=json_flag)
+        # the real parser: the command's arguments as `lqgame replay` gives them
+        argv = ['replay', 'b', '--rate', '0', '--window', '100'] + (['--json'] if json_flag else [])
+        args = build_parser().parse_args(argv)
         assert commands.cmd_replay(args) == 0
         return out.getvalue(), err.getvalue()
 

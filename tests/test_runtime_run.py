@@ -232,7 +232,8 @@ def test_cli_and_evaluate_stay_ros_free(tmp_path):
 
     from runtime_helpers import PY
     code = ('import sys; from lqgame_ros import cli; cli.build_parser(); '
-            'from lqgame_ros import launch; from lqgame_ros.runtime import evaluate; from lqgame_ros.cli import run; '
+            'from lqgame_ros import launcher; from lqgame_ros.protocol import evaluate; '
+            'from lqgame_ros.cli import run; '
             'assert "rclpy" not in sys.modules, sorted(m for m in sys.modules if "rcl" in m)')
     proc = subprocess.run([PY, '-c', code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
