@@ -163,7 +163,12 @@ def _task(spec, cell):
     if spec.run_options.get('key_file'):
         with open(spec.run_options['key_file'], encoding='utf-8') as fh:
             key_text = fh.read()
-    return {'spec': spec, 'cell': cell, 'game_text': game_text, 'key_text': key_text}
+    beliefs = {}
+    for player, path in cell.beliefs:
+        with open(path, encoding='utf-8') as fh:
+            beliefs[player] = fh.read()
+    return {'spec': spec, 'cell': cell, 'game_text': game_text, 'key_text': key_text,
+            'belief_texts': beliefs}
 
 
 def _clean_stale(root):
@@ -181,7 +186,8 @@ def remote_cell(task):
     Parameters
     ----------
     task : dict
-        ``spec``, ``cell``, ``game_text``, ``key_text`` (see :func:`_task`).
+        ``spec``, ``cell``, ``game_text``, ``key_text``, ``belief_texts`` (see
+        :func:`_task`).
 
     Returns
     -------
@@ -207,8 +213,17 @@ def remote_cell(task):
             with os.fdopen(fd, 'w', encoding='utf-8') as fh:
                 fh.write(task['key_text'])
         spec = dataclasses.replace(task['spec'], game=game, output=work, run_options=options)
-        record = os.path.join(work, 'runs', task['cell'].slug())
-        row = run_cell(spec, task['cell'], record)
+        cell = task['cell']
+        record = os.path.join(work, 'runs', cell.slug())
+        local = []
+        for player, path in cell.beliefs:   # the worker's copy of each belief, same file name
+            local.append((player, os.path.join(work, f'belief-{player}', os.path.basename(path))))
+            os.makedirs(os.path.dirname(local[-1][1]))
+            with open(local[-1][1], 'w', encoding='utf-8') as fh:
+                fh.write(task['belief_texts'][player])
+        row = run_cell(spec, dataclasses.replace(cell, beliefs=tuple(local)), record)
+        if cell.beliefs:   # the row names the client's files, as a local run's does
+            row['beliefs'] = dict(cell.beliefs)
         archive = None
         if row.get('record'):
             buf = io.BytesIO()

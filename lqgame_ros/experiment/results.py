@@ -22,12 +22,16 @@ __all__ = ['RESULTS_JSON', 'RESULTS_CSV', 'HEATMAP_PNG', 'finished_rows', 'write
            'cell_statistics', 'heatmap_grid', 'write_heatmap', 'GROUP_KEYS']
 
 RESULTS_JSON, RESULTS_CSV, HEATMAP_PNG = 'results.json', 'results.csv', 'heatmap.png'
-CELL_KEYS = ('horizons', 'seed', 'noise', 'on_timeout', 'fault')
-GROUP_KEYS = ('horizons', 'noise', 'on_timeout', 'fault')   # a cell of the statistics: no seed
+CELL_KEYS = ('horizons', 'seed', 'noise', 'on_timeout', 'fault', 'beliefs')
+# a cell of the statistics: no seed
+GROUP_KEYS = ('horizons', 'noise', 'on_timeout', 'fault', 'beliefs')
 
 
 def _key(row, keys=CELL_KEYS):
-    return json.dumps(jsonable({k: row.get(k) for k in keys}), sort_keys=True)
+    picked = {k: row.get(k) for k in keys}
+    if not picked.get('beliefs'):   # rows without private models name none (as Cell.describe)
+        picked.pop('beliefs', None)
+    return json.dumps(jsonable(picked), sort_keys=True)
 
 
 def finished_rows(output):
@@ -95,7 +99,8 @@ def write_results(spec, rows, result_info):
         fh.write('\n')
     _atomic(os.path.join(spec.output, RESULTS_JSON), json_file)
     header = (['cell'] + [f'T_{n}' for n in names]
-              + ['seed', 'noise', 'on_timeout', 'fault', 'outcome', 'ok', 'stages', 'faults',
+              + ['seed', 'noise', 'on_timeout', 'fault', 'beliefs', 'outcome', 'ok', 'stages',
+                 'faults',
                  'fault_ranges']
               + [f'{col}_{n}' for col in ('cost', 'analytic_cost', 'gap') for n in names]
               + ['epsilon'] + [f'expected_cost_{n}' for n in names] + ['wall_s', 'record'])
@@ -112,7 +117,9 @@ def _csv_row(r, names):
     fault = r.get('fault')
     return ([r['cell']] + [r['horizons'].get(n) for n in names]
             + [r.get('seed'), '' if r.get('noise') is None else json.dumps(r['noise']),
-               r['on_timeout'], '' if fault is None else Fault(**fault).label(), r.get('outcome'),
+               r['on_timeout'], '' if fault is None else Fault(**fault).label(),
+               '; '.join(f'{p}={f}' for p, f in (r.get('beliefs') or {}).items()),
+               r.get('outcome'),
                r.get('ok'), r.get('stages'), len(r.get('faults') or []),
                '; '.join(r.get('fault_ranges') or [])]
             + [(r.get(col) or {}).get(n) for col in ('costs', 'analytic_costs', 'gap')
@@ -136,6 +143,8 @@ def _closed_form(spec, row):
         return dict(row['expected_costs'])
     if row.get('noise') is not None:
         return None
+    if row.get('beliefs'):   # the played (mixed) profile's exact cost, from the evaluation
+        return dict(row['analytic_costs']) if row.get('analytic_costs') else None
     return dict(_noise_free_cost(spec.game, json.dumps(row['horizons'], sort_keys=True),
                                  spec.stages))
 
@@ -250,7 +259,9 @@ def heatmap_grid(rows, horizons):
     """
     Return the (T^1, T^2) grids of a two-player experiment, averaged per cell over its runs.
 
-    Only rows without a fault that completed cleanly count.
+    Only rows without a fault that completed cleanly count, and of a grid
+    with private models (``beliefs``) only the rows of the true model (or,
+    where every row has one, of the first row's models).
 
     Parameters
     ----------
@@ -277,8 +288,10 @@ def heatmap_grid(rows, horizons):
     if len(T1) * len(T2) < 2:
         return None
     values = {}
+    plain = [r for r in rows if not r.get('beliefs')]
+    models = (rows[0].get('beliefs') if rows and not plain else None) or None
     for r in rows:
-        if r.get('fault') is not None or not r.get('ok'):
+        if r.get('fault') is not None or not r.get('ok') or (r.get('beliefs') or None) != models:
             continue
         a = T1.index(parse_horizon(r['horizons'][names[0]]))
         b = T2.index(parse_horizon(r['horizons'][names[1]]))

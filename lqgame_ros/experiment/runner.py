@@ -80,8 +80,8 @@ class ExperimentResult:
 
     def payload(self):
         """Return the ``lqgame experiment --json`` object."""
-        keep = ('cell', 'horizons', 'seed', 'noise', 'on_timeout', 'fault', 'outcome', 'ok',
-                'stages', 'costs', 'analytic_costs', 'gap', 'epsilon', 'expected_costs', 'faults',
+        keep = ('cell', 'horizons', 'seed', 'noise', 'on_timeout', 'fault', 'beliefs', 'outcome',
+                'ok', 'stages', 'costs', 'analytic_costs', 'gap', 'epsilon', 'expected_costs', 'faults',
                 'fault_ranges', 'fault_injected_at', 'wall_s', 'record', 'players_kept', 'errors',
                 'worker')
         return jsonable({'runs': [{k: r.get(k) for k in keep} for r in self.rows],

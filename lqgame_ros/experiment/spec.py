@@ -3,7 +3,9 @@ An experiment's spec: its keys, their validation, and the grid of cells.
 
 A spec (YAML, :func:`load_spec`) names a game, a number of stages, a list
 of horizons per player and an output directory, and optionally seeds, noise
-levels, ``on_timeout`` policies and faults. Every combination is one
+levels, ``on_timeout`` policies, faults and private models (``beliefs``:
+player -> list of belief files, ``null`` for the true game). Every
+combination is one
 :class:`Cell` (:func:`cells`). The keys that are run options
 (``timeout_s``, ``rate_hz``...) are :class:`lqgame_ros.launcher.RunConfig`
 fields: their help comes from its declarations and every cell's options are
@@ -50,6 +52,8 @@ SPEC_KEYS = {
                           '(default [abort])'),
     'faults': (False, 'list of faults, each null (none) or {player, stage, action: kill|pause, '
                       'seconds}'),
+    'beliefs': (False, 'player -> list of belief files (relative to the spec; null: the true '
+                       'game), the models the player plans with; every combination is run'),
     **{name: (False, _run_option_help(name)) for name in RUN_OPTIONS},
     'run_timeout_s': (False, "bound on one run's wall time in seconds (default 300)"),
     'jobs': (False, f'runs at once, each on its own domain (default {DEFAULT_JOBS}; --jobs '
@@ -74,6 +78,7 @@ class Cell:
     noise: object = None     # as given in the spec (a number, a list, a matrix), None: none
     on_timeout: str = 'abort'
     fault: object = None     # a Fault, or None
+    beliefs: tuple = ()      # ((player, belief file), ...): the players with a private model
 
     @property
     def horizon_map(self):
@@ -85,10 +90,13 @@ class Cell:
         return json.dumps(jsonable(self.describe()), sort_keys=True)
 
     def describe(self):
-        """Return the cell's coordinates as JSON-ready values."""
-        return {'horizons': {n: horizon_value(T) for n, T in self.horizons}, 'seed': self.seed,
-                'noise': self.noise, 'on_timeout': self.on_timeout,
-                'fault': None if self.fault is None else self.fault.as_dict()}
+        """Return the cell's coordinates as JSON-ready values (``beliefs`` only when any)."""
+        out = {'horizons': {n: horizon_value(T) for n, T in self.horizons}, 'seed': self.seed,
+               'noise': self.noise, 'on_timeout': self.on_timeout,
+               'fault': None if self.fault is None else self.fault.as_dict()}
+        if self.beliefs:
+            out['beliefs'] = dict(self.beliefs)
+        return out
 
     def slug(self):
         """Return the recording's directory name (``p1-3_p2-8_seed1_noise0.05_hold``)."""
@@ -101,6 +109,8 @@ class Cell:
             parts.append(self.on_timeout)
         if self.fault is not None:
             parts.append(self.fault.label())
+        for player, path in self.beliefs:
+            parts.append(f'belief-{player}-{os.path.splitext(os.path.basename(path))[0]}')
         return '_'.join(parts)
 
 
@@ -123,6 +133,7 @@ class Spec:
     noise: tuple = (None,)
     on_timeout: tuple = ('abort',)
     faults: tuple = (None,)
+    beliefs: dict = field(default_factory=dict)   # player -> tuple of belief files or None
     run_options: dict = field(default_factory=dict)   # RunConfig fields
     run_timeout_s: float = RUN_TIMEOUT_S
     jobs: int = DEFAULT_JOBS
@@ -252,6 +263,7 @@ def parse_spec(data, base='.', source=None):
              for k, v in enumerate(_list('noise', data.get('noise')))]
     faults = [parse_fault(f'faults[{k}]', f, game, stages, SpecError)
               for k, f in enumerate(_list('faults', data.get('faults')))]
+    beliefs = _beliefs(data.get('beliefs'), game, base)
     run_timeout = data.get('run_timeout_s', RUN_TIMEOUT_S)
     if isinstance(run_timeout, bool) or not isinstance(run_timeout, (int, float)) \
             or not 0 < run_timeout < math.inf:
@@ -273,7 +285,7 @@ def parse_spec(data, base='.', source=None):
         options['key_file'] = os.path.join(base, os.fspath(options['key_file']))
     spec = Spec(game=game_path, stages=stages, horizons=_horizons(data['horizons'], game),
                 output=output, seeds=tuple(seeds), noise=tuple(noise),
-                on_timeout=tuple(_policies(data)), faults=tuple(faults),
+                on_timeout=tuple(_policies(data)), faults=tuple(faults), beliefs=beliefs,
                 run_options=options, run_timeout_s=float(run_timeout), jobs=jobs,
                 reuse_players=reuse, scheduler=scheduler, source=source)
     _check_run_options(spec)
@@ -333,6 +345,45 @@ def _game(value, base):
         raise SpecError('game', f'{text}: {err}',
                         'fix the game file (lqgame solve checks it)') from None
     return path, game
+
+
+def _beliefs(value, game, base):
+    """Return player -> tuple of belief files (absolute) or None, each checked against the game."""
+    from ..core.belief import check_belief
+    from ..gamefile import load_game
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise SpecError('beliefs', f'must map players to lists of belief files, got {value!r}',
+                        'e.g. beliefs: {p2: [null, p2_belief.yaml]}')
+    out = {}
+    for player, files in value.items():
+        if player not in game.names:
+            raise SpecError('beliefs', f'unknown player {player!r}',
+                            choice_hint(str(player), game.names,
+                                        'players: ' + ', '.join(game.names)))
+        paths = []
+        for k, item in enumerate(_list(f'beliefs.{player}', files)):
+            where = f'beliefs.{player}[{k}]'
+            if item is None:
+                paths.append(None)
+                continue
+            if not isinstance(item, (str, os.PathLike)) or not os.fspath(item):
+                raise SpecError(where, f'must be a belief file or null, got {item!r}',
+                                'e.g. p2_belief.yaml (null: the true game)')
+            path = os.path.abspath(os.path.join(base, os.fspath(item)))
+            if not os.path.isfile(path):
+                raise SpecError(where, f'{os.fspath(item)}: no such file (next to the spec)',
+                                'give a game file of the same players and sizes')
+            try:
+                check_belief(game, load_game(path), player)
+            except GameError as err:
+                raise SpecError(where, f'{os.fspath(item)}: {err}',
+                                'a belief has the same players, names and sizes as the game') \
+                    from None
+            paths.append(path)
+        out[player] = tuple(paths)
+    return out
 
 
 def _horizons(value, game):
@@ -405,11 +456,14 @@ def cells(spec):
 
     """
     names = spec.players
+    believers = [n for n in names if n in spec.beliefs]
+    models = [tuple((n, f) for n, f in zip(believers, files) if f is not None)
+              for files in itertools.product(*(spec.beliefs[n] for n in believers))]
     out = []
     for Ts in itertools.product(*(spec.horizons[n] for n in names)):
-        for seed, noise, policy, fault in itertools.product(spec.seeds, spec.noise,
-                                                            spec.on_timeout, spec.faults):
-            out.append(Cell(tuple(zip(names, Ts)), seed, noise, policy, fault))
+        for seed, noise, policy, fault, beliefs in itertools.product(
+                spec.seeds, spec.noise, spec.on_timeout, spec.faults, models):
+            out.append(Cell(tuple(zip(names, Ts)), seed, noise, policy, fault, beliefs))
     return out
 
 
@@ -439,4 +493,6 @@ def run_options(spec, cell, record):
         opts['noise'] = ','.join(repr(v) for v in flat_noise(cell.noise))
     if cell.seed is not None:
         opts['seed'] = cell.seed
+    if cell.beliefs:
+        opts['beliefs'] = dict(cell.beliefs)
     return opts
