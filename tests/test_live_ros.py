@@ -318,7 +318,7 @@ def test_watch_serves_nodes_started_by_hand(tmp_path):
     with isolated_domain():
         try:
             watch = subprocess.Popen(
-                lqgame('watch', '--foxglove', f'127.0.0.1:{port}'),
+                lqgame('watch', '--client-wait', WAIT_S, '--foxglove', f'127.0.0.1:{port}'),
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
                 text=True,
@@ -374,6 +374,65 @@ def test_watch_serves_nodes_started_by_hand(tmp_path):
         rel_close(costs[n], p['cost'], 1e-12) for n, p in ev['players'].items()
     )
     assert ev['horizons'] == {'p1': 3, 'p2': 8}
+
+
+def _hand_started_run(tmp_path, name, stages):
+    """Start a recorder, the players and a plant that waits for the watcher; return the plant."""
+    ros = ['--ros-args', '--params-file', PARAMS]
+    procs = [subprocess.Popen(lqgame('node', 'recorder', *ros, '-p', f'output:={tmp_path / name}'),
+                              start_new_session=True)]
+    for p in ('p1', 'p2'):
+        procs.append(subprocess.Popen(lqgame('node', 'player', *ros, '-p', f'player:={p}'),
+                                      start_new_session=True))
+    procs.append(subprocess.Popen(lqgame('node', 'plant', *ros, '-p', f'stages:={stages}',
+                                         '-p', 'wait_for_readers:=lqgame_watch'),
+                                  start_new_session=True))
+    return procs
+
+
+def test_watch_follow_serves_one_run_after_another(tmp_path):
+    """``lqgame watch --follow``: two runs played one after the other on its domain, both served
+    whole; Ctrl-C ends it (exit 0)."""
+    import signal
+
+    from lqgame_ros.launcher import isolated_domain
+    port, stages = free_port(), 15
+    procs = []
+    with isolated_domain():
+        try:
+            # the first run starts once the client is subscribed (the plant waits for the watcher)
+            watch = subprocess.Popen(lqgame('watch', '--follow', '--client-wait', WAIT_S,
+                                            '--foxglove', f'127.0.0.1:{port}'), stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True, start_new_session=True)
+            procs.append(watch)
+            client = Client(port, tmp_path / 'client.jsonl')
+            procs.append(client.proc)
+            for name in ('first', 'second'):
+                run = _hand_started_run(tmp_path, name, stages)
+                procs += run
+                for proc in run:
+                    assert proc.wait(timeout=WAIT_S) == 0, name
+            end = time.monotonic() + WAIT_S   # the second run's last cost served
+            while len(messages(client.lines(), COST)) < 2 * stages and time.monotonic() < end:
+                time.sleep(0.05)
+            watch.send_signal(signal.SIGINT)
+            _out, err = watch.communicate(timeout=WAIT_S)
+            assert watch.returncode == 0, err
+            lines = client.finish()
+        finally:
+            stop_processes(procs)
+    runs = [evaluate(tmp_path / name) for name in ('first', 'second')]
+    assert runs[0]['run_id'] != runs[1]['run_id']
+    for k, ev in enumerate(runs):
+        mine = [x for x in messages(lines, wire.STATE_TOPIC)
+                if x['message']['header']['frame_id'] == f'plant@{ev["run_id"]}']
+        assert [x['message']['header']['stamp']['sec'] for x in mine] == list(
+            range(1, stages + 1))
+        costs = [x['message'] for x in messages(lines, COST)
+                 if x['message']['run_id'] == ev['run_id']]
+        assert [c['stage'] for c in costs] == list(range(1, stages + 1))
+        assert all(rel_close(costs[-1]['players'][n]['cost'], p['cost'], 1e-12)
+                   for n, p in ev['players'].items())
 
 
 def test_an_authenticated_run_serves_signed_messages_only(tmp_path):

@@ -29,14 +29,18 @@ BACKLOG = 4096  # messages queued per client before its oldest are dropped
 SETTLE_S = 0.25  # a client subscribes to its topics in one burst: this long without a new one
 
 
-class _Subscriptions:
-    """The SDK's server listener: when the last subscription arrived (monotonic seconds)."""
+def _subscriptions(foxglove):
+    """Return the SDK server listener that notes when the last subscription arrived."""
 
-    def __init__(self):
-        self.last = None
+    class Subscriptions(foxglove.websocket.ServerListener):
+        """The other callbacks are the SDK's no-ops."""
 
-    def on_subscribe(self, client, channel):
-        self.last = time.monotonic()
+        last = None   # monotonic seconds
+
+        def on_subscribe(self, client, channel):
+            self.last = time.monotonic()
+
+    return Subscriptions()
 
 
 class LiveServer:
@@ -65,7 +69,7 @@ class LiveServer:
         self.channels = {}
         self.server = None
         self.stopped = False
-        self.subscriptions = _Subscriptions()
+        self.subscriptions = _subscriptions(foxglove)
         self.json_channel(COST_TOPIC, COST_SCHEMA)
         self.json_channel(EVENTS_TOPIC, EVENTS_SCHEMA)
 
@@ -83,12 +87,8 @@ class LiveServer:
             self.server is None and not self.stopped
         ):  # the stream channels of a run first: see above
             self.server = self._fox.start_server(
-                name=self.name,
-                host=self.host,
-                port=self.port,
-                context=self.context,
-                message_backlog_size=BACKLOG,
-            )
+                name=self.name, host=self.host, port=self.port, context=self.context,
+                message_backlog_size=BACKLOG, server_listener=self.subscriptions)
             self.port = self.server.port
 
     @property
