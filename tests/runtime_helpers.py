@@ -1,28 +1,207 @@
-"""Shared helpers of the runtime tests (tests/test_runtime_*.py).
+"""
+Shared constants and helpers of the test suite: ``from runtime_helpers import PAPER, rel_close``.
 
-They need rclpy (the module skips without it); the ROS-free constants and
-helpers (paths, closeness, process cleanup) live in conftest.py and are
-re-exported here: import what you need with ``from runtime_helpers import ...``.
+Paths, closeness, process cleanup and the CLI runner need no ROS; the
+helpers that start nodes (:class:`TestNode`) skip their test without rclpy.
+Fixtures live in conftest.py.
 """
 
 import json
 import math
+import os
+from pathlib import Path
 import shutil
+import signal
 import subprocess
+import sys
 import time
 
 import numpy as np
 import pytest
 
-from conftest import CONFIG, PAPER, PY, ROOT, THREE, assert_gone, rel_close, stop_processes
 from lqgame_ros.core import solve_fne
 from lqgame_ros.gamefile import load_game
 
-pytest.importorskip('rclpy')
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / 'config'
+PAPER = CONFIG / 'paper_example.yaml'
+ZERO = CONFIG / 'paper_example_zero_reference.yaml'
+THREE = CONFIG / 'three_players.yaml'
+PY = sys.executable
+
+# --------------------------------------------------------------------------- closeness
+
+
+def rel_close(actual, expected, rtol=1e-9, floor=1.0):
+    """
+    Return True if ``|a_k - e_k| <= rtol * max(floor, |e_k|)`` for every element.
+
+    The shapes must agree.
+
+    The default ``floor=1`` makes values below 1 compare absolutely;
+    :func:`assert_rel` takes the floor from the size of the whole array.
+    """
+    a, e = np.asarray(actual, dtype=float), np.asarray(expected, dtype=float)
+    if a.shape != e.shape:
+        return False
+    return bool(np.all(np.abs(a - e) <= rtol * np.maximum(floor, np.abs(e))))
+
+
+def assert_rel(actual, expected, rtol, what=''):
+    """
+    Assert ``max |a - e| <= rtol * max |e|``.
+
+    The tolerance is relative to the largest expected entry (exact when
+    ``e == 0``); the message has the shapes and the relative error.
+    """
+    a, e = np.asarray(actual, dtype=float), np.asarray(expected, dtype=float)
+    assert a.shape == e.shape, f'{what}: shape {a.shape} != {e.shape}'
+    scale = float(np.abs(e).max()) if e.size else 0.0
+    err = float(np.abs(a - e).max()) if e.size else 0.0
+    assert rel_close(a, e, rtol, floor=scale), \
+        f'{what}: relative error {err / max(scale, np.finfo(float).tiny):.3e} > {rtol:g}'
+
+
+# --------------------------------------------------------------------------- processes
+
+def live_processes():
+    """
+    ``{pid: pgid}`` of every process that is not a zombie.
+
+    An exited child that a container's pid 1 has not reaped yet is gone, though ``kill(pid, 0)``
+    still succeeds on it.
+    """
+    out = {}
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f'/proc/{entry}/stat', 'rb') as fh:
+                fields = fh.read().rsplit(b')', 1)[1].split()
+        except OSError:
+            continue
+        if fields[0] != b'Z':
+            out[int(entry)] = int(fields[2])
+    return out
+
+
+def assert_gone(pids):
+    """
+    Assert that every pid (each a process-group leader we started) has exited.
+
+    No member of their groups may be left.
+    """
+    live = live_processes()
+    groups = set(live.values())
+    left = [pid for pid in pids if pid in live or pid in groups]
+    assert not left, f'processes still alive: {left}'
+
+
+def _group_alive(pgid):
+    return pgid in set(live_processes().values())
+
+
+def _signal_group(proc, sig):
+    """
+    Send ``sig`` to the process group led by ``proc``.
+
+    ``proc`` was started with ``start_new_session=True``; a ``proc`` that
+    leads no group gets the signal alone.
+    """
+    try:
+        if os.getpgid(proc.pid) == proc.pid:
+            os.killpg(proc.pid, sig)
+            return
+    except ProcessLookupError:  # the leader is gone (reaped): its group may live on
+        pass
+    try:
+        os.killpg(proc.pid, sig)
+    except ProcessLookupError:
+        if proc.poll() is None:
+            proc.send_signal(sig)
+
+
+def stop_processes(procs, wait=0.0, grace=10.0, orphans=False):
+    """
+    Stop what a test started and reap it: the one cleanup helper of the suite.
+
+    Each process still running gets SIGTERM for its whole process group, then
+    SIGKILL after ``grace`` seconds.
+
+    Parameters
+    ----------
+    procs : iterable of subprocess.Popen
+        Processes, each best started with ``start_new_session=True`` (then
+        everything in its process group is stopped with it).
+    wait : float, optional
+        Seconds to let them end by themselves first.
+    grace : float, optional
+        Seconds between SIGTERM and SIGKILL.
+    orphans : bool, optional
+        Also stop what is left in the group of a process that has already
+        exited. Off by default, so that a cleanup before :func:`assert_gone`
+        does not hide what a process left behind.
+
+    """
+    procs = list(procs)
+    end = time.monotonic() + wait
+    for proc in procs:
+        try:
+            proc.wait(timeout=max(0.0, end - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+    running = [p for p in procs if p.poll() is None or (orphans and _group_alive(p.pid))]
+    for sig, patience in ((signal.SIGTERM, grace), (signal.SIGKILL, 30.0)):
+        if not running:
+            return
+        for proc in running:
+            _signal_group(proc, sig)
+        end = time.monotonic() + patience
+        for proc in running:
+            try:
+                proc.wait(timeout=max(0.0, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                continue
+            while _group_alive(proc.pid) and time.monotonic() < end:
+                time.sleep(0.05)
+        running = [p for p in running if p.poll() is None or _group_alive(p.pid)]
+
+
+def wait_until(predicate, timeout, period=0.05):
+    """
+    Poll ``predicate()`` until it returns something true, for at most ``timeout`` seconds.
+
+    The one polling helper of the suite (a node's executor is spun by
+    :meth:`TestNode.spin_until` instead). Returns the first true value, else
+    the last value after the deadline (false), so ``assert wait_until(...)``
+    fails on a condition that never came.
+    """
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(period)
+    return predicate()
+
+
+def takes_ctrl_c():
+    """
+    ``preexec_fn`` of a child that a test interrupts with SIGINT.
+
+    SIGINT back to its default disposition.
+
+    A test runner started in the background (``cmd &`` in a non-interactive shell, some CI runners)
+    ignores SIGINT, every child inherits that, and Python then installs no KeyboardInterrupt
+    handler; a terminal's Ctrl-C reaches a program whose SIGINT is at its default.
+    """
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def read_rosbags(path):
-    """Read a recording with the independent ``rosbags`` library.
+    """
+    Read a recording with the independent ``rosbags`` library.
 
     Returns ``(connections, messages)``: ``connections`` maps topic ->
     (msgtype, offered_qos_profiles); ``messages`` is a list of ``(topic,
@@ -45,12 +224,14 @@ def by_stage(messages, topic):
     table = {}
     for t, _ts, msg in messages:
         if t == topic:
-            table.setdefault(msg.header.stamp.sec, []).append((msg.header.frame_id, np.array(msg.position)))
+            table.setdefault(msg.header.stamp.sec,
+                             []).append((msg.header.frame_id, np.array(msg.position)))
     return table
 
 
 class ExpectedControls:
-    """``u^i_t = K^i_1(T^i) x_t + L^i_1(T^i; t)`` straight from the backward recursion.
+    """
+    ``u^i_t = K^i_1(T^i) x_t + L^i_1(T^i; t)`` straight from the backward recursion.
 
     Independent of the nodes and of FiniteHorizonStrategy: solves the
     T^i-stage game started at stage t (references l_t, l_{t+1}, ...) with
@@ -75,20 +256,24 @@ class ExpectedControls:
 
 
 def check_recorded_run(bag, game, horizons, stages):
-    """The assertions every recorded run must pass; returns (states, outputs, controls) by stage.
+    """
+    Return the assertions every recorded run must pass.
 
-    Read with the independent ``rosbags``: every JointState is a valid one (``name`` and ``position``
-    of one length, ``velocity`` and ``effort`` empty), the data topics hold exactly stages 1..S,
-    the hellos (on /lqgame/hello) say each player's horizon, and every control is the player's
-    finite-horizon strategy at the recorded state.
+    Returns (states, outputs, controls) by stage.
+
+    Read with the independent ``rosbags``: every JointState is a valid one (``name`` and
+    ``position`` of one length, ``velocity`` and ``effort`` empty), the data topics hold exactly
+    stages 1..S, the hellos (on /lqgame/hello) say each player's horizon, and every control is the
+    player's finite-horizon strategy at the recorded state.
     """
     conns, msgs = read_rosbags(bag)
     names = game.names
-    assert set(conns) >= {'/lqgame/game', '/lqgame/state', '/lqgame/output', '/lqgame/status', '/lqgame/hello'} | {
-        f'/lqgame/control/{n}' for n in names}
+    assert set(conns) >= {'/lqgame/game', '/lqgame/state', '/lqgame/output', '/lqgame/status',
+                          '/lqgame/hello'} | {f'/lqgame/control/{n}' for n in names}
     for topic, _ts, msg in msgs:
         if conns[topic][0] == 'sensor_msgs/msg/JointState':
-            assert len(msg.name) == len(msg.position) and len(msg.velocity) == 0 and len(msg.effort) == 0, topic
+            assert len(msg.name) == len(msg.position) and len(msg.velocity) == 0 and len(
+                msg.effort) == 0, topic
     states = by_stage(msgs, '/lqgame/state')
     outputs = by_stage(msgs, '/lqgame/output')
     assert sorted(states) == list(range(1, stages + 1)), 'each state stage exactly once'
@@ -99,7 +284,8 @@ def check_recorded_run(bag, game, horizons, stages):
         if topic == '/lqgame/hello':
             hello = json.loads(msg.data)
             hellos.setdefault(hello['player'], []).append({k: v for k, v in hello.items()
-                                                           if k not in ('control_subscribers', 'mac')})
+                                                           if k not in ('control_subscribers',
+                                                                        'mac')})
     expected = ExpectedControls(game, horizons)
     controls = {}
     for name in names:
@@ -109,7 +295,8 @@ def check_recorded_run(bag, game, horizons, stages):
         # the contract lets a player say hello again when more subscribers match before stage 1
         # (a second plant's subscription can make up the count first): copies, all alike
         T = horizons[name]
-        assert hellos.get(name) and all(h == hellos[name][0] for h in hellos[name]), f'{name}: hellos {hellos}'
+        assert hellos.get(name) and all(h == hellos[name][0]
+                                        for h in hellos[name]), f'{name}: hellos {hellos}'
         assert hellos[name][0]['horizon'] == ('inf' if T == math.inf else T)
         for t in range(1, stages + 1):
             frame, u = table[t][0]
@@ -119,8 +306,10 @@ def check_recorded_run(bag, game, horizons, stages):
             assert rel_close(u, want), f'{name} stage {t}: {u} != K x + L = {want}'
         controls[name] = {t: table[t][0][1] for t in range(1, stages + 1)}
     from lqgame_ros.protocol.evaluate import evaluate
-    ev = evaluate(bag, analytic=False)  # the project's players play the strategy they declared, to rounding
-    assert all(ev.strategy_deviation[n] is not None and not ev.deviates(n) for n in names), ev.strategy_deviation
+    # the project's players play the strategy they declared, to rounding
+    ev = evaluate(bag, analytic=False)
+    assert all(ev.strategy_deviation[n] is not None and not ev.deviates(n)
+               for n in names), ev.strategy_deviation
     return states, outputs, controls
 
 
@@ -131,7 +320,8 @@ def copy_bag(src, dst):
 
 def run_cli(*args, env=None, cwd=None, timeout=120):
     """``python -m lqgame_ros.cli ARGS`` -> CompletedProcess (text)."""
-    return subprocess.run([PY, '-m', 'lqgame_ros.cli', *map(str, args)], capture_output=True, text=True,
+    return subprocess.run([PY, '-m', 'lqgame_ros.cli', *map(str, args)], capture_output=True,
+                          text=True,
                           env=env, cwd=cwd, timeout=timeout)
 
 
@@ -139,13 +329,19 @@ def load(path):
     return load_game(path)
 
 
-__all__ = ['ROOT', 'CONFIG', 'PAPER', 'THREE', 'PY', 'assert_gone', 'read_rosbags', 'by_stage',
-           'ExpectedControls', 'rel_close', 'check_recorded_run', 'copy_bag', 'run_cli', 'load', 'stop_processes',
+__all__ = ['ROOT', 'CONFIG', 'PAPER', 'ZERO', 'THREE', 'PY', 'assert_rel', 'live_processes',
+           'takes_ctrl_c', 'wait_until', 'assert_gone', 'read_rosbags', 'by_stage',
+           'ExpectedControls', 'rel_close', 'check_recorded_run', 'copy_bag', 'run_cli', 'load',
+           'stop_processes',
            'domain_held']
 
 
 def domain_held(domain_id):
-    """True if some process holds the lease on ``domain_id`` (this process cannot take it)."""
+    """
+    Return True if some process holds the lease on ``domain_id``.
+
+    This process cannot take it.
+    """
     from lqgame_ros.launcher import DomainLease
     lease = DomainLease.try_acquire(domain_id)
     if lease is None:
@@ -160,15 +356,20 @@ _TABLES = {'horizons', 'costs', 'rejected', 'expect'}
 
 
 def undocumented_keys(bag):
-    """Every JSON key, event kind and MCAP metadata key of a recording that docs/protocol.md does not
-    name (as `key` or **kind**); an empty set when the document covers the recording."""
+    """
+    Return the JSON keys, event kinds and MCAP metadata keys of a recording protocol.md lacks.
+
+    docs/protocol.md names them as `key` or **kind**; an empty set when the
+    document covers the recording.
+    """
     from lqgame_ros.bag import open_bag
     from lqgame_ros.protocol import wire
     doc = PROTOCOL_DOC.read_text(encoding='utf-8')
     seen = set()
     _conns, msgs = read_rosbags(bag)
     for topic, _ts, m in msgs:
-        if topic in (wire.STATUS_TOPIC, wire.HELLO_TOPIC, wire.RECORDER_READY_TOPIC, wire.RECORDER_PROGRESS_TOPIC):
+        if topic in (wire.STATUS_TOPIC, wire.HELLO_TOPIC, wire.RECORDER_READY_TOPIC,
+                     wire.RECORDER_PROGRESS_TOPIC):
             obj = json.loads(m.data)
             seen |= {f'`{k}`' for k in obj}
             if 'event' in obj:
@@ -181,8 +382,13 @@ def undocumented_keys(bag):
 
 
 def override_node_parameter(monkeypatch, node, param, value):
-    """Give the launcher's ``node`` (``'plant'``, ``'recorder'`` or ``'player'``: then p2's) one more
-    parameter ``param:=value``, through :class:`~lqgame_ros.launcher.RunConfig`'s parameter builders."""
+    """
+    Give the launcher's ``node`` one more parameter ``param:=value``.
+
+    ``node`` is ``'plant'``, ``'recorder'`` or ``'player'`` (then p2's); the
+    parameter goes through :class:`~lqgame_ros.launcher.RunConfig`'s
+    parameter builders.
+    """
     from lqgame_ros.launcher import RunConfig
     build = getattr(RunConfig, f'{node}_params')
 
@@ -195,7 +401,8 @@ def override_node_parameter(monkeypatch, node, param, value):
 
 
 class TestNode:
-    """An rclpy node in the test process (a rogue, a fake plant, a listener) on a run's domain.
+    """
+    An rclpy node in the test process (a rogue, a fake plant, a listener) on a run's domain.
 
     Its own context and single-threaded executor, spun only by the test;
     on exit the node is destroyed, the context shut down and every process
@@ -212,11 +419,13 @@ class TestNode:
         Sets this process's discovery range to the run's (rclpy reads it from the environment).
     wait : float, optional
         Seconds the started processes get to end by themselves on exit.
+
     """
 
     __test__ = False  # a helper, not a test class
 
     def __init__(self, name, domain_id, monkeypatch, wait=30.0):
+        pytest.importorskip('rclpy')
         from lqgame_ros.launcher import child_env
         self.name, self.domain_id, self.wait = name, domain_id, wait
         self.env = child_env(domain_id)
@@ -256,7 +465,11 @@ class TestNode:
         return proc
 
     def spin_until(self, done, timeout, what, alive=None):
-        """Spin until ``done()`` is true; fail with ``what`` after ``timeout`` s or when ``alive`` has ended."""
+        """
+        Spin until ``done()`` is true.
+
+        Fail with ``what`` after ``timeout`` s or when ``alive`` has ended.
+        """
         deadline = time.monotonic() + timeout
         while not done():
             assert (alive is None or alive.poll() is None) and time.monotonic() < deadline, what

@@ -11,7 +11,7 @@ import re
 
 import pytest
 
-from conftest import PAPER, ROOT, ZERO
+from runtime_helpers import PAPER, ROOT, ZERO
 
 from lqgame_ros import cli
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, limit_fne, simulate

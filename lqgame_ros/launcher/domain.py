@@ -23,7 +23,7 @@ import tempfile
 import threading
 from dataclasses import dataclass
 
-from ..core.errors import RunConfigError
+from .errors import RunConfigError
 from ..core.text import short_repr
 
 __all__ = ['DomainLease', 'allocate_domain', 'lease_domain', 'lend_domain', 'inherited_domain', 'isolated_domain', 'ros_env',

@@ -166,7 +166,6 @@ class PlayerNode(LqgameNode):
         text = self.games.get(self.binding.game_sha256)
         if text is None:
             return
-        self.games.clear()
         try:
             served = loads_game(text, where=wire.GAME_TOPIC)
         except GameError as err:
