@@ -400,9 +400,10 @@ def test_watch_follow_serves_one_run_after_another(tmp_path):
     with isolated_domain():
         try:
             # the first run starts once the client is subscribed (the plant waits for the watcher)
-            watch = subprocess.Popen(lqgame('watch', '--follow', '--client-wait', WAIT_S,
-                                            '--foxglove', f'127.0.0.1:{port}'), stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True, start_new_session=True)
+            argv = lqgame('watch', '--follow', '--client-wait', WAIT_S, '--foxglove',
+                          f'127.0.0.1:{port}')
+            watch = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, start_new_session=True)
             procs.append(watch)
             client = Client(port, tmp_path / 'client.jsonl')
             procs.append(client.proc)
