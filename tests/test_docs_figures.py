@@ -37,7 +37,8 @@ def _results():
 
 
 def test_the_throughput_figures_are_those_of_results_json():
-    rows = [r for r in _results() if r['section'] == '8 experiment throughput']
+    section = [r for r in _results() if r['section'] == '8 experiment throughput']
+    rows = [r for r in section if 'jobs' in r]   # the runner's rows (the Dask rows: below)
     fresh = {r['jobs']: r['runs_per_minute'] for r in rows
              if not r.get('reuse_players') and 'composed' not in r['case']}
     composed = [r['runs_per_minute'] for r in rows if 'composed' in r['case']]
@@ -45,3 +46,9 @@ def test_the_throughput_figures_are_those_of_results_json():
     shown = ' / '.join(f'{fresh[j]:.1f}' for j in sorted(fresh))
     assert f'| {shown} a minute ({" / ".join(str(j) for j in sorted(fresh))} at once) |' in page
     assert len(composed) == 1 and f'| {composed[0]:.1f} a minute |' in page
+    for compose in (False, True):   # local runner / scheduler + 1 worker / + 2 workers
+        dask = [r for r in section if 'workers' in r and r['compose'] == compose
+                and 'plain interpreters' not in r['case']]
+        shown = ' / '.join(f'{r["runs_per_minute"]:.1f}'
+                           for r in sorted(dask, key=lambda r: r['workers'] or 0))
+        assert len(dask) == 3 and f'| {shown} a minute |' in page, shown

@@ -808,7 +808,7 @@ def test_cli_refuses_bad_arguments(tmp_path, capsys, monkeypatch, argv, expected
      "zero); "
      "did you mean 'hold'?"),
     (['node', 'plnt'],
-     "lqgame node: error: argument node: invalid choice: 'plnt' (choose from plant, player, "
+     "lqgame node: error: argument NODE: invalid choice: 'plnt' (choose from plant, player, "
      "recorder); did you mean 'plant'?"),
     (['solve', '{good}', '--horizn', '3'],
      'lqgame solve: error: the following arguments are required: --horizon/-T; did you mean '

@@ -274,10 +274,10 @@ class Launch:
             raise RuntimeError('already started')
         self._begun = True
         cfg = self.config
-        if cfg.spawn == 'fork':  # the fork server's imports overlap the check and the set-up
+        self._check()
+        if cfg.spawn == 'fork':  # the fork server's imports overlap the set-up (none if refused)
             from .warm import prestart
             prestart(WARM_MODULES)
-        self._check()
         try:
             self._lease = self._lease_domain()
             self._domain_id = self._lease.domain_id
