@@ -1,6 +1,5 @@
 """Game files (YAML): safe loading, validation, canonical dump; shipped games by name."""
 
-import math
 import os
 import re
 
@@ -10,6 +9,7 @@ import yaml
 from . import resources
 from .core.errors import GameError, choice_hint, did_you_mean
 from .core.game import KEY_HELP, TEMPLATE_HINT, make_game
+from .core.text import horizon_json
 
 __all__ = ['load_game', 'loads_game', 'dumps_game', 'game_to_dict', 'game_path', 'MAX_GAME_BYTES']
 
@@ -262,10 +262,6 @@ def _plain(arr):
     return np.asarray(arr, dtype=float).tolist()
 
 
-def _horizon(T):
-    return 'inf' if T == math.inf else int(T)
-
-
 def game_to_dict(game):
     """Canonical mapping of a :class:`Game` (the game file format, version 1)."""
     players = []
@@ -276,7 +272,7 @@ def game_to_dict(game):
             'name': pl.name, 'B': _plain(pl.B), 'D': _plain(pl.D), 'Q': _plain(pl.Q), 'R': R,
             'discount': pl.discount,
             'reference': _plain(ref[0]) if len(ref) == 1 else {'sequence': _plain(ref)},
-            'horizon': _horizon(pl.horizon),
+            'horizon': horizon_json(pl.horizon),
         })
     out = {'version': 1, 'name': game.name, 'A': _plain(game.A), 'C': _plain(game.C)}
     if game.x0 is not None:

@@ -19,7 +19,8 @@ import math
 
 from .errors import InputError
 
-__all__ = ['format_matrix', 'format_strategy', 'horizon_text', 'horizon_value', 'parse_vector',
+__all__ = ['format_matrix', 'format_strategy', 'horizon_text', 'horizon_value', 'horizon_json',
+           'read_horizon', 'parse_vector',
            'parse_horizon_pairs', 'short_repr']
 
 REPR_LIMIT = 80
@@ -59,6 +60,47 @@ def horizon_text(T):
 def horizon_value(T):
     """Return a horizon in JSON / ROS form: an int, or the float ``inf``."""
     return math.inf if T == math.inf else int(T)
+
+
+def horizon_json(T):
+    """Return a horizon as the game files and the JSON messages write it: ``'inf'`` or the int."""
+    return 'inf' if T == math.inf else int(T)
+
+
+def read_horizon(value):
+    """
+    Return the horizon that :func:`horizon_text`, :func:`horizon_value` or :func:`horizon_json` wrote.
+
+    The one inverse of those forms, for values a program wrote (recordings,
+    hellos, results); user input goes through
+    :func:`lqgame_ros.core.game.parse_horizon`, which explains its refusals.
+
+    Parameters
+    ----------
+    value : int, float or str
+        ``'inf'``, ``'Infinity'``, ``math.inf``, a positive int or its digits.
+
+    Returns
+    -------
+    int or float
+        The horizon: a positive int, or ``math.inf``.
+
+    Raises
+    ------
+    ValueError
+        Anything else (a bool, zero, a negative or fractional number, other text).
+
+    """
+    if isinstance(value, str):
+        if value in ('inf', 'Infinity'):
+            return math.inf
+        if value.isdigit():
+            value = int(value)
+    if isinstance(value, float) and value == math.inf:
+        return math.inf
+    if isinstance(value, int) and not isinstance(value, bool) and value >= 1:
+        return value
+    raise ValueError(f'not a horizon: {str(value)[:20]!r}')
 
 
 def format_matrix(a, digits=4):

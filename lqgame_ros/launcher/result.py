@@ -7,12 +7,11 @@ compared with come from :func:`lqgame_ros.core.analytic.analytic_costs`.
 """
 
 import json
-import math
 import os
 import shutil
 from dataclasses import dataclass, field
 
-from ..core.text import horizon_value
+from ..core.text import horizon_value, read_horizon
 from ..protocol import wire
 from ..protocol.faults import fault_ranges
 
@@ -174,7 +173,7 @@ def assemble_result(launch, errors, interrupted=False):
     horizons = dict(zip(game.names, game.horizons))
     for name, p in players.items():  # what each player said in its hello
         if p.get('horizon') is not None and name in horizons:
-            horizons[name] = math.inf if p['horizon'] in ('inf', math.inf) else int(p['horizon'])
+            horizons[name] = read_horizon(p['horizon'])
     analytic = launch.analytic(horizons) if summary else None
     outcome = summary.get('outcome') or ('interrupted' if interrupted else 'failed' if (plant_code or launch.failure)
                                          else 'unknown')

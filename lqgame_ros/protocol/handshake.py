@@ -10,12 +10,11 @@ first: players wait for the recorder's ``ready`` before their hello, so a
 missing recorder is named before them.
 """
 
-import math
 from typing import NamedTuple, Optional
 
 from ..core.errors import InputError
 from ..core.game import parse_horizon
-from ..core.text import horizon_text, parse_horizon_pairs
+from ..core.text import horizon_text, parse_horizon_pairs, read_horizon
 
 __all__ = [
     'Hello',
@@ -118,9 +117,9 @@ def read_hello(hello, run_id, names, requested=None):
             f'game ({", ".join(names)})',
         )
     T = hello['horizon']
-    if T in ('inf', math.inf):
-        T = math.inf
-    elif isinstance(T, bool) or not isinstance(T, int) or T < 1:
+    try:
+        T = read_horizon(T if not isinstance(T, str) or T == 'inf' else None)
+    except ValueError:
         return Hello(
             'refused', name, reason='malformed', detail=f'hello with horizon {str(T)[:20]!r}'
         )

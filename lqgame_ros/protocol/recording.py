@@ -23,6 +23,7 @@ import numpy as np
 
 from ..bag import BagError, open_bag
 from ..core.errors import GameError
+from ..core.text import read_horizon
 from ..gamefile import loads_game
 from . import wire
 from .checks import Stream, check_vector
@@ -111,12 +112,6 @@ def _vector(msg):
         return None
 
 
-def _horizon(value):
-    if value in ('inf', 'Infinity') or (isinstance(value, float) and math.isinf(value)):
-        return math.inf
-    return int(value)
-
-
 def read_recording(path, key=None):
     """Read and check a recording.
 
@@ -193,7 +188,7 @@ def read_recording(path, key=None):
             try:
                 hello = read_json(_string(m), topic, key, require=('player', 'horizon'))
                 if hello.get('run_id') == run and hello['player'] in game.names:
-                    hellos.setdefault(hello['player'], _horizon(hello['horizon']))
+                    hellos.setdefault(hello['player'], read_horizon(hello['horizon']))
             except Refused as err:
                 refuse(topic, err.reason)
             except (ValueError, TypeError):
@@ -329,7 +324,7 @@ def metadata_horizons(rec):
     elif start.get('horizons'):
         source = start['horizons']
     if source:
-        return {n: _horizon(v) for n, v in dict(source).items() if n in rec.game.names}
+        return {n: read_horizon(v) for n, v in dict(source).items() if n in rec.game.names}
     return dict(rec.hellos)
 
 

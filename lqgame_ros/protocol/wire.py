@@ -9,13 +9,13 @@ The message layouts are in :mod:`.codec` (vectors) and :mod:`.events` (JSON).
 import struct
 from typing import NamedTuple
 
-from ..core.text import horizon_text, horizon_value  # noqa: F401 (part of this module's API)
+from ..core.text import horizon_json, horizon_text, horizon_value  # noqa: F401 (this API)
 
 __all__ = [
     'GAME_TOPIC', 'STATE_TOPIC', 'OUTPUT_TOPIC', 'STATUS_TOPIC', 'CONTROL_PREFIX',
     'RECORDER_READY_TOPIC', 'RECORDER_PROGRESS_TOPIC', 'PROGRESS_EVERY', 'control_topic',
     'JOINT_STATE', 'STRING', 'QOS', 'qos_for_topic', 'PLANT_NODE', 'RECORDER_NODE', 'player_node',
-    'decode_vector', 'decode_string', 'horizon_value', 'horizon_text', 'Vector',
+    'decode_vector', 'decode_string', 'horizon_value', 'horizon_text', 'horizon_json', 'Vector',
     'ON_TIMEOUT', 'PROGRESS_PREFIX', 'EXIT_OK', 'EXIT_ABORTED', 'EXIT_BAD_INPUT', 'EXIT_FAULTS',
     'EXIT_INTERRUPTED', 'HELLO_TOPIC', 'DISTURBANCE_TOPIC', 'is_vector_topic', 'FAILED_TOPIC',
     'EXIT_LOST',

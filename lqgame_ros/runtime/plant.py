@@ -344,7 +344,7 @@ class PlantNode(LqgameNode):
                 T = wire.horizon_text(verdict.horizon)
                 self.get_logger().info(f'{verdict.player} ready (horizon {T})')
             T = verdict.horizon
-            self.hellos[verdict.player] = 'inf' if T == math.inf else T
+            self.hellos[verdict.player] = wire.horizon_json(T)
             if isinstance(hello.get('belief_sha256'), str):  # a declared private model
                 self.beliefs[verdict.player] = hello['belief_sha256'][:64]
             self._check_ready()
