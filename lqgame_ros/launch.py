@@ -1,4 +1,5 @@
-"""Deprecated alias of :mod:`lqgame_ros.launcher`, kept for one release.
+"""
+Deprecated alias of :mod:`lqgame_ros.launcher`, kept for one release.
 
 The launcher was renamed because ``launch`` is the name of ROS 2's launch
 system (and reads as a folder of launch files). ``import lqgame_ros.launch``

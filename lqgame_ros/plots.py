@@ -1,4 +1,5 @@
-"""The paper's figures and recorded runs as matplotlib figures, saved as PNG or SVG (``lqgame plot``).
+"""
+The paper's figures and recorded runs as matplotlib figures, saved as PNG or SVG (``lqgame plot``).
 
 Every figure is a :class:`matplotlib.figure.Figure` drawn on its own
 ``FigureCanvasAgg``: no pyplot, no global backend switch, so importing this
@@ -25,7 +26,8 @@ from .core import (INF, FiniteHorizonStrategy, GameError, closed_loop_costs, gap
 from .core.game import parse_horizon
 from .core.text import horizon_text
 
-__all__ = ['FORMATS', 'Run', 'plot_gains', 'plot_costs', 'plot_gap', 'plot_horizons', 'plot_run', 'save',
+__all__ = ['FORMATS', 'Run', 'plot_gains', 'plot_costs', 'plot_gap', 'plot_horizons', 'plot_run',
+           'save',
            'gains_figure', 'costs_figure', 'gap_figure', 'horizons_figure', 'run_figure',
            'heatmap_figure', 'horizon_game_figure', 'mismatch_figure']
 
@@ -42,7 +44,8 @@ def _figure(ncols, nrows=1, height=None):
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
     except ImportError:
-        raise ImportError('plotting needs matplotlib: pip install matplotlib', name='matplotlib') from None
+        raise ImportError('plotting needs matplotlib: pip install matplotlib',
+                          name='matplotlib') from None
     fig = Figure(figsize=(PANEL[0] * ncols, (height or PANEL[1]) * nrows), layout='constrained')
     FigureCanvasAgg(fig)
     return fig
@@ -56,7 +59,7 @@ def _grid(fig, count):
 
 
 def _sup(name):
-    """A player name for mathtext super/subscripts."""
+    """Return a player name for mathtext super/subscripts."""
     return r'\mathrm{' + name.replace('_', r'\_') + '}'
 
 
@@ -80,15 +83,21 @@ HORIZONS_HINT = 'e.g. range(1, 21) or [1, 2, 10]'
 
 
 def _horizon_list(horizons, what='horizons'):
-    """Sorted distinct stage counts; the CLI's ranges arrive here already checked by ``parse_range``."""
+    """
+    Sorted distinct stage counts.
+
+    The CLI's ranges arrive here already checked by ``parse_range``.
+    """
     values = horizons
     if not isinstance(horizons, (str, range)):
         try:
             values = list(horizons)
         except TypeError:  # e.g. a bare number
             pass
-    shown = values if not isinstance(values, list) or len(values) <= 6 else values[:3] + ['...'] + values[-2:]
-    bad = GameError(what, f'must be positive integers (stage counts), got {shown!r}', HORIZONS_HINT)
+    shown = values if not isinstance(values, list) or len(values) <= 6 else values[:3] + [
+        '...'] + values[-2:]
+    bad = GameError(what, f'must be positive integers (stage counts), got {shown!r}',
+                    HORIZONS_HINT)
     try:
         hs = sorted({_count(T) for T in values})
     except (TypeError, ValueError):
@@ -101,7 +110,11 @@ def _horizon_list(horizons, what='horizons'):
 
 
 def _count(T):
-    """``T`` as an int if it is a whole number (3, 3.0 or '3'), else ``ValueError`` (3.5 is no stage count)."""
+    """
+    ``T`` as an int if it is a whole number (3, 3.0 or '3'), else ``ValueError``.
+
+    3.5 is no stage count.
+    """
     if isinstance(T, bool):
         raise ValueError(T)
     if isinstance(T, str):
@@ -121,12 +134,14 @@ def figure_format(path, what='path'):
 
 
 def save(fig, path, dpi=150):
-    """Write ``fig`` as PNG or SVG, chosen by the suffix of ``path``; returns ``path`` as str.
+    """
+    Write ``fig`` as PNG or SVG, chosen by the suffix of ``path``; returns ``path`` as str.
 
     Raises
     ------
     GameError
         For a suffix other than ``.png``/``.svg`` (checked before writing).
+
     """
     fmt = figure_format(path)
     fig.savefig(path, format=fmt, dpi=dpi)
@@ -162,7 +177,8 @@ def gains_figure(game, horizons):
         for r in range(m):
             for k in range(game.n):
                 idx = f'{k + 1}' if m == 1 else f'{r + 1},{k + 1}'
-                ax.plot(T, Ki[:, r, k], marker='o', markersize=3.5, linewidth=1.3, color=f'C{colour}',
+                ax.plot(T, Ki[:, r, k], marker='o', markersize=3.5, linewidth=1.3,
+                        color=f'C{colour}',
                         label=f'$K^{{{s}}}_1(T)[{idx}]$', gid='K')
                 colour += 1
         for r in range(m):
@@ -176,7 +192,8 @@ def gains_figure(game, horizons):
             if Lstar is not None:
                 limits += list(Lstar[sl])
             for j, v in enumerate(limits):
-                label = (f'limiting FNE $K^{{{s}*}}$' + (f', $L^{{{s}*}}$' if Lstar is not None else '')
+                label = (f'limiting FNE $K^{{{s}*}}$'
+                         + (f', $L^{{{s}*}}$' if Lstar is not None else '')
                          if j == 0 else '_nolegend_')
                 ax.axhline(v, label=label, **LIMIT_STYLE)
         ax.set_title(f'player {name}')
@@ -192,13 +209,17 @@ def gains_figure(game, horizons):
             'K_error': float(np.linalg.norm(Ki[-1] - lim.K[sl], 2)) if has_limit else None,
         }
     note = '' if has_limit else f' (no limiting FNE: {lim.failure or "the iteration did not converge"})'
-    fig.suptitle(f'{game.name}: first-stage FNE strategy $K^{{i}}_1(T)$, $L^{{i}}_1(T)$ of the $T$-stage game, '
+    fig.suptitle(f'{game.name}: first-stage FNE strategy $K^{{i}}_1(T)$, $L^{{i}}_1(T)$ of the '
+                 '$T$-stage game, '
                  f'$T$ = {T[0]}..{T[-1]}\ndashed: limiting FNE{note}')
     return fig, {'horizons': T, 'limit_converged': has_limit, 'players': summary}
 
 
 def plot_gains(game, horizons=range(1, 21)):
-    """The paper's Figure 1: ``K^i_1(T)`` entries and ``L^i_1(T)`` against ``T``, one panel per player.
+    """
+    Return the paper's Figure 1.
+
+    ``K^i_1(T)`` entries and ``L^i_1(T)`` against ``T``, one panel per player.
 
     The limiting FNE ``K^{i*}``, ``L^{i*}`` are dashed horizontal lines (gid ``'limit'``).
     """
@@ -222,7 +243,8 @@ def costs_figure(game, horizons, gap=False, x0=None):
         ax.plot(T, _finite(sw.cost[:, i]), marker='o', markersize=3, linewidth=1.3, color=f'C{i}',
                 label=rf'$\tilde J^{{{s}}}(T)$, all players at $T$', gid='cost')
         if np.isfinite(sw.limit_cost[i]):
-            ax.axhline(sw.limit_cost[i], label=f'limiting FNE $J^{{{s}}}$ = {sw.limit_cost[i]:.3f}',
+            ax.axhline(sw.limit_cost[i],
+                       label=f'limiting FNE $J^{{{s}}}$ = {sw.limit_cost[i]:.3f}',
                        **LIMIT_STYLE)
         ax.set_title(rf'player {name}: closed-loop cost $\tilde J^{{{s}}}(x_1)(T)$')
         ax.set_xlabel(r'prediction horizon $T = T^i$ (every player)')
@@ -255,11 +277,13 @@ def costs_figure(game, horizons, gap=False, x0=None):
                     label=rf'$|\tilde J^{{{s}}}(T) - J^{{{s}}}|$', gid='gap')
             ax.plot(T, _finite(bounds[:, i]), linestyle=':', linewidth=1.8, color=f'C{i}',
                     label=(rf'Theorem 1 bound $\frac{{1}}{{2}}\|x_1\|^2\theta^{{{s}}}(\epsilon)$'
-                           + ('' if zero else ' (zero-reference theory: does not apply here)')), gid='bound')
+                           + ('' if zero else ' (zero-reference theory: does not apply here)')),
+                    gid='bound')
             summary[name]['bound_last'] = bounds[-1, i]
         title = r'cost gap $|\tilde J^i(T) - J^i|$ and Theorem 1 bound where $\lambda + b\epsilon < 1$'
         if not zero:
-            title += ('\nreferences are non-zero: Theorem 1 (zero references) does not cover this game; '
+            title += ('\nreferences are non-zero: Theorem 1 (zero references) does not cover this '
+                      'game; '
                       'its bound is shown for comparison only')
         if not holds.any():
             ax.text(0.5, 0.5, r'$\lambda + b\epsilon < 1$ fails for every $T$ shown: no bound',
@@ -278,7 +302,10 @@ def costs_figure(game, horizons, gap=False, x0=None):
 
 
 def plot_costs(game, horizons=range(2, 51), gap=False, x0=None):
-    """The paper's Figure 2: ``J~^i(T)`` against ``T`` (all players at ``T``), limiting cost dashed.
+    """
+    Return the paper's Figure 2.
+
+    ``J~^i(T)`` against ``T`` (all players at ``T``), limiting cost dashed.
 
     With ``gap`` a log-scale panel below shows ``|J~^i(T) - J^i|`` and the
     Theorem 1 bound ``1/2 |x1|^2 theta^i(eps)`` at the ``T`` where its
@@ -330,16 +357,19 @@ def gap_figure(game, horizons, x0=None):
     _integer_x(ax)
     ax.grid(True, which='both', alpha=0.3)
     _legend_below(ax, ncol=N)
-    fig.suptitle(f'{game.name}: how much a player gains by deviating alone ($T$ = {T[0]}..{T[-1]})')
+    fig.suptitle(
+        f'{game.name}: how much a player gains by deviating alone ($T$ = {T[0]}..{T[-1]})')
     summary = {'horizons': T, 'epsilon': gs.epsilon, 'failures': gs.failures,
                'bound_holds_from': int(T[np.argmax(holds)]) if holds.any() else None,
-               'players': {n: {'gap': gs.gap[:, i], 'bound': bounds[:, i], 'gap_last': gs.gap[-1, i]}
+               'players': {n: {'gap': gs.gap[:, i], 'bound': bounds[:, i],
+                               'gap_last': gs.gap[-1, i]}
                            for i, n in enumerate(game.names)}}
     return fig, summary
 
 
 def plot_gap(game, horizons=range(1, 31), x0=None):
-    """The epsilon-Nash gap ``J~^i - BR^i`` against ``T`` (every player at ``T``), log scale.
+    """
+    Return the epsilon-Nash gap ``J~^i - BR^i`` against ``T`` (every player at ``T``), log scale.
 
     Beside it, dotted, the Theorem 1 bound ``1/2 |x1|^2 theta^i(eps)`` (on
     ``|J~^i - J^i|``) where its condition holds; lines carry gid ``'gap'`` and
@@ -369,7 +399,8 @@ def horizons_figure(game, player, horizons, others=None, x0=None):
     for j, T in enumerate(hs):
         hz = list(base)
         hz[p] = T
-        costs[j] = closed_loop_costs(game, FiniteHorizonStrategy(game, hz, limit=lim if lim.ok else None), x)
+        costs[j] = closed_loop_costs(game, FiniteHorizonStrategy(game, hz, limit=lim if lim.ok
+                                                                 else None), x)
     limit_cost = _limit_costs(game, lim, x)
     pname = game.names[p]
     fixed = {n: base[j] for j, n in enumerate(game.names) if j != p}
@@ -383,12 +414,14 @@ def horizons_figure(game, player, horizons, others=None, x0=None):
         ax.plot(hs, _finite(costs[:, j]), marker='o', markersize=3, linewidth=1.3, color=f'C{j}',
                 label=rf'$\tilde J^{{{s}}}$', gid='cost')
         if np.isfinite(limit_cost[j]):
-            ax.axhline(limit_cost[j], label=f'limiting FNE $J^{{{s}}}$ = {limit_cost[j]:.3f}', **LIMIT_STYLE)
+            ax.axhline(limit_cost[j], label=f'limiting FNE $J^{{{s}}}$ = {limit_cost[j]:.3f}',
+                       **LIMIT_STYLE)
         if hs[0] <= equal_at <= hs[-1]:
             ax.axvline(equal_at, color='0.5', linestyle=':', linewidth=1.0, gid='equal',
                        label='all players at the same $T$')
         if j == p and best is not None:
-            ax.plot([hs[best]], [costs[best, p]], linestyle='none', marker='*', markersize=12, color='k',
+            ax.plot([hs[best]], [costs[best, p]], linestyle='none', marker='*', markersize=12,
+                    color='k',
                     label=f'lowest at $T^{{{s}}}$ = {hs[best]}', gid='best')
         role = 'varies its own horizon' if j == p else f'horizon fixed at {horizon_text(base[j])}'
         ax.set_title(f'player {name} ({role})')
@@ -403,13 +436,15 @@ def horizons_figure(game, player, horizons, others=None, x0=None):
         'player': pname, 'horizons': hs, 'others': {n: horizon_text(T) for n, T in fixed.items()},
         'best_horizon': hs[best] if best is not None else None,
         'best_cost': costs[best, p] if best is not None else None,
-        'players': {n: {'cost': costs[:, j], 'limit_cost': limit_cost[j]} for j, n in enumerate(game.names)},
+        'players': {n: {'cost': costs[:, j], 'limit_cost': limit_cost[j]} for j,
+                    n in enumerate(game.names)},
     }
     return fig, summary
 
 
 def plot_horizons(game, player, horizons=range(1, 31), others=None, x0=None):
-    """Every player's closed-loop cost when ``player`` varies its own horizon over ``horizons``.
+    """
+    Every player's closed-loop cost when ``player`` varies its own horizon over ``horizons``.
 
     The other players keep ``others`` (an int or ``'inf'``; default: their
     game-file horizons). Limiting-FNE costs dashed; the lowest own cost starred.
@@ -431,6 +466,7 @@ def horizon_game_figure(game, horizons, with_inf=False, compute_cost=None, x0=No
     game : Game
         A two-player game.
     horizons : iterable of int
+        The horizons each player may pick.
     with_inf, compute_cost, x0
         As :func:`~lqgame_ros.core.horizon_game.horizon_game`.
 
@@ -497,14 +533,17 @@ def mismatch_figure(game, player, what, factors, horizons=None, x0=None):
     Parameters
     ----------
     game : Game
+        The validated game.
     player : str
         Whose belief moves.
     what : str
         The parameter scaled (:func:`~lqgame_ros.core.belief.scaled_model`).
     factors : sequence of float
+        The factors the mismatched entry is scaled by.
     horizons : mapping or sequence, optional
         Default the game file's.
     x0 : array_like, optional
+        The initial state (default: the game's x0).
 
     Returns
     -------
@@ -547,7 +586,8 @@ def mismatch_figure(game, player, what, factors, horizons=None, x0=None):
 # --------------------------------------------------------------------------- recorded run
 
 class Run:
-    """Stage-indexed arrays of a recording: row ``k`` is stage ``k + 1``.
+    """
+    Stage-indexed arrays of a recording: row ``k`` is stage ``k + 1``.
 
     ``x`` (Sx, n) states, ``y`` (S, p) outputs, ``u`` (S, M) stacked controls
     over the S stages played (output and every control present), ``cost``
@@ -567,8 +607,11 @@ class Run:
 
 
 def _load_run(path):
-    """Read a recording into a :class:`Run`: the stages ``lqgame evaluate`` takes
-    (:func:`lqgame_ros.protocol.recording.select_stages`)."""
+    """
+    Read a recording into a :class:`Run`: the stages ``lqgame evaluate`` takes.
+
+    :func:`lqgame_ros.protocol.recording.select_stages`.
+    """
     from .bag import BagError
     from .protocol.recording import read_recording, select_stages
     try:
@@ -577,8 +620,10 @@ def _load_run(path):
         raise GameError('', str(err)) from None
     st = select_stages(rec)
     if not st.S:
-        raise GameError(str(path), 'the recording holds no complete stage (output and every control)',
-                        f'the run may have ended before stage 1; `lqgame evaluate {path}` shows what it holds')
+        raise GameError(str(path),
+                        'the recording holds no complete stage (output and every control)',
+                        f'the run may have ended before stage 1; `lqgame evaluate {path}` shows '
+                        'what it holds')
     x = st.x[~np.isnan(st.x).any(axis=1)]
     return Run(rec.game, x, st.y, st.u, rec.reader.truncated)
 
@@ -596,21 +641,26 @@ def run_figure(run):
     grid = fig.add_gridspec(rows, 6)
     ax_x, ax_u, ax_c = [fig.add_subplot(grid[0, 2 * k:2 * k + 2]) for k in range(3)]
     w = 6 // pc
-    ax_y = [fig.add_subplot(grid[1 + k // pc, (k % pc) * w:(k % pc + 1) * w]) for k in range(game.p)]
+    ax_y = [fig.add_subplot(grid[1 + k // pc, (k % pc) * w:(k % pc + 1) * w])
+            for k in range(game.p)]
     tx, ty = np.arange(1, len(run.x) + 1), np.arange(1, run.stages + 1)
     for k in range(game.n):
-        ax_x.plot(tx, run.x[:, k], marker='.', linewidth=1.2, label=f'$x_{{{k + 1}}}$', gid='state')
+        ax_x.plot(tx, run.x[:, k], marker='.', linewidth=1.2, label=f'$x_{{{k + 1}}}$',
+                  gid='state')
     styles = ['-', '--', ':', '-.']
     for i, name in enumerate(game.names):
         sl, s = game.slices[i], _sup(name)
         for r in range(game.m[i]):
             ax_u.plot(ty, run.u[:, sl][:, r], marker='.', linewidth=1.2, color=f'C{i}',
                       linestyle=styles[r % len(styles)],
-                      label=f'$u^{{{s}}}' + (f'_{{{r + 1}}}$' if game.m[i] > 1 else '$'), gid='control')
-        ax_c.plot(ty, run.cost[:, i], linewidth=1.5, color=f'C{i}', label=f'player {name}', gid='cost')
+                      label=f'$u^{{{s}}}' + (f'_{{{r + 1}}}$' if game.m[i] > 1 else '$'),
+                      gid='control')
+        ax_c.plot(ty, run.cost[:, i], linewidth=1.5, color=f'C{i}', label=f'player {name}',
+                  gid='cost')
     d = 4 if game.N <= 3 else 3  # interleaved dashes: players with equal references stay visible
     for k, ax in enumerate(ax_y):
-        ax.plot(ty, run.y[:, k], marker='.', linewidth=1.5, color='k', label=f'$y_{{{k + 1}}}$', gid='output')
+        ax.plot(ty, run.y[:, k], marker='.', linewidth=1.5, color='k', label=f'$y_{{{k + 1}}}$',
+                gid='output')
         for i, name in enumerate(game.names):
             dashes = (i * d, (d, d * (game.N - 1))) if game.N > 1 else '--'
             ax.plot(ty, run.reference[:, i, k], color=f'C{i}', linestyle=dashes, linewidth=1.4,
@@ -635,7 +685,8 @@ def run_figure(run):
 
 
 def plot_run(run):
-    """States, outputs with references, controls and cumulative discounted costs of a recording.
+    """
+    States, outputs with references, controls and cumulative discounted costs of a recording.
 
     ``run`` is a recording path (directory or ``.mcap``) or a :class:`Run`.
     """

@@ -1,4 +1,5 @@
-"""Foxglove's own JavaScript stack for the tests (tests/js): installed once with ``npm ci``.
+"""
+Foxglove's own JavaScript stack for the tests (tests/js): installed once with ``npm ci``.
 
 ``tests/js/package.json`` and ``package-lock.json`` pin ``@foxglove/ws-protocol`` (a WebSocket
 protocol client, the one the Foxglove app's is built on), ``@mcap/core`` and

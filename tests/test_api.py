@@ -1,4 +1,5 @@
-"""The Python API and shell tools as a script author sees them.
+"""
+The Python API and shell tools as a script author sees them.
 
 * ``ros_env`` / ``isolated_domain`` / ``child_env``: putting a script (and
   what it starts) on a leased ROS domain without hand-editing ``os.environ``;
@@ -38,7 +39,11 @@ SHOW_ENV = ('import json, os; print(json.dumps({k: os.environ.get(k) for k in '
 
 @pytest.fixture
 def clean_env(monkeypatch):
-    """A user environment with a stale ``ROS_DOMAIN_ID=0`` (as from ~/.bashrc) and ``ROS_LOCALHOST_ONLY``."""
+    """
+    Return a user environment with a stale ``ROS_DOMAIN_ID=0``.
+
+    As from ~/.bashrc; and ``ROS_LOCALHOST_ONLY``.
+    """
     for name in ROS_VARS:
         monkeypatch.delenv(name, raising=False)
     monkeypatch.setenv('ROS_DOMAIN_ID', '0')
@@ -64,7 +69,8 @@ def test_ros_env_is_only_the_changes():
 def test_ros_env_apply_copies_and_leaves_the_base_alone():
     base = {'PATH': '/bin', 'ROS_DOMAIN_ID': '0', 'ROS_LOCALHOST_ONLY': '1'}
     env = ros_env(9).apply(base)
-    assert env == {'PATH': '/bin', 'ROS_DOMAIN_ID': '9', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    assert env == {'PATH': '/bin', 'ROS_DOMAIN_ID': '9',
+                   'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
     assert base == {'PATH': '/bin', 'ROS_DOMAIN_ID': '0', 'ROS_LOCALHOST_ONLY': '1'}
     assert ros_env(9).apply()['PATH'] == os.environ['PATH']  # default: a copy of os.environ
 
@@ -98,7 +104,8 @@ def test_isolated_domain_sets_and_restores_os_environ(clean_env):
         assert 'ROS_LOCALHOST_ONLY' not in os.environ
         assert os.environ[LEASE_ENV] == str(domain)
         assert domain_held(domain)
-        out = subprocess.run([PY, '-c', SHOW_ENV], capture_output=True, text=True, check=True).stdout
+        out = subprocess.run([PY, '-c', SHOW_ENV], capture_output=True, text=True,
+                             check=True).stdout
         assert json.loads(out)['ROS_DOMAIN_ID'] == str(domain)  # children inherit it
     assert environ() == clean_env
     assert not domain_held(domain)
@@ -116,7 +123,8 @@ def test_isolated_domain_nested_uses_the_outer_lease(clean_env):
     with isolated_domain() as outer:
         with isolated_domain() as inner:
             assert inner == outer
-        assert os.environ['ROS_DOMAIN_ID'] == str(outer) and domain_held(outer)  # the inner one restored nothing
+        # the inner one restored nothing
+        assert os.environ['ROS_DOMAIN_ID'] == str(outer) and domain_held(outer)
     assert environ() == clean_env
 
 
@@ -124,7 +132,8 @@ def test_isolated_domain_given_id_and_network(clean_env):
     lease = allocate_domain()
     wanted = lease.domain_id
     try:
-        with pytest.raises(RunConfigError, match=f'ROS_DOMAIN_ID {wanted} is in use by another lqgame run'):
+        with pytest.raises(RunConfigError,
+                           match=f'ROS_DOMAIN_ID {wanted} is in use by another lqgame run'):
             with isolated_domain(wanted):
                 pass
     finally:
@@ -147,7 +156,8 @@ def test_rclpy_inside_isolated_domain_is_on_that_domain():
             rclpy.shutdown()
     """)
     env = {k: v for k, v in os.environ.items() if k not in ROS_VARS}
-    out = subprocess.run([PY, '-c', code], capture_output=True, text=True, env=env, timeout=50, check=True).stdout
+    out = subprocess.run([PY, '-c', code], capture_output=True, text=True, env=env, timeout=50,
+                         check=True).stdout
     leased, used = out.split()
     assert leased == used
 
@@ -166,9 +176,11 @@ def test_domain_sets_the_environment_and_passes_the_exit_code(clean_env):
     env = json.loads(res.stdout)
     domain = int(env['ROS_DOMAIN_ID'])
     assert 1 <= domain <= 101
-    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST' and env['ROS_LOCALHOST_ONLY'] is None
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST' and env[
+        'ROS_LOCALHOST_ONLY'] is None
     assert env[LEASE_ENV] == str(domain)
-    assert res.stderr == (f'lqgame domain: ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST '
+    assert res.stderr == (f'lqgame domain: ROS_DOMAIN_ID={domain} '
+                          'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST '
                           f'(leased while {PY} runs)\n')
     assert not domain_held(domain)  # released when the command ended
 
@@ -182,8 +194,10 @@ def test_domain_options_and_no_dash_dash(clean_env):
     assert res.returncode == 0 and res.stderr == ''
     env = json.loads(res.stdout)
     assert env['ROS_DOMAIN_ID'] == str(wanted) and env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
-    res = domain_cmd('-q', '--', PY, '-c', 'import sys; print(sys.argv[1:])', '--json', '--domain-id', '3')
-    assert res.stdout.strip() == "['--json', '--domain-id', '3']"  # options after the command are its own
+    res = domain_cmd('-q', '--', PY, '-c', 'import sys; print(sys.argv[1:])', '--json',
+                     '--domain-id', '3')
+    # options after the command are its own
+    assert res.stdout.strip() == "['--json', '--domain-id', '3']"
 
 
 @pytest.mark.ros
@@ -200,8 +214,9 @@ def test_isolated_domain_inside_lqgame_domain_uses_its_lease():
     assert outer == inner, res.stderr
 
 
-# The command: counts the SIGINT/SIGTERM it receives (blocked and taken with sigwaitinfo, so a second
-# delivery after the first is seen, not merged into it) and exits 40 + 10 * count + signal number.
+# The command: counts the SIGINT/SIGTERM it receives (blocked and taken with sigwaitinfo, so a
+# second delivery after the first is seen, not merged into it) and exits 40 + 10 * count + signal
+# number.
 CHILD = textwrap.dedent("""
     import os, signal, sys
     sigs = {signal.SIGINT, signal.SIGTERM}
@@ -221,9 +236,14 @@ CHILD = textwrap.dedent("""
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
 def test_domain_forwards_signals_and_releases_the_lease(sig):
-    """kill -TERM / -INT to lqgame domain (no terminal): the command gets the signal once, its exit code
-    comes back, the lease is released, nothing is left."""
-    proc = subprocess.Popen([*LQGAME, 'domain', '-q', '--', PY, '-c', CHILD], stdout=subprocess.PIPE,
+    """
+    kill -TERM / -INT to lqgame domain (no terminal).
+
+    The command gets the signal once, its exit code comes back, the lease is released, nothing is
+    left.
+    """
+    proc = subprocess.Popen([*LQGAME, 'domain', '-q', '--', PY, '-c', CHILD],
+                            stdout=subprocess.PIPE,
                             text=True, start_new_session=True)
     try:
         ready, domain = proc.stdout.readline().split()
@@ -242,7 +262,11 @@ def test_domain_forwards_signals_and_releases_the_lease(sig):
 @pytest.mark.ros
 @pytest.mark.timeout(60)
 def test_domain_ctrl_c_at_a_terminal_reaches_the_command_once():
-    """Ctrl-C typed at the terminal signals the whole foreground group: lqgame domain must not add a second."""
+    """
+    Ctrl-C typed at the terminal signals the whole foreground group.
+
+    Lqgame domain must not add a second.
+    """
     pid, fd = pty.fork()
     if pid == 0:  # the child: session leader on the new pty, foreground group
         try:
@@ -256,7 +280,8 @@ def test_domain_ctrl_c_at_a_terminal_reaches_the_command_once():
             if select.select([fd], [], [], 0.5)[0]:
                 out += os.read(fd, 1024)
         assert b'ready' in out, out
-        os.write(fd, b'\x03')  # ^C: the line discipline sends SIGINT to the foreground process group
+        # ^C: the line discipline sends SIGINT to the foreground process group
+        os.write(fd, b'\x03')
         _, status = os.waitpid(pid, 0)
     finally:
         try:
@@ -265,11 +290,16 @@ def test_domain_ctrl_c_at_a_terminal_reaches_the_command_once():
         except (ProcessLookupError, ChildProcessError):
             pass
         os.close(fd)
-    assert os.waitstatus_to_exitcode(status) == 40 + 10 + signal.SIGINT, out  # one SIGINT (two may merge, though)
+    # one SIGINT (two may merge, though)
+    assert os.waitstatus_to_exitcode(status) == 40 + 10 + signal.SIGINT, out
 
 
 def _in_pty(code, timeout=30):
-    """Run python ``code`` as the session leader of a new pty (its foreground group); its output."""
+    """
+    Run python ``code`` as the session leader of a new pty (its foreground group).
+
+    Its output.
+    """
     pid, fd = pty.fork()
     if pid == 0:
         try:
@@ -298,7 +328,11 @@ def _in_pty(code, timeout=30):
 @pytest.mark.ros
 @pytest.mark.timeout(60)
 def test_terminal_foreground_tells_who_gets_ctrl_c():
-    """The test behind not forwarding a typed Ctrl-C: true only in the terminal's foreground group."""
+    """
+    The test behind not forwarding a typed Ctrl-C.
+
+    True only in the terminal's foreground group.
+    """
     out = _in_pty(textwrap.dedent("""
         import os
         from lqgame_ros.launcher.domain import _terminal_foreground
@@ -311,8 +345,10 @@ def test_terminal_foreground_tells_who_gets_ctrl_c():
         os.waitpid(pid, 0)
     """))
     assert 'foreground True' in out and 'background False' in out, out
-    res = subprocess.run([PY, '-c', 'from lqgame_ros.launcher.domain import _terminal_foreground as f; print(f())'],
-                         capture_output=True, text=True, start_new_session=True, stdin=subprocess.DEVNULL)
+    res = subprocess.run([
+        PY, '-c', 'from lqgame_ros.launcher.domain import _terminal_foreground as f; print(f())'],
+                         capture_output=True, text=True, start_new_session=True,
+                         stdin=subprocess.DEVNULL)
     assert res.stdout.strip() == 'False'       # no terminal at all: every signal is forwarded
 
 
@@ -320,7 +356,8 @@ def test_terminal_foreground_tells_who_gets_ctrl_c():
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize('json_flag', [False, True])
 def test_domain_without_command_holds_until_sigterm(json_flag):
-    proc = subprocess.Popen([*LQGAME, 'domain'] + (['--json'] if json_flag else []), stdout=subprocess.PIPE,
+    proc = subprocess.Popen([*LQGAME, 'domain'] + (['--json'] if json_flag else []),
+                            stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         if json_flag:
@@ -329,12 +366,15 @@ def test_domain_without_command_holds_until_sigterm(json_flag):
                 text += proc.stdout.readline()
             payload = json.loads(text)
             domain = payload['domain_id']
-            assert payload['set'] == ros_env(domain).set and payload['unset'] == ['ROS_LOCALHOST_ONLY']
+            assert payload['set'] == ros_env(domain).set and payload['unset'] == [
+                'ROS_LOCALHOST_ONLY']
         else:
             domain = int(proc.stdout.readline())
         notice = proc.stderr.readline()
-        assert notice.startswith(f'lqgame domain: holding ROS_DOMAIN_ID {domain} until Ctrl-C; in other '
-                                 f'terminals: export ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST')
+        assert notice.startswith(f'lqgame domain: holding ROS_DOMAIN_ID {domain} until Ctrl-C; in '
+                                 'other '
+                                 f'terminals: export ROS_DOMAIN_ID={domain} '
+                                 'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST')
         time.sleep(0.2)
         assert domain_held(domain) and proc.poll() is None
         proc.send_signal(signal.SIGTERM)
@@ -350,7 +390,8 @@ def test_domain_without_command_holds_until_sigterm(json_flag):
 @pytest.mark.timeout(60)
 def test_domain_hold_quiet_json_prints_only_the_json():
     """``lqgame domain --json -q``: the JSON on stdout and nothing else, on either stream."""
-    proc = subprocess.Popen([*LQGAME, 'domain', '--json', '-q'], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    proc = subprocess.Popen([*LQGAME, 'domain', '--json', '-q'], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE,
                             text=True, start_new_session=True)
     try:
         text = ''
@@ -378,18 +419,23 @@ def test_domain_refusals_are_one_line(tmp_path):
     finally:
         lease.release()
     assert res.returncode == 2 and res.stdout == ''
-    assert res.stderr == (f'lqgame domain: error: --domain-id: ROS_DOMAIN_ID {lease.domain_id} is in use by '
-                          'another lqgame run; pick another domain id, or leave it out to get a free one\n')
+    assert res.stderr == (f'lqgame domain: error: --domain-id: ROS_DOMAIN_ID {lease.domain_id} is '
+                          'in use by '
+                          'another lqgame run; pick another domain id, or leave it out to get a '
+                          'free one\n')
     res = domain_cmd('--domain-id', '300', '--', 'true')
-    assert res.returncode == 2 and res.stderr.count('\n') == 1 and 'must be an integer in 0..232' in res.stderr
+    assert res.returncode == 2 and res.stderr.count(
+        '\n') == 1 and 'must be an integer in 0..232' in res.stderr
     res = domain_cmd('--', 'no-such-command-xyz', 'arg')
     assert res.returncode == 127 and res.stderr == (
-        'lqgame domain: error: no-such-command-xyz: command not found; check its name and PATH (the command '
+        'lqgame domain: error: no-such-command-xyz: command not found; check its name and PATH '
+        '(the command '
         'goes after --, e.g. lqgame domain -- bash examples/players_by_hand.sh runs/x)\n')
     script = tmp_path / 'script.sh'
     script.write_text('echo hi\n')  # not executable
     res = domain_cmd('--', str(script))
-    assert res.returncode == 126 and res.stderr.count('\n') == 1 and 'permission denied; make it executable' \
+    assert res.returncode == 126 and res.stderr.count(
+        '\n') == 1 and 'permission denied; make it executable' \
         in res.stderr
     res = domain_cmd('--domian-id', '3')
     assert res.returncode == 2 and 'did you mean --domain-id?' in res.stderr and 'Traceback' not in res.stderr
@@ -405,11 +451,13 @@ def paper():
 def test_game_R_by_name_or_index(paper):
     p1, p2 = paper.players
     assert paper.R('p1', 'p2') is p1.R[1] and paper.R('p2', 'p1') is p2.R[0]
-    np.testing.assert_array_equal(paper.R('p1', 'p2'), [[0.1]])   # the file's R: {p1: [[0.7]], p2: [[0.1]]}
+    # the file's R: {p1: [[0.7]], p2: [[0.1]]}
+    np.testing.assert_array_equal(paper.R('p1', 'p2'), [[0.1]])
     np.testing.assert_array_equal(paper.R(0, 'p1'), [[0.7]])
     for i in range(paper.N):
         for j in range(paper.N):
-            np.testing.assert_array_equal(paper.R(i, j), paper.Rblk[i][paper.slices[j], paper.slices[j]])
+            np.testing.assert_array_equal(paper.R(i, j),
+                                          paper.Rblk[i][paper.slices[j], paper.slices[j]])
 
 
 def test_game_R_shapes_and_missing_pairs_are_zero():
@@ -427,10 +475,12 @@ def test_game_R_shapes_and_missing_pairs_are_zero():
 
 
 def test_game_R_and_player_errors(paper):
-    with pytest.raises(GameError, match=r"^R\['p1', 'P2'\]: unknown player 'P2'; did you mean 'p2'\? "
-                                        r'\(the game has p1, p2\)$'):
+    with pytest.raises(GameError,
+                       match=r"^R\['p1', 'P2'\]: unknown player 'P2'; did you mean 'p2'\? "
+                             r'\(the game has p1, p2\)$'):
         paper.R('p1', 'P2')
-    with pytest.raises(GameError, match=r'^R\[5, 0\]: index 5 out of range 0\.\.1; use 0\.\.1 or a name'):
+    with pytest.raises(GameError,
+                       match=r'^R\[5, 0\]: index 5 out of range 0\.\.1; use 0\.\.1 or a name'):
         paper.R(5, 0)
     assert paper.player('p2') is paper.players[1] and paper.player(0).name == 'p1'
     with pytest.raises(GameError, match="unknown player 'q1'"):
@@ -448,7 +498,8 @@ def test_format_strategy_reads_like_lqgame_limit(paper, capsys):
         line = format_strategy(lim.player(name))
         assert line.startswith('K = [') and line.count('[') == 2   # one row: no nested brackets
         assert f'  {name}: {line}  J = ' in out                    # the CLI's own text
-    assert format_strategy(lim.player('p1')) == 'K = [-0.5266 +0.2172 +0.0752]  L = [+1.2355]'  # the paper's
+    # the paper's
+    assert format_strategy(lim.player('p1')) == 'K = [-0.5266 +0.2172 +0.0752]  L = [+1.2355]'
     assert lim.player('p1').K.shape == (1, 3)  # the gain itself stays m_i x n
 
 
@@ -461,7 +512,8 @@ def test_format_strategy_multi_input_and_no_offset():
     rows = [[float(v) for v in row.split()] for row in text[5:-1].split(';')]
     np.testing.assert_allclose(rows, pf.K, atol=5e-3)
     fne = solve_fne(game, 4).player('p1')
-    assert format_strategy(fne).endswith(f'L = {format_matrix(fne.L)}') and format_strategy(fne).count(';') == 1
+    assert format_strategy(fne).endswith(f'L = {format_matrix(fne.L)}') and format_strategy(
+        fne).count(';') == 1
 
 
 def test_format_matrix():
@@ -482,7 +534,11 @@ def test_player_strategy_prints_on_one_line():
 # ------------------------------------------------------------------ domains in use by others
 
 def _free_domain():
-    """A domain no lqgame lease and no socket of this host uses, held by the caller's lease."""
+    """
+    Return a domain no lqgame lease and no socket of this host uses.
+
+    Held by the caller's lease.
+    """
     from lqgame_ros.launcher.domain import domain_port_in_use
     for d in range(60, 100):
         if not domain_held(d) and domain_port_in_use(d) is None:

@@ -1,4 +1,5 @@
-"""Authenticated runs and process noise through the real ROS runtime.
+"""
+Authenticated runs and process noise through the real ROS runtime.
 
 * ``lqgame run --authenticate`` plays the same costs as an unauthenticated run, bit for bit;
 * a rogue on the same domain, without the key, publishes unsigned, wrongly signed and forged
@@ -42,7 +43,8 @@ def _exact(stages, horizons=H):
 @pytest.mark.timeout(120)
 def test_authenticated_run_gives_the_costs_of_an_unauthenticated_one(tmp_path):
     plain = run(PAPER, 60, horizons=H, record=tmp_path / 'plain', timeout=90)
-    signed = run(PAPER, 60, horizons=H, record=tmp_path / 'signed', authenticate=True, log_dir=tmp_path / 'logs',
+    signed = run(PAPER, 60, horizons=H, record=tmp_path / 'signed', authenticate=True,
+                 log_dir=tmp_path / 'logs',
                  timeout=90)
     assert_gone(list(plain.nodes.values()) + list(signed.nodes.values()))
     assert plain.ok and signed.ok, (plain.errors, signed.errors)
@@ -54,19 +56,22 @@ def test_authenticated_run_gives_the_costs_of_an_unauthenticated_one(tmp_path):
     assert ev.verified and ev.authenticated and ev.refused == {} and ev.stages == 60
     assert ev.costs == evaluate(tmp_path / 'plain').costs
     assert open_bag(tmp_path / 'signed').metadata['lqgame']['authenticated'] == 'true'
-    # every message of the recording carries a MAC that the key confirms; the key is in none of them
+    # every message of the recording carries a MAC that the key confirms; the key is in none of
+    # them
     _conns, msgs = read_rosbags(tmp_path / 'signed')
     for topic, _ts, m in msgs:
         if wire.is_vector_topic(topic):
             sender, rest = m.header.frame_id.split('@')
             run_id, mac = rest.split('#')
-            assert mac == vector_mac(key, topic, run_id, sender, m.header.stamp.sec, list(m.position)), topic
+            assert mac == vector_mac(key, topic, run_id, sender, m.header.stamp.sec,
+                                     list(m.position)), topic
         else:
             assert key.hex() not in m.data
             if topic != wire.GAME_TOPIC:
                 assert json.loads(m.data)['mac'], topic
     assert evaluate(tmp_path / 'signed', key=bytes(32)).stages == 0  # another key confirms nothing
-    assert undocumented_keys(tmp_path / 'signed') == set() and undocumented_keys(tmp_path / 'plain') == set()
+    assert undocumented_keys(tmp_path / 'signed') == set() and undocumented_keys(
+        tmp_path / 'plain') == set()
 
 
 @pytest.mark.timeout(150)
@@ -81,8 +86,10 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
     write_key_file(key_file)
     other = bytes(range(32))   # a forger's key
     bag, logs = tmp_path / 'bag', tmp_path / 'logs'
-    # p2 is started once the rogue has matched the run, so the rogue is there from the first stage on
-    launch = Launch(PAPER, stages, horizons=H, record=bag, log_dir=logs, key_file=key_file, rate_hz=50,
+    # p2 is started once the rogue has matched the run, so the rogue is there from the first stage
+    # on
+    launch = Launch(PAPER, stages, horizons=H, record=bag, log_dir=logs, key_file=key_file,
+                    rate_hz=50,
                     on_timeout='abort', external_players=['p2'])
     sent = {'control': 0, 'state': 0, 'state_to_p2': 0, 'json': 0}
     with launch:
@@ -111,7 +118,8 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
                     return
                 reaches_p2 = p2_matched()
                 u = [7.5]
-                for mac in (None, 'ab' * 32, vector_mac(other, wire.control_topic('p1'), run_id, 'p1', t + 1, u)):
+                for mac in (None, 'ab' * 32,
+                            vector_mac(other, wire.control_topic('p1'), run_id, 'p1', t + 1, u)):
                     control.publish(vec(t + 1, 'p1', ['p1.u1'], u, mac))
                     sent['control'] += 1
                 x = [9.0, 9.0, 9.0]
@@ -120,28 +128,37 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
                     sent['state'] += 1
                     sent['state_to_p2'] += reaches_p2
                 if reaches_p2 and not sent['json']:
-                    # a forged end of the run, and a forged hello: unsigned and signed with another key
-                    status.publish(String(data=event_text('done', run_id, wire.STATUS_TOPIC, outcome='completed')))
+                    # a forged end of the run, and a forged hello: unsigned and signed with another
+                    # key
+                    status.publish(String(data=event_text('done', run_id, wire.STATUS_TOPIC,
+                                                          outcome='completed')))
                     status.publish(String(data=event_text('done', run_id, wire.STATUS_TOPIC, other,
                                                           outcome='completed')))
-                    hello.publish(String(data=json_text({'player': 'p1', 'run_id': run_id, 'horizon': 1},
+                    hello.publish(String(data=json_text({'player': 'p1', 'run_id': run_id,
+                                                         'horizon': 1},
                                                         wire.HELLO_TOPIC, other)))
                     sent['json'] += 3
 
             sub = rogue.node.create_subscription(JointState, wire.OUTPUT_TOPIC, attack, STREAM_QOS)
             plant = launch.procs[wire.PLANT_NODE]
-            rogue.spin_until(lambda: control.get_subscription_count() >= 2 and state.get_subscription_count() >= 2
-                             and sub.get_publisher_count() >= 1,  # plant and recorder; p1 and recorder; the plant
+            rogue.spin_until(lambda: control.get_subscription_count() >= 2
+                             and state.get_subscription_count() >= 2
+                             # plant and recorder; p1 and recorder; the plant
+                             and sub.get_publisher_count() >= 1,
                              60, 'the rogue never matched the run', alive=plant)
-            # p2's state and status subscriptions: one more than before it started (discovery is pairwise, so
-            # p2 can start its run with the plant before it has matched the rogue: counted, not assumed)
+            # p2's state and status subscriptions: one more than before it started (discovery is
+            # pairwise, so p2 can start its run with the plant before it has matched the rogue:
+            # counted, not assumed)
             before.extend([state.get_subscription_count(), status.get_subscription_count()])
             command = shlex.split(launch.external_player_command('p2'))
-            assert f'key_file:={key_file}' in command  # the printed command carries the run's key file
+            # the printed command carries the run's key file
+            assert f'key_file:={key_file}' in command
             args = [PY, '-m', 'lqgame_ros.cli'] + command[command.index('lqgame') + 1:]
             with open(logs / f'{wire.player_node("p2")}.log', 'ab') as log:
-                remote = rogue.popen(args, env=child_env(launch.domain_id, log_dir=logs), stdout=log,
-                                     stderr=subprocess.STDOUT)  # it leaves by itself on done; stopped if it does not
+                remote = rogue.popen(args, env=child_env(launch.domain_id, log_dir=logs),
+                                     stdout=log,
+                                     # it leaves by itself on done; stopped if it does not
+                                     stderr=subprocess.STDOUT)
             rogue.spin_while_running(plant)
         res = launch.wait(timeout=60)
     assert_gone(list(res.nodes.values()) + [remote.pid])
@@ -151,10 +168,13 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
     assert res.ok and res.stages == stages, (res.errors, res.faults, res.logs)
     traj = _exact(stages)
     for i, name in enumerate(H):
-        assert rel_close(res.plant_costs[name], traj.cost[i]) and rel_close(res.costs[name], traj.cost[i])
-    assert res.rejected['p1'].get('auth', 0) >= 1 and set(res.rejected['p1']) <= {'auth', 'stage', 'stale', 'early'}, \
+        assert rel_close(res.plant_costs[name], traj.cost[i]) and rel_close(res.costs[name],
+                                                                            traj.cost[i])
+    assert res.rejected['p1'].get('auth', 0) >= 1 and set(res.rejected['p1']) <= {
+        'auth', 'stage', 'stale', 'early'}, \
         res.rejected
-    for name in H:  # the players refused the unsigned and forged states, and did not leave on the forged 'done'
+    # the players refused the unsigned and forged states, and did not leave on the forged 'done'
+    for name in H:
         text = (logs / f'{wire.player_node(name)}.log').read_text()
         assert re.search(r'rejected a state message \(auth\)', text), name
         assert re.search(r'rejected a /lqgame/status message \(auth\)', text), name
@@ -174,7 +194,8 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
 def test_noisy_runs_are_self_checking_and_seeded(tmp_path):
     runs = {}
     for key, seed in (('a', 7), ('b', 7), ('c', 8)):
-        res = run(PAPER, 40, horizons=H, record=tmp_path / key, noise='0.05', seed=seed, timeout=90)
+        res = run(PAPER, 40, horizons=H, record=tmp_path / key, noise='0.05', seed=seed,
+                  timeout=90)
         assert_gone(res.nodes.values())
         assert res.ok, res.errors
         runs[key] = res
@@ -182,19 +203,25 @@ def test_noisy_runs_are_self_checking_and_seeded(tmp_path):
     for key in runs:
         ev = evaluate(tmp_path / key)
         assert ev.noise and ev.stages == 40
-        assert ev.max_state_residual < 1e-12 and ev.max_output_residual < 1e-12  # x+ = Ax + Bu + w, y = Cx + Du
+        # x+ = Ax + Bu + w, y = Cx + Du
+        assert ev.max_state_residual < 1e-12 and ev.max_output_residual < 1e-12
         assert not any(ev.deviates(n) for n in H)
-        # with the noise the cost is one draw; the expected cost is the closed form, not the realised one
+        # with the noise the cost is one draw; the expected cost is the closed form, not the
+        # realised one
         assert set(ev.expected_costs) == set(H) and ev.expected_costs != ev.costs
         _conns, msgs = read_rosbags(tmp_path / key)
-        x = {m.header.stamp.sec: np.array(m.position) for t, _ts, m in msgs if t == wire.STATE_TOPIC}
-        w = {m.header.stamp.sec: np.array(m.position) for t, _ts, m in msgs if t == wire.DISTURBANCE_TOPIC}
+        x = {m.header.stamp.sec: np.array(m.position) for t, _ts, m in msgs if t
+             == wire.STATE_TOPIC}
+        w = {m.header.stamp.sec: np.array(m.position) for t, _ts, m in msgs if t
+             == wire.DISTURBANCE_TOPIC}
         assert sorted(w) == list(range(1, 41)) and all(m.name == ['w1', 'w2', 'w3']
-                                                        for t, _ts, m in msgs if t == wire.DISTURBANCE_TOPIC)
+                                                        for t, _ts, m in msgs if t
+                                                       == wire.DISTURBANCE_TOPIC)
         states[key] = x
         assert undocumented_keys(tmp_path / key) == set()
         noise_free = _exact(40)
         assert not np.allclose(x[40], noise_free.x[39])  # the noise moved the state
-    assert all(np.array_equal(states['a'][t], states['b'][t]) for t in states['a'])  # equal seeds, equal runs
+    # equal seeds, equal runs
+    assert all(np.array_equal(states['a'][t], states['b'][t]) for t in states['a'])
     assert runs['a'].costs == runs['b'].costs != runs['c'].costs
     assert not np.array_equal(states['a'][20], states['c'][20])

@@ -66,7 +66,8 @@ def test_solve_x0_override(capsys):
 
 def test_limit_json_matches_paper_and_core(capsys):
     data = run_json(capsys, 'limit', PAPER)
-    for key in ('converged', 'iterations', 'closed_loop_norm', 'spectral_radius', 'nash_residual', 'players'):
+    for key in ('converged', 'iterations', 'closed_loop_norm', 'spectral_radius', 'nash_residual',
+                'players'):
         assert key in data
     assert data['converged'] is True
     lim = limit_fne(load_game(PAPER))
@@ -95,7 +96,8 @@ def test_sweep_json_converges_to_limit(capsys):
         assert gaps[-1] < 1e-3 * gaps[4]
     # K of the sweep is the stage-1 gain of each T-stage game
     game = load_game(PAPER)
-    np.testing.assert_allclose(data['players']['p2']['K'][9], solve_fne(game, 10).K[1:2], rtol=1e-12)
+    np.testing.assert_allclose(data['players']['p2']['K'][9], solve_fne(game, 10).K[1:2],
+                               rtol=1e-12)
 
 
 def test_sweep_step_and_list(capsys):
@@ -180,7 +182,8 @@ def test_init_default_path_and_bad_name(tmp_path, capsys, monkeypatch):
     assert run(capsys, 'init', 'demo_1')[0] == 0
     assert load_game(tmp_path / 'demo_1.yaml').name == 'demo_1'
     code, _, err = run(capsys, 'init', '9lives')
-    assert code == 2 and err.startswith('lqgame init: error: NAME: ') and len(err.splitlines()) == 1
+    assert code == 2 and err.startswith('lqgame init: error: NAME: ') and len(
+        err.splitlines()) == 1
     assert not (tmp_path / '9lives.yaml').exists()
 
 
@@ -201,15 +204,18 @@ def test_version_console_script():
 
 def _scalar_game_file(tmp_path, A, B, discount, name='bad'):
     data = {'name': name, 'A': [[A]], 'C': [[1.0]], 'x0': [1.0], 'players': [
-        {'name': 'p1', 'B': [[B]], 'D': [[0.0]], 'Q': [[1.0]], 'R': {'p1': 1.0}, 'discount': discount}]}
+        {'name': 'p1', 'B': [[B]], 'D': [[0.0]], 'Q': [[1.0]], 'R': {'p1': 1.0},
+         'discount': discount}]}
     path = tmp_path / f'{name}.yaml'
     path.write_text(yaml.safe_dump(data))
     return path
 
 
 NOT_STABLE_HINT = '; discounts closer to 1, or larger Q relative to R, often give a stabilising equilibrium'
-DIVERGE_HINT = ("; the costs grow without bound, often an unstable mode of A that no player's B can steer; "
-                'check A and B, or lower the discounts (that bounds the costs but may not stabilise the loop)')
+DIVERGE_HINT = ("; the costs grow without bound, often an unstable mode of A that no player's B "
+                "can steer; "
+                'check A and B, or lower the discounts (that bounds the costs but may not '
+                'stabilise the loop)')
 
 
 @pytest.mark.parametrize('A,B,discount,why,hint', [
@@ -239,7 +245,8 @@ def test_limit_exit_1_on_iteration_cap(capsys):
     assert code == 1
     assert json.loads(out)['converged'] is False
     assert 'no convergence within 3 iterations' in err and len(err.splitlines()) == 1
-    assert err.rstrip().endswith('; the iteration may be slow (try a larger --max-iter than 3, or a looser --rtol) '
+    assert err.rstrip().endswith('; the iteration may be slow (try a larger --max-iter than 3, or '
+                                 'a looser --rtol) '
                                  'or have no limit; smaller discounts often converge faster'), err
 
 
@@ -252,15 +259,18 @@ def test_bound_exit_1_without_limit(tmp_path, capsys):
 
 def test_solve_singular_exit_1(tmp_path, capsys):
     data = {'A': [[0.5]], 'C': [[1.0], [1.0]], 'players': [
-        {'name': 'a', 'B': [[0.0]], 'D': [[1.0], [0.0]], 'Q': [[1, 3], [3, 9]], 'R': {'a': 2.0}, 'discount': 0.9},
-        {'name': 'b', 'B': [[0.0]], 'D': [[0.0], [1.0]], 'Q': [[9, 3], [3, 1]], 'R': {'b': 2.0}, 'discount': 0.9}]}
+        {'name': 'a', 'B': [[0.0]], 'D': [[1.0], [0.0]], 'Q': [[1, 3], [3, 9]], 'R': {'a': 2.0},
+         'discount': 0.9},
+        {'name': 'b', 'B': [[0.0]], 'D': [[0.0], [1.0]], 'Q': [[9, 3], [3, 1]], 'R': {'b': 2.0},
+         'discount': 0.9}]}
     path = tmp_path / 'singular.yaml'
     path.write_text(yaml.safe_dump(data))
     code, out, err = run(capsys, 'solve', path, '--horizon', 5)
     assert code == 1 and out == ''
     assert len(err.splitlines()) == 1
     assert 'numerical failure' in err and 'stage t=5' in err and 'Traceback' not in err
-    assert err.rstrip().endswith('; larger own control costs R^ii often make the gain equations solvable'), err
+    assert err.rstrip().endswith(
+        '; larger own control costs R^ii often make the gain equations solvable'), err
     # and it does here: R^ii = 3 instead of 2 makes H(P) = [[4, 3], [3, 4]] invertible
     data['players'][0]['R'] = {'a': 3.0}
     data['players'][1]['R'] = {'b': 3.0}
@@ -291,24 +301,34 @@ def test_json_has_no_nan_tokens(capsys, tmp_path):
 def test_solver_hint_texts():
     from lqgame_ros.core.errors import solver_hint
     assert solver_hint('something unknown') is None
-    assert '--max-iter' in solver_hint('no convergence within 10 iterations (last relative change 1 > rtol 1e-12)')
-    assert "B can steer" in solver_hint('the iterates became non-finite at iteration 3 (the recursion diverges)')
-    assert 'discounts closer to 1' in solver_hint('the limiting FNE is not stable in the sense of ...')
+    assert '--max-iter' in solver_hint(
+        'no convergence within 10 iterations (last relative change 1 > rtol 1e-12)')
+    assert "B can steer" in solver_hint(
+        'the iterates became non-finite at iteration 3 (the recursion diverges)')
+    assert 'discounts closer to 1' in solver_hint(
+        'the limiting FNE is not stable in the sense of ...')
 
 
 def test_limit_norm_only_failure_says_the_loop_converges(tmp_path, capsys):
-    """Spectral radius < 1 but ||F||_2 >= 1: the hint says only the norm test of Assumption 1(iii) fails."""
+    """
+    Spectral radius < 1 but ||F||_2 >= 1.
+
+    The hint says only the norm test of Assumption 1(iii) fails.
+    """
     from types import SimpleNamespace
     lim = SimpleNamespace(failure=None, closed_loop_norm=1.2, spectral_radius=0.5)
     text = cli._limit_failure(lim, SimpleNamespace(max_iter=10))
-    assert text == ('the limiting FNE is not stable: ||A + sum_j B^j K^j*||_2 = 1.2 >= 1 (spectral radius 0.5); '
-                    'the loop still converges (spectral radius < 1); only the norm test of Assumption 1(iii) '
+    assert text == ('the limiting FNE is not stable: ||A + sum_j B^j K^j*||_2 = 1.2 >= 1 '
+                    '(spectral radius 0.5); '
+                    'the loop still converges (spectral radius < 1); only the norm test of '
+                    'Assumption 1(iii) '
                     "fails, which the paper's results need")
 
 
 @pytest.mark.parametrize('fault,external,hint', [
     ({'reason': 'timeout', 'player': 'p2', 'stage': 4, 'policy': 'abort'}, (),
-     'a slow or stopped player: raise --timeout, or use --on-timeout hold|zero to keep playing without it '
+     'a slow or stopped player: raise --timeout, or use --on-timeout hold|zero to keep playing '
+     'without it '
      '(--log-dir DIR keeps the node logs)'),
     ({'reason': 'late', 'player': 'p2', 'stage': 4, 'policy': 'hold'}, (),
      'why p2 was late: its log (--log-dir DIR keeps the node logs)'),
@@ -317,7 +337,8 @@ def test_limit_norm_only_failure_says_the_loop_converges(tmp_path, capsys):
     ({'reason': 'timeout', 'player': 'p2', 'stage': 4, 'policy': 'hold'}, ('p2',),
      'p2 runs elsewhere: its own terminal or log says why p2 stopped'),
     ({'reason': 'startup', 'missing': ['hello from p2']}, ('p2',),
-     'start the external players with the same --domain-id (and --network when they run on another host), '
+     'start the external players with the same --domain-id (and --network when they run on '
+     'another host), '
      'or raise --startup-timeout; --log-dir DIR keeps the node logs'),
     ({'reason': 'startup', 'missing': ['recorder ready']}, (),
      'a node may have failed at start-up or be slow; raise --startup-timeout, or read the logs '
@@ -332,18 +353,24 @@ def test_run_fault_hints(fault, external, hint):
 @pytest.mark.parametrize('extra,expected', [
     (['--stages', '0'], '--stages: must be a positive integer, got 0; e.g. --stages 60'),
     (['--stages', '3', '--record', '{used}'],
-     '--record: {used}: already exists and is not an empty directory; choose a new directory (a run never '
+     '--record: {used}: already exists and is not an empty directory; choose a new directory (a '
+     'run never '
      'overwrites a recording)'),
     (['--stages', '3', '--timeout', '-1'],
-     '--timeout: must be a positive number of seconds, got -1.0; seconds to wait for each control, e.g. --timeout 10'),
+     '--timeout: must be a positive number of seconds, got -1.0; seconds to wait for each '
+     'control, e.g. --timeout 10'),
     (['--stages', '3', '--rate', '-2'],
-     '--rate: must be >= 0, got -2.0; stages per second (0: lockstep, as fast as possible), e.g. --rate 20'),
-    (['--stages', '3', '--external-player', 'p3'], "--external-player: unknown player 'p3'; the game has p1, p2"),
+     '--rate: must be >= 0, got -2.0; stages per second (0: lockstep, as fast as possible), e.g. '
+     '--rate 20'),
+    (['--stages', '3', '--external-player', 'p3'],
+     "--external-player: unknown player 'p3'; the game has p1, p2"),
     (['--stages', '3', '--horizon', 'P1=3'],
      "horizon[P1]: unknown player 'P1'; did you mean 'p1'? (the game has p1, p2)"),
-    (['--stages', '3', '--x0', '1,2'], '--x0: must have length 3, got 2; x0 has one entry per state (A is 3x3)'),
+    (['--stages', '3', '--x0', '1,2'],
+     '--x0: must have length 3, got 2; x0 has one entry per state (A is 3x3)'),
     (['--stages', '3', '--domain-id', '500'],
-     '--domain-id: must be an integer in 0..232, got 500; or leave --domain-id out to get a free one'),
+     '--domain-id: must be an integer in 0..232, got 500; or leave --domain-id out to get a free '
+     'one'),
 ])
 def test_run_refuses_bad_arguments_by_flag_with_hint(tmp_path, capsys, extra, expected):
     """Refused before any process starts: the flag the user typed, the fact, what to do."""
@@ -366,7 +393,11 @@ def no_process(monkeypatch):
 
 
 def test_run_refuses_a_player_at_inf_without_a_limit(tmp_path, capsys, no_process):
-    """An unstable mode no B steers, horizon inf: exit 1 at once with what `lqgame limit` says, no run."""
+    """
+    An unstable mode no B steers, horizon inf.
+
+    Exit 1 at once with what `lqgame limit` says, no run.
+    """
     path = _scalar_game_file(tmp_path, 2.0, 0.0, 1.0, name='unstable')
     code, out, err = run(capsys, 'run', path, '--stages', 5, '--horizon', 'p1=inf')
     assert code == 1 and out == '' and 'interrupted' not in err and 'Traceback' not in err
@@ -382,34 +413,45 @@ def test_run_refuses_a_player_at_inf_without_a_limit(tmp_path, capsys, no_proces
 
 def test_run_refuses_a_singular_H_at_a_players_horizon(tmp_path, capsys, no_process):
     data = {'A': [[0.5]], 'C': [[1.0], [1.0]], 'x0': [1.0], 'players': [
-        {'name': 'a', 'B': [[0.0]], 'D': [[1.0], [0.0]], 'Q': [[1, 3], [3, 9]], 'R': {'a': 2.0}, 'discount': 0.9},
-        {'name': 'b', 'B': [[0.0]], 'D': [[0.0], [1.0]], 'Q': [[9, 3], [3, 1]], 'R': {'b': 2.0}, 'discount': 0.9}]}
+        {'name': 'a', 'B': [[0.0]], 'D': [[1.0], [0.0]], 'Q': [[1, 3], [3, 9]], 'R': {'a': 2.0},
+         'discount': 0.9},
+        {'name': 'b', 'B': [[0.0]], 'D': [[0.0], [1.0]], 'Q': [[9, 3], [3, 1]], 'R': {'b': 2.0},
+         'discount': 0.9}]}
     path = tmp_path / 'singular.yaml'
     path.write_text(yaml.safe_dump(data))
-    code, out, err = run(capsys, 'run', path, '--stages', 5, '--horizon', 'a=3', '--horizon', 'b=1')
+    code, out, err = run(capsys, 'run', path, '--stages', 5, '--horizon', 'a=3', '--horizon',
+                         'b=1')
     assert code == 1 and out == '' and len(err.splitlines()) == 1, err
-    assert err.startswith('lqgame run: numerical failure: a (horizon 3), b (horizon 1): H(P_{t+1}) is singular'), err
-    assert err.rstrip().endswith('; larger own control costs R^ii often make the gain equations solvable'), err
+    assert err.startswith(
+        'lqgame run: numerical failure: a (horizon 3), b (horizon 1): H(P_{t+1}) is singular'), err
+    assert err.rstrip().endswith(
+        '; larger own control costs R^ii often make the gain equations solvable'), err
 
 
 @pytest.mark.parametrize('extra,expected', [
     (['--record', '{file}/bag'],
      '--record: {file}/bag: {file} is a file, not a directory; choose a path in a directory'),
     (['--log-dir', '{file}'], '--log-dir: {file}: is a file, not a directory; choose a directory'),
-    (['--horizon', 'p1'], "--horizon: expected NAME=T (e.g. p1=5 or p2=inf), got 'p1'; give one --horizon NAME=T per "
-                          'player, e.g. --horizon p1=5 --horizon p2=inf'),
+    (['--horizon', 'p1'],
+     "--horizon: expected NAME=T (e.g. p1=5 or p2=inf), got 'p1'; give one --horizon NAME=T per "
+     'player, e.g. --horizon p1=5 --horizon p2=inf'),
     (['--x0', '1,a'], "--x0: expected comma-separated numbers, got '1,a'; e.g. --x0=1,0,0.5"),
 ])
 def test_run_refuses_paths_and_values_it_cannot_use(tmp_path, capsys, no_process, extra, expected):
     file = tmp_path / 'file'
     file.write_text('x')
-    code, out, err = run(capsys, 'run', PAPER, '--stages', 3, *[a.format(file=file) for a in extra])
+    code, out, err = run(capsys, 'run', PAPER, '--stages', 3,
+                         *[a.format(file=file) for a in extra])
     assert code == 2 and out == '' and len(err.splitlines()) == 1 and 'Traceback' not in err, err
     assert err == f'lqgame run: error: {expected.format(file=file)}\n'
 
 
 def test_run_config_is_the_one_source_of_run_options():
-    """Every RunConfig option the CLI has is an `lqgame run` option, with the same default; Python-only ones are not."""
+    """
+    Every RunConfig option the CLI has is an `lqgame run` option, with the same default.
+
+    Python-only ones are not.
+    """
     import argparse
     import dataclasses
 
@@ -424,20 +466,25 @@ def test_run_config_is_the_one_source_of_run_options():
     cfg = RunConfig.from_args(args)
     assert cfg == RunConfig(str(PAPER), 7)   # the CLI's defaults are the API's
     params = cfg.plant_params(result_file='/r.json', run_id='r1')
-    assert params['timeout_s'] == '10.0' and params['stages'] == '7' and params['wait_for_recorder'] == 'false'
+    assert params['timeout_s'] == '10.0' and params['stages'] == '7' and params[
+        'wait_for_recorder'] == 'false'
     assert params['x0'] == '[' + ','.join(repr(float(v)) for v in load_game(PAPER).x0) + ']'
-    assert cfg.player_params('p2', 'r1') == {'player': 'p2', 'horizon': str(load_game(PAPER).horizons[1]),
+    assert cfg.player_params('p2', 'r1') == {'player': 'p2',
+                                             'horizon': str(load_game(PAPER).horizons[1]),
                                              'run_id': 'r1', 'game_file': str(PAPER)}
     assert cfg.recorder_params('r1') is None
 
 
 @pytest.mark.parametrize('options,match', [
     ({'stages': 0}, r'^stages: must be a positive integer, got 0; e\.g\. stages=60$'),
-    ({'timeout_s': float('inf')}, r'^timeout_s: must be a positive number of seconds, got inf; seconds to wait for '
-                                  r'each control, e\.g\. timeout_s=10$'),
-    ({'executor': 'event'}, r"^executor: must be one of single, events, got 'event'; did you mean 'events'\?"),
+    ({'timeout_s': float('inf')},
+     r'^timeout_s: must be a positive number of seconds, got inf; seconds to wait for '
+     r'each control, e\.g\. timeout_s=10$'),
+    ({'executor': 'event'},
+     r"^executor: must be one of single, events, got 'event'; did you mean 'events'\?"),
     ({'horizon': {'p1': 3}}, r'^horizon: is no run option; did you mean horizons\?$'),
-    ({'x0': [1, 'a', 2]}, r"^x0: expected a list of numbers, got \[1, 'a', 2\]; e\.g\. x0=1,0,0\.5$"),
+    ({'x0': [1, 'a', 2]},
+     r"^x0: expected a list of numbers, got \[1, 'a', 2\]; e\.g\. x0=1,0,0\.5$"),
 ])
 def test_run_options_in_python_are_named_as_python_sees_them(options, match):
     from lqgame_ros.core.errors import InputError
@@ -455,7 +502,8 @@ def test_run_config_hints_are_fixes():
 
     from lqgame_ros.launcher.errors import RunConfigError
     from lqgame_ros.launcher import RunConfig
-    for name, bad in [('stages', -1), ('timeout_s', 0), ('rate_hz', -1.0), ('startup_timeout_s', 'x'),
+    for name, bad in [('stages', -1), ('timeout_s', 0), ('rate_hz', -1.0),
+                      ('startup_timeout_s', 'x'),
                       ('x0', 'a,b'), ('domain_id', 999)]:
         opts = {'stages': 5, name: bad}
         with pytest.raises(RunConfigError) as info:
@@ -468,14 +516,19 @@ def test_run_config_hints_are_fixes():
         text = suggested.group(1)
         value = text if name == 'x0' else (int(text) if name == 'stages' else float(text))
         if name == 'x0':
-            value = ','.join(['0'] * load_game(PAPER).n)  # the example's form, with this game's length
+            # the example's form, with this game's length
+            value = ','.join(['0'] * load_game(PAPER).n)
             assert re.fullmatch(r'[-\d.,]+', text)
         opts = {'stages': 5, name: value}
         RunConfig.build(PAPER, opts.pop('stages'), **opts)
 
 
 def test_a_new_run_option_is_one_declaration():
-    """One field with its metadata gives the CLI option, the check, the Python keyword and the node parameter."""
+    """
+    One field with its metadata gives the CLI option, the check.
+
+    The Python keyword and the node parameter.
+    """
     import argparse
     import dataclasses
 
@@ -485,7 +538,8 @@ def test_a_new_run_option_is_one_declaration():
 
     @dataclasses.dataclass(frozen=True)
     class WithSeed(RunConfig):
-        seed: int = option(None, kind='int', example='7', check=lambda cfg, name, v: v if v is None else
+        seed: int = option(None, kind='int', example='7', check=lambda cfg, name, v: v if v is None
+                           else
                            check_positive_int(cfg, name, v), nodes=('plant',), help='noise seed')
 
     parser = argparse.ArgumentParser()
@@ -493,7 +547,9 @@ def test_a_new_run_option_is_one_declaration():
     cfg = WithSeed.from_args(parser.parse_args([str(PAPER), '--stages', '3', '--seed', '5']))
     assert cfg.plant_params('/r.json', 'r1')['seed'] == '5'
     assert 'seed' not in WithSeed.build(PAPER, 3).plant_params('/r.json', 'r1')
-    with pytest.raises(RunConfigError, match=r'^--seed: must be a positive integer, got 0; e\.g\. --seed 7$'):
+    with pytest.raises(RunConfigError,
+                       match=r'^--seed: must be a positive integer, got 0; e\.g\. --seed 7$'):
         WithSeed.from_args(parser.parse_args([str(PAPER), '--stages', '3', '--seed', '0']))
-    with pytest.raises(RunConfigError, match=r'^seed: must be a positive integer, got 0; e\.g\. seed=7$'):
+    with pytest.raises(RunConfigError,
+                       match=r'^seed: must be a positive integer, got 0; e\.g\. seed=7$'):
         WithSeed.build(PAPER, 3, seed=0)

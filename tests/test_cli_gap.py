@@ -1,4 +1,8 @@
-"""`lqgame gap`, the gap columns of `lqgame sweep --json` and `lqgame plot gap`: keys, values, exit codes."""
+"""
+`lqgame gap`, the gap columns of `lqgame sweep --json` and `lqgame plot gap`.
+
+Keys, values, exit codes.
+"""
 
 import json
 import re
@@ -45,7 +49,8 @@ def write_game(tmp_path, path, edit):
 @pytest.mark.parametrize('path,argv,horizons', [
     (PAPER, ['--horizon', 'p1=3', '--horizon', 'p2=8'], [3, 8]),
     (PAPER, ['--horizon', 'p1=inf', '--horizon', 'p2=2'], [math.inf, 2]),
-    (THREE, [], [6, 10, 4]),                       # the game file's horizons; a time-varying reference
+    # the game file's horizons; a time-varying reference
+    (THREE, [], [6, 10, 4]),
 ])
 def test_gap_json_matches_the_core(capsys, path, argv, horizons):
     data = run_json(capsys, 'gap', path, *argv)
@@ -66,7 +71,8 @@ def test_gap_json_matches_the_core(capsys, path, argv, horizons):
         assert br['from_stage'] == game.reference_settles_at
         assert len(br['transient']) == br['from_stage'] - 1
         assert block['horizon'] == ('inf' if horizons[i] == math.inf else horizons[i])
-    assert data['epsilon'] == pytest.approx(max(b['gap'] for b in data['players'].values()), rel=1e-15)
+    assert data['epsilon'] == pytest.approx(max(b['gap'] for b in data['players'].values()),
+                                            rel=1e-15)
     assert data['players'][data['worst']]['gap'] == data['epsilon']
 
 
@@ -112,9 +118,11 @@ def test_gap_errors(capsys, tmp_path):
 def test_gap_numerical_failure_exits_1(capsys, tmp_path):
     def unseen(g):  # a growing state that no cost sees
         g.update(A=[[0.5, 0.0], [0.0, 1.2]], C=[[1.0, 0.0]], x0=[1.0, 1.0])
-        g['players'] = [dict(name='p1', B=[[1.0], [0.0]], D=[[0.0]], Q=[[1.0]], R={'p1': 1.0}, discount=0.9,
+        g['players'] = [dict(name='p1', B=[[1.0], [0.0]], D=[[0.0]], Q=[[1.0]], R={'p1': 1.0},
+                             discount=0.9,
                              horizon=3),
-                        dict(name='p2', B=[[0.0], [1.0]], D=[[0.0]], Q=[[1.0]], R={'p2': 1.0}, discount=0.9,
+                        dict(name='p2', B=[[0.0], [1.0]], D=[[0.0]], Q=[[1.0]], R={'p2': 1.0},
+                             discount=0.9,
                              horizon=3)]
     code, out, err = run(capsys, 'gap', write_game(tmp_path, PAPER, unseen))
     assert code == 1 and out == ''
@@ -134,7 +142,8 @@ def test_sweep_json_has_the_gap_per_T(capsys):
             block = data['players'][pg.name]
             assert len(block['gap']) == 12
             assert block['gap'][T - 1] == pytest.approx(pg.gap, rel=1e-10)
-            assert block['best_response_cost'][T - 1] == pytest.approx(pg.best_response_cost, rel=1e-12)
+            assert block['best_response_cost'][T - 1] == pytest.approx(pg.best_response_cost,
+                                                                       rel=1e-12)
             assert block['cost'][T - 1] == pytest.approx(pg.cost, rel=1e-12)
         assert data['epsilon'][T - 1] == pytest.approx(res.epsilon, rel=1e-10)
 

@@ -1,4 +1,5 @@
-"""The epsilon-Nash gap of a horizon profile against independent truths.
+"""
+The epsilon-Nash gap of a horizon profile against independent truths.
 
 The truths here are written in this file from the game's raw matrices: a long
 finite-horizon backward Riccati recursion (value iteration) for the deviating
@@ -14,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lqgame_ros.core import (FiniteHorizonStrategy, GameError, SolverError, closed_loop_costs, gap_sweep,
+from lqgame_ros.core import (FiniteHorizonStrategy, GameError, SolverError, closed_loop_costs,
+                             gap_sweep,
                              limit_fne, make_game, nash_gap)
 from lqgame_ros.core.gap import Deviation
 from lqgame_ros.gamefile import load_game
@@ -30,7 +32,8 @@ def stage_cost(game, i, x, us, t):
     """Player i's undiscounted stage cost for the list of per-player controls ``us``."""
     y = game.C @ x + sum(game.players[j].D @ us[j] for j in range(game.N))
     e = y - game.players[i].reference.at(t)
-    return 0.5 * (e @ game.players[i].Q @ e + sum(us[j] @ game.players[i].R[j] @ us[j] for j in range(game.N)))
+    return 0.5 * (e @ game.players[i].Q @ e
+                  + sum(us[j] @ game.players[i].R[j] @ us[j] for j in range(game.N)))
 
 
 def others_gain(game, strategy, i, t):
@@ -44,7 +47,10 @@ def others_gain(game, strategy, i, t):
 
 
 def value_iteration(game, strategy, i, x0, stages):
-    """Player i's optimal cost of the ``stages``-stage problem (others fixed), by a backward Riccati pass.
+    """
+    Player i's optimal cost of the ``stages``-stage problem.
+
+    Others fixed; by a backward Riccati pass.
 
     State ``z = [x; 1]``; the stage cost and dynamics are assembled player by
     player from the raw data. Returns the cost and player i's stage-1 gain ``[K L]``.
@@ -105,7 +111,8 @@ def profile_controls(game, strategy, i=None, own=None):
 
 
 def stages_for(game, i, tol=1e-16, K=None):
-    """Stages after which player i's discounted tail is below ``tol`` relative.
+    """
+    Stages after which player i's discounted tail is below ``tol`` relative.
 
     The stage cost settles to a constant (offsets, references), so the tail decays like
     ``(delta max(1, rho)^2)^t`` for the closed loop ``A + B K`` (``K`` stacked, optional).
@@ -121,7 +128,11 @@ def stages_for(game, i, tol=1e-16, K=None):
 # ---------------------------------------------------------------------------
 
 def random_game(seed, time_varying=False, N=None):
-    """A seeded N-player game with multi-input players, D, R^{ij} cross costs and rank-deficient Q."""
+    """
+    Return a seeded N-player game with multi-input players, D.
+
+    R^{ij} cross costs and rank-deficient Q.
+    """
     rng = np.random.default_rng(seed)
     N = N or int(rng.integers(2, 4))
     n = int(rng.integers(2, 5))
@@ -147,9 +158,11 @@ def random_game(seed, time_varying=False, N=None):
         else:
             ref = rng.normal(size=p).tolist()
         players.append(dict(name=names[k], B=(0.7 * rng.normal(size=(n, ms[k]))).tolist(),
-                            D=(0.4 * rng.normal(size=(p, ms[k]))).tolist(), Q=(Mq @ Mq.T + 0.1 * np.eye(p)).tolist(),
+                            D=(0.4 * rng.normal(size=(p, ms[k]))).tolist(),
+                            Q=(Mq @ Mq.T + 0.1 * np.eye(p)).tolist(),
                             R=R, discount=float(rng.uniform(0.6, 0.97)), reference=ref))
-    return make_game(A.tolist(), C.tolist(), players, x0=rng.normal(size=n).tolist(), name=f'random{seed}')
+    return make_game(A.tolist(), C.tolist(), players, x0=rng.normal(size=n).tolist(),
+                     name=f'random{seed}')
 
 
 def random_horizons(game, seed):
@@ -181,7 +194,8 @@ def case_game(kind, what, horizons):
     if kind in ('paper', 'zero', 'three'):
         game = load_game(CONFIG / f'{what}.yaml')
     else:
-        game = random_game(what, time_varying=kind == 'random_tv' or (kind == 'random4' and what % 2 == 1),
+        game = random_game(what, time_varying=kind == 'random_tv'
+                           or (kind == 'random4' and what % 2 == 1),
                            N=4 if kind == 'random4' else None)
         horizons = random_horizons(game, what)
     return game, horizons
@@ -208,7 +222,8 @@ def test_best_response_matches_value_iteration(case):
         assert pg.best_response_cost == pytest.approx(br, rel=1e-9, abs=1e-12)
         assert pg.cost == pytest.approx(J[i], rel=1e-12)
         if strategy.settles_at == 1:  # stage-1 gain of the long problem = the stationary response
-            np.testing.assert_allclose(np.hstack([pg.best_response.K, pg.best_response.L[:, None]]), gain,
+            np.testing.assert_allclose(np.hstack([pg.best_response.K,
+                                                  pg.best_response.L[:, None]]), gain,
                                        rtol=1e-7, atol=1e-9)
         else:
             K1, L1 = pg.best_response.gains(1)
@@ -232,7 +247,8 @@ def test_simulation_no_deviation_beats_the_best_response(case):
     rng = np.random.default_rng(7)
     for i, pg in enumerate(res.players):
         br = pg.best_response
-        S = max(stages_for(game, i, 1e-13, strategy.K), stages_for(game, i, 1e-13, Deviation(game, strategy, i, br).K))
+        S = max(stages_for(game, i, 1e-13, strategy.K),
+                stages_for(game, i, 1e-13, Deviation(game, strategy, i, br).K))
         sim = simulate_cost(game, profile_controls(game, strategy, i, br.control), i, game.x0, S)
         assert sim == pytest.approx(pg.best_response_cost, rel=1e-9, abs=1e-12)
         # the profile's own control reaches J~ in the same simulation
@@ -245,16 +261,19 @@ def test_simulation_no_deviation_beats_the_best_response(case):
         for scale in (1e-1, 1e-3):
             dK = scale * rng.normal(size=br.K.shape)
             dL = scale * rng.normal(size=br.L.shape)
-            kicks = scale * rng.normal(size=(20, br.L.size))   # open-loop kicks in the first 20 stages
+            # open-loop kicks in the first 20 stages
+            kicks = scale * rng.normal(size=(20, br.L.size))
 
             def perturbed(x, t, dK=dK, dL=dL, kicks=kicks):
                 u = br.control(x, t) + dK @ x + dL
                 return u + kicks[t - 1] if t <= len(kicks) else u
-            worse = simulate_cost(game, profile_controls(game, strategy, i, perturbed), i, game.x0, S)
+            worse = simulate_cost(game, profile_controls(game, strategy, i, perturbed), i, game.x0,
+                                  S)
             assert worse >= pg.best_response_cost * (1 - 1e-12)
 
 
-@pytest.mark.parametrize('name', ['paper_example', 'paper_example_zero_reference', 'three_players'])
+@pytest.mark.parametrize('name',
+                         ['paper_example', 'paper_example_zero_reference', 'three_players'])
 def test_gap_is_zero_at_the_limiting_fne(name):
     game = load_game(CONFIG / f'{name}.yaml')
     res = nash_gap(game, [math.inf] * game.N)
@@ -287,7 +306,8 @@ def test_paper_example_gap_shrinks_with_the_horizon():
     for T in (1, 3, 17):
         res = nash_gap(game, [T, T])
         j = T - 1
-        # the sweep may run the compiled recursion, nash_gap the numpy one: equal to rounding of the costs
+        # the sweep may run the compiled recursion, nash_gap the numpy one: equal to rounding of
+        # the costs
         np.testing.assert_allclose(sw.gap[j], res.gap, rtol=1e-9, atol=1e-13 * max(res.cost))
         np.testing.assert_allclose(sw.cost[j], res.cost, rtol=1e-12)
         np.testing.assert_allclose(sw.best_response_cost[j], res.best_response_cost, rtol=1e-12)
@@ -297,7 +317,8 @@ def test_gap_sweep_time_varying_matches_nash_gap():
     game = load_game(CONFIG / 'three_players.yaml')
     sw = gap_sweep(game, [1, 4, 9])
     for j, T in enumerate((1, 4, 9)):
-        # one shared recursion (references as maps) against a profile built alone: equal to rounding
+        # one shared recursion (references as maps) against a profile built alone: equal to
+        # rounding
         np.testing.assert_allclose(sw.gap[j], nash_gap(game, [T] * 3).gap, rtol=1e-9)
 
 
@@ -315,7 +336,8 @@ def test_undiscounted_player_with_offset_is_refused():
     players = [dict(pl) for pl in raw['players']]
     players[1]['discount'] = 1.0
     g1 = make_game(raw['A'], raw['C'], players, x0=raw['x0'])
-    with pytest.raises(GameError, match=r'^players\[1\]\.discount: is 1 .*; give it a discount below 1'):
+    with pytest.raises(GameError,
+                       match=r'^players\[1\]\.discount: is 1 .*; give it a discount below 1'):
         nash_gap(g1, [5, 5])
 
 
@@ -333,9 +355,12 @@ def test_undiscounted_zero_reference_is_exact():
 
 
 def test_unobservable_unstable_mode_is_refused():
-    # the second state grows (A = 1.2) and no cost sees it: the DARE's stabilising solution is no optimum
-    players = [dict(name='p1', B=[[1.0], [0.0]], D=[[0.0]], Q=[[1.0]], R={'p1': 1.0}, discount=0.9),
-               dict(name='p2', B=[[0.0], [1.0]], D=[[0.0]], Q=[[1.0]], R={'p2': 1.0}, discount=0.9)]
+    # the second state grows (A = 1.2) and no cost sees it: the DARE's stabilising solution is no
+    # optimum
+    players = [dict(name='p1', B=[[1.0], [0.0]], D=[[0.0]], Q=[[1.0]], R={'p1': 1.0},
+                    discount=0.9),
+               dict(name='p2', B=[[0.0], [1.0]], D=[[0.0]], Q=[[1.0]], R={'p2': 1.0},
+                    discount=0.9)]
     game = make_game([[0.5, 0.0], [0.0, 1.2]], [[1.0, 0.0]], players, x0=[1.0, 1.0])
     with pytest.raises(SolverError, match='does not reach'):
         nash_gap(game, [3, 3])

@@ -1,4 +1,5 @@
-"""Every shell command printed in README.md and docs/*.md runs as printed and exits 0.
+"""
+Every shell command printed in README.md and docs/*.md runs as printed and exits 0.
 
 What counts as a command:
 
@@ -48,25 +49,30 @@ RUNNABLE = ('sh', 'bash', 'console')
 BLOCK_TIMEOUT = 300
 # what a document's commands leave in its working directory: proof that they did their work
 LEAVES = {
-    'README.md': ['runs/demo-*/metadata.yaml', 'figure1.png', 'figure2.png', 'figure2_gap.png', 'my_game.yaml',
-                  'runs/my_game/metadata.yaml', 'sweep.json', 'gap.png', 'horizons.png', 'runs/paper/metadata.yaml',
-                  'runs/noisy/metadata.yaml', 'logs/noisy/key.hex', 'runs/nodes/metadata.yaml', 'run.png'],
+    'README.md': ['runs/demo-*/metadata.yaml', 'figure1.png', 'figure2.png', 'figure2_gap.png',
+                  'my_game.yaml',
+                  'runs/my_game/metadata.yaml', 'sweep.json', 'gap.png', 'horizons.png',
+                  'runs/paper/metadata.yaml',
+                  'runs/noisy/metadata.yaml', 'logs/noisy/key.hex', 'runs/nodes/metadata.yaml',
+                  'run.png'],
 }
 # after a document's commands, in its working directory: JSON whose keys docs/cli.md must name
 JSON_AFTER = {
     'README.md': {'evaluate': 'lqgame evaluate runs/noisy --key-file logs/noisy/key.hex --json',
-                  'run': 'lqgame run config/paper_example.yaml --stages 5 --noise 0.1 --record runs/json --json'},
+                  'run': 'lqgame run config/paper_example.yaml --stages 5 --noise 0.1 --record '
+                         'runs/json --json'},
 }
 
 
 def blocks(doc):
     """``[(line number, language, text)]`` of every fenced block of ``doc``."""
     text = (ROOT / doc).read_text(encoding='utf-8')
-    return [(text.count('\n', 0, m.start()) + 1, m.group(1), m.group(2)) for m in FENCE.finditer(text)]
+    return [(text.count('\n', 0, m.start()) + 1, m.group(1), m.group(2))
+            for m in FENCE.finditer(text)]
 
 
 def console_commands(text):
-    """The commands of a ```console block: each ``$ `` line with its ``\\`` continuations."""
+    """Return the commands of a ```console block: each ``$ `` line with its ``\\`` continuations."""
     commands, current = [], None
     for line in text.splitlines():
         if current is not None:
@@ -111,7 +117,11 @@ def _write(path, text, mode=0o755):
 
 
 def shell_env(work):
-    """The working directory's stand-ins (see the module docstring) and the environment to run in."""
+    """
+    Return the working directory's stand-ins.
+
+    See the module docstring; and the environment to run in.
+    """
     bindir = work / '.venv' / 'bin'
     py = sys.executable
     _write(bindir / 'lqgame', f'#!/bin/sh\nexec "{py}" -m lqgame_ros.cli "$@"\n')
@@ -131,7 +141,8 @@ exec "{make}" -f "{ROOT}/Makefile" PY="{py}" STAMP= "$@"
     for name in ('config', 'examples'):
         (work / name).symlink_to(ROOT / name)
     env = dict(os.environ)
-    env.update(PATH=f'{bindir}{os.pathsep}{real_path}', OPENBLAS_NUM_THREADS='1', OMP_NUM_THREADS='1',
+    env.update(PATH=f'{bindir}{os.pathsep}{real_path}', OPENBLAS_NUM_THREADS='1',
+               OMP_NUM_THREADS='1',
                PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get('PYTHONPATH')])),
                ROS_LOG_DIR=str(work / 'ros_logs'), PYTHONUNBUFFERED='1')
     env.pop('MAKEFLAGS', None)
@@ -141,22 +152,27 @@ exec "{make}" -f "{ROOT}/Makefile" PY="{py}" STAMP= "$@"
 
 def run_script(script, work, env, where):
     proc = subprocess.Popen(['bash', '-e', '-o', 'pipefail', '-c', script], cwd=work, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
     try:
         out, err = proc.communicate(timeout=BLOCK_TIMEOUT)
     except subprocess.TimeoutExpired:
         stop_processes([proc])
         out, err = proc.communicate()
-        pytest.fail(f'{where}: still running after {BLOCK_TIMEOUT} s:\n{script}\n{out[-2000:]}\n{err[-2000:]}')
+        pytest.fail(
+            f'{where}: still running after {BLOCK_TIMEOUT} '
+            f's:\n{script}\n{out[-2000:]}\n{err[-2000:]}')
     finally:
         stop_processes([proc])   # what the script left in its process group
     assert_gone([proc.pid])
-    assert proc.returncode == 0, (f'{where}: exit {proc.returncode}\n$ {script}\n--- stdout\n{out[-3000:]}'
+    assert proc.returncode == 0, (f'{where}: exit {proc.returncode}\n$ {script}\n--- '
+                                  f'stdout\n{out[-3000:]}'
                                   f'\n--- stderr\n{err[-3000:]}')
     return out
 
 
-@pytest.mark.parametrize('doc', [pytest.param(d, marks=[pytest.mark.slow] if d in SLOW_DOCS else [])
+@pytest.mark.parametrize('doc', [pytest.param(d, marks=[pytest.mark.slow] if d in SLOW_DOCS
+                                              else [])
                                  for d in DOCS if d not in ELSEWHERE])
 @pytest.mark.timeout(900)
 def test_every_printed_command_runs(doc, tmp_path, record_property):
@@ -181,15 +197,19 @@ def test_every_printed_command_runs(doc, tmp_path, record_property):
     for pattern in LEAVES.get(doc, []):
         assert list(work.glob(pattern)), f'{doc}: its commands wrote no {pattern}'
     for command, out in printed.items():
-        missing = undocumented(actual_keys(json.loads(out), {'p1', 'p2'}), documented_keys(command))
+        missing = undocumented(actual_keys(json.loads(out), {'p1', 'p2'}),
+                               documented_keys(command))
         assert not missing, f'docs/cli.md, lqgame {command}: undocumented JSON keys {missing}'
     record_property('seconds', round(seconds, 1))
     print(f'{doc}: {len(todo)} blocks or commands in {seconds:.1f} s')
 
 
 def test_readme_figures_and_plots_are_runnable_commands():
-    """Every ``lqgame plot`` line of the README is in a block the test above runs; Figure 2 is the
-    paper's example."""
+    """
+    Every ``lqgame plot`` line of the README is in a block the test above runs.
+
+    Figure 2 is the paper's example.
+    """
     shown = [line for _n, lang, text in blocks('README.md') for line in text.splitlines()
              if 'lqgame plot ' in line]
     runnable = command_lines('README.md')
@@ -203,8 +223,11 @@ def test_readme_figures_and_plots_are_runnable_commands():
 
 
 def test_workspace_commands_are_the_ones_test_workspace_runs():
-    """Each command of docs/workspace.md's shell blocks is one that tests/test_workspace.py runs:
-    named in a ``doc_has`` call, or a line of the node block it starts line by line."""
+    """
+    Each command of docs/workspace.md's shell blocks is one that tests/test_workspace.py runs.
+
+    Named in a ``doc_has`` call, or a line of the node block it starts line by line.
+    """
     source = ELSEWHERE['docs/workspace.md'].read_text()
     named = set(re.findall(r"doc_has\('([^']*)'\)", source))
     for line in command_lines('docs/workspace.md'):
@@ -255,11 +278,13 @@ def test_readme_python_blocks_run(tmp_path, monkeypatch):
 
 
 # JSON objects whose keys are data (reasons, topics, event kinds, stages), documented as one entry
-FREE_FORM = ('rejected', 'refused', 'events', 'message_counts', 'duplicates', 'gap_failures', 'notes')
+FREE_FORM = ('rejected', 'refused', 'events', 'message_counts', 'duplicates', 'gap_failures',
+             'notes')
 
 
 def documented_keys(command):
-    """The key paths of the JSON tables in docs/cli.md's section of ``lqgame COMMAND``.
+    """
+    Return the key paths of the JSON tables in docs/cli.md's section of ``lqgame COMMAND``.
 
     In a row's first cell, ```a.b.c```, ```.d``` names ``a.b.c`` and its sibling ``a.b.d``.
     """
@@ -302,14 +327,16 @@ JSON_COMMANDS = {
     'sweep': ['config/paper_example.yaml', '--horizons', '1:5'],
     'gap': ['config/three_players.yaml'],
     'horizons': ['config/paper_example.yaml', '--range', '1:3', '--with-inf'],
-    'bound': ['config/paper_example_zero_reference.yaml', '--horizon', 'p1=10', '--horizon', 'p2=10'],
+    'bound': ['config/paper_example_zero_reference.yaml', '--horizon', 'p1=10', '--horizon',
+              'p2=10'],
 }
 
 
 @pytest.mark.parametrize('command', sorted(JSON_COMMANDS))
 def test_every_json_key_is_in_the_reference(command):
     """Each key ``lqgame COMMAND --json`` prints is in docs/cli.md's table for that command."""
-    out = subprocess.run([sys.executable, '-m', 'lqgame_ros.cli', command, *JSON_COMMANDS[command], '--json'],
+    out = subprocess.run([sys.executable, '-m', 'lqgame_ros.cli', command, *JSON_COMMANDS[command],
+                          '--json'],
                          cwd=ROOT, capture_output=True, text=True, timeout=120,
                          env=dict(os.environ, PYTHONPATH=str(ROOT)))
     assert out.returncode == 0, out.stderr

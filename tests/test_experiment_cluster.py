@@ -1,6 +1,10 @@
-"""``lqgame experiment --scheduler``: the cells on a real Dask cluster (a ``dask scheduler`` and
-``dask worker`` processes on 127.0.0.1, started here), against the local runner of the same spec;
-a worker killed mid-cell, the scheduler killed mid-study, TLS, bad addresses."""
+"""
+``lqgame experiment --scheduler``.
+
+The cells on a real Dask cluster (a ``dask scheduler`` and ``dask worker`` processes on 127.0.0.1,
+started here), against the local runner of the same spec; a worker killed mid-cell, the scheduler
+killed mid-study, TLS, bad addresses.
+"""
 
 import json
 import os

@@ -1,5 +1,9 @@
-"""``lqgame experiment`` through the ROS runtime: a 2 x 2 horizon grid of the paper example, its rerun,
-a seeded noisy cell, and a player killed mid-run under on_timeout=hold."""
+"""
+``lqgame experiment`` through the ROS runtime.
+
+a 2 x 2 horizon grid of the paper example, its rerun, a seeded noisy cell, and a player killed
+mid-run under on_timeout=hold.
+"""
 
 import json
 import os
@@ -46,14 +50,16 @@ def test_every_cell_records_the_finite_horizon_costs(grid):
     _spec, res = grid
     game = load_game(PAPER)
     assert res.ran == 4 and res.skipped == 0 and res.runs_per_minute > 0
-    assert [r['horizons'] for r in res.rows] == [{'p1': a, 'p2': b} for a in GRID['p1'] for b in GRID['p2']]
+    assert [r['horizons'] for r in res.rows] == [{'p1': a, 'p2': b} for a in GRID['p1']
+                                                 for b in GRID['p2']]
     for row in res.rows:
         assert row['ok'] and row['outcome'] == 'completed' and row['stages'] == STAGES, row
         h = row['horizons']
         g = game.with_horizons(h)
         truth = simulate(g, FiniteHorizonStrategy(g, h), STAGES).cost
         for i, name in enumerate(game.names):
-            assert rel_close(row['costs'][name], truth[i], 1e-9), (h, name, row['costs'][name], truth[i])
+            assert rel_close(row['costs'][name], truth[i], 1e-9), (h, name, row['costs'][name],
+                                                                   truth[i])
         gap = nash_gap(g)
         assert row['epsilon'] == pytest.approx(gap.epsilon, rel=1e-12)
         assert evaluate(row['record']).stages == STAGES
@@ -80,31 +86,39 @@ def test_a_rerun_skips_every_finished_cell(grid, capsys):
 @pytest.mark.timeout(300)
 def test_a_seeded_noisy_cell_reproduces_and_a_killed_player_is_held(tmp_path, capsys):
     faults = [None, {'player': 'p2', 'stage': 20, 'action': 'kill'}]
-    spec = _write(tmp_path / 'noisy.yaml', horizons={'p1': [3], 'p2': [8]}, seeds=[7], noise=[0.05],
-                  on_timeout=['hold'], faults=faults, rate_hz=30, output='a')   # paced: the kill lands mid-run
+    spec = _write(tmp_path / 'noisy.yaml', horizons={'p1': [3], 'p2': [8]}, seeds=[7],
+                  noise=[0.05],
+                  # paced: the kill lands mid-run
+                  on_timeout=['hold'], faults=faults, rate_hz=30, output='a')
     code, first, err = _cli(capsys, spec)
     noisy, killed = first['runs']
     assert noisy['ok'] and noisy['fault'] is None and noisy['seed'] == 7, (noisy, err)
-    assert noisy['expected_costs'] and all(np.isfinite(v) for v in noisy['expected_costs'].values())
+    assert noisy['expected_costs'] and all(np.isfinite(v)
+                                           for v in noisy['expected_costs'].values())
     assert killed['fault'] == faults[1] and 20 <= killed['fault_injected_at'] < STAGES, killed
-    assert killed['outcome'] == 'completed_with_faults' and not killed['ok'] and killed['stages'] == STAGES
+    assert killed['outcome'] == 'completed_with_faults' and not killed['ok'] and killed[
+        'stages'] == STAGES
     held = [f['stage'] for f in killed['faults']]
-    assert held == list(range(held[0], STAGES + 1)) and held[0] > 20, killed['faults']  # from the kill on
+    # from the kill on
+    assert held == list(range(held[0], STAGES + 1)) and held[0] > 20, killed['faults']
     assert all(f['player'] == 'p2' and f['policy'] == 'hold' for f in killed['faults'])
     p2_lines = [line for line in killed['fault_ranges'] if line.startswith('p2 ')]
     assert p2_lines == [p2_lines[0]] and f'stages {held[0]}-{STAGES}' in p2_lines[0], p2_lines
     assert code == 0, err  # a fault cell that completed with its faults is what was asked for
-    again = _write(tmp_path / 'again.yaml', horizons={'p1': [3], 'p2': [8]}, seeds=[7, 8], noise=[0.05],
+    again = _write(tmp_path / 'again.yaml', horizons={'p1': [3], 'p2': [8]}, seeds=[7, 8],
+                   noise=[0.05],
                    on_timeout=['hold'], output='b', reuse_players=True)
     code, second, err = _cli(capsys, again, '--jobs', '1')
     assert code == 0, err
     seven, eight = second['runs']
     assert seven['costs'] == noisy['costs']  # the same seed: the same run, exactly
-    assert eight['players_kept'] == ['p1', 'p2']  # one worker: its players re-bound to the second run
+    # one worker: its players re-bound to the second run
+    assert eight['players_kept'] == ['p1', 'p2']
     game = load_game(PAPER).with_horizons({'p1': 3, 'p2': 8})
     strategy = FiniteHorizonStrategy(game, {'p1': 3, 'p2': 8})
     for row in (seven, eight):
-        truth = simulate_noisy(game, strategy, Disturbance(game, 0.05, seed=row['seed']).samples(STAGES)).cost
+        truth = simulate_noisy(game, strategy,
+                               Disturbance(game, 0.05, seed=row['seed']).samples(STAGES)).cost
         for i, name in enumerate(game.names):
             assert rel_close(row['costs'][name], truth[i], 1e-9), (row['seed'], name)
     assert seven['costs'] != eight['costs']
@@ -112,9 +126,14 @@ def test_a_seeded_noisy_cell_reproduces_and_a_killed_player_is_held(tmp_path, ca
 
 @pytest.mark.timeout(300)
 def test_a_paused_player_comes_back(tmp_path, capsys):
-    """SIGSTOP for 0.7 s at stage 10 of a 30 Hz run, on_timeout=zero: late stages, then p2 answers again."""
+    """
+    SIGSTOP for 0.7 s at stage 10 of a 30 Hz run, on_timeout=zero.
+
+    Late stages, then p2 answers again.
+    """
     fault = {'player': 'p2', 'stage': 10, 'action': 'pause', 'seconds': 0.7}
-    spec = _write(tmp_path / 'pause.yaml', horizons={'p1': [3], 'p2': [8]}, on_timeout=['zero'], faults=[fault],
+    spec = _write(tmp_path / 'pause.yaml', horizons={'p1': [3], 'p2': [8]}, on_timeout=['zero'],
+                  faults=[fault],
                   rate_hz=30, output='out')
     code, payload, err = _cli(capsys, spec)
     row, = payload['runs']
@@ -123,7 +142,8 @@ def test_a_paused_player_comes_back(tmp_path, capsys):
     assert row['outcome'] == 'completed_with_faults' and row['stages'] == STAGES
     late = [f['stage'] for f in row['faults'] if f['player'] == 'p2']
     assert late and all(f['policy'] == 'zero' for f in row['faults'])
-    # p1 at most on a stage p2 missed too (a stopped process can hold Fast DDS's shared memory: docs/reliability.md)
+    # p1 at most on a stage p2 missed too (a stopped process can hold Fast DDS's shared memory:
+    # docs/reliability.md)
     assert {f['stage'] for f in row['faults'] if f['player'] != 'p2'} <= set(late), row['faults']
     assert late[0] > 10 and late[-1] < STAGES, late  # p2 answered again before the end
 

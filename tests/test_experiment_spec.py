@@ -1,5 +1,9 @@
-"""Experiment specs (ROS-free): one validator, one line per error (``<key>: <fact>; <fix>``, exit 2),
-the grid of cells, the results files and the heatmap from rows."""
+"""
+Experiment specs (ROS-free).
+
+One validator, one line per error (``<key>: <fact>; <fix>``, exit 2), the grid of cells, the
+results files and the heatmap from rows.
+"""
 
 import csv
 import json
@@ -15,7 +19,8 @@ from lqgame_ros.experiment import (CellQueue, Fault, SpecError, cells, finished_
 from pathlib import Path
 
 PAPER = Path(__file__).resolve().parents[1] / 'config' / 'paper_example.yaml'
-BASE = {'game': str(PAPER), 'stages': 60, 'horizons': {'p1': [3, 8], 'p2': [3, 8]}, 'output': 'out'}
+BASE = {'game': str(PAPER), 'stages': 60, 'horizons': {'p1': [3, 8], 'p2': [3, 8]},
+        'output': 'out'}
 
 
 def spec_of(tmp_path, **changes):
@@ -31,21 +36,30 @@ def spec_of(tmp_path, **changes):
     ({'horizons': None}, 'horizons: is required; give player -> list of horizons'),
     ({'stages': 0}, 'stages: must be a positive integer, got 0; e.g. stages: 60'),
     ({'horizons': {'p3': [1]}}, 'horizons.p3: names no player; the game has p1, p2'),
-    ({'horizons': {'P1': [1]}}, "horizons.P1: names no player; did you mean 'p1'? (the game has p1, p2)"),
-    ({'horizons': {'p1': [3, 3]}}, 'horizons.p1: repeats a horizon (3, 3); give each horizon once'),
+    ({'horizons': {'P1': [1]}},
+     "horizons.P1: names no player; did you mean 'p1'? (the game has p1, p2)"),
+    ({'horizons': {'p1': [3, 3]}},
+     'horizons.p1: repeats a horizon (3, 3); give each horizon once'),
     ({'horizons': {'p1': [0]}}, 'horizons.p1[0]: must be a positive integer or "inf", got 0'),
     ({'horizons': {'p1': []}}, 'horizons.p1: is an empty list; give at least one value'),
     ({'seeds': [1, -2]}, 'seeds[1]: must be an integer >= 0, got -2; e.g. seeds: [1, 2, 3]'),
     ({'noise': [-0.1]}, 'noise[0]: a standard deviation must be >= 0, got -0.1'),
     ({'noise': [[0.1, 0.2]]}, 'noise[0]:'),
-    ({'on_timeout': ['hodl']}, "on_timeout[0]: must be one of abort, hold, zero, got 'hodl'; did you mean 'hold'?"),
-    ({'faults': [{'player': 'p2', 'stage': 100}]}, 'faults[0].stage: must be an integer in 1..60 (the stages), got 100'),
-    ({'faults': [{'player': 'p9', 'stage': 5}]}, "faults[0].player: must name a player, got 'p9'; the game has p1, p2"),
-    ({'faults': [{'player': 'p2', 'stage': 5, 'acton': 'kill'}]}, "faults[0].acton: is no fault key; did you mean 'action'?"),
-    ({'faults': [{'player': 'p2', 'stage': 5, 'action': 'stop'}]}, 'faults[0].action: must be kill or pause'),
-    ({'faults': [{'player': 'p2', 'stage': 5, 'seconds': 2}]}, 'faults[0].seconds: is only for action: pause'),
-    ({'timeout_s': -1}, 'timeout_s: must be a positive number of seconds, got -1; seconds to wait for each control, '
-                        'e.g. timeout_s: 10'),
+    ({'on_timeout': ['hodl']},
+     "on_timeout[0]: must be one of abort, hold, zero, got 'hodl'; did you mean 'hold'?"),
+    ({'faults': [{'player': 'p2', 'stage': 100}]},
+     'faults[0].stage: must be an integer in 1..60 (the stages), got 100'),
+    ({'faults': [{'player': 'p9', 'stage': 5}]},
+     "faults[0].player: must name a player, got 'p9'; the game has p1, p2"),
+    ({'faults': [{'player': 'p2', 'stage': 5, 'acton': 'kill'}]},
+     "faults[0].acton: is no fault key; did you mean 'action'?"),
+    ({'faults': [{'player': 'p2', 'stage': 5, 'action': 'stop'}]},
+     'faults[0].action: must be kill or pause'),
+    ({'faults': [{'player': 'p2', 'stage': 5, 'seconds': 2}]},
+     'faults[0].seconds: is only for action: pause'),
+    ({'timeout_s': -1},
+     'timeout_s: must be a positive number of seconds, got -1; seconds to wait for each control, '
+     'e.g. timeout_s: 10'),
     ({'executor': 'multi'}, 'executor: must be one of single, events'),
     ({'jobs': 0}, 'jobs: must be a positive integer, got 0'),
     ({'run_timeout_s': 'soon'}, "run_timeout_s: must be a positive number of seconds, got 'soon'"),
@@ -83,7 +97,8 @@ def test_not_a_mapping_and_bad_yaml(tmp_path):
 
 def test_the_grid_is_every_combination_in_a_fixed_order(tmp_path):
     spec = load_spec(spec_of(tmp_path, seeds=[1, 2], noise=[0.05], on_timeout=['hold'],
-                             faults=[None, {'player': 'p2', 'stage': 10, 'action': 'pause', 'seconds': 0.5}],
+                             faults=[None, {'player': 'p2', 'stage': 10, 'action': 'pause',
+                                            'seconds': 0.5}],
                              horizons={'p1': [3, 'inf']}))
     grid = cells(spec)
     assert len(grid) == 2 * 1 * 2 * 2  # p1 (3, inf) x p2 (the game file's 20) x seeds x faults
@@ -97,10 +112,12 @@ def test_the_grid_is_every_combination_in_a_fixed_order(tmp_path):
 def _fake_rows(spec):
     rows = []
     for k, c in enumerate(cells(spec)):
-        rows.append({'cell': c.slug(), **json.loads(c.key()), 'outcome': 'completed', 'ok': True, 'stages': 60,
+        rows.append({'cell': c.slug(), **json.loads(c.key()), 'outcome': 'completed', 'ok': True,
+                     'stages': 60,
                      'faults': [], 'costs': {'p1': 30.0 + k, 'p2': 10.0 + 2 * k},
                      'analytic_costs': {'p1': 31.0, 'p2': 11.0}, 'gap': {'p1': 0.1, 'p2': 0.01},
-                     'epsilon': 0.1 * (k + 1), 'expected_costs': {}, 'wall_s': 1.0, 'record': None})
+                     'epsilon': 0.1 * (k + 1), 'expected_costs': {}, 'wall_s': 1.0,
+                     'record': None})
     return rows
 
 
@@ -114,7 +131,8 @@ def test_results_files_and_heatmap_from_rows(tmp_path):
     with open(tmp_path / 'out' / 'results.csv', newline='') as fh:
         table = list(csv.DictReader(fh))
     assert [float(r['cost_p2']) for r in table] == [10.0, 12.0, 14.0, 16.0]
-    assert [(r['T_p1'], r['T_p2']) for r in table] == [('3', '3'), ('3', '8'), ('8', '3'), ('8', '8')]
+    assert [(r['T_p1'], r['T_p2']) for r in table] == [('3', '3'), ('3', '8'), ('8', '3'),
+                                                       ('8', '8')]
     png = write_heatmap(spec, rows)
     assert Path(png).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     one = load_spec(spec_of(tmp_path, horizons={'p1': [3], 'p2': [8]}))
@@ -131,7 +149,8 @@ def test_a_worker_takes_the_cell_that_keeps_its_players(tmp_path):
     queue = CellQueue(cells(spec))
     assert queue.take({}).horizon_map == {'p1': 3, 'p2': 3}  # nothing up: grid order
     assert queue.take({'p1': 8, 'p2': 8}).horizon_map == {'p1': 8, 'p2': 8}
-    assert queue.take({'p1': 8, 'p2': 3}).horizon_map == {'p1': 8, 'p2': 3}  # keeps both, though later
+    # keeps both, though later
+    assert queue.take({'p1': 8, 'p2': 3}).horizon_map == {'p1': 8, 'p2': 3}
     assert queue.take({'p1': 9, 'p2': 9}).horizon_map == {'p1': 3, 'p2': 8}
     queue.close()
     assert queue.take({}) is None

@@ -1,5 +1,9 @@
-"""Statistics over seeds (ROS-free): the rows of a noisy grid computed through the core, and the
-95% intervals of every cell against the closed-form expected cost."""
+"""
+Statistics over seeds (ROS-free).
+
+The rows of a noisy grid computed through the core, and the 95% intervals of every cell against the
+closed-form expected cost.
+"""
 
 from pathlib import Path
 

@@ -40,7 +40,8 @@ def test_scattered_ranges_of_one_player_are_one_line():
     (r,) = summarise_faults(faults)
     assert (r.count, r.runs, r.first, r.last, r.longest) == (len(stages), 5, 3, 10000, (24, 10000))
     assert fault_range_text(r, hint=False) == (
-        'p2 missed 9981 stages in 5 runs from stage 3 to 10000 (the longest 24-10000, 9977 stages, '
+        'p2 missed 9981 stages in 5 runs from stage 3 to 10000 (the longest 24-10000, 9977 '
+        'stages, '
         'late); hold applied [-1.08]')
     assert r.payload()['runs'] == 5
     assert len(summarise_faults(_faults('p2', [1, 5]))) == 2
@@ -51,7 +52,8 @@ def test_run_lines_fit_the_policy_in_force(tmp_path):
     log.write_text('')
     held = run_fault_lines(_faults('p2', range(10, 10001)), {'lqgame_player_p2': -9}, (),
                            str(tmp_path))
-    assert held == ['p2 missed stages 10-10000 (9991 stages, timeout; its process exited with -9); '
+    assert held == ['p2 missed stages 10-10000 (9991 stages, timeout; its process exited with '
+                    '-9); '
                     f'hold applied [-1.08]; why p2 stopped: its log {log}']
     (aborted,) = run_fault_lines(_faults('p2', [4], policy='abort'))
     assert aborted == ('p2 missed stage 4 (timeout); aborted; a slow or stopped player: raise '
@@ -83,11 +85,16 @@ def test_external_players_horizon_is_said_beside_the_one_asked_for():
 
 
 def test_a_node_that_cannot_start_is_named_in_one_line():
-    """The plant's start-up fault naming a node (its failed message): that node's line, no range."""
+    """
+    The plant's start-up fault naming a node (its failed message).
+
+    That node's line, no range.
+    """
     fault = {'player': None, 'stage': 0, 'reason': 'startup', 'node': 'lqgame_recorder',
              'cause': 'output', 'detail': 'output: runs/x already exists', 'missing': []}
     (line,) = run_fault_lines([fault])
-    assert line.startswith('lqgame_recorder cannot start (output): output: runs/x already exists; ')
+    assert line.startswith(
+        'lqgame_recorder cannot start (output): output: runs/x already exists; ')
     horizon = dict(fault, player='p2', node='lqgame_player_p2', cause='horizon',
                    detail='hello with horizon 7, the run asked for 8')
     assert fault_ranges([horizon]) == []

@@ -33,7 +33,11 @@ def diverging(tmp_path):
 
 
 def _radius(path):
-    """The spectral radius of A + B K with B = 0: A's own, by numpy (independent of the code)."""
+    """
+    Return the spectral radius of A + B K with B = 0: A's own, by numpy.
+
+    Independent of the code.
+    """
     return float(np.max(np.abs(np.linalg.eigvals(load_game(path).A))))
 
 

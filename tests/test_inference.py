@@ -31,7 +31,8 @@ RUN = 'rinfer'
 
 
 def record(path, game_path, played, announced, stages=40, noise=0.0, seed=0, beliefs=None):
-    """Write a run of ``played`` (announcing ``announced``); return the game.
+    """
+    Write a run of ``played`` (announcing ``announced``); return the game.
 
     ``beliefs`` (player -> Game): those players plan with their model, which
     the recording keeps as the recorder does (metadata ``lqgame_beliefs``).

@@ -1,4 +1,8 @@
-"""Ctrl-C on the documented command lines is an interruption: "interrupted", exit 130, recording kept."""
+"""
+Ctrl-C on the documented command lines is an interruption.
+
+"interrupted", exit 130, recording kept.
+"""
 
 import os
 import re
@@ -19,9 +23,10 @@ README = ROOT / 'README.md'
 
 
 def _readme_external_player_line():
-    """The README's one-liner that backgrounds ``lqgame run`` beside an external player."""
+    """Return the README's one-liner that backgrounds ``lqgame run`` beside an external player."""
     lines = [line for line in README.read_text().splitlines()
-             if line.startswith("lqgame domain -- bash -c 'lqgame run") and '--external-player' in line]
+             if line.startswith("lqgame domain -- bash -c 'lqgame run")
+             and '--external-player' in line]
     assert len(lines) == 1, lines
     return lines[0]
 
@@ -35,7 +40,11 @@ def _wait_for(predicate, proc, what):
 
 @pytest.mark.timeout(300)
 def test_ctrl_c_on_the_readme_external_player_line_is_an_interruption(tmp_path):
-    """The backgrounded run takes Ctrl-C (a shell's ``cmd &`` ignores SIGINT): no fault reported."""
+    """
+    The backgrounded run takes Ctrl-C (a shell's ``cmd &`` ignores SIGINT).
+
+    No fault reported.
+    """
     line = _readme_external_player_line()
     record, logs = tmp_path / 'rec', tmp_path / 'logs'
     long_run = line.replace('--stages 60', f'--stages 100000 --rate 20 --record {record} '
@@ -53,7 +62,8 @@ def test_ctrl_c_on_the_readme_external_player_line_is_an_interruption(tmp_path):
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         plant_log = logs / 'lqgame_plant.log'
-        _wait_for(lambda: plant_log.exists() and ': starting' in plant_log.read_text(errors='replace'),
+        _wait_for(lambda: plant_log.exists()
+                  and ': starting' in plant_log.read_text(errors='replace'),
                   proc, 'the run started')
         os.killpg(proc.pid, signal.SIGINT)
         out, err = proc.communicate(timeout=240)   # the run holds the pipes until it has ended

@@ -1,4 +1,8 @@
-"""Which node's exit ends a run, decided by the launcher without starting any process (ROS-free)."""
+"""
+Which node's exit ends a run, decided by the launcher without starting any process.
+
+ROS-free.
+"""
 
 import pytest
 
@@ -21,12 +25,15 @@ class _Proc:
 @pytest.mark.parametrize('name, code, started, done, fails', [
     # the recorder closed the recording after 'done' with a stream short of its last stage (exit 3)
     (wire.RECORDER_NODE, wire.EXIT_FAULTS, True, True, False),
-    (wire.RECORDER_NODE, wire.EXIT_FAULTS, True, False, True),   # before the plant's end: a failure
+    # before the plant's end: a failure
+    (wire.RECORDER_NODE, wire.EXIT_FAULTS, True, False, True),
     (wire.RECORDER_NODE, 1, True, True, True),                   # a crash loses the recording
     (wire.RECORDER_NODE, 0, True, True, False),
     ('lqgame_player_p1', 0, True, True, False),                  # players leave on 'done'
-    ('lqgame_player_p1', -9, True, False, False),                # mid-run: the plant's on_timeout decides
-    ('lqgame_player_p1', -9, False, False, True),                # during the handshake: it blocks the start
+    # mid-run: the plant's on_timeout decides
+    ('lqgame_player_p1', -9, True, False, False),
+    # during the handshake: it blocks the start
+    ('lqgame_player_p1', -9, False, False, True),
 ])
 def test_which_exit_ends_a_run(tmp_path, name, code, started, done, fails):
     launch = Launch(PAPER, 10)

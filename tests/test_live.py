@@ -1,4 +1,5 @@
-"""The live view without ROS: addresses, the derived channels, the served messages, bad input.
+"""
+The live view without ROS: addresses, the derived channels, the served messages, bad input.
 
 The ROS runs (a Foxglove client against ``lqgame run --foxglove``, ``lqgame watch``, ``lqgame
 replay --foxglove``) are in tests/test_live_ros.py.
@@ -44,7 +45,7 @@ def cli(*args, env=None):
 
 @pytest.fixture
 def busy_port():
-    """A port this host listens on (in use)."""
+    """Return a port this host listens on (in use)."""
     sock = socket.socket()
     sock.bind(('127.0.0.1', 0))
     sock.listen()
@@ -147,7 +148,7 @@ def test_watch_with_a_port_in_use_or_a_bad_address_exits_2(busy_port):
 
 @pytest.fixture
 def no_sdk(tmp_path):
-    """An environment whose ``import foxglove`` fails, as where the SDK is not installed."""
+    """Return an environment whose ``import foxglove`` fails, as where the SDK is not installed."""
     fake = tmp_path / 'hide' / 'foxglove'
     fake.mkdir(parents=True)
     (fake / '__init__.py').write_text("raise ImportError(\"No module named 'foxglove'\")\n")
@@ -292,7 +293,11 @@ def string_cdr(text):
 
 
 def _run_messages(game, run, key, S=5):
-    """The messages of an S-stage run of ``game`` (the plant's and the players' encodings)."""
+    """
+    Return the messages of an S-stage run of ``game``.
+
+    The plant's and the players' encodings.
+    """
     text = dumps_game(game)
 
     def status(kind, **fields):

@@ -1,4 +1,5 @@
-"""The live view with real ROS processes and a real Foxglove client (@foxglove/ws-protocol).
+"""
+The live view with real ROS processes and a real Foxglove client (@foxglove/ws-protocol).
 
 A client speaking the SDK's subprotocol (``foxglove.sdk.v1``) connects to ``lqgame run
 --foxglove``, ``lqgame watch`` and ``lqgame replay --foxglove`` and decodes what it receives with
@@ -107,8 +108,10 @@ def final_costs(lines):
 
 @pytest.fixture(scope='module')
 def served_run(tmp_path_factory):
-    """``lqgame run config/paper_example.yaml --stages 200 --rate 20 --foxglove 127.0.0.1:PORT``
-    with a client connected from the start; ``(recording, client lines, run JSON)``."""
+    """
+    ``lqgame run config/paper_example.yaml --stages 200 --rate 20 --foxglove 127.0.0.1:PORT``
+    with a client connected from the start; ``(recording, client lines, run JSON)``.
+    """
     tmp = tmp_path_factory.mktemp('served')
     port = free_port()
     client = Client(port, tmp / 'client.jsonl')
@@ -181,7 +184,7 @@ def test_message_times_are_stage_times_at_the_runs_rate(served_run):
 
 
 def _field(schema_text, field):
-    """The type of ``field`` in the first message of a ros2msg definition, or None."""
+    """Return the type of ``field`` in the first message of a ros2msg definition, or None."""
     for line in schema_text.split('\n=====')[0].splitlines():
         parts = line.split('#')[0].split()
         if len(parts) >= 2 and parts[1] == field:
@@ -308,8 +311,12 @@ def test_replay_on_a_port_in_use_exits_2(served_run):
 
 
 def test_watch_serves_nodes_started_by_hand(tmp_path):
-    """``lqgame watch`` on a domain where the recorder, the players and the plant were started by
-    hand (the plant told to wait for the watcher, as it waits for the recorder)."""
+    """
+    ``lqgame watch`` on a domain where the recorder.
+
+    The players and the plant were started by hand (the plant told to wait for the watcher, as it
+    waits for the recorder).
+    """
     from lqgame_ros.launcher import isolated_domain
 
     port, stages = free_port(), 40
@@ -376,8 +383,12 @@ def test_watch_serves_nodes_started_by_hand(tmp_path):
 
 
 def test_an_authenticated_run_serves_signed_messages_only(tmp_path):
-    """``lqgame run --authenticate --foxglove``: the watcher takes the run's key; every stage is
-    served and every vector served carries the run's MAC (refusals: tests/test_live.py)."""
+    """
+    ``lqgame run --authenticate --foxglove``: the watcher takes the run's key.
+
+    Every stage is served and every vector served carries the run's MAC (refusals:
+    tests/test_live.py).
+    """
     from lqgame_ros.protocol.auth import read_key_file, vector_mac
     from lqgame_ros.protocol.codec import parse_frame
 

@@ -334,7 +334,11 @@ def test_fault_ranges_group_consecutive_stages_per_player():
 # --------------------------------------------------------------------------- velocity and effort
 
 def _with_velocity(data, values):
-    """The CDR of a codec's JointState (empty velocity and effort) with ``velocity`` values."""
+    """
+    Return the CDR of a codec's JointState.
+
+    Empty velocity and effort; with ``velocity`` values.
+    """
     import struct
     head, body = bytes(data[:4]), bytes(data[4:])
     off = len(body) - 8  # the velocity and effort counts, both 0

@@ -1,4 +1,5 @@
-"""The lockstep path's raw CDR: ``VectorCodec`` and the Fast DDS profile of the launcher.
+"""
+The lockstep path's raw CDR: ``VectorCodec`` and the Fast DDS profile of the launcher.
 
 The plant and the players publish their vectors as CDR bytes filled into a
 template and take them raw; a message that is not byte for byte what our
@@ -50,7 +51,8 @@ def vector_msg(frame, names):
 
 @pytest.mark.parametrize('key', KEYS, ids=['unsigned', 'signed'])
 @pytest.mark.parametrize('topic, sender, run, names', STREAMS)
-def test_encoded_bytes_are_the_joint_state_for_rclpy_wire_and_rosbags(topic, sender, run, names, key):
+def test_encoded_bytes_are_the_joint_state_for_rclpy_wire_and_rosbags(topic, sender, run, names,
+                                                                      key):
     codec = VectorCodec(topic, sender, run, names, key)
     size = len(names)
     values = np.linspace(-1.5, 2.25, size)
@@ -59,10 +61,12 @@ def test_encoded_bytes_are_the_joint_state_for_rclpy_wire_and_rosbags(topic, sen
         msg = deserialize_message(data, JointState)
         mac = None if key is None else vector_mac(key, topic, run, sender, t, values.tolist())
         frame = frame_id(sender, run, mac)
-        assert (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id) == (t, 0, frame)
+        assert (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id) == (t, 0,
+                                                                                         frame)
         assert parse_frame(msg.header.frame_id) == (sender, run, mac)
         assert list(msg.name) == names and list(msg.position) == values.tolist()
-        assert len(msg.velocity) == 0 and len(msg.effort) == 0 and len(msg.name) == len(msg.position)
+        assert len(msg.velocity) == 0 and len(msg.effort) == 0 and len(msg.name) == len(
+            msg.position)
         assert wire.decode_vector(data) == (t, 0, frame, names, tuple(values.tolist()), (0, 0))
     from rosbags.typesys import Stores, get_typestore
     decoded = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr(data, 'sensor_msgs/msg/JointState')
@@ -78,7 +82,8 @@ def test_match_takes_its_own_messages_only(topic, sender, run, names, key):
     values = np.arange(size, dtype=float) + 0.5
     t, got = codec.match(codec.encode(12, values))
     assert t == 12 and got.tolist() == values.tolist()
-    frame = codec.frame if key is None else frame_id(sender, run, vector_mac(key, topic, run, sender, 12, values))
+    frame = codec.frame if key is None else frame_id(sender, run, vector_mac(key, topic, run,
+                                                                             sender, 12, values))
 
     def serialized(**change):
         msg = vector_msg(change.get('frame', frame), change.get('names', names))
@@ -111,7 +116,8 @@ def test_match_takes_its_own_messages_only(topic, sender, run, names, key):
             own = bytearray(codec.encode(12, values))
             own[-9] ^= 0x01  # the last value's lowest mantissa bit: the MAC no longer fits
             others.append(bytes(own))
-        others.append(VectorCodec(topic, sender, run, names, bytes(32)).encode(12, values))  # another key
+        # another key
+        others.append(VectorCodec(topic, sender, run, names, bytes(32)).encode(12, values))
     for data in others:
         assert codec.match(data) is None, data
 
@@ -123,7 +129,8 @@ def test_encode_reuses_no_returned_bytes():
     assert wire.decode_vector(first) == (1, 0, 'plant@r1', ['x1', 'x2'], (1.0, 2.0), (0, 0))
 
 
-# --------------------------------------------------------------------------- the shortcut vs the full checks
+# --------------------------------------------------------------------------- the shortcut vs the
+# full checks
 
 PLAYER_SCRIPT = textwrap.dedent("""
     import json, math, sys
@@ -193,7 +200,8 @@ PLAYER_SCRIPT = textwrap.dedent("""
 def _run_script(code, *args):
     env = {k: v for k, v in os.environ.items() if not k.startswith('ROS_')}
     env.setdefault('OPENBLAS_NUM_THREADS', '1')
-    res = subprocess.run([sys.executable, '-c', code, *args], capture_output=True, text=True, env=env, timeout=120,
+    res = subprocess.run([sys.executable, '-c', code, *args], capture_output=True, text=True,
+                         env=env, timeout=120,
                          cwd=ROOT)
     assert res.returncode == 0, res.stderr[-3000:]
     return json.loads(res.stdout.strip().splitlines()[-1])
@@ -206,7 +214,8 @@ def test_player_shortcut_answers_exactly_what_the_full_checks_answer(signed):
     assert out['codec'] == out['typed']
     last = [row[0] for row in out['codec']['trace']]
     assert last == [1, 2, 2, 2, 2, 2, 5, 5, 5, 5, 5, 5, 6]
-    assert out['codec']['trace'][-1][1] == {'stale': 3, 'non-finite': 1, 'stage': 3, 'sender': 1, 'size': 1}
+    assert out['codec']['trace'][-1][1] == {'stale': 3, 'non-finite': 1, 'stage': 3, 'sender': 1,
+                                            'size': 1}
     sent = out['codec']['sent']
     assert [s[0] for s in sent] == [1, 2, 5, 6] and all(s[3] == ['p1.u1'] for s in sent)
     assert all(s[2].startswith('p1@rtest' + ('#' if signed == 'signed' else '')) for s in sent)
@@ -284,7 +293,8 @@ def test_plant_shortcut_applies_exactly_what_the_full_checks_apply(signed):
     assert [p[0] + str(p[1]) for p in res['published']] == ['x1', 'y1', 'x2', 'y2', 'x3', 'y3']
 
 
-# --------------------------------------------------------------------------- the launcher's Fast DDS profile
+# --------------------------------------------------------------------------- the launcher's Fast
+# DDS profile
 
 def test_fastdds_profile_is_written_unless_the_user_has_one(tmp_path):
     env = {'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}
@@ -298,8 +308,10 @@ def test_fastdds_profile_is_written_unless_the_user_has_one(tmp_path):
                 {'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'}):
         before = dict(env)
         assert use_fastdds_profile(env, tmp_path / 'none') is None and env == before
-    env = {'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}  # across hosts: a suppressed NACK would wait for a heartbeat
-    assert use_fastdds_profile(env, tmp_path / 'none', network=True) is None and FASTDDS_PROFILE_ENV not in env
+    # across hosts: a suppressed NACK would wait for a heartbeat
+    env = {'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}
+    assert use_fastdds_profile(env, tmp_path / 'none',
+                               network=True) is None and FASTDDS_PROFILE_ENV not in env
 
 
 @pytest.mark.ros
@@ -313,9 +325,11 @@ def test_launched_nodes_get_the_profile_and_fast_dds_takes_it(tmp_path):
         for name, proc in launch.procs.items():
             with open(f'/proc/{proc.pid}/environ', 'rb') as fh:
                 env = dict(item.split(b'=', 1) for item in fh.read().split(b'\0') if b'=' in item)
-            assert env[FASTDDS_PROFILE_ENV.encode()] == str(logs / 'fastdds_profile.xml').encode(), name
+            assert env[FASTDDS_PROFILE_ENV.encode()] == str(logs
+                                                            / 'fastdds_profile.xml').encode(), name
     finally:
         launch.stop()
-    # Fast DDS names a profile it cannot parse on the node's output (its log): [XMLPARSER Error] ...
+    # Fast DDS names a profile it cannot parse on the node's output (its log): [XMLPARSER Error]
+    # ...
     text = ''.join(p.read_text(errors='replace') for p in logs.glob('lqgame_*.log'))
     assert 'XMLPARSER' not in text, text[-2000:]

@@ -1,4 +1,5 @@
-"""Root cause first: a node that cannot start says why on /lqgame/failed; the plant names it.
+"""
+Root cause first: a node that cannot start says why on /lqgame/failed; the plant names it.
 
 Real node processes (``lqgame node ...``) on a leased domain; each test waits on the processes
 ending, never on a time.

@@ -1,4 +1,5 @@
-"""Every result README.md states is computed here from the program's output (a false claim fails).
+"""
+Every result README.md states is computed here from the program's output (a false claim fails).
 
 Each test reads the claim's numbers out of the README's own text (a regular expression on the
 sentence), computes them with the program, and compares them at the precision printed. The
@@ -25,14 +26,18 @@ ROUNDING = 1e-12   # below this a printed value is rounding noise: it only has t
 
 
 def claim(pattern):
-    """The numbers a README sentence states (``NUM`` in ``pattern`` marks each)."""
+    """Return the numbers a README sentence states (``NUM`` in ``pattern`` marks each)."""
     found = re.search(pattern.replace('NUM', NUMBER), PROSE)
     assert found, f'README.md no longer says: {pattern}'
     return found.groups()
 
 
 def printed(text, value):
-    """True if ``value`` printed as ``text`` is (same digits after the point, or significant digits)."""
+    """
+    Return True if ``value`` printed as ``text`` is.
+
+    Same digits after the point, or significant digits.
+    """
     if 'e' in text:
         mantissa = text.split('e')[0]
         digits = len(mantissa.replace('.', '')) - 1
@@ -49,7 +54,8 @@ def run_json(capsys, *argv):
 
 
 def test_paper_costs():
-    j1, j2 = claim(r'with x1 as it prints it \(three decimals, the file\'s `x0`\) the costs are NUM '
+    j1, j2 = claim(r'with x1 as it prints it \(three decimals, the file\'s `x0`\) the costs are '
+                   r'NUM '
                    r'and NUM')
     costs = limit_fne(load_game(PAPER)).costs()
     assert printed(j1, costs[0]) and printed(j2, costs[1])
@@ -87,8 +93,10 @@ def test_sweep_sentence(capsys):
 
 
 def test_choosing_horizons_sentence():
-    T2, extra, alone = claim(r'in the demo p2, at T = NUM, pays NUM more than at the limit, almost '
-                             r'all of it because p1 looks only 3 stages ahead \(with p1 at the limit '
+    T2, extra, alone = claim(r'in the demo p2, at T = NUM, pays NUM more than at the limit, '
+                             r'almost '
+                             r'all of it because p1 looks only 3 stages ahead \(with p1 at the '
+                             r'limit '
                              r'it pays NUM\)')
     game = load_game(PAPER)
     demo = closed_loop_costs(game, FiniteHorizonStrategy(game, {'p1': 3, 'p2': int(T2)}))
@@ -100,14 +108,19 @@ def test_choosing_horizons_sentence():
 
 
 def _recorded(game, h1, h2, stages):
-    """J^1 over the stages played: the recording equals the simulation (tests/test_runtime_run.py)."""
+    """
+    J^1 over the stages played: the recording equals the simulation.
+
+    Tests/test_runtime_run.py.
+    """
     played = game.with_horizons({'p1': h1, 'p2': h2})
     return simulate(played, FiniteHorizonStrategy(played), stages).cost
 
 
 def test_heatmap_sentence():
     stages, j11, j12, lo, hi, low, high, eps_T, eps_below_at, eps_at = claim(
-        r'over the NUM stages J\^1 = NUM at T\^1 = T\^2 = 1, NUM at T\^1 = 1 and T\^2 = 2, and NUM '
+        r'over the NUM stages J\^1 = NUM at T\^1 = T\^2 = 1, NUM at T\^1 = 1 and T\^2 = 2, and '
+        r'NUM '
         r'to NUM at T\^1 = 1 and any longer T\^2, against NUM to NUM once both horizons reach 8; '
         r'epsilon falls below 1e-6 once both reach NUM \(NUM at NUM\)')
     game, S = load_game(PAPER), int(stages)
@@ -145,7 +158,8 @@ def test_console_blocks_print_what_the_program_prints(command, shown, capsys):
     assert len(a) == len(b), f'{command}:\n{actual}'
     for want, got in zip(a, b):
         if re.fullmatch(r'[-+]?[0-9].*', want) and want[-1].isdigit():
-            if abs(float(want)) < ROUNDING:  # rounding noise (a residual): only its size is a claim
+            # rounding noise (a residual): only its size is a claim
+            if abs(float(want)) < ROUNDING:
                 assert abs(float(got)) < ROUNDING, (command, want, got)
             else:
                 assert got == want, (command, want, got, actual)

@@ -1,5 +1,7 @@
-"""Recorder flow control (wire.py, "Recorder flow control"): the plant never runs more than
-``recorder_window`` stages ahead of what the recorder has written.
+"""
+Recorder flow control (wire.py, "Recorder flow control").
+
+The plant never runs more than ``recorder_window`` stages ahead of what the recorder has written.
 
 Without it the lockstep does not wait for the recorder at all: a recorder that falls more than its
 reader's history depth (1000 samples) behind (a busy machine; here: SIGSTOP) loses stages for good.
@@ -36,9 +38,10 @@ def test_plant_waits_for_a_stopped_recorder_and_the_recording_loses_nothing(tmp_
         stopped_at = launch.stage
         os.kill(pid, signal.SIGSTOP)
         try:
-            # the plant runs ahead of the stopped recorder by its window (256 stages past the last progress
-            # the recorder reported), then holds: wait until its stage (reported every 0.2 s) has not moved
-            # for 2 s (well within timeout_s = 10 s, after which it would go on alone)
+            # the plant runs ahead of the stopped recorder by its window (256 stages past the last
+            # progress the recorder reported), then holds: wait until its stage (reported every 0.2
+            # s) has not moved for 2 s (well within timeout_s = 10 s, after which it would go on
+            # alone)
             deadline = time.monotonic() + 60
             last, since = launch.stage, time.monotonic()
             while True:
@@ -64,13 +67,17 @@ def test_plant_waits_for_a_stopped_recorder_and_the_recording_loses_nothing(tmp_
     check_recorded_run(res.record, game, H, S)
     _conns, msgs = read_rosbags(bag)
     events = [json.loads(m.data) for t, _ts, m in msgs if t == wire.STATUS_TOPIC]
-    assert not [e for e in events if e.get('event') == 'recorder_behind'], 'the plant gave up waiting'
+    assert not [e for e in events if e.get('event')
+                == 'recorder_behind'], 'the plant gave up waiting'
 
 
 @pytest.mark.timeout(120)
 def test_plant_goes_on_alone_when_the_recorder_makes_no_progress(tmp_path):
-    """A recorder stopped for longer than timeout_s: the plant says so (log, result) once, stops
-    waiting for it and plays every stage."""
+    """
+    A recorder stopped for longer than timeout_s.
+
+    The plant says so (log, result) once, stops waiting for it and plays every stage.
+    """
     S = 6000
     bag, logs = tmp_path / 'bag', tmp_path / 'logs'
     launch = Launch(PAPER, S, horizons=H, record=bag, log_dir=logs, timeout_s=1.0)
@@ -80,7 +87,8 @@ def test_plant_goes_on_alone_when_the_recorder_makes_no_progress(tmp_path):
         os.kill(pid, signal.SIGSTOP)
         plant_log = logs / f'{wire.PLANT_NODE}.log'
         try:
-            deadline = time.monotonic() + 30  # the plant gives up waiting after timeout_s without progress
+            # the plant gives up waiting after timeout_s without progress
+            deadline = time.monotonic() + 30
             while 'going on without waiting for it' not in plant_log.read_text(errors='replace'):
                 assert time.monotonic() < deadline, 'the plant kept waiting for the stopped recorder'
                 time.sleep(0.05)
@@ -90,12 +98,15 @@ def test_plant_goes_on_alone_when_the_recorder_makes_no_progress(tmp_path):
     assert_gone(res.nodes.values())
     assert res.stages == S  # the plant played every stage
     plant_log = plant_log.read_text()
-    assert re.search(r'the recorder is \d+ stages behind after 1 s of waiting at stage \d+: going on without '
+    assert re.search(r'the recorder is \d+ stages behind after 1 s of waiting at stage \d+: going '
+                     r'on without '
                      r'waiting for it', plant_log), plant_log[-2000:]
-    assert plant_log.count('going on without waiting for it') == 1  # and no more waiting in that run
+    # and no more waiting in that run
+    assert plant_log.count('going on without waiting for it') == 1
     result = json.loads((logs / 'result.json').read_text())
     assert result['recorder_waits']['count'] >= 1
-    assert undocumented_keys(bag) == set()  # the recorder_behind event and the progress messages included
+    # the recorder_behind event and the progress messages included
+    assert undocumented_keys(bag) == set()
     # whether the recorder then lost stages depends on how far the plant got meanwhile; if it did,
     # the run must not pass for complete
     if res.ok:

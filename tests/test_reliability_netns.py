@@ -1,4 +1,5 @@
-"""Across hosts: plant, players and recorder each in its own network namespace.
+"""
+Across hosts: plant, players and recorder each in its own network namespace.
 
 The test creates one namespace per node plus one holding a bridge; each node
 namespace has only ``lo`` and a veth to that bridge, with an address in
@@ -47,7 +48,8 @@ def netns_available():
 
 
 _why = netns_available()
-pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.skipif(_why is not None, reason=str(_why))]
+pytestmark = [pytest.mark.ros, pytest.mark.slow,
+              pytest.mark.skipif(_why is not None, reason=str(_why))]
 
 
 class Namespaces:
@@ -64,15 +66,18 @@ class Namespaces:
         self.created.append(self.bridge)
         self.exec_ip(self.bridge, 'link', 'add', 'br0', 'type', 'bridge')
         subprocess.run(['ip', 'netns', 'exec', self.bridge, 'sh', '-c',
-                        'echo 0 > /sys/class/net/br0/bridge/multicast_snooping'], check=False, timeout=20)
+                        'echo 0 > /sys/class/net/br0/bridge/multicast_snooping'], check=False,
+                       timeout=20)
         self.exec_ip(self.bridge, 'link', 'set', 'br0', 'up')
         self.exec_ip(self.bridge, 'link', 'set', 'lo', 'up')
         for k, name in enumerate(NODES):
             ns = self.ns[name]
             ip('netns', 'add', ns)
             self.created.append(ns)
-            # create the pair inside the bridge namespace, then move one end: nothing in the host's namespace
-            self.exec_ip(self.bridge, 'link', 'add', f'b{k}', 'type', 'veth', 'peer', 'name', 'eth0')
+            # create the pair inside the bridge namespace, then move one end: nothing in the host's
+            # namespace
+            self.exec_ip(self.bridge, 'link', 'add', f'b{k}', 'type', 'veth', 'peer', 'name',
+                         'eth0')
             self.exec_ip(self.bridge, 'link', 'set', 'eth0', 'netns', ns)
             self.exec_ip(self.bridge, 'link', 'set', f'b{k}', 'master', 'br0')
             self.exec_ip(self.bridge, 'link', 'set', f'b{k}', 'up')
@@ -107,10 +112,12 @@ def test_run_across_network_namespaces_and_a_cut_link(tmp_path):
             common = {'run_id': run_id}
             commands = {
                 'rec': ('lqgame_ros.runtime.recorder', {'output': bag}),
-                'p1': ('lqgame_ros.runtime.player', {'player': 'p1', 'horizon': H['p1']}),  # game from the topic
+                # game from the topic
+                'p1': ('lqgame_ros.runtime.player', {'player': 'p1', 'horizon': H['p1']}),
                 'p2': ('lqgame_ros.runtime.player', {'player': 'p2', 'horizon': H['p2']}),
                 'plant': ('lqgame_ros.runtime.plant', {
-                    'game_file': PAPER, 'stages': S, 'rate_hz': '20.0', 'timeout_s': '1.0', 'on_timeout': 'hold',
+                    'game_file': PAPER, 'stages': S, 'rate_hz': '20.0', 'timeout_s': '1.0',
+                    'on_timeout': 'hold',
                     'wait_for_recorder': 'true', 'result_file': result, 'progress_period_s': '0.1',
                     'startup_timeout_s': '40.0'}),
             }
@@ -120,7 +127,8 @@ def test_run_across_network_namespaces_and_a_cut_link(tmp_path):
                     args += ['-p', f'{key}:={value}']
                 log = open(logs / f'{name}.out', 'wb')
                 procs[name] = subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL, stdout=log,
-                                               stderr=subprocess.PIPE if name == 'plant' else subprocess.STDOUT,
+                                               stderr=subprocess.PIPE if name == 'plant'
+                                               else subprocess.STDOUT,
                                                start_new_session=True)
                 log.close()
             # follow the plant's progress lines; cut p2's link at stage cut_at
@@ -135,7 +143,8 @@ def test_run_across_network_namespaces_and_a_cut_link(tmp_path):
                     if not cut and stage >= cut_at:
                         nets.exec_ip(nets.ns['p2'], 'link', 'set', 'eth0', 'down')
                         cut = True
-            assert plant.wait(timeout=60) == wire.EXIT_FAULTS, (logs / 'plant.out').read_text()[-3000:]
+            assert plant.wait(timeout=60) == wire.EXIT_FAULTS, (logs
+                                                                / 'plant.out').read_text()[-3000:]
             assert cut, 'the run never reached the stage of the cut'
             procs['rec'].wait(timeout=30)
             procs['p1'].wait(timeout=30)
@@ -149,15 +158,18 @@ def test_run_across_network_namespaces_and_a_cut_link(tmp_path):
     assert not any(ns in ip('netns', 'list').stdout for ns in nets.ns.values())
     assert procs['rec'].returncode == 0 and procs['p1'].returncode == 0
     out = json.loads(result.read_text())
-    assert out['outcome'] == 'completed_with_faults' and out['stages'] == S and out['run_id'] == run_id
+    assert out['outcome'] == 'completed_with_faults' and out['stages'] == S and out[
+        'run_id'] == run_id
     held = [f for f in out['faults'] if f['player'] == 'p2']
     assert held and all(f['policy'] == 'hold' and f['reason'] == 'late' for f in held)
     stages = [f['stage'] for f in held]
-    assert stages == list(range(stages[0], S + 1)) and stages[0] > cut_at - 1  # from the cut to the end
+    # from the cut to the end
+    assert stages == list(range(stages[0], S + 1)) and stages[0] > cut_at - 1
     assert not [f for f in out['faults'] if f['player'] != 'p2']
     ev = evaluate(bag)
     assert ev.stages == S and not ev.truncated and ev.run_id == run_id
     assert ev.max_state_residual < 1e-12
     for name in H:
-        assert abs(ev.costs[name] - out['players'][name]['cost']) <= 1e-9 * max(1.0, abs(ev.costs[name]))
+        assert abs(ev.costs[name]
+                   - out['players'][name]['cost']) <= 1e-9 * max(1.0, abs(ev.costs[name]))
     assert 'from /lqgame/game' in (logs / 'p1.out').read_text()

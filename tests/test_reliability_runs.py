@@ -1,4 +1,5 @@
-"""Run ids: two plants on one domain, a restarted plant; players never mix runs.
+"""
+Run ids: two plants on one domain, a restarted plant; players never mix runs.
 
 The contract is docs/protocol.md ("Runs"): every vector's ``frame_id`` is
 ``<sender>@<run id>``; the plant rejects controls of another run (reason
@@ -22,7 +23,8 @@ from lqgame_ros.launcher import Launch, allocate_domain, child_env
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 H_A = {'p1': 3, 'p2': 8}
-H_B = {'p1': 5, 'p2': 2}  # other horizons: a control mixed into the other run would change its costs
+# other horizons: a control mixed into the other run would change its costs
+H_B = {'p1': 5, 'p2': 2}
 
 
 def spawn(module, name, params, env, log_dir):
@@ -31,7 +33,8 @@ def spawn(module, name, params, env, log_dir):
         args += ['-p', f'{key}:={value}']
     log = open(os.path.join(log_dir, f'{name}.log'), 'ab')
     try:
-        return subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+        return subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL, stdout=log,
+                                stderr=subprocess.STDOUT,
                                 start_new_session=True)
     finally:
         log.close()
@@ -47,7 +50,8 @@ def expected_costs(horizons, stages, x0=None):
 
 @pytest.mark.timeout(120)
 def test_two_plants_on_one_domain_do_not_mix(tmp_path):
-    """Run B (plant + p1, by hand, run id rB) waits on the domain of run A (a Launch, recorded).
+    """
+    Run B (plant + p1, by hand, run id rB) waits on the domain of run A (a Launch, recorded).
 
     B's p2 is started only once A is over, so B is alive, subscribed and in its
     handshake for the whole of A: A's controls reach plant B (which rejects
@@ -59,18 +63,21 @@ def test_two_plants_on_one_domain_do_not_mix(tmp_path):
     logs = tmp_path / 'logs'
     logs.mkdir()
     S_A, S_B = 45, 30
-    # paced so that A outlasts B's start-up; at 30 Hz (50 ms of grace) a loaded machine made p1 "late"
+    # paced so that A outlasts B's start-up; at 30 Hz (50 ms of grace) a loaded machine made p1
+    # "late"
     launch = Launch(PAPER, S_A, horizons=H_A, record=tmp_path / 'bag', rate_hz=10, log_dir=logs)
     procs = []
     result_b = tmp_path / 'result_b.json'
     with launch:
         env = child_env(launch.domain_id, log_dir=logs)
         plant_b = spawn('lqgame_ros.runtime.plant', 'plant_b',
-                        {'game_file': PAPER, 'stages': S_B, 'run_id': 'rB', 'result_file': result_b,
+                        {'game_file': PAPER, 'stages': S_B, 'run_id': 'rB',
+                         'result_file': result_b,
                          'timeout_s': '10.0'}, env, logs)
         procs.append(plant_b)
         procs.append(spawn('lqgame_ros.runtime.player', 'b_p1',
-                           {'player': 'p1', 'horizon': H_B['p1'], 'run_id': 'rB', 'game_file': PAPER}, env, logs))
+                           {'player': 'p1', 'horizon': H_B['p1'], 'run_id': 'rB',
+                            'game_file': PAPER}, env, logs))
         try:
             res = launch.wait(timeout=90)
             assert plant_b.poll() is None, 'plant B ended while waiting for its p2'
@@ -86,7 +93,8 @@ def test_two_plants_on_one_domain_do_not_mix(tmp_path):
     assert res.ok, (res.errors, res.faults, res.logs)
     game_a, want_a = expected_costs(H_A, S_A)
     for name in H_A:
-        assert rel_close(res.costs[name], want_a[name]) and rel_close(res.plant_costs[name], want_a[name])
+        assert rel_close(res.costs[name], want_a[name]) and rel_close(res.plant_costs[name],
+                                                                      want_a[name])
     check_recorded_run(res.record, game_a, H_A, S_A)
     # run B: exact too; it rejected A's controls as another run's
     out_b = json.loads(result_b.read_text())
@@ -100,13 +108,18 @@ def test_two_plants_on_one_domain_do_not_mix(tmp_path):
     assert set(rej_b['p1']) | set(rej_b['p2']) == {'run'}, rej_b
     assert set().union(*map(set, res.rejected.values())) <= {'run'}, res.rejected
     # B's p1 saw A's states and ignored them; A's players ignored plant B
-    assert re.search(rf"\(run\): stage \d+: run id '{res.run_id}', this run is 'rB'", (logs / 'b_p1.log').read_text())
+    assert re.search(rf"\(run\): stage \d+: run id '{res.run_id}', this run is 'rB'",
+                     (logs / 'b_p1.log').read_text())
     assert 'ignoring run rB' in (logs / 'lqgame_player_p1.log').read_text()
 
 
 @pytest.mark.timeout(90)
 def test_players_rebind_to_a_restarted_plant(tmp_path):
-    """Players with exit_on_done:=false stay after run r1 and play run r2 of a new plant, exactly."""
+    """
+    Players with exit_on_done:=false stay after run r1 and play run r2 of a new plant.
+
+    exactly.
+    """
     logs = tmp_path / 'logs'
     logs.mkdir()
     S = 20
@@ -117,17 +130,20 @@ def test_players_rebind_to_a_restarted_plant(tmp_path):
         try:
             for name in ('p1', 'p2'):  # no run_id parameter: bind to the first run seen
                 procs.append(spawn('lqgame_ros.runtime.player', f'player_{name}',
-                                   {'player': name, 'horizon': H_A[name], 'exit_on_done': 'false'}, env, logs))
+                                   {'player': name, 'horizon': H_A[name], 'exit_on_done': 'false'},
+                                   env, logs))
             results = []
             for k, x0 in ((1, None), (2, x0_2)):
-                params = {'game_file': PAPER, 'stages': S, 'run_id': f'r{k}', 'result_file': tmp_path / f'r{k}.json'}
+                params = {'game_file': PAPER, 'stages': S, 'run_id': f'r{k}',
+                          'result_file': tmp_path / f'r{k}.json'}
                 if x0 is not None:
                     params['x0'] = '[' + ','.join(map(str, x0)) + ']'
                 plant = spawn('lqgame_ros.runtime.plant', f'plant_{k}', params, env, logs)
                 procs.append(plant)
                 assert plant.wait(timeout=60) == 0, (logs / f'plant_{k}.log').read_text()[-3000:]
                 results.append(json.loads((tmp_path / f'r{k}.json').read_text()))
-            assert all(p.poll() is None for p in procs[:2]), 'a player left although exit_on_done is false'
+            assert all(p.poll() is None
+                       for p in procs[:2]), 'a player left although exit_on_done is false'
         finally:
             stop_processes(procs)
     assert_gone([p.pid for p in procs])
@@ -144,8 +160,11 @@ def test_players_rebind_to_a_restarted_plant(tmp_path):
 
 @pytest.mark.timeout(120)
 def test_two_lqgame_run_processes_at_once_do_not_see_each_other(tmp_path):
-    """Two `lqgame run` commands started together, different horizons: each gets its own domain,
-    and each recording holds only its own run, control for control."""
+    """
+    Two `lqgame run` commands started together, different horizons.
+
+    Each gets its own domain, and each recording holds only its own run, control for control.
+    """
     cases = {'a': {'p1': 3, 'p2': 8}, 'b': {'p1': 12, 'p2': 2}}
     procs = {}
     for key, hs in cases.items():
@@ -153,7 +172,8 @@ def test_two_lqgame_run_processes_at_once_do_not_see_each_other(tmp_path):
                 '--record', str(tmp_path / key)]
         for name, T in hs.items():
             args += ['--horizon', f'{name}={T}']
-        procs[key] = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        procs[key] = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                      text=True,
                                       start_new_session=True)
     out = {}
     try:
@@ -166,8 +186,10 @@ def test_two_lqgame_run_processes_at_once_do_not_see_each_other(tmp_path):
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
-    assert out['a']['domain_id'] != out['b']['domain_id'] and out['a']['run_id'] != out['b']['run_id']
+    assert out['a']['domain_id'] != out['b']['domain_id'] and out['a']['run_id'] != out['b'][
+        'run_id']
     for key, hs in cases.items():
         assert_gone([int(v['pid']) for v in out[key]['nodes'].values()])
         game = load(PAPER).with_horizons(hs)
-        check_recorded_run(tmp_path / key, game, hs, 40)  # every control is K x + L of ITS horizons
+        # every control is K x + L of ITS horizons
+        check_recorded_run(tmp_path / key, game, hs, 40)

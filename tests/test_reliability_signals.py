@@ -1,4 +1,5 @@
-"""Ctrl-C / SIGTERM to ``lqgame run`` at any moment, and what it says then; a SIGKILLed recorder.
+"""
+Ctrl-C / SIGTERM to ``lqgame run`` at any moment, and what it says then; a SIGKILLed recorder.
 
 Orphans are found independently of the launcher's bookkeeping: every node it
 starts has ``LQGAME_PARENT_PID=<launcher pid>`` in its environment, so after
@@ -47,7 +48,7 @@ def children_of_launcher(launcher_pid):
 
 
 def assert_finalised(bag):
-    """The recording (if the recorder got as far as creating it) is whole and rosbags reads all of it."""
+    """Return the recording (if the recorder got as far as creating it) is whole and rosbags reads all of it."""
     if not (bag.exists() and any(bag.glob('*.mcap'))):
         return None
     reader = open_bag(bag)
@@ -69,8 +70,11 @@ def _leads_session(pid):
 
 
 def _nodes_of_launcher(launcher_pid):
-    """Pids of the launcher's node processes: each leads its own session (its fork server, if
-    any, does not)."""
+    """
+    Pids of the launcher's node processes: each leads its own session.
+
+    Its fork server, if any, does not.
+    """
     return [pid for pid in children_of_launcher(launcher_pid) if _leads_session(pid)]
 
 
@@ -86,11 +90,13 @@ def _moment_handshake(proc, bag, logs):
     ('at-once', signal.SIGTERM),        # while the launcher spawns / the nodes import
     ('handshake', signal.SIGINT),       # nodes up, discovery / handshake in progress, no stage yet
     ('handshake', signal.SIGTERM),
-    ('finishing', signal.SIGTERM),      # the plant is done (result written), nodes are winding down
+    # the plant is done (result written), nodes are winding down
+    ('finishing', signal.SIGTERM),
 ])
 def test_signal_to_lqgame_run_at_any_moment(tmp_path, moment, sig):
     bag, logs = tmp_path / 'bag', tmp_path / 'logs'
-    args = [PY, '-m', 'lqgame_ros.cli', 'run', str(PAPER), '--record', str(bag), '--log-dir', str(logs),
+    args = [PY, '-m', 'lqgame_ros.cli', 'run', str(PAPER), '--record', str(bag), '--log-dir',
+            str(logs),
             '--horizon', 'p1=3', '--horizon', 'p2=8']
     if moment == 'handshake':
         args += ['--stages', '50', '--external-player', 'p2']
@@ -98,7 +104,8 @@ def test_signal_to_lqgame_run_at_any_moment(tmp_path, moment, sig):
         args += ['--stages', '300']
     else:
         args += ['--stages', '100000']
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=takes_ctrl_c)
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=takes_ctrl_c)
     try:
         if moment == 'at-once':
             assert wait_until(lambda: _nodes_of_launcher(proc.pid), 30, 0.005), 'no node started'
@@ -106,7 +113,8 @@ def test_signal_to_lqgame_run_at_any_moment(tmp_path, moment, sig):
             assert wait_until(lambda: _moment_handshake(proc, bag, logs), 30, 0.02), \
                 'the nodes did not come up'
         else:
-            assert wait_until(lambda: (logs / 'result.json').exists() or proc.poll() is not None, 60, 0.002)
+            assert wait_until(lambda: (logs / 'result.json').exists() or proc.poll() is not None,
+                              60, 0.002)
         seen = children_of_launcher(proc.pid)
         proc.send_signal(sig)
         _out, err = proc.communicate(timeout=40)
@@ -121,8 +129,10 @@ def test_signal_to_lqgame_run_at_any_moment(tmp_path, moment, sig):
     assert 'Traceback' not in err, err
     if proc.returncode == 130:  # what was played and where the logs are
         last = err.rstrip().splitlines()[-1]
-        assert last.startswith(f'lqgame run: interrupted: {_played(logs)} of {args[args.index("--stages") + 1]} '
-                               'stages, interrupted') and last.endswith(f'; node logs in {logs}'), err
+        assert last.startswith(f'lqgame run: interrupted: {_played(logs)} of '
+                               f'{args[args.index("--stages") + 1]} '
+                               'stages, interrupted') and last.endswith(
+                                   f'; node logs in {logs}'), err
     # no orphans: nothing the launcher started is alive (children of an interrupted spawn leave by
     # themselves once they see that their launcher is gone)
     wait_until(lambda: not children_of_launcher(proc.pid), 20, 0.1)
@@ -130,7 +140,8 @@ def test_signal_to_lqgame_run_at_any_moment(tmp_path, moment, sig):
     assert_gone(seen)
     msgs = assert_finalised(bag)
     if moment == 'handshake':
-        # no stage was played; a recorder signalled while still starting leaves nothing (no empty recording)
+        # no stage was played; a recorder signalled while still starting leaves nothing (no empty
+        # recording)
         assert (msgs is None and not bag.exists()) or not by_stage(msgs, '/lqgame/state')
     if moment == 'finishing':
         assert msgs is not None and by_stage(msgs, '/lqgame/state')
@@ -149,13 +160,20 @@ def _played(logs):
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_interrupted_run_summarises(tmp_path, sig):
-    """A signal mid-run: the stages played, the recording kept and how to evaluate it; outcome interrupted."""
+    """
+    A signal mid-run: the stages played, the recording kept and how to evaluate it.
+
+    Outcome interrupted.
+    """
     bag, logs = tmp_path / 'bag', tmp_path / 'logs'
-    proc = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'run', str(PAPER), '--stages', '100000', '--rate', '100',
+    proc = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'run', str(PAPER), '--stages', '100000',
+                             '--rate', '100',
                              '--record', str(bag), '--log-dir', str(logs), '--json'],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=takes_ctrl_c)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=takes_ctrl_c)
     try:
-        assert wait_until(lambda: 'starting' in _read(logs / 'lqgame_plant.log') or proc.poll() is not None, 60, 0.02)
+        assert wait_until(lambda: 'starting' in _read(logs / 'lqgame_plant.log')
+                          or proc.poll() is not None, 60, 0.02)
         assert proc.poll() is None
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=40)
@@ -167,10 +185,13 @@ def test_interrupted_run_summarises(tmp_path, sig):
     result = json.loads((logs / 'result.json').read_text())
     assert result['outcome'] == 'interrupted'
     payload = json.loads(out)
-    assert payload['outcome'] == 'interrupted' and payload['interrupted'] is True and payload['ok'] is False
-    assert payload['stages'] == result['stages'] and payload['record'] == str(bag) and payload['logs'] == str(logs)
+    assert payload['outcome'] == 'interrupted' and payload['interrupted'] is True and payload[
+        'ok'] is False
+    assert payload['stages'] == result['stages'] and payload['record'] == str(bag) and payload[
+        'logs'] == str(logs)
     assert err.rstrip().splitlines()[-1] == (
-        f'lqgame run: interrupted: {result["stages"]} of 100000 stages, interrupted; recording kept in {bag} '
+        f'lqgame run: interrupted: {result["stages"]} of 100000 stages, interrupted; recording '
+        f'kept in {bag} '
         f'(next: lqgame evaluate {bag}); node logs in {logs}'), err
     ev = run_cli('evaluate', bag, '--json')
     assert ev.returncode == 0, ev.stderr
@@ -198,17 +219,23 @@ def _read(path):
 
 @pytest.mark.timeout(90)
 def test_recorder_sigkill_evaluate_names_truncation(tmp_path):
-    """Recorder SIGKILLed mid-run: every flushed chunk reads; ``lqgame evaluate`` says TRUNCATED and costs it."""
+    """
+    Recorder SIGKILLed mid-run: every flushed chunk reads.
+
+    ``lqgame evaluate`` says TRUNCATED and costs it.
+    """
     bag = tmp_path / 'bag'
     launch = Launch(PAPER, 100000, horizons=H, record=bag, rate_hz=200, on_timeout='hold')
     with launch:
         assert launch.wait_for_stage(300, timeout=60) >= 300  # > 1 s: chunks were flushed
-        info_before = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+        info_before = yaml.safe_load((bag / 'metadata.yaml').read_text())[
+            'rosbag2_bagfile_information']
         os.kill(launch.nodes['lqgame_recorder'], signal.SIGKILL)
         res = launch.wait(timeout=60)
     assert_gone(res.nodes.values())
     assert res.exit_codes['lqgame_recorder'] == -signal.SIGKILL and not res.ok
-    assert res.errors[0] == 'lqgame_recorder was killed by signal 9; see lqgame_recorder.log in the node logs', \
+    assert res.errors[
+        0] == 'lqgame_recorder was killed by signal 9; see lqgame_recorder.log in the node logs', \
         res.errors
     reader = open_bag(bag)
     assert reader.truncated

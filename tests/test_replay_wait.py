@@ -1,4 +1,8 @@
-"""``lqgame replay`` with no subscriber says at once that it waits, for what, and how to skip the wait."""
+"""
+``lqgame replay`` with no subscriber says at once that it waits, for what.
+
+And how to skip the wait.
+"""
 
 import signal
 import subprocess
@@ -17,14 +21,15 @@ SKIP = ('start the subscribers now, or --wait-for-subscribers 0 replays without 
 
 
 def _bag(path, stages=3):
-    """A recording of ``stages`` states, written directly (no run needed)."""
+    """Return a recording of ``stages`` states, written directly (no run needed)."""
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
     from lqgame_ros.bag import BagWriter
 
     with BagWriter(path) as writer:
-        writer.add_topic(wire.STATE_TOPIC, wire.JOINT_STATE, qos=wire.qos_for_topic(wire.STATE_TOPIC))
+        writer.add_topic(wire.STATE_TOPIC, wire.JOINT_STATE,
+                         qos=wire.qos_for_topic(wire.STATE_TOPIC))
         for t in range(1, stages + 1):
             msg = JointState()
             msg.header.stamp.sec = t
@@ -37,12 +42,17 @@ def _bag(path, stages=3):
 
 def _replay(bag, env, *extra):
     return subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'replay', str(bag), *extra], env=env,
-                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True,
                             start_new_session=True, preexec_fn=takes_ctrl_c)
 
 
 def test_the_notice_comes_while_it_waits(tmp_path):
-    """With no time limit the replay would wait for ever: the first line must come during the wait."""
+    """
+    With no time limit the replay would wait for ever.
+
+    The first line must come during the wait.
+    """
     bag = _bag(tmp_path / 'bag')
     with allocate_domain() as lease:
         proc = _replay(bag, child_env(lease.domain_id), '--wait-timeout', '0')
@@ -76,7 +86,8 @@ def test_a_bounded_wait_says_so_then_replays(tmp_path):
     lines = err.splitlines()
     assert lines[0] == (f'lqgame replay: waiting for 1 subscriber on {wire.STATE_TOPIC} '
                         f'(up to 1 s, then replaying anyway); {SKIP}'), err
-    assert lines[1] == (f'lqgame replay: warning: fewer than 1 subscribers on {wire.STATE_TOPIC} after 1 s; '
+    assert lines[1] == (f'lqgame replay: warning: fewer than 1 subscribers on {wire.STATE_TOPIC} '
+                        'after 1 s; '
                         'replaying anyway'), err
     assert '"messages": 3' in out
 

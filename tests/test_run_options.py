@@ -1,4 +1,8 @@
-"""The run options of authentication and noise (RunConfig), ROS-free: what the nodes get, and refusals."""
+"""
+The run options of authentication and noise (RunConfig), ROS-free.
+
+What the nodes get, and refusals.
+"""
 
 import os
 
@@ -13,7 +17,8 @@ from lqgame_ros.protocol.auth import write_key_file
 
 
 @pytest.mark.parametrize('noise, text', [
-    (0.05, '0.05'), ('0.05', '0.05'), ([0.1, 0.2, 0.3], '[0.1,0.2,0.3]'), ('0.1,0.2,0.3', '0.1,0.2,0.3'),
+    (0.05, '0.05'), ('0.05', '0.05'), ([0.1, 0.2, 0.3], '[0.1,0.2,0.3]'),
+    ('0.1,0.2,0.3', '0.1,0.2,0.3'),
     ([[1.0, 0, 0], [0, 2.0, 0], [0, 0, 3.0]], '[1.0,0.0,0.0,0.0,2.0,0.0,0.0,0.0,3.0]'),
 ])
 def test_noise_reaches_the_plant_in_a_form_it_reads(noise, text):
@@ -26,7 +31,8 @@ def test_noise_reaches_the_plant_in_a_form_it_reads(noise, text):
 
 
 @pytest.mark.parametrize('noise, fragment', [
-    (-1.0, 'noise'), ([0.1, 0.2], 'noise'), ('a,b', 'noise'), ([[1.0, 2.0, 0], [0, 1.0, 0], [0, 0, 1.0]], 'noise'),
+    (-1.0, 'noise'), ([0.1, 0.2], 'noise'), ('a,b', 'noise'),
+    ([[1.0, 2.0, 0], [0, 1.0, 0], [0, 0, 1.0]], 'noise'),
 ])
 def test_bad_noise_is_refused_before_the_run(noise, fragment):
     with pytest.raises(RunConfigError) as err:
@@ -35,7 +41,8 @@ def test_bad_noise_is_refused_before_the_run(noise, fragment):
 
 
 def test_key_file_options(tmp_path):
-    assert not RunConfig(PAPER, 10).authenticated and RunConfig(PAPER, 10, authenticate=True).authenticated
+    assert not RunConfig(PAPER, 10).authenticated and RunConfig(PAPER, 10,
+                                                                authenticate=True).authenticated
     key = tmp_path / 'run.key'
     write_key_file(key)
     cfg = RunConfig(PAPER, 10, key_file=key)
@@ -110,8 +117,12 @@ def test_run_takes_a_game_object(tmp_path):
 
 
 def test_every_option_reaches_the_cli_the_nodes_and_the_spec_from_its_declaration():
-    """Each RunConfig field: its lqgame run option, the node parameters it feeds (the nodes'
-    tables name it with the same default), and, declared spec=True, an experiment spec key."""
+    """
+    Each RunConfig field: its lqgame run option, the node parameters it feeds.
+
+    The nodes' tables name it with the same default; and, declared spec=True, an experiment spec
+    key.
+    """
     import argparse
     import dataclasses
 
@@ -137,7 +148,8 @@ def test_every_option_reaches_the_cli_the_nodes_and_the_spec_from_its_declaratio
             declared = {p.name: p for p in tables[node]}
             assert param in declared, (f.name, node)
             if f.default not in (None, dataclasses.MISSING) and not isinstance(f.default, bool):
-                assert declared[param].default == f.default, (f.name, node, declared[param].default)
+                assert declared[param].default == f.default, (f.name, node,
+                                                              declared[param].default)
         if meta.get('spec'):   # the experiment spec key, with the declared help
             assert f.name in RUN_OPTIONS and SPEC_KEYS[f.name] == (False, meta['help']), f.name
     assert set(RUN_OPTIONS) == {f.name for f in fields if f.metadata.get('spec')}

@@ -1,6 +1,8 @@
-"""Composed runs (``lqgame run --compose``): every node of a run in one container process.
+"""
+Composed runs (``lqgame run --compose``): every node of a run in one container process.
 
-* a composed run and a separate-process run of the same game record the same costs (evaluated from both
+* a composed run and a separate-process run of the same game record the same costs (evaluated from
+both
   recordings), with either executor, and those costs are the core's simulation of the strategies;
 * the composed recording passes every check a recorded run must (independent ``rosbags`` reader,
   controls = each player's own strategy at the recorded state), evaluates with no rejection and
@@ -17,7 +19,8 @@ import subprocess
 
 import pytest
 
-from runtime_helpers import (PAPER, PY, THREE, assert_gone, check_recorded_run, load, override_node_parameter,
+from runtime_helpers import (PAPER, PY, THREE, assert_gone, check_recorded_run, load,
+                             override_node_parameter,
                              rel_close, run_cli)
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
@@ -37,9 +40,11 @@ def _simulated(game_file, horizons, stages):
 
 def _check_evaluation(ev, stages, names):
     assert ev.stages == stages and ev.outcome == 'completed' and not ev.truncated
-    assert not any(ev.rejected.values()) and ev.refused == {} and ev.faults == [], (ev.rejected, ev.refused)
+    assert not any(ev.rejected.values()) and ev.refused == {} and ev.faults == [], (ev.rejected,
+                                                                                    ev.refused)
     for name in names:
-        assert ev.strategy_deviation[name] is not None and not ev.deviates(name), (name, ev.strategy_deviation)
+        assert ev.strategy_deviation[name] is not None and not ev.deviates(name), (
+            name, ev.strategy_deviation)
 
 
 @pytest.mark.timeout(180)
@@ -48,15 +53,18 @@ def _check_evaluation(ev, stages, names):
     (PAPER, H, 'single'),
     (THREE, None, 'events'),
 ])
-def test_composed_run_records_the_costs_of_separate_processes(tmp_path, game_file, horizons, executor):
+def test_composed_run_records_the_costs_of_separate_processes(tmp_path, game_file, horizons,
+                                                              executor):
     stages = 80
     opts = dict(horizons=horizons, executor=executor, timeout=120)
     separate = run(game_file, stages, record=tmp_path / 'separate', **opts)
-    composed = run(game_file, stages, record=tmp_path / 'composed', compose=True, log_dir=tmp_path / 'logs', **opts)
+    composed = run(game_file, stages, record=tmp_path / 'composed', compose=True, log_dir=tmp_path
+                   / 'logs', **opts)
     assert_gone(list(separate.nodes.values()) + list(composed.nodes.values()))
     assert separate.ok and composed.ok, (separate.errors, composed.errors)
     game = load(game_file).with_horizons(horizons or {})
-    assert len(composed.nodes) == 1 and len(separate.nodes) == game.N + 2  # one container, one process a node
+    # one container, one process a node
+    assert len(composed.nodes) == 1 and len(separate.nodes) == game.N + 2
     assert composed.costs == separate.costs and composed.plant_costs == separate.plant_costs
     assert composed.cost_source == 'recording'
     ev_sep, ev_comp = evaluate(tmp_path / 'separate'), evaluate(tmp_path / 'composed')
@@ -79,7 +87,8 @@ def test_composed_run_records_the_costs_of_separate_processes(tmp_path, game_fil
 def test_composed_authenticated_run(tmp_path):
     stages = 60
     plain = run(PAPER, stages, horizons=H, record=tmp_path / 'plain', compose=True, timeout=90)
-    signed = run(PAPER, stages, horizons=H, record=tmp_path / 'signed', compose=True, authenticate=True,
+    signed = run(PAPER, stages, horizons=H, record=tmp_path / 'signed', compose=True,
+                 authenticate=True,
                  log_dir=tmp_path / 'logs', timeout=90)
     assert_gone(list(plain.nodes.values()) + list(signed.nodes.values()))
     assert plain.ok and signed.ok, (plain.errors, signed.errors)
@@ -89,13 +98,15 @@ def test_composed_authenticated_run(tmp_path):
     assert ev.verified and ev.authenticated
     _check_evaluation(ev, stages, ['p1', 'p2'])
     assert ev.costs == evaluate(tmp_path / 'plain').costs
-    assert evaluate(tmp_path / 'signed', key=bytes(32)).stages == 0  # signed with the run's key, not another
+    # signed with the run's key, not another
+    assert evaluate(tmp_path / 'signed', key=bytes(32)).stages == 0
 
 
 @pytest.mark.timeout(120)
 def test_composed_run_from_the_command_line(tmp_path):
     bag = tmp_path / 'bag'
-    out = run_cli('run', PAPER, '--stages', 40, '--horizon', 'p1=3', '--horizon', 'p2=8', '--compose',
+    out = run_cli('run', PAPER, '--stages', 40, '--horizon', 'p1=3', '--horizon', 'p2=8',
+                  '--compose',
                   '--record', bag, '--json', timeout=100)
     assert out.returncode == 0, out.stderr
     payload = json.loads(out.stdout)
@@ -121,18 +132,23 @@ def test_interrupted_composed_run_stops_the_container_and_keeps_the_recording(tm
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize('node,param,value,expected', [
     ('player', 'plant_wait_warn_s', '-1.0',
-     'lqgame_container (lqgame_player_p2) exited with code 2 at start-up: plant_wait_warn_s: must be a number >= 0, '
+     'lqgame_container (lqgame_player_p2) exited with code 2 at start-up: plant_wait_warn_s: must '
+     'be a number >= 0, '
      'got -1.0; e.g. -p plant_wait_warn_s:='),
     ('plant', 'recorder_window', '-1',
-     'lqgame_container (lqgame_plant) exited with code 2 at start-up: recorder_window: must be an integer >= 0, '
+     'lqgame_container (lqgame_plant) exited with code 2 at start-up: recorder_window: must be an '
+     'integer >= 0, '
      'got -1; stages the plant may run ahead of the recorder, e.g. -p recorder_window:=256'),
     ('plant', 'horizn', '3',
-     "lqgame_container (lqgame_plant) exited with code 2 at start-up: horizn: lqgame_plant has no such parameter"),
+     "lqgame_container (lqgame_plant) exited with code 2 at start-up: horizn: lqgame_plant has no "
+     "such parameter"),
 ])
-def test_a_node_refusing_its_parameters_ends_the_composed_run(tmp_path, monkeypatch, node, param, value, expected):
+def test_a_node_refusing_its_parameters_ends_the_composed_run(tmp_path, monkeypatch, node, param,
+                                                              value, expected):
     """The strict parameter check of each node sees only its own parameters in the container."""
     override_node_parameter(monkeypatch, node, param, value)
-    res = run(PAPER, 40, horizons=H, record=tmp_path / 'bag', compose=True, startup_timeout_s=300, timeout=80,
+    res = run(PAPER, 40, horizons=H, record=tmp_path / 'bag', compose=True, startup_timeout_s=300,
+              timeout=80,
               log_dir=tmp_path / 'logs')
     assert_gone(res.nodes.values())
     assert res.returncode == 2 and not res.ok and res.outcome == 'failed' and res.stages == 0
@@ -142,25 +158,32 @@ def test_a_node_refusing_its_parameters_ends_the_composed_run(tmp_path, monkeypa
 @pytest.mark.parametrize('content,expected', [
     (None, 'spec: cannot read'),
     ('{"nodes": [', 'spec: '),
-    ('{"nodes": [{"node": "plnt", "name": "x"}]}', "nodes[0].node: 'plnt' is no node kind; choose from plant, "
-                                                   'player, recorder'),
-    ('{"nodes": [{"node": "player", "name": "a", "parameters": {}}]}', 'nodes: a container holds exactly one plant'),
+    ('{"nodes": [{"node": "plnt", "name": "x"}]}',
+     "nodes[0].node: 'plnt' is no node kind; choose from plant, "
+     'player, recorder'),
+    ('{"nodes": [{"node": "player", "name": "a", "parameters": {}}]}',
+     'nodes: a container holds exactly one plant'),
 ])
 def test_a_bad_container_spec_is_one_line_and_exit_2(tmp_path, content, expected):
     spec = tmp_path / 'spec.json'
     if content is not None:
         spec.write_text(content)
-    out = subprocess.run([PY, '-m', 'lqgame_ros.runtime.container', str(spec)], capture_output=True, text=True,
+    out = subprocess.run([PY, '-m', 'lqgame_ros.runtime.container', str(spec)],
+                         capture_output=True, text=True,
                          timeout=60)
     assert out.returncode == 2 and out.stdout == ''
     lines = out.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith(expected) and 'Traceback' not in out.stderr, out.stderr
+    assert len(lines) == 1 and lines[0].startswith(
+        expected) and 'Traceback' not in out.stderr, out.stderr
 
 
 @pytest.mark.timeout(60)
 def test_nodes_of_one_container_do_not_wait_for_each_other(monkeypatch):
-    """At the end of a run a node waits for the readers of the state to leave; the nodes of its own
-    container (``colocated``) are not counted, a node of another process is."""
+    """
+    At the end of a run a node waits for the readers of the state to leave.
+
+    The nodes of its own container (``colocated``) are not counted, a node of another process is.
+    """
     from rclpy.context import Context
     from sensor_msgs.msg import JointState
     import rclpy
@@ -180,14 +203,16 @@ def test_nodes_of_one_container_do_not_wait_for_each_other(monkeypatch):
             plant, p1, recorder = (LqgameNode(n, context=ours, colocated=names) for n in names)
             alone = LqgameNode('lqgame_player_p2', context=other)  # in another "process"
             for node in (p1, recorder, alone):
-                node.create_subscription(JointState, wire.STATE_TOPIC, lambda msg: None, STREAM_QOS)
+                node.create_subscription(JointState, wire.STATE_TOPIC, lambda msg: None,
+                                         STREAM_QOS)
             deadline = time.monotonic() + 30
             while min(n.count_subscribers(wire.STATE_TOPIC) for n in (plant, recorder, alone)) < 3:
                 assert time.monotonic() < deadline, 'the graph never showed the three subscriptions'
                 time.sleep(0.05)
             assert plant.readers_elsewhere(wire.STATE_TOPIC) == 1  # p2 only
             assert recorder.readers_elsewhere(wire.STATE_TOPIC) == 1
-            assert alone.readers_elsewhere(wire.STATE_TOPIC) == 2  # p1 and the recorder: not its container
+            # p1 and the recorder: not its container
+            assert alone.readers_elsewhere(wire.STATE_TOPIC) == 2
             alone.destroy_node()
             deadline = time.monotonic() + 30
             while plant.readers_elsewhere(wire.STATE_TOPIC):

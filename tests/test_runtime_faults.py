@@ -1,6 +1,10 @@
-"""Faults: a player killed mid-run (abort and hold policies), bad node parameters, the events executor.
+"""
+Faults: a player killed mid-run.
 
-Rogue and malformed controls: tests/test_reliability_faults.py."""
+Abort and hold policies; bad node parameters, the events executor.
+
+Rogue and malformed controls: tests/test_reliability_faults.py.
+"""
 
 import importlib
 import os
@@ -10,7 +14,8 @@ import subprocess
 
 import pytest
 
-from runtime_helpers import (PAPER, PY, ExpectedControls, assert_gone, by_stage, load, read_rosbags, rel_close,
+from runtime_helpers import (PAPER, PY, ExpectedControls, assert_gone, by_stage, load,
+                             read_rosbags, rel_close,
                              undocumented_keys)
 
 from lqgame_ros import cli
@@ -27,7 +32,11 @@ H = {'p1': 3, 'p2': 8}
 
 @pytest.fixture(scope='module')
 def killed_run(tmp_path_factory):
-    """Lockstep run; p2 SIGKILLed mid-run; on_timeout=abort with a 3 s timeout (1 s flaked under load)."""
+    """
+    Lockstep run; p2 SIGKILLed mid-run; on_timeout=abort with a 3 s timeout.
+
+    1 s flaked under load.
+    """
     bag = tmp_path_factory.mktemp('killed') / 'bag'
     launch = Launch(PAPER, 10 ** 6, horizons=H, record=bag, timeout_s=3.0)
     with launch:
@@ -48,9 +57,11 @@ def test_killed_player_aborts_the_run(killed_run):
     k = res.stages
     assert 20 <= k < 10 ** 6
     assert res.faults == [{'player': 'p2', 'stage': k + 1, 'reason': 'timeout', 'policy': 'abort'}]
-    with open(os.path.join(res.logs, f'{wire.PLANT_NODE}.log'), encoding='utf-8', errors='replace') as fh:
+    with open(os.path.join(res.logs, f'{wire.PLANT_NODE}.log'), encoding='utf-8',
+              errors='replace') as fh:
         plant_log = fh.read().splitlines()
-    abort = (f'p2 missed stage {k + 1} (timeout); aborted; raise timeout_s, or set on_timeout:=hold|zero '
+    abort = (f'p2 missed stage {k + 1} (timeout); aborted; raise timeout_s, or set '
+             'on_timeout:=hold|zero '
              'to play on without it')
     assert [line for line in plant_log if 'missed stage' in line][0].endswith(abort), plant_log
 
@@ -66,15 +77,17 @@ def test_recording_of_an_aborted_run_holds_every_completed_stage(killed_run):
     _conns, msgs = read_rosbags(res.record)
     states = by_stage(msgs, '/lqgame/state')
     outputs = by_stage(msgs, '/lqgame/output')
-    assert sorted(states) == list(range(1, k + 2))  # x_{k+1} went out; the plant got no answer of p2 to it
+    # x_{k+1} went out; the plant got no answer of p2 to it
+    assert sorted(states) == list(range(1, k + 2))
     assert sorted(outputs) == list(range(1, k + 1))
     assert all(len(v) == 1 for v in states.values()) and all(len(v) == 1 for v in outputs.values())
     game = load(PAPER).with_horizons(H)
     expected = ExpectedControls(game, H)
     for name, last in (('p1', k + 1), ('p2', k)):
         table = by_stage(msgs, f'/lqgame/control/{name}')
-        # a control the killed p2 sent as it died may reach the recorder and not the plant (a reliable
-        # sample whose writer is gone is not repaired for every reader): recorded, never applied
+        # a control the killed p2 sent as it died may reach the recorder and not the plant (a
+        # reliable sample whose writer is gone is not repaired for every reader): recorded, never
+        # applied
         allowed = [list(range(1, last + 1))] + ([list(range(1, last + 2))] if name == 'p2' else [])
         assert sorted(table) in allowed, name
         for t in range(1, last + 1):
@@ -89,13 +102,18 @@ def test_cli_names_the_fault_and_exits_non_zero(killed_run, monkeypatch, capsys)
     code = cli.main(['run', str(PAPER), '--stages', '5', '--json'])
     err = capsys.readouterr().err
     assert code == wire.EXIT_ABORTED
-    assert (f'fault: p2 missed stage {killed_run.stages + 1} (timeout; its process exited with -9); '
+    assert (f'fault: p2 missed stage {killed_run.stages + 1} (timeout; its process exited with '
+            '-9); '
             'aborted; a slow or stopped player: raise --timeout') in err
 
 
 @pytest.mark.timeout(120)
 def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
-    """Paced run (20 Hz), p2 killed: every later stage holds p2's last control; the recording says so."""
+    """
+    Paced run (20 Hz), p2 killed: every later stage holds p2's last control.
+
+    The recording says so.
+    """
     bag = tmp_path / 'bag'
     stages = 40
     launch = Launch(PAPER, stages, horizons=H, record=bag, rate_hz=20, on_timeout='hold')
@@ -168,55 +186,74 @@ def test_a_long_held_run_says_its_faults_in_a_few_lines(tmp_path, monkeypatch, c
 
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize('node,params,message', [
-    ('plant', [], 'game_file: parameter is required (the game file, or the name of a shipped game); '
-                  'e.g. --ros-args -p game_file:=paper_example'),
+    ('plant', [],
+     'game_file: parameter is required (the game file, or the name of a shipped game); '
+     'e.g. --ros-args -p game_file:=paper_example'),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timeout:=explode'],
      "on_timeout: must be one of abort, hold, zero, got 'explode'; choose from abort, hold, zero"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timeout:=hodl'],
-     "on_timeout: must be one of abort, hold, zero, got 'hodl'; did you mean 'hold'? (choose from abort, hold, zero)"),
-    ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timeout:=3'],   # rclpy's own type check, reworded
-     "on_timeout: expected a STRING, got 3 (INTEGER); quote a value that would read as a number or a bool, "
+     "on_timeout: must be one of abort, hold, zero, got 'hodl'; did you mean 'hold'? (choose from "
+     "abort, hold, zero)"),
+    # rclpy's own type check, reworded
+    ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timeout:=3'],
+     "on_timeout: expected a STRING, got 3 (INTEGER); quote a value that would read as a number "
+     "or a bool, "
      "e.g. -p on_timeout:=\"'3'\""),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'stages:=0'],
      'stages: must be a positive integer, got 0; e.g. -p stages:=60'),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'timeout_s:=0'],
-     'timeout_s: must be a positive number, got 0.0; seconds to wait for each control, e.g. -p timeout_s:=10.0'),
+     'timeout_s: must be a positive number, got 0.0; seconds to wait for each control, e.g. -p '
+     'timeout_s:=10.0'),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'rate_hz:=-1'],
-     'rate_hz: must be >= 0, got -1.0; stages per second, e.g. -p rate_hz:=20.0 (0: lockstep, as fast as possible)'),
+     'rate_hz: must be >= 0, got -1.0; stages per second, e.g. -p rate_hz:=20.0 (0: lockstep, as '
+     'fast as possible)'),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'recorder_window:=-5'],
-     'recorder_window: must be an integer >= 0, got -5; stages the plant may run ahead of the recorder, '
+     'recorder_window: must be an integer >= 0, got -5; stages the plant may run ahead of the '
+     'recorder, '
      'e.g. -p recorder_window:=256'),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'recorder_window:=4'],
-     'recorder_window: must be 0 or at least 32, got 4 (the recorder reports its progress every 16 '
+     'recorder_window: must be 0 or at least 32, got 4 (the recorder reports its progress every '
+     '16 '
      'outputs); e.g. -p recorder_window:=32'),
-    ('player', [], "player: parameter is required (this player's name in the game); e.g. --ros-args -p player:=p1"),
+    ('player', [],
+     "player: parameter is required (this player's name in the game); e.g. --ros-args -p "
+     "player:=p1"),
     ('player', ['-p', 'player:=nobody', '-p', f'game_file:={PAPER}'],
      "player: unknown player 'nobody'; the game has p1, p2"),
     ('player', ['-p', 'player:=P1', '-p', f'game_file:={PAPER}'],
      "player: unknown player 'P1'; did you mean 'p1'? (the game has p1, p2)"),
     ('player', ['-p', 'player:=p1', '-p', 'horizon:=-3', '-p', f'game_file:={PAPER}'],
-     'horizon: must be a positive integer or "inf", got -3; e.g. 10, or inf for the limiting FNE gain'),
+     'horizon: must be a positive integer or "inf", got -3; e.g. 10, or inf for the limiting FNE '
+     'gain'),
     ('player', ['-p', 'player:=p1', '-p', 'plant_wait_warn_s:=-1'],
-     'plant_wait_warn_s: must be a number >= 0, got -1.0; e.g. -p plant_wait_warn_s:=30 (0: never warn)'),
-    ('recorder', [], 'output: parameter is required (the recording directory, created: it must not exist or be '
-                     'empty); e.g. --ros-args -p output:=runs/my_run'),
+     'plant_wait_warn_s: must be a number >= 0, got -1.0; e.g. -p plant_wait_warn_s:=30 (0: never '
+     'warn)'),
+    ('recorder', [],
+     'output: parameter is required (the recording directory, created: it must not exist or be '
+     'empty); e.g. --ros-args -p output:=runs/my_run'),
     ('player', ['-p', 'player:=p1', '-p', 'horizn:=3'],
-     "horizn: lqgame_player_p1 has no such parameter; did you mean 'horizon'? (--help lists them: player, horizon, "
+     "horizn: lqgame_player_p1 has no such parameter; did you mean 'horizon'? (--help lists them: "
+     "player, horizon, "
      "game_file, exit_on_done, run_id, plant_wait_warn_s, key_file, belief_file, plant_lost_s)"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'on_timout:=hold'],
-     "on_timout: lqgame_plant has no such parameter; did you mean 'on_timeout'? (--help lists them: game_file, "
-     "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, wait_for_readers, recorder_window, "
+     "on_timout: lqgame_plant has no such parameter; did you mean 'on_timeout'? (--help lists "
+     "them: game_file, "
+     "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, wait_for_readers, "
+     "recorder_window, "
      "startup_timeout_s, "
      "drain_timeout_s, result_file, run_id, progress_period_s, key_file, noise, seed, horizons)"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'stage:=10'],
-     "stage: lqgame_plant has no such parameter; did you mean 'stages'? (--help lists them: game_file, "
-     "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, wait_for_readers, recorder_window, "
+     "stage: lqgame_plant has no such parameter; did you mean 'stages'? (--help lists them: "
+     "game_file, "
+     "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, wait_for_readers, "
+     "recorder_window, "
      "startup_timeout_s, "
      "drain_timeout_s, result_file, run_id, progress_period_s, key_file, noise, seed, horizons)"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'run_id:=two words'],
      "run_id: 'two words' is not a run id (1-64 letters, digits, _ or -); e.g. -p run_id:=r"),
     ('player', ['-p', 'player:=p1', '-p', 'key_file:=/nonexistent/key.hex'],
-     'key_file: /nonexistent/key.hex: no such file; give the key file of the run (lqgame run --authenticate writes '
+     'key_file: /nonexistent/key.hex: no such file; give the key file of the run (lqgame run '
+     '--authenticate writes '
      'key.hex in its log directory), or write one with `lqgame key PATH`'),
 ])
 def test_bad_node_parameters_exit_2(node, params, message, tmp_path):
@@ -238,7 +275,8 @@ def test_bad_node_parameters_exit_2(node, params, message, tmp_path):
 @pytest.mark.parametrize('node', ['plant', 'player', 'recorder'])
 def test_node_help_lists_every_parameter(node):
     module = importlib.import_module(f'lqgame_ros.runtime.{node}')
-    for argv in ([PY, '-m', f'lqgame_ros.runtime.{node}', '--help'], [PY, '-m', 'lqgame_ros.cli', 'node', node,
+    for argv in ([PY, '-m', f'lqgame_ros.runtime.{node}', '--help'], [PY, '-m', 'lqgame_ros.cli',
+                                                                      'node', node,
                                                                        '--help']):
         proc = subprocess.run(argv, capture_output=True, text=True, timeout=50)
         assert proc.returncode == 0 and proc.stderr == '', proc.stderr
@@ -254,7 +292,8 @@ def test_node_help_lists_every_parameter(node):
                                          (['game_file:=x.yaml'], '-p game_file:=x.yaml'),
                                          (['--params-file', 'f.yaml'], '--params-file f.yaml')])
 def test_node_arguments_without_ros_args_are_refused(args, fixed):
-    proc = subprocess.run([PY, '-m', 'lqgame_ros.cli', 'node', 'plant', *args], capture_output=True, text=True,
+    proc = subprocess.run([PY, '-m', 'lqgame_ros.cli', 'node', 'plant', *args],
+                          capture_output=True, text=True,
                           timeout=50)
     assert proc.returncode == 2 and 'Traceback' not in proc.stderr
     line, = proc.stderr.splitlines()
@@ -264,8 +303,13 @@ def test_node_arguments_without_ros_args_are_refused(args, fixed):
 
 @pytest.mark.timeout(60)
 def test_events_executor_runs_too(tmp_path):
-    """The EventsExecutor (the default), asked for explicitly, plays the same game to the same numbers."""
-    res = launch_mod.run(PAPER, 30, horizons=H, record=tmp_path / 'bag', executor='events', timeout=50)
+    """
+    The EventsExecutor (the default), asked for explicitly.
+
+    Plays the same game to the same numbers.
+    """
+    res = launch_mod.run(PAPER, 30, horizons=H, record=tmp_path / 'bag', executor='events',
+                         timeout=50)
     assert_gone(res.nodes.values())
     assert res.ok, (res.errors, res.faults)
     game = load(PAPER).with_horizons(H)

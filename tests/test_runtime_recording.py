@@ -56,7 +56,8 @@ def test_rosbags_reads_the_recording(recorded, tmp_path, bare):
         assert qos[0].durability.name == want['durability'].upper()
     for topic in ('/lqgame/state', '/lqgame/output', '/lqgame/control/p1', '/lqgame/control/p2'):
         table = by_stage(msgs, topic)
-        assert sorted(table) == list(range(1, S + 1)) and all(len(v) == 1 for v in table.values()), topic
+        assert sorted(table) == list(range(1, S + 1)) and all(len(v) == 1
+                                                              for v in table.values()), topic
     times = [ts for _t, ts, _m in msgs]
     assert times == sorted(times)
 
@@ -78,11 +79,14 @@ def test_mcap_schemas_and_metadata(recorded):
             assert ch.message_encoding == 'cdr' and 'offered_qos_profiles' in ch.metadata
         meta = {m.name: m for m in reader.iter_metadata()}
     lq = meta['lqgame'].metadata
-    assert json.loads(lq['horizons']) == H and lq['run_id'] == recorded.run_id and lq['stages'] == str(S)
+    assert json.loads(lq['horizons']) == H and lq['run_id'] == recorded.run_id and lq[
+        'stages'] == str(S)
     assert 'players:' in lq['game'] and meta['lqgame_result'].metadata['outcome'] == 'completed'
-    info = yaml.safe_load((Path(recorded.record) / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    info = yaml.safe_load((Path(recorded.record)
+                           / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert info['storage_identifier'] == 'mcap'
-    counts = {t['topic_metadata']['name']: t['message_count'] for t in info['topics_with_message_count']}
+    counts = {t['topic_metadata']['name']: t['message_count']
+              for t in info['topics_with_message_count']}
     assert counts['/lqgame/state'] == S and counts['/lqgame/control/p1'] == S
     assert counts['/lqgame/hello'] >= 2 and lq['authenticated'] == 'false'
 
@@ -118,20 +122,24 @@ def test_bad_bags_are_refused_in_one_line(tmp_path):
     nogame = tmp_path / 'nogame'
     with BagWriter(nogame) as w:
         w.add_topic('/lqgame/state', 'sensor_msgs/msg/JointState')
-    for path, words in [(tmp_path / 'missing', 'no such file'), (empty, 'empty'), (text, 'not an MCAP'),
+    for path, words in [(tmp_path / 'missing', 'no such file'), (empty, 'empty'),
+                        (text, 'not an MCAP'),
                         (emptydir, 'no .mcap'), (nogame, 'no game')]:
         proc = run_cli('evaluate', path)
         assert proc.returncode == 2, (path, proc.stderr)
         assert proc.stdout == ''
         lines = proc.stderr.strip().splitlines()
-        assert len(lines) == 1 and words in lines[0] and 'Traceback' not in proc.stderr, proc.stderr
+        assert len(lines) == 1 and words in lines[
+            0] and 'Traceback' not in proc.stderr, proc.stderr
 
 
 def _ros_pids(log_dir):
-    """Pids of the nodes of a run, from their ROS log file names (<executable>_<pid>_<stamp>.log).
+    """
+    Pids of the nodes of a run, from their ROS log file names (<executable>_<pid>_<stamp>.log).
 
     The executable is the interpreter's name: ``python`` or ``python3`` depending on how
-    pytest was started (``python -m pytest`` or the venv's ``pytest`` script)."""
+    pytest was started (``python -m pytest`` or the venv's ``pytest`` script).
+    """
     return sorted({int(p.name.split('_')[-2]) for p in Path(log_dir).glob('python*_*_*.log')})
 
 
@@ -149,9 +157,11 @@ def _flushed_messages(bag):
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT], ids=['SIGTERM', 'SIGINT'])
 def test_signal_to_the_launcher_stops_everything_and_finalises_the_bag(tmp_path, sig):
     bag, logs = tmp_path / 'bag', tmp_path / 'logs'
-    proc = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'run', str(PAPER), '--stages', '100000', '--rate', '100',
+    proc = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'run', str(PAPER), '--stages', '100000',
+                             '--rate', '100',
                              '--on-timeout', 'hold', '--record', str(bag), '--log-dir', str(logs)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=takes_ctrl_c)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=takes_ctrl_c)
     pids = []
     try:
         assert wait_until(lambda: _flushed_messages(bag), 30, 0.1), 'the run did not start'
@@ -180,7 +190,8 @@ def test_recorder_killed_leaves_a_readable_truncated_bag(tmp_path):
     bag = tmp_path / 'bag'
     launch = Launch(PAPER, 100000, horizons=H, record=bag, rate_hz=100, on_timeout='hold')
     with launch:
-        assert launch.wait_for_stage(150, timeout=60) >= 150  # > 1 s: the recorder has flushed a chunk
+        # > 1 s: the recorder has flushed a chunk
+        assert launch.wait_for_stage(150, timeout=60) >= 150
         os.kill(launch.nodes['lqgame_recorder'], signal.SIGKILL)
         res = launch.wait(timeout=60)
     assert_gone(res.nodes.values())
@@ -199,7 +210,8 @@ def _spawn(module, name, params, env, log_dir):
     for key, value in params.items():
         args += ['-p', f'{key}:={value}']
     with open(log_dir / f'{name}.log', 'ab') as log:
-        return subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+        return subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL, stdout=log,
+                                stderr=subprocess.STDOUT,
                                 start_new_session=True)
 
 
@@ -208,13 +220,15 @@ def _spawn(module, name, params, env, log_dir):
 @pytest.mark.timeout(150)
 @pytest.mark.parametrize('b_names', ['p', 'b'], ids=['B-players-p1-p3', 'B-players-b1-b3'])
 def test_recorder_records_only_its_run_although_another_plant_came_first(tmp_path, b_names):
-    """Plant B (three players, run rB) is up and its latched game has reached the recorder before
+    """
+    Plant B (three players, run rB) is up and its latched game has reached the recorder before
     plant A (the paper example, run rA, the recorder's run) starts. The recording holds A's game
     only (also in its metadata, and only A's players' control topics), A's status events only, and
     plays back exactly; B's game and events are counted as not recorded ('run').
 
     The recorder used to take the first game it received: B's, whose players never publish, so it
-    never became ready and run A could not start (its handshake timed out after 60 s)."""
+    never became ready and run A could not start (its handshake timed out after 60 s).
+    """
     from lqgame_ros.core import FiniteHorizonStrategy, simulate
     from lqgame_ros.gamefile import load_game
     from lqgame_ros.launcher import allocate_domain, child_env
@@ -235,25 +249,31 @@ def test_recorder_records_only_its_run_although_another_plant_came_first(tmp_pat
         env = child_env(lease.domain_id, log_dir=logs)
         try:
             plant_b = _spawn('lqgame_ros.runtime.plant', 'plant_b',
-                             {'game_file': game_b, 'stages': 5, 'run_id': 'rB', 'startup_timeout_s': '120.0',
+                             {'game_file': game_b, 'stages': 5, 'run_id': 'rB',
+                              'startup_timeout_s': '120.0',
                               'result_file': tmp_path / 'b.json'}, env, logs)
             procs.append(plant_b)
-            recorder = _spawn('lqgame_ros.runtime.recorder', 'recorder', {'output': bag, 'run_id': 'rA'}, env, logs)
+            recorder = _spawn('lqgame_ros.runtime.recorder', 'recorder',
+                              {'output': bag, 'run_id': 'rA'}, env, logs)
             procs.append(recorder)
             deadline = time.monotonic() + 60
             while 'a game received' not in (logs / 'recorder.log').read_text():
-                assert recorder.poll() is None and time.monotonic() < deadline, (logs / 'recorder.log').read_text()
+                assert recorder.poll() is None and time.monotonic() < deadline, (
+                    logs / 'recorder.log').read_text()
                 time.sleep(0.1)
             plant_a = _spawn('lqgame_ros.runtime.plant', 'plant_a',
-                             {'game_file': PAPER, 'stages': S, 'run_id': 'rA', 'wait_for_recorder': 'true',
+                             {'game_file': PAPER, 'stages': S, 'run_id': 'rA',
+                              'wait_for_recorder': 'true',
                               'result_file': tmp_path / 'a.json'}, env, logs)
             procs.append(plant_a)
             for name, T in H.items():
                 procs.append(_spawn('lqgame_ros.runtime.player', f'a_{name}',
-                                    {'player': name, 'horizon': T, 'run_id': 'rA', 'game_file': PAPER}, env, logs))
+                                    {'player': name, 'horizon': T, 'run_id': 'rA',
+                                     'game_file': PAPER}, env, logs))
             assert plant_a.wait(timeout=90) == 0, (logs / 'plant_a.log').read_text()[-3000:]
             for proc, name in zip(procs[1:], ['recorder', 'plant_a', 'a_p1', 'a_p2']):
-                assert proc.wait(timeout=30) == 0, (name, (logs / f'{name}.log').read_text()[-3000:])
+                assert proc.wait(timeout=30) == 0, (name,
+                                                    (logs / f'{name}.log').read_text()[-3000:])
             assert plant_b.poll() is None, 'plant B ended: it took part in run A'
         finally:
             stop_processes(procs)
@@ -262,7 +282,8 @@ def test_recorder_records_only_its_run_although_another_plant_came_first(tmp_pat
     game = load_game(PAPER).with_horizons(H)
     conns, msgs = read_rosbags(bag)  # the independent reader
     assert list(load_game(game_b).names) == [f'{b_names}{k}' for k in (1, 2, 3)]
-    assert set(conns) == {wire.GAME_TOPIC, wire.STATUS_TOPIC, wire.HELLO_TOPIC, wire.STATE_TOPIC, wire.OUTPUT_TOPIC,
+    assert set(conns) == {wire.GAME_TOPIC, wire.STATUS_TOPIC, wire.HELLO_TOPIC, wire.STATE_TOPIC,
+                          wire.OUTPUT_TOPIC,
                           wire.control_topic('p1'), wire.control_topic('p2')}, sorted(conns)
     games = [m.data for topic, _ts, m in msgs if topic == wire.GAME_TOPIC]
     events = [json.loads(m.data) for topic, _ts, m in msgs if topic == wire.STATUS_TOPIC]
@@ -272,10 +293,12 @@ def test_recorder_records_only_its_run_although_another_plant_came_first(tmp_pat
     assert load_game(game_b).name not in games[0] and game.name in games[0]
     check_recorded_run(bag, game, H, S)
     reader = open_bag(bag)
-    assert reader.metadata['lqgame']['game'] == games[0] and reader.metadata['lqgame']['run_id'] == 'rA'
+    assert reader.metadata['lqgame']['game'] == games[0] and reader.metadata['lqgame'][
+        'run_id'] == 'rA'
     rejected = {topic: json.loads(v) for topic, v in reader.metadata['lqgame_rejected'].items()}
     assert rejected[wire.GAME_TOPIC] == {'run': 1}, rejected
-    assert rejected[wire.STATUS_TOPIC].get('run', 0) >= 1 and set(rejected) == {wire.GAME_TOPIC, wire.STATUS_TOPIC}
+    assert rejected[wire.STATUS_TOPIC].get('run', 0) >= 1 and set(rejected) == {wire.GAME_TOPIC,
+                                                                                wire.STATUS_TOPIC}
     assert 'not recording a message on /lqgame/game (run)' in (logs / 'recorder.log').read_text()
     traj = simulate(game, FiniteHorizonStrategy(game, H), S)
     ev = evaluate(bag)

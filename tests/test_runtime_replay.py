@@ -25,7 +25,11 @@ def bag(tmp_path_factory):
 
 
 def _receive_replay(bag, monkeypatch, extra=(), topics=None):
-    """Subscribe (raw) in this process on a fresh domain, run ``lqgame replay``; return what arrived."""
+    """
+    Subscribe (raw) in this process on a fresh domain, run ``lqgame replay``.
+
+    Return what arrived.
+    """
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
@@ -37,16 +41,20 @@ def _receive_replay(bag, monkeypatch, extra=(), topics=None):
     for msg in recorded.messages(topics):
         expected[msg.topic].append(bytes(msg.data))
     got = {t: [] for t in topics}
-    with allocate_domain() as lease, TestNode('replay_listener', lease.domain_id, monkeypatch, wait=0) as listener:
+    with allocate_domain() as lease, TestNode('replay_listener', lease.domain_id, monkeypatch,
+                                              wait=0) as listener:
         for topic in topics:
             cls = JointState if recorded.topics[topic] == wire.JOINT_STATE else String
-            listener.node.create_subscription(cls, topic, lambda data, topic=topic: got[topic].append(bytes(data)),
+            listener.node.create_subscription(cls, topic, lambda data,
+                                              topic=topic: got[topic].append(bytes(data)),
                                               qos_profile(wire.qos_for_topic(topic)), raw=True)
         proc = listener.popen([PY, '-m', 'lqgame_ros.cli', 'replay', str(bag), '--json', *extra]
                               + (['--topics', *topics] if topics != list(recorded.topics) else []),
-                              env=listener.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                              env=listener.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True)
         want = sum(map(len, expected.values()))
-        listener.spin_until(lambda: proc.poll() is not None and sum(map(len, got.values())) >= want, 60,
+        listener.spin_until(lambda: proc.poll() is not None
+                            and sum(map(len, got.values())) >= want, 60,
                             'the replay did not end, or not everything arrived')
         out, err = proc.communicate(timeout=30)
         assert proc.returncode == 0, err
@@ -59,7 +67,8 @@ def _receive_replay(bag, monkeypatch, extra=(), topics=None):
 def test_replay_everything_as_fast_as_possible(bag, monkeypatch):
     expected, got, out = _receive_replay(bag, monkeypatch, extra=['--rate', '0'])
     for topic in expected:
-        assert got[topic] == expected[topic], f'{topic}: {len(got[topic])} of {len(expected[topic])} messages'
+        assert got[topic] == expected[
+            topic], f'{topic}: {len(got[topic])} of {len(expected[topic])} messages'
     assert '"messages"' in out
 
 
@@ -106,14 +115,20 @@ print(json.dumps(got), flush=True)
 
 
 def _synthetic_bag(path, stages):
-    """A recording of ``stages`` stages on the four streams, written directly (no run needed)."""
+    """
+    Return a recording of ``stages`` stages on the four streams, written directly.
+
+    No run needed.
+    """
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
     from lqgame_ros.bag import BagWriter
 
-    streams = {wire.STATE_TOPIC: ('plant@rsynthetic', 3), wire.OUTPUT_TOPIC: ('plant@rsynthetic', 2),
-               wire.control_topic('p1'): ('p1@rsynthetic', 1), wire.control_topic('p2'): ('p2@rsynthetic', 1)}
+    streams = {wire.STATE_TOPIC: ('plant@rsynthetic', 3),
+               wire.OUTPUT_TOPIC: ('plant@rsynthetic', 2),
+               wire.control_topic('p1'): ('p1@rsynthetic', 1),
+               wire.control_topic('p2'): ('p2@rsynthetic', 1)}
     with BagWriter(path) as writer:
         for topic in streams:
             writer.add_topic(topic, wire.JOINT_STATE, qos=wire.qos_for_topic(topic))
@@ -134,19 +149,23 @@ def _synthetic_bag(path, stages):
 @pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_fast_replay_loses_nothing_for_a_contract_qos_subscriber(tmp_path):
-    """``--rate 0`` of 4 x 3000 messages to a subscriber in another process with the contract's
+    """
+    ``--rate 0`` of 4 x 3000 messages to a subscriber in another process with the contract's
     stream QoS (reliable, keep_last 1000). Without flow control the burst overran its history (it
-    lost about half of a 4 x 5000 recording, every time); with it every message arrives."""
+    lost about half of a 4 x 5000 recording, every time); with it every message arrives.
+    """
     bag = tmp_path / 'bag'
     want = _synthetic_bag(bag, 3000)
     with allocate_domain() as lease:
         env = child_env(lease.domain_id)
-        listener = subprocess.Popen([PY, '-c', LISTENER, json.dumps(want)], env=env, stdout=subprocess.PIPE,
+        listener = subprocess.Popen([PY, '-c', LISTENER, json.dumps(want)], env=env,
+                                    stdout=subprocess.PIPE,
                                     text=True, start_new_session=True)
         proc = None
         try:
             assert listener.stdout.readline().strip() == 'ready'
-            proc = subprocess.run([PY, '-m', 'lqgame_ros.cli', 'replay', str(bag), '--rate', '0', '--json'],
+            proc = subprocess.run([PY, '-m', 'lqgame_ros.cli', 'replay', str(bag), '--rate', '0',
+                                   '--json'],
                                   env=env, capture_output=True, text=True, timeout=150)
             got = json.loads(listener.communicate(timeout=150)[0].strip().splitlines()[-1])
         finally:
@@ -162,7 +181,8 @@ def test_fast_replay_loses_nothing_for_a_contract_qos_subscriber(tmp_path):
 def test_replay_window_must_be_non_negative(tmp_path):
     proc = run_cli('replay', tmp_path / 'nothing', '--window', '-1')
     assert proc.returncode == 2 and 'Traceback' not in proc.stderr
-    assert re.search(r'--window: must be >= 0, got -1; it counts messages between waits for acknowledgements, '
+    assert re.search(r'--window: must be >= 0, got -1; it counts messages between waits for '
+                     r'acknowledgements, '
                      r'e\.g\. --window 100 \(0: no flow control\)', proc.stderr), proc.stderr
 
 
@@ -191,7 +211,8 @@ def test_replay_progress_bar_only_at_a_terminal(monkeypatch):
         monkeypatch.setattr(cliutil.sys, 'stdout', out)
         monkeypatch.setattr(cliutil.sys, 'stderr', err)
         monkeypatch.setattr(commands.sys, 'stderr', err)
-        args = types.SimpleNamespace(bag='b', rate=0.0, topics=None, wait_for_subscribers=1, wait_timeout=10.0,
+        args = types.SimpleNamespace(bag='b', rate=0.0, topics=None, wait_for_subscribers=1,
+                                     wait_timeout=10.0,
                                      window=100, domain_id=None, network=False, json=json_flag)
         assert commands.cmd_replay(args) == 0
         return out.getvalue(), err.getvalue()

@@ -1,4 +1,5 @@
-"""End-to-end runs: plant, players and recorder as separate ROS 2 processes.
+"""
+End-to-end runs: plant, players and recorder as separate ROS 2 processes.
 
 Every run gets its own ROS_DOMAIN_ID from the launcher's allocator and
 LOCALHOST discovery; the launcher stops every process it started, and each
@@ -13,7 +14,8 @@ import threading
 import numpy as np
 import pytest
 
-from runtime_helpers import (PAPER, THREE, assert_gone, check_recorded_run, load, override_node_parameter, rel_close,
+from runtime_helpers import (PAPER, THREE, assert_gone, check_recorded_run, load,
+                             override_node_parameter, rel_close,
                              run_cli)
 
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate, stationary_costs
@@ -31,15 +33,21 @@ def _core_costs(game, horizons, stages):
 
 
 def _check_costs(game, horizons, stages, res, ev):
-    """Recorded cost == the core's simulate over S stages; the analytic cost == it plus the discounted tail."""
+    """
+    Record cost == the core's simulate over S stages.
+
+    The analytic cost == it plus the discounted tail.
+    """
     strat, traj = _core_costs(game, horizons, stages)
     for i, name in enumerate(game.names):
         assert rel_close(ev.costs[name], traj.cost[i]), (name, ev.costs[name], traj.cost[i])
         assert res.costs[name] == ev.costs[name]  # run reports what evaluate gives
     np.testing.assert_allclose(res.final_state, traj.x[-1], rtol=1e-9, atol=1e-12)
-    # the analytic closed-loop cost is the realised one plus delta^S times the cost-to-go from x_{S+1}
+    # the analytic closed-loop cost is the realised one plus delta^S times the cost-to-go from
+    # x_{S+1}
     analytic = closed_loop_costs(game, strat)
-    tail = stationary_costs(game, strat.K, strat.offsets(stages + 1), np.asarray(res.final_state), stages + 1)
+    tail = stationary_costs(game, strat.K, strat.offsets(stages + 1), np.asarray(res.final_state),
+                            stages + 1)
     for i, name in enumerate(game.names):
         discounted_tail = game.delta[i] ** stages * tail[i]
         assert 0 <= discounted_tail
@@ -64,7 +72,8 @@ def test_paper_example_end_to_end(paper_run):
     res = paper_run
     assert res.ok, (res.errors, res.faults, res.exit_codes)
     assert res.returncode == 0 and res.outcome == 'completed' and res.stages == 60
-    assert set(res.nodes) == {'lqgame_plant', 'lqgame_recorder', 'lqgame_player_p1', 'lqgame_player_p2'}
+    assert set(res.nodes) == {'lqgame_plant', 'lqgame_recorder', 'lqgame_player_p1',
+                              'lqgame_player_p2'}
     assert len(set(res.nodes.values())) == 4 and os.getpid() not in res.nodes.values()
     assert all(code == 0 for code in res.exit_codes.values())
     assert res.cost_source == 'recording' and res.stages_per_second > 0 and 1 <= res.domain_id <= 101
@@ -76,19 +85,25 @@ def test_paper_example_end_to_end(paper_run):
     assert ev.max_output_residual < 1e-12 and ev.max_state_residual < 1e-12
     _check_costs(game, PAPER_H, 60, res, ev)
     # the limiting FNE costs of the paper
-    assert abs(res.limit_costs['p1'] - 38.784) < 5e-3 and abs(res.limit_costs['p2'] - 17.050) < 5e-3
+    assert abs(res.limit_costs['p1'] - 38.784) < 5e-3 and abs(res.limit_costs['p2']
+                                                              - 17.050) < 5e-3
 
 
 @pytest.mark.ros
 @pytest.mark.timeout(120)
 def test_three_players_time_varying_reference(tmp_path):
-    """N = 3, a 2-input player and p3's time-varying reference; players take the game from the topic."""
+    """
+    N = 3, a 2-input player and p3's time-varying reference.
+
+    Players take the game from the topic.
+    """
     game = load(THREE)
     horizons = dict(zip(game.names, game.horizons))
     assert not game.constant_reference
     stages = 25
     log_dir = tmp_path / 'logs'
-    res = run(THREE, stages, record=tmp_path / 'bag', players_game_file=False, log_dir=log_dir, timeout=120)
+    res = run(THREE, stages, record=tmp_path / 'bag', players_game_file=False, log_dir=log_dir,
+              timeout=120)
     try:
         assert res.ok, (res.errors, res.faults, res.exit_codes)
         check_recorded_run(res.record, game, horizons, stages)
@@ -125,7 +140,8 @@ def test_run_without_recording_and_infinite_horizon(tmp_path):
 def test_cli_run_json_and_evaluate(tmp_path):
     """``lqgame run --json`` prints the keys of docs/cli.md; ``lqgame evaluate`` agrees."""
     bag = tmp_path / 'rec'
-    proc = run_cli('run', PAPER, '--stages', 20, '--horizon', 'p1=3', '--horizon', 'p2=inf', '--record', bag,
+    proc = run_cli('run', PAPER, '--stages', 20, '--horizon', 'p1=3', '--horizon', 'p2=inf',
+                   '--record', bag,
                    '--json')
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
@@ -196,10 +212,13 @@ def test_nodes_by_hand_with_the_params_file(tmp_path):
     params = ROOT / 'config' / 'paper_example.params.yaml'
     bag = tmp_path / 'bag'
     commands = {  # p1 via the console module, the others via `lqgame node`
-        'recorder': ['-m', 'lqgame_ros.cli', 'node', 'recorder', '--ros-args', '--params-file', params,
+        'recorder': ['-m', 'lqgame_ros.cli', 'node', 'recorder', '--ros-args', '--params-file',
+                     params,
                      '-p', f'output:={bag}'],
-        'p1': ['-m', 'lqgame_ros.runtime.player', '--ros-args', '--params-file', params, '-p', 'player:=p1'],
-        'p2': ['-m', 'lqgame_ros.cli', 'node', 'player', '--ros-args', '--params-file', params, '-p', 'player:=p2'],
+        'p1': ['-m', 'lqgame_ros.runtime.player', '--ros-args', '--params-file', params, '-p',
+               'player:=p1'],
+        'p2': ['-m', 'lqgame_ros.cli', 'node', 'player', '--ros-args', '--params-file', params,
+               '-p', 'player:=p2'],
         'plant': ['-m', 'lqgame_ros.cli', 'node', 'plant', '--ros-args', '--params-file', params,
                   '-p', 'stages:=25'],
     }
@@ -220,7 +239,8 @@ def test_nodes_by_hand_with_the_params_file(tmp_path):
                     proc.kill()
                     proc.wait()
     assert_gone([p.pid for p in procs.values()])
-    assert '[lqgame_player_p1]' in out['p1'] and 'from /lqgame/game' in out['p2']  # p2 has no game_file
+    # p2 has no game_file
+    assert '[lqgame_player_p1]' in out['p1'] and 'from /lqgame/game' in out['p2']
     ev = evaluate(bag)
     assert ev.stages == 25 and ev.horizons == PAPER_H  # the params file's horizons
     check_recorded_run(bag, load(PAPER).with_horizons(PAPER_H), PAPER_H, 25)
@@ -232,7 +252,8 @@ def test_cli_and_evaluate_stay_ros_free(tmp_path):
 
     from runtime_helpers import PY
     code = ('import sys; from lqgame_ros import cli; cli.build_parser(); '
-            'from lqgame_ros import launch; from lqgame_ros.runtime import evaluate; from lqgame_ros.cli import run; '
+            'from lqgame_ros import launch; from lqgame_ros.runtime import evaluate; from '
+            'lqgame_ros.cli import run; '
             'assert "rclpy" not in sys.modules, sorted(m for m in sys.modules if "rcl" in m)')
     proc = subprocess.run([PY, '-c', code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
@@ -247,12 +268,15 @@ def test_external_player_started_elsewhere(tmp_path):
     from runtime_helpers import PY
     from lqgame_ros.launcher import Launch, child_env
 
-    launch = Launch(PAPER, 30, horizons={'p1': 3}, record=tmp_path / 'bag', external_players=['p2'])
+    launch = Launch(PAPER, 30, horizons={'p1': 3}, record=tmp_path / 'bag',
+                    external_players=['p2'])
     with launch:
         assert set(launch.nodes) == {'lqgame_plant', 'lqgame_recorder', 'lqgame_player_p1'}
         env = child_env(launch.domain_id, log_dir=tmp_path / 'logs')
-        remote = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'node', 'player', '--ros-args', '-p', 'player:=p2',
-                                   '-p', 'horizon:=8'], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        remote = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'node', 'player', '--ros-args',
+                                   '-p', 'player:=p2',
+                                   '-p', 'horizon:=8'], env=env, stdout=subprocess.PIPE,
+                                  stderr=subprocess.STDOUT,
                                   text=True, start_new_session=True)
         try:
             res = launch.wait(timeout=90)
@@ -275,52 +299,69 @@ def test_external_player_started_elsewhere(tmp_path):
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize('node,param,value,expected', [
     ('player', 'plant_wait_warn_s', '-1.0',
-     'lqgame_player_p2 exited with code 2 at start-up: plant_wait_warn_s: must be a number >= 0, got -1.0; e.g. '
+     'lqgame_player_p2 exited with code 2 at start-up: plant_wait_warn_s: must be a number >= 0, '
+     'got -1.0; e.g. '
      '-p plant_wait_warn_s:='),
     ('plant', 'recorder_window', '-1',
-     'lqgame_plant exited with code 2 at start-up: recorder_window: must be an integer >= 0, got -1; stages the '
+     'lqgame_plant exited with code 2 at start-up: recorder_window: must be an integer >= 0, got '
+     '-1; stages the '
      'plant may run ahead of the recorder, e.g. -p recorder_window:=256'),
 ])
-def test_a_node_failing_at_start_up_ends_the_run_with_its_own_error(tmp_path, monkeypatch, node, param, value,
+def test_a_node_failing_at_start_up_ends_the_run_with_its_own_error(tmp_path, monkeypatch, node,
+                                                                    param, value,
                                                                     expected):
-    """A node refuses its parameters: the run ends at once (not at the start-up timeout) with that node's
-    line, hint included, and the node's exit code class (2: bad input); nothing is left running."""
+    """
+    A node refuses its parameters.
+
+    The run ends at once (not at the start-up timeout) with that node's line, hint included, and
+    the node's exit code class (2: bad input); nothing is left running.
+    """
     override_node_parameter(monkeypatch, node, param, value)
-    res = run(PAPER, 40, horizons=PAPER_H, record=tmp_path / 'bag', startup_timeout_s=300, timeout=80,
+    res = run(PAPER, 40, horizons=PAPER_H, record=tmp_path / 'bag', startup_timeout_s=300,
+              timeout=80,
               log_dir=tmp_path / 'logs')
     assert_gone(res.nodes.values())
     assert res.returncode == 2 and not res.ok and res.outcome == 'failed' and res.stages == 0
     assert res.errors[0].startswith(expected), res.errors
-    assert len(res.errors) == 1, res.errors  # the nodes the launcher stopped are not reported as failures
+    # the nodes the launcher stopped are not reported as failures
+    assert len(res.errors) == 1, res.errors
     assert res.logs == str(tmp_path / 'logs')
 
 
 @pytest.mark.timeout(120)
 def test_external_player_is_told_the_domain_before_the_wait(tmp_path):
-    """With --external-player, the launcher prints its ROS_DOMAIN_ID and the command for the player as soon
-    as it has its lease; that command, run as printed, plays the run to the end."""
+    """
+    With --external-player, the launcher prints its ROS_DOMAIN_ID and the command for the player as soon
+    as it has its lease; that command, run as printed, plays the run to the end.
+    """
     import shlex
     import subprocess
 
     from runtime_helpers import PY
     bag = tmp_path / 'bag'
-    launcher = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'run', str(PAPER), '--stages', '30', '--horizon',
-                                 'p1=3', '--horizon', 'p2=8', '--external-player', 'p2', '--record', str(bag),
-                                 '--json'], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    launcher = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'run', str(PAPER), '--stages', '30',
+                                 '--horizon',
+                                 'p1=3', '--horizon', 'p2=8', '--external-player', 'p2',
+                                 '--record', str(bag),
+                                 '--json'], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
     remote = None
     try:
         head = launcher.stderr.readline()
         command = launcher.stderr.readline().strip()
         domain = int(head.split('ROS_DOMAIN_ID ')[1].split(';')[0])
-        assert head.startswith(f'lqgame run: ROS_DOMAIN_ID {domain}; waiting for the external player p2'), head
+        assert head.startswith(
+            f'lqgame run: ROS_DOMAIN_ID {domain}; waiting for the external player p2'), head
         words = shlex.split(command)
         env = dict(os.environ)
         while '=' in words[0]:
             key, _, val = words.pop(0).partition('=')
             env[key] = val
-        assert env['ROS_DOMAIN_ID'] == str(domain) and words[:3] == ['lqgame', 'node', 'player'], command
+        assert env['ROS_DOMAIN_ID'] == str(domain) and words[:3] == ['lqgame', 'node',
+                                                                     'player'], command
         assert '-p horizon:=8' in command
-        remote = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', *words[1:]], env=env, stdout=subprocess.PIPE,
+        remote = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', *words[1:]], env=env,
+                                  stdout=subprocess.PIPE,
                                   stderr=subprocess.STDOUT, text=True, start_new_session=True)
         out, err = launcher.communicate(timeout=90)
         remote_out, _ = remote.communicate(timeout=30)
@@ -331,7 +372,8 @@ def test_external_player_is_told_the_domain_before_the_wait(tmp_path):
                 proc.wait()
     assert launcher.returncode == 0, err
     res = json.loads(out)
-    assert res['domain_id'] == domain and res['stages'] == 30 and res['players']['p2']['horizon'] == 8
+    assert res['domain_id'] == domain and res['stages'] == 30 and res['players']['p2'][
+        'horizon'] == 8
     assert remote.returncode == 0, remote_out
     assert_gone([v['pid'] for v in res['nodes'].values()] + [remote.pid])
 
@@ -339,7 +381,11 @@ def test_external_player_is_told_the_domain_before_the_wait(tmp_path):
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize('how', ['default', 'leased id'])
 def test_run_inside_lqgame_domain_uses_its_lease(tmp_path, how):
-    """``lqgame domain -- ... lqgame run ...``: the run plays on the leased id (asked for or not)."""
+    """
+    ``lqgame domain -- ... lqgame run ...``: the run plays on the leased id.
+
+    Asked for or not.
+    """
     import subprocess
 
     from runtime_helpers import PY
@@ -347,7 +393,8 @@ def test_run_inside_lqgame_domain_uses_its_lease(tmp_path, how):
     if how == 'leased id':
         run_cmd += ' --domain-id $ROS_DOMAIN_ID'
     env = {k: v for k, v in os.environ.items() if k not in ('ROS_DOMAIN_ID', LEASE_ENV)}
-    proc = subprocess.run([PY, '-m', 'lqgame_ros.cli', 'domain', '--', 'bash', '-c', f'echo $ROS_DOMAIN_ID; {run_cmd}'],
+    proc = subprocess.run([PY, '-m', 'lqgame_ros.cli', 'domain', '--', 'bash', '-c',
+                           f'echo $ROS_DOMAIN_ID; {run_cmd}'],
                           capture_output=True, text=True, timeout=100, env=env)
     assert proc.returncode == 0, proc.stderr
     leased, _, payload = proc.stdout.partition('\n')

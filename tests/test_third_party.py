@@ -1,5 +1,8 @@
-"""An independent plant and player (examples/third_party, plain Cyclone DDS, written from
-docs/protocol.md alone) interoperate with the project's nodes.
+"""
+An independent plant and player.
+
+examples/third_party, plain Cyclone DDS, written from docs/protocol.md alone; interoperate with the
+project's nodes.
 
 Each run is on its own leased domain with LOCALHOST discovery. The recording is judged by
 ``lqgame evaluate --json`` against an independent truth: :func:`lqgame_ros.core.simulate` of
@@ -51,13 +54,18 @@ def _env():
 
 @contextmanager
 def processes(tmp_path):
-    """Start processes (``start(name, argv)``) with logs in ``tmp_path``; none survives the block."""
+    """
+    Start processes (``start(name, argv)``) with logs in ``tmp_path``.
+
+    None survives the block.
+    """
     procs = {}
     env = _env()
 
     def start(name, argv):
         log = open(tmp_path / f'{name}.log', 'wb')
-        procs[name] = (subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT,
+        procs[name] = (subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                        cwd=ROOT,
                                         start_new_session=True), log)
         return procs[name][0]
 
@@ -77,7 +85,8 @@ def processes(tmp_path):
 
 
 def _logs(tmp_path):
-    return '\n'.join(f'--- {p.name}\n{p.read_text(errors="replace")[-3000:]}' for p in sorted(tmp_path.glob('*.log')))
+    return '\n'.join(f'--- {p.name}\n{p.read_text(errors="replace")[-3000:]}'
+                     for p in sorted(tmp_path.glob('*.log')))
 
 
 def _wait_all(procs, tmp_path):
@@ -91,30 +100,35 @@ def _wait_all(procs, tmp_path):
 
 
 def project_plant(key=None, run_id='tp'):
-    argv = [sys.executable, '-m', 'lqgame_ros.runtime.plant', '--ros-args', '-p', f'game_file:={GAME}',
+    argv = [sys.executable, '-m', 'lqgame_ros.runtime.plant', '--ros-args', '-p',
+            f'game_file:={GAME}',
             '-p', f'stages:={STAGES}', '-p', 'wait_for_recorder:=true', '-p', f'run_id:={run_id}']
     return argv + (['-p', f'key_file:={key}'] if key else [])
 
 
 def project_player(name, key=None):
-    argv = [sys.executable, '-m', 'lqgame_ros.runtime.player', '--ros-args', '-p', f'player:={name}',
+    argv = [sys.executable, '-m', 'lqgame_ros.runtime.player', '--ros-args', '-p',
+            f'player:={name}',
             '-p', f'horizon:={HORIZONS[name]}']
     return argv + (['-p', f'key_file:={key}'] if key else [])
 
 
 def project_recorder(bag, key=None):
-    argv = [sys.executable, '-m', 'lqgame_ros.runtime.recorder', '--ros-args', '-p', f'output:={bag}']
+    argv = [sys.executable, '-m', 'lqgame_ros.runtime.recorder', '--ros-args', '-p',
+            f'output:={bag}']
     return argv + (['-p', f'key_file:={key}'] if key else [])
 
 
 def our_player(name, key=None):
-    argv = [sys.executable, str(THIRD / 'player.py'), '--player', name, '--horizon', str(HORIZONS[name]),
+    argv = [sys.executable, str(THIRD / 'player.py'), '--player', name, '--horizon',
+            str(HORIZONS[name]),
             '--timeout', str(RUN_S - 20)]
     return argv + (['--key-file', str(key)] if key else [])
 
 
 def our_plant(result, key=None, run_id='tq'):
-    argv = [sys.executable, str(THIRD / 'plant.py'), '--game-file', str(GAME), '--stages', str(STAGES),
+    argv = [sys.executable, str(THIRD / 'plant.py'), '--game-file', str(GAME), '--stages',
+            str(STAGES),
             '--recorder', '--run-id', run_id, '--result-file', str(result)]
     return argv + (['--key-file', str(key)] if key else [])
 
@@ -196,9 +210,11 @@ def test_our_plant_with_project_players_and_recorder(tmp_path, authenticated):
     assert done['outcome'] == 'completed' and done['rejected'] == {'p1': {}, 'p2': {}}
     closed = done['recorder_closed']  # the project's recorder agrees with our `expect`
     assert closed['state'] == 'closed' and closed['complete'] is True and closed['run_id'] == 'tq'
-    np.testing.assert_allclose([done['costs']['p1'], done['costs']['p2']], truth.cost, rtol=1e-9, atol=0)
+    np.testing.assert_allclose([done['costs']['p1'], done['costs']['p2']], truth.cost, rtol=1e-9,
+                               atol=0)
     np.testing.assert_allclose(done['final_state'], truth.x[-1], rtol=1e-9, atol=1e-12)
-    assert [ev['players'][p]['cost'] for p in ('p1', 'p2')] == [done['costs']['p1'], done['costs']['p2']]
+    assert [ev['players'][p]['cost'] for p in ('p1', 'p2')] == [done['costs']['p1'],
+                                                                done['costs']['p2']]
 
 
 def test_our_plant_and_player_with_project_recorder(tmp_path):
@@ -218,16 +234,20 @@ def test_our_plant_and_player_with_project_recorder(tmp_path):
 
 
 def _run_with_forged_hellos(tmp_path):
-    """An authenticated run of the project's plant and p1 in which, before our p2 starts, a
-    process on the domain without the key sends a wrongly signed and an unsigned hello for p2
-    (horizon 1). Returns every status event of the run, verified with the key."""
+    """
+    Return an authenticated run of the project's plant and p1 in which, before our p2 starts.
+
+    a process on the domain without the key sends a wrongly signed and an unsigned hello for p2
+    (horizon 1). Returns every status event of the run, verified with the key.
+    """
     wire = _third_party_wire()
     key = _key_file(tmp_path)
     secret, wrong = wire.read_key(key), bytes(32)
     events = []
     with isolated_domain(), processes(tmp_path) as start:
         plant = start('plant', [sys.executable, '-m', 'lqgame_ros.runtime.plant', '--ros-args',
-                                '-p', f'game_file:={GAME}', '-p', f'stages:={STAGES}', '-p', 'run_id:=tf',
+                                '-p', f'game_file:={GAME}', '-p', f'stages:={STAGES}', '-p',
+                                'run_id:=tf',
                                 '-p', f'key_file:={key}'])
         p1 = start('p1', project_player('p1', key))
         node = wire.Node()
@@ -248,7 +268,8 @@ def _run_with_forged_hellos(tmp_path):
             return False
 
         assert wait_for(lambda e: e['event'] == 'waiting'), _logs(tmp_path)
-        forged = wire.to_json({'player': 'p2', 'run_id': 'tf', 'horizon': 1, 'control_subscribers': 1})
+        forged = wire.to_json({'player': 'p2', 'run_id': 'tf', 'horizon': 1,
+                               'control_subscribers': 1})
         hello.write(wire.String_(data=wire.sign_json(wrong, '/lqgame/hello', forged)))
         hello.write(wire.String_(data=forged))
         # the plant reads hellos as they come: give it the time a refusal takes to be reported
@@ -265,10 +286,12 @@ def test_forged_hellos_never_used(tmp_path):
     done = next(e for e in events if e['event'] == 'done')
     assert start_event['horizons'] == HORIZONS
     assert done['outcome'] == 'completed'
-    np.testing.assert_allclose([done['costs']['p1'], done['costs']['p2']], _truth().cost, rtol=1e-9, atol=0)
+    np.testing.assert_allclose([done['costs']['p1'], done['costs']['p2']], _truth().cost,
+                               rtol=1e-9, atol=0)
 
 
 def test_forged_hellos_reported_as_rejected(tmp_path):
     events = _run_with_forged_hellos(tmp_path)
     rejected = [e for e in events if e['event'] == 'rejected']
-    assert any(e['player'] == 'p2' and e['reason'] == 'auth' and e['count'] >= 1 for e in rejected), events
+    assert any(e['player'] == 'p2' and e['reason'] == 'auth' and e['count'] >= 1
+               for e in rejected), events

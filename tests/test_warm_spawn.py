@@ -1,4 +1,5 @@
-"""The fork server (``lqgame_ros.launcher.warm``): what a forked node gets and how it is watched.
+"""
+The fork server (``lqgame_ros.launcher.warm``): what a forked node gets and how it is watched.
 
 A forked node must look to the launcher like a plain one: its own session,
 its stdout and stderr where the launcher points them, the run's environment,

@@ -1,4 +1,7 @@
-"""Experiment throughput (``python -m lqgame_ros.benchmarks --only experiments``): recorded runs per minute.
+"""
+Experiment throughput (``python -m lqgame_ros.benchmarks --only experiments``).
+
+Recorded runs per minute.
 
 :func:`experiment_throughput` runs a grid of the paper example (N = 2, 60
 stages, every run recorded) through :func:`lqgame_ros.experiment.run_experiment`,
@@ -27,7 +30,8 @@ GOAL_PER_MINUTE = 120.0
 
 def experiment_throughput(runs=8, jobs=2, stages=60, game_file=None, reuse_players=True,
                           compose=None, spawn=None):
-    """Recorded runs per minute of an experiment grid; a dict of figures.
+    """
+    Record runs per minute of an experiment grid; a dict of figures.
 
     Parameters
     ----------
@@ -36,6 +40,7 @@ def experiment_throughput(runs=8, jobs=2, stages=60, game_file=None, reuse_playe
     jobs : int
         Runs at once.
     stages : int
+        Stages of each run.
     game_file : str, optional
         Default: the shipped paper example.
     reuse_players : bool
@@ -49,14 +54,16 @@ def experiment_throughput(runs=8, jobs=2, stages=60, game_file=None, reuse_playe
     Returns
     -------
     dict
-        ``runs_per_minute`` (runs that completed cleanly, per minute), ``seconds``, ``ok`` (their number),
-        ``wall_s`` (per run, mean), ``jobs``, ``runs``.
+        ``runs_per_minute`` (runs that completed cleanly, per minute), ``seconds``, ``ok`` (their
+        number), ``wall_s`` (per run, mean), ``jobs``, ``runs``.
+
     """
     from ..experiment import parse_spec, run_experiment
     tmp = tempfile.mkdtemp(prefix='lqgame-bench-exp-')
     try:
         data = {'game': game_file or shipped('paper_example.yaml'), 'stages': stages,
-                'horizons': {'p1': [3, 8], 'p2': [3, 8]}, 'noise': [0.05], 'seeds': list(range(max(1, runs // 4))),
+                'horizons': {'p1': [3, 8], 'p2': [3, 8]}, 'noise': [0.05],
+                'seeds': list(range(max(1, runs // 4))),
                 'output': os.path.join(tmp, 'out'), 'reuse_players': reuse_players}
         if compose is not None:
             data['compose'] = compose
@@ -66,7 +73,8 @@ def experiment_throughput(runs=8, jobs=2, stages=60, game_file=None, reuse_playe
         res = run_experiment(spec, jobs=jobs)
         walls = [r['wall_s'] for r in res.rows]
         ok = sum(bool(r['ok']) for r in res.rows)
-        return {'runs_per_minute': 60.0 * ok / res.seconds if res.seconds > 0 else None, 'seconds': res.seconds, 'runs': res.ran,
+        return {'runs_per_minute': 60.0 * ok / res.seconds if res.seconds > 0 else None,
+                'seconds': res.seconds, 'runs': res.ran,
                 'ok': ok, 'wall_s': float(np.mean(walls)), 'jobs': jobs,
                 'errors': [e for r in res.rows for e in (r.get('errors') or [])][:3]}
     finally:
@@ -75,9 +83,11 @@ def experiment_throughput(runs=8, jobs=2, stages=60, game_file=None, reuse_playe
 
 def bench_experiments(rows, runs=8, jobs=(1, 2, 3), stages=60, reuse=(False, True), composed=(2,),
                       spawns=('fork', 'plain'), cluster_runs=4):
-    """Recorded ``stages``-stage N = 2 runs per minute, at each of ``jobs`` runs at once, with fresh
-    players for every run and with players kept up between runs (``reuse``), and with every run
-    composed (all its nodes in one process) at each of ``composed`` runs at once.
+    """
+    Record ``stages``-stage N = 2 runs per minute, at each of ``jobs`` runs at once.
+
+    With fresh players for every run and with players kept up between runs (``reuse``), and with
+    every run composed (all its nodes in one process) at each of ``composed`` runs at once.
 
     The separate-process cases run once for each of ``spawns`` (nodes forked from the warm
     server, plain interpreters). ``ours_us`` is the wall time per finished run (60e6 / runs per
@@ -101,13 +111,19 @@ def bench_experiments(rows, runs=8, jobs=(1, 2, 3), stages=60, reuse=(False, Tru
                          runs_per_minute=rpm, jobs=j, reuse_players=keep, spawn=spawn,
                          runs=fig['runs'], ok_runs=fig['ok'], note=note))
     for j in composed:
-        fig = experiment_throughput(runs=runs, jobs=j, stages=stages, reuse_players=False, compose=True)
+        fig = experiment_throughput(runs=runs, jobs=j, stages=stages, reuse_players=False,
+                                    compose=True)
         rpm = fig['runs_per_minute'] or np.nan
-        rows.append(dict(section='8 experiment throughput', case=f'N=2 {stages} stages recorded, jobs={j}, composed',
-                         ours_us=60e6 / rpm, reference_us=60e6 / GOAL_PER_MINUTE, ratio=GOAL_PER_MINUTE / rpm,
-                         runs_per_minute=rpm, jobs=j, reuse_players=False, runs=fig['runs'], ok_runs=fig['ok'],
-                         note=f'{rpm:.1f} clean recorded runs/min with every run in one process (goal '
-                              f'{GOAL_PER_MINUTE:.0f}; {fig["ok"]} of {fig["runs"]} ok, {fig["wall_s"]:.2f} s wall per run)'
+        rows.append(dict(section='8 experiment throughput',
+                         case=f'N=2 {stages} stages recorded, jobs={j}, composed',
+                         ours_us=60e6 / rpm, reference_us=60e6 / GOAL_PER_MINUTE,
+                         ratio=GOAL_PER_MINUTE / rpm,
+                         runs_per_minute=rpm, jobs=j, reuse_players=False, runs=fig['runs'],
+                         ok_runs=fig['ok'],
+                         note=f'{rpm:.1f} clean recorded runs/min with every run in one process '
+                              '(goal '
+                              f'{GOAL_PER_MINUTE:.0f}; {fig["ok"]} of {fig["runs"]} ok, '
+                              f'{fig["wall_s"]:.2f} s wall per run)'
                               + (f'; errors: {fig["errors"]}' if fig['errors'] else '')))
     if cluster_runs:
         bench_cluster(rows, runs=cluster_runs, stages=stages)
@@ -118,7 +134,6 @@ class DaskProcesses:
     A ``dask scheduler`` and ``workers`` ``dask worker`` processes on 127.0.0.1 (for the bench).
 
     Each worker runs one cell at a time (``--nthreads 1``, ``--resources cpu=R``).
-
     """
 
     def __init__(self, workers, cpu):

@@ -61,7 +61,6 @@ def _one(game_file, stages, nice, tmp):
     Return ``(stages per second, messages the client decoded)`` of one lockstep run.
 
     ``nice``: ``None`` for a run without ``--foxglove``, else the client's nice value.
-
     """
     import json
 

@@ -1,4 +1,5 @@
-"""``lqgame``: the command line (reference: docs/cli.md).
+"""
+``lqgame``: the command line (reference: docs/cli.md).
 
 Analysis commands (``solve``, ``limit``, ``sweep``, ``bound``, ``init``) live
 here; the others are registered by the package's modules:
@@ -61,7 +62,7 @@ def _table(game, K, L, cost, title):
 
 
 def _solve_warnings(game, K, T):
-    """The ill-posed game warnings of ``solve``: the stage-1 closed loop, the limit."""
+    """Return the ill-posed game warnings of ``solve``: the stage-1 closed loop, the limit."""
     from ..core import limit_fne
     from ..core.analytic import closed_loop_warning, limit_warning
     found = [closed_loop_warning(game, K, f'every player at T = {T}'),
@@ -70,7 +71,7 @@ def _solve_warnings(game, K, T):
 
 
 def _sweep_warnings(game, sw):
-    """The ill-posed game warnings of ``sweep``: the unstable horizons, the limit."""
+    """Return the ill-posed game warnings of ``sweep``: the unstable horizons, the limit."""
     from ..core.analytic import closed_loop_radius, limit_warning
     radii = {int(T): closed_loop_radius(game, sw.K[j]) for j, T in enumerate(sw.horizons)}
     unstable = [T for T, rho in radii.items() if rho >= 1]
@@ -91,7 +92,8 @@ def cmd_solve(args):
     game = load_game_args(args)
     T = parse_horizon(args.horizon, '--horizon')
     if T == math.inf:
-        raise UsageError('--horizon', 'solve takes a finite T; use `lqgame limit` for the infinite horizon')
+        raise UsageError('--horizon',
+                         'solve takes a finite T; use `lqgame limit` for the infinite horizon')
     fne = solve_fne(game, T)
     cost = fne.costs() if game.x0 is not None else None
     warnings = _solve_warnings(game, fne.K, T)
@@ -120,8 +122,11 @@ def _limit_payload(game, lim):
 def _limit_failure(lim, args):
     """One line: which part of Assumption 1 fails and what may help."""
     if lim.failure and 'no convergence within' in lim.failure:
-        return with_hint(lim.failure, f'the iteration may be slow (try a larger --max-iter than {args.max_iter}, '
-                                      'or a looser --rtol) or have no limit; smaller discounts often converge faster')
+        return with_hint(lim.failure,
+                         'the iteration may be slow (try a larger --max-iter than '
+                         f'{args.max_iter}, '
+                         'or a looser --rtol) or have no limit; smaller discounts often converge '
+                         'faster')
     from ..core.analytic import limit_failure_text
     return limit_failure_text(lim)
 
@@ -135,10 +140,12 @@ def cmd_limit(args):
     def text():
         lines = [_table(game, lim.K, lim.L, cost, f'{game.name}: limiting FNE'),
                  f'  (i)   H invertible at every iteration: {"yes" if lim.invertible else "NO"}',
-                 f'  (ii)  converged: {"yes" if lim.converged else "NO"} after {lim.iterations} iterations '
+                 f'  (ii)  converged: {"yes" if lim.converged else "NO"} after {lim.iterations} '
+                 'iterations '
                  f'(last relative change {lim.change:.2e})',
                  f'  (iii) ||A + sum B^j K^j*||_2 = {lim.closed_loop_norm:.6f} '
-                 f'({"< 1" if lim.stable else ">= 1: NOT stable"}), spectral radius {lim.spectral_radius:.6f}',
+                 f'({"< 1" if lim.stable else ">= 1: NOT stable"}), spectral radius '
+                 f'{lim.spectral_radius:.6f}',
                  f'  coupled ARE residual {lim.nash_residual:.2e}; best-response gaps '
                  + ', '.join(f'{n} {g:.1e}' for n, g in zip(game.names, lim.best_response_gap))]
         if lim.failure:
@@ -152,7 +159,7 @@ def cmd_limit(args):
 
 
 def _or_none(values):
-    """A list with NaN (a gap that could not be computed) as ``None`` (JSON null)."""
+    """Return a list with NaN (a gap that could not be computed) as ``None`` (JSON null)."""
     return [None if v != v else v for v in values.tolist()]
 
 
@@ -178,8 +185,10 @@ def cmd_sweep(args):
     warn('sweep', payload['warnings'])
 
     def text():
-        head = '     T  ' + '  '.join(f'{"J~(" + n + ")":>14}' for n in game.names) + f'  {"epsilon":>10}'
-        rows = [f'{game.name}: closed-loop cost of the finite-horizon strategy (all T^i = T) and its '
+        head = '     T  ' + '  '.join(f'{"J~(" + n + ")":>14}'
+                                      for n in game.names) + f'  {"epsilon":>10}'
+        rows = [f'{game.name}: closed-loop cost of the finite-horizon strategy (all T^i = T) and '
+                'its '
                 'epsilon-Nash gap', head]
         for j, T in enumerate(sw.horizons):
             rows.append(f'{T:6d}  ' + '  '.join(f'{fmt_cost(c):>14}' for c in sw.cost[j])
@@ -196,25 +205,33 @@ def cmd_bound(args):
     from ..core.bound import with_caveat
     game = load_game_with_horizons(args)
     tb = theorem1_bound(game)
-    payload = {'horizons': dict(zip(game.names, tb.horizons)), 'epsilon': tb.epsilon, 'lambda': tb.lam,
+    payload = {'horizons': dict(zip(game.names, tb.horizons)), 'epsilon': tb.epsilon,
+               'lambda': tb.lam,
                'b': tb.b, 'd': tb.d, 'eta': tb.eta, 'G_norm': tb.g_norm, 'condition': tb.condition,
-               'zero_reference': tb.zero_reference, 'applicable': tb.applicable, 'caveat': tb.caveat,
+               'zero_reference': tb.zero_reference, 'applicable': tb.applicable,
+               'caveat': tb.caveat,
                'players': {name: {'theta': tb.theta[i], 'zeta': tb.zeta[i], 'bound': tb.bound[i],
-                                  'theta_proof': tb.theta_proof[i], 'bound_proof': tb.bound_proof[i],
+                                  'theta_proof': tb.theta_proof[i],
+                                  'bound_proof': tb.bound_proof[i],
                                   'gap': tb.gap[i], 'J_tilde': tb.J_tilde[i], 'J': tb.J[i]}
                            for i, name in enumerate(game.names)}}
 
     def text():
         lines = [f'{game.name}: Theorem 1 at horizons '
-                 + ', '.join(f'{n}={"inf" if T == math.inf else T}' for n, T in zip(game.names, tb.horizons)),
-                 f'  epsilon = {tb.epsilon:.3e}, lambda = {tb.lam:.6f}, b = {tb.b:.6f}, d = {tb.d:.6f}',
+                 + ', '.join(f'{n}={"inf" if T == math.inf else T}' for n,
+                             T in zip(game.names, tb.horizons)),
+                 f'  epsilon = {tb.epsilon:.3e}, lambda = {tb.lam:.6f}, b = {tb.b:.6f}, d = '
+                 f'{tb.d:.6f}',
                  f'  condition lambda + b*epsilon < 1: {"holds" if tb.condition else "FAILS"}'
                  f' ({tb.lam + tb.b * tb.epsilon:.6f})']
         if not tb.zero_reference:
-            lines.append('  references are not zero: Theorem 1 does not cover this game (gap shown for information)')
+            lines.append(
+                '  references are not zero: Theorem 1 does not cover this game (gap shown for '
+                'information)')
         for i, name in enumerate(game.names):
             th = ', '.join(f'{v:.4g}' for v in tb.theta[i])
-            lines.append(f'  {name}: theta = [{th}]  bound = {with_caveat(fmt_cost(tb.bound[i]), tb.caveat)}  '
+            lines.append(f'  {name}: theta = [{th}]  bound = '
+                         f'{with_caveat(fmt_cost(tb.bound[i]), tb.caveat)}  '
                          f'gap |J~ - J| = {tb.gap[i]:.3e}')
         lines.append(f'  applicable: {"yes" if tb.applicable else "no: " + tb.caveat}')
         return '\n'.join(lines)
@@ -255,7 +272,8 @@ GAME_SUFFIXES = ('.yaml', '.yml')
 
 
 def init_target(name, output=None):
-    """``(game name, path)`` of ``lqgame init NAME [--output PATH]``.
+    """
+    ``(game name, path)`` of ``lqgame init NAME [--output PATH]``.
 
     NAME is a game name (``my_game`` writes ``my_game.yaml``) or a file name
     (``my_game.yaml`` or ``games/my_game.yml``: that file, with the game named
@@ -266,6 +284,7 @@ def init_target(name, output=None):
     GameError
         For a name that is no valid game name; the hint is in the form the user
         gave (``e.g. 'my_game.yaml'`` for ``my-game.yaml``).
+
     """
     import os
     from ..core.names import check_name, safe_name
@@ -292,7 +311,8 @@ def cmd_init(args):
     except OSError as err:
         raise CliError(f'{path}: cannot write ({err.strerror}); check that its directory exists '
                        'and is writable', EXIT_BAD_INPUT) from None
-    emit(args, {'path': path, 'name': name}, path)  # the template is a valid game for every valid name (tests/test_cli.py)
+    # the template is a valid game for every valid name (tests/test_cli.py)
+    emit(args, {'path': path, 'name': name}, path)
     return 0
 
 
@@ -319,7 +339,8 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message):
         if 'expected one argument' in message:
-            message = with_hint(message, 'a value that starts with - needs the form --OPTION=VALUE')
+            message = with_hint(message,
+                                'a value that starts with - needs the form --OPTION=VALUE')
         elif '; ' not in message:
             message = with_hint(message, self.misspelt_option() or f'see `{self.prog} --help`')
         self.exit(EXIT_BAD_INPUT, f'{self.prog}: error: {message}\n')
@@ -328,8 +349,10 @@ class Parser(argparse.ArgumentParser):
         if action.choices is not None and value not in action.choices:
             choices = ', '.join(map(str, action.choices))
             near = did_you_mean(value, list(action.choices))
-            raise argparse.ArgumentError(action, with_hint(f'invalid choice: {value!r} (choose from {choices})',
-                                                           f'did you mean {near!r}?' if near else None))
+            raise argparse.ArgumentError(action, with_hint(f'invalid choice: {value!r} (choose '
+                                                           f'from {choices})',
+                                                           f'did you mean {near!r}?' if near
+                                                           else None))
         super()._check_value(action, value)
 
 
@@ -341,10 +364,13 @@ def _unknown_options(parser, args, extras):
 
 def build_parser():
     parser = Parser(
-        prog='lqgame', description='Feedback Nash equilibria of N-player LQ games: solve, analyse, run as ROS 2 nodes.',
+        prog='lqgame',
+        description='Feedback Nash equilibria of N-player LQ games: solve, analyse, run as ROS 2 '
+                    'nodes.',
         epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--version', action='version', version=f'lqgame_ros {__version__}')
-    parser.add_argument('--log-level', default='warning', choices=['debug', 'info', 'warning', 'error'])
+    parser.add_argument('--log-level', default='warning',
+                        choices=['debug', 'info', 'warning', 'error'])
     sub = parser.add_subparsers(dest='command', metavar='COMMAND')
     sub.required = True
     parser.commands = sub
@@ -365,24 +391,31 @@ def build_parser():
     game_arg(p)
     p.add_argument('--horizon', '-T', required=True, help='number of stages T')
 
-    p = command('limit', cmd_limit, 'limiting infinite-horizon FNE with the diagnostics of Assumption 1',
+    p = command('limit', cmd_limit,
+                'limiting infinite-horizon FNE with the diagnostics of Assumption 1',
                 'lqgame limit config/paper_example.yaml')
     game_arg(p)
-    p.add_argument('--rtol', type=float, default=1e-12, help='relative convergence tolerance (default 1e-12)')
+    p.add_argument('--rtol', type=float, default=1e-12,
+                   help='relative convergence tolerance (default 1e-12)')
     p.add_argument('--max-iter', type=int, default=10000, help='iteration cap (default 10000)')
 
-    p = command('sweep', cmd_sweep, 'closed-loop cost of the finite-horizon strategy for T in a range',
+    p = command('sweep', cmd_sweep,
+                'closed-loop cost of the finite-horizon strategy for T in a range',
                 'lqgame sweep config/paper_example.yaml --horizons 1:50')
     game_arg(p)
-    p.add_argument('--horizons', default='1:50', help='FIRST:LAST[:STEP] or a comma list (default 1:50)')
+    p.add_argument('--horizons', default='1:50',
+                   help='FIRST:LAST[:STEP] or a comma list (default 1:50)')
 
     p = command('bound', cmd_bound, 'Theorem 1: epsilon, theta and the cost-gap bound',
-                'lqgame bound config/paper_example_zero_reference.yaml --horizon p1=10 --horizon p2=10')
+                'lqgame bound config/paper_example_zero_reference.yaml --horizon p1=10 --horizon '
+                'p2=10')
     game_arg(p)
-    p.add_argument('--horizon', action='append', metavar='NAME=T', help='player horizon (repeatable)')
+    p.add_argument('--horizon', action='append', metavar='NAME=T',
+                   help='player horizon (repeatable)')
 
     p = command('init', cmd_init, 'write a commented game-file template', 'lqgame init my_game')
-    p.add_argument('name', metavar='NAME', help='game name (writes NAME.yaml), or the file name, e.g. my_game.yaml')
+    p.add_argument('name', metavar='NAME',
+                   help='game name (writes NAME.yaml), or the file name, e.g. my_game.yaml')
     p.add_argument('--output', '-o', help='path (default NAME.yaml)')
     p.add_argument('--force', action='store_true')
 
@@ -437,7 +470,8 @@ def main(argv=None):
         from ..core.errors import SolverError  # numpy is loaded once a solver has failed
         if not isinstance(err, SolverError):
             raise
-        print(f'lqgame {args.command}: numerical failure: {with_hint(str(err), solver_hint(str(err)))}',
+        print(f'lqgame {args.command}: numerical failure: '
+              f'{with_hint(str(err), solver_hint(str(err)))}',
               file=sys.stderr)
         return EXIT_FAILURE
 

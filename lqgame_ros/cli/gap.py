@@ -1,4 +1,5 @@
-"""``lqgame gap``: how much each player could gain by deviating from a horizon profile.
+"""
+``lqgame gap``: how much each player could gain by deviating from a horizon profile.
 
 Registered by :func:`lqgame_ros.cli.build_parser` through ``EXTENSIONS``; the
 computation is :func:`lqgame_ros.core.gap.nash_gap` (docs/analysis.md).
@@ -12,15 +13,21 @@ __all__ = ['add_commands', 'cmd_gap', 'gap_payload']
 
 
 def gap_payload(game, res):
-    """The JSON of ``lqgame gap``: ``players.<name>.{cost, best_response_cost, gap, best_response}``, ``epsilon``."""
+    """
+    Return the JSON of ``lqgame gap``.
+
+    ``players.<name>.{cost, best_response_cost, gap, best_response}``, ``epsilon``.
+    """
     players = {}
     for pg in res.players:
         br = pg.best_response
         players[pg.name] = {
-            'horizon': horizon_value(pg.horizon), 'cost': pg.cost, 'best_response_cost': pg.best_response_cost,
+            'horizon': horizon_value(pg.horizon), 'cost': pg.cost,
+            'best_response_cost': pg.best_response_cost,
             'gap': pg.gap,
             'best_response': {'K': br.K, 'L': br.L, 'from_stage': br.from_stage,
-                              'transient': [{'stage': t + 1, 'K': br.K_transient[t], 'L': br.L_transient[t]}
+                              'transient': [{'stage': t + 1, 'K': br.K_transient[t],
+                                             'L': br.L_transient[t]}
                                             for t in range(br.from_stage - 1)]},
         }
     return {'horizons': {pg.name: horizon_value(pg.horizon) for pg in res.players}, 'x0': res.x0,
@@ -31,20 +38,26 @@ def _text(game, res):
     hz = ', '.join(f'{pg.name}={horizon_text(pg.horizon)}' for pg in res.players)
     width = max(6, max(len(n) for n in game.names))
     lines = [f'{game.name}: epsilon-Nash gap of the horizon profile {hz}',
-             f'  {"player":<{width}}  {"T":>4}  {"J~ (profile)":>14}  {"best response":>14}  {"gap":>10}']
+             f'  {"player":<{width}}  {"T":>4}  {"J~ (profile)":>14}  {"best response":>14}  '
+             f'{"gap":>10}']
     for pg in res.players:
-        lines.append(f'  {pg.name:<{width}}  {horizon_text(pg.horizon):>4}  {fmt_cost(pg.cost):>14}  '
+        lines.append(f'  {pg.name:<{width}}  {horizon_text(pg.horizon):>4}  '
+                     f'{fmt_cost(pg.cost):>14}  '
                      f'{fmt_cost(pg.best_response_cost):>14}  {pg.gap:>10.3e}')
-    lines.append(f'  epsilon = {res.epsilon:.3e} ({res.worst}): no player lowers its cost by more by deviating alone')
+    lines.append(
+        f'  epsilon = {res.epsilon:.3e} ({res.worst}): no player lowers its cost by more by '
+        'deviating alone')
     for pg in res.players:
         br = pg.best_response
         when = '' if br.from_stage == 1 else f' from stage {br.from_stage} (time-varying before)'
-        lines.append(f'  best response of {pg.name}{when}: K = {fmt_matrix(br.K)}  L = {fmt_matrix(br.L)}')
+        lines.append(
+            f'  best response of {pg.name}{when}: K = {fmt_matrix(br.K)}  L = {fmt_matrix(br.L)}')
     return '\n'.join(lines)
 
 
 def cmd_gap(args):
-    from ..core.gap import nash_gap  # numpy and scipy load when the command runs, not to build the parser
+    # numpy and scipy load when the command runs, not to build the parser
+    from ..core.gap import nash_gap
     from ..core.analytic import profile_warnings
     game = load_game_with_horizons(args)
     warnings = profile_warnings(game)
@@ -62,7 +75,6 @@ def _cmd_gap_beliefs(args, game, beliefs):
     Print the mixed profile's costs, matched costs, their difference and the gaps.
 
     ``lqgame gap --belief``.
-
     """
     from ..core.belief import mismatch
     mm = mismatch(game, beliefs)
@@ -93,8 +105,10 @@ def _cmd_gap_beliefs(args, game, beliefs):
 
 def add_commands(sub, command, game_arg):
     """Register ``lqgame gap``."""
-    p = command('gap', cmd_gap, "epsilon-Nash gap: each player's exact best response to the others' "
-                'finite-horizon strategies and what it gains', 'lqgame gap config/paper_example.yaml '
+    p = command('gap', cmd_gap,
+                "epsilon-Nash gap: each player's exact best response to the others' "
+                'finite-horizon strategies and what it gains',
+                'lqgame gap config/paper_example.yaml '
                 '--horizon p1=3 --horizon p2=8')
     game_arg(p)
     p.add_argument('--horizon', action='append', metavar='NAME=T',

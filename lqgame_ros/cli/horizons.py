@@ -67,7 +67,6 @@ def horizons_payload(hg):
     ``{horizons, costs, payoffs}``), ``best_responses`` (player -> list of
     ``{others, horizon}``), ``dynamics`` (list of profiles),
     ``dynamics_end``, ``cycle`` and ``social_optimum``.
-
     """
     import itertools
     from ..core.text import horizon_value

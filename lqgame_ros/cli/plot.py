@@ -1,4 +1,7 @@
-"""``lqgame plot {gains,costs,gap,horizons,run}``: the commands over the figures of :mod:`lqgame_ros.plots`.
+"""
+``lqgame plot {gains,costs,gap,horizons,run}``.
+
+The commands over the figures of :mod:`lqgame_ros.plots`.
 
 Registering the commands imports neither numpy nor matplotlib; the figure
 code loads when a plot command runs.
@@ -15,7 +18,11 @@ __all__ = ['add_commands']
 
 
 def _figure(name, *args, **kwargs):
-    """``lqgame_ros.plots.<name>(*args)``: a figure and its summary, the module imported when a command runs."""
+    """
+    ``lqgame_ros.plots.<name>(*args)``.
+
+    a figure and its summary, the module imported when a command runs.
+    """
     from .. import plots
     try:
         return getattr(plots, name)(*args, **kwargs)
@@ -52,7 +59,8 @@ def cmd_gains(args):
     hs = parse_range(args.horizons)
     path = _output(args, Path(args.game).stem, 'gains')
     fig, summary = _figure('gains_figure', game, hs)
-    lines = [f'  {n}: |K_1({hs[-1]}) - K*|_2 = {d["K_error"]:.3e}' for n, d in summary['players'].items()
+    lines = [f'  {n}: |K_1({hs[-1]}) - K*|_2 = {d["K_error"]:.3e}' for n,
+             d in summary['players'].items()
              if d['K_error'] is not None]
     return _write(args, fig, path, summary, lines)
 
@@ -80,7 +88,8 @@ def cmd_gap(args):
     hs = parse_range(args.horizons)
     path = _output(args, Path(args.game).stem, 'gap')
     fig, summary = _figure('gap_figure', game, hs)
-    lines = [f'  {n}: gap at T = {hs[-1]}: {d["gap_last"]:.3e}' for n, d in summary['players'].items()]
+    lines = [f'  {n}: gap at T = {hs[-1]}: {d["gap_last"]:.3e}' for n,
+             d in summary['players'].items()]
     return _write(args, fig, path, summary, lines)
 
 
@@ -118,6 +127,7 @@ def parse_scale(text):
     Parameters
     ----------
     text : str
+        The option's value as typed.
 
     Returns
     -------
@@ -172,7 +182,11 @@ def _need_kind(args):
 
 
 def add_commands(sub, command, game_arg):
-    """Register ``lqgame plot {gains,costs,gap,horizons,run}`` (called by :func:`lqgame_ros.cli.build_parser`)."""
+    """
+    Register ``lqgame plot {gains,costs,gap,horizons,run}``.
+
+    Called by :func:`lqgame_ros.cli.build_parser`.
+    """
     p = command('plot', _need_kind,
                 'figures as PNG or SVG: gains, costs, gap, horizons, mismatch, run',
                 'lqgame plot costs config/paper_example.yaml --horizons 2:50 --gap')
@@ -194,27 +208,34 @@ def add_commands(sub, command, game_arg):
              "K^i_1(T) and L^i_1(T) against T with the limiting FNE (the paper's Figure 1)",
              'lqgame plot gains config/paper_example.yaml --horizons 1:20', '<game>_gains.png')
     game_arg(q)
-    q.add_argument('--horizons', default='1:20', help='FIRST:LAST[:STEP] or a comma list (default 1:20)')
+    q.add_argument('--horizons', default='1:20',
+                   help='FIRST:LAST[:STEP] or a comma list (default 1:20)')
 
     q = kind('costs', cmd_costs, "closed-loop cost J~^i(T) against T with the limiting cost "
-             "(the paper's Figure 2)", 'lqgame plot costs config/paper_example.yaml --horizons 2:50 --gap',
+             "(the paper's Figure 2)",
+             'lqgame plot costs config/paper_example.yaml --horizons 2:50 --gap',
              '<game>_costs.png')
     game_arg(q)
-    q.add_argument('--horizons', default='2:50', help='FIRST:LAST[:STEP] or a comma list (default 2:50)')
+    q.add_argument('--horizons', default='2:50',
+                   help='FIRST:LAST[:STEP] or a comma list (default 2:50)')
     q.add_argument('--gap', action='store_true',
                    help='add a log-scale panel of |J~^i - J^i| with the Theorem 1 bound')
 
-    q = kind('gap', cmd_gap, 'epsilon-Nash gap J~^i - BR^i against T (log scale) beside the Theorem 1 bound',
+    q = kind('gap', cmd_gap,
+             'epsilon-Nash gap J~^i - BR^i against T (log scale) beside the Theorem 1 bound',
              'lqgame plot gap config/paper_example.yaml --horizons 1:30', '<game>_gap.png')
     game_arg(q)
-    q.add_argument('--horizons', default='1:30', help='FIRST:LAST[:STEP] or a comma list (default 1:30)')
+    q.add_argument('--horizons', default='1:30',
+                   help='FIRST:LAST[:STEP] or a comma list (default 1:30)')
 
-    q = kind('horizons', cmd_horizons, "every player's cost when one player varies its own horizon",
+    q = kind('horizons', cmd_horizons,
+             "every player's cost when one player varies its own horizon",
              'lqgame plot horizons config/paper_example.yaml --player p1 --range 1:30 --others 10',
              '<game>_horizons_<player>.png')
     game_arg(q)
     q.add_argument('--player', help='the player whose horizon varies (default: the first)')
-    q.add_argument('--range', default='1:30', help='its horizons, FIRST:LAST[:STEP] or a comma list (default 1:30)')
+    q.add_argument('--range', default='1:30',
+                   help='its horizons, FIRST:LAST[:STEP] or a comma list (default 1:30)')
     q.add_argument('--others', help="horizon of every other player, an int or 'inf' "
                    '(default: their game-file horizons)')
     q.add_argument('--game', dest='selection_game', action='store_true',
@@ -235,6 +256,7 @@ def add_commands(sub, command, game_arg):
     q.add_argument('--horizon', action='append', metavar='NAME=T',
                    help="player horizon T^i (repeatable; default: the game file's)")
 
-    q = kind('run', cmd_run, 'states, outputs vs references, controls and cumulative costs of a recording',
+    q = kind('run', cmd_run,
+             'states, outputs vs references, controls and cumulative costs of a recording',
              'lqgame plot run runs/demo', '<recording>_run.png')
     q.add_argument('bag', metavar='BAG', help='recording directory or .mcap file')

@@ -1,4 +1,5 @@
-"""``lqgame run | node | evaluate | replay | domain | key``: the commands over the ROS runtime.
+"""
+``lqgame run | node | evaluate | replay | domain | key``: the commands over the ROS runtime.
 
 rclpy is imported inside the command functions only, so every other
 ``lqgame`` command stays fast and ROS-free. The options of ``lqgame run``
@@ -77,7 +78,7 @@ def fault_hint(r, external=(), log=None, exit_code=None):
 
 
 def _startup_text(fault):
-    """A start-up fault's line: the node that cannot start and why, else what is missing."""
+    """Return a start-up fault's line: the node that cannot start and why, else what is missing."""
     if fault.get('node'):
         return (f'{str(fault["node"])[:60]} cannot start ({str(fault.get("cause"))[:40]}): '
                 f'{str(fault.get("detail"))[:300]}')
@@ -85,7 +86,11 @@ def _startup_text(fault):
 
 
 def _range_text(r, exit_code=None):
-    """One range's line (:func:`~lqgame_ros.protocol.faults.fault_range_text`), with its exit code."""
+    """
+    One range's line (:func:`~lqgame_ros.protocol.faults.fault_range_text`).
+
+    With its exit code.
+    """
     from ..protocol.faults import fault_range_text
     cause = f'its process exited with {exit_code}' if exit_code not in (None, 0) else None
     return fault_range_text(r, cause, hint=False)
@@ -133,7 +138,11 @@ def run_fault_lines(faults, exit_codes=None, external=(), logs=None):
 # --------------------------------------------------------------------------- run
 
 def _announce(args):
-    """What ``lqgame run`` says once it has leased its domain: the id, and how to start external players."""
+    """
+    What ``lqgame run`` says once it has leased its domain.
+
+    The id, and how to start external players.
+    """
     def announce(launch):
         external = launch.config.external_players
         if not external:
@@ -184,9 +193,14 @@ def external_horizon_lines(res, config):
 
 
 def _report(args, res, external=(), config=None):
-    """The run's report: the result on stdout, faults, errors and where things are on stderr."""
+    """
+    Return the run's report: the result on stdout, faults.
+
+    Errors and where things are on stderr.
+    """
     def text():
-        lines = [f'{args.game_file}: {res.stages} of {res.requested_stages} stages, {res.outcome}, '
+        lines = [f'{args.game_file}: {res.stages} of {res.requested_stages} stages, '
+                 f'{res.outcome}, '
                  f'{res.stages_per_second:.0f} stages/s (ROS_DOMAIN_ID {res.domain_id})'
                  + (f', recorded in {res.record}' if res.record else '')]
         lines.append('  ' + ', '.join(f'{name} pid {pid} exit {res.exit_codes.get(name)}'
@@ -214,7 +228,8 @@ def _report(args, res, external=(), config=None):
         print(f'lqgame run: fault: {line}', file=sys.stderr)
     if after:
         from ..protocol.faults import summarise_faults
-        print(f'lqgame run: note: after the interruption (stage {res.interrupted_at}), as its nodes '
+        print(f'lqgame run: note: after the interruption (stage {res.interrupted_at}), as its '
+              'nodes '
               'stopped: ' + '; '.join(_range_text(r) for r in summarise_faults(after)),
               file=sys.stderr)
     for err in res.errors:
@@ -229,7 +244,8 @@ def _report(args, res, external=(), config=None):
 
 def cmd_run(args):
     from ..launcher import RunConfig, RunInterrupted, run
-    config = RunConfig.from_args(args, progress=not args.json)  # every check, before anything starts
+    # every check, before anything starts
+    config = RunConfig.from_args(args, progress=not args.json)
     try:
         res = run(config=config, announce=_announce(args))
     except RunInterrupted as stop:
@@ -252,7 +268,7 @@ def cmd_node(args):
 # --------------------------------------------------------------------------- evaluate
 
 def _fault_summary(faults):
-    """The ``faults:`` lines of ``lqgame evaluate``: ``none``, or one range per line."""
+    """Return the ``faults:`` lines of ``lqgame evaluate``: ``none``, or one range per line."""
     from ..protocol.faults import summarise_faults
     texts = [_startup_text(f) for f in faults if f.get('reason') == 'startup']
     texts += [_range_text(r) for r in summarise_faults(faults)]
@@ -279,7 +295,8 @@ def cmd_evaluate(args):
     def text():
         head = (f'{args.bag}: {ev.game.name}, {ev.stages} stages recorded'
                 + (f' of {ev.requested_stages} requested' if ev.requested_stages else '')
-                + (f', {ev.outcome}' if ev.outcome else '') + (f', run {ev.run_id}' if ev.run_id else ''))
+                + (f', {ev.outcome}' if ev.outcome else '')
+                + (f', run {ev.run_id}' if ev.run_id else ''))
         lines = [head]
         if ev.truncated:
             lines.append('  the recording is TRUNCATED (not finalised): evaluated what it holds')
@@ -296,26 +313,33 @@ def cmd_evaluate(args):
                          + '; "closed loop" is the profile played, "matched" every player on the '
                          'game (lqgame gap --belief prices it)')
         if ev.expected_costs:
-            lines.append('  with process noise: the cost is one draw; "expected" is its mean over the noise '
+            lines.append('  with process noise: the cost is one draw; "expected" is its mean over '
+                         'the noise '
                          '(closed form)')
         off = [n for n in ev.game.names if ev.deviates(n)]
         known = {n: d for n, d in ev.strategy_deviation.items() if d is not None}
         if off:
             lines.append('  strategy: ' + '; '.join(
-                f'{n} did NOT play its declared T = {horizon_text(ev.horizons[n])} strategy (largest deviation '
+                f'{n} did NOT play its declared T = {horizon_text(ev.horizons[n])} strategy '
+                '(largest deviation '
                 f'{ev.strategy_deviation[n]:.3g})' for n in off))
         elif known:
-            lines.append(f'  strategy: every player played its declared strategy (largest deviation '
+            lines.append('  strategy: every player played its declared strategy (largest '
+                         'deviation '
                          f'{max(known.values()):.1e})')
         if ev.verified:
             lines.append('  authenticated: every message taken has a valid MAC' + (
-                ' (refused: ' + '; '.join(f'{t} ' + ', '.join(f'{r} {n}' for r, n in sorted(by.items()))
-                                          for t, by in sorted(ev.refused.items())) + ')' if ev.refused else ''))
+                ' (refused: ' + '; '.join(f'{t} '
+                                          + ', '.join(f'{r} {n}' for r, n in sorted(by.items()))
+                                          for t, by in sorted(ev.refused.items())) + ')'
+                if ev.refused else ''))
         lines += _fault_summary(ev.faults)
         rej = {p: c for p, c in ev.rejected.items() if c}
-        lines.append('  rejected controls: ' + (', '.join(f'{p} {c}' for p, c in rej.items()) if rej else 'none'))
+        lines.append('  rejected controls: '
+                     + (', '.join(f'{p} {c}' for p, c in rej.items()) if rej else 'none'))
         lines.append(f'  consistency: max |y - (Cx + Du)| = {ev.max_output_residual:.1e}, '
-                     f'max |x+ - (Ax + Bu{" + w" if ev.noise else ""})| = {ev.max_state_residual:.1e}')
+                     f'max |x+ - (Ax + Bu{" + w" if ev.noise else ""})| = '
+                     f'{ev.max_state_residual:.1e}')
         lines += _inference_lines(ev)
         lines += [f'  note: {n}' for n in ev.notes]
         return '\n'.join(lines)
@@ -343,11 +367,14 @@ def cmd_key(args):
     import os
     from ..protocol.auth import write_key_file
     if os.path.exists(args.path):
-        raise CliError(f'{args.path}: already exists; a key file is never overwritten: choose a new path', EXIT_BAD_INPUT)
+        raise CliError(
+            f'{args.path}: already exists; a key file is never overwritten: choose a new path',
+            EXIT_BAD_INPUT)
     try:
         write_key_file(args.path)
     except OSError as err:
-        raise CliError(f'{args.path}: cannot create it ({err.strerror}); choose a path in a directory you may write '
+        raise CliError(f'{args.path}: cannot create it ({err.strerror}); choose a path in a '
+                       'directory you may write '
                        'in', EXIT_BAD_INPUT) from None
     emit(args, {'key_file': args.path, 'mode': '0600'},
          f'wrote a new key to {args.path} (mode 0600): give it to every node of the run '
@@ -379,14 +406,16 @@ def cmd_replay(args):
         print(f'lqgame replay: {line}', file=sys.stderr)
     bar = None
     with contextlib.ExitStack() as stack:
-        def progress(done, total):  # a bar at a terminal (not under --json), from the first message
+        # a bar at a terminal (not under --json), from the first message
+        def progress(done, total):
             nonlocal bar
             if bar is None:
                 bar = stack.enter_context(progress_bar(args, total, 'msg', 'replay'))
             bar.update(done)
         try:
             counts = replay(args.bag, rate=args.rate, topics=args.topics,
-                            wait_for_subscribers=args.wait_for_subscribers, wait_timeout=args.wait_timeout,
+                            wait_for_subscribers=args.wait_for_subscribers,
+                            wait_timeout=args.wait_timeout,
                             log=log, window=args.window, progress=progress)
         except BagError as err:
             raise CliError(str(err), EXIT_BAD_INPUT) from None
@@ -426,18 +455,24 @@ def _replay_foxglove(args):
 # --------------------------------------------------------------------------- domain
 
 def cmd_domain(args):
-    """``lqgame domain [-- CMD ...]``: lease a free ROS_DOMAIN_ID for CMD, or hold one until Ctrl-C."""
+    """
+    ``lqgame domain [-- CMD ...]``.
+
+    Lease a free ROS_DOMAIN_ID for CMD, or hold one until Ctrl-C.
+    """
     from ..launcher import hold_domain, run_in_domain
     command = args.cmd[1:] if args.cmd[:1] == ['--'] else args.cmd
     if not command:
         def show(change):
             domain = change.set['ROS_DOMAIN_ID']
-            emit(args, {'domain_id': int(domain), 'set': change.set, 'unset': list(change.unset)}, domain)
+            emit(args, {'domain_id': int(domain), 'set': change.set, 'unset': list(change.unset)},
+                 domain)
             sys.stdout.flush()
             if args.quiet:
                 return
             exports = ' '.join(f'{k}={v}' for k, v in change.set.items())
-            print(f'lqgame domain: holding ROS_DOMAIN_ID {domain} until Ctrl-C; in other terminals: '
+            print(f'lqgame domain: holding ROS_DOMAIN_ID {domain} until Ctrl-C; in other '
+                  'terminals: '
                   f'export {exports}; unset {" ".join(change.unset)}', file=sys.stderr, flush=True)
         hold_domain(args.domain_id, args.network, announce=show)
         return 0
@@ -450,10 +485,13 @@ def cmd_domain(args):
     try:
         return run_in_domain(command, args.domain_id, args.network, announce=announce)
     except FileNotFoundError:
-        raise CliError(f'error: {command[0]}: command not found; check its name and PATH (the command goes after '
-                       '--, e.g. lqgame domain -- bash examples/players_by_hand.sh runs/x)', 127) from None
+        raise CliError(f'error: {command[0]}: command not found; check its name and PATH (the '
+                       'command goes after '
+                       '--, e.g. lqgame domain -- bash examples/players_by_hand.sh runs/x)',
+                       127) from None
     except PermissionError:
-        raise CliError(f'error: {command[0]}: permission denied; make it executable (chmod +x) or run it '
+        raise CliError(f'error: {command[0]}: permission denied; make it executable (chmod +x) or '
+                       'run it '
                        'through its interpreter, e.g. lqgame domain -- bash SCRIPT', 126) from None
 
 
@@ -461,7 +499,8 @@ def add_commands(sub, command, game_arg):
     from ..launcher.config import RunConfig
     from ..launcher.supervisor import NODE_MODULES
     p = command('run', cmd_run, 'run the game as ROS 2 processes (plant, players, recorder)',
-                'lqgame run config/paper_example.yaml --stages 60 --horizon p1=3 --horizon p2=8 --record runs/demo')
+                'lqgame run config/paper_example.yaml --stages 60 --horizon p1=3 --horizon p2=8 '
+                '--record runs/demo')
     RunConfig.add_arguments(p)
 
     p = command('node', cmd_node, 'run one node in the foreground (ROS arguments after the name)',
@@ -474,15 +513,18 @@ def add_commands(sub, command, game_arg):
     p = command('evaluate', cmd_evaluate, 'costs of a recorded run, from the recording alone',
                 'lqgame evaluate runs/demo')
     p.add_argument('bag', metavar='BAG', help='recording directory or .mcap file')
-    p.add_argument('--key-file', metavar='KEY', help="the run's key: check every message's MAC (authenticated runs)")
+    p.add_argument('--key-file', metavar='KEY',
+                   help="the run's key: check every message's MAC (authenticated runs)")
     p.add_argument('--infer-horizons', action='store_true',
                    help='fit each player\'s horizon (1..--max-horizon, inf) to its controls')
     p.add_argument('--max-horizon', type=int, default=200,
                    help='largest horizon --infer-horizons tries (default 200)')
 
-    p = command('key', cmd_key, 'write a new run key (for --key-file and -p key_file:=PATH on every node)',
+    p = command('key', cmd_key,
+                'write a new run key (for --key-file and -p key_file:=PATH on every node)',
                 'lqgame key run.key')
-    p.add_argument('path', metavar='PATH', help='the key file to create (mode 0600; must not exist)')
+    p.add_argument('path', metavar='PATH',
+                   help='the key file to create (mode 0600; must not exist)')
 
     p = command('replay', cmd_replay, 'republish a recording on its topics',
                 'lqgame replay runs/demo --rate 10')
@@ -491,25 +533,32 @@ def add_commands(sub, command, game_arg):
                    help='speed factor on the recorded spacing (0: as fast as possible)')
     p.add_argument('--topics', nargs='+', metavar='TOPIC', help='only these topics')
     p.add_argument('--wait-for-subscribers', type=int, default=1, metavar='N',
-                   help='wait until every replayed topic has N subscribers (default 1; 0: do not wait)')
+                   help='wait until every replayed topic has N subscribers (default 1; 0: do not '
+                        'wait)')
     p.add_argument('--wait-timeout', type=float, default=10.0,
-                   help='stop waiting for subscribers after this many seconds (default 10; 0: forever)')
+                   help='stop waiting for subscribers after this many seconds (default 10; 0: '
+                        'forever)')
     p.add_argument('--window', type=int, default=100, metavar='N',
                    help='flow control: wait for the subscribers to acknowledge every N messages '
                         '(default 100; 0: only at the end)')
     p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: the environment\'s)')
-    p.add_argument('--network', action='store_true', help='discover over the subnet (default: this host only)')
+    p.add_argument('--network', action='store_true',
+                   help='discover over the subnet (default: this host only)')
     p.add_argument('--foxglove', metavar='[HOST:]PORT',
                    help='serve the recording to the Foxglove app on this address, not on ROS '
                         '(e.g. 8765; docs/live.md); --wait-for-subscribers 1 waits for a client')
     p.add_argument('--key-file', metavar='KEY',
                    help="with --foxglove: the run's key; serve only messages whose MAC checks")
 
-    p = command('domain', cmd_domain, 'lease a free ROS_DOMAIN_ID and run a command on it (or hold it)',
+    p = command('domain', cmd_domain,
+                'lease a free ROS_DOMAIN_ID and run a command on it (or hold it)',
                 'lqgame domain -- bash examples/players_by_hand.sh runs/by_hand')
-    p.epilog += ('\n\nWith a command: it runs with ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE set (and\n'
-                 'ROS_LOCALHOST_ONLY unset); the lease is held until it ends; its exit code is passed\n'
-                 'through (128+N if signal N ended it; 127: command not found); SIGTERM, SIGHUP and\n'
+    p.epilog += ('\n\nWith a command: it runs with ROS_DOMAIN_ID and '
+                 'ROS_AUTOMATIC_DISCOVERY_RANGE set (and\n'
+                 'ROS_LOCALHOST_ONLY unset); the lease is held until it ends; its exit code is '
+                 'passed\n'
+                 'through (128+N if signal N ended it; 127: command not found); SIGTERM, SIGHUP '
+                 'and\n'
                  'SIGINT reach it. The leased id is printed on stderr.\n'
                  'Without a command: prints the id on stdout and holds the lease until Ctrl-C\n'
                  '(for nodes started by hand in other terminals with export ROS_DOMAIN_ID=<id>);\n'
@@ -518,6 +567,7 @@ def add_commands(sub, command, game_arg):
     p.add_argument('--domain-id', type=int, help='lease this id (default: a free one in 1..101)')
     p.add_argument('--network', action='store_true',
                    help='ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (default LOCALHOST: this host only)')
-    p.add_argument('--quiet', '-q', action='store_true', help='do not print the leased id on stderr')
+    p.add_argument('--quiet', '-q', action='store_true',
+                   help='do not print the leased id on stderr')
     p.add_argument('cmd', nargs=argparse.REMAINDER, metavar='-- CMD ...',
                    help='the command to run on the leased domain')

@@ -1,4 +1,5 @@
-"""Small helpers shared by every CLI command: JSON output, error exits, option parsing.
+"""
+Small helpers shared by every CLI command: JSON output, error exits, option parsing.
 """
 
 import json
@@ -9,7 +10,8 @@ from .errors import UsageError
 from ..jsonutil import jsonable
 from ..protocol.wire import EXIT_ABORTED as EXIT_FAILURE, EXIT_BAD_INPUT
 
-__all__ = ['emit', 'CliError', 'parse_horizon_options', 'parse_range', 'progress_bar', 'parse_x0_option',
+__all__ = ['emit', 'CliError', 'parse_horizon_options', 'parse_range', 'progress_bar',
+           'parse_x0_option',
            'load_game_args', 'load_game_with_horizons', 'fmt_cost', 'warn', 'EXIT_BAD_INPUT',
            'EXIT_FAILURE']
 __all__ += ['parse_belief_options', 'load_beliefs']
@@ -33,14 +35,19 @@ def emit(args, payload, text):
 
 
 def parse_horizon_options(values):
-    """``['p1=5', 'p2=inf']`` -> ``{'p1': '5', 'p2': 'inf'}`` (validated later against the game)."""
+    """
+    ``['p1=5', 'p2=inf']`` -> ``{'p1': '5', 'p2': 'inf'}``.
+
+    Validated later against the game.
+    """
     from ..core.errors import InputError
     from ..core.text import parse_horizon_pairs
     try:
         return parse_horizon_pairs(values)
     except InputError as err:
         raise UsageError('--horizon', err.fact,
-                         'give one --horizon NAME=T per player, e.g. --horizon p1=5 --horizon p2=inf') from None
+                         'give one --horizon NAME=T per player, e.g. --horizon p1=5 --horizon '
+                         'p2=inf') from None
 
 
 def parse_x0_option(text):
@@ -50,11 +57,12 @@ def parse_x0_option(text):
     try:
         return parse_vector(text, '--x0')
     except InputError as err:
-        raise UsageError('--x0', err.fact, 'e.g. --x0 1,0,0.5 (write --x0=-1,0,0.5 when it starts with -)') from None
+        raise UsageError('--x0', err.fact,
+                         'e.g. --x0 1,0,0.5 (write --x0=-1,0,0.5 when it starts with -)') from None
 
 
 def load_game_args(args):
-    """The game of a command's ``GAME`` argument, with ``--x0`` applied when given."""
+    """Return the game of a command's ``GAME`` argument, with ``--x0`` applied when given."""
     from ..core.errors import GameError
     from ..gamefile import load_game
     game = load_game(args.game)
@@ -84,6 +92,7 @@ def parse_belief_options(values):
     Parameters
     ----------
     values : list of str or None
+        The ``--belief`` values as typed (``None``: none given).
 
     Returns
     -------
@@ -156,7 +165,8 @@ def parse_range(text, what='--horizons'):
         else:
             values = [int(p) for p in text.split(',')]
     except ValueError:
-        raise UsageError(what, f'expected FIRST:LAST[:STEP] or a comma list of integers, got {text!r}',
+        raise UsageError(what,
+                         f'expected FIRST:LAST[:STEP] or a comma list of integers, got {text!r}',
                          hint) from None
     if not values or min(values) < 1:
         raise UsageError(what, f'horizons must be positive integers, got {text!r}',
@@ -202,7 +212,8 @@ def warn(command, warnings):
 
 
 class progress_bar:
-    """A tqdm bar on stderr for long work, only for a person at a terminal (not under ``--json``).
+    """
+    A tqdm bar on stderr for long work, only for a person at a terminal (not under ``--json``).
 
     Use as a context manager; ``update(done)`` takes the absolute count.
     Without a terminal (or without tqdm) it does nothing.
@@ -211,7 +222,8 @@ class progress_bar:
     def __init__(self, args, total, unit, desc):
         self._bar = None
         self._done = 0
-        if total >= 200 and not getattr(args, 'json', False) and sys.stdout.isatty() and sys.stderr.isatty():
+        if total >= 200 and not getattr(args, 'json',
+                                        False) and sys.stdout.isatty() and sys.stderr.isatty():
             try:
                 from tqdm import tqdm
             except ImportError:

@@ -1,4 +1,5 @@
-"""How far a horizon profile is from Nash: each player's exact best response and its gain.
+"""
+How far a horizon profile is from Nash: each player's exact best response and its gain.
 
 Every player j plays its finite-horizon strategy ``u^j_t = K^j x_t + o^j_t``
 (:class:`~lqgame_ros.core.strategy.FiniteHorizonStrategy`, offsets ``o^j_t``
@@ -39,7 +40,8 @@ from .riccati import affine_maps, backward_steps
 from .closedloop import StackedProfile
 from .strategy import FiniteHorizonStrategy, own_offset_maps, closed_loop_costs, sweep as horizon_sweep
 
-__all__ = ['BestResponse', 'PlayerGap', 'NashGap', 'GapSweep', 'nash_gap', 'best_response', 'gap_sweep',
+__all__ = ['BestResponse', 'PlayerGap', 'NashGap', 'GapSweep', 'nash_gap', 'best_response',
+           'gap_sweep',
            'Deviation']
 
 # J~ - BR and the advantage sum are two exact routes to the same number; they must agree to this
@@ -52,7 +54,8 @@ PBH_RTOL = 1e-10
 
 @dataclass(frozen=True, eq=False)
 class BestResponse:
-    """Player i's exact best response ``u^i_t = K_t x_t + L_t`` to the others' fixed strategies.
+    """
+    Player i's exact best response ``u^i_t = K_t x_t + L_t`` to the others' fixed strategies.
 
     Attributes
     ----------
@@ -70,6 +73,7 @@ class BestResponse:
         Optimal cost-to-go at stage 1: ``BR^i = 1/2 [x1; 1]' V [x1; 1]``.
     residual : float
         Relative residual of the stationary part's DARE (its solution checked).
+
     """
 
     player: str
@@ -100,7 +104,8 @@ class BestResponse:
 
 @dataclass(frozen=True, eq=False)
 class PlayerGap:
-    """One player's part of :class:`NashGap`.
+    """
+    One player's part of :class:`NashGap`.
 
     Attributes
     ----------
@@ -114,6 +119,7 @@ class PlayerGap:
     gap : float
         ``J~^i - BR^i >= 0`` (``inf`` if ``J~^i`` is infinite).
     best_response : BestResponse
+
     """
 
     name: str
@@ -126,7 +132,8 @@ class PlayerGap:
 
 @dataclass(frozen=True, eq=False)
 class NashGap:
-    """The epsilon-Nash gap of a horizon profile: the profile is an ``epsilon``-Nash equilibrium.
+    """
+    The epsilon-Nash gap of a horizon profile: the profile is an ``epsilon``-Nash equilibrium.
 
     Attributes
     ----------
@@ -136,6 +143,7 @@ class NashGap:
     players : tuple of PlayerGap
     epsilon : float
         ``max_i (J~^i - BR^i)``.
+
     """
 
     horizons: tuple
@@ -169,7 +177,11 @@ class NashGap:
 
 
 class _Stationary:
-    """A stationary stacked profile ``u = K x + L`` (a sweep's gains), with the strategy interface."""
+    """
+    A stationary stacked profile ``u = K x + L``.
+
+    a sweep's gains; with the strategy interface.
+    """
 
     settles_at = 1
 
@@ -184,7 +196,10 @@ class _Stationary:
 
 
 class Deviation:
-    """The profile ``strategy`` with player ``i`` replaced by its :class:`BestResponse` (same interface).
+    """
+    The profile ``strategy`` with player ``i`` replaced by its :class:`BestResponse`.
+
+    Same interface.
 
     ``closed_loop_costs(game, Deviation(...))`` or ``simulate`` evaluate the
     deviation; from ``response.from_stage`` on it is stationary.
@@ -213,7 +228,10 @@ class Deviation:
 
 
 def _problem(game, strategy, i, t):
-    """The augmented matrices ``Ab, Bb, Qb, Sb, Rb`` of player i's problem at stage t, and ``Phi``, ``Kz``.
+    """
+    Return the augmented matrices ``Ab, Bb, Qb, Sb, Rb`` of player i's problem at stage t.
+
+    And ``Phi``, ``Kz``.
 
     ``Phi`` is the profile's own augmented closed loop, ``Kz = [K^i, o^i_t]`` its applied gain.
     """
@@ -223,7 +241,8 @@ def _problem(game, strategy, i, t):
     own[sl] = True
     K = np.asarray(strategy.K, dtype=float)
     o = np.asarray(strategy.offsets(t), dtype=float)
-    Ko, oo = K * ~own[:, None], o * ~own                        # the others' rows, player i's zeroed
+    # the others' rows, player i's zeroed
+    Ko, oo = K * ~own[:, None], o * ~own
     l = game.references(t, 1)[0][i]
     Ab = np.zeros((n + 1, n + 1))
     Ab[:n, :n] = game.A + game.B @ Ko
@@ -247,7 +266,8 @@ def _who(game, i):
 
 
 def _tail_value(game, i, Ab, Bb, Qb, Sb, Rb, affine):
-    """Stationary optimum ``(V, Kz, H)`` of the settled problem by scipy's discounted DARE.
+    """
+    Stationary optimum ``(V, Kz, H)`` of the settled problem by scipy's discounted DARE.
 
     With a zero affine part the x-block alone is solved (the constant state's
     block of V is zero); otherwise the augmented problem, whose constant mode
@@ -257,8 +277,10 @@ def _tail_value(game, i, Ab, Bb, Qb, Sb, Rb, affine):
     dlt = game.delta[i]
     if affine and dlt >= 1.0:
         raise GameError(f'players[{i}].discount',
-                        f'is 1 and the profile leaves a constant offset from stage {game.reference_settles_at} '
-                        f'on, so {game.names[i]}\'s undiscounted cost is infinite under every strategy and the '
+                        'is 1 and the profile leaves a constant offset from stage '
+                        f'{game.reference_settles_at} '
+                        f'on, so {game.names[i]}\'s undiscounted cost is infinite under every '
+                        'strategy and the '
                         'gap is undefined', 'give it a discount below 1 (or zero references)')
     k = n + 1 if affine else n
     a, b = math.sqrt(dlt) * Ab[:k, :k], math.sqrt(dlt) * Bb[:k]
@@ -267,14 +289,17 @@ def _tail_value(game, i, Ab, Bb, Qb, Sb, Rb, affine):
     try:
         X = solve_discrete_are(a, b, q, r, s=s)
     except (np.linalg.LinAlgError, ValueError) as err:
-        raise SolverError(f'{_who(game, i)}: scipy\'s discounted DARE has no stabilising solution ({err}); '
-                          'the player cannot stabilise the loop the others leave it (sqrt(delta) (A + B_o K_o)'
+        raise SolverError(f'{_who(game, i)}: scipy\'s discounted DARE has no stabilising solution '
+                          f'({err}); '
+                          'the player cannot stabilise the loop the others leave it (sqrt(delta) '
+                          '(A + B_o K_o)'
                           ' has a mode its B cannot reach)') from None
     X = 0.5 * (X + X.T)
     H = r + b.T @ X @ b
     Kz = -np.linalg.solve(H, b.T @ X @ a + s.T)
     if not np.all(np.isfinite(X)) or np.max(np.abs(np.linalg.eigvals(a + b @ Kz))) >= 1.0:
-        raise SolverError(f'{_who(game, i)}: scipy\'s DARE returned no stabilising solution; the game is too '
+        raise SolverError(f'{_who(game, i)}: scipy\'s DARE returned no stabilising solution; the '
+                          'game is too '
                           'ill-conditioned for the gap')
     V = np.zeros((n + 1, n + 1))
     V[:k, :k] = X
@@ -285,7 +310,11 @@ def _tail_value(game, i, Ab, Bb, Qb, Sb, Rb, affine):
 
 
 def _check_detectable(game, i, a, b, q, s, r):
-    """Refuse when a mode with ``|lambda| >= 1`` is invisible in the cost (the DARE's answer is then no optimum)."""
+    """
+    Refuse when a mode with ``|lambda| >= 1`` is invisible in the cost.
+
+    The DARE's answer is then no optimum.
+    """
     RinvS = np.linalg.solve(r, s.T)
     a_s = a - b @ RinvS
     q_s = q - s @ RinvS
@@ -297,18 +326,23 @@ def _check_detectable(game, i, a, b, q, s, r):
         M = np.vstack([lam * np.eye(a_s.shape[0]) - a_s, root])
         sv = np.linalg.svd(M, compute_uv=False)
         if sv[-1] <= PBH_RTOL * max(sv[0], 1.0):
-            raise SolverError(f'{_who(game, i)}: a mode of the loop the others leave it (eigenvalue '
-                              f'{complex(lam) / math.sqrt(game.delta[i]):.4g} before discounting) does not reach '
-                              f'{game.names[i]}\'s cost, so the stabilising DARE solution is not its optimum; '
+            raise SolverError(f'{_who(game, i)}: a mode of the loop the others leave it '
+                              '(eigenvalue '
+                              f'{complex(lam) / math.sqrt(game.delta[i]):.4g} before discounting) '
+                              'does not reach '
+                              f'{game.names[i]}\'s cost, so the stabilising DARE solution is not '
+                              'its optimum; '
                               f'give Q^i or R^ij weight on what that mode moves')
 
 
 def best_response(game, strategy, i):
-    """Player ``i``'s exact best response to the others' strategies in ``strategy``.
+    """
+    Player ``i``'s exact best response to the others' strategies in ``strategy``.
 
     Parameters
     ----------
     game : Game
+        The validated game.
     strategy : FiniteHorizonStrategy
         (or any profile with ``K``, ``offsets(t)`` and ``settles_at``).
     i : int or str
@@ -327,6 +361,7 @@ def best_response(game, strategy, i):
     SolverError
         The DARE has no stabilising solution, or a mode with ``|lambda| >= 1``
         does not reach the player's cost (the DARE would not give the optimum).
+
     """
     return _best_response(game, strategy, game.index(i))[0]
 
@@ -344,7 +379,8 @@ def _best_response(game, strategy, i):
     Lt = np.empty((ts - 1, m))
     Hs = [None] * (ts - 1)
     Vt = V
-    for t in range(ts - 1, 0, -1):                       # exact backward pass over the transient stages
+    # exact backward pass over the transient stages
+    for t in range(ts - 1, 0, -1):
         Ab, Bb, Qb, Sb, Rb, _, _ = _problem(game, strategy, i, t)
         H = Rb + dlt * Bb.T @ Vt @ Bb
         G = Sb.T + dlt * Bb.T @ Vt @ Ab
@@ -390,7 +426,8 @@ def _advantage(game, strategy, i, br, Hs, H_tail, x):
 
 
 def nash_gap(game, horizons=None, x0=None, limit=None, strategy=None, cost=None):
-    """The epsilon-Nash gap of the finite-horizon profile with ``horizons``.
+    """
+    Return the epsilon-Nash gap of the finite-horizon profile with ``horizons``.
 
     For every player i: its closed-loop cost ``J~^i`` under the profile, the
     cost ``BR^i`` of its exact best response to the others' finite-horizon
@@ -400,6 +437,7 @@ def nash_gap(game, horizons=None, x0=None, limit=None, strategy=None, cost=None)
     Parameters
     ----------
     game : Game
+        The validated game.
     horizons : sequence or mapping, optional
         ``T^i`` per player (as :class:`FiniteHorizonStrategy`); default the game's.
     x0 : array_like, optional
@@ -432,6 +470,7 @@ def nash_gap(game, horizons=None, x0=None, limit=None, strategy=None, cost=None)
     stages before are an exact backward pass. A deviation is any feedback
     (or open-loop) control of the deviating player alone; the others keep
     their strategies as functions of the state.
+
     """
     x = game.require_x0(x0)
     if strategy is None:
@@ -448,17 +487,21 @@ def nash_gap(game, horizons=None, x0=None, limit=None, strategy=None, cost=None)
             diff = cost[i] - br_cost
             scale = max(abs(cost[i]), abs(br_cost), np.finfo(float).tiny)
             if not abs(diff - gap) <= CONSISTENCY_RTOL * scale:
-                raise SolverError(f'{_who(game, i)}: J~ - BR = {diff:.6g} but the advantage sum gives '
+                raise SolverError(f'{_who(game, i)}: J~ - BR = {diff:.6g} but the advantage sum '
+                                  'gives '
                                   f'{gap:.6g}; the problem is too ill-conditioned for an exact gap')
-        players.append(PlayerGap(name=game.names[i], horizon=strategy.horizons[i], cost=float(cost[i]),
+        players.append(PlayerGap(name=game.names[i], horizon=strategy.horizons[i],
+                                 cost=float(cost[i]),
                                  best_response_cost=br_cost, gap=float(gap), best_response=br))
     eps = max(p.gap for p in players)
-    return NashGap(horizons=tuple(strategy.horizons), x0=x, players=tuple(players), epsilon=float(eps))
+    return NashGap(horizons=tuple(strategy.horizons), x0=x, players=tuple(players),
+                   epsilon=float(eps))
 
 
 @dataclass(frozen=True, eq=False)
 class GapSweep:
-    """The gap with every player at the same ``T``, for each ``T`` of a sweep.
+    """
+    The gap with every player at the same ``T``, for each ``T`` of a sweep.
 
     ``cost``, ``best_response_cost``, ``gap`` have shape (k, N); ``epsilon``
     (k,). A ``T`` whose gap cannot be computed holds NaN there, and
@@ -509,14 +552,19 @@ def _gap_sweep_batched(game, hs, sweep, x):
 
 
 def gap_sweep(game, horizons, x0=None, limit=None, sweep=None, batched=True):
-    """:func:`nash_gap` with all players at ``T`` for every ``T`` in ``horizons``.
+    """
+    :func:`nash_gap` with all players at ``T`` for every ``T`` in ``horizons``.
 
     Parameters
     ----------
     game : Game
+        The validated game.
     horizons : iterable of int
+        The horizons T (every player at T).
     x0 : array_like, optional
+        The initial state (default: the game's x0).
     limit : LimitFNE, optional
+        An already computed limit, reused.
     sweep : Sweep, optional
         A :func:`~lqgame_ros.core.strategy.sweep` over the same horizons; for
         constant references its gains are reused (no further recursion).
@@ -532,6 +580,7 @@ def gap_sweep(game, horizons, x0=None, limit=None, sweep=None, batched=True):
     -------
     GapSweep
         With ``residual`` (k, N): the relative residual of each best-response DARE.
+
     """
     x = game.require_x0(x0)
     hs = np.array(sorted({int(T) for T in horizons}))
@@ -542,7 +591,8 @@ def gap_sweep(game, horizons, x0=None, limit=None, sweep=None, batched=True):
             sweep = horizon_sweep(game, hs, x0=x, limit=limit)
         if batched:
             return _gap_sweep_batched(game, hs, sweep, x)
-        profiles = (_Stationary(sweep.K[j], sweep.L[j], [int(T)] * game.N) for j, T in enumerate(hs))
+        profiles = (_Stationary(sweep.K[j], sweep.L[j], [int(T)] * game.N) for j,
+                    T in enumerate(hs))
         costs = sweep.cost
     else:
         profiles = _time_varying_profiles(game, hs)
@@ -558,14 +608,19 @@ def gap_sweep(game, horizons, x0=None, limit=None, sweep=None, batched=True):
         except (GameError, SolverError) as err:
             failures[int(hs[j])] = str(err)
             continue
-        out['cost'][j], out['best_response_cost'][j], out['gap'][j] = g.cost, g.best_response_cost, g.gap
+        out['cost'][j], out['best_response_cost'][j], out['gap'][
+            j] = g.cost, g.best_response_cost, g.gap
         out['residual'][j] = [p.best_response.residual for p in g.players]
         eps[j] = g.epsilon
     return GapSweep(horizons=hs, epsilon=eps, failures=failures, **out)
 
 
 def _time_varying_profiles(game, hs):
-    """The profile with every player at ``T``, for each ``T`` in ``hs`` (sorted), from ONE recursion."""
+    """
+    Return the profile with every player at ``T``, for each ``T`` in ``hs``.
+
+    sorted; from ONE recursion.
+    """
     maps, j = [], 0
     rows = slice(0, game.M)
     for k, st in enumerate(backward_steps(game, int(hs[-1]), references=False), start=1):
@@ -589,7 +644,8 @@ DARE_RESIDUAL_RTOL = 1e-10
 
 
 def _batched_problem(game, K, L, i):
-    """Player i's augmented problem for every stationary profile: ``Ab, Bb, Qb, Sb, Rb, Kz``.
+    """
+    Player i's augmented problem for every stationary profile: ``Ab, Bb, Qb, Sb, Rb, Kz``.
 
     ``K`` (k, M, n), ``L`` (k, M); shapes (k, n1, n1), (n1, m), (k, n1, n1),
     (k, n1, m), (m, m), (k, m, n1) (the batched :func:`_problem` at stage 1).
@@ -617,7 +673,8 @@ def _batched_problem(game, K, L, i):
 
 
 def _sda(a, g, h):
-    """Stabilising solutions of ``X = a'Xa - a'Xg(I + gX)^{-1}... + h`` by doubling, batched.
+    """
+    Stabilising solutions of ``X = a'Xa - a'Xg(I + gX)^{-1}... + h`` by doubling, batched.
 
     The structure-preserving doubling algorithm on ``(a, g, h)`` (``g = b r^-1 b'``,
     ``h = q - s r^-1 s'``, ``a`` the cross-term-free closed loop); returns
@@ -702,9 +759,11 @@ def batched_dare(game, K, L, i, problem=None):
     game : Game
         With constant references.
     K : ndarray, shape (k, M, n)
+        The stacked gains of the k profiles.
     L : ndarray, shape (k, M)
         The profiles (a sweep's first-stage gains).
     i : int
+        The player whose best response is solved (index).
     problem : tuple, optional
         ``_batched_problem(game, K, L, i)`` if already built.
 
@@ -734,7 +793,8 @@ def batched_dare(game, K, L, i, problem=None):
 
 
 def _player_gap_many(game, K, L, cost, x, i):
-    """Player i's ``BR`` and gap for every stationary profile; NaN where the batch cannot vouch.
+    """
+    Player i's ``BR`` and gap for every stationary profile; NaN where the batch cannot vouch.
 
     Returns ``br`` (k,), ``gap`` (k,), ``residual`` (k,) and ``ok`` (k,): the
     profiles not ``ok`` go through :func:`nash_gap` (scipy's DARE) instead.
@@ -748,7 +808,8 @@ def _player_gap_many(game, K, L, cost, x, i):
     H = r + b.T @ X @ b
     Kopt = -np.linalg.solve(H, b.T @ X @ a + np.swapaxes(s, 1, 2))   # (k, m, d)
     F = a + b @ Kopt
-    finite = np.all(np.isfinite(F), axis=(1, 2))   # a diverging X (A = 3I, B = 0): nash_gap says why
+    # a diverging X (A = 3I, B = 0): nash_gap says why
+    finite = np.all(np.isfinite(F), axis=(1, 2))
     rho = np.full(k, math.inf)
     if finite.any():
         rho[finite] = np.abs(np.linalg.eigvals(F[finite])).max(axis=1)

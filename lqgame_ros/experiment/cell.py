@@ -27,7 +27,6 @@ def own_domains():
 
     Inside ``lqgame domain --`` (or a worker started there) every run would
     otherwise take the parent's one domain, and runs at once would share it.
-
     """
     from ..launcher import LEASE_ENV
     inherited = os.environ.pop(LEASE_ENV, None)

@@ -27,7 +27,6 @@ class Fault:
 
     The signal goes once the plant has reported ``stage``; a paused player
     gets SIGCONT ``seconds`` later.
-
     """
 
     player: str

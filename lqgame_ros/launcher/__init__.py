@@ -1,8 +1,11 @@
-"""Start a whole run (recorder, players, plant: one OS process each) from Python or ``lqgame run``.
+"""
+Start a whole run (recorder, players, plant: one OS process each) from Python or ``lqgame run``.
 
     >>> from lqgame_ros.launcher import run
-    >>> res = run('config/paper_example.yaml', 60, horizons={'p1': 3, 'p2': 8}, record='runs/demo')  # doctest: +SKIP
-    >>> res.ok, res.costs, res.stages_per_second                                                   # doctest: +SKIP
+    >>> res = run('config/paper_example.yaml', 60, horizons={'p1': 3, 'p2': 8}, record='runs/demo')
+    # doctest: +SKIP
+    >>> res.ok, res.costs, res.stages_per_second
+    # doctest: +SKIP
 
 :func:`run` blocks until the run is over; :class:`Launch` gives a handle on a
 run in progress (its processes, the stage reached) for scripts and tests.
@@ -18,13 +21,17 @@ process imports the node modules by name).
 
 from .config import RunConfig
 from .errors import RunConfigError
-from .domain import (LEASE_ENV, MAX_DOMAIN_ID, DomainLease, RosEnv, allocate_domain, child_env, hold_domain,
+from .domain import (LEASE_ENV, MAX_DOMAIN_ID, DomainLease, RosEnv, allocate_domain, child_env,
+                     hold_domain,
                      inherited_domain, isolated_domain, lease_domain, ros_env, run_in_domain)
 from .fastdds import FASTDDS_PROFILE, FASTDDS_PROFILE_ENV, use_fastdds_profile
 from .result import RunResult
 from .supervisor import Launch, RunInterrupted, run
 
-__all__ = ['run', 'Launch', 'RunConfig', 'RunConfigError', 'RunResult', 'RunInterrupted', 'DomainLease', 'allocate_domain',
-           'lease_domain', 'inherited_domain', 'isolated_domain', 'ros_env', 'RosEnv', 'run_in_domain',
-           'hold_domain', 'child_env', 'LEASE_ENV', 'MAX_DOMAIN_ID', 'FASTDDS_PROFILE', 'FASTDDS_PROFILE_ENV',
+__all__ = ['run', 'Launch', 'RunConfig', 'RunConfigError', 'RunResult', 'RunInterrupted',
+           'DomainLease', 'allocate_domain',
+           'lease_domain', 'inherited_domain', 'isolated_domain', 'ros_env', 'RosEnv',
+           'run_in_domain',
+           'hold_domain', 'child_env', 'LEASE_ENV', 'MAX_DOMAIN_ID', 'FASTDDS_PROFILE',
+           'FASTDDS_PROFILE_ENV',
            'use_fastdds_profile']

@@ -134,7 +134,7 @@ def check_record(cfg, name, value):
 
 
 def check_creatable(cfg, name, value, path):
-    """The nearest existing ancestor of ``path`` is a directory we may write in."""
+    """Return the nearest existing ancestor of ``path`` is a directory we may write in."""
     parent = path.parent
     while not parent.exists():
         parent = parent.parent

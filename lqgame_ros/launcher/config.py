@@ -1,4 +1,5 @@
-"""Every option of a run, declared once: :class:`RunConfig`.
+"""
+Every option of a run, declared once: :class:`RunConfig`.
 
 Each option is a field of :class:`RunConfig` whose metadata (:func:`option`)
 says everything about it in one place: its default, its ``lqgame run``
@@ -38,7 +39,8 @@ PROGRESS_PERIOD_S = 0.2  # the plant's progress lines on stderr, for the launche
 
 @dataclass(frozen=True)
 class RunConfig:
-    """The options of one run, validated once (every check before any process starts).
+    """
+    The options of one run, validated once (every check before any process starts).
 
     Parameters
     ----------
@@ -93,6 +95,7 @@ class RunConfig:
         :meth:`from_args`).
     GameError
         The game file is invalid.
+
     """
 
     game_file: str = option(
@@ -312,7 +315,7 @@ class RunConfig:
 
     @property
     def base_game(self):
-        """The game as given (a ``Game``, or the game file read), before horizons and x0."""
+        """Return the game as given (a ``Game``, or the game file read), before horizons and x0."""
         from ..core.game import Game
 
         if isinstance(self.game_file, Game):
@@ -348,7 +351,7 @@ class RunConfig:
     # ------------------------------------------------------------------ names and errors
     @classmethod
     def meta(cls, name):
-        """The :func:`option` metadata of field ``name``."""
+        """Return the :func:`option` metadata of field ``name``."""
         return _fields(cls)[name].metadata
 
     @classmethod
@@ -366,7 +369,7 @@ class RunConfig:
 
     @classmethod
     def default(cls, name):
-        """The default of field ``name``."""
+        """Return the default of field ``name``."""
         return _fields(cls)[name].default
 
     @classmethod
@@ -389,7 +392,8 @@ class RunConfig:
         return flag if self._via == 'cli' and flag else name
 
     def error(self, name, fact, hint=None):
-        """Return a :class:`RunConfigError` for field ``name``, named as the user set it.
+        """
+        Return a :class:`RunConfigError` for field ``name``, named as the user set it.
 
         Without ``hint``, the option's own (its meaning and an example value);
         ``''`` for none.
@@ -406,18 +410,22 @@ class RunConfig:
     # ------------------------------------------------------------------ building
     @classmethod
     def build(cls, game_file, stages, **options):
-        """Return a config from keyword options; an unknown name is refused (did you mean).
+        """
+        Return a config from keyword options; an unknown name is refused (did you mean).
 
         Parameters
         ----------
         game_file : str or os.PathLike
+            The game file (or a Game).
         stages : int
+            Stages to play.
         **options
             Any other field of :class:`RunConfig`.
 
         Returns
         -------
         RunConfig
+
         """
         known = [f.name for f in dataclasses.fields(cls)]
         for name in options:
@@ -463,7 +471,8 @@ class RunConfig:
 
     @classmethod
     def from_args(cls, args, **extra):
-        """The config of parsed ``lqgame run`` arguments (see :meth:`add_arguments`).
+        """
+        Return the config of parsed ``lqgame run`` arguments (see :meth:`add_arguments`).
 
         Errors name the option as typed (``--timeout: ...``).
         """
@@ -495,11 +504,11 @@ class RunConfig:
 
     @property
     def authenticated(self):
-        """The run signs its messages (``authenticate`` or a ``key_file``)."""
+        """Return the run signs its messages (``authenticate`` or a ``key_file``)."""
         return self.authenticate or self.key_file is not None
 
     def plant_params(self, result_file, run_id):
-        """The plant's ROS parameters (name -> text for ``-p name:=text``)."""
+        """Return the plant's ROS parameters (name -> text for ``-p name:=text``)."""
         out = self._node_params('plant')
         if isinstance(self.noise, tuple):
             out['noise'] = ros_param_text(list(self.noise))
@@ -526,7 +535,7 @@ class RunConfig:
         return out
 
     def player_params(self, player, run_id):
-        """The ROS parameters of player ``player`` (started by the launcher)."""
+        """Return the ROS parameters of player ``player`` (started by the launcher)."""
         from ..core.text import horizon_text
 
         out = self._node_params('player')
@@ -538,7 +547,7 @@ class RunConfig:
         return out
 
     def recorder_params(self, run_id):
-        """The recorder's ROS parameters (``None`` without a recording)."""
+        """Return the recorder's ROS parameters (``None`` without a recording)."""
         if self.record is None:
             return None
         out = self._node_params('recorder')
@@ -555,7 +564,7 @@ class RunConfig:
         return tuple(n for n in self.game.names if n not in self.external_players)
 
     def replace(self, **changes):
-        """A copy with some options changed (validated again)."""
+        """Return a copy with some options changed (validated again)."""
         values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         values.update(changes)
         return type(self)(**values, via=self._via)

@@ -1,4 +1,5 @@
-"""ROS domains for lqgame runs and scripts: leases, environments, ``lqgame domain``.
+"""
+ROS domains for lqgame runs and scripts: leases, environments, ``lqgame domain``.
 
 Isolation: every run holds an ``fcntl`` lock on a per-domain lock file under
 the temp directory for its whole life, so two runs on one machine never share
@@ -26,7 +27,8 @@ from dataclasses import dataclass
 from .errors import RunConfigError
 from ..core.text import short_repr
 
-__all__ = ['DomainLease', 'allocate_domain', 'lease_domain', 'lend_domain', 'inherited_domain', 'isolated_domain', 'ros_env',
+__all__ = ['DomainLease', 'allocate_domain', 'lease_domain', 'lend_domain', 'inherited_domain',
+           'isolated_domain', 'ros_env',
            'RosEnv', 'run_in_domain', 'hold_domain', 'child_env', 'LEASE_ENV', 'MIN_DOMAIN_ID',
            'MAX_DOMAIN_ID', 'domain_ports', 'domain_port_in_use']
 
@@ -36,7 +38,8 @@ RTPS_PORT_BASE, RTPS_DOMAIN_GAIN = 7400, 250   # DDSI-RTPS well-known ports: PB 
 
 
 class DomainLease:
-    """An exclusive hold on one ROS_DOMAIN_ID among lqgame runs on this machine.
+    """
+    An exclusive hold on one ROS_DOMAIN_ID among lqgame runs on this machine.
 
     The lock is an ``fcntl.flock`` on ``<tmp>/lqgame_ros-domain-<id>.lock``; the
     OS drops it when the holder exits, so a crashed run never blocks an id.
@@ -81,7 +84,8 @@ class DomainLease:
 
 
 def allocate_domain(domain_id=None):
-    """Lease a ROS_DOMAIN_ID among lqgame runs on this machine.
+    """
+    Lease a ROS_DOMAIN_ID among lqgame runs on this machine.
 
     Parameters
     ----------
@@ -103,6 +107,7 @@ def allocate_domain(domain_id=None):
     See Also
     --------
     isolated_domain : lease a domain and set it in ``os.environ`` for a block.
+
     """
     if domain_id is not None:
         _check_id(domain_id)
@@ -205,12 +210,14 @@ def _check_id(domain_id):
 
 
 # Set (to the domain id) by the holder of a lease for the processes it starts, so that
-# ``isolated_domain()`` and ``lqgame run`` in such a process use that domain instead of leasing another.
+# ``isolated_domain()`` and ``lqgame run`` in such a process use that domain instead of leasing
+# another.
 LEASE_ENV = 'LQGAME_LEASED_DOMAIN_ID'
 
 
 def inherited_domain(domain_id=None, env=None):
-    """The domain a parent process holds the lease of for this one, or ``None``.
+    """
+    Return the domain a parent process holds the lease of for this one, or ``None``.
 
     A parent (``lqgame domain -- CMD``, an :func:`isolated_domain` block)
     says so with ``LQGAME_LEASED_DOMAIN_ID`` equal to ``ROS_DOMAIN_ID``. A
@@ -226,6 +233,7 @@ def inherited_domain(domain_id=None, env=None):
     Returns
     -------
     int or None
+
     """
     env = os.environ if env is None else env
     inherited = env.get(LEASE_ENV)
@@ -253,7 +261,10 @@ class _InheritedLease:
 
 
 def lease_domain(domain_id=None):
-    """The domain a run uses: its parent's lease (see :func:`inherited_domain`), else a new one.
+    """
+    Return the domain a run uses.
+
+    Its parent's lease (see :func:`inherited_domain`), else a new one.
 
     Parameters
     ----------
@@ -269,6 +280,7 @@ def lease_domain(domain_id=None):
     ------
     RunConfigError
         As :func:`allocate_domain`.
+
     """
     with _LENT_LOCK:
         lent = domain_id is not None and domain_id in _LENT
@@ -315,7 +327,8 @@ def lend_domain(lease):
 
 @dataclass(frozen=True)
 class RosEnv:
-    """The environment changes that put a process on one ROS domain (see :func:`ros_env`).
+    """
+    The environment changes that put a process on one ROS domain (see :func:`ros_env`).
 
     Attributes
     ----------
@@ -323,13 +336,15 @@ class RosEnv:
         Variable name -> value to set.
     unset : tuple of str
         Variables to remove.
+
     """
 
     set: dict
     unset: tuple
 
     def apply(self, env=None):
-        """A copy of ``env`` (default ``os.environ``) with these changes made.
+        """
+        Return a copy of ``env`` (default ``os.environ``) with these changes made.
 
         Parameters
         ----------
@@ -339,6 +354,7 @@ class RosEnv:
         Returns
         -------
         dict
+
         """
         out = dict(os.environ if env is None else env)
         for name in self.unset:
@@ -348,7 +364,8 @@ class RosEnv:
 
 
 def ros_env(domain_id, network=False):
-    """What to set and unset in an environment to use ROS domain ``domain_id``.
+    """
+    What to set and unset in an environment to use ROS domain ``domain_id``.
 
     ``ROS_DOMAIN_ID``, and ``ROS_AUTOMATIC_DISCOVERY_RANGE`` = ``LOCALHOST``
     (this host only) or ``SUBNET`` (``network=True``, players on other
@@ -383,6 +400,7 @@ def ros_env(domain_id, network=False):
     >>> change.unset
     ('ROS_LOCALHOST_ONLY',)
     >>> proc = subprocess.Popen(cmd, env=change.apply())    # doctest: +SKIP
+
     """
     _check_id(domain_id)
     return RosEnv(set={'ROS_DOMAIN_ID': str(domain_id),
@@ -392,7 +410,8 @@ def ros_env(domain_id, network=False):
 
 @contextlib.contextmanager
 def isolated_domain(domain_id=None, network=False):
-    """Lease a ROS domain and set it in ``os.environ`` for the ``with`` block.
+    """
+    Lease a ROS domain and set it in ``os.environ`` for the ``with`` block.
 
     The obvious way for a script to use ROS 2 on its own domain: call
     ``rclpy.init()`` inside the block (rclpy reads the environment then) and
@@ -427,8 +446,9 @@ def isolated_domain(domain_id=None, network=False):
     >>> from lqgame_ros.launcher import isolated_domain
     >>> with isolated_domain() as domain:                  # doctest: +SKIP
     ...     rclpy.init()
-    ...     ...                                            # nodes, subprocess.run([...]) on `domain`
-    ...     rclpy.shutdown()
+    ...     ...                                            # nodes, subprocess.run([...]) on
+    `domain` ...     rclpy.shutdown()
+
     """
     inherited = inherited_domain(domain_id)
     if inherited is not None:
@@ -455,7 +475,8 @@ def isolated_domain(domain_id=None, network=False):
 
 
 def child_env(domain_id, network=False, log_dir=None, base=None):
-    """The whole environment of a node process started by the launcher.
+    """
+    Return the whole environment of a node process started by the launcher.
 
     :func:`ros_env` applied to ``base``, plus what a node process needs:
     ``RMW_IMPLEMENTATION`` (``rmw_fastrtps_cpp`` unless set), unbuffered
@@ -477,6 +498,7 @@ def child_env(domain_id, network=False, log_dir=None, base=None):
     -------
     dict
         A new environment; ``base`` is not changed.
+
     """
     env = ros_env(domain_id, network).apply(base)
     env.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
@@ -502,7 +524,8 @@ FORWARDED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUI
 
 
 def _terminal_foreground():
-    """True if this process's group is its terminal's foreground group.
+    """
+    Return True if this process's group is its terminal's foreground group.
 
     Then a Ctrl-C (SIGINT) or Ctrl-\\ (SIGQUIT) typed at the terminal reaches
     every process of the group, the command included, and must not be sent
@@ -518,7 +541,8 @@ def _terminal_foreground():
 
 
 def run_in_domain(command, domain_id=None, network=False, announce=None):
-    """Run ``command`` on a leased ROS domain and return its exit code (``lqgame domain -- CMD``).
+    """
+    Run ``command`` on a leased ROS domain and return its exit code (``lqgame domain -- CMD``).
 
     The command runs in this process group (so it can use the terminal) with
     :func:`ros_env` applied to this environment and ``LQGAME_LEASED_DOMAIN_ID``
@@ -550,6 +574,7 @@ def run_in_domain(command, domain_id=None, network=False, announce=None):
         If the domain cannot be leased (``field`` ``'domain_id'``).
     FileNotFoundError, PermissionError
         If the command cannot be started.
+
     """
     command = [os.fspath(c) for c in command]
     if not command:
@@ -591,7 +616,10 @@ def run_in_domain(command, domain_id=None, network=False, announce=None):
 
 
 def hold_domain(domain_id=None, network=False, announce=None):
-    """Lease a domain and hold it until SIGINT, SIGTERM or SIGHUP (``lqgame domain`` without a command).
+    """
+    Lease a domain and hold it until SIGINT, SIGTERM or SIGHUP.
+
+    ``lqgame domain`` without a command.
 
     For processes started by hand in other terminals with ``export
     ROS_DOMAIN_ID=<id>``: no other lqgame run takes the id meanwhile.
@@ -614,6 +642,7 @@ def hold_domain(domain_id=None, network=False, announce=None):
     ------
     RunConfigError
         If the domain cannot be leased.
+
     """
     sigs = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
     old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs)

@@ -1,4 +1,5 @@
-"""The Fast DDS profile the launcher gives the nodes of a run on this machine.
+"""
+The Fast DDS profile the launcher gives the nodes of a run on this machine.
 
 A reliable writer restarts a "NACK suppression" timer for each sample it
 sends; with Fast DDS's default duration (0 s) the timer fires at once, so
@@ -34,7 +35,10 @@ FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 
 
 def use_fastdds_profile(env, directory, network=False):
-    """Point ``env`` (a node environment) at the launcher's Fast DDS profile, written to ``directory``.
+    """
+    Point ``env`` (a node environment) at the launcher's Fast DDS profile.
+
+    Written to ``directory``.
 
     Does nothing (returns ``None``) for a run across the network, for another
     RMW or when ``env`` names a profiles file already; else returns the

@@ -1,6 +1,8 @@
 """
-How a run option is declared: :func:`option` (the metadata of a :class:`~.config.RunConfig`
-field) and :func:`ros_param_text` (a value as ``-p name:=<text>`` takes it).
+How a run option is declared.
+
+:func:`option` (the metadata of a :class:`~.config.RunConfig` field) and :func:`ros_param_text` (a
+value as ``-p name:=<text>`` takes it).
 """
 
 import dataclasses
@@ -27,7 +29,8 @@ def option(
     cli=True,
     spec=False,
 ):
-    """A :class:`RunConfig` field with everything the CLI, the validator and the nodes need.
+    """
+    Return a :class:`RunConfig` field with everything the CLI, the validator and the nodes need.
 
     Parameters
     ----------
@@ -60,6 +63,7 @@ def option(
     spec : bool, optional
         True: also a key of ``lqgame experiment`` specs, passed to every run
         as it is (:meth:`RunConfig.spec_options`).
+
     """
     meta = dict(
         help=help,
@@ -80,7 +84,8 @@ def option(
 
 
 def ros_param_text(value):
-    """A value as ``-p name:=<text>`` needs it (ROS reads the text as YAML).
+    """
+    Return a value as ``-p name:=<text>`` needs it (ROS reads the text as YAML).
 
     ``True`` -> ``'true'``, floats always with a point or exponent (``10.0``:
     a double parameter, never an integer), lists as ``[a,b]``; strings as

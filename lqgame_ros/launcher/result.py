@@ -1,4 +1,5 @@
-"""The outcome of a run: :class:`RunResult`, assembled from what the nodes leave behind.
+"""
+The outcome of a run: :class:`RunResult`, assembled from what the nodes leave behind.
 
 The launcher reads the plant's result file (JSON, written atomically before
 it exits), the exit codes, and with a recording evaluates the bag
@@ -23,7 +24,8 @@ EXIT_INTERRUPTED = wire.EXIT_INTERRUPTED
 
 @dataclass(frozen=True)
 class RunResult:
-    """The outcome of :func:`~lqgame_ros.launcher.run`.
+    """
+    The outcome of :func:`~lqgame_ros.launcher.run`.
 
     ``costs`` is the discounted cost realised over the ``stages`` stages
     played (from the recording when there is one, else the plant's own sum);
@@ -54,7 +56,8 @@ class RunResult:
     final_state: list
     cost_source: str
     errors: list = field(default_factory=list)
-    notes: list = field(default_factory=list)   # what went wrong that does not change the run's results
+    # what went wrong that does not change the run's results
+    notes: list = field(default_factory=list)
     logs: str = None
     evaluation: dict = None
     plant_costs: dict = None     # the plant's own running sum (equals ``costs`` when all is well)
@@ -63,12 +66,15 @@ class RunResult:
     interrupted_at: int = None   # the last stage the launcher had seen when a signal ended the run
 
     def payload(self):
-        """The ``lqgame run --json`` object."""
+        """Return the ``lqgame run --json`` object."""
         evaluated = (self.evaluation or {}).get('players') or {}
         return {
-            'stages': self.stages, 'record': self.record, 'stages_per_second': self.stages_per_second,
-            'nodes': {name: {'pid': pid, 'exit_code': self.exit_codes.get(name)} for name, pid in self.nodes.items()},
-            'players': {name: {'cost': self.costs.get(name), 'analytic_cost': self.analytic_costs.get(name),
+            'stages': self.stages, 'record': self.record,
+            'stages_per_second': self.stages_per_second,
+            'nodes': {name: {'pid': pid, 'exit_code': self.exit_codes.get(name)} for name,
+                      pid in self.nodes.items()},
+            'players': {name: {'cost': self.costs.get(name),
+                               'analytic_cost': self.analytic_costs.get(name),
                                'limit_cost': self.limit_costs.get(name),
                                'horizon': horizon_value(self.horizons[name]),
                                'rejected': self.rejected.get(name, {}),
@@ -79,12 +85,17 @@ class RunResult:
             'ok': self.ok, 'outcome': self.outcome, 'requested_stages': self.requested_stages,
             'returncode': self.returncode, 'cost_source': self.cost_source, 'run_id': self.run_id,
             'domain_id': self.domain_id, 'x0': self.x0, 'final_state': self.final_state,
-            'errors': self.errors, 'notes': self.notes, 'logs': self.logs, 'interrupted': self.interrupted,
+            'errors': self.errors, 'notes': self.notes, 'logs': self.logs,
+            'interrupted': self.interrupted,
             'warnings': self.warnings, 'interrupted_at': self.interrupted_at,
         }
 
     def summary(self):
-        """One line a person reads after the run: stages, outcome, where the recording and the logs are."""
+        """
+        One line a person reads after the run.
+
+        Stages, outcome, where the recording and the logs are.
+        """
         text = f'{self.stages} of {self.requested_stages} stages, {self.outcome}'
         if self.record and os.path.isfile(os.path.join(self.record, 'metadata.yaml')):
             text += f'; recording kept in {self.record} (next: lqgame evaluate {self.record})'
@@ -96,7 +107,11 @@ class RunResult:
 
 
 def read_summary(path):
-    """The plant's result file as a dict, or ``None`` if it wrote none (crashed, killed, not started)."""
+    """
+    Return the plant's result file as a dict, or ``None`` if it wrote none.
+
+    Crashed, killed, not started.
+    """
     try:
         with open(path, encoding='utf-8') as fh:
             summary = json.load(fh)
@@ -115,14 +130,16 @@ def _evaluate_recording(record, stages, summary, errors, key_file=None):
         errors.append(f'cannot evaluate the recording: {err}')
         return None
     if summary and ev.stages != stages:
-        errors.append(f'the recording holds {ev.stages} complete stages, the plant played {stages}')
+        errors.append(
+            f'the recording holds {ev.stages} complete stages, the plant played {stages}')
     if ev.truncated:
         errors.append(f'the recording {record} is truncated')
     return ev
 
 
 def assemble_result(launch, errors, interrupted=False):
-    """The :class:`RunResult` of a finished (or stopped) :class:`~lqgame_ros.launcher.Launch`.
+    """
+    Return the :class:`RunResult` of a finished (or stopped) :class:`~lqgame_ros.launcher.Launch`.
 
     Parameters
     ----------
@@ -132,6 +149,7 @@ def assemble_result(launch, errors, interrupted=False):
         What the launcher saw go wrong (more are added here).
     interrupted : bool
         SIGINT/SIGTERM ended the run.
+
     """
     cfg = launch.config
     game = cfg.game
@@ -155,19 +173,26 @@ def assemble_result(launch, errors, interrupted=False):
             evaluation = ev.payload()
             costs, source = ev.costs, 'recording'
     notes = []
-    stopped = interrupted or launch.failure is not None  # the launcher ended the others: their codes say so
+    # the launcher ended the others: their codes say so
+    stopped = interrupted or launch.failure is not None
     for name, code in codes.items():
-        if name == wire.PLANT_NODE or code in (0, None) or (launch.failure and launch.failure[0] == name):
+        if name == wire.PLANT_NODE or code in (0, None) or (launch.failure and launch.failure[0]
+                                                            == name):
             continue
-        if stopped:  # the launcher ended it (a slow teardown may end in its watchdog's exit 1): not its failure
+        # the launcher ended it (a slow teardown may end in its watchdog's exit 1): not its failure
+        if stopped:
             continue
         if name in launch.stopped and plant_code in (wire.EXIT_OK, wire.EXIT_FAULTS) and summary:
-            # the plant has played and reported the run: a node that did not leave by itself afterwards (its
-            # teardown hung) was stopped by the launcher; the run's results do not depend on it
-            notes.append(f'{name} did not exit by itself after the run: stopped by the launcher (code {code})')
+            # the plant has played and reported the run: a node that did not leave by itself
+            # afterwards (its teardown hung) was stopped by the launcher; the run's results do not
+            # depend on it
+            notes.append(
+                f'{name} did not exit by itself after the run: stopped by the launcher (code '
+                f'{code})')
             continue
         if name == wire.RECORDER_NODE and code == wire.EXIT_FAULTS:
-            errors.append(f'{name}: the recording lacks the last stage of a stream (a message sent before '
+            errors.append(f'{name}: the recording lacks the last stage of a stream (a message '
+                          'sent before '
                           f'the end never reached it; its log names the topics)')
             continue
         errors.append(f'{name} exited with code {code}')
@@ -176,7 +201,8 @@ def assemble_result(launch, errors, interrupted=False):
         if p.get('horizon') is not None and name in horizons:
             horizons[name] = math.inf if p['horizon'] in ('inf', math.inf) else int(p['horizon'])
     analytic = launch.analytic(horizons) if summary else None
-    outcome = summary.get('outcome') or ('interrupted' if interrupted else 'failed' if (plant_code or launch.failure)
+    outcome = summary.get('outcome') or ('interrupted' if interrupted else 'failed'
+                                         if (plant_code or launch.failure)
                                          else 'unknown')
     if interrupted:
         outcome = 'interrupted'
@@ -197,11 +223,15 @@ def assemble_result(launch, errors, interrupted=False):
         logs = None
     return RunResult(
         stages=stages, requested_stages=cfg.stages, outcome=outcome, record=cfg.record,
-        stages_per_second=float(summary.get('stages_per_second', 0.0)), nodes=launch.nodes, costs=costs,
-        analytic_costs=analytic.closed_loop if analytic else {}, limit_costs=analytic.limit if analytic else {},
-        horizons=horizons, faults=faults, rejected=rejected, exit_codes=codes, returncode=returncode, ok=ok,
+        stages_per_second=float(summary.get('stages_per_second', 0.0)), nodes=launch.nodes,
+        costs=costs,
+        analytic_costs=analytic.closed_loop if analytic else {}, limit_costs=analytic.limit
+        if analytic else {},
+        horizons=horizons, faults=faults, rejected=rejected, exit_codes=codes,
+        returncode=returncode, ok=ok,
         run_id=launch.run_id, domain_id=launch.domain_id, x0=[float(v) for v in game.x0],
-        final_state=summary.get('final_state'), cost_source=source, errors=errors, notes=notes, logs=logs,
+        final_state=summary.get('final_state'), cost_source=source, errors=errors, notes=notes,
+        logs=logs,
         evaluation=evaluation, plant_costs=plant_costs, interrupted=interrupted,
         warnings=list(analytic.warnings) if analytic else [],
         interrupted_at=launch.interrupted_at if interrupted else None)

@@ -1,4 +1,5 @@
-"""The node processes of one run: start them, watch them, stop them (:class:`Launch`, :func:`run`).
+"""
+The node processes of one run: start them, watch them, stop them (:class:`Launch`, :func:`run`).
 
 Each node runs in its own process group and session, and gets SIGTERM if the
 launcher dies (Linux ``PR_SET_PDEATHSIG``, set by the node); the launcher
@@ -76,7 +77,11 @@ def node_command(node, name, params):
 
 
 class RunInterrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM ended :func:`run`; ``result`` is the :class:`~.result.RunResult` of what was played."""
+    """
+    SIGINT or SIGTERM ended :func:`run`.
+
+    ``result`` is the :class:`~.result.RunResult` of what was played.
+    """
 
     def __init__(self, result, signal_name='SIGINT'):
         super().__init__(signal_name)
@@ -88,7 +93,10 @@ class _Terminated(Exception):
 
 
 def node_error_line(path):
-    """The last error a node logged (``[ERROR] [..] [node]: <text>`` -> ``<text>``), or ``None``.
+    """
+    Return the last error a node logged.
+
+    ``[ERROR] [..] [node]: <text>`` -> ``<text>``; or ``None``.
 
     Without one, the last line of an uncaught exception (``OSError: ...``).
     """
@@ -96,8 +104,11 @@ def node_error_line(path):
 
 
 def node_error(path):
-    """``(logger, text)`` of the last error in a log (see :func:`node_error_line`); ``logger`` is the
-    node that logged it (``None`` for an exception's line or none at all)."""
+    """
+    ``(logger, text)`` of the last error in a log (see :func:`node_error_line`).
+
+    ``logger`` is the node that logged it (``None`` for an exception's line or none at all).
+    """
     try:
         with open(path, 'rb') as fh:
             lines = fh.read().decode('utf-8', 'replace').splitlines()
@@ -115,7 +126,10 @@ def node_error(path):
 
 
 class Launch:
-    """A run in progress. Everything is validated (a :class:`~.config.RunConfig`) before it starts a process.
+    """
+    A run in progress.
+
+    Everything is validated (a :class:`~.config.RunConfig`) before it starts a process.
 
     Parameters
     ----------
@@ -135,23 +149,27 @@ class Launch:
     ------
     RunConfigError, GameError
         An invalid option or game, before anything starts.
+
     """
 
     def __init__(self, game_file=None, stages=None, *, config=None, announce=None, **options):
         if config is None:
             config = RunConfig.build(game_file, stages, **options)
         elif game_file is not None or stages is not None or options:
-            raise RunConfigError('config', 'given together with other options', 'give either config or the options')
+            raise RunConfigError('config', 'given together with other options',
+                                 'give either config or the options')
         self.config = config
         self.announce = announce
         from ..protocol.codec import new_run_id  # numpy: not at import (lqgame --help)
         self.run_id = new_run_id()
         self.procs = {}          # node name -> Popen, in start order
-        self.stopped = set()     # nodes the launcher had to signal (they had not exited by themselves)
+        # nodes the launcher had to signal (they had not exited by themselves)
+        self.stopped = set()
         self.stage = 0           # last stage the plant reported
         self.started = False     # the plant reported the start of stage 1
         self.plant_done = False  # the plant reported its end
-        self.failure = None      # (node, exit code for the run, its error line): a node that failed at start-up
+        # (node, exit code for the run, its error line): a node that failed at start-up
+        self.failure = None
         self.interrupted_at = None  # the last stage reported when a signal ended the run
         self.log_dir = None
         self.result_file = None
@@ -188,18 +206,29 @@ class Launch:
         return self._domain_id
 
     def external_player_command(self, player):
-        """The command that starts external player ``player`` on this run's domain (after :meth:`start`)."""
+        """
+        Return the command that starts external player ``player`` on this run's domain.
+
+        After :meth:`start`.
+        """
         from ..core.text import horizon_text
         cfg = self.config
         scope = 'SUBNET' if cfg.network else 'LOCALHOST'
-        key = f' -p key_file:={cfg.key_file}' if cfg.key_file else ''  # a copy of it, on another host
-        return (f'ROS_DOMAIN_ID={self.domain_id} ROS_AUTOMATIC_DISCOVERY_RANGE={scope} lqgame node player '
-                f'--ros-args -p player:={player} -p horizon:={horizon_text(cfg.horizon_of(player))} '
+        # a copy of it, on another host
+        key = f' -p key_file:={cfg.key_file}' if cfg.key_file else ''
+        return (f'ROS_DOMAIN_ID={self.domain_id} ROS_AUTOMATIC_DISCOVERY_RANGE={scope} lqgame '
+                'node player '
+                f'--ros-args -p player:={player} -p '
+                f'horizon:={horizon_text(cfg.horizon_of(player))} '
                 f'-p run_id:={self.run_id}{key}')
 
     # ------------------------------------------------------------------ processes
     def _log_path(self, name):
-        """The log of process ``name`` (in a composed run, the plant's process is the container)."""
+        """
+        Return the log of process ``name``.
+
+        In a composed run, the plant's process is the container.
+        """
         if name == wire.PLANT_NODE and self.config.compose:
             name = CONTAINER_NAME
         return os.path.join(self.log_dir, f'{name}.log')
@@ -221,7 +250,6 @@ class Launch:
         Start the node of ``args`` (a :func:`node_command`) as a fork of the warm server.
 
         Returns ``None`` where :mod:`.warm` cannot fork it: then a plain spawn.
-
         """
         from . import warm
         read = write = None
@@ -241,7 +269,11 @@ class Launch:
         return proc
 
     def _check(self):
-        """What the players will solve, solved here first: a failure is reported before any process starts."""
+        """
+        What the players will solve, solved here first.
+
+        a failure is reported before any process starts.
+        """
         from ..core.analytic import check_horizons
         cfg = self.config
         game = cfg.game
@@ -260,7 +292,8 @@ class Launch:
             raise cfg.error('domain_id', err.fact, hint or '') from None
 
     def start(self):
-        """Check the players' horizons, lease a domain, start the recorder, the players and the plant.
+        """
+        Check the players' horizons, lease a domain, start the recorder, the players and the plant.
 
         Raises
         ------
@@ -269,6 +302,7 @@ class Launch:
             at ``inf``, a singular ``H``); no process was started.
         RunConfigError
             The domain cannot be leased.
+
         """
         if self._begun:
             raise RuntimeError('already started')
@@ -293,7 +327,8 @@ class Launch:
                 with open(game_file, 'w', encoding='utf-8') as fh:
                     fh.write(dumps_game(cfg.base_game))
                 cfg = self.config = cfg.replace(game_file=game_file)
-            if cfg.authenticate and cfg.key_file is None:  # a new key for this run, never on the wire
+            # a new key for this run, never on the wire
+            if cfg.authenticate and cfg.key_file is None:
                 from ..protocol.auth import write_key_file
                 key_file = os.path.join(self.log_dir, 'key.hex')
                 if os.path.exists(key_file):
@@ -309,15 +344,19 @@ class Launch:
                 self.announce(self)
             if cfg.foxglove is not None:
                 self._start_watcher(cfg)
-            nodes = []  # (kind, node name, parameters), in start order: the recorder, the players, the plant
+            # (kind, node name, parameters), in start order: the recorder, the players, the plant
+            nodes = []
             recorder = cfg.recorder_params(self.run_id)
             if recorder is not None:
                 nodes.append(('recorder', wire.RECORDER_NODE, recorder))
             for name in cfg.started_players:
-                nodes.append(('player', wire.player_node(name), cfg.player_params(name, self.run_id)))
-            nodes.append(('plant', wire.PLANT_NODE, cfg.plant_params(self.result_file, self.run_id)))
+                nodes.append(('player', wire.player_node(name),
+                              cfg.player_params(name, self.run_id)))
+            nodes.append(('plant', wire.PLANT_NODE,
+                          cfg.plant_params(self.result_file, self.run_id)))
             if cfg.compose:
-                proc = self._spawn(wire.PLANT_NODE, 'container', self._container_spec(nodes), pipe_stderr=True)
+                proc = self._spawn(wire.PLANT_NODE, 'container', self._container_spec(nodes),
+                                   pipe_stderr=True)
             else:
                 for kind, name, params in nodes[:-1]:
                     self._spawn(name, kind, params)
@@ -350,9 +389,14 @@ class Launch:
         self._spawn(WATCH_NODE, 'watch', params)
 
     def _container_spec(self, nodes):
-        """Write the container's spec (every node and its parameters) in the log directory; its path."""
+        """
+        Write the container's spec (every node and its parameters) in the log directory.
+
+        Its path.
+        """
         path = os.path.join(self.log_dir, f'{CONTAINER_NAME}.json')
-        spec = {'nodes': [{'node': kind, 'name': name, 'parameters': params} for kind, name, params in nodes]}
+        spec = {'nodes': [{'node': kind, 'name': name, 'parameters': params} for kind, name,
+                          params in nodes]}
         with open(path, 'w', encoding='utf-8') as fh:
             json.dump(spec, fh, indent=2)
             fh.write('\n')
@@ -386,7 +430,11 @@ class Launch:
                 self._cond.notify_all()
 
     def wait_for_stage(self, stage, timeout=None):
-        """Block until the plant reports ``stage`` (or it exits / ``timeout``); returns the stage reached."""
+        """
+        Block until the plant reports ``stage`` (or it exits / ``timeout``).
+
+        Returns the stage reached.
+        """
         end = None if timeout is None else time.monotonic() + timeout
         plant = self.procs[wire.PLANT_NODE]
         with self._cond:
@@ -398,7 +446,11 @@ class Launch:
             return self.stage
 
     def _failed_node(self):
-        """A node that failed before the plant finished: ``(name, exit code)``, or ``None``."""
+        """
+        Return a node that failed before the plant finished.
+
+        ``(name, exit code)``, or ``None``.
+        """
         for name, proc in self.procs.items():
             if proc.poll() is None:
                 continue
@@ -407,10 +459,11 @@ class Launch:
                         proc.returncode and not os.path.exists(self.result_file)):
                     return name, proc.returncode
                 continue
-            # a recorder that fails loses the recording; anyone gone during the handshake blocks it.
-            # (Players and recorder exit 0 on the plant's 'done' event, possibly before the plant; a
-            # recorder that closed the recording after 'done' with a stream short of its last stage, as
-            # when a killed player's last control never reached it, exits 3: the result says so.)
+            # a recorder that fails loses the recording; anyone gone during the handshake blocks
+            # it. (Players and recorder exit 0 on the plant's 'done' event, possibly before the
+            # plant; a recorder that closed the recording after 'done' with a stream short of its
+            # last stage, as when a killed player's last control never reached it, exits 3: the
+            # result says so.)
             if name == wire.RECORDER_NODE and proc.returncode != 0:
                 if not (self.plant_done and proc.returncode == wire.EXIT_FAULTS):
                     return name, proc.returncode
@@ -419,26 +472,37 @@ class Launch:
         return None
 
     def _note_failure(self, name, code, errors):
-        """Record the node's own error line as the run's first error; the run's exit code follows the node's."""
+        """
+        Record the node's own error line as the run's first error.
+
+        The run's exit code follows the node's.
+        """
         logger, line = node_error(self._log_path(name)) if code > 0 else (None, None)
         when = '' if self.started else ' at start-up'
         what = f'was killed by signal {-code}' if code < 0 else f'exited with code {code}'
         shown = logname = name
-        if self.config.compose and name == wire.PLANT_NODE:  # the container: name the node that failed in it
+        # the container: name the node that failed in it
+        if self.config.compose and name == wire.PLANT_NODE:
             logname = CONTAINER_NAME
-            shown = CONTAINER_NAME + (f' ({logger})' if logger and logger != CONTAINER_NAME else '')
-        text = f'{shown} {what}{when}' + (f': {line}' if line else f'; see {logname}.log in the node logs')
+            shown = CONTAINER_NAME + (f' ({logger})' if logger and logger != CONTAINER_NAME
+                                      else '')
+        text = f'{shown} {what}{when}' + (f': {line}' if line
+                                          else f'; see {logname}.log in the node logs')
         run_code = wire.EXIT_BAD_INPUT if code == wire.EXIT_BAD_INPUT else wire.EXIT_ABORTED
         self.failure = (name, run_code, text)
         errors.insert(0, text)
 
     def wait(self, timeout=None):
-        """Wait for the plant to finish, stop every node, evaluate; return the :class:`~.result.RunResult`.
+        """
+        Wait for the plant to finish, stop every node, evaluate.
+
+        Return the :class:`~.result.RunResult`.
 
         Parameters
         ----------
         timeout : float, optional
             Bound on the wait (default: the config's ``timeout``, else none).
+
         """
         timeout = self.config.timeout if timeout is None else timeout
         plant = self.procs[wire.PLANT_NODE]
@@ -471,7 +535,11 @@ class Launch:
         return assemble_result(self, errors)
 
     def _wind_down(self, plant_done):
-        """After the plant: the recorder finalises and players exit on 'done'; stop what remains."""
+        """
+        After the plant: the recorder finalises and players exit on 'done'.
+
+        Stop what remains.
+        """
         if not plant_done:
             return
         rec = self.procs.get(wire.RECORDER_NODE)
@@ -489,7 +557,11 @@ class Launch:
                 pass
 
     def stop(self, grace=GRACE_S):
-        """Terminate every node's process group (SIGTERM, then SIGKILL after ``grace``); idempotent."""
+        """
+        Terminate every node's process group (SIGTERM, then SIGKILL after ``grace``).
+
+        idempotent.
+        """
         alive = [p for p in self.procs.values() if p.poll() is None]
         self.stopped |= {name for name, p in self.procs.items() if p in alive}
         for proc in alive:
@@ -519,15 +591,21 @@ class Launch:
 
     def interrupted_result(self):
         """Stop every node and return the :class:`~.result.RunResult` of an interrupted run."""
-        self.interrupted_at = self.stage  # faults after it may be the signal's (a player it stopped)
+        # faults after it may be the signal's (a player it stopped)
+        self.interrupted_at = self.stage
         self.stop()
         return assemble_result(self, [], interrupted=True)
 
     def analytic(self, horizons):
-        """Exact costs at ``horizons`` (name -> T^i): :class:`~lqgame_ros.core.analytic.AnalyticCosts`."""
+        """
+        Exact costs at ``horizons`` (name -> T^i).
+
+        :class:`~lqgame_ros.core.analytic.AnalyticCosts`.
+        """
         from ..core.analytic import analytic_costs
         game = self.config.game
-        same = self._strategy is not None and dict(zip(game.names, self._strategy.horizons)) == horizons
+        same = self._strategy is not None and dict(zip(game.names,
+                                                       self._strategy.horizons)) == horizons
         return analytic_costs(game, horizons, strategy=self._strategy if same else None)
 
     def __enter__(self):
@@ -550,7 +628,10 @@ def _signal_group(proc, sig):
 
 
 def run(game_file=None, stages=None, *, config=None, announce=None, **options):
-    """Run the game as ROS 2 processes (recorder, players, plant) and return a :class:`~.result.RunResult`.
+    """
+    Run the game as ROS 2 processes.
+
+    Recorder, players, plant; and return a :class:`~.result.RunResult`.
 
     Parameters
     ----------
@@ -586,8 +667,11 @@ def run(game_file=None, stages=None, *, config=None, announce=None, **options):
     Examples
     --------
     >>> from lqgame_ros.launcher import run
-    >>> res = run('config/paper_example.yaml', 60, horizons={'p1': 3, 'p2': 8}, record='runs/demo')  # doctest: +SKIP
-    >>> res.ok, res.costs, res.stages_per_second                                                   # doctest: +SKIP
+    >>> res = run('config/paper_example.yaml', 60, horizons={'p1': 3, 'p2': 8}, record='runs/demo')
+    # doctest: +SKIP
+    >>> res.ok, res.costs, res.stages_per_second
+    # doctest: +SKIP
+
     """
     launch = Launch(game_file, stages, config=config, announce=announce, **options)
     previous = None

@@ -52,7 +52,6 @@ class ForkedProcess:
 
     ``pid`` leads its own session and process group; ``returncode`` is set
     when the server reports the exit (negative: the signal that ended it).
-
     """
 
     def __init__(self, server, pid, args, stderr=None):

@@ -178,7 +178,6 @@ class StageClock:
 
     Paced (``rate_hz > 0``): stage ``t`` is at ``t0 + (t - 1) / rate_hz``,
     ``t0`` the time stage 1 was received; lockstep: the receive time.
-
     """
 
     def __init__(self):
@@ -269,7 +268,6 @@ class CostTracker:
         The stages complete since the last call are costed together (one
         :func:`~lqgame_ros.core.output_stage_costs` call for them, one for their
         reference): call it on a timer rather than after every message.
-
         """
         out = []
         while True:
@@ -298,7 +296,6 @@ class CostTracker:
         Return the noise-free closed loop's stage costs at ``t`` (None without a strategy).
 
         Played a chunk of stages ahead at a time; ``t`` only grows.
-
         """
         if self.strategy is None:
             return None

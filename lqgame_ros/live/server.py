@@ -149,7 +149,6 @@ class LiveServer:
 
         A client sends its subscriptions together once it is advertised the channels; after
         :data:`SETTLE_S` without a new one, the rest of them are in.
-
         """
         last = self.subscriptions.last
         return (self.has_clients(topic) and last is not None

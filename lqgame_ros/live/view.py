@@ -322,7 +322,6 @@ class RunView:
         Serve the cost messages of the stages complete since the last call (on a timer).
 
         A stage's cost message has the time of its output message.
-
         """
         if self.tracker is None:
             return

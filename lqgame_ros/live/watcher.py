@@ -232,7 +232,7 @@ class WatchNode(LqgameNode):
 
 
 def main(args=None):
-    return node_main(WatchNode, args, WATCH_NODE, PARAMETERS, __doc__.splitlines()[1])
+    return node_main(WatchNode, args, WATCH_NODE, PARAMETERS, __doc__.strip().splitlines()[0])
 
 
 if __name__ == '__main__':

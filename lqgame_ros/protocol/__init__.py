@@ -1,4 +1,5 @@
-"""The lqgame wire protocol without ROS: names, QoS, message layout, checks, run binding.
+"""
+The lqgame wire protocol without ROS: names, QoS, message layout, checks, run binding.
 
 The contract itself is written down in ``docs/protocol.md``; this package is
 its one implementation, shared by the nodes (:mod:`lqgame_ros.runtime`), the

@@ -1,4 +1,5 @@
-"""Authenticated runs: a per-run secret key and HMAC-SHA256 message authentication codes.
+"""
+Authenticated runs: a per-run secret key and HMAC-SHA256 message authentication codes.
 
 A run started with ``lqgame run --authenticate`` has a 32-byte secret key,
 kept in a file (64 hex digits, mode 0600) that every node of the run reads
@@ -21,7 +22,8 @@ import struct
 
 from ..core.errors import InputError
 
-__all__ = ['KEY_BYTES', 'MAC_HEX', 'KeyFileError', 'new_key', 'write_key_file', 'read_key_file', 'vector_mac',
+__all__ = ['KEY_BYTES', 'MAC_HEX', 'KeyFileError', 'new_key', 'write_key_file', 'read_key_file',
+           'vector_mac',
            'vector_mac_input', 'sign_json', 'verify_json', 'split_json_mac']
 
 KEY_BYTES = 32
@@ -37,12 +39,13 @@ class KeyFileError(InputError):
 
 
 def new_key():
-    """A fresh random key (:data:`KEY_BYTES` bytes from :mod:`secrets`)."""
+    """Return a fresh random key (:data:`KEY_BYTES` bytes from :mod:`secrets`)."""
     return secrets.token_bytes(KEY_BYTES)
 
 
 def write_key_file(path, key=None):
-    """Write ``key`` (default: a new one) to a new file ``path`` with mode 0600; return the key.
+    """
+    Write ``key`` (default: a new one) to a new file ``path`` with mode 0600; return the key.
 
     Parameters
     ----------
@@ -54,6 +57,7 @@ def write_key_file(path, key=None):
     Returns
     -------
     bytes
+
     """
     key = new_key() if key is None else key
     if len(key) != KEY_BYTES:
@@ -65,7 +69,10 @@ def write_key_file(path, key=None):
 
 
 def read_key_file(path, field='key_file'):
-    """The key in ``path``; :class:`KeyFileError` (naming ``field``) if it is missing, open to others or malformed.
+    """
+    Return the key in ``path``.
+
+    :class:`KeyFileError` (naming ``field``) if it is missing, open to others or malformed.
 
     Parameters
     ----------
@@ -77,6 +84,7 @@ def read_key_file(path, field='key_file'):
     Returns
     -------
     bytes
+
     """
     path = os.fspath(path)
     try:
@@ -85,13 +93,16 @@ def read_key_file(path, field='key_file'):
             text = fh.read(4 * KEY_BYTES).strip()
     except FileNotFoundError:
         raise KeyFileError(field, f'{path}: no such file',
-                           'give the key file of the run (lqgame run --authenticate writes key.hex in its log '
+                           'give the key file of the run (lqgame run --authenticate writes '
+                           'key.hex in its log '
                            'directory), or write one with `lqgame key PATH`') from None
     except (OSError, UnicodeDecodeError) as err:
-        raise KeyFileError(field, f'{path}: cannot read it ({getattr(err, "strerror", None) or err})',
+        raise KeyFileError(field,
+                           f'{path}: cannot read it ({getattr(err, "strerror", None) or err})',
                            'check the path and its permissions') from None
     if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
-        raise KeyFileError(field, f'{path}: readable by other users (mode {stat.S_IMODE(st.st_mode):04o})',
+        raise KeyFileError(field,
+                           f'{path}: readable by other users (mode {stat.S_IMODE(st.st_mode):04o})',
                            f'chmod 600 {path}')
     if not re.fullmatch(r'[0-9a-fA-F]{%d}' % (2 * KEY_BYTES), text):
         raise KeyFileError(field, f'{path}: not a key (expected {2 * KEY_BYTES} hex digits)',
@@ -100,20 +111,26 @@ def read_key_file(path, field='key_file'):
 
 
 def vector_mac_input(topic, run_id, sender, stage, values):
-    """The bytes a vector's MAC covers: domain, topic, run id, sender, stage (int64 LE), values (float64 LE).
+    """
+    Return the bytes a vector's MAC covers.
+
+    Domain, topic, run id, sender, stage (int64 LE), values (float64 LE).
 
     Parameters
     ----------
     topic : str
         ``/lqgame/state``, ``/lqgame/output``, ``/lqgame/control/<player>``...
     run_id, sender : str
+        The run's id and the sending node's name.
     stage : int
+        The stage of the vector.
     values : bytes or sequence of float
         The ``position`` values; bytes are taken as their little-endian float64 image.
 
     Returns
     -------
     bytes
+
     """
     if not isinstance(values, (bytes, bytearray, memoryview)):
         values = struct.pack(f'<{len(values)}d', *values)
@@ -123,7 +140,8 @@ def vector_mac_input(topic, run_id, sender, stage, values):
 
 def vector_mac(key, topic, run_id, sender, stage, values):
     """HMAC-SHA256 (64 lowercase hex digits) of :func:`vector_mac_input`."""
-    return hmac.new(key, vector_mac_input(topic, run_id, sender, stage, values), hashlib.sha256).hexdigest()
+    return hmac.new(key, vector_mac_input(topic, run_id, sender, stage, values),
+                    hashlib.sha256).hexdigest()
 
 
 def _json_mac(key, topic, text):
@@ -132,7 +150,8 @@ def _json_mac(key, topic, text):
 
 
 def sign_json(text, topic, key):
-    """``text`` (a JSON object) with ``,"mac":"<hex>"`` appended before its closing brace.
+    """
+    ``text`` (a JSON object) with ``,"mac":"<hex>"`` appended before its closing brace.
 
     The MAC covers the domain, the topic and ``text`` exactly as given, so a
     verifier needs no canonical JSON: it cuts the ``mac`` entry off the end
@@ -144,7 +163,11 @@ def sign_json(text, topic, key):
 
 
 def split_json_mac(text):
-    """``(unsigned text, mac)`` of a signed JSON text; ``(text, None)`` if it carries no trailing ``mac``."""
+    """
+    ``(unsigned text, mac)`` of a signed JSON text.
+
+    ``(text, None)`` if it carries no trailing ``mac``.
+    """
     found = _SIGNED.match(text)
     if found is None:
         return text, None
@@ -152,6 +175,6 @@ def split_json_mac(text):
 
 
 def verify_json(text, topic, key):
-    """True if ``text`` carries the right trailing ``mac`` for ``topic`` under ``key``."""
+    """Return True if ``text`` carries the right trailing ``mac`` for ``topic`` under ``key``."""
     body, mac = split_json_mac(text)
     return mac is not None and hmac.compare_digest(mac, _json_mac(key, topic, body))

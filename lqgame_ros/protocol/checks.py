@@ -1,4 +1,5 @@
-"""The one vector check, and counting what is refused.
+"""
+The one vector check, and counting what is refused.
 
 Plant, players, recorder and ``lqgame evaluate`` all decide with
 :func:`check_vector` whether a received vector is the one its stream must
@@ -20,12 +21,14 @@ from .codec import VectorCodec, parse_frame
 __all__ = ['Stream', 'check_vector', 'StreamBytes', 'REASONS', 'Rejections']
 
 # Every reason a vector can be refused for, in the order they are checked (docs/protocol.md).
-REASONS = ('malformed', 'untagged', 'run', 'sender', 'auth', 'stage', 'size', 'names', 'non-finite')
+REASONS = ('malformed', 'untagged', 'run', 'sender', 'auth', 'stage', 'size', 'names',
+           'non-finite')
 
 
 @dataclass(frozen=True)
 class Stream:
-    """What one stream's vectors must be.
+    """
+    What one stream's vectors must be.
 
     Attributes
     ----------
@@ -39,6 +42,7 @@ class Stream:
         S: stamps 1..S are stages of the run (``None``: any positive stage).
     key : bytes or None
         The run's key: the ``frame_id`` must carry a valid MAC.
+
     """
 
     topic: str
@@ -55,7 +59,8 @@ class Stream:
 
 def check_vector(stream, stage, nanosec, frame, names, position,
                  extra=(0, 0)) -> Optional[Tuple[str, str]]:
-    """``None`` if a decoded vector is a well-formed message of ``stream``, else ``(reason, detail)``.
+    """
+    ``None`` if a decoded vector is a well-formed message of ``stream``, else ``(reason, detail)``.
 
     Checked in the order of :data:`REASONS` (after ``malformed``, which is the
     decoder's): the run id in ``frame_id`` (none: ``untagged``; another
@@ -68,18 +73,22 @@ def check_vector(stream, stage, nanosec, frame, names, position,
     Parameters
     ----------
     stream : Stream
+        The stream the vector arrived on.
     stage, nanosec : int
         ``header.stamp``.
     frame : str
         ``header.frame_id``.
     names : sequence of str
+        The message's labels.
     position : sequence of float
+        The message's values.
     extra : tuple of int, optional
         The lengths of ``velocity`` and ``effort``: both must be 0 (``size``).
 
     Returns
     -------
     tuple of (str, str) or None
+
     """
     sender, run, mac = parse_frame(frame)
     if run is None:
@@ -92,7 +101,8 @@ def check_vector(stream, stage, nanosec, frame, names, position,
         if mac is None:
             return 'auth', 'no MAC in frame_id (this run is authenticated)'
         try:
-            good = hmac.compare_digest(mac, vector_mac(stream.key, stream.topic, run, sender, stage,
+            good = hmac.compare_digest(mac, vector_mac(stream.key, stream.topic, run, sender,
+                                                       stage,
                                                        [float(v) for v in position]))
         except (TypeError, ValueError, OverflowError):
             good = False
@@ -114,7 +124,8 @@ def check_vector(stream, stage, nanosec, frame, names, position,
 
 
 class StreamBytes:
-    """A stream's messages accepted from their CDR bytes, when they are exactly its sender's encoding.
+    """
+    A stream's messages accepted from their CDR bytes, when they are exactly its sender's encoding.
 
     :meth:`accept` returns ``(t, values)`` of a message that is byte for byte what
     :class:`~lqgame_ros.protocol.codec.VectorCodec` encodes for the stream
@@ -127,16 +138,21 @@ class StreamBytes:
     Parameters
     ----------
     stream : Stream
+
     """
 
     __slots__ = ('stream', 'codec')
 
     def __init__(self, stream):
         self.stream = stream
-        self.codec = VectorCodec(stream.topic, stream.sender, stream.run_id, stream.labels, stream.key)
+        self.codec = VectorCodec(stream.topic, stream.sender, stream.run_id, stream.labels,
+                                 stream.key)
 
     def accept(self, data):
-        """``(t, values)`` if ``data`` is a good message of the stream in the sender's encoding, else ``None``.
+        """
+        ``(t, values)`` if ``data`` is a good message of the stream in the sender's encoding.
+
+        Else ``None``.
 
         ``values`` is a read-only float array over ``data``.
         """
@@ -151,7 +167,8 @@ class StreamBytes:
 
 
 class Rejections:
-    """Counts of refused messages by key (a topic or a player) and reason, with a log rate limit.
+    """
+    Counts of refused messages by key (a topic or a player) and reason, with a log rate limit.
 
     Parameters
     ----------
@@ -162,6 +179,7 @@ class Rejections:
     per_kind : bool, optional
     clock : callable, optional
         Seconds, monotonic (for tests).
+
     """
 
     def __init__(self, period_s=5.0, per_kind=False, clock=time.monotonic):
@@ -189,7 +207,11 @@ class Rejections:
         return dict(self.counts.get(key, {}))
 
     def text(self, key=None):
-        """``'reason n, ...'`` of one key, or of every key summed; ``'none'`` if nothing was refused."""
+        """
+        ``'reason n, ...'`` of one key, or of every key summed.
+
+        ``'none'`` if nothing was refused.
+        """
         if key is not None:
             items = self.counts.get(key, {})
         else:

@@ -1,4 +1,5 @@
-"""The lockstep vectors on the wire: ``frame_id`` layout, labels, CDR templates.
+"""
+The lockstep vectors on the wire: ``frame_id`` layout, labels, CDR templates.
 
 Every vector (state x_t, output y_t, control u^i_t, disturbance w_t) is a
 ``sensor_msgs/msg/JointState`` with
@@ -36,14 +37,17 @@ def new_run_id():
     Return a fresh run id: ``r`` and 11 hex digits.
 
     It starts with a letter so that ``-p run_id:=...`` stays a string.
-
     """
     import uuid
     return 'r' + uuid.uuid4().hex[:11]
 
 
 class Frame(NamedTuple):
-    """A parsed ``frame_id``: sender, run id (``None`` if untagged), MAC hex (``None`` if unsigned)."""
+    """
+    A parsed ``frame_id``: sender, run id (``None`` if untagged), MAC hex.
+
+    ``None`` if unsigned.
+    """
 
     sender: str
     run_id: Optional[str]
@@ -65,18 +69,24 @@ def parse_frame(text):
 
 
 def labels(kind, size, player=None):
-    """The ``name`` entries of a stream: ``x1..xn``, ``y1..yp``, ``w1..wn`` or ``<player>.u1..``.
+    """
+    Return the ``name`` entries of a stream.
+
+    ``x1..xn``, ``y1..yp``, ``w1..wn`` or ``<player>.u1..``.
 
     Parameters
     ----------
     kind : {'state', 'output', 'disturbance', 'control'}
+        The kind of vector.
     size : int
+        Its number of entries.
     player : str, optional
         Required for ``'control'``.
 
     Returns
     -------
     list of str
+
     """
     if kind == 'control':
         return [f'{player}.u{k + 1}' for k in range(size)]
@@ -85,7 +95,8 @@ def labels(kind, size, player=None):
 
 
 class VectorCodec:
-    """One stream's JointState as CDR bytes (plain little-endian CDR, zero padding).
+    """
+    One stream's JointState as CDR bytes (plain little-endian CDR, zero padding).
 
     Parameters
     ----------
@@ -108,6 +119,7 @@ class VectorCodec:
     a message (``nanosec`` 0, a valid MAC where a key is set), else ``None``
     (the caller then deserializes it and applies the full checks of
     :func:`lqgame_ros.protocol.checks.check_vector`).
+
     """
 
     _HEAD = b'\x00\x01\x00\x00'  # CDR, little endian
@@ -144,9 +156,10 @@ class VectorCodec:
         self._values = np.frombuffer(self._buf, dtype='<f8', count=size, offset=at)
         self._key = key
         self._mac_at = frame_end - MAC_HEX if key is not None else frame_end
-        # the HMAC state after the fixed part of the MAC input (domain, topic, run id, sender): each message
-        # only adds its stage and values to a copy of it
-        self._hmac = (hmac.new(key, vector_mac_input(topic, run_id, sender, 0, b'')[:-8], hashlib.sha256)
+        # the HMAC state after the fixed part of the MAC input (domain, topic, run id, sender):
+        # each message only adds its stage and values to a copy of it
+        self._hmac = (hmac.new(key, vector_mac_input(topic, run_id, sender, 0, b'')[:-8],
+                               hashlib.sha256)
                       if key is not None else None)
         self._fixed = bytes(self._buf[12:self._mac_at])       # frame_id up to the MAC
         self._fixed2 = bytes(self._buf[frame_end:at])         # labels, size
@@ -163,7 +176,11 @@ class VectorCodec:
         return h.hexdigest().encode('ascii')
 
     def encode(self, t, values):
-        """The CDR bytes of this stream's message for stage ``t`` with ``values`` (length ``size``)."""
+        """
+        Return the CDR bytes of this stream's message for stage ``t`` with ``values``.
+
+        Length ``size``.
+        """
         self._STAMP.pack_into(self._buf, 4, t, 0)
         self._values[:] = values
         if self._key is not None:
@@ -171,12 +188,17 @@ class VectorCodec:
         return bytes(self._buf)
 
     def match(self, data):
-        """``(t, values)`` if ``data`` is exactly this stream's message (``nanosec`` 0, MAC valid), else ``None``.
+        """
+        ``(t, values)`` if ``data`` is exactly this stream's message.
+
+        ``nanosec`` 0, MAC valid; else ``None``.
 
         ``values`` is a read-only float array over ``data``.
         """
-        if (len(data) != self._len or data[:4] != self._HEAD or data[12:self._mac_at] != self._fixed
-                or data[self._mac_at + (MAC_HEX if self._key is not None else 0):self._at] != self._fixed2
+        if (len(data) != self._len or data[:4] != self._HEAD or data[12:self._mac_at]
+            != self._fixed
+                or data[self._mac_at + (MAC_HEX if self._key is not None else 0):self._at]
+            != self._fixed2
                 or data[-8:] != b'\0\0\0\0\0\0\0\0'):
             return None
         t, nanosec = self._STAMP.unpack_from(data, 4)

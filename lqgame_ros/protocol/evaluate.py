@@ -1,9 +1,11 @@
-"""Costs from a recording alone (``lqgame evaluate``). ROS-free.
+"""
+Costs from a recording alone (``lqgame evaluate``). ROS-free.
 
 The game travels inside the recording (MCAP metadata ``lqgame``, else the
 /lqgame/game message). For the recorded stages ``t = 1..S``::
 
-    cost^i = 1/2 sum_t [(y_t - l^i_t)' Q^i (y_t - l^i_t) + sum_j u^j_t' R^{ij} u^j_t] (delta^i)^(t-1)
+    cost^i = 1/2 sum_t [(y_t - l^i_t)' Q^i (y_t - l^i_t) + sum_j u^j_t' R^{ij} u^j_t]
+    (delta^i)^(t-1)
 
 with each stage's recorded output ``y_t`` and the control ``u^j_t`` the plant
 applied, as :func:`lqgame_ros.protocol.recording.select_stages` picks them
@@ -43,7 +45,8 @@ class Evaluation:
     game: object
     stages: int                  # consecutive stages 1..S with output and every control
     costs: dict                  # player -> realised discounted cost over the S stages
-    analytic_costs: dict         # player -> closed-loop infinite-horizon cost at the recorded horizons
+    # player -> closed-loop infinite-horizon cost at the recorded horizons
+    analytic_costs: dict
     limit_costs: dict            # player -> cost of the limiting FNE (None if it does not exist)
     horizons: dict               # player -> T^i (int or inf)
     x1: list
@@ -58,20 +61,25 @@ class Evaluation:
     message_counts: dict
     max_output_residual: float   # max |y_t - (C x_t + D u_t)| over the stages with a state
     max_state_residual: float    # max |x_{t+1} - (A x_t + B u_t + w_t)|
-    strategy_deviation: dict = field(default_factory=dict)  # player -> max_t |u^i_t - strategy|_inf (None: no state)
-    strategy_scale: dict = field(default_factory=dict)      # player -> max_t |strategy's u^i_t|_inf
+    # player -> max_t |u^i_t - strategy|_inf (None: no state)
+    strategy_deviation: dict = field(default_factory=dict)
+    # player -> max_t |strategy's u^i_t|_inf
+    strategy_scale: dict = field(default_factory=dict)
     authenticated: bool = False  # the recording says the run was authenticated
     verified: bool = False       # MACs were checked with the run's key
-    refused: dict = field(default_factory=dict)  # topic -> {reason: count} of recorded messages that fail the checks
+    # topic -> {reason: count} of recorded messages that fail the checks
+    refused: dict = field(default_factory=dict)
     noise: bool = False          # the run had process noise (disturbances recorded)
-    expected_costs: dict = field(default_factory=dict)  # player -> E[cost] over the S stages (noisy runs)
+    # player -> E[cost] over the S stages (noisy runs)
+    expected_costs: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
     inference: dict = field(default_factory=dict)  # player -> core.inference.HorizonFit
     beliefs: list = field(default_factory=list)    # players that planned with a declared model
     matched_costs: dict = field(default_factory=dict)  # with beliefs: every player on the game
 
     def deviates(self, name):
-        """True if player ``name``'s recorded controls are not those of the strategy it declared.
+        """
+        Return True if player ``name``'s recorded controls are not those of the strategy it declared.
 
         The test is relative: a deviation above :data:`DEVIATION_RTOL` times
         ``1 + max |u^i_t|`` (the strategy's largest control) is not rounding.
@@ -81,11 +89,15 @@ class Evaluation:
 
     @property
     def fault_ranges(self):
-        """The faults as ranges of consecutive stages per player (:func:`.faults.fault_ranges`)."""
+        """
+        Return the faults as ranges of consecutive stages per player.
+
+        :func:`.faults.fault_ranges`.
+        """
         return fault_ranges(self.faults)
 
     def _belief_block(self, name):
-        """The belief keys of one player's JSON block (none for a run without beliefs)."""
+        """Return the belief keys of one player's JSON block (none for a run without beliefs)."""
         if not self.beliefs:
             return {}
         played, matched = self.analytic_costs.get(name), self.matched_costs.get(name)
@@ -93,7 +105,7 @@ class Evaluation:
         return {'belief': name in self.beliefs, 'matched_cost': matched, 'mismatch_cost': diff}
 
     def payload(self):
-        """The ``lqgame evaluate --json`` object."""
+        """Return the ``lqgame evaluate --json`` object."""
         return {
             'record': self.path, 'stages': self.stages, 'requested_stages': self.requested_stages,
             'outcome': self.outcome, 'run_id': self.run_id, 'truncated': self.truncated,
@@ -110,12 +122,14 @@ class Evaluation:
                             **self._belief_block(n),
                             **_inference_block(self.inference.get(n), self.horizons[n])}
                         for n in self.game.names},
-            'authenticated': self.authenticated, 'verified': self.verified, 'refused': self.refused,
+            'authenticated': self.authenticated, 'verified': self.verified,
+            'refused': self.refused,
             'noise': self.noise,
             'faults': self.faults, 'fault_ranges': [r.payload() for r in self.fault_ranges],
             'rejected': self.rejected, 'events': self.events,
             'duplicates': self.duplicates, 'message_counts': self.message_counts,
-            'max_output_residual': self.max_output_residual, 'max_state_residual': self.max_state_residual,
+            'max_output_residual': self.max_output_residual,
+            'max_state_residual': self.max_state_residual,
             'notes': self.notes,
         }
 
@@ -141,7 +155,11 @@ def _declared_models(game, rec, notes):
 
 
 def _played_profile(game, horizons, models):
-    """The profile the players declared: their finite-horizon strategies, each on its model."""
+    """
+    Return the profile the players declared.
+
+    Their finite-horizon strategies, each on its model.
+    """
     if not models:
         return FiniteHorizonStrategy(game, horizons)
     from ..core.belief import MixedProfile, models_of
@@ -149,7 +167,7 @@ def _played_profile(game, horizons, models):
 
 
 def _inference_block(fit, announced):
-    """The ``--infer-horizons`` keys of one player's JSON block (none without inference)."""
+    """Return the ``--infer-horizons`` keys of one player's JSON block (none without inference)."""
     if fit is None:
         return {}
     nxt = fit.next_horizon
@@ -169,9 +187,11 @@ def infer_horizons(game, st, max_horizon=200, models=None):
     Parameters
     ----------
     game : Game
+        The validated game.
     st : Stages
         From :func:`~lqgame_ros.protocol.recording.select_stages`.
     max_horizon : int
+        The largest horizon tried.
     models : mapping, optional
         Player name -> the model it declared (default: the game).
 
@@ -197,7 +217,8 @@ def infer_horizons(game, st, max_horizon=200, models=None):
 
 
 def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
-    """Evaluate a recording.
+    """
+    Evaluate a recording.
 
     Parameters
     ----------
@@ -212,6 +233,7 @@ def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
         Also fit each player's horizon to its recorded controls
         (:func:`infer_horizons`, candidates ``1..max_horizon`` and ``inf``).
     max_horizon : int
+        The largest horizon tried with ``infer``.
 
     Returns
     -------
@@ -221,6 +243,7 @@ def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
     ------
     BagError
         The path is missing, empty, not MCAP, or holds no usable game.
+
     """
     rec = read_recording(path, key)
     game, reader, events = rec.game, rec.reader, rec.events
@@ -257,7 +280,8 @@ def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
             state_res = float(np.abs(st.x[1:S + 1][nxt] - pred).max(initial=0.0))
     if st.ambiguous:
         shown = ', '.join(map(str, st.ambiguous[:5])) + (', ...' if len(st.ambiguous) > 5 else '')
-        notes.append(f'{len(st.ambiguous)} stage(s) (t = {shown}) hold more than one well-formed value for a '
+        notes.append(f'{len(st.ambiguous)} stage(s) (t = {shown}) hold more than one well-formed '
+                     'value for a '
                      'state, output or control: evaluated with the one the recorded dynamics '
                      '(y = Cx + Du, x+ = Ax + Bu + w) confirm')
 
@@ -273,11 +297,14 @@ def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
         requested = 0
     outcome = (done or {}).get('outcome') or result_meta.get('outcome') or ''
     if done is not None and int(done.get('stages', S)) != S:
-        notes.append(f'the plant played {done.get("stages")} stages but {S} are complete in the recording')
+        notes.append(
+            f'the plant played {done.get("stages")} stages but {S} are complete in the recording')
     if reader.truncated:
         notes.append('the recording is truncated (not finalised); evaluated what it holds')
     if rec.authenticated and not rec.verified:
-        notes.append('the run was authenticated; the MACs were not checked (give --key-file KEY to check them)')
+        notes.append(
+            'the run was authenticated; the MACs were not checked (give --key-file KEY to check '
+            'them)')
 
     models = _declared_models(game, rec, notes)
     strat = None
@@ -316,7 +343,9 @@ def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
         except (GameError, SolverError, ValueError) as err:
             notes.append(f'expected cost under the recorded noise unavailable: {err}')
     elif rec.disturbances and cov is None:
-        notes.append('disturbances recorded but the noise covariance is not (no start event): no expected cost')
+        notes.append(
+            'disturbances recorded but the noise covariance is not (no start event): no expected '
+            'cost')
 
     inference = {}
     if infer:
@@ -340,11 +369,14 @@ def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
         again = dup.get(topic, ())
         if again:
             shown = ', '.join(map(str, again[:5])) + (', ...' if len(again) > 5 else '')
-            notes.append(f'{topic} holds more than one message for {len(again)} stage(s) (t = {shown}); the '
-                         'plant sends one: something else published on this run\'s topics (keep runs on their '
+            notes.append(f'{topic} holds more than one message for {len(again)} stage(s) (t = '
+                         f'{shown}); the '
+                         'plant sends one: something else published on this run\'s topics (keep '
+                         'runs on their '
                          'own domain, or authenticate the run)')
     for topic, count in sorted(rec.malformed.items()):
-        notes.append(f'{topic}: {count} message(s) that do not decode as a JointState were skipped (published '
+        notes.append(f'{topic}: {count} message(s) that do not decode as a JointState were '
+                     'skipped (published '
                      'raw by something else on the domain)')
     for topic, by in sorted(rec.refused.items()):
         notes.append(f'{topic}: recorded messages that fail the protocol checks were skipped ('
@@ -353,10 +385,14 @@ def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
         path=str(path), game=game, stages=S, costs=dict(zip(game.names, map(float, cost))),
         analytic_costs=analytic_costs, limit_costs=limit_costs, horizons=horizons,
         x1=None if x1 is None else np.asarray(x1, dtype=float).tolist(),
-        run_id=str((start or {}).get('run_id') or meta.get('run_id') or rec.run_id or ''), outcome=outcome,
-        requested_stages=requested, truncated=reader.truncated, faults=[e for e in events if e.get('event') == 'fault'],
-        rejected=rejected, events=kinds, duplicates=dup, message_counts=dict(reader.message_counts),
+        run_id=str((start or {}).get('run_id') or meta.get('run_id') or rec.run_id or ''),
+        outcome=outcome,
+        requested_stages=requested, truncated=reader.truncated,
+        faults=[e for e in events if e.get('event') == 'fault'],
+        rejected=rejected, events=kinds, duplicates=dup,
+        message_counts=dict(reader.message_counts),
         max_output_residual=out_res, max_state_residual=state_res, strategy_deviation=deviation,
-        strategy_scale=scales, authenticated=rec.authenticated, verified=rec.verified, refused=rec.refused,
+        strategy_scale=scales, authenticated=rec.authenticated, verified=rec.verified,
+        refused=rec.refused,
         noise=bool(rec.disturbances) or cov is not None, expected_costs=expected, notes=notes,
         inference=inference, beliefs=sorted(models), matched_costs=matched)

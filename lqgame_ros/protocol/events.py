@@ -1,4 +1,5 @@
-"""The JSON messages of the protocol and run binding.
+"""
+The JSON messages of the protocol and run binding.
 
 Status events (``/lqgame/status``), hellos (``/lqgame/hello``) and the
 recorder's messages (``/lqgame/recorder/ready``, ``.../progress``) are
@@ -32,22 +33,34 @@ class Refused(ValueError):
 
 
 def json_text(obj, topic, key=None):
-    """Compact JSON of ``obj`` (keys in the given order), signed for ``topic`` when ``key`` is given."""
+    """
+    Compact JSON of ``obj`` (keys in the given order).
+
+    Signed for ``topic`` when ``key`` is given.
+    """
     text = json.dumps(jsonable(obj), separators=(',', ':'), allow_nan=False)
     return sign_json(text, topic, key) if key is not None else text
 
 
 def event_text(event, run_id, topic, key=None, **fields):
-    """One status event: ``{"event": ..., "run_id": ..., **fields}``, signed when ``key`` is given."""
+    """
+    One status event: ``{"event": ..., "run_id": ..., **fields}``.
+
+    Signed when ``key`` is given.
+    """
     return json_text({'event': event, 'run_id': run_id, **fields}, topic, key)
 
 
 def read_json(text, topic, key=None, require=()):
-    """The JSON object of a protocol message; :class:`Refused` if it is not one or its MAC is wrong.
+    """
+    Return the JSON object of a protocol message.
+
+    :class:`Refused` if it is not one or its MAC is wrong.
 
     Parameters
     ----------
     text : str
+        The message text.
     topic : str
         The topic it came on (part of the MAC input).
     key : bytes, optional
@@ -59,6 +72,7 @@ def read_json(text, topic, key=None, require=()):
     -------
     dict
         Without the ``mac`` entry.
+
     """
     try:
         obj = json.loads(text)
@@ -76,12 +90,17 @@ def read_json(text, topic, key=None, require=()):
 
 
 def game_digest(text):
-    """SHA-256 (hex) of a ``/lqgame/game`` text, as the ``waiting`` event's ``game_sha256`` carries it."""
+    """
+    SHA-256 (hex) of a ``/lqgame/game`` text.
+
+    As the ``waiting`` event's ``game_sha256`` carries it.
+    """
     return hashlib.sha256(text.encode('utf-8')).hexdigest()
 
 
 class RunBinding:
-    """The run a player or recorder follows.
+    """
+    The run a player or recorder follows.
 
     Parameters
     ----------
@@ -98,6 +117,7 @@ class RunBinding:
         Its ``waiting`` event (``game_sha256``, ``stages``, ``players``...), once seen.
     done : bool
         Its ``done`` event arrived.
+
     """
 
     def __init__(self, wanted=None, rebind=False):
@@ -108,8 +128,11 @@ class RunBinding:
         self.done = False
 
     def offer(self, event):
-        """Consider a ``waiting``/``start`` event; returns ``'bound'``, ``'rebound'``, ``'same'`` or
-        ``'ignored: <why>'``."""
+        """
+        Consider a ``waiting``/``start`` event.
+
+        Returns ``'bound'``, ``'rebound'``, ``'same'`` or ``'ignored: <why>'``.
+        """
         run = str(event.get('run_id'))
         if not RUN_ID_RE.fullmatch(run):
             return 'ignored: not a run id'
@@ -120,14 +143,15 @@ class RunBinding:
                 self.event = event
             return 'same'
         if self.run_id is not None and not (self.done and self.rebind):
-            return f'ignored: bound to run {self.run_id}' + (', still in progress' if not self.done else '')
+            return f'ignored: bound to run {self.run_id}' + (', still in progress' if not self.done
+                                                             else '')
         again = self.run_id is not None
         self.run_id, self.done = run, False
         self.event = event if event.get('event') == 'waiting' else None
         return 'rebound' if again else 'bound'
 
     def mine(self, event):
-        """True if ``event`` belongs to the bound run."""
+        """Return True if ``event`` belongs to the bound run."""
         return self.run_id is not None and event.get('run_id') == self.run_id
 
     @property

@@ -160,7 +160,9 @@ def policy_hint(policy, player):
     Parameters
     ----------
     policy : str
+        The ``on_timeout`` policy in force.
     player : str
+        The player at fault.
 
     Returns
     -------
@@ -187,6 +189,7 @@ def fault_range_text(rng, cause=None, hint=True):
     Parameters
     ----------
     rng : FaultRange
+        One player's consecutive faults.
     cause : str, optional
         Why the player stopped, where the caller knows it.
     hint : bool, optional
@@ -199,7 +202,8 @@ def fault_range_text(rng, cause=None, hint=True):
     """
     if rng.runs > 1:
         a, b = rng.longest
-        what = (f'{rng.player} missed {rng.count} stages in {rng.runs} runs from stage {rng.first} '
+        what = (f'{rng.player} missed {rng.count} stages in {rng.runs} runs from stage '
+                f'{rng.first} '
                 f'to {rng.last} (the longest {a}-{b}, {b - a + 1} stages, {rng.reason}')
     elif rng.count == 1:
         what = f'{rng.player} missed stage {rng.first} ({rng.reason}'
@@ -227,9 +231,11 @@ def fault_lines(faults, causes=None, hint=True):
     Parameters
     ----------
     faults : iterable of dict
+        The run's faults (the plant's fault events).
     causes : mapping, optional
         Player -> why it stopped (for example its exit status).
     hint : bool, optional
+        Append :func:`policy_hint`.
 
     Returns
     -------

@@ -99,7 +99,9 @@ def read_hello(hello, run_id, names, requested=None):
     hello : dict
         With ``player``, ``run_id`` and ``horizon``.
     run_id : str
+        The id of this run.
     names : sequence of str
+        The game's player names.
     requested : mapping, optional
         Player -> the horizon its hello must announce.
 
@@ -150,8 +152,11 @@ def read_failed(msg, run_id, names, wait_for_recorder):
     msg : dict
         With ``node``, ``role``, ``reason`` and ``detail``.
     run_id : str
+        The id of this run.
     names : sequence of str
+        The game's player names.
     wait_for_recorder : bool
+        The run waits for a recorder.
 
     Returns
     -------
@@ -184,10 +189,13 @@ def startup_missing(names, hellos, *, recorder_ready, wait_for_recorder, players
     Parameters
     ----------
     names : sequence of str
+        The game's player names.
     hellos : mapping
         The players that said hello.
     recorder_ready : bool
+        The recorder said it is ready.
     wait_for_recorder : bool
+        The run waits for a recorder.
     players_up : iterable of str, optional
         Players whose control publisher the plant sees (they run, but
         have not said hello).

@@ -33,7 +33,6 @@ class Sink:
     What a :class:`Lockstep` sends out (the plant node publishes and logs).
 
     Every method is a no-op here; a sink overrides those it needs.
-
     """
 
     def state(self, t, x):
@@ -140,7 +139,6 @@ class Lockstep:
         Unless the recorder is too far behind: then x_t waits for its
         progress (:meth:`recorder_progress`) or for ``timeout_s``
         (:meth:`supervise`).
-
         """
         if self.flow and t - self.recorded > self.window:
             if self.held is None:
@@ -332,7 +330,11 @@ class Lockstep:
 
     # ------------------------------------------------------------------ the recorder window
     def recorder_progress(self, stage):
-        """The recorder reports y_stage written; a held x_t goes out once it is within window/2."""
+        """
+        Return the recorder reports y_stage written.
+
+        a held x_t goes out once it is within window/2.
+        """
         self.recorded = max(self.recorded, stage)
         if (
             self.held is not None

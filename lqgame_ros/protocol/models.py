@@ -67,6 +67,7 @@ def game_difference(mine, theirs, horizons=True):
     Parameters
     ----------
     mine, theirs : Game
+        The two models compared.
     horizons : bool, optional
         Compare the players' horizons too.
 
@@ -103,7 +104,6 @@ def model_digest(game):
 
     Two files that :func:`game_difference` finds equal (horizons included)
     have one digest.
-
     """
     h = hashlib.sha256()
     for field, value in _fields(game):

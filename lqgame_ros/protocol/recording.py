@@ -1,4 +1,5 @@
-"""Which stages a recording holds: the one reading that ``lqgame evaluate`` and the plots share.
+"""
+Which stages a recording holds: the one reading that ``lqgame evaluate`` and the plots share.
 
 A recording (MCAP, rosbag2 layout) holds what the recorder received: the
 run's messages, and possibly well-formed copies someone else published on
@@ -29,14 +30,16 @@ from .checks import Stream, check_vector
 from .codec import labels, parse_frame
 from .events import Refused, read_json
 
-__all__ = ['Recording', 'read_recording', 'Stages', 'select_stages', 'MAX_COMBINATIONS', 'recorded_beliefs']
+__all__ = ['Recording', 'read_recording', 'Stages', 'select_stages', 'MAX_COMBINATIONS',
+           'recorded_beliefs']
 
 MAX_COMBINATIONS = 256
 
 
 @dataclass(eq=False)
 class Recording:
-    """The checked contents of a recording.
+    """
+    The checked contents of a recording.
 
     Attributes
     ----------
@@ -59,6 +62,7 @@ class Recording:
         topic -> {reason: count} of vectors that failed the checks.
     malformed : dict
         topic -> count of messages that do not decode.
+
     """
 
     reader: object
@@ -98,14 +102,15 @@ def _string(msg):
 
 
 def _vector(msg):
-    """The decoded vector, or ``None`` if it does not decode."""
+    """Return the decoded vector, or ``None`` if it does not decode."""
     try:
         return wire.decode_vector(msg.data)
     except Exception:  # noqa: BLE001 - ValueError, struct.error, UnicodeDecodeError...
         pass
     try:
         m = msg.message
-        return wire.Vector(m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id, list(m.name),
+        return wire.Vector(m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id,
+                           list(m.name),
                            tuple(m.position))
     except Exception:  # noqa: BLE001 - whatever the schema decoder raises on garbage
         return None
@@ -118,7 +123,8 @@ def _horizon(value):
 
 
 def read_recording(path, key=None):
-    """Read and check a recording.
+    """
+    Read and check a recording.
 
     Parameters
     ----------
@@ -136,6 +142,7 @@ def read_recording(path, key=None):
     ------
     BagError
         The path is missing, empty, not MCAP, or holds no usable game.
+
     """
     reader = open_bag(path)
     meta = reader.metadata.get('lqgame') or {}
@@ -145,8 +152,10 @@ def read_recording(path, key=None):
     if game_yaml is None:
         game_yaml = next((_string(m) for m in messages if m.topic == wire.GAME_TOPIC), None)
     if not game_yaml:
-        raise BagError(f'{path}: no game in the recording (neither lqgame metadata nor a {wire.GAME_TOPIC} '
-                       'message); is it an lqgame recording? `lqgame run GAME --stages S --record DIR` makes one')
+        raise BagError(f'{path}: no game in the recording (neither lqgame metadata nor a '
+                       f'{wire.GAME_TOPIC} '
+                       'message); is it an lqgame recording? `lqgame run GAME --stages S --record '
+                       'DIR` makes one')
     try:
         game = loads_game(game_yaml, where=f'{path}: recorded game')
     except GameError as err:
@@ -171,14 +180,18 @@ def read_recording(path, key=None):
         if run is None or event.get('run_id') in (None, run):
             events.append(event)
     if run is None:  # no metadata and no event: the run of the first state
-        first = next((v for v in map(_vector, (m for m in messages if m.topic == wire.STATE_TOPIC)) if v), None)
+        first = next((v for v in map(_vector, (m for m in messages if m.topic == wire.STATE_TOPIC))
+                      if v), None)
         run = parse_frame(first.frame).run_id if first is not None else ''
     waiting = next((e for e in events if e.get('event') == 'waiting'), {})
     stages = waiting.get('stages') if isinstance(waiting.get('stages'), int) else None
-    authenticated = str(meta.get('authenticated', '')).lower() == 'true' or bool(waiting.get('authenticated'))
+    authenticated = str(meta.get('authenticated',
+                                 '')).lower() == 'true' or bool(waiting.get('authenticated'))
 
-    streams = {wire.STATE_TOPIC: Stream(wire.STATE_TOPIC, 'plant', run, tuple(labels('state', game.n)), stages, key),
-               wire.OUTPUT_TOPIC: Stream(wire.OUTPUT_TOPIC, 'plant', run, tuple(labels('output', game.p)), stages,
+    streams = {wire.STATE_TOPIC: Stream(wire.STATE_TOPIC, 'plant', run,
+                                        tuple(labels('state', game.n)), stages, key),
+               wire.OUTPUT_TOPIC: Stream(wire.OUTPUT_TOPIC, 'plant', run,
+                                         tuple(labels('output', game.p)), stages,
                                          key),
                wire.DISTURBANCE_TOPIC: Stream(wire.DISTURBANCE_TOPIC, 'plant', run,
                                               tuple(labels('disturbance', game.n)), stages, key)}
@@ -214,7 +227,8 @@ def read_recording(path, key=None):
             continue
         tables[topic].setdefault(vec.stage, []).append(np.asarray(vec.position, dtype=float))
     controls = {name: tables[wire.control_topic(name)] for name in game.names}
-    return Recording(reader=reader, game=game, run_id=run, authenticated=authenticated, verified=key is not None,
+    return Recording(reader=reader, game=game, run_id=run, authenticated=authenticated,
+                     verified=key is not None,
                      states=tables[wire.STATE_TOPIC], outputs=tables[wire.OUTPUT_TOPIC],
                      disturbances=tables[wire.DISTURBANCE_TOPIC], controls=controls, hellos=hellos,
                      events=events, refused=refused, malformed=malformed)
@@ -222,7 +236,8 @@ def read_recording(path, key=None):
 
 @dataclass(frozen=True, eq=False)
 class Stages:
-    """The stages 1..S of a recorded run, one value per topic and stage.
+    """
+    The stages 1..S of a recorded run, one value per topic and stage.
 
     Attributes
     ----------
@@ -236,6 +251,7 @@ class Stages:
         The disturbances (zeros in a run without noise).
     ambiguous : list of int
         Stages where several candidates had to be told apart.
+
     """
 
     S: int
@@ -260,11 +276,13 @@ def _applied(events, game):
 
 
 def select_stages(rec):
-    """Pick each stage's values from a :class:`Recording` (see the module docstring).
+    """
+    Pick each stage's values from a :class:`Recording` (see the module docstring).
 
     Returns
     -------
     Stages
+
     """
     g = rec.game
     applied = _applied(rec.events, g)
@@ -296,7 +314,8 @@ def select_stages(rec):
                 for y, x, xn, w in itertools.product(cy, cx, cn, cw):
                     r = 0.0 if x is None else float(np.abs(y - g.C @ x - g.D @ u).sum())
                     if x is not None and xn is not None:
-                        r += float(np.abs(xn - g.A @ x - g.B @ u - (0.0 if w is None else w)).sum())
+                        r += float(np.abs(xn - g.A @ x - g.B @ u
+                                          - (0.0 if w is None else w)).sum())
                     if r < best_r:  # strict: ties keep the first recorded
                         best, best_r = (u, y, x, w), r
         u, y, x, w = best
@@ -307,20 +326,26 @@ def select_stages(rec):
         t += 1
     S = len(ys)
     after = rec.states.get(S + 1)
-    if S and after:  # the state after the last stage (if recorded): the candidate the dynamics confirm
+    # the state after the last stage (if recorded): the candidate the dynamics confirm
+    if S and after:
         u, x, w = us[-1], xs[-1], ws[-1]
-        xs.append(min(after, key=lambda v: 0.0 if np.isnan(x).any() else float(np.abs(v - g.A @ x - g.B @ u - w).sum())))
+        xs.append(min(after, key=lambda v: 0.0 if np.isnan(x).any()
+                      else float(np.abs(v - g.A @ x - g.B @ u - w).sum())))
     elif not S and after:
         xs.append(after[0])
     else:
         xs.append(nan)
     shape = lambda rows, k: np.array(rows, dtype=float).reshape(-1, k)  # noqa: E731
-    return Stages(S=S, x=shape(xs, g.n), y=shape(ys, g.p), u=shape(us, g.M), w=shape(ws, g.n), ambiguous=ambiguous)
+    return Stages(S=S, x=shape(xs, g.n), y=shape(ys, g.p), u=shape(us, g.M), w=shape(ws, g.n),
+                  ambiguous=ambiguous)
 
 
 def metadata_horizons(rec):
-    """player -> horizon from the recording: metadata, else the start event, else the hellos; ``None``
-    for players whose horizon it does not say."""
+    """
+    player -> horizon from the recording: metadata, else the start event, else the hellos.
+
+    ``None`` for players whose horizon it does not say.
+    """
     meta = rec.reader.metadata.get('lqgame') or {}
     start = next((e for e in rec.events if e.get('event') == 'start'), {})
     source = None

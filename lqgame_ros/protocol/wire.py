@@ -1,4 +1,5 @@
-"""The contract's constants and CDR decoding, without ROS: topics, QoS, node names, exit codes.
+"""
+The contract's constants and CDR decoding, without ROS: topics, QoS, node names, exit codes.
 
 ``docs/protocol.md`` is the contract; this module is its table of names.
 QoS settings are plain dicts (the form :class:`lqgame_ros.bag.BagWriter`
@@ -80,12 +81,17 @@ def player_node(player):
 
 
 def is_vector_topic(topic):
-    """True for the JointState streams: state, output, disturbance and every control topic."""
-    return topic in (STATE_TOPIC, OUTPUT_TOPIC, DISTURBANCE_TOPIC) or topic.startswith(CONTROL_PREFIX)
+    """
+    Return True for the JointState streams.
+
+    State, output, disturbance and every control topic.
+    """
+    return topic in (STATE_TOPIC, OUTPUT_TOPIC,
+                     DISTURBANCE_TOPIC) or topic.startswith(CONTROL_PREFIX)
 
 
 def qos_for_topic(topic):
-    """The contract's QoS (as a dict) of a topic of the wire contract, else ``None``."""
+    """Return the contract's QoS (as a dict) of a topic of the wire contract, else ``None``."""
     if topic in (GAME_TOPIC, RECORDER_READY_TOPIC):
         return dict(QOS['latched'])
     if topic in (HELLO_TOPIC, FAILED_TOPIC):
@@ -117,7 +123,10 @@ def decode_string(data):
 
 
 class Vector(NamedTuple):
-    """A decoded JointState: ``header.stamp`` (stage, nanosec), ``header.frame_id``, ``name``, ``position``.
+    """
+    A decoded JointState: ``header.stamp``.
+
+    Stage, nanosec; ``header.frame_id``, ``name``, ``position``.
 
     ``extra`` is the lengths of ``velocity`` and ``effort``.
     """
@@ -131,7 +140,8 @@ class Vector(NamedTuple):
 
 
 def decode_vector(data):
-    """Decode a CDR ``sensor_msgs/msg/JointState`` fast into a :class:`Vector`.
+    """
+    Decode a CDR ``sensor_msgs/msg/JointState`` fast into a :class:`Vector`.
 
     ``position`` is a tuple of floats; of velocity and effort only their lengths are returned.
     Raises ``ValueError`` (or ``struct.error``, ``UnicodeDecodeError``) on

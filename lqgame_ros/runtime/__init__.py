@@ -1,4 +1,5 @@
-"""The game as a distributed ROS 2 system: plant, player and recorder nodes, and tools.
+"""
+The game as a distributed ROS 2 system: plant, player and recorder nodes, and tools.
 
 Modules: :mod:`.common` (rclpy glue), :mod:`.plant`, :mod:`.player`,
 :mod:`.recorder` (the nodes), :mod:`.container` (every node of a run in

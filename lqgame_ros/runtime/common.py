@@ -1,4 +1,5 @@
-"""rclpy glue shared by the nodes: QoS profiles, declared parameters, ``run_node``.
+"""
+rclpy glue shared by the nodes: QoS profiles, declared parameters, ``run_node``.
 
 Every node declares its parameters as a table of :class:`Param` (name,
 default, meaning); :meth:`LqgameNode.declare_all` declares them and refuses
@@ -30,17 +31,23 @@ from ..core.errors import GameError, InputError, did_you_mean
 from ..core.game import parse_horizon
 from ..protocol import wire
 
-__all__ = ['qos_profile', 'LATCHED_QOS', 'STATUS_QOS', 'STREAM_QOS', 'HELLO_QOS', 'LqgameNode', 'run_node',
+__all__ = ['qos_profile', 'LATCHED_QOS', 'STATUS_QOS', 'STREAM_QOS', 'HELLO_QOS', 'LqgameNode',
+           'run_node',
            'run_nodes', 'node_main', 'Param', 'ParameterError', 'parse_horizon_param', 'help_text',
            'run_id_param', 'key_param']
 
 
-FAILED_WAIT_S = 10.0  # a node that cannot start waits this long at most for a plant to take its report
+# a node that cannot start waits this long at most for a plant to take its report
+FAILED_WAIT_S = 10.0
 FAILED_ALONE_S = 5.0  # ... and this long if it sees no other node on its domain
 
 
 class ParameterError(InputError):
-    """A node parameter that cannot be used (wrong type or value, undeclared, required and missing)."""
+    """
+    A node parameter that cannot be used.
+
+    Wrong type or value, undeclared, required and missing.
+    """
 
 
 def run_id_param(value, field='run_id'):
@@ -58,7 +65,8 @@ def run_id_param(value, field='run_id'):
         return None
     text = str(value)
     if not RUN_ID_RE.fullmatch(text):
-        raise ParameterError(field, f'{text[:40]!r} is not a run id (1-64 letters, digits, _ or -)',
+        raise ParameterError(field,
+                             f'{text[:40]!r} is not a run id (1-64 letters, digits, _ or -)',
                              f'e.g. -p {field}:={new_run_id()}')
     return text
 
@@ -71,7 +79,8 @@ def key_param(path, field='key_file'):
 
 @dataclass(frozen=True)
 class Param:
-    """One declared node parameter.
+    """
+    One declared node parameter.
 
     Attributes
     ----------
@@ -87,6 +96,7 @@ class Param:
         Refused when empty.
     example : str, optional
         A value for the hints (``config/paper_example.yaml``).
+
     """
 
     name: str
@@ -100,20 +110,24 @@ class Param:
     def type_name(self):
         if self.kind:
             return self.kind
-        return {bool: 'bool', int: 'int', float: 'double', str: 'string', list: 'list'}.get(type(self.default), 'any')
+        return {bool: 'bool', int: 'int', float: 'double', str: 'string',
+                list: 'list'}.get(type(self.default), 'any')
 
 
 # rclpy declares these itself on every node.
 _BUILTIN_PARAMETERS = ('use_sim_time', 'start_type_description_service')
 
-_RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE, 'best_effort': ReliabilityPolicy.BEST_EFFORT}
-_DURABILITY = {'volatile': DurabilityPolicy.VOLATILE, 'transient_local': DurabilityPolicy.TRANSIENT_LOCAL}
+_RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE,
+                'best_effort': ReliabilityPolicy.BEST_EFFORT}
+_DURABILITY = {'volatile': DurabilityPolicy.VOLATILE,
+               'transient_local': DurabilityPolicy.TRANSIENT_LOCAL}
 _HISTORY = {'keep_last': HistoryPolicy.KEEP_LAST, 'keep_all': HistoryPolicy.KEEP_ALL}
 
 
 def qos_profile(spec):
     """rclpy QoSProfile of a QoS dict (history, depth, reliability, durability)."""
-    return QoSProfile(history=_HISTORY[spec.get('history', 'keep_last')], depth=int(spec.get('depth', 10)),
+    return QoSProfile(history=_HISTORY[spec.get('history', 'keep_last')],
+                      depth=int(spec.get('depth', 10)),
                       reliability=_RELIABILITY[spec.get('reliability', 'reliable')],
                       durability=_DURABILITY[spec.get('durability', 'volatile')])
 
@@ -134,7 +148,8 @@ def parse_horizon_param(value, where='horizon'):
 
 
 class LqgameNode(Node):
-    """A node that ends itself: ``finish(code)`` completes ``finished`` and sets ``exit_code``.
+    """
+    A node that ends itself: ``finish(code)`` completes ``finished`` and sets ``exit_code``.
 
     Subclasses may override :meth:`close` (called in ``run_node``'s ``finally``
     before ``destroy_node``) and :attr:`interrupted_exit_code`.
@@ -150,10 +165,12 @@ class LqgameNode(Node):
         super().__init__(name, **kwargs)
         self.finished = Future()
         self.exit_code = None
-        self.colocated = frozenset(colocated)  # the names of the nodes sharing this process (a container)
+        # the names of the nodes sharing this process (a container)
+        self.colocated = frozenset(colocated)
 
     def readers_elsewhere(self, topic):
-        """Subscribers of ``topic`` other than this node and the nodes of its own process.
+        """
+        Subscribe of ``topic`` other than this node and the nodes of its own process.
 
         At the end of a run a node waits for the others to leave before it does, so that
         participants are not all torn down at once; nodes in one container share a participant
@@ -169,7 +186,8 @@ class LqgameNode(Node):
     # a peer that does not is caught by the handshake anyway (it never matches, so the plant's
     # start-up names the missing subscriber). Callbacks the node asks for (``matched``) are kept.
     def create_publisher(self, *args, event_callbacks=None, **kwargs):
-        return super().create_publisher(*args, event_callbacks=_lean(event_callbacks, PublisherEventCallbacks),
+        return super().create_publisher(*args, event_callbacks=_lean(event_callbacks,
+                                                                     PublisherEventCallbacks),
                                         **kwargs)
 
     def create_subscription(self, *args, event_callbacks=None, **kwargs):
@@ -177,7 +195,8 @@ class LqgameNode(Node):
             *args, event_callbacks=_lean(event_callbacks, SubscriptionEventCallbacks), **kwargs)
 
     def declare_all(self, params):
-        """Declare every :class:`Param` of ``params``; return their values as a namespace.
+        """
+        Declare every :class:`Param` of ``params``; return their values as a namespace.
 
         Refuses (:class:`ParameterError`) an override of a parameter that is
         not in ``params`` (a typo: ``horizn:=3``), a required parameter left
@@ -191,7 +210,8 @@ class LqgameNode(Node):
             value = self.declare_parameter(p.name, default, desc).value
             if p.kind == 'double':
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
-                    raise ParameterError(p.name, f'must be a number, got {value!r}', f'e.g. -p {p.name}:={default!r}')
+                    raise ParameterError(p.name, f'must be a number, got {value!r}',
+                                         f'e.g. -p {p.name}:={default!r}')
                 value = float(value)
             if p.required and value in ('', None):
                 raise ParameterError(p.name, f'parameter is required ({p.description})',
@@ -199,7 +219,8 @@ class LqgameNode(Node):
             values[p.name] = value
         declared = {p.name for p in params}
         for name in sorted(self._parameter_overrides):
-            if name in declared or name in _BUILTIN_PARAMETERS or name.startswith('qos_overrides.'):
+            if name in declared or name in _BUILTIN_PARAMETERS or name.startswith(
+                    'qos_overrides.'):
                 continue
             near = did_you_mean(name, sorted(declared))
             raise ParameterError(name, f'{self.get_name()} has no such parameter',
@@ -214,7 +235,6 @@ class LqgameNode(Node):
         A node process that cannot start tells its run's plant why before it
         exits (``docs/protocol.md``, "Failures"); nodes of a container do not
         (the container exits with the line at once).
-
         """
         try:
             init()
@@ -237,6 +257,7 @@ class LqgameNode(Node):
         detail : str
             The node's one line.
         wait_s : float, optional
+            The longest wait for a plant to receive the message (s).
 
         """
         from rclpy.duration import Duration
@@ -296,19 +317,27 @@ EXECUTOR_ENV = 'LQGAME_EXECUTOR'
 
 
 # The EventsExecutor is the default: the lockstep is CPU-bound on a small machine (every node its
-# own process) and it halves the CPU per stage; the runtime and reliability suites pass with either. ``LQGAME_EXECUTOR=single`` (or ``lqgame
-# run --executor single``) selects rclpy's SingleThreadedExecutor.
+# own process) and it halves the CPU per stage; the runtime and reliability suites pass with
+# either. ``LQGAME_EXECUTOR=single`` (or ``lqgame run --executor single``) selects rclpy's
+# SingleThreadedExecutor.
 DEFAULT_EXECUTOR = 'events'
 
 
 def default_executor():
-    """The executor kind the nodes use: ``LQGAME_EXECUTOR`` if set, else :data:`DEFAULT_EXECUTOR`."""
+    """
+    Return the executor kind the nodes use.
+
+    ``LQGAME_EXECUTOR`` if set, else :data:`DEFAULT_EXECUTOR`.
+    """
     return os.environ.get(EXECUTOR_ENV) or DEFAULT_EXECUTOR
 
 
 def make_executor():
-    """The nodes' executor: rclpy's C++ ``EventsExecutor`` (default) or, with
-    ``LQGAME_EXECUTOR=single``, the ``SingleThreadedExecutor``.
+    """
+    Return the nodes' executor.
+
+    rclpy's C++ ``EventsExecutor`` (default) or, with ``LQGAME_EXECUTOR=single``, the
+    ``SingleThreadedExecutor``.
 
     The lockstep path is a handful of callbacks per stage, so executor
     overhead dominates: the EventsExecutor (rclpy 7.1, ``rclpy.experimental``)
@@ -332,11 +361,13 @@ def make_executor():
 _TYPE_EXAMPLES = {'DOUBLE': 'write it with a decimal point, e.g. -p {name}:=1.0',
                   'INTEGER': 'e.g. -p {name}:=10',
                   'BOOL': 'e.g. -p {name}:=true',
-                  'STRING': "quote a value that would read as a number or a bool, e.g. -p {name}:=\"'3'\""}
+                  'STRING': "quote a value that would read as a number or a bool, e.g. -p "
+                            "{name}:=\"'3'\""}
 
 
 def parameter_error_text(err):
-    """One line for a refused node parameter, in the CLI's ``<field>: <fact>; <what to do>`` style.
+    """
+    One line for a refused node parameter, in the CLI's ``<field>: <fact>; <what to do>`` style.
 
     rclpy's own type error (``Trying to set parameter 'x' to '3' of type
     'INTEGER', expecting type 'STRING'``) becomes ``x: expected a STRING, got
@@ -345,17 +376,20 @@ def parameter_error_text(err):
     from rclpy.exceptions import InvalidParameterTypeException
     if isinstance(err, InvalidParameterTypeException):
         import re
-        found = re.match(r"Trying to set parameter '([^']*)' to '(.*)' of type '(\w+)', expecting type "
+        found = re.match(r"Trying to set parameter '([^']*)' to '(.*)' of type '(\w+)', expecting "
+                         r"type "
                          r"'(?:Type\.)?(\w+)'", str(err.args[0]) if err.args else '')
         if found:
             name, value, given, expected = found.groups()
-            hint = _TYPE_EXAMPLES.get(expected, 'see the node\'s parameters in its module docstring')
+            hint = _TYPE_EXAMPLES.get(expected,
+                                      'see the node\'s parameters in its module docstring')
             return f'{name}: expected a {expected}, got {value} ({given}); {hint.format(name=name)}'
     return str(err)
 
 
 def run_node(node_class, args=None, name=None):
-    """Run ``node_class()`` until it finishes or a signal arrives; return the exit code.
+    """
+    Run ``node_class()`` until it finishes or a signal arrives; return the exit code.
 
     One node in its own process: :func:`run_nodes` with one factory.
     """
@@ -363,7 +397,10 @@ def run_node(node_class, args=None, name=None):
 
 
 def run_nodes(factories, args=None, name=None, main=-1):
-    """Run the nodes ``factories`` build, in one executor, until every one has finished; return an exit code.
+    """
+    Run the nodes ``factories`` build, in one executor, until every one has finished.
+
+    Return an exit code.
 
     The one place with the rclpy life-cycle boilerplate (Jazzy has no
     ``with rclpy.init()``): init, build the nodes in order, spin them, and
@@ -394,6 +431,7 @@ def run_nodes(factories, args=None, name=None, main=-1):
         The ``main`` node's exit code; 2 (bad input) if a node's parameters
         or game file are refused (:class:`InputError`, ``ValueError`` from a
         constructor: one line in that node's log).
+
     """
     rclpy.init(args=args)
     nodes, executor = [], None
@@ -411,7 +449,8 @@ def run_nodes(factories, args=None, name=None, main=-1):
             try:
                 node = factory()
             except (InputError, ValueError, ParameterException) as err:
-                rclpy.logging.get_logger(_factory_name(factory, name)).error(parameter_error_text(err))
+                rclpy.logging.get_logger(_factory_name(factory,
+                                                       name)).error(parameter_error_text(err))
                 return wire.EXIT_BAD_INPUT
             nodes.append(node)
             node.finished.add_done_callback(woken)
@@ -421,16 +460,18 @@ def run_nodes(factories, args=None, name=None, main=-1):
         while running:
             if not rclpy.ok():  # shut down by a signal (rclpy's SIGINT/SIGTERM handler)
                 raise ExternalShutdownException()
-            # The EventsExecutor runs callbacks in C++ until a node finishes (or a second has passed)
-            # instead of coming back here after each one (a return to Python, rclpy.ok() and a new
-            # spin per message). rclpy's executor loops in Python either way: spin_once as before.
+            # The EventsExecutor runs callbacks in C++ until a node finishes (or a second has
+            # passed) instead of coming back here after each one (a return to Python, rclpy.ok()
+            # and a new spin per message). rclpy's executor loops in Python either way: spin_once
+            # as before.
             try:
                 if events:
                     executor.spin_until_future_complete(wake[0], timeout_sec=1.0)
                 else:
                     executor.spin_once(timeout_sec=1.0)
             except _InvalidHandle:
-                # an event of a node retired since (SingleThreadedExecutor only): stale, the others go on
+                # an event of a node retired since (SingleThreadedExecutor only): stale, the others
+                # go on
                 if not retired:
                     raise
             if wake[0].done():
@@ -440,10 +481,11 @@ def run_nodes(factories, args=None, name=None, main=-1):
                 if node is not main_node and not events:
                     retired.append(node)
                     _retire(node, executor)
-                # With the EventsExecutor a finished node stays in the executor until the end: destroying it
-                # while the executor runs can crash the process (it may still hold events for the node's
-                # entities). It has done its work, and the nodes still running wait at most a second for
-                # it to leave (the plant's and the recorder's drains).
+                # With the EventsExecutor a finished node stays in the executor until the end:
+                # destroying it while the executor runs can crash the process (it may still hold
+                # events for the node's entities). It has done its work, and the nodes still
+                # running wait at most a second for it to leave (the plant's and the recorder's
+                # drains).
         code = main_node.exit_code if main_node.exit_code is not None else wire.EXIT_OK
     except (KeyboardInterrupt, ExternalShutdownException):
         main_node = nodes[main] if len(nodes) == len(factories) else None
@@ -487,7 +529,11 @@ _InvalidHandle = _invalid_handle()
 
 
 def _retire(node, executor):
-    """A node that finished before the others: close it and take it out of the process (as if it exited)."""
+    """
+    Return a node that finished before the others: close it and take it out of the process.
+
+    As if it exited.
+    """
     try:
         node.close()
     finally:
@@ -496,10 +542,15 @@ def _retire(node, executor):
 
 
 def _factory_name(factory, default):
-    """The node name a factory builds (its ``node_name`` keyword or first argument), for an error line."""
+    """
+    Return the node name a factory builds.
+
+    Its ``node_name`` keyword or first argument; for an error line.
+    """
     kw = getattr(factory, 'keywords', None) or {}
     fargs = getattr(factory, 'args', None) or ()
-    return kw.get('node_name') or (fargs[0] if fargs and isinstance(fargs[0], str) else None) or default or 'lqgame'
+    return kw.get('node_name') or (fargs[0] if fargs and isinstance(fargs[0], str)
+                                   else None) or default or 'lqgame'
 
 
 PARENT_ENV = 'LQGAME_PARENT_PID'
@@ -507,7 +558,7 @@ TEARDOWN_TIMEOUT_S = 5.0
 
 
 def die_with_parent():
-    """Started by the launcher (``LQGAME_PARENT_PID`` set): get SIGTERM when it dies (Linux)."""
+    """Start by the launcher (``LQGAME_PARENT_PID`` set): get SIGTERM when it dies (Linux)."""
     parent = os.environ.get(PARENT_ENV)
     if not parent or not sys.platform.startswith('linux'):
         return
@@ -521,20 +572,27 @@ def die_with_parent():
 
 
 def help_text(prog, params, summary):
-    """``--help`` of a node: usage, then one line per :class:`Param` (name, type, default, meaning)."""
+    """
+    ``--help`` of a node: usage, then one line per :class:`Param`.
+
+    Name, type, default, meaning.
+    """
     width = max(len(p.name) for p in params)
-    lines = [f'usage: {prog} [--help] --ros-args [--params-file FILE] [-p NAME:=VALUE ...]', '', summary, '',
+    lines = [f'usage: {prog} [--help] --ros-args [--params-file FILE] [-p NAME:=VALUE ...]', '',
+             summary, '',
              'parameters:']
     for p in params:
         default = 'required' if p.required else f'default {p.default!r}'
         lines.append(f'  {p.name:<{width}}  {p.type_name:<6}  {p.description} ({default})')
-    lines += ['', f'example: {prog} --ros-args ' + ' '.join(f'-p {p.name}:={p.example}' for p in params
+    lines += ['', f'example: {prog} --ros-args ' + ' '.join(f'-p {p.name}:={p.example}'
+                                                            for p in params
                                                          if p.required and p.example)]
     return '\n'.join(lines).rstrip() + '\n'
 
 
 def check_command_line(argv, prog, params, summary):
-    """``--help`` (print, exit 0) and arguments meant for ROS given without ``--ros-args`` (exit 2).
+    """
+    ``--help`` (print, exit 0) and arguments meant for ROS given without ``--ros-args`` (exit 2).
 
     Returns an exit code, or ``None`` to go on.
     """
@@ -543,22 +601,27 @@ def check_command_line(argv, prog, params, summary):
     if '-h' in ours or '--help' in ours:
         sys.stdout.write(help_text(prog, params, summary))
         return wire.EXIT_OK
-    stray = [a for a in ours if a in ('-p', '--param', '--params-file', '-r', '--remap') or ':=' in a]
+    stray = [a for a in ours if a in ('-p', '--param', '--params-file', '-r', '--remap')
+             or ':=' in a]
     if stray:
-        fixed = ' '.join(f'-p {a}' if ':=' in a and (k == 0 or ours[k - 1] not in ('-p', '--param', '-r', '--remap'))
+        fixed = ' '.join(f'-p {a}' if ':=' in a
+                         and (k == 0 or ours[k - 1] not in ('-p', '--param', '-r', '--remap'))
                          else a for k, a in enumerate(ours))
-        sys.stderr.write(f'{prog}: {" ".join(ours)[:80]!r} outside --ros-args; did you forget --ros-args? '
+        sys.stderr.write(f'{prog}: {" ".join(ours)[:80]!r} outside --ros-args; did you forget '
+                         '--ros-args? '
                          f'e.g. {prog} --ros-args {fixed[:120]}\n')
         return wire.EXIT_BAD_INPUT
     if ours:
-        sys.stderr.write(f'{prog}: unexpected argument {ours[0]!r}; node parameters go after --ros-args '
+        sys.stderr.write(f'{prog}: unexpected argument {ours[0]!r}; node parameters go after '
+                         '--ros-args '
                          f'(-p NAME:=VALUE); {prog} --help lists them\n')
         return wire.EXIT_BAD_INPUT
     return None
 
 
 def node_main(node_class, args=None, name=None, params=(), summary=''):
-    """Body of a node's ``main``: run it with ``sys.argv`` by default; returns the exit code.
+    """
+    Body of a node's ``main``: run it with ``sys.argv`` by default; returns the exit code.
 
     ``params`` (the node's :class:`Param` table) and ``summary`` serve ``--help``.
     """
@@ -572,8 +635,12 @@ def node_main(node_class, args=None, name=None, params=(), summary=''):
 
 
 def leave(code):
-    """The end of a node process: ``code``, or with the EventsExecutor ``os._exit(code)`` at once
-    (its own teardown can hang in rclpy 7.1: interpreter finalisation is skipped)."""
+    """
+    Return the end of a node process.
+
+    ``code``, or with the EventsExecutor ``os._exit(code)`` at once (its own teardown can hang in
+    rclpy 7.1: interpreter finalisation is skipped).
+    """
     if default_executor() == 'events':
         sys.stdout.flush()
         sys.stderr.flush()

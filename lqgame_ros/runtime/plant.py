@@ -365,7 +365,7 @@ class PlantNode(LqgameNode):
             self._startup_failed(info)
 
     def _startup_failed(self, info):
-        """A node of this run cannot start: a ``startup`` fault naming it, then the end."""
+        """Return a node of this run cannot start: a ``startup`` fault naming it, then the end."""
         ls = self.lockstep
         self.get_logger().error(failure_line(info))
         if ls.t != 0 or ls.outcome is not None:
@@ -422,7 +422,6 @@ class PlantNode(LqgameNode):
         sends it (sender, labels, size and MAC), with finite values, is
         applied at once; anything else is deserialized and goes through
         :meth:`_check_control`.
-
         """
         hit = self.control_bytes[i].accept(data)
         if hit is not None and self.lockstep.due(i, hit[0]):
@@ -497,7 +496,8 @@ class PlantNode(LqgameNode):
         self.lockstep.finish('aborted')
 
     def _tick(self):
-        """Paced mode: publish x_{t+1} now if stage t is complete, else give it half a period.
+        """
+        Paced mode: publish x_{t+1} now if stage t is complete, else give it half a period.
 
         The grace absorbs scheduling jitter and the executor running this timer before
         control messages that arrived just in time.
@@ -530,7 +530,7 @@ class PlantNode(LqgameNode):
         return out
 
     def on_ended(self, outcome):
-        """The lockstep ended: ``done``, the result file, then the drain."""
+        """Return the lockstep ended: ``done``, the result file, then the drain."""
         for timer in (self.pacer, self.grace):
             if timer is not None:
                 timer.cancel()
@@ -578,7 +578,7 @@ class PlantNode(LqgameNode):
 
 
 def main(args=None):
-    return node_main(PlantNode, args, wire.PLANT_NODE, PARAMETERS, __doc__.splitlines()[1])
+    return node_main(PlantNode, args, wire.PLANT_NODE, PARAMETERS, __doc__.strip().splitlines()[0])
 
 
 if __name__ == '__main__':

@@ -1,4 +1,5 @@
-"""A player node: the finite-horizon strategy of ONE player.
+"""
+A player node: the finite-horizon strategy of ONE player.
 
 ``lqgame-player --help`` lists its parameters (:data:`PARAMETERS`).
 
@@ -37,7 +38,8 @@ from ..protocol.checks import Rejections, Stream, StreamBytes, check_vector
 from ..protocol.codec import VectorCodec, labels
 from ..protocol.events import Refused, RunBinding, game_digest, json_text, read_json
 from ..protocol.models import difference_text, game_difference, model_digest
-from .common import (HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param, ParameterError,
+from .common import (HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param,
+                     ParameterError,
                      key_param, node_main, parse_horizon_param, run_id_param)
 
 __all__ = ['PlayerNode', 'main', 'default_node_name', 'no_plant_message', 'PARAMETERS']
@@ -47,17 +49,23 @@ PLANT_LOST_S = 10.0
 
 PARAMETERS = (
     Param('player', '', "this player's name in the game", required=True, example='p1'),
-    Param('horizon', '', "T^i: a positive integer or 'inf' (default: the game file's)", kind='any'),
-    Param('game_file', '', 'game file or shipped game name (default: take the game from /lqgame/game)'),
-    Param('exit_on_done', True, "exit on the plant's 'done' event (false: stay, and play the next run)"),
-    Param('run_id', '', 'play this run only (default: the first run whose waiting event arrives)', kind='any'),
-    Param('plant_wait_warn_s', PLANT_WAIT_WARN_S, 'warn once if no plant is seen by then (s; 0: never)',
+    Param('horizon', '', "T^i: a positive integer or 'inf' (default: the game file's)",
+          kind='any'),
+    Param('game_file', '',
+          'game file or shipped game name (default: take the game from /lqgame/game)'),
+    Param('exit_on_done', True,
+          "exit on the plant's 'done' event (false: stay, and play the next run)"),
+    Param('run_id', '', 'play this run only (default: the first run whose waiting event arrives)',
+          kind='any'),
+    Param('plant_wait_warn_s', PLANT_WAIT_WARN_S,
+          'warn once if no plant is seen by then (s; 0: never)',
           kind='double'),
     Param('key_file', '', "the run's key file (an authenticated run)"),
     Param('belief_file', '', "this player's own model of the game (same players and sizes): it "
                              'plans with it while the plant plays the run\'s game (empty: none)'),
     Param('plant_lost_s', 0.0, "leave (exit 4) when the run's plant is silent this long after the "
-                               f"start (s; 0: {PLANT_LOST_S:g} s, or twice the run's timeout_s or two "
+                               f"start (s; 0: {PLANT_LOST_S:g} s, or twice the run's timeout_s or "
+                               "two "
                                'stage periods if longer)', kind='double'),
 )
 
@@ -82,7 +90,8 @@ class PlayerNode(LqgameNode):
         plant_wait = p.plant_wait_warn_s
         if not plant_wait >= 0 or not math.isfinite(plant_wait):
             raise ParameterError('plant_wait_warn_s', f'must be a number >= 0, got {plant_wait}',
-                                 f'e.g. -p plant_wait_warn_s:={PLANT_WAIT_WARN_S:g} (0: never warn)')
+                                 f'e.g. -p plant_wait_warn_s:={PLANT_WAIT_WARN_S:g} (0: never '
+                                 'warn)')
         self.horizon = parse_horizon_param(p.horizon)
         self.key = key_param(p.key_file)
         self.binding = RunBinding(run_id_param(p.run_id), rebind=not self.exit_on_done)
@@ -104,7 +113,8 @@ class PlayerNode(LqgameNode):
         if not self.plant_lost_s >= 0 or not math.isfinite(self.plant_lost_s):
             raise ParameterError('plant_lost_s', f'must be a number >= 0, got {self.plant_lost_s}',
                                  f'e.g. -p plant_lost_s:={PLANT_LOST_S:g} (0: from the run)')
-        self.plant_warn_at = time.monotonic() + plant_wait if plant_wait > 0 else None  # the one warning
+        # the one warning
+        self.plant_warn_at = time.monotonic() + plant_wait if plant_wait > 0 else None
 
     def _init_graph(self):
         self.strategy = None
@@ -112,7 +122,8 @@ class PlayerNode(LqgameNode):
         self.need_subscribers = None  # from the plant's 'waiting' event
         self.hello_count = 0          # control subscribers when the last hello went out
         self.control_codec = None     # the bound run's control messages (CDR template)
-        self.state_bytes = None       # the bound run's states as its plant sends them (the fast path)
+        # the bound run's states as its plant sends them (the fast path)
+        self.state_bytes = None
         self.state_stream = None      # what the bound run's states must be (protocol.checks)
         self.games = {}               # /lqgame/game texts by digest, until the bound run's arrives
         self.game_ok = None           # the run whose game was found equal to this player's model
@@ -120,23 +131,29 @@ class PlayerNode(LqgameNode):
         self.rejections = Rejections(period_s=5.0)  # states (and messages) not taken, by reason
         self.labels = None            # ['<player>.u1', ..], once the game is known
         self.plant_seen = False       # a 'waiting' event, a state or a state publisher was seen
-        self.heard = self.lost_after = None  # after the start: when the plant was last heard, limit
+        # after the start: when the plant was last heard, limit
+        self.heard = self.lost_after = None
         self.control_pub = self.create_publisher(
             JointState, wire.control_topic(self.player), STREAM_QOS,
             event_callbacks=PublisherEventCallbacks(matched=lambda _info: self._try_hello()))
         self.state_sub = self.create_subscription(  # raw: the CDR bytes (see _on_state)
             JointState, wire.STATE_TOPIC, self._on_state, STREAM_QOS, raw=True,
             event_callbacks=SubscriptionEventCallbacks(matched=lambda _info: self._try_hello()))
-        self.ready_sub = self.create_subscription(String, wire.RECORDER_READY_TOPIC, self._on_recorder,
+        self.ready_sub = self.create_subscription(String, wire.RECORDER_READY_TOPIC,
+                                                  self._on_recorder,
                                                   LATCHED_QOS)
         self.hello_pub = self.create_publisher(String, wire.HELLO_TOPIC, HELLO_QOS)
         self.recorder_expected = False
         self.recorder_closed = False
-        self.recorder_ready = {}      # run id -> its recorder's node name (its 'ready'), for the hello
+        # run id -> its recorder's node name (its 'ready'), for the hello
+        self.recorder_ready = {}
         self.done_at = None
-        self.timer = self.create_timer(0.1, self._on_timer)  # backs up the matched events; the exit
-        self.status_sub = self.create_subscription(String, wire.STATUS_TOPIC, self._on_status, STATUS_QOS)
-        self.game_sub = self.create_subscription(String, wire.GAME_TOPIC, self._on_game, LATCHED_QOS)
+        # backs up the matched events; the exit
+        self.timer = self.create_timer(0.1, self._on_timer)
+        self.status_sub = self.create_subscription(String, wire.STATUS_TOPIC, self._on_status,
+                                                   STATUS_QOS)
+        self.game_sub = self.create_subscription(String, wire.GAME_TOPIC, self._on_game,
+                                                 LATCHED_QOS)
 
     # ------------------------------------------------------------------ start-up
     def _on_game(self, msg):
@@ -159,7 +176,6 @@ class PlayerNode(LqgameNode):
         file (or a later run's game) must equal it by content, else the player
         says so on /lqgame/failed and leaves (exit 2): a model mismatch is
         never played in silence.
-
         """
         if self.binding.event is None or not self.games or self.game_ok == self.run_id:
             return
@@ -176,7 +192,8 @@ class PlayerNode(LqgameNode):
             try:
                 check_belief(served, self.belief, self.player)
             except GameError as err:
-                self._fail('belief', f'belief_file: {err} (run {self.run_id})', wire.EXIT_BAD_INPUT)
+                self._fail('belief', f'belief_file: {err} (run {self.run_id})',
+                           wire.EXIT_BAD_INPUT)
                 return
         if self.own_game is None:
             self.own_game = served
@@ -193,7 +210,11 @@ class PlayerNode(LqgameNode):
         self._try_hello()
 
     def _fail(self, reason, line, code):
-        """Leave because this player cannot play its run: one line, a 'failed' message, ``code``."""
+        """
+        Leave because this player cannot play its run.
+
+        One line, a 'failed' message, ``code``.
+        """
         self.get_logger().error(line)
         self.report_failure('player', reason, line)
         self.finish(code)
@@ -205,7 +226,8 @@ class PlayerNode(LqgameNode):
         try:
             strategy = FiniteHorizonStrategy(game, {name: T for name in game.names}).player(i)
         except SolverError as err:
-            self._fail('unsolvable', with_hint(f'cannot solve the {wire.horizon_text(T)}-stage auxiliary game: '
+            self._fail('unsolvable', with_hint(f'cannot solve the {wire.horizon_text(T)}-stage '
+                                               'auxiliary game: '
                                                f'{err}', solver_hint(str(err))), wire.EXIT_ABORTED)
             return
         self.game = game
@@ -216,7 +238,8 @@ class PlayerNode(LqgameNode):
         self.labels = labels('control', strategy.K.shape[0], self.player)
         self._bind_streams()
         self.strategy = strategy
-        self.get_logger().info(f'{self.player}: horizon {wire.horizon_text(T)}, game {game.name} from {source}, '
+        self.get_logger().info(f'{self.player}: horizon {wire.horizon_text(T)}, game {game.name} '
+                               f'from {source}, '
                                f'K = {np.array2string(self.K, precision=4)}')
         self._try_hello()
 
@@ -241,13 +264,14 @@ class PlayerNode(LqgameNode):
             self.binding.done = True
             self.heard = None
             self.get_logger().info(f'plant done ({event.get("outcome")}), run {self.run_id}' + (
-                f'; rejected states in all: {self.rejections.text()}' if self.rejections.total else ''))
+                f'; rejected states in all: {self.rejections.text()}' if self.rejections.total
+                else ''))
             if self.exit_on_done:
                 self.done_at = time.monotonic()
                 self._maybe_exit()
 
     def _on_start(self, event):
-        """The run started: from now on a plant silent for ``lost_after`` s is lost."""
+        """Return the run started: from now on a plant silent for ``lost_after`` s is lost."""
         limit = self.plant_lost_s
         if not limit:
             timeout, rate = event.get('timeout_s'), event.get('rate_hz')
@@ -271,8 +295,10 @@ class PlayerNode(LqgameNode):
             self.recorder_closed = False
         if verdict in ('bound', 'rebound'):
             if event.get('authenticated') and self.key is None:
-                self.get_logger().error(f'run {self.run_id} is authenticated: give this player the run\'s key '
-                                        '(-p key_file:=PATH, the file lqgame run --authenticate wrote)')
+                self.get_logger().error(f'run {self.run_id} is authenticated: give this player '
+                                        'the run\'s key '
+                                        '(-p key_file:=PATH, the file lqgame run --authenticate '
+                                        'wrote)')
                 self.finish(wire.EXIT_BAD_INPUT)
                 return
             self._bind_streams()
@@ -283,14 +309,19 @@ class PlayerNode(LqgameNode):
         self._try_hello()
 
     def _bind_streams(self):
-        """The bound run's state check and message templates (once the game and the run are known)."""
+        """
+        Return the bound run's state check and message templates.
+
+        Once the game and the run are known.
+        """
         if self.labels is None or self.run_id is None:
             return
         run, key = self.run_id, self.key
         self.state_stream = Stream(wire.STATE_TOPIC, 'plant', run, tuple(labels('state', self.n)),
                                    self.binding.stages, key)
         self.state_bytes = StreamBytes(self.state_stream)
-        self.control_codec = VectorCodec(wire.control_topic(self.player), self.player, run, self.labels, key)
+        self.control_codec = VectorCodec(wire.control_topic(self.player), self.player, run,
+                                         self.labels, key)
 
     def _ignore_run(self, run, why):
         if run not in self.ignored_runs:
@@ -299,7 +330,8 @@ class PlayerNode(LqgameNode):
 
     def _on_recorder(self, msg):
         try:
-            info = read_json(msg.data, wire.RECORDER_READY_TOPIC, self.key, require=('state', 'run_id'))
+            info = read_json(msg.data, wire.RECORDER_READY_TOPIC, self.key,
+                             require=('state', 'run_id'))
         except Refused as err:
             self._refused(wire.RECORDER_READY_TOPIC, err.reason, str(err))
             return
@@ -313,8 +345,12 @@ class PlayerNode(LqgameNode):
             self._maybe_exit()
 
     def _maybe_exit(self):
-        """After 'done': leave once the recorder has closed the bag (a reliable sample dies with its
-        writer, so our last controls must be recorded first); at most 10 s later."""
+        """
+        After 'done': leave once the recorder has closed the bag.
+
+        a reliable sample dies with its writer, so our last controls must be recorded first; at
+        most 10 s later.
+        """
         if self.done_at is None:
             return
         if self.recorder_expected and not self.recorder_closed and time.monotonic() < self.done_at + 10.0:
@@ -336,12 +372,13 @@ class PlayerNode(LqgameNode):
             self.heard = None
             self.get_logger().error(
                 f'lost the plant of run {self.run_id}: nothing heard for {silent:.1f} s (limit '
-                f'{self.lost_after:g} s) after stage {self.last}; leaving with exit {wire.EXIT_LOST} (the '
+                f'{self.lost_after:g} s) after stage {self.last}; leaving with exit '
+                f'{wire.EXIT_LOST} (the '
                 'plant ended or the link to it is cut: docs/reliability.md, "Across hosts")')
             self.finish(wire.EXIT_LOST)
 
     def _check_plant_seen(self):
-        """The one 'no plant' warning: a player started by hand must not wait in silence."""
+        """Return the one 'no plant' warning: a player started by hand must not wait in silence."""
         if not self.plant_seen and self.state_sub.get_publisher_count() > 0:
             self.plant_seen = True
         if self.plant_seen:
@@ -351,7 +388,8 @@ class PlayerNode(LqgameNode):
             self.get_logger().warn(no_plant_message(self.plant_wait_warn_s))
 
     def _try_hello(self):
-        """The hello on /lqgame/hello once the gains exist and the plant (and recorder) match.
+        """
+        Return the hello on /lqgame/hello once the gains exist and the plant (and recorder) match.
 
         Sent when the control publisher has the subscribers the plant's
         'waiting' event asks for and the state subscription is matched; sent
@@ -369,38 +407,51 @@ class PlayerNode(LqgameNode):
         count = self.control_pub.get_subscription_count()
         if count >= self.need_subscribers and count > self.hello_count:
             self.hello_count = count
-            hello = {'player': self.player, 'run_id': self.run_id, 'horizon': wire.horizon_value(self.T),
+            hello = {'player': self.player, 'run_id': self.run_id,
+                     'horizon': wire.horizon_value(self.T),
                      'control_subscribers': count}
             if self.belief is not None:  # a declared model mismatch: its digest and its text
-                hello.update(belief_sha256=model_digest(self.belief), belief=dumps_game(self.belief))
+                hello.update(belief_sha256=model_digest(self.belief),
+                             belief=dumps_game(self.belief))
             self.hello_pub.publish(String(data=json_text(hello, wire.HELLO_TOPIC, self.key)))
-            self.get_logger().info(f'ready: hello sent ({count} control subscribers, {self.need_subscribers} needed)')
+            self.get_logger().info(
+                f'ready: hello sent ({count} control subscribers, {self.need_subscribers} needed)')
 
     def _plant_matched(self):
-        """The bound run's plant (the node its 'waiting' event names) subscribes our controls."""
+        """
+        Return the bound run's plant.
+
+        The node its 'waiting' event names; subscribes our controls.
+        """
         node = (self.binding.event or {}).get('node')
         return not isinstance(node, str) or any(
             info.node_name == node
             for info in self.get_subscriptions_info_by_topic(wire.control_topic(self.player)))
 
     def _recorder_matched(self):
-        """The bound run's recorder is ready and its subscription to our controls is known here: the
+        """
+        Return the bound run's recorder is ready and its subscription to our controls is known here: the
         subscriber count alone would also count a second plant's subscription to this player's
-        topic, and the recorder would then miss the first controls."""
+        topic, and the recorder would then miss the first controls.
+        """
         node = self.recorder_ready.get(self.run_id)
         if node is None:
             return False
         return not node or any(info.node_name == node for info in
-                               self.get_subscriptions_info_by_topic(wire.control_topic(self.player)))
+                               self.get_subscriptions_info_by_topic(
+                                   wire.control_topic(self.player)))
 
     # ------------------------------------------------------------------ lockstep
     def _on_state(self, data):
-        """A state (its CDR bytes): the plant's next state is answered at once; anything else is
-        deserialized and goes through :meth:`_check_state`.
+        """
+        Return a state (its CDR bytes): the plant's next state is answered at once.
+
+        Anything else is deserialized and goes through :meth:`_check_state`.
 
         The shortcut takes only a message that is byte for byte what the bound run's plant sends
-        (sender, run, labels, size and MAC exact), for a stage in 1..S not answered yet, with finite
-        values: exactly what :meth:`_check_state` would answer."""
+        (sender, run, labels, size and MAC exact), for a stage in 1..S not answered yet, with
+        finite values: exactly what :meth:`_check_state` would answer.
+        """
         hit = self.state_bytes.accept(data) if self.state_bytes is not None else None
         if hit is not None and self.last < hit[0] and not self.binding.done:
             self._answer(*hit)
@@ -409,23 +460,30 @@ class PlayerNode(LqgameNode):
             msg = deserialize_message(data, JointState)
         except RuntimeError:  # rclpy's RMWError: bytes published raw that are no JointState
             if self.strategy is not None and self.state_stream is not None and not self.binding.done:
-                self._refused('state', 'malformed', f'{len(data)} bytes that are not a sensor_msgs/JointState')
+                self._refused('state', 'malformed',
+                              f'{len(data)} bytes that are not a sensor_msgs/JointState')
             return
         self._check_state(msg)
 
     def _check_state(self, msg):
-        """Answer a state of the bound run; reject (count, name, never answer) anything else: the
-        protocol's vector check, then whether the stage was answered already (``stale``)."""
+        """
+        Answer a state of the bound run.
+
+        Reject (count, name, never answer) anything else: the protocol's vector check, then whether
+        the stage was answered already (``stale``).
+        """
         if self.strategy is None or self.state_stream is None or self.binding.done:
             self.plant_seen = True
             return  # not ready (no state of ours is due), or the run is over
         t = msg.header.stamp.sec
-        why = check_vector(self.state_stream, t, msg.header.stamp.nanosec, msg.header.frame_id, msg.name,
+        why = check_vector(self.state_stream, t, msg.header.stamp.nanosec, msg.header.frame_id,
+                           msg.name,
                            msg.position, (len(msg.velocity), len(msg.effort)))
         if why is not None:
             self._refused('state', why[0], f'stage {t}: {why[1]}')
         elif t <= self.last:
-            self._refused('state', 'stale', f'stage {t} was answered already (last answered: {self.last})')
+            self._refused('state', 'stale',
+                          f'stage {t} was answered already (last answered: {self.last})')
         else:
             self._answer(t, np.array(msg.position, dtype=float))
 
@@ -436,10 +494,14 @@ class PlayerNode(LqgameNode):
         self.control_pub.publish(self.control_codec.encode(t, self.K @ x + self.offset(t)))
 
     def _refused(self, what, reason, detail):
-        """Count a message not taken; warn on the first of each reason at once, then at most once every
-        5 s (no line per stage)."""
+        """
+        Count a message not taken; warn on the first of each reason at once.
+
+        Then at most once every 5 s (no line per stage).
+        """
         if self.rejections.add(what, reason) is not None:
-            self.get_logger().warn(f'rejected a {what} message ({reason}): {detail}; rejected so far: '
+            self.get_logger().warn(f'rejected a {what} message ({reason}): {detail}; rejected so '
+                                   'far: '
                                    + self.rejections.text())
 
     def close(self):
@@ -448,11 +510,16 @@ class PlayerNode(LqgameNode):
 
 
 def no_plant_message(waited_s, environ=None):
-    """The player's warning when no plant has shown up, with the discovery settings in use."""
+    """
+    Return the player's warning when no plant has shown up.
+
+    With the discovery settings in use.
+    """
     env = os.environ if environ is None else environ
     domain = env.get('ROS_DOMAIN_ID', '').strip() or '0 (unset)'
     discovery = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip() or 'unset'
-    return (f'no plant seen on {wire.STATE_TOPIC} after {waited_s:g} s (ROS_DOMAIN_ID {domain}, discovery '
+    return (f'no plant seen on {wire.STATE_TOPIC} after {waited_s:g} s (ROS_DOMAIN_ID {domain}, '
+            'discovery '
             f'{discovery}); start the plant with the same ROS_DOMAIN_ID, and use '
             'ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (lqgame run --network) across hosts')
 
@@ -470,8 +537,9 @@ def default_node_name(args):
 
 def main(args=None):
     argv = sys.argv if args is None else args
-    return node_main(partial(PlayerNode, default_node_name(argv)), argv, 'lqgame_player', PARAMETERS,
-                     __doc__.splitlines()[0])
+    return node_main(partial(PlayerNode, default_node_name(argv)), argv, 'lqgame_player',
+                     PARAMETERS,
+                     __doc__.strip().splitlines()[0])
 
 
 if __name__ == '__main__':

@@ -1,4 +1,5 @@
-"""The recorder node: writes one run's lqgame topics, as received, to a rosbag2-layout MCAP.
+"""
+The recorder node: writes one run's lqgame topics, as received, to a rosbag2-layout MCAP.
 
 ``lqgame-recorder --help`` lists its parameters (:data:`PARAMETERS`).
 
@@ -47,22 +48,28 @@ from .common import (HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode,
 __all__ = ['RecorderNode', 'main', 'PARAMETERS']
 
 PARAMETERS = (
-    Param('output', '', 'the recording directory, created: it must not exist or be empty', required=True,
+    Param('output', '', 'the recording directory, created: it must not exist or be empty',
+          required=True,
           example='runs/my_run'),
     Param('chunk_size', 1024 * 1024, 'MCAP chunk size in bytes'),
     Param('compression', 'zstd', "chunk compression: 'zstd', 'lz4' or 'none'"),
-    Param('flush_period_s', 1.0, 'write the open chunk at least this often (s; 0: only when full)', kind='double'),
-    Param('done_grace_s', 5.0, "after 'done': wait this long for messages still in flight (s)", kind='double'),
-    Param('run_id', '', 'record this run only (default: the first run whose waiting or start event arrives)',
+    Param('flush_period_s', 1.0, 'write the open chunk at least this often (s; 0: only when full)',
+          kind='double'),
+    Param('done_grace_s', 5.0, "after 'done': wait this long for messages still in flight (s)",
+          kind='double'),
+    Param('run_id', '',
+          'record this run only (default: the first run whose waiting or start event arrives)',
           kind='any'),
-    Param('key_file', '', "the run's key file (an authenticated run: only signed messages are written)"),
+    Param('key_file', '',
+          "the run's key file (an authenticated run: only signed messages are written)"),
 )
 
 
 
 
 class _RecentStages:
-    """The stages of the last ``size`` acceptable messages of one topic (bounded memory).
+    """
+    The stages of the last ``size`` acceptable messages of one topic (bounded memory).
 
     The 'done' bookkeeping asks whether the very stage the plant names was
     recorded: a "highest stage seen" would let a spoofed control for a later
@@ -107,17 +114,20 @@ class RecorderNode(LqgameNode):
         try:
             self._init_graph(p.flush_period_s)
         except BaseException:
-            self.writer.discard()  # a recorder that did not start leaves nothing that blocks a rerun
+            # a recorder that did not start leaves nothing that blocks a rerun
+            self.writer.discard()
             raise
 
     def _init_graph(self, flush_period):
         self.output = str(self.writer.path)
         self.last_ns = 0
         self.seen = {}            # topic -> _RecentStages of the run's vectors written
-        self.streams = {}         # vector topic -> protocol.checks.StreamBytes, once the run and its game are known
+        # vector topic -> protocol.checks.StreamBytes, once the run and its game are known
+        self.streams = {}
         self.game_yaml = None
         self.players = None
-        self.games = {}           # digest -> raw /lqgame/game message, until the bound run's is known
+        # digest -> raw /lqgame/game message, until the bound run's is known
+        self.games = {}
         self.start_event = None
         self.done_event = None
         self.done_deadline = None
@@ -137,13 +147,15 @@ class RecorderNode(LqgameNode):
         self.matched = matched
         self._add(wire.GAME_TOPIC, wire.STRING, String, LATCHED_QOS, self._on_game)
         self._add(wire.STATUS_TOPIC, wire.STRING, String, STATUS_QOS, self._on_status)
-        self._add(wire.HELLO_TOPIC, wire.STRING, String, HELLO_QOS, self._on_hello, need_publisher=False)
+        self._add(wire.HELLO_TOPIC, wire.STRING, String, HELLO_QOS, self._on_hello,
+                  need_publisher=False)
         for topic in (wire.STATE_TOPIC, wire.OUTPUT_TOPIC):
             self._add(topic, wire.JOINT_STATE, JointState, STREAM_QOS, self._vector_cb(topic))
         self.timer = self.create_timer(0.1, self._on_timer)
         self.flush_period = flush_period
         self.last_flush = time.monotonic()
-        self.get_logger().info(f'recording to {self.output}; waiting for the game on {wire.GAME_TOPIC}')
+        self.get_logger().info(
+            f'recording to {self.output}; waiting for the game on {wire.GAME_TOPIC}')
 
     @property
     def run_id(self):
@@ -203,13 +215,22 @@ class RecorderNode(LqgameNode):
         return callback
 
     def _report_progress(self, t):
-        """Tell the plant that y_t is written (its flow control: docs/protocol.md, "Flow control")."""
-        self.progress_msg.data = json_text({'run_id': self.run_id, 'stage': t}, wire.RECORDER_PROGRESS_TOPIC,
+        """
+        Tell the plant that y_t is written.
+
+        Its flow control: docs/protocol.md, "Flow control".
+        """
+        self.progress_msg.data = json_text({'run_id': self.run_id, 'stage': t},
+                                           wire.RECORDER_PROGRESS_TOPIC,
                                            self.key)
         self.progress_pub.publish(self.progress_msg)
 
     def _json(self, topic, data, require=()):
-        """The JSON object of a raw String message, or ``None`` (counted) if it is refused."""
+        """
+        Return the JSON object of a raw String message, or ``None``.
+
+        counted; if it is refused.
+        """
         try:
             return read_json(wire.decode_string(data), topic, self.key, require)
         except (ValueError, UnicodeDecodeError, struct.error) as err:
@@ -244,7 +265,8 @@ class RecorderNode(LqgameNode):
         self.games.setdefault(digest, data)
         self._game_for_run()
         if new and self.players is None:
-            self.get_logger().info(f'a game received (sha256 {digest[:12]}); held until the game of run '
+            self.get_logger().info(f'a game received (sha256 {digest[:12]}); held until the game '
+                                   'of run '
                                    f'{self.run_id or "(not known yet)"} is known')
 
     def _game_not_recorded(self, data):
@@ -255,11 +277,15 @@ class RecorderNode(LqgameNode):
         if digest == self.game_sha256:
             self._reject(wire.GAME_TOPIC, 'repeat', 'the game again (recorded once)')
         else:
-            self._reject(wire.GAME_TOPIC, 'run', f'a game that is not the one of run {self.run_id}')
+            self._reject(wire.GAME_TOPIC, 'run',
+                         f'a game that is not the one of run {self.run_id}')
 
     def _game_for_run(self):
-        """Record the bound run's game (the one with its 'waiting' event's digest) once both are here;
-        the other games received are not written."""
+        """
+        Record the bound run's game (the one with its 'waiting' event's digest) once both are here.
+
+        The other games received are not written.
+        """
         if self.players is not None or self.binding.event is None or not self.games:
             return
         digest = self.binding.game_sha256
@@ -279,8 +305,10 @@ class RecorderNode(LqgameNode):
             return
         self.game_yaml = text
         run, S, key = self.run_id, self.binding.stages, self.key
-        self._set_stream(Stream(wire.STATE_TOPIC, 'plant', run, tuple(labels('state', game.n)), S, key))
-        self._set_stream(Stream(wire.OUTPUT_TOPIC, 'plant', run, tuple(labels('output', game.p)), S, key))
+        self._set_stream(Stream(wire.STATE_TOPIC, 'plant', run, tuple(labels('state', game.n)), S,
+                                key))
+        self._set_stream(Stream(wire.OUTPUT_TOPIC, 'plant', run, tuple(labels('output', game.p)),
+                                S, key))
         self.players = list(game.names)
         self.n = game.n
         self._disturbance_stream()
@@ -292,9 +320,14 @@ class RecorderNode(LqgameNode):
         self._check_ready()
 
     def _disturbance_stream(self):
-        """The check of /lqgame/disturbance, once the run says it has noise and its game is known."""
+        """
+        Return the check of /lqgame/disturbance.
+
+        Once the run says it has noise and its game is known.
+        """
         if self.players is not None and wire.DISTURBANCE_TOPIC in self.subs:
-            self._set_stream(Stream(wire.DISTURBANCE_TOPIC, 'plant', self.run_id, tuple(labels('disturbance', self.n)),
+            self._set_stream(Stream(wire.DISTURBANCE_TOPIC, 'plant', self.run_id,
+                                    tuple(labels('disturbance', self.n)),
                                     self.binding.stages, self.key))
 
     def _set_stream(self, stream):
@@ -319,8 +352,10 @@ class RecorderNode(LqgameNode):
                           self._vector_cb(wire.DISTURBANCE_TOPIC))
                 self._disturbance_stream()
             if event.get('authenticated') and self.key is None:
-                self.get_logger().warn(f'run {self.run_id} is authenticated but this recorder has no key: its '
-                                       'messages are written unchecked (give -p key_file:=PATH to check them)')
+                self.get_logger().warn(f'run {self.run_id} is authenticated but this recorder has '
+                                       'no key: its '
+                                       'messages are written unchecked (give -p key_file:=PATH to '
+                                       'check them)')
             self._game_for_run()
         if kind == 'start':
             self.start_event = event
@@ -331,27 +366,35 @@ class RecorderNode(LqgameNode):
             self._check_done()
 
     def _drop(self, topic, run):
-        self._reject(topic, 'run', f'messages of run {str(run)[:40]} (recording run {self.run_id})')
+        self._reject(topic, 'run',
+                     f'messages of run {str(run)[:40]} (recording run {self.run_id})')
 
     def _reject(self, topic, reason, detail):
-        """Count a message that is not written; name the first of each kind at once, then at most one
-        line every 5 s."""
+        """
+        Count a message that is not written.
+
+        Name the first of each kind at once, then at most one line every 5 s.
+        """
         if self.rejections.add(topic, reason) is not None:
-            self.get_logger().warn(f'not recording a message on {topic} ({reason}): {detail}; not recorded so far: '
+            self.get_logger().warn(f'not recording a message on {topic} ({reason}): {detail}; not '
+                                   'recorded so far: '
                                    + self._rejected_text())
 
     def _rejected_text(self):
-        return '; '.join(f'{topic} ' + self.rejections.text(topic) for topic in sorted(self.rejections.counts)) \
+        return '; '.join(f'{topic} ' + self.rejections.text(topic)
+                         for topic in sorted(self.rejections.counts)) \
             or 'none'
 
     # ------------------------------------------------------------------ handshake and the end
     def _check_ready(self):
         if self.ready_sent or self.players is None:
             return
-        if self.run_id is not None and all(sub.get_publisher_count() >= 1 for topic, sub in self.subs.items()
+        if self.run_id is not None and all(sub.get_publisher_count() >= 1 for topic,
+                                           sub in self.subs.items()
                                            if topic not in self.optional):
             self.ready_sent = True
-            self.ready_pub.publish(String(data=self._recorder_text('ready', topics=sorted(self.subs))))
+            self.ready_pub.publish(String(data=self._recorder_text('ready',
+                                                                   topics=sorted(self.subs))))
             self.get_logger().info('every topic matched: ready')
 
     def _missing_after_done(self):
@@ -386,7 +429,8 @@ class RecorderNode(LqgameNode):
         if ev is not None:
             meta.update(run_id=str(ev.get('run_id', '')), stages=str(ev.get('stages', '')),
                         horizons=json.dumps(ev.get('horizons', {})), x0=json.dumps(ev.get('x0')),
-                        on_timeout=str(ev.get('on_timeout', '')), rate_hz=str(ev.get('rate_hz', '')))
+                        on_timeout=str(ev.get('on_timeout', '')),
+                        rate_hz=str(ev.get('rate_hz', '')))
         return meta
 
     def _write_metadata(self):
@@ -404,16 +448,24 @@ class RecorderNode(LqgameNode):
             'stages': str(ev.get('stages', '')), 'final_state': json.dumps(ev.get('final_state')),
             'faults': str(ev.get('faults', '')), 'complete': json.dumps(code == wire.EXIT_OK)})
         self.close()
-        self.get_logger().info(f'plant done ({ev.get("outcome")}, {ev.get("stages")} stages): closed {self.output}')
-        self.ready_pub.publish(String(data=self._recorder_text('closed', complete=code == wire.EXIT_OK)))
-        # players leave on 'closed', then we do, then the plant: participants not all torn down at once
+        self.get_logger().info(
+            f'plant done ({ev.get("outcome")}, {ev.get("stages")} stages): closed {self.output}')
+        self.ready_pub.publish(String(data=self._recorder_text('closed', complete=code
+                                                               == wire.EXIT_OK)))
+        # players leave on 'closed', then we do, then the plant: participants not all torn down at
+        # once
         self.leave_code = code
         self.leave_deadline = time.monotonic() + 1.0
         self._maybe_leave(time.monotonic())
 
     def _recorder_text(self, state, **fields):
-        """A ready/closed message: ``{"state", "run_id", "node", "output", ...}``, signed in an authenticated run."""
-        return json_text({'state': state, 'run_id': self.run_id, 'node': self.get_name(), 'output': self.output,
+        """
+        Return a ready/closed message.
+
+        ``{"state", "run_id", "node", "output", ...}``, signed in an authenticated run.
+        """
+        return json_text({'state': state, 'run_id': self.run_id, 'node': self.get_name(),
+                          'output': self.output,
                           **fields}, wire.RECORDER_READY_TOPIC, self.key)
 
     def _maybe_leave(self, now):
@@ -429,20 +481,25 @@ class RecorderNode(LqgameNode):
         try:
             if not self.meta_written and self.game_yaml is not None:
                 self.writer.add_metadata('lqgame', self._metadata())
-            if self.done_event is None and self.run_id is not None:  # a signal ended the recording first
-                self.writer.add_metadata('lqgame_result', {'run_id': self.run_id, 'outcome': 'interrupted',
+            # a signal ended the recording first
+            if self.done_event is None and self.run_id is not None:
+                self.writer.add_metadata('lqgame_result', {'run_id': self.run_id,
+                                                           'outcome': 'interrupted',
                                                            'complete': 'false'})
             self.writer.add_metadata('lqgame_beliefs', dict(self.beliefs))
             self.writer.add_metadata('lqgame_rejected', {topic: json.dumps(reasons, sort_keys=True)
-                                                         for topic, reasons in self.rejections.counts.items()})
+                                                         for topic,
+                                                         reasons in self.rejections.counts.items()})
             if self.rejections.counts:
-                self.get_logger().warn(f'not recorded (other runs, not the plant\'s): {self._rejected_text()}')
+                self.get_logger().warn(
+                    f'not recorded (other runs, not the plant\'s): {self._rejected_text()}')
         finally:
             self.writer.close()
 
 
 def main(args=None):
-    return node_main(RecorderNode, args, wire.RECORDER_NODE, PARAMETERS, __doc__.splitlines()[0])
+    return node_main(RecorderNode, args, wire.RECORDER_NODE, PARAMETERS,
+                     __doc__.strip().splitlines()[0])
 
 
 if __name__ == '__main__':

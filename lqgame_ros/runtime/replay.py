@@ -1,4 +1,5 @@
-"""Republish a recording on its topics (``lqgame replay``).
+"""
+Republish a recording on its topics (``lqgame replay``).
 
 Every recorded message is published as recorded (the CDR bytes, no
 re-encoding) on its topic, with its type and the QoS the recording lists in
@@ -48,10 +49,14 @@ _PROFILE_ENV = ('FASTDDS_DEFAULT_PROFILES_FILE', 'FASTRTPS_DEFAULT_PROFILES_FILE
 
 
 def _heartbeat_profile():
-    """Fast DDS acknowledges on a writer's heartbeat, every 3 s by default: each window would wait
-    that long. Give this process's writers a 10 ms heartbeat (a Fast DDS XML default profile, read
-    when rclpy initialises), unless another RMW or the user's own profile file is in use.
-    Returns a callable that removes the temporary file and the variable, or ``None``."""
+    """
+    Fast DDS acknowledges on a writer's heartbeat, every 3 s by default.
+
+    Each window would wait that long. Give this process's writers a 10 ms heartbeat (a Fast DDS XML
+    default profile, read when rclpy initialises), unless another RMW or the user's own profile
+    file is in use. Returns a callable that removes the temporary file and the variable, or
+    ``None``.
+    """
     import os
     import tempfile
     if os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') != 'rmw_fastrtps_cpp':
@@ -70,15 +75,19 @@ def _heartbeat_profile():
 
 
 def _wait_for_acks(pubs, topics, timeout, unwaited, say):
-    """Wait until the subscribers of ``topics`` acknowledged everything published; a topic whose
-    subscribers do not within ``timeout`` s joins ``unwaited`` (and is named once)."""
+    """
+    Wait until the subscribers of ``topics`` acknowledged everything published.
+
+    a topic whose subscribers do not within ``timeout`` s joins ``unwaited`` (and is named once).
+    """
     from rclpy.duration import Duration
     end = time.monotonic() + timeout
     for topic in sorted(topics):
         left = max(0.0, end - time.monotonic())
         if not pubs[topic].wait_for_all_acked(Duration(seconds=left)):
             unwaited.add(topic)
-            say(f'warning: {topic}: the subscribers did not acknowledge within {timeout:g} s; no longer '
+            say(f'warning: {topic}: the subscribers did not acknowledge within {timeout:g} s; no '
+                'longer '
                 'waiting for them (a slow subscriber may lose messages)')
 
 
@@ -109,7 +118,8 @@ def recorded_qos(path):
             profiles = None
         if isinstance(profiles, list) and profiles and isinstance(profiles[0], dict):
             p = profiles[0]
-            out[ch.topic] = {k: p[k] for k in ('history', 'depth', 'reliability', 'durability') if k in p}
+            out[ch.topic] = {k: p[k] for k in ('history', 'depth', 'reliability', 'durability')
+                             if k in p}
     return out
 
 
@@ -124,12 +134,15 @@ def _waiting_notice(short, count, timeout):
     who = f'{count} subscriber{"" if count == 1 else "s"}'
     until = f'up to {timeout:g} s, then replaying anyway' if timeout > 0 else 'with no time limit'
     return (f'waiting for {who} on {", ".join(short)} ({until}); start the subscribers now, or '
-            '--wait-for-subscribers 0 replays without waiting (--wait-timeout S waits at most S seconds)')
+            '--wait-for-subscribers 0 replays without waiting (--wait-timeout S waits at most S '
+            'seconds)')
 
 
-def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.0, log=None, context_args=None,
+def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.0, log=None,
+           context_args=None,
            window=DEFAULT_WINDOW, ack_timeout=DEFAULT_ACK_TIMEOUT, progress=None):
-    """Replay ``path``; returns ``{topic: messages published}``.
+    """
+    Replay ``path``; returns ``{topic: messages published}``.
 
     Parameters
     ----------
@@ -155,9 +168,12 @@ def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.
     ack_timeout : float
         Longest wait for one window's acknowledgements; after a timeout that
         topic is no longer waited for (a warning says so).
+    context_args : list of str, optional
+        Arguments for ``rclpy.init`` (ROS arguments of the command line).
     progress : callable, optional
         Called as ``progress(published, total)`` while replaying (every
         message at most; not at all if ``None``).
+
     """
     import rclpy
     from rclpy.duration import Duration
@@ -191,13 +207,15 @@ def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.
         pubs = {}
         for topic in wanted:
             spec = qos.get(topic) or wire.qos_for_topic(topic) or {}
-            pubs[topic] = node.create_publisher(_msg_class(bag.topics[topic]), topic, qos_profile(spec))
+            pubs[topic] = node.create_publisher(_msg_class(bag.topics[topic]), topic,
+                                                qos_profile(spec))
         if wait_for_subscribers > 0:
             began = time.monotonic()
             end = None if wait_timeout <= 0 else began + wait_timeout
             said = False
             while True:
-                short = [t for t, p in pubs.items() if p.get_subscription_count() < wait_for_subscribers]
+                short = [t for t, p in pubs.items()
+                         if p.get_subscription_count() < wait_for_subscribers]
                 if not short:
                     break
                 now = time.monotonic()
@@ -205,7 +223,8 @@ def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.
                     said = True
                     say(_waiting_notice(short, wait_for_subscribers, wait_timeout))
                 if end is not None and now > end:
-                    say(f'warning: fewer than {wait_for_subscribers} subscribers on {", ".join(short)} '
+                    say(f'warning: fewer than {wait_for_subscribers} subscribers on '
+                        f'{", ".join(short)} '
                         f'after {wait_timeout:g} s; replaying anyway')
                     break
                 rclpy.spin_once(node, timeout_sec=0.05)
@@ -236,9 +255,12 @@ def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.
                     began = time.monotonic()
                     _wait_for_acks(pubs, dirty - unwaited, ack_timeout, unwaited, say)
                     if time.monotonic() - began > 1.0 and not slow_said:
-                        slow_said = True  # e.g. a profile of the user's own with the default 3 s heartbeat
-                        say(f'warning: acknowledging {window} messages took {time.monotonic() - began:.1f} s '
-                            '(the writers\' heartbeat period?): the flow control slows the replay; '
+                        # e.g. a profile of the user's own with the default 3 s heartbeat
+                        slow_said = True
+                        say(f'warning: acknowledging {window} messages took '
+                            f'{time.monotonic() - began:.1f} s '
+                            '(the writers\' heartbeat period?): the flow control slows the '
+                            'replay; '
                             '--window 0 turns it off')
                     since_ack = 0
                     dirty.clear()
