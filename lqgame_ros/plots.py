@@ -36,8 +36,8 @@ PANEL = (5.2, 4.2)  # inches per panel
 LIMIT_STYLE = {'color': 'k', 'linestyle': '--', 'linewidth': 1.0, 'alpha': 0.75, 'gid': 'limit'}
 
 
-
 # --------------------------------------------------------------------------- helpers
+
 
 def _figure(ncols, nrows=1, height=None):
     try:
@@ -127,7 +127,8 @@ def _count(T):
 def figure_format(path, what='path'):
     suffix = Path(path).suffix.lower()
     if suffix not in FORMATS:
-        example = f'e.g. --output {Path(path).stem or "plot"}.png' if what == '--output' else 'e.g. gains.png'
+        example = (f'e.g. --output {Path(path).stem or "plot"}.png' if what == '--output'
+                   else 'e.g. gains.png')
         raise GameError(what, f'{str(path)!r}: unsupported file type {suffix or "(no suffix)"}',
                         f'end the name in .png or .svg, {example}')
     return FORMATS[suffix]
@@ -208,7 +209,8 @@ def gains_figure(game, horizons):
             'L_limit': Lstar[sl] if Lstar is not None else None,
             'K_error': float(np.linalg.norm(Ki[-1] - lim.K[sl], 2)) if has_limit else None,
         }
-    note = '' if has_limit else f' (no limiting FNE: {lim.failure or "the iteration did not converge"})'
+    note = '' if has_limit else (
+        f' (no limiting FNE: {lim.failure or "the iteration did not converge"})')
     fig.suptitle(f'{game.name}: first-stage FNE strategy $K^{{i}}_1(T)$, $L^{{i}}_1(T)$ of the '
                  '$T$-stage game, '
                  f'$T$ = {T[0]}..{T[-1]}\ndashed: limiting FNE{note}')
@@ -280,7 +282,8 @@ def costs_figure(game, horizons, gap=False, x0=None):
                            + ('' if zero else ' (zero-reference theory: does not apply here)')),
                     gid='bound')
             summary[name]['bound_last'] = bounds[-1, i]
-        title = r'cost gap $|\tilde J^i(T) - J^i|$ and Theorem 1 bound where $\lambda + b\epsilon < 1$'
+        title = (r'cost gap $|\tilde J^i(T) - J^i|$ and Theorem 1 bound where '
+                 r'$\lambda + b\epsilon < 1$')
         if not zero:
             title += ('\nreferences are non-zero: Theorem 1 (zero references) does not cover this '
                       'game; '
@@ -348,9 +351,11 @@ def gap_figure(game, horizons, x0=None):
     if not lim.ok:
         title += '\nno limiting FNE (Assumption 1 fails): no Theorem 1 bound'
     elif not zero:
-        title += '\nreferences are non-zero: the Theorem 1 bound (zero-reference theory) is shown for comparison only'
+        title += ('\nreferences are non-zero: the Theorem 1 bound (zero-reference theory) is '
+                  'shown for comparison only')
     if gs.failures:
-        title += f'\nno gap at T = {", ".join(map(str, gs.failures))}: {next(iter(gs.failures.values()))}'
+        title += (f'\nno gap at T = {", ".join(map(str, gs.failures))}: '
+                  f'{next(iter(gs.failures.values()))}')
     ax.set_title(title)
     ax.set_xlabel(r'prediction horizon $T = T^i$ (every player)')
     ax.set_ylabel('gap (log scale)')

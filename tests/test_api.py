@@ -29,7 +29,14 @@ from lqgame_ros.core import GameError, limit_fne, solve_fne
 from lqgame_ros.launcher import RunConfigError
 from lqgame_ros.core.text import format_matrix, format_strategy
 from lqgame_ros.gamefile import load_game
-from lqgame_ros.launcher import LEASE_ENV, RosEnv, allocate_domain, child_env, isolated_domain, ros_env
+from lqgame_ros.launcher import (
+    LEASE_ENV,
+    RosEnv,
+    allocate_domain,
+    child_env,
+    isolated_domain,
+    ros_env,
+)
 
 LQGAME = [PY, '-m', 'lqgame_ros.cli']
 ROS_VARS = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_LOCALHOST_ONLY', LEASE_ENV)
@@ -237,7 +244,7 @@ CHILD = textwrap.dedent("""
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
 def test_domain_forwards_signals_and_releases_the_lease(sig):
     """
-    kill -TERM / -INT to lqgame domain (no terminal).
+    Send kill -TERM / -INT to lqgame domain (no terminal).
 
     The command gets the signal once, its exit code comes back, the lease is released, nothing is
     left.
@@ -438,7 +445,11 @@ def test_domain_refusals_are_one_line(tmp_path):
         '\n') == 1 and 'permission denied; make it executable' \
         in res.stderr
     res = domain_cmd('--domian-id', '3')
-    assert res.returncode == 2 and 'did you mean --domain-id?' in res.stderr and 'Traceback' not in res.stderr
+    assert (
+        res.returncode == 2
+        and 'did you mean --domain-id?' in res.stderr
+        and 'Traceback' not in res.stderr
+    )
 
 
 # --------------------------------------------------------------------------- lookups by name

@@ -214,9 +214,9 @@ def test_noisy_runs_are_self_checking_and_seeded(tmp_path):
              == wire.STATE_TOPIC}
         w = {m.header.stamp.sec: np.array(m.position) for t, _ts, m in msgs if t
              == wire.DISTURBANCE_TOPIC}
-        assert sorted(w) == list(range(1, 41)) and all(m.name == ['w1', 'w2', 'w3']
-                                                        for t, _ts, m in msgs if t
-                                                       == wire.DISTURBANCE_TOPIC)
+        assert sorted(w) == list(range(1, 41)) and all(
+            m.name == ['w1', 'w2', 'w3'] for t, _ts, m in msgs if t == wire.DISTURBANCE_TOPIC
+        )
         states[key] = x
         assert undocumented_keys(tmp_path / key) == set()
         noise_free = _exact(40)

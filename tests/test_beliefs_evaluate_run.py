@@ -1,6 +1,4 @@
-"""
-A recorded run with `--belief p2=FILE`, evaluated: the costs of the mixed profile, exactly.
-"""
+"""A recorded run with `--belief p2=FILE`, evaluated: the costs of the mixed profile, exactly."""
 
 import numpy as np
 import pytest

@@ -173,7 +173,11 @@ def test_init_writes_loadable_game(tmp_path, capsys):
     # refuses to overwrite without --force
     code, _, err = run(capsys, 'init', 'mine', '--output', target)
     assert code == 2 and len(err.splitlines()) == 1
-    assert err == f'lqgame init: {target} exists; pass --force to overwrite it, or choose another --output\n'
+    assert (
+        err
+        == f'lqgame init: {target} exists; pass --force to overwrite it, '
+        'or choose another --output\n'
+    )
     assert run(capsys, 'init', 'mine', '--output', target, '--force')[0] == 0
 
 
@@ -211,7 +215,9 @@ def _scalar_game_file(tmp_path, A, B, discount, name='bad'):
     return path
 
 
-NOT_STABLE_HINT = '; discounts closer to 1, or larger Q relative to R, often give a stabilising equilibrium'
+NOT_STABLE_HINT = (
+    '; discounts closer to 1, or larger Q relative to R, often give a stabilising equilibrium'
+)
 DIVERGE_HINT = ("; the costs grow without bound, often an unstable mode of A that no player's B "
                 "can steer; "
                 'check A and B, or lower the discounts (that bounds the costs but may not '
@@ -402,7 +408,9 @@ def test_run_refuses_a_player_at_inf_without_a_limit(tmp_path, capsys, no_proces
     code, out, err = run(capsys, 'run', path, '--stages', 5, '--horizon', 'p1=inf')
     assert code == 1 and out == '' and 'interrupted' not in err and 'Traceback' not in err
     assert len(err.splitlines()) == 1 and err.rstrip().endswith(DIVERGE_HINT), err
-    prefix = 'lqgame run: numerical failure: player p1 at horizon inf: the game has no limiting FNE: '
+    prefix = (
+        'lqgame run: numerical failure: player p1 at horizon inf: the game has no limiting FNE: '
+    )
     assert err.startswith(prefix), err
     _, _, limit_err = run(capsys, 'limit', path)
     assert err[len(prefix):] == limit_err[len('lqgame limit: Assumption 1 fails: '):]

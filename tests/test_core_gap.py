@@ -89,7 +89,7 @@ def value_iteration(game, strategy, i, x0, stages):
 
 
 def simulate_cost(game, control, i, x0, stages):
-    """Player i's discounted cost over ``stages`` stages when ``control(x, t)`` gives the list of controls."""
+    """Return player i's discounted cost over ``stages`` stages of controls ``control(x, t)``."""
     x = np.array(x0, dtype=float)
     total, disc = 0.0, 1.0
     for t in range(1, stages + 1):

@@ -1,11 +1,11 @@
-"""
+r"""
 Every shell command printed in README.md and docs/*.md runs as printed and exits 0.
 
 What counts as a command:
 
 * a ```sh or ```bash block is one script: its lines run in order in one bash with ``set -e``, so a
   block with ``cmd &`` ... ``wait`` is what one terminal does;
-* in a ```console block, each line after a ``$ `` prompt (continued by a trailing ``\\``) is a
+* in a ```console block, each line after a ``$ `` prompt (continued by a trailing ``\``) is a
   command; the lines after it are its printed output and are not run.
 
 Blocks of one document run in order in one working directory of their own (a temporary directory
@@ -72,7 +72,7 @@ def blocks(doc):
 
 
 def console_commands(text):
-    """Return the commands of a ```console block: each ``$ `` line with its ``\\`` continuations."""
+    r"""Return the commands of a ```console block: each ``$ `` line and its ``\`` continuations."""
     commands, current = [], None
     for line in text.splitlines():
         if current is not None:
@@ -232,7 +232,9 @@ def test_workspace_commands_are_the_ones_test_workspace_runs():
     named = set(re.findall(r"doc_has\('([^']*)'\)", source))
     for line in command_lines('docs/workspace.md'):
         node_block = line.startswith(('lqgame-', 'export PARAMS=', 'lqgame domain -- bash -c'))
-        assert line in named or node_block, f'docs/workspace.md: {line!r} is not run by test_workspace.py'
+        assert (
+            line in named or node_block
+        ), f'docs/workspace.md: {line!r} is not run by test_workspace.py'
 
 
 def _options(parser, prefix):
@@ -267,7 +269,7 @@ def test_every_cli_option_is_in_the_reference():
 
 
 def test_readme_python_blocks_run(tmp_path, monkeypatch):
-    """The README's ```python blocks run as printed (in a temporary directory with the shipped configs)."""
+    """The README's ```python blocks run as printed (in a temporary directory with the configs)."""
     code = [text for _n, lang, text in blocks('README.md') if lang == 'python']
     assert code, 'README.md shows no Python'
     (tmp_path / 'config').symlink_to(ROOT / 'config')

@@ -19,7 +19,7 @@ STAGES = 30
 
 
 def _rows(spec):
-    """What the runtime records for each cell, computed by the core (recorded = simulate_noisy)."""
+    """Compute by the core what the runtime records for each cell (recorded = simulate_noisy)."""
     game0 = load_game(spec.game)
     rows = []
     for c in cells(spec):

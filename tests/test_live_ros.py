@@ -109,8 +109,10 @@ def final_costs(lines):
 @pytest.fixture(scope='module')
 def served_run(tmp_path_factory):
     """
-    ``lqgame run config/paper_example.yaml --stages 200 --rate 20 --foxglove 127.0.0.1:PORT``
-    with a client connected from the start; ``(recording, client lines, run JSON)``.
+    Return ``(recording, client lines, run JSON)`` of a run served to a client.
+
+    ``lqgame run config/paper_example.yaml --stages 200 --rate 20 --foxglove
+    127.0.0.1:PORT`` with a client connected from the start.
     """
     tmp = tmp_path_factory.mktemp('served')
     port = free_port()

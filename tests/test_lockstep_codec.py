@@ -151,10 +151,12 @@ PLAYER_SCRIPT = textwrap.dedent("""
     x0 = np.asarray(game.require_x0(), dtype=float)
 
     def typed(t, x, nanosec=0, sender='plant', labels=names):
-        # what rclpy makes of the same message: other bytes, the same content (the MAC from our codec)
+        # what rclpy makes of the same message: other bytes, the same content
+        # (the MAC from our codec)
         from lqgame_ros.protocol.auth import vector_mac
         from lqgame_ros.protocol.codec import frame_id
-        mac = vector_mac(key, wire.STATE_TOPIC, 'rtest', sender, t, [float(v) for v in x]) if key else None
+        mac = (vector_mac(key, wire.STATE_TOPIC, 'rtest', sender, t, [float(v) for v in x])
+               if key else None)
         frame = frame_id(sender, 'rtest', mac)
         msg = JointState()
         msg.header.frame_id, msg.name = frame, list(labels)
@@ -162,8 +164,10 @@ PLAYER_SCRIPT = textwrap.dedent("""
         msg.position = [float(v) for v in x]
         return bytes(serialize_message(msg))
 
-    # (stage, values, extra): the same sequence twice, as our bytes (where they can be) and as rclpy's
-    cases = [(1, x0, {}), (2, x0 * 2, {}), (2, x0 * 3, {}), (1, x0, {}), (3, [math.nan, 0.0, 0.0], {}),
+    # (stage, values, extra): the same sequence twice, as our bytes (where they can be) and as
+    # rclpy's
+    cases = [(1, x0, {}), (2, x0 * 2, {}), (2, x0 * 3, {}), (1, x0, {}),
+             (3, [math.nan, 0.0, 0.0], {}),
              (3, x0, {'nanosec': 5}), (5, x0, {}), (4, x0, {}), (11, x0, {}), (0, x0, {}),
              (6, x0, {'sender': 'rogue'}), (6, list(x0) + [1.0], {}), (6, x0, {})]
     out = {}
@@ -247,12 +251,14 @@ PLANT_SCRIPT = textwrap.dedent("""
     # (player index, stage, values, extra)
     cases = [(0, 1, [0.5], {}), (0, 1, [0.7], {}), (1, 2, [0.1], {}), (1, 1, [math.inf], {}),
              (1, 1, [0.25, 1.0], {}), (1, 1, [0.2], {'sender': 'p1'}), (1, 1, [0.25], {}),
-             (0, 2, [-0.5], {}), (1, 2, [0.75], {}), (0, 3, [1.0], {'labels': ['u']}), (0, 3, [1.0], {}),
+             (0, 2, [-0.5], {}), (1, 2, [0.75], {}), (0, 3, [1.0], {'labels': ['u']}),
+             (0, 3, [1.0], {}),
              (1, 3, [2.0], {})]
     out = {}
     with isolated_domain():
         for kind in ('codec', 'typed'):
-            args = ['--ros-args', '-p', f'game_file:={game_file}', '-p', 'stages:=3', '-p', 'run_id:=rtest']
+            args = ['--ros-args', '-p', f'game_file:={game_file}', '-p', 'stages:=3',
+                    '-p', 'run_id:=rtest']
             if key:
                 kf = os.path.join(tempfile.mkdtemp(), 'key.hex')
                 write_key_file(kf, key)
@@ -260,10 +266,13 @@ PLANT_SCRIPT = textwrap.dedent("""
             rclpy.init(args=args)
             node = PlantNode()
             names, ls = node.game.names, node.lockstep
-            codecs = [VectorCodec(wire.control_topic(n), n, 'rtest', [f'{n}.u1'], key) for n in names]
+            codecs = [VectorCodec(wire.control_topic(n), n, 'rtest', [f'{n}.u1'], key)
+                      for n in names]
             published = []
-            node.out.state_pub.publish = lambda data: published.append(['x'] + list(wire.decode_vector(data)))
-            node.out.output_pub.publish = lambda data: published.append(['y'] + list(wire.decode_vector(data)))
+            node.out.state_pub.publish = lambda data: published.append(
+                ['x'] + list(wire.decode_vector(data)))
+            node.out.output_pub.publish = lambda data: published.append(
+                ['y'] + list(wire.decode_vector(data)))
             node.out.status_pub.publish = lambda msg: None
             node.hellos = {n: 20 for n in names}
             ls.start()
@@ -273,7 +282,8 @@ PLANT_SCRIPT = textwrap.dedent("""
                 data = codecs[i].encode(t, u) if own else typed(names[i], t, u, **extra)
                 node._on_control(i, data)
                 trace.append([ls.t, ls.completed, node.rejections.total])
-            out[kind] = {'trace': trace, 'published': published, 'rejected': node.rejections.counts,
+            out[kind] = {'trace': trace, 'published': published,
+                         'rejected': node.rejections.counts,
                          'cost': ls.costs().tolist(), 'x': ls.x.tolist(), 'outcome': ls.outcome}
             node.destroy_node()
             rclpy.shutdown()

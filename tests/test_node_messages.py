@@ -45,9 +45,12 @@ def _wait_for(log, text, timeout):
 
 
 def test_no_plant_message_names_the_domain_and_the_discovery_range():
-    assert no_plant_message(30, {'ROS_DOMAIN_ID': '17', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}) == (
+    assert no_plant_message(
+        30, {'ROS_DOMAIN_ID': '17', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    ) == (
         'no plant seen on /lqgame/state after 30 s (ROS_DOMAIN_ID 17, discovery LOCALHOST)'
-        + NO_PLANT_HINT)
+        + NO_PLANT_HINT
+    )
     assert no_plant_message(2.5, {}) == (
         'no plant seen on /lqgame/state after 2.5 s (ROS_DOMAIN_ID 0 (unset), discovery unset)'
         + NO_PLANT_HINT)
@@ -133,9 +136,27 @@ def test_player_names_the_solver_failure_and_what_may_help(tmp_path):
     The core's reason plus the CLI's solver hint.
     """
     game = tmp_path / 'diverges.yaml'
-    game.write_text(yaml.safe_dump({'name': 'diverges', 'A': [[2.0]], 'C': [[1.0]], 'x0': [1.0], 'players': [
-        {'name': 'p1', 'B': [[0.0]], 'D': [[0.0]], 'Q': [[1.0]], 'R': {'p1': 1.0}, 'discount': 1.0,
-         'horizon': 'inf'}]}))
+    game.write_text(
+        yaml.safe_dump(
+            {
+                'name': 'diverges',
+                'A': [[2.0]],
+                'C': [[1.0]],
+                'x0': [1.0],
+                'players': [
+                    {
+                        'name': 'p1',
+                        'B': [[0.0]],
+                        'D': [[0.0]],
+                        'Q': [[1.0]],
+                        'R': {'p1': 1.0},
+                        'discount': 1.0,
+                        'horizon': 'inf',
+                    }
+                ],
+            }
+        )
+    )
     with allocate_domain() as lease:
         env = child_env(lease.domain_id, log_dir=tmp_path)
         proc = subprocess.run([PY, '-m', 'lqgame_ros.cli', 'node', 'player', '--ros-args', '-p',
@@ -188,4 +209,6 @@ def test_executor_texts_name_the_events_executor_as_the_default(capsys):
     assert "--executor {single,events} nodes' rclpy executor: events (the default:" in text
     assert 'single (default)' not in text
     doc = ' '.join(RunConfig.__doc__.split())
-    assert "(default: ``LQGAME_EXECUTOR`` if set, else 'events'" in doc and "or 'single')" not in doc
+    assert (
+        "(default: ``LQGAME_EXECUTOR`` if set, else 'events'" in doc and "or 'single')" not in doc
+    )

@@ -1,6 +1,4 @@
-"""
-`lqgame plot horizons --game` and `lqgame plot mismatch`: the figures draw the core's numbers.
-"""
+"""`lqgame plot horizons --game` and `lqgame plot mismatch`: the figures draw the core's data."""
 
 import json
 

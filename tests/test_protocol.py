@@ -25,7 +25,14 @@ from lqgame_ros.protocol.auth import (KeyFileError, read_key_file, sign_json, sp
                                       verify_json, write_key_file)
 from lqgame_ros.protocol.checks import REASONS, Rejections, Stream, StreamBytes, check_vector
 from lqgame_ros.protocol.codec import VectorCodec, frame_id, labels, parse_frame
-from lqgame_ros.protocol.events import Refused, RunBinding, event_text, game_digest, json_text, read_json
+from lqgame_ros.protocol.events import (
+    Refused,
+    RunBinding,
+    event_text,
+    game_digest,
+    json_text,
+    read_json,
+)
 
 PAPER = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'config',
                      'paper_example.yaml')
@@ -216,8 +223,9 @@ def test_read_json_refusals():
 
 
 def test_json_text_carries_inf_as_a_string():
-    assert json.loads(json_text({'horizon': math.inf, 'x': np.array([1.0, 2.0])}, wire.HELLO_TOPIC)) == {
-        'horizon': 'inf', 'x': [1.0, 2.0]}
+    assert json.loads(
+        json_text({'horizon': math.inf, 'x': np.array([1.0, 2.0])}, wire.HELLO_TOPIC)
+    ) == {'horizon': 'inf', 'x': [1.0, 2.0]}
 
 
 def test_run_binding():

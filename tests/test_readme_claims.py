@@ -84,8 +84,11 @@ def test_sweep_sentence(capsys):
     limit_cost = data['limit']['p1']['cost']
     assert printed(limit, limit_cost)
     shown = [f'{c:.6f}' for c in cost]
-    first = next(T for T, text in zip(hs, shown) if all(s == f'{limit_cost:.6f}'
-                                                         for s in shown[hs.index(T):]))
+    first = next(
+        T
+        for T, text in zip(hs, shown)
+        if all(s == f'{limit_cost:.6f}' for s in shown[hs.index(T):])
+    )
     assert first == int(settles)
     eps = data['epsilon']
     assert printed(eps_first, eps[0])
@@ -124,7 +127,9 @@ def test_heatmap_sentence():
         r'to NUM at T\^1 = 1 and any longer T\^2, against NUM to NUM once both horizons reach 8; '
         r'epsilon falls below 1e-6 once both reach NUM \(NUM at NUM\)')
     game, S = load_game(PAPER), int(stages)
-    assert f'{_recorded(game, 1, 1, S)[0]:.0f}' == j11 and f'{_recorded(game, 1, 2, S)[0]:.0f}' == j12
+    assert (
+        f'{_recorded(game, 1, 1, S)[0]:.0f}' == j11 and f'{_recorded(game, 1, 2, S)[0]:.0f}' == j12
+    )
     grid = (1, 2, 3, 5, 8, 13, 20)   # the heatmap's horizons (docs/img/paper_grid.yaml)
     assert all(float(lo) <= _recorded(game, 1, T2, S)[0] <= float(hi) for T2 in grid[2:])
     assert all(float(low) <= _recorded(game, T1, T2, S)[0] <= float(high)

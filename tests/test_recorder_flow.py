@@ -50,7 +50,9 @@ def test_plant_waits_for_a_stopped_recorder_and_the_recording_loses_nothing(tmp_
                     last, since = stage, time.monotonic()
                 elif stage > stopped_at and time.monotonic() - since > 2.0:
                     break
-                assert time.monotonic() < deadline and stage < S, 'the plant never held for the recorder'
+                assert (
+                    time.monotonic() < deadline and stage < S
+                ), 'the plant never held for the recorder'
         finally:
             os.kill(pid, signal.SIGCONT)
         res = launch.wait(timeout=90)
@@ -90,7 +92,9 @@ def test_plant_goes_on_alone_when_the_recorder_makes_no_progress(tmp_path):
             # the plant gives up waiting after timeout_s without progress
             deadline = time.monotonic() + 30
             while 'going on without waiting for it' not in plant_log.read_text(errors='replace'):
-                assert time.monotonic() < deadline, 'the plant kept waiting for the stopped recorder'
+                assert (
+                    time.monotonic() < deadline
+                ), 'the plant kept waiting for the stopped recorder'
                 time.sleep(0.05)
         finally:
             os.kill(pid, signal.SIGCONT)

@@ -57,7 +57,11 @@ def test_stopped_player_resumes_no_stage_twice_or_out_of_order(tmp_path):
             os.kill(pid, signal.SIGCONT)
         res = launch.wait(timeout=60)
     assert_gone(res.nodes.values())
-    assert res.outcome == 'completed_with_faults' and res.stages == S and res.returncode == wire.EXIT_FAULTS
+    assert (
+        res.outcome == 'completed_with_faults'
+        and res.stages == S
+        and res.returncode == wire.EXIT_FAULTS
+    )
     assert all(code == 0 for name, code in res.exit_codes.items() if name
                != 'lqgame_plant'), res.exit_codes
     assert all(f['policy'] == 'zero' and f['applied'] == [0.0] and f['reason'] == 'timeout'
@@ -217,9 +221,20 @@ def test_malformed_game_message_is_named(tmp_path, monkeypatch):
     with allocate_domain() as lease, TestNode('fake_plant', lease.domain_id, monkeypatch,
                                               wait=0) as fake:
         fake.node.create_publisher(String, wire.GAME_TOPIC, LATCHED_QOS).publish(String(data=bad))
-        fake.node.create_publisher(String, wire.STATUS_TOPIC, STATUS_QOS).publish(String(data=event_text(
-            'waiting', 'rfake', wire.STATUS_TOPIC, players=['p1'], stages=5, control_subscribers=1,
-            recorder=False, game_sha256=game_digest(bad))))
+        fake.node.create_publisher(String, wire.STATUS_TOPIC, STATUS_QOS).publish(
+            String(
+                data=event_text(
+                    'waiting',
+                    'rfake',
+                    wire.STATUS_TOPIC,
+                    players=['p1'],
+                    stages=5,
+                    control_subscribers=1,
+                    recorder=False,
+                    game_sha256=game_digest(bad),
+                )
+            )
+        )
         proc = fake.popen([PY, '-m', 'lqgame_ros.runtime.player', '--ros-args', '-p',
                            'player:=p1'],
                           env=child_env(lease.domain_id, log_dir=tmp_path), stdout=subprocess.PIPE,

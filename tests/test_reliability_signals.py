@@ -48,7 +48,7 @@ def children_of_launcher(launcher_pid):
 
 
 def assert_finalised(bag):
-    """Return the recording (if the recorder got as far as creating it) is whole and rosbags reads all of it."""
+    """Assert the recording (if the recorder created it) is whole and rosbags reads all of it."""
     if not (bag.exists() and any(bag.glob('*.mcap'))):
         return None
     reader = open_bag(bag)

@@ -51,7 +51,7 @@ GARBAGE = [b'\x00\x01\x00\x00' + b'\xff' * 16, b'\x00\x01\x00\x00\x05\x00\x00\x0
 
 
 def bad_states(t, run):
-    """``(reason, stage, nanosec, frame_id, names, position)`` sent once the players answered x_t."""
+    """``(reason, stage, nanosec, frame_id, names, position)`` sent once the players answer x_t."""
     plant = f'plant@{run}'
     cases = [('size', t + 1, 0, plant, X, [0.5, -0.5]),
              ('non-finite', t + 1, 0, plant, X, [math.nan, 0.0, 0.0]),
@@ -151,8 +151,9 @@ def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkey
     assert_gone(list(res.nodes.values()) + [remote.pid])
     assert remote.returncode in (0, -signal.SIGTERM, wire.EXIT_INTERRUPTED), remote.returncode
     assert len(attacked) >= 10, f'the rogue followed {len(attacked)} stages only'
-    assert len(
-        reached_p2) >= 3, f'the rogue reached p2 at {len(reached_p2)} of its {len(attacked)} attacks only'
+    assert (
+        len(reached_p2) >= 3
+    ), f'the rogue reached p2 at {len(reached_p2)} of its {len(attacked)} attacks only'
 
     # nothing crashed, the run is exact
     assert res.ok and res.stages == S, (res.errors, res.faults, res.logs)
@@ -182,8 +183,9 @@ def test_malformed_states_are_rejected_named_and_never_answered(tmp_path, monkey
                              text), \
                 (name, reason)
         lines = text.count('rejected a state message')
-        assert lines <= len(
-            PLAYER_REASONS) + elapsed / 5 + 2, f'{name}: {lines} rejection lines in {elapsed:.0f} s'
+        assert (
+            lines <= len(PLAYER_REASONS) + elapsed / 5 + 2
+        ), f'{name}: {lines} rejection lines in {elapsed:.0f} s'
         assert sum(counts.values()) > lines
 
     # the recording: the plant's states (each stage once, first) and the stale copies only; each

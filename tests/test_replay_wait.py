@@ -68,7 +68,11 @@ def test_the_notice_comes_while_it_waits(tmp_path):
                 proc.communicate()
     assert_gone([proc.pid])
     assert waiting, line
-    assert line == f'lqgame replay: waiting for 1 subscriber on {wire.STATE_TOPIC} (with no time limit); {SKIP}\n'
+    assert (
+        line
+        == f'lqgame replay: waiting for 1 subscriber on {wire.STATE_TOPIC} '
+        f'(with no time limit); {SKIP}\n'
+    )
 
 
 def test_a_bounded_wait_says_so_then_replays(tmp_path):

@@ -207,7 +207,9 @@ def test_nodes_of_one_container_do_not_wait_for_each_other(monkeypatch):
                                          STREAM_QOS)
             deadline = time.monotonic() + 30
             while min(n.count_subscribers(wire.STATE_TOPIC) for n in (plant, recorder, alone)) < 3:
-                assert time.monotonic() < deadline, 'the graph never showed the three subscriptions'
+                assert (
+                    time.monotonic() < deadline
+                ), 'the graph never showed the three subscriptions'
                 time.sleep(0.05)
             assert plant.readers_elsewhere(wire.STATE_TOPIC) == 1  # p2 only
             assert recorder.readers_elsewhere(wire.STATE_TOPIC) == 1

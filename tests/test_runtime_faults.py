@@ -122,7 +122,11 @@ def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
         os.kill(launch.nodes['lqgame_player_p2'], signal.SIGKILL)
         res = launch.wait(timeout=60)
     assert_gone(res.nodes.values())
-    assert res.outcome == 'completed_with_faults' and res.returncode == wire.EXIT_FAULTS and not res.ok
+    assert (
+        res.outcome == 'completed_with_faults'
+        and res.returncode == wire.EXIT_FAULTS
+        and not res.ok
+    )
     assert res.stages == stages
     held = [f for f in res.faults if f['player'] == 'p2']
     assert held and all(f['reason'] == 'late' and f['policy'] == 'hold' for f in held)
@@ -275,9 +279,10 @@ def test_bad_node_parameters_exit_2(node, params, message, tmp_path):
 @pytest.mark.parametrize('node', ['plant', 'player', 'recorder'])
 def test_node_help_lists_every_parameter(node):
     module = importlib.import_module(f'lqgame_ros.runtime.{node}')
-    for argv in ([PY, '-m', f'lqgame_ros.runtime.{node}', '--help'], [PY, '-m', 'lqgame_ros.cli',
-                                                                      'node', node,
-                                                                       '--help']):
+    for argv in (
+        [PY, '-m', f'lqgame_ros.runtime.{node}', '--help'],
+        [PY, '-m', 'lqgame_ros.cli', 'node', node, '--help'],
+    ):
         proc = subprocess.run(argv, capture_output=True, text=True, timeout=50)
         assert proc.returncode == 0 and proc.stderr == '', proc.stderr
         lines = proc.stdout.splitlines()

@@ -221,6 +221,8 @@ def _spawn(module, name, params, env, log_dir):
 @pytest.mark.parametrize('b_names', ['p', 'b'], ids=['B-players-p1-p3', 'B-players-b1-b3'])
 def test_recorder_records_only_its_run_although_another_plant_came_first(tmp_path, b_names):
     """
+    The recorder records only its run A, although plant B came first.
+
     Plant B (three players, run rB) is up and its latched game has reached the recorder before
     plant A (the paper example, run rA, the recorder's run) starts. The recording holds A's game
     only (also in its metadata, and only A's players' control topics), A's status events only, and

@@ -150,6 +150,8 @@ def _synthetic_bag(path, stages):
 @pytest.mark.timeout(240)
 def test_fast_replay_loses_nothing_for_a_contract_qos_subscriber(tmp_path):
     """
+    A fast replay loses nothing for a subscriber with the contract's QoS.
+
     ``--rate 0`` of 4 x 3000 messages to a subscriber in another process with the contract's
     stream QoS (reliable, keep_last 1000). Without flow control the burst overran its history (it
     lost about half of a 4 x 5000 recording, every time); with it every message arrives.

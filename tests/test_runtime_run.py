@@ -76,7 +76,9 @@ def test_paper_example_end_to_end(paper_run):
                               'lqgame_player_p2'}
     assert len(set(res.nodes.values())) == 4 and os.getpid() not in res.nodes.values()
     assert all(code == 0 for code in res.exit_codes.values())
-    assert res.cost_source == 'recording' and res.stages_per_second > 0 and 1 <= res.domain_id <= 101
+    assert (
+        res.cost_source == 'recording' and res.stages_per_second > 0 and 1 <= res.domain_id <= 101
+    )
     game = load(PAPER).with_horizons(PAPER_H)
     check_recorded_run(res.record, game, PAPER_H, 60)
     ev = evaluate(res.record)
@@ -203,7 +205,7 @@ def test_concurrent_runs_use_different_domains():
 @pytest.mark.ros
 @pytest.mark.timeout(120)
 def test_nodes_by_hand_with_the_params_file(tmp_path):
-    """Each node started like ``ros2 run`` with ``--params-file config/paper_example.params.yaml``."""
+    """Each node started like ``ros2 run``, ``--params-file config/paper_example.params.yaml``."""
     import subprocess
 
     from runtime_helpers import PY, ROOT
@@ -331,8 +333,10 @@ def test_a_node_failing_at_start_up_ends_the_run_with_its_own_error(tmp_path, mo
 @pytest.mark.timeout(120)
 def test_external_player_is_told_the_domain_before_the_wait(tmp_path):
     """
-    With --external-player, the launcher prints its ROS_DOMAIN_ID and the command for the player as soon
-    as it has its lease; that command, run as printed, plays the run to the end.
+    With --external-player, the launcher prints its domain and the player's command at once.
+
+    It prints its ROS_DOMAIN_ID and the command for the player as soon as it
+    has its lease; that command, run as printed, plays the run to the end.
     """
     import shlex
     import subprocess

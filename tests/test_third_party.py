@@ -55,7 +55,7 @@ def _env():
 @contextmanager
 def processes(tmp_path):
     """
-    Start processes (``start(name, argv)``) with logs in ``tmp_path``.
+    Yield ``start(name, argv)``, which starts a process with its log in ``tmp_path``.
 
     None survives the block.
     """
@@ -230,7 +230,6 @@ def test_our_plant_and_player_with_project_recorder(tmp_path):
         }
         _wait_all(procs, tmp_path)
     _check_recording(bag, True)
-
 
 
 def _run_with_forged_hellos(tmp_path):

@@ -108,7 +108,9 @@ def sourced_env(ws, env, *lines):
 
 def run(args, cwd, env, timeout=600):
     proc = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
-    assert proc.returncode == 0, f'{args}: exit {proc.returncode}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}'
+    assert (
+        proc.returncode == 0
+    ), f'{args}: exit {proc.returncode}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}'
     return proc
 
 
@@ -187,8 +189,12 @@ def test_installed_nodes_with_the_installed_params_file_from_any_directory(works
     block = next(b for b in doc_blocks() if any('lqgame-plant' in line for line in b))
     setup = [line for line in block if line.startswith('export PARAMS=')]
     assert len(setup) == 1 and block[1].startswith('lqgame domain -- bash -c')
-    assert [line.split()[0] for line in block[1:]] == ['lqgame', 'lqgame-player', 'lqgame-player',
-                                                     'lqgame-plant']
+    assert [line.split()[0] for line in block[1:]] == [
+        'lqgame',
+        'lqgame-player',
+        'lqgame-player',
+        'lqgame-plant',
+    ]
     path_line = doc_has('export PATH=$PWD/install/lqgame_ros/lib/lqgame_ros:$PATH')
     ws, env = workspace
     shell = sourced_env(ws, env, path_line, *setup)

@@ -12,6 +12,7 @@ from . import analysis, core, experiments, live, protocol, ros, startup
 
 __all__ = ['main', 'SECTIONS']
 
+
 def _markdown(rows, meta):
     load = meta.get('load_average')
     out = [f'Benchmarks, {meta["date"]}, {meta["cpu"]}, numpy {meta["numpy"]}'
@@ -72,7 +73,8 @@ def main(argv=None):
         start = len(rows)
         try:
             fn(rows, **(quick.get(name, {}) if args.quick else {}))
-        except Exception as err:  # noqa: BLE001 - one failed section must not lose the others' figures
+        # one failed section must not lose the others' figures
+        except Exception as err:  # noqa: BLE001
             rows.append(dict(section=name, case='failed', ours_us=np.nan, reference_us=np.nan,
                              ratio=np.nan,
                              note=f'{type(err).__name__}: {err}'[:300]))

@@ -255,7 +255,7 @@ players:
     Q: [[1.0, 0.0], [0.0, 0.0]] # p x p, symmetric positive semidefinite
     R: {{p1: 1.0, p2: 0.1}}       # R^{{1j}}: m_j x m_j; a bare number is 1x1; missing j means 0
     discount: 0.95              # in (0, 1]
-    reference: [0.5, 0.0]       # constant l^1, or {{sequence: [[..], [..]]}} held at its last value
+    reference: [0.5, 0.0]       # constant l^1, or {{sequence: [[..], [..]]}} (last one held)
     horizon: 10                 # T^1, or inf for the limiting FNE gain
   - name: p2
     B: [[0.0], [1.0]]
@@ -324,7 +324,7 @@ class Parser(argparse.ArgumentParser):
         return super().parse_known_args(args, namespace)
 
     def misspelt_option(self):
-        """``did you mean --horizon?`` for the first ``--word`` given that is no option of this parser."""
+        """Return ``did you mean --horizon?`` for the first ``--word`` that is no option here."""
         options = [o for a in self._actions for o in a.option_strings]
         commands = getattr(self, 'commands', None)
         for word in getattr(self, '_seen', ()):
@@ -357,7 +357,7 @@ class Parser(argparse.ArgumentParser):
 
 
 def _unknown_options(parser, args, extras):
-    """``unrecognized arguments: --horizn 3; did you mean --horizon?`` through the command's parser."""
+    """Report ``unrecognized arguments: --horizn 3; did you mean --horizon?`` (the command's)."""
     sub = parser.commands.choices.get(getattr(args, 'command', None), parser)
     sub.error(with_hint(f'unrecognized arguments: {" ".join(extras)}', sub.misspelt_option()))
 
@@ -474,4 +474,3 @@ def main(argv=None):
               f'{with_hint(str(err), solver_hint(str(err)))}',
               file=sys.stderr)
         return EXIT_FAILURE
-

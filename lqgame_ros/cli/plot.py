@@ -49,7 +49,8 @@ def _write(args, fig, path, summary, lines):
         save(fig, path)
     except OSError as err:
         raise GameError('--output', f'cannot write {path!r}: {err.strerror or err}',
-                        'check that its directory is writable, or choose another --output') from None
+                        'check that its directory is writable, or choose another --output'
+                        ) from None
     emit(args, {'output': path, **summary}, lambda: '\n'.join([f'wrote {path}'] + lines))
     return 0
 

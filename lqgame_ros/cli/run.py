@@ -139,7 +139,7 @@ def run_fault_lines(faults, exit_codes=None, external=(), logs=None):
 
 def _announce(args):
     """
-    What ``lqgame run`` says once it has leased its domain.
+    Say what ``lqgame run`` says once it has leased its domain.
 
     The id, and how to start external players.
     """
@@ -390,11 +390,11 @@ def cmd_replay(args):
     from ..runtime.replay import replay
     if args.rate < 0 or not math.isfinite(args.rate):
         raise UsageError('--rate', f'must be >= 0, got {args.rate}',
-                        '0 replays as fast as possible, 1 at the recorded speed')
+                         '0 replays as fast as possible, 1 at the recorded speed')
     if args.window < 0:
         raise UsageError('--window', f'must be >= 0, got {args.window}',
-                        'it counts messages between waits for acknowledgements, e.g. --window 100 '
-                        '(0: no flow control)')
+                         'it counts messages between waits for acknowledgements, '
+                         'e.g. --window 100 (0: no flow control)')
     if args.foxglove is not None:
         return _replay_foxglove(args)
     if args.domain_id is not None:

@@ -1,6 +1,4 @@
-"""
-Small helpers shared by every CLI command: JSON output, error exits, option parsing.
-"""
+"""Small helpers shared by every CLI command: JSON output, error exits, option parsing."""
 
 import json
 import math

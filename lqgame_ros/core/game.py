@@ -735,9 +735,9 @@ def make_game(A, C, players, x0=None, name='game', source=None):
                     sizes=f'D is p x m with p = {p} (rows of C) and m = {m} '
                           f'(columns of {where}.B)')
         Q = parse_symmetric(raw['Q'], f'{where}.Q', p, 'psd',
-                       sizes=f'Q is p x p with p = {p} outputs (rows of C)',
-                       hint='an output cost needs every eigenvalue >= 0, e.g. a diagonal with '
-                            'entries >= 0')
+                            sizes=f'Q is p x p with p = {p} outputs (rows of C)',
+                            hint='an output cost needs every eigenvalue >= 0, '
+                                 'e.g. a diagonal with entries >= 0')
         built.append(dict(name=names[k], B=B, D=D, Q=Q))
     ms = [b['B'].shape[1] for b in built]
     listing = 'the game has ' + ', '.join(names)

@@ -38,7 +38,8 @@ from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
 from .errors import GameError, SolverError
 from .riccati import affine_maps, backward_steps
 from .closedloop import StackedProfile
-from .strategy import FiniteHorizonStrategy, own_offset_maps, closed_loop_costs, sweep as horizon_sweep
+from .strategy import (FiniteHorizonStrategy, own_offset_maps, closed_loop_costs,
+                       sweep as horizon_sweep)
 
 __all__ = ['BestResponse', 'PlayerGap', 'NashGap', 'GapSweep', 'nash_gap', 'best_response',
            'gap_sweep',
@@ -243,14 +244,14 @@ def _problem(game, strategy, i, t):
     o = np.asarray(strategy.offsets(t), dtype=float)
     # the others' rows, player i's zeroed
     Ko, oo = K * ~own[:, None], o * ~own
-    l = game.references(t, 1)[0][i]
+    ref = game.references(t, 1)[0][i]
     Ab = np.zeros((n + 1, n + 1))
     Ab[:n, :n] = game.A + game.B @ Ko
     Ab[:n, n] = game.B @ oo
     Ab[n, n] = 1.0
     Bb = np.zeros((n + 1, int(own.sum())))
     Bb[:n] = game.B[:, sl]
-    Cb = np.hstack([game.C + game.D @ Ko, (game.D @ oo - l)[:, None]])
+    Cb = np.hstack([game.C + game.D @ Ko, (game.D @ oo - ref)[:, None]])
     Uo = np.hstack([Ko, oo[:, None]])
     Qi, Di = game.Q[i], game.D[:, sl]
     Qb = Cb.T @ Qi @ Cb + Uo.T @ game.Rblk[i] @ Uo
@@ -397,7 +398,11 @@ def _best_response(game, strategy, i):
 
 
 def _advantage(game, strategy, i, br, Hs, H_tail, x):
-    """``J~^i - BR^i`` as the discounted sum of ``1/2 (u - u*)' H (u - u*)`` along the profile's trajectory."""
+    """
+    Return ``J~^i - BR^i`` as a discounted sum along the profile's trajectory.
+
+    The sum is of ``1/2 (u - u*)' H (u - u*)``.
+    """
     n = game.n
     dlt = game.delta[i]
     ts = br.from_stage
@@ -489,7 +494,8 @@ def nash_gap(game, horizons=None, x0=None, limit=None, strategy=None, cost=None)
             if not abs(diff - gap) <= CONSISTENCY_RTOL * scale:
                 raise SolverError(f'{_who(game, i)}: J~ - BR = {diff:.6g} but the advantage sum '
                                   'gives '
-                                  f'{gap:.6g}; the problem is too ill-conditioned for an exact gap')
+                                  f'{gap:.6g}; the problem is too ill-conditioned for an '
+                                  'exact gap')
         players.append(PlayerGap(name=game.names[i], horizon=strategy.horizons[i],
                                  cost=float(cost[i]),
                                  best_response_cost=br_cost, gap=float(gap), best_response=br))

@@ -211,12 +211,12 @@ def _dynamics(masks, first, start):
             if masks[i][prof]:
                 continue
             new = list(prof)
-            new[i] = int(first[i][prof[:i] + prof[i + 1 :]])
+            new[i] = int(first[i][prof[:i] + prof[i + 1:]])
             prof = tuple(new)
             moved = True
             if prof in seen:
                 path.append(prof)
-                return path, 'cycle', path[seen[prof] : -1]
+                return path, 'cycle', path[seen[prof]:-1]
             seen[prof] = len(path)
             path.append(prof)
         if not moved:

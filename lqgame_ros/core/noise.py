@@ -126,7 +126,7 @@ def parse_noise(value, n, where='noise'):
     if arr.ndim == 2:
         cov = parse_symmetric(arr, where, n, 'psd',
                               sizes=f'a covariance is n x n with n = {n} states',
-                         hint='a covariance needs every eigenvalue >= 0')
+                              hint='a covariance needs every eigenvalue >= 0')
         return _from_cov(cov)
     raise GameError(where, f'{arr.size} numbers fit none of its forms for n = {n} states',
                     f'give {FORMS}')

@@ -365,7 +365,7 @@ class RosEnv:
 
 def ros_env(domain_id, network=False):
     """
-    What to set and unset in an environment to use ROS domain ``domain_id``.
+    Return what to set and unset in an environment to use ROS domain ``domain_id``.
 
     ``ROS_DOMAIN_ID``, and ``ROS_AUTOMATIC_DISCOVERY_RANGE`` = ``LOCALHOST``
     (this host only) or ``SUBNET`` (``network=True``, players on other
@@ -524,10 +524,10 @@ FORWARDED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUI
 
 
 def _terminal_foreground():
-    """
+    r"""
     Return True if this process's group is its terminal's foreground group.
 
-    Then a Ctrl-C (SIGINT) or Ctrl-\\ (SIGQUIT) typed at the terminal reaches
+    Then a Ctrl-C (SIGINT) or Ctrl-\ (SIGQUIT) typed at the terminal reaches
     every process of the group, the command included, and must not be sent
     to it a second time.
     """

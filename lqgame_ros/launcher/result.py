@@ -208,7 +208,8 @@ def assemble_result(launch, errors, interrupted=False):
         outcome = 'interrupted'
     elif launch.failure:
         outcome = 'failed'
-    ok = plant_code == 0 and outcome == 'completed' and not faults and not errors and not interrupted
+    ok = (plant_code == 0 and outcome == 'completed' and not faults and not errors
+          and not interrupted)
     if ok:
         returncode = 0
     elif interrupted:

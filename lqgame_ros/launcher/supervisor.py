@@ -270,7 +270,7 @@ class Launch:
 
     def _check(self):
         """
-        What the players will solve, solved here first.
+        Solve here first what the players will solve.
 
         a failure is reported before any process starts.
         """

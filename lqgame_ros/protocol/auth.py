@@ -102,7 +102,8 @@ def read_key_file(path, field='key_file'):
                            'check the path and its permissions') from None
     if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
         raise KeyFileError(field,
-                           f'{path}: readable by other users (mode {stat.S_IMODE(st.st_mode):04o})',
+                           f'{path}: readable by other users '
+                           f'(mode {stat.S_IMODE(st.st_mode):04o})',
                            f'chmod 600 {path}')
     if not re.fullmatch(r'[0-9a-fA-F]{%d}' % (2 * KEY_BYTES), text):
         raise KeyFileError(field, f'{path}: not a key (expected {2 * KEY_BYTES} hex digits)',

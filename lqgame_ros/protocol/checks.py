@@ -92,7 +92,8 @@ def check_vector(stream, stage, nanosec, frame, names, position,
     """
     sender, run, mac = parse_frame(frame)
     if run is None:
-        return 'untagged', f'frame_id {frame[:60]!r} has no @<run id> (run {stream.run_id} tags every vector)'
+        return 'untagged', (f'frame_id {frame[:60]!r} has no @<run id> '
+                            f'(run {stream.run_id} tags every vector)')
     if run != stream.run_id:
         return 'run', f'run id {run[:40]!r}, this run is {stream.run_id!r}'
     if sender != stream.sender:
@@ -109,7 +110,8 @@ def check_vector(stream, stage, nanosec, frame, names, position,
         if not good:
             return 'auth', 'wrong MAC (a message not signed with this run\'s key)'
     if nanosec or stage < 1 or (stream.stages is not None and stage > stream.stages):
-        return 'stage', f'stamp {stage}.{nanosec:09d} s is not a stage of this run (1..{stream.stages or "S"})'
+        return 'stage', (f'stamp {stage}.{nanosec:09d} s is not a stage of this run '
+                         f'(1..{stream.stages or "S"})')
     if len(position) != stream.size:
         return 'size', f'{len(position)} values, expected {stream.size}'
     if any(extra):
@@ -117,7 +119,8 @@ def check_vector(stream, stage, nanosec, frame, names, position,
                         '(velocity and effort are empty)')
     if list(names) != list(stream.labels):
         shown = ', '.join(str(n)[:20] for n in list(names)[:stream.size + 1])
-        return 'names', f'labels [{shown}], expected {", ".join(stream.labels[:3])}{", ..." if stream.size > 3 else ""}'
+        more = ', ...' if stream.size > 3 else ''
+        return 'names', f'labels [{shown}], expected {", ".join(stream.labels[:3])}{more}'
     if not all(map(math.isfinite, position)):
         return 'non-finite', 'NaN or inf in the values'
     return None

@@ -17,7 +17,6 @@ Bu + w``) and each player's recorded controls against the finite-horizon
 strategy it declared (``strategy_deviation``).
 """
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -79,7 +78,7 @@ class Evaluation:
 
     def deviates(self, name):
         """
-        Return True if player ``name``'s recorded controls are not those of the strategy it declared.
+        Return True if player ``name``'s recorded controls are not its declared strategy's.
 
         The test is relative: a deviation above :data:`DEVIATION_RTOL` times
         ``1 + max |u^i_t|`` (the strategy's largest control) is not rounding.

@@ -51,7 +51,7 @@ class Sink:
         """Log one line; ``level`` is ``'info'``, ``'warn'`` or ``'error'``."""
 
     def ended(self, outcome):
-        """Be told the run ended (``completed``, ``completed_with_faults`` or ``aborted``)."""
+        """Record that the run ended: ``completed``, ``completed_with_faults`` or ``aborted``."""
 
 
 class Lockstep:

@@ -80,7 +80,7 @@ class Recording:
     malformed: dict = field(default_factory=dict)
 
     def duplicates(self):
-        """topic -> stages that hold more than one candidate."""
+        """Map each topic to its stages that hold more than one candidate."""
         out = {}
         for topic, table in ((wire.STATE_TOPIC, self.states), (wire.OUTPUT_TOPIC, self.outputs),
                              (wire.DISTURBANCE_TOPIC, self.disturbances)):
@@ -342,7 +342,7 @@ def select_stages(rec):
 
 def metadata_horizons(rec):
     """
-    player -> horizon from the recording: metadata, else the start event, else the hellos.
+    Map each player to its horizon: the metadata, else the start event, else the hellos.
 
     ``None`` for players whose horizon it does not say.
     """

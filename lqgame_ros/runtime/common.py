@@ -125,7 +125,7 @@ _HISTORY = {'keep_last': HistoryPolicy.KEEP_LAST, 'keep_all': HistoryPolicy.KEEP
 
 
 def qos_profile(spec):
-    """rclpy QoSProfile of a QoS dict (history, depth, reliability, durability)."""
+    """Return the rclpy QoSProfile of a QoS dict (history, depth, reliability, durability)."""
     return QoSProfile(history=_HISTORY[spec.get('history', 'keep_last')],
                       depth=int(spec.get('depth', 10)),
                       reliability=_RELIABILITY[spec.get('reliability', 'reliable')],
@@ -383,7 +383,8 @@ def parameter_error_text(err):
             name, value, given, expected = found.groups()
             hint = _TYPE_EXAMPLES.get(expected,
                                       'see the node\'s parameters in its module docstring')
-            return f'{name}: expected a {expected}, got {value} ({given}); {hint.format(name=name)}'
+            return (f'{name}: expected a {expected}, got {value} ({given}); '
+                    f'{hint.format(name=name)}')
     return str(err)
 
 
@@ -584,9 +585,8 @@ def help_text(prog, params, summary):
     for p in params:
         default = 'required' if p.required else f'default {p.default!r}'
         lines.append(f'  {p.name:<{width}}  {p.type_name:<6}  {p.description} ({default})')
-    lines += ['', f'example: {prog} --ros-args ' + ' '.join(f'-p {p.name}:={p.example}'
-                                                            for p in params
-                                                         if p.required and p.example)]
+    example = ' '.join(f'-p {p.name}:={p.example}' for p in params if p.required and p.example)
+    lines += ['', f'example: {prog} --ros-args ' + example]
     return '\n'.join(lines).rstrip() + '\n'
 
 
@@ -646,4 +646,3 @@ def leave(code):
         sys.stderr.flush()
         os._exit(code)
     return code
-

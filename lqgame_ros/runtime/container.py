@@ -82,7 +82,7 @@ def read_spec(path):
 
 def parameters(texts):
     """
-    rclpy Parameters of ``{name: text}``, each text read as ``-p name:=text`` is.
+    Return the rclpy Parameters of ``{name: text}``, each read as ``-p name:=text`` is.
 
     YAML; a string if it is not a scalar or a list of them.
     """

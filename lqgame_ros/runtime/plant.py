@@ -512,7 +512,7 @@ class PlantNode(LqgameNode):
 
     # ------------------------------------------------------------------ the end
     def summary(self):
-        """Return the run's JSON summary (the ``result_file``)."""
+        """Build the JSON summary of the run (its ``result_file``)."""
         ls = self.lockstep
         cost = ls.costs()
         out = {'run_id': self.run_id, 'game': self.game.name, 'outcome': ls.outcome,

@@ -353,7 +353,8 @@ class PlayerNode(LqgameNode):
         """
         if self.done_at is None:
             return
-        if self.recorder_expected and not self.recorder_closed and time.monotonic() < self.done_at + 10.0:
+        if (self.recorder_expected and not self.recorder_closed
+                and time.monotonic() < self.done_at + 10.0):
             return
         self.finish(wire.EXIT_OK)
 
@@ -430,9 +431,11 @@ class PlayerNode(LqgameNode):
 
     def _recorder_matched(self):
         """
-        Return the bound run's recorder is ready and its subscription to our controls is known here: the
-        subscriber count alone would also count a second plant's subscription to this player's
-        topic, and the recorder would then miss the first controls.
+        Tell whether the bound run's recorder is ready and known here to subscribe our controls.
+
+        The subscriber count alone would also count a second plant's
+        subscription to this player's topic, and the recorder would then miss
+        the first controls.
         """
         node = self.recorder_ready.get(self.run_id)
         if node is None:
@@ -459,7 +462,8 @@ class PlayerNode(LqgameNode):
         try:
             msg = deserialize_message(data, JointState)
         except RuntimeError:  # rclpy's RMWError: bytes published raw that are no JointState
-            if self.strategy is not None and self.state_stream is not None and not self.binding.done:
+            if (self.strategy is not None and self.state_stream is not None
+                    and not self.binding.done):
                 self._refused('state', 'malformed',
                               f'{len(data)} bytes that are not a sensor_msgs/JointState')
             return

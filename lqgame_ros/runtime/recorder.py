@@ -26,7 +26,6 @@ signal ended the recording first). The bag is finalised on the plant's
 
 import collections
 import json
-import math
 import struct
 import sys
 import time
@@ -65,8 +64,6 @@ PARAMETERS = (
 )
 
 
-
-
 class _RecentStages:
     """
     The stages of the last ``size`` acceptable messages of one topic (bounded memory).
@@ -91,6 +88,7 @@ class _RecentStages:
 
     def __contains__(self, t):
         return t in self._set
+
 
 class RecorderNode(LqgameNode):
     """Records the lqgame topics; ends itself on the plant's 'done' event."""
@@ -487,9 +485,9 @@ class RecorderNode(LqgameNode):
                                                            'outcome': 'interrupted',
                                                            'complete': 'false'})
             self.writer.add_metadata('lqgame_beliefs', dict(self.beliefs))
-            self.writer.add_metadata('lqgame_rejected', {topic: json.dumps(reasons, sort_keys=True)
-                                                         for topic,
-                                                         reasons in self.rejections.counts.items()})
+            rejected = {topic: json.dumps(reasons, sort_keys=True)
+                        for topic, reasons in self.rejections.counts.items()}
+            self.writer.add_metadata('lqgame_rejected', rejected)
             if self.rejections.counts:
                 self.get_logger().warn(
                     f'not recorded (other runs, not the plant\'s): {self._rejected_text()}')

@@ -130,7 +130,11 @@ WAIT_NOTICE_S = 0.5
 
 
 def _waiting_notice(short, count, timeout):
-    """``waiting for 1 subscriber on /a, /b (up to 10 s, then replaying anyway); ...`` with how to skip it."""
+    """
+    Return ``waiting for 1 subscriber on /a, /b (up to 10 s, then replaying anyway); ...``.
+
+    The text ends with how to skip the wait.
+    """
     who = f'{count} subscriber{"" if count == 1 else "s"}'
     until = f'up to {timeout:g} s, then replaying anyway' if timeout > 0 else 'with no time limit'
     return (f'waiting for {who} on {", ".join(short)} ({until}); start the subscribers now, or '
