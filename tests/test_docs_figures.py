@@ -37,10 +37,11 @@ def _results():
 
 
 def test_the_throughput_figures_are_those_of_results_json():
-    rows = [r for r in _results() if r['section'] == '8 experiment throughput']
-    fresh = {r['jobs']: r['runs_per_minute'] for r in rows
-             if not r.get('reuse_players') and 'composed' not in r['case']}
-    composed = [r['runs_per_minute'] for r in rows if 'composed' in r['case']]
+    rows = [r for r in _results() if r['section'] == '8 experiment throughput'
+            and r['case'].startswith('N=2 60 stages recorded, jobs=')]
+    fresh = {r['jobs']: r['runs_per_minute'] for r in rows if r['case'].endswith('fresh players')}
+    composed = [r['runs_per_minute'] for r in rows if r['case'].endswith('composed')]
+    assert sorted(fresh) == [1, 2, 3], rows
     page = (ROOT / 'docs' / 'benchmarks.md').read_text(encoding='utf-8')
     shown = ' / '.join(f'{fresh[j]:.1f}' for j in sorted(fresh))
     assert f'| {shown} a minute ({" / ".join(str(j) for j in sorted(fresh))} at once) |' in page
