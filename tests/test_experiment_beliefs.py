@@ -77,6 +77,6 @@ def test_a_belief_cell_records_the_mixed_profiles_cost(tmp_path, capsys):
             assert row['costs'][name] == pytest.approx(float(expected[i]), rel=1e-9), (
                 believed, name)
     assert by_belief[True]['costs']['p2'] != pytest.approx(by_belief[False]['costs']['p2'],
-                                                          rel=1e-9)
+                                                           rel=1e-9)
     with open(tmp_path / 'out' / 'results.csv', encoding='utf-8') as fh:
         assert f'p2={BELIEF}' in fh.read()

@@ -1,5 +1,9 @@
-"""Statistics over seeds (ROS-free): the rows of a noisy grid computed through the core, and the
-95% intervals of every cell against the closed-form expected cost."""
+"""
+Statistics over seeds (ROS-free).
+
+The rows of a noisy grid computed through the core, and the 95% intervals of every cell against the
+closed-form expected cost.
+"""
 
 from pathlib import Path
 
@@ -15,7 +19,7 @@ STAGES = 30
 
 
 def _rows(spec):
-    """What the runtime records for each cell, computed by the core (recorded = simulate_noisy)."""
+    """Compute by the core what the runtime records for each cell (recorded = simulate_noisy)."""
     game0 = load_game(spec.game)
     rows = []
     for c in cells(spec):

@@ -482,7 +482,8 @@ def test_run_figure_says_the_outcome_horizons_noise_and_faults():
     fig, summary = plots.run_figure(_simulated_run(info))
     head, sub = summary['title'].split('\n')
     assert head == 'paper_example: recorded run, 20 of 20 stages, completed with faults'
-    assert sub == ('$T^{\\mathrm{p1}}$ = 3, $T^{\\mathrm{p2}}$ = 8; noise $\\sigma$ = 0.1, seed 3; '
+    assert sub == ('$T^{\\mathrm{p1}}$ = 3, $T^{\\mathrm{p2}}$ = 8; noise $\\sigma$ = 0.1, seed '
+                   '3; '
                    'authenticated')
     spans = [p for ax in fig.axes for p in ax.patches if p.get_gid() == 'fault']
     assert len(spans) == len(fig.axes)   # the one range, on every panel
