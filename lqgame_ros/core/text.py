@@ -69,7 +69,7 @@ def horizon_json(T):
 
 def read_horizon(value):
     """
-    Return the horizon that :func:`horizon_text`, :func:`horizon_value` or :func:`horizon_json` wrote.
+    Return the horizon :func:`horizon_text`, :func:`horizon_value` or :func:`horizon_json` wrote.
 
     The one inverse of those forms, for values a program wrote (recordings,
     hellos, results); user input goes through
