@@ -151,7 +151,9 @@ def test_a_killed_worker_loses_no_cell(cluster, tmp_path):
 def test_scheduler_lost_mid_study_then_resumed(tmp_path):
     c = Cluster(workers=1)
     try:
-        spec = _spec(tmp_path, 'lost', seeds=[1])   # 4 cells, one at a time
+        # 4 cells, one at a time, paced (20 stages at 5 Hz, 4 s each): the study still plays
+        # when the first row is written, however fast the machine (results may come in a batch)
+        spec = _spec(tmp_path, 'lost', seeds=[1], rate_hz=5)
         proc = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'experiment', str(spec),
                                  '--scheduler', c.address], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, start_new_session=True)

@@ -328,7 +328,11 @@ def test_fastdds_profile_is_written_unless_the_user_has_one(tmp_path):
 def test_launched_nodes_get_the_profile_and_fast_dds_takes_it(tmp_path):
     from lqgame_ros.launcher import Launch
     logs = tmp_path / 'logs'
-    launch = Launch(PAPER, 100000, rate_hz=50, on_timeout='hold', log_dir=str(logs))
+    # plain processes: /proc/PID/environ is the environment a process started with, and a
+    # forked node (--spawn fork) takes the run's environment after its fork (os.environ; Fast
+    # DDS reads it then: the leased ROS_DOMAIN_ID of every forked run proves the path)
+    launch = Launch(PAPER, 100000, rate_hz=50, on_timeout='hold', log_dir=str(logs),
+                    spawn='plain')
     try:
         launch.start()
         assert launch.wait_for_stage(3, timeout=60) >= 3

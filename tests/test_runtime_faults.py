@@ -145,6 +145,16 @@ def test_hold_policy_keeps_playing_with_the_last_control(tmp_path):
     assert undocumented_keys(bag) == set()  # fault events with 'applied' included
 
 
+def _stages_said(line):
+    """Return how many stages a fault line says its player missed."""
+    for pattern in (r'missed (\d+) stages in \d+ runs', r'missed stages \d+-\d+ \((\d+) stages'):
+        found = re.search(pattern, line)
+        if found:
+            return int(found.group(1))
+    assert re.search(r'missed stage \d+ \(', line), line
+    return 1
+
+
 @pytest.mark.timeout(600)
 def test_a_long_held_run_says_its_faults_in_a_few_lines(tmp_path, monkeypatch, capsys,
                                                         record_property):
@@ -167,9 +177,12 @@ def test_a_long_held_run_says_its_faults_in_a_few_lines(tmp_path, monkeypatch, c
     assert code == wire.EXIT_FAULTS
     lines = [line for line in err.splitlines() if 'fault:' in line]
     assert 1 <= len(lines) <= 5, err
-    p2_line = next(line for line in lines if line.startswith('lqgame run: fault: p2 missed '))
-    assert f'{len(held)} stages' in p2_line and 'its process exited with -9' in p2_line, p2_line
-    assert held[-1]['stage'] == stages and f'-{stages}' in p2_line  # to the last stage
+    # p2's ranges (under load it may also be late at 500 Hz before the kill: another range)
+    p2_lines = [line for line in lines if line.startswith('lqgame run: fault: p2 missed ')]
+    assert sum(_stages_said(line) for line in p2_lines) == len(held), p2_lines
+    assert held[-1]['stage'] == stages
+    p2_line = next(line for line in p2_lines if f'-{stages} (' in line or f'to {stages} (' in line)
+    assert 'its process exited with -9' in p2_line, p2_line
     assert f'its log {logs}/lqgame_player_p2.log' in p2_line
     assert '--on-timeout hold|zero' not in err  # the policy in force is not offered as the fix
     ev = evaluate(bag)

@@ -30,6 +30,7 @@ import tarfile
 import tempfile
 import time
 import uuid
+import warnings
 
 from .cell import run_cell
 from .spec import SpecError
@@ -108,8 +109,10 @@ def connect(address, spec, security=None, key='--scheduler'):
         jobs = int(found.group(1))
         if jobs < 1:
             raise SpecError(key, f'{address}: needs at least one worker', 'e.g. local:2')
-        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=False,
-                               dashboard_address=None, resources=cell_resources(spec))
+        with warnings.catch_warnings():   # its HTTP server tries 8787 first: no news
+            warnings.filterwarnings('ignore', message='Port .* is already in use')
+            cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=False,
+                                   dashboard_address=None, resources=cell_resources(spec))
         try:
             with Client(cluster) as client:
                 yield client

@@ -34,7 +34,7 @@ from ..protocol import wire
 from .config import RunConfig
 from .domain import child_env, lease_domain
 from .fastdds import use_fastdds_profile
-from .result import assemble_result
+from .result import assemble_result, read_summary
 
 __all__ = ['Launch', 'run', 'RunInterrupted', 'GRACE_S', 'node_command']
 
@@ -471,14 +471,31 @@ class Launch:
                 return name, proc.returncode
         return None
 
-    def _note_failure(self, name, code, errors):
+    def _named_at_start_up(self, grace=15.0):
+        """
+        Return the node the plant's start-up fault names, once it has exited, or ``None``.
+
+        The plant ends the handshake as soon as a node's ``failed`` message arrives, often
+        before that node has exited: its own exit code (2: bad input) is the run's.
+        """
+        failure = (read_summary(self.result_file) or {}).get('startup_failure') or {}
+        proc = self.procs.get(failure.get('node'))
+        if proc is None:
+            return None
+        try:
+            proc.wait(timeout=grace)
+        except subprocess.TimeoutExpired:
+            return None
+        return (failure['node'], proc.returncode) if proc.returncode else None
+
+    def _note_failure(self, name, code, errors, at_start_up=False):
         """
         Record the node's own error line as the run's first error.
 
         The run's exit code follows the node's.
         """
         logger, line = node_error(self._log_path(name)) if code > 0 else (None, None)
-        when = '' if self.started else ' at start-up'
+        when = ' at start-up' if at_start_up or not self.started else ''
         what = f'was killed by signal {-code}' if code < 0 else f'exited with code {code}'
         shown = logname = name
         # the container: name the node that failed in it
@@ -525,6 +542,9 @@ class Launch:
                     self._note_failure(*failed, errors)
                     break
                 if plant.returncode is not None:
+                    failed = self._named_at_start_up()
+                    if failed:
+                        self._note_failure(*failed, errors, at_start_up=True)
                     break
                 if end is not None and time.monotonic() > end:
                     errors.append(f'the run did not finish within {timeout} s')
