@@ -27,9 +27,9 @@ NUMBA_CACHE_DIR ?= $(CURDIR)/.cache/numba
 TEST_ENV := OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 NUMBA_CACHE_DIR=$(NUMBA_CACHE_DIR)
 
 # The whole suite in TEST_JOBS processes (pytest-xdist, one test file to a process): the
-# ROS tests spend most of their time waiting on paced runs and handshakes, so three
+# ROS tests spend most of their time waiting on paced runs and handshakes, so four
 # processes keep two cores busy. `make test TEST_JOBS=0` runs it in this process.
-TEST_JOBS ?= 3
+TEST_JOBS ?= 4
 test: $(STAMP)
 	$(TEST_ENV) $(PY) -m pytest -q -p no:cacheprovider --durations=10 -n $(TEST_JOBS) --dist loadfile
 
