@@ -198,7 +198,8 @@ def test_a_long_held_run_says_its_faults_in_a_few_lines(tmp_path, monkeypatch, c
               if line.startswith('    p') or ' faults: p' in line]
     assert code == 0 and 1 <= len(ranges) <= 5, out
     p2_recorded = len([f for f in recorded if f['player'] == 'p2'])
-    assert any(f'{p2_recorded} stage' in line for line in ranges if 'p2 ' in line), out
+    p2_ranges = [line for line in ranges if line.startswith('p2 missed')]
+    assert sum(_stages_said(line) for line in p2_ranges) == p2_recorded, out
 
 
 @pytest.mark.timeout(60)
