@@ -17,7 +17,8 @@
 # game_file: config/paper_example.yaml, are relative to the working directory):
 #
 #   cd /path/to/lqgame_ros && source .venv/bin/activate
-#   export ROS_DOMAIN_ID=42 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; unset ROS_LOCALHOST_ONLY
+#   export ROS_DOMAIN_ID=<the id lqgame domain printed> ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+#   unset ROS_LOCALHOST_ONLY
 #
 # (the same id everywhere; LOCALHOST keeps the run on this machine). Then,
 # one per terminal, in any order:
