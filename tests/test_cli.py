@@ -393,9 +393,14 @@ def no_process(monkeypatch):
     """``lqgame run`` must refuse before it starts any process."""
     import subprocess as sp
 
+    from lqgame_ros.launcher import warm
+
     def refuse(*args, **kwargs):
         raise AssertionError(f'a process was started: {args[0] if args else kwargs}')
     monkeypatch.setattr(sp, 'Popen', refuse)
+    # a fork server an earlier test started forks nodes without Popen
+    monkeypatch.setattr(warm, 'spawn', refuse)
+    monkeypatch.setattr(warm, 'prestart', refuse)
 
 
 def test_run_refuses_a_player_at_inf_without_a_limit(tmp_path, capsys, no_process):

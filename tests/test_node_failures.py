@@ -44,8 +44,13 @@ def _paper(tmp_path, name, change=None, dump=None):
     return str(path)
 
 
-def _session(tmp_path, plant_params, players, recorder=None, timeout=90):
-    """Start a plant, players (name -> extra params) and a recorder; wait for all to end."""
+def _session(tmp_path, plant_params, players, recorder=None, timeout=90, wait_players=None):
+    """
+    Start a plant, players (name -> extra params) and a recorder; wait for them to end.
+
+    ``wait_players``: the players whose exit codes the test needs (default all); the others
+    are stopped once the plant has ended (one that never saw the plant waits on).
+    """
     procs = {}
     result = tmp_path / 'result.json'
     with allocate_domain() as lease:
@@ -66,9 +71,10 @@ def _session(tmp_path, plant_params, players, recorder=None, timeout=90):
             codes = {
                 k: procs[k].wait(timeout=timeout) for k in ('recorder', 'plant') if k in procs
             }
-            for name in players:  # a player that never saw the plant (it ended first) waits on
+            deadline = time.monotonic() + 30
+            for name in players if wait_players is None else wait_players:
                 try:
-                    codes[name] = procs[name].wait(timeout=30)
+                    codes[name] = procs[name].wait(timeout=max(0.1, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     codes[name] = None
         finally:
@@ -85,6 +91,7 @@ def test_a_player_with_another_model_refuses_and_the_plant_names_it(tmp_path):
         tmp_path,
         ['-p', f'game_file:={served}', '-p', 'stages:=3', '-p', 'startup_timeout_s:=300'],
         {'p1': ['-p', f'game_file:={PAPER}'], 'p2': []},
+        wait_players=('p1',),
     )
     assert codes['p1'] == wire.EXIT_BAD_INPUT and codes['plant'] == wire.EXIT_ABORTED, codes
     errors = _errors(tmp_path / 'p1.log')
@@ -143,6 +150,7 @@ def test_a_recorder_that_cannot_start_is_named_by_the_plant(tmp_path):
         ],
         {'p1': [], 'p2': []},
         recorder=['-p', f'output:={out}'],
+        wait_players=(),
     )
     assert codes['recorder'] == wire.EXIT_BAD_INPUT and codes['plant'] == wire.EXIT_ABORTED, codes
     failure = summary['startup_failure']
@@ -170,6 +178,7 @@ def test_a_hello_with_another_horizon_than_requested_is_refused(tmp_path):
             'startup_timeout_s:=300',
         ],
         {'p1': [], 'p2': ['-p', 'horizon:=7']},
+        wait_players=(),
     )
     assert codes['plant'] == wire.EXIT_ABORTED, codes
     failure = summary['startup_failure']
@@ -243,6 +252,7 @@ def test_a_belief_of_another_shape_is_refused_and_named(tmp_path):
         tmp_path,
         ['-p', f'game_file:={PAPER}', '-p', 'stages:=3', '-p', 'startup_timeout_s:=300'],
         {'p1': [], 'p2': ['-p', f'belief_file:={belief}']},
+        wait_players=('p2',),
     )
     assert codes['p2'] == wire.EXIT_BAD_INPUT and codes['plant'] == wire.EXIT_ABORTED, codes
     errors = _errors(tmp_path / 'p2.log')
@@ -269,7 +279,7 @@ def test_a_strangers_subscription_does_not_make_up_a_players_control_subscribers
     text = dumps_game(load_game(PAPER))
     hellos = []
     with allocate_domain() as lease:
-        with TestNode('rogue', lease.domain_id, monkeypatch) as fake:
+        with TestNode('rogue', lease.domain_id, monkeypatch, wait=0) as fake:
             node = fake.node
             game_pub = node.create_publisher(String, wire.GAME_TOPIC, LATCHED_QOS)
             status_pub = node.create_publisher(String, wire.STATUS_TOPIC, STATUS_QOS)

@@ -150,3 +150,5 @@ def test_shutdown_ends_the_server():
     server = warm._server.proc
     warm.shutdown()
     assert server.poll() is not None and warm._server is None
+    # it saw the socket's end and left by itself: not killed once close's patience ran out
+    assert server.returncode == 0, server.returncode

@@ -190,6 +190,12 @@ class _Server:
     def close(self, timeout=5.0):
         """Close the socket (the server exits at once) and reap it."""
         try:
+            # shutdown first: close alone leaves the socket open while the reader thread is
+            # blocked in recv on it, and the server would not see the end for ``timeout`` s
+            try:
+                self.sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
             self.sock.close()
         finally:
             try:
