@@ -13,7 +13,7 @@ PAPER, rel_close``); only fixtures live here.
 
 import pytest
 
-from runtime_helpers import stop_processes
+from runtime_helpers import stop_processes, warm_compiled_kernels
 
 
 @pytest.fixture
@@ -30,6 +30,12 @@ def processes():
 
 # --------------------------------------------------------------------------- the core's paths
 
+@pytest.fixture
+def compiled_kernels():
+    """Have numba's kernels compiled, or loaded from its cache, in this process (once)."""
+    warm_compiled_kernels()
+
+
 @pytest.fixture(params=['numpy', 'compiled', 'compiled-blas'])
 def recursion_path(request, monkeypatch):
     """
@@ -40,6 +46,7 @@ def recursion_path(request, monkeypatch):
     """
     if request.param != 'numpy':
         pytest.importorskip('numba')
+        warm_compiled_kernels()
     if request.param == 'compiled-blas':
         from lqgame_ros.core import _jit
         monkeypatch.setattr(_jit, 'MAX_SIZE', 0)

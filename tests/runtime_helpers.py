@@ -167,6 +167,54 @@ def stop_processes(procs, wait=0.0, grace=10.0, orphans=False):
         running = [p for p in running if p.poll() is None or _group_alive(p.pid)]
 
 
+def warm_compiled_kernels():
+    """
+    Compile numba's kernels into its cache once, one test process at a time.
+
+    Test processes that start together on a cold cache would each compile the
+    same kernels (tens of seconds of CPU each); under a file lock the first
+    compiles and writes ``NUMBA_CACHE_DIR``, the others wait and load it. Once
+    per process; nothing without numba.
+    """
+    global _KERNELS_WARM
+    if _KERNELS_WARM:
+        return
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return
+    import fcntl
+    import tempfile
+
+    from lqgame_ros.core import _jit
+
+    lock = Path(os.environ.get('NUMBA_CACHE_DIR') or tempfile.gettempdir()) / '.lqgame-warm.lock'
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    game = load_game(PAPER)
+    before = os.environ.get('LQGAME_ROS_JIT')
+    with open(lock, 'a') as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            os.environ['LQGAME_ROS_JIT'] = 'always'
+            max_size = _jit.MAX_SIZE
+            for size in (max_size, 0):  # the loop for small games, then the BLAS one
+                _jit.MAX_SIZE = size
+                try:
+                    solve_fne(game, 3)
+                finally:
+                    _jit.MAX_SIZE = max_size
+        finally:
+            if before is None:
+                os.environ.pop('LQGAME_ROS_JIT', None)
+            else:
+                os.environ['LQGAME_ROS_JIT'] = before
+            fcntl.flock(fh, fcntl.LOCK_UN)
+    _KERNELS_WARM = True
+
+
+_KERNELS_WARM = False
+
+
 def wait_until(predicate, timeout, period=0.05):
     """
     Poll ``predicate()`` until it returns something true, for at most ``timeout`` seconds.

@@ -12,6 +12,8 @@ import pytest
 
 from lqgame_ros import benchmarks as bench
 
+pytestmark = pytest.mark.usefixtures('compiled_kernels')  # their subprocesses load the cache
+
 KEYS = {'section', 'case', 'ours_us', 'reference_us', 'ratio', 'note'}
 
 

@@ -25,6 +25,7 @@ from lqgame_ros.gamefile import load_game
 
 
 pytest.importorskip('numba')
+pytestmark = pytest.mark.usefixtures('compiled_kernels')
 
 
 def _games():

@@ -15,7 +15,7 @@ from lqgame_ros.protocol.handshake import (
     requested_horizons,
     startup_missing,
 )
-from lqgame_ros.protocol.lockstep import Drain, Lockstep, Sink
+from lqgame_ros.protocol.lockstep import Drain, FAULT_WINDOW, Lockstep, Sink
 from lqgame_ros.core.errors import InputError
 
 GAME = load_game('config/paper_example.yaml')
@@ -194,6 +194,51 @@ def test_recorder_window_holds_the_state_and_releases_it_at_half_the_window():
     clock.now += 1.0
     ls.recorder_progress(32)  # within window // 2
     assert ls.held is None and ls.t == 33 and ls.holds == 1 and ls.held_s == pytest.approx(1.0)
+
+
+def test_fault_events_wait_for_the_recorder_that_counts_them():
+    """
+    p2 dead at every stage of a paced run, the recorder keeping up with outputs only.
+
+    Once the recorder says how many fault events it has written, x_t waits while more
+    than FAULT_WINDOW are not, and goes on within FAULT_WINDOW / 2: never more unwritten
+    fault events than the status history keeps.
+    """
+    stages = 4 * FAULT_WINDOW
+    ls, sink, clock = make(stages=stages, window=10 * stages, timeout_s=5.0, rate_hz=100.0,
+                           on_timeout='hold')
+    ls.start()
+    ls.recorder_progress(0, faults=0)
+    ahead = []
+    while ls.running:
+        if ls.held is not None:  # the recorder writes what it was sent, then reports
+            assert len(ls.faults) - ls.recorded_faults == FAULT_WINDOW + 1
+            ls.recorder_progress(ls.completed, faults=len(ls.faults) - FAULT_WINDOW // 2)
+            assert ls.held is None
+            continue
+        answer(ls, (0,))
+        ls.tick()
+        ls.grace()  # p2 never answers: a fault every stage
+        ls.recorder_progress(ls.completed)  # outputs keep up, the fault count does not move
+        ahead.append(len(ls.faults) - ls.recorded_faults)
+        if ls.held is None and ls.running:
+            ls.tick()
+    assert ls.completed == stages and ls.holds >= 3 and max(ahead) <= FAULT_WINDOW + 1
+    assert max(ahead) < wire.STATUS_DEPTH
+
+
+def test_a_recorder_that_does_not_count_faults_holds_by_stage_only():
+    ls, sink, clock = make(stages=300, window=32, timeout_s=5.0, rate_hz=100.0,
+                           on_timeout='hold')
+    ls.start()
+    while ls.running:
+        answer(ls, (0,))
+        ls.tick()
+        ls.grace()
+        ls.recorder_progress(ls.completed)  # no 'faults' in its progress
+        if ls.running and ls.t == ls.completed:
+            ls.tick()
+    assert ls.completed == 300 and ls.holds == 0 and len(ls.faults) == 300
 
 
 def test_recorder_behind_for_timeout_s_stops_the_flow_control():

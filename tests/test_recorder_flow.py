@@ -29,7 +29,7 @@ H = {'p1': 3, 'p2': 8}
 
 @pytest.mark.timeout(120)
 def test_plant_waits_for_a_stopped_recorder_and_the_recording_loses_nothing(tmp_path):
-    S = 12000
+    S = 3000  # the plant stops within 300 + 256 + 16 stages of the recorder
     bag, logs = tmp_path / 'bag', tmp_path / 'logs'
     launch = Launch(PAPER, S, horizons=H, record=bag, log_dir=logs)
     with launch:

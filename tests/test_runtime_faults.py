@@ -156,8 +156,7 @@ def _stages_said(line):
 
 
 @pytest.mark.timeout(600)
-def test_a_long_held_run_says_its_faults_in_a_few_lines(tmp_path, monkeypatch, capsys,
-                                                        record_property):
+def test_a_long_held_run_says_its_faults_in_a_few_lines(tmp_path, monkeypatch, capsys):
     """10,000 paced stages, p2 killed at stage 10 under hold: few fault lines, every fault kept."""
     bag, logs = tmp_path / 'bag', tmp_path / 'logs'
     stages = 10000
@@ -187,11 +186,9 @@ def test_a_long_held_run_says_its_faults_in_a_few_lines(tmp_path, monkeypatch, c
     assert '--on-timeout hold|zero' not in err  # the policy in force is not offered as the fix
     ev = evaluate(bag)
     recorded = [{k: v for k, v in f.items() if k not in ('event', 'run_id')} for f in ev.faults]
-    # the recording's fault events are the plant's, in order; a loaded recorder may miss a few of
-    # 10,000 status events (keep_last status QoS: the nodes' side, reported), never invent one
-    it = iter(res.faults)
-    assert all(any(f == g for g in it) for f in recorded) and len(recorded) > 0.9 * len(res.faults)
-    record_property('fault_events_not_recorded', len(res.faults) - len(recorded))
+    # the recording's fault events are the plant's, every one, in order: the plant holds x_t
+    # while the recorder has not written its fault events (a loaded recorder lags behind)
+    assert recorded == res.faults, (len(recorded), len(res.faults))
     code = cli.main(['evaluate', str(bag)])
     out = capsys.readouterr().out
     ranges = [line.strip() for line in out.splitlines()

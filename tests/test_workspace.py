@@ -34,9 +34,10 @@ EXECUTABLES = ('lqgame', 'lqgame-plant', 'lqgame-player', 'lqgame-recorder')
 # inside `colcon test`: ROS-free test files that exercise what an install changes (game and message
 # definition lookup, the CLI, recordings); the whole ROS-free suite (about 850 tests, 68 s on 2
 # cores) would not fit the suite's time budget, and the ROS tests run in the suite itself
-COLCON_TEST_FILES = ('tests/test_validation.py', 'tests/test_installed_paths.py',
-                     'tests/test_bag.py',
-                     'tests/test_bag_cleanup.py', 'tests/test_cli.py')
+# a part of the suite that covers the installed paths, the CLI and recordings; the whole suite
+# is `make test`'s
+COLCON_TEST_FILES = ('tests/test_installed_paths.py', 'tests/test_bag_cleanup.py',
+                     'tests/test_cli.py')
 IGNORE = shutil.ignore_patterns('.git', '.venv', 'build', 'install', 'log', 'runs', '__pycache__',
                                 '*.egg-info',
                                 '.pytest_cache')
@@ -154,7 +155,7 @@ def test_colcon_test_runs_the_pytest_suite_and_passes(workspace):
                   res.stdout, re.M)
     assert m, res.stdout
     tests, errors, failures, _skipped = map(int, m.groups())
-    assert tests >= 150 and errors == 0 and failures == 0, res.stdout
+    assert tests >= 80 and errors == 0 and failures == 0, res.stdout
     # pytest's report, not unittest's
     assert (ws / 'build' / 'lqgame_ros' / 'pytest.xml').is_file()
 

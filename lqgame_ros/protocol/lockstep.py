@@ -21,11 +21,14 @@ from ..core.closedloop import output_stage_costs
 from . import wire
 from .faults import FaultRange, fault_range_text
 
-__all__ = ['Lockstep', 'Sink', 'Drain', 'MIN_WINDOW']
+__all__ = ['Lockstep', 'Sink', 'Drain', 'MIN_WINDOW', 'FAULT_WINDOW']
 
 # The smallest recorder window that can work: the recorder reports every PROGRESS_EVERY outputs and
 # the plant goes on once it is within window // 2, so window // 2 >= PROGRESS_EVERY.
 MIN_WINDOW = 32
+# Fault events (status, keep_last STATUS_DEPTH) the plant may publish ahead of the recorder's
+# count of those it has written: well inside the history, so a lagging recorder loses none.
+FAULT_WINDOW = wire.STATUS_DEPTH // 2
 
 
 class Sink:
@@ -74,7 +77,9 @@ class Lockstep:
         0: lockstep; > 0: paced (the node's timers call :meth:`tick` and :meth:`grace`).
     window : int, optional
         Flow control: x_t is not published while ``t - recorded > window``
-        (0: no flow control).
+        (0: no flow control), nor, once the recorder reports how many fault
+        events it has written, while more than :data:`FAULT_WINDOW` of the
+        run's faults are not written yet.
     noise : Disturbance, optional
     clock : callable, optional
         Monotonic seconds.
@@ -117,6 +122,7 @@ class Lockstep:
         self.faults = []
         self.open_faults = {}  # player index -> its FaultRange still growing
         self.recorded = 0  # last output stage the recorder reported written
+        self.recorded_faults = None  # fault events it reported written (None: it does not say)
         self.held = self.held_since = (
             None  # the stage whose x_t waits for the recorder, since when
         )
@@ -140,7 +146,8 @@ class Lockstep:
         progress (:meth:`recorder_progress`) or for ``timeout_s``
         (:meth:`supervise`).
         """
-        if self.flow and t - self.recorded > self.window:
+        if self.flow and (t - self.recorded > self.window
+                          or self._faults_ahead() > FAULT_WINDOW):
             if self.held is None:
                 self.held, self.held_since = t, self.clock()
                 self.holds += 1
@@ -329,19 +336,27 @@ class Lockstep:
             self.begin(self.t + 1)
 
     # ------------------------------------------------------------------ the recorder window
-    def recorder_progress(self, stage):
+    def recorder_progress(self, stage, faults=None):
         """
-        Return the recorder reports y_stage written.
+        Return the recorder reports y_stage written (and ``faults`` fault events, if it says).
 
-        a held x_t goes out once it is within window/2.
+        A held x_t goes out once it is within window/2 stages, and within
+        FAULT_WINDOW/2 fault events, of what the recorder has written.
         """
         self.recorded = max(self.recorded, stage)
+        if faults is not None:
+            self.recorded_faults = max(self.recorded_faults or 0, faults)
         if (
             self.held is not None
             and self.running
             and self.held - self.recorded <= self.window // 2
+            and self._faults_ahead() <= FAULT_WINDOW // 2
         ):
             self._release_held()
+
+    def _faults_ahead(self):
+        """Fault events published that the recorder has not reported written (0: not known)."""
+        return 0 if self.recorded_faults is None else len(self.faults) - self.recorded_faults
 
     def _release_held(self):
         t, self.held = self.held, None

@@ -309,13 +309,15 @@ class PlantNode(LqgameNode):
             info = read_json(msg.data, wire.RECORDER_PROGRESS_TOPIC, self.key,
                              require=('run_id', 'stage'))
             run, stage = info['run_id'], int(info['stage'])
+            faults = info.get('faults')
+            faults = None if faults is None else int(faults)
         except Refused as err:
             self._refused_message(wire.RECORDER_PROGRESS_TOPIC, err)
             return
         except (ValueError, TypeError):
             return
         if run == self.run_id:  # else the recorder of another run on this domain
-            self.lockstep.recorder_progress(stage)
+            self.lockstep.recorder_progress(stage, faults)
 
     def _on_hello(self, msg):
         """Take a player's hello on /lqgame/hello: ``{"player", "run_id", "horizon", ...}``."""

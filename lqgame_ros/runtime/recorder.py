@@ -120,6 +120,7 @@ class RecorderNode(LqgameNode):
         self.output = str(self.writer.path)
         self.last_ns = 0
         self.seen = {}            # topic -> _RecentStages of the run's vectors written
+        self.progress = [0, 0]    # the last output stage reported written, fault events written
         # vector topic -> protocol.checks.StreamBytes, once the run and its game are known
         self.streams = {}
         self.game_yaml = None
@@ -203,7 +204,8 @@ class RecorderNode(LqgameNode):
                 t = vec.stage
             self._write(topic, data)
             if report and t % every == 0:
-                self._report_progress(t)
+                self.progress[0] = max(self.progress[0], t)
+                self._report_progress()
             stages = seen.get(topic)
             if stages is None:
                 stages = seen[topic] = _RecentStages()
@@ -212,13 +214,15 @@ class RecorderNode(LqgameNode):
                 self._check_done()
         return callback
 
-    def _report_progress(self, t):
+    def _report_progress(self):
         """
-        Tell the plant that y_t is written.
+        Tell the plant the last reported output stage and the fault events written.
 
         Its flow control: docs/protocol.md, "Flow control".
         """
-        self.progress_msg.data = json_text({'run_id': self.run_id, 'stage': t},
+        stage, faults = self.progress
+        self.progress_msg.data = json_text({'run_id': self.run_id, 'stage': stage,
+                                            'faults': faults},
                                            wire.RECORDER_PROGRESS_TOPIC,
                                            self.key)
         self.progress_pub.publish(self.progress_msg)
@@ -344,6 +348,10 @@ class RecorderNode(LqgameNode):
             self._drop(wire.STATUS_TOPIC, event.get('run_id'))
             return
         self._write(wire.STATUS_TOPIC, data)
+        if kind == 'fault':
+            self.progress[1] += 1
+            if self.progress[1] % wire.PROGRESS_EVERY == 0:
+                self._report_progress()
         if kind == 'waiting':
             if event.get('noise') and wire.DISTURBANCE_TOPIC not in self.subs:
                 self._add(wire.DISTURBANCE_TOPIC, wire.JOINT_STATE, JointState, STREAM_QOS,
