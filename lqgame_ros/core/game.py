@@ -11,7 +11,8 @@ game of the paper (eq. 1-2)::
 Everything that enters the core goes through :func:`make_game`, which cleans
 arrays, checks shapes, finiteness, symmetry and definiteness with relative
 tolerances, and raises :class:`~lqgame_ros.core.errors.GameError` naming the
-user-facing field (``players[1].R[p2]``).
+user-facing field (``players[1].R[p2]``). The checks of single fields
+(matrices, vectors, symmetric matrices, horizons) are :mod:`.fields`.
 """
 
 import math
@@ -22,18 +23,14 @@ from numbers import Integral, Real
 import numpy as np
 
 from .errors import GameError, choice_hint, did_you_mean
+# the field checks, also importable from here (their home until they had a module of their own)
+from .fields import (  # noqa: F401
+    HORIZON_FORMS, INF, MATRIX_EXAMPLE, ODD_HINT, PD_RTOL, PSD_RTOL, SYM_RTOL, VECTOR_EXAMPLE,
+    identity_literal, parse_array, parse_horizon, parse_matrix, parse_sized_vector,
+    parse_symmetric, yaml_literal)
 from .names import check_name as _name, free_name
 
 __all__ = ['Game', 'Player', 'Reference', 'make_game', 'parse_horizon', 'INF']
-
-INF = math.inf
-
-# Relative tolerances for the checker: symmetry ||M - M'|| <= SYM_RTOL ||M||,
-# semidefiniteness lambda_min >= -PSD_RTOL * max|lambda|, definiteness
-# lambda_min > PD_RTOL * max|lambda|.
-SYM_RTOL = 1e-9
-PSD_RTOL = 1e-10
-PD_RTOL = 1e-12
 
 
 @dataclass(frozen=True, eq=False)
@@ -278,12 +275,12 @@ class Game:
         return replace(self, players=tuple(players))
 
     def with_x0(self, x0):
-        return replace(self, x0=_vector(x0, 'x0', self.n, _x0_sizes(self.n)))
+        return replace(self, x0=parse_sized_vector(x0, 'x0', self.n, _x0_sizes(self.n)))
 
     def require_x0(self, x0=None):
         """``x0`` if given, else the game's own; a clear error if neither exists."""
         if x0 is not None:
-            return _vector(x0, 'x0', self.n, _x0_sizes(self.n))
+            return parse_sized_vector(x0, 'x0', self.n, _x0_sizes(self.n))
         if self.x0 is None:
             raise GameError('x0', 'no initial state',
                             f'add x0 ({self.n} numbers, one per state) to the game file '
@@ -297,8 +294,6 @@ class Game:
 #
 # Messages: "<field>: <fact>; <what to do>" (GameError's hint), one line.
 
-MATRIX_EXAMPLE = '[[1.0, 0.0], [0.0, 1.0]]'
-VECTOR_EXAMPLE = '[1.0, 0.0]'
 TEMPLATE_HINT = '`lqgame init NAME` writes a commented template'
 
 # what a missing key holds, for "missing; add ..."
@@ -312,280 +307,9 @@ KEY_HELP = {
     'discount': 'a number in (0, 1], 1 = no discounting',
 }
 
-
-def _fmt(x):
-    return f'{x:.6g}'
-
-
-def _literal(arr):
-    """Short YAML literal of a small array (``[[1, 0], [0, 1]]``)."""
-    arr = np.asarray(arr, dtype=float)
-    if arr.ndim == 0:
-        return _fmt(float(arr))
-    return '[' + ', '.join(_literal(a) for a in arr) + ']'
-
-
-def _identity_literal(m):
-    return '1.0' if m == 1 else _literal(np.eye(m))
-
-
-def _odd_entry(value):
-    """
-    Return the type name of the first bool, None or mapping inside nested lists.
-
-    numpy would read a bool or None as 1.0, 0.0 or NaN.
-    """
-    if isinstance(value, (list, tuple)):
-        for v in value:
-            odd = _odd_entry(v)
-            if odd:
-                return odd
-        return None
-    if value is None or isinstance(value, (bool, np.bool_, dict)):
-        return type(value).__name__
-    return None
-
-
-def _first_word(value):
-    """Return the first string inside nested lists that is not a number, or ``None``."""
-    if isinstance(value, (list, tuple)):
-        for v in value:
-            word = _first_word(v)
-            if word is not None:
-                return word
-        return None
-    if isinstance(value, str):
-        try:
-            float(value)
-        except ValueError:
-            return value
-    return None
-
-
-ODD_HINT = {
-    'bool': 'write numbers (YAML reads true, false, yes, no, on, off as booleans)',
-    'NoneType': 'fill in the empty entry (YAML reads an empty value, ~ or null as None)',
-    'dict': 'write plain numbers (YAML reads "key: value" or {...} inside a list as a mapping)',
-}
-
-
-def parse_array(value, where, example=MATRIX_EXAMPLE):
-    """Clean ``value`` into a finite float ndarray (bare number -> 1x1)."""
-    odd = None if isinstance(value, dict) else _odd_entry(value)  # a mapping as a whole: below
-    if odd:
-        raise GameError(where, f'expected numbers, got {odd}', ODD_HINT.get(odd))
-    if isinstance(value, (str, bytes, dict)):
-        raise GameError(where,
-                        f'expected a number or nested list of numbers, got {type(value).__name__}',
-                        f'write it as a list like {example}')
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        word = _first_word(value)
-        if word is not None:
-            raise GameError(where, 'expected a number or a rectangular nested list of numbers',
-                            f'{word!r} is not a number') from None
-        raise GameError(where, 'expected a number or a rectangular nested list of numbers',
-                        'every row needs the same number of entries') from None
-    if not np.all(np.isfinite(arr)):
-        bad = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0]) if arr.ndim else ()
-        at = f' at [{", ".join(map(str, bad))}]' if bad else ''
-        raise GameError(where, 'must be finite (no NaN or inf)',
-                        f'replace the {_fmt(float(arr[bad]))}{at} with a finite number')
-    return arr
-
-
-def _example(rows, cols, square):
-    """
-    Return a valid matrix of the wanted shape, as text: ones on the diagonal.
-
-    ``MATRIX_EXAMPLE`` if the shape is unknown.
-    """
-    if rows is None and cols is None:
-        return MATRIX_EXAMPLE
-    r = rows if rows is not None else (cols if square else 1)
-    c = cols if cols is not None else (rows if square else 1)
-    return _literal(np.eye(r, c))
-
-
-def _fits(shape, rows, cols):
-    return (rows is None or shape[0] == rows) and (cols is None or shape[1] == cols)
-
-
-def _shape_fix(arr, rows, cols, square):
-    """
-    Return ``(text, what)``: ``arr``'s entries in the wanted shape and what that shape is.
-
-    For example ``('[[0.2], [0.9], [-0.3]]', 'one column')``.
-
-    A flat list becomes a column (rows known), a row (columns known), the
-    matrix filled row by row (both known, or square from n*n entries), or
-    the diagonal of a square matrix (n entries); a matrix of the transposed
-    shape is transposed. ``(None, None)`` when no shape fits, or for arrays
-    too large for a one-line hint.
-    """
-    none = (None, None)
-    if arr.size > 16:
-        return none
-    if arr.ndim == 2:
-        if not square and _fits(arr.shape[::-1], rows, cols):
-            return _literal(arr.T), 'its transpose'
-        return none
-    if arr.ndim != 1:
-        return none
-    k = arr.size
-    if square:
-        side = rows if rows is not None else math.isqrt(k)
-        if side > 1 and k == side * side:
-            return _literal(arr.reshape(side, side)), f'{side} rows of {side}'
-        if rows is None or k == rows:
-            return _literal(
-                np.diag(arr)), 'a 1x1 matrix' if k == 1 else 'the diagonal matrix of these entries'
-        return none
-    if rows is not None:
-        shape = (rows, k // rows) if k % rows == 0 else None
-    elif cols is not None:
-        shape = (k // cols, cols) if k % cols == 0 else None
-    else:
-        shape = (1, k)
-    if shape is None or not _fits(shape, rows, cols) or 0 in shape:
-        return none
-    what = 'one column' if shape[1] == 1 and k > 1 else 'one row' if shape[0] == 1 else \
-        f'{shape[0]} rows of {shape[1]}'
-    return _literal(arr.reshape(shape)), what
-
-
-def _matrix(value, where, rows=None, cols=None, sizes=None, square=False):
-    """
-    Return a 2-d matrix; ``sizes`` explains where the expected shape comes from (for the hint).
-
-    ``square``: the matrix must be square (``rows``/``cols`` may still be
-    unknown, as for A). A wrong shape's hint gives the entries in a shape
-    that fits, when there is one (:func:`_shape_fix`).
-    """
-    arr = parse_array(value, where, _example(rows, cols, square))
-    if arr.ndim == 0:
-        arr = arr.reshape(1, 1)
-    if arr.ndim != 2:
-        fixed, what = _shape_fix(arr, rows, cols, square)
-        squeezed = arr.squeeze()
-        if fixed is None and arr.ndim > 2 and squeezed.ndim <= 2:
-            if squeezed.ndim == 1:
-                fixed, what = _shape_fix(squeezed, rows, cols, square)
-            elif _fits(np.atleast_2d(squeezed).shape, rows, cols):
-                fixed = _literal(np.atleast_2d(squeezed))
-            if fixed is not None:
-                what = (f'{what}, without the extra brackets' if squeezed.ndim == 1
-                        else 'without the extra brackets')
-        if fixed is not None:
-            hint = f'write it as a list of rows, e.g. {fixed} ({what})'
-        else:
-            hint = f'write it as a list of rows, e.g. {_example(rows, cols, square)}' + (
-                f' ({sizes})' if sizes else '')
-        raise GameError(where,
-                        f'must be a matrix (nested list of rows), got {arr.ndim} dimensions', hint)
-    r, c = arr.shape
-    if r == 0 or c == 0:
-        raise GameError(where, 'must not be empty',
-                        'give at least one row of numbers, e.g. [[1.0]]')
-    if (rows is not None and r != rows) or (cols is not None and c != cols):
-        want = f'{rows if rows is not None else "?"}x{cols if cols is not None else "?"}'
-        fixed, what = _shape_fix(arr, rows, cols, square)
-        if fixed is not None:
-            sizes = f'{sizes}; {what} {fixed} fits' if sizes else f'{what} {fixed} fits'
-        raise GameError(where, f'must be {want}, got {r}x{c}', sizes)
-    return arr
-
-
-def _vector(value, where, size, sizes=None):
-    arr = parse_array(value, where, VECTOR_EXAMPLE)
-    if arr.ndim == 0:
-        arr = arr.reshape(1)
-    if arr.ndim != 1:
-        hint = (f'write it as one flat list, e.g. {_literal(arr.ravel())}' if arr.size == size
-                else f'write it as one flat list of {size} numbers')
-        raise GameError(where, f'must be a vector (flat list) of length {size}', hint)
-    if arr.shape[0] != size:
-        raise GameError(where, f'must have length {size}, got {arr.shape[0]}', sizes)
-    return arr
-
-
-def parse_symmetric(value, where, size, definite, sizes=None, hint=None):
-    """
-    Square symmetric matrix, ``definite`` in {'psd', 'pd'}; returns its symmetric part.
-
-    ``hint`` says what the definiteness means for this field.
-    """
-    arr = _matrix(value, where, size, size, sizes, square=True)
-    scale = np.linalg.norm(arr)
-    if np.linalg.norm(arr - arr.T) > SYM_RTOL * scale:
-        diff = np.abs(arr - arr.T)
-        i, j = sorted(np.unravel_index(int(np.argmax(diff)), diff.shape))
-        sym = where.rsplit('.', 1)[-1]
-        raise GameError(where,
-                        f'must be symmetric, but entries ({i}, {j}) = {_fmt(arr[i, j])} and '
-                        f'({j}, {i}) = {_fmt(arr[j, i])} differ (the largest asymmetry)',
-                        f"use its symmetric part ({sym} + {sym}')/2, here "
-                        f"{_fmt((arr[i, j] + arr[j, i]) / 2)} "
-                        'for both')
-    arr = 0.5 * (arr + arr.T)
-    eig = np.linalg.eigvalsh(arr)
-    top = np.max(np.abs(eig))
-    # rounding noise reads as 0
-    low = 0.0 if abs(eig[0]) <= 4 * np.finfo(float).eps * top else eig[0]
-    if definite == 'pd':
-        if eig[0] <= PD_RTOL * top:
-            fact = (f'its smallest eigenvalue is {_fmt(low)}' if low <= 0 else
-                    f'its smallest eigenvalue {_fmt(low)} is tiny next to the largest {_fmt(top)}')
-            raise GameError(where, f'must be symmetric positive definite, but {fact}',
-                            hint or 'every eigenvalue must be > 0')
-    elif eig[0] < -PSD_RTOL * top:
-        raise GameError(where,
-                        f'must be symmetric positive semidefinite, but its smallest eigenvalue is '
-                        f'{_fmt(low)}', hint or 'every eigenvalue must be >= 0')
-    return arr
-
-
-HORIZON_FORMS = 'e.g. 10, or inf for the limiting FNE gain'
-
-
-def _fraction_hint(value):
-    """Return ``a horizon counts stages, e.g. 2 or 3`` for 2.5 (or '2.5'), else the forms."""
-    try:
-        x = float(value)
-    except ValueError:
-        return HORIZON_FORMS
-    if not math.isfinite(x) or x < 1 or x.is_integer():
-        return HORIZON_FORMS
-    return f'a horizon counts stages, e.g. {math.floor(x)} or {math.floor(x) + 1}'
-
-
-def parse_horizon(value, where='horizon'):
-    """Return a horizon: a positive integer, or ``'inf'``/``math.inf`` for the limiting gain."""
-    def bad(shown, hint=HORIZON_FORMS):
-        return GameError(where, f'must be a positive integer or "inf", got {shown}', hint)
-
-    if isinstance(value, str):
-        text = value.strip().lower()
-        if text in ('inf', 'infinity', '.inf'):
-            return INF
-        try:
-            value = int(text)
-        except ValueError:
-            near = did_you_mean(text, ['inf', 'infinity']) if text.isalpha() else None
-            raise bad(repr(value), "did you mean 'inf'?" if near
-                      else _fraction_hint(text)) from None
-    if isinstance(value, bool) or not isinstance(value, Real):
-        raise bad(repr(value))
-    if value == INF:
-        return INF
-    if isinstance(value, float):
-        if not value.is_integer():
-            raise bad(repr(value), _fraction_hint(value))
-        value = int(value)
-    if value < 1:
-        raise bad(value)
-    return int(value)
+# the keys of a player's mapping, and those it must have
+PLAYER_KEYS = frozenset({'name', 'B', 'D', 'Q', 'R', 'discount', 'reference', 'horizon'})
+REQUIRED_PLAYER_KEYS = ('name', 'B', 'D', 'Q', 'R', 'discount')
 
 
 def _reference(value, where, p):
@@ -602,16 +326,15 @@ def _reference(value, where, p):
         if seq.ndim != 2 or seq.shape[0] == 0:
             raise GameError(f'{where}.sequence',
                             f'must be a non-empty list of vectors of length {p}',
-                            f'one row of {p} numbers per stage, e.g. [{_literal(np.zeros(p))}, '
-                            f'{_literal(np.ones(p))}]')
+                            f'one row of {p} numbers per stage, e.g. '
+                            f'[{yaml_literal(np.zeros(p))}, {yaml_literal(np.ones(p))}]')
         if seq.shape[1] != p:
             raise GameError(f'{where}.sequence',
                             f'each entry must have length {p} (outputs), got {seq.shape[1]}',
                             f'one number per output (C has {p} rows)')
         return Reference(seq)
-    return Reference(_vector(value, where, p,
-                             f'a reference has one entry per output (C has {p} rows)'
-                             ).reshape(1, p))
+    sizes = f'a reference has one entry per output (C has {p} rows)'
+    return Reference(parse_sized_vector(value, where, p, sizes).reshape(1, p))
 
 
 def _unused_name(players, taken):
@@ -645,6 +368,128 @@ def _player_name(players, k, where):
             raise
         raise GameError(err.field, err.reason[:-len(err.hint) - 2],
                         f'{err.hint} (here and as the key in the R mappings)') from None
+
+
+def _game_name(name):
+    """Refuse a game name that is not a non-empty string."""
+    if not isinstance(name, str) or not name:
+        raise GameError('name', 'must be a non-empty string'
+                        + ('' if isinstance(name, str) else f', got {name!r}'),
+                        "e.g. 'my_game'")
+
+
+def _system(A, C):
+    """Return the checked ``A`` (n x n) and ``C`` (p x n)."""
+    A = parse_matrix(A, 'A', square=True)
+    n = A.shape[0]
+    if A.shape[1] != n:
+        raise GameError('A', f'must be square, got {A.shape[0]}x{A.shape[1]}',
+                        'A is n x n, one row and one column per state')
+    C = parse_matrix(C, 'C', cols=n, sizes=f'C needs one column per state (A is {n}x{n})')
+    return A, C
+
+
+def _player_keys(raw, where):
+    """Refuse a player entry that is no mapping, has an unknown key or misses one."""
+    if not isinstance(raw, dict):
+        raise GameError(where, 'must be a mapping with keys name, B, D, Q, R, discount',
+                        TEMPLATE_HINT)
+    keys = sorted(PLAYER_KEYS)
+    unknown = sorted(set(raw) - PLAYER_KEYS, key=str)
+    if unknown:
+        raise GameError(f'{where}.{unknown[0]}', 'unknown key',
+                        choice_hint(unknown[0], keys, f'allowed keys are {", ".join(keys)}'))
+    for key in REQUIRED_PLAYER_KEYS:
+        if key not in raw:
+            raise GameError(f'{where}.{key}', 'missing', f'add {key}, {KEY_HELP[key]}')
+
+
+def _player_names(players):
+    """Return the players' checked names, each player's keys checked first, in game order."""
+    if not isinstance(players, (list, tuple)):
+        raise GameError('players', 'must be a list of players',
+                        'start each player with "- name: p1" under players:')
+    if not players:
+        raise GameError('players', 'must list at least one player', TEMPLATE_HINT)
+    names = []
+    for k, raw in enumerate(players):
+        where = f'players[{k}]'
+        _player_keys(raw, where)
+        nm = _player_name(players, k, f'{where}.name')
+        if nm in names:
+            others = [r.get('name') for j, r in enumerate(players) if j != k
+                      and isinstance(r, dict)]
+            free = _unused_name(players, others) or free_name('p1', others)
+            raise GameError(f'{where}.name', f'duplicate player name {nm!r}',
+                            f'give each player its own name, e.g. {free!r} '
+                            f'(players[{names.index(nm)}] is {nm!r})')
+        names.append(nm)
+    return names
+
+
+def _player_matrices(raw, where, n, p):
+    """Return a player's checked ``B`` (n x m), ``D`` (p x m) and ``Q`` (p x p, PSD)."""
+    B = parse_matrix(raw['B'], f'{where}.B', rows=n,
+                     sizes=f'B needs one row per state (A is {n}x{n})')
+    m = B.shape[1]
+    D = parse_matrix(raw['D'], f'{where}.D', rows=p, cols=m,
+                     sizes=f'D is p x m with p = {p} (rows of C) and m = {m} '
+                           f'(columns of {where}.B)')
+    Q = parse_symmetric(raw['Q'], f'{where}.Q', p, 'psd',
+                        sizes=f'Q is p x p with p = {p} outputs (rows of C)',
+                        hint='an output cost needs every eigenvalue >= 0, '
+                             'e.g. a diagonal with entries >= 0')
+    return dict(B=B, D=D, Q=Q)
+
+
+def _control_costs(Rraw, k, names, ms):
+    """Return player ``k``'s ``R^{kj}`` for every ``j`` in game order (zero where not given)."""
+    where = f'players[{k}]'
+    if not isinstance(Rraw, dict):
+        raise GameError(f'{where}.R',
+                        'must be a mapping from player name to matrix, e.g. {p1: [[0.7]]}',
+                        f'here e.g. {{{names[k]}: {identity_literal(ms[k])}}}')
+    for key in Rraw:
+        if key not in names:
+            raise GameError(f'{where}.R[{key}]', 'names no player',
+                            choice_hint(key, names, 'the game has ' + ', '.join(names)))
+    if names[k] not in Rraw:
+        raise GameError(f'{where}.R[{names[k]}]',
+                        'missing: R^{ii} must be given (positive definite)',
+                        f'add {names[k]}: {identity_literal(ms[k])} (its own control cost) '
+                        'under R')
+    R = []
+    for j, nj in enumerate(names):
+        if nj not in Rraw:
+            R.append(np.zeros((ms[j], ms[j])))
+            continue
+        own = j == k
+        R.append(parse_symmetric(
+            Rraw[nj], f'{where}.R[{nj}]', ms[j], 'pd' if own else 'psd',
+            sizes=f'R[{nj}] is m x m with m = {ms[j]}, the controls of {nj} (columns of '
+                  f'players[{j}].B)',
+            hint=(f"R^ii, {nj}'s cost on its own control, needs every eigenvalue > 0, "
+                  f'e.g. {identity_literal(ms[j])}' if own else
+                  f'R^ij needs every eigenvalue >= 0 (leave R[{nj}] out for zero)')))
+    return tuple(R)
+
+
+def _discount(disc, where):
+    """Return a checked discount in (0, 1] as a float."""
+    if isinstance(disc, bool) or not isinstance(disc, Real) or not math.isfinite(disc):
+        numeric = False
+        if isinstance(disc, str):
+            try:
+                numeric = math.isfinite(float(disc))
+            except ValueError:
+                pass
+        raise GameError(where, f'must be a number in (0, 1], got {disc!r}',
+                        'write the number without quotes' if numeric
+                        else 'e.g. 0.9 (1 means no discounting)')
+    if not 0.0 < disc <= 1.0:
+        raise GameError(where, f'must be in (0, 1], got {disc}',
+                        'e.g. 0.9 (1 means no discounting)')
+    return float(disc)
 
 
 def make_game(A, C, players, x0=None, name='game', source=None):
@@ -683,116 +528,25 @@ def make_game(A, C, players, x0=None, name='game', source=None):
         smallest eigenvalue is -1; ...``).
 
     """
-    if not isinstance(name, str) or not name:
-        raise GameError('name', 'must be a non-empty string'
-                        + ('' if isinstance(name, str) else f', got {name!r}'),
-                        "e.g. 'my_game'")
-    A = _matrix(A, 'A', square=True)
-    n = A.shape[0]
-    if A.shape[1] != n:
-        raise GameError('A', f'must be square, got {A.shape[0]}x{A.shape[1]}',
-                        'A is n x n, one row and one column per state')
-    C = _matrix(C, 'C', cols=n, sizes=f'C needs one column per state (A is {n}x{n})')
-    p = C.shape[0]
-    if not isinstance(players, (list, tuple)):
-        raise GameError('players', 'must be a list of players',
-                        'start each player with "- name: p1" under players:')
-    if not players:
-        raise GameError('players', 'must list at least one player', TEMPLATE_HINT)
-    keys = {'name', 'B', 'D', 'Q', 'R', 'discount', 'reference', 'horizon'}
-    required = ('name', 'B', 'D', 'Q', 'R', 'discount')
-    names = []
-    for k, raw in enumerate(players):
-        where = f'players[{k}]'
-        if not isinstance(raw, dict):
-            raise GameError(where, 'must be a mapping with keys name, B, D, Q, R, discount',
-                            TEMPLATE_HINT)
-        unknown = sorted(set(raw) - keys, key=str)
-        if unknown:
-            raise GameError(f'{where}.{unknown[0]}', 'unknown key',
-                            choice_hint(unknown[0], sorted(keys),
-                                        f'allowed keys are {", ".join(sorted(keys))}'))
-        for key in required:
-            if key not in raw:
-                raise GameError(f'{where}.{key}', 'missing', f'add {key}, {KEY_HELP[key]}')
-        nm = _player_name(players, k, f'{where}.name')
-        if nm in names:
-            others = [r.get('name') for j, r in enumerate(players) if j != k
-                      and isinstance(r, dict)]
-            free = _unused_name(players, others) or free_name('p1', others)
-            raise GameError(f'{where}.name', f'duplicate player name {nm!r}',
-                            f'give each player its own name, e.g. {free!r} '
-                            f'(players[{names.index(nm)}] is {nm!r})')
-        names.append(nm)
-
-    built = []
-    for k, raw in enumerate(players):
-        where = f'players[{k}]'
-        B = _matrix(raw['B'], f'{where}.B', rows=n,
-                    sizes=f'B needs one row per state (A is {n}x{n})')
-        m = B.shape[1]
-        D = _matrix(raw['D'], f'{where}.D', rows=p, cols=m,
-                    sizes=f'D is p x m with p = {p} (rows of C) and m = {m} '
-                          f'(columns of {where}.B)')
-        Q = parse_symmetric(raw['Q'], f'{where}.Q', p, 'psd',
-                            sizes=f'Q is p x p with p = {p} outputs (rows of C)',
-                            hint='an output cost needs every eigenvalue >= 0, '
-                                 'e.g. a diagonal with entries >= 0')
-        built.append(dict(name=names[k], B=B, D=D, Q=Q))
+    # the order of the checks is the order of the messages: names and keys of every
+    # player, then every player's matrices, then every player's costs and the rest
+    _game_name(name)
+    A, C = _system(A, C)
+    n, p = A.shape[0], C.shape[0]
+    names = _player_names(players)
+    built = [_player_matrices(raw, f'players[{k}]', n, p) for k, raw in enumerate(players)]
     ms = [b['B'].shape[1] for b in built]
-    listing = 'the game has ' + ', '.join(names)
-
     out = []
     for k, raw in enumerate(players):
         where = f'players[{k}]'
-        Rraw = raw['R']
-        if not isinstance(Rraw, dict):
-            raise GameError(f'{where}.R',
-                            'must be a mapping from player name to matrix, e.g. {p1: [[0.7]]}',
-                            f'here e.g. {{{names[k]}: {_identity_literal(ms[k])}}}')
-        for key in Rraw:
-            if key not in names:
-                raise GameError(f'{where}.R[{key}]', 'names no player',
-                                choice_hint(key, names, listing))
-        if names[k] not in Rraw:
-            raise GameError(f'{where}.R[{names[k]}]',
-                            'missing: R^{ii} must be given (positive definite)',
-                            f'add {names[k]}: {_identity_literal(ms[k])} (its own control cost) '
-                            'under R')
-        R = []
-        for j, nj in enumerate(names):
-            if nj in Rraw:
-                own = j == k
-                R.append(parse_symmetric(
-                    Rraw[nj], f'{where}.R[{nj}]', ms[j], 'pd' if own else 'psd',
-                    sizes=f'R[{nj}] is m x m with m = {ms[j]}, the controls of {nj} (columns of '
-                          f'players[{j}].B)',
-                    hint=(f"R^ii, {nj}'s cost on its own control, needs every eigenvalue > 0, "
-                          "e.g. "
-                          f'{_identity_literal(ms[j])}' if own else
-                          f'R^ij needs every eigenvalue >= 0 (leave R[{nj}] out for zero)')))
-            else:
-                R.append(np.zeros((ms[j], ms[j])))
-        disc = raw['discount']
-        if isinstance(disc, bool) or not isinstance(disc, Real) or not math.isfinite(disc):
-            numeric = False
-            if isinstance(disc, str):
-                try:
-                    numeric = math.isfinite(float(disc))
-                except ValueError:
-                    pass
-            raise GameError(f'{where}.discount', f'must be a number in (0, 1], got {disc!r}',
-                            'write the number without quotes' if numeric
-                            else 'e.g. 0.9 (1 means no discounting)')
-        if not 0.0 < disc <= 1.0:
-            raise GameError(f'{where}.discount', f'must be in (0, 1], got {disc}',
-                            'e.g. 0.9 (1 means no discounting)')
+        R = _control_costs(raw['R'], k, names, ms)
+        disc = _discount(raw['discount'], f'{where}.discount')
         ref = _reference(raw.get('reference'), f'{where}.reference', p)
         hor = parse_horizon(raw.get('horizon', 'inf'), f'{where}.horizon')
-        out.append(Player(name=names[k], R=tuple(R), discount=float(disc), reference=ref,
-                          horizon=hor, **{key: built[k][key] for key in ('B', 'D', 'Q')}))
+        out.append(Player(name=names[k], R=R, discount=disc, reference=ref,
+                          horizon=hor, **built[k]))
     if x0 is not None:
-        x0 = _vector(x0, 'x0', n, _x0_sizes(n))
+        x0 = parse_sized_vector(x0, 'x0', n, _x0_sizes(n))
     return Game(name=name, A=A, C=C, players=tuple(out), x0=x0, source=source)
 
 

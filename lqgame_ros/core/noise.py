@@ -20,7 +20,7 @@ from numbers import Integral, Real
 import numpy as np
 
 from .errors import GameError
-from .game import parse_array, parse_symmetric
+from .fields import parse_array, parse_symmetric
 from .closedloop import simulate
 
 __all__ = ['Noise', 'parse_noise', 'parse_seed', 'Disturbance', 'ExpectedCost', 'expected_costs',
