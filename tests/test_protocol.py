@@ -318,7 +318,7 @@ def test_evaluate_and_plot_run_pick_the_same_stages_from_duplicated_copies(tmp_p
     a spoofer on the domain; come first at stages 2 and 4; the dynamics tell which copy the plant's
     run used: evaluate and plot run agree, and on the truth.
     """
-    from lqgame_ros.plots import _load_run
+    from lqgame_ros.plots import load_run
     from lqgame_ros.protocol.evaluate import evaluate
     game = load_game(PAPER)
     run = 'rtest'
@@ -336,7 +336,7 @@ def test_evaluate_and_plot_run_pick_the_same_stages_from_duplicated_copies(tmp_p
     tr = _write_run(tmp_path / 'bag', game, 6, extra=[(wire.STATE_TOPIC, fake_state),
                                                       (wire.control_topic('p1'), fake_control)])
     ev = evaluate(tmp_path / 'bag')
-    run = _load_run(tmp_path / 'bag')
+    run = load_run(tmp_path / 'bag')
     assert ev.stages == run.stages == 6
     np.testing.assert_allclose(run.u, tr.u, rtol=0, atol=0)
     np.testing.assert_allclose(run.x, tr.x[:6], rtol=0, atol=0)
