@@ -561,7 +561,7 @@ def test_allocator_refuses_a_domain_whose_rtps_port_is_bound(monkeypatch):
     """A hand-started session on domain d binds 7400 + 250 d: never leased, asked for or not."""
     import socket
 
-    from lqgame_ros.launcher import domain as domain_mod
+    from lqgame_ros.launcher import lease as lease_mod
     lease = _free_domain()
     d = lease.domain_id
     lease.release()
@@ -575,8 +575,8 @@ def test_allocator_refuses_a_domain_whose_rtps_port_is_bound(monkeypatch):
             f'did not start (UDP port {7400 + 250 * d} of its RTPS ports is bound); pick another '
             'domain id, or leave it out to get a free one')
         assert not domain_held(d)  # the lock taken to look was given back
-        monkeypatch.setattr(domain_mod, 'MIN_DOMAIN_ID', d)
-        monkeypatch.setattr(domain_mod, 'MAX_DOMAIN_ID', d)
+        monkeypatch.setattr(lease_mod, 'MIN_DOMAIN_ID', d)
+        monkeypatch.setattr(lease_mod, 'MAX_DOMAIN_ID', d)
         with pytest.raises(RunConfigError, match='or other ROS participants on this host'):
             allocate_domain()
     finally:

@@ -12,7 +12,8 @@ run in progress (its processes, the stage reached) for scripts and tests.
 Every option is a field of :class:`RunConfig`, validated before anything starts.
 
 Modules, one job each: :mod:`.config` (the options), :mod:`.domain` (ROS
-domain leases and environments, ``lqgame domain``), :mod:`.fastdds` (the
+domain environments, ``lqgame domain``; the leases in :mod:`.lease`, the
+RTPS ports they probe in :mod:`.ports`), :mod:`.fastdds` (the
 nodes' Fast DDS profile), :mod:`.supervisor` (the node processes),
 :mod:`.result` (what a run returns), :mod:`.warm` (the fork server that
 starts node processes warm). Nothing here imports rclpy (the fork server's
