@@ -87,7 +87,7 @@ def test_replay_selected_topics_at_recorded_pace(bag, monkeypatch):
 LISTENER = r'''
 import json, sys, time
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from sensor_msgs.msg import JointState
 from lqgame_ros.protocol import wire
 from lqgame_ros.runtime.common import qos_profile
@@ -98,16 +98,18 @@ got = dict.fromkeys(want, 0)
 for topic in want:  # the wire contract's QoS: reliable, keep_last 1000
     node.create_subscription(JointState, topic, lambda _d, t=topic: got.__setitem__(t, got[t] + 1),
                              qos_profile(wire.qos_for_topic(topic)), raw=True)
-executor = SingleThreadedExecutor()
+# a subscriber that takes its messages as they come (the nodes' executor): the flow control
+# bounds what is in flight, not a reader that stops taking messages (its history overflows)
+executor = EventsExecutor()
 executor.add_node(node)
 print('ready', flush=True)
 end = time.monotonic() + 120
-quiet = None
+quiet, before = time.monotonic(), 0
 while got != want and time.monotonic() < end:
-    before = sum(got.values())
     executor.spin_once(timeout_sec=0.1)
-    if sum(got.values()) != before or not before:
-        quiet = time.monotonic()
+    now = sum(got.values())
+    if now != before or not now:
+        quiet, before = time.monotonic(), now
     elif time.monotonic() - quiet > 15:  # nothing for 15 s: what is missing is lost
         break
 print(json.dumps(got), flush=True)
