@@ -26,10 +26,10 @@ demo: $(STAMP)
 NUMBA_CACHE_DIR ?= $(CURDIR)/.cache/numba
 TEST_ENV := OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 NUMBA_CACHE_DIR=$(NUMBA_CACHE_DIR)
 
-# The whole suite, in this process by default; `make test TEST_JOBS=4` runs it in 4
-# processes (pytest-xdist, one test file to a process: about 10 min on 2 cores instead of
-# about 20), but a saturated machine makes the replay-loses-nothing test drop messages.
-TEST_JOBS ?= 0
+# The whole suite in TEST_JOBS processes (pytest-xdist, a test file to a process: the ROS
+# tests wait on processes much of the time, so 4 processes keep 2 cores busy);
+# `make test TEST_JOBS=0` runs it in this process.
+TEST_JOBS ?= 4
 test: $(STAMP)
 	$(TEST_ENV) $(PY) -m pytest -q -p no:cacheprovider --durations=10 -n $(TEST_JOBS) --dist loadfile
 
