@@ -528,3 +528,84 @@ class TestNode:
         deadline = None if timeout is None else time.monotonic() + timeout
         while proc.poll() is None and (deadline is None or time.monotonic() < deadline):
             self.executor.spin_once(timeout_sec=0.05)
+
+
+# --------------------------------------------------------------------------- network namespaces
+
+def ip(*args, check=True):
+    """Run ``ip ARGS`` (iproute2); its completed process."""
+    return subprocess.run(['ip', *args], capture_output=True, text=True, check=check, timeout=20)
+
+
+def netns_available():
+    """``None`` where this test process can create network namespaces, else why not."""
+    if shutil.which('ip') is None:
+        return 'no ip(8) command'
+    name = f'lqprobe{os.getpid()}'
+    try:
+        proc = ip('netns', 'add', name, check=False)
+        if proc.returncode != 0:
+            return f'cannot create a network namespace: {proc.stderr.strip()}'
+        ip('netns', 'del', name, check=False)
+    except (OSError, subprocess.SubprocessError) as err:
+        return f'cannot create a network namespace: {err}'
+    return None
+
+
+class Namespaces:
+    """
+    Hosts on one machine: a network namespace per name, veth-linked to a bridge namespace.
+
+    Each host namespace has only ``lo`` and ``eth0`` with its address of
+    ``addresses`` (name -> IPv4 in a /24 that exists only inside these
+    namespaces): nothing is added to the test's own namespace. ``close``
+    deletes them all.
+    """
+
+    def __init__(self, addresses):
+        import uuid
+        tag = uuid.uuid4().hex[:6]
+        self.addresses = dict(addresses)
+        self.bridge = f'lq{tag}br'
+        self.ns = {name: f'lq{tag}{name}' for name in self.addresses}
+        self.created = []
+
+    def setup(self):
+        """Create the namespaces and links; return self."""
+        ip('netns', 'add', self.bridge)
+        self.created.append(self.bridge)
+        self.exec_ip(self.bridge, 'link', 'add', 'br0', 'type', 'bridge')
+        subprocess.run(['ip', 'netns', 'exec', self.bridge, 'sh', '-c',
+                        'echo 0 > /sys/class/net/br0/bridge/multicast_snooping'], check=False,
+                       timeout=20)
+        self.exec_ip(self.bridge, 'link', 'set', 'br0', 'up')
+        self.exec_ip(self.bridge, 'link', 'set', 'lo', 'up')
+        for k, (name, address) in enumerate(self.addresses.items()):
+            ns = self.ns[name]
+            ip('netns', 'add', ns)
+            self.created.append(ns)
+            # the pair is made inside the bridge namespace, then one end moves: nothing in the
+            # test's namespace
+            self.exec_ip(self.bridge, 'link', 'add', f'b{k}', 'type', 'veth', 'peer', 'name',
+                         'eth0')
+            self.exec_ip(self.bridge, 'link', 'set', 'eth0', 'netns', ns)
+            self.exec_ip(self.bridge, 'link', 'set', f'b{k}', 'master', 'br0')
+            self.exec_ip(self.bridge, 'link', 'set', f'b{k}', 'up')
+            self.exec_ip(ns, 'addr', 'add', f'{address}/24', 'dev', 'eth0')
+            self.exec_ip(ns, 'link', 'set', 'eth0', 'up')
+            self.exec_ip(ns, 'link', 'set', 'lo', 'up')
+        return self
+
+    def exec_ip(self, ns, *args):
+        """Run ``ip ARGS`` inside the namespace ``ns``."""
+        return ip('netns', 'exec', ns, 'ip', *args)
+
+    def command(self, name, args):
+        """``args`` run inside host ``name``'s namespace."""
+        return ['ip', 'netns', 'exec', self.ns[name], *map(str, args)]
+
+    def close(self):
+        """Delete every namespace created."""
+        for ns in reversed(self.created):
+            ip('netns', 'del', ns, check=False)
+        self.created = []

@@ -1,9 +1,10 @@
 """
 ``lqgame experiment --scheduler``.
 
-The cells on a real Dask cluster (a ``dask scheduler`` and ``dask worker`` processes on 127.0.0.1,
-started here), against the local runner of the same spec; a worker killed mid-cell, the scheduler
-killed mid-study, TLS, bad addresses.
+The cells on a real Dask cluster (a ``dask scheduler`` and ``dask worker`` processes started
+here: each on a host of its own, network namespaces over TLS as docs/experiments.md advises
+between hosts, where this machine allows them; else on 127.0.0.1), against the local runner of
+the same spec; a worker killed mid-cell, the scheduler killed mid-study, TLS, bad addresses.
 """
 
 import json
@@ -17,7 +18,7 @@ import time
 import pytest
 import yaml
 
-from runtime_helpers import PAPER, PY, rel_close, stop_processes
+from runtime_helpers import Namespaces, netns_available, PAPER, PY, rel_close, stop_processes
 
 from lqgame_ros import cli
 from lqgame_ros.experiment import load_spec, run_experiment
@@ -96,6 +97,77 @@ def _run_cli(*argv):
     return proc.returncode, json.loads(proc.stdout) if proc.stdout.strip() else None, proc.stderr
 
 
+NETNS = netns_available()
+# the hosts of the cluster across network namespaces: addresses that exist only inside them
+HOSTS = {'sched': '10.79.0.1', 'w1': '10.79.0.2', 'w2': '10.79.0.3', 'client': '10.79.0.4'}
+
+
+def _tls_config(where):
+    """
+    Write throw-away TLS certificates and the Dask configuration docs/experiments.md shows.
+
+    Returns the environment that makes every process read it (``DASK_CONFIG``).
+    """
+    from distributed.security import Security
+    sec = Security.temporary()
+    where.mkdir()
+    files = {'ca.pem': sec.tls_ca_file, 'node.pem': sec.tls_scheduler_cert,
+             'node.key': sec.tls_scheduler_key}
+    for name, pem in files.items():
+        (where / name).write_text(pem)
+        (where / name).chmod(0o600)
+    node = {'cert': str(where / 'node.pem'), 'key': str(where / 'node.key')}
+    (where / 'distributed.yaml').write_text(yaml.safe_dump({'distributed': {'comm': {
+        'require-encryption': True,
+        'tls': {'ca-file': str(where / 'ca.pem'), 'scheduler': node, 'worker': node,
+                'client': node}}}}))
+    return dict(os.environ, DASK_CONFIG=str(where))
+
+
+@pytest.mark.skipif(NETNS is not None, reason=f'{NETNS}: the hosts are on 127.0.0.1 instead')
+@pytest.mark.timeout(600)
+def test_workers_on_other_hosts_over_tls_give_the_local_rows(tmp_path):
+    """
+    Scheduler, two workers and the client each in a network namespace of its own, over TLS.
+
+    The recordings travel back to the client's output; every row equals the local run's.
+    """
+    pytest.importorskip('cryptography')
+    env = _tls_config(tmp_path / 'dask')
+    nets = Namespaces(HOSTS)
+    procs = []
+    address = f"tls://{HOSTS['sched']}:8786"
+    try:
+        nets.setup()
+
+        def spawn(host, *args):
+            procs.append(subprocess.Popen(nets.command(host, [PY, '-m', 'dask', *args]), env=env,
+                                          stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                          stderr=subprocess.DEVNULL, start_new_session=True))
+        spawn('sched', 'scheduler', '--protocol', 'tls', '--host', HOSTS['sched'], '--port',
+              '8786', '--no-dashboard')
+        for host in ('w1', 'w2'):
+            spawn(host, 'worker', address, '--host', HOSTS[host], '--nthreads', '1',
+                  '--resources', 'cpu=4', '--no-dashboard')
+        # the client on its own host: cells queue until the workers have joined
+        proc = subprocess.run(nets.command('client', [
+            PY, '-m', 'lqgame_ros.cli', 'experiment', _spec(tmp_path, 'remote'), '--scheduler',
+            address, '--json']), env=env, capture_output=True, text=True, timeout=540)
+    finally:
+        stop_processes(procs, orphans=True)
+        nets.close()
+    assert proc.returncode == 0, proc.stderr
+    remote = json.loads(proc.stdout)
+    local = run_experiment(load_spec(_spec(tmp_path, 'local')), jobs=2).rows
+    assert len(remote['runs']) == len(local) == 12
+    for r, l in zip(remote['runs'], local):
+        assert {k: r[k] for k in SAME} == {k: l[k] for k in SAME}   # every cost, bit for bit
+        assert os.path.isdir(r['record']) and r['worker']   # the worker's host name
+    assert remote['workers'] == 2
+    assert sorted(os.listdir(tmp_path / 'remote' / 'runs')) == sorted(r['cell'] for r in local)
+
+
+@pytest.mark.skipif(NETNS is None, reason='the hosts are network namespaces here')
 @pytest.mark.timeout(600)
 def test_two_workers_give_the_local_rows(cluster, tmp_path):
     code, remote, err = _run_cli(_spec(tmp_path, 'remote'), '--scheduler', cluster.address)

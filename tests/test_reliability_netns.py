@@ -11,14 +11,12 @@ a ``finally``. Skipped where network namespaces cannot be created.
 """
 
 import json
-import os
-import shutil
 import subprocess
 import uuid
 
 import pytest
 
-from runtime_helpers import assert_gone, PAPER, PY, stop_processes
+from runtime_helpers import assert_gone, ip, Namespaces, netns_available, PAPER, PY, stop_processes
 
 from lqgame_ros.protocol import wire
 from lqgame_ros.protocol.evaluate import evaluate
@@ -29,70 +27,9 @@ NODES = ('plant', 'p1', 'p2', 'rec')
 ADDR = {name: f'10.77.0.{k + 1}' for k, name in enumerate(NODES)}
 
 
-def ip(*args, check=True):
-    return subprocess.run(['ip', *args], capture_output=True, text=True, check=check, timeout=20)
-
-
-def netns_available():
-    if shutil.which('ip') is None:
-        return 'no ip(8) command'
-    name = f'lqprobe{os.getpid()}'
-    try:
-        proc = ip('netns', 'add', name, check=False)
-        if proc.returncode != 0:
-            return f'cannot create a network namespace: {proc.stderr.strip()}'
-        ip('netns', 'del', name, check=False)
-    except (OSError, subprocess.SubprocessError) as err:
-        return f'cannot create a network namespace: {err}'
-    return None
-
-
 _why = netns_available()
 pytestmark = [pytest.mark.ros, pytest.mark.slow,
               pytest.mark.skipif(_why is not None, reason=str(_why))]
-
-
-class Namespaces:
-    """One bridge namespace and one namespace per node, veth-linked; ``close`` deletes them all."""
-
-    def __init__(self):
-        tag = uuid.uuid4().hex[:6]
-        self.bridge = f'lq{tag}br'
-        self.ns = {name: f'lq{tag}{name}' for name in NODES}
-        self.created = []
-
-    def setup(self):
-        ip('netns', 'add', self.bridge)
-        self.created.append(self.bridge)
-        self.exec_ip(self.bridge, 'link', 'add', 'br0', 'type', 'bridge')
-        subprocess.run(['ip', 'netns', 'exec', self.bridge, 'sh', '-c',
-                        'echo 0 > /sys/class/net/br0/bridge/multicast_snooping'], check=False,
-                       timeout=20)
-        self.exec_ip(self.bridge, 'link', 'set', 'br0', 'up')
-        self.exec_ip(self.bridge, 'link', 'set', 'lo', 'up')
-        for k, name in enumerate(NODES):
-            ns = self.ns[name]
-            ip('netns', 'add', ns)
-            self.created.append(ns)
-            # create the pair inside the bridge namespace, then move one end: nothing in the host's
-            # namespace
-            self.exec_ip(self.bridge, 'link', 'add', f'b{k}', 'type', 'veth', 'peer', 'name',
-                         'eth0')
-            self.exec_ip(self.bridge, 'link', 'set', 'eth0', 'netns', ns)
-            self.exec_ip(self.bridge, 'link', 'set', f'b{k}', 'master', 'br0')
-            self.exec_ip(self.bridge, 'link', 'set', f'b{k}', 'up')
-            self.exec_ip(ns, 'addr', 'add', f'{ADDR[name]}/24', 'dev', 'eth0')
-            self.exec_ip(ns, 'link', 'set', 'eth0', 'up')
-            self.exec_ip(ns, 'link', 'set', 'lo', 'up')
-        return self
-
-    def exec_ip(self, ns, *args):
-        return ip('netns', 'exec', ns, 'ip', *args)
-
-    def close(self):
-        for ns in reversed(self.created):
-            ip('netns', 'del', ns, check=False)
-        self.created = []
 
 
 @pytest.mark.timeout(90)
@@ -101,7 +38,7 @@ def test_run_across_network_namespaces_and_a_cut_link(tmp_path):
     logs = tmp_path / 'logs'
     logs.mkdir()
     bag, result = tmp_path / 'bag', tmp_path / 'result.json'
-    nets = Namespaces()
+    nets = Namespaces(ADDR)
     procs = {}
     try:
         nets.setup()
