@@ -251,7 +251,54 @@ def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
     start = next((e for e in events if e.get('event') == 'start'), None)
     done = next((e for e in events if e.get('event') == 'done'), None)
     notes = []
+    horizons = _horizons(game, rec, notes)
+    st = select_stages(rec)
+    S = st.S
+    cost = _recorded_costs(game, st)
+    has_x, out_res, state_res = _residuals(game, st)
+    if st.ambiguous:
+        notes.append(f'{len(st.ambiguous)} stage(s) (t = {_shown(st.ambiguous)}) hold more than '
+                     'one well-formed value for a '
+                     'state, output or control: evaluated with the one the recorded dynamics '
+                     '(y = Cx + Du, x+ = Ax + Bu + w) confirm')
+    x1 = _first_state(game, rec, start)
+    outcome = (done or {}).get('outcome') or result_meta.get('outcome') or ''
+    _run_notes(rec, done, S, notes)
+    models = _declared_models(game, rec, notes)
+    strat = _strategy(game, horizons, models, notes)
+    deviation, scales = _deviations(game, st, strat, has_x)
+    analytic_costs, limit_costs, matched = {}, {}, {}
+    if analytic and x1 is not None:
+        analytic_costs, limit_costs, matched = _analytic(game, horizons, x1, strat, models, notes)
+    cov = (start or {}).get('noise_covariance')
+    expected = _expected(game, rec, strat, S, cov, x1, notes)
+    inference = _inference(game, st, max_horizon, models, notes) if infer else {}
+    dup = rec.duplicates()
+    _message_notes(rec, dup, notes)
+    return Evaluation(
+        path=str(path), game=game, stages=S, costs=dict(zip(game.names, map(float, cost))),
+        analytic_costs=analytic_costs, limit_costs=limit_costs, horizons=horizons,
+        x1=None if x1 is None else np.asarray(x1, dtype=float).tolist(),
+        run_id=str((start or {}).get('run_id') or meta.get('run_id') or rec.run_id or ''),
+        outcome=outcome,
+        requested_stages=_requested(start, meta), truncated=reader.truncated,
+        faults=[e for e in events if e.get('event') == 'fault'],
+        rejected=_rejected(done, events), events=_event_counts(events), duplicates=dup,
+        message_counts=dict(reader.message_counts),
+        max_output_residual=out_res, max_state_residual=state_res, strategy_deviation=deviation,
+        strategy_scale=scales, authenticated=rec.authenticated, verified=rec.verified,
+        refused=rec.refused,
+        noise=bool(rec.disturbances) or cov is not None, expected_costs=expected, notes=notes,
+        inference=inference, beliefs=sorted(models), matched_costs=matched)
 
+
+def _shown(stages):
+    """Return at most five stages as text, ``...`` when there are more."""
+    return ', '.join(map(str, stages[:5])) + (', ...' if len(stages) > 5 else '')
+
+
+def _horizons(game, rec, notes):
+    """Return player -> horizon: the recorded ones over the game file's; notes what is missing."""
     horizons = dict(zip(game.names, game.horizons))
     try:
         recorded = metadata_horizons(rec)
@@ -261,13 +308,29 @@ def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
     horizons.update(recorded)
     if len(recorded) < game.N:
         notes.append('horizons not recorded for every player; the game file\'s defaults were used')
+    return horizons
 
-    st = select_stages(rec)
+
+def _recorded_costs(game, st):
+    """Return each player's discounted cost over the recorded stages (zeros without one)."""
+    if not st.S:
+        return np.zeros(game.N)
+    disc = game.delta[None, :] ** np.arange(st.S)[:, None]
+    return (disc * output_stage_costs(game, st.y, st.u, 1)).sum(axis=0)
+
+
+def _residuals(game, st):
+    """
+    Return the stages with a state and the largest residuals of the recorded dynamics.
+
+    Returns
+    -------
+    (ndarray of bool, float, float)
+        Which of the ``S`` stages have a recorded state, the output and the
+        state residual (0 where nothing can be checked).
+
+    """
     S = st.S
-    cost = np.zeros(game.N)
-    if S:
-        disc = game.delta[None, :] ** np.arange(S)[:, None]
-        cost = (disc * output_stage_costs(game, st.y, st.u, 1)).sum(axis=0)
     has_x = ~np.isnan(st.x[:S]).any(axis=1)
     out_res = state_res = 0.0
     if has_x.any():
@@ -277,40 +340,68 @@ def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
         if nxt.any():
             pred = st.x[:S][nxt] @ game.A.T + st.u[nxt] @ game.B.T + st.w[nxt]
             state_res = float(np.abs(st.x[1:S + 1][nxt] - pred).max(initial=0.0))
-    if st.ambiguous:
-        shown = ', '.join(map(str, st.ambiguous[:5])) + (', ...' if len(st.ambiguous) > 5 else '')
-        notes.append(f'{len(st.ambiguous)} stage(s) (t = {shown}) hold more than one well-formed '
-                     'value for a '
-                     'state, output or control: evaluated with the one the recorded dynamics '
-                     '(y = Cx + Du, x+ = Ax + Bu + w) confirm')
+    return has_x, out_res, state_res
 
+
+def _first_state(game, rec, start):
+    """Return x1: the recorded stage-1 state, else the start event's x0, else the game's."""
     if 1 in rec.states:
-        x1 = rec.states[1][0]
-    elif start is not None and start.get('x0') is not None:
-        x1 = np.asarray(start['x0'], dtype=float)
-    else:
-        x1 = game.x0
+        return rec.states[1][0]
+    if start is not None and start.get('x0') is not None:
+        return np.asarray(start['x0'], dtype=float)
+    return game.x0
+
+
+def _requested(start, meta):
+    """Return the stages the run asked for (0 when the recording does not say)."""
     try:
-        requested = int((start or {}).get('stages') or meta.get('stages') or 0)
+        return int((start or {}).get('stages') or meta.get('stages') or 0)
     except (ValueError, TypeError):
-        requested = 0
-    outcome = (done or {}).get('outcome') or result_meta.get('outcome') or ''
+        return 0
+
+
+def _run_notes(rec, done, S, notes):
+    """Note a stage count that differs from the plant's, truncation and unchecked MACs."""
     if done is not None and int(done.get('stages', S)) != S:
         notes.append(
             f'the plant played {done.get("stages")} stages but {S} are complete in the recording')
-    if reader.truncated:
+    if rec.reader.truncated:
         notes.append('the recording is truncated (not finalised); evaluated what it holds')
     if rec.authenticated and not rec.verified:
         notes.append(
             'the run was authenticated; the MACs were not checked (give --key-file KEY to check '
             'them)')
 
-    models = _declared_models(game, rec, notes)
-    strat = None
+
+def _strategy(game, horizons, models, notes):
+    """Return the profile the players declared, or None (noted) when it cannot be computed."""
     try:
-        strat = _played_profile(game, horizons, models)
+        return _played_profile(game, horizons, models)
     except (SolverError, GameError) as err:
         notes.append(f'strategy of the recorded horizons unavailable: {err}')
+        return None
+
+
+def _inference(game, st, max_horizon, models, notes):
+    """Return :func:`infer_horizons` of the recording, its notes added to ``notes``."""
+    inference = infer_horizons(game, st, max_horizon, models)
+    if not inference:
+        notes.append('no stage with a recorded state: no horizon can be inferred')
+    notes += [f'{n}: {fit.note}' for n, fit in inference.items() if fit.note]
+    return inference
+
+
+def _deviations(game, st, strat, has_x):
+    """
+    Return each player's largest deviation from its declared strategy, and its controls' size.
+
+    Returns
+    -------
+    (dict, dict)
+        Player -> the largest absolute difference (None without a strategy
+        or a recorded state); player -> the largest control the strategy asks.
+
+    """
     deviation, scales = {}, {}
     for i, name in enumerate(game.names):
         sl = game.slices[i]
@@ -323,53 +414,61 @@ def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
         got = st.u[ts - 1][:, sl]
         deviation[name] = float(np.abs(got - want).max(initial=0.0))
         scales[name] = float(np.abs(want).max(initial=0.0))
+    return deviation, scales
 
-    analytic_costs, limit_costs, matched = {}, {}, {}
-    if analytic and x1 is not None:
-        costs = analytic_costs_of(game, horizons, x1, strategy=strat)
-        analytic_costs, limit_costs = costs.closed_loop, costs.limit
-        notes += [n for n in costs.notes if not n.startswith('analytic closed-loop')]
-        if models:
-            matched = analytic_costs_of(game, horizons, x1, limit=getattr(strat, 'limit', None))
-            matched = matched.closed_loop
 
-    expected = {}
-    cov = (start or {}).get('noise_covariance')
+def _analytic(game, horizons, x1, strat, models, notes):
+    """Return the analytic closed-loop, limiting-FNE and matched costs from ``x1``."""
+    costs = analytic_costs_of(game, horizons, x1, strategy=strat)
+    notes += [n for n in costs.notes if not n.startswith('analytic closed-loop')]
+    matched = {}
+    if models:
+        matched = analytic_costs_of(game, horizons, x1, limit=getattr(strat, 'limit', None))
+        matched = matched.closed_loop
+    return costs.closed_loop, costs.limit, matched
+
+
+def _expected(game, rec, strat, S, cov, x1, notes):
+    """Return each player's expected cost under the recorded noise (empty when it cannot be)."""
     if cov is not None and strat is not None and S and x1 is not None:
         try:
             exp = expected_costs(game, strat, S, np.asarray(cov, dtype=float), x1)
-            expected = dict(zip(game.names, map(float, exp.expected)))
+            return dict(zip(game.names, map(float, exp.expected)))
         except (GameError, SolverError, ValueError) as err:
             notes.append(f'expected cost under the recorded noise unavailable: {err}')
     elif rec.disturbances and cov is None:
         notes.append(
             'disturbances recorded but the noise covariance is not (no start event): no expected '
             'cost')
+    return {}
 
-    inference = {}
-    if infer:
-        inference = infer_horizons(game, st, max_horizon, models)
-        if not inference:
-            notes.append('no stage with a recorded state: no horizon can be inferred')
-        notes += [f'{n}: {fit.note}' for n, fit in inference.items() if fit.note]
 
+def _event_counts(events):
+    """Return event kind -> how many the recording holds."""
     kinds = {}
     for e in events:
         kinds[e.get('event')] = kinds.get(e.get('event'), 0) + 1
-    rejected = {}
+    return kinds
+
+
+def _rejected(done, events):
+    """Return player -> reason -> count refused: the done event's, else the rejected events'."""
     if done is not None and isinstance(done.get('rejected'), dict):
-        rejected = done['rejected']
-    else:
-        for e in events:
-            if e.get('event') == 'rejected':
-                rejected.setdefault(e.get('player'), {})[e.get('reason')] = e.get('count')
-    dup = rec.duplicates()
+        return done['rejected']
+    rejected = {}
+    for e in events:
+        if e.get('event') == 'rejected':
+            rejected.setdefault(e.get('player'), {})[e.get('reason')] = e.get('count')
+    return rejected
+
+
+def _message_notes(rec, dup, notes):
+    """Note duplicated stages, messages that do not decode and messages the checks refuse."""
     for topic in (wire.STATE_TOPIC, wire.OUTPUT_TOPIC):
         again = dup.get(topic, ())
         if again:
-            shown = ', '.join(map(str, again[:5])) + (', ...' if len(again) > 5 else '')
             notes.append(f'{topic} holds more than one message for {len(again)} stage(s) (t = '
-                         f'{shown}); the '
+                         f'{_shown(again)}); the '
                          'plant sends one: something else published on this run\'s topics (keep '
                          'runs on their '
                          'own domain, or authenticate the run)')
@@ -380,18 +479,3 @@ def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
     for topic, by in sorted(rec.refused.items()):
         notes.append(f'{topic}: recorded messages that fail the protocol checks were skipped ('
                      + ', '.join(f'{r} {n}' for r, n in sorted(by.items())) + ')')
-    return Evaluation(
-        path=str(path), game=game, stages=S, costs=dict(zip(game.names, map(float, cost))),
-        analytic_costs=analytic_costs, limit_costs=limit_costs, horizons=horizons,
-        x1=None if x1 is None else np.asarray(x1, dtype=float).tolist(),
-        run_id=str((start or {}).get('run_id') or meta.get('run_id') or rec.run_id or ''),
-        outcome=outcome,
-        requested_stages=requested, truncated=reader.truncated,
-        faults=[e for e in events if e.get('event') == 'fault'],
-        rejected=rejected, events=kinds, duplicates=dup,
-        message_counts=dict(reader.message_counts),
-        max_output_residual=out_res, max_state_residual=state_res, strategy_deviation=deviation,
-        strategy_scale=scales, authenticated=rec.authenticated, verified=rec.verified,
-        refused=rec.refused,
-        noise=bool(rec.disturbances) or cov is not None, expected_costs=expected, notes=notes,
-        inference=inference, beliefs=sorted(models), matched_costs=matched)

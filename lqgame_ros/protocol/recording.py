@@ -141,39 +141,10 @@ def read_recording(path, key=None):
     """
     reader = open_bag(path)
     meta = reader.metadata.get('lqgame') or {}
-    game_yaml = meta.get('game') or None
-    run = meta.get('run_id') or None
     messages = list(reader.messages())
-    if game_yaml is None:
-        game_yaml = next((_string(m) for m in messages if m.topic == wire.GAME_TOPIC), None)
-    if not game_yaml:
-        raise BagError(f'{path}: no game in the recording (neither lqgame metadata nor a '
-                       f'{wire.GAME_TOPIC} '
-                       'message); is it an lqgame recording? `lqgame run GAME --stages S --record '
-                       'DIR` makes one')
-    try:
-        game = loads_game(game_yaml, where=f'{path}: recorded game')
-    except GameError as err:
-        raise BagError(str(err)) from None
+    game = _recorded_game(path, meta, messages)
     refused, malformed = {}, {}
-
-    def refuse(topic, reason):
-        by = refused.setdefault(topic, {})
-        by[reason] = by.get(reason, 0) + 1
-
-    events = []
-    for m in messages:
-        if m.topic != wire.STATUS_TOPIC:
-            continue
-        try:
-            event = read_json(_string(m), wire.STATUS_TOPIC, key, require=('event',))
-        except Refused as err:
-            refuse(wire.STATUS_TOPIC, err.reason)
-            continue
-        if run is None and event.get('event') in ('waiting', 'start'):
-            run = str(event.get('run_id'))
-        if run is None or event.get('run_id') in (None, run):
-            events.append(event)
+    events, run = _read_events(messages, meta.get('run_id') or None, key, refused)
     if run is None:  # no metadata and no event: the run of the first state
         first = next((v for v in map(_vector, (m for m in messages if m.topic == wire.STATE_TOPIC))
                       if v), None)
@@ -182,7 +153,83 @@ def read_recording(path, key=None):
     stages = waiting.get('stages') if isinstance(waiting.get('stages'), int) else None
     authenticated = str(meta.get('authenticated',
                                  '')).lower() == 'true' or bool(waiting.get('authenticated'))
+    streams = _streams(game, run, stages, key)
+    tables = {topic: {} for topic in streams}
+    hellos = {}
+    for m in messages:
+        if m.topic == wire.HELLO_TOPIC:
+            _read_hello(m, game, run, key, hellos, refused)
+        elif m.topic in streams:
+            _read_vector(m, streams[m.topic], tables[m.topic], refused, malformed)
+    controls = {name: tables[wire.control_topic(name)] for name in game.names}
+    return Recording(reader=reader, game=game, run_id=run, authenticated=authenticated,
+                     verified=key is not None,
+                     states=tables[wire.STATE_TOPIC], outputs=tables[wire.OUTPUT_TOPIC],
+                     disturbances=tables[wire.DISTURBANCE_TOPIC], controls=controls, hellos=hellos,
+                     events=events, refused=refused, malformed=malformed)
 
+
+def _refuse(refused, topic, reason):
+    """Count one refused message of ``topic`` for ``reason``."""
+    by = refused.setdefault(topic, {})
+    by[reason] = by.get(reason, 0) + 1
+
+
+def _recorded_game(path, meta, messages):
+    """Return the recording's game: its lqgame metadata's, else its game topic's first message."""
+    game_yaml = meta.get('game') or None
+    if game_yaml is None:
+        game_yaml = next((_string(m) for m in messages if m.topic == wire.GAME_TOPIC), None)
+    if not game_yaml:
+        raise BagError(f'{path}: no game in the recording (neither lqgame metadata nor a '
+                       f'{wire.GAME_TOPIC} '
+                       'message); is it an lqgame recording? `lqgame run GAME --stages S --record '
+                       'DIR` makes one')
+    try:
+        return loads_game(game_yaml, where=f'{path}: recorded game')
+    except GameError as err:
+        raise BagError(str(err)) from None
+
+
+def _read_events(messages, run, key, refused):
+    """
+    Return the run's status events and its run id.
+
+    Parameters
+    ----------
+    messages : list
+        The recording's messages.
+    run : str or None
+        The run id of the metadata; None: the first ``waiting`` or ``start``
+        event's.
+    key : bytes or None
+        The run's key.
+    refused : dict
+        Where the refused events are counted.
+
+    Returns
+    -------
+    (list of dict, str or None)
+
+    """
+    events = []
+    for m in messages:
+        if m.topic != wire.STATUS_TOPIC:
+            continue
+        try:
+            event = read_json(_string(m), wire.STATUS_TOPIC, key, require=('event',))
+        except Refused as err:
+            _refuse(refused, wire.STATUS_TOPIC, err.reason)
+            continue
+        if run is None and event.get('event') in ('waiting', 'start'):
+            run = str(event.get('run_id'))
+        if run is None or event.get('run_id') in (None, run):
+            events.append(event)
+    return events, run
+
+
+def _streams(game, run, stages, key):
+    """Return topic -> the :class:`~.checks.Stream` its vectors are checked against."""
     streams = {wire.STATE_TOPIC: Stream(wire.STATE_TOPIC, 'plant', run,
                                         tuple(labels('state', game.n)), stages, key),
                wire.OUTPUT_TOPIC: Stream(wire.OUTPUT_TOPIC, 'plant', run,
@@ -193,40 +240,34 @@ def read_recording(path, key=None):
     for name, m in zip(game.names, game.m):
         topic = wire.control_topic(name)
         streams[topic] = Stream(topic, name, run, tuple(labels('control', m, name)), stages, key)
-    tables = {topic: {} for topic in streams}
-    hellos = {}
-    for m in messages:
-        topic = m.topic
-        if topic == wire.HELLO_TOPIC:
-            try:
-                hello = read_json(_string(m), topic, key, require=('player', 'horizon'))
-                if hello.get('run_id') == run and hello['player'] in game.names:
-                    hellos.setdefault(hello['player'], read_horizon(hello['horizon']))
-            except Refused as err:
-                refuse(topic, err.reason)
-            except (ValueError, TypeError):
-                refuse(topic, 'malformed')
-            continue
-        stream = streams.get(topic)
-        if stream is None:
-            continue
-        vec = _vector(m)
-        if vec is None:
-            malformed[topic] = malformed.get(topic, 0) + 1
-            continue
-        why = check_vector(stream, vec.stage, vec.nanosec, vec.frame, vec.names, vec.position,
-                           vec.extra)
-        if why is not None:
-            if why[0] != 'run':  # another run's messages are not this recording's business
-                refuse(topic, why[0])
-            continue
-        tables[topic].setdefault(vec.stage, []).append(np.asarray(vec.position, dtype=float))
-    controls = {name: tables[wire.control_topic(name)] for name in game.names}
-    return Recording(reader=reader, game=game, run_id=run, authenticated=authenticated,
-                     verified=key is not None,
-                     states=tables[wire.STATE_TOPIC], outputs=tables[wire.OUTPUT_TOPIC],
-                     disturbances=tables[wire.DISTURBANCE_TOPIC], controls=controls, hellos=hellos,
-                     events=events, refused=refused, malformed=malformed)
+    return streams
+
+
+def _read_hello(m, game, run, key, hellos, refused):
+    """Keep the horizon of a player's first hello of the run; count a refused one."""
+    try:
+        hello = read_json(_string(m), m.topic, key, require=('player', 'horizon'))
+        if hello.get('run_id') == run and hello['player'] in game.names:
+            hellos.setdefault(hello['player'], read_horizon(hello['horizon']))
+    except Refused as err:
+        _refuse(refused, m.topic, err.reason)
+    except (ValueError, TypeError):
+        _refuse(refused, m.topic, 'malformed')
+
+
+def _read_vector(m, stream, table, refused, malformed):
+    """Add a vector that passes its stream's checks to ``table`` (stage -> candidates)."""
+    vec = _vector(m)
+    if vec is None:
+        malformed[m.topic] = malformed.get(m.topic, 0) + 1
+        return
+    why = check_vector(stream, vec.stage, vec.nanosec, vec.frame, vec.names, vec.position,
+                       vec.extra)
+    if why is not None:
+        if why[0] != 'run':  # another run's messages are not this recording's business
+            _refuse(refused, m.topic, why[0])
+        return
+    table.setdefault(vec.stage, []).append(np.asarray(vec.position, dtype=float))
 
 
 @dataclass(frozen=True, eq=False)
