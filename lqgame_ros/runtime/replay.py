@@ -180,21 +180,9 @@ def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.
 
     """
     import rclpy
-    from rclpy.duration import Duration
 
-    from .common import qos_profile
-
-    if rate < 0:
-        raise BagError(f'rate must be >= 0, got {rate}')
-    if isinstance(window, bool) or not isinstance(window, int) or window < 0:
-        raise BagError(f'window must be a non-negative integer, got {window!r}')
-    bag = open_bag(path)
+    bag = _open_checked(path, rate, window, topics)
     wanted = list(bag.topics) if not topics else [t for t in topics if t in bag.topics]
-    if topics:
-        unknown = sorted(set(topics) - set(bag.topics))
-        if unknown:
-            raise BagError(f'{path}: no topic {", ".join(unknown)} in the recording '
-                           f'(it has {", ".join(sorted(bag.topics))})')
     qos = recorded_qos(path)
     say = log or (lambda line: None)
     undo_profile = _heartbeat_profile() if window else None
@@ -208,71 +196,12 @@ def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.
     counts = {t: 0 for t in wanted}
     try:
         node = rclpy.create_node('lqgame_replay')
-        pubs = {}
-        for topic in wanted:
-            spec = qos.get(topic) or wire.qos_for_topic(topic) or {}
-            pubs[topic] = node.create_publisher(_msg_class(bag.topics[topic]), topic,
-                                                qos_profile(spec))
+        pubs = _publishers(node, bag, wanted, qos)
         if wait_for_subscribers > 0:
-            began = time.monotonic()
-            end = None if wait_timeout <= 0 else began + wait_timeout
-            said = False
-            while True:
-                short = [t for t, p in pubs.items()
-                         if p.get_subscription_count() < wait_for_subscribers]
-                if not short:
-                    break
-                now = time.monotonic()
-                if not said and now - began >= WAIT_NOTICE_S:
-                    said = True
-                    say(_waiting_notice(short, wait_for_subscribers, wait_timeout))
-                if end is not None and now > end:
-                    say(f'warning: fewer than {wait_for_subscribers} subscribers on '
-                        f'{", ".join(short)} '
-                        f'after {wait_timeout:g} s; replaying anyway')
-                    break
-                rclpy.spin_once(node, timeout_sec=0.05)
-        t0_log = t0_wall = None
-        total = sum(bag.message_counts.get(t, 0) for t in wanted)
-        published = 0
-        since_ack = 0      # messages published since the last acknowledged window
-        dirty = set()      # topics published on since then
-        unwaited = set()   # topics whose subscribers stopped acknowledging
-        slow_said = False
-        for msg in bag.messages(wanted):
-            if rate > 0:
-                if t0_log is None:
-                    t0_log, t0_wall = msg.log_time_ns, time.monotonic()
-                due = t0_wall + (msg.log_time_ns - t0_log) / 1e9 / rate
-                delay = due - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-            topic = msg.topic
-            pub = pubs[topic]
-            pub.publish(bytes(msg.data))
-            counts[topic] += 1
-            published += 1
-            if window:
-                since_ack += 1
-                dirty.add(topic)
-                if since_ack >= window:
-                    began = time.monotonic()
-                    _wait_for_acks(pubs, dirty - unwaited, ack_timeout, unwaited, say)
-                    if time.monotonic() - began > 1.0 and not slow_said:
-                        # e.g. a profile of the user's own with the default 3 s heartbeat
-                        slow_said = True
-                        say(f'warning: acknowledging {window} messages took '
-                            f'{time.monotonic() - began:.1f} s '
-                            '(the writers\' heartbeat period?): the flow control slows the '
-                            'replay; '
-                            '--window 0 turns it off')
-                    since_ack = 0
-                    dirty.clear()
-            if progress is not None:
-                progress(published, total)
-        for topic, pub in pubs.items():
-            if not pub.wait_for_all_acked(Duration(seconds=5.0)):
-                say(f'warning: {topic}: not every message was acknowledged before exiting')
+            _wait_for_subscribers(node, pubs, wait_for_subscribers, wait_timeout, say)
+        _publish_all(bag, wanted, pubs, counts, _Pacer(rate),
+                     _FlowControl(pubs, window, ack_timeout, say), progress)
+        _wait_before_exit(pubs, say)
         say(f'replayed {sum(counts.values())} messages on {len(counts)} topics')
         return counts
     finally:
@@ -281,3 +210,132 @@ def replay(path, rate=1.0, topics=None, wait_for_subscribers=1, wait_timeout=10.
         rclpy.try_shutdown()
         if undo_profile is not None:
             undo_profile()
+
+
+def _open_checked(path, rate, window, topics):
+    """Check the replay's arguments and open the recording; a bad one is a ``BagError``."""
+    if rate < 0:
+        raise BagError(f'rate must be >= 0, got {rate}')
+    if isinstance(window, bool) or not isinstance(window, int) or window < 0:
+        raise BagError(f'window must be a non-negative integer, got {window!r}')
+    bag = open_bag(path)
+    if topics:
+        unknown = sorted(set(topics) - set(bag.topics))
+        if unknown:
+            raise BagError(f'{path}: no topic {", ".join(unknown)} in the recording '
+                           f'(it has {", ".join(sorted(bag.topics))})')
+    return bag
+
+
+def _publishers(node, bag, wanted, qos):
+    """Return topic -> a publisher of its recorded type, with its recorded (else contract) QoS."""
+    from .common import qos_profile
+    pubs = {}
+    for topic in wanted:
+        spec = qos.get(topic) or wire.qos_for_topic(topic) or {}
+        pubs[topic] = node.create_publisher(_msg_class(bag.topics[topic]), topic,
+                                            qos_profile(spec))
+    return pubs
+
+
+def _wait_for_subscribers(node, pubs, count, timeout, say):
+    """
+    Wait until every topic has ``count`` matched subscriptions, at most ``timeout`` s.
+
+    A ``timeout`` of 0 waits with no limit. A wait longer than
+    :data:`WAIT_NOTICE_S` is announced; a timeout is a warning naming the
+    topics short of subscribers, and the replay goes on.
+    """
+    import rclpy
+    began = time.monotonic()
+    end = None if timeout <= 0 else began + timeout
+    said = False
+    while True:
+        short = [t for t, p in pubs.items() if p.get_subscription_count() < count]
+        if not short:
+            return
+        now = time.monotonic()
+        if not said and now - began >= WAIT_NOTICE_S:
+            said = True
+            say(_waiting_notice(short, count, timeout))
+        if end is not None and now > end:
+            say(f'warning: fewer than {count} subscribers on '
+                f'{", ".join(short)} '
+                f'after {timeout:g} s; replaying anyway')
+            return
+        rclpy.spin_once(node, timeout_sec=0.05)
+
+
+class _Pacer:
+    """Space the messages like their recorded log times divided by ``rate`` (0: no spacing)."""
+
+    def __init__(self, rate):
+        self.rate = rate
+        self.t0_log = self.t0_wall = None
+
+    def wait(self, log_time_ns):
+        """Sleep until the message logged at ``log_time_ns`` is due."""
+        if self.rate <= 0:
+            return
+        if self.t0_log is None:
+            self.t0_log, self.t0_wall = log_time_ns, time.monotonic()
+        due = self.t0_wall + (log_time_ns - self.t0_log) / 1e9 / self.rate
+        delay = due - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+
+
+class _FlowControl:
+    """Wait for the subscribers' acknowledgements every ``window`` messages (0: never)."""
+
+    def __init__(self, pubs, window, ack_timeout, say):
+        self.pubs, self.window, self.ack_timeout, self.say = pubs, window, ack_timeout, say
+        self.since_ack = 0      # messages published since the last acknowledged window
+        self.dirty = set()      # topics published on since then
+        self.unwaited = set()   # topics whose subscribers stopped acknowledging
+        self.slow_said = False
+
+    def published(self, topic):
+        """Count one message published on ``topic``; at a full window, wait for the acks."""
+        if not self.window:
+            return
+        self.since_ack += 1
+        self.dirty.add(topic)
+        if self.since_ack < self.window:
+            return
+        began = time.monotonic()
+        _wait_for_acks(self.pubs, self.dirty - self.unwaited, self.ack_timeout, self.unwaited,
+                       self.say)
+        if time.monotonic() - began > 1.0 and not self.slow_said:
+            # e.g. a profile of the user's own with the default 3 s heartbeat
+            self.slow_said = True
+            self.say(f'warning: acknowledging {self.window} messages took '
+                     f'{time.monotonic() - began:.1f} s '
+                     '(the writers\' heartbeat period?): the flow control slows the '
+                     'replay; '
+                     '--window 0 turns it off')
+        self.since_ack = 0
+        self.dirty.clear()
+
+
+def _publish_all(bag, wanted, pubs, counts, pacer, flow, progress):
+    """Publish every message of the ``wanted`` topics as recorded, counting them in ``counts``."""
+    total = sum(bag.message_counts.get(t, 0) for t in wanted)
+    published = 0
+    for msg in bag.messages(wanted):
+        pacer.wait(msg.log_time_ns)
+        topic = msg.topic
+        pubs[topic].publish(bytes(msg.data))
+        counts[topic] += 1
+        published += 1
+        flow.published(topic)
+        if progress is not None:
+            progress(published, total)
+
+
+def _wait_before_exit(pubs, say):
+    """Wait for every topic's reliable messages to be acknowledged (5 s at most each)."""
+    from rclpy.duration import Duration
+    for topic, pub in pubs.items():
+        if not pub.wait_for_all_acked(Duration(seconds=5.0)):
+            say(f'warning: {topic}: not every message was acknowledged before exiting')
