@@ -72,7 +72,7 @@ def test_sweep_json_has_a_residual_per_T(capsys):
 
 
 def test_a_singular_batch_falls_back_to_scipy_for_every_T(monkeypatch):
-    from lqgame_ros.core import gap as gapmod
+    from lqgame_ros.core import gap_batched
 
     def singular(*args):
         raise np.linalg.LinAlgError('Singular matrix')
@@ -80,7 +80,7 @@ def test_a_singular_batch_falls_back_to_scipy_for_every_T(monkeypatch):
     hs = np.arange(1, 11)
     sw = sweep(game, hs)
     slow = gap_sweep(game, hs, limit=sw.limit, sweep=sw, batched=False)
-    monkeypatch.setattr(gapmod, '_sda', singular)
+    monkeypatch.setattr(gap_batched, '_sda', singular)
     fast = gap_sweep(game, hs, limit=sw.limit, sweep=sw)
     assert np.array_equal(fast.gap, slow.gap) and fast.failures == slow.failures
     assert np.nanmax(fast.residual) <= DARE_RESIDUAL_RTOL
