@@ -1,117 +1,44 @@
 """
-rclpy glue shared by the nodes: QoS profiles, declared parameters, ``run_node``.
+rclpy glue shared by the nodes: QoS profiles, the node base class, ``run_node``.
 
-Every node declares its parameters as a table of :class:`Param` (name,
-default, meaning); :meth:`LqgameNode.declare_all` declares them and refuses
-an override the node does not declare (with the closest real name), and
-:func:`node_main` answers ``--help`` from the same table and refuses
-arguments given without ``--ros-args``.
+Every node is an :class:`LqgameNode`: it declares its parameters as a table
+of :class:`~.params.Param` (name, default, meaning);
+:meth:`LqgameNode.declare_all` declares them and refuses an override the
+node does not declare (with the closest real name), and
+:func:`~.spin.node_main` answers ``--help`` from the same table and refuses
+arguments given without ``--ros-args``. The parameter table and its checks
+are in :mod:`.params`, the process's life (executor, spin, end) in
+:mod:`.spin`; both are exported here too.
 """
 
-import ctypes
-import faulthandler
-import math
-import os
-import signal
-import sys
 import time
-from dataclasses import dataclass
 from types import SimpleNamespace
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 
 from ..core.errors import GameError, InputError, did_you_mean
-from ..core.game import parse_horizon
 from ..protocol import wire
+from .params import (Param, ParameterError, check_command_line, help_text, key_param,
+                     parameter_error_text, parse_horizon_param, run_id_param)
+from .spin import (DEFAULT_EXECUTOR, EXECUTOR_ENV, PARENT_ENV, default_executor, die_with_parent,
+                   leave, make_executor, node_main, run_node, run_nodes)
 
 __all__ = ['qos_profile', 'LATCHED_QOS', 'STATUS_QOS', 'STREAM_QOS', 'HELLO_QOS', 'LqgameNode',
            'run_node',
            'run_nodes', 'node_main', 'Param', 'ParameterError', 'parse_horizon_param', 'help_text',
-           'run_id_param', 'key_param']
+           'run_id_param', 'key_param', 'parameter_error_text', 'check_command_line',
+           'DEFAULT_EXECUTOR', 'EXECUTOR_ENV', 'PARENT_ENV', 'default_executor', 'make_executor',
+           'die_with_parent', 'leave']
 
 
 # a node that cannot start waits this long at most for a plant to take its report
 FAILED_WAIT_S = 10.0
 FAILED_ALONE_S = 5.0  # ... and this long if it sees no other node on its domain
-
-
-class ParameterError(InputError):
-    """
-    A node parameter that cannot be used.
-
-    Wrong type or value, undeclared, required and missing.
-    """
-
-
-def run_id_param(value, field='run_id'):
-    """
-    Return the ``run_id`` parameter: ``None`` if empty, else a valid run id.
-
-    Raises
-    ------
-    ParameterError
-        Not 1-64 letters, digits, ``_`` or ``-``.
-
-    """
-    from ..protocol.codec import RUN_ID_RE, new_run_id
-    if value in ('', None):
-        return None
-    text = str(value)
-    if not RUN_ID_RE.fullmatch(text):
-        raise ParameterError(field,
-                             f'{text[:40]!r} is not a run id (1-64 letters, digits, _ or -)',
-                             f'e.g. -p {field}:={new_run_id()}')
-    return text
-
-
-def key_param(path, field='key_file'):
-    """Return the key of the ``key_file`` parameter (``None`` if empty)."""
-    from ..protocol.auth import read_key_file
-    return read_key_file(path, field) if path else None
-
-
-@dataclass(frozen=True)
-class Param:
-    """
-    One declared node parameter.
-
-    Attributes
-    ----------
-    name : str
-    default : bool, int, float, str or list
-        Its type is the parameter's type; ``kind`` refines it.
-    description : str
-        One line for ``--help``.
-    kind : str, optional
-        ``'double'`` (a float that also takes an integer, ``-p timeout_s:=5``),
-        ``'any'`` (several types: ``horizon`` is 3 or 'inf'), else the default's type.
-    required : bool, optional
-        Refused when empty.
-    example : str, optional
-        A value for the hints (``config/paper_example.yaml``).
-
-    """
-
-    name: str
-    default: object
-    description: str
-    kind: str = ''
-    required: bool = False
-    example: str = ''
-
-    @property
-    def type_name(self):
-        if self.kind:
-            return self.kind
-        return {bool: 'bool', int: 'int', float: 'double', str: 'string',
-                list: 'list'}.get(type(self.default), 'any')
 
 
 # rclpy declares these itself on every node.
@@ -136,15 +63,6 @@ LATCHED_QOS = qos_profile(wire.QOS['latched'])
 HELLO_QOS = qos_profile(wire.QOS['hello'])
 STATUS_QOS = qos_profile(wire.QOS['status'])
 STREAM_QOS = qos_profile(wire.QOS['stream'])
-
-
-def parse_horizon_param(value, where='horizon'):
-    """``horizon`` parameter: ``''`` -> ``None`` (the game file's), else int or ``'inf'``."""
-    if isinstance(value, str) and not value.strip():
-        return None
-    if isinstance(value, float) and math.isinf(value) and value > 0:
-        return math.inf
-    return parse_horizon(value, where)
 
 
 class LqgameNode(Node):
@@ -311,338 +229,3 @@ def _lean(callbacks, cls):
         return cls(use_default_callbacks=False)
     callbacks.use_default_callbacks = False
     return callbacks
-
-
-EXECUTOR_ENV = 'LQGAME_EXECUTOR'
-
-
-# The EventsExecutor is the default: the lockstep is CPU-bound on a small machine (every node its
-# own process) and it halves the CPU per stage; the runtime and reliability suites pass with
-# either. ``LQGAME_EXECUTOR=single`` (or ``lqgame run --executor single``) selects rclpy's
-# SingleThreadedExecutor.
-DEFAULT_EXECUTOR = 'events'
-
-
-def default_executor():
-    """
-    Return the executor kind the nodes use.
-
-    ``LQGAME_EXECUTOR`` if set, else :data:`DEFAULT_EXECUTOR`.
-    """
-    return os.environ.get(EXECUTOR_ENV) or DEFAULT_EXECUTOR
-
-
-def make_executor():
-    """
-    Return the nodes' executor.
-
-    rclpy's C++ ``EventsExecutor`` (default) or, with ``LQGAME_EXECUTOR=single``, the
-    ``SingleThreadedExecutor``.
-
-    The lockstep path is a handful of callbacks per stage, so executor
-    overhead dominates: the EventsExecutor (rclpy 7.1, ``rclpy.experimental``)
-    needs about half the CPU per stage and plays the paper example about 2x
-    faster (``python -m lqgame_ros.benchmarks --only lockstep``). It is
-    experimental, and two of its quirks are worked around here: its
-    ``spin_until_future_complete`` without a timeout never runs timers (both
-    executors are driven by ``spin_once`` with a timeout), and its teardown
-    can hang (so with it, nodes skip the executor's shutdown and leave with
-    ``os._exit`` once everything is saved).
-    """
-    kind = default_executor()
-    if kind == 'events':
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor()
-    if kind != 'single':
-        raise GameError(EXECUTOR_ENV, f"must be 'events' or 'single', got {kind!r}")
-    return SingleThreadedExecutor()
-
-
-_TYPE_EXAMPLES = {'DOUBLE': 'write it with a decimal point, e.g. -p {name}:=1.0',
-                  'INTEGER': 'e.g. -p {name}:=10',
-                  'BOOL': 'e.g. -p {name}:=true',
-                  'STRING': "quote a value that would read as a number or a bool, e.g. -p "
-                            "{name}:=\"'3'\""}
-
-
-def parameter_error_text(err):
-    """
-    One line for a refused node parameter, in the CLI's ``<field>: <fact>; <what to do>`` style.
-
-    rclpy's own type error (``Trying to set parameter 'x' to '3' of type
-    'INTEGER', expecting type 'STRING'``) becomes ``x: expected a STRING, got
-    3 (INTEGER); quote ...``; other errors are passed through.
-    """
-    from rclpy.exceptions import InvalidParameterTypeException
-    if isinstance(err, InvalidParameterTypeException):
-        import re
-        found = re.match(r"Trying to set parameter '([^']*)' to '(.*)' of type '(\w+)', expecting "
-                         r"type "
-                         r"'(?:Type\.)?(\w+)'", str(err.args[0]) if err.args else '')
-        if found:
-            name, value, given, expected = found.groups()
-            hint = _TYPE_EXAMPLES.get(expected,
-                                      'see the node\'s parameters in its module docstring')
-            return (f'{name}: expected a {expected}, got {value} ({given}); '
-                    f'{hint.format(name=name)}')
-    return str(err)
-
-
-def run_node(node_class, args=None, name=None):
-    """
-    Run ``node_class()`` until it finishes or a signal arrives; return the exit code.
-
-    One node in its own process: :func:`run_nodes` with one factory.
-    """
-    return run_nodes([node_class], args, name)
-
-
-def run_nodes(factories, args=None, name=None, main=-1):
-    """
-    Run the nodes ``factories`` build, in one executor, until every one has finished.
-
-    Return an exit code.
-
-    The one place with the rclpy life-cycle boilerplate (Jazzy has no
-    ``with rclpy.init()``): init, build the nodes in order, spin them, and
-    for each node once it has finished (or in ``finally`` after a signal)
-    its :meth:`~LqgameNode.close` and ``destroy_node``, then ``try_shutdown``.
-    With the SingleThreadedExecutor a node leaves the executor as soon as it
-    finishes, as its process would exit: the nodes still running see it go
-    (the plant waits for the players and the recorder to leave before it
-    does). The EventsExecutor keeps every node until the last one finishes
-    (destroying a node while it spins is not safe), so those waits end on
-    their one-second bounds instead.
-
-    Parameters
-    ----------
-    factories : sequence of callable
-        Each returns one :class:`LqgameNode` (a node class, or a
-        ``functools.partial`` of one with its name and parameters).
-    args : list of str, optional
-        The process's command line for ``rclpy.init``.
-    name : str, optional
-        The logger of an error before any node exists.
-    main : int, optional
-        The node whose exit code is the result (default: the last built).
-
-    Returns
-    -------
-    int
-        The ``main`` node's exit code; 2 (bad input) if a node's parameters
-        or game file are refused (:class:`InputError`, ``ValueError`` from a
-        constructor: one line in that node's log).
-
-    """
-    rclpy.init(args=args)
-    nodes, executor = [], None
-    code = wire.EXIT_OK
-    wake = [Future()]
-    retired = []
-
-    def woken(_future):
-        if not wake[0].done():
-            wake[0].set_result(None)
-    try:
-        executor = make_executor()
-        events = not isinstance(executor, SingleThreadedExecutor)
-        for factory in factories:
-            try:
-                node = factory()
-            except (InputError, ValueError, ParameterException) as err:
-                rclpy.logging.get_logger(_factory_name(factory,
-                                                       name)).error(parameter_error_text(err))
-                return wire.EXIT_BAD_INPUT
-            nodes.append(node)
-            node.finished.add_done_callback(woken)
-            executor.add_node(node)
-        main_node = nodes[main]
-        running = list(nodes)
-        while running:
-            if not rclpy.ok():  # shut down by a signal (rclpy's SIGINT/SIGTERM handler)
-                raise ExternalShutdownException()
-            # The EventsExecutor runs callbacks in C++ until a node finishes (or a second has
-            # passed) instead of coming back here after each one (a return to Python, rclpy.ok()
-            # and a new spin per message). rclpy's executor loops in Python either way: spin_once
-            # as before.
-            try:
-                if events:
-                    executor.spin_until_future_complete(wake[0], timeout_sec=1.0)
-                else:
-                    executor.spin_once(timeout_sec=1.0)
-            except _InvalidHandle:
-                # an event of a node retired since (SingleThreadedExecutor only): stale, the others
-                # go on
-                if not retired:
-                    raise
-            if wake[0].done():
-                wake[0] = Future()
-            for node in [n for n in running if n.finished.done()]:
-                running.remove(node)
-                if node is not main_node and not events:
-                    retired.append(node)
-                    _retire(node, executor)
-                # With the EventsExecutor a finished node stays in the executor until the end:
-                # destroying it while the executor runs can crash the process (it may still hold
-                # events for the node's entities). It has done its work, and the nodes still
-                # running wait at most a second for it to leave (the plant's and the recorder's
-                # drains).
-        code = main_node.exit_code if main_node.exit_code is not None else wire.EXIT_OK
-    except (KeyboardInterrupt, ExternalShutdownException):
-        main_node = nodes[main] if len(nodes) == len(factories) else None
-        if main_node is None:
-            code = wire.EXIT_INTERRUPTED
-        elif main_node.exit_code is not None:
-            code = main_node.exit_code
-        else:
-            code = main_node.interrupted_exit_code
-    finally:
-        events = executor is not None and not isinstance(executor, SingleThreadedExecutor)
-        left = [n for n in nodes if n not in retired]
-        try:
-            for node in left:
-                node.close()
-        finally:
-            # Fast DDS 2.14 can deadlock in destroy_participant when peers leave at that moment
-            # (a discovery callback and the teardown take the same locks in opposite orders). The
-            # nodes' work is done and saved by now, so a C-level watchdog (it needs no GIL) ends
-            # the process rather than let it hang.
-            faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT_S, exit=True)
-            try:
-                for node in left:
-                    if executor is not None and not events:
-                        executor.remove_node(node)
-                    node.destroy_node()
-                if executor is not None and not events:
-                    executor.shutdown()
-                rclpy.try_shutdown()
-            finally:
-                faulthandler.cancel_dump_traceback_later()
-    return code
-
-
-def _invalid_handle():
-    from rclpy.impl.implementation_singleton import rclpy_implementation
-    return rclpy_implementation.InvalidHandle
-
-
-_InvalidHandle = _invalid_handle()
-
-
-def _retire(node, executor):
-    """
-    Return a node that finished before the others: close it and take it out of the process.
-
-    As if it exited.
-    """
-    try:
-        node.close()
-    finally:
-        executor.remove_node(node)
-        node.destroy_node()
-
-
-def _factory_name(factory, default):
-    """
-    Return the node name a factory builds.
-
-    Its ``node_name`` keyword or first argument; for an error line.
-    """
-    kw = getattr(factory, 'keywords', None) or {}
-    fargs = getattr(factory, 'args', None) or ()
-    return kw.get('node_name') or (fargs[0] if fargs and isinstance(fargs[0], str)
-                                   else None) or default or 'lqgame'
-
-
-PARENT_ENV = 'LQGAME_PARENT_PID'
-TEARDOWN_TIMEOUT_S = 5.0
-
-
-def die_with_parent():
-    """Start by the launcher (``LQGAME_PARENT_PID`` set): get SIGTERM when it dies (Linux)."""
-    parent = os.environ.get(PARENT_ENV)
-    if not parent or not sys.platform.startswith('linux'):
-        return
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        return
-    if os.getppid() != int(parent):  # the launcher died before prctl took effect
-        sys.exit(wire.EXIT_INTERRUPTED)
-
-
-def help_text(prog, params, summary):
-    """
-    ``--help`` of a node: usage, then one line per :class:`Param`.
-
-    Name, type, default, meaning.
-    """
-    width = max(len(p.name) for p in params)
-    lines = [f'usage: {prog} [--help] --ros-args [--params-file FILE] [-p NAME:=VALUE ...]', '',
-             summary, '',
-             'parameters:']
-    for p in params:
-        default = 'required' if p.required else f'default {p.default!r}'
-        lines.append(f'  {p.name:<{width}}  {p.type_name:<6}  {p.description} ({default})')
-    example = ' '.join(f'-p {p.name}:={p.example}' for p in params if p.required and p.example)
-    lines += ['', f'example: {prog} --ros-args ' + example]
-    return '\n'.join(lines).rstrip() + '\n'
-
-
-def check_command_line(argv, prog, params, summary):
-    """
-    ``--help`` (print, exit 0) and arguments meant for ROS given without ``--ros-args`` (exit 2).
-
-    Returns an exit code, or ``None`` to go on.
-    """
-    args = list(argv[1:])
-    ours = args[:args.index('--ros-args')] if '--ros-args' in args else args
-    if '-h' in ours or '--help' in ours:
-        sys.stdout.write(help_text(prog, params, summary))
-        return wire.EXIT_OK
-    stray = [a for a in ours if a in ('-p', '--param', '--params-file', '-r', '--remap')
-             or ':=' in a]
-    if stray:
-        fixed = ' '.join(f'-p {a}' if ':=' in a
-                         and (k == 0 or ours[k - 1] not in ('-p', '--param', '-r', '--remap'))
-                         else a for k, a in enumerate(ours))
-        sys.stderr.write(f'{prog}: {" ".join(ours)[:80]!r} outside --ros-args; did you forget '
-                         '--ros-args? '
-                         f'e.g. {prog} --ros-args {fixed[:120]}\n')
-        return wire.EXIT_BAD_INPUT
-    if ours:
-        sys.stderr.write(f'{prog}: unexpected argument {ours[0]!r}; node parameters go after '
-                         '--ros-args '
-                         f'(-p NAME:=VALUE); {prog} --help lists them\n')
-        return wire.EXIT_BAD_INPUT
-    return None
-
-
-def node_main(node_class, args=None, name=None, params=(), summary=''):
-    """
-    Body of a node's ``main``: run it with ``sys.argv`` by default; returns the exit code.
-
-    ``params`` (the node's :class:`Param` table) and ``summary`` serve ``--help``.
-    """
-    argv = sys.argv if args is None else args
-    prog = (name or 'lqgame_node').replace('_', '-')  # lqgame-plant, the executable's name
-    early = check_command_line(argv, prog, params, summary)
-    if early is not None:
-        return early
-    die_with_parent()
-    return leave(run_node(node_class, argv, name))
-
-
-def leave(code):
-    """
-    Return the end of a node process.
-
-    ``code``, or with the EventsExecutor ``os._exit(code)`` at once (its own teardown can hang in
-    rclpy 7.1: interpreter finalisation is skipped).
-    """
-    if default_executor() == 'events':
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
-    return code
