@@ -260,7 +260,7 @@ def cmd_run(args):
 def cmd_node(args):
     import importlib
 
-    from ..launcher.supervisor import NODE_MODULES
+    from ..protocol.wire import NODE_MODULES
     module = importlib.import_module(NODE_MODULES[args.node])
     return module.main([f'lqgame-{args.node}', *args.ros_args])
 
@@ -497,7 +497,7 @@ def cmd_domain(args):
 
 def add_commands(sub, command, game_arg):
     from ..launcher.config import RunConfig
-    from ..launcher.supervisor import NODE_MODULES
+    from ..protocol.wire import NODE_KINDS
     p = command('run', cmd_run, 'run the game as ROS 2 processes (plant, players, recorder)',
                 'lqgame run config/paper_example.yaml --stages 60 --horizon p1=3 --horizon p2=8 '
                 '--record runs/demo')
@@ -505,8 +505,8 @@ def add_commands(sub, command, game_arg):
 
     p = command('node', cmd_node, 'run one node in the foreground (ROS arguments after the name)',
                 'lqgame node player --ros-args -p player:=p1 -p horizon:=3')
-    p.add_argument('node', choices=sorted(NODE_MODULES), metavar='NODE',
-                   help='plant, player or recorder')
+    p.add_argument('node', choices=sorted(NODE_KINDS), metavar='NODE',
+                   help=f'{", ".join(NODE_KINDS[:-1])} or {NODE_KINDS[-1]}')
     p.add_argument('ros_args', nargs=argparse.REMAINDER, metavar='--ros-args ...',
                    help="the node's ROS arguments")
 

@@ -28,7 +28,7 @@ from ..core.text import short_repr
 from . import checks
 from .errors import RunConfigError
 from .options import option, ros_param_text
-from ..protocol.wire import ON_TIMEOUT
+from ..protocol.wire import NODE_KINDS, ON_TIMEOUT
 
 __all__ = ['RunConfig', 'option', 'ros_param_text', 'EXECUTORS', 'PROGRESS_PERIOD_S']
 
@@ -241,7 +241,7 @@ class RunConfig:
         spec=True,
         metavar='KEY',
         check=checks.check_key_file,
-        nodes=('plant', 'player', 'recorder'),
+        nodes=NODE_KINDS,
         help='authenticate with this key file (64 hex digits, mode 0600) instead of a new key: '
         'remote nodes take the same file',
     )

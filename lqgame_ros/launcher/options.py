@@ -9,6 +9,8 @@ import dataclasses
 import math
 from dataclasses import field
 
+from ..protocol.wire import NODE_KINDS
+
 __all__ = ['option', 'ros_param_text']
 
 
@@ -54,8 +56,9 @@ def option(
     check : callable, optional
         ``check(cfg, value)``: the value to keep; raises ``cfg.error(...)`` if bad.
     nodes : tuple of str, optional
-        The nodes that get the option as a ROS parameter: ``'plant'``,
-        ``'player'``, ``'recorder'``.
+        The nodes that get the option as a ROS parameter: kinds of
+        :data:`~lqgame_ros.protocol.wire.NODE_KINDS` (``'plant'``, ``'player'``,
+        ``'recorder'``).
     param : str, optional
         The parameter's name (default: the field's name).
     cli : bool, optional
@@ -64,7 +67,15 @@ def option(
         True: also a key of ``lqgame experiment`` specs, passed to every run
         as it is (:meth:`RunConfig.spec_options`).
 
+    Raises
+    ------
+    ValueError
+        A node in ``nodes`` that is no node kind (a mistake in the declaration).
+
     """
+    unknown = [n for n in nodes if n not in NODE_KINDS]
+    if unknown:
+        raise ValueError(f'nodes: {unknown[0]!r} is no node kind ({", ".join(NODE_KINDS)})')
     meta = dict(
         help=help,
         flag=flag,

@@ -31,6 +31,7 @@ import time
 
 from .errors import RunConfigError
 from ..protocol import wire
+from ..protocol.wire import NODE_MODULES
 from .config import RunConfig
 from .domain import child_env, lease_domain
 from .fastdds import use_fastdds_profile
@@ -39,8 +40,6 @@ from .result import assemble_result, read_summary
 __all__ = ['Launch', 'run', 'RunInterrupted', 'GRACE_S', 'node_command']
 
 GRACE_S = 5.0
-NODE_MODULES = {'plant': 'lqgame_ros.runtime.plant', 'player': 'lqgame_ros.runtime.player',
-                'recorder': 'lqgame_ros.runtime.recorder'}
 CONTAINER_MODULE = 'lqgame_ros.runtime.container'
 WATCH_MODULE = 'lqgame_ros.live.watcher'   # the Foxglove watcher of --foxglove (docs/live.md)
 CONTAINER_NAME = 'lqgame_container'

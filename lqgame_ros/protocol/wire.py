@@ -19,7 +19,7 @@ __all__ = [
     'decode_vector', 'decode_string', 'horizon_value', 'horizon_text', 'horizon_json', 'Vector',
     'ON_TIMEOUT', 'PROGRESS_PREFIX', 'EXIT_OK', 'EXIT_ABORTED', 'EXIT_BAD_INPUT', 'EXIT_FAULTS',
     'EXIT_INTERRUPTED', 'HELLO_TOPIC', 'DISTURBANCE_TOPIC', 'is_vector_topic', 'FAILED_TOPIC',
-    'EXIT_LOST',
+    'EXIT_LOST', 'NODE_TABLE', 'NODE_KINDS', 'NODE_MODULES',
 ]
 
 GAME_TOPIC = '/lqgame/game'
@@ -39,6 +39,17 @@ STRING = 'std_msgs/msg/String'
 
 PLANT_NODE = 'lqgame_plant'
 RECORDER_NODE = 'lqgame_recorder'
+
+# The node kinds of a run: kind -> (its module, ``python -m`` runs it; its node class). The one
+# table of them: the launcher's command lines, ``lqgame node``, the container and the run
+# options' ``nodes`` take the kinds from it.
+NODE_TABLE = {
+    'plant': ('lqgame_ros.runtime.plant', 'PlantNode'),
+    'player': ('lqgame_ros.runtime.player', 'PlayerNode'),
+    'recorder': ('lqgame_ros.runtime.recorder', 'RecorderNode'),
+}
+NODE_KINDS = tuple(NODE_TABLE)
+NODE_MODULES = {kind: module for kind, (module, _) in NODE_TABLE.items()}
 
 ON_TIMEOUT = ('abort', 'hold', 'zero')
 

@@ -22,6 +22,7 @@ from that node's logger), and the plant's ``result_file`` and progress
 lines are the container's.
 """
 
+import importlib
 import json
 import sys
 from functools import partial
@@ -31,7 +32,7 @@ from ..protocol import wire
 
 __all__ = ['CONTAINER_NODE', 'ContainerSpecError', 'NODE_KINDS', 'read_spec', 'parameters', 'main']
 
-NODE_KINDS = ('plant', 'player', 'recorder')
+NODE_KINDS = wire.NODE_KINDS
 CONTAINER_NODE = 'lqgame_container'
 USAGE = 'usage: python -m lqgame_ros.runtime.container SPEC.json'
 
@@ -93,14 +94,9 @@ def parameters(texts):
 
 
 def _node_class(kind):
-    if kind == 'plant':
-        from .plant import PlantNode
-        return PlantNode
-    if kind == 'player':
-        from .player import PlayerNode
-        return PlayerNode
-    from .recorder import RecorderNode
-    return RecorderNode
+    """Return the node class of a node kind (:data:`~lqgame_ros.protocol.wire.NODE_TABLE`)."""
+    module, name = wire.NODE_TABLE[kind]
+    return getattr(importlib.import_module(module), name)
 
 
 def factories(spec):
