@@ -44,7 +44,7 @@ def test_lqgame_node_offers_the_kinds_of_the_table():
 
 
 def test_the_launcher_starts_each_kind_by_its_module():
-    from lqgame_ros.launcher.supervisor import node_command
+    from lqgame_ros.launcher.processes import node_command
     for kind, module_name in wire.NODE_MODULES.items():
         args = node_command(kind, f'lqgame_{kind}', {'a': '1'})
         assert args == [sys.executable, '-m', module_name, '--ros-args', '-r',

@@ -13,8 +13,9 @@ Every option is a field of :class:`RunConfig`, validated before anything starts.
 
 Modules, one job each: :mod:`.config` (the options), :mod:`.domain` (ROS
 domain environments, ``lqgame domain``; the leases in :mod:`.lease`, the
-RTPS ports they probe in :mod:`.ports`), :mod:`.fastdds` (the
-nodes' Fast DDS profile), :mod:`.supervisor` (the node processes),
+RTPS ports they probe in :mod:`.ports`), :mod:`.fastdds` (the nodes' Fast
+DDS profile), :mod:`.supervisor` (the node processes of a run; one
+process's command line, environment and start in :mod:`.processes`),
 :mod:`.result` (what a run returns), :mod:`.warm` (the fork server that
 starts node processes warm). Nothing here imports rclpy (the fork server's
 process imports the node modules by name).

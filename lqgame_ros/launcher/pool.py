@@ -23,9 +23,8 @@ import subprocess
 import time
 
 from ..protocol import wire
-from .domain import allocate_domain, child_env, lend_domain
-from .fastdds import use_fastdds_profile
-from .supervisor import node_command
+from .domain import allocate_domain, lend_domain
+from .processes import node_command, node_env, spawn_node
 
 __all__ = ['PlayerPool', 'stop_processes']
 
@@ -73,20 +72,14 @@ class PlayerPool:
         return self.key_file
 
     def _spawn(self, config, name):
-        env = child_env(self.domain_id, config.network, self.log_dir)
-        env['LQGAME_PARENT_PID'] = str(os.getpid())
-        use_fastdds_profile(env, self.log_dir, config.network)
-        if config.executor:
-            env['LQGAME_EXECUTOR'] = config.executor
+        env = node_env(self.domain_id, config, self.log_dir)
         params = config.player_params(name, None)
         params.pop('run_id', None)   # any run: the pool's players re-bind to the next one
         params['exit_on_done'] = 'false'
         node = wire.player_node(name)
         log = open(os.path.join(self.log_dir, f'{node}.log'), 'ab')
         self._logs.append(log)
-        proc = subprocess.Popen(node_command('player', node, params), stdin=subprocess.DEVNULL,
-                                stdout=log, stderr=subprocess.STDOUT, env=env,
-                                start_new_session=True)
+        proc = spawn_node(node_command('player', node, params), log, env)
         self.players[name] = (config.horizon_of(name), proc)
         self.started += 1
         return proc

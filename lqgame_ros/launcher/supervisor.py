@@ -19,9 +19,7 @@ start; it stands in for the plant's process (the plant's exit code, result
 file and progress lines are its own), and its log is ``lqgame_container.log``.
 """
 
-import json
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -31,48 +29,17 @@ import time
 
 from .errors import RunConfigError
 from ..protocol import wire
-from ..protocol.wire import NODE_MODULES
 from .config import RunConfig
-from .domain import child_env, lease_domain
-from .fastdds import use_fastdds_profile
+from .domain import lease_domain
+from .processes import (CONTAINER_NAME, NODE_MODULES, WARM_MODULES, external_player_command,
+                        node_command, node_env, node_error, node_error_line, node_specs,
+                        signal_group, spawn_node, write_container_spec, write_run_files)
 from .result import assemble_result, read_summary
 
-__all__ = ['Launch', 'run', 'RunInterrupted', 'GRACE_S', 'node_command']
+__all__ = ['Launch', 'run', 'RunInterrupted', 'GRACE_S', 'node_command', 'node_error',
+           'node_error_line', 'NODE_MODULES', 'WARM_MODULES']
 
 GRACE_S = 5.0
-CONTAINER_MODULE = 'lqgame_ros.runtime.container'
-WATCH_MODULE = 'lqgame_ros.live.watcher'   # the Foxglove watcher of --foxglove (docs/live.md)
-CONTAINER_NAME = 'lqgame_container'
-WARM_MODULES = (*NODE_MODULES.values(), CONTAINER_MODULE)  # what the fork server imports
-
-
-def node_command(node, name, params):
-    """
-    Return the command line of one node process.
-
-    Parameters
-    ----------
-    node : str
-        ``'plant'``, ``'player'``, ``'recorder'``, ``'watch'`` (the Foxglove watcher) or
-        ``'container'``.
-    name : str
-        The node's name (``__node:=``).
-    params : mapping or str
-        Parameter name -> text (``-p name:=text``); for the container, its spec file.
-
-    Returns
-    -------
-    list of str
-        The arguments for ``subprocess.Popen``.
-
-    """
-    if node == 'container':
-        return [sys.executable, '-m', CONTAINER_MODULE, params]
-    module = WATCH_MODULE if node == 'watch' else NODE_MODULES[node]
-    args = [sys.executable, '-m', module, '--ros-args', '-r', f'__node:={name}']
-    for key, value in params.items():
-        args += ['-p', f'{key}:={value}']
-    return args
 
 
 class RunInterrupted(KeyboardInterrupt):
@@ -89,39 +56,6 @@ class RunInterrupted(KeyboardInterrupt):
 
 class _Terminated(Exception):
     """SIGTERM arrived while :func:`run` was waiting."""
-
-
-def node_error_line(path):
-    """
-    Return the last error a node logged.
-
-    ``[ERROR] [..] [node]: <text>`` -> ``<text>``; or ``None``.
-
-    Without one, the last line of an uncaught exception (``OSError: ...``).
-    """
-    return node_error(path)[1]
-
-
-def node_error(path):
-    """
-    ``(logger, text)`` of the last error in a log (see :func:`node_error_line`).
-
-    ``logger`` is the node that logged it (``None`` for an exception's line or none at all).
-    """
-    try:
-        with open(path, 'rb') as fh:
-            lines = fh.read().decode('utf-8', 'replace').splitlines()
-    except OSError:
-        return None, None
-    for line in reversed(lines):
-        if line.startswith(('[ERROR]', '[FATAL]')):
-            head, _, text = line.partition(']: ')
-            found = re.search(r'\[([^\[\]]*)$', head)
-            return (found.group(1) if found else None), (text.strip() or None)
-    for line in reversed(lines):
-        if re.match(r'^[A-Za-z_][\w.]*(Error|Exception)\b', line):
-            return None, line.strip()
-    return None, None
 
 
 class Launch:
@@ -210,16 +144,7 @@ class Launch:
 
         After :meth:`start`.
         """
-        from ..core.text import horizon_text
-        cfg = self.config
-        scope = 'SUBNET' if cfg.network else 'LOCALHOST'
-        # a copy of it, on another host
-        key = f' -p key_file:={cfg.key_file}' if cfg.key_file else ''
-        return (f'ROS_DOMAIN_ID={self.domain_id} ROS_AUTOMATIC_DISCOVERY_RANGE={scope} lqgame '
-                'node player '
-                f'--ros-args -p player:={player} -p '
-                f'horizon:={horizon_text(cfg.horizon_of(player))} '
-                f'-p run_id:={self.run_id}{key}')
+        return external_player_command(self.config, self.domain_id, self.run_id, player)
 
     # ------------------------------------------------------------------ processes
     def _log_path(self, name):
@@ -235,36 +160,9 @@ class Launch:
     def _spawn(self, name, node, params, pipe_stderr=False):
         log = open(self._log_path(name), 'ab')  # O_APPEND: shared with _read_plant
         self._log_files.append(log)
-        args = node_command(node, name, params)
-        proc = self._spawn_warm(args, log, pipe_stderr) if self.config.spawn == 'fork' else None
-        if proc is None:
-            proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
-                                    stderr=subprocess.PIPE if pipe_stderr else subprocess.STDOUT,
-                                    env=self.env, start_new_session=True, cwd=os.getcwd())
+        proc = spawn_node(node_command(node, name, params), log, self.env,
+                          fork=self.config.spawn == 'fork', pipe_stderr=pipe_stderr)
         self.procs[name] = proc
-        return proc
-
-    def _spawn_warm(self, args, log, pipe_stderr):
-        """
-        Start the node of ``args`` (a :func:`node_command`) as a fork of the warm server.
-
-        Returns ``None`` where :mod:`.warm` cannot fork it: then a plain spawn.
-        """
-        from . import warm
-        read = write = None
-        if pipe_stderr:
-            read, write = os.pipe()
-        try:
-            proc = warm.spawn(args[2], args[2:], self.env, os.getcwd(), log.fileno(), write,
-                              modules=WARM_MODULES)
-        finally:
-            if write is not None:
-                os.close(write)
-        if proc is None:
-            if read is not None:
-                os.close(read)
-        elif read is not None:
-            proc.stderr = os.fdopen(read, 'rb')
         return proc
 
     def _check(self):
@@ -320,39 +218,13 @@ class Launch:
             else:
                 self.log_dir = tempfile.mkdtemp(prefix='lqgame-run-')
             self.result_file = os.path.join(self.log_dir, 'result.json')
-            if not isinstance(cfg.game_file, str):  # a Game object: the nodes read its text
-                from ..gamefile import dumps_game
-                game_file = os.path.join(self.log_dir, 'game.yaml')
-                with open(game_file, 'w', encoding='utf-8') as fh:
-                    fh.write(dumps_game(cfg.base_game))
-                cfg = self.config = cfg.replace(game_file=game_file)
-            # a new key for this run, never on the wire
-            if cfg.authenticate and cfg.key_file is None:
-                from ..protocol.auth import write_key_file
-                key_file = os.path.join(self.log_dir, 'key.hex')
-                if os.path.exists(key_file):
-                    os.unlink(key_file)
-                write_key_file(key_file)
-                cfg = self.config = cfg.replace(key_file=key_file)
-            self.env = child_env(self.domain_id, cfg.network, self.log_dir)
-            self.env['LQGAME_PARENT_PID'] = str(os.getpid())
-            use_fastdds_profile(self.env, self.log_dir, cfg.network)
-            if cfg.executor:
-                self.env['LQGAME_EXECUTOR'] = cfg.executor
+            cfg = self.config = write_run_files(cfg, self.log_dir)
+            self.env = node_env(self.domain_id, cfg, self.log_dir)
             if self.announce is not None:
                 self.announce(self)
             if cfg.foxglove is not None:
                 self._start_watcher(cfg)
-            # (kind, node name, parameters), in start order: the recorder, the players, the plant
-            nodes = []
-            recorder = cfg.recorder_params(self.run_id)
-            if recorder is not None:
-                nodes.append(('recorder', wire.RECORDER_NODE, recorder))
-            for name in cfg.started_players:
-                nodes.append(('player', wire.player_node(name),
-                              cfg.player_params(name, self.run_id)))
-            nodes.append(('plant', wire.PLANT_NODE,
-                          cfg.plant_params(self.result_file, self.run_id)))
+            nodes = node_specs(cfg, self.run_id, self.result_file)
             if cfg.compose:
                 proc = self._spawn(wire.PLANT_NODE, 'container', self._container_spec(nodes),
                                    pipe_stderr=True)
@@ -393,13 +265,7 @@ class Launch:
 
         Its path.
         """
-        path = os.path.join(self.log_dir, f'{CONTAINER_NAME}.json')
-        spec = {'nodes': [{'node': kind, 'name': name, 'parameters': params} for kind, name,
-                          params in nodes]}
-        with open(path, 'w', encoding='utf-8') as fh:
-            json.dump(spec, fh, indent=2)
-            fh.write('\n')
-        return path
+        return write_container_spec(os.path.join(self.log_dir, f'{CONTAINER_NAME}.json'), nodes)
 
     def _read_plant(self, proc):
         """Copy the plant's stderr to its log, taking out the progress lines."""
@@ -584,13 +450,13 @@ class Launch:
         alive = [p for p in self.procs.values() if p.poll() is None]
         self.stopped |= {name for name, p in self.procs.items() if p in alive}
         for proc in alive:
-            _signal_group(proc, signal.SIGTERM)
+            signal_group(proc, signal.SIGTERM)
         end = time.monotonic() + grace
         for proc in alive:
             try:
                 proc.wait(timeout=max(0.0, end - time.monotonic()))
             except subprocess.TimeoutExpired:
-                _signal_group(proc, signal.SIGKILL)
+                signal_group(proc, signal.SIGKILL)
                 proc.wait()
         for thread in self._threads:
             thread.join(timeout=grace)
@@ -634,16 +500,6 @@ class Launch:
 
     def __exit__(self, *exc):
         self.stop()
-
-
-def _signal_group(proc, sig):
-    """Signal ``proc``'s process group (it is the group leader), if it is still ours."""
-    if proc.poll() is not None:
-        return
-    try:
-        os.killpg(proc.pid, sig)
-    except (ProcessLookupError, PermissionError):
-        pass
 
 
 def run(game_file=None, stages=None, *, config=None, announce=None, **options):
