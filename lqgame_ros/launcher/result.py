@@ -136,6 +136,84 @@ def _evaluate_recording(record, stages, summary, errors, key_file=None):
     return ev
 
 
+def _node_exits(launch, codes, summary, stopped, errors):
+    """
+    Return the notes on the nodes' exit codes; add the exits that are errors to ``errors``.
+
+    Parameters
+    ----------
+    launch : Launch
+        The run.
+    codes : dict
+        Node name -> exit code.
+    summary : dict
+        The plant's result file (empty if it wrote none).
+    stopped : bool
+        The launcher ended the others (a signal, a node's failure): their codes say so.
+    errors : list of str
+        The run's errors, appended to.
+
+    Returns
+    -------
+    list of str
+        What went wrong that does not change the run's results.
+
+    """
+    notes = []
+    plant_code = codes.get(wire.PLANT_NODE)
+    for name, code in codes.items():
+        if name == wire.PLANT_NODE or code in (0, None) or (launch.failure and launch.failure[0]
+                                                            == name):
+            continue
+        # the launcher ended it (a slow teardown may end in its watchdog's exit 1): not its failure
+        if stopped:
+            continue
+        if name in launch.stopped and plant_code in (wire.EXIT_OK, wire.EXIT_FAULTS) and summary:
+            # the plant has played and reported the run: a node that did not leave by itself
+            # afterwards (its teardown hung) was stopped by the launcher; the run's results do not
+            # depend on it
+            notes.append(
+                f'{name} did not exit by itself after the run: stopped by the launcher (code '
+                f'{code})')
+            continue
+        if name == wire.RECORDER_NODE and code == wire.EXIT_FAULTS:
+            errors.append(f'{name}: the recording lacks the last stage of a stream (a message '
+                          'sent before '
+                          f'the end never reached it; its log names the topics)')
+            continue
+        errors.append(f'{name} exited with code {code}')
+    return notes
+
+
+def _played_horizons(game, players):
+    """Return each player's horizon: the one it said in its hello, else the game file's."""
+    horizons = dict(zip(game.names, game.horizons))
+    for name, p in players.items():  # what each player said in its hello
+        if p.get('horizon') is not None and name in horizons:
+            horizons[name] = read_horizon(p['horizon'])
+    return horizons
+
+
+def _outcome(launch, summary, plant_code, interrupted):
+    """Return the run's outcome: the plant's word, unless a signal or a node's failure ended it."""
+    if interrupted:
+        return 'interrupted'
+    if launch.failure:
+        return 'failed'
+    return summary.get('outcome') or ('failed' if plant_code else 'unknown')
+
+
+def _returncode(launch, ok, plant_code, interrupted):
+    """Return the run's exit code (0 only for an ``ok`` run)."""
+    if ok:
+        return 0
+    if interrupted:
+        return EXIT_INTERRUPTED
+    if launch.failure:
+        return launch.failure[1]
+    return plant_code if plant_code not in (0, None) and plant_code > 0 else 1
+
+
 def assemble_result(launch, errors, interrupted=False):
     """
     Return the :class:`RunResult` of a finished (or stopped) :class:`~lqgame_ros.launcher.Launch`.
@@ -171,52 +249,12 @@ def assemble_result(launch, errors, interrupted=False):
         if ev is not None:
             evaluation = ev.payload()
             costs, source = ev.costs, 'recording'
-    notes = []
-    # the launcher ended the others: their codes say so
-    stopped = interrupted or launch.failure is not None
-    for name, code in codes.items():
-        if name == wire.PLANT_NODE or code in (0, None) or (launch.failure and launch.failure[0]
-                                                            == name):
-            continue
-        # the launcher ended it (a slow teardown may end in its watchdog's exit 1): not its failure
-        if stopped:
-            continue
-        if name in launch.stopped and plant_code in (wire.EXIT_OK, wire.EXIT_FAULTS) and summary:
-            # the plant has played and reported the run: a node that did not leave by itself
-            # afterwards (its teardown hung) was stopped by the launcher; the run's results do not
-            # depend on it
-            notes.append(
-                f'{name} did not exit by itself after the run: stopped by the launcher (code '
-                f'{code})')
-            continue
-        if name == wire.RECORDER_NODE and code == wire.EXIT_FAULTS:
-            errors.append(f'{name}: the recording lacks the last stage of a stream (a message '
-                          'sent before '
-                          f'the end never reached it; its log names the topics)')
-            continue
-        errors.append(f'{name} exited with code {code}')
-    horizons = dict(zip(game.names, game.horizons))
-    for name, p in players.items():  # what each player said in its hello
-        if p.get('horizon') is not None and name in horizons:
-            horizons[name] = read_horizon(p['horizon'])
+    notes = _node_exits(launch, codes, summary, interrupted or launch.failure is not None, errors)
+    horizons = _played_horizons(game, players)
     analytic = launch.analytic(horizons) if summary else None
-    outcome = summary.get('outcome') or ('interrupted' if interrupted else 'failed'
-                                         if (plant_code or launch.failure)
-                                         else 'unknown')
-    if interrupted:
-        outcome = 'interrupted'
-    elif launch.failure:
-        outcome = 'failed'
+    outcome = _outcome(launch, summary, plant_code, interrupted)
     ok = (plant_code == 0 and outcome == 'completed' and not faults and not errors
           and not interrupted)
-    if ok:
-        returncode = 0
-    elif interrupted:
-        returncode = EXIT_INTERRUPTED
-    elif launch.failure:
-        returncode = launch.failure[1]
-    else:
-        returncode = plant_code if plant_code not in (0, None) and plant_code > 0 else 1
     logs = launch.log_dir
     if ok and not cfg.log_dir:
         shutil.rmtree(launch.log_dir, ignore_errors=True)
@@ -228,7 +266,7 @@ def assemble_result(launch, errors, interrupted=False):
         analytic_costs=analytic.closed_loop if analytic else {}, limit_costs=analytic.limit
         if analytic else {},
         horizons=horizons, faults=faults, rejected=rejected, exit_codes=codes,
-        returncode=returncode, ok=ok,
+        returncode=_returncode(launch, ok, plant_code, interrupted), ok=ok,
         run_id=launch.run_id, domain_id=launch.domain_id, x0=[float(v) for v in game.x0],
         final_state=summary.get('final_state'), cost_source=source, errors=errors, notes=notes,
         logs=logs,
