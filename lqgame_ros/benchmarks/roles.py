@@ -14,7 +14,8 @@ import time
 import numpy as np
 
 from ..protocol import wire
-from .ros import PING_TOPIC, PONG_TOPIC, per_call, spin_until
+from .ros import per_call
+from .runs import PING_TOPIC, PONG_TOPIC, spin_until
 
 
 def _role_echo(_args):

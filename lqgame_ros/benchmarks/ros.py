@@ -18,21 +18,23 @@ LOCALHOST discovery (:func:`lqgame_ros.launcher.allocate_domain`,
 * :func:`player_latency`: the player's step (state received -> control
   published): the core's compute path (``PlayerStrategy.control``) and the
   player node's state callback (message to array, control, message, publish).
-* :func:`bench_players`: the lockstep at N = 2, 4, 8, 16 players (:func:`scaling_game`), recorded
-and
-  not, one process per node and composed (``lqgame run --compose``: one container), authenticated
-  beside unauthenticated: stages per second, CPU per stage of each node kind, peak RSS, the ratio
-  to the raw round trip of the same run, and how a stage's cost grows with N.
+* :func:`bench_players` (:mod:`.players`): the lockstep at N = 2, 4, 8, 16
+  players (:func:`scaling_game`), recorded and not, one process per node and
+  composed (``lqgame run --compose``: one container), authenticated beside
+  unauthenticated: stages per second, CPU per stage of each node kind, peak
+  RSS, the ratio to the raw round trip of the same run, and how a stage's
+  cost grows with N.
 * :func:`recorder_throughput`: a publisher process sends JointState on the
   contract's vector topics as fast as reliable QoS lets it, with the recorder
   running; messages recorded per second and the recorder's peak RSS.
 
 The processes of the first and last are started as
 ``python -m lqgame_ros.benchmarks.roles <role> ...`` (roles ``ping``,
-``echo``, ``blast``, ``latency``); each prints one JSON line on stdout.
+``echo``, ``blast``, ``latency``); each prints one JSON line on stdout. The
+role processes, the raw round trip and the figures of one ``lqgame run``
+are in :mod:`.runs`.
 """
 
-import json
 import os
 import subprocess
 import sys
@@ -41,188 +43,18 @@ import time
 
 import numpy as np
 
-from ..launcher import allocate_domain, child_env
+from ..launcher import allocate_domain
 from ..protocol import wire
 from .games import four_player_game, shipped, varying_paper_game
-from .proc import cpu_seconds, vm_hwm_kib
+from .players import bench_players
+from .proc import vm_hwm_kib
+from .runs import (PING_TOPIC, PONG_TOPIC, finish, last_json, lockstep, node_kind, per_kind,
+                   raw_round_trip, role_env, scaling_game, spawn_role, spin_until)
 
 __all__ = ['raw_round_trip', 'lockstep', 'compute_latency', 'node_latency', 'recorder_throughput',
            'bench_latency',
            'bench_lockstep', 'bench_recorder', 'bench_players', 'scaling_game', 'node_kind',
-           'per_kind']
-
-PING_TOPIC = '/lqgame_bench/ping'
-PONG_TOPIC = '/lqgame_bench/pong'
-
-
-# --------------------------------------------------------------------------- processes
-
-def _spawn(env, role, *args):
-    return subprocess.Popen([sys.executable, '-m', 'lqgame_ros.benchmarks.roles', role,
-                             *map(str, args)],
-                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE,
-                            env=env, start_new_session=True)
-
-
-def _finish(procs, timeout):
-    """
-    Wait for every process (kill those still running at ``timeout``).
-
-    Return their stdout texts.
-    """
-    end = time.monotonic() + timeout
-    out = []
-    for p in procs:
-        try:
-            stdout, stderr = p.communicate(timeout=max(0.1, end - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            p.kill()
-            stdout, stderr = p.communicate()
-        out.append((p.returncode, stdout.decode(errors='replace'),
-                    stderr.decode(errors='replace')))
-    return out
-
-
-def _last_json(text):
-    for line in reversed(text.strip().splitlines()):
-        line = line.strip()
-        if line.startswith('{'):
-            return json.loads(line)
-    return None
-
-
-def _env(lease, executor):
-    env = child_env(lease.domain_id, log_dir=tempfile.gettempdir())
-    env['LQGAME_EXECUTOR'] = executor
-    env.setdefault('OPENBLAS_NUM_THREADS', '1')
-    env.setdefault('OMP_NUM_THREADS', '1')
-    return env
-
-
-# --------------------------------------------------------------------------- raw round trip
-
-def raw_round_trip(count=5000, executor='single', size=3, timeout=120.0):
-    """Round trips per second between two processes (JointState, stream QoS); a dict of figures."""
-    with allocate_domain() as lease:
-        env = _env(lease, executor)
-        echo = _spawn(env, 'echo')
-        ping = _spawn(env, 'ping', count, size)
-        (prc, pout, perr), = _finish([ping], timeout)
-        echo.terminate()
-        _finish([echo], 10)
-    res = _last_json(pout)
-    if prc != 0 or res is None:
-        raise RuntimeError(f'ping failed ({prc}): {perr[-2000:]}')
-    res['executor'] = executor
-    return res
-
-
-def spin_until(executor, cond, timeout):
-    end = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > end:
-            raise TimeoutError('not matched in time')
-        executor.spin_once(timeout_sec=0.05)
-
-
-# --------------------------------------------------------------------------- lockstep
-
-def lockstep(game_file, stages=5000, record=False, executor='single', timeout=300.0, compose=False,
-             authenticate=False):
-    """
-    Run one ``lqgame run`` and return its figures as a dict.
-
-    Plant, players and recorder run one process each, or in one container
-    with ``compose``.
-
-    ``cpu_us_per_stage``: process name -> CPU time (user + system, all threads)
-    of its process per stage, over the stages from S/5 to 4S/5 (start-up and
-    the end left out); empty if the run ended before. ``peak_rss_mib``:
-    process name -> peak resident memory (VmHWM) at stage 4S/5. In a composed
-    run the one process is the container (named ``lqgame_plant``, the plant's
-    stand-in).
-    """
-    import shutil
-
-    from ..launcher import Launch
-    tmp = tempfile.mkdtemp(prefix='lqgame-bench-')
-    launch = Launch(game_file, stages, record=os.path.join(tmp, 'bag') if record else None,
-                    executor=executor,
-                    compose=compose, authenticate=authenticate, log_dir=os.path.join(tmp, 'logs'))
-    try:
-        launch.start()
-        cpu, rss = _cpu_per_stage(launch, stages // 5, stages * 4 // 5, timeout)
-        res = launch.wait(timeout=timeout)
-    finally:
-        launch.stop()
-        shutil.rmtree(tmp, ignore_errors=True)
-    return {'stages': res.stages, 'ok': res.ok, 'stages_per_second': res.stages_per_second,
-            'errors': res.errors, 'executor': executor, 'record': record, 'compose': compose,
-            'authenticate': authenticate, 'cpu_us_per_stage': cpu, 'peak_rss_mib': rss}
-
-
-def _cpu_per_stage(launch, first, last, timeout):
-    """
-    Return each process's CPU microseconds per stage between two stages, and its peak RSS (MiB).
-
-    The stages are two that the running ``launch`` reports; the peak RSS is
-    read at the second.
-    """
-    end = time.monotonic() + timeout
-    at = launch.wait_for_stage(first, timeout=timeout)
-    before = {name: cpu_seconds(proc.pid) for name, proc in launch.procs.items()}
-    reached = launch.wait_for_stage(last, timeout=max(0.0, end - time.monotonic()))
-    after = {name: cpu_seconds(proc.pid) for name, proc in launch.procs.items()}
-    rss = {name: vm_hwm_kib(proc.pid) for name, proc in launch.procs.items()}
-    rss = {name: kib / 1024 for name, kib in rss.items() if kib}
-    if at < first or reached < last or reached <= at:
-        return {}, rss
-    return {name: (after[name] - before[name]) / (reached - at) * 1e6 for name in before
-            if before[name] is not None and after[name] is not None}, rss
-
-
-def node_kind(name, compose=False):
-    """
-    Return the node kind of a process name: ``'plant'``, ``'player'`` or ``'recorder'``.
-
-    ``'container'`` for a composed run's one process.
-    """
-    if compose:
-        return 'container'
-    if name == wire.PLANT_NODE:
-        return 'plant'
-    if name == wire.RECORDER_NODE:
-        return 'recorder'
-    return 'player'
-
-
-def per_kind(figures, compose=False):
-    """
-    Process name -> figure, as node kind -> figure.
-
-    Players: the mean of the player processes.
-    """
-    kinds = {}
-    for name, value in figures.items():
-        kinds.setdefault(node_kind(name, compose), []).append(value)
-    return {kind: float(np.mean(v)) for kind, v in kinds.items()}
-
-
-def scaling_game(path, N, horizon=10, seed=None):
-    """
-    Write a generated N-player game to ``path``.
-
-    It has n = N + 1 states, one input each, A stable (spectral radius 0.9),
-    finite horizons ``horizon``, x0 = 1.
-    """
-    from ..gamefile import dumps_game
-    from .games import random_game
-    game = random_game(N + 1, N, 1, seed=N if seed is None else seed).with_x0(np.ones(N + 1))
-    game = game.with_horizons({name: horizon for name in game.names})
-    with open(path, 'w', encoding='utf-8') as fh:
-        fh.write(dumps_game(game))
-    return path
+           'per_kind', 'per_call', 'spin_until', 'PING_TOPIC', 'PONG_TOPIC']
 
 
 # --------------------------------------------------------------------------- player step latency
@@ -276,10 +108,10 @@ def node_latency(game_file, horizons=(10, 100, 1000), count=2000, timeout=120.0)
     control, CDR bytes, ``publish``. A list of dicts (seconds).
     """
     with allocate_domain() as lease:
-        env = _env(lease, 'single')
-        proc = _spawn(env, 'latency', game_file, count, *horizons)
-        (rc, out, err), = _finish([proc], timeout)
-    res = _last_json(out)
+        env = role_env(lease, 'single')
+        proc = spawn_role(env, 'latency', game_file, count, *horizons)
+        (rc, out, err), = finish([proc], timeout)
+    res = last_json(out)
     if rc != 0 or res is None:
         raise RuntimeError(f'latency process failed ({rc}): {err[-2000:]}')
     return res['rows']
@@ -313,13 +145,13 @@ def recorder_throughput(stages=100000, rate=0.0, game_file=None, executor=None, 
     bag = os.path.join(tmp, 'bag')
     try:
         with allocate_domain() as lease:
-            env = _env(lease, executor)
+            env = role_env(lease, executor)
             rec = subprocess.Popen([sys.executable, '-m', 'lqgame_ros.runtime.recorder',
                                     '--ros-args',
                                     '-p', f'output:={bag}', '-p', 'run_id:=rbench'],
                                    stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                    stderr=subprocess.DEVNULL, env=env, start_new_session=True)
-            blast = _spawn(env, 'blast', game_file, stages, rate)
+            blast = spawn_role(env, 'blast', game_file, stages, rate)
             peak = 0
             end = time.monotonic() + timeout
             try:
@@ -335,7 +167,7 @@ def recorder_throughput(stages=100000, rate=0.0, game_file=None, executor=None, 
                             rec.send_signal(2)
                     time.sleep(0.2)
             finally:
-                (brc, bout, berr), = _finish([blast], 30)
+                (brc, bout, berr), = finish([blast], 30)
                 if rec.poll() is None:
                     rec.send_signal(2)
                     try:
@@ -343,7 +175,7 @@ def recorder_throughput(stages=100000, rate=0.0, game_file=None, executor=None, 
                     except subprocess.TimeoutExpired:
                         rec.kill()
                         rec.wait()
-        sent = _last_json(bout)
+        sent = last_json(bout)
         if brc != 0 or sent is None:
             raise RuntimeError(f'publisher failed ({brc}): {berr[-2000:]}')
         reader = BagReader(bag)
@@ -515,127 +347,3 @@ def bench_recorder(rows, stages=100000, burst_stages=20000, executors=None):
                           f'ceiling), {paced["recorded"]} of {paced["sent"]} recorded; peak RSS '
                           f'{paced["peak_rss_mib"]:.1f} MiB; bag {paced["bag_bytes"] / 2**20:.1f} '
                           'MiB'))
-
-
-def _best_raw(roundtrips, repeat):
-    return [raw_round_trip(roundtrips, executor='single')['per_second'] for _ in range(repeat)]
-
-
-def _fit(Ns, values):
-    """Return ``(a, b)`` of the least-squares line ``a + b N`` (NaN without two finite points)."""
-    pts = [(N, v) for N, v in zip(Ns, values) if np.isfinite(v)]
-    if len(pts) < 2:
-        return np.nan, np.nan
-    b, a = np.polyfit([p[0] for p in pts], [p[1] for p in pts], 1)
-    return float(a), float(b)
-
-
-def bench_players(rows, players=(2, 4, 8, 16), stages=2000, roundtrips=5000, repeat=1,
-                  composed=(2, 4, 8, 16),
-                  authenticated=(2, 4), executor=None, timeout=300.0, composed_factor=10):
-    """
-    Run section 8: lockstep at N = 2..16 players.
-
-    The game is generated (:func:`scaling_game`); recorded and not, one
-    process per node and composed (one container), authenticated beside
-    unauthenticated.
-
-    Each row: stages per second (best of ``repeat``), CPU per stage of each node kind (/proc,
-    stages S/5 to 4S/5), peak RSS per process, the ratio to the raw rclpy round trip measured in
-    the same run (best of ``repeat`` before and after); then, per series, how a stage's wall time
-    and CPU grow with N (a least-squares line a + b N). Composed runs play ``composed_factor``
-    times the stages (they are that much faster: the CPU window needs several of the plant's
-    progress reports).
-    """
-    import shutil
-    from ..runtime.common import default_executor
-    executor = executor or default_executor()
-    raw = _best_raw(roundtrips, repeat)
-    cases = []
-    for N in players:
-        for record in (False, True):
-            cases.append((N, record, False, False))
-            if N in composed:
-                cases.append((N, record, True, False))
-        if N in authenticated:
-            cases += [(N, True, False, True), (N, True, True, True)]
-    results = []
-    tmp = tempfile.mkdtemp(prefix='lqgame-bench-np-')
-    try:
-        games = {N: scaling_game(os.path.join(tmp, f'players{N}.yaml'), N) for N in players}
-        for N, record, compose, auth in cases:
-            S = stages * composed_factor if compose else stages
-            runs = [lockstep(games[N], S, record=record, executor=executor, compose=compose,
-                             authenticate=auth,
-                             timeout=timeout) for _ in range(repeat)]
-            results.append(((N, record, compose, auth), runs))
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    raw += _best_raw(roundtrips, repeat)
-    base = max(raw)
-    section = '8 lockstep in N players'
-    rows.append(dict(section=section, case='raw rclpy round trip (2 processes)', ours_us=1e6
-                     / base,
-                     reference_us=1e6 / base, ratio=1.0, per_second=base, raw_all=raw,
-                     note=f'{base:.0f} round trips/s (best of {len(raw)}, before and after; worst '
-                          f'{min(raw):.0f}), '
-                          'SingleThreadedExecutor, JointState objects, stream QoS, Fast DDS '
-                          'defaults; the rows '
-                          f'below: lqgame run, {executor} executor, a generated game (n = N + 1, '
-                          'one input each, '
-                          f'T = 10), {stages} stages ({stages * composed_factor} composed)'))
-    table = {}
-    for (N, record, compose, auth), runs in results:
-        good = [r for r in runs if r['ok']]
-        best = max(good, key=lambda r: r['stages_per_second'], default=None)
-        sps = best['stages_per_second'] if best else np.nan
-        cpu = best['cpu_us_per_stage'] if best else {}
-        kinds = per_kind(cpu, compose)
-        rss = best['peak_rss_mib'] if best else {}
-        total = float(sum(cpu.values())) if cpu else np.nan
-        table[(N, record, compose, auth)] = (sps, total)
-        errs = [e for r in runs for e in r['errors']]
-        mode = 'composed' if compose else 'separate'
-        case = f'N={N} {"recorded" if record else "no recording"} {mode}' + (' authenticated'
-                                                                             if auth else '')
-        extra = ''
-        if compose and (N, record, False, auth) in table:
-            extra = f'; {sps / table[(N, record, False, auth)][0]:.2f}x the separate processes'
-        if auth and (N, record, compose, False) in table:
-            plain = table[(N, record, compose, False)][0]
-            extra += f'; {sps / plain:.2f}x the unauthenticated run'
-        rows.append(dict(section=section, case=case, ours_us=1e6 / sps, reference_us=1e6 / base,
-                         ratio=sps / base,
-                         per_second=sps, players=N, record=record, compose=compose,
-                         authenticate=auth,
-                         executor=executor, cpu_us_per_stage=cpu, cpu_us_per_stage_by_kind=kinds,
-                         cpu_us_per_stage_total=total, peak_rss_mib=rss,
-                         note=f'{sps:.0f} stages/s; CPU us a stage: '
-                              + (', '.join(f'{k} {v:.0f}' for k, v in sorted(kinds.items()))
-                                 or 'n/a')
-                              + (f', all {total:.0f}' if np.isfinite(total) else '')
-                              + (f' ({N} player processes)' if not compose and cpu else '')
-                              + '; peak RSS MiB: ' + (', '.join(f'{k} {v:.0f}' for k, v in
-                                                                sorted(per_kind(rss,
-                                                                                compose).items()))
-                                                      or 'n/a')
-                              + (' each' if not compose else '') + extra
-                              + (f'; errors: {errs[:2]}' if errs else '')))
-    for record in (False, True):
-        for compose in (False, True):
-            Ns = [N for N in players if (N, record, compose, False) in table]
-            if len(Ns) < 2:
-                continue
-            wall = [1e6 / table[(N, record, compose, False)][0] for N in Ns]
-            cpu = [table[(N, record, compose, False)][1] for N in Ns]
-            (wa, wb), (ca, cb) = _fit(Ns, wall), _fit(Ns, cpu)
-            rows.append(dict(section=section,
-                             case=f'growth {"recorded" if record else "no recording"} '
-                                  f'{"composed" if compose else "separate"}',
-                             ours_us=wb, reference_us=1e6 / base, ratio=wb * 1e-6 * base,
-                             wall_fit=(wa, wb), cpu_fit=(ca, cb), players=Ns,
-                             note=f'a stage takes {wa:.0f} + {wb:.0f} N us of wall time and '
-                                  f'{ca:.0f} + {cb:.0f} N '
-                                  f'us of CPU (least squares over N = {", ".join(map(str, Ns))}); '
-                                  'ours = us per '
-                                  'added player; ratio = that over one raw round trip'))
