@@ -174,6 +174,47 @@ def limit_fne(game, rtol=1e-12, max_iter=10000, diagnostics=True):
     """
     consts = Consts(game)
     n = game.n
+    K, V, converged, invertible, failure, change, it = _iterate(game, consts, rtol, max_iter)
+    P = np.ascontiguousarray(V[:, :n, :n])
+    F = game.A + game.B @ K
+    cl_norm = float(np.linalg.norm(F, 2))
+    rho = float(np.max(np.abs(np.linalg.eigvals(F))))
+    residual, affine, br_gap = np.nan, (None, None, None), np.full(game.N, np.nan)
+    if invertible and np.all(np.isfinite(P)):
+        singular, residual, affine, br_gap = _check_limit(game, consts, K, V, P, diagnostics)
+        if singular is not None:
+            invertible, failure = False, singular
+    L, S, w = affine
+    return LimitFNE(game=game, converged=converged and invertible, invertible=invertible,
+                    iterations=it, change=float(change), failure=failure, K=K, P=P, L=L, S=S, w=w,
+                    closed_loop_norm=cl_norm, spectral_radius=rho, nash_residual=float(residual),
+                    best_response_gap=br_gap)
+
+
+def _iterate(game, consts, rtol, max_iter):
+    """
+    Run the recursion from ``P = 0`` until it converges (then polish), fails or hits the cap.
+
+    Parameters
+    ----------
+    game : Game
+        The validated game.
+    consts : Consts
+        Its constants for :func:`~lqgame_ros.core.riccati.step_value`.
+    rtol : float
+        The relative change of K and of P that counts as converged.
+    max_iter : int
+        The iteration cap.
+
+    Returns
+    -------
+    K, V, converged, invertible, failure, change, it
+        The last gains and augmented values, whether the change fell to
+        ``rtol``, whether every coupled system was invertible, what went wrong
+        (``None``), the last relative change and the number of iterations.
+
+    """
+    n = game.n
     zero_l = np.zeros((game.N, game.p))
     V = np.zeros((game.N, n + 1, n + 1))        # augmented value; S, w stay 0 (zero references)
     K = np.zeros((game.M, n))
@@ -201,33 +242,54 @@ def limit_fne(game, rtol=1e-12, max_iter=10000, diagnostics=True):
     else:
         failure = (f'no convergence within {max_iter} iterations '
                    f'(last relative change {change:.3g} > rtol {rtol:g})')
-    P = np.ascontiguousarray(V[:, :n, :n])
+    return K, V, converged, invertible, failure, change, it
 
-    F = game.A + game.B @ K
-    cl_norm = float(np.linalg.norm(F, 2))
-    rho = float(np.max(np.abs(np.linalg.eigvals(F))))
-    residual, L, S, w = np.nan, None, None, None
+
+def _check_limit(game, consts, K, V, P, diagnostics):
+    """
+    Check a finite limit: one more step's residual, its affine part, the best-response gaps.
+
+    Parameters
+    ----------
+    game : Game
+        The validated game.
+    consts : Consts
+        Its constants.
+    K, V, P
+        The limit's gains, augmented values and cost matrices.
+    diagnostics : bool
+        Also the best-response gaps (else NaN).
+
+    Returns
+    -------
+    singular : str or None
+        The message of a singular coupled system at the limit (then nothing else is filled in).
+    residual : float
+        The relative change of one more step (NaN if singular).
+    affine : tuple
+        ``(L, S, w)`` for constant references, else ``(None, None, None)``.
+    br_gap : ndarray, shape (N,)
+        Each player's relative distance to its best response (NaN if not computed).
+
+    """
+    residual, affine = np.nan, (None, None, None)
     br_gap = np.full(game.N, np.nan)
-    if invertible and np.all(np.isfinite(P)):
+    zero_l = np.zeros((game.N, game.p))
+    try:
+        st = step_value(consts, V, zero_l, lambda: ('the limit (K*, P*)', None, None))
+    except SingularCoupledSystemError as err:
+        return str(err), residual, affine, br_gap
+    residual = max(_rel(st.P, P), _rel(st.K, K))
+    if game.constant_reference:
+        affine = _affine_limit(game, st)
+    for i in range(game.N if diagnostics else 0):
         try:
-            st = step_value(consts, V, zero_l, lambda: ('the limit (K*, P*)', None, None))
-        except SingularCoupledSystemError as err:
-            invertible, failure = False, str(err)
-        else:
-            residual = max(_rel(st.P, P), _rel(st.K, K))
-            if game.constant_reference:
-                L, S, w = _affine_limit(game, st)
-            for i in range(game.N if diagnostics else 0):
-                try:
-                    Kbr, _ = best_response_gain(game, K, i)
-                except (np.linalg.LinAlgError, ValueError):
-                    continue
-                Ki = K[game.slices[i]]
-                br_gap[i] = np.linalg.norm(Kbr - Ki, 2) / max(1.0, np.linalg.norm(Ki, 2))
-    return LimitFNE(game=game, converged=converged and invertible, invertible=invertible,
-                    iterations=it, change=float(change), failure=failure, K=K, P=P, L=L, S=S, w=w,
-                    closed_loop_norm=cl_norm, spectral_radius=rho, nash_residual=float(residual),
-                    best_response_gap=br_gap)
+            Kbr, _ = best_response_gain(game, K, i)
+        except (np.linalg.LinAlgError, ValueError):
+            continue
+        Ki = K[game.slices[i]]
+        br_gap[i] = np.linalg.norm(Kbr - Ki, 2) / max(1.0, np.linalg.norm(Ki, 2))
+    return None, residual, affine, br_gap
 
 
 def _polish(consts, K, V, change, it, zero_l, extra=200):
