@@ -191,18 +191,13 @@ def test_plot_without_matplotlib_is_one_line_and_exit_1(tmp_path):
 STAGES = 12
 
 
-@pytest.fixture(scope='module')
-def bag(tmp_path_factory, paper):
-    """Return a recording of the paper game (horizons 3 and 8), written without a ROS graph."""
-    pytest.importorskip('rclpy')
+def write_recording(path, game, x, u, y, horizons, events=()):
+    """Write a recording of the states ``x``, controls ``u`` and outputs ``y``, without ROS."""
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
     from lqgame_ros.bag import BagWriter
-
-    strategy = FiniteHorizonStrategy(paper, {'p1': 3, 'p2': 8})
-    tr = simulate(paper, strategy, STAGES)
 
     def js(t, frame, names, values):
         msg = JointState()
@@ -212,7 +207,10 @@ def bag(tmp_path_factory, paper):
         msg.position = [float(v) for v in values]
         return serialize_message(msg)
 
-    path = tmp_path_factory.mktemp('rec') / 'demo'
+    def string(data):
+        return serialize_message(String(data=data))
+
+    S = len(u)
     clock = iter(range(1_000, 10**12, 1_000))
     with BagWriter(path) as w:
         w.add_topic('/lqgame/game', 'std_msgs/msg/String',
@@ -220,24 +218,58 @@ def bag(tmp_path_factory, paper):
         for topic in ('/lqgame/state', '/lqgame/output', '/lqgame/control/p1',
                       '/lqgame/control/p2'):
             w.add_topic(topic, 'sensor_msgs/msg/JointState')
-        w.write('/lqgame/game', serialize_message(String(data=dumps_game(paper))), next(clock))
+        w.write('/lqgame/game', string(dumps_game(game)), next(clock))
         w.add_topic('/lqgame/hello', 'std_msgs/msg/String',
                     {'durability': 'transient_local', 'depth': 64})
-        for name, T in (('p1', 3), ('p2', 8)):
+        w.add_topic('/lqgame/status', 'std_msgs/msg/String',
+                    {'durability': 'transient_local', 'depth': 64})
+        for event in events:
+            w.write('/lqgame/status', string(json.dumps(dict(event, run_id='rtest'))),
+                    next(clock))
+        for name, T in horizons.items():
             hello = json.dumps({'player': name, 'run_id': 'rtest', 'horizon': T})
-            w.write('/lqgame/hello', serialize_message(String(data=hello)), next(clock))
-        for t in range(1, STAGES + 1):
-            w.write('/lqgame/state', js(t, 'plant@rtest', ['x1', 'x2', 'x3'], tr.x[t - 1]),
+            w.write('/lqgame/hello', string(hello), next(clock))
+        for t in range(1, S + 1):
+            w.write('/lqgame/state', js(t, 'plant@rtest', ['x1', 'x2', 'x3'], x[t - 1]),
                     next(clock))
             if t == 3:  # wrong size: the plant rejects it, so the run ignores it
                 w.write('/lqgame/control/p1', js(t, 'p1@rtest', ['p1.u1', 'p1.u2'], [9.0, 9.0]),
                         next(clock))
-            for i, name in enumerate(paper.names):
+            for i, name in enumerate(game.names):
                 w.write(f'/lqgame/control/{name}',
-                        js(t, f'{name}@rtest', [f'{name}.u1'], tr.u[t - 1, i:i + 1]), next(clock))
-            w.write('/lqgame/output', js(t, 'plant@rtest', ['y1', 'y2'], tr.y[t - 1]), next(clock))
-        w.write('/lqgame/state', js(STAGES + 1, 'plant@rtest', ['x1', 'x2', 'x3'], tr.x[STAGES]),
+                        js(t, f'{name}@rtest', [f'{name}.u1'], u[t - 1, i:i + 1]), next(clock))
+            w.write('/lqgame/output', js(t, 'plant@rtest', ['y1', 'y2'], y[t - 1]), next(clock))
+        w.write('/lqgame/state', js(S + 1, 'plant@rtest', ['x1', 'x2', 'x3'], x[S]),
                 next(clock))
+
+
+@pytest.fixture(scope='module')
+def bag(tmp_path_factory, paper):
+    """Return a recording of the paper game (horizons 3 and 8), written without a ROS graph."""
+    pytest.importorskip('rclpy')
+    strategy = FiniteHorizonStrategy(paper, {'p1': 3, 'p2': 8})
+    tr = simulate(paper, strategy, STAGES)
+    path = tmp_path_factory.mktemp('rec') / 'demo'
+    write_recording(path, paper, tr.x, tr.u, tr.y, {'p1': 3, 'p2': 8})
+    return path, tr
+
+
+NOISE = 0.05
+
+
+@pytest.fixture(scope='module')
+def noisy_bag(tmp_path_factory, paper):
+    """Return a recording of the paper game with process noise (horizons 4 and 2)."""
+    pytest.importorskip('rclpy')
+    from lqgame_ros.core.noise import Disturbance, simulate_noisy
+    horizons = {'p1': 4, 'p2': 2}
+    w = Disturbance(paper, NOISE, seed=5).samples(STAGES)
+    tr = simulate_noisy(paper, FiniteHorizonStrategy(paper, horizons), w)
+    start = {'event': 'start', 'stages': STAGES, 'seed': 5,
+             'noise_covariance': (NOISE ** 2 * np.eye(paper.n)).tolist(),
+             'x0': paper.x0.tolist(), 'horizons': horizons}
+    path = tmp_path_factory.mktemp('rec') / 'noisy'
+    write_recording(path, paper, tr.x, tr.u, tr.y, horizons, events=[start])
     return path, tr
 
 
@@ -285,6 +317,70 @@ def test_cli_run_json(bag, tmp_path, capsys):
     assert payload['output'] == str(out) and payload['stages'] == STAGES
     np.testing.assert_allclose([payload['players'][n]['cost'] for n in ('p1', 'p2')], tr.cost)
     check_svg(out)
+
+
+def _noise_free(game, horizons, x1, stages):
+    """Return the noise-free states, controls and outputs, stage by stage from the strategy."""
+    strategy = FiniteHorizonStrategy(game, horizons)
+    x = np.asarray(x1, dtype=float)
+    X, U, Y = [x], [], []
+    for t in range(1, stages + 1):
+        u = np.concatenate([strategy.player(i).control(x, t) for i in range(game.N)])
+        U.append(u)
+        Y.append(game.C @ x + game.D @ u)
+        x = game.A @ x + game.B @ u
+        X.append(x)
+    return np.array(X), np.array(U), np.array(Y)
+
+
+def _noise_free_lines(fig):
+    ax_x, ax_u, ax_c, *ax_y = fig.axes
+    stack = [np.column_stack([ln.get_ydata() for ln in lines(ax, 'noise_free')])
+             for ax in (ax_x, ax_u, ax_c)]
+    ys = np.column_stack([ln.get_ydata() for ax in ax_y for ln in lines(ax, 'noise_free')])
+    return stack[0], stack[1], stack[2], ys
+
+
+def test_run_reference_is_the_noise_free_run_of_the_profile(noisy_bag, paper):
+    path, tr = noisy_bag
+    fig, summary = plots.run_figure(path, reference=True)
+    x, u, cost, y = _noise_free_lines(fig)
+    X, U, Y = _noise_free(paper, {'p1': 4, 'p2': 2}, tr.x[0], STAGES)
+    np.testing.assert_allclose(x, X, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(u, U, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(y, Y, rtol=1e-10, atol=1e-12)
+    assert np.abs(x - tr.x).max() > NOISE   # the noise moved the recorded run away
+    truth = simulate(paper, FiniteHorizonStrategy(paper, {'p1': 4, 'p2': 2}), STAGES,
+                     x0=tr.x[0]).cost
+    np.testing.assert_allclose(cost[-1], truth, rtol=1e-10)
+    np.testing.assert_allclose([summary['reference']['players'][n]['cost'] for n in paper.names],
+                               truth, rtol=1e-10)
+    assert summary['reference']['horizons'] == {'p1': '4', 'p2': '2'}
+    assert not np.allclose([summary['players'][n]['cost'] for n in paper.names], truth)
+    for ax in fig.axes:
+        assert 'noise-free run, same profile' in ax.get_legend_handles_labels()[1]
+    assert summary['title'].endswith('; dotted: the noise-free run, same profile')
+
+
+def test_run_reference_of_a_noise_free_run_is_the_run(bag):
+    path, tr = bag
+    fig, _summary = plots.run_figure(path, reference=True)
+    x, u, cost, y = _noise_free_lines(fig)
+    np.testing.assert_allclose(x, tr.x, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(u, tr.u, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(y, tr.y, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(cost[-1], tr.cost, rtol=1e-10)
+    plain, _ = plots.run_figure(path)
+    assert not [ln for ax in plain.axes for ln in lines(ax, 'noise_free')]
+
+
+def test_cli_run_reference_as_pdf(noisy_bag, tmp_path, capsys):
+    path, tr = noisy_bag
+    out = tmp_path / 'run.pdf'
+    assert main(['plot', 'run', str(path), '--reference', '-o', str(out)]) == 0
+    text = capsys.readouterr().out.splitlines()
+    assert text[0] == f'wrote {out}' and all('(noise-free run: ' in line for line in text[1:])
+    assert len(text) == 3 and out.read_bytes()[:5] == b'%PDF-'
 
 
 # --------------------------------------------------------------------------- CLI

@@ -171,8 +171,10 @@ def cmd_mismatch(args):
 def cmd_run(args):
     bag = Path(args.bag)
     path = _output(args, bag.resolve().name if bag.is_dir() else bag.stem, 'run')
-    fig, summary = _figure('run_figure', args.bag)
+    fig, summary = _figure('run_figure', args.bag, reference=args.reference)
+    free = summary.get('reference', {}).get('players', {})
     lines = [f'  {n}: cost over {summary["stages"]} stages = {fmt_cost(d["cost"])}'
+             + (f' (noise-free run: {fmt_cost(free[n]["cost"])})' if n in free else '')
              for n, d in summary['players'].items()]
     return _write(args, fig, path, summary, lines)
 
@@ -261,3 +263,6 @@ def add_commands(sub, command, game_arg):
              'states, outputs vs references, controls and cumulative costs of a recording',
              'lqgame plot run runs/demo', '<recording>_run.png')
     q.add_argument('bag', metavar='BAG', help='recording directory or .mcap file')
+    q.add_argument('--reference', action='store_true',
+                   help='also draw, dotted, the noise-free run of the same profile (the recorded '
+                        'game, x1 and horizons, no noise)')

@@ -13,7 +13,7 @@ from ..core import GameError, output_stage_costs
 from ..core.text import horizon_text
 from .style import integer_x, new_figure, sup
 
-__all__ = ['Run', 'load_run', 'run_figure', 'plot_run']
+__all__ = ['Run', 'load_run', 'reference_run', 'run_figure', 'plot_run']
 
 
 # --------------------------------------------------------------------------- recorded run
@@ -64,7 +64,7 @@ def load_run(path):
 
 def _run_info(rec):
     """Read what a recording says of its run: outcome, stages asked, horizons, noise, faults."""
-    from ..protocol.recording import metadata_horizons
+    from ..protocol.recording import first_state, metadata_horizons
     events = [e for e in rec.events if isinstance(e, dict)]
     start = next((e for e in events if e.get('event') == 'start'), {})
     done = next((e for e in events if e.get('event') == 'done'), {})
@@ -75,7 +75,7 @@ def _run_info(rec):
     return {'outcome': done.get('outcome') or '', 'requested': start.get('stages'),
             'horizons': horizons, 'noise_covariance': start.get('noise_covariance'),
             'seed': start.get('seed'), 'authenticated': bool(rec.authenticated),
-            'faults': [e for e in events if e.get('event') == 'fault']}
+            'faults': [e for e in events if e.get('event') == 'fault'], 'x1': first_state(rec)}
 
 
 def _run_title(run):
@@ -119,21 +119,59 @@ def _shade_faults(axes, faults):
             labelled.add((ax, label))
 
 
-def run_figure(run):
-    """:func:`plot_run`'s figure and its summary (the JSON of ``lqgame plot run``)."""
-    if not isinstance(run, Run):
-        run = load_run(run)
+def reference_run(run):
+    """
+    Return the noise-free run of a run's profile: its game, x1, horizons and stages, no noise.
+
+    Each player plays the core's finite-horizon strategy of its recorded
+    horizon (the game file's where the recording does not say) from the
+    recorded x1 (:func:`lqgame_ros.protocol.recording.first_state`).
+
+    Parameters
+    ----------
+    run : Run
+        The recorded run.
+
+    Returns
+    -------
+    Run
+
+    Raises
+    ------
+    GameError
+        The profile has no strategy (``--reference``).
+
+    """
+    from ..core import FiniteHorizonStrategy, SolverError, simulate
     game = run.game
-    # top row: states, controls, costs; below: one panel per output (up to three a row);
-    # colours: one per player (controls, references, costs)
+    horizons = dict(zip(game.names, game.horizons))
+    horizons.update({n: T for n, T in (run.info.get('horizons') or {}).items() if T is not None})
+    x1 = run.info.get('x1')
+    if x1 is None:
+        x1 = run.x[0] if len(run.x) else game.x0
+    try:
+        tr = simulate(game, FiniteHorizonStrategy(game, horizons), run.stages, x0=x1)
+    except (GameError, SolverError) as err:
+        raise GameError('--reference', f'no noise-free run of the recorded profile: {err}',
+                        'plot the run without --reference') from None
+    return Run(game, tr.x, tr.y, tr.u, info={'horizons': horizons})
+
+
+def _run_axes(fig, game):
+    """Return the state, control and cost panels (top row) and one panel per output below."""
     pc = min(game.p, 3)
     rows = 1 + math.ceil(game.p / pc)
-    fig = new_figure(3, rows)
     grid = fig.add_gridspec(rows, 6)
     ax_x, ax_u, ax_c = [fig.add_subplot(grid[0, 2 * k:2 * k + 2]) for k in range(3)]
     w = 6 // pc
     ax_y = [fig.add_subplot(grid[1 + k // pc, (k % pc) * w:(k % pc + 1) * w])
             for k in range(game.p)]
+    return ax_x, ax_u, ax_c, ax_y
+
+
+def _draw_run(run, ax_x, ax_u, ax_c, ax_y):
+    """Draw a run's states, controls, costs, outputs and references (one colour per player)."""
+    game = run.game
     tx, ty = np.arange(1, len(run.x) + 1), np.arange(1, run.stages + 1)
     for k in range(game.n):
         ax_x.plot(tx, run.x[:, k], marker='.', linewidth=1.2, label=f'$x_{{{k + 1}}}$',
@@ -156,6 +194,57 @@ def run_figure(run):
             dashes = (i * d, (d, d * (game.N - 1))) if game.N > 1 else '--'
             ax.plot(ty, run.reference[:, i, k], color=f'C{i}', linestyle=dashes, linewidth=1.4,
                     label=f'$l^{{{sup(name)}}}_{{{k + 1}}}$ ({name})', gid='reference')
+
+
+NOISE_FREE_LABEL = 'noise-free run, same profile'
+
+
+def _draw_noise_free(ref, ax_x, ax_u, ax_c, ax_y):
+    """Draw the noise-free run ``ref`` dotted, in the colours of the recorded lines."""
+    game = ref.game
+    tx, ty = np.arange(1, len(ref.x) + 1), np.arange(1, ref.stages + 1)
+    style = {'linestyle': ':', 'linewidth': 1.6, 'gid': 'noise_free'}
+
+    def label(j):
+        return NOISE_FREE_LABEL if j == 0 else '_nolegend_'
+    for k in range(game.n):
+        ax_x.plot(tx, ref.x[:, k], color=f'C{k}', label=label(k), **style)
+    j = 0
+    for i in range(game.N):
+        for r in range(game.m[i]):
+            ax_u.plot(ty, ref.u[:, game.slices[i]][:, r], color=f'C{i}', label=label(j), **style)
+            j += 1
+        ax_c.plot(ty, ref.cost[:, i], color=f'C{i}', label=label(i), **style)
+    for k, ax in enumerate(ax_y):
+        ax.plot(ty, ref.y[:, k], color='k', label=NOISE_FREE_LABEL, **style)
+
+
+def run_figure(run, reference=False):
+    """
+    Draw :func:`plot_run`'s figure; return it and its summary (the JSON of ``lqgame plot run``).
+
+    Parameters
+    ----------
+    run : Run or str or os.PathLike
+        A run, or a recording directory or ``.mcap`` file.
+    reference : bool
+        Also draw, dotted, the noise-free run of the same profile
+        (:func:`reference_run`); the summary then has its costs.
+
+    Returns
+    -------
+    (Figure, dict)
+
+    """
+    if not isinstance(run, Run):
+        run = load_run(run)
+    game = run.game
+    ref = reference_run(run) if reference else None
+    fig = new_figure(3, 1 + math.ceil(game.p / min(game.p, 3)))
+    ax_x, ax_u, ax_c, ax_y = _run_axes(fig, game)
+    _draw_run(run, ax_x, ax_u, ax_c, ax_y)
+    if ref is not None:
+        _draw_noise_free(ref, ax_x, ax_u, ax_c, ax_y)
     _shade_faults([ax_x, ax_u, ax_c, *ax_y], run.info.get('faults') or [])
     panels = [(ax_x, 'state $x_t$', '$x_t$'), (ax_u, 'controls $u^i_t$', '$u^i_t$'),
               (ax_c, 'cumulative discounted cost up to stage $t$', 'cost')]
@@ -170,16 +259,24 @@ def run_figure(run):
         if len(ax.get_lines()) <= 16:
             ax.legend(fontsize='small', ncol=2 if len(ax.get_lines()) > 4 else 1)
     title = _run_title(run)
+    if ref is not None:
+        title += f'; dotted: the {NOISE_FREE_LABEL}'
     fig.suptitle(title)
     summary = {'stages': run.stages, 'truncated': run.truncated, 'title': title,
                'players': {n: {'cost': run.cost[-1, i]} for i, n in enumerate(game.names)}}
+    if ref is not None:
+        summary['reference'] = {'horizons': {n: horizon_text(T)
+                                             for n, T in ref.info['horizons'].items()},
+                                'players': {n: {'cost': ref.cost[-1, i]}
+                                            for i, n in enumerate(game.names)}}
     return fig, summary
 
 
-def plot_run(run):
+def plot_run(run, reference=False):
     """
-    States, outputs with references, controls and cumulative discounted costs of a recording.
+    Draw the states, outputs with references, controls and cumulative discounted costs of a run.
 
-    ``run`` is a recording path (directory or ``.mcap``) or a :class:`Run`.
+    ``run`` is a recording path (directory or ``.mcap``) or a :class:`Run`;
+    with ``reference`` the noise-free run of the same profile is drawn dotted.
     """
-    return run_figure(run)[0]
+    return run_figure(run, reference)[0]

@@ -27,7 +27,7 @@ from ..core.noise import expected_costs
 from ..core.errors import GameError, SolverError
 from ..protocol import wire
 from ..protocol.faults import fault_ranges
-from ..protocol.recording import metadata_horizons, read_recording, select_stages
+from ..protocol.recording import first_state, metadata_horizons, read_recording, select_stages
 
 __all__ = ['Evaluation', 'evaluate', 'infer_horizons', 'DEVIATION_RTOL']
 
@@ -261,7 +261,7 @@ def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
                      'one well-formed value for a '
                      'state, output or control: evaluated with the one the recorded dynamics '
                      '(y = Cx + Du, x+ = Ax + Bu + w) confirm')
-    x1 = _first_state(game, rec, start)
+    x1 = first_state(rec)
     outcome = (done or {}).get('outcome') or result_meta.get('outcome') or ''
     _run_notes(rec, done, S, notes)
     models = _declared_models(game, rec, notes)
@@ -341,15 +341,6 @@ def _residuals(game, st):
             pred = st.x[:S][nxt] @ game.A.T + st.u[nxt] @ game.B.T + st.w[nxt]
             state_res = float(np.abs(st.x[1:S + 1][nxt] - pred).max(initial=0.0))
     return has_x, out_res, state_res
-
-
-def _first_state(game, rec, start):
-    """Return x1: the recorded stage-1 state, else the start event's x0, else the game's."""
-    if 1 in rec.states:
-        return rec.states[1][0]
-    if start is not None and start.get('x0') is not None:
-        return np.asarray(start['x0'], dtype=float)
-    return game.x0
 
 
 def _requested(start, meta):

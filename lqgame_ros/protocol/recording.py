@@ -32,7 +32,7 @@ from .codec import labels, parse_frame
 from .events import Refused, read_json
 
 __all__ = ['Recording', 'read_recording', 'Stages', 'select_stages', 'MAX_COMBINATIONS',
-           'recorded_beliefs']
+           'recorded_beliefs', 'first_state', 'metadata_horizons']
 
 MAX_COMBINATIONS = 256
 
@@ -374,6 +374,30 @@ def select_stages(rec):
     shape = lambda rows, k: np.array(rows, dtype=float).reshape(-1, k)  # noqa: E731
     return Stages(S=S, x=shape(xs, g.n), y=shape(ys, g.p), u=shape(us, g.M), w=shape(ws, g.n),
                   ambiguous=ambiguous)
+
+
+def first_state(rec):
+    """
+    Return the run's x1: the recorded stage-1 state, else the start event's x0, else the game's.
+
+    Parameters
+    ----------
+    rec : Recording
+        From :func:`read_recording`.
+
+    Returns
+    -------
+    ndarray or None
+        None when neither the recording nor its game says.
+
+    """
+    if 1 in rec.states:
+        return rec.states[1][0]
+    start = next((e for e in rec.events if isinstance(e, dict) and e.get('event') == 'start'),
+                 None)
+    if start is not None and start.get('x0') is not None:
+        return np.asarray(start['x0'], dtype=float)
+    return rec.game.x0
 
 
 def metadata_horizons(rec):
