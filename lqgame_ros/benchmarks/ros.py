@@ -146,7 +146,7 @@ def recorder_throughput(stages=100000, rate=0.0, game_file=None, executor=None, 
     try:
         with allocate_domain() as lease:
             env = role_env(lease, executor)
-            rec = subprocess.Popen([sys.executable, '-m', 'lqgame_ros.runtime.recorder',
+            rec = subprocess.Popen([sys.executable, '-m', wire.NODE_MODULES['recorder'],
                                     '--ros-args',
                                     '-p', f'output:={bag}', '-p', 'run_id:=rbench'],
                                    stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
