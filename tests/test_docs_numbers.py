@@ -250,8 +250,8 @@ def test_the_protocols_counts_are_the_codes():
     assert f'W is 0 (no flow control) or at least {MIN_WINDOW}' in text
     run_id = new_run_id()
     assert f'`{run_id[0]}` + {len(run_id) - 1} hex digits' in text
-    sources = [(ROOT / 'lqgame_ros' / f).read_text() for f in ('runtime/recorder.py', 'bag.py')]
-    written = set(re.findall(r"add_metadata\('(\w+)'", ''.join(sources)))
+    sources = ''.join(f.read_text() for f in (ROOT / 'lqgame_ros').rglob('*.py'))
+    written = set(re.findall(r"add_metadata\('(\w+)'", sources))
     section = text[text.index('## Recordings'):text.index('## Exit codes')]
     tabled = set(re.findall(r'\| `(\w+)` \|', section))
     assert tabled == written and len(written) == 5
