@@ -33,9 +33,10 @@ TEST_JOBS ?= 4
 test: $(STAMP)
 	$(TEST_ENV) $(PY) -m pytest -q -p no:cacheprovider --durations=10 -n $(TEST_JOBS) --dist loadfile
 
-# The ROS-free tests alone (no node, no rclpy.init).
+# The ROS-free tests alone (no node, no rclpy.init), CPU-bound: a process per core.
+TEST_FAST_JOBS ?= 2
 test-fast: $(STAMP)
-	$(TEST_ENV) $(PY) -m pytest -q -p no:cacheprovider --durations=10 -m "not ros"
+	$(TEST_ENV) $(PY) -m pytest -q -p no:cacheprovider --durations=10 -n $(TEST_FAST_JOBS) -m "not ros"
 
 # Optional bench-only dependencies (QuantEcon for the nnash comparison), never in requirements.txt.
 BENCH_STAMP := $(VENV)/.bench-installed

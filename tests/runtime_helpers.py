@@ -366,6 +366,28 @@ def copy_bag(src, dst):
     return dst
 
 
+def cli_main(capsys, *argv):
+    """Run ``lqgame ARGV`` in this process: ``(exit code, stdout, stderr)`` from ``capsys``."""
+    from lqgame_ros.cli import main
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def cli_json(capsys, *argv):
+    """
+    Run ``lqgame ARGV --json`` in this process; the JSON it printed.
+
+    It must exit 0 and print on stderr only the one warning line its ``warnings`` say.
+    """
+    code, out, err = cli_main(capsys, *argv, '--json')
+    assert code == 0, err
+    data = json.loads(out)
+    warned = data.get('warnings') if isinstance(data, dict) else None  # T = 1 is unstable: said
+    assert err == (f'lqgame {argv[0]}: warning: ' + '; '.join(warned) + '\n' if warned else '')
+    return data
+
+
 def run_cli(*args, env=None, cwd=None, timeout=120):
     """``python -m lqgame_ros.cli ARGS`` -> CompletedProcess (text)."""
     return subprocess.run([PY, '-m', 'lqgame_ros.cli', *map(str, args)], capture_output=True,

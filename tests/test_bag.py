@@ -305,13 +305,13 @@ def test_writer_memory_is_one_chunk(tmp_path):
         writer.add_topic('/lqgame/status', 'std_msgs/msg/String')
         builder = writer._writer._Writer__chunk_builder  # the mcap Writer's only growing buffer
         submitted = 0
-        for i in range(200_000):
+        for i in range(40_000):  # about 27 chunks
             writer.write('/lqgame/status', payloads[i % 100], i)
             submitted += 31 + len(payloads[i % 100])
             assert builder.count <= chunk_size + record
             if i % 1000 == 999:
                 assert os.path.getsize(writer.mcap_path) >= submitted - chunk_size - record
-    assert open_bag(writer.path).message_counts == {'/lqgame/status': 200_000}
+    assert open_bag(writer.path).message_counts == {'/lqgame/status': 40_000}
 
 
 def test_empty_recording_is_fine(tmp_path):

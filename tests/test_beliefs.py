@@ -14,21 +14,14 @@ import numpy as np
 import pytest
 import yaml
 
-from lqgame_ros.cli import main
+from runtime_helpers import cli_main, PAPER, THREE
+
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, solve_fne
 from lqgame_ros.core.belief import MixedProfile, mismatch, models_of
 from lqgame_ros.core.errors import GameError
 from lqgame_ros.gamefile import load_game
 
-CONFIG = Path(__file__).resolve().parents[1] / 'config'
-PAPER = CONFIG / 'paper_example.yaml'
-THREE = CONFIG / 'three_players.yaml'
-
-
-def run(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
+run = cli_main
 
 
 def scaled_file(tmp_path, path, name='belief.yaml', A=1.0, player=None, Q=1.0):

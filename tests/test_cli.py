@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from runtime_helpers import PAPER, THREE, ZERO
+from runtime_helpers import cli_json, cli_main, PAPER, THREE, ZERO
 
 import lqgame_ros
 from lqgame_ros import cli
@@ -20,19 +20,7 @@ PAPER_J = {'p1': 38.784, 'p2': 17.050}
 PLAYER_KEYS = {'K', 'L', 'P', 'S', 'w', 'cost'}
 
 
-def run(capsys, *argv):
-    code = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def run_json(capsys, *argv):
-    code, out, err = run(capsys, *argv, '--json')
-    assert code == 0, err
-    data = json.loads(out)
-    warned = data.get('warnings') if isinstance(data, dict) else None  # T = 1 is unstable: said
-    assert err == (f'lqgame {argv[0]}: warning: ' + '; '.join(warned) + '\n' if warned else '')
-    return data
+run, run_json = cli_main, cli_json
 
 
 @pytest.mark.parametrize('path,T', [(PAPER, 20), (PAPER, 1), (THREE, 7)])

@@ -4,7 +4,6 @@
 Keys, values, exit codes.
 """
 
-import json
 import re
 import math
 from pathlib import Path
@@ -13,29 +12,13 @@ import numpy as np
 import pytest
 import yaml
 
+from runtime_helpers import cli_json, cli_main, PAPER, THREE
+
 from lqgame_ros import plots
-from lqgame_ros.cli import main
 from lqgame_ros.core import gap_sweep, nash_gap
 from lqgame_ros.gamefile import load_game
 
-CONFIG = Path(__file__).resolve().parents[1] / 'config'
-PAPER = CONFIG / 'paper_example.yaml'
-THREE = CONFIG / 'three_players.yaml'
-
-
-def run(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def run_json(capsys, *argv):
-    code, out, err = run(capsys, *argv, '--json')
-    assert code == 0, err
-    data = json.loads(out)
-    warned = data.get('warnings') if isinstance(data, dict) else None  # T = 1 is unstable: said
-    assert err == (f'lqgame {argv[0]}: warning: ' + '; '.join(warned) + '\n' if warned else '')
-    return data
+run, run_json = cli_main, cli_json
 
 
 def write_game(tmp_path, path, edit):

@@ -122,22 +122,41 @@ def test_batched_costs_match_scipy_lyapunov_per_profile():
     np.testing.assert_allclose(many[0], total, rtol=1e-10)
 
 
-def test_numba_is_not_imported_for_short_work_or_when_turned_off():
+def test_numba_is_loaded_only_where_it_pays():
+    """
+    One fresh interpreter, in an order where ``numba in sys.modules`` can only grow.
+
+    Short work, the switch off: not loaded. Where it would load: a long recursion of a small
+    game, or of a large one with enough work (not a large game's short one).
+    """
     code = ('import sys, os\n'
-            'from lqgame_ros.core import solve_fne, sweep\n'
+            'from lqgame_ros.core import _jit, solve_fne, sweep\n'
+            'from lqgame_ros.benchmarks import random_game\n'
             'from lqgame_ros.gamefile import load_game\n'
             f'g = load_game({str(CONFIG / "paper_example.yaml")!r})\n'
+            'seen = []\n'
             'solve_fne(g, 50); sweep(g, range(1, 60))\n'
-            'short = "numba" in sys.modules\n'
+            'seen.append("numba" in sys.modules)\n'
             'os.environ["LQGAME_ROS_JIT"] = "0"\n'
             'solve_fne(g, 20000)\n'
-            'off = "numba" in sys.modules\n'
+            'seen.append("numba" in sys.modules)\n'
             'os.environ["LQGAME_ROS_JIT"] = "1"\n'
-            'solve_fne(g, 20000)\n'
-            'print(short, off, "numba" in sys.modules)\n')
+            'big, bigger = random_game(20, 2, 1), random_game(100, 4, 1)\n'
+            # the decisions, with numba's load stubbed: a loaded numba would decide them all
+            'load, _jit.available = _jit.available, lambda: True\n'
+            'seen.append(_jit.use_for(big, 20000))\n'   # N (n+1)^3 S below MIN_WORK
+            'seen.append(_jit.use_for(bigger, 100))\n'
+            'seen.append(_jit.use_for(bigger, 10 ** 4))\n'
+            'seen.append(_jit.use_for(g, 20000))\n'
+            '_jit.available = load\n'
+            'seen.append("numba" in sys.modules)\n'
+            'solve_fne(g, 20000)\n'   # a long recursion of a small game loads it
+            'seen.append("numba" in sys.modules)\n'
+            'print(*seen)\n')
+    env = {k: v for k, v in os.environ.items() if k != 'LQGAME_ROS_JIT'}
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                         check=True).stdout
-    assert out.split() == ['False', 'False', 'True']
+                         check=True, env=env).stdout
+    assert out.split() == ['False', 'False', 'False', 'False', 'True', 'True', 'False', 'True']
 
 
 def test_use_for_respects_the_switch(monkeypatch):
@@ -147,31 +166,6 @@ def test_use_for_respects_the_switch(monkeypatch):
     assert not _jit.use_for(paper, 10 ** 6) and not _jit.use_for(big, 10 ** 6)
     monkeypatch.setenv('LQGAME_ROS_JIT', 'always')
     assert _jit.use_for(paper, 1) and _jit.use_for(big, 1)
-
-
-def test_large_games_do_not_load_numba_unasked():
-    code = ('import sys\n'
-            'from lqgame_ros.core import solve_fne\n'
-            'from lqgame_ros.benchmarks import random_game\n'
-            'solve_fne(random_game(20, 2, 1), 20000)\n'
-            'print("numba" in sys.modules)\n')
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                         check=True).stdout
-    assert out.split() == ['False']
-
-
-def test_large_games_load_numba_for_a_long_recursion():
-    code = ('import sys\n'
-            'from lqgame_ros.core import _jit\n'
-            'from lqgame_ros.benchmarks import random_game\n'
-            'g = random_game(100, 4, 1)\n'
-            'short = _jit.use_for(g, 100)\n'
-            'loaded = "numba" in sys.modules\n'
-            'print(short, loaded, _jit.use_for(g, 10 ** 4))\n')
-    env = {k: v for k, v in os.environ.items() if k != 'LQGAME_ROS_JIT'}
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True,
-                         env=env).stdout
-    assert out.split() == ['False', 'False', 'True']
 
 
 def test_without_numba_everything_runs_on_numpy():

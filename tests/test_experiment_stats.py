@@ -5,30 +5,34 @@ The rows of a noisy grid computed through the core, and the 95% intervals of eve
 closed-form expected cost.
 """
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+
+from runtime_helpers import PAPER
 
 from lqgame_ros.core import Disturbance, FiniteHorizonStrategy, expected_costs, simulate_noisy
 from lqgame_ros.experiment import cell_statistics, cells, parse_spec
 from lqgame_ros.gamefile import load_game
 
-PAPER = Path(__file__).resolve().parents[1] / 'config' / 'paper_example.yaml'
 STAGES = 30
 
 
 def _rows(spec):
     """Compute by the core what the runtime records for each cell (recorded = simulate_noisy)."""
     game0 = load_game(spec.game)
-    rows = []
+    rows, profiles, expectations = [], {}, {}
     for c in cells(spec):
         h = c.horizon_map
-        game = game0.with_horizons(h)
-        strategy = FiniteHorizonStrategy(game, h)
+        key = tuple(sorted(h.items()))
+        if key not in profiles:   # the seed changes the disturbances only
+            game = game0.with_horizons(h)
+            profiles[key] = game, FiniteHorizonStrategy(game, h)
+        game, strategy = profiles[key]
         cost = simulate_noisy(game, strategy,
                               Disturbance(game, c.noise, seed=c.seed).samples(STAGES)).cost
-        expected = expected_costs(game, strategy, STAGES, c.noise).expected
+        if (key, c.noise) not in expectations:
+            expectations[key, c.noise] = expected_costs(game, strategy, STAGES, c.noise).expected
+        expected = expectations[key, c.noise]
         rows.append({**c.describe(), 'ok': True, 'stages': STAGES,
                      'costs': dict(zip(game.names, map(float, cost))),
                      'expected_costs': dict(zip(game.names, map(float, expected)))})

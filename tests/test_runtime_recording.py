@@ -13,8 +13,8 @@ import pytest
 import yaml
 
 from runtime_helpers import (
-    assert_gone, by_stage, PAPER, PY, read_rosbags, run_cli, stop_processes, takes_ctrl_c,
-    wait_until)
+    assert_gone, by_stage, cli_main, PAPER, PY, read_rosbags, run_cli, stop_processes,
+    takes_ctrl_c, wait_until)
 
 from lqgame_ros.bag import BagWriter, open_bag
 from lqgame_ros.protocol import wire
@@ -112,7 +112,7 @@ def test_evaluate_needs_nothing_but_the_bag(recorded, tmp_path):
 
 
 @pytest.mark.timeout(60)
-def test_bad_bags_are_refused_in_one_line(tmp_path):
+def test_bad_bags_are_refused_in_one_line(tmp_path, capsys):
     empty = tmp_path / 'empty.mcap'
     empty.write_bytes(b'')
     text = tmp_path / 'text.mcap'
@@ -125,12 +125,10 @@ def test_bad_bags_are_refused_in_one_line(tmp_path):
     for path, words in [(tmp_path / 'missing', 'no such file'), (empty, 'empty'),
                         (text, 'not an MCAP'),
                         (emptydir, 'no .mcap'), (nogame, 'no game')]:
-        proc = run_cli('evaluate', path)
-        assert proc.returncode == 2, (path, proc.stderr)
-        assert proc.stdout == ''
-        lines = proc.stderr.strip().splitlines()
-        assert len(lines) == 1 and words in lines[
-            0] and 'Traceback' not in proc.stderr, proc.stderr
+        code, out, err = cli_main(capsys, 'evaluate', path)
+        assert code == 2 and out == '', (path, err)
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and words in lines[0] and 'Traceback' not in err, err
 
 
 def _ros_pids(log_dir):
