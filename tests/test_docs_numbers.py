@@ -277,3 +277,38 @@ def test_the_numerics_thresholds_are_the_codes():
     assert riccati.RCOND_SINGULAR == 1e3 * np.finfo(float).eps and '`1e3 * eps`' in text
     mib = gamefile.MAX_GAME_BYTES / 2 ** 20
     assert mib == int(mib) and f'{int(mib)} MiB at most' in doc('reliability.md')
+
+
+@pytest.mark.parametrize('kind', ['plant', 'player', 'recorder'])
+def test_the_node_parameter_blocks_are_the_nodes_help(capsys, kind):
+    """cli.md: each node's parameters block is what ``lqgame-<kind> --help`` prints."""
+    import importlib
+    from lqgame_ros.protocol import wire
+    module = importlib.import_module(wire.NODE_MODULES[kind])
+    assert module.main([f'lqgame-{kind}', '--help']) == 0
+    printed = capsys.readouterr().out
+    text = (ROOT / 'docs' / 'cli.md').read_text(encoding='utf-8')
+    assert f'```text\n{printed}```' in text, f'docs/cli.md: paste lqgame node {kind} --help'
+
+
+def test_the_limits_failures_and_tolerances_are_the_codes():
+    """numerics.md, cli.md: the stated limits of the diagnostics, from the code applying them."""
+    import inspect
+    from lqgame_ros.core import limit, riccati
+    from lqgame_ros.launcher import lease
+    from lqgame_ros.protocol import evaluate
+    text = doc('numerics.md')
+    extra = inspect.signature(limit._polish).parameters['extra'].default
+    assert f'(at most {extra} more steps)' in text
+    grows = make_game([[2.0]], [[1.0]], [dict(name='p', B=[[0.0]], D=[[0.0]], Q=[[1.0]],
+                                              R={'p': 1.0}, discount=1.0)])
+    failure = limit_fne(grows).failure
+    bound = re.search(r'max \|P\| > (\S+) at', failure).group(1)
+    assert f'(max \\|P\\| > {bound}: an unstable mode' in text
+
+    def stated(pattern, document):
+        return float(re.search(pattern, document).group(1))
+    assert stated(r'below `(\S+)` a `LinAlgWarning`', text) == riccati.RCOND_WARN
+    assert stated(r'than `(\S+) \* \(1 \+ max \|u\^i_t\|\)`', text) == evaluate.DEVIATION_RTOL
+    assert stated(r'rounding level \(relative (\S+)\)', doc('cli.md')) == evaluate.DEVIATION_RTOL
+    assert f'a free one in {lease.MIN_DOMAIN_ID}..{lease.MAX_DOMAIN_ID}' in doc('cli.md')
