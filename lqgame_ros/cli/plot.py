@@ -207,6 +207,12 @@ def add_commands(sub, command, game_arg):
         q.set_defaults(func=func)
         return q
 
+    _add_horizon_figures(kind, game_arg)
+    _add_model_and_run_figures(kind, game_arg)
+
+
+def _add_horizon_figures(kind, game_arg):
+    """Register the figures over horizons: gains, costs, gap, horizons."""
     q = kind('gains', cmd_gains,
              "K^i_1(T) and L^i_1(T) against T with the limiting FNE (the paper's Figure 1)",
              'lqgame plot gains config/paper_example.yaml --horizons 1:20', '<game>_gains.png')
@@ -247,6 +253,9 @@ def add_commands(sub, command, game_arg):
     q.add_argument('--with-inf', action='store_true',
                    help='with --game: also inf as an action')
 
+
+def _add_model_and_run_figures(kind, game_arg):
+    """Register the figures of a wrong model and of a recording: mismatch, run."""
     q = kind('mismatch', cmd_mismatch, "every player's cost as one player's model of one "
              'parameter moves through a range (matched cost as a line)',
              'lqgame plot mismatch config/paper_example.yaml --player p2 --scale A=0.8:1.2:21',
