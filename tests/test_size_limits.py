@@ -41,7 +41,8 @@ def test_modules_and_functions_are_small(path):
 
 def test_the_plant_node_holds_few_attributes():
     tree = ast.parse((PACKAGE / 'runtime' / 'plant.py').read_text(encoding='utf-8'))
-    plant = next(n for n in ast.walk(tree) if isinstance(n, ast.ClassDef) and n.name == 'PlantNode')
+    plant = next(n for n in ast.walk(tree)
+                 if isinstance(n, ast.ClassDef) and n.name == 'PlantNode')
     names = {t.attr for n in ast.walk(plant)
              for t in (n.targets if isinstance(n, ast.Assign) else [getattr(n, 'target', None)])
              if isinstance(n, (ast.Assign, ast.AugAssign, ast.AnnAssign))
