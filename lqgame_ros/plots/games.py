@@ -126,7 +126,7 @@ def costs_figure(game, horizons, gap=False, x0=None):
         ax.set_ylabel(rf'$\tilde J^{{{s}}}(T)$')
         integer_x(ax)
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize='small')
+        legend_below(ax, ncol=1)
         summary[name] = {'cost_first': sw.cost[0, i], 'cost_last': sw.cost[-1, i],
                          'limit_cost': sw.limit_cost[i],
                          'gap_last': abs(sw.cost[-1, i] - sw.limit_cost[i])}
@@ -169,7 +169,7 @@ def costs_figure(game, horizons, gap=False, x0=None):
         ax.set_ylabel('cost gap (log scale)')
         integer_x(ax)
         ax.grid(True, which='both', alpha=0.3)
-        ax.legend(fontsize='small', ncol=N)
+        legend_below(ax, ncol=N)
         out['bound_holds_from'] = int(T[np.argmax(holds)]) if holds.any() else None
     fig.suptitle(rf'{game.name}: closed-loop cost $\tilde J^i(T)$ of the finite-horizon strategy '
                  f'($T$ = {T[0]}..{T[-1]}); dashed: limiting FNE $J^i$')
@@ -307,7 +307,7 @@ def horizons_figure(game, player, horizons, others=None, x0=None):
         ax.set_ylabel(rf'$\tilde J^{{{s}}}$')
         integer_x(ax)
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize='small')
+        legend_below(ax, ncol=1)
     fig.suptitle(f'{game.name}: closed-loop costs when {pname} varies its horizon '
                  f'({hs[0]}..{hs[-1]}); others: {fixed_text or "none"}')
     summary = {
@@ -452,7 +452,7 @@ def mismatch_figure(game, player, what, factors, horizons=None, x0=None):
         ax.set_ylabel(rf'$\tilde J^{{{s}}}$')
         ax.set_title(f'player {n}')
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize='small')
+        legend_below(ax, ncol=1)
     hz = ', '.join(f'{n}={horizon_text(T)}' for n, T in zip(game.names, mm.horizons))
     fig.suptitle(f'{game.name}: the price of {name}\'s error in {what} (horizons {hz})')
     summary = {'player': name, 'parameter': what, 'factors': factors,

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..core import GameError, output_stage_costs
 from ..core.text import horizon_text
-from .style import integer_x, new_figure, sup
+from .style import integer_x, legend_below, new_figure, sup
 
 __all__ = ['Run', 'load_run', 'reference_run', 'run_figure', 'plot_run']
 
@@ -197,6 +197,7 @@ def _draw_run(run, ax_x, ax_u, ax_c, ax_y):
 
 
 NOISE_FREE_LABEL = 'noise-free run, same profile'
+RUN_PANEL_HEIGHT = 4.8  # inches per row: the legends go below the panels
 
 
 def _draw_noise_free(ref, ax_x, ax_u, ax_c, ax_y):
@@ -240,7 +241,7 @@ def run_figure(run, reference=False):
         run = load_run(run)
     game = run.game
     ref = reference_run(run) if reference else None
-    fig = new_figure(3, 1 + math.ceil(game.p / min(game.p, 3)))
+    fig = new_figure(3, 1 + math.ceil(game.p / min(game.p, 3)), height=RUN_PANEL_HEIGHT)
     ax_x, ax_u, ax_c, ax_y = _run_axes(fig, game)
     _draw_run(run, ax_x, ax_u, ax_c, ax_y)
     if ref is not None:
@@ -256,8 +257,8 @@ def run_figure(run, reference=False):
         ax.set_ylabel(ylabel)
         integer_x(ax)
         ax.grid(True, alpha=0.3)
-        if len(ax.get_lines()) <= 16:
-            ax.legend(fontsize='small', ncol=2 if len(ax.get_lines()) > 4 else 1)
+        if len(ax.get_legend_handles_labels()[1]) <= 16:
+            legend_below(ax)
     title = _run_title(run)
     if ref is not None:
         title += f'; dotted: the {NOISE_FREE_LABEL}'
