@@ -137,6 +137,8 @@ def test_the_stated_theorem1_bound_fails_where_the_proofs_holds():
     assert (f"p2's gap `|J~^2 - J^2|` is {gap:.3e}, above the stated bound {tb.bound[1]:.3e}; "
             f"the proof's bound is {tb.bound_proof[1]:.3e}.") in text
     assert 'at `T^1 = T^2 = 3`' in text
+    readme = ' '.join((ROOT / 'README.md').read_text(encoding='utf-8').split())
+    assert 'its bound can fall short: [docs/numerics.md, errata]' in readme
 
 
 def test_a_slowly_contracting_limit_matches_the_dare():
@@ -312,3 +314,19 @@ def test_the_limits_failures_and_tolerances_are_the_codes():
     assert stated(r'than `(\S+) \* \(1 \+ max \|u\^i_t\|\)`', text) == evaluate.DEVIATION_RTOL
     assert stated(r'rounding level \(relative (\S+)\)', doc('cli.md')) == evaluate.DEVIATION_RTOL
     assert f'a free one in {lease.MIN_DOMAIN_ID}..{lease.MAX_DOMAIN_ID}' in doc('cli.md')
+
+
+def test_every_test_the_documents_cite_exists():
+    """docs/: a cited ``test_x.py::test_y`` (``...``: its start) is a test of that file."""
+    cited = set()
+    for path in sorted((ROOT / 'docs').glob('*.md')):
+        text = path.read_text(encoding='utf-8')
+        cited |= {(path.name, f, t) for f, t in
+                  re.findall(r'(test_\w+\.py)(?:::(\w+)(?:\.\.\.)?)?', text)}
+    assert len(cited) >= 20
+    for name, file, test in cited:
+        source = ROOT / 'tests' / file
+        assert source.exists(), f'docs/{name} cites tests/{file}'
+        if test:
+            assert re.search(rf'^def {test}', source.read_text(), re.M), \
+                f'docs/{name} cites {file}::{test}'
