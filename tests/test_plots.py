@@ -191,7 +191,7 @@ def test_plot_without_matplotlib_is_one_line_and_exit_1(tmp_path):
 STAGES = 12
 
 
-def write_recording(path, game, x, u, y, horizons, events=()):
+def write_recording(path, game, x, u, y, horizons, events=(), beliefs=None):
     """Write a recording of the states ``x``, controls ``u`` and outputs ``y``, without ROS."""
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
@@ -213,6 +213,8 @@ def write_recording(path, game, x, u, y, horizons, events=()):
     S = len(u)
     clock = iter(range(1_000, 10**12, 1_000))
     with BagWriter(path) as w:
+        if beliefs:   # as the recorder keeps them
+            w.add_metadata('lqgame_beliefs', {n: dumps_game(m) for n, m in beliefs.items()})
         w.add_topic('/lqgame/game', 'std_msgs/msg/String',
                     {'durability': 'transient_local', 'depth': 1})
         for topic in ('/lqgame/state', '/lqgame/output', '/lqgame/control/p1',
@@ -319,13 +321,18 @@ def test_cli_run_json(bag, tmp_path, capsys):
     check_svg(out)
 
 
-def _noise_free(game, horizons, x1, stages):
-    """Return the noise-free states, controls and outputs, stage by stage from the strategy."""
-    strategy = FiniteHorizonStrategy(game, horizons)
+def _noise_free(game, horizons, x1, stages, models=None):
+    """
+    Return the noise-free states, controls and outputs, stage by stage from the strategies.
+
+    Player i plays the finite-horizon strategy of its model (``models``, else the game).
+    """
+    own = [FiniteHorizonStrategy((models or {}).get(n, game), horizons).player(i)
+           for i, n in enumerate(game.names)]
     x = np.asarray(x1, dtype=float)
     X, U, Y = [x], [], []
     for t in range(1, stages + 1):
-        u = np.concatenate([strategy.player(i).control(x, t) for i in range(game.N)])
+        u = np.concatenate([own[i].control(x, t) for i in range(game.N)])
         U.append(u)
         Y.append(game.C @ x + game.D @ u)
         x = game.A @ x + game.B @ u
@@ -360,6 +367,24 @@ def test_run_reference_is_the_noise_free_run_of_the_profile(noisy_bag, paper):
     for ax in fig.axes:
         assert 'noise-free run, same profile' in ax.get_legend_handles_labels()[1]
     assert summary['title'].endswith('; dotted: the noise-free run, same profile')
+
+
+def test_run_reference_plays_the_declared_models(tmp_path, paper):
+    """With p2 planning on its own model (A scaled by 1.2), the reference is that profile's run."""
+    from lqgame_ros.core.belief import MixedProfile, models_of, scaled_model
+    from lqgame_ros.core.noise import Disturbance, simulate_noisy
+    horizons, beliefs = {'p1': 4, 'p2': 5}, {'p2': scaled_model(paper, 'A', 1.2)}
+    w = Disturbance(paper, NOISE, seed=1).samples(STAGES)
+    tr = simulate_noisy(paper, MixedProfile(paper, models_of(paper, beliefs), horizons), w)
+    write_recording(tmp_path / 'b', paper, tr.x, tr.u, tr.y, horizons, beliefs=beliefs)
+    fig, _summary = plots.run_figure(tmp_path / 'b', reference=True)
+    x, u, _cost, y = _noise_free_lines(fig)
+    X, U, Y = _noise_free(paper, horizons, paper.x0, STAGES, beliefs)
+    np.testing.assert_allclose(x, X, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(u, U, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(y, Y, rtol=1e-10, atol=1e-12)
+    _X, U_matched, _Y = _noise_free(paper, horizons, paper.x0, STAGES)
+    assert np.abs(u - U_matched).max() > 1e-3   # the belief changes the controls
 
 
 def test_run_reference_of_a_noise_free_run_is_the_run(bag):

@@ -105,35 +105,48 @@ def _faults():
             for t in range(4, 9)]
 
 
+def _paper():
+    return load_game(PAPER)
+
+
+def _three():
+    return load_game(THREE)
+
+
+# name -> (the figure function, a callable returning its arguments)
 FIGURES = {
-    'gains': lambda: plots.gains_figure(load_game(PAPER), range(1, 9)),
-    'gains_three_players': lambda: plots.gains_figure(load_game(THREE), range(1, 6)),
-    'costs': lambda: plots.costs_figure(load_game(PAPER), range(2, 10)),
-    'costs_gap': lambda: plots.costs_figure(load_game(ZERO), range(2, 10), gap=True),
-    'gap': lambda: plots.gap_figure(load_game(PAPER), range(1, 9)),
-    'horizons': lambda: plots.horizons_figure(load_game(PAPER), 'p1', range(1, 9), others=4),
-    'horizon_game': lambda: plots.horizon_game_figure(load_game(PAPER), range(1, 6)),
-    'mismatch': lambda: plots.mismatch_figure(load_game(PAPER), 'p2', 'A',
-                                              np.linspace(0.9, 1.1, 5)),
-    'run': lambda: plots.run_figure(_run(load_game(PAPER), {'p1': 3, 'p2': 8}, 15)),
-    'run_noisy_faults_reference': lambda: plots.run_figure(
-        _run(load_game(PAPER), {'p1': 3, 'p2': 8}, 15, noise=0.05, faults=_faults()),
-        reference=True),
-    'run_three_players': lambda: plots.run_figure(
-        _run(load_game(THREE), dict(zip(load_game(THREE).names, (3, 4, 5))), 10)),
-    'heatmap': lambda: plots.heatmap_figure(_heatmap_grid(), stages=60, game_name='paper'),
+    'gains': (plots.gains_figure, lambda: (_paper(), range(1, 9))),
+    'gains_three_players': (plots.gains_figure, lambda: (_three(), range(1, 6))),
+    'costs': (plots.costs_figure, lambda: (_paper(), range(2, 10))),
+    'costs_gap': (plots.costs_figure, lambda: (load_game(ZERO), range(2, 10), True)),
+    'gap': (plots.gap_figure, lambda: (_paper(), range(1, 9))),
+    'horizons': (plots.horizons_figure, lambda: (_paper(), 'p1', range(1, 9), 4)),
+    'horizon_game': (plots.horizon_game_figure, lambda: (_paper(), range(1, 6))),
+    'mismatch': (plots.mismatch_figure,
+                 lambda: (_paper(), 'p2', 'A', np.linspace(0.9, 1.1, 5))),
+    'run': (plots.run_figure, lambda: (_run(_paper(), {'p1': 3, 'p2': 8}, 15),)),
+    'run_noisy_faults_reference': (plots.run_figure, lambda: (
+        _run(_paper(), {'p1': 3, 'p2': 8}, 15, noise=0.05, faults=_faults()), True)),
+    'run_three_players': (plots.run_figure, lambda: (
+        _run(_three(), dict(zip(_three().names, (3, 4, 5))), 10),)),
+    'heatmap': (plots.heatmap_figure, lambda: (_heatmap_grid(), 60, 'paper')),
 }
+
+
+def draw(name):
+    """Return the figure and summary of ``FIGURES[name]``."""
+    function, args = FIGURES[name]
+    return function(*args())
 
 
 def test_every_figure_function_is_checked():
     names = {n for n in plots.__all__ if n.endswith('_figure')}
-    drawn = {name.split('_')[0] + '_figure' for name in FIGURES} | {'horizon_game_figure'}
-    assert names <= drawn, names - drawn
+    assert names == {function.__name__ for function, _args in FIGURES.values()}
 
 
 @pytest.mark.parametrize('name', sorted(FIGURES))
 def test_no_legend_covers_data(name):
-    fig, _summary = FIGURES[name]()
+    fig, _summary = draw(name)
     assert not [what for _leg, what in covered(fig)]
 
 

@@ -64,7 +64,7 @@ def load_run(path):
 
 def _run_info(rec):
     """Read what a recording says of its run: outcome, stages asked, horizons, noise, faults."""
-    from ..protocol.recording import first_state, metadata_horizons
+    from ..protocol.recording import declared_models, first_state, metadata_horizons
     events = [e for e in rec.events if isinstance(e, dict)]
     start = next((e for e in events if e.get('event') == 'start'), {})
     done = next((e for e in events if e.get('event') == 'done'), {})
@@ -75,7 +75,8 @@ def _run_info(rec):
     return {'outcome': done.get('outcome') or '', 'requested': start.get('stages'),
             'horizons': horizons, 'noise_covariance': start.get('noise_covariance'),
             'seed': start.get('seed'), 'authenticated': bool(rec.authenticated),
-            'faults': [e for e in events if e.get('event') == 'fault'], 'x1': first_state(rec)}
+            'faults': [e for e in events if e.get('event') == 'fault'], 'x1': first_state(rec),
+            'models': declared_models(rec)}
 
 
 def _run_title(run):
@@ -124,7 +125,8 @@ def reference_run(run):
     Return the noise-free run of a run's profile: its game, x1, horizons and stages, no noise.
 
     Each player plays the core's finite-horizon strategy of its recorded
-    horizon (the game file's where the recording does not say) from the
+    horizon (the game file's where the recording does not say), on the
+    model it declared (``info['models']``, else the game), from the
     recorded x1 (:func:`lqgame_ros.protocol.recording.first_state`).
 
     Parameters
@@ -142,7 +144,8 @@ def reference_run(run):
         The profile has no strategy (``--reference``).
 
     """
-    from ..core import FiniteHorizonStrategy, SolverError, simulate
+    from ..core import SolverError, simulate
+    from ..protocol.recording import played_profile
     game = run.game
     horizons = dict(zip(game.names, game.horizons))
     horizons.update({n: T for n, T in (run.info.get('horizons') or {}).items() if T is not None})
@@ -150,7 +153,8 @@ def reference_run(run):
     if x1 is None:
         x1 = run.x[0] if len(run.x) else game.x0
     try:
-        tr = simulate(game, FiniteHorizonStrategy(game, horizons), run.stages, x0=x1)
+        profile = played_profile(game, horizons, run.info.get('models'))
+        tr = simulate(game, profile, run.stages, x0=x1)
     except (GameError, SolverError) as err:
         raise GameError('--reference', f'no noise-free run of the recorded profile: {err}',
                         'plot the run without --reference') from None

@@ -21,13 +21,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core import FiniteHorizonStrategy, output_stage_costs
+from ..core import output_stage_costs
 from ..core.analytic import analytic_costs as analytic_costs_of
 from ..core.noise import expected_costs
 from ..core.errors import GameError, SolverError
 from ..protocol import wire
 from ..protocol.faults import fault_ranges
-from ..protocol.recording import first_state, metadata_horizons, read_recording, select_stages
+from ..protocol.recording import (declared_models, first_state, metadata_horizons, played_profile,
+                                  read_recording, select_stages)
 
 __all__ = ['Evaluation', 'evaluate', 'infer_horizons', 'DEVIATION_RTOL']
 
@@ -133,38 +134,6 @@ class Evaluation:
         }
 
 
-def _declared_models(game, rec, notes):
-    """Return player -> the model it declared (the recording's belief texts), checked."""
-    from ..core.belief import check_belief
-    from ..gamefile import loads_game
-    from ..protocol.recording import recorded_beliefs
-    models = {}
-    for name, text in recorded_beliefs(rec).items():
-        if name not in game.names:
-            notes.append(f'a belief recorded for {name!r}, who is no player of the game; ignored')
-            continue
-        try:
-            model = loads_game(text, where=f'belief of {name}')
-            check_belief(game, model, name)
-        except GameError as err:
-            notes.append(f'the belief recorded for {name} is unusable ({err}); ignored')
-            continue
-        models[name] = model
-    return models
-
-
-def _played_profile(game, horizons, models):
-    """
-    Return the profile the players declared.
-
-    Their finite-horizon strategies, each on its model.
-    """
-    if not models:
-        return FiniteHorizonStrategy(game, horizons)
-    from ..core.belief import MixedProfile, models_of
-    return MixedProfile(game, models_of(game, models), horizons)
-
-
 def _inference_block(fit, announced):
     """Return the ``--infer-horizons`` keys of one player's JSON block (none without inference)."""
     if fit is None:
@@ -264,7 +233,7 @@ def evaluate(path, analytic=True, key=None, infer=False, max_horizon=200):
     x1 = first_state(rec)
     outcome = (done or {}).get('outcome') or result_meta.get('outcome') or ''
     _run_notes(rec, done, S, notes)
-    models = _declared_models(game, rec, notes)
+    models = declared_models(rec, notes)
     strat = _strategy(game, horizons, models, notes)
     deviation, scales = _deviations(game, st, strat, has_x)
     analytic_costs, limit_costs, matched = {}, {}, {}
@@ -367,7 +336,7 @@ def _run_notes(rec, done, S, notes):
 def _strategy(game, horizons, models, notes):
     """Return the profile the players declared, or None (noted) when it cannot be computed."""
     try:
-        return _played_profile(game, horizons, models)
+        return played_profile(game, horizons, models)
     except (SolverError, GameError) as err:
         notes.append(f'strategy of the recorded horizons unavailable: {err}')
         return None

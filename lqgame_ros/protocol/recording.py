@@ -32,7 +32,8 @@ from .codec import labels, parse_frame
 from .events import Refused, read_json
 
 __all__ = ['Recording', 'read_recording', 'Stages', 'select_stages', 'MAX_COMBINATIONS',
-           'recorded_beliefs', 'first_state', 'metadata_horizons']
+           'recorded_beliefs', 'first_state', 'metadata_horizons', 'declared_models',
+           'played_profile']
 
 MAX_COMBINATIONS = 256
 
@@ -436,3 +437,65 @@ def recorded_beliefs(rec):
 
     """
     return dict(rec.reader.metadata.get('lqgame_beliefs') or {})
+
+
+def declared_models(rec, notes=None):
+    """
+    Return player -> the model it declared (the recording's belief texts), checked.
+
+    Parameters
+    ----------
+    rec : Recording
+        From :func:`read_recording`.
+    notes : list of str, optional
+        Where a belief that is ignored (no such player, unusable) is noted.
+
+    Returns
+    -------
+    dict
+        Player name -> :class:`~lqgame_ros.core.game.Game` (empty when every
+        player planned with the run's game).
+
+    """
+    from ..core.belief import check_belief
+    game = rec.game
+    notes = [] if notes is None else notes
+    models = {}
+    for name, text in recorded_beliefs(rec).items():
+        if name not in game.names:
+            notes.append(f'a belief recorded for {name!r}, who is no player of the game; ignored')
+            continue
+        try:
+            model = loads_game(text, where=f'belief of {name}')
+            check_belief(game, model, name)
+        except GameError as err:
+            notes.append(f'the belief recorded for {name} is unusable ({err}); ignored')
+            continue
+        models[name] = model
+    return models
+
+
+def played_profile(game, horizons, models=None):
+    """
+    Return the profile the players declared: their finite-horizon strategies, each on its model.
+
+    Parameters
+    ----------
+    game : Game
+        The run's game.
+    horizons : mapping
+        Player name -> its horizon.
+    models : mapping, optional
+        Player name -> the model it declared (:func:`declared_models`);
+        the others plan with ``game``.
+
+    Returns
+    -------
+    FiniteHorizonStrategy or MixedProfile
+
+    """
+    from ..core import FiniteHorizonStrategy
+    if not models:
+        return FiniteHorizonStrategy(game, horizons)
+    from ..core.belief import MixedProfile, models_of
+    return MixedProfile(game, models_of(game, models), horizons)
