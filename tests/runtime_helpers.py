@@ -366,6 +366,43 @@ def copy_bag(src, dst):
     return dst
 
 
+def spawn_node(node, params, env, log, name=None):
+    """
+    Start a node in its own process group, its output appended to the file ``log``.
+
+    Parameters
+    ----------
+    node : str
+        A node kind (``plant``, ``player``, ``recorder``: ``lqgame node KIND``) or
+        a module (``lqgame_ros.runtime.plant``: ``python -m MODULE``).
+    params : list of str or dict
+        ``--ros-args`` arguments, or parameters (``-p key:=value`` each).
+    env : dict
+        Its environment (its domain: :func:`lqgame_ros.launcher.child_env`).
+    log : path
+        Where its stdout and stderr go.
+    name : str, optional
+        Its node name (``-r __node:=NAME``).
+
+    Returns
+    -------
+    subprocess.Popen
+
+    """
+    args = [PY, '-m', node] if '.' in node else [PY, '-m', 'lqgame_ros.cli', 'node', node]
+    args.append('--ros-args')
+    if name is not None:
+        args += ['-r', f'__node:={name}']
+    if isinstance(params, dict):
+        for key, value in params.items():
+            args += ['-p', f'{key}:={value}']
+    else:
+        args += list(params)
+    with open(log, 'ab') as fh:
+        return subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL, stdout=fh,
+                                stderr=subprocess.STDOUT, start_new_session=True)
+
+
 def cli_main(capsys, *argv):
     """Run ``lqgame ARGV`` in this process: ``(exit code, stdout, stderr)`` from ``capsys``."""
     from lqgame_ros.cli import main

@@ -12,21 +12,10 @@ import time
 import pytest
 import yaml
 
-from runtime_helpers import PAPER, PY, stop_processes
+from runtime_helpers import PAPER, PY, spawn_node, stop_processes
 
 from lqgame_ros.launcher import allocate_domain, child_env
 from lqgame_ros.protocol import wire
-
-
-def _node(node, params, env, log):
-    with open(log, 'wb') as fh:
-        return subprocess.Popen(
-            [PY, '-m', 'lqgame_ros.cli', 'node', node, '--ros-args', *params],
-            env=env,
-            stdout=fh,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
 
 
 def _errors(log):
@@ -57,12 +46,13 @@ def _session(tmp_path, plant_params, players, recorder=None, timeout=90, wait_pl
         env = child_env(lease.domain_id, log_dir=tmp_path)
         try:
             if recorder is not None:
-                procs['recorder'] = _node('recorder', recorder, env, tmp_path / 'recorder.log')
+                procs['recorder'] = spawn_node('recorder', recorder, env,
+                                               tmp_path / 'recorder.log')
             for name, extra in players.items():
-                procs[name] = _node(
+                procs[name] = spawn_node(
                     'player', ['-p', f'player:={name}', *extra], env, tmp_path / f'{name}.log'
                 )
-            procs['plant'] = _node(
+            procs['plant'] = spawn_node(
                 'plant',
                 ['-p', f'result_file:={result}', *plant_params],
                 env,
@@ -199,13 +189,13 @@ def test_a_player_cut_off_from_its_plant_leaves_on_its_own(tmp_path):
         env = child_env(lease.domain_id, log_dir=tmp_path)
         try:
             for name in ('p1', 'p2'):
-                procs[name] = _node(
+                procs[name] = spawn_node(
                     'player',
                     ['-p', f'player:={name}', '-p', 'plant_lost_s:=2'],
                     env,
                     tmp_path / f'{name}.log',
                 )
-            procs['plant'] = _node(
+            procs['plant'] = spawn_node(
                 'plant',
                 [
                     '-p',

@@ -10,7 +10,7 @@ import subprocess
 import pytest
 import yaml
 
-from runtime_helpers import assert_gone, PAPER, PY, stop_processes, wait_until
+from runtime_helpers import assert_gone, PAPER, PY, spawn_node, stop_processes, wait_until
 
 from lqgame_ros import cli
 from lqgame_ros.protocol import wire
@@ -21,18 +21,6 @@ from lqgame_ros.runtime.player import no_plant_message
 NO_PLANT_HINT = ('; start the plant with the same ROS_DOMAIN_ID, and use '
                  'ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET '
                  '(lqgame run --network) across hosts')
-
-
-def _node(node, params, env, log):
-    """
-    ``lqgame node NODE --ros-args PARAMS`` in its own process group.
-
-    Output to the file ``log``.
-    """
-    with open(log, 'wb') as fh:
-        return subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'node', node, '--ros-args', *params],
-                                env=env,
-                                stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
 
 
 def _lines(log):
@@ -71,14 +59,13 @@ def test_player_without_a_plant_warns_once_and_keeps_waiting(tmp_path):
     procs = []
     with allocate_domain() as lease:
         env = child_env(lease.domain_id, log_dir=tmp_path)
-        player = _node('player', ['-p', 'player:=p1', '-p', f'game_file:={PAPER}', '-p',
-                                  'plant_wait_warn_s:=1'],
-                       env, log)
+        player = spawn_node('player', {'player': 'p1', 'game_file': PAPER,
+                                       'plant_wait_warn_s': 1}, env, log)
         procs.append(player)
         try:
             assert _wait_for(log, 'no plant seen', 60), _lines(log)
-            procs.append(_node('player', ['-p', 'player:=p2', '-p', f'game_file:={PAPER}',
-                                          '-p', 'plant_wait_warn_s:=3'], env, witness_log))
+            procs.append(spawn_node('player', {'player': 'p2', 'game_file': PAPER,
+                                               'plant_wait_warn_s': 3}, env, witness_log))
             # three delays of p1 later
             assert _wait_for(witness_log, 'no plant seen', 60), _lines(witness_log)
             assert player.poll() is None, _lines(log)   # still one warning (below), still waiting
@@ -106,17 +93,14 @@ def test_a_late_plant_is_played_and_a_seen_plant_gives_no_warning(tmp_path):
     with allocate_domain() as lease:
         env = child_env(lease.domain_id, log_dir=tmp_path)
         try:
-            procs.append(_node('player', ['-p', 'player:=p1', '-p', 'horizon:=3', '-p',
-                                          'plant_wait_warn_s:=1'],
-                               env, logs['p1']))
+            procs.append(spawn_node('player', {'player': 'p1', 'horizon': 3,
+                                               'plant_wait_warn_s': 1}, env, logs['p1']))
             assert _wait_for(logs['p1'], 'no plant seen', 60), _lines(logs['p1'])
-            procs.append(_node('plant', ['-p', f'game_file:={PAPER}', '-p', 'stages:=11', '-p',
-                                         'rate_hz:=2'],
-                               env, logs['plant']))
+            procs.append(spawn_node('plant', {'game_file': PAPER, 'stages': 11, 'rate_hz': 2},
+                                    env, logs['plant']))
             assert _wait_for(logs['plant'], 'waiting for players', 60), _lines(logs['plant'])
-            procs.append(_node('player', ['-p', 'player:=p2', '-p', 'horizon:=8', '-p',
-                                          'plant_wait_warn_s:=4'],
-                               env, logs['p2']))
+            procs.append(spawn_node('player', {'player': 'p2', 'horizon': 8,
+                                               'plant_wait_warn_s': 4}, env, logs['p2']))
             codes = [proc.wait(timeout=90) for proc in procs]
         finally:
             stop_processes(procs)

@@ -15,7 +15,7 @@ import subprocess
 import pytest
 
 from runtime_helpers import (
-    assert_gone, check_recorded_run, load, PAPER, PY, rel_close, stop_processes)
+    assert_gone, check_recorded_run, load, PAPER, PY, rel_close, spawn_node, stop_processes)
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.launcher import Launch, allocate_domain, child_env
@@ -28,16 +28,7 @@ H_B = {'p1': 5, 'p2': 2}
 
 
 def spawn(module, name, params, env, log_dir):
-    args = [PY, '-m', module, '--ros-args', '-r', f'__node:={name}']
-    for key, value in params.items():
-        args += ['-p', f'{key}:={value}']
-    log = open(os.path.join(log_dir, f'{name}.log'), 'ab')
-    try:
-        return subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL, stdout=log,
-                                stderr=subprocess.STDOUT,
-                                start_new_session=True)
-    finally:
-        log.close()
+    return spawn_node(module, params, env, os.path.join(log_dir, f'{name}.log'), name=name)
 
 
 def expected_costs(horizons, stages, x0=None):

@@ -13,8 +13,8 @@ import pytest
 import yaml
 
 from runtime_helpers import (
-    assert_gone, by_stage, cli_main, PAPER, PY, read_rosbags, run_cli, stop_processes,
-    takes_ctrl_c, wait_until)
+    assert_gone, by_stage, cli_main, PAPER, PY, read_rosbags, run_cli, spawn_node,
+    stop_processes, takes_ctrl_c, wait_until)
 
 from lqgame_ros.bag import BagWriter, open_bag
 from lqgame_ros.protocol import wire
@@ -204,13 +204,7 @@ def test_recorder_killed_leaves_a_readable_truncated_bag(tmp_path):
 # --------------------------------------------------------------------------- one run per recording
 
 def _spawn(module, name, params, env, log_dir):
-    args = [PY, '-m', module, '--ros-args', '-r', f'__node:={name}']
-    for key, value in params.items():
-        args += ['-p', f'{key}:={value}']
-    with open(log_dir / f'{name}.log', 'ab') as log:
-        return subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL, stdout=log,
-                                stderr=subprocess.STDOUT,
-                                start_new_session=True)
+    return spawn_node(module, params, env, log_dir / f'{name}.log', name=name)
 
 
 @pytest.mark.ros
