@@ -622,7 +622,9 @@ def test_theorem1_bound_holds_on_random_games():
             truth = simulated_costs(raw, lambda t, x: K @ x, raw.x0, 1500)
             assert_rel(tb.J_tilde, truth, 1e-9, f'game {k}: J~')
         slack = 1e-12 * np.abs(tb.J) + 1e-15
-        assert np.all(tb.gap <= tb.bound + slack), f'game {k}: gap {tb.gap} > bound {tb.bound}'
+        # the proof's constant: the stated one can fall short (docs/numerics.md, errata 2)
+        assert np.all(tb.gap <= tb.bound_proof + slack), \
+            f'game {k}: gap {tb.gap} > bound {tb.bound_proof}'
     assert used >= 15
 
 

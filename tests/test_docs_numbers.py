@@ -330,3 +330,15 @@ def test_every_test_the_documents_cite_exists():
         if test:
             assert re.search(rf'^def {test}', source.read_text(), re.M), \
                 f'docs/{name} cites {file}::{test}'
+
+
+def test_the_experiment_and_live_defaults_are_the_codes():
+    """experiments.md, live.md: the defaults and periods they state, from the constants."""
+    from lqgame_ros.experiment import spec
+    from lqgame_ros.launcher.config import PROGRESS_PERIOD_S
+    from lqgame_ros.live.server import BACKLOG
+    text = doc('experiments.md')
+    assert f'(the plant reports its stage every {PROGRESS_PERIOD_S:g} s)' in text
+    assert f"bound on one run's wall time (default {spec.RUN_TIMEOUT_S:g})" in text
+    assert f'leased ROS domain (default {spec.DEFAULT_JOBS};' in text
+    assert f'SDK keeps up to {BACKLOG} messages for each client' in doc('live.md')
