@@ -342,3 +342,23 @@ def test_the_experiment_and_live_defaults_are_the_codes():
     assert f"bound on one run's wall time (default {spec.RUN_TIMEOUT_S:g})" in text
     assert f'leased ROS domain (default {spec.DEFAULT_JOBS};' in text
     assert f'SDK keeps up to {BACKLOG} messages for each client' in doc('live.md')
+
+
+def test_the_plants_defaults_in_protocol_md_are_its_parameters():
+    """protocol.md, Timeouts and policies: each default is the plant's declared one."""
+    from lqgame_ros.protocol.auth import KEY_BYTES
+    from lqgame_ros.protocol.codec import RUN_ID_RE
+    from lqgame_ros.runtime.plant import PARAMETERS
+    text = (ROOT / 'docs' / 'protocol.md').read_text(encoding='utf-8')
+    section = text[text.index('| parameter (plant) | default |'):]
+    rows = dict(re.findall(r'^\| `(\w+)` \| `?([^`|]+?)`? \|', section[:section.index('\n\n')],
+                           re.M))
+    declared = {p.name: p.default for p in PARAMETERS}
+    assert len(rows) == 6
+    for name, shown in rows.items():
+        want = declared[name]
+        assert (shown == want if isinstance(want, str) else float(shown) == want), name
+    flat = doc('protocol.md')
+    assert f'makes a {KEY_BYTES}-byte random key' in flat
+    assert f'({2 * KEY_BYTES} hex digits' in flat
+    assert RUN_ID_RE.pattern.endswith('{1,64}') and 'A run id is 1-64 characters' in flat
