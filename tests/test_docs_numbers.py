@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_are
 
-from runtime_helpers import ROOT
+from runtime_helpers import cli_json, cli_main, ROOT
 
 from lqgame_ros.cli import main
 from lqgame_ros.core import FiniteHorizonStrategy, limit_fne, make_game, simulate, solve_fne
@@ -139,6 +139,31 @@ def test_the_stated_theorem1_bound_fails_where_the_proofs_holds():
     assert 'at `T^1 = T^2 = 3`' in text
     readme = ' '.join((ROOT / 'README.md').read_text(encoding='utf-8').split())
     assert 'its bound can fall short: [docs/numerics.md, errata]' in readme
+    assert tb.stated_falls_short == (1,)
+
+
+def test_lqgame_bound_says_when_the_stated_bound_falls_short(tmp_path, capsys):
+    """The scalar game of errata 2: a warning with the proof's bound; the paper's example: none."""
+    from lqgame_ros.gamefile import dumps_game
+    game = make_game([[0.7]], [[0.5]], [
+        dict(name='p1', B=[[1.0]], D=[[0.0]], Q=[[1.0]], R={'p1': 1.0, 'p2': 0.1},
+             discount=0.7),
+        dict(name='p2', B=[[0.1]], D=[[0.0]], Q=[[4.0]], R={'p1': 0.1, 'p2': 4.0},
+             discount=0.9)], x0=[1.0], name='short')
+    path = tmp_path / 'short.yaml'
+    path.write_text(dumps_game(game))
+    out = cli_json(capsys, 'bound', path, '--horizon', 'p1=3', '--horizon', 'p2=3')
+    assert [p['stated_bound_holds'] for p in out['players'].values()] == [True, False]
+    (line,) = out['warnings']
+    assert line.startswith('p2: the gap 7.020e-03 exceeds Theorem 1\'s stated bound 5.447e-03; '
+                           'the bound of its proof, 9.444e-03, holds'), line
+    code, text, err = cli_main(capsys, 'bound', path, '--horizon', 'p1=3', '--horizon', 'p2=3')
+    assert code == 0 and "(above the stated bound; the proof's bound is 0.009444)" in text
+    assert err == f'lqgame bound: warning: {line}\n'
+    paper = cli_json(capsys, 'bound', ROOT / 'config' / 'paper_example_zero_reference.yaml',
+                     '--horizon', 'p1=10', '--horizon', 'p2=10')
+    assert paper['warnings'] == [] and all(
+        p['stated_bound_holds'] for p in paper['players'].values())
 
 
 def test_a_slowly_contracting_limit_matches_the_dare():

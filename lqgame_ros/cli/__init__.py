@@ -205,14 +205,22 @@ def cmd_bound(args):
     from ..core.bound import with_caveat
     game = load_game_with_horizons(args)
     tb = theorem1_bound(game)
+    short = tb.stated_falls_short
+    warnings = [f'{game.names[i]}: the gap {tb.gap[i]:.3e} exceeds Theorem 1\'s stated bound '
+                f'{tb.bound[i]:.3e}; the bound of its proof, {tb.bound_proof[i]:.3e}, '
+                + ('holds' if tb.gap[i] <= tb.bound_proof[i] else 'is exceeded too')
+                + ' (the statement drops a factor 2: docs/numerics.md, "Paper errata")'
+                for i in short]
+    warn('bound', warnings)
     payload = {'horizons': dict(zip(game.names, tb.horizons)), 'epsilon': tb.epsilon,
                'lambda': tb.lam,
                'b': tb.b, 'd': tb.d, 'eta': tb.eta, 'G_norm': tb.g_norm, 'condition': tb.condition,
                'zero_reference': tb.zero_reference, 'applicable': tb.applicable,
-               'caveat': tb.caveat,
+               'caveat': tb.caveat, 'warnings': warnings,
                'players': {name: {'theta': tb.theta[i], 'zeta': tb.zeta[i], 'bound': tb.bound[i],
                                   'theta_proof': tb.theta_proof[i],
                                   'bound_proof': tb.bound_proof[i],
+                                  'stated_bound_holds': i not in short if tb.applicable else None,
                                   'gap': tb.gap[i], 'J_tilde': tb.J_tilde[i], 'J': tb.J[i]}
                            for i, name in enumerate(game.names)}}
 
@@ -232,7 +240,9 @@ def cmd_bound(args):
             th = ', '.join(f'{v:.4g}' for v in tb.theta[i])
             lines.append(f'  {name}: theta = [{th}]  bound = '
                          f'{with_caveat(fmt_cost(tb.bound[i]), tb.caveat)}  '
-                         f'gap |J~ - J| = {tb.gap[i]:.3e}')
+                         f'gap |J~ - J| = {tb.gap[i]:.3e}'
+                         + (f'  (above the stated bound; the proof\'s bound is '
+                            f'{fmt_cost(tb.bound_proof[i])})' if i in short else ''))
         lines.append(f'  applicable: {"yes" if tb.applicable else "no: " + tb.caveat}')
         return '\n'.join(lines)
     emit(args, payload, text)

@@ -89,6 +89,20 @@ class TheoremBound:
             return 'Theorem 1 covers zero references only'
         return None
 
+    @property
+    def stated_falls_short(self):
+        """
+        The players whose gap exceeds the stated bound where the theorem applies.
+
+        The statement drops a factor 2 of its proof (docs/numerics.md, "Paper
+        errata"): the stated bound can lie below the gap, the proof's cannot.
+        Relative tolerance 1e-9 (a gap at rounding level is not a miss).
+        """
+        if not self.applicable:
+            return ()
+        return tuple(i for i, (gap, bound) in enumerate(zip(self.gap, self.bound))
+                     if gap > bound * (1 + 1e-9) + 1e-15)
+
 
 def with_caveat(text, caveat):
     """Return ``'1.2e-05'`` if the bound applies, else ``'1.2e-05 (does not apply: <caveat>)'``."""
