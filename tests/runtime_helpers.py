@@ -85,16 +85,21 @@ def live_processes():
     return out
 
 
-def assert_gone(pids):
+def assert_gone(pids, within=0.0):
     """
     Assert that every pid (each a process-group leader we started) has exited.
 
-    No member of their groups may be left.
+    No member of their groups may be left, after at most ``within`` seconds
+    (for a grandchild still leaving, such as a Dask nanny's worker).
     """
-    live = live_processes()
-    groups = set(live.values())
-    left = [pid for pid in pids if pid in live or pid in groups]
-    assert not left, f'processes still alive: {left}'
+    def left():
+        live = live_processes()
+        groups = set(live.values())
+        return [pid for pid in pids if pid in live or pid in groups]
+    if within:
+        wait_until(lambda: not left(), within, 0.2)
+    remaining = left()
+    assert not remaining, f'processes still alive: {remaining}'
 
 
 def _group_alive(pgid):

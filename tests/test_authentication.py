@@ -81,7 +81,8 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
 
     from lqgame_ros.runtime.common import HELLO_QOS, STATUS_QOS, STREAM_QOS
 
-    stages = 250  # 5 s at 50 Hz: longer than a participant announcement period (3 s)
+    stages = 500  # 10 s at 50 Hz: over three participant announcement periods (3 s), and time
+    # for a rogue starved of CPU (two burners beside the suite) to reach p2
     key_file = tmp_path / 'run.key'
     write_key_file(key_file)
     other = bytes(range(32))   # a forger's key

@@ -164,7 +164,8 @@ def run_script(script, work, env, where):
             f's:\n{script}\n{out[-2000:]}\n{err[-2000:]}')
     finally:
         stop_processes([proc])   # what the script left in its process group
-    assert_gone([proc.pid])
+    # a killed `dask worker`'s nanny may take a moment to reap its worker process
+    assert_gone([proc.pid], within=30)
     assert proc.returncode == 0, (f'{where}: exit {proc.returncode}\n$ {script}\n--- '
                                   f'stdout\n{out[-3000:]}'
                                   f'\n--- stderr\n{err[-3000:]}')

@@ -19,6 +19,7 @@ import sys
 
 import numpy as np
 import pytest
+import yaml
 
 from runtime_helpers import (
     assert_gone, domain_held, load, PAPER, PY, rel_close, ROOT, stop_processes, THREE, wait_until)
@@ -201,20 +202,29 @@ def test_players_by_hand(tmp_path):
 
 
 def _started_log(log, proc, bag):
-    """Wait until the script's bag has stages (or it died); the stage count."""
-    def stages():
+    """
+    Wait until the script's bag has stages on disk (or it died); how many states it holds.
+
+    Read from the ``metadata.yaml`` the recorder rewrites after every chunk: cheap, where
+    reading the growing bag at every poll would cost more with every stage.
+    """
+    def states():
         try:
-            return evaluate(bag, analytic=False).stages  # the bag being written
-        except Exception:  # noqa: BLE001 - not created / nothing flushed yet
-            return 0
-    wait_until(lambda: stages() or proc.poll() is not None, 40, 0.5)
-    found = stages()
+            info = yaml.safe_load((bag / 'metadata.yaml').read_text())
+        except (OSError, yaml.YAMLError):
+            return 0   # not created yet, or being rewritten
+        counts = {t['topic_metadata']['name']: t['message_count'] for t in
+                  (info or {}).get('rosbag2_bagfile_information', {}).get(
+                      'topics_with_message_count', [])}
+        return counts.get('/lqgame/state', 0)
+    wait_until(lambda: states() or proc.poll() is not None, 60, 0.5)
+    found = states()
     assert found > 0, log.read_text()
     return found
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(90)
+@pytest.mark.timeout(240)
 @pytest.mark.parametrize('domain', ['given', 'leased'])
 def test_players_by_hand_cleans_up_on_sigterm(tmp_path, domain):
     """
@@ -247,7 +257,7 @@ def test_players_by_hand_cleans_up_on_sigterm(tmp_path, domain):
     if domain == 'leased':
         assert not domain_held(leased)
     ev = evaluate(bag)
-    assert not ev.truncated and ev.stages >= stages
+    assert not ev.truncated and ev.stages >= stages - 1   # x_t on disk: stage t-1 was played
 
 
 @pytest.mark.timeout(90)
