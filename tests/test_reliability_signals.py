@@ -169,8 +169,9 @@ def test_interrupted_run_summarises(tmp_path, sig):
     Outcome interrupted.
     """
     bag, logs = tmp_path / 'bag', tmp_path / 'logs'
+    # hold: a player late at 100 Hz on a loaded machine must not end the run before the signal
     proc = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'run', str(PAPER), '--stages', '100000',
-                             '--rate', '100',
+                             '--rate', '100', '--on-timeout', 'hold',
                              '--record', str(bag), '--log-dir', str(logs), '--json'],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=takes_ctrl_c)

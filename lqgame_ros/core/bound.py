@@ -92,7 +92,7 @@ class TheoremBound:
     @property
     def stated_falls_short(self):
         """
-        The players whose gap exceeds the stated bound where the theorem applies.
+        Return the players whose gap exceeds the stated bound, where the theorem applies.
 
         The statement drops a factor 2 of its proof (docs/numerics.md, "Paper
         errata"): the stated bound can lie below the gap, the proof's cannot.
