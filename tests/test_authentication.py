@@ -81,8 +81,8 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
 
     from lqgame_ros.runtime.common import HELLO_QOS, STATUS_QOS, STREAM_QOS
 
-    stages = 500  # 10 s at 50 Hz: over three participant announcement periods (3 s), and time
-    # for a rogue starved of CPU (two burners beside the suite) to reach p2
+    stages = 250  # 10 s at 25 Hz: over three participant announcement periods (3 s), time for
+    # a rogue starved of CPU to reach p2, and 20 ms for a control (a late one aborts the run)
     key_file = tmp_path / 'run.key'
     write_key_file(key_file)
     other = bytes(range(32))   # a forger's key
@@ -90,7 +90,7 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
     # p2 is started once the rogue has matched the run, so the rogue is there from the first stage
     # on
     launch = Launch(PAPER, stages, horizons=H, record=bag, log_dir=logs, key_file=key_file,
-                    rate_hz=50,
+                    rate_hz=25,
                     on_timeout='abort', external_players=['p2'])
     sent = {'control': 0, 'state': 0, 'state_to_p2': 0, 'json': 0}
     with launch:

@@ -9,7 +9,6 @@ re-binds after its run is done (``exit_on_done:=false``).
 
 import json
 import os
-import re
 import subprocess
 
 import pytest
@@ -98,9 +97,8 @@ def test_two_plants_on_one_domain_do_not_mix(tmp_path):
     assert rej_b['p1'].get('run', 0) > 0 and rej_b['p2'].get('run', 0) > 0, rej_b
     assert set(rej_b['p1']) | set(rej_b['p2']) == {'run'}, rej_b
     assert set().union(*map(set, res.rejected.values())) <= {'run'}, res.rejected
-    # B's p1 saw A's states and ignored them; A's players ignored plant B
-    assert re.search(rf"\(run\): stage \d+: run id '{res.run_id}', this run is 'rB'",
-                     (logs / 'b_p1.log').read_text())
+    # A's players ignored plant B (whether B's p1 heard any of A's states depends on when it
+    # matched plant A: plant B's count of A's controls above is the mixing that did happen)
     assert 'ignoring run rB' in (logs / 'lqgame_player_p1.log').read_text()
 
 

@@ -26,7 +26,7 @@ from .channels import COST_SCHEMA, COST_TOPIC, EVENTS_SCHEMA, EVENTS_TOPIC
 __all__ = ['LiveServer', 'BACKLOG']
 
 BACKLOG = 4096  # messages queued per client before its oldest are dropped
-SETTLE_S = 0.25  # a client subscribes to its topics in one burst: this long without a new one
+SETTLE_S = 1.0  # a client subscribes to its topics in one burst: this long without a new one
 
 
 def _subscriptions(foxglove):
@@ -145,14 +145,18 @@ class LiveServer:
 
     def client_settled(self, topic):
         """
-        Return True once a client subscribes to ``topic`` and then to nothing more for a moment.
+        Return True once a client subscribes to ``topic`` and to every stream, or to no more.
 
-        A client sends its subscriptions together once it is advertised the channels; after
-        :data:`SETTLE_S` without a new one, the rest of them are in.
+        A client sends its subscriptions together once it is advertised the channels: settled
+        at once when every vector channel (state, output, controls) has a subscriber, else
+        after :data:`SETTLE_S` without a new subscription (a client that wants only some).
         """
+        if not self.has_clients(topic):
+            return False
+        if all(ch.has_sinks() for t, ch in self.channels.items() if wire.is_vector_topic(t)):
+            return True
         last = self.subscriptions.last
-        return (self.has_clients(topic) and last is not None
-                and time.monotonic() - last >= SETTLE_S)
+        return last is not None and time.monotonic() - last >= SETTLE_S
 
     def stop(self):
         """Stop serving (idempotent)."""
