@@ -27,9 +27,10 @@ NUMBA_CACHE_DIR ?= $(CURDIR)/.cache/numba
 TEST_ENV := OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 NUMBA_CACHE_DIR=$(NUMBA_CACHE_DIR)
 
 # The whole suite in TEST_JOBS processes (pytest-xdist, a test file to a process: the ROS
-# tests wait on processes much of the time, so 4 processes keep 2 cores busy);
-# `make test TEST_JOBS=0` runs it in this process.
-TEST_JOBS ?= 4
+# tests wait on processes much of the time, so 2 processes keep 2 cores busy; more load the
+# machine so that paced runs' players miss their half-period); `make test TEST_JOBS=0` runs
+# it in this process.
+TEST_JOBS ?= 2
 test: $(STAMP)
 	$(TEST_ENV) $(PY) -m pytest -q -p no:cacheprovider --durations=10 -n $(TEST_JOBS) --dist loadfile
 
