@@ -48,12 +48,25 @@ def killed_run(tmp_path_factory):
     return res
 
 
+def _last_control_lost(res):
+    """
+    Whether p2's control of the last played stage is missing from the recording.
+
+    A reliable sample whose writer is killed is not repaired for every reader: the plant may
+    have taken it and the recorder not (then the recorder says its recording is incomplete).
+    """
+    _conns, msgs = read_rosbags(res.record)
+    return res.stages not in by_stage(msgs, '/lqgame/control/p2')
+
+
 @pytest.mark.timeout(120)
 def test_killed_player_aborts_the_run(killed_run):
     res = killed_run
     assert not res.ok and res.outcome == 'aborted' and res.returncode == wire.EXIT_ABORTED
     assert res.exit_codes['lqgame_player_p2'] == -signal.SIGKILL
-    assert res.exit_codes['lqgame_recorder'] == 0 and res.exit_codes['lqgame_player_p1'] == 0
+    recorder = wire.EXIT_FAULTS if _last_control_lost(res) else wire.EXIT_OK  # incomplete: said
+    assert res.exit_codes['lqgame_recorder'] == recorder
+    assert res.exit_codes['lqgame_player_p1'] == 0
     k = res.stages
     assert 20 <= k < 10 ** 6
     assert res.faults == [{'player': 'p2', 'stage': k + 1, 'reason': 'timeout', 'policy': 'abort'}]
@@ -71,7 +84,10 @@ def test_recording_of_an_aborted_run_holds_every_completed_stage(killed_run):
     res = killed_run
     k = res.stages
     ev = evaluate(res.record)
-    assert ev.stages == k and ev.outcome == 'aborted' and not ev.truncated
+    lost = _last_control_lost(res)
+    assert ev.stages == k - lost and ev.outcome == 'aborted' and not ev.truncated
+    if lost:   # said, not hidden
+        assert f'the plant played {k} stages but {k - 1} are complete in the recording' in ev.notes
     assert undocumented_keys(res.record) == set()
     assert [(f['player'], f['stage']) for f in ev.faults] == [('p2', k + 1)]
     _conns, msgs = read_rosbags(res.record)
@@ -88,11 +104,13 @@ def test_recording_of_an_aborted_run_holds_every_completed_stage(killed_run):
         # a control the killed p2 sent as it died may reach the recorder and not the plant (a
         # reliable sample whose writer is gone is not repaired for every reader): recorded, never
         # applied
-        allowed = [list(range(1, last + 1))] + ([list(range(1, last + 2))] if name == 'p2' else [])
+        allowed = [list(range(1, last + 1))]
+        if name == 'p2':
+            allowed += [list(range(1, last + 2)), list(range(1, last))]
         assert sorted(table) in allowed, name
-        for t in range(1, last + 1):
+        for t in [t for t in sorted(table) if t <= last]:
             assert rel_close(table[t][0][1], expected(name, states[t][0][1], t))
-    traj = simulate(game, FiniteHorizonStrategy(game, H), k)
+    traj = simulate(game, FiniteHorizonStrategy(game, H), k - lost)
     for i, name in enumerate(game.names):
         assert rel_close(ev.costs[name], traj.cost[i])
 
