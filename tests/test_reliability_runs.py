@@ -53,9 +53,9 @@ def test_two_plants_on_one_domain_do_not_mix(tmp_path):
     logs = tmp_path / 'logs'
     logs.mkdir()
     S_A, S_B = 45, 30
-    # paced so that A outlasts B's start-up; at 30 Hz (50 ms of grace) a loaded machine made p1
-    # "late"
-    launch = Launch(PAPER, S_A, horizons=H_A, record=tmp_path / 'bag', rate_hz=10, log_dir=logs)
+    # paced so that A outlasts B's start-up; at 30 Hz and at 10 Hz (50 ms of grace) a loaded
+    # machine made p1 "late"
+    launch = Launch(PAPER, S_A, horizons=H_A, record=tmp_path / 'bag', rate_hz=5, log_dir=logs)
     procs = []
     result_b = tmp_path / 'result_b.json'
     with launch:

@@ -359,6 +359,9 @@ class Launch:
 
         The run's exit code follows the node's.
         """
+        if name == wire.PLANT_NODE:  # its stderr reaches its log through _read_plant: let it
+            for thread in self._threads:   # finish (at the pipe's end) before the log is read
+                thread.join(timeout=GRACE_S)
         logger, line = node_error(self._log_path(name)) if code > 0 else (None, None)
         when = ' at start-up' if at_start_up or not self.started else ''
         what = f'was killed by signal {-code}' if code < 0 else f'exited with code {code}'
