@@ -48,14 +48,15 @@ def killed_run(tmp_path_factory):
     return res
 
 
-def _last_control_lost(res):
+def _last_control_lost(res, msgs=None):
     """
     Whether p2's control of the last played stage is missing from the recording.
 
     A reliable sample whose writer is killed is not repaired for every reader: the plant may
     have taken it and the recorder not (then the recorder says its recording is incomplete).
     """
-    _conns, msgs = read_rosbags(res.record)
+    if msgs is None:
+        _conns, msgs = read_rosbags(res.record)
     return res.stages not in by_stage(msgs, '/lqgame/control/p2')
 
 
@@ -83,14 +84,14 @@ def test_killed_player_aborts_the_run(killed_run):
 def test_recording_of_an_aborted_run_holds_every_completed_stage(killed_run):
     res = killed_run
     k = res.stages
+    _conns, msgs = read_rosbags(res.record)
+    lost = _last_control_lost(res, msgs)
     ev = evaluate(res.record)
-    lost = _last_control_lost(res)
     assert ev.stages == k - lost and ev.outcome == 'aborted' and not ev.truncated
     if lost:   # said, not hidden
         assert f'the plant played {k} stages but {k - 1} are complete in the recording' in ev.notes
     assert undocumented_keys(res.record) == set()
     assert [(f['player'], f['stage']) for f in ev.faults] == [('p2', k + 1)]
-    _conns, msgs = read_rosbags(res.record)
     states = by_stage(msgs, '/lqgame/state')
     outputs = by_stage(msgs, '/lqgame/output')
     # x_{k+1} went out; the plant got no answer of p2 to it
