@@ -220,6 +220,30 @@ def test_batched_costs_are_the_stage_by_stage_ones_with_a_time_varying_reference
     assert rel_close(ref, output_stage_costs(g, tr.y, tr.u, 1), 1e-12)  # the closed loop itself
 
 
+def test_the_cost_messages_bytes_are_their_json_dumps():
+    """ready_json writes the text json.dumps writes of ready's messages: nulls, odd names too."""
+    from runtime_helpers import THREE
+    g = load_game(THREE)
+    tr = simulate(g, FiniteHorizonStrategy(g), 90)
+    for reference in (True, False):
+        a, b = CostTracker(g, 'run "1"', g.x0), CostTracker(g, 'run "1"', g.x0)
+        if not reference:
+            a.strategy = b.strategy = None  # no closed loop: its fields are null
+        want, got = [], []
+        for t in range(1, 91):
+            y = tr.y[t - 1] * (1e200 if t == 40 else 1.0)  # stage 40's cost overflows: null
+            for tracker in (a, b):
+                tracker.output(t, y)
+                for i, name in enumerate(g.names):
+                    tracker.control(name, t, tr.u[t - 1][g.slices[i]])
+            if t % 30 == 0:
+                want += [json.dumps(m, separators=(',', ':'), allow_nan=False).encode()
+                         for m in a.ready()]
+                got += [data for _, data in b.ready_json()]
+        assert got == want and len(got) == 90
+        assert json.loads(got[39])['players'][g.names[0]]['stage_cost'] is None
+
+
 def test_the_reference_opens_a_gap_when_a_player_deviates(game):
     S = 20
     tr = simulate(game, FiniteHorizonStrategy(game, HORIZONS), S)
@@ -281,7 +305,8 @@ class FakeServer:
         self.logged.append((topic, bytes(data), log_time_ns))
 
     def log_json(self, topic, obj, log_time_ns=None):
-        self.logged.append((topic, json.loads(json.dumps(obj)), log_time_ns))
+        text = obj if isinstance(obj, bytes) else json.dumps(obj)  # the cost: its JSON bytes
+        self.logged.append((topic, json.loads(text), log_time_ns))
 
     def of(self, topic):
         return [payload for t, payload, _ in self.logged if t == topic]

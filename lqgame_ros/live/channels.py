@@ -235,6 +235,7 @@ class CostTracker:
         self.strategy = None
         self.ref_x = np.asarray(x1, dtype=float)
         self.ref_first, self.ref_costs = 1, np.zeros((0, game.N))
+        self._json = None
         try:
             self.strategy = FiniteHorizonStrategy(
                 game, horizons or dict(zip(game.names, game.horizons))
@@ -270,19 +271,53 @@ class CostTracker:
         reference): call it on a timer rather than after every message.
         """
         out = []
+        for ts, rows in self._batches():
+            for t, row in zip(ts, rows):
+                players = {}
+                for name, (c, cost, rc, rcost) in zip(self.names, row):
+                    players[name] = {'stage_cost': c, 'cost': cost,
+                                     'reference_stage_cost': rc, 'reference_cost': rcost}
+                out.append({'run_id': self.run_id, 'stage': t, 'players': players})
+        return out
+
+    def ready_json(self):
+        """
+        Return :meth:`ready`'s messages as ``[(stage, JSON bytes), ...]``.
+
+        The text ``json.dumps`` writes of them (compact), without building them.
+        """
+        if self._json is None:
+            head = '{"run_id":' + json.dumps(self.run_id) + ',"stage":'
+            self._json = head, [json.dumps(n) + ':{"stage_cost":' for n in self.names]
+        head, keys = self._json
+        out = []
+        for ts, rows in self._batches():
+            for t, row in zip(ts, rows):
+                parts = [f'{head}{t},"players":{{']
+                for i, (key, (c, cost, rc, rcost)) in enumerate(zip(keys, row)):
+                    parts.append(f'{"," if i else ""}{key}{_text(c)},"cost":{_text(cost)},'
+                                 f'"reference_stage_cost":{_text(rc)},'
+                                 f'"reference_cost":{_text(rcost)}}}')
+                parts.append('}}')
+                out.append((t, ''.join(parts).encode('utf-8')))
+        return out
+
+    def _batches(self):
+        """Return the runs of stages complete since the last call: ``[(stages, rows), ...]``."""
+        out = []
         while True:
             run, t = [], self.next
             while self._complete(t):
                 run.append(t)
                 t += 1
             if run:
-                out += self._stages(run)
+                out.append(self._stages(run))
                 continue
             if not self._y or max(self._y) - self.next < self.window:
                 return out
             self.skipped.append(self.next)  # an incomplete stage, too far behind: given up
             self._drop(self.next)
-            self._reference(self.next)
+            self._reference(self.next, 1)
             self.next += 1
 
     def _drop(self, t):
@@ -291,48 +326,64 @@ class CostTracker:
         for name in self.names:
             self._applied.pop((name, t), None)
 
-    def _reference(self, t):
+    def _reference(self, t, k):
         """
-        Return the noise-free closed loop's stage costs at ``t`` (None without a strategy).
+        Return the noise-free closed loop's stage costs at ``t .. t+k-1`` (None without one).
 
         Played a chunk of stages ahead at a time; ``t`` only grows.
         """
         if self.strategy is None:
             return None
-        while t >= self.ref_first + len(self.ref_costs):
-            g, x = self.game, self.ref_x
-            t0 = self.ref_first + len(self.ref_costs)
+        g = self.game
+        while t + k > self.ref_first + len(self.ref_costs):
+            x, t0 = self.ref_x, self.ref_first + len(self.ref_costs)
             X, U = np.empty((REFERENCE_CHUNK, g.n)), np.empty((REFERENCE_CHUNK, g.M))
-            for k in range(REFERENCE_CHUNK):
-                u = self.strategy.controls(x, t0 + k)
-                X[k], U[k] = x, u
+            for j in range(REFERENCE_CHUNK):
+                u = self.strategy.controls(x, t0 + j)
+                X[j], U[j] = x, u
                 x = g.A @ x + g.B @ u
-            self.ref_x, self.ref_first = x, t0
-            self.ref_costs = output_stage_costs(g, X @ g.C.T + U @ g.D.T, U, t0)
-        return self.ref_costs[t - self.ref_first]
+            keep = self.ref_costs[max(0, t - self.ref_first):]
+            self.ref_x, self.ref_first = x, t0 - len(keep)
+            self.ref_costs = np.vstack([keep, output_stage_costs(g, X @ g.C.T + U @ g.D.T, U, t0)])
+        return self.ref_costs[t - self.ref_first:t - self.ref_first + k]
 
     def _stages(self, ts):
-        g, t0 = self.game, ts[0]
+        """
+        Cost the complete stages ``ts`` (consecutive) together; return ``(ts, rows)``.
+
+        ``rows[k][i]`` is player i's ``(stage cost, cost, reference stage cost, reference
+        cost)`` at ``ts[k]``, each a float or None (not finite, or no reference). The sums
+        run stage by stage, as one at a time would.
+        """
+        g, t0, n = self.game, ts[0], len(ts)
         Y = np.array([self._y[t] for t in ts])
         U = np.array([np.concatenate([self._u[t][name].ravel() for name in self.names])
                       for t in ts])
         c = output_stage_costs(g, Y, U, t0)
-        disc = g.delta[None, :] ** np.arange(t0 - 1, t0 - 1 + len(ts))[:, None]
-        out = []
-        for k, t in enumerate(ts):
-            self.cost = self.cost + disc[k] * c[k]
-            rc = self._reference(t)
-            if rc is not None:
-                self.ref_cost = self.ref_cost + disc[k] * rc
-            players = {}
-            for i, name in enumerate(self.names):
-                players[name] = {'stage_cost': _num(c[k, i]), 'cost': _num(self.cost[i]),
-                                 'reference_stage_cost': None if rc is None else _num(rc[i]),
-                                 'reference_cost': None if rc is None else _num(self.ref_cost[i])}
-            out.append({'run_id': self.run_id, 'stage': t, 'players': players})
+        disc = g.delta[None, :] ** np.arange(t0 - 1, t0 - 1 + n)[:, None]
+        table = np.empty((n, g.N, 4))
+        table[:, :, 0] = c
+        table[:, :, 1] = np.cumsum(np.vstack([self.cost, disc * c]), axis=0)[1:]
+        self.cost = table[-1, :, 1].copy()
+        rc = self._reference(t0, n)
+        if rc is None:
+            table[:, :, 2:] = np.nan
+        else:
+            table[:, :, 2] = rc
+            table[:, :, 3] = np.cumsum(np.vstack([self.ref_cost, disc * rc]), axis=0)[1:]
+            self.ref_cost = table[-1, :, 3].copy()
+        for t in ts:
             self._drop(t)
         self.next = ts[-1] + 1
-        return out
+        rows = table.tolist()
+        if not np.isfinite(table).all():
+            rows = [[[_num(v) for v in p] for p in row] for row in rows]
+        return ts, rows
+
+
+def _text(v):
+    """Return the JSON of a float or None (as ``json.dumps`` writes it)."""
+    return 'null' if v is None else repr(v)
 
 
 def _num(v):

@@ -129,8 +129,9 @@ class LiveServer:
         )
 
     def log_json(self, topic, obj, log_time_ns=None):
-        """Log a JSON object on a JSON channel."""
-        data = json.dumps(obj, separators=(',', ':'), allow_nan=False).encode('utf-8')
+        """Log a JSON object (or its JSON text, encoded: ``bytes``) on a JSON channel."""
+        data = (obj if isinstance(obj, bytes)
+                else json.dumps(obj, separators=(',', ':'), allow_nan=False).encode('utf-8'))
         self.channels[topic].base.log(data, time.time_ns() if log_time_ns is None else log_time_ns)
 
     def ros_types(self, topics):

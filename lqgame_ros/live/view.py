@@ -325,10 +325,9 @@ class RunView:
         """
         if self.tracker is None:
             return
-        for msg in self.tracker.ready():
-            t = msg['stage']
+        for t, data in self.tracker.ready_json():
             when = self.times.pop(t, None)
-            self.server.log_json(COST_TOPIC, msg, time.time_ns() if when is None else when)
+            self.server.log_json(COST_TOPIC, data, time.time_ns() if when is None else when)
         if len(self.times) > 4 * self.tracker.window:   # stages given up: their times too
             for t in [t for t in self.times if t < self.tracker.next]:
                 del self.times[t]

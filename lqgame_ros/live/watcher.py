@@ -18,16 +18,24 @@ subscribes to the state (or ``client_wait_s`` has passed), so a plant that
 waits for this node's state subscription (its ``wait_for_readers``
 parameter) starts after the watcher can see every stream, and a client
 connected by then sees stage 1.
+
+Cheap beside the run: no subscription is in the executor. The node's one
+timer takes what every subscription holds (the JSON topics first, so a
+stage's ``start`` is seen before its vectors), every :data:`POLL_S`, and
+the SDK sends a tick's messages in one burst: no wake-up per message in this
+process. Every thread of the process runs at a raised nice value (``nice``),
+so when the CPU is short the run's nodes go first and the watcher catches
+up from its readers' histories.
 """
 
 import os
 import sys
 import time
-from functools import partial
 
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.type_support import check_is_valid_msg_type
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
-from rclpy.event_handler import SubscriptionEventCallbacks
 
 from ..protocol import wire
 from ..runtime.common import (
@@ -49,6 +57,8 @@ from .view import RunView
 __all__ = ['WatchNode', 'main', 'PARAMETERS', 'WATCH_NODE']
 
 UNMATCHED_WAIT_S = 2.0  # a run already playing whose control never matches: read the state anyway
+POLL_S = 0.02  # the timer: take every subscription's messages, serve them, cost the stages
+TAKE_MAX = 4096  # messages taken from one subscription in one tick (the rest: the next tick)
 
 PARAMETERS = (
     Param('host', DEFAULT_HOST, 'the address the Foxglove server listens on'),
@@ -63,8 +73,8 @@ PARAMETERS = (
     Param('players', '', "the run's players, comma separated (known: the server listens at once)"),
     Param('client_wait_s', 10.0, 'wait this long at most for a client before the run may start '
           '(s; 0: none)', kind='double'),
-    Param('nice', 10, "raise the process's nice value by this much: the run gets the CPU first "
-          '(0: not)'),
+    Param('nice', 10, "raise the nice value of the process (every thread) by this much: the run "
+          'gets the CPU first (0: not)'),
     Param('linger_s', 0.5, 'after the run: serve this long before closing, for the clients to '
           'take the last messages (s)', kind='double'),
 )
@@ -83,11 +93,8 @@ class WatchNode(LqgameNode):
                 'port', f'must be an integer, got {p.port!r}', 'e.g. -p port:=8765'
             )
         check_address(p.host, p.port, field='port')  # in use, not this host's: exit 2 at once
-        if p.nice:
-            try:
-                os.nice(p.nice)   # an observer: when the CPU is short, the run's nodes go first
-            except OSError:
-                self.get_logger().warn(f'could not lower the watcher\'s priority (nice {p.nice})')
+        self.nice = min(19, os.getpriority(os.PRIO_PROCESS, 0) + p.nice) if p.nice else None
+        self._lower_priority()
         self.follow, self.done_grace_s, self.linger_s = p.follow, p.done_grace_s, p.linger_s
         self.server = LiveServer(p.host, p.port)
         self.view = RunView(
@@ -98,7 +105,6 @@ class WatchNode(LqgameNode):
             warn=self.get_logger().warn,
         )
         self.address = f'ws://{p.host}:{p.port}'
-        self.matched = SubscriptionEventCallbacks(matched=lambda _info: self._check_streams())
         self.subs = {}
         self.game = None
         self.since = None
@@ -108,7 +114,7 @@ class WatchNode(LqgameNode):
         self._sub(wire.HELLO_TOPIC, String, HELLO_QOS)
         self._sub(wire.RECORDER_READY_TOPIC, String, LATCHED_QOS)
         self._sub(wire.RECORDER_PROGRESS_TOPIC, String, STATUS_QOS)
-        self.timer = self.create_timer(0.05, self._on_timer)
+        self.timer = self.create_timer(POLL_S, self._on_timer)
         self.client_wait_s, self.client_since, self.client_said = p.client_wait_s, None, False
         players = [n.strip() for n in p.players.split(',') if n.strip()]
         if players:
@@ -136,20 +142,28 @@ class WatchNode(LqgameNode):
             self.finish(wire.EXIT_BAD_INPUT)
             return False
         self.client_since = time.monotonic()
+        self._lower_priority()  # the SDK's threads too
         self.get_logger().info(f'serving Foxglove clients on {self.address}')
         return True
 
+    def _lower_priority(self):
+        """Lower every thread of the process to ``self.nice`` (DDS's and the SDK's too)."""
+        if self.nice is not None and not lower_priority(self.nice):
+            self.get_logger().warn(f"could not lower the watcher's priority (nice {self.nice})")
+            self.nice = None
+
     def _sub(self, topic, cls, qos):
         if topic not in self.subs:
-            self.subs[topic] = self.create_subscription(
-                cls, topic, partial(self._take, topic), qos, raw=True, event_callbacks=self.matched
-            )
+            self.subs[topic] = PolledSubscription(self, topic, cls, qos)
 
-    def _take(self, topic, data):
-        self.view.take(topic, data)
-        game = self.view.game
-        if game is not None and game is not self.game:
-            self._new_game()
+    def _poll(self):
+        """Serve what every subscription holds, in the order they were made (JSON topics first)."""
+        view = self.view
+        for topic, sub in list(self.subs.items()):
+            for data, info in sub.take(TAKE_MAX):
+                view.take(topic, data, info.get('received_timestamp') or None)
+            if view.game is not None and view.game is not self.game:
+                self._new_game()
 
     def _new_game(self):
         """Listen, and subscribe to the players' controls, once the run's game is known."""
@@ -182,6 +196,7 @@ class WatchNode(LqgameNode):
             return
         self._sub(wire.OUTPUT_TOPIC, JointState, STREAM_QOS)
         self._sub(wire.STATE_TOPIC, JointState, STREAM_QOS)
+        self._lower_priority()  # any thread DDS started for them
 
     def _client_here(self):
         """Return True once a client subscribes to the state, or ``client_wait_s`` has passed."""
@@ -197,6 +212,7 @@ class WatchNode(LqgameNode):
         return False
 
     def _on_timer(self):
+        self._poll()
         self.view.flush()
         now = time.monotonic()
         if self.close_at is not None:
@@ -229,6 +245,85 @@ class WatchNode(LqgameNode):
         if self.view.rejections.total:
             self.get_logger().warn(f'not served: {self.view.rejections.text()}')
         self.server.stop()
+        for sub in self.subs.values():
+            sub.destroy()
+        self.subs = {}
+
+
+class PolledSubscription:
+    """
+    A raw subscription of a node that no executor sees: its owner takes its messages.
+
+    The executor would wake for every message; the watcher takes a tick's
+    messages at once (rclpy's own ``take_message``, as its executors call it).
+    It is in the ROS graph like any subscription (a plant's ``wait_for_readers``
+    sees it).
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+    topic : str
+    msg_type : type
+        The message class (its type support is loaded).
+    qos : rclpy.qos.QoSProfile
+
+    """
+
+    def __init__(self, node, topic, msg_type, qos):
+        check_is_valid_msg_type(msg_type)
+        self.msg_type = msg_type
+        with node.handle:
+            self.handle = _rclpy.Subscription(
+                node.handle, msg_type, topic, qos.get_c_qos_profile()
+            )
+
+    def take(self, limit):
+        """Return up to ``limit`` messages held, ``[(cdr_bytes, message_info), ...]``."""
+        out = []
+        with self.handle:
+            while len(out) < limit:
+                got = self.handle.take_message(self.msg_type, True)
+                if got is None:
+                    break
+                out.append(got)
+        return out
+
+    def get_publisher_count(self):
+        """Return the number of publishers matched."""
+        with self.handle:
+            return self.handle.get_publisher_count()
+
+    def destroy(self):
+        """Destroy the subscription (once nothing uses it)."""
+        self.handle.destroy_when_not_in_use()
+
+
+def lower_priority(nice):
+    """
+    Give every thread of this process a nice value of at least ``nice``; False if not allowed.
+
+    Linux keeps a nice value per thread (``os.nice`` changes the caller's only),
+    and the DDS and SDK threads do the watcher's receiving and sending.
+    Elsewhere, the calling thread only.
+    """
+    try:
+        tids = [int(t) for t in os.listdir('/proc/self/task')]
+    except OSError:
+        tids = None
+    try:
+        if tids is None:
+            os.nice(max(0, nice - os.nice(0)))
+            return True
+        for tid in tids:
+            try:
+                now = os.getpriority(os.PRIO_PROCESS, tid)
+                if now < nice:
+                    os.setpriority(os.PRIO_PROCESS, tid, nice)
+            except ProcessLookupError:
+                continue  # a thread that ended meanwhile
+    except OSError:
+        return False
+    return True
 
 
 def main(args=None):
