@@ -114,6 +114,7 @@ def bench_live(rows, stages=3000, repeat=3, nices=(0, 10)):
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     b = np.nanmax(without)
+    every = ', '.join(f'{v:.0f}' for v in without)
     for nice in nices:
         a = np.nanmax(served[nice])
         rows.append(dict(
@@ -122,9 +123,9 @@ def bench_live(rows, stages=3000, repeat=3, nices=(0, 10)):
             ours_us=1e6 / a, reference_us=1e6 / b, ratio=a / b, per_second=a,
             reference_per_second=b,
             note=f'{a:.0f} stages/s with --foxglove and a client decoding every channel at nice '
-                 f'{nice} vs {b:.0f} without (best of {repeat} each, alternated, {stages} stages, '
-                 'no '
-                 f'recording, the watcher at nice 10); floor {FLOOR}; the client decoded '
-                 f'{min(received[nice])} to {max(received[nice])} of the {5 * stages} stage '
-                 'messages '
-                 '(state, output, 2 controls, cost) and the JSON ones'))
+                 f'{nice} vs {b:.0f} without (best of {repeat} each, alternated: '
+                 f'{", ".join(f"{v:.0f}" for v in served[nice])} vs {every}; {stages} stages, '
+                 'no recording, the watcher at nice 10); floor '
+                 f'{FLOOR}; the client decoded {min(received[nice])} to {max(received[nice])} '
+                 f'of the {5 * stages} stage messages (state, output, 2 controls, cost) and the '
+                 'JSON ones'))

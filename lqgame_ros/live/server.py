@@ -69,6 +69,7 @@ class LiveServer:
         self.channels = {}
         self.server = None
         self.stopped = False
+        self._held = None
         self.subscriptions = _subscriptions(foxglove)
         self.json_channel(COST_TOPIC, COST_SCHEMA)
         self.json_channel(EVENTS_TOPIC, EVENTS_SCHEMA)
@@ -124,15 +125,35 @@ class LiveServer:
 
     def log(self, topic, data, log_time_ns=None):
         """Log raw bytes (CDR) on a channel already created; never waits for a client."""
-        self.channels[topic].base.log(
-            bytes(data), time.time_ns() if log_time_ns is None else log_time_ns
-        )
+        entry = (self.channels[topic].base, bytes(data),
+                 time.time_ns() if log_time_ns is None else log_time_ns)
+        if self._held is None:
+            entry[0].log(entry[1], entry[2])
+        else:
+            self._held.append(entry)
 
     def log_json(self, topic, obj, log_time_ns=None):
         """Log a JSON object (or its JSON text, encoded: ``bytes``) on a JSON channel."""
         data = (obj if isinstance(obj, bytes)
                 else json.dumps(obj, separators=(',', ':'), allow_nan=False).encode('utf-8'))
-        self.channels[topic].base.log(data, time.time_ns() if log_time_ns is None else log_time_ns)
+        self.log(topic, data, log_time_ns)
+
+    def hold(self):
+        """
+        Keep what is logged from now on until :meth:`release` hands it to the SDK, at once.
+
+        The SDK's sending threads sleep when idle, and waking them for each
+        message costs far more than sending it (docs/benchmarks.md): the watcher
+        logs a tick's messages together.
+        """
+        if self._held is None:
+            self._held = []
+
+    def release(self):
+        """Log what :meth:`hold` kept, in order, and log at once again."""
+        held, self._held = self._held, None
+        for base, data, log_time in held or ():
+            base.log(data, log_time)
 
     def ros_types(self, topics):
         """Create the channels of ``{topic: msgtype}``."""

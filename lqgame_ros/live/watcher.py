@@ -22,10 +22,10 @@ connected by then sees stage 1.
 Cheap beside the run: no subscription is in the executor. The node's one
 timer takes what every subscription holds (the JSON topics first, so a
 stage's ``start`` is seen before its vectors), every :data:`POLL_S`, and
-the SDK sends a tick's messages in one burst: no wake-up per message in this
-process. Every thread of the process runs at a raised nice value (``nice``),
-so when the CPU is short the run's nodes go first and the watcher catches
-up from its readers' histories.
+hands the tick's messages to the SDK together (:meth:`LiveServer.hold`):
+no wake-up per message in this process. Every thread of the process runs
+at a raised nice value (``nice``), so when the CPU is short the run's nodes
+go first and the watcher catches up from its readers' histories.
 """
 
 import os
@@ -212,8 +212,12 @@ class WatchNode(LqgameNode):
         return False
 
     def _on_timer(self):
-        self._poll()
-        self.view.flush()
+        self.server.hold()   # the tick's messages go to the SDK together
+        try:
+            self._poll()
+            self.view.flush()
+        finally:
+            self.server.release()
         now = time.monotonic()
         if self.close_at is not None:
             if now >= self.close_at:
