@@ -485,3 +485,37 @@ def test_a_view_that_does_not_follow_keeps_to_its_run(game):
     for topic, data in first + second:
         view.take(topic, data, 0)
     assert server.of(wire.STATE_TOPIC) == [d for t, d in first if t == wire.STATE_TOPIC]
+
+
+def test_held_messages_reach_the_sdk_in_order_and_in_bursts_of_the_limit():
+    """hold() keeps what is logged; release(limit) hands the oldest to the SDK, then all."""
+    from lqgame_ros.live.server import LiveServer
+
+    class Base:
+        def __init__(self):
+            self.logged = []
+
+        def log(self, data, log_time):
+            self.logged.append((data, log_time))
+
+    class Channel:
+        base = Base()
+
+    server = LiveServer('127.0.0.1', 0)
+    server.channels[wire.STATE_TOPIC] = Channel()
+    sent = Channel.base.logged
+    server.log(wire.STATE_TOPIC, b'a', 1)  # not held: at once
+    assert sent == [(b'a', 1)]
+    server.hold()
+    for k in range(5):
+        server.log(wire.STATE_TOPIC, bytes([k]), 10 + k)
+    server.log_json(wire.STATE_TOPIC, {'k': 1}, 20)
+    assert len(sent) == 1 and server.held == 6
+    assert server.release(4) == 2 and [t for _, t in sent] == [1, 10, 11, 12, 13]
+    server.hold()  # the next tick: still holding what is left, and more
+    server.log(wire.STATE_TOPIC, b'z', 30)
+    assert server.release() == 0 and server.held == 0
+    assert [t for _, t in sent] == [1, 10, 11, 12, 13, 14, 20, 30]
+    assert sent[-2][0] == b'{"k":1}'
+    server.log(wire.STATE_TOPIC, b'b', 40)  # released: at once again
+    assert sent[-1] == (b'b', 40)

@@ -15,6 +15,7 @@ lost to that client: its subscription may arrive before the server knows the
 channel, and is refused. So the watcher creates a run's channels first.)
 """
 
+import collections
 import json
 import time
 
@@ -140,20 +141,38 @@ class LiveServer:
 
     def hold(self):
         """
-        Keep what is logged from now on until :meth:`release` hands it to the SDK, at once.
+        Keep what is logged from now on until :meth:`release` hands it to the SDK, in bursts.
 
         The SDK's sending threads sleep when idle, and waking them for each
         message costs far more than sending it (docs/benchmarks.md): the watcher
         logs a tick's messages together.
         """
         if self._held is None:
-            self._held = []
+            self._held = collections.deque()
 
-    def release(self):
-        """Log what :meth:`hold` kept, in order, and log at once again."""
-        held, self._held = self._held, None
-        for base, data, log_time in held or ():
+    def release(self, limit=None):
+        """
+        Log what :meth:`hold` kept, in order: all of it, or the oldest ``limit`` messages.
+
+        Once nothing is kept, log at once again; return the number still kept. A
+        limit keeps a burst (a watcher catching up after the run took the CPU)
+        within what a client that keeps up with the run reads before its
+        backlog (:data:`BACKLOG`) fills.
+        """
+        held = self._held
+        if held is None:
+            return 0
+        for _ in range(len(held) if limit is None else min(limit, len(held))):
+            base, data, log_time = held.popleft()
             base.log(data, log_time)
+        if not held:
+            self._held = None
+        return len(held)
+
+    @property
+    def held(self):
+        """Return the number of messages :meth:`hold` keeps."""
+        return 0 if self._held is None else len(self._held)
 
     def ros_types(self, topics):
         """Create the channels of ``{topic: msgtype}``."""

@@ -59,6 +59,7 @@ __all__ = ['WatchNode', 'main', 'PARAMETERS', 'WATCH_NODE']
 UNMATCHED_WAIT_S = 2.0  # a run already playing whose control never matches: read the state anyway
 POLL_S = 0.02  # the timer: take every subscription's messages, serve them, cost the stages
 TAKE_MAX = 4096  # messages taken from one subscription in one tick (the rest: the next tick)
+RELEASE_MAX = 512  # messages handed to the SDK in one tick (25,600 a second; server.BACKLOG)
 
 PARAMETERS = (
     Param('host', DEFAULT_HOST, 'the address the Foxglove server listens on'),
@@ -217,8 +218,10 @@ class WatchNode(LqgameNode):
             self._poll()
             self.view.flush()
         finally:
-            self.server.release()
+            held = self.server.release(RELEASE_MAX)
         now = time.monotonic()
+        if held:
+            return  # catching up: the run's end (and the close) waits for these
         if self.close_at is not None:
             if now >= self.close_at:
                 self.finish(wire.EXIT_OK)
