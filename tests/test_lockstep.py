@@ -14,6 +14,7 @@ from lqgame_ros.protocol.handshake import (
     read_hello,
     requested_horizons,
     startup_missing,
+    staying_node,
 )
 from lqgame_ros.protocol.lockstep import Drain, FAULT_WINDOW, Lockstep, Sink
 from lqgame_ros.core.errors import InputError
@@ -296,6 +297,16 @@ def test_read_hello_checks_run_name_form_and_requested_horizon():
     assert (
         other.detail == 'p2 announced horizon 7, the run asked for 8; start it with -p horizon:=8'
     )
+
+
+def test_a_hello_names_a_staying_node_only_with_stays_true_and_a_node_name():
+    hello = {'player': 'p1', 'run_id': 'ra', 'horizon': 3, 'node': 'lqgame_player_p1'}
+    assert staying_node(hello) is None  # a player that leaves on 'done': waited for
+    assert staying_node({**hello, 'stays': True}) == 'lqgame_player_p1'
+    for bad in ({'stays': 'true'}, {'stays': 1}, {'stays': True, 'node': 7},
+                {'stays': True, 'node': ''}, {'stays': True, 'node': 'x' * 300}):
+        assert staying_node({**hello, **bad}) is None, bad
+    assert staying_node({'player': 'p1', 'stays': True}) is None
 
 
 def test_requested_horizons_parameter():

@@ -7,7 +7,14 @@ every publication also wakes the participant's event thread (about 25-35 us
 of CPU a stage in each of the plant and the players). A running timer is not
 restarted, so with 10 ms it fires at most 100 times a second. The only other
 effect: a NACK that arrives within 10 ms of the sample it asks for is ignored
-(the sample is still in flight) and answered at the next heartbeat. QoS
+(the sample is still in flight) and answered at the next heartbeat.
+
+A reliable writer with samples not yet acknowledged sends a heartbeat every
+``heartbeatPeriod`` (Fast DDS's default: 3 s), and readers acknowledge on a
+heartbeat. With 100 ms a plant knows within about 0.1 s that players that
+stay after a run (``exit_on_done:=false``) have every status event and state
+of it (``Publisher.wait_for_all_acked``), and leaves then instead of after
+its 1 s bound; a writer whose samples are all acknowledged sends none. QoS
 (history, depth, reliability, durability) still comes from the nodes; nothing
 here changes what is delivered.
 
@@ -28,6 +35,7 @@ FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
   <data_writer profile_name="lqgame_writer" is_default_profile="true">
     <times>
       <nackSupressionDuration><sec>0</sec><nanosec>10000000</nanosec></nackSupressionDuration>
+      <heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec></heartbeatPeriod>
     </times>
   </data_writer>
 </profiles>

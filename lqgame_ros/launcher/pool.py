@@ -3,8 +3,11 @@ Players kept up between the runs of one worker (:class:`PlayerPool`).
 
 A pool holds a leased ROS domain and the player processes started on it
 with ``exit_on_done:=false``: after a run they stay, and re-bind to the
-next run the plant announces. A player stays while the next run wants it at
-the same horizon (a player's horizon is fixed when it starts). The players'
+next run the plant announces (their hellos say they stay, so the plant and
+the recorder do not wait for them to leave). They start as the run's
+``spawn`` says (forks of the launcher's warm server by default, :mod:`.warm`).
+A player stays while the next run wants it at the same horizon (a player's
+horizon is fixed when it starts). The players'
 parameters come from the run's :class:`~.config.RunConfig`
 (:meth:`~.config.RunConfig.player_params`), so every option a started player
 gets reaches a pooled one too; an authenticated pool signs every run with
@@ -79,7 +82,8 @@ class PlayerPool:
         node = wire.player_node(name)
         log = open(os.path.join(self.log_dir, f'{node}.log'), 'ab')
         self._logs.append(log)
-        proc = spawn_node(node_command('player', node, params), log, env)
+        proc = spawn_node(node_command('player', node, params), log, env,
+                          fork=config.spawn == 'fork')
         self.players[name] = (config.horizon_of(name), proc)
         self.started += 1
         return proc

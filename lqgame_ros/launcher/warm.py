@@ -380,10 +380,7 @@ def serve(fd, modules):
     """
     Run the fork server on the socket ``fd`` until the launcher closes it.
 
-    Returns
-    -------
-    int
-        0 (the launcher closed the socket).
+    It leaves with ``os._exit(0)`` once the socket ends (no interpreter finalisation).
 
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -414,7 +411,10 @@ def serve(fd, modules):
             except OSError:
                 data, fds = b'', []
             if not data:  # the launcher closed the socket or died: the nodes follow (PDEATHSIG)
-                return 0
+                # at once: nothing of the server's needs finalising, and tearing down the
+                # interpreter with rclpy and scipy loaded takes a few hundred ms the launcher
+                # would wait for at its exit
+                os._exit(0)
             req = json.loads(data)
             try:
                 sys.stdout.flush()

@@ -24,6 +24,7 @@ __all__ = [
     'failure_line',
     'startup_missing',
     'requested_horizons',
+    'staying_node',
 ]
 
 # The reasons a node gives in its 'failed' message (docs/protocol.md).
@@ -136,6 +137,32 @@ def read_hello(hello, run_id, names, requested=None):
             f'{horizon_text(want)}; start it with -p horizon:={horizon_text(want)}',
         )
     return Hello('ok', name, T)
+
+
+def staying_node(hello):
+    """
+    Return the node a hello says stays up after its run (``stays: true``, ``node``), or ``None``.
+
+    A player started with ``exit_on_done:=false`` plays the next run on its
+    domain: the plant and the recorder do not wait for it to leave at the
+    end of a run (it does not), and the plant waits instead until that player
+    has acknowledged every sample of its status events and states.
+
+    Parameters
+    ----------
+    hello : dict
+        A parsed hello.
+
+    Returns
+    -------
+    str or None
+        The node's name (as the ROS graph names it).
+
+    """
+    node = hello.get('node')
+    if hello.get('stays') is True and isinstance(node, str) and 0 < len(node) <= 256:
+        return node
+    return None
 
 
 def read_failed(msg, run_id, names, wait_for_recorder):

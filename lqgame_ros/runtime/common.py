@@ -86,17 +86,20 @@ class LqgameNode(Node):
         # the names of the nodes sharing this process (a container)
         self.colocated = frozenset(colocated)
 
-    def readers_elsewhere(self, topic):
+    def readers_elsewhere(self, topic, staying=()):
         """
-        Subscribe of ``topic`` other than this node and the nodes of its own process.
+        Subscribe of ``topic`` other than this node, the nodes of its process and ``staying``.
 
         At the end of a run a node waits for the others to leave before it does, so that
         participants are not all torn down at once; nodes in one container share a participant
-        and stay in its executor until the last one is done, so they are not waited for.
+        and stay in its executor until the last one is done, and players that said they stay
+        after the run (``staying``, node names: ``protocol.handshake.staying_node``) never
+        leave, so neither is waited for.
         """
         me = self.get_name()
         return sum(1 for info in self.get_subscriptions_info_by_topic(topic)
-                   if info.node_name != me and info.node_name not in self.colocated)
+                   if info.node_name != me and info.node_name not in self.colocated
+                   and info.node_name not in staying)
 
     # The default event handlers (incompatible QoS / type warnings, two waitables per publisher and
     # subscription) cost the SingleThreadedExecutor about 7 us per entity on every spin: half its

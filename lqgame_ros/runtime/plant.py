@@ -17,6 +17,7 @@ import time
 from functools import partial
 
 import numpy as np
+from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
@@ -31,7 +32,7 @@ from ..protocol.checks import Rejections, Stream, StreamBytes, check_vector
 from ..protocol.codec import VectorCodec, labels, new_run_id
 from ..protocol.events import Refused, event_text, game_digest, read_json
 from ..protocol.handshake import (failure_line, read_failed, read_hello, requested_horizons,
-                                  startup_missing)
+                                  startup_missing, staying_node)
 from ..protocol.lockstep import MIN_WINDOW, Drain, Lockstep, Sink
 from ..resources import resolve_param_path
 from .common import (HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param,
@@ -219,6 +220,7 @@ class PlantNode(LqgameNode):
         self.rejections = Rejections(period_s=1.0, per_kind=True)  # player -> reason -> count
         self.hellos = {}
         self.beliefs = {}  # player -> the digest of the belief its hello declares
+        self.staying = set()  # nodes of players that stay after the run (their hellos say so)
         self.recorder_ready = not self.wait_for_recorder
         self.recorder_closed = False
         self.failure = None  # the 'failed' message that ended the handshake
@@ -349,6 +351,8 @@ class PlantNode(LqgameNode):
             self.hellos[verdict.player] = wire.horizon_json(T)
             if isinstance(hello.get('belief_sha256'), str):  # a declared private model
                 self.beliefs[verdict.player] = hello['belief_sha256'][:64]
+            if staying_node(hello) and len(self.staying) < 64:
+                self.staying.add(staying_node(hello))
             self._check_ready()
 
     def _on_failed(self, msg):
@@ -474,8 +478,7 @@ class PlantNode(LqgameNode):
     def _supervise(self):
         ls = self.lockstep
         if self.drain is not None:
-            if self.drain.done(self.recorder_closed,
-                               lambda: self.readers_elsewhere(wire.STATE_TOPIC)):
+            if self.drain.done(self.recorder_closed, self._readers_left):
                 self.finish(self.done_code)
             return
         if ls.t == 0 and ls.outcome is None:
@@ -562,8 +565,17 @@ class PlantNode(LqgameNode):
         # (no recorder to wait for when it is the node that could not start)
         recorder = self.wait_for_recorder and (self.failure or {}).get('role') != 'recorder'
         self.drain = Drain(recorder, self.drain_timeout_s)
-        if self.drain.done(self.recorder_closed, lambda: self.readers_elsewhere(wire.STATE_TOPIC)):
+        if self.drain.done(self.recorder_closed, self._readers_left):
             self.finish(self.done_code)
+
+    def _readers_left(self):
+        """Return the readers of the state to wait for; players that stay: until they ack all."""
+        left = self.readers_elsewhere(wire.STATE_TOPIC, self.staying)
+        if left or not self.staying:
+            return left
+        # a kept player that missed 'done' would not re-bind to the next run
+        pubs = (self.out.status_pub, self.out.state_pub)
+        return int(not all(pub.wait_for_all_acked(Duration()) for pub in pubs))
 
     def _write_result(self):
         if self.result_file:

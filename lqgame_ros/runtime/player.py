@@ -410,7 +410,9 @@ class PlayerNode(LqgameNode):
             self.hello_count = count
             hello = {'player': self.player, 'run_id': self.run_id,
                      'horizon': wire.horizon_value(self.T),
-                     'control_subscribers': count}
+                     'control_subscribers': count, 'node': self.get_name()}
+            if not self.exit_on_done:  # the plant and the recorder need not wait for it to leave
+                hello['stays'] = True
             if self.belief is not None:  # a declared model mismatch: its digest and its text
                 hello.update(belief_sha256=model_digest(self.belief),
                              belief=dumps_game(self.belief))

@@ -41,6 +41,7 @@ from ..protocol import wire
 from ..protocol.checks import Rejections, Stream, StreamBytes, check_vector
 from ..protocol.codec import labels
 from ..protocol.events import Refused, RunBinding, game_digest, json_text, read_json
+from ..protocol.handshake import staying_node
 from .common import (HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param,
                      ParameterError, key_param, node_main, run_id_param)
 
@@ -137,6 +138,7 @@ class RecorderNode(LqgameNode):
         self.game_sha256 = None   # the recorded game's digest
         self.subs = {}
         self.beliefs = {}         # player -> the text of the belief its hello declares
+        self.staying = set()      # nodes of players that stay after the run (their hellos)
         self.optional = set()     # topics whose publishers the ready message does not wait for
 
         matched = SubscriptionEventCallbacks(matched=lambda _info: self._check_ready())
@@ -248,6 +250,8 @@ class RecorderNode(LqgameNode):
             self._drop(wire.HELLO_TOPIC, hello['run_id'])
             return
         self._write(wire.HELLO_TOPIC, data)
+        if staying_node(hello) and len(self.staying) < 64:
+            self.staying.add(staying_node(hello))
         if isinstance(hello.get('belief'), str) and len(self.beliefs) < 64:
             self.beliefs[str(hello['player'])[:64]] = hello['belief']
 
@@ -475,8 +479,9 @@ class RecorderNode(LqgameNode):
                           **fields}, wire.RECORDER_READY_TOPIC, self.key)
 
     def _maybe_leave(self, now):
-        # the players are gone once we are the last reader of the state
-        if now > self.leave_deadline or not self.readers_elsewhere(wire.STATE_TOPIC):
+        # the players are gone once we are the last reader of the state (but for those that stay)
+        if now > self.leave_deadline or not self.readers_elsewhere(wire.STATE_TOPIC,
+                                                                   self.staying):
             self.finish(self.leave_code)
 
     def close(self):
