@@ -22,7 +22,8 @@ from ..protocol.wire import NODE_MODULES
 from .domain import child_env
 from .fastdds import use_fastdds_profile
 
-__all__ = ['node_command', 'node_env', 'spawn_node', 'node_error', 'node_error_line',
+__all__ = ['node_command', 'node_env', 'spawn_node', 'spawn_nodes', 'node_error',
+           'node_error_line',
            'signal_group', 'external_player_command', 'node_specs', 'write_run_files',
            'write_container_spec', 'NODE_MODULES',
            'CONTAINER_MODULE', 'CONTAINER_NAME', 'WATCH_MODULE', 'WARM_MODULES']
@@ -113,7 +114,7 @@ def spawn_node(args, log, env, fork=False, pipe_stderr=False):
         The process.
 
     """
-    proc = _spawn_warm(args, log, env, pipe_stderr) if fork else None
+    proc = _spawn_warm([(args, log, pipe_stderr)], env)[0] if fork else None
     if proc is None:
         proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
                                 stderr=subprocess.PIPE if pipe_stderr else subprocess.STDOUT,
@@ -121,28 +122,54 @@ def spawn_node(args, log, env, fork=False, pipe_stderr=False):
     return proc
 
 
-def _spawn_warm(args, log, env, pipe_stderr):
+def spawn_nodes(nodes, env, fork=False):
     """
-    Start the node of ``args`` (a :func:`node_command`) as a fork of the warm server.
+    Start node processes in order, as :func:`spawn_node` does; forked ones all at once.
 
-    Returns ``None`` where :mod:`.warm` cannot fork it: then a plain spawn.
+    Parameters
+    ----------
+    nodes : sequence of (list of str, file, bool)
+        ``(args, log, pipe_stderr)`` of each node.
+    env : mapping
+        Their environment.
+    fork : bool, optional
+        Fork them from the warm server, whose replies then overlap (:func:`.warm.spawn_many`);
+        a node it cannot fork starts as a plain process.
+
+    Returns
+    -------
+    list
+        The processes, in the order of ``nodes``.
+
+    """
+    procs = _spawn_warm(nodes, env) if fork else [None] * len(nodes)
+    return [proc if proc is not None else spawn_node(args, log, env, pipe_stderr=pipe)
+            for proc, (args, log, pipe) in zip(procs, nodes)]
+
+
+def _spawn_warm(nodes, env):
+    """
+    Start the nodes ``(args, log, pipe_stderr)`` (:func:`node_command`) as forks of the server.
+
+    ``None`` for each node :mod:`.warm` cannot fork: then a plain spawn.
     """
     from . import warm
-    read = write = None
-    if pipe_stderr:
-        read, write = os.pipe()
+    pipes = [os.pipe() if pipe else (None, None) for _args, _log, pipe in nodes]
     try:
-        proc = warm.spawn(args[2], args[2:], env, os.getcwd(), log.fileno(), write,
-                          modules=WARM_MODULES)
+        procs = warm.spawn_many([(args[2], args[2:], env, os.getcwd(), log.fileno(), write)
+                                 for (args, log, _pipe), (_read, write) in zip(nodes, pipes)],
+                                modules=WARM_MODULES)
     finally:
-        if write is not None:
-            os.close(write)
-    if proc is None:
+        for _read, write in pipes:
+            if write is not None:
+                os.close(write)
+    for proc, (read, _write) in zip(procs, pipes):
         if read is not None:
-            os.close(read)
-    elif read is not None:
-        proc.stderr = os.fdopen(read, 'rb')
-    return proc
+            if proc is None:
+                os.close(read)
+            else:
+                proc.stderr = os.fdopen(read, 'rb')
+    return procs
 
 
 def external_player_command(config, domain_id, run_id, player):

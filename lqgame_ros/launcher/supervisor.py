@@ -33,7 +33,7 @@ from .config import RunConfig
 from .domain import lease_domain
 from .processes import (CONTAINER_NAME, NODE_MODULES, WARM_MODULES, external_player_command,
                         node_command, node_env, node_error, node_error_line, node_specs,
-                        signal_group, spawn_node, write_container_spec, write_run_files)
+                        signal_group, spawn_nodes, write_container_spec, write_run_files)
 from .result import assemble_result, read_summary
 
 __all__ = ['Launch', 'run', 'RunInterrupted', 'GRACE_S', 'node_command', 'node_error',
@@ -108,6 +108,7 @@ class Launch:
         self.result_file = None
         self.env = None
         self._strategy = None
+        self._analytic = None    # (horizons, AnalyticCosts), computed while the nodes start
         self._cond = threading.Condition()
         self._threads = []
         self._lease = None
@@ -157,13 +158,15 @@ class Launch:
             name = CONTAINER_NAME
         return os.path.join(self.log_dir, f'{name}.log')
 
-    def _spawn(self, name, node, params, pipe_stderr=False):
-        log = open(self._log_path(name), 'ab')  # O_APPEND: shared with _read_plant
-        self._log_files.append(log)
-        proc = spawn_node(node_command(node, name, params), log, self.env,
-                          fork=self.config.spawn == 'fork', pipe_stderr=pipe_stderr)
-        self.procs[name] = proc
-        return proc
+    def _spawn_all(self, jobs):
+        """Start the nodes ``(name, kind, params, pipe_stderr)`` in order; their processes."""
+        logs = [open(self._log_path(job[0]), 'ab') for job in jobs]  # O_APPEND (_read_plant)
+        self._log_files += logs
+        procs = spawn_nodes([(node_command(kind, name, params), log, pipe) for
+                             (name, kind, params, pipe), log in zip(jobs, logs)], self.env,
+                            fork=self.config.spawn == 'fork')
+        self.procs.update((job[0], proc) for job, proc in zip(jobs, procs))
+        return procs
 
     def _check(self):
         """
@@ -208,7 +211,8 @@ class Launch:
         self._check()
         if cfg.spawn == 'fork':  # the fork server's imports overlap the set-up (none if refused)
             from .warm import prestart
-            prestart(WARM_MODULES)
+            if prestart(WARM_MODULES):
+                self._prepare_result()  # while the server imports, on the other core
         try:
             self._lease = self._lease_domain()
             self._domain_id = self._lease.domain_id
@@ -226,12 +230,11 @@ class Launch:
                 self._start_watcher(cfg)
             nodes = node_specs(cfg, self.run_id, self.result_file)
             if cfg.compose:
-                proc = self._spawn(wire.PLANT_NODE, 'container', self._container_spec(nodes),
-                                   pipe_stderr=True)
+                proc = self._spawn_all([(wire.PLANT_NODE, 'container',
+                                         self._container_spec(nodes), True)])[-1]
             else:
-                for kind, name, params in nodes[:-1]:
-                    self._spawn(name, kind, params)
-                proc = self._spawn(wire.PLANT_NODE, 'plant', nodes[-1][2], pipe_stderr=True)
+                proc = self._spawn_all([(name, kind, params, kind == 'plant')
+                                        for kind, name, params in nodes])[-1]
             if cfg.progress and sys.stdout.isatty() and sys.stderr.isatty():
                 from tqdm import tqdm
                 self._bar = tqdm(total=cfg.stages, unit='stage', desc=cfg.game.name, leave=False)
@@ -257,7 +260,7 @@ class Launch:
                   'players': ','.join(cfg.game.names)}
         if cfg.key_file:
             params['key_file'] = cfg.key_file
-        self._spawn(WATCH_NODE, 'watch', params)
+        self._spawn_all([(WATCH_NODE, 'watch', params, False)])
 
     def _container_spec(self, nodes):
         """
@@ -391,6 +394,7 @@ class Launch:
         """
         timeout = self.config.timeout if timeout is None else timeout
         plant = self.procs[wire.PLANT_NODE]
+        self._prepare_result()
         end = None if timeout is None else time.monotonic() + timeout
         errors = []
         try:
@@ -490,11 +494,26 @@ class Launch:
 
         :class:`~lqgame_ros.core.analytic.AnalyticCosts`.
         """
+        if self._analytic is not None and self._analytic[0] == horizons:
+            return self._analytic[1]
         from ..core.analytic import analytic_costs
         game = self.config.game
         same = self._strategy is not None and dict(zip(game.names,
                                                        self._strategy.horizons)) == horizons
         return analytic_costs(game, horizons, strategy=self._strategy if same else None)
+
+    def _prepare_result(self):
+        """
+        Compute ahead what the result needs: the checked profile's exact costs, the imports.
+
+        Done while the nodes (or the fork server) start, so that the end of the run waits
+        for neither; the result uses them if the players played the profile checked.
+        """
+        if self._strategy is not None and self._analytic is None:
+            horizons = dict(zip(self.config.game.names, self._strategy.horizons))
+            self._analytic = (horizons, self.analytic(horizons))
+        if self.config.record:
+            from ..protocol import evaluate  # noqa: F401 (imported now, used at the end)
 
     def __enter__(self):
         if not self._begun:

@@ -38,7 +38,8 @@ import sys
 import threading
 import traceback
 
-__all__ = ['ForkedProcess', 'spawn', 'prestart', 'available', 'shutdown', 'SERVER_MODULE']
+__all__ = ['ForkedProcess', 'spawn', 'spawn_many', 'prestart', 'available', 'shutdown',
+           'SERVER_MODULE']
 
 SERVER_MODULE = 'lqgame_ros.launcher.warm'
 PARENT_ENV = 'LQGAME_PARENT_PID'  # the node's PR_SET_PDEATHSIG parent (runtime.common)
@@ -170,12 +171,28 @@ class _Server:
 
     def spawn(self, module, argv, env, cwd, stdout, stderr):
         """Fork ``module``'s ``main(argv)``; return its :class:`ForkedProcess`."""
+        return self.collect(self.request(module, argv, env, cwd, stdout, stderr), argv)
+
+    def request(self, module, argv, env, cwd, stdout, stderr):
+        """Ask for a fork of ``module``'s ``main(argv)``; return the id :meth:`collect` takes."""
         with self.cond:
             rid = self.next_id = self.next_id + 1
         req = {'id': rid, 'module': module, 'argv': argv, 'env': env, 'cwd': cwd}
         fds = [stdout] + ([] if stderr is None else [stderr])
         with self.send_lock:
             socket.send_fds(self.sock, [json.dumps(req).encode()], fds)
+        return rid
+
+    def collect(self, rid, argv):
+        """
+        Wait for the reply to request ``rid``; return its :class:`ForkedProcess`.
+
+        Raises
+        ------
+        OSError
+            The server could not fork it, or is gone.
+
+        """
         with self.cond:
             self.cond.wait_for(lambda: rid in self.replies or not self.alive)
             reply = self.replies.pop(rid, None)
@@ -238,10 +255,58 @@ def _get_server(modules):
 
 
 def prestart(modules):
-    """Start the server in the background (its imports overlap the caller's work); idempotent."""
+    """
+    Start the server in the background (its imports overlap the caller's work); idempotent.
+
+    Returns
+    -------
+    bool
+        True if a server is starting now (False: it is up already, or cannot be used).
+
+    """
     if available() and _server is None and _broken is None:
         threading.Thread(target=_get_server, args=(modules,), name='lqgame-warm-start',
                          daemon=True).start()
+        return True
+    return False
+
+
+def spawn_many(requests, modules=()):
+    """
+    Start several nodes as forks of the warm server, their requests sent at once.
+
+    The server forks each as its request arrives and answers once that node leads its own
+    session, so the nodes' starts overlap instead of following one another.
+
+    Parameters
+    ----------
+    requests : sequence of tuple
+        ``(module, argv, env, cwd, stdout, stderr)`` each, as :func:`spawn` takes them.
+    modules : sequence of str
+        What the server imports when it starts.
+
+    Returns
+    -------
+    list
+        A :class:`ForkedProcess` or ``None`` (start that one as a plain process) per request.
+
+    """
+    server = _get_server(modules) if available() else None
+    if server is None:
+        return [None] * len(requests)
+    rids = []
+    for req in requests:
+        try:
+            rids.append(server.request(*req))
+        except OSError:
+            rids.append(None)
+    out = []
+    for rid, req in zip(rids, requests):
+        try:
+            out.append(None if rid is None else server.collect(rid, req[1]))
+        except OSError:
+            out.append(None)
+    return out
 
 
 def spawn(module, argv, env, cwd, stdout, stderr=None, modules=()):
@@ -395,14 +460,17 @@ def serve(fd, modules):
     me = os.getpid()
     sel = selectors.DefaultSelector()
     sel.register(sock, selectors.EVENT_READ, None)
-    pidfds = {}  # pidfd -> pid
+    owned = {}  # fd -> ('exit', pid): a node's pidfd, or ('started', id, pid): its setsid pipe
     while True:
         for key, _ in sel.select():
             if key.data is not None:
-                pid = key.data
                 sel.unregister(key.fd)
                 os.close(key.fd)
-                del pidfds[key.fd]
+                del owned[key.fd]
+                if key.data[0] == 'started':  # EOF: the node leads its session (or died)
+                    _started(sock, sel, owned, *key.data[1:])
+                    continue
+                pid = key.data[1]
                 _, status = os.waitpid(pid, 0)
                 _send(sock, {'exit': pid, 'code': os.waitstatus_to_exitcode(status)})
                 continue
@@ -423,20 +491,30 @@ def serve(fd, modules):
                 pid = os.fork()
                 if pid == 0:
                     os.close(wait_r)
-                    _child(req, fds, [sock.fileno(), sel.fileno(), *pidfds], me, wait_w)
+                    _child(req, fds, [sock.fileno(), sel.fileno(), *owned], me, wait_w)
                 os.close(wait_w)
-                os.read(wait_r, 1)  # EOF: the child called setsid (or died)
-                os.close(wait_r)
-                pidfd = os.pidfd_open(pid)
             except OSError as err:
                 _send(sock, {'id': req['id'], 'error': f'{type(err).__name__}: {err}'})
                 continue
             finally:
                 for f in fds:
                     os.close(f)
-            pidfds[pidfd] = pid
-            sel.register(pidfd, selectors.EVENT_READ, pid)
-            _send(sock, {'id': req['id'], 'pid': pid})
+            # answered once the child has called setsid (EOF on wait_r): meanwhile the next
+            # request is forked
+            owned[wait_r] = ('started', req['id'], pid)
+            sel.register(wait_r, selectors.EVENT_READ, owned[wait_r])
+
+
+def _started(sock, sel, owned, rid, pid):
+    """Answer request ``rid``: its node ``pid`` leads its own session; watch for its exit."""
+    try:
+        pidfd = os.pidfd_open(pid)
+    except OSError as err:
+        _send(sock, {'id': rid, 'error': f'{type(err).__name__}: {err}'})
+        return
+    owned[pidfd] = ('exit', pid)
+    sel.register(pidfd, selectors.EVENT_READ, owned[pidfd])
+    _send(sock, {'id': rid, 'pid': pid})
 
 
 if __name__ == '__main__':
