@@ -27,6 +27,7 @@ the node as a plain process (``lqgame run --spawn plain`` always does).
 
 import atexit
 import importlib
+import inspect
 import json
 import os
 import select
@@ -397,6 +398,11 @@ def _preload(modules):
             type(cls).__import_type_support__()
     except ImportError:
         pass
+    # rclpy's logger finds the caller of every log call with inspect.getframeinfo, and the first
+    # such call in a process maps every module of sys.modules to its file (a realpath each):
+    # a third of a forked node's CPU (0.26 -> 0.17 s a node, paper example, 60 stages). Done
+    # once here, every node inherits the map (later imports are added to it as they come).
+    inspect.getframeinfo(sys._getframe())
 
 
 def _child(req, fds, owned, server_pid, started):
