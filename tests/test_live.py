@@ -519,3 +519,37 @@ def test_held_messages_reach_the_sdk_in_order_and_in_bursts_of_the_limit():
     assert sent[-2][0] == b'{"k":1}'
     server.log(wire.STATE_TOPIC, b'b', 40)  # released: at once again
     assert sent[-1] == (b'b', 40)
+
+
+def test_a_topics_messages_served_together_are_served_as_one_by_one(game):
+    """take_many (the watcher's tick) logs what take logs: bytes, times, costs, refusals."""
+    msgs, _ = _run_messages(game, 'r1', None, S=12)
+    bad = VectorCodec(wire.STATE_TOPIC, 'plant', 'r1', labels('state', game.n + 1))
+    other = VectorCodec(wire.OUTPUT_TOPIC, 'plant', 'r0', labels('output', game.p))
+    msgs.insert(-4, (wire.STATE_TOPIC, bad.encode(13, np.zeros(game.n + 1))))  # refused
+    msgs.insert(-4, (wire.OUTPUT_TOPIC, other.encode(3, np.zeros(game.p))))  # another run's
+    msgs.insert(-4, (wire.STATE_TOPIC, b'\x00\x01\x00\x00'))  # malformed
+    one, many = FakeServer(), FakeServer()
+    views = RunView(one), RunView(many)
+    now = 1_000_000
+    for k in range(0, len(msgs), 7):  # the watcher's ticks: JSON topics first, then streams
+        if k == 7:
+            for view in views:
+                view.clock.start(10.0)  # from stage 2 on paced: each stage's time from its rate
+        tick = msgs[k:k + 7]
+        topics = sorted({t for t, _ in tick},
+                        key=lambda t: (wire.is_vector_topic(t), t != wire.GAME_TOPIC))
+        for topic in topics:
+            items = [(d, now + j) for j, (t, d) in enumerate(tick) if t == topic]
+            for data, when in items:
+                views[0].take(topic, data, when)
+            views[1].take_many(topic, items)
+        for view in views:
+            view.flush()
+        now += 10_000
+    assert one.logged == many.logged and len(one.of(COST_TOPIC)) == 12
+    assert views[0].seen == views[1].seen == {t: 12 for t in views[0].streams}
+    assert views[0].rejections.total == 3
+    assert views[0].rejections.counts == views[1].rejections.counts
+    times = [when for t, _, when in one.logged if t == wire.STATE_TOPIC]
+    assert times[2] - times[1] == 100_000_000  # paced: 0.1 s a stage

@@ -133,6 +133,45 @@ class RunView:
         elif topic in ROS_TOPICS_JSON:
             self._json_topic(topic, data, now)
 
+    def take_many(self, topic, items):
+        """
+        Serve the messages ``[(data, now_ns), ...]`` of ``topic``, in order.
+
+        As :meth:`take` each, with a stream's well-formed messages on a short path.
+        """
+        stream = self.streams.get(topic)
+        if stream is None or not wire.is_vector_topic(topic):
+            for data, now in items:
+                self.take(topic, data, now)
+            return
+        accept, log, tracker = stream.accept, self.server.log, self.tracker
+        paced = self.stage_times and self.clock.rate > 0
+        output = tracker is not None and topic == wire.OUTPUT_TOPIC
+        player = (topic[len(wire.CONTROL_PREFIX):]
+                  if tracker is not None and topic.startswith(wire.CONTROL_PREFIX) else None)
+        last = self.seen.get(topic, 0)
+        for data, now in items:
+            if now is None:
+                now = time.time_ns()
+            hit = accept(data)
+            if hit is None:  # the long path names what is wrong, or accepts another encoding
+                self.seen[topic] = last
+                self._vector(topic, data, now)
+                last = self.seen.get(topic, 0)
+                continue
+            t, values = hit
+            when = self.clock.time(t, now) if paced else now
+            log(topic, data, when)
+            if t > last:
+                last = t
+            if output:
+                tracker.output(t, values)
+                self.times[t] = when
+            elif player is not None:
+                tracker.control(player, t, values)
+        if last:
+            self.seen[topic] = last
+
     def _event(self, level, text, kind, now, stage=None):
         self.server.log_json(
             EVENTS_TOPIC, log_message(level, text, now, kind, stage, self.run_id), now

@@ -161,8 +161,9 @@ class WatchNode(LqgameNode):
         """Serve what every subscription holds, in the order they were made (JSON topics first)."""
         view = self.view
         for topic, sub in list(self.subs.items()):
-            for data, info in sub.take(TAKE_MAX):
-                view.take(topic, data, info.get('received_timestamp') or None)
+            got = sub.take(TAKE_MAX)
+            if got:
+                view.take_many(topic, [(d, i.get('received_timestamp') or None) for d, i in got])
             if view.game is not None and view.game is not self.game:
                 self._new_game()
 
