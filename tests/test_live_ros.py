@@ -506,7 +506,9 @@ def test_a_client_that_never_reads_does_not_hold_up_the_run(tmp_path):
     from lqgame_ros.core import FiniteHorizonStrategy, simulate
     from lqgame_ros.gamefile import load_game
 
-    port, stages = free_port(), 3000
+    from lqgame_ros.live.server import BACKLOG
+
+    port, stages = free_port(), BACKLOG // 5 + 800  # more stage messages than its backlog
     client = Client(port, tmp_path / 'client.jsonl', '--stall')
     try:
         run = subprocess.run(

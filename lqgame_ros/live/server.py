@@ -26,7 +26,7 @@ from .channels import COST_SCHEMA, COST_TOPIC, EVENTS_SCHEMA, EVENTS_TOPIC
 
 __all__ = ['LiveServer', 'BACKLOG']
 
-BACKLOG = 4096  # messages queued per client before its oldest are dropped
+BACKLOG = 16384  # messages queued per client before its oldest are dropped
 SETTLE_S = 1.0  # a client subscribes to its topics in one burst: this long without a new one
 
 
