@@ -14,7 +14,14 @@ A reliable writer with samples not yet acknowledged sends a heartbeat every
 heartbeat. With 100 ms a plant knows within about 0.1 s that players that
 stay after a run (``exit_on_done:=false``) have every status event and state
 of it (``Publisher.wait_for_all_acked``), and leaves then instead of after
-its 1 s bound; a writer whose samples are all acknowledged sends none. QoS
+its 1 s bound; a writer whose samples are all acknowledged sends none.
+
+A participant announces itself a few times when it starts and then every
+``leaseAnnouncement`` (Fast DDS's default: 3 s); one started earlier (a
+player kept between runs, ``reuse_players``) is found by a new one only at
+its next announcement, so with the default a kept player's next run waited
+2-2.5 s for its recorder and plant to see it. With 0.5 s that wait is at
+most half a second, for a few hundred bytes a second per participant. QoS
 (history, depth, reliability, durability) still comes from the nodes; nothing
 here changes what is delivered.
 
@@ -32,6 +39,15 @@ FASTDDS_PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'  # Fast DDS 2.x (Jazzy) r
 FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 <!-- written by lqgame_ros.launcher for the nodes of one run -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="lqgame_participant" is_default_profile="true">
+    <rtps>
+      <builtin>
+        <discovery_config>
+          <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
+        </discovery_config>
+      </builtin>
+    </rtps>
+  </participant>
   <data_writer profile_name="lqgame_writer" is_default_profile="true">
     <times>
       <nackSupressionDuration><sec>0</sec><nanosec>10000000</nanosec></nackSupressionDuration>
