@@ -42,7 +42,7 @@ from ..runtime.common import (
     HELLO_QOS,
     LATCHED_QOS,
     STATUS_QOS,
-    STREAM_QOS,
+    qos_profile,
     LqgameNode,
     Param,
     ParameterError,
@@ -59,6 +59,10 @@ __all__ = ['WatchNode', 'main', 'PARAMETERS', 'WATCH_NODE']
 UNMATCHED_WAIT_S = 2.0  # a run already playing whose control never matches: read the state anyway
 POLL_S = 0.02  # the timer: take every subscription's messages, serve them, cost the stages
 TAKE_MAX = 4096  # messages taken from one subscription in one tick (the rest: the next tick)
+# The streams as the run's nodes read them, but a deeper history: a watcher the run keeps off
+# the CPU takes its messages later, not fewer (memory only as it fills).
+WATCH_DEPTH = 10000
+STREAM_QOS = qos_profile(dict(wire.QOS['stream'], depth=WATCH_DEPTH))
 RELEASE_MAX = 512  # messages handed to the SDK in one tick (25,600 a second; server.BACKLOG)
 
 PARAMETERS = (
