@@ -104,7 +104,7 @@ def bench_experiments(rows, runs=8, jobs=(1, 2, 3), stages=60, reuse=(False, Tru
                 f'{"players kept" if keep else "fresh players"}, spawn {spawn}')
         note = (f'{rpm:.1f} clean recorded runs/min (goal {GOAL_PER_MINUTE:.0f}; {fig["ok"]} of '
                 f'{fig["runs"]} ok, {fig["wall_s"]:.2f} s wall per run, {j} at once on separate '
-                f'domains; nodes {how}{" (kept players: plain)" if keep else ""}; load average '
+                f'domains; nodes {how}{" (kept players too)" if keep else ""}; load average '
                 f'{load:.1f})' + (f'; errors: {fig["errors"]}' if fig['errors'] else ''))
         rows.append(dict(section='8 experiment throughput', case=case, ours_us=60e6 / rpm,
                          reference_us=60e6 / GOAL_PER_MINUTE, ratio=GOAL_PER_MINUTE / rpm,
