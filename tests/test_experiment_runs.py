@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
-from runtime_helpers import PAPER, rel_close
+from runtime_helpers import PAPER, read_rosbags, rel_close
 
 from lqgame_ros import cli
 from lqgame_ros.core import Disturbance, FiniteHorizonStrategy, nash_gap, simulate, simulate_noisy
@@ -167,3 +167,8 @@ def test_kept_players_serve_authenticated_runs(tmp_path, capsys):
             assert rel_close(row['costs'][name], truth[i], 1e-9), (row['seed'], name)
         info = evaluate(row['record'])
         assert info.stages == STAGES and info.authenticated, row['record']
+        # kept players say they stay (the plant and the recorder do not wait for them to leave)
+        _conns, msgs = read_rosbags(row['record'])
+        hellos = {(h['player'], h.get('node'), h.get('stays')) for h in
+                  (json.loads(m.data) for topic, _t, m in msgs if topic == '/lqgame/hello')}
+        assert hellos == {('p1', 'lqgame_player_p1', True), ('p2', 'lqgame_player_p2', True)}
