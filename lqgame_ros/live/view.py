@@ -85,6 +85,7 @@ class RunView:
         self.done = None
         self.seen = {}
         self.times = {}          # stage -> its output's time, until its cost is served
+        self.hellos = {}         # player -> its last hello of the run
 
     @property
     def run_id(self):
@@ -201,19 +202,26 @@ class RunView:
             return
         if self.run_id is None:
             if len(self.pending) < PENDING_MAX:
-                self.pending.append((topic, data, obj['run_id'], now))
+                self.pending.append((topic, data, obj, now))
             return
         if obj['run_id'] != self.run_id:
             self._reject(
                 topic, 'run', f'run {str(obj["run_id"])[:40]}, serving {self.run_id}', now
             )
             return
+        self._hello(topic, obj)
         self.server.log(topic, data, now)
+
+    def _hello(self, topic, obj):
+        if topic == wire.HELLO_TOPIC and isinstance(obj.get('player'), str):
+            self.hellos[obj['player']] = obj
 
     def _serve_pending(self):
         pending, self.pending = self.pending, []
-        for topic, data, run, when in pending:
+        for topic, data, obj, when in pending:
+            run = obj['run_id']
             if run == self.run_id:
+                self._hello(topic, obj)
                 self.server.log(topic, data, when)
             else:
                 self._reject(topic, 'run', f'run {str(run)[:40]}, serving {self.run_id}', when)

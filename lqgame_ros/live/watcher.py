@@ -19,21 +19,22 @@ waits for this node's state subscription (its ``wait_for_readers``
 parameter) starts after the watcher can see every stream, and a client
 connected by then sees stage 1.
 
-Cheap beside the run: no subscription is in the executor. The node's one
-timer takes what every subscription holds (the JSON topics first, so a
-stage's ``start`` is seen before its vectors), every :data:`POLL_S`, and
-hands the tick's messages to the SDK together (:meth:`LiveServer.hold`):
-no wake-up per message in this process. Every thread of the process runs
-at a raised nice value (``nice``), so when the CPU is short the run's nodes
-go first and the watcher catches up from its readers' histories.
+Cheap beside the run: a message's callback only queues it (its receive
+time with it: an observer takes what arrives at once, as a writer that
+leaves at the run's end may take its last samples along); the node's one
+timer serves the queue every :data:`POLL_S` (a topic's messages on one short
+path, the JSON topics in their place among them) and hands the tick's
+messages to the SDK together (:meth:`LiveServer.hold`): no SDK wake-up per
+message. Its work (this node's thread and the SDK's) runs at a raised nice
+value (``nice``), so when the CPU is short the run's nodes go first; DDS's
+receiving keeps the run's priority (:func:`lower_priority`).
 """
 
 import os
 import sys
 import time
+from functools import partial
 
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-from rclpy.type_support import check_is_valid_msg_type
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
@@ -57,8 +58,7 @@ from .view import RunView
 __all__ = ['WatchNode', 'main', 'PARAMETERS', 'WATCH_NODE']
 
 UNMATCHED_WAIT_S = 2.0  # a run already playing whose control never matches: read the state anyway
-POLL_S = 0.02  # the timer: take every subscription's messages, serve them, cost the stages
-TAKE_MAX = 4096  # messages taken from one subscription in one tick (the rest: the next tick)
+POLL_S = 0.02  # the timer: serve the queued messages, cost the stages
 # The streams as the run's nodes read them, but a deeper history: a watcher the run keeps off
 # the CPU takes its messages later, not fewer (memory only as it fills).
 WATCH_DEPTH = 10000
@@ -78,8 +78,8 @@ PARAMETERS = (
     Param('players', '', "the run's players, comma separated (known: the server listens at once)"),
     Param('client_wait_s', 10.0, 'wait this long at most for a client before the run may start '
           '(s; 0: none)', kind='double'),
-    Param('nice', 10, "raise the nice value of the process (every thread) by this much: the run "
-          'gets the CPU first (0: not)'),
+    Param('nice', 10, "raise the nice value of the watcher's work (its node's and the SDK's "
+          "threads, not DDS's) by this much: the run gets the CPU first (0: not)"),
     Param('linger_s', 0.5, 'after the run: serve this long before closing, for the clients to '
           'take the last messages (s)', kind='double'),
 )
@@ -111,6 +111,7 @@ class WatchNode(LqgameNode):
         )
         self.address = f'ws://{p.host}:{p.port}'
         self.subs = {}
+        self.inbox = []   # (topic, CDR bytes, receive time) as the callbacks queued them
         self.game = None
         self.since = None
         self.done_deadline = self.close_at = None
@@ -152,24 +153,41 @@ class WatchNode(LqgameNode):
         return True
 
     def _lower_priority(self):
-        """Lower every thread of the process to ``self.nice`` (DDS's and the SDK's too)."""
+        """Lower the node's and the SDK's threads to ``self.nice`` (:func:`lower_priority`)."""
         if self.nice is not None and not lower_priority(self.nice):
             self.get_logger().warn(f"could not lower the watcher's priority (nice {self.nice})")
             self.nice = None
 
     def _sub(self, topic, cls, qos):
         if topic not in self.subs:
-            self.subs[topic] = PolledSubscription(self, topic, cls, qos)
+            self.subs[topic] = self.create_subscription(
+                cls, topic, partial(self._queue, topic), qos, raw=True
+            )
+
+    def _queue(self, topic, data):
+        self.inbox.append((topic, data, time.time_ns()))
 
     def _poll(self):
-        """Serve what every subscription holds, in the order they were made (JSON topics first)."""
-        view = self.view
-        for topic, sub in list(self.subs.items()):
-            got = sub.take(TAKE_MAX)
-            if got:
-                view.take_many(topic, [(d, i.get('received_timestamp') or None) for d, i in got])
+        """
+        Serve the queued messages: a topic's stream messages together, the others in order.
+
+        The JSON topics keep their place among the streams (a ``start`` before its
+        stages, a next run's after the last one's).
+        """
+        inbox, self.inbox = self.inbox, []
+        view, streams = self.view, {}
+        for topic, data, now in inbox:
+            if wire.is_vector_topic(topic):
+                streams.setdefault(topic, []).append((data, now))
+                continue
+            for t, items in streams.items():
+                view.take_many(t, items)
+            streams = {}
+            view.take(topic, data, now)
             if view.game is not None and view.game is not self.game:
                 self._new_game()
+        for t, items in streams.items():
+            view.take_many(t, items)
 
     def _new_game(self):
         """Listen, and subscribe to the players' controls, once the run's game is known."""
@@ -193,16 +211,35 @@ class WatchNode(LqgameNode):
             self._sub(wire.DISTURBANCE_TOPIC, JointState, STREAM_QOS)
         if wire.STATE_TOPIC in self.subs:
             return
-        late = time.monotonic() - self.since > UNMATCHED_WAIT_S and view.tracker is not None
+        waited = time.monotonic() - self.since > UNMATCHED_WAIT_S
         controls = [self.subs[wire.control_topic(n)] for n in view.players]
+        matched = all(sub.get_publisher_count() >= 1 for sub in controls)
         if (
-            not (late or all(sub.get_publisher_count() >= 1 for sub in controls))
+            not (waited and view.tracker is not None or matched and (waited or self._counted()))
             or not self._client_here()
         ):
             return
         self._sub(wire.OUTPUT_TOPIC, JointState, STREAM_QOS)
         self._sub(wire.STATE_TOPIC, JointState, STREAM_QOS)
-        self._lower_priority()  # any thread DDS started for them
+
+    def _counted(self):
+        """
+        Return True once every player's hello counts this node among its control's readers.
+
+        This node's control subscriptions matching a player's publisher do not mean
+        the publisher has matched them (discovery goes both ways, each in its own
+        time): a control published between the two is not sent here. A player says
+        again how many readers its control has when more match before stage 1; the
+        plant's ``waiting`` event says how many it asked for (itself, a recorder).
+        """
+        view = self.view
+        asked = (view.binding.event or {}).get('control_subscribers')
+        if not isinstance(asked, int):
+            return True
+        return all(
+            isinstance(h := view.hellos.get(n, {}).get('control_subscribers'), int) and h > asked
+            for n in view.players
+        )
 
     def _client_here(self):
         """Return True once a client subscribes to the state, or ``client_wait_s`` has passed."""
@@ -257,66 +294,19 @@ class WatchNode(LqgameNode):
         if self.view.rejections.total:
             self.get_logger().warn(f'not served: {self.view.rejections.text()}')
         self.server.stop()
-        for sub in self.subs.values():
-            sub.destroy()
-        self.subs = {}
-
-
-class PolledSubscription:
-    """
-    A raw subscription of a node that no executor sees: its owner takes its messages.
-
-    The executor would wake for every message; the watcher takes a tick's
-    messages at once (rclpy's own ``take_message``, as its executors call it).
-    It is in the ROS graph like any subscription (a plant's ``wait_for_readers``
-    sees it).
-
-    Parameters
-    ----------
-    node : rclpy.node.Node
-    topic : str
-    msg_type : type
-        The message class (its type support is loaded).
-    qos : rclpy.qos.QoSProfile
-
-    """
-
-    def __init__(self, node, topic, msg_type, qos):
-        check_is_valid_msg_type(msg_type)
-        self.msg_type = msg_type
-        with node.handle:
-            self.handle = _rclpy.Subscription(
-                node.handle, msg_type, topic, qos.get_c_qos_profile()
-            )
-
-    def take(self, limit):
-        """Return up to ``limit`` messages held, ``[(cdr_bytes, message_info), ...]``."""
-        out = []
-        with self.handle:
-            while len(out) < limit:
-                got = self.handle.take_message(self.msg_type, True)
-                if got is None:
-                    break
-                out.append(got)
-        return out
-
-    def get_publisher_count(self):
-        """Return the number of publishers matched."""
-        with self.handle:
-            return self.handle.get_publisher_count()
-
-    def destroy(self):
-        """Destroy the subscription (once nothing uses it)."""
-        self.handle.destroy_when_not_in_use()
 
 
 def lower_priority(nice):
     """
-    Give every thread of this process a nice value of at least ``nice``; False if not allowed.
+    Give the threads of this process a nice value of at least ``nice``; False if not allowed.
 
-    Linux keeps a nice value per thread (``os.nice`` changes the caller's only),
-    and the DDS and SDK threads do the watcher's receiving and sending.
-    Elsewhere, the calling thread only.
+    Linux keeps a nice value per thread (``os.nice`` changes the caller's only):
+    this lowers the node's thread and the SDK's sending threads, not DDS's
+    (named ``dds.*``). DDS's receiving must keep up with the run: a sample a
+    writer's process left behind in shared memory as it exited, not yet taken
+    by a receiving thread kept off the CPU, can be lost (a player's last
+    controls were, as the player left at the run's end). Elsewhere, the
+    calling thread only.
     """
     try:
         tids = [int(t) for t in os.listdir('/proc/self/task')]
@@ -328,10 +318,12 @@ def lower_priority(nice):
             return True
         for tid in tids:
             try:
-                now = os.getpriority(os.PRIO_PROCESS, tid)
-                if now < nice:
+                with open(f'/proc/self/task/{tid}/comm') as fh:
+                    if fh.read().startswith('dds.'):
+                        continue
+                if os.getpriority(os.PRIO_PROCESS, tid) < nice:
                     os.setpriority(os.PRIO_PROCESS, tid, nice)
-            except ProcessLookupError:
+            except (ProcessLookupError, FileNotFoundError):
                 continue  # a thread that ended meanwhile
     except OSError:
         return False
