@@ -308,6 +308,50 @@ class ExpectedControls:
         return K @ np.asarray(x, dtype=float) + L
 
 
+class AsPlayed:
+    """
+    A strategy with the plant's applied controls at its faulted stages (``hold`` or ``zero``).
+
+    ``controls(x, t)`` is ``strategy.controls(x, t)`` except the rows of each
+    player with a fault at stage t, which are that fault's ``applied``
+    controls: simulated, the run a plant played when a player was late or
+    missing (a late player on a loaded machine, held), stage for stage.
+    """
+
+    def __init__(self, game, strategy, faults):
+        self.game, self.strategy = game, strategy
+        self.applied = {}
+        for fault in faults:
+            self.applied.setdefault(fault['stage'], []).append(
+                (game.slices[game.index(fault['player'])], fault['applied']))
+
+    def controls(self, x, t):
+        u = np.array(self.strategy.controls(x, t), dtype=float)
+        for rows, value in self.applied.get(t, ()):
+            u[rows] = value
+        return u
+
+
+def played_costs(game, horizons, stages, faults=(), disturbances=None):
+    """
+    Return ``{player: discounted cost}`` of the horizons' profile played with ``faults``.
+
+    ``disturbances`` (shape (stages, n)): the process noise w_1..w_S of a noisy run.
+    """
+    from lqgame_ros.core import FiniteHorizonStrategy
+    from lqgame_ros.core.closedloop import stage_costs
+    game = game.with_horizons(horizons)
+    played = AsPlayed(game, FiniteHorizonStrategy(game, horizons), faults)
+    w = np.zeros((stages, game.n)) if disturbances is None else np.asarray(disturbances)
+    x, cost, disc = game.require_x0(None), np.zeros(game.N), np.ones(game.N)
+    for t in range(1, stages + 1):
+        u = played.controls(x, t)
+        cost += disc * stage_costs(game, x, u, t)
+        disc = disc * game.delta
+        x = game.A @ x + game.B @ u + w[t - 1]
+    return dict(zip(game.names, map(float, cost)))
+
+
 def check_recorded_run(bag, game, horizons, stages):
     """
     Return the assertions every recorded run must pass.

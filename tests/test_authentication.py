@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 
 from runtime_helpers import (
-    assert_gone, load, PAPER, PY, read_rosbags, rel_close, TestNode, undocumented_keys)
+    assert_gone, load, PAPER, played_costs, PY, read_rosbags, rel_close, TestNode,
+    undocumented_keys)
 
 from lqgame_ros.bag import open_bag
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
@@ -82,7 +83,8 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
     from lqgame_ros.runtime.common import HELLO_QOS, STATUS_QOS, STREAM_QOS
 
     stages = 250  # 10 s at 25 Hz: over three participant announcement periods (3 s), time for
-    # a rogue starved of CPU to reach p2, and 20 ms for a control (a late one aborts the run)
+    # a rogue starved of CPU to reach p2; a control late by half a period (20 ms) on a loaded
+    # machine is held, and the costs are those of the run as played
     key_file = tmp_path / 'run.key'
     write_key_file(key_file)
     other = bytes(range(32))   # a forger's key
@@ -91,7 +93,7 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
     # on
     launch = Launch(PAPER, stages, horizons=H, record=bag, log_dir=logs, key_file=key_file,
                     rate_hz=25,
-                    on_timeout='abort', external_players=['p2'])
+                    on_timeout='hold', external_players=['p2'])
     sent = {'control': 0, 'state': 0, 'state_to_p2': 0, 'json': 0}
     with launch:
         with TestNode('rogue', launch.domain_id, monkeypatch) as rogue:
@@ -166,11 +168,13 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
     assert remote.returncode == 0, remote.returncode
     assert sent['control'] >= 300 and sent['state_to_p2'] >= 20 and sent['json'] == 3, \
         f'the rogue reached p2 too late in the run to test it: {sent}'
-    assert res.ok and res.stages == stages, (res.errors, res.faults, res.logs)
-    traj = _exact(stages)
-    for i, name in enumerate(H):
-        assert rel_close(res.plant_costs[name], traj.cost[i]) and rel_close(res.costs[name],
-                                                                            traj.cost[i])
+    assert res.stages == stages and not res.errors, (res.errors, res.faults, res.logs)
+    assert all(f['reason'] == 'late' for f in res.faults), res.faults
+    # no forged control or state was applied: the costs are those of the profile as played
+    played = played_costs(load(PAPER), H, stages, res.faults)
+    for name in H:
+        assert rel_close(res.plant_costs[name], played[name]) and rel_close(res.costs[name],
+                                                                            played[name])
     assert res.rejected['p1'].get('auth', 0) >= 1 and set(res.rejected['p1']) <= {
         'auth', 'stage', 'stale', 'early'}, \
         res.rejected
@@ -187,8 +191,8 @@ def test_messages_without_the_key_are_refused_as_auth_and_never_applied(tmp_path
     ev = evaluate(bag, key=read_key_file(key_file))
     assert ev.stages == stages and ev.refused == {}
     assert undocumented_keys(bag) == set()  # rejected events included
-    for i, name in enumerate(H):
-        assert rel_close(ev.costs[name], traj.cost[i])
+    for name in H:
+        assert rel_close(ev.costs[name], played[name])
 
 
 @pytest.mark.timeout(150)

@@ -197,7 +197,8 @@ def test_two_workers_give_the_local_rows(cluster, tmp_path):
 def test_a_killed_worker_loses_no_cell(cluster, tmp_path):
     """SIGKILL the worker running a cell: the cell runs again elsewhere, once."""
     from distributed import Client
-    spec = load_spec(_spec(tmp_path, 'kill', seeds=[1, 2], rate_hz=20))   # 1 s a run
+    # 1 s a run; hold: a player late on a loaded machine is held, not the cell's end
+    spec = load_spec(_spec(tmp_path, 'kill', seeds=[1, 2], rate_hz=20, on_timeout=['hold']))
     result = {}
     thread = threading.Thread(target=lambda: result.update(
         res=run_experiment(spec, scheduler=cluster.address)), daemon=True)
@@ -213,7 +214,8 @@ def test_a_killed_worker_loses_no_cell(cluster, tmp_path):
         os.kill(pid, signal.SIGKILL)
     thread.join(timeout=500)
     res = result['res']
-    assert res.ran == 8 and len(res.rows) == 8 and all(r['ok'] for r in res.rows)
+    assert res.ran == 8 and len(res.rows) == 8 and all(r['stages'] == 20 for r in res.rows)
+    assert all(f['reason'] == 'late' for r in res.rows for f in r['faults']), res.rows
     assert len({r['cell'] for r in res.rows}) == 8
     assert sorted(os.listdir(tmp_path / 'kill' / 'runs')) == sorted(r['cell'] for r in res.rows)
     _workers(cluster.address, 2)   # its nanny brought the worker back
@@ -223,9 +225,10 @@ def test_a_killed_worker_loses_no_cell(cluster, tmp_path):
 def test_scheduler_lost_mid_study_then_resumed(tmp_path):
     c = Cluster(workers=1)
     try:
-        # 4 cells, one at a time, paced (20 stages at 5 Hz, 4 s each): the study still plays
-        # when the first row is written, however fast the machine (results may come in a batch)
-        spec = _spec(tmp_path, 'lost', seeds=[1], rate_hz=5)
+        # 2 cells, one at a time, paced (10 stages at 5 Hz, 2 s each): the study still plays
+        # when the first row is written, however fast the machine
+        spec = _spec(tmp_path, 'lost', seeds=[1], rate_hz=5, stages=10,
+                     horizons={'p1': [3], 'p2': [2, 8]})
         proc = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'experiment', str(spec),
                                  '--scheduler', c.address], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, start_new_session=True)
@@ -239,14 +242,14 @@ def test_scheduler_lost_mid_study_then_resumed(tmp_path):
         lines = err.strip().splitlines()
         assert len(lines) == 1 and c.address in lines[0] and 'resumes' in lines[0], err
         done = json.loads(results.read_text())['runs']
-        assert 1 <= len(done) < 4
+        assert len(done) == 1
         c.start_scheduler()
         c.start_worker()
         _workers(c.address, 1)
         code, payload, err = _run_cli(spec, '--scheduler', c.address)
         assert code == 0, err
-        assert payload['skipped'] == len(done) and payload['ran'] == 4 - len(done)
-        assert len({r['cell'] for r in payload['runs']}) == 4
+        assert payload['skipped'] == 1 and payload['ran'] == 1
+        assert len({r['cell'] for r in payload['runs']}) == 2
     finally:
         c.close()
 

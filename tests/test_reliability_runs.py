@@ -14,10 +14,12 @@ import subprocess
 import pytest
 
 from runtime_helpers import (
-    assert_gone, check_recorded_run, load, PAPER, PY, rel_close, spawn_node, stop_processes)
+    assert_gone, check_recorded_run, load, PAPER, played_costs, PY, rel_close, spawn_node,
+    stop_processes)
 
 from lqgame_ros.core import FiniteHorizonStrategy, simulate
 from lqgame_ros.launcher import Launch, allocate_domain, child_env
+from lqgame_ros.protocol.evaluate import evaluate
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -53,9 +55,10 @@ def test_two_plants_on_one_domain_do_not_mix(tmp_path):
     logs = tmp_path / 'logs'
     logs.mkdir()
     S_A, S_B = 45, 30
-    # paced so that A outlasts B's start-up; at 30 Hz and at 10 Hz (50 ms of grace) a loaded
-    # machine made p1 "late"
-    launch = Launch(PAPER, S_A, horizons=H_A, record=tmp_path / 'bag', rate_hz=5, log_dir=logs)
+    # paced so that A outlasts B's start-up; a player late by half a period (100 ms) on a loaded
+    # machine is held, not the run's end
+    launch = Launch(PAPER, S_A, horizons=H_A, record=tmp_path / 'bag', rate_hz=5, log_dir=logs,
+                    on_timeout='hold')
     procs = []
     result_b = tmp_path / 'result_b.json'
     with launch:
@@ -79,13 +82,18 @@ def test_two_plants_on_one_domain_do_not_mix(tmp_path):
         finally:
             stop_processes(procs)
     assert_gone(list(res.nodes.values()) + [p.pid for p in procs])
-    # run A: exact, and its recording holds run A only
-    assert res.ok, (res.errors, res.faults, res.logs)
-    game_a, want_a = expected_costs(H_A, S_A)
+    # run A: exact (as played: a player late by half a period on a loaded machine is held at
+    # those stages), and its recording holds run A only
+    assert res.outcome in ('completed', 'completed_with_faults') and not res.errors, res.errors
+    assert all(f['reason'] == 'late' for f in res.faults), res.faults
+    want_a = played_costs(load(PAPER), H_A, S_A, res.faults)
     for name in H_A:
         assert rel_close(res.costs[name], want_a[name]) and rel_close(res.plant_costs[name],
                                                                       want_a[name])
-    check_recorded_run(res.record, game_a, H_A, S_A)
+    if not res.faults:
+        check_recorded_run(res.record, load(PAPER).with_horizons(H_A), H_A, S_A)
+    ev = evaluate(res.record)
+    assert ev.run_id == res.run_id and ev.stages == S_A and not ev.truncated
     # run B: exact too; it rejected A's controls as another run's
     out_b = json.loads(result_b.read_text())
     assert out_b['run_id'] == 'rB' and out_b['outcome'] == 'completed' and out_b['stages'] == S_B

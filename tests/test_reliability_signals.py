@@ -205,7 +205,8 @@ def test_interrupted_run_summarises(tmp_path, sig):
 @pytest.mark.timeout(90)
 def test_interrupted_recording_says_interrupted(tmp_path):
     bag = tmp_path / 'bag'
-    launch = Launch(PAPER, 100000, horizons=H, record=bag, rate_hz=100)
+    # hold: a player late at 100 Hz on a loaded machine must not end the run before the signal
+    launch = Launch(PAPER, 100000, horizons=H, record=bag, rate_hz=100, on_timeout='hold')
     with launch:
         assert launch.wait_for_stage(5, timeout=60) >= 5
         res = launch.interrupted_result()

@@ -119,7 +119,9 @@ def test_composed_run_from_the_command_line(tmp_path):
 @pytest.mark.timeout(120)
 def test_interrupted_composed_run_stops_the_container_and_keeps_the_recording(tmp_path):
     bag = tmp_path / 'bag'
-    launch = Launch(PAPER, 100000, horizons=H, record=bag, rate_hz=200, compose=True)
+    # hold: a player late at 200 Hz on a loaded machine must not end the run before the signal
+    launch = Launch(PAPER, 100000, horizons=H, record=bag, rate_hz=200, compose=True,
+                    on_timeout='hold')
     with launch:
         assert launch.wait_for_stage(20, timeout=60) >= 20
         res = launch.interrupted_result()
