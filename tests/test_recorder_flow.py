@@ -80,7 +80,7 @@ def test_plant_goes_on_alone_when_the_recorder_makes_no_progress(tmp_path):
 
     The plant says so (log, result) once, stops waiting for it and plays every stage.
     """
-    S = 6000
+    S = 2000  # the plant waits for the stopped recorder once it is a half window (128) ahead
     bag, logs = tmp_path / 'bag', tmp_path / 'logs'
     launch = Launch(PAPER, S, horizons=H, record=bag, log_dir=logs, timeout_s=1.0)
     with launch:
