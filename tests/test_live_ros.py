@@ -31,6 +31,9 @@ LAYOUT = ROOT / 'config' / 'lqgame_live.foxglove.json'
 STAGES = 200
 WAIT_S = 600  # a bound on waits for conditions (runs are slow on a loaded machine)
 COST = '/lqgame/live/cost'
+# a run with a client starts once the client has subscribed: a node client on a loaded machine
+# can take longer than the default 10 s to start and connect
+FOR_THE_CLIENT = ('--foxglove-wait', WAIT_S - 60, '--startup-timeout', WAIT_S)
 EVENTS = '/lqgame/live/events'
 
 
@@ -132,6 +135,7 @@ def served_run(tmp_path_factory):
                 'hold',
                 '--foxglove',
                 f'127.0.0.1:{port}',
+                *FOR_THE_CLIENT,
                 '--record',
                 tmp / 'rec',
                 '--json',
@@ -475,6 +479,7 @@ def test_an_authenticated_run_serves_signed_messages_only(tmp_path):
                 '--authenticate',
                 '--foxglove',
                 port,
+                *FOR_THE_CLIENT,
                 '--log-dir',
                 tmp_path / 'logs',
                 '--json',
@@ -516,7 +521,8 @@ def test_a_client_that_never_reads_does_not_hold_up_the_run(tmp_path):
     client = Client(port, tmp_path / 'client.jsonl', '--stall')
     try:
         run = subprocess.run(
-            lqgame('run', PAPER, '--stages', stages, '--foxglove', f'127.0.0.1:{port}', '--json'),
+            lqgame('run', PAPER, '--stages', stages, '--foxglove', f'127.0.0.1:{port}',
+                   *FOR_THE_CLIENT, '--json'),
             capture_output=True,
             text=True,
             timeout=WAIT_S,

@@ -17,6 +17,8 @@ __all__ = [
     'check_number',
     'check_positive_int',
     'check_seconds',
+    'check_wait_seconds',
+    'check_foxglove_wait',
     'check_optional_seconds',
     'check_rate',
     'check_choice',
@@ -55,6 +57,28 @@ def check_seconds(cfg, name, value):
     v = check_number(cfg, name, value, 'a positive number of seconds')
     if not 0 < v < math.inf:
         raise cfg.error(name, f'must be a positive number of seconds, got {short_repr(value)}')
+    return v
+
+
+def check_wait_seconds(cfg, name, value):
+    v = check_number(cfg, name, value, 'a number of seconds >= 0')
+    if not 0 <= v < math.inf:
+        raise cfg.error(name, f'must be a number of seconds >= 0, got {short_repr(value)}')
+    return v
+
+
+def check_foxglove_wait(cfg, name, value):
+    v = check_wait_seconds(cfg, name, value)
+    if cfg.foxglove is None and v != type(cfg).__dataclass_fields__[name].default:
+        raise cfg.error(name, 'is the wait of a watched run',
+                        f'give {cfg.shown("foxglove")} too, e.g. {cfg.how_to_set("foxglove")}8765')
+    if v >= cfg.startup_timeout_s:   # the plant waits for the watcher within its handshake
+        raise cfg.error(
+            name,
+            f'must be below the start-up handshake\'s {cfg.startup_timeout_s:g} s, got {v:g}',
+            f'raise {cfg.shown("startup_timeout_s")} too, e.g. {cfg.how_to_set(name)}{v:g} '
+            f'{cfg.how_to_set("startup_timeout_s")}{v + 60:g}',
+        )
     return v
 
 

@@ -293,6 +293,15 @@ class RunConfig:
         '(8765: 127.0.0.1:8765): a watcher process, lqgame_watch, which '
         'the plant waits for; see docs/live.md',
     )
+    foxglove_wait: float = option(
+        10.0,
+        metavar='S',
+        example='10',
+        hint='seconds to wait for a Foxglove client',
+        check=checks.check_foxglove_wait,
+        help='with --foxglove: seconds the run waits at most for a client before its first '
+        'stage (default 10; 0: none)',
+    )
     progress: bool = option(
         False, cli=False, check=checks.check_flag, help='a progress bar at a terminal'
     )

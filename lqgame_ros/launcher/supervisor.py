@@ -252,9 +252,10 @@ class Launch:
             print(f'lqgame run: {exposure_warning(host, port)}', file=sys.stderr, flush=True)
         shown = f'[{host}]' if ':' in host else host
         print(f'lqgame run: serving the run on ws://{shown}:{port} (Foxglove); it starts once a '
-              'client subscribes to /lqgame/state, or after 10 s', file=sys.stderr, flush=True)
+              f'client subscribes to /lqgame/state, or after {cfg.foxglove_wait:g} s',
+              file=sys.stderr, flush=True)
         params = {'host': host, 'port': str(port), 'run_id': self.run_id,
-                  'players': ','.join(cfg.game.names)}
+                  'players': ','.join(cfg.game.names), 'client_wait_s': repr(cfg.foxglove_wait)}
         if cfg.key_file:
             params['key_file'] = cfg.key_file
         self._spawn(WATCH_NODE, 'watch', params)
