@@ -220,6 +220,30 @@ def test_batched_costs_are_the_stage_by_stage_ones_with_a_time_varying_reference
     assert rel_close(ref, output_stage_costs(g, tr.y, tr.u, 1), 1e-12)  # the closed loop itself
 
 
+def test_the_cost_messages_bytes_are_their_json_dumps():
+    """ready_json writes the text json.dumps writes of ready's messages: nulls, odd names too."""
+    from runtime_helpers import THREE
+    g = load_game(THREE)
+    tr = simulate(g, FiniteHorizonStrategy(g), 90)
+    for reference in (True, False):
+        a, b = CostTracker(g, 'run "1"', g.x0), CostTracker(g, 'run "1"', g.x0)
+        if not reference:
+            a.strategy = b.strategy = None  # no closed loop: its fields are null
+        want, got = [], []
+        for t in range(1, 91):
+            y = tr.y[t - 1] * (1e200 if t == 40 else 1.0)  # stage 40's cost overflows: null
+            for tracker in (a, b):
+                tracker.output(t, y)
+                for i, name in enumerate(g.names):
+                    tracker.control(name, t, tr.u[t - 1][g.slices[i]])
+            if t % 30 == 0:
+                want += [json.dumps(m, separators=(',', ':'), allow_nan=False).encode()
+                         for m in a.ready()]
+                got += [data for _, data in b.ready_json()]
+        assert got == want and len(got) == 90
+        assert json.loads(got[39])['players'][g.names[0]]['stage_cost'] is None
+
+
 def test_the_reference_opens_a_gap_when_a_player_deviates(game):
     S = 20
     tr = simulate(game, FiniteHorizonStrategy(game, HORIZONS), S)
@@ -281,7 +305,8 @@ class FakeServer:
         self.logged.append((topic, bytes(data), log_time_ns))
 
     def log_json(self, topic, obj, log_time_ns=None):
-        self.logged.append((topic, json.loads(json.dumps(obj)), log_time_ns))
+        text = obj if isinstance(obj, bytes) else json.dumps(obj)  # the cost: its JSON bytes
+        self.logged.append((topic, json.loads(text), log_time_ns))
 
     def of(self, topic):
         return [payload for t, payload, _ in self.logged if t == topic]
@@ -460,3 +485,71 @@ def test_a_view_that_does_not_follow_keeps_to_its_run(game):
     for topic, data in first + second:
         view.take(topic, data, 0)
     assert server.of(wire.STATE_TOPIC) == [d for t, d in first if t == wire.STATE_TOPIC]
+
+
+def test_held_messages_reach_the_sdk_in_order_and_in_bursts_of_the_limit():
+    """hold() keeps what is logged; release(limit) hands the oldest to the SDK, then all."""
+    from lqgame_ros.live.server import LiveServer
+
+    class Base:
+        def __init__(self):
+            self.logged = []
+
+        def log(self, data, log_time):
+            self.logged.append((data, log_time))
+
+    class Channel:
+        base = Base()
+
+    server = LiveServer('127.0.0.1', 0)
+    server.channels[wire.STATE_TOPIC] = Channel()
+    sent = Channel.base.logged
+    server.log(wire.STATE_TOPIC, b'a', 1)  # not held: at once
+    assert sent == [(b'a', 1)]
+    server.hold()
+    for k in range(5):
+        server.log(wire.STATE_TOPIC, bytes([k]), 10 + k)
+    server.log_json(wire.STATE_TOPIC, {'k': 1}, 20)
+    assert len(sent) == 1 and server.held == 6
+    assert server.release(4) == 2 and [t for _, t in sent] == [1, 10, 11, 12, 13]
+    server.hold()  # the next tick: still holding what is left, and more
+    server.log(wire.STATE_TOPIC, b'z', 30)
+    assert server.release() == 0 and server.held == 0
+    assert [t for _, t in sent] == [1, 10, 11, 12, 13, 14, 20, 30]
+    assert sent[-2][0] == b'{"k":1}'
+    server.log(wire.STATE_TOPIC, b'b', 40)  # released: at once again
+    assert sent[-1] == (b'b', 40)
+
+
+def test_a_topics_messages_served_together_are_served_as_one_by_one(game):
+    """take_many (the watcher's tick) logs what take logs: bytes, times, costs, refusals."""
+    msgs, _ = _run_messages(game, 'r1', None, S=12)
+    bad = VectorCodec(wire.STATE_TOPIC, 'plant', 'r1', labels('state', game.n + 1))
+    other = VectorCodec(wire.OUTPUT_TOPIC, 'plant', 'r0', labels('output', game.p))
+    msgs.insert(-4, (wire.STATE_TOPIC, bad.encode(13, np.zeros(game.n + 1))))  # refused
+    msgs.insert(-4, (wire.OUTPUT_TOPIC, other.encode(3, np.zeros(game.p))))  # another run's
+    msgs.insert(-4, (wire.STATE_TOPIC, b'\x00\x01\x00\x00'))  # malformed
+    one, many = FakeServer(), FakeServer()
+    views = RunView(one), RunView(many)
+    now = 1_000_000
+    for k in range(0, len(msgs), 7):  # the watcher's ticks: JSON topics first, then streams
+        if k == 7:
+            for view in views:
+                view.clock.start(10.0)  # from stage 2 on paced: each stage's time from its rate
+        tick = msgs[k:k + 7]
+        topics = sorted({t for t, _ in tick},
+                        key=lambda t: (wire.is_vector_topic(t), t != wire.GAME_TOPIC))
+        for topic in topics:
+            items = [(d, now + j) for j, (t, d) in enumerate(tick) if t == topic]
+            for data, when in items:
+                views[0].take(topic, data, when)
+            views[1].take_many(topic, items)
+        for view in views:
+            view.flush()
+        now += 10_000
+    assert one.logged == many.logged and len(one.of(COST_TOPIC)) == 12
+    assert views[0].seen == views[1].seen == {t: 12 for t in views[0].streams}
+    assert views[0].rejections.total == 3
+    assert views[0].rejections.counts == views[1].rejections.counts
+    times = [when for t, _, when in one.logged if t == wire.STATE_TOPIC]
+    assert times[2] - times[1] == 100_000_000  # paced: 0.1 s a stage

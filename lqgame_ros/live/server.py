@@ -15,6 +15,7 @@ lost to that client: its subscription may arrive before the server knows the
 channel, and is refused. So the watcher creates a run's channels first.)
 """
 
+import collections
 import json
 import time
 
@@ -25,7 +26,7 @@ from .channels import COST_SCHEMA, COST_TOPIC, EVENTS_SCHEMA, EVENTS_TOPIC
 
 __all__ = ['LiveServer', 'BACKLOG']
 
-BACKLOG = 4096  # messages queued per client before its oldest are dropped
+BACKLOG = 16384  # messages queued per client before its oldest are dropped
 SETTLE_S = 1.0  # a client subscribes to its topics in one burst: this long without a new one
 
 
@@ -69,6 +70,7 @@ class LiveServer:
         self.channels = {}
         self.server = None
         self.stopped = False
+        self._held = None
         self.subscriptions = _subscriptions(foxglove)
         self.json_channel(COST_TOPIC, COST_SCHEMA)
         self.json_channel(EVENTS_TOPIC, EVENTS_SCHEMA)
@@ -124,14 +126,53 @@ class LiveServer:
 
     def log(self, topic, data, log_time_ns=None):
         """Log raw bytes (CDR) on a channel already created; never waits for a client."""
-        self.channels[topic].base.log(
-            bytes(data), time.time_ns() if log_time_ns is None else log_time_ns
-        )
+        entry = (self.channels[topic].base, bytes(data),
+                 time.time_ns() if log_time_ns is None else log_time_ns)
+        if self._held is None:
+            entry[0].log(entry[1], entry[2])
+        else:
+            self._held.append(entry)
 
     def log_json(self, topic, obj, log_time_ns=None):
-        """Log a JSON object on a JSON channel."""
-        data = json.dumps(obj, separators=(',', ':'), allow_nan=False).encode('utf-8')
-        self.channels[topic].base.log(data, time.time_ns() if log_time_ns is None else log_time_ns)
+        """Log a JSON object (or its JSON text, encoded: ``bytes``) on a JSON channel."""
+        data = (obj if isinstance(obj, bytes)
+                else json.dumps(obj, separators=(',', ':'), allow_nan=False).encode('utf-8'))
+        self.log(topic, data, log_time_ns)
+
+    def hold(self):
+        """
+        Keep what is logged from now on until :meth:`release` hands it to the SDK, in bursts.
+
+        The SDK's sending threads sleep when idle, and waking them for each
+        message costs far more than sending it (docs/benchmarks.md): the watcher
+        logs a tick's messages together.
+        """
+        if self._held is None:
+            self._held = collections.deque()
+
+    def release(self, limit=None):
+        """
+        Log what :meth:`hold` kept, in order: all of it, or the oldest ``limit`` messages.
+
+        Once nothing is kept, log at once again; return the number still kept. A
+        limit keeps a burst (a watcher catching up after the run took the CPU)
+        within what a client that keeps up with the run reads before its
+        backlog (:data:`BACKLOG`) fills.
+        """
+        held = self._held
+        if held is None:
+            return 0
+        for _ in range(len(held) if limit is None else min(limit, len(held))):
+            base, data, log_time = held.popleft()
+            base.log(data, log_time)
+        if not held:
+            self._held = None
+        return len(held)
+
+    @property
+    def held(self):
+        """Return the number of messages :meth:`hold` keeps."""
+        return 0 if self._held is None else len(self._held)
 
     def ros_types(self, topics):
         """Create the channels of ``{topic: msgtype}``."""
