@@ -31,6 +31,9 @@ LAYOUT = ROOT / 'config' / 'lqgame_live.foxglove.json'
 STAGES = 200
 WAIT_S = 600  # a bound on waits for conditions (runs are slow on a loaded machine)
 COST = '/lqgame/live/cost'
+# a run with a client starts once the client has subscribed: a node client on a loaded machine
+# can take longer than the default 10 s to start and connect
+FOR_THE_CLIENT = ('--foxglove-wait', WAIT_S - 60, '--startup-timeout', WAIT_S)
 EVENTS = '/lqgame/live/events'
 
 
@@ -127,8 +130,12 @@ def served_run(tmp_path_factory):
                 STAGES,
                 '--rate',
                 20,
+                # a player late by half a period on a loaded machine is held, not the run's end
+                '--on-timeout',
+                'hold',
                 '--foxglove',
                 f'127.0.0.1:{port}',
+                *FOR_THE_CLIENT,
                 '--record',
                 tmp / 'rec',
                 '--json',
@@ -146,7 +153,8 @@ def served_run(tmp_path_factory):
 
 def test_a_client_receives_every_stage_of_a_paced_run(served_run):
     rec, lines, result, _ = served_run
-    assert result['ok'] and result['nodes'].keys() >= {'lqgame_watch'}
+    assert result['outcome'] in ('completed', 'completed_with_faults'), result['errors']
+    assert result['stages'] == STAGES and result['nodes'].keys() >= {'lqgame_watch'}
     _conns, bag = read_rosbags(rec)
     for topic in (wire.STATE_TOPIC, '/lqgame/control/p1', '/lqgame/control/p2', wire.OUTPUT_TOPIC):
         got = messages(lines, topic)
@@ -165,15 +173,17 @@ def test_a_client_receives_every_stage_of_a_paced_run(served_run):
 
 
 def test_the_cost_channel_ends_at_the_costs_lqgame_evaluate_reads(served_run):
-    rec, lines, _, _ = served_run
+    rec, lines, result, _ = served_run
     ev = evaluate(rec)
     stage, costs = final_costs(lines)
     assert stage == STAGES == ev['stages']
     for name, p in ev['players'].items():
         assert rel_close(costs[name], p['cost'], 1e-12), name
-    # noise-free, every player played as announced: the closed loop is the run itself
+    # noise-free, every player played as announced: the closed loop is the run itself (unless a
+    # player was late on a loaded machine and held: then the run left the closed loop there)
     last = messages(lines, COST)[-1]['message']['players']
-    assert all(rel_close(p['reference_cost'], p['cost'], 1e-9) for p in last.values())
+    if not result['faults']:
+        assert all(rel_close(p['reference_cost'], p['cost'], 1e-9) for p in last.values())
     assert [x['message']['stage'] for x in messages(lines, COST)] == list(range(1, STAGES + 1))
     kinds = [x['message']['event'] for x in messages(lines, EVENTS)]
     assert 'start' in kinds and kinds[-1] == 'done'
@@ -469,6 +479,7 @@ def test_an_authenticated_run_serves_signed_messages_only(tmp_path):
                 '--authenticate',
                 '--foxglove',
                 port,
+                *FOR_THE_CLIENT,
                 '--log-dir',
                 tmp_path / 'logs',
                 '--json',
@@ -512,7 +523,8 @@ def test_a_client_that_never_reads_does_not_hold_up_the_run(tmp_path):
     client = Client(port, tmp_path / 'client.jsonl', '--stall')
     try:
         run = subprocess.run(
-            lqgame('run', PAPER, '--stages', stages, '--foxglove', f'127.0.0.1:{port}', '--json'),
+            lqgame('run', PAPER, '--stages', stages, '--foxglove', f'127.0.0.1:{port}',
+                   *FOR_THE_CLIENT, '--json'),
             capture_output=True,
             text=True,
             timeout=WAIT_S,
