@@ -394,8 +394,12 @@ def _preload(modules):
         from sensor_msgs.msg import JointState
         from std_msgs.msg import String
         from rclpy.experimental import EventsExecutor  # noqa: F401 (imported for its load)
+        from rclpy.type_support import check_is_valid_srv_type
+        # every node's ~/get_type_description service (rclpy.Node) loads this type's support
+        from type_description_interfaces.srv import GetTypeDescription
         for cls in (JointState, String):
             type(cls).__import_type_support__()
+        check_is_valid_srv_type(GetTypeDescription)
     except ImportError:
         pass
     # rclpy's logger finds the caller of every log call with inspect.getframeinfo, and the first
