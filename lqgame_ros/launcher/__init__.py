@@ -21,19 +21,42 @@ starts node processes warm). Nothing here imports rclpy (the fork server's
 process imports the node modules by name).
 """
 
-from .config import RunConfig
-from .errors import RunConfigError
-from .domain import (LEASE_ENV, MAX_DOMAIN_ID, DomainLease, RosEnv, allocate_domain, child_env,
-                     hold_domain,
-                     inherited_domain, isolated_domain, lease_domain, ros_env, run_in_domain)
-from .fastdds import FASTDDS_PROFILE, FASTDDS_PROFILE_ENV, use_fastdds_profile
-from .result import RunResult
-from .supervisor import Launch, RunInterrupted, run
+import importlib
 
-__all__ = ['run', 'Launch', 'RunConfig', 'RunConfigError', 'RunResult', 'RunInterrupted',
-           'DomainLease', 'allocate_domain',
-           'lease_domain', 'inherited_domain', 'isolated_domain', 'ros_env', 'RosEnv',
-           'run_in_domain',
-           'hold_domain', 'child_env', 'LEASE_ENV', 'MAX_DOMAIN_ID', 'FASTDDS_PROFILE',
-           'FASTDDS_PROFILE_ENV',
-           'use_fastdds_profile']
+# every public name and the module that defines it: imported on first use (PEP 562), so that
+# `lqgame --help`, which needs the options of :mod:`.config` only, does not import the rest
+_EXPORTS = {
+    'RunConfig': 'config',
+    'RunConfigError': 'errors',
+    'LEASE_ENV': 'domain', 'MAX_DOMAIN_ID': 'domain', 'DomainLease': 'domain',
+    'RosEnv': 'domain', 'allocate_domain': 'domain', 'child_env': 'domain',
+    'hold_domain': 'domain', 'inherited_domain': 'domain', 'isolated_domain': 'domain',
+    'lease_domain': 'domain', 'ros_env': 'domain', 'run_in_domain': 'domain',
+    'FASTDDS_PROFILE': 'fastdds', 'FASTDDS_PROFILE_ENV': 'fastdds',
+    'use_fastdds_profile': 'fastdds',
+    'RunResult': 'result',
+    'Launch': 'supervisor', 'RunInterrupted': 'supervisor', 'run': 'supervisor',
+}
+
+
+def __getattr__(name):
+    """Import a public name's module (or a submodule) on first use."""
+    module = _EXPORTS.get(name)
+    if module is None:
+        try:
+            return importlib.import_module(f'{__name__}.{name}')
+        except ModuleNotFoundError as err:
+            if err.name != f'{__name__}.{name}':
+                raise
+            raise AttributeError(f'module {__name__!r} has no attribute {name!r}') from None
+    value = getattr(importlib.import_module(f'{__name__}.{module}'), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    """List the public names beside those already imported."""
+    return sorted(set(globals()) | set(_EXPORTS))
+
+
+__all__ = list(_EXPORTS)
