@@ -13,8 +13,10 @@ Start-up: the server listens once every channel of the run exists (at once
 when the ``players`` parameter names them, else once the run's game is
 known: with foxglove-sdk 0.30.3 a channel created while a client is
 connected can be lost to it). The state and output subscriptions are created
-only once every control subscription has matched its publisher and a client
-subscribes to the state (or ``client_wait_s`` has passed), so a plant that
+only once every control subscription has matched its publisher, every
+player's hello counts this node among its control's readers (at most
+:data:`UNMATCHED_WAIT_S`) and a client subscribes to the state (or
+``client_wait_s`` has passed), so a plant that
 waits for this node's state subscription (its ``wait_for_readers``
 parameter) starts after the watcher can see every stream, and a client
 connected by then sees stage 1.
