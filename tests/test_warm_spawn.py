@@ -143,6 +143,35 @@ def _alive(pid):
         return False
 
 
+def test_a_signal_while_nodes_start_leaves_no_node_unknown(tmp_path, monkeypatch):
+    """
+    Ctrl-C while the replies of several forks come (the first wait raises).
+
+    Every fork asked for still happens: ``started`` gets each process, and then the interruption
+    goes on, so that the launcher stops them all.
+    """
+    _fork([PLAYER, '--help'], tmp_path).wait(timeout=60)   # the server is up
+    collect, calls = warm._Server.collect, []
+
+    def interrupted_once(self, rid, argv, timeout=None):
+        calls.append(timeout)
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+        return collect(self, rid, argv, timeout)
+
+    monkeypatch.setattr(warm._Server, 'collect', interrupted_once)
+    got = []
+    with open(tmp_path / 'many.log', 'wb') as log:
+        requests = [(PLAYER, [PLAYER, '--help'], dict(os.environ), str(tmp_path), log.fileno(),
+                     None)] * 3
+        with pytest.raises(KeyboardInterrupt):
+            warm.spawn_many(requests, modules=WARM_MODULES, started=got.extend)
+    assert len(got) == 3 and all(p is not None for p in got), got
+    assert calls[1:] == [5.0] * 3   # the interrupted reply taken again, then the others, bounded
+    assert [p.wait(timeout=60) for p in got] == [0, 0, 0]
+    assert_gone([p.pid for p in got])
+
+
 def test_shutdown_ends_the_server():
     if warm._server is None:
         warm.spawn(PLAYER, [PLAYER, '--help'], dict(os.environ), str(ROOT), sys.stdout.fileno(),

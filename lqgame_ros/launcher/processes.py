@@ -122,7 +122,7 @@ def spawn_node(args, log, env, fork=False, pipe_stderr=False):
     return proc
 
 
-def spawn_nodes(nodes, env, fork=False):
+def spawn_nodes(nodes, env, fork=False, started=None):
     """
     Start node processes in order, as :func:`spawn_node` does; forked ones all at once.
 
@@ -135,6 +135,10 @@ def spawn_nodes(nodes, env, fork=False):
     fork : bool, optional
         Fork them from the warm server, whose replies then overlap (:func:`.warm.spawn_many`);
         a node it cannot fork starts as a plain process.
+    started : callable, optional
+        ``started(processes)`` once they are started; also when a signal interrupts
+        their start (those started so far, ``None`` for the others) before the
+        interruption goes on, so that the caller stops every process it started.
 
     Returns
     -------
@@ -142,12 +146,21 @@ def spawn_nodes(nodes, env, fork=False):
         The processes, in the order of ``nodes``.
 
     """
-    procs = _spawn_warm(nodes, env) if fork else [None] * len(nodes)
-    return [proc if proc is not None else spawn_node(args, log, env, pipe_stderr=pipe)
-            for proc, (args, log, pipe) in zip(procs, nodes)]
+    procs = _spawn_warm(nodes, env, started) if fork else [None] * len(nodes)
+    out = []
+    try:
+        for proc, (args, log, pipe) in zip(procs, nodes):
+            out.append(proc if proc is not None else spawn_node(args, log, env, pipe_stderr=pipe))
+    except BaseException:
+        if started is not None:
+            started(out + procs[len(out):])
+        raise
+    if started is not None:
+        started(out)
+    return out
 
 
-def _spawn_warm(nodes, env):
+def _spawn_warm(nodes, env, started=None):
     """
     Start the nodes ``(args, log, pipe_stderr)`` (:func:`node_command`) as forks of the server.
 
@@ -155,20 +168,29 @@ def _spawn_warm(nodes, env):
     """
     from . import warm
     pipes = [os.pipe() if pipe else (None, None) for _args, _log, pipe in nodes]
+
+    def attach(procs):   # each read end to its process, or closed
+        for proc, (read, _write) in zip(procs, pipes):
+            if read is not None:
+                if proc is None:
+                    os.close(read)
+                else:
+                    proc.stderr = os.fdopen(read, 'rb')
+
+    def interrupted(procs):
+        attach(procs)
+        started(procs)
+
     try:
         procs = warm.spawn_many([(args[2], args[2:], env, os.getcwd(), log.fileno(), write)
                                  for (args, log, _pipe), (_read, write) in zip(nodes, pipes)],
-                                modules=WARM_MODULES)
+                                modules=WARM_MODULES,
+                                started=None if started is None else interrupted)
     finally:
         for _read, write in pipes:
             if write is not None:
                 os.close(write)
-    for proc, (read, _write) in zip(procs, pipes):
-        if read is not None:
-            if proc is None:
-                os.close(read)
-            else:
-                proc.stderr = os.fdopen(read, 'rb')
+    attach(procs)
     return procs
 
 

@@ -162,11 +162,12 @@ class Launch:
         """Start the nodes ``(name, kind, params, pipe_stderr)`` in order; their processes."""
         logs = [open(self._log_path(job[0]), 'ab') for job in jobs]  # O_APPEND (_read_plant)
         self._log_files += logs
-        procs = spawn_nodes([(node_command(kind, name, params), log, pipe) for
-                             (name, kind, params, pipe), log in zip(jobs, logs)], self.env,
-                            fork=self.config.spawn == 'fork')
-        self.procs.update((job[0], proc) for job, proc in zip(jobs, procs))
-        return procs
+
+        def register(procs):   # also those started when a signal interrupts: all are stopped
+            self.procs.update((job[0], p) for job, p in zip(jobs, procs) if p is not None)
+        return spawn_nodes([(node_command(kind, name, params), log, pipe) for
+                            (name, kind, params, pipe), log in zip(jobs, logs)], self.env,
+                           fork=self.config.spawn == 'fork', started=register)
 
     def _check(self):
         """
@@ -259,8 +260,7 @@ class Launch:
               file=sys.stderr, flush=True)
         params = {'host': host, 'port': str(port), 'run_id': self.run_id,
                   'players': ','.join(cfg.game.names), 'client_wait_s': repr(cfg.foxglove_wait)}
-        if cfg.key_file:
-            params['key_file'] = cfg.key_file
+        params.update({'key_file': cfg.key_file} if cfg.key_file else {})
         self._spawn_all([(WATCH_NODE, 'watch', params, False)])
 
     def _container_spec(self, nodes):

@@ -184,18 +184,18 @@ class _Server:
             socket.send_fds(self.sock, [json.dumps(req).encode()], fds)
         return rid
 
-    def collect(self, rid, argv):
+    def collect(self, rid, argv, timeout=None):
         """
-        Wait for the reply to request ``rid``; return its :class:`ForkedProcess`.
+        Wait for the reply to request ``rid`` (at most ``timeout`` s); return its process.
 
         Raises
         ------
         OSError
-            The server could not fork it, or is gone.
+            The server could not fork it, is gone, or gave no reply within ``timeout``.
 
         """
         with self.cond:
-            self.cond.wait_for(lambda: rid in self.replies or not self.alive)
+            self.cond.wait_for(lambda: rid in self.replies or not self.alive, timeout)
             reply = self.replies.pop(rid, None)
             if reply is None or 'pid' not in reply:
                 raise OSError('fork server: ' + (reply or {}).get('error', 'gone'))
@@ -272,7 +272,7 @@ def prestart(modules):
     return False
 
 
-def spawn_many(requests, modules=()):
+def spawn_many(requests, modules=(), started=None):
     """
     Start several nodes as forks of the warm server, their requests sent at once.
 
@@ -285,6 +285,11 @@ def spawn_many(requests, modules=()):
         ``(module, argv, env, cwd, stdout, stderr)`` each, as :func:`spawn` takes them.
     modules : sequence of str
         What the server imports when it starts.
+    started : callable, optional
+        Interrupted (a signal: KeyboardInterrupt, or what a handler raises) while the replies
+        come, the forks asked for still happen: they are taken (each within a bound) and
+        given to ``started(processes)`` (``None`` for one not forked) before the
+        interruption goes on, so that the caller stops them.
 
     Returns
     -------
@@ -301,13 +306,27 @@ def spawn_many(requests, modules=()):
             rids.append(server.request(*req))
         except OSError:
             rids.append(None)
-    out = []
-    for rid, req in zip(rids, requests):
-        try:
-            out.append(None if rid is None else server.collect(rid, req[1]))
-        except OSError:
-            out.append(None)
+    out = [None] * len(requests)
+    taken = 0
+    try:
+        for rid, req in zip(rids, requests):
+            out[taken] = _take(server, rid, req)
+            taken += 1
+    except BaseException:
+        for k in range(taken, len(requests)):
+            out[k] = _take(server, rids[k], requests[k], timeout=5.0)
+        if started is not None:
+            started(out)
+        raise
     return out
+
+
+def _take(server, rid, req, timeout=None):
+    """Return the process of request ``rid`` (``None``: not forked, start it plain)."""
+    try:
+        return None if rid is None else server.collect(rid, req[1], timeout)
+    except OSError:
+        return None
 
 
 def spawn(module, argv, env, cwd, stdout, stderr=None, modules=()):
