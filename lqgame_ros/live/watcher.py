@@ -45,7 +45,7 @@ from ..runtime.common import (
     HELLO_QOS,
     LATCHED_QOS,
     STATUS_QOS,
-    qos_profile,
+    STREAM_QOS,
     LqgameNode,
     Param,
     ParameterError,
@@ -61,10 +61,6 @@ __all__ = ['WatchNode', 'main', 'PARAMETERS', 'WATCH_NODE']
 
 UNMATCHED_WAIT_S = 2.0  # a run already playing whose control never matches: read the state anyway
 POLL_S = 0.02  # the timer: serve the queued messages, cost the stages
-# The streams as the run's nodes read them, but a deeper history: a watcher the run keeps off
-# the CPU takes its messages later, not fewer (memory only as it fills).
-WATCH_DEPTH = 10000
-STREAM_QOS = qos_profile(dict(wire.QOS['stream'], depth=WATCH_DEPTH))
 RELEASE_MAX = 512  # messages handed to the SDK in one tick (25,600 a second; server.BACKLOG)
 
 PARAMETERS = (
