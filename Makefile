@@ -26,11 +26,11 @@ demo: $(STAMP)
 NUMBA_CACHE_DIR ?= $(CURDIR)/.cache/numba
 TEST_ENV := OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 NUMBA_CACHE_DIR=$(NUMBA_CACHE_DIR)
 
-# The whole suite in TEST_JOBS processes (pytest-xdist, a test file to a process: the ROS
-# tests wait on processes much of the time, so 2 processes keep 2 cores busy; more load the
-# machine so that paced runs' players miss their half-period); `make test TEST_JOBS=0` runs
-# it in this process.
-TEST_JOBS ?= 2
+# The whole suite in TEST_JOBS processes (pytest-xdist, a test file to a process): the ROS
+# tests wait on their node processes much of the time, so 3 keep 2 cores busy (the paced
+# runs' tests hold a player late under that load and check the run as played);
+# `make test TEST_JOBS=0` runs it in this process.
+TEST_JOBS ?= 3
 test: $(STAMP)
 	$(TEST_ENV) $(PY) -m pytest -q -p no:cacheprovider --durations=10 -n $(TEST_JOBS) --dist loadfile
 
