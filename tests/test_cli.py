@@ -358,6 +358,9 @@ def test_run_fault_hints(fault, external, hint):
      '--rate 20'),
     (['--stages', '3', '--external-player', 'p3'],
      "--external-player: unknown player 'p3'; the game has p1, p2"),
+    (['--stages', '3', '--foxglove-wait', '5'],
+     '--foxglove-wait: is the wait of a watched run; give --foxglove too, e.g. --foxglove 8765'),
+
     (['--stages', '3', '--horizon', 'P1=3'],
      "horizon[P1]: unknown player 'P1'; did you mean 'p1'? (the game has p1, p2)"),
     (['--stages', '3', '--x0', '1,2'],
@@ -374,6 +377,22 @@ def test_run_refuses_bad_arguments_by_flag_with_hint(tmp_path, capsys, extra, ex
     code, out, err = run(capsys, 'run', PAPER, *[a.format(used=used) for a in extra])
     assert code == 2 and out == '' and 'Traceback' not in err
     assert err == f'lqgame run: error: {expected.format(used=used)}\n'
+
+
+@pytest.mark.parametrize('wait,expected', [
+    ('-1', '--foxglove-wait: must be a number of seconds >= 0, got -1.0; seconds to wait for a '
+           'Foxglove client, e.g. --foxglove-wait 10'),
+    ('90', "--foxglove-wait: must be below the start-up handshake's 60 s, got 90; raise "
+           '--startup-timeout too, e.g. --foxglove-wait 90 --startup-timeout 150'),
+])
+def test_run_refuses_a_bad_foxglove_wait(capsys, wait, expected):
+    import socket
+    with socket.socket() as sock:   # a port of this host that was free a moment ago
+        sock.bind(('127.0.0.1', 0))
+        port = sock.getsockname()[1]
+    code, out, err = run(capsys, 'run', PAPER, '--stages', '3', '--foxglove', str(port),
+                         '--foxglove-wait', wait)
+    assert code == 2 and out == '' and err == f'lqgame run: error: {expected}\n'
 
 
 @pytest.fixture

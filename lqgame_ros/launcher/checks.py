@@ -60,16 +60,21 @@ def check_seconds(cfg, name, value):
     return v
 
 
-def check_wait_seconds(cfg, name, value):
-    v = check_number(cfg, name, value, 'a number of seconds >= 0')
+def _at_least_zero(cfg, name, value, what, shown):
+    v = check_number(cfg, name, value, what)
     if not 0 <= v < math.inf:
-        raise cfg.error(name, f'must be a number of seconds >= 0, got {short_repr(value)}')
+        raise cfg.error(name, f'must be {shown}, got {short_repr(value)}')
     return v
+
+
+def check_wait_seconds(cfg, name, value):
+    return _at_least_zero(cfg, name, value, 'a number of seconds >= 0',
+                          'a number of seconds >= 0')
 
 
 def check_foxglove_wait(cfg, name, value):
     v = check_wait_seconds(cfg, name, value)
-    if cfg.foxglove is None and v != type(cfg).__dataclass_fields__[name].default:
+    if cfg.foxglove is None and v != cfg.default(name):
         raise cfg.error(name, 'is the wait of a watched run',
                         f'give {cfg.shown("foxglove")} too, e.g. {cfg.how_to_set("foxglove")}8765')
     if v >= cfg.startup_timeout_s:   # the plant waits for the watcher within its handshake
@@ -87,10 +92,7 @@ def check_optional_seconds(cfg, name, value):
 
 
 def check_rate(cfg, name, value):
-    v = check_number(cfg, name, value, 'a number >= 0')
-    if not 0 <= v < math.inf:
-        raise cfg.error(name, f'must be >= 0, got {short_repr(value)}')
-    return v
+    return _at_least_zero(cfg, name, value, 'a number >= 0', '>= 0')
 
 
 def check_choice(cfg, name, value):
