@@ -506,6 +506,34 @@ def domain_held(domain_id):
     return False
 
 
+def lease_holder(domain_id):
+    """
+    Return ``(pid, command line)`` of the process holding the lease on ``domain_id``, or None.
+
+    With tests in several processes, a domain released by one is soon leased by another:
+    whether a released lease is free says little; who holds it says whether it leaked.
+    ``(None, '')`` for a holder between its lock and its pid, or gone since.
+    """
+    from lqgame_ros.launcher import DomainLease
+    if not domain_held(domain_id):
+        return None
+    try:
+        pid = int(Path(DomainLease.lock_path(domain_id)).read_text().split()[0])
+        return pid, Path(f'/proc/{pid}/cmdline').read_bytes().replace(b'\0', b' ').decode()
+    except (OSError, ValueError, IndexError):
+        return None, ''
+
+
+def lease_holder_command(domain_id):
+    """Return the command line of the process holding ``domain_id``'s lease ('' if none)."""
+    return (lease_holder(domain_id) or (None, ''))[1]
+
+
+def released_by(domain_id, pid):
+    """Return True unless process ``pid`` still holds the lease on ``domain_id``."""
+    return (lease_holder(domain_id) or (None, ''))[0] != pid
+
+
 PROTOCOL_DOC = ROOT / 'docs' / 'protocol.md'
 # JSON values that are tables keyed by data (player names, topics), not keys of the protocol
 _TABLES = {'horizons', 'costs', 'rejected', 'expect'}

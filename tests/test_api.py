@@ -23,7 +23,8 @@ import time
 import numpy as np
 import pytest
 
-from runtime_helpers import domain_held, PAPER, PY, THREE
+from runtime_helpers import (domain_held, lease_holder_command, PAPER, PY, released_by,
+                             THREE)
 
 from lqgame_ros.core import GameError, limit_fne, solve_fne
 from lqgame_ros.launcher import RunConfigError
@@ -115,7 +116,7 @@ def test_isolated_domain_sets_and_restores_os_environ(clean_env):
                              check=True).stdout
         assert json.loads(out)['ROS_DOMAIN_ID'] == str(domain)  # children inherit it
     assert environ() == clean_env
-    assert not domain_held(domain)
+    assert released_by(domain, os.getpid())
 
 
 def test_isolated_domain_restores_after_an_exception(clean_env):
@@ -123,7 +124,7 @@ def test_isolated_domain_restores_after_an_exception(clean_env):
         with isolated_domain() as domain:
             raise RuntimeError('boom')
     assert environ() == clean_env
-    assert not domain_held(domain)
+    assert released_by(domain, os.getpid())
 
 
 def test_isolated_domain_nested_uses_the_outer_lease(clean_env):
@@ -189,7 +190,7 @@ def test_domain_sets_the_environment_and_passes_the_exit_code(clean_env):
     assert res.stderr == (f'lqgame domain: ROS_DOMAIN_ID={domain} '
                           'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST '
                           f'(leased while {PY} runs)\n')
-    assert not domain_held(domain)  # released when the command ended
+    assert 'SystemExit(7)' not in lease_holder_command(domain)  # released at its end
 
 
 @pytest.mark.ros
@@ -261,7 +262,7 @@ def test_domain_forwards_signals_and_releases_the_lease(sig):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    assert not domain_held(int(domain))
+    assert released_by(int(domain), proc.pid)
     with pytest.raises(ProcessLookupError):
         os.killpg(proc.pid, 0)  # the command was in its group: gone too
 
@@ -390,7 +391,7 @@ def test_domain_without_command_holds_until_sigterm(json_flag):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert not domain_held(domain)
+    assert released_by(domain, proc.pid)
 
 
 @pytest.mark.ros
@@ -415,7 +416,7 @@ def test_domain_hold_quiet_json_prints_only_the_json():
             proc.kill()
             proc.wait()
     assert proc.returncode == 0 and rest == '' and err == ''
-    assert not domain_held(domain)
+    assert released_by(domain, proc.pid)
 
 
 @pytest.mark.ros
@@ -574,7 +575,7 @@ def test_allocator_refuses_a_domain_whose_rtps_port_is_bound(monkeypatch):
             f'domain_id: ROS_DOMAIN_ID {d} is in use by ROS participants on this host that lqgame '
             f'did not start (UDP port {7400 + 250 * d} of its RTPS ports is bound); pick another '
             'domain id, or leave it out to get a free one')
-        assert not domain_held(d)  # the lock taken to look was given back
+        assert released_by(d, os.getpid())  # the lock taken to look was given back
         monkeypatch.setattr(lease_mod, 'MIN_DOMAIN_ID', d)
         monkeypatch.setattr(lease_mod, 'MAX_DOMAIN_ID', d)
         with pytest.raises(RunConfigError, match='or other ROS participants on this host'):

@@ -22,7 +22,8 @@ import pytest
 import yaml
 
 from runtime_helpers import (
-    assert_gone, domain_held, load, PAPER, PY, rel_close, ROOT, stop_processes, THREE, wait_until)
+    assert_gone, domain_held, lease_holder_command, load, PAPER, PY, rel_close, ROOT,
+    stop_processes, THREE, wait_until)
 
 from lqgame_ros.core import FiniteHorizonStrategy, closed_loop_costs, simulate
 from lqgame_ros.protocol.recording import read_recording
@@ -187,7 +188,8 @@ def test_players_by_hand(tmp_path):
     started = re.findall(r'started (\w+) pid (\d+) \(domain (\d+)\)', out)
     assert sorted(name for name, _pid, _dom in started) == ['p1', 'p2', 'plant', 'recorder']
     assert {dom for _n, _p, dom in started} == {domain}  # every node on the leased domain
-    assert not domain_held(int(domain))                          # released when the script ended
+    # released when the script ended (another test's run may hold it by now)
+    assert 'players_by_hand' not in lease_holder_command(int(domain))
     assert_gone([int(pid) for _n, pid, _d in started])
     # relative to the caller's directory, although the script cds to the repo
     bag = tmp_path / 'rec'
@@ -254,8 +256,8 @@ def test_players_by_hand_cleans_up_on_sigterm(tmp_path, domain):
     assert code == 143, out
     assert 'stopping' in out
     assert_gone([proc.pid] + _pids(out))
-    if domain == 'leased':
-        assert not domain_held(leased)
+    if domain == 'leased':   # released (another test's run may hold it by now)
+        assert 'players_by_hand' not in lease_holder_command(leased)
     ev = evaluate(bag)
     assert not ev.truncated and ev.stages >= stages - 1   # x_t on disk: stage t-1 was played
 
@@ -303,7 +305,8 @@ def test_replay_listener(tmp_path, three_bag, domain):
                                 env=env)
         used = int(re.search(r'^ROS_DOMAIN_ID=(\d+) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST$', out,
                              re.M).group(1))
-        assert used != 0 and not domain_held(used)
+        # released: whoever holds it now (another test's run, soon) is not the script's replay
+        assert used != 0 and str(three_bag) not in lease_holder_command(used)
     assert code == 0, out
     assert 'name: three_players' in out
     assert ('received 12/12 states and 12 outputs; identical to the recording: True; '

@@ -225,10 +225,10 @@ def test_a_killed_worker_loses_no_cell(cluster, tmp_path):
 def test_scheduler_lost_mid_study_then_resumed(tmp_path):
     c = Cluster(workers=1)
     try:
-        # 2 cells, one at a time, paced (10 stages at 5 Hz, 2 s each): the study still plays
-        # when the first row is written, however fast the machine
-        spec = _spec(tmp_path, 'lost', seeds=[1], rate_hz=5, stages=10,
-                     horizons={'p1': [3], 'p2': [2, 8]})
+        # 4 cells, one at a time, paced (10 stages at 5 Hz, 2 s each): the study still plays
+        # when the first row is written, however fast the machine (results may come in a batch:
+        # with 2 cells both came in one and the study had ended)
+        spec = _spec(tmp_path, 'lost', seeds=[1], rate_hz=5, stages=10)
         proc = subprocess.Popen([PY, '-m', 'lqgame_ros.cli', 'experiment', str(spec),
                                  '--scheduler', c.address], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, start_new_session=True)
@@ -242,14 +242,14 @@ def test_scheduler_lost_mid_study_then_resumed(tmp_path):
         lines = err.strip().splitlines()
         assert len(lines) == 1 and c.address in lines[0] and 'resumes' in lines[0], err
         done = json.loads(results.read_text())['runs']
-        assert len(done) == 1
+        assert 1 <= len(done) < 4
         c.start_scheduler()
         c.start_worker()
         _workers(c.address, 1)
         code, payload, err = _run_cli(spec, '--scheduler', c.address)
         assert code == 0, err
-        assert payload['skipped'] == 1 and payload['ran'] == 1
-        assert len({r['cell'] for r in payload['runs']}) == 2
+        assert payload['skipped'] == len(done) and payload['ran'] == 4 - len(done)
+        assert len({r['cell'] for r in payload['runs']}) == 4
     finally:
         c.close()
 
