@@ -300,15 +300,13 @@ def spawn_many(requests, modules=(), started=None):
     server = _get_server(modules) if available() else None
     if server is None:
         return [None] * len(requests)
-    rids = []
-    for req in requests:
-        try:
-            rids.append(server.request(*req))
-        except OSError:
-            rids.append(None)
-    out = [None] * len(requests)
-    taken = 0
+    rids, out, taken = [None] * len(requests), [None] * len(requests), 0
     try:
+        for k, req in enumerate(requests):
+            try:
+                rids[k] = server.request(*req)
+            except OSError:
+                pass
         for rid, req in zip(rids, requests):
             out[taken] = _take(server, rid, req)
             taken += 1
