@@ -23,6 +23,7 @@ import time
 from functools import partial
 
 import numpy as np
+from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
@@ -346,15 +347,16 @@ class PlayerNode(LqgameNode):
 
     def _maybe_exit(self):
         """
-        After 'done': leave once the recorder has closed the bag.
+        After 'done': leave once the recorder has closed the bag and our controls are acked.
 
-        a reliable sample dies with its writer, so our last controls must be recorded first; at
-        most 10 s later.
+        A reliable sample dies with its writer, so our last controls must be recorded first, and
+        reach every other reader (a watcher) too; at most 10 s later.
         """
         if self.done_at is None:
             return
-        if (self.recorder_expected and not self.recorder_closed
-                and time.monotonic() < self.done_at + 10.0):
+        if time.monotonic() < self.done_at + 10.0 and (
+                (self.recorder_expected and not self.recorder_closed)
+                or not self.control_pub.wait_for_all_acked(Duration())):
             return
         self.finish(wire.EXIT_OK)
 
