@@ -319,7 +319,7 @@ class AsPlayed:
     """
 
     def __init__(self, game, strategy, faults):
-        self.game, self.strategy = game, strategy
+        self.strategy = strategy
         self.applied = {}
         for fault in faults:
             self.applied.setdefault(fault['stage'], []).append(
