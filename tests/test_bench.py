@@ -91,6 +91,39 @@ def test_ros_sections_run_small():
     assert rows[2]['r_sent'] == 800 and rows[2]['r_recorded'] > 0
 
 
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_live_section_runs_small():
+    """The live view's row: the ratio, and the CPU a stage of each part beside its bound."""
+    pytest.importorskip('rclpy')
+    pytest.importorskip('foxglove')
+    from lqgame_ros.benchmarks import live
+
+    rows = []
+    live.bench_live(rows, stages=300, repeat=1, nices=(0,))
+    _check(rows, '14 live view', 1)
+    row = rows[0]
+    if 'not measured' in row['note']:
+        pytest.skip(row['note'])
+    assert row['per_second'] > 0 and row['reference_per_second'] > 0
+    assert set(row['cpu_us_per_stage']) == {'run alone', 'run beside the watcher', 'watcher',
+                                            'client'}
+    assert all(v > 0 for v in row['cpu_us_per_stage'].values()), row['cpu_us_per_stage']
+    assert 0 < row['cpu_bound'] <= 1 and f'at most {row["cpu_bound"]:.2f}' in row['note']
+
+
+@pytest.mark.parametrize('wall,cpu,cores,bound', [
+    (300.0, 400.0, 2, 1.0),     # the CPU fits in what the run leaves idle
+    (300.0, 800.0, 2, 0.75),    # a stage needs 400 us of 2 cores
+    (300.0, 600.0, 1, 0.5),
+])
+def test_live_cpu_bound(wall, cpu, cores, bound):
+    from lqgame_ros.benchmarks.live import cpu_bound
+
+    assert cpu_bound(wall, cpu, cores) == pytest.approx(bound, rel=1e-12)
+
+
 def test_benchmarks_find_the_shipped_games_as_installed_packages_do(monkeypatch, tmp_path):
     """Shipped configs come from lqgame_ros.resources, not from paths relative to the checkout."""
     from lqgame_ros import resources

@@ -408,6 +408,56 @@ def _hand_started_run(tmp_path, name, stages):
     return procs
 
 
+_PUBLISH_AND_LEAVE = """
+import sys, time
+import rclpy
+from rclpy.duration import Duration
+from sensor_msgs.msg import JointState
+from lqgame_ros.runtime.common import STREAM_QOS
+rclpy.init()
+node = rclpy.create_node('writer')
+pub = node.create_publisher(JointState, '/lqgame/control/p1', STREAM_QOS)
+while pub.get_subscription_count() == 0:
+    time.sleep(0.01)
+for k in range(int(sys.argv[1])):
+    pub.publish(JointState(name=['u'], position=[float(k)]))
+acked = pub.wait_for_all_acked(Duration(seconds=60))
+node.destroy_node()
+rclpy.shutdown()
+sys.exit(0 if acked else 3)
+"""
+
+
+def test_the_watchers_readers_keep_what_a_writer_left(monkeypatch):
+    """
+    The watcher takes its messages on its timer: those of a writer that has left are there.
+
+    A writer that waits for its readers' acknowledgements before leaving (as a player
+    does after ``done``) and ends its process: every message is still taken, in order.
+    """
+    from sensor_msgs.msg import JointState
+
+    from runtime_helpers import TestNode
+    from lqgame_ros.launcher import allocate_domain
+    from lqgame_ros.live.watcher import PolledSubscription
+    from lqgame_ros.runtime.common import STREAM_QOS
+
+    count = 500
+    with allocate_domain() as lease:
+        with TestNode('reader', lease.domain_id, monkeypatch) as reader:
+            sub = PolledSubscription(reader.node, JointState, '/lqgame/control/p1', STREAM_QOS)
+            try:
+                writer = reader.popen([PY, '-c', _PUBLISH_AND_LEAVE, str(count)], env=reader.env)
+                assert writer.wait(timeout=WAIT_S) == 0
+                taken = []
+                sub.take_all('/lqgame/control/p1', taken)
+            finally:
+                sub.destroy()
+    values = [wire.decode_vector(data).position for _, data, _ in taken]
+    assert [list(v) for v in values] == [[float(k)] for k in range(count)]
+    assert all(t > 0 for _, _, t in taken)
+
+
 def test_watch_follow_serves_one_run_after_another(tmp_path):
     """
     ``lqgame watch --follow``: two runs played one after the other on its domain.

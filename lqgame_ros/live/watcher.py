@@ -21,21 +21,21 @@ waits for this node's state subscription (its ``wait_for_readers``
 parameter) starts after the watcher can see every stream, and a client
 connected by then sees stage 1.
 
-Cheap beside the run: a message's callback only queues it (its receive
-time with it: an observer takes what arrives at once, as a writer that
-leaves at the run's end may take its last samples along); the node's one
-timer serves the queue every :data:`POLL_S` (a topic's messages on one short
-path, the JSON topics in their place among them) and hands the tick's
-messages to the SDK together (:meth:`LiveServer.hold`): no SDK wake-up per
-message. Its work (this node's thread and the SDK's) runs at a raised nice
-value (``nice``), so when the CPU is short the run's nodes go first; DDS's
-receiving keeps the run's priority (:func:`lower_priority`).
+Cheap beside the run: no executor sees its subscriptions
+(:class:`PolledSubscription`), so no message wakes this process's Python:
+the node's one timer takes every topic's messages every :data:`POLL_S`,
+each with the time DDS received it, serves them in that order (a topic's
+stream messages on one short path, the JSON topics in their place among
+them) and hands the tick's messages to the SDK together
+(:meth:`LiveServer.hold`): no SDK wake-up per message either. Its work
+(this node's thread and the SDK's) runs at a raised nice value (``nice``),
+so when the CPU is short the run's nodes go first; DDS's receiving keeps
+the run's priority (:func:`lower_priority`).
 """
 
 import os
 import sys
 import time
-from functools import partial
 
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -57,7 +57,7 @@ from .address import DEFAULT_HOST, DEFAULT_PORT, check_address
 from .server import LiveServer
 from .view import RunView
 
-__all__ = ['WatchNode', 'main', 'PARAMETERS', 'WATCH_NODE']
+__all__ = ['WatchNode', 'PolledSubscription', 'main', 'PARAMETERS', 'WATCH_NODE']
 
 UNMATCHED_WAIT_S = 2.0  # a run already playing whose control never matches: read the state anyway
 POLL_S = 0.02  # the timer: serve the queued messages, cost the stages
@@ -108,8 +108,7 @@ class WatchNode(LqgameNode):
             warn=self.get_logger().warn,
         )
         self.address = f'ws://{p.host}:{p.port}'
-        self.subs = {}
-        self.inbox = []   # (topic, CDR bytes, receive time) as the callbacks queued them
+        self.subs = {}    # topic -> PolledSubscription, taken on the timer
         self.game = None
         self.since = None
         self.done_deadline = self.close_at = None
@@ -158,12 +157,15 @@ class WatchNode(LqgameNode):
 
     def _sub(self, topic, cls, qos):
         if topic not in self.subs:
-            self.subs[topic] = self.create_subscription(
-                cls, topic, partial(self._queue, topic), qos, raw=True
-            )
+            self.subs[topic] = PolledSubscription(self, cls, topic, qos)
 
-    def _queue(self, topic, data):
-        self.inbox.append((topic, data, time.time_ns()))
+    def _take(self):
+        """Return ``[(topic, CDR bytes, receive time), ...]`` of what DDS holds, in time order."""
+        inbox = []
+        for topic, sub in self.subs.items():
+            sub.take_all(topic, inbox)
+        inbox.sort(key=_received)
+        return inbox
 
     def _poll(self):
         """
@@ -172,7 +174,7 @@ class WatchNode(LqgameNode):
         The JSON topics keep their place among the streams (a ``start`` before its
         stages, a next run's after the last one's).
         """
-        inbox, self.inbox = self.inbox, []
+        inbox = self._take()
         view, streams = self.view, {}
         for topic, data, now in inbox:
             if wire.is_vector_topic(topic):
@@ -292,6 +294,52 @@ class WatchNode(LqgameNode):
         if self.view.rejections.total:
             self.get_logger().warn(f'not served: {self.view.rejections.text()}')
         self.server.stop()
+        for sub in self.subs.values():
+            sub.destroy()
+
+
+class PolledSubscription:
+    """
+    A raw subscription of ``node`` that no executor sees: its owner takes its messages.
+
+    rclpy's ``Node.create_subscription`` hands every subscription to the
+    executor, which wakes the process's Python for each message (a callback,
+    the GIL, a wake-up of the executor's thread): most of an observer's CPU
+    beside a lockstep run. This keeps rclpy's own subscription handle, outside
+    the node's entities: DDS fills its history in DDS's threads, and
+    :meth:`take_all` empties it when its owner chooses.
+    """
+
+    def __init__(self, node, msg_type, topic, qos):
+        from rclpy.impl.implementation_singleton import rclpy_implementation
+        from rclpy.type_support import check_is_valid_msg_type
+
+        check_is_valid_msg_type(msg_type)  # imports its type support
+        self.msg_type = msg_type
+        with node.handle:
+            self.handle = rclpy_implementation.Subscription(
+                node.handle, msg_type, topic, qos.get_c_qos_profile()
+            )
+
+    def get_publisher_count(self):
+        """Return the number of publishers matched."""
+        with self.handle:
+            return self.handle.get_publisher_count()
+
+    def take_all(self, topic, out):
+        """Append ``(topic, CDR bytes, time DDS received it in ns)`` of each message held."""
+        take, cls = self.handle.take_message, self.msg_type
+        with self.handle:
+            while (got := take(cls, True)) is not None:
+                out.append((topic, got[0], got[1]['received_timestamp']))
+
+    def destroy(self):
+        """Destroy the subscription (before its node)."""
+        self.handle.destroy_when_not_in_use()
+
+
+def _received(entry):
+    return entry[2]
 
 
 def lower_priority(nice):
