@@ -22,9 +22,13 @@ demo: $(STAMP)
 # few cores, where threaded OpenBLAS spins under load (milliseconds instead of
 # microseconds for a 2x2 solve). numba's compiled kernels are cached in one directory
 # shared by every test process (the first compile takes tens of seconds of CPU; a CI
-# job can keep the directory between jobs). Both print their 10 slowest tests.
+# job can keep the directory between jobs). Bytecode is written even where the environment
+# says PYTHONDONTWRITEBYTECODE (as some container images do): without it every test process
+# and every interpreter a test starts compiles the package and the tests again (a few seconds
+# of CPU each). Both print their 10 slowest tests.
 NUMBA_CACHE_DIR ?= $(CURDIR)/.cache/numba
-TEST_ENV := OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 NUMBA_CACHE_DIR=$(NUMBA_CACHE_DIR)
+TEST_ENV := OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 NUMBA_CACHE_DIR=$(NUMBA_CACHE_DIR) \
+	PYTHONDONTWRITEBYTECODE=
 
 # The whole suite in TEST_JOBS processes (pytest-xdist, a test file to a process): the ROS
 # tests wait on their node processes much of the time, so 3 keep 2 cores busy (the paced

@@ -17,8 +17,23 @@ MAX_GAME_BYTES = 4 * 1024 * 1024
 TOP_KEYS = ('version', 'name', 'A', 'C', 'x0', 'players')
 
 
+class _TooDeep(Exception):
+    """A game file nested deeper than any game (raised by the loader, named by the caller)."""
+
+
+# Brackets open at once at most (a game nests about 4: a list of rows in a map of players);
+# past it the text is refused while scanned: the scanner's look-ahead over thousands of open
+# brackets costs time quadratic in them before Python's recursion limit is reached.
+MAX_FLOW_DEPTH = 64
+
+
 class _StrictSafeLoader(yaml.SafeLoader):
-    """SafeLoader that also refuses aliases (exponential expansion) and duplicate keys."""
+    """SafeLoader that also refuses aliases (exponential expansion), duplicate keys, deep text."""
+
+    def fetch_flow_collection_start(self, TokenClass):
+        if self.flow_level >= MAX_FLOW_DEPTH:
+            raise _TooDeep()
+        super().fetch_flow_collection_start(TokenClass)
 
     def compose_node(self, parent, index):
         if self.check_event(yaml.AliasEvent):
@@ -59,7 +74,7 @@ def _parse_yaml(text, where):
                          Loader=_StrictSafeLoader)  # noqa: S506 - strict subclass of SafeLoader
     except GameError:
         raise
-    except RecursionError:
+    except (RecursionError, _TooDeep):
         raise GameError(where, 'nested too deeply to be a game file',
                         'a matrix is a list of rows, e.g. [[1.0, 0.0], [0.0, 1.0]]') from None
     except yaml.constructor.ConstructorError as err:

@@ -20,7 +20,8 @@ from runtime_helpers import CONFIG
 
 from lqgame_ros import cli
 from lqgame_ros.core import GameError, make_game
-from lqgame_ros.gamefile import MAX_GAME_BYTES, dumps_game, load_game, loads_game
+from lqgame_ros.gamefile import (MAX_FLOW_DEPTH, MAX_GAME_BYTES, dumps_game, load_game,
+                                 loads_game)
 
 NAME_RULE = ('must start with a letter and use only letters, digits and _ '
              '(it becomes a ROS topic name)')
@@ -536,6 +537,17 @@ def test_specific_hints(data, hint):
     with pytest.raises(GameError) as info:
         loads_game(dump(data))
     assert info.value.hint.startswith(hint), str(info.value)
+
+
+@pytest.mark.parametrize('opening', ['[', '{a: '])
+def test_nesting_is_refused_past_the_limit_only(opening):
+    closing = ']' if opening == '[' else '}'
+    depths = (MAX_FLOW_DEPTH, MAX_FLOW_DEPTH + 1)
+    at, past = (f'A: {opening * d}1{closing * d}\n' for d in depths)
+    with pytest.raises(GameError, match='C: missing'):   # read to the end, then checked
+        loads_game(at)
+    with pytest.raises(GameError, match='nested too deeply to be a game file'):
+        loads_game(past)
 
 
 def test_tiny_eigenvalue_is_named_relative_to_the_largest():
