@@ -17,10 +17,6 @@ MAX_GAME_BYTES = 4 * 1024 * 1024
 TOP_KEYS = ('version', 'name', 'A', 'C', 'x0', 'players')
 
 
-class _TooDeep(Exception):
-    """A game file nested deeper than any game (raised by the loader, named by the caller)."""
-
-
 # Brackets open at once at most (a game nests about 4: a list of rows in a map of players);
 # past it the text is refused while scanned: the scanner's look-ahead over thousands of open
 # brackets costs time quadratic in them before Python's recursion limit is reached.
@@ -30,9 +26,11 @@ MAX_FLOW_DEPTH = 64
 class _StrictSafeLoader(yaml.SafeLoader):
     """SafeLoader that also refuses aliases (exponential expansion), duplicate keys, deep text."""
 
+    where = 'game file'
+
     def fetch_flow_collection_start(self, TokenClass):
         if self.flow_level >= MAX_FLOW_DEPTH:
-            raise _TooDeep()
+            raise _too_deep(self.where)
         super().fetch_flow_collection_start(TokenClass)
 
     def compose_node(self, parent, index):
@@ -68,15 +66,20 @@ _StrictSafeLoader.add_implicit_resolver(
     list('-+0123456789'))
 
 
+def _too_deep(where):
+    return GameError(where, 'nested too deeply to be a game file',
+                     'a matrix is a list of rows, e.g. [[1.0, 0.0], [0.0, 1.0]]')
+
+
 def _parse_yaml(text, where):
+    loader = _StrictSafeLoader(text)   # what yaml.load does, with the file's name
+    loader.where = where
     try:
-        return yaml.load(text,
-                         Loader=_StrictSafeLoader)  # noqa: S506 - strict subclass of SafeLoader
+        return loader.get_single_data()
     except GameError:
         raise
-    except (RecursionError, _TooDeep):
-        raise GameError(where, 'nested too deeply to be a game file',
-                        'a matrix is a list of rows, e.g. [[1.0, 0.0], [0.0, 1.0]]') from None
+    except RecursionError:   # nested blocks ('- - - ...'), past Python's recursion limit
+        raise _too_deep(where) from None
     except yaml.constructor.ConstructorError as err:
         mark = err.problem_mark
         line = f'line {mark.line + 1}: ' if mark else ''
@@ -88,6 +91,8 @@ def _parse_yaml(text, where):
         line = f'line {mark.line + 1}: ' if mark else ''
         problem = getattr(err, 'problem', None) or str(err)
         raise GameError(where, f'{line}not valid YAML ({problem})', _yaml_hint(problem)) from None
+    finally:
+        loader.dispose()
 
 
 def loads_game(text, where='game file'):

@@ -119,3 +119,28 @@ def test_analysis_rows_run_small():
     rows = []
     analysis.bench_gap_sweep(rows, T=5, repeat=1)
     _check(rows, '13 gap sweep', 1)
+
+
+def test_compare_table_puts_both_sides_and_every_run_side_by_side():
+    from lqgame_ros.benchmarks import compare
+    figures = {'lqgame --help': {'unit': 'ms', 'better': 'lower', 'base': [300.0, 340.0, 320.0],
+                                 'now': [150.0, 170.0, 160.0]}}
+    block = compare.markdown(figures, [1.0, 2.5], 'abc1234', 'def5678')
+    assert 'commit abc1234 (before) and def5678 (now)' in block and 'load average 1.0-2.5' in block
+    row = next(line for line in block.splitlines() if line.startswith('| lqgame --help'))
+    assert row == ('| lqgame --help (ms, lower is better) | 320.0 | 160.0 | 0.50 '
+                   '| 300.0, 340.0, 320.0 | 150.0, 170.0, 160.0 |')
+
+
+def test_compare_exports_a_commit_without_touching_the_repository(tmp_path):
+    import subprocess
+    from lqgame_ros.benchmarks import compare
+    if subprocess.run(['git', '-C', str(compare.ROOT), 'rev-parse', 'HEAD'],
+                      capture_output=True).returncode != 0:
+        pytest.skip('not a git checkout')
+    status = subprocess.run(['git', '-C', str(compare.ROOT), 'status', '--porcelain'],
+                            capture_output=True, text=True).stdout
+    short = compare.export('HEAD', tmp_path)
+    assert short and (tmp_path / 'lqgame_ros' / 'benchmarks' / '__init__.py').is_file()
+    assert subprocess.run(['git', '-C', str(compare.ROOT), 'status', '--porcelain'],
+                          capture_output=True, text=True).stdout == status

@@ -377,6 +377,9 @@ TEXT_CASES = [
     ('deep', dump({k: v for k, v in BASE.items() if k != 'A'}) + 'A: ' + '[' * 5000 + '0.5' + ']'
      * 5000 + '\n',
      lambda text, err: re.sub(r'(?m)^A: .*$', 'A: ' + err.hint.split('e.g. ', 1)[1], text)),
+    ('deep-blocks', dump({k: v for k, v in BASE.items() if k != 'A'}) + 'A:\n' + '- ' * 2000
+     + '0.5\n',
+     lambda text, err: re.sub(r'(?ms)^A:\n.*$', 'A: ' + err.hint.split('e.g. ', 1)[1], text)),
     ('unhashable-key', '? [1, 2]\n: 3\n', None),
     ('too-large', 'A: [[1]]\n' + '#' * MAX_GAME_BYTES + '\n', None),
 ]
