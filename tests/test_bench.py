@@ -7,6 +7,7 @@ assertion: figures are for the report.
 
 import json
 import math
+import sys
 
 import pytest
 
@@ -144,3 +145,21 @@ def test_compare_exports_a_commit_without_touching_the_repository(tmp_path):
     assert short and (tmp_path / 'lqgame_ros' / 'benchmarks' / '__init__.py').is_file()
     assert subprocess.run(['git', '-C', str(compare.ROOT), 'status', '--porcelain'],
                           capture_output=True, text=True).stdout == status
+
+
+@pytest.mark.ros
+@pytest.mark.skipif(not sys.platform.startswith('linux'), reason='/proc')
+def test_startup_phases_cover_the_run_and_the_floor_from_start_to_exit():
+    from lqgame_ros.benchmarks import startup
+    from lqgame_ros.benchmarks.floor import FLOOR_PHASES
+    from lqgame_ros.benchmarks.phases import PHASES
+    r = startup.run_start(repeat=1, spawns=('fork',))
+    run, floor = r['fork_phases'], r['floor_phases']
+    assert tuple(run) == PHASES and tuple(floor) == FLOOR_PHASES
+    # every phase ends after it starts (process start times have the kernel's 10 ms ticks)
+    assert all(v >= -0.011 for v in run.values()) and all(v >= 0 for v in floor.values()), r
+    assert math.isclose(sum(run.values()), r['fork']['run_s'], rel_tol=1e-6)
+    assert math.isclose(sum(floor.values()), r['floor_s'], rel_tol=1e-6)
+    rows = [startup._breakdown_row(r, 1, 0.0)]
+    _check(rows, 'start-up', 1)
+    assert all(f'{name} ' in rows[0]['note'] for name in PHASES + FLOOR_PHASES)

@@ -3,7 +3,7 @@ Start-up benchmarks (``python -m lqgame_ros.benchmarks --only startup``).
 
 Figures, never assertions.
 
-Two rows, each against its floor measured in the same run:
+Three rows, each against its floor measured in the same run:
 
 * ``lqgame --help`` against a bare interpreter start (``python -c pass``),
   median of alternating starts (goal: within 3x);
@@ -14,11 +14,16 @@ Two rows, each against its floor measured in the same run:
   other one: with the nodes forked from the launcher's warm server
   (``--spawn fork``, the default; goal: at most 0.5x) and as plain
   interpreters (``--spawn plain``), alternating with the floor; each with
-  the CPU time of the whole run (every process of it).
+  the CPU time of the whole run (every process of it);
+* where the forked runs' time goes (:mod:`.phases`: the launcher, the fork
+  server's imports, the forks, discovery, the hellos, the stages, the end)
+  beside the floor's phases (the imports, ``rclpy.init`` and the node,
+  discovery, the exit).
 
 The ROS processes run on a leased domain with LOCALHOST discovery and are
 waited for (or killed) before a function returns. A floor process is
-``python -m lqgame_ros.benchmarks.startup --floor-node K TOTAL``.
+``python lqgame_ros/benchmarks/floor.py K TOTAL`` (:mod:`.floor`): an interpreter that
+imports rclpy and nothing of this package.
 """
 
 import argparse
@@ -32,10 +37,13 @@ import tempfile
 import time
 from pathlib import Path
 
+from .floor import boot_clock as _boot_clock, FLOOR_PHASES
+
 __all__ = ['startup_rows', 'help_start', 'run_start']
 
-FLOOR_TOPIC = '/lqgame_bench/startup'
 SECTION = 'start-up'
+# a floor process: a script run by its path (this package's modules unimported)
+FLOOR_SCRIPT = Path(__file__).with_name('floor.py')
 
 
 def lqgame_command():
@@ -86,38 +94,58 @@ def _lease():
     return isolated_domain(network=False)
 
 
-def _floor_once(total, timeout):
-    """Time ``total`` floor processes started together to create nodes and hear each other (s)."""
+def _floor_once(total, timeout, phases=None):
+    """
+    Time ``total`` floor processes started together to create nodes and hear each other (s).
+
+    With a list ``phases``, append the floor's phases (:data:`FLOOR_PHASES`, seconds from
+    the start; each the latest of its processes).
+    """
     env = dict(os.environ)
     env.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')  # what the launcher gives its nodes
-    start = time.perf_counter()
-    procs = [subprocess.Popen([sys.executable, '-m', 'lqgame_ros.benchmarks.startup',
-                               '--floor-node', str(k), str(total)],
-                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+    start, boot = time.perf_counter(), _boot_clock()
+    procs = [subprocess.Popen([sys.executable, str(FLOOR_SCRIPT), str(k), str(total)],
+                              stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, env=env,
                               start_new_session=True) for k in range(total)]
-    errors = []
+    errors, marks = [], []
     for p in procs:
         try:
-            _, err = p.communicate(timeout=max(0.1, start + timeout - time.perf_counter()))
+            out, err = p.communicate(timeout=max(0.1, start + timeout - time.perf_counter()))
         except subprocess.TimeoutExpired:
             p.kill()
-            _, err = p.communicate()
+            out, err = p.communicate()
         if p.returncode != 0:
             errors.append(
                 f'floor node exited {p.returncode}: {err.decode(errors="replace")[-300:]}')
+        else:
+            marks.append(json.loads(out.decode().splitlines()[-1])['marks'])
     wall = time.perf_counter() - start
     if errors:
         raise RuntimeError('; '.join(errors))
+    if phases is not None:
+        latest = [boot] + [max(m[i] for m in marks) for i in range(len(marks[0]))] + [boot + wall]
+        phases.append({name: b - a for name, a, b in zip(FLOOR_PHASES, latest, latest[1:])})
     return wall
 
 
-def _run_once(game, stages, record, timeout, spawn='fork'):
-    """Wall and CPU seconds (every process of the run: they are all waited for) of one run."""
+def _run_once(game, stages, record, timeout, spawn='fork', phases=None):
+    """
+    Wall and CPU seconds (every process of the run: they are all waited for) of one run.
+
+    With a list ``phases`` (forked runs on Linux), append the run's phases
+    (:func:`~.phases.run_phases`).
+    """
     cpu = _children_cpu()
     cmd = lqgame_command() + ['run', str(game), '--stages', str(stages), '--record', str(record),
                               '--spawn', spawn]
-    wall = wall_time(cmd, timeout=timeout)
+    if phases is None:
+        wall = wall_time(cmd, timeout=timeout)
+    else:
+        from .phases import run_phases
+        timed = run_phases(cmd, record, timeout=timeout)
+        wall = timed['wall_s']
+        phases.append(timed['phases'])
     return wall, _children_cpu() - cpu
 
 
@@ -133,20 +161,34 @@ def run_start(game=None, stages=60, repeat=3, timeout=120.0, spawns=('fork', 'pl
     game = config_path('paper_example.yaml') if game is None else game
     total = load_game(game).N + 2
     runs, cpus, floors = {s: [] for s in spawns}, {s: [] for s in spawns}, []
+    floor_phases, fork_phases = [], ([] if sys.platform.startswith('linux') else None)
     with tempfile.TemporaryDirectory(prefix='lqgame-bench-startup-') as tmp, _lease() as domain:
         for k in range(repeat):
-            floors.append(_floor_once(total, timeout))
+            floors.append(_floor_once(total, timeout, floor_phases))
             for spawn in spawns:
-                wall, cpu = _run_once(game, stages, Path(tmp) / f'run{k}-{spawn}', timeout, spawn)
+                wall, cpu = _run_once(game, stages, Path(tmp) / f'run{k}-{spawn}', timeout, spawn,
+                                      fork_phases if spawn == 'fork' else None)
                 runs[spawn].append(wall)
                 cpus[spawn].append(cpu)
     out = {'floor_s': statistics.median(floors), 'processes': total, 'stages': stages,
-           'floor_all': floors, 'domain_id': domain, 'spawns': list(spawns)}
+           'floor_all': floors, 'domain_id': domain, 'spawns': list(spawns),
+           'floor_phases': _medians(floor_phases), 'fork_phases': _medians(fork_phases or [])}
     for spawn in spawns:
         out[spawn] = {'run_s': statistics.median(runs[spawn]),
                       'cpu_s': statistics.median(cpus[spawn]),
                       'run_all': runs[spawn], 'cpu_all': cpus[spawn]}
     return out
+
+
+def _medians(phases):
+    """Return each phase's median over runs (``{}`` for no runs)."""
+    if not phases:
+        return {}
+    return {name: statistics.median(p[name] for p in phases) for name in phases[0]}
+
+
+def _phase_text(phases):
+    return ', '.join(f'{name} {1e3 * v:.0f}' for name, v in phases.items())
 
 
 def startup_rows(repeat_help=15, repeat_run=3):
@@ -178,56 +220,23 @@ def startup_rows(repeat_help=15, repeat_run=3):
                               'started in parallel, each creating a node and hearing from every '
                               f'other one ({goal}); CPU of the whole run {s["cpu_s"]:.2f} s; load '
                               f'average {load:.1f}'))
+    if r['fork_phases']:
+        rows.append(_breakdown_row(r, repeat_run, load))
     return rows
 
 
-# --------------------------------------------------------------------------- a floor process
-
-def floor_node(k, total, timeout=60.0):
-    """
-    Run one floor process: a node that publishes who it has heard from until all have heard all.
-
-    Process ``k`` of ``total`` publishes ``{"id": k, "complete": bool}`` on
-    :data:`FLOOR_TOPIC` every 10 ms and when it hears someone new; it is
-    complete once it has heard all others, and exits once every other one has
-    said it is complete (after its own messages are acknowledged).
-    """
-    import rclpy
-    from rclpy.duration import Duration
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from std_msgs.msg import String
-
-    rclpy.init()
-    node = rclpy.create_node(f'lqgame_bench_startup_{k}')
-    qos = QoSProfile(depth=total * 4, reliability=ReliabilityPolicy.RELIABLE)
-    pub = node.create_publisher(String, FLOOR_TOPIC, qos)
-    heard, complete = set(), set()
-
-    def say():
-        pub.publish(String(data=json.dumps({'id': k, 'complete': len(heard) == total - 1})))
-
-    def hear(msg):
-        data = json.loads(msg.data)
-        if data['id'] == k:
-            return
-        new = data['id'] not in heard
-        heard.add(data['id'])
-        if data['complete']:
-            complete.add(data['id'])
-        if new:
-            say()
-
-    node.create_subscription(String, FLOOR_TOPIC, hear, qos)
-    node.create_timer(0.01, say)
-    end = time.monotonic() + timeout
-    while len(complete) < total - 1 and time.monotonic() < end:
-        rclpy.spin_once(node, timeout_sec=0.01)
-    say()
-    pub.wait_for_all_acked(Duration(seconds=1.0))
-    ok = len(complete) == total - 1
-    node.destroy_node()
-    rclpy.shutdown()
-    return 0 if ok else 1
+def _breakdown_row(r, repeat_run, load):
+    """Return the row of where the forked run's start-up goes, beside the floor's phases."""
+    run, floor = r['fork_phases'], r['floor_phases']
+    return dict(section=SECTION,
+                case=f'where a forked run goes (--stages {r["stages"]} --record --spawn fork)',
+                ours_us=sum(run.values()) * 1e6, reference_us=sum(floor.values()) * 1e6,
+                ratio=sum(run.values()) / sum(floor.values()), r_run_phases=run,
+                r_floor_phases=floor,
+                note=f'median ms of each phase over {repeat_run} runs (the runs of the row '
+                     f'above; the figures are sums of medians): {_phase_text(run)}; the '
+                     f'floor: {_phase_text(floor)} (each phase ends when its last process '
+                     f'ends it); load average {load:.1f}')
 
 
 def main(argv=None):
@@ -238,11 +247,7 @@ def main(argv=None):
                         help='starts of each command (default 15)')
     parser.add_argument('--repeat-run', type=int, default=3, help='runs and floors (default 3)')
     parser.add_argument('--json', action='store_true', help='print the rows as JSON')
-    parser.add_argument('--floor-node', nargs=2, type=int, metavar=('K', 'TOTAL'),
-                        help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    if args.floor_node:
-        return floor_node(*args.floor_node)
     rows = startup_rows(args.repeat_help, args.repeat_run)
     if args.json:
         json.dump(rows, sys.stdout, indent=2)
