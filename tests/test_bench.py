@@ -7,6 +7,7 @@ assertion: figures are for the report.
 
 import json
 import math
+import sys
 
 import pytest
 
@@ -152,3 +153,46 @@ def test_analysis_rows_run_small():
     rows = []
     analysis.bench_gap_sweep(rows, T=5, repeat=1)
     _check(rows, '13 gap sweep', 1)
+
+
+def test_compare_table_puts_both_sides_and_every_run_side_by_side():
+    from lqgame_ros.benchmarks import compare
+    figures = {'lqgame --help': {'unit': 'ms', 'better': 'lower', 'base': [300.0, 340.0, 320.0],
+                                 'now': [150.0, 170.0, 160.0]}}
+    block = compare.markdown(figures, [1.0, 2.5], 'abc1234', 'def5678')
+    assert 'commit abc1234 (before) and def5678 (now)' in block and 'load average 1.0-2.5' in block
+    row = next(line for line in block.splitlines() if line.startswith('| lqgame --help'))
+    assert row == ('| lqgame --help (ms, lower is better) | 320.0 | 160.0 | 0.50 '
+                   '| 300.0, 340.0, 320.0 | 150.0, 170.0, 160.0 |')
+
+
+def test_compare_exports_a_commit_without_touching_the_repository(tmp_path):
+    import subprocess
+    from lqgame_ros.benchmarks import compare
+    if subprocess.run(['git', '-C', str(compare.ROOT), 'rev-parse', 'HEAD'],
+                      capture_output=True).returncode != 0:
+        pytest.skip('not a git checkout')
+    status = subprocess.run(['git', '-C', str(compare.ROOT), 'status', '--porcelain'],
+                            capture_output=True, text=True).stdout
+    short = compare.export('HEAD', tmp_path)
+    assert short and (tmp_path / 'lqgame_ros' / 'benchmarks' / '__init__.py').is_file()
+    assert subprocess.run(['git', '-C', str(compare.ROOT), 'status', '--porcelain'],
+                          capture_output=True, text=True).stdout == status
+
+
+@pytest.mark.ros
+@pytest.mark.skipif(not sys.platform.startswith('linux'), reason='/proc')
+def test_startup_phases_cover_the_run_and_the_floor_from_start_to_exit():
+    from lqgame_ros.benchmarks import startup
+    from lqgame_ros.benchmarks.floor import FLOOR_PHASES
+    from lqgame_ros.benchmarks.phases import PHASES
+    r = startup.run_start(repeat=1, spawns=('fork',))
+    run, floor = r['fork_phases'], r['floor_phases']
+    assert tuple(run) == PHASES and tuple(floor) == FLOOR_PHASES
+    # every phase ends after it starts (process start times have the kernel's 10 ms ticks)
+    assert all(v >= -0.011 for v in run.values()) and all(v >= 0 for v in floor.values()), r
+    assert math.isclose(sum(run.values()), r['fork']['run_s'], rel_tol=1e-6)
+    assert math.isclose(sum(floor.values()), r['floor_s'], rel_tol=1e-6)
+    rows = [startup._breakdown_row(r, 1, 0.0)]
+    _check(rows, 'start-up', 1)
+    assert all(f'{name} ' in rows[0]['note'] for name in PHASES + FLOOR_PHASES)
