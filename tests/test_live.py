@@ -477,6 +477,46 @@ def test_a_following_view_serves_the_next_run_after_the_first(game):
     assert rel_close([costs[-1]['players'][n]['cost'] for n in game.names], tr.cost, 1e-12)
 
 
+def test_a_following_view_keeps_the_next_runs_hellos_sent_before_its_plant_waits(game):
+    """
+    A next run's players say hello before its plant's ``waiting``: served, and counted, once bound.
+
+    (The watcher reads a player's hello to know that its control reaches the watcher.)
+    """
+    server = FakeServer()
+    view = RunView(server, follow=True)
+    first, _ = _run_messages(game, 'r1', None)
+    second, _ = _run_messages(game, 'r2', None)
+    for topic, data in first:
+        view.take(topic, data, 0)
+    view.next_run()
+    hellos = [string_cdr(event_text('hello', 'r2', wire.HELLO_TOPIC, None, player=n,
+                                    control_subscribers=3)) for n in game.names]
+    for data in hellos:
+        view.take(wire.HELLO_TOPIC, data, 0)
+    assert view.rejections.total == 0 and view.run_id == 'r1'
+    for topic, data in second:
+        view.take(topic, data, 0)
+    assert view.run_id == 'r2' and view.rejections.total == 0
+    assert {n: h['control_subscribers'] for n, h in view.hellos.items()} == {
+        n: 3 for n in game.names}
+    assert server.of(wire.HELLO_TOPIC) == hellos
+
+
+def test_a_game_that_comes_after_the_start_still_gives_the_cost_channel(game):
+    """The game topic may match after the status topic: the cost channel starts with the game."""
+    server = FakeServer()
+    view = RunView(server)
+    msgs, tr = _run_messages(game, 'r1', None)
+    assert [t for t, _ in msgs[:3]] == [wire.STATUS_TOPIC, wire.GAME_TOPIC, wire.STATUS_TOPIC]
+    for topic, data in [msgs[0], msgs[2], msgs[1]] + msgs[3:]:   # waiting, start, game
+        view.take(topic, data, 0)
+    view.flush()
+    costs = server.of(COST_TOPIC)
+    assert [c['stage'] for c in costs] == [1, 2, 3, 4, 5]
+    assert rel_close([costs[-1]['players'][n]['cost'] for n in game.names], tr.cost, 1e-12)
+
+
 def test_a_view_that_does_not_follow_keeps_to_its_run(game):
     server = FakeServer()
     view = RunView(server)

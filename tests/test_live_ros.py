@@ -458,6 +458,7 @@ def test_the_watchers_readers_keep_what_a_writer_left(monkeypatch):
     assert all(t > 0 for _, _, t in taken)
 
 
+@pytest.mark.timeout(WAIT_S + 120)
 def test_watch_follow_serves_one_run_after_another(tmp_path):
     """
     ``lqgame watch --follow``: two runs played one after the other on its domain.
@@ -474,7 +475,8 @@ def test_watch_follow_serves_one_run_after_another(tmp_path):
             # the first run starts once the client is subscribed (the plant waits for the watcher)
             argv = lqgame('watch', '--follow', '--client-wait', WAIT_S, '--foxglove',
                           f'127.0.0.1:{port}')
-            watch = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            log = tmp_path / 'watch.log'   # what it refused, if anything: in the failure
+            watch = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=log.open('w'),
                                      text=True, start_new_session=True)
             procs.append(watch)
             client = Client(port, tmp_path / 'client.jsonl')
@@ -488,8 +490,10 @@ def test_watch_follow_serves_one_run_after_another(tmp_path):
             while len(messages(client.lines(), COST)) < 2 * stages and time.monotonic() < end:
                 time.sleep(0.05)
             watch.send_signal(signal.SIGINT)
-            _out, err = watch.communicate(timeout=WAIT_S)
-            assert watch.returncode == 0, err
+            watch.communicate(timeout=WAIT_S)
+            assert watch.returncode == 0, log.read_text()
+            # nothing refused: the second plant started once the watcher was bound to its run
+            assert 'not served' not in log.read_text(), log.read_text()
             lines = client.finish()
         finally:
             stop_processes(procs)
@@ -499,7 +503,7 @@ def test_watch_follow_serves_one_run_after_another(tmp_path):
         mine = [x for x in messages(lines, wire.STATE_TOPIC)
                 if x['message']['header']['frame_id'] == f'plant@{ev["run_id"]}']
         assert [x['message']['header']['stamp']['sec'] for x in mine] == list(
-            range(1, stages + 1))
+            range(1, stages + 1)), log.read_text()
         costs = [x['message'] for x in messages(lines, COST)
                  if x['message']['run_id'] == ev['run_id']]
         assert [c['stage'] for c in costs] == list(range(1, stages + 1))

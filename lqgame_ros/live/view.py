@@ -83,6 +83,7 @@ class RunView:
         self.game = None
         self.tracker = None
         self.done = None
+        self.started = None      # the run's start event, once it came
         self.seen = {}
         self.times = {}          # stage -> its output's time, until its cost is served
         self.hellos = {}         # player -> its last hello of the run
@@ -200,7 +201,9 @@ class RunView:
         obj = self._json(topic, data, ('run_id',))
         if obj is None:
             return
-        if self.run_id is None:
+        following = self.binding.done and self.binding.rebind
+        if self.run_id is None or following and obj['run_id'] != self.run_id:
+            # before a run is bound, or a next run's hello before its plant's 'waiting'
             if len(self.pending) < PENDING_MAX:
                 self.pending.append((topic, data, obj, now))
             return
@@ -274,6 +277,8 @@ class RunView:
                 )
             )
         self.server.log(wire.GAME_TOPIC, data)
+        if self.started is not None and self.tracker is None:
+            self._track(self.started)
 
     def _stream(self, stream):
         self.streams[stream.topic] = StreamBytes(stream)
@@ -316,9 +321,13 @@ class RunView:
 
     def _start(self, event):
         self.clock.start(event.get('rate_hz') or 0.0)
-        self._game_for_run()
-        if self.game is None:
-            return
+        self.started = event
+        self._game_for_run()  # a game that comes later starts the cost channel then
+        if self.game is not None and self.tracker is None:
+            self._track(event)
+
+    def _track(self, event):
+        """Cost the run from its ``start`` event on, once its game is known too."""
         announced = event.get('horizons') or {}
         horizons = {n: announced.get(n, T) for n, T in zip(self.game.names, self.game.horizons)}
         try:

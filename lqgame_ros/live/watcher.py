@@ -15,11 +15,12 @@ known: with foxglove-sdk 0.30.3 a channel created while a client is
 connected can be lost to it). The state and output subscriptions are created
 only once every control subscription has matched its publisher, every
 player's hello counts this node among its control's readers (at most
-:data:`UNMATCHED_WAIT_S`) and a client subscribes to the state (or
-``client_wait_s`` has passed), so a plant that
-waits for this node's state subscription (its ``wait_for_readers``
-parameter) starts after the watcher can see every stream, and a client
-connected by then sees stage 1.
+:data:`COUNTED_WAIT_S`) and a client subscribes to the state (or
+``client_wait_s`` has passed), so a plant that waits for this node's state
+subscription (its ``wait_for_readers`` parameter) starts after the watcher
+can see every stream, and a client connected by then sees stage 1. With
+``follow`` the plant's streams are dropped when a run is done and made
+again for the next run in the same way.
 
 Cheap beside the run: no executor sees its subscriptions
 (:class:`PolledSubscription`), so no message wakes this process's Python:
@@ -60,6 +61,7 @@ from .view import RunView
 __all__ = ['WatchNode', 'PolledSubscription', 'main', 'PARAMETERS', 'WATCH_NODE']
 
 UNMATCHED_WAIT_S = 2.0  # a run already playing whose control never matches: read the state anyway
+COUNTED_WAIT_S = 10.0  # a waiting plant's player whose hello never counts the watcher: go anyway
 POLL_S = 0.02  # the timer: serve the queued messages, cost the stages
 RELEASE_MAX = 512  # messages handed to the SDK in one tick (25,600 a second; server.BACKLOG)
 
@@ -203,43 +205,72 @@ class WatchNode(LqgameNode):
         self._check_streams()
 
     def _check_streams(self):
-        """Subscribe to the plant's streams once every control subscription has matched."""
+        """
+        Subscribe to the plant's streams once the players' controls reach this node.
+
+        A run already playing (its ``start`` seen): at once if they do, else
+        after :data:`UNMATCHED_WAIT_S`. A plant that waits for this node (the
+        run not started): once every player's hello counts this node among its
+        control's readers (:meth:`_uncounted`), or, every control subscription
+        matched, after :data:`COUNTED_WAIT_S` with a warning that names the
+        players whose first controls may not reach this node.
+        """
         view = self.view
-        if view.game is None or not self.server.listening:
-            return
+        if view.game is None or view.binding.done or not self.server.listening:
+            return  # no run, or one that is done (with ``follow``: until the next one's game)
         if wire.DISTURBANCE_TOPIC in view.streams:
             self._sub(wire.DISTURBANCE_TOPIC, JointState, STREAM_QOS)
         if wire.STATE_TOPIC in self.subs:
             return
-        waited = time.monotonic() - self.since > UNMATCHED_WAIT_S
+        waited = time.monotonic() - self.since
         controls = [self.subs[wire.control_topic(n)] for n in view.players]
         matched = all(sub.get_publisher_count() >= 1 for sub in controls)
-        if (
-            not (waited and view.tracker is not None or matched and (waited or self._counted()))
-            or not self._client_here()
-        ):
+        uncounted = self._uncounted()
+        ready = (view.tracker is not None and (waited > UNMATCHED_WAIT_S or matched)
+                 or matched and (not uncounted or waited > COUNTED_WAIT_S))
+        if not ready or not self._client_here():
             return
+        if uncounted and view.tracker is None:
+            self.get_logger().warn(
+                f'after {COUNTED_WAIT_S:g} s the hellos of {", ".join(uncounted)} do not count '
+                'this watcher among their control\'s readers: their first controls may not be '
+                'served'
+            )
         self._sub(wire.OUTPUT_TOPIC, JointState, STREAM_QOS)
         self._sub(wire.STATE_TOPIC, JointState, STREAM_QOS)
 
-    def _counted(self):
+    def _drop_plant_streams(self):
         """
-        Return True once every player's hello counts this node among its control's readers.
+        Unsubscribe from the plant's streams once a run is done (``follow``).
+
+        The next run's plant waits for this node's state subscription: made
+        again only once the next run's players count this node among their
+        control's readers (:meth:`_check_streams`), it starts no stage whose
+        controls this node would not receive.
+        """
+        for topic in (wire.STATE_TOPIC, wire.OUTPUT_TOPIC, wire.DISTURBANCE_TOPIC):
+            sub = self.subs.pop(topic, None)
+            if sub is not None:
+                sub.destroy()
+
+    def _uncounted(self):
+        """
+        Return the players whose hello does not yet count this node among its control's readers.
 
         This node's control subscriptions matching a player's publisher do not mean
         the publisher has matched them (discovery goes both ways, each in its own
         time): a control published between the two is not sent here. A player says
         again how many readers its control has when more match before stage 1; the
         plant's ``waiting`` event says how many it asked for (itself, a recorder).
+        Empty when the plant's event does not say.
         """
         view = self.view
         asked = (view.binding.event or {}).get('control_subscribers')
         if not isinstance(asked, int):
-            return True
-        return all(
-            isinstance(h := view.hellos.get(n, {}).get('control_subscribers'), int) and h > asked
-            for n in view.players
-        )
+            return []
+        return [n for n in view.players
+                if not (isinstance(h := view.hellos.get(n, {}).get('control_subscribers'), int)
+                        and h > asked)]
 
     def _client_here(self):
         """Return True once a client subscribes to the state, or ``client_wait_s`` has passed."""
@@ -285,6 +316,7 @@ class WatchNode(LqgameNode):
                     f'run {view.run_id} done ({outcome}); waiting for the next run'
                 )
                 view.next_run()
+                self._drop_plant_streams()
                 return
             self.get_logger().info(f'run {view.run_id} done ({outcome})')
             self.close_at = now + self.linger_s
