@@ -66,6 +66,7 @@ elif case == 'help':
     res = startup.help_start(repeat=arg['repeat'])
     out['lqgame --help'] = (res['help_s'] * 1e3, 'ms', 'lower')
     out['python -c pass'] = (res['bare_s'] * 1e3, 'ms', 'lower')
+    out['lqgame --help / python -c pass'] = (res['help_s'] / res['bare_s'], 'ratio', 'lower')
 print('FIGURES ' + json.dumps(out))
 '''
 
@@ -138,10 +139,11 @@ def markdown(figures, loads, base_name, now_name):
              '| now, every run |', '|---|---:|---:|---:|---|---|']
     for name, fig in figures.items():
         base, now = statistics.median(fig['base']), statistics.median(fig['now'])
-        lines.append(f'| {name} ({fig["unit"]}, {fig["better"]} is better) | {base:.1f} | '
-                     f'{now:.1f} | {now / base:.2f} | '
-                     + ', '.join(f'{v:.1f}' for v in fig['base']) + ' | '
-                     + ', '.join(f'{v:.1f}' for v in fig['now']) + ' |')
+        digits = 2 if fig['unit'] == 'ratio' else 1
+        lines.append(f'| {name} ({fig["unit"]}, {fig["better"]} is better) | {base:.{digits}f} | '
+                     f'{now:.{digits}f} | {now / base:.2f} | '
+                     + ', '.join(f'{v:.{digits}f}' for v in fig['base']) + ' | '
+                     + ', '.join(f'{v:.{digits}f}' for v in fig['now']) + ' |')
     return '\n'.join(lines) + '\n'
 
 
