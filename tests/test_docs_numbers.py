@@ -379,7 +379,7 @@ def test_the_plants_defaults_in_protocol_md_are_its_parameters():
     rows = dict(re.findall(r'^\| `(\w+)` \| `?([^`|]+?)`? \|', section[:section.index('\n\n')],
                            re.M))
     declared = {p.name: p.default for p in PARAMETERS}
-    assert len(rows) == 6
+    assert len(rows) == 7
     for name, shown in rows.items():
         want = declared[name]
         assert (shown == want if isinstance(want, str) else float(shown) == want), name

@@ -322,9 +322,25 @@ def node_error_line(path):
 
     ``[ERROR] [..] [node]: <text>`` -> ``<text>``; or ``None``.
 
-    Without one, the last line of an uncaught exception (``OSError: ...``).
+    Without one, the last line of an uncaught exception (``OSError: ...``). A stall watch's
+    stacks written after the last error (:mod:`lqgame_ros.runtime.stall`) are said as the stall.
     """
     return node_error(path)[1]
+
+
+# faulthandler's first line when a stall watch fires, then each thread's frames, innermost first
+_STALL_RE = re.compile(r'^Timeout \((\d+:\d\d:\d\d)(?:\.\d+)?\)!$')
+_FRAME_RE = re.compile(r'^\s+File "([^"]*)", line (\d+) in (\S+)')
+
+
+def _stall_text(lines):
+    """Say the stall whose stacks start ``lines``: how long, and where the first thread was."""
+    waited = _STALL_RE.match(lines[0]).group(1)
+    frame = next((m for m in map(_FRAME_RE.match, lines[1:]) if m), None)
+    where = (f' (in {frame.group(3)}, {os.path.basename(frame.group(1))} line {frame.group(2)})'
+             if frame else '')
+    return (f'stalled: no callback ran for {waited}{where}; every thread\'s Python stack is in '
+            'its log')
 
 
 def node_error(path):
@@ -338,7 +354,10 @@ def node_error(path):
             lines = fh.read().decode('utf-8', 'replace').splitlines()
     except OSError:
         return None, None
-    for line in reversed(lines):
+    for k in range(len(lines) - 1, -1, -1):
+        line = lines[k]
+        if _STALL_RE.match(line):
+            return None, _stall_text(lines[k:])
         if line.startswith(('[ERROR]', '[FATAL]')):
             head, _, text = line.partition(']: ')
             found = re.search(r'\[([^\[\]]*)$', head)

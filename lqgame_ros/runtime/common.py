@@ -74,6 +74,7 @@ class LqgameNode(Node):
     """
 
     interrupted_exit_code = wire.EXIT_INTERRUPTED
+    stall = None  # a StallWatch (runtime/stall.py) of the node's process, disarmed by finish()
 
     def __init__(self, name, *, colocated=(), **kwargs):
         # Lean wait sets (every entity of the node is in the wait set of every spin): no parameter
@@ -217,6 +218,8 @@ class LqgameNode(Node):
         return str(value) if value not in (None, '') else None
 
     def finish(self, code=0):
+        if self.stall is not None:
+            self.stall.disarm()
         if self.exit_code is None:
             self.exit_code = code
         if not self.finished.done():

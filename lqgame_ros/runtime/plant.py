@@ -37,6 +37,7 @@ from ..protocol.lockstep import MIN_WINDOW, Drain, Lockstep, Sink
 from ..resources import resolve_param_path
 from .common import (HELLO_QOS, LATCHED_QOS, STATUS_QOS, STREAM_QOS, LqgameNode, Param,
                      ParameterError, key_param, node_main, run_id_param)
+from .stall import StallWatch, check_stall_timeout
 
 __all__ = ['PlantNode', 'main', 'PARAMETERS']
 
@@ -60,6 +61,8 @@ PARAMETERS = (
           kind='double'),
     Param('drain_timeout_s', 10.0,
           "after 'done': wait this long at most for the recorder to close the bag", kind='double'),
+    Param('stall_timeout_s', 30.0, "exit 1, every thread's Python stack on stdout, when no "
+          'callback has run for this long (s; 0: never)', kind='double'),
     Param('result_file', '', 'write a JSON summary here at the end (atomically)'),
     Param('run_id', '', 'the run id every message carries (default: a random one)', kind='any'),
     Param('progress_period_s', 0.0, '> 0: write lqgame-progress lines on stderr this often (s)',
@@ -125,6 +128,7 @@ def read_parameters(p):
                              f'must be 0 or at least {MIN_WINDOW}, got {window} '
                              f'(the recorder reports its progress every {wire.PROGRESS_EVERY} '
                              'outputs)', f'e.g. -p recorder_window:={MIN_WINDOW}')
+    check_stall_timeout(p.stall_timeout_s)
     if not p.rate_hz >= 0 or not math.isfinite(p.rate_hz):
         raise ParameterError('rate_hz', f'must be >= 0, got {p.rate_hz}', 'stages per second, '
                              'e.g. -p rate_hz:=20.0 (0: lockstep, as fast as possible)')
@@ -201,6 +205,7 @@ class PlantNode(LqgameNode):
         self._init_parameters()  # no 'failed' message: nobody but a plant listens
         self._init_graph()
         self._announce()
+        self.stall.arm()
 
     def _init_parameters(self):
         p = self.declare_all(PARAMETERS)
@@ -211,6 +216,7 @@ class PlantNode(LqgameNode):
         self.wait_for_recorder = p.wait_for_recorder
         self.readers = tuple(n.strip() for n in p.wait_for_readers.split(',') if n.strip())
         self.startup_timeout_s, self.drain_timeout_s = p.startup_timeout_s, p.drain_timeout_s
+        self.stall = StallWatch(p.stall_timeout_s)  # re-armed by _supervise: runtime/stall.py
         self.startup_deadline = time.monotonic() + p.startup_timeout_s
         self.out = _Wire(self, self.game, noise)
         window = p.recorder_window if self.wait_for_recorder else 0
@@ -229,13 +235,9 @@ class PlantNode(LqgameNode):
     def _init_graph(self):
         """Subscriptions, the game and the timers."""
         game, run, key, S = self.game, self.run_id, self.key, self.lockstep.stages
-        streams = [
-            Stream(wire.control_topic(name), name, run, tuple(labels('control', m, name)), S, key)
-            for name, m in zip(game.names, game.m)
-        ]
-        self.control_bytes = [
-            StreamBytes(st) for st in streams
-        ]  # the fast path; .stream: the check
+        streams = [Stream(wire.control_topic(name), name, run, tuple(labels('control', m, name)),
+                          S, key) for name, m in zip(game.names, game.m)]
+        self.control_bytes = [StreamBytes(st) for st in streams]  # the fast path; .stream: check
         self.control_subs = [  # raw: the CDR bytes (see _on_control)
             self.create_subscription(JointState, wire.control_topic(name),
                                      partial(self._on_control, i), STREAM_QOS, raw=True)
@@ -276,8 +278,7 @@ class PlantNode(LqgameNode):
             f'{pace}, on_timeout={ls.on_timeout}, run {self.run_id}'
             + (', authenticated' if self.key is not None else '')
             + '; waiting for players'
-            + (' and recorder' if self.wait_for_recorder else '')
-        )
+            + (' and recorder' if self.wait_for_recorder else ''))
 
     def _progress(self, mark='run'):
         """Write ``lqgame-progress <completed> <S> start|run|done`` on stderr, for the launcher."""
@@ -376,9 +377,8 @@ class PlantNode(LqgameNode):
         self.get_logger().error(failure_line(info))
         if ls.t != 0 or ls.outcome is not None:
             return
-        self.failure = {
-            k: info.get(k) for k in ('node', 'role', 'player', 'run_id', 'reason', 'detail')
-        }
+        self.failure = {k: info.get(k)
+                        for k in ('node', 'role', 'player', 'run_id', 'reason', 'detail')}
         self.failure['line'] = failure_line(info)
         fault = {'player': info.get('player'), 'stage': 0, 'reason': 'startup',
                  'node': info.get('node'), 'cause': info.get('reason'),
@@ -476,6 +476,7 @@ class PlantNode(LqgameNode):
 
     # ------------------------------------------------------------------ timers
     def _supervise(self):
+        self.stall.arm()
         ls = self.lockstep
         if self.drain is not None:
             if self.drain.done(self.recorder_closed, self._readers_left):
@@ -496,8 +497,7 @@ class PlantNode(LqgameNode):
         self.get_logger().error(
             f'handshake not complete after {self.startup_timeout_s:g} s; missing: '
             f'{", ".join(missing)}; start the missing nodes with the same ROS_DOMAIN_ID and '
-            'discovery range, or raise startup_timeout_s'
-        )
+            'discovery range, or raise startup_timeout_s')
         self.lockstep.finish('aborted')
 
     def _tick(self):
@@ -552,10 +552,8 @@ class PlantNode(LqgameNode):
         log(f'{outcome}: {s["stages"]} of {ls.stages} stages, {s["stages_per_second"]:.0f} '
             f'stages/s, {len(ls.faults)} faults, {self.rejections.total} rejected messages')
         self._write_result()
-        self.done_code = {
-            'completed': wire.EXIT_OK,
-            'completed_with_faults': wire.EXIT_FAULTS,
-        }.get(outcome, wire.EXIT_ABORTED)
+        self.done_code = {'completed': wire.EXIT_OK, 'completed_with_faults': wire.EXIT_FAULTS
+                          }.get(outcome, wire.EXIT_ABORTED)
         # Leave last. A reliable sample dies with its writer, so stay until the recorder has
         # closed the bag (it then holds every message) and the players, which leave on 'done',
         # are gone. This also keeps the participants from tearing down all at once (Fast DDS
@@ -586,6 +584,7 @@ class PlantNode(LqgameNode):
 
     def close(self):
         """Write the result of a run a signal interrupted."""
+        self.stall.disarm()
         if self.lockstep.outcome is None:
             self.lockstep.interrupt()
             self._write_result()

@@ -1,0 +1,64 @@
+"""
+A plant whose executor stalls ends and says where (``stall_timeout_s``, runtime/stall.py).
+
+The stall is real: the plant's stderr is a pipe that nobody reads, so once
+the pipe is full its next progress line blocks the callback that writes it,
+as a publish that blocks in the middleware would.
+"""
+
+import fcntl
+import os
+import re
+import subprocess
+
+import pytest
+
+from runtime_helpers import PAPER, PY, stop_processes
+
+from lqgame_ros.launcher import allocate_domain, child_env
+from lqgame_ros.launcher.processes import node_error_line
+from lqgame_ros.protocol import wire
+
+pytestmark = pytest.mark.ros
+
+
+def _node(kind, params, env, out, err=subprocess.STDOUT):
+    args = [PY, '-m', 'lqgame_ros.cli', 'node', kind, '--ros-args']
+    for key, value in params.items():
+        args += ['-p', f'{key}:={value}']
+    return subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL, stdout=out, stderr=err,
+                            start_new_session=True)
+
+
+@pytest.mark.timeout(240)
+def test_a_plant_blocked_in_a_callback_exits_with_its_stacks(tmp_path):
+    """The plant blocks writing to a full pipe: after stall_timeout_s it exits 1, naming where."""
+    read, write = os.pipe()
+    fcntl.fcntl(write, fcntl.F_SETPIPE_SZ, 4096)  # the smallest pipe: full after ~130 lines
+    log = tmp_path / 'lqgame_plant.log'
+    procs = []
+    with allocate_domain() as lease, open(log, 'wb') as out, \
+            open(tmp_path / 'players.log', 'wb') as players:
+        env = child_env(lease.domain_id, log_dir=tmp_path)
+        try:
+            for name in ('p1', 'p2'):
+                procs.append(_node('player', {'player': name}, env, players))
+            procs.append(_node('plant', {'game_file': PAPER, 'stages': 10 ** 6,
+                                         'progress_period_s': 0.01, 'stall_timeout_s': 2.0},
+                               env, out, err=write))
+            os.close(write)
+            write = None
+            code = procs[-1].wait(timeout=200)  # without the watch it never ends
+        finally:
+            if write is not None:
+                os.close(write)
+            stop_processes(procs)
+            os.close(read)
+    text = log.read_text(encoding='utf-8', errors='replace')
+    assert code == wire.EXIT_ABORTED, text[-2000:]
+    assert re.search(r'^Timeout \(0:00:02(\.\d+)?\)!$', text, re.M), text[-2000:]
+    line = node_error_line(log)
+    # the innermost frame of the blocked thread: the progress line it could not write
+    assert line.startswith('stalled: no callback ran for 0:00:02 (in _progress, plant.py line '), \
+        line
+    assert "every thread's Python stack is in its log" in line
