@@ -7,6 +7,7 @@ assertion: figures are for the report.
 
 import json
 import math
+import sys
 
 import pytest
 
@@ -91,6 +92,39 @@ def test_ros_sections_run_small():
     assert rows[2]['r_sent'] == 800 and rows[2]['r_recorded'] > 0
 
 
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_live_section_runs_small():
+    """The live view's row: the ratio, and the CPU a stage of each part beside its bound."""
+    pytest.importorskip('rclpy')
+    pytest.importorskip('foxglove')
+    from lqgame_ros.benchmarks import live
+
+    rows = []
+    live.bench_live(rows, stages=300, repeat=1, nices=(0,))
+    _check(rows, '14 live view', 1)
+    row = rows[0]
+    if 'not measured' in row['note']:
+        pytest.skip(row['note'])
+    assert row['per_second'] > 0 and row['reference_per_second'] > 0
+    assert set(row['cpu_us_per_stage']) == {'run alone', 'run beside the watcher', 'watcher',
+                                            'client'}
+    assert all(v > 0 for v in row['cpu_us_per_stage'].values()), row['cpu_us_per_stage']
+    assert 0 < row['cpu_bound'] <= 1 and f'at most {row["cpu_bound"]:.2f}' in row['note']
+
+
+@pytest.mark.parametrize('wall,cpu,cores,bound', [
+    (300.0, 400.0, 2, 1.0),     # the CPU fits in what the run leaves idle
+    (300.0, 800.0, 2, 0.75),    # a stage needs 400 us of 2 cores
+    (300.0, 600.0, 1, 0.5),
+])
+def test_live_cpu_bound(wall, cpu, cores, bound):
+    from lqgame_ros.benchmarks.live import cpu_bound
+
+    assert cpu_bound(wall, cpu, cores) == pytest.approx(bound, rel=1e-12)
+
+
 def test_benchmarks_find_the_shipped_games_as_installed_packages_do(monkeypatch, tmp_path):
     """Shipped configs come from lqgame_ros.resources, not from paths relative to the checkout."""
     from lqgame_ros import resources
@@ -119,3 +153,46 @@ def test_analysis_rows_run_small():
     rows = []
     analysis.bench_gap_sweep(rows, T=5, repeat=1)
     _check(rows, '13 gap sweep', 1)
+
+
+def test_compare_table_puts_both_sides_and_every_run_side_by_side():
+    from lqgame_ros.benchmarks import compare
+    figures = {'lqgame --help': {'unit': 'ms', 'better': 'lower', 'base': [300.0, 340.0, 320.0],
+                                 'now': [150.0, 170.0, 160.0]}}
+    block = compare.markdown(figures, [1.0, 2.5], 'abc1234', 'def5678')
+    assert 'commit abc1234 (before) and def5678 (now)' in block and 'load average 1.0-2.5' in block
+    row = next(line for line in block.splitlines() if line.startswith('| lqgame --help'))
+    assert row == ('| lqgame --help (ms, lower is better) | 320.0 | 160.0 | 0.50 '
+                   '| 300.0, 340.0, 320.0 | 150.0, 170.0, 160.0 |')
+
+
+def test_compare_exports_a_commit_without_touching_the_repository(tmp_path):
+    import subprocess
+    from lqgame_ros.benchmarks import compare
+    if subprocess.run(['git', '-C', str(compare.ROOT), 'rev-parse', 'HEAD'],
+                      capture_output=True).returncode != 0:
+        pytest.skip('not a git checkout')
+    status = subprocess.run(['git', '-C', str(compare.ROOT), 'status', '--porcelain'],
+                            capture_output=True, text=True).stdout
+    short = compare.export('HEAD', tmp_path)
+    assert short and (tmp_path / 'lqgame_ros' / 'benchmarks' / '__init__.py').is_file()
+    assert subprocess.run(['git', '-C', str(compare.ROOT), 'status', '--porcelain'],
+                          capture_output=True, text=True).stdout == status
+
+
+@pytest.mark.ros
+@pytest.mark.skipif(not sys.platform.startswith('linux'), reason='/proc')
+def test_startup_phases_cover_the_run_and_the_floor_from_start_to_exit():
+    from lqgame_ros.benchmarks import startup
+    from lqgame_ros.benchmarks.floor import FLOOR_PHASES
+    from lqgame_ros.benchmarks.phases import PHASES
+    r = startup.run_start(repeat=1, spawns=('fork',))
+    run, floor = r['fork_phases'], r['floor_phases']
+    assert tuple(run) == PHASES and tuple(floor) == FLOOR_PHASES
+    # every phase ends after it starts (process start times have the kernel's 10 ms ticks)
+    assert all(v >= -0.011 for v in run.values()) and all(v >= 0 for v in floor.values()), r
+    assert math.isclose(sum(run.values()), r['fork']['run_s'], rel_tol=1e-6)
+    assert math.isclose(sum(floor.values()), r['floor_s'], rel_tol=1e-6)
+    rows = [startup._breakdown_row(r, 1, 0.0)]
+    _check(rows, 'start-up', 1)
+    assert all(f'{name} ' in rows[0]['note'] for name in PHASES + FLOOR_PHASES)
