@@ -1,15 +1,16 @@
 """
 A plant whose executor stalls ends and says where (``stall_timeout_s``, runtime/stall.py).
 
-The stall is real: the plant's stderr is a pipe that nobody reads, so once
-the pipe is full its next progress line blocks the callback that writes it,
-as a publish that blocks in the middleware would.
+The stalls are real: stderr is a pipe that nobody reads, so once the pipe is
+full the next line written blocks the code that writes it, as a publish that
+blocks in the middleware would.
 """
 
 import fcntl
 import os
 import re
 import subprocess
+import textwrap
 
 import pytest
 
@@ -19,7 +20,44 @@ from lqgame_ros.launcher import allocate_domain, child_env
 from lqgame_ros.launcher.processes import node_error_line
 from lqgame_ros.protocol import wire
 
-pytestmark = pytest.mark.ros
+
+def _blocked_pipe():
+    """Return ``(read, write)`` of the smallest pipe (4 KiB): full after ~130 lines."""
+    read, write = os.pipe()
+    fcntl.fcntl(write, fcntl.F_SETPIPE_SZ, 4096)
+    return read, write
+
+
+@pytest.mark.timeout(120)
+def test_the_stall_watch_ends_a_blocked_process_and_the_launcher_names_the_stall(tmp_path):
+    """No ROS: a process blocked writing to a full pipe exits 1; its last error is the stall."""
+    script = textwrap.dedent("""
+        import sys, time
+        from lqgame_ros.runtime.stall import StallWatch
+        print('[ERROR] [1.0] [lqgame_plant]: an earlier error', flush=True)
+        watch = StallWatch(1.0)
+        watch.arm()
+        def stuck():
+            while True:
+                sys.stderr.write('x' * 64 + chr(10))
+                sys.stderr.flush()
+                watch.arm()
+        stuck()
+    """)
+    read, write = _blocked_pipe()
+    log = tmp_path / 'out.log'
+    with open(log, 'wb') as out:
+        proc = subprocess.Popen([PY, '-c', script], stdout=out, stderr=write,
+                                stdin=subprocess.DEVNULL)
+    os.close(write)
+    try:
+        code = proc.wait(timeout=60)  # without the watch it never ends
+    finally:
+        stop_processes([proc])
+        os.close(read)
+    assert code == 1, log.read_text()
+    line = node_error_line(log)
+    assert line.startswith('stalled: no callback ran for 0:00:01 (in stuck, <string> line '), line
 
 
 def _node(kind, params, env, out, err=subprocess.STDOUT):
@@ -30,11 +68,11 @@ def _node(kind, params, env, out, err=subprocess.STDOUT):
                             start_new_session=True)
 
 
+@pytest.mark.ros
 @pytest.mark.timeout(240)
 def test_a_plant_blocked_in_a_callback_exits_with_its_stacks(tmp_path):
     """The plant blocks writing to a full pipe: after stall_timeout_s it exits 1, naming where."""
-    read, write = os.pipe()
-    fcntl.fcntl(write, fcntl.F_SETPIPE_SZ, 4096)  # the smallest pipe: full after ~130 lines
+    read, write = _blocked_pipe()
     log = tmp_path / 'lqgame_plant.log'
     procs = []
     with allocate_domain() as lease, open(log, 'wb') as out, \
