@@ -38,14 +38,24 @@ def python_files(root=ROOT, paths=CHECKED):
     return sorted(found)
 
 
-def tool_key(modules, files=()):
-    """Return a digest of the linter: its modules' versions and files, Python's version."""
+def tool_key(modules, files=(), plugin_groups=()):
+    """
+    Return a digest of the linter: its modules' versions and files, its plugins, Python's version.
+
+    ``plugin_groups``: entry-point groups whose installed plugins check files too (flake8's
+    ``flake8.extension``): each plugin's name, object and distribution version.
+    """
+    from importlib.metadata import entry_points
     h = hashlib.sha256(sys.version.encode())
     for module in modules:
         h.update(f'{module.__name__} {getattr(module, "__version__", "")}\n'.encode())
         h.update(Path(module.__file__).read_bytes())
     for path in files:
         h.update(Path(path).read_bytes())
+    for group in plugin_groups:
+        for e in sorted(entry_points(group=group), key=lambda e: (e.name, e.value)):
+            version = e.dist.version if e.dist else ''
+            h.update(f'{group} {e.name} {e.value} {version}\n'.encode())
     return h.hexdigest()
 
 

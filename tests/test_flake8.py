@@ -25,7 +25,7 @@ CONFIG = Path(ament_flake8.main.__file__).parent / 'configuration' / 'ament_flak
 def flake8_cache():
     """Return the cache of the files that passed this flake8, its checks and configuration."""
     key = tool_key([ament_flake8.main, flake8, pycodestyle, pyflakes, mccabe],
-                   [CONFIG, ROOT / 'setup.cfg'])
+                   [CONFIG, ROOT / 'setup.cfg'], plugin_groups=['flake8.extension'])
     return LintCache('flake8', key)
 
 

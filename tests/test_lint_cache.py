@@ -73,3 +73,18 @@ def test_the_key_follows_the_linter_and_its_configuration(tmp_path):
     config.write_text('[flake8]\nmax-line-length = 100\n')
     assert tool_key([json], [config]) != first
     assert tool_key([json, textwrap], []) != tool_key([json], [])
+
+
+def test_the_key_follows_the_installed_plugins(monkeypatch):
+    import importlib.metadata as md
+    real = md.entry_points
+
+    def more(group=None, **kw):
+        found = list(real(group=group, **kw))
+        if group == 'flake8.extension':
+            found.append(md.EntryPoint('Q0', 'flake8_quotes:QuoteChecker', group))
+        return found
+
+    before = tool_key([json], [], plugin_groups=['flake8.extension'])
+    monkeypatch.setattr(md, 'entry_points', more)
+    assert tool_key([json], [], plugin_groups=['flake8.extension']) != before
