@@ -85,7 +85,10 @@ def export(rev, dest):
     data = subprocess.run(['git', '-C', str(ROOT), 'archive', '--format=tar', rev], check=True,
                           capture_output=True).stdout
     with tarfile.open(fileobj=io.BytesIO(data)) as tar:
-        tar.extractall(dest, filter='data')
+        if hasattr(tarfile, 'data_filter'):   # Python 3.11.4 and later
+            tar.extractall(dest, filter='data')
+        else:   # the repository's own commit: no member leaves dest
+            tar.extractall(dest)  # noqa: S202
     return short
 
 
