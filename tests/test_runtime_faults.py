@@ -275,14 +275,16 @@ def test_a_long_held_run_says_its_faults_in_a_few_lines(tmp_path, monkeypatch, c
      "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, wait_for_readers, "
      "recorder_window, "
      "startup_timeout_s, "
-     "drain_timeout_s, result_file, run_id, progress_period_s, key_file, noise, seed, horizons)"),
+     "drain_timeout_s, stall_timeout_s, result_file, run_id, progress_period_s, key_file, noise, "
+     "seed, horizons)"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'stage:=10'],
      "stage: lqgame_plant has no such parameter; did you mean 'stages'? (--help lists them: "
      "game_file, "
      "stages, x0, timeout_s, on_timeout, rate_hz, wait_for_recorder, wait_for_readers, "
      "recorder_window, "
      "startup_timeout_s, "
-     "drain_timeout_s, result_file, run_id, progress_period_s, key_file, noise, seed, horizons)"),
+     "drain_timeout_s, stall_timeout_s, result_file, run_id, progress_period_s, key_file, noise, "
+     "seed, horizons)"),
     ('plant', ['-p', f'game_file:={PAPER}', '-p', 'run_id:=two words'],
      "run_id: 'two words' is not a run id (1-64 letters, digits, _ or -); e.g. -p run_id:=r"),
     ('player', ['-p', 'player:=p1', '-p', 'key_file:=/nonexistent/key.hex'],
