@@ -457,13 +457,19 @@ def test_the_layout_names_plots_of_state_controls_costs_an_events_log_and_raw_me
     assert sorted(leaves(layout['layout'])) == sorted(layout['configById'])
 
 
-def test_a_following_view_serves_the_next_run_after_the_first(game):
+def _after_a_first_run(game):
+    """Return ``(server, view, first, second, its trajectory)``: a following view, r1 played."""
     server = FakeServer()
     view = RunView(server, follow=True)
     first, _ = _run_messages(game, 'r1', None)
     second, tr = _run_messages(game, 'r2', None)
     for topic, data in first:
         view.take(topic, data, 0)
+    return server, view, first, second, tr
+
+
+def test_a_following_view_serves_the_next_run_after_the_first(game):
+    server, view, first, second, tr = _after_a_first_run(game)
     assert view.everything_seen()
     view.flush()
     view.next_run()
@@ -483,12 +489,7 @@ def test_a_following_view_keeps_the_next_runs_hellos_sent_before_its_plant_waits
 
     (The watcher reads a player's hello to know that its control reaches the watcher.)
     """
-    server = FakeServer()
-    view = RunView(server, follow=True)
-    first, _ = _run_messages(game, 'r1', None)
-    second, _ = _run_messages(game, 'r2', None)
-    for topic, data in first:
-        view.take(topic, data, 0)
+    server, view, _, second, _ = _after_a_first_run(game)
     view.next_run()
     hellos = [string_cdr(event_text('hello', 'r2', wire.HELLO_TOPIC, None, player=n,
                                     control_subscribers=3)) for n in game.names]
