@@ -102,7 +102,8 @@ def test_live_section_runs_small():
     from lqgame_ros.benchmarks import live
 
     rows = []
-    live.bench_live(rows, stages=300, repeat=1, nices=(0,))
+    # enough stages that the plant reports several between S/5 and 4S/5 (its CPU window)
+    live.bench_live(rows, stages=5000, repeat=1, nices=(0,))
     _check(rows, '14 live view', 1)
     row = rows[0]
     if 'not measured' in row['note']:
