@@ -338,17 +338,10 @@ def played_costs(game, horizons, stages, faults=(), disturbances=None):
 
     ``disturbances`` (shape (stages, n)): the process noise w_1..w_S of a noisy run.
     """
-    from lqgame_ros.core import FiniteHorizonStrategy
-    from lqgame_ros.core.closedloop import stage_costs
+    from lqgame_ros.core import FiniteHorizonStrategy, simulate
     game = game.with_horizons(horizons)
     played = AsPlayed(game, FiniteHorizonStrategy(game, horizons), faults)
-    w = np.zeros((stages, game.n)) if disturbances is None else np.asarray(disturbances)
-    x, cost, disc = game.require_x0(None), np.zeros(game.N), np.ones(game.N)
-    for t in range(1, stages + 1):
-        u = played.controls(x, t)
-        cost += disc * stage_costs(game, x, u, t)
-        disc = disc * game.delta
-        x = game.A @ x + game.B @ u + w[t - 1]
+    cost = simulate(game, played, stages, disturbances=disturbances).cost
     return dict(zip(game.names, map(float, cost)))
 
 

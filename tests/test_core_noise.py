@@ -151,6 +151,26 @@ def test_noisy_run_satisfies_the_dynamics_and_reduces_to_simulate():
     np.testing.assert_array_equal(again.cost, run.cost)
 
 
+def test_simulate_with_disturbances_is_the_noisy_run():
+    """One noisy run, stage by stage (any strategy), as the batched noisy simulation plays it."""
+    game = two_input_game()
+    strategy = FiniteHorizonStrategy(game, [3, 5])
+    w = Disturbance(game, 0.2, seed=4).samples(30)
+    run = simulate(game, strategy, 30, disturbances=w)
+    noisy = simulate_noisy(game, strategy, w)
+    np.testing.assert_allclose(run.x, noisy.x, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(run.cost, noisy.cost, rtol=1e-12)
+    res = run.x[1:] - run.x[:-1] @ game.A.T - run.u @ game.B.T - w
+    assert np.abs(res).max() <= 1e-14 * max(1.0, np.abs(run.x).max())
+
+
+@pytest.mark.parametrize('shape', [(29, 3), (30, 2), (30,)])
+def test_simulate_refuses_disturbances_of_another_shape(shape):
+    game = two_input_game()
+    with pytest.raises(GameError, match=r'^disturbances: must have shape \(30, 3\), got'):
+        simulate(game, FiniteHorizonStrategy(game, [3, 5]), 30, disturbances=np.zeros(shape))
+
+
 def test_expected_cost_without_noise_is_the_deterministic_cost():
     game = load_game(CONFIG / 'paper_example.yaml')
     strategy = FiniteHorizonStrategy(game, [3, 8])

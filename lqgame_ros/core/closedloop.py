@@ -169,9 +169,23 @@ class Trajectory:
     cost: np.ndarray
 
 
-def simulate(game, strategy, stages, x0=None):
-    """Play ``strategy`` for ``stages`` stages; ``cost`` is the discounted cost of those stages."""
+def simulate(game, strategy, stages, x0=None, disturbances=None):
+    """
+    Play ``strategy`` for ``stages`` stages; ``cost`` is the discounted cost of those stages.
+
+    ``strategy`` is anything with ``controls(x, t)``. ``disturbances`` (shape
+    ``(stages, n)``, optional) is the process noise: ``x_{t+1} = A x_t + B u_t + w_t``
+    (:func:`~lqgame_ros.core.noise.simulate_noisy` plays a batch of runs of a linear
+    profile at once).
+    """
     x = game.require_x0(x0)
+    w = None
+    if disturbances is not None:
+        w = np.asarray(disturbances, dtype=float)
+        if w.shape != (stages, game.n):
+            from .errors import GameError
+            raise GameError('disturbances', f'must have shape ({stages}, {game.n}), got '
+                            f'{w.shape}', 'one row of n numbers per stage')
     X = np.empty((stages + 1, game.n))
     U = np.empty((stages, game.M))
     Y = np.empty((stages, game.p))
@@ -185,6 +199,8 @@ def simulate(game, strategy, stages, x0=None):
         cost += disc * stage_costs(game, x, u, t)
         disc = disc * game.delta
         x = game.A @ x + game.B @ u
+        if w is not None:
+            x = x + w[t - 1]
         X[t] = x
     return Trajectory(X, U, Y, cost)
 
