@@ -68,6 +68,7 @@ def _one(game_file, stages, nice, tmp):
 
     from ..launcher import Launch
     from ..live import WATCH_NODE
+    from .runs import cpu_per_stage
 
     client = None
     options = {}
@@ -82,7 +83,8 @@ def _one(game_file, stages, nice, tmp):
                     **options)
     try:
         launch.start()
-        cpu = _cpu_per_stage(launch, client, stages, timeout=300.0)
+        cpu, _ = cpu_per_stage(launch, stages // 5, stages * 4 // 5, 300.0,
+                               extra=None if client is None else {'client': client.pid})
         res = launch.wait(timeout=300.0)
         received = 0
         if client is not None:
@@ -99,26 +101,6 @@ def _one(game_file, stages, nice, tmp):
     by = {'run': sum(v for k, v in cpu.items() if k not in (WATCH_NODE, 'client')),
           'watcher': cpu.get(WATCH_NODE, 0.0), 'client': cpu.get('client', 0.0)}
     return (res.stages_per_second if res.ok else np.nan), received, by if cpu else {}
-
-
-def _cpu_per_stage(launch, client, stages, timeout):
-    """Return process name -> CPU us a stage from stage S/5 to 4S/5 (``{}`` if not reached)."""
-    from .proc import cpu_seconds
-
-    def now():
-        pids = {name: proc.pid for name, proc in launch.procs.items()}
-        if client is not None:
-            pids['client'] = client.pid
-        return {name: cpu_seconds(pid) for name, pid in pids.items()}
-
-    at = launch.wait_for_stage(stages // 5, timeout=timeout)
-    before = now()
-    reached = launch.wait_for_stage(stages * 4 // 5, timeout=timeout)
-    after = now()
-    if at < stages // 5 or reached <= at:
-        return {}
-    return {name: (after[name] - before[name]) / (reached - at) * 1e6 for name in before
-            if before[name] is not None and after.get(name) is not None}
 
 
 def cpu_bound(wall_without_us, cpu_with_us, cores):

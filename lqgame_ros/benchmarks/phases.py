@@ -29,15 +29,13 @@ import subprocess
 import threading
 import time
 
+from .floor import boot_clock as _now
+
 __all__ = ['PHASES', 'run_phases']
 
 PHASES = ('launcher', 'server', 'forks', 'discovery', 'hellos', 'start', 'stages', 'end')
 _TICK = os.sysconf('SC_CLK_TCK') if hasattr(os, 'sysconf') else 100
 _NODE_PID = re.compile(r'(lqgame_\w+) pid (\d+)')
-
-
-def _now():
-    return time.clock_gettime(time.CLOCK_BOOTTIME)
 
 
 def _start_time(pid):

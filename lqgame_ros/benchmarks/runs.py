@@ -28,7 +28,7 @@ from ..protocol import wire
 from .proc import cpu_seconds, vm_hwm_kib
 
 __all__ = ['PING_TOPIC', 'PONG_TOPIC', 'spawn_role', 'finish', 'last_json', 'role_env',
-           'raw_round_trip', 'spin_until', 'lockstep', 'node_kind', 'per_kind', 'scaling_game']
+           'raw_round_trip', 'spin_until', 'lockstep', 'cpu_per_stage', 'node_kind', 'per_kind', 'scaling_game']
 
 PING_TOPIC = '/lqgame_bench/ping'
 PONG_TOPIC = '/lqgame_bench/pong'
@@ -135,7 +135,7 @@ def lockstep(game_file, stages=5000, record=False, executor='single', timeout=30
                     compose=compose, authenticate=authenticate, log_dir=os.path.join(tmp, 'logs'))
     try:
         launch.start()
-        cpu, rss = _cpu_per_stage(launch, stages // 5, stages * 4 // 5, timeout)
+        cpu, rss = cpu_per_stage(launch, stages // 5, stages * 4 // 5, timeout)
         res = launch.wait(timeout=timeout)
     finally:
         launch.stop()
@@ -145,19 +145,21 @@ def lockstep(game_file, stages=5000, record=False, executor='single', timeout=30
             'authenticate': authenticate, 'cpu_us_per_stage': cpu, 'peak_rss_mib': rss}
 
 
-def _cpu_per_stage(launch, first, last, timeout):
+def cpu_per_stage(launch, first, last, timeout, extra=None):
     """
     Return each process's CPU microseconds per stage between two stages, and its peak RSS (MiB).
 
     The stages are two that the running ``launch`` reports; the peak RSS is
-    read at the second.
+    read at the second. ``extra``: name -> pid of other processes to count
+    (a Foxglove client).
     """
+    pids = {**{name: proc.pid for name, proc in launch.procs.items()}, **(extra or {})}
     end = time.monotonic() + timeout
     at = launch.wait_for_stage(first, timeout=timeout)
-    before = {name: cpu_seconds(proc.pid) for name, proc in launch.procs.items()}
+    before = {name: cpu_seconds(pid) for name, pid in pids.items()}
     reached = launch.wait_for_stage(last, timeout=max(0.0, end - time.monotonic()))
-    after = {name: cpu_seconds(proc.pid) for name, proc in launch.procs.items()}
-    rss = {name: vm_hwm_kib(proc.pid) for name, proc in launch.procs.items()}
+    after = {name: cpu_seconds(pid) for name, pid in pids.items()}
+    rss = {name: vm_hwm_kib(pid) for name, pid in pids.items()}
     rss = {name: kib / 1024 for name, kib in rss.items() if kib}
     if at < first or reached < last or reached <= at:
         return {}, rss
