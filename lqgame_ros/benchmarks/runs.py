@@ -28,7 +28,8 @@ from ..protocol import wire
 from .proc import cpu_seconds, vm_hwm_kib
 
 __all__ = ['PING_TOPIC', 'PONG_TOPIC', 'spawn_role', 'finish', 'last_json', 'role_env',
-           'raw_round_trip', 'spin_until', 'lockstep', 'cpu_per_stage', 'node_kind', 'per_kind', 'scaling_game']
+           'raw_round_trip', 'spin_until', 'lockstep', 'cpu_per_stage', 'node_kind', 'per_kind',
+           'scaling_game']
 
 PING_TOPIC = '/lqgame_bench/ping'
 PONG_TOPIC = '/lqgame_bench/pong'
