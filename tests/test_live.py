@@ -518,6 +518,29 @@ def test_a_game_that_comes_after_the_start_still_gives_the_cost_channel(game):
     assert rel_close([costs[-1]['players'][n]['cost'] for n in game.names], tr.cost, 1e-12)
 
 
+@pytest.mark.parametrize('asked,counts,uncounted', [
+    (2, {'p1': 3, 'p2': 3}, []),            # both hellos count one reader more: the watcher
+    (2, {'p1': 2, 'p2': 3}, ['p1']),
+    (2, {'p2': 3}, ['p1']),                 # no hello yet
+    (1, {'p1': 2, 'p2': 2}, []),            # no recorder: the plant and the watcher
+    (None, {'p1': 1}, []),                  # a plant that does not say: nothing to wait for
+])
+def test_the_players_whose_hello_does_not_count_the_watcher(game, asked, counts, uncounted):
+    view = RunView(FakeServer())
+    _, gmsg = _run_messages(game, 'r1', None)[0][:2]
+    event = {'players': list(game.names), 'stages': 5, 'game_sha256': game_digest(
+        dumps_game(game))}
+    if asked is not None:
+        event['control_subscribers'] = asked
+    view.take(wire.STATUS_TOPIC, string_cdr(event_text('waiting', 'r1', wire.STATUS_TOPIC,
+                                                       None, **event)), 0)
+    view.take(*gmsg, 0)
+    for name, k in counts.items():
+        view.take(wire.HELLO_TOPIC, string_cdr(event_text(
+            'hello', 'r1', wire.HELLO_TOPIC, None, player=name, control_subscribers=k)), 0)
+    assert view.players == list(game.names) and view.uncounted() == uncounted
+
+
 def test_a_view_that_does_not_follow_keeps_to_its_run(game):
     server = FakeServer()
     view = RunView(server)

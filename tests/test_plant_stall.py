@@ -100,3 +100,15 @@ def test_a_plant_blocked_in_a_callback_exits_with_its_stacks(tmp_path):
     assert line.startswith('stalled: no callback ran for 0:00:02 (in _progress, plant.py line '), \
         line
     assert "every thread's Python stack is in its log" in line
+
+
+@pytest.mark.parametrize('value', [-1.0, float('nan'), float('inf')])
+def test_a_stall_timeout_below_zero_or_not_finite_is_refused(value):
+    from lqgame_ros.runtime.params import ParameterError
+    from lqgame_ros.runtime.stall import check_stall_timeout
+
+    with pytest.raises(ParameterError) as err:
+        check_stall_timeout(value)
+    assert str(err.value).startswith(f'stall_timeout_s: must be a number >= 0, got {value}')
+    assert 'e.g. -p stall_timeout_s:=30.0 (0: never)' in str(err.value)
+    assert check_stall_timeout(0.0) == 0.0 and check_stall_timeout(30.0) == 30.0

@@ -105,6 +105,26 @@ class RunView:
         expect = self.done.get('expect') or {}
         return all(self.seen.get(topic, 0) >= k for topic, k in expect.items())
 
+    def uncounted(self):
+        """
+        Return the players whose hello does not yet count one more reader of its control.
+
+        A watcher's control subscription matching a player's publisher does not
+        mean the publisher has matched it (discovery goes both ways, each in its
+        own time): a control published between the two is not sent to it. A
+        player says again how many readers its control has when more match before
+        stage 1. The plant's ``waiting`` event says how many it asked for
+        (``control_subscribers``: itself, a recorder); a player's hello that
+        counts more counts this watcher too. Empty when the plant's event does
+        not say (an implementation without the count).
+        """
+        asked = (self.binding.event or {}).get('control_subscribers')
+        if not isinstance(asked, int) or self.game is None:
+            return []
+        return [n for n in self.game.names
+                if not (isinstance(h := self.hellos.get(n, {}).get('control_subscribers'), int)
+                        and h > asked)]
+
     def next_run(self):
         """Forget the finished run (with ``follow``: the next one is bound when it comes)."""
         self.binding.done = True

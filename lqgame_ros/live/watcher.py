@@ -211,7 +211,7 @@ class WatchNode(LqgameNode):
         A run already playing (its ``start`` seen): at once if they do, else
         after :data:`UNMATCHED_WAIT_S`. A plant that waits for this node (the
         run not started): once every player's hello counts this node among its
-        control's readers (:meth:`_uncounted`), or, every control subscription
+        control's readers (:meth:`RunView.uncounted`), or, every control subscription
         matched, after :data:`COUNTED_WAIT_S` with a warning that names the
         players whose first controls may not reach this node.
         """
@@ -225,7 +225,7 @@ class WatchNode(LqgameNode):
         waited = time.monotonic() - self.since
         controls = [self.subs[wire.control_topic(n)] for n in view.players]
         matched = all(sub.get_publisher_count() >= 1 for sub in controls)
-        uncounted = self._uncounted()
+        uncounted = view.uncounted()  # see RunView.uncounted: hellos that count this node
         ready = (view.tracker is not None and (waited > UNMATCHED_WAIT_S or matched)
                  or matched and (not uncounted or waited > COUNTED_WAIT_S))
         if not ready or not self._client_here():
@@ -252,25 +252,6 @@ class WatchNode(LqgameNode):
             sub = self.subs.pop(topic, None)
             if sub is not None:
                 sub.destroy()
-
-    def _uncounted(self):
-        """
-        Return the players whose hello does not yet count this node among its control's readers.
-
-        This node's control subscriptions matching a player's publisher do not mean
-        the publisher has matched them (discovery goes both ways, each in its own
-        time): a control published between the two is not sent here. A player says
-        again how many readers its control has when more match before stage 1; the
-        plant's ``waiting`` event says how many it asked for (itself, a recorder).
-        Empty when the plant's event does not say.
-        """
-        view = self.view
-        asked = (view.binding.event or {}).get('control_subscribers')
-        if not isinstance(asked, int):
-            return []
-        return [n for n in view.players
-                if not (isinstance(h := view.hellos.get(n, {}).get('control_subscribers'), int)
-                        and h > asked)]
 
     def _client_here(self):
         """Return True once a client subscribes to the state, or ``client_wait_s`` has passed."""
