@@ -290,9 +290,11 @@ class RecorderNode(LqgameNode):
         """
         Record the bound run's game (the one with its 'waiting' event's digest) once both are here.
 
-        The other games received are not written.
+        The other games received are not written; nor is a game that comes once the recording
+        is closed (a run that ended in its handshake before its game message arrived).
         """
-        if self.players is not None or self.binding.event is None or not self.games:
+        if (self.closed or self.players is not None or self.binding.event is None
+                or not self.games):
             return
         digest = self.binding.game_sha256
         data = self.games.pop(digest, None)
